@@ -1,0 +1,1 @@
+"""HTTP interface: the JSON API under /api/v1 and the server-rendered pages."""

@@ -1,0 +1,59 @@
+"""`vantage` entry point: the command group and the commands that run the server and the database."""
+
+from __future__ import annotations
+
+import click
+
+from vantage import __version__
+from vantage.settings import get_settings
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="vantage")
+def cli() -> None:
+    """Vantage: where to put an eye-to-hand camera, from checkerboard images and tracker readings.
+
+    Lengths are millimetres unless an option says otherwise. Settings come from VANTAGE_* environment
+    variables (see .env.example).
+    """
+
+
+@cli.command()
+@click.option("--host", default=None, help="Address to bind (default VANTAGE_HOST, 127.0.0.1).")
+@click.option("--port", type=click.IntRange(1, 65535), default=None,
+              help="TCP port (default VANTAGE_PORT, 8000).")
+def serve(host: str | None, port: int | None) -> None:
+    """Upgrade the database to the newest schema, then serve the dashboard and the API."""
+    import uvicorn
+
+    from vantage.api.app import create_app
+    from vantage.store import migrate
+
+    settings = get_settings()
+    settings = settings.model_copy(update={k: v for k, v in {"host": host, "port": port}.items() if v})
+    settings.ensure_data_dir()
+    migrate.upgrade(settings.resolved_database_url)
+    click.echo(f"Vantage {__version__} on http://{settings.host}:{settings.port}/ "
+               f"(database {settings.resolved_database_url.split('://')[0]})")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+
+
+@cli.group()
+def db() -> None:
+    """Database maintenance."""
+
+
+@db.command("upgrade")
+@click.option("--revision", default="head", show_default=True, help="Alembic revision to upgrade to.")
+def db_upgrade(revision: str) -> None:
+    """Apply migrations up to REVISION (default: the newest)."""
+    from vantage.store import migrate
+
+    settings = get_settings()
+    settings.ensure_data_dir()
+    migrate.upgrade(settings.resolved_database_url, revision)
+    click.echo(f"database at {revision}: {settings.resolved_database_url}")
+
+
+def main() -> None:
+    cli()

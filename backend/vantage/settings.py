@@ -1,0 +1,47 @@
+"""Settings from environment variables with the ``VANTAGE_`` prefix (see ``.env.example``)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The checkout (or image) root: backend/vantage/settings.py -> parents[2].
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
+
+class Settings(BaseSettings):
+    """Runtime configuration. Every field reads ``VANTAGE_<NAME>`` from the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="VANTAGE_", extra="ignore")
+
+    data_dir: Path = Field(
+        default=PROJECT_ROOT / "var",
+        description="Folder for the SQLite file, stored images and job scratch space; created on demand.",
+    )
+    database_url: str | None = Field(
+        default=None,
+        description="SQLAlchemy URL; default sqlite:///<data_dir>/vantage.sqlite3.",
+    )
+    host: str = Field(default="127.0.0.1", description="Address `vantage serve` binds to.")
+    port: int = Field(default=8000, ge=1, le=65535, description="TCP port `vantage serve` listens on.")
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The database URL in force: the configured one, or the SQLite file in the data dir."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'vantage.sqlite3').as_posix()}"
+
+    def ensure_data_dir(self) -> Path:
+        """Create the data dir (and parents) if missing; return it."""
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        return self.data_dir
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read once from the environment."""
+    return Settings()

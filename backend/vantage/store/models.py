@@ -1,0 +1,360 @@
+"""SQLAlchemy 2 models for the whole Vantage domain (see README "Conventions").
+
+Units: every length is millimetres, every angle radians, pixel coordinates follow OpenCV (origin at the
+centre of the top-left pixel). Small arrays (rvec, corners, distortion) are JSON lists so the schema is
+the same on SQLite and PostgreSQL. Derived results that the placements query filters on (ΔY, errors)
+are denormalised onto `CameraLocation` so the query stays one indexed table scan.
+"""
+
+from __future__ import annotations
+
+import enum
+import uuid
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Enum,
+    Float,
+    ForeignKey,
+    Integer,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    """Timezone-aware now in UTC (SQLite's func.now() would be naive)."""
+    return datetime.now(UTC)
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class EdgePairing(enum.StrEnum):
+    """Which board edges Δy compares (DESIGN.md eq. 1).
+
+    ``x_edges``: p1, p2 on the x = 0 edge, p3, p4 on the x = W edge (default).
+    ``y_edges``: p1, p2 on the y = 0 edge, p3, p4 on the y = H edge.
+    """
+
+    X_EDGES = "x_edges"
+    Y_EDGES = "y_edges"
+
+
+class CalibrationSource(enum.StrEnum):
+    IMAGES = "images"
+    IMPORTED = "imported"
+
+
+class JobStatus(enum.StrEnum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+def _enum(cls: type[enum.StrEnum]) -> Enum:
+    # Stored as plain strings (no native ENUM type) so adding a member needs no ALTER TYPE.
+    return Enum(cls, native_enum=False, length=32, values_callable=lambda e: [m.value for m in e])
+
+
+class BoardSpec(Base):
+    """A checkerboard: inner-corner grid, square size and the ΔY corner labelling it is scored with."""
+
+    __tablename__ = "board_spec"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), default="")
+    cols: Mapped[int] = mapped_column(Integer, doc="inner corners along the board x axis")
+    rows: Mapped[int] = mapped_column(Integer, doc="inner corners along the board y axis")
+    square_mm: Mapped[float] = mapped_column(Float)
+    pairing: Mapped[EdgePairing] = mapped_column(_enum(EdgePairing), default=EdgePairing.X_EDGES)
+    use_outline: Mapped[bool] = mapped_column(Boolean, default=False)
+    outline_width_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    outline_height_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class Camera(Base):
+    """A physical camera (body + lens) used in one or more sessions."""
+
+    __tablename__ = "camera"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), index=True)
+    width_px: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    height_px: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    pixel_size_um: Mapped[float | None] = mapped_column(Float, nullable=True)
+    lens_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    serial: Mapped[str | None] = mapped_column(String(200), nullable=True)
+
+
+class Session(Base):
+    """One experiment: a camera, a board, a robot motion, several candidate camera locations."""
+
+    __tablename__ = "session"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), index=True)
+    notes: Mapped[str] = mapped_column(Text, default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
+    is_demo: Mapped[bool] = mapped_column(Boolean, default=False)
+    board_spec_id: Mapped[int] = mapped_column(ForeignKey("board_spec.id", ondelete="RESTRICT"))
+    camera_id: Mapped[int] = mapped_column(ForeignKey("camera.id", ondelete="RESTRICT"))
+
+    board_spec: Mapped[BoardSpec] = relationship()
+    camera: Mapped[Camera] = relationship()
+    locations: Mapped[list[CameraLocation]] = relationship(
+        back_populates="session", cascade="all, delete-orphan", passive_deletes=True,
+        order_by="CameraLocation.d_mm",
+    )
+    tracker_readings: Mapped[list[TrackerReading]] = relationship(
+        back_populates="session", cascade="all, delete-orphan", passive_deletes=True,
+    )
+
+
+class CameraLocation(Base):
+    """A candidate camera placement: distance d along the rail from the reference (mm)."""
+
+    __tablename__ = "camera_location"
+    __table_args__ = (UniqueConstraint("session_id", "label"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"), index=True)
+    label: Mapped[str] = mapped_column(String(64))
+    d_mm: Mapped[float] = mapped_column(Float)
+    is_reference: Mapped[bool] = mapped_column(Boolean, default=False)
+    # Optional measured optical-centre position (world/tracker frame, mm).
+    position_x_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    position_y_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    position_z_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # Denormalised results (filled by analysis): ΔY as the sum and the mean over views (mm).
+    delta_y_sum_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
+    delta_y_mean_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
+    n_views: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
+    rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+    session: Mapped[Session] = relationship(back_populates="locations")
+    calibration: Mapped[Calibration | None] = relationship(
+        back_populates="location", cascade="all, delete-orphan", passive_deletes=True, uselist=False,
+    )
+    views: Mapped[list[View]] = relationship(
+        back_populates="location", cascade="all, delete-orphan", passive_deletes=True,
+        order_by="View.stop_id",
+    )
+    burst_frames: Mapped[list[BurstFrame]] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True,
+    )
+    registrations: Mapped[list[Registration]] = relationship(
+        back_populates="location", cascade="all, delete-orphan", passive_deletes=True,
+    )
+    averaging_trials: Mapped[list[AveragingTrial]] = relationship(
+        back_populates="location", cascade="all, delete-orphan", passive_deletes=True,
+        order_by="AveragingTrial.n_frames",
+    )
+
+
+class Calibration(Base):
+    """Intrinsics of one location's camera: from its images (Zhang) or imported from another tool."""
+
+    __tablename__ = "calibration"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(
+        ForeignKey("camera_location.id", ondelete="CASCADE"), unique=True,
+    )
+    source: Mapped[CalibrationSource] = mapped_column(_enum(CalibrationSource))
+    source_format: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    fx: Mapped[float] = mapped_column(Float)
+    fy: Mapped[float] = mapped_column(Float)
+    cx: Mapped[float] = mapped_column(Float)
+    cy: Mapped[float] = mapped_column(Float)
+    skew: Mapped[float] = mapped_column(Float, default=0.0)
+    dist_model: Mapped[str] = mapped_column(String(32), doc="k1k2 | k1k2p1p2k3 | rational")
+    dist: Mapped[list[Any]] = mapped_column(JSON, doc="OpenCV order k1 k2 p1 p2 [k3 [k4 k5 k6]]")
+    image_width: Mapped[int] = mapped_column(Integer)
+    image_height: Mapped[int] = mapped_column(Integer)
+    rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    std: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict, doc="1σ of every parameter")
+    verdict: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    location: Mapped[CameraLocation] = relationship(back_populates="calibration")
+
+
+class Image(Base):
+    """An uploaded image file, stored once under data_dir by its SHA-256."""
+
+    __tablename__ = "image"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    size_bytes: Mapped[int] = mapped_column(Integer)
+    path: Mapped[str] = mapped_column(String(300), doc="relative to data_dir")
+    media_type: Mapped[str] = mapped_column(String(64))
+    width: Mapped[int] = mapped_column(Integer)
+    height: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class View(Base):
+    """One robot stop seen from one location: the board pose and what it implies (camera frame, mm)."""
+
+    __tablename__ = "view"
+    __table_args__ = (UniqueConstraint("location_id", "stop_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(
+        ForeignKey("camera_location.id", ondelete="CASCADE"), index=True,
+    )
+    image_id: Mapped[int | None] = mapped_column(
+        ForeignKey("image.id", ondelete="RESTRICT"), nullable=True, index=True,
+    )
+    stop_id: Mapped[str] = mapped_column(String(128))
+    detected: Mapped[bool] = mapped_column(Boolean, default=True)
+    failure_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    excluded: Mapped[bool] = mapped_column(Boolean, default=False)
+    # cam_from_board: X_cam = R(rvec)·X_board + tvec, tvec in mm.
+    rvec: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    tvec_mm: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    corners_px: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="N×2 detected, px")
+    residuals_px: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="N×2 reproj − detected")
+    corners_cam_mm: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="p1..p4, 4×3")
+    dy_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+    location: Mapped[CameraLocation] = relationship(back_populates="views")
+    image: Mapped[Image | None] = relationship()
+
+
+class BurstFrame(Base):
+    """Frame k of the burst taken at one stop from one location (for the averaging study)."""
+
+    __tablename__ = "burst_frame"
+    __table_args__ = (UniqueConstraint("location_id", "stop_id", "frame_index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(
+        ForeignKey("camera_location.id", ondelete="CASCADE"), index=True,
+    )
+    stop_id: Mapped[str] = mapped_column(String(128))
+    frame_index: Mapped[int] = mapped_column(Integer)
+    image_id: Mapped[int] = mapped_column(ForeignKey("image.id", ondelete="RESTRICT"), index=True)
+
+    image: Mapped[Image] = relationship()
+
+
+class TrackerReading(Base):
+    """A laser-tracker measurement of the SMR at one robot stop (tracker frame, mm)."""
+
+    __tablename__ = "tracker_reading"
+    __table_args__ = (UniqueConstraint("session_id", "stop_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"), index=True)
+    stop_id: Mapped[str] = mapped_column(String(128))
+    x_mm: Mapped[float] = mapped_column(Float)
+    y_mm: Mapped[float] = mapped_column(Float)
+    z_mm: Mapped[float] = mapped_column(Float)
+
+    session: Mapped[Session] = relationship(back_populates="tracker_readings")
+
+
+class Registration(Base):
+    """Best-fit rigid transform tracker_from_cam of one location and the detection errors it leaves.
+
+    Rotation R = Rz(alpha)·Ry(beta)·Rx(gamma), radians; translation and errors in mm.
+    """
+
+    __tablename__ = "registration"
+    __table_args__ = (UniqueConstraint("location_id", "n_frames"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(
+        ForeignKey("camera_location.id", ondelete="CASCADE"), index=True,
+    )
+    n_frames: Mapped[int] = mapped_column(Integer, default=1, doc="averaging level the poses came from")
+    method: Mapped[str] = mapped_column(String(16), doc="svd | simplex")
+    alpha_rad: Mapped[float] = mapped_column(Float)
+    beta_rad: Mapped[float] = mapped_column(Float)
+    gamma_rad: Mapped[float] = mapped_column(Float)
+    x_mm: Mapped[float] = mapped_column(Float)
+    y_mm: Mapped[float] = mapped_column(Float)
+    z_mm: Mapped[float] = mapped_column(Float)
+    ex_mm: Mapped[float] = mapped_column(Float)
+    ey_mm: Mapped[float] = mapped_column(Float)
+    ez_mm: Mapped[float] = mapped_column(Float)
+    overall_mm: Mapped[float] = mapped_column(Float)
+    rms_mm: Mapped[float] = mapped_column(Float)
+    max_mm: Mapped[float] = mapped_column(Float)
+    loo_overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    degenerate: Mapped[bool] = mapped_column(Boolean, default=False)
+    singular_values: Mapped[list[Any]] = mapped_column(JSON, default=list)
+    per_stop: Mapped[list[Any]] = mapped_column(JSON, default=list)
+
+    location: Mapped[CameraLocation] = relationship(back_populates="registrations")
+
+
+class AveragingTrial(Base):
+    """One averaging level N of the burst study at one location."""
+
+    __tablename__ = "averaging_trial"
+    __table_args__ = (UniqueConstraint("location_id", "n_frames"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(
+        ForeignKey("camera_location.id", ondelete="CASCADE"), index=True,
+    )
+    n_frames: Mapped[int] = mapped_column(Integer)
+    ex_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    ey_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    ez_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    corner_scatter_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    pose_scatter_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    criterion: Mapped[str] = mapped_column(String(64), default="")
+    is_best: Mapped[bool] = mapped_column(Boolean, default=False)
+
+    location: Mapped[CameraLocation] = relationship(back_populates="averaging_trials")
+
+
+class Job(Base):
+    """Long work run outside a request (import + analysis), with progress the UI polls."""
+
+    __tablename__ = "job"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_job_id)
+    kind: Mapped[str] = mapped_column(String(64))
+    session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("session.id", ondelete="SET NULL"), nullable=True, index=True,
+    )
+    status: Mapped[JobStatus] = mapped_column(_enum(JobStatus), default=JobStatus.QUEUED, index=True)
+    progress: Mapped[float] = mapped_column(Float, default=0.0, doc="0..1")
+    step: Mapped[str] = mapped_column(Text, default="")
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
