@@ -67,6 +67,13 @@ class CalibrationSource(enum.StrEnum):
     IMPORTED = "imported"
 
 
+class SessionStatus(enum.StrEnum):
+    """`importing` while its import job runs (hidden from lists); `ready` once committed whole."""
+
+    IMPORTING = "importing"
+    READY = "ready"
+
+
 class JobStatus(enum.StrEnum):
     QUEUED = "queued"
     RUNNING = "running"
@@ -119,6 +126,12 @@ class Session(Base):
     notes: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
     is_demo: Mapped[bool] = mapped_column(Boolean, default=False)
+    status: Mapped[SessionStatus] = mapped_column(
+        _enum(SessionStatus), default=SessionStatus.READY, server_default=SessionStatus.READY.value, index=True,
+    )
+    analysis: Mapped[dict[str, Any]] = mapped_column(
+        JSON, default=dict, doc="analysis options of session.json (distortion model, detector, …)",
+    )
     board_spec_id: Mapped[int] = mapped_column(ForeignKey("board_spec.id", ondelete="RESTRICT"))
     camera_id: Mapped[int] = mapped_column(ForeignKey("camera.id", ondelete="RESTRICT"))
 

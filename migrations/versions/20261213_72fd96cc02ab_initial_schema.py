@@ -1,8 +1,8 @@
 """initial schema
 
-Revision ID: 8f2ecab7e6fd
+Revision ID: 72fd96cc02ab
 Revises:
-Create Date: 2026-12-12 23:57:10.242283
+Create Date: 2026-12-13 00:04:01.456632
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import sqlalchemy as sa
 from alembic import op
 
-revision: str = "8f2ecab7e6fd"
+revision: str = "72fd96cc02ab"
 down_revision: str | Sequence[str] | None = None
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
@@ -28,9 +28,7 @@ def upgrade() -> None:
         sa.Column("rows", sa.Integer(), nullable=False),
         sa.Column("square_mm", sa.Float(), nullable=False),
         sa.Column(
-            "pairing",
-            sa.Enum("x_edges", "y_edges", name="edgepairing", native_enum=False, length=32),
-            nullable=False,
+            "pairing", sa.Enum("x_edges", "y_edges", name="edgepairing", native_enum=False, length=32), nullable=False
         ),
         sa.Column("use_outline", sa.Boolean(), nullable=False),
         sa.Column("outline_width_mm", sa.Float(), nullable=True),
@@ -71,13 +69,17 @@ def upgrade() -> None:
         sa.Column("notes", sa.Text(), nullable=False),
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
         sa.Column("is_demo", sa.Boolean(), nullable=False),
+        sa.Column(
+            "status",
+            sa.Enum("importing", "ready", name="sessionstatus", native_enum=False, length=32),
+            server_default="ready",
+            nullable=False,
+        ),
+        sa.Column("analysis", sa.JSON(), nullable=False),
         sa.Column("board_spec_id", sa.Integer(), nullable=False),
         sa.Column("camera_id", sa.Integer(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["board_spec_id"],
-            ["board_spec.id"],
-            name=op.f("fk_session_board_spec_id_board_spec"),
-            ondelete="RESTRICT",
+            ["board_spec_id"], ["board_spec.id"], name=op.f("fk_session_board_spec_id_board_spec"), ondelete="RESTRICT"
         ),
         sa.ForeignKeyConstraint(
             ["camera_id"], ["camera.id"], name=op.f("fk_session_camera_id_camera"), ondelete="RESTRICT"
@@ -87,6 +89,7 @@ def upgrade() -> None:
     with op.batch_alter_table("session", schema=None) as batch_op:
         batch_op.create_index(batch_op.f("ix_session_created_at"), ["created_at"], unique=False)
         batch_op.create_index(batch_op.f("ix_session_name"), ["name"], unique=False)
+        batch_op.create_index(batch_op.f("ix_session_status"), ["status"], unique=False)
 
     op.create_table(
         "camera_location",
@@ -104,24 +107,15 @@ def upgrade() -> None:
         sa.Column("overall_error_mm", sa.Float(), nullable=True),
         sa.Column("rms_px", sa.Float(), nullable=True),
         sa.ForeignKeyConstraint(
-            ["session_id"],
-            ["session.id"],
-            name=op.f("fk_camera_location_session_id_session"),
-            ondelete="CASCADE",
+            ["session_id"], ["session.id"], name=op.f("fk_camera_location_session_id_session"), ondelete="CASCADE"
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_camera_location")),
         sa.UniqueConstraint("session_id", "label", name=op.f("uq_camera_location_session_id_label")),
     )
     with op.batch_alter_table("camera_location", schema=None) as batch_op:
-        batch_op.create_index(
-            batch_op.f("ix_camera_location_delta_y_mean_mm"), ["delta_y_mean_mm"], unique=False
-        )
-        batch_op.create_index(
-            batch_op.f("ix_camera_location_delta_y_sum_mm"), ["delta_y_sum_mm"], unique=False
-        )
-        batch_op.create_index(
-            batch_op.f("ix_camera_location_overall_error_mm"), ["overall_error_mm"], unique=False
-        )
+        batch_op.create_index(batch_op.f("ix_camera_location_delta_y_mean_mm"), ["delta_y_mean_mm"], unique=False)
+        batch_op.create_index(batch_op.f("ix_camera_location_delta_y_sum_mm"), ["delta_y_sum_mm"], unique=False)
+        batch_op.create_index(batch_op.f("ix_camera_location_overall_error_mm"), ["overall_error_mm"], unique=False)
         batch_op.create_index(batch_op.f("ix_camera_location_session_id"), ["session_id"], unique=False)
 
     op.create_table(
@@ -159,10 +153,7 @@ def upgrade() -> None:
         sa.Column("y_mm", sa.Float(), nullable=False),
         sa.Column("z_mm", sa.Float(), nullable=False),
         sa.ForeignKeyConstraint(
-            ["session_id"],
-            ["session.id"],
-            name=op.f("fk_tracker_reading_session_id_session"),
-            ondelete="CASCADE",
+            ["session_id"], ["session.id"], name=op.f("fk_tracker_reading_session_id_session"), ondelete="CASCADE"
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_tracker_reading")),
         sa.UniqueConstraint("session_id", "stop_id", name=op.f("uq_tracker_reading_session_id_stop_id")),
@@ -214,10 +205,7 @@ def upgrade() -> None:
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_burst_frame")),
         sa.UniqueConstraint(
-            "location_id",
-            "stop_id",
-            "frame_index",
-            name=op.f("uq_burst_frame_location_id_stop_id_frame_index"),
+            "location_id", "stop_id", "frame_index", name=op.f("uq_burst_frame_location_id_stop_id_frame_index")
         ),
     )
     with op.batch_alter_table("burst_frame", schema=None) as batch_op:
@@ -306,9 +294,7 @@ def upgrade() -> None:
         sa.Column("residuals_px", sa.JSON(), nullable=True),
         sa.Column("corners_cam_mm", sa.JSON(), nullable=True),
         sa.Column("dy_mm", sa.Float(), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["image_id"], ["image.id"], name=op.f("fk_view_image_id_image"), ondelete="RESTRICT"
-        ),
+        sa.ForeignKeyConstraint(["image_id"], ["image.id"], name=op.f("fk_view_image_id_image"), ondelete="RESTRICT"),
         sa.ForeignKeyConstraint(
             ["location_id"],
             ["camera_location.id"],
@@ -363,6 +349,7 @@ def downgrade() -> None:
 
     op.drop_table("camera_location")
     with op.batch_alter_table("session", schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f("ix_session_status"))
         batch_op.drop_index(batch_op.f("ix_session_name"))
         batch_op.drop_index(batch_op.f("ix_session_created_at"))
 

@@ -1,0 +1,118 @@
+"""Background jobs: long work runs outside the request, reporting progress into the `job` table.
+
+The runner is in-process: a small thread pool (one job at a time by default, so two imports do not
+fight over the two cores; the detection inside a job uses a process pool). Each progress update is its
+own short transaction, so readers polling `GET /api/v1/jobs/{id}` see it at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.errors import VantageError
+from vantage.store.models import Job, JobStatus, utcnow
+
+log = logging.getLogger(__name__)
+
+INTERRUPTED = "interrupted: the server stopped while this job was running; upload the session again"
+
+
+class Progress:
+    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`."""
+
+    def __init__(self, factory: sessionmaker[Session], job_id: str, min_interval_s: float = 0.2) -> None:
+        self._factory = factory
+        self._job_id = job_id
+        self._min_interval = min_interval_s
+        self._last = 0.0
+        self._lock = threading.Lock()
+        self.fraction = 0.0
+        self.step = ""
+
+    def __call__(self, fraction: float, step: str | None = None, force: bool = False) -> None:
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        with self._lock:
+            changed_step = step is not None and step != self.step
+            self.fraction = max(self.fraction, fraction)
+            if step is not None:
+                self.step = step
+            now = time.monotonic()
+            if not (force or changed_step or now - self._last >= self._min_interval):
+                return
+            self._last = now
+            with self._factory() as db, db.begin():
+                job = db.get(Job, self._job_id)
+                if job is not None:
+                    job.progress = self.fraction
+                    job.step = self.step
+
+
+JobFn = Callable[[Progress], None]
+
+
+class JobRunner:
+    def __init__(self, factory: sessionmaker[Session], max_workers: int = 1) -> None:
+        self._factory = factory
+        self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="vantage-job")
+        self._futures: dict[str, Future[None]] = {}
+
+    def submit(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None = None) -> Future[None]:
+        future = self._pool.submit(self._run, job_id, fn, on_failure)
+        self._futures[job_id] = future
+        return future
+
+    def is_active(self, job_id: str) -> bool:
+        future = self._futures.get(job_id)
+        return future is not None and not future.done()
+
+    def wait(self, job_id: str, timeout: float | None = None) -> None:
+        future = self._futures.get(job_id)
+        if future is not None:
+            future.result(timeout=timeout)
+
+    def shutdown(self, wait: bool = True) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=True)
+
+    def _set(self, job_id: str, **fields: object) -> None:
+        with self._factory() as db, db.begin():
+            job = db.get(Job, job_id)
+            if job is not None:
+                for key, value in fields.items():
+                    setattr(job, key, value)
+
+    def _run(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None) -> None:
+        self._set(job_id, status=JobStatus.RUNNING, started_at=utcnow(), step="starting")
+        progress = Progress(self._factory, job_id)
+        try:
+            fn(progress)
+        except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
+            message = str(exc) if isinstance(exc, VantageError) else f"internal error: {type(exc).__name__}: {exc}"
+            if not isinstance(exc, VantageError):
+                log.error("job %s failed:\n%s", job_id, traceback.format_exc())
+            if on_failure is not None:
+                try:
+                    on_failure()
+                except Exception:
+                    log.exception("cleanup of failed job %s failed", job_id)
+            self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
+                      step=f"failed: {progress.step}" if progress.step else "failed")
+            return
+        self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
+
+
+def fail_interrupted_jobs(db: Session) -> list[str]:
+    """Mark jobs left queued/running by a previous process as failed; return their ids."""
+    jobs = db.scalars(select(Job).where(Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))).all()
+    for job in jobs:
+        job.status = JobStatus.FAILED
+        job.error = INTERRUPTED
+        job.finished_at = utcnow()
+    return [j.id for j in jobs]

@@ -1,0 +1,245 @@
+"""The import layout: `session.json` and the folder around it (README "Import layout").
+
+A session folder (or a zip of one) holds::
+
+    session.json             name, notes, board, camera, locations (label, d_mm, reference, position)
+    LOC1/01.png 02.png ...   one image per robot stop; the file stem is the stop id
+    LOC1/bursts/01/*.png     optional: K frames taken at stop 01, for the averaging study
+    LOC2/calibration.yml     optional, instead of images: a calibration with per-view extrinsics
+    tracker.csv              optional: stop,x_mm,y_mm,z_mm (tracker frame)
+
+Everything is validated here, before anything is written, and every error names the file and field.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from vantage.errors import InvalidInputError
+
+MANIFEST_NAME = "session.json"
+TRACKER_NAME = "tracker.csv"
+FORMAT_TAG = "vantage-session/1"
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+CALIBRATION_STEMS = ("calibration",)
+CALIBRATION_SUFFIXES = (".yml", ".yaml", ".json", ".xml", ".cameramodel", ".csv")
+LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+STOP_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+
+
+class BoardIn(_Strict):
+    """The checkerboard: inner corners and square size (mm), and the ΔY corner labelling."""
+
+    cols: int = Field(ge=2, le=200, description="inner corners along the board x axis", examples=[11])
+    rows: int = Field(ge=2, le=200, description="inner corners along the board y axis", examples=[8])
+    square_mm: float = Field(gt=0, le=1000, description="square size, mm", examples=[15.0])
+    pairing: Literal["x_edges", "y_edges"] = "x_edges"
+    use_outline: bool = False
+    outline_width_mm: float | None = Field(default=None, gt=0)
+    outline_height_mm: float | None = Field(default=None, gt=0)
+
+
+class CameraIn(_Strict):
+    name: str = Field(min_length=1, max_length=200, examples=["DFK Z12GP031"])
+    width_px: int | None = Field(default=None, gt=0)
+    height_px: int | None = Field(default=None, gt=0)
+    pixel_size_um: float | None = Field(default=None, gt=0)
+    lens_mm: float | None = Field(default=None, gt=0)
+    serial: str | None = None
+
+
+class LocationIn(_Strict):
+    label: str = Field(examples=["LOC1"])
+    d_mm: float = Field(ge=0, description="distance along the rail from the reference location, mm")
+    reference: bool = False
+    position_mm: tuple[float, float, float] | None = Field(
+        default=None, description="measured optical-centre position (world/tracker frame), mm",
+    )
+
+    @field_validator("label")
+    @classmethod
+    def _label(cls, v: str) -> str:
+        if not LABEL_RE.match(v):
+            raise ValueError("label must be 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit")
+        return v
+
+
+class AnalysisIn(_Strict):
+    dist_model: Literal["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"] = "k1k2p1p2k3"
+    detector: Literal["classic", "sb"] = "classic"
+    registration: Literal["svd", "simplex"] = "svd"
+
+
+class Manifest(_Strict):
+    """`session.json`."""
+
+    format: Literal["vantage-session/1"] = FORMAT_TAG
+    name: str = Field(min_length=1, max_length=200)
+    notes: str = ""
+    board: BoardIn
+    camera: CameraIn
+    locations: list[LocationIn] = Field(min_length=1)
+    analysis: AnalysisIn = Field(default_factory=AnalysisIn)
+
+    @model_validator(mode="after")
+    def _locations(self) -> Manifest:
+        labels = [loc.label for loc in self.locations]
+        dupes = sorted({x for x in labels if labels.count(x) > 1})
+        if dupes:
+            raise ValueError(f"duplicate location labels: {', '.join(dupes)}")
+        refs = [loc.label for loc in self.locations if loc.reference]
+        if len(refs) > 1:
+            raise ValueError(f"only one location may be the reference, got {', '.join(refs)}")
+        if not refs:
+            # The paper's way: the first location (d = 0) is the reference.
+            first = min(self.locations, key=lambda loc: loc.d_mm)
+            first.reference = True
+        return self
+
+    @property
+    def reference(self) -> LocationIn:
+        return next(loc for loc in self.locations if loc.reference)
+
+
+def _describe(error: ValidationError, source: str) -> str:
+    parts = []
+    for e in error.errors()[:5]:
+        where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field"
+        elif e["type"] == "missing":
+            msg = "missing required field"
+        parts.append(f"{where}: {msg}")
+    more = f" (+{len(error.errors()) - 5} more)" if len(error.errors()) > 5 else ""
+    return f"{source}: " + "; ".join(parts) + more
+
+
+def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
+    """Parse and validate `session.json` content; errors name the field and what was expected."""
+    try:
+        raw = json.loads(data)
+    except UnicodeDecodeError as exc:
+        raise InvalidInputError(f"{source}: not UTF-8 text ({exc.reason})") from None
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    if not isinstance(raw, dict):
+        raise InvalidInputError(f"{source}: expected a JSON object, got {type(raw).__name__}")
+    try:
+        return Manifest.model_validate(raw)
+    except ValidationError as exc:
+        raise InvalidInputError(_describe(exc, source)) from None
+
+
+@dataclass
+class LocationFiles:
+    """What the folder of one location holds (paths relative to the session folder)."""
+
+    label: str
+    images: dict[str, Path] = field(default_factory=dict)  # stop id -> image
+    bursts: dict[str, list[Path]] = field(default_factory=dict)  # stop id -> frames, sorted
+    calibration: Path | None = None
+
+
+@dataclass
+class SessionFolder:
+    root: Path
+    manifest: Manifest
+    locations: dict[str, LocationFiles]
+    tracker_csv: Path | None
+
+
+def _stop_id(path: Path, where: str) -> str:
+    stop = path.stem
+    if not STOP_RE.match(stop):
+        raise InvalidInputError(
+            f"{where}: file name {path.name!r} does not give a valid stop id "
+            "(letters, digits, '_', '-', '.'; at most 128 characters)"
+        )
+    return stop
+
+
+def scan_folder(root: Path) -> SessionFolder:
+    """Read `session.json` and index the images, bursts, calibrations and tracker file under `root`.
+
+    Raises InvalidInputError naming the file for: a missing manifest, a location folder missing or
+    empty, a folder no location names, two images with the same stop id, an unsupported file.
+    """
+    manifest_path = root / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise InvalidInputError(f"no {MANIFEST_NAME} at the top of the session folder (or zip)")
+    manifest = parse_manifest(manifest_path.read_bytes())
+    declared = {loc.label for loc in manifest.locations}
+    for child in sorted(root.iterdir()):
+        if child.is_dir() and child.name not in declared and not child.name.startswith((".", "__MACOSX")):
+            raise InvalidInputError(
+                f"folder {child.name}/ is not a location of {MANIFEST_NAME} (locations: {', '.join(sorted(declared))})"
+            )
+    locations: dict[str, LocationFiles] = {}
+    for loc in manifest.locations:
+        folder = root / loc.label
+        if not folder.is_dir():
+            raise InvalidInputError(f"location {loc.label}: folder {loc.label}/ is missing")
+        files = LocationFiles(label=loc.label)
+        for path in sorted(folder.iterdir()):
+            rel = path.relative_to(root)
+            if path.name.startswith("."):
+                continue
+            if path.is_dir():
+                if path.name != "bursts":
+                    raise InvalidInputError(f"{rel}/: unexpected folder (only bursts/ may sit in a location)")
+                files.bursts = _scan_bursts(root, path)
+                continue
+            suffix = path.suffix.lower()
+            if path.stem.lower() in CALIBRATION_STEMS and suffix in CALIBRATION_SUFFIXES:
+                files.calibration = rel
+            elif suffix in IMAGE_SUFFIXES:
+                stop = _stop_id(path, str(rel))
+                if stop in files.images:
+                    raise InvalidInputError(
+                        f"location {loc.label}: two images for stop {stop!r} "
+                        f"({files.images[stop].name} and {path.name})"
+                    )
+                files.images[stop] = rel
+            else:
+                raise InvalidInputError(
+                    f"{rel}: unsupported file (images: {', '.join(IMAGE_SUFFIXES)}; "
+                    "or calibration.yml/json/xml/cameramodel)"
+                )
+        if not files.images and files.calibration is None:
+            raise InvalidInputError(f"location {loc.label}: no images and no calibration file in {loc.label}/")
+        if files.images and files.calibration is not None:
+            raise InvalidInputError(
+                f"location {loc.label}: both images and {files.calibration.name}; give one or the other"
+            )
+        locations[loc.label] = files
+    tracker = root / TRACKER_NAME
+    return SessionFolder(root=root, manifest=manifest, locations=locations,
+                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None)
+
+
+def _scan_bursts(root: Path, bursts_dir: Path) -> dict[str, list[Path]]:
+    bursts: dict[str, list[Path]] = {}
+    for stop_dir in sorted(bursts_dir.iterdir()):
+        rel = stop_dir.relative_to(root)
+        if not stop_dir.is_dir():
+            raise InvalidInputError(f"{rel}: expected a folder per stop under bursts/")
+        stop = _stop_id(stop_dir, str(rel))
+        frames = sorted(p for p in stop_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        others = sorted(p.name for p in stop_dir.iterdir() if p.suffix.lower() not in IMAGE_SUFFIXES)
+        if others:
+            raise InvalidInputError(f"{rel}/: not image files: {', '.join(others[:3])}")
+        if not frames:
+            raise InvalidInputError(f"{rel}/: empty burst folder")
+        bursts[stop] = [f.relative_to(root) for f in frames]
+    return bursts

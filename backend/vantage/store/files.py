@@ -1,0 +1,102 @@
+"""Content-addressed image files under ``<data_dir>/images``.
+
+A file is stored once, at ``images/<h[0:2]>/<h[2:4]>/<sha256><ext>``, named by its SHA-256 and the
+extension its content (not its name) says. Writes go to a temporary file in the same folder and are
+renamed into place, so a reader never sees half a file. The import moves files in *before* it commits
+the rows that name them; `remove_orphans` (run at start-up) deletes files no row names, which is all a
+crash between the two can leave behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from vantage.errors import InvalidInputError
+
+_MAGIC: list[tuple[bytes, str, str]] = [
+    (b"\x89PNG\r\n\x1a\n", "image/png", ".png"),
+    (b"\xff\xd8\xff", "image/jpeg", ".jpg"),
+    (b"II*\x00", "image/tiff", ".tif"),
+    (b"MM\x00*", "image/tiff", ".tif"),
+    (b"BM", "image/bmp", ".bmp"),
+]
+
+
+def sniff_image_type(head: bytes) -> tuple[str, str]:
+    """(media type, extension) from the first bytes of a file; raises if it is no supported image."""
+    for magic, media, ext in _MAGIC:
+        if head.startswith(magic):
+            return media, ext
+    raise InvalidInputError("not a PNG, JPEG, TIFF or BMP image (checked the file's content, not its name)")
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class StoredFile:
+    sha256: str
+    rel_path: str  # relative to data_dir, POSIX separators
+    size_bytes: int
+    media_type: str
+
+
+class ImageStore:
+    def __init__(self, data_dir: Path) -> None:
+        self.data_dir = data_dir
+        self.root = data_dir / "images"
+
+    def rel_path(self, sha256: str, ext: str) -> str:
+        return f"images/{sha256[:2]}/{sha256[2:4]}/{sha256}{ext}"
+
+    def absolute(self, rel_path: str) -> Path:
+        return self.data_dir / rel_path
+
+    def describe(self, path: Path) -> StoredFile:
+        """Hash and sniff a file without storing it."""
+        with open(path, "rb") as f:
+            media, ext = sniff_image_type(f.read(16))
+        sha = sha256_file(path)
+        return StoredFile(sha, self.rel_path(sha, ext), path.stat().st_size, media)
+
+    def put(self, path: Path, described: StoredFile | None = None) -> StoredFile:
+        """Copy `path` into the store (atomically; a no-op if the content is already there)."""
+        info = described or self.describe(path)
+        target = self.absolute(info.rel_path)
+        if target.exists():
+            return info
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".incoming-")
+        try:
+            with os.fdopen(fd, "wb") as out, open(path, "rb") as src:
+                shutil.copyfileobj(src, out, 1 << 20)
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return info
+
+    def remove_orphans(self, referenced: set[str]) -> int:
+        """Delete stored files (and stray temporaries) whose relative path is not in `referenced`."""
+        removed = 0
+        if not self.root.exists():
+            return 0
+        for path in self.root.rglob("*"):
+            if path.is_file():
+                rel = path.relative_to(self.data_dir).as_posix()
+                if rel not in referenced:
+                    path.unlink(missing_ok=True)
+                    removed += 1
+        return removed
