@@ -27,6 +27,13 @@ class Settings(BaseSettings):
     )
     host: str = Field(default="127.0.0.1", description="Address `vantage serve` binds to.")
     port: int = Field(default=8000, ge=1, le=65535, description="TCP port `vantage serve` listens on.")
+    max_upload_mb: float = Field(default=2048, gt=0, description="Largest accepted upload (zip), MiB.")
+    max_unzipped_mb: float = Field(default=4096, gt=0, description="Largest total size a zip may unpack to, MiB.")
+    max_image_megapixels: float = Field(default=50, gt=0, description="Largest accepted image, megapixels.")
+    workers: int = Field(default=2, ge=1, le=64, description="Processes for corner detection within a job.")
+    rerun_url: str | None = Field(
+        default=None, description="If set, imports stream poses live to this Rerun viewer (rerun+http://…/proxy).",
+    )
 
     @property
     def resolved_database_url(self) -> str:
@@ -34,6 +41,14 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'vantage.sqlite3').as_posix()}"
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return int(self.max_upload_mb * 2**20)
+
+    @property
+    def max_unzipped_bytes(self) -> int:
+        return int(self.max_unzipped_mb * 2**20)
 
     def ensure_data_dir(self) -> Path:
         """Create the data dir (and parents) if missing; return it."""

@@ -12,7 +12,9 @@ from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import errors
-from vantage.api.routes import health, pages
+from vantage.api.routes import health, jobs, pages, placements, sessions
+from vantage.services.importer import Imports, recover
+from vantage.services.jobs import JobRunner
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
 
@@ -31,9 +33,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
+        recover(app.state.session_factory, settings)
+        runner = JobRunner(app.state.session_factory)
+        app.state.jobs = runner
+        app.state.imports = Imports(app.state.session_factory, settings, runner)
         try:
             yield
         finally:
+            runner.shutdown(wait=True)
             engine.dispose()
 
     app = FastAPI(
@@ -45,6 +52,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
     api = APIRouter(prefix="/api/v1")
     api.include_router(health.router)
+    api.include_router(sessions.router)
+    api.include_router(jobs.router)
+    api.include_router(placements.router)
     app.include_router(api)
     app.include_router(pages.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")

@@ -1,0 +1,50 @@
+"""Past placements across sessions, with the same filters as the placements page."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query
+from fastapi.responses import PlainTextResponse
+
+from vantage.api.deps import SessionDep
+from vantage.api.schemas import PlacementOut, PlacementPage
+from vantage.services.placements import PlacementFilter, placements_csv, query_placements
+
+
+def placement_filter(
+    camera: Annotated[str | None, Query(description="camera name contains")] = None,
+    board: Annotated[str | None, Query(description="COLSxROWS inner corners, optional @square_mm", examples=["11x8"])]
+    = None,
+    date_from: Annotated[datetime | None, Query(description="session created at or after (ISO 8601)")] = None,
+    date_to: Annotated[datetime | None, Query(description="session created at or before (ISO 8601)")] = None,
+    max_error_mm: Annotated[float | None, Query(ge=0, description="overall detection error at most, mm")] = None,
+    min_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at least, mm")] = None,
+    max_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at most, mm")] = None,
+    q: Annotated[str | None, Query(description="text in session name, notes or location label")] = None,
+) -> PlacementFilter:
+    return PlacementFilter(camera=camera or None, board=board or None, date_from=date_from, date_to=date_to,
+                           max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
+                           text=q or None)
+
+
+FilterDep = Annotated[PlacementFilter, Depends(placement_filter)]
+router = APIRouter(prefix="/placements", tags=["placements"])
+SortQ = Annotated[str, Query(description="date|session|camera|location|d_mm|dy_mean_mm|abs_dy_mm|error_mm|rms_px")]
+
+
+@router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
+def list_placements(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
+                    offset: Annotated[int, Query(ge=0)] = 0,
+                    limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> PlacementPage:
+    total, rows = query_placements(db, flt, sort, desc, offset, limit)
+    return PlacementPage(total=total, offset=offset, limit=limit,
+                         rows=[PlacementOut.model_validate(r) for r in rows])
+
+
+@router.get(".csv", response_class=PlainTextResponse, summary="The same rows as CSV (all pages)")
+def placements_as_csv(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True) -> PlainTextResponse:
+    _, rows = query_placements(db, flt, sort, desc, 0, None)
+    return PlainTextResponse(placements_csv(rows), media_type="text/csv",
+                             headers={"Content-Disposition": 'attachment; filename="placements.csv"'})

@@ -1,0 +1,75 @@
+"""Sessions: import (202 + job), list, get, report, delete, exclude views."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, status
+from fastapi.responses import Response
+
+from vantage.api.deps import SessionDep, SettingsDep
+from vantage.api.schemas import ExcludeIn, ImportAccepted, LocationSummary, Report, SessionOut
+from vantage.api.upload import receive_zip
+from vantage.services import importer, report, resolve
+from vantage.services import sessions as svc
+from vantage.store.models import Session as SessionRow
+
+router = APIRouter(prefix="/sessions", tags=["sessions"])
+
+
+def _summary(s: SessionRow) -> SessionOut:
+    b = s.board_spec
+    return SessionOut(
+        id=s.id, name=s.name, notes=s.notes, created_at=s.created_at, camera=s.camera.name,
+        board=f"{b.cols}x{b.rows}@{b.square_mm:g}mm", is_demo=s.is_demo,
+        locations=[LocationSummary(label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference,
+                                   dY_mean_mm=loc.delta_y_mean_mm, dY_sum_mm=loc.delta_y_sum_mm, n_views=loc.n_views,
+                                   overall_error_mm=loc.overall_error_mm, rms_px=loc.rms_px)
+                   for loc in s.locations],
+    )
+
+
+@router.post("/import", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
+             summary="Upload a session zip (multipart field 'archive', or an application/zip body)",
+             responses={413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip/manifest"}})
+async def import_session(request: Request, settings: SettingsDep) -> ImportAccepted:
+    zip_path = importer.new_upload_path(settings)
+    await receive_zip(request, zip_path, settings.max_upload_bytes)
+    try:
+        ticket = request.app.state.imports.start(zip_path)
+    except BaseException:
+        zip_path.unlink(missing_ok=True)
+        raise
+    return ImportAccepted(session_id=ticket.session_id, job_id=ticket.job_id,
+                          job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
+                          session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
+
+
+@router.get("", response_model=list[SessionOut], summary="Sessions, newest first")
+def list_sessions(db: SessionDep) -> list[SessionOut]:
+    return [_summary(s) for s in svc.list_sessions(db)]
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+def get_session(session_id: int, db: SessionDep) -> SessionOut:
+    return _summary(svc.get_session(db, session_id))
+
+
+@router.get("/{session_id}/report", summary="Everything the session page shows, as JSON")
+def get_report(session_id: int, db: SessionDep,
+               with_: Annotated[str | None, Query(alias="with", description="partner location of the two-point f")]
+               = None) -> Report:
+    return report.build_report(db, session_id, with_)
+
+
+@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_session(session_id: int, db: SessionDep) -> Response:
+    svc.delete_session(db, session_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it")
+def set_excluded(session_id: int, label: str, body: ExcludeIn, db: SessionDep) -> Report:
+    location = svc.get_location(db, session_id, label)
+    resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)))
+    return report.location_dict(location)

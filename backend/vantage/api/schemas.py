@@ -1,0 +1,85 @@
+"""API response schemas (separate from the ORM models)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ImportAccepted(BaseModel):
+    session_id: int = Field(examples=[12])
+    job_id: str = Field(examples=["3f2a9c0d4b8e4f0e9a7c1d2e3f405162"])
+    job_url: str = Field(examples=["/api/v1/jobs/3f2a9c0d4b8e4f0e9a7c1d2e3f405162"])
+    session_url: str = Field(examples=["/sessions/12"])
+
+
+class JobOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    kind: str
+    session_id: int | None
+    status: str = Field(examples=["running"], description="queued | running | done | failed")
+    progress: float = Field(ge=0, le=1, examples=[0.42])
+    step: str = Field(examples=["detecting the board: 21/48 images"])
+    error: str | None = Field(default=None, examples=[None])
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class LocationSummary(BaseModel):
+    label: str
+    d_mm: float
+    is_reference: bool
+    dY_mean_mm: float | None = Field(description="ΔY, mean over views, mm")
+    dY_sum_mm: float | None = Field(description="ΔY, sum over views, mm")
+    n_views: int | None
+    overall_error_mm: float | None
+    rms_px: float | None
+
+
+class SessionOut(BaseModel):
+    id: int
+    name: str
+    notes: str
+    created_at: datetime
+    camera: str
+    board: str
+    is_demo: bool
+    locations: list[LocationSummary]
+
+
+class PlacementOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    session_id: int
+    session: str
+    created_at: datetime
+    camera: str
+    board: str = Field(examples=["11x8@15mm"])
+    location_id: int
+    location: str
+    is_reference: bool
+    d_mm: float
+    dy_mean_mm: float | None
+    dy_sum_mm: float | None
+    n_views: int | None
+    error_mm: float | None
+    rms_px: float | None
+
+
+class PlacementPage(BaseModel):
+    total: int
+    offset: int
+    limit: int
+    rows: list[PlacementOut]
+
+
+class ExcludeIn(BaseModel):
+    stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
+
+
+Report = dict[str, Any]

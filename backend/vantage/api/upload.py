@@ -1,0 +1,106 @@
+"""Receive an uploaded zip straight to disk, stopping as soon as it passes the size limit.
+
+Accepts `multipart/form-data` with the zip in a file field (`archive`), or a raw `application/zip`
+body. The body is never held in memory whole: chunks go from the socket to the file.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from fastapi import Request
+from python_multipart.multipart import MultipartParser, parse_options_header
+
+from vantage.errors import InvalidInputError, VantageError
+
+
+class PayloadTooLargeError(VantageError):
+    """The upload passed the configured size limit (HTTP 413)."""
+
+
+def _too_large(limit: int) -> PayloadTooLargeError:
+    return PayloadTooLargeError(
+        f"upload exceeds the limit of {limit / 2**20:.0f} MiB (VANTAGE_MAX_UPLOAD_MB); nothing was stored"
+    )
+
+
+async def receive_zip(request: Request, dest: Path, max_bytes: int, field: str = "archive") -> int:
+    """Write the uploaded zip to `dest` (a new file); return its size in bytes. Removes `dest` on error."""
+    declared = request.headers.get("content-length")
+    if declared and declared.isdigit() and int(declared) > max_bytes + 64 * 1024:
+        raise _too_large(max_bytes)
+    content_type, params = parse_options_header(request.headers.get("content-type", ""))
+    try:
+        with open(dest, "xb") as out:
+            if content_type in (b"application/zip", b"application/x-zip-compressed", b"application/octet-stream"):
+                size = await _raw(request, out, max_bytes)
+            elif content_type == b"multipart/form-data" and b"boundary" in params:
+                size = await _multipart(request, out, params[b"boundary"], max_bytes, field)
+            else:
+                raise InvalidInputError(
+                    "send the session zip as multipart/form-data (field 'archive') or as an application/zip body"
+                )
+            out.flush()
+            os.fsync(out.fileno())
+    except BaseException:
+        dest.unlink(missing_ok=True)
+        raise
+    if size == 0:
+        dest.unlink(missing_ok=True)
+        raise InvalidInputError("the upload is empty; expected a zip of the session folder")
+    return size
+
+
+async def _raw(request: Request, out, max_bytes: int) -> int:  # type: ignore[no-untyped-def]
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > max_bytes:
+            raise _too_large(max_bytes)
+        out.write(chunk)
+    return size
+
+
+async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:  # type: ignore[no-untyped-def]
+    state = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False, "found": False,
+             "size": 0}
+
+    def on_part_begin() -> None:
+        state["headers"] = {}
+        state["in_target"] = False
+
+    def on_header_field(data: bytes, start: int, end: int) -> None:
+        state["header_field"] += data[start:end]
+
+    def on_header_value(data: bytes, start: int, end: int) -> None:
+        state["header_value"] += data[start:end]
+
+    def on_header_end() -> None:
+        state["headers"][state["header_field"].lower()] = state["header_value"]
+        state["header_field"] = b""
+        state["header_value"] = b""
+
+    def on_headers_finished() -> None:
+        _, opts = parse_options_header(state["headers"].get(b"content-disposition", b""))
+        if opts.get(b"name") == field.encode() and not state["found"]:
+            state["in_target"] = True
+            state["found"] = True
+
+    def on_part_data(data: bytes, start: int, end: int) -> None:
+        if state["in_target"]:
+            state["size"] += end - start
+            if state["size"] > max_bytes:
+                raise _too_large(max_bytes)
+            out.write(data[start:end])
+
+    parser = MultipartParser(boundary, callbacks={
+        "on_part_begin": on_part_begin, "on_header_field": on_header_field, "on_header_value": on_header_value,
+        "on_header_end": on_header_end, "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
+    })
+    async for chunk in request.stream():
+        parser.write(chunk)
+    parser.finalize()
+    if not state["found"]:
+        raise InvalidInputError(f"multipart upload has no file field {field!r}")
+    return int(state["size"])

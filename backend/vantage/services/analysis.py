@@ -1,0 +1,335 @@
+"""Analysis of one session's locations: detection, calibration, ΔY, registration, averaging.
+
+Pure of the database except the `persist_*` functions, which fill rows on a session the caller owns.
+Frames and units as in README "Conventions": poses are cam_from_board with tvec in mm.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vantage.core import averaging as avg
+from vantage.core import registration as reg_core
+from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
+from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
+from vantage.core.camera_model import CameraModel
+from vantage.core.detection import Detection, detect_corners, detect_file, read_image
+from vantage.core.quality import assess
+from vantage.errors import InvalidInputError
+from vantage.store.models import (
+    AveragingTrial,
+    BoardSpec,
+    Calibration,
+    CalibrationSource,
+    CameraLocation,
+    Registration,
+    View,
+)
+
+#: Fewer usable views than this cannot give a trustworthy calibration (the paper recommends 10–20).
+MIN_VIEWS = 3
+AVERAGING_LEVELS = (1, 2, 4, 8, 16, 32)
+
+ProgressFn = Callable[[float, str], None]
+
+
+def board_from_spec(spec: BoardSpec) -> Board:
+    return Board(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing.value,  # type: ignore[arg-type]
+                 use_outline=spec.use_outline, outline_width_mm=spec.outline_width_mm,
+                 outline_height_mm=spec.outline_height_mm)
+
+
+def board_from_manifest(b: Any) -> Board:
+    """Board from the `board` object of session.json (`vantage.services.manifest.BoardIn`)."""
+    return Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing, use_outline=b.use_outline,
+                 outline_width_mm=b.outline_width_mm, outline_height_mm=b.outline_height_mm)
+
+
+# --- detection across a process pool -------------------------------------------------------------------------
+
+
+def _detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
+    import cv2
+
+    cv2.setNumThreads(1)
+    return detect_file(path, board, detector=detector, max_pixels=max_pixels)  # type: ignore[arg-type]
+
+
+def detect_many(
+    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 2,
+    max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
+) -> dict[tuple[str, str], Detection]:
+    """Detect `board` in every image; keys are (location, stop). Spawned worker processes (STACK.md:
+    fork-started OpenCV workers can hang)."""
+    results: dict[tuple[str, str], Detection] = {}
+    total = len(images)
+    if workers <= 1 or total <= 2:
+        for i, (key, path) in enumerate(images.items(), 1):
+            results[key] = detect_file(path, board, detector=detector, max_pixels=max_pixels)  # type: ignore[arg-type]
+            if progress:
+                progress(i, total)
+        return results
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_detect_task, str(p), board, detector, max_pixels): key for key, p in images.items()}
+        for i, fut in enumerate(as_completed(futures), 1):
+            results[futures[fut]] = fut.result()
+            if progress:
+                progress(i, total)
+    return results
+
+
+# --- one location --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ViewOutcome:
+    stop: str
+    detected: bool
+    failure_reason: str | None = None
+    excluded: bool = False
+    corners_px: np.ndarray | None = None
+    rvec: np.ndarray | None = None
+    tvec_mm: np.ndarray | None = None
+    rms_px: float | None = None
+    residuals_px: np.ndarray | None = None
+    corners_cam_mm: np.ndarray | None = None
+    dy_mm: float | None = None
+
+
+@dataclass
+class LocationOutcome:
+    label: str
+    image_size: tuple[int, int]
+    model: CameraModel
+    source: CalibrationSource
+    views: list[ViewOutcome]
+    std: dict[str, Any] = field(default_factory=dict)
+    verdict: dict[str, Any] = field(default_factory=dict)
+    dy_sum_mm: float = 0.0
+    dy_mean_mm: float = 0.0
+    n_views: int = 0
+    source_format: str | None = None
+
+    def used_views(self) -> list[ViewOutcome]:
+        return [v for v in self.views if v.detected and not v.excluded and v.rvec is not None]
+
+
+def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
+    v = assess(result)
+    return {
+        "overall": v.overall if hasattr(v, "overall") else None,
+        "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
+                    "message": c.message} for c in v.checks],
+        "coverage_counts": np.asarray(v.coverage_counts).tolist(),
+        "worst_views": [{"stop": n, "rms_px": r} for n, r in v.worst_views],
+        "warnings": list(v.warnings),
+    }
+
+
+def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
+    used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
+    if not used:
+        raise InvalidInputError("no usable view left for ΔY")
+    corners = labelled_corners_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
+    dys = delta_y(corners)
+    for v, c, dy in zip(used, corners, dys, strict=True):
+        v.corners_cam_mm, v.dy_mm = c, float(dy)
+    d = location_displacement(dys)
+    return d.sum_mm, d.mean_mm, d.n_views
+
+
+def solve_location(
+    label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
+    failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
+) -> LocationOutcome:
+    """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
+
+    `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
+    Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
+    """
+    exclude = [s for s in exclude if s in corners]
+    usable = [s for s in corners if s not in set(exclude)]
+    if len(usable) < MIN_VIEWS:
+        why = "; ".join(f"{s}: {r}" for s, r in sorted(failures.items())[:4])
+        raise InvalidInputError(
+            f"location {label}: {len(usable)} usable view(s), at least {MIN_VIEWS} needed"
+            + (f" (board not found in {len(failures)} image(s) — {why})" if failures else "")
+            + (f" after excluding {', '.join(exclude)}" if exclude else "")
+        )
+    obj = board.object_points()
+    views_in = [ViewCorrespondence(name=s, image_points_px=corners[s], object_points_mm=obj) for s in sorted(corners)]
+    result = calibrate(views_in, image_size, options, exclude=exclude, board=board)
+    outcomes = {s: ViewOutcome(stop=s, detected=False, failure_reason=r) for s, r in failures.items()}
+    for s in corners:
+        outcomes[s] = ViewOutcome(stop=s, detected=True, excluded=s in exclude, corners_px=corners[s])
+    for vr in result.views:
+        o = outcomes[vr.name]
+        o.rvec, o.tvec_mm, o.rms_px, o.residuals_px = vr.rvec, vr.tvec_mm, vr.rms_px, vr.residuals_px
+    views = [outcomes[s] for s in sorted(outcomes)]
+    dsum, dmean, n = _displacement(board, views)
+    return LocationOutcome(
+        label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
+        views=views, std=dict(result.std), verdict=verdict_dict(result), dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n,
+    )
+
+
+def location_from_model(label: str, board: Board, model: CameraModel, source_format: str) -> LocationOutcome:
+    """A location from an imported calibration: its per-view extrinsics stand in for detected views."""
+    if len(model.views) < 1:
+        raise InvalidInputError(f"location {label}: the imported calibration has no per-view extrinsics; "
+                                "ΔY needs the board poses")
+    views = [ViewOutcome(stop=v.name, detected=True, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm),
+                         rms_px=v.rms_px) for v in model.views]
+    dsum, dmean, n = _displacement(board, views)
+    return LocationOutcome(label=label, image_size=model.image_size, model=model, source=CalibrationSource.IMPORTED,
+                           views=views, dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, source_format=source_format)
+
+
+def detections_to_corners(
+    label: str, detections: dict[str, Detection],
+) -> tuple[dict[str, np.ndarray], dict[str, str], tuple[int, int]]:
+    """Split detections into found corners and failure reasons; all images must share one size."""
+    sizes: dict[tuple[int, int], list[str]] = {}
+    for stop, d in detections.items():
+        if d.reason != "unreadable":
+            sizes.setdefault(d.image_size, []).append(stop)
+    if len(sizes) > 1:
+        detail = "; ".join(f"{w}×{h}: {', '.join(sorted(s)[:3])}" for (w, h), s in sorted(sizes.items()))
+        raise InvalidInputError(f"location {label}: images of different sizes ({detail}); one camera gives one size")
+    unreadable = {s: d.message for s, d in detections.items() if d.reason == "unreadable"}
+    if unreadable:
+        stop, msg = sorted(unreadable.items())[0]
+        raise InvalidInputError(f"location {label}, image {stop}: {msg}")
+    if not sizes:
+        raise InvalidInputError(f"location {label}: no images")
+    corners = {s: d.corners_px for s, d in detections.items() if d.found}
+    failures = {s: f"{d.reason}: {d.message}" if d.message else str(d.reason)
+                for s, d in detections.items() if not d.found}
+    return corners, failures, next(iter(sizes))  # type: ignore[return-value]
+
+
+# --- registration and averaging ---------------------------------------------------------------------------
+
+
+def centres_by_stop(board: Board, views: Sequence[ViewOutcome]) -> dict[str, np.ndarray]:
+    used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
+    if not used:
+        return {}
+    c = board_centres_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
+    return {v.stop: c[i] for i, v in enumerate(used)}
+
+
+def register_location(
+    board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray], method: str = "svd",
+) -> reg_core.Registration | None:
+    """tracker_from_cam of one location from the board centres of the stops the tracker also measured.
+
+    Returns None when fewer than 3 stops are shared; (near-)collinear stops give a result flagged
+    degenerate (the paper's robot moved on a line).
+    """
+    centres = centres_by_stop(board, outcome.views)
+    shared = sorted(set(centres) & set(tracker))
+    if len(shared) < 3:
+        return None
+    c = np.array([centres[s] for s in shared])
+    p = np.array([tracker[s] for s in shared])
+    return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)  # type: ignore[arg-type]
+
+
+def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
+    a, b, g = r.angles_rad
+    per_stop = [
+        {"stop": s, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
+         "norm_mm": float(np.linalg.norm(e)),
+         "loo_mm": None if r.loo_errors_mm is None else float(r.loo_errors_mm[i])}
+        for i, (s, e) in enumerate(zip(r.stops, r.errors_mm, strict=True))
+    ]
+    return Registration(
+        n_frames=n_frames, method=r.method, alpha_rad=a, beta_rad=b, gamma_rad=g,
+        x_mm=float(r.t_mm[0]), y_mm=float(r.t_mm[1]), z_mm=float(r.t_mm[2]), ex_mm=r.ex_mm, ey_mm=r.ey_mm,
+        ez_mm=r.ez_mm, overall_mm=r.overall_mm, rms_mm=r.rms_mm, max_mm=r.max_mm, loo_overall_mm=r.loo_overall_mm,
+        degenerate=r.degenerate, singular_values=[float(x) for x in r.singular_values_mm], per_stop=per_stop,
+    )
+
+
+def averaging_study(
+    board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
+    levels: Sequence[int] = AVERAGING_LEVELS, method: str = "svd",
+) -> Any:
+    """The frame-averaging study of one location (see vantage.core.averaging.study)."""
+
+    def detect(frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
+        d = detect_corners(frame_u8, board, refine_image=frame_f32)
+        return d.corners_px
+
+    frames = {stop: [read_image(p) for p in paths] for stop, paths in bursts.items()}
+    return avg.study(frames, detect=detect, board=board, K=model.K, dist=model.dist, tracker_mm=tracker,
+                     levels=levels, method=method)
+
+
+# --- persistence ---------------------------------------------------------------------------------------------
+
+
+def _list(a: np.ndarray | None) -> list[Any] | None:
+    return None if a is None else np.asarray(a, dtype=np.float64).tolist()
+
+
+def apply_outcome(location: CameraLocation, outcome: LocationOutcome, image_ids: dict[str, int] | None = None) -> None:
+    """Write `outcome` into `location`'s calibration and views (replacing earlier results)."""
+    m = outcome.model
+    if location.calibration is None:
+        location.calibration = Calibration(
+            source=outcome.source, fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist_model=m.dist_model, dist=[],
+            image_width=m.image_size[0], image_height=m.image_size[1],
+        )
+    cal = location.calibration
+    cal.source, cal.source_format = outcome.source, outcome.source_format
+    cal.fx, cal.fy, cal.cx, cal.cy, cal.skew = m.fx, m.fy, m.cx, m.cy, m.skew
+    cal.dist, cal.dist_model = m.dist.tolist(), m.dist_model
+    cal.image_width, cal.image_height = m.image_size
+    cal.rms_px, cal.std, cal.verdict = m.rms_px, outcome.std, outcome.verdict
+    existing = {v.stop_id: v for v in location.views}
+    for vo in outcome.views:
+        row = existing.get(vo.stop)
+        if row is None:
+            row = View(stop_id=vo.stop)
+            location.views.append(row)
+        if image_ids and vo.stop in image_ids:
+            row.image_id = image_ids[vo.stop]
+        row.detected, row.failure_reason, row.excluded = vo.detected, vo.failure_reason, vo.excluded
+        if vo.corners_px is not None:
+            row.corners_px = _list(vo.corners_px)
+        row.rvec, row.tvec_mm, row.rms_px = _list(vo.rvec), _list(vo.tvec_mm), vo.rms_px
+        row.residuals_px = _list(vo.residuals_px)
+        row.corners_cam_mm, row.dy_mm = _list(vo.corners_cam_mm), vo.dy_mm
+    location.delta_y_sum_mm, location.delta_y_mean_mm = outcome.dy_sum_mm, outcome.dy_mean_mm
+    location.n_views, location.rms_px = outcome.n_views, m.rms_px
+
+
+def apply_registration(location: CameraLocation, r: reg_core.Registration | None) -> None:
+    location.registrations[:] = [x for x in location.registrations if x.n_frames != 1]
+    if r is None:
+        location.overall_error_mm = None
+        return
+    location.registrations.append(registration_row(r, 1))
+    location.overall_error_mm = r.overall_mm
+
+
+def apply_averaging(location: CameraLocation, study: Any) -> None:
+    location.averaging_trials.clear()
+    location.registrations[:] = [x for x in location.registrations if x.n_frames == 1]
+    for trial in study.trials:
+        location.averaging_trials.append(AveragingTrial(
+            n_frames=trial.n_frames, ex_mm=trial.ex_mm, ey_mm=trial.ey_mm, ez_mm=trial.ez_mm,
+            overall_mm=trial.overall_mm, corner_scatter_px=trial.corner_scatter_px,
+            pose_scatter_mm=trial.pose_scatter_mm, rms_px=trial.rms_px, criterion=study.criterion,
+            is_best=trial.n_frames == study.best_n,
+        ))

@@ -1,0 +1,169 @@
+"""The session report: everything the session page shows, as one JSON-able document.
+
+Lengths mm, angles degrees (display), f in mm of ΔY per cm of travel *and* per mm (both labelled).
+ΔY figures are the **mean** over a location's views unless a key says `sum`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from vantage.core import evidence as evidence_core
+from vantage.core import prediction as pred
+from vantage.errors import VantageError
+from vantage.services.sessions import get_session
+from vantage.store.models import CameraLocation, Registration
+from vantage.store.models import Session as SessionRow
+
+
+def _primary_registration(loc: CameraLocation) -> Registration | None:
+    return next((r for r in loc.registrations if r.n_frames == 1), None)
+
+
+def _registration_dict(r: Registration) -> dict[str, Any]:
+    return {
+        "method": r.method, "n_frames": r.n_frames,
+        "alpha_deg": math.degrees(r.alpha_rad), "beta_deg": math.degrees(r.beta_rad),
+        "gamma_deg": math.degrees(r.gamma_rad), "x_mm": r.x_mm, "y_mm": r.y_mm, "z_mm": r.z_mm,
+        "ex_mm": r.ex_mm, "ey_mm": r.ey_mm, "ez_mm": r.ez_mm, "overall_mm": r.overall_mm, "rms_mm": r.rms_mm,
+        "max_mm": r.max_mm, "loo_overall_mm": r.loo_overall_mm, "degenerate": r.degenerate,
+        "singular_values_mm": r.singular_values, "per_stop": r.per_stop,
+    }
+
+
+def location_dict(loc: CameraLocation) -> dict[str, Any]:
+    cal = loc.calibration
+    reg = _primary_registration(loc)
+    views = [
+        {
+            "stop": v.stop_id, "detected": v.detected, "failure_reason": v.failure_reason, "excluded": v.excluded,
+            "rms_px": v.rms_px, "dy_mm": v.dy_mm, "image_sha256": v.image.sha256 if v.image else None,
+            "rvec": v.rvec, "tvec_mm": v.tvec_mm,
+        }
+        for v in loc.views
+    ]
+    return {
+        "id": loc.id, "label": loc.label, "d_mm": loc.d_mm, "d_cm": loc.d_mm / 10.0, "is_reference": loc.is_reference,
+        "position_mm": ([loc.position_x_mm, loc.position_y_mm, loc.position_z_mm]
+                        if loc.position_x_mm is not None else None),
+        "dY_mean_mm": loc.delta_y_mean_mm, "dY_sum_mm": loc.delta_y_sum_mm, "n_views": loc.n_views,
+        "n_images": len(loc.views), "rms_px": loc.rms_px, "overall_error_mm": loc.overall_error_mm,
+        "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None, "ez_mm": reg.ez_mm if reg else None,
+        "calibration": None if cal is None else {
+            "source": cal.source.value, "source_format": cal.source_format, "fx": cal.fx, "fy": cal.fy,
+            "cx": cal.cx, "cy": cal.cy, "skew": cal.skew, "dist": cal.dist, "dist_model": cal.dist_model,
+            "image_size": [cal.image_width, cal.image_height], "rms_px": cal.rms_px, "std": cal.std,
+            "verdict": cal.verdict,
+        },
+        "registration": _registration_dict(reg) if reg else None,
+        "averaging": [
+            {"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
+             "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
+             "pose_scatter_mm": t.pose_scatter_mm, "rms_px": t.rms_px, "criterion": t.criterion,
+             "is_best": t.is_best}
+            for t in loc.averaging_trials
+        ],
+        "views": views,
+    }
+
+
+def _rows(p: pred.Prediction) -> list[dict[str, Any]]:
+    return [
+        {"location": r.label, "d_mm": r.d_mm, "d_cm": r.d_mm / 10, "predicted_dY_mm": r.predicted_dY_mm,
+         "measured_dY_mm": r.measured_dY_mm, "residual_mm": r.residual_mm,
+         "pi_low_mm": r.pi_low_mm, "pi_high_mm": r.pi_high_mm}
+        for r in p.rows
+    ]
+
+
+def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[str, Any]:
+    """Two-point (the paper's way) and least-squares predictors over the analysed locations."""
+    located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
+    out: dict[str, Any] = {"dY_basis": "mean over views", "two_point": None, "lstsq": None, "message": None}
+    reference = next((loc for loc in located if loc.is_reference), None)
+    if reference is None or len(located) < 2:
+        out["message"] = "the predictor needs the reference and at least one other analysed location"
+        return out
+    data = [pred.LocationDY(loc.label, loc.d_mm, loc.delta_y_mean_mm) for loc in located]  # type: ignore[arg-type]
+    others = sorted((loc for loc in located if not loc.is_reference), key=lambda x: abs(x.d_mm - reference.d_mm))
+    partner = with_label or others[0].label
+    try:
+        two = pred.predict_locations(data, reference.label, with_label=partner)
+        out["two_point"] = {
+            "reference": reference.label, "with": partner, "f_mm_per_mm": two.f_mm_per_mm,
+            "f_mm_per_cm": pred.f_per_cm(two.f_mm_per_mm), "dY_ref_mm": two.dY_ref_mm, "d0_mm": two.d0_mm,
+            "d0_cm": two.d0_mm / 10, "rows": _rows(two),
+        }
+    except VantageError as exc:
+        out["message"] = str(exc)
+    if len(located) >= 3:
+        try:
+            ls = pred.predict_locations(data, reference.label, lstsq=True)
+            fit = ls.fit
+            assert fit is not None
+            interval = fit.d0_interval_mm()
+            out["lstsq"] = {
+                "f_mm_per_mm": fit.f_mm_per_mm, "f_mm_per_cm": pred.f_per_cm(fit.f_mm_per_mm),
+                "f_se_mm_per_cm": pred.f_per_cm(fit.f_se_mm_per_mm), "intercept_mm": fit.intercept_mm,
+                "r2": fit.r2, "n": fit.n, "confidence": fit.confidence, "s_mm": fit.s_mm,
+                "d0_mm": fit.d0_mm, "d0_cm": fit.d0_mm / 10, "d0_se_mm": fit.d0_se_mm,
+                "d0_interval_mm": list(interval) if interval else None, "rows": _rows(ls),
+            }
+        except VantageError as exc:
+            out["lstsq_message"] = str(exc)
+    best = out["lstsq"] or out["two_point"]
+    if best is not None:
+        d0_cm = best["d0_cm"]
+        direction = "along the rail" if d0_cm >= 0 else "back along the rail (before the reference)"
+        out["d0_mm"] = best["d0_mm"]
+        out["basis"] = "lstsq" if out["lstsq"] else "two_point"
+        out["sentence"] = f"Move the camera {abs(d0_cm):.1f} cm from {reference.label} {direction}."
+    return out
+
+
+def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
+    rows = [(loc.label, loc.d_mm, loc.delta_y_mean_mm, loc.overall_error_mm) for loc in session.locations
+            if loc.delta_y_mean_mm is not None and loc.overall_error_mm is not None]
+    if len(rows) < 2:
+        return None
+    try:
+        ev = evidence_core.evidence_check(
+            labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], dY_mm=[r[2] for r in rows],
+            error_mm=[r[3] for r in rows], d0_mm=d0_mm,
+        )
+    except VantageError as exc:
+        return {"message": str(exc)}
+    return evidence_core.as_dict(ev)
+
+
+def build_report(db: Session, session_id: int, with_label: str | None = None) -> dict[str, Any]:
+    session = get_session(db, session_id)
+    b, c = session.board_spec, session.camera
+    prediction = prediction_dict(session, with_label)
+    locations = [location_dict(loc) for loc in session.locations]
+    best_n = [
+        {"location": loc["label"], "n_frames": t["n_frames"], "criterion": t["criterion"]}
+        for loc in locations for t in loc["averaging"] if t["is_best"]
+    ]
+    return {
+        "session": {
+            "id": session.id, "name": session.name, "notes": session.notes,
+            "created_at": session.created_at.isoformat(), "is_demo": session.is_demo, "analysis": session.analysis,
+        },
+        "camera": {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
+                   "pixel_size_um": c.pixel_size_um, "lens_mm": c.lens_mm},
+        "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "pairing": b.pairing.value,
+                  "use_outline": b.use_outline, "outline_width_mm": b.outline_width_mm,
+                  "outline_height_mm": b.outline_height_mm,
+                  "width_mm": (b.cols - 1) * b.square_mm, "height_mm": (b.rows - 1) * b.square_mm},
+        "tracker": {"n_readings": len(session.tracker_readings)},
+        "locations": locations,
+        "prediction": prediction,
+        "averaging_best": best_n,
+        "evidence": evidence_dict(session, prediction.get("d0_mm")),
+        "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",
+                  "dY": "mean over views unless the key says sum"},
+    }

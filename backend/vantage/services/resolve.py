@@ -1,0 +1,46 @@
+"""Re-solve a stored location (views excluded or included again) from its stored corners — no images needed."""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from vantage.core.calibration import CalibrationOptions
+from vantage.errors import InvalidInputError
+from vantage.services import analysis
+from vantage.store.models import CalibrationSource, CameraLocation
+
+
+def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
+    return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
+
+
+def resolve_location(db: Session, location: CameraLocation, exclude: list[str]) -> None:
+    """Calibrate `location` again without the stops in `exclude`; update ΔY and the registration."""
+    cal = location.calibration
+    if cal is None or cal.source != CalibrationSource.IMAGES:
+        raise InvalidInputError(
+            f"location {location.label}: views can only be excluded from a calibration made from images"
+        )
+    known = {v.stop_id for v in location.views}
+    unknown = sorted(set(exclude) - known)
+    if unknown:
+        raise InvalidInputError(f"location {location.label} has no stop(s) {', '.join(unknown)}")
+    undetected = sorted(v.stop_id for v in location.views if not v.detected and v.stop_id in exclude)
+    if undetected:
+        raise InvalidInputError(
+            f"location {location.label}: stop(s) {', '.join(undetected)} have no detected board to exclude"
+        )
+    board = analysis.board_from_spec(location.session.board_spec)
+    corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
+               if v.detected and v.corners_px is not None}
+    failures = {v.stop_id: v.failure_reason or "not found" for v in location.views if not v.detected}
+    options = CalibrationOptions(dist_model=(location.session.analysis or {}).get("dist_model", cal.dist_model))
+    outcome = analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
+                                      failures, options, exclude=exclude)
+    analysis.apply_outcome(location, outcome)
+    tracker = tracker_points(location)
+    method = (location.session.analysis or {}).get("registration", "svd")
+    analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
+                                if tracker else None)
+    db.flush()

@@ -1,0 +1,76 @@
+"""Session use cases: list, get, delete, and the rows an import creates up front."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, selectinload
+
+from vantage.errors import ConflictError, NotFoundError
+from vantage.services.manifest import Manifest
+from vantage.store.models import (
+    BoardSpec,
+    Camera,
+    CameraLocation,
+    EdgePairing,
+    Job,
+    JobStatus,
+    SessionStatus,
+)
+from vantage.store.models import Session as SessionRow
+
+
+def list_sessions(db: Session, include_importing: bool = False) -> list[SessionRow]:
+    q = select(SessionRow).options(selectinload(SessionRow.locations), selectinload(SessionRow.camera),
+                                   selectinload(SessionRow.board_spec))
+    if not include_importing:
+        q = q.where(SessionRow.status == SessionStatus.READY)
+    return list(db.scalars(q.order_by(SessionRow.created_at.desc(), SessionRow.id.desc())).all())
+
+
+def get_session(db: Session, session_id: int, *, allow_importing: bool = False) -> SessionRow:
+    session = db.get(SessionRow, session_id)
+    if session is None or (session.status != SessionStatus.READY and not allow_importing):
+        raise NotFoundError(f"session {session_id} does not exist")
+    return session
+
+
+def get_location(db: Session, session_id: int, label: str) -> CameraLocation:
+    session = get_session(db, session_id)
+    for loc in session.locations:
+        if loc.label == label:
+            return loc
+    labels = ", ".join(loc.label for loc in session.locations)
+    raise NotFoundError(f"session {session_id} has no location {label!r} (it has {labels})")
+
+
+def active_job(db: Session, session_id: int) -> Job | None:
+    return db.scalars(
+        select(Job).where(Job.session_id == session_id, Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))
+    ).first()
+
+
+def delete_session(db: Session, session_id: int) -> None:
+    """Delete a ready session and everything under it; refused while one of its jobs runs."""
+    session = get_session(db, session_id, allow_importing=True)
+    job = active_job(db, session_id)
+    if job is not None:
+        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    db.delete(session)
+
+
+def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatus, is_demo: bool = False) -> SessionRow:
+    """The session, its board and camera rows from a validated manifest (locations come with analysis)."""
+    b = manifest.board
+    board = BoardSpec(
+        name=f"{b.cols}x{b.rows} @ {b.square_mm:g} mm", cols=b.cols, rows=b.rows, square_mm=b.square_mm,
+        pairing=EdgePairing(b.pairing), use_outline=b.use_outline,
+        outline_width_mm=b.outline_width_mm, outline_height_mm=b.outline_height_mm,
+    )
+    c = manifest.camera
+    camera = Camera(name=c.name, width_px=c.width_px, height_px=c.height_px, pixel_size_um=c.pixel_size_um,
+                    lens_mm=c.lens_mm, serial=c.serial)
+    session = SessionRow(name=manifest.name, notes=manifest.notes, board_spec=board, camera=camera,
+                         status=status, is_demo=is_demo, analysis=manifest.analysis.model_dump())
+    db.add(session)
+    db.flush()
+    return session
