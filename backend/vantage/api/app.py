@@ -17,6 +17,7 @@ from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
+from vantage.web import filters
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 
@@ -33,6 +34,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
+        filters.install(app.state.templates)
         recover(app.state.session_factory, settings)
         runner = JobRunner(app.state.session_factory)
         app.state.jobs = runner

@@ -1,21 +1,81 @@
-"""Server-rendered pages."""
+"""Server-rendered pages: sessions, upload, one session's dashboard, past placements."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
-from fastapi.responses import HTMLResponse
+import json
+from pathlib import Path
+from typing import Annotated
+
+import plotly
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import FileResponse, HTMLResponse
 from sqlalchemy import select
 
 from vantage import __version__
 from vantage.api.deps import SessionDep
-from vantage.store.models import Session as SessionRow
+from vantage.api.routes.placements import FilterDep
+from vantage.errors import InvalidInputError, NotFoundError
+from vantage.services import report
+from vantage.services import sessions as svc
+from vantage.services.placements import SORT_KEYS, query_placements
+from vantage.store.models import Image
 
 router = APIRouter(include_in_schema=False)
+PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+PAGE_SIZE = 50
+
+
+def _render(request: Request, template: str, **context: object) -> HTMLResponse:
+    return request.app.state.templates.TemplateResponse(request, template, {"version": __version__, **context})
+
+
+def _script_json(data: object) -> str:
+    """JSON safe to inline in a <script> element (no '</script>' or '<!--' can end it early)."""
+    return json.dumps(data, default=str).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
 @router.get("/", response_class=HTMLResponse, name="sessions_page")
 def sessions_page(request: Request, db: SessionDep) -> HTMLResponse:
-    sessions = db.scalars(select(SessionRow).order_by(SessionRow.created_at.desc())).all()
-    return request.app.state.templates.TemplateResponse(
-        request, "sessions.html", {"sessions": sessions, "version": __version__},
-    )
+    return _render(request, "sessions.html", sessions=svc.list_sessions(db))
+
+
+@router.get("/upload", response_class=HTMLResponse, name="upload_page")
+def upload_page(request: Request) -> HTMLResponse:
+    return _render(request, "upload.html")
+
+
+@router.get("/sessions/{session_id}", response_class=HTMLResponse, name="session_page")
+def session_page(request: Request, session_id: int, db: SessionDep,
+                 with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
+    data = report.build_report(db, session_id, with_)
+    return _render(request, "session.html", r=data, report_json=_script_json(data),
+                   recording_url=f"/api/v1/sessions/{session_id}/recording.rrd")
+
+
+@router.get("/placements", response_class=HTMLResponse, name="placements_page")
+def placements_page(request: Request, db: SessionDep, flt: FilterDep, sort: str = "date", desc: bool = True,
+                    page: Annotated[int, Query(ge=1)] = 1) -> HTMLResponse:
+    total, rows = query_placements(db, flt, sort, desc, (page - 1) * PAGE_SIZE, PAGE_SIZE)
+    query = request.url.query
+    return _render(request, "placements.html", rows=rows, total=total, page=page, page_size=PAGE_SIZE,
+                   pages=max(1, -(-total // PAGE_SIZE)), flt=flt, sort=sort, desc=desc, sort_keys=SORT_KEYS,
+                   query=query, params=dict(request.query_params))
+
+
+@router.get("/static/plotly.min.js", name="plotly_js")
+def plotly_js() -> FileResponse:
+    """plotly.js from the installed `plotly` package (no CDN: Vantage runs offline)."""
+    return FileResponse(PLOTLY_JS, media_type="text/javascript", headers={"Cache-Control": "public, max-age=86400"})
+
+
+@router.get("/images/{sha256}", name="image_file")
+def image_file(sha256: str, db: SessionDep, request: Request) -> FileResponse:
+    """A stored image, addressed by its content hash only (never by an uploaded file name)."""
+    if len(sha256) != 64 or any(c not in "0123456789abcdef" for c in sha256):
+        raise InvalidInputError("image id must be a 64-character lower-case hex SHA-256")
+    row = db.scalar(select(Image).where(Image.sha256 == sha256))
+    if row is None:
+        raise NotFoundError(f"image {sha256} does not exist")
+    path = request.app.state.settings.data_dir / row.path
+    return FileResponse(path, media_type=row.media_type, headers={"Cache-Control": "public, max-age=31536000, immutable"})
+

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, date, datetime, time
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query
@@ -10,21 +10,39 @@ from fastapi.responses import PlainTextResponse
 
 from vantage.api.deps import SessionDep
 from vantage.api.schemas import PlacementOut, PlacementPage
+from vantage.errors import InvalidInputError
 from vantage.services.placements import PlacementFilter, placements_csv, query_placements
+
+
+def _when(name: str, text: str | None, end_of_day: bool) -> datetime | None:
+    if not text:
+        return None
+    try:
+        if len(text) == 10:
+            d = date.fromisoformat(text)
+            value = datetime.combine(d, time.max if end_of_day else time.min)
+        else:
+            value = datetime.fromisoformat(text)
+    except ValueError:
+        raise InvalidInputError(f"{name}: {text!r} is not an ISO 8601 date (2026-12-31) or date-time") from None
+    return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
 
 
 def placement_filter(
     camera: Annotated[str | None, Query(description="camera name contains")] = None,
     board: Annotated[str | None, Query(description="COLSxROWS inner corners, optional @square_mm", examples=["11x8"])]
     = None,
-    date_from: Annotated[datetime | None, Query(description="session created at or after (ISO 8601)")] = None,
-    date_to: Annotated[datetime | None, Query(description="session created at or before (ISO 8601)")] = None,
+    date_from: Annotated[str | None, Query(description="created at or after: ISO 8601 date or date-time (UTC if no "
+                                                        "zone)", examples=["2026-12-01"])] = None,
+    date_to: Annotated[str | None, Query(description="created at or before; a date alone includes that whole day",
+                                         examples=["2026-12-31"])] = None,
     max_error_mm: Annotated[float | None, Query(ge=0, description="overall detection error at most, mm")] = None,
     min_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at least, mm")] = None,
     max_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at most, mm")] = None,
     q: Annotated[str | None, Query(description="text in session name, notes or location label")] = None,
 ) -> PlacementFilter:
-    return PlacementFilter(camera=camera or None, board=board or None, date_from=date_from, date_to=date_to,
+    return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
+                           date_to=_when("date_to", date_to, True),
                            max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
                            text=q or None)
 
