@@ -77,5 +77,6 @@ def image_file(sha256: str, db: SessionDep, request: Request) -> FileResponse:
     if row is None:
         raise NotFoundError(f"image {sha256} does not exist")
     path = request.app.state.settings.data_dir / row.path
-    return FileResponse(path, media_type=row.media_type, headers={"Cache-Control": "public, max-age=31536000, immutable"})
+    return FileResponse(path, media_type=row.media_type,
+                        headers={"Cache-Control": "public, max-age=31536000, immutable"})
 
