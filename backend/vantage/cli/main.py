@@ -55,5 +55,11 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
+from vantage.cli.sessions import import_cmd, report_cmd  # noqa: E402
+
+cli.add_command(import_cmd)
+cli.add_command(report_cmd)
+
+
 def main() -> None:
     cli()

@@ -73,6 +73,15 @@ class JobRunner:
         future = self._futures.get(job_id)
         return future is not None and not future.done()
 
+    def wait_briefly(self, job_id: str, seconds: float) -> None:
+        """Block until the job ends or `seconds` pass, whichever is first."""
+        future = self._futures.get(job_id)
+        if future is not None:
+            try:
+                future.exception(timeout=seconds)
+            except TimeoutError:
+                pass
+
     def wait(self, job_id: str, timeout: float | None = None) -> None:
         future = self._futures.get(job_id)
         if future is not None:

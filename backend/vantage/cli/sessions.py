@@ -1,0 +1,126 @@
+"""`vantage import`, `vantage report`: the same services the web API uses, from the shell."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
+import click
+
+from vantage.errors import VantageError
+from vantage.settings import get_settings
+
+
+def zip_folder(folder: Path, dest: Path) -> Path:
+    """Zip a session folder (sorted entries) into `dest`."""
+    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file():
+                z.write(path, path.relative_to(folder).as_posix())
+    return dest
+
+
+def _open_db():  # type: ignore[no-untyped-def]
+    from vantage.store import migrate
+    from vantage.store.db import make_engine, make_session_factory
+
+    settings = get_settings()
+    settings.ensure_data_dir()
+    migrate.upgrade(settings.resolved_database_url)
+    engine = make_engine(settings.resolved_database_url)
+    return settings, engine, make_session_factory(engine)
+
+
+def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | None = None, quiet: bool = False) -> int:
+    """Import a session folder or zip in this process, with a progress bar; return the session id."""
+    from vantage.services import importer
+    from vantage.services.jobs import JobRunner
+    from vantage.store.models import Job, JobStatus
+
+    settings, engine, factory = _open_db()
+    if rerun_url:
+        settings = settings.model_copy(update={"rerun_url": rerun_url})
+    upload = importer.new_upload_path(settings)
+    if source.is_dir():
+        zip_folder(source, upload)
+    elif zipfile.is_zipfile(source):
+        shutil.copyfile(source, upload)
+    else:
+        raise click.ClickException(f"{source}: not a session folder or a zip file")
+    runner = JobRunner(factory)
+    try:
+        ticket = importer.Imports(factory, settings, runner).start(upload, is_demo=is_demo)
+        last = 0.0
+        with click.progressbar(length=1000, label=f"importing {source.name}", file=sys.stderr,
+                               show_eta=False, item_show_func=lambda s: s) as bar:
+            while runner.is_active(ticket.job_id):
+                runner.wait_briefly(ticket.job_id, 0.25)
+                with factory() as db:
+                    job = db.get(Job, ticket.job_id)
+                    fraction, step = (job.progress, job.step) if job else (last, "")
+                if not quiet:
+                    bar.update(int(1000 * (fraction - last)), step[:60])
+                last = fraction
+            bar.update(1000 - int(1000 * last))
+        with factory() as db:
+            job = db.get(Job, ticket.job_id)
+            assert job is not None
+            if job.status != JobStatus.DONE:
+                raise click.ClickException(f"import failed: {job.error}")
+        return ticket.session_id
+    finally:
+        runner.shutdown()
+        engine.dispose()
+
+
+@click.command("import")
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("--rerun", "rerun_url", default=None, help="Stream poses live to a running Rerun viewer at this URL.")
+@click.option("--json", "as_json", is_flag=True, help="Print the session id and report as JSON.")
+def import_cmd(source: Path, rerun_url: str | None, as_json: bool) -> None:
+    """Import and analyse a session folder or zip (see README "Import layout")."""
+    session_id = run_import_here(source, rerun_url=rerun_url)
+    if as_json:
+        _print_report(session_id, True)
+    else:
+        click.echo(f"session {session_id} imported; `vantage report {session_id}` prints it")
+
+
+def _print_report(session_id: int, as_json: bool) -> None:
+    from vantage.services.report import build_report
+
+    _, engine, factory = _open_db()
+    try:
+        with factory() as db:
+            data = build_report(db, session_id)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        engine.dispose()
+    if as_json:
+        click.echo(json.dumps(data, indent=2, default=str))
+        return
+    s = data["session"]
+    click.echo(f"{s['name']} (session {s['id']}, {s['created_at'][:16]})")
+    click.echo(f"{'location':<10}{'d cm':>8}{'ΔY mean mm':>12}{'ΔY Σ mm':>10}{'error mm':>10}{'RMS px':>8}{'views':>7}")
+    for loc in data["locations"]:
+        def f(v: float | None, d: int) -> str:
+            return "—" if v is None else f"{v:.{d}f}"
+        click.echo(f"{loc['label']:<10}{loc['d_cm']:>8.1f}{f(loc['dY_mean_mm'], 3):>12}{f(loc['dY_sum_mm'], 2):>10}"
+                   f"{f(loc['overall_error_mm'], 3):>10}{f(loc['rms_px'], 3):>8}{loc['n_views'] or 0:>7}")
+    p = data["prediction"]
+    click.echo(p.get("sentence") or p.get("message") or "")
+
+
+@click.command("report")
+@click.argument("session_id", type=int)
+@click.option("--json", "as_json", is_flag=True, help="The same JSON document as GET /api/v1/sessions/ID/report.")
+def report_cmd(session_id: int, as_json: bool) -> None:
+    """Print a session's report: locations, ΔY, errors, the predicted optimum."""
+    _print_report(session_id, as_json)
+
+
+
