@@ -1,0 +1,280 @@
+"""Zhang calibration through OpenCV (`calibrateCameraExtended`) with σ of every parameter, per-view and
+per-corner residuals, board poses, and re-solving without chosen views.
+
+Frames and units: image points in px (OpenCV pixel convention, centre of the top-left pixel is (0, 0));
+object points in the board frame, mm (`vantage.core.board`); board poses cam_from_board (rvec rad,
+tvec mm, X_cam = R·X_board + t). A residual is *detected − reprojected*, px. A view's RMS is
+sqrt(mean over its corners of |residual|²) — OpenCV's per-view error; the overall RMS is the same over
+all corners of all views.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vantage.core.board import Board
+from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, CameraModel, DistortionModel, ViewPose
+from vantage.core.detection import Detection
+from vantage.errors import CalibrationError, InvalidInputError
+
+#: Names of OpenCV's stdDeviationsIntrinsics entries, in its order.
+_STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+_DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """What the solver may vary. `dist_model` per `camera_model.DIST_FREE`.
+
+    `fix_aspect_ratio` keeps fx = fy; `fix_principal_point` keeps (cx, cy) at OpenCV's initial image
+    centre ((w − 1)/2, (h − 1)/2) px; `zero_tangential` forces p1 = p2 = 0 whatever the model.
+    """
+
+    dist_model: DistortionModel = "k1k2p1p2k3"
+    fix_aspect_ratio: bool = False
+    fix_principal_point: bool = False
+    zero_tangential: bool = False
+
+    def __post_init__(self) -> None:
+        if self.dist_model not in DIST_LENGTH:
+            raise InvalidInputError(f"distortion model {self.dist_model!r} is not one of {sorted(DIST_LENGTH)}")
+
+    def cv_flags(self) -> int:
+        free = set(DIST_FREE[self.dist_model])
+        flags = cv2.CALIB_RATIONAL_MODEL if self.dist_model == "rational" else 0
+        if 4 not in free:
+            flags |= cv2.CALIB_FIX_K3
+        if self.zero_tangential or not {2, 3} <= free:
+            flags |= cv2.CALIB_ZERO_TANGENT_DIST
+        if self.fix_aspect_ratio:
+            flags |= cv2.CALIB_FIX_ASPECT_RATIO
+        if self.fix_principal_point:
+            flags |= cv2.CALIB_FIX_PRINCIPAL_POINT
+        return flags
+
+    def fixed(self) -> set[str]:
+        """Names of parameters this configuration holds fixed (their σ is reported as None)."""
+        free = set(DIST_FREE[self.dist_model])
+        if self.zero_tangential:
+            free -= {2, 3}
+        out = {_DIST_NAMES[i] for i in range(DIST_LENGTH[self.dist_model]) if i not in free}
+        if self.fix_principal_point:
+            out |= {"cx", "cy"}
+        return out
+
+
+@dataclass(frozen=True)
+class ViewCorrespondence:
+    """One view's input: `image_points_px` (n, 2) px and `object_points_mm` (n, 3) board frame, mm."""
+
+    name: str
+    image_points_px: NDArray[np.float64]
+    object_points_mm: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ViewResult:
+    """One solved view: pose cam_from_board (rvec rad, tvec mm) with σ, RMS px, residuals (n, 2) px."""
+
+    name: str
+    rvec: NDArray[np.float64]
+    tvec_mm: NDArray[np.float64]
+    std_rvec: NDArray[np.float64]
+    std_tvec_mm: NDArray[np.float64]
+    rms_px: float
+    residuals_px: NDArray[np.float64]
+    image_points_px: NDArray[np.float64]
+    tilt_rad: float  # angle between the board normal and the line of sight to the board's centroid
+
+
+@dataclass
+class CalibrationResult:
+    """Intrinsics (px), distortion (OpenCV order), σ of each parameter, views, and the inputs to re-solve.
+
+    `std` maps parameter names (fx fy cx cy k1 …) to one standard deviation in the parameter's unit, or
+    None when the parameter is fixed. `excluded` lists the names left out of this solve.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float
+    dist: NDArray[np.float64]
+    dist_model: DistortionModel
+    image_size: tuple[int, int]
+    rms_px: float
+    std: dict[str, float | None]
+    views: list[ViewResult]
+    options: CalibrationOptions
+    correspondences: list[ViewCorrespondence] = field(repr=False)
+    excluded: list[str] = field(default_factory=list)
+    board: Board | None = None
+    seconds: float = 0.0
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def view(self, name: str) -> ViewResult:
+        for v in self.views:
+            if v.name == name:
+                return v
+        raise InvalidInputError(f"no view named {name!r}; views are {[v.name for v in self.views]}")
+
+    def camera_model(self) -> CameraModel:
+        """The shared CameraModel, with the board poses as ViewPose (tvec mm)."""
+        return CameraModel(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, dist=self.dist.copy(),
+                           dist_model=self.dist_model, image_size=self.image_size, skew=self.skew,
+                           rms_px=self.rms_px,
+                           views=[ViewPose(v.name, v.rvec.copy(), v.tvec_mm.copy(), v.rms_px) for v in self.views])
+
+
+def correspondences_from_detections(detections: Iterable[Detection], board: Board) -> list[ViewCorrespondence]:
+    """Views of every found Detection, paired with `board.object_points()` (mm); missing boards skipped."""
+    obj = board.object_points()
+    return [ViewCorrespondence(d.name, np.asarray(d.corners_px, dtype=np.float64), obj)
+            for d in detections if d.found]
+
+
+def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
+    out, names = [], set()
+    for v in views:
+        img = np.asarray(v.image_points_px, dtype=np.float64)
+        obj = np.asarray(v.object_points_mm, dtype=np.float64)
+        if img.ndim != 2 or img.shape[1] != 2:
+            raise InvalidInputError(f"view {v.name!r}: image points must be (n, 2) px, got shape {img.shape}")
+        if obj.ndim != 2 or obj.shape[1] != 3:
+            raise InvalidInputError(f"view {v.name!r}: object points must be (n, 3) mm, got shape {obj.shape}")
+        if len(img) != len(obj):
+            raise InvalidInputError(f"view {v.name!r} has {len(img)} image points, its object points need {len(obj)}")
+        if len(img) < 4:
+            raise InvalidInputError(f"view {v.name!r} has {len(img)} points, a view needs at least 4")
+        if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):
+            raise InvalidInputError(f"view {v.name!r}: correspondences contain NaN or inf")
+        if v.name in names:
+            raise InvalidInputError(f"view name {v.name!r} appears twice; names must be unique")
+        names.add(v.name)
+        out.append(ViewCorrespondence(v.name, img, obj))
+    return out
+
+
+def _tilt(rvec: NDArray, tvec: NDArray, obj: NDArray) -> float:
+    R = cv2.Rodrigues(rvec)[0]
+    centre = R @ obj.mean(axis=0) + tvec
+    cosang = abs(R[:, 2] @ centre) / max(np.linalg.norm(centre), 1e-12)
+    return float(np.arccos(np.clip(cosang, 0.0, 1.0)))
+
+
+def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
+              options: CalibrationOptions | None = None, *, exclude: Iterable[str] = (),
+              board: Board | None = None) -> CalibrationResult:
+    """Zhang calibration of the views not in `exclude` (names).
+
+    `views`: image points (n, 2) px and object points (n, 3) mm, board frame (planar, z = 0 for OpenCV's
+    initialisation). `image_size` (width, height) px. Raises InvalidInputError (shapes, NaN, unknown
+    exclude names), CalibrationError (fewer than 2 views left, OpenCV failing or diverging).
+    Two views do solve; their σ are large and the quality verdict says so.
+    """
+    opts = options or CalibrationOptions()
+    all_views = _validate(views)
+    w, h = (int(image_size[0]), int(image_size[1]))
+    if w <= 0 or h <= 0:
+        raise InvalidInputError(f"image size must be positive (width, height) px, got {image_size}")
+    excl = list(dict.fromkeys(exclude))
+    unknown = sorted(set(excl) - {v.name for v in all_views})
+    if unknown:
+        raise InvalidInputError(f"cannot exclude {unknown}: no such view (views are {[v.name for v in all_views]})")
+    used = [v for v in all_views if v.name not in set(excl)]
+    if len(used) < 2:
+        raise CalibrationError(f"calibration needs at least 2 usable views, got {len(used)}"
+                               + (f" after excluding {excl}" if excl else ""))
+    obj = [v.object_points_mm.astype(np.float32) for v in used]
+    img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
+    t0 = time.perf_counter()
+    try:
+        rms, K, dist, rvecs, tvecs, std_in, std_ex, per_view = cv2.calibrateCameraExtended(
+            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
+            criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
+        raise CalibrationError(f"OpenCV could not calibrate {len(used)} views: {msg}") from exc
+    seconds = time.perf_counter() - t0
+    n_dist = DIST_LENGTH[opts.dist_model]
+    dist = np.asarray(dist, dtype=np.float64).ravel()[:n_dist]
+    values = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist, rms]
+    if not np.all(np.isfinite(values)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise CalibrationError(f"calibration of {len(used)} views diverged (fx={K[0, 0]}, fy={K[1, 1]}, rms={rms})")
+
+    std_in = np.asarray(std_in, dtype=np.float64).ravel()
+    fixed = opts.fixed()
+    std: dict[str, float | None] = {}
+    for i, key in enumerate(_STD_NAMES[: 4 + n_dist]):
+        std[key] = None if key in fixed else float(std_in[i])
+    if opts.fix_aspect_ratio:  # OpenCV reports σ(fx) = 0: fx is tied to fy by the fixed ratio
+        std["fx"] = float(std_in[1] * K[0, 0] / K[1, 1])
+    std_ex = np.asarray(std_ex, dtype=np.float64).reshape(-1, 6)
+
+    results = []
+    for i, v in enumerate(used):
+        rvec = np.asarray(rvecs[i], dtype=np.float64).reshape(3)
+        tvec = np.asarray(tvecs[i], dtype=np.float64).reshape(3)
+        proj, _ = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
+        resid = v.image_points_px - proj.reshape(-1, 2)
+        results.append(ViewResult(
+            name=v.name, rvec=rvec, tvec_mm=tvec, std_rvec=std_ex[i, :3].copy(), std_tvec_mm=std_ex[i, 3:].copy(),
+            rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), residuals_px=resid,
+            image_points_px=v.image_points_px, tilt_rad=_tilt(rvec, tvec, v.object_points_mm)))
+    return CalibrationResult(
+        fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
+        dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
+        options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
+
+
+def calibrate_detections(detections: Sequence[Detection], board: Board, options: CalibrationOptions | None = None,
+                         *, exclude: Iterable[str] = ()) -> CalibrationResult:
+    """`calibrate` the found Detections of `board`; all found images must share one image size."""
+    found = [d for d in detections if d.found]
+    sizes = sorted({d.image_size for d in found})
+    if len(sizes) > 1:
+        by = {s: [d.name for d in found if d.image_size == s] for s in sizes}
+        detail = "; ".join(f"{s[0]}×{s[1]}: {', '.join(n[:3])}{'…' if len(n) > 3 else ''}" for s, n in by.items())
+        raise InvalidInputError(f"views have different image sizes ({detail}); one camera gives one size")
+    if not found:
+        raise CalibrationError(f"calibration needs at least 2 usable views, got 0 (board "
+                               f"{board.cols}x{board.rows} found in none of {len(detections)} images)")
+    return calibrate(correspondences_from_detections(found, board), sizes[0], options, exclude=exclude, board=board)
+
+
+def recalibrate(result: CalibrationResult, exclude: Iterable[str] = (),
+                options: CalibrationOptions | None = None) -> CalibrationResult:
+    """Re-solve `result`'s views without the named ones (names add to nothing: the list replaces)."""
+    return calibrate(result.correspondences, result.image_size, options or result.options, exclude=exclude,
+                     board=result.board)
+
+
+def undistort_image(image: ArrayLike, camera: CameraModel | CalibrationResult,
+                    new_K: ArrayLike | None = None) -> NDArray:
+    """The image (h, w[, c]) with lens distortion removed; the output pinhole is `new_K` (3×3 px, default K)."""
+    img = np.asarray(image)
+    w, h = camera.image_size
+    if img.shape[:2] != (h, w):
+        raise InvalidInputError(f"image is {img.shape[1]}×{img.shape[0]} px, the camera model is {w}×{h}")
+    map1, map2 = undistort_maps(camera, new_K)
+    return cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def undistort_maps(camera: CameraModel | CalibrationResult,
+                   new_K: ArrayLike | None = None) -> tuple[NDArray, NDArray]:
+    """(map1, map2) for cv2.remap from initUndistortRectifyMap — compute once, apply to many frames."""
+    K = camera.K
+    nk = K if new_K is None else np.asarray(new_K, dtype=np.float64).reshape(3, 3)
+    return cv2.initUndistortRectifyMap(K, np.asarray(camera.dist, dtype=np.float64), None, nk,
+                                       tuple(camera.image_size), cv2.CV_32FC1)
+

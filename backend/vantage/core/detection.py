@@ -1,0 +1,271 @@
+"""Chessboard corner detection with a canonical corner order and a bounded time on failing views.
+
+Pixel coordinates are OpenCV's (the centre of the top-left pixel is (0, 0)); corners come out as
+(cols·rows, 2) float64 px in the board's row-major object-point order (`Board.object_points`): index
+r·cols + c is board point (c·s, r·s, 0).
+
+**Canonical order.** OpenCV may start its grid at either end (and, for a square board, along either
+axis, even mirrored). Vantage re-orders every detection by three rules, in this order:
+
+1. *Handedness*: board x (along a row) and board y (down the columns) must turn like image u and v,
+   i.e. cross(x_img, y_img) > 0. Then board z points away from the camera — the board is seen from its
+   printed side — and a mirrored (transposed) grid is never returned.
+2. *Colour* (non-square boards with cols + rows odd, where the pattern itself is not symmetric under a
+   half turn): the board's corner square diagonally outside corner 0 is **dark**. This is physical: the
+   same printed corner is p1 however the board or the camera is turned.
+3. *Image* (every other board — square ones, and cols + rows even — or when the colour test is
+   inconclusive): among the remaining candidates, board x points as nearly as possible along image +u.
+   Labels then follow the image; the decision flips only where board x is perpendicular to +u (non-square)
+   or at 45° from it (square); `order_margin` says how far a view is from that flip.
+
+**Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail*
+on a board partly out of frame (STACK.md §5: 2.6 s; 5.1 s measured here). The default detector runs the
+classic detector with a plain threshold (flags 0: milliseconds to succeed or fail), then
+`findChessboardCornersSB` as a fallback (≈ 0.1–0.2 s), and never the adaptive classic search. Corners
+are then refined with `cornerSubPix` on the full-resolution image (float32 if averaged), with a window
+sized from the square size in pixels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vantage.core.board import Board
+from vantage.errors import InvalidInputError
+
+Detector = Literal["classic", "sb"]
+DETECTORS: tuple[Detector, ...] = ("classic", "sb")
+Reason = Literal["unreadable", "too_small", "not_found", "wrong_corner_count"]
+
+#: Smallest usable square, px: below this neither detector nor cornerSubPix is reliable.
+MIN_SQUARE_PX = 6.0
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Outcome of detecting `board` in one image — found or not, as data (for batch use).
+
+    `corners_px` (cols·rows, 2) px in canonical order, or None when not found; then `reason` and `message`
+    say why. `detector` is the one that found the grid ("classic" or "sb"); `order_rule` the rule that
+    fixed the order ("colour" or "image") and `order_margin` its margin (colour: contrast ratio 0…1;
+    image: difference of cosines between the best and next candidate, 0…2).
+    """
+
+    name: str
+    image_size: tuple[int, int]
+    corners_px: NDArray[np.float64] | None = None
+    reason: Reason | None = None
+    message: str = ""
+    detector: Detector | None = None
+    order_rule: Literal["colour", "image"] | None = None
+    order_margin: float = 0.0
+    square_px: float = 0.0
+    seconds: float = 0.0
+
+    @property
+    def found(self) -> bool:
+        return self.corners_px is not None
+
+
+def decode_image(data: bytes, name: str = "image") -> NDArray:
+    """Decode png/jpg/tif bytes to a grey (h, w) image: uint8, or float32 on 0…255 for 16-bit/float files.
+
+    Raises InvalidInputError naming `name` when the bytes are not an image OpenCV can decode.
+    """
+    buf = np.frombuffer(data, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH) if buf.size else None
+    if img is None or img.size == 0:
+        raise InvalidInputError(f"{name}: not an image (expected PNG, JPEG or TIFF bytes, got {len(data)} bytes)")
+    if img.dtype == np.uint16:
+        return (img.astype(np.float32) / 257.0).astype(np.float32)
+    if img.dtype != np.uint8:
+        return img.astype(np.float32)
+    return img
+
+
+def read_image(path: str | Path) -> NDArray:
+    """Read and decode an image file (see `decode_image`); raises InvalidInputError if unreadable."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InvalidInputError(f"{p.name}: cannot read file ({exc.strerror})") from exc
+    return decode_image(data, p.name)
+
+
+def _as_grey(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """(uint8 copy for detection, float32 copy for sub-pixel refinement) of a grey or BGR image."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = cv2.cvtColor(img.astype(np.float32), cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if img.ndim != 2:
+        raise InvalidInputError(f"image must be (h, w) grey or (h, w, 3) BGR, got shape {np.shape(image)}")
+    if not np.all(np.isfinite(img)):
+        raise InvalidInputError("image contains NaN or inf")
+    refine = img.astype(np.float32)
+    detect = img if img.dtype == np.uint8 else np.clip(np.rint(refine), 0, 255).astype(np.uint8)
+    return detect, refine
+
+
+def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> tuple[NDArray | None, Detector | None]:
+    if detector == "classic":
+        ok, corners = cv2.findChessboardCorners(img8, board.pattern_size, flags=0)
+        if ok:
+            return corners.reshape(-1, 2).astype(np.float64), "classic"
+    ok, corners = cv2.findChessboardCornersSB(img8, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if ok:
+        return corners.reshape(-1, 2).astype(np.float64), "sb"
+    return None, None
+
+
+def _square_px(grid: NDArray) -> float:
+    """Shortest distance between grid neighbours, px, of a (rows, cols, 2) grid."""
+    dx = np.linalg.norm(np.diff(grid, axis=1), axis=2)
+    dy = np.linalg.norm(np.diff(grid, axis=0), axis=2)
+    return float(min(dx.min(), dy.min()))
+
+
+def subpix_half_window(square_px: float) -> int:
+    """cornerSubPix half-window, px, for squares `square_px` wide: ~0.35 of a square, clamped to 2…11.
+
+    The window must not reach the neighbouring corners (a fixed 11 fails on small squares, STACK.md §5).
+    """
+    return int(np.clip(np.floor(0.35 * square_px), 2, 11))
+
+
+def _sample(img: NDArray[np.float32], pts: NDArray) -> NDArray[np.float64]:
+    p = np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32)
+    vals = cv2.remap(img, p[..., 0], p[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return vals.reshape(-1).astype(np.float64)
+
+
+def _candidates(grid: NDArray, board: Board) -> list[NDArray]:
+    """Proper-handed re-orderings (rows, cols, 2) of a detected grid (2 for a rectangle, 4 for a square)."""
+    cands = [grid, grid[::-1, ::-1], grid[::-1, :], grid[:, ::-1]]
+    if board.cols == board.rows:
+        t = grid.transpose(1, 0, 2)
+        cands += [t, t[::-1, ::-1], t[::-1, :], t[:, ::-1]]
+    out = []
+    for g in cands:
+        ex = (g[:, -1] - g[:, 0]).mean(axis=0)
+        ey = (g[-1, :] - g[0, :]).mean(axis=0)
+        if ex[0] * ey[1] - ex[1] * ey[0] > 0:
+            out.append(np.ascontiguousarray(g))
+    return out
+
+
+def _colour_score(grid: NDArray, img: NDArray[np.float32]) -> tuple[float, float]:
+    """(signed score, contrast) of a (rows, cols, 2) grid: score < 0 ⇔ the square outside corner 0 is dark."""
+    ex = np.gradient(grid, axis=1)
+    ey = np.gradient(grid, axis=0)
+    d, a = (ex + ey) / 2, (ex - ey) / 2
+    diag = _sample(img, grid + d) + _sample(img, grid - d)
+    anti = _sample(img, grid + a) + _sample(img, grid - a)
+    r, c = np.mgrid[0 : grid.shape[0], 0 : grid.shape[1]]
+    sign = np.where((r + c).ravel() % 2 == 0, 1.0, -1.0)
+    diff = diag - anti
+    return float(np.mean(sign * diff)), float(np.mean(np.abs(diff)))
+
+
+def canonical_order(corners_px: NDArray, board: Board, image: NDArray | None = None) -> tuple[NDArray, str, float]:
+    """Re-order detected corners (n, 2) px to the canonical order (module docstring).
+
+    `image` (h, w) grey is needed for the colour rule; without it the image rule applies. Returns
+    (corners (n, 2) px, rule "colour" | "image", margin).
+    """
+    pts = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] != board.n_corners:
+        raise InvalidInputError(f"{pts.shape[0]} corners, board {board.cols}x{board.rows} needs {board.n_corners}")
+    cands = _candidates(pts.reshape(board.rows, board.cols, 2), board)
+    if not cands:
+        raise InvalidInputError("corner grid is degenerate (no proper-handed ordering)")
+    if image is not None and board.cols != board.rows and (board.cols + board.rows) % 2 == 1:
+        img = np.asarray(image, dtype=np.float32)
+        scores = [_colour_score(g, img) for g in cands]
+        best = int(np.argmin([s for s, _ in scores]))
+        score, contrast = scores[best]
+        margin = -score / contrast if contrast > 0 else 0.0
+        if margin > 0.3:
+            return cands[best].reshape(-1, 2), "colour", float(margin)
+    cos = []
+    for g in cands:
+        ex = (g[:, -1] - g[:, 0]).mean(axis=0)
+        cos.append(ex[0] / max(np.linalg.norm(ex), 1e-12))
+    order = np.argsort(cos)[::-1]
+    margin = cos[order[0]] - cos[order[1]] if len(order) > 1 else 2.0
+    return cands[order[0]].reshape(-1, 2), "image", float(margin)
+
+
+def detect_corners(image: NDArray, board: Board, *, name: str = "image", detector: Detector = "classic",
+                   refine: bool = True, half_window: int | None = None) -> Detection:
+    """Find the full cols×rows inner-corner grid of `board` in a grey (h, w) or BGR image.
+
+    `image` uint8, or float32 on 0…255 (an averaged burst: detection runs on the rounded uint8 copy,
+    cornerSubPix on the float32). `detector` "classic" (plain-threshold classic, then SB as a fallback)
+    or "sb" (SB only). `half_window` (px) overrides the cornerSubPix half-window sized from the square
+    (`subpix_half_window`); 11 reproduces OpenCV's sample calibration.cpp. Returns a Detection; a
+    missing board is data (`reason`), not an exception. Raises
+    InvalidInputError only for an array that is not an image (wrong shape, NaN).
+    """
+    if detector not in DETECTORS:
+        raise InvalidInputError(f"detector must be one of {DETECTORS}, got {detector!r}")
+    t0 = time.perf_counter()
+    img8, imgf = _as_grey(image)
+    h, w = img8.shape
+    size = (int(w), int(h))
+    min_side = (max(board.cols, board.rows) + 1) * MIN_SQUARE_PX
+    if min(w, h) < (min(board.cols, board.rows) + 1) * MIN_SQUARE_PX or max(w, h) < min_side:
+        return Detection(name, size, reason="too_small",
+                         message=f"{name}: {w}×{h} px is too small for a {board.cols}x{board.rows} board "
+                         f"(squares need ≥ {MIN_SQUARE_PX:.0f} px)", seconds=time.perf_counter() - t0)
+    raw, used = _raw_detect(img8, board, detector)
+    if raw is None:
+        return Detection(name, size, reason="not_found",
+                         message=f"{name}: no full {board.cols}x{board.rows} inner-corner grid found "
+                         "(board partly out of frame, blurred, or a different size)",
+                         seconds=time.perf_counter() - t0)
+    if raw.shape[0] != board.n_corners:  # defensive: OpenCV returned a grid of another size
+        return Detection(name, size, reason="wrong_corner_count",
+                         message=f"{name}: {raw.shape[0]} corners found, board {board.cols}x{board.rows} "
+                         f"needs {board.n_corners}", seconds=time.perf_counter() - t0)
+    sq = _square_px(raw.reshape(board.rows, board.cols, 2))
+    if sq < MIN_SQUARE_PX:
+        return Detection(name, size, reason="too_small",
+                         message=f"{name}: squares are {sq:.1f} px, need ≥ {MIN_SQUARE_PX:.0f} px",
+                         seconds=time.perf_counter() - t0)
+    corners = raw
+    if refine:
+        hw = subpix_half_window(sq) if half_window is None else int(half_window)
+        c32 = np.ascontiguousarray(raw.reshape(-1, 1, 2), dtype=np.float32)
+        corners = cv2.cornerSubPix(imgf, c32, (hw, hw), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).astype(np.float64)
+    ordered, rule, margin = canonical_order(corners, board, imgf)
+    return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,  # type: ignore[arg-type]
+                     order_margin=margin, square_px=sq, seconds=time.perf_counter() - t0)
+
+
+def detect_file(path: str | Path, board: Board, *, detector: Detector = "classic",
+                half_window: int | None = None) -> Detection:
+    """`detect_corners` on an image file; an unreadable file is a Detection with reason "unreadable"."""
+    p = Path(path)
+    try:
+        img = read_image(p)
+    except InvalidInputError as exc:
+        return Detection(p.name, (0, 0), reason="unreadable", message=str(exc))
+    return detect_corners(img, board, name=p.name, detector=detector, half_window=half_window)
+
+
+def detect_bytes(data: bytes, board: Board, *, name: str = "image", detector: Detector = "classic") -> Detection:
+    """`detect_corners` on encoded image bytes (png/jpg/tif); undecodable bytes give reason "unreadable"."""
+    try:
+        img = decode_image(data, name)
+    except InvalidInputError as exc:
+        return Detection(name, (0, 0), reason="unreadable", message=str(exc))
+    return detect_corners(img, board, name=name, detector=detector)

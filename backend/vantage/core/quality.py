@@ -1,0 +1,118 @@
+"""Quality verdict of a calibration: each figure with its threshold, worst views first, warnings.
+
+Figures (thresholds are the defaults of `assess`):
+- RMS reprojection error, px: good below 0.5 px.
+- Confidence of f and c: 3σ relative to the value (3σ(fx)/fx …), good below 5 %.
+- Coverage: the image cut into a 10 × 10 grid, the fraction of cells holding at least one corner of
+  any view (as OpenCV's interactive calibration app bins them); good from 0.75. The counts come back
+  for a heatmap, rows = image v, columns = image u.
+- Views: 10–20 recommended (Zhang's paper); fewer is bad, more is fine.
+- Per view: RMS sorted worst first; a warning when a view's board is seen within `edge_on_deg` of
+  edge-on (its pose is ill-conditioned even when OpenCV converges) or its RMS is over 3× the median.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vantage.core.calibration import CalibrationResult
+
+Status = Literal["good", "bad", "fixed"]
+
+
+@dataclass(frozen=True)
+class Check:
+    """One figure of the verdict: `value` against `threshold` (same unit), `status` and a sentence."""
+
+    name: str
+    value: float
+    threshold: float
+    status: Status
+    message: str
+
+
+@dataclass
+class Verdict:
+    """All checks; `ok` when none is bad. `coverage_counts` (grid, grid) corners per cell (rows = v)."""
+
+    checks: list[Check]
+    coverage_counts: NDArray[np.int64]
+    worst_views: list[tuple[str, float]]
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return all(c.status != "bad" for c in self.checks)
+
+    def check(self, name: str) -> Check:
+        return next(c for c in self.checks if c.name == name)
+
+    def as_dict(self) -> dict:
+        return {
+            "ok": self.ok,
+            "checks": {c.name: {"value": c.value, "threshold": c.threshold, "status": c.status,
+                                "message": c.message} for c in self.checks},
+            "coverage_counts": self.coverage_counts.tolist(),
+            "worst_views": [{"name": n, "rms_px": r} for n, r in self.worst_views],
+            "warnings": list(self.warnings),
+        }
+
+
+def coverage_counts(points_px: NDArray, image_size: tuple[int, int], grid: int = 10) -> NDArray[np.int64]:
+    """(grid, grid) counts of `points_px` (n, 2) px per cell of the image cut into grid × grid cells."""
+    w, h = image_size
+    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    inside = (p[:, 0] >= -0.5) & (p[:, 0] < w - 0.5) & (p[:, 1] >= -0.5) & (p[:, 1] < h - 0.5)
+    p = p[inside]
+    iu = np.clip(((p[:, 0] + 0.5) * grid / w).astype(int), 0, grid - 1)
+    iv = np.clip(((p[:, 1] + 0.5) * grid / h).astype(int), 0, grid - 1)
+    counts = np.zeros((grid, grid), dtype=np.int64)
+    np.add.at(counts, (iv, iu), 1)
+    return counts
+
+
+def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel: float = 0.05,
+           coverage_min: float = 0.75, views_min: int = 10, views_max: int = 20, grid: int = 10,
+           edge_on_deg: float = 75.0) -> Verdict:
+    """The verdict on `result` with the thresholds given (units as named: px, fraction, count, degrees)."""
+    checks = [Check("rms_px", result.rms_px, rms_good_px, "good" if result.rms_px < rms_good_px else "bad",
+                    f"RMS reprojection error {result.rms_px:.3f} px "
+                    f"({'below' if result.rms_px < rms_good_px else 'not below'} {rms_good_px} px)")]
+    for key in ("fx", "fy", "cx", "cy"):
+        value, sigma = getattr(result, key), result.std.get(key)
+        if sigma is None:
+            checks.append(Check(f"conf_{key}", 0.0, conf_max_rel, "fixed", f"{key} held fixed"))
+            continue
+        rel = 3.0 * sigma / abs(value)
+        status: Status = "good" if rel < conf_max_rel else "bad"
+        checks.append(Check(f"conf_{key}", rel, conf_max_rel, status,
+                            f"{key} = {value:.2f} ± {3 * sigma:.2f} px (3σ), {100 * rel:.2f} % of the value "
+                            f"(limit {100 * conf_max_rel:.0f} %)"))
+    pts = np.concatenate([v.image_points_px for v in result.views])
+    counts = coverage_counts(pts, result.image_size, grid)
+    frac = float(np.count_nonzero(counts)) / counts.size
+    checks.append(Check("coverage", frac, coverage_min, "good" if frac >= coverage_min else "bad",
+                        f"corners fall in {np.count_nonzero(counts)} of {counts.size} image cells "
+                        f"({100 * frac:.0f} %, need {100 * coverage_min:.0f} %)"))
+    n = len(result.views)
+    checks.append(Check("n_views", float(n), float(views_min), "good" if n >= views_min else "bad",
+                        f"{n} views ({views_min}–{views_max} recommended)"
+                        + ("; σ of the intrinsics are large" if n < views_min else "")))
+    worst = sorted(((v.name, v.rms_px) for v in result.views), key=lambda t: -t[1])
+    warnings = []
+    if n > views_max:
+        warnings.append(f"{n} views: more than the {views_max} recommended (fine, slower)")
+    median = float(np.median([r for _, r in worst]))
+    for v in result.views:
+        tilt = np.degrees(v.tilt_rad)
+        if tilt > edge_on_deg:
+            warnings.append(f"view {v.name!r}: board seen {tilt:.1f}° from face-on (limit {edge_on_deg:.0f}°); "
+                            "its pose is ill-conditioned")
+        if n >= 3 and v.rms_px > 3 * median and v.rms_px > rms_good_px:
+            warnings.append(f"view {v.name!r}: RMS {v.rms_px:.3f} px is over 3× the median {median:.3f} px; "
+                            "consider excluding it")
+    return Verdict(checks=checks, coverage_counts=counts, worst_views=worst, warnings=warnings)
