@@ -59,6 +59,9 @@ from vantage.cli.sessions import import_cmd, report_cmd  # noqa: E402
 
 cli.add_command(import_cmd)
 cli.add_command(report_cmd)
+from vantage.cli.calibrate import calibrate_cmd  # noqa: E402
+
+cli.add_command(calibrate_cmd)
 
 
 def main() -> None:
