@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from vantage import __version__
+from vantage.cli.convert import convert
 from vantage.settings import get_settings
 
 
@@ -53,6 +54,9 @@ def db_upgrade(revision: str) -> None:
     settings.ensure_data_dir()
     migrate.upgrade(settings.resolved_database_url, revision)
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
+
+
+cli.add_command(convert)
 
 
 def main() -> None:

@@ -1,0 +1,77 @@
+"""`vantage convert`: turn a camera-model file of one tool into another's (docs/formats.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from vantage.core.formats import FORMATS, LENGTH_UNITS, differences, read_model, write_model
+from vantage.errors import InvalidInputError
+
+
+@click.command("convert")
+@click.argument("src", metavar="IN", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("dst", metavar="OUT", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--to", "to_fmt", type=click.Choice(FORMATS), required=True, help="Format of OUT.")
+@click.option("--from", "from_fmt", type=click.Choice(FORMATS), default=None,
+              help="Format of IN (default: detected from the content).")
+@click.option("--length-unit", type=click.Choice(LENGTH_UNITS), default=None,
+              help="Unit of IN's translations (default: MATLAB's WorldUnits, else mm). "
+                   "OpenCV's own sample files use metres: pass m.")
+@click.option("--out-length-unit", type=click.Choice(LENGTH_UNITS), default="mm", show_default=True,
+              help="Unit OUT's translations are written in (OpenCV, MATLAB).")
+@click.option("--camera", default=None, help="Camera of a several-camera Kalibr file (cam0, cam1, ...).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def convert(src: Path, dst: Path, to_fmt: str, from_fmt: str | None, length_unit: str | None,
+            out_length_unit: str, camera: str | None, as_json: bool) -> None:
+    """Convert the camera model in IN to OUT in format --to; say what OUT cannot carry.
+
+    OpenCV writes YAML, XML or JSON by OUT's suffix (.yml/.xml/.json), MATLAB JSON or CSV (.csv).
+    """
+    try:
+        model = read_model(src, from_fmt, length_unit=length_unit, camera=camera)  # type: ignore[arg-type]
+    except InvalidInputError as exc:
+        raise click.ClickException(str(exc) if str(exc).startswith((str(src), src.name)) else f"{src}: {exc}") from None
+    try:
+        text = write_model(model, to_fmt, length_unit=out_length_unit, kind=_kind(to_fmt, dst))  # type: ignore[arg-type]
+        lost = differences(model, read_model(text.encode(), to_fmt, filename=dst.name))  # type: ignore[arg-type]
+    except InvalidInputError as exc:
+        raise click.ClickException(f"{dst}: {exc}") from None
+    try:
+        dst.write_text(text)
+    except OSError as exc:
+        raise click.ClickException(f"{dst}: cannot be written ({exc.strerror})") from None
+    summary = {
+        "in": str(src), "out": str(dst), "to": to_fmt,
+        "fx": model.fx, "fy": model.fy, "cx": model.cx, "cy": model.cy, "skew": model.skew,
+        "distortion_model": model.dist_model, "dist": model.dist.tolist(),
+        "image_size": list(model.image_size), "views": len(model.views),
+        "in_length_unit": length_unit, "out_length_unit": out_length_unit, "not_carried": lost,
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+        return
+    click.echo(f"{src} -> {dst} ({to_fmt})")
+    rows = [
+        ("fx, fy (px)", f"{model.fx:.4f}, {model.fy:.4f}"),
+        ("cx, cy (px, origin (0,0))", f"{model.cx:.4f}, {model.cy:.4f}"),
+        ("distortion", f"{model.dist_model}: " + " ".join(f"{c:.6g}" for c in model.dist)),
+        ("image (w x h px)", f"{model.image_size[0]} x {model.image_size[1]}"),
+        ("views", f"{len(model.views)} (IN translations read as {length_unit or 'file unit / mm'}, "
+                  f"written in {out_length_unit})"),
+        ("not carried by OUT", "; ".join(lost) if lost else "nothing"),
+    ]
+    width = max(len(name) for name, _ in rows)
+    for name, value in rows:
+        click.echo(f"  {name:<{width}}  {value}")
+
+
+def _kind(fmt: str, path: Path) -> str | None:
+    suffix = path.suffix.lower()
+    if fmt == "opencv":
+        return {".xml": "xml", ".json": "json"}.get(suffix, "yaml")
+    if fmt == "matlab":
+        return "csv" if suffix == ".csv" else "json"
+    return None
