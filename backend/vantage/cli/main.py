@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from vantage import __version__
+from vantage.cli.convert import convert
 from vantage.settings import get_settings
 
 
@@ -62,6 +63,7 @@ cli.add_command(report_cmd)
 from vantage.cli.calibrate import calibrate_cmd  # noqa: E402
 
 cli.add_command(calibrate_cmd)
+cli.add_command(convert)
 
 
 def main() -> None:
