@@ -1,0 +1,220 @@
+"""Frame averaging (the paper's "averaging filter") and the study that picks the number of frames N.
+
+Frames are (H, W) or (H, W, C) images in OpenCV's pixel convention. The mean of N frames is the
+per-pixel mean in float32 (`cv2.accumulate`, ≈ 3 ms for 32 frames of 1280×960; no uint8 overflow).
+A burst of K frames of one stop is cut into ⌊K/N⌋ disjoint groups of N consecutive frames; frames left
+over at the end are not used.
+
+The study, per N (default 1, 2, 4, 8, 16, 32):
+
+* corner scatter (px): RMS distance of a corner's detected position from its mean over the disjoint
+  N-averages of the same stop, with the (k − 1) correction, pooled over corners and stops (for an
+  isotropic per-axis noise σ this is σ·√2);
+* pose scatter (mm): the same for the board centre in the camera frame (solvePnP per N-average);
+* reprojection RMS (px) of the solvePnP poses;
+* with tracker readings: the registration of the first N-average of every stop (the first N frames,
+  as a camera running that filter would deliver) to the tracker — Ex, Ey, Ez, overall (mean ‖e‖).
+
+Best N: with a tracker, the least overall error after registration; without, the least pose scatter
+(ties to the smaller N). On a perfectly static scene scatter only falls with N, so without a tracker
+the criterion favours the largest N that still gives two groups; drift or vibration in real bursts is
+what makes a middle N win.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vantage.core.board import Board
+from vantage.core.registration import Registration, match_stops, register
+from vantage.errors import InvalidInputError
+
+LEVELS = (1, 2, 4, 8, 16, 32)
+#: detect(frame_u8, frame_f32) -> (n_corners, 2) px in the board's object-point order, or None.
+Detector = Callable[[NDArray[np.uint8], NDArray[np.float32]], "NDArray[np.float64] | None"]
+_ACCUMULABLE = (np.uint8, np.uint16, np.float32)
+
+
+def mean_frames(frames: Sequence[NDArray]) -> NDArray[np.float32]:
+    """Per-pixel mean (float32, same shape) of N ≥ 1 frames of one shape (uint8, uint16 or float32).
+
+    Sums in float32 with `cv2.accumulate` (exact for up to 65 793 uint8 frames) then divides by N.
+    """
+    if len(frames) == 0:
+        raise InvalidInputError("averaging needs at least one frame, got none")
+    first = np.asarray(frames[0])
+    if first.dtype not in _ACCUMULABLE or first.ndim not in (2, 3):
+        raise InvalidInputError(f"frames must be (H, W[, C]) uint8, uint16 or float32; got {first.dtype} "
+                                f"{first.shape}")
+    acc = np.zeros(first.shape, dtype=np.float32)
+    for i, frame in enumerate(frames):
+        f = np.asarray(frame)
+        if f.shape != first.shape or f.dtype != first.dtype:
+            raise InvalidInputError(f"frame {i} is {f.dtype} {f.shape}; expected {first.dtype} {first.shape} "
+                                    "like frame 0")
+        cv2.accumulate(f, acc)
+    acc /= np.float32(len(frames))
+    return acc
+
+
+def group_burst(frames: Sequence[NDArray], n: int) -> list[Sequence[NDArray]]:
+    """⌊K/n⌋ disjoint groups of `n` consecutive frames from a burst of K; the remainder is dropped."""
+    if int(n) != n or n < 1:
+        raise InvalidInputError(f"frames per group must be a positive integer, got {n}")
+    n = int(n)
+    if len(frames) < n:
+        raise InvalidInputError(f"a burst of {len(frames)} frames cannot make a group of {n}")
+    return [frames[i:i + n] for i in range(0, len(frames) - n + 1, n)]
+
+
+def averaged_burst(frames: Sequence[NDArray], n: int) -> list[NDArray[np.float32]]:
+    """The float32 means of the disjoint `n`-frame groups of a burst (see `group_burst`)."""
+    return [mean_frames(g) for g in group_burst(frames, n)]
+
+
+def to_uint8(frame_f32: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """Rounded, clipped uint8 copy of an averaged frame (for detectors that need 8-bit input)."""
+    return np.clip(np.rint(frame_f32), 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class LevelResult:
+    """Study figures for one averaging level `n_frames` (module docstring for definitions).
+
+    `groups_per_stop` maps stop → number of disjoint N-averages; `detected` counts successful
+    detections over all of them. A figure is None when it cannot be formed (fewer than two detected
+    groups for every stop; no tracker; fewer than 3 stops detected), and `note` says why.
+    """
+
+    n_frames: int
+    groups_per_stop: dict[str, int]
+    detected: int
+    corner_scatter_px: float | None
+    pose_scatter_mm: float | None
+    reproj_rms_px: float | None
+    registration: Registration | None
+    note: str | None = None
+
+
+@dataclass(frozen=True)
+class AveragingStudy:
+    levels: tuple[LevelResult, ...]
+    best_n: int | None
+    criterion: str
+
+
+def _pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.float64],
+          dist: NDArray[np.float64], flag: int) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    ok, rvec, tvec = cv2.solvePnP(obj, corners_px.reshape(-1, 1, 2), K, dist, flags=flag)
+    if not ok:
+        raise InvalidInputError("solvePnP found no board pose for a detected set of corners")
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    sq = float(np.sum((proj.reshape(-1, 2) - corners_px) ** 2))
+    return rvec.reshape(3), tvec.reshape(3), sq
+
+
+def averaging_study(
+    bursts: Mapping[str, Sequence[NDArray[np.uint8]]],
+    detect: Detector,
+    K: ArrayLike,
+    dist: ArrayLike,
+    board: Board,
+    *,
+    p_tracker_mm: Mapping[str, ArrayLike] | None = None,
+    levels: Sequence[int] = LEVELS,
+    pnp_flag: int = cv2.SOLVEPNP_IPPE,
+    allow_degenerate: bool = False,
+) -> AveragingStudy:
+    """Compare averaging levels on per-stop bursts (stop id → list of (H, W) uint8 frames of a static board).
+
+    `detect` gets (rounded uint8 mean, float32 mean) and returns (board.n_corners, 2) px in object-point
+    order, or None. `K` (3, 3) px and `dist` (OpenCV order) are the camera model used for the poses.
+    `p_tracker_mm` (stop → (3,) mm, tracker frame) switches on the registration per level. A level is
+    skipped (with a note) for stops whose burst is shorter than N.
+    """
+    if not bursts:
+        raise InvalidInputError("the averaging study needs at least one stop burst")
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    dist = np.asarray(dist, dtype=np.float64).ravel()
+    obj = board.object_points()
+    c_board = board.centre_board()
+    results: list[LevelResult] = []
+    for n in sorted(set(int(x) for x in levels)):
+        groups: dict[str, int] = {}
+        corner_ss = corner_dof = pose_ss = pose_dof = reproj_ss = 0.0
+        reproj_count = 0
+        detected = 0
+        first_centre: dict[str, NDArray[np.float64]] = {}
+        for stop, frames in bursts.items():
+            if len(frames) < n:
+                continue
+            corners_k, centres_k = [], []
+            averages = averaged_burst(frames, n)
+            groups[stop] = len(averages)
+            for g, avg in enumerate(averages):
+                corners = detect(to_uint8(avg), avg)
+                if corners is None:
+                    continue
+                corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+                if corners.shape[0] != board.n_corners:
+                    raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
+                                            f"board {board.cols}x{board.rows} needs {board.n_corners}")
+                rvec, tvec, sq = _pose(corners, obj, K, dist, pnp_flag)
+                centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
+                detected += 1
+                reproj_ss += sq
+                reproj_count += board.n_corners
+                corners_k.append(corners)
+                centres_k.append(centre)
+                if g == 0:
+                    first_centre[stop] = centre
+            k = len(corners_k)
+            if k >= 2:
+                ck = np.array(corners_k)
+                corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
+                corner_dof += (k - 1) * board.n_corners
+                pk = np.array(centres_k)
+                pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
+                pose_dof += k - 1
+        notes = []
+        if not groups:
+            results.append(LevelResult(n, {}, 0, None, None, None, None,
+                                       f"no burst has {n} frames"))
+            continue
+        short = sorted(set(bursts) - set(groups))
+        if short:
+            notes.append(f"stops with fewer than {n} frames left out: {short}")
+        if corner_dof == 0:
+            notes.append(f"no stop gave two detected {n}-frame averages, so no scatter")
+        reg = None
+        if p_tracker_mm is not None:
+            stops = [s for s in bursts if s in first_centre]
+            if len(stops) >= 3:
+                missing = [s for s in stops if s not in p_tracker_mm]
+                if missing:
+                    raise InvalidInputError(f"no tracker reading for stops {missing}")
+                ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
+                                        stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
+                reg = register(c, p, ids, allow_degenerate=allow_degenerate)
+            else:
+                notes.append(f"only {len(stops)} stops detected at N = {n}; registration needs 3")
+        results.append(LevelResult(
+            n_frames=n, groups_per_stop=groups, detected=detected,
+            corner_scatter_px=float(np.sqrt(corner_ss / corner_dof)) if corner_dof else None,
+            pose_scatter_mm=float(np.sqrt(pose_ss / pose_dof)) if pose_dof else None,
+            reproj_rms_px=float(np.sqrt(reproj_ss / reproj_count)) if reproj_count else None,
+            registration=reg, note="; ".join(notes) or None,
+        ))
+    if p_tracker_mm is not None:
+        criterion = "least overall detection error (mean ‖e‖, mm, after registration to the tracker)"
+        scored = [(r.registration.overall_mm, r.n_frames) for r in results if r.registration is not None]
+    else:
+        criterion = "least pose scatter (RMS spread of the board centre over disjoint N-averages, mm)"
+        scored = [(r.pose_scatter_mm, r.n_frames) for r in results if r.pose_scatter_mm is not None]
+    best = min(scored)[1] if scored else None
+    return AveragingStudy(levels=tuple(results), best_n=best, criterion=criterion)
