@@ -23,6 +23,7 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.detection import Detection, detect_corners, detect_file, read_image
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
+from vantage.store.files import image_dimensions
 from vantage.store.models import (
     AveragingTrial,
     BoardSpec,
@@ -55,11 +56,24 @@ def board_from_manifest(b: Any) -> Board:
 # --- detection across a process pool -------------------------------------------------------------------------
 
 
+def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) -> Detection:
+    """Detect `board` in one image file, refusing (as data) files that are not images or are too large."""
+    try:
+        w, h = image_dimensions(path)
+    except InvalidInputError as exc:
+        return Detection(path.name, (0, 0), reason="unreadable", message=str(exc))
+    if w * h > max_pixels:
+        return Detection(path.name, (0, 0), reason="unreadable",
+                         message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
+                                 "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
+    return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
+
+
 def _detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
     import cv2
 
     cv2.setNumThreads(1)
-    return detect_file(path, board, detector=detector, max_pixels=max_pixels)  # type: ignore[arg-type]
+    return detect_image_file(Path(path), board, detector, max_pixels)
 
 
 def detect_many(
@@ -72,7 +86,7 @@ def detect_many(
     total = len(images)
     if workers <= 1 or total <= 2:
         for i, (key, path) in enumerate(images.items(), 1):
-            results[key] = detect_file(path, board, detector=detector, max_pixels=max_pixels)  # type: ignore[arg-type]
+            results[key] = detect_image_file(path, board, detector, max_pixels)
             if progress:
                 progress(i, total)
         return results
@@ -125,7 +139,7 @@ class LocationOutcome:
 def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
     v = assess(result)
     return {
-        "overall": v.overall if hasattr(v, "overall") else None,
+        "ok": v.ok,
         "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
                     "message": c.message} for c in v.checks],
         "coverage_counts": np.asarray(v.coverage_counts).tolist(),
@@ -266,13 +280,13 @@ def averaging_study(
 ) -> Any:
     """The frame-averaging study of one location (see vantage.core.averaging.study)."""
 
-    def detect(frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
-        d = detect_corners(frame_u8, board, refine_image=frame_f32)
-        return d.corners_px
+    def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
+        # detect_corners detects on the rounded copy and refines on the float32 average itself.
+        return detect_corners(frame_f32, board).corners_px
 
     frames = {stop: [read_image(p) for p in paths] for stop, paths in bursts.items()}
-    return avg.study(frames, detect=detect, board=board, K=model.K, dist=model.dist, tracker_mm=tracker,
-                     levels=levels, method=method)
+    return avg.averaging_study(frames, detect, model.K, model.dist, board, p_tracker_mm=tracker or None,
+                               levels=levels, allow_degenerate=True)
 
 
 # --- persistence ---------------------------------------------------------------------------------------------
@@ -326,10 +340,13 @@ def apply_registration(location: CameraLocation, r: reg_core.Registration | None
 def apply_averaging(location: CameraLocation, study: Any) -> None:
     location.averaging_trials.clear()
     location.registrations[:] = [x for x in location.registrations if x.n_frames == 1]
-    for trial in study.trials:
+    for level in study.levels:
+        r = level.registration
         location.averaging_trials.append(AveragingTrial(
-            n_frames=trial.n_frames, ex_mm=trial.ex_mm, ey_mm=trial.ey_mm, ez_mm=trial.ez_mm,
-            overall_mm=trial.overall_mm, corner_scatter_px=trial.corner_scatter_px,
-            pose_scatter_mm=trial.pose_scatter_mm, rms_px=trial.rms_px, criterion=study.criterion,
-            is_best=trial.n_frames == study.best_n,
+            n_frames=level.n_frames, ex_mm=r.ex_mm if r else None, ey_mm=r.ey_mm if r else None,
+            ez_mm=r.ez_mm if r else None, overall_mm=r.overall_mm if r else None,
+            corner_scatter_px=level.corner_scatter_px, pose_scatter_mm=level.pose_scatter_mm,
+            rms_px=level.reproj_rms_px, criterion=study.criterion, is_best=level.n_frames == study.best_n,
         ))
+        if r is not None and level.n_frames != 1:
+            location.registrations.append(registration_row(r, level.n_frames))

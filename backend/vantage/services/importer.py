@@ -22,6 +22,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.calibration import CalibrationOptions
+from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.services import analysis
@@ -139,9 +140,9 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         files = folder.locations[loc_in.label]
         progress(0.65 + 0.25 * i / n_loc, f"calibrating {loc_in.label}")
         if files.calibration is not None:
-            from vantage.core.formats import read_model
-
-            model, fmt = read_model(folder.root / files.calibration)
+            path = folder.root / files.calibration
+            fmt = detect_format(path.read_bytes(), path.name)
+            model = read_model(path, fmt)
             outcome = analysis.location_from_model(loc_in.label, board, model, fmt)
         else:
             dets = {stop: detections[(loc_in.label, stop)] for stop in files.images}

@@ -127,10 +127,13 @@ def _describe(error: ValidationError, source: str) -> str:
 
 def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
     """Parse and validate `session.json` content; errors name the field and what was expected."""
+    if isinstance(data, bytes):
+        try:
+            data = data.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise InvalidInputError(f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         raw = json.loads(data)
-    except UnicodeDecodeError as exc:
-        raise InvalidInputError(f"{source}: not UTF-8 text ({exc.reason})") from None
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
     if not isinstance(raw, dict):

@@ -6,6 +6,7 @@ Lengths mm, angles degrees (display), f in mm of ΔY per cm of travel *and* per 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -127,8 +128,9 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
 def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
     rows = [(loc.label, loc.d_mm, loc.delta_y_mean_mm, loc.overall_error_mm) for loc in session.locations
             if loc.delta_y_mean_mm is not None and loc.overall_error_mm is not None]
-    if len(rows) < 2:
-        return None
+    if len(rows) < 3:
+        return {"message": f"the evidence check needs the detection error at 3 or more locations, "
+                           f"{len(rows)} have one"} if rows else None
     try:
         ev = evidence_core.evidence_check(
             labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], dY_mm=[r[2] for r in rows],
@@ -136,7 +138,10 @@ def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | 
         )
     except VantageError as exc:
         return {"message": str(exc)}
-    return evidence_core.as_dict(ev)
+    out = dataclasses.asdict(ev)
+    out["statements"] = ev.facts()
+    out["least_error_at_least_abs_dY"] = ev.least_error_at_least_abs_dY
+    return out
 
 
 def build_report(db: Session, session_id: int, with_label: str | None = None) -> dict[str, Any]:

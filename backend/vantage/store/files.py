@@ -35,6 +35,24 @@ def sniff_image_type(head: bytes) -> tuple[str, str]:
     raise InvalidInputError("not a PNG, JPEG, TIFF or BMP image (checked the file's content, not its name)")
 
 
+def image_dimensions(path: Path) -> tuple[int, int]:
+    """(width, height) px read from the file header only (no decoding); raises if it is no image."""
+    with open(path, "rb") as f:
+        head = f.read(16)
+    try:
+        sniff_image_type(head)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{path.name}: {exc}") from None
+    from PIL import Image, UnidentifiedImageError
+
+    Image.MAX_IMAGE_PIXELS = None  # Vantage applies its own limit (VANTAGE_MAX_IMAGE_MEGAPIXELS)
+    try:
+        with Image.open(path) as im:
+            return int(im.width), int(im.height)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise InvalidInputError(f"{path.name}: unreadable image header ({exc})") from None
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
