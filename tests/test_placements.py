@@ -1,0 +1,114 @@
+"""Placements: filters return exactly the right rows (checked against a plain-Python filter of the seed)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import random
+from datetime import UTC, datetime, timedelta
+
+import pytest
+
+from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
+
+CAMERAS = ["DFK Z12GP031", "Basler acA1300", "FLIR BFS-U3"]
+BOARDS = [(11, 8, 15.0), (9, 6, 25.0)]
+T0 = datetime(2026, 1, 1, tzinfo=UTC)
+
+
+@pytest.fixture
+def seeded(db_factory):  # type: ignore[no-untyped-def]
+    """60 sessions × 5 locations = 300 placements with known values, plus one hidden importing session."""
+    rng = random.Random(7)
+    rows = []
+    with db_factory() as db, db.begin():
+        for i in range(60):
+            cam = CAMERAS[i % 3]
+            cols, rs, sq = BOARDS[i % 2]
+            created = T0 + timedelta(days=i * 5, hours=i % 7)
+            s = Session(name=f"run {i:02d}" + (" thermal" if i % 10 == 3 else ""), notes="",
+                        board_spec=BoardSpec(cols=cols, rows=rs, square_mm=sq), camera=Camera(name=cam),
+                        created_at=created, status=SessionStatus.READY)
+            for k in range(5):
+                dy = rng.uniform(-100, 100)
+                err = None if (i + k) % 11 == 0 else rng.uniform(0.2, 4.0)
+                s.locations.append(CameraLocation(label=f"LOC{k + 1}", d_mm=k * 400.0, is_reference=k == 0,
+                                                  delta_y_mean_mm=dy, delta_y_sum_mm=dy * 8, n_views=8,
+                                                  overall_error_mm=err, rms_px=rng.uniform(0.1, 0.9)))
+                rows.append({"session": s.name, "camera": cam, "board": (cols, rs, sq), "created": created,
+                             "label": f"LOC{k + 1}", "dy": dy, "err": err})
+            db.add(s)
+        hidden = Session(name="run hidden", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15),
+                         camera=Camera(name=CAMERAS[0]), status=SessionStatus.IMPORTING)
+        hidden.locations.append(CameraLocation(label="LOC1", d_mm=0, delta_y_mean_mm=1.0, overall_error_mm=0.1))
+        db.add(hidden)
+    return rows
+
+
+def _fetch_all(client, **params):  # type: ignore[no-untyped-def]
+    url = client.app.url_path_for("list_placements")
+    out, offset = [], 0
+    while True:
+        page = client.get(url, params={**params, "offset": offset, "limit": 100})
+        assert page.status_code == 200, page.text
+        body = page.json()
+        out += body["rows"]
+        offset += 100
+        if offset >= body["total"]:
+            return body["total"], out
+
+
+CASES = [
+    ({}, lambda r: True),
+    ({"camera": "basler"}, lambda r: "Basler" in r["camera"]),
+    ({"board": "9x6"}, lambda r: r["board"][:2] == (9, 6)),
+    ({"board": "11x8@15"}, lambda r: r["board"] == (11, 8, 15.0)),
+    ({"max_error_mm": 1.0}, lambda r: r["err"] is not None and r["err"] <= 1.0),
+    ({"min_abs_dy_mm": 20, "max_abs_dy_mm": 50}, lambda r: 20 <= abs(r["dy"]) <= 50),
+    ({"date_from": "2026-03-01", "date_to": "2026-06-30"},
+     lambda r: datetime(2026, 3, 1, tzinfo=UTC) <= r["created"] <= datetime(2026, 6, 30, 23, 59, 59, 999999, tzinfo=UTC)),
+    ({"q": "thermal"}, lambda r: "thermal" in r["session"]),
+    ({"camera": "flir", "max_error_mm": 2.5, "board": "11x8"},
+     lambda r: "FLIR" in r["camera"] and r["err"] is not None and r["err"] <= 2.5 and r["board"][:2] == (11, 8)),
+]
+
+
+@pytest.mark.parametrize(("params", "keep"), CASES)
+def test_filters_return_exactly_the_matching_rows(client, seeded, params, keep) -> None:  # type: ignore[no-untyped-def]
+    total, rows = _fetch_all(client, **params)
+    expected = sorted((r["session"], r["label"]) for r in seeded if keep(r))
+    assert total == len(expected)
+    assert sorted((r["session"], r["location"]) for r in rows) == expected
+    assert all(r["session"] != "run hidden" for r in rows)
+
+
+def test_sort_and_pagination(client, seeded) -> None:  # type: ignore[no-untyped-def]
+    url = client.app.url_path_for("list_placements")
+    body = client.get(url, params={"sort": "abs_dy_mm", "desc": "false", "limit": 25, "offset": 25}).json()
+    expected = sorted(abs(r["dy"]) for r in seeded)[25:50]
+    assert [abs(r["dy_mean_mm"]) for r in body["rows"]] == pytest.approx(expected)
+    assert body["total"] == 300
+
+
+def test_csv_has_every_filtered_row(client, seeded) -> None:  # type: ignore[no-untyped-def]
+    response = client.get("/api/v1/placements.csv", params={"camera": "DFK"})
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(response.text)))
+    assert len(rows) == sum("DFK" in r["camera"] for r in seeded)
+
+
+@pytest.mark.parametrize(("params", "needle"), [
+    ({"board": "eleven"}, "COLSxROWS"), ({"sort": "colour"}, "sort must be one of"),
+    ({"date_from": "yesterday"}, "ISO 8601"), ({"date_from": "2026-05-01", "date_to": "2026-01-01"}, "after"),
+])
+def test_bad_filters_are_4xx_naming_the_problem(client, seeded, params, needle) -> None:  # type: ignore[no-untyped-def]
+    response = client.get("/api/v1/placements", params=params)
+    assert response.status_code == 422
+    assert needle in response.json()["detail"]
+
+
+def test_placements_page_lists_and_filters(client, seeded) -> None:  # type: ignore[no-untyped-def]
+    page = client.get("/placements", params={"camera": "basler", "max_error_mm": "1"})
+    assert page.status_code == 200
+    n = sum("Basler" in r["camera"] and r["err"] is not None and r["err"] <= 1 for r in seeded)
+    assert f"{n} placement" in page.text
