@@ -41,8 +41,12 @@ def render_view(board: Board, K: NDArray, rvec: NDArray, tvec_mm: NDArray, image
     R = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
     img_from_board = K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec_mm, dtype=np.float64)])
     H = img_from_board @ np.linalg.inv(tex_from_board)
+    # anti-alias: blur the texture by its reduction factor (texture px per image px at the board centre)
+    reduction = px_per_mm * float(tvec_mm[2]) / float(K[0, 0])
+    if reduction > 1.5:
+        tex = cv2.GaussianBlur(tex, (0, 0), 0.5 * reduction)
     w, h = image_size
-    img = cv2.warpPerspective(tex, H, (w, h), flags=cv2.INTER_AREA if False else cv2.INTER_LINEAR,
+    img = cv2.warpPerspective(tex, H, (w, h), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=background)
     out = img.astype(np.float64)
     if blur_sigma > 0:

@@ -19,11 +19,13 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
    or at 45° from it (square); `order_margin` says how far a view is from that flip.
 
 **Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail*
-on a board partly out of frame (STACK.md §5: 2.6 s; 5.1 s measured here). The default detector runs the
-classic detector with a plain threshold (flags 0: milliseconds to succeed or fail), then
-`findChessboardCornersSB` as a fallback (≈ 0.1–0.2 s), and never the adaptive classic search. Corners
-are then refined with `cornerSubPix` on the full-resolution image (float32 if averaged), with a window
-sized from the square size in pixels.
+on a board partly out of frame (STACK.md §5: 2.6 s; 3–12 s measured here), and even a plain-threshold
+search is slow on soft, full-size images. The default detector runs the classic detector with a plain
+threshold (flags 0) on a copy halved until its long side is ≤ 800 px (tens of ms to succeed or fail),
+then `findChessboardCornersSB` at full resolution as a fallback (≈ 0.1–0.4 s; it also catches squares
+too small for the halved copy), and never the adaptive classic search. Corners are then refined
+with `cornerSubPix` on the full-resolution image (float32 if averaged), with a window sized from the
+square size in pixels.
 """
 
 from __future__ import annotations
@@ -115,11 +117,18 @@ def _as_grey(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     return detect, refine
 
 
+#: The classic detector runs on a copy halved until its long side is at most this many px.
+CLASSIC_MAX_SIDE = 800
+
+
 def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> tuple[NDArray | None, Detector | None]:
     if detector == "classic":
-        ok, corners = cv2.findChessboardCorners(img8, board.pattern_size, flags=0)
-        if ok:
-            return corners.reshape(-1, 2).astype(np.float64), "classic"
+        small, levels = img8, 0
+        while max(small.shape) > CLASSIC_MAX_SIDE:
+            small, levels = cv2.pyrDown(small), levels + 1
+        ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=0)
+        if ok:  # back to full-resolution px (pixel centres: x_full = (x_small + 0.5)·2^k − 0.5)
+            return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2**levels - 0.5, "classic"
     ok, corners = cv2.findChessboardCornersSB(img8, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if ok:
         return corners.reshape(-1, 2).astype(np.float64), "sb"
@@ -209,7 +218,7 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
     """Find the full cols×rows inner-corner grid of `board` in a grey (h, w) or BGR image.
 
     `image` uint8, or float32 on 0…255 (an averaged burst: detection runs on the rounded uint8 copy,
-    cornerSubPix on the float32). `detector` "classic" (plain-threshold classic, then SB as a fallback)
+    cornerSubPix on the float32). `detector` "classic" (plain-threshold classic on a ≤ 800 px copy, then SB)
     or "sb" (SB only). `half_window` (px) overrides the cornerSubPix half-window sized from the square
     (`subpix_half_window`); 11 reproduces OpenCV's sample calibration.cpp. Returns a Detection; a
     missing board is data (`reason`), not an exception. Raises

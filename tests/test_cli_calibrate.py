@@ -1,0 +1,109 @@
+"""`vantage calibrate` through click's CliRunner: real images, correspondences files, bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+from click.testing import CliRunner
+
+from tests.conftest import shared_path
+from vantage.cli.main import cli
+from vantage.core.board import Board
+
+BOARD = Board(9, 6, 25.0)
+
+
+def _left() -> list[str]:
+    return [str(p) for p in sorted(shared_path("datasets", "opencv-left").glob("left*.jpg"))]
+
+
+def test_calibrate_real_images_json() -> None:
+    res = CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25",
+                                   "--fix-aspect-ratio", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    for key in ("fx", "fy", "cx", "cy", "skew", "dist", "dist_model", "rms_px", "image_size", "views", "std",
+                "verdict", "not_found"):
+        assert key in doc
+    assert doc["image_size"] == [640, 480] and len(doc["views"]) == 13 and doc["not_found"] == []
+    assert doc["fx"] == doc["fy"] and abs(doc["fx"] - 535.9) < 0.01 * 535.9
+    v = doc["views"][0]
+    assert v["name"] == "left01" and len(v["rvec"]) == 3 and len(v["tvec"]) == 3
+    R = cv2.Rodrigues(np.array(v["rvec"]))[0]
+    assert abs(v["dy_mm"] + 2 * BOARD.width_mm * R[1, 0]) < 1e-6  # DESIGN.md: Δy = −2W·R[1,0]
+    assert set(doc["verdict"]["checks"]) >= {"rms_px", "conf_fx", "conf_cx", "coverage", "n_views"}
+    assert np.array(doc["verdict"]["coverage_counts"]).shape == (10, 10)
+
+
+def test_exclude_and_table_output() -> None:
+    res = CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25",
+                                   "--exclude", "left02.jpg", "--exclude", "left03", "--model", "k1k2"])
+    assert res.exit_code == 0, res.output
+    assert "11 views" in res.output and "verdict:" in res.output and "left02 " not in res.output
+
+
+def test_not_an_image_names_the_file(tmp_path: Path) -> None:
+    fake = tmp_path / "fake.jpg"
+    fake.write_text("this is a text file, not a photo\n")
+    res = CliRunner().invoke(cli, ["calibrate", *_left()[:3], str(fake), "--board", "9x6", "--square-mm", "25"])
+    assert res.exit_code != 0
+    assert "fake.jpg: not an image" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_board_size_matching_no_image_fails(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["calibrate", *_left()[:3], "--board", "7x5", "--square-mm", "25"])
+    assert res.exit_code != 0 and "7x5" in res.output and "none of the 3 images" in res.output
+
+
+def test_a_view_without_the_board_is_reported_not_fatal(tmp_path: Path) -> None:
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
+    images = [shutil.copy(p, tmp_path) for p in _left()[:5]]
+    res = CliRunner().invoke(cli, ["calibrate", *images, str(blank), "--board", "9x6", "--square-mm", "25",
+                                   "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["not_found"][0]["name"] == "blank" and doc["not_found"][0]["reason"] == "not_found"
+    assert len(doc["views"]) == 5
+
+
+def _correspondences(tmp_path: Path, views: list[dict]) -> Path:
+    path = tmp_path / "corr.json"
+    path.write_text(json.dumps({"image_size": [640, 480], "board": {"cols": 9, "rows": 6, "square_mm": 25.0},
+                                "views": views}))
+    return path
+
+
+def _synthetic_views(n: int) -> list[dict]:
+    rng = np.random.default_rng(0)
+    K = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
+    out = []
+    for i in range(n):
+        rvec = rng.normal(0, 0.3, 3)
+        tvec = np.array([-100, -60, 500.0]) + rng.normal(0, 30, 3)
+        p = cv2.projectPoints(BOARD.object_points(), rvec, tvec, K, None)[0].reshape(-1, 2)
+        out.append({"name": f"{i:02d}", "image_points": (p + rng.normal(0, 0.05, p.shape)).tolist()})
+    return out
+
+
+def test_correspondences_file(tmp_path: Path) -> None:
+    res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(_correspondences(tmp_path,
+                                   _synthetic_views(8))), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert abs(doc["fx"] - 700) < 3 and len(doc["views"]) == 8 and doc["views"][0]["dy_mm"] is not None
+
+
+def test_correspondences_nan_and_wrong_count_fail_with_the_view_named(tmp_path: Path) -> None:
+    views = _synthetic_views(3)
+    views[1]["image_points"][4][0] = float("nan")
+    res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(_correspondences(tmp_path, views))])
+    assert res.exit_code != 0 and "corr.json" in res.output and "'01'" in res.output and "NaN" in res.output
+    views = _synthetic_views(3)
+    views[2]["image_points"] = views[2]["image_points"][:50]
+    res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(_correspondences(tmp_path, views))])
+    assert res.exit_code != 0 and "'02' has 50 image points, board 9x6 needs 54" in res.output
