@@ -3,6 +3,7 @@ that name the field. Where a tool installs here (cv2, Debian's mrcal) it reads w
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import subprocess
@@ -252,14 +253,23 @@ def test_matlab_single_view_as_jsonencode_writes_it() -> None:
     np.testing.assert_array_equal(model.views[0].tvec_mm, [10.0, 20.0, 500.0])
 
 
-def _system_mrcal() -> str:
+@functools.cache
+def _mrcal_probe() -> tuple[str | None, str]:
+    """(/usr/bin/python3, "") when it imports mrcal, else (None, why not); probed once."""
     python = shutil.which("python3", path="/usr/bin")
     if python is None:
-        pytest.skip("/usr/bin/python3 is absent, so Debian's python3-mrcal cannot be used")
+        return None, "/usr/bin/python3 is absent, so Debian's python3-mrcal cannot be used"
     probe = subprocess.run([python, "-c", "import mrcal"], capture_output=True, text=True, timeout=60)
     if probe.returncode != 0:
-        pytest.skip("/usr/bin/python3 cannot import mrcal (install Debian's python3-mrcal): "
-                    + probe.stderr.strip().splitlines()[-1])
+        return None, ("/usr/bin/python3 cannot import mrcal (apt-get install python3-mrcal): "
+                      + (probe.stderr.strip().splitlines() or ["no message"])[-1])
+    return python, ""
+
+
+def _system_mrcal() -> str:
+    python, why = _mrcal_probe()
+    if python is None:
+        pytest.skip(why)
     return python
 
 
@@ -526,6 +536,11 @@ def test_mrcal_errors_name_the_field(old: str, new: str, message: str) -> None:
 def test_mrcal_writer_refuses_skew() -> None:
     with pytest.raises(InvalidInputError, match="mrcal LENSMODEL_OPENCV\\* has no skew"):
         write_model(make_model(skew=0.1), "mrcal")
+
+
+def test_a_ros_file_with_a_yaml_directive_is_still_ros() -> None:
+    assert detect_format(("%YAML:1.0\n" + _ROS).encode()) == "ros"
+    assert read_model(("%YAML:1.0\n" + _ROS).encode()).fx == 500.0
 
 
 def test_undetectable_content_names_the_file() -> None:

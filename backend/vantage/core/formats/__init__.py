@@ -49,7 +49,7 @@ def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Fo
     body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#")).strip()
     if (filename or "").lower().endswith(".cameramodel") or (body.startswith("{") and "'lensmodel'" in body):
         return "mrcal"
-    if "!!opencv-matrix" in text or head.startswith("%YAML:") or "<opencv_storage>" in text:
+    if "!!opencv-matrix" in text or "<opencv_storage>" in text:
         return "opencv"
     if head.startswith("{"):
         try:
