@@ -207,7 +207,7 @@ def test_published_extrinsics_reproject_the_detected_corners() -> None:
         projected, _ = cv2.projectPoints(obj, view.rvec, view.tvec_mm, model.K, model.dist)
         residual = projected.reshape(-1, 2) - corners.reshape(-1, 2)  # OpenCV 5 returns corners as (N, 2)
         rms = float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
-        assert rms < view.rms_px + 0.15, (image, rms, view.rms_px)  # detector versions differ by ~0.1 px
+        assert abs(rms - view.rms_px) < 0.05, (image, rms, view.rms_px)  # measured here: 2e-4 px apart
 
 
 def test_matlab_fields_follow_matlabs_projection_equation() -> None:
