@@ -436,7 +436,7 @@ projection_matrix:
      "'distortion_coefficients' is 1×4, expected 1×5"),
     ("  data: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]", "  data: [500.0, 0.0, 320.0]",
      "'camera_matrix.data' has 3 values, expected 9"),
-    ("camera_matrix:\n", "camera_matrix: !!opencv-matrix\n", "tags"),
+    ("camera_matrix:\n", "camera_matrix: !!opencv-matrix\n", "constructor for the tag"),
 ])
 def test_ros_errors_name_the_field(old: str, new: str, message: str) -> None:
     assert read_model(_ROS.encode()).dist[1] == -0.2  # detected as ROS, and the base file is fine
@@ -556,33 +556,22 @@ def test_differences_can_fail() -> None:
     assert differences(model, other) == [f"cx {model.cx!r} (read back as {other.cx!r})", "per-view extrinsics values"]
 
 
-# ---------------------------------------------------------------- the YAML subset
-
-def test_yaml_subset_reads_block_and_flow_forms() -> None:
-    chain = _yaml.loads(_KALIBR)
-    assert chain["cam0"]["T_cam_imu"][1] == [0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768]
-    assert chain["cam0"]["cam_overlaps"] == [1] and chain["cam0"]["rostopic"] == "/cam0/image_raw"
-    doc = _yaml.loads("%YAML 1.2\n---\na: {rows: 1, data: [1,\n   2.5e-3, .inf]}  # c\nb: 'it''s # not'\n"
-                      "c: \"x\\ty\"\nd: ~\ne:\n  - k: 1\n    j: [true, false]\n  - plain text\n")
-    assert doc == {"a": {"rows": 1, "data": [1, 0.0025, float("inf")]}, "b": "it's # not", "c": "x\ty",
-                   "d": None, "e": [{"k": 1, "j": [True, False]}, "plain text"]}
-
+# ---------------------------------------------------------------- YAML through PyYAML
 
 @pytest.mark.parametrize("text, message", [
-    ("a: &anchor 1\n", "anchors"),
-    ("a: [1, 2\nb: 3\n", "unclosed"),
+    ("a: [1, 2\nb: 3\n", "line"),
     ("a: 1\na: 2\n", "key 'a' appears twice"),
-    ("a:\n\tb: 1\n", "tabs"),
-    ("a: 1\n  b: 2\n", "unexpected indentation"),
-    ("a: 1\n---\nb: 2\n", "several YAML documents"),
+    ("a:\n\tb: 1\n", "line 2"),
+    ("a: 1\n  b: 2\n", "line 2"),
+    ("a: 1\n---\nb: 2\n", "not valid YAML"),
 ])
-def test_yaml_subset_refuses_what_it_does_not_support(text: str, message: str) -> None:
+def test_yaml_errors_name_the_line(text: str, message: str) -> None:
     with pytest.raises(InvalidInputError, match=message):
         _yaml.loads(text)
 
 
-def test_yaml_subset_round_trips_and_writes_floats_pyyaml_resolves() -> None:
+def test_yaml_round_trips_and_writes_floats_as_numbers() -> None:
     data = {"x": [1e-05, -2.5e20, 0.1, 3], "name": "true", "nested": {"k": "a: b", "rows": [[1.0, 2.0]]}}
     text = _yaml.dumps(data)
-    assert "1.0e-05" in text and "-2.5e+20" in text and '"true"' in text
+    assert "1.0e-05" in text and "-2.5e+20" in text
     assert _yaml.loads(text) == data

@@ -66,7 +66,8 @@ CASES = [
     ({"max_error_mm": 1.0}, lambda r: r["err"] is not None and r["err"] <= 1.0),
     ({"min_abs_dy_mm": 20, "max_abs_dy_mm": 50}, lambda r: 20 <= abs(r["dy"]) <= 50),
     ({"date_from": "2026-03-01", "date_to": "2026-06-30"},
-     lambda r: datetime(2026, 3, 1, tzinfo=UTC) <= r["created"] <= datetime(2026, 6, 30, 23, 59, 59, 999999, tzinfo=UTC)),
+     lambda r: datetime(2026, 3, 1, tzinfo=UTC) <= r["created"]
+     <= datetime(2026, 6, 30, 23, 59, 59, 999999, tzinfo=UTC)),
     ({"q": "thermal"}, lambda r: "thermal" in r["session"]),
     ({"camera": "flir", "max_error_mm": 2.5, "board": "11x8"},
      lambda r: "FLIR" in r["camera"] and r["err"] is not None and r["err"] <= 2.5 and r["board"][:2] == (11, 8)),
