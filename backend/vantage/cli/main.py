@@ -56,10 +56,11 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
-from vantage.cli.sessions import import_cmd, report_cmd  # noqa: E402
+from vantage.cli.sessions import export_cmd, import_cmd, report_cmd  # noqa: E402
 
 cli.add_command(import_cmd)
 cli.add_command(report_cmd)
+cli.add_command(export_cmd)
 from vantage.cli.calibrate import calibrate_cmd  # noqa: E402
 
 cli.add_command(calibrate_cmd)

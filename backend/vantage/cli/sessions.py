@@ -124,3 +124,29 @@ def report_cmd(session_id: int, as_json: bool) -> None:
 
 
 
+
+
+@click.command("export")
+@click.argument("session_id", type=int)
+@click.argument("location")
+@click.option("--format", "fmt", type=click.Choice(["opencv", "matlab", "ros", "kalibr", "mrcal"]), default="opencv",
+              show_default=True, help="Target format (conventions in docs/formats.md).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="File to write (default: print to standard output).")
+def export_cmd(session_id: int, location: str, fmt: str, output: Path | None) -> None:
+    """Export one location's calibration, with its per-view extrinsics (mm), for another tool."""
+    from vantage.services.calibrations import export_location
+
+    _, engine, factory = _open_db()
+    try:
+        with factory() as db:
+            text, _, _ = export_location(db, session_id, location, fmt)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        engine.dispose()
+    if output is None:
+        click.echo(text, nl=False)
+    else:
+        output.write_text(text)
+        click.echo(f"wrote {output}", err=True)

@@ -1,0 +1,44 @@
+"""Per-location calibration downloads and uploads in other tools' formats."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, File, Form, Query, UploadFile
+from fastapi.responses import Response
+
+from vantage.api.deps import SessionDep
+from vantage.api.schemas import Report
+from vantage.errors import InvalidInputError
+from vantage.services import calibrations, report
+
+router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"])
+FormatQ = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
+MAX_CALIBRATION_BYTES = 8 << 20
+
+
+@router.get("/{label}/calibration", summary="Download a location's calibration (with per-view extrinsics)",
+            response_class=Response)
+def download_calibration(session_id: int, label: str, db: SessionDep,
+                         format: Annotated[FormatQ, Query(description="target format")] = "opencv") -> Response:
+    text, media, name = calibrations.export_location(db, session_id, label, format)
+    return Response(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+@router.post("", status_code=201, summary="Add a location from a calibration file with per-view extrinsics")
+async def add_location(
+    session_id: int, db: SessionDep,
+    file: Annotated[UploadFile, File(description="OpenCV / MATLAB / ROS / Kalibr / mrcal camera model")],
+    label: Annotated[str, Form(examples=["LOC7"])],
+    d_mm: Annotated[float, Form(description="distance along the rail from the reference, mm")],
+    format: Annotated[FormatQ | None, Form(description="default: detected from the content")] = None,
+    length_unit: Annotated[Literal["mm", "cm", "m"] | None, Form(description="unit of the file's translations")]
+    = None,
+    reference: Annotated[bool, Form()] = False,
+) -> Report:
+    data = await file.read(MAX_CALIBRATION_BYTES + 1)
+    if len(data) > MAX_CALIBRATION_BYTES:
+        raise InvalidInputError(f"calibration file over {MAX_CALIBRATION_BYTES >> 20} MiB")
+    location = calibrations.add_location_from_calibration(
+        db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
+    return report.location_dict(location)

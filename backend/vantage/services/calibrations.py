@@ -1,0 +1,80 @@
+"""Calibrations in and out of the store, in the formats of neighbouring tools (docs/formats.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from vantage.core.camera_model import CameraModel, ViewPose
+from vantage.core.formats import FORMATS, detect_format, read_model, write_model
+from vantage.errors import ConflictError, InvalidInputError
+from vantage.services import analysis
+from vantage.services.manifest import LABEL_RE
+from vantage.services.resolve import tracker_points
+from vantage.services.sessions import get_session
+from vantage.store.models import CameraLocation
+
+#: (media type, file extension) of each export format's default variant.
+EXPORT_TYPES = {
+    "opencv": ("application/x-yaml", "yml"), "matlab": ("application/json", "json"),
+    "ros": ("application/x-yaml", "yaml"), "kalibr": ("application/x-yaml", "yaml"),
+    "mrcal": ("text/plain", "cameramodel"),
+}
+
+
+def model_of(location: CameraLocation) -> CameraModel:
+    """The stored calibration of `location` with its per-view extrinsics (cam_from_board, mm)."""
+    cal = location.calibration
+    if cal is None:
+        raise InvalidInputError(f"location {location.label} has no calibration yet")
+    views = [ViewPose(name=v.stop_id, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm), rms_px=v.rms_px)
+             for v in location.views if v.rvec is not None and not v.excluded]
+    return CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist),
+                       dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
+                       views=views)
+
+
+def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple[str, str, str]:
+    """(text, media type, file name) of one location's calibration in format `fmt`."""
+    if fmt not in FORMATS:
+        raise InvalidInputError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    session = get_session(db, session_id)
+    location = next((loc for loc in session.locations if loc.label == label), None)
+    if location is None:
+        raise InvalidInputError(f"session {session_id} has no location {label!r}")
+    board = analysis.board_from_spec(session.board_spec)
+    model = model_of(location)
+    text = write_model(model, fmt, board=board if fmt == "opencv" else None)  # type: ignore[arg-type]
+    media, ext = EXPORT_TYPES[fmt]
+    return text, media, f"session{session_id}-{label}-{fmt}.{ext}"
+
+
+def add_location_from_calibration(
+    db: Session, session_id: int, label: str, d_mm: float, data: bytes, filename: str,
+    fmt: str | None = None, length_unit: str | None = None, reference: bool = False,
+) -> CameraLocation:
+    """A new location from an imported calibration file with per-view extrinsics (ΔY and registration
+    are computed from those extrinsics)."""
+    session = get_session(db, session_id)
+    if not LABEL_RE.match(label):
+        raise InvalidInputError(f"location label {label!r}: use 1-64 letters, digits, '_', '-' or '.'")
+    if any(loc.label == label for loc in session.locations):
+        raise ConflictError(f"session {session_id} already has a location {label!r}")
+    if not (np.isfinite(d_mm) and d_mm >= 0):
+        raise InvalidInputError(f"d_mm must be a distance ≥ 0 mm from the reference, got {d_mm}")
+    fmt = fmt or detect_format(data, filename)
+    model = read_model(data, fmt, length_unit=length_unit, filename=filename)  # type: ignore[arg-type]
+    board = analysis.board_from_spec(session.board_spec)
+    outcome = analysis.location_from_model(label, board, model, fmt)
+    if reference:
+        for loc in session.locations:
+            loc.is_reference = False
+    location = CameraLocation(label=label, d_mm=float(d_mm), is_reference=reference or not session.locations)
+    session.locations.append(location)
+    analysis.apply_outcome(location, outcome)
+    tracker = tracker_points(location)
+    method = (session.analysis or {}).get("registration", "svd")
+    analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
+                                if tracker else None)
+    db.flush()
+    return location
