@@ -55,5 +55,12 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
+from vantage.cli.predict import predict  # noqa: E402
+from vantage.cli.register import register_cmd  # noqa: E402
+
+cli.add_command(predict)
+cli.add_command(register_cmd)
+
+
 def main() -> None:
     cli()
