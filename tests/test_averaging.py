@@ -121,6 +121,7 @@ def test_averaging_reduces_corner_scatter_as_one_over_root_n() -> None:
     study = averaging_study(bursts, detect, K, DIST, BOARD, levels=(1, 16))
     by_n = {lv.n_frames: lv for lv in study.levels}
     assert by_n[1].detected == 128 and by_n[16].detected == 8
+    assert (by_n[1].scatter_dof, by_n[16].scatter_dof) == (2 * 63, 2 * 3)
     ratio = by_n[1].corner_scatter_px / by_n[16].corner_scatter_px  # type: ignore[operator]
     nu = {n: 2 * BOARD.n_corners * sum(64 // n - 1 for _ in bursts) for n in (1, 16)}
     rel_sd = math.sqrt(1 / (2 * nu[1]) + 1 / (2 * nu[16]))

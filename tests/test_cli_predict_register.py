@@ -160,3 +160,20 @@ def test_register_bad_input(tmp_path: Path) -> None:
     _points_csv(cam, ["01", "02"], c[:2])
     code, out = _run("register", str(cam), str(trk))
     assert code != 0 and "at least 3 stops, got 2" in out
+
+
+def test_table_readers_directly() -> None:
+    from vantage.core.tables import looks_like_metres, read_locations, read_points
+    from vantage.errors import InvalidInputError
+
+    paper = "location,reference_dY_mm,d_cm,f_mm_per_cm,predicted_dY_mm,measured_dY_mm\nA,10,5,-1,5,4\nB,11,9,-1,1,2\n"
+    with pytest.raises(InvalidInputError, match=r"t\.csv line 3: reference_dY_mm 11.0 differs from 10.0 on line 2"):
+        read_locations("t.csv", paper)
+    locs = read_locations("t.csv", "\ufefflocation,d_cm,dY_mm\r\nA,0,1\r\n\r\nB,2.5,-3\r\n")
+    assert [(x.label, x.d_mm, x.dY_mm) for x in locs] == [("A", 0.0, 1.0), ("B", 25.0, -3.0)]
+    metres = np.array([[1.2, 0.3, 0.9], [1.5, 0.2, 0.9], [1.1, 0.6, 1.0]])
+    assert looks_like_metres(metres) and not looks_like_metres(metres * 1000.0)
+    assert not looks_like_metres(np.array([[0.0, 0.0, 0.0], [8.0, 0.0, 0.0], [0.0, 6.0, 0.0]]))  # spread ≥ 5 mm
+    pts = read_points("m.csv", "stop,x_mm,y_mm,z_mm\n1,1.2,0.3,0.9\n2,1.5,0.2,0.9\n3,1.1,0.6,1.0\n",
+                      check_metres=False)
+    assert pts.stops == ("1", "2", "3") and pts.lines == (2, 3, 4)

@@ -99,6 +99,7 @@ class LevelResult:
     reproj_rms_px: float | None
     registration: Registration | None
     note: str | None = None
+    scatter_dof: int = 0
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,7 @@ def averaging_study(
             corner_scatter_px=float(np.sqrt(corner_ss / corner_dof)) if corner_dof else None,
             pose_scatter_mm=float(np.sqrt(pose_ss / pose_dof)) if pose_dof else None,
             reproj_rms_px=float(np.sqrt(reproj_ss / reproj_count)) if reproj_count else None,
-            registration=reg, note="; ".join(notes) or None,
+            registration=reg, note="; ".join(notes) or None, scatter_dof=int(pose_dof),
         ))
     if p_tracker_mm is not None:
         criterion = "least overall detection error (mean ‖e‖, mm, after registration to the tracker)"
