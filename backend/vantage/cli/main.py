@@ -5,7 +5,6 @@ from __future__ import annotations
 import click
 
 from vantage import __version__
-from vantage.cli.convert import convert
 from vantage.settings import get_settings
 
 
@@ -56,15 +55,18 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
-from vantage.cli.sessions import export_cmd, import_cmd, report_cmd  # noqa: E402
+def _register_commands() -> None:
+    # Imported here so `vantage --version` does not pay for OpenCV/SciPy imports twice over.
+    from vantage.cli.calibrate import calibrate_cmd
+        from vantage.cli.predict import predict
+    from vantage.cli.register import register_cmd
+    from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
 
-cli.add_command(import_cmd)
-cli.add_command(report_cmd)
-cli.add_command(export_cmd)
-from vantage.cli.calibrate import calibrate_cmd  # noqa: E402
+    for command in (calibrate_cmd, predict, register_cmd, convert, import_cmd, report_cmd, export_cmd):
+        cli.add_command(command)
 
-cli.add_command(calibrate_cmd)
-cli.add_command(convert)
+
+_register_commands()
 
 
 def main() -> None:
