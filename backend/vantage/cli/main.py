@@ -56,9 +56,9 @@ def db_upgrade(revision: str) -> None:
 
 
 def _register_commands() -> None:
-    # Imported here so `vantage --version` does not pay for OpenCV/SciPy imports twice over.
     from vantage.cli.calibrate import calibrate_cmd
-        from vantage.cli.predict import predict
+    from vantage.cli.convert import convert
+    from vantage.cli.predict import predict
     from vantage.cli.register import register_cmd
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
 
