@@ -55,5 +55,10 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
+from vantage.cli.simulate import simulate  # noqa: E402  (registered after the group exists)
+
+cli.add_command(simulate)
+
+
 def main() -> None:
     cli()

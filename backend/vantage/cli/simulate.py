@@ -1,0 +1,76 @@
+"""`vantage simulate`: write a synthetic session (images, tracker readings, ground truth) in the import layout."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+
+import click
+
+from vantage.errors import VantageError
+
+
+def _image_size(_ctx: click.Context, _param: click.Parameter, value: str | None) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    m = re.fullmatch(r"(\d+)[xX](\d+)", value.strip())
+    if not m or int(m.group(1)) < 16 or int(m.group(2)) < 16:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT in px, e.g. 640x480, got {value!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+@click.command("simulate")
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--seed", type=int, default=4, show_default=True, help="Random seed (same seed → same bytes).")
+@click.option("--locations", type=click.IntRange(1, 99), default=None, help="Camera locations on the rail.")
+@click.option("--stops", type=click.IntRange(1, 999), default=None, help="Robot stops (images per location).")
+@click.option("--burst", type=click.IntRange(0, 999), default=None, help="Frames per stop in LOCk/bursts/.")
+@click.option("--path", "path_kind", type=click.Choice(["linear", "pickplace"]), default=None,
+              help="Robot path: collinear stops or a 3D pick-and-place arc.")
+@click.option("--image-size", callback=_image_size, default=None,
+              help="WIDTHxHEIGHT px; keeps the field of view (the pixel pitch scales).")
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              default=None, help="Scenario JSON file (fields and units: vantage.core.simulate.scenario).")
+@click.option("--zip", "zip_output", is_flag=True, help="Also write OUT_DIR.zip (deterministic).")
+@click.option("--workers", type=click.IntRange(1, 64), default=None, help="Render processes (default: auto).")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
+def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None, burst: int | None,
+             path_kind: str | None, image_size: tuple[int, int] | None, scenario_file: Path | None,
+             zip_output: bool, workers: int | None, as_json: bool) -> None:
+    """Write a synthetic session to OUT_DIR: session.json, LOCk/<stop>.png, tracker.csv, ground_truth.json."""
+    from vantage.core.simulate import Scenario, load_scenario, simulate_session, with_overrides
+
+    started = time.perf_counter()
+    try:
+        base = load_scenario(scenario_file) if scenario_file else Scenario()
+        scenario = with_overrides(base, locations=locations, stops=stops, burst=burst, path=path_kind,
+                                  image_size=image_size)
+        gt = simulate_session(scenario, out_dir, seed, zip_output=zip_output, workers=workers)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from exc
+    seconds = time.perf_counter() - started
+    data = gt.data
+    summary = {
+        "out_dir": str(out_dir), "zip": str(gt.zip_path) if gt.zip_path else None, "seed": seed,
+        "seconds": round(seconds, 2),
+        "locations": [{"label": loc["label"], "d_mm": loc["d_mm"], "delta_Y_mean_mm": loc["delta_Y_mean_mm"],
+                       "delta_Y_sum_mm": loc["delta_Y_sum_mm"]} for loc in data["locations"]],
+        "balanced_d_mm": data["balanced_position"]["d_mm"],
+        "best_n": data["bursts"]["best_n"],
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+        return
+    n_views = sum(len(loc["views"]) for loc in data["locations"])
+    click.echo(f"wrote {out_dir} ({len(data['locations'])} locations × {n_views // len(data['locations'])} stops"
+               f"{f', bursts of {scenario.burst.frames}' if scenario.burst.frames else ''}) in {seconds:.1f} s")
+    click.echo(f"{'location':<9}{'d (mm)':>9}{'ΔY mean (mm)':>15}{'ΔY sum (mm)':>14}")
+    for loc in summary["locations"]:
+        click.echo(f"{loc['label']:<9}{loc['d_mm']:>9.1f}{loc['delta_Y_mean_mm']:>15.2f}{loc['delta_Y_sum_mm']:>14.2f}")
+    balanced = summary["balanced_d_mm"]
+    click.echo("true balanced position: " + (f"d = {balanced:.1f} mm" if balanced is not None else "not on the rail"))
+    click.echo(f"true best averaging level N: {summary['best_n']}")
+    if gt.zip_path:
+        click.echo(f"zip: {gt.zip_path}")
