@@ -61,8 +61,10 @@ def _register_commands() -> None:
     from vantage.cli.predict import predict
     from vantage.cli.register import register_cmd
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
+    from vantage.cli.simulate import simulate
 
-    for command in (calibrate_cmd, predict, register_cmd, convert, import_cmd, report_cmd, export_cmd):
+    for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
+                    export_cmd):
         cli.add_command(command)
 
 
