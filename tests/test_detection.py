@@ -140,7 +140,24 @@ def test_subpix_window_follows_square_size() -> None:
     fixed = detect_corners(img, BOARD, half_window=11)
     assert sized.found and sized.square_px < 16
     assert _err_px(sized.corners_px, truth) < 0.2
-    assert _err_px(sized.corners_px, truth) < _err_px(fixed.corners_px, truth)
+    # A 23 px window on 13 px squares pulls corners onto their neighbours; the grid check refuses that.
+    assert not fixed.found and fixed.reason == "inconsistent_grid"
+
+
+def test_a_corner_a_square_away_is_flagged_and_repaired() -> None:
+    from vantage.core.detection import _repair, grid_outliers, subpix_half_window
+
+    rvec, tvec = _pose(0.3)
+    img = render_view(BOARD, K, rvec, tvec, SIZE, noise_sigma=1.0, seed=11)
+    good = detect_corners(img, BOARD)
+    assert good.found and not grid_outliers(good.corners_px, BOARD, good.square_px).any()
+    broken = good.corners_px.copy()
+    broken[BOARD.cols + 3] += (0.7 * good.square_px, 0.2 * good.square_px)  # one interior corner off
+    flags = grid_outliers(broken, BOARD, good.square_px)
+    assert flags.sum() == 1 and flags[BOARD.cols + 3]
+    fixed = _repair(broken, BOARD, good.square_px, img.astype(np.float32), subpix_half_window(good.square_px))
+    assert fixed is not None
+    assert _err_px(fixed, true_corners(BOARD, K, rvec, tvec)) < 0.2
 
 
 def test_bytes_decode_and_bad_input_are_data() -> None:

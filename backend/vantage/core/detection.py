@@ -44,7 +44,7 @@ from vantage.errors import InvalidInputError
 
 Detector = Literal["classic", "sb"]
 DETECTORS: tuple[Detector, ...] = ("classic", "sb")
-Reason = Literal["unreadable", "too_small", "not_found", "wrong_corner_count"]
+Reason = Literal["unreadable", "too_small", "not_found", "wrong_corner_count", "inconsistent_grid"]
 
 #: Smallest usable square, px: below this neither detector nor cornerSubPix is reliable.
 MIN_SQUARE_PX = 6.0
@@ -133,6 +133,62 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> tu
     if ok:
         return corners.reshape(-1, 2).astype(np.float64), "sb"
     return None, None
+
+
+#: A corner further than this fraction of a square from where its grid neighbours put it is misplaced.
+GRID_TOLERANCE = 0.25
+
+
+def _neighbour_prediction(grid: NDArray, axis: int) -> tuple[NDArray, NDArray]:
+    """(prediction, available) of every corner of a (rows, cols, 2) grid from its neighbours along `axis`.
+
+    Interior corners: the midpoint of the two neighbours; edge corners: linear extrapolation from the next
+    two. Perspective and lens distortion bend a row by far less than a square over three corners.
+    """
+    g = np.moveaxis(grid, axis, 0)
+    pred = np.full_like(g, np.nan)
+    pred[1:-1] = (g[:-2] + g[2:]) / 2
+    if g.shape[0] >= 3:
+        pred[0] = 2 * g[1] - g[2]
+        pred[-1] = 2 * g[-2] - g[-3]
+    return np.moveaxis(pred, 0, axis), np.moveaxis(~np.isnan(pred[..., 0]), 0, axis)
+
+
+def grid_outliers(corners_px: NDArray, board: Board, square_px: float) -> NDArray[np.bool_]:
+    """(cols·rows,) True where a corner sits more than GRID_TOLERANCE·square from its neighbours'
+    prediction along **both** grid directions (so one misplaced corner flags itself, not its neighbours).
+
+    `corners_px` (cols·rows, 2) px in object-point order (row-major); `square_px` the square size, px.
+    """
+    grid = np.asarray(corners_px, dtype=np.float64).reshape(board.rows, board.cols, 2)
+    limit = GRID_TOLERANCE * square_px
+    bad = np.ones((board.rows, board.cols), dtype=bool)
+    for axis in (0, 1):
+        pred, ok = _neighbour_prediction(grid, axis)
+        dev = np.linalg.norm(np.nan_to_num(pred - grid), axis=2)
+        bad &= ~ok | (dev > limit)
+    return bad.ravel()
+
+
+def _repair(corners: NDArray, board: Board, square_px: float, imgf: NDArray[np.float32], hw: int) -> NDArray | None:
+    """Move misplaced corners to their neighbours' prediction and refine them again; None if that fails."""
+    for _ in range(2):
+        bad = grid_outliers(corners, board, square_px)
+        if not bad.any():
+            return corners
+        if bad.sum() > max(2, board.n_corners // 10):
+            return None
+        grid = corners.reshape(board.rows, board.cols, 2)
+        preds = [_neighbour_prediction(grid, axis) for axis in (0, 1)]
+        fixed = corners.copy()
+        for i in np.flatnonzero(bad):
+            r, c = divmod(int(i), board.cols)
+            candidates = [p[r, c] for p, ok in preds if ok[r, c]]
+            fixed[i] = np.mean(candidates, axis=0)
+        c32 = np.ascontiguousarray(fixed[bad].reshape(-1, 1, 2), dtype=np.float32)
+        fixed[bad] = cv2.cornerSubPix(imgf, c32, (hw, hw), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+        corners = fixed
+    return corners if not grid_outliers(corners, board, square_px).any() else None
 
 
 def _square_px(grid: NDArray) -> float:
@@ -255,6 +311,15 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
         hw = subpix_half_window(sq) if half_window is None else int(half_window)
         c32 = np.ascontiguousarray(raw.reshape(-1, 1, 2), dtype=np.float32)
         corners = cv2.cornerSubPix(imgf, c32, (hw, hw), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2).astype(np.float64)
+        # The detectors occasionally return one corner a square away (seen with the halved classic pass);
+        # cornerSubPix cannot pull it back from further than its window.
+        repaired = _repair(corners, board, sq, imgf, hw)
+        if repaired is None:
+            return Detection(name, size, reason="inconsistent_grid",
+                             message=f"{name}: the detected {board.cols}x{board.rows} grid has corners that do not "
+                             "line up with their neighbours (glare, a fold, or a wrong detection)",
+                             seconds=time.perf_counter() - t0)
+        corners = repaired
     ordered, rule, margin = canonical_order(corners, board, imgf)
     return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,  # type: ignore[arg-type]
                      order_margin=margin, square_px=sq, seconds=time.perf_counter() - t0)
