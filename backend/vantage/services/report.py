@@ -115,14 +115,37 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
             }
         except VantageError as exc:
             out["lstsq_message"] = str(exc)
-    best = out["lstsq"] or out["two_point"]
-    if best is not None:
-        d0_cm = best["d0_cm"]
-        direction = "along the rail" if d0_cm >= 0 else "back along the rail (before the reference)"
-        out["d0_mm"] = best["d0_mm"]
-        out["basis"] = "lstsq" if out["lstsq"] else "two_point"
-        out["sentence"] = f"Move the camera {abs(d0_cm):.1f} cm from {reference.label} {direction}."
+    out["bracket"] = _bracket(located, reference)
+    basis = "bracket" if out["bracket"] else ("lstsq" if out["lstsq"] else ("two_point" if out["two_point"] else None))
+    if basis is not None:
+        d0_mm = out[basis]["d0_mm"]
+        direction = "along the rail" if d0_mm >= 0 else "back along the rail (before the reference)"
+        out["d0_mm"] = d0_mm
+        out["basis"] = basis
+        out["sentence"] = f"Move the camera {abs(d0_mm) / 10:.1f} cm from {reference.label} {direction}."
     return out
+
+
+def _bracket(located: list[CameraLocation], reference: CameraLocation) -> dict[str, Any] | None:
+    """Where ΔY changes sign between two measured neighbours: d0 by linear interpolation between them.
+
+    ΔY is close to linear only near its zero (a sine of the yaw further out, README "Conventions"), so
+    the two locations that bracket the zero predict it better than a line through every location.
+    """
+    ordered = sorted(located, key=lambda loc: loc.d_mm)
+    for a, b in zip(ordered, ordered[1:], strict=False):
+        ya, yb = a.delta_y_mean_mm, b.delta_y_mean_mm
+        assert ya is not None and yb is not None
+        if ya == 0:
+            d = a.d_mm
+        elif ya * yb < 0:
+            d = a.d_mm + (b.d_mm - a.d_mm) * ya / (ya - yb)
+        else:
+            continue
+        d0 = d - reference.d_mm
+        return {"between": [a.label, b.label], "d0_mm": d0, "d0_cm": d0 / 10,
+                "f_mm_per_cm": pred.f_per_cm((yb - ya) / (b.d_mm - a.d_mm)) if b.d_mm != a.d_mm else None}
+    return None
 
 
 def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
