@@ -12,7 +12,7 @@ from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import errors
-from vantage.api.routes import health, jobs, pages, placements, sessions
+from vantage.api.routes import health, jobs, pages, placements, sessions, viewer
 from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner
 from vantage.settings import Settings, get_settings
@@ -55,7 +55,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(sessions.router)
     api.include_router(jobs.router)
     api.include_router(placements.router)
+    api.include_router(viewer.api_router)
     app.include_router(api)
     app.include_router(pages.router)
+    app.include_router(viewer.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
     return app

@@ -55,5 +55,10 @@ def db_upgrade(revision: str) -> None:
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
 
 
+from vantage.cli.view import view  # noqa: E402
+
+cli.add_command(view)
+
+
 def main() -> None:
     cli()

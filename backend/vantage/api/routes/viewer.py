@@ -1,0 +1,57 @@
+"""Rerun in the dashboard: a session's recording (.rrd) and the web viewer, served same-origin.
+
+The viewer's files come from the installed rerun-sdk (`vantage_viewer.web_assets`), cached once under
+``<data_dir>/cache``; the page embeds ``/viewer/?url=<this origin's .rrd URL>&renderer=webgl`` in an
+iframe, so there is one port, no CDN and no gRPC listener.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+from fastapi.responses import FileResponse, HTMLResponse, Response
+
+from vantage import __version__
+from vantage.api.deps import SessionDep, SettingsDep
+from vantage.errors import NotFoundError
+from vantage.services.sessions import get_session
+from vantage_viewer import web_assets
+from vantage_viewer.recording import session_recording_bytes
+
+api_router = APIRouter(prefix="/sessions", tags=["viewer"])
+router = APIRouter(include_in_schema=False)
+
+
+@api_router.get("/{session_id}/recording.rrd", name="session_recording",
+                summary="The session as a Rerun recording (.rrd with its blueprint)",
+                response_class=Response, responses={200: {"content": {"application/octet-stream": {}}}})
+def session_recording(session_id: int, db: SessionDep, settings: SettingsDep, location: str | None = None) -> Response:
+    data = session_recording_bytes(db, session_id, settings.data_dir, selected=location)
+    return Response(data, media_type="application/octet-stream", headers={
+        "Content-Disposition": f'inline; filename="vantage-session-{session_id}.rrd"', "Cache-Control": "no-store"})
+
+
+@router.get("/sessions/{session_id}/viewer", response_class=HTMLResponse, name="session_viewer_page")
+def session_viewer_page(session_id: int, request: Request, db: SessionDep) -> HTMLResponse:
+    session = get_session(db, session_id)
+    recording_url = str(request.url_for("session_recording", session_id=session_id))
+    return request.app.state.templates.TemplateResponse(
+        request, "session_viewer.html", {"session": session, "recording_url": recording_url, "version": __version__},
+    )
+
+
+def _asset(name: str, settings: SettingsDep) -> FileResponse:
+    if name not in web_assets.ASSETS:
+        raise NotFoundError(f"the web viewer has no file {name!r} (it serves {', '.join(web_assets.ASSETS)})")
+    folder = web_assets.ensure_assets(settings.data_dir / "cache")
+    return FileResponse(folder / name, media_type=web_assets.media_type(name),
+                        headers={"Cache-Control": "public, max-age=3600"})
+
+
+@router.get("/viewer/", name="viewer_index")
+def viewer_index(settings: SettingsDep) -> FileResponse:
+    return _asset("index.html", settings)
+
+
+@router.get("/viewer/{name}", name="viewer_asset")
+def viewer_asset(name: str, settings: SettingsDep) -> FileResponse:
+    return _asset(name, settings)

@@ -1,0 +1,206 @@
+"""Stored sessions with known geometry, inserted row by row (no import pipeline needed).
+
+`make_synthetic_session` builds a tracker (world) frame with z up, a board carried to a few robot stops on
+a non-collinear path, and cameras on a rail 1 m away looking at the path. Poses are exact; detected
+corners carry seeded pixel noise and tracker readings seeded mm noise. Images are rendered with
+cv2.warpPerspective from the true pose and stored through `ImageStore` like an import does.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.core.board import Board, delta_y, labelled_corners_cam
+from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
+from vantage.store.files import ImageStore
+from vantage.store.models import (
+    BoardSpec,
+    Calibration,
+    CalibrationSource,
+    Camera,
+    CameraLocation,
+    EdgePairing,
+    Registration,
+    TrackerReading,
+    View,
+)
+from vantage.store.models import Image as ImageRow
+from vantage.store.models import Session as SessionRow
+
+Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+BOARD = Board(cols=9, rows=6, square_mm=25.0)
+WIDTH, HEIGHT = 640, 480
+K = np.array([[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]])
+DIST = np.array([-0.05, 0.01, 0.0, 0.0, 0.0])
+CORNER_NOISE_PX = 0.1
+TRACKER_NOISE_MM = 0.05
+#: Camera centres in the tracker frame (mm) and the point they look at.
+CAMERA_CENTRES = {"LOC1": (0.0, 0.0, 400.0), "LOC2": (300.0, 0.0, 450.0), "LOC3": (-300.0, 0.0, 350.0)}
+LOOK_AT = np.array([0.0, 1000.0, 200.0])
+#: Stops each location saw: LOC3 shares none with the others (so it cannot be placed without a registration).
+STOPS = {"LOC1": ["01", "02", "03", "04", "05", "06"], "LOC2": ["02", "03", "04", "05", "06", "07"],
+         "LOC3": ["08", "09", "10"]}
+
+
+def _rot(axis: Sequence[float], angle: float) -> NDArray[np.float64]:
+    a = np.asarray(axis, dtype=np.float64)
+    return matrix_from_rvec(a / np.linalg.norm(a) * angle)
+
+
+def look_at(centre: Sequence[float], target: NDArray[np.float64]) -> Rigid:
+    """world_from_cam of an OpenCV camera (x right, y down, z forward) at `centre` looking at `target`, z up."""
+    z = target - np.asarray(centre)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z]), np.asarray(centre, dtype=np.float64)
+
+
+def world_from_board(k: int, board: Board = BOARD) -> Rigid:
+    """Board pose at stop k (tracker frame): centre on a curved path, facing the rail, tilted a little."""
+    centre = np.array([-250.0 + 90.0 * k, 1000.0 + 60.0 * np.sin(k), 200.0 + 50.0 * np.cos(1.3 * k)])
+    facing = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # board x right, y down, z away
+    r = facing @ _rot([0.3, 1.0, 0.2], 0.15 * np.sin(0.9 * k + 0.4)) @ _rot([1.0, 0.0, 0.3], 0.1 * np.cos(k))
+    return r, centre - r @ board.centre_board()
+
+
+def render_board(board: Board, cam_from_board: Rigid, px_per_mm: float = 4.0) -> NDArray[np.uint8]:
+    """A grey image (HEIGHT, WIDTH) of the printed board at the pose, by warping a flat texture through K."""
+    s, margin = board.square_mm, board.square_mm
+    x0 = y0 = -s - margin
+    w_mm, h_mm = (board.cols + 1) * s + 2 * margin, (board.rows + 1) * s + 2 * margin
+    tex = np.full((int(h_mm * px_per_mm), int(w_mm * px_per_mm)), 255, np.uint8)
+    for j in range(-1, board.rows):
+        for i in range(-1, board.cols):
+            if (i + j) % 2 == 0:
+                u0, v0 = int(round((i * s - x0) * px_per_mm)), int(round((j * s - y0) * px_per_mm))
+                tex[v0:v0 + int(s * px_per_mm), u0:u0 + int(s * px_per_mm)] = 20
+    r, t = cam_from_board
+    board_from_tex = np.array([[1 / px_per_mm, 0, x0 + 0.5 / px_per_mm], [0, 1 / px_per_mm, y0 + 0.5 / px_per_mm],
+                               [0, 0, 1]])
+    img_from_board = K @ np.column_stack([r[:, 0], r[:, 1], t])
+    return cv2.warpPerspective(tex, img_from_board @ board_from_tex, (WIDTH, HEIGHT), flags=cv2.INTER_LINEAR,
+                               borderValue=128)
+
+
+@dataclass
+class SyntheticSession:
+    session_id: int
+    board: Board
+    world_from_cam: dict[str, Rigid]
+    world_from_board: dict[str, Rigid]
+    cam_from_board: dict[tuple[str, str], Rigid]
+    tracker_mm: dict[str, NDArray[np.float64]]
+    registered: tuple[str, ...]
+    image_paths: dict[tuple[str, str], Path] = field(default_factory=dict)
+
+    def all_stops(self) -> list[str]:
+        return sorted({s for stops in STOPS.values() for s in stops} | set(self.tracker_mm))
+
+
+def make_synthetic_session(factory: sessionmaker[Session], data_dir: Path, *, register: Sequence[str] = ("LOC1",),
+                           locations: Sequence[str] = ("LOC1", "LOC2", "LOC3"), seed: int = 7,
+                           name: str = "synthetic rail") -> SyntheticSession:
+    """Insert a ready session; LOC1 is the reference. Locations in `register` get their true tracker_from_cam."""
+    rng = np.random.default_rng(seed)
+    board = BOARD
+    store = ImageStore(data_dir)
+    stops_all = sorted({s for lb in locations for s in STOPS[lb]})
+    world_from_board_all = {s: world_from_board(int(s), board) for s in stops_all}
+    tracker = {s: world_from_board_all[s][0] @ board.centre_board() + world_from_board_all[s][1]
+               + rng.normal(0, TRACKER_NOISE_MM, 3) for s in stops_all if int(s) <= 7}
+    truth = SyntheticSession(0, board, {}, world_from_board_all, {}, tracker, tuple(register))
+    scratch = Path(tempfile.mkdtemp(dir=data_dir.parent if data_dir.parent.exists() else None))
+    with factory() as db, db.begin():
+        session = SessionRow(
+            name=name, board_spec=BoardSpec(name="9x6", cols=board.cols, rows=board.rows, square_mm=board.square_mm,
+                                            pairing=EdgePairing.X_EDGES),
+            camera=Camera(name="synthetic 640x480", width_px=WIDTH, height_px=HEIGHT),
+        )
+        db.add(session)
+        for stop, p in tracker.items():
+            session.tracker_readings.append(TrackerReading(stop_id=stop, x_mm=p[0], y_mm=p[1], z_mm=p[2]))
+        for i, label in enumerate(locations):
+            w_from_c = look_at(CAMERA_CENTRES[label], LOOK_AT)
+            truth.world_from_cam[label] = w_from_c
+            loc = CameraLocation(label=label, d_mm=300.0 * i, is_reference=(i == 0))
+            loc.calibration = Calibration(
+                source=CalibrationSource.IMAGES, fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], skew=0.0,
+                dist_model="k1k2p1p2k3", dist=DIST.tolist(), image_width=WIDTH, image_height=HEIGHT, rms_px=0.1,
+            )
+            session.locations.append(loc)
+            dys, rmss = [], []
+            for stop in STOPS[label]:
+                r_wc, t_wc = w_from_c
+                r_wb, t_wb = world_from_board_all[stop]
+                r = r_wc.T @ r_wb
+                t = r_wc.T @ (t_wb - t_wc)
+                truth.cam_from_board[(label, stop)] = (r, t)
+                rvec = rvec_from_matrix(r)
+                projected = cv2.projectPoints(board.object_points(), rvec, t, K, DIST)[0].reshape(-1, 2)
+                detected = projected + rng.normal(0, CORNER_NOISE_PX, projected.shape)
+                residuals = projected - detected
+                rms = float(np.sqrt(np.mean(np.sum(residuals**2, axis=1))))
+                corners_cam = labelled_corners_cam(board, rvec[None], t[None])[0]
+                dy = float(delta_y(corners_cam)[0])
+                dys.append(dy)
+                rmss.append(rms)
+                ext = ".png" if label != "LOC2" else ".jpg"
+                ok, buf = cv2.imencode(ext, render_board(board, (r, t)))
+                assert ok
+                tmp = scratch / f"{label}-{stop}{ext}"
+                tmp.write_bytes(buf.tobytes())
+                info = store.put(tmp)
+                truth.image_paths[(label, stop)] = store.absolute(info.rel_path)
+                image = db.query(ImageRow).filter_by(sha256=info.sha256).one_or_none() or ImageRow(
+                    sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path, media_type=info.media_type,
+                    width=WIDTH, height=HEIGHT)
+                loc.views.append(View(
+                    stop_id=stop, image=image, detected=True, rvec=rvec.tolist(), tvec_mm=t.tolist(), rms_px=rms,
+                    corners_px=detected.tolist(), residuals_px=residuals.tolist(), corners_cam_mm=corners_cam.tolist(),
+                    dy_mm=dy,
+                ))
+            loc.delta_y_sum_mm, loc.delta_y_mean_mm = float(np.sum(dys)), float(np.mean(dys))
+            loc.n_views, loc.rms_px = len(dys), float(np.sqrt(np.mean(np.square(rmss))))
+            if label in register:
+                loc.registrations.append(_registration(board, w_from_c, truth, label))
+                loc.overall_error_mm = loc.registrations[0].overall_mm
+        db.flush()
+        truth.session_id = session.id
+    for f in scratch.iterdir():
+        f.unlink()
+    scratch.rmdir()
+    return truth
+
+
+def _registration(board: Board, tracker_from_cam: Rigid, truth: SyntheticSession, label: str) -> Registration:
+    r, t = tracker_from_cam
+    per_stop, errors = [], []
+    for stop in STOPS[label]:
+        if stop not in truth.tracker_mm:
+            continue
+        rb, tb = truth.cam_from_board[(label, stop)]
+        e = r @ (rb @ board.centre_board() + tb) + t - truth.tracker_mm[stop]
+        errors.append(e)
+        per_stop.append({"stop": stop, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
+                         "norm_mm": float(np.linalg.norm(e)), "loo_mm": None})
+    err = np.array(errors)
+    norms = np.linalg.norm(err, axis=1)
+    a, b, g = zyx_from_matrix(r)
+    return Registration(
+        n_frames=1, method="svd", alpha_rad=a, beta_rad=b, gamma_rad=g, x_mm=float(t[0]), y_mm=float(t[1]),
+        z_mm=float(t[2]), ex_mm=float(np.mean(np.abs(err[:, 0]))), ey_mm=float(np.mean(np.abs(err[:, 1]))),
+        ez_mm=float(np.mean(np.abs(err[:, 2]))), overall_mm=float(norms.mean()),
+        rms_mm=float(np.sqrt(np.mean(norms**2))), max_mm=float(norms.max()), degenerate=False,
+        singular_values=[], per_stop=per_stop,
+    )

@@ -1,0 +1,329 @@
+"""The Rerun recording of a stored session, read back with rerun.chunk.RrdReader, against known geometry.
+
+Rerun stores Transform3D, Pinhole and point positions as float32, so those are compared with the stored
+float64 value rounded to float32 (exactly); the recording also carries the float64 transforms as
+AnyValues, compared to 1e-9.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import time
+import warnings
+from collections import defaultdict
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+import cv2
+import numpy as np
+import pytest
+import rerun_cli
+from click.testing import CliRunner
+from rerun.chunk import RrdReader
+from rerun.error_utils import RerunWarning
+
+from tests.factories import STOPS, K, make_synthetic_session
+from vantage.cli.main import cli
+from vantage.core.rotation import matrix_from_rvec
+from vantage.errors import NotFoundError
+from vantage_viewer import web_assets
+from vantage_viewer.geometry import compose, invert, mean_transform
+from vantage_viewer.live import LiveStream
+from vantage_viewer.reader import read_session, stop_sort_key
+from vantage_viewer.recording import recording_bytes
+from vantage_viewer.scene import ERROR_MAGNIFICATION
+
+
+class Rrd:
+    """Every chunk of a recording, by entity: column name → list of (time or None, value)."""
+
+    def __init__(self, path: Path) -> None:
+        reader = RrdReader(path)
+        self.recordings = reader.recordings()
+        self.blueprints = reader.blueprints()
+        self.blueprint_chunks = reader.stream(store=self.blueprints[0]).to_chunks() if self.blueprints else []
+        self.columns: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+        for chunk in reader.stream().to_chunks():
+            batch = chunk.to_record_batch()
+            timed = "stop" in chunk.timeline_names
+            times = batch.column("stop").to_pylist() if timed else [None] * batch.num_rows
+            for name in batch.schema.names:
+                if (timed and name == "stop") or name == "rerun.controls.RowId":
+                    continue
+                for t, value in zip(times, batch.column(name).to_pylist(), strict=True):
+                    if value is not None:
+                        self.columns[chunk.entity_path][name].append((t, value))
+
+    def static(self, entity: str, column: str) -> list:
+        values = [v for t, v in self.columns[entity][column] if t is None]
+        assert len(values) == 1, f"{entity} {column}: {len(values)} static values"
+        return values[0]
+
+    def entities_with(self, column: str) -> set[str]:
+        return {e for e, cols in self.columns.items() if column in cols}
+
+
+def f32(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32).astype(np.float64)
+
+
+@pytest.fixture
+def synthetic(db_factory, migrated):  # type: ignore[no-untyped-def]
+    return make_synthetic_session(db_factory, migrated.data_dir)
+
+
+def _recording(db_factory, migrated, session_id: int, tmp_path: Path, **kw) -> tuple[Rrd, bytes, float]:  # type: ignore[no-untyped-def]
+    with db_factory() as db:
+        session = read_session(db, session_id, migrated.data_dir)
+    t0 = time.perf_counter()
+    data = recording_bytes(session, **kw)
+    seconds = time.perf_counter() - t0
+    path = tmp_path / "s.rrd"
+    path.write_bytes(data)
+    return Rrd(path), data, seconds
+
+
+def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated, synthetic, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    rrd, data, seconds = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
+    print(f"\n.rrd of the synthetic session: {len(data) / 1e3:.0f} kB, built in {seconds:.2f} s")
+    assert data[:4] == b"RRF2"
+    assert [r.recording_id for r in rrd.recordings] == [f"vantage-session-{synthetic.session_id}"]
+    # One pinhole per location in the world tree (LOC3 shares no stop and is unregistered: logged apart).
+    pinholes = {e for e in rrd.entities_with("Pinhole:image_from_camera") if not e.startswith("/pattern")}
+    assert pinholes == {"/world/locations/LOC1/camera", "/world/locations/LOC2/camera", "/unplaced/LOC3/camera"}
+    for entity in pinholes:
+        k_cols = np.array(rrd.static(entity, "Pinhole:image_from_camera")[0]).reshape(3, 3, order="F")
+        assert np.array_equal(k_cols, f32(K))
+        assert rrd.static(entity, "Pinhole:resolution")[0] == [640.0, 480.0]
+    # One board per view, its transform the stored cam_from_board.
+    boards = {e for e in rrd.entities_with("Transform3D:translation") if "/boards/" in e}
+    expected = {f"/world/locations/{lb}/boards/{s}" for lb in ("LOC1", "LOC2") for s in STOPS[lb]}
+    expected |= {f"/unplaced/LOC3/boards/{s}" for s in STOPS["LOC3"]}
+    assert boards == expected
+    with db_factory() as db:
+        stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    for loc in stored.locations:
+        root = "world/locations" if loc.label != "LOC3" else "unplaced"
+        for view in loc.views:
+            entity = f"/{root}/{loc.label}/boards/{view.stop}"
+            r = matrix_from_rvec(view.rvec)
+            assert np.array_equal(np.array(rrd.static(entity, "Transform3D:translation")[0]), f32(view.tvec_mm))
+            assert np.array_equal(np.array(rrd.static(entity, "Transform3D:mat3x3")[0]).reshape(3, 3, order="F"),
+                                  f32(r))
+            assert np.allclose(rrd.static(entity, "cam_from_board_t_mm"), view.tvec_mm, rtol=0, atol=1e-9)
+            assert np.allclose(np.reshape(rrd.static(entity, "cam_from_board_R"), (3, 3)), r, rtol=0, atol=1e-12)
+            truth_r, truth_t = synthetic.cam_from_board[(loc.label, view.stop)]
+            assert np.allclose(view.tvec_mm, truth_t, atol=1e-9) and np.allclose(r, truth_r, atol=1e-9)
+    # The layout travels with the recording and names the three 3D tabs.
+    assert rrd.blueprints, "no blueprint in the .rrd"
+    texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
+    for name in ("World (tracker frame)", "Camera-centric (LOC1)", "Pattern-centric (board frame)",
+                 "Reprojection RMS per view (px)"):
+        assert name in texts
+
+
+def test_world_is_the_tracker_frame_when_registered(db_factory, migrated, synthetic, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
+    readme = rrd.static("/world/README", "TextDocument:text")[0]
+    assert "laser-tracker frame" in readme and "LOC3**: could not be placed" in readme
+    assert f"×{ERROR_MAGNIFICATION}" in readme
+    # Registered LOC1: world_from_cam = tracker_from_cam (exact in the float64 copy).
+    for label in ("LOC1", "LOC2"):
+        r_true, t_true = synthetic.world_from_cam[label]
+        t = np.array(rrd.static(f"/world/locations/{label}", "world_from_cam_t_mm"))
+        r = np.reshape(rrd.static(f"/world/locations/{label}", "world_from_cam_R"), (3, 3))
+        # LOC1 through angles stored in the Registration row, LOC2 through 5 shared exact board poses.
+        assert np.allclose(t, t_true, rtol=0, atol=1e-9), label
+        assert np.allclose(r, r_true, rtol=0, atol=1e-12), label
+    # Tracker points, camera-derived centres, errors magnified ×50 from the tracker point to the centre.
+    points = np.array(rrd.static("/world/tracker/points", "Points3D:positions"))
+    assert len(points) == len(synthetic.tracker_mm)
+    origins = np.array(rrd.static(f"/world/tracker/errors_x{ERROR_MAGNIFICATION}/LOC1", "Arrows3D:origins"))
+    vectors = np.array(rrd.static(f"/world/tracker/errors_x{ERROR_MAGNIFICATION}/LOC1", "Arrows3D:vectors"))
+    centres = np.array(rrd.static("/world/tracker/centres/LOC1", "Points3D:positions"))
+    stops = [s for s in STOPS["LOC1"] if s in synthetic.tracker_mm]
+    truth_centres = []
+    for s in stops:
+        r, t = compose(synthetic.world_from_cam["LOC1"], synthetic.cam_from_board[("LOC1", s)])
+        truth_centres.append(r @ synthetic.board.centre_board() + t)
+    p = np.array([synthetic.tracker_mm[s] for s in stops])
+    assert np.allclose(centres, truth_centres, atol=1e-3)
+    assert np.allclose(origins, p, atol=1e-3)
+    assert np.allclose(vectors, ERROR_MAGNIFICATION * (np.array(truth_centres) - p), atol=ERROR_MAGNIFICATION * 1e-3)
+    # The tracker noise is 0.05 mm per axis: the drawn arrows are that ×50, not zero, not metres.
+    assert 0.3 < np.median(np.linalg.norm(vectors, axis=1)) < 10
+
+
+def test_world_is_the_reference_camera_without_registration(db_factory, migrated, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    synthetic = make_synthetic_session(db_factory, migrated.data_dir, register=())
+    rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
+    assert "camera frame of LOC1" in rrd.static("/world/README", "TextDocument:text")[0]
+    assert rrd.static("/world", "ViewCoordinates:xyz") == rrd.static("/pattern", "ViewCoordinates:xyz")  # RDF
+    ref_from_world = invert(synthetic.world_from_cam["LOC1"])
+    r_true, t_true = compose(ref_from_world, synthetic.world_from_cam["LOC2"])
+    assert np.allclose(rrd.static("/world/locations/LOC1", "world_from_cam_t_mm"), 0, atol=0)
+    assert np.allclose(rrd.static("/world/locations/LOC2", "world_from_cam_t_mm"), t_true, atol=1e-9)
+    assert np.allclose(np.reshape(rrd.static("/world/locations/LOC2", "world_from_cam_R"), (3, 3)), r_true,
+                       atol=1e-12)
+    assert "/world/tracker/points" not in rrd.columns  # readings exist, but no frame to draw them in
+
+
+def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory, migrated, synthetic,
+                                                                    tmp_path) -> None:  # type: ignore[no-untyped-def]
+    rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
+    order = sorted(synthetic.all_stops(), key=stop_sort_key)
+    with db_factory() as db:
+        stored = {loc.label: loc for loc in read_session(db, synthetic.session_id, migrated.data_dir).locations}
+    cam = "/world/locations/LOC2/camera"
+    blobs = dict(rrd.columns[f"{cam}/image"]["EncodedImage:blob"])
+    media = dict(rrd.columns[f"{cam}/image"]["EncodedImage:media_type"])
+    for view in stored["LOC2"].views:
+        k = order.index(view.stop)
+        # The stored file's bytes, not re-encoded:
+        assert bytes(blobs[k][0]) == synthetic.image_paths[("LOC2", view.stop)].read_bytes()
+        assert media[k][0] == "image/jpeg"
+        detected = np.array(dict(rrd.columns[f"{cam}/corners/detected"]["Points2D:positions"])[k])
+        reprojected = np.array(dict(rrd.columns[f"{cam}/corners/reprojected"]["Points2D:positions"])[k])
+        assert np.array_equal(detected, f32(view.corners_px))
+        assert np.array_equal(reprojected, f32(view.corners_px + view.residuals_px))
+        # Reprojected = the model's projection of the stored pose: check independently with OpenCV.
+        projected = cv2.projectPoints(synthetic.board.object_points(), view.rvec, view.tvec_mm, K,
+                                      stored["LOC2"].camera.dist)[0].reshape(-1, 2)
+        assert np.max(np.abs(reprojected - projected)) < 1e-3
+    und = dict(rrd.columns[f"{cam}/undistorted"]["EncodedImage:blob"])
+    first = bytes(und[order.index(STOPS["LOC2"][0])][0])
+    assert first[:3] == b"\xff\xd8\xff"
+    assert cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_UNCHANGED).shape[:2] == (480, 640)
+    # At stop 01 LOC2 saw nothing: its image is cleared there, not left over from another stop.
+    assert order.index("01") not in blobs
+    for name, attr in (("rms_px", "rms_px"), ("dy_mm", "dy_mm")):
+        series = dict(rrd.columns[f"/metrics/{name}/LOC1"]["Scalars:scalars"])
+        assert sorted(series) == [order.index(s) for s in STOPS["LOC1"]]
+        for view in stored["LOC1"].views:
+            assert series[order.index(view.stop)][0] == pytest.approx(getattr(view, attr), rel=1e-12)
+
+
+def test_placement_averages_the_shared_stops() -> None:
+    rng = np.random.default_rng(3)
+    r0 = matrix_from_rvec([0.1, -0.2, 0.3])
+    estimates = [(matrix_from_rvec(cv2.Rodrigues(r0)[0].ravel() + rng.normal(0, 1e-3, 3)),
+                  np.array([10.0, 20.0, 30.0]) + rng.normal(0, 0.1, 3)) for _ in range(200)]
+    mean = mean_transform(estimates)
+    assert np.linalg.norm(mean.transform[1] - [10, 20, 30]) < 4 * 0.1 * np.sqrt(3 / 200)
+    angle = np.arccos(np.clip((np.trace(mean.transform[0].T @ r0) - 1) / 2, -1, 1))
+    assert angle < 4 * 1e-3 * np.sqrt(3 / 200)
+    assert 0.1 < mean.spread_mm < 1.0
+
+
+def test_missing_session_raises_not_found(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    with db_factory() as db, pytest.raises(NotFoundError, match="session 9999"):
+        read_session(db, 9999, migrated.data_dir)
+
+
+def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    synthetic = make_synthetic_session(db_factory, migrated.data_dir)
+    app = client.app
+    r = client.get(app.url_path_for("session_recording", session_id=synthetic.session_id))
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    assert r.content[:4] == b"RRF2"
+    missing = client.get(app.url_path_for("session_recording", session_id=synthetic.session_id + 99))
+    assert missing.status_code == 404 and "does not exist" in missing.json()["detail"]
+    wasm = client.get(app.url_path_for("viewer_asset", name="re_viewer_bg.wasm"))
+    assert wasm.status_code == 200 and wasm.headers["content-type"] == "application/wasm"
+    assert web_assets.wasm_length(wasm.content, 0) == len(wasm.content) > 1_000_000
+    js = client.get(app.url_path_for("viewer_asset", name="re_viewer.js"))
+    assert js.headers["content-type"].startswith("text/javascript") and b"wasm_bindgen" in js.content
+    index = client.get(app.url_path_for("viewer_index"))
+    assert index.headers["content-type"].startswith("text/html") and b'src="re_viewer.js"' in index.content
+    assert client.get(app.url_path_for("viewer_asset", name="secrets.txt")).status_code == 404
+    page = client.get(app.url_path_for("session_viewer_page", session_id=synthetic.session_id))
+    assert page.status_code == 200
+    src = page.text.split('id="rerun-viewer"')[1].split('src="')[1].split('"')[0].replace("&amp;", "&")
+    query = parse_qs(urlsplit(src).query)
+    assert urlsplit(src).path == "/viewer/" and query["renderer"] == ["webgl"]
+    assert query["url"] == [f"http://testserver/api/v1/sessions/{synthetic.session_id}/recording.rrd"]
+    assert client.get(app.url_path_for("session_viewer_page", session_id=12345)).status_code == 404
+
+
+def test_cli_view_saves_a_recording(db_factory, migrated, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    synthetic = make_synthetic_session(db_factory, migrated.data_dir)
+    from vantage.settings import get_settings
+
+    monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
+    if migrated.database_url:
+        monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.database_url)
+    get_settings.cache_clear()
+    try:
+        out = tmp_path / "cli.rrd"
+        result = CliRunner().invoke(cli, ["view", str(synthetic.session_id), "--save", str(out)])
+        assert result.exit_code == 0, result.output
+        assert "wrote" in result.output and Rrd(out).recordings
+        bad = CliRunner().invoke(cli, ["view", "4242", "--save", str(tmp_path / "x.rrd")])
+        assert bad.exit_code != 0 and "session 4242 does not exist" in bad.output
+    finally:
+        get_settings.cache_clear()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """rerun's own binary listens on 127.0.0.1 (as the native viewer does) and saves what it receives."""
+    synthetic = make_synthetic_session(db_factory, migrated.data_dir)
+    with db_factory() as db:
+        stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    port, out = _free_port(), tmp_path / "live.rrd"
+    binary = Path(rerun_cli.__file__).parent / "rerun"
+    proc = subprocess.Popen([str(binary), "--bind", "127.0.0.1", "--port", str(port), "--save", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "RUST_LOG": "warn"})
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "rerun did not start listening"
+                time.sleep(0.05)
+        with LiveStream(f"rerun+http://127.0.0.1:{port}/proxy", session_id=synthetic.session_id,
+                        board=stored.board) as live:
+            for loc in stored.locations[:2]:
+                live.log_location(loc.label, loc.camera, registration=loc.registration)
+                for view in loc.views:
+                    live.log_view(loc.label, view)
+        time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    with warnings.catch_warnings():  # a stream cut by Ctrl-C has no footer; reading it says so
+        warnings.filterwarnings("ignore", category=RerunWarning, message=".*no footer.*")
+        rrd = Rrd(out)
+    assert [r.recording_id for r in rrd.recordings] == [f"vantage-session-{synthetic.session_id}"]
+    view = stored.locations[1].views[2]
+    entity = f"/world/locations/LOC2/boards/{view.stop}"
+    assert np.allclose(rrd.static(entity, "cam_from_board_t_mm"), view.tvec_mm, atol=1e-9)
+    assert "laser-tracker frame" in rrd.columns["/world/README"]["TextDocument:text"][-1][1][0]
+    t = np.array(rrd.columns["/world/locations/LOC2"]["world_from_cam_t_mm"][-1][1])
+    assert np.allclose(t, synthetic.world_from_cam["LOC2"][1], atol=1e-9)  # placed once LOC1 was registered
+
+
+def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog) -> None:  # type: ignore[no-untyped-def]
+    synthetic = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",))
+    with db_factory() as db:
+        stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    t0 = time.monotonic()
+    live = LiveStream(f"rerun+http://127.0.0.1:{_free_port()}/proxy", board=stored.board, flush_timeout_s=0.5)
+    loc = stored.locations[0]
+    live.log_location(loc.label, loc.camera, registration=loc.registration)
+    live.log_view(loc.label, loc.views[0])
+    live.log_view("LOC9", loc.views[0])  # a caller error is reported as a warning, not raised into the import
+    live.close()
+    assert time.monotonic() - t0 < 15  # rerun waits 5 s for a last connection attempt on close
+    assert "live Rerun stream: log_view failed" in caplog.text and "LOC9" in caplog.text

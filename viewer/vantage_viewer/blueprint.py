@@ -1,0 +1,55 @@
+"""The layout sent with every recording: the 3D world (plus camera- and pattern-centric tabs, as MATLAB's
+showExtrinsics offers), the selected camera's image and undistorted image, and the per-view error charts."""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+from vantage_viewer.geometry import Placement
+from vantage_viewer.reader import SessionData
+from vantage_viewer.scene import TIMELINE, location_path
+
+
+def selected_location(session: SessionData, placement: Placement, label: str | None = None) -> str | None:
+    """The location whose camera the layout shows: `label`, else the reference, else the first placed one."""
+    labels = [loc.label for loc in session.locations]
+    if label is not None:
+        if label not in labels:
+            raise ValueError(f"session {session.id} has no location {label!r} (it has {', '.join(labels)})")
+        return label
+    ref = [loc.label for loc in session.locations if loc.is_reference and loc.camera is not None]
+    placed = [lb for lb in labels if lb in placement.world_from_cam]
+    return (ref or placed or labels or [None])[0]
+
+
+def blueprint(session: SessionData, placement: Placement, selected: str | None = None) -> rrb.Blueprint:
+    """Tabs of 3D views on the left; the selected camera's images and the error charts on the right."""
+    label = selected_location(session, placement, selected)
+    undistorted = [f"- /{location_path(loc.label, placement)}/camera/undistorted/**" for loc in session.locations]
+    world_name = "World (tracker frame)" if placement.world == "tracker" else f"World ({placement.world_label} camera)"
+    spatial = [rrb.Spatial3DView(name=world_name, origin="/world", contents=["+ /world/**", *undistorted])]
+    right: list[rrb.View | rrb.Container] = []
+    if label is not None:
+        base = "/" + location_path(label, placement)
+        root = "/world/**" if base.startswith("/world") else f"{base}/**"
+        spatial.append(rrb.Spatial3DView(name=f"Camera-centric ({label})", origin=base,
+                                         contents=[f"+ {root}", *undistorted]))
+        right.append(rrb.Tabs(
+            rrb.Spatial2DView(name=f"{label}: image, detected (green) and reprojected (magenta) corners",
+                              origin=f"{base}/camera", contents=["+ $origin/**", "- $origin/undistorted/**"]),
+            rrb.Spatial2DView(name=f"{label}: undistorted", origin=f"{base}/camera",
+                              contents=["+ $origin/undistorted/**"]),
+        ))
+    spatial.append(rrb.Spatial3DView(name="Pattern-centric (board frame)", origin="/pattern"))
+    right += [rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px"),
+              rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm")]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Tabs(*spatial, active_tab=0),
+            rrb.Vertical(*right, row_shares=[2, 1, 1] if label is not None else [1, 1]),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=TIMELINE, expanded=True),
+        rrb.BlueprintPanel(expanded=False),
+        rrb.SelectionPanel(expanded=False),
+    )

@@ -1,0 +1,213 @@
+"""Stream an import to a running Rerun viewer as it solves each location and view.
+
+    live = LiveStream("rerun+http://127.0.0.1:9876/proxy", session_id=12)   # `rerun` listens there
+    live.log_location("LOC1", camera, is_reference=True)
+    live.log_view("LOC1", view)                                              # after each solved view
+    live.log_outcome("LOC2", board, outcome, registration)                  # or a whole location at once
+    live.close()
+
+The scene has the stored recording's layout and entity paths (`vantage_viewer.scene`) and the same
+recording id, so the native viewer merges the live stream with a later `vantage view`. Every location is
+logged under ``world/locations/<label>``; after each call the cameras are placed again by the stored
+recording's rule (`place_locations`), and a location that cannot be placed yet sits at the world origin
+until it can (the README entity says so). Streaming is best effort: an error (no viewer, a dropped
+connection) is logged once as a warning and never raised into the import.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import re
+from collections.abc import Callable
+from typing import Any, ParamSpec, TypeVar
+
+import numpy as np
+import rerun as rr
+
+from vantage.core.board import Board
+from vantage.core.rotation import matrix_from_zyx
+from vantage_viewer.blueprint import blueprint
+from vantage_viewer.geometry import Placement, Rigid, place_locations
+from vantage_viewer.reader import CameraData, LocationData, RegistrationData, SessionData, ViewData
+from vantage_viewer.recording import APPLICATION_ID, recording_id
+from vantage_viewer.scene import (
+    TIMELINE,
+    location_color,
+    log_board,
+    log_board_geometry,
+    log_camera,
+    log_view_images,
+    log_world,
+)
+
+log = logging.getLogger(__name__)
+P = ParamSpec("P")
+T = TypeVar("T")
+
+
+def _best_effort(method: Callable[P, T]) -> Callable[P, T | None]:
+    @functools.wraps(method)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> T | None:
+        self = args[0]
+        try:
+            return method(*args, **kwargs)
+        except Exception as exc:  # the import must not fail because the viewer is gone
+            if not getattr(self, "_warned", False):
+                log.warning("live Rerun stream: %s failed (%s); the import goes on without it", method.__name__, exc)
+                self._warned = True  # type: ignore[attr-defined]
+            return None
+    return wrapper
+
+
+class LiveStream:
+    """A recording stream connected over gRPC to a Rerun viewer (or any `rerun` listening at `url`)."""
+
+    def __init__(self, url: str, *, session_id: int | None = None, name: str = "import in progress",
+                 board: Board | None = None, flush_timeout_s: float = 2.0) -> None:
+        self.url = url
+        self.session = SessionData(id=session_id or 0, name=name, board=board or Board(2, 2, 1.0), locations=[])
+        self._board_known = board is not None
+        self.flush_timeout_s = flush_timeout_s
+        self._sequence: dict[str, int] = {}
+        self._placement_key: tuple | None = None
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(session_id) if session_id else None)
+        self.rec.connect_grpc(url)
+
+    # -- what the import calls ------------------------------------------------------------------------------
+
+    @_best_effort
+    def log_location(self, label: str, camera: CameraData | None, *, d_mm: float = 0.0,
+                     is_reference: bool | None = None, registration: RegistrationData | None = None,
+                     board: Board | None = None) -> None:
+        """A location's camera (intrinsics, optional tracker registration); the first one is the reference
+        unless `is_reference` says otherwise."""
+        if board is not None:
+            self._set_board(board)
+        ref = is_reference if is_reference is not None else not self.session.locations
+        loc = self._location(label)
+        if loc is None:
+            loc = LocationData(label=label, d_mm=d_mm, is_reference=ref, camera=camera)
+            self.session.locations.append(loc)
+        else:
+            loc.camera, loc.d_mm, loc.is_reference = camera, d_mm, ref
+        loc.registration = registration
+        self._replace()
+
+    @_best_effort
+    def log_view(self, label: str, view: ViewData) -> None:
+        """One solved view of a logged location: its board at the pose, its corners (and image if it has a path)
+        and its scalars, at the view's place on the `stop` timeline."""
+        loc = self._location(label)
+        if loc is None:
+            raise ValueError(f"log_location({label!r}, …) must come before its views")
+        loc.views = [v for v in loc.views if v.stop != view.stop] + [view]
+        base = f"world/locations/{label}"
+        color = location_color(self.session.locations.index(loc))
+        k = self._stop_sequence(view.stop)
+        if view.posed:
+            log_board(self.rec, self.session.board, f"{base}/boards/{view.stop}", view, color)
+            self.rec.set_time(TIMELINE, sequence=k)
+            r, t = view.cam_from_board
+            self.rec.log(f"{base}/board", rr.Transform3D(translation=t, mat3x3=r))
+            log_board_geometry(self.rec, self.session.board, f"{base}/board", color, show_labels=True, static=False)
+            for name, value in (("rms_px", view.rms_px), ("dy_mm", view.dy_mm)):
+                if value is not None:
+                    self.rec.log(f"metrics/{name}/{label}", rr.Scalars(float(value)))
+        if loc.camera is not None:
+            log_view_images(self.rec, base, loc, view, k, undistort=False)
+        self.rec.reset_time()
+        if len(self.session.locations) > 1 and view.posed:
+            self._replace()
+
+    @_best_effort
+    def log_outcome(self, label: str, board: Board, outcome: Any, registration: Any = None) -> None:
+        """A whole analysed location, from the import's `LocationOutcome` (model, views) and its tracker
+        registration (angles_rad, t_mm, …) if any."""
+        self._set_board(board)
+        m = outcome.model
+        camera = CameraData(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, skew=m.skew, dist=np.asarray(m.dist),
+                            dist_model=m.dist_model, width=m.image_size[0], height=m.image_size[1], rms_px=m.rms_px)
+        reg = None
+        if registration is not None and not getattr(registration, "degenerate", False):
+            tracker_from_cam: Rigid = (matrix_from_zyx(*registration.angles_rad),
+                                       np.asarray(registration.t_mm, dtype=np.float64))
+            reg = RegistrationData(tracker_from_cam, registration.method, registration.overall_mm,
+                                   registration.rms_mm, len(registration.stops))
+        self.log_location(label, camera, registration=reg)
+        loc = self._location(label)
+        assert loc is not None
+        loc.dy_mean_mm = getattr(outcome, "dy_mean_mm", None)
+        loc.overall_error_mm = None if reg is None else reg.overall_mm
+        for v in outcome.views:
+            self.log_view(label, ViewData(
+                stop=v.stop, detected=v.detected, excluded=v.excluded, failure_reason=v.failure_reason,
+                rvec=None if v.rvec is None else np.asarray(v.rvec, dtype=np.float64).reshape(3),
+                tvec_mm=None if v.tvec_mm is None else np.asarray(v.tvec_mm, dtype=np.float64).reshape(3),
+                rms_px=v.rms_px, dy_mm=v.dy_mm,
+                corners_px=None if v.corners_px is None else np.asarray(v.corners_px, dtype=np.float64).reshape(-1, 2),
+                residuals_px=None if v.residuals_px is None else np.asarray(v.residuals_px,
+                                                                             dtype=np.float64).reshape(-1, 2),
+            ))
+        self._replace()
+        self.flush()
+
+    @_best_effort
+    def flush(self) -> None:
+        self.rec.flush(timeout_sec=self.flush_timeout_s)
+
+    @_best_effort
+    def close(self) -> None:
+        self.rec.flush(timeout_sec=self.flush_timeout_s)
+        self.rec.disconnect()
+
+    def __enter__(self) -> LiveStream:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # -- internals -----------------------------------------------------------------------------------------
+
+    def _location(self, label: str) -> LocationData | None:
+        return next((loc for loc in self.session.locations if loc.label == label), None)
+
+    def _set_board(self, board: Board) -> None:
+        if not self._board_known or board != self.session.board:
+            self.session.board = board
+            self._board_known = True
+
+    def _stop_sequence(self, stop: str) -> int:
+        """Numeric stop ids are their own sequence number; others are numbered in order of arrival."""
+        if stop not in self._sequence:
+            self._sequence[stop] = int(stop) if re.fullmatch(r"\d{1,9}", stop) else 10**9 + len(self._sequence)
+        return self._sequence[stop]
+
+    def _replace(self) -> None:
+        """Place every camera again; re-log the world, README, layout and every location's frame."""
+        placement = place_locations(self.session.locations)
+        key = _placement_key(self.session, placement)
+        first = self._placement_key is None
+        if key != self._placement_key:
+            log_world(self.rec, self.session, placement)
+            for i, loc in enumerate(self.session.locations):
+                world_from_cam = placement.world_from_cam.get(loc.label, (np.eye(3), np.zeros(3)))
+                log_camera(self.rec, loc, f"world/locations/{loc.label}", world_from_cam, location_color(i))
+            self.rec.send_blueprint(_live_blueprint(self.session, placement), make_active=first, make_default=True)
+            self._placement_key = key
+
+
+def _placement_key(session: SessionData, placement: Placement) -> tuple:
+    """What the re-logged entities depend on, comparable (numpy arrays are not)."""
+    frames = tuple((lb, r.tobytes(), t.tobytes()) for lb, (r, t) in sorted(placement.world_from_cam.items()))
+    locations = tuple((loc.label, loc.camera is not None, loc.dy_mean_mm, loc.overall_error_mm)
+                      for loc in session.locations)
+    return placement.world, placement.world_label, frames, locations, tuple(session.stops)
+
+
+def _live_blueprint(session: SessionData, placement: Placement) -> Any:
+    # The live tree keeps unplaced locations under world/, so name them as placed for the layout.
+    shown = Placement(placement.world, placement.world_label,
+                      {loc.label: placement.world_from_cam.get(loc.label, (np.eye(3), np.zeros(3)))
+                       for loc in session.locations}, placement.how, placement.unplaced)
+    return blueprint(session, shown)

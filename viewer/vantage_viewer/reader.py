@@ -1,0 +1,175 @@
+"""Stored rows → plain dataclasses the scene is built from (the only module that touches the database).
+
+Units and frames are those of the store (`vantage.store.models`): mm, radians, OpenCV pixels; a view's
+pose is cam_from_board (X_cam = R(rvec)·X_board + tvec).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from vantage.core.board import Board
+from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
+from vantage.services.sessions import get_session
+from vantage.store.models import CameraLocation, Registration
+
+Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def stop_sort_key(stop: str) -> tuple:
+    """Natural order of stop ids: '2' < '10', 'a2' < 'a10'; digits compare as numbers."""
+    return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", stop) if p)
+
+
+@dataclass(frozen=True)
+class CameraData:
+    """Intrinsics of one location: K in px, OpenCV distortion, image size (width, height) px."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float
+    dist: NDArray[np.float64]
+    dist_model: str
+    width: int
+    height: int
+    rms_px: float | None = None
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        """3×3 camera matrix, px."""
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class ViewData:
+    """One stop seen from one location. `image_path` is absolute (data_dir joined), or None."""
+
+    stop: str
+    detected: bool = True
+    excluded: bool = False
+    failure_reason: str | None = None
+    rvec: NDArray[np.float64] | None = None  # (3,) rad, cam_from_board
+    tvec_mm: NDArray[np.float64] | None = None  # (3,) mm
+    rms_px: float | None = None
+    corners_px: NDArray[np.float64] | None = None  # (N, 2) detected, px
+    residuals_px: NDArray[np.float64] | None = None  # (N, 2) reprojected − detected, px
+    dy_mm: float | None = None
+    image_path: Path | None = None
+    media_type: str | None = None
+
+    @property
+    def posed(self) -> bool:
+        return self.detected and not self.excluded and self.rvec is not None and self.tvec_mm is not None
+
+    @property
+    def cam_from_board(self) -> Rigid:
+        """(R (3, 3), t (3,) mm) of the stored pose; raises if the view has none."""
+        if self.rvec is None or self.tvec_mm is None:
+            raise ValueError(f"stop {self.stop!r} has no board pose")
+        return matrix_from_rvec(self.rvec), np.asarray(self.tvec_mm, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class RegistrationData:
+    """A usable tracker registration (n_frames = 1, not degenerate): tracker_from_cam and its errors (mm)."""
+
+    tracker_from_cam: Rigid
+    method: str
+    overall_mm: float
+    rms_mm: float
+    n_stops: int
+
+
+@dataclass
+class LocationData:
+    label: str
+    d_mm: float
+    is_reference: bool
+    camera: CameraData | None
+    views: list[ViewData] = field(default_factory=list)
+    registration: RegistrationData | None = None
+    registration_note: str | None = None
+    dy_mean_mm: float | None = None
+    overall_error_mm: float | None = None
+    rms_px: float | None = None
+
+    def posed_views(self) -> list[ViewData]:
+        return [v for v in self.views if v.posed]
+
+
+@dataclass
+class SessionData:
+    id: int
+    name: str
+    board: Board
+    locations: list[LocationData]
+    tracker: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → (3,) mm, tracker frame
+
+    @property
+    def stops(self) -> list[str]:
+        """Every stop id any location saw or the tracker measured, in natural order (the `stop` timeline)."""
+        ids = {v.stop for loc in self.locations for v in loc.views} | set(self.tracker)
+        return sorted(ids, key=stop_sort_key)
+
+
+def _array(value: object, shape: tuple[int, ...]) -> NDArray[np.float64] | None:
+    return None if value is None else np.asarray(value, dtype=np.float64).reshape(shape)
+
+
+def registration_data(rows: list[Registration]) -> tuple[RegistrationData | None, str | None]:
+    """The single-frame, non-degenerate registration of a location, or None and why not."""
+    single = [r for r in rows if r.n_frames == 1]
+    if not single:
+        return None, None
+    r = single[0]
+    if r.degenerate:
+        sv = ", ".join(f"{s:.3g}" for s in r.singular_values)
+        return None, f"registration is degenerate (singular values {sv} mm): not used to place the camera"
+    tracker_from_cam = (matrix_from_zyx(r.alpha_rad, r.beta_rad, r.gamma_rad), np.array([r.x_mm, r.y_mm, r.z_mm]))
+    return RegistrationData(tracker_from_cam, r.method, r.overall_mm, r.rms_mm, len(r.per_stop)), None
+
+
+def location_data(loc: CameraLocation, data_dir: Path) -> LocationData:
+    cal = loc.calibration
+    camera = None if cal is None else CameraData(
+        fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist, dtype=np.float64),
+        dist_model=cal.dist_model, width=cal.image_width, height=cal.image_height, rms_px=cal.rms_px,
+    )
+    views = []
+    for v in loc.views:
+        n = None if v.corners_px is None else len(v.corners_px)
+        views.append(ViewData(
+            stop=v.stop_id, detected=v.detected, excluded=v.excluded, failure_reason=v.failure_reason,
+            rvec=_array(v.rvec, (3,)), tvec_mm=_array(v.tvec_mm, (3,)), rms_px=v.rms_px,
+            corners_px=None if n is None else _array(v.corners_px, (n, 2)),
+            residuals_px=None if v.residuals_px is None else _array(v.residuals_px, (len(v.residuals_px), 2)),
+            dy_mm=v.dy_mm, image_path=None if v.image is None else data_dir / v.image.path,
+            media_type=None if v.image is None else v.image.media_type,
+        ))
+    views.sort(key=lambda v: stop_sort_key(v.stop))
+    registration, note = registration_data(loc.registrations)
+    return LocationData(
+        label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera, views=views,
+        registration=registration, registration_note=note, dy_mean_mm=loc.delta_y_mean_mm,
+        overall_error_mm=loc.overall_error_mm, rms_px=loc.rms_px,
+    )
+
+
+def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
+    """Everything the recording shows of session `session_id`; NotFoundError if it does not exist (or is importing)."""
+    s = get_session(db, session_id)
+    b = s.board_spec
+    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,  # type: ignore[arg-type]
+                  use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
+                  outline_height_mm=b.outline_height_mm)
+    locations = [location_data(loc, data_dir) for loc in s.locations]
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in s.tracker_readings}
+    return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker)
