@@ -314,6 +314,7 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
     assert np.allclose(t, synthetic.world_from_cam["LOC2"][1], atol=1e-9)  # placed once LOC1 was registered
 
 
+@pytest.mark.slow  # rerun waits 5 s for a last connection attempt when the stream closes
 def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog) -> None:  # type: ignore[no-untyped-def]
     synthetic = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",))
     with db_factory() as db:
