@@ -62,9 +62,10 @@ def _register_commands() -> None:
     from vantage.cli.register import register_cmd
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
     from vantage.cli.simulate import simulate
+    from vantage.cli.view import view
 
     for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
-                    export_cmd):
+                    export_cmd, view):
         cli.add_command(command)
 
 
