@@ -15,7 +15,7 @@ FORBIDDEN = {
              "vantage.store", "vantage.services", "vantage.api", "vantage.cli", "vantage_viewer"},
     "store": {"fastapi", "starlette", "rerun", "vantage.services", "vantage.api", "vantage.cli",
               "vantage_viewer"},
-    "services": {"fastapi", "starlette", "vantage.api", "vantage.cli"},
+    "services": {"fastapi", "starlette", "rerun", "vantage.api", "vantage.cli", "vantage_viewer"},
 }
 
 

@@ -22,6 +22,15 @@ from vantage.web import filters
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 
 
+def live_factory(rerun_url: str | None):  # type: ignore[no-untyped-def]
+    """A maker of Rerun live streams for imports, or None when VANTAGE_RERUN_URL is not set."""
+    if not rerun_url:
+        return None
+    from vantage_viewer.live import LiveStream
+
+    return lambda session_id: LiveStream(rerun_url, session_id=session_id)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app. The database must already be at the migration head (`vantage db upgrade`)."""
     settings = settings or get_settings()
@@ -38,7 +47,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recover(app.state.session_factory, settings)
         runner = JobRunner(app.state.session_factory)
         app.state.jobs = runner
-        app.state.imports = Imports(app.state.session_factory, settings, runner)
+        app.state.imports = Imports(app.state.session_factory, settings, runner, live_factory(settings.rerun_url))
         try:
             yield
         finally:

@@ -13,6 +13,7 @@ import logging
 import shutil
 import uuid
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -243,28 +244,23 @@ def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: 
 class Imports:
     """Starts imports: creates the hidden session and job, then runs the job on the runner."""
 
-    def __init__(self, factory: sessionmaker[Session], settings: Settings, runner: JobRunner) -> None:
+    def __init__(self, factory: sessionmaker[Session], settings: Settings, runner: JobRunner,
+                 live_factory: Callable[[int], Any] | None = None) -> None:
+        """`live_factory(session_id)` makes an observer with `log_outcome(label, board, outcome, registration)`
+        (the interfaces pass the Rerun live stream when VANTAGE_RERUN_URL is set)."""
         self.factory, self.settings, self.runner = factory, settings, runner
+        self.live_factory = live_factory
 
-    def start(self, zip_path: Path, *, is_demo: bool = False, live: Any = None) -> ImportTicket:
+    def start(self, zip_path: Path, *, is_demo: bool = False) -> ImportTicket:
         with self.factory() as db, db.begin():
             ticket = start_import(db, self.settings, zip_path, is_demo=is_demo)
-        if live is None and self.settings.rerun_url:
-            live = _live_stream(self.settings.rerun_url)
+        live = self.live_factory(ticket.session_id) if self.live_factory else None
         self.runner.submit(
             ticket.job_id,
             lambda progress: run_import(self.factory, self.settings, ticket, progress, live),
             on_failure=lambda: discard_import(self.factory, ticket),
         )
         return ticket
-
-
-def _live_stream(url: str) -> Any:
-    try:
-        from vantage_viewer.live import LiveStream
-    except ImportError:  # the viewer package is optional for the import itself
-        return None
-    return LiveStream(url)
 
 
 def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int]:
