@@ -54,3 +54,12 @@ def db_factory(migrated: Settings) -> Iterator[sessionmaker[Session]]:
 def client(migrated: Settings) -> Iterator[TestClient]:
     with TestClient(create_app(migrated)) as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def simulated(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    """`simulated(**kwargs) -> (folder, zip)`: simulated sessions, each rendered once per test run."""
+    from tests.sessions_support import make_simulated_session
+
+    root = tmp_path_factory.mktemp("simulated")
+    return lambda **kwargs: make_simulated_session(root, **kwargs)

@@ -328,18 +328,28 @@ def apply_outcome(location: CameraLocation, outcome: LocationOutcome, image_ids:
     location.n_views, location.rms_px = outcome.n_views, m.rms_px
 
 
+def _put_registration(location: CameraLocation, row: Registration) -> None:
+    """Insert or update (in place: the unit of work would insert before it deletes) the row for its N."""
+    existing = next((x for x in location.registrations if x.n_frames == row.n_frames), None)
+    if existing is None:
+        location.registrations.append(row)
+        return
+    for column in Registration.__table__.columns.keys():
+        if column not in ("id", "location_id"):
+            setattr(existing, column, getattr(row, column))
+
+
 def apply_registration(location: CameraLocation, r: reg_core.Registration | None) -> None:
-    location.registrations[:] = [x for x in location.registrations if x.n_frames != 1]
     if r is None:
+        location.registrations[:] = [x for x in location.registrations if x.n_frames != 1]
         location.overall_error_mm = None
         return
-    location.registrations.append(registration_row(r, 1))
+    _put_registration(location, registration_row(r, 1))
     location.overall_error_mm = r.overall_mm
 
 
 def apply_averaging(location: CameraLocation, study: Any) -> None:
     location.averaging_trials.clear()
-    location.registrations[:] = [x for x in location.registrations if x.n_frames == 1]
     for level in study.levels:
         r = level.registration
         location.averaging_trials.append(AveragingTrial(
@@ -349,4 +359,4 @@ def apply_averaging(location: CameraLocation, study: Any) -> None:
             rms_px=level.reproj_rms_px, criterion=study.criterion, is_best=level.n_frames == study.best_n,
         ))
         if r is not None and level.n_frames != 1:
-            location.registrations.append(registration_row(r, level.n_frames))
+            _put_registration(location, registration_row(r, level.n_frames))

@@ -1,0 +1,31 @@
+"""Simulated session zips for the service, API and browser tests, and job polling."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from vantage.core.simulate import Scenario, simulate_session, with_overrides
+
+
+def make_simulated_session(root: Path, locations: int = 3, stops: int = 6, burst: int | None = None,
+                           path: str = "pickplace", seed: int = 4) -> tuple[Path, Path]:
+    """(session folder, zip of it) of a simulated session under `root`; deterministic for the arguments."""
+    folder = root / f"sim-l{locations}-s{stops}-b{burst or 0}-{path}-{seed}"
+    zip_path = folder.with_suffix(".zip")
+    if not zip_path.exists():
+        scenario = with_overrides(Scenario(), locations=locations, stops=stops, burst=burst, path=path)
+        simulate_session(scenario, folder, seed, zip_output=True, workers=1)
+    return folder, zip_path
+
+
+def wait_for_job(client, job_url: str, timeout_s: float = 180.0) -> dict:  # type: ignore[no-untyped-def]
+    """Poll a job until it is done or failed; return its JSON."""
+    deadline = time.monotonic() + timeout_s
+    job: dict = {}
+    while time.monotonic() < deadline:
+        job = client.get(job_url).json()
+        if job["status"] in ("done", "failed"):
+            return job
+        time.sleep(0.1)
+    raise AssertionError(f"job {job_url} not finished after {timeout_s} s: {job}")

@@ -1,0 +1,213 @@
+"""Import → job → report on simulated sessions, through the real API (TestClient runs the lifespan and
+the job runner); results are compared with the core run directly on the same files and with the truth."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import func, select
+
+from tests.sessions_support import wait_for_job
+from vantage.core.board import Board, delta_y, labelled_corners_cam, location_displacement
+from vantage.core.calibration import CalibrationOptions, calibrate_detections
+from vantage.core.detection import detect_file
+from vantage.store.models import CameraLocation, Image, Job, Session, View
+
+pytestmark = pytest.mark.slow
+
+
+def _upload(client, data: bytes, name: str = "session.zip"):  # type: ignore[no-untyped-def]
+    return client.post("/api/v1/sessions/import", files={"archive": (name, data, "application/zip")})
+
+
+def _import(client, zip_path: Path) -> tuple[int, dict]:  # type: ignore[no-untyped-def]
+    response = _upload(client, zip_path.read_bytes())
+    assert response.status_code == 202, response.text
+    body = response.json()
+    job = wait_for_job(client, body["job_url"])
+    assert job["status"] == "done", job
+    return body["session_id"], job
+
+
+def _files_under(path: Path) -> list[Path]:
+    return sorted(p for p in path.rglob("*") if p.is_file()) if path.exists() else []
+
+
+@pytest.fixture
+def imported(client, simulated, migrated):  # type: ignore[no-untyped-def]
+    folder, zip_path = simulated()
+    session_id, job = _import(client, zip_path)
+    return folder, session_id, job
+
+
+def test_import_report_equals_the_core_on_the_same_files(client, imported, db_factory) -> None:  # type: ignore[no-untyped-def]
+    folder, session_id, job = imported
+    assert job["progress"] == 1.0 and job["error"] is None
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    manifest = json.loads((folder / "session.json").read_text())
+    board = Board(**{k: manifest["board"][k] for k in ("cols", "rows", "square_mm")})
+    assert [loc["label"] for loc in report["locations"]] == [loc["label"] for loc in manifest["locations"]]
+    for loc in report["locations"]:
+        detections = [detect_file(p, board) for p in sorted((folder / loc["label"]).glob("*.png"))]
+        result = calibrate_detections(detections, board, CalibrationOptions(dist_model="k1k2p1p2k3"))
+        dys = delta_y(labelled_corners_cam(board, [v.rvec for v in result.views], [v.tvec_mm for v in result.views]))
+        expected = location_displacement(dys)
+        assert loc["dY_mean_mm"] == pytest.approx(expected.mean_mm, abs=1e-9)
+        assert loc["dY_sum_mm"] == pytest.approx(expected.sum_mm, abs=1e-9)
+        assert loc["calibration"]["fx"] == pytest.approx(result.fx, abs=1e-9)
+        assert loc["rms_px"] == pytest.approx(result.rms_px, abs=1e-12)
+        assert loc["n_views"] == len(detections)
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(View)) == sum(len(x["views"]) for x in report["locations"])
+        assert db.scalar(select(func.count()).select_from(Image)) == 18
+
+
+def test_import_recovers_the_simulated_truth(client, imported) -> None:  # type: ignore[no-untyped-def]
+    folder, session_id, _ = imported
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    for loc, true_loc in zip(report["locations"], truth["locations"], strict=True):
+        # Δy error from the pose error: ~2W·δθ with δθ ≈ 1e-4 rad at these σ; 1 mm is a loose bound.
+        assert loc["dY_mean_mm"] == pytest.approx(true_loc["delta_Y_mean_mm"], abs=1.0)
+        assert loc["calibration"]["fx"] == pytest.approx(truth["intrinsics"]["fx"], rel=0.01)
+        reg = loc["registration"]
+        assert reg is not None and not reg["degenerate"]
+        assert reg["overall_mm"] < 2.0
+
+
+def test_stored_files_and_no_leftovers(client, imported, migrated) -> None:  # type: ignore[no-untyped-def]
+    images = _files_under(migrated.data_dir / "images")
+    assert len(images) == 18 and all(p.suffix == ".png" for p in images)
+    assert _files_under(migrated.data_dir / "staging") == []
+
+
+def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> None:  # type: ignore[no-untyped-def]
+    _, session_id, _ = imported
+    before = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][1]
+    url = f"/api/v1/sessions/{session_id}/locations/{before['label']}/excluded"
+    stop = before["views"][2]["stop"]
+    after = client.put(url, json={"stops": [stop]})
+    assert after.status_code == 200, after.text
+    body = after.json()
+    assert body["n_views"] == before["n_views"] - 1
+    assert body["dY_mean_mm"] != pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert next(v for v in body["views"] if v["stop"] == stop)["excluded"]
+    with db_factory() as db:
+        loc = db.scalar(select(CameraLocation).where(CameraLocation.label == before["label"]))
+        assert loc is not None and loc.n_views == before["n_views"] - 1
+    restored = client.put(url, json={"stops": []}).json()
+    assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert restored["calibration"]["fx"] == pytest.approx(before["calibration"]["fx"], abs=1e-9)
+
+
+def test_exclude_bad_requests(client, imported) -> None:  # type: ignore[no-untyped-def]
+    _, session_id, _ = imported
+    url = f"/api/v1/sessions/{session_id}/locations/LOC1/excluded"
+    assert client.put(url, json={"stops": ["99"]}).status_code == 422
+    assert "no stop(s) 99" in client.put(url, json={"stops": ["99"]}).json()["detail"]
+    too_many = client.put(url, json={"stops": ["01", "02", "03", "04"]})
+    assert too_many.status_code == 422 and "at least 3 needed" in too_many.json()["detail"]
+    assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC9/excluded", json={"stops": []}).status_code == 404
+
+
+def test_calibration_export_then_import_as_a_new_location(client, imported) -> None:  # type: ignore[no-untyped-def]
+    _, session_id, _ = imported
+    loc2 = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][1]
+    for fmt in ("opencv", "matlab", "ros", "mrcal"):
+        r = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": fmt})
+        assert r.status_code == 200 and r.text, fmt
+    # Kalibr's radtan has no k3: the export refuses, naming it, rather than dropping a fitted coefficient.
+    r = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "kalibr"})
+    assert r.status_code == 422 and "k3" in r.json()["detail"]
+    exported = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "opencv"})
+    added = client.post(f"/api/v1/sessions/{session_id}/locations",
+                        files={"file": ("loc2.yml", exported.content, "application/x-yaml")},
+                        data={"label": "LOC2copy", "d_mm": str(loc2["d_mm"])})
+    assert added.status_code == 201, added.text
+    copy = added.json()
+    assert copy["calibration"]["source"] == "imported"
+    assert copy["dY_mean_mm"] == pytest.approx(loc2["dY_mean_mm"], abs=1e-6)
+    assert copy["overall_error_mm"] == pytest.approx(loc2["overall_error_mm"], abs=1e-6)
+    again = client.post(f"/api/v1/sessions/{session_id}/locations",
+                        files={"file": ("loc2.yml", exported.content)}, data={"label": "LOC2copy", "d_mm": "1"})
+    assert again.status_code == 409
+
+
+def test_delete_session(client, imported, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    _, session_id, _ = imported
+    assert client.delete(f"/api/v1/sessions/{session_id}").status_code == 204
+    assert client.get(f"/api/v1/sessions/{session_id}").status_code == 404
+    assert client.delete(f"/api/v1/sessions/{session_id}").status_code == 404
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(CameraLocation)) == 0
+
+
+def _zip_with(folder: Path, replace: dict[str, bytes | None]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for p in sorted(folder.rglob("*")):
+            rel = p.relative_to(folder).as_posix()
+            if p.is_file() and rel not in replace:
+                z.write(p, rel)
+        for rel, data in replace.items():
+            if data is not None:
+                z.writestr(rel, data)
+    return buf.getvalue()
+
+
+def _nothing_left(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(Session)) == 0
+        assert db.scalar(select(func.count()).select_from(Image)) == 0
+    assert _files_under(migrated.data_dir / "images") == []
+    assert _files_under(migrated.data_dir / "staging") == []
+    assert client.get("/api/v1/sessions").json() == []
+
+
+def test_a_bad_manifest_is_a_422_at_once_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = simulated()
+    r = _upload(client, _zip_with(folder, {"session.json": b'{"name": "x"}'}))
+    assert r.status_code == 422 and "board: missing required field" in r.json()["detail"]
+    _nothing_left(client, db_factory, migrated)
+
+
+def test_a_failing_job_names_the_file_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = simulated()
+    r = _upload(client, _zip_with(folder, {"LOC2/03.png": b"this is not an image"}))
+    assert r.status_code == 202
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "failed"
+    assert "LOC2" in job["error"] and "03" in job["error"] and "not a PNG" in job["error"]
+    assert client.get(f"/api/v1/sessions/{r.json()['session_id']}").status_code == 404
+    _nothing_left(client, db_factory, migrated)
+    with db_factory() as db:
+        assert db.get(Job, job["id"]).session_id is None
+
+
+def test_cli_import_and_report_match_the_api(client, simulated, migrated, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from click.testing import CliRunner
+
+    from vantage.cli.main import cli
+    from vantage.settings import get_settings
+
+    folder, zip_path = simulated()
+    monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
+    if migrated.database_url:
+        monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.database_url)
+    get_settings.cache_clear()
+    try:
+        result = CliRunner().invoke(cli, ["import", str(folder)])
+        assert result.exit_code == 0, result.output
+        session_id = int(result.output.split("session ")[1].split()[0])
+        cli_report = json.loads(CliRunner().invoke(cli, ["report", str(session_id), "--json"]).output)
+    finally:
+        get_settings.cache_clear()
+    api_report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    assert cli_report == api_report
+    dys = np.array([loc["dY_mean_mm"] for loc in api_report["locations"]])
+    assert np.all(np.isfinite(dys))
