@@ -22,8 +22,8 @@ $(CURDIR)/.tools/bin/uv:
 
 setup: .venv/.synced ## Install uv (if missing) and the locked dependencies into .venv
 
-demo: setup ## Migrate the database and serve Vantage on http://$VANTAGE_HOST:$VANTAGE_PORT (127.0.0.1:8000)
-	$(UV) run --frozen vantage serve
+demo: setup ## Seed a simulated demo session (once), migrate and serve on http://127.0.0.1:8000 (VANTAGE_HOST/PORT)
+	$(UV) run --frozen vantage demo
 
 
 test: setup ## Run the whole test suite (fails if no test ran)

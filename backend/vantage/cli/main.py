@@ -38,6 +38,24 @@ def serve(host: str | None, port: int | None) -> None:
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
 
 
+@cli.command()
+@click.option("--host", default=None, help="Address to bind (default VANTAGE_HOST, 127.0.0.1).")
+@click.option("--port", type=click.IntRange(1, 65535), default=None,
+              help="TCP port (default VANTAGE_PORT, 8000).")
+@click.option("--seed", default=4, show_default=True, help="Seed of the simulated demo scene.")
+@click.pass_context
+def demo(ctx: click.Context, host: str | None, port: int | None, seed: int) -> None:
+    """Seed a simulated, fully analysed demo session (once), then serve.
+
+    The scene (6 locations × 8 stops, pick-and-place path, tracker readings) is rendered once into
+    VANTAGE_DATA_DIR/demo and imported if the database holds no demo session yet.
+    """
+    from vantage.cli.sessions import seed_demo
+
+    seed_demo(seed)
+    ctx.invoke(serve, host=host, port=port)
+
+
 @cli.group()
 def db() -> None:
     """Database maintenance."""

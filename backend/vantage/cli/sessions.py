@@ -153,3 +153,35 @@ def export_cmd(session_id: int, location: str, fmt: str, output: Path | None) ->
     else:
         output.write_text(text)
         click.echo(f"wrote {output}", err=True)
+
+
+def seed_demo(seed: int = 4) -> int | None:
+    """Render the demo scene into the data dir (once) and import it unless a demo session exists."""
+    from sqlalchemy import select
+
+    from vantage.core.simulate import Scenario, simulate_session, with_overrides
+    from vantage.store.models import Session as SessionRow
+    from vantage.store.models import SessionStatus
+
+    settings, engine, factory = _open_db()
+    try:
+        with factory() as db:
+            existing = db.scalar(select(SessionRow.id).where(SessionRow.is_demo.is_(True),
+                                                            SessionRow.status == SessionStatus.READY))
+    finally:
+        engine.dispose()
+    if existing is not None:
+        click.echo(f"demo session {existing} is already imported")
+        return existing
+    scene = settings.data_dir / "demo" / f"scene-seed{seed}"
+    if not (scene / "ground_truth.json").exists():
+        shutil.rmtree(scene, ignore_errors=True)
+        click.echo(f"rendering the demo scene into {scene} …")
+        scenario = with_overrides(Scenario(), path="pickplace")
+        scenario.notes = ("Simulated: 6 camera locations on a rail, a 12×9-square board carried to 8 stops on a "
+                          "pick-and-place path, tracker readings with σ 0.02 mm. ground_truth.json beside the "
+                          "images holds the truth.")
+        simulate_session(scenario, scene, seed)
+    session_id = run_import_here(scene, is_demo=True)
+    click.echo(f"demo session {session_id} imported")
+    return session_id

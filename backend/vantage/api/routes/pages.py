@@ -36,7 +36,10 @@ def _script_json(data: object) -> str:
 
 @router.get("/", response_class=HTMLResponse, name="sessions_page")
 def sessions_page(request: Request, db: SessionDep) -> HTMLResponse:
-    return _render(request, "sessions.html", sessions=svc.list_sessions(db))
+    sessions = svc.list_sessions(db)
+    latest = sessions[0] if sessions else None
+    headline = report.prediction_dict(latest) if latest else None
+    return _render(request, "sessions.html", sessions=sessions, latest=latest, headline=headline)
 
 
 @router.get("/upload", response_class=HTMLResponse, name="upload_page")
@@ -49,7 +52,7 @@ def session_page(request: Request, session_id: int, db: SessionDep,
                  with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
     data = report.build_report(db, session_id, with_)
     return _render(request, "session.html", r=data, report_json=_script_json(data),
-                   recording_url=f"/api/v1/sessions/{session_id}/recording.rrd")
+                   recording_url=str(request.url_for("session_recording", session_id=session_id)))
 
 
 @router.get("/placements", response_class=HTMLResponse, name="placements_page")
