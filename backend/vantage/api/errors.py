@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
+from vantage.api.upload import PayloadTooLargeError
 from vantage.errors import (
     CalibrationError,
     ConflictError,
@@ -15,6 +16,7 @@ from vantage.errors import (
 )
 
 _STATUS: list[tuple[type[VantageError], int]] = [
+    (PayloadTooLargeError, 413),
     (NotFoundError, 404),
     (ConflictError, 409),
     (DegenerateGeometryError, 422),

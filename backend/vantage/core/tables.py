@@ -151,7 +151,8 @@ def looks_like_metres(points_mm: NDArray[np.float64]) -> bool:
     return bool(np.all(np.abs(p) < METRE_ABS_LIMIT_MM) and np.all(spread < METRE_SPREAD_LIMIT_MM))
 
 
-def read_points(source: str | Path, text: str | None = None, *, check_metres: bool = True) -> StopPoints:
+def read_points(source: str | Path, text: str | None = None, *, check_metres: bool = True,
+                strict_columns: bool = False) -> StopPoints:
     """Stop points (x, y, z in mm) from a ``stop,x_mm,y_mm,z_mm`` CSV.
 
     Raises `InvalidInputError` on a missing column, an empty or repeated stop id, text or NaN/inf in a
@@ -159,6 +160,10 @@ def read_points(source: str | Path, text: str | None = None, *, check_metres: bo
     """
     name, header, rows = _read_rows(source, text)
     _require(name, header, POINT_COLUMNS)
+    extra = [c for c in header if c not in POINT_COLUMNS]
+    if strict_columns and extra:
+        raise InvalidInputError(f"{name} line 1: unexpected column(s) {', '.join(extra)}; expected exactly "
+                                f"{','.join(POINT_COLUMNS)}")
     stops: list[str] = []
     pts: list[list[float]] = []
     lines: list[int] = []

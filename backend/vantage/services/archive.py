@@ -65,6 +65,40 @@ def _common_root(names: list[PurePosixPath]) -> PurePosixPath | None:
     return None
 
 
+def inspect_zip(zip_path: Path, limits: ZipLimits | None = None) -> None:
+    """Check the zip's directory without extracting: readable, not empty, names safe, sizes and ratios
+    within the limits. Raises InvalidInputError naming the entry."""
+    limits = limits or ZipLimits()
+    try:
+        archive = zipfile.ZipFile(zip_path)
+    except zipfile.BadZipFile as exc:
+        raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
+    with archive:
+        _check_directory([i for i in archive.infolist() if not i.is_dir()], limits)
+
+
+def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[PurePosixPath]:
+    if not infos:
+        raise InvalidInputError("the zip is empty; expected session.json and one folder per location")
+    if len(infos) > limits.max_entries:
+        raise InvalidInputError(f"the zip has {len(infos)} files; at most {limits.max_entries} are accepted")
+    names = [_safe_name(i) for i in infos]
+    claimed = sum(i.file_size for i in infos)
+    if claimed > limits.max_total_bytes:
+        raise InvalidInputError(
+            f"the zip unpacks to {claimed / 2**20:.0f} MiB; "
+            f"at most {limits.max_total_bytes / 2**20:.0f} MiB accepted"
+        )
+    for info in infos:
+        if info.file_size >= limits.ratio_floor_bytes and info.compress_size > 0 \
+                and info.file_size / info.compress_size > limits.max_ratio:
+            raise InvalidInputError(
+                f"zip entry {info.filename!r}: compression ratio {info.file_size / info.compress_size:.0f}:1 "
+                f"exceeds {limits.max_ratio:.0f}:1 (zip bomb?)"
+            )
+    return names
+
+
 def extract_session_zip(zip_path: Path, dest: Path, limits: ZipLimits | None = None) -> Path:
     """Extract `zip_path` into the new folder `dest`; return the folder holding `session.json`.
 
@@ -86,28 +120,12 @@ def _extract(zip_path: Path, dest: Path, limits: ZipLimits) -> Path:
         raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
     with archive:
         infos = [i for i in archive.infolist() if not i.is_dir()]
-        if not infos:
-            raise InvalidInputError("the zip is empty; expected session.json and one folder per location")
-        if len(infos) > limits.max_entries:
-            raise InvalidInputError(f"the zip has {len(infos)} files; at most {limits.max_entries} are accepted")
-        names = [_safe_name(i) for i in infos]
-        claimed = sum(i.file_size for i in infos)
-        if claimed > limits.max_total_bytes:
-            raise InvalidInputError(
-                f"the zip unpacks to {claimed / 2**20:.0f} MiB; "
-                f"at most {limits.max_total_bytes / 2**20:.0f} MiB accepted"
-            )
+        names = _check_directory(infos, limits)
         root = _common_root(names)
         written_total = 0
         for info, name in zip(infos, names, strict=True):
             if name.name.startswith("._") or "__MACOSX" in name.parts:
                 continue  # macOS resource forks
-            if info.file_size >= limits.ratio_floor_bytes and info.compress_size > 0 \
-                    and info.file_size / info.compress_size > limits.max_ratio:
-                raise InvalidInputError(
-                    f"zip entry {info.filename!r}: compression ratio {info.file_size / info.compress_size:.0f}:1 "
-                    f"exceeds {limits.max_ratio:.0f}:1 (zip bomb?)"
-                )
             rel = name.relative_to(root) if root else name
             target = dest.joinpath(*rel.parts)
             target.parent.mkdir(parents=True, exist_ok=True)

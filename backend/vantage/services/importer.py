@@ -27,7 +27,7 @@ from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.services import analysis
-from vantage.services.archive import ZipLimits, extract_session_zip
+from vantage.services.archive import ZipLimits, extract_session_zip, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs
 from vantage.services.manifest import MANIFEST_NAME, Manifest, SessionFolder, parse_manifest, scan_folder
 from vantage.services.sessions import create_session_rows
@@ -83,7 +83,12 @@ def read_manifest_from_zip(zip_path: Path) -> Manifest:
 
 def start_import(db: Session, settings: Settings, zip_path: Path, *, is_demo: bool = False,
                  kind: str = "import") -> ImportTicket:
-    """Create the hidden session and its queued job; the caller commits, then submits `run_import`."""
+    """Create the hidden session and its queued job; the caller commits, then submits `run_import`.
+
+    The zip's directory (names, sizes, ratios) and its session.json are checked here, so those errors
+    are a 4xx of the upload itself rather than a failed job.
+    """
+    inspect_zip(zip_path, ZipLimits(max_total_bytes=settings.max_unzipped_bytes))
     manifest = read_manifest_from_zip(zip_path)
     session = create_session_rows(db, manifest, status=SessionStatus.IMPORTING, is_demo=is_demo)
     job = Job(kind=kind, session_id=session.id, step="queued", params={"zip": zip_path.name})
@@ -105,7 +110,7 @@ def discard_import(factory: sessionmaker[Session], ticket: ImportTicket) -> None
 def _tracker(folder: SessionFolder) -> dict[str, np.ndarray]:
     if folder.tracker_csv is None:
         return {}
-    pts = read_points(folder.root / folder.tracker_csv)
+    pts = read_points(folder.root / folder.tracker_csv, strict_columns=True)
     stops_seen = {s for loc in folder.locations.values() for s in loc.images} | {
         v for loc in folder.locations.values() for v in loc.bursts}
     unmatched = [s for s in pts.stops if s not in stops_seen]

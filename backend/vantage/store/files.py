@@ -36,13 +36,23 @@ def sniff_image_type(head: bytes) -> tuple[str, str]:
 
 
 def image_dimensions(path: Path) -> tuple[int, int]:
-    """(width, height) px read from the file header only (no decoding); raises if it is no image."""
+    """(width, height) px from the file header (no decoding); raises if it is no image or is truncated.
+
+    Truncation is caught by the format's trailer (JPEG end-of-image marker, PNG IEND chunk): OpenCV
+    decodes a truncated JPEG into a half-grey image without an error.
+    """
     with open(path, "rb") as f:
         head = f.read(16)
+        f.seek(max(0, path.stat().st_size - 4096))
+        tail = f.read().rstrip(b"\x00")
     try:
-        sniff_image_type(head)
+        media, _ = sniff_image_type(head)
     except InvalidInputError as exc:
         raise InvalidInputError(f"{path.name}: {exc}") from None
+    if media == "image/jpeg" and not tail.endswith(b"\xff\xd9"):
+        raise InvalidInputError(f"{path.name}: truncated JPEG (no end-of-image marker); upload the whole file")
+    if media == "image/png" and b"IEND" not in tail[-12:]:
+        raise InvalidInputError(f"{path.name}: truncated PNG (no IEND chunk); upload the whole file")
     from PIL import Image, UnidentifiedImageError
 
     Image.MAX_IMAGE_PIXELS = None  # Vantage applies its own limit (VANTAGE_MAX_IMAGE_MEGAPIXELS)

@@ -1,0 +1,224 @@
+"""Bad input through the real API: every case gets a 4xx (or a failed job) that names the problem, and
+nothing is left behind — no session, image or location rows, no stored or staged files, no job still
+queued or running. A failed job's own row stays: it is how the user reads the reason."""
+
+from __future__ import annotations
+
+import io
+import json
+import stat
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select
+
+from tests.sessions_support import wait_for_job
+from vantage.api.app import create_app
+from vantage.store.models import CameraLocation, Image, Job, JobStatus, Session, TrackerReading
+
+pytestmark = pytest.mark.slow
+
+Files = dict[str, bytes]
+
+
+def _read(folder: Path) -> Files:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _zip(files: Files, extra: list[tuple[zipfile.ZipInfo, bytes]] = ()) -> bytes:  # type: ignore[assignment]
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        for info, data in extra:
+            z.writestr(info, data)
+    return buf.getvalue()
+
+
+def _manifest(files: Files, change: Callable[[dict], None]) -> Files:
+    m = json.loads(files["session.json"])
+    change(m)
+    return {**files, "session.json": json.dumps(m).encode()}
+
+
+def _tracker(files: Files, text: str) -> Files:
+    return {**files, "tracker.csv": text.encode()}
+
+
+def _tracker_rows(files: Files) -> list[str]:
+    return files["tracker.csv"].decode().strip().splitlines()
+
+
+def _png(shape: tuple[int, int], value: int = 128) -> bytes:
+    return cv2.imencode(".png", np.full(shape, value, np.uint8))[1].tobytes()
+
+
+def _drop_stops(files: Files, keep: int) -> Files:
+    """Keep only the first `keep` images of every location (and their tracker rows)."""
+    out = {k: v for k, v in files.items() if "/" not in k or int(Path(k).stem) <= keep}
+    rows = _tracker_rows(files)
+    out["tracker.csv"] = "\n".join([rows[0]] + [r for r in rows[1:] if int(r.split(",")[0]) <= keep]).encode()
+    return out
+
+
+def _symlink(name: str, target: bytes) -> tuple[zipfile.ZipInfo, bytes]:
+    info = zipfile.ZipInfo(name)
+    info.external_attr = (stat.S_IFLNK | 0o777) << 16
+    return info, target
+
+
+def _raw_name(files: Files, raw_name: bytes) -> bytes:
+    """A zip whose last entry has a cp1252 (not UTF-8) name, flag bit 11 clear."""
+    data = bytearray(_zip({**files, "LOC1/placeholder.png": files["LOC1/01.png"]}))
+    old = b"LOC1/placeholder.png"
+    assert len(raw_name) == len(old)
+    return bytes(data.replace(old, raw_name))
+
+
+# (id, build(files) -> zip bytes, expected: ("http", status, needle) or ("job", needle))
+CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
+    ("zip-slip", lambda f: _zip({**f, "../evil.png": b"x"}), ("http", 422, "contains '..'")),
+    ("absolute-name", lambda f: _zip({**f, "/tmp/evil.png": b"x"}), ("http", 422, "absolute path")),
+    ("symlink-entry", lambda f: _zip(f, [_symlink("LOC1/09.png", b"/etc/passwd")]), ("http", 422, "symbolic links")),
+    ("zip-bomb-ratio", lambda f: _zip({**f, "LOC1/09.png": b"\0" * (16 << 20)}), ("http", 422, "compression ratio")),
+    ("truncated-zip", lambda f: _zip(f)[:-200], ("http", 422, "not a readable zip")),
+    ("corrupt-zip", lambda f: b"PK\x03\x04" + b"\x13" * 5000, ("http", 422, "not a readable zip")),
+    ("empty-zip", lambda f: _zip({}), ("http", 422, "the zip is empty")),
+    ("no-manifest", lambda f: _zip({k: v for k, v in f.items() if k != "session.json"}), ("http", 422, "no session.json")),
+    ("invalid-json", lambda f: _zip({**f, "session.json": b"{\"name\": "}), ("http", 422, "invalid JSON")),
+    ("unknown-field", lambda f: _zip(_manifest(f, lambda m: m.update(colour="red"))), ("http", 422, "colour: unknown field")),
+    ("missing-field", lambda f: _zip(_manifest(f, lambda m: m.pop("board"))), ("http", 422, "board: missing required field")),
+    ("negative-d", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].update(d_mm=-10))),
+     ("http", 422, "locations.1.d_mm")),
+    ("missing-d", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].pop("d_mm"))),
+     ("http", 422, "locations.1.d_mm: missing required field")),
+    ("non-utf8-name", lambda f: _raw_name(f, b"LOC1/pl\xe4ceholder.png"), ("http", 422, "not UTF-8")),
+    ("board-mismatch", lambda f: _zip(_manifest(f, lambda m: m["board"].update(cols=7, rows=5))),
+     ("job", "location LOC1: 0 usable view(s)")),
+    ("not-an-image", lambda f: _zip({**f, "LOC2/03.png": b"%PDF-1.4 not an image"}),
+     ("job", "LOC2, image 03: 03.png: not a PNG, JPEG, TIFF or BMP")),
+    ("truncated-jpeg", lambda f: _zip({**f, "LOC1/02.png": cv2.imencode(".jpg", cv2.imdecode(
+        np.frombuffer(f["LOC1/02.png"], np.uint8), cv2.IMREAD_GRAYSCALE))[1].tobytes()[:20000]}),
+     ("job", "truncated JPEG")),
+    ("one-pixel-image", lambda f: _zip({**f, "LOC1/03.png": _png((1, 1))}), ("job", "images of different sizes")),
+    ("over-pixel-limit", lambda f: _zip({**f, "LOC1/03.png": _png((4000, 3000))}), ("job", "over the limit of 8 megapixels")),
+    ("mixed-sizes", lambda f: _zip({**f, "LOC3/04.png": _png((480, 640))}), ("job", "location LOC3: images of different sizes")),
+    ("duplicate-stop", lambda f: _zip({**f, "LOC2/01.jpg": f["LOC2/01.png"]}), ("job", "two images for stop '01'")),
+    ("no-usable-view", lambda f: _zip({**f, **{f"LOC2/0{i}.png": _png((960, 1280)) for i in range(1, 7)}}),
+     ("job", "location LOC2: 0 usable view(s)")),
+    ("too-few-views", lambda f: _zip(_drop_stops(f, 2)), ("job", "2 usable view(s), at least 3 needed")),
+    ("tracker-missing-column", lambda f: _zip(_tracker(f, "stop,x_mm,y_mm\n01,1,2\n")), ("job", "missing column(s) z_mm")),
+    ("tracker-extra-column", lambda f: _zip(_tracker(f, "\n".join(r + ",0" for r in _tracker_rows(f)))),
+     ("job", "unexpected column(s)")),
+    ("tracker-nan", lambda f: _zip(_tracker(f, _tracker_rows(f)[0] + "\n01,nan,2,3\n02,1,2,3\n")),
+     ("job", "tracker.csv line 2 (stop '01'): x_mm is 'nan'")),
+    ("tracker-inf", lambda f: _zip(_tracker(f, _tracker_rows(f)[0] + "\n01,1,inf,3\n")), ("job", "y_mm is 'inf'")),
+    ("tracker-text", lambda f: _zip(_tracker(f, _tracker_rows(f)[0] + "\n01,1,2,three\n")),
+     ("job", "z_mm 'three' is not a number")),
+    ("tracker-duplicate-stop", lambda f: _zip(_tracker(f, "\n".join(_tracker_rows(f) + [_tracker_rows(f)[1]]))),
+     ("job", "repeats line 2")),
+    ("tracker-unmatched-stop", lambda f: _zip(_tracker(f, "\n".join(_tracker_rows(f) + ["77,1,2,3"]))),
+     ("job", "stop(s) 77 match no image")),
+    ("tracker-in-metres", lambda f: _zip(_tracker(f, "stop,x_mm,y_mm,z_mm\n" + "\n".join(
+        f"{r.split(',')[0]},{float(r.split(',')[1]) / 1000},{float(r.split(',')[2]) / 1000},"
+        f"{float(r.split(',')[3]) / 1000}" for r in _tracker_rows(f)[1:]))), ("job", "look like metres")),
+]
+
+
+@pytest.fixture(scope="module")
+def base_files(simulated) -> Files:  # type: ignore[no-untyped-def]
+    folder, _ = simulated()
+    return _read(folder)
+
+
+@pytest.fixture
+def strict_client(migrated):  # type: ignore[no-untyped-def]
+    settings = migrated.model_copy(update={"max_image_megapixels": 8.0, "max_upload_mb": 40.0})
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+def _assert_nothing_left(db_factory, data_dir: Path, job_id: str | None) -> None:  # type: ignore[no-untyped-def]
+    with db_factory() as db:
+        for model in (Session, CameraLocation, Image, TrackerReading):
+            assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
+        jobs = db.scalars(select(Job)).all()
+        assert all(j.status == JobStatus.FAILED for j in jobs)
+        assert [j.id for j in jobs] == ([job_id] if job_id else [])
+    for sub in ("images", "staging"):
+        leftovers = [p for p in (data_dir / sub).rglob("*") if p.is_file()] if (data_dir / sub).exists() else []
+        assert leftovers == [], sub
+
+
+@pytest.mark.parametrize(("build", "expected"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_upload(strict_client, base_files, build, expected, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.post("/api/v1/sessions/import",
+                                  files={"archive": ("s.zip", build(base_files), "application/zip")})
+    job_id = None
+    if expected[0] == "http":
+        _, status, needle = expected
+        assert response.status_code == status, response.text
+        assert needle in response.json()["detail"]
+    else:
+        assert response.status_code == 202, response.text
+        job = wait_for_job(strict_client, response.json()["job_url"])
+        assert job["status"] == "failed"
+        assert expected[1] in job["error"], job["error"]
+        assert not job["error"].startswith("internal error")
+        job_id = job["id"]
+    _assert_nothing_left(db_factory, migrated.data_dir, job_id)
+
+
+def test_upload_over_the_size_limit_is_stopped_early(strict_client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    sent = {"bytes": 0}
+
+    def body():  # type: ignore[no-untyped-def]
+        chunk = b"\0" * (1 << 20)
+        for _ in range(200):  # 200 MiB offered, limit 40 MiB
+            sent["bytes"] += len(chunk)
+            yield chunk
+
+    response = strict_client.post("/api/v1/sessions/import", content=body(),
+                                  headers={"content-type": "application/zip"})
+    assert response.status_code == 413
+    assert "exceeds the limit of 40 MiB" in response.json()["detail"]
+    _assert_nothing_left(db_factory, migrated.data_dir, None)
+
+
+def test_declared_length_over_the_limit_is_refused_before_reading(strict_client) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.post("/api/v1/sessions/import", content=b"x",
+                                  headers={"content-type": "application/zip", "content-length": str(100 << 20)})
+    assert response.status_code == 413
+
+
+def test_wrong_content_type(strict_client) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.post("/api/v1/sessions/import", content=b"x", headers={"content-type": "text/plain"})
+    assert response.status_code == 422 and "multipart/form-data" in response.json()["detail"]
+
+
+@pytest.mark.parametrize("url", ["/api/v1/sessions/999", "/api/v1/sessions/999/report", "/sessions/999",
+                                 "/api/v1/jobs/nope", "/api/v1/sessions/999/locations/LOC1/calibration",
+                                 "/api/v1/sessions/999/recording.rrd"])
+def test_requests_to_missing_things_are_404_json(strict_client, url) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.get(url)
+    assert response.status_code == 404
+    assert "does not exist" in response.json()["detail"]
+
+
+def test_delete_while_the_job_runs_is_refused(strict_client, base_files, db_factory) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.post("/api/v1/sessions/import", files={"archive": ("s.zip", _zip(base_files))})
+    assert response.status_code == 202
+    session_id = response.json()["session_id"]
+    refused = strict_client.delete(f"/api/v1/sessions/{session_id}")
+    job = wait_for_job(strict_client, response.json()["job_url"])
+    if job["status"] == "done" and refused.status_code == 204:
+        pytest.fail("the delete raced past the job instead of being refused")
+    assert refused.status_code == 409, refused.text
+    assert "wait for it to finish" in refused.json()["detail"]
+    assert job["status"] == "done"
+    assert strict_client.delete(f"/api/v1/sessions/{session_id}").status_code == 204
