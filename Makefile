@@ -16,11 +16,17 @@ $(CURDIR)/.tools/bin/uv:
 	$(PYTHON) -m venv $(CURDIR)/.tools
 	$(CURDIR)/.tools/bin/pip install --quiet uv
 
+# Bytecode is compiled at install time: with PYTHONDONTWRITEBYTECODE set (as on the CI machines) every
+# process, detection workers included, would otherwise compile SciPy, OpenCV bindings etc. from source.
 .venv/.synced: pyproject.toml uv.lock | $(UV)
-	$(UV) sync --frozen
+	$(UV) sync --frozen --compile-bytecode
 	@touch $@
 
-setup: .venv/.synced ## Install uv (if missing) and the locked dependencies into .venv
+.venv/.compiled: .venv/.synced $(shell find backend viewer -name '*.py' 2>/dev/null)
+	@$(UV) run --frozen python -m compileall -q backend viewer tests > /dev/null
+	@touch $@
+
+setup: .venv/.compiled ## Install uv (if missing) and the locked dependencies into .venv
 
 demo: setup ## Seed a simulated demo session (once), migrate and serve on http://127.0.0.1:8000 (VANTAGE_HOST/PORT)
 	$(UV) run --frozen vantage demo
