@@ -52,6 +52,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             runner.shutdown(wait=True)
+            app.state.imports.pool.shutdown()
             engine.dispose()
 
     app = FastAPI(

@@ -50,12 +50,12 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
         shutil.copyfile(source, upload)
     else:
         raise click.ClickException(f"{source}: not a session folder or a zip file")
-    runner = JobRunner(factory)
-    try:
-        from vantage.api.app import live_factory
+    from vantage.api.app import live_factory
 
-        ticket = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url)).start(
-            upload, is_demo=is_demo)
+    runner = JobRunner(factory)
+    imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url))
+    try:
+        ticket = imports.start(upload, is_demo=is_demo)
         last = 0.0
         with click.progressbar(length=1000, label=f"importing {source.name}", file=sys.stderr,
                                show_eta=False, item_show_func=lambda s: s) as bar:
@@ -76,6 +76,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
         return ticket.session_id
     finally:
         runner.shutdown()
+        imports.pool.shutdown()
         engine.dispose()
 
 

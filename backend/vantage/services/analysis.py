@@ -7,6 +7,7 @@ Frames and units as in README "Conventions": poses are cam_from_board with tvec 
 from __future__ import annotations
 
 import multiprocessing
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -76,27 +77,54 @@ def _detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Det
     return detect_image_file(Path(path), board, detector, max_pixels)
 
 
+class DetectionPool:
+    """Worker processes for corner detection, started once and reused by every job.
+
+    Spawned, not forked (STACK.md: fork-started OpenCV workers can hang); starting them costs about a
+    second of imports, which a per-job pool would pay on every upload. A broken pool (a worker killed)
+    is replaced on the next use.
+    """
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def executor(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None or getattr(self._pool, "_broken", False):
+                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"))
+            return self._pool
+
+    def shutdown(self) -> None:
+        with self._lock:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+                self._pool = None
+
+
 def detect_many(
-    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 2,
-    max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
+    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic",
+    pool: DetectionPool | None = None, max_pixels: int = 50_000_000,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[tuple[str, str], Detection]:
-    """Detect `board` in every image; keys are (location, stop). Spawned worker processes (STACK.md:
-    fork-started OpenCV workers can hang)."""
+    """Detect `board` in every image; keys are (location, stop). Runs in `pool` when it has two or more
+    workers, else in this process."""
     results: dict[tuple[str, str], Detection] = {}
     total = len(images)
-    if workers <= 1 or total <= 2:
+    if pool is None or pool.workers <= 1 or total <= 2:
         for i, (key, path) in enumerate(images.items(), 1):
             results[key] = detect_image_file(path, board, detector, max_pixels)
             if progress:
                 progress(i, total)
         return results
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_detect_task, str(p), board, detector, max_pixels): key for key, p in images.items()}
-        for i, fut in enumerate(as_completed(futures), 1):
-            results[futures[fut]] = fut.result()
-            if progress:
-                progress(i, total)
+    executor = pool.executor()
+    futures = {executor.submit(_detect_task, str(p), board, detector, max_pixels): key for key, p in images.items()}
+    for i, fut in enumerate(as_completed(futures), 1):
+        results[futures[fut]] = fut.result()
+        if progress:
+            progress(i, total)
     return results
 
 

@@ -123,7 +123,7 @@ def _tracker(folder: SessionFolder) -> dict[str, np.ndarray]:
 
 
 def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
-                   live: Any = None) -> dict[str, Any]:
+                   live: Any = None, pool: analysis.DetectionPool | None = None) -> dict[str, Any]:
     """Analyse every location of `folder`; returns per location its outcome, registration, study."""
     m = folder.manifest
     board = analysis.board_from_manifest(m.board)
@@ -137,7 +137,7 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         progress(0.05 + 0.6 * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
     detections = analysis.detect_many(
-        images, board, detector=m.analysis.detector, workers=settings.workers,
+        images, board, detector=m.analysis.detector, pool=pool,
         max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
     )
     results: dict[str, Any] = {}
@@ -186,13 +186,13 @@ def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height
 
 
 def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None) -> None:
+               live: Any = None, pool: analysis.DetectionPool | None = None) -> None:
     """The import job: extract, analyse, store files, commit rows. Raises on any bad input."""
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
     root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits)
     folder = scan_folder(root)
-    result = analyse_folder(folder, settings, progress, live)
+    result = analyse_folder(folder, settings, progress, live, pool)
     progress(0.92, "storing images and results")
     store = ImageStore(settings.data_dir)
     with factory() as db, db.begin():
@@ -255,6 +255,7 @@ class Imports:
         (the interfaces pass the Rerun live stream when VANTAGE_RERUN_URL is set)."""
         self.factory, self.settings, self.runner = factory, settings, runner
         self.live_factory = live_factory
+        self.pool = analysis.DetectionPool(settings.workers)
 
     def start(self, zip_path: Path, *, is_demo: bool = False) -> ImportTicket:
         with self.factory() as db, db.begin():
@@ -262,7 +263,7 @@ class Imports:
         live = self.live_factory(ticket.session_id) if self.live_factory else None
         self.runner.submit(
             ticket.job_id,
-            lambda progress: run_import(self.factory, self.settings, ticket, progress, live),
+            lambda progress: run_import(self.factory, self.settings, ticket, progress, live, self.pool),
             on_failure=lambda: discard_import(self.factory, ticket),
         )
         return ticket
