@@ -211,3 +211,33 @@ def test_cli_import_and_report_match_the_api(client, simulated, migrated, monkey
     assert cli_report == api_report
     dys = np.array([loc["dY_mean_mm"] for loc in api_report["locations"]])
     assert np.all(np.isfinite(dys))
+
+
+def _comparable(report: dict) -> dict:
+    """The report without what must differ between two imports (ids, timestamps)."""
+    r = json.loads(json.dumps(report))
+    r.pop("session")
+    for loc in r["locations"]:
+        loc.pop("id")
+    return r
+
+
+def test_export_then_import_reproduces_the_report(client, imported, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    _, session_id, _ = imported
+    client.put(f"/api/v1/sessions/{session_id}/locations/LOC3/excluded", json={"stops": ["02"]})
+    loc2 = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "opencv"})
+    client.post(f"/api/v1/sessions/{session_id}/locations",
+                files={"file": ("loc2.yml", loc2.content)}, data={"label": "LOC9", "d_mm": "2000"})
+    original = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    response = client.get(f"/api/v1/sessions/{session_id}/export.zip")
+    assert response.status_code == 200 and response.headers["content-type"] == "application/zip"
+    with zipfile.ZipFile(io.BytesIO(response.content)) as z:
+        names = set(z.namelist())
+        manifest = json.loads(z.read("session.json"))
+    assert {"session.json", "tracker.csv", "LOC9/calibration.yml", "LOC1/01.png"} <= names
+    assert next(loc for loc in manifest["locations"] if loc["label"] == "LOC3")["exclude"] == ["02"]
+    again = _upload(client, response.content)
+    assert again.status_code == 202, again.text
+    assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
+    copy = client.get(f"/api/v1/sessions/{again.json()['session_id']}/report").json()
+    assert _comparable(copy) == _comparable(original)

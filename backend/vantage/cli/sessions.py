@@ -132,20 +132,31 @@ def report_cmd(session_id: int, as_json: bool) -> None:
 
 @click.command("export")
 @click.argument("session_id", type=int)
-@click.argument("location")
+@click.argument("location", required=False)
 @click.option("--format", "fmt", type=click.Choice(["opencv", "matlab", "ros", "kalibr", "mrcal"]), default="opencv",
-              show_default=True, help="Target format (conventions in docs/formats.md).")
+              show_default=True, help="With LOCATION: the calibration format (conventions in docs/formats.md).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="File to write (default: print to standard output).")
-def export_cmd(session_id: int, location: str, fmt: str, output: Path | None) -> None:
-    """Export one location's calibration, with its per-view extrinsics (mm), for another tool."""
+              help="File to write; required for a whole session (a zip). Default for LOCATION: standard output.")
+def export_cmd(session_id: int, location: str | None, fmt: str, output: Path | None) -> None:
+    """Export a whole session as a zip in the import layout, or one LOCATION's calibration (with its
+    per-view extrinsics, mm) for another tool."""
     from vantage.services.calibrations import export_location
+    from vantage.services.export import write_session_zip
 
-    _, engine, factory = _open_db()
+    if location is None and output is None:
+        raise click.UsageError("exporting a whole session needs -o FILE.zip")
+    settings, engine, factory = _open_db()
     try:
         with factory() as db:
+            if location is None:
+                assert output is not None
+                write_session_zip(db, settings.data_dir, session_id, output)
+                click.echo(f"wrote {output}", err=True)
+                return
             text, _, _ = export_location(db, session_id, location, fmt)
     except VantageError as exc:
+        if output is not None and location is None:
+            output.unlink(missing_ok=True)
         raise click.ClickException(str(exc)) from None
     finally:
         engine.dispose()

@@ -153,7 +153,12 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         else:
             dets = {stop: detections[(loc_in.label, stop)] for stop in files.images}
             corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
-            outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, options)
+            unknown = sorted(set(loc_in.exclude) - set(corners))
+            if unknown:
+                raise InvalidInputError(f"session.json: location {loc_in.label} excludes stop(s) "
+                                        f"{', '.join(unknown)}, which have no detected board")
+            outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, options,
+                                              exclude=loc_in.exclude)
         registration = analysis.register_location(board, outcome, tracker, m.analysis.registration) if tracker else None
         study = None
         if files.bursts:

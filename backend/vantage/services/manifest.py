@@ -65,6 +65,7 @@ class LocationIn(_Strict):
     position_mm: tuple[float, float, float] | None = Field(
         default=None, description="measured optical-centre position (world/tracker frame), mm",
     )
+    exclude: list[str] = Field(default_factory=list, description="stop ids left out of the calibration")
 
     @field_validator("label")
     @classmethod

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import uuid
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
-from fastapi.responses import Response
+from fastapi.responses import FileResponse, Response
+from starlette.background import BackgroundTask
 
 from vantage.api.deps import SessionDep, SettingsDep
 from vantage.api.schemas import ExcludeIn, ImportAccepted, LocationSummary, Report, SessionOut
 from vantage.api.upload import receive_zip
-from vantage.services import importer, report, resolve
+from vantage.services import export, importer, report, resolve
 from vantage.services import sessions as svc
 from vantage.store.models import Session as SessionRow
 
@@ -60,6 +62,19 @@ def get_report(session_id: int, db: SessionDep,
                with_: Annotated[str | None, Query(alias="with", description="partner location of the two-point f")]
                = None) -> Report:
     return report.build_report(db, session_id, with_)
+
+
+@router.get("/{session_id}/export.zip", summary="The session as a zip in the import layout (re-importable)",
+            response_class=FileResponse)
+def export_session(session_id: int, db: SessionDep, settings: SettingsDep) -> FileResponse:
+    dest = importer.new_upload_path(settings).with_name(f"export-{session_id}-{uuid.uuid4().hex}.zip")
+    try:
+        export.write_session_zip(db, settings.data_dir, session_id, dest)
+    except BaseException:
+        dest.unlink(missing_ok=True)
+        raise
+    return FileResponse(dest, media_type="application/zip", filename=f"vantage-session-{session_id}.zip",
+                        background=BackgroundTask(dest.unlink, missing_ok=True))
 
 
 @router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
