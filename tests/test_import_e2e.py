@@ -241,3 +241,53 @@ def test_export_then_import_reproduces_the_report(client, imported, tmp_path) ->
     assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
     copy = client.get(f"/api/v1/sessions/{again.json()['session_id']}/report").json()
     assert _comparable(copy) == _comparable(original)
+
+
+def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, simulated, migrated) -> None:  # type: ignore[no-untyped-def]
+    """Import without tracker readings, then add them, a new location and bursts: results are recomputed."""
+    folder, _ = simulated()
+    files = {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    manifest = json.loads(files["session.json"])
+    manifest["locations"] = manifest["locations"][:2]
+    first = {k: v for k, v in files.items() if k.startswith(("LOC1/", "LOC2/"))}
+    first["session.json"] = json.dumps(manifest).encode()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for k, v in first.items():
+            z.writestr(k, v)
+    r = _upload(client, buf.getvalue())
+    session_id = r.json()["session_id"]
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    before = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    assert all(loc["overall_error_mm"] is None for loc in before["locations"])
+
+    loc3 = json.loads(files["session.json"])["locations"][2]
+    ext = {k: v for k, v in files.items() if k.startswith("LOC3/")}
+    ext["session.json"] = json.dumps({"format": "vantage-session/1", "locations": [loc3]}).encode()
+    ext["tracker.csv"] = files["tracker.csv"]
+    for k in range(3):  # a 3-frame burst at stop 01 of LOC1: the same image three times
+        ext[f"LOC1/bursts/01/{k:03d}.png"] = files["LOC1/01.png"]
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for k, v in ext.items():
+            z.writestr(k, v)
+    response = client.post(f"/api/v1/sessions/{session_id}/extend",
+                           files={"archive": ("ext.zip", buf.getvalue(), "application/zip")})
+    assert response.status_code == 202, response.text
+    job = wait_for_job(client, response.json()["job_url"])
+    assert job["status"] == "done", job
+    after = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    assert [loc["label"] for loc in after["locations"]] == ["LOC1", "LOC2", "LOC3"]
+    assert all(loc["overall_error_mm"] is not None for loc in after["locations"])
+    assert after["tracker"]["n_readings"] == len(files["tracker.csv"].decode().strip().splitlines()) - 1
+    loc1 = after["locations"][0]
+    assert [t["n_frames"] for t in loc1["averaging"]] == [1, 2, 4, 8, 16, 32]
+    assert loc1["averaging"][0]["corner_scatter_px"] is not None  # 3 frames: three 1-frame groups
+    assert loc1["averaging"][2]["corner_scatter_px"] is None  # no 4-frame group in a 3-frame burst
+    assert loc1["dY_mean_mm"] == before["locations"][0]["dY_mean_mm"]  # the images did not change
+    # The same extension again: LOC3 exists now, so it is refused, naming it; nothing changes.
+    again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("ext.zip", buf.getvalue())})
+    job = wait_for_job(client, again.json()["job_url"])
+    assert job["status"] == "failed" and "LOC3" in job["error"] and "exist already" in job["error"]
+    assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
+    assert not [p for p in (migrated.data_dir / "staging").rglob("*") if p.is_file()]

@@ -34,8 +34,11 @@ def _open_db():  # type: ignore[no-untyped-def]
     return settings, engine, make_session_factory(engine)
 
 
-def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | None = None, quiet: bool = False) -> int:
-    """Import a session folder or zip in this process, with a progress bar; return the session id."""
+def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | None = None, quiet: bool = False,
+                    into: int | None = None) -> int:
+    """Import a session folder or zip in this process, with a progress bar; return the session id.
+
+    With `into`, the folder or zip extends that stored session (new locations, bursts, tracker readings)."""
     from vantage.services import importer
     from vantage.services.jobs import JobRunner
     from vantage.store.models import Job, JobStatus
@@ -55,7 +58,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     runner = JobRunner(factory)
     imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url))
     try:
-        ticket = imports.start(upload, is_demo=is_demo)
+        ticket = imports.extend(upload, into) if into is not None else imports.start(upload, is_demo=is_demo)
         last = 0.0
         with click.progressbar(length=1000, label=f"importing {source.name}", file=sys.stderr,
                                show_eta=False, item_show_func=lambda s: s) as bar:
@@ -83,10 +86,15 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
 @click.command("import")
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.option("--rerun", "rerun_url", default=None, help="Stream poses live to a running Rerun viewer at this URL.")
+@click.option("--into", "into", type=int, default=None,
+              help="Extend this stored session instead: new locations, bursts and/or tracker.csv.")
 @click.option("--json", "as_json", is_flag=True, help="Print the session id and report as JSON.")
-def import_cmd(source: Path, rerun_url: str | None, as_json: bool) -> None:
+def import_cmd(source: Path, rerun_url: str | None, into: int | None, as_json: bool) -> None:
     """Import and analyse a session folder or zip (see README "Import layout")."""
-    session_id = run_import_here(source, rerun_url=rerun_url)
+    try:
+        session_id = run_import_here(source, rerun_url=rerun_url, into=into)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from None
     if as_json:
         _print_report(session_id, True)
     else:

@@ -20,7 +20,7 @@ from vantage.core import averaging as avg
 from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
-from vantage.core.camera_model import CameraModel
+from vantage.core.camera_model import CameraModel, ViewPose
 from vantage.core.detection import Detection, detect_corners, detect_file, read_image
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
@@ -315,6 +315,35 @@ def averaging_study(
     frames = {stop: [read_image(p) for p in paths] for stop, paths in bursts.items()}
     return avg.averaging_study(frames, detect, model.K, model.dist, board, p_tracker_mm=tracker or None,
                                levels=levels, allow_degenerate=True)
+
+
+# --- stored results back into outcomes ------------------------------------------------------------------
+
+
+def stored_model(location: CameraLocation) -> CameraModel:
+    """The stored calibration of `location` with its per-view extrinsics (cam_from_board, mm)."""
+    cal = location.calibration
+    if cal is None:
+        raise InvalidInputError(f"location {location.label} has no calibration yet")
+    views = [ViewPose(name=v.stop_id, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm), rms_px=v.rms_px)
+             for v in location.views if v.rvec is not None and not v.excluded]
+    return CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist),
+                       dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
+                       views=views)
+
+
+def stored_outcome(location: CameraLocation) -> LocationOutcome:
+    """A LocationOutcome of what the store holds for `location` (no images needed)."""
+    views = [ViewOutcome(stop=v.stop_id, detected=v.detected, failure_reason=v.failure_reason, excluded=v.excluded,
+                         rvec=None if v.rvec is None else np.asarray(v.rvec),
+                         tvec_mm=None if v.tvec_mm is None else np.asarray(v.tvec_mm), rms_px=v.rms_px)
+             for v in location.views]
+    cal = location.calibration
+    assert cal is not None
+    return LocationOutcome(label=location.label, image_size=(cal.image_width, cal.image_height),
+                           model=stored_model(location), source=cal.source, views=views,
+                           dy_sum_mm=location.delta_y_sum_mm or 0.0, dy_mean_mm=location.delta_y_mean_mm or 0.0,
+                           n_views=location.n_views or 0)
 
 
 # --- persistence ---------------------------------------------------------------------------------------------

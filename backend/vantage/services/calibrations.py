@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from sqlalchemy.orm import Session
 
-from vantage.core.camera_model import CameraModel, ViewPose
 from vantage.core.formats import FORMATS, detect_format, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
@@ -22,16 +21,7 @@ EXPORT_TYPES = {
 }
 
 
-def model_of(location: CameraLocation) -> CameraModel:
-    """The stored calibration of `location` with its per-view extrinsics (cam_from_board, mm)."""
-    cal = location.calibration
-    if cal is None:
-        raise InvalidInputError(f"location {location.label} has no calibration yet")
-    views = [ViewPose(name=v.stop_id, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm), rms_px=v.rms_px)
-             for v in location.views if v.rvec is not None and not v.excluded]
-    return CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist),
-                       dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
-                       views=views)
+model_of = analysis.stored_model
 
 
 def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple[str, str, str]:

@@ -22,15 +22,25 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
-from vantage.errors import InvalidInputError
+from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services.archive import ZipLimits, extract_session_zip, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs
-from vantage.services.manifest import MANIFEST_NAME, Manifest, SessionFolder, parse_manifest, scan_folder
-from vantage.services.sessions import create_session_rows
+from vantage.services.manifest import (
+    MANIFEST_NAME,
+    LocationFiles,
+    LocationIn,
+    Manifest,
+    SessionFolder,
+    parse_manifest,
+    scan_extension,
+    scan_folder,
+)
+from vantage.services.sessions import active_job, create_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, StoredFile
 from vantage.store.models import (
@@ -122,53 +132,71 @@ def _tracker(folder: SessionFolder) -> dict[str, np.ndarray]:
     return {s: pts.points_mm[i] for i, s in enumerate(pts.stops)}
 
 
-def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
-                   live: Any = None, pool: analysis.DetectionPool | None = None) -> dict[str, Any]:
-    """Analyse every location of `folder`; returns per location its outcome, registration, study."""
-    m = folder.manifest
-    board = analysis.board_from_manifest(m.board)
-    options = CalibrationOptions(dist_model=m.analysis.dist_model)
-    tracker = _tracker(folder)
-    images = {(label, stop): folder.root / rel for label, loc in folder.locations.items()
-              for stop, rel in loc.images.items()}
-    progress(0.05, f"detecting the board in {len(images)} images")
+@dataclass(frozen=True)
+class AnalysisOptions:
+    detector: str
+    options: CalibrationOptions
+    registration: str
+
+
+def analyse_locations(
+    root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
+    tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
+    pool: analysis.DetectionPool | None = None, span: tuple[float, float] = (0.05, 0.9),
+) -> dict[str, Any]:
+    """Detect, calibrate, register and study each of `locations` (their files under `root`).
+
+    Returns label → {"outcome", "registration", "study"}; progress runs over `span`.
+    """
+    lo, hi = span
+    images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
+    progress(lo, f"detecting the board in {len(images)} images")
 
     def on_detect(done: int, total: int) -> None:
-        progress(0.05 + 0.6 * done / max(total, 1), f"detecting the board: {done}/{total} images")
+        progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
-    detections = analysis.detect_many(
-        images, board, detector=m.analysis.detector, pool=pool,
-        max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
-    )
+    detections = analysis.detect_many(images, board, detector=opts.detector, pool=pool,
+                                      max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect)
     results: dict[str, Any] = {}
-    n_loc = len(m.locations)
-    for i, loc_in in enumerate(m.locations):
-        files = folder.locations[loc_in.label]
-        progress(0.65 + 0.25 * i / n_loc, f"calibrating {loc_in.label}")
-        if files.calibration is not None:
-            path = folder.root / files.calibration
+    for i, loc_in in enumerate(locations):
+        f = files[loc_in.label]
+        progress(lo + (hi - lo) * (0.7 + 0.3 * i / len(locations)), f"calibrating {loc_in.label}")
+        if f.calibration is not None:
+            path = root / f.calibration
             fmt = detect_format(path.read_bytes(), path.name)
-            model = read_model(path, fmt)
-            outcome = analysis.location_from_model(loc_in.label, board, model, fmt)
+            outcome = analysis.location_from_model(loc_in.label, board, read_model(path, fmt), fmt)
         else:
-            dets = {stop: detections[(loc_in.label, stop)] for stop in files.images}
+            dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
             corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
             unknown = sorted(set(loc_in.exclude) - set(corners))
             if unknown:
                 raise InvalidInputError(f"session.json: location {loc_in.label} excludes stop(s) "
                                         f"{', '.join(unknown)}, which have no detected board")
-            outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, options,
+            outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
                                               exclude=loc_in.exclude)
-        registration = analysis.register_location(board, outcome, tracker, m.analysis.registration) if tracker else None
+        registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
         study = None
-        if files.bursts:
-            progress(0.65 + 0.25 * (i + 0.5) / n_loc, f"averaging study at {loc_in.label}")
-            study = analysis.averaging_study(board, outcome.model, {s: [folder.root / p for p in ps]
-                                                                    for s, ps in files.bursts.items()},
-                                             tracker or None, method=m.analysis.registration)
+        if f.bursts:
+            progress(lo + (hi - lo) * (0.7 + 0.3 * (i + 0.5) / len(locations)), f"averaging study at {loc_in.label}")
+            study = analysis.averaging_study(board, outcome.model, {s: [root / p for p in ps]
+                                                                    for s, ps in f.bursts.items()},
+                                             tracker or None, method=opts.registration)
         if live is not None:
             live.log_outcome(loc_in.label, board, outcome, registration)
         results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study}
+    return results
+
+
+def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
+                   live: Any = None, pool: analysis.DetectionPool | None = None) -> dict[str, Any]:
+    """Analyse every location of `folder`; returns the board, tracker points and per-location results."""
+    m = folder.manifest
+    board = analysis.board_from_manifest(m.board)
+    opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
+                           m.analysis.registration)
+    tracker = _tracker(folder)
+    results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
+                                progress, live, pool)
     return {"board": board, "tracker": tracker, "locations": results}
 
 
@@ -210,45 +238,146 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     ticket.zip_path.unlink(missing_ok=True)
 
 
+def _put_tracker(session: SessionRow, tracker: dict[str, np.ndarray]) -> None:
+    for stop, point in tracker.items():
+        prior = next((t for t in session.tracker_readings if t.stop_id == stop), None)
+        x, y, z = (float(v) for v in point)
+        if prior is None:
+            session.tracker_readings.append(TrackerReading(stop_id=stop, x_mm=x, y_mm=y, z_mm=z))
+        else:
+            prior.x_mm, prior.y_mm, prior.z_mm = x, y, z
+
+
+def _put_bursts(db: Session, store: ImageStore, location: CameraLocation, root: Path,
+                bursts: dict[str, list[Path]], size: tuple[int, int]) -> None:
+    for stop, rels in bursts.items():
+        for frame in [f for f in location.burst_frames if f.stop_id == stop]:
+            location.burst_frames.remove(frame)  # a new burst of a stop replaces the old one
+        db.flush()
+        paths = [root / p for p in rels]
+        ids = _store_files(store, db, paths, {p: size for p in paths})
+        for k, p in enumerate(paths):
+            location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=ids[p]))
+
+
+def persist_location(db: Session, store: ImageStore, session: SessionRow, root: Path, loc_in: LocationIn,
+                     files: LocationFiles, r: dict[str, Any]) -> CameraLocation:
+    """A new location row with its files, calibration, views, registration and averaging study."""
+    if any(loc.label == loc_in.label for loc in session.locations):
+        raise InvalidInputError(f"session {session.id} already has location {loc_in.label}")
+    outcome = r["outcome"]
+    pos = loc_in.position_mm
+    location = CameraLocation(
+        label=loc_in.label, d_mm=loc_in.d_mm, is_reference=loc_in.reference and not any(
+            loc.is_reference for loc in session.locations),
+        position_x_mm=pos[0] if pos else None, position_y_mm=pos[1] if pos else None,
+        position_z_mm=pos[2] if pos else None,
+    )
+    session.locations.append(location)
+    paths = [root / rel for rel in files.images.values()]
+    ids = _store_files(store, db, paths, {p: outcome.image_size for p in paths})
+    analysis.apply_outcome(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
+    analysis.apply_registration(location, r["registration"])
+    if r["study"] is not None:
+        analysis.apply_averaging(location, r["study"])
+    _put_bursts(db, store, location, root, files.bursts, outcome.image_size)
+    return location
+
+
 def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: SessionFolder,
                    result: dict[str, Any]) -> None:
-    m = folder.manifest
-    existing = {loc.label for loc in session.locations}
-    clash = sorted(existing & {loc.label for loc in m.locations})
-    if clash:
-        raise InvalidInputError(f"session {session.id} already has location(s) {', '.join(clash)}")
-    for stop, point in result["tracker"].items():
-        prior = next((t for t in session.tracker_readings if t.stop_id == stop), None)
-        if prior is None:
-            session.tracker_readings.append(TrackerReading(stop_id=stop, x_mm=float(point[0]), y_mm=float(point[1]),
-                                                           z_mm=float(point[2])))
-        else:
-            prior.x_mm, prior.y_mm, prior.z_mm = (float(x) for x in point)
-    for loc_in in m.locations:
-        files = folder.locations[loc_in.label]
-        r = result["locations"][loc_in.label]
-        outcome = r["outcome"]
-        pos = loc_in.position_mm
-        location = CameraLocation(
-            label=loc_in.label, d_mm=loc_in.d_mm, is_reference=loc_in.reference,
-            position_x_mm=pos[0] if pos else None, position_y_mm=pos[1] if pos else None,
-            position_z_mm=pos[2] if pos else None,
-        )
-        session.locations.append(location)
-        paths = [folder.root / rel for rel in files.images.values()]
-        sizes = {p: outcome.image_size for p in paths}
-        ids = _store_files(store, db, paths, sizes)
-        image_ids = {stop: ids[folder.root / rel] for stop, rel in files.images.items()}
-        analysis.apply_outcome(location, outcome, image_ids)
-        analysis.apply_registration(location, r["registration"])
-        if r["study"] is not None:
-            analysis.apply_averaging(location, r["study"])
-        for stop, rels in files.bursts.items():
-            burst_paths = [folder.root / p for p in rels]
-            bids = _store_files(store, db, burst_paths, {p: outcome.image_size for p in burst_paths})
-            for k, p in enumerate(burst_paths):
-                location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=bids[p]))
+    _put_tracker(session, result["tracker"])
+    for loc_in in folder.manifest.locations:
+        persist_location(db, store, session, folder.root, loc_in, folder.locations[loc_in.label],
+                         result["locations"][loc_in.label])
     db.flush()
+
+
+# --- extending a stored session --------------------------------------------------------------------------------
+
+
+def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: int) -> ImportTicket:
+    """A queued job that adds new locations, bursts or tracker readings to a stored session."""
+    inspect_zip(zip_path, ZipLimits(max_total_bytes=settings.max_unzipped_bytes))
+    session = get_session(db, session_id)
+    job = active_job(db, session_id)
+    if job is not None:
+        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    job = Job(kind="extend", session_id=session.id, step="queued", params={"zip": zip_path.name})
+    db.add(job)
+    db.flush()
+    return ImportTicket(session.id, job.id, zip_path, staging_root(settings) / job.id)
+
+
+def discard_extend(ticket: ImportTicket) -> None:
+    shutil.rmtree(ticket.staging_dir, ignore_errors=True)
+    ticket.zip_path.unlink(missing_ok=True)
+
+
+def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
+               live: Any = None, pool: analysis.DetectionPool | None = None) -> None:
+    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction.
+
+    New tracker readings re-register every location (from its stored poses) and re-run the averaging
+    studies; new bursts re-run that location's study.
+    """
+    progress(0.01, "unpacking the zip")
+    limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
+    root = ticket.staging_dir / "tree"
+    extract_session_zip(ticket.zip_path, root, limits)
+    store = ImageStore(settings.data_dir)
+    with factory() as db:
+        session = get_session(db, ticket.session_id)
+        board = analysis.board_from_spec(session.board_spec)
+        a = session.analysis or {}
+        opts = AnalysisOptions(a.get("detector", "classic"), CalibrationOptions(dist_model=a.get(
+            "dist_model", "k1k2p1p2k3")), a.get("registration", "svd"))
+        existing = {loc.label: loc for loc in session.locations}
+        ext = scan_extension(root, set(existing))
+        tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+        if ext.tracker_csv is not None:
+            new_points = read_points(root / ext.tracker_csv, strict_columns=True)
+            known = {v.stop_id for loc in session.locations for v in loc.views} | {
+                s for f in ext.new_files.values() for s in f.images}
+            unmatched = [s for s in new_points.stops if s not in known]
+            if unmatched:
+                raise InvalidInputError(f"tracker.csv: stop(s) {', '.join(unmatched[:5])} match no image of any "
+                                        "location")
+            tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
+        results = analyse_locations(root, ext.new_locations, ext.new_files, board, opts, tracker, settings,
+                                    progress, live, pool, span=(0.05, 0.6)) if ext.new_locations else {}
+        # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
+        updates: dict[str, dict[str, Any]] = {}
+        for label, loc in existing.items():
+            outcome = analysis.stored_outcome(loc)
+            u: dict[str, Any] = {}
+            if ext.tracker_csv is not None:
+                u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)
+            bursts = {f.stop_id: [] for f in loc.burst_frames}
+            for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+                bursts[f.stop_id].append(store.absolute(f.image.path))
+            bursts.update({s: [root / p for p in ps] for s, ps in ext.bursts.get(label, {}).items()})
+            if bursts and (label in ext.bursts or ext.tracker_csv is not None):
+                progress(0.6 + 0.3 * len(updates) / max(len(existing), 1), f"averaging study at {label}")
+                u["study"] = analysis.averaging_study(board, outcome.model, bursts, tracker or None,
+                                                      method=opts.registration)
+            updates[label] = u
+    progress(0.92, "storing images and results")
+    with factory() as db, db.begin():
+        session = get_session(db, ticket.session_id)
+        _put_tracker(session, {s: p for s, p in tracker.items()})
+        for loc_in in ext.new_locations:
+            persist_location(db, store, session, root, loc_in, ext.new_files[loc_in.label], results[loc_in.label])
+        for loc in session.locations:
+            u = updates.get(loc.label, {})
+            if "registration" in u:
+                analysis.apply_registration(loc, u["registration"])
+            if loc.label in ext.bursts:
+                _put_bursts(db, store, loc, root, ext.bursts[loc.label],
+                            (loc.calibration.image_width, loc.calibration.image_height))  # type: ignore[union-attr]
+            if u.get("study") is not None:
+                analysis.apply_averaging(loc, u["study"])
+    discard_extend(ticket)
 
 
 class Imports:
@@ -261,6 +390,18 @@ class Imports:
         self.factory, self.settings, self.runner = factory, settings, runner
         self.live_factory = live_factory
         self.pool = analysis.DetectionPool(settings.workers)
+
+    def extend(self, zip_path: Path, session_id: int) -> ImportTicket:
+        """Queue an extension of a stored session (new locations, bursts, tracker readings)."""
+        with self.factory() as db, db.begin():
+            ticket = start_extend(db, self.settings, zip_path, session_id)
+        live = self.live_factory(ticket.session_id) if self.live_factory else None
+        self.runner.submit(
+            ticket.job_id,
+            lambda progress: run_extend(self.factory, self.settings, ticket, progress, live, self.pool),
+            on_failure=lambda: discard_extend(ticket),
+        )
+        return ticket
 
     def start(self, zip_path: Path, *, is_demo: bool = False) -> ImportTicket:
         with self.factory() as db, db.begin():

@@ -191,45 +191,114 @@ def scan_folder(root: Path) -> SessionFolder:
             )
     locations: dict[str, LocationFiles] = {}
     for loc in manifest.locations:
-        folder = root / loc.label
-        if not folder.is_dir():
-            raise InvalidInputError(f"location {loc.label}: folder {loc.label}/ is missing")
-        files = LocationFiles(label=loc.label)
-        for path in sorted(folder.iterdir()):
-            rel = path.relative_to(root)
-            if path.name.startswith("."):
-                continue
-            if path.is_dir():
-                if path.name != "bursts":
-                    raise InvalidInputError(f"{rel}/: unexpected folder (only bursts/ may sit in a location)")
-                files.bursts = _scan_bursts(root, path)
-                continue
-            suffix = path.suffix.lower()
-            if path.stem.lower() in CALIBRATION_STEMS and suffix in CALIBRATION_SUFFIXES:
-                files.calibration = rel
-            elif suffix in IMAGE_SUFFIXES:
-                stop = _stop_id(path, str(rel))
-                if stop in files.images:
-                    raise InvalidInputError(
-                        f"location {loc.label}: two images for stop {stop!r} "
-                        f"({files.images[stop].name} and {path.name})"
-                    )
-                files.images[stop] = rel
-            else:
-                raise InvalidInputError(
-                    f"{rel}: unsupported file (images: {', '.join(IMAGE_SUFFIXES)}; "
-                    "or calibration.yml/json/xml/cameramodel)"
-                )
-        if not files.images and files.calibration is None:
-            raise InvalidInputError(f"location {loc.label}: no images and no calibration file in {loc.label}/")
-        if files.images and files.calibration is not None:
-            raise InvalidInputError(
-                f"location {loc.label}: both images and {files.calibration.name}; give one or the other"
-            )
+        files = scan_location(root, loc.label)
+        _require_one_source(files)
         locations[loc.label] = files
     tracker = root / TRACKER_NAME
     return SessionFolder(root=root, manifest=manifest, locations=locations,
                          tracker_csv=tracker.relative_to(root) if tracker.is_file() else None)
+
+
+def scan_location(root: Path, label: str) -> LocationFiles:
+    """Index the folder `root/label`: images by stop id, bursts, a calibration file."""
+    folder = root / label
+    if not folder.is_dir():
+        raise InvalidInputError(f"location {label}: folder {label}/ is missing")
+    files = LocationFiles(label=label)
+    for path in sorted(folder.iterdir()):
+        rel = path.relative_to(root)
+        if path.name.startswith("."):
+            continue
+        if path.is_dir():
+            if path.name != "bursts":
+                raise InvalidInputError(f"{rel}/: unexpected folder (only bursts/ may sit in a location)")
+            files.bursts = _scan_bursts(root, path)
+            continue
+        suffix = path.suffix.lower()
+        if path.stem.lower() in CALIBRATION_STEMS and suffix in CALIBRATION_SUFFIXES:
+            files.calibration = rel
+        elif suffix in IMAGE_SUFFIXES:
+            stop = _stop_id(path, str(rel))
+            if stop in files.images:
+                raise InvalidInputError(
+                    f"location {label}: two images for stop {stop!r} ({files.images[stop].name} and {path.name})"
+                )
+            files.images[stop] = rel
+        else:
+            raise InvalidInputError(
+                f"{rel}: unsupported file (images: {', '.join(IMAGE_SUFFIXES)}; "
+                "or calibration.yml/json/xml/cameramodel)"
+            )
+    return files
+
+
+def _require_one_source(files: LocationFiles) -> None:
+    if not files.images and files.calibration is None:
+        raise InvalidInputError(f"location {files.label}: no images and no calibration file in {files.label}/")
+    if files.images and files.calibration is not None:
+        raise InvalidInputError(
+            f"location {files.label}: both images and {files.calibration.name}; give one or the other"
+        )
+
+
+class ExtensionManifest(_Strict):
+    """`session.json` of an extension zip: only the new locations (board and camera are the session's)."""
+
+    format: Literal["vantage-session/1"] = FORMAT_TAG
+    locations: list[LocationIn] = Field(default_factory=list)
+
+
+@dataclass
+class ExtensionFolder:
+    root: Path
+    new_locations: list[LocationIn]
+    new_files: dict[str, LocationFiles]
+    bursts: dict[str, dict[str, list[Path]]]  # existing label -> stop -> frames
+    tracker_csv: Path | None
+
+
+def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
+    """Index an extension of a stored session: new locations (declared in an optional session.json),
+    bursts for existing locations, and/or a tracker.csv. Errors name the file."""
+    manifest_path = root / MANIFEST_NAME
+    new: list[LocationIn] = []
+    if manifest_path.is_file():
+        try:
+            raw = json.loads(manifest_path.read_bytes().decode("utf-8-sig"))
+            new = ExtensionManifest.model_validate(raw).locations
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
+        except ValidationError as exc:
+            raise InvalidInputError(_describe(exc, MANIFEST_NAME)) from None
+    clash = sorted({loc.label for loc in new} & existing)
+    if clash:
+        raise InvalidInputError(f"{MANIFEST_NAME}: location(s) {', '.join(clash)} exist already; "
+                                "an extension adds new locations (or bursts to existing ones)")
+    declared = {loc.label for loc in new}
+    new_files: dict[str, LocationFiles] = {}
+    bursts: dict[str, dict[str, list[Path]]] = {}
+    for child in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "__MACOSX"))):
+        if child.name in declared:
+            files = scan_location(root, child.name)
+            _require_one_source(files)
+            new_files[child.name] = files
+        elif child.name in existing:
+            files = scan_location(root, child.name)
+            if files.images or files.calibration is not None:
+                raise InvalidInputError(f"{child.name}/: location {child.name} exists; only bursts/ may be added "
+                                        "to it (declare a new location in session.json for new images)")
+            bursts[child.name] = files.bursts
+        else:
+            raise InvalidInputError(f"folder {child.name}/ is neither a location of the session "
+                                    f"({', '.join(sorted(existing))}) nor declared in {MANIFEST_NAME}")
+    missing = sorted(declared - set(new_files))
+    if missing:
+        raise InvalidInputError(f"location(s) {', '.join(missing)} declared in {MANIFEST_NAME} have no folder")
+    tracker = root / TRACKER_NAME
+    tracker_rel = tracker.relative_to(root) if tracker.is_file() else None
+    if not new_files and not bursts and tracker_rel is None:
+        raise InvalidInputError("the extension holds nothing to add: new locations, bursts or a tracker.csv")
+    return ExtensionFolder(root, new, new_files, bursts, tracker_rel)
 
 
 def _scan_bursts(root: Path, bursts_dir: Path) -> dict[str, list[Path]]:

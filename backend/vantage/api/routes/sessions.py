@@ -47,6 +47,23 @@ async def import_session(request: Request, settings: SettingsDep) -> ImportAccep
                           session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
 
 
+@router.post("/{session_id}/extend", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
+             summary="Add new locations, bursts or tracker readings to a session (a zip; results are recomputed)",
+             responses={404: {"description": "no such session"}, 409: {"description": "a job is running"},
+                        413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip"}})
+async def extend_session(session_id: int, request: Request, settings: SettingsDep) -> ImportAccepted:
+    zip_path = importer.new_upload_path(settings)
+    await receive_zip(request, zip_path, settings.max_upload_bytes)
+    try:
+        ticket = request.app.state.imports.extend(zip_path, session_id)
+    except BaseException:
+        zip_path.unlink(missing_ok=True)
+        raise
+    return ImportAccepted(session_id=ticket.session_id, job_id=ticket.job_id,
+                          job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
+                          session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
+
+
 @router.get("", response_model=list[SessionOut], summary="Sessions, newest first")
 def list_sessions(db: SessionDep) -> list[SessionOut]:
     return [_summary(s) for s in svc.list_sessions(db)]
