@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
@@ -14,9 +16,28 @@ from vantage.api.schemas import ExcludeIn, ImportAccepted, LocationSummary, Repo
 from vantage.api.upload import receive_zip
 from vantage.services import export, importer, report, resolve
 from vantage.services import sessions as svc
+from vantage.settings import Settings
 from vantage.store.models import Session as SessionRow
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
+
+
+async def _receive_then(request: Request, settings: Settings,
+                        start: Callable[[Path], importer.ImportTicket]) -> importer.ImportTicket:
+    """Stream the uploaded zip to the staging folder, then start its job; the file goes on any error."""
+    zip_path = importer.new_upload_path(settings)
+    await receive_zip(request, zip_path, settings.max_upload_bytes)
+    try:
+        return start(zip_path)
+    except BaseException:
+        zip_path.unlink(missing_ok=True)
+        raise
+
+
+def _accepted(request: Request, ticket: importer.ImportTicket) -> ImportAccepted:
+    return ImportAccepted(session_id=ticket.session_id, job_id=ticket.job_id,
+                          job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
+                          session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
 
 
 def _summary(s: SessionRow) -> SessionOut:
@@ -35,16 +56,8 @@ def _summary(s: SessionRow) -> SessionOut:
              summary="Upload a session zip (multipart field 'archive', or an application/zip body)",
              responses={413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip/manifest"}})
 async def import_session(request: Request, settings: SettingsDep) -> ImportAccepted:
-    zip_path = importer.new_upload_path(settings)
-    await receive_zip(request, zip_path, settings.max_upload_bytes)
-    try:
-        ticket = request.app.state.imports.start(zip_path)
-    except BaseException:
-        zip_path.unlink(missing_ok=True)
-        raise
-    return ImportAccepted(session_id=ticket.session_id, job_id=ticket.job_id,
-                          job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
-                          session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
+    ticket = await _receive_then(request, settings, lambda zip_path: request.app.state.imports.start(zip_path))
+    return _accepted(request, ticket)
 
 
 @router.post("/{session_id}/extend", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
@@ -52,16 +65,9 @@ async def import_session(request: Request, settings: SettingsDep) -> ImportAccep
              responses={404: {"description": "no such session"}, 409: {"description": "a job is running"},
                         413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip"}})
 async def extend_session(session_id: int, request: Request, settings: SettingsDep) -> ImportAccepted:
-    zip_path = importer.new_upload_path(settings)
-    await receive_zip(request, zip_path, settings.max_upload_bytes)
-    try:
-        ticket = request.app.state.imports.extend(zip_path, session_id)
-    except BaseException:
-        zip_path.unlink(missing_ok=True)
-        raise
-    return ImportAccepted(session_id=ticket.session_id, job_id=ticket.job_id,
-                          job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
-                          session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))
+    ticket = await _receive_then(request, settings,
+                                 lambda zip_path: request.app.state.imports.extend(zip_path, session_id))
+    return _accepted(request, ticket)
 
 
 @router.get("", response_model=list[SessionOut], summary="Sessions, newest first")
