@@ -1,0 +1,377 @@
+"""The dashboard in a real browser (Debian's Chromium through Playwright) against a real uvicorn.
+
+One server and one session, uploaded through the form, are shared by the module's tests (an import takes
+seconds). Every page is watched for uncaught JavaScript exceptions and console errors; only the embedded
+Rerun viewer's failing internet fetches (fonts, update check, telemetry) are tolerated. Screenshots go to
+tests/artifacts/.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.browser_support import (  # noqa: F401
+    LiveServer,
+    module_browser,
+    module_server,
+    unexpected_errors,
+    watched_page,
+)
+from tests.conftest import ARTIFACTS_DIR
+from tests.factories import make_synthetic_session
+from vantage.store.db import make_engine, make_session_factory
+
+pytestmark = pytest.mark.browser
+
+#: The upload page's record of every change in its progress box, kept in sessionStorage across the navigation.
+RECORD_PROGRESS = """() => {
+  const box = document.getElementById("progress-box");
+  const snap = () => {
+    const log = JSON.parse(sessionStorage.getItem("upload-log") || "[]");
+    log.push({ t: performance.now(), hidden: box.hidden, phase: document.getElementById("phase").textContent,
+               step: document.getElementById("step").textContent,
+               up: document.getElementById("upload-progress").value, job: document.getElementById("job-progress").value,
+               error: document.getElementById("upload-error").textContent });
+    sessionStorage.setItem("upload-log", JSON.stringify(log));
+  };
+  sessionStorage.removeItem("upload-log");
+  new MutationObserver(snap).observe(box, { subtree: true, childList: true, characterData: true, attributes: true });
+}"""
+UNIT = re.compile(r"\((mm|cm|px)\)$")
+
+
+def _screenshot(page: Any, name: str) -> None:
+    ARTIFACTS_DIR.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS_DIR / name), full_page=True)
+
+
+def _api(server: LiveServer, path: str, **params: Any) -> Any:
+    r = httpx.get(f"{server.url}{path}", params=params, timeout=30)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _wait_for_charts(page: Any) -> None:
+    page.wait_for_selector("body[data-charts-ready='1']", timeout=30_000)
+
+
+@dataclass(frozen=True)
+class Uploaded:
+    session_id: int
+    final_url: str
+    log: list[dict[str, Any]]  # every change of the progress box, oldest first
+    accepted: dict[str, Any]  # the 202 body of the import request
+    request_headers: dict[str, str]
+    problems: list[str]
+    seconds: float
+
+
+@pytest.fixture(scope="module")
+def uploaded(module_server: LiveServer, module_browser: Any, simulated: Any) -> Uploaded:  # noqa: F811
+    """A 3-location × 6-stop simulated session uploaded through /upload; what the page showed on the way."""
+    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    with watched_page(module_browser) as watched:
+        page = watched.page
+        page.goto(f"{module_server.url}/upload")
+        page.evaluate(RECORD_PROGRESS)
+        page.set_input_files("#archive", str(zip_path))
+        start = time.monotonic()
+        with page.expect_response(lambda r: r.url.endswith("/api/v1/sessions/import")) as response_info:
+            page.click("#upload-button")
+        response = response_info.value
+        accepted = response.json()  # before the page navigates away
+        try:
+            page.wait_for_function("document.getElementById('phase').textContent === 'Analysing'", timeout=10_000)
+            _screenshot(page, "dashboard_upload_progress.png")
+        except Exception:  # noqa: BLE001  (the analysis may finish before the screenshot; the log still has it)
+            pass
+        page.wait_for_url(re.compile(r"/sessions/\d+$"), timeout=240_000)
+        seconds = time.monotonic() - start
+        log = json.loads(page.evaluate("sessionStorage.getItem('upload-log')") or "[]")
+        _wait_for_charts(page)
+        return Uploaded(int(page.url.rsplit("/", 1)[1]), page.url, log, accepted, response.request.headers,
+                        unexpected_errors(watched, module_server), seconds)
+
+
+@pytest.fixture(scope="module")
+def other_session(module_server: LiveServer) -> int:  # noqa: F811
+    """A second session (another camera, only LOC1 registered), stored directly, for the placement filters."""
+    engine = make_engine(module_server.settings.resolved_database_url)
+    try:
+        return make_synthetic_session(make_session_factory(engine), module_server.settings.data_dir).session_id
+    finally:
+        engine.dispose()
+
+
+@pytest.fixture
+def watched(module_browser: Any) -> Iterator[Any]:  # noqa: F811
+    with watched_page(module_browser) as w:
+        yield w
+
+
+def test_upload_through_the_form_shows_progress_and_opens_the_session(uploaded: Uploaded,
+                                                                      module_server: LiveServer) -> None:  # noqa: F811
+    assert uploaded.accepted["session_id"] == uploaded.session_id
+    assert uploaded.final_url == f"{module_server.url}/sessions/{uploaded.session_id}"
+    assert uploaded.request_headers.get("x-requested-with") == "vantage"
+    log = uploaded.log
+    assert log and not log[-1]["hidden"], log
+    phases = [e["phase"] for e in log]
+    # In order, each at least once: the upload, then the analysis, then done (then the page navigates).
+    assert [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]] == ["Uploading", "Analysing", "Done"]
+    ups = [e["up"] for e in log]
+    jobs = [e["job"] for e in log]
+    assert ups == sorted(ups) and ups[-1] == 1.0
+    assert jobs == sorted(jobs) and jobs[-1] == 1.0
+    # The job bar moved through intermediate values, not straight from 0 to 1.
+    assert len({j for j in jobs if 0.0 < j < 1.0}) >= 2, jobs
+    analysing_steps = {e["step"] for e in log if e["phase"] == "Analysing"}
+    assert any("detecting the board" in s for s in analysing_steps), analysing_steps
+    assert all(e["error"] == "" for e in log)
+    job = _api(module_server, uploaded.accepted["job_url"])
+    assert job["status"] == "done" and job["progress"] == 1.0
+    assert [s["id"] for s in _api(module_server, "/api/v1/sessions")].count(uploaded.session_id) == 1
+    assert uploaded.problems == []
+    print(f"upload + analysis of 3×6 through the form: {uploaded.seconds:.1f} s")
+
+
+def _cell_number(text: str) -> float | None:
+    text = text.strip()
+    return None if text in ("", "—") else float(text.replace("−", "-"))
+
+
+def _table(page: Any, selector: str) -> tuple[list[str], list[list[str]]]:
+    headers = page.locator(f"{selector} thead th").all_inner_texts()
+    rows = [r.locator("td").all_inner_texts() for r in page.locator(f"{selector} tbody tr").all()]
+    return [h.strip() for h in headers], rows
+
+
+def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server: LiveServer,  # noqa: F811
+                                               watched: Any) -> None:
+    page = watched.page
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    _wait_for_charts(page)
+    report = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
+    locations = report["locations"]
+
+    headers, rows = _table(page, "#locations")
+    assert len(rows) == len(locations) == 3
+    numeric = [h for h in headers if h not in ("Location", "Views used", "Verdict")]
+    assert numeric and all(UNIT.search(h) for h in numeric), headers
+    col = {h: i for i, h in enumerate(headers)}
+    for row, loc in zip(rows, locations, strict=True):
+        assert row[0].split()[0] == loc["label"]
+        assert ("reference" in row[0]) == loc["is_reference"]
+        # Each figure is the report's, rounded to the shown decimals (half a unit in the last place).
+        for header, key, decimals in [("d (cm)", "d_cm", 1), ("ΔY mean (mm)", "dY_mean_mm", 3),
+                                      ("ΔY Σ (mm)", "dY_sum_mm", 2), ("Overall error (mm)", "overall_error_mm", 3),
+                                      ("Reprojection RMS (px)", "rms_px", 3)]:
+            shown = _cell_number(row[col[header]])
+            assert shown is not None and abs(shown - loc[key]) <= 0.5 * 10**-decimals + 1e-9, (header, row, loc[key])
+        assert row[col["Views used"]].split() == [str(loc["n_views"]), "/", str(loc["n_images"])]
+
+    # The ΔY chart is drawn by plotly: one marker per measured location, placed by its ΔY.
+    chart = page.locator("#dy-chart.js-plotly-plot")
+    assert chart.count() == 1
+    measured = [loc for loc in locations if loc["dY_mean_mm"] is not None]
+    points = page.locator("#dy-chart .scatterlayer .trace").first.locator("path.point")
+    assert points.count() == len(measured)
+    labels = page.locator("#dy-chart .scatterlayer .trace").first.locator(".textpoint text").all_inner_texts()
+    assert sorted(labels) == sorted(loc["label"] for loc in measured)
+    boxes = [points.nth(i).bounding_box() for i in range(points.count())]
+    assert all(b and b["width"] > 0 for b in boxes), boxes
+    by_x = sorted(boxes, key=lambda b: b["x"])  # type: ignore[index]
+    by_d = sorted(measured, key=lambda loc: loc["d_cm"])
+    # Screen y grows downwards: a larger ΔY is drawn higher.
+    screen_order = sorted(range(len(by_x)), key=lambda i: by_x[i]["y"])  # type: ignore[index]
+    value_order = sorted(range(len(by_d)), key=lambda i: -by_d[i]["dY_mean_mm"])
+    assert screen_order == value_order
+    assert page.locator("#dy-chart svg.main-svg path").count() > len(measured)  # lines, axes, the prediction
+
+    # The answer sentence agrees with the report JSON to the 0.1 cm it shows.
+    sentence = page.inner_text("#move-sentence")
+    m = re.fullmatch(r"Move the camera (\d+\.\d) cm from (\S+) (along the rail|back along the rail .*)\.", sentence)
+    assert m, sentence
+    reference = next(loc["label"] for loc in locations if loc["is_reference"])
+    assert m.group(2) == reference
+    x_cm = float(m.group(1)) * (-1 if m.group(3).startswith("back") else 1)
+    assert abs(x_cm - report["prediction"]["d0_mm"] / 10) <= 0.05 + 1e-9, (sentence, report["prediction"]["d0_mm"])
+
+    _screenshot(page, "dashboard_session.png")
+    assert unexpected_errors(watched, module_server) == []
+
+
+def _row(page: Any, label: str) -> list[str]:
+    return page.locator(f"#locations tbody tr[data-location='{label}'] td").all_inner_texts()
+
+
+def _click_bar(page: Any, label: str, stop: str) -> None:
+    """Click the reprojection-error bar of `stop` in `label`'s chart and wait for the page to reload."""
+    details = page.locator(f"details.location[data-location='{label}']")
+    if details.get_attribute("open") is None:
+        details.locator("summary").click()
+    chart = page.locator(f"#views-{label}")
+    chart.scroll_into_view_if_needed()
+    stops = page.evaluate(f"document.getElementById('views-{label}').data[0].x")
+    bar = chart.locator(".bars .point path").nth(stops.index(stop))
+    box = bar.bounding_box()
+    assert box and box["width"] > 0 and box["height"] > 0, f"bar of stop {stop} is not visible: {box}"
+    with page.expect_navigation(timeout=60_000):
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    _wait_for_charts(page)
+
+
+def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    page = watched.page
+    label = "LOC2"
+    url = f"/api/v1/sessions/{uploaded.session_id}/report"
+    before = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    _wait_for_charts(page)
+    row_before = _row(page, label)
+    others_before = {lb: _row(page, lb) for lb in ("LOC1", "LOC3")}
+    excluded_line = page.locator(f"details.location[data-location='{label}'] .excluded-list")
+    assert excluded_line.inner_text() == "none"
+    detected = [v for v in before["views"] if v["detected"]]
+    assert page.locator(f"#views-{label} .bars .point path").count() == len(detected)
+    worst = max(detected, key=lambda v: v["rms_px"])["stop"]
+
+    _click_bar(page, label, worst)
+    after = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    assert after["n_views"] == before["n_views"] - 1
+    assert [v["stop"] for v in after["views"] if v["excluded"]] == [worst]
+    row_after = _row(page, label)
+    headers = page.locator("#locations thead th").all_inner_texts()
+    dy, used = headers.index("ΔY mean (mm)"), headers.index("Views used")
+    assert row_after[used].split() == [str(before["n_views"] - 1), "/", str(before["n_images"])]
+    assert row_after[dy] != row_before[dy]
+    assert abs(float(row_after[dy]) - after["dY_mean_mm"]) <= 0.0005 + 1e-9
+    assert excluded_line.inner_text() == worst
+    assert {lb: _row(page, lb) for lb in others_before} == others_before
+    _screenshot(page, "dashboard_session_excluded.png")
+
+    _click_bar(page, label, worst)
+    assert excluded_line.inner_text() == "none"
+    assert _row(page, label) == row_before
+    restored = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert unexpected_errors(watched, module_server) == []
+
+
+def _count(page: Any) -> int:
+    text = page.inner_text("#placement-count")
+    m = re.match(r"(\d+) placements?\b", text)
+    assert m, text
+    return int(m.group(1))
+
+
+def _placement_rows(page: Any) -> list[list[str]]:
+    return _table(page, "#placements")[1]
+
+
+def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, module_server: LiveServer,  # noqa: F811
+                                   watched: Any) -> None:
+    page = watched.page
+    page.goto(f"{module_server.url}/placements")
+    everything = _api(module_server, "/api/v1/placements")
+    assert everything["total"] == 6  # 3 uploaded + 3 stored
+    assert _count(page) == everything["total"] and len(_placement_rows(page)) == everything["total"]
+
+    camera = "sim-cam"
+    page.fill("#placement-filters input[name='camera']", camera)
+    with page.expect_navigation():
+        page.click("#filter-button")
+    query = page.url.split("?", 1)[1]
+    assert f"camera={camera}" in query and "board=" not in query and "max_error_mm=" not in query, query
+    by_camera = _api(module_server, "/api/v1/placements", camera=camera)
+    rows = _placement_rows(page)
+    assert _count(page) == by_camera["total"] == len(rows) == 3
+    assert all(camera in r[2] for r in rows)
+
+    errors = sorted(r["error_mm"] for r in by_camera["rows"])
+    limit = round((errors[0] + errors[1]) / 2, 4)  # keeps the best, drops the rest
+    page.fill("#placement-filters input[name='max_error_mm']", str(limit))
+    with page.expect_navigation():
+        page.click("#filter-button")
+    expected = _api(module_server, "/api/v1/placements", camera=camera, max_error_mm=limit)
+    rows = _placement_rows(page)
+    assert _count(page) == expected["total"] == len(rows) == 1
+    assert [r[4].split()[0] for r in rows] == [r["location"] for r in expected["rows"]]
+    assert all(float(r[7]) <= limit for r in rows)
+    _screenshot(page, "dashboard_placements.png")
+
+    link = page.locator("#csv-link")
+    href = link.get_attribute("href")
+    assert href and f"camera={camera}" in href and f"max_error_mm={limit}" in href
+    with page.expect_download() as download_info:
+        link.click()
+    download = download_info.value
+    assert download.suggested_filename == "placements.csv"
+    table = list(csv.DictReader(io.StringIO(Path(download.path()).read_text())))
+    assert len(table) == expected["total"]
+    assert [r["location"] for r in table] == [r["location"] for r in expected["rows"]]
+    response = page.request.get(f"{module_server.url}{href}")
+    assert response.status == 200 and response.headers["content-type"].startswith("text/csv")
+    assert unexpected_errors(watched, module_server) == []
+
+
+def _zip_replacing(folder: Path, out: Path, replace: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
+        for p in sorted(folder.rglob("*")):
+            rel = p.relative_to(folder).as_posix()
+            if p.is_file() and rel not in replace:
+                z.write(p, rel)
+        for rel, data in replace.items():
+            z.writestr(rel, data)
+    return out
+
+
+def test_a_failing_upload_shows_the_servers_message_and_stays(module_server: LiveServer, simulated: Any,  # noqa: F811
+                                                              watched: Any, tmp_path: Path) -> None:
+    folder, _ = simulated(locations=3, stops=6, path="pickplace")
+    bad = _zip_replacing(folder, tmp_path / "bad-manifest.zip", {"session.json": b'{"name": "x"}'})
+    sessions_before = _api(module_server, "/api/v1/sessions")
+    direct = httpx.post(f"{module_server.url}/api/v1/sessions/import", timeout=30,
+                        files={"archive": ("bad.zip", bad.read_bytes(), "application/zip")},
+                        headers={"X-Requested-With": "vantage"})
+    assert direct.status_code == 422
+    page = watched.page
+    page.goto(f"{module_server.url}/upload")
+    page.set_input_files("#archive", str(bad))
+    page.click("#upload-button")
+    page.wait_for_function("document.getElementById('upload-error').textContent !== ''", timeout=30_000)
+    assert page.inner_text("#upload-error") == direct.json()["detail"]
+    assert "board: missing required field" in direct.json()["detail"]
+    assert page.inner_text("#phase") == "Failed"
+    assert page.locator("#upload-button").is_enabled()
+    page.wait_for_timeout(500)
+    assert page.url == f"{module_server.url}/upload"
+    assert _api(module_server, "/api/v1/sessions") == sessions_before
+    _screenshot(page, "dashboard_upload_failed.png")
+    # The browser logs the 422 of the import request itself as a failed resource; that one is expected.
+    assert unexpected_errors(watched, module_server, allow=(f"{module_server.url}/api/v1/sessions/import",)) == []
+
+
+def test_sessions_page_leads_with_the_latest_answer(uploaded: Uploaded, module_server: LiveServer,  # noqa: F811
+                                                    watched: Any) -> None:
+    page = watched.page
+    page.goto(f"{module_server.url}/")
+    sessions = _api(module_server, "/api/v1/sessions")
+    assert uploaded.session_id in [s["id"] for s in sessions]
+    prediction = _api(module_server, f"/api/v1/sessions/{sessions[0]['id']}/report")["prediction"]
+    assert page.locator("#latest .headline").inner_text() == (prediction.get("sentence") or prediction["message"])
+    assert page.locator("#sessions tbody tr").count() == len(sessions)
+    assert unexpected_errors(watched, module_server) == []
