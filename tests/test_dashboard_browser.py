@@ -188,7 +188,7 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     measured = [loc for loc in locations if loc["dY_mean_mm"] is not None]
     points = page.locator("#dy-chart .scatterlayer .trace").first.locator("path.point")
     assert points.count() == len(measured)
-    labels = page.locator("#dy-chart .scatterlayer .trace").first.locator(".textpoint text").all_inner_texts()
+    labels = page.locator("#dy-chart .scatterlayer .trace").first.locator(".textpoint text").all_text_contents()
     assert sorted(labels) == sorted(loc["label"] for loc in measured)
     boxes = [points.nth(i).bounding_box() for i in range(points.count())]
     assert all(b and b["width"] > 0 for b in boxes), boxes
@@ -218,10 +218,7 @@ def _row(page: Any, label: str) -> list[str]:
 
 
 def _click_bar(page: Any, label: str, stop: str) -> None:
-    """Click the reprojection-error bar of `stop` in `label`'s chart and wait for the page to reload."""
-    details = page.locator(f"details.location[data-location='{label}']")
-    if details.get_attribute("open") is None:
-        details.locator("summary").click()
+    """Click the reprojection-error bar of `stop` in `label`'s (open) chart and wait for the page to reload."""
     chart = page.locator(f"#views-{label}")
     chart.scroll_into_view_if_needed()
     stops = page.evaluate(f"document.getElementById('views-{label}').data[0].x")
@@ -241,6 +238,9 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     before = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
     page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
     _wait_for_charts(page)
+    details = page.locator(f"details.location[data-location='{label}']")
+    assert details.get_attribute("open") is None  # only the first location starts open
+    details.locator("summary").click()
     row_before = _row(page, label)
     others_before = {lb: _row(page, lb) for lb in ("LOC1", "LOC3")}
     excluded_line = page.locator(f"details.location[data-location='{label}'] .excluded-list")
@@ -250,6 +250,7 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     worst = max(detected, key=lambda v: v["rms_px"])["stop"]
 
     _click_bar(page, label, worst)
+    assert details.get_attribute("open") is not None, "the reload closed the location the user was working on"
     after = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
     assert after["n_views"] == before["n_views"] - 1
     assert [v["stop"] for v in after["views"] if v["excluded"]] == [worst]
@@ -264,6 +265,7 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     _screenshot(page, "dashboard_session_excluded.png")
 
     _click_bar(page, label, worst)
+    assert details.get_attribute("open") is not None
     assert excluded_line.inner_text() == "none"
     assert _row(page, label) == row_before
     restored = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)

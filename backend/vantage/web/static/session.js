@@ -70,6 +70,8 @@
       body: JSON.stringify({ stops }), credentials: "same-origin",
     }).then(async (r) => {
       if (!r.ok) { const b = await r.json().catch(() => ({})); throw new Error(b.detail || `HTTP ${r.status}`); }
+      // Come back to this location's panel, open, after the reload (only the first one starts open).
+      history.replaceState(null, "", `#location-${encodeURIComponent(label)}`);
       window.location.reload();
     }).catch((e) => alert(`Could not re-solve ${label}: ${e.message}`));
   }
@@ -80,9 +82,14 @@
       if (!el) continue;
       const views = loc.views.filter((v) => v.detected && v.rms_px !== null || v.excluded);
       views.sort((a, b) => (b.rms_px || 0) - (a.rms_px || 0));
-      Plotly.newPlot(el, [{ type: "bar", x: views.map((v) => v.stop), y: views.map((v) => v.rms_px || 0),
+      // An excluded view has no error in the solve without it: draw it as a full-height grey bar (a zero-height
+      // bar could not be clicked to include the view again) and say so on hover.
+      const ghost = Math.max(0.5, ...views.map((v) => v.rms_px || 0));
+      Plotly.newPlot(el, [{ type: "bar", x: views.map((v) => v.stop),
+        y: views.map((v) => (v.excluded ? ghost : v.rms_px)),
+        customdata: views.map((v) => (v.excluded ? "excluded, not in the solve; click to include it" : `${v.rms_px.toFixed(3)} px`)),
         marker: { color: views.map((v) => (v.excluded ? "#bbb" : "#1f6feb")) },
-        hovertemplate: "stop %{x}: %{y:.3f} px<extra></extra>" }],
+        hovertemplate: "stop %{x}: %{customdata}<extra></extra>" }],
       { ...layoutBase, xaxis: { title: "stop (view)", type: "category" }, yaxis: { title: "RMS reprojection error (px)" },
         shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0.5, y1: 0.5, line: { color: "#c62828", dash: "dot" } }] }, config);
       el.on("plotly_click", (ev) => {
@@ -104,7 +111,16 @@
     }
   }
 
+  function openFromHash() {
+    const m = /^#location-(.+)$/.exec(window.location.hash);
+    const el = m && document.getElementById(`location-${decodeURIComponent(m[1])}`);
+    if (!el) return;
+    el.open = true;
+    el.scrollIntoView();
+  }
+
   window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, setExcluded };
+  openFromHash();
   dyChart(); averagingChart(); viewCharts(); coverageCharts();
   document.body.dataset.chartsReady = "1";
 })();

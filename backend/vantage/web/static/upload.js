@@ -41,6 +41,7 @@
     data.append("archive", file);
     const xhr = new XMLHttpRequest();
     xhr.open("POST", form.action);
+    xhr.setRequestHeader("X-Requested-With", "vantage");  // the CSRF check of state-changing requests
     xhr.upload.onprogress = (e) => {
       if (e.lengthComputable) {
         up.value = e.loaded / e.total;
