@@ -157,6 +157,14 @@ def watched_page(browser: Any, **context_options: Any) -> Iterator[WatchedPage]:
         context.close()
 
 
+def stub_viewer(page: Any, server: LiveServer) -> None:
+    """Serve a placeholder for the embedded Rerun viewer (/viewer/...) in `page`: under software GL the viewer keeps
+    the page's main thread busy and slows every step of a test about something else ~5×."""
+    stub = "<!doctype html><title>Rerun viewer (stub)</title><p>The Rerun viewer is left out of this test.</p>"
+    page.route(lambda url: url.startswith(f"{server.url}/viewer/"),
+               lambda route: route.fulfill(status=200, content_type="text/html", body=stub))
+
+
 def is_viewer_offline_noise(problem: Problem, server: LiveServer) -> bool:
     """The Rerun viewer (its iframe under /viewer/) failing to reach the internet, or asking for its favicon."""
     host = problem.url.split("/")[2] if problem.url.count("/") >= 2 else ""

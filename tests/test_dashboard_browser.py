@@ -26,6 +26,7 @@ from tests.browser_support import (  # noqa: F401
     LiveServer,
     module_browser,
     module_server,
+    stub_viewer,
     unexpected_errors,
     watched_page,
 )
@@ -84,6 +85,7 @@ def uploaded(module_server: LiveServer, module_browser: Any, simulated: Any) -> 
     _, zip_path = simulated(locations=3, stops=6, path="pickplace")
     with watched_page(module_browser) as watched:
         page = watched.page
+        stub_viewer(page, module_server)  # the upload ends on the session page
         page.goto(f"{module_server.url}/upload")
         page.evaluate(RECORD_PROGRESS)
         page.set_input_files("#archive", str(zip_path))
@@ -161,6 +163,7 @@ def _table(page: Any, selector: str) -> tuple[list[str], list[list[str]]]:
 def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server: LiveServer,  # noqa: F811
                                                watched: Any) -> None:
     page = watched.page
+    stub_viewer(page, module_server)  # test_session_page_with_the_real_viewer_logs_no_error loads the real one
     page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
     _wait_for_charts(page)
     report = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
@@ -213,6 +216,21 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     assert unexpected_errors(watched, module_server) == []
 
 
+def test_session_page_with_the_real_viewer_logs_no_error(uploaded: Uploaded, module_server: LiveServer,  # noqa: F811
+                                                         watched: Any) -> None:
+    """The session page as served, the embedded Rerun viewer included, until the viewer has fetched the recording:
+    no JavaScript error, and no console error but the viewer's offline fetches. (The viewer's drawing is
+    test_viewer_browser's business.)"""
+    page = watched.page
+    recording = f"{module_server.url}/api/v1/sessions/{uploaded.session_id}/recording.rrd"
+    with page.expect_response(lambda r: r.url.startswith(recording), timeout=120_000) as rrd:
+        page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+        _wait_for_charts(page)
+    assert rrd.value.status == 200
+    page.wait_for_timeout(2_000)  # the viewer's start-up requests (fonts, update check) have failed by now
+    assert unexpected_errors(watched, module_server) == []
+
+
 def _row(page: Any, label: str) -> list[str]:
     return page.locator(f"#locations tbody tr[data-location='{label}'] td").all_inner_texts()
 
@@ -233,6 +251,7 @@ def _click_bar(page: Any, label: str, stop: str) -> None:
 def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
         uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
     page = watched.page
+    stub_viewer(page, module_server)  # the session page test loads the real one
     label = "LOC2"
     url = f"/api/v1/sessions/{uploaded.session_id}/report"
     before = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
@@ -241,6 +260,12 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     details = page.locator(f"details.location[data-location='{label}']")
     assert details.get_attribute("open") is None  # only the first location starts open
     details.locator("summary").click()
+    # Charts drawn while their panel was closed must still fit it once it is opened.
+    for chart_id in (f"views-{label}", f"coverage-{label}"):
+        page.wait_for_function(f"""() => {{ const el = document.getElementById('{chart_id}');
+            const svg = el.querySelector('svg.main-svg');
+            return svg && Math.abs(svg.getBoundingClientRect().width - el.getBoundingClientRect().width) <= 1; }}""",
+                               timeout=5_000)
     row_before = _row(page, label)
     others_before = {lb: _row(page, lb) for lb in ("LOC1", "LOC3")}
     excluded_line = page.locator(f"details.location[data-location='{label}'] .excluded-list")
@@ -327,6 +352,27 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
     assert [r["location"] for r in table] == [r["location"] for r in expected["rows"]]
     response = page.request.get(f"{module_server.url}{href}")
     assert response.status == 200 and response.headers["content-type"].startswith("text/csv")
+
+    # Sorting by error, ascending, over everything (clear the filters): the API's order, rows without an error last.
+    page.goto(f"{module_server.url}/placements")
+    page.select_option("#placement-filters select[name='sort']", "error_mm")
+    page.select_option("#placement-filters select[name='desc']", "false")
+    with page.expect_navigation():
+        page.click("#filter-button")
+    expected = _api(module_server, "/api/v1/placements", sort="error_mm", desc="false")
+    shown = [(r[0], r[4].split()[0], _cell_number(r[7])) for r in _placement_rows(page)]
+    assert shown == [(r["session"], r["location"], None if r["error_mm"] is None else round(r["error_mm"], 3))
+                     for r in expected["rows"]]
+    errors_shown = [e for _, _, e in shown if e is not None]
+    assert errors_shown == sorted(errors_shown) and len(errors_shown) == 4  # 3 uploaded + LOC1 of the stored one
+
+    # A date range that ends before today has none.
+    page.fill("#placement-filters input[name='date_to']", "2000-01-01")
+    with page.expect_navigation():
+        page.click("#filter-button")
+    assert "date_to=2000-01-01" in page.url
+    assert _count(page) == _api(module_server, "/api/v1/placements", date_to="2000-01-01")["total"] == 0
+    assert _placement_rows(page) == []
     assert unexpected_errors(watched, module_server) == []
 
 
@@ -376,4 +422,28 @@ def test_sessions_page_leads_with_the_latest_answer(uploaded: Uploaded, module_s
     prediction = _api(module_server, f"/api/v1/sessions/{sessions[0]['id']}/report")["prediction"]
     assert page.locator("#latest .headline").inner_text() == (prediction.get("sentence") or prediction["message"])
     assert page.locator("#sessions tbody tr").count() == len(sessions)
+    assert unexpected_errors(watched, module_server) == []
+
+
+def test_a_failing_analysis_shows_the_jobs_error_and_stays(module_server: LiveServer, simulated: Any,  # noqa: F811
+                                                           watched: Any, tmp_path: Path) -> None:
+    folder, _ = simulated(locations=3, stops=6, path="pickplace")
+    bad = _zip_replacing(folder, tmp_path / "bad-image.zip", {"LOC2/03.png": b"this is not an image"})
+    sessions_before = _api(module_server, "/api/v1/sessions")
+    page = watched.page
+    page.goto(f"{module_server.url}/upload")
+    page.set_input_files("#archive", str(bad))
+    with page.expect_response(lambda r: r.url.endswith("/api/v1/sessions/import")) as response_info:
+        page.click("#upload-button")
+    accepted = response_info.value.json()
+    assert response_info.value.status == 202
+    page.wait_for_function("document.getElementById('phase').textContent === 'Failed'", timeout=240_000)
+    job = _api(module_server, accepted["job_url"])
+    assert job["status"] == "failed"
+    shown = page.inner_text("#upload-error")
+    assert shown == job["error"] and "LOC2" in shown and "03" in shown, shown
+    assert page.locator("#upload-button").is_enabled()
+    assert page.url == f"{module_server.url}/upload"
+    assert _api(module_server, "/api/v1/sessions") == sessions_before
+    _screenshot(page, "dashboard_upload_job_failed.png")
     assert unexpected_errors(watched, module_server) == []
