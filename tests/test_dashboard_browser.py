@@ -447,3 +447,29 @@ def test_a_failing_analysis_shows_the_jobs_error_and_stays(module_server: LiveSe
     assert _api(module_server, "/api/v1/sessions") == sessions_before
     _screenshot(page, "dashboard_upload_job_failed.png")
     assert unexpected_errors(watched, module_server) == []
+
+
+def test_a_failing_extension_on_the_session_page_shows_the_jobs_error_and_changes_nothing(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any, tmp_path: Path) -> None:  # noqa: F811
+    empty = tmp_path / "nothing.zip"
+    with zipfile.ZipFile(empty, "w") as z:
+        z.writestr("README.txt", "no locations, bursts or tracker.csv here")
+    url = f"/api/v1/sessions/{uploaded.session_id}/report"
+    before = _api(module_server, url)
+    page = watched.page
+    stub_viewer(page, module_server)
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    _wait_for_charts(page)
+    page.set_input_files("#archive", str(empty))
+    with page.expect_response(lambda r: r.url.endswith(f"/api/v1/sessions/{uploaded.session_id}/extend")) as info:
+        page.click("#upload-button")
+    assert info.value.status == 202
+    accepted = info.value.json()
+    page.wait_for_function("document.getElementById('phase').textContent === 'Failed'", timeout=120_000)
+    job = _api(module_server, accepted["job_url"])
+    assert job["status"] == "failed" and "nothing to add" in job["error"]
+    assert page.inner_text("#upload-error") == job["error"]
+    assert page.locator("#upload-button").is_enabled()
+    assert page.url == f"{module_server.url}/sessions/{uploaded.session_id}"
+    assert _api(module_server, url)["locations"] == before["locations"]
+    assert unexpected_errors(watched, module_server) == []
