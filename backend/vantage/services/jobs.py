@@ -112,7 +112,7 @@ class JobRunner:
                 except Exception:
                     log.exception("cleanup of failed job %s failed", job_id)
             self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
-                      step=f"failed: {progress.step}" if progress.step else "failed")
+                      step=f"failed while {progress.step}" if progress.step else "failed")
             return
         self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
 

@@ -15,7 +15,10 @@
   }
 
   function poll(jobUrl, sessionUrl) {
-    fetch(jobUrl).then((r) => r.json()).then((j) => {
+    fetch(jobUrl).then((r) => {
+      if (r.status === 404) throw new Error("gone");
+      return r.json();
+    }).then((j) => {
       job.value = j.progress;
       step.textContent = `${j.step} (${Math.round(j.progress * 100)} %)`;
       if (j.status === "done") {
@@ -26,7 +29,10 @@
       } else {
         setTimeout(() => poll(jobUrl, sessionUrl), 400);
       }
-    }).catch(() => setTimeout(() => poll(jobUrl, sessionUrl), 1000));
+    }).catch((e) => {
+      if (e.message === "gone") fail("the job no longer exists (was the server's database reset?)");
+      else setTimeout(() => poll(jobUrl, sessionUrl), 1000);
+    });
   }
 
   form.addEventListener("submit", (event) => {
