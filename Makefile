@@ -7,10 +7,10 @@ UV := $(shell command -v uv 2>/dev/null || echo $(CURDIR)/.tools/bin/uv)
 PYTHON ?= python3
 PYTEST_ARGS ?=
 
-.PHONY: help setup demo test lint clean
+.PHONY: help setup demo test test-postgres lint clean
 
 help: ## List the targets
-	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-13s %s\n", $$1, $$2}'
 
 $(CURDIR)/.tools/bin/uv:
 	$(PYTHON) -m venv $(CURDIR)/.tools
@@ -29,6 +29,10 @@ demo: setup ## Migrate the database and serve Vantage on http://$VANTAGE_HOST:$V
 test: setup ## Run the whole test suite (fails if no test ran)
 	@$(UV) run --frozen pytest $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
+test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres starts a local server)
+	@url=$$(.ci/postgres) && VANTAGE_TEST_DATABASE_URL=$$url $(MAKE) --no-print-directory test \
+		PYTEST_ARGS='-m "db and not browser" $(PYTEST_ARGS)'
 
 lint: setup ## ruff over the code
 	$(UV) run --frozen ruff check backend viewer tests migrations

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.api.app import create_app
@@ -29,11 +32,43 @@ def shared_path(*parts: str) -> Path:
     return path
 
 
+#: A PostgreSQL *server* URL (any database the role can connect to, e.g. .../postgres). When set, every test
+#: that uses the database gets a fresh database of its own on that server, dropped afterwards.
+TEST_DATABASE_URL = os.environ.get("VANTAGE_TEST_DATABASE_URL") or None
+#: Fixtures that put a test on the database; such tests get the `db` marker (`pytest -m db` selects them).
+DB_FIXTURES = {"settings", "migrated", "db_factory", "client", "database_url"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if DB_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.db)
+
+
 @pytest.fixture
-def settings(tmp_path: Path) -> Settings:
-    """Settings pointing at a fresh data dir; VANTAGE_DATABASE_URL (e.g. PostgreSQL) wins if set."""
-    url = os.environ.get("VANTAGE_TEST_DATABASE_URL")
-    return Settings(data_dir=tmp_path / "data", database_url=url or None)
+def database_url(tmp_path: Path) -> Iterator[str | None]:
+    """None (SQLite in the data dir), or the URL of a new, empty PostgreSQL database for this test only."""
+    if TEST_DATABASE_URL is None:
+        yield None
+        return
+    server = make_url(TEST_DATABASE_URL)
+    name = f"vantage_test_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(server, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        yield server.set(database=name).render_as_string(hide_password=False)
+        with admin.connect() as conn:
+            # FORCE ends connections a test left open (PostgreSQL 13+).
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+    finally:
+        admin.dispose()
+
+
+@pytest.fixture
+def settings(tmp_path: Path, database_url: str | None) -> Settings:
+    """Settings pointing at a fresh data dir and a fresh database (see `database_url`)."""
+    return Settings(data_dir=tmp_path / "data", database_url=database_url)
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ from sqlalchemy.exc import IntegrityError
 
 from vantage.settings import PROJECT_ROOT, Settings
 from vantage.store import migrate
-from vantage.store.db import make_engine, make_session_factory
+from vantage.store.db import make_engine
 from vantage.store.models import Base, BoardSpec, Camera, CameraLocation, Session, View
 
 
@@ -102,12 +102,11 @@ def test_health(client) -> None:  # type: ignore[no-untyped-def]
     assert body["version"]
 
 
-def test_sessions_page_empty_then_listed(client, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_sessions_page_empty_then_listed(client, db_factory) -> None:  # type: ignore[no-untyped-def]
     page = client.get(client.app.url_path_for("sessions_page"))
     assert page.status_code == 200
     assert 'id="no-sessions"' in page.text
-    factory = make_session_factory(make_engine(migrated.resolved_database_url))
-    with factory() as db, db.begin():
+    with db_factory() as db, db.begin():
         _make_session(db, name="Rail test 7")
     page = client.get("/")
     assert "Rail test 7" in page.text and 'id="no-sessions"' not in page.text
