@@ -24,6 +24,10 @@ class ConflictError(VantageError):
     """The request is valid but clashes with the current state (a duplicate label, a running job)."""
 
 
+class ConfigurationError(VantageError):
+    """A setting is missing or unsafe for what was asked (serving on the network without a token)."""
+
+
 class DegenerateGeometryError(VantageError, ValueError):
     """The geometry cannot determine the answer (collinear points, too few views).
 

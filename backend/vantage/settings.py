@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 #: The checkout (or image) root: backend/vantage/settings.py -> parents[2].
@@ -31,9 +31,19 @@ class Settings(BaseSettings):
     max_unzipped_mb: float = Field(default=4096, gt=0, description="Largest total size a zip may unpack to, MiB.")
     max_image_megapixels: float = Field(default=50, gt=0, description="Largest accepted image, megapixels.")
     workers: int = Field(default=2, ge=1, le=64, description="Processes for corner detection within a job.")
+    token: SecretStr | None = Field(
+        default=None,
+        description="Shared secret for the API (Authorization: Bearer) and the login page; required to serve on "
+                    "a non-loopback address. Unset or empty: no login.",
+    )
     rerun_url: str | None = Field(
         default=None, description="If set, imports stream poses live to this Rerun viewer (rerun+http://…/proxy).",
     )
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _empty_token_is_none(cls, value: object) -> object:
+        return None if value is None or (isinstance(value, str) and not value.strip()) else value
 
     @property
     def resolved_database_url(self) -> str:

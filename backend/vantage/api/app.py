@@ -12,7 +12,8 @@ from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import errors
-from vantage.api.routes import calibrations, health, jobs, pages, placements, sessions
+from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions
+from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner
 from vantage.settings import Settings, get_settings
@@ -60,5 +61,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(calibrations.router)
     app.include_router(api)
     app.include_router(pages.router)
+    app.include_router(auth.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    # The last added runs first: headers go on every response, the access check's refusals included.
+    app.add_middleware(AccessMiddleware, token=token_of(settings))
+    app.add_middleware(SecurityHeadersMiddleware)
     return app

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session
 
 from vantage.settings import Settings
@@ -22,5 +22,9 @@ def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
 
 
+#: Largest primary key the schema can hold (PostgreSQL INTEGER); larger path ids would overflow the driver.
+MAX_ROW_ID = 2**31 - 1
+
 SessionDep = Annotated[Session, Depends(get_db)]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
+SessionId = Annotated[int, Path(ge=1, le=MAX_ROW_ID, description="session id", examples=[12])]

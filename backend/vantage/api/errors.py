@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import DataError
 
+from vantage.api.upload import PayloadTooLargeError
 from vantage.errors import (
     CalibrationError,
     ConflictError,
@@ -15,6 +17,7 @@ from vantage.errors import (
 )
 
 _STATUS: list[tuple[type[VantageError], int]] = [
+    (PayloadTooLargeError, 413),
     (NotFoundError, 404),
     (ConflictError, 409),
     (DegenerateGeometryError, 422),
@@ -36,5 +39,15 @@ async def _handle(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(body, status_code=status_for(exc))
 
 
+async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
+    """A value the database cannot store or compare (PostgreSQL refuses NUL bytes in text, for one): the
+    request's fault, so a 422 naming the database's reason, not a 500."""
+    assert isinstance(exc, DataError)
+    reason = str(getattr(exc, "orig", exc)).splitlines()[0]
+    return JSONResponse({"detail": f"the database cannot take a value of this request: {reason}",
+                         "error": "InvalidInputError"}, status_code=422)
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(VantageError, _handle)
+    app.add_exception_handler(DataError, _handle_data_error)

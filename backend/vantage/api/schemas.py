@@ -78,6 +78,36 @@ class PlacementPage(BaseModel):
     rows: list[PlacementOut]
 
 
+class ErrorOut(BaseModel):
+    """The body of every 4xx (see `vantage.api.errors`)."""
+
+    detail: str | list[dict[str, Any]] = Field(
+        description="what was wrong and what was expected; for a malformed request, FastAPI's list of field errors",
+        examples=["session 12 does not exist"])
+    error: str | None = Field(default=None, description="the error kind", examples=["NotFoundError"])
+    singular_values: list[float] | None = Field(default=None, description="DegenerateGeometryError's evidence")
+
+
+_ERROR_DESCRIPTIONS = {
+    400: "the request cannot be carried out as asked",
+    401: "VANTAGE_TOKEN is set and the request has no valid bearer token or login cookie",
+    403: "a cookie-authenticated change without the X-Requested-With header, or from another origin",
+    404: "the session, location, job or image does not exist",
+    409: "the request clashes with the current state",
+    413: "the upload is over VANTAGE_MAX_UPLOAD_MB",
+    422: "invalid input: the message names the field and what was expected",
+}
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI `responses=` entries documenting these 4xx statuses with the `ErrorOut` body."""
+    return {code: {"model": ErrorOut, "description": _ERROR_DESCRIPTIONS[code]} for code in codes}
+
+
+#: What any route behind the access check may answer besides its own statuses.
+AUTH_ERRORS = (401, 403)
+
+
 class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
 

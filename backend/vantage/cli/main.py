@@ -27,14 +27,21 @@ def serve(host: str | None, port: int | None) -> None:
     import uvicorn
 
     from vantage.api.app import create_app
+    from vantage.api.security import check_bind
+    from vantage.errors import ConfigurationError
     from vantage.store import migrate
 
     settings = get_settings()
     settings = settings.model_copy(update={k: v for k, v in {"host": host, "port": port}.items() if v})
+    try:
+        check_bind(settings)
+    except ConfigurationError as exc:
+        raise click.ClickException(str(exc)) from None
     settings.ensure_data_dir()
     migrate.upgrade(settings.resolved_database_url)
+    access = "token required" if settings.token else "no login (loopback only)"
     click.echo(f"Vantage {__version__} on http://{settings.host}:{settings.port}/ "
-               f"(database {settings.resolved_database_url.split('://')[0]})")
+               f"(database {settings.resolved_database_url.split('://')[0]}; {access})")
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
 
 

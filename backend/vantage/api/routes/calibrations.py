@@ -7,27 +7,30 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, File, Form, Query, UploadFile
 from fastapi.responses import Response
 
-from vantage.api.deps import SessionDep
-from vantage.api.schemas import Report
+from vantage.api.deps import SessionDep, SessionId
+from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services import calibrations, report
 
-router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"])
+router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"],
+                   responses=error_responses(*AUTH_ERRORS, 404, 422))
 FormatQ = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
 MAX_CALIBRATION_BYTES = 8 << 20
 
 
 @router.get("/{label}/calibration", summary="Download a location's calibration (with per-view extrinsics)",
-            response_class=Response)
-def download_calibration(session_id: int, label: str, db: SessionDep,
+            response_class=Response, responses={200: {"content": {
+                "text/plain": {}, "application/x-yaml": {}, "application/json": {}}}})
+def download_calibration(session_id: SessionId, label: str, db: SessionDep,
                          format: Annotated[FormatQ, Query(description="target format")] = "opencv") -> Response:
     text, media, name = calibrations.export_location(db, session_id, label, format)
     return Response(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
-@router.post("", status_code=201, summary="Add a location from a calibration file with per-view extrinsics")
+@router.post("", status_code=201, summary="Add a location from a calibration file with per-view extrinsics",
+             responses=error_responses(400, 409))
 async def add_location(
-    session_id: int, db: SessionDep,
+    session_id: SessionId, db: SessionDep,
     file: Annotated[UploadFile, File(description="OpenCV / MATLAB / ROS / Kalibr / mrcal camera model")],
     label: Annotated[str, Form(examples=["LOC7"])],
     d_mm: Annotated[float, Form(description="distance along the rail from the reference, mm")],

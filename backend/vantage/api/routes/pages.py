@@ -12,7 +12,7 @@ from fastapi.responses import FileResponse, HTMLResponse
 from sqlalchemy import select
 
 from vantage import __version__
-from vantage.api.deps import SessionDep
+from vantage.api.deps import SessionDep, SessionId
 from vantage.api.routes.placements import FilterDep
 from vantage.errors import InvalidInputError, NotFoundError
 from vantage.services import report
@@ -45,7 +45,7 @@ def upload_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/sessions/{session_id}", response_class=HTMLResponse, name="session_page")
-def session_page(request: Request, session_id: int, db: SessionDep,
+def session_page(request: Request, session_id: SessionId, db: SessionDep,
                  with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
     data = report.build_report(db, session_id, with_)
     return _render(request, "session.html", r=data, report_json=_script_json(data),

@@ -6,12 +6,12 @@ from datetime import UTC, date, datetime, time
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import PlainTextResponse, Response
 
 from vantage.api.deps import SessionDep
-from vantage.api.schemas import PlacementOut, PlacementPage
+from vantage.api.schemas import AUTH_ERRORS, PlacementOut, PlacementPage, error_responses
 from vantage.errors import InvalidInputError
-from vantage.services.placements import PlacementFilter, placements_csv, query_placements
+from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
 
 
 def _when(name: str, text: str | None, end_of_day: bool) -> datetime | None:
@@ -48,8 +48,13 @@ def placement_filter(
 
 
 FilterDep = Annotated[PlacementFilter, Depends(placement_filter)]
-router = APIRouter(prefix="/placements", tags=["placements"])
-SortQ = Annotated[str, Query(description="date|session|camera|location|d_mm|dy_mean_mm|abs_dy_mm|error_mm|rms_px")]
+router = APIRouter(prefix="/placements", tags=["placements"], responses=error_responses(*AUTH_ERRORS, 422))
+# A plain str (checked by the service, whose 422 names the choices) whose schema still lists them.
+SortQ = Annotated[str, Query(description="the column to sort by", json_schema_extra={"enum": list(SORT_KEYS)})]
+
+
+class CSVResponse(PlainTextResponse):
+    media_type = "text/csv"
 
 
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
@@ -61,8 +66,10 @@ def list_placements(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: 
                          rows=[PlacementOut.model_validate(r) for r in rows])
 
 
-@router.get(".csv", response_class=PlainTextResponse, summary="The same rows as CSV (all pages)")
-def placements_as_csv(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True) -> PlainTextResponse:
+# response_class=Response (no media type of its own) keeps the error responses documented as JSON, which they are.
+@router.get(".csv", summary="The same rows as CSV (all pages)", response_class=Response, responses={
+    200: {"description": "one row per placement", "content": {"text/csv": {"schema": {"type": "string"}}}}})
+def placements_as_csv(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True) -> CSVResponse:
     _, rows = query_placements(db, flt, sort, desc, 0, None)
-    return PlainTextResponse(placements_csv(rows), media_type="text/csv",
+    return CSVResponse(placements_csv(rows),
                              headers={"Content-Disposition": 'attachment; filename="placements.csv"'})

@@ -7,14 +7,23 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import Response
 
-from vantage.api.deps import SessionDep, SettingsDep
-from vantage.api.schemas import ExcludeIn, ImportAccepted, LocationSummary, Report, SessionOut
+from vantage.api.deps import SessionDep, SessionId, SettingsDep
+from vantage.api.schemas import (
+    AUTH_ERRORS,
+    ExcludeIn,
+    ImportAccepted,
+    LocationSummary,
+    Report,
+    SessionOut,
+    error_responses,
+)
 from vantage.api.upload import receive_zip
 from vantage.services import importer, report, resolve
 from vantage.services import sessions as svc
 from vantage.store.models import Session as SessionRow
 
-router = APIRouter(prefix="/sessions", tags=["sessions"])
+router = APIRouter(prefix="/sessions", tags=["sessions"], responses=error_responses(*AUTH_ERRORS, 422))
+BY_ID = error_responses(404)
 
 
 def _summary(s: SessionRow) -> SessionOut:
@@ -31,7 +40,7 @@ def _summary(s: SessionRow) -> SessionOut:
 
 @router.post("/import", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
              summary="Upload a session zip (multipart field 'archive', or an application/zip body)",
-             responses={413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip/manifest"}})
+             responses=error_responses(400, 409, 413))
 async def import_session(request: Request, settings: SettingsDep) -> ImportAccepted:
     zip_path = importer.new_upload_path(settings)
     await receive_zip(request, zip_path, settings.max_upload_bytes)
@@ -50,26 +59,27 @@ def list_sessions(db: SessionDep) -> list[SessionOut]:
     return [_summary(s) for s in svc.list_sessions(db)]
 
 
-@router.get("/{session_id}", response_model=SessionOut)
-def get_session(session_id: int, db: SessionDep) -> SessionOut:
+@router.get("/{session_id}", response_model=SessionOut, responses=BY_ID)
+def get_session(session_id: SessionId, db: SessionDep) -> SessionOut:
     return _summary(svc.get_session(db, session_id))
 
 
-@router.get("/{session_id}/report", summary="Everything the session page shows, as JSON")
-def get_report(session_id: int, db: SessionDep,
+@router.get("/{session_id}/report", summary="Everything the session page shows, as JSON", responses=BY_ID)
+def get_report(session_id: SessionId, db: SessionDep,
                with_: Annotated[str | None, Query(alias="with", description="partner location of the two-point f")]
                = None) -> Report:
     return report.build_report(db, session_id, with_)
 
 
-@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_session(session_id: int, db: SessionDep) -> Response:
+@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(404, 409))
+def delete_session(session_id: SessionId, db: SessionDep) -> Response:
     svc.delete_session(db, session_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it")
-def set_excluded(session_id: int, label: str, body: ExcludeIn, db: SessionDep) -> Report:
+@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",
+            responses=error_responses(400, 404, 409))
+def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep) -> Report:
     location = svc.get_location(db, session_id, label)
     resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)))
     return report.location_dict(location)

@@ -41,6 +41,8 @@
     data.append("archive", file);
     const xhr = new XMLHttpRequest();
     xhr.open("POST", form.action);
+    // With VANTAGE_TOKEN set, a cookie-authenticated change must carry this header (CSRF protection).
+    xhr.setRequestHeader("X-Requested-With", "vantage");
     xhr.upload.onprogress = (e) => {
       if (e.lengthComputable) {
         up.value = e.loaded / e.total;

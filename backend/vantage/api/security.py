@@ -1,0 +1,345 @@
+"""Who may use the server, CSRF protection, and the security headers on every response.
+
+Access (README "Access and security"):
+
+- No ``VANTAGE_TOKEN``: anyone who can reach the port may use everything, so `vantage serve` binds to a
+  non-loopback address only when a token is set (`check_bind`).
+- ``VANTAGE_TOKEN`` set: every request needs it, except ``OPEN_PATHS`` (the health check, the login page)
+  and ``/static/`` (the pages' own CSS and JS, which hold no data). Scripts send
+  ``Authorization: Bearer <token>``; browsers log in once at ``/login`` and then carry a session cookie
+  ``<issued unix time>.<HMAC-SHA256(token, issued time)>`` (HttpOnly, SameSite=Strict, valid
+  ``SESSION_MAX_AGE_S``). Changing the token ends every session. Tokens and signatures are compared
+  with `hmac.compare_digest`. Unauthenticated page requests are redirected to the login page; API
+  requests get 401 JSON ``{detail, error}``.
+- CSRF: a cookie rides along with any request the browser makes, so a cookie-authenticated request that
+  changes state (not GET/HEAD/OPTIONS) must also carry ``X-Requested-With: vantage`` (a page on another
+  origin cannot add it without a CORS preflight, which Vantage never grants) and an ``Origin`` — or,
+  lacking one, a ``Referer`` — naming this server's host and port. A bearer token is never sent by the
+  browser on its own, so bearer requests need neither.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import ipaddress
+import json
+import re
+import time
+from base64 import b64encode
+from collections.abc import Iterable
+from typing import Literal
+from urllib.parse import quote, urlsplit
+
+from pydantic import SecretStr
+from starlette.datastructures import Headers, MutableHeaders
+from starlette.requests import cookie_parser
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from vantage.errors import ConfigurationError
+from vantage.settings import Settings
+
+COOKIE_NAME = "vantage_session"
+SESSION_MAX_AGE_S = 7 * 24 * 3600
+CSRF_HEADER = "x-requested-with"
+CSRF_HEADER_VALUE = "vantage"
+MIN_TOKEN_LENGTH = 16
+#: Paths that answer without a token: the health check (for load balancers and container health checks;
+#: it tells the version and the database kind, nothing stored) and the login form itself.
+OPEN_PATHS = frozenset({"/api/v1/health", "/login", "/favicon.ico"})
+OPEN_PREFIXES = ("/static/",)
+#: Paths answered as API (401 JSON) rather than as pages (redirect to the login form).
+API_PREFIXES = ("/api/", "/openapi.json")
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+_SESSION_PURPOSE = b"vantage-session-v1:"
+
+AuthKind = Literal["none", "bearer", "cookie"]
+
+
+# --- binding -------------------------------------------------------------------------------------------
+
+
+def is_loopback(host: str) -> bool:
+    """True for 'localhost', 127.0.0.0/8 and ::1 (with or without brackets); False for anything else,
+    including the wildcard addresses 0.0.0.0 and ::, which listen on every interface."""
+    host = host.strip().strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind(settings: Settings) -> None:
+    """Refuse configurations that would expose the server: a non-loopback bind without a token, or a token
+    too short to resist guessing. Raises `ConfigurationError` with a one-line message."""
+    token = token_of(settings)
+    if token is not None and len(token) < MIN_TOKEN_LENGTH:
+        raise ConfigurationError(
+            f"VANTAGE_TOKEN has {len(token)} characters, at least {MIN_TOKEN_LENGTH} are needed "
+            "(make one with: python -c 'import secrets; print(secrets.token_urlsafe(32))')")
+    if token is None and not is_loopback(settings.host):
+        raise ConfigurationError(
+            f"refusing to serve on {settings.host} without VANTAGE_TOKEN: anyone on the network could read and "
+            "change every session; set VANTAGE_TOKEN to a long random secret, or bind to 127.0.0.1")
+
+
+def token_of(settings: Settings) -> str | None:
+    secret: SecretStr | None = settings.token
+    value = secret.get_secret_value() if secret is not None else ""
+    return value or None
+
+
+# --- tokens and cookies --------------------------------------------------------------------------------
+
+
+def tokens_match(given: str, token: str) -> bool:
+    return hmac.compare_digest(given.encode(), token.encode())
+
+
+def _signature(token: str, issued: int) -> str:
+    return hmac.new(token.encode(), _SESSION_PURPOSE + str(issued).encode(), hashlib.sha256).hexdigest()
+
+
+def make_session_cookie(token: str, now: float | None = None) -> str:
+    """The cookie value for a browser that just gave the right token: issue time and its signature."""
+    issued = int(time.time() if now is None else now)
+    return f"{issued}.{_signature(token, issued)}"
+
+
+def session_cookie_valid(value: str, token: str, now: float | None = None) -> bool:
+    """True if `value` was made by `make_session_cookie` with this token less than SESSION_MAX_AGE_S ago."""
+    issued_text, _, signature = value.partition(".")
+    if not issued_text.isdigit() or len(issued_text) > 12:
+        return False
+    issued = int(issued_text)
+    age = (time.time() if now is None else now) - issued
+    if not -60 <= age <= SESSION_MAX_AGE_S:
+        return False
+    return hmac.compare_digest(signature.encode(), _signature(token, issued).encode())
+
+
+def safe_next(path: str | None) -> str:
+    """A local path to return to after login; anything that could leave this origin becomes '/'."""
+    if not path or not path.startswith("/") or path.startswith("//") or "\\" in path or "\n" in path:
+        return "/"
+    return path
+
+
+def _host_port(netloc: str, scheme: str) -> tuple[str, int] | None:
+    try:
+        parts = urlsplit(f"//{netloc}")
+        port = parts.port
+    except ValueError:
+        return None
+    if parts.hostname is None:
+        return None
+    return parts.hostname.lower(), port or (443 if scheme == "https" else 80)
+
+
+def same_origin(headers: Headers, scheme: str) -> bool:
+    """Whether the request's Origin (or, lacking one, its Referer) names the host and port it was sent to.
+
+    The Host header is what the browser addressed, also behind a reverse proxy; a Host without a port means
+    the default port of the Origin's scheme (a TLS-terminating proxy forwards https as http)."""
+    source = headers.get("origin") or headers.get("referer")
+    host = headers.get("host")
+    if not source or source == "null" or not host:
+        return False
+    origin = urlsplit(source)
+    if origin.scheme not in ("http", "https") or not origin.netloc:
+        return False
+    return _host_port(origin.netloc, origin.scheme) == _host_port(host, origin.scheme or scheme)
+
+
+# --- the middleware ------------------------------------------------------------------------------------
+
+
+async def _send_json(send: Send, status: int, detail: str, error: str,
+                     extra_headers: Iterable[tuple[bytes, bytes]] = ()) -> None:
+    body = json.dumps({"detail": detail, "error": error}).encode()
+    await send({"type": "http.response.start", "status": status, "headers": [
+        (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *extra_headers]})
+    await send({"type": "http.response.body", "body": body})
+
+
+async def _redirect(send: Send, location: str) -> None:
+    await send({"type": "http.response.start", "status": 303, "headers": [
+        (b"location", location.encode("latin-1")), (b"content-length", b"0"), (b"cache-control", b"no-store")]})
+    await send({"type": "http.response.body", "body": b""})
+
+
+class AccessMiddleware:
+    """Authentication (bearer token or login cookie) and the CSRF check; see the module docstring.
+
+    Also refuses NUL characters in the path and query string (PostgreSQL cannot store or compare them and
+    SQLite's LIKE stops at them), so both backends answer the same 422. Sets ``request.state.auth`` to
+    'none' (no token configured), 'bearer' or 'cookie'.
+    """
+
+    def __init__(self, app: ASGIApp, token: str | None) -> None:
+        self.app = app
+        self.token = token
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path: str = scope["path"]
+        if "\x00" in path or b"%00" in scope.get("query_string", b""):
+            await _send_json(send, 422, "NUL characters are not allowed in the URL", "InvalidInputError")
+            return
+        state = scope.setdefault("state", {})
+        if self.token is None:
+            state["auth"] = "none"
+            await self.app(scope, receive, send)
+            return
+        if path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
+            await self.app(scope, receive, send)
+            return
+        headers = Headers(scope=scope)
+        method: str = scope["method"]
+        is_api = path.startswith(API_PREFIXES)
+        authorization = headers.get("authorization")
+        if authorization is not None:
+            scheme, _, given = authorization.partition(" ")
+            if scheme.lower() != "bearer" or not tokens_match(given.strip(), self.token):
+                await _send_json(send, 401, "wrong token: send Authorization: Bearer <VANTAGE_TOKEN>",
+                                 "Unauthorized", [(b"www-authenticate", b'Bearer error="invalid_token"')])
+                return
+            state["auth"] = "bearer"
+            await self.app(scope, receive, send)
+            return
+        cookie = _cookie(headers, COOKIE_NAME)
+        if cookie is None or not session_cookie_valid(cookie, self.token):
+            if is_api or method not in SAFE_METHODS:
+                await _send_json(send, 401, "this server needs its token: send Authorization: Bearer "
+                                 "<VANTAGE_TOKEN>, or log in at /login", "Unauthorized",
+                                 [(b"www-authenticate", b"Bearer")])
+            else:
+                query = scope.get("query_string", b"").decode("latin-1")
+                target = path + (f"?{query}" if query else "")
+                await _redirect(send, f"/login?next={quote(target, safe='')}")
+            return
+        if method not in SAFE_METHODS:
+            if headers.get(CSRF_HEADER) != CSRF_HEADER_VALUE:
+                await _send_json(send, 403, f"cookie-authenticated {method} needs the header "
+                                 f"X-Requested-With: {CSRF_HEADER_VALUE} (CSRF protection)", "CsrfError")
+                return
+            if not same_origin(headers, scope.get("scheme", "http")):
+                await _send_json(send, 403, f"cookie-authenticated {method} must come from a page of this "
+                                 "server (Origin/Referer differs from Host)", "CsrfError")
+                return
+        state["auth"] = "cookie"
+        await self.app(scope, receive, send)
+
+
+def _cookie(headers: Headers, name: str) -> str | None:
+    return cookie_parser(headers.get("cookie", "")).get(name)
+
+
+# --- security headers ----------------------------------------------------------------------------------
+
+
+def _policy(**directives: str) -> str:
+    return "; ".join(f"{name.replace('_', '-')} {value}" for name, value in directives.items())
+
+
+_BASE = {
+    "default_src": "'self'",
+    # 'wasm-unsafe-eval' lets the Rerun web viewer compile its WebAssembly; it allows no JavaScript eval.
+    "script_src": "'self' 'wasm-unsafe-eval'",
+    # plotly.js sets inline style attributes on the charts it draws.
+    "style_src": "'self' 'unsafe-inline'",
+    "img_src": "'self' data: blob:",
+    "font_src": "'self' data:",
+    "connect_src": "'self'",
+    "worker_src": "'self' blob:",
+    "frame_src": "'self'",
+    "frame_ancestors": "'self'",
+    "form_action": "'self'",
+    "base_uri": "'none'",
+    "object_src": "'none'",
+}
+#: Every page and API response: nothing from other origins, no inline or eval'd JavaScript.
+CONTENT_SECURITY_POLICY = _policy(**_BASE)
+_DOCS = {**_BASE, "script_src": "'self' https://cdn.jsdelivr.net",
+         "style_src": "'self' 'unsafe-inline' https://cdn.jsdelivr.net https://fonts.googleapis.com",
+         "font_src": "'self' data: https://fonts.gstatic.com", "img_src": "'self' data: https://fastapi.tiangolo.com"}
+#: Vendor HTML we serve verbatim, with inline scripts we did not write but trust: FastAPI's Swagger UI and
+#: ReDoc (assets from cdn.jsdelivr.net) and the Rerun web viewer's index.html. Each response gets the
+#: SHA-256 hashes of exactly the inline scripts it contains, so no other inline script can run there.
+VENDOR_HTML: tuple[tuple[str, dict[str, str]], ...] = (
+    ("/viewer/", _BASE), ("/docs", _DOCS), ("/redoc", _DOCS),
+)
+STATIC_HEADERS = (
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"same-origin"),
+    (b"x-frame-options", b"SAMEORIGIN"),
+)
+_INLINE_SCRIPT = re.compile(rb"<script(?P<attrs>[^>]*)>(?P<body>.*?)</script\s*>", re.S | re.I)
+
+
+def inline_script_hashes(html: bytes) -> list[str]:
+    """CSP source expressions ('sha256-…') of every inline <script> element of `html`, in order."""
+    hashes = []
+    for match in _INLINE_SCRIPT.finditer(html):
+        if re.search(rb"\bsrc\s*=", match["attrs"], re.I):
+            continue
+        digest = b64encode(hashlib.sha256(match["body"]).digest()).decode()
+        hashes.append(f"'sha256-{digest}'")
+    return list(dict.fromkeys(hashes))
+
+
+def vendor_policy(directives: dict[str, str], html: bytes) -> str:
+    hashes = " ".join(inline_script_hashes(html))
+    return _policy(**{**directives, "script_src": f"{directives['script_src']} {hashes}".strip()})
+
+
+class SecurityHeadersMiddleware:
+    """Adds Content-Security-Policy, X-Content-Type-Options, Referrer-Policy and X-Frame-Options to every
+    HTTP response (headers a route set itself are kept)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path: str = scope["path"]
+        vendor = next((d for prefix, d in VENDOR_HTML if path == prefix.rstrip("/") or path.startswith(prefix)),
+                      None)
+        held: Message | None = None
+        chunks: list[bytes] = []
+
+        def add_headers(message: Message, policy: str) -> None:
+            headers = MutableHeaders(scope=message)
+            headers.setdefault("content-security-policy", policy)
+            for name, value in STATIC_HEADERS:
+                headers.setdefault(name.decode(), value.decode())
+
+        async def send_with_headers(message: Message) -> None:
+            nonlocal held
+            if message["type"] == "http.response.start":
+                content_type = Headers(raw=message.get("headers", [])).get("content-type", "")
+                if vendor is not None and content_type.startswith("text/html"):
+                    held = message  # hashed once the whole (small, static) page is here
+                    return
+                add_headers(message, CONTENT_SECURITY_POLICY)
+                await send(message)
+                return
+            if held is not None and message["type"] == "http.response.body":
+                chunks.append(message.get("body", b""))
+                if message.get("more_body", False):
+                    return
+                assert vendor is not None
+                html = b"".join(chunks)
+                add_headers(held, vendor_policy(vendor, html))
+                await send(held)
+                await send({"type": "http.response.body", "body": html})
+                return
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
