@@ -51,6 +51,8 @@ OPEN_PREFIXES = ("/static/",)
 #: Paths answered as API (401 JSON) rather than as pages (redirect to the login form).
 API_PREFIXES = ("/api/", "/openapi.json")
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: Plain HTML form posts cannot add the CSRF header; these still need a same-origin Origin/Referer.
+CSRF_HEADER_EXEMPT = frozenset({"/logout"})
 _SESSION_PURPOSE = b"vantage-session-v1:"
 
 AuthKind = Literal["none", "bearer", "cookie"]
@@ -223,7 +225,7 @@ class AccessMiddleware:
                 await _redirect(send, f"/login?next={quote(target, safe='')}")
             return
         if method not in SAFE_METHODS:
-            if headers.get(CSRF_HEADER) != CSRF_HEADER_VALUE:
+            if headers.get(CSRF_HEADER) != CSRF_HEADER_VALUE and path not in CSRF_HEADER_EXEMPT:
                 await _send_json(send, 403, f"cookie-authenticated {method} needs the header "
                                  f"X-Requested-With: {CSRF_HEADER_VALUE} (CSRF protection)", "CsrfError")
                 return
