@@ -63,6 +63,7 @@ def db_upgrade(revision: str) -> None:
 
 
 def _register_commands() -> None:
+    from vantage.cli.backup import backup_cmd
     from vantage.cli.calibrate import calibrate_cmd
     from vantage.cli.convert import convert
     from vantage.cli.predict import predict
@@ -71,6 +72,7 @@ def _register_commands() -> None:
 
     for command in (calibrate_cmd, predict, register_cmd, convert, import_cmd, report_cmd, export_cmd):
         cli.add_command(command)
+    db.add_command(backup_cmd)
 
 
 _register_commands()
