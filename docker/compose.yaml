@@ -10,7 +10,8 @@ services:
       - "127.0.0.1:8000:8000"
     environment:
       VANTAGE_DATA_DIR: /data
-      VANTAGE_TOKEN: ${VANTAGE_TOKEN:-}
+      # The container binds 0.0.0.0, so `vantage serve` refuses to start without a token (>= 16 characters).
+      VANTAGE_TOKEN: ${VANTAGE_TOKEN:?set VANTAGE_TOKEN to a long random secret}
       VANTAGE_DATABASE_URL: ${VANTAGE_DATABASE_URL:-}
     volumes:
       - vantage-data:/data
