@@ -310,3 +310,22 @@ def test_logout_from_another_origin_is_refused(guarded: TestClient) -> None:
     _login(guarded)
     assert guarded.post("/logout", headers={"Origin": "http://evil.example"}).status_code == 403
     assert guarded.get("/").status_code == 200
+
+
+def test_every_route_needs_the_token(guarded: TestClient) -> None:
+    """Every API operation of the schema (also any added later) and every page, called without credentials,
+    is refused: 401 for the API, a redirect to the login form for pages."""
+    spec = guarded.get("/openapi.json", headers={"Authorization": f"Bearer {TOKEN}"}).json()
+    operations = [(method.upper(), re.sub(r"\{[^}]+\}", "1", path))
+                  for path, item in spec["paths"].items() for method in item]
+    assert len(operations) >= 12
+    for method, path in operations:
+        response = guarded.request(method, path)
+        expected = 200 if path in security.OPEN_PATHS else 401
+        assert response.status_code == expected, (method, path, response.status_code)
+    pages = [guarded.app.url_path_for(name, **params) for name, params in [
+        ("sessions_page", {}), ("upload_page", {}), ("placements_page", {}), ("session_page", {"session_id": "1"}),
+        ("image_file", {"sha256": "0" * 64})]] + ["/docs", "/redoc", "/viewer/", "/sessions/1/viewer"]
+    for path in pages:
+        response = guarded.get(path)
+        assert response.status_code == 303 and response.headers["location"].startswith("/login?next="), path

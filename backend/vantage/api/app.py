@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
+from typing import Any
 
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
@@ -63,7 +64,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(pages.router)
     app.include_router(auth.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(AccessMiddleware, token=token_of(settings))
     app.add_middleware(SecurityHeadersMiddleware)
     return app
+
+
+def _document_bearer_auth(app: FastAPI) -> None:
+    """Declare the bearer token in the OpenAPI schema, so Swagger UI's "Authorize" sends it (a bearer request
+    needs no CSRF header, which Swagger UI's own requests lack). Optional: `{}` is the no-token case."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
+                "type": "http", "scheme": "bearer",
+                "description": "VANTAGE_TOKEN; needed only when the server has one (README, Access and security)"}}
+            schema["security"] = [{"bearer": []}, {}]
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
