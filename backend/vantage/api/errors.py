@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import DataError
 
 from vantage.api.upload import PayloadTooLargeError
 from vantage.errors import (
@@ -38,5 +39,15 @@ async def _handle(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(body, status_code=status_for(exc))
 
 
+async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
+    """A value the database cannot store or compare (PostgreSQL refuses NUL bytes in text, for one): the
+    request's fault, so a 422 naming the database's reason, not a 500."""
+    assert isinstance(exc, DataError)
+    reason = str(getattr(exc, "orig", exc)).splitlines()[0]
+    return JSONResponse({"detail": f"the database cannot take a value of this request: {reason}",
+                         "error": "InvalidInputError"}, status_code=422)
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(VantageError, _handle)
+    app.add_exception_handler(DataError, _handle_data_error)

@@ -27,14 +27,21 @@ def serve(host: str | None, port: int | None) -> None:
     import uvicorn
 
     from vantage.api.app import create_app
+    from vantage.api.security import check_bind
+    from vantage.errors import ConfigurationError
     from vantage.store import migrate
 
     settings = get_settings()
     settings = settings.model_copy(update={k: v for k, v in {"host": host, "port": port}.items() if v})
+    try:
+        check_bind(settings)
+    except ConfigurationError as exc:
+        raise click.ClickException(str(exc)) from None
     settings.ensure_data_dir()
     migrate.upgrade(settings.resolved_database_url)
+    access = "token required" if settings.token else "no login (loopback only)"
     click.echo(f"Vantage {__version__} on http://{settings.host}:{settings.port}/ "
-               f"(database {settings.resolved_database_url.split('://')[0]})")
+               f"(database {settings.resolved_database_url.split('://')[0]}; {access})")
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
 
 
@@ -74,6 +81,7 @@ def db_upgrade(revision: str) -> None:
 
 
 def _register_commands() -> None:
+    from vantage.cli.backup import backup_cmd
     from vantage.cli.calibrate import calibrate_cmd
     from vantage.cli.convert import convert
     from vantage.cli.predict import predict
@@ -85,6 +93,7 @@ def _register_commands() -> None:
     for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
                     export_cmd, view):
         cli.add_command(command)
+    db.add_command(backup_cmd)
 
 
 _register_commands()

@@ -11,15 +11,24 @@ from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import FileResponse, Response
 from starlette.background import BackgroundTask
 
-from vantage.api.deps import SessionDep, SettingsDep
-from vantage.api.schemas import ExcludeIn, ImportAccepted, LocationSummary, Report, SessionOut
+from vantage.api.deps import SessionDep, SessionId, SettingsDep
+from vantage.api.schemas import (
+    AUTH_ERRORS,
+    ExcludeIn,
+    ImportAccepted,
+    LocationSummary,
+    Report,
+    SessionOut,
+    error_responses,
+)
 from vantage.api.upload import receive_zip
 from vantage.services import export, importer, report, resolve
 from vantage.services import sessions as svc
 from vantage.settings import Settings
 from vantage.store.models import Session as SessionRow
 
-router = APIRouter(prefix="/sessions", tags=["sessions"])
+router = APIRouter(prefix="/sessions", tags=["sessions"], responses=error_responses(*AUTH_ERRORS, 422))
+BY_ID = error_responses(404)
 
 
 async def _receive_then(request: Request, settings: Settings,
@@ -54,7 +63,7 @@ def _summary(s: SessionRow) -> SessionOut:
 
 @router.post("/import", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
              summary="Upload a session zip (multipart field 'archive', or an application/zip body)",
-             responses={413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip/manifest"}})
+             responses=error_responses(400, 409, 413))
 async def import_session(request: Request, settings: SettingsDep) -> ImportAccepted:
     ticket = await _receive_then(request, settings, lambda zip_path: request.app.state.imports.start(zip_path))
     return _accepted(request, ticket)
@@ -62,9 +71,8 @@ async def import_session(request: Request, settings: SettingsDep) -> ImportAccep
 
 @router.post("/{session_id}/extend", status_code=status.HTTP_202_ACCEPTED, response_model=ImportAccepted,
              summary="Add new locations, bursts or tracker readings to a session (a zip; results are recomputed)",
-             responses={404: {"description": "no such session"}, 409: {"description": "a job is running"},
-                        413: {"description": "over VANTAGE_MAX_UPLOAD_MB"}, 422: {"description": "bad zip"}})
-async def extend_session(session_id: int, request: Request, settings: SettingsDep) -> ImportAccepted:
+             responses=error_responses(400, 404, 409, 413))
+async def extend_session(session_id: SessionId, request: Request, settings: SettingsDep) -> ImportAccepted:
     ticket = await _receive_then(request, settings,
                                  lambda zip_path: request.app.state.imports.extend(zip_path, session_id))
     return _accepted(request, ticket)
@@ -75,21 +83,21 @@ def list_sessions(db: SessionDep) -> list[SessionOut]:
     return [_summary(s) for s in svc.list_sessions(db)]
 
 
-@router.get("/{session_id}", response_model=SessionOut)
-def get_session(session_id: int, db: SessionDep) -> SessionOut:
+@router.get("/{session_id}", response_model=SessionOut, responses=BY_ID)
+def get_session(session_id: SessionId, db: SessionDep) -> SessionOut:
     return _summary(svc.get_session(db, session_id))
 
 
-@router.get("/{session_id}/report", summary="Everything the session page shows, as JSON")
-def get_report(session_id: int, db: SessionDep,
+@router.get("/{session_id}/report", summary="Everything the session page shows, as JSON", responses=BY_ID)
+def get_report(session_id: SessionId, db: SessionDep,
                with_: Annotated[str | None, Query(alias="with", description="partner location of the two-point f")]
                = None) -> Report:
     return report.build_report(db, session_id, with_)
 
 
 @router.get("/{session_id}/export.zip", summary="The session as a zip in the import layout (re-importable)",
-            response_class=FileResponse)
-def export_session(session_id: int, db: SessionDep, settings: SettingsDep) -> FileResponse:
+            response_class=FileResponse, responses=error_responses(404))
+def export_session(session_id: SessionId, db: SessionDep, settings: SettingsDep) -> FileResponse:
     dest = importer.new_upload_path(settings).with_name(f"export-{session_id}-{uuid.uuid4().hex}.zip")
     try:
         export.write_session_zip(db, settings.data_dir, session_id, dest)
@@ -100,14 +108,15 @@ def export_session(session_id: int, db: SessionDep, settings: SettingsDep) -> Fi
                         background=BackgroundTask(dest.unlink, missing_ok=True))
 
 
-@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_session(session_id: int, db: SessionDep) -> Response:
+@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(404, 409))
+def delete_session(session_id: SessionId, db: SessionDep) -> Response:
     svc.delete_session(db, session_id)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it")
-def set_excluded(session_id: int, label: str, body: ExcludeIn, db: SessionDep) -> Report:
+@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",
+            responses=error_responses(400, 404, 409))
+def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep) -> Report:
     location = svc.get_location(db, session_id, label)
     resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)))
     return report.location_dict(location)

@@ -11,27 +11,29 @@ from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from vantage import __version__
-from vantage.api.deps import SessionDep, SettingsDep
+from vantage.api.deps import SessionDep, SessionId, SettingsDep
+from vantage.api.schemas import AUTH_ERRORS, error_responses
 from vantage.errors import NotFoundError
 from vantage.services.sessions import get_session
 from vantage_viewer import web_assets
 from vantage_viewer.recording import session_recording_bytes
 
-api_router = APIRouter(prefix="/sessions", tags=["viewer"])
+api_router = APIRouter(prefix="/sessions", tags=["viewer"], responses=error_responses(*AUTH_ERRORS, 422))
 router = APIRouter(include_in_schema=False)
 
 
 @api_router.get("/{session_id}/recording.rrd", name="session_recording",
                 summary="The session as a Rerun recording (.rrd with its blueprint)",
-                response_class=Response, responses={200: {"content": {"application/octet-stream": {}}}})
-def session_recording(session_id: int, db: SessionDep, settings: SettingsDep, location: str | None = None) -> Response:
+                response_class=Response,
+                responses={200: {"content": {"application/octet-stream": {}}}, **error_responses(404)})
+def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep, location: str | None = None) -> Response:
     data = session_recording_bytes(db, session_id, settings.data_dir, selected=location)
     return Response(data, media_type="application/octet-stream", headers={
         "Content-Disposition": f'inline; filename="vantage-session-{session_id}.rrd"', "Cache-Control": "no-store"})
 
 
 @router.get("/sessions/{session_id}/viewer", response_class=HTMLResponse, name="session_viewer_page")
-def session_viewer_page(session_id: int, request: Request, db: SessionDep) -> HTMLResponse:
+def session_viewer_page(session_id: SessionId, request: Request, db: SessionDep) -> HTMLResponse:
     session = get_session(db, session_id)
     recording_url = str(request.url_for("session_recording", session_id=session_id))
     return request.app.state.templates.TemplateResponse(
