@@ -24,6 +24,7 @@ from vantage.core.simulate import (
     simulate_session,
     with_overrides,
 )
+from vantage.core.simulate.scene import burst_pose
 from vantage.errors import InvalidInputError
 
 DEMO_SEED = 4
@@ -299,6 +300,30 @@ def test_vibration_walk_has_the_configured_step_and_moves_the_board() -> None:
     uv = truth_uv(scene, 1, 3)
     moved = (matched(last, uv) - matched(first, uv)).mean(axis=0)
     np.testing.assert_allclose(moved, view.burst_shifts_px[7], atol=0.1)
+
+
+def test_burst_frame_k_shows_the_board_centre_moved_by_exactly_w_k() -> None:
+    """The stated walk is the board centre's image shift: frame k's true centre = frame 0's + w_k (to
+    1e-6 px, with the default k1 k2 distortion and every stop's own depth). Corners at depth Z move by
+    about w_k · Z_centre / Z: their mean shift is within max |Z_centre / Z − 1| · |w_k| of w_k.
+    (Translating by w · Z / f at the depth of the board origin instead moved the centre 3–5 % short.)"""
+    s = with_overrides(scenario_from_dict({"burst": {"vibration_step_px": 0.3}}), locations=2, stops=6, burst=8)
+    scene = build_scene(s, 7)
+    obj, centre = scene.board.object_points(), scene.board.centre_board()[None, :]
+    for row in scene.views:
+        for view in row:
+            c0 = geometry.project(scene.model, view.cam_from_board, centre)[0]
+            uv0 = geometry.project(scene.model, view.cam_from_board, obj)
+            z = obj @ view.cam_from_board[2, :3] + view.cam_from_board[2, 3]
+            z_centre = float((view.cam_from_board[:3, :3] @ centre[0] + view.cam_from_board[:3, 3])[2])
+            for k in range(1, 8):
+                pose = burst_pose(scene, view, k)
+                w = view.burst_shifts_px[k]
+                np.testing.assert_allclose(geometry.project(scene.model, pose, centre)[0] - c0, w, atol=1e-6)
+                np.testing.assert_allclose(pose[:3, :3], view.cam_from_board[:3, :3], atol=0)
+                spread = np.abs(z_centre / z - 1).max() * np.linalg.norm(w)
+                mean_shift = (geometry.project(scene.model, pose, obj) - uv0).mean(axis=0)
+                assert np.linalg.norm(mean_shift - w) <= spread + 1e-6, (view.k, view.i, k)
 
 
 def test_expected_error_model_matches_a_monte_carlo_of_the_walk() -> None:

@@ -219,16 +219,26 @@ def corners_in_frame(model: CameraModel, cam_from_board: Mat4, board: Board) -> 
     return int(inside.sum())
 
 
-def shift_in_image(model: CameraModel, cam_from_board: Mat4, shift_px: ArrayLike) -> Mat4:
-    """cam_from_board moved parallel to the image plane so the board centre moves by `shift_px` (2,) px.
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
 
-    The translation is shift · depth / f at the board centre's depth (exact for the centre up to distortion).
+
+def shift_in_image(model: CameraModel, cam_from_board: Mat4, shift_px: ArrayLike,
+                   board: Board | None = None) -> Mat4:
+    """cam_from_board translated parallel to the image plane so the board centre's image moves by `shift_px`.
+
+    `shift_px` (2,) px; `board` gives the centre (board frame, mm; default: the board origin, the first
+    inner corner). The centre keeps its depth and goes to the ray of its shifted (distorted) pixel, so
+    its projection moves by exactly `shift_px` (to ~1e-9 px); a point at another depth Z moves by
+    about shift · Z_centre / Z.
     """
-    du, dv = np.asarray(shift_px, dtype=np.float64).reshape(2)
-    depth = cam_from_board[2, 3]
+    shift = np.asarray(shift_px, dtype=np.float64).reshape(2)
+    p_board = board.centre_board() if board is not None else np.zeros(3)
+    centre_cam = cam_from_board[:3, :3] @ p_board + cam_from_board[:3, 3]
+    target = project(model, cam_from_board, p_board[None, :])[0] + shift
+    ray = cv2.undistortPoints(target.reshape(1, 1, 2), model.K, model.dist,
+                              criteria=_UNDISTORT_CRITERIA).reshape(2)
     out = cam_from_board.copy()
-    out[0, 3] += du * depth / model.fx
-    out[1, 3] += dv * depth / model.fy
+    out[:2, 3] += ray * centre_cam[2] - centre_cam[:2]
     return out
 
 
@@ -244,7 +254,7 @@ def push_partly_out(model: CameraModel, cam_from_board: Mat4, spec: BoardSpec,
     size = hi - lo
     shift = {0: (-(lo[0] + out_frac * size[0]), 0.0), 1: ((w - 1) - hi[0] + out_frac * size[0], 0.0),
              2: (0.0, -(lo[1] + out_frac * size[1])), 3: (0.0, (h - 1) - hi[1] + out_frac * size[1])}[edge]
-    moved = shift_in_image(model, cam_from_board, shift)
+    moved = shift_in_image(model, cam_from_board, shift, board)
     if corners_in_frame(model, moved, board) == board.n_corners:
         raise InvalidInputError("could not push the board partly out of frame")  # not reachable for sane scenes
     return moved

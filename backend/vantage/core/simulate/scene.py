@@ -129,7 +129,7 @@ def build_scene(scenario: Scenario, seed: int) -> Scene:
 
 def burst_pose(scene: Scene, view: View, frame: int) -> Mat4:
     """cam_from_board of burst frame `frame` of `view`: the view's pose moved by the vibration walk."""
-    return geometry.shift_in_image(scene.model, view.cam_from_board, view.burst_shifts_px[frame])
+    return geometry.shift_in_image(scene.model, view.cam_from_board, view.burst_shifts_px[frame], scene.board)
 
 
 def render_view(scene: Scene, k: int, i: int) -> NDArray[np.uint8]:
