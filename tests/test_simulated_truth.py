@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -19,6 +20,8 @@ from vantage.core.calibration import CalibrationOptions, calibrate_detections
 from vantage.core.detection import detect_corners, detect_file, read_image
 from vantage.core.registration import register
 from vantage.core.rotation import angle_between
+from vantage.core.simulate import build_scene, render, scenario_from_dict
+from vantage.core.simulate.scene import burst_pose
 from vantage.core.tables import read_points
 from vantage.errors import DegenerateGeometryError
 
@@ -125,7 +128,32 @@ def test_a_linear_path_is_flagged_degenerate(simulated) -> None:  # type: ignore
     assert flagged.degenerate and flagged.reason
 
 
+def _noise_free_frame0(truth: dict, stop_index: int) -> np.ndarray:
+    """The noise-free float32 image of burst frame 0 (the pose the tracker read) of LOC1, stop `stop_index`."""
+    scene = build_scene(scenario_from_dict(truth["scenario"]), truth["seed"])
+    s = scene.scenario
+    return render.expose(render.render_reflectance(scene.model, burst_pose(scene, scene.views[0][stop_index], 0),
+                                                   s.board, s.render), scene.model, s.render)
+
+
 def test_burst_study_finds_the_true_best_n(simulated) -> None:  # type: ignore[no-untyped-def]
+    """Without a tracker the study's criterion (pose scatter) recovers the true best N.
+
+    With the tracker, the truth's best N is NOT the expectation, and the test does not ask for it. The
+    registration's overall error has an N-independent floor — the same registration on noise-free
+    frame-0 images, ≈ 0.13 mm here: the corner detector's own bias on these 10–16 px oblique squares
+    (0.02–0.05 px RMS, noise-free, which averaging cannot remove; up to 0.3 mm in depth), the
+    calibration's error and the tracker's noise. Averaging only changes the noise on top of it, and a
+    mean of distances moves with that noise to first order but with its variance only to second: over
+    300 noise redraws of this scene the mean overall error falls 0.136 → 0.1325 mm from N = 1 to 32
+    while one draw's sd is 0.026 mm at N = 1 (0.0065 at N = 16), so the least-error N of one burst is
+    a lottery (N = 1 in 32 % of draws; this seed's draw: 0.082 mm at N = 1, 0.147 at N = 16).
+
+    What the tracker errors must do: stay within the noise's reach of that floor. Residuals of a
+    least-squares fit move by at most the data's change, so |overall(N) − floor| ≤ RMS over stops of
+    the centre's noise ‖n_i‖, whose expectation is the pose scatter (N ≤ 16; N = 32 has one group, so
+    scatter(16)/√2); 3× that bounds it (4 stops). A simulator or study bug that moves the N-averages
+    (a drift, a walk in mm, a wrong frame) by more than the noise breaks it."""
     folder, _ = simulated(locations=1, stops=4, burst=32)
     truth = _truth(folder)
     board = _board(folder)
@@ -139,10 +167,25 @@ def test_burst_study_finds_the_true_best_n(simulated) -> None:  # type: ignore[n
     assert scatter[16] < 0.5 * scatter[1]
     # 32 frames make one 32-average: no scatter, so without a tracker N = 32 cannot compete.
     assert scatter[32] is None and study.best_n in (8, 16)
-    tracker = read_points(folder / "tracker.csv")
-    with_tracker = averaging_study(bursts, detect, r.K, r.dist, board,
-                                   p_tracker_mm={s: tracker.points_mm[i] for i, s in enumerate(tracker.stops)})
-    errors = {lvl.n_frames: lvl.registration.overall_mm if lvl.registration else None for lvl in with_tracker.levels}
-    print(f"\ntrue best N {truth['bursts']['best_n']}; without tracker best N {study.best_n} "
-          f"(corner scatter {scatter}); with tracker best N {with_tracker.best_n} (overall error mm {errors})")
     assert study.best_n == truth["bursts"]["best_n"]
+
+    tracker = read_points(folder / "tracker.csv")
+    p_tracker = {s: tracker.points_mm[i] for i, s in enumerate(tracker.stops)}
+    with_tracker = averaging_study(bursts, detect, r.K, r.dist, board, p_tracker_mm=p_tracker)
+    stops = list(bursts)
+    centres = []
+    for i, stop in enumerate(stops):
+        assert truth["stops"][i]["stop"] == stop
+        corners = detect(None, _noise_free_frame0(truth, i)).reshape(-1, 1, 2)
+        _, rvec, tvec = cv2.solvePnP(board.object_points(), corners, r.K, r.dist, flags=cv2.SOLVEPNP_IPPE)
+        centres.append(cv2.Rodrigues(rvec)[0] @ board.centre_board() + tvec.ravel())
+    floor = register(np.array(centres), np.array([p_tracker[s] for s in stops]), stops).overall_mm
+    pose_sd = {lvl.n_frames: lvl.pose_scatter_mm for lvl in with_tracker.levels}
+    pose_sd[32] = pose_sd[16] / np.sqrt(2)
+    errors = {lvl.n_frames: lvl.registration.overall_mm for lvl in with_tracker.levels if lvl.registration}
+    print(f"\ntrue best N {truth['bursts']['best_n']}; without tracker best N {study.best_n} (corner scatter "
+          f"{scatter}); with tracker best N {with_tracker.best_n}, overall error mm {errors}, noise-free floor "
+          f"{floor:.4f} mm, pose noise mm {pose_sd}")
+    assert set(errors) == {1, 2, 4, 8, 16, 32}
+    for n, e in errors.items():
+        assert abs(e - floor) <= 3 * pose_sd[n], (n, e, floor, pose_sd[n])

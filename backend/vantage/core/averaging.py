@@ -19,6 +19,17 @@ Best N: with a tracker, the least overall error after registration; without, the
 (ties to the smaller N). On a perfectly static scene scatter only falls with N, so without a tracker
 the criterion favours the largest N that still gives two groups; drift or vibration in real bursts is
 what makes a middle N win.
+
+The tracker criterion compares one registration per level, and its overall error has a floor that
+does not depend on N: the detector's bias (cornerSubPix on small oblique squares is off by a few
+hundredths of a pixel even in noise-free images, the same in every frame, so averaging keeps it),
+the calibration's error and the tracker's noise. Averaging changes only the noise on top of that. A
+mean of distances moves with the noise to first order but with its variance only to second, so the
+expected gain is far smaller than one burst's spread (roughly the `pose_scatter_mm` of the level).
+On the simulator's default scene (4 stops, 32 frames) the mean over noise redraws falls
+0.136 → 0.1325 mm from N = 1 to 32 while one draw's sd is 0.026 mm at N = 1, and the least-error N
+of a single burst is N = 1 about a third of the time (tests/test_simulated_truth.py). Read the
+overall errors next to the pose scatter before trusting a tracker-based best N.
 """
 
 from __future__ import annotations
