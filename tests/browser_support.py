@@ -172,7 +172,10 @@ def is_viewer_offline_noise(problem: Problem, server: LiveServer) -> bool:
         return True
     viewer = f"{server.url}/viewer/"
     if problem.kind == "console" and problem.url.startswith(viewer):
-        return problem.text.startswith("TypeError: Failed to fetch") or problem.url.endswith(
+        # The CSP (connect-src/style-src 'self') blocks the viewer's calls home before they fail offline.
+        blocked_home = "Content Security Policy" in problem.text and any(
+            h in problem.text for h in (*VIEWER_OFFLINE_HOSTS, "app.rerun.io"))
+        return blocked_home or problem.text.startswith("TypeError: Failed to fetch") or problem.url.endswith(
             ("/favicon.ico", "/apple-touch-icon.png"))
     return False
 

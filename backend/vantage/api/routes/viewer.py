@@ -25,7 +25,8 @@ router = APIRouter(include_in_schema=False)
 @api_router.get("/{session_id}/recording.rrd", name="session_recording",
                 summary="The session as a Rerun recording (.rrd with its blueprint)",
                 response_class=Response,
-                responses={200: {"content": {"application/octet-stream": {}}}, **error_responses(404)})
+                responses={200: {"content": {"application/octet-stream": {}}},
+                           **error_responses(404)})
 def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep, location: str | None = None) -> Response:
     data = session_recording_bytes(db, session_id, settings.data_dir, selected=location)
     return Response(data, media_type="application/octet-stream", headers={
