@@ -95,7 +95,7 @@ def uploaded(module_server: LiveServer, module_browser: Any, simulated: Any) -> 
         response = response_info.value
         accepted = response.json()  # before the page navigates away
         try:
-            page.wait_for_function("document.getElementById('phase').textContent === 'Analysing'", timeout=10_000)
+            page.wait_for_function("() => document.getElementById('phase').textContent === 'Analysing'", timeout=10_000)
             _screenshot(page, "dashboard_upload_progress.png")
         except Exception:  # noqa: BLE001  (the analysis may finish before the screenshot; the log still has it)
             pass
@@ -400,7 +400,7 @@ def test_a_failing_upload_shows_the_servers_message_and_stays(module_server: Liv
     page.goto(f"{module_server.url}/upload")
     page.set_input_files("#archive", str(bad))
     page.click("#upload-button")
-    page.wait_for_function("document.getElementById('upload-error').textContent !== ''", timeout=30_000)
+    page.wait_for_function("() => document.getElementById('upload-error').textContent !== ''", timeout=30_000)
     assert page.inner_text("#upload-error") == direct.json()["detail"]
     assert "board: missing required field" in direct.json()["detail"]
     assert page.inner_text("#phase") == "Failed"
@@ -437,7 +437,7 @@ def test_a_failing_analysis_shows_the_jobs_error_and_stays(module_server: LiveSe
         page.click("#upload-button")
     accepted = response_info.value.json()
     assert response_info.value.status == 202
-    page.wait_for_function("document.getElementById('phase').textContent === 'Failed'", timeout=240_000)
+    page.wait_for_function("() => document.getElementById('phase').textContent === 'Failed'", timeout=240_000)
     job = _api(module_server, accepted["job_url"])
     assert job["status"] == "failed"
     shown = page.inner_text("#upload-error")
@@ -465,7 +465,7 @@ def test_a_failing_extension_on_the_session_page_shows_the_jobs_error_and_change
         page.click("#upload-button")
     assert info.value.status == 202
     accepted = info.value.json()
-    page.wait_for_function("document.getElementById('phase').textContent === 'Failed'", timeout=120_000)
+    page.wait_for_function("() => document.getElementById('phase').textContent === 'Failed'", timeout=120_000)
     job = _api(module_server, accepted["job_url"])
     assert job["status"] == "failed" and "nothing to add" in job["error"]
     assert page.inner_text("#upload-error") == job["error"]

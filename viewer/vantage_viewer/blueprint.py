@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from vantage.errors import InvalidInputError
 from vantage_viewer.geometry import Placement
 from vantage_viewer.reader import SessionData
 from vantage_viewer.scene import TIMELINE, location_path
@@ -15,7 +16,7 @@ def selected_location(session: SessionData, placement: Placement, label: str | N
     labels = [loc.label for loc in session.locations]
     if label is not None:
         if label not in labels:
-            raise ValueError(f"session {session.id} has no location {label!r} (it has {', '.join(labels)})")
+            raise InvalidInputError(f"session {session.id} has no location {label!r} (it has {', '.join(labels)})")
         return label
     ref = [loc.label for loc in session.locations if loc.is_reference and loc.camera is not None]
     placed = [lb for lb in labels if lb in placement.world_from_cam]

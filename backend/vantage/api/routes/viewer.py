@@ -27,8 +27,9 @@ router = APIRouter(include_in_schema=False)
                 response_class=Response,
                 responses={200: {"content": {"application/octet-stream": {}}},
                            **error_responses(404)})
-def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep, location: str | None = None) -> Response:
-    data = session_recording_bytes(db, session_id, settings.data_dir, selected=location)
+def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep,
+                      location: str | None = None) -> Response:
+    data = session_recording_bytes(db, session_id, settings.data_dir, selected=location or None)
     return Response(data, media_type="application/octet-stream", headers={
         "Content-Disposition": f'inline; filename="vantage-session-{session_id}.rrd"', "Cache-Control": "no-store"})
 
