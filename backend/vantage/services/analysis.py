@@ -6,9 +6,8 @@ Frames and units as in README "Conventions": poses are cam_from_board with tvec 
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,10 +19,11 @@ from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel
-from vantage.core.detection import Detection, detect_corners, detect_file, read_image
+from vantage.core.detection import Detection, detect_corners, read_image
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
-from vantage.store.files import image_dimensions
+from vantage.services import detection_pool
+from vantage.services.detection_pool import detect_image_file
 from vantage.store.models import (
     AveragingTrial,
     BoardSpec,
@@ -56,32 +56,12 @@ def board_from_manifest(b: Any) -> Board:
 # --- detection across a process pool -------------------------------------------------------------------------
 
 
-def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) -> Detection:
-    """Detect `board` in one image file, refusing (as data) files that are not images or are too large."""
-    try:
-        w, h = image_dimensions(path)
-    except InvalidInputError as exc:
-        return Detection(path.name, (0, 0), reason="unreadable", message=str(exc))
-    if w * h > max_pixels:
-        return Detection(path.name, (0, 0), reason="unreadable",
-                         message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
-                                 "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
-    return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
-
-
-def _detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
-    import cv2
-
-    cv2.setNumThreads(1)
-    return detect_image_file(Path(path), board, detector, max_pixels)
-
-
 def detect_many(
     images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 2,
     max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
 ) -> dict[tuple[str, str], Detection]:
-    """Detect `board` in every image; keys are (location, stop). Spawned worker processes (STACK.md:
-    fork-started OpenCV workers can hang)."""
+    """Detect `board` in every image; keys are (location, stop). With `workers` > 1 the images go to the
+    process-wide pool of spawned workers (`vantage.services.detection_pool`)."""
     results: dict[tuple[str, str], Detection] = {}
     total = len(images)
     if workers <= 1 or total <= 2:
@@ -90,13 +70,17 @@ def detect_many(
             if progress:
                 progress(i, total)
         return results
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_detect_task, str(p), board, detector, max_pixels): key for key, p in images.items()}
+    executor = detection_pool.pool(workers)
+    futures = {executor.submit(detection_pool.detect_task, str(p), board, detector, max_pixels): key
+               for key, p in images.items()}
+    try:
         for i, fut in enumerate(as_completed(futures), 1):
             results[futures[fut]] = fut.result()
             if progress:
                 progress(i, total)
+    finally:
+        for fut in futures:
+            fut.cancel()
     return results
 
 

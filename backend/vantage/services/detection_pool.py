@@ -1,0 +1,69 @@
+"""Corner detection of image files in worker processes, with a pool that lives as long as the process.
+
+Workers are `spawn`-started (STACK.md §5: fork-started OpenCV workers can hang). A spawned worker
+imports what unpickling its task needs, so the task lives here, in a module that imports only the
+numeric core and the file helpers (≈ 0.3 s) — not `vantage.services.analysis`, whose scipy and
+SQLAlchemy imports took 2–4 s per worker on the 2-core machines and made a 2-worker import of 48
+images 6× slower than a 1-worker one. The pool is created on first use and kept, so later imports in
+the same process (the server) start detecting at once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from vantage.core.board import Board
+from vantage.core.detection import Detection, detect_file
+from vantage.errors import InvalidInputError
+from vantage.store.files import image_dimensions
+
+
+def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) -> Detection:
+    """Detect `board` in one image file, refusing (as data) files that are not images or are too large."""
+    try:
+        w, h = image_dimensions(path)
+    except InvalidInputError as exc:
+        return Detection(path.name, (0, 0), reason="unreadable", message=str(exc))
+    if w * h > max_pixels:
+        return Detection(path.name, (0, 0), reason="unreadable",
+                         message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
+                                 "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
+    return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
+
+
+def _worker_init() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core; OpenCV threads would oversubscribe
+
+
+def detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
+    """The picklable pool task: `detect_image_file` on a path given as text."""
+    return detect_image_file(Path(path), board, detector, max_pixels)
+
+
+_pools: dict[int, ProcessPoolExecutor] = {}
+_lock = threading.Lock()
+
+
+def pool(workers: int) -> ProcessPoolExecutor:
+    """The process-wide pool of `workers` spawned detection workers (created on first use, then reused)."""
+    with _lock:
+        p = _pools.get(workers)
+        if p is None or getattr(p, "_broken", False) or getattr(p, "_shutdown_thread", False):
+            p = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_worker_init)
+            _pools[workers] = p
+        return p
+
+
+def shutdown_pools() -> None:
+    """Stop every pool's workers (they also stop when the process exits)."""
+    with _lock:
+        pools = list(_pools.values())
+        _pools.clear()
+    for p in pools:
+        p.shutdown(wait=True, cancel_futures=True)

@@ -1,0 +1,619 @@
+"""The eight Vantage benchmarks (issue 9), one function each; `python -m bench.run [--quick] [--only N]`.
+
+Every figure is a ratio against a baseline timed in the same run, interleaved round by round (see
+`bench.common`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
+on tiny inputs in seconds and writes into a temporary folder (the test suite runs it so the code
+cannot rot; its figures mean nothing).
+
+Top-level imports stay light: spawned detection workers re-import this module as `__mp_main__`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.common import interleave, per_call, percentile, result, summary, table, timed
+
+BENCH_DIR = Path(__file__).resolve().parent
+RESULTS = BENCH_DIR / "results.json"
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Input sizes and repeats of one mode."""
+
+    import_locations: int = 13  # × import_stops images of image_size: 104 images
+    import_stops: int = 8
+    image_size: tuple[int, int] | None = None  # None = the scenario's 1280×960
+    import_repeats: int = 5
+    rss_locations: int = 4  # × rss_stops × (1 + rss_burst) images: 1056 PNGs, ≈ 510 MB
+    rss_stops: int = 8
+    rss_burst: int = 32
+    reg_stops: int = 12
+    reg_repeats: int = 15
+    reg_svd_calls: int = 500
+    sessions: int = 10_000
+    requests: int = 200  # per block, each of placements and health
+    blocks: int = 3
+    rrd_locations: int = 20
+    rrd_views: int = 30
+    rrd_repeats: int = 5
+    avg_frames: int = 32
+    avg_shape: tuple[int, int] = (960, 1280)
+    avg_repeats: int = 15
+    avg_calls: int = 5
+    partial_stops: int = 16
+    partial_repeats: int = 5
+
+
+FULL = Sizes()
+QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
+              rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
+              blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
+              avg_repeats=2, avg_calls=1, partial_stops=8, partial_repeats=1)
+
+
+class Context:
+    def __init__(self, sizes: Sizes, root: Path, quick: bool) -> None:
+        self.sizes, self.root, self.quick = sizes, root, quick
+        self.cache: dict[str, Any] = {}
+        root.mkdir(parents=True, exist_ok=True)
+
+
+# --- 1 and 2: import + analysis through the service ---------------------------------------------------------
+
+
+def _service_import(ctx: Context, zip_path: Path, workers: int) -> float:
+    """Seconds of start_import + run_import of `zip_path` into a fresh migrated data dir (setup untimed)."""
+    from bench.fixtures import data_dir
+    from vantage.services import importer
+    from vantage.store.db import make_engine, make_session_factory
+
+    settings = data_dir(ctx.root, f"import-w{workers}", workers)
+    engine = make_engine(settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    upload = importer.new_upload_path(settings)
+    shutil.copyfile(zip_path, upload)
+    try:
+        t0 = time.perf_counter()
+        with factory() as db, db.begin():
+            ticket = importer.start_import(db, settings, upload)
+        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+        return time.perf_counter() - t0
+    finally:
+        engine.dispose()
+        shutil.rmtree(settings.data_dir, ignore_errors=True)
+
+
+def bare_opencv(folder: Path) -> float:
+    """Seconds of the bare OpenCV calls the service makes, on the same files: per location imread, the
+    classic detector on a ≤ 800 px copy (SB at full size where it fails), cornerSubPix, calibrateCamera."""
+    import cv2
+    import numpy as np
+
+    manifest = json.loads((folder / "session.json").read_text())
+    b = manifest["board"]
+    pattern = (b["cols"], b["rows"])
+    obj = np.zeros((b["cols"] * b["rows"], 3), np.float32)
+    obj[:, :2] = np.mgrid[0:b["cols"], 0:b["rows"]].T.reshape(-1, 2) * b["square_mm"]
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
+    t0 = time.perf_counter()
+    for loc in manifest["locations"]:
+        objs, imgs, size = [], [], None
+        for path in sorted((folder / loc["label"]).glob("*.png")):
+            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            size = img.shape[::-1]
+            small, levels = img, 0
+            while max(small.shape) > 800:
+                small, levels = cv2.pyrDown(small), levels + 1
+            ok, corners = cv2.findChessboardCorners(small, pattern, flags=0)
+            if ok:
+                corners = ((corners + 0.5) * 2**levels - 0.5).astype(np.float32)
+            else:
+                ok, corners = cv2.findChessboardCornersSB(img, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+            if not ok:
+                continue
+            corners = cv2.cornerSubPix(img, corners, (7, 7), (-1, -1), criteria)
+            objs.append(obj)
+            imgs.append(corners)
+        cv2.calibrateCamera(objs, imgs, size, None, None)
+    return time.perf_counter() - t0
+
+
+def _import_rounds(ctx: Context) -> dict[str, Any]:
+    """Interleaved rounds of (bare loop, service with 1 worker, service with 2 workers), order rotating."""
+    if "import" in ctx.cache:
+        return ctx.cache["import"]
+    from bench.fixtures import simulated
+
+    s = ctx.sizes
+    folder, zip_path = simulated(ctx.root, f"import-{s.import_locations}x{s.import_stops}-{s.image_size}",
+                                 locations=s.import_locations, stops=s.import_stops, image_size=s.image_size)
+    n_images = len(list(folder.glob("LOC*/*.png")))
+    runs: dict[str, Callable[[], float]] = {
+        "bare": lambda: bare_opencv(folder),
+        "w1": lambda: _service_import(ctx, zip_path, 1),
+        "w2": lambda: _service_import(ctx, zip_path, 2),
+    }
+    cold_w2 = runs["w2"]()  # first use spawns the process-wide pool: the cold start, reported apart
+    for name in ("bare", "w1"):
+        runs[name]()  # warm-up (page cache, lazy imports)
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    order = list(runs)
+    for r in range(s.import_repeats):
+        for name in order[r % 3:] + order[:r % 3]:
+            times[name].append(runs[name]())
+    out = {"times": times, "n_images": n_images, "cold_w2_s": cold_w2,
+           "zip_mb": zip_path.stat().st_size / 1e6, "image_size": s.image_size or (1280, 960)}
+    ctx.cache["import"] = out
+    return out
+
+
+def bench_import_one_worker(ctx: Context) -> dict[str, Any]:
+    d = _import_rounds(ctx)
+    ratios = [w / b for w, b in zip(d["times"]["w1"], d["times"]["bare"], strict=True)]
+    st = summary(ratios)
+    return result(1, f"import + analysis, {d['n_images']} images {d['image_size'][0]}×{d['image_size'][1]}, "
+                  "1 worker (service)", st["median"], "× bare loop", "<= 1.10",
+                  f"bare OpenCV loop on the same files, median {summary(d['times']['bare'])['median']:.2f} s",
+                  len(ratios), st, service_s=summary(d["times"]["w1"]), bare_s=summary(d["times"]["bare"]),
+                  zip_mb=round(d["zip_mb"], 1))
+
+
+def bench_import_two_workers(ctx: Context) -> dict[str, Any]:
+    d = _import_rounds(ctx)
+    speedups = [a / b for a, b in zip(d["times"]["w1"], d["times"]["w2"], strict=True)]
+    st = summary(speedups)
+    return result(2, f"import + analysis, {d['n_images']} images, 2 workers", st["median"], "× faster",
+                  ">= 1.8", f"the same with 1 worker, median {summary(d['times']['w1'])['median']:.2f} s",
+                  len(speedups), st, two_workers_s=summary(d["times"]["w2"]),
+                  cold_first_import_s=round(d["cold_w2_s"], 2),
+                  note="rounds after the first import, which spawns the process-wide pool (cold_first_import_s)")
+
+
+# --- 3: peak RSS of a big import ------------------------------------------------------------------------------
+
+
+def _tree_rss_mib(pid: int) -> float:
+    """Sum of VmRSS over `pid` and its descendants, MiB (Linux /proc)."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1]) / 1024
+            with open(f"/proc/{p}/task/{p}/children") as f:
+                todo += [int(c) for c in f.read().split()]
+        except (FileNotFoundError, ProcessLookupError, ValueError):
+            continue
+    return total
+
+
+def bench_peak_rss(ctx: Context) -> dict[str, Any]:
+    import zipfile
+
+    from bench.fixtures import simulated
+
+    s = ctx.sizes
+    folder, zip_path = simulated(ctx.root, f"rss-{s.rss_locations}x{s.rss_stops}x{s.rss_burst}-{s.image_size}",
+                                 locations=s.rss_locations, stops=s.rss_stops, burst=s.rss_burst,
+                                 image_size=s.image_size if ctx.quick else None)
+    with zipfile.ZipFile(zip_path) as z:
+        infos = z.infolist()
+    pngs = [i for i in infos if i.filename.endswith(".png")]
+    data = Path(tempfile.mkdtemp(prefix="rss-", dir=ctx.root))
+    proc = subprocess.Popen([sys.executable, "-m", "bench.import_child", str(zip_path), str(data), "2"],
+                            stdout=subprocess.PIPE, cwd=BENCH_DIR.parent, text=True)
+    tree_peak = 0.0
+    while proc.poll() is None:
+        tree_peak = max(tree_peak, _tree_rss_mib(proc.pid))
+        time.sleep(0.05)
+    out, _ = proc.communicate()
+    shutil.rmtree(data, ignore_errors=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"import child failed with exit code {proc.returncode}")
+    child = json.loads(out.strip().splitlines()[-1])
+    return result(3, f"peak RSS importing a {zip_path.stat().st_size / 2**20:.0f} MiB zip", child["self_mib"], "MiB",
+                  "<= 300", "— (absolute; the import process itself)", 1, None,
+                  zip_mib=round(zip_path.stat().st_size / 2**20, 1),
+                  zip_holds=f"{len(pngs)} PNGs ({sum(i.file_size for i in pngs) / 2**20:.0f} MiB): "
+                            f"{s.rss_locations} locations × {s.rss_stops} stops, each stop 1 image + a burst of "
+                            f"{s.rss_burst} frames",
+                  worker_peak_mib=round(child["worker_mib"], 1), tree_sum_peak_mib=round(tree_peak, 1),
+                  import_s=round(child["seconds"], 1))
+
+
+# --- 4: registration ------------------------------------------------------------------------------------------
+
+
+def bench_registration(ctx: Context) -> dict[str, Any]:
+    import numpy as np
+
+    from vantage.core.registration import kabsch, simplex_fit
+    from vantage.core.rotation import matrix_from_zyx
+
+    s = ctx.sizes
+    rng = np.random.default_rng(11)
+    t = np.linspace(0, 1, s.reg_stops)
+    c = np.column_stack([-225 + 450 * t, 55 - 110 * t + 85 * np.sin(np.pi * t), 1000 + 195 * np.sin(np.pi * t)])
+    R = matrix_from_zyx(0.6, -0.07, 0.04)
+    p = c @ R.T + np.array([2500.0, 800.0, -300.0]) + rng.normal(0, 0.02, c.shape)
+    fits: dict[str, Any] = {}
+
+    def svd_time() -> float:
+        fits["svd"] = kabsch(c, p)
+        return per_call(lambda: kabsch(c, p), s.reg_svd_calls)
+
+    def simplex_time() -> float:
+        seconds, fits["simplex"] = timed(lambda: simplex_fit(c, p))
+        return seconds
+
+    pairs = interleave(lambda: None, lambda: None, s.reg_repeats, warmup=1, candidate_time=simplex_time,
+                       baseline_time=svd_time)
+    res = {k: c @ Rk.T + tk - p for k, (Rk, tk) in fits.items()}
+    diff = float(np.max(np.abs(res["svd"] - res["simplex"])))
+    st = summary(pairs.ratios())
+    return result(4, f"closed-form registration (SVD), {s.reg_stops} stops", st["median"], "× faster",
+                  ">= 50", "Nelder–Mead simplex on the same points, median "
+                  f"{summary(pairs.candidate_s)['median'] * 1e3:.1f} ms",
+                  s.reg_repeats, st, svd_us=round(summary(pairs.baseline_s)["median"] * 1e6, 1),
+                  max_residual_difference_mm=diff, residual_ok=diff <= 1e-6)
+
+
+# --- 5: the placements API ------------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class Server:
+    """A real uvicorn serving the app on 127.0.0.1 in a subprocess."""
+
+    def __init__(self, data: Path) -> None:
+        self.port = _free_port()
+        env = dict(os.environ, VANTAGE_DATA_DIR=str(data), VANTAGE_DATABASE_URL="")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "vantage.api.app:create_app", "--factory", "--host", "127.0.0.1",
+             "--port", str(self.port), "--log-level", "warning", "--no-access-log"], env=env, cwd=BENCH_DIR.parent)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                if self.get("/api/v1/health")[0] == 200:
+                    return
+            except OSError:
+                time.sleep(0.2)
+        self.stop()
+        raise RuntimeError("uvicorn did not answer /api/v1/health within 120 s")
+
+    def connection(self):  # type: ignore[no-untyped-def]
+        import http.client
+
+        return http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)
+
+    def get(self, path: str, conn: Any = None) -> tuple[int, bytes]:
+        c = conn or self.connection()
+        c.request("GET", path)
+        r = c.getresponse()
+        body = r.read()
+        if conn is None:
+            c.close()
+        return r.status, body
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+PLACEMENT_FILTERS = {
+    "board + error": "/api/v1/placements?board=11x8&max_error_mm=0.3",
+    "error only": "/api/v1/placements?max_error_mm=0.3",
+    "last week": "/api/v1/placements?date_from=2026-11-24",
+    "camera text": "/api/v1/placements?camera=cam-07",
+    "|ΔY| band": "/api/v1/placements?max_abs_dy_mm=0.05",
+}
+PRIMARY_FILTER = "board + error"
+
+
+def _latencies(server: Server, paths: list[str], n: int) -> dict[str, list[float]]:
+    """n GETs of each path, interleaved request by request on one keep-alive connection; seconds each."""
+    conn = server.connection()
+    out: dict[str, list[float]] = {p: [] for p in paths}
+    try:
+        for i in range(n):
+            for p in paths[i % len(paths):] + paths[:i % len(paths)]:
+                t0 = time.perf_counter()
+                status, body = server.get(p, conn)
+                out[p].append(time.perf_counter() - t0)
+                if status != 200:
+                    raise RuntimeError(f"GET {p} answered {status}: {body[:200]!r}")
+    finally:
+        conn.close()
+    return out
+
+
+def bench_placements(ctx: Context) -> dict[str, Any]:
+    from bench.fixtures import bulk_placements, data_dir
+
+    s = ctx.sizes
+    settings = data_dir(ctx.root, "placements")
+    insert_s, _ = timed(lambda: bulk_placements(settings, s.sessions))
+    server = Server(settings.data_dir)
+    health = "/api/v1/health"
+    try:
+        status, body = server.get(PLACEMENT_FILTERS[PRIMARY_FILTER])
+        total = json.loads(body)["total"]
+        _latencies(server, [health, *PLACEMENT_FILTERS.values()], 5)  # warm-up
+        primary = PLACEMENT_FILTERS[PRIMARY_FILTER]
+        blocks = [_latencies(server, [health, primary], s.requests) for _ in range(s.blocks)]
+        others = _latencies(server, [health, *[p for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER]],
+                            max(s.requests // 2, 5))
+    finally:
+        server.stop()
+        shutil.rmtree(settings.data_dir, ignore_errors=True)
+    ratios = [percentile(b[primary], 95) / percentile(b[health], 95) for b in blocks]
+    pooled_p = [x for b in blocks for x in b[primary]]
+    pooled_h = [x for b in blocks for x in b[health]]
+    value = percentile(pooled_p, 95) / percentile(pooled_h, 95)
+    other = {k: round(percentile(others[p], 95) / percentile(others[health], 95), 2)
+             for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER}
+    return result(5, f"GET /api/v1/placements?{primary.split('?')[1]}, {s.sessions} sessions × 6 locations, p95",
+                  value, "× health p95", "<= 2",
+                  f"GET /api/v1/health on the same server, p95 {percentile(pooled_h, 95) * 1e3:.2f} ms",
+                  s.blocks, summary(ratios), requests_each=len(pooled_p),
+                  placements_p95_ms=round(percentile(pooled_p, 95) * 1e3, 2),
+                  placements_p50_ms=round(percentile(pooled_p, 50) * 1e3, 2), matching_rows=total,
+                  other_filters_p95_ratio=other, bulk_insert_s=round(insert_s, 2))
+
+
+# --- 6: the Rerun recording -----------------------------------------------------------------------------------
+
+
+def _bare_columns(session: Any) -> bytes:
+    """The same arrays as the recording (board transforms, detected and reprojected corners, rms and Δy per
+    view) sent with one `send_columns` per entity and kind, into a memory recording."""
+    import numpy as np
+    import rerun as rr
+
+    rec = rr.RecordingStream("vantage-bench", recording_id="bare")
+    memory = rec.memory_recording()
+    stops = {s: i for i, s in enumerate(session.stops)}
+    for loc in session.locations:
+        views = loc.posed_views()
+        seq = rr.TimeColumn("stop", sequence=np.array([stops[v.stop] for v in views]))
+        base = f"world/locations/{loc.label}"
+        rec.send_columns(f"{base}/board", indexes=[seq], columns=rr.Transform3D.columns(
+            translation=np.array([v.tvec_mm for v in views]), mat3x3=np.array([v.cam_from_board[0] for v in views])))
+        detected = np.concatenate([v.corners_px for v in views])
+        reprojected = np.concatenate([v.corners_px + v.residuals_px for v in views])
+        lengths = [len(v.corners_px) for v in views]
+        rec.send_columns(f"{base}/camera/corners/detected", indexes=[seq],
+                         columns=rr.Points2D.columns(positions=detected).partition(lengths))
+        rec.send_columns(f"{base}/camera/corners/reprojected", indexes=[seq],
+                         columns=rr.Points2D.columns(positions=reprojected).partition(lengths))
+        for name in ("rms_px", "dy_mm"):
+            rec.send_columns(f"metrics/{name}/{loc.label}", indexes=[seq],
+                             columns=rr.Scalars.columns(scalars=np.array([getattr(v, name) for v in views])))
+    rec.flush()
+    return memory.drain_as_bytes()
+
+
+def bench_recording(ctx: Context) -> dict[str, Any]:
+    from bench.fixtures import data_dir, stored_session
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage_viewer.reader import read_session
+    from vantage_viewer.recording import session_recording_bytes
+
+    s = ctx.sizes
+    settings = data_dir(ctx.root, "recording")
+    sid = stored_session(settings, s.rrd_locations, s.rrd_views)
+    engine = make_engine(settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    sizes: dict[str, int] = {}
+    try:
+        with factory() as db:
+            session = read_session(db, sid, settings.data_dir)
+
+        def candidate() -> None:
+            with factory() as db:
+                sizes["recording"] = len(session_recording_bytes(db, sid, settings.data_dir))
+
+        def baseline() -> None:
+            sizes["bare"] = len(_bare_columns(session))
+
+        pairs = interleave(candidate, baseline, s.rrd_repeats)
+    finally:
+        engine.dispose()
+        shutil.rmtree(settings.data_dir, ignore_errors=True)
+    st = summary(pairs.ratios())
+    return result(6, f".rrd of a stored session, {s.rrd_locations} locations × {s.rrd_views} views", st["median"],
+                  "× bare send_columns", "<= 2",
+                  f"bare send_columns of the same transforms, corners and scalars, median "
+                  f"{summary(pairs.baseline_s)['median'] * 1e3:.0f} ms", s.rrd_repeats, st,
+                  recording_s=summary(pairs.candidate_s), recording_mb=round(sizes["recording"] / 1e6, 2),
+                  bare_mb=round(sizes["bare"] / 1e6, 2))
+
+
+# --- 7: frame averaging ---------------------------------------------------------------------------------------
+
+
+def bench_averaging(ctx: Context) -> dict[str, Any]:
+    import numpy as np
+
+    from vantage.core.averaging import mean_frames
+
+    s = ctx.sizes
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, s.avg_shape, dtype=np.uint8) for _ in range(s.avg_frames)]
+
+    def read_only() -> int:
+        return sum(int(np.add.reduce(f, axis=None, dtype=np.uint32)) for f in frames)
+
+    pairs = interleave(lambda: None, lambda: None, s.avg_repeats,
+                       candidate_time=lambda: per_call(lambda: mean_frames(frames), s.avg_calls),
+                       baseline_time=lambda: per_call(read_only, s.avg_calls))
+    st = summary(pairs.ratios())
+    h, w = s.avg_shape
+    return result(7, f"mean_frames of {s.avg_frames} frames {w}×{h} uint8", st["median"], "× read-only pass",
+                  "<= 1.5", f"np.add.reduce of each frame into uint32, median "
+                  f"{summary(pairs.baseline_s)['median'] * 1e3:.2f} ms", s.avg_repeats, st,
+                  mean_frames_ms=round(summary(pairs.candidate_s)["median"] * 1e3, 2))
+
+
+# --- 8: a location with boards partly out of frame -------------------------------------------------------------
+
+
+def bench_partial(ctx: Context) -> dict[str, Any]:
+    from bench.fixtures import partial_stops, simulated
+    from vantage.core.calibration import CalibrationOptions
+    from vantage.services import analysis
+
+    s = ctx.sizes
+    folder, _ = simulated(ctx.root, f"partial-{s.partial_stops}-{s.image_size}", locations=1, stops=s.partial_stops,
+                          image_size=s.image_size if ctx.quick else None, path="linear", partial=0.25)
+    manifest = json.loads((folder / "session.json").read_text())
+    board = analysis.board_from_manifest(type("B", (), manifest["board"]))
+    label = manifest["locations"][0]["label"]
+    partial = partial_stops(folder)[label]
+    every = {(label, p.stem): p for p in sorted((folder / label).glob("*.png"))}
+    whole = {k: p for k, p in every.items() if k[1] not in partial}
+    counts: dict[str, int] = {}
+
+    def analyse(images: dict[tuple[str, str], Path], name: str) -> None:
+        dets = analysis.detect_many(images, board, workers=1)
+        corners, failures, size = analysis.detections_to_corners(label, {k[1]: d for k, d in dets.items()})
+        analysis.solve_location(label, board, corners, size, failures, CalibrationOptions())
+        counts[name] = len(failures)
+
+    pairs = interleave(lambda: analyse(every, "all"), lambda: analyse(whole, "whole"), s.partial_repeats)
+    st = summary(pairs.ratios())
+    return result(8, f"analysis of a location, {len(partial)} of {len(every)} images with the board partly out of "
+                  "frame", st["median"], "× without them", "<= 1.5",
+                  f"the same location without those images ({len(whole)} images), median "
+                  f"{summary(pairs.baseline_s)['median']:.2f} s", s.partial_repeats, st,
+                  with_partial_s=summary(pairs.candidate_s), not_found=counts.get("all"),
+                  not_found_without=counts.get("whole"))
+
+
+BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
+    1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
+    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+}
+
+
+# --- the run --------------------------------------------------------------------------------------------------
+
+
+def machine() -> dict[str, Any]:
+    """nproc, CPU model, RAM, Python, OpenCV, load average: where the figures were measured."""
+    import cv2
+
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    mem = next((int(line.split()[1]) for line in Path("/proc/meminfo").read_text().splitlines()
+                if line.startswith("MemTotal")), 0)
+    return {"nproc": os.cpu_count(), "cpu": cpu, "ram_gib": round(mem / 2**20, 1),
+            "python": platform.python_version(), "opencv": cv2.__version__, "loadavg": list(os.getloadavg())}
+
+
+class LoadSampler:
+    """Samples the 1-minute load average every few seconds while the benchmarks run."""
+
+    def __init__(self) -> None:
+        self.samples: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(5.0):
+            self.samples.append(os.getloadavg()[0])
+
+    def stop(self) -> dict[str, float]:
+        self._stop.set()
+        xs = self.samples or [os.getloadavg()[0]]
+        return {"min": min(xs), "median": sorted(xs)[len(xs) // 2], "max": max(xs)}
+
+
+def run(quick: bool = False, only: list[int] | None = None, out: Path | None = None,
+        root: Path | None = None) -> dict[str, Any]:
+    """Run the benchmarks (all, or the ids in `only`) and write the JSON document to `out`; return it."""
+    ids = sorted(only or BENCHMARKS)
+    unknown = [i for i in ids if i not in BENCHMARKS]
+    if unknown:
+        raise SystemExit(f"unknown benchmark id(s) {unknown}; ids are 1..{len(BENCHMARKS)}")
+    temp = None
+    if root is None:
+        if quick:
+            temp = root = Path(tempfile.mkdtemp(prefix="vantage-bench-quick-"))
+        else:
+            root = BENCH_DIR / "out"
+    out = out or (root / "results.json" if quick else RESULTS)
+    ctx = Context(QUICK if quick else FULL, root, quick)
+    load = LoadSampler()
+    started = time.time()
+    results = []
+    try:
+        for i in ids:
+            t0 = time.perf_counter()
+            entry = BENCHMARKS[i](ctx)
+            entry["seconds"] = round(time.perf_counter() - t0, 1)
+            results.append(entry)
+            print(f"[{i}] {entry['name']}: {entry['value']:.3g} {entry['unit']} (target {entry['target']}, "
+                  f"{'met' if entry['meets'] else 'MISSED'}; {entry['seconds']} s)", flush=True)
+    finally:
+        from vantage.services import detection_pool
+
+        detection_pool.shutdown_pools()
+        if temp is not None:
+            shutil.rmtree(temp, ignore_errors=True)
+    previous = []
+    if only and out.exists():
+        previous = [r for r in json.loads(out.read_text()).get("results", []) if r["id"] not in ids]
+    merged = sorted(previous + results, key=lambda r: r["id"])
+    doc = {"quick": quick, "machine": machine(), "load_1min_during_run": load.stop(),
+           "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started)),
+           "wall_s": round(time.time() - started, 1), "results": merged}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
+    return doc
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.run", description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="tiny inputs, seconds; writes to a temp dir")
+    parser.add_argument("--only", type=int, action="append", help="run only benchmark N (repeatable)")
+    parser.add_argument("--out", type=Path, default=None, help="where to write the JSON (default bench/results.json)")
+    args = parser.parse_args(argv)
+    doc = run(args.quick, args.only, args.out)
+    m = doc["machine"]
+    print()
+    print(table(doc["results"]))
+    print(f"\n{m['nproc']} × {m['cpu']}, {m['ram_gib']} GiB, Python {m['python']}, OpenCV {m['opencv']}; "
+          f"1-min load during the run {doc['load_1min_during_run']}; {doc['wall_s']} s")
+
+
+if __name__ == "__main__":
+    main()
