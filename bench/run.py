@@ -100,22 +100,28 @@ def _service_import(ctx: Context, zip_path: Path, workers: int) -> float:
 
 
 def bare_opencv(folder: Path) -> float:
-    """Seconds of the bare OpenCV calls the service makes, on the same files: per location imread, the
-    classic detector on a ≤ 800 px copy (SB at full size where it fails), cornerSubPix, calibrateCamera."""
+    """Seconds of the bare OpenCV calls the service makes, on the same files: per location read + imdecode,
+    the classic detector on a ≤ 800 px copy (SB at full size where it fails), cornerSubPix on the float32
+    image with the service's window, calibrateCameraExtended with the service's flags and criteria."""
     import cv2
     import numpy as np
+
+    from vantage.core.calibration import CalibrationOptions
+    from vantage.core.detection import subpix_half_window
 
     manifest = json.loads((folder / "session.json").read_text())
     b = manifest["board"]
     pattern = (b["cols"], b["rows"])
     obj = np.zeros((b["cols"] * b["rows"], 3), np.float32)
     obj[:, :2] = np.mgrid[0:b["cols"], 0:b["rows"]].T.reshape(-1, 2) * b["square_mm"]
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
+    subpix = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
+    solve = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    flags = CalibrationOptions(dist_model=manifest.get("analysis", {}).get("dist_model", "k1k2p1p2k3")).cv_flags()
     t0 = time.perf_counter()
     for loc in manifest["locations"]:
         objs, imgs, size = [], [], None
         for path in sorted((folder / loc["label"]).glob("*.png")):
-            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            img = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
             size = img.shape[::-1]
             small, levels = img, 0
             while max(small.shape) > 800:
@@ -127,10 +133,14 @@ def bare_opencv(folder: Path) -> float:
                 ok, corners = cv2.findChessboardCornersSB(img, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
             if not ok:
                 continue
-            corners = cv2.cornerSubPix(img, corners, (7, 7), (-1, -1), criteria)
+            grid = corners.reshape(b["rows"], b["cols"], 2)
+            square = min(np.linalg.norm(np.diff(grid, axis=0), axis=2).min(),
+                         np.linalg.norm(np.diff(grid, axis=1), axis=2).min())
+            hw = subpix_half_window(float(square))
+            corners = cv2.cornerSubPix(img.astype(np.float32), corners, (hw, hw), (-1, -1), subpix)
             objs.append(obj)
             imgs.append(corners)
-        cv2.calibrateCamera(objs, imgs, size, None, None)
+        cv2.calibrateCameraExtended(objs, imgs, size, np.eye(3), None, flags=flags, criteria=solve)
     return time.perf_counter() - t0
 
 

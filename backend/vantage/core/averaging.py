@@ -24,7 +24,7 @@ what makes a middle N win.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -119,6 +119,21 @@ def _pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[
     return rvec.reshape(3), tvec.reshape(3), sq
 
 
+@dataclass
+class _LevelSums:
+    """Running sums of one averaging level over the stops seen so far."""
+
+    groups: dict[str, int] = field(default_factory=dict)
+    detected: int = 0
+    corner_ss: float = 0.0
+    corner_dof: int = 0
+    pose_ss: float = 0.0
+    pose_dof: int = 0
+    reproj_ss: float = 0.0
+    reproj_count: int = 0
+    first_centre: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+
+
 def averaging_study(
     bursts: Mapping[str, Sequence[NDArray[np.uint8]]],
     detect: Detector,
@@ -144,19 +159,18 @@ def averaging_study(
     dist = np.asarray(dist, dtype=np.float64).ravel()
     obj = board.object_points()
     c_board = board.centre_board()
-    results: list[LevelResult] = []
-    for n in sorted(set(int(x) for x in levels)):
-        groups: dict[str, int] = {}
-        corner_ss = corner_dof = pose_ss = pose_dof = reproj_ss = 0.0
-        reproj_count = 0
-        detected = 0
-        first_centre: dict[str, NDArray[np.float64]] = {}
-        for stop, frames in bursts.items():
+    ns = sorted(set(int(x) for x in levels))
+    acc = {n: _LevelSums() for n in ns}
+    # Stops outer, levels inner: each stop's burst is taken from `bursts` once and dropped before the next,
+    # so a lazy mapping (the import reads a stop's files on access) holds one burst in memory at a time.
+    for stop, frames in bursts.items():
+        for n in ns:
             if len(frames) < n:
                 continue
+            a = acc[n]
             corners_k, centres_k = [], []
             averages = averaged_burst(frames, n)
-            groups[stop] = len(averages)
+            a.groups[stop] = len(averages)
             for g, avg in enumerate(averages):
                 corners = detect(to_uint8(avg), avg)
                 if corners is None:
@@ -167,21 +181,28 @@ def averaging_study(
                                             f"board {board.cols}x{board.rows} needs {board.n_corners}")
                 rvec, tvec, sq = _pose(corners, obj, K, dist, pnp_flag)
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
-                detected += 1
-                reproj_ss += sq
-                reproj_count += board.n_corners
+                a.detected += 1
+                a.reproj_ss += sq
+                a.reproj_count += board.n_corners
                 corners_k.append(corners)
                 centres_k.append(centre)
                 if g == 0:
-                    first_centre[stop] = centre
+                    a.first_centre[stop] = centre
             k = len(corners_k)
             if k >= 2:
                 ck = np.array(corners_k)
-                corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
-                corner_dof += (k - 1) * board.n_corners
+                a.corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
+                a.corner_dof += (k - 1) * board.n_corners
                 pk = np.array(centres_k)
-                pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
-                pose_dof += k - 1
+                a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
+                a.pose_dof += k - 1
+        del frames
+    results: list[LevelResult] = []
+    for n in ns:
+        a = acc[n]
+        groups, detected, first_centre = a.groups, a.detected, a.first_centre
+        corner_ss, corner_dof, pose_ss, pose_dof = a.corner_ss, a.corner_dof, a.pose_ss, a.pose_dof
+        reproj_ss, reproj_count = a.reproj_ss, a.reproj_count
         notes = []
         if not groups:
             results.append(LevelResult(n, {}, 0, None, None, None, None,

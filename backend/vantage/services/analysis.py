@@ -6,7 +6,7 @@ Frames and units as in README "Conventions": poses are cam_from_board with tvec 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -268,9 +268,25 @@ def averaging_study(
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
         return detect_corners(frame_f32, board).corners_px
 
-    frames = {stop: [read_image(p) for p in paths] for stop, paths in bursts.items()}
-    return avg.averaging_study(frames, detect, model.K, model.dist, board, p_tracker_mm=tracker or None,
+    return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board, p_tracker_mm=tracker or None,
                                levels=levels, allow_degenerate=True)
+
+
+class _BurstFiles(Mapping[str, list[np.ndarray]]):
+    """stop → its decoded frames, read from the files on access: the study holds one burst at a time
+    (8 stops × 32 frames of 1280×960 decoded at once were 315 MB)."""
+
+    def __init__(self, paths: dict[str, list[Path]]) -> None:
+        self._paths = paths
+
+    def __getitem__(self, stop: str) -> list[np.ndarray]:
+        return [read_image(p) for p in self._paths[stop]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._paths)
+
+    def __len__(self) -> int:
+        return len(self._paths)
 
 
 # --- persistence ---------------------------------------------------------------------------------------------

@@ -10,10 +10,12 @@ On failure the session row and the staging folder are removed (`discard_import`)
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import uuid
 import zipfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -135,11 +137,11 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         images, board, detector=m.analysis.detector, workers=settings.workers,
         max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
     )
-    results: dict[str, Any] = {}
     n_loc = len(m.locations)
-    for i, loc_in in enumerate(m.locations):
+    done = [0]
+
+    def one_location(loc_in: Any) -> dict[str, Any]:
         files = folder.locations[loc_in.label]
-        progress(0.65 + 0.25 * i / n_loc, f"calibrating {loc_in.label}")
         if files.calibration is not None:
             path = folder.root / files.calibration
             fmt = detect_format(path.read_bytes(), path.name)
@@ -152,31 +154,74 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         registration = analysis.register_location(board, outcome, tracker, m.analysis.registration) if tracker else None
         study = None
         if files.bursts:
-            progress(0.65 + 0.25 * (i + 0.5) / n_loc, f"averaging study at {loc_in.label}")
+            progress(0.65 + 0.25 * done[0] / n_loc, f"averaging study at {loc_in.label}")
             study = analysis.averaging_study(board, outcome.model, {s: [folder.root / p for p in ps]
                                                                     for s, ps in files.bursts.items()},
                                              tracker or None, method=m.analysis.registration)
+        done[0] += 1
+        progress(0.65 + 0.25 * done[0] / n_loc, f"calibrated {loc_in.label} ({done[0]}/{n_loc})")
+        return {"outcome": outcome, "registration": registration, "study": study}
+
+    # Locations are independent and OpenCV releases the GIL in calibrateCamera and the detectors (the
+    # averaging study re-detects every N-average), so `workers` threads share the cores.
+    progress(0.65, f"calibrating {n_loc} location(s)")
+    if settings.workers <= 1 or n_loc <= 1:
+        outcomes = [one_location(loc_in) for loc_in in m.locations]
+    else:
+        with ThreadPoolExecutor(max_workers=min(settings.workers, n_loc), thread_name_prefix="vantage-loc") as pool:
+            outcomes = list(pool.map(one_location, m.locations))
+    results: dict[str, Any] = {}
+    for loc_in, r in zip(m.locations, outcomes, strict=True):
         if live is not None:
-            live.log_outcome(loc_in.label, board, outcome, registration)
-        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study}
+            live.log_outcome(loc_in.label, board, r["outcome"], r["registration"])
+        results[loc_in.label] = r
     return {"board": board, "tracker": tracker, "locations": results}
 
 
-def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]]
+class StagedFiles:
+    """The image files of a staged import, hashed and fsynced in a background thread while the analysis
+    runs (I/O and hashlib release the GIL), so `persist_folder` only renames them into the store."""
+
+    def __init__(self, store: ImageStore, paths: list[Path]) -> None:
+        self.store = store
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-stage")
+        self._futures = {p: self._pool.submit(self._prepare, p) for p in paths}
+
+    def _prepare(self, path: Path) -> StoredFile:
+        info = self.store.describe(path)
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())  # the data is on disk before the rows naming it are committed
+        return info
+
+    def info(self, path: Path) -> StoredFile:
+        future = self._futures.get(path)
+        return future.result() if future is not None else self.store.describe(path)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _store_files(staged: StagedFiles, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]]
                  ) -> dict[Path, int]:
-    """Put files into the store and return their Image row ids (rows reused when the content exists)."""
+    """Move files into the store and return their Image row ids (rows reused when the content exists)."""
+    infos = {path: staged.info(path) for path in paths}
+    shas = sorted({i.sha256 for i in infos.values()})
+    rows = {r.sha256: r for chunk in range(0, len(shas), 500)
+            for r in db.scalars(select(Image).where(Image.sha256.in_(shas[chunk:chunk + 500])))}
     ids: dict[Path, int] = {}
     for path in paths:
-        info: StoredFile = store.describe(path)
-        row = db.scalar(select(Image).where(Image.sha256 == info.sha256))
+        info = infos[path]
+        row = rows.get(info.sha256)
         if row is None:
-            store.put(path, info)
+            staged.store.move_in(path, info)
             w, h = width_height.get(path, (0, 0))
             row = Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
                         media_type=info.media_type, width=w, height=h)
             db.add(row)
-            db.flush()
-        ids[path] = row.id
+            rows[info.sha256] = row
+    db.flush()
+    for path in paths:
+        ids[path] = rows[infos[path].sha256].id
     return ids
 
 
@@ -187,20 +232,32 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
     root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits)
     folder = scan_folder(root)
-    result = analyse_folder(folder, settings, progress, live)
-    progress(0.92, "storing images and results")
-    store = ImageStore(settings.data_dir)
-    with factory() as db, db.begin():
-        session = db.get(SessionRow, ticket.session_id)
-        if session is None:
-            raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
-        persist_folder(db, store, session, folder, result)
-        session.status = SessionStatus.READY
+    staged = StagedFiles(ImageStore(settings.data_dir), _image_paths(folder))
+    try:
+        result = analyse_folder(folder, settings, progress, live)
+        progress(0.92, "storing images and results")
+        with factory() as db, db.begin():
+            session = db.get(SessionRow, ticket.session_id)
+            if session is None:
+                raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
+            persist_folder(db, staged, session, folder, result)
+            session.status = SessionStatus.READY
+    finally:
+        staged.close()
     shutil.rmtree(ticket.staging_dir, ignore_errors=True)
     ticket.zip_path.unlink(missing_ok=True)
 
 
-def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: SessionFolder,
+def _image_paths(folder: SessionFolder) -> list[Path]:
+    """Every stop image and burst frame of `folder`, in the order `persist_folder` stores them."""
+    out: list[Path] = []
+    for files in folder.locations.values():
+        out += [folder.root / rel for rel in files.images.values()]
+        out += [folder.root / p for rels in files.bursts.values() for p in rels]
+    return out
+
+
+def persist_folder(db: Session, staged: StagedFiles, session: SessionRow, folder: SessionFolder,
                    result: dict[str, Any]) -> None:
     m = folder.manifest
     existing = {loc.label for loc in session.locations}
@@ -227,7 +284,7 @@ def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: 
         session.locations.append(location)
         paths = [folder.root / rel for rel in files.images.values()]
         sizes = {p: outcome.image_size for p in paths}
-        ids = _store_files(store, db, paths, sizes)
+        ids = _store_files(staged, db, paths, sizes)
         image_ids = {stop: ids[folder.root / rel] for stop, rel in files.images.items()}
         analysis.apply_outcome(location, outcome, image_ids)
         analysis.apply_registration(location, r["registration"])
@@ -235,7 +292,7 @@ def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: 
             analysis.apply_averaging(location, r["study"])
         for stop, rels in files.bursts.items():
             burst_paths = [folder.root / p for p in rels]
-            bids = _store_files(store, db, burst_paths, {p: outcome.image_size for p in burst_paths})
+            bids = _store_files(staged, db, burst_paths, {p: outcome.image_size for p in burst_paths})
             for k, p in enumerate(burst_paths):
                 location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=bids[p]))
     db.flush()

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import struct
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,11 +39,15 @@ def sniff_image_type(head: bytes) -> tuple[str, str]:
 def image_dimensions(path: Path) -> tuple[int, int]:
     """(width, height) px read from the file header only (no decoding); raises if it is no image."""
     with open(path, "rb") as f:
-        head = f.read(16)
+        head = f.read(24)
     try:
-        sniff_image_type(head)
+        media, _ = sniff_image_type(head)
     except InvalidInputError as exc:
         raise InvalidInputError(f"{path.name}: {exc}") from None
+    if media == "image/png" and head[12:16] == b"IHDR":  # PNG: the first chunk is IHDR, width and height
+        w, h = struct.unpack(">II", head[16:24])
+        if w > 0 and h > 0:
+            return int(w), int(h)
     from PIL import Image, UnidentifiedImageError
 
     Image.MAX_IMAGE_PIXELS = None  # Vantage applies its own limit (VANTAGE_MAX_IMAGE_MEGAPIXELS)
@@ -104,6 +109,20 @@ class ImageStore:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+        return info
+
+    def move_in(self, path: Path, described: StoredFile | None = None) -> StoredFile:
+        """Rename `path` into the store (a staged file on the same file system; the caller has fsynced it),
+        or copy it (`put`) where a rename cannot; a no-op if the content is already there."""
+        info = described or self.describe(path)
+        target = self.absolute(info.rel_path)
+        if target.exists():
+            return info
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.replace(path, target)
+        except OSError:  # another file system (EXDEV) or a read-only source: copy instead
+            return self.put(path, info)
         return info
 
     def remove_orphans(self, referenced: set[str]) -> int:
