@@ -7,7 +7,7 @@ UV := $(shell command -v uv 2>/dev/null || echo $(CURDIR)/.tools/bin/uv)
 PYTHON ?= python3
 PYTEST_ARGS ?=
 
-.PHONY: help setup demo test lint clean
+.PHONY: help setup demo test lint bench clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
@@ -30,8 +30,11 @@ test: setup ## Run the whole test suite (fails if no test ran)
 	@$(UV) run --frozen pytest $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
+bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines into bench/results.json
+	$(UV) run --frozen python -m bench.run
+
 lint: setup ## ruff over the code
-	$(UV) run --frozen ruff check backend viewer tests migrations
+	$(UV) run --frozen ruff check backend viewer tests migrations bench
 
 clean: ## Remove the venv, tools and data folder
 	rm -rf .venv .tools var

@@ -40,8 +40,8 @@ class Sizes:
     import_stops: int = 8
     image_size: tuple[int, int] | None = None  # None = the scenario's 1280×960
     import_repeats: int = 5
-    rss_locations: int = 4  # × rss_stops × (1 + rss_burst) images: 1056 PNGs, ≈ 510 MB
-    rss_stops: int = 8
+    rss_locations: int = 4  # × rss_stops × (1 + rss_burst) images: 1188 PNGs, ≈ 570 MB
+    rss_stops: int = 9
     rss_burst: int = 32
     reg_stops: int = 12
     reg_repeats: int = 15
@@ -64,7 +64,7 @@ FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
               rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
-              avg_repeats=2, avg_calls=1, partial_stops=8, partial_repeats=1)
+              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1)
 
 
 class Context:
@@ -228,7 +228,8 @@ def bench_peak_rss(ctx: Context) -> dict[str, Any]:
         infos = z.infolist()
     pngs = [i for i in infos if i.filename.endswith(".png")]
     data = Path(tempfile.mkdtemp(prefix="rss-", dir=ctx.root))
-    proc = subprocess.Popen([sys.executable, "-m", "bench.import_child", str(zip_path), str(data), "2"],
+    workers = "1" if ctx.quick else "2"  # quick: no second pool to spawn
+    proc = subprocess.Popen([sys.executable, "-m", "bench.import_child", str(zip_path), str(data), workers],
                             stdout=subprocess.PIPE, cwd=BENCH_DIR.parent, text=True)
     tree_peak = 0.0
     while proc.poll() is None:

@@ -169,9 +169,10 @@ def averaging_study(
                 continue
             a = acc[n]
             corners_k, centres_k = [], []
-            averages = averaged_burst(frames, n)
-            a.groups[stop] = len(averages)
-            for g, avg in enumerate(averages):
+            groups = group_burst(frames, n)
+            a.groups[stop] = len(groups)
+            for g, group in enumerate(groups):
+                avg = mean_frames(group)  # one float32 average at a time (32 of 1280×960 were 157 MB)
                 corners = detect(to_uint8(avg), avg)
                 if corners is None:
                     continue

@@ -70,10 +70,22 @@ def _parse_board(spec: str) -> tuple[int, int, float | None]:
     return cols, rows, square
 
 
+_COLUMNS = (
+    SessionRow.id.label("session_id"), SessionRow.name.label("session"), SessionRow.created_at,
+    Camera.name.label("camera"), BoardSpec.cols, BoardSpec.rows, BoardSpec.square_mm,
+    CameraLocation.id.label("location_id"), CameraLocation.label.label("location"), CameraLocation.is_reference,
+    CameraLocation.d_mm, CameraLocation.delta_y_mean_mm.label("dy_mean_mm"),
+    CameraLocation.delta_y_sum_mm.label("dy_sum_mm"), CameraLocation.n_views,
+    CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px,
+)
+
+
 def _query(flt: PlacementFilter) -> Select:
     abs_dy = func.abs(CameraLocation.delta_y_mean_mm)
+    # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
     q = (
-        select(CameraLocation, SessionRow, Camera, BoardSpec)
+        select(*_COLUMNS)
+        .select_from(CameraLocation)
         .join(SessionRow, CameraLocation.session_id == SessionRow.id)
         .join(Camera, SessionRow.camera_id == Camera.id)
         .join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
@@ -139,12 +151,12 @@ def query_placements(
         q = q.limit(limit)
     rows = [
         PlacementRow(
-            session_id=s.id, session=s.name, created_at=s.created_at, camera=c.name,
-            board=f"{b.cols}x{b.rows}@{b.square_mm:g}mm", location_id=loc.id, location=loc.label,
-            is_reference=loc.is_reference, d_mm=loc.d_mm, dy_mean_mm=loc.delta_y_mean_mm,
-            dy_sum_mm=loc.delta_y_sum_mm, n_views=loc.n_views, error_mm=loc.overall_error_mm, rms_px=loc.rms_px,
+            session_id=r.session_id, session=r.session, created_at=r.created_at, camera=r.camera,
+            board=f"{r.cols}x{r.rows}@{r.square_mm:g}mm", location_id=r.location_id, location=r.location,
+            is_reference=r.is_reference, d_mm=r.d_mm, dy_mean_mm=r.dy_mean_mm, dy_sum_mm=r.dy_sum_mm,
+            n_views=r.n_views, error_mm=r.error_mm, rms_px=r.rms_px,
         )
-        for loc, s, c, b in db.execute(q).all()
+        for r in db.execute(q).all()
     ]
     return total, rows
 

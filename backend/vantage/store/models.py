@@ -20,6 +20,7 @@ from sqlalchemy import (
     Enum,
     Float,
     ForeignKey,
+    Index,
     Integer,
     MetaData,
     String,
@@ -120,6 +121,10 @@ class Session(Base):
     """One experiment: a camera, a board, a robot motion, several candidate camera locations."""
 
     __tablename__ = "session"
+    # Every placements query filters status = 'ready' and, by default, sorts by created_at (newest first):
+    # this index serves both, so a page of the newest placements stops after its rows, and date ranges
+    # are a range scan (SQLite otherwise chose ix_session_status, which every row matches, and sorted).
+    __table_args__ = (Index("ix_session_status_created_at", "status", "created_at"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(200), index=True)
