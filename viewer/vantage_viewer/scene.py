@@ -20,6 +20,8 @@ A location that cannot be placed in the world is logged under ``unplaced/LOC3`` 
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 import rerun as rr
@@ -150,15 +152,28 @@ def log_board(rec: rr.RecordingStream, board: Board, path: str, view: ViewData, 
 def log_board_geometry(rec: rr.RecordingStream, board: Board, path: str, color: NDArray[np.uint8], *,
                        show_labels: bool, static: bool) -> None:
     """Mesh, outline, labelled corners and centre of a board, in its own frame (mm)."""
+    mesh, outline, corners, centre = _board_archetypes(board, tuple(int(c) for c in color), show_labels)
+    rec.log(f"{path}/mesh", mesh, static=static)
+    rec.log(f"{path}/outline", outline, static=static)
+    rec.log(f"{path}/corners", corners, static=static)
+    rec.log(f"{path}/centre", centre, static=static)
+
+
+@functools.lru_cache(maxsize=64)
+def _board_archetypes(board: Board, color: tuple[int, ...], show_labels: bool) -> tuple[
+        rr.Mesh3D, rr.LineStrips3D, rr.Points3D, rr.Points3D]:
+    """The four archetypes of a board's geometry, built once per board, colour and labelling (a session
+    logs the same board hundreds of times: every stop of every location, and the current board per stop)."""
     mesh = board_mesh(board)
     radius = 0.08 * board.square_mm
-    rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=mesh.vertex_positions, triangle_indices=mesh.triangle_indices,
-                                      vertex_colors=mesh.vertex_colors), static=static)
-    rec.log(f"{path}/outline", rr.LineStrips3D([mesh.outline], colors=[color], radii=[0.5 * radius]), static=static)
-    rec.log(f"{path}/corners", rr.Points3D(board.labelled_corners_board(), radii=[radius], colors=[color],
-                                           labels=["p1", "p2", "p3", "p4"], show_labels=show_labels), static=static)
-    rec.log(f"{path}/centre", rr.Points3D([board.centre_board()], radii=[1.5 * radius], colors=[color]),
-            static=static)
+    return (
+        rr.Mesh3D(vertex_positions=mesh.vertex_positions, triangle_indices=mesh.triangle_indices,
+                  vertex_colors=mesh.vertex_colors),
+        rr.LineStrips3D([mesh.outline], colors=[color], radii=[0.5 * radius]),
+        rr.Points3D(board.labelled_corners_board(), radii=[radius], colors=[color],
+                    labels=["p1", "p2", "p3", "p4"], show_labels=show_labels),
+        rr.Points3D([board.centre_board()], radii=[1.5 * radius], colors=[color]),
+    )
 
 
 def log_boards(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData, color: NDArray[np.uint8]) -> None:
