@@ -77,8 +77,9 @@ class Context:
 # --- 1 and 2: import + analysis through the service ---------------------------------------------------------
 
 
-def _service_import(ctx: Context, zip_path: Path, workers: int) -> float:
-    """Seconds of start_import + run_import of `zip_path` into a fresh migrated data dir (setup untimed)."""
+def _service_import(ctx: Context, zip_path: Path, workers: int) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into a fresh migrated data
+    dir (setup untimed). CPU time counts every thread of this process, not the detection workers."""
     from bench.fixtures import data_dir
     from vantage.services import importer
     from vantage.store.db import make_engine, make_session_factory
@@ -89,17 +90,17 @@ def _service_import(ctx: Context, zip_path: Path, workers: int) -> float:
     upload = importer.new_upload_path(settings)
     shutil.copyfile(zip_path, upload)
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with factory() as db, db.begin():
             ticket = importer.start_import(db, settings, upload)
         importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         engine.dispose()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
 
 
-def bare_opencv(folder: Path) -> float:
+def bare_opencv(folder: Path) -> tuple[float, float]:
     """Seconds of the bare OpenCV calls the service makes, on the same files: per location read + imdecode,
     the classic detector on a ≤ 800 px copy (SB at full size where it fails), cornerSubPix on the float32
     image with the service's window, calibrateCameraExtended with the service's flags and criteria."""
@@ -117,7 +118,7 @@ def bare_opencv(folder: Path) -> float:
     subpix = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
     solve = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     flags = CalibrationOptions(dist_model=manifest.get("analysis", {}).get("dist_model", "k1k2p1p2k3")).cv_flags()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for loc in manifest["locations"]:
         objs, imgs, size = [], [], None
         for path in sorted((folder / loc["label"]).glob("*.png")):
@@ -141,7 +142,7 @@ def bare_opencv(folder: Path) -> float:
             objs.append(obj)
             imgs.append(corners)
         cv2.calibrateCameraExtended(objs, imgs, size, np.eye(3), None, flags=flags, criteria=solve)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _import_rounds(ctx: Context) -> dict[str, Any]:
@@ -154,20 +155,23 @@ def _import_rounds(ctx: Context) -> dict[str, Any]:
     folder, zip_path = simulated(ctx.root, f"import-{s.import_locations}x{s.import_stops}-{s.image_size}",
                                  locations=s.import_locations, stops=s.import_stops, image_size=s.image_size)
     n_images = len(list(folder.glob("LOC*/*.png")))
-    runs: dict[str, Callable[[], float]] = {
+    runs: dict[str, Callable[[], tuple[float, float]]] = {
         "bare": lambda: bare_opencv(folder),
         "w1": lambda: _service_import(ctx, zip_path, 1),
         "w2": lambda: _service_import(ctx, zip_path, 2),
     }
-    cold_w2 = runs["w2"]()  # first use spawns the process-wide pool: the cold start, reported apart
+    cold_w2 = runs["w2"]()[0]  # first use spawns the process-wide pool: the cold start, reported apart
     for name in ("bare", "w1"):
         runs[name]()  # warm-up (page cache, lazy imports)
     times: dict[str, list[float]] = {k: [] for k in runs}
+    cpu: dict[str, list[float]] = {k: [] for k in runs}
     order = list(runs)
     for r in range(s.import_repeats):
         for name in order[r % 3:] + order[:r % 3]:
-            times[name].append(runs[name]())
-    out = {"times": times, "n_images": n_images, "cold_w2_s": cold_w2,
+            wall, used = runs[name]()
+            times[name].append(wall)
+            cpu[name].append(used)
+    out = {"times": times, "cpu": cpu, "n_images": n_images, "cold_w2_s": cold_w2,
            "zip_mb": zip_path.stat().st_size / 1e6, "image_size": s.image_size or (1280, 960)}
     ctx.cache["import"] = out
     return out
@@ -181,7 +185,9 @@ def bench_import_one_worker(ctx: Context) -> dict[str, Any]:
                   "1 worker (service)", st["median"], "× bare loop", "<= 1.10",
                   f"bare OpenCV loop on the same files, median {summary(d['times']['bare'])['median']:.2f} s",
                   len(ratios), st, service_s=summary(d["times"]["w1"]), bare_s=summary(d["times"]["bare"]),
-                  zip_mb=round(d["zip_mb"], 1))
+                  cpu_time_ratio=summary([w / b for w, b in zip(d["cpu"]["w1"], d["cpu"]["bare"], strict=True)]),
+                  zip_mb=round(d["zip_mb"], 1),
+                  note="cpu_time_ratio: the same ratio in CPU seconds of the process, less sensitive to other load")
 
 
 def bench_import_two_workers(ctx: Context) -> dict[str, Any]:

@@ -24,6 +24,7 @@ what makes a middle N win.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -145,13 +146,15 @@ def averaging_study(
     levels: Sequence[int] = LEVELS,
     pnp_flag: int = cv2.SOLVEPNP_IPPE,
     allow_degenerate: bool = False,
+    workers: int = 1,
 ) -> AveragingStudy:
     """Compare averaging levels on per-stop bursts (stop id → list of (H, W) uint8 frames of a static board).
 
     `detect` gets (rounded uint8 mean, float32 mean) and returns (board.n_corners, 2) px in object-point
     order, or None. `K` (3, 3) px and `dist` (OpenCV order) are the camera model used for the poses.
     `p_tracker_mm` (stop → (3,) mm, tracker frame) switches on the registration per level. A level is
-    skipped (with a note) for stops whose burst is shorter than N.
+    skipped (with a note) for stops whose burst is shorter than N. `workers` threads detect the N-averages
+    of a stop concurrently (`detect` must then be thread-safe); the figures do not depend on it.
     """
     if not bursts:
         raise InvalidInputError("the averaging study needs at least one stop burst")
@@ -164,22 +167,38 @@ def averaging_study(
     # Stops outer, levels inner: each stop's burst is taken from `bursts` once and dropped before the next,
     # so a lazy mapping (the import reads a stop's files on access) holds one burst in memory at a time.
     for stop, frames in bursts.items():
+        # Every (level, group) average of this stop is detected independently: with `workers` > 1 in
+        # threads (OpenCV releases the GIL), all sharing the one decoded burst.
+        tasks = [(n, g, group) for n in ns if len(frames) >= n for g, group in enumerate(group_burst(frames, n))]
+
+        def corners_of(task: tuple[int, int, Sequence[NDArray]], stop: str = stop) -> NDArray[np.float64] | None:
+            avg = mean_frames(task[2])  # one float32 average per thread at a time
+            corners = detect(to_uint8(avg), avg)
+            if corners is None:
+                return None
+            corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+            if corners.shape[0] != board.n_corners:
+                raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
+                                        f"board {board.cols}x{board.rows} needs {board.n_corners}")
+            return corners
+
+        if workers > 1 and len(tasks) > 1:
+            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vantage-avg") as pool:
+                found = list(pool.map(corners_of, tasks))
+        else:
+            found = [corners_of(t) for t in tasks]
+        per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
+        for (n, g, _), corners in zip(tasks, found, strict=True):
+            per_level.setdefault(n, []).append((g, corners))
         for n in ns:
-            if len(frames) < n:
+            if n not in per_level:
                 continue
             a = acc[n]
             corners_k, centres_k = [], []
-            groups = group_burst(frames, n)
-            a.groups[stop] = len(groups)
-            for g, group in enumerate(groups):
-                avg = mean_frames(group)  # one float32 average at a time (32 of 1280×960 were 157 MB)
-                corners = detect(to_uint8(avg), avg)
+            a.groups[stop] = len(per_level[n])
+            for g, corners in per_level[n]:
                 if corners is None:
                     continue
-                corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
-                if corners.shape[0] != board.n_corners:
-                    raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
-                                            f"board {board.cols}x{board.rows} needs {board.n_corners}")
                 rvec, tvec, sq = _pose(corners, obj, K, dist, pnp_flag)
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
                 a.detected += 1
@@ -197,7 +216,7 @@ def averaging_study(
                 pk = np.array(centres_k)
                 a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
                 a.pose_dof += k - 1
-        del frames
+        del frames, tasks, found, per_level
     results: list[LevelResult] = []
     for n in ns:
         a = acc[n]

@@ -152,24 +152,28 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
             corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
             outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, options)
         registration = analysis.register_location(board, outcome, tracker, m.analysis.registration) if tracker else None
-        study = None
-        if files.bursts:
-            progress(0.65 + 0.25 * done[0] / n_loc, f"averaging study at {loc_in.label}")
-            study = analysis.averaging_study(board, outcome.model, {s: [folder.root / p for p in ps]
-                                                                    for s, ps in files.bursts.items()},
-                                             tracker or None, method=m.analysis.registration)
         done[0] += 1
-        progress(0.65 + 0.25 * done[0] / n_loc, f"calibrated {loc_in.label} ({done[0]}/{n_loc})")
-        return {"outcome": outcome, "registration": registration, "study": study}
+        progress(0.65 + 0.15 * done[0] / n_loc, f"calibrated {loc_in.label} ({done[0]}/{n_loc})")
+        return {"outcome": outcome, "registration": registration, "study": None}
 
-    # Locations are independent and OpenCV releases the GIL in calibrateCamera and the detectors (the
-    # averaging study re-detects every N-average), so `workers` threads share the cores.
+    # Locations are independent and OpenCV releases the GIL in calibrateCamera, so `workers` threads
+    # share the cores. The averaging studies then run one location at a time, each detecting its
+    # N-averages in `workers` threads: one decoded burst in memory at a time (two concurrent studies
+    # took the import of a 550 MB zip to 400 MB RSS).
     progress(0.65, f"calibrating {n_loc} location(s)")
     if settings.workers <= 1 or n_loc <= 1:
         outcomes = [one_location(loc_in) for loc_in in m.locations]
     else:
         with ThreadPoolExecutor(max_workers=min(settings.workers, n_loc), thread_name_prefix="vantage-loc") as pool:
             outcomes = list(pool.map(one_location, m.locations))
+    for i, (loc_in, r) in enumerate(zip(m.locations, outcomes, strict=True)):
+        bursts = folder.locations[loc_in.label].bursts
+        if bursts:
+            progress(0.8 + 0.1 * i / n_loc, f"averaging study at {loc_in.label}")
+            r["study"] = analysis.averaging_study(board, r["outcome"].model,
+                                                  {s: [folder.root / p for p in ps] for s, ps in bursts.items()},
+                                                  tracker or None, method=m.analysis.registration,
+                                                  workers=settings.workers)
     results: dict[str, Any] = {}
     for loc_in, r in zip(m.locations, outcomes, strict=True):
         if live is not None:
