@@ -154,3 +154,32 @@ def test_study_rejects_a_detector_with_the_wrong_corner_count() -> None:
     burst = noisy_burst(render(*POSES[0]), 2, seed=3)
     with pytest.raises(InvalidInputError, match="returned 10 corners, board 9x6 needs 54"):
         averaging_study({"01": burst}, lambda u8, f32: np.zeros((10, 2)), K, DIST, BOARD, levels=(1,))
+
+
+def test_study_in_threads_gives_the_same_figures_and_reads_each_burst_once() -> None:
+    """workers=2 detects a stop's N-averages in threads: every figure equals the serial study's exactly,
+    and a lazy mapping is read once per stop (the import reads a stop's files on access)."""
+    from collections.abc import Mapping
+
+    bursts = {f"{i:02d}": noisy_burst(render(*POSES[i]), 8, seed=20 + i) for i in range(2)}
+    reads: list[str] = []
+
+    class Lazy(Mapping):
+        def __getitem__(self, stop):  # type: ignore[no-untyped-def]
+            reads.append(stop)
+            return bursts[stop]
+
+        def __iter__(self):  # type: ignore[no-untyped-def]
+            return iter(bursts)
+
+        def __len__(self) -> int:
+            return len(bursts)
+
+    serial = averaging_study(bursts, detect, K, DIST, BOARD, levels=(1, 2, 4))
+    threaded = averaging_study(Lazy(), detect, K, DIST, BOARD, levels=(1, 2, 4), workers=2)
+    assert sorted(reads) == sorted(bursts)
+    for a, b in zip(serial.levels, threaded.levels, strict=True):
+        assert (a.n_frames, a.groups_per_stop, a.detected) == (b.n_frames, b.groups_per_stop, b.detected)
+        assert (a.corner_scatter_px, a.pose_scatter_mm, a.reproj_rms_px) == (
+            b.corner_scatter_px, b.pose_scatter_mm, b.reproj_rms_px)
+    assert serial.best_n == threaded.best_n

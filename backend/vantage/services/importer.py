@@ -157,9 +157,10 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
         return {"outcome": outcome, "registration": registration, "study": None}
 
     # Locations are independent and OpenCV releases the GIL in calibrateCamera, so `workers` threads
-    # share the cores. The averaging studies then run one location at a time, each detecting its
-    # N-averages in `workers` threads: one decoded burst in memory at a time (two concurrent studies
-    # took the import of a 550 MB zip to 400 MB RSS).
+    # share the cores. The averaging studies then run one location at a time and one detection at a time:
+    # one decoded burst in memory (39 MB for 32 frames of 1280×960), and one findChessboardCornersSB
+    # (≈ 60 MB of working memory each at that size). Two studies in parallel, or two threads per study,
+    # took the import of a 547 MiB zip of bursts to 400–420 MiB peak RSS.
     progress(0.65, f"calibrating {n_loc} location(s)")
     if settings.workers <= 1 or n_loc <= 1:
         outcomes = [one_location(loc_in) for loc_in in m.locations]
@@ -172,8 +173,7 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
             progress(0.8 + 0.1 * i / n_loc, f"averaging study at {loc_in.label}")
             r["study"] = analysis.averaging_study(board, r["outcome"].model,
                                                   {s: [folder.root / p for p in ps] for s, ps in bursts.items()},
-                                                  tracker or None, method=m.analysis.registration,
-                                                  workers=settings.workers)
+                                                  tracker or None, method=m.analysis.registration, workers=1)
     results: dict[str, Any] = {}
     for loc_in, r in zip(m.locations, outcomes, strict=True):
         if live is not None:
