@@ -7,7 +7,7 @@ UV := $(shell command -v uv 2>/dev/null || echo $(CURDIR)/.tools/bin/uv)
 PYTHON ?= python3
 PYTEST_ARGS ?=
 
-.PHONY: help setup demo test test-postgres lint clean
+.PHONY: help setup demo test test-postgres lint bench clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-13s %s\n", $$1, $$2}'
@@ -40,8 +40,11 @@ test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres
 	@url=$$(.ci/postgres) && VANTAGE_TEST_DATABASE_URL=$$url $(MAKE) --no-print-directory test \
 		PYTEST_ARGS='-m "db and not browser" $(PYTEST_ARGS)'
 
+bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines into bench/results.json
+	$(UV) run --frozen python -m bench.run
+
 lint: setup ## ruff over the code
-	$(UV) run --frozen ruff check backend viewer tests migrations
+	$(UV) run --frozen ruff check backend viewer tests migrations bench
 
 clean: ## Remove the venv, tools and data folder
 	rm -rf .venv .tools var

@@ -15,6 +15,7 @@ from vantage import __version__
 from vantage.api import errors
 from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
+from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner
 from vantage.settings import Settings, get_settings
@@ -54,7 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             runner.shutdown(wait=True)
-            app.state.imports.pool.shutdown()
+            detection_pool.shutdown_pools()
             engine.dispose()
 
     app = FastAPI(

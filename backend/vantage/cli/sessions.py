@@ -39,7 +39,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     """Import a session folder or zip in this process, with a progress bar; return the session id.
 
     With `into`, the folder or zip extends that stored session (new locations, bursts, tracker readings)."""
-    from vantage.services import importer
+    from vantage.services import detection_pool, importer
     from vantage.services.jobs import JobRunner
     from vantage.store.models import Job, JobStatus
 
@@ -79,7 +79,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
         return ticket.session_id
     finally:
         runner.shutdown()
-        imports.pool.shutdown()
+        detection_pool.shutdown_pools()
         engine.dispose()
 
 

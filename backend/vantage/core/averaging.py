@@ -35,7 +35,8 @@ overall errors next to the pose scatter before trusting a tracker-based best N.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -130,6 +131,21 @@ def _pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[
     return rvec.reshape(3), tvec.reshape(3), sq
 
 
+@dataclass
+class _LevelSums:
+    """Running sums of one averaging level over the stops seen so far."""
+
+    groups: dict[str, int] = field(default_factory=dict)
+    detected: int = 0
+    corner_ss: float = 0.0
+    corner_dof: int = 0
+    pose_ss: float = 0.0
+    pose_dof: int = 0
+    reproj_ss: float = 0.0
+    reproj_count: int = 0
+    first_centre: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+
+
 def averaging_study(
     bursts: Mapping[str, Sequence[NDArray[np.uint8]]],
     detect: Detector,
@@ -141,13 +157,15 @@ def averaging_study(
     levels: Sequence[int] = LEVELS,
     pnp_flag: int = cv2.SOLVEPNP_IPPE,
     allow_degenerate: bool = False,
+    workers: int = 1,
 ) -> AveragingStudy:
     """Compare averaging levels on per-stop bursts (stop id → list of (H, W) uint8 frames of a static board).
 
     `detect` gets (rounded uint8 mean, float32 mean) and returns (board.n_corners, 2) px in object-point
     order, or None. `K` (3, 3) px and `dist` (OpenCV order) are the camera model used for the poses.
     `p_tracker_mm` (stop → (3,) mm, tracker frame) switches on the registration per level. A level is
-    skipped (with a note) for stops whose burst is shorter than N.
+    skipped (with a note) for stops whose burst is shorter than N. `workers` threads detect the N-averages
+    of a stop concurrently (`detect` must then be thread-safe); the figures do not depend on it.
     """
     if not bursts:
         raise InvalidInputError("the averaging study needs at least one stop burst")
@@ -155,44 +173,67 @@ def averaging_study(
     dist = np.asarray(dist, dtype=np.float64).ravel()
     obj = board.object_points()
     c_board = board.centre_board()
-    results: list[LevelResult] = []
-    for n in sorted(set(int(x) for x in levels)):
-        groups: dict[str, int] = {}
-        corner_ss = corner_dof = pose_ss = pose_dof = reproj_ss = 0.0
-        reproj_count = 0
-        detected = 0
-        first_centre: dict[str, NDArray[np.float64]] = {}
-        for stop, frames in bursts.items():
-            if len(frames) < n:
+    ns = sorted(set(int(x) for x in levels))
+    acc = {n: _LevelSums() for n in ns}
+    # Stops outer, levels inner: each stop's burst is taken from `bursts` once and dropped before the next,
+    # so a lazy mapping (the import reads a stop's files on access) holds one burst in memory at a time.
+    for stop, frames in bursts.items():
+        # Every (level, group) average of this stop is detected independently: with `workers` > 1 in
+        # threads (OpenCV releases the GIL), all sharing the one decoded burst.
+        tasks = [(n, g, group) for n in ns if len(frames) >= n for g, group in enumerate(group_burst(frames, n))]
+
+        def corners_of(task: tuple[int, int, Sequence[NDArray]], stop: str = stop) -> NDArray[np.float64] | None:
+            avg = mean_frames(task[2])  # one float32 average per thread at a time
+            corners = detect(to_uint8(avg), avg)
+            if corners is None:
+                return None
+            corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+            if corners.shape[0] != board.n_corners:
+                raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
+                                        f"board {board.cols}x{board.rows} needs {board.n_corners}")
+            return corners
+
+        if workers > 1 and len(tasks) > 1:
+            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vantage-avg") as pool:
+                found = list(pool.map(corners_of, tasks))
+        else:
+            found = [corners_of(t) for t in tasks]
+        per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
+        for (n, g, _), corners in zip(tasks, found, strict=True):
+            per_level.setdefault(n, []).append((g, corners))
+        for n in ns:
+            if n not in per_level:
                 continue
+            a = acc[n]
             corners_k, centres_k = [], []
-            averages = averaged_burst(frames, n)
-            groups[stop] = len(averages)
-            for g, avg in enumerate(averages):
-                corners = detect(to_uint8(avg), avg)
+            a.groups[stop] = len(per_level[n])
+            for g, corners in per_level[n]:
                 if corners is None:
                     continue
-                corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
-                if corners.shape[0] != board.n_corners:
-                    raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
-                                            f"board {board.cols}x{board.rows} needs {board.n_corners}")
                 rvec, tvec, sq = _pose(corners, obj, K, dist, pnp_flag)
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
-                detected += 1
-                reproj_ss += sq
-                reproj_count += board.n_corners
+                a.detected += 1
+                a.reproj_ss += sq
+                a.reproj_count += board.n_corners
                 corners_k.append(corners)
                 centres_k.append(centre)
                 if g == 0:
-                    first_centre[stop] = centre
+                    a.first_centre[stop] = centre
             k = len(corners_k)
             if k >= 2:
                 ck = np.array(corners_k)
-                corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
-                corner_dof += (k - 1) * board.n_corners
+                a.corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
+                a.corner_dof += (k - 1) * board.n_corners
                 pk = np.array(centres_k)
-                pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
-                pose_dof += k - 1
+                a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
+                a.pose_dof += k - 1
+        del frames, tasks, found, per_level
+    results: list[LevelResult] = []
+    for n in ns:
+        a = acc[n]
+        groups, detected, first_centre = a.groups, a.detected, a.first_centre
+        corner_ss, corner_dof, pose_ss, pose_dof = a.corner_ss, a.corner_dof, a.pose_ss, a.pose_dof
+        reproj_ss, reproj_count = a.reproj_ss, a.reproj_count
         notes = []
         if not groups:
             results.append(LevelResult(n, {}, 0, None, None, None, None,

@@ -6,10 +6,8 @@ Frames and units as in README "Conventions": poses are cam_from_board with tvec 
 
 from __future__ import annotations
 
-import multiprocessing
-import threading
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,10 +19,10 @@ from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, ViewPose
-from vantage.core.detection import Detection, detect_corners, detect_file, read_image
+from vantage.core.detection import Detection, detect_corners, read_image
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
-from vantage.store.files import image_dimensions
+from vantage.services import detection_pool
 from vantage.store.models import (
     AveragingTrial,
     BoardSpec,
@@ -57,74 +55,31 @@ def board_from_manifest(b: Any) -> Board:
 # --- detection across a process pool -------------------------------------------------------------------------
 
 
-def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) -> Detection:
-    """Detect `board` in one image file, refusing (as data) files that are not images or are too large."""
-    try:
-        w, h = image_dimensions(path)
-    except InvalidInputError as exc:
-        return Detection(path.name, (0, 0), reason="unreadable", message=str(exc))
-    if w * h > max_pixels:
-        return Detection(path.name, (0, 0), reason="unreadable",
-                         message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
-                                 "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
-    return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
-
-
-def _detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
-    import cv2
-
-    cv2.setNumThreads(1)
-    return detect_image_file(Path(path), board, detector, max_pixels)
-
-
-class DetectionPool:
-    """Worker processes for corner detection, started once and reused by every job.
-
-    Spawned, not forked (STACK.md: fork-started OpenCV workers can hang); starting them costs about a
-    second of imports, which a per-job pool would pay on every upload. A broken pool (a worker killed)
-    is replaced on the next use.
-    """
-
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-        self._pool: ProcessPoolExecutor | None = None
-        self._lock = threading.Lock()
-
-    def executor(self) -> ProcessPoolExecutor:
-        with self._lock:
-            if self._pool is None or getattr(self._pool, "_broken", False):
-                self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                                 mp_context=multiprocessing.get_context("spawn"))
-            return self._pool
-
-    def shutdown(self) -> None:
-        with self._lock:
-            if self._pool is not None:
-                self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool = None
-
-
 def detect_many(
-    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic",
-    pool: DetectionPool | None = None, max_pixels: int = 50_000_000,
-    progress: Callable[[int, int], None] | None = None,
+    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 1,
+    max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
 ) -> dict[tuple[str, str], Detection]:
-    """Detect `board` in every image; keys are (location, stop). Runs in `pool` when it has two or more
-    workers, else in this process."""
+    """Detect `board` in every image; keys are (location, stop). With `workers` > 1 the images go to the
+    process-wide pool of spawned workers (`vantage.services.detection_pool`), else this process."""
     results: dict[tuple[str, str], Detection] = {}
     total = len(images)
-    if pool is None or pool.workers <= 1 or total <= 2:
+    if workers <= 1 or total <= 2:
         for i, (key, path) in enumerate(images.items(), 1):
-            results[key] = detect_image_file(path, board, detector, max_pixels)
+            results[key] = detection_pool.detect_image_file(path, board, detector, max_pixels)
             if progress:
                 progress(i, total)
         return results
-    executor = pool.executor()
-    futures = {executor.submit(_detect_task, str(p), board, detector, max_pixels): key for key, p in images.items()}
-    for i, fut in enumerate(as_completed(futures), 1):
-        results[futures[fut]] = fut.result()
-        if progress:
-            progress(i, total)
+    executor = detection_pool.pool(workers)
+    futures = {executor.submit(detection_pool.detect_task, str(p), board, detector, max_pixels): key
+               for key, p in images.items()}
+    try:
+        for i, fut in enumerate(as_completed(futures), 1):
+            results[futures[fut]] = fut.result()
+            if progress:
+                progress(i, total)
+    finally:
+        for fut in futures:
+            fut.cancel()
     return results
 
 
@@ -312,9 +267,25 @@ def averaging_study(
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
         return detect_corners(frame_f32, board).corners_px
 
-    frames = {stop: [read_image(p) for p in paths] for stop, paths in bursts.items()}
-    return avg.averaging_study(frames, detect, model.K, model.dist, board, p_tracker_mm=tracker or None,
-                               levels=levels, allow_degenerate=True)
+    return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board,
+                               p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True)
+
+
+class _BurstFiles(Mapping[str, list[np.ndarray]]):
+    """stop → its decoded frames, read from the files on access: the study holds one burst at a time
+    (8 stops × 32 frames of 1280×960 decoded at once were 315 MB)."""
+
+    def __init__(self, paths: dict[str, list[Path]]) -> None:
+        self._paths = paths
+
+    def __getitem__(self, stop: str) -> list[np.ndarray]:
+        return [read_image(p) for p in self._paths[stop]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._paths)
+
+    def __len__(self) -> int:
+        return len(self._paths)
 
 
 # --- stored results back into outcomes ------------------------------------------------------------------

@@ -142,7 +142,7 @@ class AnalysisOptions:
 def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
-    pool: analysis.DetectionPool | None = None, span: tuple[float, float] = (0.05, 0.9),
+    span: tuple[float, float] = (0.05, 0.9),
 ) -> dict[str, Any]:
     """Detect, calibrate, register and study each of `locations` (their files under `root`).
 
@@ -155,7 +155,7 @@ def analyse_locations(
     def on_detect(done: int, total: int) -> None:
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
-    detections = analysis.detect_many(images, board, detector=opts.detector, pool=pool,
+    detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
                                       max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect)
     results: dict[str, Any] = {}
     for i, loc_in in enumerate(locations):
@@ -188,7 +188,7 @@ def analyse_locations(
 
 
 def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
-                   live: Any = None, pool: analysis.DetectionPool | None = None) -> dict[str, Any]:
+                   live: Any = None) -> dict[str, Any]:
     """Analyse every location of `folder`; returns the board, tracker points and per-location results."""
     m = folder.manifest
     board = analysis.board_from_manifest(m.board)
@@ -196,7 +196,7 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
                            m.analysis.registration)
     tracker = _tracker(folder)
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
-                                progress, live, pool)
+                                progress, live)
     return {"board": board, "tracker": tracker, "locations": results}
 
 
@@ -219,13 +219,13 @@ def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height
 
 
 def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None, pool: analysis.DetectionPool | None = None) -> None:
+               live: Any = None) -> None:
     """The import job: extract, analyse, store files, commit rows. Raises on any bad input."""
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
     root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits)
     folder = scan_folder(root)
-    result = analyse_folder(folder, settings, progress, live, pool)
+    result = analyse_folder(folder, settings, progress, live)
     progress(0.92, "storing images and results")
     store = ImageStore(settings.data_dir)
     with factory() as db, db.begin():
@@ -315,7 +315,7 @@ def discard_extend(ticket: ImportTicket) -> None:
 
 
 def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None, pool: analysis.DetectionPool | None = None) -> None:
+               live: Any = None) -> None:
     """Analyse what the extension adds, recompute what it changes, commit it all in one transaction.
 
     New tracker readings re-register every location (from its stored poses) and re-run the averaging
@@ -345,7 +345,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                                         "location")
             tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
         results = analyse_locations(root, ext.new_locations, ext.new_files, board, opts, tracker, settings,
-                                    progress, live, pool, span=(0.05, 0.6)) if ext.new_locations else {}
+                                    progress, live, span=(0.05, 0.6)) if ext.new_locations else {}
         # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
         updates: dict[str, dict[str, Any]] = {}
         for label, loc in existing.items():
@@ -389,7 +389,6 @@ class Imports:
         (the interfaces pass the Rerun live stream when VANTAGE_RERUN_URL is set)."""
         self.factory, self.settings, self.runner = factory, settings, runner
         self.live_factory = live_factory
-        self.pool = analysis.DetectionPool(settings.workers)
 
     def extend(self, zip_path: Path, session_id: int) -> ImportTicket:
         """Queue an extension of a stored session (new locations, bursts, tracker readings)."""
@@ -398,7 +397,7 @@ class Imports:
         live = self.live_factory(ticket.session_id) if self.live_factory else None
         self.runner.submit(
             ticket.job_id,
-            lambda progress: run_extend(self.factory, self.settings, ticket, progress, live, self.pool),
+            lambda progress: run_extend(self.factory, self.settings, ticket, progress, live),
             on_failure=lambda: discard_extend(ticket),
         )
         return ticket
@@ -409,7 +408,7 @@ class Imports:
         live = self.live_factory(ticket.session_id) if self.live_factory else None
         self.runner.submit(
             ticket.job_id,
-            lambda progress: run_import(self.factory, self.settings, ticket, progress, live, self.pool),
+            lambda progress: run_import(self.factory, self.settings, ticket, progress, live),
             on_failure=lambda: discard_import(self.factory, ticket),
         )
         return ticket

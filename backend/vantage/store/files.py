@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import struct
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +43,7 @@ def image_dimensions(path: Path) -> tuple[int, int]:
     decodes a truncated JPEG into a half-grey image without an error.
     """
     with open(path, "rb") as f:
-        head = f.read(16)
+        head = f.read(24)
         f.seek(max(0, path.stat().st_size - 4096))
         tail = f.read().rstrip(b"\x00")
     try:
@@ -53,6 +54,10 @@ def image_dimensions(path: Path) -> tuple[int, int]:
         raise InvalidInputError(f"{path.name}: truncated JPEG (no end-of-image marker); upload the whole file")
     if media == "image/png" and b"IEND" not in tail[-12:]:
         raise InvalidInputError(f"{path.name}: truncated PNG (no IEND chunk); upload the whole file")
+    if media == "image/png" and head[12:16] == b"IHDR":  # PNG: the first chunk is IHDR, width and height
+        w, h = struct.unpack(">II", head[16:24])
+        if w > 0 and h > 0:
+            return int(w), int(h)
     from PIL import Image, UnidentifiedImageError
 
     Image.MAX_IMAGE_PIXELS = None  # Vantage applies its own limit (VANTAGE_MAX_IMAGE_MEGAPIXELS)
@@ -114,6 +119,20 @@ class ImageStore:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+        return info
+
+    def move_in(self, path: Path, described: StoredFile | None = None) -> StoredFile:
+        """Rename `path` into the store (a staged file on the same file system; the caller has fsynced it),
+        or copy it (`put`) where a rename cannot; a no-op if the content is already there."""
+        info = described or self.describe(path)
+        target = self.absolute(info.rel_path)
+        if target.exists():
+            return info
+        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.replace(path, target)
+        except OSError:  # another file system (EXDEV) or a read-only source: copy instead
+            return self.put(path, info)
         return info
 
     def remove_orphans(self, referenced: set[str]) -> int:
