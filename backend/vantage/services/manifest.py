@@ -55,7 +55,7 @@ class CameraIn(_Strict):
     height_px: int | None = Field(default=None, gt=0)
     pixel_size_um: float | None = Field(default=None, gt=0)
     lens_mm: float | None = Field(default=None, gt=0)
-    serial: str | None = None
+    serial: str | None = Field(default=None, max_length=200)
 
 
 class LocationIn(_Strict):

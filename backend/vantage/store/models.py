@@ -376,7 +376,7 @@ class AveragingTrial(Base):
     corner_scatter_px: Mapped[float | None] = mapped_column(Float, nullable=True)
     pose_scatter_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
-    criterion: Mapped[str] = mapped_column(String(64), default="")
+    criterion: Mapped[str] = mapped_column(Text, default="")
     is_best: Mapped[bool] = mapped_column(Boolean, default=False)
 
     location: Mapped[CameraLocation] = relationship(back_populates="averaging_trials")
