@@ -196,6 +196,12 @@ def test_declared_length_over_the_limit_is_refused_before_reading(strict_client)
     assert response.status_code == 413
 
 
+def test_malformed_multipart_is_a_422(strict_client) -> None:  # type: ignore[no-untyped-def]
+    response = strict_client.post("/api/v1/sessions/import", content=b"garbage",
+                                  headers={"content-type": "multipart/form-data; boundary=XYZ"})
+    assert response.status_code == 422 and "malformed multipart" in response.json()["detail"]
+
+
 def test_wrong_content_type(strict_client) -> None:  # type: ignore[no-untyped-def]
     response = strict_client.post("/api/v1/sessions/import", content=b"x", headers={"content-type": "text/plain"})
     assert response.status_code == 422 and "multipart/form-data" in response.json()["detail"]

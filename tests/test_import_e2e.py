@@ -285,6 +285,19 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert loc1["averaging"][0]["corner_scatter_px"] is not None  # 3 frames: three 1-frame groups
     assert loc1["averaging"][2]["corner_scatter_px"] is None  # no 4-frame group in a 3-frame burst
     assert loc1["dY_mean_mm"] == before["locations"][0]["dY_mean_mm"]  # the images did not change
+    # Excluding a view re-solves LOC1 and, its poses depending on the calibration, its averaging study.
+    resolved = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]}).json()
+    assert resolved["averaging"][0]["rms_px"] != loc1["averaging"][0]["rms_px"]
+    client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []})
+    after = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    # Tracker readings alone re-run the existing studies (the rows are updated in place).
+    buf_tracker = io.BytesIO()
+    with zipfile.ZipFile(buf_tracker, "w") as z:
+        z.writestr("tracker.csv", files["tracker.csv"])
+    again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("t.zip", buf_tracker.getvalue())})
+    assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
+    assert client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][0]["averaging"] == \
+        after["locations"][0]["averaging"]
     # The same extension again: LOC3 exists now, so it is refused, naming it; nothing changes.
     again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("ext.zip", buf.getvalue())})
     job = wait_for_job(client, again.json()["job_url"])

@@ -206,3 +206,10 @@ def test_d_is_rebased_on_the_reference() -> None:
     pred = predict_locations(locs, "A", with_label="B")
     assert pred.d0_mm == pytest.approx(84.25 * 530.0 / 38.0, rel=1e-12)
     assert pred.rows[1].d_mm == pytest.approx(530.0)
+
+
+def test_a_flat_line_has_no_d0_interval() -> None:
+    """Equal ΔY at every location (e.g. one calibration added at three distances): no crossing to bound."""
+    from vantage.core.prediction import fit_line
+
+    assert fit_line([0.0, 100.0, 200.0], [5.0, 5.0, 5.0]).d0_interval_mm() is None

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 
 from fastapi import Request
+from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from vantage.errors import InvalidInputError, VantageError
@@ -98,9 +99,12 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
         "on_part_begin": on_part_begin, "on_header_field": on_header_field, "on_header_value": on_header_value,
         "on_header_end": on_header_end, "on_headers_finished": on_headers_finished, "on_part_data": on_part_data,
     })
-    async for chunk in request.stream():
-        parser.write(chunk)
-    parser.finalize()
+    try:
+        async for chunk in request.stream():
+            parser.write(chunk)
+        parser.finalize()
+    except FormParserError as exc:
+        raise InvalidInputError(f"malformed multipart body ({exc})") from None
     if not state["found"]:
         raise InvalidInputError(f"multipart upload has no file field {field!r}")
     return int(state["size"])

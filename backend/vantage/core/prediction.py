@@ -140,6 +140,8 @@ class LineFit:
         """
         t = self.t_crit
         f, a = self.f_mm_per_mm, self.intercept_mm
+        if f == 0.0:  # a flat line never crosses zero (or is zero everywhere): nothing to bound
+            return None
         g = (t * self.f_se_mm_per_mm / f) ** 2
         if g >= 1.0:
             return None

@@ -377,14 +377,28 @@ def apply_registration(location: CameraLocation, r: reg_core.Registration | None
 
 
 def apply_averaging(location: CameraLocation, study: Any) -> None:
-    location.averaging_trials.clear()
+    """Replace the location's averaging trials (and their N > 1 registrations) with `study`'s.
+
+    Rows are updated in place by N: the unit of work inserts before it deletes, so a clear-and-append
+    would break the (location, N) unique keys.
+    """
+    by_n = {t.n_frames: t for t in location.averaging_trials}
+    produced: set[int] = set()
     for level in study.levels:
         r = level.registration
-        location.averaging_trials.append(AveragingTrial(
-            n_frames=level.n_frames, ex_mm=r.ex_mm if r else None, ey_mm=r.ey_mm if r else None,
-            ez_mm=r.ez_mm if r else None, overall_mm=r.overall_mm if r else None,
-            corner_scatter_px=level.corner_scatter_px, pose_scatter_mm=level.pose_scatter_mm,
-            rms_px=level.reproj_rms_px, criterion=study.criterion, is_best=level.n_frames == study.best_n,
-        ))
-        if r is not None and level.n_frames != 1:
-            _put_registration(location, registration_row(r, level.n_frames))
+        row = by_n.get(level.n_frames)
+        if row is None:
+            row = AveragingTrial(n_frames=level.n_frames)
+            location.averaging_trials.append(row)
+        row.ex_mm, row.ey_mm, row.ez_mm = (r.ex_mm, r.ey_mm, r.ez_mm) if r else (None, None, None)
+        row.overall_mm = r.overall_mm if r else None
+        row.corner_scatter_px, row.pose_scatter_mm = level.corner_scatter_px, level.pose_scatter_mm
+        row.rms_px, row.criterion, row.is_best = level.reproj_rms_px, study.criterion, level.n_frames == study.best_n
+        produced.add(level.n_frames)
+        if level.n_frames != 1:
+            if r is not None:
+                _put_registration(location, registration_row(r, level.n_frames))
+            else:
+                location.registrations[:] = [x for x in location.registrations if x.n_frames != level.n_frames]
+    location.averaging_trials[:] = [t for t in location.averaging_trials if t.n_frames in produced]
+    location.registrations[:] = [x for x in location.registrations if x.n_frames == 1 or x.n_frames in produced]

@@ -10,7 +10,7 @@ from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import tracker_points
-from vantage.services.sessions import get_session
+from vantage.services.sessions import active_job, get_session
 from vantage.store.models import CameraLocation
 
 #: (media type, file extension) of each export format's default variant.
@@ -46,7 +46,10 @@ def add_location_from_calibration(
     """A new location from an imported calibration file with per-view extrinsics (ΔY and registration
     are computed from those extrinsics)."""
     session = get_session(db, session_id)
-    if not LABEL_RE.match(label):
+    job = active_job(db, session_id)
+    if job is not None:
+        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    if not LABEL_RE.fullmatch(label):
         raise InvalidInputError(f"location label {label!r}: use 1-64 letters, digits, '_', '-' or '.'")
     if any(loc.label == label for loc in session.locations):
         raise ConflictError(f"session {session_id} already has a location {label!r}")

@@ -29,7 +29,7 @@ from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services.archive import ZipLimits, extract_session_zip, inspect_zip
-from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs
+from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
     LocationFiles,
@@ -101,7 +101,7 @@ def start_import(db: Session, settings: Settings, zip_path: Path, *, is_demo: bo
     inspect_zip(zip_path, ZipLimits(max_total_bytes=settings.max_unzipped_bytes))
     manifest = read_manifest_from_zip(zip_path)
     session = create_session_rows(db, manifest, status=SessionStatus.IMPORTING, is_demo=is_demo)
-    job = Job(kind=kind, session_id=session.id, step="queued", params={"zip": zip_path.name})
+    job = Job(kind=kind, session_id=session.id, step="queued", params={"zip": zip_path.name, **job_owner()})
     db.add(job)
     db.flush()
     return ImportTicket(session.id, job.id, zip_path, staging_root(settings) / job.id)
@@ -303,7 +303,7 @@ def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: in
     job = active_job(db, session_id)
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
-    job = Job(kind="extend", session_id=session.id, step="queued", params={"zip": zip_path.name})
+    job = Job(kind="extend", session_id=session.id, step="queued", params={"zip": zip_path.name, **job_owner()})
     db.add(job)
     db.flush()
     return ImportTicket(session.id, job.id, zip_path, staging_root(settings) / job.id)
@@ -417,15 +417,25 @@ class Imports:
 def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int]:
     """Start-up clean-up after a crash: fail interrupted jobs, drop hidden sessions, staging and orphans."""
     with factory() as db, db.begin():
-        failed = fail_interrupted_jobs(db)
-        hidden = db.scalars(select(SessionRow).where(SessionRow.status == SessionStatus.IMPORTING)).all()
+        failed, alive = fail_interrupted_jobs(db)
+        live_sessions = set(db.scalars(select(Job.session_id).where(Job.id.in_(alive))).all())
+        hidden = db.scalars(select(SessionRow).where(SessionRow.status == SessionStatus.IMPORTING,
+                                                     SessionRow.id.not_in(live_sessions))).all()
         for s in hidden:
             db.delete(s)
         n_hidden = len(hidden)
-    shutil.rmtree(staging_root(settings), ignore_errors=True)
-    with factory() as db:
-        referenced = set(db.scalars(select(Image.path)).all())
-    removed = ImageStore(settings.data_dir).remove_orphans(referenced)
+    removed = 0
+    if alive:
+        # Another process (e.g. `vantage import`) is importing into this data dir: its staged and
+        # not-yet-committed files must stay; only the dead jobs' staging folders go.
+        for job_id in failed:
+            shutil.rmtree(staging_root(settings) / job_id, ignore_errors=True)
+        log.warning("jobs %s of a live process are running; staging and orphan sweep skipped", ", ".join(alive))
+    else:
+        shutil.rmtree(staging_root(settings), ignore_errors=True)
+        with factory() as db:
+            referenced = set(db.scalars(select(Image.path)).all())
+        removed = ImageStore(settings.data_dir).remove_orphans(referenced)
     if failed or n_hidden or removed:
         log.warning("recovered after an unclean stop: %d job(s) failed, %d hidden session(s) and %d orphan "
                     "file(s) removed", len(failed), n_hidden, removed)

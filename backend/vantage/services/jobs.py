@@ -8,6 +8,8 @@ own short transaction, so readers polling `GET /api/v1/jobs/{id}` see it at once
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import threading
 import time
 import traceback
@@ -117,11 +119,37 @@ class JobRunner:
         self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
 
 
-def fail_interrupted_jobs(db: Session) -> list[str]:
-    """Mark jobs left queued/running by a previous process as failed; return their ids."""
+def job_owner() -> dict[str, object]:
+    """Who runs a job: this process (stored in the job's params, so a restart can tell live from dead)."""
+    return {"owner_pid": os.getpid(), "owner_host": socket.gethostname()}
+
+
+def _owner_alive(params: dict) -> bool:
+    pid, host = params.get("owner_pid"), params.get("owner_host")
+    if not isinstance(pid, int) or host != socket.gethostname() or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def fail_interrupted_jobs(db: Session) -> tuple[list[str], list[str]]:
+    """Mark jobs left queued/running by a process that is gone as failed.
+
+    Returns (failed ids, ids still run by another live process on this host, left alone).
+    """
     jobs = db.scalars(select(Job).where(Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))).all()
+    failed, alive = [], []
     for job in jobs:
+        if _owner_alive(job.params or {}):
+            alive.append(job.id)
+            continue
         job.status = JobStatus.FAILED
         job.error = INTERRUPTED
         job.finished_at = utcnow()
-    return [j.id for j in jobs]
+        failed.append(job.id)
+    return failed, alive

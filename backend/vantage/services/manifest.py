@@ -70,7 +70,7 @@ class LocationIn(_Strict):
     @field_validator("label")
     @classmethod
     def _label(cls, v: str) -> str:
-        if not LABEL_RE.match(v):
+        if not LABEL_RE.fullmatch(v):
             raise ValueError("label must be 1-64 letters, digits, '_', '-' or '.', starting with a letter or digit")
         return v
 
@@ -165,7 +165,7 @@ class SessionFolder:
 
 def _stop_id(path: Path, where: str) -> str:
     stop = path.stem
-    if not STOP_RE.match(stop):
+    if not STOP_RE.fullmatch(stop):
         raise InvalidInputError(
             f"{where}: file name {path.name!r} does not give a valid stop id "
             "(letters, digits, '_', '-', '.'; at most 128 characters)"

@@ -116,7 +116,7 @@ def delete_session(session_id: SessionId, db: SessionDep) -> Response:
 
 @router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",
             responses=error_responses(400, 404, 409))
-def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep) -> Report:
+def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep, settings: SettingsDep) -> Report:
     location = svc.get_location(db, session_id, label)
-    resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)))
+    resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)), settings.data_dir)
     return report.location_dict(location)
