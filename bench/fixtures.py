@@ -101,14 +101,6 @@ def bulk_placements(settings: Settings, sessions: int, locations: int = 6, seed:
 # --- a stored session for the Rerun recording -----------------------------------------------------------------
 
 
-def _look_at(centre: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    z = target - centre
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z]), centre
-
-
 def stored_session(settings: Settings, n_locations: int, n_views: int, *, width: int = 320,
                    height: int = 240, seed: int = 7) -> int:
     """Insert a ready session of `n_locations` × `n_views` posed views with small PNG images; LOC1 registered.
@@ -119,6 +111,7 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
 
     from vantage.core.board import Board, delta_y, labelled_corners_cam
     from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
+    from vantage.core.simulate.geometry import look_at
     from vantage.store.db import make_engine, make_session_factory
     from vantage.store.files import ImageStore
     from vantage.store.models import (
@@ -177,7 +170,8 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
             for li in range(n_locations):
                 label = f"LOC{li + 1}"
                 centre = np.array([-950.0 + 1900.0 * li / max(n_locations - 1, 1), 0.0, 400.0])
-                r_wc, t_wc = _look_at(centre, target)
+                world_from_cam = look_at(centre, target)
+                r_wc, t_wc = world_from_cam[:3, :3], world_from_cam[:3, 3]
                 loc = CameraLocation(label=label, d_mm=100.0 * li, is_reference=li == 0)
                 loc.calibration = Calibration(source=CalibrationSource.IMAGES, fx=f, fy=f, cx=K[0, 2], cy=K[1, 2],
                                               skew=0.0, dist_model="k1k2p1p2k3", dist=dist.tolist(),
