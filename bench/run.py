@@ -102,13 +102,19 @@ def _service_import(ctx: Context, zip_path: Path, workers: int) -> tuple[float, 
 
 def bare_opencv(folder: Path) -> tuple[float, float]:
     """Seconds of the bare OpenCV calls the service makes, on the same files: per location read + imdecode,
-    the classic detector on a ≤ 800 px copy (SB at full size where it fails), cornerSubPix on the float32
-    image with the service's window, calibrateCameraExtended with the service's flags and criteria."""
+    the classic detector on a ≤ 800 px copy, then on a blurred ≤ 1600 px copy, SB at full size where both
+    fail, cornerSubPix on the float32 image with the service's window, calibrateCameraExtended with the
+    service's flags and criteria."""
     import cv2
     import numpy as np
 
     from vantage.core.calibration import CalibrationOptions
-    from vantage.core.detection import subpix_half_window
+    from vantage.core.detection import (
+        CLASSIC_MAX_SIDE,
+        CLASSIC_SECOND_BLUR_PX,
+        CLASSIC_SECOND_MAX_SIDE,
+        subpix_half_window,
+    )
 
     manifest = json.loads((folder / "session.json").read_text())
     b = manifest["board"]
@@ -124,13 +130,20 @@ def bare_opencv(folder: Path) -> tuple[float, float]:
         for path in sorted((folder / loc["label"]).glob("*.png")):
             img = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
             size = img.shape[::-1]
-            small, levels = img, 0
-            while max(small.shape) > 800:
-                small, levels = cv2.pyrDown(small), levels + 1
-            ok, corners = cv2.findChessboardCorners(small, pattern, flags=0)
-            if ok:
-                corners = ((corners + 0.5) * 2**levels - 0.5).astype(np.float32)
-            else:
+            ok, levels = False, -1
+            for max_side, blur in ((CLASSIC_MAX_SIDE, 0.0), (CLASSIC_SECOND_MAX_SIDE, CLASSIC_SECOND_BLUR_PX)):
+                small, k = img, 0
+                while max(small.shape) > max_side:
+                    small, k = cv2.pyrDown(small), k + 1
+                if k == levels:  # no second, larger copy
+                    break
+                levels = k
+                ok, corners = cv2.findChessboardCorners(cv2.GaussianBlur(small, (0, 0), blur) if blur else small,
+                                                        pattern, flags=0)
+                if ok:
+                    corners = ((corners + 0.5) * 2**levels - 0.5).astype(np.float32)
+                    break
+            if not ok:
                 ok, corners = cv2.findChessboardCornersSB(img, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
             if not ok:
                 continue

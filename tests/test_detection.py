@@ -191,3 +191,25 @@ def test_opencv_left_all_found_in_opencv_order() -> None:
         assert ok
         # OpenCV's sample board has its dark corner square at OpenCV's first corner: same order
         assert np.abs(raw.reshape(-1, 2) - det.corners_px).max() < 2.0, p.name
+
+
+def test_second_classic_pass_finds_what_the_halved_copy_misses_without_sb() -> None:
+    """On the simulator's 1280×960 views the ≤ 800 px copy shrinks the squares below what the plain
+    threshold resolves; the blurred full-size pass finds every whole view, so SB (≈ 0.1 s each) is not
+    needed, and the corners are as accurate as ever (cornerSubPix runs on the unblurred image)."""
+    from vantage.core import detection
+    from vantage.core.simulate import Scenario, build_scene, geometry, render_view
+
+    scene = build_scene(Scenario(), 4)
+    whole = [v.i for v in scene.views[0] if not v.partial]
+    first_pass_misses = 0
+    for i in whole:
+        image = render_view(scene, 0, i)
+        first, levels = detection._halved(image, detection.CLASSIC_MAX_SIDE)
+        first_pass_misses += detection._classic_pass(first, scene.board, levels) is None
+        det = detect_corners(image, scene.board)
+        assert det.found and det.detector == "classic", f"view {i}: {det.detector or det.message}"
+        uv = geometry.project(scene.model, scene.views[0][i].cam_from_board, scene.board.object_points())
+        err = min(_err_px(det.corners_px, uv), _err_px(det.corners_px[::-1], uv))
+        assert err < 0.15, f"view {i}: corners {err:.3f} px from the truth"
+    assert first_pass_misses > 0  # else this test no longer exercises the second pass

@@ -103,10 +103,26 @@ def _zip(entries: list[tuple[str | zipfile.ZipInfo, bytes]]) -> bytes:
     return buf.getvalue()
 
 
-def _extract(tmp_path: Path, data: bytes, limits: ZipLimits | None = None) -> Path:
+def _extract(tmp_path: Path, data: bytes, limits: ZipLimits | None = None, threads: int = 1) -> Path:
     src = tmp_path / "in.zip"
     src.write_bytes(data)
-    return extract_session_zip(src, tmp_path / "out", limits)
+    return extract_session_zip(src, tmp_path / "out", limits, threads=threads)
+
+
+def test_threaded_extraction_writes_the_same_tree(tmp_path: Path) -> None:
+    import random
+
+    rng = random.Random(5)
+    entries = [("session.json", b"{}")] + [
+        (f"LOC{k % 3 + 1}/{k:02d}.png", PNG + rng.randbytes(rng.randrange(1, 300_000))) for k in range(23)]
+    data = _zip(entries)
+    trees = []
+    for threads in (1, 3):
+        base = tmp_path / f"t{threads}"
+        base.mkdir()
+        out = _extract(base, data, threads=threads)
+        trees.append({p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()})
+    assert trees[0] == trees[1] == {name: body for name, body in entries}
 
 
 def test_extracts_a_wrapped_folder(tmp_path: Path) -> None:
@@ -133,10 +149,13 @@ def test_hostile_zips_are_refused_and_nothing_remains(tmp_path: Path, entries: l
     assert not (tmp_path / "evil.txt").exists()
 
 
-def test_total_size_limit(tmp_path: Path) -> None:
-    data = _zip([("session.json", b"{}"), ("LOC1/a.png", bytes(range(256)) * 4096)])
+@pytest.mark.parametrize("threads", [1, 3])
+def test_total_size_limit(tmp_path: Path, threads: int) -> None:
+    # Each entry is within the limit; together they are not, whichever thread writes which.
+    data = _zip([("session.json", b"{}")] + [(f"LOC1/{k}.png", bytes(range(256)) * 160) for k in range(6)])
     with pytest.raises(InvalidInputError, match="unpacks to"):
-        _extract(tmp_path, data, ZipLimits(max_total_bytes=100_000))
+        _extract(tmp_path, data, ZipLimits(max_total_bytes=100_000), threads=threads)
+    assert not (tmp_path / "out").exists()
 
 
 def test_truncated_and_empty_zips(tmp_path: Path) -> None:
@@ -148,14 +167,16 @@ def test_truncated_and_empty_zips(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
-def test_corrupt_entry(tmp_path: Path) -> None:
+@pytest.mark.parametrize("threads", [1, 3])
+def test_corrupt_entry(tmp_path: Path, threads: int) -> None:
     import random
 
     rng = random.Random(1)
     text = "".join(rng.choice("abcdefgh ") for _ in range(20_000)).encode()
-    data = bytearray(_zip([("session.json", b"{}"), ("LOC1/01.png", text)]))
+    good = [(f"LOC2/{k:02d}.png", PNG * 50) for k in range(5)]
+    data = bytearray(_zip([("session.json", b"{}"), ("LOC1/01.png", text), *good]))
     start = data.find(b"LOC1/01.png") + len("LOC1/01.png")
     data[start + 200:start + 260] = b"\xff" * 60  # damage the deflate stream, keep the directory intact
-    with pytest.raises(InvalidInputError, match="corrupt"):
-        _extract(tmp_path, bytes(data))
+    with pytest.raises(InvalidInputError, match="'LOC1/01.png' is corrupt"):
+        _extract(tmp_path, bytes(data), threads=threads)
     assert not (tmp_path / "out").exists()

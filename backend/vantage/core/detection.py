@@ -117,18 +117,56 @@ def _as_grey(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     return detect, refine
 
 
-#: The classic detector runs on a copy halved until its long side is at most this many px.
+#: The classic detector's first pass runs on a copy halved until its long side is at most this many px.
 CLASSIC_MAX_SIDE = 800
+#: Its second pass runs on a copy halved until its long side is at most this many px, blurred first.
+CLASSIC_SECOND_MAX_SIDE = 1600
+#: Gaussian σ, px, of the blur before the second pass: it merges sensor noise into the squares so the
+#: plain threshold does not break them into hundreds of tiny quads (0.5–0.7 s per view without it on
+#: noisy 1280×960 renders, 5–90 ms with it). cornerSubPix later refines on the unblurred image.
+CLASSIC_SECOND_BLUR_PX = 1.0
+
+
+def _halved(img8: NDArray[np.uint8], max_side: int) -> tuple[NDArray[np.uint8], int]:
+    """(copy of `img8` halved with pyrDown until its long side is ≤ `max_side`, number of halvings)."""
+    small, levels = img8, 0
+    while max(small.shape) > max_side:
+        small, levels = cv2.pyrDown(small), levels + 1
+    return small, levels
+
+
+def _classic(img8: NDArray[np.uint8], board: Board) -> NDArray | None:
+    """The classic detector with a plain threshold in two passes, (n, 2) full-resolution px or None.
+
+    1. On the ≤ CLASSIC_MAX_SIDE copy: milliseconds, and pyrDown's smoothing makes it robust to noise.
+    2. Where that fails and the image is larger: on the blurred ≤ CLASSIC_SECOND_MAX_SIDE copy, where
+       squares that the first copy shrank below what the detector resolves are still large (on the
+       simulated 1280×960 sessions the first pass fails on about two views in three, this one on none).
+    """
+    first, k1 = _halved(img8, CLASSIC_MAX_SIDE)
+    found = _classic_pass(first, board, k1)
+    if found is not None:
+        return found
+    second, k2 = _halved(img8, CLASSIC_SECOND_MAX_SIDE)
+    if k2 == k1:  # the image is no larger than the first copy
+        return None
+    return _classic_pass(cv2.GaussianBlur(second, (0, 0), CLASSIC_SECOND_BLUR_PX), board, k2)
+
+
+def _classic_pass(small: NDArray[np.uint8], board: Board, levels: int) -> NDArray | None:
+    """Plain-threshold classic detection on a copy halved `levels` times; (n, 2) full-resolution px or None."""
+    ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=0)
+    if not ok:
+        return None
+    # back to full-resolution px (pixel centres: x_full = (x_small + 0.5)·2^k − 0.5)
+    return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2**levels - 0.5
 
 
 def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> tuple[NDArray | None, Detector | None]:
     if detector == "classic":
-        small, levels = img8, 0
-        while max(small.shape) > CLASSIC_MAX_SIDE:
-            small, levels = cv2.pyrDown(small), levels + 1
-        ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=0)
-        if ok:  # back to full-resolution px (pixel centres: x_full = (x_small + 0.5)·2^k − 0.5)
-            return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2**levels - 0.5, "classic"
+        corners = _classic(img8, board)
+        if corners is not None:
+            return corners, "classic"
     ok, corners = cv2.findChessboardCornersSB(img8, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if ok:
         return corners.reshape(-1, 2).astype(np.float64), "sb"

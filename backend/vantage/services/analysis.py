@@ -259,16 +259,18 @@ def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registratio
 
 def averaging_study(
     board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
-    levels: Sequence[int] = AVERAGING_LEVELS, method: str = "svd",
+    levels: Sequence[int] = AVERAGING_LEVELS, method: str = "svd", workers: int = 1,
 ) -> Any:
-    """The frame-averaging study of one location (see vantage.core.averaging.study)."""
+    """The frame-averaging study of one location (see vantage.core.averaging.study); `workers` threads
+    detect a stop's N-averages concurrently (VANTAGE_WORKERS: OpenCV releases the GIL)."""
 
     def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
         return detect_corners(frame_f32, board).corners_px
 
     return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board,
-                               p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True)
+                               p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True,
+                               workers=workers)
 
 
 class _BurstFiles(Mapping[str, list[np.ndarray]]):

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import shutil
 import stat
+import threading
 import zipfile
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -69,11 +71,7 @@ def inspect_zip(zip_path: Path, limits: ZipLimits | None = None) -> None:
     """Check the zip's directory without extracting: readable, not empty, names safe, sizes and ratios
     within the limits. Raises InvalidInputError naming the entry."""
     limits = limits or ZipLimits()
-    try:
-        archive = zipfile.ZipFile(zip_path)
-    except zipfile.BadZipFile as exc:
-        raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
-    with archive:
+    with _open(zip_path) as archive:
         _check_directory([i for i in archive.infolist() if not i.is_dir()], limits)
 
 
@@ -99,53 +97,96 @@ def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[Pu
     return names
 
 
-def extract_session_zip(zip_path: Path, dest: Path, limits: ZipLimits | None = None) -> Path:
+def extract_session_zip(zip_path: Path, dest: Path, limits: ZipLimits | None = None, threads: int = 1) -> Path:
     """Extract `zip_path` into the new folder `dest`; return the folder holding `session.json`.
 
-    `dest` must not exist; on any error it is removed again, so nothing half-extracted remains.
+    `threads` > 1 inflates entries in that many threads, each with its own handle on the archive (zlib
+    and file writes release the GIL). `dest` must not exist; on any error it is removed again, so nothing
+    half-extracted remains.
     """
     limits = limits or ZipLimits()
     dest.mkdir(parents=True, exist_ok=False)
     try:
-        return _extract(zip_path, dest, limits)
+        return _extract(zip_path, dest, limits, max(1, threads))
     except BaseException:
         shutil.rmtree(dest, ignore_errors=True)
         raise
 
 
-def _extract(zip_path: Path, dest: Path, limits: ZipLimits) -> Path:
+class _Budget:
+    """The bytes all extraction threads may still write (the total limit), and a stop flag on error."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit, self.written = limit, 0
+        self.failed = threading.Event()
+        self._lock = threading.Lock()
+
+    def spend(self, n: int) -> bool:
+        with self._lock:
+            self.written += n
+            return self.written <= self.limit
+
+
+def _open(zip_path: Path) -> zipfile.ZipFile:
     try:
-        archive = zipfile.ZipFile(zip_path)
+        return zipfile.ZipFile(zip_path)
     except zipfile.BadZipFile as exc:
         raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
-    with archive:
+
+
+def _extract(zip_path: Path, dest: Path, limits: ZipLimits, threads: int) -> Path:
+    with _open(zip_path) as archive:
         infos = [i for i in archive.infolist() if not i.is_dir()]
         names = _check_directory(infos, limits)
-        root = _common_root(names)
-        written_total = 0
-        for info, name in zip(infos, names, strict=True):
-            if name.name.startswith("._") or "__MACOSX" in name.parts:
-                continue  # macOS resource forks
-            rel = name.relative_to(root) if root else name
-            target = dest.joinpath(*rel.parts)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            try:
-                with archive.open(info) as src, open(target, "xb") as out:
-                    entry_written = 0
-                    while chunk := src.read(CHUNK):
-                        entry_written += len(chunk)
-                        written_total += len(chunk)
-                        if entry_written > info.file_size or written_total > limits.max_total_bytes:
-                            raise InvalidInputError(
-                                f"zip entry {info.filename!r} unpacks to more than it declares or past the "
-                                f"{limits.max_total_bytes / 2**20:.0f} MiB limit"
-                            )
-                        out.write(chunk)
-            except FileExistsError:
-                raise InvalidInputError(f"zip entry {info.filename!r} appears twice") from None
-            except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
-                raise InvalidInputError(f"zip entry {info.filename!r} is corrupt ({exc})") from None
-            except NotImplementedError as exc:
-                raise InvalidInputError(f"zip entry {info.filename!r}: {exc}") from None
+    root = _common_root(names)
+    todo: list[tuple[zipfile.ZipInfo, Path]] = []
+    for info, name in zip(infos, names, strict=True):
+        if name.name.startswith("._") or "__MACOSX" in name.parts:
+            continue  # macOS resource forks
+        rel = name.relative_to(root) if root else name
+        todo.append((info, dest.joinpath(*rel.parts)))
+    for folder in sorted({target.parent for _, target in todo}):
+        folder.mkdir(parents=True, exist_ok=True)
+    budget = _Budget(limits.max_total_bytes)
+    if threads == 1 or len(todo) < 2:
+        _extract_entries(zip_path, todo, budget)
+        return dest
+    shards = [todo[k::threads] for k in range(threads)]
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="vantage-unzip") as pool:
+        futures = [pool.submit(_extract_entries, zip_path, shard, budget) for shard in shards]
+        for fut in futures:
+            fut.result()  # the first error (in shard order) propagates; the flag stops the other threads
     return dest
+
+
+def _extract_entries(zip_path: Path, entries: list[tuple[zipfile.ZipInfo, Path]], budget: _Budget) -> None:
+    try:
+        with _open(zip_path) as archive:
+            for info, target in entries:
+                if budget.failed.is_set():
+                    return
+                _extract_entry(archive, info, target, budget)
+    except BaseException:
+        budget.failed.set()
+        raise
+
+
+def _extract_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, target: Path, budget: _Budget) -> None:
+    try:
+        with archive.open(info) as src, open(target, "xb") as out:
+            entry_written = 0
+            while chunk := src.read(CHUNK):
+                entry_written += len(chunk)
+                if entry_written > info.file_size or not budget.spend(len(chunk)):
+                    raise InvalidInputError(
+                        f"zip entry {info.filename!r} unpacks to more than it declares or past the "
+                        f"{budget.limit / 2**20:.0f} MiB limit"
+                    )
+                out.write(chunk)
+    except FileExistsError:
+        raise InvalidInputError(f"zip entry {info.filename!r} appears twice") from None
+    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        raise InvalidInputError(f"zip entry {info.filename!r} is corrupt ({exc})") from None
+    except NotImplementedError as exc:
+        raise InvalidInputError(f"zip entry {info.filename!r}: {exc}") from None
 

@@ -10,10 +10,12 @@ On failure the session row and the staging folder are removed (`discard_import`)
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import uuid
 import zipfile
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -180,7 +182,8 @@ def analyse_locations(
             progress(lo + (hi - lo) * (0.7 + 0.3 * (i + 0.5) / len(locations)), f"averaging study at {loc_in.label}")
             study = analysis.averaging_study(board, outcome.model, {s: [root / p for p in ps]
                                                                     for s, ps in f.bursts.items()},
-                                             tracker or None, method=opts.registration)
+                                             tracker or None, method=opts.registration,
+                                             workers=settings.workers)
         if live is not None:
             live.log_outcome(loc_in.label, board, outcome, registration)
         results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study}
@@ -200,22 +203,67 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
     return {"board": board, "tracker": tracker, "locations": results}
 
 
-def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]]
-                 ) -> dict[Path, int]:
-    """Put files into the store and return their Image row ids (rows reused when the content exists)."""
-    ids: dict[Path, int] = {}
+class StagedFiles:
+    """Hashes and fsyncs extracted files in a background thread while the analysis runs, so that storing
+    them afterwards is a rename into the content-addressed store (`ImageStore.move_in`), not a copy.
+
+    Use as a context manager: leaving it cancels what has not started and waits for what has.
+    """
+
+    def __init__(self, store: ImageStore, paths: list[Path]) -> None:
+        self.store = store
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-stage")
+        self._futures = {p: self._pool.submit(self._prepare, p) for p in paths}
+
+    def _prepare(self, path: Path) -> StoredFile:
+        info = self.store.describe(path)
+        with open(path, "rb") as f:
+            os.fsync(f.fileno())  # durable before a rename puts it where a committed row names it
+        return info
+
+    def info(self, path: Path) -> StoredFile:
+        """The file's description, once it is hashed and on disk (raises what describing it raised)."""
+        fut = self._futures.get(path)
+        return fut.result() if fut is not None else self._prepare(path)
+
+    def __enter__(self) -> StagedFiles:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+#: Hashes per `IN (...)` lookup of stored images (well under SQLite's and PostgreSQL's parameter limits).
+_LOOKUP_BATCH = 500
+
+
+def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]],
+                 staged: StagedFiles | None = None) -> dict[Path, int]:
+    """Put files into the store and return their Image row ids (rows reused when the content exists).
+
+    Staged files (hashed and fsynced by `staged`) are renamed into the store; others are copied.
+    """
+    infos = {p: staged.info(p) if staged is not None else store.describe(p) for p in paths}
+    hashes = sorted({i.sha256 for i in infos.values()})
+    known: dict[str, int] = {}
+    for k in range(0, len(hashes), _LOOKUP_BATCH):
+        chunk = hashes[k:k + _LOOKUP_BATCH]
+        known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
+    new: dict[str, Image] = {}
     for path in paths:
-        info: StoredFile = store.describe(path)
-        row = db.scalar(select(Image).where(Image.sha256 == info.sha256))
-        if row is None:
+        info = infos[path]
+        if info.sha256 in known or info.sha256 in new:
+            continue
+        if staged is not None:
+            store.move_in(path, info)
+        else:
             store.put(path, info)
-            w, h = width_height.get(path, (0, 0))
-            row = Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
-                        media_type=info.media_type, width=w, height=h)
-            db.add(row)
-            db.flush()
-        ids[path] = row.id
-    return ids
+        w, h = width_height.get(path, (0, 0))
+        new[info.sha256] = Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                                 media_type=info.media_type, width=w, height=h)
+        db.add(new[info.sha256])
+    db.flush()
+    return {p: known[i.sha256] if i.sha256 in known else new[i.sha256].id for p, i in infos.items()}
 
 
 def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
@@ -223,17 +271,18 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     """The import job: extract, analyse, store files, commit rows. Raises on any bad input."""
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
-    root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits)
+    root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits, threads=settings.workers)
     folder = scan_folder(root)
-    result = analyse_folder(folder, settings, progress, live)
-    progress(0.92, "storing images and results")
     store = ImageStore(settings.data_dir)
-    with factory() as db, db.begin():
-        session = db.get(SessionRow, ticket.session_id)
-        if session is None:
-            raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
-        persist_folder(db, store, session, folder, result)
-        session.status = SessionStatus.READY
+    with StagedFiles(store, folder_files(folder)) as staged:
+        result = analyse_folder(folder, settings, progress, live)
+        progress(0.92, "storing images and results")
+        with factory() as db, db.begin():
+            session = db.get(SessionRow, ticket.session_id)
+            if session is None:
+                raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
+            persist_folder(db, store, session, folder, result, staged)
+            session.status = SessionStatus.READY
     shutil.rmtree(ticket.staging_dir, ignore_errors=True)
     ticket.zip_path.unlink(missing_ok=True)
 
@@ -248,20 +297,30 @@ def _put_tracker(session: SessionRow, tracker: dict[str, np.ndarray]) -> None:
             prior.x_mm, prior.y_mm, prior.z_mm = x, y, z
 
 
+def folder_files(folder: SessionFolder) -> list[Path]:
+    """Every image and burst frame of `folder` (absolute paths), in a stable order."""
+    out: list[Path] = []
+    for loc in folder.manifest.locations:
+        f = folder.locations[loc.label]
+        out += [folder.root / rel for rel in f.images.values()]
+        out += [folder.root / rel for rels in f.bursts.values() for rel in rels]
+    return out
+
+
 def _put_bursts(db: Session, store: ImageStore, location: CameraLocation, root: Path,
-                bursts: dict[str, list[Path]], size: tuple[int, int]) -> None:
+                bursts: dict[str, list[Path]], size: tuple[int, int], staged: StagedFiles | None = None) -> None:
     for stop, rels in bursts.items():
         for frame in [f for f in location.burst_frames if f.stop_id == stop]:
             location.burst_frames.remove(frame)  # a new burst of a stop replaces the old one
         db.flush()
         paths = [root / p for p in rels]
-        ids = _store_files(store, db, paths, {p: size for p in paths})
+        ids = _store_files(store, db, paths, {p: size for p in paths}, staged)
         for k, p in enumerate(paths):
             location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=ids[p]))
 
 
 def persist_location(db: Session, store: ImageStore, session: SessionRow, root: Path, loc_in: LocationIn,
-                     files: LocationFiles, r: dict[str, Any]) -> CameraLocation:
+                     files: LocationFiles, r: dict[str, Any], staged: StagedFiles | None = None) -> CameraLocation:
     """A new location row with its files, calibration, views, registration and averaging study."""
     if any(loc.label == loc_in.label for loc in session.locations):
         raise InvalidInputError(f"session {session.id} already has location {loc_in.label}")
@@ -275,21 +334,21 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     )
     session.locations.append(location)
     paths = [root / rel for rel in files.images.values()]
-    ids = _store_files(store, db, paths, {p: outcome.image_size for p in paths})
+    ids = _store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
     analysis.apply_outcome(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
     analysis.apply_registration(location, r["registration"])
     if r["study"] is not None:
         analysis.apply_averaging(location, r["study"])
-    _put_bursts(db, store, location, root, files.bursts, outcome.image_size)
+    _put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
     return location
 
 
 def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: SessionFolder,
-                   result: dict[str, Any]) -> None:
+                   result: dict[str, Any], staged: StagedFiles | None = None) -> None:
     _put_tracker(session, result["tracker"])
     for loc_in in folder.manifest.locations:
         persist_location(db, store, session, folder.root, loc_in, folder.locations[loc_in.label],
-                         result["locations"][loc_in.label])
+                         result["locations"][loc_in.label], staged)
     db.flush()
 
 
@@ -324,7 +383,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
     root = ticket.staging_dir / "tree"
-    extract_session_zip(ticket.zip_path, root, limits)
+    extract_session_zip(ticket.zip_path, root, limits, threads=settings.workers)
     store = ImageStore(settings.data_dir)
     with factory() as db:
         session = get_session(db, ticket.session_id)
@@ -360,7 +419,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
             if bursts and (label in ext.bursts or ext.tracker_csv is not None):
                 progress(0.6 + 0.3 * len(updates) / max(len(existing), 1), f"averaging study at {label}")
                 u["study"] = analysis.averaging_study(board, outcome.model, bursts, tracker or None,
-                                                      method=opts.registration)
+                                                      method=opts.registration, workers=settings.workers)
             updates[label] = u
     progress(0.92, "storing images and results")
     with factory() as db, db.begin():

@@ -88,6 +88,12 @@ class ImageStore:
     def __init__(self, data_dir: Path) -> None:
         self.data_dir = data_dir
         self.root = data_dir / "images"
+        self._folders: set[Path] = set()  # folders this instance has made (or found) already
+
+    def _folder(self, target: Path) -> None:
+        if target.parent not in self._folders:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            self._folders.add(target.parent)
 
     def rel_path(self, sha256: str, ext: str) -> str:
         return f"images/{sha256[:2]}/{sha256[2:4]}/{sha256}{ext}"
@@ -108,7 +114,7 @@ class ImageStore:
         target = self.absolute(info.rel_path)
         if target.exists():
             return info
-        target.parent.mkdir(parents=True, exist_ok=True)
+        self._folder(target)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".incoming-")
         try:
             with os.fdopen(fd, "wb") as out, open(path, "rb") as src:
@@ -128,7 +134,7 @@ class ImageStore:
         target = self.absolute(info.rel_path)
         if target.exists():
             return info
-        target.parent.mkdir(parents=True, exist_ok=True)
+        self._folder(target)
         try:
             os.replace(path, target)
         except OSError:  # another file system (EXDEV) or a read-only source: copy instead
