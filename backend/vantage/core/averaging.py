@@ -199,7 +199,7 @@ def averaging_study(
         else:
             found = [corners_of(t) for t in tasks]
         per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
-        for (n, g, _), corners in zip(tasks, found, strict=True):
+        for (n, g), corners in zip([t[:2] for t in tasks], found, strict=True):  # no name keeps a group alive
             per_level.setdefault(n, []).append((g, corners))
         for n in ns:
             if n not in per_level:

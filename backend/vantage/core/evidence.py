@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats
 
 from vantage.errors import InvalidInputError
 
@@ -97,6 +96,8 @@ def evidence_check(
     for name, values in (("|ΔY|", dy), ("detection error", err)):
         if np.all(values == values[0]):
             raise InvalidInputError(f"{name} is the same at every location; no rank correlation exists")
+    from scipy import stats  # here, not at the top: scipy.stats costs every importer ≈ 75 MB and 0.5 s
+
     res = stats.spearmanr(dy, err)
     i_err = int(np.argmin(err))
     i_dy = int(np.argmin(dy))

@@ -23,7 +23,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
@@ -107,6 +106,8 @@ class LineFit:
     @property
     def t_crit(self) -> float:
         """Two-sided Student-t quantile for `confidence` at dof = n − 2."""
+        from scipy import stats  # here, not at the top: scipy.stats costs every importer ≈ 75 MB and 0.5 s
+
         return float(stats.t.ppf(0.5 + self.confidence / 2.0, self.dof))
 
     def predict(self, d_mm: ArrayLike) -> NDArray[np.float64]:

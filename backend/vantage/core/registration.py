@@ -31,7 +31,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize
 
 from vantage.core.rotation import angle_between, matrix_from_zyx, zyx_from_matrix
 from vantage.errors import DegenerateGeometryError, InvalidInputError
@@ -175,6 +174,8 @@ def simplex_fit(c_cam_mm: ArrayLike, p_tracker_mm: ArrayLike, x0: ArrayLike | No
     else:
         x = np.asarray(x0, dtype=np.float64).reshape(6)
         q = np.concatenate([x[:3] * L, x[3:] - (pm - matrix_from_zyx(*x[:3]) @ cm)])
+    from scipy.optimize import minimize  # here: only the simplex needs it (≈ 50 MB and 0.3 s to import)
+
     step_mm = 0.1 * L
     fq = _cost(q, cc, pc, L)
     for _ in range(max_restarts + 1):
