@@ -8,6 +8,7 @@ the first inner corner with z = 0 on the board plane, lengths are mm. A rigid tr
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -16,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
-from vantage_viewer.reader import LocationData
+from vantage_viewer.reader import LocationData, ViewData
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -62,14 +63,32 @@ def mean_transform(estimates: Sequence[Rigid]) -> MeanTransform:
     """
     if not estimates:
         raise ValueError("mean_transform needs at least one estimate")
-    rs = np.array([r for r, _ in estimates])
-    ts = np.array([t for _, t in estimates])
+    return mean_of_stacked(np.array([r for r, _ in estimates]), np.array([t for _, t in estimates]))
+
+
+def mean_of_stacked(rs: NDArray[np.float64], ts: NDArray[np.float64]) -> MeanTransform:
+    """`mean_transform` of n estimates given stacked: rotations (n, 3, 3), translations (n, 3) mm; n ≥ 1."""
+    if len(rs) == 0:
+        raise ValueError("mean_transform needs at least one estimate")
     r_mean = project_to_rotation(rs.mean(axis=0))
     t_mean = ts.mean(axis=0)
-    cos = [(np.trace(r_mean.T @ r) - 1.0) / 2.0 for r in rs]
+    cos = (np.einsum("ij,nij->n", r_mean, rs) - 1.0) / 2.0  # trace(r_mean.T @ r) per estimate
     spread_rad = float(np.max(np.arccos(np.clip(cos, -1.0, 1.0))))
     spread_mm = float(np.max(np.linalg.norm(ts - t_mean, axis=1)))
-    return MeanTransform((r_mean, t_mean), len(estimates), spread_mm, spread_rad)
+    return MeanTransform((r_mean, t_mean), len(rs), spread_mm, spread_rad)
+
+
+def stacked_poses(views: Sequence[ViewData]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """cam_from_board of posed `views` stacked: rotations (n, 3, 3) and translations (n, 3) mm."""
+    poses = [v.cam_from_board for v in views]
+    return (np.array([r for r, _ in poses]).reshape(-1, 3, 3), np.array([t for _, t in poses]).reshape(-1, 3))
+
+
+def transform_points(rs: NDArray[np.float64], ts: NDArray[np.float64], points: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+    """Points (m, 3) of a source frame mapped by n rigid transforms target_from_source, stacked as rotations
+    (n, 3, 3) and translations (n, 3) mm: (n, m, 3) in the target frame, mm."""
+    return np.einsum("nij,mj->nmi", rs, points) + ts[:, None, :]
 
 
 WorldKind = Literal["tracker", "camera"]
@@ -96,9 +115,15 @@ def _shared_stop_transform(ref: LocationData, other: LocationData) -> MeanTransf
     """ref_cam_from_cam from the board poses both saw: mean over common stops of
     ref_cam_from_board · inv(cam_from_board). None if they share no stop."""
     ref_poses = {v.stop: v.cam_from_board for v in ref.posed_views()}
-    estimates = [compose(ref_poses[v.stop], invert(v.cam_from_board))
-                 for v in other.posed_views() if v.stop in ref_poses]
-    return mean_transform(estimates) if estimates else None
+    common = [v for v in other.posed_views() if v.stop in ref_poses]
+    if not common:
+        return None
+    r_ref = np.array([ref_poses[v.stop][0] for v in common])
+    t_ref = np.array([ref_poses[v.stop][1] for v in common])
+    r_other, t_other = stacked_poses(common)
+    rs = r_ref @ np.transpose(r_other, (0, 2, 1))  # ref_cam_from_board · board_from_cam, per stop
+    ts = t_ref - np.einsum("nij,nj->ni", rs, t_other)
+    return mean_of_stacked(rs, ts)
 
 
 def place_locations(locations: Sequence[LocationData]) -> Placement:
@@ -136,6 +161,7 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
         how[root.label] = "defines the world frame" + ("" if root.is_reference else " (the reference has no poses)")
     shared: dict[str, MeanTransform] = {}
     by_label = {loc.label: loc for loc in locations}
+    posed_stops = {loc.label: {v.stop for v in loc.posed_views()} for loc in locations}
     reference_first = sorted(locations, key=lambda loc: not loc.is_reference)
     progress = True
     while progress:
@@ -143,17 +169,19 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
         for loc in locations:
             if loc.label in placed or not loc.posed_views():
                 continue
-            best: tuple[LocationData, MeanTransform] | None = None
+            own = {v.stop for v in loc.posed_views()}
+            best: tuple[LocationData, int] | None = None  # count the shared stops first, average once
             for anchor in reference_first:
                 if anchor.label not in placed:
                     continue
-                mean = _shared_stop_transform(by_label[anchor.label], loc)
-                if mean is not None and (best is None or mean.n > best[1].n or
-                                         (anchor.is_reference and mean.n == best[1].n)):
-                    best = (anchor, mean)
+                n = len(own & posed_stops[anchor.label])
+                if n and (best is None or n > best[1] or (anchor.is_reference and n == best[1])):
+                    best = (anchor, n)
             if best is None:
                 continue
-            anchor, mean = best
+            anchor = best[0]
+            mean = _shared_stop_transform(by_label[anchor.label], loc)
+            assert mean is not None
             placed[loc.label] = compose(placed[anchor.label], mean.transform)
             shared[loc.label] = mean
             how[loc.label] = (f"from {mean.n} stop(s) shared with {anchor.label} (board poses; spread "
@@ -201,3 +229,32 @@ def board_mesh(board: Board, light: NDArray[np.uint8] = LIGHT, dark: NDArray[np.
     outline = np.array([(x0, y0, 0), (x1, y0, 0), (x1, y1, 0), (x0, y1, 0), (x0, y0, 0)], dtype=np.float64)
     return BoardMesh(np.array(vertices, dtype=np.float64), np.array(triangles, dtype=np.uint32),
                      np.array(colors, dtype=np.uint8), outline)
+
+
+@functools.lru_cache(maxsize=16)
+def board_parts(board: Board) -> BoardParts:
+    """The geometry drawn for a board (computed once per board)."""
+    return BoardParts(board_mesh(board), board.labelled_corners_board(), board.centre_board())
+
+
+@dataclass(frozen=True)
+class BoardParts:
+    """A board's drawn geometry in its own frame (mm): the mesh (with its outline), p1…p4 as the ΔY convention
+    labels them (4, 3), the centre (3,)."""
+
+    mesh: BoardMesh
+    corners: NDArray[np.float64]
+    centre: NDArray[np.float64]
+
+
+def frustum_points(K: NDArray[np.float64], width: int, height: int, depth_mm: float) -> NDArray[np.float64]:
+    """(5, 3) camera frame, mm: the optical centre, then the image corners (0, 0), (W, 0), (W, H), (0, H) px
+    back-projected through K (3, 3) px to z = `depth_mm` — the frustum a Rerun Pinhole draws."""
+    uv1 = np.array([[0.0, 0.0, 1.0], [width, 0.0, 1.0], [width, height, 1.0], [0.0, height, 1.0]])
+    rays = uv1 @ np.linalg.inv(K).T
+    return np.vstack([np.zeros(3), depth_mm * rays / rays[:, 2:3]])
+
+
+#: One strip through the five `frustum_points` tracing all 8 edges (the image rectangle, then the four rays
+#: from the optical centre 0; two rays are drawn twice, as no path covers each edge once).
+FRUSTUM_PATH = [1, 2, 3, 4, 1, 0, 3, 0, 2, 0, 4]

@@ -6,18 +6,24 @@ pose is cam_from_board (X_cam = R(rvec)·X_board + tvec).
 
 from __future__ import annotations
 
+import functools
+import json
 import re
+from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy.orm import Session
+from sqlalchemy import Text, cast, select
+from sqlalchemy.orm import Session, selectinload
 
 from vantage.core.board import Board
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.services.sessions import get_session
-from vantage.store.models import CameraLocation, Registration
+from vantage.store.models import CameraLocation, Image, Registration, View
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -69,9 +75,9 @@ class ViewData:
     def posed(self) -> bool:
         return self.detected and not self.excluded and self.rvec is not None and self.tvec_mm is not None
 
-    @property
+    @functools.cached_property
     def cam_from_board(self) -> Rigid:
-        """(R (3, 3), t (3,) mm) of the stored pose; raises if the view has none."""
+        """(R (3, 3), t (3,) mm) of the stored pose (computed once); raises if the view has none."""
         if self.rvec is None or self.tvec_mm is None:
             raise ValueError(f"stop {self.stop!r} has no board pose")
         return matrix_from_rvec(self.rvec), np.asarray(self.tvec_mm, dtype=np.float64)
@@ -112,6 +118,7 @@ class SessionData:
     board: Board
     locations: list[LocationData]
     tracker: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → (3,) mm, tracker frame
+    cache_dir: Path | None = None  # where derived images are cached (`vantage_viewer.undistort`); None: no cache
 
     @property
     def stops(self) -> list[str]:
@@ -137,39 +144,70 @@ def registration_data(rows: list[Registration]) -> tuple[RegistrationData | None
     return RegistrationData(tracker_from_cam, r.method, r.overall_mm, r.rms_mm, len(r.per_stop)), None
 
 
-def location_data(loc: CameraLocation, data_dir: Path) -> LocationData:
+def _json_text(column: Any) -> Any:
+    """The JSON column as its text (CAST in SQL, no JSON type processing): `view_data` parses it."""
+    return cast(column, Text)
+
+
+#: The View columns the scene shows (not corners_cam_mm), with the stored image's path and media type.
+#: The JSON arrays come as text: json.loads straight into numpy is twice as fast as the ORM's JSON type.
+_VIEW_COLUMNS = (View.location_id, View.stop_id, View.detected, View.excluded, View.failure_reason,
+                 _json_text(View.rvec), _json_text(View.tvec_mm), View.rms_px, _json_text(View.corners_px),
+                 _json_text(View.residuals_px), View.dy_mm, Image.path, Image.media_type)
+
+
+def _loads(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
+
+
+def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
+    """A ViewData from one row of `_VIEW_COLUMNS` (JSON as text; image path joined to `data_dir`)."""
+    (_, stop, detected, excluded, reason, rvec, tvec, rms, corners, residuals, dy, path, media) = row
+    rvec, tvec, corners, residuals = _loads(rvec), _loads(tvec), _loads(corners), _loads(residuals)
+    return ViewData(
+        stop=stop, detected=detected, excluded=excluded, failure_reason=reason, rvec=_array(rvec, (3,)),
+        tvec_mm=_array(tvec, (3,)), rms_px=rms, corners_px=None if corners is None else _array(corners, (-1, 2)),
+        residuals_px=None if residuals is None else _array(residuals, (-1, 2)), dy_mm=dy,
+        image_path=None if path is None else data_dir / path, media_type=media,
+    )
+
+
+def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
+    """A location's camera, registration and denormalised results with its `views` (sorted by stop here)."""
     cal = loc.calibration
     camera = None if cal is None else CameraData(
         fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist, dtype=np.float64),
         dist_model=cal.dist_model, width=cal.image_width, height=cal.image_height, rms_px=cal.rms_px,
     )
-    views = []
-    for v in loc.views:
-        n = None if v.corners_px is None else len(v.corners_px)
-        views.append(ViewData(
-            stop=v.stop_id, detected=v.detected, excluded=v.excluded, failure_reason=v.failure_reason,
-            rvec=_array(v.rvec, (3,)), tvec_mm=_array(v.tvec_mm, (3,)), rms_px=v.rms_px,
-            corners_px=None if n is None else _array(v.corners_px, (n, 2)),
-            residuals_px=None if v.residuals_px is None else _array(v.residuals_px, (len(v.residuals_px), 2)),
-            dy_mm=v.dy_mm, image_path=None if v.image is None else data_dir / v.image.path,
-            media_type=None if v.image is None else v.image.media_type,
-        ))
-    views.sort(key=lambda v: stop_sort_key(v.stop))
     registration, note = registration_data(loc.registrations)
     return LocationData(
-        label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera, views=views,
-        registration=registration, registration_note=note, dy_mean_mm=loc.delta_y_mean_mm,
-        overall_error_mm=loc.overall_error_mm, rms_px=loc.rms_px,
+        label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera,
+        views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
+        registration_note=note, dy_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
+        rms_px=loc.rms_px,
     )
 
 
 def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
-    """Everything the recording shows of session `session_id`; NotFoundError if it does not exist (or is importing)."""
+    """Everything the recording shows of session `session_id`; NotFoundError if it does not exist (or is importing).
+
+    Four queries whatever the size (session, locations with calibration and registrations, views joined to
+    their images, tracker readings): lazy loading cost one query per location and per image.
+    """
     s = get_session(db, session_id)
     b = s.board_spec
     board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,  # type: ignore[arg-type]
                   use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
                   outline_height_mm=b.outline_height_mm)
-    locations = [location_data(loc, data_dir) for loc in s.locations]
+    rows = db.scalars(select(CameraLocation).where(CameraLocation.session_id == s.id)
+                      .options(selectinload(CameraLocation.calibration), selectinload(CameraLocation.registrations))
+                      .order_by(CameraLocation.d_mm, CameraLocation.id)).all()
+    views: dict[int, list[ViewData]] = defaultdict(list)
+    for row in db.execute(select(*_VIEW_COLUMNS).outerjoin(Image, View.image_id == Image.id)
+                          .join(CameraLocation, View.location_id == CameraLocation.id)
+                          .where(CameraLocation.session_id == s.id)):
+        views[row[0]].append(view_data(row, data_dir))
+    locations = [location_data(loc, views[loc.id]) for loc in rows]
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in s.tracker_readings}
-    return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker)
+    return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker,
+                       cache_dir=data_dir / "cache")
