@@ -30,11 +30,12 @@ from vantage.cli.main import cli
 from vantage.core.rotation import matrix_from_rvec
 from vantage.errors import NotFoundError
 from vantage_viewer import web_assets
-from vantage_viewer.geometry import compose, invert, mean_transform
+from vantage_viewer.geometry import board_mesh, compose, invert, mean_transform
 from vantage_viewer.live import LiveStream
 from vantage_viewer.reader import read_session, stop_sort_key
 from vantage_viewer.recording import recording_bytes
 from vantage_viewer.scene import ERROR_MAGNIFICATION
+from vantage_viewer.undistort import JPEG_QUALITY, UndistortCache, cache_key, undistorted_jpeg
 
 
 class Rrd:
@@ -70,6 +71,10 @@ def f32(x: np.ndarray) -> np.ndarray:
     return np.asarray(x, dtype=np.float32).astype(np.float64)
 
 
+#: Relative rounding of a float64 → float32 conversion (half an ulp) plus the float64 arithmetic behind it.
+F32_ULP = float(np.finfo(np.float32).eps)
+
+
 @pytest.fixture
 def synthetic(db_factory, migrated):  # type: ignore[no-untyped-def]
     return make_synthetic_session(db_factory, migrated.data_dir)
@@ -98,25 +103,62 @@ def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated,
         k_cols = np.array(rrd.static(entity, "Pinhole:image_from_camera")[0]).reshape(3, 3, order="F")
         assert np.array_equal(k_cols, f32(K))
         assert rrd.static(entity, "Pinhole:resolution")[0] == [640.0, 480.0]
-    # One board per view, its transform the stored cam_from_board.
-    boards = {e for e in rrd.entities_with("Transform3D:translation") if "/boards/" in e}
-    expected = {f"/world/locations/{lb}/boards/{s}" for lb in ("LOC1", "LOC2") for s in STOPS[lb]}
-    expected |= {f"/unplaced/LOC3/boards/{s}" for s in STOPS["LOC3"]}
-    assert boards == expected
+    # Every posed view's board: one batch per location, with the exact stored cam_from_board per stop.
+    batches = {e for e in rrd.entities_with("cam_from_board_t_mm")}
+    assert batches == {"/world/locations/LOC1/boards", "/world/locations/LOC2/boards", "/unplaced/LOC3/boards"}
     with db_factory() as db:
         stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    board = synthetic.board
+    mesh = board_mesh(board)
     for loc in stored.locations:
         root = "world/locations" if loc.label != "LOC3" else "unplaced"
-        for view in loc.views:
-            entity = f"/{root}/{loc.label}/boards/{view.stop}"
+        entity = f"/{root}/{loc.label}/boards"
+        assert rrd.static(entity, "stop_id") == [v.stop for v in loc.views] == STOPS[loc.label]
+        rs = np.reshape(rrd.static(entity, "cam_from_board_R"), (-1, 3, 3))
+        ts = np.reshape(rrd.static(entity, "cam_from_board_t_mm"), (-1, 3))
+        centres = np.array(rrd.static(entity, "Points3D:positions"))
+        corners = np.array(rrd.static(f"{entity}/corners", "Points3D:positions")).reshape(-1, 4, 3)
+        vertices = np.array(rrd.static(f"{entity}/mesh", "Mesh3D:vertex_positions")).reshape(
+            -1, len(mesh.vertex_positions), 3)
+        outlines = rrd.static(f"{entity}/outline", "LineStrips3D:strips")
+        assert len(centres) == len(corners) == len(vertices) == len(outlines) == len(loc.views)
+        assert rrd.static(entity, "Points3D:labels") == STOPS[loc.label]
+        assert rrd.static(f"{entity}/corners", "Points3D:labels") == ["p1", "p2", "p3", "p4"] * len(loc.views)
+        for i, view in enumerate(loc.views):
             r = matrix_from_rvec(view.rvec)
-            assert np.array_equal(np.array(rrd.static(entity, "Transform3D:translation")[0]), f32(view.tvec_mm))
-            assert np.array_equal(np.array(rrd.static(entity, "Transform3D:mat3x3")[0]).reshape(3, 3, order="F"),
-                                  f32(r))
-            assert np.allclose(rrd.static(entity, "cam_from_board_t_mm"), view.tvec_mm, rtol=0, atol=1e-9)
-            assert np.allclose(np.reshape(rrd.static(entity, "cam_from_board_R"), (3, 3)), r, rtol=0, atol=1e-12)
+            assert np.allclose(ts[i], view.tvec_mm, rtol=0, atol=1e-9)
+            assert np.allclose(rs[i], r, rtol=0, atol=1e-12)
             truth_r, truth_t = synthetic.cam_from_board[(loc.label, view.stop)]
             assert np.allclose(view.tvec_mm, truth_t, atol=1e-9) and np.allclose(r, truth_r, atol=1e-9)
+            # The drawn board (camera frame, float32) is the board's own geometry at the truth pose.
+            for drawn, points in ((centres[i][None], board.centre_board()[None]),
+                                  (corners[i], board.labelled_corners_board()), (vertices[i], mesh.vertex_positions),
+                                  (np.array(outlines[i]), mesh.outline)):
+                expected = points @ truth_r.T + truth_t
+                assert np.max(np.abs(drawn - expected)) <= F32_ULP * np.max(np.abs(expected)), loc.label
+    # The current board: its pose at each stop of the location (float32 as Transform3D stores it).
+    board_poses = dict(rrd.columns["/world/locations/LOC2/board"]["Transform3D:translation"])
+    order = sorted(synthetic.all_stops(), key=stop_sort_key)
+    assert sorted(board_poses) == [order.index(s) for s in STOPS["LOC2"]]
+    for view in stored.locations[1].views:
+        assert np.array_equal(board_poses[order.index(view.stop)][0], f32(view.tvec_mm))
+    # Pattern-centric: per location a frustum at board_from_cam for every stop, apex = the optical centre.
+    apexes = np.array(rrd.static("/pattern/LOC1/centres", "Points3D:positions"))
+    strips = rrd.static("/pattern/LOC1/frustums", "LineStrips3D:strips")
+    assert len(apexes) == len(strips) == len(STOPS["LOC1"])
+    for i, stop in enumerate(STOPS["LOC1"]):
+        truth_r, truth_t = synthetic.cam_from_board[("LOC1", stop)]
+        centre_board = -truth_r.T @ truth_t
+        # Every vertex of the frustum strip, mapped back into the camera frame, is the optical centre or an image
+        # corner at the drawn depth (back-projecting to the pixel corners (0, 0) … (640, 480)).
+        rounding_mm = 2 * F32_ULP * np.max(np.abs(centre_board))  # float32 positions in the board frame
+        strip_cam = np.array(strips[i]) @ truth_r.T + truth_t
+        assert np.max(np.abs(apexes[i] - centre_board)) <= rounding_mm
+        apex, image_corners = strip_cam[5], strip_cam[[0, 1, 2, 3]]
+        assert np.linalg.norm(apex) <= rounding_mm
+        uv = image_corners @ K.T
+        tolerance_px = K[0, 0] * rounding_mm / image_corners[:, 2].min()
+        assert np.allclose(uv[:, :2] / uv[:, 2:], [[0, 0], [640, 0], [640, 480], [0, 480]], rtol=0, atol=tolerance_px)
     # The layout travels with the recording and names the three 3D tabs.
     assert rrd.blueprints, "no blueprint in the .rrd"
     texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
@@ -197,13 +239,56 @@ def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory,
     first = bytes(und[order.index(STOPS["LOC2"][0])][0])
     assert first[:3] == b"\xff\xd8\xff"
     assert cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_UNCHANGED).shape[:2] == (480, 640)
-    # At stop 01 LOC2 saw nothing: its image is cleared there, not left over from another stop.
-    assert order.index("01") not in blobs
+    # At stop 01 LOC2 saw nothing: its rows there are empty (nothing drawn), not left over from another stop;
+    # the current board vanishes there too (latest row at or before 01 is empty).
+    k01 = order.index("01")
+    assert blobs[k01] == [] and und[k01] == []
+    assert dict(rrd.columns[f"{cam}/corners/detected"]["Points2D:positions"])[k01] == []
+    mesh_rows = dict(rrd.columns["/world/locations/LOC2/board/mesh"]["Mesh3D:vertex_positions"])
+    n_vertices = len(board_mesh(synthetic.board).vertex_positions)
+    for k, stop in enumerate(order):  # what the viewer shows at stop k: the latest row at or before k
+        latest = [mesh_rows[j] for j in sorted(mesh_rows) if j <= k][-1:] or [[]]
+        assert len(latest[0]) == (n_vertices if stop in STOPS["LOC2"] else 0), stop
     for name, attr in (("rms_px", "rms_px"), ("dy_mm", "dy_mm")):
         series = dict(rrd.columns[f"/metrics/{name}/LOC1"]["Scalars:scalars"])
         assert sorted(series) == [order.index(s) for s in STOPS["LOC1"]]
         for view in stored["LOC1"].views:
             assert series[order.index(view.stop)][0] == pytest.approx(getattr(view, attr), rel=1e-12)
+
+
+def test_undistorted_images_are_cached_by_content_and_camera_model(db_factory, migrated, synthetic,
+                                                                   tmp_path) -> None:  # type: ignore[no-untyped-def]
+    with db_factory() as db:
+        stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    assert stored.cache_dir == migrated.data_dir / "cache"
+    recording_bytes(stored)
+    n_images = sum(1 for loc in stored.locations if loc.camera is not None for v in loc.views if v.image_path)
+    cached = sorted((stored.cache_dir / "undistorted").rglob("*.jpg"))
+    assert len(cached) == n_images > 0
+    loc = stored.locations[1]
+    view = loc.views[0]
+    contents = view.image_path.read_bytes()
+    cache = UndistortCache(stored.cache_dir)
+    first = cache.get(contents, loc.camera.K, loc.camera.dist)
+    assert (cache.hits, cache.misses) == (1, 0)
+    assert first == undistorted_jpeg(contents, loc.camera.K, loc.camera.dist)  # the cache holds what it would compute
+    # The undistorted copy decodes to exactly cv2.undistort of the stored image (same K as new camera matrix)
+    # JPEG-encoded at JPEG_QUALITY — and undistorting does change this image, so the raw one would not pass.
+    image = cv2.imdecode(np.frombuffer(contents, np.uint8), cv2.IMREAD_UNCHANGED)
+    truth = cv2.undistort(image, loc.camera.K, loc.camera.dist)
+    assert not np.array_equal(image, truth)
+    decoded = cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_UNCHANGED)
+    ok, buf = cv2.imencode(".jpg", truth, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    assert ok and np.array_equal(decoded, cv2.imdecode(buf, cv2.IMREAD_UNCHANGED))
+    # A new calibration is a new key: never a stale copy.
+    other = loc.camera.dist + np.array([0.01, 0, 0, 0, 0])
+    assert cache_key(contents, loc.camera.K, other) != cache_key(contents, loc.camera.K, loc.camera.dist)
+    cache.get(contents, loc.camera.K, other)
+    assert (cache.hits, cache.misses) == (1, 1)
+    assert len(list((stored.cache_dir / "undistorted").rglob("*.jpg"))) == n_images + 1
+    # Without a cache folder every call computes (the live stream and SessionData built by hand).
+    none = UndistortCache(None)
+    assert none.get(contents, loc.camera.K, loc.camera.dist) == first and none.misses == 1
 
 
 def test_placement_averages_the_shared_stops() -> None:
@@ -307,8 +392,10 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
         rrd = Rrd(out)
     assert [r.recording_id for r in rrd.recordings] == [f"vantage-session-{synthetic.session_id}"]
     view = stored.locations[1].views[2]
-    entity = f"/world/locations/LOC2/boards/{view.stop}"
-    assert np.allclose(rrd.static(entity, "cam_from_board_t_mm"), view.tvec_mm, atol=1e-9)
+    batches = rrd.columns["/world/locations/LOC2/boards"]  # re-logged with every view: the last is complete
+    stops, ts = batches["stop_id"][-1][1], np.reshape(batches["cam_from_board_t_mm"][-1][1], (-1, 3))
+    assert stops == STOPS["LOC2"]
+    assert np.allclose(ts[stops.index(view.stop)], view.tvec_mm, atol=1e-9)
     assert "laser-tracker frame" in rrd.columns["/world/README"]["TextDocument:text"][-1][1][0]
     t = np.array(rrd.columns["/world/locations/LOC2"]["world_from_cam_t_mm"][-1][1])
     assert np.allclose(t, synthetic.world_from_cam["LOC2"][1], atol=1e-9)  # placed once LOC1 was registered

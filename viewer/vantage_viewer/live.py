@@ -34,11 +34,12 @@ from vantage_viewer.recording import APPLICATION_ID, recording_id
 from vantage_viewer.scene import (
     TIMELINE,
     location_color,
-    log_board,
-    log_board_geometry,
+    log_boards,
     log_camera,
-    log_view_images,
     log_world,
+    send_board_geometry,
+    send_board_poses,
+    send_view_images,
 )
 
 log = logging.getLogger(__name__)
@@ -106,17 +107,16 @@ class LiveStream:
         color = location_color(self.session.locations.index(loc))
         k = self._stop_sequence(view.stop)
         if view.posed:
-            log_board(self.rec, self.session.board, f"{base}/boards/{view.stop}", view, color)
+            log_boards(self.rec, self.session.board, base, loc.views, color)  # the location's batch, so far
+            send_board_poses(self.rec, f"{base}/board", [k], [view])
+            send_board_geometry(self.rec, self.session.board, f"{base}/board", [k], [True], color)
             self.rec.set_time(TIMELINE, sequence=k)
-            r, t = view.cam_from_board
-            self.rec.log(f"{base}/board", rr.Transform3D(translation=t, mat3x3=r))
-            log_board_geometry(self.rec, self.session.board, f"{base}/board", color, show_labels=True, static=False)
             for name, value in (("rms_px", view.rms_px), ("dy_mm", view.dy_mm)):
                 if value is not None:
                     self.rec.log(f"metrics/{name}/{label}", rr.Scalars(float(value)))
+            self.rec.reset_time()
         if loc.camera is not None:
-            log_view_images(self.rec, base, loc, view, k, undistort=False)
-        self.rec.reset_time()
+            send_view_images(self.rec, base, loc, [(k, view)], undistort=None)
         if len(self.session.locations) > 1 and view.posed:
             self._replace()
 

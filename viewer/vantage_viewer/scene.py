@@ -1,40 +1,62 @@
 """One logging function per thing in the scene. Every function takes an explicit `rr.RecordingStream`.
 
+The scene is columnar: whatever changes along the `stop` timeline goes out as one `send_columns` per
+entity (a row per stop), and the many small static things (every board pose of a location, every camera
+pose around the board) are one entity each with many instances, their geometry placed with numpy.
 Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
 
-    world                                   world frame: tracker frame, or the reference camera's frame
-    world/README                            how the world frame was chosen and each camera placed
-    world/locations/LOC1                    LOC1's camera frame: Transform3D world_from_cam
-    world/locations/LOC1/camera             Pinhole (true K, resolution; OpenCV RDF)
-    world/locations/LOC1/camera/image       the stored image per stop (EncodedImage, bytes as stored)
-    world/locations/LOC1/camera/undistorted cv2.undistort of it, JPEG
-    world/locations/LOC1/camera/corners/…   detected and reprojected corners, px
-    world/locations/LOC1/boards/03          board frame at stop 03: Transform3D cam_from_board
-    world/locations/LOC1/board              the board at the current stop (timeline `stop`)
-    world/tracker/points                    tracker readings; centres/LOC1, errors_x50/LOC1 after registration
-    metrics/rms_px/LOC1, metrics/dy_mm/LOC1 per-view scalars on timeline `stop`
-    pattern                                 pattern-centric tree: the board frame, every camera pose around it
+    world                                    world frame: tracker frame, or the reference camera's frame
+    world/README                             how the world frame was chosen and each camera placed
+    world/locations/LOC1                     LOC1's camera frame: Transform3D world_from_cam (+ exact float64),
+                                             and a point at the optical centre labelled with its results
+    world/locations/LOC1/camera              Pinhole (true K, resolution; OpenCV RDF)
+    world/locations/LOC1/camera/image        the stored image per stop (EncodedImage, bytes as stored)
+    world/locations/LOC1/camera/undistorted  cv2.undistort of it, JPEG (cached, `vantage_viewer.undistort`)
+    world/locations/LOC1/camera/corners/…    detected and reprojected corners per stop, px
+    world/locations/LOC1/boards              every posed stop's board centre (labelled by stop id), camera
+                                             frame, with the exact poses as AnyValues: stop_id (n,),
+                                             cam_from_board_R (n·9, row-major), cam_from_board_t_mm (n·3)
+    world/locations/LOC1/boards/{mesh,outline,corners}  those boards' checkered meshes, outlines and
+                                             labelled corners p1…p4, one batch each, camera frame
+    world/locations/LOC1/board               the board at the current stop: Transform3D cam_from_board per
+                                             posed stop; its {mesh,outline,corners,centre} (board frame)
+                                             appear where the location saw the board, vanish where not
+    world/tracker/points                     tracker readings; centres/LOC1, errors_x50/LOC1 after registration
+    metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop`
+    pattern                                  pattern-centric tree (board frame): pattern/board, and per
+                                             location pattern/LOC1/frustums (every pose's frustum as a line
+                                             strip) and pattern/LOC1/centres (optical centres, by stop id)
 
 A location that cannot be placed in the world is logged under ``unplaced/LOC3`` (its own camera frame).
+On a stop where a location has no view (or no image, or no corners) its rows are empty: nothing is drawn.
 """
 
 from __future__ import annotations
 
-import functools
+from collections.abc import Sequence
 
-import cv2
 import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
-from vantage_viewer.geometry import Placement, Rigid, board_mesh, compose, invert
+from vantage.errors import InvalidInputError
+from vantage.store.files import sniff_image_type
+from vantage_viewer.geometry import (
+    FRUSTUM_PATH,
+    Placement,
+    board_parts,
+    compose,
+    frustum_points,
+    stacked_poses,
+    transform_points,
+)
 from vantage_viewer.reader import LocationData, SessionData, ViewData
+from vantage_viewer.undistort import UndistortCache
 
 TIMELINE = "stop"
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
-JPEG_QUALITY = 85
 
 PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)],
@@ -42,6 +64,7 @@ PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 DETECTED = (40, 220, 40)
 REPROJECTED = (255, 40, 200)
 TRACKER = (255, 200, 0)
+CORNER_LABELS = ("p1", "p2", "p3", "p4")
 
 
 def location_color(index: int) -> NDArray[np.uint8]:
@@ -60,6 +83,19 @@ def error_entity() -> str:
 def stop_index(session: SessionData) -> dict[str, int]:
     """Stop id → sequence number on the `stop` timeline (natural order of every stop id)."""
     return {s: i for i, s in enumerate(session.stops)}
+
+
+def _stop_column(seq: Sequence[int]) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn(TIMELINE, sequence=np.asarray(seq, dtype=np.int64))]
+
+
+def _rows(columns: rr.ComponentColumnList, lengths: dict[str, Sequence[int] | NDArray[np.int64]]
+          ) -> list[rr.ComponentColumn]:
+    """`columns` of one archetype with the components named in `lengths` (e.g. "Points3D:positions") split
+    into rows of those lengths; every other component gets one value per row, which applies to all of the
+    row's instances (a colour, a radius)."""
+    return [c.partition(lengths[c.component_descriptor().component])
+            if c.component_descriptor().component in lengths else c for c in columns]
 
 
 def log_world(rec: rr.RecordingStream, session: SessionData, placement: Placement) -> None:
@@ -103,13 +139,6 @@ def readme(session: SessionData, placement: Placement) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _any_rigid(prefix: str, transform: Rigid) -> rr.AnyValues:
-    """The exact float64 transform beside Rerun's float32 Transform3D (for tests and export)."""
-    r, t = transform
-    return rr.AnyValues(**{f"{prefix}_R": np.asarray(r, dtype=np.float64).ravel(),
-                           f"{prefix}_t_mm": np.asarray(t, dtype=np.float64)})
-
-
 def image_plane_mm(loc: LocationData) -> float:
     """Frustum depth drawn for a camera: a quarter of its median board distance (mm), 100 mm without poses."""
     z = [float(v.tvec_mm[2]) for v in loc.posed_views() if v.tvec_mm is not None]
@@ -123,15 +152,19 @@ def camera_label(loc: LocationData) -> str:
     return f"{loc.label}  ΔY(mean) {dy}  error {err}  rms {rms}"
 
 
-def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
+def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: tuple | None,
                color: NDArray[np.uint8]) -> None:
-    """The location's frame (Transform3D world_from_cam when placed), its label and its pinhole frustum."""
+    """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
+    world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre and its
+    pinhole frustum."""
+    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)], show_labels=True)
     if world_from_cam is not None:
         r, t = world_from_cam
-        rec.log(base, rr.Transform3D(translation=t, mat3x3=r), _any_rigid("world_from_cam", world_from_cam),
-                static=True)
-    rec.log(f"{base}/label", rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)],
-                                         show_labels=True), static=True)
+        rec.log(base, rr.Transform3D(translation=t, mat3x3=r),
+                rr.AnyValues(world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
+                             world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), label, static=True)
+    else:
+        rec.log(base, label, static=True)
     if loc.camera is not None:
         cam = loc.camera
         pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
@@ -139,127 +172,149 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(f"{base}/camera", pinhole, static=True)
 
 
-def log_board(rec: rr.RecordingStream, board: Board, path: str, view: ViewData, color: NDArray[np.uint8],
-              *, show_labels: bool = False) -> None:
-    """A board frame at its stored pose: checkered mesh, p1…p4 as the ΔY convention labels them, the centre."""
-    cam_from_board = view.cam_from_board
-    r, t = cam_from_board
-    rec.log(path, rr.Transform3D(translation=t, mat3x3=r), _any_rigid("cam_from_board", cam_from_board),
-            rr.AnyValues(stop_id=view.stop), static=True)
-    log_board_geometry(rec, board, path, color, show_labels=show_labels, static=True)
-
-
-def log_board_geometry(rec: rr.RecordingStream, board: Board, path: str, color: NDArray[np.uint8], *,
-                       show_labels: bool, static: bool) -> None:
-    """Mesh, outline, labelled corners and centre of a board, in its own frame (mm)."""
-    mesh, outline, corners, centre = _board_archetypes(board, tuple(int(c) for c in color), show_labels)
-    rec.log(f"{path}/mesh", mesh, static=static)
-    rec.log(f"{path}/outline", outline, static=static)
-    rec.log(f"{path}/corners", corners, static=static)
-    rec.log(f"{path}/centre", centre, static=static)
-
-
-@functools.lru_cache(maxsize=64)
-def _board_archetypes(board: Board, color: tuple[int, ...], show_labels: bool) -> tuple[
-        rr.Mesh3D, rr.LineStrips3D, rr.Points3D, rr.Points3D]:
-    """The four archetypes of a board's geometry, built once per board, colour and labelling (a session
-    logs the same board hundreds of times: every stop of every location, and the current board per stop)."""
-    mesh = board_mesh(board)
+def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence[ViewData],
+               color: NDArray[np.uint8]) -> None:
+    """Every posed view's board at its stored pose, static, as one batch per kind in the camera frame (mm):
+    `base/boards` (centres labelled by stop id, and the exact poses), its mesh, outline and corners p1…p4."""
+    posed = [v for v in views if v.posed]
+    if not posed:
+        return
+    n = len(posed)
+    rs, ts = stacked_poses(posed)
+    parts = board_parts(board)
+    mesh = parts.mesh
+    nv = len(mesh.vertex_positions)
     radius = 0.08 * board.square_mm
-    return (
-        rr.Mesh3D(vertex_positions=mesh.vertex_positions, triangle_indices=mesh.triangle_indices,
-                  vertex_colors=mesh.vertex_colors),
-        rr.LineStrips3D([mesh.outline], colors=[color], radii=[0.5 * radius]),
-        rr.Points3D(board.labelled_corners_board(), radii=[radius], colors=[color],
-                    labels=["p1", "p2", "p3", "p4"], show_labels=show_labels),
-        rr.Points3D([board.centre_board()], radii=[1.5 * radius], colors=[color]),
-    )
+    path = f"{base}/boards"
+    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=[1.5 * radius],
+                              colors=[color], labels=[v.stop for v in posed], show_labels=False),
+            rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
+                         cam_from_board_t_mm=ts.reshape(-1)), static=True)
+    triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
+    rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
+                                      triangle_indices=triangles.reshape(-1, 3),
+                                      vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
+    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=[color],
+                                               radii=[0.5 * radius]), static=True)
+    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
+                                           colors=[color], labels=list(CORNER_LABELS) * n, show_labels=False),
+            static=True)
 
 
-def log_boards(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData, color: NDArray[np.uint8]) -> None:
-    """Every posed view's board, each in its own entity `base/boards/<stop>` (static: all visible at once)."""
-    for view in loc.posed_views():
-        log_board(rec, board, f"{base}/boards/{view.stop}", view, color)
+def send_board_poses(rec: rr.RecordingStream, path: str, seq: Sequence[int], views: Sequence[ViewData]) -> None:
+    """Transform3D cam_from_board of posed `views` at stop indices `seq`, one column send."""
+    rs, ts = stacked_poses(views)
+    rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Transform3D.columns(translation=ts, mat3x3=rs))
 
 
-def log_current_board(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData,
-                      stops: dict[str, int]) -> None:
-    """`base/board`: the board of the current stop, moving along the `stop` timeline (transforms in one column
-    batch); at stops this location did not see, it is cleared."""
+def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: Sequence[int] | None,
+                        visible: Sequence[bool], color: NDArray[np.uint8] | tuple[int, int, int]) -> None:
+    """A board's mesh, outline, labelled corners and centre in its own frame (mm) under `path`, one column send
+    per kind: at stop index seq[i] the whole board if visible[i], else nothing (empty rows hide it). With `seq`
+    None the one row of `visible` is static."""
+    parts = board_parts(board)
+    mesh = parts.mesh
+    shown = int(sum(visible))
+    radius = 0.08 * board.square_mm
+    color = tuple(int(c) for c in color)
+
+    def lengths(per_board: int) -> NDArray[np.int64]:
+        return np.where(np.asarray(visible, dtype=bool), per_board, 0)
+
+    index = [] if seq is None else _stop_column(seq)
+    rows = len(visible)
+    nv, nt = len(mesh.vertex_positions), len(mesh.triangle_indices)
+    rec.send_columns(f"{path}/mesh", indexes=index, columns=_rows(rr.Mesh3D.columns(
+        vertex_positions=np.tile(mesh.vertex_positions, (shown, 1)),
+        vertex_colors=np.tile(mesh.vertex_colors, (shown, 1)),
+        triangle_indices=np.tile(mesh.triangle_indices, (shown, 1))),
+        {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
+         "Mesh3D:triangle_indices": lengths(nt)}))
+    rec.send_columns(f"{path}/outline", indexes=index, columns=_rows(rr.LineStrips3D.columns(
+        strips=[mesh.outline] * shown, colors=[color] * rows, radii=[0.5 * radius] * rows),
+        {"LineStrips3D:strips": lengths(1)}))
+    rec.send_columns(f"{path}/corners", indexes=index, columns=_rows(rr.Points3D.columns(
+        positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown, colors=[color] * rows,
+        radii=[radius] * rows, show_labels=[True] * rows), {"Points3D:positions": lengths(4),
+                                                            "Points3D:labels": lengths(4)}))
+    rec.send_columns(f"{path}/centre", indexes=index, columns=_rows(rr.Points3D.columns(
+        positions=np.tile(parts.centre, (shown, 1)), colors=[color] * rows, radii=[1.5 * radius] * rows),
+        {"Points3D:positions": lengths(1)}))
+
+
+def send_current_board(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData,
+                       stops: dict[str, int]) -> None:
+    """`base/board`: the board of the current stop, moving along the `stop` timeline; at stops this location
+    did not see it vanishes. The geometry only needs a row where it appears or vanishes (latest-at)."""
     posed = loc.posed_views()
     if not posed:
         return
-    seq = np.array([stops[v.stop] for v in posed])
-    rs = np.array([v.cam_from_board[0] for v in posed])
-    ts = np.array([v.cam_from_board[1] for v in posed])
-    rec.send_columns(f"{base}/board", indexes=[rr.TimeColumn(TIMELINE, sequence=seq)],
-                     columns=rr.Transform3D.columns(translation=ts, mat3x3=rs))
+    send_board_poses(rec, f"{base}/board", [stops[v.stop] for v in posed], posed)
     seen = {v.stop for v in posed}
+    seq, visible, before = [], [], False
     for stop, k in stops.items():
-        rec.set_time(TIMELINE, sequence=k)
-        if stop in seen:
-            log_board_geometry(rec, board, f"{base}/board", np.array(REPROJECTED, dtype=np.uint8), show_labels=True,
-                               static=False)
-        else:
-            rec.log(f"{base}/board", rr.Clear(recursive=True))
-    rec.reset_time()
+        now = stop in seen
+        if now != before:
+            seq.append(k)
+            visible.append(now)
+            before = now
+    send_board_geometry(rec, board, f"{base}/board", seq, visible, REPROJECTED)
 
 
-def undistorted_jpeg(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> bytes:
-    """The image decoded, undistorted with cv2.undistort (same K as new camera matrix) and encoded as JPEG."""
-    img = cv2.imdecode(np.frombuffer(contents, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError("stored image could not be decoded")
-    if img.dtype != np.uint8:  # 16-bit PNG/TIFF: scale to 8 bits for JPEG
-        img = cv2.convertScaleAbs(img, alpha=255.0 / max(1, int(img.max())))
-    ok, buf = cv2.imencode(".jpg", cv2.undistort(img, K, dist), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    if not ok:
-        raise ValueError("undistorted image could not be encoded as JPEG")
-    return buf.tobytes()
-
-
-def log_view_images(rec: rr.RecordingStream, base: str, loc: LocationData, view: ViewData, k: int, *,
-                    undistort: bool = True) -> None:
-    """At stop index k under the pinhole: the stored image (bytes as stored), its undistorted copy, and the
-    detected and reprojected corners (reprojected = detected + stored residuals), px."""
-    rec.set_time(TIMELINE, sequence=k)
-    cam = f"{base}/camera"
-    if view.image_path is not None and view.image_path.is_file():
+def _image(view: ViewData) -> tuple[bytes, str] | None:
+    """The stored file's bytes and media type, or None if the view has no (readable) image file."""
+    if view.image_path is None:
+        return None
+    try:
         contents = view.image_path.read_bytes()
-        rec.log(f"{cam}/image", rr.EncodedImage(contents=contents, media_type=view.media_type, draw_order=0.0))
-        if undistort and loc.camera is not None:
-            jpeg = undistorted_jpeg(contents, loc.camera.K, loc.camera.dist)
-            rec.log(f"{cam}/undistorted", rr.EncodedImage(contents=jpeg, media_type="image/jpeg", draw_order=0.0))
-    else:
-        rec.log(f"{cam}/image", rr.Clear(recursive=False))
-        rec.log(f"{cam}/undistorted", rr.Clear(recursive=False))
-    if view.corners_px is not None:
-        rec.log(f"{cam}/corners/detected", rr.Points2D(view.corners_px, colors=[DETECTED], radii=[2.0], draw_order=2.0))
-        if view.residuals_px is not None:
-            reprojected = view.corners_px + view.residuals_px
-            rec.log(f"{cam}/corners/reprojected", rr.Points2D(reprojected, colors=[REPROJECTED], radii=[1.5],
-                                                             draw_order=3.0))
-        else:
-            rec.log(f"{cam}/corners/reprojected", rr.Clear(recursive=False))
-    else:
-        rec.log(f"{cam}/corners", rr.Clear(recursive=True))
+    except FileNotFoundError:
+        return None
+    if view.media_type is not None:
+        return contents, view.media_type
+    try:
+        return contents, sniff_image_type(contents[:16])[0]
+    except InvalidInputError:
+        return None
 
 
-def log_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int], *,
-               undistort: bool = True) -> None:
-    """Images and corners of every view on the `stop` timeline; cleared at stops the location has no view of."""
+def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
+                     rows: Sequence[tuple[int, ViewData | None]], undistort: UndistortCache | None) -> None:
+    """Under the pinhole, one row per (stop index, view or None): the stored image (bytes as stored), its
+    undistorted copy (skipped when `undistort` is None) and the detected and reprojected corners (reprojected =
+    detected + stored residuals), px; rows without a view, image or corners are empty."""
+    cam = f"{base}/camera"
+    index = _stop_column([k for k, _ in rows])
+    views = [v for _, v in rows]
+    n = len(views)
+    images = [None if v is None else _image(v) for v in views]
+    blobs = [im[0] for im in images if im is not None]
+    has_image = np.array([im is not None for im in images], dtype=np.int64)
+    per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
+    rec.send_columns(f"{cam}/image", indexes=index, columns=_rows(rr.EncodedImage.columns(
+        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=[0.0] * n), per_image))
+    if undistort is not None and loc.camera is not None:
+        K, dist = loc.camera.K, loc.camera.dist
+        jpegs = [undistort.get(b, K, dist) for b in blobs]
+        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=_rows(rr.EncodedImage.columns(
+            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=[0.0] * n), per_image))
+    detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
+    reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
+                   and v.residuals_px is not None else np.zeros((0, 2)) for v in views]
+    for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
+                                                ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
+        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=_rows(rr.Points2D.columns(
+            positions=np.concatenate(points).reshape(-1, 2), colors=[color] * n, radii=[radius] * n,
+            draw_order=[order] * n), {"Points2D:positions": [len(p) for p in points]}))
+
+
+def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int],
+                undistort: UndistortCache | None) -> None:
+    """Images and corners of every view, a row at every stop of the timeline (empty where the location has
+    no view of it)."""
     if loc.camera is None:
         return
     by_stop = {v.stop: v for v in loc.views}
-    for stop, k in stops.items():
-        view = by_stop.get(stop)
-        if view is None:
-            rec.set_time(TIMELINE, sequence=k)
-            for child in ("image", "undistorted", "corners"):  # not the pinhole itself
-                rec.log(f"{base}/camera/{child}", rr.Clear(recursive=True))
-            continue
-        log_view_images(rec, base, loc, view, k, undistort=undistort)
-    rec.reset_time()
+    send_view_images(rec, base, loc, [(k, by_stop.get(stop)) for stop, k in stops.items()], undistort)
 
 
 def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int], color: NDArray[np.uint8]) -> None:
@@ -272,8 +327,7 @@ def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int
                 static=True)
         if pairs:
             seq, val = zip(*pairs, strict=True)
-            rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, sequence=np.array(seq))],
-                             columns=rr.Scalars.columns(scalars=np.array(val)))
+            rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
 
 
 def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[np.float64]]
@@ -296,7 +350,8 @@ def log_tracker(rec: rr.RecordingStream, session: SessionData, placement: Placem
     """Tracker readings, and per registered location its board centres and ×ERROR_MAGNIFICATION error arrows."""
     if placement.world != "tracker" or not session.tracker:
         return
-    stops = sorted(session.tracker, key=lambda s: session.stops.index(s))
+    order = {s: i for i, s in enumerate(session.stops)}
+    stops = sorted(session.tracker, key=order.__getitem__)
     points = np.array([session.tracker[s] for s in stops])
     radius = 0.1 * session.board.square_mm
     rec.log("world/tracker/points", rr.Points3D(points, radii=[radius], colors=[TRACKER], labels=stops,
@@ -315,49 +370,50 @@ def log_tracker(rec: rr.RecordingStream, session: SessionData, placement: Placem
 
 
 def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
-    """MATLAB showExtrinsics' pattern-centric view: the board fixed at `pattern`, a small frustum per
-    (location, stop) at board_from_cam = inv(cam_from_board)."""
+    """MATLAB showExtrinsics' pattern-centric view: the board fixed at `pattern`, and per location a frustum
+    for every stop at board_from_cam = inv(cam_from_board), drawn as line strips (one batch per location)."""
     board = session.board
     rec.log("pattern", rr.ViewCoordinates.RDF, static=True)
-    log_board_geometry(rec, board, "pattern/board", np.array((90, 90, 90), dtype=np.uint8), show_labels=True,
-                       static=True)
-    size = max(board.width_mm, board.height_mm)
+    send_board_geometry(rec, board, "pattern/board", None, [True], (90, 90, 90))
+    depth = 0.3 * max(board.width_mm, board.height_mm)
     for i, loc in enumerate(session.locations):
-        if loc.camera is None:
+        posed = loc.posed_views()
+        if loc.camera is None or not posed:
             continue
         color = location_color(i)
-        for v in loc.posed_views():
-            r, t = invert(v.cam_from_board)
-            path = f"pattern/{loc.label}/{v.stop}"
-            rec.log(path, rr.Transform3D(translation=t, mat3x3=r), static=True)
-            rec.log(f"{path}/camera", rr.Pinhole(image_from_camera=loc.camera.K,
-                                                 resolution=[loc.camera.width, loc.camera.height],
-                                                 camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3 * size,
-                                                 color=color), static=True)
+        r_cb, t_cb = stacked_poses(posed)
+        r_bc = np.transpose(r_cb, (0, 2, 1))  # board_from_cam = inv(cam_from_board), per stop
+        t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
+        corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, loc.camera.width, loc.camera.height,
+                                                              depth))
+        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],
+                                                                 radii=[0.004 * depth]), static=True)
+        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=[color], radii=[0.02 * depth],
+                                                            labels=[v.stop for v in posed], show_labels=False),
+                static=True)
 
 
 def log_location(rec: rr.RecordingStream, session: SessionData, placement: Placement, index: int, *,
-                 undistort: bool = True, stops: dict[str, int] | None = None) -> None:
+                 undistort: UndistortCache | None, stops: dict[str, int] | None = None) -> None:
     """Everything of one location: camera, boards, current board, images and metrics."""
     loc = session.locations[index]
     stops = stops if stops is not None else stop_index(session)
     base = location_path(loc.label, placement)
     color = location_color(index)
     log_camera(rec, loc, base, placement.world_from_cam.get(loc.label), color)
-    log_boards(rec, session.board, base, loc, color)
-    log_current_board(rec, session.board, base, loc, stops)
-    log_images(rec, base, loc, stops, undistort=undistort)
+    log_boards(rec, session.board, base, loc.views, color)
+    send_current_board(rec, session.board, base, loc, stops)
+    send_images(rec, base, loc, stops, undistort)
     log_metrics(rec, loc, stops, color)
 
 
 def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placement, *,
                 undistort: bool = True) -> None:
-    """The whole scene of a session."""
+    """The whole scene of a session; undistorted images come from (and go to) the session's cache dir."""
     stops = stop_index(session)
+    cache = UndistortCache(session.cache_dir) if undistort else None
     log_world(rec, session, placement)
     for i in range(len(session.locations)):
-        log_location(rec, session, placement, i, undistort=undistort, stops=stops)
+        log_location(rec, session, placement, i, undistort=cache, stops=stops)
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
-
-
