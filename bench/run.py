@@ -408,40 +408,140 @@ def bench_placements(ctx: Context) -> dict[str, Any]:
 # --- 6: the Rerun recording -----------------------------------------------------------------------------------
 
 
-def _bare_columns(session: Any) -> bytes:
-    """The same arrays as the recording (board transforms, detected and reprojected corners, rms and Δy per
-    view) sent with one `send_columns` per entity and kind, into a memory recording."""
+def _bare_arrays(session: Any) -> list[tuple[str, str, dict[str, Any]]]:
+    """Every array the recording of `session` carries, computed up front (untimed): a list of (entity, kind,
+    arrays) for `_bare_columns`; arrays with a "seq" go on the `stop` timeline, the others are static. Images
+    are the stored files' bytes and their undistorted JPEGs as the scene's cache holds them (so the recording
+    must have been built once before, as the benchmark does)."""
+    import numpy as np
+
+    from vantage_viewer.geometry import (
+        FRUSTUM_PATH,
+        board_parts,
+        frustum_points,
+        place_locations,
+        stacked_poses,
+        transform_points,
+    )
+    from vantage_viewer.scene import image_plane_mm, location_path
+    from vantage_viewer.undistort import UndistortCache
+
+    placement = place_locations(session.locations)
+    cache = UndistortCache(session.cache_dir)
+    parts = board_parts(session.board)
+    mesh, nv = parts.mesh, len(parts.mesh.vertex_positions)
+    depth = 0.3 * max(session.board.width_mm, session.board.height_mm)
+    stops = {s: i for i, s in enumerate(session.stops)}
+    out: list[tuple[str, str, dict[str, Any]]] = []
+    for loc in session.locations:
+        base = location_path(loc.label, placement)
+        views, cam = loc.posed_views(), loc.camera
+        rs, ts = stacked_poses(views)
+        n = len(views)
+        seq = np.array([stops[v.stop] for v in views])
+        first = seq[:1]  # every location of the fixture sees every stop: its current board appears once
+        if loc.label in placement.world_from_cam:
+            r, t = placement.world_from_cam[loc.label]
+            out.append((base, "transform", {"mat3x3": r[None], "translation": t[None]}))
+        out.append((f"{base}/camera", "pinhole", {"K": cam.K, "resolution": [cam.width, cam.height],
+                                                  "distance": image_plane_mm(loc)}))
+        out.append((f"{base}/boards", "points3d", {"positions": transform_points(rs, ts, parts.centre[None])[:, 0]}))
+        out.append((f"{base}/boards/mesh", "mesh", {
+            "vertex_positions": transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
+            "triangle_indices": (mesh.triangle_indices[None] + nv * np.arange(n, dtype=np.uint32)[:, None, None]
+                                 ).reshape(-1, 3), "vertex_colors": np.tile(mesh.vertex_colors, (n, 1))}))
+        out.append((f"{base}/boards/outline", "strips", {"strips": transform_points(rs, ts, mesh.outline)}))
+        out.append((f"{base}/boards/corners", "points3d", {
+            "positions": transform_points(rs, ts, parts.corners).reshape(-1, 3)}))
+        out.append((f"{base}/board", "transform", {"seq": seq, "mat3x3": rs, "translation": ts}))
+        out.append((f"{base}/board/mesh", "mesh", {"seq": first, "vertex_positions": mesh.vertex_positions,
+                                                   "triangle_indices": mesh.triangle_indices,
+                                                   "vertex_colors": mesh.vertex_colors}))
+        out.append((f"{base}/board/outline", "strips", {"seq": first, "strips": mesh.outline[None]}))
+        out.append((f"{base}/board/corners", "points3d", {"seq": first, "positions": parts.corners}))
+        out.append((f"{base}/board/centre", "points3d", {"seq": first, "positions": parts.centre[None]}))
+        blobs = [v.image_path.read_bytes() for v in views]
+        out.append((f"{base}/camera/image", "images", {"seq": seq, "blobs": blobs, "media": [v.media_type
+                                                                                            for v in views]}))
+        out.append((f"{base}/camera/undistorted", "images", {
+            "seq": seq, "blobs": [cache.get(b, cam.K, cam.dist) for b in blobs], "media": ["image/jpeg"] * n}))
+        for name, points in (("detected", [v.corners_px for v in views]),
+                             ("reprojected", [v.corners_px + v.residuals_px for v in views])):
+            out.append((f"{base}/camera/corners/{name}", "points2d", {
+                "seq": seq, "positions": np.concatenate(points), "lengths": [len(p) for p in points]}))
+        for name in ("rms_px", "dy_mm"):
+            out.append((f"metrics/{name}/{loc.label}", "scalars", {
+                "seq": seq, "values": np.array([getattr(v, name) for v in views])}))
+        r_bc = np.transpose(rs, (0, 2, 1))
+        t_bc = -np.einsum("nij,nj->ni", r_bc, ts)
+        frustums = transform_points(r_bc, t_bc, frustum_points(cam.K, cam.width, cam.height, depth))
+        out.append((f"pattern/{loc.label}/frustums", "strips", {"strips": frustums[:, FRUSTUM_PATH]}))
+        out.append((f"pattern/{loc.label}/centres", "points3d", {"positions": t_bc}))
+    if misses := cache.misses:
+        raise RuntimeError(f"{misses} undistorted images were not cached: build the recording once first")
+    return out
+
+
+def _bare_columns(arrays: list[tuple[str, str, dict[str, Any]]]) -> bytes:
+    """The bare baseline: each entry of `_bare_arrays` sent with one `send_columns` (static without a "seq",
+    else one row per stop index; the geometry entries are one row of all their instances) into a memory
+    recording, drained to bytes.
+
+    Both sides carry the same arrays: per location its world transform and pinhole, every board pose's centre,
+    mesh (vertices, triangles, colours), outline and corners in the camera frame, the current board's poses and
+    geometry, the stored image bytes and undistorted JPEG per stop, detected and reprojected corners, rms and
+    Δy per view, and the pattern-centric frustums and optical centres. What only the recording has is our
+    overhead: reading the database and the files, computing the placement and the geometry, the README, labels,
+    styles (colours, radii, draw order), the exact float64 poses as AnyValues, the empty rows that hide things
+    at stops a location did not see, and the blueprint.
+    """
     import numpy as np
     import rerun as rr
 
     rec = rr.RecordingStream("vantage-bench", recording_id="bare")
     memory = rec.memory_recording()
-    stops = {s: i for i, s in enumerate(session.stops)}
-    for loc in session.locations:
-        views = loc.posed_views()
-        seq = rr.TimeColumn("stop", sequence=np.array([stops[v.stop] for v in views]))
-        base = f"world/locations/{loc.label}"
-        rec.send_columns(f"{base}/board", indexes=[seq], columns=rr.Transform3D.columns(
-            translation=np.array([v.tvec_mm for v in views]), mat3x3=np.array([v.cam_from_board[0] for v in views])))
-        detected = np.concatenate([v.corners_px for v in views])
-        reprojected = np.concatenate([v.corners_px + v.residuals_px for v in views])
-        lengths = [len(v.corners_px) for v in views]
-        rec.send_columns(f"{base}/camera/corners/detected", indexes=[seq],
-                         columns=rr.Points2D.columns(positions=detected).partition(lengths))
-        rec.send_columns(f"{base}/camera/corners/reprojected", indexes=[seq],
-                         columns=rr.Points2D.columns(positions=reprojected).partition(lengths))
-        for name in ("rms_px", "dy_mm"):
-            rec.send_columns(f"metrics/{name}/{loc.label}", indexes=[seq],
-                             columns=rr.Scalars.columns(scalars=np.array([getattr(v, name) for v in views])))
+    for entity, kind, a in arrays:
+        index = [rr.TimeColumn("stop", sequence=a["seq"])] if "seq" in a else []
+
+        def one_row(columns: Any, n: int) -> Any:  # geometry entries are one row (static, or at one stop)
+            return columns.partition([n])
+
+        if kind == "transform":
+            columns = rr.Transform3D.columns(translation=a["translation"], mat3x3=a["mat3x3"])
+        elif kind == "pinhole":
+            columns = rr.Pinhole.columns(image_from_camera=a["K"][None], resolution=[a["resolution"]],
+                                         image_plane_distance=[a["distance"]])
+        elif kind == "points3d":
+            columns = one_row(rr.Points3D.columns(positions=a["positions"]), len(a["positions"]))
+        elif kind == "mesh":
+            columns = [*one_row(rr.Mesh3D.columns(vertex_positions=a["vertex_positions"],
+                                                  vertex_colors=a["vertex_colors"]), len(a["vertex_positions"])),
+                       *one_row(rr.Mesh3D.columns(triangle_indices=a["triangle_indices"]),
+                                len(a["triangle_indices"]))]
+        elif kind == "strips":
+            columns = one_row(rr.LineStrips3D.columns(strips=a["strips"]), len(a["strips"]))
+        elif kind == "images":
+            columns = rr.EncodedImage.columns(blob=a["blobs"], media_type=a["media"])
+        elif kind == "points2d":
+            columns = rr.Points2D.columns(positions=a["positions"]).partition(a["lengths"])
+        elif kind == "scalars":
+            columns = rr.Scalars.columns(scalars=np.asarray(a["values"]))
+        else:
+            raise ValueError(f"unknown kind {kind!r}")
+        rec.send_columns(entity, indexes=index, columns=columns)
     rec.flush()
     return memory.drain_as_bytes()
 
 
 def bench_recording(ctx: Context) -> dict[str, Any]:
+    """The .rrd of a stored session as the dashboard's route builds it (read the session from the database,
+    place the cameras, log the scene with its undistorted images from the cache, drain to bytes) against
+    `_bare_columns` of the same arrays. The first build fills the undistortion cache and is timed apart
+    (`cold_first_build_s`); `build_only_ratio` times the build from the session already read."""
     from bench.fixtures import data_dir, stored_session
     from vantage.store.db import make_engine, make_session_factory
     from vantage_viewer.reader import read_session
-    from vantage_viewer.recording import session_recording_bytes
+    from vantage_viewer.recording import recording_bytes, session_recording_bytes
 
     s = ctx.sizes
     settings = data_dir(ctx.root, "recording")
@@ -457,19 +557,28 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
             with factory() as db:
                 sizes["recording"] = len(session_recording_bytes(db, sid, settings.data_dir))
 
+        cold_s, _ = timed(candidate)  # the first build undistorts every image into the cache
+        arrays = _bare_arrays(session)
+
         def baseline() -> None:
-            sizes["bare"] = len(_bare_columns(session))
+            sizes["bare"] = len(_bare_columns(arrays))
+
+        def build_only() -> None:  # from the session already read, as the baseline starts from its arrays
+            recording_bytes(session)
 
         pairs = interleave(candidate, baseline, s.rrd_repeats)
+        build = interleave(build_only, baseline, s.rrd_repeats)
     finally:
         engine.dispose()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
     st = summary(pairs.ratios())
     return result(6, f".rrd of a stored session, {s.rrd_locations} locations × {s.rrd_views} views", st["median"],
                   "× bare send_columns", "<= 2",
-                  f"bare send_columns of the same transforms, corners and scalars, median "
-                  f"{summary(pairs.baseline_s)['median'] * 1e3:.0f} ms", s.rrd_repeats, st,
-                  recording_s=summary(pairs.candidate_s), recording_mb=round(sizes["recording"] / 1e6, 2),
+                  f"bare send_columns of the same arrays (poses, board geometry, image and undistorted bytes, "
+                  f"corners, scalars, frustums), median {summary(pairs.baseline_s)['median'] * 1e3:.0f} ms",
+                  s.rrd_repeats, st, recording_s=summary(pairs.candidate_s), baseline_s=summary(pairs.baseline_s),
+                  build_only_ratio=summary(build.ratios()), build_only_s=summary(build.candidate_s),
+                  cold_first_build_s=round(cold_s, 3), recording_mb=round(sizes["recording"] / 1e6, 2),
                   bare_mb=round(sizes["bare"] / 1e6, 2))
 
 
