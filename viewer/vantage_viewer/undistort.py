@@ -1,7 +1,8 @@
 """The undistorted copy of a stored image (cv2.undistort, JPEG), cached by content under the data dir.
 
-Undistorting and re-encoding is the one computed image content of the recording (≈ 1.5 ms per 320×240
-image, ≈ 40 ms per 1280×960 one), and the recording is rebuilt on every page load. The result depends
+Undistorting and re-encoding is the one computed image content of the recording (decode, undistort, JPEG:
+≈ 1.6 ms per 320×240 PNG, ≈ 20 ms per 1280×960 one, measured here), and the recording is rebuilt on every
+page load: a session of 600 full-size views would spend 12 s on it each time. The result depends
 only on the image bytes and the camera model, so it is stored once, content-addressed, at
 ``<cache_dir>/undistorted/<k[0:2]>/<k>.jpg`` with ``k = sha256(version, image sha256, K, dist, JPEG
 quality)``: a re-calibration changes the key, never serves a stale copy. Writes go to a temporary file
@@ -58,24 +59,30 @@ class UndistortCache:
 
     def __init__(self, root: Path | None) -> None:
         self.folder = None if root is None else root / "undistorted"
+        self._prefix = None if self.folder is None else os.fspath(self.folder)
         self.hits = 0
         self.misses = 0
 
     def path(self, key: str) -> Path:
-        assert self.folder is not None
-        return self.folder / key[:2] / f"{key}.jpg"
+        assert self._prefix is not None
+        return Path(self._path(key))
+
+    def _path(self, key: str) -> str:  # plain strings: a session asks for hundreds of these per build
+        return f"{self._prefix}{os.sep}{key[:2]}{os.sep}{key}.jpg"
 
     def get(self, contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> bytes:
-        if self.folder is None:
+        if self._prefix is None:
             self.misses += 1
             return undistorted_jpeg(contents, K, dist)
-        path = self.path(cache_key(contents, K, dist))
+        key = cache_key(contents, K, dist)
         try:
-            jpeg = path.read_bytes()
+            with open(self._path(key), "rb") as f:
+                jpeg = f.read()
             self.hits += 1
             return jpeg
         except FileNotFoundError:
             pass
+        path = self.path(key)
         self.misses += 1
         jpeg = undistorted_jpeg(contents, K, dist)
         try:
