@@ -298,9 +298,15 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
     assert client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][0]["averaging"] == \
         after["locations"][0]["averaging"]
-    # The same extension again: LOC3 exists now, so it is refused, naming it; nothing changes.
+    # The same extension again: LOC3 exists now, so it is refused in the request, naming it; nothing changes.
     again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("ext.zip", buf.getvalue())})
-    job = wait_for_job(client, again.json()["job_url"])
-    assert job["status"] == "failed" and "LOC3" in job["error"] and "exist already" in job["error"]
+    assert again.status_code == 422, again.text
+    assert "LOC3" in again.json()["detail"] and "exist already" in again.json()["detail"]
+    # An extension whose folder is neither a location nor declared is refused in the request as well.
+    stray = io.BytesIO()
+    with zipfile.ZipFile(stray, "w") as z:
+        z.writestr("LOC7/bursts/01/000.png", files["LOC1/01.png"])
+    again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("s.zip", stray.getvalue())})
+    assert again.status_code == 422 and "folder LOC7/ is neither a location" in again.json()["detail"], again.text
     assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
     assert not [p for p in (migrated.data_dir / "staging").rglob("*") if p.is_file()]

@@ -67,6 +67,44 @@ def _common_root(names: list[PurePosixPath]) -> PurePosixPath | None:
     return None
 
 
+def extract_skeleton(zip_path: Path, dest: Path, limits: ZipLimits | None = None,
+                     keep: tuple[str, ...] = (MANIFEST_NAME,), max_kept_bytes: int = 1 << 20) -> Path:
+    """The zip's layout in the new folder `dest`: every file as an empty placeholder, except the top-level
+    files named in `keep` (at most `max_kept_bytes` each), which are extracted. Returns the folder holding
+    `session.json`, as `extract_session_zip` does.
+
+    The folder scanners (`scan_folder`, `scan_extension`) read names only (and `session.json`), so running
+    them on the skeleton checks an upload's layout in the request, without unpacking its images.
+    """
+    limits = limits or ZipLimits()
+    dest.mkdir(parents=True, exist_ok=False)
+    try:
+        with _open(zip_path) as archive:
+            infos = [i for i in archive.infolist() if not i.is_dir()]
+            names = _check_directory(infos, limits)
+            root = _common_root(names)
+            for info, name in zip(infos, names, strict=True):
+                if name.name.startswith("._") or "__MACOSX" in name.parts:
+                    continue
+                rel = name.relative_to(root) if root else name
+                target = dest.joinpath(*rel.parts)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                if len(rel.parts) == 1 and rel.name in keep:
+                    if info.file_size > max_kept_bytes:
+                        raise InvalidInputError(f"{rel.name} is {info.file_size} bytes; at most "
+                                                f"{max_kept_bytes >> 10} KiB expected")
+                    _extract_entry(archive, info, target, _Budget(max_kept_bytes))
+                else:
+                    target.touch(exist_ok=False)
+    except (FileExistsError, NotADirectoryError):
+        shutil.rmtree(dest, ignore_errors=True)
+        raise InvalidInputError("the zip names one path twice (two files, or a file and a folder)") from None
+    except BaseException:
+        shutil.rmtree(dest, ignore_errors=True)
+        raise
+    return dest
+
+
 def inspect_zip(zip_path: Path, limits: ZipLimits | None = None) -> None:
     """Check the zip's directory without extracting: readable, not empty, names safe, sizes and ratios
     within the limits. Raises InvalidInputError naming the entry."""

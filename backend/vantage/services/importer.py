@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import tempfile
 import uuid
 import zipfile
 from collections.abc import Callable
@@ -30,7 +31,7 @@ from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
-from vantage.services.archive import ZipLimits, extract_session_zip, inspect_zip
+from vantage.services.archive import ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
@@ -93,15 +94,26 @@ def read_manifest_from_zip(zip_path: Path) -> Manifest:
         raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
 
 
+def check_layout(settings: Settings, zip_path: Path, limits: ZipLimits, scan: Callable[[Path], object]) -> None:
+    """Run a folder scanner (`scan_folder`, `scan_extension`) on the zip's skeleton: its layout errors
+    (an undeclared folder, two images of one stop, an unsupported file) raise here, naming the file."""
+    staging = staging_root(settings)
+    staging.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=staging, prefix="layout-") as tmp:
+        scan(extract_skeleton(zip_path, Path(tmp) / "tree", limits))
+
+
 def start_import(db: Session, settings: Settings, zip_path: Path, *, is_demo: bool = False,
                  kind: str = "import") -> ImportTicket:
     """Create the hidden session and its queued job; the caller commits, then submits `run_import`.
 
-    The zip's directory (names, sizes, ratios) and its session.json are checked here, so those errors
-    are a 4xx of the upload itself rather than a failed job.
+    The zip's directory (names, sizes, ratios), its session.json and its layout (folders, stop ids, file
+    kinds) are checked here, so those errors are a 4xx of the upload itself rather than a failed job.
     """
-    inspect_zip(zip_path, ZipLimits(max_total_bytes=settings.max_unzipped_bytes))
+    limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
+    inspect_zip(zip_path, limits)
     manifest = read_manifest_from_zip(zip_path)
+    check_layout(settings, zip_path, limits, scan_folder)
     session = create_session_rows(db, manifest, status=SessionStatus.IMPORTING, is_demo=is_demo)
     job = Job(kind=kind, session_id=session.id, step="queued", params={"zip": zip_path.name, **job_owner()})
     db.add(job)
@@ -356,9 +368,15 @@ def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: 
 
 
 def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: int) -> ImportTicket:
-    """A queued job that adds new locations, bursts or tracker readings to a stored session."""
-    inspect_zip(zip_path, ZipLimits(max_total_bytes=settings.max_unzipped_bytes))
+    """A queued job that adds new locations, bursts or tracker readings to a stored session.
+
+    The zip's directory and layout (what it adds, to which locations) are checked here: a 4xx at once.
+    """
+    limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
+    inspect_zip(zip_path, limits)
     session = get_session(db, session_id)
+    labels = {loc.label for loc in session.locations}
+    check_layout(settings, zip_path, limits, lambda root: scan_extension(root, labels))
     job = active_job(db, session_id)
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")

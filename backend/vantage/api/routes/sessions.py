@@ -10,6 +10,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import FileResponse, Response
 from starlette.background import BackgroundTask
+from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep, SessionId, SettingsDep
 from vantage.api.schemas import (
@@ -36,8 +37,8 @@ async def _receive_then(request: Request, settings: Settings,
     """Stream the uploaded zip to the staging folder, then start its job; the file goes on any error."""
     zip_path = importer.new_upload_path(settings)
     await receive_zip(request, zip_path, settings.max_upload_bytes)
-    try:
-        return start(zip_path)
+    try:  # off the event loop: the zip's directory and layout are read here
+        return await run_in_threadpool(start, zip_path)
     except BaseException:
         zip_path.unlink(missing_ok=True)
         raise
