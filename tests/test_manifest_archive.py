@@ -6,7 +6,7 @@ import io
 import json
 import stat
 import zipfile
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import pytest
 
@@ -180,3 +180,44 @@ def test_corrupt_entry(tmp_path: Path, threads: int) -> None:
     with pytest.raises(InvalidInputError, match="'LOC1/01.png' is corrupt"):
         _extract(tmp_path, bytes(data), threads=threads)
     assert not (tmp_path / "out").exists()
+
+
+def test_streaming_extraction_raises_an_entry_error_to_every_waiter(tmp_path: Path) -> None:
+    import random
+
+    from vantage.services.archive import ZipExtraction
+
+    rng = random.Random(2)
+    text = "".join(rng.choice("abcdefgh ") for _ in range(20_000)).encode()
+    good = {f"LOC2/{k:02d}.png": PNG * 40 for k in range(6)}
+    data = bytearray(_zip([("session.json", b"{}"), *good.items(), ("LOC1/01.png", text)]))
+    start = data.find(b"LOC1/01.png") + len("LOC1/01.png")
+    data[start + 200:start + 260] = b"\xff" * 60
+    src = tmp_path / "in.zip"
+    src.write_bytes(bytes(data))
+    # The damaged entry is asked for first, so the one thread fails before writing any other file.
+    extraction = ZipExtraction(src, tmp_path / "out", threads=1, first=[PurePosixPath("LOC1/01.png")])
+    for name in good:
+        with pytest.raises(InvalidInputError, match="'LOC1/01.png' is corrupt"):
+            extraction.ready(tmp_path / "out" / name)
+    with pytest.raises(InvalidInputError, match="corrupt"):
+        extraction.wait_all()
+    extraction.close()
+
+
+def test_a_stopped_extraction_serves_what_it_wrote_and_refuses_the_rest(tmp_path: Path) -> None:
+    from vantage.services.archive import ExtractionStopped, ZipExtraction
+
+    entries = {"session.json": b"{}", **{f"LOC1/{k:03d}.png": PNG + bytes([k % 256]) * 5000 for k in range(150)}}
+    src = tmp_path / "in.zip"
+    src.write_bytes(_zip(list(entries.items())))
+    extraction = ZipExtraction(src, tmp_path / "out", threads=2)
+    extraction.close()  # at once: some entries are written, the rest never will be
+    written = stopped = 0
+    for name, body in entries.items():
+        try:
+            assert extraction.ready(tmp_path / "out" / name).read_bytes() == body
+            written += 1
+        except ExtractionStopped:
+            stopped += 1
+    assert written + stopped == len(entries)

@@ -58,21 +58,28 @@ def board_from_manifest(b: Any) -> Board:
 def detect_many(
     images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 1,
     max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
+    ready: Callable[[Path], Path] | None = None,
 ) -> dict[tuple[str, str], Detection]:
     """Detect `board` in every image; keys are (location, stop). With `workers` > 1 the images go to the
-    process-wide pool of spawned workers (`vantage.services.detection_pool`), else this process."""
+    process-wide pool of spawned workers (`vantage.services.detection_pool`), else this process.
+
+    `ready(path)`, when given, blocks until an image is on disk (an extraction still running): images
+    are taken in the order of `images`, each as soon as it is there.
+    """
     results: dict[tuple[str, str], Detection] = {}
     total = len(images)
+    wait = ready or (lambda p: p)
     if workers <= 1 or total <= 2:
         for i, (key, path) in enumerate(images.items(), 1):
-            results[key] = detection_pool.detect_image_file(path, board, detector, max_pixels)
+            results[key] = detection_pool.detect_image_file(wait(path), board, detector, max_pixels)
             if progress:
                 progress(i, total)
         return results
     executor = detection_pool.pool(workers)
-    futures = {executor.submit(detection_pool.detect_task, str(p), board, detector, max_pixels): key
-               for key, p in images.items()}
+    futures: dict[Any, tuple[str, str]] = {}
     try:
+        for key, p in images.items():
+            futures[executor.submit(detection_pool.detect_task, str(wait(p)), board, detector, max_pixels)] = key
         for i, fut in enumerate(as_completed(futures), 1):
             results[futures[fut]] = fut.result()
             if progress:

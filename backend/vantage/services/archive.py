@@ -13,7 +13,7 @@ import stat
 import threading
 import zipfile
 import zlib
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -138,17 +138,17 @@ def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[Pu
 def extract_session_zip(zip_path: Path, dest: Path, limits: ZipLimits | None = None, threads: int = 1) -> Path:
     """Extract `zip_path` into the new folder `dest`; return the folder holding `session.json`.
 
-    `threads` > 1 inflates entries in that many threads, each with its own handle on the archive (zlib
-    and file writes release the GIL). `dest` must not exist; on any error it is removed again, so nothing
-    half-extracted remains.
+    `threads` > 1 inflates entries in that many threads (see `ZipExtraction`). `dest` must not exist; on
+    any error it is removed again, so nothing half-extracted remains.
     """
-    limits = limits or ZipLimits()
-    dest.mkdir(parents=True, exist_ok=False)
+    extraction = ZipExtraction(zip_path, dest, limits, threads)
     try:
-        return _extract(zip_path, dest, limits, max(1, threads))
+        extraction.wait_all()
     except BaseException:
+        extraction.close()
         shutil.rmtree(dest, ignore_errors=True)
         raise
+    return dest
 
 
 class _Budget:
@@ -172,41 +172,99 @@ def _open(zip_path: Path) -> zipfile.ZipFile:
         raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
 
 
-def _extract(zip_path: Path, dest: Path, limits: ZipLimits, threads: int) -> Path:
-    with _open(zip_path) as archive:
-        infos = [i for i in archive.infolist() if not i.is_dir()]
-        names = _check_directory(infos, limits)
-    root = _common_root(names)
-    todo: list[tuple[zipfile.ZipInfo, Path]] = []
-    for info, name in zip(infos, names, strict=True):
-        if name.name.startswith("._") or "__MACOSX" in name.parts:
-            continue  # macOS resource forks
-        rel = name.relative_to(root) if root else name
-        todo.append((info, dest.joinpath(*rel.parts)))
-    for folder in sorted({target.parent for _, target in todo}):
-        folder.mkdir(parents=True, exist_ok=True)
-    budget = _Budget(limits.max_total_bytes)
-    if threads == 1 or len(todo) < 2:
-        _extract_entries(zip_path, todo, budget)
-        return dest
-    shards = [todo[k::threads] for k in range(threads)]
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="vantage-unzip") as pool:
-        futures = [pool.submit(_extract_entries, zip_path, shard, budget) for shard in shards]
-        for fut in futures:
-            fut.result()  # the first error (in shard order) propagates; the flag stops the other threads
-    return dest
+class ExtractionStopped(RuntimeError):
+    """A file was asked for after its extraction was stopped (the import failed elsewhere)."""
 
 
-def _extract_entries(zip_path: Path, entries: list[tuple[zipfile.ZipInfo, Path]], budget: _Budget) -> None:
-    try:
+class ZipExtraction:
+    """A session zip extracted into the new folder `dest` by `threads` background threads, entry by entry,
+    the entries named in `first` (paths relative to the folder holding session.json) before the rest, in
+    that order. `ready(path)` blocks until that file is on disk, so an import can detect the first images
+    while later ones are still being inflated (zlib and file writes release the GIL).
+
+    The directory is checked (`_check_directory`) before anything is written. An error in any thread stops
+    them all; `ready` and `wait_all` then raise it. `close()` stops and joins the threads (the caller
+    removes `dest`).
+    """
+
+    def __init__(self, zip_path: Path, dest: Path, limits: ZipLimits | None = None, threads: int = 1,
+                 first: Sequence[PurePosixPath] = ()) -> None:
+        limits = limits or ZipLimits()
         with _open(zip_path) as archive:
-            for info, target in entries:
-                if budget.failed.is_set():
-                    return
-                _extract_entry(archive, info, target, budget)
-    except BaseException:
-        budget.failed.set()
-        raise
+            infos = [i for i in archive.infolist() if not i.is_dir()]
+            names = _check_directory(infos, limits)
+        root = _common_root(names)
+        rank = {PurePosixPath(p): k for k, p in enumerate(first)}
+        todo: list[tuple[int, int, zipfile.ZipInfo, Path]] = []
+        for k, (info, name) in enumerate(zip(infos, names, strict=True)):
+            if name.name.startswith("._") or "__MACOSX" in name.parts:
+                continue  # macOS resource forks
+            rel = name.relative_to(root) if root else name
+            todo.append((rank.get(rel, len(rank)), k, info, dest.joinpath(*rel.parts)))
+        todo.sort(key=lambda t: (t[0], t[1]))
+        dest.mkdir(parents=True, exist_ok=False)
+        for folder in sorted({t[3].parent for t in todo}):
+            folder.mkdir(parents=True, exist_ok=True)
+        self.zip_path, self.dest = zip_path, dest
+        self._todo = [(info, target) for _, _, info, target in todo]
+        self._next = 0
+        self._lock = threading.Lock()
+        self._done = {target: threading.Event() for _, target in self._todo}
+        self._budget = _Budget(limits.max_total_bytes)
+        self._error: BaseException | None = None
+        self._threads = [threading.Thread(target=self._run, name=f"vantage-unzip-{k}", daemon=True)
+                         for k in range(max(1, min(threads, len(self._todo))))]
+        for t in self._threads:
+            t.start()
+
+    def _take(self) -> tuple[zipfile.ZipInfo, Path] | None:
+        with self._lock:
+            if self._next >= len(self._todo) or self._budget.failed.is_set():
+                return None
+            self._next += 1
+            return self._todo[self._next - 1]
+
+    def _run(self) -> None:
+        try:
+            with _open(self.zip_path) as archive:
+                while (entry := self._take()) is not None:
+                    _extract_entry(archive, entry[0], entry[1], self._budget)
+                    self._done[entry[1]].set()
+        except BaseException as exc:
+            with self._lock:
+                self._error = self._error or exc
+            self._budget.failed.set()
+            for event in self._done.values():  # wake every waiter: they raise the error
+                event.set()
+
+    def ready(self, path: Path) -> Path:
+        """`path` (a file of the zip, under `dest`) once it is written; raises the extraction's error."""
+        event = self._done.get(path)
+        if event is not None:
+            event.wait()
+            if self._error is not None:
+                raise self._error
+        return path
+
+    def wait_all(self) -> None:
+        """Until every entry is written; raises the extraction's error."""
+        for t in self._threads:
+            t.join()
+        if self._error is not None:
+            raise self._error
+
+    def close(self) -> None:
+        """Stop the threads after the entries they are writing and wait for them; a `ready` still waiting
+        (or called later) for an unwritten file raises ExtractionStopped."""
+        self._budget.failed.set()
+        for t in self._threads:
+            t.join()
+        unwritten = [e for e in self._done.values() if not e.is_set()]
+        if unwritten:
+            with self._lock:
+                self._error = self._error or ExtractionStopped(f"extraction of {self.zip_path.name} was stopped")
+            for event in unwritten:
+                event.set()
 
 
 def _extract_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, target: Path, budget: _Budget) -> None:

@@ -9,6 +9,7 @@ On failure the session row and the staging folder are removed (`discard_import`)
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import shutil
@@ -18,8 +19,8 @@ import zipfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from pathlib import Path, PurePosixPath
+from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import select
@@ -31,7 +32,7 @@ from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
-from vantage.services.archive import ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
+from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
@@ -57,6 +58,14 @@ from vantage.store.models import (
 from vantage.store.models import Session as SessionRow
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+#: `ready(path)` returns `path` once the file is on disk (see `ZipExtraction.ready`).
+Ready = Callable[[Path], Path]
+
+
+def _on_disk(path: Path) -> Path:
+    return path
 
 
 @dataclass(frozen=True)
@@ -94,13 +103,25 @@ def read_manifest_from_zip(zip_path: Path) -> Manifest:
         raise InvalidInputError(f"upload is not a readable zip archive ({exc}); was it truncated?") from None
 
 
-def check_layout(settings: Settings, zip_path: Path, limits: ZipLimits, scan: Callable[[Path], object]) -> None:
-    """Run a folder scanner (`scan_folder`, `scan_extension`) on the zip's skeleton: its layout errors
-    (an undeclared folder, two images of one stop, an unsupported file) raise here, naming the file."""
+def check_layout(settings: Settings, zip_path: Path, limits: ZipLimits, scan: Callable[[Path], T]) -> T:
+    """Run a folder scanner (`scan_folder`, `scan_extension`) on the zip's skeleton and return what it
+    found (its paths relative to the skeleton's root, which is gone on return): layout errors (an
+    undeclared folder, two images of one stop, an unsupported file) raise here, naming the file."""
     staging = staging_root(settings)
     staging.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=staging, prefix="layout-") as tmp:
-        scan(extract_skeleton(zip_path, Path(tmp) / "tree", limits))
+        return scan(extract_skeleton(zip_path, Path(tmp) / "tree", limits))
+
+
+def extraction_order(folder: SessionFolder) -> list[PurePosixPath]:
+    """The zip entries the analysis reads, in the order it reads them (manifest, tracker, calibrations,
+    images location by location, then bursts), for `ZipExtraction(first=...)`."""
+    rels: list[Path] = [Path(MANIFEST_NAME)] + ([folder.tracker_csv] if folder.tracker_csv else [])
+    rels += [f.calibration for f in folder.locations.values() if f.calibration is not None]
+    rels += [rel for loc in folder.manifest.locations for rel in folder.locations[loc.label].images.values()]
+    rels += [rel for loc in folder.manifest.locations for ps in folder.locations[loc.label].bursts.values()
+             for rel in ps]
+    return [PurePosixPath(r.as_posix()) for r in rels]
 
 
 def start_import(db: Session, settings: Settings, zip_path: Path, *, is_demo: bool = False,
@@ -131,10 +152,10 @@ def discard_import(factory: sessionmaker[Session], ticket: ImportTicket) -> None
     ticket.zip_path.unlink(missing_ok=True)
 
 
-def _tracker(folder: SessionFolder) -> dict[str, np.ndarray]:
+def _tracker(folder: SessionFolder, ready: Ready = _on_disk) -> dict[str, np.ndarray]:
     if folder.tracker_csv is None:
         return {}
-    pts = read_points(folder.root / folder.tracker_csv, strict_columns=True)
+    pts = read_points(ready(folder.root / folder.tracker_csv), strict_columns=True)
     stops_seen = {s for loc in folder.locations.values() for s in loc.images} | {
         v for loc in folder.locations.values() for v in loc.bursts}
     unmatched = [s for s in pts.stops if s not in stops_seen]
@@ -156,9 +177,10 @@ class AnalysisOptions:
 def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
-    span: tuple[float, float] = (0.05, 0.9),
+    span: tuple[float, float] = (0.05, 0.9), ready: Ready = _on_disk,
 ) -> dict[str, Any]:
-    """Detect, calibrate, register and study each of `locations` (their files under `root`).
+    """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
+    blocks until a file is on disk, for an extraction still running).
 
     Returns label → {"outcome", "registration", "study"}; progress runs over `span`.
     """
@@ -170,13 +192,14 @@ def analyse_locations(
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
     detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
-                                      max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect)
+                                      max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
+                                      ready=ready)
     results: dict[str, Any] = {}
     for i, loc_in in enumerate(locations):
         f = files[loc_in.label]
         progress(lo + (hi - lo) * (0.7 + 0.3 * i / len(locations)), f"calibrating {loc_in.label}")
         if f.calibration is not None:
-            path = root / f.calibration
+            path = ready(root / f.calibration)
             fmt = detect_format(path.read_bytes(), path.name)
             outcome = analysis.location_from_model(loc_in.label, board, read_model(path, fmt), fmt)
         else:
@@ -192,7 +215,7 @@ def analyse_locations(
         study = None
         if f.bursts:
             progress(lo + (hi - lo) * (0.7 + 0.3 * (i + 0.5) / len(locations)), f"averaging study at {loc_in.label}")
-            study = analysis.averaging_study(board, outcome.model, {s: [root / p for p in ps]
+            study = analysis.averaging_study(board, outcome.model, {s: [ready(root / p) for p in ps]
                                                                     for s, ps in f.bursts.items()},
                                              tracker or None, method=opts.registration,
                                              workers=settings.workers)
@@ -203,15 +226,15 @@ def analyse_locations(
 
 
 def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
-                   live: Any = None) -> dict[str, Any]:
+                   live: Any = None, ready: Ready = _on_disk) -> dict[str, Any]:
     """Analyse every location of `folder`; returns the board, tracker points and per-location results."""
     m = folder.manifest
     board = analysis.board_from_manifest(m.board)
     opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
                            m.analysis.registration)
-    tracker = _tracker(folder)
+    tracker = _tracker(folder, ready)
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
-                                progress, live)
+                                progress, live, ready=ready)
     return {"board": board, "tracker": tracker, "locations": results}
 
 
@@ -222,13 +245,13 @@ class StagedFiles:
     Use as a context manager: leaving it cancels what has not started and waits for what has.
     """
 
-    def __init__(self, store: ImageStore, paths: list[Path]) -> None:
-        self.store = store
+    def __init__(self, store: ImageStore, paths: list[Path], ready: Ready = _on_disk) -> None:
+        self.store, self._ready = store, ready
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-stage")
         self._futures = {p: self._pool.submit(self._prepare, p) for p in paths}
 
     def _prepare(self, path: Path) -> StoredFile:
-        info = self.store.describe(path)
+        info = self.store.describe(self._ready(path))
         with open(path, "rb") as f:
             os.fsync(f.fileno())  # durable before a rename puts it where a committed row names it
         return info
@@ -283,18 +306,29 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     """The import job: extract, analyse, store files, commit rows. Raises on any bad input."""
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
-    root = extract_session_zip(ticket.zip_path, ticket.staging_dir / "tree", limits, threads=settings.workers)
-    folder = scan_folder(root)
-    store = ImageStore(settings.data_dir)
-    with StagedFiles(store, folder_files(folder)) as staged:
-        result = analyse_folder(folder, settings, progress, live)
-        progress(0.92, "storing images and results")
-        with factory() as db, db.begin():
-            session = db.get(SessionRow, ticket.session_id)
-            if session is None:
-                raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
-            persist_folder(db, store, session, folder, result, staged)
-            session.status = SessionStatus.READY
+    layout = check_layout(settings, ticket.zip_path, limits, scan_folder)
+    # Detection starts on the first images while the rest are still being unpacked.
+    tree = ticket.staging_dir / "tree"
+    extraction = ZipExtraction(ticket.zip_path, tree, limits, settings.workers, first=extraction_order(layout))
+    try:
+        folder = dataclasses.replace(layout, root=tree)
+        store = ImageStore(settings.data_dir)
+        with StagedFiles(store, folder_files(folder), extraction.ready) as staged:
+            try:
+                result = analyse_folder(folder, settings, progress, live, extraction.ready)
+                extraction.wait_all()  # every file written (and any late extraction error raised)
+            except BaseException:
+                extraction.close()  # before the stager waits for files that will not come
+                raise
+            progress(0.92, "storing images and results")
+            with factory() as db, db.begin():
+                session = db.get(SessionRow, ticket.session_id)
+                if session is None:
+                    raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
+                persist_folder(db, store, session, folder, result, staged)
+                session.status = SessionStatus.READY
+    finally:
+        extraction.close()
     shutil.rmtree(ticket.staging_dir, ignore_errors=True)
     ticket.zip_path.unlink(missing_ok=True)
 
