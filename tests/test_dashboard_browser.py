@@ -449,27 +449,44 @@ def test_a_failing_analysis_shows_the_jobs_error_and_stays(module_server: LiveSe
     assert unexpected_errors(watched, module_server) == []
 
 
-def test_a_failing_extension_on_the_session_page_shows_the_jobs_error_and_changes_nothing(
+def test_a_failing_extension_on_the_session_page_shows_the_error_and_changes_nothing(
         uploaded: Uploaded, module_server: LiveServer, watched: Any, tmp_path: Path) -> None:  # noqa: F811
+    """An extension refused in the request (nothing to add: a 422) and one that fails in its job (a bad
+    tracker.csv): each shows the server's message on the session page, and the session is unchanged."""
     empty = tmp_path / "nothing.zip"
     with zipfile.ZipFile(empty, "w") as z:
         z.writestr("README.txt", "no locations, bursts or tracker.csv here")
+    bad_tracker = tmp_path / "bad-tracker.zip"
+    with zipfile.ZipFile(bad_tracker, "w") as z:
+        z.writestr("tracker.csv", "stop,x_mm,y_mm,z_mm\n01,nan,2,3\n")
     url = f"/api/v1/sessions/{uploaded.session_id}/report"
+    extend = f"/api/v1/sessions/{uploaded.session_id}/extend"
     before = _api(module_server, url)
     page = watched.page
     stub_viewer(page, module_server)
     page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
     _wait_for_charts(page)
+
     page.set_input_files("#archive", str(empty))
-    with page.expect_response(lambda r: r.url.endswith(f"/api/v1/sessions/{uploaded.session_id}/extend")) as info:
+    with page.expect_response(lambda r: r.url.endswith(extend)) as info:
+        page.click("#upload-button")
+    assert info.value.status == 422
+    page.wait_for_function("() => document.getElementById('phase').textContent === 'Failed'", timeout=30_000)
+    assert "nothing to add" in page.inner_text("#upload-error")
+    assert page.inner_text("#upload-error") == info.value.json()["detail"]
+    assert page.locator("#upload-button").is_enabled()
+
+    page.set_input_files("#archive", str(bad_tracker))
+    with page.expect_response(lambda r: r.url.endswith(extend)) as info:
         page.click("#upload-button")
     assert info.value.status == 202
     accepted = info.value.json()
     page.wait_for_function("() => document.getElementById('phase').textContent === 'Failed'", timeout=120_000)
     job = _api(module_server, accepted["job_url"])
-    assert job["status"] == "failed" and "nothing to add" in job["error"]
+    assert job["status"] == "failed" and "x_mm is 'nan'" in job["error"], job
     assert page.inner_text("#upload-error") == job["error"]
     assert page.locator("#upload-button").is_enabled()
     assert page.url == f"{module_server.url}/sessions/{uploaded.session_id}"
     assert _api(module_server, url)["locations"] == before["locations"]
-    assert unexpected_errors(watched, module_server) == []
+    # The browser logs the 422 of the first request as a failed resource; that one is expected.
+    assert unexpected_errors(watched, module_server, allow=(f"{module_server.url}{extend}",)) == []
