@@ -115,6 +115,9 @@ class BoardSpec(Base):
     """A checkerboard: inner-corner grid, square size and the ΔY corner labelling it is scored with."""
 
     __tablename__ = "board_spec"
+    # The placements board filter (cols × rows, optionally the square) finds its boards here: every import
+    # makes its own board row, so there are as many boards as sessions.
+    __table_args__ = (Index("ix_board_spec_cols_rows_square_mm", "cols", "rows", "square_mm"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(200), default="")
@@ -161,8 +164,9 @@ class Session(Base):
     analysis: Mapped[dict[str, Any]] = mapped_column(
         JSON, default=dict, doc="analysis options of session.json (distortion model, detector, …)",
     )
-    board_spec_id: Mapped[int] = mapped_column(ForeignKey("board_spec.id", ondelete="RESTRICT"))
-    camera_id: Mapped[int] = mapped_column(ForeignKey("camera.id", ondelete="RESTRICT"))
+    # Indexed: the placements count goes from the boards or cameras a filter matches to their sessions.
+    board_spec_id: Mapped[int] = mapped_column(ForeignKey("board_spec.id", ondelete="RESTRICT"), index=True)
+    camera_id: Mapped[int] = mapped_column(ForeignKey("camera.id", ondelete="RESTRICT"), index=True)
 
     board_spec: Mapped[BoardSpec] = relationship()
     camera: Mapped[Camera] = relationship()
@@ -179,10 +183,17 @@ class CameraLocation(Base):
     """A candidate camera placement: distance d along the rail from the reference (mm)."""
 
     __tablename__ = "camera_location"
-    __table_args__ = (UniqueConstraint("session_id", "label"),)
+    # The placements count reads only these indexes (each also holds the row id): a filtered error or ΔY
+    # range is one range scan that yields the session ids too, and per session the error range is one probe.
+    __table_args__ = (
+        UniqueConstraint("session_id", "label"),
+        Index("ix_camera_location_session_id_overall_error_mm", "session_id", "overall_error_mm"),
+        Index("ix_camera_location_overall_error_mm_session_id", "overall_error_mm", "session_id"),
+        Index("ix_camera_location_delta_y_mean_mm_session_id", "delta_y_mean_mm", "session_id"),
+    )
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    session_id: Mapped[int] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"), index=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"))
     label: Mapped[str] = mapped_column(String(64))
     d_mm: Mapped[float] = mapped_column(Float)
     is_reference: Mapped[bool] = mapped_column(Boolean, default=False)
@@ -192,9 +203,9 @@ class CameraLocation(Base):
     position_z_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     # Denormalised results (filled by analysis): ΔY as the sum and the mean over views (mm).
     delta_y_sum_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
-    delta_y_mean_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
+    delta_y_mean_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     n_views: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True, index=True)
+    overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
 
     session: Mapped[Session] = relationship(back_populates="locations")
