@@ -6,9 +6,10 @@ import csv
 import io
 from dataclasses import asdict, dataclass
 from datetime import datetime
-from typing import Literal
+from functools import lru_cache
+from typing import Any, Literal
 
-from sqlalchemy import Select, func, or_, select
+from sqlalchemy import ColumnElement, Select, bindparam, func, or_, select
 from sqlalchemy.orm import Session
 
 from vantage.errors import InvalidInputError
@@ -78,48 +79,8 @@ _COLUMNS = (
     CameraLocation.delta_y_sum_mm.label("dy_sum_mm"), CameraLocation.n_views,
     CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px,
 )
-
-
-def _query(flt: PlacementFilter) -> Select:
-    abs_dy = func.abs(CameraLocation.delta_y_mean_mm)
-    # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
-    q = (
-        select(*_COLUMNS)
-        .select_from(CameraLocation)
-        .join(SessionRow, CameraLocation.session_id == SessionRow.id)
-        .join(Camera, SessionRow.camera_id == Camera.id)
-        .join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
-        .where(SessionRow.status == SessionStatus.READY)
-    )
-    if flt.session_id is not None:
-        q = q.where(SessionRow.id == flt.session_id)
-    if flt.camera:
-        q = q.where(func.lower(Camera.name).contains(flt.camera.lower(), autoescape=True))
-    if flt.board:
-        cols, rows, square = _parse_board(flt.board)
-        q = q.where(BoardSpec.cols == cols, BoardSpec.rows == rows)
-        if square is not None:
-            q = q.where(func.abs(BoardSpec.square_mm - square) < 1e-6)
-    if flt.date_from is not None:
-        q = q.where(SessionRow.created_at >= flt.date_from)
-    if flt.date_to is not None:
-        q = q.where(SessionRow.created_at <= flt.date_to)
-    if flt.max_error_mm is not None:
-        q = q.where(CameraLocation.overall_error_mm <= flt.max_error_mm)
-    if flt.min_abs_dy_mm is not None:
-        q = q.where(abs_dy >= flt.min_abs_dy_mm)
-    if flt.max_abs_dy_mm is not None:
-        q = q.where(abs_dy <= flt.max_abs_dy_mm)
-    if flt.text:
-        needle = flt.text.lower()
-        q = q.where(or_(
-            func.lower(SessionRow.name).contains(needle, autoescape=True),
-            func.lower(SessionRow.notes).contains(needle, autoescape=True),
-            func.lower(CameraLocation.label).contains(needle, autoescape=True),
-        ))
-    return q
-
-
+#: Sessions hidden from the placements (an import still running): few at any time, by construction.
+_NOT_READY = select(SessionRow.id).where(SessionRow.status.in_([s for s in SessionStatus if s != SessionStatus.READY]))
 _SORT_COLUMNS = {
     "date": SessionRow.created_at,
     "session": SessionRow.name,
@@ -131,6 +92,135 @@ _SORT_COLUMNS = {
     "error_mm": CameraLocation.overall_error_mm,
     "rms_px": CameraLocation.rms_px,
 }
+_LIKE_ESCAPE = "/"
+
+
+def _like_pattern(needle: str) -> str:
+    """'%needle%' lower-cased, with LIKE's wildcards in it matched literally (escaped with '/')."""
+    text = needle.lower()
+    for char in (_LIKE_ESCAPE, "%", "_"):
+        text = text.replace(char, _LIKE_ESCAPE + char)
+    return f"%{text}%"
+
+
+def _contains(column: ColumnElement[str], param: str) -> ColumnElement[bool]:
+    return func.lower(column).like(bindparam(param), escape=_LIKE_ESCAPE)
+
+
+def _parameters(flt: PlacementFilter) -> dict[str, Any]:
+    """The filter's values as bound parameters; which keys are present decides the statement's shape."""
+    p: dict[str, Any] = {}
+    if flt.session_id is not None:
+        p["session_id"] = flt.session_id
+    if flt.camera:
+        p["camera"] = _like_pattern(flt.camera)
+    if flt.board:
+        p["cols"], p["rows"], square = _parse_board(flt.board)
+        if square is not None:  # |square_mm − square| < 1e-6 as a range, which the board index serves
+            p["square_lo"], p["square_hi"] = square - 1e-6, square + 1e-6
+    if flt.date_from is not None:
+        p["date_from"] = flt.date_from
+    if flt.date_to is not None:
+        p["date_to"] = flt.date_to
+    if flt.max_error_mm is not None:
+        p["max_error_mm"] = flt.max_error_mm
+    # |ΔY| bounds as ranges of ΔY itself (exact: negation is exact), so the ΔY index serves them.
+    if flt.min_abs_dy_mm is not None:
+        p["min_abs_dy_mm"], p["min_abs_dy_neg"] = flt.min_abs_dy_mm, -flt.min_abs_dy_mm
+    if flt.max_abs_dy_mm is not None:
+        p["max_abs_dy_mm"], p["max_abs_dy_neg"] = flt.max_abs_dy_mm, -flt.max_abs_dy_mm
+    if flt.text:
+        p["text"] = _like_pattern(flt.text)
+    return p
+
+
+@dataclass(frozen=True)
+class _Terms:
+    """The WHERE terms of a filter shape, by the table they test (values are bound parameters)."""
+
+    location: list[ColumnElement[bool]]
+    session: list[ColumnElement[bool]]
+    camera: list[ColumnElement[bool]]
+    board: list[ColumnElement[bool]]
+    text: bool  # matched in session name, notes or location label
+
+
+def _terms(keys: frozenset[str]) -> _Terms:
+    t = _Terms([], [], [], [], "text" in keys)
+    dy = CameraLocation.delta_y_mean_mm
+    for key, kind, term in (
+        ("session_id", t.session, lambda: SessionRow.id == bindparam("session_id")),
+        ("camera", t.camera, lambda: _contains(Camera.name, "camera")),
+        ("cols", t.board, lambda: BoardSpec.cols == bindparam("cols")),
+        ("rows", t.board, lambda: BoardSpec.rows == bindparam("rows")),
+        ("square_lo", t.board, lambda: BoardSpec.square_mm > bindparam("square_lo")),
+        ("square_hi", t.board, lambda: BoardSpec.square_mm < bindparam("square_hi")),
+        ("date_from", t.session, lambda: SessionRow.created_at >= bindparam("date_from")),
+        ("date_to", t.session, lambda: SessionRow.created_at <= bindparam("date_to")),
+        ("max_error_mm", t.location, lambda: CameraLocation.overall_error_mm <= bindparam("max_error_mm")),
+        ("min_abs_dy_mm", t.location,
+         lambda: or_(dy >= bindparam("min_abs_dy_mm"), dy <= bindparam("min_abs_dy_neg"))),
+        ("max_abs_dy_mm", t.location, lambda: dy >= bindparam("max_abs_dy_neg")),
+        ("max_abs_dy_mm", t.location, lambda: dy <= bindparam("max_abs_dy_mm")),
+    ):
+        if key in keys:
+            kind.append(term())
+    return t
+
+
+def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Select:
+    # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
+    column = _SORT_COLUMNS[sort]
+    order = column.desc() if descending else column.asc()
+    q = (
+        select(*_COLUMNS)
+        .select_from(CameraLocation)
+        .join(SessionRow, CameraLocation.session_id == SessionRow.id)
+        .join(Camera, SessionRow.camera_id == Camera.id)
+        .join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
+        .where(SessionRow.status == SessionStatus.READY, *t.location, *t.session, *t.camera, *t.board)
+        .order_by(order.nulls_last(), CameraLocation.id)
+        .offset(bindparam("offset"))
+    )
+    if t.text:
+        q = q.where(or_(_contains(SessionRow.name, "text"), _contains(SessionRow.notes, "text"),
+                        _contains(CameraLocation.label, "text")))
+    return q.limit(bindparam("limit")) if paged else q
+
+
+def _count_statement(t: _Terms) -> Select:
+    """count(*) of the matching placements, over camera_location's indexes and the matching session ids.
+
+    No join, so no joined row is built: session, camera and board terms become `session_id IN (ids of the
+    matching sessions)`. Without such terms the rows of sessions still importing are counted apart and
+    taken off. Either way `status = 'ready'` is not a term of the outer query: SQLite has no statistics and
+    takes that equality, which every row matches, for the selective one and walks every session.
+    """
+    count = select(func.count()).select_from(CameraLocation)
+    location = list(t.location)
+    session = list(t.session)
+    if t.camera:
+        session.append(SessionRow.camera_id.in_(select(Camera.id).where(*t.camera)))
+    if t.board:
+        session.append(SessionRow.board_spec_id.in_(select(BoardSpec.id).where(*t.board)))
+    if t.text:
+        named = select(SessionRow.id).where(or_(_contains(SessionRow.name, "text"),
+                                                _contains(SessionRow.notes, "text")))
+        location.append(or_(CameraLocation.session_id.in_(named), _contains(CameraLocation.label, "text")))
+    if session:
+        ready = select(SessionRow.id).where(*session, SessionRow.id.not_in(_NOT_READY))
+        return count.where(*location, CameraLocation.session_id.in_(ready))
+    everywhere = count.where(*location)
+    hidden = everywhere.where(CameraLocation.session_id.in_(_NOT_READY))
+    return select(everywhere.scalar_subquery() - hidden.scalar_subquery())
+
+
+@lru_cache(maxsize=256)
+def _statements(keys: frozenset[str], sort: str, descending: bool, paged: bool) -> tuple[Select, Select]:
+    """(page, count) statements of one filter shape, built once: a request only binds its values (and
+    SQLAlchemy finds the compiled form by the statement's memoised cache key)."""
+    t = _terms(keys)
+    return _page_statement(t, sort, descending, paged), _count_statement(t)
 
 
 def query_placements(
@@ -142,23 +232,24 @@ def query_placements(
         raise InvalidInputError(f"sort must be one of {', '.join(SORT_KEYS)}, got {sort!r}")
     if flt.date_from and flt.date_to and flt.date_from > flt.date_to:
         raise InvalidInputError("date_from is after date_to")
-    base = _query(flt)
-    total = db.scalar(select(func.count()).select_from(base.order_by(None).subquery())) or 0
-    column = _SORT_COLUMNS[sort]
-    order = column.desc() if descending else column.asc()
-    q = base.order_by(order.nulls_last(), CameraLocation.id).offset(offset)
-    if limit is not None:
-        q = q.limit(limit)
+    params = _parameters(flt)
+    page, count = _statements(frozenset(params), sort, descending, limit is not None)
+    # Core execution: the statement selects plain columns, so the ORM has nothing to add per row.
+    conn = db.connection()
+    result = conn.execute(page, {**params, "offset": offset, "limit": limit})
     rows = [
         PlacementRow(
-            session_id=r.session_id, session=r.session, created_at=r.created_at, camera=r.camera,
-            board=f"{r.cols}x{r.rows}@{r.square_mm:g}mm", location_id=r.location_id, location=r.location,
-            is_reference=r.is_reference, d_mm=r.d_mm, dy_mean_mm=r.dy_mean_mm, dy_sum_mm=r.dy_sum_mm,
-            n_views=r.n_views, error_mm=r.error_mm, rms_px=r.rms_px,
+            session_id=sid, session=name, created_at=created_at, camera=camera, board=f"{cols}x{n_rows}@{sq:g}mm",
+            location_id=lid, location=label, is_reference=ref, d_mm=d_mm, dy_mean_mm=dy_mean, dy_sum_mm=dy_sum,
+            n_views=n_views, error_mm=error_mm, rms_px=rms_px,
         )
-        for r in db.execute(q).all()
+        for (sid, name, created_at, camera, cols, n_rows, sq, lid, label, ref, d_mm, dy_mean, dy_sum, n_views,
+             error_mm, rms_px) in result.all()
     ]
-    return total, rows
+    # A page that ends before its limit is the end of the result: the total is known without counting.
+    if (limit is None or len(rows) < limit) and (rows or offset == 0):
+        return offset + len(rows), rows
+    return conn.execute(count, params).scalar_one(), rows
 
 
 CSV_COLUMNS = [
