@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Query
 from fastapi.responses import PlainTextResponse, Response
 
 from vantage.api.deps import SessionDep
-from vantage.api.schemas import AUTH_ERRORS, PlacementOut, PlacementPage, error_responses
+from vantage.api.schemas import AUTH_ERRORS, PlacementPage, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
 
@@ -60,10 +60,13 @@ class CSVResponse(PlainTextResponse):
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
 def list_placements(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
                     offset: Annotated[int, Query(ge=0)] = 0,
-                    limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> PlacementPage:
+                    limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
     total, rows = query_placements(db, flt, sort, desc, offset, limit)
-    return PlacementPage(total=total, offset=offset, limit=limit,
-                         rows=[PlacementOut.model_validate(r) for r in rows])
+    # One validation of the whole page (the rows' attributes read in pydantic-core) and its JSON, returned
+    # as is: FastAPI would otherwise validate the returned model a second time before serialising it.
+    page = PlacementPage.model_validate({"total": total, "offset": offset, "limit": limit, "rows": rows},
+                                        from_attributes=True)
+    return Response(page.model_dump_json(), media_type="application/json")
 
 
 # response_class=Response (no media type of its own) keeps the error responses documented as JSON, which they are.
