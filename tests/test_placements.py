@@ -113,3 +113,45 @@ def test_placements_page_lists_and_filters(client, seeded) -> None:  # type: ign
     assert page.status_code == 200
     n = sum("Basler" in r["camera"] and r["err"] is not None and r["err"] <= 1 for r in seeded)
     assert f"{n} placement" in page.text
+
+
+@pytest.mark.parametrize(("params", "keep"), CASES)
+def test_total_is_exact_whether_counted_or_read_off_a_short_page(client, seeded, params, keep) -> None:  # type: ignore[no-untyped-def]
+    """limit=1 makes the service count (the hidden importing session's row matches several of these
+    filters and must stay out); limit=1000 ends the page early (total read off it); an offset past the end
+    returns no row and must count again."""
+    url = client.app.url_path_for("list_placements")
+    expected = sum(keep(r) for r in seeded)
+    for extra in ({"limit": 1}, {"limit": 1000}, {"offset": 400, "limit": 5}):
+        body = client.get(url, params={**params, **extra}).json()
+        assert body["total"] == expected, extra
+        assert len(body["rows"]) == max(0, min(extra["limit"], expected - extra.get("offset", 0)))
+
+
+def test_total_counts_every_session_once_no_import_is_running(client, seeded, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """Without a session still importing the count takes its other path (no id to exclude)."""
+    with db_factory() as db, db.begin():
+        db.query(Session).filter(Session.status == SessionStatus.IMPORTING).update({"status": SessionStatus.READY})
+    url = client.app.url_path_for("list_placements")
+    for params, keep in CASES:
+        body = client.get(url, params={**params, "limit": 1}).json()
+        shown = sum(keep(r) for r in seeded) + keep({"session": "run hidden", "camera": CAMERAS[0],
+                                                     "board": (11, 8, 15.0), "created": datetime.now(UTC),
+                                                     "label": "LOC1", "dy": 1.0, "err": 0.1})
+        if "date_to" not in params:  # the formerly hidden session was created now, after every date_to
+            assert body["total"] == shown, params
+
+
+@pytest.mark.parametrize("needle", ["_%", "%", "_"])
+def test_like_wildcards_in_a_filter_match_literally(client, seeded, db_factory, needle) -> None:  # type: ignore[no-untyped-def]
+    with db_factory() as db, db.begin():
+        s = Session(name="odd", notes="", board_spec=BoardSpec(cols=7, rows=5, square_mm=30.0),
+                    camera=Camera(name="Cam_%X"), status=SessionStatus.READY)
+        s.locations.append(CameraLocation(label="LOC1", d_mm=0.0, delta_y_mean_mm=0.0, overall_error_mm=0.5))
+        db.add(s)
+    url = client.app.url_path_for("list_placements")
+    for params in ({"camera": needle}, {"camera": "CAM" + needle}, {"q": needle}):
+        body = client.get(url, params={**params, "limit": 1}).json()
+        # as substrings, case-insensitively; no session name, note or label holds % or _
+        expected = int("camera" in params and params["camera"].lower() in "cam_%x")
+        assert body["total"] == expected, params

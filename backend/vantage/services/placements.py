@@ -9,8 +9,10 @@ from datetime import datetime
 from functools import lru_cache
 from typing import Any, Literal
 
-from sqlalchemy import ColumnElement, Select, bindparam, func, or_, select
+from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
+from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import Session
+from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.errors import InvalidInputError
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
@@ -103,8 +105,33 @@ def _like_pattern(needle: str) -> str:
     return f"%{text}%"
 
 
+class _FoldedLike(FunctionElement[bool]):
+    """`lower(column) LIKE pattern ESCAPE '/'` for a lower-cased pattern.
+
+    On SQLite this is written `column LIKE pattern`: SQLite's lower() and LIKE both fold ASCII letters only
+    (LIKE is case-insensitive for them), so the two match the same rows, and lower() per row was most of a
+    camera filter's cost. PostgreSQL's LIKE is case-sensitive and keeps lower().
+    """
+
+    type = Boolean()
+    name = "folded_like"
+    inherit_cache = True
+
+
+@compiles(_FoldedLike)
+def _folded_like(element: _FoldedLike, compiler: SQLCompiler, **kw: Any) -> str:
+    column, pattern = (compiler.process(c, **kw) for c in element.clauses)
+    return f"lower({column}) LIKE {pattern} ESCAPE '{_LIKE_ESCAPE}'"
+
+
+@compiles(_FoldedLike, "sqlite")
+def _folded_like_sqlite(element: _FoldedLike, compiler: SQLCompiler, **kw: Any) -> str:
+    column, pattern = (compiler.process(c, **kw) for c in element.clauses)
+    return f"{column} LIKE {pattern} ESCAPE '{_LIKE_ESCAPE}'"
+
+
 def _contains(column: ColumnElement[str], param: str) -> ColumnElement[bool]:
-    return func.lower(column).like(bindparam(param), escape=_LIKE_ESCAPE)
+    return _FoldedLike(column, bindparam(param))
 
 
 def _parameters(flt: PlacementFilter) -> dict[str, Any]:
@@ -168,6 +195,11 @@ def _terms(keys: frozenset[str]) -> _Terms:
     return t
 
 
+def _text_term() -> ColumnElement[bool]:
+    return or_(_contains(SessionRow.name, "text"), _contains(SessionRow.notes, "text"),
+               _contains(CameraLocation.label, "text"))
+
+
 def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Select:
     # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
     column = _SORT_COLUMNS[sort]
@@ -180,47 +212,43 @@ def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Sele
         .join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
         .where(SessionRow.status == SessionStatus.READY, *t.location, *t.session, *t.camera, *t.board)
         .order_by(order.nulls_last(), CameraLocation.id)
-        .offset(bindparam("offset"))
+        .offset(bindparam("offset", type_=Integer))
     )
     if t.text:
-        q = q.where(or_(_contains(SessionRow.name, "text"), _contains(SessionRow.notes, "text"),
-                        _contains(CameraLocation.label, "text")))
-    return q.limit(bindparam("limit")) if paged else q
+        q = q.where(_text_term())
+    return q.limit(bindparam("limit", type_=Integer)) if paged else q
 
 
-def _count_statement(t: _Terms) -> Select:
-    """count(*) of the matching placements, over camera_location's indexes and the matching session ids.
+def _count_statement(t: _Terms, excluding: bool) -> Select:
+    """count(*) of the matching placements, reading index entries only (no row of a joined table is built).
 
-    No join, so no joined row is built: session, camera and board terms become `session_id IN (ids of the
-    matching sessions)`. Without such terms the rows of sessions still importing are counted apart and
-    taken off. Either way `status = 'ready'` is not a term of the outer query: SQLite has no statistics and
-    takes that equality, which every row matches, for the selective one and walks every session.
+    `status = 'ready'` is not a term: SQLite has no statistics and takes that equality, which nearly every
+    row matches, for the selective one, and walks every session. Instead the caller looks up the sessions
+    still importing (usually none) and, with `excluding`, passes their ids as `:hidden`, a per-row check that
+    no planner drives from. Board terms are a join (the board index leads); camera terms an IN list of
+    camera ids (a camera name is scanned once per camera, not once per location).
     """
-    count = select(func.count()).select_from(CameraLocation)
-    location = list(t.location)
-    session = list(t.session)
-    if t.camera:
-        session.append(SessionRow.camera_id.in_(select(Camera.id).where(*t.camera)))
+    q = select(func.count()).select_from(CameraLocation)
+    if t.session or t.camera or t.board or t.text:
+        q = q.join(SessionRow, CameraLocation.session_id == SessionRow.id)
     if t.board:
-        session.append(SessionRow.board_spec_id.in_(select(BoardSpec.id).where(*t.board)))
+        q = q.join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
+    q = q.where(*t.location, *t.session, *t.board)
+    if t.camera:
+        q = q.where(SessionRow.camera_id.in_(select(Camera.id).where(*t.camera)))
     if t.text:
-        named = select(SessionRow.id).where(or_(_contains(SessionRow.name, "text"),
-                                                _contains(SessionRow.notes, "text")))
-        location.append(or_(CameraLocation.session_id.in_(named), _contains(CameraLocation.label, "text")))
-    if session:
-        ready = select(SessionRow.id).where(*session, SessionRow.id.not_in(_NOT_READY))
-        return count.where(*location, CameraLocation.session_id.in_(ready))
-    everywhere = count.where(*location)
-    hidden = everywhere.where(CameraLocation.session_id.in_(_NOT_READY))
-    return select(everywhere.scalar_subquery() - hidden.scalar_subquery())
+        q = q.where(_text_term())
+    if excluding:
+        q = q.where(CameraLocation.session_id.not_in(bindparam("hidden", expanding=True)))
+    return q
 
 
 @lru_cache(maxsize=256)
-def _statements(keys: frozenset[str], sort: str, descending: bool, paged: bool) -> tuple[Select, Select]:
-    """(page, count) statements of one filter shape, built once: a request only binds its values (and
-    SQLAlchemy finds the compiled form by the statement's memoised cache key)."""
+def _statements(keys: frozenset[str], sort: str, descending: bool, paged: bool) -> tuple[Select, Select, Select]:
+    """(page, count, count excluding `:hidden` sessions) of one filter shape, built once: a request only
+    binds its values, and SQLAlchemy finds the compiled form by the statement's memoised cache key."""
     t = _terms(keys)
-    return _page_statement(t, sort, descending, paged), _count_statement(t)
+    return _page_statement(t, sort, descending, paged), _count_statement(t, False), _count_statement(t, True)
 
 
 def query_placements(
@@ -233,7 +261,7 @@ def query_placements(
     if flt.date_from and flt.date_to and flt.date_from > flt.date_to:
         raise InvalidInputError("date_from is after date_to")
     params = _parameters(flt)
-    page, count = _statements(frozenset(params), sort, descending, limit is not None)
+    page, count, count_excluding = _statements(frozenset(params), sort, descending, limit is not None)
     # Core execution: the statement selects plain columns, so the ORM has nothing to add per row.
     conn = db.connection()
     result = conn.execute(page, {**params, "offset": offset, "limit": limit})
@@ -249,6 +277,9 @@ def query_placements(
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
         return offset + len(rows), rows
+    hidden = conn.execute(_NOT_READY).scalars().all()
+    if hidden:
+        return conn.execute(count_excluding, {**params, "hidden": hidden}).scalar_one(), rows
     return conn.execute(count, params).scalar_one(), rows
 
 
