@@ -94,6 +94,7 @@ _SORT_COLUMNS = {
     "error_mm": CameraLocation.overall_error_mm,
     "rms_px": CameraLocation.rms_px,
 }
+_NULLABLE_SORTS = frozenset({"dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px"})
 _LIKE_ESCAPE = "/"
 
 
@@ -204,6 +205,8 @@ def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Sele
     # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
     column = _SORT_COLUMNS[sort]
     order = column.desc() if descending else column.asc()
+    if sort in _NULLABLE_SORTS:  # NULLS LAST on a NOT NULL column would keep PostgreSQL from its index order
+        order = order.nulls_last()
     q = (
         select(*_COLUMNS)
         .select_from(CameraLocation)
@@ -211,7 +214,7 @@ def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Sele
         .join(Camera, SessionRow.camera_id == Camera.id)
         .join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
         .where(SessionRow.status == SessionStatus.READY, *t.location, *t.session, *t.camera, *t.board)
-        .order_by(order.nulls_last(), CameraLocation.id)
+        .order_by(order, CameraLocation.id)
         .offset(bindparam("offset", type_=Integer))
     )
     if t.text:
