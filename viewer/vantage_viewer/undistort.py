@@ -4,10 +4,11 @@ Undistorting and re-encoding is the one computed image content of the recording 
 ≈ 1.6 ms per 320×240 PNG, ≈ 20 ms per 1280×960 one, measured here), and the recording is rebuilt on every
 page load: a session of 600 full-size views would spend 12 s on it each time. The result depends
 only on the image bytes and the camera model, so it is stored once, content-addressed, at
-``<cache_dir>/undistorted/<k[0:2]>/<k>.jpg`` with ``k = sha256(version, image sha256, K, dist, JPEG
-quality)``: a re-calibration changes the key, never serves a stale copy. Writes go to a temporary file
-renamed into place (as `vantage.store.files`), so a concurrent reader never sees half a file. Deleting the
-cache folder is always safe.
+``<cache_dir>/undistorted/<image sha256>/<k>.jpg`` with ``k = sha256(version, image sha256, K, dist, JPEG
+quality)``: a re-calibration changes the key, never serves a stale copy. The folder is the image's hash so
+that the garbage collection (`vantage.services.cleanup`) can drop the copies of an image that is gone.
+Writes go to a temporary file renamed into place (as `vantage.store.files`), so a concurrent reader never
+sees half a file. Deleting the cache folder is always safe.
 """
 
 from __future__ import annotations
@@ -42,8 +43,12 @@ def undistorted_jpeg(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.f
 
 def cache_key(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
     """Hex SHA-256 naming the undistorted copy of `contents` under camera matrix K (3, 3) px and `dist`."""
+    return _key(hashlib.sha256(contents).digest(), K, dist)
+
+
+def _key(image_sha256: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
     h = hashlib.sha256(VERSION)
-    h.update(hashlib.sha256(contents).digest())
+    h.update(image_sha256)
     h.update(np.ascontiguousarray(K, dtype="<f8").tobytes())
     h.update(np.ascontiguousarray(dist, dtype="<f8").ravel().tobytes())
     h.update(str(JPEG_QUALITY).encode())
@@ -63,26 +68,28 @@ class UndistortCache:
         self.hits = 0
         self.misses = 0
 
-    def path(self, key: str) -> Path:
+    def path(self, image_sha256: str, key: str) -> Path:
+        """Where the copy `key` (`cache_key`) of the image with hex SHA-256 `image_sha256` is cached."""
         assert self._prefix is not None
-        return Path(self._path(key))
+        return Path(self._path(image_sha256, key))
 
-    def _path(self, key: str) -> str:  # plain strings: a session asks for hundreds of these per build
-        return f"{self._prefix}{os.sep}{key[:2]}{os.sep}{key}.jpg"
+    def _path(self, image_sha256: str, key: str) -> str:  # plain strings: hundreds of these per build
+        return f"{self._prefix}{os.sep}{image_sha256}{os.sep}{key}.jpg"
 
     def get(self, contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> bytes:
         if self._prefix is None:
             self.misses += 1
             return undistorted_jpeg(contents, K, dist)
-        key = cache_key(contents, K, dist)
+        digest = hashlib.sha256(contents).digest()
+        image_sha256, key = digest.hex(), _key(digest, K, dist)
         try:
-            with open(self._path(key), "rb") as f:
+            with open(self._path(image_sha256, key), "rb") as f:
                 jpeg = f.read()
             self.hits += 1
             return jpeg
         except FileNotFoundError:
             pass
-        path = self.path(key)
+        path = self.path(image_sha256, key)
         self.misses += 1
         jpeg = undistorted_jpeg(contents, K, dist)
         try:

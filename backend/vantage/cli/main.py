@@ -84,6 +84,7 @@ def _register_commands() -> None:
     from vantage.cli.backup import backup_cmd
     from vantage.cli.calibrate import calibrate_cmd
     from vantage.cli.convert import convert
+    from vantage.cli.gc import gc_cmd
     from vantage.cli.predict import predict
     from vantage.cli.register import register_cmd
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
@@ -94,6 +95,7 @@ def _register_commands() -> None:
                     export_cmd, view):
         cli.add_command(command)
     db.add_command(backup_cmd)
+    db.add_command(gc_cmd)
 
 
 _register_commands()

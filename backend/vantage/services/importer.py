@@ -31,7 +31,7 @@ from vantage.core.calibration import CalibrationOptions
 from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
-from vantage.services import analysis
+from vantage.services import analysis, cleanup
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
@@ -46,7 +46,7 @@ from vantage.services.manifest import (
 )
 from vantage.services.sessions import active_job, create_session_rows, get_session
 from vantage.settings import Settings
-from vantage.store.files import ImageStore, StoredFile
+from vantage.store.files import ImageStore, StoredFile, store_lock
 from vantage.store.models import (
     BurstFrame,
     CameraLocation,
@@ -321,7 +321,7 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 extraction.close()  # before the stager waits for files that will not come
                 raise
             progress(0.92, "storing images and results")
-            with factory() as db, db.begin():
+            with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
                 session = db.get(SessionRow, ticket.session_id)
                 if session is None:
                     raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
@@ -474,7 +474,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                                                       method=opts.registration, workers=settings.workers)
             updates[label] = u
     progress(0.92, "storing images and results")
-    with factory() as db, db.begin():
+    with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
         session = get_session(db, ticket.session_id)
         _put_tracker(session, {s: p for s, p in tracker.items()})
         for loc_in in ext.new_locations:
@@ -526,7 +526,8 @@ class Imports:
 
 
 def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int]:
-    """Start-up clean-up after a crash: fail interrupted jobs, drop hidden sessions, staging and orphans."""
+    """Start-up clean-up after a crash: fail interrupted jobs, drop hidden sessions and staging, then (no job
+    of a live process running) collect garbage: unused image rows, orphan files, cache of gone images."""
     with factory() as db, db.begin():
         failed, alive = fail_interrupted_jobs(db)
         live_sessions = set(db.scalars(select(Job.session_id).where(Job.id.in_(alive))).all())
@@ -535,7 +536,7 @@ def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int
         for s in hidden:
             db.delete(s)
         n_hidden = len(hidden)
-    removed = 0
+    removed = rows = 0
     if alive:
         # Another process (e.g. `vantage import`) is importing into this data dir: its staged and
         # not-yet-committed files must stay; only the dead jobs' staging folders go.
@@ -544,10 +545,9 @@ def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int
         log.warning("jobs %s of a live process are running; staging and orphan sweep skipped", ", ".join(alive))
     else:
         shutil.rmtree(staging_root(settings), ignore_errors=True)
-        with factory() as db:
-            referenced = set(db.scalars(select(Image.path)).all())
-        removed = ImageStore(settings.data_dir).remove_orphans(referenced)
-    if failed or n_hidden or removed:
-        log.warning("recovered after an unclean stop: %d job(s) failed, %d hidden session(s) and %d orphan "
-                    "file(s) removed", len(failed), n_hidden, removed)
-    return {"jobs_failed": len(failed), "sessions_removed": n_hidden, "files_removed": removed}
+        collected = cleanup.collect_quietly(factory, settings.data_dir)  # unused images, orphans, cache
+        removed, rows = (collected.files, collected.rows) if collected else (0, 0)
+    if failed or n_hidden:
+        log.warning("recovered after an unclean stop: %d job(s) failed, %d hidden session(s) removed",
+                    len(failed), n_hidden)
+    return {"jobs_failed": len(failed), "sessions_removed": n_hidden, "files_removed": removed, "images_removed": rows}

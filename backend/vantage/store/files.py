@@ -3,21 +3,31 @@
 A file is stored once, at ``images/<h[0:2]>/<h[2:4]>/<sha256><ext>``, named by its SHA-256 and the
 extension its content (not its name) says. Writes go to a temporary file in the same folder and are
 renamed into place, so a reader never sees half a file. The import moves files in *before* it commits
-the rows that name them; `remove_orphans` (run at start-up) deletes files no row names, which is all a
-crash between the two can leave behind.
+the rows that name them; `remove_orphans` (the garbage collection, `vantage.services.cleanup`) deletes
+files no row names, which is all a crash between the two can leave behind.
+
+`store_lock` orders the two: an import holds it shared from looking up existing rows to committing its
+own, the collection holds it exclusively from deleting rows to deleting files, so the collection never
+deletes a file an import has found (or skipped writing) but not yet committed a row for.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
 import struct
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from vantage.errors import InvalidInputError
+from vantage.errors import ConflictError, InvalidInputError
+
+#: The store's lock file, beside (not in) the images folder, whose every file `remove_orphans` may delete.
+LOCK_NAME = "images.lock"
 
 _MAGIC: list[tuple[bytes, str, str]] = [
     (b"\x89PNG\r\n\x1a\n", "image/png", ".png"),
@@ -84,6 +94,36 @@ class StoredFile:
     media_type: str
 
 
+@dataclass(frozen=True)
+class Swept:
+    """What a sweep removed (or, in a dry run, would remove): files and their bytes on disk."""
+
+    files: int = 0
+    bytes: int = 0
+
+
+@contextmanager
+def store_lock(data_dir: Path, *, exclusive: bool = False, blocking: bool = True) -> Iterator[None]:
+    """Hold the image store's lock: shared (imports storing files and committing rows) or exclusive (the
+    garbage collection).
+
+    An advisory `flock` on ``<data_dir>/images.lock``: it orders threads of one process (each call opens
+    its own file description) and processes on one host alike, and is released when the process dies.
+    Non-blocking and held elsewhere: raises ConflictError.
+    """
+    data_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(data_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise ConflictError(f"the image store {data_dir / 'images'} is in use: an import is storing its "
+                                "files; try again when it has finished") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 class ImageStore:
     def __init__(self, data_dir: Path) -> None:
         self.data_dir = data_dir
@@ -141,15 +181,32 @@ class ImageStore:
             return self.put(path, info)
         return info
 
-    def remove_orphans(self, referenced: set[str]) -> int:
-        """Delete stored files (and stray temporaries) whose relative path is not in `referenced`."""
-        removed = 0
-        if not self.root.exists():
-            return 0
-        for path in self.root.rglob("*"):
-            if path.is_file():
-                rel = path.relative_to(self.data_dir).as_posix()
-                if rel not in referenced:
-                    path.unlink(missing_ok=True)
-                    removed += 1
-        return removed
+    def remove_orphans(self, referenced: set[str], *, dry_run: bool = False) -> Swept:
+        """Delete stored files (and stray temporaries) whose relative path is not in `referenced`.
+
+        Only safe under `store_lock(exclusive=True)` with `referenced` read after the rows were deleted:
+        otherwise an import's moved-in, not yet committed file counts as an orphan. Folders stay (at most
+        256 + 65536 of them, and an `ImageStore` remembers the folders it made). `dry_run` only counts.
+        """
+        files = size = 0
+        stack = [self.root]
+        while stack:
+            try:
+                entries = list(os.scandir(stack.pop()))
+            except FileNotFoundError:
+                continue
+            for entry in entries:
+                if entry.is_dir(follow_symlinks=False):
+                    stack.append(Path(entry.path))
+                    continue
+                rel = Path(entry.path).relative_to(self.data_dir).as_posix()
+                if rel in referenced:
+                    continue
+                try:
+                    n = entry.stat(follow_symlinks=False).st_size
+                    if not dry_run:
+                        os.unlink(entry.path)
+                except FileNotFoundError:
+                    continue
+                files, size = files + 1, size + n
+        return Swept(files, size)

@@ -23,9 +23,10 @@ from vantage.api.schemas import (
     error_responses,
 )
 from vantage.api.upload import receive_zip
-from vantage.services import export, importer, report, resolve
+from vantage.services import cleanup, export, importer, report, resolve
 from vantage.services import sessions as svc
 from vantage.settings import Settings
+from vantage.store.db import transaction
 from vantage.store.models import Session as SessionRow
 
 router = APIRouter(prefix="/sessions", tags=["sessions"], responses=error_responses(*AUTH_ERRORS, 422))
@@ -110,9 +111,13 @@ def export_session(session_id: SessionId, db: SessionDep, settings: SettingsDep)
 
 
 @router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(404, 409))
-def delete_session(session_id: SessionId, db: SessionDep) -> Response:
-    svc.delete_session(db, session_id)
-    return Response(status_code=status.HTTP_204_NO_CONTENT)
+def delete_session(session_id: SessionId, request: Request, settings: SettingsDep) -> Response:
+    """Delete the session; then, after the response, collect the images nothing uses any more (best-effort)."""
+    factory = request.app.state.session_factory
+    with transaction(factory) as db:  # committed here: the collection after the response must see the delete
+        svc.delete_session(db, session_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT,
+                    background=BackgroundTask(cleanup.collect_quietly, factory, settings.data_dir))
 
 
 @router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",

@@ -1,0 +1,165 @@
+"""Garbage collection of the image store: `Image` rows no view or burst frame names, the files no row names,
+and the derived cache of images that are gone.
+
+Deleting a session (or replacing a burst by an extension) leaves its images behind: another session may
+share them (the store is content-addressed), so the delete itself does not touch them. `collect_garbage`
+takes what nothing uses any more. It runs at start-up (`importer.recover`), after a session delete
+(`collect_quietly`, best-effort) and as ``vantage db gc``.
+
+Why it cannot take what an import is about to use: an import looks up existing rows by hash and, for those,
+skips writing the file; it moves new files into the store *before* it commits the rows naming them. So
+the collection
+
+1. holds the store lock exclusively (`vantage.store.files.store_lock`) from its first delete to its last:
+   an import's persist step holds it shared, from the hash look-up to the commit, in every process on
+   this host;
+2. refuses while any job is queued or running, checked in the transaction that deletes the rows, with
+   new jobs locked out until it commits (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: ``LOCK TABLE job``);
+3. deletes the rows, reads the paths the remaining rows name in that same transaction, commits, and only
+   then deletes the files outside that set.
+
+The cache: ``<data_dir>/cache/undistorted/<image sha256>/…`` (`vantage_viewer.undistort`) is pruned by
+*image*: a folder whose image has no row any more goes whole, as does anything else at that level (e.g.
+the flat layout of an older version); copies for a re-calibrated camera of a live image stay.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from sqlalchemy import Select, delete, exists, select, text
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.errors import ConflictError
+from vantage.store.files import ImageStore, Swept, store_lock
+from vantage.store.models import BurstFrame, Image, Job, JobStatus, View
+
+log = logging.getLogger(__name__)
+
+#: Cache folders under ``<data_dir>/cache`` that hold one folder per image, named by its SHA-256.
+PER_IMAGE_CACHES = ("undistorted",)
+#: A cache temporary older than this (s) is the leftover of a writer that died.
+STALE_TEMP_S = 3600.0
+#: Ids per `IN (...)` delete (well under SQLite's and PostgreSQL's parameter limits).
+_BATCH = 500
+
+
+@dataclass(frozen=True)
+class CleanupReport:
+    """What one collection removed (a dry run: would remove). Bytes are on-disk sizes of the files."""
+
+    dry_run: bool
+    rows: int  # Image rows no View or BurstFrame names
+    files: int  # files under images/ no remaining row names (those rows' files and crash leftovers)
+    bytes: int
+    cache_files: int  # files under cache/ of images without a row (and stale temporaries)
+    cache_bytes: int
+
+    def as_dict(self) -> dict[str, int | bool]:
+        return asdict(self)
+
+
+def _lock_out_new_jobs(db: Session) -> None:
+    """Make the job check and the deletes one step: no job can be queued (or finish) until this commits."""
+    dialect = db.get_bind().dialect.name
+    if dialect == "sqlite":  # the write lock now, not at the first DELETE (the driver starts lazily)
+        db.connection().exec_driver_sql("BEGIN IMMEDIATE")
+    elif dialect == "postgresql":  # conflicts with the row lock every INSERT/UPDATE of job takes
+        db.execute(text("LOCK TABLE job IN SHARE ROW EXCLUSIVE MODE"))
+
+
+def _refuse_if_a_job_is_active(db: Session) -> None:
+    job = db.scalars(select(Job).where(Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))
+                     .order_by(Job.created_at)).first()
+    if job is not None:
+        owner = job.params or {}
+        raise ConflictError(
+            f"job {job.id} ({job.kind} of session {job.session_id}, pid {owner.get('owner_pid', '?')} on "
+            f"{owner.get('owner_host', '?')}) is {job.status.value}: nothing is collected while an import or "
+            "extension is queued or running; try again when it has finished (a job a stopped server left "
+            "behind is marked failed when `vantage serve` starts)"
+        )
+
+
+def _unreferenced() -> Select[tuple[int]]:
+    """Ids of the Image rows no View and no BurstFrame names (the only foreign keys to `image`)."""
+    return select(Image.id).where(
+        ~exists().where(View.image_id == Image.id), ~exists().where(BurstFrame.image_id == Image.id))
+
+
+def _sweep_cache(cache_dir: Path, live_hashes: set[str], dry_run: bool, now: float) -> Swept:
+    files = size = 0
+    for name in PER_IMAGE_CACHES:
+        try:
+            entries = list(os.scandir(cache_dir / name))
+        except FileNotFoundError:
+            continue
+        for entry in entries:
+            if entry.is_dir(follow_symlinks=False) and entry.name in live_hashes:
+                doomed = [e for e in os.scandir(entry.path) if e.name.startswith(".")
+                          and now - e.stat(follow_symlinks=False).st_mtime > STALE_TEMP_S]
+            else:
+                doomed = [entry]
+            for e in doomed:
+                n_files, n_bytes = _tree_size(Path(e.path))
+                files, size = files + n_files, size + n_bytes
+                if not dry_run:
+                    if e.is_dir(follow_symlinks=False):
+                        shutil.rmtree(e.path, ignore_errors=True)
+                    else:
+                        Path(e.path).unlink(missing_ok=True)
+    return Swept(files, size)
+
+
+def _tree_size(path: Path) -> tuple[int, int]:
+    """(files, bytes) of a file or of every file under a folder."""
+    if not path.is_dir() or path.is_symlink():
+        return 1, path.lstat().st_size
+    sizes = [p.lstat().st_size for p in path.rglob("*") if not p.is_dir()]
+    return len(sizes), sum(sizes)
+
+
+def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: bool = False) -> CleanupReport:
+    """Delete `Image` rows no view or burst frame names, then the files under ``data_dir/images`` no row
+    names, then the per-image cache folders of images without a row.
+
+    Raises ConflictError, deleting nothing, while a job is queued or running or an import holds the store
+    lock. `dry_run` takes the same locks and makes the same choices, then rolls back and deletes no file.
+    """
+    store = ImageStore(data_dir)
+    with store_lock(data_dir, exclusive=True, blocking=False):
+        with factory() as db, db.begin():
+            _lock_out_new_jobs(db)
+            _refuse_if_a_job_is_active(db)
+            ids = list(db.scalars(_unreferenced()).all())
+            for k in range(0, len(ids), _BATCH):
+                db.execute(delete(Image).where(Image.id.in_(ids[k:k + _BATCH])))
+            kept = db.execute(select(Image.sha256, Image.path)).all()  # after the deletes, before the commit
+            if dry_run:
+                db.rollback()
+        files = store.remove_orphans({row.path for row in kept}, dry_run=dry_run)
+        cache = _sweep_cache(data_dir / "cache", {row.sha256 for row in kept}, dry_run, time.time())
+    report = CleanupReport(dry_run, len(ids), files.files, files.bytes, cache.files, cache.bytes)
+    if not dry_run and (report.rows or report.files or report.cache_files):
+        log.info("garbage collection: %d image row(s), %d file(s) (%d bytes), %d cache file(s) (%d bytes) "
+                 "removed", report.rows, report.files, report.bytes, report.cache_files, report.cache_bytes)
+    return report
+
+
+def collect_quietly(factory: sessionmaker[Session], data_dir: Path) -> CleanupReport | None:
+    """`collect_garbage`, best-effort (after a session delete): skipped while a job is active, never raises.
+
+    What it skips stays until the next collection (the next delete, start-up or ``vantage db gc``).
+    """
+    try:
+        return collect_garbage(factory, data_dir)
+    except ConflictError as exc:
+        log.info("garbage collection skipped: %s", exc)
+    except Exception:  # the delete it follows has succeeded; a failed clean-up must not turn it into an error
+        log.exception("garbage collection failed")
+    return None
