@@ -22,6 +22,7 @@ def gc_cmd(dry_run: bool, as_json: bool) -> None:
 
     Refused (exit status 1) while an import or extension is queued or running, in this or another process.
     """
+    from sqlalchemy.engine import make_url
     from sqlalchemy.exc import OperationalError, ProgrammingError
 
     from vantage.errors import VantageError
@@ -35,8 +36,10 @@ def gc_cmd(dry_run: bool, as_json: bool) -> None:
     except VantageError as exc:
         raise click.ClickException(f"garbage collection refused: {exc}") from None
     except (OperationalError, ProgrammingError) as exc:
-        raise click.ClickException(f"database {settings.resolved_database_url} is not usable ({exc.orig}); "
-                                   "run `vantage db upgrade` first") from None
+        url = make_url(settings.resolved_database_url).render_as_string(hide_password=True)
+        hint = "another process holds it; try again" if "locked" in str(exc.orig) else \
+            "run `vantage db upgrade` first"
+        raise click.ClickException(f"database {url} is not usable ({exc.orig}); {hint}") from None
     finally:
         engine.dispose()
     if as_json:

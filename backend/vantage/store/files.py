@@ -189,7 +189,8 @@ class ImageStore:
         256 + 65536 of them, and an `ImageStore` remembers the folders it made). `dry_run` only counts.
         """
         files = size = 0
-        stack = [self.root]
+        prefix = len(os.fspath(self.root)) + 1  # the root, not data_dir: "." has no "./" in front of "images"
+        stack = [os.fspath(self.root)]
         while stack:
             try:
                 entries = list(os.scandir(stack.pop()))
@@ -197,9 +198,9 @@ class ImageStore:
                 continue
             for entry in entries:
                 if entry.is_dir(follow_symlinks=False):
-                    stack.append(Path(entry.path))
+                    stack.append(entry.path)
                     continue
-                rel = Path(entry.path).relative_to(self.data_dir).as_posix()
+                rel = "images/" + entry.path[prefix:].replace(os.sep, "/")  # as `rel_path`; plain strings: fast
                 if rel in referenced:
                     continue
                 try:
