@@ -303,3 +303,27 @@ def test_gc_on_a_database_without_tables_names_the_fix(tmp_path: Path, monkeypat
     finally:
         get_settings.cache_clear()
     assert result.exit_code == 1 and "run `vantage db upgrade` first" in result.output, result.output
+
+
+def test_an_empty_database_next_to_a_full_store_deletes_no_file_unless_forced(db_factory, migrated,
+                                                                              cli_env, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """VANTAGE_DATABASE_URL pointed at a new database, the data dir kept: the images are not orphans."""
+    from vantage.store import migrate
+
+    make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",), name="A")
+    files = _store_state(migrated.data_dir)
+    assert files
+    other = f"sqlite:///{tmp_path / 'other.sqlite3'}"
+    migrate.upgrade(other)
+    from vantage.store.db import make_engine, make_session_factory
+
+    engine = make_engine(other)
+    try:
+        report = collect_garbage(make_session_factory(engine), migrated.data_dir)
+        assert (report.rows, report.files, report.cache_files) == (0, 0, 0)
+        assert _store_state(migrated.data_dir) == files
+        forced = collect_garbage(make_session_factory(engine), migrated.data_dir, force=True)
+        assert forced.files == len([f for f in files if f.startswith("images/")])
+        assert not [f for f in _store_state(migrated.data_dir) if f.startswith("images/")]
+    finally:
+        engine.dispose()

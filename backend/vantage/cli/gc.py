@@ -16,7 +16,10 @@ def _mib(n: int) -> str:
 @click.command("gc")
 @click.option("--dry-run", is_flag=True, help="Report what would be removed; remove nothing.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def gc_cmd(dry_run: bool, as_json: bool) -> None:
+@click.option("--force", is_flag=True,
+              help="Delete the store's files even when the database names no image at all (by default that "
+                   "is taken for a wrong VANTAGE_DATABASE_URL and nothing is deleted).")
+def gc_cmd(dry_run: bool, as_json: bool, force: bool) -> None:
     """Delete image rows no view or burst frame names (left by deleted sessions and replaced bursts), the
     files under VANTAGE_DATA_DIR/images no row names, and the cached undistorted copies of those images.
 
@@ -32,7 +35,7 @@ def gc_cmd(dry_run: bool, as_json: bool) -> None:
     settings = get_settings()
     engine = make_engine(settings.resolved_database_url)
     try:
-        report = collect_garbage(make_session_factory(engine), settings.data_dir, dry_run=dry_run)
+        report = collect_garbage(make_session_factory(engine), settings.data_dir, dry_run=dry_run, force=force)
     except VantageError as exc:
         raise click.ClickException(f"garbage collection refused: {exc}") from None
     except (OperationalError, ProgrammingError) as exc:

@@ -124,12 +124,17 @@ def _tree_size(path: Path) -> tuple[int, int]:
     return len(sizes), sum(sizes)
 
 
-def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: bool = False) -> CleanupReport:
+def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: bool = False,
+                    force: bool = False) -> CleanupReport:
     """Delete `Image` rows no view or burst frame names, then the files under ``data_dir/images`` no row
     names, then the per-image cache folders of images without a row.
 
     Raises ConflictError, deleting nothing, while a job is queued or running or an import holds the store
     lock. `dry_run` takes the same locks and makes the same choices, then rolls back and deletes no file.
+
+    A database with no image row at all next to a store that holds files is most likely another database
+    (``VANTAGE_DATABASE_URL`` changed, the data dir kept): then no file is deleted, with a warning, unless
+    `force`.
     """
     store = ImageStore(data_dir)
     with store_lock(data_dir, exclusive=True, blocking=False):
@@ -142,8 +147,14 @@ def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: 
             kept = db.execute(select(Image.sha256, Image.path)).all()  # after the deletes, before the commit
             if dry_run:
                 db.rollback()
-        files = store.remove_orphans({row.path for row in kept}, dry_run=dry_run)
-        cache = _sweep_cache(data_dir / "cache", {row.sha256 for row in kept}, dry_run, time.time())
+        if not ids and not kept and not force and store.holds_files():
+            log.warning("garbage collection: the database names no image at all, but %s holds files; is "
+                        "VANTAGE_DATABASE_URL another database than the one they belong to? No file deleted "
+                        "(`vantage db gc --force` deletes them)", store.root)
+            files = cache = Swept()
+        else:
+            files = store.remove_orphans({row.path for row in kept}, dry_run=dry_run)
+            cache = _sweep_cache(data_dir / "cache", {row.sha256 for row in kept}, dry_run, time.time())
     report = CleanupReport(dry_run, len(ids), files.files, files.bytes, cache.files, cache.bytes)
     if not dry_run and (report.rows or report.files or report.cache_files):
         log.info("garbage collection: %d image row(s), %d file(s) (%d bytes), %d cache file(s) (%d bytes) "

@@ -181,6 +181,13 @@ class ImageStore:
             return self.put(path, info)
         return info
 
+    def holds_files(self) -> bool:
+        """Whether any file (stored image or temporary) lies under the store's folder."""
+        for _dirpath, _dirs, files in os.walk(self.root):
+            if files:
+                return True
+        return False
+
     def remove_orphans(self, referenced: set[str], *, dry_run: bool = False) -> Swept:
         """Delete stored files (and stray temporaries) whose relative path is not in `referenced`.
 
