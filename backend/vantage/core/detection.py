@@ -20,12 +20,13 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
 
 **Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail*
 on a board partly out of frame (STACK.md §5: 2.6 s; 3–12 s measured here), and even a plain-threshold
-search is slow on soft, full-size images. The default detector runs the classic detector with a plain
-threshold (flags 0) on a copy halved until its long side is ≤ 800 px (tens of ms to succeed or fail),
-then `findChessboardCornersSB` at full resolution as a fallback (≈ 0.1–0.4 s; it also catches squares
-too small for the halved copy), and never the adaptive classic search. Corners are then refined
-with `cornerSubPix` on the full-resolution image (float32 if averaged), with a window sized from the
-square size in pixels.
+search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs the
+classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
+(milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below
+what the detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed,
+≈ 15 ms to fail), then `findChessboardCornersSB` at full resolution as a fallback (≈ 0.1–0.45 s), and
+never the adaptive classic search. Corners are then refined with `cornerSubPix` on the full-resolution,
+unblurred image (float32 if averaged), with a window sized from the square size in pixels.
 """
 
 from __future__ import annotations
@@ -312,7 +313,8 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
     """Find the full cols×rows inner-corner grid of `board` in a grey (h, w) or BGR image.
 
     `image` uint8, or float32 on 0…255 (an averaged burst: detection runs on the rounded uint8 copy,
-    cornerSubPix on the float32). `detector` "classic" (plain-threshold classic on a ≤ 800 px copy, then SB)
+    cornerSubPix on the float32). `detector` "classic" (plain-threshold classic on a ≤ 800 px copy, then on a
+    blurred ≤ 1600 px one, then SB)
     or "sb" (SB only). `half_window` (px) overrides the cornerSubPix half-window sized from the square
     (`subpix_half_window`); 11 reproduces OpenCV's sample calibration.cpp. Returns a Detection; a
     missing board is data (`reason`), not an exception. Raises
