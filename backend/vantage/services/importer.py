@@ -194,10 +194,9 @@ def analyse_locations(
     detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
                                       max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
                                       ready=ready)
-    results: dict[str, Any] = {}
-    for i, loc_in in enumerate(locations):
+    def solve(loc_in: LocationIn) -> tuple[Any, Any]:
+        """(outcome, registration) of one location: its calibration (from the images or its file) and ΔY."""
         f = files[loc_in.label]
-        progress(lo + (hi - lo) * (0.7 + 0.3 * i / len(locations)), f"calibrating {loc_in.label}")
         if f.calibration is not None:
             path = ready(root / f.calibration)
             fmt = detect_format(path.read_bytes(), path.name)
@@ -212,9 +211,25 @@ def analyse_locations(
             outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
                                               exclude=loc_in.exclude)
         registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
+        return outcome, registration
+
+    n = len(locations)
+    progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
+    # Calibrations on VANTAGE_WORKERS threads (OpenCV releases the GIL); results are taken in manifest
+    # order, so the error reported is the first failing location's, as with one thread.
+    with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
+        solved = [pool.submit(solve, loc_in) for loc_in in locations]
+        try:
+            outcomes = [fut.result() for fut in solved]
+        finally:
+            for fut in solved:
+                fut.cancel()
+    results: dict[str, Any] = {}
+    for i, (loc_in, (outcome, registration)) in enumerate(zip(locations, outcomes, strict=True)):
+        f = files[loc_in.label]
         study = None
-        if f.bursts:
-            progress(lo + (hi - lo) * (0.7 + 0.3 * (i + 0.5) / len(locations)), f"averaging study at {loc_in.label}")
+        if f.bursts:  # one study at a time (each on VANTAGE_WORKERS threads): one decoded burst in memory
+            progress(lo + (hi - lo) * (0.75 + 0.25 * i / n), f"averaging study at {loc_in.label}")
             study = analysis.averaging_study(board, outcome.model, {s: [ready(root / p) for p in ps]
                                                                     for s, ps in f.bursts.items()},
                                              tracker or None, method=opts.registration,
