@@ -158,13 +158,15 @@ def averaging_study(
     pnp_flag: int = cv2.SOLVEPNP_IPPE,
     allow_degenerate: bool = False,
     workers: int = 1,
+    method: str = "svd",
 ) -> AveragingStudy:
     """Compare averaging levels on per-stop bursts (stop id → list of (H, W) uint8 frames of a static board).
 
     `detect` gets (rounded uint8 mean, float32 mean) and returns (board.n_corners, 2) px in object-point
     order, or None. `K` (3, 3) px and `dist` (OpenCV order) are the camera model used for the poses.
     `p_tracker_mm` (stop → (3,) mm, tracker frame) switches on the registration per level. A level is
-    skipped (with a note) for stops whose burst is shorter than N. `workers` threads detect the N-averages
+    skipped (with a note) for stops whose burst is shorter than N. `method` ("svd" | "simplex") fits
+    every level's registration, so all rows of one table come from the same fit. `workers` threads detect the N-averages
     of a stop concurrently (`detect` must then be thread-safe); the figures do not depend on it.
     """
     if not bursts:
@@ -253,7 +255,7 @@ def averaging_study(
                     raise InvalidInputError(f"no tracker reading for stops {missing}")
                 ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
                                         stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
-                reg = register(c, p, ids, allow_degenerate=allow_degenerate)
+                reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)  # type: ignore[arg-type]
             else:
                 notes.append(f"only {len(stops)} stops detected at N = {n}; registration needs 3")
         results.append(LevelResult(

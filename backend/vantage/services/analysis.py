@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from vantage.core import averaging as avg
+from vantage.core import filters as filt
 from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
@@ -277,7 +278,60 @@ def averaging_study(
 
     return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board,
                                p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True,
-                               workers=workers)
+                               workers=workers, method=method)
+
+
+def filters_of(options: Mapping[str, Any]) -> tuple[filt.FilterSpec, ...]:
+    """The candidate filters of a session's stored analysis options (`analysis.filters`, or the defaults)."""
+    raw = options.get("filters")
+    return filt.DEFAULT_FILTERS if raw is None else filt.parse_filters(raw)
+
+
+def filter_study(
+    board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
+    candidates: Sequence[filt.FilterSpec] = filt.DEFAULT_FILTERS, method: str = "svd", workers: int = 1,
+) -> filt.FilterStudy:
+    """The filter study of one location (see vantage.core.filters) on its bursts, read one stop at a time;
+    the detection error is against the tracker readings when there are any."""
+
+    def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
+        return detect_corners(frame_f32, board).corners_px
+
+    return filt.filter_study(_BurstFiles(bursts), detect, model.K, model.dist, board, candidates,
+                             p_reference_mm=tracker or None, reference="tracker", method=method, workers=workers)
+
+
+def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
+    """The JSON stored with a location (and served in its report as `filters`): lengths mm, pixels px,
+    costs ms per 1280×960 frame."""
+    rows = []
+    for r in study.results:
+        reg = r.registration
+        rows.append({
+            "filter": r.spec.name, "kind": r.spec.kind, "params": r.spec.params, "n_frames": r.spec.n_frames,
+            "groups": r.groups, "detected": r.detected,
+            "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None,
+            "ez_mm": reg.ez_mm if reg else None, "overall_mm": reg.overall_mm if reg else None,
+            "criterion_value": r.criterion_value, "criterion_sigma": r.criterion_sigma,
+            "corner_scatter_px": r.corner_scatter_px, "pose_scatter_mm": r.pose_scatter_mm,
+            "rms_px": r.reproj_rms_px, "corner_shift_px": r.corner_shift_px,
+            "cost_ms": r.cost_ms, "cost_ratio": r.cost_ratio, "within_noise": r.within_noise_of_leader,
+            "is_best": study.best == r.spec, "is_leader": study.leader == r.spec, "note": r.note,
+        })
+    return {
+        "criterion": study.criterion, "reference": study.reference,
+        "best": None if study.best is None else {"filter": study.best.name, "kind": study.best.kind,
+                                                  "params": study.best.params},
+        "leader": None if study.leader is None else study.leader.name,
+        "decisive": study.decisive, "basis": study.basis, "decode_ms": study.decode_ms,
+        "resamples": study.resamples, "confidence": study.confidence, "rows": rows,
+    }
+
+
+def apply_filters(location: CameraLocation, study: filt.FilterStudy) -> None:
+    """Store the filter study on the location (`filter_study` JSON, `best_filter` for the placements query)."""
+    location.filter_study = filter_study_dict(study)
+    location.best_filter = study.best.name if study.best is not None else None
 
 
 class _BurstFiles(Mapping[str, list[np.ndarray]]):

@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
+from vantage.core.filters import DEFAULT_FILTERS, FilterSpec
 from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
@@ -172,6 +173,7 @@ class AnalysisOptions:
     detector: str
     options: CalibrationOptions
     registration: str
+    filters: tuple[FilterSpec, ...] = DEFAULT_FILTERS
 
 
 def analyse_locations(
@@ -234,9 +236,15 @@ def analyse_locations(
                                                                     for s, ps in f.bursts.items()},
                                              tracker or None, method=opts.registration,
                                              workers=settings.workers)
+            progress(lo + (hi - lo) * (0.75 + 0.25 * (i + 0.5) / n), f"filter study at {loc_in.label}")
+            filters = analysis.filter_study(board, outcome.model, {s: [ready(root / p) for p in ps]
+                                                                   for s, ps in f.bursts.items()},
+                                            tracker or None, opts.filters, method=opts.registration,
+                                            workers=settings.workers)
         if live is not None:
             live.log_outcome(loc_in.label, board, outcome, registration)
-        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study}
+        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study,
+                                 "filters": filters if f.bursts else None}
     return results
 
 
@@ -246,7 +254,7 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
     m = folder.manifest
     board = analysis.board_from_manifest(m.board)
     opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
-                           m.analysis.registration)
+                           m.analysis.registration, analysis.filters_of(m.analysis.model_dump()))
     tracker = _tracker(folder, ready)
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
                                 progress, live, ready=ready)
@@ -400,6 +408,8 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     analysis.apply_registration(location, r["registration"])
     if r["study"] is not None:
         analysis.apply_averaging(location, r["study"])
+    if r.get("filters") is not None:
+        analysis.apply_filters(location, r["filters"])
     _put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
     return location
 
@@ -457,7 +467,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         board = analysis.board_from_spec(session.board_spec)
         a = session.analysis or {}
         opts = AnalysisOptions(a.get("detector", "classic"), CalibrationOptions(dist_model=a.get(
-            "dist_model", "k1k2p1p2k3")), a.get("registration", "svd"))
+            "dist_model", "k1k2p1p2k3")), a.get("registration", "svd"), analysis.filters_of(a))
         existing = {loc.label: loc for loc in session.locations}
         ext = scan_extension(root, set(existing))
         tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
@@ -487,6 +497,9 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 progress(0.6 + 0.3 * len(updates) / max(len(existing), 1), f"averaging study at {label}")
                 u["study"] = analysis.averaging_study(board, outcome.model, bursts, tracker or None,
                                                       method=opts.registration, workers=settings.workers)
+                progress(0.6 + 0.3 * (len(updates) + 0.5) / max(len(existing), 1), f"filter study at {label}")
+                u["filters"] = analysis.filter_study(board, outcome.model, bursts, tracker or None, opts.filters,
+                                                     method=opts.registration, workers=settings.workers)
             updates[label] = u
     progress(0.92, "storing images and results")
     with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
@@ -503,6 +516,8 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                             (loc.calibration.image_width, loc.calibration.image_height))  # type: ignore[union-attr]
             if u.get("study") is not None:
                 analysis.apply_averaging(loc, u["study"])
+            if u.get("filters") is not None:
+                analysis.apply_filters(loc, u["filters"])
     discard_extend(ticket)
 
 

@@ -17,10 +17,11 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from vantage.core.filters import parse_filters
 from vantage.errors import InvalidInputError
 
 MANIFEST_NAME = "session.json"
@@ -79,6 +80,9 @@ class AnalysisIn(_Strict):
     dist_model: Literal["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"] = "k1k2p1p2k3"
     detector: Literal["classic", "sb"] = "classic"
     registration: Literal["svd", "simplex"] = "svd"
+    filters: list[dict[str, Any]] | None = Field(
+        default=None, description="candidate image filters of the filter study (vantage.core.filters); "
+                                  "null = the default set")
 
 
 class Manifest(_Strict):
@@ -140,9 +144,15 @@ def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
     if not isinstance(raw, dict):
         raise InvalidInputError(f"{source}: expected a JSON object, got {type(raw).__name__}")
     try:
-        return Manifest.model_validate(raw)
+        manifest = Manifest.model_validate(raw)
     except ValidationError as exc:
         raise InvalidInputError(_describe(exc, source)) from None
+    if manifest.analysis.filters is not None:
+        try:
+            parse_filters(manifest.analysis.filters, "analysis.filters")
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"{source}: {exc}") from None
+    return manifest
 
 
 @dataclass

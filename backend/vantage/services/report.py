@@ -67,6 +67,8 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
              "is_best": t.is_best}
             for t in loc.averaging_trials
         ],
+        "filters": loc.filter_study,
+        "best_filter": loc.best_filter,
         "views": views,
     }
 

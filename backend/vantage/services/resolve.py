@@ -61,4 +61,7 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
             bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
         analysis.apply_averaging(location, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
                                                                     method=method))
+        analysis.apply_filters(location, analysis.filter_study(
+            board, outcome.model, bursts, tracker or None, analysis.filters_of(location.session.analysis or {}),
+            method=method))
     db.flush()

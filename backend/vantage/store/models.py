@@ -207,6 +207,10 @@ class CameraLocation(Base):
     n_views: Mapped[int | None] = mapped_column(Integer, nullable=True)
     overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # The filter study of the location's bursts (vantage.services.analysis.filter_study_dict) and the
+    # name of the filter it recommends (placements can filter on it).
+    filter_study: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    best_filter: Mapped[str | None] = mapped_column(String(80), nullable=True)
 
     session: Mapped[Session] = relationship(back_populates="locations")
     calibration: Mapped[Calibration | None] = relationship(

@@ -123,6 +123,9 @@ class BurstSpec:
     levels: list[int] = _f([1, 2, 4, 8, 16, 32], "averaging levels N compared in ground truth")
     noise_trials: int = _f(24, "Monte-Carlo noise realisations used to measure the per-frame corner noise",
                            "positive")
+    spike_rate: float = _f(0.0, "fraction of burst frames (after the first) that are vibration spikes: the "
+                                "board jumps by spike_px for that frame only, 0..1", "fraction")
+    spike_px: float = _f(1.5, "size of a vibration spike in the image, px", "nonneg")
 
 
 @dataclass

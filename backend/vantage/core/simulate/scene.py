@@ -20,7 +20,7 @@ from vantage.core.simulate.geometry import Mat4
 from vantage.core.simulate.scenario import Scenario
 from vantage.errors import InvalidInputError
 
-TAG_GEOMETRY, TAG_PARTIAL, TAG_TRACKER, TAG_VIBRATION, TAG_IMAGE, TAG_BURST, TAG_NOISE_MC = range(1, 8)
+TAG_GEOMETRY, TAG_PARTIAL, TAG_TRACKER, TAG_VIBRATION, TAG_IMAGE, TAG_BURST, TAG_NOISE_MC, TAG_SPIKE = range(1, 9)
 
 
 def rng_for(seed: int, *key: int) -> np.random.Generator:
@@ -116,6 +116,9 @@ def build_scene(scenario: Scenario, seed: int) -> Scene:
                 clearance = geometry.frame_clearance_px(model, cam_from_board, s.board)
             shifts = bursts.random_walk_px(s.burst.frames, s.burst.vibration_step_px,
                                            rng_for(seed, TAG_VIBRATION, k, i))
+            if s.burst.spike_rate > 0:  # its own stream: scenes without spikes render as before
+                shifts = shifts + bursts.spikes_px(s.burst.frames, s.burst.spike_rate, s.burst.spike_px,
+                                                   rng_for(seed, TAG_SPIKE, k, i))
             row.append(View(k, i, cam_from_board, i in partial,
                             geometry.corners_in_frame(model, cam_from_board, board), clearance, shifts))
         views.append(row)
@@ -180,9 +183,22 @@ def burst_model(scene: Scene) -> dict:
                        "expected_error_px = sqrt(2 e2(N)), 2-D RMS corner error vs the frame-0 pose",
         "expected_error_px": errors,
         "best_n": bursts.best_n(sigma_c, step, usable),
+        "spike_rate": s.burst.spike_rate,
+        "spike_px": s.burst.spike_px,
+        **_best_filter(sigma_c, step, usable, s.burst.spike_rate, s.burst.spike_px),
         "best_n_among": usable,
         "best_n_any": best_any,
     }
+
+
+def _best_filter(sigma_c: float, step: float, levels: list[int], rate: float, size: float) -> dict:
+    """The true best temporal filter (mean or median of N) under the burst model, with the spikes."""
+    errors = bursts.expected_filter_errors_px(levels, sigma_c, step, rate, size)
+    best = min(errors, key=lambda k: (errors[k], k.startswith("median"), int(k.split("×")[1])))
+    kind, n = best.split("×")
+    return {"filter_model": "Monte Carlo of the first-order model in vantage.core.simulate.bursts (mean and "
+                            "median of the first N frames; spatial filters are not modelled)",
+            "expected_filter_error_px": errors, "best_filter": {"kind": kind, "n": int(n)}}
 
 
 def ground_truth(scene: Scene) -> dict:

@@ -1,0 +1,179 @@
+"""The filter study: temporal mean / median and spatial filters on rendered bursts with known truth.
+
+Bursts are the test_averaging renderer's board images, shifted per frame (bilinear warp; shift 0 is the
+identity) and with independent Gaussian noise (σ = 8 grey levels). Spikes: a frame after the first jumps
+by 1.5 px in a random direction with probability 0.2. Truth: the projected corners of the unshifted pose.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.test_averaging import BOARD, DIST, NOISE_GREY, POSES, K, detect, render
+from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, filter_study, median_frames, parse_filters
+from vantage.core.simulate import Scenario, build_scene, ground_truth, with_overrides
+from vantage.errors import InvalidInputError
+from vantage.services.manifest import parse_manifest
+
+SPIKE_RATE, SPIKE_PX = 0.2, 1.5
+MEAN8, MEDIAN8 = parse_filters([{"kind": "mean", "n": 8}, {"kind": "median", "n": 8}])
+
+
+def _shifted(clean: np.ndarray, w: np.ndarray) -> np.ndarray:
+    M = np.float32([[1, 0, w[0]], [0, 1, w[1]]])
+    return cv2.warpAffine(clean, M, (clean.shape[1], clean.shape[0]), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def spiky_burst(clean: np.ndarray, k: int, seed: int, rate: float) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for j in range(k):
+        w = np.zeros(2)
+        if j > 0 and rng.random() < rate:
+            a = rng.uniform(0, 2 * np.pi)
+            w = SPIKE_PX * np.array([np.cos(a), np.sin(a)])
+        img = _shifted(clean, w) + rng.normal(0.0, NOISE_GREY, clean.shape)
+        out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    return out
+
+
+def _truth_corners(rvec: list[float], tvec: list[float]) -> np.ndarray:
+    uv, _ = cv2.projectPoints(BOARD.object_points(), np.array(rvec), np.array(tvec), K, DIST)
+    return uv.reshape(-1, 2)
+
+
+def _bursts(rate: float, frames: int = 32) -> tuple[dict[str, list[np.ndarray]], dict[str, np.ndarray]]:
+    bursts, centres = {}, {}
+    for i, (rvec, tvec) in enumerate(POSES):
+        bursts[f"{i:02d}"] = spiky_burst(render(rvec, tvec), frames, seed=100 + i, rate=rate)
+        centres[f"{i:02d}"] = cv2.Rodrigues(np.array(rvec))[0] @ BOARD.centre_board() + np.array(tvec)
+    return bursts, centres
+
+
+def _corner_error_px(spec: FilterSpec, bursts: dict[str, list[np.ndarray]]) -> float:
+    """RMS 2-D distance of the corners detected in each filtered group from the true corners, px."""
+    errs = []
+    for i, (rvec, tvec) in enumerate(POSES):
+        truth = _truth_corners(rvec, tvec)
+        frames = bursts[f"{i:02d}"]
+        for g in range(len(frames) // spec.n_frames):
+            img = spec.apply(frames[g * spec.n_frames:(g + 1) * spec.n_frames])
+            found = detect(np.clip(np.rint(img), 0, 255).astype(np.uint8), img)
+            assert found is not None
+            errs.append(np.sum((found - truth) ** 2, axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(errs))))
+
+
+def test_median_network_equals_numpy_median_for_every_n() -> None:
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 5, 8, 13, 16, 32):
+        frames = [rng.integers(0, 256, (12, 17), dtype=np.uint8) for _ in range(n)]
+        expected = np.median(np.stack(frames), axis=0).astype(np.float32)
+        assert np.array_equal(median_frames(frames), expected), n
+
+
+@pytest.mark.parametrize(("raw", "message"), [
+    ([{"kind": "blur", "n": 2}], r"analysis.filters\[0\].kind: unknown filter 'blur'"),
+    ([{"kind": "mean"}], r"analysis.filters\[0\].n: missing"),
+    ([{"kind": "mean", "n": 0}], r"analysis.filters\[0\].n: 0 is out of range"),
+    ([{"kind": "mean", "n": 2.5}], r"analysis.filters\[0\].n: expected a whole number"),
+    ([{"kind": "gaussian", "n": 4}], r"analysis.filters\[0\].n: unknown field for kind 'gaussian'"),
+    ([{"kind": "gaussian", "sigma_px": 0}], r"analysis.filters\[0\].sigma_px: 0 is out of range"),
+    ([{"kind": "gaussian", "sigma_px": float("nan")}], r"sigma_px: expected a finite number"),
+    ([{"kind": "nlmeans", "search_px": 10}], r"analysis.filters\[0\].search_px: expected an odd number"),
+    ([{"kind": "mean+bilateral", "n": 4, "sigma": 3}], r"analysis.filters\[0\].sigma: unknown field"),
+    ([{"kind": "mean", "n": 4}, {"kind": "mean", "n": 4}], r"analysis.filters\[1\]: the same filter as"),
+    ([], r"analysis.filters: expected 1 to 20 filters"),
+])
+def test_bad_filter_declarations_are_refused_naming_the_field(raw: list, message: str) -> None:
+    doc = {"name": "x", "board": {"cols": 9, "rows": 6, "square_mm": 25}, "camera": {"name": "c"},
+           "locations": [{"label": "LOC1", "d_mm": 0}], "analysis": {"filters": raw}}
+    with pytest.raises(InvalidInputError, match=message):
+        parse_manifest(json.dumps(doc, allow_nan=True))
+
+
+def test_declared_filters_round_trip_and_defaults_cover_every_kind() -> None:
+    m = parse_manifest(json.dumps({
+        "name": "x", "board": {"cols": 9, "rows": 6, "square_mm": 25}, "camera": {"name": "c"},
+        "locations": [{"label": "LOC1", "d_mm": 0}],
+        "analysis": {"filters": [{"kind": "median", "n": 4}, {"kind": "mean+nlmeans", "n": 4, "h_dn": 5}]}}))
+    specs = parse_filters(m.analysis.filters)  # type: ignore[arg-type]
+    assert [s.name for s in specs] == ["median×4", "mean×4 + nlmeans h=5"]
+    assert {s.kind for s in DEFAULT_FILTERS} >= {"mean", "median", "gaussian", "bilateral", "nlmeans",
+                                                 "mean+gaussian"}
+
+
+def test_with_spikes_the_median_beats_the_mean_at_equal_n() -> None:
+    """Against the true corners, and as the study's choice (tracker = the true board centres)."""
+    bursts, centres = _bursts(SPIKE_RATE)
+    e_mean, e_median = _corner_error_px(MEAN8, bursts), _corner_error_px(MEDIAN8, bursts)
+    assert e_median < 0.7 * e_mean, (e_median, e_mean)
+    study = filter_study(bursts, detect, K, DIST, BOARD, [MEAN8, MEDIAN8], p_reference_mm=centres,
+                         measure_cost=False)
+    by = {r.spec: r for r in study.results}
+    assert by[MEDIAN8].pose_scatter_mm < by[MEAN8].pose_scatter_mm  # type: ignore[operator]
+    assert by[MEDIAN8].criterion_value < by[MEAN8].criterion_value  # type: ignore[operator]
+    assert study.leader == MEDIAN8 and study.best == MEDIAN8 and "overall detection error" in study.criterion
+
+
+def test_without_spikes_the_mean_is_no_worse_than_the_median_within_noise() -> None:
+    bursts, centres = _bursts(0.0)
+    e_mean, e_median = _corner_error_px(MEAN8, bursts), _corner_error_px(MEDIAN8, bursts)
+    # 5 stops × 4 groups × 54 corners: the RMS has a relative sd of ~2 % per figure; 3 sd of the difference.
+    assert e_mean <= e_median * 1.09, (e_mean, e_median)
+    study = filter_study(bursts, detect, K, DIST, BOARD, [MEAN8, MEDIAN8], p_reference_mm=centres,
+                         measure_cost=False)
+    by = {r.spec: r for r in study.results}
+    assert by[MEAN8].within_noise_of_leader
+    assert not study.decisive or study.leader == MEAN8
+
+
+def test_a_spatial_filter_bias_on_corners_is_measured_and_reported() -> None:
+    """Gaussian σ = 2 px on single frames: its corner bias against the truth (mean over the burst) is
+    what the study's `corner_shift_px` reports, to within the noise of the candidate's own mean."""
+    bursts, _ = _bursts(0.0, frames=16)
+    gauss = parse_filters([{"kind": "gaussian", "sigma_px": 2.0}])[0]
+    plain = parse_filters([{"kind": "mean", "n": 1}])[0]
+    study = filter_study(bursts, detect, K, DIST, BOARD, [plain, gauss], measure_cost=False, max_groups=16)
+    by = {r.spec: r for r in study.results}
+    biases = []
+    for i, (rvec, tvec) in enumerate(POSES):
+        truth = _truth_corners(rvec, tvec)
+        found = [detect(np.clip(np.rint(f), 0, 255).astype(np.uint8), f)
+                 for f in (gauss.apply([x]) for x in bursts[f"{i:02d}"])]
+        biases.append(np.mean(found, axis=0) - truth)
+    true_bias = float(np.sqrt(np.mean(np.sum(np.concatenate(biases) ** 2, axis=1))))
+    reported = by[gauss].corner_shift_px
+    assert reported is not None and by[plain].corner_shift_px is not None
+    assert abs(reported - true_bias) < 0.5 * true_bias + 0.01, (reported, true_bias)
+
+
+def test_costs_are_measured_against_a_decode() -> None:
+    bursts, _ = _bursts(0.0, frames=8)
+    study = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
+    assert study.decode_ms > 0
+    for r in study.results:
+        assert r.cost_ms > 0 and r.cost_ratio == pytest.approx(r.cost_ms / study.decode_ms)
+    assert study.resamples == 0 and "no uncertainty" in study.basis  # one stop: nothing to resample
+
+
+def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
+    base = with_overrides(Scenario(), locations=2, stops=4, burst=16)
+    calm = ground_truth(build_scene(base, seed=1))["bursts"]
+    spiky_sc = with_overrides(Scenario(), locations=2, stops=4, burst=16)
+    spiky_sc.burst.spike_rate = 0.2
+    spiky = ground_truth(build_scene(spiky_sc, seed=1))["bursts"]
+    assert calm["best_filter"]["kind"] == "mean"
+    assert spiky["best_filter"]["kind"] == "median"
+    n = spiky["best_filter"]["n"]
+    errors = spiky["expected_filter_error_px"]
+    assert errors[f"median×{n}"] < errors[f"mean×{n}"]
+    # without spikes the scene's views are unchanged (the spikes draw from their own stream)
+    a = build_scene(base, seed=1).views[0][0].burst_shifts_px
+    assert np.array_equal(a, build_scene(with_overrides(Scenario(), locations=2, stops=4, burst=16),
+                                         seed=1).views[0][0].burst_shifts_px)
