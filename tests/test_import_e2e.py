@@ -296,8 +296,18 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
         z.writestr("tracker.csv", files["tracker.csv"])
     again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("t.zip", buf_tracker.getvalue())})
     assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
-    assert client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][0]["averaging"] == \
-        after["locations"][0]["averaging"]
+    rerun = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    assert rerun["locations"][0]["averaging"] == after["locations"][0]["averaging"]
+
+    def figures(report: dict) -> list:  # the filter study's figures; its costs are timed, so they differ
+        return [{k: v for k, v in row.items() if not k.startswith("cost")}
+                for row in report["locations"][0]["filters"]["rows"]]
+
+    assert figures(rerun) == figures(after) and len(figures(after)) == 7
+    # a 3-frame burst: the default 8-frame candidates are left out with a note, the single-frame ones ran
+    assert {r["filter"]: r["groups"] for r in figures(after)}["mean×8"] == 0
+    assert {r["filter"]: r["groups"] for r in figures(after)}["gaussian σ=1 px"] == 3
+    after = rerun
     # The same extension again: LOC3 exists now, so it is refused in the request, naming it; nothing changes.
     again = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("ext.zip", buf.getvalue())})
     assert again.status_code == 422, again.text
