@@ -58,13 +58,17 @@ class Sizes:
     avg_calls: int = 5
     partial_stops: int = 16
     partial_repeats: int = 5
+    filt_stops: int = 6
+    filt_burst: int = 16
+    filt_repeats: int = 3
 
 
 FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
               rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
-              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1)
+              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
+              filt_stops=3, filt_burst=4, filt_repeats=1)
 
 
 class Context:
@@ -656,9 +660,47 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
                   not_found_without=counts.get("whole"))
 
 
+# --- 9: the filter study ---------------------------------------------------------------------------------------
+
+
+def bench_filters(ctx: Context) -> dict[str, Any]:
+    import numpy as np
+
+    from bench.fixtures import simulated
+    from vantage.core.camera_model import CameraModel
+    from vantage.core.filters import parse_filters
+    from vantage.services import analysis
+
+    s = ctx.sizes
+    folder, _ = simulated(ctx.root, f"filters-{s.filt_stops}-{s.filt_burst}-{s.image_size}", locations=1,
+                          stops=s.filt_stops, burst=s.filt_burst, image_size=s.image_size if ctx.quick else None)
+    manifest = json.loads((folder / "session.json").read_text())
+    truth = json.loads((folder / "ground_truth.json").read_text())["intrinsics"]
+    board = analysis.board_from_manifest(type("B", (), manifest["board"]))
+    model = CameraModel(truth["fx"], truth["fy"], truth["cx"], truth["cy"], np.array(truth["dist"]),
+                        truth["dist_model"], tuple(truth["image_size"]))
+    label = manifest["locations"][0]["label"]
+    bursts = {p.name: sorted(p.glob("*.png")) for p in sorted((folder / label / "bursts").iterdir())}
+    n = min(8, s.filt_burst)
+    candidates = parse_filters([{"kind": "mean", "n": 1}, {"kind": "mean", "n": n}, {"kind": "median", "n": n},
+                                {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"}, {"kind": "nlmeans"}])
+    studies: list[Any] = []
+    pairs = interleave(
+        lambda: studies.append(analysis.filter_study(board, model, bursts, None, candidates, workers=2)),
+        lambda: analysis.averaging_study(board, model, bursts, None, workers=2), s.filt_repeats)
+    st = summary(pairs.ratios())
+    costs = {r.spec.name: round(r.cost_ms, 1) for r in studies[-1].results}
+    return result(9, f"filter study of one location, 6 candidates, {s.filt_stops} stops × {s.filt_burst} frames",
+                  st["median"], "× averaging study", "<= 3",
+                  "the averaging study (N = 1…32) of the same bursts, median "
+                  f"{summary(pairs.baseline_s)['median']:.2f} s",
+                  s.filt_repeats, st, filter_study_s=summary(pairs.candidate_s), cost_ms_per_frame=costs,
+                  decode_ms=round(studies[-1].decode_ms, 2))
+
+
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
-    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
 }
 
 

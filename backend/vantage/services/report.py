@@ -169,6 +169,46 @@ def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | 
     return out
 
 
+def filter_for_spot(locations: list[dict[str, Any]], d_mm: float | None) -> dict[str, Any] | None:
+    """The image filter for a camera at `d_mm` along the rail (mm; None: at the reference location), from the
+    filter studies of the nearest studied location(s): the nearest one's choice; when the two locations either
+    side of `d_mm` both have a study and choose differently, that is said in `basis` and the choice is
+    marked not decisive."""
+    studied = [loc for loc in locations if loc.get("filters") and loc["filters"].get("best")]
+    if not studied:
+        return None
+    if d_mm is None:
+        ref = next((loc for loc in locations if loc["is_reference"]), locations[0])
+        d_mm = ref["d_mm"]
+    nearest = sorted(studied, key=lambda loc: abs(loc["d_mm"] - d_mm))
+    first = nearest[0]
+    fs = first["filters"]
+    out = {"filter": fs["best"]["filter"], "kind": fs["best"]["kind"], "params": fs["best"]["params"],
+           "from_locations": [first["label"]], "decisive": bool(fs["decisive"]),
+           "basis": f"at {first['label']}, the studied location nearest the spot: {fs['basis']}"}
+    below = [loc for loc in studied if loc["d_mm"] <= d_mm]
+    above = [loc for loc in studied if loc["d_mm"] > d_mm]
+    if below and above:
+        lo = max(below, key=lambda loc: loc["d_mm"])
+        hi = min(above, key=lambda loc: loc["d_mm"])
+        other = hi if lo is first else lo
+        if other is not first:
+            out["from_locations"].append(other["label"])
+            if other["filters"]["best"]["filter"] != out["filter"]:
+                out["decisive"] = False
+                out["basis"] += (f"; {other['label']}, on the other side of the spot, recommends "
+                                 f"{other['filters']['best']['filter']} instead, so the choice is not settled")
+    return out
+
+
+def _spot_mm(locations: list[dict[str, Any]], d0_mm: float | None) -> float | None:
+    """The predicted optimum as a rail position (mm): d0 is measured from the reference location."""
+    if d0_mm is None or not locations:
+        return None
+    ref = next((loc for loc in locations if loc["is_reference"]), locations[0])
+    return ref["d_mm"] + d0_mm
+
+
 def build_report(db: Session, session_id: int, with_label: str | None = None) -> dict[str, Any]:
     session = get_session(db, session_id)
     b, c = session.board_spec, session.camera
@@ -193,6 +233,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         "locations": locations,
         "prediction": prediction,
         "averaging_best": best_n,
+        "filter_recommendation": filter_for_spot(locations, _spot_mm(locations, prediction.get("d0_mm"))),
         "evidence": evidence_dict(session, prediction.get("d0_mm")),
         "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",
                   "dY": "mean over views unless the key says sum"},
