@@ -682,8 +682,10 @@ def bench_filters(ctx: Context) -> dict[str, Any]:
     label = manifest["locations"][0]["label"]
     bursts = {p.name: sorted(p.glob("*.png")) for p in sorted((folder / label / "bursts").iterdir())}
     n = min(8, s.filt_burst)
+    # The six default candidates (N reduced to the burst length in --quick).
     candidates = parse_filters([{"kind": "mean", "n": 1}, {"kind": "mean", "n": n}, {"kind": "median", "n": n},
-                                {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"}, {"kind": "nlmeans"}])
+                                {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"},
+                                {"kind": "mean+gaussian", "n": n, "sigma_px": 0.8}])
     studies: list[Any] = []
     pairs = interleave(
         lambda: studies.append(analysis.filter_study(board, model, bursts, None, candidates, workers=2)),

@@ -104,8 +104,10 @@ def test_declared_filters_round_trip_and_defaults_cover_every_kind() -> None:
         "analysis": {"filters": [{"kind": "median", "n": 4}, {"kind": "mean+nlmeans", "n": 4, "h_dn": 5}]}}))
     specs = parse_filters(m.analysis.filters)  # type: ignore[arg-type]
     assert [s.name for s in specs] == ["median×4", "mean×4 + nlmeans h=5"]
-    assert {s.kind for s in DEFAULT_FILTERS} >= {"mean", "median", "gaussian", "bilateral", "nlmeans",
-                                                 "mean+gaussian"}
+    assert {s.kind for s in DEFAULT_FILTERS} == {"mean", "median", "gaussian", "bilateral", "mean+gaussian"}
+    nlm = parse_filters([{"kind": "nlmeans"}])[0]  # opt-in: it runs when declared
+    frame = np.full((32, 32), 128, np.uint8)
+    assert nlm.apply([frame]).dtype == np.float32 and nlm.name == "nlmeans h=3"
 
 
 def test_with_spikes_the_median_beats_the_mean_at_equal_n() -> None:

@@ -303,7 +303,7 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
         return [{k: v for k, v in row.items() if not k.startswith("cost")}
                 for row in report["locations"][0]["filters"]["rows"]]
 
-    assert figures(rerun) == figures(after) and len(figures(after)) == 7
+    assert figures(rerun) == figures(after) and len(figures(after)) == 6
     # a 3-frame burst: the default 8-frame candidates are left out with a note, the single-frame ones ran
     assert {r["filter"]: r["groups"] for r in figures(after)}["mean×8"] == 0
     assert {r["filter"]: r["groups"] for r in figures(after)}["gaussian σ=1 px"] == 3

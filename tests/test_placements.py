@@ -32,11 +32,13 @@ def seeded(db_factory):  # type: ignore[no-untyped-def]
             for k in range(5):
                 dy = rng.uniform(-100, 100)
                 err = None if (i + k) % 11 == 0 else rng.uniform(0.2, 4.0)
+                best = [None, "mean×8", "median×8", "mean×8 + gaussian σ=0.8 px"][(i + 2 * k) % 4]
                 s.locations.append(CameraLocation(label=f"LOC{k + 1}", d_mm=k * 400.0, is_reference=k == 0,
                                                   delta_y_mean_mm=dy, delta_y_sum_mm=dy * 8, n_views=8,
-                                                  overall_error_mm=err, rms_px=rng.uniform(0.1, 0.9)))
+                                                  overall_error_mm=err, rms_px=rng.uniform(0.1, 0.9),
+                                                  best_filter=best))
                 rows.append({"session": s.name, "camera": cam, "board": (cols, rs, sq), "created": created,
-                             "label": f"LOC{k + 1}", "dy": dy, "err": err})
+                             "label": f"LOC{k + 1}", "dy": dy, "err": err, "filter": best})
             db.add(s)
         hidden = Session(name="run hidden", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15),
                          camera=Camera(name=CAMERAS[0]), status=SessionStatus.IMPORTING)
@@ -69,6 +71,8 @@ CASES = [
      lambda r: datetime(2026, 3, 1, tzinfo=UTC) <= r["created"]
      <= datetime(2026, 6, 30, 23, 59, 59, 999999, tzinfo=UTC)),
     ({"q": "thermal"}, lambda r: "thermal" in r["session"]),
+    ({"image_filter": "MEAN×8"}, lambda r: r["filter"] is not None and r["filter"].startswith("mean×8")),
+    ({"image_filter": "median"}, lambda r: r["filter"] == "median×8"),
     ({"camera": "flir", "max_error_mm": 2.5, "board": "11x8"},
      lambda r: "FLIR" in r["camera"] and r["err"] is not None and r["err"] <= 2.5 and r["board"][:2] == (11, 8)),
 ]
@@ -137,7 +141,7 @@ def test_total_counts_every_session_once_no_import_is_running(client, seeded, db
         body = client.get(url, params={**params, "limit": 1}).json()
         shown = sum(keep(r) for r in seeded) + keep({"session": "run hidden", "camera": CAMERAS[0],
                                                      "board": (11, 8, 15.0), "created": datetime.now(UTC),
-                                                     "label": "LOC1", "dy": 1.0, "err": 0.1})
+                                                     "label": "LOC1", "dy": 1.0, "err": 0.1, "filter": None})
         if "date_to" not in params:  # the formerly hidden session was created now, after every date_to
             assert body["total"] == shown, params
 

@@ -69,6 +69,8 @@ class PlacementOut(BaseModel):
     n_views: int | None
     error_mm: float | None
     rms_px: float | None
+    best_filter: str | None = Field(default=None, description="the image filter the location's filter study "
+                                                              "recommends, e.g. 'median×8'")
 
 
 class PlacementPage(BaseModel):

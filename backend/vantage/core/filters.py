@@ -246,12 +246,14 @@ def parse_filters(raw: Sequence[Mapping[str, Any]], where: str = "analysis.filte
     return specs
 
 
-#: The default candidates: the plain single frame, the temporal mean and median of 8, and one of each
-#: spatial filter on single frames, and the mean of 8 with a light Gaussian. Bursts shorter than a
-#: candidate's N leave it out with a note.
+#: The default candidates: the plain single frame, the temporal mean and median of 8, a Gaussian and a
+#: bilateral filter on single frames, and the mean of 8 with a light Gaussian. Bursts shorter than a
+#: candidate's N leave it out with a note. Non-local means is opt-in (declare it in `analysis.filters`):
+#: it costs 0.6–1.9 s per 1280×960 frame here (20–50 decodes), more than a camera's frame period, and
+#: alone it took most of a default study's time.
 DEFAULT_FILTERS: tuple[FilterSpec, ...] = parse_filters([
     {"kind": "mean", "n": 1}, {"kind": "mean", "n": 8}, {"kind": "median", "n": 8},
-    {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"}, {"kind": "nlmeans"},
+    {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"},
     {"kind": "mean+gaussian", "n": 8, "sigma_px": 0.8},
 ])
 
@@ -323,11 +325,14 @@ def _pose(corners: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.
 
 
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
-    times = []
+    """Median ms of `repeats` calls; a call slower than 0.1 s is timed once (its noise is small beside it)."""
+    times: list[float] = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
+        if times[0] > 0.1:
+            break
     return 1000.0 * float(np.median(times))
 
 

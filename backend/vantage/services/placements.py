@@ -35,6 +35,7 @@ class PlacementFilter:
     max_abs_dy_mm: float | None = None
     text: str | None = None
     session_id: int | None = None
+    image_filter: str | None = None  # the location's recommended image filter contains this text
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,7 @@ class PlacementRow:
     n_views: int | None
     error_mm: float | None
     rms_px: float | None
+    best_filter: str | None = None
 
 
 def _parse_board(spec: str) -> tuple[int, int, float | None]:
@@ -79,7 +81,7 @@ _COLUMNS = (
     CameraLocation.id.label("location_id"), CameraLocation.label.label("location"), CameraLocation.is_reference,
     CameraLocation.d_mm, CameraLocation.delta_y_mean_mm.label("dy_mean_mm"),
     CameraLocation.delta_y_sum_mm.label("dy_sum_mm"), CameraLocation.n_views,
-    CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px,
+    CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px, CameraLocation.best_filter,
 )
 #: Sessions hidden from the placements (an import still running): few at any time, by construction.
 _NOT_READY = select(SessionRow.id).where(SessionRow.status.in_([s for s in SessionStatus if s != SessionStatus.READY]))
@@ -159,6 +161,8 @@ def _parameters(flt: PlacementFilter) -> dict[str, Any]:
         p["max_abs_dy_mm"], p["max_abs_dy_neg"] = flt.max_abs_dy_mm, -flt.max_abs_dy_mm
     if flt.text:
         p["text"] = _like_pattern(flt.text)
+    if flt.image_filter:
+        p["image_filter"] = _like_pattern(flt.image_filter)
     return p
 
 
@@ -190,6 +194,7 @@ def _terms(keys: frozenset[str]) -> _Terms:
          lambda: or_(dy >= bindparam("min_abs_dy_mm"), dy <= bindparam("min_abs_dy_neg"))),
         ("max_abs_dy_mm", t.location, lambda: dy >= bindparam("max_abs_dy_neg")),
         ("max_abs_dy_mm", t.location, lambda: dy <= bindparam("max_abs_dy_mm")),
+        ("image_filter", t.location, lambda: _contains(CameraLocation.best_filter, "image_filter")),  # type: ignore[arg-type]
     ):
         if key in keys:
             kind.append(term())
@@ -272,10 +277,10 @@ def query_placements(
         PlacementRow(
             session_id=sid, session=name, created_at=created_at, camera=camera, board=f"{cols}x{n_rows}@{sq:g}mm",
             location_id=lid, location=label, is_reference=ref, d_mm=d_mm, dy_mean_mm=dy_mean, dy_sum_mm=dy_sum,
-            n_views=n_views, error_mm=error_mm, rms_px=rms_px,
+            n_views=n_views, error_mm=error_mm, rms_px=rms_px, best_filter=best_filter,
         )
         for (sid, name, created_at, camera, cols, n_rows, sq, lid, label, ref, d_mm, dy_mean, dy_sum, n_views,
-             error_mm, rms_px) in result.all()
+             error_mm, rms_px, best_filter) in result.all()
     ]
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
@@ -288,7 +293,7 @@ def query_placements(
 
 CSV_COLUMNS = [
     "session_id", "session", "created_at", "camera", "board", "location_id", "location", "is_reference",
-    "d_mm", "dy_mean_mm", "dy_sum_mm", "n_views", "error_mm", "rms_px",
+    "d_mm", "dy_mean_mm", "dy_sum_mm", "n_views", "error_mm", "rms_px", "best_filter",
 ]
 
 
