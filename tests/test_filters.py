@@ -179,3 +179,46 @@ def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
     a = build_scene(base, seed=1).views[0][0].burst_shifts_px
     assert np.array_equal(a, build_scene(with_overrides(Scenario(), locations=2, stops=4, burst=16),
                                          seed=1).views[0][0].burst_shifts_px)
+
+
+@pytest.mark.slow
+def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, simulated, migrated, db_factory,
+                                                                      tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A simulated session with 8-frame bursts and a tracker: the report carries each location's filter study
+    (six default candidates, one recommended, bootstrap σ), the filter for the predicted spot, the page its
+    table, the placements the chosen filter, and the Rerun scene the raw and filtered image of one stop."""
+    from tests.sessions_support import wait_for_job
+    from tests.test_viewer import Rrd
+    from vantage_viewer.reader import read_session
+    from vantage_viewer.recording import recording_bytes
+
+    _, zip_path = simulated(locations=3, stops=5, burst=8)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    sid = r.json()["session_id"]
+    report = client.get(f"/api/v1/sessions/{sid}/report").json()
+    for loc in report["locations"]:
+        fs = loc["filters"]
+        assert fs["reference"] == "tracker" and fs["resamples"] > 0
+        assert [row["filter"] for row in fs["rows"]] == [s.name for s in DEFAULT_FILTERS]
+        best = [row for row in fs["rows"] if row["is_best"]]
+        assert len(best) == 1 and best[0]["filter"] == fs["best"]["filter"] == loc["best_filter"]
+        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in fs["rows"])
+        assert all(row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+    spot = report["filter_recommendation"]
+    assert spot is not None and spot["filter"] in {loc["best_filter"] for loc in report["locations"]}
+    page = client.get(f"/sessions/{sid}")
+    assert page.status_code == 200 and "Image filter" in page.text and 'id="filter-chart"' in page.text
+    rows = client.get("/api/v1/placements", params={"q": report["session"]["name"]}).json()["rows"]
+    assert {row["location"]: row["best_filter"] for row in rows if row["session_id"] == sid} == {
+        loc["label"]: loc["best_filter"] for loc in report["locations"]}
+    with db_factory() as db:
+        session = read_session(db, sid, migrated.data_dir)
+    path = tmp_path / "s.rrd"
+    path.write_bytes(recording_bytes(session))
+    rrd = Rrd(path)
+    label = report["locations"][0]["label"]
+    assert rrd.static(f"/filters/{label}/raw", "EncodedImage:media_type") == ["image/png"]
+    assert rrd.static(f"/filters/{label}/filtered", "EncodedImage:media_type") == ["image/png"]
+    assert report["locations"][0]["best_filter"] in rrd.static(f"/filters/{label}/about", "TextDocument:text")[0]

@@ -8,7 +8,7 @@ import rerun.blueprint as rrb
 from vantage.errors import InvalidInputError
 from vantage_viewer.geometry import Placement
 from vantage_viewer.reader import SessionData
-from vantage_viewer.scene import TIMELINE, location_path
+from vantage_viewer.scene import TIMELINE, filter_path, location_path
 
 
 def selected_location(session: SessionData, placement: Placement, label: str | None = None) -> str | None:
@@ -21,6 +21,16 @@ def selected_location(session: SessionData, placement: Placement, label: str | N
     ref = [loc.label for loc in session.locations if loc.is_reference and loc.camera is not None]
     placed = [lb for lb in labels if lb in placement.world_from_cam]
     return (ref or placed or labels or [None])[0]
+
+
+def _filter_views(session: SessionData, label: str) -> list[rrb.View]:
+    """Raw and filtered image of the location's filter comparison, when it has one."""
+    loc = next((loc for loc in session.locations if loc.label == label), None)
+    if loc is None or loc.best_filter is None or not loc.filter_frames:
+        return []
+    root = "/" + filter_path(label)
+    return [rrb.Spatial2DView(name=f"{label}: raw frame (stop {loc.filter_stop})", origin=f"{root}/raw"),
+            rrb.Spatial2DView(name=f"{label}: {loc.best_filter['filter']}", origin=f"{root}/filtered")]
 
 
 def blueprint(session: SessionData, placement: Placement, selected: str | None = None) -> rrb.Blueprint:
@@ -40,6 +50,7 @@ def blueprint(session: SessionData, placement: Placement, selected: str | None =
                               origin=f"{base}/camera", contents=["+ $origin/**", "- $origin/undistorted/**"]),
             rrb.Spatial2DView(name=f"{label}: undistorted", origin=f"{base}/camera",
                               contents=["+ $origin/undistorted/**"]),
+            *_filter_views(session, label),
         ))
     spatial.append(rrb.Spatial3DView(name="Pattern-centric (board frame)", origin="/pattern"))
     right += [rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px"),

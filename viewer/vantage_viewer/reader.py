@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session, selectinload
 from vantage.core.board import Board
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.services.sessions import get_session
-from vantage.store.models import CameraLocation, Image, Registration, View
+from vantage.store.models import BurstFrame, CameraLocation, Image, Registration, View
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -106,6 +106,11 @@ class LocationData:
     dy_mean_mm: float | None = None
     overall_error_mm: float | None = None
     rms_px: float | None = None
+    #: The filter study's recommendation ({"filter", "kind", "params"}) and the burst frames of the stop shown
+    #: raw beside filtered: the first stop (natural order) with enough frames for it.
+    best_filter: dict[str, Any] | None = None
+    filter_stop: str | None = None
+    filter_frames: list[Path] = field(default_factory=list)
 
     def posed_views(self) -> list[ViewData]:
         return [v for v in self.views if v.posed]
@@ -184,15 +189,35 @@ def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
         label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera,
         views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
         registration_note=note, dy_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
-        rms_px=loc.rms_px,
+        rms_px=loc.rms_px, best_filter=(loc.filter_study or {}).get("best"),
     )
+
+
+def _add_filter_frames(db: Session, rows: Sequence[CameraLocation], locations: list[LocationData],
+                       data_dir: Path) -> None:
+    """One query for the burst frames of the locations that have a recommended filter: each gets the frames
+    of its first stop with enough of them for that filter (`n` in its params, 1 for a spatial filter)."""
+    wanted = {row.id: loc for row, loc in zip(rows, locations, strict=True) if loc.best_filter is not None}
+    if not wanted:
+        return
+    frames: dict[tuple[int, str], list[Path]] = defaultdict(list)
+    for loc_id, stop, path in db.execute(
+            select(BurstFrame.location_id, BurstFrame.stop_id, Image.path).join(Image, BurstFrame.image_id == Image.id)
+            .where(BurstFrame.location_id.in_(list(wanted))).order_by(BurstFrame.frame_index)):
+        frames[(loc_id, stop)].append(data_dir / path)
+    for loc_id, loc in wanted.items():
+        n = int((loc.best_filter or {}).get("params", {}).get("n", 1))
+        stops = sorted((s for (i, s), ps in frames.items() if i == loc_id and len(ps) >= n), key=stop_sort_key)
+        if stops:
+            loc.filter_stop, loc.filter_frames = stops[0], frames[(loc_id, stops[0])][:n]
 
 
 def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
     """Everything the recording shows of session `session_id`; NotFoundError if it does not exist (or is importing).
 
     Four queries whatever the size (session, locations with calibration and registrations, views joined to
-    their images, tracker readings): lazy loading cost one query per location and per image.
+    their images, tracker readings), and a fifth for the burst frames of the filter comparisons when a
+    location has a filter study: lazy loading cost one query per location and per image.
     """
     s = get_session(db, session_id)
     b = s.board_spec
@@ -208,6 +233,7 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
                           .where(CameraLocation.session_id == s.id)):
         views[row[0]].append(view_data(row, data_dir))
     locations = [location_data(loc, views[loc.id]) for loc in rows]
+    _add_filter_frames(db, rows, locations, data_dir)
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in s.tracker_readings}
     return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker,
                        cache_dir=data_dir / "cache")

@@ -35,11 +35,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import cv2
 import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
+from vantage.core.detection import read_image
+from vantage.core.filters import spec_from_dict
 from vantage.errors import InvalidInputError
 from vantage.store.files import sniff_image_type
 from vantage_viewer.geometry import (
@@ -407,6 +410,32 @@ def log_location(rec: rr.RecordingStream, session: SessionData, placement: Place
     log_metrics(rec, loc, stops, color)
 
 
+def filter_path(label: str) -> str:
+    """Entity root of a location's raw-vs-filtered comparison (2D, outside the 3D world)."""
+    return f"filters/{label}"
+
+
+def log_filter_comparison(rec: rr.RecordingStream, loc: LocationData) -> None:
+    """The recommended filter's effect at one stop: the first raw burst frame beside the filtered image the
+    camera running that filter would deliver (static PNGs under `filters/<label>/`), and a note naming both."""
+    if loc.best_filter is None or not loc.filter_frames:
+        return
+    try:
+        spec = spec_from_dict({"kind": loc.best_filter["kind"], **loc.best_filter.get("params", {})})
+        frames = [read_image(p) for p in loc.filter_frames]
+    except (InvalidInputError, OSError):
+        return  # a frame gone from the store: the comparison is left out, the rest of the scene stands
+    filtered = np.clip(np.rint(spec.apply(frames)), 0, 255).astype(np.uint8)
+    root = filter_path(loc.label)
+    for name, image in (("raw", frames[0]), ("filtered", filtered)):
+        ok, png = cv2.imencode(".png", image)
+        if ok:
+            rec.log(f"{root}/{name}", rr.EncodedImage(contents=png.tobytes(), media_type="image/png"), static=True)
+    rec.log(f"{root}/about", rr.TextDocument(
+        f"{loc.label}, stop {loc.filter_stop}: raw frame 0 and {spec.name} of its first {spec.n_frames} frame(s), "
+        "the filter the location's filter study recommends."), static=True)
+
+
 def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placement, *,
                 undistort: bool = True) -> None:
     """The whole scene of a session; undistorted images come from (and go to) the session's cache dir."""
@@ -415,5 +444,6 @@ def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placem
     log_world(rec, session, placement)
     for i in range(len(session.locations)):
         log_location(rec, session, placement, i, undistort=cache, stops=stops)
+        log_filter_comparison(rec, session.locations[i])
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
