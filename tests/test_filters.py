@@ -1,0 +1,224 @@
+"""The filter study: temporal mean / median and spatial filters on rendered bursts with known truth.
+
+Bursts are the test_averaging renderer's board images, shifted per frame (bilinear warp; shift 0 is the
+identity) and with independent Gaussian noise (σ = 8 grey levels). Spikes: a frame after the first jumps
+by 1.5 px in a random direction with probability 0.2. Truth: the projected corners of the unshifted pose.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.test_averaging import BOARD, DIST, NOISE_GREY, POSES, K, detect, render
+from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, filter_study, median_frames, parse_filters
+from vantage.core.simulate import Scenario, build_scene, ground_truth, with_overrides
+from vantage.errors import InvalidInputError
+from vantage.services.manifest import parse_manifest
+
+SPIKE_RATE, SPIKE_PX = 0.2, 1.5
+MEAN8, MEDIAN8 = parse_filters([{"kind": "mean", "n": 8}, {"kind": "median", "n": 8}])
+
+
+def _shifted(clean: np.ndarray, w: np.ndarray) -> np.ndarray:
+    M = np.float32([[1, 0, w[0]], [0, 1, w[1]]])
+    return cv2.warpAffine(clean, M, (clean.shape[1], clean.shape[0]), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def spiky_burst(clean: np.ndarray, k: int, seed: int, rate: float) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for j in range(k):
+        w = np.zeros(2)
+        if j > 0 and rng.random() < rate:
+            a = rng.uniform(0, 2 * np.pi)
+            w = SPIKE_PX * np.array([np.cos(a), np.sin(a)])
+        img = _shifted(clean, w) + rng.normal(0.0, NOISE_GREY, clean.shape)
+        out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    return out
+
+
+def _truth_corners(rvec: list[float], tvec: list[float]) -> np.ndarray:
+    uv, _ = cv2.projectPoints(BOARD.object_points(), np.array(rvec), np.array(tvec), K, DIST)
+    return uv.reshape(-1, 2)
+
+
+def _bursts(rate: float, frames: int = 32) -> tuple[dict[str, list[np.ndarray]], dict[str, np.ndarray]]:
+    bursts, centres = {}, {}
+    for i, (rvec, tvec) in enumerate(POSES):
+        bursts[f"{i:02d}"] = spiky_burst(render(rvec, tvec), frames, seed=100 + i, rate=rate)
+        centres[f"{i:02d}"] = cv2.Rodrigues(np.array(rvec))[0] @ BOARD.centre_board() + np.array(tvec)
+    return bursts, centres
+
+
+def _corner_error_px(spec: FilterSpec, bursts: dict[str, list[np.ndarray]]) -> float:
+    """RMS 2-D distance of the corners detected in each filtered group from the true corners, px."""
+    errs = []
+    for i, (rvec, tvec) in enumerate(POSES):
+        truth = _truth_corners(rvec, tvec)
+        frames = bursts[f"{i:02d}"]
+        for g in range(len(frames) // spec.n_frames):
+            img = spec.apply(frames[g * spec.n_frames:(g + 1) * spec.n_frames])
+            found = detect(np.clip(np.rint(img), 0, 255).astype(np.uint8), img)
+            assert found is not None
+            errs.append(np.sum((found - truth) ** 2, axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(errs))))
+
+
+def test_median_network_equals_numpy_median_for_every_n() -> None:
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 5, 8, 13, 16, 32):
+        frames = [rng.integers(0, 256, (12, 17), dtype=np.uint8) for _ in range(n)]
+        expected = np.median(np.stack(frames), axis=0).astype(np.float32)
+        assert np.array_equal(median_frames(frames), expected), n
+
+
+@pytest.mark.parametrize(("raw", "message"), [
+    ([{"kind": "blur", "n": 2}], r"analysis.filters\[0\].kind: unknown filter 'blur'"),
+    ([{"kind": "mean"}], r"analysis.filters\[0\].n: missing"),
+    ([{"kind": "mean", "n": 0}], r"analysis.filters\[0\].n: 0 is out of range"),
+    ([{"kind": "mean", "n": 2.5}], r"analysis.filters\[0\].n: expected a whole number"),
+    ([{"kind": "gaussian", "n": 4}], r"analysis.filters\[0\].n: unknown field for kind 'gaussian'"),
+    ([{"kind": "gaussian", "sigma_px": 0}], r"analysis.filters\[0\].sigma_px: 0 is out of range"),
+    ([{"kind": "gaussian", "sigma_px": float("nan")}], r"sigma_px: expected a finite number"),
+    ([{"kind": "nlmeans", "search_px": 10}], r"analysis.filters\[0\].search_px: expected an odd number"),
+    ([{"kind": "mean+bilateral", "n": 4, "sigma": 3}], r"analysis.filters\[0\].sigma: unknown field"),
+    ([{"kind": "mean", "n": 4}, {"kind": "mean", "n": 4}], r"analysis.filters\[1\]: the same filter as"),
+    ([], r"analysis.filters: expected 1 to 20 filters"),
+])
+def test_bad_filter_declarations_are_refused_naming_the_field(raw: list, message: str) -> None:
+    doc = {"name": "x", "board": {"cols": 9, "rows": 6, "square_mm": 25}, "camera": {"name": "c"},
+           "locations": [{"label": "LOC1", "d_mm": 0}], "analysis": {"filters": raw}}
+    with pytest.raises(InvalidInputError, match=message):
+        parse_manifest(json.dumps(doc, allow_nan=True))
+
+
+def test_declared_filters_round_trip_and_defaults_cover_every_kind() -> None:
+    m = parse_manifest(json.dumps({
+        "name": "x", "board": {"cols": 9, "rows": 6, "square_mm": 25}, "camera": {"name": "c"},
+        "locations": [{"label": "LOC1", "d_mm": 0}],
+        "analysis": {"filters": [{"kind": "median", "n": 4}, {"kind": "mean+nlmeans", "n": 4, "h_dn": 5}]}}))
+    specs = parse_filters(m.analysis.filters)  # type: ignore[arg-type]
+    assert [s.name for s in specs] == ["median×4", "mean×4 + nlmeans h=5"]
+    assert {s.kind for s in DEFAULT_FILTERS} == {"mean", "median", "gaussian", "bilateral", "mean+gaussian"}
+    nlm = parse_filters([{"kind": "nlmeans"}])[0]  # opt-in: it runs when declared
+    frame = np.full((32, 32), 128, np.uint8)
+    assert nlm.apply([frame]).dtype == np.float32 and nlm.name == "nlmeans h=3"
+
+
+def test_with_spikes_the_median_beats_the_mean_at_equal_n() -> None:
+    """Against the true corners, and as the study's choice (tracker = the true board centres)."""
+    bursts, centres = _bursts(SPIKE_RATE)
+    e_mean, e_median = _corner_error_px(MEAN8, bursts), _corner_error_px(MEDIAN8, bursts)
+    assert e_median < 0.7 * e_mean, (e_median, e_mean)
+    study = filter_study(bursts, detect, K, DIST, BOARD, [MEAN8, MEDIAN8], p_reference_mm=centres,
+                         measure_cost=False)
+    by = {r.spec: r for r in study.results}
+    assert by[MEDIAN8].pose_scatter_mm < by[MEAN8].pose_scatter_mm  # type: ignore[operator]
+    assert by[MEDIAN8].criterion_value < by[MEAN8].criterion_value  # type: ignore[operator]
+    assert study.leader == MEDIAN8 and study.best == MEDIAN8 and "overall detection error" in study.criterion
+
+
+def test_without_spikes_the_mean_is_no_worse_than_the_median_within_noise() -> None:
+    bursts, centres = _bursts(0.0)
+    e_mean, e_median = _corner_error_px(MEAN8, bursts), _corner_error_px(MEDIAN8, bursts)
+    # 5 stops × 4 groups × 54 corners: the RMS has a relative sd of ~2 % per figure; 3 sd of the difference.
+    assert e_mean <= e_median * 1.09, (e_mean, e_median)
+    study = filter_study(bursts, detect, K, DIST, BOARD, [MEAN8, MEDIAN8], p_reference_mm=centres,
+                         measure_cost=False)
+    by = {r.spec: r for r in study.results}
+    assert by[MEAN8].within_noise_of_leader
+    assert not study.decisive or study.leader == MEAN8
+
+
+def test_a_spatial_filter_bias_on_corners_is_measured_and_reported() -> None:
+    """Gaussian σ = 2 px on single frames: its corner bias against the truth (mean over the burst) is
+    what the study's `corner_shift_px` reports, to within the noise of the candidate's own mean."""
+    bursts, _ = _bursts(0.0, frames=16)
+    gauss = parse_filters([{"kind": "gaussian", "sigma_px": 2.0}])[0]
+    plain = parse_filters([{"kind": "mean", "n": 1}])[0]
+    study = filter_study(bursts, detect, K, DIST, BOARD, [plain, gauss], measure_cost=False, max_groups=16)
+    by = {r.spec: r for r in study.results}
+    biases = []
+    for i, (rvec, tvec) in enumerate(POSES):
+        truth = _truth_corners(rvec, tvec)
+        found = [detect(np.clip(np.rint(f), 0, 255).astype(np.uint8), f)
+                 for f in (gauss.apply([x]) for x in bursts[f"{i:02d}"])]
+        biases.append(np.mean(found, axis=0) - truth)
+    true_bias = float(np.sqrt(np.mean(np.sum(np.concatenate(biases) ** 2, axis=1))))
+    reported = by[gauss].corner_shift_px
+    assert reported is not None and by[plain].corner_shift_px is not None
+    assert abs(reported - true_bias) < 0.5 * true_bias + 0.01, (reported, true_bias)
+
+
+def test_costs_are_measured_against_a_decode() -> None:
+    bursts, _ = _bursts(0.0, frames=8)
+    study = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
+    assert study.decode_ms > 0
+    for r in study.results:
+        assert r.cost_ms > 0 and r.cost_ratio == pytest.approx(r.cost_ms / study.decode_ms)
+    assert study.resamples == 0 and "no uncertainty" in study.basis  # one stop: nothing to resample
+
+
+def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
+    base = with_overrides(Scenario(), locations=2, stops=4, burst=16)
+    calm = ground_truth(build_scene(base, seed=1))["bursts"]
+    spiky_sc = with_overrides(Scenario(), locations=2, stops=4, burst=16)
+    spiky_sc.burst.spike_rate = 0.2
+    spiky = ground_truth(build_scene(spiky_sc, seed=1))["bursts"]
+    assert calm["best_filter"]["kind"] == "mean"
+    assert spiky["best_filter"]["kind"] == "median"
+    n = spiky["best_filter"]["n"]
+    errors = spiky["expected_filter_error_px"]
+    assert errors[f"median×{n}"] < errors[f"mean×{n}"]
+    # without spikes the scene's views are unchanged (the spikes draw from their own stream)
+    a = build_scene(base, seed=1).views[0][0].burst_shifts_px
+    assert np.array_equal(a, build_scene(with_overrides(Scenario(), locations=2, stops=4, burst=16),
+                                         seed=1).views[0][0].burst_shifts_px)
+
+
+@pytest.mark.slow
+def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, simulated, migrated, db_factory,
+                                                                      tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A simulated session with 8-frame bursts and a tracker: the report carries each location's filter study
+    (six default candidates, one recommended, bootstrap σ), the filter for the predicted spot, the page its
+    table, the placements the chosen filter, and the Rerun scene the raw and filtered image of one stop."""
+    from tests.sessions_support import wait_for_job
+    from tests.test_viewer import Rrd
+    from vantage_viewer.reader import read_session
+    from vantage_viewer.recording import recording_bytes
+
+    _, zip_path = simulated(locations=3, stops=5, burst=8)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    sid = r.json()["session_id"]
+    report = client.get(f"/api/v1/sessions/{sid}/report").json()
+    for loc in report["locations"]:
+        fs = loc["filters"]
+        assert fs["reference"] == "tracker" and fs["resamples"] > 0
+        assert [row["filter"] for row in fs["rows"]] == [s.name for s in DEFAULT_FILTERS]
+        best = [row for row in fs["rows"] if row["is_best"]]
+        assert len(best) == 1 and best[0]["filter"] == fs["best"]["filter"] == loc["best_filter"]
+        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in fs["rows"])
+        assert all(row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+    spot = report["filter_recommendation"]
+    assert spot is not None and spot["filter"] in {loc["best_filter"] for loc in report["locations"]}
+    page = client.get(f"/sessions/{sid}")
+    assert page.status_code == 200 and "Image filter" in page.text and 'id="filter-chart"' in page.text
+    rows = client.get("/api/v1/placements", params={"q": report["session"]["name"]}).json()["rows"]
+    assert {row["location"]: row["best_filter"] for row in rows if row["session_id"] == sid} == {
+        loc["label"]: loc["best_filter"] for loc in report["locations"]}
+    with db_factory() as db:
+        session = read_session(db, sid, migrated.data_dir)
+    path = tmp_path / "s.rrd"
+    path.write_bytes(recording_bytes(session))
+    rrd = Rrd(path)
+    label = report["locations"][0]["label"]
+    assert rrd.static(f"/filters/{label}/raw", "EncodedImage:media_type") == ["image/png"]
+    assert rrd.static(f"/filters/{label}/filtered", "EncodedImage:media_type") == ["image/png"]
+    assert report["locations"][0]["best_filter"] in rrd.static(f"/filters/{label}/about", "TextDocument:text")[0]
