@@ -7,9 +7,40 @@ handler (`vantage.api.errors`).
 
 from __future__ import annotations
 
+import reprlib
+
+#: Longest message an error keeps; the rest is cut (a message quotes input, and input can be huge).
+MAX_MESSAGE_CHARS = 2000
+#: Longest quotation of an input value inside a message (`quoted`).
+MAX_QUOTED_CHARS = 200
+
+_repr = reprlib.Repr()  # Python 3.11's Repr takes no keyword arguments
+_repr.maxlevel, _repr.maxlist, _repr.maxtuple, _repr.maxdict, _repr.maxset = 3, 8, 8, 8, 8
+_repr.maxstring = _repr.maxother = MAX_QUOTED_CHARS
+_repr.maxlong = 40
+
+
+def quoted(value: object, limit: int = MAX_QUOTED_CHARS) -> str:
+    """`repr(value)` for an error message, at most about `limit` characters: long strings, lists and
+    numbers are abbreviated with '...' without building their whole repr first."""
+    text = _repr.repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}..."
+
+
+def capped(message: str, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """`message`, cut to `limit` characters with a note of how much was cut."""
+    if len(message) <= limit:
+        return message
+    return f"{message[:limit]}... ({len(message) - limit} more characters cut)"
+
 
 class VantageError(Exception):
-    """Base class of every error Vantage raises on purpose."""
+    """Base class of every error Vantage raises on purpose. Its message is capped at MAX_MESSAGE_CHARS."""
+
+    def __init__(self, *args: object) -> None:
+        if args and isinstance(args[0], str):
+            args = (capped(args[0]), *args[1:])
+        super().__init__(*args)
 
 
 class InvalidInputError(VantageError, ValueError):

@@ -2,18 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError
 
+from vantage.api.finite_json import finite
 from vantage.api.upload import PayloadTooLargeError
 from vantage.errors import (
+    MAX_QUOTED_CHARS,
     CalibrationError,
     ConflictError,
     DegenerateGeometryError,
     InvalidInputError,
     NotFoundError,
     VantageError,
+    quoted,
 )
 
 _STATUS: list[tuple[type[VantageError], int]] = [
@@ -48,6 +55,25 @@ async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
                          "error": "InvalidInputError"}, status_code=422)
 
 
+def _short_input(value: Any) -> Any:
+    """A request value echoed in a validation error: as it was when short, else its abbreviated repr."""
+    if value is None or (isinstance(value, (bool, int, float)) and len(repr(value)) <= 40):
+        return value
+    if isinstance(value, str) and len(value) <= MAX_QUOTED_CHARS:
+        return value
+    shown = quoted(value)
+    return value if shown == repr(value) and len(shown) <= MAX_QUOTED_CHARS else shown
+
+
+async def _handle_validation(_request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 for a malformed request (its list of field errors), with every echoed input cut to a few
+    hundred characters: the default answer would quote a 50 MB field back whole."""
+    assert isinstance(exc, RequestValidationError)
+    errors = [{**e, "input": _short_input(e["input"])} if "input" in e else e for e in exc.errors()]
+    return JSONResponse({"detail": finite(jsonable_encoder(errors))}, status_code=422)
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(VantageError, _handle)
+    app.add_exception_handler(RequestValidationError, _handle_validation)
     app.add_exception_handler(DataError, _handle_data_error)

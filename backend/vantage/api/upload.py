@@ -1,7 +1,8 @@
 """Receive an uploaded zip straight to disk, stopping as soon as it passes the size limit.
 
 Accepts `multipart/form-data` with the zip in a file field (`archive`), or a raw `application/zip`
-body. The body is never held in memory whole: chunks go from the socket to the file.
+body. The body is never held in memory whole: chunks go from the socket to the file, written (and fsynced) in a
+worker thread a MiB at a time, so a slow disk never stalls the event loop.
 """
 
 from __future__ import annotations
@@ -12,8 +13,29 @@ from pathlib import Path
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.concurrency import run_in_threadpool
 
 from vantage.errors import InvalidInputError, VantageError
+
+#: Bytes gathered from the socket before one write to the file (in a worker thread).
+WRITE_BATCH = 1 << 20
+
+
+class _Writer:
+    """Buffers what arrives and writes it a batch at a time off the event loop."""
+
+    def __init__(self, out) -> None:  # type: ignore[no-untyped-def]
+        self.out, self.pending = out, bytearray()
+
+    async def add(self, data: bytes) -> None:
+        self.pending += data
+        if len(self.pending) >= WRITE_BATCH:
+            await self.flush()
+
+    async def flush(self) -> None:
+        if self.pending:
+            batch, self.pending = bytes(self.pending), bytearray()
+            await run_in_threadpool(self.out.write, batch)
 
 
 class PayloadTooLargeError(VantageError):
@@ -42,8 +64,7 @@ async def receive_zip(request: Request, dest: Path, max_bytes: int, field: str =
                 raise InvalidInputError(
                     "send the session zip as multipart/form-data (field 'archive') or as an application/zip body"
                 )
-            out.flush()
-            os.fsync(out.fileno())
+            await run_in_threadpool(_sync, out)
     except BaseException:
         dest.unlink(missing_ok=True)
         raise
@@ -53,19 +74,27 @@ async def receive_zip(request: Request, dest: Path, max_bytes: int, field: str =
     return size
 
 
+def _sync(out) -> None:  # type: ignore[no-untyped-def]
+    out.flush()
+    os.fsync(out.fileno())
+
+
 async def _raw(request: Request, out, max_bytes: int) -> int:  # type: ignore[no-untyped-def]
     size = 0
+    writer = _Writer(out)
     async for chunk in request.stream():
         size += len(chunk)
         if size > max_bytes:
             raise _too_large(max_bytes)
-        out.write(chunk)
+        await writer.add(chunk)
+    await writer.flush()
     return size
 
 
 async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:  # type: ignore[no-untyped-def]
     state = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False, "found": False,
              "size": 0}
+    writer = _Writer(out)
 
     def on_part_begin() -> None:
         state["headers"] = {}
@@ -93,7 +122,7 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
             state["size"] += end - start
             if state["size"] > max_bytes:
                 raise _too_large(max_bytes)
-            out.write(data[start:end])
+            writer.pending += data[start:end]  # written by the loop below, off the event loop
 
     parser = MultipartParser(boundary, callbacks={
         "on_part_begin": on_part_begin, "on_header_field": on_header_field, "on_header_value": on_header_value,
@@ -102,7 +131,10 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
     try:
         async for chunk in request.stream():
             parser.write(chunk)
+            if len(writer.pending) >= WRITE_BATCH:
+                await writer.flush()
         parser.finalize()
+        await writer.flush()
     except FormParserError as exc:
         raise InvalidInputError(f"malformed multipart body ({exc})") from None
     if not state["found"]:

@@ -6,6 +6,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, Query, UploadFile
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep, SessionId
 from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
@@ -42,6 +43,10 @@ async def add_location(
     data = await file.read(MAX_CALIBRATION_BYTES + 1)
     if len(data) > MAX_CALIBRATION_BYTES:
         raise InvalidInputError(f"calibration file over {MAX_CALIBRATION_BYTES >> 20} MiB")
-    location = calibrations.add_location_from_calibration(
-        db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
-    return report.location_dict(location)
+
+    def add() -> Report:  # parsing, calibration maths and the database: off the event loop
+        location = calibrations.add_location_from_calibration(
+            db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
+        return report.location_dict(location)
+
+    return await run_in_threadpool(add)

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.camera_model import DIST_FREE, CameraModel, DistortionModel
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, quoted
 
 #: Millimetres per unit of length that files may use for translations and square sizes.
 MM_PER_UNIT: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -44,7 +44,7 @@ def require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
 def as_float(value: Any, field: str, where: str) -> float:
     """A finite float from a number (not a bool), or an error naming `field`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InvalidInputError(f"{where}: field '{field}' must be a number, got {value!r}")
+        raise InvalidInputError(f"{where}: field '{field}' must be a number, got {quoted(value)}")
     out = float(value)
     if not np.isfinite(out):
         raise InvalidInputError(f"{where}: field '{field}' must be finite, got {out}")
@@ -55,7 +55,7 @@ def as_int(value: Any, field: str, where: str) -> int:
     """An integer (floats with an integral value pass), or an error naming `field`."""
     number = as_float(value, field, where)
     if number != int(number):
-        raise InvalidInputError(f"{where}: field '{field}' must be an integer, got {value!r}")
+        raise InvalidInputError(f"{where}: field '{field}' must be an integer, got {quoted(value)}")
     return int(number)
 
 
@@ -64,11 +64,11 @@ def as_vector(value: Any, field: str, where: str, sizes: Sequence[int] | None = 
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         value = [value]  # MATLAB's jsonencode writes a 1×1 array as a bare number
     if not isinstance(value, (list, tuple, np.ndarray)):
-        raise InvalidInputError(f"{where}: field '{field}' must be a list of numbers, got {value!r}")
+        raise InvalidInputError(f"{where}: field '{field}' must be a list of numbers, got {quoted(value)}")
     try:
         vec = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise InvalidInputError(f"{where}: field '{field}' must be a list of numbers, got {value!r}") from None
+        raise InvalidInputError(f"{where}: field '{field}' must be a list of numbers, got {quoted(value)}") from None
     vec = vec.ravel()
     if sizes is not None and vec.size not in sizes:
         expected = " or ".join(str(s) for s in sizes)

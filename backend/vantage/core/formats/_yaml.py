@@ -1,7 +1,9 @@
 """YAML for ROS camera_info and Kalibr camchain files, through PyYAML's safe loader.
 
-Reading refuses, naming the line: syntax errors, several documents, and a key that appears twice in
-one mapping (PyYAML alone would keep the last one silently). Writing keeps leaf lists in flow style
+Reading refuses, naming the line: syntax errors, several documents, a key that appears twice in
+one mapping (PyYAML alone would keep the last one silently), aliases (`*name`, also in `<<: *name`
+merges: camera files need none, and a few hundred bytes of nested aliases expand to gigabytes) and
+nesting deeper than `MAX_DEPTH`. Writing keeps leaf lists in flow style
 (`[1.0, 2.0]`, as ROS and Kalibr write them) and floats in a form every YAML reader takes as numbers.
 """
 
@@ -11,17 +13,35 @@ from typing import Any
 
 import yaml
 
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, quoted
+
+#: Deepest nesting of sequences and mappings read (ROS and Kalibr files nest three levels).
+MAX_DEPTH = 32
 
 
 class _StrictLoader(yaml.SafeLoader):
+    def compose_node(self, parent: yaml.Node | None, index: object) -> yaml.Node | None:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None, None, f"alias *{quoted(event.anchor, 40)} refused: YAML aliases are not accepted",
+                event.start_mark)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         seen: set[Any] = set()
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=deep)
             if key in seen:
                 raise yaml.constructor.ConstructorError(
-                    None, None, f"key {key!r} appears twice", key_node.start_mark)
+                    None, None, f"key {quoted(key, 80)} appears twice", key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
 
@@ -39,6 +59,8 @@ def loads(text: str, where: str = "YAML") -> Any:
         raise InvalidInputError(f"{where}: not valid YAML{line}: {exc.problem or exc.context}") from None
     except yaml.YAMLError as exc:
         raise InvalidInputError(f"{where}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise InvalidInputError(f"{where}: nested too deeply") from None
 
 
 def dumps(mapping: dict[str, Any]) -> str:
