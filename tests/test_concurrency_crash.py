@@ -72,7 +72,7 @@ def server(migrated) -> Iterator[Server]:  # type: ignore[no-untyped-def]
 
 def _upload(url: str, data: bytes) -> dict:
     r = httpx.post(f"{url}/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")},
-                   timeout=120)
+                   headers={"X-Requested-With": "vantage"}, timeout=120)
     assert r.status_code == 202, r.text
     return r.json()
 

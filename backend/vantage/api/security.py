@@ -16,6 +16,11 @@ Access (README "Access and security"):
   origin cannot add it without a CORS preflight, which Vantage never grants) and an ``Origin`` — or,
   lacking one, a ``Referer`` — naming this server's host and port. A bearer token is never sent by the
   browser on its own, so bearer requests need neither.
+- The same rule without a token: with no authentication at all, any page the user opens could post to
+  the server (a ``no-cors`` fetch of a form is a "simple request" the browser sends without asking), so
+  a state-changing request is refused when its ``Origin``/``Referer`` names another origin, and needs
+  ``X-Requested-With: vantage`` or a same-origin ``Origin``/``Referer`` (`cross_origin_refusal`).
+  Scripts add the header (``curl -H 'X-Requested-With: vantage' …``).
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from starlette.datastructures import Headers, MutableHeaders
 from starlette.requests import cookie_parser
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from vantage.errors import ConfigurationError
+from vantage.errors import ConfigurationError, quoted
 from vantage.settings import Settings
 
 COOKIE_NAME = "vantage_session"
@@ -155,6 +160,25 @@ def same_origin(headers: Headers, scheme: str) -> bool:
     return _host_port(origin.netloc, origin.scheme) == _host_port(host, origin.scheme or scheme)
 
 
+def cross_origin_refusal(headers: Headers, scheme: str, method: str) -> str | None:
+    """Why a state-changing request without a token must be refused (CSRF), or None to let it through.
+
+    A browser always names the sending page's origin on a POST/PUT/DELETE (``Origin``, or at least a
+    ``Referer``): one naming another origin (or ``null``) is refused whatever else the request carries. A
+    request naming none must carry ``X-Requested-With: vantage``, which no page of another origin can add
+    without a CORS preflight (never granted); scripts send it."""
+    source = headers.get("origin") or headers.get("referer")
+    if source:
+        if same_origin(headers, scheme):
+            return None
+        return (f"{method} from another origin ({quoted(source, 100)}) refused: it must come from a page of this "
+                "server (CSRF protection)")
+    if headers.get(CSRF_HEADER) == CSRF_HEADER_VALUE:
+        return None
+    return (f"{method} needs the header X-Requested-With: {CSRF_HEADER_VALUE} or a same-origin Origin "
+            f"(CSRF protection); scripts: curl -H 'X-Requested-With: {CSRF_HEADER_VALUE}' ...")
+
+
 # --- the middleware ------------------------------------------------------------------------------------
 
 
@@ -194,6 +218,11 @@ class AccessMiddleware:
             return
         state = scope.setdefault("state", {})
         if self.token is None:
+            if scope["method"] not in SAFE_METHODS:
+                refusal = cross_origin_refusal(Headers(scope=scope), scope.get("scheme", "http"), scope["method"])
+                if refusal is not None:
+                    await _send_json(send, 403, refusal, "CsrfError")
+                    return
             state["auth"] = "none"
             await self.app(scope, receive, send)
             return
