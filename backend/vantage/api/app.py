@@ -13,6 +13,7 @@ from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import errors
+from vantage.api.finite_json import FiniteJSONResponse
 from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services import detection_pool
@@ -63,6 +64,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="Where to put an eye-to-hand camera: calibration, ΔY, tracker registration, averaging.",
         lifespan=lifespan,
+        default_response_class=FiniteJSONResponse,
     )
     errors.install(app)
     api = APIRouter(prefix="/api/v1")

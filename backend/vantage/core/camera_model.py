@@ -15,6 +15,10 @@ from numpy.typing import NDArray
 
 from vantage.errors import InvalidInputError
 
+#: Widest (and highest) image a model may describe, px: larger than any sensor, and far inside the database's
+#: 32-bit integers.
+MAX_IMAGE_SIDE_PX = 100_000
+
 DistortionModel = Literal["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"]
 #: Length of the stored coefficient vector per model (OpenCV accepts 5 and 8).
 DIST_LENGTH: dict[str, int] = {"k1k2": 5, "k1k2p1p2": 5, "k1k2p1p2k3": 5, "rational": 8}
@@ -73,6 +77,8 @@ class CameraModel:
         w, h = self.image_size
         if w <= 0 or h <= 0:
             raise InvalidInputError(f"image size must be positive, got {w}×{h}")
+        if w > MAX_IMAGE_SIDE_PX or h > MAX_IMAGE_SIDE_PX:
+            raise InvalidInputError(f"image size {w}×{h} px is over {MAX_IMAGE_SIDE_PX} px a side")
         self.image_size = (int(w), int(h))
 
     @property

@@ -17,18 +17,25 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, quoted
 from vantage.services.manifest import MANIFEST_NAME
 
 CHUNK = 1 << 20
+#: Longest file or folder name (bytes of UTF-8) and whole entry name accepted; Linux allows 255 and 4096.
+MAX_NAME_BYTES = 255
+MAX_PATH_BYTES = 1024
 
 
 @dataclass(frozen=True)
 class ZipLimits:
     max_total_bytes: int = 4 << 30
     max_entries: int = 20_000
-    max_ratio: float = 200.0  # uncompressed / compressed, per entry larger than 1 MiB
+    max_ratio: float = 200.0  # uncompressed / compressed
+    #: Entries that compress better than `max_ratio` may unpack to this much together (one such entry of a
+    #: MiB already gives a bomb away; a thousand small ones must not either), and the whole zip is held to
+    #: `max_ratio` once it unpacks to more than this.
     ratio_floor_bytes: int = 1 << 20
+    max_entries_per_location: int = 4096  # images and burst frames under one top-level folder
 
 
 def _safe_name(info: zipfile.ZipInfo) -> PurePosixPath:
@@ -43,6 +50,11 @@ def _safe_name(info: zipfile.ZipInfo) -> PurePosixPath:
             ) from None
     name = raw.replace("\\", "/")
     path = PurePosixPath(name)
+    longest = max((len(part.encode()) for part in path.parts), default=0)
+    if longest > MAX_NAME_BYTES or len(name.encode()) > MAX_PATH_BYTES:
+        raise InvalidInputError(
+            f"zip entry {quoted(raw, 80)}: name too long ({longest} bytes in one part, {len(name.encode())} in "
+            f"all); at most {MAX_NAME_BYTES} per file or folder name and {MAX_PATH_BYTES} in all")
     if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
         raise InvalidInputError(f"zip entry {raw!r}: absolute path; entries must be relative to the session folder")
     if any(part == ".." for part in path.parts):
@@ -132,7 +144,43 @@ def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[Pu
                 f"zip entry {info.filename!r}: compression ratio {info.file_size / info.compress_size:.0f}:1 "
                 f"exceeds {limits.max_ratio:.0f}:1 (zip bomb?)"
             )
+    _check_aggregate_ratio(infos, limits)
+    _check_entries_per_folder(names, limits)
     return names
+
+
+def _ratio(unpacked: int, packed: int) -> float:
+    return unpacked / max(packed, 1)
+
+
+def _check_aggregate_ratio(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> None:
+    """Many small entries of zeros pass the per-entry check one by one: hold them to it together."""
+    dense = [i for i in infos if _ratio(i.file_size, i.compress_size) > limits.max_ratio]
+    dense_bytes = sum(i.file_size for i in dense)
+    if dense_bytes > limits.ratio_floor_bytes:
+        raise InvalidInputError(
+            f"{len(dense)} zip entries (e.g. {dense[0].filename!r}) compress better than {limits.max_ratio:.0f}:1 "
+            f"and unpack to {dense_bytes / 2**20:.1f} MiB together; at most {limits.ratio_floor_bytes >> 10} KiB "
+            "of such entries are accepted (zip bomb?)")
+    unpacked, packed = sum(i.file_size for i in infos), sum(i.compress_size for i in infos)
+    if unpacked > limits.ratio_floor_bytes and _ratio(unpacked, packed) > limits.max_ratio:
+        raise InvalidInputError(
+            f"the zip unpacks to {unpacked / 2**20:.1f} MiB from {packed / 2**20:.2f} MiB, a ratio of "
+            f"{_ratio(unpacked, packed):.0f}:1 over {limits.max_ratio:.0f}:1 (zip bomb?)")
+
+
+def _check_entries_per_folder(names: list[PurePosixPath], limits: ZipLimits) -> None:
+    root = _common_root(names)
+    counts: dict[str, int] = {}
+    for name in names:
+        rel = name.relative_to(root) if root else name
+        if len(rel.parts) > 1:
+            counts[rel.parts[0]] = counts.get(rel.parts[0], 0) + 1
+    crowded = [(n, folder) for folder, n in counts.items() if n > limits.max_entries_per_location]
+    if crowded:
+        n, folder = max(crowded)
+        raise InvalidInputError(f"folder {quoted(folder, 80)}/ of the zip has {n} files; at most "
+                                f"{limits.max_entries_per_location} per location (images and burst frames)")
 
 
 def extract_session_zip(zip_path: Path, dest: Path, limits: ZipLimits | None = None, threads: int = 1) -> Path:

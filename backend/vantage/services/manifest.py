@@ -17,10 +17,11 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from vantage.core.camera_model import MAX_IMAGE_SIDE_PX
 from vantage.errors import InvalidInputError
 
 MANIFEST_NAME = "session.json"
@@ -34,7 +35,8 @@ STOP_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+    # allow_inf_nan: Python's JSON reads NaN and Infinity, which no length, size or distance may be.
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True, allow_inf_nan=False)
 
 
 class BoardIn(_Strict):
@@ -51,8 +53,8 @@ class BoardIn(_Strict):
 
 class CameraIn(_Strict):
     name: str = Field(min_length=1, max_length=200, examples=["DFK Z12GP031"])
-    width_px: int | None = Field(default=None, gt=0)
-    height_px: int | None = Field(default=None, gt=0)
+    width_px: int | None = Field(default=None, gt=0, le=MAX_IMAGE_SIDE_PX)
+    height_px: int | None = Field(default=None, gt=0, le=MAX_IMAGE_SIDE_PX)
     pixel_size_um: float | None = Field(default=None, gt=0)
     lens_mm: float | None = Field(default=None, gt=0)
     serial: str | None = Field(default=None, max_length=200)
@@ -65,7 +67,8 @@ class LocationIn(_Strict):
     position_mm: tuple[float, float, float] | None = Field(
         default=None, description="measured optical-centre position (world/tracker frame), mm",
     )
-    exclude: list[str] = Field(default_factory=list, description="stop ids left out of the calibration")
+    exclude: list[Annotated[str, Field(max_length=128)]] = Field(
+        default_factory=list, max_length=10_000, description="stop ids left out of the calibration")
 
     @field_validator("label")
     @classmethod
@@ -137,6 +140,8 @@ def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
         raw = json.loads(data)
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise InvalidInputError(f"{source}: JSON nested too deeply") from None
     if not isinstance(raw, dict):
         raise InvalidInputError(f"{source}: expected a JSON object, got {type(raw).__name__}")
     try:
@@ -268,6 +273,8 @@ def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
             new = ExtensionManifest.model_validate(raw).locations
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
+        except RecursionError:
+            raise InvalidInputError(f"{MANIFEST_NAME}: JSON nested too deeply") from None
         except ValidationError as exc:
             raise InvalidInputError(_describe(exc, MANIFEST_NAME)) from None
     clash = sorted({loc.label for loc in new} & existing)

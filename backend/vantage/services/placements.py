@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from functools import lru_cache
@@ -17,6 +18,9 @@ from sqlalchemy.sql.compiler import SQLCompiler
 from vantage.errors import InvalidInputError
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
 from vantage.store.models import Session as SessionRow
+
+#: Largest board side a filter may name (session.json allows 200; beyond SQLite's integers is an error).
+MAX_BOARD_CORNERS = 1000
 
 SortKey = Literal["date", "session", "camera", "location", "d_mm", "dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px"]
 SORT_KEYS: tuple[str, ...] = SortKey.__args__  # type: ignore[attr-defined]
@@ -70,6 +74,10 @@ def _parse_board(spec: str) -> tuple[int, int, float | None]:
         raise InvalidInputError(
             f"board filter {spec!r}: expected COLSxROWS inner corners, e.g. 11x8 or 11x8@15"
         ) from None
+    if not (0 < cols <= MAX_BOARD_CORNERS and 0 < rows <= MAX_BOARD_CORNERS):
+        raise InvalidInputError(f"board filter {spec!r}: at most {MAX_BOARD_CORNERS} inner corners a side")
+    if square is not None and not (math.isfinite(square) and square > 0):
+        raise InvalidInputError(f"board filter {spec!r}: the square size must be a positive number of mm")
     return cols, rows, square
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -12,8 +11,9 @@ from fastapi.responses import FileResponse, HTMLResponse
 from sqlalchemy import select
 
 from vantage import __version__
+from vantage.api import finite_json
 from vantage.api.deps import SessionDep, SessionId
-from vantage.api.routes.placements import FilterDep
+from vantage.api.routes.placements import MAX_OFFSET, FilterDep
 from vantage.errors import InvalidInputError, NotFoundError
 from vantage.services import report
 from vantage.services import sessions as svc
@@ -30,8 +30,9 @@ def _render(request: Request, template: str, **context: object) -> HTMLResponse:
 
 
 def _script_json(data: object) -> str:
-    """JSON safe to inline in a <script> element (no '</script>' or '<!--' can end it early)."""
-    return json.dumps(data, default=str).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    """JSON safe to inline in a <script> element (no '</script>' or '<!--' can end it early, no NaN or
+    Infinity that JSON.parse refuses)."""
+    return finite_json.dumps(data, default=str).replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 
 @router.get("/", response_class=HTMLResponse, name="sessions_page")
@@ -57,7 +58,7 @@ def session_page(request: Request, session_id: SessionId, db: SessionDep,
 
 @router.get("/placements", response_class=HTMLResponse, name="placements_page")
 def placements_page(request: Request, db: SessionDep, flt: FilterDep, sort: str = "date", desc: bool = True,
-                    page: Annotated[int, Query(ge=1)] = 1) -> HTMLResponse:
+                    page: Annotated[int, Query(ge=1, le=MAX_OFFSET // PAGE_SIZE)] = 1) -> HTMLResponse:
     total, rows = query_placements(db, flt, sort, desc, (page - 1) * PAGE_SIZE, PAGE_SIZE)
     query = request.url.query
     return _render(request, "placements.html", rows=rows, total=total, page=page, page_size=PAGE_SIZE,

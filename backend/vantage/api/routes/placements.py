@@ -10,7 +10,7 @@ from fastapi.responses import PlainTextResponse, Response
 
 from vantage.api.deps import SessionDep
 from vantage.api.schemas import AUTH_ERRORS, PlacementPage, error_responses
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, quoted
 from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
 
 
@@ -23,23 +23,37 @@ def _when(name: str, text: str | None, end_of_day: bool) -> datetime | None:
             value = datetime.combine(d, time.max if end_of_day else time.min)
         else:
             value = datetime.fromisoformat(text)
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
     except ValueError:
-        raise InvalidInputError(f"{name}: {text!r} is not an ISO 8601 date (2026-12-31) or date-time") from None
-    return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+        raise InvalidInputError(f"{name}: {quoted(text, 60)} is not an ISO 8601 date (2026-12-31) or date-time") \
+            from None
+    except OverflowError:  # 9999-12-31T23:59:59-14:00 is past the last datetime once in UTC
+        raise InvalidInputError(f"{name}: {quoted(text, 60)} is outside the years 1 to 9999 in UTC") from None
+
+
+#: Longest text filter: a session name is at most 200 characters (SQLite refuses LIKE patterns over 50 000 bytes).
+MAX_FILTER_CHARS = 200
+#: Largest row offset: more rows than any database here holds (SQLite integers end at 2**63 - 1).
+MAX_OFFSET = 2**31 - 1
 
 
 def placement_filter(
-    camera: Annotated[str | None, Query(description="camera name contains")] = None,
-    board: Annotated[str | None, Query(description="COLSxROWS inner corners, optional @square_mm", examples=["11x8"])]
-    = None,
-    date_from: Annotated[str | None, Query(description="created at or after: ISO 8601 date or date-time (UTC if no "
-                                                        "zone)", examples=["2026-12-01"])] = None,
-    date_to: Annotated[str | None, Query(description="created at or before; a date alone includes that whole day",
-                                         examples=["2026-12-31"])] = None,
-    max_error_mm: Annotated[float | None, Query(ge=0, description="overall detection error at most, mm")] = None,
-    min_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at least, mm")] = None,
-    max_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at most, mm")] = None,
-    q: Annotated[str | None, Query(description="text in session name, notes or location label")] = None,
+    camera: Annotated[str | None, Query(max_length=MAX_FILTER_CHARS, description="camera name contains")] = None,
+    board: Annotated[str | None, Query(max_length=40, description="COLSxROWS inner corners, optional @square_mm",
+                                       examples=["11x8"])] = None,
+    date_from: Annotated[str | None, Query(max_length=40, description="created at or after: ISO 8601 date or "
+                                                                      "date-time (UTC if no zone)",
+                                           examples=["2026-12-01"])] = None,
+    date_to: Annotated[str | None, Query(max_length=40, description="created at or before; a date alone includes "
+                                                                    "that whole day", examples=["2026-12-31"])] = None,
+    max_error_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
+                                                description="overall detection error at most, mm")] = None,
+    min_abs_dy_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
+                                                 description="|ΔY| (mean) at least, mm")] = None,
+    max_abs_dy_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
+                                                 description="|ΔY| (mean) at most, mm")] = None,
+    q: Annotated[str | None, Query(max_length=MAX_FILTER_CHARS,
+                                   description="text in session name, notes or location label")] = None,
 ) -> PlacementFilter:
     return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
                            date_to=_when("date_to", date_to, True),
@@ -59,7 +73,7 @@ class CSVResponse(PlainTextResponse):
 
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
 def list_placements(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
-                    offset: Annotated[int, Query(ge=0)] = 0,
+                    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
                     limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
     total, rows = query_placements(db, flt, sort, desc, offset, limit)
     # One validation of the whole page (the rows' attributes read in pydantic-core) and its JSON, returned

@@ -84,11 +84,35 @@ def _number(fs: cv2.FileStorage, key: str, where: str, required: bool = True) ->
     return as_float(node.real(), key, where)
 
 
+#: Most values an opencv-matrix may declare (rows × cols × channels); checked before `FileNode.mat()`
+#: allocates what the header claims (100000 × 100000 would be 80 GB).
+MAX_MATRIX_VALUES = 1_000_000
+
+
+def _check_declared_size(node: Any, key: str, where: str) -> None:
+    if not node.isMap():
+        return  # not an opencv-matrix: mat() returns None and the caller says so
+    rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+    if not (rows.isInt() and cols.isInt()):
+        raise InvalidInputError(f"{where}: field '{key}' must be an opencv-matrix with integer rows and cols")
+    declared = rows.real() * cols.real()
+    if rows.real() < 0 or cols.real() < 0 or declared > MAX_MATRIX_VALUES:
+        raise InvalidInputError(f"{where}: field '{key}' declares {rows.real():.0f}×{cols.real():.0f} values; "
+                                f"at most {MAX_MATRIX_VALUES} are accepted")
+    if data.empty() or (data.isSeq() and data.size() < declared):
+        raise InvalidInputError(f"{where}: field '{key}' declares {rows.real():.0f}×{cols.real():.0f} values "
+                                f"but its data has {0 if data.empty() else data.size()}")
+
+
 def _matrix(fs: cv2.FileStorage, key: str, where: str, required: bool = True) -> np.ndarray | None:
     node = _node(fs, key, where, required)
     if node is None:
         return None
-    mat = node.mat()
+    _check_declared_size(node, key, where)
+    try:
+        mat = node.mat()
+    except cv2.error:  # data that is not numbers ("nan", "Infinity": YAML's are .nan and .inf)
+        raise InvalidInputError(f"{where}: field '{key}' holds values that are not finite numbers") from None
     if mat is None:
         raise InvalidInputError(f"{where}: field '{key}' must be an opencv-matrix")
     mat = np.asarray(mat, dtype=np.float64)
