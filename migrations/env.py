@@ -28,12 +28,23 @@ def run_migrations_offline() -> None:
 def run_migrations_online() -> None:
     engine = make_engine(_url())
     with engine.connect() as connection:
+        sqlite = connection.dialect.name == "sqlite"
+        if sqlite:
+            # A batch migration rebuilds a table (create, copy, drop, rename); with foreign keys enforced,
+            # dropping a parent table deletes its children's rows first (ON DELETE CASCADE). SQLite's own
+            # recipe: enforcement off (only possible outside a transaction), then a foreign_key_check.
+            connection.exec_driver_sql("PRAGMA foreign_keys=OFF")
+            connection.commit()
         context.configure(
             connection=connection, target_metadata=target_metadata,
             render_as_batch=True, compare_type=True,
         )
         with context.begin_transaction():
             context.run_migrations()
+            if sqlite:
+                broken = connection.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+                if broken:
+                    raise RuntimeError(f"migration left rows whose foreign keys name no row: {broken[:5]}")
     engine.dispose()
 
 

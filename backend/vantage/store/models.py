@@ -151,7 +151,9 @@ class Session(Base):
     # Every placements query filters status = 'ready' and, by default, sorts by created_at (newest first):
     # this index serves both, so a page of the newest placements stops after its rows, and date ranges
     # are a range scan (SQLite otherwise chose ix_session_status, which every row matches, and sorted).
-    __table_args__ = (Index("ix_session_status_created_at", "status", "created_at"),)
+    # sqlite_autoincrement: an id is never handed out twice, also after the newest session is deleted
+    # (PostgreSQL's sequences never do).
+    __table_args__ = (Index("ix_session_status_created_at", "status", "created_at"), {"sqlite_autoincrement": True})
 
     id: Mapped[int] = mapped_column(primary_key=True)
     name: Mapped[str] = mapped_column(String(200), index=True)
@@ -190,6 +192,7 @@ class CameraLocation(Base):
         Index("ix_camera_location_session_id_overall_error_mm", "session_id", "overall_error_mm"),
         Index("ix_camera_location_overall_error_mm_session_id", "overall_error_mm", "session_id"),
         Index("ix_camera_location_delta_y_mean_mm_session_id", "delta_y_mean_mm", "session_id"),
+        {"sqlite_autoincrement": True},  # ids never reused (see Session)
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
