@@ -50,4 +50,5 @@ def gc_cmd(dry_run: bool, as_json: bool, force: bool) -> None:
         return
     verb = "would remove" if dry_run else "removed"
     click.echo(f"{verb}: {report.rows} image row(s), {report.files} image file(s) ({_mib(report.bytes)}), "
-               f"{report.cache_files} cache file(s) ({_mib(report.cache_bytes)})")
+               f"{report.cache_files} cache file(s) ({_mib(report.cache_bytes)}), "
+               f"{report.board_rows} board and {report.camera_rows} camera row(s)")

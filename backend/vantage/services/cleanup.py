@@ -36,6 +36,7 @@ from sqlalchemy import Select, delete, exists, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConflictError
+from vantage.services.sessions import delete_unused_specs
 from vantage.store.files import ImageStore, Swept, store_lock
 from vantage.store.models import BurstFrame, Image, Job, JobStatus, View
 
@@ -59,6 +60,8 @@ class CleanupReport:
     bytes: int
     cache_files: int  # files under cache/ of images without a row (and stale temporaries)
     cache_bytes: int
+    board_rows: int = 0  # board_spec rows no session names (each import makes its own)
+    camera_rows: int = 0  # camera rows no session names
 
     def as_dict(self) -> dict[str, int | bool]:
         return asdict(self)
@@ -144,6 +147,8 @@ def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: 
             ids = list(db.scalars(_unreferenced()).all())
             for k in range(0, len(ids), _BATCH):
                 db.execute(delete(Image).where(Image.id.in_(ids[k:k + _BATCH])))
+            # Left by deleted sessions and failed imports of versions that kept them.
+            boards, cameras = delete_unused_specs(db)
             kept = db.execute(select(Image.sha256, Image.path)).all()  # after the deletes, before the commit
             if dry_run:
                 db.rollback()
@@ -155,10 +160,11 @@ def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: 
         else:
             files = store.remove_orphans({row.path for row in kept}, dry_run=dry_run)
             cache = _sweep_cache(data_dir / "cache", {row.sha256 for row in kept}, dry_run, time.time())
-    report = CleanupReport(dry_run, len(ids), files.files, files.bytes, cache.files, cache.bytes)
-    if not dry_run and (report.rows or report.files or report.cache_files):
-        log.info("garbage collection: %d image row(s), %d file(s) (%d bytes), %d cache file(s) (%d bytes) "
-                 "removed", report.rows, report.files, report.bytes, report.cache_files, report.cache_bytes)
+    report = CleanupReport(dry_run, len(ids), files.files, files.bytes, cache.files, cache.bytes, boards, cameras)
+    if not dry_run and (report.rows or report.files or report.cache_files or boards or cameras):
+        log.info("garbage collection: %d image row(s), %d file(s) (%d bytes), %d cache file(s) (%d bytes), "
+                 "%d board and %d camera row(s) removed", report.rows, report.files, report.bytes,
+                 report.cache_files, report.cache_bytes, boards, cameras)
     return report
 
 

@@ -44,7 +44,7 @@ from vantage.services.manifest import (
     scan_extension,
     scan_folder,
 )
-from vantage.services.sessions import active_job, create_session_rows, get_session
+from vantage.services.sessions import active_job, create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, StoredFile, store_lock
 from vantage.store.models import (
@@ -147,7 +147,7 @@ def discard_import(factory: sessionmaker[Session], ticket: ImportTicket) -> None
     with factory() as db, db.begin():
         session = db.get(SessionRow, ticket.session_id)
         if session is not None and session.status == SessionStatus.IMPORTING:
-            db.delete(session)
+            delete_session_rows(db, session)
     shutil.rmtree(ticket.staging_dir, ignore_errors=True)
     ticket.zip_path.unlink(missing_ok=True)
 
@@ -549,7 +549,7 @@ def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int
         hidden = db.scalars(select(SessionRow).where(SessionRow.status == SessionStatus.IMPORTING,
                                                      SessionRow.id.not_in(live_sessions))).all()
         for s in hidden:
-            db.delete(s)
+            delete_session_rows(db, s)
         n_hidden = len(hidden)
     removed = rows = 0
     if alive:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from sqlalchemy import delete, exists, select
 from sqlalchemy.orm import Session, selectinload
 
 from vantage.errors import ConflictError, NotFoundError
@@ -55,7 +55,30 @@ def delete_session(db: Session, session_id: int) -> None:
     job = active_job(db, session_id)
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    delete_session_rows(db, session)
+
+
+def delete_session_rows(db: Session, session: SessionRow) -> None:
+    """Delete `session` with everything under it, and its board and camera rows (each import makes its own)
+    when no other session names them."""
+    board_id, camera_id = session.board_spec_id, session.camera_id
     db.delete(session)
+    db.flush()
+    delete_unused_specs(db, board_ids=[board_id], camera_ids=[camera_id])
+
+
+def delete_unused_specs(db: Session, board_ids: list[int] | None = None,
+                        camera_ids: list[int] | None = None) -> tuple[int, int]:
+    """Delete the board_spec and camera rows no session names (among the given ids; None: all of them).
+    Returns how many of each were deleted."""
+    counts = []
+    for model, column, ids in ((BoardSpec, SessionRow.board_spec_id, board_ids),
+                               (Camera, SessionRow.camera_id, camera_ids)):
+        unused = ~exists().where(column == model.id)
+        if ids is not None:
+            unused = unused & model.id.in_(ids)
+        counts.append(db.execute(delete(model).where(unused)).rowcount)
+    return counts[0], counts[1]
 
 
 def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatus, is_demo: bool = False) -> SessionRow:
