@@ -6,12 +6,20 @@ numeric core and the file helpers (≈ 0.3 s) — not `vantage.services.analysis
 SQLAlchemy imports took 2–4 s per worker on the 2-core machines and made a 2-worker import of 48
 images 6× slower than a 1-worker one. The pool is created on first use and kept, so later imports in
 the same process (the server) start detecting at once.
+
+A worker exits as soon as the process that started it dies (`_exit_with_parent`): a server killed with
+SIGKILL, or by the kernel's OOM killer, runs no shutdown, and its workers would otherwise wait for tasks
+under PID 1 for good — and keep multiprocessing's resource tracker alive with them, which exits once the
+last of them has closed its pipe.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
+import select
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -34,7 +42,35 @@ def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) 
     return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
 
 
-def _worker_init() -> None:
+#: How often a worker checks on its parent where the kernel has no pidfd (Linux < 5.3), s.
+PARENT_POLL_S = 1.0
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Start a daemon thread that ends this process (`os._exit`) when `parent_pid`, its parent, has exited:
+    it waits on a pidfd of the parent (readable once the parent is gone), or polls `os.getppid()`."""
+
+    def watch() -> None:
+        try:
+            pidfd: int | None = os.pidfd_open(parent_pid)
+        except ProcessLookupError:
+            os._exit(0)
+        except (AttributeError, OSError):
+            pidfd = None
+        if os.getppid() != parent_pid:  # died (and was replaced as parent) before the pidfd was taken
+            os._exit(0)
+        if pidfd is not None:
+            select.select([pidfd], [], [])
+        else:
+            while os.getppid() == parent_pid:
+                time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="vantage-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent_pid: int) -> None:
+    _exit_with_parent(parent_pid)
     import cv2
 
     cv2.setNumThreads(1)  # one process per core; OpenCV threads would oversubscribe
@@ -55,7 +91,7 @@ def pool(workers: int) -> ProcessPoolExecutor:
         p = _pools.get(workers)
         if p is None or getattr(p, "_broken", False) or getattr(p, "_shutdown_thread", False):
             p = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_worker_init)
+                                    initializer=_worker_init, initargs=(os.getpid(),))
             _pools[workers] = p
         return p
 
