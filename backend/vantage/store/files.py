@@ -50,7 +50,8 @@ def image_dimensions(path: Path) -> tuple[int, int]:
     """(width, height) px from the file header (no decoding); raises if it is no image or is truncated.
 
     Truncation is caught by the format's trailer (JPEG end-of-image marker, PNG IEND chunk): OpenCV
-    decodes a truncated JPEG into a half-grey image without an error.
+    decodes a truncated JPEG into a half-grey image without an error. A PNG whose last bytes are not its
+    IEND chunk has its chunks walked to find it: bytes after IEND (some tools append metadata) are fine.
     """
     with open(path, "rb") as f:
         head = f.read(24)
@@ -63,7 +64,7 @@ def image_dimensions(path: Path) -> tuple[int, int]:
     if media == "image/jpeg" and not tail.endswith(b"\xff\xd9"):
         raise InvalidInputError(f"{path.name}: truncated JPEG (no end-of-image marker); upload the whole file")
     if media == "image/png" and b"IEND" not in tail[-12:]:
-        raise InvalidInputError(f"{path.name}: truncated PNG (no IEND chunk); upload the whole file")
+        _check_png_chunks(path)  # bytes after IEND (which OpenCV ignores) are fine; a missing IEND is not
     if media == "image/png" and head[12:16] == b"IHDR":  # PNG: the first chunk is IHDR, width and height
         w, h = struct.unpack(">II", head[16:24])
         if w > 0 and h > 0:
@@ -76,6 +77,36 @@ def image_dimensions(path: Path) -> tuple[int, int]:
             return int(im.width), int(im.height)
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise InvalidInputError(f"{path.name}: unreadable image header ({exc})") from None
+
+
+#: Most chunks walked to find a PNG's IEND (encoders write IDAT chunks of 8–64 KiB: a 50-megapixel image
+#: has a few thousand).
+MAX_PNG_CHUNKS = 1_000_000
+
+
+def _check_png_chunks(path: Path) -> None:
+    """Walk the chunks of a PNG from its signature (length, type, data, CRC each; data not read) to IEND;
+    raise, saying which, when the file ends first or a chunk header is not one."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        offset = 8
+        for _ in range(MAX_PNG_CHUNKS):
+            f.seek(offset)
+            header = f.read(8)
+            if len(header) < 8:
+                raise InvalidInputError(f"{path.name}: truncated PNG (it ends after {size} bytes without an IEND "
+                                        "chunk); upload the whole file")
+            length, kind = struct.unpack(">I4s", header)
+            if not kind.isalpha():
+                raise InvalidInputError(f"{path.name}: corrupt PNG (no chunk header at byte {offset})")
+            if kind == b"IEND":
+                return
+            offset += 12 + length
+            if offset > size:
+                raise InvalidInputError(f"{path.name}: truncated PNG (chunk {kind.decode()} at byte "
+                                        f"{offset - 12 - length} runs past the end of the file); upload the "
+                                        "whole file")
+    raise InvalidInputError(f"{path.name}: corrupt PNG (more than {MAX_PNG_CHUNKS} chunks)")
 
 
 def sha256_file(path: Path) -> str:
