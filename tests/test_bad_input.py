@@ -17,9 +17,10 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
+from tests.conftest import SCRIPT_HEADERS
 from tests.sessions_support import wait_for_job
 from vantage.api.app import create_app
-from vantage.store.models import CameraLocation, Image, Job, JobStatus, Session, TrackerReading
+from vantage.store.models import BoardSpec, Camera, CameraLocation, Image, Job, JobStatus, Session, TrackerReading
 
 pytestmark = pytest.mark.slow
 
@@ -134,6 +135,31 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("tracker-in-metres", lambda f: _zip(_tracker(f, "stop,x_mm,y_mm,z_mm\n" + "\n".join(
         f"{r.split(',')[0]},{float(r.split(',')[1]) / 1000},{float(r.split(',')[2]) / 1000},"
         f"{float(r.split(',')[3]) / 1000}" for r in _tracker_rows(f)[1:]))), ("job", "look like metres")),
+    # Round two: many small entries of zeros (each under the per-entry ratio check's 1 MiB), a crowded
+    # folder, a name the file system refuses, JSON too deep to parse, integers past the database's and
+    # numbers that are not finite (Python's JSON reads NaN and Infinity).
+    ("many-small-dense-entries", lambda f: _zip({**f, **{f"LOC1/z{i:03d}.png": b"\0" * ((1 << 20) - 1)
+                                                        for i in range(40)}}),
+     ("http", 422, "40 zip entries (e.g. 'LOC1/z000.png') compress better than 200:1")),
+    ("crowded-location", lambda f: _zip({**f, **{f"LOC2/c{i:04d}.png": b"" for i in range(4096)}}),
+     ("http", 422, "folder 'LOC2'/ of the zip has 4102 files; at most 4096 per location")),
+    ("entry-name-over-255-bytes", lambda f: _zip({**f, "LOC1/" + "a" * 300 + ".png": f["LOC1/01.png"]}),
+     ("http", 422, "name too long (304 bytes in one part")),
+    ("deeply-nested-manifest", lambda f: _zip({**f, "session.json": b'{"name": ' + b"[" * 100_000 + b"]" * 100_000
+                                                 + b"}"}), ("http", 422, "session.json: JSON nested too deeply")),
+    ("width-10**30", lambda f: _zip(_manifest(f, lambda m: m["camera"].update(width_px=10**30))),
+     ("http", 422, "camera.width_px: Input should be less than or equal to 100000")),
+    ("d-infinity", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].update(d_mm=float("inf")))),
+     ("http", 422, "locations.1.d_mm: Input should be a finite number")),
+    ("position-nan", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].update(
+        position_mm=[0.0, float("nan"), 1.0]))), ("http", 422, "locations.1.position_mm.1: Input should be a finite")),
+    ("lens-infinity", lambda f: _zip(_manifest(f, lambda m: m["camera"].update(lens_mm=float("inf")))),
+     ("http", 422, "camera.lens_mm: Input should be a finite number")),
+    ("pixel-size-nan", lambda f: _zip(_manifest(f, lambda m: m["camera"].update(pixel_size_um=float("nan")))),
+     ("http", 422, "camera.pixel_size_um: Input should be a finite number")),
+    ("outline-infinity", lambda f: _zip(_manifest(f, lambda m: m["board"].update(
+        use_outline=True, outline_width_mm=float("inf"), outline_height_mm=200.0))),
+     ("http", 422, "board.outline_width_mm: Input should be a finite number")),
 ]
 
 
@@ -146,13 +172,13 @@ def base_files(simulated) -> Files:  # type: ignore[no-untyped-def]
 @pytest.fixture
 def strict_client(migrated):  # type: ignore[no-untyped-def]
     settings = migrated.model_copy(update={"max_image_megapixels": 8.0, "max_upload_mb": 40.0})
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), headers=SCRIPT_HEADERS) as c:
         yield c
 
 
 def _assert_nothing_left(db_factory, data_dir: Path, job_id: str | None) -> None:  # type: ignore[no-untyped-def]
     with db_factory() as db:
-        for model in (Session, CameraLocation, Image, TrackerReading):
+        for model in (Session, CameraLocation, Image, TrackerReading, BoardSpec, Camera):
             assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
         jobs = db.scalars(select(Job)).all()
         assert all(j.status == JobStatus.FAILED for j in jobs)
