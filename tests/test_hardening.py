@@ -35,7 +35,7 @@ from tests.sessions_support import wait_for_job
 from vantage.api.app import create_app
 from vantage.core.camera_model import CameraModel
 from vantage.core.formats import _yaml, write_model
-from vantage.errors import MAX_MESSAGE_CHARS, InvalidInputError
+from vantage.errors import InvalidInputError
 from vantage.services import calibrations
 from vantage.services.cleanup import collect_garbage
 from vantage.settings import Settings
@@ -45,8 +45,9 @@ from vantage.store.files import image_dimensions
 from vantage.store.models import BoardSpec, Camera, CameraLocation, TrackerReading
 from vantage.store.models import Session as SessionRow
 
-#: An error body, a detail quoting input included, stays below this many bytes.
-SMALL_BODY = MAX_MESSAGE_CHARS + 600
+#: An error body, a detail quoting input included, stays below this many bytes (a message is at most 2000
+#: characters, `vantage.errors.MAX_MESSAGE_CHARS`).
+SMALL_BODY = 2600
 MODEL = CameraModel(fx=800.0, fy=801.0, cx=319.5, cy=239.5, dist=np.array([0.1, -0.05, 0.0, 0.0, 0.01]),
                     dist_model="k1k2p1p2k3", image_size=(640, 480))
 
