@@ -98,7 +98,8 @@ def test_deleting_one_of_two_sessions_keeps_the_shared_images_and_removes_its_ow
     assert client.get(f"/api/v1/sessions/{a.session_id}/report").status_code == 200
     # The collection took everything there was to take: a second one finds nothing.
     assert collect_garbage(db_factory, data_dir).as_dict() == {
-        "dry_run": False, "rows": 0, "files": 0, "bytes": 0, "cache_files": 0, "cache_bytes": 0}
+        "dry_run": False, "rows": 0, "files": 0, "bytes": 0, "cache_files": 0, "cache_bytes": 0,
+        "board_rows": 0, "camera_rows": 0}  # the delete took the session's board and camera rows
 
 
 def test_a_dry_run_removes_nothing_and_reports_what_the_collection_then_removes(db_factory, migrated,
@@ -120,7 +121,7 @@ def test_a_dry_run_removes_nothing_and_reports_what_the_collection_then_removes(
     image_bytes = sum(p.stat().st_size for p in own_b) + 1000
     cache_bytes = sum(size for k, size in before.items() if k.startswith("cache/"))
     expected = {"rows": len(own_b), "files": len(own_b) + 1, "bytes": image_bytes,
-                "cache_files": len(own_b), "cache_bytes": cache_bytes}
+                "cache_files": len(own_b), "cache_bytes": cache_bytes, "board_rows": 0, "camera_rows": 0}
     assert json.loads(dry.output) == {"dry_run": True, **expected}
 
     real = CliRunner().invoke(cli, ["db", "gc", "--json"])
