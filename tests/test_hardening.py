@@ -289,6 +289,24 @@ def test_an_extension_entry_name_over_255_bytes_is_a_422(client, db_factory, mig
     assert not any((migrated.data_dir / "staging").iterdir())
 
 
+def test_request_bodies_past_16_mib_are_refused_before_they_are_read(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    """A form (whose files FastAPI spools to disk) or a JSON body is read whole before a route sees it."""
+    session_id = _seeded(db_factory, migrated.data_dir)
+    declared = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded",
+                          content=b'{"stops": ["' + b"x" * (17 << 20) + b'"]}',
+                          headers={"content-type": "application/json"})
+    assert declared.status_code == 413 and declared.json()["error"] == "PayloadTooLargeError"
+
+    def chunks():  # type: ignore[no-untyped-def]
+        yield b"--b\r\nContent-Disposition: form-data; name=\"file\"; filename=\"c.yml\"\r\n\r\n"
+        for _ in range(40):
+            yield b"y" * (1 << 20)
+
+    streamed = client.post(f"/api/v1/sessions/{session_id}/locations", content=chunks(),
+                           headers={"content-type": "multipart/form-data; boundary=b"})
+    assert streamed.status_code == 413 and "request body over 16 MiB" in streamed.json()["detail"]
+
+
 # --- 7: ids are never reused ----------------------------------------------------------------------------
 
 

@@ -16,6 +16,7 @@ from vantage.api import errors
 from vantage.api.finite_json import FiniteJSONResponse
 from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
+from vantage.api.upload import BodyLimitMiddleware
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner
@@ -81,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
     _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.
+    app.add_middleware(BodyLimitMiddleware)
     app.add_middleware(AccessMiddleware, token=token_of(settings))
     app.add_middleware(SecurityHeadersMiddleware)
     return app

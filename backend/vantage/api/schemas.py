@@ -94,7 +94,7 @@ _ERROR_DESCRIPTIONS = {
     403: "a cookie-authenticated change without the X-Requested-With header, or from another origin",
     404: "the session, location, job or image does not exist",
     409: "the request clashes with the current state",
-    413: "the upload is over VANTAGE_MAX_UPLOAD_MB",
+    413: "the upload is over VANTAGE_MAX_UPLOAD_MB (any other request body: over 16 MiB)",
     422: "invalid input: the message names the field and what was expected",
 }
 

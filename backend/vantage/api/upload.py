@@ -7,15 +7,25 @@ worker thread a MiB at a time, so a slow disk never stalls the event loop.
 
 from __future__ import annotations
 
+import json
 import os
+import re
 from pathlib import Path
 
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from vantage.errors import InvalidInputError, VantageError
+
+#: Largest request body of any other route, files included (a calibration file's 8 MiB and its form): 413
+#: past it, and nothing more is read.
+MAX_REQUEST_BODY_BYTES = 16 << 20
+#: The zip uploads, which `receive_zip` streams to disk and stops at VANTAGE_MAX_UPLOAD_MB itself.
+STREAMED_UPLOADS = re.compile(r"^/api/v1/sessions/(import|[0-9]+/extend)$")
 
 #: Bytes gathered from the socket before one write to the file (in a worker thread).
 WRITE_BATCH = 1 << 20
@@ -140,3 +150,39 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
     if not state["found"]:
         raise InvalidInputError(f"multipart upload has no file field {field!r}")
     return int(state["size"])
+
+
+class BodyLimitMiddleware:
+    """Refuse request bodies over `max_bytes` (413 JSON) on every route but the streamed zip uploads: FastAPI
+    would otherwise read a form (spooling its files to disk) or a JSON body whole before a route could look
+    at its size. A declared Content-Length over the limit is refused before reading; a body without one is
+    counted as it arrives."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int = MAX_REQUEST_BODY_BYTES) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    def _detail(self) -> str:
+        return f"request body over {self.max_bytes >> 20} MiB (zip uploads: VANTAGE_MAX_UPLOAD_MB)"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or STREAMED_UPLOADS.match(scope["path"]):
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length", b"")
+        if declared.isdigit() and int(declared) > self.max_bytes:
+            body = json.dumps({"detail": self._detail(), "error": "PayloadTooLargeError"}).encode()
+            await send({"type": "http.response.start", "status": 413, "headers": [
+                (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+            await send({"type": "http.response.body", "body": body})
+            return
+        received = 0
+
+        async def counted() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > self.max_bytes:  # FastAPI passes an HTTPException raised while reading on as is
+                raise HTTPException(status_code=413, detail=self._detail())
+            return message
+
+        await self.app(scope, counted, send)

@@ -29,7 +29,7 @@ def download_calibration(session_id: SessionId, label: str, db: SessionDep,
 
 
 @router.post("", status_code=201, summary="Add a location from a calibration file with per-view extrinsics",
-             responses=error_responses(400, 409))
+             responses=error_responses(400, 409, 413))
 async def add_location(
     session_id: SessionId, db: SessionDep,
     file: Annotated[UploadFile, File(description="OpenCV / MATLAB / ROS / Kalibr / mrcal camera model")],
