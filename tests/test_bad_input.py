@@ -81,6 +81,12 @@ def _raw_name(files: Files, raw_name: bytes) -> bytes:
     return bytes(data.replace(old, raw_name))
 
 
+def _incompressible_yaml(size: int) -> bytes:
+    """`size` bytes of YAML comments that deflate cannot shrink much (seeded random hex)."""
+    text = np.random.default_rng(3).bytes(size // 2).hex().encode()
+    return b"\n".join(b"# " + text[k:k + 77] for k in range(0, len(text), 80))[:size].ljust(size, b"#")
+
+
 # (id, build(files) -> zip bytes, expected: ("http", status, needle) or ("job", needle))
 CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("zip-slip", lambda f: _zip({**f, "../evil.png": b"x"}), ("http", 422, "contains '..'")),
@@ -160,6 +166,9 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("outline-infinity", lambda f: _zip(_manifest(f, lambda m: m["board"].update(
         use_outline=True, outline_width_mm=float("inf"), outline_height_mm=200.0))),
      ("http", 422, "board.outline_width_mm: Input should be a finite number")),
+    ("calibration-over-8-mib", lambda f: _zip({**{k: v for k, v in f.items() if not k.startswith("LOC3/")},
+                                               "LOC3/calibration.yml": _incompressible_yaml(9 << 20)}),
+     ("job", "LOC3/calibration.yml: 9437184 bytes; a calibration file may have at most 8 MiB")),
 ]
 
 

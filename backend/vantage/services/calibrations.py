@@ -22,6 +22,8 @@ EXPORT_TYPES = {
 
 
 model_of = analysis.stored_model
+#: Largest calibration file read (upload or `LOCx/calibration.*` of an import); real ones are kilobytes.
+MAX_CALIBRATION_BYTES = 8 << 20
 
 
 def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple[str, str, str]:

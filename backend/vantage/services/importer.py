@@ -33,6 +33,7 @@ from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis, cleanup
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
+from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
@@ -199,6 +200,9 @@ def analyse_locations(
         f = files[loc_in.label]
         if f.calibration is not None:
             path = ready(root / f.calibration)
+            if path.stat().st_size > MAX_CALIBRATION_BYTES:
+                raise InvalidInputError(f"{f.calibration}: {path.stat().st_size} bytes; a calibration file may "
+                                        f"have at most {MAX_CALIBRATION_BYTES >> 20} MiB")
             fmt = detect_format(path.read_bytes(), path.name)
             outcome = analysis.location_from_model(loc_in.label, board, read_model(path, fmt), fmt)
         else:

@@ -12,11 +12,11 @@ from vantage.api.deps import SessionDep, SessionId
 from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services import calibrations, report
+from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 
 router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"],
                    responses=error_responses(*AUTH_ERRORS, 404, 422))
 FormatQ = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
-MAX_CALIBRATION_BYTES = 8 << 20
 
 
 @router.get("/{label}/calibration", summary="Download a location's calibration (with per-view extrinsics)",
