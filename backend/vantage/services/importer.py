@@ -34,6 +34,7 @@ from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis, cleanup
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
+from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
@@ -45,7 +46,7 @@ from vantage.services.manifest import (
     scan_extension,
     scan_folder,
 )
-from vantage.services.sessions import active_job, create_session_rows, get_session
+from vantage.services.sessions import active_job, create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, StoredFile, store_lock
 from vantage.store.models import (
@@ -148,7 +149,7 @@ def discard_import(factory: sessionmaker[Session], ticket: ImportTicket) -> None
     with factory() as db, db.begin():
         session = db.get(SessionRow, ticket.session_id)
         if session is not None and session.status == SessionStatus.IMPORTING:
-            db.delete(session)
+            delete_session_rows(db, session)
     shutil.rmtree(ticket.staging_dir, ignore_errors=True)
     ticket.zip_path.unlink(missing_ok=True)
 
@@ -201,6 +202,9 @@ def analyse_locations(
         f = files[loc_in.label]
         if f.calibration is not None:
             path = ready(root / f.calibration)
+            if path.stat().st_size > MAX_CALIBRATION_BYTES:
+                raise InvalidInputError(f"{f.calibration}: {path.stat().st_size} bytes; a calibration file may "
+                                        f"have at most {MAX_CALIBRATION_BYTES >> 20} MiB")
             fmt = detect_format(path.read_bytes(), path.name)
             outcome = analysis.location_from_model(loc_in.label, board, read_model(path, fmt), fmt)
         else:
@@ -564,7 +568,7 @@ def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int
         hidden = db.scalars(select(SessionRow).where(SessionRow.status == SessionStatus.IMPORTING,
                                                      SessionRow.id.not_in(live_sessions))).all()
         for s in hidden:
-            db.delete(s)
+            delete_session_rows(db, s)
         n_hidden = len(hidden)
     removed = rows = 0
     if alive:

@@ -6,16 +6,17 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, File, Form, Query, UploadFile
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep, SessionId
 from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services import calibrations, report
+from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 
 router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"],
                    responses=error_responses(*AUTH_ERRORS, 404, 422))
 FormatQ = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
-MAX_CALIBRATION_BYTES = 8 << 20
 
 
 @router.get("/{label}/calibration", summary="Download a location's calibration (with per-view extrinsics)",
@@ -28,7 +29,7 @@ def download_calibration(session_id: SessionId, label: str, db: SessionDep,
 
 
 @router.post("", status_code=201, summary="Add a location from a calibration file with per-view extrinsics",
-             responses=error_responses(400, 409))
+             responses=error_responses(400, 409, 413))
 async def add_location(
     session_id: SessionId, db: SessionDep,
     file: Annotated[UploadFile, File(description="OpenCV / MATLAB / ROS / Kalibr / mrcal camera model")],
@@ -42,6 +43,10 @@ async def add_location(
     data = await file.read(MAX_CALIBRATION_BYTES + 1)
     if len(data) > MAX_CALIBRATION_BYTES:
         raise InvalidInputError(f"calibration file over {MAX_CALIBRATION_BYTES >> 20} MiB")
-    location = calibrations.add_location_from_calibration(
-        db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
-    return report.location_dict(location)
+
+    def add() -> Report:  # parsing, calibration maths and the database: off the event loop
+        location = calibrations.add_location_from_calibration(
+            db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
+        return report.location_dict(location)
+
+    return await run_in_threadpool(add)
