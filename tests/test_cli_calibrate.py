@@ -71,10 +71,10 @@ def test_a_view_without_the_board_is_reported_not_fatal(tmp_path: Path) -> None:
     assert len(doc["views"]) == 5
 
 
-def _correspondences(tmp_path: Path, views: list[dict]) -> Path:
+def _correspondences(tmp_path: Path, views: list[dict], **extra: object) -> Path:
     path = tmp_path / "corr.json"
-    path.write_text(json.dumps({"image_size": [640, 480], "board": {"cols": 9, "rows": 6, "square_mm": 25.0},
-                                "views": views}))
+    doc = {"image_size": [640, 480], "board": {"cols": 9, "rows": 6, "square_mm": 25.0}, "views": views}
+    path.write_text(json.dumps({"corner_order": "as_given", **doc, **extra}))
     return path
 
 

@@ -7,14 +7,22 @@ top-left pixel is (0, 0)):
       "image_size": [width, height],
       "board": {"cols": 9, "rows": 6, "square_mm": 25.0},      # or, instead of "board":
       "object_points": [[x, y, z], ...],                       # board frame, mm, shared by all views
+      "corner_order": "canonical",                             # or "as_given" (see below)
       "views": [
-        {"name": "left01", "image_points": [[u, v], ...]},     # same order as the object points
+        {"name": "left01", "image_points": [[u, v], ...],      # same order as the object points
+         "image": "left01.jpg"},                               # optional, relative to FILE.json
         {"name": "left02", "image_points": [...], "object_points": [[x, y, z], ...]}   # per-view override
       ]
     }
 
 With "board", the object points are `Board.object_points()` (row-major: index r·cols + c is (c·s, r·s, 0))
-and each view's Δy is reported; with bare object points `dy_mm` is null.
+and each view's Δy is reported; with bare object points `dy_mm` is null. Δy depends on which printed
+corner is point 0, so with "board" the points are put in Vantage's canonical order (README "Canonical
+corner order") whatever order another detector gave them in: on boards with cols + rows odd (9x6) that
+order is fixed by the square colours and needs each view's "image"; without it such a file is refused
+unless "corner_order" is "as_given" (the points are already in that order, as Vantage's own detector
+returns them: point 0 is the corner whose diagonally outside square is dark). Other boards (square, or
+cols + rows even) are ordered from the points alone.
 """
 
 from __future__ import annotations
@@ -37,9 +45,18 @@ from vantage.core.calibration import (
     calibrate_detections,
 )
 from vantage.core.camera_model import DIST_LENGTH
-from vantage.core.detection import DETECTORS, Detection, detect_file
+from vantage.core.detection import (
+    DETECTORS,
+    Detection,
+    board_size_hint,
+    canonical_order,
+    detect_file,
+    low_margin_views,
+    low_margin_warning,
+    read_image,
+)
 from vantage.core.quality import assess
-from vantage.errors import VantageError
+from vantage.errors import InvalidInputError, VantageError
 
 
 def _parse_board(text: str) -> tuple[int, int]:
@@ -74,6 +91,9 @@ def load_correspondences(path: Path) -> tuple[list[ViewCorrespondence], tuple[in
             shared = np.asarray(doc["object_points"], dtype=np.float64)
         else:
             raise click.ClickException(f"{name}: needs \"board\" {{cols, rows, square_mm}} or \"object_points\"")
+        order = doc.get("corner_order", "canonical")
+        if order not in ("canonical", "as_given"):
+            raise click.ClickException(f"{name}: corner_order must be \"canonical\" or \"as_given\", got {order!r}")
         views = []
         for i, v in enumerate(doc["views"]):
             vname = str(v.get("name", f"{i + 1:02d}"))
@@ -88,18 +108,60 @@ def load_correspondences(path: Path) -> tuple[list[ViewCorrespondence], tuple[in
                                            f"{expected} {len(obj)}")
             if not np.all(np.isfinite(img)):
                 raise click.ClickException(f"{name}: view {vname!r} image_points contain NaN or inf")
+            if board is not None and order == "canonical" and "object_points" not in v:
+                img = _canonical(path, name, vname, v.get("image"), img, board, (w, h))
             views.append(ViewCorrespondence(vname, img, obj))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, InvalidInputError) as exc:
         if isinstance(exc, click.ClickException):
             raise
+        if isinstance(exc, InvalidInputError):
+            raise click.ClickException(f"{name}: {exc}") from exc
         raise click.ClickException(f"{name}: malformed correspondences ({type(exc).__name__}: {exc}); "
                                    "expected image_size, board or object_points, views[].image_points") from exc
     return views, (w, h), board
 
 
-def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None = None) -> dict[str, Any]:
-    """The JSON document `vantage calibrate --json` prints (px, mm, radians)."""
+def _canonical(path: Path, name: str, vname: str, image: Any, points: np.ndarray, board: Board,
+               size: tuple[int, int]) -> np.ndarray:
+    """`points` (n, 2) px of one view in the canonical corner order (module docstring); refuses a board whose
+    order needs the square colours when the view names no image."""
+    needs_colour = board.cols != board.rows and (board.cols + board.rows) % 2 == 1
+    grey = None
+    if image is not None:
+        file = (path.parent / str(image))
+        grey = read_image(file)
+        if (grey.shape[1], grey.shape[0]) != size:
+            raise click.ClickException(f"{name}: view {vname!r} image {file.name} is {grey.shape[1]}×{grey.shape[0]} "
+                                       f"px, image_size says {size[0]}×{size[1]}")
+    elif needs_colour:
+        raise click.ClickException(
+            f"{name}: view {vname!r}: the corner order of a {board.cols}x{board.rows} board (cols + rows odd) is "
+            "fixed by the colour of its corner squares, which needs the image; without it Δy may come out with "
+            "the wrong sign. Add \"image\": \"FILE\" to each view, or set \"corner_order\": \"as_given\" when "
+            "point 0 is the corner whose diagonally outside square is dark (see vantage calibrate --help)")
+    ordered, _, _ = canonical_order(points, board, grey)
+    return ordered
+
+
+def match_excluded(excludes: tuple[str, ...], names: list[str], what: str) -> set[str]:
+    """The views `--exclude` names (each a file name or stem of `names`); a name matching none is an error."""
+    stems = {Path(n).stem: n for n in names}
+    unknown = [e for e in excludes if e not in stems and Path(e).stem not in stems]
+    if unknown:
+        raise click.ClickException(f"--exclude {', '.join(unknown)}: no such {what} "
+                                   f"(the {what}s are {', '.join(sorted(stems)[:8])}{' …' if len(stems) > 8 else ''})")
+    return {Path(e).stem if Path(e).stem in stems else e for e in excludes}
+
+
+def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None = None,
+                   notes: list[str] | None = None, low_margin: list[Detection] | None = None) -> dict[str, Any]:
+    """The JSON document `vantage calibrate --json` prints (px, mm, radians).
+
+    `notes` are added to the verdict's warnings (board size, labelling margin); `low_margin` lists the
+    views whose corner labels are close to the other valid order (`detection.low_margin_views`).
+    """
     verdict = assess(result)
+    verdict.warnings.extend(notes or [])
     dys: list[float | None] = [None] * len(result.views)
     if result.board is not None and result.views:
         rv = np.array([v.rvec for v in result.views])
@@ -118,6 +180,8 @@ def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None 
         "excluded": result.excluded,
         "verdict": verdict.as_dict(),
         "not_found": [{"name": d.name, "reason": d.reason, "message": d.message} for d in (not_found or [])],
+        "low_label_margin": [{"name": d.name, "order_rule": d.order_rule, "order_margin": d.order_margin}
+                             for d in (low_margin or [])],
         "solve_seconds": result.seconds,
     }
 
@@ -147,7 +211,13 @@ def _print_table(doc: dict[str, Any]) -> None:
         click.echo(f"  not found: {d['message']}")
 
 
-@click.command("calibrate")
+def _help_epilog() -> str:
+    """The correspondences format of the module docstring, as click help (\\b keeps each paragraph's lines)."""
+    text = (__doc__ or "").split("\n\n", 1)[1].strip()
+    return "\n\n".join("\b\n" + para for para in text.split("\n\n"))
+
+
+@click.command("calibrate", epilog=_help_epilog())
 @click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6.")
 @click.option("--square-mm", type=float, help="Square size, mm.")
@@ -168,13 +238,15 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
     """Calibrate a camera (Zhang, OpenCV) from chessboard IMAGES, or from --correspondences FILE.json."""
     options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,  # type: ignore[arg-type]
                                  fix_principal_point=fix_principal_point, zero_tangential=zero_tangential)
-    excl = [Path(e).stem for e in exclude]
     not_found: list[Detection] = []
+    notes: list[str] = []
+    low: list[Detection] = []
     try:
         if correspondences is not None:
             if images:
                 raise click.UsageError("give either IMAGES or --correspondences, not both")
             views, size, board = load_correspondences(correspondences)
+            excl = sorted(match_excluded(exclude, [v.name for v in views], "view"))
             result = calibrate(views, size, options, exclude=excl, board=board)
         else:
             if not images:
@@ -183,6 +255,9 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
                 raise click.UsageError("--board COLSxROWS and --square-mm are needed with images")
             cols, rows = _parse_board(board_spec)
             board = Board(cols, rows, square_mm)
+            # Excluded images are never read: an excluded odd one cannot trip the image-size check.
+            excl = sorted(match_excluded(exclude, [p.name for p in images], "image"))
+            images = tuple(p for p in images if _view_name(p) not in set(excl))
             detections = [detect_file(p, board, detector=detector) for p in images]  # type: ignore[arg-type]
             unreadable = [d for d in detections if d.reason == "unreadable"]
             if unreadable:
@@ -190,14 +265,18 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
             detections = [replace(d, name=_view_name(p)) for d, p in zip(detections, images, strict=True)]
             not_found = [d for d in detections if not d.found]
             n_found = len(detections) - len(not_found)
+            hint = board_size_hint(detections, board)
             if n_found == 0:
                 raise click.ClickException(
                     f"board {cols}x{rows} (inner corners) found in none of the {len(images)} images "
-                    f"(first: {not_found[0].message}); check --board")
-            result = calibrate_detections(detections, board, options, exclude=excl)
+                    f"(first: {not_found[0].message}); " + (hint if hint else "check --board"))
+            result = calibrate_detections(detections, board, options)
+            result.excluded = excl
+            low = low_margin_views(detections)
+            notes = [n for n in (hint, low_margin_warning(detections)) if n]
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
-    doc = result_to_dict(result, not_found)
+    doc = result_to_dict(result, not_found, notes, low)
     if as_json:
         click.echo(json.dumps(doc, indent=2))
     else:

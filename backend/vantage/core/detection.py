@@ -32,6 +32,8 @@ unblurred image (float32 if averaged), with a window sized from the square size 
 from __future__ import annotations
 
 import time
+from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -59,7 +61,10 @@ class Detection:
     `corners_px` (cols·rows, 2) px in canonical order, or None when not found; then `reason` and `message`
     say why. `detector` is the one that found the grid ("classic" or "sb"); `order_rule` the rule that
     fixed the order ("colour" or "image") and `order_margin` its margin (colour: contrast ratio 0…1;
-    image: difference of cosines between the best and next candidate, 0…2).
+    image: difference of cosines between the best and next candidate, 0…2). `extra_grid` (cols, rows)
+    counts the further columns and rows of corners the printed grid has past the declared one (a board
+    declared too small: `grid_extension`); `grid_seen` (cols, rows) is the largest grid the probe saw in
+    a view whose board was not found, or None.
     """
 
     name: str
@@ -72,6 +77,8 @@ class Detection:
     order_margin: float = 0.0
     square_px: float = 0.0
     seconds: float = 0.0
+    extra_grid: tuple[int, int] = (0, 0)
+    grid_seen: tuple[int, int] | None = None
 
     @property
     def found(self) -> bool:
@@ -163,15 +170,126 @@ def _classic_pass(small: NDArray[np.uint8], board: Board, levels: int) -> NDArra
     return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2**levels - 0.5
 
 
-def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> tuple[NDArray | None, Detector | None]:
+#: `findChessboardCornersSB` flags of the first SB pass: EXHAUSTIVE searches more candidate grids (it finds
+#: whole boards that NORMALIZE alone misses after seconds of trying). Not LARGER for detection: on boards
+#: whose outer squares are cut by the paper edge it counts their outer corners as a further row.
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
+#: Flags of the last pass, run only where the probe saw no grid cut by the image border: ACCURACY
+#: (super-resolution, ≈ 3× the time) finds blurred boards the first pass does not.
+SB_ACCURACY_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+#: The probe looks for the largest grid of at least this many inner corners (cols, rows), on the small copy.
+PROBE_PATTERN = (4, 4)
+
+
+@dataclass(frozen=True)
+class _Raw:
+    """What the detector chain found: corners (n, 2) px of the declared grid or None, the detector, the
+    probe's largest grid (cols, rows) and the image edges it touches, and the passes tried (for the
+    failure message)."""
+
+    corners: NDArray | None
+    detector: Detector | None
+    seen: tuple[int, int] | None = None
+    cut: tuple[str, ...] = ()
+    tried: tuple[str, ...] = ()
+
+
+def _sb(img8: NDArray[np.uint8], pattern: tuple[int, int], flags: int) -> NDArray | None:
+    """SB detection; (rows', cols', 2) px grid in OpenCV's order (≥ `pattern` with LARGER), or None."""
+    ok, corners, meta = cv2.findChessboardCornersSBWithMeta(img8, pattern, flags=flags)
+    if not ok or corners is None or meta is None:
+        return None
+    h, w = meta.shape[:2]
+    if corners.shape[0] != h * w:
+        return None
+    return corners.reshape(h, w, 2).astype(np.float64)
+
+
+def _fit(grid: NDArray, board: Board) -> tuple[NDArray | None, tuple[int, int]]:
+    """The declared cols×rows block of a (possibly larger, possibly transposed) (h, w, 2) px grid: (n, 2)
+    px in row-major order and the extra (cols, rows) the grid has; (None, (0, 0)) when it is smaller."""
+    fits = [g for g in (grid, grid.transpose(1, 0, 2)) if g.shape[0] >= board.rows and g.shape[1] >= board.cols]
+    if not fits:
+        return None, (0, 0)
+    g = fits[0]
+    block = np.ascontiguousarray(g[: board.rows, : board.cols]).reshape(-1, 2)
+    return block, (int(g.shape[1] - board.cols), int(g.shape[0] - board.rows))
+
+
+def _border_cut(grid: NDArray, shape: tuple[int, int]) -> tuple[str, ...]:
+    """Image edges ("left", "right", "top", "bottom") within 1.25 squares of a (rows, cols, 2) px grid."""
+    h, w = shape
+    sq = _square_px(grid)
+    pts = grid.reshape(-1, 2)
+    m = 1.25 * sq  # the next corner past the last visible one would be inside the image
+    edges = (("left", pts[:, 0].min() < m), ("right", pts[:, 0].max() > w - 1 - m),
+             ("top", pts[:, 1].min() < m), ("bottom", pts[:, 1].max() > h - 1 - m))
+    return tuple(name for name, near in edges if near)
+
+
+def _larger_or_equal(seen: tuple[int, int], board: Board) -> bool:
+    """Whether a grid of `seen` (cols, rows) corners holds the board's cols×rows either way."""
+    c, r = seen
+    return (c >= board.cols and r >= board.rows) or (r >= board.cols and c >= board.rows)
+
+
+def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
+    """The detector chain (module docstring); the first pass that finds the declared grid wins."""
+    tried: list[str] = []
     if detector == "classic":
         corners = _classic(img8, board)
+        tried.append(f"classic (plain threshold, ≤ {CLASSIC_MAX_SIDE} px"
+                     + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if max(img8.shape) > CLASSIC_MAX_SIDE else ")"))
         if corners is not None:
-            return corners, "classic"
-    ok, corners = cv2.findChessboardCornersSB(img8, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if ok:
-        return corners.reshape(-1, 2).astype(np.float64), "sb"
-    return None, None
+            return _Raw(corners, "classic", tried=tuple(tried))
+    # The probe, on the ≤ 1600 px copy (≈ 0.1–0.3 s; on the ≤ 800 px one it misses the grids of partial
+    # views): the largest grid of any size says whether the board is cut by the image border — then no
+    # pass can find it, and SB with EXHAUSTIVE would take seconds to fail (4.7 s on a 1280×960 view) —
+    # and what is there at all.
+    small, levels = _halved(img8, CLASSIC_SECOND_MAX_SIDE)
+    probe = _sb(small, PROBE_PATTERN, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER)
+    tried.append(f"a probe for a grid of any size (SB, ≤ {CLASSIC_SECOND_MAX_SIDE} px)")
+    seen: tuple[int, int] | None = None
+    cut: tuple[str, ...] = ()
+    if probe is not None:
+        probe = (probe + 0.5) * 2**levels - 0.5
+        seen = (int(probe.shape[1]), int(probe.shape[0]))
+        if not _larger_or_equal(seen, board):
+            cut = _border_cut(probe, img8.shape)
+    if cut:
+        return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
+    grid = _sb(img8, board.pattern_size, SB_FLAGS)
+    tried.append("SB (exhaustive)")
+    if grid is not None:
+        corners, _ = _fit(grid, board)
+        if corners is not None:
+            return _Raw(corners, "sb", tried=tuple(tried))
+    exact = (board.pattern_size, board.pattern_size[::-1])
+    if seen is not None and _larger_or_equal(seen, board) and seen not in exact:
+        return _Raw(None, None, seen=seen, tried=tuple(tried))  # a larger board: ACCURACY would not find this one
+    grid = _sb(img8, board.pattern_size, SB_ACCURACY_FLAGS)
+    tried.append("SB (exhaustive, accuracy)")
+    if grid is not None:
+        corners, _ = _fit(grid, board)
+        if corners is not None:
+            return _Raw(corners, "sb", tried=tuple(tried))
+    return _Raw(None, None, seen=seen, tried=tuple(tried))
+
+
+def _not_found_message(name: str, board: Board, raw: _Raw) -> str:
+    """What was checked and what was seen, for a view whose board was not found."""
+    head = f"{name}: no full {board.cols}x{board.rows} inner-corner grid found (tried {', '.join(raw.tried)})"
+    if raw.seen is None:
+        return head + "; no chessboard grid of any size seen: board absent, heavily blurred, or too small"
+    c, r = raw.seen
+    if raw.cut:
+        return head + f"; a {c}x{r} part of it is visible, cut by the image's {' and '.join(raw.cut)} edge: " \
+            "board partly out of frame"
+    if min(c, r) >= min(board.cols, board.rows) and max(c, r) >= max(board.cols, board.rows):
+        return head + f"; a grid of about {c}x{r} corners is visible (the probe may count the outer squares' " \
+            f"edge as a row): is the board larger than {board.cols}x{board.rows}?"
+    return head + f"; only a {c}x{r} grid is visible, not at the image border: board partly covered, " \
+        f"glare, or a board of another size than {board.cols}x{board.rows}"
 
 
 #: A corner further than this fraction of a square from where its grid neighbours put it is misplaced.
@@ -308,6 +426,97 @@ def canonical_order(corners_px: NDArray, board: Board, image: NDArray | None = N
     return cands[order[0]].reshape(-1, 2), "image", float(margin)
 
 
+#: A corner predicted past the grid's edge is taken for a printed one when its four quadrants alternate
+#: dark/light by at least this fraction of the contrast the detected corners show, with the grid's parity.
+EXTENSION_CONTRAST = 0.4
+#: An edge continues when this share of its predicted corners that lie inside the image pass, and at
+#: least EXTENSION_INSIDE of them lie inside.
+EXTENSION_SHARE = 0.75
+EXTENSION_INSIDE = 0.6
+#: Rows (or columns) looked for past each edge.
+MAX_EXTENSION = 3
+
+
+def _junctions(img: NDArray[np.float32], quads: NDArray) -> tuple[NDArray, NDArray]:
+    """(strength, sign) of the X-junctions whose four quadrant centres are `quads` (4, m, 2) px, in the
+    cyclic order (+x+y, +x−y, −x−y, −x+y): strength = the least difference between neighbouring quadrants
+    (0 at a board's outer edge, where the two outer quadrants are both paper), sign = which diagonal is dark."""
+    q = np.array([_sample(img, quads[k]) for k in range(4)])
+    strength = np.abs(q - np.roll(q, -1, axis=0)).min(axis=0)
+    return strength, np.sign((q[0] + q[2]) - (q[1] + q[3]))
+
+
+def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, int]) -> int:
+    """How many further rows of corners continue past the last row of a (rows, cols, 2) px grid (≤ MAX_EXTENSION).
+
+    Each further row is predicted by a homography fitted to the last three rows (lens distortion bends
+    a row by far less than a square over that span) and tested as X-junctions against the detected ones.
+    """
+    rows, cols = grid.shape[:2]
+    r, c = np.mgrid[0:rows, 0:cols]
+    ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
+    # 0.3 of a square from the corner: inside the narrower outer squares many printed boards have
+    offs = np.array([(1, 1), (1, -1), (-1, -1), (-1, 1)], dtype=np.float64) * 0.3
+    quads = np.array([grid + sx * ex + sy * ey for sx, sy in offs]).reshape(4, -1, 2)
+    strength, sign = _junctions(img, quads)
+    parity = np.where((r + c).ravel() % 2 == 0, 1.0, -1.0)
+    ref = float(np.median(strength.reshape(rows, cols)[-1]))  # lighting changes across a board
+    sigma = float(np.sign(np.median(sign * parity)))
+    if ref <= 0 or sigma == 0:
+        return 0
+    w, h = size
+    pts = grid.reshape(-1, 2)
+    board_rc = np.column_stack([c.ravel(), r.ravel()]).astype(np.float64)
+    found = 0
+    while found < MAX_EXTENSION:
+        n = len(pts) // cols
+        keep = slice((n - 3) * cols, None)
+        H, _ = cv2.findHomography(board_rc[keep], pts[keep], 0)
+        if H is None:
+            return found
+        cc = np.arange(cols, dtype=np.float64)
+
+        def at(u: NDArray, v: float, H: NDArray = H) -> NDArray:
+            uv = np.column_stack([u, np.full_like(u, v)]).reshape(-1, 1, 2)
+            return cv2.perspectiveTransform(uv, H).reshape(-1, 2)
+
+        quads = np.array([at(cc + sx, n + sy) for sx, sy in offs])
+        inside = np.all((quads[..., 0] >= 0) & (quads[..., 0] <= w - 1) & (quads[..., 1] >= 0)
+                        & (quads[..., 1] <= h - 1), axis=0)
+        if inside.sum() < max(2, EXTENSION_INSIDE * cols):
+            return found
+        st, sg = _junctions(img, quads)
+        par = np.where((n + cc.astype(int)) % 2 == 0, 1.0, -1.0)
+        ok = (st >= EXTENSION_CONTRAST * ref) & (sg * par == sigma)  # ref: the last row's contrast
+        if ok[inside].mean() < EXTENSION_SHARE:
+            return found
+        found += 1
+        pts = np.vstack([pts, at(cc, float(n))])
+        board_rc = np.vstack([board_rc, np.column_stack([cc, np.full(cols, float(n))])])
+    return found
+
+
+def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[int, int]:
+    """(columns, rows) of further corners that continue the printed grid past the edges of the detected
+    cols×rows one — (0, 0) for a board declared with its true size; e.g. (0, 1) when it has one more row.
+
+    `corners_px` (cols·rows, 2) px in object-point order; `image` (h, w) grey (uint8, or float32 on 0…255).
+    Only edges whose predicted corners lie (mostly) inside the image are judged; a board cut by the image
+    border may hide further rows, which this cannot see.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    grid = np.asarray(corners_px, dtype=np.float64).reshape(board.rows, board.cols, 2)
+    if board.rows < 3 or board.cols < 3:
+        return 0, 0
+    sq = _square_px(grid)
+    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * sq))
+    size = (img.shape[1], img.shape[0])
+    t = grid.transpose(1, 0, 2)
+    rows = _rows_past_last(grid, blurred, size) + _rows_past_last(grid[::-1], blurred, size)
+    cols = _rows_past_last(t, blurred, size) + _rows_past_last(t[::-1], blurred, size)
+    return cols, rows
+
+
 def detect_corners(image: NDArray, board: Board, *, name: str = "image", detector: Detector = "classic",
                    refine: bool = True, half_window: int | None = None) -> Detection:
     """Find the full cols×rows inner-corner grid of `board` in a grey (h, w) or BGR image.
@@ -331,12 +540,11 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
         return Detection(name, size, reason="too_small",
                          message=f"{name}: {w}×{h} px is too small for a {board.cols}x{board.rows} board "
                          f"(squares need ≥ {MIN_SQUARE_PX:.0f} px)", seconds=time.perf_counter() - t0)
-    raw, used = _raw_detect(img8, board, detector)
+    found = _raw_detect(img8, board, detector)
+    raw, used = found.corners, found.detector
     if raw is None:
-        return Detection(name, size, reason="not_found",
-                         message=f"{name}: no full {board.cols}x{board.rows} inner-corner grid found "
-                         "(board partly out of frame, blurred, or a different size)",
-                         seconds=time.perf_counter() - t0)
+        return Detection(name, size, reason="not_found", message=_not_found_message(name, board, found),
+                         grid_seen=found.seen, seconds=time.perf_counter() - t0)
     if raw.shape[0] != board.n_corners:  # defensive: OpenCV returned a grid of another size
         return Detection(name, size, reason="wrong_corner_count",
                          message=f"{name}: {raw.shape[0]} corners found, board {board.cols}x{board.rows} "
@@ -361,8 +569,9 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
                              seconds=time.perf_counter() - t0)
         corners = repaired
     ordered, rule, margin = canonical_order(corners, board, imgf)
+    extra = grid_extension(ordered, board, imgf)
     return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,  # type: ignore[arg-type]
-                     order_margin=margin, square_px=sq, seconds=time.perf_counter() - t0)
+                     order_margin=margin, square_px=sq, extra_grid=extra, seconds=time.perf_counter() - t0)
 
 
 def detect_file(path: str | Path, board: Board, *, detector: Detector = "classic",
@@ -383,3 +592,55 @@ def detect_bytes(data: bytes, board: Board, *, name: str = "image", detector: De
     except InvalidInputError as exc:
         return Detection(name, (0, 0), reason="unreadable", message=str(exc))
     return detect_corners(img, board, name=name, detector=detector)
+
+
+def board_size_hint(detections: Sequence[Detection], board: Board) -> str | None:
+    """A warning when the printed grid looks larger than the declared `board`, naming the likely size; else None.
+
+    Evidence per view: a found grid that continues past its edges (`Detection.extra_grid`), or, where the
+    board was not found, a probe grid at least as large as the board both ways (`Detection.grid_seen`).
+    The likely size adds to the declared one the extra columns and rows most views agree on.
+    """
+    extras: list[tuple[int, int]] = []
+    for d in detections:
+        if d.found and d.extra_grid != (0, 0):
+            extras.append(d.extra_grid)
+        elif not d.found and d.grid_seen is not None:
+            c, r = d.grid_seen
+            for cc, rr in ((c, r), (r, c)):
+                if cc >= board.cols and rr >= board.rows and (cc, rr) != board.pattern_size:
+                    extras.append((cc - board.cols, rr - board.rows))
+                    break
+    n = len(detections)
+    if not extras or len(extras) < max(2, n // 3):
+        return None
+    (dc, dr), _ = Counter(extras).most_common(1)[0]
+    part = sum(d.found and d.extra_grid != (0, 0) for d in detections)
+    return (f"the declared board {board.cols}x{board.rows} (inner corners) looks too small: in {len(extras)} of {n} "
+            f"views the printed grid continues past it ({part} of them detected as a part of the larger grid, "
+            f"{len(extras) - part} not found); the board likely has {board.cols + dc}x{board.rows + dr} inner "
+            "corners — check the board size")
+
+
+#: A view whose corner order the image rule decided by less than this (difference of cosines, 0…2) is
+#: close to the other valid order: a small turn of the board would swap its labels and flip its Δy.
+LOW_ORDER_MARGIN = 0.25
+
+
+def low_margin_views(detections: Sequence[Detection], threshold: float = LOW_ORDER_MARGIN) -> list[Detection]:
+    """Found views whose labels the image rule decided (square boards, cols + rows even, or an unclear
+    colour test) with `order_margin` below `threshold`, smallest margin first."""
+    low = [d for d in detections if d.found and d.order_rule == "image" and d.order_margin < threshold]
+    return sorted(low, key=lambda d: d.order_margin)
+
+
+def low_margin_warning(detections: Sequence[Detection], threshold: float = LOW_ORDER_MARGIN) -> str | None:
+    """One sentence naming the views of `low_margin_views`, or None."""
+    low = low_margin_views(detections, threshold)
+    if not low:
+        return None
+    names = ", ".join(f"{d.name} ({d.order_margin:.2f})" for d in low)
+    return (f"corner labels of {len(low)} view(s) were decided by the board's direction in the image with a "
+            f"small margin (below {threshold}; 0 = the other order would win): {names}; their Δy could flip "
+            "sign — turn the board further from the tie (45° in the image for a square board) or use a board "
+            "with cols + rows odd")

@@ -115,4 +115,54 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
         if n >= 3 and v.rms_px > 3 * median and v.rms_px > rms_good_px:
             warnings.append(f"view {v.name!r}: RMS {v.rms_px:.3f} px is over 3× the median {median:.3f} px; "
                             "consider excluding it")
+    warnings += degenerate_model_warnings(result)
     return Verdict(checks=checks, coverage_counts=counts, worst_views=worst, warnings=warnings)
+
+
+#: A distortion coefficient whose σ exceeds this multiple of its magnitude is not determined by the data
+#: (OpenCV's interactive calibration app uses the same σ/|k| ≤ 1) ...
+DEGENERATE_SIGMA_RATIO = 1.0
+#: ... when its σ also moves the image corner by more than this, px (a coefficient that is truly ≈ 0, as
+#: p1, p2 often are, always has σ > |k| and matters to nobody).
+DEGENERATE_MIN_EFFECT_PX = 0.5
+#: The next simpler model to suggest.
+_SIMPLER = {"rational": "k1k2p1p2k3", "k1k2p1p2k3": "k1k2p1p2", "k1k2p1p2": "k1k2"}
+_DIST_KEYS = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+#: Power of r² each coefficient multiplies (k4…k6 divide, with the same powers as k1…k3); 0 = tangential.
+_R2_POWER = {"k1": 1, "k2": 2, "k3": 3, "k4": 1, "k5": 2, "k6": 3, "p1": 0, "p2": 0}
+
+
+def _corner_effect_px(result: CalibrationResult, name: str, delta: float) -> float:
+    """Approximate shift, px, of the farthest image corner when coefficient `name` changes by `delta`."""
+    w, h = result.image_size
+    f = max(abs(result.fx), 1e-9)
+    r = max(np.hypot((u - result.cx) / f, (v - result.cy) / f) for u in (0, w - 1) for v in (0, h - 1))
+    power = _R2_POWER[name]
+    scale = 3 * r**2 if power == 0 else r ** (2 * power) * r
+    return abs(delta) * scale * f
+
+
+def degenerate_coefficients(result: CalibrationResult, ratio: float = DEGENERATE_SIGMA_RATIO,
+                            min_effect_px: float = DEGENERATE_MIN_EFFECT_PX) -> list[tuple[str, float, float]]:
+    """(name, value, σ) of the free distortion coefficients (unitless) with σ > `ratio`·|value| whose σ
+    moves the farthest image corner by more than `min_effect_px` px."""
+    out = []
+    for name, value in zip(_DIST_KEYS, np.asarray(result.dist, dtype=np.float64).ravel(), strict=False):
+        sigma = result.std.get(name)
+        if sigma is None or not np.isfinite(sigma) or sigma <= ratio * abs(float(value)):
+            continue
+        if _corner_effect_px(result, name, sigma) > min_effect_px:
+            out.append((name, float(value), float(sigma)))
+    return out
+
+
+def degenerate_model_warnings(result: CalibrationResult, ratio: float = DEGENERATE_SIGMA_RATIO) -> list[str]:
+    """A warning when distortion coefficients are undetermined (σ/|k| > `ratio`), suggesting a simpler model."""
+    bad = degenerate_coefficients(result, ratio)
+    if not bad:
+        return []
+    listed = ", ".join(f"{n} = {v:.4g} ± {s:.2g}" for n, v, s in bad)
+    simpler = _SIMPLER.get(result.dist_model)
+    return [f"distortion model {result.dist_model}: {len(bad)} coefficient(s) have σ larger than their value "
+            f"({listed}; σ/|k| > {ratio:g}), so these views do not determine them and the coefficients may "
+            "cancel each other" + (f"; try the simpler model {simpler}" if simpler else "")]
