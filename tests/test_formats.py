@@ -430,7 +430,6 @@ projection_matrix:
 
 @pytest.mark.parametrize("old, new, message", [
     ("distortion_model: plumb_bob", "distortion_model: equidistant", "'distortion_model' is 'equidistant'"),
-    ("distortion_model: plumb_bob\n", "", "'distortion_model' is missing"),
     ("image_width: 640\n", "", "'image_width' is missing"),
     ("  cols: 5\n  data: [0.1, -0.2, 0.001, 0.002, 0.0]", "  cols: 4\n  data: [0.1, -0.2, 0.001, 0.002]",
      "'distortion_coefficients' is 1×4, expected 1×5"),

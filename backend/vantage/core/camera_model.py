@@ -51,6 +51,11 @@ class CameraModel:
     skew: float = 0.0
     rms_px: float | None = None
     views: list[ViewPose] = field(default_factory=list)
+    #: ROS camera_info's rectification R (3×3) and projection P (3×4, px) and camera name, carried
+    #: between ROS files; None = not given (then R = I and P = [K | 0], a camera rectified to itself).
+    rectification: NDArray[np.float64] | None = None
+    projection: NDArray[np.float64] | None = None
+    camera_name: str | None = None
 
     def __post_init__(self) -> None:
         self.dist = np.asarray(self.dist, dtype=np.float64).ravel()
@@ -74,6 +79,21 @@ class CameraModel:
         if w <= 0 or h <= 0:
             raise InvalidInputError(f"image size must be positive, got {w}×{h}")
         self.image_size = (int(w), int(h))
+        for name, shape in (("rectification", (3, 3)), ("projection", (3, 4))):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.asarray(value, dtype=np.float64)
+                if value.shape != shape or not np.all(np.isfinite(value)):
+                    raise InvalidInputError(f"{name} matrix must be finite {shape[0]}×{shape[1]}, got {value.shape}")
+                setattr(self, name, value)
+
+    def rectification_or_identity(self) -> NDArray[np.float64]:
+        """R (3×3) of a rectified image: the given one, else I."""
+        return np.eye(3) if self.rectification is None else self.rectification
+
+    def projection_or_own(self) -> NDArray[np.float64]:
+        """P (3×4, px) of a rectified image: the given one, else [K | 0]."""
+        return np.hstack([self.K, np.zeros((3, 1))]) if self.projection is None else self.projection
 
     @property
     def K(self) -> NDArray[np.float64]:

@@ -254,7 +254,9 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
     if probe is not None:
         probe = (probe + 0.5) * 2**levels - 0.5
         seen = (int(probe.shape[1]), int(probe.shape[0]))
-        if not _larger_or_equal(seen, board):
+        # Cut only if the part seen ends at the image border and nowhere continues inside the image: on
+        # noisy or blurred views the probe may stop growing a whole board early, which must not stop SB.
+        if not _larger_or_equal(seen, board) and _extension(probe, img8, most=1) == (0, 0):
             cut = _border_cut(probe, img8.shape)
     if cut:
         return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
@@ -446,7 +448,8 @@ def _junctions(img: NDArray[np.float32], quads: NDArray) -> tuple[NDArray, NDArr
     return strength, np.sign((q[0] + q[2]) - (q[1] + q[3]))
 
 
-def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, int]) -> int:
+def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, int],
+                    most: int = MAX_EXTENSION) -> int:
     """How many further rows of corners continue past the last row of a (rows, cols, 2) px grid (≤ MAX_EXTENSION).
 
     Each further row is predicted by a homography fitted to the last three rows (lens distortion bends
@@ -468,7 +471,7 @@ def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, in
     pts = grid.reshape(-1, 2)
     board_rc = np.column_stack([c.ravel(), r.ravel()]).astype(np.float64)
     found = 0
-    while found < MAX_EXTENSION:
+    while found < most:
         n = len(pts) // cols
         keep = slice((n - 3) * cols, None)
         H, _ = cv2.findHomography(board_rc[keep], pts[keep], 0)
@@ -504,16 +507,20 @@ def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[i
     Only edges whose predicted corners lie (mostly) inside the image are judged; a board cut by the image
     border may hide further rows, which this cannot see.
     """
-    img = np.asarray(image, dtype=np.float32)
     grid = np.asarray(corners_px, dtype=np.float64).reshape(board.rows, board.cols, 2)
-    if board.rows < 3 or board.cols < 3:
+    return _extension(grid, image)
+
+
+def _extension(grid: NDArray, image: NDArray, most: int = MAX_EXTENSION) -> tuple[int, int]:
+    """(columns, rows) of further corners past the edges of a (rows, cols, 2) px grid (`grid_extension`)."""
+    if grid.shape[0] < 3 or grid.shape[1] < 3:
         return 0, 0
-    sq = _square_px(grid)
-    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * sq))
+    img = np.asarray(image, dtype=np.float32)
+    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * _square_px(grid)))
     size = (img.shape[1], img.shape[0])
     t = grid.transpose(1, 0, 2)
-    rows = _rows_past_last(grid, blurred, size) + _rows_past_last(grid[::-1], blurred, size)
-    cols = _rows_past_last(t, blurred, size) + _rows_past_last(t[::-1], blurred, size)
+    rows = _rows_past_last(grid, blurred, size, most) + _rows_past_last(grid[::-1], blurred, size, most)
+    cols = _rows_past_last(t, blurred, size, most) + _rows_past_last(t[::-1], blurred, size, most)
     return cols, rows
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +19,7 @@ from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, ViewPose
-from vantage.core.detection import Detection, detect_corners, read_image
+from vantage.core.detection import Detection, board_size_hint, detect_corners, low_margin_warning, read_image
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
 from vantage.services import detection_pool
@@ -126,8 +126,9 @@ class LocationOutcome:
         return [v for v in self.views if v.detected and not v.excluded and v.rvec is not None]
 
 
-def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
+def verdict_dict(result: CalibrationResult, notes: Sequence[str] = ()) -> dict[str, Any]:
     v = assess(result)
+    v.warnings.extend(notes)
     return {
         "ok": v.ok,
         "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
@@ -153,12 +154,21 @@ def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float,
 def solve_location(
     label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
+    notes: Sequence[str] = (),
 ) -> LocationOutcome:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
     `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
+    `exclude` names stops to leave out: one that is no view at all is an error, one whose board was not
+    found is a note. `notes` (board size, labelling margin) join the verdict's warnings.
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
+    unknown = sorted(set(exclude) - set(corners) - set(failures))
+    if unknown:
+        raise InvalidInputError(f"location {label}: cannot exclude stop(s) {', '.join(unknown)}: no such view")
+    undetected = sorted(set(exclude) & set(failures))
+    notes = list(notes) + ([f"stop(s) {', '.join(undetected)} excluded, but their board was not found anyway"]
+                           if undetected else [])
     exclude = [s for s in exclude if s in corners]
     usable = [s for s in corners if s not in set(exclude)]
     if len(usable) < MIN_VIEWS:
@@ -181,7 +191,8 @@ def solve_location(
     dsum, dmean, n = _displacement(board, views)
     return LocationOutcome(
         label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
-        views=views, std=dict(result.std), verdict=verdict_dict(result), dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n,
+        views=views, std=dict(result.std), verdict=verdict_dict(result, notes), dy_sum_mm=dsum, dy_mean_mm=dmean,
+        n_views=n,
     )
 
 
@@ -195,6 +206,29 @@ def location_from_model(label: str, board: Board, model: CameraModel, source_for
     dsum, dmean, n = _displacement(board, views)
     return LocationOutcome(label=label, image_size=model.image_size, model=model, source=CalibrationSource.IMPORTED,
                            views=views, dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, source_format=source_format)
+
+
+def check_imported_calibration(label: str, filename: str, model: CameraModel, file_board: Board | None,
+                               board: Board, image_size: tuple[int, int] | None, size_source: str) -> None:
+    """Refuse a calibration file whose own image size or board differ from the session's, naming both: its
+    extrinsics would give ΔY in the session's board, not the one they were measured with.
+
+    `file_board` is the board the file states (None when its format has none); `image_size` (w, h) px
+    is the session's (from `size_source`, e.g. "the session's camera"), None when unknown.
+    """
+    if image_size is not None and tuple(model.image_size) != tuple(image_size):
+        w, h = model.image_size
+        raise InvalidInputError(f"location {label}: {filename} is a calibration of {w}×{h} px images, "
+                                f"{size_source} gives {image_size[0]}×{image_size[1]} px")
+    if file_board is not None:
+        same = (file_board.cols, file_board.rows) == (board.cols, board.rows) and \
+            abs(file_board.square_mm - board.square_mm) <= 1e-6 * board.square_mm
+        if not same:
+            raise InvalidInputError(
+                f"location {label}: {filename} was calibrated with a {file_board.cols}x{file_board.rows} board of "
+                f"{file_board.square_mm:g} mm squares, the session's board is {board.cols}x{board.rows} of "
+                f"{board.square_mm:g} mm (ΔY from its board poses needs the board they were measured with; "
+                "check the file's length unit too)")
 
 
 def detections_to_corners(
@@ -218,6 +252,13 @@ def detections_to_corners(
     failures = {s: f"{d.reason}: {d.message}" if d.message else str(d.reason)
                 for s, d in detections.items() if not d.found}
     return corners, failures, next(iter(sizes))  # type: ignore[return-value]
+
+
+def detection_notes(detections: dict[str, Detection], board: Board) -> list[str]:
+    """Warnings about a location's detections (stop → Detection): a board declared smaller than the printed
+    grid (`board_size_hint`) and views whose corner labels are close to flipping (`low_margin_warning`)."""
+    named = [replace(d, name=stop) for stop, d in sorted(detections.items())]
+    return [n for n in (board_size_hint(named, board), low_margin_warning(named)) if n]
 
 
 # --- registration and averaging ---------------------------------------------------------------------------

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 from sqlalchemy.orm import Session
 
-from vantage.core.formats import FORMATS, detect_format, read_model, write_model
+from vantage.core.formats import FORMATS, detect_format, read_file_board, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import tracker_points
 from vantage.services.sessions import active_job, get_session
 from vantage.store.models import CameraLocation
+from vantage.store.models import Session as SessionRow
 
 #: (media type, file extension) of each export format's default variant.
 EXPORT_TYPES = {
@@ -39,6 +40,18 @@ def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple
     return text, media, f"session{session_id}-{label}-{fmt}.{ext}"
 
 
+def session_image_size(session: SessionRow) -> tuple[tuple[int, int] | None, str]:
+    """(width, height) px of a session's images and where that comes from: its camera's stated size,
+    else the calibration of its first location; (None, "") when neither is known."""
+    cam = session.camera
+    if cam is not None and cam.width_px and cam.height_px:
+        return (cam.width_px, cam.height_px), f"the session's camera {cam.name!r}"
+    for loc in session.locations:
+        if loc.calibration is not None:
+            return (loc.calibration.image_width, loc.calibration.image_height), f"location {loc.label}"
+    return None, ""
+
+
 def add_location_from_calibration(
     db: Session, session_id: int, label: str, d_mm: float, data: bytes, filename: str,
     fmt: str | None = None, length_unit: str | None = None, reference: bool = False,
@@ -58,6 +71,12 @@ def add_location_from_calibration(
     fmt = fmt or detect_format(data, filename)
     model = read_model(data, fmt, length_unit=length_unit, filename=filename)  # type: ignore[arg-type]
     board = analysis.board_from_spec(session.board_spec)
+    size, source = session_image_size(session)
+    try:
+        file_board = read_file_board(data, fmt, length_unit=length_unit)  # type: ignore[arg-type]
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{filename}: {exc}") from None
+    analysis.check_imported_calibration(label, filename, model, file_board, board, size, source)
     outcome = analysis.location_from_model(label, board, model, fmt)
     if reference:
         for loc in session.locations:

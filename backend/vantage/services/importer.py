@@ -28,7 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
-from vantage.core.formats import detect_format, read_model
+from vantage.core.formats import detect_format, read_file_board, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis, cleanup
@@ -177,10 +177,11 @@ class AnalysisOptions:
 def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
-    span: tuple[float, float] = (0.05, 0.9), ready: Ready = _on_disk,
+    span: tuple[float, float] = (0.05, 0.9), ready: Ready = _on_disk, image_size: tuple[int, int] | None = None,
 ) -> dict[str, Any]:
     """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
-    blocks until a file is on disk, for an extraction still running).
+    blocks until a file is on disk, for an extraction still running). A location's calibration file must
+    match `image_size` (w, h) px when the session states it, and the size of the other locations' images.
 
     Returns label → {"outcome", "registration", "study"}; progress runs over `span`.
     """
@@ -199,17 +200,23 @@ def analyse_locations(
         f = files[loc_in.label]
         if f.calibration is not None:
             path = ready(root / f.calibration)
-            fmt = detect_format(path.read_bytes(), path.name)
-            outcome = analysis.location_from_model(loc_in.label, board, read_model(path, fmt), fmt)
+            data = path.read_bytes()
+            fmt = detect_format(data, path.name)
+            model = read_model(path, fmt)
+            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{path.name}", model,
+                                                read_file_board(data, fmt), board, image_size,
+                                                "session.json's camera")
+            outcome = analysis.location_from_model(loc_in.label, board, model, fmt)
         else:
             dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
             corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
-            unknown = sorted(set(loc_in.exclude) - set(corners))
-            if unknown:
-                raise InvalidInputError(f"session.json: location {loc_in.label} excludes stop(s) "
-                                        f"{', '.join(unknown)}, which have no detected board")
-            outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
-                                              exclude=loc_in.exclude)
+            notes = analysis.detection_notes(dets, board)
+            try:
+                outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
+                                                  exclude=loc_in.exclude, notes=notes)
+            except InvalidInputError as exc:
+                hint = next((n for n in notes if "looks too small" in n), None)
+                raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc
         registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
         return outcome, registration
 
@@ -224,6 +231,14 @@ def analyse_locations(
         finally:
             for fut in solved:
                 fut.cancel()
+    from_images = {loc_in.label: o.image_size for loc_in, (o, _) in zip(locations, outcomes, strict=True)
+                   if files[loc_in.label].calibration is None}
+    for loc_in, (o, _) in zip(locations, outcomes, strict=True):
+        cal = files[loc_in.label].calibration
+        if cal is not None and from_images:
+            label, size = next(iter(from_images.items()))
+            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{cal.name}", o.model, None, board,
+                                                size, f"the images of location {label}")
     results: dict[str, Any] = {}
     for i, (loc_in, (outcome, registration)) in enumerate(zip(locations, outcomes, strict=True)):
         f = files[loc_in.label]
@@ -248,8 +263,9 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
     opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
                            m.analysis.registration)
     tracker = _tracker(folder, ready)
+    size = (m.camera.width_px, m.camera.height_px) if m.camera.width_px and m.camera.height_px else None
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
-                                progress, live, ready=ready)
+                                progress, live, ready=ready, image_size=size)
     return {"board": board, "tracker": tracker, "locations": results}
 
 

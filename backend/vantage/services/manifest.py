@@ -193,6 +193,7 @@ def scan_folder(root: Path) -> SessionFolder:
     for loc in manifest.locations:
         files = scan_location(root, loc.label)
         _require_one_source(files)
+        check_excluded(loc, files)
         locations[loc.label] = files
     tracker = root / TRACKER_NAME
     return SessionFolder(root=root, manifest=manifest, locations=locations,
@@ -230,6 +231,22 @@ def scan_location(root: Path, label: str) -> LocationFiles:
                 "or calibration.yml/json/xml/cameramodel)"
             )
     return files
+
+
+def check_excluded(loc: LocationIn, files: LocationFiles) -> None:
+    """Every stop a location excludes must name one of its images (checked on names, before detection);
+    excluding a stop whose board is then not found is only a note (`analysis.solve_location`)."""
+    if not loc.exclude:
+        return
+    if files.calibration is not None:
+        raise InvalidInputError(f"{MANIFEST_NAME}: location {loc.label} excludes stop(s) {', '.join(loc.exclude)}, "
+                                f"but its views come from {files.calibration.name}, not from images")
+    unknown = [s for s in loc.exclude if s not in files.images]
+    if unknown:
+        stops = sorted(files.images)
+        raise InvalidInputError(f"{MANIFEST_NAME}: location {loc.label} excludes stop(s) {', '.join(unknown)}, which "
+                                f"name no image in {loc.label}/ (stops: {', '.join(stops[:10])}"
+                                f"{' …' if len(stops) > 10 else ''})")
 
 
 def _require_one_source(files: LocationFiles) -> None:
@@ -281,6 +298,7 @@ def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
         if child.name in declared:
             files = scan_location(root, child.name)
             _require_one_source(files)
+            check_excluded(next(loc for loc in new if loc.label == child.name), files)
             new_files[child.name] = files
         elif child.name in existing:
             files = scan_location(root, child.name)

@@ -37,11 +37,7 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
     unknown = sorted(set(exclude) - known)
     if unknown:
         raise InvalidInputError(f"location {location.label} has no stop(s) {', '.join(unknown)}")
-    undetected = sorted(v.stop_id for v in location.views if not v.detected and v.stop_id in exclude)
-    if undetected:
-        raise InvalidInputError(
-            f"location {location.label}: stop(s) {', '.join(undetected)} have no detected board to exclude"
-        )
+    # a stop whose board was not found is a note of the new verdict (`analysis.solve_location`), not an error
     board = analysis.board_from_spec(location.session.board_spec)
     corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
                if v.detected and v.corners_px is not None}

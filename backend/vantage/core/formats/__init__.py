@@ -26,7 +26,8 @@ Format = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
 FORMATS: tuple[Format, ...] = ("opencv", "matlab", "ros", "kalibr", "mrcal")
 LENGTH_UNITS: tuple[str, ...] = tuple(MM_PER_UNIT)
 
-__all__ = ["FORMATS", "LENGTH_UNITS", "Format", "detect_format", "differences", "read_model", "write_model"]
+__all__ = ["FORMATS", "LENGTH_UNITS", "Format", "detect_format", "differences", "read_file_board", "read_model",
+           "write_model"]
 
 
 def _text(data: str | bytes, where: str) -> str:
@@ -47,7 +48,8 @@ def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Fo
     text = _text(text_or_bytes, name)
     head = text.lstrip()
     body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#")).strip()
-    if (filename or "").lower().endswith(".cameramodel") or (body.startswith("{") and "'lensmodel'" in body):
+    mrcal_key = "'lensmodel'" in body or "'lens_model'" in body  # lens_model: mrcal before 2.0
+    if (filename or "").lower().endswith(".cameramodel") or (body.startswith("{") and mrcal_key):
         return "mrcal"
     if "!!opencv-matrix" in text or "<opencv_storage>" in text:
         return "opencv"
@@ -69,8 +71,8 @@ def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Fo
     except InvalidInputError:
         data = None
     if isinstance(data, dict):
-        if "camera_matrix" in data and "distortion_model" in data:
-            return "ros"
+        if "camera_matrix" in data and ("distortion_model" in data or "distortion_coefficients" in data):
+            return "ros"  # ROS files without distortion_model are plumb_bob (camera_calibration_parsers)
         if any(isinstance(data[c], dict) and "intrinsics" in data[c] for c in kalibr.cameras(data)):
             return "kalibr"
     if head.startswith("%YAML"):
@@ -125,6 +127,14 @@ def read_model(
     raise InvalidInputError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
 
 
+def read_file_board(data: bytes, fmt: Format, *, length_unit: str | None = None) -> Board | None:
+    """The calibration board a camera-model file states (OpenCV's `board_width`, `board_height`,
+    `square_size` in `length_unit`, default mm), or None for a file or format without one."""
+    if fmt != "opencv":
+        return None
+    return opencv.read_board(_text(data, "OpenCV file"), length_unit)
+
+
 def _kind(fmt: Format, path: Path | None, kind: str | None) -> str | None:
     if kind is not None or path is None:
         return kind
@@ -144,7 +154,7 @@ def write_model(
     length_unit: str = DEFAULT_LENGTH_UNIT,
     kind: str | None = None,
     board: Board | None = None,
-    camera_name: str = "camera",
+    camera_name: str | None = None,
     **options: Any,
 ) -> str:
     """`model` as the text of format `fmt`; also written to `path` when one is given.
@@ -152,7 +162,8 @@ def write_model(
     `length_unit` is the unit translations are written in (OpenCV, MATLAB). `kind` picks the
     variant — OpenCV "yaml"/"xml"/"json", MATLAB "json"/"csv" — and defaults from the path's suffix
     (else YAML / JSON). `board` adds calibration.cpp's board fields to OpenCV files; `camera_name`
-    names the ROS camera (Kalibr: `cam0`). Raises `InvalidInputError` when the model has something
+    names the ROS camera (default: the model's own name, else "camera"; Kalibr: `cam0`). Raises
+    `InvalidInputError` when the model has something
     the format cannot carry (a coefficient, skew), naming it, rather than dropping it.
     """
     out_path = Path(path) if path is not None else None
@@ -201,6 +212,16 @@ def differences(before: CameraModel, after: CameraModel, rtol: float = 1e-12) ->
         lost.append(f"distortion model {before.dist_model} (read back as {after.dist_model})")
     if before.rms_px is not None and (after.rms_px is None or not close(before.rms_px, after.rms_px)):
         lost.append("overall RMS reprojection error")
+    if not close(before.rectification_or_identity(), after.rectification_or_identity()):
+        lost.append("rectification matrix R (read back as "
+                    + ("I" if after.rectification is None else str(after.rectification.round(6).tolist())) + ")")
+    explicit_p = before.projection is not None or after.projection is not None  # else [K | 0] follows K
+    if explicit_p and not close(before.projection_or_own(), after.projection_or_own()):
+        lost.append("projection matrix P (read back as "
+                    + ("[K | 0]" if after.projection is None else str(after.projection.round(4).tolist())) + ")")
+    if before.camera_name is not None and after.camera_name != before.camera_name:
+        lost.append(f"camera name {before.camera_name!r}"
+                    + (f" (read back as {after.camera_name!r})" if after.camera_name is not None else ""))
     if before.views and not after.views:
         lost.append(f"{len(before.views)} per-view extrinsics")
     elif len(before.views) != len(after.views):

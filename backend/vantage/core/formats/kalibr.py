@@ -7,8 +7,10 @@ with OpenCV and projects with the same origin).
 
 Not representable, rejected with the field named: other camera models (omni, ds, eucm),
 `equidistant` and `fov` distortion, k3 or k4..k6 on writing, skew on writing. Not carried (ignored on
-reading, absent on writing): `T_cam_imu`, `T_cn_cnm1`, `timeshift_cam_imu`, `rostopic`,
-`cam_overlaps`, per-view extrinsics and RMS. A file with several cameras needs the camera named.
+reading, absent on writing): `T_cam_imu`, `T_cn_cnm1`, `timeshift_cam_imu`, `cam_overlaps`, per-view
+extrinsics and RMS. `rostopic` is ignored on reading and written as `/cam0/image_raw` (Kalibr's
+camera-IMU calibration refuses a camchain without it; edit it to the bag's topic). A file with several
+cameras needs the camera named.
 """
 
 from __future__ import annotations
@@ -69,8 +71,9 @@ def read(text: str, camera: str | None = None) -> CameraModel:
     )
 
 
-def write(model: CameraModel, camera: str = "cam0") -> str:
-    """`model` as a one-camera Kalibr camchain (pinhole-radtan)."""
+def write(model: CameraModel, camera: str = "cam0", rostopic: str | None = None) -> str:
+    """`model` as a one-camera Kalibr camchain (pinhole-radtan), with the image topic `rostopic`
+    (default `/<camera>/image_raw`) that Kalibr's camera-IMU tools need to find the camera's images."""
     check_representable(model, (0, 1, 2, 3), "Kalibr radtan")
     check_no_skew(model, "Kalibr pinhole")
     entry = {
@@ -79,5 +82,6 @@ def write(model: CameraModel, camera: str = "cam0") -> str:
         "distortion_model": "radtan",
         "distortion_coeffs": [float(x) for x in model.dist[:4]],
         "resolution": [model.image_size[0], model.image_size[1]],
+        "rostopic": rostopic or f"/{camera}/image_raw",
     }
     return _yaml.dumps({camera: entry})

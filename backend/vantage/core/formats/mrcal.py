@@ -4,7 +4,8 @@ are stripped (never executed).
 Fields: `lensmodel` ("LENSMODEL_PINHOLE", "LENSMODEL_OPENCV4" = k1 k2 p1 p2, "LENSMODEL_OPENCV5" =
 + k3, "LENSMODEL_OPENCV8" = + k4 k5 k6; OpenCV's formulas and order), `intrinsics` [fx fy cx cy
 dist...] (px), `extrinsics` rt_cam_ref (6: Rodrigues r then t) and `imagersize` [width height].
-Other keys (`valid_intrinsics_region`, `optimization_inputs`, `icam_intrinsics`) are ignored.
+Other keys (`valid_intrinsics_region`, `optimization_inputs`, `icam_intrinsics`) are ignored. Files of
+mrcal before 2.0 name the lens model `lens_model`; it is read the same way.
 
 Pixel origin: OpenCV's; mrcal's LENSMODEL_OPENCV* models project exactly as OpenCV does
 (tests/test_formats.py checks `mrcal.project` against `cv2.projectPoints` where mrcal is installed).
@@ -48,6 +49,8 @@ def read(text: str) -> CameraModel:
     data = _literal(text)
     if not isinstance(data, dict):
         raise InvalidInputError(f"{_WHERE}: expected a dict of fields")
+    if "lensmodel" not in data and "lens_model" in data:
+        data = {**data, "lensmodel": data["lens_model"]}  # the key's name before mrcal 2.0
     lensmodel = require(data, "lensmodel", _WHERE)
     if lensmodel not in _LENSMODELS:
         raise InvalidInputError(

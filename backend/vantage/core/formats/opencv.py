@@ -11,12 +11,16 @@ Vantage adds `view_names` (a sequence of strings) so view names survive a round 
 Pixel origin: OpenCV's, the centre of the top-left pixel is (0, 0) — the same as Vantage's.
 Length unit: translations and `square_size` are in whatever unit the calibration used; the file does
 not say. The caller states it (`length_unit`, default mm); OpenCV's own sample uses 0.025 = metres.
+Older layouts are read too: OpenCV's camera_calibration tutorial before 3.0 (`Camera_Matrix`,
+`image_Width`, …) and its current one (`nr_of_frames`) — see `LEGACY_KEYS`. Refused, saying what
+the file is: the tutorial's fisheye output (`fisheye_model: 1`) and stereo_calib's files.
 Distortion model: from `flags` when present (CALIB_RATIONAL_MODEL → rational, CALIB_ZERO_TANGENT_DIST
 and CALIB_FIX_K3 → the smaller models), else the full model of the coefficient count.
 """
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Any, Literal
 
@@ -127,9 +131,10 @@ def read(text: str, length_unit: str | None = None) -> CameraModel:
     returned in mm. Raises `InvalidInputError` naming the missing or malformed field.
     """
     scale = mm_per_unit(length_unit or DEFAULT_LENGTH_UNIT)
-    fs = _open(text)
+    fs = _open(modern_keys(text))
     where = _where("calibration")
     try:
+        refuse_other_layouts(fs, where)
         width = as_int(_number(fs, "image_width", where), "image_width", where)
         height = as_int(_number(fs, "image_height", where), "image_height", where)
         K = _matrix(fs, "camera_matrix", where)
@@ -156,12 +161,61 @@ def read(text: str, length_unit: str | None = None) -> CameraModel:
     )
 
 
+#: Field names of older layouts → calibration.cpp's: OpenCV's camera_calibration tutorial before 3.0
+#: (`Camera_Matrix`, `image_Width`, …) and its current one (`nr_of_frames`).
+LEGACY_KEYS = {
+    "calibration_Time": "calibration_time", "nrOfFrames": "nframes", "nr_of_frames": "nframes",
+    "image_Width": "image_width", "image_Height": "image_height", "board_Width": "board_width",
+    "board_Height": "board_height", "square_Size": "square_size", "flagValue": "flags",
+    "Camera_Matrix": "camera_matrix", "Distortion_Coefficients": "distortion_coefficients",
+    "Avg_Reprojection_Error": "avg_reprojection_error",
+    "Per_View_Reprojection_Errors": "per_view_reprojection_errors",
+    "Extrinsic_Parameters": "extrinsic_parameters",
+}
+_KEY_RE = re.compile(r'(^[ \t]*|<\/?|")(' + "|".join(LEGACY_KEYS) + r')(?=[ \t]*:|>|[ \t/>]|"[ \t]*:)', re.MULTILINE)
+
+
+def modern_keys(text: str) -> str:
+    """`text` with the field names of older OpenCV layouts (LEGACY_KEYS) renamed to calibration.cpp's, as
+    YAML keys, XML tags or JSON keys; a file that already has a modern name keeps that field untouched."""
+    present = {old for old in LEGACY_KEYS if re.search(r"(^[ \t]*|<|\")" + old + r"\b", text, re.MULTILINE)}
+    clash = {old for old in present if re.search(r"(^[ \t]*|<|\")" + LEGACY_KEYS[old] + r"\b", text, re.MULTILINE)}
+    if not present - clash:
+        return text
+    return _KEY_RE.sub(lambda m: m.group(1) + (LEGACY_KEYS[m.group(2)] if m.group(2) not in clash else m.group(2)),
+                       text)
+
+
+def refuse_other_layouts(fs: cv2.FileStorage, where: str) -> None:
+    """Refuse, saying what it is, an OpenCV file that is not a one-camera pinhole calibration: the
+    tutorial's fisheye output (`fisheye_model: 1`), stereo_calib's intrinsics (`M1 D1 M2 D2`) or
+    extrinsics (`R T R1 R2 P1 P2 Q`)."""
+    node = fs.getNode("fisheye_model")
+    if not node.empty() and not node.isNone() and (node.isInt() or node.isReal()) and node.real() != 0:
+        raise InvalidInputError(
+            f"{where}: field 'fisheye_model' is {int(node.real())}: its distortion_coefficients are the fisheye "
+            "(equidistant) model's k1…k4, a projection Vantage cannot represent (read as a pinhole model it "
+            "would be hundreds of px off)")
+    has = {key for key in ("camera_matrix", "M1", "D1", "M2", "D2", "R", "T", "R1", "P1", "Q")
+           if not fs.getNode(key).empty()}
+    if "camera_matrix" not in has and {"M1", "D1"} <= has:
+        raise InvalidInputError(
+            f"{where}: this is a stereo intrinsics file (M1 D1 M2 D2, as OpenCV's stereo_calib writes it): two "
+            "cameras and no image size. Vantage reads one camera's calibration (image_width, image_height, "
+            "camera_matrix, distortion_coefficients): write each camera's file with calibration.cpp, or add "
+            "those four fields for the camera you mean")
+    if "camera_matrix" not in has and {"R", "T"} <= has and {"R1", "P1", "Q"} & has:
+        raise InvalidInputError(
+            f"{where}: this is a stereo extrinsics file (R T R1 R2 P1 P2 Q, as OpenCV's stereo_calib writes it): "
+            "the pose between two cameras, no intrinsics; Vantage reads one camera's calibration file")
+
+
 def read_board(text: str, length_unit: str | None = None) -> Board | None:
     """The board of an OpenCV calibration file (`board_width`, `board_height`, `square_size` in
     `length_unit`, default mm), or None when the file has none of the three fields."""
     scale = mm_per_unit(length_unit or DEFAULT_LENGTH_UNIT)
     where = _where("calibration")
-    fs = _open(text)
+    fs = _open(modern_keys(text))
     try:
         keys = ("board_width", "board_height", "square_size")
         values = {key: _number(fs, key, where, required=False) for key in keys}
