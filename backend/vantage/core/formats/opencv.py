@@ -172,18 +172,29 @@ LEGACY_KEYS = {
     "Per_View_Reprojection_Errors": "per_view_reprojection_errors",
     "Extrinsic_Parameters": "extrinsic_parameters",
 }
-_KEY_RE = re.compile(r'(^[ \t]*|<\/?|")(' + "|".join(LEGACY_KEYS) + r')(?=[ \t]*:|>|[ \t/>]|"[ \t]*:)', re.MULTILINE)
+_NAMES = "|".join(LEGACY_KEYS)
+#: A field name as a YAML key (line start, then ':'), an XML tag (<name ...> or </name>) or a JSON key.
+_KEY_RE = re.compile(rf'(^[ \t]*)({_NAMES})(?=[ \t]*:)|(</?)({_NAMES})(?=[ \t/>])|(")({_NAMES})(?="[ \t]*:)',
+                     re.MULTILINE)
 
 
 def modern_keys(text: str) -> str:
-    """`text` with the field names of older OpenCV layouts (LEGACY_KEYS) renamed to calibration.cpp's, as
-    YAML keys, XML tags or JSON keys; a file that already has a modern name keeps that field untouched."""
-    present = {old for old in LEGACY_KEYS if re.search(r"(^[ \t]*|<|\")" + old + r"\b", text, re.MULTILINE)}
-    clash = {old for old in present if re.search(r"(^[ \t]*|<|\")" + LEGACY_KEYS[old] + r"\b", text, re.MULTILINE)}
-    if not present - clash:
+    """`text` with the field names of older OpenCV layouts (LEGACY_KEYS) renamed to calibration.cpp's where
+    they are YAML keys, XML tags or JSON keys (never inside values); a name whose modern one is already in
+    the file stays as it is."""
+    found = {m.group(2) or m.group(4) or m.group(6) for m in _KEY_RE.finditer(text)}
+    if not found:
         return text
-    return _KEY_RE.sub(lambda m: m.group(1) + (LEGACY_KEYS[m.group(2)] if m.group(2) not in clash else m.group(2)),
-                       text)
+    modern = {m.group(2) or m.group(4) or m.group(6)
+              for m in re.finditer(_KEY_RE.pattern.replace(_NAMES, "|".join(set(LEGACY_KEYS.values()))), text,
+                                   re.MULTILINE)}
+
+    def rename(m: re.Match[str]) -> str:
+        prefix = m.group(1) if m.group(2) else m.group(3) if m.group(4) else m.group(5)
+        name = m.group(2) or m.group(4) or m.group(6)
+        return prefix + (name if LEGACY_KEYS[name] in modern else LEGACY_KEYS[name])
+
+    return _KEY_RE.sub(rename, text)
 
 
 def refuse_other_layouts(fs: cv2.FileStorage, where: str) -> None:
