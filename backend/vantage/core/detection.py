@@ -216,12 +216,13 @@ def _fit(grid: NDArray, board: Board) -> tuple[NDArray | None, tuple[int, int]]:
     return block, (int(g.shape[1] - board.cols), int(g.shape[0] - board.rows))
 
 
-def _border_cut(grid: NDArray, shape: tuple[int, int]) -> tuple[str, ...]:
-    """Image edges ("left", "right", "top", "bottom") within 1.25 squares of a (rows, cols, 2) px grid."""
+def _border_cut(grid: NDArray, shape: tuple[int, int], squares: float = 1.25) -> tuple[str, ...]:
+    """Image edges ("left", "right", "top", "bottom") within `squares` squares of a (rows, cols, 2) px grid
+    (1.25: the next corner past the last visible one would be inside the image)."""
     h, w = shape
     sq = _square_px(grid)
     pts = grid.reshape(-1, 2)
-    m = 1.25 * sq  # the next corner past the last visible one would be inside the image
+    m = squares * sq
     edges = (("left", pts[:, 0].min() < m), ("right", pts[:, 0].max() > w - 1 - m),
              ("top", pts[:, 1].min() < m), ("bottom", pts[:, 1].max() > h - 1 - m))
     return tuple(name for name, near in edges if near)
@@ -254,10 +255,13 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
     if probe is not None:
         probe = (probe + 0.5) * 2**levels - 0.5
         seen = (int(probe.shape[1]), int(probe.shape[0]))
-        # Cut only if the part seen ends at the image border and nowhere continues inside the image: on
-        # noisy or blurred views the probe may stop growing a whole board early, which must not stop SB.
-        if not _larger_or_equal(seen, board) and _extension(probe, img8, most=1) == (0, 0):
-            cut = _border_cut(probe, img8.shape)
+        # Cut only if the part seen is made of real corners, ends at the image border, and is still
+        # smaller than the board when grown by the rows and columns that continue it inside the image: on
+        # noisy or blurred views the probe may stop early or string non-corners, which must not stop SB.
+        if not _larger_or_equal(seen, board) and _clean_grid(probe, img8):
+            dc, dr = _extension(probe, img8)
+            if not _larger_or_equal((seen[0] + dc, seen[1] + dr), board):
+                cut = _border_cut(probe, img8.shape, 1.25 + max(dc, dr))
     if cut:
         return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     grid = _sb(img8, board.pattern_size, SB_FLAGS)
@@ -497,6 +501,23 @@ def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, in
         pts = np.vstack([pts, at(cc, float(n))])
         board_rc = np.vstack([board_rc, np.column_stack([cc, np.full(cols, float(n))])])
     return found
+
+
+#: A probe grid is taken as the board's visible part only when this share of its corners are X-junctions
+#: of at least EXTENSION_CONTRAST × the median contrast (on blurred views SB may string a "grid" of points
+#: that are not corners).
+CLEAN_GRID_SHARE = 0.9
+
+
+def _clean_grid(grid: NDArray, image: NDArray) -> bool:
+    """Whether the corners of a (rows, cols, 2) px grid are X-junctions of the image (CLEAN_GRID_SHARE)."""
+    img = np.asarray(image, dtype=np.float32)
+    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * _square_px(grid)))
+    ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
+    quads = np.array([grid + 0.3 * (sx * ex + sy * ey) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
+    strength, _ = _junctions(blurred, quads.reshape(4, -1, 2))
+    ref = float(np.median(strength))
+    return ref > 0 and float(np.mean(strength >= EXTENSION_CONTRAST * ref)) >= CLEAN_GRID_SHARE
 
 
 def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[int, int]:
