@@ -80,6 +80,25 @@ def _raw_name(files: Files, raw_name: bytes) -> bytes:
     return bytes(data.replace(old, raw_name))
 
 
+def _calibration_yml(size: tuple[int, int], board: tuple[int, int, float]) -> bytes:
+    """An OpenCV calibration file of `size` (w, h) px and board (cols, rows, square mm) with 4 views."""
+    from vantage.core.board import Board
+    from vantage.core.camera_model import CameraModel, ViewPose
+    from vantage.core.formats import write_model
+
+    w, h = size
+    views = [ViewPose(f"0{i}", np.array([0.1 * i, -0.2, 0.05]), np.array([-80.0, -60.0, 500.0 + 20 * i]))
+             for i in range(1, 5)]
+    model = CameraModel(fx=1.1 * w, fy=1.1 * w, cx=(w - 1) / 2, cy=(h - 1) / 2, dist=np.zeros(5),
+                        dist_model="k1k2p1p2k3", image_size=size, views=views)
+    return write_model(model, "opencv", board=Board(*board)).encode()
+
+
+def _calibration_location(files: Files, data: bytes, label: str = "LOC3") -> Files:
+    kept = {k: v for k, v in files.items() if not k.startswith(f"{label}/")}
+    return {**kept, f"{label}/calibration.yml": data}
+
+
 # (id, build(files) -> zip bytes, expected: ("http", status, needle) or ("job", needle))
 CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("zip-slip", lambda f: _zip({**f, "../evil.png": b"x"}), ("http", 422, "contains '..'")),
@@ -106,6 +125,14 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
      ("http", 422, "location LOC3: folder LOC3/ is missing")),
     ("unsupported-file", lambda f: _zip({**f, "LOC1/notes.docx": b"PK"}), ("http", 422, "LOC1/notes.docx: unsupported file")),
     ("file-and-folder", lambda f: _zip({**f, "LOC1/01.png/x.png": b"x"}), ("http", 422, "names one path twice")),
+    ("exclude-unknown-stop", lambda f: _zip(_manifest(f, lambda m: m["locations"][0].update(exclude=["77"]))),
+     ("http", 422, "location LOC1 excludes stop(s) 77, which name no image in LOC1/")),
+    ("calibration-of-another-image-size", lambda f: _zip(_calibration_location(
+        f, _calibration_yml((640, 480), (11, 8, 15.0)))),
+     ("job", "LOC3/calibration.yml is a calibration of 640×480 px images, session.json's camera gives 1280×960")),
+    ("calibration-with-another-board", lambda f: _zip(_calibration_location(
+        f, _calibration_yml((1280, 960), (9, 6, 25.0)))),
+     ("job", "calibrated with a 9x6 board of 25 mm squares, the session's board is 11x8 of 15 mm")),
     ("board-mismatch", lambda f: _zip(_manifest(f, lambda m: m["board"].update(cols=7, rows=5))),
      ("job", "location LOC1: 0 usable view(s)")),
     ("not-an-image", lambda f: _zip({**f, "LOC2/03.png": b"%PDF-1.4 not an image"}),

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import cv2
 import numpy as np
 import pytest
@@ -112,11 +110,11 @@ def test_partly_out_of_frame_view_fails_fast_and_a_framed_one_is_found() -> None
     board = Board(11, 8, 20.0)
     rvec = np.array([0.2, -0.3, 0.1])
     partial = render_view(board, K, rvec, np.array([200.0, -70, 600]), SIZE, noise_sigma=2, seed=6)
-    t0 = time.perf_counter()
     det = detect_corners(partial, board, name="partial")
-    dt = time.perf_counter() - t0
     assert not det.found and det.reason == "not_found" and "partial" in det.message
-    assert dt < 1.5, f"failing view took {dt:.2f} s (adaptive classic takes ≈5 s here)"
+    # Bounded by construction, not by a clock: the probe sees the cut and the full-resolution SB passes
+    # (seconds to fail here with EXHAUSTIVE) and the adaptive classic search (≈ 5 s) never run.
+    assert "cut by the image's" in det.message and "SB (exhaustive" not in det.message and "adaptive" not in det.message
     framed = render_view(board, K, rvec, np.array([50.0, -70, 600]), SIZE, noise_sigma=2, seed=6)
     assert detect_corners(framed, board).found
 

@@ -258,7 +258,7 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
         # Cut only if the part seen is made of real corners, ends at the image border, and is still
         # smaller than the board when grown by the rows and columns that continue it inside the image: on
         # noisy or blurred views the probe may stop early or string non-corners, which must not stop SB.
-        if not _larger_or_equal(seen, board) and _clean_grid(probe, img8):
+        if not _larger_or_equal(seen, board) and _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
             dc, dr = _extension(probe, img8)
             if not _larger_or_equal((seen[0] + dc, seen[1] + dr), board):
                 cut = _border_cut(probe, img8.shape, 1.25 + max(dc, dr))
@@ -503,21 +503,22 @@ def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, in
     return found
 
 
-#: A probe grid is taken as the board's visible part only when this share of its corners are X-junctions
-#: of at least EXTENSION_CONTRAST × the median contrast (on blurred views SB may string a "grid" of points
-#: that are not corners).
-CLEAN_GRID_SHARE = 0.9
+#: A grid is made of real corners when its points are X-junctions of at least CLEAN_CONTRAST × the grid's
+#: median contrast — every point of a detection, CLEAN_PROBE_SHARE of the probe's: on blurred views, and on
+#: boards larger than declared, SB may string a "grid" with points that are not corners (contrast ≈ 0).
+CLEAN_CONTRAST = 0.2
+CLEAN_PROBE_SHARE = 0.9
 
 
-def _clean_grid(grid: NDArray, image: NDArray) -> bool:
-    """Whether the corners of a (rows, cols, 2) px grid are X-junctions of the image (CLEAN_GRID_SHARE)."""
+def _clean_grid(grid: NDArray, image: NDArray, share: float = 1.0) -> bool:
+    """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image."""
     img = np.asarray(image, dtype=np.float32)
     blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * _square_px(grid)))
     ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
     quads = np.array([grid + 0.3 * (sx * ex + sy * ey) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
     strength, _ = _junctions(blurred, quads.reshape(4, -1, 2))
     ref = float(np.median(strength))
-    return ref > 0 and float(np.mean(strength >= EXTENSION_CONTRAST * ref)) >= CLEAN_GRID_SHARE
+    return ref > 0 and float(np.mean(strength >= CLEAN_CONTRAST * ref)) >= share
 
 
 def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[int, int]:
@@ -596,6 +597,11 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
                              "line up with their neighbours (glare, a fold, or a wrong detection)",
                              seconds=time.perf_counter() - t0)
         corners = repaired
+    if not _clean_grid(corners.reshape(board.rows, board.cols, 2), imgf):
+        return Detection(name, size, reason="inconsistent_grid",
+                         message=f"{name}: the detected {board.cols}x{board.rows} grid has points that are not "
+                         "chessboard corners (a wrong detection: is the board larger than declared?)",
+                         seconds=time.perf_counter() - t0)
     ordered, rule, margin = canonical_order(corners, board, imgf)
     extra = grid_extension(ordered, board, imgf)
     return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,  # type: ignore[arg-type]
