@@ -8,6 +8,7 @@ import json
 import zipfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from sqlalchemy import func, select
@@ -310,3 +311,41 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert again.status_code == 422 and "folder LOC7/ is neither a location" in again.json()["detail"], again.text
     assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
     assert not [p for p in (migrated.data_dir / "staging").rglob("*") if p.is_file()]
+
+
+def test_calibration_file_of_another_camera_or_board_is_refused_naming_both(client, imported) -> None:  # type: ignore[no-untyped-def]
+    from tests.test_bad_input import _calibration_yml
+
+    _, session_id, _ = imported
+    url = f"/api/v1/sessions/{session_id}/locations"
+    before = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    small = client.post(url, files={"file": ("c.yml", _calibration_yml((640, 480), (11, 8, 15.0)))},
+                        data={"label": "SMALL", "d_mm": "10"})
+    assert small.status_code == 422
+    assert "640×480 px" in small.json()["detail"] and "1280×960 px" in small.json()["detail"]
+    board = client.post(url, files={"file": ("c.yml", _calibration_yml((1280, 960), (9, 6, 25.0)))},
+                        data={"label": "BOARD", "d_mm": "10"})
+    assert board.status_code == 422
+    assert "9x6 board of 25 mm" in board.json()["detail"] and "11x8 of 15 mm" in board.json()["detail"]
+    after = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    assert [loc["label"] for loc in after["locations"]] == [loc["label"] for loc in before["locations"]]
+    fits = client.post(url, files={"file": ("c.yml", _calibration_yml((1280, 960), (11, 8, 15.0)))},
+                       data={"label": "FITS", "d_mm": "10"})
+    assert fits.status_code == 201, fits.text
+
+
+def test_excluding_a_stop_whose_board_was_not_found_is_a_note(client, simulated, migrated) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = simulated()
+    blank = cv2.imencode(".png", np.full((960, 1280), 128, np.uint8))[1].tobytes()
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest["locations"][1]["exclude"] = ["03"]
+    data = _zip_with(folder, {"LOC2/03.png": blank, "session.json": json.dumps(manifest).encode()})
+    response = _upload(client, data)
+    assert response.status_code == 202, response.text
+    job = wait_for_job(client, response.json()["job_url"])
+    assert job["status"] == "done", job
+    loc2 = client.get(f"/api/v1/sessions/{response.json()['session_id']}/report").json()["locations"][1]
+    view = next(v for v in loc2["views"] if v["stop"] == "03")
+    assert not view["detected"] and "no chessboard grid of any size seen" in view["failure_reason"]
+    warnings = loc2["calibration"]["verdict"]["warnings"]
+    assert "stop(s) 03 excluded, but their board was not found anyway" in warnings
