@@ -106,3 +106,24 @@ def test_square_board_near_the_45_degree_tie_is_listed() -> None:
     assert [d.name for d in low_margin_views([far, near])] == ["43deg"]
     warning = low_margin_warning([far, near])
     assert warning is not None and "43deg" in warning and "10deg" not in warning and "flip" in warning
+
+
+@pytest.mark.slow
+def test_every_board_plain_opencv_finds_is_found() -> None:
+    """On the 13 real views, sharp and degraded (blur, motion blur, noise), Vantage finds every board that
+    OpenCV's default detector (`findChessboardCorners` with its default flags) finds."""
+    rng = np.random.default_rng(1)
+    missed, found_by_opencv = [], 0
+    for path in _left():
+        img = read_image(path)
+        variants = {"sharp": img, "blur4": cv2.GaussianBlur(img, (0, 0), 4), "blur5": cv2.GaussianBlur(img, (0, 0), 5),
+                    "motion17": cv2.filter2D(img, -1, np.ones((1, 17)) / 17),
+                    "noise35": np.clip(img + rng.normal(0, 35, img.shape), 0, 255).astype(np.uint8)}
+        for name, view in variants.items():
+            if cv2.findChessboardCorners(view, BOARD.pattern_size)[0]:
+                found_by_opencv += 1
+                det = detect_corners(view, BOARD, name=f"{path.stem}-{name}")
+                if not det.found:
+                    missed.append(det.message)
+    assert found_by_opencv >= 40  # else the degradations no longer test anything
+    assert missed == []

@@ -291,6 +291,9 @@ def _not_found_message(name: str, board: Board, raw: _Raw) -> str:
     if raw.cut:
         return head + f"; a {c}x{r} part of it is visible, cut by the image's {' and '.join(raw.cut)} edge: " \
             "board partly out of frame"
+    if (c, r) in (board.pattern_size, board.pattern_size[::-1]):
+        return head + f"; a {c}x{r} grid is visible on the small copy, but no pass could take all its corners: " \
+            "too noisy, blurred or unevenly lit"
     if min(c, r) >= min(board.cols, board.rows) and max(c, r) >= max(board.cols, board.rows):
         return head + f"; a grid of about {c}x{r} corners is visible (the probe may count the outer squares' " \
             f"edge as a row): is the board larger than {board.cols}x{board.rows}?"
