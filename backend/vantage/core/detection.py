@@ -600,7 +600,10 @@ def detect_corners(image: NDArray, board: Board, *, name: str = "image", detecto
                              "line up with their neighbours (glare, a fold, or a wrong detection)",
                              seconds=time.perf_counter() - t0)
         corners = repaired
-    if not _clean_grid(corners.reshape(board.rows, board.cols, 2), imgf):
+    # Every point a junction, as refined or as the detector gave it (a cornerSubPix window too large for
+    # a thin outer square can pull a good corner off; motion blur can weaken the unrefined one)
+    shape = (board.rows, board.cols, 2)
+    if not (_clean_grid(corners.reshape(shape), imgf) or _clean_grid(raw.reshape(shape), imgf)):
         return Detection(name, size, reason="inconsistent_grid",
                          message=f"{name}: the detected {board.cols}x{board.rows} grid has points that are not "
                          "chessboard corners (a wrong detection: is the board larger than declared?)",
