@@ -12,6 +12,11 @@ config = context.config
 target_metadata = Base.metadata
 
 
+def _include_name(name: str | None, type_: str, parent_names: object) -> bool:
+    """procrastinate's tables (its own migration applies them) are not in our models: not compared."""
+    return not (type_ == "table" and name is not None and name.startswith("procrastinate_"))
+
+
 def _url() -> str:
     return config.get_main_option("sqlalchemy.url") or get_settings().resolved_database_url
 
@@ -30,7 +35,7 @@ def run_migrations_online() -> None:
     with engine.connect() as connection:
         context.configure(
             connection=connection, target_metadata=target_metadata,
-            render_as_batch=True, compare_type=True,
+            render_as_batch=True, compare_type=True, include_name=_include_name,
         )
         with context.begin_transaction():
             context.run_migrations()

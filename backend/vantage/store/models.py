@@ -411,3 +411,19 @@ class Job(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    worker: Mapped[str | None] = mapped_column(
+        String(300), nullable=True, doc="host:pid of the process that ran (or runs) it",
+    )
+
+
+class DataStore(Base):
+    """The identity of the data folder (`VANTAGE_DATA_DIR`) that holds this database's images.
+
+    One row, written with the same id into `<data_dir>/store-id` by the server; a `vantage worker` on
+    another machine compares the two before taking jobs (README "Running on several machines").
+    """
+
+    __tablename__ = "data_store"
+
+    store_id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
