@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -38,6 +39,20 @@ class Settings(BaseSettings):
     )
     rerun_url: str | None = Field(
         default=None, description="If set, imports stream poses live to this Rerun viewer (rerun+http://…/proxy).",
+    )
+
+    queue: Literal["inline", "procrastinate"] = Field(
+        default="inline",
+        description="Where jobs run: `inline` in the server's process, or `procrastinate`: a task queue in "
+                    "PostgreSQL that `vantage worker` processes on any machine take jobs from.",
+    )
+    worker_stall_s: float = Field(
+        default=30, ge=2, le=3600,
+        description="A worker whose heartbeat (sent every fifth of this) is older than this many seconds is "
+                    "taken for dead and its job is run again from the start by another worker.",
+    )
+    job_attempts: int = Field(
+        default=3, ge=1, le=20, description="Runs of a queued job before it is failed (lost workers, database errors).",
     )
 
     @field_validator("token", mode="before")

@@ -17,7 +17,7 @@ from vantage.api.routes import auth, calibrations, health, jobs, pages, placemen
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
-from vantage.services.jobs import JobRunner
+from vantage.services.jobs import JobRunner, check_queue_config, queue_enabled
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
 from vantage.web import filters
@@ -37,6 +37,7 @@ def live_factory(rerun_url: str | None):  # type: ignore[no-untyped-def]
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app. The database must already be at the migration head (`vantage db upgrade`)."""
     settings = settings or get_settings()
+    check_queue_config(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -51,6 +52,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = JobRunner(app.state.session_factory)
         app.state.jobs = runner
         app.state.imports = Imports(app.state.session_factory, settings, runner, live_factory(settings.rerun_url))
+        if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none
+            from vantage.services import queue
+
+            queue.claim_store(app.state.session_factory, settings.data_dir)
+            app.state.imports = queue.QueuedImports(app.state.session_factory, settings)
         try:
             yield
         finally:

@@ -28,6 +28,8 @@ class JobOut(BaseModel):
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
+    worker: str | None = Field(default=None, examples=["cell-3:41207"],
+                               description="host:pid of the process that ran (or runs) the job; null while queued")
 
 
 class LocationSummary(BaseModel):

@@ -29,12 +29,14 @@ def serve(host: str | None, port: int | None) -> None:
     from vantage.api.app import create_app
     from vantage.api.security import check_bind
     from vantage.errors import ConfigurationError
+    from vantage.services.jobs import check_queue_config
     from vantage.store import migrate
 
     settings = get_settings()
     settings = settings.model_copy(update={k: v for k, v in {"host": host, "port": port}.items() if v})
     try:
         check_bind(settings)
+        check_queue_config(settings)
     except ConfigurationError as exc:
         raise click.ClickException(str(exc)) from None
     settings.ensure_data_dir()
@@ -90,9 +92,10 @@ def _register_commands() -> None:
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
     from vantage.cli.simulate import simulate
     from vantage.cli.view import view
+    from vantage.cli.worker import worker
 
     for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
-                    export_cmd, view):
+                    export_cmd, view, worker):
         cli.add_command(command)
     db.add_command(backup_cmd)
     db.add_command(gc_cmd)

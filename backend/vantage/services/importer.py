@@ -317,8 +317,11 @@ def _store_files(store: ImageStore, db: Session, paths: list[Path], width_height
 
 
 def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None) -> None:
-    """The import job: extract, analyse, store files, commit rows. Raises on any bad input."""
+               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
+    """The import job: extract, analyse, store files, commit rows. Raises on any bad input.
+
+    `claim(db)`, when given, runs first in the transaction that commits the rows (the task queue marks
+    the job done there, so that a rerun after a lost worker can tell the rows are in)."""
     progress(0.01, "unpacking the zip")
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
     layout = check_layout(settings, ticket.zip_path, limits, scan_folder)
@@ -337,6 +340,8 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 raise
             progress(0.92, "storing images and results")
             with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+                if claim is not None:
+                    claim(db)
                 session = db.get(SessionRow, ticket.session_id)
                 if session is None:
                     raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
@@ -441,8 +446,9 @@ def discard_extend(ticket: ImportTicket) -> None:
 
 
 def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None) -> None:
-    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction.
+               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
+    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction
+    (`claim(db)` first in it, as in `run_import`).
 
     New tracker readings re-register every location (from its stored poses) and re-run the averaging
     studies; new bursts re-run that location's study.
@@ -490,6 +496,8 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
             updates[label] = u
     progress(0.92, "storing images and results")
     with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+        if claim is not None:
+            claim(db)
         session = get_session(db, ticket.session_id)
         _put_tracker(session, {s: p for s, p in tracker.items()})
         for loc_in in ext.new_locations:

@@ -1,8 +1,10 @@
 """Background jobs: long work runs outside the request, reporting progress into the `job` table.
 
-The runner is in-process: a small thread pool (one job at a time by default, so two imports do not
-fight over the two cores; the detection inside a job uses a process pool). Each progress update is its
-own short transaction, so readers polling `GET /api/v1/jobs/{id}` see it at once.
+The default runner is in-process: a small thread pool (one job at a time by default, so two imports do
+not fight over the two cores; the detection inside a job uses a process pool). With
+`VANTAGE_QUEUE=procrastinate` jobs go to a task queue in PostgreSQL instead (`vantage.services.queue`).
+Each progress update is its own short transaction, so readers polling `GET /api/v1/jobs/{id}` see it at
+once, whichever machine runs the job.
 """
 
 from __future__ import annotations
@@ -19,16 +21,24 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from vantage.errors import VantageError
+from vantage.errors import ConfigurationError, VantageError
+from vantage.settings import Settings
 from vantage.store.models import Job, JobStatus, utcnow
 
 log = logging.getLogger(__name__)
 
+#: `Job.params["queue"]` of a job on the task queue (`VANTAGE_QUEUE=procrastinate`, `vantage.services.queue`).
+QUEUE_KIND = "procrastinate"
 INTERRUPTED = "interrupted: the server stopped while this job was running; upload the session again"
 
 
 class Progress:
-    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`."""
+    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`.
+
+    `guard(job)`, when set, sees the job row before each write and may raise to stop the work (a queued
+    job's run that a newer run took over)."""
+
+    guard: Callable[[Job], None] | None = None
 
     def __init__(self, factory: sessionmaker[Session], job_id: str, min_interval_s: float = 0.2) -> None:
         self._factory = factory
@@ -53,11 +63,39 @@ class Progress:
             with self._factory() as db, db.begin():
                 job = db.get(Job, self._job_id)
                 if job is not None:
+                    if self.guard is not None:
+                        self.guard(job)
                     job.progress = self.fraction
                     job.step = self.step
 
 
 JobFn = Callable[[Progress], None]
+
+
+def queue_enabled(settings: Settings) -> bool:
+    """Do jobs go to the task queue (`vantage worker`s) rather than this process?"""
+    return settings.queue == QUEUE_KIND
+
+
+def check_queue_config(settings: Settings) -> None:
+    """Refuse a task queue on anything but PostgreSQL (raises ConfigurationError)."""
+    if queue_enabled(settings) and not settings.resolved_database_url.startswith("postgresql"):
+        raise ConfigurationError(
+            "VANTAGE_QUEUE=procrastinate needs PostgreSQL (VANTAGE_DATABASE_URL=postgresql+psycopg://…); "
+            "on SQLite jobs run in the server's process (leave VANTAGE_QUEUE unset)")
+
+
+def worker_name() -> str:
+    """`host:pid` of this process, as the job's `worker` field shows it."""
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def failure_message(exc: BaseException, job_id: str) -> str:
+    """The `error` a failed job shows: a domain error's own message, else the exception named (logged)."""
+    if isinstance(exc, VantageError):
+        return str(exc)
+    log.error("job %s failed:\n%s", job_id, "".join(traceback.format_exception(exc)))
+    return f"internal error: {type(exc).__name__}: {exc}"
 
 
 class JobRunner:
@@ -100,14 +138,12 @@ class JobRunner:
                     setattr(job, key, value)
 
     def _run(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None) -> None:
-        self._set(job_id, status=JobStatus.RUNNING, started_at=utcnow(), step="starting")
+        self._set(job_id, status=JobStatus.RUNNING, started_at=utcnow(), step="starting", worker=worker_name())
         progress = Progress(self._factory, job_id)
         try:
             fn(progress)
         except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
-            message = str(exc) if isinstance(exc, VantageError) else f"internal error: {type(exc).__name__}: {exc}"
-            if not isinstance(exc, VantageError):
-                log.error("job %s failed:\n%s", job_id, traceback.format_exc())
+            message = failure_message(exc, job_id)
             if on_failure is not None:
                 try:
                     on_failure()
@@ -140,12 +176,13 @@ def _owner_alive(params: dict) -> bool:
 def fail_interrupted_jobs(db: Session) -> tuple[list[str], list[str]]:
     """Mark jobs left queued/running by a process that is gone as failed.
 
-    Returns (failed ids, ids still run by another live process on this host, left alone).
+    Returns (failed ids, ids still run by another live process on this host or by the task queue, left
+    alone: a queued job's worker may be on another machine; the queue's stall handling owns it).
     """
     jobs = db.scalars(select(Job).where(Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))).all()
     failed, alive = [], []
     for job in jobs:
-        if _owner_alive(job.params or {}):
+        if (job.params or {}).get("queue") == QUEUE_KIND or _owner_alive(job.params or {}):
             alive.append(job.id)
             continue
         job.status = JobStatus.FAILED

@@ -50,9 +50,14 @@ def active_job(db: Session, session_id: int) -> Job | None:
 
 
 def delete_session(db: Session, session_id: int) -> None:
-    """Delete a ready session and everything under it; refused while one of its jobs runs."""
+    """Delete a ready session and everything under it; refused while one of its jobs runs (a job on the
+    task queue that no worker has taken yet is removed from the queue instead)."""
     session = get_session(db, session_id, allow_importing=True)
     job = active_job(db, session_id)
+    if job is not None and (job.params or {}).get("queue"):
+        from vantage.services.queue import cancel_queued  # procrastinate only for jobs on its queue
+
+        job = None if cancel_queued(db, job) else job  # queued, not taken by a worker yet: removed
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
     db.delete(session)

@@ -1,0 +1,398 @@
+"""Jobs on a distributed task queue: procrastinate over PostgreSQL (`VANTAGE_QUEUE=procrastinate`).
+
+The server commits a job's row and its procrastinate task in one transaction (the task's INSERT runs on
+the request's own connection) and runs no job itself; `vantage worker` processes on any machine that
+shares the database and `VANTAGE_DATA_DIR` take the tasks. A task carries only the job id: the upload,
+the session and the kind of work are in the job row and the data folder.
+
+A worker that is lost (kill -9, a machine gone) stops sending procrastinate's heartbeat (every
+`worker_stall_s / 5` s). Every worker sweeps every `worker_stall_s / 2` s, one at a time (an advisory
+lock), for tasks in `doing` whose worker's heartbeat is older than `worker_stall_s`
+(`JobManager.get_stalled_jobs`) and puts them back in the queue (`JobManager.retry_job`): the next free
+worker runs the job again from the start, its staging folder cleared. Nothing of the lost run is in
+the database — an import commits all its rows in one transaction, and that transaction also marks the
+job done, so a rerun after a commit only finishes — and its stored files are content-addressed (the
+rerun writes the same names; `vantage db gc` collects any it leaves unnamed). After `job_attempts` runs
+the job is failed, saying so. A run that finds the job taken over by a newer run (a worker taken for
+dead that was only slow) stops at its next progress report and commits nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+import logging
+import shutil
+import tempfile
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import procrastinate
+from procrastinate import exceptions as pq_exceptions
+from procrastinate import jobs as pq_jobs
+from sqlalchemy import exc as sa_exc
+from sqlalchemy import inspect, select, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.errors import ConfigurationError, InvalidInputError
+from vantage.services.importer import (
+    ImportTicket,
+    discard_extend,
+    discard_import,
+    run_extend,
+    run_import,
+    staging_root,
+    start_extend,
+    start_import,
+)
+from vantage.services.jobs import QUEUE_KIND, Progress, check_queue_config, failure_message, queue_enabled, worker_name
+from vantage.settings import Settings
+from vantage.store.models import DataStore, Image, Job, JobStatus, utcnow
+
+log = logging.getLogger(__name__)
+
+TASK_NAME = "vantage.run_job"
+QUEUE_NAME = "vantage"
+#: Marker file in the data folder; its content equals the database's `data_store` row.
+STORE_ID_FILE = "store-id"
+#: pg advisory lock key of the stalled-job sweep (one worker sweeps at a time).
+_SWEEP_LOCK = 0x76616E74  # "vant"
+
+
+def conninfo(database_url: str) -> str:
+    """The libpq URL procrastinate's psycopg pool connects with, from the SQLAlchemy URL."""
+    return make_url(database_url).set(drivername="postgresql").render_as_string(hide_password=False)
+
+
+# --- the server side: enqueue, cancel -------------------------------------------------------------------------
+
+
+def _driver_connection(db: Session) -> Any:
+    """The psycopg connection under `db`'s transaction (procrastinate runs its statements on it)."""
+    return db.connection().connection.driver_connection
+
+
+@functools.cache
+def _job_manager() -> procrastinate.manager.JobManager:
+    """A job manager that is never opened: every call passes the caller's connection."""
+    return procrastinate.manager.JobManager(procrastinate.PsycopgConnector())
+
+
+def enqueue(db: Session, job_id: str, upload: Path) -> int:
+    """Defer the task of job `job_id` in `db`'s transaction (both commit, or neither); returns the task id."""
+    job = db.get(Job, job_id)
+    assert job is not None
+    deferrer = procrastinate.tasks.configure_task(
+        name=TASK_NAME, job_manager=_job_manager(), queue=QUEUE_NAME, lock=f"job-{job_id}",
+        connection=_driver_connection(db))
+    task_id = deferrer.defer(job_id=job_id)
+    # `upload` is the server's path of the zip (a worker finds it by name in its own data folder).
+    job.params = {**(job.params or {}), "queue": QUEUE_KIND, "queue_task_id": task_id, "upload": str(upload)}
+    db.flush()
+    return task_id
+
+
+def cancel_queued(db: Session, job: Job) -> bool:
+    """Remove the task of a queued job that no worker has taken yet, in `db`'s transaction, and fail the
+    job as cancelled. False (nothing changed) if the job is not on the queue or a worker has it."""
+    params = job.params or {}
+    if job.status != JobStatus.QUEUED or params.get("queue") != QUEUE_KIND or "queue_task_id" not in params:
+        return False
+    if not _job_manager().cancel_job_by_id(params["queue_task_id"], delete_job=True,
+                                           connection=_driver_connection(db)):
+        return False  # a worker fetched it a moment ago: it runs
+    job.status, job.finished_at = JobStatus.FAILED, utcnow()
+    job.step, job.error = "cancelled", f"cancelled: session {job.session_id} was deleted before a worker took the job"
+    db.flush()
+    Path(params["upload"]).unlink(missing_ok=True)
+    return True
+
+
+class QueuedImports:
+    """`Imports` for the task queue: the same tickets, their jobs deferred to `vantage worker`s."""
+
+    def __init__(self, factory: sessionmaker[Session], settings: Settings) -> None:
+        self.factory, self.settings = factory, settings
+
+    def start(self, zip_path: Path, *, is_demo: bool = False) -> ImportTicket:
+        with self.factory() as db, db.begin():
+            ticket = start_import(db, self.settings, zip_path, is_demo=is_demo)
+            enqueue(db, ticket.job_id, zip_path)
+        return ticket
+
+    def extend(self, zip_path: Path, session_id: int) -> ImportTicket:
+        with self.factory() as db, db.begin():
+            ticket = start_extend(db, self.settings, zip_path, session_id)
+            enqueue(db, ticket.job_id, zip_path)
+        return ticket
+
+
+# --- the data folder's identity -------------------------------------------------------------------------------
+
+
+def _marker(data_dir: Path) -> str | None:
+    path = data_dir / STORE_ID_FILE
+    return path.read_text().strip() if path.is_file() else None
+
+
+def claim_store(factory: sessionmaker[Session], data_dir: Path) -> str:
+    """The server's side: name its data folder as this database's store (`data_store` row and
+    `<data_dir>/store-id`), or check that it is. Raises ConfigurationError when the folder belongs to
+    another database, or when the database names images and the folder has no marker."""
+    on_disk = _marker(data_dir)
+    with factory() as db, db.begin():
+        db.execute(text("LOCK TABLE data_store IN EXCLUSIVE MODE"))  # two servers starting at once
+        row = db.scalars(select(DataStore)).first()
+        if row is None:
+            store_id = on_disk or uuid.uuid4().hex
+            db.add(DataStore(store_id=store_id))
+        else:
+            store_id = row.store_id
+            if on_disk is None and db.scalars(select(Image.id).limit(1)).first() is not None:
+                raise ConfigurationError(
+                    f"VANTAGE_DATA_DIR {data_dir} has no {STORE_ID_FILE}, but this database's images are in the "
+                    f"data folder {store_id}: point VANTAGE_DATA_DIR at that folder")
+    if on_disk is None:
+        tmp = data_dir / f".{STORE_ID_FILE}.{uuid.uuid4().hex}"
+        tmp.write_text(store_id + "\n")
+        tmp.replace(data_dir / STORE_ID_FILE)
+    elif on_disk != store_id:
+        raise ConfigurationError(
+            f"VANTAGE_DATA_DIR {data_dir} belongs to another database (its {STORE_ID_FILE} is {on_disk}; this "
+            f"database's data folder is {store_id})")
+    return store_id
+
+
+def check_worker_store(settings: Settings, factory: sessionmaker[Session]) -> str:
+    """A worker's start-up check: the data folder exists, this user can write to it, and it is the one
+    the server of this database uses (same `store-id`). Raises ConfigurationError saying what is wrong."""
+    data_dir = settings.data_dir
+    shared = "all machines must mount the same shared folder there (README \"Running on several machines\")"
+    if not data_dir.is_dir():
+        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} does not exist: {shared}")
+    try:
+        for sub in ("staging", "images"):
+            (data_dir / sub).mkdir(exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=data_dir / sub, prefix=".write-test-"):
+                pass
+    except OSError as exc:
+        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} is not writable by this worker "
+                                 f"({exc.strerror}: {exc.filename}); it writes uploads' staging and images there"
+                                 ) from None
+    with factory() as db:
+        if not inspect(db.connection()).has_table("procrastinate_jobs"):
+            raise ConfigurationError("the database has no task queue: run `vantage db upgrade`")
+        row = db.scalars(select(DataStore)).first()
+    if row is None:
+        raise ConfigurationError("no server has named a data folder for this database yet: start "
+                                 "`vantage serve` with VANTAGE_QUEUE=procrastinate once, then the workers")
+    on_disk = _marker(data_dir)
+    if on_disk != row.store_id:
+        found = f"its {STORE_ID_FILE} is {on_disk}" if on_disk else f"it has no {STORE_ID_FILE}"
+        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} is not the data folder of this database's server "
+                                 f"({found}, the server's is {row.store_id}): {shared}")
+    return row.store_id
+
+
+# --- the worker side: run, supersede, give up -----------------------------------------------------------------
+
+
+class Superseded(Exception):
+    """This run's job was taken over by a newer run (or ended): stop without committing anything."""
+
+
+def _ticket(job: Job, settings: Settings) -> ImportTicket:
+    staging = staging_root(settings)
+    return ImportTicket(job.session_id or 0, job.id, staging / (job.params or {})["zip"], staging / job.id)
+
+
+def _discard(factory: sessionmaker[Session], kind: str, ticket: ImportTicket) -> None:
+    if kind == "extend":
+        discard_extend(ticket)
+    else:
+        discard_import(factory, ticket)
+
+
+@dataclass
+class WorkerRuntime:
+    """What a worker process's tasks run with: its settings, database and name (`host:pid`)."""
+
+    settings: Settings
+    factory: sessionmaker[Session]
+    name: str
+
+    def _owned(self, db: Session, job_id: str, attempt: int) -> Job:
+        """The job row, locked, if this run still owns it; else raise Superseded."""
+        job = db.get(Job, job_id, with_for_update=True, populate_existing=True)
+        if (job is None or job.status != JobStatus.RUNNING or job.worker != self.name
+                or (job.params or {}).get("attempt") != attempt):
+            raise Superseded(job_id)
+        return job
+
+    def _begin(self, job_id: str, attempt: int) -> tuple[str, ImportTicket] | None:
+        with self.factory() as db, db.begin():
+            job = db.get(Job, job_id, with_for_update=True)
+            if job is None or job.status in (JobStatus.DONE, JobStatus.FAILED):
+                return None  # cancelled, failed, or committed by an earlier run
+            lost = job.worker if job.status == JobStatus.RUNNING else None
+            job.status, job.worker, job.started_at, job.progress = JobStatus.RUNNING, self.name, utcnow(), 0.0
+            job.step = "starting" if lost is None else (
+                f"starting again (run {attempt} of {self.settings.job_attempts}): worker {lost} was lost")
+            job.params = {**(job.params or {}), "attempt": attempt}
+            ticket = _ticket(job, self.settings)
+            kind = job.kind
+        if not ticket.zip_path.is_file():
+            raise InvalidInputError(f"the upload {ticket.zip_path.name} is not in {ticket.zip_path.parent}: does "
+                                    "this worker's VANTAGE_DATA_DIR hold the server's data folder?")
+        return kind, ticket
+
+    def _claim(self, job_id: str, attempt: int, db: Session) -> None:
+        """In the transaction that commits the rows: still ours? then mark it done there."""
+        job = self._owned(db, job_id, attempt)
+        job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
+
+    def _fail(self, job_id: str, attempt: int, message: str, step: str) -> bool:
+        try:
+            with self.factory() as db, db.begin():
+                job = self._owned(db, job_id, attempt)
+                job.status, job.error, job.finished_at = JobStatus.FAILED, message, utcnow()
+                job.step = f"failed while {step}" if step else "failed"
+        except Superseded:
+            return False
+        return True
+
+    def execute(self, job_id: str, attempt: int) -> None:
+        """Run job `job_id` (run number `attempt`, from 1) from the start; the job ends done or failed,
+        except for a database error before the last run, which is raised for procrastinate to retry."""
+        try:
+            begun = self._begin(job_id, attempt)
+        except InvalidInputError as exc:
+            self._fail(job_id, attempt, str(exc), "starting")
+            return
+        if begun is None:
+            return
+        kind, ticket = begun
+        shutil.rmtree(ticket.staging_dir, ignore_errors=True)  # what a lost run had unpacked
+        progress = Progress(self.factory, job_id)
+        progress.guard = lambda job: self._check(job, attempt)
+        run = run_extend if kind == "extend" else run_import
+        try:
+            run(self.factory, self.settings, ticket, progress, claim=functools.partial(self._claim, job_id, attempt))
+        except Superseded:
+            log.warning("job %s: a newer run took it over; this run (%s, run %d) stops", job_id, self.name, attempt)
+            return
+        except Exception as exc:  # the job ends failed with a reason, or is retried after a database error
+            if isinstance(exc, sa_exc.OperationalError) and attempt < self.settings.job_attempts:
+                log.warning("job %s: database error on run %d, retried: %s", job_id, attempt, exc)
+                raise
+            if self._fail(job_id, attempt, failure_message(exc, job_id), progress.step):
+                _discard(self.factory, kind, ticket)
+            return
+
+    def _check(self, job: Job, attempt: int) -> None:
+        if job.status != JobStatus.RUNNING or job.worker != self.name or (job.params or {}).get("attempt") != attempt:
+            raise Superseded(job.id)
+
+    def give_up(self, job_id: str, runs: int) -> None:
+        """Fail a job whose worker was lost on its last allowed run, saying so, and discard its upload."""
+        with self.factory() as db, db.begin():
+            job = db.get(Job, job_id, with_for_update=True)
+            if job is None or job.status in (JobStatus.DONE, JobStatus.FAILED):
+                return
+            job.status, job.finished_at, job.step = JobStatus.FAILED, utcnow(), "failed: worker lost"
+            job.error = (f"the worker running this job was lost on each of its {runs} run(s) (the last: "
+                         f"{job.worker or 'before it started'}; no heartbeat for {self.settings.worker_stall_s:g} s); "
+                         f"gave up after VANTAGE_JOB_ATTEMPTS={self.settings.job_attempts} runs")
+            kind, ticket = job.kind, _ticket(job, self.settings)
+        _discard(self.factory, kind, ticket)
+
+
+def run_task(context: procrastinate.JobContext, job_id: str) -> None:
+    """The procrastinate task: one Vantage job, run in a thread of the worker."""
+    runtime: WorkerRuntime = context.additional_context["vantage"]
+    runtime.execute(job_id, context.job.attempts + 1)
+
+
+def make_app(settings: Settings, max_connections: int = 4) -> procrastinate.App:
+    """The procrastinate app on the configured database, with the Vantage task."""
+    app = procrastinate.App(connector=procrastinate.PsycopgConnector(
+        conninfo=conninfo(settings.resolved_database_url), min_size=1, max_size=max_connections))
+    retry: Any = False if settings.job_attempts <= 1 else procrastinate.RetryStrategy(
+        max_attempts=settings.job_attempts - 1, wait=2, retry_exceptions={sa_exc.OperationalError})
+    app.task(name=TASK_NAME, queue=QUEUE_NAME, pass_context=True, retry=retry)(run_task)
+    return app
+
+
+async def sweep_stalled(app: procrastinate.App, runtime: WorkerRuntime) -> dict[str, list[int]]:
+    """Requeue the tasks of lost workers, or fail them after their last run; returns the task ids
+    {"retried": [...], "failed": [...]} (empty while another worker sweeps)."""
+    out: dict[str, list[int]] = {"retried": [], "failed": []}
+    async with app.connector.pool.connection() as conn:  # type: ignore[attr-defined]
+        got = await (await conn.execute("SELECT pg_try_advisory_lock(%s)", (_SWEEP_LOCK,))).fetchone()
+        if not got[0]:
+            return out
+        try:
+            stalled = await app.job_manager.get_stalled_jobs(
+                queue=QUEUE_NAME, task_name=TASK_NAME, seconds_since_heartbeat=runtime.settings.worker_stall_s)
+            for task in stalled:
+                assert task.id is not None
+                runs = task.attempts + 1
+                try:
+                    if runs >= runtime.settings.job_attempts:
+                        await app.job_manager.finish_job_by_id_async(task.id, status=pq_jobs.Status.FAILED,
+                                                                     delete_job=False)
+                        await asyncio.to_thread(runtime.give_up, task.task_kwargs["job_id"], runs)
+                        out["failed"].append(task.id)
+                    else:
+                        await app.job_manager.retry_job(task)
+                        out["retried"].append(task.id)
+                except pq_exceptions.ConnectorException as exc:  # it moved on meanwhile (finished, retried)
+                    log.info("stalled task %s not requeued: %s", task.id, exc)
+        finally:
+            await conn.execute("SELECT pg_advisory_unlock(%s)", (_SWEEP_LOCK,))
+    for key, ids in out.items():
+        if ids:
+            log.warning("tasks of lost workers %s: %s", key, ", ".join(map(str, ids)))
+    return out
+
+
+async def _sweep_forever(app: procrastinate.App, runtime: WorkerRuntime) -> None:
+    while True:
+        await asyncio.sleep(runtime.settings.worker_stall_s / 2)
+        try:
+            await sweep_stalled(app, runtime)
+        except Exception:  # a failed sweep (database away) is retried at the next interval
+            log.exception("stalled-job sweep failed")
+
+
+def run_worker(settings: Settings, factory: sessionmaker[Session], concurrency: int = 1,
+               on_ready: Callable[[WorkerRuntime], None] | None = None) -> None:
+    """Take jobs from the queue until SIGINT/SIGTERM (then finish the running ones). Checks first that
+    the database and the data folder are the server's (ConfigurationError otherwise)."""
+    if not queue_enabled(settings):
+        raise ConfigurationError("`vantage worker` takes jobs from the task queue: set VANTAGE_QUEUE=procrastinate "
+                                 "(on the server too) and VANTAGE_DATABASE_URL to the shared PostgreSQL database")
+    check_queue_config(settings)
+    check_worker_store(settings, factory)
+    runtime = WorkerRuntime(settings, factory, worker_name())
+    app = make_app(settings, max_connections=concurrency + 4)  # + listener, heartbeat, fetch, sweep
+    if on_ready is not None:
+        on_ready(runtime)
+
+    async def main() -> None:
+        async with app.open_async():
+            sweeper = asyncio.create_task(_sweep_forever(app, runtime), name="vantage-sweep")
+            try:
+                await app.run_worker_async(
+                    queues=[QUEUE_NAME], name=runtime.name, concurrency=concurrency,
+                    additional_context={"vantage": runtime},
+                    update_heartbeat_interval=settings.worker_stall_s / 5,
+                    stalled_worker_timeout=settings.worker_stall_s)
+            finally:
+                sweeper.cancel()
+
+    asyncio.run(main())
