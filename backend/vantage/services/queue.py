@@ -242,7 +242,8 @@ class WorkerRuntime:
             job.status, job.worker, job.started_at, job.progress = JobStatus.RUNNING, self.name, utcnow(), 0.0
             job.step = "starting" if lost is None else (
                 f"starting again (run {attempt} of {self.settings.job_attempts}): worker {lost} was lost")
-            job.params = {**(job.params or {}), "attempt": attempt}
+            params = job.params or {}
+            job.params = {**params, "attempt": attempt, "lost": params.get("lost", []) + ([lost] if lost else [])}
             ticket = _ticket(job, self.settings)
             kind = job.kind
         if not ticket.zip_path.is_file():
