@@ -131,7 +131,7 @@ def _store_matches_rows(factory: sessionmaker[Session], data_dir: Path) -> None:
 def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the_other(
         queued: Settings, factory: sessionmaker[Session], simulated, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     _, small = simulated()  # 3 locations × 6 stops
-    _, long = simulated(locations=1, stops=4, burst=32)  # an averaging study: a job long enough to kill mid-way
+    _, long = simulated(locations=1, stops=4, burst=16)  # an averaging study: a job long enough to kill mid-way
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     server = Proc(["serve", "--port", str(port)], _env(queued), tmp_path / "server.log")
@@ -189,7 +189,7 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
             assert [loc.label for loc in locations] == ["LOC1"]
             assert db.scalar(select(func.count()).select_from(View).where(View.location_id == locations[0].id)) == 4
             assert db.scalar(select(func.count()).select_from(BurstFrame).where(
-                BurstFrame.location_id == locations[0].id)) == 4 * 32
+                BurstFrame.location_id == locations[0].id)) == 4 * 16
             assert db.scalar(select(func.count()).select_from(TrackerReading).where(
                 TrackerReading.session_id == sid)) == 4
         _store_matches_rows(factory, queued.data_dir)

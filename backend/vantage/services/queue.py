@@ -59,8 +59,9 @@ TASK_NAME = "vantage.run_job"
 QUEUE_NAME = "vantage"
 #: Marker file in the data folder; its content equals the database's `data_store` row.
 STORE_ID_FILE = "store-id"
-#: pg advisory lock key of the stalled-job sweep (one worker sweeps at a time).
+#: pg advisory lock keys: the stalled-job sweep (one worker sweeps at a time), and the commit of a job's rows.
 _SWEEP_LOCK = 0x76616E74  # "vant"
+_COMMIT_LOCK = 0x76616E75
 
 
 def conninfo(database_url: str) -> str:
@@ -252,7 +253,10 @@ class WorkerRuntime:
         return kind, ticket
 
     def _claim(self, job_id: str, attempt: int, db: Session) -> None:
-        """In the transaction that commits the rows: still ours? then mark it done there."""
+        """In the transaction that commits the rows: wait for the other workers' commits (two imports of
+        the same images would both insert their `image` rows; this one then finds the other's), and if
+        the job is still ours mark it done there."""
+        db.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _COMMIT_LOCK})
         job = self._owned(db, job_id, attempt)
         job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
 

@@ -1,0 +1,177 @@
+"""Benchmark 9: 8 simulated imports through 2 `vantage worker` processes vs 1 (VANTAGE_QUEUE=procrastinate).
+
+    python -m bench.queue_workers                     # needs PostgreSQL: VANTAGE_BENCH_DATABASE_URL, else .ci/postgres
+    make bench-queue                                  # the same, with .ci/postgres started first
+
+Not part of `bench.run` (whose eight run on SQLite and in the test suite's quick run): this one needs a
+PostgreSQL server. Each round gets a fresh database and data folder: the workers are started and
+registered with the queue first (untimed), then the 8 imports are queued in one transaction; the time
+runs from that commit to the last job's `finished_at` (database clock). Each worker runs one job at a
+time with VANTAGE_WORKERS=1 (detection in its own process), so one worker uses one core and two use the
+machine's two. Rounds alternate which side goes first; the figure is the median of the per-round
+throughput ratios (2 workers / 1 worker). The row is merged into bench/results.json as id 9.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import create_engine, func, select, text
+from sqlalchemy.engine import make_url
+
+from bench.common import result, summary, table
+from bench.run import BENCH_DIR, RESULTS, LoadSampler, machine
+
+REPO = BENCH_DIR.parent
+IMPORTS = 8
+
+
+def server_url() -> str:
+    """A PostgreSQL server URL (any database the role may connect to and create databases from)."""
+    url = os.environ.get("VANTAGE_BENCH_DATABASE_URL") or os.environ.get("VANTAGE_TEST_DATABASE_URL")
+    if url:
+        return url
+    return subprocess.run(["bash", str(REPO / ".ci" / "postgres")], check=True, capture_output=True,
+                          text=True).stdout.strip()
+
+
+@contextmanager
+def fresh_database(server: str) -> Iterator[str]:
+    name = f"vantage_bench_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(server, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        yield make_url(server).set(database=name).render_as_string(hide_password=False)
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+    finally:
+        admin.dispose()
+
+
+def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str, float]:
+    """Seconds from queueing `IMPORTS` imports of `zip_path` to the last one done, on `workers` workers."""
+    from vantage.services import importer, queue
+    from vantage.settings import Settings
+    from vantage.store import migrate
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage.store.models import Job, JobStatus
+
+    data = Path(tempfile.mkdtemp(prefix=f"queue-w{workers}-", dir=root))
+    with fresh_database(server) as url:
+        settings = Settings(data_dir=data, database_url=url, queue="procrastinate", workers=1)
+        migrate.upgrade(url)
+        engine = make_engine(url)
+        factory = make_session_factory(engine)
+        queue.claim_store(factory, data)
+        env = {**os.environ, "VANTAGE_DATA_DIR": str(data), "VANTAGE_DATABASE_URL": url,
+               "VANTAGE_QUEUE": "procrastinate", "VANTAGE_WORKERS": "1"}
+        logs = [open(data / f"worker{k}.log", "wb") for k in range(workers)]  # noqa: SIM115 (closed below)
+        procs = [subprocess.Popen([sys.executable, "-m", "vantage.cli.main", "worker"], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=log, start_new_session=True) for log in logs]
+        try:
+            deadline = time.monotonic() + 120
+            with engine.connect() as conn:
+                while conn.execute(text("SELECT count(*) FROM procrastinate_workers")).scalar() < workers:
+                    if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                        raise RuntimeError(f"workers did not start: {(data / 'worker0.log').read_text()[-2000:]}")
+                    conn.rollback()
+                    time.sleep(0.1)
+            uploads = []
+            for _ in range(IMPORTS):
+                upload = importer.new_upload_path(settings)
+                shutil.copyfile(zip_path, upload)
+                uploads.append(upload)
+            with factory() as db, db.begin():  # all 8 become visible to the workers at this commit
+                job_ids = []
+                for upload in uploads:
+                    ticket = importer.start_import(db, settings, upload)
+                    queue.enqueue(db, ticket.job_id, upload)
+                    job_ids.append(ticket.job_id)
+                t0 = db.execute(text("SELECT clock_timestamp()")).scalar()
+            deadline = time.monotonic() + 1800
+            while True:
+                with factory() as db:
+                    jobs = db.scalars(select(Job).where(Job.id.in_(job_ids))).all()
+                    if all(j.status in (JobStatus.DONE, JobStatus.FAILED) for j in jobs):
+                        failed = [j.error for j in jobs if j.status == JobStatus.FAILED]
+                        if failed:
+                            raise RuntimeError(f"imports failed: {failed}")
+                        t1 = db.scalar(select(func.max(Job.finished_at)).where(Job.id.in_(job_ids)))
+                        used = {j.worker for j in jobs}
+                        break
+                if time.monotonic() > deadline:
+                    raise RuntimeError("imports did not finish in 30 min")
+                time.sleep(0.2)
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p, log in zip(procs, logs, strict=True):
+                p.wait(timeout=120)
+                log.close()
+            engine.dispose()
+    shutil.rmtree(data, ignore_errors=True)
+    seconds = (t1 - t0).total_seconds()
+    return {"seconds": seconds, "imports_per_s": IMPORTS / seconds, "workers_used": len(used)}
+
+
+def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
+    from bench.fixtures import simulated
+
+    root = BENCH_DIR / "out"
+    root.mkdir(parents=True, exist_ok=True)
+    _, zip_path = simulated(root, f"queue-l{locations}-s{stops}", locations=locations, stops=stops)
+    server = server_url()
+    load = LoadSampler()
+    one_s, two_s, used = [], [], []
+    for r in range(rounds):
+        order = (1, 2) if r % 2 == 0 else (2, 1)
+        for workers in order:
+            got = one_round(server, zip_path, workers, root)
+            (one_s if workers == 1 else two_s).append(got["seconds"])
+            if workers == 2:
+                used.append(got["workers_used"])
+            print(f"round {r + 1}, {workers} worker(s): {got['seconds']:.2f} s, {got['imports_per_s']:.2f} imports/s",
+                  flush=True)
+    ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
+    spread = summary(ratios)
+    entry = result(9, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
+                   "(procrastinate, PostgreSQL)", spread["median"], "× throughput", ">= 1.7",
+                   f"the same through 1 worker process, median {summary(one_s)['median']:.1f} s",
+                   rounds, spread, one_worker_s=summary(one_s), two_workers_s=summary(two_s),
+                   workers_used_with_two=used, load_1min=load.stop(), machine=machine())
+    doc = json.loads(out.read_text()) if out.exists() else {"results": []}
+    doc["results"] = sorted([r for r in doc.get("results", []) if r["id"] != 9] + [entry], key=lambda r: r["id"])
+    out.write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
+    return entry
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.queue_workers", description=__doc__.split("\n")[0])
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of each side (default 3)")
+    parser.add_argument("--locations", type=int, default=3)
+    parser.add_argument("--stops", type=int, default=8)
+    parser.add_argument("--out", type=Path, default=RESULTS, help="results.json to merge the row into")
+    args = parser.parse_args(argv)
+    entry = run(args.rounds, args.locations, args.stops, args.out)
+    print()
+    print(table([entry]))
+    print(f"\n1-min load during the run {entry['details']['load_1min']}")
+
+
+if __name__ == "__main__":
+    main()
