@@ -7,7 +7,7 @@ UV := $(shell command -v uv 2>/dev/null || echo $(CURDIR)/.tools/bin/uv)
 PYTHON ?= python3
 PYTEST_ARGS ?=
 
-.PHONY: help setup demo test test-postgres lint bench clean
+.PHONY: help setup demo test test-postgres lint bench bench-queue clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-13s %s\n", $$1, $$2}'
@@ -42,6 +42,9 @@ test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres
 
 bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines into bench/results.json
 	$(UV) run --frozen python -m bench.run
+
+bench-queue: setup ## Benchmark 9 (minutes, needs PostgreSQL: .ci/postgres): 8 imports through 2 `vantage worker`s vs 1
+	@url=$$(.ci/postgres) && VANTAGE_BENCH_DATABASE_URL=$$url $(UV) run --frozen python -m bench.queue_workers
 
 lint: setup ## ruff over the code
 	$(UV) run --frozen ruff check backend viewer tests migrations bench
