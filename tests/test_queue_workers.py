@@ -244,6 +244,46 @@ def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Setting
 
 
 @NEEDS_POSTGRES
+def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+    """Another worker is committing an import of the same images (its image rows inserted, not committed):
+    this worker's commit waits for it, then reuses those rows. (Without the wait its INSERT of the same
+    sha256 failed the job with a unique violation once the other committed.)"""
+    import threading
+
+    from vantage.services import importer, queue
+    from vantage.store.files import ImageStore
+
+    folder, zip_path = simulated(locations=3, stops=4)
+    upload = importer.new_upload_path(queued)
+    upload.write_bytes(zip_path.read_bytes())
+    ticket = queue.QueuedImports(factory, queued).start(upload)
+    store = ImageStore(queued.data_dir)
+    files = sorted(folder.glob("LOC*/*.png"))
+    runtime = queue.WorkerRuntime(queued, factory, "worker-b:2")
+    worker = threading.Thread(target=runtime.execute, args=(ticket.job_id, 1))
+    with factory() as other, other.begin():  # the other worker's commit, in flight
+        other.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": queue._COMMIT_LOCK})
+        for path in files:
+            info = store.put(path)
+            other.add(Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                            media_type=info.media_type, width=1280, height=960))
+        other.flush()
+        worker.start()
+        with factory() as probe:
+            _until("this worker's commit waits for a lock", lambda: probe.execute(text(
+                "SELECT count(*) FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
+                "WHERE a.datname = current_database() AND NOT l.granted")).scalar() > 0, 300, [])
+    worker.join(timeout=300)
+    with factory() as db:
+        job = db.get(Job, ticket.job_id)
+        assert job is not None and job.status == JobStatus.DONE, job.error
+        assert db.scalar(select(func.count()).select_from(Image)) == len(files)
+        views = db.scalars(select(View).join(CameraLocation).where(CameraLocation.session_id == ticket.session_id)
+                           ).all()
+        assert len(views) == 12 and {v.image_id for v in views} == set(db.scalars(select(Image.id)).all())
+
+
+@NEEDS_POSTGRES
 def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one_is_409(
         queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
     from vantage.api.app import create_app
