@@ -116,6 +116,7 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
                 if time.monotonic() > deadline:
                     raise RuntimeError("imports did not finish in 30 min")
                 time.sleep(0.2)
+            cpu_s = sum(_cpu_seconds(p.pid) for p in procs)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -126,7 +127,14 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
             engine.dispose()
     shutil.rmtree(data, ignore_errors=True)
     seconds = (t1 - t0).total_seconds()
-    return {"seconds": seconds, "imports_per_s": IMPORTS / seconds, "workers_used": len(used)}
+    return {"seconds": seconds, "imports_per_s": IMPORTS / seconds, "workers_used": len(used), "cpu_s": cpu_s}
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process and its waited-for children, from /proc (its whole life:
+    the start-up before the timed span is included, ≈ 1–2 s)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return sum(int(f) for f in fields[11:15]) / os.sysconf("SC_CLK_TCK")
 
 
 def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
@@ -137,22 +145,25 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
     _, zip_path = simulated(root, f"queue-l{locations}-s{stops}", locations=locations, stops=stops)
     server = server_url()
     load = LoadSampler()
-    one_s, two_s, used = [], [], []
+    one_s, two_s, used, cpu1, cpu2 = [], [], [], [], []
     for r in range(rounds):
         order = (1, 2) if r % 2 == 0 else (2, 1)
         for workers in order:
             got = one_round(server, zip_path, workers, root)
             (one_s if workers == 1 else two_s).append(got["seconds"])
+            (cpu1 if workers == 1 else cpu2).append(got["cpu_s"])
             if workers == 2:
                 used.append(got["workers_used"])
-            print(f"round {r + 1}, {workers} worker(s): {got['seconds']:.2f} s, {got['imports_per_s']:.2f} imports/s",
-                  flush=True)
+            print(f"round {r + 1}, {workers} worker(s): {got['seconds']:.2f} s, {got['imports_per_s']:.2f} imports/s, "
+                  f"worker CPU {got['cpu_s']:.1f} s", flush=True)
     ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
     spread = summary(ratios)
     entry = result(9, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
                    "(procrastinate, PostgreSQL)", spread["median"], "× throughput", ">= 1.7",
                    f"the same through 1 worker process, median {summary(one_s)['median']:.1f} s",
                    rounds, spread, one_worker_s=summary(one_s), two_workers_s=summary(two_s),
+                   one_worker_cpu_s=summary(cpu1), two_workers_cpu_s=summary(cpu2),
+                   one_worker_cores_busy=summary([c / w for c, w in zip(cpu1, one_s, strict=True)]),
                    workers_used_with_two=used, load_1min=load.stop(), machine=machine())
     doc = json.loads(out.read_text()) if out.exists() else {"results": []}
     doc["results"] = sorted([r for r in doc.get("results", []) if r["id"] != 9] + [entry], key=lambda r: r["id"])
