@@ -193,7 +193,7 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
             assert db.scalar(select(func.count()).select_from(TrackerReading).where(
                 TrackerReading.session_id == sid)) == 4
         _store_matches_rows(factory, queued.data_dir)
-        assert not (queued.data_dir / "staging" / victim_upload["job_id"]).exists()
+        assert not list((queued.data_dir / "staging").glob(f"{victim_upload['job_id']}*"))  # every run's unpacking
         assert survivor.alive()
     finally:
         for p in reversed(procs):

@@ -38,7 +38,7 @@ from sqlalchemy import inspect, select, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from vantage.errors import ConfigurationError, InvalidInputError
+from vantage.errors import ConfigurationError
 from vantage.services.importer import (
     ImportTicket,
     discard_extend,
@@ -207,15 +207,26 @@ class Superseded(Exception):
 
 
 def _ticket(job: Job, settings: Settings) -> ImportTicket:
-    staging = staging_root(settings)
-    return ImportTicket(job.session_id or 0, job.id, staging / (job.params or {})["zip"], staging / job.id)
+    """The job's ticket; each run unpacks into a folder of its own (`<job id>.run<N>`), so that a run taken
+    over by a newer one cannot write into the newer one's files."""
+    staging, params = staging_root(settings), job.params or {}
+    return ImportTicket(job.session_id or 0, job.id, staging / params["zip"],
+                        staging / f"{job.id}.run{params.get('attempt', 1)}")
+
+
+def _clear_runs(ticket: ImportTicket) -> None:
+    """Remove what earlier runs of the job had unpacked."""
+    for folder in ticket.staging_dir.parent.glob(f"{ticket.job_id}.run*"):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _discard(factory: sessionmaker[Session], kind: str, ticket: ImportTicket) -> None:
+    """A failed job's leftovers: its upload, every run's unpacked files, an import's hidden session."""
     if kind == "extend":
         discard_extend(ticket)
     else:
         discard_import(factory, ticket)
+    _clear_runs(ticket)
 
 
 @dataclass
@@ -235,21 +246,22 @@ class WorkerRuntime:
         return job
 
     def _begin(self, job_id: str, attempt: int) -> tuple[str, ImportTicket] | None:
+        """Take the job for this run (None: nothing to do); its earlier runs' unpacked files are removed."""
         with self.factory() as db, db.begin():
             job = db.get(Job, job_id, with_for_update=True)
             if job is None or job.status in (JobStatus.DONE, JobStatus.FAILED):
                 return None  # cancelled, failed, or committed by an earlier run
-            lost = job.worker if job.status == JobStatus.RUNNING else None
+            previous = job.worker if job.status == JobStatus.RUNNING else None
+            lost = previous if previous != self.name else None  # not: this worker's own retry after a database error
             job.status, job.worker, job.started_at, job.progress = JobStatus.RUNNING, self.name, utcnow(), 0.0
-            job.step = "starting" if lost is None else (
-                f"starting again (run {attempt} of {self.settings.job_attempts}): worker {lost} was lost")
+            job.step = "starting" if previous is None else (
+                f"starting again (run {attempt} of {self.settings.job_attempts})"
+                + (f": worker {lost} was lost" if lost else ""))
             params = job.params or {}
             job.params = {**params, "attempt": attempt, "lost": params.get("lost", []) + ([lost] if lost else [])}
             ticket = _ticket(job, self.settings)
             kind = job.kind
-        if not ticket.zip_path.is_file():
-            raise InvalidInputError(f"the upload {ticket.zip_path.name} is not in {ticket.zip_path.parent}: does "
-                                    "this worker's VANTAGE_DATA_DIR hold the server's data folder?")
+        _clear_runs(ticket)
         return kind, ticket
 
     def _claim(self, job_id: str, attempt: int, db: Session) -> None:
@@ -273,15 +285,16 @@ class WorkerRuntime:
     def execute(self, job_id: str, attempt: int) -> None:
         """Run job `job_id` (run number `attempt`, from 1) from the start; the job ends done or failed,
         except for a database error before the last run, which is raised for procrastinate to retry."""
-        try:
-            begun = self._begin(job_id, attempt)
-        except InvalidInputError as exc:
-            self._fail(job_id, attempt, str(exc), "starting")
-            return
+        begun = self._begin(job_id, attempt)
         if begun is None:
             return
         kind, ticket = begun
-        shutil.rmtree(ticket.staging_dir, ignore_errors=True)  # what a lost run had unpacked
+        if not ticket.zip_path.is_file():
+            message = (f"the upload {ticket.zip_path.name} is not in {ticket.zip_path.parent}: does this worker's "
+                       "VANTAGE_DATA_DIR hold the server's data folder?")
+            if self._fail(job_id, attempt, message, "starting"):
+                _discard(self.factory, kind, ticket)
+            return
         progress = Progress(self.factory, job_id)
         progress.guard = lambda job: self._check(job, attempt)
         run = run_extend if kind == "extend" else run_import
@@ -347,10 +360,10 @@ async def sweep_stalled(app: procrastinate.App, runtime: WorkerRuntime) -> dict[
                 assert task.id is not None
                 runs = task.attempts + 1
                 try:
-                    if runs >= runtime.settings.job_attempts:
+                    if runs >= runtime.settings.job_attempts:  # the job row first: a sweep after a crash redoes both
+                        await asyncio.to_thread(runtime.give_up, task.task_kwargs["job_id"], runs)
                         await app.job_manager.finish_job_by_id_async(task.id, status=pq_jobs.Status.FAILED,
                                                                      delete_job=False)
-                        await asyncio.to_thread(runtime.give_up, task.task_kwargs["job_id"], runs)
                         out["failed"].append(task.id)
                     else:
                         await app.job_manager.retry_job(task)
