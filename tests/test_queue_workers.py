@@ -243,6 +243,67 @@ def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Setting
     assert not upload.exists()
 
 
+def _zip(files: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+@NEEDS_POSTGRES
+def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+    """The server queues, runs nothing; procrastinate's own worker loop (here in this process, until the
+    queue is empty) runs the import, then the extension that adds a location and tracker readings."""
+    import json
+
+    from vantage.api.app import create_app
+    from vantage.services import queue
+
+    folder, _ = simulated(locations=3, stops=4)
+    files = {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    manifest = json.loads(files["session.json"])
+    first = {k: v for k, v in files.items() if k.startswith(("LOC1/", "LOC2/"))}
+    first["session.json"] = json.dumps({**manifest, "locations": manifest["locations"][:2]}).encode()
+    ext = {k: v for k, v in files.items() if k.startswith("LOC3/")}
+    ext["session.json"] = json.dumps({"format": "vantage-session/1", "locations": manifest["locations"][2:]}).encode()
+    ext["tracker.csv"] = files["tracker.csv"]
+    runtime = queue.WorkerRuntime(queued, factory, "in-test:1")
+    app = queue.make_app(queued)
+
+    def drain() -> None:
+        async def run() -> None:
+            async with app.open_async():
+                await app.run_worker_async(queues=[queue.QUEUE_NAME], wait=False, install_signal_handlers=False,
+                                           additional_context={"vantage": runtime})
+        asyncio.run(run())
+
+    with TestClient(create_app(queued)) as client:
+        r = client.post("/api/v1/sessions/import", files={"archive": ("a.zip", _zip(first), "application/zip")})
+        assert r.status_code == 202, r.text
+        session_id, job_url = r.json()["session_id"], r.json()["job_url"]
+        assert client.get(job_url).json()["status"] == "queued"
+        drain()
+        job = client.get(job_url).json()
+        assert job["status"] == "done" and job["worker"] == "in-test:1", job
+        before = client.get(f"/api/v1/sessions/{session_id}/report").json()
+        assert [loc["label"] for loc in before["locations"]] == ["LOC1", "LOC2"]
+        assert all(loc["overall_error_mm"] is None for loc in before["locations"])
+
+        r = client.post(f"/api/v1/sessions/{session_id}/extend", files={"archive": ("b.zip", _zip(ext))})
+        assert r.status_code == 202, r.text
+        drain()
+        job = client.get(r.json()["job_url"]).json()
+        assert job["status"] == "done" and job["kind"] == "extend" and job["worker"] == "in-test:1", job
+        after = client.get(f"/api/v1/sessions/{session_id}/report").json()
+        assert [loc["label"] for loc in after["locations"]] == ["LOC1", "LOC2", "LOC3"]
+        assert all(loc["overall_error_mm"] is not None for loc in after["locations"])
+    assert not list((queued.data_dir / "staging").iterdir())  # uploads and unpacked runs all gone
+
+
 @NEEDS_POSTGRES
 def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
     """Another worker is committing an import of the same images (its image rows inserted, not committed):
