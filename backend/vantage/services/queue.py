@@ -237,13 +237,16 @@ class WorkerRuntime:
     factory: sessionmaker[Session]
     name: str
 
-    def _owned(self, db: Session, job_id: str, attempt: int) -> Job:
-        """The job row, locked, if this run still owns it; else raise Superseded."""
-        job = db.get(Job, job_id, with_for_update=True, populate_existing=True)
+    def _check(self, job: Job | None, attempt: int) -> Job:
+        """`job` if run `attempt` of this worker still owns it; else raise Superseded."""
         if (job is None or job.status != JobStatus.RUNNING or job.worker != self.name
                 or (job.params or {}).get("attempt") != attempt):
-            raise Superseded(job_id)
+            raise Superseded(job.id if job else None)
         return job
+
+    def _owned(self, db: Session, job_id: str, attempt: int) -> Job:
+        """The job row, locked, if this run still owns it; else raise Superseded."""
+        return self._check(db.get(Job, job_id, with_for_update=True, populate_existing=True), attempt)
 
     def _begin(self, job_id: str, attempt: int) -> tuple[str, ImportTicket] | None:
         """Take the job for this run (None: nothing to do); its earlier runs' unpacked files are removed."""
@@ -310,10 +313,6 @@ class WorkerRuntime:
             if self._fail(job_id, attempt, failure_message(exc, job_id), progress.step):
                 _discard(self.factory, kind, ticket)
             return
-
-    def _check(self, job: Job, attempt: int) -> None:
-        if job.status != JobStatus.RUNNING or job.worker != self.name or (job.params or {}).get("attempt") != attempt:
-            raise Superseded(job.id)
 
     def give_up(self, job_id: str, runs: int) -> None:
         """Fail a job whose worker was lost on its last allowed run, saying so, and discard its upload."""
