@@ -194,7 +194,18 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
                 TrackerReading.session_id == sid)) == 4
         _store_matches_rows(factory, queued.data_dir)
         assert not list((queued.data_dir / "staging").glob(f"{victim_upload['job_id']}*"))  # every run's unpacking
-        assert survivor.alive()
+
+        # SIGTERM while a job runs: the worker finishes it (heartbeating meanwhile, so nobody takes it for lost)
+        last = _upload(url, long)
+        _until("the last job runs", lambda: _job(url, last["job_url"])["status"] == "running", 120, procs)
+        os.kill(survivor.proc.pid, signal.SIGTERM)
+        final = _until("the last job ends", lambda: (j := _job(url, last["job_url"]))["status"] in (
+            "done", "failed") and j, 240, procs)
+        assert final["status"] == "done" and final["worker"] == survivor.name, final
+        survivor.proc.wait(timeout=60)
+        with factory() as db:
+            job = db.get(Job, last["job_id"])
+            assert job is not None and job.params["attempt"] == 1 and job.params["lost"] == []
     finally:
         for p in reversed(procs):
             p.stop()

@@ -26,7 +26,7 @@ import shutil
 import tempfile
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -231,11 +231,13 @@ def _discard(factory: sessionmaker[Session], kind: str, ticket: ImportTicket) ->
 
 @dataclass
 class WorkerRuntime:
-    """What a worker process's tasks run with: its settings, database and name (`host:pid`)."""
+    """What a worker process's tasks run with: its settings, database and name (`host:pid`), and the
+    tasks it is running ({task id: procrastinate worker id}, for `_keep_alive`)."""
 
     settings: Settings
     factory: sessionmaker[Session]
     name: str
+    running: dict[int, int] = field(default_factory=dict)
 
     def _check(self, job: Job | None, attempt: int) -> Job:
         """`job` if run `attempt` of this worker still owns it; else raise Superseded."""
@@ -331,7 +333,13 @@ class WorkerRuntime:
 def run_task(context: procrastinate.JobContext, job_id: str) -> None:
     """The procrastinate task: one Vantage job, run in a thread of the worker."""
     runtime: WorkerRuntime = context.additional_context["vantage"]
-    runtime.execute(job_id, context.job.attempts + 1)
+    task = context.job
+    assert task.id is not None and task.worker_id is not None
+    runtime.running[task.id] = task.worker_id
+    try:
+        runtime.execute(job_id, task.attempts + 1)
+    finally:
+        runtime.running.pop(task.id, None)
 
 
 def make_app(settings: Settings, max_connections: int = 4) -> procrastinate.App:
@@ -377,6 +385,19 @@ async def sweep_stalled(app: procrastinate.App, runtime: WorkerRuntime) -> dict[
     return out
 
 
+async def _keep_alive(app: procrastinate.App, runtime: WorkerRuntime) -> None:
+    """Heartbeat while this process runs jobs, also after a stop request: procrastinate's own heartbeat
+    ends when its worker starts shutting down, while the running jobs finish — other workers would
+    take those for lost and run them again."""
+    while True:
+        await asyncio.sleep(runtime.settings.worker_stall_s / 5)
+        for worker_id in set(runtime.running.copy().values()):  # the dict changes in the jobs' threads
+            try:
+                await app.job_manager.update_heartbeat(worker_id)
+            except Exception:  # the database away: the next beat tries again
+                log.exception("heartbeat of worker %s failed", worker_id)
+
+
 async def _sweep_forever(app: procrastinate.App, runtime: WorkerRuntime) -> None:
     while True:
         await asyncio.sleep(runtime.settings.worker_stall_s / 2)
@@ -403,6 +424,7 @@ def run_worker(settings: Settings, factory: sessionmaker[Session], concurrency: 
     async def main() -> None:
         async with app.open_async():
             sweeper = asyncio.create_task(_sweep_forever(app, runtime), name="vantage-sweep")
+            beat = asyncio.create_task(_keep_alive(app, runtime), name="vantage-heartbeat")
             try:
                 await app.run_worker_async(
                     queues=[QUEUE_NAME], name=runtime.name, concurrency=concurrency,
@@ -411,5 +433,6 @@ def run_worker(settings: Settings, factory: sessionmaker[Session], concurrency: 
                     stalled_worker_timeout=settings.worker_stall_s)
             finally:
                 sweeper.cancel()
+                beat.cancel()
 
     asyncio.run(main())
