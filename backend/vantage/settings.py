@@ -31,6 +31,8 @@ class Settings(BaseSettings):
     max_unzipped_mb: float = Field(default=4096, gt=0, description="Largest total size a zip may unpack to, MiB.")
     max_image_megapixels: float = Field(default=50, gt=0, description="Largest accepted image, megapixels.")
     workers: int = Field(default=2, ge=1, le=64, description="Processes for corner detection within a job.")
+    resample: int = Field(default=20, ge=0, le=1000,
+                          description="Jackknife groups per calibration for the resampled σ (0: no resampling).")
     token: SecretStr | None = Field(
         default=None,
         description="Shared secret for the API (Authorization: Bearer) and the login page; required to serve on "

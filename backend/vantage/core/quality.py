@@ -13,6 +13,7 @@ Figures (thresholds are the defaults of `assess`):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -62,6 +63,13 @@ class Verdict:
         }
 
 
+def _larger_sigma(analytic: float, resampled: float | None) -> tuple[float, str]:
+    """The σ a check uses and its name: the resampled one where it is larger than the analytic one."""
+    if resampled is not None and resampled > analytic:
+        return float(resampled), "resampled σ, larger than the analytic"
+    return float(analytic), "analytic σ" + (", larger than the resampled" if resampled is not None else "")
+
+
 def coverage_counts(points_px: NDArray, image_size: tuple[int, int], grid: int = 10) -> NDArray[np.int64]:
     """(grid, grid) counts of `points_px` (n, 2) px per cell of the image cut into grid × grid cells."""
     w, h = image_size
@@ -77,8 +85,12 @@ def coverage_counts(points_px: NDArray, image_size: tuple[int, int], grid: int =
 
 def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel: float = 0.05,
            coverage_min: float = 0.75, views_min: int = 10, views_max: int = 20, grid: int = 10,
-           edge_on_deg: float = 75.0) -> Verdict:
-    """The verdict on `result` with the thresholds given (units as named: px, fraction, count, degrees)."""
+           edge_on_deg: float = 75.0, std_resampled: Mapping[str, float | None] | None = None) -> Verdict:
+    """The verdict on `result` with the thresholds given (units as named: px, fraction, count, degrees).
+
+    `std_resampled` (px, e.g. the jackknife σ of `vantage.core.resampling`): the σ checks then use the
+    larger of it and the analytic σ, and their messages say which one that was.
+    """
     checks = [Check("rms_px", result.rms_px, rms_good_px, "good" if result.rms_px < rms_good_px else "bad",
                     f"RMS reprojection error {result.rms_px:.3f} px "
                     f"({'below' if result.rms_px < rms_good_px else 'not below'} {rms_good_px} px)")]
@@ -87,10 +99,11 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
         if sigma is None:
             checks.append(Check(f"conf_{key}", 0.0, conf_max_rel, "fixed", f"{key} held fixed"))
             continue
+        sigma, which = _larger_sigma(sigma, (std_resampled or {}).get(key))
         rel = 3.0 * sigma / abs(value)
         status: Status = "good" if rel < conf_max_rel else "bad"
         checks.append(Check(f"conf_{key}", rel, conf_max_rel, status,
-                            f"{key} = {value:.2f} ± {3 * sigma:.2f} px (3σ), {100 * rel:.2f} % of the value "
+                            f"{key} = {value:.2f} ± {3 * sigma:.2f} px (3σ, {which}), {100 * rel:.2f} % of the value "
                             f"(limit {100 * conf_max_rel:.0f} %)"))
     pts = np.concatenate([v.image_points_px for v in result.views])
     counts = coverage_counts(pts, result.image_size, grid)

@@ -16,6 +16,7 @@ import numpy as np
 
 from vantage.core import averaging as avg
 from vantage.core import registration as reg_core
+from vantage.core import resampling
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, ViewPose
@@ -121,13 +122,18 @@ class LocationOutcome:
     dy_mean_mm: float = 0.0
     n_views: int = 0
     source_format: str | None = None
+    #: σ(ΔY), σ(error), resampled intrinsics σ, intrinsics mode and consistency (`uncertainty_dict` keys).
+    uncertainty: dict[str, Any] = field(default_factory=dict)
+    #: The jackknife of this location's own calibration (None: resampling off or too few views).
+    replicates: Any = field(default=None, repr=False)
 
     def used_views(self) -> list[ViewOutcome]:
         return [v for v in self.views if v.detected and not v.excluded and v.rvec is not None]
 
 
-def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
-    v = assess(result)
+def verdict_dict(result: CalibrationResult, std_resampled: Mapping[str, float | None] | None = None) -> dict[str, Any]:
+    """The quality verdict; its σ checks use the larger of the analytic and `std_resampled` σ (px)."""
+    v = assess(result, std_resampled=std_resampled)
     return {
         "ok": v.ok,
         "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
@@ -136,6 +142,11 @@ def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
         "worst_views": [{"stop": n, "rms_px": r} for n, r in v.worst_views],
         "warnings": list(v.warnings),
     }
+
+
+def displacement_of(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
+    """(ΔY sum mm, ΔY mean mm, n) over the used views, filling each view's corners and Δy."""
+    return _displacement(board, views)
 
 
 def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
@@ -153,10 +164,12 @@ def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float,
 def solve_location(
     label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
+    resample: int = resampling.DEFAULT_GROUPS,
 ) -> LocationOutcome:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
     `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
+    `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`).
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
     exclude = [s for s in exclude if s in corners]
@@ -179,9 +192,17 @@ def solve_location(
         o.rvec, o.tvec_mm, o.rms_px, o.residuals_px = vr.rvec, vr.tvec_mm, vr.rms_px, vr.residuals_px
     views = [outcomes[s] for s in sorted(outcomes)]
     dsum, dmean, n = _displacement(board, views)
+    reps = resampling.resample_calibration(result, resample) if resample else None
+    used = {c.name: c for c in result.correspondences}
+    dy_sigma = resampling.dy_uncertainty(
+        board, [used[v.name] for v in result.views], np.array([v.rvec for v in result.views]),
+        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps)
     return LocationOutcome(
         label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
-        views=views, std=dict(result.std), verdict=verdict_dict(result), dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n,
+        views=views, std=dict(result.std), verdict=verdict_dict(result, reps.std if reps else None),
+        dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, replicates=reps,
+        uncertainty={"std_resampled": reps.as_dict() if reps else None, "intrinsics_mode": "per_location",
+                     "intrinsics_source": "own calibration", **dy_sigma.as_dict()},
     )
 
 
@@ -246,6 +267,18 @@ def register_location(
     c = np.array([centres[s] for s in shared])
     p = np.array([tracker[s] for s in shared])
     return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)  # type: ignore[arg-type]
+
+
+def error_sigma(board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray],
+                r: reg_core.Registration | None) -> float | None:
+    """Jackknife σ (mm) of the location's overall detection error over its registered stops (None: no
+    registration or fewer than 4 stops); see `vantage.core.resampling.error_jackknife`."""
+    if r is None:
+        return None
+    centres = centres_by_stop(board, outcome.views)
+    stops = list(r.stops)
+    return resampling.error_jackknife(np.array([centres[s] for s in stops]), np.array([tracker[s] for s in stops]),
+                                      r.degenerate)
 
 
 def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
@@ -363,6 +396,7 @@ def apply_outcome(location: CameraLocation, outcome: LocationOutcome, image_ids:
         row.corners_cam_mm, row.dy_mm = _list(vo.corners_cam_mm), vo.dy_mm
     location.delta_y_sum_mm, location.delta_y_mean_mm = outcome.dy_sum_mm, outcome.dy_mean_mm
     location.n_views, location.rms_px = outcome.n_views, m.rms_px
+    location.uncertainty = dict(outcome.uncertainty) or None
 
 
 def _put_registration(location: CameraLocation, row: Registration) -> None:

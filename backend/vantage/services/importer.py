@@ -26,12 +26,14 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis, cleanup
+from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
@@ -118,6 +120,7 @@ def extraction_order(folder: SessionFolder) -> list[PurePosixPath]:
     images location by location, then bursts), for `ZipExtraction(first=...)`."""
     rels: list[Path] = [Path(MANIFEST_NAME)] + ([folder.tracker_csv] if folder.tracker_csv else [])
     rels += [f.calibration for f in folder.locations.values() if f.calibration is not None]
+    rels += ([folder.intrinsics_file] if folder.intrinsics_file else []) + list(folder.intrinsics_images.values())
     rels += [rel for loc in folder.manifest.locations for rel in folder.locations[loc.label].images.values()]
     rels += [rel for loc in folder.manifest.locations for ps in folder.locations[loc.label].bursts.values()
              for rel in ps]
@@ -172,6 +175,13 @@ class AnalysisOptions:
     detector: str
     options: CalibrationOptions
     registration: str
+    #: `analysis.intrinsics` (vantage.services.intrinsics); sessions stored before it were per_location.
+    intrinsics: str = "per_location"
+    #: Jackknife groups of the resampled σ (0: no resampling), `vantage.core.resampling.DEFAULT_GROUPS`.
+    resample: int = resampling.DEFAULT_GROUPS
+    #: In `file` mode: the intrinsics file, or the intrinsics image set (stop → path), under the root.
+    intrinsics_file: Path | None = None
+    intrinsics_images: dict[str, Path] | None = None
 
 
 def analyse_locations(
@@ -186,6 +196,8 @@ def analyse_locations(
     """
     lo, hi = span
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
+    images.update({(intrinsics_svc.INTRINSICS_KEY, stop): root / rel
+                   for stop, rel in (opts.intrinsics_images or {}).items()})
     progress(lo, f"detecting the board in {len(images)} images")
 
     def on_detect(done: int, total: int) -> None:
@@ -209,9 +221,8 @@ def analyse_locations(
                 raise InvalidInputError(f"session.json: location {loc_in.label} excludes stop(s) "
                                         f"{', '.join(unknown)}, which have no detected board")
             outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
-                                              exclude=loc_in.exclude)
-        registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
-        return outcome, registration
+                                              exclude=loc_in.exclude, resample=opts.resample)
+        return outcome
 
     n = len(locations)
     progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
@@ -220,10 +231,19 @@ def analyse_locations(
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
         solved = [pool.submit(solve, loc_in) for loc_in in locations]
         try:
-            outcomes = [fut.result() for fut in solved]
+            solved_outcomes = [fut.result() for fut in solved]
         finally:
             for fut in solved:
                 fut.cancel()
+    progress(lo + 0.72 * (hi - lo), f"intrinsics: {opts.intrinsics}")
+    file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
+    intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample, file_shared)
+    outcomes = []
+    for outcome in solved_outcomes:
+        registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
+        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
+        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+        outcomes.append((outcome, registration))
     results: dict[str, Any] = {}
     for i, (loc_in, (outcome, registration)) in enumerate(zip(locations, outcomes, strict=True)):
         f = files[loc_in.label]
@@ -240,13 +260,32 @@ def analyse_locations(
     return results
 
 
+def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dict[tuple[str, str], Any],
+                outcomes: list[Any], ready: Ready) -> intrinsics_svc.SharedModel | None:
+    """The camera model of `file` mode: the intrinsics file, or a calibration of the intrinsics image set."""
+    if opts.intrinsics != "file":
+        return None
+    sizes = sorted({o.image_size for o in outcomes})
+    if len(sizes) != 1:
+        raise InvalidInputError("analysis.intrinsics 'file': the locations' images must share one size, got "
+                                + ", ".join(f"{w}×{h}" for w, h in sizes))
+    if opts.intrinsics_file is not None:
+        return intrinsics_svc.file_model(ready(root / opts.intrinsics_file), sizes[0], opts.intrinsics_file.name)
+    dets = {stop: d for (key, stop), d in detections.items() if key == intrinsics_svc.INTRINSICS_KEY}
+    unreadable = sorted(s for s, d in dets.items() if d.reason == "unreadable")
+    if unreadable:
+        raise InvalidInputError(f"intrinsics/{unreadable[0]}: {dets[unreadable[0]].message}")
+    return intrinsics_svc.image_set_model(board, dets, sizes[0], opts.options, opts.resample)
+
+
 def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress,
                    live: Any = None, ready: Ready = _on_disk) -> dict[str, Any]:
     """Analyse every location of `folder`; returns the board, tracker points and per-location results."""
     m = folder.manifest
     board = analysis.board_from_manifest(m.board)
     opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
-                           m.analysis.registration)
+                           m.analysis.registration, intrinsics=m.analysis.intrinsics, resample=settings.resample,
+                           intrinsics_file=folder.intrinsics_file, intrinsics_images=folder.intrinsics_images)
     tracker = _tracker(folder, ready)
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
                                 progress, live, ready=ready)

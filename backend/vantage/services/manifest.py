@@ -79,6 +79,9 @@ class AnalysisIn(_Strict):
     dist_model: Literal["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"] = "k1k2p1p2k3"
     detector: Literal["classic", "sb"] = "classic"
     registration: Literal["svd", "simplex"] = "svd"
+    intrinsics: Literal["per_location", "shared", "file"] = Field(
+        default="shared", description="one camera model per location, one joint model for all, or the model of "
+                                      "intrinsics.yml / the intrinsics/ image set (README \"Intrinsics\")")
 
 
 class Manifest(_Strict):
@@ -161,6 +164,9 @@ class SessionFolder:
     manifest: Manifest
     locations: dict[str, LocationFiles]
     tracker_csv: Path | None
+    #: `analysis.intrinsics: "file"`: the intrinsics file, or the intrinsics image set (stop → image).
+    intrinsics_file: Path | None = None
+    intrinsics_images: dict[str, Path] = field(default_factory=dict)
 
 
 def _stop_id(path: Path, where: str) -> str:
@@ -184,7 +190,10 @@ def scan_folder(root: Path) -> SessionFolder:
         raise InvalidInputError(f"no {MANIFEST_NAME} at the top of the session folder (or zip)")
     manifest = parse_manifest(manifest_path.read_bytes())
     declared = {loc.label for loc in manifest.locations}
+    intrinsics_file, intrinsics_images = scan_intrinsics(root, manifest, declared)
     for child in sorted(root.iterdir()):
+        if child.name == INTRINSICS_DIR and INTRINSICS_DIR not in declared:
+            continue
         if child.is_dir() and child.name not in declared and not child.name.startswith((".", "__MACOSX")):
             raise InvalidInputError(
                 f"folder {child.name}/ is not a location of {MANIFEST_NAME} (locations: {', '.join(sorted(declared))})"
@@ -196,7 +205,50 @@ def scan_folder(root: Path) -> SessionFolder:
         locations[loc.label] = files
     tracker = root / TRACKER_NAME
     return SessionFolder(root=root, manifest=manifest, locations=locations,
-                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None)
+                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None,
+                         intrinsics_file=intrinsics_file, intrinsics_images=intrinsics_images)
+
+
+INTRINSICS_STEM = "intrinsics"
+INTRINSICS_DIR = "intrinsics"
+
+
+def scan_intrinsics(root: Path, manifest: Manifest, declared: set[str]) -> tuple[Path | None, dict[str, Path]]:
+    """The intrinsics file (`intrinsics.yml`, any calibration suffix) or image set (`intrinsics/`) at the top
+    of the layout. `analysis.intrinsics: "file"` needs exactly one of them; other modes refuse both."""
+    files = sorted(p for p in root.iterdir() if p.is_file() and p.stem.lower() == INTRINSICS_STEM
+                   and p.suffix.lower() in CALIBRATION_SUFFIXES)
+    folder = root / INTRINSICS_DIR
+    has_folder = folder.is_dir() and INTRINSICS_DIR not in declared
+    mode = manifest.analysis.intrinsics
+    if mode != "file":
+        if files or has_folder:
+            given = files[0].name if files else f"{INTRINSICS_DIR}/"
+            raise InvalidInputError(f"{given}: intrinsics given but {MANIFEST_NAME} analysis.intrinsics is {mode!r}; "
+                                    "set it to \"file\" to use them, or leave them out")
+        return None, {}
+    if len(files) + has_folder > 1:
+        names = [p.name for p in files] + ([f"{INTRINSICS_DIR}/"] if has_folder else [])
+        raise InvalidInputError("analysis.intrinsics \"file\": give one of intrinsics.yml or intrinsics/, got "
+                                + " and ".join(names))
+    if files:
+        return files[0].relative_to(root), {}
+    if not has_folder:
+        raise InvalidInputError(f"{MANIFEST_NAME}: analysis.intrinsics is \"file\" but there is no intrinsics.yml "
+                                f"(or .json/.xml/.cameramodel) and no {INTRINSICS_DIR}/ folder of board images at the "
+                                "top of the session")
+    images: dict[str, Path] = {}
+    for path in sorted(folder.iterdir()):
+        rel = path.relative_to(root)
+        if path.name.startswith("."):
+            continue
+        if path.is_dir() or path.suffix.lower() not in IMAGE_SUFFIXES:
+            raise InvalidInputError(f"{rel}: only board images ({', '.join(IMAGE_SUFFIXES)}) may sit in "
+                                    f"{INTRINSICS_DIR}/")
+        images[_stop_id(path, str(rel))] = rel
+    if not images:
+        raise InvalidInputError(f"{INTRINSICS_DIR}/: no images; it needs board images that fill the frame")
+    return None, images
 
 
 def scan_location(root: Path, label: str) -> LocationFiles:

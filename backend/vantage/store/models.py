@@ -207,6 +207,10 @@ class CameraLocation(Base):
     n_views: Mapped[int | None] = mapped_column(Integer, nullable=True)
     overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # Resampled uncertainty and the intrinsics decision (vantage.services.analysis.uncertainty_dict): σ of
+    # ΔY (mm) and of the overall error (mm), jackknife σ of the intrinsics (px), the intrinsics mode, the
+    # location's own intrinsics and their consistency with the shared ones. None: analysed before it existed.
+    uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
     session: Mapped[Session] = relationship(back_populates="locations")
     calibration: Mapped[Calibration | None] = relationship(

@@ -1,0 +1,206 @@
+"""The session's intrinsics decision (`analysis.intrinsics` of session.json) applied to solved locations.
+
+* `per_location`: each location keeps its own calibration (the paper's method).
+* `shared`: one joint calibration over the views of every image-based location; every location's poses,
+  Δy and ΔY come from that one camera model.
+* `file`: the model of `intrinsics.yml` (any supported format) or of the `intrinsics/` image set, with
+  every view posed by solvePnP + LM under it.
+
+In every mode each image-based location's own intrinsics are compared with the shared ones (the joint
+solve, or the file's model) in units of their combined σ (`vantage.core.intrinsics.consistency`). The
+results go into `LocationOutcome.uncertainty` (stored as `camera_location.uncertainty`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vantage.core import intrinsics as intr
+from vantage.core import resampling
+from vantage.core.board import Board
+from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
+from vantage.core.camera_model import CameraModel, ViewPose
+from vantage.core.detection import Detection
+from vantage.errors import CalibrationError, InvalidInputError
+from vantage.services.analysis import MIN_VIEWS, LocationOutcome, displacement_of, verdict_dict
+from vantage.store.models import CalibrationSource
+
+DEFAULT_MODE = "shared"
+#: Key prefix of the intrinsics image set in `detect_many` (no location label can contain "/").
+INTRINSICS_KEY = "/intrinsics"
+
+
+@dataclass
+class SharedModel:
+    """The camera model every location shares in `shared` / `file` mode, with σ (px) and its jackknife."""
+
+    model: CameraModel
+    std: dict[str, float | None]
+    replicates: resampling.IntrinsicsReplicates | None
+    source: str  # "joint solve over N views of K locations", "intrinsics.yml", "intrinsics/ (N images)"
+    result: CalibrationResult | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        m = self.model
+        return {"fx": m.fx, "fy": m.fy, "cx": m.cx, "cy": m.cy, "dist": m.dist.tolist(), "std": self.std,
+                "std_resampled": self.replicates.as_dict() if self.replicates else None, "source": self.source}
+
+
+def used_views(board: Board, outcome: LocationOutcome) -> list[ViewCorrespondence]:
+    """The correspondences of the views `outcome` calibrated with (detected, not excluded), by stop."""
+    obj = board.object_points()
+    return [ViewCorrespondence(v.stop, np.asarray(v.corners_px, dtype=np.float64), obj)
+            for v in outcome.views if v.detected and not v.excluded and v.corners_px is not None]
+
+
+def _image_based(outcomes: list[LocationOutcome]) -> list[LocationOutcome]:
+    return [o for o in outcomes if o.source == CalibrationSource.IMAGES]
+
+
+def _max_std(std: dict[str, Any], resampled: dict[str, Any] | None) -> dict[str, float | None]:
+    out: dict[str, float | None] = {}
+    for k in ("fx", "fy", "cx", "cy"):
+        a, b = std.get(k), (resampled or {}).get(k)
+        out[k] = None if a is None else max(float(a), float(b)) if b is not None else float(a)
+    return out
+
+
+def joint_model(board: Board, outcomes: list[LocationOutcome], options: CalibrationOptions,
+                resample: int) -> SharedModel | None:
+    """The joint calibration over every image-based location's used views (None with fewer than 2 such
+    locations' views in one image size — then there is nothing to share)."""
+    located = _image_based(outcomes)
+    sizes = {o.image_size for o in located}
+    if len(sizes) > 1:
+        raise InvalidInputError(f"analysis.intrinsics 'shared': locations have different image sizes "
+                                f"({', '.join(f'{o.label} {o.image_size[0]}×{o.image_size[1]}' for o in located)}); "
+                                "one camera gives one size")
+    if not located:
+        return None
+    views = {o.label: used_views(board, o) for o in located}
+    result = intr.joint_calibrate(views, located[0].image_size, options, board=board)
+    reps = resampling.resample_calibration(result, resample) if resample else None
+    n = sum(len(v) for v in views.values())
+    return SharedModel(result.camera_model(), dict(result.std), reps,
+                       f"joint solve over {n} views of {len(located)} location(s)", result)
+
+
+def file_model(path: Path, image_size: tuple[int, int], name: str) -> SharedModel:
+    """The model of an intrinsics file; its image size must equal the session's images'."""
+    from vantage.core.formats import detect_format, read_model
+
+    try:
+        model = read_model(path, detect_format(path.read_bytes(), path.name))
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{name}: {exc}") from None
+    if tuple(model.image_size) != tuple(image_size):
+        raise InvalidInputError(f"{name}: the model is for {model.image_size[0]}×{model.image_size[1]} px images, "
+                                f"the session's images are {image_size[0]}×{image_size[1]} px")
+    return SharedModel(model, {k: None for k in ("fx", "fy", "cx", "cy")}, None, name)
+
+
+def image_set_model(board: Board, detections: dict[str, Detection], image_size: tuple[int, int],
+                    options: CalibrationOptions, resample: int, name: str = "intrinsics/") -> SharedModel:
+    """The model of the dedicated intrinsics image set (stop → detection), with its jackknife σ."""
+    sizes = {d.image_size for d in detections.values() if d.found}
+    if sizes and sizes != {tuple(image_size)}:
+        got = ", ".join(f"{w}×{h}" for w, h in sorted(sizes))
+        raise InvalidInputError(f"{name}: images are {got} px, the session's images are "
+                                f"{image_size[0]}×{image_size[1]} px")
+    found = {s: d for s, d in detections.items() if d.found}
+    if len(found) < MIN_VIEWS:
+        raise InvalidInputError(f"{name}: the board was found in {len(found)} of {len(detections)} image(s), "
+                                f"at least {MIN_VIEWS} usable views are needed (10–20 that fill the frame are best)")
+    obj = board.object_points()
+    views = [ViewCorrespondence(s, np.asarray(d.corners_px, dtype=np.float64), obj) for s, d in sorted(found.items())]
+    try:
+        result = calibrate(views, image_size, options, board=board)
+    except CalibrationError as exc:
+        raise InvalidInputError(f"{name}: {exc}") from None
+    reps = resampling.resample_calibration(result, resample) if resample else None
+    return SharedModel(result.camera_model(), dict(result.std), reps, f"{name} ({len(views)} images)", result)
+
+
+def _repose(board: Board, outcome: LocationOutcome, shared: SharedModel, poses: dict[str, tuple]) -> None:
+    """Put the shared model and `poses` (stop → (rvec, tvec, rms, residuals)) into `outcome`, recompute ΔY."""
+    m = shared.model
+    for v in outcome.views:
+        if v.stop in poses:
+            v.rvec, v.tvec_mm, v.rms_px, v.residuals_px = poses[v.stop]
+    used = [v for v in outcome.views if v.stop in poses]
+    rms = float(np.sqrt(np.mean([float(np.mean(np.sum(np.asarray(v.residuals_px) ** 2, axis=1))) for v in used])))
+    outcome.model = CameraModel(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist=m.dist.copy(), dist_model=m.dist_model,
+                                image_size=m.image_size, skew=m.skew, rms_px=rms,
+                                views=[ViewPose(v.stop, v.rvec, v.tvec_mm, v.rms_px) for v in used])  # type: ignore[arg-type]
+    outcome.std = dict(shared.std)
+    outcome.dy_sum_mm, outcome.dy_mean_mm, outcome.n_views = displacement_of(board, outcome.views)
+
+
+def _dy_sigma(board: Board, outcome: LocationOutcome, shared: SharedModel | None) -> dict[str, Any]:
+    views = used_views(board, outcome)
+    by = {v.stop: v for v in outcome.views}
+    rv = np.array([by[v.name].rvec for v in views])
+    tv = np.array([by[v.name].tvec_mm for v in views])
+    if shared is None:  # the location's own model and its own jackknife
+        reps = outcome.replicates
+        K, dist = outcome.model.K, outcome.model.dist
+    else:
+        reps, K, dist = shared.replicates, shared.model.K, shared.model.dist
+    return resampling.dy_uncertainty(board, views, rv, tv, K, dist, reps).as_dict()
+
+
+def apply_mode(mode: str, board: Board, outcomes: list[LocationOutcome], options: CalibrationOptions,
+               resample: int, file_shared: SharedModel | None = None) -> SharedModel | None:
+    """Apply `mode` to the solved `outcomes` (each from `solve_location`, its own calibration) in place.
+
+    Fills every outcome's `uncertainty` with σ(ΔY), the mode, its own intrinsics and the consistency
+    check. `file_shared` is the file's model in `file` mode. Returns the shared model (None in
+    per_location mode without two image-based locations to compare).
+    """
+    if mode not in intr.MODES:
+        raise InvalidInputError(f"analysis.intrinsics must be one of {', '.join(intr.MODES)}, got {mode!r}")
+    if mode == "file":
+        if file_shared is None:
+            raise InvalidInputError("analysis.intrinsics is 'file' but neither intrinsics.yml nor "
+                                    "intrinsics/ was given")
+        shared: SharedModel | None = file_shared
+    else:
+        # The joint solve is the reference of the consistency check in per_location mode too (no resampling
+        # there: the check's σ is dominated by the location's own).
+        shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0) \
+            if len(_image_based(outcomes)) >= 2 or mode == "shared" else None
+    for o in _image_based(outcomes):
+        own = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
+               "std": dict(o.std), "std_resampled": o.uncertainty.get("std_resampled"),
+               "rms_px": o.model.rms_px, "verdict": o.verdict}
+        own_std = _max_std(o.std, o.uncertainty.get("std_resampled"))
+        check = None
+        if shared is not None:
+            check = intr.consistency(o.label, own, own_std, vars(shared.model),
+                                     _max_std(shared.std, shared.replicates.as_dict() if shared.replicates else None))
+        if mode == "shared" and shared is not None and shared.result is not None:
+            poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
+                intr.split_views(shared.result, o.label),
+                [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
+            _repose(board, o, shared, poses)
+            o.verdict = verdict_dict(shared.result, shared.replicates.std if shared.replicates else None)
+        elif mode == "file" and shared is not None:
+            posed = intr.poses_under_model(used_views(board, o), shared.model.K, shared.model.dist)
+            _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
+            o.verdict = verdict_dict(shared.result, shared.replicates.std if shared.replicates else None) \
+                if shared.result is not None else {}
+        o.uncertainty.update(_dy_sigma(board, o, None if mode == "per_location" else shared))
+        o.uncertainty.update({
+            "intrinsics_mode": mode, "intrinsics_source": "own calibration" if mode == "per_location"
+            else shared.source if shared else None,
+            "own_intrinsics": own, "consistency": check.as_dict() if check else None,
+            "shared_intrinsics": shared.as_dict() if shared else None,
+        })
+        if mode != "per_location" and shared is not None:
+            o.uncertainty["std_resampled"] = shared.replicates.as_dict() if shared.replicates else None
+    return shared
+
