@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
+from vantage.core import recommendation as rec_core
 from vantage.errors import VantageError
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation, Registration
@@ -60,6 +61,7 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
             "verdict": cal.verdict,
         },
         "registration": _registration_dict(reg) if reg else None,
+        "uncertainty": loc.uncertainty,
         "averaging": [
             {"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
              "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
@@ -167,6 +169,45 @@ def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | 
     return out
 
 
+def _location_input(loc: CameraLocation) -> rec_core.LocationInput:
+    """The recommendation's view of one stored location (σ from `camera_location.uncertainty`)."""
+    u = loc.uncertainty or {}
+    reg = _primary_registration(loc)
+    check = u.get("consistency") or {}
+    trials = [t for t in loc.averaging_trials]
+    tracker_criterion = any(t.overall_mm is not None for t in trials)
+    points = tuple(rec_core.AveragingPoint(t.n_frames, float(t.overall_mm if tracker_criterion else t.pose_scatter_mm))
+                   for t in trials if (t.overall_mm if tracker_criterion else t.pose_scatter_mm) is not None)
+    return rec_core.LocationInput(
+        label=loc.label, d_mm=loc.d_mm, dY_mm=loc.delta_y_mean_mm,  # type: ignore[arg-type]
+        dY_sigma_mm=u.get("dY_mean_sigma_mm"), error_mm=loc.overall_error_mm,
+        error_sigma_mm=u.get("overall_error_sigma_mm") if loc.overall_error_mm is not None else None,
+        error_source="tracker" if loc.overall_error_mm is not None else None, is_reference=loc.is_reference,
+        degenerate_registration=bool(reg and reg.degenerate),
+        intrinsics_message=check.get("message") if check.get("flagged") else None,
+        averaging=points, averaging_criterion=trials[0].criterion if trials else None)
+
+
+def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
+    """The report's `recommendation` (vantage.core.recommendation), None before two analysed locations."""
+    located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
+    r = rec_core.recommend([_location_input(loc) for loc in located])
+    return r.as_dict() if r else None
+
+
+def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
+    """Which intrinsics mode produced the numbers, the shared model, and each location's consistency check."""
+    mode = (session.analysis or {}).get("intrinsics", "per_location")
+    per = {loc.label: (loc.uncertainty or {}) for loc in session.locations}
+    shared = next((u.get("shared_intrinsics") for u in per.values() if u.get("shared_intrinsics")), None)
+    return {
+        "mode": mode, "shared": shared,
+        "by_location": {label: u.get("intrinsics_mode") for label, u in per.items()},
+        "consistency": [u["consistency"] for u in per.values() if u.get("consistency")],
+        "inconsistent": [label for label, u in per.items() if (u.get("consistency") or {}).get("flagged")],
+    }
+
+
 def build_report(db: Session, session_id: int, with_label: str | None = None) -> dict[str, Any]:
     session = get_session(db, session_id)
     b, c = session.board_spec, session.camera
@@ -192,6 +233,8 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         "prediction": prediction,
         "averaging_best": best_n,
         "evidence": evidence_dict(session, prediction.get("d0_mm")),
+        "recommendation": recommendation_dict(session),
+        "intrinsics": intrinsics_dict(session),
         "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",
                   "dY": "mean over views unless the key says sum"},
     }

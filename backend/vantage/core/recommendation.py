@@ -1,0 +1,287 @@
+"""One recommendation from all the evidence: where to mount the camera, how sure, which N, what disagrees.
+
+Input is plain per-location data (`LocationInput`: d, ΔY ± σ, a measured error ± σ with the name of
+its source — "tracker" today, any other source such as a hand-eye error later — flags), so every source of
+evidence plugs in the same way. Output (`Recommendation.as_dict`) is the report's `recommendation`:
+
+* the position d0 (mm from the reference) with its interval, from the first estimate that exists of
+  `bracket` (the zero crossing between the two locations where ΔY changes sign, σ(ΔY) of both propagated
+  by Fieller, plus a curvature term from the nearest third location), `weighted_lsq` (the line weighted
+  by 1/σ(ΔY)², Fieller interval) and `two_point` (the paper's reference + nearest location);
+* `averaging`: one N for that position (`recommend_averaging`);
+* `conflicts`: one sentence per disagreement in the evidence, each saying what it means for the decision
+  — never empty when the evidence disagrees.
+
+Lengths mm (d from the reference location unless a name says otherwise); σ one standard deviation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from vantage.core import prediction as pred
+from vantage.errors import VantageError
+
+BASES = ("bracket", "weighted_lsq", "two_point")
+#: Two measured errors closer than this many combined σ are "within the noise".
+NOISE_SIGMAS = 2.0
+
+
+@dataclass(frozen=True)
+class AveragingPoint:
+    """One averaging level of a location's study: N frames and the criterion's value (smaller is better)."""
+
+    n_frames: int
+    value: float
+
+
+@dataclass(frozen=True)
+class LocationInput:
+    """Everything the recommendation uses of one location.
+
+    `d_mm`: along the rail (any origin, mm); `dY_mm` ± `dY_sigma_mm` (None: unknown); `error_mm` ±
+    `error_sigma_mm` the measured detection error (None: not measured) from `error_source` ("tracker", …);
+    `degenerate_registration`: the error's registration could not fix all rotations; `intrinsics_message`:
+    set when the location's own intrinsics disagree with the shared model (the sentence to show);
+    `averaging`: its frame-averaging study (empty: none), `averaging_criterion` what its values measure.
+    """
+
+    label: str
+    d_mm: float
+    dY_mm: float
+    dY_sigma_mm: float | None = None
+    error_mm: float | None = None
+    error_sigma_mm: float | None = None
+    error_source: str | None = None
+    is_reference: bool = False
+    degenerate_registration: bool = False
+    intrinsics_message: str | None = None
+    averaging: tuple[AveragingPoint, ...] = ()
+    averaging_criterion: str | None = None
+
+
+@dataclass
+class Recommendation:
+    """The decision (see the module docstring); `estimates` holds every basis that could be computed."""
+
+    d_mm: float | None
+    interval_mm: tuple[float, float] | None
+    confidence: float
+    basis: str | None
+    nearest_location: str | None
+    move_mm: float | None
+    from_location: str
+    averaging: dict[str, Any] | None
+    conflicts: list[str]
+    summary: str
+    estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "d_mm": self.d_mm, "interval_mm": list(self.interval_mm) if self.interval_mm else None,
+            "confidence": self.confidence, "basis": self.basis, "nearest_location": self.nearest_location,
+            "move_mm": self.move_mm, "from_location": self.from_location, "averaging": self.averaging,
+            "conflicts": list(self.conflicts), "summary": self.summary, "estimates": self.estimates,
+        }
+
+
+def _cm(mm: float) -> str:
+    return f"{mm / 10:.1f} cm"
+
+
+def _interval_text(iv: tuple[float, float] | None) -> str:
+    return "unbounded" if iv is None else f"{iv[0] / 10:.1f} … {iv[1] / 10:.1f} cm"
+
+
+def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
+               notes: list[str]) -> dict[str, dict[str, Any]]:
+    """Every basis that can be computed, d in mm from the reference."""
+    rows = [pred.LocationSigma(x.label, x.d_mm - ref.d_mm, x.dY_mm, x.dY_sigma_mm) for x in locs]
+    out: dict[str, dict[str, Any]] = {}
+    try:
+        c = pred.bracket_crossing(rows, confidence)
+        if c is not None:
+            out["bracket"] = {"d_mm": c.d0_mm, "interval_mm": c.interval_mm, "between": list(c.labels),
+                              "model_mm": c.model_mm, "third": c.third, "noise_interval_mm": c.noise_interval_mm}
+    except VantageError as exc:
+        notes.append(f"bracket: {exc}")
+    if len(rows) >= 3:
+        sig = [r.sigma_mm for r in rows]
+        try:
+            if all(s is not None and s > 0 for s in sig):
+                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)  # type: ignore[arg-type]
+                out["weighted_lsq"] = {"d_mm": w.d0_mm, "interval_mm": w.d0_interval_mm(), "weighted": True,
+                                       "f_mm_per_mm": w.f_mm_per_mm, "chi2": w.chi2, "dof": w.dof, "scale": w.scale}
+            else:  # no σ(ΔY) stored: the ordinary line, its interval from the scatter
+                f = pred.fit_line([r.d_mm for r in rows], [r.dY_mm for r in rows], confidence)
+                out["weighted_lsq"] = {"d_mm": f.d0_mm, "interval_mm": f.d0_interval_mm(), "weighted": False,
+                                       "f_mm_per_mm": f.f_mm_per_mm}
+        except VantageError as exc:
+            notes.append(f"least squares: {exc}")
+    others = sorted((r for r in rows if r.label != ref.label), key=lambda r: abs(r.d_mm))
+    if others:
+        try:
+            c = pred.two_point_crossing(rows, ref.label, others[0].label, confidence)
+            out["two_point"] = {"d_mm": c.d0_mm, "interval_mm": c.interval_mm, "between": list(c.labels),
+                                "model_mm": c.model_mm, "third": c.third}
+        except VantageError as exc:
+            notes.append(f"two-point: {exc}")
+    return out
+
+
+def _halfwidth(e: dict[str, Any]) -> float | None:
+    iv = e.get("interval_mm")
+    if iv is None:
+        return None
+    return max(abs(e["d_mm"] - iv[0]), abs(iv[1] - e["d_mm"]))
+
+
+def _error_text(x: LocationInput) -> str:
+    s = f" ± {x.error_sigma_mm:.3f}" if x.error_sigma_mm is not None else ""
+    return f"{x.error_mm:.3f}{s} mm"
+
+
+def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, dict[str, Any]], basis: str | None,
+                 d_mm: float | None, interval: tuple[float, float] | None, confidence: float = 0.95) -> list[str]:
+    """One sentence per disagreement in the evidence (module docstring); `d_mm` from the reference."""
+    out: list[str] = []
+    if len(locs) < 3:
+        where = f" near {_cm(d_mm)}" if d_mm is not None else ""
+        out.append(f"Only {len(locs)} location(s) measured: the straight-line model of ΔY cannot be checked and "
+                   f"the position rests on two points; measure a third location{where}.")
+    if basis is not None and d_mm is not None:
+        if interval is None:
+            out.append(f"The data do not bound the optimum at {100 * confidence:.0f} %: ΔY changes too little against "
+                       "its σ; treat the position as a rough guide and measure locations further apart.")
+        lo = min(x.d_mm for x in locs) - ref.d_mm
+        hi = max(x.d_mm for x in locs) - ref.d_mm
+        if d_mm < lo or d_mm > hi:
+            end = min(locs, key=lambda x: x.d_mm) if d_mm < lo else max(locs, key=lambda x: x.d_mm)
+            out.append(f"The optimum ({_cm(d_mm)}) lies {_cm(abs(d_mm - (end.d_mm - ref.d_mm)))} beyond {end.label}, "
+                       "outside the measured rail: it is an extrapolation; measure a location near it before "
+                       "mounting.")
+    tp, ls = est.get("two_point"), est.get("weighted_lsq")
+    if tp is not None and ls is not None:
+        h1, h2 = _halfwidth(tp), _halfwidth(ls)
+        gap = abs(tp["d_mm"] - ls["d_mm"])
+        if h1 is not None and h2 is not None and gap > math.hypot(h1, h2):
+            out.append(f"The paper's two-point estimate ({'–'.join(tp['between'])}: {_cm(tp['d_mm'])}) and the "
+                       f"least-squares line ({_cm(ls['d_mm'])}) differ by {_cm(gap)}, more than their combined "
+                       f"interval (± {_cm(math.hypot(h1, h2))}): ΔY is not linear over the rail, so the "
+                       f"{(basis or 'weighted_lsq').replace('_', ' ')} estimate is used.")
+    measured = [x for x in locs if x.error_mm is not None]
+    if len(measured) >= 2:
+        best = min(measured, key=lambda x: x.error_mm)  # type: ignore[arg-type, return-value]
+        least_dy = min(measured, key=lambda x: abs(x.dY_mm))
+        if best.label != least_dy.label:
+            diff = float(least_dy.error_mm - best.error_mm)  # type: ignore[operator]
+            s = [x.error_sigma_mm for x in (best, least_dy)]
+            if all(v is not None for v in s):
+                comb = math.hypot(*s)  # type: ignore[arg-type]
+                noise = ("the difference is within the noise" if diff <= NOISE_SIGMAS * comb else
+                         f"the difference is {diff / comb:.1f}σ, larger than the noise: the ΔY rule does not hold "
+                         "here; check the measured errors before mounting")
+            else:
+                noise = "no σ is known for the errors, so it cannot be said whether the difference is noise"
+            out.append(f"The measured errors ({best.error_source or 'measured'}) favour {best.label} "
+                       f"({_error_text(best)}) over the ΔY optimum near {least_dy.label} ({_error_text(least_dy)}); "
+                       f"{noise}.")
+    degenerate = [x.label for x in locs if x.degenerate_registration]
+    if degenerate:
+        out.append(f"The registration is degenerate at {', '.join(degenerate)} (the robot stops are nearly "
+                   "collinear): the rotation about their line is not observable, so those measured errors "
+                   "understate the real ones and the error evidence is weak.")
+    for x in locs:
+        if x.intrinsics_message:
+            out.append(f"{x.intrinsics_message}: the intrinsics at {x.label} disagree with the shared camera "
+                       "model by more than 3σ, so its ΔY may rest on the wrong camera model.")
+    missing = [x.label for x in locs if x.dY_sigma_mm is None]
+    if missing and basis is not None:
+        out.append(f"No σ(ΔY) is known at {', '.join(missing)} (analysed without resampling): the interval comes "
+                   "from the locations' scatter about the line only.")
+    return out
+
+
+def recommend_averaging(locs: list[LocationInput], d_abs_mm: float) -> dict[str, Any] | None:
+    """One N for a camera at `d_abs_mm` (same origin as `LocationInput.d_mm`) from the studies nearby.
+
+    Each study's values are divided by its N = 1 value (so studies at different distances compare as
+    relative improvement); with a study on each side of the position the two relative curves are
+    interpolated linearly in d over the levels both have, else the nearest study is used alone. The N
+    with the least (interpolated) relative value is recommended. None without any study.
+    """
+    studies = [x for x in locs if x.averaging and any(p.n_frames == 1 and p.value > 0 for p in x.averaging)]
+    if not studies:
+        return None
+
+    def relative(x: LocationInput) -> dict[int, float]:
+        base = next(p.value for p in x.averaging if p.n_frames == 1)
+        return {p.n_frames: p.value / base for p in x.averaging if math.isfinite(p.value)}
+
+    def best_of(x: LocationInput) -> int:
+        r = relative(x)
+        return min(r, key=lambda n: (r[n], n))
+
+    left = [x for x in studies if x.d_mm <= d_abs_mm]
+    right = [x for x in studies if x.d_mm > d_abs_mm]
+    criterion = studies[0].averaging_criterion or "the study's criterion"
+    if left and right:
+        a, b = max(left, key=lambda x: x.d_mm), min(right, key=lambda x: x.d_mm)
+        wb = (d_abs_mm - a.d_mm) / (b.d_mm - a.d_mm)
+        ra, rb = relative(a), relative(b)
+        levels = sorted(set(ra) & set(rb))
+        if levels:
+            mixed = {n: (1 - wb) * ra[n] + wb * rb[n] for n in levels}
+            n_best = min(levels, key=lambda n: (mixed[n], n))
+            return {"n_frames": n_best, "from": [a.label, b.label], "weights": [1 - wb, wb],
+                    "basis": f"interpolated between the studies at {a.label} (best N = {best_of(a)}) and {b.label} "
+                             f"(best N = {best_of(b)}) with weights {1 - wb:.2f} / {wb:.2f}, each relative to its "
+                             f"N = 1 value; criterion: {criterion}."}
+    near = min(studies, key=lambda x: abs(x.d_mm - d_abs_mm))
+    n_best = best_of(near)
+    return {"n_frames": n_best, "from": [near.label], "weights": [1.0],
+            "basis": f"from the study at {near.label}, the nearest location with bursts "
+                     f"({abs(near.d_mm - d_abs_mm) / 10:.1f} cm away); criterion: {criterion}."}
+
+
+def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recommendation | None:
+    """The recommendation over `locations` (module docstring), or None without a reference and one other."""
+    locs = [x for x in locations if math.isfinite(x.dY_mm) and math.isfinite(x.d_mm)]
+    ref = next((x for x in locs if x.is_reference), None)
+    if ref is None or len(locs) < 2:
+        return None
+    notes: list[str] = []
+    est = _estimates(locs, ref, confidence, notes)
+    basis = next((b for b in BASES if b in est), None)
+    d_mm = est[basis]["d_mm"] if basis else None
+    interval = tuple(est[basis]["interval_mm"]) if basis and est[basis]["interval_mm"] else None
+    conflicts = conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)  # type: ignore[arg-type]
+    if basis is None or d_mm is None:
+        return Recommendation(None, None, confidence, None, None, None, ref.label, None,
+                              conflicts + [f"No position can be predicted: {'; '.join(notes)}."],
+                              "No recommendation: ΔY gives no zero crossing on these locations.", est)
+    d_abs = ref.d_mm + d_mm
+    nearest = min(locs, key=lambda x: abs(x.d_mm - d_abs))
+    averaging = recommend_averaging(locs, d_abs)
+    words = {"bracket": f"between {' and '.join(est['bracket']['between'])} where ΔY changes sign"
+             if "bracket" in est else "", "weighted_lsq": f"least-squares line over {len(locs)} locations",
+             "two_point": "two-point f, the paper's way"}[basis]
+    direction = "along the rail" if d_mm >= 0 else "back along the rail (before the reference)"
+    summary = (f"Mount the camera {_cm(abs(d_mm))} from {ref.label} {direction} "
+               f"({100 * confidence:.0f} % interval {_interval_text(interval)}; {words}); "
+               f"nearest measured location {nearest.label}.")
+    if averaging:
+        summary += f" Average N = {averaging['n_frames']} frames."
+    if conflicts:
+        summary += f" {len(conflicts)} caveat{'s' if len(conflicts) > 1 else ''} below."
+    for e in est.values():
+        if e.get("interval_mm") is not None:
+            e["interval_mm"] = list(e["interval_mm"])
+        if e.get("noise_interval_mm") is not None:
+            e["noise_interval_mm"] = list(e["noise_interval_mm"])
+    return Recommendation(d_mm=float(d_mm), interval_mm=interval, confidence=confidence, basis=basis,  # type: ignore[arg-type]
+                          nearest_location=nearest.label, move_mm=float(d_mm), from_location=ref.label,
+                          averaging=averaging, conflicts=conflicts, summary=summary, estimates=est)
+
