@@ -210,7 +210,13 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     reference = next(loc["label"] for loc in locations if loc["is_reference"])
     assert m.group(2) == reference
     x_cm = float(m.group(1)) * (-1 if m.group(3).startswith("back") else 1)
-    assert abs(x_cm - report["prediction"]["d0_mm"] / 10) <= 0.05 + 1e-9, (sentence, report["prediction"]["d0_mm"])
+    assert abs(x_cm - report["recommendation"]["d_mm"] / 10) <= 0.05 + 1e-9, (sentence, report["recommendation"])
+    # The headline box is the recommendation: its summary, and each conflict in the warning list.
+    assert page.inner_text("#rec-summary") == report["recommendation"]["summary"]
+    conflicts = report["recommendation"]["conflicts"]
+    assert page.locator("#rec-conflicts li").count() == len(conflicts)
+    if conflicts:
+        assert page.locator("#answer.has-conflicts").count() == 1
 
     _screenshot(page, "dashboard_session.png")
     assert unexpected_errors(watched, module_server) == []
@@ -419,8 +425,10 @@ def test_sessions_page_leads_with_the_latest_answer(uploaded: Uploaded, module_s
     page.goto(f"{module_server.url}/")
     sessions = _api(module_server, "/api/v1/sessions")
     assert uploaded.session_id in [s["id"] for s in sessions]
-    prediction = _api(module_server, f"/api/v1/sessions/{sessions[0]['id']}/report")["prediction"]
-    assert page.locator("#latest .headline").inner_text() == (prediction.get("sentence") or prediction["message"])
+    latest = _api(module_server, f"/api/v1/sessions/{sessions[0]['id']}/report")
+    prediction, recommendation = latest["prediction"], latest["recommendation"]
+    expected = recommendation["summary"] if recommendation else (prediction.get("sentence") or prediction["message"])
+    assert page.locator("#latest .headline").inner_text() == expected
     assert page.locator("#sessions tbody tr").count() == len(sessions)
     assert unexpected_errors(watched, module_server) == []
 

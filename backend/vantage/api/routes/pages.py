@@ -39,7 +39,9 @@ def sessions_page(request: Request, db: SessionDep) -> HTMLResponse:
     sessions = svc.list_sessions(db)
     latest = sessions[0] if sessions else None
     headline = report.prediction_dict(latest) if latest else None
-    return _render(request, "sessions.html", sessions=sessions, latest=latest, headline=headline)
+    recommendation = report.recommendation_dict(latest) if latest else None
+    return _render(request, "sessions.html", sessions=sessions, latest=latest, headline=headline,
+                   recommendation=recommendation)
 
 
 @router.get("/upload", response_class=HTMLResponse, name="upload_page")
