@@ -80,6 +80,20 @@ def _raw_name(files: Files, raw_name: bytes) -> bytes:
     return bytes(data.replace(old, raw_name))
 
 
+def _file_mode(files: Files, extra: Files) -> Files:
+    """`analysis.intrinsics: "file"` with `extra` files (an intrinsics file or intrinsics/ images)."""
+    return {**_manifest(files, lambda m: m.setdefault("analysis", {}).update(intrinsics="file")), **extra}
+
+
+def _intrinsics_yml(width: int, height: int) -> bytes:
+    from vantage.core.camera_model import CameraModel
+    from vantage.core.formats import write_model
+
+    model = CameraModel(fx=1650.0, fy=1650.0, cx=width / 2, cy=height / 2, dist=[-0.1, 0.05, 0, 0, 0],
+                        dist_model="k1k2p1p2k3", image_size=(width, height))
+    return write_model(model, "opencv", kind="yaml").encode()
+
+
 # (id, build(files) -> zip bytes, expected: ("http", status, needle) or ("job", needle))
 CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("zip-slip", lambda f: _zip({**f, "../evil.png": b"x"}), ("http", 422, "contains '..'")),
@@ -119,6 +133,18 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("no-usable-view", lambda f: _zip({**f, **{f"LOC2/0{i}.png": _png((960, 1280)) for i in range(1, 7)}}),
      ("job", "location LOC2: 0 usable view(s)")),
     ("too-few-views", lambda f: _zip(_drop_stops(f, 2)), ("job", "2 usable view(s), at least 3 needed")),
+    ("intrinsics-file-missing", lambda f: _zip(_file_mode(f, {})),
+     ("http", 422, "analysis.intrinsics is \"file\" but there is no intrinsics.yml")),
+    ("intrinsics-without-file-mode", lambda f: _zip({**f, "intrinsics.yml": _intrinsics_yml(1280, 960)}),
+     ("http", 422, "intrinsics.yml: intrinsics given but session.json analysis.intrinsics is 'shared'")),
+    ("intrinsics-file-and-folder", lambda f: _zip(_file_mode(f, {"intrinsics.yml": _intrinsics_yml(1280, 960),
+                                                                 "intrinsics/01.png": f["LOC1/01.png"]})),
+     ("http", 422, "give one of intrinsics.yml or intrinsics/")),
+    ("intrinsics-file-wrong-size", lambda f: _zip(_file_mode(f, {"intrinsics.yml": _intrinsics_yml(640, 480)})),
+     ("job", "intrinsics.yml: the model is for 640×480 px images, the session's images are 1280×960 px")),
+    ("intrinsics-folder-too-few", lambda f: _zip(_file_mode(f, {"intrinsics/a.png": f["LOC1/01.png"],
+                                                                "intrinsics/b.png": _png((960, 1280))})),
+     ("job", "intrinsics/: the board was found in 1 of 2 image(s), at least 3 usable views are needed")),
     ("tracker-missing-column", lambda f: _zip(_tracker(f, "stop,x_mm,y_mm\n01,1,2\n")), ("job", "missing column(s) z_mm")),
     ("tracker-extra-column", lambda f: _zip(_tracker(f, "\n".join(r + ",0" for r in _tracker_rows(f)))),
      ("job", "unexpected column(s)")),

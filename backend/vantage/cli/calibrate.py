@@ -28,6 +28,7 @@ from typing import Any
 import click
 import numpy as np
 
+from vantage.core import resampling
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import (
     CalibrationOptions,
@@ -97,9 +98,15 @@ def load_correspondences(path: Path) -> tuple[list[ViewCorrespondence], tuple[in
     return views, (w, h), board
 
 
-def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None = None) -> dict[str, Any]:
-    """The JSON document `vantage calibrate --json` prints (px, mm, radians)."""
-    verdict = assess(result)
+def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None = None,
+                   resample: int = resampling.DEFAULT_GROUPS) -> dict[str, Any]:
+    """The JSON document `vantage calibrate --json` prints (px, mm, radians).
+
+    `std_resampled` is the jackknife σ of fx, fy, cx, cy over at most `resample` view groups
+    (`vantage.core.resampling`; None when 0 or fewer than 3 views); the verdict's σ checks use the larger σ.
+    """
+    reps = resampling.resample_calibration(result, resample) if resample else None
+    verdict = assess(result, std_resampled=reps.std if reps else None)
     dys: list[float | None] = [None] * len(result.views)
     if result.board is not None and result.views:
         rv = np.array([v.rvec for v in result.views])
@@ -115,6 +122,7 @@ def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None 
                    "std_rvec": v.std_rvec.tolist(), "std_tvec": v.std_tvec_mm.tolist(),
                    "tilt_deg": math.degrees(v.tilt_rad), "dy_mm": dy} for v, dy in zip(result.views, dys, strict=True)],
         "std": result.std,
+        "std_resampled": reps.as_dict() if reps else None,
         "excluded": result.excluded,
         "verdict": verdict.as_dict(),
         "not_found": [{"name": d.name, "reason": d.reason, "message": d.message} for d in (not_found or [])],
@@ -130,8 +138,10 @@ def _print_table(doc: dict[str, Any]) -> None:
 
     w, h = doc["image_size"]
     click.echo(f"image {w}×{h} px, model {doc['dist_model']}, RMS {doc['rms_px']:.3f} px, {len(doc['views'])} views")
+    rs = doc.get("std_resampled") or {}
     for key in ("fx", "fy", "cx", "cy"):
-        click.echo(f"  {key:<3} {doc[key]:10.3f} px  {pm(key)}")
+        jk = f"  jackknife ± {3 * rs[key]:.2f} (3σ)" if rs.get(key) is not None else ""
+        click.echo(f"  {key:<3} {doc[key]:10.3f} px  {pm(key)}{jk}")
     click.echo("  dist " + " ".join(f"{d:+.5f}" for d in doc["dist"]))
     click.echo(f"{'view':<16} {'rms px':>8} {'tilt °':>7} {'dy mm':>9}")
     for v in sorted(doc["views"], key=lambda v: -v["rms_px"]):
@@ -161,10 +171,12 @@ def _print_table(doc: dict[str, Any]) -> None:
 @click.option("--exclude", multiple=True, metavar="NAME", help="Leave a view out (file name or stem); repeatable.")
 @click.option("--correspondences", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Calibrate from a JSON file of corner correspondences instead of images.")
+@click.option("--resample", type=click.IntRange(min=0), default=resampling.DEFAULT_GROUPS, show_default=True,
+              help="Jackknife groups (leave-one-group-out re-solves) for std_resampled; 0 disables.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None, dist_model: str,
                   detector: str, fix_aspect_ratio: bool, fix_principal_point: bool, zero_tangential: bool,
-                  exclude: tuple[str, ...], correspondences: Path | None, as_json: bool) -> None:
+                  exclude: tuple[str, ...], correspondences: Path | None, resample: int, as_json: bool) -> None:
     """Calibrate a camera (Zhang, OpenCV) from chessboard IMAGES, or from --correspondences FILE.json."""
     options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,  # type: ignore[arg-type]
                                  fix_principal_point=fix_principal_point, zero_tangential=zero_tangential)
@@ -197,7 +209,7 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
             result = calibrate_detections(detections, board, options, exclude=excl)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
-    doc = result_to_dict(result, not_found)
+    doc = result_to_dict(result, not_found, resample)
     if as_json:
         click.echo(json.dumps(doc, indent=2))
     else:

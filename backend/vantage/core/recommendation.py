@@ -125,14 +125,14 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
         try:
             c = pred.two_point_crossing(rows, ref.label, others[0].label, confidence)
             out["two_point"] = {"d_mm": c.d0_mm, "interval_mm": c.interval_mm, "between": list(c.labels),
-                                "model_mm": c.model_mm, "third": c.third}
+                                "model_mm": c.model_mm, "third": c.third, "noise_interval_mm": c.noise_interval_mm}
         except VantageError as exc:
             notes.append(f"two-point: {exc}")
     return out
 
 
-def _halfwidth(e: dict[str, Any]) -> float | None:
-    iv = e.get("interval_mm")
+def _halfwidth(e: dict[str, Any], key: str = "interval_mm") -> float | None:
+    iv = e.get(key)
     if iv is None:
         return None
     return max(abs(e["d_mm"] - iv[0]), abs(iv[1] - e["d_mm"]))
@@ -164,7 +164,9 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
                        "mounting.")
     tp, ls = est.get("two_point"), est.get("weighted_lsq")
     if tp is not None and ls is not None:
-        h1, h2 = _halfwidth(tp), _halfwidth(ls)
+        # The two-point's noise interval (σ(ΔY) alone): a gap beyond it and the line's interval is the
+        # curvature the two points cannot see.
+        h1, h2 = _halfwidth(tp, "noise_interval_mm"), _halfwidth(ls)
         gap = abs(tp["d_mm"] - ls["d_mm"])
         if h1 is not None and h2 is not None and gap > math.hypot(h1, h2):
             out.append(f"The paper's two-point estimate ({'–'.join(tp['between'])}: {_cm(tp['d_mm'])}) and the "

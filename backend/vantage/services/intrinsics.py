@@ -117,6 +117,12 @@ def image_set_model(board: Board, detections: dict[str, Detection], image_size: 
                                 f"at least {MIN_VIEWS} usable views are needed (10–20 that fill the frame are best)")
     obj = board.object_points()
     views = [ViewCorrespondence(s, np.asarray(d.corners_px, dtype=np.float64), obj) for s, d in sorted(found.items())]
+    return correspondence_set_model(board, views, image_size, options, resample, name)
+
+
+def correspondence_set_model(board: Board, views: list[ViewCorrespondence], image_size: tuple[int, int],
+                             options: CalibrationOptions, resample: int, name: str) -> SharedModel:
+    """The model of a dedicated intrinsics set of views (corners px, board frame mm) with its jackknife."""
     try:
         result = calibrate(views, image_size, options, board=board)
     except CalibrationError as exc:

@@ -1,0 +1,120 @@
+"""The recommendation: one scenario per disagreement in the evidence, each must produce its conflict;
+evidence that agrees produces none; the averaging N is interpolated for the recommended spot."""
+
+from __future__ import annotations
+
+import pytest
+
+from vantage.core.recommendation import AveragingPoint, LocationInput, recommend
+
+
+def _rail(dY: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
+          step: float = 250.0, **extra: dict) -> list[LocationInput]:
+    """Locations every `step` mm with the given ΔY (mm); errors from a tracker where given."""
+    out = []
+    for i, y in enumerate(dY):
+        kw = dict(extra.get(f"LOC{i + 1}", {}))
+        out.append(LocationInput(
+            label=f"LOC{i + 1}", d_mm=i * step, dY_mm=y, dY_sigma_mm=sigma, is_reference=i == 0,
+            error_mm=None if errors is None else errors[i], error_sigma_mm=None if errors is None else err_sigma,
+            error_source=None if errors is None else "tracker", **kw))
+    return out
+
+
+AGREEING = [30.0, 15.2, 0.4, -14.8, -30.1]  # a straight ΔY crossing zero near LOC3
+AGREEING_ERRORS = [0.090, 0.071, 0.052, 0.069, 0.088]  # least error at the least |ΔY|
+
+
+def test_agreeing_evidence_gives_no_conflict() -> None:
+    r = recommend(_rail(AGREEING, errors=AGREEING_ERRORS))
+    assert r is not None and r.conflicts == []
+    assert r.basis == "bracket" and r.nearest_location == "LOC3"
+    assert r.interval_mm is not None and r.interval_mm[0] < r.d_mm < r.interval_mm[1]  # type: ignore[operator]
+    assert r.from_location == "LOC1" and r.move_mm == r.d_mm
+    assert r.summary.startswith(f"Mount the camera {r.d_mm / 10:.1f} cm from LOC1")
+    assert set(r.as_dict()) >= {"d_mm", "interval_mm", "confidence", "basis", "nearest_location", "move_mm",
+                                "from_location", "averaging", "conflicts", "summary"}
+
+
+def test_least_error_not_at_least_dY_is_a_conflict() -> None:
+    errors = [0.090, 0.054, 0.059, 0.069, 0.088]  # LOC2 least, LOC3 least |ΔY|
+    r = recommend(_rail(AGREEING, errors=errors, err_sigma=0.006))
+    assert r is not None
+    [c] = [c for c in r.conflicts if c.startswith("The measured errors")]
+    assert "favour LOC2 (0.054 ± 0.006 mm) over the ΔY optimum near LOC3 (0.059 ± 0.006 mm)" in c
+    assert "within the noise" in c
+    far = recommend(_rail(AGREEING, errors=[0.090, 0.030, 0.059, 0.069, 0.088], err_sigma=0.002))
+    assert far is not None and any("larger than the noise" in c for c in far.conflicts)
+
+
+def test_two_point_and_least_squares_disagreeing_is_a_conflict() -> None:
+    # ΔY bends: flat near the reference, steep further on; the paper's two-point f extrapolates far out.
+    r = recommend(_rail([30.0, 29.0, 20.0, 0.5, -25.0], sigma=0.05))
+    assert r is not None
+    assert any(c.startswith("The paper's two-point estimate") and "not linear" in c for c in r.conflicts), r.conflicts
+
+
+def test_optimum_outside_the_measured_rail_is_a_conflict() -> None:
+    r = recommend(_rail([40.0, 30.0, 20.0, 10.1]))
+    assert r is not None and r.basis == "weighted_lsq"
+    assert r.d_mm > 750.0  # type: ignore[operator]
+    assert any("beyond LOC4, outside the measured rail" in c for c in r.conflicts), r.conflicts
+
+
+def test_fewer_than_three_locations_is_a_conflict() -> None:
+    r = recommend(_rail([20.0, -10.0]))
+    assert r is not None and r.basis == "bracket"
+    assert any(c.startswith("Only 2 location(s) measured") for c in r.conflicts), r.conflicts
+
+
+def test_degenerate_registration_is_a_conflict() -> None:
+    locs = _rail(AGREEING, errors=AGREEING_ERRORS, LOC2={"degenerate_registration": True})
+    r = recommend(locs)
+    assert r is not None
+    assert any(c.startswith("The registration is degenerate at LOC2") for c in r.conflicts), r.conflicts
+
+
+def test_inconsistent_intrinsics_is_a_conflict() -> None:
+    msg = "LOC4: own fx = 1702.3 px vs shared 1652.9 px, 5.2σ — focus or zoom changed here?"
+    r = recommend(_rail(AGREEING, errors=AGREEING_ERRORS, LOC4={"intrinsics_message": msg}))
+    assert r is not None
+    assert any(c.startswith(msg) and "disagree with the shared camera model" in c for c in r.conflicts)
+
+
+def test_an_unbounded_interval_is_a_conflict() -> None:
+    r = recommend(_rail([0.3, -0.1, 0.2], sigma=1.0))
+    assert r is not None and r.interval_mm is None
+    assert any(c.startswith("The data do not bound the optimum") for c in r.conflicts), r.conflicts
+
+
+def test_no_reference_or_one_location_gives_no_recommendation() -> None:
+    assert recommend(_rail([5.0])) is None
+    assert recommend([LocationInput("A", 0.0, 1.0), LocationInput("B", 10.0, -1.0)]) is None
+
+
+def test_averaging_is_one_N_interpolated_for_the_spot() -> None:
+    """Two studies bracket the recommended d: their curves, relative to N = 1, are mixed by distance."""
+    study_a = tuple(AveragingPoint(n, v) for n, v in [(1, 0.10), (2, 0.07), (4, 0.055), (8, 0.05), (16, 0.06)])
+    study_b = tuple(AveragingPoint(n, v) for n, v in [(1, 0.12), (2, 0.08), (4, 0.06), (8, 0.058), (16, 0.054)])
+    crit = "least overall detection error"
+    locs = _rail(AGREEING, LOC2={"averaging": study_a, "averaging_criterion": crit},
+                 LOC4={"averaging": study_b, "averaging_criterion": crit})
+    r = recommend(locs)
+    assert r is not None and r.averaging is not None
+    assert r.averaging["from"] == ["LOC2", "LOC4"]
+    wa, wb = r.averaging["weights"]
+    rel = {n: wa * a.value / 0.10 + wb * b.value / 0.12 for a, b in zip(study_a, study_b, strict=True)
+           for n in [a.n_frames]}
+    assert r.averaging["n_frames"] == min(rel, key=rel.get)  # type: ignore[arg-type]
+    assert "interpolated between the studies at LOC2 (best N = 8) and LOC4 (best N = 16)" in r.averaging["basis"]
+    assert f"Average N = {r.averaging['n_frames']} frames." in r.summary
+    only = recommend(_rail(AGREEING, LOC5={"averaging": study_b, "averaging_criterion": crit}))
+    assert only is not None and only.averaging["from"] == ["LOC5"] and only.averaging["n_frames"] == 16  # type: ignore[index]
+
+
+@pytest.mark.parametrize("sigma", [None, 0.05])
+def test_the_interval_needs_sigma_or_says_where_it_is_missing(sigma: float | None) -> None:
+    r = recommend(_rail(AGREEING, sigma=sigma))  # type: ignore[arg-type]
+    assert r is not None
+    missing = [c for c in r.conflicts if c.startswith("No σ(ΔY) is known")]
+    assert bool(missing) == (sigma is None)

@@ -1,0 +1,135 @@
+"""Resampled uncertainty against the truth: jackknife σ against the spread over independent noise draws,
+the shared intrinsics against per-location ones, the consistency check, and the σ-aware predictors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests import corner_sim
+from vantage.core import prediction as pred
+from vantage.core import resampling
+from vantage.core.calibration import CalibrationOptions, calibrate
+from vantage.core.quality import assess
+from vantage.services import analysis
+from vantage.services import intrinsics as intrinsics_svc
+
+OPTIONS = CalibrationOptions()
+
+
+def _outcomes(sc, noise_seed: int, resample: int = resampling.DEFAULT_GROUPS, fx_scale: dict | None = None):  # type: ignore[no-untyped-def]
+    out = []
+    for k, label in enumerate(sc.labels):
+        views = corner_sim.draw_views(sc, k, noise_seed, fx_scale=(fx_scale or {}).get(label, 1.0))
+        corners = {v.name: v.image_points_px for v in views}
+        out.append(analysis.solve_location(label, sc.board, corners, sc.model.image_size, {}, OPTIONS,
+                                           resample=resample))
+    return out
+
+
+@pytest.mark.slow
+def test_resampled_sigma_of_fx_and_dY_within_a_factor_2_of_the_true_spread() -> None:
+    """30 independent corner-noise draws of one location: the spread of fx (and of ΔY) over them is the true
+    sampling σ; the jackknife σ of each draw must be within a factor 2 of it (median over the draws)."""
+    sc = corner_sim.scene(4)
+    k = 2
+    fx, dY, sd_fx, sd_dY, sd_fx_analytic = [], [], [], [], []
+    for draw in range(30):
+        views = corner_sim.draw_views(sc, k, 1000 + draw)
+        r = calibrate(views, sc.model.image_size, OPTIONS)
+        reps = resampling.resample_calibration(r)
+        u = resampling.dy_uncertainty(sc.board, views, np.array([v.rvec for v in r.views]),
+                                      np.array([v.tvec_mm for v in r.views]), r.K, r.dist, reps)
+        fx.append(r.fx)
+        sd_fx.append(reps.std["fx"])
+        sd_fx_analytic.append(r.std["fx"])
+        from vantage.core.board import delta_y, labelled_corners_cam
+
+        dY.append(float(np.mean(delta_y(labelled_corners_cam(sc.board, [v.rvec for v in r.views],
+                                                             [v.tvec_mm for v in r.views])))))
+        sd_dY.append(u.mean_mm)
+    true_fx, true_dY = float(np.std(fx, ddof=1)), float(np.std(dY, ddof=1))
+    ratio_fx = float(np.median(sd_fx)) / true_fx
+    ratio_dY = float(np.median(sd_dY)) / true_dY
+    assert 0.5 <= ratio_fx <= 2.0, (ratio_fx, true_fx, np.median(sd_fx), np.median(sd_fx_analytic))
+    assert 0.5 <= ratio_dY <= 2.0, (ratio_dY, true_dY, np.median(sd_dY))
+    # ΔY's error is the true ΔY's: no bias beyond the noise.
+    assert abs(np.mean(dY) - corner_sim.true_dY_mean(sc, k)) < 3 * true_dY
+
+
+def test_the_verdict_uses_the_larger_sigma_and_says_which() -> None:
+    sc = corner_sim.scene(4)
+    r = calibrate(corner_sim.draw_views(sc, 2, 7), sc.model.image_size, OPTIONS)
+    big = {k: 10 * r.std[k] for k in ("fx", "fy", "cx", "cy")}  # type: ignore[operator]
+    v = assess(r, std_resampled=big)
+    assert v.check("conf_fx").value == pytest.approx(3 * big["fx"] / r.fx)
+    assert "resampled σ, larger than the analytic" in v.check("conf_fx").message
+    small = {k: 0.1 * r.std[k] for k in ("fx", "fy", "cx", "cy")}  # type: ignore[operator]
+    v = assess(r, std_resampled=small)
+    assert v.check("conf_fx").value == pytest.approx(3 * r.std["fx"] / r.fx)  # type: ignore[operator]
+    assert "analytic σ, larger than the resampled" in v.check("conf_fx").message
+
+
+def test_shared_intrinsics_beat_per_location_ones_on_the_default_scene() -> None:
+    """The joint solve over all locations' views recovers f better than each location's own (robot stops
+    cover the image centre only); over 4 noise draws, mean |fx − truth| is smaller."""
+    sc = corner_sim.scene(4)
+    per, shared = [], []
+    for draw in range(4):
+        outcomes = _outcomes(sc, draw, resample=0)
+        per += [abs(o.model.fx - sc.model.fx) for o in outcomes]
+        intrinsics_svc.apply_mode("shared", sc.board, outcomes, OPTIONS, 0)
+        shared.append(abs(outcomes[0].model.fx - sc.model.fx))
+        assert len({o.model.fx for o in outcomes}) == 1  # one camera model at every location
+        assert all(o.uncertainty["intrinsics_mode"] == "shared" for o in outcomes)
+    assert np.mean(shared) < np.mean(per) / 2, (np.mean(shared), np.mean(per))
+
+
+def test_a_zoom_change_at_one_location_is_flagged() -> None:
+    sc = corner_sim.scene(4)
+    outcomes = _outcomes(sc, 3, fx_scale={"LOC4": 1.03})
+    intrinsics_svc.apply_mode("per_location", sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS)
+    flagged = {o.label for o in outcomes if o.uncertainty["consistency"]["flagged"]}
+    assert flagged == {"LOC4"}, [o.uncertainty["consistency"]["message"] for o in outcomes]
+    msg = next(o for o in outcomes if o.label == "LOC4").uncertainty["consistency"]["message"]
+    assert "focus or zoom changed here?" in msg
+
+
+def test_weighted_line_recovers_an_exact_line_and_scales_for_misfit() -> None:
+    d = np.array([0.0, 200.0, 400.0, 600.0])
+    y = 30.0 - 0.05 * d
+    w = pred.fit_line_weighted(d, y, [0.1, 0.1, 0.2, 0.1])
+    assert w.f_mm_per_mm == pytest.approx(-0.05) and w.d0_mm == pytest.approx(600.0)
+    assert w.scale == 1.0  # no misfit: σ taken as known
+    lo, hi = w.d0_interval_mm()  # type: ignore[misc]
+    assert lo < 600.0 < hi
+    bent = y + np.array([0.0, 2.0, 2.0, 0.0])
+    wb = pred.fit_line_weighted(d, bent, [0.1, 0.1, 0.2, 0.1])
+    assert wb.scale > 100  # the points scatter far more than their σ: the covariance grows
+
+
+def test_crossing_interval_covers_the_truth_at_its_level() -> None:
+    """A straight ΔY with Gaussian noise of known σ: the 95 % Fieller interval of the crossing between two
+    locations covers the true zero in 93–97 % of 2000 draws."""
+    rng = np.random.default_rng(1)
+    d_a, d_b, f, d0 = 500.0, 800.0, -0.08, 690.0
+    s_a, s_b = 0.6, 0.9
+    hits = 0
+    for _ in range(2000):
+        ya = f * (d_a - d0) + rng.normal(0, s_a)
+        yb = f * (d_b - d0) + rng.normal(0, s_b)
+        _, iv = pred.crossing((d_a, ya, s_a), (d_b, yb, s_b))
+        hits += iv is not None and iv[0] <= d0 <= iv[1]
+    assert 0.93 <= hits / 2000 <= 0.97, hits / 2000
+
+
+def test_bracket_adds_a_curvature_term_from_both_sides() -> None:
+    rows = [pred.LocationSigma(f"L{i}", d, 50 * np.sin((700.0 - d) / 600.0), 0.01)
+            for i, d in enumerate([0.0, 300.0, 600.0, 900.0, 1200.0])]
+    c = pred.bracket_crossing(rows)
+    assert c is not None and c.labels == ("L2", "L3")
+    assert c.model_mm > 0 and c.third in ("L1", "L4")
+    lo, hi = c.interval_mm  # type: ignore[misc]
+    assert lo <= 700.0 <= hi  # the chord alone misses the sine's zero; the curvature term keeps it inside
+    lo_n, hi_n = c.noise_interval_mm  # type: ignore[misc]
+    assert not (lo_n <= 700.0 <= hi_n)
