@@ -14,8 +14,9 @@ from sqlalchemy import func, select
 
 from tests.sessions_support import wait_for_job
 from vantage.core.board import Board, delta_y, labelled_corners_cam, location_displacement
-from vantage.core.calibration import CalibrationOptions, calibrate_detections
+from vantage.core.calibration import CalibrationOptions, calibrate_detections, correspondences_from_detections
 from vantage.core.detection import detect_file
+from vantage.core.intrinsics import joint_calibrate, split_views
 from vantage.store.models import CameraLocation, Image, Job, Session, View
 
 pytestmark = pytest.mark.slow
@@ -52,16 +53,27 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
     manifest = json.loads((folder / "session.json").read_text())
     board = Board(**{k: manifest["board"][k] for k in ("cols", "rows", "square_mm")})
     assert [loc["label"] for loc in report["locations"]] == [loc["label"] for loc in manifest["locations"]]
+    # The default analysis.intrinsics is "shared": one joint calibration over every location's views.
+    assert report["session"]["analysis"]["intrinsics"] == "shared" and report["intrinsics"]["mode"] == "shared"
+    detections = {loc["label"]: [detect_file(p, board) for p in sorted((folder / loc["label"]).glob("*.png"))]
+                  for loc in report["locations"]}
+    joint = joint_calibrate({label: correspondences_from_detections(d, board) for label, d in detections.items()},
+                            detections["LOC1"][0].image_size, CalibrationOptions(dist_model="k1k2p1p2k3"), board)
     for loc in report["locations"]:
-        detections = [detect_file(p, board) for p in sorted((folder / loc["label"]).glob("*.png"))]
-        result = calibrate_detections(detections, board, CalibrationOptions(dist_model="k1k2p1p2k3"))
-        dys = delta_y(labelled_corners_cam(board, [v.rvec for v in result.views], [v.tvec_mm for v in result.views]))
+        poses = split_views(joint, loc["label"])
+        dys = delta_y(labelled_corners_cam(board, [r for _, r, _ in poses], [t for _, _, t in poses]))
         expected = location_displacement(dys)
         assert loc["dY_mean_mm"] == pytest.approx(expected.mean_mm, abs=1e-9)
         assert loc["dY_sum_mm"] == pytest.approx(expected.sum_mm, abs=1e-9)
-        assert loc["calibration"]["fx"] == pytest.approx(result.fx, abs=1e-9)
-        assert loc["rms_px"] == pytest.approx(result.rms_px, abs=1e-12)
-        assert loc["n_views"] == len(detections)
+        assert loc["calibration"]["fx"] == pytest.approx(joint.fx, abs=1e-9)
+        assert loc["n_views"] == len(detections[loc["label"]])
+        # Its own calibration is kept for the consistency check: that is the per-location solve.
+        own = calibrate_detections(detections[loc["label"]], board, CalibrationOptions(dist_model="k1k2p1p2k3"))
+        u = loc["uncertainty"]
+        assert u["own_intrinsics"]["fx"] == pytest.approx(own.fx, abs=1e-9)
+        assert u["consistency"]["flagged"] is False, u["consistency"]
+        assert u["dY_mean_sigma_mm"] > 0 and u["std_resampled"]["method"] == "jackknife"
+    assert report["recommendation"]["basis"] in ("bracket", "weighted_lsq", "two_point")
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(View)) == sum(len(x["views"]) for x in report["locations"])
         assert db.scalar(select(func.count()).select_from(Image)) == 18
@@ -284,7 +296,11 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert [t["n_frames"] for t in loc1["averaging"]] == [1, 2, 4, 8, 16, 32]
     assert loc1["averaging"][0]["corner_scatter_px"] is not None  # 3 frames: three 1-frame groups
     assert loc1["averaging"][2]["corner_scatter_px"] is None  # no 4-frame group in a 3-frame burst
-    assert loc1["dY_mean_mm"] == before["locations"][0]["dY_mean_mm"]  # the images did not change
+    # LOC1's images did not change, but LOC3's views joined the shared camera model (the default
+    # analysis.intrinsics): LOC1 is re-posed under it, and its ΔY moves within its σ.
+    assert loc1["uncertainty"]["intrinsics_source"] == "joint solve over 18 views of 3 location(s)"
+    shift = abs(loc1["dY_mean_mm"] - before["locations"][0]["dY_mean_mm"])
+    assert 0 < shift < 3 * loc1["uncertainty"]["dY_mean_sigma_mm"], (shift, loc1["uncertainty"])
     # Excluding a view re-solves LOC1 and, its poses depending on the calibration, its averaging study.
     resolved = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]}).json()
     assert resolved["averaging"][0]["rms_px"] != loc1["averaging"][0]["rms_px"]

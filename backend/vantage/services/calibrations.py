@@ -64,10 +64,12 @@ def add_location_from_calibration(
             loc.is_reference = False
     location = CameraLocation(label=label, d_mm=float(d_mm), is_reference=reference or not session.locations)
     session.locations.append(location)
-    analysis.apply_outcome(location, outcome)
     tracker = tracker_points(location)
     method = (session.analysis or {}).get("registration", "svd")
-    analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
-                                if tracker else None)
+    registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
+    outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
+    outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+    analysis.apply_outcome(location, outcome)
+    analysis.apply_registration(location, registration)
     db.flush()
     return location

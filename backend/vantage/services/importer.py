@@ -32,7 +32,7 @@ from vantage.core.calibration import CalibrationOptions
 from vantage.core.formats import detect_format, read_model
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
-from vantage.services import analysis, cleanup
+from vantage.services import analysis, cleanup, resolve
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
@@ -542,6 +542,12 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                             (loc.calibration.image_width, loc.calibration.image_height))  # type: ignore[union-attr]
             if u.get("study") is not None:
                 analysis.apply_averaging(loc, u["study"])
+        if ext.new_locations and (session.analysis or {}).get("intrinsics", "per_location") != "per_location":
+            # One camera model for the whole session: the new locations' views join it, so every location is
+            # re-solved under it (registrations and studies included).
+            # (No progress report here: it writes the job row, which this open write transaction would block.)
+            db.flush()
+            resolve.resolve_session(session, settings.data_dir, resample=settings.resample)
     discard_extend(ticket)
 
 

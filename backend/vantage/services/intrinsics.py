@@ -45,9 +45,26 @@ class SharedModel:
     result: CalibrationResult | None = None
 
     def as_dict(self) -> dict[str, Any]:
+        """JSON-able; with the replicates' K and dist, so a stored session can be re-solved (`from_dict`)."""
         m = self.model
-        return {"fx": m.fx, "fy": m.fy, "cx": m.cx, "cy": m.cy, "dist": m.dist.tolist(), "std": self.std,
-                "std_resampled": self.replicates.as_dict() if self.replicates else None, "source": self.source}
+        r = self.replicates
+        return {"fx": m.fx, "fy": m.fy, "cx": m.cx, "cy": m.cy, "skew": m.skew, "dist": m.dist.tolist(),
+                "dist_model": m.dist_model, "image_size": list(m.image_size), "std": self.std,
+                "std_resampled": r.as_dict() if r else None, "source": self.source,
+                "replicates": None if r is None else {"K": r.K.tolist(), "dist": r.dist.tolist()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SharedModel:
+        """The model `as_dict` stored (without the joint solve's views)."""
+        model = CameraModel(fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"], skew=d.get("skew", 0.0),
+                            dist=np.asarray(d["dist"]), dist_model=d["dist_model"], image_size=tuple(d["image_size"]))
+        reps = None
+        if d.get("replicates") and d.get("std_resampled"):
+            sr = d["std_resampled"]
+            reps = resampling.IntrinsicsReplicates(
+                K=np.asarray(d["replicates"]["K"]), dist=np.asarray(d["replicates"]["dist"]),
+                std={k: sr.get(k) for k in ("fx", "fy", "cx", "cy")}, n=int(sr["n"]), n_views=int(sr["n_views"]))
+        return cls(model, dict(d["std"]), reps, d["source"])
 
 
 def used_views(board: Board, outcome: LocationOutcome) -> list[ViewCorrespondence]:

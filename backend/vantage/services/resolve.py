@@ -8,12 +8,16 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy.orm import Session
 
+from vantage.core import resampling
+from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
+from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.sessions import active_job
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation
+from vantage.store.models import Session as SessionRow
 
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
@@ -42,23 +46,68 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
         raise InvalidInputError(
             f"location {location.label}: stop(s) {', '.join(undetected)} have no detected board to exclude"
         )
-    board = analysis.board_from_spec(location.session.board_spec)
+    resolve_session(location.session, data_dir, {location.label: exclude})
+    db.flush()
+
+
+def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
+                  resample: int) -> analysis.LocationOutcome:
+    """`solve_location` of a stored image-based location from its stored corners."""
+    cal = location.calibration
+    assert cal is not None
     corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
                if v.detected and v.corners_px is not None}
     failures = {v.stop_id: v.failure_reason or "not found" for v in location.views if not v.detected}
-    options = CalibrationOptions(dist_model=(location.session.analysis or {}).get("dist_model", cal.dist_model))
-    outcome = analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
-                                      failures, options, exclude=exclude)
-    analysis.apply_outcome(location, outcome)
-    tracker = tracker_points(location)
-    method = (location.session.analysis or {}).get("registration", "svd")
-    analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
-                                if tracker else None)
-    if location.burst_frames:
-        store = ImageStore(data_dir)
-        bursts: dict[str, list[Path]] = {}
-        for f in sorted(location.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
-            bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
-        analysis.apply_averaging(location, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
-                                                                    method=method))
-    db.flush()
+    return analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
+                                   failures, options, exclude=exclude, resample=resample)
+
+
+def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
+                    resample: int = resampling.DEFAULT_GROUPS) -> None:
+    """Re-solve every image-based location of `session` from its stored corners under the session's
+    `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
+
+    Registrations and averaging studies (burst frames read from the store under `data_dir`) are redone
+    where the camera model changed: every location in `shared` mode (one model), the re-solved ones
+    (those in `exclude`, or all when it is None) otherwise.
+    """
+    a = session.analysis or {}
+    mode = a.get("intrinsics", "per_location")
+    board = analysis.board_from_spec(session.board_spec)
+    options = CalibrationOptions(dist_model=a.get("dist_model", "k1k2p1p2k3"))
+    located = [loc for loc in session.locations
+               if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
+    overrides = exclude or {}
+    outcomes = [_stored_solve(board, loc, overrides.get(loc.label, [v.stop_id for v in loc.views if v.excluded]),
+                              options, resample) for loc in located]
+    file_shared = None
+    if mode == "file":
+        stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
+                       if (loc.uncertainty or {}).get("shared_intrinsics")), None)
+        if stored is None:
+            raise InvalidInputError(f"session {session.id}: analysis.intrinsics is 'file' but no stored model "
+                                    "of the intrinsics file is left to re-solve with")
+        file_shared = intrinsics_svc.SharedModel.from_dict(stored)
+    intrinsics_svc.apply_mode(mode, board, outcomes, options, resample, file_shared)
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+    method = a.get("registration", "svd")
+    store = ImageStore(data_dir)
+    for loc, outcome in zip(located, outcomes, strict=True):
+        changed = mode == "shared" or exclude is None or loc.label in overrides
+        if not changed:
+            # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
+            loc.uncertainty = {**(loc.uncertainty or {}), **{k: outcome.uncertainty[k] for k in
+                                                               ("consistency", "shared_intrinsics")
+                                                               if k in outcome.uncertainty}}
+            continue
+        registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
+        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
+        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+        analysis.apply_outcome(loc, outcome)
+        analysis.apply_registration(loc, registration)
+        if loc.burst_frames:
+            bursts: dict[str, list[Path]] = {}
+            for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+                bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
+            analysis.apply_averaging(loc, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
+                                                                   method=method))
