@@ -1,4 +1,5 @@
-"""The eight Vantage benchmarks (issue 9), one function each; `python -m bench.run [--quick] [--only N]`.
+"""The Vantage benchmarks (issue 9; the 9th is issue 13's resampling cost), one function each;
+`python -m bench.run [--quick] [--only N]`.
 
 Every figure is a ratio against a baseline timed in the same run, interleaved round by round (see
 `bench.common`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
@@ -58,13 +59,17 @@ class Sizes:
     avg_calls: int = 5
     partial_stops: int = 16
     partial_repeats: int = 5
+    resample_locations: int = 6  # × resample_stops images: the import with and without resampling
+    resample_stops: int = 8
+    resample_repeats: int = 5
 
 
 FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
               rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
-              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1)
+              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1, resample_locations=2,
+              resample_stops=4, resample_repeats=1)
 
 
 class Context:
@@ -656,9 +661,56 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
                   not_found_without=counts.get("whole"))
 
 
+# --- 9: the cost of resampled uncertainty -----------------------------------------------------------------------
+
+
+def _import_resampled(ctx: Context, zip_path: Path, resample: int) -> float:
+    """Wall seconds of start_import + run_import of `zip_path` with VANTAGE_RESAMPLE = `resample` (2 workers)."""
+    from bench.fixtures import data_dir
+    from vantage.services import importer
+    from vantage.store.db import make_engine, make_session_factory
+
+    settings = data_dir(ctx.root, f"resample-{resample}", 2).model_copy(update={"resample": resample})
+    engine = make_engine(settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    upload = importer.new_upload_path(settings)
+    shutil.copyfile(zip_path, upload)
+    try:
+        t0 = time.perf_counter()
+        with factory() as db, db.begin():
+            ticket = importer.start_import(db, settings, upload)
+        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+        return time.perf_counter() - t0
+    finally:
+        engine.dispose()
+        shutil.rmtree(settings.data_dir, ignore_errors=True)
+
+
+def bench_resampling(ctx: Context) -> dict[str, Any]:
+    """Import of a 6-location session (shared intrinsics, the default) with the jackknife σ against the same
+    import with resampling off: what the honest σ costs."""
+    from bench.fixtures import simulated
+    from vantage.core.resampling import DEFAULT_GROUPS
+
+    s = ctx.sizes
+    folder, zip_path = simulated(ctx.root, f"resample-{s.resample_locations}x{s.resample_stops}",
+                                 locations=s.resample_locations, stops=s.resample_stops,
+                                 image_size=s.image_size if ctx.quick else None)
+    n_images = len(list(folder.glob("LOC*/*.png")))
+    pairs = interleave(lambda: None, lambda: None, s.resample_repeats,
+                       candidate_time=lambda: _import_resampled(ctx, zip_path, DEFAULT_GROUPS),
+                       baseline_time=lambda: _import_resampled(ctx, zip_path, 0))
+    st = summary(pairs.ratios())
+    return result(9, f"import of {s.resample_locations} locations × {s.resample_stops} stops ({n_images} images) "
+                  f"with resampled σ (jackknife, ≤ {DEFAULT_GROUPS} groups)", st["median"], "× without resampling",
+                  "<= 2",
+                  f"the same import with VANTAGE_RESAMPLE=0, median {summary(pairs.baseline_s)['median']:.2f} s",
+                  s.resample_repeats, st, with_resampling_s=summary(pairs.candidate_s))
+
+
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
-    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_resampling,
 }
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from bench import corner_sim
 
-from tests import corner_sim
 from vantage.core import prediction as pred
 from vantage.core import resampling
 from vantage.core.calibration import CalibrationOptions, calibrate
@@ -133,3 +133,17 @@ def test_bracket_adds_a_curvature_term_from_both_sides() -> None:
     assert lo <= 700.0 <= hi  # the chord alone misses the sine's zero; the curvature term keeps it inside
     lo_n, hi_n = c.noise_interval_mm  # type: ignore[misc]
     assert not (lo_n <= 700.0 <= hi_n)
+
+
+@pytest.mark.slow
+def test_d0_interval_contains_the_true_balanced_position_in_every_mode() -> None:
+    """20 simulated sessions (scene and noise drawn per seed): for each intrinsics mode, the recommendation's
+    95 % interval contains the true balanced position on at least 90 % of them, and the shared model's f
+    is closer to the truth than the per-location ones on average."""
+    from bench.intrinsics_modes import MODES, run_seed, summarise
+
+    table = summarise([r for seed in range(20) for r in run_seed(seed)])
+    for mode in MODES:
+        assert table[mode]["seeds"] == 20
+        assert table[mode]["coverage"] >= 0.9, (mode, table[mode])
+    assert table["shared"]["fx_err_px"] < table["per_location"]["fx_err_px"], table
