@@ -8,6 +8,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from tests.conftest import shared_path
@@ -107,3 +108,24 @@ def test_correspondences_nan_and_wrong_count_fail_with_the_view_named(tmp_path: 
     views[2]["image_points"] = views[2]["image_points"][:50]
     res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(_correspondences(tmp_path, views))])
     assert res.exit_code != 0 and "'02' has 50 image points, board 9x6 needs 54" in res.output
+
+
+def test_resampled_sigma_on_real_images_and_resample_off() -> None:
+    """On OpenCV's left*.jpg the leave-one-view-out jackknife σ is larger than the analytic σ (the analytic
+    one is optimistic on real data), and the verdict's σ checks then use it and say so."""
+    res = CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    rs = doc["std_resampled"]
+    assert rs["method"] == "jackknife" and rs["n"] == len(_left()) == rs["n_views"]  # ≤ 20 views: delete-one
+    for key in ("fx", "fy", "cx", "cy"):
+        assert rs[key] > doc["std"][key], key
+        assert "resampled σ, larger than the analytic" in doc["verdict"]["checks"][f"conf_{key}"]["message"]
+    assert doc["verdict"]["checks"]["conf_cx"]["value"] == pytest.approx(3 * rs["cx"] / doc["cx"])
+    grouped = json.loads(CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25",
+                                                  "--resample", "5", "--json"]).output)
+    assert grouped["std_resampled"]["n"] == 5
+    off = json.loads(CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25",
+                                              "--resample", "0", "--json"]).output)
+    assert off["std_resampled"] is None
+    assert "(3σ, analytic σ)" in off["verdict"]["checks"]["conf_fx"]["message"]
