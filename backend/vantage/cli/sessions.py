@@ -125,6 +125,11 @@ def _print_report(session_id: int, as_json: bool) -> None:
                    f"{f(loc['overall_error_mm'], 3):>10}{f(loc['rms_px'], 3):>8}{loc['n_views'] or 0:>7}")
     p = data["prediction"]
     click.echo(p.get("sentence") or p.get("message") or "")
+    rec = data.get("recommendation")
+    if rec:
+        click.echo(rec["summary"])
+        for c in rec["conflicts"]:
+            click.echo(f"  caveat: {c}")
 
 
 @click.command("report")
