@@ -35,8 +35,21 @@ def manifest_of(session: SessionRow) -> dict:
              "exclude": sorted(v.stop_id for v in loc.views if v.excluded)}
             for loc in session.locations
         ],
-        "analysis": dict(session.analysis or {}),
+        # Sessions stored before analysis.intrinsics existed were analysed per location: say so, or the
+        # re-import would take today's default.
+        "analysis": {"intrinsics": "per_location", **(session.analysis or {})},
     }
+
+
+def _file_model_yaml(session: SessionRow) -> str | None:
+    """The stored camera model of a `file`-mode session as OpenCV YAML (the intrinsics/ images are not kept)."""
+    from vantage.services.intrinsics import SharedModel
+
+    if (session.analysis or {}).get("intrinsics") != "file":
+        return None
+    stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in session.locations
+                   if (loc.uncertainty or {}).get("shared_intrinsics")), None)
+    return None if stored is None else write_model(SharedModel.from_dict(stored).model, "opencv", kind="yaml")
 
 
 def write_session_zip(db: Session, data_dir: Path, session_id: int, dest: Path) -> Path:
@@ -45,6 +58,9 @@ def write_session_zip(db: Session, data_dir: Path, session_id: int, dest: Path) 
     board = analysis.board_from_spec(session.board_spec)
     with zipfile.ZipFile(dest, "w", zipfile.ZIP_STORED) as z:  # images are compressed already
         z.writestr("session.json", json.dumps(manifest_of(session), indent=2))
+        intrinsics = _file_model_yaml(session)
+        if intrinsics is not None:
+            z.writestr("intrinsics.yml", intrinsics)
         for loc in session.locations:
             folder = PurePosixPath(loc.label)
             cal = loc.calibration
