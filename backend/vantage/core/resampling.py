@@ -37,6 +37,9 @@ METHOD = "jackknife"
 #: Re-solves per calibration at most (views are grouped beyond this), the default of `--resample`.
 DEFAULT_GROUPS = 20
 _INTRINSICS = ("fx", "fy", "cx", "cy")
+#: A replicate's LM stops here: σ agree with 100 iterations / 1e-12 to 4 digits on the simulated scene, at
+#: two thirds of the cost (the full solve keeps the service's criteria).
+_REPLICATE_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-6)
 
 
 def jackknife_groups(n: int, max_groups: int) -> list[NDArray[np.int64]]:
@@ -86,7 +89,7 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
     img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in views]
     flags = options.cv_flags() | cv2.CALIB_USE_INTRINSIC_GUESS
     _, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(image_size), K0.copy(), dist0.copy(), flags=flags,
-                                           criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10))
+                                           criteria=_REPLICATE_CRITERIA)
     return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
 

@@ -164,12 +164,13 @@ def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float,
 def solve_location(
     label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
-    resample: int = resampling.DEFAULT_GROUPS,
+    resample: int = resampling.DEFAULT_GROUPS, dy_sigma: bool = True,
 ) -> LocationOutcome:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
     `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
-    `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`).
+    `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`);
+    `dy_sigma` False skips σ(ΔY) under this location's own model (a shared model will replace it).
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
     exclude = [s for s in exclude if s in corners]
@@ -194,15 +195,15 @@ def solve_location(
     dsum, dmean, n = _displacement(board, views)
     reps = resampling.resample_calibration(result, resample) if resample else None
     used = {c.name: c for c in result.correspondences}
-    dy_sigma = resampling.dy_uncertainty(
+    sigma = resampling.dy_uncertainty(
         board, [used[v.name] for v in result.views], np.array([v.rvec for v in result.views]),
-        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps)
+        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps).as_dict() if dy_sigma else {}
     return LocationOutcome(
         label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
         views=views, std=dict(result.std), verdict=verdict_dict(result, reps.std if reps else None),
         dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, replicates=reps,
         uncertainty={"std_resampled": reps.as_dict() if reps else None, "intrinsics_mode": "per_location",
-                     "intrinsics_source": "own calibration", **dy_sigma.as_dict()},
+                     "intrinsics_source": "own calibration", **sigma},
     )
 
 

@@ -221,7 +221,8 @@ def analyse_locations(
                 raise InvalidInputError(f"session.json: location {loc_in.label} excludes stop(s) "
                                         f"{', '.join(unknown)}, which have no detected board")
             outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
-                                              exclude=loc_in.exclude, resample=opts.resample)
+                                              exclude=loc_in.exclude, resample=opts.resample,
+                                              dy_sigma=opts.intrinsics == "per_location")
         return outcome
 
     n = len(locations)
