@@ -108,11 +108,13 @@ class Consistency:
 
 def consistency(label: str, own: Mapping[str, float], own_std: Mapping[str, float | None],
                 shared: Mapping[str, float], shared_std: Mapping[str, float | None]) -> Consistency:
-    """Compare fx, fy, cx, cy (px) of one location with the shared model; σ in px (None = unknown)."""
+    """Compare fx, fy, cx, cy (px) of one location with the shared model; σ in px. An unknown own σ (None)
+    leaves that parameter unchecked; an unknown shared σ (a file without one) counts as exact (0)."""
     z: dict[str, float | None] = {}
     for k in _KEYS:
         a, b = own_std.get(k), shared_std.get(k)
-        if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or a + b <= 0:
+        b = 0.0 if b is None else b
+        if a is None or not (math.isfinite(a) and math.isfinite(b)) or a + b <= 0:
             z[k] = None
             continue
         z[k] = abs(float(own[k]) - float(shared[k])) / math.hypot(a, b)
