@@ -292,13 +292,18 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     assert row_after[dy] != row_before[dy]
     assert abs(float(row_after[dy]) - after["dY_mean_mm"]) <= 0.0005 + 1e-9
     assert excluded_line.inner_text() == worst
-    assert {lb: _row(page, lb) for lb in others_before} == others_before
+    # One camera model for every location (analysis.intrinsics "shared", the default): the others are
+    # re-posed under the re-solved model, and their rows show their new ΔY.
+    report_after = {loc["label"]: loc for loc in _api(module_server, url)["locations"]}
+    for lb in others_before:
+        assert abs(float(_row(page, lb)[dy]) - report_after[lb]["dY_mean_mm"]) <= 0.0005 + 1e-9
     _screenshot(page, "dashboard_session_excluded.png")
 
     _click_bar(page, label, worst)
     assert details.get_attribute("open") is not None
     assert excluded_line.inner_text() == "none"
     assert _row(page, label) == row_before
+    assert {lb: _row(page, lb) for lb in others_before} == others_before
     restored = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
     assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
     assert unexpected_errors(watched, module_server) == []

@@ -86,7 +86,8 @@ def test_per_location_mode_keeps_each_calibration_and_checks_consistency(client,
         u = loc["uncertainty"]
         assert u["own_intrinsics"]["fx"] == loc["calibration"]["fx"]
         assert u["consistency"]["shared"]["fx"] == report["intrinsics"]["shared"]["fx"]
-        assert u["dY_mean_sigma_mm"] > 0 and u["dY_sum_sigma_mm"] == pytest.approx(loc["n_views"] * u["dY_mean_sigma_mm"])
+        assert u["dY_mean_sigma_mm"] > 0
+        assert u["dY_sum_sigma_mm"] == pytest.approx(loc["n_views"] * u["dY_mean_sigma_mm"])
         assert loc["registration"] is not None and 0 < u["overall_error_sigma_mm"] < loc["overall_error_mm"]
     assert len(report["intrinsics"]["consistency"]) == len(report["locations"])
 
