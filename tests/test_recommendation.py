@@ -65,6 +65,12 @@ def test_fewer_than_three_locations_is_a_conflict() -> None:
     r = recommend(_rail([20.0, -10.0]))
     assert r is not None and r.basis == "bracket"
     assert any(c.startswith("Only 2 location(s) measured") for c in r.conflicts), r.conflicts
+    # No third location, no curvature term: the zero is somewhere between the two (ΔY is continuous).
+    assert r.interval_mm is not None and r.interval_mm[0] <= 0.0 and r.interval_mm[1] >= 250.0
+    # Two locations on one side of the zero: an extrapolation nothing bounds.
+    far = recommend(_rail([20.0, 10.0]))
+    assert far is not None and far.basis == "two_point" and far.interval_mm is None
+    assert any(c.startswith("The data do not bound the optimum") for c in far.conflicts)
 
 
 def test_degenerate_registration_is_a_conflict() -> None:

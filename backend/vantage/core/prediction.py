@@ -416,23 +416,30 @@ class Crossing:
     `d0_mm` and the interval are in the caller's d frame (mm). `noise_interval_mm` is the Fieller interval
     from σ(ΔY) of a and b alone; `model_mm` is the curvature term — the largest |root − d0| of the
     parabolas through a, b and the nearest third location on either side of the pair (`third`: the one
-    that gave it; 0 without a third location) — added to both ends: `interval_mm`. Either
-    interval is None when σ does not bound the crossing (or no σ is known).
+    that gave it) — added to both ends: `interval_mm`. Without a third location the curvature is
+    unknown: for a pair that brackets a sign change the zero still lies between them (ΔY is continuous),
+    so `interval_mm` is the noise interval joined with the pair's span (`span_mm`); for an extrapolation
+    it is None. Either interval is None when σ does not bound the crossing (or no σ is known).
     """
 
     labels: tuple[str, str]
     d0_mm: float
     noise_interval_mm: tuple[float, float] | None
-    model_mm: float
+    model_mm: float | None
     confidence: float
     third: str | None = None
+    span_mm: tuple[float, float] | None = None
 
     @property
     def interval_mm(self) -> tuple[float, float] | None:
         if self.noise_interval_mm is None:
             return None
         lo, hi = self.noise_interval_mm
-        return (lo - self.model_mm, hi + self.model_mm)
+        if self.model_mm is not None:
+            return (lo - self.model_mm, hi + self.model_mm)
+        if self.span_mm is not None:
+            return (min(lo, self.span_mm[0]), max(hi, self.span_mm[1]))
+        return None
 
 
 def crossing(a: tuple[float, float, float | None], b: tuple[float, float, float | None],
@@ -484,7 +491,8 @@ def _parabola_root(points: list[tuple[float, float]], near: float) -> float | No
 def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma, others: list[LocationSigma],
                      confidence: float) -> Crossing:
     d0, noise = crossing((a.d_mm, a.dY_mm, a.sigma_mm), (b.d_mm, b.dY_mm, b.sigma_mm), confidence)
-    model, third = 0.0, None
+    model: float | None = None
+    third = None
     lo, hi = min(a.d_mm, b.d_mm), max(a.d_mm, b.d_mm)
     # The nearest location on each side of the pair (or the nearest at all when all lie on one side).
     left = [o for o in others if o.d_mm < lo]
@@ -494,9 +502,10 @@ def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma
         thirds = [min(others, key=lambda o: min(abs(o.d_mm - a.d_mm), abs(o.d_mm - b.d_mm)))]
     for t in thirds:
         r = _parabola_root([(a.d_mm, a.dY_mm), (b.d_mm, b.dY_mm), (t.d_mm, t.dY_mm)], d0)
-        if r is not None and abs(r - d0) > model:
+        if r is not None and (model is None or abs(r - d0) > model):
             model, third = abs(r - d0), t.label
-    return Crossing(labels, d0, noise, model, confidence, third)
+    brackets = a.dY_mm == 0.0 or b.dY_mm == 0.0 or a.dY_mm * b.dY_mm < 0
+    return Crossing(labels, d0, noise, model, confidence, third, (lo, hi) if brackets else None)
 
 
 @dataclass(frozen=True)

@@ -150,11 +150,13 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
     if len(locs) < 3:
         where = f" near {_cm(d_mm)}" if d_mm is not None else ""
         out.append(f"Only {len(locs)} location(s) measured: the straight-line model of ΔY cannot be checked and "
-                   f"the position rests on two points; measure a third location{where}.")
+                   "the position rests on two points (between them the interval is all it can say: their span); "
+                   f"measure a third location{where}.")
     if basis is not None and d_mm is not None:
         if interval is None:
             out.append(f"The data do not bound the optimum at {100 * confidence:.0f} %: ΔY changes too little against "
-                       "its σ; treat the position as a rough guide and measure locations further apart.")
+                       "its σ, or the estimate extrapolates with no third location to gauge the curvature; treat "
+                       "the position as a rough guide and measure locations on both sides of it.")
         lo = min(x.d_mm for x in locs) - ref.d_mm
         hi = max(x.d_mm for x in locs) - ref.d_mm
         if d_mm < lo or d_mm > hi:
