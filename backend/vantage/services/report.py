@@ -36,6 +36,16 @@ def _registration_dict(r: Registration) -> dict[str, Any]:
     }
 
 
+def _public_uncertainty(u: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The stored uncertainty without the jackknife replicates' K and distortion (kept for re-solving only)."""
+    if not u:
+        return u
+    out = dict(u)
+    if isinstance(out.get("shared_intrinsics"), dict):
+        out["shared_intrinsics"] = {k: v for k, v in out["shared_intrinsics"].items() if k != "replicates"}
+    return out
+
+
 def location_dict(loc: CameraLocation) -> dict[str, Any]:
     cal = loc.calibration
     reg = _primary_registration(loc)
@@ -61,7 +71,7 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
             "verdict": cal.verdict,
         },
         "registration": _registration_dict(reg) if reg else None,
-        "uncertainty": loc.uncertainty,
+        "uncertainty": _public_uncertainty(loc.uncertainty),
         "averaging": [
             {"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
              "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
@@ -199,7 +209,8 @@ def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
     """Which intrinsics mode produced the numbers, the shared model, and each location's consistency check."""
     mode = (session.analysis or {}).get("intrinsics", "per_location")
     per = {loc.label: (loc.uncertainty or {}) for loc in session.locations}
-    shared = next((u.get("shared_intrinsics") for u in per.values() if u.get("shared_intrinsics")), None)
+    shared = next((_public_uncertainty(u)["shared_intrinsics"] for u in per.values()  # type: ignore[index]
+                   if u.get("shared_intrinsics")), None)
     return {
         "mode": mode, "shared": shared,
         "by_location": {label: u.get("intrinsics_mode") for label, u in per.items()},
