@@ -1,6 +1,6 @@
-"""The benchmarks cannot rot: `python -m bench.run --quick` runs all eight on tiny inputs.
+"""The benchmarks cannot rot: `python -m bench.run --quick` runs every benchmark on tiny inputs.
 
-Only the shape of the output is checked — ids 1..8, finite values, a target and a verdict each. The
+Only the shape of the output is checked — ids 1..9, finite values, a target and a verdict each. The
 timings of a quick run mean nothing and the targets are not asserted (timed assertions do not belong
 in tests; `make bench` measures them).
 """

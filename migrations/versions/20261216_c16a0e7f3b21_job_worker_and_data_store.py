@@ -1,7 +1,7 @@
 """job.worker (host:pid of the process that ran it) and data_store (the data folder's identity)
 
 Revision ID: c16a0e7f3b21
-Revises: 8b40b9cf5631
+Revises: 5e7d1c0a9b42
 Create Date: 2026-12-16 18:00:00.000000
 """
 
@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "c16a0e7f3b21"
-down_revision: str | Sequence[str] | None = "8b40b9cf5631"
+down_revision: str | Sequence[str] | None = "5e7d1c0a9b42"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -1,7 +1,7 @@
 """location filter study
 
 Revision ID: c21f17e2a9b0
-Revises: 8b40b9cf5631
+Revises: c13a7e5f0d21
 Create Date: 2026-12-16 19:05:00
 """
 
@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "c21f17e2a9b0"
-down_revision: str | Sequence[str] | None = "8b40b9cf5631"
+down_revision: str | Sequence[str] | None = "c13a7e5f0d21"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

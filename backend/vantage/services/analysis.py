@@ -17,6 +17,7 @@ import numpy as np
 from vantage.core import averaging as avg
 from vantage.core import filters as filt
 from vantage.core import registration as reg_core
+from vantage.core import resampling
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, ViewPose
@@ -122,15 +123,23 @@ class LocationOutcome:
     dy_mean_mm: float = 0.0
     n_views: int = 0
     source_format: str | None = None
+    #: σ(ΔY), σ(error), resampled intrinsics σ, intrinsics mode and consistency (`uncertainty_dict` keys).
+    uncertainty: dict[str, Any] = field(default_factory=dict)
+    #: The jackknife of this location's own calibration (None: resampling off or too few views).
+    replicates: Any = field(default=None, repr=False)
 
     def used_views(self) -> list[ViewOutcome]:
         return [v for v in self.views if v.detected and not v.excluded and v.rvec is not None]
 
 
-def verdict_dict(result: CalibrationResult, notes: Sequence[str] = ()) -> dict[str, Any]:
-    v = assess(result)
+def verdict_dict(result: CalibrationResult, notes: Sequence[str] = (),
+                 std_resampled: Mapping[str, float | None] | None = None) -> dict[str, Any]:
+    """The quality verdict with `notes` among its warnings; its σ checks use the larger of the analytic and
+    `std_resampled` σ (px)."""
+    v = assess(result, std_resampled=std_resampled)
     v.warnings.extend(notes)
     return {
+        "notes": list(notes),
         "ok": v.ok,
         "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
                     "message": c.message} for c in v.checks],
@@ -138,6 +147,11 @@ def verdict_dict(result: CalibrationResult, notes: Sequence[str] = ()) -> dict[s
         "worst_views": [{"stop": n, "rms_px": r} for n, r in v.worst_views],
         "warnings": list(v.warnings),
     }
+
+
+def displacement_of(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
+    """(ΔY sum mm, ΔY mean mm, n) over the used views, filling each view's corners and Δy."""
+    return _displacement(board, views)
 
 
 def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
@@ -156,12 +170,15 @@ def solve_location(
     label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
     notes: Sequence[str] = (),
+    resample: int = resampling.DEFAULT_GROUPS, dy_sigma: bool = True,
 ) -> LocationOutcome:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
     `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
     `exclude` names stops to leave out: one that is no view at all is an error, one whose board was not
     found is a note. `notes` (board size, labelling margin) join the verdict's warnings.
+    `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`);
+    `dy_sigma` False skips σ(ΔY) under this location's own model (a shared model will replace it).
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
     unknown = sorted(set(exclude) - set(corners) - set(failures))
@@ -190,10 +207,17 @@ def solve_location(
         o.rvec, o.tvec_mm, o.rms_px, o.residuals_px = vr.rvec, vr.tvec_mm, vr.rms_px, vr.residuals_px
     views = [outcomes[s] for s in sorted(outcomes)]
     dsum, dmean, n = _displacement(board, views)
+    reps = resampling.resample_calibration(result, resample) if resample else None
+    used = {c.name: c for c in result.correspondences}
+    sigma = resampling.dy_uncertainty(
+        board, [used[v.name] for v in result.views], np.array([v.rvec for v in result.views]),
+        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps).as_dict() if dy_sigma else {}
     return LocationOutcome(
         label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
-        views=views, std=dict(result.std), verdict=verdict_dict(result, notes), dy_sum_mm=dsum, dy_mean_mm=dmean,
-        n_views=n,
+        views=views, std=dict(result.std), verdict=verdict_dict(result, notes, reps.std if reps else None),
+        dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, replicates=reps,
+        uncertainty={"std_resampled": reps.as_dict() if reps else None, "intrinsics_mode": "per_location",
+                     "intrinsics_source": "own calibration", **sigma},
     )
 
 
@@ -288,6 +312,18 @@ def register_location(
     c = np.array([centres[s] for s in shared])
     p = np.array([tracker[s] for s in shared])
     return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)  # type: ignore[arg-type]
+
+
+def error_sigma(board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray],
+                r: reg_core.Registration | None) -> float | None:
+    """Jackknife σ (mm) of the location's overall detection error over its registered stops (None: no
+    registration or fewer than 4 stops); see `vantage.core.resampling.error_jackknife`."""
+    if r is None:
+        return None
+    centres = centres_by_stop(board, outcome.views)
+    stops = list(r.stops)
+    return resampling.error_jackknife(np.array([centres[s] for s in stops]), np.array([tracker[s] for s in stops]),
+                                      r.degenerate)
 
 
 def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
@@ -458,6 +494,7 @@ def apply_outcome(location: CameraLocation, outcome: LocationOutcome, image_ids:
         row.corners_cam_mm, row.dy_mm = _list(vo.corners_cam_mm), vo.dy_mm
     location.delta_y_sum_mm, location.delta_y_mean_mm = outcome.dy_sum_mm, outcome.dy_mean_mm
     location.n_views, location.rms_px = outcome.n_views, m.rms_px
+    location.uncertainty = dict(outcome.uncertainty) or None
 
 
 def _put_registration(location: CameraLocation, row: Registration) -> None:

@@ -214,6 +214,10 @@ class CameraLocation(Base):
     # name of the filter it recommends (placements can filter on it).
     filter_study: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     best_filter: Mapped[str | None] = mapped_column(String(80), nullable=True)
+    # Resampled uncertainty and the intrinsics decision (vantage.services.analysis.uncertainty_dict): σ of
+    # ΔY (mm) and of the overall error (mm), jackknife σ of the intrinsics (px), the intrinsics mode, the
+    # location's own intrinsics and their consistency with the shared ones. None: analysed before it existed.
+    uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
     session: Mapped[Session] = relationship(back_populates="locations")
     calibration: Mapped[Calibration | None] = relationship(
