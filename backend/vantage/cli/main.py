@@ -1,14 +1,75 @@
-"""`vantage` entry point: the command group and the commands that run the server and the database."""
+"""`vantage` entry point: the command group, the commands that run the server and the database, and the
+table of every other command.
+
+Start-up is kept to click and this module: each command's module (and with it numpy, OpenCV, SQLAlchemy,
+FastAPI or Rerun) is imported only when that command runs or shows its own help, so `vantage --help` and
+`vantage --version` answer at once and `calibrate`/`convert` never load the web or database stack.
+To add a command, add one line to `COMMANDS` (or `DB_COMMANDS`): name → ("module:attribute", short help).
+"""
 
 from __future__ import annotations
+
+import importlib
 
 import click
 
 from vantage import __version__
-from vantage.settings import get_settings
+
+#: name → ("module:attribute" of the click command, the one-line help `vantage --help` lists).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "calibrate": ("vantage.cli.calibrate:calibrate_cmd", "Zhang calibration with σ, per-view RMS and the verdict."),
+    "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
+    "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),
+    "import": ("vantage.cli.sessions:import_cmd", "Import and analyse a session folder or zip."),
+    "predict": ("vantage.cli.predict:predict", "The ΔY predictor (paper eq. 4) and d0 from a table."),
+    "register": ("vantage.cli.register:register_cmd", "Fit tracker_from_cam and the detection errors from two CSVs."),
+    "report": ("vantage.cli.sessions:report_cmd", "A stored session's report: answer, locations, errors, verdicts."),
+    "sessions": ("vantage.cli.listing:sessions_cmd", "List stored sessions (id, name, camera, status, answer)."),
+    "simulate": ("vantage.cli.simulate:simulate", "Write a synthetic session with ground truth."),
+    "view": ("vantage.cli.view:view", "Show a stored session in Rerun, or save it as .rrd."),
+}
+#: The same for `vantage db ...`.
+DB_COMMANDS: dict[str, tuple[str, str]] = {
+    "backup": ("vantage.cli.backup:backup_cmd", "Consistent copy of the SQLite database."),
+    "gc": ("vantage.cli.gc:gc_cmd", "Delete images nothing uses any more."),
+}
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class LazyGroup(click.Group):
+    """A click group whose commands in `lazy` are imported when first used (their own help included)."""
+
+    def __init__(self, *args: object, lazy: dict[str, tuple[str, str]], **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.lazy = lazy
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *self.lazy})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in self.lazy:
+            return super().get_command(ctx, cmd_name)
+        module_name, _, attr = self.lazy[cmd_name][0].partition(":")
+        command = getattr(importlib.import_module(module_name), attr)
+        if not isinstance(command, click.Command):
+            raise TypeError(f"{self.lazy[cmd_name][0]} is not a click command")
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list from the table's help lines, so listing them imports none of them."""
+        rows = []
+        for name in self.list_commands(ctx):
+            if name in self.lazy:
+                rows.append((name, self.lazy[name][1]))
+                continue
+            command = super().get_command(ctx, name)
+            if command is not None and not command.hidden:
+                rows.append((name, command.get_short_help_str(formatter.width - 6 - len(name))))
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, lazy=COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="vantage")
 def cli() -> None:
     """Vantage: where to put an eye-to-hand camera, from checkerboard images and tracker readings.
@@ -18,7 +79,7 @@ def cli() -> None:
     """
 
 
-@cli.command()
+@cli.command(short_help="Upgrade the database, then serve the dashboard and the API.")
 @click.option("--host", default=None, help="Address to bind (default VANTAGE_HOST, 127.0.0.1).")
 @click.option("--port", type=click.IntRange(1, 65535), default=None,
               help="TCP port (default VANTAGE_PORT, 8000).")
@@ -29,6 +90,7 @@ def serve(host: str | None, port: int | None) -> None:
     from vantage.api.app import create_app
     from vantage.api.security import check_bind
     from vantage.errors import ConfigurationError
+    from vantage.settings import get_settings
     from vantage.store import migrate
 
     settings = get_settings()
@@ -63,7 +125,7 @@ def demo(ctx: click.Context, host: str | None, port: int | None, seed: int) -> N
     ctx.invoke(serve, host=host, port=port)
 
 
-@cli.group()
+@cli.group(cls=LazyGroup, lazy=DB_COMMANDS)
 def db() -> None:
     """Database maintenance."""
 
@@ -72,33 +134,13 @@ def db() -> None:
 @click.option("--revision", default="head", show_default=True, help="Alembic revision to upgrade to.")
 def db_upgrade(revision: str) -> None:
     """Apply migrations up to REVISION (default: the newest)."""
+    from vantage.settings import get_settings
     from vantage.store import migrate
 
     settings = get_settings()
     settings.ensure_data_dir()
     migrate.upgrade(settings.resolved_database_url, revision)
     click.echo(f"database at {revision}: {settings.resolved_database_url}")
-
-
-def _register_commands() -> None:
-    from vantage.cli.backup import backup_cmd
-    from vantage.cli.calibrate import calibrate_cmd
-    from vantage.cli.convert import convert
-    from vantage.cli.gc import gc_cmd
-    from vantage.cli.predict import predict
-    from vantage.cli.register import register_cmd
-    from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
-    from vantage.cli.simulate import simulate
-    from vantage.cli.view import view
-
-    for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
-                    export_cmd, view):
-        cli.add_command(command)
-    db.add_command(backup_cmd)
-    db.add_command(gc_cmd)
-
-
-_register_commands()
 
 
 def main() -> None:

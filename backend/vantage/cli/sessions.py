@@ -115,23 +115,18 @@ def _print_report(session_id: int, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(data, indent=2, default=str))
         return
-    s = data["session"]
-    click.echo(f"{s['name']} (session {s['id']}, {s['created_at'][:16]})")
-    click.echo(f"{'location':<10}{'d cm':>8}{'ΔY mean mm':>12}{'ΔY Σ mm':>10}{'error mm':>10}{'RMS px':>8}{'views':>7}")
-    for loc in data["locations"]:
-        def f(v: float | None, d: int) -> str:
-            return "—" if v is None else f"{v:.{d}f}"
-        click.echo(f"{loc['label']:<10}{loc['d_cm']:>8.1f}{f(loc['dY_mean_mm'], 3):>12}{f(loc['dY_sum_mm'], 2):>10}"
-                   f"{f(loc['overall_error_mm'], 3):>10}{f(loc['rms_px'], 3):>8}{loc['n_views'] or 0:>7}")
-    p = data["prediction"]
-    click.echo(p.get("sentence") or p.get("message") or "")
+    from vantage.cli.report_table import render_report
+
+    click.echo(render_report(data), nl=False)
 
 
 @click.command("report")
 @click.argument("session_id", type=int)
 @click.option("--json", "as_json", is_flag=True, help="The same JSON document as GET /api/v1/sessions/ID/report.")
 def report_cmd(session_id: int, as_json: bool) -> None:
-    """Print a session's report: locations, ΔY, errors, the predicted optimum."""
+    """Print a session's report as the page shows it: the answer with its intervals, per location ΔY, the
+    errors Ex/Ey/Ez against the tracker, tracker_from_cam, the verdicts and their failing checks, degeneracy
+    warnings and the averaging study. `vantage sessions` lists the ids."""
     _print_report(session_id, as_json)
 
 

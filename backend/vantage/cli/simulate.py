@@ -24,18 +24,28 @@ def _image_size(_ctx: click.Context, _param: click.Parameter, value: str | None)
 @click.command("simulate")
 @click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--seed", type=int, default=4, show_default=True, help="Random seed (same seed → same bytes).")
-@click.option("--locations", type=click.IntRange(1, 99), default=None, help="Camera locations on the rail.")
-@click.option("--stops", type=click.IntRange(1, 999), default=None, help="Robot stops (images per location).")
-@click.option("--burst", type=click.IntRange(0, 999), default=None, help="Frames per stop in LOCk/bursts/.")
+@click.option("--locations", type=click.IntRange(1, 99), default=None, show_default="6",
+              help="Camera locations, evenly spaced over the 1330 mm rail.")
+@click.option("--stops", type=click.IntRange(1, 999), default=None, show_default="8",
+              help="Robot stops (images per location).")
+@click.option("--burst", type=click.IntRange(0, 999), default=None, show_default="0, no bursts",
+              help="Frames per stop in LOCk/bursts/ (the averaging study).")
 @click.option("--path", "path_kind", type=click.Choice(["linear", "pickplace"]), default=None,
-              help="Robot path: collinear stops or a 3D pick-and-place arc.")
+              show_default="linear",
+              help="Robot path: collinear stops along a line (the paper's set-up; the tracker registration is then "
+                   "flagged degenerate, the rotation about that line being unobservable) or a 3D pick-and-place "
+                   "arc (not degenerate; what `vantage demo` uses).")
 @click.option("--image-size", callback=_image_size, default=None,
+              show_default="1280x960",
               help="WIDTHxHEIGHT px; keeps the field of view (the pixel pitch scales).")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              default=None, help="Scenario JSON file (fields and units: vantage.core.simulate.scenario).")
-@click.option("--zip", "zip_output", is_flag=True, help="Also write OUT_DIR.zip (deterministic).")
-@click.option("--workers", type=click.IntRange(1, 64), default=None, help="Render processes (default: auto).")
-@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
+              default=None, show_default="the built-in scenario",
+              help="Scenario JSON file (fields and units: vantage.core.simulate.scenario); its values replace the "
+                   "defaults shown here, and the options given replace its values.")
+@click.option("--zip", "zip_output", is_flag=True, show_default="off", help="Also write OUT_DIR.zip (deterministic).")
+@click.option("--workers", type=click.IntRange(1, 64), default=None, show_default="auto: one per core",
+              help="Render processes.")
+@click.option("--json", "as_json", is_flag=True, show_default="off", help="Print a JSON summary instead of the table.")
 def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None, burst: int | None,
              path_kind: str | None, image_size: tuple[int, int] | None, scenario_file: Path | None,
              zip_output: bool, workers: int | None, as_json: bool) -> None:
@@ -74,3 +84,7 @@ def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None,
     click.echo(f"true best averaging level N: {summary['best_n']}")
     if gt.zip_path:
         click.echo(f"zip: {gt.zip_path}")
+    if scenario.path.kind == "linear":
+        click.echo("note: the stops lie on one line (--path linear, the paper's set-up), so the registration to the "
+                   "tracker will be flagged degenerate (the rotation about that line is not observable); "
+                   "--path pickplace gives a 3D path whose registration is not")

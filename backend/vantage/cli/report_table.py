@@ -1,0 +1,192 @@
+"""`vantage report ID` as text: what the session page shows, from the report JSON (`services.report`).
+
+Lengths mm (d also in cm, as the page shows it), angles degrees, ΔY the mean over a location's views unless
+a column says Σ. A value with a known uncertainty is rounded to it (two significant digits of the
+uncertainty); other values keep the digits the page shows for their kind.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+#: Digits after the point for values without an uncertainty, by kind (as the session page shows them).
+DIGITS = {"mm": 3, "cm": 1, "px": 3, "deg": 3, "dY": 3, "dY_sum": 2, "f": 4, "position": 2}
+
+
+def fixed(value: float | None, digits: int, unit: str = "") -> str:
+    """`value` with `digits` decimals and its unit; '—' for a missing or non-finite value."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    text = f"{value:.{digits}f}"
+    return f"{text} {unit}" if unit else text
+
+
+def with_uncertainty(value: float, sigma: float | None, unit: str = "") -> str:
+    """'value ± sigma unit', both rounded to the decimal of the uncertainty's second significant digit."""
+    if sigma is None or not math.isfinite(sigma) or sigma <= 0:
+        return fixed(value, 3, unit)
+    digits = max(0, 1 - math.floor(math.log10(sigma)))
+    text = f"{value:.{digits}f} ± {sigma:.{digits}f}"
+    return f"{text} {unit}" if unit else text
+
+
+def _table(head: list[str], rows: list[list[str]], left: frozenset[int] = frozenset({0})) -> list[str]:
+    """Columns padded to their widest cell; the columns in `left` left-aligned, the others (numbers) right."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths,
+                                                                                               strict=True))).rstrip()
+
+    return [line(head), *(line(r) for r in rows)]
+
+
+def _recommendation(rec: dict[str, Any]) -> list[str]:
+    """The `recommendation` block (when the report has one): where to put the camera, with its interval."""
+    lines = ["Recommendation"]
+    if rec.get("summary"):
+        lines.append(f"  {rec['summary']}")
+    if rec.get("d_mm") is not None:
+        interval = rec.get("interval_mm")
+        conf = rec.get("confidence")
+        span = (f", {round(100 * conf)} % interval {fixed(interval[0], 0)} … {fixed(interval[1], 0, 'mm')}"
+                if interval and conf is not None else (f", interval {fixed(interval[0], 0)} … "
+                                                       f"{fixed(interval[1], 0, 'mm')}" if interval else ""))
+        lines.append(f"  d = {fixed(rec['d_mm'], 0, 'mm')} from the reference{span}"
+                     + (f" (basis: {rec['basis']})" if rec.get("basis") else ""))
+    if rec.get("move_mm") is not None:
+        origin = f" from {rec['from_location']}" if rec.get("from_location") else ""
+        lines.append(f"  move {fixed(rec['move_mm'], 0, 'mm')}{origin}"
+                     + (f"; nearest measured location {rec['nearest_location']}" if rec.get("nearest_location")
+                        else ""))
+    averaging = rec.get("averaging")
+    if averaging:
+        lines.append(f"  averaging: {averaging if isinstance(averaging, str) else _short(averaging)}")
+    for conflict in rec.get("conflicts") or []:
+        lines.append(f"  ! {conflict if isinstance(conflict, str) else _short(conflict)}")
+    return lines
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, dict):
+        text = value.get("message") or value.get("summary") or value.get("sentence")
+        return str(text) if text else ", ".join(f"{k} {v}" for k, v in value.items())
+    return str(value)
+
+
+def _prediction(p: dict[str, Any]) -> list[str]:
+    lines = ["Answer"]
+    lines.append(f"  {p.get('sentence') or p.get('message') or 'no prediction yet'}")
+    if p.get("bracket"):
+        b = p["bracket"]
+        lines.append(f"  between {b['between'][0]} and {b['between'][1]} (ΔY changes sign): d0 = "
+                     f"{fixed(b['d0_cm'], 1, 'cm')}" + (f", local f = {fixed(b['f_mm_per_cm'], DIGITS['f'])} mm/cm"
+                                                         if b.get("f_mm_per_cm") is not None else ""))
+    ls = p.get("lstsq")
+    if ls:
+        interval = ls.get("d0_interval_mm")
+        span = (f", {round(100 * ls['confidence'])} % interval {fixed(interval[0] / 10, 1)} … "
+                f"{fixed(interval[1] / 10, 1, 'cm')}" if interval else "; the data do not bound it at "
+                f"{round(100 * ls['confidence'])} %")
+        lines.append(f"  least squares over {ls['n']} locations: d0 = "
+                     f"{with_uncertainty(ls['d0_cm'], (ls.get('d0_se_mm') or 0) / 10, 'cm')} (1σ){span}; "
+                     f"f = {with_uncertainty(ls['f_mm_per_cm'], ls.get('f_se_mm_per_cm'), 'mm/cm')}, "
+                     f"R² = {fixed(ls['r2'], 4)}")
+    elif p.get("lstsq_message"):
+        lines.append(f"  least squares: {p['lstsq_message']}")
+    two = p.get("two_point")
+    if two:
+        lines.append(f"  two-point f from {two['reference']} and {two['with']} (the paper's way): d0 = "
+                     f"{fixed(two['d0_cm'], 1, 'cm')}, f = {fixed(two['f_mm_per_cm'], DIGITS['f'])} mm/cm")
+    return lines
+
+
+def _verdict_cell(loc: dict[str, Any]) -> str:
+    checks = _checks(loc)
+    bad = [c["name"] for c in checks if c.get("status") == "bad"]
+    if bad:
+        return "check " + ", ".join(bad)
+    return "good" if checks else "—"
+
+
+def _checks(loc: dict[str, Any]) -> list[dict[str, Any]]:
+    cal = loc.get("calibration") or {}
+    raw = (cal.get("verdict") or {}).get("checks") or []
+    if isinstance(raw, dict):  # as_dict() keys the checks by name
+        return [{"name": name, **check} for name, check in raw.items()]
+    return list(raw)
+
+
+def _locations(locations: list[dict[str, Any]]) -> list[str]:
+    head = ["location", "d cm", "ΔY mm", "ΔY Σ mm", "error mm", "Ex mm", "Ey mm", "Ez mm", "RMS px", "views",
+            "verdict"]
+    rows = []
+    for loc in locations:
+        rows.append([
+            loc["label"] + (" (ref)" if loc.get("is_reference") else ""), fixed(loc["d_cm"], DIGITS["cm"]),
+            fixed(loc.get("dY_mean_mm"), DIGITS["dY"]), fixed(loc.get("dY_sum_mm"), DIGITS["dY_sum"]),
+            fixed(loc.get("overall_error_mm"), DIGITS["mm"]), fixed(loc.get("ex_mm"), DIGITS["mm"]),
+            fixed(loc.get("ey_mm"), DIGITS["mm"]), fixed(loc.get("ez_mm"), DIGITS["mm"]),
+            fixed(loc.get("rms_px"), DIGITS["px"]), f"{loc.get('n_views') or 0}/{loc.get('n_images', 0)}",
+            _verdict_cell(loc),
+        ])
+    table = _table(head, rows, left=frozenset({0, 10}))
+    return ["Locations (ΔY mean over views; error = mean ‖e‖ against the tracker)", *("  " + line for line in table)]
+
+
+def _location_details(loc: dict[str, Any]) -> list[str]:
+    lines = [f"{loc['label']}"]
+    for check in _checks(loc):
+        if check.get("status") not in ("good", "fixed"):
+            lines.append(f"  {check.get('status')}: {check['name']}: {check.get('message', '')}")
+    cal = loc.get("calibration") or {}
+    for warning in (cal.get("verdict") or {}).get("warnings") or []:
+        lines.append(f"  warning: {warning}")
+    reg = loc.get("registration")
+    if reg:
+        lines.append(f"  tracker_from_cam ({reg['method']}): α {fixed(reg['alpha_deg'], DIGITS['deg'])}°, "
+                     f"β {fixed(reg['beta_deg'], DIGITS['deg'])}°, γ {fixed(reg['gamma_deg'], DIGITS['deg'])}°; "
+                     f"x {fixed(reg['x_mm'], DIGITS['position'])}, y {fixed(reg['y_mm'], DIGITS['position'])}, "
+                     f"z {fixed(reg['z_mm'], DIGITS['position'], 'mm')}")
+        lines.append(f"  errors: overall {fixed(reg['overall_mm'], 3)}, RMS {fixed(reg['rms_mm'], 3)}, "
+                     f"max {fixed(reg['max_mm'], 3)}, leave-one-out {fixed(reg.get('loo_overall_mm'), 3, 'mm')}")
+        if reg.get("degenerate"):
+            sv = ", ".join(fixed(s, 2) for s in reg.get("singular_values_mm") or [])
+            lines.append(f"  DEGENERATE: the stops are (nearly) collinear (singular values {sv} mm); the rotation "
+                         "about their line is not observable and these errors understate the real ones")
+    elif loc.get("overall_error_mm") is None:
+        lines.append("  no tracker registration (no tracker.csv, or too few matching stops)")
+    trials = [t for t in loc.get("averaging") or [] if t.get("rms_px") is not None]
+    if trials:
+        head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "corner σ px", "pose σ mm", "RMS px", ""]
+        rows = [[str(t["n_frames"]), fixed(t.get("overall_mm"), 3), fixed(t.get("ex_mm"), 3), fixed(t.get("ey_mm"), 3),
+                 fixed(t.get("ez_mm"), 3), fixed(t.get("corner_scatter_px"), 3), fixed(t.get("pose_scatter_mm"), 3),
+                 fixed(t.get("rms_px"), 3), "best" if t.get("is_best") else ""] for t in trials]
+        lines.append("  averaging study (frames averaged per stop):")
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
+    return lines
+
+
+def render_report(data: dict[str, Any]) -> str:
+    """The report JSON of one session as the text `vantage report ID` prints."""
+    s, c, b = data["session"], data["camera"], data["board"]
+    lines = [f"{s['name']} (session {s['id']}, created {s['created_at'][:16].replace('T', ' ')} UTC)",
+             f"camera {c['name']} ({c['width_px']}×{c['height_px']} px) · board {b['cols']}×{b['rows']} inner "
+             f"corners, {fixed(b['square_mm'], 1, 'mm')} squares · {data['tracker']['n_readings']} tracker readings",
+             ""]
+    if data.get("recommendation"):
+        lines += [*_recommendation(data["recommendation"]), ""]
+    lines += [*_prediction(data["prediction"]), ""]
+    best = data.get("averaging_best") or []
+    if best:
+        lines += ["Best averaging: " + ", ".join(f"{b['location']} N = {b['n_frames']}" for b in best)
+                  + f" frames ({best[0]['criterion']})", ""]
+    lines += [*_locations(data["locations"]), ""]
+    for loc in data["locations"]:
+        lines += [*_location_details(loc), ""]
+    ev = data.get("evidence")
+    if ev:
+        lines.append("Evidence")
+        lines += [f"  {text}" for text in ev.get("statements") or [ev.get("message", "")]]
+    return "\n".join(lines).rstrip() + "\n"
