@@ -1,4 +1,4 @@
-"""The eight Vantage benchmarks (issue 9), one function each; `python -m bench.run [--quick] [--only N]`.
+"""The Vantage benchmarks, one function each; `python -m bench.run [--quick] [--only N]`.
 
 Every figure is a ratio against a baseline timed in the same run, interleaved round by round (see
 `bench.common`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
+from bench.frontend import bench_cli_startup, bench_page_weight
 
 BENCH_DIR = Path(__file__).resolve().parent
 RESULTS = BENCH_DIR / "results.json"
@@ -58,13 +59,17 @@ class Sizes:
     avg_calls: int = 5
     partial_stops: int = 16
     partial_repeats: int = 5
+    weight_locations: int = 6
+    weight_views: int = 12
+    startup_repeats: int = 15
 
 
 FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
               rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
-              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1)
+              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
+              weight_locations=2, weight_views=3, startup_repeats=2)
 
 
 class Context:
@@ -659,6 +664,7 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+    9: bench_page_weight, 10: bench_cli_startup,
 }
 
 

@@ -10,10 +10,12 @@ from typing import Any
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
+from starlette_compress import CompressMiddleware
 
 from vantage import __version__
 from vantage.api import errors
-from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions, viewer
+from vantage.api.caching import ValidatorsMiddleware
+from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
@@ -63,6 +65,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="Where to put an eye-to-hand camera: calibration, ΔY, tracker registration, averaging.",
         lifespan=lifespan,
+        docs_url=None,  # served by routes.docs from installed assets (no CDN)
+        redoc_url=None,
     )
     errors.install(app)
     api = APIRouter(prefix="/api/v1")
@@ -76,11 +80,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(pages.router)
     app.include_router(viewer.router)
     app.include_router(auth.router)
+    app.include_router(docs.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
     _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(AccessMiddleware, token=token_of(settings))
     app.add_middleware(SecurityHeadersMiddleware)
+    # Outside the headers (which hash vendor pages' inline scripts in the identity body): ETags and 304s, then
+    # zstd/br/gzip of text, JSON and WebAssembly (the Rerun viewer's 43 MB wasm goes out as ≈ 12 MB).
+    app.add_middleware(ValidatorsMiddleware)
+    app.add_middleware(CompressMiddleware, minimum_size=1024)
     return app
 
 

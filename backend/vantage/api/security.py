@@ -266,11 +266,10 @@ _BASE = {
 }
 #: Every page and API response: nothing from other origins, no inline or eval'd JavaScript.
 CONTENT_SECURITY_POLICY = _policy(**_BASE)
-_DOCS = {**_BASE, "script_src": "'self' https://cdn.jsdelivr.net",
-         "style_src": "'self' 'unsafe-inline' https://cdn.jsdelivr.net https://fonts.googleapis.com",
-         "font_src": "'self' data: https://fonts.gstatic.com", "img_src": "'self' data: https://fastapi.tiangolo.com"}
+#: Swagger UI and ReDoc load their assets from this server (api/routes/docs.py), so the base policy holds.
+_DOCS = _BASE
 #: Vendor HTML we serve verbatim, with inline scripts we did not write but trust: FastAPI's Swagger UI and
-#: ReDoc (assets from cdn.jsdelivr.net) and the Rerun web viewer's index.html. Each response gets the
+#: ReDoc pages and the Rerun web viewer's index.html. Each response gets the
 #: SHA-256 hashes of exactly the inline scripts it contains, so no other inline script can run there.
 VENDOR_HTML: tuple[tuple[str, dict[str, str]], ...] = (
     ("/viewer/", _BASE), ("/docs", _DOCS), ("/redoc", _DOCS),

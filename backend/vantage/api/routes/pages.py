@@ -65,10 +65,12 @@ def placements_page(request: Request, db: SessionDep, flt: FilterDep, sort: str 
                    query=query, params=dict(request.query_params))
 
 
-@router.get("/static/plotly.min.js", name="plotly_js")
+# The package version in the URL: a new plotly gets a new URL, so the file can be cached as immutable.
+@router.get(f"/static/vendor/plotly-{plotly.__version__}.min.js", name="plotly_js")
 def plotly_js() -> FileResponse:
     """plotly.js from the installed `plotly` package (no CDN: Vantage runs offline)."""
-    return FileResponse(PLOTLY_JS, media_type="text/javascript", headers={"Cache-Control": "public, max-age=86400"})
+    return FileResponse(PLOTLY_JS, media_type="text/javascript",
+                        headers={"Cache-Control": "public, max-age=31536000, immutable"})
 
 
 @router.get("/images/{sha256}", name="image_file")
