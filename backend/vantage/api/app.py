@@ -13,9 +13,9 @@ from fastapi.templating import Jinja2Templates
 from starlette_compress import CompressMiddleware
 
 from vantage import __version__
-from vantage.api import errors
+from vantage.api import error_pages, errors
 from vantage.api.caching import ValidatorsMiddleware
-from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, sessions, viewer
+from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, readme, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
@@ -69,6 +69,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         redoc_url=None,
     )
     errors.install(app)
+    error_pages.install(app)  # pages answer errors as pages, the API keeps JSON
     api = APIRouter(prefix="/api/v1")
     api.include_router(health.router)
     api.include_router(sessions.router)
@@ -81,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(viewer.router)
     app.include_router(auth.router)
     app.include_router(docs.router)
+    app.include_router(readme.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
     _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.

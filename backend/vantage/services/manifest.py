@@ -257,6 +257,20 @@ class ExtensionFolder:
     tracker_csv: Path | None
 
 
+#: Fields only a whole session's session.json has: an extension takes the board and camera of its session.
+FULL_SESSION_FIELDS = ("board", "camera")
+
+
+def _refuse_full_session(raw: object) -> None:
+    """A whole session's session.json given as an extension: say so, instead of listing its fields as unknown."""
+    if isinstance(raw, dict) and all(key in raw for key in FULL_SESSION_FIELDS):
+        name = f" {raw['name']!r}" if isinstance(raw.get("name"), str) else ""
+        raise InvalidInputError(
+            f"{MANIFEST_NAME}: this is a full session{name} (it has a board and a camera) — use Upload to import "
+            "it as a new session; a zip that extends this one holds a session.json with only `locations`, "
+            "LOCx/bursts/ folders and/or a tracker.csv")
+
+
 def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
     """Index an extension of a stored session: new locations (declared in an optional session.json),
     bursts for existing locations, and/or a tracker.csv. Errors name the file."""
@@ -265,6 +279,7 @@ def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
     if manifest_path.is_file():
         try:
             raw = json.loads(manifest_path.read_bytes().decode("utf-8-sig"))
+            _refuse_full_session(raw)
             new = ExtensionManifest.model_validate(raw).locations
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
