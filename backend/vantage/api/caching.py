@@ -72,6 +72,8 @@ class ValidatorsMiddleware:
                 if is_static and "cache-control" not in headers:
                     headers["cache-control"] = "no-cache"
                 if message["status"] != 200:
+                    if message["status"] == 304 and (etag := headers.get("etag")) is not None:
+                        headers["etag"] = weak(etag)  # StaticFiles answers If-None-Match itself
                     await send(message)
                     return
                 if (etag := headers.get("etag")) is not None:
