@@ -202,3 +202,18 @@ def test_simulate_says_why_a_linear_session_is_degenerate(tmp_path: Path) -> Non
     out = _invoke(["simulate", str(tmp_path / "arc"), "--locations", "2", "--stops", "4", "--image-size",
                    "320x240", "--workers", "1", "--path", "pickplace"])
     assert "degenerate" not in out
+
+
+def test_report_table_of_a_session_with_unregistered_locations(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+    """Locations without a registration or a calibration verdict print dashes and say why, never fail."""
+    from tests.factories import make_synthetic_session
+    from vantage.services.report import build_report
+
+    session_id = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    with db_factory() as db:
+        data = build_report(db, session_id)
+    text = render_report(data)
+    assert text.count("no tracker registration") == 2  # LOC2 and LOC3
+    row = next(line for line in text.splitlines() if line.strip().startswith("LOC2"))
+    assert row.split()[4:8] == ["—", "—", "—", "—"]  # error, Ex, Ey, Ez
+    assert data["evidence"]["message"] in text
