@@ -158,7 +158,7 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
                   f"worker CPU {got['cpu_s']:.1f} s", flush=True)
     ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
     spread = summary(ratios)
-    entry = result(9, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
+    entry = result(13, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
                    "(procrastinate, PostgreSQL)", spread["median"], "× throughput", ">= 1.7",
                    f"the same through 1 worker process, median {summary(one_s)['median']:.1f} s",
                    rounds, spread, one_worker_s=summary(one_s), two_workers_s=summary(two_s),

@@ -1,5 +1,4 @@
-"""The Vantage benchmarks (issue 9; the 9th is issue 13's resampling cost), one function each;
-`python -m bench.run [--quick] [--only N]`.
+"""The Vantage benchmarks, one function each; `python -m bench.run [--quick] [--only N]`.
 
 Every figure is a ratio against a baseline timed in the same run, interleaved round by round (see
 `bench.common`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
+from bench.frontend import bench_cli_startup, bench_page_weight
 
 BENCH_DIR = Path(__file__).resolve().parent
 RESULTS = BENCH_DIR / "results.json"
@@ -65,6 +65,9 @@ class Sizes:
     resample_locations: int = 6  # × resample_stops images: the import with and without resampling
     resample_stops: int = 8
     resample_repeats: int = 5
+    weight_locations: int = 6
+    weight_views: int = 12
+    startup_repeats: int = 15
 
 
 FULL = Sizes()
@@ -73,7 +76,7 @@ QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_location
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
               avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
               filt_stops=3, filt_burst=4, filt_repeats=1, resample_locations=2, resample_stops=4,
-              resample_repeats=1)
+              resample_repeats=1, weight_locations=2, weight_views=3, startup_repeats=2)
 
 
 class Context:
@@ -755,7 +758,7 @@ def bench_resampling(ctx: Context) -> dict[str, Any]:
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
-    10: bench_resampling,
+    10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup,
 }
 
 

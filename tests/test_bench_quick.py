@@ -28,14 +28,14 @@ def test_quick_run_reports_every_benchmark(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     results = doc["results"]
-    assert [r["id"] for r in results] == list(range(1, 10))
+    assert [r["id"] for r in results] == list(range(1, 13))
     for r in results:
         assert KEYS <= set(r), f"benchmark {r.get('id')} lacks {KEYS - set(r)}"
         assert isinstance(r["value"], float) and math.isfinite(r["value"]), r
         assert r["target"].split()[0] in ("<=", ">="), r["target"]
         assert isinstance(r["meets"], bool) and r["repeats"] >= 1
     assert doc["quick"] is True and doc["machine"]["nproc"] >= 1
-    assert "| 8 |" in proc.stdout  # the printed table
+    assert "| 10 |" in proc.stdout  # the printed table
 
 
 def test_targets_are_judged_in_both_directions() -> None:
