@@ -3,10 +3,11 @@
 Figures (thresholds are the defaults of `assess`):
 - RMS reprojection error, px: good below 0.5 px.
 - Confidence of f and c: 3σ relative to the value (3σ(fx)/fx …), good below 5 %.
-- Coverage: the image cut into a 10 × 10 grid, the fraction of cells holding at least one corner of
-  any view (as OpenCV's interactive calibration app bins them); good from 0.75. The counts come back
-  for a heatmap, rows = image v, columns = image u.
-- Views: 10–20 recommended (Zhang's paper); fewer is bad, more is fine.
+- Coverage (advice): the image cut into a 10 × 10 grid, the fraction of cells holding at least one
+  corner of any view (as OpenCV's interactive calibration app bins them); recommended from 0.75. The
+  counts come back for a heatmap, rows = image v, columns = image u.
+- Views (advice): 10–20 recommended (Zhang's paper); fewer is advice while the σ checks pass, and bad
+  when one of them fails (then too few views is the likely cause); more is fine.
 - Per view: RMS sorted worst first; a warning when a view's board is seen within `edge_on_deg` of
   edge-on (its pose is ill-conditioned even when OpenCV converges) or its RMS is over 3× the median.
 """
@@ -21,23 +22,29 @@ from numpy.typing import NDArray
 
 from vantage.core.calibration import CalibrationResult
 
-Status = Literal["good", "bad", "fixed"]
+#: "advice": below a recommendation, informational only — the calibration has not failed.
+Status = Literal["good", "bad", "fixed", "advice"]
+Kind = Literal["limit", "advice"]
 
 
 @dataclass(frozen=True)
 class Check:
-    """One figure of the verdict: `value` against `threshold` (same unit), `status` and a sentence."""
+    """One figure of the verdict: `value` against `threshold` (same unit), `status`, a sentence stating both,
+    whether it is a limit or advice (`kind`), and what to do when it is not good (`action`)."""
 
     name: str
     value: float
     threshold: float
     status: Status
     message: str
+    kind: Kind = "limit"
+    action: str = ""
 
 
 @dataclass
 class Verdict:
-    """All checks; `ok` when none is bad. `coverage_counts` (grid, grid) corners per cell (rows = v)."""
+    """All checks; `ok` when none is bad (advice never makes a verdict fail). `coverage_counts` (grid, grid)
+    corners per cell (rows = v)."""
 
     checks: list[Check]
     coverage_counts: NDArray[np.int64]
@@ -55,7 +62,7 @@ class Verdict:
         return {
             "ok": self.ok,
             "checks": {c.name: {"value": c.value, "threshold": c.threshold, "status": c.status,
-                                "message": c.message} for c in self.checks},
+                                "message": c.message, "kind": c.kind, "action": c.action} for c in self.checks},
             "coverage_counts": self.coverage_counts.tolist(),
             "worst_views": [{"name": n, "rms_px": r} for n, r in self.worst_views],
             "warnings": list(self.warnings),
@@ -75,33 +82,86 @@ def coverage_counts(points_px: NDArray, image_size: tuple[int, int], grid: int =
     return counts
 
 
+def judge(rms_px: float, params: dict[str, float], std: dict[str, float | None],
+          counts: NDArray[np.int64] | None, n_views: int, *, rms_good_px: float = 0.5,
+          conf_max_rel: float = 0.05, coverage_min: float = 0.75, views_min: int = 10,
+          views_max: int = 20) -> list[Check]:
+    """The checks of a calibration from its figures: overall RMS (px), the values (px) and 1σ (px, None =
+    held fixed) of fx, fy, cx, cy, the coverage counts (None: unknown, no check) and the number of views.
+
+    RMS and the 3σ confidences are limits (`kind` "limit", status "bad" past them). Coverage and the number
+    of views are advice: they say how a calibration could be made more robust, and below the
+    recommendation their status is "advice", not "bad" — except too few views while a confidence check
+    fails, which is then the likely cause ("bad"). Every message states the measured value and the limit;
+    `action` what to do when the check is not good.
+    """
+    checks = [_rms_check(rms_px, rms_good_px)]
+    for key in ("fx", "fy", "cx", "cy"):
+        checks.append(_conf_check(key, params[key], std.get(key), conf_max_rel))
+    conf = [c for c in checks if c.name.startswith("conf_") and c.status != "fixed"]
+    if counts is not None:
+        frac = float(np.count_nonzero(counts)) / counts.size
+        ok = frac >= coverage_min
+        checks.append(Check(
+            "coverage", frac, coverage_min, "good" if ok else "advice",
+            f"corners fall in {np.count_nonzero(counts)} of {counts.size} image cells ({100 * frac:.0f} %; "
+            f"recommended ≥ {100 * coverage_min:.0f} %)",
+            kind="advice",
+            action="" if ok else ("the distortion in the empty cells (white in the heatmap) is extrapolated, not "
+                                  "measured: add views with the board in those parts of the image")))
+    worst = max(conf, key=lambda c: c.value, default=None)
+    few = n_views < views_min
+    sigma_bad = worst is not None and worst.status == "bad"
+    if not few:
+        status: Status = "good"
+        message = f"{n_views} views ({views_min}–{views_max} recommended)"
+        action = ""
+    else:
+        status = "bad" if sigma_bad else "advice"
+        message = f"{n_views} views, fewer than the {views_min} recommended ({views_min}–{views_max})"
+        if worst is not None:
+            message += (f"; the largest 3σ of f and c is {100 * worst.value:.2f} % ({worst.name[5:]}, limit "
+                        f"{100 * conf_max_rel:.0f} %)")
+        if sigma_bad:
+            action = "the intrinsics are not determined well enough: add views with the board at new orientations"
+        else:
+            action = ("the σ are within their limits, so the intrinsics are determined; more views would add "
+                      "margin against a bad view")
+    checks.append(Check("n_views", float(n_views), float(views_min), status, message, kind="advice",
+                        action=action))
+    return checks
+
+
+def _rms_check(rms_px: float, limit_px: float) -> Check:
+    ok = rms_px < limit_px
+    return Check("rms_px", rms_px, limit_px, "good" if ok else "bad",
+                 f"RMS reprojection error {rms_px:.3f} px ({'below' if ok else 'not below'} the {limit_px} px limit)",
+                 action="" if ok else ("exclude the worst views (the bars on the left, worst first) if they are "
+                                       "blurred or mis-detected, or try another distortion model"))
+
+
+def _conf_check(key: str, value: float, sigma: float | None, limit_rel: float) -> Check:
+    if sigma is None:
+        return Check(f"conf_{key}", 0.0, limit_rel, "fixed", f"{key} held fixed (no σ)")
+    rel = 3.0 * sigma / abs(value)
+    ok = rel < limit_rel
+    return Check(f"conf_{key}", rel, limit_rel, "good" if ok else "bad",
+                 f"{key} = {value:.2f} ± {3 * sigma:.2f} px (3σ), {100 * rel:.2f} % of the value "
+                 f"(limit {100 * limit_rel:.0f} %)",
+                 action="" if ok else ("add views with the board tilted in different directions and reaching the "
+                                       "image edges"))
+
+
 def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel: float = 0.05,
            coverage_min: float = 0.75, views_min: int = 10, views_max: int = 20, grid: int = 10,
            edge_on_deg: float = 75.0) -> Verdict:
     """The verdict on `result` with the thresholds given (units as named: px, fraction, count, degrees)."""
-    checks = [Check("rms_px", result.rms_px, rms_good_px, "good" if result.rms_px < rms_good_px else "bad",
-                    f"RMS reprojection error {result.rms_px:.3f} px "
-                    f"({'below' if result.rms_px < rms_good_px else 'not below'} {rms_good_px} px)")]
-    for key in ("fx", "fy", "cx", "cy"):
-        value, sigma = getattr(result, key), result.std.get(key)
-        if sigma is None:
-            checks.append(Check(f"conf_{key}", 0.0, conf_max_rel, "fixed", f"{key} held fixed"))
-            continue
-        rel = 3.0 * sigma / abs(value)
-        status: Status = "good" if rel < conf_max_rel else "bad"
-        checks.append(Check(f"conf_{key}", rel, conf_max_rel, status,
-                            f"{key} = {value:.2f} ± {3 * sigma:.2f} px (3σ), {100 * rel:.2f} % of the value "
-                            f"(limit {100 * conf_max_rel:.0f} %)"))
     pts = np.concatenate([v.image_points_px for v in result.views])
     counts = coverage_counts(pts, result.image_size, grid)
-    frac = float(np.count_nonzero(counts)) / counts.size
-    checks.append(Check("coverage", frac, coverage_min, "good" if frac >= coverage_min else "bad",
-                        f"corners fall in {np.count_nonzero(counts)} of {counts.size} image cells "
-                        f"({100 * frac:.0f} %, need {100 * coverage_min:.0f} %)"))
     n = len(result.views)
-    checks.append(Check("n_views", float(n), float(views_min), "good" if n >= views_min else "bad",
-                        f"{n} views ({views_min}–{views_max} recommended)"
-                        + ("; σ of the intrinsics are large" if n < views_min else "")))
+    params = {k: float(getattr(result, k)) for k in ("fx", "fy", "cx", "cy")}
+    checks = judge(result.rms_px, params, dict(result.std), counts, n, rms_good_px=rms_good_px,
+                   conf_max_rel=conf_max_rel, coverage_min=coverage_min, views_min=views_min, views_max=views_max)
     worst = sorted(((v.name, v.rms_px) for v in result.views), key=lambda t: -t[1])
     warnings = []
     if n > views_max:
@@ -111,8 +171,8 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
         tilt = np.degrees(v.tilt_rad)
         if tilt > edge_on_deg:
             warnings.append(f"view {v.name!r}: board seen {tilt:.1f}° from face-on (limit {edge_on_deg:.0f}°); "
-                            "its pose is ill-conditioned")
+                            "its pose is ill-conditioned: exclude it or take it again more face-on")
         if n >= 3 and v.rms_px > 3 * median and v.rms_px > rms_good_px:
-            warnings.append(f"view {v.name!r}: RMS {v.rms_px:.3f} px is over 3× the median {median:.3f} px; "
-                            "consider excluding it")
+            warnings.append(f"view {v.name!r}: RMS {v.rms_px:.3f} px is over 3× the median {median:.3f} px "
+                            f"(and over the {rms_good_px} px limit); consider excluding it")
     return Verdict(checks=checks, coverage_counts=counts, worst_views=worst, warnings=warnings)

@@ -262,16 +262,41 @@ class Registration:
 
     @property
     def weak_rotation_sd_deg(self) -> float | None:
-        n = len(self.stops)
-        if n <= 3 or self.degenerate:
-            return None
-        sigma = math.sqrt(float(np.sum(self.errors_mm**2)) / (3 * n - 6))
-        s = self.singular_values_mm
-        return math.degrees(sigma / math.hypot(s[1], s[2]))
+        return None if self.degenerate else weak_rotation_sd_deg(self.errors_mm, self.singular_values_mm)
 
     def apply(self, c_cam_mm: ArrayLike) -> NDArray[np.float64]:
         """(n, 3) tracker-frame mm of (n, 3) camera-frame points, mm."""
         return np.asarray(c_cam_mm, dtype=np.float64).reshape(-1, 3) @ self.R.T + self.t_mm
+
+
+def weak_rotation_sd_deg(errors_mm: ArrayLike, singular_values_mm: ArrayLike) -> float | None:
+    """First-order standard deviation (degrees) of the rotation about the stops' first principal axis, the
+    least determined one: σ̂/√(s2² + s3²) with σ̂² = Σ‖e‖²/(3n − 6), from the (n, 3) errors e (mm) of a fit and
+    the (3,) singular values of the centred camera points (mm). None for n ≤ 3 (no degree of freedom left)."""
+    e = np.asarray(errors_mm, dtype=np.float64).reshape(-1, 3)
+    s = np.asarray(singular_values_mm, dtype=np.float64).reshape(3)
+    n = len(e)
+    if n <= 3 or math.hypot(s[1], s[2]) == 0.0:
+        return None
+    sigma = math.sqrt(float(np.sum(e**2)) / (3 * n - 6))
+    return math.degrees(sigma / math.hypot(s[1], s[2]))
+
+
+def collinearity(singular_values_mm: ArrayLike, collinear_ratio: float = COLLINEAR_RATIO) -> tuple[float, str]:
+    """(s2/s1, a sentence on what it means) for the (3,) singular values s1 ≥ s2 ≥ s3 of the centred camera
+    points (mm): below `collinear_ratio` the rotation about the stops' line is unobservable (module docstring)."""
+    s = np.asarray(singular_values_mm, dtype=np.float64).reshape(3)
+    ratio = float(s[1] / s[0]) if s[0] > 0 else 0.0
+    values = f"s1, s2, s3 = {s[0]:.4g}, {s[1]:.4g}, {s[2]:.4g} mm"
+    if ratio < collinear_ratio:
+        return ratio, (f"The stops are (nearly) on a line ({values}; s2/s1 = {ratio:.3g}, limit {collinear_ratio:g}): "
+                       "the rotation about that line is not observable, so tracker_from_cam is set to the smallest "
+                       "rotation between the two lines (arbitrary about it) and the errors understate the real "
+                       "ones. Move the robot to stops off the line (a second row, or a different height) and "
+                       "measure again.")
+    planar = " The stops lie in a plane (s3 ≈ 0); that is fine." if s[2] < collinear_ratio * s[0] else ""
+    return ratio, (f"The stops span {values} (s2/s1 = {ratio:.3g}, above the {collinear_ratio:g} below which "
+                   f"the rotation about their main line would be unobservable).{planar}")
 
 
 def _check_points(c: NDArray[np.float64], p: NDArray[np.float64]) -> None:

@@ -131,7 +131,7 @@ def verdict_dict(result: CalibrationResult) -> dict[str, Any]:
     return {
         "ok": v.ok,
         "checks": [{"name": c.name, "value": c.value, "threshold": c.threshold, "status": c.status,
-                    "message": c.message} for c in v.checks],
+                    "message": c.message, "kind": c.kind, "action": c.action} for c in v.checks],
         "coverage_counts": np.asarray(v.coverage_counts).tolist(),
         "worst_views": [{"stop": n, "rms_px": r} for n, r in v.worst_views],
         "warnings": list(v.warnings),

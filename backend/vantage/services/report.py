@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
 from vantage.errors import VantageError
+from vantage.services import analysis, location_details
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation, Registration
 from vantage.store.models import Session as SessionRow
@@ -57,9 +58,11 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
             "source": cal.source.value, "source_format": cal.source_format, "fx": cal.fx, "fy": cal.fy,
             "cx": cal.cx, "cy": cal.cy, "skew": cal.skew, "dist": cal.dist, "dist_model": cal.dist_model,
             "image_size": [cal.image_width, cal.image_height], "rms_px": cal.rms_px, "std": cal.std,
-            "verdict": cal.verdict,
+            "verdict": cal.verdict, "checks": location_details.calibration_checks(cal, loc.n_views or 0),
         },
         "registration": _registration_dict(reg) if reg else None,
+        "registration_geometry": location_details.registration_geometry(reg) if reg else None,
+        "export_formats": location_details.export_formats(loc, analysis.board_from_spec(loc.session.board_spec)),
         "averaging": [
             {"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
              "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,

@@ -1,0 +1,78 @@
+"""Per-location details the session page shows beyond the stored figures: the quality checks judged with
+today's wording and limits, what the tracker registration's geometry allows, and which calibration formats
+can carry the location's camera model.
+
+Units as in the report: lengths mm, angles degrees, pixel values px.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from vantage.core import quality
+from vantage.core import registration as reg_core
+from vantage.core.formats import FORMATS, differences, read_model, write_model
+from vantage.errors import InvalidInputError
+from vantage.services import analysis
+from vantage.store.models import Calibration, CameraLocation, Registration
+
+
+def calibration_checks(cal: Calibration, n_views: int) -> dict[str, Any] | None:
+    """The quality checks of an image calibration judged now from its stored figures (RMS px, fx…cy and
+    their σ px, coverage counts, views used), so stored sessions read with the current messages.
+
+    ``{"status": "good" | "advice" | "bad", "checks": [...], "warnings": [...]}``: "bad" when a limit (RMS,
+    3σ of f and c) fails, "advice" when only recommendations (coverage, number of views) are not met.
+    None for an imported calibration (no figures to judge).
+    """
+    stored = cal.verdict or {}
+    if not stored.get("checks"):
+        return None
+    counts = stored.get("coverage_counts")
+    params = {"fx": cal.fx, "fy": cal.fy, "cx": cal.cx, "cy": cal.cy}
+    checks = quality.judge(cal.rms_px, params, {k: cal.std.get(k) for k in params},
+                           None if counts is None else np.asarray(counts, dtype=np.int64), n_views)
+    statuses = {c.status for c in checks}
+    status = "bad" if "bad" in statuses else ("advice" if "advice" in statuses else "good")
+    return {
+        "status": status,
+        "checks": [{"name": c.name, "kind": c.kind, "status": c.status, "value": c.value, "threshold": c.threshold,
+                    "message": c.message, "action": c.action} for c in checks],
+        "warnings": list(stored.get("warnings", [])),
+    }
+
+
+def registration_geometry(reg: Registration) -> dict[str, Any]:
+    """What the stops' spread allows: s2/s1 against the collinearity limit with a sentence, and the standard
+    deviation (degrees) of the least determined rotation (about the stops' main line; None when degenerate
+    or with 3 stops)."""
+    sv = reg.singular_values or [0.0, 0.0, 0.0]
+    ratio, note = reg_core.collinearity(sv)
+    errors = [[s["ex_mm"], s["ey_mm"], s["ez_mm"]] for s in reg.per_stop]
+    sd = None if reg.degenerate or not errors else reg_core.weak_rotation_sd_deg(errors, sv)
+    return {"collinearity_ratio": ratio, "collinear_limit": reg_core.COLLINEAR_RATIO, "geometry_note": note,
+            "weak_rotation_sd_deg": sd}
+
+
+def export_formats(location: CameraLocation, board: Any) -> list[dict[str, Any]]:
+    """For each calibration format: whether it can carry this location's model (`ok`), why not (`reason`,
+    the writer's own refusal), and what a file of it loses on reading back (`loses`, e.g. the per-view
+    extrinsics). Empty when the location has no calibration."""
+    if location.calibration is None:
+        return []
+    model = analysis.stored_model(location)
+    out = []
+    for fmt in FORMATS:
+        try:
+            text = write_model(model, fmt, board=board if fmt == "opencv" else None)
+        except InvalidInputError as exc:
+            out.append({"format": fmt, "ok": False, "reason": str(exc), "loses": []})
+            continue
+        try:
+            loses = differences(model, read_model(text.encode(), fmt))
+        except InvalidInputError as exc:  # a writer whose output does not read back is a bug; say so
+            loses = [f"the file does not read back: {exc}"]
+        out.append({"format": fmt, "ok": True, "reason": None, "loses": loses})
+    return out
