@@ -108,6 +108,19 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 AUTH_ERRORS = (401, 403)
 
 
+class SessionPatch(BaseModel):
+    """A session's new name and/or notes; a field left out is unchanged."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(default=None, min_length=1, max_length=200,
+                             pattern=r"^[^\x00-\x1f\x7f]*\S[^\x00-\x1f\x7f]*$",
+                             description="1–200 characters, not only spaces, no control characters",
+                             examples=["rail test 7, camera 1.5 m above"])
+    notes: str | None = Field(default=None, max_length=20_000, pattern=r"^[^\x00]*$",
+                              description="free text (line breaks allowed; no NUL)", examples=["lens refocused"])
+
+
 class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
 

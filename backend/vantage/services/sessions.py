@@ -1,4 +1,4 @@
-"""Session use cases: list, get, delete, and the rows an import creates up front."""
+"""Session use cases: list, get, rename, delete, and the rows an import creates up front."""
 
 from __future__ import annotations
 
@@ -56,6 +56,17 @@ def delete_session(db: Session, session_id: int) -> None:
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
     db.delete(session)
+
+
+def update_session(db: Session, session_id: int, *, name: str | None = None, notes: str | None = None) -> SessionRow:
+    """Rename a ready session and/or replace its notes (None leaves a field as it is); the name is stripped."""
+    session = get_session(db, session_id)
+    if name is not None:
+        session.name = name.strip()
+    if notes is not None:
+        session.notes = notes
+    db.flush()
+    return session
 
 
 def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatus, is_demo: bool = False) -> SessionRow:

@@ -1,4 +1,4 @@
-"""Sessions: import (202 + job), list, get, report, delete, exclude views."""
+"""Sessions: import (202 + job), list, get, rename, report, delete, exclude views."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from vantage.api.schemas import (
     LocationSummary,
     Report,
     SessionOut,
+    SessionPatch,
     error_responses,
 )
 from vantage.api.upload import receive_zip
@@ -108,6 +109,12 @@ def export_session(session_id: SessionId, db: SessionDep, settings: SettingsDep)
         raise
     return FileResponse(dest, media_type="application/zip", filename=f"vantage-session-{session_id}.zip",
                         background=BackgroundTask(dest.unlink, missing_ok=True))
+
+
+@router.patch("/{session_id}", response_model=SessionOut, summary="Rename a session and/or edit its notes",
+              responses=BY_ID)
+def update_session(session_id: SessionId, body: SessionPatch, db: SessionDep) -> SessionOut:
+    return _summary(svc.update_session(db, session_id, name=body.name, notes=body.notes))
 
 
 @router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(404, 409))

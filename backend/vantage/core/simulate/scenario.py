@@ -137,7 +137,7 @@ class TrackerSpec:
 
 @dataclass
 class Scenario:
-    name: str = _f("Vantage synthetic demo", "session name")
+    name: str = _f("", "session name; empty: made from the path, locations, stops, bursts and seed")
     notes: str = _f("", "free text written to session.json")
     camera: CameraSpec = field(default_factory=CameraSpec)
     board: BoardSpec = field(default_factory=BoardSpec)

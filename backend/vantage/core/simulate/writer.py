@@ -26,11 +26,20 @@ SESSION_FORMAT = "vantage-session/1"
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
+def default_name(scene: Scene) -> str:
+    """A name that tells simulated sessions apart: 'Simulated pickplace path, 6 locations × 8 stops, seed 4'."""
+    s = scene.scenario
+    bursts = f", bursts of {s.burst.frames}" if s.burst.frames else ""
+    return (f"Simulated {s.path.kind} path, {len(scene.labels)} locations × {len(scene.stop_ids)} stops"
+            f"{bursts}, seed {scene.seed}")
+
+
 def session_json(scene: Scene) -> dict:
-    """The session.json contents: board, camera and locations (positions in the world frame, mm)."""
+    """The session.json contents: board, camera and locations (positions in the world frame, mm); the
+    scenario's name, or `default_name` when it has none."""
     s, b = scene.scenario, scene.board
     return {
-        "format": SESSION_FORMAT, "name": s.name, "notes": s.notes,
+        "format": SESSION_FORMAT, "name": s.name.strip() or default_name(scene), "notes": s.notes,
         "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "pairing": b.pairing,
                   "use_outline": False, "outline_width_mm": b.outline_width_mm,
                   "outline_height_mm": b.outline_height_mm},

@@ -1,9 +1,76 @@
-// Session dashboard charts (plotly.js served by Vantage itself) and view exclusion.
+// Session dashboard: charts (plotly.js served by Vantage itself), view exclusion, renaming and deleting.
+// Sections: shared helpers · ΔY vs d · averaging · reprojection error per view (+ exclusion) · coverage ·
+// registration · session editing. Axis titles use plotly's object form ({title: {text}}): plotly.js 4 ignores
+// a bare string.
 (function () {
   const report = JSON.parse(document.getElementById("report-data").textContent);
   const sessionId = report.session.id;
-  const layoutBase = { margin: { l: 60, r: 20, t: 30, b: 50 }, font: { size: 12 }, legend: { orientation: "h" } };
+  const layoutBase = {
+    margin: { l: 70, r: 20, t: 40, b: 60 }, font: { size: 12 },
+    legend: { orientation: "h", x: 0, y: 1.02, yanchor: "bottom" }, showlegend: true,
+  };
   const config = { displaylogo: false, responsive: true };
+  const HEADERS = { "Content-Type": "application/json", "X-Requested-With": "vantage" };
+  const RMS_LIMIT_PX = 0.5;
+
+  // --- shared helpers -------------------------------------------------------------------------------------
+
+  /** An axis with a rendered title (and any other axis settings). */
+  function axis(text, extra) { return { title: { text }, ...(extra || {}) }; }
+
+  function fmt(v, digits) { return v === null || v === undefined ? "—" : Number(v).toFixed(digits); }
+
+  async function send(method, url, body) {
+    const r = await fetch(url, { method, headers: HEADERS, credentials: "same-origin",
+      body: body === undefined ? undefined : JSON.stringify(body) });
+    if (!r.ok) {
+      const b = await r.json().catch(() => ({}));
+      const detail = Array.isArray(b.detail) ? b.detail.map((d) => d.msg).join("; ") : b.detail;
+      throw new Error(detail || `HTTP ${r.status}`);
+    }
+    return r.status === 204 ? null : r.json();
+  }
+
+  function button(text, onClick, cls) {
+    const b = document.createElement("button");
+    b.type = "button"; b.textContent = text; if (cls) b.className = cls;
+    b.addEventListener("click", onClick);
+    return b;
+  }
+
+  // --- ΔY vs d --------------------------------------------------------------------------------------------
+
+  /** d0 estimates as chart markers: the headline one (report.prediction.basis) a filled star, the others open;
+   * the least-squares one carries its Fieller interval, and each legend entry says which interval it has. */
+  function d0Traces(p, ref) {
+    const out = [];
+    const add = (basis, d0Mm, name, interval) => {
+      if (d0Mm === undefined || d0Mm === null) return;
+      const x = d0Mm / 10 + ref.d_cm, headline = p.basis === basis;
+      const t = { x: [x], y: [0], mode: "markers", type: "scatter",
+        name: `${name}${headline ? " — the headline answer" : ""}`,
+        marker: { symbol: headline ? "star" : "star-open", size: headline ? 16 : 12,
+          color: { bracket: "#2e7d32", lstsq: "#d9480f", two_point: "#555" }[basis] },
+        hovertemplate: `${name}<br>d0 = %{x:.1f} cm along the rail<extra></extra>` };
+      if (interval) {
+        const [a, b] = interval.map((v) => v / 10 + ref.d_cm);
+        t.error_x = { type: "data", symmetric: false, array: [b - x], arrayminus: [x - a], color: t.marker.color };
+        t.hovertemplate = `${name}<br>d0 = %{x:.1f} cm, interval ${a.toFixed(1)} … ${b.toFixed(1)} cm<extra></extra>`;
+      }
+      out.push(t);
+    };
+    if (p.bracket) {
+      add("bracket", p.bracket.d0_mm, `d0 interpolated between ${p.bracket.between.join(" and ")} (no interval)`);
+    }
+    if (p.lstsq) {
+      const iv = p.lstsq.d0_interval_mm;
+      const pct = Math.round(100 * p.lstsq.confidence);
+      add("lstsq", p.lstsq.d0_mm, iv ? `d0 of the least-squares line, bar = ${pct} % Fieller interval`
+        : `d0 of the least-squares line (not bounded at ${pct} %)`, iv);
+    }
+    if (p.two_point) add("two_point", p.two_point.d0_mm, `d0 of the two-point line (no interval)`);
+    return out;
+  }
 
   function dyChart() {
     const el = document.getElementById("dy-chart");
@@ -12,8 +79,11 @@
     if (!locs.length) { el.textContent = "No location analysed yet."; return; }
     const traces = [{
       x: locs.map((l) => l.d_cm), y: locs.map((l) => l.dY_mean_mm), text: locs.map((l) => l.label),
-      mode: "markers+text", textposition: "top center", type: "scatter", name: "measured ΔY (mean)",
+      customdata: locs.map((l) => [l.n_views, l.dY_sum_mm]),
+      mode: "markers+text", textposition: "top center", type: "scatter", name: "measured ΔY (mean over views)",
       marker: { size: 10, color: "#1f6feb" },
+      hovertemplate: "%{text}: d = %{x:.1f} cm<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; "
+        + "Σ %{customdata[1]:.2f} mm)<extra></extra>",
     }];
     const p = report.prediction;
     const ref = report.locations.find((l) => l.is_reference) || locs[0];
@@ -24,91 +94,234 @@
     const xs = [...Array(41).keys()].map((i) => lo + (hi - lo) * i / 40);
     if (p.two_point) {
       const f = p.two_point.f_mm_per_cm, a = p.two_point.dY_ref_mm;
-      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", name: `two-point (${p.two_point.reference}, ${p.two_point.with})`, line: { dash: "dash", color: "#888" } });
+      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", type: "scatter",
+        name: `two-point line ${p.two_point.reference}–${p.two_point.with} (eq. 4), f = ${f.toFixed(3)} mm/cm`,
+        line: { dash: "dash", color: "#888" },
+        hovertemplate: "two-point line: d = %{x:.1f} cm, ΔY = %{y:.3f} mm<extra></extra>" });
     }
     if (p.lstsq) {
       const f = p.lstsq.f_mm_per_cm, a = p.lstsq.intercept_mm;
-      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", name: "least squares", line: { color: "#d9480f" } });
+      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", type: "scatter",
+        name: `least squares over ${p.lstsq.n} locations, f = ${f.toFixed(3)} ± ${p.lstsq.f_se_mm_per_cm.toFixed(3)} mm/cm (1σ)`,
+        line: { color: "#d9480f" }, hovertemplate: "least squares: d = %{x:.1f} cm, ΔY = %{y:.3f} mm<extra></extra>" });
       const band = p.lstsq.rows;
       if (band.length && band[0].pi_low_mm !== null) {
         const sorted = [...band].sort((u, v) => u.d_cm - v.d_cm);
         traces.push({ x: sorted.map((r) => r.d_cm + ref.d_cm).concat([...sorted].reverse().map((r) => r.d_cm + ref.d_cm)),
-          y: sorted.map((r) => r.pi_high_mm).concat([...sorted].reverse().map((r) => r.pi_low_mm)),
-          fill: "toself", fillcolor: "rgba(217,72,15,0.12)", line: { width: 0 }, name: "95 % prediction interval", hoverinfo: "skip" });
+          y: sorted.map((r) => r.pi_high_mm).concat([...sorted].reverse().map((r) => r.pi_low_mm)), type: "scatter", mode: "lines",
+          fill: "toself", fillcolor: "rgba(217,72,15,0.12)", line: { width: 0 },
+          name: `${Math.round(100 * p.lstsq.confidence)} % prediction interval of a new location's ΔY`, hoverinfo: "skip" });
       }
     }
-    if (p.d0_mm !== undefined && p.d0_mm !== null) {
-      const d0 = p.d0_mm / 10 + ref.d_cm;
-      const t = { x: [d0], y: [0], mode: "markers", name: "predicted optimum d0", marker: { symbol: "star", size: 16, color: "#2e7d32" } };
-      if (p.lstsq && p.lstsq.d0_interval_mm) {
-        const [a, b] = p.lstsq.d0_interval_mm.map((v) => v / 10 + ref.d_cm);
-        t.error_x = { type: "data", symmetric: false, array: [b - d0], arrayminus: [d0 - a], color: "#2e7d32" };
-      }
-      traces.push(t);
-    }
-    Plotly.newPlot(el, traces, { ...layoutBase, xaxis: { title: "d along the rail (cm)", zeroline: false },
-      yaxis: { title: "ΔY, mean over views (mm)" }, shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0, y1: 0, line: { color: "#aaa", width: 1 } }] }, config);
+    traces.push(...d0Traces(p, ref));
+    Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 110 },
+      xaxis: axis(`d along the rail from ${ref.label} at ${ref.d_cm.toFixed(1)} cm (cm)`, { zeroline: false }),
+      yaxis: axis("ΔY, mean over views (mm)"),
+      shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0, y1: 0, line: { color: "#aaa", width: 1 } }],
+      annotations: [{ xref: "paper", x: 1, y: 0, text: "ΔY = 0", showarrow: false, xanchor: "right", yanchor: "bottom",
+        font: { color: "#888" } }] }, config);
   }
+
+  // --- averaging ------------------------------------------------------------------------------------------
 
   function averagingChart() {
     const el = document.getElementById("averaging-chart");
     if (!el) return;
-    const traces = [];
+    const traces = [], best = { x: [], y: [], text: [] };
+    const criteria = new Set();
     for (const loc of report.locations.filter((l) => l.averaging.length)) {
       const withTracker = loc.averaging.some((t) => t.overall_mm !== null);
-      traces.push({ x: loc.averaging.map((t) => t.n_frames),
-        y: loc.averaging.map((t) => (withTracker ? t.overall_mm : t.pose_scatter_mm)),
-        mode: "lines+markers", name: `${loc.label}: ${withTracker ? "overall error (mm)" : "pose scatter (mm)"}` });
+      const what = withTracker ? "overall detection error" : "pose scatter";
+      criteria.add(what);
+      const ys = loc.averaging.map((t) => (withTracker ? t.overall_mm : t.pose_scatter_mm));
+      traces.push({ x: loc.averaging.map((t) => t.n_frames), y: ys, mode: "lines+markers", type: "scatter",
+        name: `${loc.label}: ${what} (mm)`,
+        hovertemplate: `${loc.label}: N = %{x} frames, ${what} %{y:.4f} mm<extra></extra>` });
+      loc.averaging.forEach((t, i) => { if (t.is_best) { best.x.push(t.n_frames); best.y.push(ys[i]); best.text.push(loc.label); } });
     }
-    Plotly.newPlot(el, traces, { ...layoutBase, xaxis: { title: "frames averaged N", type: "log", tickvals: [1, 2, 4, 8, 16, 32] },
-      yaxis: { title: "mm" } }, config);
+    if (best.x.length) {
+      traces.push({ ...best, mode: "markers", type: "scatter", name: "best N of each location (least error)",
+        marker: { symbol: "star", size: 14, color: "#2e7d32" },
+        hovertemplate: "%{text}: best N = %{x} frames (%{y:.4f} mm)<extra></extra>" });
+    }
+    const ytitle = criteria.size === 1 ? `${[...criteria][0]} (mm)` : "overall detection error, or pose scatter without a tracker (mm)";
+    Plotly.newPlot(el, traces, { ...layoutBase, xaxis: axis("frames averaged per stop, N (log scale)",
+      { type: "log", tickvals: [1, 2, 4, 8, 16, 32] }), yaxis: axis(ytitle) }, config);
   }
 
+  // --- reprojection error per view, and exclusion ----------------------------------------------------------
+
   function setExcluded(label, stops) {
-    return fetch(`/api/v1/sessions/${sessionId}/locations/${encodeURIComponent(label)}/excluded`, {
-      method: "PUT", headers: { "Content-Type": "application/json", "X-Requested-With": "vantage" },
-      body: JSON.stringify({ stops }), credentials: "same-origin",
-    }).then(async (r) => {
-      if (!r.ok) { const b = await r.json().catch(() => ({})); throw new Error(b.detail || `HTTP ${r.status}`); }
+    return send("PUT", `/api/v1/sessions/${sessionId}/locations/${encodeURIComponent(label)}/excluded`, { stops });
+  }
+
+  const UNDO_KEY = `vantage-exclusion-${sessionId}`;
+
+  /** Re-solve `label` with `stops` excluded, remember how to undo it, and reload on this location's panel. */
+  function resolveAndReload(loc, stops, what) {
+    const box = document.getElementById(`exclusion-${loc.label}`);
+    const before = loc.views.filter((v) => v.excluded).map((v) => v.stop);
+    box.querySelectorAll("button").forEach((b) => { b.disabled = true; });
+    box.querySelector(".status").textContent = "Re-solving…";
+    return setExcluded(loc.label, stops).then(() => {
+      sessionStorage.setItem(UNDO_KEY, JSON.stringify({ label: loc.label, before, what,
+        rms_px: loc.rms_px, dY_mean_mm: loc.dY_mean_mm }));
       // Come back to this location's panel, open, after the reload (only the first one starts open).
-      history.replaceState(null, "", `#location-${encodeURIComponent(label)}`);
+      history.replaceState(null, "", `#location-${encodeURIComponent(loc.label)}`);
       window.location.reload();
-    }).catch((e) => alert(`Could not re-solve ${label}: ${e.message}`));
+    }).catch((e) => {
+      box.querySelectorAll("button").forEach((b) => { b.disabled = false; });
+      box.querySelector(".status").textContent = `Could not re-solve ${loc.label}: ${e.message}`;
+    });
+  }
+
+  /** Ask before excluding (or including) a view: nothing changes until the user confirms. */
+  function askExclusion(loc, stop) {
+    const box = document.getElementById(`exclusion-${loc.label}`);
+    const view = loc.views.find((v) => v.stop === stop);
+    const excluded = new Set(loc.views.filter((v) => v.excluded).map((v) => v.stop));
+    const including = excluded.has(stop);
+    if (including) excluded.delete(stop); else excluded.add(stop);
+    const what = including ? `included stop ${stop} again` : `excluded stop ${stop}`;
+    box.replaceChildren();
+    box.className = "confirm exclusion";
+    const text = document.createElement("p");
+    text.textContent = including
+      ? `Include stop ${stop} in ${loc.label}'s calibration again and re-solve ${loc.label}?`
+      : `Exclude stop ${stop} (RMS ${fmt(view && view.rms_px, 3)} px) from ${loc.label}'s calibration and re-solve `
+        + `${loc.label}? Its ΔY, errors and verdict are recomputed; other locations are unchanged. You can undo it.`;
+    const status = document.createElement("span");
+    status.className = "status";
+    box.append(text, button(including ? "Include and re-solve" : "Exclude and re-solve",
+      () => resolveAndReload(loc, [...excluded], what), "confirm-yes"),
+    " ", button("Cancel", () => { box.hidden = true; box.replaceChildren(); }, "confirm-no"), " ", status);
+    box.hidden = false;
+  }
+
+  /** After a re-solve: what changed, and one click to undo it. */
+  function offerUndo() {
+    const saved = JSON.parse(sessionStorage.getItem(UNDO_KEY) || "null");
+    sessionStorage.removeItem(UNDO_KEY);
+    if (!saved) return;
+    const loc = report.locations.find((l) => l.label === saved.label);
+    const box = loc && document.getElementById(`exclusion-${loc.label}`);
+    if (!box) return;
+    box.replaceChildren();
+    box.className = "confirm exclusion done";
+    const text = document.createElement("p");
+    text.textContent = `${loc.label}: ${saved.what} and re-solved. RMS ${fmt(saved.rms_px, 3)} → ${fmt(loc.rms_px, 3)} px, `
+      + `ΔY mean ${fmt(saved.dY_mean_mm, 3)} → ${fmt(loc.dY_mean_mm, 3)} mm.`;
+    const status = document.createElement("span");
+    status.className = "status";
+    box.append(text, button("Undo", () => resolveAndReload(loc, saved.before, `undid: ${saved.what}`), "undo"),
+      " ", button("Dismiss", () => { box.hidden = true; }, "dismiss"), " ", status);
+    box.hidden = false;
   }
 
   function viewCharts() {
     for (const loc of report.locations) {
       const el = document.getElementById(`views-${loc.label}`);
       if (!el) continue;
-      const views = loc.views.filter((v) => v.detected && v.rms_px !== null || v.excluded);
-      views.sort((a, b) => (b.rms_px || 0) - (a.rms_px || 0));
-      // An excluded view has no error in the solve without it: draw it as a full-height grey bar (a zero-height
-      // bar could not be clicked to include the view again) and say so on hover.
-      const ghost = Math.max(0.5, ...views.map((v) => v.rms_px || 0));
-      Plotly.newPlot(el, [{ type: "bar", x: views.map((v) => v.stop),
-        y: views.map((v) => (v.excluded ? ghost : v.rms_px)),
-        customdata: views.map((v) => (v.excluded ? "excluded, not in the solve; click to include it" : `${v.rms_px.toFixed(3)} px`)),
-        marker: { color: views.map((v) => (v.excluded ? "#bbb" : "#1f6feb")) },
-        hovertemplate: "stop %{x}: %{customdata}<extra></extra>" }],
-      { ...layoutBase, xaxis: { title: "stop (view)", type: "category" }, yaxis: { title: "RMS reprojection error (px)" },
-        shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0.5, y1: 0.5, line: { color: "#c62828", dash: "dot" } }] }, config);
+      const used = loc.views.filter((v) => v.detected && !v.excluded && v.rms_px !== null);
+      used.sort((a, b) => b.rms_px - a.rms_px);
+      const excluded = loc.views.filter((v) => v.excluded);
+      // An excluded view has no error in the solve without it: a hatched grey bar over the whole height of the
+      // plot (it must stay clickable to include the view again), never a bar that looks like a measurement.
+      const top = 1.15 * Math.max(RMS_LIMIT_PX, ...used.map((v) => v.rms_px));
+      const order = [...used.map((v) => v.stop), ...excluded.map((v) => v.stop)];
+      const traces = [{ type: "bar", name: "RMS reprojection error of a view in the solve (px)",
+        x: used.map((v) => v.stop), y: used.map((v) => v.rms_px), marker: { color: "#1f6feb" },
+        hovertemplate: "stop %{x}: RMS %{y:.3f} px (click to exclude)<extra></extra>" }];
+      if (excluded.length) {
+        traces.push({ type: "bar", name: "excluded view, not in the solve (click to include)",
+          x: excluded.map((v) => v.stop), y: excluded.map(() => top), text: excluded.map(() => "excluded"),
+          textposition: "inside", insidetextanchor: "middle", textangle: -90,
+          marker: { color: "rgba(150,150,150,0.35)", line: { color: "#777", width: 1 }, pattern: { shape: "/", fgcolor: "#777" } },
+          hovertemplate: "stop %{x}: excluded, not in the solve (click to include it again)<extra></extra>" });
+      }
+      traces.push({ type: "scatter", mode: "lines", name: `limit ${RMS_LIMIT_PX} px (the RMS check)`,
+        x: [order[0], order[order.length - 1]], y: [RMS_LIMIT_PX, RMS_LIMIT_PX], line: { color: "#c62828", dash: "dot" },
+        hovertemplate: `limit ${RMS_LIMIT_PX} px<extra></extra>` });
+      Plotly.newPlot(el, traces, { ...layoutBase, barmode: "overlay", margin: { ...layoutBase.margin, t: 70 },
+        xaxis: axis("stop (view), worst first", { type: "category", categoryorder: "array", categoryarray: order }),
+        yaxis: axis("RMS reprojection error (px)", { range: [0, top] }) }, config);
       el.on("plotly_click", (ev) => {
-        const stop = ev.points[0].x;
-        const excluded = new Set(loc.views.filter((v) => v.excluded).map((v) => v.stop));
-        if (excluded.has(stop)) excluded.delete(stop); else excluded.add(stop);
-        setExcluded(loc.label, [...excluded]);
+        const point = ev.points.find((pt) => pt.data.type === "bar");
+        if (point) askExclusion(loc, point.x);
       });
     }
   }
 
+  // --- coverage -------------------------------------------------------------------------------------------
+
   function coverageCharts() {
     for (const loc of report.locations) {
       const el = document.getElementById(`coverage-${loc.label}`);
-      const counts = loc.calibration && loc.calibration.verdict && loc.calibration.verdict.coverage_counts;
+      const cal = loc.calibration;
+      const counts = cal && cal.verdict && cal.verdict.coverage_counts;
       if (!el || !counts) continue;
-      Plotly.newPlot(el, [{ type: "heatmap", z: counts, colorscale: "Blues", hovertemplate: "row %{y}, col %{x}: %{z} corners<extra></extra>" }],
-        { ...layoutBase, yaxis: { autorange: "reversed", title: "image rows (top = 0)" }, xaxis: { title: "image columns" } }, config);
+      const [w, h] = cal.image_size, rows = counts.length, cols = counts[0].length;
+      const cw = w / cols, ch = h / rows;
+      const xs = [...Array(cols).keys()].map((i) => (i + 0.5) * cw), ys = [...Array(rows).keys()].map((j) => (j + 0.5) * ch);
+      const custom = counts.map((row, j) => row.map((_, i) => [i * cw, (i + 1) * cw, j * ch, (j + 1) * ch]));
+      Plotly.newPlot(el, [{ type: "heatmap", x: xs, y: ys, z: counts, customdata: custom, colorscale: [[0, "#ffffff"], [1, "#08306b"]], zmin: 0,
+        name: "corners per cell", showscale: true, colorbar: { title: { text: "corners per cell" } },
+        hovertemplate: "u %{customdata[0]:.0f}–%{customdata[1]:.0f} px, v %{customdata[2]:.0f}–%{customdata[3]:.0f} px: "
+          + "%{z} corners<extra></extra>" }],
+      { ...layoutBase, showlegend: false, margin: { ...layoutBase.margin, t: 20 },
+        xaxis: axis(`image u (px), ${cols} cells of ${cw.toFixed(0)} px`, { range: [0, w], constrain: "domain" }),
+        yaxis: axis(`image v (px, top = 0), ${rows} cells of ${ch.toFixed(0)} px`, { range: [h, 0] }) }, config);
     }
+  }
+
+  // --- registration ---------------------------------------------------------------------------------------
+
+  function registrationCharts() {
+    for (const loc of report.locations) {
+      const el = document.getElementById(`registration-${loc.label}`);
+      const reg = loc.registration;
+      if (!el || !reg || !reg.per_stop.length) continue;
+      const stops = [...reg.per_stop].sort((a, b) => b.norm_mm - a.norm_mm);
+      const traces = [{ type: "bar", name: "‖e‖ of the fit over all stops (mm)", x: stops.map((s) => s.stop),
+        y: stops.map((s) => s.norm_mm), customdata: stops.map((s) => [s.ex_mm, s.ey_mm, s.ez_mm]), marker: { color: "#1f6feb" },
+        hovertemplate: "stop %{x}: ‖e‖ = %{y:.3f} mm (ex %{customdata[0]:.3f}, ey %{customdata[1]:.3f}, "
+          + "ez %{customdata[2]:.3f} mm)<extra></extra>" }];
+      if (stops.some((s) => s.loo_mm !== null)) {
+        traces.push({ type: "scatter", mode: "markers", name: "leave-one-out ‖e‖: fitted without that stop (mm)",
+          x: stops.map((s) => s.stop), y: stops.map((s) => s.loo_mm), marker: { symbol: "diamond", size: 9, color: "#d9480f" },
+          hovertemplate: "stop %{x}: leave-one-out ‖e‖ = %{y:.3f} mm<extra></extra>" });
+      }
+      Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 70 },
+        xaxis: axis("stop, worst first", { type: "category", categoryorder: "array", categoryarray: stops.map((s) => s.stop) }),
+        yaxis: axis("detection error ‖e‖ against the tracker (mm)", { rangemode: "tozero" }) }, config);
+    }
+  }
+
+  // --- session editing: rename, notes, delete -------------------------------------------------------------
+
+  function sessionEditing() {
+    const form = document.getElementById("edit-form");
+    if (!form) return;
+    const confirmBox = document.getElementById("delete-confirm");
+    document.getElementById("edit-button").addEventListener("click", () => { form.hidden = false; confirmBox.hidden = true; });
+    document.getElementById("edit-cancel").addEventListener("click", () => { form.hidden = true; form.reset(); });
+    form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      const error = document.getElementById("edit-error");
+      error.textContent = "";
+      send("PATCH", `/api/v1/sessions/${sessionId}`, { name: document.getElementById("edit-name").value,
+        notes: document.getElementById("edit-notes").value })
+        .then(() => window.location.reload())
+        .catch((e) => { error.textContent = e.message; });
+    });
+    document.getElementById("delete-button").addEventListener("click", () => { confirmBox.hidden = false; form.hidden = true; });
+    document.getElementById("delete-no").addEventListener("click", () => { confirmBox.hidden = true; });
+    document.getElementById("delete-yes").addEventListener("click", () => {
+      const error = document.getElementById("delete-error");
+      error.textContent = "";
+      send("DELETE", `/api/v1/sessions/${sessionId}`).then(() => { window.location.assign("/"); })
+        .catch((e) => { error.textContent = `Not deleted: ${e.message}`; });
+    });
   }
 
   function openFromHash() {
@@ -119,8 +332,9 @@
     el.scrollIntoView();
   }
 
-  window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, setExcluded };
+  window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, registrationCharts, setExcluded };
   openFromHash();
-  dyChart(); averagingChart(); viewCharts(); coverageCharts();
+  dyChart(); averagingChart(); viewCharts(); coverageCharts(); registrationCharts();
+  offerUndo(); sessionEditing();
   document.body.dataset.chartsReady = "1";
 })();
