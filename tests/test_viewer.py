@@ -138,10 +138,10 @@ def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated,
                 assert np.max(np.abs(drawn - expected)) <= F32_ULP * np.max(np.abs(expected)), loc.label
     # The current board: its pose at each stop of the location (float32 as Transform3D stores it).
     board_poses = dict(rrd.columns["/world/locations/LOC2/board"]["Transform3D:translation"])
-    order = sorted(synthetic.all_stops(), key=stop_sort_key)
-    assert sorted(board_poses) == [order.index(s) for s in STOPS["LOC2"]]
+    # On the `stop` timeline a stop is its own number: stop "03" is #3, as the session page names it.
+    assert sorted(board_poses) == [int(s) for s in STOPS["LOC2"]]
     for view in stored.locations[1].views:
-        assert np.array_equal(board_poses[order.index(view.stop)][0], f32(view.tvec_mm))
+        assert np.array_equal(board_poses[int(view.stop)][0], f32(view.tvec_mm))
     # Pattern-centric: per location a frustum at board_from_cam for every stop, apex = the optical centre.
     apexes = np.array(rrd.static("/pattern/LOC1/centres", "Points3D:positions"))
     strips = rrd.static("/pattern/LOC1/frustums", "LineStrips3D:strips")
@@ -217,13 +217,14 @@ def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory,
                                                                     tmp_path) -> None:  # type: ignore[no-untyped-def]
     rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
     order = sorted(synthetic.all_stops(), key=stop_sort_key)
+    at = {s: int(s) for s in order}  # the timeline value of each stop: its own number
     with db_factory() as db:
         stored = {loc.label: loc for loc in read_session(db, synthetic.session_id, migrated.data_dir).locations}
     cam = "/world/locations/LOC2/camera"
     blobs = dict(rrd.columns[f"{cam}/image"]["EncodedImage:blob"])
     media = dict(rrd.columns[f"{cam}/image"]["EncodedImage:media_type"])
     for view in stored["LOC2"].views:
-        k = order.index(view.stop)
+        k = at[view.stop]
         # The stored file's bytes, not re-encoded:
         assert bytes(blobs[k][0]) == synthetic.image_paths[("LOC2", view.stop)].read_bytes()
         assert media[k][0] == "image/jpeg"
@@ -236,24 +237,24 @@ def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory,
                                       stored["LOC2"].camera.dist)[0].reshape(-1, 2)
         assert np.max(np.abs(reprojected - projected)) < 1e-3
     und = dict(rrd.columns[f"{cam}/undistorted"]["EncodedImage:blob"])
-    first = bytes(und[order.index(STOPS["LOC2"][0])][0])
+    first = bytes(und[at[STOPS["LOC2"][0]]][0])
     assert first[:3] == b"\xff\xd8\xff"
     assert cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_UNCHANGED).shape[:2] == (480, 640)
     # At stop 01 LOC2 saw nothing: its rows there are empty (nothing drawn), not left over from another stop;
     # the current board vanishes there too (latest row at or before 01 is empty).
-    k01 = order.index("01")
+    k01 = at["01"]
     assert blobs[k01] == [] and und[k01] == []
     assert dict(rrd.columns[f"{cam}/corners/detected"]["Points2D:positions"])[k01] == []
     mesh_rows = dict(rrd.columns["/world/locations/LOC2/board/mesh"]["Mesh3D:vertex_positions"])
     n_vertices = len(board_mesh(synthetic.board).vertex_positions)
-    for k, stop in enumerate(order):  # what the viewer shows at stop k: the latest row at or before k
+    for stop, k in at.items():  # what the viewer shows at stop k: the latest row at or before k
         latest = [mesh_rows[j] for j in sorted(mesh_rows) if j <= k][-1:] or [[]]
         assert len(latest[0]) == (n_vertices if stop in STOPS["LOC2"] else 0), stop
     for name, attr in (("rms_px", "rms_px"), ("dy_mm", "dy_mm")):
         series = dict(rrd.columns[f"/metrics/{name}/LOC1"]["Scalars:scalars"])
-        assert sorted(series) == [order.index(s) for s in STOPS["LOC1"]]
+        assert sorted(series) == [at[s] for s in STOPS["LOC1"]]
         for view in stored["LOC1"].views:
-            assert series[order.index(view.stop)][0] == pytest.approx(getattr(view, attr), rel=1e-12)
+            assert series[at[view.stop]][0] == pytest.approx(getattr(view, attr), rel=1e-12)
 
 
 def test_undistorted_images_are_cached_by_content_and_camera_model(db_factory, migrated, synthetic,
@@ -415,3 +416,40 @@ def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog)
     live.close()
     assert time.monotonic() - t0 < 15  # rerun waits 5 s for a last connection attempt on close
     assert "live Rerun stream: log_view failed" in caplog.text and "LOC9" in caplog.text
+
+
+def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_factory, migrated, synthetic,
+                                                                         tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Issue 19 item 11: one stop has one name everywhere (#3 on the timeline is stop 03), the 3D text at a
+    camera is its label only (the figures are its properties and in the README), and every location's series
+    is named in the charts, whose tab container has the larger share of the column."""
+    rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
+    with db_factory() as db:
+        stored = read_session(db, synthetic.session_id, migrated.data_dir)
+    readme = rrd.static("/world/README", "TextDocument:text")[0]
+    for stop in synthetic.all_stops():
+        assert f"| #{int(stop)} | {stop} |" in readme
+    times = {t for cols in rrd.columns.values() for values in cols.values() for t, _ in values if t is not None}
+    assert times == {int(s) for s in synthetic.all_stops()}
+    for loc in stored.locations:
+        root = "/world/locations" if loc.label != "LOC3" else "/unplaced"
+        assert rrd.static(f"{root}/{loc.label}", "Points3D:labels") == [loc.label]
+        assert rrd.static(f"{root}/{loc.label}", "d_mm") == [loc.d_mm]
+        assert rrd.static(f"{root}/{loc.label}", "dY_mean_mm") == [pytest.approx(loc.dy_mean_mm, rel=1e-12)]
+        assert rrd.static(f"{root}/{loc.label}", "rms_px") == [pytest.approx(loc.rms_px, rel=1e-12)]
+        if loc.overall_error_mm is not None:
+            assert rrd.static(f"{root}/{loc.label}", "overall_error_mm") == [pytest.approx(loc.overall_error_mm)]
+        for metric in ("rms_px", "dy_mm"):
+            assert rrd.static(f"/metrics/{metric}/{loc.label}", "SeriesLines:names") == [loc.label]
+    assert f"ΔY (mean) {stored.locations[0].dy_mean_mm:+.2f} mm" in readme
+    texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
+    assert "Reprojection RMS per view (px)" in texts and "Δy per view (mm)" in texts
+
+
+def test_stop_sequence_falls_back_to_the_natural_order_for_other_ids() -> None:
+    from vantage_viewer.scene import stop_sequence
+
+    assert stop_sequence(["01", "02", "10"]) == {"01": 1, "02": 2, "10": 10}
+    assert stop_sequence(["a1", "a2", "a10"]) == {"a1": 1, "a2": 2, "a10": 3}
+    assert stop_sequence(["1", "01"]) == {"1": 1, "01": 2}  # the same number twice: positions instead
+    assert stop_sequence([]) == {}

@@ -42,12 +42,14 @@ def blueprint(session: SessionData, placement: Placement, selected: str | None =
                               contents=["+ $origin/undistorted/**"]),
         ))
     spatial.append(rrb.Spatial3DView(name="Pattern-centric (board frame)", origin="/pattern"))
-    right += [rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px"),
-              rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm")]
+    # The two charts share one tab container with more than half the column: a chart's legend is not scrolled,
+    # so in a short chart it showed only the first three locations.
+    right.append(rrb.Tabs(rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px"),
+                          rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm")))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Tabs(*spatial, active_tab=0),
-            rrb.Vertical(*right, row_shares=[2, 1, 1] if label is not None else [1, 1]),
+            rrb.Vertical(*right, row_shares=[2, 3] if label is not None else [1]),
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline=TIMELINE, expanded=True),

@@ -8,7 +8,8 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
     world                                    world frame: tracker frame, or the reference camera's frame
     world/README                             how the world frame was chosen and each camera placed
     world/locations/LOC1                     LOC1's camera frame: Transform3D world_from_cam (+ exact float64),
-                                             and a point at the optical centre labelled with its results
+                                             a point at the optical centre labelled LOC1, and its figures as
+                                             properties (d_mm, dY_mean_mm, overall_error_mm, rms_px)
     world/locations/LOC1/camera              Pinhole (true K, resolution; OpenCV RDF)
     world/locations/LOC1/camera/image        the stored image per stop (EncodedImage, bytes as stored)
     world/locations/LOC1/camera/undistorted  cv2.undistort of it, JPEG (cached, `vantage_viewer.undistort`)
@@ -22,7 +23,7 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
                                              posed stop; its {mesh,outline,corners,centre} (board frame)
                                              appear where the location saw the board, vanish where not
     world/tracker/points                     tracker readings; centres/LOC1, errors_x50/LOC1 after registration
-    metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop`
+    metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop` (stop "01" is #1, `stop_index`)
     pattern                                  pattern-centric tree (board frame): pattern/board, and per
                                              location pattern/LOC1/frustums (every pose's frustum as a line
                                              strip) and pattern/LOC1/centres (optical centres, by stop id)
@@ -81,8 +82,23 @@ def error_entity() -> str:
 
 
 def stop_index(session: SessionData) -> dict[str, int]:
-    """Stop id → sequence number on the `stop` timeline (natural order of every stop id)."""
-    return {s: i for i, s in enumerate(session.stops)}
+    """Stop id → its value on the `stop` timeline, which the viewer shows as "#N": the stop's own number when
+    every stop id is a distinct decimal number (stop "01" is #1, as the page names it), else its place in the
+    natural order counted from 1 (the README entity lists the ids against the numbers).
+
+    A sequence timeline, not a time column: the stops are an order, not instants, and a duration or timestamp
+    would be shown as seconds or dates; the viewer has no text labels for timeline values, so the number is
+    the stop id itself wherever it can be. The live stream (`vantage_viewer.live`) numbers stops the same way.
+    """
+    return stop_sequence(session.stops)
+
+
+def stop_sequence(stops: Sequence[str]) -> dict[str, int]:
+    """`stop_index` of stop ids given in natural order (see there)."""
+    numbers = [int(s) if s.isascii() and s.isdigit() and len(s) <= 9 else None for s in stops]
+    if stops and None not in numbers and len(set(numbers)) == len(numbers):
+        return {s: n for s, n in zip(stops, numbers, strict=True)}  # type: ignore[misc]
+    return {s: i + 1 for i, s in enumerate(stops)}
 
 
 def _stop_column(seq: Sequence[int]) -> list[rr.TimeColumn]:
@@ -117,7 +133,7 @@ def readme(session: SessionData, placement: Placement) -> str:
              "## Camera locations", ""]
     for loc in session.locations:
         if loc.label in placement.how:
-            lines.append(f"- **{loc.label}** (d = {loc.d_mm:g} mm): {placement.how[loc.label]}")
+            lines.append(f"- **{loc.label}** (d = {loc.d_mm:g} mm; {camera_figures(loc)}): {placement.how[loc.label]}")
         else:
             lines.append(f"- **{loc.label}**: could not be placed: {placement.unplaced[loc.label]} "
                          f"(shown alone under `unplaced/{loc.label}`)")
@@ -134,8 +150,9 @@ def readme(session: SessionData, placement: Placement) -> str:
                   f"magnified **×{ERROR_MAGNIFICATION}**.", ""]
     elif session.tracker:
         lines += ["Tracker readings exist but no location is registered, so they cannot be drawn in this frame.", ""]
-    lines += ["## Timeline `stop`", "", "| index | stop id |", "|---|---|"]
-    lines += [f"| {i} | {s} |" for i, s in enumerate(session.stops)]
+    lines += ["## Timeline `stop`", "", "The viewer shows a stop as #N:", "",
+              "| on the timeline | stop id |", "|---|---|"]
+    lines += [f"| #{k} | {s} |" for s, k in stop_index(session).items()]
     return "\n".join(lines) + "\n"
 
 
@@ -146,10 +163,23 @@ def image_plane_mm(loc: LocationData) -> float:
 
 
 def camera_label(loc: LocationData) -> str:
+    """The text drawn at a camera in the 3D views: its label only (several cameras' figures overlapped there);
+    the figures are the entity's properties (`camera_properties`) and in the README."""
+    return loc.label
+
+
+def camera_figures(loc: LocationData) -> str:
     dy = "–" if loc.dy_mean_mm is None else f"{loc.dy_mean_mm:+.2f} mm"
     err = "–" if loc.overall_error_mm is None else f"{loc.overall_error_mm:.3f} mm"
     rms = "–" if loc.rms_px is None else f"{loc.rms_px:.3f} px"
-    return f"{loc.label}  ΔY(mean) {dy}  error {err}  rms {rms}"
+    return f"ΔY (mean) {dy}, error {err}, RMS {rms}"
+
+
+def camera_properties(loc: LocationData) -> rr.AnyValues:
+    """A location's figures as properties of its camera entity (shown when the camera is selected): d (mm),
+    ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out."""
+    return rr.AnyValues(d_mm=loc.d_mm, dY_mean_mm=loc.dy_mean_mm, overall_error_mm=loc.overall_error_mm,
+                        rms_px=loc.rms_px)
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: tuple | None,
@@ -162,9 +192,10 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         r, t = world_from_cam
         rec.log(base, rr.Transform3D(translation=t, mat3x3=r),
                 rr.AnyValues(world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
-                             world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), label, static=True)
+                             world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), label, camera_properties(loc),
+                static=True)
     else:
-        rec.log(base, label, static=True)
+        rec.log(base, label, camera_properties(loc), static=True)
     if loc.camera is not None:
         cam = loc.camera
         pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],

@@ -48,7 +48,10 @@ def registration_geometry(reg: Registration) -> dict[str, Any]:
     """What the stops' spread allows: s2/s1 against the collinearity limit with a sentence, and the standard
     deviation (degrees) of the least determined rotation (about the stops' main line; None when degenerate
     or with 3 stops)."""
-    sv = reg.singular_values or [0.0, 0.0, 0.0]
+    sv = reg.singular_values
+    if len(sv) != 3:
+        return {"collinearity_ratio": None, "collinear_limit": reg_core.COLLINEAR_RATIO, "weak_rotation_sd_deg": None,
+                "geometry_note": "The singular values of the stops were not stored with this registration."}
     ratio, note = reg_core.collinearity(sv)
     errors = [[s["ex_mm"], s["ey_mm"], s["ez_mm"]] for s in reg.per_stop]
     sd = None if reg.degenerate or not errors else reg_core.weak_rotation_sd_deg(errors, sv)
