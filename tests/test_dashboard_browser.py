@@ -235,26 +235,41 @@ def _row(page: Any, label: str) -> list[str]:
     return page.locator(f"#locations tbody tr[data-location='{label}'] td").all_inner_texts()
 
 
-def _click_bar(page: Any, label: str, stop: str) -> None:
-    """Click the reprojection-error bar of `stop` in `label`'s (open) chart and wait for the page to reload."""
+def _bar(page: Any, label: str, stop: str) -> Any:
+    """The bar of `stop` in `label`'s (open) reprojection-error chart: in the included views' trace or the excluded."""
     chart = page.locator(f"#views-{label}")
     chart.scroll_into_view_if_needed()
-    stops = page.evaluate(f"document.getElementById('views-{label}').data[0].x")
-    bar = chart.locator(".bars .point path").nth(stops.index(stop))
-    box = bar.bounding_box()
+    traces = page.evaluate(f"document.getElementById('views-{label}').data.filter(t => t.type === 'bar').map(t => t.x)")
+    index = next(i for i, xs in enumerate(traces) if stop in xs)
+    return chart.locator(".trace.bars").nth(index).locator(".point path").nth(traces[index].index(stop))
+
+
+def _click_bar(page: Any, label: str, stop: str) -> None:
+    """Click the bar of `stop`: nothing changes yet, the location's panel asks to confirm."""
+    box = _bar(page, label, stop).bounding_box()
     assert box and box["width"] > 0 and box["height"] > 0, f"bar of stop {stop} is not visible: {box}"
+    page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.locator(f"#exclusion-{label}").wait_for(state="visible", timeout=5_000)
+
+
+def _confirm(page: Any, label: str, selector: str = ".confirm-yes") -> None:
+    """Press a button of the location's exclusion box and wait for the re-solve and the reload."""
     with page.expect_navigation(timeout=60_000):
-        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.locator(f"#exclusion-{label} {selector}").click()
     _wait_for_charts(page)
 
 
-def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
+def _location(server: LiveServer, session_id: int, label: str) -> dict[str, Any]:
+    report = _api(server, f"/api/v1/sessions/{session_id}/report")
+    return next(loc for loc in report["locations"] if loc["label"] == label)
+
+
+def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
         uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
     page = watched.page
     stub_viewer(page, module_server)  # the session page test loads the real one
     label = "LOC2"
-    url = f"/api/v1/sessions/{uploaded.session_id}/report"
-    before = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    before = _location(module_server, uploaded.session_id, label)
     page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
     _wait_for_charts(page)
     details = page.locator(f"details.location[data-location='{label}']")
@@ -273,10 +288,21 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     detected = [v for v in before["views"] if v["detected"]]
     assert page.locator(f"#views-{label} .bars .point path").count() == len(detected)
     worst = max(detected, key=lambda v: v["rms_px"])["stop"]
+    kept = next(v["stop"] for v in detected if v["stop"] != worst)
+
+    # A click only asks; Cancel leaves everything as it was.
+    _click_bar(page, label, worst)
+    box = page.locator(f"#exclusion-{label}")
+    assert f"Exclude stop {worst}" in box.inner_text() and "undo" in box.inner_text()
+    page.wait_for_timeout(300)  # had the click changed anything, the PUT would have gone out by now
+    assert _location(module_server, uploaded.session_id, label) == before
+    box.locator(".confirm-no").click()
+    assert box.is_hidden() and excluded_line.inner_text() == "none"
 
     _click_bar(page, label, worst)
+    _confirm(page, label)
     assert details.get_attribute("open") is not None, "the reload closed the location the user was working on"
-    after = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    after = _location(module_server, uploaded.session_id, label)
     assert after["n_views"] == before["n_views"] - 1
     assert [v["stop"] for v in after["views"] if v["excluded"]] == [worst]
     row_after = _row(page, label)
@@ -287,14 +313,31 @@ def test_excluding_a_view_changes_the_numbers_and_including_it_restores_them(
     assert abs(float(row_after[dy]) - after["dY_mean_mm"]) <= 0.0005 + 1e-9
     assert excluded_line.inner_text() == worst
     assert {lb: _row(page, lb) for lb in others_before} == others_before
+    # The excluded view is a trace of its own, named in the legend, hatched grey over the whole height of the
+    # plot (not a short bar at the limit line), and labelled "excluded".
+    legend = page.locator(f"#views-{label} .legendtext").all_text_contents()
+    assert any(t.startswith("excluded view, not in the solve") for t in legend), legend
+    ghost, included = _bar(page, label, worst), _bar(page, label, kept)
+    plot = page.locator(f"#views-{label} .nsewdrag").first.bounding_box()
+    ghost_box = ghost.bounding_box()
+    assert plot and ghost_box and ghost_box["height"] >= 0.95 * plot["height"], (ghost_box, plot)
+    assert ghost.evaluate("e => getComputedStyle(e).fill") != included.evaluate("e => getComputedStyle(e).fill")
+    assert page.locator(f"#views-{label} .trace.bars").nth(1).locator("text").all_text_contents() == ["excluded"]
+    # What changed, and one click to undo it.
+    undo = page.locator(f"#exclusion-{label}")
+    assert undo.is_visible()
+    text = undo.inner_text()
+    assert f"excluded stop {worst} and re-solved" in text
+    assert f"ΔY mean {before['dY_mean_mm']:.3f} → {after['dY_mean_mm']:.3f} mm" in text, text
     _screenshot(page, "dashboard_session_excluded.png")
 
-    _click_bar(page, label, worst)
+    _confirm(page, label, ".undo")
     assert details.get_attribute("open") is not None
     assert excluded_line.inner_text() == "none"
     assert _row(page, label) == row_before
-    restored = next(loc for loc in _api(module_server, url)["locations"] if loc["label"] == label)
+    restored = _location(module_server, uploaded.session_id, label)
     assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert f"undid: excluded stop {worst}" in page.locator(f"#exclusion-{label}").inner_text()
     assert unexpected_errors(watched, module_server) == []
 
 
@@ -326,7 +369,9 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
     by_camera = _api(module_server, "/api/v1/placements", camera=camera)
     rows = _placement_rows(page)
     assert _count(page) == by_camera["total"] == len(rows) == 3
-    assert all(camera in r[2] for r in rows)
+    assert all(camera in r[3] for r in rows)
+    # The first column is the session id, the one the API and the CLI take.
+    assert [int(r[0]) for r in rows] == [r["session_id"] for r in by_camera["rows"]]
 
     errors = sorted(r["error_mm"] for r in by_camera["rows"])
     limit = round((errors[0] + errors[1]) / 2, 4)  # keeps the best, drops the rest
@@ -336,8 +381,8 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
     expected = _api(module_server, "/api/v1/placements", camera=camera, max_error_mm=limit)
     rows = _placement_rows(page)
     assert _count(page) == expected["total"] == len(rows) == 1
-    assert [r[4].split()[0] for r in rows] == [r["location"] for r in expected["rows"]]
-    assert all(float(r[7]) <= limit for r in rows)
+    assert [r[5].split()[0] for r in rows] == [r["location"] for r in expected["rows"]]
+    assert all(float(r[8]) <= limit for r in rows)
     _screenshot(page, "dashboard_placements.png")
 
     link = page.locator("#csv-link")
@@ -360,7 +405,7 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
     with page.expect_navigation():
         page.click("#filter-button")
     expected = _api(module_server, "/api/v1/placements", sort="error_mm", desc="false")
-    shown = [(r[0], r[4].split()[0], _cell_number(r[7])) for r in _placement_rows(page)]
+    shown = [(r[1], r[5].split()[0], _cell_number(r[8])) for r in _placement_rows(page)]
     assert shown == [(r["session"], r["location"], None if r["error_mm"] is None else round(r["error_mm"], 3))
                      for r in expected["rows"]]
     errors_shown = [e for _, _, e in shown if e is not None]
@@ -490,3 +535,251 @@ def test_a_failing_extension_on_the_session_page_shows_the_error_and_changes_not
     assert _api(module_server, url)["locations"] == before["locations"]
     # The browser logs the 422 of the first request as a failed resource; that one is expected.
     assert unexpected_errors(watched, module_server, allow=(f"{module_server.url}{extend}",)) == []
+
+
+# --- issue 19: charts, verdicts, registration, downloads, editing -----------------------------------------------
+
+#: A unit in parentheses in an axis title, as "(mm)" or "(px, top = 0)".
+AXIS_UNIT = re.compile(r"\((mm|cm|px)\b[^)]*\)")
+
+
+def _titles(page: Any, chart_id: str) -> tuple[str, str]:
+    """The rendered axis titles of a plotly chart (SVG text, not the layout object)."""
+    x = page.locator(f"#{chart_id} svg .xtitle").all_text_contents()
+    y = page.locator(f"#{chart_id} svg .ytitle").all_text_contents()
+    assert len(x) == 1 and len(y) == 1, (chart_id, x, y)
+    return x[0], y[0]
+
+
+def _hover(page: Any, chart_id: str, point: Any) -> str:
+    """Move the mouse onto `point` (an SVG element of the chart) and return plotly's hover text."""
+    page.locator(f"#{chart_id}").scroll_into_view_if_needed()
+    box = point.bounding_box()
+    assert box, chart_id
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    hover = page.locator(f"#{chart_id} .hoverlayer .hovertext")
+    hover.first.wait_for(state="attached", timeout=5_000)
+    return " ".join(hover.all_text_contents())
+
+
+def _add_averaging_study(server: LiveServer, session_id: int) -> None:
+    """Stored averaging trials for the reference location (the page draws what the store holds)."""
+    from vantage.store.models import AveragingTrial, CameraLocation
+
+    engine = make_engine(server.settings.resolved_database_url)
+    try:
+        with make_session_factory(engine)() as db, db.begin():
+            loc = db.query(CameraLocation).filter_by(session_id=session_id, is_reference=True).one()
+            if not loc.averaging_trials:
+                for n, err in ((1, 0.31), (2, 0.24), (4, 0.19), (8, 0.17), (16, 0.16), (32, 0.18)):
+                    loc.averaging_trials.append(AveragingTrial(n_frames=n, overall_mm=err, ex_mm=err / 2,
+                                                               ey_mm=err / 2, ez_mm=err / 3, is_best=(n == 16),
+                                                               criterion="least overall detection error"))
+    finally:
+        engine.dispose()
+
+
+def test_every_chart_has_titled_axes_with_units_legends_and_hover_text(
+        uploaded: Uploaded, other_session: int, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    page = watched.page
+    stub_viewer(page, module_server)
+    report = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    page.evaluate("document.querySelectorAll('details.location').forEach(d => d.open = true)")
+    _wait_for_charts(page)
+    charts = ["dy-chart"] + [f"{kind}-{loc['label']}" for loc in report["locations"]
+                             for kind in ("views", "coverage", "registration")]
+    for chart_id in charts:
+        x, y = _titles(page, chart_id)
+        assert x and y, chart_id
+        assert AXIS_UNIT.search(y), (chart_id, y)
+        if not chart_id.startswith(("views-", "registration-")):  # those have stops on x, which have no unit
+            assert AXIS_UNIT.search(x), (chart_id, x)
+    assert _titles(page, "dy-chart") == ("d along the rail from LOC1 at 0.0 cm (cm)", "ΔY, mean over views (mm)")
+
+    # ΔY vs d: every mark is in the legend; each d0 marker says which interval its bar is, and only the least-squares
+    # one (the Fieller interval of d0) has a bar.
+    legend = page.locator("#dy-chart .legendtext").all_text_contents()
+    data = page.evaluate("document.getElementById('dy-chart').data.map(t => ({name: t.name, bar: !!t.error_x}))")
+    assert [t["name"] for t in data] == legend, (legend, data)
+    assert legend[0] == "measured ΔY (mean over views)"
+    d0 = [t for t in data if t["name"].startswith("d0 ")]
+    p = report["prediction"]
+    assert len(d0) == sum(1 for k in ("bracket", "lstsq", "two_point") if p.get(k))
+    assert sum("the headline answer" in t["name"] for t in d0) == 1
+    for t in d0:
+        assert t["bar"] == ("Fieller interval" in t["name"]), t
+        assert t["bar"] or "no interval" in t["name"] or "not bounded" in t["name"], t
+    headline = next(t for t in d0 if "the headline answer" in t["name"])
+    expected = {"bracket": "interpolated between", "lstsq": "least-squares", "two_point": "two-point"}[p["basis"]]
+    assert expected in headline["name"]
+    measured = page.locator("#dy-chart .scatterlayer .trace").first.locator("path.point").first
+    text = _hover(page, "dy-chart", measured)
+    assert re.search(r"d = -?\d+\.\d cm", text) and re.search(r"ΔY = -?\d+\.\d{3} mm \(mean over \d+ views", text), text
+
+    # Reprojection error, coverage and registration: legends and hovers with their units.
+    label = report["locations"][0]["label"]
+    views_legend = page.locator(f"#views-{label} .legendtext").all_text_contents()
+    assert "RMS reprojection error of a view in the solve (px)" in views_legend, views_legend
+    text = _hover(page, f"views-{label}", page.locator(f"#views-{label} .bars .point path").first)
+    assert re.search(r"stop \S+: RMS \d+\.\d{3} px", text), text
+    page.locator(f"#coverage-{label}").scroll_into_view_if_needed()
+    box = page.locator(f"#coverage-{label} .nsewdrag").first.bounding_box()
+    assert box
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.locator(f"#coverage-{label} .hoverlayer .hovertext").first.wait_for(state="attached", timeout=5_000)
+    text = " ".join(page.locator(f"#coverage-{label} .hoverlayer .hovertext").all_text_contents())
+    assert re.search(r"u \d+–\d+ px, v \d+–\d+ px: \d+ corners", text), text
+    reg_legend = page.locator(f"#registration-{label} .legendtext").all_text_contents()
+    assert reg_legend == ["‖e‖ of the fit over all stops (mm)", "leave-one-out ‖e‖: fitted without that stop (mm)"]
+    text = _hover(page, f"registration-{label}", page.locator(f"#registration-{label} .bars .point path").first)
+    assert re.search(r"‖e‖ = \d+\.\d{3} mm \(ex -?\d", text), text
+    _screenshot(page, "dashboard_session_charts.png")
+
+    # Averaging (stored trials of another session): titled, and the best N marked and named.
+    _add_averaging_study(module_server, other_session)
+    page.goto(f"{module_server.url}/sessions/{other_session}")
+    _wait_for_charts(page)
+    assert _titles(page, "averaging-chart") == ("frames averaged per stop, N (log scale)",
+                                                "overall detection error (mm)")
+    legend = page.locator("#averaging-chart .legendtext").all_text_contents()
+    assert legend == ["LOC1: overall detection error (mm)", "best N of each location (least error)"]
+    star = page.locator("#averaging-chart .scatterlayer .trace").nth(1).locator("path.point").first
+    # The star sits on the line's point at N = 16; plotly shows one of the two, both with N and mm.
+    text = _hover(page, "averaging-chart", star)
+    assert re.search(r"N = 16 frames, overall detection error 0\.1600 mm|best N = 16 frames \(0\.1600 mm\)", text), text
+    assert page.evaluate("document.getElementById('averaging-chart').data[1].x") == [16]
+    _screenshot(page, "dashboard_session_averaging.png")
+    assert unexpected_errors(watched, module_server) == []
+
+
+def test_verdicts_registration_details_and_downloads_on_the_session_page(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    page = watched.page
+    stub_viewer(page, module_server)
+    report = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    page.evaluate("document.querySelectorAll('details.location').forEach(d => d.open = true)")
+    _wait_for_charts(page)
+    for loc in report["locations"]:
+        judged = loc["calibration"]["checks"]
+        cell = page.locator(f"#locations tbody tr[data-location='{loc['label']}'] td.verdict")
+        assert cell.get_attribute("data-status") == judged["status"]
+        failed = [c["name"] for c in judged["checks"] if c["status"] == "bad"]
+        advice = [c["name"] for c in judged["checks"] if c["status"] == "advice"]
+        # A location whose only unmet checks are advice does not read as failed.
+        assert cell.inner_text().startswith("failed" if failed else "good"), cell.inner_text()
+        assert "bad" not in (cell.get_attribute("class") or "").split() or failed
+        for name in advice:
+            assert name in cell.inner_text()
+        items = page.locator(f"details.location[data-location='{loc['label']}'] ul.checks li[data-check]")
+        assert items.count() == len(judged["checks"])
+        for i, check in enumerate(judged["checks"]):
+            li = items.nth(i)
+            assert li.get_attribute("class") == check["status"]
+            text = li.inner_text()
+            assert check["message"] in text and (check["action"] in text)
+            assert re.search(r"limit|recommended", text), text  # the limit is stated, beside the measured value
+            assert check["status"] == "good" or check["action"], check  # and what to do when it is not good
+
+        # Registration: tracker_from_cam, the summary and the per-stop errors worst first.
+        reg = loc["registration"]
+        block = page.locator(f"div.registration[data-location='{loc['label']}']")
+        shown = [float(v) for v in block.locator("table.tracker-from-cam tbody td").all_inner_texts()]
+        expected = [reg["alpha_deg"], reg["beta_deg"], reg["gamma_deg"], reg["x_mm"], reg["y_mm"], reg["z_mm"]]
+        assert shown == pytest.approx(expected, abs=0.5e-3)
+        assert float(block.locator(".reg-rms").inner_text()) == pytest.approx(reg["rms_mm"], abs=0.5e-3)
+        assert float(block.locator(".reg-max").inner_text()) == pytest.approx(reg["max_mm"], abs=0.5e-3)
+        assert float(block.locator(".reg-loo").inner_text()) == pytest.approx(reg["loo_overall_mm"], abs=0.5e-3)
+        assert [float(v) for v in block.locator(".reg-sv").inner_text().split(", ")] == pytest.approx(
+            reg["singular_values_mm"], abs=0.05)
+        assert block.locator(".geometry-note").inner_text() == loc["registration_geometry"]["geometry_note"]
+        stops = block.locator("table.per-stop tbody tr").evaluate_all("rows => rows.map(r => r.dataset.stop)")
+        assert stops == [s["stop"] for s in sorted(reg["per_stop"], key=lambda s: -s["norm_mm"])]
+        bars = page.evaluate(f"document.getElementById('registration-{loc['label']}').data[0].x")
+        assert bars == stops
+
+        # Downloads: a link for each format that can carry the model, and why not for the others.
+        item = page.locator(f"#downloads li[data-location='{loc['label']}']")
+        offered = item.locator("a.download").evaluate_all("links => links.map(a => a.dataset.format)")
+        assert offered == [f["format"] for f in loc["export_formats"] if f["ok"]]
+        for f in loc["export_formats"]:
+            if not f["ok"]:
+                assert item.locator(f".unavailable[data-format='{f['format']}']").inner_text() == \
+                    f"not {f['format']}: {f['reason']}"
+        for link in item.locator("a.download").all():
+            response = page.request.get(f"{module_server.url}{link.get_attribute('href')}")
+            assert response.status == 200, (link.get_attribute("href"), response.text())
+    # The simulated model has k3 ≠ 0, which Kalibr's radtan cannot carry: not offered, and said why.
+    assert all(not f["ok"] and "k3" in f["reason"] for loc in report["locations"] for f in loc["export_formats"]
+               if f["format"] == "kalibr")
+    assert unexpected_errors(watched, module_server) == []
+
+
+def test_rename_edit_notes_and_delete_a_session_from_its_page(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    engine = make_engine(module_server.settings.resolved_database_url)
+    try:
+        session_id = make_synthetic_session(make_session_factory(engine), module_server.settings.data_dir,
+                                            name="to be renamed").session_id
+    finally:
+        engine.dispose()
+    page = watched.page
+    stub_viewer(page, module_server)
+    page.goto(f"{module_server.url}/sessions/{session_id}")
+    _wait_for_charts(page)
+    assert page.inner_text("#session-id") == str(session_id)
+    assert page.locator("#edit-form").is_hidden() and page.locator("#delete-confirm").is_hidden()
+
+    # A name of spaces is refused by the server, with its message beside the form; nothing changes.
+    page.click("#edit-button")
+    page.fill("#edit-name", "   ")
+    page.click("#edit-save")
+    page.wait_for_function("() => document.getElementById('edit-error').textContent !== ''", timeout=10_000)
+    assert "name" in page.inner_text("#edit-error").lower() or "pattern" in page.inner_text("#edit-error").lower()
+    assert _api(module_server, f"/api/v1/sessions/{session_id}")["name"] == "to be renamed"
+
+    page.fill("#edit-name", "rail test 7, camera 1.5 m above")
+    page.fill("#edit-notes", "lens refocused after stop 04\nsecond line")
+    _screenshot(page, "dashboard_session_edit.png")
+    with page.expect_navigation():
+        page.click("#edit-save")
+    _wait_for_charts(page)
+    assert page.inner_text("#session-name").startswith("rail test 7, camera 1.5 m above")
+    assert "lens refocused after stop 04" in page.inner_text("#session-notes")
+    stored = _api(module_server, f"/api/v1/sessions/{session_id}")
+    assert stored["name"] == "rail test 7, camera 1.5 m above"
+    assert stored["notes"] == "lens refocused after stop 04\nsecond line"
+
+    # The sessions list names it with its id.
+    page.goto(f"{module_server.url}/")
+    headers, _ = _table(page, "#sessions")
+    assert headers[:2] == ["ID", "Session"]
+    row = page.locator(f"#sessions tbody tr[data-session-id='{session_id}'] td").all_inner_texts()
+    assert row[0] == str(session_id) and row[1] == "rail test 7, camera 1.5 m above"
+    ids = [int(t) for t in page.locator("#sessions tbody td.id").all_inner_texts()]
+    assert ids == [s["id"] for s in _api(module_server, "/api/v1/sessions")]
+
+    # Delete asks first; Cancel keeps the session, confirming removes it and goes back to the list.
+    page.goto(f"{module_server.url}/sessions/{session_id}")
+    _wait_for_charts(page)
+    page.click("#delete-button")
+    confirm = page.locator("#delete-confirm")
+    assert confirm.is_visible()
+    assert f"Delete session {session_id} “rail test 7, camera 1.5 m above”" in confirm.inner_text()
+    assert "cannot be undone" in confirm.inner_text()
+    _screenshot(page, "dashboard_session_delete_confirm.png")
+    page.click("#delete-no")
+    assert confirm.is_hidden()
+    assert httpx.get(f"{module_server.url}/api/v1/sessions/{session_id}", timeout=30).status_code == 200
+    page.click("#delete-button")
+    with page.expect_navigation():
+        page.click("#delete-yes")
+    assert page.url == f"{module_server.url}/"
+    assert httpx.get(f"{module_server.url}/api/v1/sessions/{session_id}", timeout=30).status_code == 404
+    assert page.locator(f"#sessions tbody tr[data-session-id='{session_id}']").count() == 0
+    assert session_id not in [s["id"] for s in _api(module_server, "/api/v1/sessions")]
+    # The browser logs the refused rename (422) as a failed resource; that one, once, is expected.
+    assert unexpected_errors(watched, module_server) == [
+        "console: Failed to load resource: the server responded with a status of 422 (Unprocessable Entity) "
+        f"[{module_server.url}/api/v1/sessions/{session_id}]"]
