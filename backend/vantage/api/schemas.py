@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import unicodedata
 from datetime import datetime
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class ImportAccepted(BaseModel):
@@ -114,11 +115,27 @@ class SessionPatch(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     name: str | None = Field(default=None, min_length=1, max_length=200,
-                             pattern=r"^[^\x00-\x1f\x7f]*\S[^\x00-\x1f\x7f]*$",
                              description="1–200 characters, not only spaces, no control characters",
                              examples=["rail test 7, camera 1.5 m above"])
-    notes: str | None = Field(default=None, max_length=20_000, pattern=r"^[^\x00]*$",
-                              description="free text (line breaks allowed; no NUL)", examples=["lens refocused"])
+    notes: str | None = Field(default=None, max_length=20_000, description="free text (line breaks allowed; no NUL)",
+                              examples=["lens refocused"])
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        if v is not None:
+            if not v.strip():
+                raise ValueError("the name must not be empty or only spaces")
+            if any(unicodedata.category(c) == "Cc" for c in v):
+                raise ValueError("the name must not contain control characters (tabs, line breaks, NUL)")
+        return v
+
+    @field_validator("notes")
+    @classmethod
+    def _notes(cls, v: str | None) -> str | None:
+        if v is not None and "\x00" in v:
+            raise ValueError("the notes must not contain NUL characters")
+        return v
 
 
 class ExcludeIn(BaseModel):

@@ -112,7 +112,7 @@ def export_session(session_id: SessionId, db: SessionDep, settings: SettingsDep)
 
 
 @router.patch("/{session_id}", response_model=SessionOut, summary="Rename a session and/or edit its notes",
-              responses=BY_ID)
+              responses=error_responses(400, 404))
 def update_session(session_id: SessionId, body: SessionPatch, db: SessionDep) -> SessionOut:
     return _summary(svc.update_session(db, session_id, name=body.name, notes=body.notes))
 
