@@ -140,7 +140,7 @@ def _print_table(doc: dict[str, Any]) -> None:
     verdict = doc["verdict"]
     click.echo(f"verdict: {'OK' if verdict['ok'] else 'NOT OK'}")
     for name, c in verdict["checks"].items():
-        click.echo(f"  [{c['status']:>5}] {name}: {c['message']}")
+        click.echo(f"  [{c['status']:>6}] {name}: {c['message']}" + (f": {c['action']}" if c.get("action") else ""))
     for msg in verdict["warnings"]:
         click.echo(f"  warning: {msg}")
     for d in doc["not_found"]:
