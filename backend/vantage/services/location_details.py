@@ -7,6 +7,7 @@ Units as in the report: lengths mm, angles degrees, pixel values px.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
@@ -62,20 +63,42 @@ def registration_geometry(reg: Registration) -> dict[str, Any]:
 def export_formats(location: CameraLocation, board: Any) -> list[dict[str, Any]]:
     """For each calibration format: whether it can carry this location's model (`ok`), why not (`reason`,
     the writer's own refusal), and what a file of it loses on reading back (`loses`, e.g. the per-view
-    extrinsics). Empty when the location has no calibration."""
+    extrinsics). Empty when the location has no calibration. Computed by writing and reading back each
+    format (≈ 10 ms a location), remembered per model and board."""
     if location.calibration is None:
         return []
     model = analysis.stored_model(location)
+    key = (repr(board), model.fx, model.fy, model.cx, model.cy, model.skew, tuple(np.ravel(model.dist)),
+           model.dist_model, tuple(model.image_size), model.rms_px,
+           tuple((v.name, tuple(np.ravel(v.rvec)), tuple(np.ravel(v.tvec_mm)), v.rms_px) for v in model.views))
+    with _EXPORT_LOCK:
+        found = _EXPORT_CACHE.get(key)
+    if found is None:
+        found = _export_formats(model, board)
+        with _EXPORT_LOCK:  # requests build reports on several threads
+            if len(_EXPORT_CACHE) >= _EXPORT_CACHE_SIZE:
+                _EXPORT_CACHE.pop(next(iter(_EXPORT_CACHE)))  # the oldest entry
+            _EXPORT_CACHE[key] = found
+    return [dict(f, loses=list(f["loses"])) for f in found]
+
+
+#: export_formats' answers by model and board (insertion order: the oldest goes first when it is full).
+_EXPORT_CACHE: dict[tuple, tuple[dict[str, Any], ...]] = {}
+_EXPORT_CACHE_SIZE = 512
+_EXPORT_LOCK = threading.Lock()
+
+
+def _export_formats(model: Any, board: Any) -> tuple[dict[str, Any], ...]:
     out = []
     for fmt in FORMATS:
         try:
             text = write_model(model, fmt, board=board if fmt == "opencv" else None)
         except InvalidInputError as exc:
-            out.append({"format": fmt, "ok": False, "reason": str(exc), "loses": []})
+            out.append({"format": fmt, "ok": False, "reason": str(exc), "loses": ()})
             continue
         try:
-            loses = differences(model, read_model(text.encode(), fmt))
+            loses = tuple(differences(model, read_model(text.encode(), fmt)))
         except InvalidInputError as exc:  # a writer whose output does not read back is a bug; say so
-            loses = [f"the file does not read back: {exc}"]
+            loses = (f"the file does not read back: {exc}",)
         out.append({"format": fmt, "ok": True, "reason": None, "loses": loses})
-    return out
+    return tuple(out)
