@@ -331,6 +331,7 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     assert f"ΔY mean {before['dY_mean_mm']:.3f} → {after['dY_mean_mm']:.3f} mm" in text, text
     _screenshot(page, "dashboard_session_excluded.png")
 
+    # Undo re-solves with the view back in: the numbers are those from before.
     _confirm(page, label, ".undo")
     assert details.get_attribute("open") is not None
     assert excluded_line.inner_text() == "none"
@@ -338,6 +339,16 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     restored = _location(module_server, uploaded.session_id, label)
     assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
     assert f"undid: excluded stop {worst}" in page.locator(f"#exclusion-{label}").inner_text()
+
+    # Clicking an excluded view's bar asks to include it again, through the same confirmation.
+    _click_bar(page, label, worst)
+    _confirm(page, label)
+    assert excluded_line.inner_text() == worst
+    _click_bar(page, label, worst)
+    assert f"Include stop {worst} in {label}'s calibration again" in page.locator(f"#exclusion-{label}").inner_text()
+    _confirm(page, label)
+    assert excluded_line.inner_text() == "none" and _row(page, label) == row_before
+    assert f"included stop {worst} again and re-solved" in page.locator(f"#exclusion-{label}").inner_text()
     assert unexpected_errors(watched, module_server) == []
 
 
