@@ -189,7 +189,7 @@ class LiveStream:
         key = _placement_key(self.session, placement)
         first = self._placement_key is None
         if key != self._placement_key:
-            log_world(self.rec, self.session, placement)
+            log_world(self.rec, self.session, placement, dict(self._sequence))
             for i, loc in enumerate(self.session.locations):
                 world_from_cam = placement.world_from_cam.get(loc.label, (np.eye(3), np.zeros(3)))
                 log_camera(self.rec, loc, f"world/locations/{loc.label}", world_from_cam, location_color(i))

@@ -114,16 +114,18 @@ def _rows(columns: rr.ComponentColumnList, lengths: dict[str, Sequence[int] | ND
             if c.component_descriptor().component in lengths else c for c in columns]
 
 
-def log_world(rec: rr.RecordingStream, session: SessionData, placement: Placement) -> None:
-    """World axes and the README saying which frame the world is and how each camera got there."""
+def log_world(rec: rr.RecordingStream, session: SessionData, placement: Placement,
+              stops: dict[str, int] | None = None) -> None:
+    """World axes and the README saying which frame the world is, how each camera got there, and which stop
+    each value of the `stop` timeline is (`stops`, default `stop_index`)."""
     # Tracker frames are z-up; an OpenCV camera frame is x right, y down, z forward (RDF).
     coords = rr.ViewCoordinates.RIGHT_HAND_Z_UP if placement.world == "tracker" else rr.ViewCoordinates.RDF
     rec.log("world", coords, static=True)
-    rec.log("world/README", rr.TextDocument(readme(session, placement), media_type=rr.MediaType.MARKDOWN),
+    rec.log("world/README", rr.TextDocument(readme(session, placement, stops), media_type=rr.MediaType.MARKDOWN),
             static=True)
 
 
-def readme(session: SessionData, placement: Placement) -> str:
+def readme(session: SessionData, placement: Placement, stops: dict[str, int] | None = None) -> str:
     if placement.world == "tracker":
         frame = "the **laser-tracker frame** (some location is registered to the tracker)"
     else:
@@ -152,7 +154,7 @@ def readme(session: SessionData, placement: Placement) -> str:
         lines += ["Tracker readings exist but no location is registered, so they cannot be drawn in this frame.", ""]
     lines += ["## Timeline `stop`", "", "The viewer shows a stop as #N:", "",
               "| on the timeline | stop id |", "|---|---|"]
-    lines += [f"| #{k} | {s} |" for s, k in stop_index(session).items()]
+    lines += [f"| #{k} | {s} |" for s, k in (stops if stops is not None else stop_index(session)).items()]
     return "\n".join(lines) + "\n"
 
 
