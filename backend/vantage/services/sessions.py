@@ -1,4 +1,4 @@
-"""Session use cases: list, get, delete, and the rows an import creates up front."""
+"""Session use cases: list, get, rename, delete, and the rows an import creates up front."""
 
 from __future__ import annotations
 
@@ -84,6 +84,17 @@ def delete_unused_specs(db: Session, board_ids: list[int] | None = None,
             unused = unused & model.id.in_(ids)
         counts.append(db.execute(delete(model).where(unused)).rowcount)
     return counts[0], counts[1]
+
+
+def update_session(db: Session, session_id: int, *, name: str | None = None, notes: str | None = None) -> SessionRow:
+    """Rename a ready session and/or replace its notes (None leaves a field as it is); the name is stripped."""
+    session = get_session(db, session_id)
+    if name is not None:
+        session.name = name.strip()
+    if notes is not None:
+        session.notes = notes
+    db.flush()
+    return session
 
 
 def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatus, is_demo: bool = False) -> SessionRow:
