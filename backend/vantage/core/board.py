@@ -1,4 +1,4 @@
-"""Board geometry and the paper's board-pose metric ΔY (DESIGN.md eq. 1 and 2).
+"""Board geometry and the paper's board-pose metric ΔY (paper eq. 1 and 2; README "Conventions").
 
 Board frame: OpenCV object points — origin at the first inner corner, x along the board's columns of
 inner corners, y along its rows, z = 0 on the board plane; mm. Camera frame: OpenCV's, mm.

@@ -19,7 +19,7 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
    or at 45° from it (square); `order_margin` says how far a view is from that flip.
 
 **Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail*
-on a board partly out of frame (STACK.md §5: 2.6 s; 3–12 s measured here), and even a plain-threshold
+on a board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a plain-threshold
 search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs the
 classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
 (milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below
@@ -367,7 +367,7 @@ def _square_px(grid: NDArray) -> float:
 def subpix_half_window(square_px: float) -> int:
     """cornerSubPix half-window, px, for squares `square_px` wide: ~0.35 of a square, clamped to 2…11.
 
-    The window must not reach the neighbouring corners (a fixed 11 fails on small squares, STACK.md §5).
+    The window must not reach the neighbouring corners (a fixed 11 fails on small squares, docs/opencv-notes.md).
     """
     return int(np.clip(np.floor(0.35 * square_px), 2, 11))
 

@@ -1,6 +1,6 @@
 """Corner detection of image files in worker processes, with a pool that lives as long as the process.
 
-Workers are `spawn`-started (STACK.md §5: fork-started OpenCV workers can hang). A spawned worker
+Workers are `spawn`-started (docs/opencv-notes.md: fork-started OpenCV workers can hang). A spawned worker
 imports what unpickling its task needs, so the task lives here, in a module that imports only the
 numeric core and the file helpers (≈ 0.3 s) — not `vantage.services.analysis`, whose scipy and
 SQLAlchemy imports took 2–4 s per worker on the 2-core machines and made a 2-worker import of 48

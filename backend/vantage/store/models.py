@@ -77,7 +77,7 @@ class Base(DeclarativeBase):
 
 
 class EdgePairing(enum.StrEnum):
-    """Which board edges Δy compares (DESIGN.md eq. 1).
+    """Which board edges Δy compares (README "Conventions", paper eq. 1).
 
     ``x_edges``: p1, p2 on the x = 0 edge, p3, p4 on the x = W edge (default).
     ``y_edges``: p1, p2 on the y = 0 edge, p3, p4 on the y = H edge.

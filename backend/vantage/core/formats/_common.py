@@ -18,7 +18,7 @@ from vantage.errors import InvalidInputError, quoted
 
 #: Millimetres per unit of length that files may use for translations and square sizes.
 MM_PER_UNIT: dict[str, float] = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-#: Lengths are millimetres unless the caller says otherwise (DESIGN.md: mm everywhere).
+#: Lengths are millimetres unless the caller says otherwise (README "Conventions": mm everywhere).
 DEFAULT_LENGTH_UNIT = "mm"
 
 _OPENCV_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")

@@ -76,7 +76,7 @@ def best_n(corner_sigma_px: float, step_px: float, candidates: list[int]) -> int
 
 
 def subpix_window(square_px: float) -> int:
-    """cornerSubPix half-window, px: about a third of a square (STACK.md §5: too big a window fails)."""
+    """cornerSubPix half-window, px: about a third of a square (docs/opencv-notes.md: too big a window fails)."""
     return int(min(10, max(2, round(0.35 * square_px))))
 
 

@@ -261,7 +261,7 @@ def push_partly_out(model: CameraModel, cam_from_board: Mat4, spec: BoardSpec,
 
 
 def location_delta_y(board: Board, cam_from_world: Mat4, world_from_board: list[Mat4]) -> NDArray[np.float64]:
-    """(M,) true Δy per view, mm (DESIGN.md eq. 1), of boards seen from one camera."""
+    """(M,) true Δy per view, mm (README "Conventions", paper eq. 1), of boards seen from one camera."""
     poses = [rvec_tvec(cam_from_world @ T) for T in world_from_board]
     rvecs = np.array([r for r, _ in poses])
     tvecs = np.array([t for _, t in poses])

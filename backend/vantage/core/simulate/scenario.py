@@ -56,7 +56,7 @@ class BoardSpec:
     margin_mm: float = _f(12.0, "white border around the squares, mm", "nonneg")
     black: float = _f(0.06, "reflectance of the dark squares, 0..1", "fraction")
     white: float = _f(0.85, "reflectance of the light squares and the border, 0..1", "fraction")
-    pairing: Literal["x_edges", "y_edges"] = _f("x_edges", "corner pairing of the ΔY metric (DESIGN.md)")
+    pairing: Literal["x_edges", "y_edges"] = _f("x_edges", "corner pairing of the ΔY metric (README \"Conventions\")")
 
 
 @dataclass

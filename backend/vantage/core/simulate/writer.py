@@ -3,7 +3,7 @@
     OUT_DIR/session.json, LOCk/<stop>.png, LOCk/bursts/<stop>/<frame>.png, tracker.csv, ground_truth.json
     (and OUT_DIR.zip with fixed timestamps and sorted entries, on request)
 
-Images are rendered by a `spawn` process pool (STACK.md §5: fork hangs once cv2 has threads); each
+Images are rendered by a `spawn` process pool (docs/opencv-notes.md: fork hangs once cv2 has threads); each
 image's noise comes from its own seed, so the pool writes the same bytes as a plain loop.
 """
 
