@@ -7,8 +7,9 @@ looking down; a 12×9-square board of 15 mm carried by the robot to 8 stops.
 
 A scenario JSON file holds any subset of these fields, nested as here (``{"rail": {"locations": 4}}``);
 missing fields take the defaults, an unknown field or a value out of range raises
-`InvalidInputError` naming the field (``rail.locatons``). Every field, its unit and meaning is listed
-in the `doc` of its dataclass field (`describe_fields()` prints them).
+`InvalidInputError` naming the field (``rail.locatons``). A file may also hold a planner's keys
+(`PLANNER_KEYS`, see `vantage.core.plan_cell`), which `load_scenario` ignores. Every field, its
+unit and meaning is listed in the `doc` of its dataclass field (`describe_fields()` prints them).
 """
 
 from __future__ import annotations
@@ -257,6 +258,11 @@ def _validate(s: Scenario) -> None:
         raise InvalidInputError(f"at most 99 locations and 999 stops, got {s.rail.locations} and {s.path.stops}")
 
 
+#: Top-level keys a planner's cell file adds to a scenario (`vantage plan`); `load_scenario` ignores them,
+#: so one CELL.json drives both `vantage plan` and `vantage simulate --scenario`.
+PLANNER_KEYS = ("candidates", "corner_noise_px", "averaging_n", "intrinsics", "visibility")
+
+
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     """A validated `Scenario` from a (possibly partial) nested dict; raises `InvalidInputError` naming the field."""
     s = _build(Scenario, data, "")
@@ -273,6 +279,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InvalidInputError(f"cannot read scenario file {p}: {exc.strerror}") from exc
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"scenario file {p} is not JSON: {exc.msg} at line {exc.lineno}") from exc
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k not in PLANNER_KEYS}
     return scenario_from_dict(data)
 
 

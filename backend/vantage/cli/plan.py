@@ -1,0 +1,87 @@
+"""`vantage plan`: the predicted ΔY and detection error over candidate camera positions, before mounting."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from vantage.errors import VantageError
+
+
+def _table(out: dict) -> None:
+    kind = out.get("kind")
+    click.echo(f"{len(out['candidates'])} candidates ({kind}); {out['assumptions']['stops']} stops; "
+               f"σ = {out['assumptions']['effective_corner_noise_px']:.3f} px per axis; "
+               f"intrinsics {out['assumptions']['intrinsics']}")
+    click.echo(f"{'where':<24}{'usable':>7}{'stops':>6}{'ΔY mean':>9}{'overall':>9}{'10–90 %':>15}  reasons")
+    for c in out["candidates"]:
+        where = (f"d = {c['d_mm']:.0f} mm" if c["d_mm"] is not None
+                 else "(" + ", ".join(f"{v:.0f}" for v in c["position_mm"]) + ")")
+        if c.get("label"):
+            where = f"{c['label']} {where}"
+        overall = f"{c['predicted_overall_mm']:.3f}" if c["predicted_overall_mm"] is not None else "—"
+        spread = (f"{c['predicted_overall_p10_mm']:.3f}–{c['predicted_overall_p90_mm']:.3f}"
+                  if c["predicted_overall_mm"] is not None else "")
+        click.echo(f"{where:<24}{'yes' if c['usable'] else 'no':>7}{c['visible_stops']:>6}"
+                   f"{c['predicted_dY_mean_mm']:>9.2f}{overall:>9}{spread:>15}  {'; '.join(c['reasons'])}")
+    click.echo("lengths mm; ΔY is the mean over stops; overall is the mean ‖e‖ after the best-fit rigid transform")
+    if out["best"]:
+        click.echo(f"best: {out['best']['reason']}")
+    if out.get("comparison"):
+        click.echo(out["comparison"])
+    if out.get("message"):
+        click.echo(out["message"])
+    own = out.get("own_locations")
+    if own and own.get("spearman") is not None:
+        click.echo(f"the session's own locations: Spearman rank correlation of predicted vs measured error "
+                   f"{own['spearman']:.2f} over {own['n']}")
+
+
+@click.command("plan")
+@click.argument("cell_file", required=False, type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option("--session", "session_id", type=int, default=None,
+              help="Plan from a stored session instead of a cell file (its camera, board, stops and noise).")
+@click.option("--seed", type=int, default=4, show_default=True,
+              help="Seed of the cell's stops, as `vantage simulate --seed` (cell files only).")
+@click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON (the contract in the README).")
+@click.option("--rrd", "rrd_path", type=click.Path(dir_okay=False, writable=True, path_type=Path), default=None,
+              help="Also write the candidates, coloured by predicted error, as a Rerun recording.")
+def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, as_json: bool, rrd_path: Path | None) -> None:
+    """Predict ΔY and the detection error at every candidate camera position of CELL_FILE (or a session).
+
+    CELL_FILE is a scenario file (`vantage simulate --scenario`) plus "candidates" (a rail or a grid of
+    optical-centre positions, mm), "corner_noise_px", "averaging_n", "intrinsics" and "visibility";
+    see the README, "Plan".
+    """
+    if (cell_file is None) == (session_id is None):
+        raise click.UsageError("give either CELL_FILE or --session ID")
+    try:
+        if cell_file is not None:
+            from vantage.core.plan_cell import load_cell, plan_cell
+
+            out = plan_cell(load_cell(cell_file), seed)
+        else:
+            from vantage.services.plan import plan_session
+            from vantage.settings import get_settings
+            from vantage.store.db import make_engine, make_session_factory
+
+            engine = make_engine(get_settings().resolved_database_url)
+            try:
+                with make_session_factory(engine)() as db:
+                    out = plan_session(db, session_id)  # type: ignore[arg-type]
+            finally:
+                engine.dispose()
+        if rrd_path is not None:
+            from vantage_viewer.plan import save_plan
+
+            save_plan(out, rrd_path)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from exc
+    if as_json:
+        click.echo(json.dumps(out, indent=2, ensure_ascii=False))
+    else:
+        _table(out)
+        if rrd_path is not None:
+            click.echo(f"wrote {rrd_path}")

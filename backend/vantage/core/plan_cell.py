@@ -1,0 +1,293 @@
+"""A planner's cell file (CELL.json): a simulator scenario plus the candidates and the noise to assume.
+
+CELL.json is a scenario file (any subset of the fields of `vantage.core.simulate.scenario`, defaults
+as there; `vantage simulate --scenario CELL.json` reads the same file and ignores the keys below) plus:
+
+    "candidates": {"rail": {"start_mm": [x, y, z], "direction": [1, 0, 0], "length_mm": 1330, "step_mm": 50}}
+               or {"grid": {"x_mm": [from, to, step], "y_mm": [from, to, step], "z_mm": [from, to, step]}},
+    "corner_noise_px": 0.02, "averaging_n": 1,
+    "intrinsics": "per_location" | "known",
+    "visibility": {"margin_px": …, "max_obliquity_deg": …, "min_square_px": 8, "min_stops": 4}
+
+Candidates are optical-centre positions in the scenario's world frame (mm), each aimed by the
+scenario's `rail.aim` rule (`point`: looks at `rail.aim_point_mm`; `fixed`: `rail.fixed_rzyx_deg`).
+Without `candidates` the scenario's own rail locations are the candidates. `corner_noise_px` (σ per
+image axis, px) defaults to `DEFAULT_CORNER_NOISE_PX`; `visibility.margin_px` and `max_obliquity_deg`
+default to the scenario's `render.frame_margin_px` and `path.max_obliquity_deg`. The robot's stops
+are the scenario's for a seed (the tilts are drawn as `vantage simulate --seed` draws them). Unknown
+fields and out-of-range values raise `InvalidInputError` naming the field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vantage.core import planner
+from vantage.core.rotation import matrix_from_zyx
+from vantage.core.simulate import geometry, tracker
+from vantage.core.simulate.scenario import PLANNER_KEYS, Scenario, scenario_from_dict
+from vantage.core.simulate.scene import TAG_GEOMETRY, rng_for
+from vantage.errors import DegenerateGeometryError, InvalidInputError
+
+#: σ per image axis, px: Vantage's detector on the simulator's default rendering (reprojection RMS
+#: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
+#: solver's degrees of freedom). Real cameras: take it from a session (`vantage plan --session`).
+DEFAULT_CORNER_NOISE_PX = 0.021
+MAX_CANDIDATES = 20000
+
+
+@dataclass(frozen=True)
+class CellFile:
+    """A parsed cell: the scenario and the planner's own settings (module docstring)."""
+
+    scenario: Scenario
+    candidates: dict[str, Any] | None
+    noise: planner.NoiseModel
+    limits: planner.VisibilityLimits
+
+
+def _number(value: Any, name: str, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InvalidInputError(f"cell field {name} must be a finite number, got {value!r}")
+    if positive and not value > 0:
+        raise InvalidInputError(f"cell field {name} must be positive, got {value!r}")
+    if nonneg and not value >= 0:
+        raise InvalidInputError(f"cell field {name} must not be negative, got {value!r}")
+    return float(value)
+
+
+def _vector(value: Any, name: str, n: int) -> list[float]:
+    if not isinstance(value, list) or len(value) != n:
+        raise InvalidInputError(f"cell field {name} must be a list of {n} numbers, got {value!r}")
+    return [_number(v, f"{name}[{i}]") for i, v in enumerate(value)]
+
+
+def _object(value: Any, name: str, known: tuple[str, ...]) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise InvalidInputError(f"cell field {name} must be an object, got {value!r}")
+    for key in value:
+        if key not in known:
+            raise InvalidInputError(f"unknown cell field '{name}.{key}' (known here: {', '.join(known)})")
+    return value
+
+
+def _candidates(value: Any) -> dict[str, Any]:
+    c = _object(value, "candidates", ("rail", "grid"))
+    if len(c) != 1:
+        raise InvalidInputError("cell field candidates needs exactly one of 'rail' or 'grid'")
+    if "rail" in c:
+        r = _object(c["rail"], "candidates.rail", ("start_mm", "direction", "length_mm", "step_mm"))
+        for key in ("start_mm", "direction", "length_mm", "step_mm"):
+            if key not in r:
+                raise InvalidInputError(f"cell field candidates.rail.{key} is required")
+        rail = {"start_mm": _vector(r["start_mm"], "candidates.rail.start_mm", 3),
+                "direction": _vector(r["direction"], "candidates.rail.direction", 3),
+                "length_mm": _number(r["length_mm"], "candidates.rail.length_mm", nonneg=True),
+                "step_mm": _number(r["step_mm"], "candidates.rail.step_mm", positive=True)}
+        if np.linalg.norm(rail["direction"]) < 1e-9:
+            raise InvalidInputError("cell field candidates.rail.direction must not be the zero vector")
+        if rail["length_mm"] / rail["step_mm"] + 1 > MAX_CANDIDATES:
+            raise InvalidInputError(f"cell field candidates.rail.step_mm gives more than {MAX_CANDIDATES} candidates")
+        return {"rail": rail}
+    g = _object(c["grid"], "candidates.grid", ("x_mm", "y_mm", "z_mm"))
+    grid = {}
+    count = 1
+    for key in ("x_mm", "y_mm", "z_mm"):
+        if key not in g:
+            raise InvalidInputError(f"cell field candidates.grid.{key} is required ([from, to, step], mm)")
+        lo, hi, step = _vector(g[key], f"candidates.grid.{key}", 3)
+        if hi < lo:
+            raise InvalidInputError(f"cell field candidates.grid.{key}: 'to' ({hi}) is below 'from' ({lo})")
+        if not step > 0:
+            raise InvalidInputError(f"cell field candidates.grid.{key}: step must be positive, got {step}")
+        grid[key] = [lo, hi, step]
+        count *= int(math.floor((hi - lo) / step + 1e-9)) + 1
+    if count > MAX_CANDIDATES:
+        raise InvalidInputError(f"cell field candidates.grid makes {count} candidates, at most {MAX_CANDIDATES}")
+    return {"grid": grid}
+
+
+def cell_from_dict(data: Any) -> CellFile:
+    """A validated `CellFile` from a CELL.json document; raises `InvalidInputError` naming the field."""
+    if not isinstance(data, dict):
+        raise InvalidInputError(f"a cell file must be a JSON object, got {type(data).__name__}")
+    scenario = scenario_from_dict({k: v for k, v in data.items() if k not in PLANNER_KEYS})
+    candidates = _candidates(data["candidates"]) if "candidates" in data else None
+    sigma = _number(data.get("corner_noise_px", DEFAULT_CORNER_NOISE_PX), "corner_noise_px", positive=True)
+    n = data.get("averaging_n", 1)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InvalidInputError(f"cell field averaging_n must be a positive integer, got {n!r}")
+    mode = data.get("intrinsics", "per_location")
+    if mode not in ("per_location", "known"):
+        raise InvalidInputError(f"cell field intrinsics must be 'per_location' or 'known', got {mode!r}")
+    v = _object(data.get("visibility", {}), "visibility", ("margin_px", "max_obliquity_deg", "min_square_px",
+                                                          "min_stops"))
+    min_stops = v.get("min_stops", 4)
+    if isinstance(min_stops, bool) or not isinstance(min_stops, int) or min_stops < 3:
+        raise InvalidInputError(f"cell field visibility.min_stops must be an integer ≥ 3 (a registration "
+                                f"needs 3 stops), got {min_stops!r}")
+    limits = planner.VisibilityLimits(
+        margin_px=_number(v.get("margin_px", scenario.render.frame_margin_px), "visibility.margin_px", nonneg=True),
+        max_obliquity_deg=_number(v.get("max_obliquity_deg", scenario.path.max_obliquity_deg),
+                                  "visibility.max_obliquity_deg", positive=True),
+        min_square_px=_number(v.get("min_square_px", 8.0), "visibility.min_square_px", nonneg=True),
+        min_stops=min_stops)
+    noise = planner.NoiseModel(corner_noise_px=sigma, averaging_n=n, tracker_noise_mm=scenario.tracker.noise_mm,
+                               intrinsics=mode)
+    return CellFile(scenario, candidates, noise, limits)
+
+
+def load_cell(path: str | Path) -> CellFile:
+    """Read CELL.json (module docstring); a parse error names the file and line."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read cell file {p}: {exc.strerror}") from exc
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"cell file {p} is not JSON: {exc.msg} at line {exc.lineno}") from exc
+    except UnicodeDecodeError as exc:
+        raise InvalidInputError(f"cell file {p} is not UTF-8 text") from exc
+    return cell_from_dict(data)
+
+
+def scenario_cell(scenario: Scenario, seed: int) -> planner.Cell:
+    """The planner's `Cell` of a scenario: true intrinsics, the stops as `vantage simulate --seed` draws them.
+
+    The stops' tilts are redrawn while one of the scenario's own rail locations would see a board too
+    obliquely (as the simulator does), so the stops equal those of a simulated session of this scenario.
+    """
+    model = geometry.camera_model(scenario.camera)
+    board = geometry.board_of(scenario.board)
+    cam_from_world = [geometry.invert(geometry.world_from_cam_at(scenario.rail, float(d)))
+                      for d in geometry.rail_distances(scenario.rail)]
+    limit = math.radians(scenario.path.max_obliquity_deg)
+
+    def acceptable(i: int, tilt: np.ndarray) -> bool:
+        T_wb = geometry.world_from_board_at(board, scenario.path, i, tilt)
+        return all(geometry.obliquity_rad(T_cw @ T_wb, board) <= limit for T_cw in cam_from_world)
+
+    tilts = geometry.stop_tilts(scenario.path, rng_for(seed, TAG_GEOMETRY), acceptable)
+    world_from_board = np.array(geometry.world_from_boards(board, scenario.path, tilts))
+    width = max(2, len(str(scenario.path.stops)))
+    stop_ids = tuple(f"{i + 1:0{width}d}" for i in range(scenario.path.stops))
+    return planner.Cell(model, board, world_from_board, stop_ids,
+                        ref_from_world=tracker.tracker_from_world(scenario.tracker),
+                        board_margin_mm=scenario.board.margin_mm)
+
+
+def _aimed(scenario: Scenario, position: np.ndarray) -> np.ndarray:
+    rail = scenario.rail
+    if rail.aim == "point":
+        return geometry.look_at(position, rail.aim_point_mm)
+    a, b, g = np.radians(rail.fixed_rzyx_deg)  # type: ignore[arg-type]
+    return geometry.rigid(matrix_from_zyx(a, b, g), position)
+
+
+def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], list[tuple[int, str]],
+                                                  tuple[np.ndarray, np.ndarray] | None]:
+    """(kind, candidates, unplaceable, rail): the candidates' poses in the world frame.
+
+    `kind` is "rail" (the candidates' rail), "grid" or "locations" (the scenario's own rail);
+    `unplaceable` lists (index, reason) of positions no camera pose can be aimed from (at the aim
+    point, or looking straight up or down); `rail` is (start (3,) mm, unit direction (3,)) of the
+    candidates' line, None on a grid.
+    """
+    s = cell_file.scenario
+    spec = cell_file.candidates
+    positions: list[np.ndarray] = []
+    d_values: list[float | None] = []
+    if spec is None:
+        kind = "locations"
+        direction = np.asarray(s.rail.direction) / np.linalg.norm(s.rail.direction)
+        start = np.asarray(s.rail.start_mm, dtype=np.float64)
+        for d in geometry.rail_distances(s.rail):
+            positions.append(start + d * direction)
+            d_values.append(float(d))
+    elif "rail" in spec:
+        kind = "rail"
+        r = spec["rail"]
+        direction = np.asarray(r["direction"]) / np.linalg.norm(r["direction"])
+        start = np.asarray(r["start_mm"], dtype=np.float64)
+        count = int(math.floor(r["length_mm"] / r["step_mm"] + 1e-9)) + 1
+        for j in range(count):
+            d = j * r["step_mm"]
+            positions.append(start + d * direction)
+            d_values.append(float(d))
+    else:
+        kind = "grid"
+        g = spec["grid"]
+        axes = [np.arange(lo, hi + step * 1e-9, step) for lo, hi, step in (g["x_mm"], g["y_mm"], g["z_mm"])]
+        for x in axes[0]:
+            for y in axes[1]:
+                for z in axes[2]:
+                    positions.append(np.array([x, y, z], dtype=np.float64))
+                    d_values.append(None)
+    candidates: list[planner.Candidate] = []
+    unplaceable: list[tuple[int, str]] = []
+    for k, (pos, d) in enumerate(zip(positions, d_values, strict=True)):
+        try:
+            T = _aimed(s, pos)
+        except DegenerateGeometryError as exc:
+            T = geometry.rigid(np.eye(3), pos)
+            unplaceable.append((k, str(exc)))
+        label = f"LOC{k + 1}" if kind == "locations" else None
+        candidates.append(planner.Candidate(T, d, label))
+    return kind, candidates, unplaceable, (start, direction) if kind != "grid" else None
+
+
+def plan_cell(cell_file: CellFile, seed: int = 4) -> dict:
+    """The whole plan of a cell file for a seed: `planner.plan` plus `kind` and `assumptions`."""
+    s = cell_file.scenario
+    cell = scenario_cell(s, seed)
+    kind, candidates, unplaceable, rail = candidate_poses(cell_file)
+    dY_at = None
+    if rail is not None:
+        start, direction = rail
+
+        def dY_at(d_mm: float) -> float:
+            T = _aimed(s, start + d_mm * direction)
+            return float(planner.delta_y_closed_form(cell.board, planner.invert(T), cell.world_from_board).mean())
+
+    out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, dY_at=dY_at, unplaceable=unplaceable)
+    out["kind"] = kind
+    out["assumptions"] = assumptions(cell, cell_file.noise, cell_file.limits,
+                                     source=f"cell file (scenario '{s.name}'), stops drawn with seed {seed}",
+                                     aim=(f"looks at {s.rail.aim_point_mm} mm (rail.aim = 'point')"
+                                          if s.rail.aim == "point"
+                                          else f"fixed rotation {s.rail.fixed_rzyx_deg} deg (rail.aim = 'fixed')"))
+    return out
+
+
+def assumptions(cell: planner.Cell, noise: planner.NoiseModel, limits: planner.VisibilityLimits, *,
+                source: str, aim: str, sigma_source: str | None = None) -> dict[str, Any]:
+    """What a plan assumed, JSON-ready (part of the output contract)."""
+    m = cell.model
+    return {
+        "source": source,
+        "frame": "candidates and positions in the cell's world frame (mm); Ex, Ey, Ez in the tracker frame",
+        "aim": aim,
+        "camera": {"fx_px": m.fx, "fy_px": m.fy, "cx_px": m.cx, "cy_px": m.cy, "dist": m.dist.tolist(),
+                   "image_size_px": list(m.image_size)},
+        "board": {"cols": cell.board.cols, "rows": cell.board.rows, "square_mm": cell.board.square_mm,
+                  "pairing": cell.board.pairing, "margin_mm": cell.board_margin_mm},
+        "stops": len(cell.stop_ids),
+        "corner_noise_px": noise.corner_noise_px,
+        "corner_noise_source": sigma_source or "cell file (σ per image axis; default: the simulator's detector noise)",
+        "averaging_n": noise.averaging_n,
+        "effective_corner_noise_px": noise.sigma_px,
+        "tracker_noise_mm": noise.tracker_noise_mm,
+        "intrinsics": noise.intrinsics,
+        "dist_model": noise.dist_model,
+        "visibility": {"margin_px": limits.margin_px, "max_obliquity_deg": limits.max_obliquity_deg,
+                       "min_square_px": limits.min_square_px, "min_stops": limits.min_stops},
+        "dY_basis": "mean over all stops (closed form, no rendering)",
+        "error_model": "first-order propagation: corner noise → (JᵀJ)⁻¹σ² of poses (and intrinsics) → board "
+                       "centres → residual of the best-fit rigid transform; detector bias not modelled",
+    }

@@ -1,0 +1,519 @@
+"""Predicted ΔY and detection error of candidate camera poses, before any image is taken.
+
+Frames and units (README "Conventions"): lengths mm; camera frame OpenCV's; board frame OpenCV object
+points; a cell's `world` frame is any right-handed frame the stops and candidates are given in (the
+simulator's world, or a session's tracker frame); `ref` is the frame the detection error is reported
+in (the tracker's). Transforms are 4×4, target first: `cam_from_board = cam_from_world @ world_from_board`.
+
+Per candidate (`predict_candidate`):
+
+* **Visibility** of each stop (`VisibilityLimits`): the board in front of the camera, its printed side
+  towards it, its whole outline (squares plus margin) at least `margin_px` inside the image, its normal
+  at most `max_obliquity_deg` from the line of sight, and its smallest projected square side at least
+  `min_square_px`. A candidate that sees fewer than `min_stops` stops is unusable, with the reasons.
+* **ΔY** in closed form for any pose: Δy_i = (y_p1 + y_p2) − (y_p3 + y_p4) is linear in the corners, and
+  the camera translation cancels (two corners minus two), so Δy_i = r_y · (R_wb,i · D) with r_y the
+  camera's y axis in the world (row 1 of cam_from_world), R_wb,i the stop's world_from_board rotation
+  and D = p1 + p2 − p3 − p4 in the board frame (D = (−2W, 0, 0) for `x_edges`, so Δy = −2W·R[1,0]).
+  ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
+* **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
+  image axis (σ = corner_noise_px / √averaging_n) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
+  visible stop's pose (rvec, tvec), jointly with the intrinsics when they are calibrated from the
+  same views (`intrinsics="per_location"`, what the importer does) or alone (`"known"`) → the joint
+  covariance of the board centres in the camera frame → rotated into `ref`, plus the tracker noise
+  → projected onto the residual space of the best-fit rigid transform (the registration fits 6
+  parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
+  per stop a 3×3 covariance Σ_i of the residual e_i. Then Ex = mean_i √(2/π)·√Σ_i[x,x] (E|N(0, s²)| =
+  s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (by a fixed 2048-point sample of the joint
+  Gaussian: deterministic), with the standard deviation and 10th–90th percentiles a measured overall
+  over these stops would show (the stops' errors are correlated through the intrinsics): the
+  uncertainty of any comparison with a measurement.
+
+Not modelled: the detector's bias (cornerSubPix on rendered or real images has a systematic floor of
+≈ 0.02 px that does not average away), lens-model mismatch, tracker-to-board offsets.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from vantage.core.board import Board
+from vantage.core.camera_model import DIST_FREE, CameraModel
+from vantage.errors import InvalidInputError
+
+Mat4 = NDArray[np.float64]
+IntrinsicsMode = Literal["per_location", "known"]
+
+#: Size of the fixed Gaussian sample behind the overall error's expectation and spread.
+_SAMPLES = 2048
+
+
+@dataclass(frozen=True)
+class VisibilityLimits:
+    """When a stop counts as visible from a candidate (defaults documented in the README, "Plan").
+
+    `margin_px`: the board outline stays this far inside the image, px (the simulator's
+    `render.frame_margin_px`); `max_obliquity_deg`: largest angle between the board normal and the
+    line of sight to its centre, degrees (beyond ≈ 55° the classic detector fails on rendered views);
+    `min_square_px`: smallest projected square side, px (below ≈ 8 px corners merge at the
+    detector's pyramid level); `min_stops`: fewest visible stops for a usable candidate (a registration
+    needs 3, a per-location calibration's σ are poor below 4).
+    """
+
+    margin_px: float = 20.0
+    max_obliquity_deg: float = 55.0
+    min_square_px: float = 8.0
+    min_stops: int = 4
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """What the prediction assumes about the measurement.
+
+    `corner_noise_px`: σ of each detected corner coordinate, px, per image axis, for one frame;
+    `averaging_n`: frames averaged per stop (σ scales as 1/√N; the detector's bias floor is not
+    modelled); `tracker_noise_mm`: σ per axis of a tracker reading, mm; `intrinsics`: "per_location"
+    (calibrated from the same views, jointly uncertain) or "known"; `dist_model` and
+    `fix_aspect_ratio`: the free intrinsics of a per-location calibration (as `CalibrationOptions`).
+    """
+
+    corner_noise_px: float = 0.03
+    averaging_n: int = 1
+    tracker_noise_mm: float = 0.0
+    intrinsics: IntrinsicsMode = "per_location"
+    dist_model: str = "k1k2p1p2k3"
+    fix_aspect_ratio: bool = False
+
+    @property
+    def sigma_px(self) -> float:
+        return self.corner_noise_px / math.sqrt(self.averaging_n)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The fixed part of a plan: camera model, board, the robot's stops and the reporting frame.
+
+    `world_from_board` (M, 4, 4) per stop, mm; `stop_ids` (M,); `ref_from_world` (4, 4): the frame of
+    Ex, Ey, Ez (the tracker's); `board_margin_mm`: white border beyond the outer squares, mm (the
+    outline is the inner grid plus one square plus this margin on every side).
+    """
+
+    model: CameraModel
+    board: Board
+    world_from_board: NDArray[np.float64]
+    stop_ids: tuple[str, ...]
+    ref_from_world: Mat4 = field(default_factory=lambda: np.eye(4))
+    board_margin_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.world_from_board, dtype=np.float64)
+        if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
+            raise InvalidInputError(f"world_from_board must be (M, 4, 4) with M ≥ 1, got {T.shape}")
+        if len(self.stop_ids) != len(T):
+            raise InvalidInputError(f"{len(self.stop_ids)} stop ids for {len(T)} stops")
+        object.__setattr__(self, "world_from_board", T)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid)."""
+
+    world_from_cam: Mat4
+    d_mm: float | None = None
+    label: str | None = None
+
+
+@dataclass
+class CandidatePrediction:
+    """The prediction for one candidate (module docstring); lengths mm, errors in the `ref` frame."""
+
+    position_mm: list[float]
+    d_mm: float | None
+    label: str | None
+    usable: bool
+    visible_stops: int
+    visible_stop_ids: list[str]
+    dY_mean_mm: float
+    dY_sum_mm: float
+    reasons: list[str]
+    ex_mm: float | None = None
+    ey_mm: float | None = None
+    ez_mm: float | None = None
+    overall_mm: float | None = None
+    overall_sd_mm: float | None = None
+    overall_p10_mm: float | None = None
+    overall_p90_mm: float | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
+            "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
+            "predicted_dY_mean_mm": self.dY_mean_mm, "predicted_dY_sum_mm": self.dY_sum_mm,
+            "predicted_ex_mm": self.ex_mm, "predicted_ey_mm": self.ey_mm, "predicted_ez_mm": self.ez_mm,
+            "predicted_overall_mm": self.overall_mm, "predicted_overall_sd_mm": self.overall_sd_mm,
+            "predicted_overall_p10_mm": self.overall_p10_mm, "predicted_overall_p90_mm": self.overall_p90_mm,
+            "reasons": self.reasons,
+        }
+
+
+def invert(T: Mat4) -> Mat4:
+    """Inverse of a rigid 4×4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R.T, -R.T @ t
+    return out
+
+
+def delta_y_direction_board(board: Board) -> NDArray[np.float64]:
+    """D = p1 + p2 − p3 − p4 (3,), board frame, mm: Δy of a view is (camera y axis in board frame) · D."""
+    p = board.labelled_corners_board()
+    return p[0] + p[1] - p[2] - p[3]
+
+
+def delta_y_closed_form(board: Board, cam_from_world: Mat4, world_from_board: NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+    """(M,) Δy per stop, mm (eq. 1) of a camera `cam_from_world` (4, 4) seeing boards (M, 4, 4); no rendering."""
+    r_y = np.asarray(cam_from_world, dtype=np.float64)[1, :3]
+    D = delta_y_direction_board(board)
+    return np.einsum("j,mjk,k->m", r_y, np.asarray(world_from_board)[:, :3, :3], D)
+
+
+def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> NDArray[np.float64]:
+    """(4·per_edge, 3) points round the physical board edge (inner grid + one square + margin), board frame, mm."""
+    s, m = board.square_mm, margin_mm
+    x0, y0, x1, y1 = -s - m, -s - m, board.cols * s + m, board.rows * s + m
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
+    xs = np.concatenate([x0 + t * (x1 - x0), np.full_like(t, x1), x1 - t * (x1 - x0), np.full_like(t, x0)])
+    ys = np.concatenate([np.full_like(t, y0), y0 + t * (y1 - y0), np.full_like(t, y1), y1 - t * (y1 - y0)])
+    return np.column_stack([xs, ys, np.zeros_like(xs)])
+
+
+def _free_intrinsic_columns(noise: NoiseModel) -> list[int]:
+    """Columns of cv2.projectPoints' jacobian (rvec 0–2, tvec 3–5, fx fy 6–7, cx cy 8–9, dist 10…) left free."""
+    if noise.intrinsics == "known":
+        return []
+    free = [8, 9] + [10 + i for i in DIST_FREE[noise.dist_model]]
+    return ([6] if noise.fix_aspect_ratio else [6, 7]) + free
+
+
+#: Why a stop is not visible: kind → (what it says, unit of the value it carries).
+_STOP_PROBLEMS = {
+    "behind": ("the board is behind the camera or crosses its image plane", None),
+    "back": ("the camera sees the back of the board (it is behind the board's plane)", None),
+    "frame": ("the board leaves the image (clearance {lo}…{hi} px, needs ≥ {limit} px)", "px"),
+    "oblique": ("the board is seen too obliquely ({lo}…{hi}°, limit {limit}°)", "deg"),
+    "small": ("the squares are too small ({lo}…{hi} px, needs ≥ {limit} px)", "px"),
+}
+
+
+@dataclass
+class _StopView:
+    ok: bool
+    problem: str | None = None          # a key of _STOP_PROBLEMS
+    value: float | None = None          # clearance px, obliquity deg or square px
+    jac_pose: NDArray[np.float64] | None = None      # (2N, 6)
+    jac_intr: NDArray[np.float64] | None = None      # (2N, p)
+
+
+def _inspect_stop(cell: Cell, cam_from_board: Mat4, limits: VisibilityLimits, noise: NoiseModel,
+                  outline: NDArray[np.float64], obj: NDArray[np.float64]) -> _StopView:
+    """Visibility checks of one stop, and the projection jacobians when it is visible."""
+    R, t = cam_from_board[:3, :3], cam_from_board[:3, 3]
+    depth = outline @ R[2] + t[2]
+    if np.any(depth <= 1.0):
+        return _StopView(False, "behind")
+    centre = R @ cell.board.centre_board() + t
+    facing = float(R[:, 2] @ centre)
+    if facing <= 0:
+        return _StopView(False, "back")
+    obliquity = math.degrees(math.acos(min(1.0, facing / float(np.linalg.norm(centre)))))
+    rvec = cv2.Rodrigues(R)[0]
+    K, dist = cell.model.K, cell.model.dist
+    uv_out = cv2.projectPoints(outline, rvec, t, K, dist)[0].reshape(-1, 2)
+    w, h = cell.model.image_size
+    clearance = float(min(uv_out[:, 0].min(), uv_out[:, 1].min(), (w - 1) - uv_out[:, 0].max(),
+                          (h - 1) - uv_out[:, 1].max()))
+    if clearance < limits.margin_px:
+        return _StopView(False, "frame", clearance)
+    if obliquity > limits.max_obliquity_deg:
+        return _StopView(False, "oblique", obliquity)
+    uv, jac = cv2.projectPoints(obj, rvec, t, K, dist)
+    uv = uv.reshape(cell.board.rows, cell.board.cols, 2)
+    square = min(float(np.linalg.norm(np.diff(uv, axis=1), axis=2).min()),
+                 float(np.linalg.norm(np.diff(uv, axis=0), axis=2).min()))
+    if square < limits.min_square_px:
+        return _StopView(False, "small", square)
+    cols = _free_intrinsic_columns(noise)
+    jac_intr = jac[:, cols].copy()
+    if noise.intrinsics == "per_location" and noise.fix_aspect_ratio:
+        jac_intr[:, 0] = jac[:, 6] + jac[:, 7] * cell.model.fy / cell.model.fx  # fy tied to fx
+    return _StopView(True, None, None, jac[:, :6].copy(), jac_intr)
+
+
+def problem_text(kind: str, values: Sequence[float | None], limit: float | None) -> str:
+    """The sentence for stops failing one visibility check, with the range of their values."""
+    text, unit = _STOP_PROBLEMS[kind]
+    if unit is None:
+        return text
+    vals = [v for v in values if v is not None]
+    return text.format(lo=f"{min(vals):.0f}", hi=f"{max(vals):.0f}", limit=f"{limit:g}")
+
+
+def _centre_jacobian(R: NDArray[np.float64], rvec: NDArray[np.float64], c_board: NDArray[np.float64]
+                     ) -> NDArray[np.float64]:
+    """(3, 6) ∂c_cam/∂(rvec, tvec) of the board centre c_cam = R(rvec)·c_board + t."""
+    dR = cv2.Rodrigues(rvec)[1]  # (3, 9): row j = ∂R/∂rvec_j, R flattened row-major
+    J = np.zeros((3, 6))
+    J[:, :3] = np.stack([dR[j].reshape(3, 3) @ c_board for j in range(3)], axis=1)
+    J[:, 3:] = np.eye(3)
+    return J
+
+
+def residual_covariance(centres_ref: NDArray[np.float64], cov_ref: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(3n, 3n) joint covariance of the registration residuals e_1…e_n, mm².
+
+    `centres_ref` (n, 3) mm: the board centres in the reference frame; `cov_ref` (3n, 3n) mm²: the joint
+    covariance of the errors of (centre − reading) in that frame. The best-fit rigid transform
+    removes the part of the error in the span of its 6 parameters (small rotation ω × q + δt about
+    the centroid); for collinear centres the rotation about their line has no effect and pinv drops it.
+    """
+    n = len(centres_ref)
+    q = centres_ref - centres_ref.mean(axis=0)
+    A = np.zeros((3 * n, 6))
+    for i in range(n):
+        x, y, z = q[i]
+        A[3 * i:3 * i + 3, :3] = [[0.0, z, -y], [-z, 0.0, x], [y, -x, 0.0]]  # ω × q = −[q]× ω
+        A[3 * i:3 * i + 3, 3:] = np.eye(3)
+    P = np.eye(3 * n) - A @ np.linalg.pinv(A, rcond=1e-9)
+    return P @ cov_ref @ P.T
+
+
+@functools.lru_cache(maxsize=64)
+def _unit_normals(dim: int) -> NDArray[np.float64]:
+    """A fixed (samples, dim) unit-Gaussian sample (seeded: the same plan gives the same numbers)."""
+    return np.random.default_rng(20261216 + dim).standard_normal((_SAMPLES, dim))
+
+
+def error_statistics(cov: NDArray[np.float64]) -> dict[str, float]:
+    """Ex, Ey, Ez, overall (mm) and the spread of a measured overall, from the residuals' joint covariance.
+
+    `cov` (3n, 3n) mm² (`residual_covariance`). Ex = mean_i √(2/π)·σ_i,x (E|N(0, s²)| = s√(2/π)), likewise
+    Ey, Ez; overall = E[mean_i ‖e_i‖] and its standard deviation and 10th/90th percentiles over a fixed
+    sample of the joint Gaussian (the stops' errors are correlated through the shared intrinsics, so
+    a measured overall scatters by far more than independent stops would).
+    """
+    n = len(cov) // 3
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None)).reshape(n, 3)
+    ex, ey, ez = (float(v) for v in (math.sqrt(2.0 / math.pi) * sd).mean(axis=0))
+    w, V = np.linalg.eigh((cov + cov.T) / 2)
+    root = V * np.sqrt(np.clip(w, 0.0, None))                            # cov = root @ root.T
+    e = (_unit_normals(3 * n) @ root.T).reshape(_SAMPLES, n, 3)
+    overall = np.linalg.norm(e, axis=2).mean(axis=1)                     # (samples,)
+    p10, p90 = np.percentile(overall, [10, 90])
+    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": float(overall.mean()),
+            "overall_sd_mm": float(overall.std()), "overall_p10_mm": float(p10), "overall_p90_mm": float(p90)}
+
+
+def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
+                      limits: VisibilityLimits | None = None) -> CandidatePrediction:
+    """Visibility, ΔY and the predicted detection error of one candidate (module docstring)."""
+    limits = limits or VisibilityLimits()
+    world_from_cam = np.asarray(candidate.world_from_cam, dtype=np.float64)
+    cam_from_world = invert(world_from_cam)
+    board = cell.board
+    dy = delta_y_closed_form(board, cam_from_world, cell.world_from_board)
+    outline = board_outline_board(board, cell.board_margin_mm)
+    obj = board.object_points()
+    reasons: list[str] = []
+    visible: list[int] = []
+    views: list[_StopView] = []
+    problems: dict[str, list[tuple[str, float | None]]] = {}
+    for i, T_wb in enumerate(cell.world_from_board):
+        view = _inspect_stop(cell, cam_from_world @ T_wb, limits, noise, outline, obj)
+        if view.ok:
+            visible.append(i)
+            views.append(view)
+        else:
+            problems.setdefault(view.problem or "", []).append((cell.stop_ids[i], view.value))
+    limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
+    for kind, items in problems.items():
+        stops = [sid for sid, _ in items]
+        reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
+                       + problem_text(kind, [v for _, v in items], limit_of.get(kind)))
+    base = dict(position_mm=world_from_cam[:3, 3].tolist(), d_mm=candidate.d_mm, label=candidate.label,
+                visible_stops=len(visible), visible_stop_ids=[cell.stop_ids[i] for i in visible],
+                dY_mean_mm=float(dy.mean()), dY_sum_mm=float(dy.sum()))
+    if len(visible) < limits.min_stops:
+        reasons.insert(0, f"unusable: {len(visible)} of {len(cell.stop_ids)} stops visible, "
+                          f"needs {limits.min_stops}")
+        return CandidatePrediction(**base, usable=False, reasons=reasons)
+
+    m = len(visible)
+    p = views[0].jac_intr.shape[1]  # type: ignore[union-attr]
+    size = p + 6 * m
+    N = np.zeros((size, size))
+    for k, v in enumerate(views):
+        Jp, Ji = v.jac_pose, v.jac_intr
+        s = slice(p + 6 * k, p + 6 * k + 6)
+        N[s, s] = Jp.T @ Jp  # type: ignore[union-attr]
+        if p:
+            N[:p, :p] += Ji.T @ Ji  # type: ignore[union-attr]
+            N[:p, s] = Ji.T @ Jp  # type: ignore[union-attr]
+            N[s, :p] = N[:p, s].T
+    scale = np.sqrt(np.diag(N))
+    Nn = N / np.outer(scale, scale)
+    cond = np.linalg.cond(Nn)
+    if not np.isfinite(cond) or cond > 1e14:
+        reasons.insert(0, f"unusable: the visible stops do not determine the "
+                          f"{'intrinsics and ' if p else ''}poses (condition number {cond:.1e})")
+        return CandidatePrediction(**base, usable=False, reasons=reasons)
+    cov = np.linalg.inv(Nn) / np.outer(scale, scale) * noise.sigma_px**2
+
+    G = np.zeros((3 * m, size))
+    centres_ref = np.zeros((m, 3))
+    ref_from_cam = cell.ref_from_world @ world_from_cam
+    R_rc = ref_from_cam[:3, :3]
+    c_board = board.centre_board()
+    for k, i in enumerate(visible):
+        T_cb = cam_from_world @ cell.world_from_board[i]
+        rvec = cv2.Rodrigues(T_cb[:3, :3])[0].ravel()
+        G[3 * k:3 * k + 3, p + 6 * k:p + 6 * k + 6] = R_rc @ _centre_jacobian(T_cb[:3, :3], rvec, c_board)
+        centres_ref[k] = (ref_from_cam @ np.append(T_cb[:3, :3] @ c_board + T_cb[:3, 3], 1.0))[:3]
+    cov_ref = G @ cov @ G.T + np.eye(3 * m) * noise.tracker_noise_mm**2
+    stats = error_statistics(residual_covariance(centres_ref, cov_ref))
+    return CandidatePrediction(**base, usable=True, reasons=reasons, **stats)
+
+
+def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
+    """Every d (mm) where ΔY (mm) changes sign between neighbouring rail samples, by linear interpolation."""
+    d, y = np.asarray(d_mm, dtype=np.float64), np.asarray(dY_mm, dtype=np.float64)
+    out = []
+    for a in range(len(d) - 1):
+        if y[a] == 0.0:
+            out.append(float(d[a]))
+        elif y[a] * y[a + 1] < 0:
+            out.append(float(d[a] + (d[a + 1] - d[a]) * y[a] / (y[a] - y[a + 1])))
+    if len(y) and y[-1] == 0.0:
+        out.append(float(d[-1]))
+    return out
+
+
+def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> float:
+    """d (mm) in [lo_mm, hi_mm] where the closed-form ΔY(d) is zero (Brent, to 1e-3 mm); ends must bracket it."""
+    from scipy.optimize import brentq  # here: only the rail refinement needs it
+
+    return float(brentq(dY_at, lo_mm, hi_mm, xtol=1e-3))
+
+
+def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
+         *, dY_at: Callable[[float], float] | None = None,
+         unplaceable: Sequence[tuple[int, str]] = ()) -> dict:
+    """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
+
+    `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
+    ΔY (mean, mm) at any d of the rail, used to refine the zero crossing between two candidates;
+    `unplaceable` lists (index, reason) of candidates whose pose could not be formed (their entry in
+    `candidates` is then ignored and reported unusable). Returns a dict: `candidates` (list of
+    `CandidatePrediction.to_dict()`), `best` (the usable candidate of least predicted overall error, with
+    `reason`; None if no candidate is usable), `dY_zero_d_mm` (rail only: the zero crossing of the
+    predicted ΔY nearest the rail's middle, or None) with `dY_zero_all_d_mm`, `message` (why there is
+    no best, or None), `comparison` (best vs ΔY zero, a sentence).
+    """
+    limits = limits or VisibilityLimits()
+    bad = dict(unplaceable)
+    predictions: list[CandidatePrediction] = []
+    for k, cand in enumerate(candidates):
+        if k in bad:
+            T = np.asarray(cand.world_from_cam, dtype=np.float64)
+            predictions.append(CandidatePrediction(
+                position_mm=T[:3, 3].tolist(), d_mm=cand.d_mm, label=cand.label, usable=False, visible_stops=0,
+                visible_stop_ids=[], dY_mean_mm=float("nan"), dY_sum_mm=float("nan"),
+                reasons=[f"unusable: {bad[k]}"]))
+            continue
+        predictions.append(predict_candidate(cell, cand, noise, limits))
+    usable = [p for p in predictions if p.usable and p.overall_mm is not None]
+    out: dict = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
+                 "dY_zero_d_mm": None, "dY_zero_all_d_mm": [], "comparison": None}
+    if not predictions:
+        out["message"] = "no candidates to plan"
+        return out
+    if usable:
+        ranked = sorted(usable, key=lambda p: p.overall_mm)  # type: ignore[arg-type, return-value]
+        best = ranked[0]
+        entry = best.to_dict()
+        reason = (f"least predicted overall error of {len(usable)} usable candidate"
+                  f"{'s' if len(usable) > 1 else ''}: {best.overall_mm:.3f} mm (a measurement over its "
+                  f"{best.visible_stops} stops would fall in {best.overall_p10_mm:.3f}–{best.overall_p90_mm:.3f} mm "
+                  f"in 8 of 10 repeats)")
+        if len(ranked) > 1:
+            second = ranked[1]
+            reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
+                       + (" — within that spread, so the two are not told apart by one measurement"
+                          if second.overall_mm <= best.overall_p90_mm else ""))  # type: ignore[operator]
+        entry["reason"] = reason
+        out["best"] = entry
+    else:
+        counts: dict[str, int] = {}
+        for p in predictions:
+            for r in p.reasons[1:] or p.reasons:
+                key = r.split(": ", 1)[-1].split(" (")[0]  # the check, without the stops and values
+                counts[key] = counts.get(key, 0) + 1
+        common = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
+        out["message"] = (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
+                          f"visible stops); most common reasons: "
+                          + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
+    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and math.isfinite(p.dY_mean_mm)]
+    if len(railed) >= 2:
+        railed.sort()
+        d, y = [r[0] for r in railed], [r[1] for r in railed]
+        roots = zero_crossings(d, y)
+        if dY_at is not None:
+            refined = []
+            for r in roots:
+                j = int(np.searchsorted(d, r))
+                lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
+                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else r)
+            roots = refined
+        out["dY_zero_all_d_mm"] = roots
+        if roots:
+            middle = (d[0] + d[-1]) / 2
+            out["dY_zero_d_mm"] = min(roots, key=lambda r: abs(r - middle))
+    out["comparison"] = _comparison(out, predictions)
+    return out
+
+
+def _comparison(out: dict, predictions: list[CandidatePrediction]) -> str | None:
+    """One sentence: does the least predicted error sit where ΔY crosses zero?"""
+    best, zero = out["best"], out["dY_zero_d_mm"]
+    if best is None:
+        return None
+    if best["d_mm"] is None:
+        return (f"least predicted error at {_fmt_pos(best['position_mm'])} "
+                f"(predicted ΔY there {best['predicted_dY_mean_mm']:+.1f} mm, mean over stops)")
+    if zero is None:
+        return (f"least predicted error at d = {best['d_mm']:.0f} mm; ΔY does not cross zero on this rail "
+                f"(predicted ΔY {best['predicted_dY_mean_mm']:+.1f} mm there)")
+    near = min((p for p in predictions if p.usable and p.d_mm is not None), key=lambda p: abs(p.d_mm - zero))  # type: ignore[operator]
+    gap = abs(best["d_mm"] - zero)
+    return (f"least predicted error at d = {best['d_mm']:.0f} mm ({best['predicted_overall_mm']:.3f} mm); "
+            f"ΔY crosses zero at d = {zero:.0f} mm, {gap:.0f} mm from it, where the nearest usable candidate "
+            f"predicts {near.overall_mm:.3f} mm"
+            + (" — they coincide (within 1.5 rail steps)" if gap <= 1.5 * _rail_step(predictions)
+               else " — they do not coincide"))
+
+
+def _rail_step(predictions: list[CandidatePrediction]) -> float:
+    d = sorted(p.d_mm for p in predictions if p.d_mm is not None)
+    return float(np.median(np.diff(d))) if len(d) > 1 else 0.0
+
+
+def _fmt_pos(p: list[float]) -> str:
+    return "(" + ", ".join(f"{v:.0f}" for v in p) + ") mm"

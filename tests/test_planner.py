@@ -1,0 +1,183 @@
+"""The planner's numerics against ground truth: the closed-form ΔY, and the first-order error prediction
+against a Monte Carlo of the real solver (calibrateCamera + the registration) on exact projections plus
+Gaussian corner noise; cell files refused naming the field; bad geometry explained, never a crash."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from vantage.cli.main import cli
+from vantage.core import planner
+from vantage.core.board import board_centres_cam, delta_y, labelled_corners_cam
+from vantage.core.calibration import ViewCorrespondence, calibrate
+from vantage.core.plan_cell import cell_from_dict, load_cell, plan_cell, scenario_cell
+from vantage.core.registration import register
+from vantage.core.simulate import Scenario, build_scene, ground_truth, load_scenario
+from vantage.errors import InvalidInputError
+
+SEED = 4
+
+
+@pytest.fixture(scope="module")
+def scene():  # type: ignore[no-untyped-def]
+    return build_scene(Scenario(), SEED)
+
+
+def test_cell_stops_equal_the_simulators(scene) -> None:  # type: ignore[no-untyped-def]
+    cell = scenario_cell(Scenario(), SEED)
+    assert np.allclose(cell.world_from_board, np.array(scene.world_from_board), atol=1e-12)
+    assert np.allclose(cell.ref_from_world, scene.tracker_from_world)
+    assert cell.stop_ids == tuple(scene.stop_ids)
+
+
+def test_closed_form_delta_y_equals_the_corners_at_any_pose(scene) -> None:  # type: ignore[no-untyped-def]
+    """Δy from rotations alone equals eq. 1 on the camera-frame corners, for arbitrary camera poses."""
+    rng = np.random.default_rng(0)
+    for pairing in ("x_edges", "y_edges"):
+        board = planner.Board(11, 8, 15.0, pairing=pairing)
+        for _ in range(5):
+            R = cv2.Rodrigues(rng.normal(size=3))[0]
+            cam_from_world = np.eye(4)
+            cam_from_world[:3, :3], cam_from_world[:3, 3] = R, rng.normal(scale=500, size=3)
+            poses = [cam_from_world @ T for T in scene.world_from_board]
+            expected = delta_y(labelled_corners_cam(board, [cv2.Rodrigues(T[:3, :3])[0].ravel() for T in poses],
+                                                    [T[:3, 3] for T in poses]))
+            got = planner.delta_y_closed_form(board, cam_from_world, np.array(scene.world_from_board))
+            assert np.allclose(got, expected, atol=1e-9)
+
+
+def test_rail_delta_y_equals_ground_truth(scene) -> None:  # type: ignore[no-untyped-def]
+    out = plan_cell(cell_from_dict({}), SEED)
+    truth = ground_truth(scene)
+    assert [c["label"] for c in out["candidates"]] == scene.labels
+    for c, loc in zip(out["candidates"], truth["locations"], strict=True):
+        assert c["predicted_dY_mean_mm"] == pytest.approx(loc["delta_Y_mean_mm"], abs=1e-9)
+        assert c["predicted_dY_sum_mm"] == pytest.approx(loc["delta_Y_sum_mm"], abs=1e-9)
+        assert c["usable"] and c["visible_stops"] == 8
+    assert out["dY_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.01)
+
+
+def _monte_carlo_overall(scene, k: int, sigma: float, trials: int, rng) -> np.ndarray:  # type: ignore[no-untyped-def]
+    obj = scene.board.object_points()
+    cam_from_world = planner.invert(scene.world_from_cam[k])
+    out = []
+    for _ in range(trials):
+        views = []
+        for i, T in enumerate(scene.world_from_board):
+            T_cb = cam_from_world @ T
+            uv = cv2.projectPoints(obj, cv2.Rodrigues(T_cb[:3, :3])[0], T_cb[:3, 3], scene.model.K,
+                                   scene.model.dist)[0].reshape(-1, 2)
+            views.append(ViewCorrespondence(scene.stop_ids[i], uv + rng.normal(0, sigma, uv.shape), obj))
+        result = calibrate(views, scene.model.image_size)
+        centres = board_centres_cam(scene.board, [v.rvec for v in result.views], [v.tvec_mm for v in result.views])
+        readings = scene.smr_tracker_true + rng.normal(0, 0.02, scene.smr_tracker_true.shape)
+        out.append(register(centres, readings, stops=scene.stop_ids, allow_degenerate=True).overall_mm)
+    return np.array(out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("k", [0, 3])
+def test_first_order_prediction_matches_a_monte_carlo_of_the_solver(scene, k: int) -> None:  # type: ignore[no-untyped-def]
+    """Mean and spread of the overall error over 40 noise draws: within the Monte Carlo's own standard
+    error (mean: sd/√40 ≈ 6 %, so 4 of them ≈ 25 %; spread: 35 %)."""
+    sigma = 0.021
+    cell = scenario_cell(Scenario(), SEED)
+    pred = planner.predict_candidate(cell, planner.Candidate(scene.world_from_cam[k]),
+                                     planner.NoiseModel(corner_noise_px=sigma, tracker_noise_mm=0.02))
+    mc = _monte_carlo_overall(scene, k, sigma, 40, np.random.default_rng(10 + k))
+    se = mc.std() / np.sqrt(len(mc))
+    assert abs(pred.overall_mm - mc.mean()) < 4 * se, (pred.overall_mm, mc.mean(), se)
+    assert pred.overall_sd_mm == pytest.approx(mc.std(), rel=0.35)
+
+
+def test_known_intrinsics_predict_less_than_per_location(scene) -> None:  # type: ignore[no-untyped-def]
+    cell = scenario_cell(Scenario(), SEED)
+    cand = planner.Candidate(scene.world_from_cam[0])
+    per = planner.predict_candidate(cell, cand, planner.NoiseModel(intrinsics="per_location"))
+    known = planner.predict_candidate(cell, cand, planner.NoiseModel(intrinsics="known"))
+    assert known.overall_mm < per.overall_mm
+    halved = planner.predict_candidate(cell, cand, planner.NoiseModel(intrinsics="known", averaging_n=4))
+    assert halved.overall_mm == pytest.approx(known.overall_mm / 2, rel=1e-6)  # σ/√N, linear propagation
+
+
+def test_unknown_and_out_of_range_cell_fields_name_the_field() -> None:
+    cases = [
+        ({"candidates": {"rail": {"start_mm": [0, 0, 0], "direction": [1, 0, 0], "length_mm": 10,
+                                  "step_mm": 5, "stepp": 1}}}, "candidates.rail.stepp"),
+        ({"candidates": {"grid": {"x_mm": [0, 10, 0], "y_mm": [0, 1, 1], "z_mm": [0, 1, 1]}}}, "candidates.grid.x_mm"),
+        ({"candidates": {"ring": {}}}, "candidates.ring"),
+        ({"corner_noise_px": -0.1}, "corner_noise_px"),
+        ({"averaging_n": 0}, "averaging_n"),
+        ({"intrinsics": "shared"}, "intrinsics"),
+        ({"visibility": {"min_stops": 2}}, "visibility.min_stops"),
+        ({"rail": {"locatons": 3}}, "rail.locatons"),
+        ({"camera": {"width_px": -5}}, "camera.width_px"),
+    ]
+    for data, field in cases:
+        with pytest.raises(InvalidInputError, match=field.replace(".", r"\.")):
+            cell_from_dict(data)
+
+
+def test_simulate_reads_a_cell_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "cell.json"
+    path.write_text(json.dumps({"rail": {"locations": 3}, "corner_noise_px": 0.05,
+                                "candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-1500, -1000, 500],
+                                                        "z_mm": [400, 400, 1]}}}))
+    assert load_scenario(path).rail.locations == 3
+    assert load_cell(path).noise.corner_noise_px == 0.05
+
+
+def test_bad_geometry_is_explained_not_a_crash() -> None:
+    # on a line through the aim point at its height: far away (squares too small), at the aim point
+    # itself, beyond it (the board's back faces the camera), and too close (the board leaves the image)
+    cell = cell_from_dict({"candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-10000, 1000, 1000],
+                                                   "z_mm": [0, 0, 1]}}})
+    out = plan_cell(cell, SEED)
+    by_y = {round(c["position_mm"][1]): c for c in out["candidates"]}
+    assert any("squares are too small" in r for r in by_y[-10000]["reasons"])
+    assert by_y[0]["reasons"] == ["unusable: camera position equals its aim point"]
+    assert any("back of the board" in r for r in by_y[1000]["reasons"])
+    for y in (-10000, 0, 1000):
+        assert not by_y[y]["usable"] and by_y[y]["reasons"][0].startswith("unusable:")
+    assert out["best"]["usable"] and out["best"]["position_mm"][1] > -4000  # the near ones are usable
+    close = plan_cell(cell_from_dict({"candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-300, -300, 1],
+                                                              "z_mm": [100, 100, 1]}}}), SEED)
+    assert close["best"] is None
+    assert "the board leaves the image" in close["candidates"][0]["reasons"][1]
+    assert "none of the 1 candidates is usable" in close["message"]
+
+
+def test_board_never_fits_the_image() -> None:
+    out = plan_cell(cell_from_dict({"camera": {"lens_mm": 60.0}}), SEED)
+    assert out["best"] is None
+    assert "the board leaves the image (6 candidates)" in out["message"]
+    assert all(np.isfinite(c["predicted_dY_mean_mm"]) for c in out["candidates"])  # the ΔY curve stays
+
+
+def test_cli_plan_json_contract(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "cell.json"
+    path.write_text(json.dumps({"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0],
+                                                        "length_mm": 1330, "step_mm": 50}}}))
+    result = CliRunner().invoke(cli, ["plan", str(path), "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert len(out["candidates"]) == 27 and out["kind"] == "rail"
+    keys = {"position_mm", "d_mm", "usable", "visible_stops", "predicted_dY_mean_mm", "predicted_ex_mm",
+            "predicted_ey_mm", "predicted_ez_mm", "predicted_overall_mm", "reasons"}
+    assert keys <= set(out["candidates"][0])
+    best = out["best"]
+    assert best["usable"] and best["predicted_overall_mm"] == min(
+        c["predicted_overall_mm"] for c in out["candidates"] if c["usable"])
+    assert 0 <= out["dY_zero_d_mm"] <= 1330
+    assert out["assumptions"]["corner_noise_px"] == 0.021 and out["assumptions"]["averaging_n"] == 1
+    table = CliRunner().invoke(cli, ["plan", str(path)])
+    assert table.exit_code == 0 and "best: least predicted overall error" in table.output
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"averaging_n": 1.5}))
+    refused = CliRunner().invoke(cli, ["plan", str(bad)])
+    assert refused.exit_code != 0 and "averaging_n" in refused.output
