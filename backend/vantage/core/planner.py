@@ -264,7 +264,9 @@ def problem_text(kind: str, values: Sequence[float | None], limit: float | None)
     if unit is None:
         return text
     vals = [v for v in values if v is not None]
-    return text.format(lo=f"{min(vals):.0f}", hi=f"{max(vals):.0f}", limit=f"{limit:g}")
+    lo, hi = f"{min(vals):.0f}", f"{max(vals):.0f}"
+    text = text.replace("{lo}…{hi}", "{lo}") if lo == hi else text
+    return text.format(lo=lo, hi=hi, limit=f"{limit:g}")
 
 
 def _centre_jacobian(R: NDArray[np.float64], rvec: NDArray[np.float64], c_board: NDArray[np.float64]
