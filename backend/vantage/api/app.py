@@ -13,7 +13,7 @@ from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import errors
-from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, sessions, viewer
+from vantage.api.routes import auth, calibrations, health, jobs, pages, placements, plan, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
@@ -72,8 +72,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(placements.router)
     api.include_router(calibrations.router)
     api.include_router(viewer.api_router)
+    api.include_router(plan.router)
     app.include_router(api)
     app.include_router(pages.router)
+    app.include_router(plan.pages)
     app.include_router(viewer.router)
     app.include_router(auth.router)
     app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")

@@ -1,0 +1,157 @@
+// The planner page: fetch a plan (cell file or session), draw the error map and the ΔY curve, fill the tables.
+(function () {
+  const el = document.getElementById("plan-config");
+  const cfg = { apiUrl: el.dataset.apiUrl, sessionId: el.dataset.sessionId ? Number(el.dataset.sessionId) : null };
+  const config = { responsive: true, displaylogo: false };
+  const layoutBase = { margin: { t: 40, r: 60, b: 60, l: 70 }, legend: { orientation: "h", y: -0.25 } };
+  const $ = (id) => document.getElementById(id);
+  const fmt = (v, n = 3) => (v === null || v === undefined || Number.isNaN(v) ? "—" : Number(v).toFixed(n));
+  const axis = (text, extra = {}) => ({ title: { text }, ...extra });
+
+  function showError(message) {
+    const el = $("plan-error");
+    el.textContent = message;
+    el.hidden = !message;
+  }
+
+  function railChart(plan) {
+    const c = plan.candidates.filter((x) => x.d_mm !== null).sort((a, b) => a.d_mm - b.d_mm);
+    const ok = c.filter((x) => x.usable);
+    const bad = c.filter((x) => !x.usable);
+    const traces = [
+      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_p90_mm), mode: "lines", line: { width: 0 },
+        showlegend: false, hoverinfo: "skip" },
+      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_p10_mm), mode: "lines", line: { width: 0 },
+        fill: "tonexty", fillcolor: "rgba(31,111,235,0.15)", name: "10–90 % of one measurement" },
+      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_mm), mode: "lines+markers",
+        name: "predicted overall error (mm)", line: { color: "#1f6feb" } },
+      { x: c.map((x) => x.d_mm), y: c.map((x) => x.predicted_dY_mean_mm), mode: "lines", yaxis: "y2",
+        name: "predicted ΔY, mean over stops (mm)", line: { color: "#e36209", dash: "dot" } },
+    ];
+    if (bad.length) {
+      traces.push({ x: bad.map((x) => x.d_mm), y: bad.map(() => 0), mode: "markers", name: "unusable (see table)",
+        marker: { symbol: "x", color: "#c62828", size: 9 }, text: bad.map((x) => x.reasons.join("; ")),
+        hovertemplate: "d = %{x:.0f} mm: %{text}<extra></extra>" });
+    }
+    if (plan.best && plan.best.d_mm !== null) {
+      traces.push({ x: [plan.best.d_mm], y: [plan.best.predicted_overall_mm], mode: "markers", name: "best candidate",
+        marker: { symbol: "star", size: 16, color: "#2e7d32" } });
+    }
+    const own = plan.own_locations && plan.own_locations.rows.filter((r) => r.measured_overall_mm !== null);
+    if (own && own.length) {
+      traces.push({ x: own.map((r) => r.d_mm), y: own.map((r) => r.measured_overall_mm), mode: "markers+text",
+        text: own.map((r) => r.label), textposition: "top center", name: "measured overall error (mm)",
+        marker: { color: "#6f42c1", size: 10 } });
+    }
+    const shapes = plan.dY_zero_d_mm === null ? [] : [{ type: "line", x0: plan.dY_zero_d_mm, x1: plan.dY_zero_d_mm,
+      yref: "paper", y0: 0, y1: 1, line: { color: "#e36209", dash: "dash" } }];
+    Plotly.newPlot($("plan-map"), traces, { ...layoutBase, title: { text: "Predicted detection error along the rail" },
+      xaxis: axis("d along the rail (mm)"), yaxis: axis("overall detection error (mm)", { rangemode: "tozero" }),
+      yaxis2: axis("ΔY, mean over stops (mm)", { overlaying: "y", side: "right", zeroline: true }), shapes }, config);
+  }
+
+  function gridChart(plan) {
+    // A heat map over the two axes that vary, in the slice of the third that holds the best candidate.
+    const pos = plan.candidates.map((x) => x.position_mm);
+    const names = ["x", "y", "z"];
+    const values = [0, 1, 2].map((i) => [...new Set(pos.map((p) => p[i]))].sort((a, b) => a - b));
+    let varying = [0, 1, 2].filter((i) => values[i].length > 1);
+    if (varying.length < 2) varying = [0, 1, 2].filter((i) => !varying.includes(i)).slice(0, 2 - varying.length).concat(varying).sort();
+    const fixed = [0, 1, 2].find((i) => !varying.slice(0, 2).includes(i));
+    const [a, b] = varying.slice(0, 2);
+    const ref = plan.best ? plan.best.position_mm : pos[0];
+    const slice = plan.candidates.filter((x) => x.position_mm[fixed] === ref[fixed]);
+    const z = values[b].map((vb) => values[a].map((va) => {
+      const c = slice.find((x) => x.position_mm[a] === va && x.position_mm[b] === vb);
+      return c && c.usable ? c.predicted_overall_mm : null;
+    }));
+    const text = values[b].map((vb) => values[a].map((va) => {
+      const c = slice.find((x) => x.position_mm[a] === va && x.position_mm[b] === vb);
+      return c ? (c.usable ? `ΔY ${fmt(c.predicted_dY_mean_mm, 1)} mm` : c.reasons[0]) : "";
+    }));
+    const traces = [{ type: "heatmap", x: values[a], y: values[b], z, text, colorscale: "Viridis",
+      colorbar: { title: { text: "overall error (mm)" } }, hoverongaps: true,
+      hovertemplate: `${names[a]} %{x} mm, ${names[b]} %{y} mm: %{z:.3f} mm, %{text}<extra></extra>` }];
+    if (plan.best) {
+      traces.push({ x: [plan.best.position_mm[a]], y: [plan.best.position_mm[b]], mode: "markers", name: "best candidate",
+        marker: { symbol: "star", size: 16, color: "#ffffff", line: { color: "#000", width: 1 } } });
+    }
+    Plotly.newPlot($("plan-map"), traces, { ...layoutBase,
+      title: { text: `Predicted detection error (blank: unusable) at ${names[fixed]} = ${ref[fixed]} mm` },
+      xaxis: axis(`${names[a]} of the optical centre (mm)`), yaxis: axis(`${names[b]} of the optical centre (mm)`) }, config);
+  }
+
+  function fillTables(plan) {
+    const body = $("plan-candidates").querySelector("tbody");
+    body.innerHTML = "";
+    for (const c of plan.candidates) {
+      const tr = document.createElement("tr");
+      if (plan.best && c.position_mm.join() === plan.best.position_mm.join()) tr.className = "best";
+      const cells = [c.position_mm.map((v) => v.toFixed(0)).join(", "), c.d_mm === null ? "—" : c.d_mm.toFixed(0),
+        c.usable ? "yes" : "no", c.visible_stops, fmt(c.predicted_dY_mean_mm, 2), fmt(c.predicted_ex_mm), fmt(c.predicted_ey_mm),
+        fmt(c.predicted_ez_mm), fmt(c.predicted_overall_mm),
+        c.usable ? `${fmt(c.predicted_overall_p10_mm)}–${fmt(c.predicted_overall_p90_mm)}` : "—", c.reasons.join("; ")];
+      for (const v of cells) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
+      body.appendChild(tr);
+    }
+    $("plan-assumptions").textContent = JSON.stringify(plan.assumptions, null, 2);
+    const own = plan.own_locations;
+    if (!own) return;
+    $("plan-own").hidden = false;
+    $("plan-own-rho").textContent = own.spearman === null
+      ? `Rank correlation needs 3 or more locations with a measured error (${own.n} here).`
+      : `Spearman rank correlation of predicted vs measured overall error over the session's ${own.n} locations: ρ = ${own.spearman.toFixed(2)}. ${own.note}.`;
+    const ob = $("plan-own-table").querySelector("tbody");
+    ob.innerHTML = "";
+    for (const r of own.rows) {
+      const tr = document.createElement("tr");
+      for (const v of [r.label, r.d_mm.toFixed(0), fmt(r.predicted_overall_mm), `${fmt(r.predicted_overall_p10_mm)}–${fmt(r.predicted_overall_p90_mm)}`,
+        fmt(r.measured_overall_mm), fmt(r.predicted_dY_mean_mm, 2), fmt(r.measured_dY_mean_mm, 2)]) {
+        const td = document.createElement("td"); td.textContent = v; tr.appendChild(td);
+      }
+      ob.appendChild(tr);
+    }
+  }
+
+  function show(plan) {
+    showError("");
+    $("plan-answer").hidden = false;
+    $("plan-best").textContent = plan.best ? `Best candidate: ${plan.best.d_mm !== null ? `d = ${plan.best.d_mm.toFixed(0)} mm, ` : ""}`
+      + `optical centre at (${plan.best.position_mm.map((v) => v.toFixed(0)).join(", ")}) mm — ${plan.best.reason}.` : "No usable candidate.";
+    $("plan-comparison").textContent = plan.comparison || "";
+    $("plan-message").textContent = plan.message || "";
+    if (plan.candidates.some((c) => c.d_mm !== null)) railChart(plan); else gridChart(plan);
+    fillTables(plan);
+    document.body.dataset.planReady = "1";
+  }
+
+  async function request(url, options) {
+    const r = await fetch(url, { credentials: "same-origin", ...options });
+    const body = await r.json().catch(() => ({}));
+    if (!r.ok) {
+      const detail = Array.isArray(body.detail) ? body.detail.map((d) => d.msg).join("; ") : body.detail;
+      throw new Error(detail || `HTTP ${r.status}`);
+    }
+    return body;
+  }
+
+  function submit(ev) {
+    if (ev) ev.preventDefault();
+    let cell;
+    try { cell = JSON.parse($("cell-json").value); } catch (e) { showError(`The cell file is not JSON: ${e.message}`); return; }
+    const seed = encodeURIComponent($("cell-seed").value || "4");
+    request(`${cfg.apiUrl}?seed=${seed}`, { method: "POST", body: JSON.stringify(cell),
+      headers: { "Content-Type": "application/json", "X-Requested-With": "vantage" } })
+      .then(show).catch((e) => { showError(e.message); document.body.dataset.planReady = "error"; });
+  }
+
+  if (cfg.sessionId !== null) {
+    request(cfg.apiUrl).then(show).catch((e) => { showError(e.message); document.body.dataset.planReady = "error"; });
+  } else {
+    $("plan-form").addEventListener("submit", submit);
+    $("cell-file").addEventListener("change", async (ev) => {
+      const f = ev.target.files[0];
+      if (f) { $("cell-json").value = await f.text(); submit(); }
+    });
+  }
+})();

@@ -1,0 +1,102 @@
+"""The planner over HTTP (a cell in the request body; a stored session) and on its page in Chromium."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.browser_support import chromium_page, live_server  # noqa: F401
+from tests.sessions_support import wait_for_job
+
+RAIL = {"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0], "length_mm": 1330,
+                                "step_mm": 70}}}
+
+
+def _import(client, zip_path) -> int:  # type: ignore[no-untyped-def]
+    response = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
+                                                                         "application/zip")})
+    assert response.status_code == 202, response.text
+    assert wait_for_job(client, response.json()["job_url"])["status"] == "done"
+    return int(response.json()["session_id"])
+
+
+def test_plan_a_cell_over_http(client) -> None:  # type: ignore[no-untyped-def]
+    app = client.app
+    response = client.post(app.url_path_for("plan_cell"), json=RAIL, params={"seed": 4},
+                           headers={"X-Requested-With": "vantage"})
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    assert len(plan["candidates"]) == 20 and plan["best"]["usable"]
+    assert plan["dY_zero_d_mm"] is not None
+    short_start = {"candidates": {"rail": {**RAIL["candidates"]["rail"], "start_mm": [0, 0]}}}
+    for bad, field in ((short_start, "candidates.rail.start_mm"),
+                       ({"averaging_n": -1}, "averaging_n"), ({"rail": {"aim": "nowhere"}}, "rail.aim"),
+                       ({"bogus": 1}, "bogus")):
+        refused = client.post(app.url_path_for("plan_cell"), json=bad, headers={"X-Requested-With": "vantage"})
+        assert refused.status_code == 422 and field in refused.json()["detail"], refused.text
+
+
+def test_plan_a_stored_session(client, simulated) -> None:  # type: ignore[no-untyped-def]
+    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    session_id = _import(client, zip_path)
+    response = client.get(client.app.url_path_for("plan_session", session_id=session_id))
+    assert response.status_code == 200, response.text
+    plan = response.json()
+    own = plan["own_locations"]
+    assert [r["label"] for r in own["rows"]] == ["LOC1", "LOC2", "LOC3"] and own["n"] == 3
+    assert own["spearman"] is not None
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    for row, loc in zip(own["rows"], report["locations"], strict=True):
+        assert row["measured_overall_mm"] == loc["overall_error_mm"]
+        # the closed-form ΔY at the location's measured pose equals its measured ΔY within the pose noise
+        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["dY_mean_mm"], abs=1.0)
+    assert 0.005 < plan["assumptions"]["corner_noise_px"] < 0.1
+    assert plan["assumptions"]["corner_noise_source"].startswith("estimated from the session's")
+    assert len(plan["candidates"]) == 61 and plan["best"] is not None
+    page = client.get(client.app.url_path_for("plan_page"), params={"session": session_id})
+    assert page.status_code == 200 and f"session {session_id}" in page.text
+    session_page = client.get(f"/sessions/{session_id}")
+    assert f"/plan?session={session_id}" in session_page.text
+    missing = client.get(client.app.url_path_for("plan_session", session_id=session_id + 99))
+    assert missing.status_code == 404
+
+
+@pytest.mark.browser
+def test_plan_page_draws_the_map_and_explains_bad_input(live_server, chromium_page: Any) -> None:  # noqa: F811
+    page = chromium_page
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{live_server.url}/plan")
+    page.click("#plan-submit")
+    page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
+    titles = page.locator("#plan-map .xtitle, #plan-map .ytitle, #plan-map .y2title").all_text_contents()
+    assert "d along the rail (mm)" in titles and "overall detection error (mm)" in titles, titles
+    assert "ΔY, mean over stops (mm)" in titles
+    assert page.locator("#plan-best").text_content().startswith("Best candidate: d = ")
+    assert page.locator("#plan-candidates tbody tr").count() == 27
+    page.screenshot(path="tests/artifacts/plan_rail.png", full_page=True)
+    # a grid: the heat map with its titled axes
+    page.fill("#cell-json", '{"candidates": {"grid": {"x_mm": [-600, 600, 200], "y_mm": [-1600, -900, 175], '
+                            '"z_mm": [385, 385, 1]}}}')
+    page.evaluate("document.body.dataset.planReady = ''")
+    page.click("#plan-submit")
+    page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
+    titles = page.locator("#plan-map .xtitle, #plan-map .ytitle").all_text_contents()
+    assert "x of the optical centre (mm)" in titles and "y of the optical centre (mm)" in titles, titles
+    page.screenshot(path="tests/artifacts/plan_grid.png", full_page=True)
+    # no usable candidate: said so, the ΔY curve and the table still there
+    page.fill("#cell-json", '{"camera": {"lens_mm": 60}}')
+    page.evaluate("document.body.dataset.planReady = ''")
+    page.click("#plan-submit")
+    page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
+    assert page.locator("#plan-best").text_content() == "No usable candidate."
+    assert "the board leaves the image" in page.locator("#plan-message").text_content()
+    assert page.locator("#plan-candidates tbody tr").count() == 6
+    # a bad field: the server's message, named
+    page.fill("#cell-json", '{"corner_noise_px": -1}')
+    page.evaluate("document.body.dataset.planReady = ''")
+    page.click("#plan-submit")
+    page.wait_for_function("() => document.body.dataset.planReady === 'error'", timeout=30_000)
+    assert "corner_noise_px" in page.locator("#plan-error").text_content()
+    assert errors == []
