@@ -181,3 +181,17 @@ def test_cli_plan_json_contract(tmp_path) -> None:  # type: ignore[no-untyped-de
     bad.write_text(json.dumps({"averaging_n": 1.5}))
     refused = CliRunner().invoke(cli, ["plan", str(bad)])
     assert refused.exit_code != 0 and "averaging_n" in refused.output
+
+
+def test_cli_plan_rrd_holds_the_candidates(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "cell.json"
+    path.write_text(json.dumps({"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0],
+                                                        "length_mm": 1330, "step_mm": 133}}}))
+    rrd = tmp_path / "plan.rrd"
+    result = CliRunner().invoke(cli, ["plan", str(path), "--rrd", str(rrd)])
+    assert result.exit_code == 0, result.output
+    assert rrd.read_bytes()[:4] == b"RRF2"
+    entities = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
+    assert {"/world/plan/candidates", "/world/plan/best"} <= entities

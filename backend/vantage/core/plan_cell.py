@@ -39,7 +39,7 @@ from vantage.errors import DegenerateGeometryError, InvalidInputError
 #: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
 #: solver's degrees of freedom). Real cameras: take it from a session (`vantage plan --session`).
 DEFAULT_CORNER_NOISE_PX = 0.021
-MAX_CANDIDATES = 20000
+MAX_CANDIDATES = 2000
 
 
 @dataclass(frozen=True)
