@@ -656,9 +656,48 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
                   not_found_without=counts.get("whole"))
 
 
+# --- 9: the planner -------------------------------------------------------------------------------------------
+
+
+def bench_plan(ctx: Context) -> dict[str, Any]:
+    """A 200-candidate rail plan of the default scene against simulating and importing one candidate."""
+    from vantage.core.plan_cell import cell_from_dict, plan_cell
+    from vantage.core.simulate import Scenario, scenario_from_dict, simulate_session, with_overrides
+
+    n_candidates, repeats = (20, 1) if ctx.quick else (200, 5)
+    size = with_overrides(Scenario(), image_size=(640, 480)).to_dict() if ctx.quick else {}
+    cell = cell_from_dict({**size, "candidates": {"rail": {"start_mm": [-840.0, -1050.0, 385.0],
+                                                           "direction": [1.0, 0.0, 0.0], "length_mm": 1330.0,
+                                                           "step_mm": 1330.0 / (n_candidates - 1)}}})
+    one = scenario_from_dict({**size, "rail": {**size.get("rail", {}), "d_mm": [0.0]}})
+    rounds = iter(range(10_000))
+
+    def simulate_and_import() -> float:
+        folder = ctx.root / f"plan-one-{next(rounds)}"
+        t0 = time.perf_counter()
+        gt = simulate_session(one, folder, 4, zip_output=True, workers=1)
+        seconds = time.perf_counter() - t0
+        assert gt.zip_path is not None
+        seconds += _service_import(ctx, gt.zip_path, 1)[0]
+        shutil.rmtree(folder, ignore_errors=True)
+        gt.zip_path.unlink(missing_ok=True)
+        return seconds
+
+    plans: list[dict[str, Any]] = []
+    pairs = interleave(lambda: plans.append(plan_cell(cell, 4)), lambda: None, repeats, warmup=1,
+                       baseline_time=simulate_and_import)
+    st = summary(pairs.ratios())
+    return result(9, f"plan of {n_candidates} rail candidates (default scene, 8 stops)", st["median"],
+                  "× simulate + import of one candidate", "<= 0.02",
+                  f"simulate + import one candidate (8 images, 1 worker), median "
+                  f"{summary(pairs.baseline_s)['median']:.2f} s", repeats, st,
+                  plan_s=summary(pairs.candidate_s), usable=sum(c["usable"] for c in plans[-1]["candidates"]))
+
+
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+    9: bench_plan,
 }
 
 

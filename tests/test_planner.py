@@ -195,3 +195,33 @@ def test_cli_plan_rrd_holds_the_candidates(tmp_path) -> None:  # type: ignore[no
     assert rrd.read_bytes()[:4] == b"RRF2"
     entities = {str(c.entity_path) for c in RrdReader(rrd).stream().to_chunks()}
     assert {"/world/plan/candidates", "/world/plan/best"} <= entities
+
+
+@pytest.mark.parametrize("dist", [[-0.1, 0.05, 0.001, -0.002, 0.01], [0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02]])
+def test_vectorised_projection_and_jacobians_equal_opencv(dist: list[float]) -> None:
+    """`plan_propagation.project` (numpy, batched) against cv2.projectPoints: pixels, ∂/∂tvec (= ∂/∂X_cam
+    for a translation), and ∂/∂(fx, fy, cx, cy, dist)."""
+    from vantage.core import plan_propagation as prop
+    from vantage.core.camera_model import CameraModel
+
+    model = CameraModel(fx=1650.0, fy=1640.0, cx=641.0, cy=478.0, dist=np.array(dist),
+                        dist_model="rational" if len(dist) == 8 else "k1k2p1p2k3", image_size=(1280, 960))
+    rng = np.random.default_rng(3)
+    X = rng.uniform([-300, -200, 800], [300, 200, 1500], size=(50, 3))
+    uv, J_X, J_K = prop.project(model, X, jacobians=True)
+    J_X, J_K = np.moveaxis(J_X, (0, 1), (-2, -1)), np.moveaxis(J_K, (0, 1), (-2, -1))  # (50, 2, k)
+    ref, jac = cv2.projectPoints(X, np.zeros(3), np.zeros(3), model.K, model.dist)
+    assert np.allclose(uv, ref.reshape(-1, 2), atol=1e-9)
+    jac = jac.reshape(50, 2, -1)
+    assert np.allclose(J_X, jac[:, :, 3:6], rtol=1e-7, atol=1e-9)
+    assert np.allclose(J_K[..., 2:], jac[:, :, 8:8 + 2 + len(dist)], rtol=1e-7, atol=1e-7)
+    assert np.allclose(J_K[..., :2], jac[:, :, 6:8], rtol=1e-9)
+
+
+def test_expected_norm_equals_a_large_sample() -> None:
+    from vantage.core.plan_propagation import expected_norm
+
+    rng = np.random.default_rng(5)
+    for lam in ([1.0, 1.0, 1.0], [1.0, 1e-2, 1e-4], [4.0, 1.0, 0.25]):
+        z = rng.standard_normal((1_000_000, 3))
+        assert expected_norm(np.array(lam)) == pytest.approx(np.sqrt(z**2 @ np.array(lam)).mean(), rel=2e-3)

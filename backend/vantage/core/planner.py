@@ -35,25 +35,22 @@ Not modelled: the detector's bias (cornerSubPix on rendered or real images has a
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
-from vantage.core.camera_model import DIST_FREE, CameraModel
+from vantage.core.camera_model import CameraModel
 from vantage.errors import InvalidInputError
 
 Mat4 = NDArray[np.float64]
 IntrinsicsMode = Literal["per_location", "known"]
 
-#: Size of the fixed Gaussian sample behind the overall error's expectation and spread.
-_SAMPLES = 2048
 
 
 @dataclass(frozen=True)
@@ -196,202 +193,99 @@ def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> ND
     return np.column_stack([xs, ys, np.zeros_like(xs)])
 
 
-def _free_intrinsic_columns(noise: NoiseModel) -> list[int]:
-    """Columns of cv2.projectPoints' jacobian (rvec 0–2, tvec 3–5, fx fy 6–7, cx cy 8–9, dist 10…) left free."""
-    if noise.intrinsics == "known":
-        return []
-    free = [8, 9] + [10 + i for i in DIST_FREE[noise.dist_model]]
-    return ([6] if noise.fix_aspect_ratio else [6, 7]) + free
-
-
-#: Why a stop is not visible: kind → (what it says, unit of the value it carries).
+#: Why a stop is not visible, per `plan_propagation.PROBLEMS` entry: (what it says, whether it carries a value).
 _STOP_PROBLEMS = {
-    "behind": ("the board is behind the camera or crosses its image plane", None),
-    "back": ("the camera sees the back of the board (it is behind the board's plane)", None),
-    "frame": ("the board leaves the image (clearance {lo}…{hi} px, needs ≥ {limit} px)", "px"),
-    "oblique": ("the board is seen too obliquely ({lo}…{hi}°, limit {limit}°)", "deg"),
-    "small": ("the squares are too small ({lo}…{hi} px, needs ≥ {limit} px)", "px"),
+    "behind": ("the board is behind the camera or crosses its image plane", False),
+    "back": ("the camera sees the back of the board (it is behind the board's plane)", False),
+    "frame": ("the board leaves the image (clearance {lo}…{hi} px, needs ≥ {limit} px)", True),
+    "oblique": ("the board is seen too obliquely ({lo}…{hi}°, limit {limit}°)", True),
+    "small": ("the squares are too small ({lo}…{hi} px, needs ≥ {limit} px)", True),
 }
 
 
-@dataclass
-class _StopView:
-    ok: bool
-    problem: str | None = None          # a key of _STOP_PROBLEMS
-    value: float | None = None          # clearance px, obliquity deg or square px
-    jac_pose: NDArray[np.float64] | None = None      # (2N, 6)
-    jac_intr: NDArray[np.float64] | None = None      # (2N, p)
-
-
-def _inspect_stop(cell: Cell, cam_from_board: Mat4, limits: VisibilityLimits, noise: NoiseModel,
-                  outline: NDArray[np.float64], obj: NDArray[np.float64]) -> _StopView:
-    """Visibility checks of one stop, and the projection jacobians when it is visible."""
-    R, t = cam_from_board[:3, :3], cam_from_board[:3, 3]
-    depth = outline @ R[2] + t[2]
-    if np.any(depth <= 1.0):
-        return _StopView(False, "behind")
-    centre = R @ cell.board.centre_board() + t
-    facing = float(R[:, 2] @ centre)
-    if facing <= 0:
-        return _StopView(False, "back")
-    obliquity = math.degrees(math.acos(min(1.0, facing / float(np.linalg.norm(centre)))))
-    rvec = cv2.Rodrigues(R)[0]
-    K, dist = cell.model.K, cell.model.dist
-    uv_out = cv2.projectPoints(outline, rvec, t, K, dist)[0].reshape(-1, 2)
-    w, h = cell.model.image_size
-    clearance = float(min(uv_out[:, 0].min(), uv_out[:, 1].min(), (w - 1) - uv_out[:, 0].max(),
-                          (h - 1) - uv_out[:, 1].max()))
-    if clearance < limits.margin_px:
-        return _StopView(False, "frame", clearance)
-    if obliquity > limits.max_obliquity_deg:
-        return _StopView(False, "oblique", obliquity)
-    uv, jac = cv2.projectPoints(obj, rvec, t, K, dist)
-    uv = uv.reshape(cell.board.rows, cell.board.cols, 2)
-    square = min(float(np.linalg.norm(np.diff(uv, axis=1), axis=2).min()),
-                 float(np.linalg.norm(np.diff(uv, axis=0), axis=2).min()))
-    if square < limits.min_square_px:
-        return _StopView(False, "small", square)
-    cols = _free_intrinsic_columns(noise)
-    jac_intr = jac[:, cols].copy()
-    if noise.intrinsics == "per_location" and noise.fix_aspect_ratio:
-        jac_intr[:, 0] = jac[:, 6] + jac[:, 7] * cell.model.fy / cell.model.fx  # fy tied to fx
-    return _StopView(True, None, None, jac[:, :6].copy(), jac_intr)
-
-
-def problem_text(kind: str, values: Sequence[float | None], limit: float | None) -> str:
+def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str:
     """The sentence for stops failing one visibility check, with the range of their values."""
-    text, unit = _STOP_PROBLEMS[kind]
-    if unit is None:
+    text, valued = _STOP_PROBLEMS[kind]
+    if not valued:
         return text
-    vals = [v for v in values if v is not None]
-    lo, hi = f"{min(vals):.0f}", f"{max(vals):.0f}"
+    lo, hi = f"{min(values):.0f}", f"{max(values):.0f}"
     text = text.replace("{lo}…{hi}", "{lo}") if lo == hi else text
     return text.format(lo=lo, hi=hi, limit=f"{limit:g}")
 
 
-def _centre_jacobian(R: NDArray[np.float64], rvec: NDArray[np.float64], c_board: NDArray[np.float64]
-                     ) -> NDArray[np.float64]:
-    """(3, 6) ∂c_cam/∂(rvec, tvec) of the board centre c_cam = R(rvec)·c_board + t."""
-    dR = cv2.Rodrigues(rvec)[1]  # (3, 9): row j = ∂R/∂rvec_j, R flattened row-major
-    J = np.zeros((3, 6))
-    J[:, :3] = np.stack([dR[j].reshape(3, 3) @ c_board for j in range(3)], axis=1)
-    J[:, 3:] = np.eye(3)
-    return J
+#: Candidates per batch of the vectorised propagation.
+_CHUNK = 64
 
 
-def residual_covariance(centres_ref: NDArray[np.float64], cov_ref: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(3n, 3n) joint covariance of the registration residuals e_1…e_n, mm².
-
-    `centres_ref` (n, 3) mm: the board centres in the reference frame; `cov_ref` (3n, 3n) mm²: the joint
-    covariance of the errors of (centre − reading) in that frame. The best-fit rigid transform
-    removes the part of the error in the span of its 6 parameters (small rotation ω × q + δt about
-    the centroid); for collinear centres the rotation about their line has no effect and pinv drops it.
-    """
-    n = len(centres_ref)
-    q = centres_ref - centres_ref.mean(axis=0)
-    A = np.zeros((3 * n, 6))
-    for i in range(n):
-        x, y, z = q[i]
-        A[3 * i:3 * i + 3, :3] = [[0.0, z, -y], [-z, 0.0, x], [y, -x, 0.0]]  # ω × q = −[q]× ω
-        A[3 * i:3 * i + 3, 3:] = np.eye(3)
-    P = np.eye(3 * n) - A @ np.linalg.pinv(A, rcond=1e-9)
-    return P @ cov_ref @ P.T
-
-
-@functools.lru_cache(maxsize=64)
-def _unit_normals(dim: int) -> NDArray[np.float64]:
-    """A fixed (samples, dim) unit-Gaussian sample (seeded: the same plan gives the same numbers)."""
-    return np.random.default_rng(20261216 + dim).standard_normal((_SAMPLES, dim))
-
-
-def error_statistics(cov: NDArray[np.float64]) -> dict[str, float]:
-    """Ex, Ey, Ez, overall (mm) and the spread of a measured overall, from the residuals' joint covariance.
-
-    `cov` (3n, 3n) mm² (`residual_covariance`). Ex = mean_i √(2/π)·σ_i,x (E|N(0, s²)| = s√(2/π)), likewise
-    Ey, Ez; overall = E[mean_i ‖e_i‖] and its standard deviation and 10th/90th percentiles over a fixed
-    sample of the joint Gaussian (the stops' errors are correlated through the shared intrinsics, so
-    a measured overall scatters by far more than independent stops would).
-    """
-    n = len(cov) // 3
-    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None)).reshape(n, 3)
-    ex, ey, ez = (float(v) for v in (math.sqrt(2.0 / math.pi) * sd).mean(axis=0))
-    w, V = np.linalg.eigh((cov + cov.T) / 2)
-    root = V * np.sqrt(np.clip(w, 0.0, None))                            # cov = root @ root.T
-    e = (_unit_normals(3 * n) @ root.T).reshape(_SAMPLES, n, 3)
-    overall = np.linalg.norm(e, axis=2).mean(axis=1)                     # (samples,)
-    p10, p90 = np.percentile(overall, [10, 90])
-    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": float(overall.mean()),
-            "overall_sd_mm": float(overall.std()), "overall_p10_mm": float(p10), "overall_p90_mm": float(p90)}
+def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
+                       limits: VisibilityLimits | None = None) -> list[CandidatePrediction]:
+    """Visibility, ΔY and the predicted detection error of every candidate (module docstring), batched."""
+    limits = limits or VisibilityLimits()
+    if not candidates:
+        return []
+    board = cell.board
+    world_from_cam = np.array([np.asarray(c.world_from_cam, dtype=np.float64) for c in candidates])
+    cam_from_world = np.array([invert(T) for T in world_from_cam])
+    T_cb = np.einsum("cij,mjk->cmik", cam_from_world, cell.world_from_board)
+    R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
+    dy = np.einsum("cj,mjk,k->cm", cam_from_world[:, 1, :3], cell.world_from_board[:, :3, :3],
+                   delta_y_direction_board(board))
+    obj = board.object_points()
+    outline = board_outline_board(board, cell.board_margin_mm)
+    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
+    code = np.empty(R.shape[:2], dtype=int)
+    value = np.empty(R.shape[:2])
+    stats: dict[str, NDArray[np.float64]] = {}
+    for lo in range(0, len(candidates), _CHUNK):  # chunks keep the (candidates × stops × corners) arrays in cache
+        sl = slice(lo, lo + _CHUNK)
+        code[sl], value[sl] = prop.visibility(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
+                                              board.centre_board(), limits.margin_px, limits.max_obliquity_deg,
+                                              limits.min_square_px)
+        usable_here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops) + lo
+        if len(usable_here) == 0:
+            continue
+        ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
+        got = prop.propagate(cell.model, R[usable_here], t[usable_here], code[usable_here] < 0, obj,
+                             board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm,
+                             cols if noise.intrinsics == "per_location" else None, tie)
+        for key, arr in got.items():
+            stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
+    visible = code < 0
+    n_visible = visible.sum(axis=1)
+    usable = n_visible >= limits.min_stops
+    limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
+    out = []
+    for c, cand in enumerate(candidates):
+        reasons = []
+        for k, kind in enumerate(prop.PROBLEMS if n_visible[c] < len(cell.stop_ids) else ()):
+            failing = np.flatnonzero(code[c] == k)
+            if len(failing):
+                stops = [cell.stop_ids[i] for i in failing]
+                reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
+                               + problem_text(kind, value[c, failing].tolist(), limit_of.get(kind)))
+        base = dict(position_mm=world_from_cam[c, :3, 3].tolist(), d_mm=cand.d_mm, label=cand.label,
+                    visible_stops=int(n_visible[c]),
+                    visible_stop_ids=[cell.stop_ids[i] for i in np.flatnonzero(visible[c])],
+                    dY_mean_mm=float(dy[c].mean()), dY_sum_mm=float(dy[c].sum()))
+        if not usable[c]:
+            reasons.insert(0, f"unusable: {n_visible[c]} of {len(cell.stop_ids)} stops visible, "
+                              f"needs {limits.min_stops}")
+            out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
+            continue
+        if not np.isfinite(stats["cond"][c]):
+            reasons.insert(0, "unusable: the visible stops do not determine the intrinsics (their normal "
+                              "equations are singular)")
+            out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
+            continue
+        out.append(CandidatePrediction(**base, usable=True, reasons=reasons,
+                                       **{k: float(v[c]) for k, v in stats.items() if k != "cond"}))
+    return out
 
 
 def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
                       limits: VisibilityLimits | None = None) -> CandidatePrediction:
-    """Visibility, ΔY and the predicted detection error of one candidate (module docstring)."""
-    limits = limits or VisibilityLimits()
-    world_from_cam = np.asarray(candidate.world_from_cam, dtype=np.float64)
-    cam_from_world = invert(world_from_cam)
-    board = cell.board
-    dy = delta_y_closed_form(board, cam_from_world, cell.world_from_board)
-    outline = board_outline_board(board, cell.board_margin_mm)
-    obj = board.object_points()
-    reasons: list[str] = []
-    visible: list[int] = []
-    views: list[_StopView] = []
-    problems: dict[str, list[tuple[str, float | None]]] = {}
-    for i, T_wb in enumerate(cell.world_from_board):
-        view = _inspect_stop(cell, cam_from_world @ T_wb, limits, noise, outline, obj)
-        if view.ok:
-            visible.append(i)
-            views.append(view)
-        else:
-            problems.setdefault(view.problem or "", []).append((cell.stop_ids[i], view.value))
-    limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
-    for kind, items in problems.items():
-        stops = [sid for sid, _ in items]
-        reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
-                       + problem_text(kind, [v for _, v in items], limit_of.get(kind)))
-    base = dict(position_mm=world_from_cam[:3, 3].tolist(), d_mm=candidate.d_mm, label=candidate.label,
-                visible_stops=len(visible), visible_stop_ids=[cell.stop_ids[i] for i in visible],
-                dY_mean_mm=float(dy.mean()), dY_sum_mm=float(dy.sum()))
-    if len(visible) < limits.min_stops:
-        reasons.insert(0, f"unusable: {len(visible)} of {len(cell.stop_ids)} stops visible, "
-                          f"needs {limits.min_stops}")
-        return CandidatePrediction(**base, usable=False, reasons=reasons)
-
-    m = len(visible)
-    p = views[0].jac_intr.shape[1]  # type: ignore[union-attr]
-    size = p + 6 * m
-    N = np.zeros((size, size))
-    for k, v in enumerate(views):
-        Jp, Ji = v.jac_pose, v.jac_intr
-        s = slice(p + 6 * k, p + 6 * k + 6)
-        N[s, s] = Jp.T @ Jp  # type: ignore[union-attr]
-        if p:
-            N[:p, :p] += Ji.T @ Ji  # type: ignore[union-attr]
-            N[:p, s] = Ji.T @ Jp  # type: ignore[union-attr]
-            N[s, :p] = N[:p, s].T
-    scale = np.sqrt(np.diag(N))
-    Nn = N / np.outer(scale, scale)
-    cond = np.linalg.cond(Nn)
-    if not np.isfinite(cond) or cond > 1e14:
-        reasons.insert(0, f"unusable: the visible stops do not determine the "
-                          f"{'intrinsics and ' if p else ''}poses (condition number {cond:.1e})")
-        return CandidatePrediction(**base, usable=False, reasons=reasons)
-    cov = np.linalg.inv(Nn) / np.outer(scale, scale) * noise.sigma_px**2
-
-    G = np.zeros((3 * m, size))
-    centres_ref = np.zeros((m, 3))
-    ref_from_cam = cell.ref_from_world @ world_from_cam
-    R_rc = ref_from_cam[:3, :3]
-    c_board = board.centre_board()
-    for k, i in enumerate(visible):
-        T_cb = cam_from_world @ cell.world_from_board[i]
-        rvec = cv2.Rodrigues(T_cb[:3, :3])[0].ravel()
-        G[3 * k:3 * k + 3, p + 6 * k:p + 6 * k + 6] = R_rc @ _centre_jacobian(T_cb[:3, :3], rvec, c_board)
-        centres_ref[k] = (ref_from_cam @ np.append(T_cb[:3, :3] @ c_board + T_cb[:3, 3], 1.0))[:3]
-    cov_ref = G @ cov @ G.T + np.eye(3 * m) * noise.tracker_noise_mm**2
-    stats = error_statistics(residual_covariance(centres_ref, cov_ref))
-    return CandidatePrediction(**base, usable=True, reasons=reasons, **stats)
+    """`predict_candidates` of one candidate."""
+    return predict_candidates(cell, [candidate], noise, limits)[0]
 
 
 def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
@@ -431,6 +325,9 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
     """
     limits = limits or VisibilityLimits()
     bad = dict(unplaceable)
+    placed = [k for k in range(len(candidates)) if k not in bad]
+    predicted = dict(zip(placed, predict_candidates(cell, [candidates[k] for k in placed], noise, limits),
+                         strict=True))
     predictions: list[CandidatePrediction] = []
     for k, cand in enumerate(candidates):
         if k in bad:
@@ -439,8 +336,8 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
                 position_mm=T[:3, 3].tolist(), d_mm=cand.d_mm, label=cand.label, usable=False, visible_stops=0,
                 visible_stop_ids=[], dY_mean_mm=float("nan"), dY_sum_mm=float("nan"),
                 reasons=[f"unusable: {bad[k]}"]))
-            continue
-        predictions.append(predict_candidate(cell, cand, noise, limits))
+        else:
+            predictions.append(predicted[k])
     usable = [p for p in predictions if p.usable and p.overall_mm is not None]
     out: dict = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
                  "dY_zero_d_mm": None, "dY_zero_all_d_mm": [], "comparison": None}
