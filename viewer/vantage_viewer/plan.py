@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from vantage_viewer.recording import APPLICATION_ID, recording_id
+
 
 def _colours(errors: list[float | None]) -> np.ndarray:
     values = np.array([np.nan if e is None else e for e in errors], dtype=np.float64)
@@ -41,7 +43,10 @@ def log_plan(rec: rr.RecordingStream, plan: dict) -> None:
 
 
 def plan_recording_bytes(plan: dict) -> bytes:
-    rec = rr.RecordingStream("vantage", recording_id="vantage-plan")
+    """The .rrd of a plan; a session's plan shares the session recording's id, so opening both files
+    (`rerun session.rrd plan.rrd`) shows the candidates in the session's own scene."""
+    session_id = plan.get("session_id")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(session_id) if session_id else "vantage-plan")
     memory = rec.memory_recording()
     log_plan(rec, plan)
     rec.flush()

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
 from vantage.errors import VantageError
+from vantage.services import geometric
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation, Registration
 from vantage.store.models import Session as SessionRow
@@ -190,6 +191,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         "tracker": {"n_readings": len(session.tracker_readings)},
         "locations": locations,
         "prediction": prediction,
+        "prediction_geometric": geometric.geometric_dict(session),
         "averaging_best": best_n,
         "evidence": evidence_dict(session, prediction.get("d0_mm")),
         "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",

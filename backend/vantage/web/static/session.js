@@ -37,6 +37,12 @@
           fill: "toself", fillcolor: "rgba(217,72,15,0.12)", line: { width: 0 }, name: "95 % prediction interval", hoverinfo: "skip" });
       }
     }
+    const geo = report.prediction_geometric;
+    if (geo && geo.fit) {  // the geometric ΔY model beside the line (services/geometric.py)
+      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / 10), y: geo.fit.curve.map((c) => c.dY_mm), mode: "lines",
+        name: `geometric model${geo.chosen === "geometric" ? " (chosen by residuals)" : ""}`,
+        line: { color: "#2e7d32", dash: "dot" } });
+    }
     if (p.d0_mm !== undefined && p.d0_mm !== null) {
       const d0 = p.d0_mm / 10 + ref.d_cm;
       const t = { x: [d0], y: [0], mode: "markers", name: "predicted optimum d0", marker: { symbol: "star", size: 16, color: "#2e7d32" } };

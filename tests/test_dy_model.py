@@ -1,0 +1,68 @@
+"""The geometric ΔY model against ground truth: exact on its own curve, near the simulator's true zero on the
+true ΔY of a rail, preferred to the line where ΔY bends, not where it is straight; in the session report."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vantage.core import dy_model
+from vantage.core.simulate import build_scene, ground_truth, scenario_from_dict
+from vantage.errors import InvalidInputError
+
+
+def test_recovers_its_own_parameters() -> None:
+    d = np.linspace(0, 1330, 6)
+    y = dy_model.model_dY(d, -67.0, 870.0, 690.0)
+    fit = dy_model.fit_geometric(d, y + np.array([0.01, -0.02, 0.0, 0.02, -0.01, 0.0]))
+    assert fit.A_mm == pytest.approx(-67.0, abs=0.2)
+    assert fit.d0_mm == pytest.approx(870.0, abs=0.5)
+    assert fit.L_mm == pytest.approx(690.0, abs=3.0)
+    assert abs(fit.d0_mm - 870.0) < 4 * fit.d0_se_mm + 0.05
+
+
+@pytest.mark.parametrize("rail", [{}, {"start_mm": [-1400.0, -1050.0, 385.0], "length_mm": 2400.0, "locations": 7},
+                                  {"start_mm": [-1400.0, -1050.0, 385.0], "length_mm": 1600.0, "locations": 6}])
+def test_true_rail_delta_y_zero_and_choice_over_the_line(rail: dict) -> None:
+    """On the simulator's true ΔY (no measurement noise; the tilted stops make it only roughly the model's
+    shape) the model's zero is nearer the true balanced position than the line's, within 2σ + 5 mm of it,
+    and the model is chosen. (Seen: 4, 22, 25 mm off, the line 17, 86, 94 mm.)"""
+    truth = ground_truth(build_scene(scenario_from_dict({"rail": rail}), 4))
+    d = np.array([loc["d_mm"] for loc in truth["locations"]])
+    y = np.array([loc["delta_Y_mean_mm"] for loc in truth["locations"]])
+    fit = dy_model.fit_geometric(d, y)
+    true_d0 = truth["balanced_position"]["d_mm"]
+    slope, intercept = np.polyfit(d, y, 1)
+    assert abs(fit.d0_mm - true_d0) < 2 * fit.d0_se_mm + 5.0, (fit.d0_mm, fit.d0_se_mm, true_d0)
+    assert abs(fit.d0_mm - true_d0) < abs(-intercept / slope - true_d0)
+    assert dy_model.choose(dy_model.line_s_mm(d, y), fit.s_mm) == "geometric"
+
+
+def test_a_straight_delta_y_keeps_the_line() -> None:
+    rng = np.random.default_rng(1)
+    d = np.linspace(0, 400, 6)
+    y = 20.0 - 0.05 * d + rng.normal(0, 0.3, d.size)  # far inside the linear part: no bend to fit
+    fit = dy_model.fit_geometric(d, y)
+    assert dy_model.choose(dy_model.line_s_mm(d, y), fit.s_mm) == "line"
+
+
+def test_too_few_locations_are_refused() -> None:
+    with pytest.raises(InvalidInputError, match="4 or more locations"):
+        dy_model.fit_geometric([0, 100, 200], [1.0, 0.0, -1.0])
+
+
+def test_report_has_the_geometric_model_next_to_the_line(client, simulated) -> None:  # type: ignore[no-untyped-def]
+    from tests.test_plan_api import _import
+
+    _, zip_path = simulated(locations=4, stops=6, path="pickplace")
+    session_id = _import(client, zip_path)
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    geo = report["prediction_geometric"]
+    assert geo["fit"]["n"] == 4 and geo["chosen"] in ("geometric", "line")
+    assert len(geo["fit"]["rows"]) == 4 and len(geo["fit"]["curve"]) == 81
+    for row, loc in zip(geo["fit"]["rows"], report["locations"], strict=True):
+        assert row["measured_dY_mm"] == loc["dY_mean_mm"]
+        assert row["residual_mm"] == pytest.approx(row["measured_dY_mm"] - row["predicted_dY_mm"])
+    assert report["prediction"]["d0_mm"] is not None  # the line's answer stays where it was
+    page = client.get(f"/sessions/{session_id}")
+    assert 'id="geometric-model"' in page.text
