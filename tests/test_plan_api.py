@@ -100,3 +100,33 @@ def test_plan_page_draws_the_map_and_explains_bad_input(live_server, chromium_pa
     page.wait_for_function("() => document.body.dataset.planReady === 'error'", timeout=30_000)
     assert "corner_noise_px" in page.locator("#plan-error").text_content()
     assert errors == []
+
+
+@pytest.mark.browser
+def test_plan_from_a_session_page(live_server, chromium_page: Any, simulated) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+    import httpx
+
+    _, zip_path = simulated(locations=4, stops=6, path="pickplace")
+    with httpx.Client(base_url=live_server.url, timeout=60) as http:
+        accepted = http.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
+                                                                           "application/zip")},
+                             headers={"X-Requested-With": "vantage"})
+        assert accepted.status_code == 202, accepted.text
+        assert wait_for_job(http, accepted.json()["job_url"])["status"] == "done"
+        session_id = accepted.json()["session_id"]
+        expected = http.get(f"/api/v1/sessions/{session_id}/plan").json()
+    page = chromium_page
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.route("**/viewer/**", lambda route: route.abort())  # the embedded viewer is not under test here
+    page.goto(f"{live_server.url}/sessions/{session_id}")
+    page.click("#plan-link")
+    page.wait_for_url(f"**/plan?session={session_id}")
+    page.wait_for_function("() => document.body && document.body.dataset.planReady === '1'", timeout=60_000)
+    assert page.locator("#plan-own-table tbody tr").count() == 4
+    rho = expected["own_locations"]["spearman"]
+    assert f"ρ = {rho:.2f}" in page.locator("#plan-own-rho").text_content()
+    legend = page.locator("#plan-map .legendtext").all_text_contents()
+    assert "measured overall error (mm)" in legend and "best candidate" in legend
+    page.screenshot(path="tests/artifacts/plan_session.png", full_page=True)
+    assert errors == []

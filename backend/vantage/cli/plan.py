@@ -45,10 +45,13 @@ def _table(out: dict) -> None:
               help="Plan from a stored session instead of a cell file (its camera, board, stops and noise).")
 @click.option("--seed", type=int, default=4, show_default=True,
               help="Seed of the cell's stops, as `vantage simulate --seed` (cell files only).")
+@click.option("--averaging-n", type=click.IntRange(1, 1024), default=1, show_default=True,
+              help="Frames averaged per stop to assume (--session only; a cell file has its own field).")
 @click.option("--json", "as_json", is_flag=True, help="Print the plan as JSON (the contract in the README).")
 @click.option("--rrd", "rrd_path", type=click.Path(dir_okay=False, writable=True, path_type=Path), default=None,
               help="Also write the candidates, coloured by predicted error, as a Rerun recording.")
-def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, as_json: bool, rrd_path: Path | None) -> None:
+def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, averaging_n: int, as_json: bool,
+             rrd_path: Path | None) -> None:
     """Predict ΔY and the detection error at every candidate camera position of CELL_FILE (or a session).
 
     CELL_FILE is a scenario file (`vantage simulate --scenario`) plus "candidates" (a rail or a grid of
@@ -70,7 +73,7 @@ def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, as_json:
             engine = make_engine(get_settings().resolved_database_url)
             try:
                 with make_session_factory(engine)() as db:
-                    out = plan_session(db, session_id)  # type: ignore[arg-type]
+                    out = plan_session(db, session_id, averaging_n=averaging_n)  # type: ignore[arg-type]
             finally:
                 engine.dispose()
         if rrd_path is not None:

@@ -175,18 +175,22 @@ def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], co
     X = np.where(visible[:, :, None, None], X, np.array([0.0, 0.0, 1000.0]))
     _, J_X, J_K = project(model, X, jacobians=True)
     assert J_X is not None and J_K is not None
-    # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
+    # J (C, M, 6 + p, 2N): the columns (ω, δt, intrinsics) of each stop's 2N residuals, written in place.
+    # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns.
     v = np.moveaxis(RXb, -1, 0)                                        # (3, C, M, N)
-    J_w = np.array([v[1] * J_X[:, 2] - v[2] * J_X[:, 1], v[2] * J_X[:, 0] - v[0] * J_X[:, 2],
-                    v[0] * J_X[:, 1] - v[1] * J_X[:, 0]]).swapaxes(0, 1)       # (2, 3, C, M, N)
-    parts = [J_w, J_X]
-    if intrinsics_cols:
-        J_i = J_K[:, intrinsics_cols]
-        if tie_fy:
-            J_i[:, 0] += J_K[:, 1] * (model.fy / model.fx)
-        parts.append(J_i)
-    J = np.concatenate(parts, axis=1)                                   # (2, 6 + p, C, M, N): (ω, δt, intrinsics)
-    J = np.ascontiguousarray(J.transpose(2, 3, 1, 0, 4)).reshape(C, M, J.shape[1], 2 * N)
+    cols = list(intrinsics_cols or [])
+    J = np.empty((C, M, 6 + len(cols), 2, N))
+    for r in range(2):
+        jx = J_X[r]
+        J[:, :, 0, r] = v[1] * jx[2] - v[2] * jx[1]
+        J[:, :, 1, r] = v[2] * jx[0] - v[0] * jx[2]
+        J[:, :, 2, r] = v[0] * jx[1] - v[1] * jx[0]
+        J[:, :, 3:6, r] = np.moveaxis(jx, 0, 2)
+        for k, col in enumerate(cols):
+            J[:, :, 6 + k, r] = J_K[r, col]
+        if cols and tie_fy:
+            J[:, :, 6, r] += J_K[r, 1] * (model.fy / model.fx)
+    J = J.reshape(C, M, 6 + len(cols), 2 * N)
     JtJ = J @ np.swapaxes(J, -1, -2)
     Cm = np.where(visible[:, :, None, None], JtJ[..., :6, :6], np.eye(6))
     Cinv = np.linalg.inv(Cm)

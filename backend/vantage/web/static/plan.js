@@ -3,7 +3,7 @@
   const el = document.getElementById("plan-config");
   const cfg = { apiUrl: el.dataset.apiUrl, sessionId: el.dataset.sessionId ? Number(el.dataset.sessionId) : null };
   const config = { responsive: true, displaylogo: false };
-  const layoutBase = { margin: { t: 40, r: 60, b: 60, l: 70 }, legend: { orientation: "h", y: -0.25 } };
+  const layoutBase = { height: 480, margin: { t: 40, r: 70, b: 60, l: 70 }, legend: { orientation: "h", y: -0.2 } };
   const $ = (id) => document.getElementById(id);
   const fmt = (v, n = 3) => (v === null || v === undefined || Number.isNaN(v) ? "—" : Number(v).toFixed(n));
   const axis = (text, extra = {}) => ({ title: { text }, ...extra });
