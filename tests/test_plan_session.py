@@ -1,0 +1,70 @@
+"""Planning from measured locations (`core.plan_session`) on exact simulated measurements: the same numbers as
+planning the scenario itself — its own locations' ΔY and error, its aim, the rail's ΔY zero — with or
+without a tracker registration; one location only or no board poses explained."""
+
+from __future__ import annotations
+
+import pytest
+
+from vantage.core import planner
+from vantage.core.plan_cell import cell_from_dict, plan_cell
+from vantage.core.plan_session import MeasuredLocation, plan_measured
+from vantage.core.simulate import Scenario, build_scene, ground_truth
+from vantage.errors import InvalidInputError
+
+SIGMA = 0.021
+
+
+@pytest.fixture(scope="module")
+def scene():  # type: ignore[no-untyped-def]
+    return build_scene(Scenario(), 4)
+
+
+def _measured(scene, registered: bool = True, labels: slice = slice(None)) -> list[MeasuredLocation]:  # type: ignore[no-untyped-def]
+    out = []
+    for k, label in list(enumerate(scene.labels))[labels]:
+        cam_from_world = planner.invert(scene.world_from_cam[k])
+        out.append(MeasuredLocation(
+            label=label, d_mm=float(scene.d_mm[k]), is_reference=k == 0,
+            cam_from_board={sid: cam_from_world @ T for sid, T in zip(scene.stop_ids, scene.world_from_board,
+                                                                      strict=True)},
+            tracker_from_cam=scene.tracker_from_world @ scene.world_from_cam[k] if registered else None,
+            overall_error_mm=None, dY_mean_mm=None, residual_sq_px2=1.0, n_corners=88 * 8))
+    return out
+
+
+def test_exact_measurements_give_the_scenarios_own_plan(scene) -> None:  # type: ignore[no-untyped-def]
+    cell_plan = plan_cell(cell_from_dict({"corner_noise_px": SIGMA}), 4)
+    out = plan_measured(scene.model, scene.board, _measured(scene), dist_model="k1k2p1p2k3",
+                        tracker_noise_mm=0.02, corner_noise_px=SIGMA)
+    truth = ground_truth(scene)
+    for row, cand, loc in zip(out["own_locations"]["rows"], cell_plan["candidates"], truth["locations"], strict=True):
+        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["delta_Y_mean_mm"], abs=1e-6)
+        assert row["predicted_overall_mm"] == pytest.approx(cand["predicted_overall_mm"], rel=1e-6)
+    # the aim point and the up direction are recovered, so the candidates' ΔY zero is the true one
+    assert out["dY_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.5)
+    assert "the point nearest to the locations' optical axes" in out["assumptions"]["aim"]
+    assert out["assumptions"]["frame"].startswith("the tracker frame")
+
+
+def test_without_a_registration_the_world_is_the_reference_camera(scene) -> None:  # type: ignore[no-untyped-def]
+    kwargs = dict(dist_model="k1k2p1p2k3", tracker_noise_mm=0.02, corner_noise_px=SIGMA)
+    registered = plan_measured(scene.model, scene.board, _measured(scene), **kwargs)
+    camera = plan_measured(scene.model, scene.board, _measured(scene, registered=False), **kwargs)
+    assert camera["assumptions"]["frame"].startswith("the reference location's camera frame")
+    for a, b in zip(registered["own_locations"]["rows"], camera["own_locations"]["rows"], strict=True):
+        assert b["predicted_overall_mm"] == pytest.approx(a["predicted_overall_mm"], rel=1e-6)  # frame-invariant
+    assert camera["dY_zero_d_mm"] == pytest.approx(registered["dY_zero_d_mm"], abs=0.5)
+
+
+def test_one_location_predicts_itself_and_says_there_is_no_line(scene) -> None:  # type: ignore[no-untyped-def]
+    out = plan_measured(scene.model, scene.board, _measured(scene, labels=slice(0, 1)), dist_model="k1k2p1p2k3",
+                        tracker_noise_mm=0.02, corner_noise_px=SIGMA)
+    assert out["candidates"] == [] and out["message"] == "no candidates to plan"
+    assert out["own_locations"]["rows"][0]["usable"] and out["own_locations"]["spearman"] is None
+
+
+def test_no_board_poses_are_refused(scene) -> None:  # type: ignore[no-untyped-def]
+    empty = [MeasuredLocation("LOC1", 0.0, True, {}, None, None, None, 0.0, 0)]
+    with pytest.raises(InvalidInputError, match="no analysed location"):
+        plan_measured(scene.model, scene.board, empty, dist_model="k1k2p1p2k3", tracker_noise_mm=0.02)
