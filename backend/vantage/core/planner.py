@@ -5,7 +5,7 @@ points; a cell's `world` frame is any right-handed frame the stops and candidate
 simulator's world, or a session's tracker frame); `ref` is the frame the detection error is reported
 in (the tracker's). Transforms are 4×4, target first: `cam_from_board = cam_from_world @ world_from_board`.
 
-Per candidate (`predict_candidate`):
+Per candidate (`predict_candidates`, batched over candidates in `plan_propagation`):
 
 * **Visibility** of each stop (`VisibilityLimits`): the board in front of the camera, its printed side
   towards it, its whole outline (squares plus margin) at least `margin_px` inside the image, its normal
@@ -18,16 +18,17 @@ Per candidate (`predict_candidate`):
   ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
 * **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
   image axis (σ = corner_noise_px / √averaging_n) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
-  visible stop's pose (rvec, tvec), jointly with the intrinsics when they are calibrated from the
+  visible stop's pose, jointly with the intrinsics when they are calibrated from the
   same views (`intrinsics="per_location"`, what the importer does) or alone (`"known"`) → the joint
   covariance of the board centres in the camera frame → rotated into `ref`, plus the tracker noise
   → projected onto the residual space of the best-fit rigid transform (the registration fits 6
   parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
   per stop a 3×3 covariance Σ_i of the residual e_i. Then Ex = mean_i √(2/π)·√Σ_i[x,x] (E|N(0, s²)| =
-  s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (by a fixed 2048-point sample of the joint
-  Gaussian: deterministic), with the standard deviation and 10th–90th percentiles a measured overall
-  over these stops would show (the stops' errors are correlated through the intrinsics): the
-  uncertainty of any comparison with a measurement.
+  s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (a quadrature on the sphere), with the
+  standard deviation and 10th–90th percentiles a measured overall over these stops would show (a
+  fixed 256-point sample of the residuals' joint Gaussian: the stops' errors are correlated through
+  the intrinsics): the uncertainty of any comparison with a measurement. Deterministic: the same plan
+  gives the same numbers.
 
 Not modelled: the detector's bias (cornerSubPix on rendered or real images has a systematic floor of
 ≈ 0.02 px that does not average away), lens-model mismatch, tracker-to-board offsets.
