@@ -84,6 +84,7 @@ def test_plan_page_draws_the_map_and_explains_bad_input(live_server, chromium_pa
     page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
     titles = page.locator("#plan-map .xtitle, #plan-map .ytitle").all_text_contents()
     assert "x of the optical centre (mm)" in titles and "y of the optical centre (mm)" in titles, titles
+    assert "ΔY, mean over stops (mm)" in page.locator("#plan-dy .cbtitle").all_text_contents()[0]
     page.screenshot(path="tests/artifacts/plan_grid.png", full_page=True)
     # no usable candidate: said so, the ΔY curve and the table still there
     page.fill("#cell-json", '{"camera": {"lens_mm": 60}}')

@@ -51,7 +51,8 @@
   }
 
   function gridChart(plan) {
-    // A heat map over the two axes that vary, in the slice of the third that holds the best candidate.
+    // Heat maps over the two axes that vary, in the slice of the third that holds the best candidate:
+    // the predicted overall error (blank where unusable) and the predicted ΔY.
     const pos = plan.candidates.map((x) => x.position_mm);
     const names = ["x", "y", "z"];
     const values = [0, 1, 2].map((i) => [...new Set(pos.map((p) => p[i]))].sort((a, b) => a - b));
@@ -61,24 +62,22 @@
     const [a, b] = varying.slice(0, 2);
     const ref = plan.best ? plan.best.position_mm : pos[0];
     const slice = plan.candidates.filter((x) => x.position_mm[fixed] === ref[fixed]);
-    const z = values[b].map((vb) => values[a].map((va) => {
-      const c = slice.find((x) => x.position_mm[a] === va && x.position_mm[b] === vb);
-      return c && c.usable ? c.predicted_overall_mm : null;
-    }));
-    const text = values[b].map((vb) => values[a].map((va) => {
-      const c = slice.find((x) => x.position_mm[a] === va && x.position_mm[b] === vb);
-      return c ? (c.usable ? `ΔY ${fmt(c.predicted_dY_mean_mm, 1)} mm` : c.reasons[0]) : "";
-    }));
-    const traces = [{ type: "heatmap", x: values[a], y: values[b], z, text, colorscale: "Viridis",
-      colorbar: { title: { text: "overall error (mm)" } }, hoverongaps: true,
-      hovertemplate: `${names[a]} %{x} mm, ${names[b]} %{y} mm: %{z:.3f} mm, %{text}<extra></extra>` }];
-    if (plan.best) {
-      traces.push({ x: [plan.best.position_mm[a]], y: [plan.best.position_mm[b]], mode: "markers", name: "best candidate",
-        marker: { symbol: "star", size: 16, color: "#ffffff", line: { color: "#000", width: 1 } } });
-    }
-    Plotly.newPlot($("plan-map"), traces, { ...layoutBase,
-      title: { text: `Predicted detection error (blank: unusable) at ${names[fixed]} = ${ref[fixed]} mm` },
-      xaxis: axis(`${names[a]} of the optical centre (mm)`), yaxis: axis(`${names[b]} of the optical centre (mm)`) }, config);
+    const at = (va, vb) => slice.find((x) => x.position_mm[a] === va && x.position_mm[b] === vb);
+    const grid = (f) => values[b].map((vb) => values[a].map((va) => { const c = at(va, vb); return c ? f(c) : null; }));
+    const best = plan.best ? [{ x: [plan.best.position_mm[a]], y: [plan.best.position_mm[b]], mode: "markers",
+      name: "best candidate", marker: { symbol: "star", size: 16, color: "#ffffff", line: { color: "#000", width: 1 } } }] : [];
+    const axes = { xaxis: axis(`${names[a]} of the optical centre (mm)`), yaxis: axis(`${names[b]} of the optical centre (mm)`) };
+    const where = `${names[fixed]} = ${ref[fixed]} mm`;
+    Plotly.newPlot($("plan-map"), [{ type: "heatmap", x: values[a], y: values[b], colorscale: "Viridis",
+      z: grid((c) => (c.usable ? c.predicted_overall_mm : null)), text: grid((c) => (c.usable ? "" : c.reasons[0])),
+      colorbar: { title: { text: "overall error (mm)" } },
+      hovertemplate: `${names[a]} %{x} mm, ${names[b]} %{y} mm: %{z:.3f} mm %{text}<extra></extra>` }, ...best],
+    { ...layoutBase, title: { text: `Predicted detection error (blank: unusable) at ${where}` }, ...axes }, config);
+    $("plan-dy").hidden = false;
+    Plotly.newPlot($("plan-dy"), [{ type: "heatmap", x: values[a], y: values[b], colorscale: "RdBu", zmid: 0,
+      z: grid((c) => c.predicted_dY_mean_mm), colorbar: { title: { text: "ΔY, mean over stops (mm)" } },
+      hovertemplate: `${names[a]} %{x} mm, ${names[b]} %{y} mm: ΔY %{z:.2f} mm<extra></extra>` }, ...best],
+    { ...layoutBase, title: { text: `Predicted ΔY at ${where}` }, ...axes }, config);
   }
 
   function fillTables(plan) {
@@ -120,6 +119,7 @@
       + `optical centre at (${plan.best.position_mm.map((v) => v.toFixed(0)).join(", ")}) mm — ${plan.best.reason}.` : "No usable candidate.";
     $("plan-comparison").textContent = plan.comparison || "";
     $("plan-message").textContent = plan.message || "";
+    $("plan-dy").hidden = true;
     if (plan.candidates.some((c) => c.d_mm !== null)) railChart(plan); else gridChart(plan);
     fillTables(plan);
     document.body.dataset.planReady = "1";
