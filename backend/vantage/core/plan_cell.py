@@ -33,7 +33,7 @@ from vantage.core.rotation import matrix_from_zyx
 from vantage.core.simulate import geometry, tracker
 from vantage.core.simulate.scenario import PLANNER_KEYS, Scenario, scenario_from_dict
 from vantage.core.simulate.scene import TAG_GEOMETRY, rng_for
-from vantage.errors import DegenerateGeometryError, InvalidInputError
+from vantage.errors import InvalidInputError
 
 #: σ per image axis, px: Vantage's detector on the simulator's default rendering (reprojection RMS
 #: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
@@ -190,6 +190,33 @@ def _aimed(scenario: Scenario, position: np.ndarray) -> np.ndarray:
     return geometry.rigid(matrix_from_zyx(a, b, g), position)
 
 
+def _aimed_many(scenario: Scenario, positions: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    """world_from_cam (K, 4, 4) of cameras at `positions` (K, 3) mm aimed per `rail.aim` (as
+    `geometry.look_at`, vectorised), and (index, reason) of those no pose can be aimed from."""
+    rail = scenario.rail
+    T = np.tile(np.eye(4), (len(positions), 1, 1))
+    T[:, :3, 3] = positions
+    if rail.aim != "point":
+        a, b, g = np.radians(rail.fixed_rzyx_deg)  # type: ignore[arg-type]
+        T[:, :3, :3] = matrix_from_zyx(a, b, g)
+        return T, []
+    z = np.asarray(rail.aim_point_mm, dtype=np.float64) - positions
+    dist = np.linalg.norm(z, axis=1)
+    at_aim = dist < 1e-9
+    z = z / np.where(at_aim, 1.0, dist)[:, None]
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    xn = np.linalg.norm(x, axis=1)
+    vertical = ~at_aim & (xn < 1e-9)
+    x = x / np.where(xn < 1e-9, 1.0, xn)[:, None]
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = x, np.cross(z, x), z
+    bad = [(int(k), "camera position equals its aim point") for k in np.flatnonzero(at_aim)]
+    bad += [(int(k), "camera looks straight up or down; its image x axis is undefined")
+            for k in np.flatnonzero(vertical)]
+    for k, _ in bad:
+        T[k, :3, :3] = np.eye(3)
+    return T, sorted(bad)
+
+
 def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], list[tuple[int, str]],
                                                   tuple[np.ndarray, np.ndarray] | None]:
     """(kind, candidates, unplaceable, rail): the candidates' poses in the world frame.
@@ -229,16 +256,9 @@ def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], 
                 for z in axes[2]:
                     positions.append(np.array([x, y, z], dtype=np.float64))
                     d_values.append(None)
-    candidates: list[planner.Candidate] = []
-    unplaceable: list[tuple[int, str]] = []
-    for k, (pos, d) in enumerate(zip(positions, d_values, strict=True)):
-        try:
-            T = _aimed(s, pos)
-        except DegenerateGeometryError as exc:
-            T = geometry.rigid(np.eye(3), pos)
-            unplaceable.append((k, str(exc)))
-        label = f"LOC{k + 1}" if kind == "locations" else None
-        candidates.append(planner.Candidate(T, d, label))
+    poses, unplaceable = _aimed_many(s, np.array(positions, dtype=np.float64).reshape(-1, 3))
+    candidates = [planner.Candidate(T, d, f"LOC{k + 1}" if kind == "locations" else None)
+                  for k, (T, d) in enumerate(zip(poses, d_values, strict=True))]
     return kind, candidates, unplaceable, (start, direction) if kind != "grid" else None
 
 
