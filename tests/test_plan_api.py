@@ -29,6 +29,13 @@ def test_plan_a_cell_over_http(client) -> None:  # type: ignore[no-untyped-def]
     plan = response.json()
     assert len(plan["candidates"]) == 20 and plan["best"]["usable"]
     assert plan["dY_zero_d_mm"] is not None
+    # a candidate at the aim point (no pose), one behind the board: explained in a valid JSON answer
+    grid = {"candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-1000, 1000, 1000], "z_mm": [0, 0, 1]}}}
+    odd = client.post(app.url_path_for("plan_cell"), json=grid, headers={"X-Requested-With": "vantage"})
+    assert odd.status_code == 200, odd.text
+    by_y = {round(c["position_mm"][1]): c for c in odd.json()["candidates"]}
+    assert by_y[0]["predicted_dY_mean_mm"] is None and by_y[0]["reasons"][0].startswith("unusable: camera position")
+    assert "back of the board" in " ".join(by_y[1000]["reasons"])
     short_start = {"candidates": {"rail": {**RAIL["candidates"]["rail"], "start_mm": [0, 0]}}}
     for bad, field in ((short_start, "candidates.rail.start_mm"),
                        ({"averaging_n": -1}, "averaging_n"), ({"rail": {"aim": "nowhere"}}, "rail.aim"),

@@ -24,8 +24,9 @@ def _table(out: dict) -> None:
         overall = f"{c['predicted_overall_mm']:.3f}" if c["predicted_overall_mm"] is not None else "—"
         spread = (f"{c['predicted_overall_p10_mm']:.3f}–{c['predicted_overall_p90_mm']:.3f}"
                   if c["predicted_overall_mm"] is not None else "")
+        dy = f"{c['predicted_dY_mean_mm']:.2f}" if c["predicted_dY_mean_mm"] is not None else "—"
         click.echo(f"{where:<24}{'yes' if c['usable'] else 'no':>7}{c['visible_stops']:>6}"
-                   f"{c['predicted_dY_mean_mm']:>9.2f}{overall:>9}{spread:>15}  {'; '.join(c['reasons'])}")
+                   f"{dy:>9}{overall:>9}{spread:>15}  {'; '.join(c['reasons'])}")
     click.echo("lengths mm; ΔY is the mean over stops; overall is the mean ‖e‖ after the best-fit rigid transform")
     if out["best"]:
         click.echo(f"best: {out['best']['reason']}")

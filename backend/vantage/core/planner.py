@@ -139,8 +139,8 @@ class CandidatePrediction:
     usable: bool
     visible_stops: int
     visible_stop_ids: list[str]
-    dY_mean_mm: float
-    dY_sum_mm: float
+    dY_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
+    dY_sum_mm: float | None
     reasons: list[str]
     ex_mm: float | None = None
     ey_mm: float | None = None
@@ -335,7 +335,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
             T = np.asarray(cand.world_from_cam, dtype=np.float64)
             predictions.append(CandidatePrediction(
                 position_mm=T[:3, 3].tolist(), d_mm=cand.d_mm, label=cand.label, usable=False, visible_stops=0,
-                visible_stop_ids=[], dY_mean_mm=float("nan"), dY_sum_mm=float("nan"),
+                visible_stop_ids=[], dY_mean_mm=None, dY_sum_mm=None,
                 reasons=[f"unusable: {bad[k]}"]))
         else:
             predictions.append(predicted[k])
@@ -370,7 +370,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         out["message"] = (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
                           f"visible stops); most common reasons: "
                           + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
-    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and math.isfinite(p.dY_mean_mm)]
+    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
     if len(railed) >= 2:
         railed.sort()
         d, y = [r[0] for r in railed], [r[1] for r in railed]
