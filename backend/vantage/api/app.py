@@ -16,7 +16,7 @@ from vantage import __version__
 from vantage.api import error_pages, errors
 from vantage.api.caching import ValidatorsMiddleware
 from vantage.api.finite_json import FiniteJSONResponse
-from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, readme, sessions, viewer
+from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, plan, readme, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.api.upload import BodyLimitMiddleware
 from vantage.services import detection_pool
@@ -86,8 +86,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(placements.router)
     api.include_router(calibrations.router)
     api.include_router(viewer.api_router)
+    api.include_router(plan.router)
     app.include_router(api)
     app.include_router(pages.router)
+    app.include_router(plan.pages)
     app.include_router(viewer.router)
     app.include_router(auth.router)
     app.include_router(docs.router)

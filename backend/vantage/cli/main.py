@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
     "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),
     "import": ("vantage.cli.sessions:import_cmd", "Import and analyse a session folder or zip."),
+    "plan": ("vantage.cli.plan:plan_cmd", "Predict ΔY and the detection error over candidate camera positions."),
     "predict": ("vantage.cli.predict:predict", "The ΔY predictor (paper eq. 4) and d0 from a table."),
     "register": ("vantage.cli.register:register_cmd", "Fit tracker_from_cam and the detection errors from two CSVs."),
     "report": ("vantage.cli.sessions:report_cmd", "A stored session's report: answer, locations, errors, verdicts."),

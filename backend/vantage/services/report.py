@@ -16,7 +16,7 @@ from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
 from vantage.core import recommendation as rec_core
 from vantage.errors import VantageError
-from vantage.services import analysis, location_details
+from vantage.services import analysis, geometric, location_details
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation, Registration
 from vantage.store.models import Session as SessionRow
@@ -296,6 +296,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         "tracker": {"n_readings": len(session.tracker_readings)},
         "locations": locations,
         "prediction": prediction,
+        "prediction_geometric": geometric.geometric_dict(session),
         "averaging_best": best_n,
         "evidence": evidence_dict(session, prediction.get("d0_mm")),
         "recommendation": recommendation,

@@ -113,6 +113,12 @@
           name: `${Math.round(100 * p.lstsq.confidence)} % prediction interval of a new location's ΔY`, hoverinfo: "skip" });
       }
     }
+    const geo = report.prediction_geometric;
+    if (geo && geo.fit) {  // the geometric ΔY model beside the line (services/geometric.py)
+      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / 10), y: geo.fit.curve.map((c) => c.dY_mm), mode: "lines",
+        name: `geometric model${geo.chosen === "geometric" ? " (chosen by residuals)" : ""}`,
+        line: { color: "#2e7d32", dash: "dot" } });
+    }
     traces.push(...d0Traces(p, ref));
     Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 110 },
       xaxis: axis(`d along the rail from ${ref.label} at ${ref.d_cm.toFixed(1)} cm (cm)`, { zeroline: false }),

@@ -1,0 +1,424 @@
+"""Predicted ΔY and detection error of candidate camera poses, before any image is taken.
+
+Frames and units (README "Conventions"): lengths mm; camera frame OpenCV's; board frame OpenCV object
+points; a cell's `world` frame is any right-handed frame the stops and candidates are given in (the
+simulator's world, or a session's tracker frame); `ref` is the frame the detection error is reported
+in (the tracker's). Transforms are 4×4, target first: `cam_from_board = cam_from_world @ world_from_board`.
+
+Per candidate (`predict_candidates`, batched over candidates in `plan_propagation`):
+
+* **Visibility** of each stop (`VisibilityLimits`): the board in front of the camera, its printed side
+  towards it, its whole outline (squares plus margin) at least `margin_px` inside the image, its normal
+  at most `max_obliquity_deg` from the line of sight, and its smallest projected square side at least
+  `min_square_px`. A candidate that sees fewer than `min_stops` stops is unusable, with the reasons.
+* **ΔY** in closed form for any pose: Δy_i = (y_p1 + y_p2) − (y_p3 + y_p4) is linear in the corners, and
+  the camera translation cancels (two corners minus two), so Δy_i = r_y · (R_wb,i · D) with r_y the
+  camera's y axis in the world (row 1 of cam_from_world), R_wb,i the stop's world_from_board rotation
+  and D = p1 + p2 − p3 − p4 in the board frame (D = (−2W, 0, 0) for `x_edges`, so Δy = −2W·R[1,0]).
+  ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
+* **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
+  image axis (σ = corner_noise_px / √averaging_n) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
+  visible stop's pose, jointly with the intrinsics when they are calibrated from the
+  same views (`intrinsics="per_location"`, what the importer does) or alone (`"known"`) → the joint
+  covariance of the board centres in the camera frame → rotated into `ref`, plus the tracker noise
+  → projected onto the residual space of the best-fit rigid transform (the registration fits 6
+  parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
+  per stop a 3×3 covariance Σ_i of the residual e_i. Then Ex = mean_i √(2/π)·√Σ_i[x,x] (E|N(0, s²)| =
+  s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (a quadrature on the sphere), with the
+  standard deviation and 10th–90th percentiles a measured overall over these stops would show (a
+  fixed 256-point sample of the residuals' joint Gaussian: the stops' errors are correlated through
+  the intrinsics): the uncertainty of any comparison with a measurement. Deterministic: the same plan
+  gives the same numbers.
+
+Not modelled: the detector's bias (cornerSubPix on rendered or real images has a systematic floor of
+≈ 0.02 px that does not average away), lens-model mismatch, tracker-to-board offsets.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vantage.core import plan_propagation as prop
+from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
+from vantage.errors import InvalidInputError
+
+Mat4 = NDArray[np.float64]
+IntrinsicsMode = Literal["per_location", "known"]
+
+
+
+@dataclass(frozen=True)
+class VisibilityLimits:
+    """When a stop counts as visible from a candidate (defaults documented in the README, "Plan").
+
+    `margin_px`: the board outline stays this far inside the image, px (the simulator's
+    `render.frame_margin_px`); `max_obliquity_deg`: largest angle between the board normal and the
+    line of sight to its centre, degrees (beyond ≈ 55° the classic detector fails on rendered views);
+    `min_square_px`: smallest projected square side, px (below ≈ 8 px corners merge at the
+    detector's pyramid level); `min_stops`: fewest visible stops for a usable candidate (a registration
+    needs 3, a per-location calibration's σ are poor below 4).
+    """
+
+    margin_px: float = 20.0
+    max_obliquity_deg: float = 55.0
+    min_square_px: float = 8.0
+    min_stops: int = 4
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """What the prediction assumes about the measurement.
+
+    `corner_noise_px`: σ of each detected corner coordinate, px, per image axis, for one frame;
+    `averaging_n`: frames averaged per stop (σ scales as 1/√N; the detector's bias floor is not
+    modelled); `tracker_noise_mm`: σ per axis of a tracker reading, mm; `intrinsics`: "per_location"
+    (calibrated from the same views, jointly uncertain) or "known"; `dist_model` and
+    `fix_aspect_ratio`: the free intrinsics of a per-location calibration (as `CalibrationOptions`).
+    """
+
+    corner_noise_px: float = 0.03
+    averaging_n: int = 1
+    tracker_noise_mm: float = 0.0
+    intrinsics: IntrinsicsMode = "per_location"
+    dist_model: str = "k1k2p1p2k3"
+    fix_aspect_ratio: bool = False
+
+    @property
+    def sigma_px(self) -> float:
+        return self.corner_noise_px / math.sqrt(self.averaging_n)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The fixed part of a plan: camera model, board, the robot's stops and the reporting frame.
+
+    `world_from_board` (M, 4, 4) per stop, mm; `stop_ids` (M,); `ref_from_world` (4, 4): the frame of
+    Ex, Ey, Ez (the tracker's); `board_margin_mm`: white border beyond the outer squares, mm (the
+    outline is the inner grid plus one square plus this margin on every side).
+    """
+
+    model: CameraModel
+    board: Board
+    world_from_board: NDArray[np.float64]
+    stop_ids: tuple[str, ...]
+    ref_from_world: Mat4 = field(default_factory=lambda: np.eye(4))
+    board_margin_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.world_from_board, dtype=np.float64)
+        if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
+            raise InvalidInputError(f"world_from_board must be (M, 4, 4) with M ≥ 1, got {T.shape}")
+        if len(self.stop_ids) != len(T):
+            raise InvalidInputError(f"{len(self.stop_ids)} stop ids for {len(T)} stops")
+        object.__setattr__(self, "world_from_board", T)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid)."""
+
+    world_from_cam: Mat4
+    d_mm: float | None = None
+    label: str | None = None
+
+
+@dataclass
+class CandidatePrediction:
+    """The prediction for one candidate (module docstring); lengths mm, errors in the `ref` frame."""
+
+    position_mm: list[float]
+    d_mm: float | None
+    label: str | None
+    usable: bool
+    visible_stops: int
+    visible_stop_ids: list[str]
+    dY_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
+    dY_sum_mm: float | None
+    reasons: list[str]
+    ex_mm: float | None = None
+    ey_mm: float | None = None
+    ez_mm: float | None = None
+    overall_mm: float | None = None
+    overall_sd_mm: float | None = None
+    overall_p10_mm: float | None = None
+    overall_p90_mm: float | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
+            "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
+            "predicted_dY_mean_mm": self.dY_mean_mm, "predicted_dY_sum_mm": self.dY_sum_mm,
+            "predicted_ex_mm": self.ex_mm, "predicted_ey_mm": self.ey_mm, "predicted_ez_mm": self.ez_mm,
+            "predicted_overall_mm": self.overall_mm, "predicted_overall_sd_mm": self.overall_sd_mm,
+            "predicted_overall_p10_mm": self.overall_p10_mm, "predicted_overall_p90_mm": self.overall_p90_mm,
+            "reasons": self.reasons,
+        }
+
+
+def invert(T: Mat4) -> Mat4:
+    """Inverse of a rigid 4×4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = R.T, -R.T @ t
+    return out
+
+
+def delta_y_direction_board(board: Board) -> NDArray[np.float64]:
+    """D = p1 + p2 − p3 − p4 (3,), board frame, mm: Δy of a view is (camera y axis in board frame) · D."""
+    p = board.labelled_corners_board()
+    return p[0] + p[1] - p[2] - p[3]
+
+
+def delta_y_closed_form(board: Board, cam_from_world: Mat4, world_from_board: NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+    """(M,) Δy per stop, mm (eq. 1) of a camera `cam_from_world` (4, 4) seeing boards (M, 4, 4); no rendering."""
+    r_y = np.asarray(cam_from_world, dtype=np.float64)[1, :3]
+    D = delta_y_direction_board(board)
+    return np.einsum("j,mjk,k->m", r_y, np.asarray(world_from_board)[:, :3, :3], D)
+
+
+def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> NDArray[np.float64]:
+    """(4·per_edge, 3) points round the physical board edge (inner grid + one square + margin), board frame, mm."""
+    s, m = board.square_mm, margin_mm
+    x0, y0, x1, y1 = -s - m, -s - m, board.cols * s + m, board.rows * s + m
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
+    xs = np.concatenate([x0 + t * (x1 - x0), np.full_like(t, x1), x1 - t * (x1 - x0), np.full_like(t, x0)])
+    ys = np.concatenate([np.full_like(t, y0), y0 + t * (y1 - y0), np.full_like(t, y1), y1 - t * (y1 - y0)])
+    return np.column_stack([xs, ys, np.zeros_like(xs)])
+
+
+#: Why a stop is not visible, per `plan_propagation.PROBLEMS` entry: (what it says, whether it carries a value).
+_STOP_PROBLEMS = {
+    "behind": ("the board is behind the camera or crosses its image plane", False),
+    "back": ("the camera sees the back of the board (it is behind the board's plane)", False),
+    "frame": ("the board leaves the image (clearance {lo}…{hi} px, needs ≥ {limit} px)", True),
+    "oblique": ("the board is seen too obliquely ({lo}…{hi}°, limit {limit}°)", True),
+    "small": ("the squares are too small ({lo}…{hi} px, needs ≥ {limit} px)", True),
+}
+
+
+def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str:
+    """The sentence for stops failing one visibility check, with the range of their values."""
+    text, valued = _STOP_PROBLEMS[kind]
+    if not valued:
+        return text
+    lo, hi = f"{min(values):.0f}", f"{max(values):.0f}"
+    text = text.replace("{lo}…{hi}", "{lo}") if lo == hi else text
+    return text.format(lo=lo, hi=hi, limit=f"{limit:g}")
+
+
+#: Candidates per batch of the vectorised propagation.
+_CHUNK = 64
+
+
+def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
+                       limits: VisibilityLimits | None = None) -> list[CandidatePrediction]:
+    """Visibility, ΔY and the predicted detection error of every candidate (module docstring), batched."""
+    limits = limits or VisibilityLimits()
+    if not candidates:
+        return []
+    board = cell.board
+    world_from_cam = np.array([np.asarray(c.world_from_cam, dtype=np.float64) for c in candidates])
+    cam_from_world = np.array([invert(T) for T in world_from_cam])
+    T_cb = np.einsum("cij,mjk->cmik", cam_from_world, cell.world_from_board)
+    R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
+    dy = np.einsum("cj,mjk,k->cm", cam_from_world[:, 1, :3], cell.world_from_board[:, :3, :3],
+                   delta_y_direction_board(board))
+    obj = board.object_points()
+    outline = board_outline_board(board, cell.board_margin_mm)
+    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
+    code = np.empty(R.shape[:2], dtype=int)
+    value = np.empty(R.shape[:2])
+    stats: dict[str, NDArray[np.float64]] = {}
+    for lo in range(0, len(candidates), _CHUNK):  # chunks keep the (candidates × stops × corners) arrays in cache
+        sl = slice(lo, lo + _CHUNK)
+        code[sl], value[sl] = prop.visibility(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
+                                              board.centre_board(), limits.margin_px, limits.max_obliquity_deg,
+                                              limits.min_square_px)
+        usable_here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops) + lo
+        if len(usable_here) == 0:
+            continue
+        ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
+        got = prop.propagate(cell.model, R[usable_here], t[usable_here], code[usable_here] < 0, obj,
+                             board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm,
+                             cols if noise.intrinsics == "per_location" else None, tie)
+        for key, arr in got.items():
+            stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
+    visible = code < 0
+    n_visible = visible.sum(axis=1)
+    usable = n_visible >= limits.min_stops
+    limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
+    out = []
+    for c, cand in enumerate(candidates):
+        reasons = []
+        for k, kind in enumerate(prop.PROBLEMS if n_visible[c] < len(cell.stop_ids) else ()):
+            failing = np.flatnonzero(code[c] == k)
+            if len(failing):
+                stops = [cell.stop_ids[i] for i in failing]
+                reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
+                               + problem_text(kind, value[c, failing].tolist(), limit_of.get(kind)))
+        base = dict(position_mm=world_from_cam[c, :3, 3].tolist(), d_mm=cand.d_mm, label=cand.label,
+                    visible_stops=int(n_visible[c]),
+                    visible_stop_ids=[cell.stop_ids[i] for i in np.flatnonzero(visible[c])],
+                    dY_mean_mm=float(dy[c].mean()), dY_sum_mm=float(dy[c].sum()))
+        if not usable[c]:
+            reasons.insert(0, f"unusable: {n_visible[c]} of {len(cell.stop_ids)} stops visible, "
+                              f"needs {limits.min_stops}")
+            out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
+            continue
+        if not np.isfinite(stats["cond"][c]):
+            reasons.insert(0, "unusable: the visible stops do not determine the intrinsics (their normal "
+                              "equations are singular)")
+            out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
+            continue
+        out.append(CandidatePrediction(**base, usable=True, reasons=reasons,
+                                       **{k: float(v[c]) for k, v in stats.items() if k != "cond"}))
+    return out
+
+
+def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
+                      limits: VisibilityLimits | None = None) -> CandidatePrediction:
+    """`predict_candidates` of one candidate."""
+    return predict_candidates(cell, [candidate], noise, limits)[0]
+
+
+def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
+    """Every d (mm) where ΔY (mm) changes sign between neighbouring rail samples, by linear interpolation."""
+    d, y = np.asarray(d_mm, dtype=np.float64), np.asarray(dY_mm, dtype=np.float64)
+    out = []
+    for a in range(len(d) - 1):
+        if y[a] == 0.0:
+            out.append(float(d[a]))
+        elif y[a] * y[a + 1] < 0:
+            out.append(float(d[a] + (d[a + 1] - d[a]) * y[a] / (y[a] - y[a + 1])))
+    if len(y) and y[-1] == 0.0:
+        out.append(float(d[-1]))
+    return out
+
+
+def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> float:
+    """d (mm) in [lo_mm, hi_mm] where the closed-form ΔY(d) is zero (Brent, to 1e-3 mm); ends must bracket it."""
+    from scipy.optimize import brentq  # here: only the rail refinement needs it
+
+    return float(brentq(dY_at, lo_mm, hi_mm, xtol=1e-3))
+
+
+def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
+         *, dY_at: Callable[[float], float] | None = None,
+         unplaceable: Sequence[tuple[int, str]] = ()) -> dict:
+    """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
+
+    `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
+    ΔY (mean, mm) at any d of the rail, used to refine the zero crossing between two candidates;
+    `unplaceable` lists (index, reason) of candidates whose pose could not be formed (their entry in
+    `candidates` is then ignored and reported unusable). Returns a dict: `candidates` (list of
+    `CandidatePrediction.to_dict()`), `best` (the usable candidate of least predicted overall error, with
+    `reason`; None if no candidate is usable), `dY_zero_d_mm` (rail only: the zero crossing of the
+    predicted ΔY nearest the rail's middle, or None) with `dY_zero_all_d_mm`, `message` (why there is
+    no best, or None), `comparison` (best vs ΔY zero, a sentence).
+    """
+    limits = limits or VisibilityLimits()
+    bad = dict(unplaceable)
+    placed = [k for k in range(len(candidates)) if k not in bad]
+    predicted = dict(zip(placed, predict_candidates(cell, [candidates[k] for k in placed], noise, limits),
+                         strict=True))
+    predictions: list[CandidatePrediction] = []
+    for k, cand in enumerate(candidates):
+        if k in bad:
+            T = np.asarray(cand.world_from_cam, dtype=np.float64)
+            predictions.append(CandidatePrediction(
+                position_mm=T[:3, 3].tolist(), d_mm=cand.d_mm, label=cand.label, usable=False, visible_stops=0,
+                visible_stop_ids=[], dY_mean_mm=None, dY_sum_mm=None,
+                reasons=[f"unusable: {bad[k]}"]))
+        else:
+            predictions.append(predicted[k])
+    usable = [p for p in predictions if p.usable and p.overall_mm is not None]
+    out: dict = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
+                 "dY_zero_d_mm": None, "dY_zero_all_d_mm": [], "comparison": None}
+    if not predictions:
+        out["message"] = "no candidates to plan"
+        return out
+    if usable:
+        ranked = sorted(usable, key=lambda p: p.overall_mm)  # type: ignore[arg-type, return-value]
+        best = ranked[0]
+        entry = best.to_dict()
+        reason = (f"least predicted overall error of {len(usable)} usable candidate"
+                  f"{'s' if len(usable) > 1 else ''}: {best.overall_mm:.3f} mm (a measurement over its "
+                  f"{best.visible_stops} stops would fall in {best.overall_p10_mm:.3f}–{best.overall_p90_mm:.3f} mm "
+                  f"in 8 of 10 repeats)")
+        if len(ranked) > 1:
+            second = ranked[1]
+            reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
+                       + (" — within that spread, so the two are not told apart by one measurement"
+                          if second.overall_mm <= best.overall_p90_mm else ""))  # type: ignore[operator]
+        entry["reason"] = reason
+        out["best"] = entry
+    else:
+        counts: dict[str, int] = {}
+        for p in predictions:
+            for r in p.reasons[1:] or p.reasons:
+                key = r.split(": ", 1)[-1].split(" (")[0]  # the check, without the stops and values
+                counts[key] = counts.get(key, 0) + 1
+        common = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
+        out["message"] = (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
+                          f"visible stops); most common reasons: "
+                          + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
+    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
+    if len(railed) >= 2:
+        railed.sort()
+        d, y = [r[0] for r in railed], [r[1] for r in railed]
+        roots = zero_crossings(d, y)
+        if dY_at is not None:
+            refined = []
+            for r in roots:
+                j = int(np.searchsorted(d, r))
+                lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
+                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else r)
+            roots = refined
+        out["dY_zero_all_d_mm"] = roots
+        if roots:
+            middle = (d[0] + d[-1]) / 2
+            out["dY_zero_d_mm"] = min(roots, key=lambda r: abs(r - middle))
+    out["comparison"] = _comparison(out, predictions)
+    return out
+
+
+def _comparison(out: dict, predictions: list[CandidatePrediction]) -> str | None:
+    """One sentence: does the least predicted error sit where ΔY crosses zero?"""
+    best, zero = out["best"], out["dY_zero_d_mm"]
+    if best is None:
+        return None
+    if best["d_mm"] is None:
+        return (f"least predicted error at {_fmt_pos(best['position_mm'])} "
+                f"(predicted ΔY there {best['predicted_dY_mean_mm']:+.1f} mm, mean over stops)")
+    if zero is None:
+        return (f"least predicted error at d = {best['d_mm']:.0f} mm; ΔY does not cross zero on this rail "
+                f"(predicted ΔY {best['predicted_dY_mean_mm']:+.1f} mm there)")
+    near = min((p for p in predictions if p.usable and p.d_mm is not None), key=lambda p: abs(p.d_mm - zero))  # type: ignore[operator]
+    gap = abs(best["d_mm"] - zero)
+    head = (f"least predicted error at d = {best['d_mm']:.0f} mm ({best['predicted_overall_mm']:.3f} mm); "
+            f"ΔY crosses zero at d = {zero:.0f} mm, {gap:.0f} mm from it, where the nearest usable candidate "
+            f"predicts {near.overall_mm:.3f} mm")
+    if gap <= 1.5 * _rail_step(predictions):
+        return head + " — they coincide (within 1.5 rail steps)"
+    if near.overall_mm <= best["predicted_overall_p90_mm"]:  # type: ignore[operator]
+        return head + (" — apart, but within the best one's 10–90 % band: one measurement at each would not "
+                       "tell them apart")
+    factor = near.overall_mm / best["predicted_overall_mm"]  # type: ignore[operator]
+    return head + f" — they do not coincide: at the ΔY zero the predicted error is {factor:.1f}× the least"
+
+
+def _rail_step(predictions: list[CandidatePrediction]) -> float:
+    d = sorted(p.d_mm for p in predictions if p.d_mm is not None)
+    return float(np.median(np.diff(d))) if len(d) > 1 else 0.0
+
+
+def _fmt_pos(p: list[float]) -> str:
+    return "(" + ", ".join(f"{v:.0f}" for v in p) + ") mm"
