@@ -349,3 +349,5 @@ def test_excluding_a_stop_whose_board_was_not_found_is_a_note(client, simulated,
     assert not view["detected"] and "no chessboard grid of any size seen" in view["failure_reason"]
     warnings = loc2["calibration"]["verdict"]["warnings"]
     assert "stop(s) 03 excluded, but their board was not found anyway" in warnings
+    page = client.get(f"/sessions/{response.json()['session_id']}")
+    assert page.status_code == 200 and "warning: stop(s) 03 excluded, but their board was not found anyway" in page.text
