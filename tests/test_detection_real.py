@@ -11,15 +11,9 @@ import pytest
 from tests.conftest import shared_path
 from tests.synthetic_board import render_view
 from vantage.core.board import Board
-from vantage.core.detection import (
-    board_size_hint,
-    detect_corners,
-    detect_file,
-    grid_extension,
-    low_margin_views,
-    low_margin_warning,
-    read_image,
-)
+from vantage.core.detection import detect_corners, detect_file, read_image
+from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
+from vantage.core.junctions import grid_extension
 
 K = np.array([[1100.0, 0, 639.5], [0, 1100.0, 479.5], [0, 0, 1]])
 SIZE = (1280, 960)

@@ -45,16 +45,8 @@ from vantage.core.calibration import (
     calibrate_detections,
 )
 from vantage.core.camera_model import DIST_LENGTH
-from vantage.core.detection import (
-    DETECTORS,
-    Detection,
-    board_size_hint,
-    canonical_order,
-    detect_file,
-    low_margin_views,
-    low_margin_warning,
-    read_image,
-)
+from vantage.core.detection import DETECTORS, Detection, canonical_order, detect_file, read_image
+from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError, VantageError
 

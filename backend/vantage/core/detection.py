@@ -24,16 +24,24 @@ search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The d
 classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
 (milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below
 what the detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed,
-≈ 15 ms to fail), then `findChessboardCornersSB` at full resolution as a fallback (≈ 0.1–0.45 s), and
-never the adaptive classic search. Corners are then refined with `cornerSubPix` on the full-resolution,
-unblurred image (float32 if averaged), with a window sized from the square size in pixels.
+≈ 15 ms to fail), and never the adaptive classic search. Where both fail, a *probe* (SB with LARGER
+on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds the largest grid of any size: a part of the board cut by the
+image border ends the search (SB with EXHAUSTIVE would take seconds to fail there); otherwise
+`findChessboardCornersSB` runs at full resolution with NORMALIZE | EXHAUSTIVE, then with ACCURACY added
+(blurred boards; skipped when the probe saw a board larger than declared). Neither flag set finds a
+superset of the other's boards on real views. A failing view's message names the passes tried and what
+the probe saw. Corners are then refined with `cornerSubPix` on the full-resolution, unblurred image
+(float32 if averaged), with a window sized from the square size in pixels, and every point must be an
+X-junction of the image.
+
+**Board size.** `grid_extension` looks for further rows and columns of corners past the detected grid's
+edges; `board_size_hint` turns them (and the probe's sizes where the board was not found) into a warning
+naming the likely true size of a board declared too small.
 """
 
 from __future__ import annotations
 
 import time
-from collections import Counter
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -43,7 +51,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
+from vantage.core.junctions import CLEAN_PROBE_SHARE, grid_extension
+from vantage.core.junctions import clean_grid as _clean_grid
+from vantage.core.junctions import extension as _extension
+from vantage.core.junctions import sample as _sample
+from vantage.core.junctions import square_px as _square_px
 from vantage.errors import InvalidInputError
+
+__all__ = ["Detection", "canonical_order", "decode_image", "detect_bytes", "detect_corners", "detect_file",
+           "grid_extension", "grid_outliers", "read_image", "subpix_half_window"]
 
 Detector = Literal["classic", "sb"]
 DETECTORS: tuple[Detector, ...] = ("classic", "sb")
@@ -357,12 +373,6 @@ def _repair(corners: NDArray, board: Board, square_px: float, imgf: NDArray[np.f
     return corners if not grid_outliers(corners, board, square_px).any() else None
 
 
-def _square_px(grid: NDArray) -> float:
-    """Shortest distance between grid neighbours, px, of a (rows, cols, 2) grid."""
-    dx = np.linalg.norm(np.diff(grid, axis=1), axis=2)
-    dy = np.linalg.norm(np.diff(grid, axis=0), axis=2)
-    return float(min(dx.min(), dy.min()))
-
 
 def subpix_half_window(square_px: float) -> int:
     """cornerSubPix half-window, px, for squares `square_px` wide: ~0.35 of a square, clamped to 2…11.
@@ -371,11 +381,6 @@ def subpix_half_window(square_px: float) -> int:
     """
     return int(np.clip(np.floor(0.35 * square_px), 2, 11))
 
-
-def _sample(img: NDArray[np.float32], pts: NDArray) -> NDArray[np.float64]:
-    p = np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32)
-    vals = cv2.remap(img, p[..., 0], p[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return vals.reshape(-1).astype(np.float64)
 
 
 def _candidates(grid: NDArray, board: Board) -> list[NDArray]:
@@ -434,119 +439,6 @@ def canonical_order(corners_px: NDArray, board: Board, image: NDArray | None = N
     margin = cos[order[0]] - cos[order[1]] if len(order) > 1 else 2.0
     return cands[order[0]].reshape(-1, 2), "image", float(margin)
 
-
-#: A corner predicted past the grid's edge is taken for a printed one when its four quadrants alternate
-#: dark/light by at least this fraction of the contrast the detected corners show, with the grid's parity.
-EXTENSION_CONTRAST = 0.4
-#: An edge continues when this share of its predicted corners that lie inside the image pass, and at
-#: least EXTENSION_INSIDE of them lie inside.
-EXTENSION_SHARE = 0.75
-EXTENSION_INSIDE = 0.6
-#: Rows (or columns) looked for past each edge.
-MAX_EXTENSION = 3
-
-
-def _junctions(img: NDArray[np.float32], quads: NDArray) -> tuple[NDArray, NDArray]:
-    """(strength, sign) of the X-junctions whose four quadrant centres are `quads` (4, m, 2) px, in the
-    cyclic order (+x+y, +x−y, −x−y, −x+y): strength = the least difference between neighbouring quadrants
-    (0 at a board's outer edge, where the two outer quadrants are both paper), sign = which diagonal is dark."""
-    q = np.array([_sample(img, quads[k]) for k in range(4)])
-    strength = np.abs(q - np.roll(q, -1, axis=0)).min(axis=0)
-    return strength, np.sign((q[0] + q[2]) - (q[1] + q[3]))
-
-
-def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, int],
-                    most: int = MAX_EXTENSION) -> int:
-    """How many further rows of corners continue past the last row of a (rows, cols, 2) px grid (≤ MAX_EXTENSION).
-
-    Each further row is predicted by a homography fitted to the last three rows (lens distortion bends
-    a row by far less than a square over that span) and tested as X-junctions against the detected ones.
-    """
-    rows, cols = grid.shape[:2]
-    r, c = np.mgrid[0:rows, 0:cols]
-    ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
-    # 0.3 of a square from the corner: inside the narrower outer squares many printed boards have
-    offs = np.array([(1, 1), (1, -1), (-1, -1), (-1, 1)], dtype=np.float64) * 0.3
-    quads = np.array([grid + sx * ex + sy * ey for sx, sy in offs]).reshape(4, -1, 2)
-    strength, sign = _junctions(img, quads)
-    parity = np.where((r + c).ravel() % 2 == 0, 1.0, -1.0)
-    ref = float(np.median(strength.reshape(rows, cols)[-1]))  # lighting changes across a board
-    sigma = float(np.sign(np.median(sign * parity)))
-    if ref <= 0 or sigma == 0:
-        return 0
-    w, h = size
-    pts = grid.reshape(-1, 2)
-    board_rc = np.column_stack([c.ravel(), r.ravel()]).astype(np.float64)
-    found = 0
-    while found < most:
-        n = len(pts) // cols
-        keep = slice((n - 3) * cols, None)
-        H, _ = cv2.findHomography(board_rc[keep], pts[keep], 0)
-        if H is None:
-            return found
-        cc = np.arange(cols, dtype=np.float64)
-
-        def at(u: NDArray, v: float, H: NDArray = H) -> NDArray:
-            uv = np.column_stack([u, np.full_like(u, v)]).reshape(-1, 1, 2)
-            return cv2.perspectiveTransform(uv, H).reshape(-1, 2)
-
-        quads = np.array([at(cc + sx, n + sy) for sx, sy in offs])
-        inside = np.all((quads[..., 0] >= 0) & (quads[..., 0] <= w - 1) & (quads[..., 1] >= 0)
-                        & (quads[..., 1] <= h - 1), axis=0)
-        if inside.sum() < max(2, EXTENSION_INSIDE * cols):
-            return found
-        st, sg = _junctions(img, quads)
-        par = np.where((n + cc.astype(int)) % 2 == 0, 1.0, -1.0)
-        ok = (st >= EXTENSION_CONTRAST * ref) & (sg * par == sigma)  # ref: the last row's contrast
-        if ok[inside].mean() < EXTENSION_SHARE:
-            return found
-        found += 1
-        pts = np.vstack([pts, at(cc, float(n))])
-        board_rc = np.vstack([board_rc, np.column_stack([cc, np.full(cols, float(n))])])
-    return found
-
-
-#: A grid is made of real corners when its points are X-junctions of at least CLEAN_CONTRAST × the grid's
-#: median contrast — every point of a detection, CLEAN_PROBE_SHARE of the probe's: on blurred views, and on
-#: boards larger than declared, SB may string a "grid" with points that are not corners (contrast ≈ 0).
-CLEAN_CONTRAST = 0.2
-CLEAN_PROBE_SHARE = 0.9
-
-
-def _clean_grid(grid: NDArray, image: NDArray, share: float = 1.0) -> bool:
-    """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image."""
-    img = np.asarray(image, dtype=np.float32)
-    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * _square_px(grid)))
-    ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
-    quads = np.array([grid + 0.3 * (sx * ex + sy * ey) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
-    strength, _ = _junctions(blurred, quads.reshape(4, -1, 2))
-    ref = float(np.median(strength))
-    return ref > 0 and float(np.mean(strength >= CLEAN_CONTRAST * ref)) >= share
-
-
-def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[int, int]:
-    """(columns, rows) of further corners that continue the printed grid past the edges of the detected
-    cols×rows one — (0, 0) for a board declared with its true size; e.g. (0, 1) when it has one more row.
-
-    `corners_px` (cols·rows, 2) px in object-point order; `image` (h, w) grey (uint8, or float32 on 0…255).
-    Only edges whose predicted corners lie (mostly) inside the image are judged; a board cut by the image
-    border may hide further rows, which this cannot see.
-    """
-    grid = np.asarray(corners_px, dtype=np.float64).reshape(board.rows, board.cols, 2)
-    return _extension(grid, image)
-
-
-def _extension(grid: NDArray, image: NDArray, most: int = MAX_EXTENSION) -> tuple[int, int]:
-    """(columns, rows) of further corners past the edges of a (rows, cols, 2) px grid (`grid_extension`)."""
-    if grid.shape[0] < 3 or grid.shape[1] < 3:
-        return 0, 0
-    img = np.asarray(image, dtype=np.float32)
-    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * _square_px(grid)))
-    size = (img.shape[1], img.shape[0])
-    t = grid.transpose(1, 0, 2)
-    rows = _rows_past_last(grid, blurred, size, most) + _rows_past_last(grid[::-1], blurred, size, most)
-    cols = _rows_past_last(t, blurred, size, most) + _rows_past_last(t[::-1], blurred, size, most)
-    return cols, rows
 
 
 def detect_corners(image: NDArray, board: Board, *, name: str = "image", detector: Detector = "classic",
@@ -632,55 +524,3 @@ def detect_bytes(data: bytes, board: Board, *, name: str = "image", detector: De
     except InvalidInputError as exc:
         return Detection(name, (0, 0), reason="unreadable", message=str(exc))
     return detect_corners(img, board, name=name, detector=detector)
-
-
-def board_size_hint(detections: Sequence[Detection], board: Board) -> str | None:
-    """A warning when the printed grid looks larger than the declared `board`, naming the likely size; else None.
-
-    Evidence per view: a found grid that continues past its edges (`Detection.extra_grid`), or, where the
-    board was not found, a probe grid at least as large as the board both ways (`Detection.grid_seen`).
-    The likely size adds to the declared one the extra columns and rows most views agree on.
-    """
-    extras: list[tuple[int, int]] = []
-    for d in detections:
-        if d.found and d.extra_grid != (0, 0):
-            extras.append(d.extra_grid)
-        elif not d.found and d.grid_seen is not None:
-            c, r = d.grid_seen
-            for cc, rr in ((c, r), (r, c)):
-                if cc >= board.cols and rr >= board.rows and (cc, rr) != board.pattern_size:
-                    extras.append((cc - board.cols, rr - board.rows))
-                    break
-    n = len(detections)
-    if not extras or len(extras) < max(2, n // 3):
-        return None
-    (dc, dr), _ = Counter(extras).most_common(1)[0]
-    part = sum(d.found and d.extra_grid != (0, 0) for d in detections)
-    return (f"the declared board {board.cols}x{board.rows} (inner corners) looks too small: in {len(extras)} of {n} "
-            f"views the printed grid continues past it ({part} of them detected as a part of the larger grid, "
-            f"{len(extras) - part} not found); the board likely has {board.cols + dc}x{board.rows + dr} inner "
-            "corners — check the board size")
-
-
-#: A view whose corner order the image rule decided by less than this (difference of cosines, 0…2) is
-#: close to the other valid order: a small turn of the board would swap its labels and flip its Δy.
-LOW_ORDER_MARGIN = 0.25
-
-
-def low_margin_views(detections: Sequence[Detection], threshold: float = LOW_ORDER_MARGIN) -> list[Detection]:
-    """Found views whose labels the image rule decided (square boards, cols + rows even, or an unclear
-    colour test) with `order_margin` below `threshold`, smallest margin first."""
-    low = [d for d in detections if d.found and d.order_rule == "image" and d.order_margin < threshold]
-    return sorted(low, key=lambda d: d.order_margin)
-
-
-def low_margin_warning(detections: Sequence[Detection], threshold: float = LOW_ORDER_MARGIN) -> str | None:
-    """One sentence naming the views of `low_margin_views`, or None."""
-    low = low_margin_views(detections, threshold)
-    if not low:
-        return None
-    names = ", ".join(f"{d.name} ({d.order_margin:.2f})" for d in low)
-    return (f"corner labels of {len(low)} view(s) were decided by the board's direction in the image with a "
-            f"small margin (below {threshold}; 0 = the other order would win): {names}; their Δy could flip "
-            "sign — turn the board further from the tie (45° in the image for a square board) or use a board "
-            "with cols + rows odd")

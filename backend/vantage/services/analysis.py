@@ -19,7 +19,8 @@ from vantage.core import registration as reg_core
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, ViewPose
-from vantage.core.detection import Detection, board_size_hint, detect_corners, low_margin_warning, read_image
+from vantage.core.detection import Detection, detect_corners, read_image
+from vantage.core.detection_notes import board_size_hint, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
 from vantage.services import detection_pool
