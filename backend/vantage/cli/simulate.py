@@ -33,20 +33,23 @@ def _image_size(_ctx: click.Context, _param: click.Parameter, value: str | None)
               help="WIDTHxHEIGHT px; keeps the field of view (the pixel pitch scales).")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               default=None, help="Scenario JSON file (fields and units: vantage.core.simulate.scenario).")
+@click.option("--robot", "robot", is_flag=True, default=None,
+              help="Also write robot.csv (flange poses with repeatability noise) and the hand-eye truth.")
 @click.option("--zip", "zip_output", is_flag=True, help="Also write OUT_DIR.zip (deterministic).")
 @click.option("--workers", type=click.IntRange(1, 64), default=None, help="Render processes (default: auto).")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary.")
 def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None, burst: int | None,
              path_kind: str | None, image_size: tuple[int, int] | None, scenario_file: Path | None,
-             zip_output: bool, workers: int | None, as_json: bool) -> None:
-    """Write a synthetic session to OUT_DIR: session.json, LOCk/<stop>.png, tracker.csv, ground_truth.json."""
+             robot: bool | None, zip_output: bool, workers: int | None, as_json: bool) -> None:
+    """Write a synthetic session to OUT_DIR: session.json, LOCk/<stop>.png, tracker.csv, ground_truth.json
+    (and robot.csv with --robot)."""
     from vantage.core.simulate import Scenario, load_scenario, simulate_session, with_overrides
 
     started = time.perf_counter()
     try:
         base = load_scenario(scenario_file) if scenario_file else Scenario()
         scenario = with_overrides(base, locations=locations, stops=stops, burst=burst, path=path_kind,
-                                  image_size=image_size)
+                                  image_size=image_size, robot=robot or None)
         gt = simulate_session(scenario, out_dir, seed, zip_output=zip_output, workers=workers)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from vantage.core.simulate import writer
+from vantage.core.simulate import robot, writer
 from vantage.core.simulate.scenario import Scenario, load_scenario, scenario_from_dict, with_overrides
 from vantage.core.simulate.scene import Scene, build_scene, ground_truth, render_burst_frame, render_view
 from vantage.errors import InvalidInputError
@@ -56,9 +56,16 @@ def simulate_session(scenario: Scenario, out_dir: str | Path, seed: int, *, zip_
     scene = build_scene(scenario, seed)
     out.mkdir(parents=True, exist_ok=True)
     writer.render_all(writer.image_jobs(scene, out), workers)
-    writer.write_json(out / "session.json", writer.session_json(scene))
+    manifest = writer.session_json(scene)
+    robot_truth = robot.robot_truth(scene) if scenario.robot.enabled else None
+    if robot_truth is not None:
+        manifest["robot"] = robot.session_block(robot_truth)
+        (out / "robot.csv").write_text(robot.robot_csv(scene, robot_truth), encoding="utf-8")
+    writer.write_json(out / "session.json", manifest)
     (out / "tracker.csv").write_text(writer.tracker_csv(scene), encoding="utf-8")
     data = ground_truth(scene)
+    if robot_truth is not None:
+        robot.add_ground_truth(data, scene, robot_truth)
     writer.write_json(out / "ground_truth.json", data)
     zip_path = None
     if zip_output:

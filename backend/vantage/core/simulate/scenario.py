@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
+from vantage.core.robot_pose import Rotation
 from vantage.errors import InvalidInputError
 
 PathKind = Literal["linear", "pickplace"]
@@ -136,6 +137,22 @@ class TrackerSpec:
 
 
 @dataclass
+class RobotSpec:
+    enabled: bool = _f(False, "write robot.csv (the flange poses) and the hand-eye truth (`vantage simulate --robot`)")
+    name: str = _f("sim-robot", "robot name written to session.json")
+    rotation: Rotation = _f("axis_angle_rad", "rotation convention of robot.csv (README \"Robot poses\")")
+    base_position_mm: list[float] = _f([0.0, 650.0, -450.0], "robot base origin in the world frame, mm")
+    base_rzyx_deg: list[float] = _f([-90.0, 0.0, 0.0], "world_from_base rotation Rz(α)·Ry(β)·Rx(γ), deg")
+    board_offset_mm: list[float] = _f([-75.0, -52.5, 110.0],
+                                      "flange_from_board translation (the board origin in the flange frame), mm")
+    board_rzyx_deg: list[float] = _f([4.0, -3.0, 2.0], "flange_from_board rotation Rz(α)·Ry(β)·Rx(γ), deg")
+    position_noise_mm: float = _f(0.01, "repeatability: σ per axis of the reported flange position, mm (an "
+                                  "industrial arm of the ±0.03 mm class)", "nonneg")
+    rotation_noise_deg: float = _f(0.002, "repeatability: σ per axis of the reported flange orientation, deg",
+                                   "nonneg")
+
+
+@dataclass
 class Scenario:
     name: str = _f("Vantage synthetic demo", "session name")
     notes: str = _f("", "free text written to session.json")
@@ -146,6 +163,7 @@ class Scenario:
     render: RenderSpec = field(default_factory=RenderSpec)
     burst: BurstSpec = field(default_factory=BurstSpec)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
+    robot: RobotSpec = field(default_factory=RobotSpec)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -155,7 +173,8 @@ _VECTOR_LENGTHS = {
     "camera.principal_offset_px": 2, "camera.dist": 5, "rail.start_mm": 3, "rail.direction": 3,
     "rail.aim_point_mm": 3, "rail.fixed_rzyx_deg": 3, "path.start_mm": 3, "path.end_mm": 3,
     "path.pick_mm": 3, "path.place_mm": 3, "render.gradient": 2, "tracker.smr_offset_mm": 3,
-    "tracker.rzyx_deg": 3, "tracker.translation_mm": 3,
+    "tracker.rzyx_deg": 3, "tracker.translation_mm": 3, "robot.base_position_mm": 3, "robot.base_rzyx_deg": 3,
+    "robot.board_offset_mm": 3, "robot.board_rzyx_deg": 3,
 }
 
 
@@ -278,7 +297,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | None = None,
                    burst: int | None = None, path: str | None = None,
-                   image_size: tuple[int, int] | None = None) -> Scenario:
+                   image_size: tuple[int, int] | None = None, robot: bool | None = None) -> Scenario:
     """A copy of `s` with the CLI's overrides applied.
 
     `image_size` (w, h) keeps the field of view: the pixel pitch, explicit focal lengths and the
@@ -294,6 +313,8 @@ def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | No
         d["burst"]["frames"] = burst
     if path is not None:
         d["path"]["kind"] = path
+    if robot is not None:
+        d["robot"]["enabled"] = robot
     if image_size is not None:
         w, h = image_size
         scale = w / d["camera"]["width_px"]

@@ -1,0 +1,605 @@
+"""Eye-to-hand hand-eye calibration: the camera in the robot base frame from the robot's own poses.
+
+Frames (mm): robot base, flange (tool0), board (OpenCV object points), camera (OpenCV). Per stop i the
+robot reports ``base_from_flange_i`` and the camera sees ``cam_from_board_i``; the unknowns are the
+fixed ``base_from_cam`` (where the camera is) and ``flange_from_board`` (where the board sits on the
+flange), linked by
+
+    base_from_cam · cam_from_board_i = base_from_flange_i · flange_from_board        (AX = ZB)
+
+Solution, in order:
+
+1. Every closed-form solver OpenCV has: ``calibrateRobotWorldHandEye`` (Shah, Li) on the inverted
+   chain board_from_cam_i · cam_from_base = board_from_flange · flange_from_base_i, and
+   ``calibrateHandEye`` (Tsai, Park, Horaud, Andreff, Daniilidis) on the eye-to-hand inversion
+   (gripper poses flange_from_base_i, target poses cam_from_board_i → base_from_cam; flange_from_board
+   is then the rotation-averaged flange_from_base_i · base_from_cam · cam_from_board_i). A solver that
+   raises or returns a non-finite or improper rotation is reported as failed, with the reason; one
+   whose board-centre error exceeds `OUTLIER_FACTOR` × the best one's + 1 mm is an outlier.
+2. One nonlinear refinement of both transforms (12 parameters: a rotation perturbation and a
+   translation of each) over the reprojection error of every corner of every stop — scipy
+   ``least_squares``, robust ``soft_l1`` loss with a scale of `F_SCALE_PX` px, intrinsics fixed —
+   started from the closed-form result with the smallest board-centre error. Without detected
+   corners (an imported calibration, the CLI), the corners are the board's object points projected
+   through the camera's own per-stop pose, so the cost is the pose misfit measured in pixels.
+
+Detection error in the robot base frame, per stop: the board centre c (mean of p1…p4, board frame)
+seen by the camera, base_from_cam · cam_from_board_i · c, minus where the robot puts it,
+base_from_flange_i · flange_from_board · c. Ex, Ey, Ez = mean |e| per base axis, overall = mean ‖e‖,
+RMS = √(mean ‖e‖²), max. Leave-one-stop-out: the refinement re-solved without the stop's residuals,
+by one Gauss–Newton step from the full solution (`loo="one_step"`, exact to first order; the test
+suite compares it with full re-solves, `loo="exact"`), then the stop predicted; `loo_overall_mm` is
+the mean of those ‖e‖. The spread of the leave-one-out solutions is the jackknife standard deviation
+of base_from_cam (rotation deg, translation mm), which — unlike the pixel covariance — holds when the
+robot's errors, correlated over all corners of a stop, dominate.
+
+The refinement is the maximum-likelihood solution when the camera's corner noise dominates the
+robot's; where the robot's repeatability dominates, the reprojection optimum is not the base-frame
+optimum and the reported error exceeds what the noise alone implies (simulated, 30 stops: +20 % at
+0.03 mm / 0.005° robot noise and 0.05 px corners, +48 % with noiseless corners; within 5 % at the
+default 0.01 mm / 0.002° and 0.05 px).
+
+Diagnostics: the solvers' spread (largest pairwise rotation angle, deg, and translation distance, mm,
+of base_from_cam among healthy solvers), the order spread (the whole solution re-run with the stops
+shuffled, largest change of base_from_cam, mm and deg), the rotation diversity (largest angle of the
+relative rotation between two stops' flange orientations, deg; below `MIN_DIVERSITY_DEG` the
+problem is poorly observable — pure translations leave the rotation about their direction free —
+and a warning says so) with the spread of the relative rotation axes, and the condition number of
+the refinement's Jacobian (columns scaled to unit norm).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vantage.errors import InvalidInputError
+
+Mat4 = NDArray[np.float64]
+#: name → (OpenCV function family, method constant)
+SOLVERS: dict[str, tuple[str, int]] = {
+    "shah": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
+    "li": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI),
+    "tsai": ("hand_eye", cv2.CALIB_HAND_EYE_TSAI),
+    "park": ("hand_eye", cv2.CALIB_HAND_EYE_PARK),
+    "horaud": ("hand_eye", cv2.CALIB_HAND_EYE_HORAUD),
+    "andreff": ("hand_eye", cv2.CALIB_HAND_EYE_ANDREFF),
+    "daniilidis": ("hand_eye", cv2.CALIB_HAND_EYE_DANIILIDIS),
+}
+MIN_STOPS = 3
+#: Relative flange rotations below this (deg) leave hand-eye poorly observable.
+MIN_DIVERSITY_DEG = 30.0
+#: Relative rotation axes all within this angle (deg) of each other: the rotations share one axis.
+MIN_AXIS_SPREAD_DEG = 10.0
+#: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
+F_SCALE_PX = 1.0
+OUTLIER_FACTOR = 10.0
+#: Column-scaled Jacobian condition numbers above this mean some combination of the 12 parameters is
+#: barely constrained by the data.
+MAX_CONDITION = 1e4
+DEFAULT_SHUFFLES = 3
+
+
+def rigid(R: ArrayLike, t: ArrayLike) -> Mat4:
+    """4×4 transform from a 3×3 rotation and a (3,) translation, mm."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64)
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert(T: ArrayLike) -> Mat4:
+    """Inverse of a rigid 4×4 transform (or a stack (n, 4, 4))."""
+    T = np.asarray(T, dtype=np.float64)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
+    """Angle, deg, of the rotation R_a·R_bᵀ."""
+    d = np.asarray(R_a) @ np.asarray(R_b).T
+    return math.degrees(math.acos(float(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _is_rotation(R: NDArray[np.float64], tol: float = 1e-6) -> bool:
+    return bool(np.all(np.isfinite(R)) and np.allclose(R @ R.T, np.eye(3), atol=tol)
+                and abs(np.linalg.det(R) - 1.0) < tol)
+
+
+def _project_to_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Nearest proper rotation (Frobenius) to a 3×3 matrix, e.g. a mean of rotations."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt
+
+
+@dataclass(frozen=True)
+class SolverResult:
+    """One closed-form solver's answer (`ok`), or why it failed (`reason`). Transforms 4×4, mm;
+    `overall_mm`: the mean board-centre error (base frame, mm) its pair of transforms leaves."""
+
+    name: str
+    ok: bool
+    reason: str | None = None
+    base_from_cam: Mat4 | None = None
+    flange_from_board: Mat4 | None = None
+    overall_mm: float | None = None
+    outlier: bool = False
+
+
+@dataclass(frozen=True)
+class HandEyeResult:
+    """The refined hand-eye calibration of one camera location and its diagnostics (module docstring).
+
+    `base_from_cam`, `flange_from_board` (4, 4), mm. `errors_mm` (n, 3): per stop, camera-predicted
+    minus robot-predicted board centre, base frame, mm. `loo_errors_mm` (n,): ‖e‖ of each stop under
+    the solution without it (None for fewer than `MIN_STOPS` + 1 stops). `sd_rotation_deg`,
+    `sd_translation_mm` (3,): jackknife standard deviation of base_from_cam (None without LOO).
+    """
+
+    stops: tuple[str, ...]
+    base_from_cam: Mat4
+    flange_from_board: Mat4
+    method: str
+    start: str
+    solvers: dict[str, SolverResult]
+    errors_mm: NDArray[np.float64]
+    loo_errors_mm: NDArray[np.float64] | None
+    reprojection_rms_px: float
+    jacobian_condition: float
+    sd_rotation_deg: float | None
+    sd_translation_mm: NDArray[np.float64] | None
+    solver_spread_deg: float | None
+    solver_spread_mm: float | None
+    order_spread_deg: float | None
+    order_spread_mm: float | None
+    rotation_diversity_deg: float
+    rotation_axis_spread_deg: float | None
+    corners_source: str
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def norms_mm(self) -> NDArray[np.float64]:
+        return np.linalg.norm(self.errors_mm, axis=1)
+
+    @property
+    def ex_mm(self) -> float:
+        return float(np.mean(np.abs(self.errors_mm[:, 0])))
+
+    @property
+    def ey_mm(self) -> float:
+        return float(np.mean(np.abs(self.errors_mm[:, 1])))
+
+    @property
+    def ez_mm(self) -> float:
+        return float(np.mean(np.abs(self.errors_mm[:, 2])))
+
+    @property
+    def overall_mm(self) -> float:
+        """Mean ‖e‖, mm."""
+        return float(np.mean(self.norms_mm))
+
+    @property
+    def rms_mm(self) -> float:
+        return float(np.sqrt(np.mean(self.norms_mm**2)))
+
+    @property
+    def max_mm(self) -> float:
+        return float(np.max(self.norms_mm))
+
+    @property
+    def loo_overall_mm(self) -> float | None:
+        return None if self.loo_errors_mm is None else float(np.mean(self.loo_errors_mm))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: 4×4 matrices in mm, angles deg, per-stop errors, solvers with status."""
+        solvers: dict[str, Any] = {}
+        for name, s in self.solvers.items():
+            entry: dict[str, Any] = {"ok": s.ok, "reason": s.reason, "outlier": s.outlier}
+            if s.ok and s.base_from_cam is not None and s.flange_from_board is not None:
+                entry.update(
+                    base_from_cam=s.base_from_cam.tolist(), flange_from_board=s.flange_from_board.tolist(),
+                    overall_mm=s.overall_mm,
+                    rotation_to_refined_deg=rotation_angle_deg(s.base_from_cam[:3, :3], self.base_from_cam[:3, :3]),
+                    translation_to_refined_mm=float(np.linalg.norm(s.base_from_cam[:3, 3] - self.base_from_cam[:3, 3])),
+                )
+            solvers[name] = entry
+        per_stop = [
+            {"stop": s, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
+             "norm_mm": float(np.linalg.norm(e)),
+             "loo_mm": None if self.loo_errors_mm is None else float(self.loo_errors_mm[i])}
+            for i, (s, e) in enumerate(zip(self.stops, self.errors_mm, strict=True))
+        ]
+        return {
+            "base_from_cam": self.base_from_cam.tolist(), "flange_from_board": self.flange_from_board.tolist(),
+            "method": self.method, "start": self.start, "solvers": solvers, "n_stops": len(self.stops),
+            "ex_mm": self.ex_mm, "ey_mm": self.ey_mm, "ez_mm": self.ez_mm, "overall_mm": self.overall_mm,
+            "rms_mm": self.rms_mm, "max_mm": self.max_mm, "loo_overall_mm": self.loo_overall_mm,
+            "base_from_cam_sd": None if self.sd_translation_mm is None else {
+                "rotation_deg": self.sd_rotation_deg, "translation_mm": self.sd_translation_mm.tolist(),
+                "method": "jackknife over the leave-one-stop-out solutions"},
+            "reprojection_rms_px": self.reprojection_rms_px, "jacobian_condition": self.jacobian_condition,
+            "solver_spread_deg": self.solver_spread_deg, "solver_spread_mm": self.solver_spread_mm,
+            "order_spread_deg": self.order_spread_deg, "order_spread_mm": self.order_spread_mm,
+            "rotation_diversity_deg": self.rotation_diversity_deg,
+            "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
+            "corners": self.corners_source, "per_stop": per_stop, "warnings": list(self.warnings),
+        }
+
+
+# --- closed-form solvers -----------------------------------------------------------------------------------
+
+
+def _average_flange_from_board(flange_from_base: NDArray[np.float64], base_from_cam: Mat4,
+                               cam_from_board: NDArray[np.float64]) -> Mat4:
+    X = flange_from_base @ base_from_cam @ cam_from_board
+    return rigid(_project_to_rotation(X[:, :3, :3].sum(axis=0)), X[:, :3, 3].mean(axis=0))
+
+
+def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64]) -> tuple[
+        Mat4, Mat4]:
+    """(base_from_cam, flange_from_board) of one OpenCV solver; raises on failure (any exception)."""
+    family, method = SOLVERS[name]
+    flange_from_base = invert(base_from_flange)
+    if family == "robot_world":
+        board_from_cam = invert(cam_from_board)
+        R_cb, t_cb, R_bf, t_bf = cv2.calibrateRobotWorldHandEye(
+            list(board_from_cam[:, :3, :3]), list(board_from_cam[:, :3, 3:]),
+            list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]), method=method)
+        cam_from_base = rigid(R_cb, t_cb)
+        board_from_flange = rigid(R_bf, t_bf)
+        base_from_cam, flange_from_board = invert(cam_from_base), invert(board_from_flange)
+    else:
+        R, t = cv2.calibrateHandEye(list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]),
+                                    list(cam_from_board[:, :3, :3]), list(cam_from_board[:, :3, 3:]), method=method)
+        base_from_cam = rigid(R, t)
+        flange_from_board = _average_flange_from_board(flange_from_base, base_from_cam, cam_from_board)
+    for label, T in (("base_from_cam", base_from_cam), ("flange_from_board", flange_from_board)):
+        if not np.all(np.isfinite(T)):
+            raise ValueError(f"{label} is not finite")
+        if not _is_rotation(T[:3, :3], 1e-4):
+            raise ValueError(f"{label} has no proper rotation (det {np.linalg.det(T[:3, :3]):.3g})")
+    return base_from_cam, flange_from_board
+
+
+def centre_errors(base_from_cam: Mat4, flange_from_board: Mat4, base_from_flange: NDArray[np.float64],
+                  cam_from_board: NDArray[np.float64], centre_board_mm: ArrayLike) -> NDArray[np.float64]:
+    """(n, 3) base-frame error per stop, mm: base_from_cam·cam_from_board_i·c − base_from_flange_i·flange_from_board·c.
+
+    `base_from_flange`, `cam_from_board` (n, 4, 4) mm; `centre_board_mm` (3,) the board point c (board frame)."""
+    c = np.append(np.asarray(centre_board_mm, dtype=np.float64).reshape(3), 1.0)
+    seen = np.einsum("ij,njk,k->ni", base_from_cam, cam_from_board, c)
+    robot = np.einsum("nij,jk,k->ni", base_from_flange, flange_from_board, c)
+    return (seen - robot)[:, :3]
+
+
+def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64],
+                centre_board_mm: ArrayLike, solvers: tuple[str, ...] = tuple(SOLVERS)) -> dict[str, SolverResult]:
+    """Every solver's (base_from_cam, flange_from_board) with its mean board-centre error, or its failure."""
+    out: dict[str, SolverResult] = {}
+    for name in solvers:
+        try:
+            with np.errstate(all="ignore"):
+                B, X = _run_solver(name, base_from_flange, cam_from_board)
+            err = centre_errors(B, X, base_from_flange, cam_from_board, centre_board_mm)
+            overall = float(np.mean(np.linalg.norm(err, axis=1)))
+            if not math.isfinite(overall):
+                raise ValueError("the board-centre error is not finite")
+            out[name] = SolverResult(name, True, None, B, X, overall)
+        except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
+            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            out[name] = SolverResult(name, False, f"{type(exc).__name__}: {msg}"[:300])
+    healthy = [s for s in out.values() if s.ok]
+    if healthy:
+        best = min(s.overall_mm for s in healthy)  # type: ignore[type-var]
+        for name, s in list(out.items()):
+            if s.ok and s.overall_mm > OUTLIER_FACTOR * best + 1.0:  # type: ignore[operator]
+                out[name] = SolverResult(name, True, f"implausible: board-centre error {s.overall_mm:.4g} mm, the "
+                                         f"best solver's {best:.4g} mm", s.base_from_cam, s.flange_from_board,
+                                         s.overall_mm, outlier=True)
+    return out
+
+
+# --- refinement over the corners' reprojection ----------------------------------------------------------------
+
+
+@dataclass
+class _Problem:
+    """The refinement's data: base_from_flange F (n, 4, 4), object points P (N, 3) mm, observed corners
+    (n, N, 2) px, K, dist; a start (B0, X0). Parameters x (12,): ω_B, δt_B, ω_X, δt_X with
+    B = [R_B0·Rod(ω_B) | t_B0 + δt_B], X likewise."""
+
+    F: NDArray[np.float64]
+    P: NDArray[np.float64]
+    observed: NDArray[np.float64]
+    K: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    B0: Mat4
+    X0: Mat4
+
+    def transforms(self, x: NDArray[np.float64]) -> tuple[Mat4, Mat4]:
+        B = rigid(self.B0[:3, :3] @ cv2.Rodrigues(x[0:3])[0], self.B0[:3, 3] + x[3:6])
+        X = rigid(self.X0[:3, :3] @ cv2.Rodrigues(x[6:9])[0], self.X0[:3, 3] + x[9:12])
+        return B, X
+
+    def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        """(m, 12) forward differences of `residuals`, all 12 perturbations projected in one batch."""
+        F = self.F if rows is None else self.F[rows]
+        steps = np.array([1e-6] * 3 + [1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3)  # rad, mm
+        poses = []
+        for j in range(12):
+            xj = x.copy()
+            xj[j] += steps[j]
+            B, X = self.transforms(xj)
+            poses.append(invert(B) @ F @ X)
+        B, X = self.transforms(x)
+        base = project_corners(invert(B) @ F @ X, self.P, self.K, self.dist)
+        moved = project_corners(np.concatenate(poses), self.P, self.K, self.dist).reshape(12, *base.shape)
+        return ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
+
+    def residuals(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        B, X = self.transforms(x)
+        F = self.F if rows is None else self.F[rows]
+        obs = self.observed if rows is None else self.observed[rows]
+        return (project_corners(invert(B) @ F @ X, self.P, self.K, self.dist) - obs).ravel()
+
+
+def project_points(p_cam_mm: ArrayLike, K: ArrayLike, dist: ArrayLike) -> NDArray[np.float64]:
+    """(..., 2) px of camera-frame points (..., 3) mm through K and OpenCV distortion (k1 k2 p1 p2 [k3 [k4 k5
+    k6]]): the model of cv2.projectPoints, vectorised in numpy (longer models go to OpenCV)."""
+    p = np.asarray(p_cam_mm, dtype=np.float64)
+    Km = np.asarray(K, dtype=np.float64)
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    if d.size not in (0, 4, 5, 8):
+        uv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), Km, d)
+        return uv.reshape(*p.shape[:-1], 2)
+    k = np.zeros(8)
+    k[:d.size] = d
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
+    x = p[..., 0] / p[..., 2]
+    y = p[..., 1] / p[..., 2]
+    r2 = x * x + y * y
+    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+    xy2 = 2 * x * y
+    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
+    return np.stack([Km[0, 0] * xd + Km[0, 1] * yd + Km[0, 2], Km[1, 1] * yd + Km[1, 2]], axis=-1)
+
+
+def project_corners(cam_from_board: NDArray[np.float64], object_points_mm: ArrayLike, K: ArrayLike,
+                    dist: ArrayLike) -> NDArray[np.float64]:
+    """(n, N, 2) px: the board's (N, 3) object points (mm) through each (n, 4, 4) cam_from_board pose."""
+    P = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(cam_from_board, dtype=np.float64)
+    # X_cam = R·X_board + t for every pose in one (N, 3) @ (3, 3n) product (a batched 3 × 3 matmul is slower).
+    pts = (P @ T[:, :3, :3].reshape(-1, 3).T).reshape(len(P), len(T), 3).transpose(1, 0, 2)
+    return project_points(pts + T[:, None, :3, 3], K, dist)
+
+
+def _refine(problem: _Problem, x0: NDArray[np.float64] | None = None, rows: NDArray[np.bool_] | None = None) -> Any:
+    from scipy.optimize import least_squares  # here: scipy.optimize costs every importer ≈ 50 MB
+
+    return least_squares(problem.residuals, np.zeros(12) if x0 is None else x0, jac=problem.jacobian, args=(rows,),
+                         loss="soft_l1", f_scale=F_SCALE_PX, x_scale="jac", method="trf", tr_solver="lsmr",
+                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+
+
+def _loo_one_step(problem: _Problem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
+                  n: int, per_stop: int) -> list[NDArray[np.float64]]:
+    """Parameters without each stop: one Gauss–Newton step from x with that stop's rows removed."""
+    H = J.T @ J
+    g = J.T @ r
+    out = []
+    for i in range(n):
+        sl = slice(i * per_stop, (i + 1) * per_stop)
+        Ji, ri = J[sl], r[sl]
+        Hi = H - Ji.T @ Ji
+        gi = g - Ji.T @ ri
+        out.append(x - np.linalg.lstsq(Hi, gi, rcond=None)[0])
+    return out
+
+
+def _diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
+    """(largest relative rotation angle, deg; largest angle between relative-rotation axes of the pairs
+    that turn more than 2°, deg, sign-free, or None) over the (n, 3, 3) flange rotations."""
+    i, j = np.triu_indices(len(R), 1)
+    if i.size == 0:
+        return 0.0, None
+    rel = np.swapaxes(R[i], 1, 2) @ R[j]
+    angle = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    axis = np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], axis=1)
+    turning = (np.degrees(angle) > 2.0) & (angle < np.pi - 1e-3)  # near 180° the skew part loses the axis
+    spread = None
+    if np.count_nonzero(turning) >= 2:
+        A = axis[turning] / np.linalg.norm(axis[turning], axis=1, keepdims=True)
+        spread = math.degrees(math.acos(float(np.clip(np.abs(A @ A.T), 0.0, 1.0).min())))
+    return float(np.degrees(angle.max())), spread
+
+
+def _spread(transforms: list[Mat4]) -> tuple[float, float]:
+    """(largest pairwise rotation angle, deg; largest pairwise translation distance, mm)."""
+    deg = mm = 0.0
+    for a, b in itertools.combinations(transforms, 2):
+        deg = max(deg, rotation_angle_deg(a[:3, :3], b[:3, :3]))
+        mm = max(mm, float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
+    return deg, mm
+
+
+def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float64]:
+    a = np.asarray(T, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1:] != (4, 4) or (n is not None and len(a) != n):
+        raise InvalidInputError(f"{name} must be ({n or 'n'}, 4, 4) transforms, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=(1, 2)))[0])
+        raise InvalidInputError(f"{name}: transform {bad} contains NaN or inf")
+    for i, R in enumerate(a[:, :3, :3]):
+        if not _is_rotation(R, 1e-5):
+            raise InvalidInputError(f"{name}: transform {i} has no proper rotation (RRᵀ ≠ I or det ≠ 1)")
+    return a
+
+
+def _solve_once(F: NDArray[np.float64], C: NDArray[np.float64], observed: NDArray[np.float64], P: NDArray[np.float64],
+                K: NDArray[np.float64], dist: NDArray[np.float64], centre: NDArray[np.float64],
+                solvers: tuple[str, ...]) -> tuple[dict[str, SolverResult], str, _Problem, Any]:
+    found = closed_form(F, C, centre, solvers)
+    healthy = [s for s in found.values() if s.ok and not s.outlier]
+    if not healthy:
+        reasons = "; ".join(f"{s.name}: {s.reason}" for s in found.values())
+        raise InvalidInputError(f"every hand-eye solver failed ({reasons})")
+    best = min(healthy, key=lambda s: s.overall_mm)  # type: ignore[arg-type, return-value]
+    problem = _Problem(F, P, observed, K, dist, best.base_from_cam, best.flange_from_board)  # type: ignore[arg-type]
+    return found, best.name, problem, _refine(problem)
+
+
+def solve_hand_eye(
+    stops: list[str] | tuple[str, ...],
+    base_from_flange: ArrayLike,
+    cam_from_board: ArrayLike,
+    object_points_mm: ArrayLike,
+    K: ArrayLike,
+    dist: ArrayLike,
+    centre_board_mm: ArrayLike,
+    image_points_px: ArrayLike | None = None,
+    *,
+    solvers: tuple[str, ...] = tuple(SOLVERS),
+    shuffles: int = DEFAULT_SHUFFLES,
+    loo: Literal["one_step", "exact"] = "one_step",
+    seed: int = 0,
+) -> HandEyeResult:
+    """Hand-eye calibration of one eye-to-hand camera (module docstring).
+
+    `stops` (n,) ids; `base_from_flange` (n, 4, 4) the robot's flange poses, base frame, mm;
+    `cam_from_board` (n, 4, 4) the camera's board poses (OpenCV camera frame, mm); `object_points_mm`
+    (N, 3) board frame; `K` (3, 3) px and `dist` (OpenCV order) the camera's intrinsics, held fixed;
+    `centre_board_mm` (3,) the board point whose error is reported (the board centre);
+    `image_points_px` (n, N, 2) detected corners in the object points' order, or None to use the
+    poses' own projections. `shuffles` re-runs with the stops in seeded random orders (0: none).
+    Raises `InvalidInputError` for fewer than `MIN_STOPS` stops, mismatched shapes, NaN or improper
+    rotations, or when every solver fails.
+    """
+    names = tuple(str(s) for s in stops)
+    n = len(names)
+    if n < MIN_STOPS:
+        raise InvalidInputError(f"hand-eye calibration needs at least {MIN_STOPS} stops with a robot pose and a "
+                                f"board pose, got {n}")
+    if len(set(names)) != n:
+        raise InvalidInputError(f"stop ids must be unique, got {list(names)}")
+    F = _as_stack("base_from_flange", base_from_flange, n)
+    C = _as_stack("cam_from_board", cam_from_board, n)
+    P = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
+    Km = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    centre = np.asarray(centre_board_mm, dtype=np.float64).reshape(3)
+    unknown = [s for s in solvers if s not in SOLVERS]
+    if unknown:
+        raise InvalidInputError(f"unknown hand-eye solver(s) {unknown}; known: {', '.join(SOLVERS)}")
+    if image_points_px is None:
+        observed, source = project_corners(C, P, Km, d), "projected from the camera's board poses"
+    else:
+        observed = np.asarray(image_points_px, dtype=np.float64)
+        if observed.shape != (n, len(P), 2):
+            raise InvalidInputError(f"image points must be ({n}, {len(P)}, 2) px, got {observed.shape}")
+        if not np.all(np.isfinite(observed)):
+            raise InvalidInputError("image points contain NaN or inf")
+        source = "detected"
+
+    found, start, problem, res = _solve_once(F, C, observed, P, Km, d, centre, solvers)
+    warnings: list[str] = []
+    refined = bool(np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.jac)))
+    x = res.x if refined else np.zeros(12)
+    if not refined:
+        warnings.append(f"the refinement failed ({res.message}); the {start} solution is reported")
+    elif not res.success:
+        warnings.append(f"the refinement stopped before converging ({res.message})")
+    B, X = problem.transforms(x)
+    method = "refined" if refined else start
+    r = problem.residuals(x)
+    J = res.jac if refined else np.zeros((r.size, 12))
+    col = np.linalg.norm(J, axis=0)
+    Jn = J / np.where(col > 0, col, 1.0)
+    ev = np.linalg.eigvalsh(Jn.T @ Jn)  # = squared singular values; 12×12 instead of an SVD of (m, 12)
+    condition = float(math.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else math.inf
+    errors = centre_errors(B, X, F, C, centre)
+
+    loo_err = sd_rot = sd_t = None
+    if n > MIN_STOPS and refined:
+        per_stop = len(P) * 2
+        if loo == "exact":
+            params = []
+            for i in range(n):
+                keep = np.arange(n) != i
+                params.append(_refine(problem, x, keep).x)
+        else:
+            params = _loo_one_step(problem, x, J, problem.residuals(x) * _robust_weights(r), n, per_stop)
+        loo_err = np.empty(n)
+        Bs = []
+        for i, p in enumerate(params):
+            Bi, Xi = problem.transforms(p)
+            Bs.append(Bi)
+            loo_err[i] = float(np.linalg.norm(centre_errors(Bi, Xi, F[i:i + 1], C[i:i + 1], centre)[0]))
+        rots = [cv2.Rodrigues(Bi[:3, :3] @ B[:3, :3].T)[0].ravel() for Bi in Bs]
+        rv = np.array(rots)
+        tv = np.array([Bi[:3, 3] for Bi in Bs])
+        jack = (n - 1) / n
+        sd_rot = math.degrees(math.sqrt(jack * float(np.sum((rv - rv.mean(axis=0)) ** 2))))
+        sd_t = np.sqrt(jack * np.sum((tv - tv.mean(axis=0)) ** 2, axis=0))
+
+    healthy = [s.base_from_cam for s in found.values() if s.ok and not s.outlier]
+    s_deg, s_mm = _spread(healthy) if len(healthy) >= 2 else (None, None)  # type: ignore[arg-type]
+    o_deg = o_mm = None
+    if shuffles > 0:
+        rng = np.random.default_rng(seed)
+        o_deg = o_mm = 0.0
+        for _ in range(shuffles):
+            order = rng.permutation(n)
+            try:  # the whole solution again in this order: the start solver, then the refinement
+                _, _, prob_k, res_k = _solve_once(F[order], C[order], observed[order], P, Km, d, centre, (start,))
+            except InvalidInputError:
+                continue
+            Bk, _ = prob_k.transforms(res_k.x)
+            o_deg = max(o_deg, rotation_angle_deg(Bk[:3, :3], B[:3, :3]))
+            o_mm = max(o_mm, float(np.linalg.norm(Bk[:3, 3] - B[:3, 3])))
+    diversity, axis_spread = _diversity(F[:, :3, :3])
+
+    failed = [s.name for s in found.values() if not s.ok]
+    outliers = [s.name for s in found.values() if s.outlier]
+    if failed:
+        warnings.append(f"solver(s) {', '.join(failed)} failed; the refinement starts from {start}")
+    if outliers:
+        warnings.append(f"solver(s) {', '.join(outliers)} gave implausible results (left out of the spread)")
+    if diversity < MIN_DIVERSITY_DEG:
+        warnings.append(f"rotation diversity {diversity:.3g}° < {MIN_DIVERSITY_DEG:g}°: the flange barely turns "
+                        "between stops, and hand-eye calibration is unobservable from pure translations; turn the "
+                        "flange by 30° or more about at least two different axes")
+    elif axis_spread is not None and axis_spread < MIN_AXIS_SPREAD_DEG:
+        warnings.append(f"the relative rotations all turn about nearly one axis (spread {axis_spread:.3g}°); the "
+                        "translation along it is poorly determined: turn about a second axis too")
+    if condition > MAX_CONDITION:
+        warnings.append(f"the refinement's Jacobian is ill-conditioned ({condition:.3g} > {MAX_CONDITION:g}): some "
+                        "combination of the camera and board placement is barely constrained by these stops")
+    if n < 6:
+        warnings.append(f"only {n} stops: the leave-one-out error and the spreads rest on few samples")
+    rms_px = float(np.sqrt(np.mean(r**2)))
+    return HandEyeResult(
+        stops=names, base_from_cam=B, flange_from_board=X, method=method, start=start, solvers=found,
+        errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px, jacobian_condition=condition,
+        sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
+        order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
+        rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings))
+
+
+def _robust_weights(r: NDArray[np.float64]) -> NDArray[np.float64]:
+    """√ρ'(z) of soft_l1 at each residual (z = (r/f)²): the factor scipy applies to residuals and Jacobian rows."""
+    z = (r / F_SCALE_PX) ** 2
+    return (1.0 + z) ** -0.25

@@ -1,0 +1,258 @@
+"""Robot flange poses (`robot.csv`): the rotation conventions robot controllers write, and the parser.
+
+A row per robot stop gives **base_from_flange** — the flange (tool0) frame in the robot base frame:
+``X_base = R · X_flange + t``, t = (x_mm, y_mm, z_mm) in mm. The rotation R is written in the
+convention declared in session.json (``"robot": {"rotation": ...}``); the columns after ``z_mm``:
+
+================  ==========================  ==================================================================
+rotation          columns                     R
+================  ==========================  ==================================================================
+axis_angle_rad    rx_rad, ry_rad, rz_rad      rotation vector (axis × angle, rad), R = Rodrigues(r) — UR
+axis_angle_deg    rx_deg, ry_deg, rz_deg      the same vector in degrees
+quat_wxyz         qw, qx, qy, qz              unit quaternion, scalar first — ABB (q1..q4)
+quat_xyzw         qx, qy, qz, qw              unit quaternion, scalar last (ROS, scipy)
+euler_zyx_deg     a_deg, b_deg, c_deg         intrinsic Z-Y'-X'': R = Rz(A)·Ry(B)·Rx(C) — KUKA A, B, C
+euler_xyz_deg     w_deg, p_deg, r_deg         fixed axes X, then Y, then Z: R = Rz(R)·Ry(P)·Rx(W) — Fanuc W, P, R
+================  ==========================  ==================================================================
+
+KUKA's and Fanuc's matrices are the same product Rz·Ry·Rx; they differ in the order of the columns
+(KUKA names the Z angle first, Fanuc the X angle). Stop ids are compared as text (``07`` ≠ ``7``).
+
+Every error is an `InvalidInputError` naming the file and the line (the header is line 1): a missing
+column, an empty or repeated stop, a non-finite number, a quaternion whose norm is off 1 by more than
+`QUATERNION_TOLERANCE`, angles that look like degrees where radians were declared (a rotation vector
+longer than 2π) or like radians where degrees were declared (every angle within ±π), positions that
+look like metres, stops that match no image (`check_stops`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, get_args
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vantage.core.rotation import matrix_from_zyx, zyx_from_matrix
+from vantage.core.tables import METRE_ABS_LIMIT_MM, _number, _read_rows, looks_like_metres
+from vantage.errors import InvalidInputError
+
+Rotation = Literal["axis_angle_rad", "axis_angle_deg", "quat_wxyz", "quat_xyzw", "euler_zyx_deg", "euler_xyz_deg"]
+ROTATIONS: tuple[str, ...] = get_args(Rotation)
+POSITION_COLUMNS = ("stop", "x_mm", "y_mm", "z_mm")
+ROTATION_COLUMNS: dict[str, tuple[str, ...]] = {
+    "axis_angle_rad": ("rx_rad", "ry_rad", "rz_rad"),
+    "axis_angle_deg": ("rx_deg", "ry_deg", "rz_deg"),
+    "quat_wxyz": ("qw", "qx", "qy", "qz"),
+    "quat_xyzw": ("qx", "qy", "qz", "qw"),
+    "euler_zyx_deg": ("a_deg", "b_deg", "c_deg"),
+    "euler_xyz_deg": ("w_deg", "p_deg", "r_deg"),
+}
+#: Which controllers write which convention (README "Robot poses").
+CONTROLLERS: dict[str, str] = {
+    "axis_angle_rad": "Universal Robots (rotation vector Rx, Ry, Rz in rad; positions in m on the pendant)",
+    "axis_angle_deg": "rotation vector in degrees",
+    "quat_wxyz": "ABB (q1, q2, q3, q4 = w, x, y, z)",
+    "quat_xyzw": "ROS geometry_msgs, scipy",
+    "euler_zyx_deg": "KUKA (A, B, C: about Z, then the new Y, then the new X, deg)",
+    "euler_xyz_deg": "Fanuc (W, P, R: about the fixed X, then fixed Y, then fixed Z, deg)",
+}
+#: A quaternion may deviate from unit norm by this much (rounding of 4–6 printed decimals).
+QUATERNION_TOLERANCE = 1e-3
+
+
+def _check_rotation_name(rotation: str) -> None:
+    if rotation not in ROTATION_COLUMNS:
+        raise InvalidInputError(f"robot rotation {rotation!r} is not one of {', '.join(ROTATIONS)}")
+
+
+def _quat_matrix(w: float, x: float, y: float, z: float) -> NDArray[np.float64]:
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotation_matrix(rotation: str, values: ArrayLike) -> NDArray[np.float64]:
+    """3×3 rotation of one row's rotation cells `values` (3 or 4 numbers, in the column order of
+    `ROTATION_COLUMNS[rotation]`, units as the convention says). Quaternions are normalised."""
+    _check_rotation_name(rotation)
+    v = [float(x) for x in np.asarray(values, dtype=np.float64).ravel()]
+    if len(v) != len(ROTATION_COLUMNS[rotation]):
+        raise InvalidInputError(f"rotation {rotation} takes {len(ROTATION_COLUMNS[rotation])} numbers, got {len(v)}")
+    if rotation == "axis_angle_rad":
+        return cv2.Rodrigues(np.array(v))[0]
+    if rotation == "axis_angle_deg":
+        return cv2.Rodrigues(np.radians(v))[0]
+    if rotation == "quat_wxyz":
+        return _quat_matrix(*v)
+    if rotation == "quat_xyzw":
+        return _quat_matrix(v[3], v[0], v[1], v[2])
+    if rotation == "euler_zyx_deg":  # KUKA: A about Z, B about Y', C about X''
+        a, b, c = np.radians(v)
+        return matrix_from_zyx(a, b, c)
+    w, p, r = np.radians(v)  # Fanuc: W about fixed X, P about fixed Y, R about fixed Z
+    return matrix_from_zyx(r, p, w)
+
+
+def rotation_values(rotation: str, R: ArrayLike) -> list[float]:
+    """The cells of `rotation` that encode the 3×3 rotation `R` (inverse of `rotation_matrix`).
+
+    Quaternions come out with w ≥ 0; Euler angles with the middle angle in [−90°, 90°].
+    """
+    _check_rotation_name(rotation)
+    m = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    if rotation in ("axis_angle_rad", "axis_angle_deg"):
+        r = cv2.Rodrigues(m)[0].ravel()
+        return (np.degrees(r) if rotation == "axis_angle_deg" else r).tolist()
+    if rotation in ("quat_wxyz", "quat_xyzw"):
+        w, x, y, z = _quat_from_matrix(m)
+        return [w, x, y, z] if rotation == "quat_wxyz" else [x, y, z, w]
+    alpha, beta, gamma = np.degrees(zyx_from_matrix(m))
+    return [alpha, beta, gamma] if rotation == "euler_zyx_deg" else [gamma, beta, alpha]
+
+
+def _quat_from_matrix(m: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """(w, x, y, z), w ≥ 0, of a rotation matrix (Shepperd's method: the largest diagonal term first)."""
+    t = np.trace(m)
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
+    sign = -1.0 if q[0] < 0 else 1.0
+    return tuple(float(sign * c) for c in q)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class RobotPoses:
+    """Flange poses per stop: `stops` (n,), `base_from_flange` (n, 4, 4) with translation in mm,
+    `lines` (n,) the file line of each stop, `rotation` the convention the file was written in."""
+
+    source: str
+    rotation: str
+    stops: tuple[str, ...]
+    base_from_flange: NDArray[np.float64]
+    lines: tuple[int, ...]
+
+    def by_stop(self) -> dict[str, NDArray[np.float64]]:
+        """stop → base_from_flange (4, 4), mm."""
+        return {s: self.base_from_flange[i] for i, s in enumerate(self.stops)}
+
+
+def header_for(rotation: str) -> tuple[str, ...]:
+    """The robot.csv columns for `rotation`: stop, x_mm, y_mm, z_mm, then the rotation's columns."""
+    _check_rotation_name(rotation)
+    return POSITION_COLUMNS + ROTATION_COLUMNS[rotation]
+
+
+def read_robot_poses(source: str | Path, rotation: str, text: str | None = None) -> RobotPoses:
+    """Parse a robot.csv (module docstring) written in `rotation`; `source` is a path, or the display
+    name when `text` holds the CSV. Raises `InvalidInputError` naming the line for any bad input."""
+    _check_rotation_name(rotation)
+    name, header, rows = _read_rows(source, text)
+    expected = header_for(rotation)
+    if tuple(header) != expected:
+        missing = [c for c in expected if c not in header]
+        extra = [c for c in header if c not in expected]
+        detail = (f"missing {', '.join(missing)}" if missing else "") + ("; " if missing and extra else "") + (
+            f"unexpected {', '.join(extra)}" if extra else "")
+        hint = ""
+        for other, cols in ROTATION_COLUMNS.items():
+            if other != rotation and tuple(header) == POSITION_COLUMNS + cols:
+                hint = f" (these are the columns of {other!r}: is session.json's robot.rotation right?)"
+        raise InvalidInputError(
+            f"{name} line 1: robot.rotation {rotation!r} needs the columns {','.join(expected)} in this order, "
+            f"got {','.join(header)}" + (f" ({detail})" if detail else "") + hint)
+    stops: list[str] = []
+    lines: list[int] = []
+    poses: list[NDArray[np.float64]] = []
+    raw_rot: list[list[float]] = []
+    seen: dict[str, int] = {}
+    for line, row in rows:
+        stop = row["stop"]
+        if not stop:
+            raise InvalidInputError(f"{name} line {line}: empty stop id; expected e.g. 01")
+        if stop in seen:
+            raise InvalidInputError(f"{name} line {line}: stop {stop!r} repeats line {seen[stop]}; "
+                                    "expected one flange pose per stop")
+        seen[stop] = line
+        key = f"stop {stop!r}"
+        t = [_number(name, line, key, row, c, "mm") for c in POSITION_COLUMNS[1:]]
+        unit = "rad" if rotation.endswith("_rad") else ("deg" if rotation.endswith("_deg") else "")
+        vals = [_number(name, line, key, row, c, unit or "a quaternion component") for c in ROTATION_COLUMNS[rotation]]
+        where = f"{name} line {line} ({key})"
+        if rotation.startswith("quat"):
+            norm = math.sqrt(sum(v * v for v in vals))
+            if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+                raise InvalidInputError(f"{where}: quaternion norm is {norm:.6g}; expected a unit quaternion "
+                                        f"(|norm − 1| ≤ {QUATERNION_TOLERANCE:g})")
+        elif rotation == "axis_angle_rad":
+            norm = math.sqrt(sum(v * v for v in vals))
+            if norm > 2 * math.pi + 1e-9:
+                raise InvalidInputError(f"{where}: the rotation vector is {norm:.4g} long, more than 2π; these look "
+                                        "like degrees, but robot.rotation is 'axis_angle_rad' (use "
+                                        "'axis_angle_deg')")
+        elif rotation.startswith("euler"):
+            big = max(abs(v) for v in vals)
+            if big > 360.0:
+                raise InvalidInputError(f"{where}: angle {big:.6g} is beyond ±360°; expected degrees")
+        stops.append(stop)
+        lines.append(line)
+        raw_rot.append(vals)
+        T = np.eye(4)
+        T[:3, :3] = rotation_matrix(rotation, vals)
+        T[:3, 3] = t
+        poses.append(T)
+    if not stops:
+        raise InvalidInputError(f"{name}: no data rows; expected one flange pose per stop")
+    if rotation.endswith("_deg"):
+        values = np.abs(np.array(raw_rot))
+        largest = np.linalg.norm(values, axis=1).max() if rotation == "axis_angle_deg" else values.max()
+        if 0.0 < largest <= math.pi:
+            raise InvalidInputError(
+                f"{name}: every angle is within ±π (largest {largest:.4g}); these look like radians, but "
+                f"robot.rotation is {rotation!r} (degrees)")
+    positions = np.array([T[:3, 3] for T in poses])
+    if looks_like_metres(positions):
+        span = float((positions.max(axis=0) - positions.min(axis=0)).max())
+        raise InvalidInputError(
+            f"{name}: every coordinate is below {METRE_ABS_LIMIT_MM:g} in magnitude and the stops span only "
+            f"{span:.3g}; these look like metres, expected millimetres (multiply by 1000)")
+    return RobotPoses(name, rotation, tuple(stops), np.array(poses), tuple(lines))
+
+
+def check_stops(poses: RobotPoses, image_stops: Iterable[str]) -> None:
+    """Raise `InvalidInputError` naming the line of the first robot stop no image has."""
+    known = set(image_stops)
+    for stop, line in zip(poses.stops, poses.lines, strict=True):
+        if stop not in known:
+            hint = " (ids are compared as text: '07' and '7' differ)" if any(
+                k.lstrip("0") == stop.lstrip("0") for k in known) else ""
+            raise InvalidInputError(
+                f"{poses.source} line {line}: stop {stop!r} matches no image of any location{hint} "
+                f"(stops with images: {', '.join(sorted(known)[:8])})")
+
+
+def write_robot_csv(stops: Iterable[str], base_from_flange: ArrayLike, rotation: str) -> str:
+    """robot.csv text of `base_from_flange` (n, 4, 4), mm, in `rotation` (for the simulator and tests)."""
+    T = np.asarray(base_from_flange, dtype=np.float64).reshape(-1, 4, 4)
+    rows = [",".join(header_for(rotation))]
+    for stop, pose in zip(stops, T, strict=True):
+        cells = [f"{v:.6f}" for v in pose[:3, 3]] + [f"{v:.9f}" for v in rotation_values(rotation, pose[:3, :3])]
+        rows.append(",".join([str(stop), *cells]))
+    return "\n".join(rows) + "\n"
