@@ -41,6 +41,7 @@ class Evidence:
     d0_mm: float | None = None
     least_error_to_d0_mm: float | None = None
     nearest_d0_label: str | None = None
+    error_source: str = "tracker"
 
     @property
     def least_error_at_least_abs_dY(self) -> bool:
@@ -48,7 +49,10 @@ class Evidence:
 
     def facts(self) -> list[str]:
         """One plain sentence per finding, for the report page and the CLI."""
-        out = [
+        out = [] if self.error_source == "tracker" else [
+            "No laser tracker: the detection error here is the robot-based one (the hand-eye calibration's "
+            "board-centre error against the robot's own poses, robot base frame)."]
+        out += [
             f"Spearman rank correlation of |ΔY| with the detection error: ρ = {self.spearman_rho:.3f}, "
             f"p = {self.spearman_p:.3g}, n = {self.n} locations.",
             f"Least detection error: {self.least_error_label} ({self.least_error_mm:.3g} mm, "
@@ -70,12 +74,15 @@ def evidence_check(
     error_mm: ArrayLike,
     d_mm: list[float | None] | tuple[float | None, ...] | None = None,
     d0_mm: float | None = None,
+    error_source: str = "tracker",
 ) -> Evidence:
     """Evidence for the ΔY rule over n ≥ 3 locations.
 
     `labels` (n,), `dY_mm` (n,) ΔY per location (mm; sign ignored), `error_mm` (n,) detection error
     (mm, e.g. the overall mean ‖e‖). `d_mm` (n,) optional travel from the reference (mm, None where
-    unknown) and `d0_mm` the predicted optimum (mm). Ties for the least value go to the first listed.
+    unknown) and `d0_mm` the predicted optimum (mm). `error_source` says what the errors were measured
+    against: "tracker" (laser tracker) or "robot" (the hand-eye calibration's robot-based error). Ties
+    for the least value go to the first listed.
     Raises `InvalidInputError` on mismatched lengths, fewer than 3 locations, NaN, a negative error or
     a constant column (no ranking possible).
     """
@@ -102,7 +109,7 @@ def evidence_check(
     i_err = int(np.argmin(err))
     i_dy = int(np.argmin(dy))
     ev = dict(
-        n=n, spearman_rho=float(res.statistic), spearman_p=float(res.pvalue),
+        error_source=error_source, n=n, spearman_rho=float(res.statistic), spearman_p=float(res.pvalue),
         least_error_label=names[i_err], least_error_mm=float(err[i_err]), least_error_abs_dY_mm=float(dy[i_err]),
         least_abs_dY_label=names[i_dy], least_abs_dY_mm=float(dy[i_dy]), least_abs_dY_error_mm=float(err[i_dy]),
     )

@@ -8,6 +8,7 @@ from sqlalchemy.orm import Session
 from vantage.core.formats import FORMATS, detect_format, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
+from vantage.services import handeye as handeye_svc
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import tracker_points
 from vantage.services.sessions import active_job, get_session
@@ -69,5 +70,7 @@ def add_location_from_calibration(
     method = (session.analysis or {}).get("registration", "svd")
     analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
                                 if tracker else None)
+    handeye_svc.apply(location, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
+                                                  handeye_svc.robot_of(session), tracker, outcome.std))
     db.flush()
     return location

@@ -9,7 +9,9 @@ from pathlib import Path, PurePosixPath
 from sqlalchemy.orm import Session
 
 from vantage.core.formats import write_model
+from vantage.core.robot_pose import write_robot_csv
 from vantage.services import analysis
+from vantage.services import handeye as handeye_svc
 from vantage.services.calibrations import model_of
 from vantage.services.manifest import FORMAT_TAG
 from vantage.services.sessions import get_session
@@ -36,6 +38,7 @@ def manifest_of(session: SessionRow) -> dict:
             for loc in session.locations
         ],
         "analysis": dict(session.analysis or {}),
+        **({"robot": {"rotation": "axis_angle_rad", "name": session.robot_name or ""}} if session.robot_poses else {}),
     }
 
 
@@ -60,4 +63,7 @@ def write_session_zip(db: Session, data_dir: Path, session_id: int, dest: Path) 
             rows = ["stop,x_mm,y_mm,z_mm"] + [f"{t.stop_id},{t.x_mm!r},{t.y_mm!r},{t.z_mm!r}"
                                                for t in sorted(session.tracker_readings, key=lambda t: t.stop_id)]
             z.writestr("tracker.csv", "\n".join(rows) + "\n")
+        if session.robot_poses:  # written in one convention whatever the upload's (the manifest says which)
+            robot = handeye_svc.robot_of(session)
+            z.writestr("robot.csv", write_robot_csv(list(robot), list(robot.values()), "axis_angle_rad"))
     return dest

@@ -29,9 +29,11 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.formats import detect_format, read_model
+from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis, cleanup
+from vantage.services import handeye as handeye_svc
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
@@ -117,6 +119,7 @@ def extraction_order(folder: SessionFolder) -> list[PurePosixPath]:
     """The zip entries the analysis reads, in the order it reads them (manifest, tracker, calibrations,
     images location by location, then bursts), for `ZipExtraction(first=...)`."""
     rels: list[Path] = [Path(MANIFEST_NAME)] + ([folder.tracker_csv] if folder.tracker_csv else [])
+    rels += [folder.robot_csv] if folder.robot_csv else []
     rels += [f.calibration for f in folder.locations.values() if f.calibration is not None]
     rels += [rel for loc in folder.manifest.locations for rel in folder.locations[loc.label].images.values()]
     rels += [rel for loc in folder.manifest.locations for ps in folder.locations[loc.label].bursts.values()
@@ -167,6 +170,16 @@ def _tracker(folder: SessionFolder, ready: Ready = _on_disk) -> dict[str, np.nda
     return {s: pts.points_mm[i] for i, s in enumerate(pts.stops)}
 
 
+def _robot(folder: SessionFolder, ready: Ready = _on_disk) -> RobotPoses | None:
+    """robot.csv's flange poses, in the convention of session.json's robot block; each stop must have an image."""
+    if folder.robot_csv is None or folder.manifest.robot is None:
+        return None
+    poses = read_robot_poses(ready(folder.root / folder.robot_csv), folder.manifest.robot.rotation)
+    check_stops(poses, {s for loc in folder.locations.values() for s in loc.images} | {
+        s for loc in folder.locations.values() if loc.calibration is not None for s in poses.stops})
+    return poses
+
+
 @dataclass(frozen=True)
 class AnalysisOptions:
     detector: str
@@ -178,11 +191,13 @@ def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
     span: tuple[float, float] = (0.05, 0.9), ready: Ready = _on_disk,
+    robot: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
-    blocks until a file is on disk, for an extraction still running).
+    blocks until a file is on disk, for an extraction still running); with `robot` (stop →
+    base_from_flange, mm) also the hand-eye calibration.
 
-    Returns label → {"outcome", "registration", "study"}; progress runs over `span`.
+    Returns label → {"outcome", "registration", "study", "handeye"}; progress runs over `span`.
     """
     lo, hi = span
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
@@ -194,8 +209,9 @@ def analyse_locations(
     detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
                                       max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
                                       ready=ready)
-    def solve(loc_in: LocationIn) -> tuple[Any, Any]:
-        """(outcome, registration) of one location: its calibration (from the images or its file) and ΔY."""
+    def solve(loc_in: LocationIn) -> tuple[Any, Any, Any]:
+        """(outcome, registration, hand-eye) of one location: its calibration (from the images or its file)
+        and ΔY."""
         f = files[loc_in.label]
         if f.calibration is not None:
             path = ready(root / f.calibration)
@@ -211,7 +227,9 @@ def analyse_locations(
             outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
                                               exclude=loc_in.exclude)
         registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
-        return outcome, registration
+        handeye = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome), robot or {},
+                                    tracker, outcome.std) if robot else None
+        return outcome, registration, handeye
 
     n = len(locations)
     progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
@@ -225,7 +243,7 @@ def analyse_locations(
             for fut in solved:
                 fut.cancel()
     results: dict[str, Any] = {}
-    for i, (loc_in, (outcome, registration)) in enumerate(zip(locations, outcomes, strict=True)):
+    for i, (loc_in, (outcome, registration, handeye)) in enumerate(zip(locations, outcomes, strict=True)):
         f = files[loc_in.label]
         study = None
         if f.bursts:  # one study at a time (each on VANTAGE_WORKERS threads): one decoded burst in memory
@@ -236,7 +254,8 @@ def analyse_locations(
                                              workers=settings.workers)
         if live is not None:
             live.log_outcome(loc_in.label, board, outcome, registration)
-        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study}
+        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study,
+                                 "handeye": handeye}
     return results
 
 
@@ -248,9 +267,10 @@ def analyse_folder(folder: SessionFolder, settings: Settings, progress: Progress
     opts = AnalysisOptions(m.analysis.detector, CalibrationOptions(dist_model=m.analysis.dist_model),
                            m.analysis.registration)
     tracker = _tracker(folder, ready)
+    robot = _robot(folder, ready)
     results = analyse_locations(folder.root, m.locations, folder.locations, board, opts, tracker, settings,
-                                progress, live, ready=ready)
-    return {"board": board, "tracker": tracker, "locations": results}
+                                progress, live, ready=ready, robot=robot.by_stop() if robot else None)
+    return {"board": board, "tracker": tracker, "locations": results, "robot": robot}
 
 
 class StagedFiles:
@@ -400,6 +420,7 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     analysis.apply_registration(location, r["registration"])
     if r["study"] is not None:
         analysis.apply_averaging(location, r["study"])
+    handeye_svc.apply(location, r.get("handeye"))
     _put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
     return location
 
@@ -407,6 +428,8 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
 def persist_folder(db: Session, store: ImageStore, session: SessionRow, folder: SessionFolder,
                    result: dict[str, Any], staged: StagedFiles | None = None) -> None:
     _put_tracker(session, result["tracker"])
+    if result.get("robot") is not None:
+        handeye_svc.put_robot(session, result["robot"], folder.manifest.robot.name if folder.manifest.robot else None)
     for loc_in in folder.manifest.locations:
         persist_location(db, store, session, folder.root, loc_in, folder.locations[loc_in.label],
                          result["locations"][loc_in.label], staged)
@@ -425,7 +448,7 @@ def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: in
     inspect_zip(zip_path, limits)
     session = get_session(db, session_id)
     labels = {loc.label for loc in session.locations}
-    check_layout(settings, zip_path, limits, lambda root: scan_extension(root, labels))
+    check_layout(settings, zip_path, limits, lambda root: scan_extension(root, labels, session.robot_rotation))
     job = active_job(db, session_id)
     if job is not None:
         raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
@@ -459,7 +482,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         opts = AnalysisOptions(a.get("detector", "classic"), CalibrationOptions(dist_model=a.get(
             "dist_model", "k1k2p1p2k3")), a.get("registration", "svd"))
         existing = {loc.label: loc for loc in session.locations}
-        ext = scan_extension(root, set(existing))
+        ext = scan_extension(root, set(existing), session.robot_rotation)
         tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
         if ext.tracker_csv is not None:
             new_points = read_points(root / ext.tracker_csv, strict_columns=True)
@@ -470,8 +493,16 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 raise InvalidInputError(f"tracker.csv: stop(s) {', '.join(unmatched[:5])} match no image of any "
                                         "location")
             tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
+        robot = handeye_svc.robot_of(session)
+        new_robot: RobotPoses | None = None
+        if ext.robot_csv is not None:
+            rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
+            new_robot = read_robot_poses(root / ext.robot_csv, rotation)  # type: ignore[arg-type]
+            check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
+                s for f in ext.new_files.values() for s in f.images})
+            robot.update(new_robot.by_stop())
         results = analyse_locations(root, ext.new_locations, ext.new_files, board, opts, tracker, settings,
-                                    progress, live, span=(0.05, 0.6)) if ext.new_locations else {}
+                                    progress, live, span=(0.05, 0.6), robot=robot or None) if ext.new_locations else {}
         # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
         updates: dict[str, dict[str, Any]] = {}
         for label, loc in existing.items():
@@ -479,6 +510,9 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
             u: dict[str, Any] = {}
             if ext.tracker_csv is not None:
                 u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)
+            if robot and (ext.robot_csv is not None or ext.tracker_csv is not None):
+                u["handeye"] = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_location(loc), robot,
+                                                 tracker, loc.calibration.std if loc.calibration else None)
             bursts = {f.stop_id: [] for f in loc.burst_frames}
             for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
                 bursts[f.stop_id].append(store.absolute(f.image.path))
@@ -492,12 +526,16 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
         session = get_session(db, ticket.session_id)
         _put_tracker(session, {s: p for s, p in tracker.items()})
+        if new_robot is not None:
+            handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
         for loc_in in ext.new_locations:
             persist_location(db, store, session, root, loc_in, ext.new_files[loc_in.label], results[loc_in.label])
         for loc in session.locations:
             u = updates.get(loc.label, {})
             if "registration" in u:
                 analysis.apply_registration(loc, u["registration"])
+            if "handeye" in u:
+                handeye_svc.apply(loc, u["handeye"])
             if loc.label in ext.bursts:
                 _put_bursts(db, store, loc, root, ext.bursts[loc.label],
                             (loc.calibration.image_width, loc.calibration.image_height))  # type: ignore[union-attr]

@@ -7,6 +7,7 @@ A session folder (or a zip of one) holds::
     LOC1/bursts/01/*.png     optional: K frames taken at stop 01, for the averaging study
     LOC2/calibration.yml     optional, instead of images: a calibration with per-view extrinsics
     tracker.csv              optional: stop,x_mm,y_mm,z_mm (tracker frame)
+    robot.csv                optional: the flange pose per stop (robot base frame; "robot" in session.json)
 
 Everything is validated here, before anything is written, and every error names the file and field.
 """
@@ -21,10 +22,12 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from vantage.core.robot_pose import ROTATIONS, Rotation
 from vantage.errors import InvalidInputError
 
 MANIFEST_NAME = "session.json"
 TRACKER_NAME = "tracker.csv"
+ROBOT_NAME = "robot.csv"
 FORMAT_TAG = "vantage-session/1"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 CALIBRATION_STEMS = ("calibration",)
@@ -81,6 +84,13 @@ class AnalysisIn(_Strict):
     registration: Literal["svd", "simplex"] = "svd"
 
 
+class RobotIn(_Strict):
+    """The robot whose flange poses robot.csv holds: the rotation convention of that file (README "Robot poses")."""
+
+    rotation: Rotation = Field(description="rotation columns of robot.csv", examples=["axis_angle_rad"])
+    name: str = Field(default="", max_length=200, examples=["UR10e"])
+
+
 class Manifest(_Strict):
     """`session.json`."""
 
@@ -91,6 +101,7 @@ class Manifest(_Strict):
     camera: CameraIn
     locations: list[LocationIn] = Field(min_length=1)
     analysis: AnalysisIn = Field(default_factory=AnalysisIn)
+    robot: RobotIn | None = None
 
     @model_validator(mode="after")
     def _locations(self) -> Manifest:
@@ -161,6 +172,7 @@ class SessionFolder:
     manifest: Manifest
     locations: dict[str, LocationFiles]
     tracker_csv: Path | None
+    robot_csv: Path | None = None
 
 
 def _stop_id(path: Path, where: str) -> str:
@@ -196,7 +208,20 @@ def scan_folder(root: Path) -> SessionFolder:
         locations[loc.label] = files
     tracker = root / TRACKER_NAME
     return SessionFolder(root=root, manifest=manifest, locations=locations,
-                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None)
+                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None,
+                         robot_csv=_robot_csv(root, manifest.robot))
+
+
+def _robot_csv(root: Path, robot: RobotIn | None, stored_rotation: str | None = None) -> Path | None:
+    """robot.csv (relative to `root`) if present; it needs a rotation convention, from the `robot` block of
+    session.json or (an extension) the stored session's."""
+    present = (root / ROBOT_NAME).is_file()
+    if present and robot is None and stored_rotation is None:
+        raise InvalidInputError(f"{ROBOT_NAME}: {MANIFEST_NAME} has no \"robot\" block; robot.csv needs "
+                                f"\"robot\": {{\"rotation\": ...}}, one of {', '.join(ROTATIONS)}")
+    if robot is not None and not present:
+        raise InvalidInputError(f"{MANIFEST_NAME}: robot: a robot is declared but there is no {ROBOT_NAME}")
+    return Path(ROBOT_NAME) if present else None
 
 
 def scan_location(root: Path, label: str) -> LocationFiles:
@@ -246,6 +271,7 @@ class ExtensionManifest(_Strict):
 
     format: Literal["vantage-session/1"] = FORMAT_TAG
     locations: list[LocationIn] = Field(default_factory=list)
+    robot: RobotIn | None = None
 
 
 @dataclass
@@ -255,17 +281,21 @@ class ExtensionFolder:
     new_files: dict[str, LocationFiles]
     bursts: dict[str, dict[str, list[Path]]]  # existing label -> stop -> frames
     tracker_csv: Path | None
+    robot_csv: Path | None = None
+    robot: RobotIn | None = None
 
 
-def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
+def scan_extension(root: Path, existing: set[str], stored_robot_rotation: str | None = None) -> ExtensionFolder:
     """Index an extension of a stored session: new locations (declared in an optional session.json),
-    bursts for existing locations, and/or a tracker.csv. Errors name the file."""
+    bursts for existing locations, a tracker.csv and/or a robot.csv. Errors name the file."""
     manifest_path = root / MANIFEST_NAME
     new: list[LocationIn] = []
+    robot: RobotIn | None = None
     if manifest_path.is_file():
         try:
             raw = json.loads(manifest_path.read_bytes().decode("utf-8-sig"))
-            new = ExtensionManifest.model_validate(raw).locations
+            parsed = ExtensionManifest.model_validate(raw)
+            new, robot = parsed.locations, parsed.robot
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
         except ValidationError as exc:
@@ -296,9 +326,11 @@ def scan_extension(root: Path, existing: set[str]) -> ExtensionFolder:
         raise InvalidInputError(f"location(s) {', '.join(missing)} declared in {MANIFEST_NAME} have no folder")
     tracker = root / TRACKER_NAME
     tracker_rel = tracker.relative_to(root) if tracker.is_file() else None
-    if not new_files and not bursts and tracker_rel is None:
-        raise InvalidInputError("the extension holds nothing to add: new locations, bursts or a tracker.csv")
-    return ExtensionFolder(root, new, new_files, bursts, tracker_rel)
+    robot_rel = _robot_csv(root, robot, stored_robot_rotation)
+    if not new_files and not bursts and tracker_rel is None and robot_rel is None:
+        raise InvalidInputError("the extension holds nothing to add: new locations, bursts, a tracker.csv "
+                                "or a robot.csv")
+    return ExtensionFolder(root, new, new_files, bursts, tracker_rel, robot_rel, robot)
 
 
 def _scan_bursts(root: Path, bursts_dir: Path) -> dict[str, list[Path]]:

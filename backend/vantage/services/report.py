@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
 from vantage.errors import VantageError
+from vantage.services import handeye as handeye_svc
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation, Registration
 from vantage.store.models import Session as SessionRow
@@ -68,6 +69,7 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
             for t in loc.averaging_trials
         ],
         "views": views,
+        "handeye": handeye_svc.report_dict(loc),
     }
 
 
@@ -151,13 +153,18 @@ def _bracket(located: list[CameraLocation], reference: CameraLocation) -> dict[s
 def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
     rows = [(loc.label, loc.d_mm, loc.delta_y_mean_mm, loc.overall_error_mm) for loc in session.locations
             if loc.delta_y_mean_mm is not None and loc.overall_error_mm is not None]
+    source = "tracker"
+    if not any(loc.overall_error_mm is not None for loc in session.locations):  # no tracker: the robot's poses
+        rows = [(loc.label, loc.d_mm, loc.delta_y_mean_mm, loc.handeye_overall_mm) for loc in session.locations
+                if loc.delta_y_mean_mm is not None and loc.handeye_overall_mm is not None]
+        source = "robot" if rows else source
     if len(rows) < 3:
         return {"message": f"the evidence check needs the detection error at 3 or more locations, "
                            f"{len(rows)} have one"} if rows else None
     try:
         ev = evidence_core.evidence_check(
             labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], dY_mm=[r[2] for r in rows],
-            error_mm=[r[3] for r in rows], d0_mm=d0_mm,
+            error_mm=[r[3] for r in rows], d0_mm=d0_mm, error_source=source,
         )
     except VantageError as exc:
         return {"message": str(exc)}

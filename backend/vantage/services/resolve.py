@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from vantage.core.calibration import CalibrationOptions
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
+from vantage.services import handeye as handeye_svc
 from vantage.services.sessions import active_job
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation
@@ -54,6 +55,8 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
     method = (location.session.analysis or {}).get("registration", "svd")
     analysis.apply_registration(location, analysis.register_location(board, outcome, tracker, method)
                                 if tracker else None)
+    handeye_svc.apply(location, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
+                                                  handeye_svc.robot_of(location.session), tracker, outcome.std))
     if location.burst_frames:
         store = ImageStore(data_dir)
         bursts: dict[str, list[Path]] = {}

@@ -177,6 +177,12 @@ class Session(Base):
     tracker_readings: Mapped[list[TrackerReading]] = relationship(
         back_populates="session", cascade="all, delete-orphan", passive_deletes=True,
     )
+    # The robot of robot.csv (session.json "robot"): its name and the rotation convention its file used.
+    robot_name: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    robot_rotation: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    robot_poses: Mapped[list[RobotPose]] = relationship(
+        back_populates="session", cascade="all, delete-orphan", passive_deletes=True, order_by="RobotPose.stop_id",
+    )
 
 
 class CameraLocation(Base):
@@ -190,6 +196,7 @@ class CameraLocation(Base):
         Index("ix_camera_location_session_id_overall_error_mm", "session_id", "overall_error_mm"),
         Index("ix_camera_location_overall_error_mm_session_id", "overall_error_mm", "session_id"),
         Index("ix_camera_location_delta_y_mean_mm_session_id", "delta_y_mean_mm", "session_id"),
+        Index("ix_camera_location_handeye_overall_mm_session_id", "handeye_overall_mm", "session_id"),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -207,8 +214,13 @@ class CameraLocation(Base):
     n_views: Mapped[int | None] = mapped_column(Integer, nullable=True)
     overall_error_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # Robot-based detection error of the hand-eye calibration (mean ‖e‖, base frame, mm), for placements.
+    handeye_overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
 
     session: Mapped[Session] = relationship(back_populates="locations")
+    hand_eye: Mapped[HandEye | None] = relationship(
+        back_populates="location", cascade="all, delete-orphan", passive_deletes=True, uselist=False,
+    )
     calibration: Mapped[Calibration | None] = relationship(
         back_populates="location", cascade="all, delete-orphan", passive_deletes=True, uselist=False,
     )
@@ -332,6 +344,44 @@ class TrackerReading(Base):
     z_mm: Mapped[float] = mapped_column(Float)
 
     session: Mapped[Session] = relationship(back_populates="tracker_readings")
+
+
+class RobotPose(Base):
+    """The robot's flange pose at one stop: base_from_flange, X_base = R(rvec)·X_flange + t (mm, radians)."""
+
+    __tablename__ = "robot_pose"
+    __table_args__ = (UniqueConstraint("session_id", "stop_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"), index=True)
+    stop_id: Mapped[str] = mapped_column(String(128))
+    x_mm: Mapped[float] = mapped_column(Float)
+    y_mm: Mapped[float] = mapped_column(Float)
+    z_mm: Mapped[float] = mapped_column(Float)
+    rvec: Mapped[list[Any]] = mapped_column(JSON, doc="rotation vector of base_from_flange, radians")
+
+    session: Mapped[Session] = relationship(back_populates="robot_poses")
+
+
+class HandEye(Base):
+    """The hand-eye calibration of one location: base_from_cam, flange_from_board, errors and diagnostics.
+
+    `result` is the whole result as `vantage.core.handeye.HandEyeResult.to_dict` gives it (4×4 matrices
+    in mm, angles deg); the errors are also columns. A calibration that could not be made (too few stops
+    with a robot pose, every solver failed) keeps `{"message": ...}` and null errors.
+    """
+
+    __tablename__ = "hand_eye"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    location_id: Mapped[int] = mapped_column(ForeignKey("camera_location.id", ondelete="CASCADE"), unique=True)
+    overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    rms_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    max_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    loo_overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    result: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+    location: Mapped[CameraLocation] = relationship(back_populates="hand_eye")
 
 
 class Registration(Base):

@@ -1,0 +1,175 @@
+"""Hand-eye use cases: the robot poses of a session, each location's hand-eye calibration, and its report.
+
+Frames and units as in `vantage.core.handeye`: base_from_flange (robot base frame, mm) per stop from
+robot.csv, cam_from_board (OpenCV camera frame, mm) per view from the calibration; the result per
+location is base_from_cam and flange_from_board (4×4, mm) with the robot-based detection error (base
+frame, mm). When the session also has tracker readings, `tracker_from_base` registers the robot's
+predicted board centres to the tracker's, which says how far the robot's kinematics can be trusted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from vantage.core import handeye as he_core
+from vantage.core import registration as reg_core
+from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
+from vantage.core.robot_pose import RobotPoses
+from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
+from vantage.errors import DegenerateGeometryError, InvalidInputError
+from vantage.store.models import CameraLocation, HandEye, RobotPose
+from vantage.store.models import Session as SessionRow
+
+#: (stop, rvec (3,) rad, tvec (3,) mm, detected corners (N, 2) px or None) of one used view.
+ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
+
+
+def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
+    """Store robot.csv's flange poses on `session` (a stop given again replaces its pose)."""
+    session.robot_rotation = poses.rotation
+    if name is not None:
+        session.robot_name = name
+    existing = {p.stop_id: p for p in session.robot_poses}
+    for stop, T in poses.by_stop().items():
+        row = existing.get(stop)
+        if row is None:
+            row = RobotPose(stop_id=stop, x_mm=0.0, y_mm=0.0, z_mm=0.0, rvec=[])
+            session.robot_poses.append(row)
+        row.x_mm, row.y_mm, row.z_mm = (float(v) for v in T[:3, 3])
+        row.rvec = rvec_from_matrix(T[:3, :3]).tolist()
+
+
+def robot_of(session: SessionRow) -> dict[str, np.ndarray]:
+    """stop → base_from_flange (4, 4), mm, of the stored robot poses."""
+    out = {}
+    for p in session.robot_poses:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)
+        out[p.stop_id] = T
+    return out
+
+
+def views_of_outcome(outcome: Any) -> list[ViewData]:
+    """The used views of an `analysis.LocationOutcome`."""
+    return [(v.stop, np.asarray(v.rvec), np.asarray(v.tvec_mm), None if v.corners_px is None else
+             np.asarray(v.corners_px, dtype=np.float64)) for v in outcome.used_views()]
+
+
+def views_of_location(location: CameraLocation) -> list[ViewData]:
+    """The used views of a stored location (detected, not excluded, with a pose)."""
+    return [(v.stop_id, np.asarray(v.rvec), np.asarray(v.tvec_mm),
+             None if v.corners_px is None else np.asarray(v.corners_px, dtype=np.float64))
+            for v in location.views if v.detected and not v.excluded and v.rvec is not None]
+
+
+def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[str, np.ndarray],
+          tracker: dict[str, np.ndarray] | None = None,
+          intrinsics_std: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The hand-eye result of one location as the report's `handeye` dict, or None without robot poses.
+
+    Uses the views whose stop has a robot pose; fewer than 3 such stops, or every solver failing, give
+    `{"message": ...}` instead of a result. Corners are the detected ones when every view has them,
+    else the poses' own projections (an imported calibration). `intrinsics_std` (the calibration's 1σ
+    of fx, fy, cx, cy, px) adds `intrinsics_sd`: the intrinsics are held fixed, so their error passes
+    into base_from_cam untouched — a principal-point error σ_c turns it by σ_c/f rad, a focal error
+    σ_f/f moves it along the line of sight by σ_f/f × the boards' depth.
+    """
+    if not robot:
+        return None
+    shared = [v for v in views if v[0] in robot]
+    missing = sorted(v[0] for v in views if v[0] not in robot)
+    base = {"stops_without_robot_pose": missing}
+    if len(shared) < he_core.MIN_STOPS:
+        return {**base, "message": f"hand-eye calibration needs at least {he_core.MIN_STOPS} stops with both a "
+                                   f"board pose and a robot pose, {len(shared)} have both"}
+    stops = [v[0] for v in shared]
+    C = np.array([_pose(v[1], v[2]) for v in shared])
+    F = np.array([robot[s] for s in stops])
+    corners = None
+    if all(v[3] is not None and len(v[3]) == board.n_corners for v in shared):
+        corners = np.array([v[3] for v in shared])
+    try:
+        result = he_core.solve_hand_eye(stops, F, C, board.object_points(), model.K, model.dist,
+                                        board.centre_board(), corners)
+    except InvalidInputError as exc:
+        return {**base, "message": str(exc)}
+    out = {**base, **result.to_dict()}
+    if missing:
+        out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
+    out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {})
+    out["intrinsics_sd"] = _intrinsics_sd(model, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
+    return out
+
+
+def _intrinsics_sd(model: CameraModel, std: dict[str, Any], depth_mm: float) -> dict[str, Any] | None:
+    if not all(isinstance(std.get(k), int | float) for k in ("fx", "cx", "cy")):
+        return None
+    rot = math.degrees(math.hypot(std["cx"] / model.fx, std["cy"] / model.fy))
+    return {"rotation_deg": rot, "translation_mm": std["fx"] / model.fx * depth_mm,
+            "method": "first order from the calibration's 1σ of fx, cx, cy (a lower bound: resampling "
+                      "spreads are larger)"}
+
+
+def _pose(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = matrix_from_rvec(rvec), tvec
+    return T
+
+
+def _tracker_from_base(result: he_core.HandEyeResult, F: np.ndarray, board: Board,
+                       tracker: dict[str, np.ndarray]) -> dict[str, Any] | None:
+    """Registration of the robot-predicted board centres (base frame) onto the tracker's, mm."""
+    c = np.append(board.centre_board(), 1.0)
+    predicted = {s: (F[i] @ result.flange_from_board @ c)[:3] for i, s in enumerate(result.stops)}
+    shared = sorted(set(predicted) & set(tracker))
+    if len(shared) < 3:
+        return None
+    try:
+        r = reg_core.register(np.array([predicted[s] for s in shared]), np.array([tracker[s] for s in shared]),
+                              stops=shared, allow_degenerate=True)
+    except (InvalidInputError, DegenerateGeometryError) as exc:
+        return {"message": str(exc)}
+    return {"matrix": r.tracker_from_cam.tolist(), "n_stops": len(shared), "overall_mm": r.overall_mm,
+            "rms_mm": r.rms_mm, "max_mm": r.max_mm, "loo_overall_mm": r.loo_overall_mm, "degenerate": r.degenerate,
+            "per_stop": [{"stop": s, "norm_mm": float(n)} for s, n in zip(r.stops, r.norms_mm, strict=True)],
+            "meaning": "the robot's predicted board centres (base frame) registered to the tracker's: its "
+                       "error is the robot's kinematic error plus the tracker's"}
+
+
+def apply(location: CameraLocation, result: dict[str, Any] | None) -> None:
+    """Write a `solve` result into `location` (None removes an earlier one)."""
+    if result is None:
+        location.hand_eye = None
+        location.handeye_overall_mm = None
+        return
+    if location.hand_eye is None:
+        location.hand_eye = HandEye(result={})
+    row = location.hand_eye
+    row.result = result
+    row.overall_mm, row.rms_mm = result.get("overall_mm"), result.get("rms_mm")
+    row.max_mm, row.loo_overall_mm = result.get("max_mm"), result.get("loo_overall_mm")
+    location.handeye_overall_mm = row.overall_mm
+
+
+def update_location(location: CameraLocation, board: Board, model: CameraModel) -> None:
+    """Re-solve the hand-eye calibration of a stored location from its stored views and the session's robot."""
+    session = location.session
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+    std = location.calibration.std if location.calibration is not None else None
+    apply(location, solve(board, model, views_of_location(location), robot_of(session), tracker, std))
+
+
+def report_dict(location: CameraLocation) -> dict[str, Any] | None:
+    """The report's `handeye` entry of a location, with the tracker-based error beside it when there is one."""
+    if location.hand_eye is None:
+        return None
+    out = dict(location.hand_eye.result)
+    reg = next((r for r in location.registrations if r.n_frames == 1), None)
+    out["tracker_overall_mm"] = reg.overall_mm if reg is not None else None
+    robot = location.session
+    out["robot"] = {"name": robot.robot_name, "rotation": robot.robot_rotation, "n_poses": len(robot.robot_poses)}
+    return out

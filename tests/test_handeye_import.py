@@ -1,0 +1,201 @@
+"""Hand-eye through the whole pipeline: a simulated session with `--robot` (rendered images, detection,
+calibration) imported through the real API; the report's `handeye` per location against the truth the
+simulator wrote, the evidence check without a tracker, and bad robot input refused with nothing stored."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import func, select
+
+from tests.sessions_support import wait_for_job
+from vantage.core.handeye import rotation_angle_deg
+from vantage.store.models import HandEye, RobotPose, Session
+
+pytestmark = pytest.mark.slow
+
+
+def _zip_folder(folder: Path, drop: tuple[str, ...] = (), replace: dict[str, bytes] | None = None) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            rel = p.relative_to(folder).as_posix()
+            if p.is_file() and rel not in drop and rel != "ground_truth.json":
+                z.writestr(rel, (replace or {}).get(rel, p.read_bytes()))
+        for rel, data in (replace or {}).items():
+            if not (folder / rel).exists():
+                z.writestr(rel, data)
+    return buf.getvalue()
+
+
+def _upload(client, data: bytes):  # type: ignore[no-untyped-def]
+    return client.post("/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")})
+
+
+def _import(client, data: bytes) -> dict:  # type: ignore[no-untyped-def]
+    r = _upload(client, data)
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    return client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+
+
+@pytest.fixture(scope="module")
+def robot_session(simulated):  # type: ignore[no-untyped-def]
+    folder, _ = simulated(locations=3, stops=8, robot=True)
+    return folder, json.loads((folder / "ground_truth.json").read_text())
+
+
+def test_simulator_writes_robot_csv_and_truth(robot_session) -> None:  # type: ignore[no-untyped-def]
+    folder, truth = robot_session
+    manifest = json.loads((folder / "session.json").read_text())
+    assert manifest["robot"] == {"rotation": "axis_angle_rad", "name": "sim-robot"}
+    assert (folder / "robot.csv").read_text().splitlines()[0] == "stop,x_mm,y_mm,z_mm,rx_rad,ry_rad,rz_rad"
+    for loc in truth["locations"]:
+        assert np.asarray(loc["base_from_cam"]["matrix"]).shape == (4, 4)
+    # base_from_cam · cam_from_board = base_from_flange(true) · flange_from_board at every stop
+    X = np.asarray(truth["flange_from_board"]["matrix"])
+    loc = truth["locations"][0]
+    B = np.asarray(loc["base_from_cam"]["matrix"])
+    for view, stop in zip(loc["views"], truth["robot"]["stops"], strict=True):
+        F = np.asarray(stop["base_from_flange_true"]["matrix"])
+        np.testing.assert_allclose(B @ np.asarray(view["cam_from_board"]["matrix"]), F @ X, atol=1e-6)
+
+
+def test_import_recovers_base_from_cam_and_reports_handeye(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+    folder, truth = robot_session
+    report = _import(client, _zip_folder(folder))
+    X_true = np.asarray(truth["flange_from_board"]["matrix"])
+    T_tw = np.asarray(truth["tracker"]["tracker_from_world"]["matrix"])
+    T_wb = np.asarray(truth["robot"]["world_from_base"]["matrix"])
+    for loc, loc_true in zip(report["locations"], truth["locations"], strict=True):
+        he = loc["handeye"]
+        assert he is not None and he["method"] == "refined", he
+        B, B_true = np.asarray(he["base_from_cam"]), np.asarray(loc_true["base_from_cam"]["matrix"])
+        rot, mm = rotation_angle_deg(B[:3, :3], B_true[:3, :3]), float(np.linalg.norm(B[:3, 3] - B_true[:3, 3]))
+        print(f"{loc['label']}: base_from_cam off by {rot:.4f} deg, {mm:.3f} mm; overall {he['overall_mm']:.4f} mm, "
+              f"LOO {he['loo_overall_mm']:.4f} mm, sd {he['base_from_cam_sd']}, intrinsics {he['intrinsics_sd']}")
+        # Through the images' own calibration the intrinsics' error (fx 0.1–0.2 %, principal point ≈ 2 px
+        # on 8 views) passes straight into base_from_cam: measured 0.76–2.1 mm and 0.01–0.08° here, against
+        # 1 mm / 0.05° with the true intrinsics (test_handeye). The reported σ must then say so.
+        assert rot < 0.15 and mm < 3.0, (loc["label"], rot, mm)
+        sd = he["intrinsics_sd"]
+        total_rot = math.hypot(sd["rotation_deg"], he["base_from_cam_sd"]["rotation_deg"])
+        assert rot < 4 * total_rot, (loc["label"], rot, total_rot)
+        X = np.asarray(he["flange_from_board"])
+        assert np.linalg.norm(X[:3, 3] - X_true[:3, 3]) < 3.0
+        for key in ("ex_mm", "ey_mm", "ez_mm", "overall_mm", "rms_mm", "max_mm", "loo_overall_mm",
+                    "solver_spread_deg", "solver_spread_mm", "order_spread_mm", "rotation_diversity_deg"):
+            assert isinstance(he[key], float) and math.isfinite(he[key]), key
+        assert set(he["solvers"]) == {"shah", "li", "tsai", "park", "horaud", "andreff", "daniilidis"}
+        assert len(he["per_stop"]) == 8 and he["robot"]["rotation"] == "axis_angle_rad"
+        assert he["tracker_overall_mm"] == loc["overall_error_mm"]
+        # tracker_from_base: the simulated robot is exact up to its repeatability, so the registration
+        # recovers tracker_from_world · world_from_base.
+        tfb = he["tracker_from_base"]
+        T = np.asarray(tfb["matrix"])
+        T_true = T_tw @ T_wb
+        assert rotation_angle_deg(T[:3, :3], T_true[:3, :3]) < 0.05 and np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 1.0
+        assert tfb["overall_mm"] < 0.2
+
+
+def test_robot_error_against_the_error_at_the_truth(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+    """The injected noise (the robot's repeatability, the images' noise through detection and
+    calibration) leaves an error at the true transforms. Through the images' own calibration most of
+    it is a common bias of the board poses (the intrinsics' error: measured 1.96 mm at LOC1 with 8
+    views), which the fitted base_from_cam absorbs: the robot-based error (0.45 mm there) is then a
+    self-consistency figure, lower than the error to the truth — never higher. With the true
+    intrinsics it is within 20 % of the noise's expectation (test_handeye)."""
+    folder, truth = robot_session
+    report = _import(client, _zip_folder(folder))
+    X = np.asarray(truth["flange_from_board"]["matrix"])
+    reported = {s["stop"]: np.asarray(s["base_from_flange_reported"]["matrix"]) for s in truth["robot"]["stops"]}
+    b = report["board"]
+    c = np.array([b["width_mm"] / 2, b["height_mm"] / 2, 0.0, 1.0])
+    import cv2
+
+    for loc, loc_true in zip(report["locations"], truth["locations"], strict=True):
+        B = np.asarray(loc_true["base_from_cam"]["matrix"])
+        norms = []
+        for v in loc["views"]:
+            C = np.eye(4)
+            C[:3, :3], C[:3, 3] = cv2.Rodrigues(np.asarray(v["rvec"]))[0], v["tvec_mm"]
+            norms.append(np.linalg.norm((B @ C @ c - reported[v["stop"]] @ X @ c)[:3]))
+        at_truth = float(np.mean(norms))
+        print(f"{loc['label']}: error at the truth {at_truth:.4f} mm, fitted {loc['handeye']['overall_mm']:.4f} mm")
+        assert loc["handeye"]["overall_mm"] <= 1.05 * at_truth
+        assert loc["handeye"]["loo_overall_mm"] >= loc["handeye"]["overall_mm"]
+
+
+def test_without_a_tracker_the_evidence_uses_the_robot(client, simulated) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = simulated(locations=3, stops=6, robot=True)
+    report = _import(client, _zip_folder(folder, drop=("tracker.csv",)))
+    assert all(loc["overall_error_mm"] is None for loc in report["locations"])
+    assert all(loc["handeye"]["tracker_from_base"] is None for loc in report["locations"])
+    ev = report["evidence"]
+    assert ev["error_source"] == "robot", ev
+    assert "No laser tracker" in ev["statements"][0]
+
+
+@pytest.mark.parametrize("case", ["nan", "unknown stop", "repeat"])
+def test_bad_robot_csv_fails_the_job_and_stores_nothing(client, robot_session, db_factory, case: str) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    text = (folder / "robot.csv").read_text()
+    lines = text.splitlines()
+    if case == "nan":
+        cells = lines[3].split(",")
+        cells[2] = "nan"
+        lines[3] = ",".join(cells)
+        expected = "robot.csv line 4 (stop '03'): y_mm is 'nan'"
+    elif case == "unknown stop":
+        lines.append("99,100,200,300,0.1,0.2,0.3")
+        expected = "robot.csv line 10: stop '99' matches no image"
+    else:
+        lines.append(lines[1])
+        expected = "robot.csv line 10: stop '01' repeats line 2"
+    r = _upload(client, _zip_folder(folder, replace={"robot.csv": ("\n".join(lines) + "\n").encode()}))
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "failed" and expected in job["error"], job
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(Session)) == 0
+        assert db.scalar(select(func.count()).select_from(RobotPose)) == 0
+        assert db.scalar(select(func.count()).select_from(HandEye)) == 0
+
+
+@pytest.mark.parametrize("case", ["csv without block", "block without csv", "bad rotation"])
+def test_bad_robot_manifest_is_a_422(client, robot_session, db_factory, case: str) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    manifest = json.loads((folder / "session.json").read_text())
+    drop: tuple[str, ...] = ()
+    if case == "csv without block":
+        del manifest["robot"]
+        expected = "robot.csv: session.json has no \"robot\" block"
+    elif case == "block without csv":
+        drop = ("robot.csv",)
+        expected = "a robot is declared but there is no robot.csv"
+    else:
+        manifest["robot"]["rotation"] = "rodrigues"
+        expected = "robot.rotation"
+    r = _upload(client, _zip_folder(folder, drop=drop, replace={"session.json": json.dumps(manifest).encode()}))
+    assert r.status_code == 422 and expected in r.json()["detail"], r.text
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(Session)) == 0
+
+
+def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    first = _import(client, _zip_folder(folder))
+    exported = client.get(f"/api/v1/sessions/{first['session']['id']}/export.zip")
+    assert exported.status_code == 200
+    second = _import(client, exported.content)
+    for a, b in zip(first["locations"], second["locations"], strict=True):
+        np.testing.assert_allclose(a["handeye"]["base_from_cam"], b["handeye"]["base_from_cam"], atol=1e-4)
+    shutil.rmtree(tmp_path, ignore_errors=True)
