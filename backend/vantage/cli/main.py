@@ -85,6 +85,7 @@ def _register_commands() -> None:
     from vantage.cli.calibrate import calibrate_cmd
     from vantage.cli.convert import convert
     from vantage.cli.gc import gc_cmd
+    from vantage.cli.handeye import handeye_cmd
     from vantage.cli.predict import predict
     from vantage.cli.register import register_cmd
     from vantage.cli.sessions import export_cmd, import_cmd, report_cmd
@@ -92,7 +93,7 @@ def _register_commands() -> None:
     from vantage.cli.view import view
 
     for command in (calibrate_cmd, predict, register_cmd, convert, simulate, import_cmd, report_cmd,
-                    export_cmd, view):
+                    export_cmd, view, handeye_cmd):
         cli.add_command(command)
     db.add_command(backup_cmd)
     db.add_command(gc_cmd)

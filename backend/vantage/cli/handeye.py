@@ -1,0 +1,137 @@
+"""`vantage handeye`: the eye-to-hand hand-eye calibration of one camera from its board poses and robot.csv.
+
+CAMERA_POSES.json is what `vantage calibrate --json` prints: the intrinsics (fx, fy, cx, cy px, dist in
+OpenCV order), the board (cols × rows inner corners, square_mm) and per view `name`, `rvec` (rad) and
+`tvec` (mm) — cam_from_board in the OpenCV camera frame. A view's name is its stop id in ROBOT.csv
+(README "Robot poses"). Without detected corners the refinement uses the poses' own projections.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from vantage.core.board import Board
+from vantage.core.handeye import solve_hand_eye
+from vantage.core.robot_pose import ROTATIONS, read_robot_poses
+from vantage.core.rotation import matrix_from_rvec
+from vantage.errors import InvalidInputError, VantageError
+
+
+def load_camera_poses(path: Path, board_spec: str | None, square_mm: float | None) -> tuple[
+        np.ndarray, np.ndarray, Board, dict[str, np.ndarray]]:
+    """(K (3, 3) px, dist, board, stop → cam_from_board (4, 4) mm) from a `vantage calibrate --json` file."""
+    name = path.name
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InvalidInputError(f"{name}: not a readable JSON file ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InvalidInputError(f"{name}: expected the JSON object `vantage calibrate --json` prints")
+    try:
+        K = np.array([[float(doc["fx"]), float(doc.get("skew") or 0.0), float(doc["cx"])],
+                      [0.0, float(doc["fy"]), float(doc["cy"])], [0.0, 0.0, 1.0]])
+        dist = np.asarray(doc.get("dist") or [], dtype=np.float64)
+        if board_spec is not None:
+            cols, rows = (int(x) for x in board_spec.lower().split("x"))
+            b = {"cols": cols, "rows": rows, "square_mm": square_mm}
+        else:
+            b = doc.get("board")
+        if not b or b.get("square_mm") is None:
+            raise InvalidInputError(f"{name}: no board; give --board COLSxROWS and --square-mm")
+        board = Board(int(b["cols"]), int(b["rows"]), float(b["square_mm"]))
+        poses: dict[str, np.ndarray] = {}
+        for i, v in enumerate(doc["views"]):
+            stop = str(v.get("name", f"{i + 1:02d}"))
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = matrix_from_rvec(v["rvec"]), np.asarray(v["tvec"], dtype=np.float64)
+            if not np.all(np.isfinite(T)):
+                raise InvalidInputError(f"{name}: view {stop!r} has a non-finite pose")
+            if stop in poses:
+                raise InvalidInputError(f"{name}: view {stop!r} appears twice")
+            poses[stop] = T
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, InvalidInputError):
+            raise
+        raise InvalidInputError(f"{name}: malformed camera poses ({type(exc).__name__}: {exc}); expected fx, fy, "
+                                "cx, cy, dist, board and views[].name/rvec/tvec as `vantage calibrate --json` "
+                                "writes them") from None
+    if not np.all(np.isfinite(K)) or not np.all(np.isfinite(dist)):
+        raise InvalidInputError(f"{name}: intrinsics contain NaN or inf")
+    return K, dist, board, poses
+
+
+def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None = None,
+        square_mm: float | None = None) -> dict[str, Any]:
+    """The `--json` document: the hand-eye result of the stops both files have."""
+    K, dist, board, poses = load_camera_poses(camera_poses, board_spec, square_mm)
+    robot = read_robot_poses(robot_csv, rotation)
+    flange = robot.by_stop()
+    stops = [s for s in poses if s in flange]
+    result = solve_hand_eye(stops, np.array([flange[s] for s in stops]), np.array([poses[s] for s in stops]),
+                            board.object_points(), K, dist, board.centre_board())
+    doc = result.to_dict()
+    doc["stops_without_robot_pose"] = sorted(set(poses) - set(flange))
+    doc["robot_stops_without_view"] = sorted(set(flange) - set(poses))
+    return doc
+
+
+def _print(doc: dict[str, Any]) -> None:
+    B = np.asarray(doc["base_from_cam"])
+    click.echo(f"hand-eye from {doc['n_stops']} stops ({doc['method']}, started from {doc['start']})")
+    click.echo("base_from_cam (mm):")
+    for row in B[:3]:
+        click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
+    sd = doc["base_from_cam_sd"]
+    if sd:
+        click.echo(f"  1σ (jackknife): rotation {sd['rotation_deg']:.4f}°, translation "
+                   + ", ".join(f"{v:.3f}" for v in sd["translation_mm"]) + " mm")
+    click.echo(f"robot-based error (base frame): Ex {doc['ex_mm']:.3f}  Ey {doc['ey_mm']:.3f}  Ez {doc['ez_mm']:.3f}  "
+               f"overall {doc['overall_mm']:.3f}  RMS {doc['rms_mm']:.3f}  max {doc['max_mm']:.3f} mm"
+               + (f"  LOO {doc['loo_overall_mm']:.3f} mm" if doc["loo_overall_mm"] is not None else ""))
+    click.echo(f"{'solver':<12}{'status':<12}{'error mm':>10}{'to refined mm':>15}{'to refined °':>14}")
+    for name, s in doc["solvers"].items():
+        status = "outlier" if s["outlier"] else ("ok" if s["ok"] else "failed")
+        if s["ok"]:
+            click.echo(f"{name:<12}{status:<12}{s['overall_mm']:>10.3f}{s['translation_to_refined_mm']:>15.3f}"
+                       f"{s['rotation_to_refined_deg']:>14.4f}")
+        else:
+            click.echo(f"{name:<12}{status:<12}  {s['reason']}")
+
+    def fmt(v: float | None, unit: str) -> str:
+        return "—" if v is None else f"{v:.3g}{unit}"
+
+    click.echo(f"solver spread {fmt(doc['solver_spread_mm'], ' mm')} / {fmt(doc['solver_spread_deg'], '°')}; "
+               f"order spread {fmt(doc['order_spread_mm'], ' mm')}; rotation diversity "
+               f"{doc['rotation_diversity_deg']:.1f}°; Jacobian condition {doc['jacobian_condition']:.3g}")
+    for w in doc["warnings"]:
+        click.echo(f"warning: {w}")
+    if doc["stops_without_robot_pose"]:
+        click.echo(f"left out (no robot pose): {', '.join(doc['stops_without_robot_pose'])}")
+
+
+@click.command("handeye")
+@click.argument("camera_poses", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("robot_csv", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--rotation", type=click.Choice(ROTATIONS), default="axis_angle_rad", show_default=True,
+              help="Rotation columns of ROBOT_CSV (UR axis_angle_rad, ABB quat_wxyz, KUKA euler_zyx_deg, "
+                   "Fanuc euler_xyz_deg).")
+@click.option("--board", "board_spec", default=None, help="Inner corners COLSxROWS, if the poses file has no board.")
+@click.option("--square-mm", type=float, default=None, help="Square size, mm (with --board).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def handeye_cmd(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None, square_mm: float | None,
+                as_json: bool) -> None:
+    """Eye-to-hand hand-eye calibration: base_from_cam from CAMERA_POSES.json (`vantage calibrate --json`)
+    and the flange poses of ROBOT_CSV (stop,x_mm,y_mm,z_mm + rotation columns)."""
+    try:
+        doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from exc
+    if as_json:
+        click.echo(json.dumps(doc, indent=2))
+    else:
+        _print(doc)

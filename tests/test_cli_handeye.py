@@ -1,0 +1,74 @@
+"""`vantage handeye` through click's CliRunner: `vantage calibrate --json` of simulated images, then the
+hand-eye of that location from robot.csv in two conventions; bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from vantage.cli.main import cli
+from vantage.core.handeye import rotation_angle_deg
+from vantage.core.robot_pose import read_robot_poses, write_robot_csv
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def poses(simulated, tmp_path_factory):  # type: ignore[no-untyped-def]
+    folder, _ = simulated(locations=3, stops=8, robot=True)
+    images = [str(p) for p in sorted((folder / "LOC2").glob("*.png"))]
+    res = CliRunner().invoke(cli, ["calibrate", *images, "--board", "11x8", "--square-mm", "15", "--json"])
+    assert res.exit_code == 0, res.output
+    path = tmp_path_factory.mktemp("handeye") / "poses.json"
+    path.write_text(res.output)
+    return folder, path, json.loads((folder / "ground_truth.json").read_text())
+
+
+def test_handeye_json_recovers_the_camera(poses) -> None:  # type: ignore[no-untyped-def]
+    folder, path, truth = poses
+    res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    B, B_true = np.asarray(doc["base_from_cam"]), np.asarray(truth["locations"][1]["base_from_cam"]["matrix"])
+    # As through the import: the images' own calibration limits it (test_handeye_import has the numbers).
+    assert rotation_angle_deg(B[:3, :3], B_true[:3, :3]) < 0.15 and np.linalg.norm(B[:3, 3] - B_true[:3, 3]) < 3.0
+    assert doc["corners"].startswith("projected") and doc["n_stops"] == 8
+    assert doc["stops_without_robot_pose"] == [] and doc["robot_stops_without_view"] == []
+    assert doc["overall_mm"] < 1.0 and set(doc["solvers"]) >= {"shah", "li", "tsai", "park"}
+
+
+def test_handeye_same_answer_from_a_kuka_file(poses, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    folder, path, _ = poses
+    ur = read_robot_poses(folder / "robot.csv", "axis_angle_rad")
+    kuka = tmp_path / "kuka.csv"
+    kuka.write_text(write_robot_csv(ur.stops, ur.base_from_flange, "euler_zyx_deg"))
+    a = json.loads(CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--json"]).output)
+    b = json.loads(CliRunner().invoke(cli, ["handeye", str(path), str(kuka), "--rotation", "euler_zyx_deg",
+                                            "--json"]).output)
+    np.testing.assert_allclose(a["base_from_cam"], b["base_from_cam"], atol=1e-3)
+
+
+def test_handeye_table(poses) -> None:  # type: ignore[no-untyped-def]
+    folder, path, _ = poses
+    res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv")])
+    assert res.exit_code == 0, res.output
+    assert "base_from_cam (mm):" in res.output and "robot-based error" in res.output and "daniilidis" in res.output
+
+
+def test_handeye_bad_input(poses, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    folder, path, _ = poses
+    wrong = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--rotation", "quat_wxyz"])
+    assert wrong.exit_code == 1 and "robot.rotation 'quat_wxyz' needs the columns" in wrong.output
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"fx": 1000}))
+    res = CliRunner().invoke(cli, ["handeye", str(bad), str(folder / "robot.csv")])
+    assert res.exit_code == 1 and "bad.json: malformed camera poses" in res.output
+    doc = json.loads(path.read_text())
+    doc["views"][0]["tvec"] = [float("nan"), 0.0, 1.0]
+    bad.write_text(json.dumps(doc))
+    res = CliRunner().invoke(cli, ["handeye", str(bad), str(folder / "robot.csv")])
+    assert res.exit_code == 1 and "non-finite pose" in res.output
