@@ -199,3 +199,20 @@ def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> N
     for a, b in zip(first["locations"], second["locations"], strict=True):
         np.testing.assert_allclose(a["handeye"]["base_from_cam"], b["handeye"]["base_from_cam"], atol=1e-4)
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_placements_filter_and_sort_on_the_handeye_error(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    report = _import(client, _zip_folder(folder))
+    errors = sorted(loc["handeye"]["overall_mm"] for loc in report["locations"])
+    page = client.get("/api/v1/placements", params={"sort": "handeye_error_mm", "desc": "false"}).json()
+    assert [r["handeye_error_mm"] for r in page["rows"]] == pytest.approx(errors)
+    cut = (errors[0] + errors[1]) / 2
+    page = client.get("/api/v1/placements", params={"max_handeye_error_mm": cut}).json()
+    assert page["total"] == 1 and page["rows"][0]["handeye_error_mm"] == pytest.approx(errors[0])
+    csv_text = client.get("/api/v1/placements.csv", params={"max_handeye_error_mm": cut}).text
+    assert csv_text.splitlines()[0].endswith(",handeye_error_mm")
+    html = client.get("/placements", params={"max_handeye_error_mm": cut}).text
+    assert html.count('class="handeye-error"') == 1
+    bad = client.get("/api/v1/placements", params={"max_handeye_error_mm": -1})
+    assert bad.status_code == 422

@@ -69,6 +69,7 @@ class PlacementOut(BaseModel):
     n_views: int | None
     error_mm: float | None
     rms_px: float | None
+    handeye_error_mm: float | None = Field(default=None, description="robot-based (hand-eye) overall error, mm")
 
 
 class PlacementPage(BaseModel):

@@ -18,7 +18,8 @@ from vantage.errors import InvalidInputError
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
 from vantage.store.models import Session as SessionRow
 
-SortKey = Literal["date", "session", "camera", "location", "d_mm", "dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px"]
+SortKey = Literal["date", "session", "camera", "location", "d_mm", "dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px",
+                  "handeye_error_mm"]
 SORT_KEYS: tuple[str, ...] = SortKey.__args__  # type: ignore[attr-defined]
 
 
@@ -35,6 +36,7 @@ class PlacementFilter:
     max_abs_dy_mm: float | None = None
     text: str | None = None
     session_id: int | None = None
+    max_handeye_error_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,7 @@ class PlacementRow:
     n_views: int | None
     error_mm: float | None
     rms_px: float | None
+    handeye_error_mm: float | None = None  # robot-based (hand-eye) overall error, mm
 
 
 def _parse_board(spec: str) -> tuple[int, int, float | None]:
@@ -80,6 +83,7 @@ _COLUMNS = (
     CameraLocation.d_mm, CameraLocation.delta_y_mean_mm.label("dy_mean_mm"),
     CameraLocation.delta_y_sum_mm.label("dy_sum_mm"), CameraLocation.n_views,
     CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px,
+    CameraLocation.handeye_overall_mm.label("handeye_error_mm"),
 )
 #: Sessions hidden from the placements (an import still running): few at any time, by construction.
 _NOT_READY = select(SessionRow.id).where(SessionRow.status.in_([s for s in SessionStatus if s != SessionStatus.READY]))
@@ -93,8 +97,9 @@ _SORT_COLUMNS = {
     "abs_dy_mm": func.abs(CameraLocation.delta_y_mean_mm),
     "error_mm": CameraLocation.overall_error_mm,
     "rms_px": CameraLocation.rms_px,
+    "handeye_error_mm": CameraLocation.handeye_overall_mm,
 }
-_NULLABLE_SORTS = frozenset({"dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px"})
+_NULLABLE_SORTS = frozenset({"dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px", "handeye_error_mm"})
 _LIKE_ESCAPE = "/"
 
 
@@ -152,6 +157,8 @@ def _parameters(flt: PlacementFilter) -> dict[str, Any]:
         p["date_to"] = flt.date_to
     if flt.max_error_mm is not None:
         p["max_error_mm"] = flt.max_error_mm
+    if flt.max_handeye_error_mm is not None:
+        p["max_handeye_error_mm"] = flt.max_handeye_error_mm
     # |ΔY| bounds as ranges of ΔY itself (exact: negation is exact), so the ΔY index serves them.
     if flt.min_abs_dy_mm is not None:
         p["min_abs_dy_mm"], p["min_abs_dy_neg"] = flt.min_abs_dy_mm, -flt.min_abs_dy_mm
@@ -186,6 +193,8 @@ def _terms(keys: frozenset[str]) -> _Terms:
         ("date_from", t.session, lambda: SessionRow.created_at >= bindparam("date_from")),
         ("date_to", t.session, lambda: SessionRow.created_at <= bindparam("date_to")),
         ("max_error_mm", t.location, lambda: CameraLocation.overall_error_mm <= bindparam("max_error_mm")),
+        ("max_handeye_error_mm", t.location,
+         lambda: CameraLocation.handeye_overall_mm <= bindparam("max_handeye_error_mm")),
         ("min_abs_dy_mm", t.location,
          lambda: or_(dy >= bindparam("min_abs_dy_mm"), dy <= bindparam("min_abs_dy_neg"))),
         ("max_abs_dy_mm", t.location, lambda: dy >= bindparam("max_abs_dy_neg")),
@@ -272,10 +281,10 @@ def query_placements(
         PlacementRow(
             session_id=sid, session=name, created_at=created_at, camera=camera, board=f"{cols}x{n_rows}@{sq:g}mm",
             location_id=lid, location=label, is_reference=ref, d_mm=d_mm, dy_mean_mm=dy_mean, dy_sum_mm=dy_sum,
-            n_views=n_views, error_mm=error_mm, rms_px=rms_px,
+            n_views=n_views, error_mm=error_mm, rms_px=rms_px, handeye_error_mm=handeye_mm,
         )
         for (sid, name, created_at, camera, cols, n_rows, sq, lid, label, ref, d_mm, dy_mean, dy_sum, n_views,
-             error_mm, rms_px) in result.all()
+             error_mm, rms_px, handeye_mm) in result.all()
     ]
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
@@ -288,7 +297,7 @@ def query_placements(
 
 CSV_COLUMNS = [
     "session_id", "session", "created_at", "camera", "board", "location_id", "location", "is_reference",
-    "d_mm", "dy_mean_mm", "dy_sum_mm", "n_views", "error_mm", "rms_px",
+    "d_mm", "dy_mean_mm", "dy_sum_mm", "n_views", "error_mm", "rms_px", "handeye_error_mm",
 ]
 
 

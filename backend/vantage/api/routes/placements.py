@@ -40,11 +40,13 @@ def placement_filter(
     min_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at least, mm")] = None,
     max_abs_dy_mm: Annotated[float | None, Query(ge=0, description="|ΔY| (mean) at most, mm")] = None,
     q: Annotated[str | None, Query(description="text in session name, notes or location label")] = None,
+    max_handeye_error_mm: Annotated[float | None, Query(
+        ge=0, description="robot-based (hand-eye) overall error at most, mm")] = None,
 ) -> PlacementFilter:
     return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
                            date_to=_when("date_to", date_to, True),
                            max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
-                           text=q or None)
+                           text=q or None, max_handeye_error_mm=max_handeye_error_mm)
 
 
 FilterDep = Annotated[PlacementFilter, Depends(placement_filter)]
