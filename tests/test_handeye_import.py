@@ -216,3 +216,29 @@ def test_placements_filter_and_sort_on_the_handeye_error(client, robot_session) 
     assert html.count('class="handeye-error"') == 1
     bad = client.get("/api/v1/placements", params={"max_handeye_error_mm": -1})
     assert bad.status_code == 422
+
+
+def test_recording_shows_the_robot_base_flanges_and_chain(client, robot_session, db_factory, migrated,
+                                                          tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from tests.test_viewer import Rrd
+    from vantage_viewer.reader import read_session
+    from vantage_viewer.recording import recording_bytes
+
+    folder, _ = robot_session
+    report = _import(client, _zip_folder(folder))
+    with db_factory() as db:
+        session = read_session(db, report["session"]["id"], migrated.data_dir)
+    path = tmp_path / "s.rrd"
+    path.write_bytes(recording_bytes(session, undistort=False))
+    rrd = Rrd(path)
+    assert "/world/robot" in rrd.entities_with("Transform3D:translation")
+    flanges = np.array(rrd.static("/world/robot/flanges", "Points3D:positions"))
+    stored = np.array([session.robot[s][:3, 3] for s in sorted(session.robot)])
+    np.testing.assert_allclose(flanges, stored, rtol=1e-6)
+    for loc in report["locations"]:
+        strips = rrd.static(f"/world/robot/chain/{loc['label']}", "LineStrips3D:strips")
+        assert len(strips) == 2 * loc["handeye"]["n_stops"]
+        # robot chain ends at the robot's board centre, the camera's at the seen one: their gap is ‖e‖
+        gaps = [np.linalg.norm(np.array(strips[2 * i][-1]) - np.array(strips[2 * i + 1][-1]))
+                for i in range(loc["handeye"]["n_stops"])]
+        np.testing.assert_allclose(gaps, [s["norm_mm"] for s in loc["handeye"]["per_stop"]], atol=2e-3)

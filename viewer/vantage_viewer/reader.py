@@ -106,6 +106,7 @@ class LocationData:
     dy_mean_mm: float | None = None
     overall_error_mm: float | None = None
     rms_px: float | None = None
+    handeye: dict[str, Any] | None = None  # the stored hand-eye result (`vantage.services.handeye`), or None
 
     def posed_views(self) -> list[ViewData]:
         return [v for v in self.views if v.posed]
@@ -119,6 +120,7 @@ class SessionData:
     locations: list[LocationData]
     tracker: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → (3,) mm, tracker frame
     cache_dir: Path | None = None  # where derived images are cached (`vantage_viewer.undistort`); None: no cache
+    robot: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → base_from_flange (4, 4), mm
 
     @property
     def stops(self) -> list[str]:
@@ -185,14 +187,16 @@ def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
         views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
         registration_note=note, dy_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
         rms_px=loc.rms_px,
+        handeye=loc.hand_eye.result if loc.hand_eye is not None and "base_from_cam" in loc.hand_eye.result else None,
     )
 
 
 def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
     """Everything the recording shows of session `session_id`; NotFoundError if it does not exist (or is importing).
 
-    Four queries whatever the size (session, locations with calibration and registrations, views joined to
-    their images, tracker readings): lazy loading cost one query per location and per image.
+    Six queries whatever the size (session, locations with calibration, registrations and hand-eye, views
+    joined to their images, tracker readings, robot poses): lazy loading cost one query per location and
+    per image.
     """
     s = get_session(db, session_id)
     b = s.board_spec
@@ -200,7 +204,8 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
                   use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
                   outline_height_mm=b.outline_height_mm)
     rows = db.scalars(select(CameraLocation).where(CameraLocation.session_id == s.id)
-                      .options(selectinload(CameraLocation.calibration), selectinload(CameraLocation.registrations))
+                      .options(selectinload(CameraLocation.calibration), selectinload(CameraLocation.registrations),
+                               selectinload(CameraLocation.hand_eye))
                       .order_by(CameraLocation.d_mm, CameraLocation.id)).all()
     views: dict[int, list[ViewData]] = defaultdict(list)
     for row in db.execute(select(*_VIEW_COLUMNS).outerjoin(Image, View.image_id == Image.id)
@@ -209,5 +214,10 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
         views[row[0]].append(view_data(row, data_dir))
     locations = [location_data(loc, views[loc.id]) for loc in rows]
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in s.tracker_readings}
+    robot = {}
+    for p in s.robot_poses:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)
+        robot[p.stop_id] = T
     return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker,
-                       cache_dir=data_dir / "cache")
+                       cache_dir=data_dir / "cache", robot=robot)

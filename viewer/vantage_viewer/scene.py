@@ -22,6 +22,8 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
                                              posed stop; its {mesh,outline,corners,centre} (board frame)
                                              appear where the location saw the board, vanish where not
     world/tracker/points                     tracker readings; centres/LOC1, errors_x50/LOC1 after registration
+    world/robot                              the robot base frame, placed through a location's base_from_cam
+                                             (`vantage_viewer.handeye`): flanges per stop and the hand-eye chain
     metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop`
     pattern                                  pattern-centric tree (board frame): pattern/board, and per
                                              location pattern/LOC1/frustums (every pose's frustum as a line
@@ -51,6 +53,7 @@ from vantage_viewer.geometry import (
     stacked_poses,
     transform_points,
 )
+from vantage_viewer.handeye import log_robot
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
@@ -417,3 +420,4 @@ def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placem
         log_location(rec, session, placement, i, undistort=cache, stops=stops)
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
+    log_robot(rec, session, placement)
