@@ -58,13 +58,16 @@ class Sizes:
     avg_calls: int = 5
     partial_stops: int = 16
     partial_repeats: int = 5
+    handeye_stops: int = 30
+    handeye_repeats: int = 9
 
 
 FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
               rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
-              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1)
+              avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
+              handeye_stops=8, handeye_repeats=2)
 
 
 class Context:
@@ -656,9 +659,62 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
                   not_found_without=counts.get("whole"))
 
 
+# --- 9: hand-eye against calibration of the same location --------------------------------------------------------
+
+
+def bench_handeye(ctx: Context) -> dict[str, Any]:
+    """The import's hand-eye stage of one location (seven solvers, refinement, leave-one-out, shuffles,
+    tracker_from_base) against its calibration stage (solve_location: Zhang, ΔY, verdict), on the same
+    corners: the simulator's pick-and-place poses projected through the true intrinsics, 0.05 px noise."""
+    import numpy as np
+
+    from vantage.core.calibration import CalibrationOptions
+    from vantage.core.handeye import project_corners
+    from vantage.core.simulate import build_scene, scenario_from_dict
+    from vantage.core.simulate.robot import robot_truth
+    from vantage.services import analysis
+    from vantage.services import handeye as handeye_svc
+
+    s = ctx.sizes
+    scene = build_scene(scenario_from_dict({"path": {"kind": "pickplace", "stops": s.handeye_stops},
+                                            "robot": {"enabled": True}}), 4)
+    truth = robot_truth(scene)
+    k = len(scene.labels) // 2
+    C = np.array([v.cam_from_board for v in scene.views[k]])
+    corners_px = project_corners(C, scene.board.object_points(), scene.model.K, scene.model.dist)
+    corners_px += 0.05 * np.random.default_rng(2).standard_normal(corners_px.shape)
+    corners = dict(zip(scene.stop_ids, corners_px, strict=True))
+    robot = dict(zip(scene.stop_ids, truth.base_from_flange_reported, strict=True))
+    tracker = dict(zip(scene.stop_ids, scene.smr_tracker, strict=True))
+    out: dict[str, Any] = {}
+
+    def calibrate() -> None:
+        out["outcome"] = analysis.solve_location(scene.labels[k], scene.board, corners, scene.model.image_size, {},
+                                                 CalibrationOptions())
+
+    calibrate()
+
+    def handeye() -> None:
+        o = out["outcome"]
+        out["handeye"] = handeye_svc.solve(scene.board, o.model, handeye_svc.views_of_outcome(o), robot, tracker,
+                                           o.std)
+
+    pairs = interleave(handeye, calibrate, s.handeye_repeats)
+    st = summary(pairs.ratios())
+    he = out["handeye"]
+    B = np.asarray(he["base_from_cam"])
+    return result(9, f"hand-eye of a location, {s.handeye_stops} stops (7 solvers, refinement, LOO, "
+                  f"{len(he['solvers'])} solvers' spread, order shuffles)", st["median"], "× calibration", "<= 1",
+                  f"solve_location of the same {s.handeye_stops} views (Zhang, ΔY, verdict), median "
+                  f"{summary(pairs.baseline_s)['median'] * 1e3:.1f} ms", s.handeye_repeats, st,
+                  handeye_ms=round(summary(pairs.candidate_s)["median"] * 1e3, 1),
+                  base_from_cam_error_mm=float(np.linalg.norm(B[:3, 3] - truth.base_from_cam[k][:3, 3])),
+                  overall_mm=he["overall_mm"])
+
+
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
-    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial,
+    5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_handeye,
 }
 
 

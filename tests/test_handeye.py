@@ -155,10 +155,26 @@ def test_one_step_leave_one_out_agrees_with_full_re_solves() -> None:
 
 
 def test_stop_order_does_not_change_the_refined_result() -> None:
-    case = _case(stops=15, pixel_noise_px=0.05)
-    r = _solve(*case, shuffles=3)
-    assert r.order_spread_mm is not None and r.order_spread_mm < 1e-3
-    assert r.order_spread_deg is not None and r.order_spread_deg < 1e-4
+    scene, truth, C, P, corners = _case(stops=15, pixel_noise_px=0.05)
+    r = _solve(scene, truth, C, P, corners, shuffles=3)
+    assert r.order_spread_mm is not None and r.order_spread_deg is not None  # the start solver's, reported
+    order = np.random.default_rng(9).permutation(15)
+    shuffled = he.solve_hand_eye([scene.stop_ids[i] for i in order], truth.base_from_flange_reported[order], C[order],
+                                 P, scene.model.K, scene.model.dist, scene.board.centre_board(), corners[order])
+    assert np.linalg.norm(shuffled.base_from_cam[:3, 3] - r.base_from_cam[:3, 3]) < 1e-3
+    assert he.rotation_angle_deg(shuffled.base_from_cam[:3, :3], r.base_from_cam[:3, :3]) < 1e-4
+
+
+def test_analytic_jacobian_equals_forward_differences() -> None:
+    scene, truth, C, P, corners = _case(stops=6, pixel_noise_px=0.05)
+    found = he.closed_form(truth.base_from_flange_reported, C, scene.board.centre_board())
+    start = found["park"]
+    problem = he._Problem(truth.base_from_flange_reported, P, corners, scene.model.K, scene.model.dist,
+                          start.base_from_cam, start.flange_from_board)
+    x = np.array([1e-4, -2e-4, 3e-4, 0.2, -0.1, 0.3, -1e-4, 2e-4, 1e-4, 0.1, 0.2, -0.3])
+    analytic, numeric = problem.jacobian(x), problem.jacobian_numeric(x)
+    scale = np.abs(numeric).max(axis=0)
+    assert np.max(np.abs(analytic - numeric) / scale) < 2e-3
 
 
 def test_solver_spread_and_per_solver_entries() -> None:

@@ -40,9 +40,10 @@ optimum and the reported error exceeds what the noise alone implies (simulated, 
 default 0.01 mm / 0.002° and 0.05 px).
 
 Diagnostics: the solvers' spread (largest pairwise rotation angle, deg, and translation distance, mm,
-of base_from_cam among healthy solvers), the order spread (the whole solution re-run with the stops
-shuffled, largest change of base_from_cam, mm and deg), the rotation diversity (largest angle of the
-relative rotation between two stops' flange orientations, deg; below `MIN_DIVERSITY_DEG` the
+of base_from_cam among healthy solvers), the order spread (the closed-form start solver re-run with
+the stops shuffled, largest change of its base_from_cam, mm and deg — the refined result does not
+depend on the order, its cost being a sum over the stops), the rotation diversity (largest angle of
+the relative rotation between two stops' flange orientations, deg; below `MIN_DIVERSITY_DEG` the
 problem is poorly observable — pure translations leave the rotation about their direction free —
 and a warning says so) with the spread of the relative rotation axes, and the condition number of
 the refinement's Jacobian (columns scaled to unit norm).
@@ -83,7 +84,7 @@ OUTLIER_FACTOR = 10.0
 #: Column-scaled Jacobian condition numbers above this mean some combination of the 12 parameters is
 #: barely constrained by the data.
 MAX_CONDITION = 1e4
-DEFAULT_SHUFFLES = 3
+DEFAULT_SHUFFLES = 2
 
 
 def rigid(R: ArrayLike, t: ArrayLike) -> Mat4:
@@ -333,8 +334,8 @@ class _Problem:
         X = rigid(self.X0[:3, :3] @ cv2.Rodrigues(x[6:9])[0], self.X0[:3, 3] + x[9:12])
         return B, X
 
-    def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
-        """(m, 12) forward differences of `residuals`, all 12 perturbations projected in one batch."""
+    def jacobian_numeric(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        """(m, 12) forward differences of `residuals` (the check of `jacobian`)."""
         F = self.F if rows is None else self.F[rows]
         steps = np.array([1e-6] * 3 + [1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3)  # rad, mm
         poses = []
@@ -347,6 +348,30 @@ class _Problem:
         base = project_corners(invert(B) @ F @ X, self.P, self.K, self.dist)
         moved = project_corners(np.concatenate(poses), self.P, self.K, self.dist).reshape(12, *base.shape)
         return ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
+
+    def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
+        """(m, 12) analytic Jacobian of `residuals`: OpenCV's ∂(u, v)/∂p of every camera-frame corner p,
+        times ∂p/∂x. With R_B = R_B0·Rod(ω_B), p = R_Bᵀ(q − t_B), q = F·(R_X·P + t_X):
+        ∂p/∂ω_B = [p]×, ∂p/∂t_B = −R_Bᵀ, ∂p/∂ω_X = −R_Bᵀ·R_F·R_X·[P]×, ∂p/∂t_X = R_Bᵀ·R_F (to first
+        order in ω, which stays small: the refinement starts at the closed-form answer)."""
+        F = self.F if rows is None else self.F[rows]
+        B, X = self.transforms(x)
+        RB, tB, RX, tX = B[:3, :3], B[:3, 3], X[:3, :3], X[:3, 3]
+        n, N = len(F), len(self.P)
+        q_flange = self.P @ RX.T + tX  # (N, 3)
+        q = (q_flange @ F[:, :3, :3].reshape(-1, 3).T).reshape(N, n, 3).transpose(1, 0, 2) + F[:, None, :3, 3]
+        p = (q - tB) @ RB  # R_Bᵀ v = v @ R_B, (n, N, 3)
+        _, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+        duv = jac[:, 3:6].reshape(n, N * 2, 3)  # ∂(u, v)/∂tvec = ∂(u, v)/∂p, rows u, v per corner
+        RbtRf = RB.T @ F[:, :3, :3]  # (n, 3, 3)
+        # a·[v]× = a × v for a row a: the skew-matrix blocks are cross products.
+        J = np.concatenate([
+            np.cross(duv.reshape(n, N, 2, 3), p[:, :, None, :]),
+            (duv.reshape(-1, 3) @ -RB.T).reshape(n, N, 2, 3),
+            -np.cross((duv @ (RbtRf @ RX)).reshape(n, N, 2, 3), self.P[None, :, None, :]),
+            (duv @ RbtRf).reshape(n, N, 2, 3),
+        ], axis=-1)  # (n, N, 2, 12)
+        return J.reshape(-1, 12)
 
     def residuals(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
         B, X = self.transforms(x)
@@ -391,8 +416,8 @@ def _refine(problem: _Problem, x0: NDArray[np.float64] | None = None, rows: NDAr
     from scipy.optimize import least_squares  # here: scipy.optimize costs every importer ≈ 50 MB
 
     return least_squares(problem.residuals, np.zeros(12) if x0 is None else x0, jac=problem.jacobian, args=(rows,),
-                         loss="soft_l1", f_scale=F_SCALE_PX, x_scale="jac", method="trf", tr_solver="lsmr",
-                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+                         loss="soft_l1", f_scale=F_SCALE_PX, method="trf", tr_solver="exact",
+                         xtol=1e-9, ftol=1e-9, gtol=1e-9, max_nfev=100)
 
 
 def _loo_one_step(problem: _Problem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
@@ -443,9 +468,11 @@ def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float
     if not np.all(np.isfinite(a)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(a), axis=(1, 2)))[0])
         raise InvalidInputError(f"{name}: transform {bad} contains NaN or inf")
-    for i, R in enumerate(a[:, :3, :3]):
-        if not _is_rotation(R, 1e-5):
-            raise InvalidInputError(f"{name}: transform {i} has no proper rotation (RRᵀ ≠ I or det ≠ 1)")
+    R = a[:, :3, :3]
+    off = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(axis=(1, 2))
+    bad_rows = np.flatnonzero((off > 1e-5) | (np.abs(np.linalg.det(R) - 1.0) > 1e-5))
+    if bad_rows.size:
+        raise InvalidInputError(f"{name}: transform {int(bad_rows[0])} has no proper rotation (RRᵀ ≠ I or det ≠ 1)")
     return a
 
 
@@ -563,13 +590,14 @@ def solve_hand_eye(
         o_deg = o_mm = 0.0
         for _ in range(shuffles):
             order = rng.permutation(n)
-            try:  # the whole solution again in this order: the start solver, then the refinement
-                _, _, prob_k, res_k = _solve_once(F[order], C[order], observed[order], P, Km, d, centre, (start,))
-            except InvalidInputError:
+            # The refinement's cost is a sum over stops (order-free); the closed-form start is what an order
+            # changes, as users of OpenCV's solvers see it.
+            redo = closed_form(F[order], C[order], centre, (start,))[start]
+            if not redo.ok or redo.base_from_cam is None:
                 continue
-            Bk, _ = prob_k.transforms(res_k.x)
-            o_deg = max(o_deg, rotation_angle_deg(Bk[:3, :3], B[:3, :3]))
-            o_mm = max(o_mm, float(np.linalg.norm(Bk[:3, 3] - B[:3, 3])))
+            start_B = found[start].base_from_cam
+            o_deg = max(o_deg, rotation_angle_deg(redo.base_from_cam[:3, :3], start_B[:3, :3]))  # type: ignore[index]
+            o_mm = max(o_mm, float(np.linalg.norm(redo.base_from_cam[:3, 3] - start_B[:3, 3])))  # type: ignore[index]
     diversity, axis_spread = _diversity(F[:, :3, :3])
 
     failed = [s.name for s in found.values() if not s.ok]

@@ -20,7 +20,7 @@ from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.robot_pose import RobotPoses
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
-from vantage.errors import DegenerateGeometryError, InvalidInputError
+from vantage.errors import InvalidInputError
 from vantage.store.models import CameraLocation, HandEye, RobotPose
 from vantage.store.models import Session as SessionRow
 
@@ -128,14 +128,20 @@ def _tracker_from_base(result: he_core.HandEyeResult, F: np.ndarray, board: Boar
     shared = sorted(set(predicted) & set(tracker))
     if len(shared) < 3:
         return None
-    try:
-        r = reg_core.register(np.array([predicted[s] for s in shared]), np.array([tracker[s] for s in shared]),
-                              stops=shared, allow_degenerate=True)
-    except (InvalidInputError, DegenerateGeometryError) as exc:
-        return {"message": str(exc)}
-    return {"matrix": r.tracker_from_cam.tolist(), "n_stops": len(shared), "overall_mm": r.overall_mm,
-            "rms_mm": r.rms_mm, "max_mm": r.max_mm, "loo_overall_mm": r.loo_overall_mm, "degenerate": r.degenerate,
-            "per_stop": [{"stop": s, "norm_mm": float(n)} for s, n in zip(r.stops, r.norms_mm, strict=True)],
+    q = np.array([predicted[s] for s in shared])
+    p = np.array([tracker[s] for s in shared])
+    sv = reg_core.centred_singular_values(q)
+    if sv[0] <= 0 or sv[1] / sv[0] < reg_core.COLLINEAR_RATIO:
+        return {"message": f"the robot's board centres are (nearly) collinear (singular values "
+                           f"{', '.join(f'{v:.4g}' for v in sv)} mm): tracker_from_base is not determined"}
+    R, t = reg_core.kabsch(q, p)  # closed form; no leave-one-out here: it is a check of the robot, not a result
+    norms = np.linalg.norm(q @ R.T + t - p, axis=1)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return {"matrix": T.tolist(), "n_stops": len(shared), "overall_mm": float(norms.mean()),
+            "rms_mm": float(np.sqrt(np.mean(norms**2))), "max_mm": float(norms.max()),
+            "singular_values_mm": sv.tolist(),
+            "per_stop": [{"stop": s, "norm_mm": float(n)} for s, n in zip(shared, norms, strict=True)],
             "meaning": "the robot's predicted board centres (base frame) registered to the tracker's: its "
                        "error is the robot's kinematic error plus the tracker's"}
 
