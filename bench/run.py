@@ -703,8 +703,8 @@ def bench_handeye(ctx: Context) -> dict[str, Any]:
     st = summary(pairs.ratios())
     he = out["handeye"]
     B = np.asarray(he["base_from_cam"])
-    return result(9, f"hand-eye of a location, {s.handeye_stops} stops (7 solvers, refinement, LOO, "
-                  f"{len(he['solvers'])} solvers' spread, order shuffles)", st["median"], "× calibration", "<= 1",
+    return result(9, f"hand-eye of a location, {s.handeye_stops} stops ({len(he['solvers'])} solvers, refinement, "
+                  "leave-one-out, order shuffles)", st["median"], "× calibration", "<= 1",
                   f"solve_location of the same {s.handeye_stops} views (Zhang, ΔY, verdict), median "
                   f"{summary(pairs.baseline_s)['median'] * 1e3:.1f} ms", s.handeye_repeats, st,
                   handeye_ms=round(summary(pairs.candidate_s)["median"] * 1e3, 1),

@@ -1,8 +1,8 @@
-"""The benchmarks cannot rot: `python -m bench.run --quick` runs all eight on tiny inputs.
+"""The benchmarks cannot rot: `python -m bench.run --quick` runs every benchmark on tiny inputs.
 
-Only the shape of the output is checked — ids 1..8, finite values, a target and a verdict each. The
-timings of a quick run mean nothing and the targets are not asserted (timed assertions do not belong
-in tests; `make bench` measures them).
+Only the shape of the output is checked — every id of `bench.run.BENCHMARKS`, finite values, a target
+and a verdict each. The timings of a quick run mean nothing and the targets are not asserted (timed
+assertions do not belong in tests; `make bench` measures them).
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ def test_quick_run_reports_all_eight_benchmarks(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(out.read_text())
     results = doc["results"]
-    assert [r["id"] for r in results] == list(range(1, 9))
+    from bench.run import BENCHMARKS
+
+    assert [r["id"] for r in results] == sorted(BENCHMARKS)
     for r in results:
         assert KEYS <= set(r), f"benchmark {r.get('id')} lacks {KEYS - set(r)}"
         assert isinstance(r["value"], float) and math.isfinite(r["value"]), r
