@@ -242,3 +242,49 @@ def test_recording_shows_the_robot_base_flanges_and_chain(client, robot_session,
         gaps = [np.linalg.norm(np.array(strips[2 * i][-1]) - np.array(strips[2 * i + 1][-1]))
                 for i in range(loc["handeye"]["n_stops"])]
         np.testing.assert_allclose(gaps, [s["norm_mm"] for s in loc["handeye"]["per_stop"]], atol=2e-3)
+
+
+def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_factory) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    manifest = json.loads((folder / "session.json").read_text())
+    robot_block = manifest.pop("robot")
+    first = _import(client, _zip_folder(folder, drop=("robot.csv",),
+                                        replace={"session.json": json.dumps(manifest).encode()}))
+    sid = first["session"]["id"]
+    assert all(loc["handeye"] is None for loc in first["locations"])
+
+    def extend(files: dict[str, bytes]):  # type: ignore[no-untyped-def]
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as z:
+            for name, data in files.items():
+                z.writestr(name, data)
+        return client.post(f"/api/v1/sessions/{sid}/extend",
+                           files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
+
+    robot_csv = (folder / "robot.csv").read_bytes()
+    refused = extend({"robot.csv": robot_csv})  # no convention anywhere yet
+    assert refused.status_code == 422 and "no \"robot\" block" in refused.json()["detail"]
+    r = extend({"robot.csv": robot_csv, "session.json": json.dumps({"robot": robot_block}).encode()})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{sid}/report").json()
+    for loc in report["locations"]:
+        assert loc["handeye"]["method"] == "refined" and loc["handeye"]["robot"]["name"] == "sim-robot"
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(RobotPose)) == 8
+    # The stored convention now serves a later robot.csv without a robot block.
+    again = extend({"robot.csv": robot_csv})
+    assert again.status_code == 202, again.text
+    assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
+
+
+def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    report = _import(client, _zip_folder(folder))
+    sid, label = report["session"]["id"], report["locations"][1]["label"]
+    r = client.put(f"/api/v1/sessions/{sid}/locations/{label}/excluded", json={"stops": ["03"]})
+    assert r.status_code == 200, r.text
+    after = next(loc for loc in client.get(f"/api/v1/sessions/{sid}/report").json()["locations"]
+                 if loc["label"] == label)
+    assert after["handeye"]["n_stops"] == 7 and "03" not in [s["stop"] for s in after["handeye"]["per_stop"]]
