@@ -54,7 +54,7 @@ def serve(host: str | None, port: int | None) -> None:
 def demo(ctx: click.Context, host: str | None, port: int | None, seed: int) -> None:
     """Seed a simulated, fully analysed demo session (once), then serve.
 
-    The scene (6 locations × 8 stops, pick-and-place path, tracker readings) is rendered once into
+    The scene (6 locations × 8 stops, pick-and-place path, tracker readings, robot poses) is rendered once into
     VANTAGE_DATA_DIR/demo and imported if the database holds no demo session yet.
     """
     from vantage.cli.sessions import seed_demo

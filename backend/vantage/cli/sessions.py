@@ -193,14 +193,14 @@ def seed_demo(seed: int = 4) -> int | None:
     if existing is not None:
         click.echo(f"demo session {existing} is already imported")
         return existing
-    scene = settings.data_dir / "demo" / f"scene-seed{seed}"
+    scene = settings.data_dir / "demo" / f"scene-seed{seed}-robot"
     if not (scene / "ground_truth.json").exists():
         shutil.rmtree(scene, ignore_errors=True)
         click.echo(f"rendering the demo scene into {scene} …")
-        scenario = with_overrides(Scenario(), path="pickplace")
+        scenario = with_overrides(Scenario(), path="pickplace", robot=True)
         scenario.notes = ("Simulated: 6 camera locations on a rail, a 12×9-square board carried to 8 stops on a "
-                          "pick-and-place path, tracker readings with σ 0.02 mm. ground_truth.json beside the "
-                          "images holds the truth.")
+                          "pick-and-place path, tracker readings with σ 0.02 mm, the robot's flange poses with "
+                          "σ 0.01 mm / 0.002° repeatability. ground_truth.json beside the images holds the truth.")
         simulate_session(scenario, scene, seed)
     session_id = run_import_here(scene, is_demo=True)
     click.echo(f"demo session {session_id} imported")
