@@ -8,6 +8,7 @@ pipeline (detection, calibration, import) is in test_handeye_import.py.
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -138,6 +139,7 @@ def test_rotation_diversity_warning_on_the_linear_translation_only_path() -> Non
     d = r.to_dict()
     for key in ("ex_mm", "overall_mm", "rms_mm", "max_mm"):  # numbers, never NaN
         assert math.isfinite(d[key]), key
+    json.dumps(d, allow_nan=False)  # what the API and PostgreSQL's JSON accept
 
 
 def test_no_diversity_warning_with_tilts() -> None:

@@ -107,7 +107,7 @@ def _print(doc: dict[str, Any]) -> None:
 
     click.echo(f"solver spread {fmt(doc['solver_spread_mm'], ' mm')} / {fmt(doc['solver_spread_deg'], '°')}; "
                f"order spread {fmt(doc['order_spread_mm'], ' mm')}; rotation diversity "
-               f"{doc['rotation_diversity_deg']:.1f}°; Jacobian condition {doc['jacobian_condition']:.3g}")
+               f"{doc['rotation_diversity_deg']:.1f}°; Jacobian condition {fmt(doc['jacobian_condition'], '')}")
     for w in doc["warnings"]:
         click.echo(f"warning: {w}")
     if doc["stops_without_robot_pose"]:

@@ -222,7 +222,7 @@ class HandEyeResult:
              "loo_mm": None if self.loo_errors_mm is None else float(self.loo_errors_mm[i])}
             for i, (s, e) in enumerate(zip(self.stops, self.errors_mm, strict=True))
         ]
-        return {
+        return json_safe({
             "base_from_cam": self.base_from_cam.tolist(), "flange_from_board": self.flange_from_board.tolist(),
             "method": self.method, "start": self.start, "solvers": solvers, "n_stops": len(self.stops),
             "ex_mm": self.ex_mm, "ey_mm": self.ey_mm, "ez_mm": self.ez_mm, "overall_mm": self.overall_mm,
@@ -236,7 +236,18 @@ class HandEyeResult:
             "rotation_diversity_deg": self.rotation_diversity_deg,
             "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
             "corners": self.corners_source, "per_stop": per_stop, "warnings": list(self.warnings),
-        }
+        })
+
+
+def json_safe(value: Any) -> Any:
+    """`value` with every non-finite float (an infinite condition number, say) replaced by None: JSON has none."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
 
 
 # --- closed-form solvers -----------------------------------------------------------------------------------
@@ -486,7 +497,21 @@ def _solve_once(F: NDArray[np.float64], C: NDArray[np.float64], observed: NDArra
         raise InvalidInputError(f"every hand-eye solver failed ({reasons})")
     best = min(healthy, key=lambda s: s.overall_mm)  # type: ignore[arg-type, return-value]
     problem = _Problem(F, P, observed, K, dist, best.base_from_cam, best.flange_from_board)  # type: ignore[arg-type]
-    return found, best.name, problem, _refine(problem)
+    try:
+        res = _refine(problem)
+    except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a corner behind the camera at the start
+        res = _Failed(f"{type(exc).__name__}: {exc}")
+    return found, best.name, problem, res
+
+
+@dataclass
+class _Failed:
+    """A refinement that raised: the closed-form start stands."""
+
+    message: str
+    success: bool = False
+    x: NDArray[np.float64] = field(default_factory=lambda: np.full(12, np.nan))
+    jac: NDArray[np.float64] = field(default_factory=lambda: np.full((1, 12), np.nan))
 
 
 def solve_hand_eye(
@@ -552,6 +577,8 @@ def solve_hand_eye(
     B, X = problem.transforms(x)
     method = "refined" if refined else start
     r = problem.residuals(x)
+    if not np.all(np.isfinite(r)):  # the start itself projects a corner behind the camera
+        r = np.where(np.isfinite(r), r, 0.0)
     J = res.jac if refined else np.zeros((r.size, 12))
     col = np.linalg.norm(J, axis=0)
     Jn = J / np.where(col > 0, col, 1.0)

@@ -102,7 +102,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[s
         out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
     out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {})
     out["intrinsics_sd"] = _intrinsics_sd(model, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
-    return out
+    return he_core.json_safe(out)
 
 
 def _intrinsics_sd(model: CameraModel, std: dict[str, Any], depth_mm: float) -> dict[str, Any] | None:
