@@ -288,3 +288,25 @@ def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:
     after = next(loc for loc in client.get(f"/api/v1/sessions/{sid}/report").json()["locations"]
                  if loc["label"] == label)
     assert after["handeye"]["n_stops"] == 7 and "03" not in [s["stop"] for s in after["handeye"]["per_stop"]]
+
+
+def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from click.testing import CliRunner
+
+    from vantage.cli.main import cli
+    from vantage.settings import get_settings
+
+    folder, _ = robot_session
+    monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
+    if migrated.database_url:
+        monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.database_url)
+    get_settings.cache_clear()
+    try:
+        result = CliRunner().invoke(cli, ["import", str(folder)])
+        assert result.exit_code == 0, result.output
+        session_id = int(result.output.split("session ")[1].split()[0])
+        text = CliRunner().invoke(cli, ["report", str(session_id)]).output
+    finally:
+        get_settings.cache_clear()
+    lines = [line for line in text.splitlines() if line.startswith("hand-eye ")]
+    assert len(lines) == 3 and all("robot-based error" in line and "mm in the robot base" in line for line in lines)

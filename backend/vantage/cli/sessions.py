@@ -125,6 +125,12 @@ def _print_report(session_id: int, as_json: bool) -> None:
                    f"{f(loc['overall_error_mm'], 3):>10}{f(loc['rms_px'], 3):>8}{loc['n_views'] or 0:>7}")
     p = data["prediction"]
     click.echo(p.get("sentence") or p.get("message") or "")
+    for loc in (x for x in data["locations"] if x.get("handeye")):
+        h = loc["handeye"]
+        click.echo(f"hand-eye {loc['label']}: " + (h["message"] if "message" in h else (
+            f"robot-based error {h['overall_mm']:.3f} mm (LOO {h['loo_overall_mm'] or float('nan'):.3f}, max "
+            f"{h['max_mm']:.3f}); camera at " + ", ".join(f"{row[3]:.1f}" for row in h["base_from_cam"][:3])
+            + " mm in the robot base" + "".join(f"; warning: {w}" for w in h["warnings"]))))
 
 
 @click.command("report")
