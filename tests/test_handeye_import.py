@@ -310,3 +310,14 @@ def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkey
         get_settings.cache_clear()
     lines = [line for line in text.splitlines() if line.startswith("hand-eye ")]
     assert len(lines) == 3 and all("robot-based error" in line and "mm in the robot base" in line for line in lines)
+
+
+def test_deleting_the_session_deletes_its_robot_and_hand_eye(client, robot_session, db_factory) -> None:  # type: ignore[no-untyped-def]
+    folder, _ = robot_session
+    report = _import(client, _zip_folder(folder))
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(HandEye)) == 3
+    assert client.delete(f"/api/v1/sessions/{report['session']['id']}").status_code in (200, 204)
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(RobotPose)) == 0
+        assert db.scalar(select(func.count()).select_from(HandEye)) == 0
