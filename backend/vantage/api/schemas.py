@@ -74,6 +74,7 @@ class PlacementOut(BaseModel):
     rms_px: float | None
     best_filter: str | None = Field(default=None, description="the image filter the location's filter study "
                                                               "recommends, e.g. 'median×8'")
+    handeye_error_mm: float | None = Field(default=None, description="robot-based (hand-eye) overall error, mm")
 
 
 class PlacementPage(BaseModel):

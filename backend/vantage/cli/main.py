@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("vantage.cli.calibrate:calibrate_cmd", "Zhang calibration with σ, per-view RMS and the verdict."),
     "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
     "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),
+    "handeye": ("vantage.cli.handeye:handeye_cmd", "Eye-to-hand hand-eye calibration from camera and robot poses."),
     "import": ("vantage.cli.sessions:import_cmd", "Import and analyse a session folder or zip."),
     "plan": ("vantage.cli.plan:plan_cmd", "Predict ΔY and the detection error over candidate camera positions."),
     "predict": ("vantage.cli.predict:predict", "The ΔY predictor (paper eq. 4) and d0 from a table."),
@@ -120,7 +121,7 @@ def serve(host: str | None, port: int | None) -> None:
 def demo(ctx: click.Context, host: str | None, port: int | None, seed: int) -> None:
     """Seed a simulated, fully analysed demo session (once), then serve.
 
-    The scene (6 locations × 8 stops, pick-and-place path, tracker readings) is rendered once into
+    The scene (6 locations × 8 stops, pick-and-place path, tracker readings, robot poses) is rendered once into
     VANTAGE_DATA_DIR/demo and imported if the database holds no demo session yet.
     """
     from vantage.cli.sessions import seed_demo

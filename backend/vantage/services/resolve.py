@@ -13,6 +13,7 @@ from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
+from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.sessions import active_job
 from vantage.store.files import ImageStore
@@ -101,6 +102,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
         analysis.apply_outcome(loc, outcome)
         analysis.apply_registration(loc, registration)
+        handeye_svc.apply(loc, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
+                                                 handeye_svc.robot_of(session), tracker, outcome.std))
         if loc.burst_frames:
             bursts: dict[str, list[Path]] = {}
             for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):

@@ -57,11 +57,14 @@ def placement_filter(
     image_filter: Annotated[str | None, Query(max_length=MAX_FILTER_CHARS,
                                               description="the recommended image filter contains, e.g. median")]
     = None,
+    max_handeye_error_mm: Annotated[float | None, Query(
+        ge=0, allow_inf_nan=False, description="robot-based (hand-eye) overall error at most, mm")] = None,
 ) -> PlacementFilter:
     return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
                            date_to=_when("date_to", date_to, True),
                            max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
-                           text=q or None, image_filter=image_filter or None)
+                           text=q or None, image_filter=image_filter or None,
+                           max_handeye_error_mm=max_handeye_error_mm)
 
 
 FilterDep = Annotated[PlacementFilter, Depends(placement_filter)]
