@@ -165,6 +165,27 @@ def _location_details(loc: dict[str, Any]) -> list[str]:
                  fixed(t.get("rms_px"), 3), "best" if t.get("is_best") else ""] for t in trials]
         lines.append("  averaging study (frames averaged per stop):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
+    fs = loc.get("filters")
+    if fs and fs.get("rows"):
+        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
+        rows = [[r["filter"], fixed(r.get("criterion_value"), 4), fixed(r.get("criterion_sigma"), 4),
+                 fixed(r.get("corner_shift_px"), 4), fixed(r.get("cost_ms"), 1), fixed(r.get("cost_ratio"), 2),
+                 "recommended" if r.get("is_best") else ("within noise" if r.get("within_noise") else "")]
+                for r in fs["rows"]]
+        lines.append(f"  filter study ({fs['criterion']}):")
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
+        lines.append(f"    {fs['basis']}")
+    h = loc.get("handeye")
+    if h:
+        if "message" in h:
+            lines.append(f"  hand-eye: {h['message']}")
+        else:
+            t = [row[3] for row in h["base_from_cam"][:3]]
+            lines.append(f"  hand-eye (robot reference): camera at x {fixed(t[0], 1)}, y {fixed(t[1], 1)}, "
+                         f"z {fixed(t[2], 1, 'mm')} in the robot base; error overall {fixed(h.get('overall_mm'), 3)}, "
+                         f"RMS {fixed(h.get('rms_mm'), 3)}, max {fixed(h.get('max_mm'), 3)}, leave-one-out "
+                         f"{fixed(h.get('loo_overall_mm'), 3, 'mm')}")
+            lines.extend(f"  hand-eye warning: {w}" for w in h.get("warnings") or [])
     return lines
 
 
@@ -178,6 +199,10 @@ def render_report(data: dict[str, Any]) -> str:
     if data.get("recommendation"):
         lines += [*_recommendation(data["recommendation"]), ""]
     lines += [*_prediction(data["prediction"]), ""]
+    fr = data.get("filter_recommendation")
+    if fr:
+        lines += [f"Image filter for the recommended spot: {fr['filter']}"
+                  f"{'' if fr.get('decisive') else ' (not decisive)'} — {fr['basis']}", ""]
     best = data.get("averaging_best") or []
     if best:
         lines += ["Best averaging: " + ", ".join(f"{b['location']} N = {b['n_frames']}" for b in best)
