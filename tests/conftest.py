@@ -87,12 +87,12 @@ def db_factory(migrated: Settings) -> Iterator[sessionmaker[Session]]:
 
 #: What a script sends with every request to a server without a token (README "Access and security"): a
 #: state-changing request needs it (or a same-origin Origin), so no other site's page can make one.
-SCRIPT_HEADERS = {"X-Requested-With": "vantage"}
+SCRIPT_HEADERS = {"X-Requested-With": "vantage"}  # pass a copy: TestClient adds its user-agent to the dict
 
 
 @pytest.fixture
 def client(migrated: Settings) -> Iterator[TestClient]:
-    with TestClient(create_app(migrated), headers=SCRIPT_HEADERS) as c:
+    with TestClient(create_app(migrated), headers=dict(SCRIPT_HEADERS)) as c:
         yield c
 
 

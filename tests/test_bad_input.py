@@ -181,7 +181,7 @@ def base_files(simulated) -> Files:  # type: ignore[no-untyped-def]
 @pytest.fixture
 def strict_client(migrated):  # type: ignore[no-untyped-def]
     settings = migrated.model_copy(update={"max_image_megapixels": 8.0, "max_upload_mb": 40.0})
-    with TestClient(create_app(settings), headers=SCRIPT_HEADERS) as c:
+    with TestClient(create_app(settings), headers=dict(SCRIPT_HEADERS)) as c:
         yield c
 
 

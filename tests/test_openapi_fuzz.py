@@ -64,14 +64,14 @@ schema = schemathesis.openapi.from_dict(create_app(Settings()).openapi())
 @hypothesis.settings(max_examples=25, deadline=None, derandomize=True,
                      suppress_health_check=list(hypothesis.HealthCheck))
 def test_api_conforms_to_its_schema(case: schemathesis.Case, api_app: FastAPI) -> None:
-    case.call_and_validate(app=api_app, checks=CHECKS, headers=SCRIPT_HEADERS)
+    case.call_and_validate(app=api_app, checks=CHECKS, headers=dict(SCRIPT_HEADERS))
 
 
 @schema.include(path=UPLOAD).parametrize()
 @hypothesis.settings(max_examples=5, deadline=None, derandomize=True,
                      suppress_health_check=list(hypothesis.HealthCheck))
 def test_upload_rejects_what_is_not_a_zip_without_5xx(case: schemathesis.Case, api_app: FastAPI) -> None:
-    case.call_and_validate(app=api_app, checks=CHECKS, headers=SCRIPT_HEADERS)
+    case.call_and_validate(app=api_app, checks=CHECKS, headers=dict(SCRIPT_HEADERS))
 
 
 @pytest.mark.parametrize("url", [
@@ -88,7 +88,7 @@ def test_nul_bytes_are_a_4xx_not_a_server_error(client, db_factory, url: str) ->
 
 def test_an_upload_over_the_limit_is_413(migrated: Settings) -> None:
     small = migrated.model_copy(update={"max_upload_mb": 1 / 1024})
-    with TestClient(create_app(small), headers=SCRIPT_HEADERS) as client:
+    with TestClient(create_app(small), headers=dict(SCRIPT_HEADERS)) as client:
         response = client.post(client.app.url_path_for("import_session"), content=b"PK" + b"\0" * 4096,
                                headers={"Content-Type": "application/zip"})
     assert response.status_code == 413, response.text
