@@ -34,6 +34,7 @@ overall errors next to the pose scatter before trusting a tracker-based best N.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -121,8 +122,36 @@ class AveragingStudy:
     criterion: str
 
 
-def _pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.float64],
-          dist: NDArray[np.float64], flag: int) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+def detect_images(images: Sequence[Callable[[], NDArray[np.float32]]], detect: Detector, board: Board, stop: str,
+                  workers: int = 1, thread_name: str = "vantage-avg") -> list[NDArray[np.float64] | None]:
+    """Corners (board.n_corners, 2) px, or None where not found, of each lazily built float32 image of one stop.
+
+    `images` are called where they are detected (with `workers` > 1 in threads: OpenCV releases the GIL), so
+    one image per thread exists at a time. A detector returning another corner count raises InvalidInputError.
+    """
+
+    def corners_of(make: Callable[[], NDArray[np.float32]]) -> NDArray[np.float64] | None:
+        img = make()
+        corners = detect(to_uint8(img), img)
+        if corners is None:
+            return None
+        corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+        if corners.shape[0] != board.n_corners:
+            raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
+                                    f"board {board.cols}x{board.rows} needs {board.n_corners}")
+        return corners
+
+    if workers > 1 and len(images) > 1:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix=thread_name) as pool:
+            return list(pool.map(corners_of, images))
+    return [corners_of(make) for make in images]
+
+
+def board_pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.float64],
+               dist: NDArray[np.float64], flag: int = cv2.SOLVEPNP_IPPE,
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """(rvec (3,), tvec (3,) mm, Σ squared reprojection residuals px²) of cam_from_board from `corners_px`
+    (n, 2) px of the object points `obj` (n, 3) mm, camera `K` (3, 3) px and `dist` (OpenCV order)."""
     ok, rvec, tvec = cv2.solvePnP(obj, corners_px.reshape(-1, 1, 2), K, dist, flags=flag)
     if not ok:
         raise InvalidInputError("solvePnP found no board pose for a detected set of corners")
@@ -184,22 +213,8 @@ def averaging_study(
         # threads (OpenCV releases the GIL), all sharing the one decoded burst.
         tasks = [(n, g, group) for n in ns if len(frames) >= n for g, group in enumerate(group_burst(frames, n))]
 
-        def corners_of(task: tuple[int, int, Sequence[NDArray]], stop: str = stop) -> NDArray[np.float64] | None:
-            avg = mean_frames(task[2])  # one float32 average per thread at a time
-            corners = detect(to_uint8(avg), avg)
-            if corners is None:
-                return None
-            corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
-            if corners.shape[0] != board.n_corners:
-                raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
-                                        f"board {board.cols}x{board.rows} needs {board.n_corners}")
-            return corners
-
-        if workers > 1 and len(tasks) > 1:
-            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vantage-avg") as pool:
-                found = list(pool.map(corners_of, tasks))
-        else:
-            found = [corners_of(t) for t in tasks]
+        found = detect_images([functools.partial(mean_frames, t[2]) for t in tasks], detect, board, stop, workers,
+                              "vantage-avg")
         per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
         for (n, g), corners in zip([t[:2] for t in tasks], found, strict=True):  # no name keeps a group alive
             per_level.setdefault(n, []).append((g, corners))
@@ -212,7 +227,7 @@ def averaging_study(
             for g, corners in per_level[n]:
                 if corners is None:
                     continue
-                rvec, tvec, sq = _pose(corners, obj, K, dist, pnp_flag)
+                rvec, tvec, sq = board_pose(corners, obj, K, dist, pnp_flag)
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
                 a.detected += 1
                 a.reproj_ss += sq

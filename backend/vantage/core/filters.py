@@ -48,7 +48,6 @@ import io
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,7 +55,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.averaging import Detector, group_burst, mean_frames, to_uint8
+from vantage.core.averaging import Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
 from vantage.core.board import Board
 from vantage.core.registration import Registration, kabsch, register
 from vantage.errors import DegenerateGeometryError, InvalidInputError
@@ -315,15 +314,6 @@ class _Acc:
     short: list[str] = field(default_factory=list)
 
 
-def _pose(corners: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.float64],
-          dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-    ok, rvec, tvec = cv2.solvePnP(obj, corners.reshape(-1, 1, 2), K, dist, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
-        raise InvalidInputError("solvePnP found no board pose for a detected set of corners")
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
-    return rvec.reshape(3), tvec.reshape(3), float(np.sum((proj.reshape(-1, 2) - corners) ** 2))
-
-
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
     """Median ms of `repeats` calls; a call slower than 0.1 s is timed once (its noise is small beside it)."""
     times: list[float] = []
@@ -399,22 +389,8 @@ def filter_study(
             groups = group_burst(frames, c.n_frames)[:max_groups]
             tasks += [(c, g, group) for g, group in enumerate(groups)]
 
-        def corners_of(task: tuple[FilterSpec, int, Sequence[NDArray]], stop: str = stop) -> NDArray | None:
-            img = task[0].apply(task[2])
-            corners = detect(to_uint8(img), img)
-            if corners is None:
-                return None
-            corners = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
-            if corners.shape[0] != board.n_corners:
-                raise InvalidInputError(f"stop {stop!r}: the detector returned {corners.shape[0]} corners, "
-                                        f"board {board.cols}x{board.rows} needs {board.n_corners}")
-            return corners
-
-        if workers > 1 and len(tasks) > 1:
-            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vantage-filter") as pool:
-                found = list(pool.map(corners_of, tasks))
-        else:
-            found = [corners_of(t) for t in tasks]
+        found = detect_images([functools.partial(t[0].apply, t[2]) for t in tasks], detect, board, stop, workers,
+                              "vantage-filter")
         per: dict[FilterSpec, list[tuple[int, NDArray | None]]] = {}
         for (c, g, _), corners in zip(tasks, found, strict=True):
             per.setdefault(c, []).append((g, corners))
@@ -425,7 +401,7 @@ def filter_study(
             for _g, corners in groups:
                 if corners is None:
                     continue
-                rvec, tvec, sq = _pose(corners, obj, K, dist)
+                rvec, tvec, sq = board_pose(corners, obj, K, dist)
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
                 a.detected += 1
                 a.reproj_ss += sq
