@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from vantage.core import handeye as he
+from vantage.core import handeye_refine
 from vantage.core.simulate import build_scene, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 from vantage.errors import InvalidInputError
@@ -171,8 +172,8 @@ def test_analytic_jacobian_equals_forward_differences() -> None:
     scene, truth, C, P, corners = _case(stops=6, pixel_noise_px=0.05)
     found = he.closed_form(truth.base_from_flange_reported, C, scene.board.centre_board())
     start = found["park"]
-    problem = he._Problem(truth.base_from_flange_reported, P, corners, scene.model.K, scene.model.dist,
-                          start.base_from_cam, start.flange_from_board)
+    problem = handeye_refine.RefinementProblem(truth.base_from_flange_reported, P, corners, scene.model.K,
+                                               scene.model.dist, start.base_from_cam, start.flange_from_board)
     x = np.array([1e-4, -2e-4, 3e-4, 0.2, -0.1, 0.3, -1e-4, 2e-4, 1e-4, 0.1, 0.2, -0.3])
     analytic, numeric = problem.jacobian(x), problem.jacobian_numeric(x)
     scale = np.abs(numeric).max(axis=0)

@@ -16,8 +16,8 @@ Solution, in order:
    is then the rotation-averaged flange_from_base_i · base_from_cam · cam_from_board_i). A solver that
    raises or returns a non-finite or improper rotation is reported as failed, with the reason; one
    whose board-centre error exceeds `OUTLIER_FACTOR` × the best one's + 1 mm is an outlier.
-2. One nonlinear refinement of both transforms (12 parameters: a rotation perturbation and a
-   translation of each) over the reprojection error of every corner of every stop — scipy
+2. One nonlinear refinement (`vantage.core.handeye_refine`) of both transforms (12 parameters: a
+   rotation perturbation and a translation of each) over the reprojection error of every corner of every stop — scipy
    ``least_squares``, robust ``soft_l1`` loss with a scale of `F_SCALE_PX` px, intrinsics fixed —
    started from the closed-form result with the smallest board-centre error. Without detected
    corners (an imported calibration, the CLI), the corners are the board's object points projected
@@ -60,9 +60,16 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core.handeye_refine import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
+from vantage.core.handeye_refine import Mat4, invert, project_corners, rigid
+from vantage.core.handeye_refine import RefinementFailure as _Failed
+from vantage.core.handeye_refine import RefinementProblem as _Problem
+from vantage.core.handeye_refine import loo_one_step as _loo_one_step
+from vantage.core.handeye_refine import project_points as project_points
+from vantage.core.handeye_refine import refine as _refine
+from vantage.core.handeye_refine import robust_weights as _robust_weights
 from vantage.errors import InvalidInputError
 
-Mat4 = NDArray[np.float64]
 #: name → (OpenCV function family, method constant)
 SOLVERS: dict[str, tuple[str, int]] = {
     "shah": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
@@ -78,33 +85,11 @@ MIN_STOPS = 3
 MIN_DIVERSITY_DEG = 30.0
 #: Relative rotation axes all within this angle (deg) of each other: the rotations share one axis.
 MIN_AXIS_SPREAD_DEG = 10.0
-#: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
-F_SCALE_PX = 1.0
 OUTLIER_FACTOR = 10.0
 #: Column-scaled Jacobian condition numbers above this mean some combination of the 12 parameters is
 #: barely constrained by the data.
 MAX_CONDITION = 1e4
 DEFAULT_SHUFFLES = 2
-
-
-def rigid(R: ArrayLike, t: ArrayLike) -> Mat4:
-    """4×4 transform from a 3×3 rotation and a (3,) translation, mm."""
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(R, dtype=np.float64)
-    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
-    return T
-
-
-def invert(T: ArrayLike) -> Mat4:
-    """Inverse of a rigid 4×4 transform (or a stack (n, 4, 4))."""
-    T = np.asarray(T, dtype=np.float64)
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(R, -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
-    out[..., 3, 3] = 1.0
-    return out
 
 
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
@@ -323,129 +308,6 @@ def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[n
     return out
 
 
-# --- refinement over the corners' reprojection ----------------------------------------------------------------
-
-
-@dataclass
-class _Problem:
-    """The refinement's data: base_from_flange F (n, 4, 4), object points P (N, 3) mm, observed corners
-    (n, N, 2) px, K, dist; a start (B0, X0). Parameters x (12,): ω_B, δt_B, ω_X, δt_X with
-    B = [R_B0·Rod(ω_B) | t_B0 + δt_B], X likewise."""
-
-    F: NDArray[np.float64]
-    P: NDArray[np.float64]
-    observed: NDArray[np.float64]
-    K: NDArray[np.float64]
-    dist: NDArray[np.float64]
-    B0: Mat4
-    X0: Mat4
-
-    def transforms(self, x: NDArray[np.float64]) -> tuple[Mat4, Mat4]:
-        B = rigid(self.B0[:3, :3] @ cv2.Rodrigues(x[0:3])[0], self.B0[:3, 3] + x[3:6])
-        X = rigid(self.X0[:3, :3] @ cv2.Rodrigues(x[6:9])[0], self.X0[:3, 3] + x[9:12])
-        return B, X
-
-    def jacobian_numeric(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
-        """(m, 12) forward differences of `residuals` (the check of `jacobian`)."""
-        F = self.F if rows is None else self.F[rows]
-        steps = np.array([1e-6] * 3 + [1e-4] * 3 + [1e-6] * 3 + [1e-4] * 3)  # rad, mm
-        poses = []
-        for j in range(12):
-            xj = x.copy()
-            xj[j] += steps[j]
-            B, X = self.transforms(xj)
-            poses.append(invert(B) @ F @ X)
-        B, X = self.transforms(x)
-        base = project_corners(invert(B) @ F @ X, self.P, self.K, self.dist)
-        moved = project_corners(np.concatenate(poses), self.P, self.K, self.dist).reshape(12, *base.shape)
-        return ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
-
-    def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
-        """(m, 12) analytic Jacobian of `residuals`: OpenCV's ∂(u, v)/∂p of every camera-frame corner p,
-        times ∂p/∂x. With R_B = R_B0·Rod(ω_B), p = R_Bᵀ(q − t_B), q = F·(R_X·P + t_X):
-        ∂p/∂ω_B = [p]×, ∂p/∂t_B = −R_Bᵀ, ∂p/∂ω_X = −R_Bᵀ·R_F·R_X·[P]×, ∂p/∂t_X = R_Bᵀ·R_F (to first
-        order in ω, which stays small: the refinement starts at the closed-form answer)."""
-        F = self.F if rows is None else self.F[rows]
-        B, X = self.transforms(x)
-        RB, tB, RX, tX = B[:3, :3], B[:3, 3], X[:3, :3], X[:3, 3]
-        n, N = len(F), len(self.P)
-        q_flange = self.P @ RX.T + tX  # (N, 3)
-        q = (q_flange @ F[:, :3, :3].reshape(-1, 3).T).reshape(N, n, 3).transpose(1, 0, 2) + F[:, None, :3, 3]
-        p = (q - tB) @ RB  # R_Bᵀ v = v @ R_B, (n, N, 3)
-        _, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
-        duv = jac[:, 3:6].reshape(n, N * 2, 3)  # ∂(u, v)/∂tvec = ∂(u, v)/∂p, rows u, v per corner
-        RbtRf = RB.T @ F[:, :3, :3]  # (n, 3, 3)
-        # a·[v]× = a × v for a row a: the skew-matrix blocks are cross products.
-        J = np.concatenate([
-            np.cross(duv.reshape(n, N, 2, 3), p[:, :, None, :]),
-            (duv.reshape(-1, 3) @ -RB.T).reshape(n, N, 2, 3),
-            -np.cross((duv @ (RbtRf @ RX)).reshape(n, N, 2, 3), self.P[None, :, None, :]),
-            (duv @ RbtRf).reshape(n, N, 2, 3),
-        ], axis=-1)  # (n, N, 2, 12)
-        return J.reshape(-1, 12)
-
-    def residuals(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
-        B, X = self.transforms(x)
-        F = self.F if rows is None else self.F[rows]
-        obs = self.observed if rows is None else self.observed[rows]
-        return (project_corners(invert(B) @ F @ X, self.P, self.K, self.dist) - obs).ravel()
-
-
-def project_points(p_cam_mm: ArrayLike, K: ArrayLike, dist: ArrayLike) -> NDArray[np.float64]:
-    """(..., 2) px of camera-frame points (..., 3) mm through K and OpenCV distortion (k1 k2 p1 p2 [k3 [k4 k5
-    k6]]): the model of cv2.projectPoints, vectorised in numpy (longer models go to OpenCV)."""
-    p = np.asarray(p_cam_mm, dtype=np.float64)
-    Km = np.asarray(K, dtype=np.float64)
-    d = np.asarray(dist, dtype=np.float64).ravel()
-    if d.size not in (0, 4, 5, 8):
-        uv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), Km, d)
-        return uv.reshape(*p.shape[:-1], 2)
-    k = np.zeros(8)
-    k[:d.size] = d
-    k1, k2, p1, p2, k3, k4, k5, k6 = k
-    x = p[..., 0] / p[..., 2]
-    y = p[..., 1] / p[..., 2]
-    r2 = x * x + y * y
-    radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
-    xy2 = 2 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-    return np.stack([Km[0, 0] * xd + Km[0, 1] * yd + Km[0, 2], Km[1, 1] * yd + Km[1, 2]], axis=-1)
-
-
-def project_corners(cam_from_board: NDArray[np.float64], object_points_mm: ArrayLike, K: ArrayLike,
-                    dist: ArrayLike) -> NDArray[np.float64]:
-    """(n, N, 2) px: the board's (N, 3) object points (mm) through each (n, 4, 4) cam_from_board pose."""
-    P = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
-    T = np.asarray(cam_from_board, dtype=np.float64)
-    # X_cam = R·X_board + t for every pose in one (N, 3) @ (3, 3n) product (a batched 3 × 3 matmul is slower).
-    pts = (P @ T[:, :3, :3].reshape(-1, 3).T).reshape(len(P), len(T), 3).transpose(1, 0, 2)
-    return project_points(pts + T[:, None, :3, 3], K, dist)
-
-
-def _refine(problem: _Problem, x0: NDArray[np.float64] | None = None, rows: NDArray[np.bool_] | None = None) -> Any:
-    from scipy.optimize import least_squares  # here: scipy.optimize costs every importer ≈ 50 MB
-
-    return least_squares(problem.residuals, np.zeros(12) if x0 is None else x0, jac=problem.jacobian, args=(rows,),
-                         loss="soft_l1", f_scale=F_SCALE_PX, method="trf", tr_solver="exact",
-                         xtol=1e-9, ftol=1e-9, gtol=1e-9, max_nfev=100)
-
-
-def _loo_one_step(problem: _Problem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
-                  n: int, per_stop: int) -> list[NDArray[np.float64]]:
-    """Parameters without each stop: one Gauss–Newton step from x with that stop's rows removed."""
-    H = J.T @ J
-    g = J.T @ r
-    out = []
-    for i in range(n):
-        sl = slice(i * per_stop, (i + 1) * per_stop)
-        Ji, ri = J[sl], r[sl]
-        Hi = H - Ji.T @ Ji
-        gi = g - Ji.T @ ri
-        out.append(x - np.linalg.lstsq(Hi, gi, rcond=None)[0])
-    return out
-
-
 def _diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
     """(largest relative rotation angle, deg; largest angle between relative-rotation axes of the pairs
     that turn more than 2°, deg, sign-free, or None) over the (n, 3, 3) flange rotations."""
@@ -459,7 +321,7 @@ def _diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
     spread = None
     if np.count_nonzero(turning) >= 2:
         A = axis[turning] / np.linalg.norm(axis[turning], axis=1, keepdims=True)
-        spread = math.degrees(math.acos(float(np.clip(np.abs(A @ A.T), 0.0, 1.0).min())))
+        spread = math.degrees(math.acos(float(np.clip(np.abs(np.einsum("ik,jk->ij", A, A)), 0.0, 1.0).min())))
     return float(np.degrees(angle.max())), spread
 
 
@@ -502,16 +364,6 @@ def _solve_once(F: NDArray[np.float64], C: NDArray[np.float64], observed: NDArra
     except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a corner behind the camera at the start
         res = _Failed(f"{type(exc).__name__}: {exc}")
     return found, best.name, problem, res
-
-
-@dataclass
-class _Failed:
-    """A refinement that raised: the closed-form start stands."""
-
-    message: str
-    success: bool = False
-    x: NDArray[np.float64] = field(default_factory=lambda: np.full(12, np.nan))
-    jac: NDArray[np.float64] = field(default_factory=lambda: np.full((1, 12), np.nan))
 
 
 def solve_hand_eye(
@@ -582,7 +434,7 @@ def solve_hand_eye(
     J = res.jac if refined else np.zeros((r.size, 12))
     col = np.linalg.norm(J, axis=0)
     Jn = J / np.where(col > 0, col, 1.0)
-    ev = np.linalg.eigvalsh(Jn.T @ Jn)  # = squared singular values; 12×12 instead of an SVD of (m, 12)
+    ev = np.linalg.eigvalsh(np.einsum("ij,ik->jk", Jn, Jn))  # squared singular values: 12×12, no SVD of (m, 12)
     condition = float(math.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else math.inf
     errors = centre_errors(B, X, F, C, centre)
 
@@ -652,9 +504,3 @@ def solve_hand_eye(
         sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
         order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
         rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings))
-
-
-def _robust_weights(r: NDArray[np.float64]) -> NDArray[np.float64]:
-    """√ρ'(z) of soft_l1 at each residual (z = (r/f)²): the factor scipy applies to residuals and Jacobian rows."""
-    z = (r / F_SCALE_PX) ** 2
-    return (1.0 + z) ** -0.25
