@@ -147,7 +147,8 @@ def test_report_table_warns_of_a_degenerate_registration(in_env: Stored) -> None
 def test_report_table_renders_a_recommendation_when_the_report_has_one(in_env: Stored) -> None:
     """The `recommendation` key (added by the report's owner) is shown when present, absent otherwise."""
     data = _report_json(in_env.spatial_id)
-    assert "Recommendation" not in render_report(data)
+    assert data["recommendation"]["summary"] in render_report(data)  # the stored session's own
+    assert "Recommendation" not in render_report({**data, "recommendation": None})
     data["recommendation"] = {
         "d_mm": 812.4, "interval_mm": [700.2, 930.9], "confidence": 0.95, "basis": "bracket",
         "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": "N = 4 frames",

@@ -33,7 +33,7 @@ class _Client:
 @pytest.fixture(scope="module")
 def session_id(module_server: LiveServer, simulated: Any) -> int:  # noqa: F811
     _, zip_path = simulated(locations=3, stops=6, robot=True)
-    r = httpx.post(f"{module_server.url}/api/v1/sessions/import", timeout=60,
+    r = httpx.post(f"{module_server.url}/api/v1/sessions/import", timeout=60, headers={"X-Requested-With": "vantage"},
                    files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
     assert r.status_code == 202, r.text
     job = wait_for_job(_Client(module_server.url), r.json()["job_url"], timeout_s=300)

@@ -308,8 +308,8 @@ def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkey
         text = CliRunner().invoke(cli, ["report", str(session_id)]).output
     finally:
         get_settings.cache_clear()
-    lines = [line for line in text.splitlines() if line.startswith("hand-eye ")]
-    assert len(lines) == 3 and all("robot-based error" in line and "mm in the robot base" in line for line in lines)
+    lines = [line.strip() for line in text.splitlines() if line.strip().startswith("hand-eye (robot reference)")]
+    assert len(lines) == 3 and all("mm in the robot base" in line and "error overall" in line for line in lines)
 
 
 def test_deleting_the_session_deletes_its_robot_and_hand_eye(client, robot_session, db_factory) -> None:  # type: ignore[no-untyped-def]

@@ -11,7 +11,9 @@ README quotes.
 
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -29,10 +31,20 @@ SEEDS = [4, 5, 6]
 
 def _measured(client, tmp_path, seed: int) -> list[dict]:  # type: ignore[no-untyped-def]
     scenario = scenario_from_dict({"rail": {"d_mm": D_MM}})
-    gt = simulate_session(scenario, tmp_path / f"seed{seed}", seed, zip_output=True, workers=1)
-    assert gt.zip_path is not None
+    folder = tmp_path / f"seed{seed}"
+    simulate_session(scenario, folder, seed, workers=1)
+    # The planner's default models intrinsics calibrated at each location from its own stops, so the
+    # sessions are analysed that way (analysis.intrinsics "per_location"; the import's default is "shared").
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest.setdefault("analysis", {})["intrinsics"] = "per_location"
+    (folder / "session.json").write_text(json.dumps(manifest))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                z.write(p, p.relative_to(folder).as_posix())
     response = client.post("/api/v1/sessions/import",
-                           files={"archive": ("s.zip", gt.zip_path.read_bytes(), "application/zip")})
+                           files={"archive": ("s.zip", buf.getvalue(), "application/zip")})
     assert response.status_code == 202, response.text
     assert wait_for_job(client, response.json()["job_url"])["status"] == "done"
     report = client.get(f"/api/v1/sessions/{response.json()['session_id']}/report").json()

@@ -25,7 +25,7 @@ from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from tests.browser_support import free_port
-from tests.conftest import TEST_DATABASE_URL
+from tests.conftest import SCRIPT_HEADERS, TEST_DATABASE_URL
 from vantage.errors import ConfigurationError
 from vantage.settings import Settings
 from vantage.store import migrate
@@ -110,7 +110,7 @@ def _job(url: str, job_url: str) -> dict:
 
 
 def _upload(url: str, zip_path: Path) -> dict:
-    r = httpx.post(f"{url}/api/v1/sessions/import", timeout=120,
+    r = httpx.post(f"{url}/api/v1/sessions/import", timeout=120, headers=dict(SCRIPT_HEADERS),
                    files={"archive": (zip_path.name, zip_path.read_bytes(), "application/zip")})
     assert r.status_code == 202, r.text
     return r.json()
@@ -292,7 +292,7 @@ def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settin
                                            additional_context={"vantage": runtime})
         asyncio.run(run())
 
-    with TestClient(create_app(queued)) as client:
+    with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
         r = client.post("/api/v1/sessions/import", files={"archive": ("a.zip", _zip(first), "application/zip")})
         assert r.status_code == 202, r.text
         session_id, job_url = r.json()["session_id"], r.json()["job_url"]
@@ -362,7 +362,7 @@ def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one
     from vantage.services import queue
 
     _, zip_path = simulated(locations=3, stops=4)
-    with TestClient(create_app(queued)) as client:
+    with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
         def upload() -> dict:
             r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
                                                                           "application/zip")})
