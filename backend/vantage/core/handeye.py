@@ -68,6 +68,7 @@ from vantage.core.handeye_refine import loo_one_step as _loo_one_step
 from vantage.core.handeye_refine import project_points as project_points
 from vantage.core.handeye_refine import refine as _refine
 from vantage.core.handeye_refine import robust_weights as _robust_weights
+from vantage.core.registration import ErrorStats
 from vantage.errors import InvalidInputError
 
 #: name → (OpenCV function family, method constant)
@@ -125,7 +126,7 @@ class SolverResult:
 
 
 @dataclass(frozen=True)
-class HandEyeResult:
+class HandEyeResult(ErrorStats):
     """The refined hand-eye calibration of one camera location and its diagnostics (module docstring).
 
     `base_from_cam`, `flange_from_board` (4, 4), mm. `errors_mm` (n, 3): per stop, camera-predicted
@@ -155,38 +156,6 @@ class HandEyeResult:
     corners_source: str
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
-    @property
-    def norms_mm(self) -> NDArray[np.float64]:
-        return np.linalg.norm(self.errors_mm, axis=1)
-
-    @property
-    def ex_mm(self) -> float:
-        return float(np.mean(np.abs(self.errors_mm[:, 0])))
-
-    @property
-    def ey_mm(self) -> float:
-        return float(np.mean(np.abs(self.errors_mm[:, 1])))
-
-    @property
-    def ez_mm(self) -> float:
-        return float(np.mean(np.abs(self.errors_mm[:, 2])))
-
-    @property
-    def overall_mm(self) -> float:
-        """Mean ‖e‖, mm."""
-        return float(np.mean(self.norms_mm))
-
-    @property
-    def rms_mm(self) -> float:
-        return float(np.sqrt(np.mean(self.norms_mm**2)))
-
-    @property
-    def max_mm(self) -> float:
-        return float(np.max(self.norms_mm))
-
-    @property
-    def loo_overall_mm(self) -> float | None:
-        return None if self.loo_errors_mm is None else float(np.mean(self.loo_errors_mm))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: 4×4 matrices in mm, angles deg, per-stop errors, solvers with status."""

@@ -192,39 +192,13 @@ def simplex_fit(c_cam_mm: ArrayLike, p_tracker_mm: ArrayLike, x0: ArrayLike | No
     return R, pm - R @ cm + q[3:]
 
 
-@dataclass(frozen=True)
-class Registration:
-    """tracker_from_cam and the detection errors of the stops it was fitted on.
+class ErrorStats:
+    """The detection-error figures of per-stop errors `errors_mm` (n, 3) mm and optional leave-one-out norms
+    `loo_errors_mm` (n,) mm, in the frame the errors are expressed in: Ex, Ey, Ez = mean |e| per axis,
+    overall = mean ‖e‖ (the paper's overall detection error), RMS = √(mean ‖e‖²), max = max ‖e‖."""
 
-    `tracker_from_cam` (4, 4): p_tracker ≈ R·c_cam + t, t in mm. `alpha, beta, gamma` (rad) with
-    R = Rz(α)·Ry(β)·Rx(γ). `errors_mm` (n, 3): e = T·c_cam − p_tracker per stop (tracker frame, mm).
-    `loo_errors_mm` (n,): ‖e‖ of each stop under the fit without it, or None for fewer than 4 stops.
-    `singular_values_mm` (3,): of the centred camera cloud. `weak_rotation_sd_deg`: first-order standard
-    deviation of the rotation about the cloud's first principal axis, σ̂/√(s2² + s3²) with
-    σ̂² = Σ‖e‖²/(3n − 6) (None for n = 3, or when degenerate).
-    """
-
-    method: Method
-    stops: tuple[str, ...]
-    R: NDArray[np.float64]
-    t_mm: NDArray[np.float64]
     errors_mm: NDArray[np.float64]
     loo_errors_mm: NDArray[np.float64] | None
-    singular_values_mm: NDArray[np.float64]
-    degenerate: bool = False
-    reason: str | None = None
-    loo_degenerate_stops: tuple[str, ...] = field(default_factory=tuple)
-
-    @property
-    def tracker_from_cam(self) -> NDArray[np.float64]:
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = self.R, self.t_mm
-        return T
-
-    @property
-    def angles_rad(self) -> tuple[float, float, float]:
-        """(α, β, γ), radians, R = Rz(α)·Ry(β)·Rx(γ)."""
-        return zyx_from_matrix(self.R)
 
     @property
     def norms_mm(self) -> NDArray[np.float64]:
@@ -259,6 +233,42 @@ class Registration:
     @property
     def loo_overall_mm(self) -> float | None:
         return None if self.loo_errors_mm is None else float(np.mean(self.loo_errors_mm))
+
+
+@dataclass(frozen=True)
+class Registration(ErrorStats):
+    """tracker_from_cam and the detection errors of the stops it was fitted on.
+
+    `tracker_from_cam` (4, 4): p_tracker ≈ R·c_cam + t, t in mm. `alpha, beta, gamma` (rad) with
+    R = Rz(α)·Ry(β)·Rx(γ). `errors_mm` (n, 3): e = T·c_cam − p_tracker per stop (tracker frame, mm).
+    `loo_errors_mm` (n,): ‖e‖ of each stop under the fit without it, or None for fewer than 4 stops.
+    `singular_values_mm` (3,): of the centred camera cloud. `weak_rotation_sd_deg`: first-order standard
+    deviation of the rotation about the cloud's first principal axis, σ̂/√(s2² + s3²) with
+    σ̂² = Σ‖e‖²/(3n − 6) (None for n = 3, or when degenerate).
+    """
+
+    method: Method
+    stops: tuple[str, ...]
+    R: NDArray[np.float64]
+    t_mm: NDArray[np.float64]
+    errors_mm: NDArray[np.float64]
+    loo_errors_mm: NDArray[np.float64] | None
+    singular_values_mm: NDArray[np.float64]
+    degenerate: bool = False
+    reason: str | None = None
+    loo_degenerate_stops: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def tracker_from_cam(self) -> NDArray[np.float64]:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R, self.t_mm
+        return T
+
+    @property
+    def angles_rad(self) -> tuple[float, float, float]:
+        """(α, β, γ), radians, R = Rz(α)·Ry(β)·Rx(γ)."""
+        return zyx_from_matrix(self.R)
+
 
     @property
     def weak_rotation_sd_deg(self) -> float | None:
