@@ -384,7 +384,12 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
                 live.log_location(loc.label, loc.camera, registration=loc.registration)
                 for view in loc.views:
                     live.log_view(loc.label, view)
-        time.sleep(0.5)
+        # The viewer has saved what it received once the file stops growing (a condition, not a fixed sleep).
+        deadline, size = time.monotonic() + 60, -1
+        while not (out.exists() and out.stat().st_size > 0 and out.stat().st_size == size):
+            assert time.monotonic() < deadline, "rerun saved nothing of the stream"
+            size = out.stat().st_size if out.exists() else -1
+            time.sleep(0.2)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
@@ -407,14 +412,12 @@ def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog)
     synthetic = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",))
     with db_factory() as db:
         stored = read_session(db, synthetic.session_id, migrated.data_dir)
-    t0 = time.monotonic()
     live = LiveStream(f"rerun+http://127.0.0.1:{_free_port()}/proxy", board=stored.board, flush_timeout_s=0.5)
     loc = stored.locations[0]
     live.log_location(loc.label, loc.camera, registration=loc.registration)
     live.log_view(loc.label, loc.views[0])
     live.log_view("LOC9", loc.views[0])  # a caller error is reported as a warning, not raised into the import
-    live.close()
-    assert time.monotonic() - t0 < 15  # rerun waits 5 s for a last connection attempt on close
+    live.close()  # returns (rerun waits about 5 s for a last connection attempt); how long is benchmarked, not tested
     assert "live Rerun stream: log_view failed" in caplog.text and "LOC9" in caplog.text
 
 
