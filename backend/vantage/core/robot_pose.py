@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.rotation import matrix_from_zyx, zyx_from_matrix
-from vantage.core.tables import METRE_ABS_LIMIT_MM, _number, _read_rows, looks_like_metres
+from vantage.core.tables import METRE_ABS_LIMIT_MM, _number, _read_rows, check_stop, looks_like_metres
 from vantage.errors import InvalidInputError
 
 Rotation = Literal["axis_angle_rad", "axis_angle_deg", "quat_wxyz", "quat_xyzw", "euler_zyx_deg", "euler_xyz_deg"]
@@ -185,12 +185,7 @@ def read_robot_poses(source: str | Path, rotation: str, text: str | None = None)
     seen: dict[str, int] = {}
     for line, row in rows:
         stop = row["stop"]
-        if not stop:
-            raise InvalidInputError(f"{name} line {line}: empty stop id; expected e.g. 01")
-        if stop in seen:
-            raise InvalidInputError(f"{name} line {line}: stop {stop!r} repeats line {seen[stop]}; "
-                                    "expected one flange pose per stop")
-        seen[stop] = line
+        check_stop(name, line, stop, seen, "one flange pose per stop")
         key = f"stop {stop!r}"
         t = [_number(name, line, key, row, c, "mm") for c in POSITION_COLUMNS[1:]]
         unit = "rad" if rotation.endswith("_rad") else ("deg" if rotation.endswith("_deg") else "")

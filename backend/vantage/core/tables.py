@@ -151,6 +151,16 @@ def looks_like_metres(points_mm: NDArray[np.float64]) -> bool:
     return bool(np.all(np.abs(p) < METRE_ABS_LIMIT_MM) and np.all(spread < METRE_SPREAD_LIMIT_MM))
 
 
+def check_stop(name: str, line: int, stop: str, seen: dict[str, int], expected: str) -> None:
+    """Refuse an empty or repeated stop id at `line` of file `name` (naming the earlier line), else record it
+    in `seen` (stop → line)."""
+    if not stop:
+        raise InvalidInputError(f"{name} line {line}: empty stop id; expected e.g. 01")
+    if stop in seen:
+        raise InvalidInputError(f"{name} line {line}: stop {stop!r} repeats line {seen[stop]}; expected {expected}")
+    seen[stop] = line
+
+
 def read_points(source: str | Path, text: str | None = None, *, check_metres: bool = True,
                 strict_columns: bool = False) -> StopPoints:
     """Stop points (x, y, z in mm) from a ``stop,x_mm,y_mm,z_mm`` CSV.
@@ -170,12 +180,7 @@ def read_points(source: str | Path, text: str | None = None, *, check_metres: bo
     seen: dict[str, int] = {}
     for line, row in rows:
         stop = row["stop"]
-        if not stop:
-            raise InvalidInputError(f"{name} line {line}: empty stop id; expected e.g. 01")
-        if stop in seen:
-            raise InvalidInputError(f"{name} line {line}: stop {stop!r} repeats line {seen[stop]}; "
-                                    "expected one row per stop")
-        seen[stop] = line
+        check_stop(name, line, stop, seen, "one row per stop")
         key = f"stop {stop!r}"
         pts.append([_number(name, line, key, row, c, "mm") for c in POINT_COLUMNS[1:]])
         stops.append(stop)
