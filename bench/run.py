@@ -349,7 +349,7 @@ class Server:
         self.stop()
         raise RuntimeError("uvicorn did not answer /api/v1/health within 120 s")
 
-    def connection(self):  # type: ignore[no-untyped-def]
+    def connection(self):
         import http.client
 
         return http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)

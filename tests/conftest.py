@@ -97,7 +97,7 @@ def client(migrated: Settings) -> Iterator[TestClient]:
 
 
 @pytest.fixture(scope="session")
-def simulated(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+def simulated(tmp_path_factory: pytest.TempPathFactory):
     """`simulated(**kwargs) -> (folder, zip)`: simulated sessions, each rendered once per test run."""
     from tests.sessions_support import make_simulated_session
 

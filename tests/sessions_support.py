@@ -20,7 +20,7 @@ def make_simulated_session(root: Path, locations: int = 3, stops: int = 6, burst
     return folder, zip_path
 
 
-def wait_for_job(client, job_url: str, timeout_s: float = 180.0) -> dict:  # type: ignore[no-untyped-def]
+def wait_for_job(client, job_url: str, timeout_s: float = 180.0) -> dict:
     """Poll a job until it is done or failed; return its JSON."""
     deadline = time.monotonic() + timeout_s
     job: dict = {}

@@ -165,11 +165,11 @@ def test_study_in_threads_gives_the_same_figures_and_reads_each_burst_once() -> 
     reads: list[str] = []
 
     class Lazy(Mapping):
-        def __getitem__(self, stop):  # type: ignore[no-untyped-def]
+        def __getitem__(self, stop):
             reads.append(stop)
             return bursts[stop]
 
-        def __iter__(self):  # type: ignore[no-untyped-def]
+        def __iter__(self):
             return iter(bursts)
 
         def __len__(self) -> int:

@@ -16,7 +16,7 @@ from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, Vie
 
 
 @pytest.fixture
-def sqlite_db(migrated: Settings, db_factory, monkeypatch: pytest.MonkeyPatch) -> Path:  # type: ignore[no-untyped-def]
+def sqlite_db(migrated: Settings, db_factory, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A migrated SQLite database with two sessions, and the CLI's settings pointed at it."""
     if not migrated.resolved_database_url.startswith("sqlite"):
         pytest.skip("SQLite backup; PostgreSQL is backed up with pg_dump")

@@ -226,19 +226,19 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
 
 
 @pytest.fixture(scope="module")
-def base_files(simulated) -> Files:  # type: ignore[no-untyped-def]
+def base_files(simulated) -> Files:
     folder, _ = simulated()
     return _read(folder)
 
 
 @pytest.fixture
-def strict_client(migrated):  # type: ignore[no-untyped-def]
+def strict_client(migrated):
     settings = migrated.model_copy(update={"max_image_megapixels": 8.0, "max_upload_mb": 40.0})
     with TestClient(create_app(settings), headers=dict(SCRIPT_HEADERS)) as c:
         yield c
 
 
-def _assert_nothing_left(db_factory, data_dir: Path, job_id: str | None) -> None:  # type: ignore[no-untyped-def]
+def _assert_nothing_left(db_factory, data_dir: Path, job_id: str | None) -> None:
     with db_factory() as db:
         for model in (Session, CameraLocation, Image, TrackerReading, BoardSpec, Camera):
             assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
@@ -251,7 +251,7 @@ def _assert_nothing_left(db_factory, data_dir: Path, job_id: str | None) -> None
 
 
 @pytest.mark.parametrize(("build", "expected"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
-def test_bad_upload(strict_client, base_files, build, expected, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_bad_upload(strict_client, base_files, build, expected, db_factory, migrated) -> None:
     response = strict_client.post("/api/v1/sessions/import",
                                   files={"archive": ("s.zip", build(base_files), "application/zip")})
     job_id = None
@@ -269,10 +269,10 @@ def test_bad_upload(strict_client, base_files, build, expected, db_factory, migr
     _assert_nothing_left(db_factory, migrated.data_dir, job_id)
 
 
-def test_upload_over_the_size_limit_is_stopped_early(strict_client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_upload_over_the_size_limit_is_stopped_early(strict_client, db_factory, migrated) -> None:
     sent = {"bytes": 0}
 
-    def body():  # type: ignore[no-untyped-def]
+    def body():
         chunk = b"\0" * (1 << 20)
         for _ in range(200):  # 200 MiB offered, limit 40 MiB
             sent["bytes"] += len(chunk)
@@ -285,19 +285,19 @@ def test_upload_over_the_size_limit_is_stopped_early(strict_client, db_factory, 
     _assert_nothing_left(db_factory, migrated.data_dir, None)
 
 
-def test_declared_length_over_the_limit_is_refused_before_reading(strict_client) -> None:  # type: ignore[no-untyped-def]
+def test_declared_length_over_the_limit_is_refused_before_reading(strict_client) -> None:
     response = strict_client.post("/api/v1/sessions/import", content=b"x",
                                   headers={"content-type": "application/zip", "content-length": str(100 << 20)})
     assert response.status_code == 413
 
 
-def test_malformed_multipart_is_a_422(strict_client) -> None:  # type: ignore[no-untyped-def]
+def test_malformed_multipart_is_a_422(strict_client) -> None:
     response = strict_client.post("/api/v1/sessions/import", content=b"garbage",
                                   headers={"content-type": "multipart/form-data; boundary=XYZ"})
     assert response.status_code == 422 and "malformed multipart" in response.json()["detail"]
 
 
-def test_wrong_content_type(strict_client) -> None:  # type: ignore[no-untyped-def]
+def test_wrong_content_type(strict_client) -> None:
     response = strict_client.post("/api/v1/sessions/import", content=b"x", headers={"content-type": "text/plain"})
     assert response.status_code == 422 and "multipart/form-data" in response.json()["detail"]
 
@@ -305,13 +305,13 @@ def test_wrong_content_type(strict_client) -> None:  # type: ignore[no-untyped-d
 @pytest.mark.parametrize("url", ["/api/v1/sessions/999", "/api/v1/sessions/999/report", "/sessions/999",
                                  "/api/v1/jobs/nope", "/api/v1/sessions/999/locations/LOC1/calibration",
                                  "/api/v1/sessions/999/recording.rrd"])
-def test_requests_to_missing_things_are_404_json(strict_client, url) -> None:  # type: ignore[no-untyped-def]
+def test_requests_to_missing_things_are_404_json(strict_client, url) -> None:
     response = strict_client.get(url)
     assert response.status_code == 404
     assert "does not exist" in response.json()["detail"]
 
 
-def test_delete_while_the_job_runs_is_refused(strict_client, base_files, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_delete_while_the_job_runs_is_refused(strict_client, base_files, db_factory) -> None:
     response = strict_client.post("/api/v1/sessions/import", files={"archive": ("s.zip", _zip(base_files))})
     assert response.status_code == 202
     session_id = response.json()["session_id"]

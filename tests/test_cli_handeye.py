@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def poses(simulated, tmp_path_factory):  # type: ignore[no-untyped-def]
+def poses(simulated, tmp_path_factory):
     folder, _ = simulated(locations=3, stops=8, robot=True)
     images = [str(p) for p in sorted((folder / "LOC2").glob("*.png"))]
     res = CliRunner().invoke(cli, ["calibrate", *images, "--board", "11x8", "--square-mm", "15", "--json"])
@@ -28,7 +28,7 @@ def poses(simulated, tmp_path_factory):  # type: ignore[no-untyped-def]
     return folder, path, json.loads((folder / "ground_truth.json").read_text())
 
 
-def test_handeye_json_recovers_the_camera(poses) -> None:  # type: ignore[no-untyped-def]
+def test_handeye_json_recovers_the_camera(poses) -> None:
     folder, path, truth = poses
     res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--json"])
     assert res.exit_code == 0, res.output
@@ -41,7 +41,7 @@ def test_handeye_json_recovers_the_camera(poses) -> None:  # type: ignore[no-unt
     assert doc["overall_mm"] < 1.0 and set(doc["solvers"]) >= {"shah", "li", "tsai", "park"}
 
 
-def test_handeye_same_answer_from_a_kuka_file(poses, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_handeye_same_answer_from_a_kuka_file(poses, tmp_path: Path) -> None:
     folder, path, _ = poses
     ur = read_robot_poses(folder / "robot.csv", "axis_angle_rad")
     kuka = tmp_path / "kuka.csv"
@@ -52,14 +52,14 @@ def test_handeye_same_answer_from_a_kuka_file(poses, tmp_path: Path) -> None:  #
     np.testing.assert_allclose(a["base_from_cam"], b["base_from_cam"], atol=1e-3)
 
 
-def test_handeye_table(poses) -> None:  # type: ignore[no-untyped-def]
+def test_handeye_table(poses) -> None:
     folder, path, _ = poses
     res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv")])
     assert res.exit_code == 0, res.output
     assert "base_from_cam (mm):" in res.output and "robot-based error" in res.output and "daniilidis" in res.output
 
 
-def test_handeye_bad_input(poses, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_handeye_bad_input(poses, tmp_path: Path) -> None:
     folder, path, _ = poses
     wrong = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--rotation", "quat_wxyz"])
     assert wrong.exit_code == 1 and "robot.rotation 'quat_wxyz' needs the columns" in wrong.output

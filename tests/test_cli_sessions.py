@@ -36,7 +36,7 @@ def _invoke(args: list[str]) -> str:
 
 
 @pytest.fixture(scope="module")
-def stored(tmp_path_factory: pytest.TempPathFactory, simulated) -> Iterator[Stored]:  # type: ignore[no-untyped-def]
+def stored(tmp_path_factory: pytest.TempPathFactory, simulated) -> Iterator[Stored]:
     data_dir = tmp_path_factory.mktemp("cli-sessions") / "data"
     env = {"VANTAGE_DATA_DIR": str(data_dir)}
     if os.environ.get("VANTAGE_TEST_DATABASE_URL"):
@@ -205,7 +205,7 @@ def test_simulate_says_why_a_linear_session_is_degenerate(tmp_path: Path) -> Non
     assert "degenerate" not in out
 
 
-def test_report_table_of_a_session_with_unregistered_locations(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_report_table_of_a_session_with_unregistered_locations(db_factory, migrated) -> None:
     """Locations without a registration or a calibration verdict print dashes and say why, never fail."""
     from tests.factories import make_synthetic_session
     from vantage.services.report import build_report

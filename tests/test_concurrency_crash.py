@@ -63,7 +63,7 @@ class Server:
 
 
 @pytest.fixture
-def server(migrated) -> Iterator[Server]:  # type: ignore[no-untyped-def]
+def server(migrated) -> Iterator[Server]:
     s = Server(migrated.data_dir, migrated.database_url)
     s.start()
     yield s
@@ -87,7 +87,7 @@ def _wait(url: str, job_url: str, timeout_s: float = 600) -> dict:
     raise AssertionError(f"{job_url} did not finish")
 
 
-def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simulated) -> None:
     _, zip_path = simulated(locations=3, stops=4)
     data = zip_path.read_bytes()
     accepted: list[dict] = []
@@ -133,7 +133,7 @@ def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simula
     assert read_latency[-1] < 10.0  # served, not blocked behind the jobs (a loose bound: no timing test)
 
 
-def test_sigkill_mid_import_leaves_a_consistent_store(server, simulated, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_sigkill_mid_import_leaves_a_consistent_store(server, simulated, migrated) -> None:
     _, small = simulated(locations=3, stops=4)
     committed = _upload(server.url, small.read_bytes())
     assert _wait(server.url, committed["job_url"])["status"] == "done"

@@ -195,10 +195,10 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     assert sorted(labels) == sorted(loc["label"] for loc in measured)
     boxes = [points.nth(i).bounding_box() for i in range(points.count())]
     assert all(b and b["width"] > 0 for b in boxes), boxes
-    by_x = sorted(boxes, key=lambda b: b["x"])  # type: ignore[index]
+    by_x = sorted(boxes, key=lambda b: b["x"])
     by_d = sorted(measured, key=lambda loc: loc["d_cm"])
     # Screen y grows downwards: a larger ΔY is drawn higher.
-    screen_order = sorted(range(len(by_x)), key=lambda i: by_x[i]["y"])  # type: ignore[index]
+    screen_order = sorted(range(len(by_x)), key=lambda i: by_x[i]["y"])
     value_order = sorted(range(len(by_d)), key=lambda i: -by_d[i]["dY_mean_mm"])
     assert screen_order == value_order
     assert page.locator("#dy-chart svg.main-svg path").count() > len(measured)  # lines, axes, the prediction

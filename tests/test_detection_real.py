@@ -88,7 +88,7 @@ def test_grid_extension_counts_the_missing_rows_of_a_sub_grid() -> None:
 def test_square_board_near_the_45_degree_tie_is_listed() -> None:
     board = Board(7, 7, 20.0)
 
-    def view(deg: float):  # type: ignore[no-untyped-def]
+    def view(deg: float):
         R = cv2.Rodrigues(np.array([0.2, -0.15, 0.0]))[0] @ cv2.Rodrigues(np.array([0, 0, np.radians(deg)]))[0]
         t = np.array([0.0, 0.0, 600.0]) - R @ board.centre_board()
         img = render_view(board, K, cv2.Rodrigues(R)[0].ravel(), t, SIZE, noise_sigma=2.0, seed=7)

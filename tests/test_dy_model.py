@@ -51,7 +51,7 @@ def test_too_few_locations_are_refused() -> None:
         dy_model.fit_geometric([0, 100, 200], [1.0, 0.0, -1.0])
 
 
-def test_report_has_the_geometric_model_next_to_the_line(client, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_report_has_the_geometric_model_next_to_the_line(client, simulated) -> None:
     from tests.test_plan_api import _import
 
     _, zip_path = simulated(locations=4, stops=6, path="pickplace")

@@ -183,7 +183,7 @@ def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
 
 @pytest.mark.slow
 def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, simulated, migrated, db_factory,
-                                                                      tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                                      tmp_path) -> None:
     """A simulated session with 8-frame bursts and a tracker: the report carries each location's filter study
     (six default candidates, one recommended, bootstrap σ), the filter for the predicted spot, the page its
     table, the placements the chosen filter, and the Rerun scene the raw and filtered image of one stop."""

@@ -61,7 +61,7 @@ def test_opencv_stereo_files_are_refused_saying_what_they_are() -> None:
         read_model(extr.encode(), "opencv")
 
 
-def _rectify_maps(model):  # type: ignore[no-untyped-def]
+def _rectify_maps(model):
     return cv2.initUndistortRectifyMap(model.K, model.dist, model.rectification_or_identity(),
                                        model.projection_or_own()[:, :3], model.image_size, cv2.CV_32FC1)
 

@@ -42,7 +42,7 @@ def test_alembic_check_detects_a_model_change(migrated: Settings) -> None:
         with pytest.raises(CommandError, match="New upgrade operations detected"):
             command.check(migrate.alembic_config(migrated.resolved_database_url))
     finally:
-        BoardSpec.__table__._columns.remove(col)  # type: ignore[attr-defined]
+        BoardSpec.__table__._columns.remove(col)
 
 
 def test_sqlite_pragmas(migrated: Settings) -> None:
@@ -56,7 +56,7 @@ def test_sqlite_pragmas(migrated: Settings) -> None:
     engine.dispose()
 
 
-def _make_session(db, name: str = "s") -> Session:  # type: ignore[no-untyped-def]
+def _make_session(db, name: str = "s") -> Session:
     board = BoardSpec(cols=11, rows=8, square_mm=15.0)
     camera = Camera(name="cam")
     session = Session(name=name, board_spec=board, camera=camera)
@@ -66,14 +66,14 @@ def _make_session(db, name: str = "s") -> Session:  # type: ignore[no-untyped-de
     return session
 
 
-def test_foreign_keys_enforced(db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_foreign_keys_enforced(db_factory) -> None:
     with db_factory() as db, db.begin():
         db.add(View(location_id=987654, stop_id="01"))
         with pytest.raises(IntegrityError):
             db.flush()
 
 
-def test_deleting_a_session_cascades_to_its_locations_and_views(db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_deleting_a_session_cascades_to_its_locations_and_views(db_factory) -> None:
     with db_factory() as db, db.begin():
         session = _make_session(db)
         session.locations[0].views.append(View(stop_id="01", dy_mm=1.0))
@@ -86,14 +86,14 @@ def test_deleting_a_session_cascades_to_its_locations_and_views(db_factory) -> N
         assert db.scalars(select(View)).all() == []
 
 
-def test_deleting_a_board_in_use_is_refused(db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_deleting_a_board_in_use_is_refused(db_factory) -> None:
     with db_factory() as db, db.begin():
         board_id = _make_session(db).board_spec_id
     with db_factory() as db, pytest.raises(IntegrityError), db.begin():
         db.execute(text("DELETE FROM board_spec WHERE id = :id"), {"id": board_id})
 
 
-def test_health(client) -> None:  # type: ignore[no-untyped-def]
+def test_health(client) -> None:
     response = client.get(client.app.url_path_for("health"))
     assert response.status_code == 200
     body = response.json()
@@ -102,7 +102,7 @@ def test_health(client) -> None:  # type: ignore[no-untyped-def]
     assert body["version"]
 
 
-def test_sessions_page_empty_then_listed(client, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_sessions_page_empty_then_listed(client, db_factory) -> None:
     page = client.get(client.app.url_path_for("sessions_page"))
     assert page.status_code == 200
     assert 'id="no-sessions"' in page.text
@@ -112,7 +112,7 @@ def test_sessions_page_empty_then_listed(client, db_factory) -> None:  # type: i
     assert "Rail test 7" in page.text and 'id="no-sessions"' not in page.text
 
 
-def test_openapi_lists_health(client) -> None:  # type: ignore[no-untyped-def]
+def test_openapi_lists_health(client) -> None:
     spec = client.get("/openapi.json").json()
     assert "/api/v1/health" in spec["paths"]
 

@@ -33,7 +33,7 @@ from vantage.store.models import BurstFrame, CameraLocation, Image, Job, JobStat
 from vantage_viewer.undistort import UndistortCache
 
 
-def _two_sessions(db_factory, data_dir: Path):  # type: ignore[no-untyped-def]
+def _two_sessions(db_factory, data_dir: Path):
     a = make_synthetic_session(db_factory, data_dir, locations=("LOC1", "LOC2"), name="A")
     b = make_synthetic_session(db_factory, data_dir, locations=("LOC1", "LOC3"), name="B")
     return a, b
@@ -45,7 +45,7 @@ def _store_state(data_dir: Path) -> dict[str, int]:
             for folder in ("images", "cache") for p in sorted((data_dir / folder).rglob("*")) if p.is_file()}
 
 
-def _n_images(db_factory) -> int:  # type: ignore[no-untyped-def]
+def _n_images(db_factory) -> int:
     with db_factory() as db:
         return int(db.scalar(select(func.count()).select_from(Image)))
 
@@ -59,7 +59,7 @@ def _cache_images(data_dir: Path, paths: list[Path]) -> None:
 
 
 @pytest.fixture
-def cli_env(migrated, monkeypatch):  # type: ignore[no-untyped-def]
+def cli_env(migrated, monkeypatch):
     monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
     if migrated.database_url:
         monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.database_url)
@@ -69,7 +69,7 @@ def cli_env(migrated, monkeypatch):  # type: ignore[no-untyped-def]
 
 
 def test_deleting_one_of_two_sessions_keeps_the_shared_images_and_removes_its_own(client, db_factory,
-                                                                                  migrated) -> None:  # type: ignore[no-untyped-def]
+                                                                                  migrated) -> None:
     a, b = _two_sessions(db_factory, migrated.data_dir)
     data_dir = migrated.data_dir
     shared = [b.image_paths[("LOC1", s)] for s in STOPS["LOC1"]]
@@ -103,7 +103,7 @@ def test_deleting_one_of_two_sessions_keeps_the_shared_images_and_removes_its_ow
 
 
 def test_a_dry_run_removes_nothing_and_reports_what_the_collection_then_removes(db_factory, migrated,
-                                                                               cli_env) -> None:  # type: ignore[no-untyped-def]
+                                                                               cli_env) -> None:
     data_dir = migrated.data_dir
     _, b = _two_sessions(db_factory, data_dir)
     own_b = [b.image_paths[("LOC3", s)] for s in STOPS["LOC3"]]
@@ -134,7 +134,7 @@ def test_a_dry_run_removes_nothing_and_reports_what_the_collection_then_removes(
     assert table.exit_code == 0 and "removed: 0 image row(s), 0 image file(s) (0.0 MiB)" in table.output
 
 
-def test_collection_is_refused_while_a_job_is_queued(client, db_factory, migrated, cli_env) -> None:  # type: ignore[no-untyped-def]
+def test_collection_is_refused_while_a_job_is_queued(client, db_factory, migrated, cli_env) -> None:
     data_dir = migrated.data_dir
     a, b = _two_sessions(db_factory, data_dir)
     with db_factory() as db, db.begin():
@@ -156,12 +156,12 @@ def test_collection_is_refused_while_a_job_is_queued(client, db_factory, migrate
     assert _store_state(data_dir) == before and _n_images(db_factory) == n_rows
     # Once the job has ended, the next collection takes B's own images.
     with db_factory() as db, db.begin():
-        db.get(Job, job_id).status = JobStatus.DONE  # type: ignore[union-attr]
+        db.get(Job, job_id).status = JobStatus.DONE
     assert collect_garbage(db_factory, data_dir).rows == len(STOPS["LOC3"])
 
 
 def test_a_job_being_queued_as_the_collection_starts_is_seen_before_anything_is_deleted(db_factory,
-                                                                                      migrated) -> None:  # type: ignore[no-untyped-def]
+                                                                                      migrated) -> None:
     data_dir = migrated.data_dir
     a, b = _two_sessions(db_factory, data_dir)
     with db_factory() as db, db.begin():
@@ -187,7 +187,7 @@ def test_a_job_being_queued_as_the_collection_starts_is_seen_before_anything_is_
     assert _store_state(data_dir) == before and _n_images(db_factory) == n_rows
 
 
-def test_the_store_lock_keeps_the_collection_and_an_imports_persist_step_apart(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_the_store_lock_keeps_the_collection_and_an_imports_persist_step_apart(db_factory, migrated) -> None:
     data_dir = migrated.data_dir
     _, b = _two_sessions(db_factory, data_dir)
     with db_factory() as db, db.begin():
@@ -224,7 +224,7 @@ def _burst(image: Path, seed: int, n: int = 3) -> list[bytes]:
     return frames
 
 
-def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 60.0) -> bool:  # type: ignore[no-untyped-def]
+def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         with db_factory() as db:
@@ -236,7 +236,7 @@ def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 60.0) 
 
 
 @pytest.mark.parametrize("collect", ["gc", "start-up"])
-def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory, migrated) -> None:
     data_dir = migrated.data_dir
     truth = make_synthetic_session(db_factory, data_dir, locations=("LOC1",))
     store = ImageStore(data_dir)
@@ -263,7 +263,7 @@ def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory,
             assert _wait_for_step(db_factory, ticket.job_id, "storing images and results")
             runner.wait_briefly(ticket.job_id, 0.3)
             with db_factory() as db:
-                assert db.get(Job, ticket.job_id).status == JobStatus.RUNNING  # type: ignore[union-attr]
+                assert db.get(Job, ticket.job_id).status == JobStatus.RUNNING
         runner.wait(ticket.job_id, timeout=120)
     finally:
         runner.shutdown()
@@ -286,7 +286,7 @@ def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory,
     assert _n_images(db_factory) == len(STOPS["LOC1"]) + 3
 
 
-def test_recover_reports_what_it_collected(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_recover_reports_what_it_collected(db_factory, migrated) -> None:
     _, b = _two_sessions(db_factory, migrated.data_dir)
     with db_factory() as db, db.begin():
         svc.delete_session(db, b.session_id)
@@ -295,7 +295,7 @@ def test_recover_reports_what_it_collected(db_factory, migrated) -> None:  # typ
                       "images_removed": len(STOPS["LOC3"])}
 
 
-def test_gc_on_a_database_without_tables_names_the_fix(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_gc_on_a_database_without_tables_names_the_fix(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("VANTAGE_DATA_DIR", str(tmp_path / "empty"))
     monkeypatch.delenv("VANTAGE_DATABASE_URL", raising=False)
     get_settings.cache_clear()
@@ -307,7 +307,7 @@ def test_gc_on_a_database_without_tables_names_the_fix(tmp_path: Path, monkeypat
 
 
 def test_an_empty_database_next_to_a_full_store_deletes_no_file_unless_forced(db_factory, migrated,
-                                                                              cli_env, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+                                                                              cli_env, tmp_path: Path) -> None:
     """VANTAGE_DATABASE_URL pointed at a new database, the data dir kept: the images are not orphans."""
     from vantage.store import migrate
 

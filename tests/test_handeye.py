@@ -25,7 +25,7 @@ LOCATION = 2
 
 
 def _case(stops: int = 30, path: dict | None = None, robot: dict | None = None, seed: int = 4,
-          pixel_noise_px: float = 0.0, noise_seed: int = 1):  # type: ignore[no-untyped-def]
+          pixel_noise_px: float = 0.0, noise_seed: int = 1):
     sc = scenario_from_dict({"path": {"kind": "pickplace", "stops": stops, **(path or {})},
                              "robot": {"enabled": True, **(robot or {})}})
     scene = build_scene(sc, seed)
@@ -39,7 +39,7 @@ def _case(stops: int = 30, path: dict | None = None, robot: dict | None = None, 
     return scene, truth, C, P, corners
 
 
-def _pnp(P, corners, K, dist):  # type: ignore[no-untyped-def]
+def _pnp(P, corners, K, dist):
     ok, rvec, tvec = cv2.solvePnP(P, corners, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     assert ok
     T = np.eye(4)
@@ -47,12 +47,12 @@ def _pnp(P, corners, K, dist):  # type: ignore[no-untyped-def]
     return T
 
 
-def _solve(scene, truth, C, P, corners, **kw):  # type: ignore[no-untyped-def]
+def _solve(scene, truth, C, P, corners, **kw):
     return he.solve_hand_eye(scene.stop_ids, truth.base_from_flange_reported, C, P, scene.model.K, scene.model.dist,
                              scene.board.centre_board(), corners, **kw)
 
 
-def _expected_overall_mm(scene, truth, pixel_noise_px: float, samples: int = 100) -> float:  # type: ignore[no-untyped-def]
+def _expected_overall_mm(scene, truth, pixel_noise_px: float, samples: int = 100) -> float:
     """E‖e‖ of the board-centre error the injected noise causes at the true transforms, by Monte Carlo
     (independent draws, not the test's own realisation).
 

@@ -35,11 +35,11 @@ def _zip_folder(folder: Path, drop: tuple[str, ...] = (), replace: dict[str, byt
     return buf.getvalue()
 
 
-def _upload(client, data: bytes):  # type: ignore[no-untyped-def]
+def _upload(client, data: bytes):
     return client.post("/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")})
 
 
-def _import(client, data: bytes) -> dict:  # type: ignore[no-untyped-def]
+def _import(client, data: bytes) -> dict:
     r = _upload(client, data)
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
@@ -48,12 +48,12 @@ def _import(client, data: bytes) -> dict:  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture(scope="module")
-def robot_session(simulated):  # type: ignore[no-untyped-def]
+def robot_session(simulated):
     folder, _ = simulated(locations=3, stops=8, robot=True)
     return folder, json.loads((folder / "ground_truth.json").read_text())
 
 
-def test_simulator_writes_robot_csv_and_truth(robot_session) -> None:  # type: ignore[no-untyped-def]
+def test_simulator_writes_robot_csv_and_truth(robot_session) -> None:
     folder, truth = robot_session
     manifest = json.loads((folder / "session.json").read_text())
     assert manifest["robot"] == {"rotation": "axis_angle_rad", "name": "sim-robot"}
@@ -69,7 +69,7 @@ def test_simulator_writes_robot_csv_and_truth(robot_session) -> None:  # type: i
         np.testing.assert_allclose(B @ np.asarray(view["cam_from_board"]["matrix"]), F @ X, atol=1e-6)
 
 
-def test_import_recovers_base_from_cam_and_reports_handeye(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+def test_import_recovers_base_from_cam_and_reports_handeye(client, robot_session) -> None:
     folder, truth = robot_session
     report = _import(client, _zip_folder(folder))
     X_true = np.asarray(truth["flange_from_board"]["matrix"])
@@ -106,7 +106,7 @@ def test_import_recovers_base_from_cam_and_reports_handeye(client, robot_session
         assert tfb["overall_mm"] < 0.2
 
 
-def test_robot_error_against_the_error_at_the_truth(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+def test_robot_error_against_the_error_at_the_truth(client, robot_session) -> None:
     """The injected noise (the robot's repeatability, the images' noise through detection and
     calibration) leaves an error at the true transforms. Through the images' own calibration most of
     it is a common bias of the board poses (the intrinsics' error: measured 1.96 mm at LOC1 with 8
@@ -134,7 +134,7 @@ def test_robot_error_against_the_error_at_the_truth(client, robot_session) -> No
         assert loc["handeye"]["loo_overall_mm"] >= loc["handeye"]["overall_mm"]
 
 
-def test_without_a_tracker_the_evidence_uses_the_robot(client, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_without_a_tracker_the_evidence_uses_the_robot(client, simulated) -> None:
     folder, _ = simulated(locations=3, stops=6, robot=True)
     report = _import(client, _zip_folder(folder, drop=("tracker.csv",)))
     assert all(loc["overall_error_mm"] is None for loc in report["locations"])
@@ -145,7 +145,7 @@ def test_without_a_tracker_the_evidence_uses_the_robot(client, simulated) -> Non
 
 
 @pytest.mark.parametrize("case", ["nan", "unknown stop", "repeat"])
-def test_bad_robot_csv_fails_the_job_and_stores_nothing(client, robot_session, db_factory, case: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_robot_csv_fails_the_job_and_stores_nothing(client, robot_session, db_factory, case: str) -> None:
     folder, _ = robot_session
     text = (folder / "robot.csv").read_text()
     lines = text.splitlines()
@@ -171,7 +171,7 @@ def test_bad_robot_csv_fails_the_job_and_stores_nothing(client, robot_session, d
 
 
 @pytest.mark.parametrize("case", ["csv without block", "block without csv", "bad rotation"])
-def test_bad_robot_manifest_is_a_422(client, robot_session, db_factory, case: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_robot_manifest_is_a_422(client, robot_session, db_factory, case: str) -> None:
     folder, _ = robot_session
     manifest = json.loads((folder / "session.json").read_text())
     drop: tuple[str, ...] = ()
@@ -190,7 +190,7 @@ def test_bad_robot_manifest_is_a_422(client, robot_session, db_factory, case: st
         assert db.scalar(select(func.count()).select_from(Session)) == 0
 
 
-def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> None:
     folder, _ = robot_session
     first = _import(client, _zip_folder(folder))
     exported = client.get(f"/api/v1/sessions/{first['session']['id']}/export.zip")
@@ -201,7 +201,7 @@ def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> N
     shutil.rmtree(tmp_path, ignore_errors=True)
 
 
-def test_placements_filter_and_sort_on_the_handeye_error(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+def test_placements_filter_and_sort_on_the_handeye_error(client, robot_session) -> None:
     folder, _ = robot_session
     report = _import(client, _zip_folder(folder))
     errors = sorted(loc["handeye"]["overall_mm"] for loc in report["locations"])
@@ -219,7 +219,7 @@ def test_placements_filter_and_sort_on_the_handeye_error(client, robot_session) 
 
 
 def test_recording_shows_the_robot_base_flanges_and_chain(client, robot_session, db_factory, migrated,
-                                                          tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                          tmp_path) -> None:
     from tests.test_viewer import Rrd
     from vantage_viewer.reader import read_session
     from vantage_viewer.recording import recording_bytes
@@ -244,7 +244,7 @@ def test_recording_shows_the_robot_base_flanges_and_chain(client, robot_session,
         np.testing.assert_allclose(gaps, [s["norm_mm"] for s in loc["handeye"]["per_stop"]], atol=2e-3)
 
 
-def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_factory) -> None:
     folder, _ = robot_session
     manifest = json.loads((folder / "session.json").read_text())
     robot_block = manifest.pop("robot")
@@ -253,7 +253,7 @@ def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_fa
     sid = first["session"]["id"]
     assert all(loc["handeye"] is None for loc in first["locations"])
 
-    def extend(files: dict[str, bytes]):  # type: ignore[no-untyped-def]
+    def extend(files: dict[str, bytes]):
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w") as z:
             for name, data in files.items():
@@ -279,7 +279,7 @@ def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_fa
     assert wait_for_job(client, again.json()["job_url"])["status"] == "done"
 
 
-def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:  # type: ignore[no-untyped-def]
+def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:
     folder, _ = robot_session
     report = _import(client, _zip_folder(folder))
     sid, label = report["session"]["id"], report["locations"][1]["label"]
@@ -290,7 +290,7 @@ def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:
     assert after["handeye"]["n_stops"] == 7 and "03" not in [s["stop"] for s in after["handeye"]["per_stop"]]
 
 
-def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkeypatch) -> None:
     from click.testing import CliRunner
 
     from vantage.cli.main import cli
@@ -312,7 +312,7 @@ def test_cli_import_of_a_robot_folder_and_report(robot_session, migrated, monkey
     assert len(lines) == 3 and all("mm in the robot base" in line and "error overall" in line for line in lines)
 
 
-def test_deleting_the_session_deletes_its_robot_and_hand_eye(client, robot_session, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_deleting_the_session_deletes_its_robot_and_hand_eye(client, robot_session, db_factory) -> None:
     folder, _ = robot_session
     report = _import(client, _zip_folder(folder))
     with db_factory() as db:

@@ -59,12 +59,12 @@ def _strict_json(body: str) -> object:
     return json.loads(body, parse_constant=refuse)
 
 
-def _seeded(db_factory, data_dir: Path) -> int:  # type: ignore[no-untyped-def]
+def _seeded(db_factory, data_dir: Path) -> int:
     return make_synthetic_session(db_factory, data_dir, locations=("LOC1", "LOC2")).session_id
 
 
 def _add_location(client: TestClient, session_id: int, data: bytes | str, fmt: str | None, name: str = "cal.yaml",
-                  **form: str):  # type: ignore[no-untyped-def]
+                  **form: str):
     fields = {"label": "LOC7", "d_mm": "100", **({"format": fmt} if fmt else {}), **form}
     return client.post(f"/api/v1/sessions/{session_id}/locations", data=fields,
                        files={"file": (name, data if isinstance(data, bytes) else data.encode())})
@@ -97,7 +97,7 @@ def test_a_yaml_alias_bomb_is_refused_without_expanding_it() -> None:
 
 
 @pytest.mark.parametrize("fmt", ["ros", "kalibr"])
-def test_an_alias_bomb_upload_is_a_small_422(client, db_factory, migrated, fmt: str) -> None:  # type: ignore[no-untyped-def]
+def test_an_alias_bomb_upload_is_a_small_422(client, db_factory, migrated, fmt: str) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     bomb = _alias_bomb(5) + ("camera_matrix: {rows: 3, cols: 3, data: *a4}\ndistortion_model: plumb_bob\n"
                              if fmt == "ros" else "cam0: {intrinsics: *a4}\n")
@@ -109,7 +109,7 @@ def test_an_alias_bomb_upload_is_a_small_422(client, db_factory, migrated, fmt: 
         assert db.scalar(select(func.count()).select_from(CameraLocation)) == 2
 
 
-def test_error_messages_quote_at_most_a_few_hundred_characters(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_error_messages_quote_at_most_a_few_hundred_characters(client, db_factory, migrated) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     huge = "[" + ", ".join(["'abc'"] * 200_000) + "]"  # a 1.4 MB list of strings where numbers belong
     response = _add_location(client, session_id, _ros_with(f"{{rows: 1, cols: 5, data: {huge}}}"), "ros")
@@ -124,7 +124,7 @@ def test_error_messages_quote_at_most_a_few_hundred_characters(client, db_factor
     assert len(response.content) < SMALL_BODY
 
 
-def test_adding_a_location_from_a_file_runs_off_the_event_loop(client, db_factory, migrated, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_adding_a_location_from_a_file_runs_off_the_event_loop(client, db_factory, migrated, monkeypatch) -> None:
     """While the service parses (held here until the health check has answered), the server still answers:
     a route doing the work on the event loop would hold the health check until the service gave up."""
     session_id = _seeded(db_factory, migrated.data_dir)
@@ -132,7 +132,7 @@ def test_adding_a_location_from_a_file_runs_off_the_event_loop(client, db_factor
     seen: dict[str, bool] = {}
     real = calibrations.add_location_from_calibration
 
-    def held(*args, **kwargs):  # type: ignore[no-untyped-def]
+    def held(*args, **kwargs):
         entered.set()
         seen["health answered while the parse ran"] = health_answered.wait(timeout=60)
         return real(*args, **kwargs)
@@ -178,7 +178,7 @@ CSRF_CASES = [
 
 @pytest.mark.parametrize(("headers", "refused"), [c[1:] for c in CSRF_CASES], ids=[c[0] for c in CSRF_CASES])
 def test_state_changing_requests_without_a_token_follow_the_same_origin_rule(
-        migrated, db_factory, headers: dict[str, str], refused: bool) -> None:  # type: ignore[no-untyped-def]
+        migrated, db_factory, headers: dict[str, str], refused: bool) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     with db_factory() as db:
         before = sorted((t.stop_id, t.x_mm) for t in db.scalars(select(TrackerReading)))
@@ -206,7 +206,7 @@ def test_state_changing_requests_without_a_token_follow_the_same_origin_rule(
     assert (after == before) is refused  # the extension rewrote readings 01 and 02 only when let through
 
 
-def test_bearer_scripts_need_no_header(migrated, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_bearer_scripts_need_no_header(migrated, db_factory) -> None:
     token = "a-token-for-the-hardening-tests-0123456789"
     session_id = _seeded(db_factory, migrated.data_dir)
     with TestClient(create_app(migrated.model_copy(update={"token": SecretStr(token)}))) as guarded:
@@ -218,7 +218,7 @@ def test_bearer_scripts_need_no_header(migrated, db_factory) -> None:  # type: i
 # --- 4: non-finite numbers ------------------------------------------------------------------------------
 
 
-def test_a_stored_non_finite_figure_is_sent_as_null(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_a_stored_non_finite_figure_is_sent_as_null(client, db_factory, migrated) -> None:
     """Rows written before input was checked (or an undefined derived figure) never reach a reader as NaN or
     Infinity: the report API and the page's embedded report are strict JSON."""
     session_id = _seeded(db_factory, migrated.data_dir)
@@ -237,7 +237,7 @@ def test_a_stored_non_finite_figure_is_sent_as_null(client, db_factory, migrated
 
 
 @pytest.mark.parametrize("value", ["inf", "-inf", "nan", "Infinity"])
-def test_non_finite_form_and_query_numbers_are_refused(client, db_factory, migrated, value: str) -> None:  # type: ignore[no-untyped-def]
+def test_non_finite_form_and_query_numbers_are_refused(client, db_factory, migrated, value: str) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     response = _add_location(client, session_id, write_model(MODEL, "ros"), "ros", d_mm=value)
     assert response.status_code == 422 and "d_mm" in response.text
@@ -261,14 +261,14 @@ def test_non_finite_form_and_query_numbers_are_refused(client, db_factory, migra
     ("/api/v1/placements?board=11x8@nan", "positive number of mm"),
 ], ids=["q-60000", "camera-wildcards", "offset-2**63", "offset-2**31", "page-2**62", "date-from-overflow",
         "date-to-underflow", "board-10**30", "board-square-nan"])
-def test_out_of_range_query_parameters_are_a_422(client, url: str, needle: str) -> None:  # type: ignore[no-untyped-def]
+def test_out_of_range_query_parameters_are_a_422(client, url: str, needle: str) -> None:
     response = client.get(url)
     assert response.status_code == 422, response.text[:300]
     assert needle in response.text
     assert len(response.content) < SMALL_BODY
 
 
-def test_an_opencv_matrix_declaring_80_gb_is_refused_before_it_is_allocated(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_an_opencv_matrix_declaring_80_gb_is_refused_before_it_is_allocated(client, db_factory, migrated) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     text_ = write_model(MODEL, "opencv")
     bad = re.sub(r"(camera_matrix: !!opencv-matrix\n\s+rows: )3(\n\s+cols: )3", r"\g<1>100000\g<2>100000", text_)
@@ -278,7 +278,7 @@ def test_an_opencv_matrix_declaring_80_gb_is_refused_before_it_is_allocated(clie
     assert "declares 100000×100000 values; at most 1000000 are accepted" in response.json()["detail"]
 
 
-def test_an_extension_entry_name_over_255_bytes_is_a_422(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_an_extension_entry_name_over_255_bytes_is_a_422(client, db_factory, migrated) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
@@ -289,7 +289,7 @@ def test_an_extension_entry_name_over_255_bytes_is_a_422(client, db_factory, mig
     assert not any((migrated.data_dir / "staging").iterdir())
 
 
-def test_request_bodies_past_16_mib_are_refused_before_they_are_read(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_request_bodies_past_16_mib_are_refused_before_they_are_read(client, db_factory, migrated) -> None:
     """A form (whose files FastAPI spools to disk) or a JSON body is read whole before a route sees it."""
     session_id = _seeded(db_factory, migrated.data_dir)
     declared = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded",
@@ -297,7 +297,7 @@ def test_request_bodies_past_16_mib_are_refused_before_they_are_read(client, db_
                           headers={"content-type": "application/json"})
     assert declared.status_code == 413 and declared.json()["error"] == "PayloadTooLargeError"
 
-    def chunks():  # type: ignore[no-untyped-def]
+    def chunks():
         yield b"--b\r\nContent-Disposition: form-data; name=\"file\"; filename=\"c.yml\"\r\n\r\n"
         for _ in range(40):
             yield b"y" * (1 << 20)
@@ -310,7 +310,7 @@ def test_request_bodies_past_16_mib_are_refused_before_they_are_read(client, db_
 # --- 7: ids are never reused ----------------------------------------------------------------------------
 
 
-def test_the_id_of_a_deleted_session_is_never_handed_out_again(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_the_id_of_a_deleted_session_is_never_handed_out_again(client, db_factory, migrated) -> None:
     first = _seeded(db_factory, migrated.data_dir)
     newest = _seeded(db_factory, migrated.data_dir)
     with db_factory() as db:
@@ -384,13 +384,13 @@ def test_the_autoincrement_migration_keeps_every_row(settings: Settings) -> None
 # --- 8: board and camera rows ---------------------------------------------------------------------------
 
 
-def _spec_rows(db_factory) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+def _spec_rows(db_factory) -> tuple[int, int]:
     with db_factory() as db:
         return (int(db.scalar(select(func.count()).select_from(BoardSpec))),
                 int(db.scalar(select(func.count()).select_from(Camera))))
 
 
-def test_deleting_a_session_deletes_its_board_and_camera(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_deleting_a_session_deletes_its_board_and_camera(client, db_factory, migrated) -> None:
     keep = _seeded(db_factory, migrated.data_dir)
     gone = _seeded(db_factory, migrated.data_dir)
     assert _spec_rows(db_factory) == (2, 2)
@@ -400,7 +400,7 @@ def test_deleting_a_session_deletes_its_board_and_camera(client, db_factory, mig
         assert db.get(SessionRow, keep) is not None
 
 
-def test_the_collection_removes_board_and_camera_rows_no_session_names(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_the_collection_removes_board_and_camera_rows_no_session_names(db_factory, migrated) -> None:
     """What earlier versions left behind (32 + 32 after one afternoon of failed imports) goes at the next
     collection; the rows of live sessions stay."""
     _seeded(db_factory, migrated.data_dir)
@@ -477,7 +477,7 @@ def test_a_png_with_bytes_after_iend_is_read_and_a_truncated_one_named(tmp_path:
         image_dimensions(garbage)
 
 
-def test_a_session_whose_pngs_carry_trailing_bytes_imports(client, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_session_whose_pngs_carry_trailing_bytes_imports(client, simulated) -> None:
     folder, _ = simulated()
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:

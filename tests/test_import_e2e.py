@@ -23,11 +23,11 @@ from vantage.store.models import CameraLocation, Image, Job, Session, View
 pytestmark = pytest.mark.slow
 
 
-def _upload(client, data: bytes, name: str = "session.zip"):  # type: ignore[no-untyped-def]
+def _upload(client, data: bytes, name: str = "session.zip"):
     return client.post("/api/v1/sessions/import", files={"archive": (name, data, "application/zip")})
 
 
-def _import(client, zip_path: Path) -> tuple[int, dict]:  # type: ignore[no-untyped-def]
+def _import(client, zip_path: Path) -> tuple[int, dict]:
     response = _upload(client, zip_path.read_bytes())
     assert response.status_code == 202, response.text
     body = response.json()
@@ -41,13 +41,13 @@ def _files_under(path: Path) -> list[Path]:
 
 
 @pytest.fixture
-def imported(client, simulated, migrated):  # type: ignore[no-untyped-def]
+def imported(client, simulated, migrated):
     folder, zip_path = simulated()
     session_id, job = _import(client, zip_path)
     return folder, session_id, job
 
 
-def test_import_report_equals_the_core_on_the_same_files(client, imported, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_import_report_equals_the_core_on_the_same_files(client, imported, db_factory) -> None:
     folder, session_id, job = imported
     assert job["progress"] == 1.0 and job["error"] is None
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
@@ -80,7 +80,7 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
         assert db.scalar(select(func.count()).select_from(Image)) == 18
 
 
-def test_import_recovers_the_simulated_truth(client, imported) -> None:  # type: ignore[no-untyped-def]
+def test_import_recovers_the_simulated_truth(client, imported) -> None:
     folder, session_id, _ = imported
     truth = json.loads((folder / "ground_truth.json").read_text())
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
@@ -93,13 +93,13 @@ def test_import_recovers_the_simulated_truth(client, imported) -> None:  # type:
         assert reg["overall_mm"] < 2.0
 
 
-def test_stored_files_and_no_leftovers(client, imported, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_stored_files_and_no_leftovers(client, imported, migrated) -> None:
     images = _files_under(migrated.data_dir / "images")
     assert len(images) == 18 and all(p.suffix == ".png" for p in images)
     assert _files_under(migrated.data_dir / "staging") == []
 
 
-def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> None:
     _, session_id, _ = imported
     before = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][1]
     url = f"/api/v1/sessions/{session_id}/locations/{before['label']}/excluded"
@@ -118,7 +118,7 @@ def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> No
     assert restored["calibration"]["fx"] == pytest.approx(before["calibration"]["fx"], abs=1e-9)
 
 
-def test_exclude_bad_requests(client, imported) -> None:  # type: ignore[no-untyped-def]
+def test_exclude_bad_requests(client, imported) -> None:
     _, session_id, _ = imported
     url = f"/api/v1/sessions/{session_id}/locations/LOC1/excluded"
     assert client.put(url, json={"stops": ["99"]}).status_code == 422
@@ -128,7 +128,7 @@ def test_exclude_bad_requests(client, imported) -> None:  # type: ignore[no-unty
     assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC9/excluded", json={"stops": []}).status_code == 404
 
 
-def test_calibration_export_then_import_as_a_new_location(client, imported) -> None:  # type: ignore[no-untyped-def]
+def test_calibration_export_then_import_as_a_new_location(client, imported) -> None:
     _, session_id, _ = imported
     loc2 = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][1]
     for fmt in ("opencv", "matlab", "ros", "mrcal"):
@@ -151,7 +151,7 @@ def test_calibration_export_then_import_as_a_new_location(client, imported) -> N
     assert again.status_code == 409
 
 
-def test_delete_session(client, imported, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_delete_session(client, imported, db_factory, migrated) -> None:
     _, session_id, _ = imported
     assert client.delete(f"/api/v1/sessions/{session_id}").status_code == 204
     assert client.get(f"/api/v1/sessions/{session_id}").status_code == 404
@@ -173,7 +173,7 @@ def _zip_with(folder: Path, replace: dict[str, bytes | None]) -> bytes:
     return buf.getvalue()
 
 
-def _nothing_left(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def _nothing_left(client, db_factory, migrated) -> None:
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(Session)) == 0
         assert db.scalar(select(func.count()).select_from(Image)) == 0
@@ -182,14 +182,14 @@ def _nothing_left(client, db_factory, migrated) -> None:  # type: ignore[no-unty
     assert client.get("/api/v1/sessions").json() == []
 
 
-def test_a_bad_manifest_is_a_422_at_once_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_a_bad_manifest_is_a_422_at_once_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:
     folder, _ = simulated()
     r = _upload(client, _zip_with(folder, {"session.json": b'{"name": "x"}'}))
     assert r.status_code == 422 and "board: missing required field" in r.json()["detail"]
     _nothing_left(client, db_factory, migrated)
 
 
-def test_a_failing_job_names_the_file_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_a_failing_job_names_the_file_and_leaves_nothing(client, simulated, db_factory, migrated) -> None:
     folder, _ = simulated()
     r = _upload(client, _zip_with(folder, {"LOC2/03.png": b"this is not an image"}))
     assert r.status_code == 202
@@ -202,7 +202,7 @@ def test_a_failing_job_names_the_file_and_leaves_nothing(client, simulated, db_f
         assert db.get(Job, job["id"]).session_id is None
 
 
-def test_cli_import_and_report_match_the_api(client, simulated, migrated, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_cli_import_and_report_match_the_api(client, simulated, migrated, monkeypatch) -> None:
     from click.testing import CliRunner
 
     from vantage.cli.main import cli
@@ -235,7 +235,7 @@ def _comparable(report: dict) -> dict:
     return r
 
 
-def test_export_then_import_reproduces_the_report(client, imported, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_export_then_import_reproduces_the_report(client, imported, tmp_path) -> None:
     _, session_id, _ = imported
     client.put(f"/api/v1/sessions/{session_id}/locations/LOC3/excluded", json={"stops": ["02"]})
     loc2 = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "opencv"})
@@ -256,7 +256,7 @@ def test_export_then_import_reproduces_the_report(client, imported, tmp_path) ->
     assert _comparable(copy) == _comparable(original)
 
 
-def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, simulated, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, simulated, migrated) -> None:
     """Import without tracker readings, then add them, a new location and bursts: results are recomputed."""
     folder, _ = simulated()
     files = {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
@@ -339,7 +339,7 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert not [p for p in (migrated.data_dir / "staging").rglob("*") if p.is_file()]
 
 
-def test_calibration_file_of_another_camera_or_board_is_refused_naming_both(client, imported) -> None:  # type: ignore[no-untyped-def]
+def test_calibration_file_of_another_camera_or_board_is_refused_naming_both(client, imported) -> None:
     from tests.test_bad_input import _calibration_yml
 
     _, session_id, _ = imported
@@ -360,7 +360,7 @@ def test_calibration_file_of_another_camera_or_board_is_refused_naming_both(clie
     assert fits.status_code == 201, fits.text
 
 
-def test_excluding_a_stop_whose_board_was_not_found_is_a_note(client, simulated, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_excluding_a_stop_whose_board_was_not_found_is_a_note(client, simulated, migrated) -> None:
     folder, _ = simulated()
     blank = cv2.imencode(".png", np.full((960, 1280), 128, np.uint8))[1].tobytes()
     manifest = json.loads((folder / "session.json").read_text())

@@ -25,7 +25,7 @@ def _files(folder: Path) -> Files:
             and p.name != "ground_truth.json"}
 
 
-def _import(client, files: Files, mode: str) -> dict:  # type: ignore[no-untyped-def]
+def _import(client, files: Files, mode: str) -> dict:
     m = json.loads(files["session.json"])
     m.setdefault("analysis", {})["intrinsics"] = mode
     buf = io.BytesIO()
@@ -40,12 +40,12 @@ def _import(client, files: Files, mode: str) -> dict:  # type: ignore[no-untyped
 
 
 @pytest.fixture(scope="module")
-def session(simulated):  # type: ignore[no-untyped-def]
+def session(simulated):
     folder, _ = simulated()
     return _files(folder), json.loads((folder / "ground_truth.json").read_text())
 
 
-def test_file_mode_with_an_intrinsics_file_uses_that_model_everywhere(client, session) -> None:  # type: ignore[no-untyped-def]
+def test_file_mode_with_an_intrinsics_file_uses_that_model_everywhere(client, session) -> None:
     files, truth = session
     k = truth["intrinsics"]
     model = CameraModel(fx=k["fx"], fy=k["fy"], cx=k["cx"], cy=k["cy"], dist=k["dist"], dist_model=k["dist_model"],
@@ -64,7 +64,7 @@ def test_file_mode_with_an_intrinsics_file_uses_that_model_everywhere(client, se
     assert report["recommendation"]["d_mm"] is not None
 
 
-def test_file_mode_with_an_intrinsics_image_set(client, session) -> None:  # type: ignore[no-untyped-def]
+def test_file_mode_with_an_intrinsics_image_set(client, session) -> None:
     files, truth = session
     extra = {f"intrinsics/{label}-{Path(name).stem}.png": data for name, data in files.items()
              for label in ("LOC1", "LOC3") if name.startswith(f"{label}/") and name.endswith(".png")}
@@ -76,7 +76,7 @@ def test_file_mode_with_an_intrinsics_image_set(client, session) -> None:  # typ
     assert {loc["calibration"]["fx"] for loc in report["locations"]} == {shared["fx"]}
 
 
-def test_per_location_mode_keeps_each_calibration_and_checks_consistency(client, session) -> None:  # type: ignore[no-untyped-def]
+def test_per_location_mode_keeps_each_calibration_and_checks_consistency(client, session) -> None:
     files, _ = session
     report = _import(client, files, "per_location")
     assert report["intrinsics"]["mode"] == "per_location"
@@ -92,7 +92,7 @@ def test_per_location_mode_keeps_each_calibration_and_checks_consistency(client,
     assert len(report["intrinsics"]["consistency"]) == len(report["locations"])
 
 
-def test_excluding_a_view_in_shared_mode_re_solves_every_location(client, session) -> None:  # type: ignore[no-untyped-def]
+def test_excluding_a_view_in_shared_mode_re_solves_every_location(client, session) -> None:
     files, _ = session
     report = _import(client, files, "shared")
     sid = report["session"]["id"]

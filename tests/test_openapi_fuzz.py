@@ -33,7 +33,7 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 UPLOAD = "/api/v1/sessions/import"
 
 
-def _seed(db_factory) -> None:  # type: ignore[no-untyped-def]
+def _seed(db_factory) -> None:
     with db_factory() as db, db.begin():
         session = Session(name="fuzz", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15.0),
                           camera=Camera(name="cam"), status=SessionStatus.READY)
@@ -45,7 +45,7 @@ def _seed(db_factory) -> None:  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture
-def api_app(migrated: Settings, db_factory) -> Iterator[FastAPI]:  # type: ignore[no-untyped-def]
+def api_app(migrated: Settings, db_factory) -> Iterator[FastAPI]:
     """The app on a migrated database with one seeded session; its lifespan runs while the test does."""
     _seed(db_factory)
     app = create_app(migrated)
@@ -78,7 +78,7 @@ def test_upload_rejects_what_is_not_a_zip_without_5xx(case: schemathesis.Case, a
     "/api/v1/placements?camera=a%00b", "/api/v1/placements?q=%00", "/api/v1/jobs/a%00b",
     "/api/v1/sessions/1/locations/LOC%001/calibration", "/placements?q=%00",
 ])
-def test_nul_bytes_are_a_4xx_not_a_server_error(client, db_factory, url: str) -> None:  # type: ignore[no-untyped-def]
+def test_nul_bytes_are_a_4xx_not_a_server_error(client, db_factory, url: str) -> None:
     """PostgreSQL refuses NUL in text; the fuzzer rarely sends one, so each text parameter is tried here."""
     _seed(db_factory)
     response = client.get(url)

@@ -196,7 +196,7 @@ def test_a_full_session_dropped_into_add_to_this_session_says_use_upload(
     error = page.inner_text("#upload-error")
     assert "this is a full session" in error and "use Upload" in error and "unknown field" not in error
     assert page.locator("#upload-hint a").is_visible()
-    assert page.locator("#upload-hint a").get_attribute("href").endswith("/upload")  # type: ignore[union-attr]
+    assert page.locator("#upload-hint a").get_attribute("href").endswith("/upload")
     box = page.inner_text("#progress-box")
     assert "0.0 of 0.0 MiB" not in box and not re.search(r"Failed\s*:", box), box
     assert "refused by the server (HTTP 422)" in page.inner_text("#upload-status")

@@ -17,7 +17,7 @@ T0 = datetime(2026, 1, 1, tzinfo=UTC)
 
 
 @pytest.fixture
-def seeded(db_factory):  # type: ignore[no-untyped-def]
+def seeded(db_factory):
     """60 sessions × 5 locations = 300 placements with known values, plus one hidden importing session."""
     rng = random.Random(7)
     rows = []
@@ -47,7 +47,7 @@ def seeded(db_factory):  # type: ignore[no-untyped-def]
     return rows
 
 
-def _fetch_all(client, **params):  # type: ignore[no-untyped-def]
+def _fetch_all(client, **params):
     url = client.app.url_path_for("list_placements")
     out, offset = [], 0
     while True:
@@ -79,7 +79,7 @@ CASES = [
 
 
 @pytest.mark.parametrize(("params", "keep"), CASES)
-def test_filters_return_exactly_the_matching_rows(client, seeded, params, keep) -> None:  # type: ignore[no-untyped-def]
+def test_filters_return_exactly_the_matching_rows(client, seeded, params, keep) -> None:
     total, rows = _fetch_all(client, **params)
     expected = sorted((r["session"], r["label"]) for r in seeded if keep(r))
     assert total == len(expected)
@@ -87,7 +87,7 @@ def test_filters_return_exactly_the_matching_rows(client, seeded, params, keep) 
     assert all(r["session"] != "run hidden" for r in rows)
 
 
-def test_sort_and_pagination(client, seeded) -> None:  # type: ignore[no-untyped-def]
+def test_sort_and_pagination(client, seeded) -> None:
     url = client.app.url_path_for("list_placements")
     body = client.get(url, params={"sort": "abs_dy_mm", "desc": "false", "limit": 25, "offset": 25}).json()
     expected = sorted(abs(r["dy"]) for r in seeded)[25:50]
@@ -95,7 +95,7 @@ def test_sort_and_pagination(client, seeded) -> None:  # type: ignore[no-untyped
     assert body["total"] == 300
 
 
-def test_csv_has_every_filtered_row(client, seeded) -> None:  # type: ignore[no-untyped-def]
+def test_csv_has_every_filtered_row(client, seeded) -> None:
     response = client.get("/api/v1/placements.csv", params={"camera": "DFK"})
     assert response.status_code == 200 and response.headers["content-type"].startswith("text/csv")
     rows = list(csv.DictReader(io.StringIO(response.text)))
@@ -106,13 +106,13 @@ def test_csv_has_every_filtered_row(client, seeded) -> None:  # type: ignore[no-
     ({"board": "eleven"}, "COLSxROWS"), ({"sort": "colour"}, "sort must be one of"),
     ({"date_from": "yesterday"}, "ISO 8601"), ({"date_from": "2026-05-01", "date_to": "2026-01-01"}, "after"),
 ])
-def test_bad_filters_are_4xx_naming_the_problem(client, seeded, params, needle) -> None:  # type: ignore[no-untyped-def]
+def test_bad_filters_are_4xx_naming_the_problem(client, seeded, params, needle) -> None:
     response = client.get("/api/v1/placements", params=params)
     assert response.status_code == 422
     assert needle in response.json()["detail"]
 
 
-def test_placements_page_lists_and_filters(client, seeded) -> None:  # type: ignore[no-untyped-def]
+def test_placements_page_lists_and_filters(client, seeded) -> None:
     page = client.get("/placements", params={"camera": "basler", "max_error_mm": "1"})
     assert page.status_code == 200
     n = sum("Basler" in r["camera"] and r["err"] is not None and r["err"] <= 1 for r in seeded)
@@ -120,7 +120,7 @@ def test_placements_page_lists_and_filters(client, seeded) -> None:  # type: ign
 
 
 @pytest.mark.parametrize(("params", "keep"), CASES)
-def test_total_is_exact_whether_counted_or_read_off_a_short_page(client, seeded, params, keep) -> None:  # type: ignore[no-untyped-def]
+def test_total_is_exact_whether_counted_or_read_off_a_short_page(client, seeded, params, keep) -> None:
     """limit=1 makes the service count (the hidden importing session's row matches several of these
     filters and must stay out); limit=1000 ends the page early (total read off it); an offset past the end
     returns no row and must count again."""
@@ -132,7 +132,7 @@ def test_total_is_exact_whether_counted_or_read_off_a_short_page(client, seeded,
         assert len(body["rows"]) == max(0, min(extra["limit"], expected - extra.get("offset", 0)))
 
 
-def test_total_counts_every_session_once_no_import_is_running(client, seeded, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_total_counts_every_session_once_no_import_is_running(client, seeded, db_factory) -> None:
     """Without a session still importing the count takes its other path (no id to exclude)."""
     with db_factory() as db, db.begin():
         db.query(Session).filter(Session.status == SessionStatus.IMPORTING).update({"status": SessionStatus.READY})
@@ -147,7 +147,7 @@ def test_total_counts_every_session_once_no_import_is_running(client, seeded, db
 
 
 @pytest.mark.parametrize("needle", ["_%", "%", "_"])
-def test_like_wildcards_in_a_filter_match_literally(client, seeded, db_factory, needle) -> None:  # type: ignore[no-untyped-def]
+def test_like_wildcards_in_a_filter_match_literally(client, seeded, db_factory, needle) -> None:
     with db_factory() as db, db.begin():
         s = Session(name="odd", notes="", board_spec=BoardSpec(cols=7, rows=5, square_mm=30.0),
                     camera=Camera(name="Cam_%X"), status=SessionStatus.READY)

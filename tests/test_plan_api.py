@@ -13,7 +13,7 @@ RAIL = {"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1,
                                 "step_mm": 70}}}
 
 
-def _import(client, zip_path) -> int:  # type: ignore[no-untyped-def]
+def _import(client, zip_path) -> int:
     response = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
                                                                          "application/zip")})
     assert response.status_code == 202, response.text
@@ -21,7 +21,7 @@ def _import(client, zip_path) -> int:  # type: ignore[no-untyped-def]
     return int(response.json()["session_id"])
 
 
-def test_plan_a_cell_over_http(client) -> None:  # type: ignore[no-untyped-def]
+def test_plan_a_cell_over_http(client) -> None:
     app = client.app
     response = client.post(app.url_path_for("plan_cell"), json=RAIL, params={"seed": 4},
                            headers={"X-Requested-With": "vantage"})
@@ -44,7 +44,7 @@ def test_plan_a_cell_over_http(client) -> None:  # type: ignore[no-untyped-def]
         assert refused.status_code == 422 and field in refused.json()["detail"], refused.text
 
 
-def test_plan_a_stored_session(client, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_plan_a_stored_session(client, simulated) -> None:
     _, zip_path = simulated(locations=3, stops=6, path="pickplace")
     session_id = _import(client, zip_path)
     response = client.get(client.app.url_path_for("plan_session", session_id=session_id))
@@ -111,7 +111,7 @@ def test_plan_page_draws_the_map_and_explains_bad_input(live_server, chromium_pa
 
 
 @pytest.mark.browser
-def test_plan_from_a_session_page(live_server, chromium_page: Any, simulated) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+def test_plan_from_a_session_page(live_server, chromium_page: Any, simulated) -> None:  # noqa: F811
     import httpx
 
     _, zip_path = simulated(locations=4, stops=6, path="pickplace")

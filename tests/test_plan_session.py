@@ -16,11 +16,11 @@ SIGMA = 0.021
 
 
 @pytest.fixture(scope="module")
-def scene():  # type: ignore[no-untyped-def]
+def scene():
     return build_scene(Scenario(), 4)
 
 
-def _measured(scene, registered: bool = True, labels: slice = slice(None)) -> list[MeasuredLocation]:  # type: ignore[no-untyped-def]
+def _measured(scene, registered: bool = True, labels: slice = slice(None)) -> list[MeasuredLocation]:
     out = []
     for k, label in list(enumerate(scene.labels))[labels]:
         cam_from_world = planner.invert(scene.world_from_cam[k])
@@ -33,7 +33,7 @@ def _measured(scene, registered: bool = True, labels: slice = slice(None)) -> li
     return out
 
 
-def test_exact_measurements_give_the_scenarios_own_plan(scene) -> None:  # type: ignore[no-untyped-def]
+def test_exact_measurements_give_the_scenarios_own_plan(scene) -> None:
     cell_plan = plan_cell(cell_from_dict({"corner_noise_px": SIGMA}), 4)
     out = plan_measured(scene.model, scene.board, _measured(scene), dist_model="k1k2p1p2k3",
                         tracker_noise_mm=0.02, corner_noise_px=SIGMA)
@@ -47,7 +47,7 @@ def test_exact_measurements_give_the_scenarios_own_plan(scene) -> None:  # type:
     assert out["assumptions"]["frame"].startswith("the tracker frame")
 
 
-def test_without_a_registration_the_world_is_the_reference_camera(scene) -> None:  # type: ignore[no-untyped-def]
+def test_without_a_registration_the_world_is_the_reference_camera(scene) -> None:
     kwargs = dict(dist_model="k1k2p1p2k3", tracker_noise_mm=0.02, corner_noise_px=SIGMA)
     registered = plan_measured(scene.model, scene.board, _measured(scene), **kwargs)
     camera = plan_measured(scene.model, scene.board, _measured(scene, registered=False), **kwargs)
@@ -57,14 +57,14 @@ def test_without_a_registration_the_world_is_the_reference_camera(scene) -> None
     assert camera["dY_zero_d_mm"] == pytest.approx(registered["dY_zero_d_mm"], abs=0.5)
 
 
-def test_one_location_predicts_itself_and_says_there_is_no_line(scene) -> None:  # type: ignore[no-untyped-def]
+def test_one_location_predicts_itself_and_says_there_is_no_line(scene) -> None:
     out = plan_measured(scene.model, scene.board, _measured(scene, labels=slice(0, 1)), dist_model="k1k2p1p2k3",
                         tracker_noise_mm=0.02, corner_noise_px=SIGMA)
     assert out["candidates"] == [] and out["message"] == "no candidates to plan"
     assert out["own_locations"]["rows"][0]["usable"] and out["own_locations"]["spearman"] is None
 
 
-def test_no_board_poses_are_refused(scene) -> None:  # type: ignore[no-untyped-def]
+def test_no_board_poses_are_refused(scene) -> None:
     empty = [MeasuredLocation("LOC1", 0.0, True, {}, None, None, None, 0.0, 0)]
     with pytest.raises(InvalidInputError, match="no analysed location"):
         plan_measured(scene.model, scene.board, empty, dist_model="k1k2p1p2k3", tracker_noise_mm=0.02)

@@ -29,7 +29,7 @@ D_MM = [0.0, 250.0, 500.0, 800.0]
 SEEDS = [4, 5, 6]
 
 
-def _measured(client, tmp_path, seed: int) -> list[dict]:  # type: ignore[no-untyped-def]
+def _measured(client, tmp_path, seed: int) -> list[dict]:
     scenario = scenario_from_dict({"rail": {"d_mm": D_MM}})
     folder = tmp_path / f"seed{seed}"
     simulate_session(scenario, folder, seed, workers=1)
@@ -58,7 +58,7 @@ def _sigma_from_residuals(loc: dict, n_intrinsics: int = 9) -> float:
     return loc["rms_px"] * float(np.sqrt(n / (2 * n - n_intrinsics - 6 * n_views)))
 
 
-def test_predicted_error_ranks_and_scales_like_the_rendered_truth(client, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_predicted_error_ranks_and_scales_like_the_rendered_truth(client, tmp_path) -> None:
     predicted = np.zeros((len(SEEDS), len(D_MM)))
     measured = np.zeros_like(predicted)
     sigma = np.zeros_like(predicted)

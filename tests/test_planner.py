@@ -24,18 +24,18 @@ SEED = 4
 
 
 @pytest.fixture(scope="module")
-def scene():  # type: ignore[no-untyped-def]
+def scene():
     return build_scene(Scenario(), SEED)
 
 
-def test_cell_stops_equal_the_simulators(scene) -> None:  # type: ignore[no-untyped-def]
+def test_cell_stops_equal_the_simulators(scene) -> None:
     cell = scenario_cell(Scenario(), SEED)
     assert np.allclose(cell.world_from_board, np.array(scene.world_from_board), atol=1e-12)
     assert np.allclose(cell.ref_from_world, scene.tracker_from_world)
     assert cell.stop_ids == tuple(scene.stop_ids)
 
 
-def test_closed_form_delta_y_equals_the_corners_at_any_pose(scene) -> None:  # type: ignore[no-untyped-def]
+def test_closed_form_delta_y_equals_the_corners_at_any_pose(scene) -> None:
     """Δy from rotations alone equals eq. 1 on the camera-frame corners, for arbitrary camera poses."""
     rng = np.random.default_rng(0)
     for pairing in ("x_edges", "y_edges"):
@@ -51,7 +51,7 @@ def test_closed_form_delta_y_equals_the_corners_at_any_pose(scene) -> None:  # t
             assert np.allclose(got, expected, atol=1e-9)
 
 
-def test_rail_delta_y_equals_ground_truth(scene) -> None:  # type: ignore[no-untyped-def]
+def test_rail_delta_y_equals_ground_truth(scene) -> None:
     out = plan_cell(cell_from_dict({}), SEED)
     truth = ground_truth(scene)
     assert [c["label"] for c in out["candidates"]] == scene.labels
@@ -62,7 +62,7 @@ def test_rail_delta_y_equals_ground_truth(scene) -> None:  # type: ignore[no-unt
     assert out["dY_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.01)
 
 
-def _monte_carlo_overall(scene, k: int, sigma: float, trials: int, rng) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _monte_carlo_overall(scene, k: int, sigma: float, trials: int, rng) -> np.ndarray:
     obj = scene.board.object_points()
     cam_from_world = planner.invert(scene.world_from_cam[k])
     out = []
@@ -82,7 +82,7 @@ def _monte_carlo_overall(scene, k: int, sigma: float, trials: int, rng) -> np.nd
 
 @pytest.mark.slow
 @pytest.mark.parametrize("k", [0, 3])
-def test_first_order_prediction_matches_a_monte_carlo_of_the_solver(scene, k: int) -> None:  # type: ignore[no-untyped-def]
+def test_first_order_prediction_matches_a_monte_carlo_of_the_solver(scene, k: int) -> None:
     """Mean and spread of the overall error over 40 noise draws: within the Monte Carlo's own standard
     error (mean: sd/√40 ≈ 6 %, so 4 of them ≈ 25 %; spread: 35 %)."""
     sigma = 0.021
@@ -95,7 +95,7 @@ def test_first_order_prediction_matches_a_monte_carlo_of_the_solver(scene, k: in
     assert pred.overall_sd_mm == pytest.approx(mc.std(), rel=0.35)
 
 
-def test_known_intrinsics_predict_less_than_per_location(scene) -> None:  # type: ignore[no-untyped-def]
+def test_known_intrinsics_predict_less_than_per_location(scene) -> None:
     cell = scenario_cell(Scenario(), SEED)
     cand = planner.Candidate(scene.world_from_cam[0])
     per = planner.predict_candidate(cell, cand, planner.NoiseModel(intrinsics="per_location"))
@@ -123,7 +123,7 @@ def test_unknown_and_out_of_range_cell_fields_name_the_field() -> None:
             cell_from_dict(data)
 
 
-def test_simulate_reads_a_cell_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_simulate_reads_a_cell_file(tmp_path) -> None:
     path = tmp_path / "cell.json"
     path.write_text(json.dumps({"rail": {"locations": 3}, "corner_noise_px": 0.05,
                                 "candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-1500, -1000, 500],
@@ -159,7 +159,7 @@ def test_board_never_fits_the_image() -> None:
     assert all(np.isfinite(c["predicted_dY_mean_mm"]) for c in out["candidates"])  # the ΔY curve stays
 
 
-def test_cli_plan_json_contract(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_cli_plan_json_contract(tmp_path) -> None:
     path = tmp_path / "cell.json"
     path.write_text(json.dumps({"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0],
                                                         "length_mm": 1330, "step_mm": 50}}}))
@@ -183,7 +183,7 @@ def test_cli_plan_json_contract(tmp_path) -> None:  # type: ignore[no-untyped-de
     assert refused.exit_code != 0 and "averaging_n" in refused.output
 
 
-def test_cli_plan_rrd_holds_the_candidates(tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_cli_plan_rrd_holds_the_candidates(tmp_path) -> None:
     from rerun.chunk import RrdReader
 
     path = tmp_path / "cell.json"

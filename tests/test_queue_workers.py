@@ -93,7 +93,7 @@ class Proc:
         return self.log.read_text(errors="replace")[-3000:]
 
 
-def _until(what: str, condition, timeout_s: float, procs: list[Proc]):  # type: ignore[no-untyped-def]
+def _until(what: str, condition, timeout_s: float, procs: list[Proc]):
     """Poll `condition()` until it returns something truthy (returned) or `timeout_s` passes."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -129,7 +129,7 @@ def _store_matches_rows(factory: sessionmaker[Session], data_dir: Path) -> None:
 @NEEDS_POSTGRES
 @pytest.mark.slow
 def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the_other(
-        queued: Settings, factory: sessionmaker[Session], simulated, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+        queued: Settings, factory: sessionmaker[Session], simulated, tmp_path: Path) -> None:
     _, small = simulated()  # 3 locations × 6 stops
     _, long = simulated(locations=1, stops=4, burst=16)  # an averaging study: a job long enough to kill mid-way
     port = free_port()
@@ -171,7 +171,7 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
         assert _job(url, victim_upload["job_url"])["status"] == "running"  # killed mid-job, not after it
         seen: list[tuple[float, str]] = []
 
-        def rerun_done():  # type: ignore[no-untyped-def]
+        def rerun_done():
             j = _job(url, victim_upload["job_url"])
             if j["worker"] == survivor.name and j["status"] == "running":
                 seen.append((j["progress"], j["step"]))
@@ -212,7 +212,7 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
 
 
 @NEEDS_POSTGRES
-def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Settings, factory, simulated) -> None:
     """The sweep requeues a lost worker's task, then fails the job on its last run — real procrastinate
     tables; the lost workers are registered workers whose heartbeat is made old."""
     from vantage.services import importer, queue
@@ -231,7 +231,7 @@ def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Setting
         task = await app.job_manager.fetch_job(queues=[queue.QUEUE_NAME], worker_id=worker_id)
         assert task is not None and task.attempts == run - 1
         assert await asyncio.to_thread(runtime._begin, ticket.job_id, run) is not None
-        await app.connector.execute_query_async(  # type: ignore[attr-defined]
+        await app.connector.execute_query_async(
             "UPDATE procrastinate_workers SET last_heartbeat = now() - interval '1 hour' WHERE id = %(id)s",
             id=worker_id)
         return await queue.sweep_stalled(app, runtime)
@@ -266,7 +266,7 @@ def _zip(files: dict[str, bytes]) -> bytes:
 
 
 @NEEDS_POSTGRES
-def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settings, factory, simulated) -> None:
     """The server queues, runs nothing; procrastinate's own worker loop (here in this process, until the
     queue is empty) runs the import, then the extension that adds a location and tracker readings."""
     import json
@@ -316,7 +316,7 @@ def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settin
 
 
 @NEEDS_POSTGRES
-def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Settings, factory, simulated) -> None:
     """Another worker is committing an import of the same images (its image rows inserted, not committed):
     this worker's commit waits for it, then reuses those rows. (Without the wait its INSERT of the same
     sha256 failed the job with a unique violation once the other committed.)"""
@@ -357,7 +357,7 @@ def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Se
 
 @NEEDS_POSTGRES
 def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one_is_409(
-        queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+        queued: Settings, factory, simulated) -> None:
     from vantage.api.app import create_app
     from vantage.services import queue
 
@@ -401,7 +401,7 @@ def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one
 
 
 @NEEDS_POSTGRES
-def test_a_worker_refuses_a_data_folder_that_is_not_the_servers(queued: Settings, factory, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_worker_refuses_a_data_folder_that_is_not_the_servers(queued: Settings, factory, tmp_path: Path) -> None:
     from vantage.services import queue
 
     with pytest.raises(ConfigurationError, match="no server has named a data folder"):
@@ -441,7 +441,7 @@ def test_the_queue_needs_postgresql(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "needs PostgreSQL" in proc.stderr
 
 
-def test_in_process_jobs_name_their_worker(client, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_in_process_jobs_name_their_worker(client, simulated) -> None:
     from tests.sessions_support import wait_for_job
 
     _, zip_path = simulated(locations=3, stops=4)
@@ -454,7 +454,7 @@ def test_migrations_apply_the_queue_schema_on_postgresql_only(migrated: Settings
     url = migrated.resolved_database_url
     engine = make_engine(url)
 
-    def scalar(sql: str):  # type: ignore[no-untyped-def]
+    def scalar(sql: str):
         with engine.connect() as conn:  # closed before a migration needs its locks
             return conn.execute(text(sql)).scalar()
 

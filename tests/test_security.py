@@ -21,7 +21,7 @@ TOKEN = "s3cret-token-for-the-tests-0123456789"
 ORIGIN = "http://testserver"
 
 
-def _seed(db_factory) -> int:  # type: ignore[no-untyped-def]
+def _seed(db_factory) -> int:
     with db_factory() as db, db.begin():
         session = Session(name="guarded", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15.0),
                           camera=Camera(name="cam"), status=SessionStatus.READY)
@@ -68,7 +68,7 @@ def test_check_bind() -> None:
 
 
 @pytest.fixture
-def serve_env(monkeypatch: pytest.MonkeyPatch, tmp_path) -> list[dict]:  # type: ignore[no-untyped-def]
+def serve_env(monkeypatch: pytest.MonkeyPatch, tmp_path) -> list[dict]:
     """`vantage serve` with a temporary data dir and uvicorn.run replaced by a recorder (nothing binds)."""
     import uvicorn
 
@@ -107,7 +107,7 @@ def test_serve_on_all_interfaces_with_a_token_starts(serve_env: list[dict], monk
 # --- without a token -----------------------------------------------------------------------------------
 
 
-def test_without_a_token_everything_is_open(client: TestClient, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_without_a_token_everything_is_open(client: TestClient, db_factory) -> None:
     sid = _seed(db_factory)
     assert client.get("/").status_code == 200
     assert client.get(client.app.url_path_for("list_sessions")).status_code == 200
@@ -145,7 +145,7 @@ def test_wrong_bearer_token_is_401(guarded: TestClient) -> None:
         assert "wrong token" in response.json()["detail"]
 
 
-def test_right_bearer_token_is_200_and_needs_no_csrf_header(guarded: TestClient, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_right_bearer_token_is_200_and_needs_no_csrf_header(guarded: TestClient, db_factory) -> None:
     sid = _seed(db_factory)
     auth = {"Authorization": f"Bearer {TOKEN}"}
     response = guarded.get("/api/v1/sessions", headers=auth)
@@ -163,7 +163,7 @@ def test_a_wrong_token_at_the_login_form_is_refused(guarded: TestClient) -> None
     assert guarded.get("/").status_code == 303
 
 
-def test_login_sets_a_strict_httponly_cookie_and_pages_work(guarded: TestClient, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_login_sets_a_strict_httponly_cookie_and_pages_work(guarded: TestClient, db_factory) -> None:
     _seed(db_factory)
     response = guarded.post("/login", data={"token": TOKEN, "next": "/"}, headers={"Origin": ORIGIN})
     assert response.status_code == 303
@@ -190,7 +190,7 @@ def test_login_from_another_origin_is_refused(guarded: TestClient) -> None:
     assert response.status_code == 403 and security.COOKIE_NAME not in response.cookies
 
 
-def test_cookie_put_without_the_csrf_header_is_403(guarded: TestClient, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_cookie_put_without_the_csrf_header_is_403(guarded: TestClient, db_factory) -> None:
     sid = _seed(db_factory)
     _login(guarded)
     url = guarded.app.url_path_for("set_excluded", session_id=str(sid), label="LOC1")
@@ -205,7 +205,7 @@ def test_cookie_put_without_the_csrf_header_is_403(guarded: TestClient, db_facto
     {"Origin": "http://evil.example"}, {"Origin": "http://testserver:8080"}, {"Origin": "null"},
     {"Referer": "http://evil.example/page"}, {},
 ])
-def test_cookie_put_from_another_origin_is_403(guarded: TestClient, db_factory, headers: dict) -> None:  # type: ignore[no-untyped-def]
+def test_cookie_put_from_another_origin_is_403(guarded: TestClient, db_factory, headers: dict) -> None:
     sid = _seed(db_factory)
     _login(guarded)
     url = guarded.app.url_path_for("set_excluded", session_id=str(sid), label="LOC1")
@@ -214,7 +214,7 @@ def test_cookie_put_from_another_origin_is_403(guarded: TestClient, db_factory, 
 
 
 @pytest.mark.parametrize("headers", [{"Origin": ORIGIN}, {"Referer": f"{ORIGIN}/sessions/1"}])
-def test_cookie_put_with_the_header_from_this_origin_is_allowed(guarded: TestClient, db_factory, headers: dict) -> None:  # type: ignore[no-untyped-def]
+def test_cookie_put_with_the_header_from_this_origin_is_allowed(guarded: TestClient, db_factory, headers: dict) -> None:
     sid = _seed(db_factory)
     _login(guarded)
     url = guarded.app.url_path_for("set_excluded", session_id=str(sid), label="LOC1")

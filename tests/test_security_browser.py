@@ -58,13 +58,13 @@ def _serve(settings: Settings) -> Iterator[str]:
 
 
 @pytest.fixture
-def live_url(migrated: Settings, db_factory) -> Iterator[str]:  # type: ignore[no-untyped-def]
+def live_url(migrated: Settings, db_factory) -> Iterator[str]:
     _seed(db_factory)
     yield from _serve(migrated)
 
 
 @pytest.fixture
-def guarded_url(migrated: Settings, db_factory) -> Iterator[str]:  # type: ignore[no-untyped-def]
+def guarded_url(migrated: Settings, db_factory) -> Iterator[str]:
     _seed(db_factory)
     yield from _serve(migrated.model_copy(update={"token": SecretStr(TOKEN)}))
 
@@ -82,7 +82,7 @@ def browser() -> Iterator[object]:
 
 
 @pytest.mark.parametrize("path", ["/", "/placements", "/upload", "/sessions/1"])
-def test_pages_load_without_csp_violations(live_url: str, browser, path: str) -> None:  # type: ignore[no-untyped-def]
+def test_pages_load_without_csp_violations(live_url: str, browser, path: str) -> None:
     page = browser.new_page()
     messages: list[str] = []
     errors: list[str] = []
@@ -102,7 +102,7 @@ def test_pages_load_without_csp_violations(live_url: str, browser, path: str) ->
     page.close()
 
 
-def test_an_inline_script_would_be_blocked(live_url: str, browser) -> None:  # type: ignore[no-untyped-def]
+def test_an_inline_script_would_be_blocked(live_url: str, browser) -> None:
     """The check above can fail: a script injected into a page is refused and reported."""
     page = browser.new_page()
     messages: list[str] = []
@@ -120,7 +120,7 @@ def test_an_inline_script_would_be_blocked(live_url: str, browser) -> None:  # t
     page.close()
 
 
-def test_login_then_the_pages_own_requests_pass_the_csrf_check(guarded_url: str, browser, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_login_then_the_pages_own_requests_pass_the_csrf_check(guarded_url: str, browser, tmp_path) -> None:
     """A real browser logs in, then sends what session.js and upload.js send: Chromium's own Origin header
     and the X-Requested-With header get the requests to the routes; without the header they are refused."""
     page = browser.new_page()

@@ -29,7 +29,7 @@ ORIGIN = "http://testserver"
 # --- rename and notes ---------------------------------------------------------------------------------------
 
 
-def test_patch_renames_and_edits_notes_and_the_store_has_it(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_patch_renames_and_edits_notes_and_the_store_has_it(client, db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, name="old name").session_id
     url = client.app.url_path_for("update_session", session_id=str(sid))
     r = client.patch(url, json={"name": "  rail test 7  "})
@@ -45,15 +45,15 @@ def test_patch_renames_and_edits_notes_and_the_store_has_it(client, db_factory, 
 
 @pytest.mark.parametrize("body", [{"name": ""}, {"name": "   "}, {"name": "x" * 201}, {"name": "a\x00b"},
                                   {"name": "tab\there"}, {"notes": "nul\x00"}, {"title": "x"}, {"name": 7}])
-def test_patch_refuses_bad_names_and_notes_and_changes_nothing(client, db_factory, migrated, body) -> None:  # type: ignore[no-untyped-def]
+def test_patch_refuses_bad_names_and_notes_and_changes_nothing(client, db_factory, migrated, body) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, name="kept").session_id
     r = client.patch(f"/api/v1/sessions/{sid}", json=body)
     assert r.status_code == 422, r.text
     with db_factory() as db:
-        assert db.get(SessionRow, sid).name == "kept"  # type: ignore[union-attr]
+        assert db.get(SessionRow, sid).name == "kept"
 
 
-def test_patch_of_a_missing_session_is_404(client) -> None:  # type: ignore[no-untyped-def]
+def test_patch_of_a_missing_session_is_404(client) -> None:
     r = client.patch("/api/v1/sessions/4242", json={"name": "x"})
     assert r.status_code == 404 and "session 4242 does not exist" in r.json()["detail"]
 
@@ -65,7 +65,7 @@ def guarded(migrated: Settings) -> Iterator[TestClient]:
         yield c
 
 
-def test_cookie_patch_and_delete_need_the_csrf_header_from_this_origin(guarded, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_cookie_patch_and_delete_need_the_csrf_header_from_this_origin(guarded, db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, name="guarded").session_id
     r = guarded.post("/login", data={"token": TOKEN, "next": "/"}, headers={"Origin": ORIGIN})
     assert r.status_code == 303
@@ -77,7 +77,7 @@ def test_cookie_patch_and_delete_need_the_csrf_header_from_this_origin(guarded, 
     ok = {"X-Requested-With": security.CSRF_HEADER_VALUE, "Origin": ORIGIN}
     assert guarded.patch(url, json={"name": "renamed"}, headers=ok).status_code == 200
     with db_factory() as db:
-        assert db.get(SessionRow, sid).name == "renamed"  # type: ignore[union-attr]
+        assert db.get(SessionRow, sid).name == "renamed"
 
 
 # --- verdicts ------------------------------------------------------------------------------------------------
@@ -117,7 +117,7 @@ def test_few_views_are_bad_when_a_sigma_check_fails_and_the_rms_limit_still_deci
     assert checks["coverage"].status == "good" and checks["coverage"].action == ""
 
 
-def test_the_report_rejudges_a_stored_verdict_with_todays_wording(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_the_report_rejudges_a_stored_verdict_with_todays_wording(db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",)).session_id
     old = {"ok": False, "coverage_counts": _counts(40).tolist(), "warnings": [],
            "checks": [{"name": "n_views", "value": 6.0, "threshold": 10.0, "status": "bad",
@@ -151,7 +151,7 @@ def test_collinearity_sentence_and_weak_rotation_sigma() -> None:
     assert reg_core.weak_rotation_sd_deg(r.errors_mm[:3], r.singular_values_mm) is None
 
 
-def test_export_formats_say_which_can_carry_the_model(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_export_formats_say_which_can_carry_the_model(db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",)).session_id
     from vantage.services import analysis
 
@@ -170,7 +170,7 @@ def test_export_formats_say_which_can_carry_the_model(db_factory, migrated) -> N
     assert with_k3["opencv"]["ok"] and with_k3["mrcal"]["ok"]
 
 
-def test_the_download_of_a_format_that_cannot_carry_the_model_names_why(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_the_download_of_a_format_that_cannot_carry_the_model_names_why(client, db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",)).session_id
     with db_factory() as db, db.begin():
         loc = db.query(CameraLocation).filter_by(session_id=sid).one()
@@ -201,7 +201,7 @@ def test_simulated_sessions_get_distinct_default_names() -> None:
     assert session_json(build_scene(named, 1))["name"] == "my rail"
 
 
-def test_id_columns_in_the_lists(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_id_columns_in_the_lists(client, db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir).session_id
     sessions = client.get("/").text
     assert "<th>ID</th><th>Session</th>" in sessions and f'<td class="id">{sid}</td>' in sessions

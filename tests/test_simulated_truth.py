@@ -37,7 +37,7 @@ def _board(folder: Path) -> Board:
     return Board(cols=b["cols"], rows=b["rows"], square_mm=b["square_mm"])
 
 
-def _calibrate(folder: Path, label: str, board: Board):  # type: ignore[no-untyped-def]
+def _calibrate(folder: Path, label: str, board: Board):
     detections = [detect_file(p, board) for p in sorted((folder / label).glob("*.png"))]
     assert all(d.found for d in detections), [d.message for d in detections if not d.found]
     # The simulated camera has square pixels and k1, k2 only: fit the model that generated the data.
@@ -47,14 +47,14 @@ def _calibrate(folder: Path, label: str, board: Board):  # type: ignore[no-untyp
 
 
 @pytest.fixture(scope="module")
-def demo(simulated):  # type: ignore[no-untyped-def]
+def demo(simulated):
     folder, _ = simulated(locations=6, stops=8)
     board = _board(folder)
     return folder, _truth(folder), board, {loc["label"]: _calibrate(folder, loc["label"], board)
                                             for loc in _truth(folder)["locations"]}
 
 
-def test_intrinsics_recovered_at_every_location(demo) -> None:  # type: ignore[no-untyped-def]
+def test_intrinsics_recovered_at_every_location(demo) -> None:
     _, truth, _, results = demo
     k = truth["intrinsics"]
     for label, r in results.items():
@@ -63,7 +63,7 @@ def test_intrinsics_recovered_at_every_location(demo) -> None:  # type: ignore[n
         assert abs(r.cx - k["cx"]) < 2.0 and abs(r.cy - k["cy"]) < 2.0, (label, r.cx, r.cy)
 
 
-def test_delta_y_per_view_within_the_pose_noise(demo) -> None:  # type: ignore[no-untyped-def]
+def test_delta_y_per_view_within_the_pose_noise(demo) -> None:
     """Δy = −2W·R[1,0]: an orientation error δθ moves it by up to 2W·δθ. With the poses' 1σ rotation
     (from calibrateCameraExtended) δθ ≈ 1e-3 rad here, so 4σ·2W ≈ 1.2 mm bounds every view."""
     _, truth, board, results = demo
@@ -76,7 +76,7 @@ def test_delta_y_per_view_within_the_pose_noise(demo) -> None:  # type: ignore[n
         assert np.all(np.abs(got - true) < bound), (loc["label"], bound, np.abs(got - true).max())
 
 
-def test_balanced_position_from_the_predictor(demo) -> None:  # type: ignore[no-untyped-def]
+def test_balanced_position_from_the_predictor(demo) -> None:
     folder, truth, board, results = demo
     rows = []
     for loc in truth["locations"]:
@@ -95,7 +95,7 @@ def test_balanced_position_from_the_predictor(demo) -> None:  # type: ignore[no-
     assert abs(d0 - true_d0) < 10.0, (d0, true_d0)
 
 
-def test_registration_recovers_tracker_from_cam(demo) -> None:  # type: ignore[no-untyped-def]
+def test_registration_recovers_tracker_from_cam(demo) -> None:
     folder, truth, board, results = demo
     tracker = read_points(folder / "tracker.csv")
     p = {s: tracker.points_mm[i] for i, s in enumerate(tracker.stops)}
@@ -113,7 +113,7 @@ def test_registration_recovers_tracker_from_cam(demo) -> None:  # type: ignore[n
         assert reg.rms_mm < 1.0 and reg.overall_mm > 0.02, loc["label"]
 
 
-def test_a_linear_path_is_flagged_degenerate(simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_linear_path_is_flagged_degenerate(simulated) -> None:
     folder, _ = simulated(locations=2, stops=6, path="linear")
     board = _board(folder)
     r = _calibrate(folder, "LOC1", board)
@@ -136,7 +136,7 @@ def _noise_free_frame0(truth: dict, stop_index: int) -> np.ndarray:
                                                    s.board, s.render), scene.model, s.render)
 
 
-def test_burst_study_finds_the_true_best_n(simulated) -> None:  # type: ignore[no-untyped-def]
+def test_burst_study_finds_the_true_best_n(simulated) -> None:
     """Without a tracker the study's criterion (pose scatter) recovers the true best N.
 
     With the tracker, the truth's best N is NOT the expectation, and the test does not ask for it. The

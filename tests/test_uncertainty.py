@@ -17,7 +17,7 @@ from vantage.services import intrinsics as intrinsics_svc
 OPTIONS = CalibrationOptions()
 
 
-def _outcomes(sc, noise_seed: int, resample: int = resampling.DEFAULT_GROUPS, fx_scale: dict | None = None):  # type: ignore[no-untyped-def]
+def _outcomes(sc, noise_seed: int, resample: int = resampling.DEFAULT_GROUPS, fx_scale: dict | None = None):
     out = []
     for k, label in enumerate(sc.labels):
         views = corner_sim.draw_views(sc, k, noise_seed, fx_scale=(fx_scale or {}).get(label, 1.0))

@@ -76,11 +76,11 @@ F32_ULP = float(np.finfo(np.float32).eps)
 
 
 @pytest.fixture
-def synthetic(db_factory, migrated):  # type: ignore[no-untyped-def]
+def synthetic(db_factory, migrated):
     return make_synthetic_session(db_factory, migrated.data_dir)
 
 
-def _recording(db_factory, migrated, session_id: int, tmp_path: Path, **kw) -> tuple[Rrd, bytes, float]:  # type: ignore[no-untyped-def]
+def _recording(db_factory, migrated, session_id: int, tmp_path: Path, **kw) -> tuple[Rrd, bytes, float]:
     with db_factory() as db:
         session = read_session(db, session_id, migrated.data_dir)
     t0 = time.perf_counter()
@@ -91,7 +91,7 @@ def _recording(db_factory, migrated, session_id: int, tmp_path: Path, **kw) -> t
     return Rrd(path), data, seconds
 
 
-def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated, synthetic, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated, synthetic, tmp_path) -> None:
     rrd, data, seconds = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
     print(f"\n.rrd of the synthetic session: {len(data) / 1e3:.0f} kB, built in {seconds:.2f} s")
     assert data[:4] == b"RRF2"
@@ -167,7 +167,7 @@ def test_recording_structure_matches_the_stored_extrinsics(db_factory, migrated,
         assert name in texts
 
 
-def test_world_is_the_tracker_frame_when_registered(db_factory, migrated, synthetic, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_world_is_the_tracker_frame_when_registered(db_factory, migrated, synthetic, tmp_path) -> None:
     rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
     readme = rrd.static("/world/README", "TextDocument:text")[0]
     assert "laser-tracker frame" in readme and "LOC3**: could not be placed" in readme
@@ -199,7 +199,7 @@ def test_world_is_the_tracker_frame_when_registered(db_factory, migrated, synthe
     assert 0.3 < np.median(np.linalg.norm(vectors, axis=1)) < 10
 
 
-def test_world_is_the_reference_camera_without_registration(db_factory, migrated, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_world_is_the_reference_camera_without_registration(db_factory, migrated, tmp_path) -> None:
     synthetic = make_synthetic_session(db_factory, migrated.data_dir, register=())
     rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
     assert "camera frame of LOC1" in rrd.static("/world/README", "TextDocument:text")[0]
@@ -214,7 +214,7 @@ def test_world_is_the_reference_camera_without_registration(db_factory, migrated
 
 
 def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory, migrated, synthetic,
-                                                                    tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                                    tmp_path) -> None:
     rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
     order = sorted(synthetic.all_stops(), key=stop_sort_key)
     at = {s: int(s) for s in order}  # the timeline value of each stop: its own number
@@ -258,7 +258,7 @@ def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory,
 
 
 def test_undistorted_images_are_cached_by_content_and_camera_model(db_factory, migrated, synthetic,
-                                                                   tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                                   tmp_path) -> None:
     with db_factory() as db:
         stored = read_session(db, synthetic.session_id, migrated.data_dir)
     assert stored.cache_dir == migrated.data_dir / "cache"
@@ -304,12 +304,12 @@ def test_placement_averages_the_shared_stops() -> None:
     assert 0.1 < mean.spread_mm < 1.0
 
 
-def test_missing_session_raises_not_found(db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_missing_session_raises_not_found(db_factory, migrated) -> None:
     with db_factory() as db, pytest.raises(NotFoundError, match="session 9999"):
         read_session(db, 9999, migrated.data_dir)
 
 
-def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:
     synthetic = make_synthetic_session(db_factory, migrated.data_dir)
     app = client.app
     r = client.get(app.url_path_for("session_recording", session_id=synthetic.session_id))
@@ -334,7 +334,7 @@ def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:
     assert client.get(app.url_path_for("session_viewer_page", session_id=12345)).status_code == 404
 
 
-def test_cli_view_saves_a_recording(db_factory, migrated, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+def test_cli_view_saves_a_recording(db_factory, migrated, tmp_path, monkeypatch) -> None:
     synthetic = make_synthetic_session(db_factory, migrated.data_dir)
     from vantage.settings import get_settings
 
@@ -359,7 +359,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) -> None:
     """rerun's own binary listens on 127.0.0.1 (as the native viewer does) and saves what it receives."""
     synthetic = make_synthetic_session(db_factory, migrated.data_dir)
     with db_factory() as db:
@@ -408,7 +408,7 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
 
 
 @pytest.mark.slow  # rerun waits 5 s for a last connection attempt when the stream closes
-def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog) -> None:  # type: ignore[no-untyped-def]
+def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog) -> None:
     synthetic = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1",))
     with db_factory() as db:
         stored = read_session(db, synthetic.session_id, migrated.data_dir)
@@ -422,7 +422,7 @@ def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog)
 
 
 def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_factory, migrated, synthetic,
-                                                                         tmp_path) -> None:  # type: ignore[no-untyped-def]
+                                                                         tmp_path) -> None:
     """Issue 19 item 11: one stop has one name everywhere (#3 on the timeline is stop 03), the 3D text at a
     camera is its label only (the figures are its properties and in the README), and every location's series
     is named in the charts, whose tab container has the larger share of the column."""

@@ -16,7 +16,7 @@ from tests.factories import make_synthetic_session
 pytestmark = pytest.mark.browser
 
 
-def test_session_viewer_page_renders_the_scene(live_server, chromium_page, db_factory) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+def test_session_viewer_page_renders_the_scene(live_server, chromium_page, db_factory) -> None:  # noqa: F811
     synthetic = make_synthetic_session(db_factory, live_server.settings.data_dir)
     page = chromium_page
     fetched: dict[str, int] = {}

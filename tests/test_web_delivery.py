@@ -21,7 +21,7 @@ HTML = {"Accept": "text/html,application/xhtml+xml"}
 
 
 @pytest.fixture
-def session_id(db_factory, migrated) -> int:  # type: ignore[no-untyped-def]
+def session_id(db_factory, migrated) -> int:
     return make_synthetic_session(db_factory, migrated.data_dir).session_id
 
 
@@ -169,7 +169,7 @@ def test_upload_page_links_the_readme_and_labels_both_bars(client: TestClient) -
         assert f'id="{anchor}"' in readme.text
 
 
-def test_a_whole_session_as_an_extension_says_use_upload(client: TestClient, session_id: int, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_whole_session_as_an_extension_says_use_upload(client: TestClient, session_id: int, simulated) -> None:
     _, zip_path = simulated(locations=3, stops=6)
     response = client.post(f"/api/v1/sessions/{session_id}/extend", content=zip_path.read_bytes(),
                            headers={"Content-Type": "application/zip"})

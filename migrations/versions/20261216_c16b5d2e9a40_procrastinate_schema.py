@@ -40,7 +40,7 @@ $$;
 """
 
 
-def _driver_connection():  # type: ignore[no-untyped-def]
+def _driver_connection():
     """The psycopg connection of Alembic's transaction: the schema is many statements with `%` in them,
     which psycopg runs as one simple query when no parameters are given."""
     return op.get_bind().connection.driver_connection

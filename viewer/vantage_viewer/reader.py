@@ -224,7 +224,7 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
     """
     s = get_session(db, session_id)
     b = s.board_spec
-    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,  # type: ignore[arg-type]
+    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
                   use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
                   outline_height_mm=b.outline_height_mm)
     rows = db.scalars(select(CameraLocation).where(CameraLocation.session_id == s.id)

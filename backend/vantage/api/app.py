@@ -29,7 +29,7 @@ from vantage.web import filters
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
 
 
-def live_factory(rerun_url: str | None):  # type: ignore[no-untyped-def]
+def live_factory(rerun_url: str | None):
     """A maker of Rerun live streams for imports, or None when VANTAGE_RERUN_URL is not set."""
     if not rerun_url:
         return None

@@ -34,7 +34,7 @@ WRITE_BATCH = 1 << 20
 class _Writer:
     """Buffers what arrives and writes it a batch at a time off the event loop."""
 
-    def __init__(self, out) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, out) -> None:
         self.out, self.pending = out, bytearray()
 
     async def add(self, data: bytes) -> None:
@@ -84,12 +84,12 @@ async def receive_zip(request: Request, dest: Path, max_bytes: int, field: str =
     return size
 
 
-def _sync(out) -> None:  # type: ignore[no-untyped-def]
+def _sync(out) -> None:
     out.flush()
     os.fsync(out.fileno())
 
 
-async def _raw(request: Request, out, max_bytes: int) -> int:  # type: ignore[no-untyped-def]
+async def _raw(request: Request, out, max_bytes: int) -> int:
     size = 0
     writer = _Writer(out)
     async for chunk in request.stream():
@@ -101,7 +101,7 @@ async def _raw(request: Request, out, max_bytes: int) -> int:  # type: ignore[no
     return size
 
 
-async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:  # type: ignore[no-untyped-def]
+async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:
     state = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False, "found": False,
              "size": 0}
     writer = _Writer(out)

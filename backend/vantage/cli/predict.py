@@ -12,7 +12,7 @@ from vantage.core.tables import read_locations
 from vantage.errors import VantageError
 
 
-def _default_reference(name: str, locations: list) -> str:  # type: ignore[type-arg]
+def _default_reference(name: str, locations: list) -> str:
     at_zero = [loc.label for loc in locations if loc.d_mm == 0.0]
     if len(at_zero) != 1:
         raise click.ClickException(
@@ -22,9 +22,9 @@ def _default_reference(name: str, locations: list) -> str:  # type: ignore[type-
     return at_zero[0]
 
 
-def prediction_json(pred: Prediction) -> dict:  # type: ignore[type-arg]
+def prediction_json(pred: Prediction) -> dict:
     """The JSON document of `vantage predict` (d in cm, ΔY in mm, f in mm per cm of travel)."""
-    out: dict = {  # type: ignore[type-arg]
+    out: dict = {
         "method": pred.method,
         "reference": pred.reference,
         "with": pred.with_label,

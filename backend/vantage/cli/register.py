@@ -13,7 +13,7 @@ from vantage.core.tables import read_points
 from vantage.errors import VantageError
 
 
-def registration_json(reg: Registration) -> dict:  # type: ignore[type-arg]
+def registration_json(reg: Registration) -> dict:
     """The JSON document of `vantage register` (angles in degrees, lengths in mm)."""
     a, b, g = (math.degrees(x) for x in reg.angles_rad)
     loo = reg.loo_errors_mm

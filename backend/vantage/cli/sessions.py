@@ -23,7 +23,7 @@ def zip_folder(folder: Path, dest: Path) -> Path:
     return dest
 
 
-def _open_db():  # type: ignore[no-untyped-def]
+def _open_db():
     from vantage.store import migrate
     from vantage.store.db import make_engine, make_session_factory
 

@@ -401,17 +401,17 @@ def _comparison(out: dict, predictions: list[CandidatePrediction]) -> str | None
     if zero is None:
         return (f"least predicted error at d = {best['d_mm']:.0f} mm; ΔY does not cross zero on this rail "
                 f"(predicted ΔY {best['predicted_dY_mean_mm']:+.1f} mm there)")
-    near = min((p for p in predictions if p.usable and p.d_mm is not None), key=lambda p: abs(p.d_mm - zero))  # type: ignore[operator]
+    near = min((p for p in predictions if p.usable and p.d_mm is not None), key=lambda p: abs(p.d_mm - zero))
     gap = abs(best["d_mm"] - zero)
     head = (f"least predicted error at d = {best['d_mm']:.0f} mm ({best['predicted_overall_mm']:.3f} mm); "
             f"ΔY crosses zero at d = {zero:.0f} mm, {gap:.0f} mm from it, where the nearest usable candidate "
             f"predicts {near.overall_mm:.3f} mm")
     if gap <= 1.5 * _rail_step(predictions):
         return head + " — they coincide (within 1.5 rail steps)"
-    if near.overall_mm <= best["predicted_overall_p90_mm"]:  # type: ignore[operator]
+    if near.overall_mm <= best["predicted_overall_p90_mm"]:
         return head + (" — apart, but within the best one's 10–90 % band: one measurement at each would not "
                        "tell them apart")
-    factor = near.overall_mm / best["predicted_overall_mm"]  # type: ignore[operator]
+    factor = near.overall_mm / best["predicted_overall_mm"]
     return head + f" — they do not coincide: at the ΔY zero the predicted error is {factor:.1f}× the least"
 
 

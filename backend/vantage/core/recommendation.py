@@ -261,7 +261,7 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recom
     basis = next((b for b in BASES if b in est), None)
     d_mm = est[basis]["d_mm"] if basis else None
     interval = tuple(est[basis]["interval_mm"]) if basis and est[basis]["interval_mm"] else None
-    conflicts = conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)  # type: ignore[arg-type]
+    conflicts = conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)
     if basis is None or d_mm is None:
         return Recommendation(None, None, confidence, None, None, None, ref.label, None,
                               conflicts + [f"No position can be predicted: {'; '.join(notes)}."],
@@ -285,7 +285,7 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recom
             e["interval_mm"] = list(e["interval_mm"])
         if e.get("noise_interval_mm") is not None:
             e["noise_interval_mm"] = list(e["noise_interval_mm"])
-    return Recommendation(d_mm=float(d_mm), interval_mm=interval, confidence=confidence, basis=basis,  # type: ignore[arg-type]
+    return Recommendation(d_mm=float(d_mm), interval_mm=interval, confidence=confidence, basis=basis,
                           nearest_location=nearest.label, move_mm=float(d_mm), from_location=ref.label,
                           averaging=averaging, conflicts=conflicts, summary=summary, estimates=est)
 

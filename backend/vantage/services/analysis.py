@@ -44,7 +44,7 @@ ProgressFn = Callable[[float, str], None]
 
 
 def board_from_spec(spec: BoardSpec) -> Board:
-    return Board(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing.value,  # type: ignore[arg-type]
+    return Board(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing.value,
                  use_outline=spec.use_outline, outline_width_mm=spec.outline_width_mm,
                  outline_height_mm=spec.outline_height_mm)
 

@@ -38,7 +38,7 @@ def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple
         raise InvalidInputError(f"session {session_id} has no location {label!r}")
     board = analysis.board_from_spec(session.board_spec)
     model = model_of(location)
-    text = write_model(model, fmt, board=board if fmt == "opencv" else None)  # type: ignore[arg-type]
+    text = write_model(model, fmt, board=board if fmt == "opencv" else None)
     media, ext = EXPORT_TYPES[fmt]
     return text, media, f"session{session_id}-{label}-{fmt}.{ext}"
 

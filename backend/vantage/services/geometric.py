@@ -51,7 +51,7 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
         "d0_abs_mm": fit.d0_mm, "d0_mm": fit.d0_mm - reference.d_mm, "d0_cm": (fit.d0_mm - reference.d_mm) / 10,
         "d0_se_mm": fit.d0_se_mm, "s_mm": fit.s_mm, "n": fit.n,
         "rows": [{"location": loc.label, "d_mm": loc.d_mm, "measured_dY_mm": loc.delta_y_mean_mm,
-                  "predicted_dY_mm": float(p), "residual_mm": float(loc.delta_y_mean_mm - p)}  # type: ignore[operator]
+                  "predicted_dY_mm": float(p), "residual_mm": float(loc.delta_y_mean_mm - p)}
                  for loc, p in zip(located, fit.predict(d), strict=True)],
         "curve": [{"d_mm": float(x), "dY_mm": float(v)} for x, v in zip(xs, fit.predict(xs), strict=True)],
     }

@@ -61,7 +61,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[
                         dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height),  # type: ignore[arg-type]
                         skew=cal.skew)
     b = session.board_spec
-    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,  # type: ignore[arg-type]
+    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
                   use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
                   outline_height_mm=b.outline_height_mm)
     measured = [_measured(loc) for loc in located]

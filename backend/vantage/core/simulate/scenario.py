@@ -348,7 +348,7 @@ def describe_fields() -> list[tuple[str, str, str]]:
         for f in dataclasses.fields(cls):
             name = f"{prefix}{f.name}"
             if "doc" in f.metadata:
-                default = f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
+                default = f.default_factory() if f.default is dataclasses.MISSING else f.default
                 rows.append((name, json.dumps(default), f.metadata["doc"]))
             else:
                 walk(get_type_hints(cls)[f.name], name + ".")
