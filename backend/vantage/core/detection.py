@@ -44,11 +44,14 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
 from vantage.core.board import Board
 from vantage.core.junctions import CLEAN_PROBE_SHARE, grid_extension
@@ -101,7 +104,7 @@ class Detection:
         return self.corners_px is not None
 
 
-def decode_image(data: bytes, name: str = "image") -> NDArray:
+def decode_image(data: bytes, name: str = "image") -> NDArray[np.uint8] | NDArray[np.float32]:
     """Decode png/jpg/tif bytes to a grey (h, w) image: uint8, or float32 on 0…255 for 16-bit/float files.
 
     Raises InvalidInputError naming `name` when the bytes are not an image OpenCV can decode.
@@ -114,10 +117,10 @@ def decode_image(data: bytes, name: str = "image") -> NDArray:
         return (img.astype(np.float32) / 257.0).astype(np.float32)
     if img.dtype != np.uint8:
         return img.astype(np.float32)
-    return img
+    return img.astype(np.uint8, copy=False)
 
 
-def read_image(path: str | Path) -> NDArray:
+def read_image(path: str | Path) -> NDArray[np.uint8] | NDArray[np.float32]:
     """Read and decode an image file (see `decode_image`); raises InvalidInputError if unreadable."""
     p = Path(path)
     try:
@@ -127,7 +130,7 @@ def read_image(path: str | Path) -> NDArray:
     return decode_image(data, p.name)
 
 
-def _as_grey(image: NDArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+def _as_grey(image: NDArray[np.generic]) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """(uint8 copy for detection, float32 copy for sub-pixel refinement) of a grey or BGR image."""
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] in (3, 4):
@@ -151,15 +154,16 @@ CLASSIC_SECOND_MAX_SIDE = 1600
 CLASSIC_SECOND_BLUR_PX = 1.0
 
 
-def _halved(img8: NDArray[np.uint8], max_side: int) -> tuple[NDArray[np.uint8], int]:
+def _halved(img8: NDArray[np.uint8], max_side: int) -> tuple[MatLike, int]:
     """(copy of `img8` halved with pyrDown until its long side is ≤ `max_side`, number of halvings)."""
-    small, levels = img8, 0
+    small: MatLike = img8
+    levels = 0
     while max(small.shape) > max_side:
         small, levels = cv2.pyrDown(small), levels + 1
     return small, levels
 
 
-def _classic(img8: NDArray[np.uint8], board: Board) -> NDArray | None:
+def _classic(img8: NDArray[np.uint8], board: Board) -> NDArray[np.float64] | None:
     """The classic detector with a plain threshold in two passes, (n, 2) full-resolution px or None.
 
     1. On the ≤ CLASSIC_MAX_SIDE copy: milliseconds, and pyrDown's smoothing makes it robust to noise.
@@ -177,13 +181,13 @@ def _classic(img8: NDArray[np.uint8], board: Board) -> NDArray | None:
     return _classic_pass(cv2.GaussianBlur(second, (0, 0), CLASSIC_SECOND_BLUR_PX), board, k2)
 
 
-def _classic_pass(small: NDArray[np.uint8], board: Board, levels: int) -> NDArray | None:
+def _classic_pass(small: MatLike, board: Board, levels: int) -> NDArray[np.float64] | None:
     """Plain-threshold classic detection on a copy halved `levels` times; (n, 2) full-resolution px or None."""
     ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=0)
     if not ok:
         return None
     # back to full-resolution px (pixel centres: x_full = (x_small + 0.5)·2^k − 0.5)
-    return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2**levels - 0.5
+    return (corners.reshape(-1, 2).astype(np.float64) + 0.5) * 2.0**levels - 0.5
 
 
 #: `findChessboardCornersSB` flags of the first SB pass: EXHAUSTIVE searches more candidate grids (it finds
@@ -203,14 +207,14 @@ class _Raw:
     probe's largest grid (cols, rows) and the image edges it touches, and the passes tried (for the
     failure message)."""
 
-    corners: NDArray | None
+    corners: NDArray[np.float64] | None
     detector: Detector | None
     seen: tuple[int, int] | None = None
     cut: tuple[str, ...] = ()
     tried: tuple[str, ...] = ()
 
 
-def _sb(img8: NDArray[np.uint8], pattern: tuple[int, int], flags: int) -> NDArray | None:
+def _sb(img8: MatLike, pattern: tuple[int, int], flags: int) -> NDArray[np.float64] | None:
     """SB detection; (rows', cols', 2) px grid in OpenCV's order (≥ `pattern` with LARGER), or None."""
     ok, corners, meta = cv2.findChessboardCornersSBWithMeta(img8, pattern, flags=flags)
     if not ok or corners is None or meta is None:
@@ -221,7 +225,7 @@ def _sb(img8: NDArray[np.uint8], pattern: tuple[int, int], flags: int) -> NDArra
     return corners.reshape(h, w, 2).astype(np.float64)
 
 
-def _fit(grid: NDArray, board: Board) -> tuple[NDArray | None, tuple[int, int]]:
+def _fit(grid: NDArray[np.float64], board: Board) -> tuple[NDArray[np.float64] | None, tuple[int, int]]:
     """The declared cols×rows block of a (possibly larger, possibly transposed) (h, w, 2) px grid: (n, 2)
     px in row-major order and the extra (cols, rows) the grid has; (None, (0, 0)) when it is smaller."""
     fits = [g for g in (grid, grid.transpose(1, 0, 2)) if g.shape[0] >= board.rows and g.shape[1] >= board.cols]
@@ -232,7 +236,7 @@ def _fit(grid: NDArray, board: Board) -> tuple[NDArray | None, tuple[int, int]]:
     return block, (int(g.shape[1] - board.cols), int(g.shape[0] - board.rows))
 
 
-def _border_cut(grid: NDArray, shape: tuple[int, int], squares: float = 1.25) -> tuple[str, ...]:
+def _border_cut(grid: NDArray[np.float64], shape: tuple[int, int], squares: float = 1.25) -> tuple[str, ...]:
     """Image edges ("left", "right", "top", "bottom") within `squares` squares of a (rows, cols, 2) px grid
     (1.25: the next corner past the last visible one would be inside the image)."""
     h, w = shape
@@ -321,7 +325,7 @@ def _not_found_message(name: str, board: Board, raw: _Raw) -> str:
 GRID_TOLERANCE = 0.25
 
 
-def _neighbour_prediction(grid: NDArray, axis: int) -> tuple[NDArray, NDArray]:
+def _neighbour_prediction(grid: NDArray[np.float64], axis: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """(prediction, available) of every corner of a (rows, cols, 2) grid from its neighbours along `axis`.
 
     Interior corners: the midpoint of the two neighbours; edge corners: linear extrapolation from the next
@@ -336,7 +340,7 @@ def _neighbour_prediction(grid: NDArray, axis: int) -> tuple[NDArray, NDArray]:
     return np.moveaxis(pred, 0, axis), np.moveaxis(~np.isnan(pred[..., 0]), 0, axis)
 
 
-def grid_outliers(corners_px: NDArray, board: Board, square_px: float) -> NDArray[np.bool_]:
+def grid_outliers(corners_px: NDArray[np.float64], board: Board, square_px: float) -> NDArray[np.bool_]:
     """(cols·rows,) True where a corner sits more than GRID_TOLERANCE·square from its neighbours'
     prediction along **both** grid directions (so one misplaced corner flags itself, not its neighbours).
 
@@ -352,7 +356,8 @@ def grid_outliers(corners_px: NDArray, board: Board, square_px: float) -> NDArra
     return bad.ravel()
 
 
-def _repair(corners: NDArray, board: Board, square_px: float, imgf: NDArray[np.float32], hw: int) -> NDArray | None:
+def _repair(corners: NDArray[np.float64], board: Board, square_px: float, imgf: NDArray[np.float32],
+            hw: int) -> NDArray[np.float64] | None:
     """Move misplaced corners to their neighbours' prediction and refine them again; None if that fails."""
     for _ in range(2):
         bad = grid_outliers(corners, board, square_px)
@@ -383,7 +388,7 @@ def subpix_half_window(square_px: float) -> int:
 
 
 
-def _candidates(grid: NDArray, board: Board) -> list[NDArray]:
+def _candidates(grid: NDArray[np.float64], board: Board) -> list[NDArray[np.float64]]:
     """Proper-handed re-orderings (rows, cols, 2) of a detected grid (2 for a rectangle, 4 for a square)."""
     cands = [grid, grid[::-1, ::-1], grid[::-1, :], grid[:, ::-1]]
     if board.cols == board.rows:
@@ -398,7 +403,7 @@ def _candidates(grid: NDArray, board: Board) -> list[NDArray]:
     return out
 
 
-def _colour_score(grid: NDArray, img: NDArray[np.float32]) -> tuple[float, float]:
+def _colour_score(grid: NDArray[np.float64], img: NDArray[np.float32]) -> tuple[float, float]:
     """(signed score, contrast) of a (rows, cols, 2) grid: score < 0 ⇔ the square outside corner 0 is dark."""
     ex = np.gradient(grid, axis=1)
     ey = np.gradient(grid, axis=0)
@@ -411,7 +416,8 @@ def _colour_score(grid: NDArray, img: NDArray[np.float32]) -> tuple[float, float
     return float(np.mean(sign * diff)), float(np.mean(np.abs(diff)))
 
 
-def canonical_order(corners_px: NDArray, board: Board, image: NDArray | None = None) -> tuple[NDArray, str, float]:
+def canonical_order(corners_px: NDArray[np.floating], board: Board,
+                    image: NDArray[np.generic] | None = None) -> tuple[NDArray[np.float64], str, float]:
     """Re-order detected corners (n, 2) px to the canonical order (module docstring).
 
     `image` (h, w) grey is needed for the colour rule; without it the image rule applies. Returns
@@ -441,7 +447,7 @@ def canonical_order(corners_px: NDArray, board: Board, image: NDArray | None = N
 
 
 
-def detect_corners(image: NDArray, board: Board, *, name: str = "image", detector: Detector = "classic",
+def detect_corners(image: NDArray[np.generic], board: Board, *, name: str = "image", detector: Detector = "classic",
                    refine: bool = True, half_window: int | None = None) -> Detection:
     """Find the full cols×rows inner-corner grid of `board` in a grey (h, w) or BGR image.
 

@@ -7,21 +7,26 @@ px array whose rows run along its second board axis. Images are (h, w) grey, uin
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+if TYPE_CHECKING:
+    from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
+
 from vantage.core.board import Board
 
 
-def square_px(grid: NDArray) -> float:
+def square_px(grid: NDArray[np.float64]) -> float:
     """Shortest distance between grid neighbours, px, of a (rows, cols, 2) grid."""
     dx = np.linalg.norm(np.diff(grid, axis=1), axis=2)
     dy = np.linalg.norm(np.diff(grid, axis=0), axis=2)
     return float(min(dx.min(), dy.min()))
 
 
-def sample(img: NDArray[np.float32], pts: NDArray) -> NDArray[np.float64]:
+def sample(img: MatLike, pts: NDArray[np.float64]) -> NDArray[np.float64]:
     """Bilinear samples (m,) of a float32 image at `pts` (m, 2) px (the border replicated outside)."""
     p = np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32)
     vals = cv2.remap(img, p[..., 0], p[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -39,7 +44,7 @@ EXTENSION_INSIDE = 0.6
 MAX_EXTENSION = 3
 
 
-def junctions(img: NDArray[np.float32], quads: NDArray) -> tuple[NDArray, NDArray]:
+def junctions(img: MatLike, quads: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(strength, sign) of the X-junctions whose four quadrant centres are `quads` (4, m, 2) px, in the
     cyclic order (+x+y, +x−y, −x−y, −x+y): strength = the least difference between neighbouring quadrants
     (0 at a board's outer edge, where the two outer quadrants are both paper), sign = which diagonal is dark."""
@@ -48,7 +53,7 @@ def junctions(img: NDArray[np.float32], quads: NDArray) -> tuple[NDArray, NDArra
     return strength, np.sign((q[0] + q[2]) - (q[1] + q[3]))
 
 
-def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, int],
+def _rows_past_last(grid: NDArray[np.float64], img: MatLike, size: tuple[int, int],
                     most: int = MAX_EXTENSION) -> int:
     """How many further rows of corners continue past the last row of a (rows, cols, 2) px grid (≤ MAX_EXTENSION).
 
@@ -79,7 +84,7 @@ def _rows_past_last(grid: NDArray, img: NDArray[np.float32], size: tuple[int, in
             return found
         cc = np.arange(cols, dtype=np.float64)
 
-        def at(u: NDArray, v: float, H: NDArray = H) -> NDArray:
+        def at(u: NDArray[np.float64], v: float, H: MatLike = H) -> MatLike:
             uv = np.column_stack([u, np.full_like(u, v)]).reshape(-1, 1, 2)
             return cv2.perspectiveTransform(uv, H).reshape(-1, 2)
 
@@ -106,7 +111,7 @@ CLEAN_CONTRAST = 0.2
 CLEAN_PROBE_SHARE = 0.9
 
 
-def clean_grid(grid: NDArray, image: NDArray, share: float = 1.0) -> bool:
+def clean_grid(grid: NDArray[np.float64], image: NDArray[np.generic], share: float = 1.0) -> bool:
     """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image."""
     img = np.asarray(image, dtype=np.float32)
     blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * square_px(grid)))
@@ -117,7 +122,7 @@ def clean_grid(grid: NDArray, image: NDArray, share: float = 1.0) -> bool:
     return ref > 0 and float(np.mean(strength >= CLEAN_CONTRAST * ref)) >= share
 
 
-def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[int, int]:
+def grid_extension(corners_px: NDArray[np.floating], board: Board, image: NDArray[np.generic]) -> tuple[int, int]:
     """(columns, rows) of further corners that continue the printed grid past the edges of the detected
     cols×rows one — (0, 0) for a board declared with its true size; e.g. (0, 1) when it has one more row.
 
@@ -129,7 +134,7 @@ def grid_extension(corners_px: NDArray, board: Board, image: NDArray) -> tuple[i
     return extension(grid, image)
 
 
-def extension(grid: NDArray, image: NDArray, most: int = MAX_EXTENSION) -> tuple[int, int]:
+def extension(grid: NDArray[np.float64], image: NDArray[np.generic], most: int = MAX_EXTENSION) -> tuple[int, int]:
     """(columns, rows) of further corners past the edges of a (rows, cols, 2) px grid (`grid_extension`)."""
     if grid.shape[0] < 3 or grid.shape[1] < 3:
         return 0, 0
