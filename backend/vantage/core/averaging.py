@@ -53,7 +53,7 @@ Detector = Callable[[NDArray[np.uint8], NDArray[np.float32]], "NDArray[np.float6
 _ACCUMULABLE = (np.uint8, np.uint16, np.float32)
 
 
-def mean_frames(frames: Sequence[NDArray]) -> NDArray[np.float32]:
+def mean_frames(frames: Sequence[NDArray[np.generic]]) -> NDArray[np.float32]:
     """Per-pixel mean (float32, same shape) of N ≥ 1 frames of one shape (uint8, uint16 or float32).
 
     Sums in float32 with `cv2.accumulate` (exact for up to 65 793 uint8 frames) then divides by N.
@@ -75,7 +75,7 @@ def mean_frames(frames: Sequence[NDArray]) -> NDArray[np.float32]:
     return acc
 
 
-def group_burst(frames: Sequence[NDArray], n: int) -> list[Sequence[NDArray]]:
+def group_burst(frames: Sequence[NDArray[np.generic]], n: int) -> list[Sequence[NDArray[np.generic]]]:
     """⌊K/n⌋ disjoint groups of `n` consecutive frames from a burst of K; the remainder is dropped."""
     if int(n) != n or n < 1:
         raise InvalidInputError(f"frames per group must be a positive integer, got {n}")
@@ -85,7 +85,7 @@ def group_burst(frames: Sequence[NDArray], n: int) -> list[Sequence[NDArray]]:
     return [frames[i:i + n] for i in range(0, len(frames) - n + 1, n)]
 
 
-def averaged_burst(frames: Sequence[NDArray], n: int) -> list[NDArray[np.float32]]:
+def averaged_burst(frames: Sequence[NDArray[np.generic]], n: int) -> list[NDArray[np.float32]]:
     """The float32 means of the disjoint `n`-frame groups of a burst (see `group_burst`)."""
     return [mean_frames(g) for g in group_burst(frames, n)]
 
@@ -157,7 +157,7 @@ def board_pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDA
         raise InvalidInputError("solvePnP found no board pose for a detected set of corners")
     proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
     sq = float(np.sum((proj.reshape(-1, 2) - corners_px) ** 2))
-    return rvec.reshape(3), tvec.reshape(3), sq
+    return rvec.reshape(3).astype(np.float64, copy=False), tvec.reshape(3).astype(np.float64, copy=False), sq
 
 
 @dataclass

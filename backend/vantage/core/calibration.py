@@ -13,10 +13,14 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
 from vantage.core.board import Board
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, CameraModel, DistortionModel, ViewPose
@@ -165,7 +169,7 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
     return out
 
 
-def _tilt(rvec: NDArray, tvec: NDArray, obj: NDArray) -> float:
+def _tilt(rvec: NDArray[np.float64], tvec: NDArray[np.float64], obj: NDArray[np.float64]) -> float:
     R = cv2.Rodrigues(rvec)[0]
     centre = R @ obj.mean(axis=0) + tvec
     cosang = abs(R[:, 2] @ centre) / max(np.linalg.norm(centre), 1e-12)
@@ -200,7 +204,7 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     t0 = time.perf_counter()
     try:
         rms, K, dist, rvecs, tvecs, std_in, std_ex, per_view = cv2.calibrateCameraExtended(
-            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
+            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),  # type: ignore[call-overload]  # OpenCV's stubs: distCoeffs None is allowed
             criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
     except cv2.error as exc:
         msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
@@ -260,18 +264,18 @@ def recalibrate(result: CalibrationResult, exclude: Iterable[str] = (),
 
 
 def undistort_image(image: ArrayLike, camera: CameraModel | CalibrationResult,
-                    new_K: ArrayLike | None = None) -> NDArray:
+                    new_K: ArrayLike | None = None) -> NDArray[np.generic]:
     """The image (h, w[, c]) with lens distortion removed; the output pinhole is `new_K` (3×3 px, default K)."""
     img = np.asarray(image)
     w, h = camera.image_size
     if img.shape[:2] != (h, w):
         raise InvalidInputError(f"image is {img.shape[1]}×{img.shape[0]} px, the camera model is {w}×{h}")
     map1, map2 = undistort_maps(camera, new_K)
-    return cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    return np.asarray(cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT))
 
 
 def undistort_maps(camera: CameraModel | CalibrationResult,
-                   new_K: ArrayLike | None = None) -> tuple[NDArray, NDArray]:
+                   new_K: ArrayLike | None = None) -> tuple[MatLike, MatLike]:
     """(map1, map2) for cv2.remap from initUndistortRectifyMap — compute once, apply to many frames."""
     K = camera.K
     nk = K if new_K is None else np.asarray(new_K, dtype=np.float64).reshape(3, 3)

@@ -68,10 +68,14 @@ def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
     slope, intercept = np.polyfit(d, y, 1)
     d0_line = -intercept / slope if slope != 0 else float(d.mean())
     best = None
+
+    def _residuals(q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return model_dY(d, q[0], q[1], abs(q[2])) - y
+
     for L0 in (0.5 * span, span, 2 * span, 4 * span):  # a few starts: the fit is not convex in L
         start = np.array([slope * L0 if slope != 0 else float(np.ptp(y)), np.clip(d0_line, d.min() - 2 * span,
                                                                                    d.max() + 2 * span), L0])
-        res = least_squares(lambda q: model_dY(d, q[0], q[1], abs(q[2])) - y, start, method="lm", max_nfev=2000)
+        res = least_squares(_residuals, start, method="lm", max_nfev=2000)
         if best is None or res.cost < best.cost:
             best = res
     assert best is not None
@@ -80,7 +84,8 @@ def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
     rss = float(np.sum(best.fun**2))
     s2 = rss / dof
     try:
-        cov = np.linalg.inv(best.jac.T @ best.jac) * s2
+        jac = np.asarray(best.jac, dtype=np.float64)
+        cov = np.linalg.inv(jac.T @ jac) * s2
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError as exc:
         raise DegenerateGeometryError("the measured ΔY does not determine the geometric model's 3 parameters") from exc

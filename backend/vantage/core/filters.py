@@ -118,7 +118,7 @@ class FilterSpec:
     def is_plain_mean(self) -> bool:
         return self.temporal == "mean" and self.spatial is None
 
-    def apply(self, frames: Sequence[NDArray]) -> NDArray[np.float32]:
+    def apply(self, frames: Sequence[NDArray[np.generic]]) -> NDArray[np.float32]:
         """The filtered float32 image of `frames` (exactly `n_frames` of them, one shape and dtype)."""
         if len(frames) != self.n_frames:
             raise InvalidInputError(f"filter {self.name} takes {self.n_frames} frames, got {len(frames)}")
@@ -128,9 +128,11 @@ class FilterSpec:
             img = mean_frames(frames)
         p = dict(self.spatial_params)
         if self.spatial == "gaussian":
-            img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(p["sigma_px"]), borderType=cv2.BORDER_REFLECT)
+            img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(p["sigma_px"]),
+                                   borderType=cv2.BORDER_REFLECT).astype(np.float32, copy=False)
         elif self.spatial == "bilateral":
-            img = cv2.bilateralFilter(img, int(p["d_px"]), float(p["sigma_color_dn"]), float(p["sigma_space_px"]))
+            img = cv2.bilateralFilter(img, int(p["d_px"]), float(p["sigma_color_dn"]),
+                                      float(p["sigma_space_px"])).astype(np.float32, copy=False)
         elif self.spatial == "nlmeans":
             u8 = cv2.fastNlMeansDenoising(to_uint8(img), None, float(p["h_dn"]), int(p["template_px"]),
                                           int(p["search_px"]))
@@ -165,7 +167,7 @@ def _network(n: int) -> tuple[tuple[int, int], ...]:
     return tuple((i, j) for i, j in _sort_pairs(0, p - 1) if j < n)
 
 
-def median_frames(frames: Sequence[NDArray]) -> NDArray[np.float32]:
+def median_frames(frames: Sequence[NDArray[np.generic]]) -> NDArray[np.float32]:
     """Per-pixel median (float32, same shape) of N ≥ 1 frames of one shape and dtype; for even N the mean
     of the two middle values. A sorting network of element-wise min/max (Batcher, O(N log² N) passes):
     ≈ 30 ms for 8 frames of 1280×960 uint8 here, where `np.median` over the stack takes ≈ 130 ms."""
@@ -208,7 +210,7 @@ def spec_from_dict(raw: Mapping[str, Any], where: str = "filter") -> FilterSpec:
     if temporal:
         if "n" not in raw:
             raise InvalidInputError(f"{where}.n: missing; kind {kind!r} needs the number of frames")
-        n = _number(raw["n"], f"{where}.n", 1, MAX_FRAMES, integer=True, odd=False, open_low=False)
+        n = int(_number(raw["n"], f"{where}.n", 1, MAX_FRAMES, integer=True, odd=False, open_low=False))
     params = []
     for name, (default, lo, hi, integer, odd) in SPATIAL_PARAMS.get(spatial, {}).items():
         value = raw.get(name, default)
@@ -391,14 +393,14 @@ def filter_study(
 
         found = detect_images([functools.partial(t[0].apply, t[2]) for t in tasks], detect, board, stop, workers,
                               "vantage-filter")
-        per: dict[FilterSpec, list[tuple[int, NDArray | None]]] = {}
+        per: dict[FilterSpec, list[tuple[int, NDArray[np.float64] | None]]] = {}
         for (c, g, _), corners in zip(tasks, found, strict=True):
             per.setdefault(c, []).append((g, corners))
-        for c, groups in per.items():
+        for c, views in per.items():
             a = acc[c]
-            a.groups += len(groups)
+            a.groups += len(views)
             ck, pk = [], []
-            for _g, corners in groups:
+            for _g, corners in views:
                 if corners is None:
                     continue
                 rvec, tvec, sq = board_pose(corners, obj, K, dist)
@@ -468,6 +470,7 @@ def filter_study(
         if c == leader or not draws:
             within[c] = c == leader
             continue
+        assert leader is not None  # scored is not empty
         diff = boot[c] - boot[leader]
         diff = diff[np.isfinite(diff)]
         within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
@@ -535,7 +538,7 @@ def _basis(leader: FilterSpec | None, best: FilterSpec | None, close: list[Filte
             f"recommending the cheapest of those, {best.name} ({costs.get(best, 0.0):.1f} ms per frame)")
 
 
-def _measure_costs(frames: Sequence[NDArray],
+def _measure_costs(frames: Sequence[NDArray[np.generic]],
                    candidates: Sequence[FilterSpec]) -> tuple[float, dict[FilterSpec, float]]:
     """(decode ms, candidate → ms per filtered image), both scaled to a 1280×960 frame."""
     first = np.asarray(frames[0])
@@ -543,9 +546,9 @@ def _measure_costs(frames: Sequence[NDArray],
     ok, png = cv2.imencode(".png", first)
     buf = np.frombuffer(io.BytesIO(png.tobytes()).getvalue(), dtype=np.uint8) if ok else None
     decode = _timed_ms(lambda: cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)) * scale if buf is not None else 0.0
-    costs = {}
+    costs: dict[FilterSpec, float] = {}
     for c in candidates:
         if len(frames) >= c.n_frames:
             group = frames[:c.n_frames]
-            costs[c] = _timed_ms(lambda c=c, group=group: c.apply(group)) * scale
+            costs[c] = _timed_ms(functools.partial(c.apply, group)) * scale
     return decode, costs

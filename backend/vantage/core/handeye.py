@@ -108,7 +108,8 @@ def _project_to_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
     """Nearest proper rotation (Frobenius) to a 3×3 matrix, e.g. a mean of rotations."""
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    return U @ D @ Vt
+    R: NDArray[np.float64] = U @ D @ Vt
+    return R
 
 
 @dataclass(frozen=True)
@@ -176,7 +177,7 @@ class HandEyeResult(ErrorStats):
              "loo_mm": None if self.loo_errors_mm is None else float(self.loo_errors_mm[i])}
             for i, (s, e) in enumerate(zip(self.stops, self.errors_mm, strict=True))
         ]
-        return json_safe({
+        safe: dict[str, Any] = json_safe({
             "base_from_cam": self.base_from_cam.tolist(), "flange_from_board": self.flange_from_board.tolist(),
             "method": self.method, "start": self.start, "solvers": solvers, "n_stops": len(self.stops),
             "ex_mm": self.ex_mm, "ey_mm": self.ey_mm, "ez_mm": self.ez_mm, "overall_mm": self.overall_mm,
@@ -191,9 +192,10 @@ class HandEyeResult(ErrorStats):
             "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
             "corners": self.corners_source, "per_stop": per_stop, "warnings": list(self.warnings),
         })
+        return safe
 
 
-def json_safe(value: Any) -> Any:
+def json_safe(value: object) -> Any:
     """`value` with every non-finite float (an infinite condition number, say) replaced by None: JSON has none."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
@@ -247,7 +249,8 @@ def centre_errors(base_from_cam: Mat4, flange_from_board: Mat4, base_from_flange
     c = np.append(np.asarray(centre_board_mm, dtype=np.float64).reshape(3), 1.0)
     seen = np.einsum("ij,njk,k->ni", base_from_cam, cam_from_board, c)
     robot = np.einsum("nij,jk,k->ni", base_from_flange, flange_from_board, c)
-    return (seen - robot)[:, :3]
+    errors: NDArray[np.float64] = (seen - robot)[:, :3]
+    return errors
 
 
 def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64],

@@ -75,7 +75,8 @@ class RefinementProblem:
         B, X = self.transforms(x)
         base = project_corners(invert(B) @ F @ X, self.P, self.K, self.dist)
         moved = project_corners(np.concatenate(poses), self.P, self.K, self.dist).reshape(12, *base.shape)
-        return ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
+        J: NDArray[np.float64] = ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
+        return J
 
     def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
         """(m, 12) analytic Jacobian of `residuals`: OpenCV's ∂(u, v)/∂p of every camera-frame corner p,
@@ -116,7 +117,7 @@ def project_points(p_cam_mm: ArrayLike, K: ArrayLike, dist: ArrayLike) -> NDArra
     d = np.asarray(dist, dtype=np.float64).ravel()
     if d.size not in (0, 4, 5, 8):
         uv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), Km, d)
-        return uv.reshape(*p.shape[:-1], 2)
+        return uv.reshape(*p.shape[:-1], 2).astype(np.float64, copy=False)
     k = np.zeros(8)
     k[:d.size] = d
     k1, k2, p1, p2, k3, k4, k5, k6 = k

@@ -47,7 +47,8 @@ def expected_norm(eigenvalues: F64) -> F64:
     e = r·Λ^½·u with r ~ χ(3) independent of u uniform on the sphere, so E‖e‖ = E[r]·E_u[√(uᵀΛu)];
     the sphere average is a 512-point Fibonacci quadrature (relative error < 1e-4 for condition ≤ 1e4).
     """
-    return _CHI3_MEAN * np.sqrt(eigenvalues @ _SPHERE_SQ.T).mean(axis=-1)
+    mean: NDArray[np.float64] = _CHI3_MEAN * np.sqrt(eigenvalues @ _SPHERE_SQ.T).mean(axis=-1)
+    return mean
 
 
 def skew(v: F64) -> F64:
@@ -190,8 +191,8 @@ def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], co
             J[:, :, 6 + k, r] = J_K[r, col]
         if cols and tie_fy:
             J[:, :, 6, r] += J_K[r, 1] * (model.fy / model.fx)
-    J = J.reshape(C, M, 6 + len(cols), 2 * N)
-    JtJ = J @ np.swapaxes(J, -1, -2)
+    J_flat = J.reshape(C, M, 6 + len(cols), 2 * N)                     # (C, M, 6 + k, 2N)
+    JtJ = J_flat @ np.swapaxes(J_flat, -1, -2)
     Cm = np.where(visible[:, :, None, None], JtJ[..., :6, :6], np.eye(6))
     Cinv = np.linalg.inv(Cm)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,7 +150,7 @@ class CandidatePrediction:
     overall_p10_mm: float | None = None
     overall_p90_mm: float | None = None
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {
             "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
             "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
@@ -173,7 +173,8 @@ def invert(T: Mat4) -> Mat4:
 def delta_y_direction_board(board: Board) -> NDArray[np.float64]:
     """D = p1 + p2 − p3 − p4 (3,), board frame, mm: Δy of a view is (camera y axis in board frame) · D."""
     p = board.labelled_corners_board()
-    return p[0] + p[1] - p[2] - p[3]
+    D: NDArray[np.float64] = p[0] + p[1] - p[2] - p[3]
+    return D
 
 
 def delta_y_closed_form(board: Board, cam_from_world: Mat4, world_from_board: NDArray[np.float64]
@@ -181,7 +182,8 @@ def delta_y_closed_form(board: Board, cam_from_world: Mat4, world_from_board: ND
     """(M,) Δy per stop, mm (eq. 1) of a camera `cam_from_world` (4, 4) seeing boards (M, 4, 4); no rendering."""
     r_y = np.asarray(cam_from_world, dtype=np.float64)[1, :3]
     D = delta_y_direction_board(board)
-    return np.einsum("j,mjk,k->m", r_y, np.asarray(world_from_board)[:, :3, :3], D)
+    dy: NDArray[np.float64] = np.einsum("j,mjk,k->m", r_y, np.asarray(world_from_board)[:, :3, :3], D)
+    return dy
 
 
 def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> NDArray[np.float64]:
@@ -278,8 +280,8 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
                               "equations are singular)")
             out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
             continue
-        out.append(CandidatePrediction(**base, usable=True, reasons=reasons,
-                                       **{k: float(v[c]) for k, v in stats.items() if k != "cond"}))
+        errors: dict[str, Any] = {k: float(v[c]) for k, v in stats.items() if k != "cond"}
+        out.append(CandidatePrediction(**base, usable=True, reasons=reasons, **errors))
     return out
 
 
@@ -312,7 +314,7 @@ def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> 
 
 def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
          *, dY_at: Callable[[float], float] | None = None,
-         unplaceable: Sequence[tuple[int, str]] = ()) -> dict:
+         unplaceable: Sequence[tuple[int, str]] = ()) -> dict[str, Any]:
     """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
 
     `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
@@ -340,7 +342,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         else:
             predictions.append(predicted[k])
     usable = [p for p in predictions if p.usable and p.overall_mm is not None]
-    out: dict = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
+    out: dict[str, Any] = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
                  "dY_zero_d_mm": None, "dY_zero_all_d_mm": [], "comparison": None}
     if not predictions:
         out["message"] = "no candidates to plan"
@@ -376,11 +378,11 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         d, y = [r[0] for r in railed], [r[1] for r in railed]
         roots = zero_crossings(d, y)
         if dY_at is not None:
-            refined = []
-            for r in roots:
-                j = int(np.searchsorted(d, r))
+            refined: list[float] = []
+            for root in roots:
+                j = int(np.searchsorted(d, root))
                 lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
-                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else r)
+                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else root)
             roots = refined
         out["dY_zero_all_d_mm"] = roots
         if roots:
@@ -390,7 +392,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
     return out
 
 
-def _comparison(out: dict, predictions: list[CandidatePrediction]) -> str | None:
+def _comparison(out: dict[str, Any], predictions: list[CandidatePrediction]) -> str | None:
     """One sentence: does the least predicted error sit where ΔY crosses zero?"""
     best, zero = out["best"], out["dY_zero_d_mm"]
     if best is None:

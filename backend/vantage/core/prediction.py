@@ -398,7 +398,7 @@ def fit_line_weighted(d_mm: ArrayLike, dY_mm: ArrayLike, sigma_mm: ArrayLike,
     chi2 = float(np.sum(w * resid**2))
     dof = d.size - 2
     scale = max(1.0, chi2 / dof)
-    cov = np.linalg.inv(normal) * scale
+    cov = np.asarray(np.linalg.inv(normal) * scale, dtype=np.float64)
     if scale > 1.0:
         from scipy import stats  # here, not at the top: scipy.stats costs every importer ≈ 75 MB and 0.5 s
 
@@ -485,7 +485,7 @@ def _parabola_root(points: list[tuple[float, float]], near: float) -> float | No
     if disc < 0:
         return None
     roots = [(-c1 - math.sqrt(disc)) / (2 * c2), (-c1 + math.sqrt(disc)) / (2 * c2)]
-    return near + min(roots, key=abs)
+    return float(near + min(roots, key=abs))
 
 
 def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma, others: list[LocationSigma],

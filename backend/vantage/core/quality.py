@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -59,7 +59,7 @@ class Verdict:
     def check(self, name: str) -> Check:
         return next(c for c in self.checks if c.name == name)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "ok": self.ok,
             "checks": {c.name: {"value": c.value, "threshold": c.threshold, "status": c.status,
@@ -77,7 +77,7 @@ def _larger_sigma(analytic: float, resampled: float | None) -> tuple[float, str]
     return float(analytic), "analytic σ" + (", larger than the resampled" if resampled is not None else "")
 
 
-def coverage_counts(points_px: NDArray, image_size: tuple[int, int], grid: int = 10) -> NDArray[np.int64]:
+def coverage_counts(points_px: NDArray[np.float64], image_size: tuple[int, int], grid: int = 10) -> NDArray[np.int64]:
     """(grid, grid) counts of `points_px` (n, 2) px per cell of the image cut into grid × grid cells."""
     w, h = image_size
     p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
@@ -215,7 +215,7 @@ def _corner_effect_px(result: CalibrationResult, name: str, delta: float) -> flo
     r = max(np.hypot((u - result.cx) / f, (v - result.cy) / f) for u in (0, w - 1) for v in (0, h - 1))
     power = _R2_POWER[name]
     scale = 3 * r**2 if power == 0 else r ** (2 * power) * r
-    return abs(delta) * scale * f
+    return float(abs(delta) * scale * f)
 
 
 def degenerate_coefficients(result: CalibrationResult, ratio: float = DEGENERATE_SIGMA_RATIO,

@@ -135,7 +135,7 @@ def _halfwidth(e: dict[str, Any], key: str = "interval_mm") -> float | None:
     iv = e.get(key)
     if iv is None:
         return None
-    return max(abs(e["d_mm"] - iv[0]), abs(iv[1] - e["d_mm"]))
+    return float(max(abs(e["d_mm"] - iv[0]), abs(iv[1] - e["d_mm"])))
 
 
 def _error_text(x: LocationInput) -> str:

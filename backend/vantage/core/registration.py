@@ -106,7 +106,8 @@ def kabsch(c_cam_mm: ArrayLike, p_tracker_mm: ArrayLike) -> tuple[NDArray[np.flo
 
 
 def _principal_direction(points: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.linalg.svd(points - points.mean(axis=0))[2][0]
+    direction: NDArray[np.float64] = np.linalg.svd(points - points.mean(axis=0))[2][0]
+    return direction
 
 
 def _shortest_arc(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -124,7 +125,8 @@ def _shortest_arc(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.
         return 2.0 * np.outer(axis, axis) - np.eye(3)
     k = w / s
     Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * Kx + (1.0 - cos) * (Kx @ Kx)
+    R: NDArray[np.float64] = np.eye(3) + s * Kx + (1.0 - cos) * (Kx @ Kx)
+    return R
 
 
 def line_fit(c_cam_mm: NDArray[np.float64], p_tracker_mm: NDArray[np.float64]) -> tuple[
@@ -202,7 +204,8 @@ class ErrorStats:
 
     @property
     def norms_mm(self) -> NDArray[np.float64]:
-        return np.linalg.norm(self.errors_mm, axis=1)
+        norms: NDArray[np.float64] = np.linalg.norm(self.errors_mm, axis=1)
+        return norms
 
     @property
     def ex_mm(self) -> float:

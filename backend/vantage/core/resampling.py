@@ -57,7 +57,8 @@ def jackknife_std(replicates: NDArray[np.float64]) -> NDArray[np.float64]:
     g = r.shape[0]
     if g < 2:
         raise InvalidInputError(f"a jackknife needs at least 2 replicates, got {g}")
-    return np.sqrt((g - 1) / g * np.sum((r - r.mean(axis=0)) ** 2, axis=0))
+    se: NDArray[np.float64] = np.sqrt((g - 1) / g * np.sum((r - r.mean(axis=0)) ** 2, axis=0))
+    return se
 
 
 @dataclass(frozen=True)

@@ -88,9 +88,9 @@ def rotation_matrix(rotation: str, values: ArrayLike) -> NDArray[np.float64]:
     if len(v) != len(ROTATION_COLUMNS[rotation]):
         raise InvalidInputError(f"rotation {rotation} takes {len(ROTATION_COLUMNS[rotation])} numbers, got {len(v)}")
     if rotation == "axis_angle_rad":
-        return cv2.Rodrigues(np.array(v))[0]
+        return cv2.Rodrigues(np.array(v))[0].astype(np.float64, copy=False)
     if rotation == "axis_angle_deg":
-        return cv2.Rodrigues(np.radians(v))[0]
+        return cv2.Rodrigues(np.radians(v))[0].astype(np.float64, copy=False)
     if rotation == "quat_wxyz":
         return _quat_matrix(*v)
     if rotation == "quat_xyzw":

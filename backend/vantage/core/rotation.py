@@ -19,12 +19,12 @@ def matrix_from_rvec(rvec: ArrayLike) -> Mat3:
     r = np.asarray(rvec, dtype=np.float64).reshape(3)
     if not np.all(np.isfinite(r)):
         raise InvalidInputError(f"rvec must be finite, got {r.tolist()}")
-    return cv2.Rodrigues(r)[0]
+    return cv2.Rodrigues(r)[0].astype(np.float64, copy=False)
 
 
 def rvec_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
     """Rodrigues vector (3,), radians, of the 3×3 rotation `R`."""
-    return cv2.Rodrigues(np.asarray(R, dtype=np.float64).reshape(3, 3))[0].reshape(3)
+    return cv2.Rodrigues(np.asarray(R, dtype=np.float64).reshape(3, 3))[0].reshape(3).astype(np.float64, copy=False)
 
 
 def _rz(a: float) -> Mat3:
