@@ -86,7 +86,7 @@ def _candidates(value: Any) -> dict[str, Any]:
         for key in ("start_mm", "direction", "length_mm", "step_mm"):
             if key not in r:
                 raise InvalidInputError(f"cell field candidates.rail.{key} is required")
-        rail = {"start_mm": _vector(r["start_mm"], "candidates.rail.start_mm", 3),
+        rail: dict[str, Any] = {"start_mm": _vector(r["start_mm"], "candidates.rail.start_mm", 3),
                 "direction": _vector(r["direction"], "candidates.rail.direction", 3),
                 "length_mm": _number(r["length_mm"], "candidates.rail.length_mm", nonneg=True),
                 "step_mm": _number(r["step_mm"], "candidates.rail.step_mm", positive=True)}
@@ -262,7 +262,7 @@ def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], 
     return kind, candidates, unplaceable, (start, direction) if kind != "grid" else None
 
 
-def plan_cell(cell_file: CellFile, seed: int = 4) -> dict:
+def plan_cell(cell_file: CellFile, seed: int = 4) -> dict[str, Any]:
     """The whole plan of a cell file for a seed: `planner.plan` plus `kind` and `assumptions`."""
     s = cell_file.scenario
     cell = scenario_cell(s, seed)

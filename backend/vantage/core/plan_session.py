@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,7 +48,8 @@ class MeasuredLocation:
 def nearest_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
     """The rotation nearest (Frobenius) to a 3×3 matrix, e.g. a mean of rotations."""
     U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+    R: NDArray[np.float64] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+    return R
 
 
 def corner_noise_from_residuals(locations: Sequence[MeasuredLocation], dist_model: str) -> float:
@@ -74,7 +76,7 @@ def _world_from_cams(locations: Sequence[MeasuredLocation], reference: MeasuredL
             continue
         est = [world_from_ref @ ref_stops[s] @ planner.invert(loc.cam_from_board[s]) for s in shared]
         T = np.eye(4)
-        T[:3, :3] = nearest_rotation(sum(e[:3, :3] for e in est))
+        T[:3, :3] = nearest_rotation(np.sum([e[:3, :3] for e in est], axis=0))
         T[:3, 3] = np.mean([e[:3, 3] for e in est], axis=0)
         out[loc.label] = T
     return out
@@ -98,7 +100,7 @@ def _aim(poses: list[Mat4]) -> tuple[str, NDArray[np.float64] | None, NDArray[np
                 if up @ ys.mean(axis=0) > 0:
                     up = -up
                 return "point", a, up / np.linalg.norm(up)
-    return "fixed", None, nearest_rotation(sum(T[:3, :3] for T in poses)).ravel()
+    return "fixed", None, nearest_rotation(np.sum([T[:3, :3] for T in poses], axis=0)).ravel()
 
 
 def _look_at(position: NDArray[np.float64], target: NDArray[np.float64], up: NDArray[np.float64]) -> Mat4:
@@ -119,7 +121,7 @@ def _look_at(position: NDArray[np.float64], target: NDArray[np.float64], up: NDA
 def plan_measured(model: CameraModel, board: Board, locations: Sequence[MeasuredLocation], *, dist_model: str,
                   tracker_noise_mm: float, corner_noise_px: float | None = None, averaging_n: int = 1,
                   limits: planner.VisibilityLimits | None = None, samples: int = 61,
-                  source: str = "a measured session") -> dict:
+                  source: str = "a measured session") -> dict[str, Any]:
     """The plan of a measured session (module docstring): `planner.plan` output plus `own_locations`
     (predicted vs measured error at the session's own poses, with Spearman's ρ) and `assumptions`."""
     limits = limits or planner.VisibilityLimits()
@@ -158,27 +160,28 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
         for s in np.linspace(t.min() - span / 4, t.max() + span / 4, samples):
             pos = origin + s * u
             try:
-                T = _look_at(pos, aim, up_or_R) if kind == "point" else _fixed(pos, up_or_R)
+                T = _look_at(pos, aim, up_or_R) if aim is not None else _fixed(pos, up_or_R)
             except InvalidInputError as exc:
                 T = _fixed(pos, np.eye(3).ravel())
                 unplaceable.append((len(candidates), str(exc)))
             candidates.append(planner.Candidate(T, reference.d_mm + float(s)))
 
     def dY_at(d_mm: float) -> float:
-        pos = rail[0] + (d_mm - reference.d_mm) * rail[1]  # type: ignore[index]
-        T = _look_at(pos, aim, up_or_R) if kind == "point" else _fixed(pos, up_or_R)
+        assert rail is not None  # the planner is given dY_at only with a rail
+        pos = rail[0] + (d_mm - reference.d_mm) * rail[1]
+        T = _look_at(pos, aim, up_or_R) if aim is not None else _fixed(pos, up_or_R)
         return float(planner.delta_y_closed_form(board, planner.invert(T), cell.world_from_board).mean())
 
     out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable)
     out["kind"] = "session"
     own = [planner.predict_candidate(cell, planner.Candidate(poses[loc.label], loc.d_mm, loc.label), noise, limits)
            for loc in ordered]
-    rows = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
+    rows: list[dict[str, Any]] = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
              "predicted_overall_mm": p.overall_mm, "predicted_overall_p10_mm": p.overall_p10_mm,
              "predicted_overall_p90_mm": p.overall_p90_mm, "measured_overall_mm": loc.overall_error_mm,
              "predicted_dY_mean_mm": p.dY_mean_mm, "measured_dY_mean_mm": loc.dY_mean_mm, "usable": p.usable}
             for loc, p in zip(ordered, own, strict=True)]
-    pairs = [(r["predicted_overall_mm"], r["measured_overall_mm"]) for r in rows
+    pairs: list[tuple[float, float]] = [(r["predicted_overall_mm"], r["measured_overall_mm"]) for r in rows
              if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
     rho = None
     if len(pairs) >= 3:
@@ -192,7 +195,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
     out["assumptions"] = assumptions(
         cell, noise, limits, source=source,
         aim=(f"looks at {np.round(aim, 1).tolist()} mm, the point nearest to the locations' optical axes"
-             if kind == "point" else "the locations' mean orientation"),
+             if aim is not None else "the locations' mean orientation"),
         sigma_source=("given" if corner_noise_px is not None else
                       "estimated from the session's reprojection residuals (σ per image axis)"))
     out["assumptions"]["frame"] = ("the tracker frame (the reference location's registration)"

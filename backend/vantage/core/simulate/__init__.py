@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from vantage.core.simulate import robot, writer
 from vantage.core.simulate.scenario import Scenario, load_scenario, scenario_from_dict, with_overrides
@@ -26,7 +27,7 @@ __all__ = ["GroundTruth", "Scenario", "Scene", "build_scene", "ground_truth", "l
 class GroundTruth:
     """The truth of a written session: `data` is ground_truth.json as a dict, `scene` the poses in memory."""
 
-    data: dict
+    data: dict[str, Any]
     scene: Scene
     out_dir: Path
     zip_path: Path | None = None
@@ -34,12 +35,13 @@ class GroundTruth:
     @property
     def balanced_d_mm(self) -> float | None:
         """d (mm along the rail) where the true ΔY crosses zero, or None if it does not on the rail."""
-        return self.data["balanced_position"]["d_mm"]
+        d_mm = self.data["balanced_position"]["d_mm"]
+        return None if d_mm is None else float(d_mm)
 
     @property
     def best_n(self) -> int:
         """True best averaging level of the burst model."""
-        return self.data["bursts"]["best_n"]
+        return int(self.data["bursts"]["best_n"])
 
 
 def simulate_session(scenario: Scenario, out_dir: str | Path, seed: int, *, zip_output: bool = False,

@@ -22,6 +22,7 @@ spatial filters are not in the model (their effect on corners is measured by the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -81,7 +82,7 @@ def subpix_window(square_px: float) -> int:
 
 
 def corner_noise_px(signal: NDArray[np.float32], corners_uv: NDArray[np.float64], square_px: float,
-                    add_noise, trials: int) -> float:
+                    add_noise: Callable[[NDArray[np.float32], int], NDArray[np.uint8]], trials: int) -> float:
     """Per-axis RMS scatter (px) of cornerSubPix corners over `trials` noise realisations of `signal`.
 
     `signal` (h, w) float32 DN is the noise-free image, `corners_uv` (n, 2) the true corner pixels

@@ -154,7 +154,7 @@ def obliquity_rad(cam_from_board: Mat4, board: Board) -> float:
     """Angle between the board normal and the line of sight to the board centre, radians."""
     normal = cam_from_board[:3, 2]
     centre = cam_from_board[:3, :3] @ board.centre_board() + cam_from_board[:3, 3]
-    return float(np.arccos(min(1.0, abs(normal @ centre) / np.linalg.norm(centre))))
+    return float(np.arccos(min(1.0, float(abs(normal @ centre) / np.linalg.norm(centre)))))
 
 
 def world_from_board_at(board: Board, path: PathSpec, stop: int, tilt: NDArray[np.float64]) -> Mat4:
@@ -201,7 +201,7 @@ def project(model: CameraModel, cam_from_x: Mat4, p_x: ArrayLike) -> NDArray[np.
         raise InvalidInputError("board is behind or at the camera: check the rail and path positions")
     rvec, tvec = rvec_tvec(cam_from_x)
     uv, _ = cv2.projectPoints(p, rvec, tvec, model.K, model.dist)
-    return uv.reshape(-1, 2)
+    return uv.reshape(-1, 2).astype(np.float64, copy=False)
 
 
 def frame_clearance_px(model: CameraModel, cam_from_board: Mat4, spec: BoardSpec) -> float:

@@ -90,7 +90,7 @@ def _ray_map(model: CameraModel) -> NDArray[np.float32]:
     return cached
 
 
-_RAY_MAPS: dict[tuple, NDArray[np.float32]] = {}
+_RAY_MAPS: dict[tuple[float | int, ...], NDArray[np.float32]] = {}
 
 
 def _roi(model: CameraModel, cam_from_board: Mat4, board: BoardSpec, pad: int) -> tuple[int, int, int, int] | None:
@@ -141,7 +141,8 @@ def expose(reflectance: NDArray[np.float32], model: CameraModel, spec: RenderSpe
     """(h, w) float32 noise-free signal, DN: exposure · illumination · reflectance, defocused."""
     signal = reflectance * illumination(model, spec) * np.float32(spec.exposure_dn)
     if spec.blur_sigma_px > 0:
-        signal = cv2.GaussianBlur(signal, (0, 0), spec.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+        signal = cv2.GaussianBlur(signal, (0, 0), spec.blur_sigma_px,
+                                  borderType=cv2.BORDER_REPLICATE).astype(np.float32, copy=False)
     return signal
 
 
@@ -149,7 +150,8 @@ def add_noise(signal: NDArray[np.float32], spec: RenderSpec, rng: np.random.Gene
     """8-bit image from a noise-free signal (DN): shot noise var = gain·signal, read noise σ, round, clip."""
     sigma = np.sqrt(np.float32(spec.gain_dn_per_e) * np.maximum(signal, 0) + np.float32(spec.read_noise_dn) ** 2)
     noisy = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
-    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    image: NDArray[np.uint8] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return image
 
 
 def noise_sigma_dn(signal_dn: float, spec: RenderSpec) -> float:

@@ -13,6 +13,7 @@ drawn per stop from their own seed key, so the rest of the scene does not change
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,17 +76,17 @@ def robot_csv(scene: Scene, truth: RobotTruth) -> str:
     return write_robot_csv(scene.stop_ids, truth.base_from_flange_reported, truth.spec.rotation)
 
 
-def session_block(truth: RobotTruth) -> dict:
+def session_block(truth: RobotTruth) -> dict[str, Any]:
     """The `robot` block of session.json."""
     return {"rotation": truth.spec.rotation, "name": truth.spec.name}
 
 
-def _pose_json(T: Mat4) -> dict:
+def _pose_json(T: Mat4) -> dict[str, Any]:
     rvec, tvec = rvec_tvec(T)
     return {"matrix": T.tolist(), "rvec": rvec.tolist(), "tvec_mm": tvec.tolist()}
 
 
-def add_ground_truth(data: dict, scene: Scene, truth: RobotTruth) -> None:
+def add_ground_truth(data: dict[str, Any], scene: Scene, truth: RobotTruth) -> None:
     """Add the robot's truth to a ground_truth.json dict: `locations[k].base_from_cam`, top-level
     `flange_from_board`, and `robot` (base in the world, noise, true and reported flange poses)."""
     for k, loc in enumerate(data["locations"]):

@@ -15,6 +15,7 @@ unit and meaning is listed in the `doc` of its dataclass field (`describe_fields
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import types
@@ -33,7 +34,7 @@ def _f(default: Any, doc: str, check: str | None = None) -> Any:
     """A dataclass field with its documentation and a range check ("positive", "nonneg", "fraction")."""
     meta = {"doc": doc, "check": check}
     if isinstance(default, list):
-        return field(default_factory=lambda d=default: list(d), metadata=meta)
+        return field(default_factory=functools.partial(list, default), metadata=meta)
     return field(default=default, metadata=meta)
 
 
@@ -287,7 +288,7 @@ PLANNER_KEYS = ("candidates", "corner_noise_px", "averaging_n", "intrinsics", "v
 
 def scenario_from_dict(data: dict[str, Any]) -> Scenario:
     """A validated `Scenario` from a (possibly partial) nested dict; raises `InvalidInputError` naming the field."""
-    s = _build(Scenario, data, "")
+    s: Scenario = _build(Scenario, data, "")
     _validate(s)
     return s
 
@@ -348,7 +349,7 @@ def describe_fields() -> list[tuple[str, str, str]]:
         for f in dataclasses.fields(cls):
             name = f"{prefix}{f.name}"
             if "doc" in f.metadata:
-                default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+                default = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
                 rows.append((name, json.dumps(default), f.metadata["doc"]))
             else:
                 walk(get_type_hints(cls)[f.name], name + ".")

@@ -9,6 +9,7 @@ process pool renders the same bytes as a loop). `render_view` / `render_burst_fr
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -150,12 +151,12 @@ def render_burst_frame(scene: Scene, k: int, i: int, frame: int) -> NDArray[np.u
                                rng_for(scene.seed, TAG_BURST, k, i, frame))
 
 
-def _pose_json(T: Mat4) -> dict:
+def _pose_json(T: Mat4) -> dict[str, Any]:
     rvec, tvec = geometry.rvec_tvec(T)
     return {"matrix": T.tolist(), "rvec": rvec.tolist(), "tvec_mm": tvec.tolist()}
 
 
-def burst_model(scene: Scene) -> dict:
+def burst_model(scene: Scene) -> dict[str, Any]:
     """The burst noise model and the true best N (Monte Carlo σ_c on a middle view, analytic e(N))."""
     s = scene.scenario
     k, i = len(scene.views) // 2, len(scene.stop_ids) // 2
@@ -191,7 +192,7 @@ def burst_model(scene: Scene) -> dict:
     }
 
 
-def _best_filter(sigma_c: float, step: float, levels: list[int], rate: float, size: float) -> dict:
+def _best_filter(sigma_c: float, step: float, levels: list[int], rate: float, size: float) -> dict[str, Any]:
     """The true best temporal filter (mean or median of N) under the burst model, with the spikes."""
     errors = bursts.expected_filter_errors_px(levels, sigma_c, step, rate, size)
     best = min(errors, key=lambda k: (errors[k], k.startswith("median"), int(k.split("×")[1])))
@@ -201,7 +202,7 @@ def _best_filter(sigma_c: float, step: float, levels: list[int], rate: float, si
             "expected_filter_error_px": errors, "best_filter": {"kind": kind, "n": int(n)}}
 
 
-def ground_truth(scene: Scene) -> dict:
+def ground_truth(scene: Scene) -> dict[str, Any]:
     """Everything behind the images, JSON-ready (lengths mm, angles radians, pixels px)."""
     s, m = scene.scenario, scene.model
     locations = []

@@ -15,11 +15,15 @@ import os
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
+from vantage.core.camera_model import CameraModel
 from vantage.core.simulate import render
+from vantage.core.simulate.scenario import BoardSpec, RenderSpec
 from vantage.core.simulate.scene import TAG_BURST, TAG_IMAGE, Scene, burst_pose, rng_for
 
 SESSION_FORMAT = "vantage-session/1"
@@ -34,7 +38,7 @@ def default_name(scene: Scene) -> str:
             f"{bursts}, seed {scene.seed}")
 
 
-def session_json(scene: Scene) -> dict:
+def session_json(scene: Scene) -> dict[str, Any]:
     """The session.json contents: board, camera and locations (positions in the world frame, mm); the
     scenario's name, or `default_name` when it has none."""
     s, b = scene.scenario, scene.board
@@ -59,7 +63,11 @@ def tracker_csv(scene: Scene) -> str:
     return "\n".join(rows) + "\n"
 
 
-def _render_job(job: tuple) -> None:
+#: One image to render: (path, camera, cam_from_board (4, 4) mm, board, render spec, seed, noise key).
+RenderJob = tuple[Path, CameraModel, NDArray[np.float64], BoardSpec, RenderSpec, int, tuple[int, ...]]
+
+
+def _render_job(job: RenderJob) -> None:
     """Worker: render one image and write it as PNG. `job` = (path, model, pose, board, spec, seed, key)."""
     path, model, pose, board, spec, seed, key = job
     image = render.render_image(model, pose, board, spec, rng_for(seed, *key))
@@ -71,10 +79,10 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)  # one process per core; OpenCV threads would oversubscribe
 
 
-def image_jobs(scene: Scene, out_dir: Path) -> list[tuple]:
+def image_jobs(scene: Scene, out_dir: Path) -> list[RenderJob]:
     """Every image of the session as a picklable render job (stop images, then burst frames)."""
     s = scene.scenario
-    jobs = []
+    jobs: list[RenderJob] = []
     for k, label in enumerate(scene.labels):
         for i, sid in enumerate(scene.stop_ids):
             view = scene.views[k][i]
@@ -86,7 +94,7 @@ def image_jobs(scene: Scene, out_dir: Path) -> list[tuple]:
     return jobs
 
 
-def render_all(jobs: list[tuple], workers: int | None = None) -> None:
+def render_all(jobs: list[RenderJob], workers: int | None = None) -> None:
     """Run render jobs, in a spawn pool of `workers` processes.
 
     Default: in this process up to 200 images (a 1280×960 image renders in ~0.1 s, less than a
@@ -113,7 +121,7 @@ def _json_default(value: object) -> object:
     raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
-def write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data: dict[str, Any]) -> None:
     path.write_text(json.dumps(data, indent=2, ensure_ascii=False, default=_json_default) + "\n", encoding="utf-8")
 
 
