@@ -7,7 +7,7 @@ UV := $(shell command -v uv 2>/dev/null || echo $(CURDIR)/.tools/bin/uv)
 PYTHON ?= python3
 PYTEST_ARGS ?=
 
-.PHONY: help setup demo test test-postgres lint bench bench-queue clean
+.PHONY: help setup demo test test-fast test-postgres lint bench bench-queue clean
 
 help: ## List the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-13s %s\n", $$1, $$2}'
@@ -36,6 +36,10 @@ test: setup ## Run the whole test suite (fails if no test ran)
 	@$(UV) run --frozen pytest $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
+test-fast: setup ## The edit loop: the suite without slow and browser tests
+	@$(UV) run --frozen pytest -m "not slow and not browser" $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-fast: pytest collected no tests" >&2; exit 1; fi; exit $$rc
+
 test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres starts a local server)
 	@url=$$(.ci/postgres) && VANTAGE_TEST_DATABASE_URL=$$url $(MAKE) --no-print-directory test \
 		PYTEST_ARGS='-m "db and not browser" $(PYTEST_ARGS)'
@@ -46,8 +50,9 @@ bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines 
 bench-queue: setup ## Benchmark 9 (minutes, needs PostgreSQL: .ci/postgres): 8 imports through 2 `vantage worker`s vs 1
 	@url=$$(.ci/postgres) && VANTAGE_BENCH_DATABASE_URL=$$url $(UV) run --frozen python -m bench.queue_workers
 
-lint: setup ## ruff over the code
+lint: setup ## ruff over the code, then mypy (strict on the core; settings in pyproject.toml)
 	$(UV) run --frozen ruff check backend viewer tests migrations bench
+	$(UV) run --frozen mypy
 
 clean: ## Remove the venv, tools and data folder
 	rm -rf .venv .tools var

@@ -20,7 +20,8 @@ def selected_location(session: SessionData, placement: Placement, label: str | N
         return label
     ref = [loc.label for loc in session.locations if loc.is_reference and loc.camera is not None]
     placed = [lb for lb in labels if lb in placement.world_from_cam]
-    return (ref or placed or labels or [None])[0]
+    first = ref or placed or labels
+    return first[0] if first else None
 
 
 def _filter_views(session: SessionData, label: str) -> list[rrb.View]:

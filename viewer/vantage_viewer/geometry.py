@@ -217,7 +217,9 @@ def board_mesh(board: Board, light: NDArray[np.uint8] = LIGHT, dark: NDArray[np.
     (−1, −1) is dark, as OpenCV's pattern image draws it).
     """
     s = board.square_mm
-    vertices, triangles, colors = [], [], []
+    vertices: list[tuple[float, float, float]] = []
+    triangles: list[tuple[int, int, int]] = []
+    colors: list[NDArray[np.uint8]] = []
     for j in range(-1, board.rows):
         for i in range(-1, board.cols):
             k = len(vertices)

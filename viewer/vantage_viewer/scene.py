@@ -36,7 +36,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -111,7 +111,7 @@ def _stop_column(seq: Sequence[int]) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(TIMELINE, sequence=np.asarray(seq, dtype=np.int64))]
 
 
-def _rows(columns: rr.ComponentColumnList, lengths: dict[str, Sequence[int] | NDArray[np.int64]]
+def _rows(columns: rr.ComponentColumnList, lengths: Mapping[str, Sequence[int] | NDArray[np.int64]]
           ) -> list[rr.ComponentColumn]:
     """`columns` of one archetype with the components named in `lengths` (e.g. "Points3D:positions") split
     into rows of those lengths; every other component gets one value per row, which applies to all of the
@@ -233,7 +233,8 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
     rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
                                       triangle_indices=triangles.reshape(-1, 3),
                                       vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
-    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=[color],
+    # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
+    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=[color],  # type: ignore[arg-type]
                                                radii=[0.5 * radius]), static=True)
     rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
                                            colors=[color], labels=list(CORNER_LABELS) * n, show_labels=False),
@@ -255,7 +256,7 @@ def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: S
     mesh = parts.mesh
     shown = int(sum(visible))
     radius = 0.08 * board.square_mm
-    color = tuple(int(c) for c in color)
+    color = (int(color[0]), int(color[1]), int(color[2]))
 
     def lengths(per_board: int) -> NDArray[np.int64]:
         return np.where(np.asarray(visible, dtype=bool), per_board, 0)
@@ -425,7 +426,7 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
         corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, loc.camera.width, loc.camera.height,
                                                               depth))
-        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],
+        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],  # type: ignore[arg-type]
                                                                  radii=[0.004 * depth]), static=True)
         rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=[color], radii=[0.02 * depth],
                                                             labels=[v.stop for v in posed], show_labels=False),

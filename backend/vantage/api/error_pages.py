@@ -11,6 +11,7 @@ message starts with: ``"board filter '11 by 8': …"``, ``"date_from: …"``).
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -24,7 +25,7 @@ from vantage.api.errors import status_for
 from vantage.api.security import API_PREFIXES
 from vantage.errors import VantageError
 
-Handler = Callable[[Request, Any], Awaitable[Response]]
+Handler = Callable[[Request, Any], Response | Awaitable[Response]]
 #: Query fields of the placements form, in the order the form shows them.
 PLACEMENT_FIELDS = ("camera", "board", "date_from", "date_to", "max_error_mm", "min_abs_dy_mm", "max_abs_dy_mm", "q",
                     "sort", "desc", "page")
@@ -79,6 +80,12 @@ def error_page(request: Request, status: int, messages: list[tuple[str | None, s
                    query=request.url.query)
 
 
+async def _respond(handler: Handler, request: Request, exc: Exception) -> Response:
+    """What an installed handler answers (Starlette allows plain and async ones)."""
+    out = handler(request, exc)
+    return await out if inspect.isawaitable(out) else out
+
+
 def install(app: FastAPI) -> None:
     """Wrap the JSON handlers installed so far (vantage.api.errors, FastAPI's) with the page variant."""
     json_domain: Handler = app.exception_handlers[VantageError]
@@ -88,20 +95,20 @@ def install(app: FastAPI) -> None:
     async def domain(request: Request, exc: Exception) -> Response:
         assert isinstance(exc, VantageError)
         if not wants_page(request):
-            return await json_domain(request, exc)
+            return await _respond(json_domain, request, exc)
         message = str(exc)
         return error_page(request, status_for(exc), [(_field_of(message), message)])
 
     async def validation(request: Request, exc: Exception) -> Response:
         assert isinstance(exc, RequestValidationError)
         if not wants_page(request):
-            return await json_validation(request, exc)
+            return await _respond(json_validation, request, exc)
         return error_page(request, 422, _validation_messages(exc))
 
     async def http(request: Request, exc: Exception) -> Response:
         assert isinstance(exc, StarletteHTTPException)
         if not wants_page(request) or exc.status_code < 400:
-            return await json_http(request, exc)
+            return await _respond(json_http, request, exc)
         detail = exc.detail if exc.status_code != 404 or exc.detail != "Not Found" else (
             f"there is no page at {request.url.path}")
         response = error_page(request, exc.status_code, [(None, str(detail))])

@@ -11,6 +11,7 @@ import json
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
@@ -102,8 +103,8 @@ async def _raw(request: Request, out, max_bytes: int) -> int:
 
 
 async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:
-    state = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False, "found": False,
-             "size": 0}
+    state: dict[str, Any] = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False,
+                             "found": False, "size": 0}
     writer = _Writer(out)
 
     def on_part_begin() -> None:

@@ -38,7 +38,7 @@ def load_camera_poses(path: Path, board_spec: str | None, square_mm: float | Non
         dist = np.asarray(doc.get("dist") or [], dtype=np.float64)
         if board_spec is not None:
             cols, rows = (int(x) for x in board_spec.lower().split("x"))
-            b = {"cols": cols, "rows": rows, "square_mm": square_mm}
+            b: dict[str, Any] | None = {"cols": cols, "rows": rows, "square_mm": square_mm}
         else:
             b = doc.get("board")
         if not b or b.get("square_mm") is None:

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -20,7 +20,7 @@ from vantage.core import registration as reg_core
 from vantage.core import resampling
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
-from vantage.core.camera_model import CameraModel, ViewPose
+from vantage.core.camera_model import CameraModel, DistortionModel, ViewPose
 from vantage.core.detection import Detection, detect_corners, read_image
 from vantage.core.detection_notes import board_size_hint, low_margin_warning
 from vantage.core.quality import assess
@@ -159,7 +159,8 @@ def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float,
     used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
     if not used:
         raise InvalidInputError("no usable view left for ΔY")
-    corners = labelled_corners_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
+    corners = labelled_corners_cam(board, [v.rvec for v in used if v.rvec is not None],
+                                   [v.tvec_mm for v in used if v.tvec_mm is not None])
     dys = delta_y(corners)
     for v, c, dy in zip(used, corners, dys, strict=True):
         v.corners_cam_mm, v.dy_mm = c, float(dy)
@@ -294,7 +295,8 @@ def centres_by_stop(board: Board, views: Sequence[ViewOutcome]) -> dict[str, np.
     used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
     if not used:
         return {}
-    c = board_centres_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
+    c = board_centres_cam(board, [v.rvec for v in used if v.rvec is not None],
+                          [v.tvec_mm for v in used if v.tvec_mm is not None])
     return {v.stop: c[i] for i, v in enumerate(used)}
 
 
@@ -440,7 +442,8 @@ def stored_model(location: CameraLocation) -> CameraModel:
     views = [ViewPose(name=v.stop_id, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm), rms_px=v.rms_px)
              for v in location.views if v.rvec is not None and not v.excluded]
     return CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist),
-                       dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
+                       dist_model=cast(DistortionModel, cal.dist_model),  # stored by the import, which checked it
+                       image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
                        views=views)
 
 

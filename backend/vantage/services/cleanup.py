@@ -89,7 +89,7 @@ def _refuse_if_a_job_is_active(db: Session) -> None:
         )
 
 
-def _unreferenced() -> Select[tuple[int]]:
+def _unreferenced() -> Select[int]:
     """Ids of the Image rows no View and no BurstFrame names (the only foreign keys to `image`)."""
     return select(Image.id).where(
         ~exists().where(View.image_id == Image.id), ~exists().where(BurstFrame.image_id == Image.id))

@@ -39,7 +39,7 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
     line_outside = line_d0_abs is not None and not lo <= line_d0_abs <= hi
     geo_outside = not lo <= fit.d0_mm <= hi
     caveat = None
-    if line_outside:
+    if line_outside and line_d0_abs is not None:
         caveat = (f"the line's zero (d = {line_d0_abs / 10:.1f} cm) is extrapolated beyond the measured locations "
                   f"({lo / 10:.1f}–{hi / 10:.1f} cm): ΔY is close to linear only near its zero (a sine of the yaw "
                   f"further out), so an extrapolated line misplaces it")

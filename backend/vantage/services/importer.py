@@ -225,7 +225,7 @@ def analyse_locations(
     detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
                                       max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
                                       ready=ready)
-    def solve(loc_in: LocationIn) -> tuple[Any, Any, Any]:
+    def solve(loc_in: LocationIn) -> analysis.LocationOutcome:
         """(outcome, registration, hand-eye) of one location: its calibration (from the images or its file)
         and ΔY."""
         f = files[loc_in.label]
@@ -589,7 +589,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
             if robot and (ext.robot_csv is not None or ext.tracker_csv is not None):
                 u["handeye"] = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_location(loc), robot,
                                                  tracker, loc.calibration.std if loc.calibration else None)
-            bursts = {f.stop_id: [] for f in loc.burst_frames}
+            bursts: dict[str, list[Path]] = {f.stop_id: [] for f in loc.burst_frames}
             for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
                 bursts[f.stop_id].append(store.absolute(f.image.path))
             bursts.update({s: [root / p for p in ps] for s, ps in ext.bursts.get(label, {}).items()})

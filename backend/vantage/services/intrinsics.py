@@ -203,7 +203,7 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationOutcome], options
         shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0) \
             if len(_image_based(outcomes)) >= 2 or mode == "shared" else None
     for o in _image_based(outcomes):
-        own = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
+        own: dict[str, Any] = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
                "std": dict(o.std), "std_resampled": o.uncertainty.get("std_resampled"),
                "rms_px": o.model.rms_px, "verdict": o.verdict}
         own_std = _max_std(o.std, o.uncertainty.get("std_resampled"))

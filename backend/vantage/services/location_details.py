@@ -32,7 +32,7 @@ def calibration_checks(cal: Calibration, n_views: int,
     of the model in use): the σ checks use the larger of it and the stored analytic σ.
     """
     stored = cal.verdict or {}
-    if not stored.get("checks"):
+    if not stored.get("checks") or cal.rms_px is None:
         return None
     counts = stored.get("coverage_counts")
     params = {"fx": cal.fx, "fy": cal.fy, "cx": cal.cx, "cy": cal.cy}
@@ -93,7 +93,7 @@ _EXPORT_LOCK = threading.Lock()
 
 
 def _export_formats(model: Any, board: Any) -> tuple[dict[str, Any], ...]:
-    out = []
+    out: list[dict[str, Any]] = []
     for fmt in FORMATS:
         try:
             text = write_model(model, fmt, board=board if fmt == "opencv" else None)

@@ -18,7 +18,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -30,7 +30,7 @@ from vantage.errors import InvalidInputError
 MANIFEST_NAME = "session.json"
 TRACKER_NAME = "tracker.csv"
 ROBOT_NAME = "robot.csv"
-FORMAT_TAG = "vantage-session/1"
+FORMAT_TAG: Final = "vantage-session/1"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 CALIBRATION_STEMS = ("calibration",)
 CALIBRATION_SUFFIXES = (".yml", ".yaml", ".json", ".xml", ".cameramodel", ".csv")

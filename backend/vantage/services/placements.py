@@ -12,7 +12,7 @@ from typing import Any, Literal
 
 from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
 from sqlalchemy.ext.compiler import compiles
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import InstrumentedAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.errors import InvalidInputError
@@ -146,7 +146,7 @@ def _folded_like_sqlite(element: _FoldedLike, compiler: SQLCompiler, **kw: Any) 
     return f"{column} LIKE {pattern} ESCAPE '{_LIKE_ESCAPE}'"
 
 
-def _contains(column: ColumnElement[str], param: str) -> ColumnElement[bool]:
+def _contains(column: ColumnElement[str] | InstrumentedAttribute[str], param: str) -> ColumnElement[bool]:
     return _FoldedLike(column, bindparam(param))
 
 

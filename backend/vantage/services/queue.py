@@ -301,7 +301,11 @@ class WorkerRuntime:
                 _discard(self.factory, kind, ticket)
             return
         progress = Progress(self.factory, job_id)
-        progress.guard = lambda job: self._check(job, attempt)
+
+        def guard(job: Job) -> None:
+            self._check(job, attempt)
+
+        progress.guard = guard
         run = run_extend if kind == "extend" else run_import
         try:
             run(self.factory, self.settings, ticket, progress, claim=functools.partial(self._claim, job_id, attempt))
@@ -368,7 +372,7 @@ async def sweep_stalled(app: procrastinate.App, runtime: WorkerRuntime) -> dict[
                 runs = task.attempts + 1
                 try:
                     if runs >= runtime.settings.job_attempts:  # the job row first: a sweep after a crash redoes both
-                        await asyncio.to_thread(runtime.give_up, task.task_kwargs["job_id"], runs)
+                        await asyncio.to_thread(runtime.give_up, str(task.task_kwargs["job_id"]), runs)
                         await app.job_manager.finish_job_by_id_async(task.id, status=pq_jobs.Status.FAILED,
                                                                      delete_job=False)
                         out["failed"].append(task.id)

@@ -239,8 +239,8 @@ def _location_input(loc: CameraLocation) -> rec_core.LocationInput:
     check = u.get("consistency") or {}
     trials = [t for t in loc.averaging_trials]
     tracker_criterion = any(t.overall_mm is not None for t in trials)
-    points = tuple(rec_core.AveragingPoint(t.n_frames, float(t.overall_mm if tracker_criterion else t.pose_scatter_mm))
-                   for t in trials if (t.overall_mm if tracker_criterion else t.pose_scatter_mm) is not None)
+    points = tuple(rec_core.AveragingPoint(t.n_frames, float(value)) for t in trials
+                   if (value := t.overall_mm if tracker_criterion else t.pose_scatter_mm) is not None)
     return rec_core.LocationInput(
         label=loc.label, d_mm=loc.d_mm, dY_mm=loc.delta_y_mean_mm,  # type: ignore[arg-type]
         dY_sigma_mm=u.get("dY_mean_sigma_mm"), error_mm=loc.overall_error_mm,

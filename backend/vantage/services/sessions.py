@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from sqlalchemy import delete, exists, select
+from typing import Any, cast
+
+from sqlalchemy import CursorResult, delete, exists, select
 from sqlalchemy.orm import Session, selectinload
 
 from vantage.errors import ConflictError, NotFoundError
@@ -82,7 +84,8 @@ def delete_unused_specs(db: Session, board_ids: list[int] | None = None,
         unused = ~exists().where(column == model.id)
         if ids is not None:
             unused = unused & model.id.in_(ids)
-        counts.append(db.execute(delete(model).where(unused)).rowcount)
+        deleted = cast(CursorResult[Any], db.execute(delete(model).where(unused)))  # a DML statement's result
+        counts.append(deleted.rowcount)
     return counts[0], counts[1]
 
 

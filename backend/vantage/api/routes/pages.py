@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated
 
@@ -69,7 +70,7 @@ def placements_page(request: Request, db: SessionDep, flt: FilterDep, sort: str 
 
 
 # The package version in the URL: a new plotly gets a new URL, so the file can be cached as immutable.
-@router.get(f"/static/vendor/plotly-{plotly.__version__}.min.js", name="plotly_js")
+@router.get(f"/static/vendor/plotly-{version('plotly')}.min.js", name="plotly_js")
 def plotly_js() -> FileResponse:
     """plotly.js from the installed `plotly` package (no CDN: Vantage runs offline)."""
     return FileResponse(PLOTLY_JS, media_type="text/javascript",

@@ -31,7 +31,8 @@ def slug(title: str) -> str:
 def sections(text: str) -> list[Section]:
     """The README cut at its `#`/`##`/`###` headings (outside code blocks)."""
     out: list[Section] = []
-    title, level, lines, fenced = "", 1, [], False
+    title, level, fenced = "", 1, False
+    lines: list[str] = []
     for line in text.splitlines():
         if line.startswith("```"):
             fenced = not fenced
