@@ -100,8 +100,8 @@ def chromium_page(tmp_path: Path) -> Iterator[Any]:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.console_lines = []  # type: ignore[attr-defined]
-            page.on("console", lambda msg: page.console_lines.append(f"{msg.type}: {msg.text}"))  # type: ignore[attr-defined]
+            page.console_lines = []
+            page.on("console", lambda msg: page.console_lines.append(f"{msg.type}: {msg.text}"))
             yield page
         finally:
             browser.close()

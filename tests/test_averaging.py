@@ -122,11 +122,11 @@ def test_averaging_reduces_corner_scatter_as_one_over_root_n() -> None:
     by_n = {lv.n_frames: lv for lv in study.levels}
     assert by_n[1].detected == 128 and by_n[16].detected == 8
     assert (by_n[1].scatter_dof, by_n[16].scatter_dof) == (2 * 63, 2 * 3)
-    ratio = by_n[1].corner_scatter_px / by_n[16].corner_scatter_px  # type: ignore[operator]
+    ratio = by_n[1].corner_scatter_px / by_n[16].corner_scatter_px
     nu = {n: 2 * BOARD.n_corners * sum(64 // n - 1 for _ in bursts) for n in (1, 16)}
     rel_sd = math.sqrt(1 / (2 * nu[1]) + 1 / (2 * nu[16]))
     assert abs(ratio / 4.0 - 1.0) < 4 * rel_sd, (ratio, rel_sd)
-    assert by_n[16].pose_scatter_mm < by_n[1].pose_scatter_mm  # type: ignore[operator]
+    assert by_n[16].pose_scatter_mm < by_n[1].pose_scatter_mm
     assert study.best_n == 16 and "pose scatter" in study.criterion
 
 
@@ -142,7 +142,7 @@ def test_study_with_a_tracker_registers_each_level() -> None:
         tracker[stop] = R @ centre_cam + t
     study = averaging_study(bursts, detect, K, DIST, BOARD, p_tracker_mm=tracker, levels=(1, 16, 32))
     by_n = {lv.n_frames: lv for lv in study.levels}
-    assert by_n[32].registration is None and "no burst has 32 frames" in by_n[32].note  # type: ignore[operator]
+    assert by_n[32].registration is None and "no burst has 32 frames" in by_n[32].note
     reg1, reg16 = by_n[1].registration, by_n[16].registration
     assert reg1 is not None and reg16 is not None and reg1.stops == tuple(bursts)
     assert reg16.overall_mm < reg1.overall_mm

@@ -51,7 +51,7 @@ def stored(tmp_path_factory: pytest.TempPathFactory, simulated) -> Iterator[Stor
             for path in ("pickplace", "linear"):
                 _, zip_path = simulated(locations=3, stops=6, burst=2, path=path)
                 out = _invoke(["import", str(zip_path)])
-                ids.append(int(re.search(r"session (\d+) imported", out).group(1)))  # type: ignore[union-attr]
+                ids.append(int(re.search(r"session (\d+) imported", out).group(1)))
             yield Stored(env, *ids)
         finally:
             get_settings.cache_clear()

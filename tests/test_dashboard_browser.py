@@ -562,7 +562,7 @@ def test_a_failing_extension_on_the_session_page_shows_the_error_and_changes_not
     assert unexpected_errors(watched, module_server, allow=(f"{module_server.url}{extend}",)) == []
 
 
-# --- issue 19: charts, verdicts, registration, downloads, editing -----------------------------------------------
+# --- charts, verdicts, registration, downloads, editing ---------------------------------------------------------
 
 #: A unit in parentheses in an axis title, as "(mm)" or "(px, top = 0)".
 AXIS_UNIT = re.compile(r"\((mm|cm|px)\b[^)]*\)")

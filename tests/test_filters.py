@@ -102,7 +102,7 @@ def test_declared_filters_round_trip_and_defaults_cover_every_kind() -> None:
         "name": "x", "board": {"cols": 9, "rows": 6, "square_mm": 25}, "camera": {"name": "c"},
         "locations": [{"label": "LOC1", "d_mm": 0}],
         "analysis": {"filters": [{"kind": "median", "n": 4}, {"kind": "mean+nlmeans", "n": 4, "h_dn": 5}]}}))
-    specs = parse_filters(m.analysis.filters)  # type: ignore[arg-type]
+    specs = parse_filters(m.analysis.filters)
     assert [s.name for s in specs] == ["median×4", "mean×4 + nlmeans h=5"]
     assert {s.kind for s in DEFAULT_FILTERS} == {"mean", "median", "gaussian", "bilateral", "mean+gaussian"}
     nlm = parse_filters([{"kind": "nlmeans"}])[0]  # opt-in: it runs when declared
@@ -118,8 +118,8 @@ def test_with_spikes_the_median_beats_the_mean_at_equal_n() -> None:
     study = filter_study(bursts, detect, K, DIST, BOARD, [MEAN8, MEDIAN8], p_reference_mm=centres,
                          measure_cost=False)
     by = {r.spec: r for r in study.results}
-    assert by[MEDIAN8].pose_scatter_mm < by[MEAN8].pose_scatter_mm  # type: ignore[operator]
-    assert by[MEDIAN8].criterion_value < by[MEAN8].criterion_value  # type: ignore[operator]
+    assert by[MEDIAN8].pose_scatter_mm < by[MEAN8].pose_scatter_mm
+    assert by[MEDIAN8].criterion_value < by[MEAN8].criterion_value
     assert study.leader == MEDIAN8 and study.best == MEDIAN8 and "overall detection error" in study.criterion
 
 

@@ -359,7 +359,7 @@ def test_the_autoincrement_migration_keeps_every_row(settings: Settings) -> None
             out = tuple(int(conn.execute(text(f'SELECT count(*) FROM "{t}"')).scalar_one())
                         for t in ("session", "camera_location", "view"))
         e.dispose()
-        return out  # type: ignore[return-value]
+        return out
 
     migrate.upgrade(url)
     assert counts() == (2, 2, 2)

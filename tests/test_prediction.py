@@ -30,7 +30,7 @@ def _rows(name: str) -> list[dict[str, str]]:
 
 def _decimals(printed: str) -> int:
     """Number of decimals the paper printed in a cell ('2.15566' → 5, '53' → 0)."""
-    return max(0, -Decimal(printed).as_tuple().exponent)  # type: ignore[operator]
+    return max(0, -Decimal(printed).as_tuple().exponent)
 
 
 def _same_to_printed(value: float, printed: str) -> bool:
@@ -148,7 +148,7 @@ def test_prediction_interval_and_fieller_interval_cover_at_their_level() -> None
 def test_fieller_interval_solves_its_defining_equation_and_is_close_to_delta_method() -> None:
     d, y = _line_data(3, n=10, sigma=1.0)
     fit = fit_line(d, y)
-    lo, hi = fit.d0_interval_mm()  # type: ignore[misc]
+    lo, hi = fit.d0_interval_mm()
     for x in (lo, hi):
         lhs = abs(fit.intercept_mm + fit.f_mm_per_mm * x)
         rhs = fit.t_crit * fit.s_mm * np.sqrt(1 / fit.n + (x - fit.d_mean_mm) ** 2 / fit.sxx_mm2)
@@ -177,7 +177,7 @@ def test_paper_table_v_lstsq_line() -> None:
     assert pred.f_mm_per_mm == pytest.approx(slope, rel=1e-12)
     assert pred.d0_mm == pytest.approx(-intercept / slope, rel=1e-12)
     for row in pred.rows:
-        assert row.pi_low_mm < row.measured_dY_mm < row.pi_high_mm  # type: ignore[operator]
+        assert row.pi_low_mm < row.measured_dY_mm < row.pi_high_mm
 
 
 def test_bad_inputs_raise() -> None:

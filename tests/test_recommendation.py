@@ -29,7 +29,7 @@ def test_agreeing_evidence_gives_no_conflict() -> None:
     r = recommend(_rail(AGREEING, errors=AGREEING_ERRORS))
     assert r is not None and r.conflicts == []
     assert r.basis == "bracket" and r.nearest_location == "LOC3"
-    assert r.interval_mm is not None and r.interval_mm[0] < r.d_mm < r.interval_mm[1]  # type: ignore[operator]
+    assert r.interval_mm is not None and r.interval_mm[0] < r.d_mm < r.interval_mm[1]
     assert r.from_location == "LOC1" and r.move_mm == r.d_mm
     assert r.summary.startswith(f"Mount the camera {r.d_mm / 10:.1f} cm from LOC1")
     assert set(r.as_dict()) >= {"d_mm", "interval_mm", "confidence", "basis", "nearest_location", "move_mm",
@@ -57,7 +57,7 @@ def test_two_point_and_least_squares_disagreeing_is_a_conflict() -> None:
 def test_optimum_outside_the_measured_rail_is_a_conflict() -> None:
     r = recommend(_rail([40.0, 30.0, 20.0, 10.1]))
     assert r is not None and r.basis == "weighted_lsq"
-    assert r.d_mm > 750.0  # type: ignore[operator]
+    assert r.d_mm > 750.0
     assert any("beyond LOC4, outside the measured rail" in c for c in r.conflicts), r.conflicts
 
 
@@ -111,16 +111,16 @@ def test_averaging_is_one_N_interpolated_for_the_spot() -> None:
     wa, wb = r.averaging["weights"]
     rel = {n: wa * a.value / 0.10 + wb * b.value / 0.12 for a, b in zip(study_a, study_b, strict=True)
            for n in [a.n_frames]}
-    assert r.averaging["n_frames"] == min(rel, key=rel.get)  # type: ignore[arg-type]
+    assert r.averaging["n_frames"] == min(rel, key=rel.get)
     assert "interpolated between the studies at LOC2 (best N = 8) and LOC4 (best N = 16)" in r.averaging["basis"]
     assert f"Average N = {r.averaging['n_frames']} frames." in r.summary
     only = recommend(_rail(AGREEING, LOC5={"averaging": study_b, "averaging_criterion": crit}))
-    assert only is not None and only.averaging["from"] == ["LOC5"] and only.averaging["n_frames"] == 16  # type: ignore[index]
+    assert only is not None and only.averaging["from"] == ["LOC5"] and only.averaging["n_frames"] == 16
 
 
 @pytest.mark.parametrize("sigma", [None, 0.05])
 def test_the_interval_needs_sigma_or_says_where_it_is_missing(sigma: float | None) -> None:
-    r = recommend(_rail(AGREEING, sigma=sigma))  # type: ignore[arg-type]
+    r = recommend(_rail(AGREEING, sigma=sigma))
     assert r is not None
     missing = [c for c in r.conflicts if c.startswith("No σ(ΔY) is known")]
     assert bool(missing) == (sigma is None)

@@ -53,7 +53,7 @@ def test_noise_free_data_give_zero_error_and_the_exact_transform() -> None:
     reg = register(c, _tracker(c, 0.0, 2))
     assert rotation_error_deg(reg.R, TRUE_R) < 1e-9
     assert np.allclose(reg.t_mm, TRUE_T, atol=1e-9)
-    assert reg.max_mm < 1e-9 and reg.loo_overall_mm < 1e-9  # type: ignore[operator]
+    assert reg.max_mm < 1e-9 and reg.loo_overall_mm < 1e-9
 
 
 def test_residual_sum_of_squares_has_3n_minus_6_degrees_of_freedom() -> None:
@@ -90,8 +90,8 @@ def test_error_statistics_follow_their_definitions() -> None:
     # Leave-one-out, stop 4, by hand.
     keep = np.arange(9) != 4
     R4, t4 = kabsch(c[keep], p[keep])
-    assert reg.loo_errors_mm[4] == pytest.approx(np.linalg.norm(R4 @ c[4] + t4 - p[4]))  # type: ignore[index]
-    assert reg.loo_overall_mm > reg.overall_mm  # type: ignore[operator]
+    assert reg.loo_errors_mm[4] == pytest.approx(np.linalg.norm(R4 @ c[4] + t4 - p[4]))
+    assert reg.loo_overall_mm > reg.overall_mm
 
 
 def test_simplex_reaches_the_svd_optimum() -> None:
@@ -177,7 +177,7 @@ def test_allow_degenerate_returns_a_flagged_line_fit() -> None:
     c = np.column_stack([x, 0.3 * x, 1500.0 + 0.1 * x])
     p = _tracker(c, 0.2, 10)
     reg = register(c, p, allow_degenerate=True)
-    assert reg.degenerate and "collinear" in reg.reason and "arbitrary" in reg.reason  # type: ignore[operator]
+    assert reg.degenerate and "collinear" in reg.reason and "arbitrary" in reg.reason
     # Along the line the fit is as good as the noise; the line direction maps onto the tracker's.
     direction = (c[-1] - c[0]) / np.linalg.norm(c[-1] - c[0])
     assert np.degrees(np.arccos(abs(np.dot(reg.R @ direction, TRUE_R @ direction)))) < 0.1

@@ -1,4 +1,4 @@
-"""Issue 19 (session page): renaming through the API, verdicts that do not contradict themselves, what the
+"""The session page: renaming through the API, verdicts that do not contradict themselves, what the
 registration's geometry allows, which export formats can carry a model, and distinct simulated names."""
 
 from __future__ import annotations

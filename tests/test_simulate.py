@@ -33,7 +33,7 @@ CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 def small(**overrides: object) -> Scenario:
     """3 locations × 6 stops at 640×480 (same field of view as the default camera)."""
-    return with_overrides(Scenario(), locations=3, stops=6, image_size=(640, 480), **overrides)  # type: ignore[arg-type]
+    return with_overrides(Scenario(), locations=3, stops=6, image_size=(640, 480), **overrides)
 
 
 def detect(image: np.ndarray, scene) -> np.ndarray | None:

@@ -1,6 +1,6 @@
 """Vantage's own core on simulated images recovers the ground truth the simulator wrote.
 
-Tolerances: intrinsics as the issue states them (fx/fy 0.3 %, principal point 2 px); Δy per view from
+Tolerances: intrinsics to fx/fy 0.3 %, principal point 2 px; Δy per view from
 the pose noise (see the test); registration against the injected tracker noise (σ 0.02 mm per axis).
 """
 
@@ -42,7 +42,7 @@ def _calibrate(folder: Path, label: str, board: Board):
     assert all(d.found for d in detections), [d.message for d in detections if not d.found]
     # The simulated camera has square pixels and k1, k2 only: fit the model that generated the data.
     # (With fx, fy free the principal point of the rail-end location LOC1 misses by 2.6 px; with the
-    # 5-coefficient model LOC5's cy by 2.4 px — the closing note of the synthetic-scene issue has them.)
+    # 5-coefficient model LOC5's cy by 2.4 px.)
     return calibrate_detections(detections, board, CalibrationOptions(dist_model="k1k2", fix_aspect_ratio=True))
 
 

@@ -60,13 +60,13 @@ def test_resampled_sigma_of_fx_and_dY_within_a_factor_2_of_the_true_spread() -> 
 def test_the_verdict_uses_the_larger_sigma_and_says_which() -> None:
     sc = corner_sim.scene(4)
     r = calibrate(corner_sim.draw_views(sc, 2, 7), sc.model.image_size, OPTIONS)
-    big = {k: 10 * r.std[k] for k in ("fx", "fy", "cx", "cy")}  # type: ignore[operator]
+    big = {k: 10 * r.std[k] for k in ("fx", "fy", "cx", "cy")}
     v = assess(r, std_resampled=big)
     assert v.check("conf_fx").value == pytest.approx(3 * big["fx"] / r.fx)
     assert "resampled σ, larger than the analytic" in v.check("conf_fx").message
-    small = {k: 0.1 * r.std[k] for k in ("fx", "fy", "cx", "cy")}  # type: ignore[operator]
+    small = {k: 0.1 * r.std[k] for k in ("fx", "fy", "cx", "cy")}
     v = assess(r, std_resampled=small)
-    assert v.check("conf_fx").value == pytest.approx(3 * r.std["fx"] / r.fx)  # type: ignore[operator]
+    assert v.check("conf_fx").value == pytest.approx(3 * r.std["fx"] / r.fx)
     assert "analytic σ, larger than the resampled" in v.check("conf_fx").message
 
 
@@ -101,7 +101,7 @@ def test_weighted_line_recovers_an_exact_line_and_scales_for_misfit() -> None:
     w = pred.fit_line_weighted(d, y, [0.1, 0.1, 0.2, 0.1])
     assert w.f_mm_per_mm == pytest.approx(-0.05) and w.d0_mm == pytest.approx(600.0)
     assert w.scale == 1.0  # no misfit: σ taken as known
-    lo, hi = w.d0_interval_mm()  # type: ignore[misc]
+    lo, hi = w.d0_interval_mm()
     assert lo < 600.0 < hi
     bent = y + np.array([0.0, 2.0, 2.0, 0.0])
     wb = pred.fit_line_weighted(d, bent, [0.1, 0.1, 0.2, 0.1])
@@ -129,9 +129,9 @@ def test_bracket_adds_a_curvature_term_from_both_sides() -> None:
     c = pred.bracket_crossing(rows)
     assert c is not None and c.labels == ("L2", "L3")
     assert c.model_mm > 0 and c.third in ("L1", "L4")
-    lo, hi = c.interval_mm  # type: ignore[misc]
+    lo, hi = c.interval_mm
     assert lo <= 700.0 <= hi  # the chord alone misses the sine's zero; the curvature term keeps it inside
-    lo_n, hi_n = c.noise_interval_mm  # type: ignore[misc]
+    lo_n, hi_n = c.noise_interval_mm
     assert not (lo_n <= 700.0 <= hi_n)
 
 

@@ -423,7 +423,7 @@ def test_live_stream_never_raises_without_a_viewer(db_factory, migrated, caplog)
 
 def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_factory, migrated, synthetic,
                                                                          tmp_path) -> None:
-    """Issue 19 item 11: one stop has one name everywhere (#3 on the timeline is stop 03), the 3D text at a
+    """One stop has one name everywhere (#3 on the timeline is stop 03), the 3D text at a
     camera is its label only (the figures are its properties and in the README), and every location's series
     is named in the charts, whose tab container has the larger share of the column."""
     rrd, _, _ = _recording(db_factory, migrated, synthetic.session_id, tmp_path)
