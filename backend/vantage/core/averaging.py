@@ -44,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.board import Board
-from vantage.core.registration import Registration, match_stops, register
+from vantage.core.registration import Method, Registration, match_stops, register
 from vantage.errors import InvalidInputError
 
 LEVELS = (1, 2, 4, 8, 16, 32)
@@ -187,7 +187,7 @@ def averaging_study(
     pnp_flag: int = cv2.SOLVEPNP_IPPE,
     allow_degenerate: bool = False,
     workers: int = 1,
-    method: str = "svd",
+    method: Method = "svd",
 ) -> AveragingStudy:
     """Compare averaging levels on per-stop bursts (stop id → list of (H, W) uint8 frames of a static board).
 
@@ -270,7 +270,7 @@ def averaging_study(
                     raise InvalidInputError(f"no tracker reading for stops {missing}")
                 ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
                                         stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
-                reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)  # type: ignore[arg-type]
+                reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)
             else:
                 notes.append(f"only {len(stops)} stops detected at N = {n}; registration needs 3")
         results.append(LevelResult(

@@ -53,7 +53,8 @@ class Board:
                 value = getattr(self, name)
                 if value is None or not value > 0:
                     raise InvalidInputError(f"use_outline needs a positive {name}, got {value}")
-            if self.outline_width_mm < self.width_mm or self.outline_height_mm < self.height_mm:  # type: ignore[operator]
+            assert self.outline_width_mm is not None and self.outline_height_mm is not None  # checked just above
+            if self.outline_width_mm < self.width_mm or self.outline_height_mm < self.height_mm:
                 raise InvalidInputError(
                     f"outline {self.outline_width_mm}×{self.outline_height_mm} mm is smaller than the "
                     f"inner-corner extent {self.width_mm}×{self.height_mm} mm"
@@ -89,8 +90,9 @@ class Board:
     def labelled_corners_board(self) -> NDArray[np.float64]:
         """(4, 3) p1…p4 in the board frame, mm, per this board's pairing and extent."""
         if self.use_outline:
+            assert self.outline_width_mm is not None and self.outline_height_mm is not None  # __post_init__
             cx, cy = self.width_mm / 2, self.height_mm / 2
-            hw, hh = self.outline_width_mm / 2, self.outline_height_mm / 2  # type: ignore[operator]
+            hw, hh = self.outline_width_mm / 2, self.outline_height_mm / 2
             x0, x1, y0, y1 = cx - hw, cx + hw, cy - hh, cy + hh
         else:
             x0, x1, y0, y1 = 0.0, self.width_mm, 0.0, self.height_mm

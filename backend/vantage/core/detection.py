@@ -417,7 +417,8 @@ def _colour_score(grid: NDArray[np.float64], img: NDArray[np.float32]) -> tuple[
 
 
 def canonical_order(corners_px: NDArray[np.floating], board: Board,
-                    image: NDArray[np.generic] | None = None) -> tuple[NDArray[np.float64], str, float]:
+                    image: NDArray[np.generic] | None = None,
+                    ) -> tuple[NDArray[np.float64], Literal["colour", "image"], float]:
     """Re-order detected corners (n, 2) px to the canonical order (module docstring).
 
     `image` (h, w) grey is needed for the colour rule; without it the image rule applies. Returns
@@ -508,7 +509,7 @@ def detect_corners(image: NDArray[np.generic], board: Board, *, name: str = "ima
                          seconds=time.perf_counter() - t0)
     ordered, rule, margin = canonical_order(corners, board, imgf)
     extra = grid_extension(ordered, board, imgf)
-    return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,  # type: ignore[arg-type]
+    return Detection(name, size, corners_px=ordered, detector=used, order_rule=rule,
                      order_margin=margin, square_px=sq, extra_grid=extra, seconds=time.perf_counter() - t0)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -108,7 +109,7 @@ def evidence_check(
     res = stats.spearmanr(dy, err)
     i_err = int(np.argmin(err))
     i_dy = int(np.argmin(dy))
-    ev = dict(
+    ev: dict[str, Any] = dict(
         error_source=error_source, n=n, spearman_rho=float(res.statistic), spearman_p=float(res.pvalue),
         least_error_label=names[i_err], least_error_mm=float(err[i_err]), least_error_abs_dY_mm=float(dy[i_err]),
         least_abs_dY_label=names[i_dy], least_abs_dY_mm=float(dy[i_dy]), least_abs_dY_error_mm=float(err[i_dy]),
@@ -126,9 +127,9 @@ def evidence_check(
             known = [(abs(v - d0_mm), names[k]) for k, v in enumerate(d_mm) if v is not None]
             if known:
                 ev["nearest_d0_label"] = min(known)[1]
-            if d_mm[i_err] is not None:
-                ev["least_error_d_mm"] = float(d_mm[i_err])  # type: ignore[arg-type]
-                ev["least_error_to_d0_mm"] = float(abs(d_mm[i_err] - d0_mm))  # type: ignore[operator]
-        elif d_mm[i_err] is not None:
-            ev["least_error_d_mm"] = float(d_mm[i_err])  # type: ignore[arg-type]
-    return Evidence(**ev)  # type: ignore[arg-type]
+            if (d_err := d_mm[i_err]) is not None:
+                ev["least_error_d_mm"] = float(d_err)
+                ev["least_error_to_d0_mm"] = float(abs(d_err - d0_mm))
+        elif (d_err := d_mm[i_err]) is not None:
+            ev["least_error_d_mm"] = float(d_err)
+    return Evidence(**ev)

@@ -57,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.averaging import Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
 from vantage.core.board import Board
-from vantage.core.registration import Registration, kabsch, register
+from vantage.core.registration import Method, Registration, kabsch, register
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
 TEMPORAL = ("mean", "median")
@@ -344,7 +344,7 @@ def filter_study(
     *,
     p_reference_mm: Mapping[str, ArrayLike] | None = None,
     reference: str = "tracker",
-    method: str = "svd",
+    method: Method = "svd",
     allow_degenerate: bool = True,
     workers: int = 1,
     resamples: int = 500,
@@ -428,6 +428,7 @@ def filter_study(
 
     stops = list(bursts)
     with_ref = p_reference_mm is not None
+    refs: Mapping[str, ArrayLike] = p_reference_mm or {}
     if with_ref:
         criterion = (f"least overall detection error (mean ‖e‖ over the filtered images, mm, after registration "
                      f"to the {reference})")
@@ -438,8 +439,8 @@ def filter_study(
         """Every group centre of the sampled stops (cam, mm) with its stop's reference point (mm)."""
         a, cs, ps, ids = acc[c], [], [], []
         for k, s in enumerate(sample):
-            if s in a.centres and s in p_reference_mm:  # type: ignore[operator]
-                ref = np.asarray(p_reference_mm[s], dtype=np.float64)  # type: ignore[index]
+            if s in a.centres and s in refs:
+                ref = np.asarray(refs[s], dtype=np.float64)
                 for g, centre in enumerate(a.centres[s]):
                     cs.append(centre)
                     ps.append(ref)
@@ -449,7 +450,7 @@ def filter_study(
     def crit(c: FilterSpec, sample: Sequence[str]) -> float | None:
         a = acc[c]
         if with_ref:
-            if len({s for s in sample if s in a.centres and s in p_reference_mm}) < 3:  # type: ignore[operator]
+            if len({s for s in sample if s in a.centres and s in refs}) < 3:
                 return None
             cs, ps, _ = points(c, sample)
             return _overall(cs, ps)
@@ -489,12 +490,12 @@ def filter_study(
             notes.append(f"the board was found in {a.detected} of {a.groups} filtered images")
         reg = None
         if with_ref:
-            have = [s for s in stops if s in a.centres and s in p_reference_mm]  # type: ignore[operator]
+            have = [s for s in stops if s in a.centres and s in refs]
             if len(have) >= 3:
                 cs, ps, ids = points(c, stops)
                 try:
                     reg = register(cs, ps, stops=[i.split("#")[0] + "/" + i.split(".")[-1] for i in ids],
-                                   method=method, allow_degenerate=allow_degenerate)  # type: ignore[arg-type]
+                                   method=method, allow_degenerate=allow_degenerate)
                 except (DegenerateGeometryError, InvalidInputError) as exc:
                     notes.append(f"no registration: {exc}")
             else:

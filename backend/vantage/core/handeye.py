@@ -271,9 +271,9 @@ def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[n
             out[name] = SolverResult(name, False, f"{type(exc).__name__}: {msg}"[:300])
     healthy = [s for s in out.values() if s.ok]
     if healthy:
-        best = min(s.overall_mm for s in healthy)  # type: ignore[type-var]
+        best = min(s.overall_mm for s in healthy if s.overall_mm is not None)
         for name, s in list(out.items()):
-            if s.ok and s.overall_mm > OUTLIER_FACTOR * best + 1.0:  # type: ignore[operator]
+            if s.ok and s.overall_mm is not None and s.overall_mm > OUTLIER_FACTOR * best + 1.0:
                 out[name] = SolverResult(name, True, f"implausible: board-centre error {s.overall_mm:.4g} mm, the "
                                          f"best solver's {best:.4g} mm", s.base_from_cam, s.flange_from_board,
                                          s.overall_mm, outlier=True)
@@ -329,8 +329,9 @@ def _solve_once(F: NDArray[np.float64], C: NDArray[np.float64], observed: NDArra
     if not healthy:
         reasons = "; ".join(f"{s.name}: {s.reason}" for s in found.values())
         raise InvalidInputError(f"every hand-eye solver failed ({reasons})")
-    best = min(healthy, key=lambda s: s.overall_mm)  # type: ignore[arg-type, return-value]
-    problem = _Problem(F, P, observed, K, dist, best.base_from_cam, best.flange_from_board)  # type: ignore[arg-type]
+    best = min(healthy, key=lambda s: math.inf if s.overall_mm is None else s.overall_mm)
+    assert best.base_from_cam is not None and best.flange_from_board is not None  # an ok solver's result
+    problem = _Problem(F, P, observed, K, dist, best.base_from_cam, best.flange_from_board)
     try:
         res = _refine(problem)
     except (ValueError, np.linalg.LinAlgError) as exc:  # e.g. a corner behind the camera at the start
@@ -433,8 +434,8 @@ def solve_hand_eye(
         sd_rot = math.degrees(math.sqrt(jack * float(np.sum((rv - rv.mean(axis=0)) ** 2))))
         sd_t = np.sqrt(jack * np.sum((tv - tv.mean(axis=0)) ** 2, axis=0))
 
-    healthy = [s.base_from_cam for s in found.values() if s.ok and not s.outlier]
-    s_deg, s_mm = _spread(healthy) if len(healthy) >= 2 else (None, None)  # type: ignore[arg-type]
+    healthy = [s.base_from_cam for s in found.values() if s.ok and not s.outlier and s.base_from_cam is not None]
+    s_deg, s_mm = _spread(healthy) if len(healthy) >= 2 else (None, None)
     o_deg = o_mm = None
     if shuffles > 0:
         rng = np.random.default_rng(seed)
@@ -447,8 +448,9 @@ def solve_hand_eye(
             if not redo.ok or redo.base_from_cam is None:
                 continue
             start_B = found[start].base_from_cam
-            o_deg = max(o_deg, rotation_angle_deg(redo.base_from_cam[:3, :3], start_B[:3, :3]))  # type: ignore[index]
-            o_mm = max(o_mm, float(np.linalg.norm(redo.base_from_cam[:3, 3] - start_B[:3, 3])))  # type: ignore[index]
+            assert start_B is not None  # the start is a healthy solver
+            o_deg = max(o_deg, rotation_angle_deg(redo.base_from_cam[:3, :3], start_B[:3, :3]))
+            o_mm = max(o_mm, float(np.linalg.norm(redo.base_from_cam[:3, 3] - start_B[:3, 3])))
     diversity, axis_spread = _diversity(F[:, :3, :3])
 
     failed = [s.name for s in found.values() if not s.ok]

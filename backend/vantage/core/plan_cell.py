@@ -186,7 +186,8 @@ def _aimed(scenario: Scenario, position: np.ndarray) -> np.ndarray:
     rail = scenario.rail
     if rail.aim == "point":
         return geometry.look_at(position, rail.aim_point_mm)
-    a, b, g = np.radians(rail.fixed_rzyx_deg)  # type: ignore[arg-type]
+    assert rail.fixed_rzyx_deg is not None  # required with aim 'fixed' (scenario validation)
+    a, b, g = np.radians(rail.fixed_rzyx_deg)
     return geometry.rigid(matrix_from_zyx(a, b, g), position)
 
 
@@ -197,7 +198,8 @@ def _aimed_many(scenario: Scenario, positions: np.ndarray) -> tuple[np.ndarray, 
     T = np.tile(np.eye(4), (len(positions), 1, 1))
     T[:, :3, 3] = positions
     if rail.aim != "point":
-        a, b, g = np.radians(rail.fixed_rzyx_deg)  # type: ignore[arg-type]
+        assert rail.fixed_rzyx_deg is not None  # required with aim 'fixed' (scenario validation)
+        a, b, g = np.radians(rail.fixed_rzyx_deg)
         T[:, :3, :3] = matrix_from_zyx(a, b, g)
         return T, []
     z = np.asarray(rail.aim_point_mm, dtype=np.float64) - positions

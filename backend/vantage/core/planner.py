@@ -348,7 +348,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         out["message"] = "no candidates to plan"
         return out
     if usable:
-        ranked = sorted(usable, key=lambda p: p.overall_mm)  # type: ignore[arg-type, return-value]
+        ranked = sorted(usable, key=lambda p: math.inf if p.overall_mm is None else p.overall_mm)
         best = ranked[0]
         entry = best.to_dict()
         reason = (f"least predicted overall error of {len(usable)} usable candidate"
@@ -359,7 +359,8 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
             second = ranked[1]
             reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
                        + (" — within that spread, so the two are not told apart by one measurement"
-                          if second.overall_mm <= best.overall_p90_mm else ""))  # type: ignore[operator]
+                          if second.overall_mm is not None and best.overall_p90_mm is not None
+                          and second.overall_mm <= best.overall_p90_mm else ""))
         entry["reason"] = reason
         out["best"] = entry
     else:

@@ -297,7 +297,8 @@ def predict_locations(
             f = two_point_f(ref.dY_mm, other.dY_mm, other.d_mm - ref.d_mm)
             method = "two_point"
         else:
-            f = _finite("f_mm_per_mm", f_mm_per_mm)  # type: ignore[arg-type]
+            assert f_mm_per_mm is not None  # exactly one way to get f, checked above
+            f = _finite("f_mm_per_mm", f_mm_per_mm)
             method = "given_f"
         d0 = zero_crossing_d(dY_ref, f)
         pred = predict_dY(dY_ref, f, d_rel)

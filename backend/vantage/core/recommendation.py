@@ -108,10 +108,10 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
     except VantageError as exc:
         notes.append(f"bracket: {exc}")
     if len(rows) >= 3:
-        sig = [r.sigma_mm for r in rows]
+        sig = [r.sigma_mm for r in rows if r.sigma_mm is not None]
         try:
-            if all(s is not None and s > 0 for s in sig):
-                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)  # type: ignore[arg-type]
+            if len(sig) == len(rows) and all(s > 0 for s in sig):
+                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)
                 out["weighted_lsq"] = {"d_mm": w.d0_mm, "interval_mm": w.d0_interval_mm(), "weighted": True,
                                        "f_mm_per_mm": w.f_mm_per_mm, "chi2": w.chi2, "dof": w.dof, "scale": w.scale}
             else:  # no σ(ΔY) stored: the ordinary line, its interval from the scatter
@@ -177,13 +177,13 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
                        f"{(basis or 'weighted_lsq').replace('_', ' ')} estimate is used.")
     measured = [x for x in locs if x.error_mm is not None]
     if len(measured) >= 2:
-        best = min(measured, key=lambda x: x.error_mm)  # type: ignore[arg-type, return-value]
+        best = min(measured, key=lambda x: math.inf if x.error_mm is None else x.error_mm)
         least_dy = min(measured, key=lambda x: abs(x.dY_mm))
         if best.label != least_dy.label:
-            diff = float(least_dy.error_mm - best.error_mm)  # type: ignore[operator]
-            s = [x.error_sigma_mm for x in (best, least_dy)]
-            if all(v is not None for v in s):
-                comb = math.hypot(*s)  # type: ignore[arg-type]
+            diff = float((least_dy.error_mm or 0.0) - (best.error_mm or 0.0))  # both measured
+            s = [x.error_sigma_mm for x in (best, least_dy) if x.error_sigma_mm is not None]
+            if len(s) == 2:
+                comb = math.hypot(*s)
                 noise = ("the difference is within the noise" if diff <= NOISE_SIGMAS * comb else
                          f"the difference is {diff / comb:.1f}σ, larger than the noise: the ΔY rule does not hold "
                          "here; check the measured errors before mounting")

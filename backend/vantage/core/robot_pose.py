@@ -135,7 +135,7 @@ def _quat_from_matrix(m: NDArray[np.float64]) -> tuple[float, float, float, floa
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
     sign = -1.0 if q[0] < 0 else 1.0
-    return tuple(float(sign * c) for c in q)  # type: ignore[return-value]
+    return float(sign * q[0]), float(sign * q[1]), float(sign * q[2]), float(sign * q[3])
 
 
 @dataclass(frozen=True)

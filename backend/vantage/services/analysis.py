@@ -301,7 +301,7 @@ def centres_by_stop(board: Board, views: Sequence[ViewOutcome]) -> dict[str, np.
 
 
 def register_location(
-    board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray], method: str = "svd",
+    board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray], method: reg_core.Method = "svd",
 ) -> reg_core.Registration | None:
     """tracker_from_cam of one location from the board centres of the stops the tracker also measured.
 
@@ -314,7 +314,7 @@ def register_location(
         return None
     c = np.array([centres[s] for s in shared])
     p = np.array([tracker[s] for s in shared])
-    return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)  # type: ignore[arg-type]
+    return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)
 
 
 def error_sigma(board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray],
@@ -347,7 +347,7 @@ def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registratio
 
 def averaging_study(
     board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
-    levels: Sequence[int] = AVERAGING_LEVELS, method: str = "svd", workers: int = 1,
+    levels: Sequence[int] = AVERAGING_LEVELS, method: reg_core.Method = "svd", workers: int = 1,
 ) -> Any:
     """The frame-averaging study of one location (see vantage.core.averaging.study); `workers` threads
     detect a stop's N-averages concurrently (VANTAGE_WORKERS: OpenCV releases the GIL)."""
@@ -369,7 +369,7 @@ def filters_of(options: Mapping[str, Any]) -> tuple[filt.FilterSpec, ...]:
 
 def filter_study(
     board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
-    candidates: Sequence[filt.FilterSpec] = filt.DEFAULT_FILTERS, method: str = "svd", workers: int = 1,
+    candidates: Sequence[filt.FilterSpec] = filt.DEFAULT_FILTERS, method: reg_core.Method = "svd", workers: int = 1,
 ) -> filt.FilterStudy:
     """The filter study of one location (see vantage.core.filters) on its bursts, read one stop at a time;
     the detection error is against the tracker readings when there are any."""

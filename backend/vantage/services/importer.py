@@ -31,6 +31,7 @@ from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.filters import DEFAULT_FILTERS, FilterSpec
 from vantage.core.formats import detect_format, read_file_board, read_model
+from vantage.core.registration import Method
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import ConflictError, InvalidInputError
@@ -189,7 +190,7 @@ def _robot(folder: SessionFolder, ready: Ready = _on_disk) -> RobotPoses | None:
 class AnalysisOptions:
     detector: str
     options: CalibrationOptions
-    registration: str
+    registration: Method
     filters: tuple[FilterSpec, ...] = DEFAULT_FILTERS
     #: `analysis.intrinsics` (vantage.services.intrinsics); sessions stored before it were per_location.
     intrinsics: str = "per_location"

@@ -98,7 +98,8 @@ def world_from_cam_at(rail: RailSpec, d_mm: float) -> Mat4:
     position = np.asarray(rail.start_mm, dtype=np.float64) + d_mm * direction / np.linalg.norm(direction)
     if rail.aim == "point":
         return look_at(position, rail.aim_point_mm)
-    a, b, g = np.radians(rail.fixed_rzyx_deg)  # type: ignore[arg-type]
+    assert rail.fixed_rzyx_deg is not None  # required with aim 'fixed' (scenario validation)
+    a, b, g = np.radians(rail.fixed_rzyx_deg)
     return rigid(matrix_from_zyx(a, b, g), position)
 
 
