@@ -45,8 +45,8 @@ from vantage.core.calibration import (
     calibrate,
     calibrate_detections,
 )
-from vantage.core.camera_model import DIST_LENGTH
-from vantage.core.detection import DETECTORS, Detection, canonical_order, detect_file, read_image
+from vantage.core.camera_model import DIST_LENGTH, DistortionModel
+from vantage.core.detection import DETECTORS, Detection, Detector, canonical_order, detect_file, read_image
 from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError, VantageError
@@ -234,11 +234,12 @@ def _help_epilog() -> str:
 @click.option("--resample", type=click.IntRange(min=0), default=resampling.DEFAULT_GROUPS, show_default=True,
               help="Jackknife groups (leave-one-group-out re-solves) for std_resampled; 0 disables.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None, dist_model: str,
-                  detector: str, fix_aspect_ratio: bool, fix_principal_point: bool, zero_tangential: bool,
-                  exclude: tuple[str, ...], correspondences: Path | None, resample: int, as_json: bool) -> None:
+def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None,
+                  dist_model: DistortionModel, detector: Detector, fix_aspect_ratio: bool, fix_principal_point: bool,
+                  zero_tangential: bool, exclude: tuple[str, ...], correspondences: Path | None, resample: int,
+                  as_json: bool) -> None:
     """Calibrate a camera (Zhang, OpenCV) from chessboard IMAGES, or from --correspondences FILE.json."""
-    options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,  # type: ignore[arg-type]
+    options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,
                                  fix_principal_point=fix_principal_point, zero_tangential=zero_tangential)
     not_found: list[Detection] = []
     notes: list[str] = []
@@ -260,7 +261,7 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
             # Excluded images are never read: an excluded odd one cannot trip the image-size check.
             excl = sorted(match_excluded(exclude, [p.name for p in images], "image"))
             images = tuple(p for p in images if _view_name(p) not in set(excl))
-            detections = [detect_file(p, board, detector=detector) for p in images]  # type: ignore[arg-type]
+            detections = [detect_file(p, board, detector=detector) for p in images]
             unreadable = [d for d in detections if d.reason == "unreadable"]
             if unreadable:
                 raise click.ClickException(unreadable[0].message)

@@ -10,6 +10,7 @@ To add a command, add one line to `COMMANDS` (or `DB_COMMANDS`): name → ("modu
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 import click
 
@@ -41,8 +42,8 @@ DB_COMMANDS: dict[str, tuple[str, str]] = {
 class LazyGroup(click.Group):
     """A click group whose commands in `lazy` are imported when first used (their own help included)."""
 
-    def __init__(self, *args: object, lazy: dict[str, tuple[str, str]], **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, *args: Any, lazy: dict[str, tuple[str, str]], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
         self.lazy = lazy
 
     def list_commands(self, ctx: click.Context) -> list[str]:

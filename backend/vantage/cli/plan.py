@@ -67,6 +67,7 @@ def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, averagin
 
             out = plan_cell(load_cell(cell_file), seed)
         else:
+            assert session_id is not None  # one of the two, checked above
             from vantage.services.plan import plan_session
             from vantage.settings import get_settings
             from vantage.store.db import make_engine, make_session_factory
@@ -74,7 +75,7 @@ def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, averagin
             engine = make_engine(get_settings().resolved_database_url)
             try:
                 with make_session_factory(engine)() as db:
-                    out = plan_session(db, session_id, averaging_n=averaging_n)  # type: ignore[arg-type]
+                    out = plan_session(db, session_id, averaging_n=averaging_n)
             finally:
                 engine.dispose()
         if rrd_path is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from vantage.core.registration import Registration, match_stops, register
+from vantage.core.registration import Method, Registration, match_stops, register
 from vantage.core.tables import read_points
 from vantage.errors import VantageError
 
@@ -68,7 +68,7 @@ def _table(reg: Registration) -> str:
               help="For (nearly) collinear stops, return a flagged fit whose rotation about the line is arbitrary.")
 @click.option("--no-unit-check", is_flag=True, help="Do not reject values that look like metres.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def register_cmd(camera_csv: Path, tracker_csv: Path, method: str, allow_degenerate: bool, no_unit_check: bool,
+def register_cmd(camera_csv: Path, tracker_csv: Path, method: Method, allow_degenerate: bool, no_unit_check: bool,
                  as_json: bool) -> None:
     """Fit tracker_from_cam from board centres (CAMERA_CSV, camera frame) to tracker readings (TRACKER_CSV).
 
@@ -81,7 +81,7 @@ def register_cmd(camera_csv: Path, tracker_csv: Path, method: str, allow_degener
             stops, c, p = match_stops(cam.stops, cam.points_mm, trk.stops, trk.points_mm)
         except VantageError as exc:
             raise type(exc)(f"{cam.source} vs {trk.source}: {exc}") from exc
-        reg = register(c, p, stops, method=method, allow_degenerate=allow_degenerate)  # type: ignore[arg-type]
+        reg = register(c, p, stops, method=method, allow_degenerate=allow_degenerate)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
     click.echo(json.dumps(registration_json(reg), indent=2) if as_json else _table(reg))

@@ -21,7 +21,7 @@ from vantage.core import resampling
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel, DistortionModel, ViewPose
-from vantage.core.detection import Detection, detect_corners, read_image
+from vantage.core.detection import Detection, Detector, detect_corners, read_image
 from vantage.core.detection_notes import board_size_hint, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError
@@ -59,7 +59,7 @@ def board_from_manifest(b: Any) -> Board:
 
 
 def detect_many(
-    images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 1,
+    images: dict[tuple[str, str], Path], board: Board, *, detector: Detector = "classic", workers: int = 1,
     max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
     ready: Callable[[Path], Path] | None = None,
 ) -> dict[tuple[str, str], Detection]:

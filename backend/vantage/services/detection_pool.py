@@ -24,12 +24,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from vantage.core.board import Board
-from vantage.core.detection import Detection, detect_file
+from vantage.core.detection import Detection, Detector, detect_file
 from vantage.errors import InvalidInputError
 from vantage.store.files import image_dimensions
 
 
-def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) -> Detection:
+def detect_image_file(path: Path, board: Board, detector: Detector, max_pixels: int) -> Detection:
     """Detect `board` in one image file, refusing (as data) files that are not images or are too large."""
     try:
         w, h = image_dimensions(path)
@@ -39,7 +39,7 @@ def detect_image_file(path: Path, board: Board, detector: str, max_pixels: int) 
         return Detection(path.name, (0, 0), reason="unreadable",
                          message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
                                  "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
-    return detect_file(path, board, detector=detector)  # type: ignore[arg-type]
+    return detect_file(path, board, detector=detector)
 
 
 #: How often a worker checks on its parent where the kernel has no pidfd (Linux < 5.3), s.
@@ -76,7 +76,7 @@ def _worker_init(parent_pid: int) -> None:
     cv2.setNumThreads(1)  # one process per core; OpenCV threads would oversubscribe
 
 
-def detect_task(path: str, board: Board, detector: str, max_pixels: int) -> Detection:
+def detect_task(path: str, board: Board, detector: Detector, max_pixels: int) -> Detection:
     """The picklable pool task: `detect_image_file` on a path given as text."""
     return detect_image_file(Path(path), board, detector, max_pixels)
 

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
+from vantage.core.detection import Detector
 from vantage.core.filters import DEFAULT_FILTERS, FilterSpec
 from vantage.core.formats import detect_format, read_file_board, read_model
 from vantage.core.registration import Method
@@ -188,7 +189,7 @@ def _robot(folder: SessionFolder, ready: Ready = _on_disk) -> RobotPoses | None:
 
 @dataclass(frozen=True)
 class AnalysisOptions:
-    detector: str
+    detector: Detector
     options: CalibrationOptions
     registration: Method
     filters: tuple[FilterSpec, ...] = DEFAULT_FILTERS

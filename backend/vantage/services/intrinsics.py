@@ -158,7 +158,8 @@ def _repose(board: Board, outcome: LocationOutcome, shared: SharedModel, poses: 
     rms = float(np.sqrt(np.mean([float(np.mean(np.sum(np.asarray(v.residuals_px) ** 2, axis=1))) for v in used])))
     outcome.model = CameraModel(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist=m.dist.copy(), dist_model=m.dist_model,
                                 image_size=m.image_size, skew=m.skew, rms_px=rms,
-                                views=[ViewPose(v.stop, v.rvec, v.tvec_mm, v.rms_px) for v in used])  # type: ignore[arg-type]
+                                views=[ViewPose(v.stop, v.rvec, v.tvec_mm, v.rms_px) for v in used
+                                       if v.rvec is not None and v.tvec_mm is not None])
     outcome.std = dict(shared.std)
     outcome.dy_sum_mm, outcome.dy_mean_mm, outcome.n_views = displacement_of(board, outcome.views)
 
@@ -178,7 +179,8 @@ def _dy_sigma(board: Board, outcome: LocationOutcome, shared: SharedModel | None
 
 def _shared_verdict(o: Any, shared: SharedModel) -> dict[str, Any]:
     """The shared model's verdict for location `o`, keeping the location's own detection notes."""
-    return verdict_dict(shared.result, (o.verdict or {}).get("notes", ()),  # type: ignore[arg-type]
+    assert shared.result is not None  # a model calibrated from images, which the verdict is of
+    return verdict_dict(shared.result, (o.verdict or {}).get("notes", ()),
                         std_resampled=shared.replicates.std if shared.replicates else None)
 
 

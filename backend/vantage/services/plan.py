@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
-from vantage.core.camera_model import CameraModel
+from vantage.core.camera_model import CameraModel, DistortionModel
 from vantage.core.plan_cell import cell_from_dict, plan_cell
 from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
@@ -43,7 +43,8 @@ def _measured(loc: CameraLocation) -> MeasuredLocation:
     residuals = [np.asarray(v.residuals_px, dtype=np.float64) for v in used if v.residuals_px]
     return MeasuredLocation(
         label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference,
-        cam_from_board={v.stop_id: _pose(v.rvec, v.tvec_mm) for v in used},  # type: ignore[arg-type]
+        cam_from_board={v.stop_id: _pose(v.rvec, v.tvec_mm) for v in used
+                        if v.rvec is not None and v.tvec_mm is not None},
         tracker_from_cam=tracker_from_cam, overall_error_mm=loc.overall_error_mm, dY_mean_mm=loc.delta_y_mean_mm,
         residual_sq_px2=float(sum(np.sum(r**2) for r in residuals)), n_corners=sum(len(r) for r in residuals))
 
@@ -58,7 +59,8 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[
     cal = reference.calibration
     assert cal is not None
     model = CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, dist=np.asarray(cal.dist, dtype=np.float64),
-                        dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height),  # type: ignore[arg-type]
+                        dist_model=cast(DistortionModel, cal.dist_model),  # stored by the import, which checked it
+                        image_size=(cal.image_width, cal.image_height),
                         skew=cal.skew)
     b = session.board_spec
     board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,

@@ -360,9 +360,10 @@ async def sweep_stalled(app: procrastinate.App, runtime: WorkerRuntime) -> dict[
     """Requeue the tasks of lost workers, or fail them after their last run; returns the task ids
     {"retried": [...], "failed": [...]} (empty while another worker sweeps)."""
     out: dict[str, list[int]] = {"retried": [], "failed": []}
-    async with app.connector.pool.connection() as conn:  # type: ignore[attr-defined]
+    assert isinstance(app.connector, procrastinate.PsycopgConnector)  # the queue's (queue.make_app)
+    async with app.connector.pool.connection() as conn:
         got = await (await conn.execute("SELECT pg_try_advisory_lock(%s)", (_SWEEP_LOCK,))).fetchone()
-        if not got[0]:
+        if got is None or not got[0]:
             return out
         try:
             stalled = await app.job_manager.get_stalled_jobs(
