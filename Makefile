@@ -55,4 +55,4 @@ lint: setup ## ruff over the code, then mypy (strict on the core; settings in py
 	$(UV) run --frozen mypy
 
 clean: ## Remove the venv, tools and data folder
-	rm -rf .venv .tools var
+	rm -rf .venv .tools var .mypy_cache

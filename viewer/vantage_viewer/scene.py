@@ -103,7 +103,7 @@ def stop_sequence(stops: Sequence[str]) -> dict[str, int]:
     """`stop_index` of stop ids given in natural order (see there)."""
     numbers = [int(s) if s.isascii() and s.isdigit() and len(s) <= 9 else None for s in stops]
     if stops and None not in numbers and len(set(numbers)) == len(numbers):
-        return {s: n for s, n in zip(stops, numbers, strict=True)}  # type: ignore[misc]
+        return {s: n for s, n in zip(stops, numbers, strict=True) if n is not None}
     return {s: i + 1 for i, s in enumerate(stops)}
 
 
