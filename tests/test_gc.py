@@ -147,12 +147,13 @@ def test_collection_is_refused_while_a_job_is_queued(client, db_factory, migrate
     assert client.delete(f"/api/v1/sessions/{b.session_id}").status_code == 204
     assert _store_state(data_dir) == before
     n_rows = _n_images(db_factory)
-    with pytest.raises(ConflictError, match=f"job {job_id} \\(import of session {a.session_id}.*is queued"):
+    with pytest.raises(ConflictError, match=f"session {a.session_id} has a queued job {job_id} \\(import, pid "):
         collect_garbage(db_factory, data_dir, dry_run=True)
     assert collect_quietly(db_factory, data_dir) is None
     result = CliRunner().invoke(cli, ["db", "gc"])
     assert result.exit_code == 1
-    assert f"garbage collection refused: job {job_id}" in result.output and "try again" in result.output
+    assert f"garbage collection refused: session {a.session_id} has a queued job {job_id}" in result.output
+    assert "wait for it to finish" in result.output
     assert _store_state(data_dir) == before and _n_images(db_factory) == n_rows
     # Once the job has ended, the next collection takes B's own images.
     with db_factory() as db, db.begin():

@@ -9,9 +9,10 @@ from vantage.core.formats import FORMATS, detect_format, read_file_board, read_m
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
+from vantage.services.jobs import ensure_no_active_job
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import tracker_points
-from vantage.services.sessions import active_job, get_session
+from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
 
@@ -62,9 +63,7 @@ def add_location_from_calibration(
     """A new location from an imported calibration file with per-view extrinsics (ΔY and registration
     are computed from those extrinsics)."""
     session = get_session(db, session_id)
-    job = active_job(db, session_id)
-    if job is not None:
-        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    ensure_no_active_job(db, session_id)
     if not LABEL_RE.fullmatch(label):
         raise InvalidInputError(f"location label {label!r}: use 1-64 letters, digits, '_', '-' or '.'")
     if any(loc.label == label for loc in session.locations):

@@ -36,9 +36,10 @@ from sqlalchemy import Select, delete, exists, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConflictError
+from vantage.services.jobs import ensure_no_active_job
 from vantage.services.sessions import delete_unused_specs
 from vantage.store.files import ImageStore, Swept, store_lock
-from vantage.store.models import BurstFrame, Image, Job, JobStatus, View
+from vantage.store.models import BurstFrame, Image, View
 
 log = logging.getLogger(__name__)
 
@@ -74,19 +75,6 @@ def _lock_out_new_jobs(db: Session) -> None:
         db.connection().exec_driver_sql("BEGIN IMMEDIATE")
     elif dialect == "postgresql":  # conflicts with the row lock every INSERT/UPDATE of job takes
         db.execute(text("LOCK TABLE job IN SHARE ROW EXCLUSIVE MODE"))
-
-
-def _refuse_if_a_job_is_active(db: Session) -> None:
-    job = db.scalars(select(Job).where(Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))
-                     .order_by(Job.created_at)).first()
-    if job is not None:
-        owner = job.params or {}
-        raise ConflictError(
-            f"job {job.id} ({job.kind} of session {job.session_id}, pid {owner.get('owner_pid', '?')} on "
-            f"{owner.get('owner_host', '?')}) is {job.status.value}: nothing is collected while an import or "
-            "extension is queued or running; try again when it has finished (a job a stopped server left "
-            "behind is marked failed when `vantage serve` starts)"
-        )
 
 
 def _unreferenced() -> Select[tuple[int]]:
@@ -143,7 +131,7 @@ def collect_garbage(factory: sessionmaker[Session], data_dir: Path, *, dry_run: 
     with store_lock(data_dir, exclusive=True, blocking=False):
         with factory() as db, db.begin():
             _lock_out_new_jobs(db)
-            _refuse_if_a_job_is_active(db)
+            ensure_no_active_job(db)  # of any session
             ids = list(db.scalars(_unreferenced()).all())
             for k in range(0, len(ids), _BATCH):
                 db.execute(delete(Image).where(Image.id.in_(ids[k:k + _BATCH])))

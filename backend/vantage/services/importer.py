@@ -33,13 +33,13 @@ from vantage.core.filters import DEFAULT_FILTERS, FilterSpec
 from vantage.core.formats import detect_format, read_file_board, read_model
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
-from vantage.errors import ConflictError, InvalidInputError
+from vantage.errors import InvalidInputError
 from vantage.services import analysis, cleanup, resolve
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.archive import ZipExtraction, ZipLimits, extract_session_zip, extract_skeleton, inspect_zip
 from vantage.services.calibrations import MAX_CALIBRATION_BYTES
-from vantage.services.jobs import JobRunner, Progress, fail_interrupted_jobs, job_owner
+from vantage.services.jobs import JobRunner, Progress, ensure_no_active_job, fail_interrupted_jobs, job_owner
 from vantage.services.manifest import (
     MANIFEST_NAME,
     LocationFiles,
@@ -50,7 +50,7 @@ from vantage.services.manifest import (
     scan_extension,
     scan_folder,
 )
-from vantage.services.sessions import active_job, create_session_rows, delete_session_rows, get_session
+from vantage.services.sessions import create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, StoredFile, store_lock
 from vantage.store.models import (
@@ -524,9 +524,7 @@ def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: in
     session = get_session(db, session_id)
     labels = {loc.label for loc in session.locations}
     check_layout(settings, zip_path, limits, lambda root: scan_extension(root, labels, session.robot_rotation))
-    job = active_job(db, session_id)
-    if job is not None:
-        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    ensure_no_active_job(db, session_id)
     job = Job(kind="extend", session_id=session.id, step="queued", params={"zip": zip_path.name, **job_owner()})
     db.add(job)
     db.flush()

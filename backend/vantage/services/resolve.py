@@ -11,11 +11,11 @@ from sqlalchemy.orm import Session
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
-from vantage.errors import ConflictError, InvalidInputError
+from vantage.errors import InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
-from vantage.services.sessions import active_job
+from vantage.services.jobs import ensure_no_active_job
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation
 from vantage.store.models import Session as SessionRow
@@ -29,10 +29,7 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
     """Calibrate `location` again without the stops in `exclude`; update ΔY, the registration and (its
     poses depend on the calibration) the averaging study, whose burst frames are read from the store
     under `data_dir`. Refused while a job of the session runs (it would overwrite this result)."""
-    job = active_job(db, location.session_id)
-    if job is not None:
-        raise ConflictError(f"session {location.session_id} has a {job.status.value} job {job.id}; "
-                            "wait for it to finish")
+    ensure_no_active_job(db, location.session_id)
     cal = location.calibration
     if cal is None or cal.source != CalibrationSource.IMAGES:
         raise InvalidInputError(

@@ -5,7 +5,8 @@ from __future__ import annotations
 from sqlalchemy import delete, exists, select
 from sqlalchemy.orm import Session, selectinload
 
-from vantage.errors import ConflictError, NotFoundError
+from vantage.errors import NotFoundError
+from vantage.services.jobs import ensure_no_active_job
 from vantage.services.manifest import Manifest
 from vantage.store.models import (
     BoardSpec,
@@ -13,7 +14,6 @@ from vantage.store.models import (
     CameraLocation,
     EdgePairing,
     Job,
-    JobStatus,
     SessionStatus,
 )
 from vantage.store.models import Session as SessionRow
@@ -43,24 +43,21 @@ def get_location(db: Session, session_id: int, label: str) -> CameraLocation:
     raise NotFoundError(f"session {session_id} has no location {label!r} (it has {labels})")
 
 
-def active_job(db: Session, session_id: int) -> Job | None:
-    return db.scalars(
-        select(Job).where(Job.session_id == session_id, Job.status.in_([JobStatus.QUEUED, JobStatus.RUNNING]))
-    ).first()
-
-
 def delete_session(db: Session, session_id: int) -> None:
     """Delete a ready session and everything under it; refused while one of its jobs runs (a job on the
     task queue that no worker has taken yet is removed from the queue instead)."""
     session = get_session(db, session_id, allow_importing=True)
-    job = active_job(db, session_id)
-    if job is not None and (job.params or {}).get("queue"):
-        from vantage.services.queue import cancel_queued  # procrastinate only for jobs on its queue
-
-        job = None if cancel_queued(db, job) else job  # queued, not taken by a worker yet: removed
-    if job is not None:
-        raise ConflictError(f"session {session_id} has a {job.status.value} job {job.id}; wait for it to finish")
+    ensure_no_active_job(db, session_id, dispose=lambda job: _taken_off_the_queue(db, job))
     delete_session_rows(db, session)
+
+
+def _taken_off_the_queue(db: Session, job: Job) -> bool:
+    """True when `job` was on the task queue with no worker on it yet, and is now removed from it."""
+    if not (job.params or {}).get("queue"):
+        return False
+    from vantage.services.queue import cancel_queued  # procrastinate only for jobs on its queue
+
+    return cancel_queued(db, job)
 
 
 def delete_session_rows(db: Session, session: SessionRow) -> None:
