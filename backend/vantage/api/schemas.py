@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import unicodedata
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler, field_validator
+from pydantic.json_schema import JsonSchemaValue
+
+from vantage.core.formats import FORMATS, get_format
 
 
 class ImportAccepted(BaseModel):
@@ -148,3 +151,20 @@ class ExcludeIn(BaseModel):
 
 
 Report = dict[str, Any]
+
+
+def _registered_format(name: str) -> str:
+    get_format(name)  # InvalidInputError (a ValueError: a 422 naming the registered formats) otherwise
+    return name
+
+
+#: A camera-model format's name: any format in the registry (`vantage.core.formats.registry`), checked
+#: when the request arrives; the schema lists those registered when the OpenAPI document is built.
+class _RegisteredFormats:
+    """JSON-schema metadata: `enum` is the registry's formats at the time the schema is built."""
+
+    def __get_pydantic_json_schema__(self, core_schema: Any, handler: GetJsonSchemaHandler) -> JsonSchemaValue:
+        return {**handler(core_schema), "enum": list(FORMATS)}
+
+
+FormatName = Annotated[str, AfterValidator(_registered_format), _RegisteredFormats()]

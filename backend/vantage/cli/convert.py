@@ -7,15 +7,16 @@ from pathlib import Path
 
 import click
 
-from vantage.core.formats import FORMATS, LENGTH_UNITS, differences, read_model, write_model
+from vantage.cli.choices import FormatChoice
+from vantage.core.formats import LENGTH_UNITS, differences, read_model, variant_for, write_model
 from vantage.errors import InvalidInputError
 
 
 @click.command("convert")
 @click.argument("src", metavar="IN", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("dst", metavar="OUT", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--to", "to_fmt", type=click.Choice(FORMATS), required=True, help="Format of OUT.")
-@click.option("--from", "from_fmt", type=click.Choice(FORMATS), default=None,
+@click.option("--to", "to_fmt", type=FormatChoice(), required=True, help="Format of OUT.")
+@click.option("--from", "from_fmt", type=FormatChoice(), default=None,
               help="Format of IN (default: detected from the content).")
 @click.option("--length-unit", type=click.Choice(LENGTH_UNITS), default=None,
               help="Unit of IN's translations (default: MATLAB's WorldUnits, else mm). "
@@ -31,12 +32,12 @@ def convert(src: Path, dst: Path, to_fmt: str, from_fmt: str | None, length_unit
     OpenCV writes YAML, XML or JSON by OUT's suffix (.yml/.xml/.json), MATLAB JSON or CSV (.csv).
     """
     try:
-        model = read_model(src, from_fmt, length_unit=length_unit, camera=camera)  # type: ignore[arg-type]
+        model = read_model(src, from_fmt, length_unit=length_unit, camera=camera)
     except InvalidInputError as exc:
         raise click.ClickException(str(exc) if str(exc).startswith((str(src), src.name)) else f"{src}: {exc}") from None
     try:
-        text = write_model(model, to_fmt, length_unit=out_length_unit, kind=_kind(to_fmt, dst))  # type: ignore[arg-type]
-        lost = differences(model, read_model(text.encode(), to_fmt, filename=dst.name))  # type: ignore[arg-type]
+        text = write_model(model, to_fmt, length_unit=out_length_unit, kind=variant_for(to_fmt, dst))
+        lost = differences(model, read_model(text.encode(), to_fmt, filename=dst.name))
     except InvalidInputError as exc:
         raise click.ClickException(f"{dst}: {exc}") from None
     try:
@@ -67,11 +68,3 @@ def convert(src: Path, dst: Path, to_fmt: str, from_fmt: str | None, length_unit
     for name, value in rows:
         click.echo(f"  {name:<{width}}  {value}")
 
-
-def _kind(fmt: str, path: Path) -> str | None:
-    suffix = path.suffix.lower()
-    if fmt == "opencv":
-        return {".xml": "xml", ".json": "json"}.get(suffix, "yaml")
-    if fmt == "matlab":
-        return "csv" if suffix == ".csv" else "json"
-    return None

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import click
 
+from vantage.cli.choices import FormatChoice
 from vantage.errors import VantageError
 from vantage.settings import get_settings
 
@@ -136,7 +137,7 @@ def report_cmd(session_id: int, as_json: bool) -> None:
 @click.command("export")
 @click.argument("session_id", type=int)
 @click.argument("location", required=False)
-@click.option("--format", "fmt", type=click.Choice(["opencv", "matlab", "ros", "kalibr", "mrcal"]), default="opencv",
+@click.option("--format", "fmt", type=FormatChoice(), default="opencv",
               show_default=True, help="With LOCATION: the calibration format (conventions in docs/formats.md).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="File to write; required for a whole session (a zip). Default for LOCATION: standard output.")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from sqlalchemy.orm import Session
 
-from vantage.core.formats import FORMATS, detect_format, read_file_board, read_model, write_model
+from vantage.core.formats import detect_format, get_format, read_file_board, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
@@ -16,14 +16,6 @@ from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
 
-#: (media type, file extension) of each export format's default variant.
-EXPORT_TYPES = {
-    "opencv": ("application/x-yaml", "yml"), "matlab": ("application/json", "json"),
-    "ros": ("application/x-yaml", "yaml"), "kalibr": ("application/x-yaml", "yaml"),
-    "mrcal": ("text/plain", "cameramodel"),
-}
-
-
 model_of = analysis.stored_model
 #: Largest calibration file read (upload or `LOCx/calibration.*` of an import); real ones are kilobytes.
 MAX_CALIBRATION_BYTES = 8 << 20
@@ -31,17 +23,15 @@ MAX_CALIBRATION_BYTES = 8 << 20
 
 def export_location(db: Session, session_id: int, label: str, fmt: str) -> tuple[str, str, str]:
     """(text, media type, file name) of one location's calibration in format `fmt`."""
-    if fmt not in FORMATS:
-        raise InvalidInputError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    spec = get_format(fmt)
     session = get_session(db, session_id)
     location = next((loc for loc in session.locations if loc.label == label), None)
     if location is None:
         raise InvalidInputError(f"session {session_id} has no location {label!r}")
     board = analysis.board_from_spec(session.board_spec)
     model = model_of(location)
-    text = write_model(model, fmt, board=board if fmt == "opencv" else None)  # type: ignore[arg-type]
-    media, ext = EXPORT_TYPES[fmt]
-    return text, media, f"session{session_id}-{label}-{fmt}.{ext}"
+    text = write_model(model, fmt, board=board)
+    return text, spec.media_type, f"session{session_id}-{label}-{fmt}{spec.suffixes[0]}"
 
 
 def session_image_size(session: SessionRow) -> tuple[tuple[int, int] | None, str]:
@@ -71,11 +61,11 @@ def add_location_from_calibration(
     if not (np.isfinite(d_mm) and d_mm >= 0):
         raise InvalidInputError(f"d_mm must be a distance ≥ 0 mm from the reference, got {d_mm}")
     fmt = fmt or detect_format(data, filename)
-    model = read_model(data, fmt, length_unit=length_unit, filename=filename)  # type: ignore[arg-type]
+    model = read_model(data, fmt, length_unit=length_unit, filename=filename)
     board = analysis.board_from_spec(session.board_spec)
     size, source = session_image_size(session)
     try:
-        file_board = read_file_board(data, fmt, length_unit=length_unit)  # type: ignore[arg-type]
+        file_board = read_file_board(data, fmt, length_unit=length_unit)
     except InvalidInputError as exc:
         raise InvalidInputError(f"{filename}: {exc}") from None
     analysis.check_imported_calibration(label, filename, model, file_board, board, size, source)

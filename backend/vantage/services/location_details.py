@@ -96,7 +96,7 @@ def _export_formats(model: Any, board: Any) -> tuple[dict[str, Any], ...]:
     out = []
     for fmt in FORMATS:
         try:
-            text = write_model(model, fmt, board=board if fmt == "opencv" else None)
+            text = write_model(model, fmt, board=board)
         except InvalidInputError as exc:
             out.append({"format": fmt, "ok": False, "reason": str(exc), "loses": ()})
             continue

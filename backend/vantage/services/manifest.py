@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from vantage.core import formats
 from vantage.core.camera_model import MAX_IMAGE_SIDE_PX
 from vantage.core.filters import parse_filters
 from vantage.core.robot_pose import ROTATIONS, Rotation
@@ -33,7 +34,7 @@ ROBOT_NAME = "robot.csv"
 FORMAT_TAG = "vantage-session/1"
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 CALIBRATION_STEMS = ("calibration",)
-CALIBRATION_SUFFIXES = (".yml", ".yaml", ".json", ".xml", ".cameramodel", ".csv")
+CALIBRATION_SUFFIXES = formats.CALIBRATION_SUFFIXES  # of every registered camera-model format (live)
 LABEL_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 STOP_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 

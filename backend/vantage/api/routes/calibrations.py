@@ -9,21 +9,20 @@ from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep, SessionId
-from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
+from vantage.api.schemas import AUTH_ERRORS, FormatName, Report, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services import calibrations, report
 from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 
 router = APIRouter(prefix="/sessions/{session_id}/locations", tags=["calibrations"],
                    responses=error_responses(*AUTH_ERRORS, 404, 422))
-FormatQ = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
 
 
 @router.get("/{label}/calibration", summary="Download a location's calibration (with per-view extrinsics)",
             response_class=Response, responses={200: {"content": {
                 "text/plain": {}, "application/x-yaml": {}, "application/json": {}}}})
 def download_calibration(session_id: SessionId, label: str, db: SessionDep,
-                         format: Annotated[FormatQ, Query(description="target format")] = "opencv") -> Response:
+                         format: Annotated[FormatName, Query(description="target format")] = "opencv") -> Response:
     text, media, name = calibrations.export_location(db, session_id, label, format)
     return Response(text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
@@ -32,10 +31,10 @@ def download_calibration(session_id: SessionId, label: str, db: SessionDep,
              responses=error_responses(400, 409, 413))
 async def add_location(
     session_id: SessionId, db: SessionDep,
-    file: Annotated[UploadFile, File(description="OpenCV / MATLAB / ROS / Kalibr / mrcal camera model")],
+    file: Annotated[UploadFile, File(description="a camera model in one of the formats of `format`")],
     label: Annotated[str, Form(examples=["LOC7"])],
     d_mm: Annotated[float, Form(description="distance along the rail from the reference, mm")],
-    format: Annotated[FormatQ | None, Form(description="default: detected from the content")] = None,
+    format: Annotated[FormatName | None, Form(description="default: detected from the content")] = None,
     length_unit: Annotated[Literal["mm", "cm", "m"] | None, Form(description="unit of the file's translations")]
     = None,
     reference: Annotated[bool, Form()] = False,

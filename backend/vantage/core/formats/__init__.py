@@ -10,24 +10,136 @@ Lengths: Vantage models hold mm. A file's translations are in the file's unit: M
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
-from vantage.core.formats import _yaml, kalibr, matlab, mrcal, opencv, ros
+from vantage.core.formats import kalibr, matlab, mrcal, opencv, ros
 from vantage.core.formats._common import DEFAULT_LENGTH_UNIT, MM_PER_UNIT
+from vantage.core.formats.registry import (
+    BY_NAME,
+    CALIBRATION_SUFFIXES,
+    FALLBACK,
+    FORMATS,
+    NO,
+    SURE,
+    FileFormat,
+    Probe,
+    all_formats,
+    get_format,
+    register,
+)
 from vantage.errors import InvalidInputError
 
-Format = Literal["opencv", "matlab", "ros", "kalibr", "mrcal"]
-FORMATS: tuple[Format, ...] = ("opencv", "matlab", "ros", "kalibr", "mrcal")
+#: A registered format's name (`registry.format_names()`); checked against the registry, not by the type.
+Format = str
 LENGTH_UNITS: tuple[str, ...] = tuple(MM_PER_UNIT)
 
-__all__ = ["FORMATS", "LENGTH_UNITS", "Format", "detect_format", "differences", "read_file_board", "read_model",
-           "write_model"]
+__all__ = ["CALIBRATION_SUFFIXES", "FORMATS", "LENGTH_UNITS", "FileFormat", "Format", "detect_format",
+           "differences", "get_format", "read_file_board", "read_model", "variant_for", "write_model"]
+
+
+# --- the built-in formats (conventions in docs/formats.md and each module's docstring) ----------------------
+
+_MATLAB_KEYS = {"RadialDistortion", "IntrinsicMatrix", "K"}
+_MATLAB_CSV_FIRST = {"field", "K", "IntrinsicMatrix", "RadialDistortion", "ImageSize"}
+
+
+def _sniff_mrcal(p: Probe) -> int:
+    mrcal_key = "'lensmodel'" in p.body or "'lens_model'" in p.body  # lens_model: mrcal before 2.0
+    if p.filename.endswith(".cameramodel"):
+        return BY_NAME
+    return SURE if p.body.startswith("{") and mrcal_key else NO
+
+
+def _sniff_opencv(p: Probe) -> int:
+    if "!!opencv-matrix" in p.text or "<opencv_storage>" in p.text:
+        return SURE
+    if p.json is not None and ("camera_matrix" in p.json or "distortion_coefficients" in p.json):
+        return SURE  # FileStorage JSON: matrices are {"type_id": "opencv-matrix", ...}
+    return FALLBACK if p.head.startswith("%YAML") else NO
+
+
+def _sniff_matlab(p: Probe) -> int:
+    if p.json is not None and _MATLAB_KEYS & p.json.keys():
+        return SURE
+    first = p.first_line.split(",", 1)[0].strip()
+    return SURE if "," in p.first_line and first in _MATLAB_CSV_FIRST else NO
+
+
+def _sniff_ros(p: Probe) -> int:
+    data = p.yaml
+    if data is not None and "camera_matrix" in data and ("distortion_model" in data
+                                                          or "distortion_coefficients" in data):
+        return SURE  # ROS files without distortion_model are plumb_bob (camera_calibration_parsers)
+    return NO
+
+
+def _sniff_kalibr(p: Probe) -> int:
+    data = p.yaml
+    if data is not None and any(isinstance(data[c], dict) and "intrinsics" in data[c] for c in kalibr.cameras(data)):
+        return SURE
+    return NO
+
+
+def _read_matlab(text: str, *, length_unit: str | None, camera: str | None) -> CameraModel:
+    reader = matlab.read_json if text.lstrip().startswith("{") else matlab.read_csv
+    return reader(text, length_unit)
+
+
+def _write_opencv(model: CameraModel, *, variant: str | None, length_unit: str, board: Board | None,
+                  camera_name: str | None, **options: Any) -> str:
+    kind = variant or "yaml"
+    if kind not in ("yaml", "xml", "json"):
+        raise InvalidInputError(f"OpenCV file kind {kind!r} is not 'yaml', 'xml' or 'json'")
+    return opencv.write(model, kind, length_unit, board, **options)
+
+
+def _write_matlab(model: CameraModel, *, variant: str | None, length_unit: str, board: Board | None,
+                  camera_name: str | None, **options: Any) -> str:
+    if variant not in (None, "json", "csv"):
+        raise InvalidInputError(f"MATLAB file kind {variant!r} is not 'json' or 'csv'")
+    writer = matlab.write_csv if variant == "csv" else matlab.write_json
+    return writer(model, length_unit, **options)
+
+
+# Registration order is the order formats are listed in (and preferred in on equal sniffer answers).
+register(FileFormat(
+    "opencv", "OpenCV FileStorage (YAML, XML, JSON; calibration.cpp layout)",
+    read=lambda text, *, length_unit, camera: opencv.read(text, length_unit),
+    write=_write_opencv, sniff=_sniff_opencv, media_type="application/x-yaml",
+    suffixes=(".yml", ".yaml", ".xml", ".json"),
+    variants={".yml": "yaml", ".yaml": "yaml", ".xml": "xml", ".json": "json"},
+    cannot_carry="",  # every field of a Vantage model has one here
+    read_board=lambda text, length_unit: opencv.read_board(text, length_unit)))
+register(FileFormat(
+    "matlab", "MATLAB cameraParameters (JSON, CSV)", read=_read_matlab, write=_write_matlab, sniff=_sniff_matlab,
+    media_type="application/json", suffixes=(".json", ".csv"), variants={".json": "json", ".csv": "csv"},
+    cannot_carry="the rational terms k4 k5 k6; RMS; view names"))
+register(FileFormat(
+    "ros", "ROS camera_info YAML",
+    read=lambda text, *, length_unit, camera: ros.read(text),
+    write=lambda model, *, variant, length_unit, board, camera_name, **options: ros.write(model, camera_name),
+    sniff=_sniff_ros, media_type="application/x-yaml", suffixes=(".yaml", ".yml"),
+    cannot_carry="a distortion model smaller than its coefficient count; per-view extrinsics; RMS"))
+register(FileFormat(
+    "kalibr", "Kalibr camchain YAML",
+    read=lambda text, *, length_unit, camera: kalibr.read(text, camera),
+    write=lambda model, *, variant, length_unit, board, camera_name, **options: kalibr.write(model),
+    sniff=_sniff_kalibr, media_type="application/x-yaml", suffixes=(".yaml", ".yml"),
+    cannot_carry="skew; k3 and the rational terms; per-view extrinsics; RMS"))
+register(FileFormat(
+    "mrcal", "mrcal .cameramodel",
+    read=lambda text, *, length_unit, camera: mrcal.read(text),
+    write=lambda model, *, variant, length_unit, board, camera_name, **options: mrcal.write(model),
+    sniff=_sniff_mrcal, media_type="text/plain", suffixes=(".cameramodel",),
+    cannot_carry="skew; per-view extrinsics; RMS; view names"))
+
+
+# --- reading and writing through the registry ----------------------------------------------------------------
 
 
 def _text(data: str | bytes, where: str) -> str:
@@ -42,41 +154,18 @@ def _text(data: str | bytes, where: str) -> str:
 def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Format:
     """The format of a camera-model file from its content (`filename` only for `.cameramodel`).
 
-    Raises `InvalidInputError` naming the file when the content matches none of FORMATS.
+    The format whose sniffer answers strongest (`registry.SURE`...), of equal answers the one registered
+    first. Raises `InvalidInputError` naming the file when the content matches none of FORMATS.
     """
     name = filename or "the file"
-    text = _text(text_or_bytes, name)
-    head = text.lstrip()
-    body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#")).strip()
-    mrcal_key = "'lensmodel'" in body or "'lens_model'" in body  # lens_model: mrcal before 2.0
-    if (filename or "").lower().endswith(".cameramodel") or (body.startswith("{") and mrcal_key):
-        return "mrcal"
-    if "!!opencv-matrix" in text or "<opencv_storage>" in text:
-        return "opencv"
-    if head.startswith("{"):
-        try:
-            data = json.loads(head)
-        except json.JSONDecodeError:
-            data = None
-        if isinstance(data, dict):
-            if "camera_matrix" in data or "distortion_coefficients" in data:
-                return "opencv"  # FileStorage JSON: matrices are {"type_id": "opencv-matrix", ...}
-            if {"RadialDistortion", "IntrinsicMatrix", "K"} & data.keys():
-                return "matlab"
-    first = head.split("\n", 1)[0].split(",", 1)[0].strip()
-    if "," in head.split("\n", 1)[0] and first in {"field", "K", "IntrinsicMatrix", "RadialDistortion", "ImageSize"}:
-        return "matlab"
-    try:
-        data = _yaml.loads(text, name)
-    except InvalidInputError:
-        data = None
-    if isinstance(data, dict):
-        if "camera_matrix" in data and ("distortion_model" in data or "distortion_coefficients" in data):
-            return "ros"  # ROS files without distortion_model are plumb_bob (camera_calibration_parsers)
-        if any(isinstance(data[c], dict) and "intrinsics" in data[c] for c in kalibr.cameras(data)):
-            return "kalibr"
-    if head.startswith("%YAML"):
-        return "opencv"
+    probe = Probe(_text(text_or_bytes, name), filename)
+    best, answer = None, NO
+    for fmt in all_formats():
+        this = fmt.sniff(probe)
+        if this > answer:
+            best, answer = fmt.name, this
+    if best is not None:
+        return best
     raise InvalidInputError(
         f"{name}: could not tell its camera-model format from the content; expected one of "
         f"{', '.join(FORMATS)} (name it explicitly, e.g. --from opencv)"
@@ -107,43 +196,28 @@ def read_model(
     else:
         data = path_or_bytes
     text = _text(data, filename or "camera-model file")
-    fmt = fmt or detect_format(text, filename)
+    spec = get_format(fmt or detect_format(text, filename))
     if length_unit is not None and length_unit not in MM_PER_UNIT:
         raise InvalidInputError(f"length unit {length_unit!r} is not one of {list(MM_PER_UNIT)}")
     try:
-        if fmt == "opencv":
-            return opencv.read(text, length_unit)
-        if fmt == "matlab":
-            reader = matlab.read_json if text.lstrip().startswith("{") else matlab.read_csv
-            return reader(text, length_unit)
-        if fmt == "ros":
-            return ros.read(text)
-        if fmt == "kalibr":
-            return kalibr.read(text, camera)
-        if fmt == "mrcal":
-            return mrcal.read(text)
+        return spec.read(text, length_unit=length_unit, camera=camera)
     except InvalidInputError as exc:
         raise InvalidInputError(f"{filename}: {exc}" if filename else str(exc)) from None
-    raise InvalidInputError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
 
 
 def read_file_board(data: bytes, fmt: Format, *, length_unit: str | None = None) -> Board | None:
     """The calibration board a camera-model file states (OpenCV's `board_width`, `board_height`,
     `square_size` in `length_unit`, default mm), or None for a file or format without one."""
-    if fmt != "opencv":
+    spec = get_format(fmt)
+    if spec.read_board is None:
         return None
-    return opencv.read_board(_text(data, "OpenCV file"), length_unit)
+    return spec.read_board(_text(data, f"{spec.name} file"), length_unit)
 
 
-def _kind(fmt: Format, path: Path | None, kind: str | None) -> str | None:
-    if kind is not None or path is None:
-        return kind
-    suffix = path.suffix.lower()
-    if fmt == "opencv":
-        return {".xml": "xml", ".json": "json", ".yml": "yaml", ".yaml": "yaml"}.get(suffix, "yaml")
-    if fmt == "matlab":
-        return "csv" if suffix == ".csv" else "json"
-    return None
+def variant_for(fmt: Format, path: str | Path) -> str | None:
+    """The variant of format `fmt` a file named `path` gets by its suffix (OpenCV .xml → "xml"; None:
+    the format's default)."""
+    return get_format(fmt).variant_for(Path(path).suffix)
 
 
 def write_model(
@@ -161,28 +235,16 @@ def write_model(
 
     `length_unit` is the unit translations are written in (OpenCV, MATLAB). `kind` picks the
     variant — OpenCV "yaml"/"xml"/"json", MATLAB "json"/"csv" — and defaults from the path's suffix
-    (else YAML / JSON). `board` adds calibration.cpp's board fields to OpenCV files; `camera_name`
-    names the ROS camera (default: the model's own name, else "camera"; Kalibr: `cam0`). Raises
-    `InvalidInputError` when the model has something
+    (else YAML / JSON). `board` adds calibration.cpp's board fields to OpenCV files (formats without
+    board fields ignore it); `camera_name` names the ROS camera (default: the model's own name, else
+    "camera"; Kalibr: `cam0`). Raises `InvalidInputError` when the model has something
     the format cannot carry (a coefficient, skew), naming it, rather than dropping it.
     """
+    spec = get_format(fmt)
     out_path = Path(path) if path is not None else None
-    variant = _kind(fmt, out_path, kind)
-    if fmt == "opencv":
-        text = opencv.write(model, variant or "yaml", length_unit, board, **options)  # type: ignore[arg-type]
-    elif fmt == "matlab":
-        if variant not in (None, "json", "csv"):
-            raise InvalidInputError(f"MATLAB file kind {variant!r} is not 'json' or 'csv'")
-        writer = matlab.write_csv if variant == "csv" else matlab.write_json
-        text = writer(model, length_unit, **options)
-    elif fmt == "ros":
-        text = ros.write(model, camera_name)
-    elif fmt == "kalibr":
-        text = kalibr.write(model)
-    elif fmt == "mrcal":
-        text = mrcal.write(model)
-    else:
-        raise InvalidInputError(f"format {fmt!r} is not one of {', '.join(FORMATS)}")
+    variant = kind if kind is not None or out_path is None else spec.variant_for(out_path.suffix)
+    text = spec.write(model, variant=variant, length_unit=length_unit, board=board, camera_name=camera_name,
+                      **options)
     if out_path is not None:
         out_path.write_text(text)
     return text
