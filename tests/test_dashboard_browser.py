@@ -396,7 +396,7 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
     # The first column is the session id, the one the API and the CLI take.
     assert [int(r[0]) for r in rows] == [r["session_id"] for r in by_camera["rows"]]
 
-    errors = sorted(r["error_mm"] for r in by_camera["rows"])
+    errors = sorted(r["overall_error_mm"] for r in by_camera["rows"])
     limit = round((errors[0] + errors[1]) / 2, 4)  # keeps the best, drops the rest
     page.fill("#placement-filters input[name='max_error_mm']", str(limit))
     with page.expect_navigation():
@@ -423,13 +423,14 @@ def test_placements_filter_and_csv(uploaded: Uploaded, other_session: int, modul
 
     # Sorting by error, ascending, over everything (clear the filters): the API's order, rows without an error last.
     page.goto(f"{module_server.url}/placements")
-    page.select_option("#placement-filters select[name='sort']", "error_mm")
+    page.select_option("#placement-filters select[name='sort']", "overall_error_mm")
     page.select_option("#placement-filters select[name='desc']", "false")
     with page.expect_navigation():
         page.click("#filter-button")
-    expected = _api(module_server, "/api/v1/placements", sort="error_mm", desc="false")
+    expected = _api(module_server, "/api/v1/placements", sort="overall_error_mm", desc="false")
     shown = [(r[1], r[5].split()[0], _cell_number(r[8])) for r in _placement_rows(page)]
-    assert shown == [(r["session"], r["location"], None if r["error_mm"] is None else round(r["error_mm"], 3))
+    error = "overall_error_mm"
+    assert shown == [(r["session"], r["location"], None if r[error] is None else round(r[error], 3))
                      for r in expected["rows"]]
     errors_shown = [e for _, _, e in shown if e is not None]
     assert errors_shown == sorted(errors_shown) and len(errors_shown) == 4  # 3 uploaded + LOC1 of the stored one

@@ -9,6 +9,7 @@ from datetime import UTC, datetime, timedelta
 
 import pytest
 
+from vantage.services.placements import COLUMNS, SORT_KEYS
 from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
 
 CAMERAS = ["DFK Z12GP031", "Basler acA1300", "FLIR BFS-U3"]
@@ -89,9 +90,9 @@ def test_filters_return_exactly_the_matching_rows(client, seeded, params, keep) 
 
 def test_sort_and_pagination(client, seeded) -> None:  # type: ignore[no-untyped-def]
     url = client.app.url_path_for("list_placements")
-    body = client.get(url, params={"sort": "abs_dy_mm", "desc": "false", "limit": 25, "offset": 25}).json()
+    body = client.get(url, params={"sort": "abs_delta_y_mm", "desc": "false", "limit": 25, "offset": 25}).json()
     expected = sorted(abs(r["dy"]) for r in seeded)[25:50]
-    assert [abs(r["dy_mean_mm"]) for r in body["rows"]] == pytest.approx(expected)
+    assert [abs(r["delta_y_mean_mm"]) for r in body["rows"]] == pytest.approx(expected)
     assert body["total"] == 300
 
 
@@ -159,3 +160,38 @@ def test_like_wildcards_in_a_filter_match_literally(client, seeded, db_factory, 
         # as substrings, case-insensitively; no session name, note or label holds % or _
         expected = int("camera" in params and params["camera"].lower() in "cam_%x")
         assert body["total"] == expected, params
+
+
+def _sort_value(key: str, row: dict):  # type: ignore[no-untyped-def]
+    """The value of an API row that sort `key` orders by."""
+    if key == "abs_delta_y_mm":
+        return None if row["delta_y_mean_mm"] is None else abs(row["delta_y_mean_mm"])
+    return row[{"date": "created_at"}.get(key, key)]
+
+
+@pytest.mark.parametrize("key", SORT_KEYS)
+@pytest.mark.parametrize("desc", [False, True])
+def test_every_sort_key_orders_every_row_with_nulls_last(client, seeded, key, desc) -> None:  # type: ignore[no-untyped-def]
+    total, rows = _fetch_all(client, sort=key, desc=str(desc).lower())
+    assert total == len(rows) == 300
+    values = [_sort_value(key, r) for r in rows]
+    present = [v for v in values if v is not None]
+    assert values == present + [None] * (len(values) - len(present)), "NULLs come last"
+    assert present == sorted(present, reverse=desc)
+    if key == "overall_error_mm":
+        assert len(present) < len(values)  # the seed has locations without an error
+
+
+def test_the_column_table_is_the_schema_the_csv_and_the_page(client, seeded) -> None:  # type: ignore[no-untyped-def]
+    names = [c.name for c in COLUMNS]
+    schema = client.get("/openapi.json").json()["components"]["schemas"]["PlacementOut"]
+    assert list(schema["properties"]) == names
+    assert set(schema["required"]) == set(names)
+    header = client.get("/api/v1/placements.csv").text.splitlines()[0]
+    assert header.split(",") == names
+    assert list(client.get("/api/v1/placements", params={"limit": 1}).json()["rows"][0]) == names
+    page = client.get("/placements").text
+    headings = [c.heading for c in COLUMNS if c.heading]
+    assert "".join(f"<th>{h}</th>" for h in headings) in page
+    first = page[page.index("<tbody>"):page.index("</tr>", page.index("<tbody>"))]
+    assert first.count("<td") == len(headings)

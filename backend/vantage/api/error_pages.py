@@ -60,14 +60,14 @@ def _render(request: Request, template: str, status_code: int, **context: object
 
 
 def _placements_form(request: Request, status: int, messages: list[tuple[str | None, str]]) -> HTMLResponse:
-    from vantage.services.placements import SORT_KEYS
+    from vantage.services.placements import COLUMNS, SORT_KEYS
 
     params = dict(request.query_params)
     errors = {name: text for name, text in messages if name in PLACEMENT_FIELDS}
     general = [text for name, text in messages if name not in PLACEMENT_FIELDS]
     return _render(request, "placements.html", status, rows=[], total=0, page=1, page_size=1, pages=1, flt=None,
                    sort=params.get("sort", "date"), desc=params.get("desc", "true") != "false", sort_keys=SORT_KEYS,
-                   query=request.url.query, params=params, errors=errors, form_errors=general)
+                   columns=COLUMNS, query=request.url.query, params=params, errors=errors, form_errors=general)
 
 
 def error_page(request: Request, status: int, messages: list[tuple[str | None, str]]) -> HTMLResponse:

@@ -6,10 +6,11 @@ import unicodedata
 from datetime import datetime
 from typing import Annotated, Any
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler, create_model, field_validator
 from pydantic.json_schema import JsonSchemaValue
 
 from vantage.core.formats import FORMATS, get_format
+from vantage.services.placements import COLUMNS as PLACEMENT_COLUMNS
 
 
 class ImportAccepted(BaseModel):
@@ -58,26 +59,12 @@ class SessionOut(BaseModel):
     locations: list[LocationSummary]
 
 
-class PlacementOut(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
-
-    session_id: int
-    session: str
-    created_at: datetime
-    camera: str
-    board: str = Field(examples=["11x8@15mm"])
-    location_id: int
-    location: str
-    is_reference: bool
-    d_mm: float
-    dy_mean_mm: float | None
-    dy_sum_mm: float | None
-    n_views: int | None
-    error_mm: float | None
-    rms_px: float | None
-    best_filter: str | None = Field(default=None, description="the image filter the location's filter study "
-                                                              "recommends, e.g. 'median×8'")
-    handeye_error_mm: float | None = Field(default=None, description="robot-based (hand-eye) overall error, mm")
+#: One placement as the API returns it: the fields of the placements column table, in its order.
+PlacementOut = create_model(
+    "PlacementOut", __config__=ConfigDict(from_attributes=True),
+    **{c.name: (c.type | None if c.nullable else c.type,
+                Field(description=c.description, examples=None if c.example is None else [c.example]))
+       for c in PLACEMENT_COLUMNS})
 
 
 class PlacementPage(BaseModel):

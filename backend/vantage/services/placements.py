@@ -5,10 +5,11 @@ from __future__ import annotations
 import csv
 import io
 import math
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, make_dataclass
 from datetime import datetime
 from functools import lru_cache
-from typing import Any, Literal
+from typing import Any
 
 from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
 from sqlalchemy.ext.compiler import compiles
@@ -21,11 +22,6 @@ from vantage.store.models import Session as SessionRow
 
 #: Largest board side a filter may name (session.json allows 200; beyond SQLite's integers is an error).
 MAX_BOARD_CORNERS = 1000
-
-SortKey = Literal["date", "session", "camera", "location", "d_mm", "dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px",
-                  "handeye_error_mm"]
-SORT_KEYS: tuple[str, ...] = SortKey.__args__  # type: ignore[attr-defined]
-
 
 @dataclass(frozen=True)
 class PlacementFilter:
@@ -42,26 +38,6 @@ class PlacementFilter:
     session_id: int | None = None
     image_filter: str | None = None  # the location's recommended image filter contains this text
     max_handeye_error_mm: float | None = None
-
-
-@dataclass(frozen=True)
-class PlacementRow:
-    session_id: int
-    session: str
-    created_at: datetime
-    camera: str
-    board: str
-    location_id: int
-    location: str
-    is_reference: bool
-    d_mm: float
-    dy_mean_mm: float | None
-    dy_sum_mm: float | None
-    n_views: int | None
-    error_mm: float | None
-    rms_px: float | None
-    best_filter: str | None = None
-    handeye_error_mm: float | None = None  # robot-based (hand-eye) overall error, mm
 
 
 def _parse_board(spec: str) -> tuple[int, int, float | None]:
@@ -86,30 +62,93 @@ def _parse_board(spec: str) -> tuple[int, int, float | None]:
     return cols, rows, square
 
 
-_COLUMNS = (
-    SessionRow.id.label("session_id"), SessionRow.name.label("session"), SessionRow.created_at,
-    Camera.name.label("camera"), BoardSpec.cols, BoardSpec.rows, BoardSpec.square_mm,
-    CameraLocation.id.label("location_id"), CameraLocation.label.label("location"), CameraLocation.is_reference,
-    CameraLocation.d_mm, CameraLocation.delta_y_mean_mm.label("dy_mean_mm"),
-    CameraLocation.delta_y_sum_mm.label("dy_sum_mm"), CameraLocation.n_views,
-    CameraLocation.overall_error_mm.label("error_mm"), CameraLocation.rms_px, CameraLocation.best_filter,
-    CameraLocation.handeye_overall_mm.label("handeye_error_mm"),
+@dataclass(frozen=True)
+class PlacementColumn:
+    """One column of the placements: how it is selected, sorted, named and shown. The table below is the one
+    place a column is declared; the query, the sort keys, the rows, the CSV, the API schema and the page's
+    table are derived from it."""
+
+    name: str  #: the row attribute, the API schema field and the CSV header
+    sql: tuple[ColumnElement[Any], ...]  #: what the page query selects for it (several: see `value`)
+    type: type  #: the value's Python type
+    description: str  #: the API schema field's description
+    nullable: bool = False  #: may be NULL (the database column is nullable): sorts put those rows last
+    sorts: tuple[tuple[str, ColumnElement[Any]], ...] = ()  #: (sort key, ORDER BY expression) pairs
+    heading: str | None = None  #: the page table's heading; None: in the API and CSV only
+    cell: str = "text"  #: how the page shows it: a branch of the `cell` macro in placements.html
+    css: str | None = None  #: the page cell's class
+    value: Callable[..., Any] | None = None  #: the value from several selected SQL values (default: the one)
+    example: Any = None  #: for the API schema
+
+
+def _board_name(cols: int, rows: int, square_mm: float) -> str:
+    return f"{cols}x{rows}@{square_mm:g}mm"
+
+
+_DY = CameraLocation.delta_y_mean_mm
+#: Every column of the placements, in the order of the API's fields, the CSV and the page's table.
+COLUMNS: tuple[PlacementColumn, ...] = (
+    PlacementColumn("session_id", (SessionRow.id,), int, "the session's id (the API's and the CLI's)",
+                    heading="Session ID", cell="id", css="id"),
+    PlacementColumn("session", (SessionRow.name,), str, "the session's name", sorts=(("session", SessionRow.name),),
+                    heading="Session", cell="session_link"),
+    PlacementColumn("created_at", (SessionRow.created_at,), datetime, "when the session was imported, UTC",
+                    sorts=(("date", SessionRow.created_at),), heading="Date (UTC)", cell="datetime"),
+    PlacementColumn("camera", (Camera.name,), str, "the camera's name", sorts=(("camera", Camera.name),),
+                    heading="Camera"),
+    PlacementColumn("board", (BoardSpec.cols, BoardSpec.rows, BoardSpec.square_mm), str,
+                    "COLSxROWS inner corners @ square size", heading="Board", value=_board_name,
+                    example="11x8@15mm"),
+    PlacementColumn("location_id", (CameraLocation.id,), int, "the location's id"),
+    PlacementColumn("location", (CameraLocation.label,), str, "the location's label",
+                    sorts=(("location", CameraLocation.label),), heading="Location", cell="location"),
+    PlacementColumn("is_reference", (CameraLocation.is_reference,), bool, "the session's reference location"),
+    PlacementColumn("d_mm", (CameraLocation.d_mm,), float, "distance along the rail from the reference, mm",
+                    sorts=(("d_mm", CameraLocation.d_mm),), heading="d (cm)", cell="cm"),
+    PlacementColumn("delta_y_mean_mm", (_DY,), float, "ΔY, mean over the location's views, mm", nullable=True,
+                    sorts=(("delta_y_mean_mm", _DY), ("abs_delta_y_mm", func.abs(_DY))),
+                    heading="ΔY mean (mm)", cell="mm3"),
+    PlacementColumn("delta_y_sum_mm", (CameraLocation.delta_y_sum_mm,), float, "ΔY, sum over the views, mm",
+                    nullable=True),
+    PlacementColumn("n_views", (CameraLocation.n_views,), int, "views of the calibration", nullable=True),
+    PlacementColumn("overall_error_mm", (CameraLocation.overall_error_mm,), float,
+                    "overall detection error against the tracker (mean ‖e‖), mm", nullable=True,
+                    sorts=(("overall_error_mm", CameraLocation.overall_error_mm),),
+                    heading="Overall error (mm)", cell="mm3"),
+    PlacementColumn("rms_px", (CameraLocation.rms_px,), float, "the calibration's RMS reprojection error, px",
+                    nullable=True, sorts=(("rms_px", CameraLocation.rms_px),), heading="RMS (px)", cell="mm3"),
+    PlacementColumn("best_filter", (CameraLocation.best_filter,), str,
+                    "the image filter the location's filter study recommends, e.g. 'median×8'", nullable=True,
+                    heading="Image filter", cell="or_dash"),
+    PlacementColumn("handeye_error_mm", (CameraLocation.handeye_overall_mm,), float,
+                    "robot-based (hand-eye) overall error, mm", nullable=True,
+                    sorts=(("handeye_error_mm", CameraLocation.handeye_overall_mm),),
+                    heading="Hand-eye error (mm)", cell="mm3", css="handeye-error"),
 )
+#: The sort keys, in the columns' order, with their ORDER BY expression and whether NULLs are possible.
+_SORTS: dict[str, tuple[ColumnElement[Any], bool]] = {
+    key: (expr, c.nullable) for c in COLUMNS for key, expr in c.sorts}
+SORT_KEYS: tuple[str, ...] = tuple(_SORTS)
+#: Where each column's values sit in a result row of the page query: (column, first, past the last).
+_LAYOUT: list[tuple[PlacementColumn, int, int]] = []
+for _c in COLUMNS:
+    _start = _LAYOUT[-1][2] if _LAYOUT else 0
+    _LAYOUT.append((_c, _start, _start + len(_c.sql)))
+
+#: One placement: a camera location of a ready session, with the fields of COLUMNS.
+PlacementRow = make_dataclass(
+    "PlacementRow", [(c.name, c.type | None if c.nullable else c.type) for c in COLUMNS], frozen=True)
+PlacementRow.__module__ = __name__
+
+
+def _row(values: Any) -> Any:
+    """The PlacementRow of one result row of the page query."""
+    return PlacementRow(**{c.name: c.value(*values[a:b]) if c.value is not None else values[a]
+                           for c, a, b in _LAYOUT})
+
+
 #: Sessions hidden from the placements (an import still running): few at any time, by construction.
 _NOT_READY = select(SessionRow.id).where(SessionRow.status.in_([s for s in SessionStatus if s != SessionStatus.READY]))
-_SORT_COLUMNS = {
-    "date": SessionRow.created_at,
-    "session": SessionRow.name,
-    "camera": Camera.name,
-    "location": CameraLocation.label,
-    "d_mm": CameraLocation.d_mm,
-    "dy_mean_mm": CameraLocation.delta_y_mean_mm,
-    "abs_dy_mm": func.abs(CameraLocation.delta_y_mean_mm),
-    "error_mm": CameraLocation.overall_error_mm,
-    "rms_px": CameraLocation.rms_px,
-    "handeye_error_mm": CameraLocation.handeye_overall_mm,
-}
-_NULLABLE_SORTS = frozenset({"dy_mean_mm", "abs_dy_mm", "error_mm", "rms_px", "handeye_error_mm"})
 _LIKE_ESCAPE = "/"
 
 
@@ -225,12 +264,12 @@ def _text_term() -> ColumnElement[bool]:
 
 def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Select:
     # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
-    column = _SORT_COLUMNS[sort]
+    column, nullable = _SORTS[sort]
     order = column.desc() if descending else column.asc()
-    if sort in _NULLABLE_SORTS:  # NULLS LAST on a NOT NULL column would keep PostgreSQL from its index order
+    if nullable:  # NULLS LAST on a NOT NULL column would keep PostgreSQL from its index order
         order = order.nulls_last()
     q = (
-        select(*_COLUMNS)
+        select(*(e for c in COLUMNS for e in c.sql))
         .select_from(CameraLocation)
         .join(SessionRow, CameraLocation.session_id == SessionRow.id)
         .join(Camera, SessionRow.camera_id == Camera.id)
@@ -279,9 +318,9 @@ def _statements(keys: frozenset[str], sort: str, descending: bool, paged: bool) 
 def query_placements(
     db: Session, flt: PlacementFilter, sort: str = "date", descending: bool = True,
     offset: int = 0, limit: int | None = 50,
-) -> tuple[int, list[PlacementRow]]:
+) -> tuple[int, list[Any]]:
     """(total matching, rows of this page). `limit=None` returns every row (for CSV export)."""
-    if sort not in _SORT_COLUMNS:
+    if sort not in _SORTS:
         raise InvalidInputError(f"sort must be one of {', '.join(SORT_KEYS)}, got {sort!r}")
     if flt.date_from and flt.date_to and flt.date_from > flt.date_to:
         raise InvalidInputError("date_from is after date_to")
@@ -290,15 +329,7 @@ def query_placements(
     # Core execution: the statement selects plain columns, so the ORM has nothing to add per row.
     conn = db.connection()
     result = conn.execute(page, {**params, "offset": offset, "limit": limit})
-    rows = [
-        PlacementRow(
-            session_id=sid, session=name, created_at=created_at, camera=camera, board=f"{cols}x{n_rows}@{sq:g}mm",
-            location_id=lid, location=label, is_reference=ref, d_mm=d_mm, dy_mean_mm=dy_mean, dy_sum_mm=dy_sum,
-            n_views=n_views, error_mm=error_mm, rms_px=rms_px, best_filter=best_filter, handeye_error_mm=handeye_mm,
-        )
-        for (sid, name, created_at, camera, cols, n_rows, sq, lid, label, ref, d_mm, dy_mean, dy_sum, n_views,
-             error_mm, rms_px, best_filter, handeye_mm) in result.all()
-    ]
+    rows = [_row(values) for values in result.all()]
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
         return offset + len(rows), rows
@@ -308,18 +339,15 @@ def query_placements(
     return conn.execute(count, params).scalar_one(), rows
 
 
-CSV_COLUMNS = [
-    "session_id", "session", "created_at", "camera", "board", "location_id", "location", "is_reference",
-    "d_mm", "dy_mean_mm", "dy_sum_mm", "n_views", "error_mm", "rms_px", "best_filter", "handeye_error_mm",
-]
+CSV_COLUMNS = [c.name for c in COLUMNS]
 
 
-def placements_csv(rows: list[PlacementRow]) -> str:
+def placements_csv(rows: list[Any]) -> str:
+    """`rows` (PlacementRow) as CSV with a header of COLUMNS' names; times in ISO 8601."""
     out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS, lineterminator="\n")
-    writer.writeheader()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
     for row in rows:
-        d = asdict(row)
-        d["created_at"] = row.created_at.isoformat()
-        writer.writerow(d)
+        values = (getattr(row, name) for name in CSV_COLUMNS)
+        writer.writerow(v.isoformat() if isinstance(v, datetime) else v for v in values)
     return out.getvalue()

@@ -17,7 +17,7 @@ from vantage.api.routes.placements import MAX_OFFSET, FilterDep
 from vantage.errors import InvalidInputError, NotFoundError
 from vantage.services import report
 from vantage.services import sessions as svc
-from vantage.services.placements import SORT_KEYS, query_placements
+from vantage.services.placements import COLUMNS, SORT_KEYS, query_placements
 from vantage.store.models import Image
 
 router = APIRouter(include_in_schema=False)
@@ -65,7 +65,7 @@ def placements_page(request: Request, db: SessionDep, flt: FilterDep, sort: str 
     query = request.url.query
     return _render(request, "placements.html", rows=rows, total=total, page=page, page_size=PAGE_SIZE,
                    pages=max(1, -(-total // PAGE_SIZE)), flt=flt, sort=sort, desc=desc, sort_keys=SORT_KEYS,
-                   query=query, params=dict(request.query_params))
+                   columns=COLUMNS, query=query, params=dict(request.query_params))
 
 
 # The package version in the URL: a new plotly gets a new URL, so the file can be cached as immutable.
