@@ -85,6 +85,7 @@ def bulk_placements(settings: Settings, sessions: int, locations: int = 6, seed:
         for k in range(locations):
             dy = rng.uniform(-3.0, 3.0)
             locs.append({"session_id": i, "label": f"LOC{k + 1}", "d_mm": 266.0 * k, "is_reference": k == 0,
+                         "board_cols": cols, "board_rows": rows, "board_square_mm": sq,  # as the store copies it
                          "delta_y_mean_mm": dy, "delta_y_sum_mm": 8 * dy, "n_views": 8,
                          "overall_error_mm": rng.lognormvariate(np.log(0.5), 0.6), "rms_px": rng.uniform(0.05, 0.4)})
     engine = make_engine(settings.resolved_database_url)

@@ -195,3 +195,114 @@ def test_the_column_table_is_the_schema_the_csv_and_the_page(client, seeded) -> 
     assert "".join(f"<th>{h}</th>" for h in headings) in page
     first = page[page.index("<tbody>"):page.index("</tr>", page.index("<tbody>"))]
     assert first.count("<td") == len(headings)
+
+
+# --- the location's copy of its board (the count of a board filter reads it) ----------------------------------
+
+
+def _calibration_zip(name: str, board: tuple[int, int, float], errors: int = 2) -> bytes:
+    """A session of calibration files only (OpenCV, with per-view extrinsics): no detection, a quick import."""
+    import json
+    import zipfile
+
+    import numpy as np
+
+    from vantage.core.board import Board
+    from vantage.core.camera_model import CameraModel, ViewPose
+    from vantage.core.formats import write_model
+
+    cols, rows, square = board
+    manifest = {"format": "vantage-session/1", "name": name, "analysis": {"intrinsics": "per_location"},
+                "board": {"cols": cols, "rows": rows, "square_mm": square},
+                "camera": {"name": f"cam of {name}", "width_px": 1280, "height_px": 960},
+                "locations": [{"label": f"LOC{k + 1}", "d_mm": 400.0 * k, "reference": k == 0}
+                              for k in range(errors)]}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("session.json", json.dumps(manifest))
+        for k in range(errors):
+            views = [ViewPose(f"0{i}", np.array([0.1 * i, -0.2, 0.05]),
+                              np.array([-80.0 - 400 * k, -60.0, 500.0 + 20 * i])) for i in range(1, 5)]
+            model = CameraModel(fx=1400.0, fy=1400.0, cx=639.5, cy=479.5, dist=np.zeros(5),
+                                dist_model="k1k2p1p2k3", image_size=(1280, 960), views=views)
+            z.writestr(f"LOC{k + 1}/calibration.yml", write_model(model, "opencv", board=Board(cols, rows, square)))
+    return buf.getvalue()
+
+
+def _import(client, data: bytes) -> int:  # type: ignore[no-untyped-def]
+    from tests.sessions_support import wait_for_job
+
+    response = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")})
+    assert response.status_code == 202, response.text
+    assert wait_for_job(client, response.json()["job_url"])["status"] == "done"
+    return int(response.json()["session_id"])
+
+
+BOARD_FILTERS = [{"board": "11x8"}, {"board": "11x8@15"}, {"board": "9x6"}, {"board": "10x6"},
+                 {"board": "11x8", "max_error_mm": 1.0}, {"board": "9x6", "camera": "cam of b"},
+                 {"board": "11x8", "min_abs_dy_mm": 0.0, "max_abs_dy_mm": 1e9}]
+
+
+def _check_copies_and_counts(client, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """Every location's copy equals its session's board row, and each board filter's counted total equals the
+    rows the page query (which joins board_spec) returns."""
+    from sqlalchemy import select
+
+    with db_factory() as db:
+        pairs = db.execute(select(CameraLocation.board_cols, CameraLocation.board_rows, CameraLocation.board_square_mm,
+                                  BoardSpec.cols, BoardSpec.rows, BoardSpec.square_mm)
+                           .join(Session, Session.id == CameraLocation.session_id)
+                           .join(BoardSpec, BoardSpec.id == Session.board_spec_id)).all()
+    assert pairs and all(tuple(p[:3]) == tuple(p[3:]) for p in pairs), pairs
+    url = client.app.url_path_for("list_placements")
+    for params in BOARD_FILTERS:
+        counted = client.get(url, params={**params, "limit": 1}).json()["total"]  # a full page of 1: counted
+        rows = client.get(url, params={**params, "limit": 1000}).json()["rows"]  # a short page: no count
+        assert counted == len(rows), params
+
+
+def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and_edits(
+        client, db_factory) -> None:  # type: ignore[no-untyped-def]
+    url = client.app.url_path_for("list_placements")
+    a_zip = _calibration_zip("a", (11, 8, 15.0), 3)
+    a = _import(client, a_zip)
+    b = _import(client, _calibration_zip("b", (9, 6, 25.0)))
+    _check_copies_and_counts(client, db_factory)
+    assert client.get(url, params={"board": "11x8", "limit": 1}).json()["total"] == 3
+
+    # A location added from a calibration file (POST …/locations) gets the copy too.
+    exported = client.get(f"/api/v1/sessions/{a}/locations/LOC2/calibration", params={"format": "opencv"})
+    added = client.post(f"/api/v1/sessions/{a}/locations", data={"label": "LOC9", "d_mm": "900"},
+                        files={"file": ("c.yml", exported.content)})
+    assert added.status_code == 201, added.text
+    _check_copies_and_counts(client, db_factory)
+    assert client.get(url, params={"board": "11x8", "limit": 1}).json()["total"] == 4
+
+    # Deleted, then imported again.
+    assert client.delete(f"/api/v1/sessions/{a}").status_code == 204
+    _check_copies_and_counts(client, db_factory)
+    assert client.get(url, params={"board": "11x8", "limit": 1}).json()["total"] == 0
+    _import(client, a_zip)
+    _check_copies_and_counts(client, db_factory)
+
+    # A re-solve writes the location's error in place (an exclusion): the error range follows it.
+    with db_factory() as db, db.begin():
+        loc = db.query(CameraLocation).filter(CameraLocation.board_cols == 11).order_by(CameraLocation.id).first()
+        assert loc is not None
+        loc.overall_error_mm = 0.25
+    assert client.get(url, params={"board": "11x8", "max_error_mm": 0.3, "limit": 1}).json()["total"] == 1
+    _check_copies_and_counts(client, db_factory)
+
+    # A board row edited in place, and a session given another board row: the copies follow.
+    with db_factory() as db, db.begin():
+        session_b = db.get(Session, b)
+        assert session_b is not None
+        session_b.board_spec.cols = 10
+    _check_copies_and_counts(client, db_factory)
+    assert client.get(url, params={"board": "10x6", "limit": 1}).json()["total"] == 2
+    with db_factory() as db, db.begin():
+        session_b = db.get(Session, b)
+        assert session_b is not None
+        session_b.board_spec = BoardSpec(cols=11, rows=8, square_mm=15.0)
+    _check_copies_and_counts(client, db_factory)
+    assert client.get(url, params={"board": "11x8@15", "limit": 1}).json()["total"] == 3 + 2

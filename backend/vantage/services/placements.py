@@ -227,12 +227,13 @@ class _Terms:
     location: list[ColumnElement[bool]]
     session: list[ColumnElement[bool]]
     camera: list[ColumnElement[bool]]
-    board: list[ColumnElement[bool]]
+    board: list[ColumnElement[bool]]  # on board_spec (the page: its plan walks sessions newest first)
+    board_copy: list[ColumnElement[bool]]  # the same on the location's copy of its board (the count)
     text: bool  # matched in session name, notes or location label
 
 
 def _terms(keys: frozenset[str]) -> _Terms:
-    t = _Terms([], [], [], [], "text" in keys)
+    t = _Terms([], [], [], [], [], "text" in keys)
     dy = CameraLocation.delta_y_mean_mm
     for key, kind, term in (
         ("session_id", t.session, lambda: SessionRow.id == bindparam("session_id")),
@@ -241,6 +242,10 @@ def _terms(keys: frozenset[str]) -> _Terms:
         ("rows", t.board, lambda: BoardSpec.rows == bindparam("rows")),
         ("square_lo", t.board, lambda: BoardSpec.square_mm > bindparam("square_lo")),
         ("square_hi", t.board, lambda: BoardSpec.square_mm < bindparam("square_hi")),
+        ("cols", t.board_copy, lambda: CameraLocation.board_cols == bindparam("cols")),
+        ("rows", t.board_copy, lambda: CameraLocation.board_rows == bindparam("rows")),
+        ("square_lo", t.board_copy, lambda: CameraLocation.board_square_mm > bindparam("square_lo")),
+        ("square_hi", t.board_copy, lambda: CameraLocation.board_square_mm < bindparam("square_hi")),
         ("date_from", t.session, lambda: SessionRow.created_at >= bindparam("date_from")),
         ("date_to", t.session, lambda: SessionRow.created_at <= bindparam("date_to")),
         ("max_error_mm", t.location, lambda: CameraLocation.overall_error_mm <= bindparam("max_error_mm")),
@@ -289,15 +294,14 @@ def _count_statement(t: _Terms, excluding: bool) -> Select:
     `status = 'ready'` is not a term: SQLite has no statistics and takes that equality, which nearly every
     row matches, for the selective one, and walks every session. Instead the caller looks up the sessions
     still importing (usually none) and, with `excluding`, passes their ids as `:hidden`, a per-row check that
-    no planner drives from. Board terms are a join (the board index leads); camera terms an IN list of
+    no planner drives from. Board terms test the location's copy of its board (with an error range: one
+    range of `ix_camera_location_board_cols_board_rows_overall_error_mm`); camera terms an IN list of
     camera ids (a camera name is scanned once per camera, not once per location).
     """
     q = select(func.count()).select_from(CameraLocation)
-    if t.session or t.camera or t.board or t.text:
+    if t.session or t.camera or t.text:
         q = q.join(SessionRow, CameraLocation.session_id == SessionRow.id)
-    if t.board:
-        q = q.join(BoardSpec, SessionRow.board_spec_id == BoardSpec.id)
-    q = q.where(*t.location, *t.session, *t.board)
+    q = q.where(*t.location, *t.board_copy, *t.session)
     if t.camera:
         q = q.where(SessionRow.camera_id.in_(select(Camera.id).where(*t.camera)))
     if t.text:

@@ -16,6 +16,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     Boolean,
+    Connection,
     DateTime,
     Dialect,
     Enum,
@@ -28,8 +29,11 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    event,
+    select,
+    update,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.orm import DeclarativeBase, Mapped, attributes, mapped_column, relationship
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -199,6 +203,9 @@ class CameraLocation(Base):
         Index("ix_camera_location_overall_error_mm_session_id", "overall_error_mm", "session_id"),
         Index("ix_camera_location_delta_y_mean_mm_session_id", "delta_y_mean_mm", "session_id"),
         Index("ix_camera_location_handeye_overall_mm_session_id", "handeye_overall_mm", "session_id"),
+        # The placements count of a board filter (with an error range): one range scan, index entries only.
+        Index("ix_camera_location_board_cols_board_rows_overall_error_mm", "board_cols", "board_rows",
+              "overall_error_mm", "board_square_mm"),
         {"sqlite_autoincrement": True},  # ids never reused (see Session)
     )
 
@@ -227,6 +234,11 @@ class CameraLocation(Base):
     uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     # Robot-based detection error of the hand-eye calibration (mean ‖e‖, base frame, mm), for placements.
     handeye_overall_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # The session's board (inner corners, square mm), a copy of its board_spec row the store writes with the
+    # row (`_copy_board`, below), so that the placements count of a board filter needs no join.
+    board_cols: Mapped[int] = mapped_column(Integer)
+    board_rows: Mapped[int] = mapped_column(Integer)
+    board_square_mm: Mapped[float] = mapped_column(Float)
 
     session: Mapped[Session] = relationship(back_populates="locations")
     hand_eye: Mapped[HandEye | None] = relationship(
@@ -488,3 +500,49 @@ class DataStore(Base):
 
     store_id: Mapped[str] = mapped_column(String(32), primary_key=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+# --- camera_location's copy of its session's board -------------------------------------------------------------
+
+
+def _board_of(connection: Connection, location: CameraLocation) -> tuple[int, int, float]:
+    """(cols, rows, square_mm) of the board of `location`'s session: from the objects in memory when the
+    session and its board are loaded (a new import), else read through the flush's connection."""
+    session = attributes.instance_state(location).attrs.session.loaded_value
+    if isinstance(session, Session):
+        board = attributes.instance_state(session).attrs.board_spec.loaded_value
+        if isinstance(board, BoardSpec):
+            return board.cols, board.rows, board.square_mm
+        session_id = session.id
+    else:
+        session_id = location.session_id
+    row = connection.execute(select(BoardSpec.cols, BoardSpec.rows, BoardSpec.square_mm)
+                             .join(Session, Session.board_spec_id == BoardSpec.id)
+                             .where(Session.id == session_id)).one()
+    return row[0], row[1], row[2]
+
+
+@event.listens_for(CameraLocation, "before_insert")
+@event.listens_for(CameraLocation, "before_update")
+def _copy_board(_mapper: Any, connection: Connection, location: CameraLocation) -> None:
+    if location.board_cols is None or attributes.instance_state(location).attrs.session_id.history.has_changes():
+        location.board_cols, location.board_rows, location.board_square_mm = _board_of(connection, location)
+
+
+@event.listens_for(BoardSpec, "after_update")
+def _board_changed(_mapper: Any, connection: Connection, board: BoardSpec) -> None:
+    """A board row edited in place: the copies of every location of its sessions follow."""
+    sessions = select(Session.id).where(Session.board_spec_id == board.id)
+    connection.execute(update(CameraLocation).where(CameraLocation.session_id.in_(sessions))
+                       .values(board_cols=board.cols, board_rows=board.rows, board_square_mm=board.square_mm))
+
+
+@event.listens_for(Session, "after_update")
+def _session_board_changed(_mapper: Any, connection: Connection, session: Session) -> None:
+    """A session given another board row: its locations' copies follow."""
+    if attributes.instance_state(session).attrs.board_spec_id.history.has_changes():
+        connection.execute(update(CameraLocation).where(CameraLocation.session_id == session.id).values(
+            board_cols=select(BoardSpec.cols).where(BoardSpec.id == session.board_spec_id).scalar_subquery(),
+            board_rows=select(BoardSpec.rows).where(BoardSpec.id == session.board_spec_id).scalar_subquery(),
+            board_square_mm=select(BoardSpec.square_mm).where(BoardSpec.id == session.board_spec_id)
+            .scalar_subquery()))
