@@ -306,3 +306,34 @@ def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and
         session_b.board_spec = BoardSpec(cols=11, rows=8, square_mm=15.0)
     _check_copies_and_counts(client, db_factory)
     assert client.get(url, params={"board": "11x8@15", "limit": 1}).json()["total"] == 3 + 2
+
+
+@pytest.mark.slow
+def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """An imported session of images: excluding a view re-solves the location and rewrites its error."""
+    from tests.sessions_support import wait_for_job
+
+    _, zip_path = simulated()
+    response = client.post("/api/v1/sessions/import",
+                           files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+    assert response.status_code == 202, response.text
+    assert wait_for_job(client, response.json()["job_url"])["status"] == "done"
+    sid = response.json()["session_id"]
+    _import(client, _calibration_zip("other", (9, 6, 25.0)))
+    report = client.get(f"/api/v1/sessions/{sid}/report").json()
+    board = "{cols}x{rows}".format(**report["board"])
+    loc = report["locations"][1]
+    url = client.app.url_path_for("list_placements")
+    before = loc["overall_error_mm"]
+    cut = {"board": board, "max_error_mm": before}
+    n_before = client.get(url, params={**cut, "limit": 1}).json()["total"]
+    stops = [v["stop"] for v in loc["views"] if v["detected"]]
+    put = client.put(f"/api/v1/sessions/{sid}/locations/{loc['label']}/excluded", json={"stops": stops[:1]})
+    assert put.status_code == 200, put.text
+    after = client.get(f"/api/v1/sessions/{sid}/report").json()["locations"][1]["overall_error_mm"]
+    assert after != before
+    _check_copies_and_counts(client, db_factory)
+    rows = client.get(url, params={"board": board, "limit": 1000}).json()["rows"]
+    expected = sum(r["overall_error_mm"] is not None and r["overall_error_mm"] <= before for r in rows)
+    assert client.get(url, params={**cut, "limit": 1}).json()["total"] == expected
+    assert expected == n_before - (after > before)
