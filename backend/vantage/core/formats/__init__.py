@@ -20,7 +20,6 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.formats import kalibr, matlab, mrcal, opencv, ros
 from vantage.core.formats._common import DEFAULT_LENGTH_UNIT, MM_PER_UNIT
 from vantage.core.formats.registry import (
-    BY_NAME,
     CALIBRATION_SUFFIXES,
     FALLBACK,
     FORMATS,
@@ -50,8 +49,6 @@ _MATLAB_CSV_FIRST = {"field", "K", "IntrinsicMatrix", "RadialDistortion", "Image
 
 def _sniff_mrcal(p: Probe) -> int:
     mrcal_key = "'lensmodel'" in p.body or "'lens_model'" in p.body  # lens_model: mrcal before 2.0
-    if p.filename.endswith(".cameramodel"):
-        return BY_NAME
     return SURE if p.body.startswith("{") and mrcal_key else NO
 
 
@@ -92,10 +89,11 @@ def _read_matlab(text: str, *, length_unit: str | None, camera: str | None) -> C
 
 def _write_opencv(model: CameraModel, *, variant: str | None, length_unit: str, board: Board | None,
                   camera_name: str | None, **options: Any) -> str:
+    kinds: dict[str, opencv.Kind] = {"yaml": "yaml", "xml": "xml", "json": "json"}
     kind = variant or "yaml"
-    if kind not in ("yaml", "xml", "json"):
+    if kind not in kinds:
         raise InvalidInputError(f"OpenCV file kind {kind!r} is not 'yaml', 'xml' or 'json'")
-    return opencv.write(model, kind, length_unit, board, **options)
+    return opencv.write(model, kinds[kind], length_unit, board, **options)
 
 
 def _write_matlab(model: CameraModel, *, variant: str | None, length_unit: str, board: Board | None,
@@ -106,7 +104,7 @@ def _write_matlab(model: CameraModel, *, variant: str | None, length_unit: str, 
     return writer(model, length_unit, **options)
 
 
-# Registration order is the order formats are listed in (and preferred in on equal sniffer answers).
+# Registration order is the order formats are listed and sniffed in.
 register(FileFormat(
     "opencv", "OpenCV FileStorage (YAML, XML, JSON; calibration.cpp layout)",
     read=lambda text, *, length_unit, camera: opencv.read(text, length_unit),
@@ -135,7 +133,7 @@ register(FileFormat(
     "mrcal", "mrcal .cameramodel",
     read=lambda text, *, length_unit, camera: mrcal.read(text),
     write=lambda model, *, variant, length_unit, board, camera_name, **options: mrcal.write(model),
-    sniff=_sniff_mrcal, media_type="text/plain", suffixes=(".cameramodel",),
+    sniff=_sniff_mrcal, media_type="text/plain", suffixes=(".cameramodel",), named_by=(".cameramodel",),
     cannot_carry="skew; per-view extrinsics; RMS; view names"))
 
 
@@ -154,18 +152,26 @@ def _text(data: str | bytes, where: str) -> str:
 def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Format:
     """The format of a camera-model file from its content (`filename` only for `.cameramodel`).
 
-    The format whose sniffer answers strongest (`registry.SURE`...), of equal answers the one registered
-    first. Raises `InvalidInputError` naming the file when the content matches none of FORMATS.
+    A format whose `named_by` suffix `filename` has; else the first registered format whose sniffer is
+    sure; else the first that takes it as a fallback (OpenCV: any `%YAML` file). Raises `InvalidInputError`
+    naming the file when the content matches none of FORMATS.
     """
     name = filename or "the file"
+    suffix = Path(filename).suffix.lower() if filename else ""
+    formats = all_formats()
+    for fmt in formats:
+        if suffix and suffix in fmt.named_by:
+            return fmt.name
     probe = Probe(_text(text_or_bytes, name), filename)
-    best, answer = None, NO
-    for fmt in all_formats():
-        this = fmt.sniff(probe)
-        if this > answer:
-            best, answer = fmt.name, this
-    if best is not None:
-        return best
+    fallback: str | None = None
+    for fmt in formats:
+        answer = fmt.sniff(probe)
+        if answer == SURE:
+            return fmt.name
+        if answer == FALLBACK and fallback is None:
+            fallback = fmt.name
+    if fallback is not None:
+        return fallback
     raise InvalidInputError(
         f"{name}: could not tell its camera-model format from the content; expected one of "
         f"{', '.join(FORMATS)} (name it explicitly, e.g. --from opencv)"

@@ -20,10 +20,8 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.formats import _yaml
 from vantage.errors import InvalidInputError
 
-#: What a sniffer answers, weakest first: not this format; this format unless another is surer; this format
-#: by its content; this format by the file's name (a suffix no other format uses). The strongest answer wins;
-#: of equal answers, the format registered first.
-NO, FALLBACK, SURE, BY_NAME = 0, 1, 2, 3
+#: What a sniffer answers: not this format; this format unless a registered one is sure; this format.
+NO, FALLBACK, SURE = 0, 1, 2
 
 
 class Probe:
@@ -88,12 +86,13 @@ class FileFormat:
     title: str  #: for people, e.g. "OpenCV FileStorage (YAML, XML, JSON)"
     read: Reader
     write: Writer
-    sniff: Callable[[Probe], int]  #: NO, FALLBACK, SURE or BY_NAME for a file
+    sniff: Callable[[Probe], int]  #: NO, FALLBACK or SURE for a file's content
     media_type: str  #: of a download in the default variant
     suffixes: tuple[str, ...]  #: file suffixes (lower case, with the dot); the first is a download's
     cannot_carry: str  #: what a model may have that this format has no field for (the writer refuses it)
     variants: Mapping[str, str] = field(default_factory=dict)  #: file suffix → writer variant
     read_board: Callable[[str, str | None], Board | None] | None = None  #: the board a file states, if any
+    named_by: tuple[str, ...] = ()  #: suffixes that alone say a file is of this format (mrcal's .cameramodel)
 
     def variant_for(self, suffix: str) -> str | None:
         """The writer variant a file of `suffix` gets (None: the default)."""
@@ -105,8 +104,8 @@ _FORMATS: dict[str, FileFormat] = {}
 
 
 def register(fmt: FileFormat) -> FileFormat:
-    """Add `fmt` (listed, and preferred on equal sniffer answers, after those registered before it). Its
-    name must be new."""
+    """Add `fmt`: listed, and asked by `detect_format`, after the formats registered before it. Its name must
+    be new."""
     if not fmt.name or not fmt.suffixes or not all(s.startswith(".") and s == s.lower() for s in fmt.suffixes):
         raise ValueError(f"format {fmt.name!r}: a name and lower-case suffixes with a dot are needed")
     with _LOCK:
