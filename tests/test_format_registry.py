@@ -154,6 +154,7 @@ def test_a_new_format_is_one_registry_entry_api_cli_and_manifest(
 
     # Unregistered, every one of them refuses it, naming the formats there are.
     unregister("vtest")
+    assert 'data-format="vtest"' not in client.get(f"/sessions/{sid}").text
     refused = client.get(url, params={"format": "vtest"})
     assert refused.status_code == 422 and "opencv" in json.dumps(refused.json())
     result = CliRunner().invoke(cli, ["convert", str(src), str(tmp_path / "again.vcam"), "--to", "vtest"])

@@ -72,7 +72,7 @@ def export_formats(location: CameraLocation, board: Any) -> list[dict[str, Any]]
     if location.calibration is None:
         return []
     model = analysis.stored_model(location)
-    key = (repr(board), model.fx, model.fy, model.cx, model.cy, model.skew, tuple(np.ravel(model.dist)),
+    key = (tuple(FORMATS), repr(board), model.fx, model.fy, model.cx, model.cy, model.skew, tuple(np.ravel(model.dist)),
            model.dist_model, tuple(model.image_size), model.rms_px,
            tuple((v.name, tuple(np.ravel(v.rvec)), tuple(np.ravel(v.tvec_mm)), v.rms_px) for v in model.views))
     with _EXPORT_LOCK:
