@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import unicodedata
 from datetime import datetime
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, GetJsonSchemaHandler, create_model, field_validator
 from pydantic.json_schema import JsonSchemaValue
@@ -59,12 +59,17 @@ class SessionOut(BaseModel):
     locations: list[LocationSummary]
 
 
-#: One placement as the API returns it: the fields of the placements column table, in its order.
-PlacementOut = create_model(
-    "PlacementOut", __config__=ConfigDict(from_attributes=True),
-    **{c.name: (c.type | None if c.nullable else c.type,
-                Field(description=c.description, examples=None if c.example is None else [c.example]))
-       for c in PLACEMENT_COLUMNS})
+#: One placement as the API returns it: the fields of the placements column table, in its order. The model is
+#: built from the table at import time; the type checker sees a plain model (it cannot follow create_model).
+if TYPE_CHECKING:
+    class PlacementOut(BaseModel):
+        model_config = ConfigDict(from_attributes=True)
+else:
+    PlacementOut = create_model(
+        "PlacementOut", __config__=ConfigDict(from_attributes=True),
+        **{c.name: (c.type | None if c.nullable else c.type,
+                    Field(description=c.description, examples=None if c.example is None else [c.example]))
+           for c in PLACEMENT_COLUMNS})
 
 
 class PlacementPage(BaseModel):

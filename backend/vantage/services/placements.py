@@ -13,7 +13,7 @@ from typing import Any
 
 from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
 from sqlalchemy.ext.compiler import compiles
-from sqlalchemy.orm import InstrumentedAttribute, Session
+from sqlalchemy.orm import InstrumentedAttribute, QueryableAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.errors import InvalidInputError
@@ -62,6 +62,10 @@ def _parse_board(spec: str) -> tuple[int, int, float | None]:
     return cols, rows, square
 
 
+#: A selectable expression: a mapped attribute or any SQL column expression.
+_Expr = ColumnElement[Any] | QueryableAttribute[Any]
+
+
 @dataclass(frozen=True)
 class PlacementColumn:
     """One column of the placements: how it is selected, sorted, named and shown. The table below is the one
@@ -69,11 +73,11 @@ class PlacementColumn:
     table are derived from it."""
 
     name: str  #: the row attribute, the API schema field and the CSV header
-    sql: tuple[ColumnElement[Any], ...]  #: what the page query selects for it (several: see `value`)
+    sql: tuple[_Expr, ...]  #: what the page query selects for it (several: see `value`)
     type: type  #: the value's Python type
     description: str  #: the API schema field's description
     nullable: bool = False  #: may be NULL (the database column is nullable): sorts put those rows last
-    sorts: tuple[tuple[str, ColumnElement[Any]], ...] = ()  #: (sort key, ORDER BY expression) pairs
+    sorts: tuple[tuple[str, _Expr], ...] = ()  #: (sort key, ORDER BY expression) pairs
     heading: str | None = None  #: the page table's heading; None: in the API and CSV only
     cell: str = "text"  #: how the page shows it: a branch of the `cell` macro in placements.html
     css: str | None = None  #: the page cell's class
@@ -126,7 +130,7 @@ COLUMNS: tuple[PlacementColumn, ...] = (
                     heading="Hand-eye error (mm)", cell="num3", css="handeye-error"),
 )
 #: The sort keys, in the columns' order, with their ORDER BY expression and whether NULLs are possible.
-_SORTS: dict[str, tuple[ColumnElement[Any], bool]] = {
+_SORTS: dict[str, tuple[_Expr, bool]] = {
     key: (expr, c.nullable) for c in COLUMNS for key, expr in c.sorts}
 SORT_KEYS: tuple[str, ...] = tuple(_SORTS)
 #: Where each column's values sit in a result row of the page query: (column, first, past the last).
