@@ -23,7 +23,7 @@ from tests.factories import DIST, STOPS, K, make_synthetic_session
 from vantage.api.app import create_app
 from vantage.cli.main import cli
 from vantage.errors import ConflictError
-from vantage.services import importer
+from vantage.services import cleanup, importer
 from vantage.services import sessions as svc
 from vantage.services.cleanup import collect_garbage, collect_quietly
 from vantage.services.jobs import JobRunner
@@ -279,7 +279,7 @@ def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory,
         report = collect_garbage(db_factory, data_dir)
         assert (report.rows, report.files, report.bytes) == (3, 3, freed)
     else:
-        with TestClient(create_app(migrated)):  # start-up runs `importer.recover`
+        with TestClient(create_app(migrated)):  # start-up runs `cleanup.recover`
             pass
     assert not any(p.exists() for p in old_paths)
     assert all(p.exists() for p in new_paths + list(truth.image_paths.values()))
@@ -290,7 +290,7 @@ def test_recover_reports_what_it_collected(db_factory, migrated) -> None:  # typ
     _, b = _two_sessions(db_factory, migrated.data_dir)
     with db_factory() as db, db.begin():
         svc.delete_session(db, b.session_id)
-    result = importer.recover(db_factory, migrated)
+    result = cleanup.recover(db_factory, migrated)
     assert result == {"jobs_failed": 0, "sessions_removed": 0, "files_removed": len(STOPS["LOC3"]),
                       "images_removed": len(STOPS["LOC3"])}
 

@@ -12,7 +12,8 @@ import pytest
 
 from vantage.errors import InvalidInputError
 from vantage.services.archive import ZipLimits, extract_session_zip
-from vantage.services.manifest import parse_manifest, scan_folder
+from vantage.services.import_plan import scan_folder
+from vantage.services.manifest import parse_manifest
 
 GOOD = {
     "name": "rail test", "board": {"cols": 11, "rows": 8, "square_mm": 15},

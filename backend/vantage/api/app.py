@@ -20,22 +20,15 @@ from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, pl
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.api.upload import BodyLimitMiddleware
 from vantage.services import detection_pool
-from vantage.services.importer import Imports, recover
+from vantage.services.cleanup import recover
+from vantage.services.importer import Imports
 from vantage.services.jobs import JobRunner, check_queue_config, queue_enabled
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
 from vantage.web import filters
+from vantage_viewer.live_factory import live_factory
 
 WEB_DIR = Path(__file__).resolve().parents[1] / "web"
-
-
-def live_factory(rerun_url: str | None):  # type: ignore[no-untyped-def]
-    """A maker of Rerun live streams for imports, or None when VANTAGE_RERUN_URL is not set."""
-    if not rerun_url:
-        return None
-    from vantage_viewer.live import LiveStream
-
-    return lambda session_id: LiveStream(rerun_url, session_id=session_id)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:

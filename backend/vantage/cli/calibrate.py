@@ -50,6 +50,7 @@ from vantage.core.detection import DETECTORS, Detection, canonical_order, detect
 from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError, VantageError
+from vantage.services.analysis_options import DEFAULTS
 
 
 def _parse_board(text: str) -> tuple[int, int]:
@@ -221,9 +222,9 @@ def _help_epilog() -> str:
 @click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6.")
 @click.option("--square-mm", type=float, help="Square size, mm.")
-@click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default="k1k2p1p2k3",
+@click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
               show_default=True, help="Distortion model.")
-@click.option("--detector", type=click.Choice(DETECTORS), default="classic", show_default=True,
+@click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
               help="classic (fast, SB as fallback) or sb.")
 @click.option("--fix-aspect-ratio", is_flag=True, help="Keep fx = fy.")
 @click.option("--fix-principal-point", is_flag=True, help="Keep (cx, cy) at the image centre.")

@@ -11,6 +11,7 @@ import click
 from vantage.core.registration import Registration, match_stops, register
 from vantage.core.tables import read_points
 from vantage.errors import VantageError
+from vantage.services.analysis_options import DEFAULTS
 
 
 def registration_json(reg: Registration) -> dict:  # type: ignore[type-arg]
@@ -62,7 +63,7 @@ def _table(reg: Registration) -> str:
 @click.command("register")
 @click.argument("camera_csv", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("tracker_csv", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--method", type=click.Choice(["svd", "simplex"]), default="svd", show_default=True,
+@click.option("--method", type=click.Choice(["svd", "simplex"]), default=DEFAULTS.registration, show_default=True,
               help="Closed form (SVD) or the paper's Nelder–Mead simplex; both reach the same optimum.")
 @click.option("--allow-degenerate", is_flag=True,
               help="For (nearly) collinear stops, return a flagged fit whose rotation about the line is arbitrary.")

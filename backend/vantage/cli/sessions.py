@@ -14,15 +14,6 @@ from vantage.errors import VantageError
 from vantage.settings import get_settings
 
 
-def zip_folder(folder: Path, dest: Path) -> Path:
-    """Zip a session folder (sorted entries) into `dest`."""
-    with zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as z:
-        for path in sorted(folder.rglob("*")):
-            if path.is_file():
-                z.write(path, path.relative_to(folder).as_posix())
-    return dest
-
-
 def _open_db():  # type: ignore[no-untyped-def]
     from vantage.store import migrate
     from vantage.store.db import make_engine, make_session_factory
@@ -46,19 +37,17 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     settings, engine, factory = _open_db()
     if rerun_url:
         settings = settings.model_copy(update={"rerun_url": rerun_url})
-    upload = importer.new_upload_path(settings)
-    if source.is_dir():
-        zip_folder(source, upload)
-    elif zipfile.is_zipfile(source):
-        shutil.copyfile(source, upload)
-    else:
+    if not source.is_dir() and not zipfile.is_zipfile(source):
         raise click.ClickException(f"{source}: not a session folder or a zip file")
-    from vantage.api.app import live_factory
+    from vantage_viewer.live_factory import live_factory
 
     runner = JobRunner(factory)
     imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url))
+    source = source.resolve()
     try:
-        ticket = imports.extend(upload, into) if into is not None else imports.start(upload, is_demo=is_demo)
+        # Read in place (a folder's files, or the zip's entries): nothing is copied or zipped first.
+        ticket = (imports.extend(source, into, owned=False) if into is not None
+                  else imports.start(source, is_demo=is_demo, owned=False))
         last = 0.0
         with click.progressbar(length=1000, label=f"importing {source.name}", file=sys.stderr,
                                show_eta=False, item_show_func=lambda s: s) as bar:

@@ -79,50 +79,46 @@ def _common_root(names: list[PurePosixPath]) -> PurePosixPath | None:
     return None
 
 
-def extract_skeleton(zip_path: Path, dest: Path, limits: ZipLimits | None = None,
-                     keep: tuple[str, ...] = (MANIFEST_NAME,), max_kept_bytes: int = 1 << 20) -> Path:
-    """The zip's layout in the new folder `dest`: every file as an empty placeholder, except the top-level
-    files named in `keep` (at most `max_kept_bytes` each), which are extracted. Returns the folder holding
-    `session.json`, as `extract_session_zip` does.
-
-    The folder scanners (`scan_folder`, `scan_extension`) read names only (and `session.json`), so running
-    them on the skeleton checks an upload's layout in the request, without unpacking its images.
-    """
-    limits = limits or ZipLimits()
-    dest.mkdir(parents=True, exist_ok=False)
-    try:
-        with _open(zip_path) as archive:
-            infos = [i for i in archive.infolist() if not i.is_dir()]
-            names = _check_directory(infos, limits)
-            root = _common_root(names)
-            for info, name in zip(infos, names, strict=True):
-                if name.name.startswith("._") or "__MACOSX" in name.parts:
-                    continue
-                rel = name.relative_to(root) if root else name
-                target = dest.joinpath(*rel.parts)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                if len(rel.parts) == 1 and rel.name in keep:
-                    if info.file_size > max_kept_bytes:
-                        raise InvalidInputError(f"{rel.name} is {info.file_size} bytes; at most "
-                                                f"{max_kept_bytes >> 10} KiB expected")
-                    _extract_entry(archive, info, target, _Budget(max_kept_bytes))
-                else:
-                    target.touch(exist_ok=False)
-    except (FileExistsError, NotADirectoryError):
-        shutil.rmtree(dest, ignore_errors=True)
-        raise InvalidInputError("the zip names one path twice (two files, or a file and a folder)") from None
-    except BaseException:
-        shutil.rmtree(dest, ignore_errors=True)
-        raise
-    return dest
+def _is_junk(name: PurePosixPath) -> bool:
+    """macOS resource forks and their folder, which zips made on a Mac carry and nothing reads."""
+    return name.name.startswith("._") or "__MACOSX" in name.parts
 
 
-def inspect_zip(zip_path: Path, limits: ZipLimits | None = None) -> None:
-    """Check the zip's directory without extracting: readable, not empty, names safe, sizes and ratios
-    within the limits. Raises InvalidInputError naming the entry."""
+def index_zip(zip_path: Path, limits: ZipLimits | None = None) -> dict[PurePosixPath, str]:
+    """The zip's directory, checked once (readable, not empty, names safe, sizes, ratios and counts within
+    the limits; InvalidInputError naming the entry otherwise): each file's path relative to the folder
+    holding session.json (the zip's single top folder, if it wraps everything) → its entry name."""
     limits = limits or ZipLimits()
     with _open(zip_path) as archive:
-        _check_directory([i for i in archive.infolist() if not i.is_dir()], limits)
+        infos = [i for i in archive.infolist() if not i.is_dir()]
+        names = _check_directory(infos, limits)
+    root = _common_root(names)
+    out: dict[PurePosixPath, str] = {}
+    for info, name in zip(infos, names, strict=True):
+        if _is_junk(name):
+            continue
+        rel = name.relative_to(root) if root else name
+        if rel in out:
+            raise InvalidInputError("the zip names one path twice (two files, or a file and a folder)")
+        out[rel] = info.filename
+    return out
+
+
+def read_entry(zip_path: Path, name: str, max_bytes: int, what: str) -> bytes:
+    """The bytes of entry `name` (a small file: session.json), refused past `max_bytes` as declared and as
+    actually inflated."""
+    with _open(zip_path) as archive:
+        info = archive.getinfo(name)
+        if info.file_size > max_bytes:
+            raise InvalidInputError(f"{what} is {info.file_size} bytes; at most {max_bytes >> 10} KiB expected")
+        try:
+            with archive.open(info) as src:
+                data = src.read(max_bytes + 1)
+        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            raise InvalidInputError(f"zip entry {info.filename!r} is corrupt ({exc})") from None
+    if len(data) > max_bytes:
+        raise InvalidInputError(f"zip entry {info.filename!r} unpacks to more than it declares")
+    return data
 
 
 def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[PurePosixPath]:
@@ -147,6 +143,14 @@ def _check_directory(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> list[Pu
     _check_aggregate_ratio(infos, limits)
     _check_entries_per_folder(names, limits)
     return names
+
+
+def check_entry_counts(names: list[PurePosixPath], limits: ZipLimits) -> None:
+    """The limits on counts alone (files in all, in one location folder), for a folder read in place."""
+    if len(names) > limits.max_entries:
+        raise InvalidInputError(f"the session folder has {len(names)} files; at most {limits.max_entries} are "
+                                "accepted")
+    _check_entries_per_folder(names, limits)
 
 
 def _ratio(unpacked: int, packed: int) -> float:
@@ -227,29 +231,36 @@ class ExtractionStopped(RuntimeError):
 class ZipExtraction:
     """A session zip extracted into the new folder `dest` by `threads` background threads, entry by entry,
     the entries named in `first` (paths relative to the folder holding session.json) before the rest, in
-    that order. `ready(path)` blocks until that file is on disk, so an import can detect the first images
+    that order — or only `entries` (an import plan's: entry name, path in the session folder), in their order.
+    `ready(path)` blocks until that file is on disk, so an import can detect the first images
     while later ones are still being inflated (zlib and file writes release the GIL).
 
-    The directory is checked (`_check_directory`) before anything is written. An error in any thread stops
+    Without `entries` the directory is checked (`_check_directory`) before anything is written (with them,
+    the request that made the plan has checked it). An error in any thread stops
     them all; `ready` and `wait_all` then raise it. `close()` stops and joins the threads (the caller
     removes `dest`).
     """
 
     def __init__(self, zip_path: Path, dest: Path, limits: ZipLimits | None = None, threads: int = 1,
-                 first: Sequence[PurePosixPath] = ()) -> None:
+                 first: Sequence[PurePosixPath] = (), entries: Sequence[tuple[str, str]] | None = None) -> None:
         limits = limits or ZipLimits()
-        with _open(zip_path) as archive:
-            infos = [i for i in archive.infolist() if not i.is_dir()]
-            names = _check_directory(infos, limits)
-        root = _common_root(names)
-        rank = {PurePosixPath(p): k for k, p in enumerate(first)}
         todo: list[tuple[int, int, zipfile.ZipInfo, Path]] = []
-        for k, (info, name) in enumerate(zip(infos, names, strict=True)):
-            if name.name.startswith("._") or "__MACOSX" in name.parts:
-                continue  # macOS resource forks
-            rel = name.relative_to(root) if root else name
-            todo.append((rank.get(rel, len(rank)), k, info, dest.joinpath(*rel.parts)))
-        todo.sort(key=lambda t: (t[0], t[1]))
+        with _open(zip_path) as archive:
+            if entries is not None:  # an import plan's: (entry name, path in the session folder), checked before
+                for k, (name, rel) in enumerate(entries):
+                    todo.append((k, k, archive.getinfo(name), dest.joinpath(*PurePosixPath(rel).parts)))
+            else:
+                infos = [i for i in archive.infolist() if not i.is_dir()]
+                names = _check_directory(infos, limits)
+        if entries is None:
+            root = _common_root(names)
+            rank = {PurePosixPath(p): k for k, p in enumerate(first)}
+            for k, (info, name) in enumerate(zip(infos, names, strict=True)):
+                if _is_junk(name):
+                    continue
+                rel = name.relative_to(root) if root else name
+                todo.append((rank.get(rel, len(rank)), k, info, dest.joinpath(*rel.parts)))
+            todo.sort(key=lambda t: (t[0], t[1]))
         dest.mkdir(parents=True, exist_ok=False)
         for folder in sorted({t[3].parent for t in todo}):
             folder.mkdir(parents=True, exist_ok=True)

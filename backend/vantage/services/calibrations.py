@@ -9,6 +9,7 @@ from vantage.core.formats import FORMATS, detect_format, read_file_board, read_m
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
+from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import tracker_points
 from vantage.services.sessions import active_job, get_session
@@ -87,7 +88,7 @@ def add_location_from_calibration(
     location = CameraLocation(label=label, d_mm=float(d_mm), is_reference=reference or not session.locations)
     session.locations.append(location)
     tracker = tracker_points(location)
-    method = (session.analysis or {}).get("registration", "svd")
+    method = AnalysisOptions.of_stored(session.analysis).registration
     registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
     outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
     outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"

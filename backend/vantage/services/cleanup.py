@@ -3,7 +3,7 @@ and the derived cache of images that are gone.
 
 Deleting a session (or replacing a burst by an extension) leaves its images behind: another session may
 share them (the store is content-addressed), so the delete itself does not touch them. `collect_garbage`
-takes what nothing uses any more. It runs at start-up (`importer.recover`), after a session delete
+takes what nothing uses any more. It runs at start-up (`recover`, below), after a session delete
 (`collect_quietly`, best-effort) and as ``vantage db gc``.
 
 Why it cannot take what an import is about to use: an import looks up existing rows by hash and, for those,
@@ -36,9 +36,12 @@ from sqlalchemy import Select, delete, exists, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConflictError
-from vantage.services.sessions import delete_unused_specs
-from vantage.store.files import ImageStore, Swept, store_lock
-from vantage.store.models import BurstFrame, Image, Job, JobStatus, View
+from vantage.services.jobs import fail_interrupted_jobs
+from vantage.services.sessions import delete_session_rows, delete_unused_specs
+from vantage.settings import Settings
+from vantage.store.files import ImageStore, Swept, staging_dir, store_lock
+from vantage.store.models import BurstFrame, Image, Job, JobStatus, SessionStatus, View
+from vantage.store.models import Session as SessionRow
 
 log = logging.getLogger(__name__)
 
@@ -180,3 +183,34 @@ def collect_quietly(factory: sessionmaker[Session], data_dir: Path) -> CleanupRe
     except Exception:  # the delete it follows has succeeded; a failed clean-up must not turn it into an error
         log.exception("garbage collection failed")
     return None
+
+
+# --- start-up recovery ----------------------------------------------------------------------------------------
+
+
+def recover(factory: sessionmaker[Session], settings: Settings) -> dict[str, int]:
+    """Start-up clean-up after a crash: fail interrupted jobs, drop hidden sessions and staging, then (no job
+    of a live process running) collect garbage: unused image rows, orphan files, cache of gone images."""
+    with factory() as db, db.begin():
+        failed, alive = fail_interrupted_jobs(db)
+        live_sessions = set(db.scalars(select(Job.session_id).where(Job.id.in_(alive))).all())
+        hidden = db.scalars(select(SessionRow).where(SessionRow.status == SessionStatus.IMPORTING,
+                                                     SessionRow.id.not_in(live_sessions))).all()
+        for s in hidden:
+            delete_session_rows(db, s)
+        n_hidden = len(hidden)
+    removed = rows = 0
+    if alive:
+        # Another process (e.g. `vantage import`) is importing into this data dir: its staged and
+        # not-yet-committed files must stay; only the dead jobs' staging folders go.
+        for job_id in failed:
+            shutil.rmtree(staging_dir(settings.data_dir) / job_id, ignore_errors=True)
+        log.warning("jobs %s of a live process are running; staging and orphan sweep skipped", ", ".join(alive))
+    else:
+        shutil.rmtree(staging_dir(settings.data_dir), ignore_errors=True)
+        collected = collect_quietly(factory, settings.data_dir)  # unused images, orphans, cache
+        removed, rows = (collected.files, collected.rows) if collected else (0, 0)
+    if failed or n_hidden:
+        log.warning("recovered after an unclean stop: %d job(s) failed, %d hidden session(s) removed",
+                    len(failed), n_hidden)
+    return {"jobs_failed": len(failed), "sessions_removed": n_hidden, "files_removed": removed, "images_removed": rows}

@@ -9,23 +9,25 @@ A session folder (or a zip of one) holds::
     tracker.csv              optional: stop,x_mm,y_mm,z_mm (tracker frame)
     robot.csv                optional: the flange pose per stop (robot base frame; "robot" in session.json)
 
-Everything is validated here, before anything is written, and every error names the file and field.
+`session.json` is validated here and the folder's layout, from its names, in `vantage.services.import_plan`,
+before anything is written; every error names the file and field.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from vantage.core.camera_model import MAX_IMAGE_SIDE_PX
+from vantage.core.camera_model import MAX_IMAGE_SIDE_PX, DistortionModel
+from vantage.core.detection import Detector
 from vantage.core.filters import parse_filters
-from vantage.core.robot_pose import ROTATIONS, Rotation
+from vantage.core.registration import Method
+from vantage.core.robot_pose import Rotation
 from vantage.errors import InvalidInputError
+from vantage.services.analysis_options import DEFAULTS, IntrinsicsMode
 
 MANIFEST_NAME = "session.json"
 TRACKER_NAME = "tracker.csv"
@@ -83,15 +85,18 @@ class LocationIn(_Strict):
 
 
 class AnalysisIn(_Strict):
-    dist_model: Literal["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"] = "k1k2p1p2k3"
-    detector: Literal["classic", "sb"] = "classic"
-    registration: Literal["svd", "simplex"] = "svd"
+    """`analysis` of session.json; the defaults are `analysis_options.DEFAULTS`, which the job parses it into."""
+
+    dist_model: DistortionModel = DEFAULTS.dist_model
+    detector: Detector = DEFAULTS.detector
+    registration: Method = DEFAULTS.registration
     filters: list[dict[str, Any]] | None = Field(
         default=None, description="candidate image filters of the filter study (vantage.core.filters); "
                                   "null = the default set")
-    intrinsics: Literal["per_location", "shared", "file"] = Field(
-        default="shared", description="one camera model per location, one joint model for all, or the model of "
-                                      "intrinsics.yml / the intrinsics/ image set (README \"Intrinsics\")")
+    intrinsics: IntrinsicsMode = Field(
+        default=DEFAULTS.intrinsics,
+        description="one camera model per location, one joint model for all, or the model of "
+                    "intrinsics.yml / the intrinsics/ image set (README \"Intrinsics\")")
 
 
 class RobotIn(_Strict):
@@ -174,198 +179,11 @@ def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
     return manifest
 
 
-@dataclass
-class LocationFiles:
-    """What the folder of one location holds (paths relative to the session folder)."""
-
-    label: str
-    images: dict[str, Path] = field(default_factory=dict)  # stop id -> image
-    bursts: dict[str, list[Path]] = field(default_factory=dict)  # stop id -> frames, sorted
-    calibration: Path | None = None
-
-
-@dataclass
-class SessionFolder:
-    root: Path
-    manifest: Manifest
-    locations: dict[str, LocationFiles]
-    tracker_csv: Path | None
-    #: `analysis.intrinsics: "file"`: the intrinsics file, or the intrinsics image set (stop → image).
-    intrinsics_file: Path | None = None
-    intrinsics_images: dict[str, Path] = field(default_factory=dict)
-    robot_csv: Path | None = None
-
-
-def _stop_id(path: Path, where: str) -> str:
-    stop = path.stem
-    if not STOP_RE.fullmatch(stop):
-        raise InvalidInputError(
-            f"{where}: file name {path.name!r} does not give a valid stop id "
-            "(letters, digits, '_', '-', '.'; at most 128 characters)"
-        )
-    return stop
-
-
-def scan_folder(root: Path) -> SessionFolder:
-    """Read `session.json` and index the images, bursts, calibrations and tracker file under `root`.
-
-    Raises InvalidInputError naming the file for: a missing manifest, a location folder missing or
-    empty, a folder no location names, two images with the same stop id, an unsupported file.
-    """
-    manifest_path = root / MANIFEST_NAME
-    if not manifest_path.is_file():
-        raise InvalidInputError(f"no {MANIFEST_NAME} at the top of the session folder (or zip)")
-    manifest = parse_manifest(manifest_path.read_bytes())
-    declared = {loc.label for loc in manifest.locations}
-    intrinsics_file, intrinsics_images = scan_intrinsics(root, manifest, declared)
-    for child in sorted(root.iterdir()):
-        if child.name == INTRINSICS_DIR and INTRINSICS_DIR not in declared:
-            continue
-        if child.is_dir() and child.name not in declared and not child.name.startswith((".", "__MACOSX")):
-            raise InvalidInputError(
-                f"folder {child.name}/ is not a location of {MANIFEST_NAME} (locations: {', '.join(sorted(declared))})"
-            )
-    locations: dict[str, LocationFiles] = {}
-    for loc in manifest.locations:
-        files = scan_location(root, loc.label)
-        _require_one_source(files)
-        check_excluded(loc, files)
-        locations[loc.label] = files
-    tracker = root / TRACKER_NAME
-    return SessionFolder(root=root, manifest=manifest, locations=locations,
-                         tracker_csv=tracker.relative_to(root) if tracker.is_file() else None,
-                         intrinsics_file=intrinsics_file, intrinsics_images=intrinsics_images,
-                         robot_csv=_robot_csv(root, manifest.robot))
-
-
-INTRINSICS_STEM = "intrinsics"
-INTRINSICS_DIR = "intrinsics"
-
-
-def scan_intrinsics(root: Path, manifest: Manifest, declared: set[str]) -> tuple[Path | None, dict[str, Path]]:
-    """The intrinsics file (`intrinsics.yml`, any calibration suffix) or image set (`intrinsics/`) at the top
-    of the layout. `analysis.intrinsics: "file"` needs exactly one of them; other modes refuse both."""
-    files = sorted(p for p in root.iterdir() if p.is_file() and p.stem.lower() == INTRINSICS_STEM
-                   and p.suffix.lower() in CALIBRATION_SUFFIXES)
-    folder = root / INTRINSICS_DIR
-    has_folder = folder.is_dir() and INTRINSICS_DIR not in declared
-    mode = manifest.analysis.intrinsics
-    if mode != "file":
-        if files or has_folder:
-            given = files[0].name if files else f"{INTRINSICS_DIR}/"
-            raise InvalidInputError(f"{given}: intrinsics given but {MANIFEST_NAME} analysis.intrinsics is {mode!r}; "
-                                    "set it to \"file\" to use them, or leave them out")
-        return None, {}
-    if len(files) + has_folder > 1:
-        names = [p.name for p in files] + ([f"{INTRINSICS_DIR}/"] if has_folder else [])
-        raise InvalidInputError("analysis.intrinsics \"file\": give one of intrinsics.yml or intrinsics/, got "
-                                + " and ".join(names))
-    if files:
-        return files[0].relative_to(root), {}
-    if not has_folder:
-        raise InvalidInputError(f"{MANIFEST_NAME}: analysis.intrinsics is \"file\" but there is no intrinsics.yml "
-                                f"(or .json/.xml/.cameramodel) and no {INTRINSICS_DIR}/ folder of board images at the "
-                                "top of the session")
-    images: dict[str, Path] = {}
-    for path in sorted(folder.iterdir()):
-        rel = path.relative_to(root)
-        if path.name.startswith("."):
-            continue
-        if path.is_dir() or path.suffix.lower() not in IMAGE_SUFFIXES:
-            raise InvalidInputError(f"{rel}: only board images ({', '.join(IMAGE_SUFFIXES)}) may sit in "
-                                    f"{INTRINSICS_DIR}/")
-        images[_stop_id(path, str(rel))] = rel
-    if not images:
-        raise InvalidInputError(f"{INTRINSICS_DIR}/: no images; it needs board images that fill the frame")
-    return None, images
-
-
-def _robot_csv(root: Path, robot: RobotIn | None, stored_rotation: str | None = None) -> Path | None:
-    """robot.csv (relative to `root`) if present; it needs a rotation convention, from the `robot` block of
-    session.json or (an extension) the stored session's."""
-    present = (root / ROBOT_NAME).is_file()
-    if present and robot is None and stored_rotation is None:
-        raise InvalidInputError(f"{ROBOT_NAME}: {MANIFEST_NAME} has no \"robot\" block; robot.csv needs "
-                                f"\"robot\": {{\"rotation\": ...}}, one of {', '.join(ROTATIONS)}")
-    if robot is not None and not present:
-        raise InvalidInputError(f"{MANIFEST_NAME}: robot: a robot is declared but there is no {ROBOT_NAME}")
-    return Path(ROBOT_NAME) if present else None
-
-
-def scan_location(root: Path, label: str) -> LocationFiles:
-    """Index the folder `root/label`: images by stop id, bursts, a calibration file."""
-    folder = root / label
-    if not folder.is_dir():
-        raise InvalidInputError(f"location {label}: folder {label}/ is missing")
-    files = LocationFiles(label=label)
-    for path in sorted(folder.iterdir()):
-        rel = path.relative_to(root)
-        if path.name.startswith("."):
-            continue
-        if path.is_dir():
-            if path.name != "bursts":
-                raise InvalidInputError(f"{rel}/: unexpected folder (only bursts/ may sit in a location)")
-            files.bursts = _scan_bursts(root, path)
-            continue
-        suffix = path.suffix.lower()
-        if path.stem.lower() in CALIBRATION_STEMS and suffix in CALIBRATION_SUFFIXES:
-            files.calibration = rel
-        elif suffix in IMAGE_SUFFIXES:
-            stop = _stop_id(path, str(rel))
-            if stop in files.images:
-                raise InvalidInputError(
-                    f"location {label}: two images for stop {stop!r} ({files.images[stop].name} and {path.name})"
-                )
-            files.images[stop] = rel
-        else:
-            raise InvalidInputError(
-                f"{rel}: unsupported file (images: {', '.join(IMAGE_SUFFIXES)}; "
-                "or calibration.yml/json/xml/cameramodel)"
-            )
-    return files
-
-
-def check_excluded(loc: LocationIn, files: LocationFiles) -> None:
-    """Every stop a location excludes must name one of its images (checked on names, before detection);
-    excluding a stop whose board is then not found is only a note (`analysis.solve_location`)."""
-    if not loc.exclude:
-        return
-    if files.calibration is not None:
-        raise InvalidInputError(f"{MANIFEST_NAME}: location {loc.label} excludes stop(s) {', '.join(loc.exclude)}, "
-                                f"but its views come from {files.calibration.name}, not from images")
-    unknown = [s for s in loc.exclude if s not in files.images]
-    if unknown:
-        stops = sorted(files.images)
-        raise InvalidInputError(f"{MANIFEST_NAME}: location {loc.label} excludes stop(s) {', '.join(unknown)}, which "
-                                f"name no image in {loc.label}/ (stops: {', '.join(stops[:10])}"
-                                f"{' …' if len(stops) > 10 else ''})")
-
-
-def _require_one_source(files: LocationFiles) -> None:
-    if not files.images and files.calibration is None:
-        raise InvalidInputError(f"location {files.label}: no images and no calibration file in {files.label}/")
-    if files.images and files.calibration is not None:
-        raise InvalidInputError(
-            f"location {files.label}: both images and {files.calibration.name}; give one or the other"
-        )
-
-
 class ExtensionManifest(_Strict):
     """`session.json` of an extension zip: only the new locations (board and camera are the session's)."""
 
     format: Literal["vantage-session/1"] = FORMAT_TAG
     locations: list[LocationIn] = Field(default_factory=list)
-    robot: RobotIn | None = None
-
-
-@dataclass
-class ExtensionFolder:
-    root: Path
-    new_locations: list[LocationIn]
-    new_files: dict[str, LocationFiles]
-    bursts: dict[str, dict[str, list[Path]]]  # existing label -> stop -> frames
-    tracker_csv: Path | None
-    robot_csv: Path | None = None
     robot: RobotIn | None = None
 
 
@@ -383,70 +201,16 @@ def _refuse_full_session(raw: object) -> None:
             "LOCx/bursts/ folders and/or a tracker.csv")
 
 
-def scan_extension(root: Path, existing: set[str], stored_robot_rotation: str | None = None) -> ExtensionFolder:
-    """Index an extension of a stored session: new locations (declared in an optional session.json),
-    bursts for existing locations, a tracker.csv and/or a robot.csv. Errors name the file."""
-    manifest_path = root / MANIFEST_NAME
-    new: list[LocationIn] = []
-    robot: RobotIn | None = None
-    if manifest_path.is_file():
-        try:
-            raw = json.loads(manifest_path.read_bytes().decode("utf-8-sig"))
-            _refuse_full_session(raw)
-            parsed = ExtensionManifest.model_validate(raw)
-            new, robot = parsed.locations, parsed.robot
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
-        except RecursionError:
-            raise InvalidInputError(f"{MANIFEST_NAME}: JSON nested too deeply") from None
-        except ValidationError as exc:
-            raise InvalidInputError(_describe(exc, MANIFEST_NAME)) from None
-    clash = sorted({loc.label for loc in new} & existing)
-    if clash:
-        raise InvalidInputError(f"{MANIFEST_NAME}: location(s) {', '.join(clash)} exist already; "
-                                "an extension adds new locations (or bursts to existing ones)")
-    declared = {loc.label for loc in new}
-    new_files: dict[str, LocationFiles] = {}
-    bursts: dict[str, dict[str, list[Path]]] = {}
-    for child in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "__MACOSX"))):
-        if child.name in declared:
-            files = scan_location(root, child.name)
-            _require_one_source(files)
-            check_excluded(next(loc for loc in new if loc.label == child.name), files)
-            new_files[child.name] = files
-        elif child.name in existing:
-            files = scan_location(root, child.name)
-            if files.images or files.calibration is not None:
-                raise InvalidInputError(f"{child.name}/: location {child.name} exists; only bursts/ may be added "
-                                        "to it (declare a new location in session.json for new images)")
-            bursts[child.name] = files.bursts
-        else:
-            raise InvalidInputError(f"folder {child.name}/ is neither a location of the session "
-                                    f"({', '.join(sorted(existing))}) nor declared in {MANIFEST_NAME}")
-    missing = sorted(declared - set(new_files))
-    if missing:
-        raise InvalidInputError(f"location(s) {', '.join(missing)} declared in {MANIFEST_NAME} have no folder")
-    tracker = root / TRACKER_NAME
-    tracker_rel = tracker.relative_to(root) if tracker.is_file() else None
-    robot_rel = _robot_csv(root, robot, stored_robot_rotation)
-    if not new_files and not bursts and tracker_rel is None and robot_rel is None:
-        raise InvalidInputError("the extension holds nothing to add: new locations, bursts, a tracker.csv "
-                                "or a robot.csv")
-    return ExtensionFolder(root, new, new_files, bursts, tracker_rel, robot_rel, robot)
-
-
-def _scan_bursts(root: Path, bursts_dir: Path) -> dict[str, list[Path]]:
-    bursts: dict[str, list[Path]] = {}
-    for stop_dir in sorted(bursts_dir.iterdir()):
-        rel = stop_dir.relative_to(root)
-        if not stop_dir.is_dir():
-            raise InvalidInputError(f"{rel}: expected a folder per stop under bursts/")
-        stop = _stop_id(stop_dir, str(rel))
-        frames = sorted(p for p in stop_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        others = sorted(p.name for p in stop_dir.iterdir() if p.suffix.lower() not in IMAGE_SUFFIXES)
-        if others:
-            raise InvalidInputError(f"{rel}/: not image files: {', '.join(others[:3])}")
-        if not frames:
-            raise InvalidInputError(f"{rel}/: empty burst folder")
-        bursts[stop] = [f.relative_to(root) for f in frames]
-    return bursts
+def parse_extension_manifest(data: bytes) -> tuple[list[LocationIn], RobotIn | None]:
+    """The new locations and the robot block of an extension's `session.json`; errors name the field."""
+    try:
+        raw = json.loads(data.decode("utf-8-sig"))
+        _refuse_full_session(raw)
+        parsed = ExtensionManifest.model_validate(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
+    except RecursionError:
+        raise InvalidInputError(f"{MANIFEST_NAME}: JSON nested too deeply") from None
+    except ValidationError as exc:
+        raise InvalidInputError(_describe(exc, MANIFEST_NAME)) from None
+    return parsed.locations, parsed.robot

@@ -15,6 +15,7 @@ from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
+from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.sessions import active_job
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation
@@ -68,10 +69,10 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     where the camera model changed: every location in `shared` mode (one model), the re-solved ones
     (those in `exclude`, or all when it is None) otherwise.
     """
-    a = session.analysis or {}
-    mode = a.get("intrinsics", "per_location")
+    opts = AnalysisOptions.of_stored(session.analysis, resample=resample)
+    mode = opts.intrinsics
     board = analysis.board_from_spec(session.board_spec)
-    options = CalibrationOptions(dist_model=a.get("dist_model", "k1k2p1p2k3"))
+    options = opts.options
     located = [loc for loc in session.locations
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
@@ -87,7 +88,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         file_shared = intrinsics_svc.SharedModel.from_dict(stored)
     intrinsics_svc.apply_mode(mode, board, outcomes, options, resample, file_shared)
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
-    method = a.get("registration", "svd")
+    method = opts.registration
     store = ImageStore(data_dir)
     for loc, outcome in zip(located, outcomes, strict=True):
         changed = mode == "shared" or exclude is None or loc.label in overrides
@@ -111,4 +112,4 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             analysis.apply_averaging(loc, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
                                                                    method=method))
             analysis.apply_filters(loc, analysis.filter_study(board, outcome.model, bursts, tracker or None,
-                                                              analysis.filters_of(a), method=method))
+                                                              opts.filters, method=method))

@@ -19,7 +19,8 @@ import os
 import shutil
 import struct
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,13 @@ from vantage.errors import ConflictError, InvalidInputError
 
 #: The store's lock file, beside (not in) the images folder, whose every file `remove_orphans` may delete.
 LOCK_NAME = "images.lock"
+#: Uploads and what their jobs unpack, beside the images folder (same file system: a staged file is renamed in).
+STAGING_NAME = "staging"
+
+
+def staging_dir(data_dir: Path) -> Path:
+    """The staging folder of the data folder `data_dir`: uploads, and one folder per running job."""
+    return data_dir / STAGING_NAME
 
 _MAGIC: list[tuple[bytes, str, str]] = [
     (b"\x89PNG\r\n\x1a\n", "image/png", ".png"),
@@ -212,6 +220,10 @@ class ImageStore:
             return self.put(path, info)
         return info
 
+    def stage(self, paths: list[Path], ready: Ready | None = None, *, move: bool = True) -> StagedFiles:
+        """Start hashing `paths` in the background for a later `StagedFiles.place` (see there)."""
+        return StagedFiles(self, paths, ready or on_disk, move=move)
+
     def holds_files(self) -> bool:
         """Whether any file (stored image or temporary) lies under the store's folder."""
         for _dirpath, _dirs, files in os.walk(self.root):
@@ -249,3 +261,48 @@ class ImageStore:
                     continue
                 files, size = files + 1, size + n
         return Swept(files, size)
+
+
+#: `ready(path)` returns `path` once the file is on disk (an extraction still running: `ZipExtraction.ready`).
+Ready = Callable[[Path], Path]
+
+
+def on_disk(path: Path) -> Path:
+    return path
+
+
+class StagedFiles:
+    """Hashes (and fsyncs) files in a background thread while the analysis runs, so that storing them
+    afterwards is a rename into the content-addressed store (`ImageStore.move_in`), not a copy. With
+    `move=False` (files that are not the import's to take: a folder imported in place) they are hashed
+    ahead the same way and copied (`ImageStore.put`).
+
+    Use as a context manager: leaving it cancels what has not started and waits for what has.
+    """
+
+    def __init__(self, store: ImageStore, paths: list[Path], ready: Ready = on_disk, *, move: bool = True) -> None:
+        self.store, self._ready, self.move = store, ready, move
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-stage")
+        self._futures = {p: self._pool.submit(self._prepare, p) for p in paths}
+
+    def _prepare(self, path: Path) -> StoredFile:
+        info = self.store.describe(self._ready(path))
+        if self.move:
+            with open(path, "rb") as f:
+                os.fsync(f.fileno())  # durable before a rename puts it where a committed row names it
+        return info
+
+    def info(self, path: Path) -> StoredFile:
+        """The file's description, once it is hashed and on disk (raises what describing it raised)."""
+        fut = self._futures.get(path)
+        return fut.result() if fut is not None else self._prepare(path)
+
+    def place(self, path: Path, info: StoredFile) -> StoredFile:
+        """Put the described file into the store: renamed (`move`) or copied."""
+        return self.store.move_in(path, info) if self.move else self.store.put(path, info)
+
+    def __enter__(self) -> StagedFiles:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)

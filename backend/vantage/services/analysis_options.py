@@ -1,0 +1,69 @@
+"""The analysis options of a session (`analysis` of session.json), parsed once: every default is spelled here.
+
+`session.json`'s schema (`manifest.AnalysisIn`), the CLI's option defaults, the import and extension jobs,
+the calibration upload and the re-solve all take their values from `AnalysisOptions`: the manifest's
+defaults are `DEFAULTS`, a stored session's options are `AnalysisOptions.of_stored(session.analysis)`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from vantage.core import resampling
+from vantage.core.calibration import CalibrationOptions
+from vantage.core.camera_model import DistortionModel
+from vantage.core.detection import Detector
+from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, parse_filters
+from vantage.core.registration import Method
+
+IntrinsicsMode = Literal["per_location", "shared", "file"]
+#: `analysis.intrinsics` of a session stored before the field existed: each location had its own model.
+STORED_INTRINSICS_DEFAULT: IntrinsicsMode = "per_location"
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """How a session's locations are analysed (README "Import layout", `analysis`)."""
+
+    #: Distortion terms of the calibration (`vantage.core.camera_model.DistortionModel`).
+    dist_model: DistortionModel = "k1k2p1p2k3"
+    #: Board detector: "classic" (with the SB passes as fallback) or "sb" (README "Detection on real images").
+    detector: Detector = "classic"
+    #: Fit of `tracker_from_cam` (and of every averaging and filter study row): "svd" or the paper's "simplex".
+    registration: Method = "svd"
+    #: Candidate filters of the filter study (`analysis.filters`; None there = these defaults).
+    filters: tuple[FilterSpec, ...] = DEFAULT_FILTERS
+    #: One camera model per location, one joint model, or the model of the intrinsics file / image set.
+    intrinsics: IntrinsicsMode = "shared"
+    #: Jackknife groups of the resampled σ (0: no resampling); VANTAGE_RESAMPLE, not part of session.json.
+    resample: int = resampling.DEFAULT_GROUPS
+    #: In `file` mode: the intrinsics file, or the intrinsics image set (stop → path), relative to the
+    #: session folder (from the import plan; not part of the stored options).
+    intrinsics_file: Path | None = None
+    intrinsics_images: dict[str, Path] | None = field(default=None, hash=False)
+
+    @property
+    def options(self) -> CalibrationOptions:
+        """The calibration's options (`vantage.core.calibration`)."""
+        return CalibrationOptions(dist_model=self.dist_model)
+
+    @classmethod
+    def of_stored(cls, stored: Mapping[str, Any] | None, resample: int = resampling.DEFAULT_GROUPS
+                  ) -> AnalysisOptions:
+        """The options of a stored session (`Session.analysis`: session.json's `analysis` as validated by the
+        manifest); keys it lacks take the defaults above, but `intrinsics` of an older session
+        `STORED_INTRINSICS_DEFAULT`."""
+        a = stored or {}
+        raw_filters = a.get("filters")
+        return cls(dist_model=a.get("dist_model", DEFAULTS.dist_model),
+                   detector=a.get("detector", DEFAULTS.detector),
+                   registration=a.get("registration", DEFAULTS.registration),
+                   filters=DEFAULTS.filters if raw_filters is None else parse_filters(raw_filters),
+                   intrinsics=a.get("intrinsics", STORED_INTRINSICS_DEFAULT), resample=resample)
+
+
+#: The defaults of session.json's `analysis` block and of the CLI's options.
+DEFAULTS = AnalysisOptions()

@@ -1,0 +1,114 @@
+"""The import's last step: store the files and write the rows of what the analysis found, in the caller's
+transaction (the job commits it whole, or nothing: README "Import layout")."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from vantage.errors import InvalidInputError
+from vantage.services import analysis
+from vantage.services import handeye as handeye_svc
+from vantage.services.import_plan import ImportPlan, LocationFiles
+from vantage.services.manifest import LocationIn
+from vantage.store.files import ImageStore, StagedFiles
+from vantage.store.models import BurstFrame, CameraLocation, Image, TrackerReading
+from vantage.store.models import Session as SessionRow
+
+#: Hashes per `IN (...)` lookup of stored images (well under SQLite's and PostgreSQL's parameter limits).
+_LOOKUP_BATCH = 500
+
+
+def store_files(store: ImageStore, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]],
+                 staged: StagedFiles | None = None) -> dict[Path, int]:
+    """Put files into the store and return their Image row ids (rows reused when the content exists).
+
+    Staged files (hashed ahead by `staged`) are placed by it (renamed, or copied); others are copied.
+    """
+    infos = {p: staged.info(p) if staged is not None else store.describe(p) for p in paths}
+    hashes = sorted({i.sha256 for i in infos.values()})
+    known: dict[str, int] = {}
+    for k in range(0, len(hashes), _LOOKUP_BATCH):
+        chunk = hashes[k:k + _LOOKUP_BATCH]
+        known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
+    new: dict[str, Image] = {}
+    for path in paths:
+        info = infos[path]
+        if info.sha256 in known or info.sha256 in new:
+            continue
+        if staged is not None:
+            staged.place(path, info)
+        else:
+            store.put(path, info)
+        w, h = width_height.get(path, (0, 0))
+        new[info.sha256] = Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                                 media_type=info.media_type, width=w, height=h)
+        db.add(new[info.sha256])
+    db.flush()
+    return {p: known[i.sha256] if i.sha256 in known else new[i.sha256].id for p, i in infos.items()}
+
+
+def put_tracker(session: SessionRow, tracker: dict[str, np.ndarray]) -> None:
+    for stop, point in tracker.items():
+        prior = next((t for t in session.tracker_readings if t.stop_id == stop), None)
+        x, y, z = (float(v) for v in point)
+        if prior is None:
+            session.tracker_readings.append(TrackerReading(stop_id=stop, x_mm=x, y_mm=y, z_mm=z))
+        else:
+            prior.x_mm, prior.y_mm, prior.z_mm = x, y, z
+
+
+def put_bursts(db: Session, store: ImageStore, location: CameraLocation, root: Path,
+                bursts: dict[str, list[Path]], size: tuple[int, int], staged: StagedFiles | None = None) -> None:
+    for stop, rels in bursts.items():
+        for frame in [f for f in location.burst_frames if f.stop_id == stop]:
+            location.burst_frames.remove(frame)  # a new burst of a stop replaces the old one
+        db.flush()
+        paths = [root / p for p in rels]
+        ids = store_files(store, db, paths, {p: size for p in paths}, staged)
+        for k, p in enumerate(paths):
+            location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=ids[p]))
+
+
+def persist_location(db: Session, store: ImageStore, session: SessionRow, root: Path, loc_in: LocationIn,
+                     files: LocationFiles, r: dict[str, Any], staged: StagedFiles | None = None) -> CameraLocation:
+    """A new location row with its files, calibration, views, registration and averaging study."""
+    if any(loc.label == loc_in.label for loc in session.locations):
+        raise InvalidInputError(f"session {session.id} already has location {loc_in.label}")
+    outcome = r["outcome"]
+    pos = loc_in.position_mm
+    location = CameraLocation(
+        label=loc_in.label, d_mm=loc_in.d_mm, is_reference=loc_in.reference and not any(
+            loc.is_reference for loc in session.locations),
+        position_x_mm=pos[0] if pos else None, position_y_mm=pos[1] if pos else None,
+        position_z_mm=pos[2] if pos else None,
+    )
+    session.locations.append(location)
+    paths = [root / rel for rel in files.images.values()]
+    ids = store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
+    analysis.apply_outcome(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
+    analysis.apply_registration(location, r["registration"])
+    if r["study"] is not None:
+        analysis.apply_averaging(location, r["study"])
+    if r.get("filters") is not None:
+        analysis.apply_filters(location, r["filters"])
+    handeye_svc.apply(location, r.get("handeye"))
+    put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
+    return location
+
+
+def persist_plan(db: Session, store: ImageStore, session: SessionRow, root: Path, plan: ImportPlan,
+                 result: dict[str, Any], staged: StagedFiles | None = None) -> None:
+    """The rows of a new session's locations (`plan.locations`, files under `root`), its tracker readings
+    and robot poses, from `result` (`import_run.analyse_plan`)."""
+    put_tracker(session, result["tracker"])
+    if result.get("robot") is not None:
+        handeye_svc.put_robot(session, result["robot"], plan.robot.name if plan.robot else None)
+    for loc_in in plan.locations:
+        persist_location(db, store, session, root, loc_in, plan.files[loc_in.label],
+                         result["locations"][loc_in.label], staged)
+    db.flush()

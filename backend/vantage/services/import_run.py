@@ -1,0 +1,412 @@
+"""The import and extension jobs: unpack what the request's plan names, analyse it, commit it whole.
+
+The job reads its plan (`Job.plan`, `vantage.services.import_plan`) and the session row the request
+created — board, camera, analysis options — and never the upload's directory or session.json again.
+A zip is unpacked by background threads in the order the analysis reads it (`ZipExtraction`), so
+detection starts on the first images while later ones are still being inflated; a folder is read in
+place. Files are hashed (and fsynced) ahead in another thread (`ImageStore.stage`), so storing them at
+the end is a rename (a copy for a folder's files). Rows are written by `vantage.services.import_persist`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.core.board import Board
+from vantage.core.formats import detect_format, read_file_board, read_model
+from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
+from vantage.core.tables import read_points
+from vantage.errors import InvalidInputError
+from vantage.services import analysis, resolve
+from vantage.services import handeye as handeye_svc
+from vantage.services import intrinsics as intrinsics_svc
+from vantage.services.analysis_options import AnalysisOptions
+from vantage.services.archive import ZipExtraction, ZipLimits
+from vantage.services.calibrations import MAX_CALIBRATION_BYTES
+from vantage.services.import_persist import persist_location, persist_plan, put_bursts, put_tracker
+from vantage.services.import_plan import ImportPlan, LocationFiles, check_tracker_stops
+from vantage.services.jobs import Progress
+from vantage.services.manifest import LocationIn
+from vantage.services.sessions import get_session
+from vantage.settings import Settings
+from vantage.store.files import ImageStore, Ready, on_disk, staging_dir, store_lock
+from vantage.store.models import Job, SessionStatus
+from vantage.store.models import Session as SessionRow
+
+
+@dataclass(frozen=True)
+class ImportTicket:
+    """A job's handles: its session and job ids, the upload and the job's own staging folder.
+
+    `zip_path` is the upload: a zip in the staging folder that the job removes when it ends — or, with
+    `owned=False`, a zip or session folder read in place (`vantage import DIR`), which it never touches."""
+
+    session_id: int
+    job_id: str
+    zip_path: Path
+    staging_dir: Path
+    owned: bool = True
+
+    def discard_upload(self) -> None:
+        """Remove the job's staging folder, and the upload if it is the job's."""
+        shutil.rmtree(self.staging_dir, ignore_errors=True)
+        if self.owned:
+            self.zip_path.unlink(missing_ok=True)
+
+
+def staging_root(settings: Settings) -> Path:
+    return staging_dir(settings.data_dir)
+
+
+def load_plan(db: Session, job_id: str) -> ImportPlan:
+    """The plan the request stored with job `job_id`."""
+    job = db.get(Job, job_id)
+    if job is None or job.plan is None:
+        raise InvalidInputError(f"job {job_id} has no import plan; upload the session again")
+    return ImportPlan.from_json(job.plan)
+
+
+class _Files:
+    """The plan's files under `root` as the job reads them: `ready(path)` blocks until a file of a zip is
+    unpacked (a folder's are there already); `finish()` waits for the rest, `close()` stops early."""
+
+    def __init__(self, ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> None:
+        self.extraction: ZipExtraction | None = None
+        self.ready: Ready = on_disk
+        if plan.source == "folder":
+            self.root = ticket.zip_path
+        else:
+            self.root = ticket.staging_dir / "tree"
+            limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
+            self.extraction = ZipExtraction(ticket.zip_path, self.root, limits, settings.workers, entries=plan.entries)
+            self.ready = self.extraction.ready
+        #: Whether the store may take the files by renaming them (unpacked copies), or must copy them.
+        self.owned = self.extraction is not None
+
+    def finish(self) -> None:
+        if self.extraction is not None:
+            self.extraction.wait_all()  # every file written (and any late extraction error raised)
+
+    def close(self) -> None:
+        if self.extraction is not None:
+            self.extraction.close()  # before the stager waits for files that will not come
+
+
+@contextmanager
+def _staged_plan(ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> Iterator[tuple[_Files, Any]]:
+    """The plan's files (`_Files`) and their staging for the store, both stopped on leaving."""
+    files = _Files(ticket, plan, settings)
+    try:
+        store = ImageStore(settings.data_dir)
+        with store.stage([files.root / rel for rel in plan.image_files()], files.ready, move=files.owned) as staged:
+            yield files, staged
+    finally:
+        files.close()
+
+
+def _tracker(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> dict[str, np.ndarray]:
+    if plan.tracker_csv is None:
+        return {}
+    pts = read_points(ready(root / plan.tracker_csv), strict_columns=True)
+    if any(f.images for f in plan.files.values()):
+        check_tracker_stops(pts.stops, {s for f in plan.files.values() for s in f.images}
+                            | {s for f in plan.files.values() for s in f.bursts})
+    return {s: pts.points_mm[i] for i, s in enumerate(pts.stops)}
+
+
+def _robot(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> RobotPoses | None:
+    """robot.csv's flange poses, in the convention of session.json's robot block; each stop must have an image."""
+    if plan.robot_csv is None or plan.robot is None:
+        return None
+    poses = read_robot_poses(ready(root / plan.robot_csv), plan.robot.rotation)
+    check_stops(poses, {s for f in plan.files.values() for s in f.images} | {
+        s for f in plan.files.values() if f.calibration is not None for s in poses.stops})
+    return poses
+
+
+def analyse_locations(
+    root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
+    tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
+    span: tuple[float, float] = (0.05, 0.9), ready: Ready = on_disk, image_size: tuple[int, int] | None = None,
+    robot: dict[str, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
+    blocks until a file is on disk, for an extraction still running). A location's calibration file must
+    match `image_size` (w, h) px when the session states it, and the size of the other locations' images.
+    With `robot` (stop → base_from_flange, mm) also the hand-eye calibration, under the final camera model.
+
+    Returns label → {"outcome", "registration", "study", "handeye"}; progress runs over `span`.
+    """
+    lo, hi = span
+    images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
+    images.update({(intrinsics_svc.INTRINSICS_KEY, stop): root / rel
+                   for stop, rel in (opts.intrinsics_images or {}).items()})
+    progress(lo, f"detecting the board in {len(images)} images")
+
+    def on_detect(done: int, total: int) -> None:
+        progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
+
+    detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
+                                      max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
+                                      ready=ready)
+    def solve(loc_in: LocationIn) -> tuple[Any, Any, Any]:
+        """(outcome, registration, hand-eye) of one location: its calibration (from the images or its file)
+        and ΔY."""
+        f = files[loc_in.label]
+        if f.calibration is not None:
+            path = ready(root / f.calibration)
+            if path.stat().st_size > MAX_CALIBRATION_BYTES:
+                raise InvalidInputError(f"{f.calibration}: {path.stat().st_size} bytes; a calibration file may "
+                                        f"have at most {MAX_CALIBRATION_BYTES >> 20} MiB")
+            data = path.read_bytes()
+            fmt = detect_format(data, path.name)
+            model = read_model(path, fmt)
+            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{path.name}", model,
+                                                read_file_board(data, fmt), board, image_size,
+                                                "session.json's camera")
+            outcome = analysis.location_from_model(loc_in.label, board, model, fmt)
+        else:
+            dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
+            corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
+            notes = analysis.detection_notes(dets, board)
+            try:
+                outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
+                                                  exclude=loc_in.exclude, notes=notes, resample=opts.resample,
+                                                  dy_sigma=opts.intrinsics == "per_location")
+            except InvalidInputError as exc:
+                hint = next((n for n in notes if "looks too small" in n), None)
+                raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc
+        return outcome
+
+    n = len(locations)
+    progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
+    # Calibrations on VANTAGE_WORKERS threads (OpenCV releases the GIL); results are taken in manifest
+    # order, so the error reported is the first failing location's, as with one thread.
+    with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
+        solved = [pool.submit(solve, loc_in) for loc_in in locations]
+        try:
+            solved_outcomes = [fut.result() for fut in solved]
+        finally:
+            for fut in solved:
+                fut.cancel()
+    from_images = {loc_in.label: o.image_size for loc_in, o in zip(locations, solved_outcomes, strict=True)
+                   if files[loc_in.label].calibration is None}
+    for loc_in, o in zip(locations, solved_outcomes, strict=True):
+        cal = files[loc_in.label].calibration
+        if cal is not None and from_images:
+            label, size = next(iter(from_images.items()))
+            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{cal.name}", o.model, None, board,
+                                                size, f"the images of location {label}")
+    progress(lo + 0.72 * (hi - lo), f"intrinsics: {opts.intrinsics}")
+    file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
+    intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample, file_shared)
+    outcomes = []
+    for outcome in solved_outcomes:
+        registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
+        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
+        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+        handeye = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome), robot or {},
+                                    tracker, outcome.std) if robot else None
+        outcomes.append((outcome, registration, handeye))
+    results: dict[str, Any] = {}
+    for i, (loc_in, (outcome, registration, handeye)) in enumerate(zip(locations, outcomes, strict=True)):
+        f = files[loc_in.label]
+        study = None
+        if f.bursts:  # one study at a time (each on VANTAGE_WORKERS threads): one decoded burst in memory
+            progress(lo + (hi - lo) * (0.75 + 0.25 * i / n), f"averaging study at {loc_in.label}")
+            study = analysis.averaging_study(board, outcome.model, {s: [ready(root / p) for p in ps]
+                                                                    for s, ps in f.bursts.items()},
+                                             tracker or None, method=opts.registration,
+                                             workers=settings.workers)
+            progress(lo + (hi - lo) * (0.75 + 0.25 * (i + 0.5) / n), f"filter study at {loc_in.label}")
+            filters = analysis.filter_study(board, outcome.model, {s: [ready(root / p) for p in ps]
+                                                                   for s, ps in f.bursts.items()},
+                                            tracker or None, opts.filters, method=opts.registration,
+                                            workers=settings.workers)
+        if live is not None:
+            live.log_outcome(loc_in.label, board, outcome, registration)
+        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study,
+                                 "filters": filters if f.bursts else None, "handeye": handeye}
+    return results
+
+
+def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dict[tuple[str, str], Any],
+                outcomes: list[Any], ready: Ready) -> intrinsics_svc.SharedModel | None:
+    """The camera model of `file` mode: the intrinsics file, or a calibration of the intrinsics image set."""
+    if opts.intrinsics != "file":
+        return None
+    sizes = sorted({o.image_size for o in outcomes})
+    if len(sizes) != 1:
+        raise InvalidInputError("analysis.intrinsics 'file': the locations' images must share one size, got "
+                                + ", ".join(f"{w}×{h}" for w, h in sizes))
+    if opts.intrinsics_file is not None:
+        return intrinsics_svc.file_model(ready(root / opts.intrinsics_file), sizes[0], opts.intrinsics_file.name)
+    dets = {stop: d for (key, stop), d in detections.items() if key == intrinsics_svc.INTRINSICS_KEY}
+    unreadable = sorted(s for s, d in dets.items() if d.reason == "unreadable")
+    if unreadable:
+        raise InvalidInputError(f"intrinsics/{unreadable[0]}: {dets[unreadable[0]].message}")
+    return intrinsics_svc.image_set_model(board, dets, sizes[0], opts.options, opts.resample)
+
+
+def analyse_plan(plan: ImportPlan, root: Path, board: Board, opts: AnalysisOptions,
+                 image_size: tuple[int, int] | None, settings: Settings, progress: Progress, live: Any = None,
+                 ready: Ready = on_disk) -> dict[str, Any]:
+    """Analyse every location of a new session's `plan` (files under `root`); returns the board, tracker
+    points, robot poses and per-location results."""
+    opts = dataclasses.replace(opts, intrinsics_file=plan.intrinsics_file, intrinsics_images=plan.intrinsics_images)
+    tracker = _tracker(plan, root, ready)
+    robot = _robot(plan, root, ready)
+    results = analyse_locations(root, plan.locations, plan.files, board, opts, tracker, settings,
+                                progress, live, ready=ready, image_size=image_size,
+                                robot=robot.by_stop() if robot else None)
+    return {"board": board, "tracker": tracker, "locations": results, "robot": robot}
+
+
+def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
+               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
+    """The import job: unpack, analyse, store files, commit rows. Raises on any bad input.
+
+    `claim(db)`, when given, runs first in the transaction that commits the rows (the task queue marks
+    the job done there, so that a rerun after a lost worker can tell the rows are in)."""
+    progress(0.01, "unpacking the zip")
+    with factory() as db:
+        plan = load_plan(db, ticket.job_id)
+        session = db.get(SessionRow, ticket.session_id)
+        if session is None:
+            raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
+        board = analysis.board_from_spec(session.board_spec)
+        opts = AnalysisOptions.of_stored(session.analysis, resample=settings.resample)
+        cam = session.camera
+        size = (cam.width_px, cam.height_px) if cam.width_px and cam.height_px else None
+    # Detection starts on the first images while the rest are still being unpacked.
+    with _staged_plan(ticket, plan, settings) as (files, staged):
+        try:
+            result = analyse_plan(plan, files.root, board, opts, size, settings, progress, live, files.ready)
+            files.finish()
+        except BaseException:
+            files.close()
+            raise
+        progress(0.92, "storing images and results")
+        store = staged.store
+        with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+            if claim is not None:
+                claim(db)
+            session = db.get(SessionRow, ticket.session_id)
+            if session is None:
+                raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
+            persist_plan(db, store, session, files.root, plan, result, staged)
+            session.status = SessionStatus.READY
+    ticket.discard_upload()
+
+
+def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
+               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
+    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction
+    (`claim(db)` first in it, as in `run_import`).
+
+    New tracker readings re-register every location (from its stored poses) and re-run the averaging
+    studies; new bursts re-run that location's study. The files come as an import's do: unpacked in the
+    plan's order while the analysis runs, staged ahead, renamed into the store.
+    """
+    progress(0.01, "unpacking the zip")
+    with factory() as db:
+        ext = load_plan(db, ticket.job_id)
+    with _staged_plan(ticket, ext, settings) as (files, staged):
+        root, ready, store = files.root, files.ready, staged.store
+        try:
+            with factory() as db:
+                session = get_session(db, ticket.session_id)
+                board = analysis.board_from_spec(session.board_spec)
+                # The new locations are solved on their own first; a session-wide intrinsics mode re-solves
+                # every location below (`resolve.resolve_session`).
+                opts = dataclasses.replace(AnalysisOptions.of_stored(session.analysis, resample=settings.resample),
+                                           intrinsics="per_location")
+                session_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
+                existing = {loc.label: loc for loc in session.locations}
+                tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+                if ext.tracker_csv is not None:
+                    new_points = read_points(ready(root / ext.tracker_csv), strict_columns=True)
+                    check_tracker_stops(new_points.stops, {v.stop_id for loc in session.locations for v in loc.views}
+                                        | {s for f in ext.files.values() for s in f.images})
+                    tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
+                robot = handeye_svc.robot_of(session)
+                new_robot: RobotPoses | None = None
+                if ext.robot_csv is not None:
+                    rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
+                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)  # type: ignore[arg-type]
+                    check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
+                        s for f in ext.files.values() for s in f.images})
+                    robot.update(new_robot.by_stop())
+                results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
+                                            progress, live, span=(0.05, 0.6), ready=ready,
+                                            robot=robot or None) if ext.locations else {}
+                # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
+                updates: dict[str, dict[str, Any]] = {}
+                for label, loc in existing.items():
+                    outcome = analysis.stored_outcome(loc)
+                    u: dict[str, Any] = {}
+                    if ext.tracker_csv is not None:
+                        u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)
+                    if robot and (ext.robot_csv is not None or ext.tracker_csv is not None):
+                        u["handeye"] = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_location(loc),
+                                                         robot, tracker,
+                                                         loc.calibration.std if loc.calibration else None)
+                    bursts = {f.stop_id: [] for f in loc.burst_frames}
+                    for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+                        bursts[f.stop_id].append(store.absolute(f.image.path))
+                    bursts.update({s: [ready(root / p) for p in ps] for s, ps in ext.bursts.get(label, {}).items()})
+                    if bursts and (label in ext.bursts or ext.tracker_csv is not None):
+                        progress(0.6 + 0.3 * len(updates) / max(len(existing), 1), f"averaging study at {label}")
+                        u["study"] = analysis.averaging_study(board, outcome.model, bursts, tracker or None,
+                                                              method=opts.registration, workers=settings.workers)
+                        progress(0.6 + 0.3 * (len(updates) + 0.5) / max(len(existing), 1), f"filter study at {label}")
+                        u["filters"] = analysis.filter_study(board, outcome.model, bursts, tracker or None,
+                                                             opts.filters, method=opts.registration,
+                                                             workers=settings.workers)
+                    updates[label] = u
+            files.finish()
+        except BaseException:
+            files.close()
+            raise
+        progress(0.92, "storing images and results")
+        with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+            if claim is not None:
+                claim(db)
+            session = get_session(db, ticket.session_id)
+            put_tracker(session, {s: p for s, p in tracker.items()})
+            if new_robot is not None:
+                handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
+            for loc_in in ext.locations:
+                persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
+                                 staged)
+            for loc in session.locations:
+                u = updates.get(loc.label, {})
+                if "registration" in u:
+                    analysis.apply_registration(loc, u["registration"])
+                if "handeye" in u:
+                    handeye_svc.apply(loc, u["handeye"])
+                if loc.label in ext.bursts:
+                    put_bursts(db, store, loc, root, ext.bursts[loc.label],
+                               (loc.calibration.image_width, loc.calibration.image_height),  # type: ignore[union-attr]
+                               staged)
+                if u.get("study") is not None:
+                    analysis.apply_averaging(loc, u["study"])
+                if u.get("filters") is not None:
+                    analysis.apply_filters(loc, u["filters"])
+            if ext.locations and session_mode != "per_location":
+                # One camera model for the whole session: the new locations' views join it, so every location is
+                # re-solved under it (registrations and studies included).
+                # (No progress report here: it writes the job row, which this open write transaction would block.)
+                db.flush()
+                resolve.resolve_session(session, settings.data_dir, resample=settings.resample)
+    ticket.discard_upload()
