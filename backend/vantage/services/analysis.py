@@ -62,12 +62,14 @@ def detect_many(
     images: dict[tuple[str, str], Path], board: Board, *, detector: str = "classic", workers: int = 1,
     max_pixels: int = 50_000_000, progress: Callable[[int, int], None] | None = None,
     ready: Callable[[Path], Path] | None = None,
+    on_result: Callable[[tuple[str, str], Detection], None] | None = None,
 ) -> dict[tuple[str, str], Detection]:
     """Detect `board` in every image; keys are (location, stop). With `workers` > 1 the images go to the
     process-wide pool of spawned workers (`vantage.services.detection_pool`), else this process.
 
     `ready(path)`, when given, blocks until an image is on disk (an extraction still running): images
-    are taken in the order of `images`, each as soon as it is there.
+    are taken in the order of `images`, each as soon as it is there. `on_result(key, detection)` is called
+    (in this thread) as each image's detection comes in, so a caller can start on a location early.
     """
     results: dict[tuple[str, str], Detection] = {}
     total = len(images)
@@ -75,6 +77,8 @@ def detect_many(
     if workers <= 1 or total <= 2:
         for i, (key, path) in enumerate(images.items(), 1):
             results[key] = detection_pool.detect_image_file(wait(path), board, detector, max_pixels)
+            if on_result:
+                on_result(key, results[key])
             if progress:
                 progress(i, total)
         return results
@@ -85,6 +89,8 @@ def detect_many(
             futures[executor.submit(detection_pool.detect_task, str(wait(p)), board, detector, max_pixels)] = key
         for i, fut in enumerate(as_completed(futures), 1):
             results[futures[fut]] = fut.result()
+            if on_result:
+                on_result(futures[fut], results[futures[fut]])
             if progress:
                 progress(i, total)
     finally:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,9 +156,6 @@ def analyse_locations(
     def on_detect(done: int, total: int) -> None:
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
-    detections = analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
-                                      max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
-                                      ready=ready)
     def solve(loc_in: LocationIn) -> tuple[Any, Any, Any]:
         """(outcome, registration, hand-eye) of one location: its calibration (from the images or its file)
         and ΔY."""
@@ -189,15 +186,34 @@ def analyse_locations(
         return outcome
 
     n = len(locations)
-    progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
-    # Calibrations on VANTAGE_WORKERS threads (OpenCV releases the GIL); results are taken in manifest
-    # order, so the error reported is the first failing location's, as with one thread.
+    # Calibrations on VANTAGE_WORKERS threads (OpenCV releases the GIL), each started as soon as its
+    # location's last image is detected, so they overlap with the detection of the next locations (a
+    # calibration file's location at once); results are taken in manifest order, so the error reported is
+    # the first failing location's, as with one thread.
+    detections: dict[tuple[str, str], Any] = {}
+    by_label = {loc_in.label: loc_in for loc_in in locations}
+    waiting = {loc_in.label: set(files[loc_in.label].images) for loc_in in locations}
+    solved: dict[str, Future[Any]] = {}
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
-        solved = [pool.submit(solve, loc_in) for loc_in in locations]
+
+        def on_result(key: tuple[str, str], detection: Any) -> None:
+            detections[key] = detection
+            left = waiting.get(key[0])
+            if left is not None:
+                left.discard(key[1])
+                if not left and key[0] not in solved:
+                    solved[key[0]] = pool.submit(solve, by_label[key[0]])
+
         try:
-            solved_outcomes = [fut.result() for fut in solved]
+            for label in [label for label, left in waiting.items() if not left]:
+                solved[label] = pool.submit(solve, by_label[label])
+            analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
+                                 max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
+                                 ready=ready, on_result=on_result)
+            progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
+            solved_outcomes = [solved[loc_in.label].result() for loc_in in locations]
         finally:
-            for fut in solved:
+            for fut in solved.values():
                 fut.cancel()
     from_images = {loc_in.label: o.image_size for loc_in, o in zip(locations, solved_outcomes, strict=True)
                    if files[loc_in.label].calibration is None}
