@@ -39,7 +39,7 @@ from vantage.services.jobs import Progress
 from vantage.services.manifest import LocationIn
 from vantage.services.sessions import get_session
 from vantage.settings import Settings
-from vantage.store.files import ImageStore, Ready, on_disk, staging_dir, store_lock
+from vantage.store.files import ImageStore, Ready, StagedFiles, on_disk, staging_dir, store_lock
 from vantage.store.models import Job, SessionStatus
 from vantage.store.models import Session as SessionRow
 
@@ -76,6 +76,10 @@ def load_plan(db: Session, job_id: str) -> ImportPlan:
     return ImportPlan.from_json(job.plan)
 
 
+def _first_step(plan: ImportPlan) -> str:
+    return "unpacking the zip" if plan.source == "zip" else "reading the folder"
+
+
 class _Files:
     """The plan's files under `root` as the job reads them: `ready(path)` blocks until a file of a zip is
     unpacked (a folder's are there already); `finish()` waits for the rest, `close()` stops early."""
@@ -103,7 +107,7 @@ class _Files:
 
 
 @contextmanager
-def _staged_plan(ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> Iterator[tuple[_Files, Any]]:
+def _staged_plan(ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> Iterator[tuple[_Files, StagedFiles]]:
     """The plan's files (`_Files`) and their staging for the store, both stopped on leaving."""
     files = _Files(ticket, plan, settings)
     try:
@@ -294,7 +298,6 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
 
     `claim(db)`, when given, runs first in the transaction that commits the rows (the task queue marks
     the job done there, so that a rerun after a lost worker can tell the rows are in)."""
-    progress(0.01, "unpacking the zip")
     with factory() as db:
         plan = load_plan(db, ticket.job_id)
         session = db.get(SessionRow, ticket.session_id)
@@ -304,6 +307,7 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         opts = AnalysisOptions.of_stored(session.analysis, resample=settings.resample)
         cam = session.camera
         size = (cam.width_px, cam.height_px) if cam.width_px and cam.height_px else None
+    progress(0.01, _first_step(plan))
     # Detection starts on the first images while the rest are still being unpacked.
     with _staged_plan(ticket, plan, settings) as (files, staged):
         try:
@@ -334,9 +338,9 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
     studies; new bursts re-run that location's study. The files come as an import's do: unpacked in the
     plan's order while the analysis runs, staged ahead, renamed into the store.
     """
-    progress(0.01, "unpacking the zip")
     with factory() as db:
         ext = load_plan(db, ticket.job_id)
+    progress(0.01, _first_step(ext))
     with _staged_plan(ticket, ext, settings) as (files, staged):
         root, ready, store = files.root, files.ready, staged.store
         try:
