@@ -122,3 +122,19 @@ def test_a_folder_extends_a_stored_session_in_place(data_env: Path, simulated, t
     assert _snapshot(ext) == before
     rows = {r[0]: r for r in _rows(data_env, session_id)}
     assert rows["LOC1"][5] == 3 and rows["LOC2"][5] == 0
+
+
+def test_a_folder_index_leaves_out_hidden_folders_and_keeps_the_zip_limits(tmp_path: Path) -> None:
+    from vantage.errors import InvalidInputError
+    from vantage.services.archive import ZipLimits
+    from vantage.services.import_plan import index_folder
+
+    for name in ("session.json", "LOC1/01.png", "LOC1/._01.png", ".git/objects/ab/cd", "__MACOSX/LOC1/x"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    index = index_folder(tmp_path, ZipLimits())
+    assert sorted(n.as_posix() for n in index.names) == ["LOC1/01.png", "session.json"]
+    assert index.read("session.json", 10) == b"x" and index.read("tracker.csv", 10) is None
+    (tmp_path / "LOC1" / "02.png").write_bytes(b"x")
+    with pytest.raises(InvalidInputError, match="folder 'LOC1'/ of the session folder has 2 files; at most 1 per"):
+        index_folder(tmp_path, ZipLimits(max_entries_per_location=1))

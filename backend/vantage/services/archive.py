@@ -150,7 +150,7 @@ def check_entry_counts(names: list[PurePosixPath], limits: ZipLimits) -> None:
     if len(names) > limits.max_entries:
         raise InvalidInputError(f"the session folder has {len(names)} files; at most {limits.max_entries} are "
                                 "accepted")
-    _check_entries_per_folder(names, limits)
+    _check_entries_per_folder(names, limits, "of the session folder")
 
 
 def _ratio(unpacked: int, packed: int) -> float:
@@ -173,7 +173,7 @@ def _check_aggregate_ratio(infos: list[zipfile.ZipInfo], limits: ZipLimits) -> N
             f"{_ratio(unpacked, packed):.0f}:1 over {limits.max_ratio:.0f}:1 (zip bomb?)")
 
 
-def _check_entries_per_folder(names: list[PurePosixPath], limits: ZipLimits) -> None:
+def _check_entries_per_folder(names: list[PurePosixPath], limits: ZipLimits, where: str = "of the zip") -> None:
     root = _common_root(names)
     counts: dict[str, int] = {}
     for name in names:
@@ -183,7 +183,7 @@ def _check_entries_per_folder(names: list[PurePosixPath], limits: ZipLimits) -> 
     crowded = [(n, folder) for folder, n in counts.items() if n > limits.max_entries_per_location]
     if crowded:
         n, folder = max(crowded)
-        raise InvalidInputError(f"folder {quoted(folder, 80)}/ of the zip has {n} files; at most "
+        raise InvalidInputError(f"folder {quoted(folder, 80)}/ {where} has {n} files; at most "
                                 f"{limits.max_entries_per_location} per location (images and burst frames)")
 
 

@@ -442,13 +442,13 @@ class SourceIndex:
 
 
 def index_folder(root: Path, limits: ZipLimits) -> SourceIndex:
-    """The files under the session folder `root` (hidden folders and macOS resource forks left out), held
-    to the zip's limits on entry counts."""
+    """The files under the session folder `root` (hidden folders and macOS resource forks left out; symbolic
+    links to folders are not followed), held to the zip's limits on entry counts."""
     if not root.is_dir():
         raise InvalidInputError(f"{root}: not a session folder")
     names: list[PurePosixPath] = []
     for dirpath, dirs, files in os.walk(root):
-        dirs[:] = sorted(d for d in dirs if d != "__MACOSX")
+        dirs[:] = sorted(d for d in dirs if not _is_hidden(d))  # e.g. a .git folder: never part of the layout
         rel_dir = PurePosixPath(Path(dirpath).relative_to(root).as_posix())
         names += [rel_dir / f if rel_dir.parts else PurePosixPath(f) for f in sorted(files)
                   if not f.startswith("._")]
