@@ -8,7 +8,8 @@ migrated data dir (setup untimed): the bare loop (`bench.run.bare_opencv`); the 
 it (session.json without an `analysis` block: intrinsics "shared", VANTAGE_RESAMPLE=20); the same with
 VANTAGE_RESAMPLE=0 (no jackknife: σ from the covariance only); and with intrinsics "per_location" as well
 (no joint solve: one calibration per location, as the bare loop). Prints the medians and their ratios to
-the bare loop, and the 1-minute load.
+the bare loop, in wall and in CPU seconds of the process (every thread; with one worker detection runs in
+it too), and the 1-minute load.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def _with_analysis(zip_path: Path, analysis: dict[str, str], dest: Path) -> Path
     return dest
 
 
-def _import(root: Path, zip_path: Path, resample: int) -> float:
+def _import(root: Path, zip_path: Path, resample: int) -> tuple[float, float]:
     from vantage.services import importer
     from vantage.store.db import make_engine, make_session_factory
 
@@ -53,11 +54,11 @@ def _import(root: Path, zip_path: Path, resample: int) -> float:
     upload = importer.new_upload_path(settings)
     shutil.copyfile(zip_path, upload)
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with factory() as db, db.begin():
             ticket = importer.start_import(db, settings, upload)
         importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         engine.dispose()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
@@ -73,8 +74,8 @@ def main(argv: list[str] | None = None) -> None:
                                  locations=s.import_locations, stops=s.import_stops, image_size=s.image_size)
     per_location = _with_analysis(zip_path, {"intrinsics": "per_location"}, zip_path.with_name(
         zip_path.stem + "-per-location.zip"))
-    runs: dict[str, Callable[[], float]] = {
-        "bare loop": lambda: bare_opencv(folder)[0],
+    runs: dict[str, Callable[[], tuple[float, float]]] = {
+        "bare loop": lambda: bare_opencv(folder),
         "import (benchmark 1)": lambda: _import(root, zip_path, 20),
         "resample 0": lambda: _import(root, zip_path, 0),
         "resample 0, per_location": lambda: _import(root, per_location, 0),
@@ -82,16 +83,20 @@ def main(argv: list[str] | None = None) -> None:
     for run in runs.values():
         run()  # warm-up: page cache, lazy imports
     times: dict[str, list[float]] = {k: [] for k in runs}
+    cpu: dict[str, list[float]] = {k: [] for k in runs}
     loads = []
     order = list(runs)
     for r in range(args.repeats):
         for name in order[r % len(order):] + order[:r % len(order)]:
-            times[name].append(runs[name]())
+            wall, used = runs[name]()
+            times[name].append(wall)
+            cpu[name].append(used)
             loads.append(os.getloadavg()[0])
-    bare = statistics.median(times["bare loop"])
+    bare, bare_cpu = statistics.median(times["bare loop"]), statistics.median(cpu["bare loop"])
     for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"{name:28s} median {med:6.2f} s ({min(ts):.2f}…{max(ts):.2f})  {med / bare:5.2f} × bare loop")
+        med, med_cpu = statistics.median(ts), statistics.median(cpu[name])
+        print(f"{name:28s} wall {med:6.2f} s ({min(ts):.2f}…{max(ts):.2f}) {med / bare:5.2f} × bare loop;  "
+              f"CPU {med_cpu:6.2f} s {med_cpu / bare_cpu:5.2f} ×")
     print(f"1-minute load during the rounds: {min(loads):.1f}…{max(loads):.1f} (median {statistics.median(loads):.1f})")
 
 

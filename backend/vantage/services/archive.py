@@ -84,38 +84,42 @@ def _is_junk(name: PurePosixPath) -> bool:
     return name.name.startswith("._") or "__MACOSX" in name.parts
 
 
-def index_zip(zip_path: Path, limits: ZipLimits | None = None) -> dict[PurePosixPath, str]:
+def index_zip(zip_path: Path, limits: ZipLimits | None = None, read: tuple[str, ...] = (MANIFEST_NAME,),
+              max_read_bytes: int = 1 << 20) -> tuple[dict[PurePosixPath, str], dict[str, bytes]]:
     """The zip's directory, checked once (readable, not empty, names safe, sizes, ratios and counts within
-    the limits; InvalidInputError naming the entry otherwise): each file's path relative to the folder
-    holding session.json (the zip's single top folder, if it wraps everything) → its entry name."""
+    the limits; InvalidInputError naming the entry otherwise), and the small top-level files named in
+    `read` (session.json), read in the same pass.
+
+    Returns each file's path relative to the folder holding session.json (the zip's single top folder, if
+    it wraps everything) → its entry name, and {name in `read`: bytes} of those present (each at most
+    `max_read_bytes`, as declared and as inflated)."""
     limits = limits or ZipLimits()
+    out: dict[PurePosixPath, str] = {}
+    small: dict[str, bytes] = {}
     with _open(zip_path) as archive:
         infos = [i for i in archive.infolist() if not i.is_dir()]
         names = _check_directory(infos, limits)
-    root = _common_root(names)
-    out: dict[PurePosixPath, str] = {}
-    for info, name in zip(infos, names, strict=True):
-        if _is_junk(name):
-            continue
-        rel = name.relative_to(root) if root else name
-        if rel in out:
-            raise InvalidInputError("the zip names one path twice (two files, or a file and a folder)")
-        out[rel] = info.filename
-    return out
+        root = _common_root(names)
+        for info, name in zip(infos, names, strict=True):
+            if _is_junk(name):
+                continue
+            rel = name.relative_to(root) if root else name
+            if rel in out:
+                raise InvalidInputError("the zip names one path twice (two files, or a file and a folder)")
+            out[rel] = info.filename
+            if len(rel.parts) == 1 and rel.name in read:
+                small[rel.name] = _read_small(archive, info, max_read_bytes, rel.name)
+    return out, small
 
 
-def read_entry(zip_path: Path, name: str, max_bytes: int, what: str) -> bytes:
-    """The bytes of entry `name` (a small file: session.json), refused past `max_bytes` as declared and as
-    actually inflated."""
-    with _open(zip_path) as archive:
-        info = archive.getinfo(name)
-        if info.file_size > max_bytes:
-            raise InvalidInputError(f"{what} is {info.file_size} bytes; at most {max_bytes >> 10} KiB expected")
-        try:
-            with archive.open(info) as src:
-                data = src.read(max_bytes + 1)
-        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
-            raise InvalidInputError(f"zip entry {info.filename!r} is corrupt ({exc})") from None
+def _read_small(archive: zipfile.ZipFile, info: zipfile.ZipInfo, max_bytes: int, what: str) -> bytes:
+    if info.file_size > max_bytes:
+        raise InvalidInputError(f"{what} is {info.file_size} bytes; at most {max_bytes >> 10} KiB expected")
+    try:
+        with archive.open(info) as src:
+            data = src.read(max_bytes + 1)
+    except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        raise InvalidInputError(f"zip entry {info.filename!r} is corrupt ({exc})") from None
     if len(data) > max_bytes:
         raise InvalidInputError(f"zip entry {info.filename!r} unpacks to more than it declares")
     return data

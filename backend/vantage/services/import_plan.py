@@ -417,11 +417,13 @@ class SourceIndex:
     """The files of an upload: a zip (`archive.index_zip`) or a folder read in place (`index_folder`).
 
     `entries` maps each file's path in the session folder to its name in the source (a zip entry's name,
-    or the path relative to the folder); `top` is the folder inside a zip that holds session.json."""
+    or the path relative to the folder)."""
 
     kind: Literal["zip", "folder"]
     path: Path
     entries: dict[PurePosixPath, str]
+    #: A zip's small top-level files read with its directory (session.json): {name: bytes}.
+    small: dict[str, bytes] = field(default_factory=dict)
 
     @property
     def names(self) -> list[PurePosixPath]:
@@ -433,7 +435,10 @@ class SourceIndex:
         if name is None:
             return None
         if self.kind == "zip":
-            return archive.read_entry(self.path, name, max_bytes, what or rel)
+            if rel not in self.small:
+                raise InvalidInputError(f"{what or rel}: only the zip's top-level {MANIFEST_NAME} is read in the "
+                                        "request")
+            return self.small[rel]
         path = self.path / name
         size = path.stat().st_size
         if size > max_bytes:
@@ -460,7 +465,8 @@ def index_source(path: Path, limits: ZipLimits) -> SourceIndex:
     """The index of an upload: a folder's files, or the zip's checked directory (`archive.index_zip`)."""
     if path.is_dir():
         return index_folder(path, limits)
-    return SourceIndex("zip", path, archive.index_zip(path, limits))
+    entries, small = archive.index_zip(path, limits, read=(MANIFEST_NAME,), max_read_bytes=MAX_MANIFEST_BYTES)
+    return SourceIndex("zip", path, entries, small)
 
 
 def _manifest_bytes(index: SourceIndex, required: bool) -> bytes | None:
