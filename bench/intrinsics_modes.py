@@ -13,7 +13,6 @@ of one more noise draw of every location's views (48 views, as a dedicated intri
 from __future__ import annotations
 
 import argparse
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -58,11 +57,10 @@ def run_seed(seed: int, resample: int = resampling.DEFAULT_GROUPS) -> list[ModeR
     intr_views = [type(v)(f"{i:03d}", v.image_points_px, v.object_points_mm) for i, v in enumerate(intr_views)]
     out = []
     for mode in MODES:
-        outcomes = copy.deepcopy(base)
         file_shared = intrinsics_svc.correspondence_set_model(sc.board, intr_views, sc.model.image_size, OPTIONS,
                                                               resample, "intrinsics/") if mode == "file" else None
-        intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resample, file_shared)
-        inputs = [LocationInput(o.label, float(sc.d_mm[k]), o.dy_mean_mm, o.uncertainty.get("dY_mean_sigma_mm"),
+        outcomes = intrinsics_svc.apply_mode(mode, sc.board, base, OPTIONS, resample, file_shared)
+        inputs = [LocationInput(o.label, float(sc.d_mm[k]), o.delta_y_mean_mm, o.uncertainty.get("dY_mean_sigma_mm"),
                                 is_reference=k == 0) for k, o in enumerate(outcomes)]
         rec = recommend(inputs)
         assert rec is not None and rec.d_mm is not None

@@ -19,6 +19,7 @@ from click.testing import CliRunner
 from vantage.cli.main import cli
 from vantage.cli.report_table import render_report, with_uncertainty
 from vantage.core.simulate import Scenario
+from vantage.services.report_model import Report
 from vantage.settings import get_settings
 
 
@@ -118,7 +119,7 @@ def test_report_table_shows_what_the_page_shows(in_env: Stored) -> None:
         row = next(line for line in lines if line.strip().startswith(loc["label"]) and "/" in line)
         for key in ("ex_mm", "ey_mm", "ez_mm", "overall_error_mm"):
             assert f"{loc[key]:.3f}" in row, (key, row)
-        assert f"{loc['dY_mean_mm']:.3f}" in row and f"{loc['rms_px']:.3f}" in row
+        assert f"{loc['delta_y_mean_mm']:.3f}" in row and f"{loc['rms_px']:.3f}" in row
         assert f"{loc['n_views']}/{loc['n_images']}" in row
         failing = [c["name"] for c in loc["calibration"]["verdict"]["checks"] if c["status"] == "bad"]
         assert (f"check {', '.join(failing)}" if failing else "good") in row
@@ -147,14 +148,14 @@ def test_report_table_warns_of_a_degenerate_registration(in_env: Stored) -> None
 def test_report_table_renders_a_recommendation_when_the_report_has_one(in_env: Stored) -> None:
     """The `recommendation` key (added by the report's owner) is shown when present, absent otherwise."""
     data = _report_json(in_env.spatial_id)
-    assert data["recommendation"]["summary"] in render_report(data)  # the stored session's own
-    assert "Recommendation" not in render_report({**data, "recommendation": None})
+    assert data["recommendation"]["summary"] in render_report(Report.model_validate(data))  # the stored session's own
+    assert "Recommendation" not in render_report(Report.model_validate({**data, "recommendation": None}))
     data["recommendation"] = {
         "d_mm": 812.4, "interval_mm": [700.2, 930.9], "confidence": 0.95, "basis": "bracket",
         "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": "N = 4 frames",
         "conflicts": ["the least error is at LOC1, not at the least |ΔY|"], "summary": "Mount the camera at d = 81 cm.",
     }
-    text = render_report(data)
+    text = render_report(Report.model_validate(data))
     block = text[text.index("Recommendation"):text.index("Answer")]
     assert "Mount the camera at d = 81 cm." in block
     assert "d = 812 mm from the reference, 95 % interval 700 … 931 mm (basis: bracket)" in block
@@ -217,4 +218,4 @@ def test_report_table_of_a_session_with_unregistered_locations(db_factory, migra
     assert text.count("no tracker registration") == 2  # LOC2 and LOC3
     row = next(line for line in text.splitlines() if line.strip().startswith("LOC2"))
     assert row.split()[4:8] == ["—", "—", "—", "—"]  # error, Ex, Ey, Ez
-    assert data["evidence"]["message"] in text
+    assert data.evidence is not None and data.evidence["message"] in text

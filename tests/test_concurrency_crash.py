@@ -124,9 +124,9 @@ def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simula
     assert not pending
     reports = [httpx.get(f"{server.url}/api/v1/sessions/{a['session_id']}/report", timeout=30).json()
                for a in accepted]
-    first = [(loc["label"], loc["dY_mean_mm"], loc["overall_error_mm"]) for loc in reports[0]["locations"]]
+    first = [(loc["label"], loc["delta_y_mean_mm"], loc["overall_error_mm"]) for loc in reports[0]["locations"]]
     for r in reports[1:]:
-        assert [(loc["label"], loc["dY_mean_mm"], loc["overall_error_mm"]) for loc in r["locations"]] == first
+        assert [(loc["label"], loc["delta_y_mean_mm"], loc["overall_error_mm"]) for loc in r["locations"]] == first
     read_latency.sort()
     print(f"\n20 imports; {len(read_latency)} read rounds while jobs ran: median "
           f"{read_latency[len(read_latency) // 2] * 1000:.0f} ms, max {read_latency[-1] * 1000:.0f} ms")

@@ -178,8 +178,8 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
         assert row[0].split()[0] == loc["label"]
         assert ("reference" in row[0]) == loc["is_reference"]
         # Each figure is the report's, rounded to the shown decimals (half a unit in the last place).
-        for header, key, decimals in [("d (cm)", "d_cm", 1), ("ΔY mean (mm)", "dY_mean_mm", 3),
-                                      ("ΔY Σ (mm)", "dY_sum_mm", 2), ("Overall error (mm)", "overall_error_mm", 3),
+        for header, key, decimals in [("d (cm)", "d_cm", 1), ("ΔY mean (mm)", "delta_y_mean_mm", 3),
+                                      ("ΔY Σ (mm)", "delta_y_sum_mm", 2), ("Overall error (mm)", "overall_error_mm", 3),
                                       ("Reprojection RMS (px)", "rms_px", 3)]:
             shown = _cell_number(row[col[header]])
             assert shown is not None and abs(shown - loc[key]) <= 0.5 * 10**-decimals + 1e-9, (header, row, loc[key])
@@ -188,7 +188,7 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     # The ΔY chart is drawn by plotly: one marker per measured location, placed by its ΔY.
     chart = page.locator("#dy-chart.js-plotly-plot")
     assert chart.count() == 1
-    measured = [loc for loc in locations if loc["dY_mean_mm"] is not None]
+    measured = [loc for loc in locations if loc["delta_y_mean_mm"] is not None]
     points = page.locator("#dy-chart .scatterlayer .trace").first.locator("path.point")
     assert points.count() == len(measured)
     labels = page.locator("#dy-chart .scatterlayer .trace").first.locator(".textpoint text").all_text_contents()
@@ -199,7 +199,7 @@ def test_session_page_table_chart_and_sentence(uploaded: Uploaded, module_server
     by_d = sorted(measured, key=lambda loc: loc["d_cm"])
     # Screen y grows downwards: a larger ΔY is drawn higher.
     screen_order = sorted(range(len(by_x)), key=lambda i: by_x[i]["y"])  # type: ignore[index]
-    value_order = sorted(range(len(by_d)), key=lambda i: -by_d[i]["dY_mean_mm"])
+    value_order = sorted(range(len(by_d)), key=lambda i: -by_d[i]["delta_y_mean_mm"])
     assert screen_order == value_order
     assert page.locator("#dy-chart svg.main-svg path").count() > len(measured)  # lines, axes, the prediction
 
@@ -316,14 +316,14 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     dy, used = headers.index("ΔY mean (mm)"), headers.index("Views used")
     assert row_after[used].split() == [str(before["n_views"] - 1), "/", str(before["n_images"])]
     assert row_after[dy] != row_before[dy]
-    assert abs(float(row_after[dy]) - after["dY_mean_mm"]) <= 0.0005 + 1e-9
+    assert abs(float(row_after[dy]) - after["delta_y_mean_mm"]) <= 0.0005 + 1e-9
     assert excluded_line.inner_text() == worst
     # One camera model for every location (analysis.intrinsics "shared", the default): the others are
     # re-posed under the re-solved model, and their rows show their new ΔY.
     report = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
     report_after = {loc["label"]: loc for loc in report["locations"]}
     for lb in others_before:
-        assert abs(float(_row(page, lb)[dy]) - report_after[lb]["dY_mean_mm"]) <= 0.0005 + 1e-9
+        assert abs(float(_row(page, lb)[dy]) - report_after[lb]["delta_y_mean_mm"]) <= 0.0005 + 1e-9
     # The excluded view is a trace of its own, named in the legend, hatched grey over the whole height of the
     # plot (not a short bar at the limit line), and labelled "excluded".
     legend = page.locator(f"#views-{label} .legendtext").all_text_contents()
@@ -339,7 +339,7 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     assert undo.is_visible()
     text = undo.inner_text()
     assert f"excluded stop {worst} and re-solved" in text
-    assert f"ΔY mean {before['dY_mean_mm']:.3f} → {after['dY_mean_mm']:.3f} mm" in text, text
+    assert f"ΔY mean {before['delta_y_mean_mm']:.3f} → {after['delta_y_mean_mm']:.3f} mm" in text, text
     _screenshot(page, "dashboard_session_excluded.png")
 
     # Undo re-solves with the view back in: the numbers are those from before.
@@ -349,7 +349,7 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     assert _row(page, label) == row_before
     assert {lb: _row(page, lb) for lb in others_before} == others_before
     restored = _location(module_server, uploaded.session_id, label)
-    assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert restored["delta_y_mean_mm"] == pytest.approx(before["delta_y_mean_mm"], abs=1e-9)
     assert f"undid: excluded stop {worst}" in page.locator(f"#exclusion-{label}").inner_text()
 
     # Clicking an excluded view's bar asks to include it again, through the same confirmation.

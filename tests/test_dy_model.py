@@ -61,7 +61,7 @@ def test_report_has_the_geometric_model_next_to_the_line(client, simulated) -> N
     assert geo["fit"]["n"] == 4 and geo["chosen"] in ("geometric", "line")
     assert len(geo["fit"]["rows"]) == 4 and len(geo["fit"]["curve"]) == 81
     for row, loc in zip(geo["fit"]["rows"], report["locations"], strict=True):
-        assert row["measured_dY_mm"] == loc["dY_mean_mm"]
+        assert row["measured_dY_mm"] == loc["delta_y_mean_mm"]
         assert row["residual_mm"] == pytest.approx(row["measured_dY_mm"] - row["predicted_dY_mm"])
     assert report["prediction"]["d0_mm"] is not None  # the line's answer stays where it was
     page = client.get(f"/sessions/{session_id}")

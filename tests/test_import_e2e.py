@@ -64,8 +64,8 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
         poses = split_views(joint, loc["label"])
         dys = delta_y(labelled_corners_cam(board, [r for _, r, _ in poses], [t for _, _, t in poses]))
         expected = location_displacement(dys)
-        assert loc["dY_mean_mm"] == pytest.approx(expected.mean_mm, abs=1e-9)
-        assert loc["dY_sum_mm"] == pytest.approx(expected.sum_mm, abs=1e-9)
+        assert loc["delta_y_mean_mm"] == pytest.approx(expected.mean_mm, abs=1e-9)
+        assert loc["delta_y_sum_mm"] == pytest.approx(expected.sum_mm, abs=1e-9)
         assert loc["calibration"]["fx"] == pytest.approx(joint.fx, abs=1e-9)
         assert loc["n_views"] == len(detections[loc["label"]])
         # Its own calibration is kept for the consistency check: that is the per-location solve.
@@ -86,7 +86,7 @@ def test_import_recovers_the_simulated_truth(client, imported) -> None:  # type:
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     for loc, true_loc in zip(report["locations"], truth["locations"], strict=True):
         # Δy error from the pose error: ~2W·δθ with δθ ≈ 1e-4 rad at these σ; 1 mm is a loose bound.
-        assert loc["dY_mean_mm"] == pytest.approx(true_loc["delta_Y_mean_mm"], abs=1.0)
+        assert loc["delta_y_mean_mm"] == pytest.approx(true_loc["delta_Y_mean_mm"], abs=1.0)
         assert loc["calibration"]["fx"] == pytest.approx(truth["intrinsics"]["fx"], rel=0.01)
         reg = loc["registration"]
         assert reg is not None and not reg["degenerate"]
@@ -108,13 +108,13 @@ def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> No
     assert after.status_code == 200, after.text
     body = after.json()
     assert body["n_views"] == before["n_views"] - 1
-    assert body["dY_mean_mm"] != pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert body["delta_y_mean_mm"] != pytest.approx(before["delta_y_mean_mm"], abs=1e-9)
     assert next(v for v in body["views"] if v["stop"] == stop)["excluded"]
     with db_factory() as db:
         loc = db.scalar(select(CameraLocation).where(CameraLocation.label == before["label"]))
         assert loc is not None and loc.n_views == before["n_views"] - 1
     restored = client.put(url, json={"stops": []}).json()
-    assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
+    assert restored["delta_y_mean_mm"] == pytest.approx(before["delta_y_mean_mm"], abs=1e-9)
     assert restored["calibration"]["fx"] == pytest.approx(before["calibration"]["fx"], abs=1e-9)
 
 
@@ -144,7 +144,7 @@ def test_calibration_export_then_import_as_a_new_location(client, imported) -> N
     assert added.status_code == 201, added.text
     copy = added.json()
     assert copy["calibration"]["source"] == "imported"
-    assert copy["dY_mean_mm"] == pytest.approx(loc2["dY_mean_mm"], abs=1e-6)
+    assert copy["delta_y_mean_mm"] == pytest.approx(loc2["delta_y_mean_mm"], abs=1e-6)
     assert copy["overall_error_mm"] == pytest.approx(loc2["overall_error_mm"], abs=1e-6)
     again = client.post(f"/api/v1/sessions/{session_id}/locations",
                         files={"file": ("loc2.yml", exported.content)}, data={"label": "LOC2copy", "d_mm": "1"})
@@ -222,7 +222,7 @@ def test_cli_import_and_report_match_the_api(client, simulated, migrated, monkey
         get_settings.cache_clear()
     api_report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     assert cli_report == api_report
-    dys = np.array([loc["dY_mean_mm"] for loc in api_report["locations"]])
+    dys = np.array([loc["delta_y_mean_mm"] for loc in api_report["locations"]])
     assert np.all(np.isfinite(dys))
 
 
@@ -300,7 +300,7 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     # LOC1's images did not change, but LOC3's views joined the shared camera model (the default
     # analysis.intrinsics): LOC1 is re-posed under it, and its ΔY moves within its σ.
     assert loc1["uncertainty"]["intrinsics_source"] == "joint solve over 18 views of 3 location(s)"
-    shift = abs(loc1["dY_mean_mm"] - before["locations"][0]["dY_mean_mm"])
+    shift = abs(loc1["delta_y_mean_mm"] - before["locations"][0]["delta_y_mean_mm"])
     assert 0 < shift < 3 * loc1["uncertainty"]["dY_mean_sigma_mm"], (shift, loc1["uncertainty"])
     # Excluding a view re-solves LOC1 and, its poses depending on the calibration, its averaging study.
     resolved = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]}).json()

@@ -59,7 +59,7 @@ def test_file_mode_with_an_intrinsics_file_uses_that_model_everywhere(client, se
         # without σ is taken as exact, and the report says so).
         u = loc["uncertainty"]
         assert "intrinsics taken as exact" in u["method"]
-        assert abs(loc["dY_mean_mm"] - true_loc["delta_Y_mean_mm"]) < 5 * u["dY_mean_sigma_mm"], (loc["label"], u)
+        assert abs(loc["delta_y_mean_mm"] - true_loc["delta_Y_mean_mm"]) < 5 * u["dY_mean_sigma_mm"], (loc["label"], u)
         assert u["consistency"]["flagged"] is False
     assert report["recommendation"]["d_mm"] is not None
 
@@ -103,7 +103,7 @@ def test_excluding_a_view_in_shared_mode_re_solves_every_location(client, sessio
     assert len({loc["calibration"]["fx"] for loc in after.values()}) == 1
     for label in before:  # one camera model moved, so every location's ΔY moved (LOC2's by a view too)
         assert after[label]["calibration"]["fx"] != before[label]["calibration"]["fx"]
-        assert after[label]["dY_mean_mm"] != before[label]["dY_mean_mm"]
+        assert after[label]["delta_y_mean_mm"] != before[label]["delta_y_mean_mm"]
     assert after["LOC2"]["n_views"] == before["LOC2"]["n_views"] - 1
     n_views = sum(loc["n_views"] for loc in after.values())
     assert after["LOC1"]["uncertainty"]["intrinsics_source"] == f"joint solve over {n_views} views of 3 location(s)"

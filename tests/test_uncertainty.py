@@ -78,7 +78,7 @@ def test_shared_intrinsics_beat_per_location_ones_on_the_default_scene() -> None
     for draw in range(4):
         outcomes = _outcomes(sc, draw, resample=0)
         per += [abs(o.model.fx - sc.model.fx) for o in outcomes]
-        intrinsics_svc.apply_mode("shared", sc.board, outcomes, OPTIONS, 0)
+        outcomes = intrinsics_svc.apply_mode("shared", sc.board, outcomes, OPTIONS, 0)
         shared.append(abs(outcomes[0].model.fx - sc.model.fx))
         assert len({o.model.fx for o in outcomes}) == 1  # one camera model at every location
         assert all(o.uncertainty["intrinsics_mode"] == "shared" for o in outcomes)
@@ -88,7 +88,7 @@ def test_shared_intrinsics_beat_per_location_ones_on_the_default_scene() -> None
 def test_a_zoom_change_at_one_location_is_flagged() -> None:
     sc = corner_sim.scene(4)
     outcomes = _outcomes(sc, 3, fx_scale={"LOC4": 1.03})
-    intrinsics_svc.apply_mode("per_location", sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS)
+    outcomes = intrinsics_svc.apply_mode("per_location", sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS)
     flagged = {o.label for o in outcomes if o.uncertainty["consistency"]["flagged"]}
     assert flagged == {"LOC4"}, [o.uncertainty["consistency"]["message"] for o in outcomes]
     msg = next(o for o in outcomes if o.label == "LOC4").uncertainty["consistency"]["message"]

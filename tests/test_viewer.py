@@ -438,13 +438,13 @@ def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_facto
         root = "/world/locations" if loc.label != "LOC3" else "/unplaced"
         assert rrd.static(f"{root}/{loc.label}", "Points3D:labels") == [loc.label]
         assert rrd.static(f"{root}/{loc.label}", "d_mm") == [loc.d_mm]
-        assert rrd.static(f"{root}/{loc.label}", "dY_mean_mm") == [pytest.approx(loc.dy_mean_mm, rel=1e-12)]
+        assert rrd.static(f"{root}/{loc.label}", "delta_y_mean_mm") == [pytest.approx(loc.delta_y_mean_mm, rel=1e-12)]
         assert rrd.static(f"{root}/{loc.label}", "rms_px") == [pytest.approx(loc.rms_px, rel=1e-12)]
         if loc.overall_error_mm is not None:
             assert rrd.static(f"{root}/{loc.label}", "overall_error_mm") == [pytest.approx(loc.overall_error_mm)]
         for metric in ("rms_px", "dy_mm"):
             assert rrd.static(f"/metrics/{metric}/{loc.label}", "SeriesLines:names") == [loc.label]
-    assert f"ΔY (mean) {stored.locations[0].dy_mean_mm:+.2f} mm" in readme
+    assert f"ΔY (mean) {stored.locations[0].delta_y_mean_mm:+.2f} mm" in readme
     texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
     assert "Reprojection RMS per view (px)" in texts and "Δy per view (mm)" in texts
 

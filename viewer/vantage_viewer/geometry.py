@@ -80,7 +80,7 @@ def mean_of_stacked(rs: NDArray[np.float64], ts: NDArray[np.float64]) -> MeanTra
 
 def stacked_poses(views: Sequence[ViewData]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """cam_from_board of posed `views` stacked: rotations (n, 3, 3) and translations (n, 3) mm."""
-    poses = [v.cam_from_board for v in views]
+    poses = [v.cam_from_board_rt for v in views]
     return (np.array([r for r, _ in poses]).reshape(-1, 3, 3), np.array([t for _, t in poses]).reshape(-1, 3))
 
 
@@ -114,7 +114,7 @@ class Placement:
 def _shared_stop_transform(ref: LocationData, other: LocationData) -> MeanTransform | None:
     """ref_cam_from_cam from the board poses both saw: mean over common stops of
     ref_cam_from_board · inv(cam_from_board). None if they share no stop."""
-    ref_poses = {v.stop: v.cam_from_board for v in ref.posed_views()}
+    ref_poses = {v.stop: v.cam_from_board_rt for v in ref.posed_views()}
     common = [v for v in other.posed_views() if v.stop in ref_poses]
     if not common:
         return None

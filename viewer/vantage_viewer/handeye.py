@@ -65,7 +65,7 @@ def log_robot(rec: rr.RecordingStream, session: SessionData, placement: Placemen
         for v in loc.posed_views():
             if v.stop not in session.robot:
                 continue
-            R, t = v.cam_from_board
+            R, t = v.cam_from_board_rt
             seen = B[:3, :3] @ (R @ c[:3] + t) + B[:3, 3]
             flange = session.robot[v.stop]
             robot = (flange @ X @ c)[:3]

@@ -3,7 +3,7 @@
     live = LiveStream("rerun+http://127.0.0.1:9876/proxy", session_id=12)   # `rerun` listens there
     live.log_location("LOC1", camera, is_reference=True)
     live.log_view("LOC1", view)                                              # after each solved view
-    live.log_outcome("LOC2", board, outcome, registration)                  # or a whole location at once
+    live.log_outcome("LOC2", board, result, registration)                   # or a whole location at once
     live.close()
 
 The scene has the stored recording's layout and entity paths (`vantage_viewer.scene`) and the same
@@ -26,7 +26,8 @@ import numpy as np
 import rerun as rr
 
 from vantage.core.board import Board
-from vantage.core.rotation import matrix_from_zyx
+from vantage.core.registration import Registration
+from vantage.core.result import LocationResult
 from vantage_viewer.blueprint import blueprint
 from vantage_viewer.geometry import Placement, Rigid, place_locations
 from vantage_viewer.reader import CameraData, LocationData, RegistrationData, SessionData, ViewData
@@ -121,34 +122,23 @@ class LiveStream:
             self._replace()
 
     @_best_effort
-    def log_outcome(self, label: str, board: Board, outcome: Any, registration: Any = None) -> None:
-        """A whole analysed location, from the import's `LocationOutcome` (model, views) and its tracker
-        registration (angles_rad, t_mm, …) if any."""
+    def log_outcome(self, label: str, board: Board, result: LocationResult,
+                    registration: Registration | None = None) -> None:
+        """A whole analysed location: its result (camera model, views, ΔY) and its tracker registration, if
+        any (a degenerate one is not used to place the camera)."""
         self._set_board(board)
-        m = outcome.model
-        camera = CameraData(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, skew=m.skew, dist=np.asarray(m.dist),
-                            dist_model=m.dist_model, width=m.image_size[0], height=m.image_size[1], rms_px=m.rms_px)
         reg = None
-        if registration is not None and not getattr(registration, "degenerate", False):
-            tracker_from_cam: Rigid = (matrix_from_zyx(*registration.angles_rad),
-                                       np.asarray(registration.t_mm, dtype=np.float64))
+        if registration is not None and not registration.degenerate:
+            tracker_from_cam: Rigid = (registration.R, registration.t_mm)
             reg = RegistrationData(tracker_from_cam, registration.method, registration.overall_mm,
                                    registration.rms_mm, len(registration.stops))
-        self.log_location(label, camera, registration=reg)
+        self.log_location(label, CameraData.of(result.model), registration=reg)
         loc = self._location(label)
         assert loc is not None
-        loc.dy_mean_mm = getattr(outcome, "dy_mean_mm", None)
+        loc.delta_y_mean_mm = result.delta_y_mean_mm
         loc.overall_error_mm = None if reg is None else reg.overall_mm
-        for v in outcome.views:
-            self.log_view(label, ViewData(
-                stop=v.stop, detected=v.detected, excluded=v.excluded, failure_reason=v.failure_reason,
-                rvec=None if v.rvec is None else np.asarray(v.rvec, dtype=np.float64).reshape(3),
-                tvec_mm=None if v.tvec_mm is None else np.asarray(v.tvec_mm, dtype=np.float64).reshape(3),
-                rms_px=v.rms_px, dy_mm=v.dy_mm,
-                corners_px=None if v.corners_px is None else np.asarray(v.corners_px, dtype=np.float64).reshape(-1, 2),
-                residuals_px=None if v.residuals_px is None else np.asarray(v.residuals_px,
-                                                                             dtype=np.float64).reshape(-1, 2),
-            ))
+        for v in result.views:
+            self.log_view(label, ViewData.of(v))
         self._replace()
         self.flush()
 
@@ -200,7 +190,7 @@ class LiveStream:
 def _placement_key(session: SessionData, placement: Placement) -> tuple:
     """What the re-logged entities depend on, comparable (numpy arrays are not)."""
     frames = tuple((lb, r.tobytes(), t.tobytes()) for lb, (r, t) in sorted(placement.world_from_cam.items()))
-    locations = tuple((loc.label, loc.camera is not None, loc.dy_mean_mm, loc.overall_error_mm)
+    locations = tuple((loc.label, loc.camera is not None, loc.delta_y_mean_mm, loc.overall_error_mm)
                       for loc in session.locations)
     return placement.world, placement.world_label, frames, locations, tuple(session.stops)
 

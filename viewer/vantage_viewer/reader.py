@@ -6,6 +6,7 @@ pose is cam_from_board (X_cam = R(rvec)·X_board + tvec).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import re
@@ -21,9 +22,12 @@ from sqlalchemy import Text, cast, select
 from sqlalchemy.orm import Session, selectinload
 
 from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
+from vantage.core.result import ViewResult
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.services.sessions import get_session
 from vantage.store.models import BurstFrame, CameraLocation, Image, Registration, View
+from vantage.store.results import camera_model
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -35,7 +39,8 @@ def stop_sort_key(stop: str) -> tuple:
 
 @dataclass(frozen=True)
 class CameraData:
-    """Intrinsics of one location: K in px, OpenCV distortion, image size (width, height) px."""
+    """Intrinsics of one location: K in px, OpenCV distortion, image size (width, height) px (`of` a
+    location result's `CameraModel`)."""
 
     fx: float
     fy: float
@@ -53,31 +58,31 @@ class CameraData:
         """3×3 camera matrix, px."""
         return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
+    @classmethod
+    def of(cls, model: CameraModel) -> CameraData:
+        """The intrinsics of `model` (its per-view poses are the views' own)."""
+        return cls(fx=model.fx, fy=model.fy, cx=model.cx, cy=model.cy, skew=model.skew,
+                   dist=np.asarray(model.dist, dtype=np.float64), dist_model=model.dist_model,
+                   width=model.image_size[0], height=model.image_size[1], rms_px=model.rms_px)
 
-@dataclass(frozen=True)
-class ViewData:
-    """One stop seen from one location. `image_path` is absolute (data_dir joined), or None."""
 
-    stop: str
-    detected: bool = True
-    excluded: bool = False
-    failure_reason: str | None = None
-    rvec: NDArray[np.float64] | None = None  # (3,) rad, cam_from_board
-    tvec_mm: NDArray[np.float64] | None = None  # (3,) mm
-    rms_px: float | None = None
-    corners_px: NDArray[np.float64] | None = None  # (N, 2) detected, px
-    residuals_px: NDArray[np.float64] | None = None  # (N, 2) reprojected − detected, px
-    dy_mm: float | None = None
+@dataclass(frozen=True, eq=False)
+class ViewData(ViewResult):
+    """One stop seen from one location (`ViewResult`) and its stored image: `image_path` absolute (data_dir
+    joined) or None, with its media type."""
+
     image_path: Path | None = None
     media_type: str | None = None
 
-    @property
-    def posed(self) -> bool:
-        return self.detected and not self.excluded and self.rvec is not None and self.tvec_mm is not None
+    @classmethod
+    def of(cls, view: ViewResult, image_path: Path | None = None, media_type: str | None = None) -> ViewData:
+        """`view` with its image."""
+        return cls(**{f.name: getattr(view, f.name) for f in dataclasses.fields(ViewResult)},
+                   image_path=image_path, media_type=media_type)
 
     @functools.cached_property
-    def cam_from_board(self) -> Rigid:
-        """(R (3, 3), t (3,) mm) of the stored pose (computed once); raises if the view has none."""
+    def cam_from_board_rt(self) -> Rigid:
+        """cam_from_board as (R (3, 3), t (3,) mm), computed once; ValueError if the view has no pose."""
         if self.rvec is None or self.tvec_mm is None:
             raise ValueError(f"stop {self.stop!r} has no board pose")
         return matrix_from_rvec(self.rvec), np.asarray(self.tvec_mm, dtype=np.float64)
@@ -103,7 +108,7 @@ class LocationData:
     views: list[ViewData] = field(default_factory=list)
     registration: RegistrationData | None = None
     registration_note: str | None = None
-    dy_mean_mm: float | None = None
+    delta_y_mean_mm: float | None = None
     overall_error_mm: float | None = None
     rms_px: float | None = None
     #: The filter study's recommendation ({"filter", "kind", "params"}) and the burst frames of the stop shown
@@ -182,15 +187,12 @@ def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
 def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
     """A location's camera, registration and denormalised results with its `views` (sorted by stop here)."""
     cal = loc.calibration
-    camera = None if cal is None else CameraData(
-        fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist, dtype=np.float64),
-        dist_model=cal.dist_model, width=cal.image_width, height=cal.image_height, rms_px=cal.rms_px,
-    )
+    camera = None if cal is None else CameraData.of(camera_model(cal))
     registration, note = registration_data(loc.registrations)
     return LocationData(
         label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera,
         views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
-        registration_note=note, dy_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
+        registration_note=note, delta_y_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
         rms_px=loc.rms_px, best_filter=(loc.filter_study or {}).get("best"),
         handeye=loc.hand_eye.result if loc.hand_eye is not None and "base_from_cam" in loc.hand_eye.result else None,
     )

@@ -9,7 +9,7 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
     world/README                             how the world frame was chosen and each camera placed
     world/locations/LOC1                     LOC1's camera frame: Transform3D world_from_cam (+ exact float64),
                                              a point at the optical centre labelled LOC1, and its figures as
-                                             properties (d_mm, dY_mean_mm, overall_error_mm, rms_px)
+                                             properties (d_mm, delta_y_mean_mm, overall_error_mm, rms_px)
     world/locations/LOC1/camera              Pinhole (true K, resolution; OpenCV RDF)
     world/locations/LOC1/camera/image        the stored image per stop (EncodedImage, bytes as stored)
     world/locations/LOC1/camera/undistorted  cv2.undistort of it, JPEG (cached, `vantage_viewer.undistort`)
@@ -177,7 +177,7 @@ def camera_label(loc: LocationData) -> str:
 
 
 def camera_figures(loc: LocationData) -> str:
-    dy = "–" if loc.dy_mean_mm is None else f"{loc.dy_mean_mm:+.2f} mm"
+    dy = "–" if loc.delta_y_mean_mm is None else f"{loc.delta_y_mean_mm:+.2f} mm"
     err = "–" if loc.overall_error_mm is None else f"{loc.overall_error_mm:.3f} mm"
     rms = "–" if loc.rms_px is None else f"{loc.rms_px:.3f} px"
     return f"ΔY (mean) {dy}, error {err}, RMS {rms}"
@@ -186,7 +186,7 @@ def camera_figures(loc: LocationData) -> str:
 def camera_properties(loc: LocationData) -> rr.AnyValues:
     """A location's figures as properties of its camera entity (shown when the camera is selected): d (mm),
     ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out."""
-    return rr.AnyValues(d_mm=loc.d_mm, dY_mean_mm=loc.dy_mean_mm, overall_error_mm=loc.overall_error_mm,
+    return rr.AnyValues(d_mm=loc.d_mm, delta_y_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
                         rms_px=loc.rms_px)
 
 
@@ -378,7 +378,7 @@ def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[
     stops, centres, points = [], [], []
     for v in loc.posed_views():
         if v.stop in tracker:
-            r, t = compose(t_from_c, v.cam_from_board)
+            r, t = compose(t_from_c, v.cam_from_board_rt)
             stops.append(v.stop)
             centres.append(r @ board.centre_board() + t)
             points.append(tracker[v.stop])

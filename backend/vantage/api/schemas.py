@@ -37,8 +37,8 @@ class LocationSummary(BaseModel):
     label: str
     d_mm: float
     is_reference: bool
-    dY_mean_mm: float | None = Field(description="ΔY, mean over views, mm")
-    dY_sum_mm: float | None = Field(description="ΔY, sum over views, mm")
+    delta_y_mean_mm: float | None = Field(description="ΔY, mean over views, mm")
+    delta_y_sum_mm: float | None = Field(description="ΔY, sum over views, mm")
     n_views: int | None
     overall_error_mm: float | None
     rms_px: float | None
@@ -147,4 +147,7 @@ class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
 
 
-Report = dict[str, Any]
+# The session report's typed shape lives beside the service that builds it (services sit below the API).
+from vantage.services.report_model import Report, ReportLocation  # noqa: E402
+
+__all__ = ["Report", "ReportLocation"]

@@ -1,4 +1,4 @@
-"""`vantage report ID` as text: what the session page shows, from the report JSON (`services.report`).
+"""`vantage report ID` as text: what the session page shows, from the typed report (`services.report_model`).
 
 Lengths mm (d also in cm, as the page shows it), angles degrees, ΔY the mean over a location's views unless
 a column says Σ. A value with a known uncertainty is rounded to it (two significant digits of the
@@ -10,8 +10,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from vantage.services.report_model import Report, ReportLocation
+
 #: Digits after the point for values without an uncertainty, by kind (as the session page shows them).
-DIGITS = {"mm": 3, "cm": 1, "px": 3, "deg": 3, "dY": 3, "dY_sum": 2, "f": 4, "position": 2}
+DIGITS = {"mm": 3, "cm": 1, "px": 3, "deg": 3, "delta_y": 3, "delta_y_sum": 2, "f": 4, "position": 2}
 
 
 def fixed(value: float | None, digits: int, unit: str = "") -> str:
@@ -102,7 +104,7 @@ def _prediction(p: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _verdict_cell(loc: dict[str, Any]) -> str:
+def _verdict_cell(loc: ReportLocation) -> str:
     checks = _checks(loc)
     bad = [c["name"] for c in checks if c.get("status") == "bad"]
     if bad:
@@ -110,62 +112,60 @@ def _verdict_cell(loc: dict[str, Any]) -> str:
     return "good" if checks else "—"
 
 
-def _checks(loc: dict[str, Any]) -> list[dict[str, Any]]:
-    cal = loc.get("calibration") or {}
-    raw = (cal.get("verdict") or {}).get("checks") or []
+def _checks(loc: ReportLocation) -> list[dict[str, Any]]:
+    raw = ((loc.calibration.verdict if loc.calibration else None) or {}).get("checks") or []
     if isinstance(raw, dict):  # as_dict() keys the checks by name
         return [{"name": name, **check} for name, check in raw.items()]
     return list(raw)
 
 
-def _locations(locations: list[dict[str, Any]]) -> list[str]:
+def _locations(locations: list[ReportLocation]) -> list[str]:
     head = ["location", "d cm", "ΔY mm", "ΔY Σ mm", "error mm", "Ex mm", "Ey mm", "Ez mm", "RMS px", "views",
             "verdict"]
     rows = []
     for loc in locations:
         rows.append([
-            loc["label"] + (" (ref)" if loc.get("is_reference") else ""), fixed(loc["d_cm"], DIGITS["cm"]),
-            fixed(loc.get("dY_mean_mm"), DIGITS["dY"]), fixed(loc.get("dY_sum_mm"), DIGITS["dY_sum"]),
-            fixed(loc.get("overall_error_mm"), DIGITS["mm"]), fixed(loc.get("ex_mm"), DIGITS["mm"]),
-            fixed(loc.get("ey_mm"), DIGITS["mm"]), fixed(loc.get("ez_mm"), DIGITS["mm"]),
-            fixed(loc.get("rms_px"), DIGITS["px"]), f"{loc.get('n_views') or 0}/{loc.get('n_images', 0)}",
+            loc.label + (" (ref)" if loc.is_reference else ""), fixed(loc.d_cm, DIGITS["cm"]),
+            fixed(loc.delta_y_mean_mm, DIGITS["delta_y"]), fixed(loc.delta_y_sum_mm, DIGITS["delta_y_sum"]),
+            fixed(loc.overall_error_mm, DIGITS["mm"]), fixed(loc.ex_mm, DIGITS["mm"]),
+            fixed(loc.ey_mm, DIGITS["mm"]), fixed(loc.ez_mm, DIGITS["mm"]),
+            fixed(loc.rms_px, DIGITS["px"]), f"{loc.n_views or 0}/{loc.n_images}",
             _verdict_cell(loc),
         ])
     table = _table(head, rows, left=frozenset({0, 10}))
     return ["Locations (ΔY mean over views; error = mean ‖e‖ against the tracker)", *("  " + line for line in table)]
 
 
-def _location_details(loc: dict[str, Any]) -> list[str]:
-    lines = [f"{loc['label']}"]
+def _location_details(loc: ReportLocation) -> list[str]:
+    lines = [loc.label]
     for check in _checks(loc):
         if check.get("status") not in ("good", "fixed"):
             lines.append(f"  {check.get('status')}: {check['name']}: {check.get('message', '')}")
-    cal = loc.get("calibration") or {}
-    for warning in (cal.get("verdict") or {}).get("warnings") or []:
+    for warning in ((loc.calibration.verdict if loc.calibration else None) or {}).get("warnings") or []:
         lines.append(f"  warning: {warning}")
-    reg = loc.get("registration")
+    reg = loc.registration
     if reg:
-        lines.append(f"  tracker_from_cam ({reg['method']}): α {fixed(reg['alpha_deg'], DIGITS['deg'])}°, "
-                     f"β {fixed(reg['beta_deg'], DIGITS['deg'])}°, γ {fixed(reg['gamma_deg'], DIGITS['deg'])}°; "
-                     f"x {fixed(reg['x_mm'], DIGITS['position'])}, y {fixed(reg['y_mm'], DIGITS['position'])}, "
-                     f"z {fixed(reg['z_mm'], DIGITS['position'], 'mm')}")
-        lines.append(f"  errors: overall {fixed(reg['overall_mm'], 3)}, RMS {fixed(reg['rms_mm'], 3)}, "
-                     f"max {fixed(reg['max_mm'], 3)}, leave-one-out {fixed(reg.get('loo_overall_mm'), 3, 'mm')}")
-        if reg.get("degenerate"):
-            sv = ", ".join(fixed(s, 2) for s in reg.get("singular_values_mm") or [])
+        lines.append(f"  tracker_from_cam ({reg.method}): α {fixed(reg.alpha_deg, DIGITS['deg'])}°, "
+                     f"β {fixed(reg.beta_deg, DIGITS['deg'])}°, γ {fixed(reg.gamma_deg, DIGITS['deg'])}°; "
+                     f"x {fixed(reg.x_mm, DIGITS['position'])}, y {fixed(reg.y_mm, DIGITS['position'])}, "
+                     f"z {fixed(reg.z_mm, DIGITS['position'], 'mm')}")
+        lines.append(f"  errors: overall {fixed(reg.overall_mm, 3)}, RMS {fixed(reg.rms_mm, 3)}, "
+                     f"max {fixed(reg.max_mm, 3)}, leave-one-out {fixed(reg.loo_overall_mm, 3, 'mm')}")
+        if reg.degenerate:
+            sv = ", ".join(fixed(s, 2) for s in reg.singular_values_mm)
             lines.append(f"  DEGENERATE: the stops are (nearly) collinear (singular values {sv} mm); the rotation "
                          "about their line is not observable and these errors understate the real ones")
-    elif loc.get("overall_error_mm") is None:
+    elif loc.overall_error_mm is None:
         lines.append("  no tracker registration (no tracker.csv, or too few matching stops)")
-    trials = [t for t in loc.get("averaging") or [] if t.get("rms_px") is not None]
+    trials = [t for t in loc.averaging if t.rms_px is not None]
     if trials:
         head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "corner σ px", "pose σ mm", "RMS px", ""]
-        rows = [[str(t["n_frames"]), fixed(t.get("overall_mm"), 3), fixed(t.get("ex_mm"), 3), fixed(t.get("ey_mm"), 3),
-                 fixed(t.get("ez_mm"), 3), fixed(t.get("corner_scatter_px"), 3), fixed(t.get("pose_scatter_mm"), 3),
-                 fixed(t.get("rms_px"), 3), "best" if t.get("is_best") else ""] for t in trials]
+        rows = [[str(t.n_frames), fixed(t.overall_mm, 3), fixed(t.ex_mm, 3), fixed(t.ey_mm, 3),
+                 fixed(t.ez_mm, 3), fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3),
+                 fixed(t.rms_px, 3), "best" if t.is_best else ""] for t in trials]
         lines.append("  averaging study (frames averaged per stop):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
-    fs = loc.get("filters")
+    fs = loc.filters
     if fs and fs.get("rows"):
         head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
         rows = [[r["filter"], fixed(r.get("criterion_value"), 4), fixed(r.get("criterion_sigma"), 4),
@@ -175,7 +175,7 @@ def _location_details(loc: dict[str, Any]) -> list[str]:
         lines.append(f"  filter study ({fs['criterion']}):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
         lines.append(f"    {fs['basis']}")
-    h = loc.get("handeye")
+    h = loc.handeye
     if h:
         if "message" in h:
             lines.append(f"  hand-eye: {h['message']}")
@@ -189,28 +189,29 @@ def _location_details(loc: dict[str, Any]) -> list[str]:
     return lines
 
 
-def render_report(data: dict[str, Any]) -> str:
-    """The report JSON of one session as the text `vantage report ID` prints."""
-    s, c, b = data["session"], data["camera"], data["board"]
-    lines = [f"{s['name']} (session {s['id']}, created {s['created_at'][:16].replace('T', ' ')} UTC)",
-             f"camera {c['name']} ({c['width_px']}×{c['height_px']} px) · board {b['cols']}×{b['rows']} inner "
-             f"corners, {fixed(b['square_mm'], 1, 'mm')} squares · {data['tracker']['n_readings']} tracker readings",
+def render_report(report: Report) -> str:
+    """The report of one session as the text `vantage report ID` prints."""
+    s, c, b = report.session, report.camera, report.board
+    data = report.model_dump(mode="json", by_alias=True)  # the blocks below read the JSON the page reads
+    lines = [f"{s.name} (session {s.id}, created {s.created_at[:16].replace('T', ' ')} UTC)",
+             f"camera {c.name} ({c.width_px}×{c.height_px} px) · board {b.cols}×{b.rows} inner "
+             f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
-    if data.get("recommendation"):
-        lines += [*_recommendation(data["recommendation"]), ""]
+    if report.recommendation:
+        lines += [*_recommendation(report.recommendation), ""]
     lines += [*_prediction(data["prediction"]), ""]
-    fr = data.get("filter_recommendation")
+    fr = report.filter_recommendation
     if fr:
         lines += [f"Image filter for the recommended spot: {fr['filter']}"
                   f"{'' if fr.get('decisive') else ' (not decisive)'} — {fr['basis']}", ""]
-    best = data.get("averaging_best") or []
+    best = report.averaging_best
     if best:
-        lines += ["Best averaging: " + ", ".join(f"{b['location']} N = {b['n_frames']}" for b in best)
-                  + f" frames ({best[0]['criterion']})", ""]
-    lines += [*_locations(data["locations"]), ""]
-    for loc in data["locations"]:
+        lines += ["Best averaging: " + ", ".join(f"{a.location} N = {a.n_frames}" for a in best)
+                  + f" frames ({best[0].criterion})", ""]
+    lines += [*_locations(report.locations), ""]
+    for loc in report.locations:
         lines += [*_location_details(loc), ""]
-    ev = data.get("evidence")
+    ev = report.evidence
     if ev:
         lines.append("Evidence")
         lines += [f"  {text}" for text in ev.get("statements") or [ev.get("message", "")]]

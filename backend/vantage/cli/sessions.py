@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import zipfile
@@ -113,7 +112,7 @@ def _print_report(session_id: int, as_json: bool) -> None:
     finally:
         engine.dispose()
     if as_json:
-        click.echo(json.dumps(data, indent=2, default=str))
+        click.echo(data.model_dump_json(indent=2, by_alias=True))
         return
     from vantage.cli.report_table import render_report
 

@@ -545,3 +545,39 @@ def two_point_crossing(locations: list[LocationSigma], reference: str, with_labe
     a, b = by[reference], by[with_label]
     others = [loc for loc in locations if loc.label not in (reference, with_label)]
     return _with_model_term((reference, with_label), a, b, others, confidence)
+
+
+@dataclass(frozen=True)
+class ZeroBracket:
+    """Where ΔY changes sign between two measured neighbours along the rail.
+
+    `between` (label_a, label_b) with d_a < d_b; `d_mm` the zero of the straight line through the two
+    (mm, on the same d axis as the inputs: add nothing, subtract the reference's d for d0); `f_mm_per_mm`
+    the line's slope (mm of ΔY per mm of travel; None when the two share one d).
+    """
+
+    between: tuple[str, str]
+    d_mm: float
+    f_mm_per_mm: float | None
+
+
+def zero_bracket(locations: list[LocationDY]) -> ZeroBracket | None:
+    """The zero crossing of ΔY by linear interpolation between the two neighbours (ordered by `d_mm`) where
+    it changes sign; None when no two neighbours bracket a zero.
+
+    `locations`: each with its d (mm, any common origin) and ΔY (mm, sum or mean — consistently). ΔY is
+    close to linear only near its zero (a sine of the yaw further out, README "Conventions"), so the two
+    locations that bracket it predict it better than a line through every location. A location whose ΔY
+    is exactly 0 is its own crossing; with several sign changes the first along the rail is taken.
+    """
+    ordered = sorted(locations, key=lambda loc: loc.d_mm)
+    for a, b in zip(ordered, ordered[1:], strict=False):
+        if a.dY_mm == 0:
+            d = a.d_mm
+        elif a.dY_mm * b.dY_mm < 0:
+            d = a.d_mm + (b.d_mm - a.d_mm) * a.dY_mm / (a.dY_mm - b.dY_mm)
+        else:
+            continue
+        f = (b.dY_mm - a.dY_mm) / (b.d_mm - a.d_mm) if b.d_mm != a.d_mm else None
+        return ZeroBracket((a.label, b.label), float(d), None if f is None else float(f))
+    return None

@@ -1,14 +1,15 @@
 """Analysis of one session's locations: detection, calibration, ΔY, registration, averaging.
 
-Pure of the database except the `persist_*` functions, which fill rows on a session the caller owns.
-Frames and units as in README "Conventions": poses are cam_from_board with tvec in mm.
+A location's result is `vantage.core.result.LocationResult` (its rows: `vantage.store.results`). Pure of
+the database except the `apply_*` functions, which fill rows on a session the caller owns. Frames and
+units as in README "Conventions": poses are cam_from_board with tvec in mm.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -20,21 +21,15 @@ from vantage.core import registration as reg_core
 from vantage.core import resampling
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
-from vantage.core.camera_model import CameraModel, ViewPose
+from vantage.core.calibration import ViewResult as ViewSolution
+from vantage.core.camera_model import CameraModel
 from vantage.core.detection import Detection, detect_corners, read_image
 from vantage.core.detection_notes import board_size_hint, low_margin_warning
 from vantage.core.quality import assess
+from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import InvalidInputError
 from vantage.services import detection_pool
-from vantage.store.models import (
-    AveragingTrial,
-    BoardSpec,
-    Calibration,
-    CalibrationSource,
-    CameraLocation,
-    Registration,
-    View,
-)
+from vantage.store.models import AveragingTrial, BoardSpec, CameraLocation, Registration
 
 #: Fewer usable views than this cannot give a trustworthy calibration (the paper recommends 10–20).
 MIN_VIEWS = 3
@@ -96,43 +91,6 @@ def detect_many(
 # --- one location --------------------------------------------------------------------------------------------
 
 
-@dataclass
-class ViewOutcome:
-    stop: str
-    detected: bool
-    failure_reason: str | None = None
-    excluded: bool = False
-    corners_px: np.ndarray | None = None
-    rvec: np.ndarray | None = None
-    tvec_mm: np.ndarray | None = None
-    rms_px: float | None = None
-    residuals_px: np.ndarray | None = None
-    corners_cam_mm: np.ndarray | None = None
-    dy_mm: float | None = None
-
-
-@dataclass
-class LocationOutcome:
-    label: str
-    image_size: tuple[int, int]
-    model: CameraModel
-    source: CalibrationSource
-    views: list[ViewOutcome]
-    std: dict[str, Any] = field(default_factory=dict)
-    verdict: dict[str, Any] = field(default_factory=dict)
-    dy_sum_mm: float = 0.0
-    dy_mean_mm: float = 0.0
-    n_views: int = 0
-    source_format: str | None = None
-    #: σ(ΔY), σ(error), resampled intrinsics σ, intrinsics mode and consistency (`uncertainty_dict` keys).
-    uncertainty: dict[str, Any] = field(default_factory=dict)
-    #: The jackknife of this location's own calibration (None: resampling off or too few views).
-    replicates: Any = field(default=None, repr=False)
-
-    def used_views(self) -> list[ViewOutcome]:
-        return [v for v in self.views if v.detected and not v.excluded and v.rvec is not None]
-
-
 def verdict_dict(result: CalibrationResult, notes: Sequence[str] = (),
                  std_resampled: Mapping[str, float | None] | None = None) -> dict[str, Any]:
     """The quality verdict with `notes` among its warnings; its σ checks use the larger of the analytic and
@@ -150,21 +108,24 @@ def verdict_dict(result: CalibrationResult, notes: Sequence[str] = (),
     }
 
 
-def displacement_of(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
-    """(ΔY sum mm, ΔY mean mm, n) over the used views, filling each view's corners and Δy."""
-    return _displacement(board, views)
+def with_displacement(board: Board, result: LocationResult) -> LocationResult:
+    """`result` with each posed view's labelled corners (camera frame, mm) and Δy, and the location's ΔY
+    (sum and mean over those views, mm), computed from the views' cam_from_board."""
+    views, dsum, dmean, n = _displacement(board, list(result.views))
+    return replace(result, views=tuple(views), delta_y_sum_mm=dsum, delta_y_mean_mm=dmean, n_views=n)
 
 
-def _displacement(board: Board, views: list[ViewOutcome]) -> tuple[float, float, int]:
-    used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
+def _displacement(board: Board, views: list[ViewResult]) -> tuple[list[ViewResult], float, float, int]:
+    """(views with corners_cam_mm and dy_mm filled in, ΔY sum mm, ΔY mean mm, n) over the posed views."""
+    used = [v for v in views if v.posed]
     if not used:
         raise InvalidInputError("no usable view left for ΔY")
     corners = labelled_corners_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
     dys = delta_y(corners)
-    for v, c, dy in zip(used, corners, dys, strict=True):
-        v.corners_cam_mm, v.dy_mm = c, float(dy)
+    filled = {v.stop: replace(v, corners_cam_mm=c, dy_mm=float(dy))
+              for v, c, dy in zip(used, corners, dys, strict=True)}
     d = location_displacement(dys)
-    return d.sum_mm, d.mean_mm, d.n_views
+    return [filled.get(v.stop, v) for v in views], d.sum_mm, d.mean_mm, d.n_views
 
 
 def solve_location(
@@ -172,7 +133,7 @@ def solve_location(
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
     notes: Sequence[str] = (),
     resample: int = resampling.DEFAULT_GROUPS, dy_sigma: bool = True,
-) -> LocationOutcome:
+) -> LocationResult:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
     `failures` maps the stops whose board was not found to the reason; they are kept as undetected views.
@@ -200,38 +161,51 @@ def solve_location(
     obj = board.object_points()
     views_in = [ViewCorrespondence(name=s, image_points_px=corners[s], object_points_mm=obj) for s in sorted(corners)]
     result = calibrate(views_in, image_size, options, exclude=exclude, board=board)
-    outcomes = {s: ViewOutcome(stop=s, detected=False, failure_reason=r) for s, r in failures.items()}
-    for s in corners:
-        outcomes[s] = ViewOutcome(stop=s, detected=True, excluded=s in exclude, corners_px=corners[s])
-    for vr in result.views:
-        o = outcomes[vr.name]
-        o.rvec, o.tvec_mm, o.rms_px, o.residuals_px = vr.rvec, vr.tvec_mm, vr.rms_px, vr.residuals_px
-    views = [outcomes[s] for s in sorted(outcomes)]
-    dsum, dmean, n = _displacement(board, views)
+    poses = {vr.name: vr for vr in result.views}
+    views = [_solved_view(s, corners.get(s), failures.get(s), s in exclude, poses.get(s))
+             for s in sorted(set(corners) | set(failures))]
+    views, dsum, dmean, n = _displacement(board, views)
     reps = resampling.resample_calibration(result, resample) if resample else None
     used = {c.name: c for c in result.correspondences}
     sigma = resampling.dy_uncertainty(
         board, [used[v.name] for v in result.views], np.array([v.rvec for v in result.views]),
         np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps).as_dict() if dy_sigma else {}
-    return LocationOutcome(
-        label=label, image_size=image_size, model=result.camera_model(), source=CalibrationSource.IMAGES,
-        views=views, std=dict(result.std), verdict=verdict_dict(result, notes, reps.std if reps else None),
-        dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, replicates=reps,
+    return LocationResult(
+        label=label, image_size=image_size, model=result.camera_model(), source="images",
+        views=tuple(views), std=dict(result.std), verdict=verdict_dict(result, notes, reps.std if reps else None),
+        delta_y_sum_mm=dsum, delta_y_mean_mm=dmean, n_views=n, replicates=reps,
         uncertainty={"std_resampled": reps.as_dict() if reps else None, "intrinsics_mode": "per_location",
                      "intrinsics_source": "own calibration", **sigma},
     )
 
 
-def location_from_model(label: str, board: Board, model: CameraModel, source_format: str) -> LocationOutcome:
+def _solved_view(stop: str, corners_px: np.ndarray | None, failure: str | None, excluded: bool,
+                 pose: ViewSolution | None) -> ViewResult:
+    """The view of `stop` after calibration: its corners (px) or why the board was not found, and the pose."""
+    if corners_px is None:
+        return ViewResult(stop=stop, detected=False, failure_reason=failure)
+    if pose is None:
+        return ViewResult(stop=stop, detected=True, excluded=excluded, corners_px=_floats(corners_px, (-1, 2)))
+    return ViewResult(stop=stop, detected=True, excluded=excluded, corners_px=_floats(corners_px, (-1, 2)),
+                      rvec=_floats(pose.rvec, (3,)), tvec_mm=_floats(pose.tvec_mm, (3,)), rms_px=float(pose.rms_px),
+                      residuals_px=_floats(pose.residuals_px, (-1, 2)))
+
+
+def _floats(a: Any, shape: tuple[int, ...]) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).reshape(shape)
+
+
+def location_from_model(label: str, board: Board, model: CameraModel, source_format: str) -> LocationResult:
     """A location from an imported calibration: its per-view extrinsics stand in for detected views."""
     if len(model.views) < 1:
         raise InvalidInputError(f"location {label}: the imported calibration has no per-view extrinsics; "
                                 "ΔY needs the board poses")
-    views = [ViewOutcome(stop=v.name, detected=True, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm),
-                         rms_px=v.rms_px) for v in model.views]
-    dsum, dmean, n = _displacement(board, views)
-    return LocationOutcome(label=label, image_size=model.image_size, model=model, source=CalibrationSource.IMPORTED,
-                           views=views, dy_sum_mm=dsum, dy_mean_mm=dmean, n_views=n, source_format=source_format)
+    views = [ViewResult(stop=v.name, detected=True, rvec=_floats(v.rvec, (3,)), tvec_mm=_floats(v.tvec_mm, (3,)),
+                        rms_px=v.rms_px) for v in sorted(model.views, key=lambda v: v.name)]
+    views, dsum, dmean, n = _displacement(board, views)
+    return LocationResult(label=label, image_size=model.image_size, model=model, source="imported",
+                          views=tuple(views), delta_y_sum_mm=dsum, delta_y_mean_mm=dmean, n_views=n,
+                          source_format=source_format)
 
 
 def check_imported_calibration(label: str, filename: str, model: CameraModel, file_board: Board | None,
@@ -290,8 +264,9 @@ def detection_notes(detections: dict[str, Detection], board: Board) -> list[str]
 # --- registration and averaging ---------------------------------------------------------------------------
 
 
-def centres_by_stop(board: Board, views: Sequence[ViewOutcome]) -> dict[str, np.ndarray]:
-    used = [v for v in views if v.detected and not v.excluded and v.rvec is not None]
+def centres_by_stop(board: Board, views: Sequence[ViewResult]) -> dict[str, np.ndarray]:
+    """stop → the board centre (3,) in the camera frame, mm, of each posed view."""
+    used = [v for v in views if v.posed]
     if not used:
         return {}
     c = board_centres_cam(board, [v.rvec for v in used], [v.tvec_mm for v in used])
@@ -299,14 +274,14 @@ def centres_by_stop(board: Board, views: Sequence[ViewOutcome]) -> dict[str, np.
 
 
 def register_location(
-    board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray], method: str = "svd",
+    board: Board, result: LocationResult, tracker: dict[str, np.ndarray], method: str = "svd",
 ) -> reg_core.Registration | None:
     """tracker_from_cam of one location from the board centres of the stops the tracker also measured.
 
     Returns None when fewer than 3 stops are shared; (near-)collinear stops give a result flagged
     degenerate (the paper's robot moved on a line).
     """
-    centres = centres_by_stop(board, outcome.views)
+    centres = centres_by_stop(board, result.views)
     shared = sorted(set(centres) & set(tracker))
     if len(shared) < 3:
         return None
@@ -315,16 +290,23 @@ def register_location(
     return reg_core.register(c, p, stops=shared, method=method, allow_degenerate=True)  # type: ignore[arg-type]
 
 
-def error_sigma(board: Board, outcome: LocationOutcome, tracker: dict[str, np.ndarray],
+def error_sigma(board: Board, result: LocationResult, tracker: dict[str, np.ndarray],
                 r: reg_core.Registration | None) -> float | None:
     """Jackknife σ (mm) of the location's overall detection error over its registered stops (None: no
     registration or fewer than 4 stops); see `vantage.core.resampling.error_jackknife`."""
     if r is None:
         return None
-    centres = centres_by_stop(board, outcome.views)
+    centres = centres_by_stop(board, result.views)
     stops = list(r.stops)
     return resampling.error_jackknife(np.array([centres[s] for s in stops]), np.array([tracker[s] for s in stops]),
                                       r.degenerate)
+
+
+def with_error_sigma(board: Board, result: LocationResult, tracker: dict[str, np.ndarray],
+                     r: reg_core.Registration | None) -> LocationResult:
+    """`result` with the jackknife σ of its overall detection error (`error_sigma`, mm) in its uncertainty."""
+    return result.with_uncertainty(overall_error_sigma_mm=error_sigma(board, result, tracker, r),
+                                   error_method="jackknife over the registered stops (refit without each)")
 
 
 def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
@@ -429,73 +411,7 @@ class _BurstFiles(Mapping[str, list[np.ndarray]]):
         return len(self._paths)
 
 
-# --- stored results back into outcomes ------------------------------------------------------------------
-
-
-def stored_model(location: CameraLocation) -> CameraModel:
-    """The stored calibration of `location` with its per-view extrinsics (cam_from_board, mm)."""
-    cal = location.calibration
-    if cal is None:
-        raise InvalidInputError(f"location {location.label} has no calibration yet")
-    views = [ViewPose(name=v.stop_id, rvec=np.asarray(v.rvec), tvec_mm=np.asarray(v.tvec_mm), rms_px=v.rms_px)
-             for v in location.views if v.rvec is not None and not v.excluded]
-    return CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, skew=cal.skew, dist=np.asarray(cal.dist),
-                       dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height), rms_px=cal.rms_px,
-                       views=views)
-
-
-def stored_outcome(location: CameraLocation) -> LocationOutcome:
-    """A LocationOutcome of what the store holds for `location` (no images needed)."""
-    views = [ViewOutcome(stop=v.stop_id, detected=v.detected, failure_reason=v.failure_reason, excluded=v.excluded,
-                         rvec=None if v.rvec is None else np.asarray(v.rvec),
-                         tvec_mm=None if v.tvec_mm is None else np.asarray(v.tvec_mm), rms_px=v.rms_px)
-             for v in location.views]
-    cal = location.calibration
-    assert cal is not None
-    return LocationOutcome(label=location.label, image_size=(cal.image_width, cal.image_height),
-                           model=stored_model(location), source=cal.source, views=views,
-                           dy_sum_mm=location.delta_y_sum_mm or 0.0, dy_mean_mm=location.delta_y_mean_mm or 0.0,
-                           n_views=location.n_views or 0)
-
-
-# --- persistence ---------------------------------------------------------------------------------------------
-
-
-def _list(a: np.ndarray | None) -> list[Any] | None:
-    return None if a is None else np.asarray(a, dtype=np.float64).tolist()
-
-
-def apply_outcome(location: CameraLocation, outcome: LocationOutcome, image_ids: dict[str, int] | None = None) -> None:
-    """Write `outcome` into `location`'s calibration and views (replacing earlier results)."""
-    m = outcome.model
-    if location.calibration is None:
-        location.calibration = Calibration(
-            source=outcome.source, fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist_model=m.dist_model, dist=[],
-            image_width=m.image_size[0], image_height=m.image_size[1],
-        )
-    cal = location.calibration
-    cal.source, cal.source_format = outcome.source, outcome.source_format
-    cal.fx, cal.fy, cal.cx, cal.cy, cal.skew = m.fx, m.fy, m.cx, m.cy, m.skew
-    cal.dist, cal.dist_model = m.dist.tolist(), m.dist_model
-    cal.image_width, cal.image_height = m.image_size
-    cal.rms_px, cal.std, cal.verdict = m.rms_px, outcome.std, outcome.verdict
-    existing = {v.stop_id: v for v in location.views}
-    for vo in outcome.views:
-        row = existing.get(vo.stop)
-        if row is None:
-            row = View(stop_id=vo.stop)
-            location.views.append(row)
-        if image_ids and vo.stop in image_ids:
-            row.image_id = image_ids[vo.stop]
-        row.detected, row.failure_reason, row.excluded = vo.detected, vo.failure_reason, vo.excluded
-        if vo.corners_px is not None:
-            row.corners_px = _list(vo.corners_px)
-        row.rvec, row.tvec_mm, row.rms_px = _list(vo.rvec), _list(vo.tvec_mm), vo.rms_px
-        row.residuals_px = _list(vo.residuals_px)
-        row.corners_cam_mm, row.dy_mm = _list(vo.corners_cam_mm), vo.dy_mm
-    location.delta_y_sum_mm, location.delta_y_mean_mm = outcome.dy_sum_mm, outcome.dy_mean_mm
-    location.n_views, location.rms_px = outcome.n_views, m.rms_px
-    location.uncertainty = dict(outcome.uncertainty) or None
+# --- persistence of registrations and studies (a location's result: `vantage.store.results`) -------------
 
 
 def _put_registration(location: CameraLocation, row: Registration) -> None:

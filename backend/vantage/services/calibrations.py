@@ -14,6 +14,7 @@ from vantage.services.resolve import tracker_points
 from vantage.services.sessions import active_job, get_session
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import put_location_result, stored_model
 
 #: (media type, file extension) of each export format's default variant.
 EXPORT_TYPES = {
@@ -23,7 +24,7 @@ EXPORT_TYPES = {
 }
 
 
-model_of = analysis.stored_model
+model_of = stored_model
 #: Largest calibration file read (upload or `LOCx/calibration.*` of an import); real ones are kilobytes.
 MAX_CALIBRATION_BYTES = 8 << 20
 
@@ -89,9 +90,8 @@ def add_location_from_calibration(
     tracker = tracker_points(location)
     method = (session.analysis or {}).get("registration", "svd")
     registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
-    outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
-    outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
-    analysis.apply_outcome(location, outcome)
+    outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
+    put_location_result(location, outcome)
     analysis.apply_registration(location, registration)
     handeye_svc.apply(location, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
                                                   handeye_svc.robot_of(session), tracker, outcome.std))

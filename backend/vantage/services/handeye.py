@@ -18,11 +18,13 @@ from vantage.core import handeye as he_core
 from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
 from vantage.errors import InvalidInputError
 from vantage.store.models import CameraLocation, HandEye, RobotPose
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import view_result
 
 #: (stop, rvec (3,) rad, tvec (3,) mm, detected corners (N, 2) px or None) of one used view.
 ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
@@ -53,17 +55,15 @@ def robot_of(session: SessionRow) -> dict[str, np.ndarray]:
     return out
 
 
-def views_of_outcome(outcome: Any) -> list[ViewData]:
-    """The used views of an `analysis.LocationOutcome`."""
-    return [(v.stop, np.asarray(v.rvec), np.asarray(v.tvec_mm), None if v.corners_px is None else
-             np.asarray(v.corners_px, dtype=np.float64)) for v in outcome.used_views()]
+def views_of_outcome(result: LocationResult) -> list[ViewData]:
+    """The used views (detected, not excluded, with a pose) of a location's result."""
+    return [(v.stop, np.asarray(v.rvec), np.asarray(v.tvec_mm), v.corners_px) for v in result.used_views()]
 
 
 def views_of_location(location: CameraLocation) -> list[ViewData]:
     """The used views of a stored location (detected, not excluded, with a pose)."""
-    return [(v.stop_id, np.asarray(v.rvec), np.asarray(v.tvec_mm),
-             None if v.corners_px is None else np.asarray(v.corners_px, dtype=np.float64))
-            for v in location.views if v.detected and not v.excluded and v.rvec is not None]
+    views = [view_result(v) for v in location.views]
+    return [(v.stop, np.asarray(v.rvec), np.asarray(v.tvec_mm), v.corners_px) for v in views if v.posed]
 
 
 def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[str, np.ndarray],

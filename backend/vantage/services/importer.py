@@ -62,6 +62,7 @@ from vantage.store.models import (
     TrackerReading,
 )
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import location_result, put_location_result
 
 log = logging.getLogger(__name__)
 
@@ -275,12 +276,12 @@ def analyse_locations(
                                                 size, f"the images of location {label}")
     progress(lo + 0.72 * (hi - lo), f"intrinsics: {opts.intrinsics}")
     file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
-    intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample, file_shared)
+    solved_outcomes = intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample,
+                                                file_shared)
     outcomes = []
     for outcome in solved_outcomes:
         registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
-        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
-        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+        outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
         handeye = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome), robot or {},
                                     tracker, outcome.std) if robot else None
         outcomes.append((outcome, registration, handeye))
@@ -489,7 +490,7 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     session.locations.append(location)
     paths = [root / rel for rel in files.images.values()]
     ids = _store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
-    analysis.apply_outcome(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
+    put_location_result(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
     analysis.apply_registration(location, r["registration"])
     if r["study"] is not None:
         analysis.apply_averaging(location, r["study"])
@@ -582,7 +583,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
         updates: dict[str, dict[str, Any]] = {}
         for label, loc in existing.items():
-            outcome = analysis.stored_outcome(loc)
+            outcome = location_result(loc)
             u: dict[str, Any] = {}
             if ext.tracker_csv is not None:
                 u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)

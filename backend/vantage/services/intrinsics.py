@@ -8,12 +8,12 @@
 
 In every mode each image-based location's own intrinsics are compared with the shared ones (the joint
 solve, or the file's model) in units of their combined σ (`vantage.core.intrinsics.consistency`). The
-results go into `LocationOutcome.uncertainty` (stored as `camera_location.uncertainty`).
+results go into `LocationResult.uncertainty` (stored as `camera_location.uncertainty`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +23,12 @@ from vantage.core import intrinsics as intr
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
-from vantage.core.camera_model import CameraModel, ViewPose
+from vantage.core.camera_model import CameraModel
 from vantage.core.detection import Detection
+from vantage.core.result import LocationResult
 from vantage.errors import CalibrationError, InvalidInputError
-from vantage.services.analysis import MIN_VIEWS, LocationOutcome, displacement_of, verdict_dict
-from vantage.store.models import CalibrationSource
+from vantage.services.analysis import MIN_VIEWS, verdict_dict, with_displacement
+from vantage.store.results import poses as poses_of
 
 DEFAULT_MODE = "shared"
 #: Key prefix of the intrinsics image set in `detect_many` (no location label can contain "/").
@@ -67,15 +68,15 @@ class SharedModel:
         return cls(model, dict(d["std"]), reps, d["source"])
 
 
-def used_views(board: Board, outcome: LocationOutcome) -> list[ViewCorrespondence]:
+def used_views(board: Board, outcome: LocationResult) -> list[ViewCorrespondence]:
     """The correspondences of the views `outcome` calibrated with (detected, not excluded), by stop."""
     obj = board.object_points()
     return [ViewCorrespondence(v.stop, np.asarray(v.corners_px, dtype=np.float64), obj)
             for v in outcome.views if v.detected and not v.excluded and v.corners_px is not None]
 
 
-def _image_based(outcomes: list[LocationOutcome]) -> list[LocationOutcome]:
-    return [o for o in outcomes if o.source == CalibrationSource.IMAGES]
+def _image_based(outcomes: list[LocationResult]) -> list[LocationResult]:
+    return [o for o in outcomes if o.source == "images"]
 
 
 def _max_std(std: dict[str, Any], resampled: dict[str, Any] | None) -> dict[str, float | None]:
@@ -86,7 +87,7 @@ def _max_std(std: dict[str, Any], resampled: dict[str, Any] | None) -> dict[str,
     return out
 
 
-def joint_model(board: Board, outcomes: list[LocationOutcome], options: CalibrationOptions,
+def joint_model(board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
                 resample: int) -> SharedModel | None:
     """The joint calibration over every image-based location's used views (None with fewer than 2 such
     locations' views in one image size — then there is nothing to share)."""
@@ -148,22 +149,24 @@ def correspondence_set_model(board: Board, views: list[ViewCorrespondence], imag
     return SharedModel(result.camera_model(), dict(result.std), reps, f"{name} ({len(views)} images)", result)
 
 
-def _repose(board: Board, outcome: LocationOutcome, shared: SharedModel, poses: dict[str, tuple]) -> None:
-    """Put the shared model and `poses` (stop → (rvec, tvec, rms, residuals)) into `outcome`, recompute ΔY."""
+def _repose(board: Board, result: LocationResult, shared: SharedModel,
+            poses: dict[str, tuple[np.ndarray, np.ndarray, float, np.ndarray]]) -> LocationResult:
+    """`result` under the shared model with `poses` (stop → (rvec rad, tvec mm, rms px, residuals px)),
+    its Δy and ΔY recomputed."""
     m = shared.model
-    for v in outcome.views:
-        if v.stop in poses:
-            v.rvec, v.tvec_mm, v.rms_px, v.residuals_px = poses[v.stop]
-    used = [v for v in outcome.views if v.stop in poses]
+    views = tuple(replace(v, rvec=np.asarray(poses[v.stop][0], dtype=np.float64).reshape(3),
+                          tvec_mm=np.asarray(poses[v.stop][1], dtype=np.float64).reshape(3),
+                          rms_px=float(poses[v.stop][2]),
+                          residuals_px=np.asarray(poses[v.stop][3], dtype=np.float64).reshape(-1, 2))
+                  if v.stop in poses else v for v in result.views)
+    used = [v for v in views if v.stop in poses]
     rms = float(np.sqrt(np.mean([float(np.mean(np.sum(np.asarray(v.residuals_px) ** 2, axis=1))) for v in used])))
-    outcome.model = CameraModel(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist=m.dist.copy(), dist_model=m.dist_model,
-                                image_size=m.image_size, skew=m.skew, rms_px=rms,
-                                views=[ViewPose(v.stop, v.rvec, v.tvec_mm, v.rms_px) for v in used])  # type: ignore[arg-type]
-    outcome.std = dict(shared.std)
-    outcome.dy_sum_mm, outcome.dy_mean_mm, outcome.n_views = displacement_of(board, outcome.views)
+    model = CameraModel(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist=m.dist.copy(), dist_model=m.dist_model,
+                        image_size=m.image_size, skew=m.skew, rms_px=rms, views=poses_of(used))
+    return with_displacement(board, replace(result, views=views, model=model, std=dict(shared.std)))
 
 
-def _dy_sigma(board: Board, outcome: LocationOutcome, shared: SharedModel | None) -> dict[str, Any]:
+def _dy_sigma(board: Board, outcome: LocationResult, shared: SharedModel | None) -> dict[str, Any]:
     views = used_views(board, outcome)
     by = {v.stop: v for v in outcome.views}
     rv = np.array([by[v.name].rvec for v in views])
@@ -176,19 +179,19 @@ def _dy_sigma(board: Board, outcome: LocationOutcome, shared: SharedModel | None
     return resampling.dy_uncertainty(board, views, rv, tv, K, dist, reps).as_dict()
 
 
-def _shared_verdict(o: Any, shared: SharedModel) -> dict[str, Any]:
+def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
     """The shared model's verdict for location `o`, keeping the location's own detection notes."""
     return verdict_dict(shared.result, (o.verdict or {}).get("notes", ()),  # type: ignore[arg-type]
                         std_resampled=shared.replicates.std if shared.replicates else None)
 
 
-def apply_mode(mode: str, board: Board, outcomes: list[LocationOutcome], options: CalibrationOptions,
-               resample: int, file_shared: SharedModel | None = None) -> SharedModel | None:
-    """Apply `mode` to the solved `outcomes` (each from `solve_location`, its own calibration) in place.
+def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
+               resample: int, file_shared: SharedModel | None = None) -> list[LocationResult]:
+    """`outcomes` (each from `solve_location`, its own calibration) under `mode`, in the same order.
 
-    Fills every outcome's `uncertainty` with σ(ΔY), the mode, its own intrinsics and the consistency
-    check. `file_shared` is the file's model in `file` mode. Returns the shared model (None in
-    per_location mode without two image-based locations to compare).
+    Every image-based result's `uncertainty` gets σ(ΔY), the mode, its own intrinsics and the consistency
+    check against the shared model (the joint solve, or `file_shared`, the file's model in `file` mode);
+    in `shared` and `file` mode its views are posed again under the shared model.
     """
     if mode not in intr.MODES:
         raise InvalidInputError(f"analysis.intrinsics must be one of {', '.join(intr.MODES)}, got {mode!r}")
@@ -202,33 +205,35 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationOutcome], options
         # there: the check's σ is dominated by the location's own).
         shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0) \
             if len(_image_based(outcomes)) >= 2 or mode == "shared" else None
-    for o in _image_based(outcomes):
-        own = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
-               "std": dict(o.std), "std_resampled": o.uncertainty.get("std_resampled"),
-               "rms_px": o.model.rms_px, "verdict": o.verdict}
-        own_std = _max_std(o.std, o.uncertainty.get("std_resampled"))
-        check = None
-        if shared is not None:
-            check = intr.consistency(o.label, own, own_std, vars(shared.model),
-                                     _max_std(shared.std, shared.replicates.as_dict() if shared.replicates else None))
-        if mode == "shared" and shared is not None and shared.result is not None:
-            poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
-                intr.split_views(shared.result, o.label),
-                [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
-            _repose(board, o, shared, poses)
-            o.verdict = _shared_verdict(o, shared)
-        elif mode == "file" and shared is not None:
-            posed = intr.poses_under_model(used_views(board, o), shared.model.K, shared.model.dist)
-            _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
-            o.verdict = _shared_verdict(o, shared) if shared.result is not None else {}
-        o.uncertainty.update(_dy_sigma(board, o, None if mode == "per_location" else shared))
-        o.uncertainty.update({
-            "intrinsics_mode": mode, "intrinsics_source": "own calibration" if mode == "per_location"
-            else shared.source if shared else None,
-            "own_intrinsics": own, "consistency": check.as_dict() if check else None,
-            "shared_intrinsics": shared.as_dict() if shared else None,
-        })
-        if mode != "per_location" and shared is not None:
-            o.uncertainty["std_resampled"] = shared.replicates.as_dict() if shared.replicates else None
-    return shared
+    return [_under_mode(mode, board, o, shared) if o.source == "images" else o for o in outcomes]
 
+
+def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel | None) -> LocationResult:
+    """One image-based result under `mode` and the `shared` model (`apply_mode`)."""
+    own = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
+           "std": dict(o.std), "std_resampled": o.uncertainty.get("std_resampled"),
+           "rms_px": o.model.rms_px, "verdict": dict(o.verdict)}
+    own_std = _max_std(dict(o.std), o.uncertainty.get("std_resampled"))
+    check = None
+    if shared is not None:
+        check = intr.consistency(o.label, own, own_std, vars(shared.model),
+                                 _max_std(shared.std, shared.replicates.as_dict() if shared.replicates else None))
+    if mode == "shared" and shared is not None and shared.result is not None:
+        poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
+            intr.split_views(shared.result, o.label),
+            [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
+        o = replace(_repose(board, o, shared, poses), verdict=_shared_verdict(o, shared))
+    elif mode == "file" and shared is not None:
+        posed = intr.poses_under_model(used_views(board, o), shared.model.K, shared.model.dist)
+        o = _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
+        o = replace(o, verdict=_shared_verdict(o, shared) if shared.result is not None else {})
+    entries: dict[str, Any] = {
+        **_dy_sigma(board, o, None if mode == "per_location" else shared),
+        "intrinsics_mode": mode, "intrinsics_source": "own calibration" if mode == "per_location"
+        else shared.source if shared else None,
+        "own_intrinsics": own, "consistency": check.as_dict() if check else None,
+        "shared_intrinsics": shared.as_dict() if shared else None,
+    }
+    if mode != "per_location" and shared is not None:
+        entries["std_resampled"] = shared.replicates.as_dict() if shared.replicates else None
+    return o.with_uncertainty(**entries)

@@ -17,8 +17,8 @@ from vantage.core import quality
 from vantage.core import registration as reg_core
 from vantage.core.formats import FORMATS, differences, read_model, write_model
 from vantage.errors import InvalidInputError
-from vantage.services import analysis
 from vantage.store.models import Calibration, CameraLocation, Registration
+from vantage.store.results import stored_model
 
 
 def calibration_checks(cal: Calibration, n_views: int,
@@ -71,7 +71,7 @@ def export_formats(location: CameraLocation, board: Any) -> list[dict[str, Any]]
     format (≈ 10 ms a location), remembered per model and board."""
     if location.calibration is None:
         return []
-    model = analysis.stored_model(location)
+    model = stored_model(location)
     key = (repr(board), model.fx, model.fy, model.cx, model.cy, model.skew, tuple(np.ravel(model.dist)),
            model.dist_model, tuple(model.image_size), model.rms_px,
            tuple((v.name, tuple(np.ravel(v.rvec)), tuple(np.ravel(v.tvec_mm)), v.rms_px) for v in model.views))

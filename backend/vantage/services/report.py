@@ -1,4 +1,4 @@
-"""The session report: everything the session page shows, as one JSON-able document.
+"""The session report: everything the session page shows, as one typed document (`report_model.Report`).
 
 Lengths mm, angles degrees (display), f in mm of ΔY per cm of travel *and* per mm (both labelled).
 ΔY figures are the **mean** over a location's views unless a key says `sum`.
@@ -15,12 +15,15 @@ from sqlalchemy.orm import Session
 from vantage.core import evidence as evidence_core
 from vantage.core import prediction as pred
 from vantage.core import recommendation as rec_core
+from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import VantageError
 from vantage.services import analysis, geometric, location_details
 from vantage.services import handeye as handeye_svc
+from vantage.services.report_model import Report, ReportLocation
 from vantage.services.sessions import get_session
-from vantage.store.models import CameraLocation, Registration
+from vantage.store.models import CameraLocation, Registration, View
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import location_result, view_result
 
 
 def _primary_registration(loc: CameraLocation) -> Registration | None:
@@ -48,31 +51,42 @@ def _public_uncertainty(u: dict[str, Any] | None) -> dict[str, Any] | None:
     return out
 
 
+def _view_dict(v: ViewResult, row: View) -> dict[str, Any]:
+    return {"stop": v.stop, "detected": v.detected, "failure_reason": v.failure_reason, "excluded": v.excluded,
+            "rms_px": v.rms_px, "dy_mm": v.dy_mm, "image_sha256": row.image.sha256 if row.image else None,
+            "rvec": _floats(v.rvec), "tvec_mm": _floats(v.tvec_mm)}
+
+
+def _floats(a: Any) -> list[float] | None:
+    return None if a is None else [float(x) for x in a]
+
+
+def _calibration_dict(loc: CameraLocation, result: LocationResult) -> dict[str, Any]:
+    cal, m = loc.calibration, result.model
+    assert cal is not None
+    return {
+        "source": result.source, "source_format": result.source_format, "fx": m.fx, "fy": m.fy,
+        "cx": m.cx, "cy": m.cy, "skew": m.skew, "dist": m.dist.tolist(), "dist_model": m.dist_model,
+        "image_size": list(result.image_size), "rms_px": m.rms_px, "std": dict(result.std),
+        "verdict": dict(result.verdict), "checks": location_details.calibration_checks(
+            cal, result.n_views, result.uncertainty.get("std_resampled")),
+    }
+
+
 def location_dict(loc: CameraLocation) -> dict[str, Any]:
-    cal = loc.calibration
+    """One location of the report (`report_model.ReportLocation`), from its result (`location_result`)."""
     reg = _primary_registration(loc)
-    views = [
-        {
-            "stop": v.stop_id, "detected": v.detected, "failure_reason": v.failure_reason, "excluded": v.excluded,
-            "rms_px": v.rms_px, "dy_mm": v.dy_mm, "image_sha256": v.image.sha256 if v.image else None,
-            "rvec": v.rvec, "tvec_mm": v.tvec_mm,
-        }
-        for v in loc.views
-    ]
+    result = location_result(loc) if loc.calibration is not None else None
+    rows = {v.stop_id: v for v in loc.views}
+    views = result.views if result is not None else tuple(view_result(v) for v in loc.views)
     return {
         "id": loc.id, "label": loc.label, "d_mm": loc.d_mm, "d_cm": loc.d_mm / 10.0, "is_reference": loc.is_reference,
         "position_mm": ([loc.position_x_mm, loc.position_y_mm, loc.position_z_mm]
                         if loc.position_x_mm is not None else None),
-        "dY_mean_mm": loc.delta_y_mean_mm, "dY_sum_mm": loc.delta_y_sum_mm, "n_views": loc.n_views,
+        "delta_y_mean_mm": loc.delta_y_mean_mm, "delta_y_sum_mm": loc.delta_y_sum_mm, "n_views": loc.n_views,
         "n_images": len(loc.views), "rms_px": loc.rms_px, "overall_error_mm": loc.overall_error_mm,
         "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None, "ez_mm": reg.ez_mm if reg else None,
-        "calibration": None if cal is None else {
-            "source": cal.source.value, "source_format": cal.source_format, "fx": cal.fx, "fy": cal.fy,
-            "cx": cal.cx, "cy": cal.cy, "skew": cal.skew, "dist": cal.dist, "dist_model": cal.dist_model,
-            "image_size": [cal.image_width, cal.image_height], "rms_px": cal.rms_px, "std": cal.std,
-            "verdict": cal.verdict, "checks": location_details.calibration_checks(
-                cal, loc.n_views or 0, (loc.uncertainty or {}).get("std_resampled")),
-        },
+        "calibration": None if result is None else _calibration_dict(loc, result),
         "registration": _registration_dict(reg) if reg else None,
         "uncertainty": _public_uncertainty(loc.uncertainty),
         "registration_geometry": location_details.registration_geometry(reg) if reg else None,
@@ -86,9 +100,14 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
         ],
         "filters": loc.filter_study,
         "best_filter": loc.best_filter,
-        "views": views,
+        "views": [_view_dict(v, rows[v.stop]) for v in views],
         "handeye": handeye_svc.report_dict(loc),
     }
+
+
+def location_report(loc: CameraLocation) -> ReportLocation:
+    """One location of the report, typed."""
+    return ReportLocation.model_validate(location_dict(loc))
 
 
 def _rows(p: pred.Prediction) -> list[dict[str, Any]]:
@@ -135,7 +154,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
             }
         except VantageError as exc:
             out["lstsq_message"] = str(exc)
-    out["bracket"] = _bracket(located, reference)
+    out["bracket"] = _bracket(data, reference)
     basis = "bracket" if out["bracket"] else ("lstsq" if out["lstsq"] else ("two_point" if out["two_point"] else None))
     if basis is not None:
         d0_mm = out[basis]["d0_mm"]
@@ -146,26 +165,15 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
     return out
 
 
-def _bracket(located: list[CameraLocation], reference: CameraLocation) -> dict[str, Any] | None:
-    """Where ΔY changes sign between two measured neighbours: d0 by linear interpolation between them.
-
-    ΔY is close to linear only near its zero (a sine of the yaw further out, README "Conventions"), so
-    the two locations that bracket the zero predict it better than a line through every location.
-    """
-    ordered = sorted(located, key=lambda loc: loc.d_mm)
-    for a, b in zip(ordered, ordered[1:], strict=False):
-        ya, yb = a.delta_y_mean_mm, b.delta_y_mean_mm
-        assert ya is not None and yb is not None
-        if ya == 0:
-            d = a.d_mm
-        elif ya * yb < 0:
-            d = a.d_mm + (b.d_mm - a.d_mm) * ya / (ya - yb)
-        else:
-            continue
-        d0 = d - reference.d_mm
-        return {"between": [a.label, b.label], "d0_mm": d0, "d0_cm": d0 / 10,
-                "f_mm_per_cm": pred.f_per_cm((yb - ya) / (b.d_mm - a.d_mm)) if b.d_mm != a.d_mm else None}
-    return None
+def _bracket(data: list[pred.LocationDY], reference: CameraLocation) -> dict[str, Any] | None:
+    """The zero crossing between the two neighbours where ΔY (mean) changes sign (`pred.zero_bracket`), with
+    d0 measured from the reference (mm, cm) and the local f per cm."""
+    b = pred.zero_bracket(data)
+    if b is None:
+        return None
+    d0 = b.d_mm - reference.d_mm
+    return {"between": list(b.between), "d0_mm": d0, "d0_cm": d0 / 10,
+            "f_mm_per_cm": None if b.f_mm_per_mm is None else pred.f_per_cm(b.f_mm_per_mm)}
 
 
 def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
@@ -279,7 +287,8 @@ def _with_filter(rec: dict[str, Any] | None, locations: list[dict[str, Any]]) ->
     return rec
 
 
-def build_report(db: Session, session_id: int, with_label: str | None = None) -> dict[str, Any]:
+def build_report(db: Session, session_id: int, with_label: str | None = None) -> Report:
+    """The report of session `session_id` (NotFoundError when there is none)."""
     session = get_session(db, session_id)
     b, c = session.board_spec, session.camera
     prediction = prediction_dict(session, with_label)
@@ -289,7 +298,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         {"location": loc["label"], "n_frames": t["n_frames"], "criterion": t["criterion"]}
         for loc in locations for t in loc["averaging"] if t["is_best"]
     ]
-    return {
+    return Report.model_validate({
         "session": {
             "id": session.id, "name": session.name, "notes": session.notes,
             "created_at": session.created_at.isoformat(), "is_demo": session.is_demo, "analysis": session.analysis,
@@ -312,4 +321,4 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         "intrinsics": intrinsics_dict(session),
         "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",
                   "dY": "mean over views unless the key says sum"},
-    }
+    })

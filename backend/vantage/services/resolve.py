@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
+from vantage.core.result import LocationResult
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
@@ -19,6 +20,7 @@ from vantage.services.sessions import active_job
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import put_location_result
 
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
@@ -48,7 +50,7 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
 
 
 def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int) -> analysis.LocationOutcome:
+                  resample: int) -> LocationResult:
     """`solve_location` of a stored image-based location from its stored corners."""
     cal = location.calibration
     assert cal is not None
@@ -85,7 +87,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             raise InvalidInputError(f"session {session.id}: analysis.intrinsics is 'file' but no stored model "
                                     "of the intrinsics file is left to re-solve with")
         file_shared = intrinsics_svc.SharedModel.from_dict(stored)
-    intrinsics_svc.apply_mode(mode, board, outcomes, options, resample, file_shared)
+    outcomes = intrinsics_svc.apply_mode(mode, board, outcomes, options, resample, file_shared)
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
     method = a.get("registration", "svd")
     store = ImageStore(data_dir)
@@ -98,9 +100,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                                                                if k in outcome.uncertainty}}
             continue
         registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
-        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
-        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
-        analysis.apply_outcome(loc, outcome)
+        outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
+        put_location_result(loc, outcome)
         analysis.apply_registration(loc, registration)
         handeye_svc.apply(loc, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
                                                  handeye_svc.robot_of(session), tracker, outcome.std))

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep, SessionId
-from vantage.api.schemas import AUTH_ERRORS, Report, error_responses
+from vantage.api.schemas import AUTH_ERRORS, ReportLocation, error_responses
 from vantage.errors import InvalidInputError
 from vantage.services import calibrations, report
 from vantage.services.calibrations import MAX_CALIBRATION_BYTES
@@ -39,14 +39,14 @@ async def add_location(
     length_unit: Annotated[Literal["mm", "cm", "m"] | None, Form(description="unit of the file's translations")]
     = None,
     reference: Annotated[bool, Form()] = False,
-) -> Report:
+) -> ReportLocation:
     data = await file.read(MAX_CALIBRATION_BYTES + 1)
     if len(data) > MAX_CALIBRATION_BYTES:
         raise InvalidInputError(f"calibration file over {MAX_CALIBRATION_BYTES >> 20} MiB")
 
-    def add() -> Report:  # parsing, calibration maths and the database: off the event loop
+    def add() -> ReportLocation:  # parsing, calibration maths and the database: off the event loop
         location = calibrations.add_location_from_calibration(
             db, session_id, label, d_mm, data, file.filename or "calibration", format, length_unit, reference)
-        return report.location_dict(location)
+        return report.location_report(location)
 
     return await run_in_threadpool(add)

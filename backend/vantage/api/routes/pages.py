@@ -53,7 +53,7 @@ def upload_page(request: Request) -> HTMLResponse:
 @router.get("/sessions/{session_id}", response_class=HTMLResponse, name="session_page")
 def session_page(request: Request, session_id: SessionId, db: SessionDep,
                  with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
-    data = report.build_report(db, session_id, with_)
+    data = report.build_report(db, session_id, with_).model_dump(mode="json", by_alias=True)
     return _render(request, "session.html", r=data, report_json=_script_json(data),
                    recording_url=str(request.url_for("session_recording", session_id=session_id)))
 

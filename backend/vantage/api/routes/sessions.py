@@ -19,6 +19,7 @@ from vantage.api.schemas import (
     ImportAccepted,
     LocationSummary,
     Report,
+    ReportLocation,
     SessionOut,
     SessionPatch,
     error_responses,
@@ -58,8 +59,8 @@ def _summary(s: SessionRow) -> SessionOut:
         id=s.id, name=s.name, notes=s.notes, created_at=s.created_at, camera=s.camera.name,
         board=f"{b.cols}x{b.rows}@{b.square_mm:g}mm", is_demo=s.is_demo,
         locations=[LocationSummary(label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference,
-                                   dY_mean_mm=loc.delta_y_mean_mm, dY_sum_mm=loc.delta_y_sum_mm, n_views=loc.n_views,
-                                   overall_error_mm=loc.overall_error_mm, rms_px=loc.rms_px)
+                                   delta_y_mean_mm=loc.delta_y_mean_mm, delta_y_sum_mm=loc.delta_y_sum_mm,
+                                   n_views=loc.n_views, overall_error_mm=loc.overall_error_mm, rms_px=loc.rms_px)
                    for loc in s.locations],
     )
 
@@ -129,7 +130,8 @@ def delete_session(session_id: SessionId, request: Request, settings: SettingsDe
 
 @router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",
             responses=error_responses(400, 404, 409))
-def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep, settings: SettingsDep) -> Report:
+def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep,
+                 settings: SettingsDep) -> ReportLocation:
     location = svc.get_location(db, session_id, label)
     resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)), settings.data_dir)
-    return report.location_dict(location)
+    return report.location_report(location)

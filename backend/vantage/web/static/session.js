@@ -75,11 +75,11 @@
   function dyChart() {
     const el = document.getElementById("dy-chart");
     if (!el) return;
-    const locs = report.locations.filter((l) => l.dY_mean_mm !== null);
+    const locs = report.locations.filter((l) => l.delta_y_mean_mm !== null);
     if (!locs.length) { el.textContent = "No location analysed yet."; return; }
     const traces = [{
-      x: locs.map((l) => l.d_cm), y: locs.map((l) => l.dY_mean_mm), text: locs.map((l) => l.label),
-      customdata: locs.map((l) => [l.n_views, l.dY_sum_mm]),
+      x: locs.map((l) => l.d_cm), y: locs.map((l) => l.delta_y_mean_mm), text: locs.map((l) => l.label),
+      customdata: locs.map((l) => [l.n_views, l.delta_y_sum_mm]),
       mode: "markers+text", textposition: "top center", type: "scatter", name: "measured ΔY (mean over views)",
       marker: { size: 10, color: "#1f6feb" },
       hovertemplate: "%{text}: d = %{x:.1f} cm<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; "
@@ -171,7 +171,7 @@
     box.querySelector(".status").textContent = "Re-solving…";
     return setExcluded(loc.label, stops).then(() => {
       sessionStorage.setItem(UNDO_KEY, JSON.stringify({ label: loc.label, before, what,
-        rms_px: loc.rms_px, dY_mean_mm: loc.dY_mean_mm }));
+        rms_px: loc.rms_px, delta_y_mean_mm: loc.delta_y_mean_mm }));
       // Come back to this location's panel, open, after the reload (only the first one starts open).
       history.replaceState(null, "", `#location-${encodeURIComponent(loc.label)}`);
       window.location.reload();
@@ -216,7 +216,7 @@
     box.className = "confirm exclusion done";
     const text = document.createElement("p");
     text.textContent = `${loc.label}: ${saved.what} and re-solved. RMS ${fmt(saved.rms_px, 3)} → ${fmt(loc.rms_px, 3)} px, `
-      + `ΔY mean ${fmt(saved.dY_mean_mm, 3)} → ${fmt(loc.dY_mean_mm, 3)} mm.`;
+      + `ΔY mean ${fmt(saved.delta_y_mean_mm, 3)} → ${fmt(loc.delta_y_mean_mm, 3)} mm.`;
     const status = document.createElement("span");
     status.className = "status";
     box.append(text, button("Undo", () => resolveAndReload(loc, saved.before, `undid: ${saved.what}`), "undo"),
