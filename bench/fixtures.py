@@ -109,24 +109,25 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
     """
     import cv2
 
-    from vantage.core.board import Board, delta_y, labelled_corners_cam
+    from vantage.core.board import Board
+    from vantage.core.camera_model import CameraModel
+    from vantage.core.result import LocationResult, ViewResult
     from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
     from vantage.core.simulate.geometry import look_at
+    from vantage.services.analysis import with_displacement
     from vantage.store.db import make_engine, make_session_factory
     from vantage.store.files import ImageStore
     from vantage.store.models import (
         BoardSpec,
-        Calibration,
-        CalibrationSource,
         Camera,
         CameraLocation,
         EdgePairing,
         Registration,
         TrackerReading,
-        View,
     )
     from vantage.store.models import Image as ImageRow
     from vantage.store.models import Session as SessionRow
+    from vantage.store.results import poses, put_location_result
 
     rng = np.random.default_rng(seed)
     board = Board(cols=9, rows=6, square_mm=25.0)
@@ -173,33 +174,30 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
                 world_from_cam = look_at(centre, target)
                 r_wc, t_wc = world_from_cam[:3, :3], world_from_cam[:3, 3]
                 loc = CameraLocation(label=label, d_mm=100.0 * li, is_reference=li == 0)
-                loc.calibration = Calibration(source=CalibrationSource.IMAGES, fx=f, fy=f, cx=K[0, 2], cy=K[1, 2],
-                                              skew=0.0, dist_model="k1k2p1p2k3", dist=dist.tolist(),
-                                              image_width=width, image_height=height, rms_px=0.1)
                 session.locations.append(loc)
-                dys = []
+                views, images = [], {}
                 for s in stops:
                     r_wb, t_wb = w_from_b[s]
                     r, t = r_wc.T @ r_wb, r_wc.T @ (t_wb - t_wc)
                     rvec = rvec_from_matrix(r)
                     proj = cv2.projectPoints(board.object_points(), rvec, t, K, dist)[0].reshape(-1, 2)
                     det = proj + rng.normal(0, 0.1, proj.shape)
-                    corners_cam = labelled_corners_cam(board, rvec[None], t[None])[0]
-                    dy = float(delta_y(corners_cam)[0])
-                    dys.append(dy)
+                    views.append(ViewResult(stop=s, corners_px=det, rvec=rvec, tvec_mm=t, rms_px=0.1,
+                                            residuals_px=proj - det))
                     img = cv2.warpPerspective(tex, K @ np.column_stack([r[:, 0], r[:, 1], t]) @ board_from_tex,
                                               (width, height), borderValue=128)
                     tmp = scratch / f"{label}-{s}.png"
                     cv2.imwrite(str(tmp), img)
                     info = store.put(tmp)
-                    image = ImageRow(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
-                                     media_type=info.media_type, width=width, height=height)
-                    loc.views.append(View(stop_id=s, image=image, detected=True, rvec=rvec.tolist(),
-                                          tvec_mm=t.tolist(), rms_px=0.1, corners_px=det.tolist(),
-                                          residuals_px=(proj - det).tolist(), corners_cam_mm=corners_cam.tolist(),
-                                          dy_mm=dy))
-                loc.delta_y_sum_mm, loc.delta_y_mean_mm = float(np.sum(dys)), float(np.mean(dys))
-                loc.n_views, loc.rms_px = len(dys), 0.1
+                    images[s] = ImageRow(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                                         media_type=info.media_type, width=width, height=height)
+                model = CameraModel(fx=f, fy=f, cx=K[0, 2], cy=K[1, 2], dist=dist, dist_model="k1k2p1p2k3",
+                                    image_size=(width, height), rms_px=0.1, views=poses(views))
+                put_location_result(loc, with_displacement(board, LocationResult(
+                    label=label, image_size=(width, height), model=model, source="images", views=tuple(views),
+                    delta_y_sum_mm=0.0, delta_y_mean_mm=0.0, n_views=0)))
+                for row in loc.views:
+                    row.image = images[row.stop_id]
                 if li == 0:
                     a, b, g = zyx_from_matrix(r_wc)
                     per_stop = [{"stop": s, "ex_mm": 0.0, "ey_mm": 0.0, "ez_mm": 0.0, "norm_mm": 0.05, "loo_mm": None}

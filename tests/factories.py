@@ -18,22 +18,23 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session, sessionmaker
 
-from vantage.core.board import Board, delta_y, labelled_corners_cam
+from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
+from vantage.core.result import LocationResult, ViewResult
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
+from vantage.services.analysis import with_displacement
 from vantage.store.files import ImageStore
 from vantage.store.models import (
     BoardSpec,
-    Calibration,
-    CalibrationSource,
     Camera,
     CameraLocation,
     EdgePairing,
     Registration,
     TrackerReading,
-    View,
 )
 from vantage.store.models import Image as ImageRow
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import poses, put_location_result
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -134,12 +135,9 @@ def make_synthetic_session(factory: sessionmaker[Session], data_dir: Path, *, re
             w_from_c = look_at(CAMERA_CENTRES[label], LOOK_AT)
             truth.world_from_cam[label] = w_from_c
             loc = CameraLocation(label=label, d_mm=300.0 * i, is_reference=(i == 0))
-            loc.calibration = Calibration(
-                source=CalibrationSource.IMAGES, fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], skew=0.0,
-                dist_model="k1k2p1p2k3", dist=DIST.tolist(), image_width=WIDTH, image_height=HEIGHT, rms_px=0.1,
-            )
             session.locations.append(loc)
-            dys, rmss = [], []
+            views: list[ViewResult] = []
+            images: dict[str, ImageRow] = {}
             for stop in STOPS[label]:
                 r_wc, t_wc = w_from_c
                 r_wb, t_wb = world_from_board_all[stop]
@@ -151,10 +149,8 @@ def make_synthetic_session(factory: sessionmaker[Session], data_dir: Path, *, re
                 detected = projected + rng.normal(0, CORNER_NOISE_PX, projected.shape)
                 residuals = projected - detected
                 rms = float(np.sqrt(np.mean(np.sum(residuals**2, axis=1))))
-                corners_cam = labelled_corners_cam(board, rvec[None], t[None])[0]
-                dy = float(delta_y(corners_cam)[0])
-                dys.append(dy)
-                rmss.append(rms)
+                views.append(ViewResult(stop=stop, corners_px=detected, rvec=rvec, tvec_mm=t, rms_px=rms,
+                                        residuals_px=residuals))
                 ext = ".png" if label != "LOC2" else ".jpg"
                 ok, buf = cv2.imencode(ext, render_board(board, (r, t)))
                 assert ok
@@ -162,16 +158,18 @@ def make_synthetic_session(factory: sessionmaker[Session], data_dir: Path, *, re
                 tmp.write_bytes(buf.tobytes())
                 info = store.put(tmp)
                 truth.image_paths[(label, stop)] = store.absolute(info.rel_path)
-                image = db.query(ImageRow).filter_by(sha256=info.sha256).one_or_none() or ImageRow(
+                images[stop] = db.query(ImageRow).filter_by(sha256=info.sha256).one_or_none() or ImageRow(
                     sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path, media_type=info.media_type,
                     width=WIDTH, height=HEIGHT)
-                loc.views.append(View(
-                    stop_id=stop, image=image, detected=True, rvec=rvec.tolist(), tvec_mm=t.tolist(), rms_px=rms,
-                    corners_px=detected.tolist(), residuals_px=residuals.tolist(), corners_cam_mm=corners_cam.tolist(),
-                    dy_mm=dy,
-                ))
-            loc.delta_y_sum_mm, loc.delta_y_mean_mm = float(np.sum(dys)), float(np.mean(dys))
-            loc.n_views, loc.rms_px = len(dys), float(np.sqrt(np.mean(np.square(rmss))))
+            rms_all = float(np.sqrt(np.mean(np.square([v.rms_px for v in views]))))
+            model = CameraModel(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], dist=DIST, dist_model="k1k2p1p2k3",
+                                image_size=(WIDTH, HEIGHT), rms_px=rms_all, views=poses(views))
+            # ΔY (per view and of the location) by the analysis' own function from the exact poses
+            put_location_result(loc, with_displacement(board, LocationResult(
+                label=label, image_size=(WIDTH, HEIGHT), model=model, source="images", views=tuple(views),
+                delta_y_sum_mm=0.0, delta_y_mean_mm=0.0, n_views=0)))
+            for row in loc.views:
+                row.image = images[row.stop_id]
             if label in register:
                 loc.registrations.append(_registration(board, w_from_c, truth, label))
                 loc.overall_error_mm = loc.registrations[0].overall_mm

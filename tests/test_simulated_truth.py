@@ -87,12 +87,11 @@ def test_balanced_position_from_the_predictor(demo) -> None:  # type: ignore[no-
     lstsq = pred.predict_locations(rows, "LOC1", lstsq=True)
     # The line through six locations of a sine-like ΔY(d): within a few cm of the truth.
     assert abs(lstsq.d0_mm - true_d0) < 50.0, (lstsq.d0_mm, true_d0)
-    # Interpolating between the two locations that bracket the zero is much closer.
-    pairs = [(a, b) for a, b in zip(rows, rows[1:], strict=False) if a.dY_mm * b.dY_mm < 0]
-    assert len(pairs) == 1
-    a, b = pairs[0]
-    d0 = a.d_mm + (b.d_mm - a.d_mm) * a.dY_mm / (a.dY_mm - b.dY_mm)
-    assert abs(d0 - true_d0) < 10.0, (d0, true_d0)
+    # Interpolating between the two locations that bracket the zero (the report's headline) is much closer.
+    assert sum(a.dY_mm * b.dY_mm < 0 for a, b in zip(rows, rows[1:], strict=False)) == 1
+    bracket = pred.zero_bracket(rows)
+    assert bracket is not None
+    assert abs(bracket.d_mm - true_d0) < 10.0, (bracket, true_d0)
 
 
 def test_registration_recovers_tracker_from_cam(demo) -> None:  # type: ignore[no-untyped-def]
