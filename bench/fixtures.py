@@ -112,9 +112,9 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
     from vantage.core.board import Board
     from vantage.core.camera_model import CameraModel
     from vantage.core.result import LocationResult, ViewResult
-    from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
+    from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
     from vantage.core.simulate.geometry import look_at
-    from vantage.services.analysis import with_displacement
+    from vantage.services.analysis import apply_registration, register_location, with_displacement
     from vantage.store.db import make_engine, make_session_factory
     from vantage.store.files import ImageStore
     from vantage.store.models import (
@@ -122,7 +122,6 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
         Camera,
         CameraLocation,
         EdgePairing,
-        Registration,
         TrackerReading,
     )
     from vantage.store.models import Image as ImageRow
@@ -193,21 +192,14 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
                                          media_type=info.media_type, width=width, height=height)
                 model = CameraModel(fx=f, fy=f, cx=K[0, 2], cy=K[1, 2], dist=dist, dist_model="k1k2p1p2k3",
                                     image_size=(width, height), rms_px=0.1, views=poses(views))
-                put_location_result(loc, with_displacement(board, LocationResult(
+                result = with_displacement(board, LocationResult(
                     label=label, image_size=(width, height), model=model, source="images", views=tuple(views),
-                    delta_y_sum_mm=0.0, delta_y_mean_mm=0.0, n_views=0)))
+                    delta_y_sum_mm=0.0, delta_y_mean_mm=0.0, n_views=0))
+                put_location_result(loc, result)
                 for row in loc.views:
                     row.image = images[row.stop_id]
-                if li == 0:
-                    a, b, g = zyx_from_matrix(r_wc)
-                    per_stop = [{"stop": s, "ex_mm": 0.0, "ey_mm": 0.0, "ez_mm": 0.0, "norm_mm": 0.05, "loo_mm": None}
-                                for s in stops]
-                    loc.registrations.append(Registration(
-                        n_frames=1, method="svd", alpha_rad=a, beta_rad=b, gamma_rad=g, x_mm=float(t_wc[0]),
-                        y_mm=float(t_wc[1]), z_mm=float(t_wc[2]), ex_mm=0.03, ey_mm=0.03, ez_mm=0.03,
-                        overall_mm=0.05, rms_mm=0.05, max_mm=0.1, degenerate=False, singular_values=[],
-                        per_stop=per_stop))
-                    loc.overall_error_mm = 0.05
+                if li == 0:  # registered to the (noisy) tracker readings as an import does
+                    apply_registration(loc, register_location(board, result, tracker))
             db.flush()
             sid = session.id
     finally:

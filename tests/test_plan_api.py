@@ -57,7 +57,7 @@ def test_plan_a_stored_session(client, simulated) -> None:  # type: ignore[no-un
     for row, loc in zip(own["rows"], report["locations"], strict=True):
         assert row["measured_overall_mm"] == loc["overall_error_mm"]
         # the closed-form ΔY at the location's measured pose equals its measured ΔY within the pose noise
-        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["dY_mean_mm"], abs=1.0)
+        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["delta_y_mean_mm"], abs=1.0)
     assert 0.005 < plan["assumptions"]["corner_noise_px"] < 0.1
     assert plan["assumptions"]["corner_noise_source"].startswith("estimated from the session's")
     assert len(plan["candidates"]) == 61 and plan["best"] is not None

@@ -29,7 +29,7 @@ def _measured(scene, registered: bool = True, labels: slice = slice(None)) -> li
             cam_from_board={sid: cam_from_world @ T for sid, T in zip(scene.stop_ids, scene.world_from_board,
                                                                       strict=True)},
             tracker_from_cam=scene.tracker_from_world @ scene.world_from_cam[k] if registered else None,
-            overall_error_mm=None, dY_mean_mm=None, residual_sq_px2=1.0, n_corners=88 * 8))
+            overall_error_mm=None, delta_y_mean_mm=None, residual_sq_px2=1.0, n_corners=88 * 8))
     return out
 
 

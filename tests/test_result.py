@@ -12,9 +12,10 @@ from bench import corner_sim
 from vantage.core import prediction as pred
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.result import LocationResult, ViewResult
+from vantage.core.rotation import matrix_from_rvec
 from vantage.services import analysis
 from vantage.store.models import CameraLocation
-from vantage.store.results import location_result, put_location_result
+from vantage.store.results import location_result, put_location_result, registration_of
 
 
 def _solved(exclude: tuple[str, ...] = (), failures: dict[str, str] | None = None) -> LocationResult:
@@ -77,3 +78,21 @@ def test_zero_bracket_interpolates_between_the_sign_change() -> None:
     exact = pred.zero_bracket([pred.LocationDY("a", 0.0, -1.0), pred.LocationDY("b", 100.0, 0.0),
                                pred.LocationDY("c", 200.0, 1.0)])
     assert exact is not None and exact.d_mm == pytest.approx(100.0)  # a location at exactly ΔY = 0
+
+
+def test_registration_to_a_row_and_back() -> None:
+    """tracker_from_cam and its per-stop errors survive the row (R through its Z-Y-X angles, to rounding)."""
+    result = _solved()
+    rng = np.random.default_rng(3)
+    centres = analysis.centres_by_stop(corner_sim.scene(4).board, result.views)
+    angle = np.array([0.2, -0.4, 1.1])
+    R, t = matrix_from_rvec(angle), np.array([1200.0, -300.0, 850.0])
+    tracker = {s: R @ c + t + rng.normal(0, 0.05, 3) for s, c in centres.items()}
+    r = analysis.register_location(corner_sim.scene(4).board, result, tracker)
+    assert r is not None and not r.degenerate
+    back = registration_of(analysis.registration_row(r))
+    assert back.stops == r.stops and back.method == r.method
+    np.testing.assert_allclose(back.R, r.R, atol=1e-12)
+    np.testing.assert_array_equal(back.t_mm, r.t_mm)
+    np.testing.assert_array_equal(back.errors_mm, r.errors_mm)
+    assert back.overall_mm == r.overall_mm and back.rms_mm == r.rms_mm and back.loo_overall_mm == r.loo_overall_mm

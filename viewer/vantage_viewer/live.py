@@ -29,7 +29,7 @@ from vantage.core.board import Board
 from vantage.core.registration import Registration
 from vantage.core.result import LocationResult
 from vantage_viewer.blueprint import blueprint
-from vantage_viewer.geometry import Placement, Rigid, place_locations
+from vantage_viewer.geometry import Placement, place_locations
 from vantage_viewer.reader import CameraData, LocationData, RegistrationData, SessionData, ViewData
 from vantage_viewer.recording import APPLICATION_ID, recording_id
 from vantage_viewer.scene import (
@@ -127,11 +127,7 @@ class LiveStream:
         """A whole analysed location: its result (camera model, views, ΔY) and its tracker registration, if
         any (a degenerate one is not used to place the camera)."""
         self._set_board(board)
-        reg = None
-        if registration is not None and not registration.degenerate:
-            tracker_from_cam: Rigid = (registration.R, registration.t_mm)
-            reg = RegistrationData(tracker_from_cam, registration.method, registration.overall_mm,
-                                   registration.rms_mm, len(registration.stops))
+        reg = None if registration is None or registration.degenerate else RegistrationData.of(registration)
         self.log_location(label, CameraData.of(result.model), registration=reg)
         loc = self._location(label)
         assert loc is not None

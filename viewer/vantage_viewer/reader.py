@@ -23,11 +23,12 @@ from sqlalchemy.orm import Session, selectinload
 
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.registration import Registration as TrackerRegistration
 from vantage.core.result import ViewResult
-from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
+from vantage.core.rotation import matrix_from_rvec
 from vantage.services.sessions import get_session
 from vantage.store.models import BurstFrame, CameraLocation, Image, Registration, View
-from vantage.store.results import camera_model
+from vantage.store.results import camera_model, registration_of
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -98,6 +99,11 @@ class RegistrationData:
     rms_mm: float
     n_stops: int
 
+    @classmethod
+    def of(cls, r: TrackerRegistration) -> RegistrationData:
+        """The scene's view of a core registration (usable or not: `registration_data` decides)."""
+        return cls((r.R, r.t_mm), r.method, r.overall_mm, r.rms_mm, len(r.stops))
+
 
 @dataclass
 class LocationData:
@@ -148,12 +154,11 @@ def registration_data(rows: list[Registration]) -> tuple[RegistrationData | None
     single = [r for r in rows if r.n_frames == 1]
     if not single:
         return None, None
-    r = single[0]
+    r = registration_of(single[0])
     if r.degenerate:
-        sv = ", ".join(f"{s:.3g}" for s in r.singular_values)
+        sv = ", ".join(f"{s:.3g}" for s in r.singular_values_mm)
         return None, f"registration is degenerate (singular values {sv} mm): not used to place the camera"
-    tracker_from_cam = (matrix_from_zyx(r.alpha_rad, r.beta_rad, r.gamma_rad), np.array([r.x_mm, r.y_mm, r.z_mm]))
-    return RegistrationData(tracker_from_cam, r.method, r.overall_mm, r.rms_mm, len(r.per_stop)), None
+    return RegistrationData.of(r), None
 
 
 def _json_text(column: Any) -> Any:

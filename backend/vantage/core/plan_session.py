@@ -39,7 +39,7 @@ class MeasuredLocation:
     cam_from_board: dict[str, Mat4]
     tracker_from_cam: Mat4 | None
     overall_error_mm: float | None
-    dY_mean_mm: float | None
+    delta_y_mean_mm: float | None
     residual_sq_px2: float
     n_corners: int
 
@@ -176,7 +176,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
     rows = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
              "predicted_overall_mm": p.overall_mm, "predicted_overall_p10_mm": p.overall_p10_mm,
              "predicted_overall_p90_mm": p.overall_p90_mm, "measured_overall_mm": loc.overall_error_mm,
-             "predicted_dY_mean_mm": p.dY_mean_mm, "measured_dY_mean_mm": loc.dY_mean_mm, "usable": p.usable}
+             "predicted_dY_mean_mm": p.dY_mean_mm, "measured_dY_mean_mm": loc.delta_y_mean_mm, "usable": p.usable}
             for loc, p in zip(ordered, own, strict=True)]
     pairs = [(r["predicted_overall_mm"], r["measured_overall_mm"]) for r in rows
              if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]

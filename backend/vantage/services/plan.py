@@ -8,13 +8,12 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
-from vantage.core.camera_model import CameraModel
 from vantage.core.plan_cell import cell_from_dict, plan_cell
 from vantage.core.plan_session import MeasuredLocation, plan_measured
-from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.errors import InvalidInputError
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation
+from vantage.store.results import camera_model, location_result, registration_of
 
 #: σ per axis of a tracker reading assumed when planning from a session, mm (the simulator's default;
 #: a laser tracker's is ≈ 0.015–0.03 mm at these ranges).
@@ -26,25 +25,17 @@ def plan_from_cell(data: Any, seed: int = 4) -> dict[str, Any]:
     return plan_cell(cell_from_dict(data), seed)
 
 
-def _pose(rvec: list[float], tvec_mm: list[float]) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = matrix_from_rvec(rvec), tvec_mm
-    return T
-
-
 def _measured(loc: CameraLocation) -> MeasuredLocation:
-    used = [v for v in loc.views if v.detected and not v.excluded and v.rvec is not None]
+    """The planner's view of a stored location, from its result (`vantage.store.results`)."""
+    result = location_result(loc)
+    used = result.used_views()
     reg = next((r for r in loc.registrations if r.n_frames == 1), None)
-    tracker_from_cam = None
-    if reg is not None:
-        tracker_from_cam = np.eye(4)
-        tracker_from_cam[:3, :3] = matrix_from_zyx(reg.alpha_rad, reg.beta_rad, reg.gamma_rad)
-        tracker_from_cam[:3, 3] = [reg.x_mm, reg.y_mm, reg.z_mm]
-    residuals = [np.asarray(v.residuals_px, dtype=np.float64) for v in used if v.residuals_px]
+    residuals = [v.residuals_px for v in used if v.residuals_px is not None and v.residuals_px.size]
     return MeasuredLocation(
         label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference,
-        cam_from_board={v.stop_id: _pose(v.rvec, v.tvec_mm) for v in used},  # type: ignore[arg-type]
-        tracker_from_cam=tracker_from_cam, overall_error_mm=loc.overall_error_mm, dY_mean_mm=loc.delta_y_mean_mm,
+        cam_from_board={v.stop: v.cam_from_board for v in used},
+        tracker_from_cam=None if reg is None else registration_of(reg).tracker_from_cam,
+        overall_error_mm=loc.overall_error_mm, delta_y_mean_mm=loc.delta_y_mean_mm,
         residual_sq_px2=float(sum(np.sum(r**2) for r in residuals)), n_corners=sum(len(r) for r in residuals))
 
 
@@ -57,9 +48,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[
     reference = next((loc for loc in located if loc.is_reference), located[0])
     cal = reference.calibration
     assert cal is not None
-    model = CameraModel(fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy, dist=np.asarray(cal.dist, dtype=np.float64),
-                        dist_model=cal.dist_model, image_size=(cal.image_width, cal.image_height),  # type: ignore[arg-type]
-                        skew=cal.skew)
+    model = camera_model(cal)
     b = session.board_spec
     board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,  # type: ignore[arg-type]
                   use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,

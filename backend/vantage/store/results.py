@@ -1,7 +1,8 @@
 """A location's result (`vantage.core.result.LocationResult`) to and from its rows: the one place they meet.
 
 Rows: `camera_location` (ΔY, n_views, RMS, uncertainty), its `calibration` (the camera model, σ, verdict)
-and its `view`s (pose, corners, residuals, Δy). Units and frames stay those of the result (mm, px,
+and its `view`s (pose, corners, residuals, Δy); a `registration` row back into the core's tracker
+registration (`registration_of`). Units and frames stay those of the result (mm, px,
 cam_from_board; README "Conventions"); arrays are stored as JSON lists of floats, which read back exactly.
 """
 
@@ -11,10 +12,12 @@ from typing import Any, cast
 
 import numpy as np
 
+from vantage.core import registration as reg_core
 from vantage.core.camera_model import CameraModel, DistortionModel, ViewPose
 from vantage.core.result import FloatArray, LocationResult, ViewResult
+from vantage.core.rotation import matrix_from_zyx
 from vantage.errors import InvalidInputError
-from vantage.store.models import Calibration, CalibrationSource, CameraLocation, View
+from vantage.store.models import Calibration, CalibrationSource, CameraLocation, Registration, View
 
 
 def _list(a: FloatArray | None) -> list[Any] | None:
@@ -109,3 +112,19 @@ def put_location_result(location: CameraLocation, result: LocationResult,
     location.delta_y_sum_mm, location.delta_y_mean_mm = result.delta_y_sum_mm, result.delta_y_mean_mm
     location.n_views, location.rms_px = result.n_views, m.rms_px
     location.uncertainty = dict(result.uncertainty) or None
+
+
+def registration_of(row: Registration) -> reg_core.Registration:
+    """The tracker registration a `registration` row holds: tracker_from_cam (R = Rz(α)·Ry(β)·Rx(γ), t mm)
+    and the per-stop errors e (tracker frame, mm) it was fitted with. `reason` (the degeneracy's wording) is
+    not stored: None."""
+    stops = tuple(str(s["stop"]) for s in row.per_stop)
+    errors = np.array([[s["ex_mm"], s["ey_mm"], s["ez_mm"]] for s in row.per_stop], dtype=np.float64).reshape(-1, 3)
+    loo = [s.get("loo_mm") for s in row.per_stop]
+    return reg_core.Registration(
+        errors_mm=errors, loo_errors_mm=None if not loo or any(x is None for x in loo) else np.array(loo, float),
+        method=cast(reg_core.Method, row.method), stops=stops,
+        R=matrix_from_zyx(row.alpha_rad, row.beta_rad, row.gamma_rad),
+        t_mm=np.array([row.x_mm, row.y_mm, row.z_mm], dtype=np.float64),
+        singular_values_mm=np.asarray(row.singular_values, dtype=np.float64), degenerate=row.degenerate,
+    )
