@@ -8,6 +8,11 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+# The session report (GET …/report) and one of its locations, typed beside the service that builds them
+# (services sit below the API) and re-exported with the other schemas.
+from vantage.services.report_model import Report as Report
+from vantage.services.report_model import ReportLocation as ReportLocation
+
 
 class ImportAccepted(BaseModel):
     session_id: int = Field(examples=[12])
@@ -146,8 +151,3 @@ class SessionPatch(BaseModel):
 class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
 
-
-# The session report's typed shape lives beside the service that builds it (services sit below the API).
-from vantage.services.report_model import Report, ReportLocation  # noqa: E402
-
-__all__ = ["Report", "ReportLocation"]
