@@ -15,7 +15,7 @@ from vantage.services.cleanup import collect_garbage
 from vantage.store.models import Job, JobStatus
 
 
-def test_every_change_of_a_session_with_a_running_job_is_refused_alike(client, db_factory, migrated) -> None:  # type: ignore[no-untyped-def]
+def test_every_change_of_a_session_with_a_running_job_is_refused_alike(client, db_factory, migrated) -> None:
     sid = _import(client, _calibration_zip("busy", (11, 8, 15.0)))
     with db_factory() as db, db.begin():
         job = Job(kind="extend", session_id=sid, status=JobStatus.RUNNING, step="running",
@@ -45,5 +45,5 @@ def test_every_change_of_a_session_with_a_running_job_is_refused_alike(client, d
     assert str(refused.value).startswith(message)
 
     with db_factory() as db, db.begin():
-        db.get(Job, job_id).status = JobStatus.DONE  # type: ignore[union-attr]
+        db.get(Job, job_id).status = JobStatus.DONE
     assert client.delete(f"/api/v1/sessions/{sid}").status_code == 204

@@ -103,7 +103,7 @@ def test_a_registered_format_is_read_written_and_detected(registered: FileFormat
 
 
 def test_a_new_format_is_one_registry_entry_api_cli_and_manifest(
-        registered: FileFormat, client, migrated: Settings, tmp_path: Path,  # type: ignore[no-untyped-def]
+        registered: FileFormat, client, migrated: Settings, tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch) -> None:
     # The import layout takes LOCx/calibration.vcam, and the job reads it by sniffing.
     archive = _session_zip()

@@ -56,16 +56,16 @@ def _rows(data_dir: Path, session_id: int) -> list[tuple]:
         engine.dispose()
 
 
-def test_a_folder_is_read_in_place_and_matches_its_zip(data_env: Path, simulated) -> None:  # type: ignore[no-untyped-def]
+def test_a_folder_is_read_in_place_and_matches_its_zip(data_env: Path, simulated) -> None:
     folder, zip_path = simulated(locations=2, stops=5, burst=2)
     before = _snapshot(folder)
     code, out = _import(folder)
     assert code == 0, out
-    folder_id = int(re.search(r"session (\d+) imported", out).group(1))  # type: ignore[union-attr]
+    folder_id = int(re.search(r"session (\d+) imported", out).group(1))
     assert _snapshot(folder) == before  # nothing renamed away, written or touched in the user's folder
     code, out = _import(zip_path)
     assert code == 0, out
-    zip_id = int(re.search(r"session (\d+) imported", out).group(1))  # type: ignore[union-attr]
+    zip_id = int(re.search(r"session (\d+) imported", out).group(1))
     rows = _rows(data_env, folder_id)
     assert len(rows) == 2 and all(r[1] == 5 and r[5] == 2 * 5 for r in rows)
     assert rows == _rows(data_env, zip_id)
@@ -87,7 +87,7 @@ def test_a_folder_is_read_in_place_and_matches_its_zip(data_env: Path, simulated
     assert not staging.exists() or list(staging.iterdir()) == []
 
 
-def test_a_bad_folder_fails_in_the_request_and_leaves_nothing(data_env: Path, simulated, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_bad_folder_fails_in_the_request_and_leaves_nothing(data_env: Path, simulated, tmp_path: Path) -> None:
     folder, _ = simulated(locations=2, stops=5)
     bad = tmp_path / "bad"
     shutil.copytree(folder, bad)
@@ -107,11 +107,11 @@ def test_a_bad_folder_fails_in_the_request_and_leaves_nothing(data_env: Path, si
     assert not images.exists() or not any(p.is_file() for p in images.rglob("*"))
 
 
-def test_a_folder_extends_a_stored_session_in_place(data_env: Path, simulated, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_folder_extends_a_stored_session_in_place(data_env: Path, simulated, tmp_path: Path) -> None:
     folder, zip_path = simulated(locations=2, stops=5)
     code, out = _import(zip_path)
     assert code == 0, out
-    session_id = int(re.search(r"session (\d+) imported", out).group(1))  # type: ignore[union-attr]
+    session_id = int(re.search(r"session (\d+) imported", out).group(1))
     ext = tmp_path / "ext"
     (ext / "LOC1" / "bursts" / "01").mkdir(parents=True)
     for k in range(3):

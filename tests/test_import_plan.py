@@ -32,7 +32,7 @@ def _names(names: list[str]) -> list[PurePosixPath]:
     return [PurePosixPath(n) for n in names]
 
 
-def _manifest(**changes: object):  # type: ignore[no-untyped-def]
+def _manifest(**changes: object):
     return parse_manifest(json.dumps({**GOOD, **changes}).encode())
 
 

@@ -111,13 +111,7 @@ def violations() -> dict[str, list[str]]:
     return layer_violations()
 
 
-CLI_STILL_IMPORTS_API = pytest.mark.xfail(
-    strict=True, reason="vantage.cli.sessions imports the live-stream factory from vantage.api.app; once it "
-                        "moves into the viewer package this passes")
-
-
-@pytest.mark.parametrize("layer", [pytest.param(r.layer, marks=CLI_STILL_IMPORTS_API) if r.layer == "vantage.cli"
-                                   else r.layer for r in RULES])
+@pytest.mark.parametrize("layer", [r.layer for r in RULES])
 def test_layer_imports_only_downward(violations: dict[str, list[str]], layer: str) -> None:
     assert violations[layer] == []
 

@@ -162,7 +162,7 @@ def test_like_wildcards_in_a_filter_match_literally(client, seeded, db_factory, 
         assert body["total"] == expected, params
 
 
-def _sort_value(key: str, row: dict):  # type: ignore[no-untyped-def]
+def _sort_value(key: str, row: dict):
     """The value of an API row that sort `key` orders by."""
     if key == "abs_delta_y_mm":
         return None if row["delta_y_mean_mm"] is None else abs(row["delta_y_mean_mm"])
@@ -171,7 +171,7 @@ def _sort_value(key: str, row: dict):  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize("key", SORT_KEYS)
 @pytest.mark.parametrize("desc", [False, True])
-def test_every_sort_key_orders_every_row_with_nulls_last(client, seeded, key, desc) -> None:  # type: ignore[no-untyped-def]
+def test_every_sort_key_orders_every_row_with_nulls_last(client, seeded, key, desc) -> None:
     total, rows = _fetch_all(client, sort=key, desc=str(desc).lower())
     assert total == len(rows) == 300
     values = [_sort_value(key, r) for r in rows]
@@ -182,7 +182,7 @@ def test_every_sort_key_orders_every_row_with_nulls_last(client, seeded, key, de
         assert len(present) < len(values)  # the seed has locations without an error
 
 
-def test_the_column_table_is_the_schema_the_csv_and_the_page(client, seeded) -> None:  # type: ignore[no-untyped-def]
+def test_the_column_table_is_the_schema_the_csv_and_the_page(client, seeded) -> None:
     names = [c.name for c in COLUMNS]
     schema = client.get("/openapi.json").json()["components"]["schemas"]["PlacementOut"]
     assert list(schema["properties"]) == names
@@ -229,7 +229,7 @@ def _calibration_zip(name: str, board: tuple[int, int, float], errors: int = 2) 
     return buf.getvalue()
 
 
-def _import(client, data: bytes) -> int:  # type: ignore[no-untyped-def]
+def _import(client, data: bytes) -> int:
     from tests.sessions_support import wait_for_job
 
     response = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")})
@@ -243,7 +243,7 @@ BOARD_FILTERS = [{"board": "11x8"}, {"board": "11x8@15"}, {"board": "9x6"}, {"bo
                  {"board": "11x8", "min_abs_dy_mm": 0.0, "max_abs_dy_mm": 1e9}]
 
 
-def _check_copies_and_counts(client, db_factory) -> None:  # type: ignore[no-untyped-def]
+def _check_copies_and_counts(client, db_factory) -> None:
     """Every location's copy equals its session's board row, and each board filter's counted total equals the
     rows the page query (which joins board_spec) returns."""
     from sqlalchemy import select
@@ -262,7 +262,7 @@ def _check_copies_and_counts(client, db_factory) -> None:  # type: ignore[no-unt
 
 
 def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and_edits(
-        client, db_factory) -> None:  # type: ignore[no-untyped-def]
+        client, db_factory) -> None:
     url = client.app.url_path_for("list_placements")
     a_zip = _calibration_zip("a", (11, 8, 15.0), 3)
     a = _import(client, a_zip)
@@ -309,7 +309,7 @@ def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and
 
 
 @pytest.mark.slow
-def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_factory) -> None:
     """An imported session of images: excluding a view re-solves the location and rewrites its error."""
     from tests.sessions_support import wait_for_job
 

@@ -1,7 +1,7 @@
 """job import plan
 
 Revision ID: a7e20c4d1f35
-Revises: 2858de4fbcfa
+Revises: c5b0a4d3e7f1
 Create Date: 2026-12-16 21:00:00
 """
 
@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "a7e20c4d1f35"
-down_revision: str | Sequence[str] | None = "2858de4fbcfa"
+down_revision: str | Sequence[str] | None = "c5b0a4d3e7f1"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -12,6 +12,11 @@ from pydantic.json_schema import JsonSchemaValue
 from vantage.core.formats import FORMATS, get_format
 from vantage.services.placements import COLUMNS as PLACEMENT_COLUMNS
 
+# The session report (GET …/report) and one of its locations, typed beside the service that builds them
+# (services sit below the API) and re-exported with the other schemas.
+from vantage.services.report_model import Report as Report
+from vantage.services.report_model import ReportLocation as ReportLocation
+
 
 class ImportAccepted(BaseModel):
     session_id: int = Field(examples=[12])
@@ -41,8 +46,8 @@ class LocationSummary(BaseModel):
     label: str
     d_mm: float
     is_reference: bool
-    dY_mean_mm: float | None = Field(description="ΔY, mean over views, mm")
-    dY_sum_mm: float | None = Field(description="ΔY, sum over views, mm")
+    delta_y_mean_mm: float | None = Field(description="ΔY, mean over views, mm")
+    delta_y_sum_mm: float | None = Field(description="ΔY, sum over views, mm")
     n_views: int | None
     overall_error_mm: float | None
     rms_px: float | None
@@ -140,9 +145,6 @@ class SessionPatch(BaseModel):
 
 class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
-
-
-Report = dict[str, Any]
 
 
 def _registered_format(name: str) -> str:

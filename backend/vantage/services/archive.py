@@ -251,8 +251,8 @@ class ZipExtraction:
         todo: list[tuple[int, int, zipfile.ZipInfo, Path]] = []
         with _open(zip_path) as archive:
             if entries is not None:  # an import plan's: (entry name, path in the session folder), checked before
-                for k, (name, rel) in enumerate(entries):
-                    todo.append((k, k, archive.getinfo(name), dest.joinpath(*PurePosixPath(rel).parts)))
+                for k, (entry, in_folder) in enumerate(entries):
+                    todo.append((k, k, archive.getinfo(entry), dest.joinpath(*PurePosixPath(in_folder).parts)))
             else:
                 infos = [i for i in archive.infolist() if not i.is_dir()]
                 names = _check_directory(infos, limits)

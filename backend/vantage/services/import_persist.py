@@ -18,6 +18,7 @@ from vantage.services.manifest import LocationIn
 from vantage.store.files import ImageStore, StagedFiles
 from vantage.store.models import BurstFrame, CameraLocation, Image, TrackerReading
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import put_location_result
 
 #: Hashes per `IN (...)` lookup of stored images (well under SQLite's and PostgreSQL's parameter limits).
 _LOOKUP_BATCH = 500
@@ -90,7 +91,7 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     session.locations.append(location)
     paths = [root / rel for rel in files.images.values()]
     ids = store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
-    analysis.apply_outcome(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
+    put_location_result(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
     analysis.apply_registration(location, r["registration"])
     if r["study"] is not None:
         analysis.apply_averaging(location, r["study"])

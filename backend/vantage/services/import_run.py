@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.board import Board
 from vantage.core.formats import detect_format, read_file_board, read_model
+from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
@@ -42,6 +43,7 @@ from vantage.settings import Settings
 from vantage.store.files import ImageStore, Ready, StagedFiles, on_disk, staging_dir, store_lock
 from vantage.store.models import Job, SessionStatus
 from vantage.store.models import Session as SessionRow
+from vantage.store.results import location_result
 
 
 @dataclass(frozen=True)
@@ -160,9 +162,8 @@ def analyse_locations(
     def on_detect(done: int, total: int) -> None:
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
-    def solve(loc_in: LocationIn) -> tuple[Any, Any, Any]:
-        """(outcome, registration, hand-eye) of one location: its calibration (from the images or its file)
-        and ΔY."""
+    def solve(loc_in: LocationIn) -> LocationResult:
+        """The result of one location: its calibration (from the images or its file) and ΔY."""
         f = files[loc_in.label]
         if f.calibration is not None:
             path = ready(root / f.calibration)
@@ -229,12 +230,12 @@ def analyse_locations(
                                                 size, f"the images of location {label}")
     progress(lo + 0.72 * (hi - lo), f"intrinsics: {opts.intrinsics}")
     file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
-    intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample, file_shared)
+    solved_outcomes = intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample,
+                                                file_shared)
     outcomes = []
     for outcome in solved_outcomes:
         registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
-        outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
-        outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
+        outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
         handeye = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome), robot or {},
                                     tracker, outcome.std) if robot else None
         outcomes.append((outcome, registration, handeye))
@@ -373,7 +374,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
                 updates: dict[str, dict[str, Any]] = {}
                 for label, loc in existing.items():
-                    outcome = analysis.stored_outcome(loc)
+                    outcome = location_result(loc)
                     u: dict[str, Any] = {}
                     if ext.tracker_csv is not None:
                         u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)
@@ -381,7 +382,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                         u["handeye"] = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_location(loc),
                                                          robot, tracker,
                                                          loc.calibration.std if loc.calibration else None)
-                    bursts = {f.stop_id: [] for f in loc.burst_frames}
+                    bursts: dict[str, list[Path]] = {f.stop_id: [] for f in loc.burst_frames}
                     for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
                         bursts[f.stop_id].append(store.absolute(f.image.path))
                     bursts.update({s: [ready(root / p) for p in ps] for s, ps in ext.bursts.get(label, {}).items()})
