@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import Text, cast, select
+from sqlalchemy import LargeBinary, Text, cast, select, type_coerce
 from sqlalchemy.orm import Session, selectinload
 
 from vantage.core.board import Board
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.services.sessions import get_session
+from vantage.store.arrays import points_from_blob
 from vantage.store.models import BurstFrame, CameraLocation, Image, Registration, View
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
@@ -157,10 +158,12 @@ def _json_text(column: Any) -> Any:
 
 
 #: The View columns the scene shows (not corners_cam_mm), with the stored image's path and media type.
-#: The JSON arrays come as text: json.loads straight into numpy is twice as fast as the ORM's JSON type.
+#: The JSON arrays come as text: json.loads straight into numpy is twice as fast as the ORM's JSON type;
+#: the corner and residual arrays as their stored bytes, read with one frombuffer each.
 _VIEW_COLUMNS = (View.location_id, View.stop_id, View.detected, View.excluded, View.failure_reason,
-                 _json_text(View.rvec), _json_text(View.tvec_mm), View.rms_px, _json_text(View.corners_px),
-                 _json_text(View.residuals_px), View.dy_mm, Image.path, Image.media_type)
+                 _json_text(View.rvec), _json_text(View.tvec_mm), View.rms_px,
+                 type_coerce(View.corners_px, LargeBinary), type_coerce(View.residuals_px, LargeBinary),
+                 View.dy_mm, Image.path, Image.media_type)
 
 
 def _loads(text: str | None) -> Any:
@@ -170,11 +173,11 @@ def _loads(text: str | None) -> Any:
 def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
     """A ViewData from one row of `_VIEW_COLUMNS` (JSON as text; image path joined to `data_dir`)."""
     (_, stop, detected, excluded, reason, rvec, tvec, rms, corners, residuals, dy, path, media) = row
-    rvec, tvec, corners, residuals = _loads(rvec), _loads(tvec), _loads(corners), _loads(residuals)
+    rvec, tvec = _loads(rvec), _loads(tvec)
     return ViewData(
         stop=stop, detected=detected, excluded=excluded, failure_reason=reason, rvec=_array(rvec, (3,)),
-        tvec_mm=_array(tvec, (3,)), rms_px=rms, corners_px=None if corners is None else _array(corners, (-1, 2)),
-        residuals_px=None if residuals is None else _array(residuals, (-1, 2)), dy_mm=dy,
+        tvec_mm=_array(tvec, (3,)), rms_px=rms, corners_px=None if corners is None else points_from_blob(corners),
+        residuals_px=None if residuals is None else points_from_blob(residuals), dy_mm=dy,
         image_path=None if path is None else data_dir / path, media_type=media,
     )
 

@@ -31,6 +31,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from vantage.store.arrays import PointArray
+
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
     "uq": "uq_%(table_name)s_%(column_0_N_name)s",
@@ -315,8 +317,9 @@ class View(Base):
     rvec: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     tvec_mm: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
-    corners_px: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="N×2 detected, px")
-    residuals_px: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="N×2 reproj − detected")
+    # N×2 float64 as bytes (`vantage.store.arrays`): read with one frombuffer, not parsed as JSON text.
+    corners_px: Mapped[list[Any] | None] = mapped_column(PointArray, nullable=True, doc="N×2 detected, px")
+    residuals_px: Mapped[list[Any] | None] = mapped_column(PointArray, nullable=True, doc="N×2 reproj − detected")
     corners_cam_mm: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="p1..p4, 4×3")
     dy_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
 
