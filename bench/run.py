@@ -222,11 +222,17 @@ def bench_import_two_workers(ctx: Context) -> dict[str, Any]:
     d = _import_rounds(ctx)
     speedups = [a / b for a, b in zip(d["times"]["w1"], d["times"]["w2"], strict=True)]
     st = summary(speedups)
+    # The 1-worker import runs detection in this process, so its CPU seconds over its wall time are the cores
+    # it already keeps busy (unpack and hash threads, OpenCV's and OpenBLAS's threads): 2 workers on
+    # nproc cores can be at most nproc / that faster.
+    busy = summary([c / w for c, w in zip(d["cpu"]["w1"], d["times"]["w1"], strict=True)])
     return result(2, f"import + analysis, {d['n_images']} images, 2 workers", st["median"], "× faster",
                   ">= 1.8", f"the same with 1 worker, median {summary(d['times']['w1'])['median']:.2f} s",
                   len(speedups), st, two_workers_s=summary(d["times"]["w2"]),
-                  cold_first_import_s=round(d["cold_w2_s"], 2),
-                  note="rounds after the first import, which spawns the process-wide pool (cold_first_import_s)")
+                  cold_first_import_s=round(d["cold_w2_s"], 2), one_worker_cores_busy=busy,
+                  speedup_bound_from_cores=round((os.cpu_count() or 1) / busy["median"], 2),
+                  note="rounds after the first import, which spawns the process-wide pool (cold_first_import_s); "
+                  "one_worker_cores_busy: CPU s / wall s of the 1-worker import, so nproc / it bounds the speedup")
 
 
 # --- 3: peak RSS of a big import ------------------------------------------------------------------------------

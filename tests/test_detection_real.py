@@ -121,3 +121,33 @@ def test_every_board_plain_opencv_finds_is_found() -> None:
                     missed.append(det.message)
     assert found_by_opencv >= 40  # else the degradations no longer test anything
     assert missed == []
+
+
+def _left_x2(stem: str) -> np.ndarray:
+    """A real view at twice its size (1280×960): where the probe has a smaller copy to try first."""
+    (path,) = _left((stem,))
+    return cv2.resize(read_image(path), None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
+
+
+def test_a_board_cut_by_the_border_is_rejected_by_the_small_probe() -> None:
+    """A real board pushed a third of the frame out to the right: the ≤ 800 px probe's strip, checked at full
+    resolution, ends at the right edge — no probe on the ≤ 1600 px copy and no SB pass runs."""
+    img = _left_x2("left08")
+    h, w = img.shape
+    shifted = cv2.warpAffine(img, np.float32([[1, 0, 0.35 * w], [0, 1, 0]]), (w, h), borderValue=128)
+    det = detect_corners(shifted, BOARD, name="left08-shifted")
+    assert not det.found and "cut by the image's right edge" in det.message, det.message
+    assert "a probe for a grid of any size (SB, ≤ 800 px)" in det.message
+    assert "a probe for a grid of any size (SB, ≤ 1600 px)" not in det.message
+    assert "SB (exhaustive" not in det.message
+
+
+@pytest.mark.parametrize("stem", ["left06", "left09"])
+def test_a_blurred_whole_board_at_1280_passes_both_probes_and_is_found_by_sb(stem: str) -> None:
+    """Blurred by σ = 5 px at 1280×960 the classic passes fail; the small probe must not call the whole board
+    cut, so SB still finds it, with the labels of the sharp view."""
+    img = _left_x2(stem)
+    det = detect_corners(cv2.GaussianBlur(img, (0, 0), 5), BOARD, name=f"{stem}-blurred")
+    assert det.found and det.detector == "sb", det.message
+    sharp = detect_corners(img, BOARD, name=stem)
+    assert np.abs(det.corners_px - sharp.corners_px).max() < 3.0

@@ -18,21 +18,21 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
    Labels then follow the image; the decision flips only where board x is perpendicular to +u (non-square)
    or at 45° from it (square); `order_margin` says how far a view is from that flip.
 
-**Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail*
-on a board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a plain-threshold
-search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs the
-classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
-(milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below
-what the detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed,
-≈ 15 ms to fail), and never the adaptive classic search. Where both fail, a *probe* (SB with LARGER
-on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds the largest grid of any size: a part of the board cut by the
-image border ends the search (SB with EXHAUSTIVE would take seconds to fail there); otherwise
-`findChessboardCornersSB` runs at full resolution with NORMALIZE | EXHAUSTIVE, then with ACCURACY added
-(blurred boards; skipped when the probe saw a board larger than declared). Neither flag set finds a
-superset of the other's boards on real views. A failing view's message names the passes tried and what
-the probe saw. Corners are then refined with `cornerSubPix` on the full-resolution, unblurred image
-(float32 if averaged), with a window sized from the square size in pixels, and every point must be an
-X-junction of the image.
+**Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail* on a
+board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a plain-threshold
+search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs the classic
+detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px (milliseconds,
+robust to noise), then — for larger images, where that copy can shrink the squares below what the detector
+resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and never
+the adaptive classic search. Where both fail, a *probe* (SB with LARGER on the ≤ 800 px copy, ≈ 30–100 ms,
+then where that shows no cut board on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds the largest grid of any size: a
+part of the board cut by the image border ends the search (SB with EXHAUSTIVE would take seconds to fail
+there); otherwise `findChessboardCornersSB` runs at full resolution with NORMALIZE | EXHAUSTIVE, then with
+ACCURACY added (blurred boards; skipped when the probe saw a board larger than declared). Neither flag set
+finds a superset of the other's boards on real views. A failing view's message names the passes tried and what
+the probe saw. Corners are then refined with `cornerSubPix` on the full-resolution, unblurred image (float32
+if averaged), with a window sized from the square size in pixels, and every point must be an X-junction of the
+image.
 
 **Board size.** `grid_extension` looks for further rows and columns of corners past the detected grid's
 edges; `board_size_hint` turns them (and the probe's sizes where the board was not found) into a warning
@@ -195,6 +195,11 @@ SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
 SB_ACCURACY_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 #: The probe looks for the largest grid of at least this many inner corners (cols, rows), on the small copy.
 PROBE_PATTERN = (4, 4)
+#: The first probe's smallest grid, on the ≤ 800 px copy: a 3×3 start also finds the strip of a cut board
+#: that a 4×4 one misses there (on 147 views of 1280×960 the views not found took 25 CPU s with it, 31 s
+#: with 4×4, 38 s with the ≤ 1600 px probe alone), and the full-resolution checks keep it from rejecting
+#: whole boards (none of the 190 boards found in 286 views was lost, 19 of them found by SB).
+QUICK_PROBE_PATTERN = (3, 3)
 
 
 @dataclass(frozen=True)
@@ -250,6 +255,36 @@ def _larger_or_equal(seen: tuple[int, int], board: Board) -> bool:
     return (c >= board.cols and r >= board.rows) or (r >= board.cols and c >= board.rows)
 
 
+def _halved_levels(img8: NDArray[np.uint8], max_side: int) -> int:
+    """How many halvings `_halved` makes of `img8` for `max_side` (without making them)."""
+    side, levels = max(img8.shape), 0
+    while side > max_side:
+        side, levels = (side + 1) // 2, levels + 1
+    return levels
+
+
+def _probe(img8: NDArray[np.uint8], board: Board, max_side: int,
+           pattern: tuple[int, int] = PROBE_PATTERN) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+    """SB with LARGER for the largest grid of any size on the ≤ `max_side` copy: (its (cols, rows) or None,
+    the image edges that cut the board, or () when nothing shows the board is cut).
+
+    Cut only if the part seen is made of real corners (checked on the full-resolution image), ends at the
+    image border, and is still smaller than the board when grown by the rows and columns that continue it
+    inside the image: on noisy or blurred views the probe may stop early or string non-corners, which must
+    not stop SB."""
+    small, levels = _halved(img8, max_side)
+    probe = _sb(small, pattern, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER)
+    if probe is None:
+        return None, ()
+    probe = (probe + 0.5) * 2**levels - 0.5
+    seen = (int(probe.shape[1]), int(probe.shape[0]))
+    if not _larger_or_equal(seen, board) and _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
+        dc, dr = _extension(probe, img8)
+        if not _larger_or_equal((seen[0] + dc, seen[1] + dr), board):
+            return seen, _border_cut(probe, img8.shape, 1.25 + max(dc, dr))
+    return seen, ()
+
+
 def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
     """The detector chain (module docstring); the first pass that finds the declared grid wins."""
     tried: list[str] = []
@@ -259,27 +294,22 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
                      + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if max(img8.shape) > CLASSIC_MAX_SIDE else ")"))
         if corners is not None:
             return _Raw(corners, "classic", tried=tuple(tried))
-    # The probe, on the ≤ 1600 px copy (≈ 0.1–0.3 s; on the ≤ 800 px one it misses the grids of partial
-    # views): the largest grid of any size says whether the board is cut by the image border — then no
-    # pass can find it, and SB with EXHAUSTIVE would take seconds to fail (4.7 s on a 1280×960 view) —
-    # and what is there at all.
-    small, levels = _halved(img8, CLASSIC_SECOND_MAX_SIDE)
-    probe = _sb(small, PROBE_PATTERN, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER)
-    tried.append(f"a probe for a grid of any size (SB, ≤ {CLASSIC_SECOND_MAX_SIDE} px)")
+    # The probe, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), where it finds most
+    # cut boards, then on the ≤ 1600 px copy (≈ 0.1–0.3 s), which finds the grids of partial views the small
+    # copy misses: the largest grid of any size says whether the board is cut by the image border — then
+    # no pass can find it, and SB with EXHAUSTIVE would take seconds to fail (4.7 s on a 1280×960 view) —
+    # and what is there at all. A view is rejected only on a cut the full-resolution checks confirm.
     seen: tuple[int, int] | None = None
     cut: tuple[str, ...] = ()
-    if probe is not None:
-        probe = (probe + 0.5) * 2**levels - 0.5
-        seen = (int(probe.shape[1]), int(probe.shape[0]))
-        # Cut only if the part seen is made of real corners, ends at the image border, and is still
-        # smaller than the board when grown by the rows and columns that continue it inside the image: on
-        # noisy or blurred views the probe may stop early or string non-corners, which must not stop SB.
-        if not _larger_or_equal(seen, board) and _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
-            dc, dr = _extension(probe, img8)
-            if not _larger_or_equal((seen[0] + dc, seen[1] + dr), board):
-                cut = _border_cut(probe, img8.shape, 1.25 + max(dc, dr))
-    if cut:
-        return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
+    sides = [CLASSIC_SECOND_MAX_SIDE]
+    if _halved_levels(img8, CLASSIC_MAX_SIDE) > _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE):
+        sides.insert(0, CLASSIC_MAX_SIDE)  # a smaller copy exists: try it first
+    for max_side in sides:
+        seen, cut = _probe(img8, board, max_side, QUICK_PROBE_PATTERN if max_side < CLASSIC_SECOND_MAX_SIDE
+                           else PROBE_PATTERN)
+        tried.append(f"a probe for a grid of any size (SB, ≤ {max_side} px)")
+        if cut:
+            return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     grid = _sb(img8, board.pattern_size, SB_FLAGS)
     tried.append("SB (exhaustive)")
     if grid is not None:
