@@ -195,11 +195,12 @@ SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
 SB_ACCURACY_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 #: The probe looks for the largest grid of at least this many inner corners (cols, rows), on the small copy.
 PROBE_PATTERN = (4, 4)
-#: The first probe's smallest grid, on the ≤ 800 px copy: a 3×3 start also finds the strip of a cut board
-#: that a 4×4 one misses there (on 147 views of 1280×960 the views not found took 25 CPU s with it, 31 s
-#: with 4×4, 38 s with the ≤ 1600 px probe alone), and the full-resolution checks keep it from rejecting
-#: whole boards (none of the 190 boards found in 286 views was lost, 19 of them found by SB).
-QUICK_PROBE_PATTERN = (3, 3)
+#: The first probes' smallest grids, on the ≤ 800 px copy: a 3×3 start also finds the strip of a cut board
+#: that a 4×4 one misses there, and 4×4 the larger part where the 3×3 strip has points that are not corners.
+#: On 147 views of 1280×960 the views not found took 25 CPU s with the 3×3 probe first, 31 s with 4×4 alone,
+#: 38 s with the ≤ 1600 px probe alone; the full-resolution checks keep them from rejecting whole boards
+#: (none of the 190 boards found in 286 views was lost, 19 of them found by SB).
+QUICK_PROBE_PATTERNS = ((3, 3), (4, 4))
 
 
 @dataclass(frozen=True)
@@ -301,13 +302,12 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
     # and what is there at all. A view is rejected only on a cut the full-resolution checks confirm.
     seen: tuple[int, int] | None = None
     cut: tuple[str, ...] = ()
-    sides = [CLASSIC_SECOND_MAX_SIDE]
+    probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN)]
     if _halved_levels(img8, CLASSIC_MAX_SIDE) > _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE):
-        sides.insert(0, CLASSIC_MAX_SIDE)  # a smaller copy exists: try it first
-    for max_side in sides:
-        seen, cut = _probe(img8, board, max_side, QUICK_PROBE_PATTERN if max_side < CLASSIC_SECOND_MAX_SIDE
-                           else PROBE_PATTERN)
-        tried.append(f"a probe for a grid of any size (SB, ≤ {max_side} px)")
+        probes[:0] = [(CLASSIC_MAX_SIDE, p) for p in QUICK_PROBE_PATTERNS]  # a smaller copy exists: it first
+    for max_side, pattern in probes:
+        seen, cut = _probe(img8, board, max_side, pattern)
+        tried.append(f"a probe for a grid of any size (SB, ≤ {max_side} px, from {pattern[0]}x{pattern[1]})")
         if cut:
             return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     grid = _sb(img8, board.pattern_size, SB_FLAGS)
