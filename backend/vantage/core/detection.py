@@ -307,7 +307,8 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
         probes[:0] = [(CLASSIC_MAX_SIDE, p) for p in QUICK_PROBE_PATTERNS]  # a smaller copy exists: it first
     for max_side, pattern in probes:
         seen, cut = _probe(img8, board, max_side, pattern)
-        tried.append(f"a probe for a grid of any size (SB, ≤ {max_side} px, from {pattern[0]}x{pattern[1]})")
+        if (label := f"a probe for a grid of any size (SB, ≤ {max_side} px)") not in tried:
+            tried.append(label)
         if cut:
             return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     grid = _sb(img8, board.pattern_size, SB_FLAGS)
