@@ -197,9 +197,9 @@ SB_ACCURACY_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2
 PROBE_PATTERN = (4, 4)
 #: The first probes' smallest grids, on the ≤ 800 px copy: a 3×3 start also finds the strip of a cut board
 #: that a 4×4 one misses there, and 4×4 the larger part where the 3×3 strip has points that are not corners.
-#: On 147 views of 1280×960 the views not found took 25 CPU s with the 3×3 probe first, 31 s with 4×4 alone,
-#: 38 s with the ≤ 1600 px probe alone; the full-resolution checks keep them from rejecting whole boards
-#: (none of the 190 boards found in 286 views was lost, 19 of them found by SB).
+#: On 207 views of 1280×960 the views not found took 33 CPU s (43 s with a 4×4 small probe alone, 49–52 s
+#: with the ≤ 1600 px probe alone); the full-resolution checks keep them from rejecting whole boards (none
+#: of the 190 boards found in 286 views was lost, 19 of them found by SB past both probes).
 QUICK_PROBE_PATTERNS = ((3, 3), (4, 4))
 
 
