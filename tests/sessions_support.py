@@ -30,3 +30,15 @@ def wait_for_job(client, job_url: str, timeout_s: float = 180.0) -> dict:  # typ
             return job
         time.sleep(0.1)
     raise AssertionError(f"job {job_url} not finished after {timeout_s} s: {job}")
+
+
+def exclude_views(client, session_id: int, label: str, stops: list[str]) -> tuple[dict, dict]:  # type: ignore[no-untyped-def]
+    """Re-solve `label` with `stops` excluded through the API (202 + job) and wait for the job; return
+    (the finished job, the location of the session's report afterwards)."""
+    r = client.put(f"/api/v1/sessions/{session_id}/locations/{label}/excluded", json={"stops": stops})
+    assert r.status_code == 202, r.text
+    accepted = r.json()
+    assert accepted["label"] == label and accepted["excluded"] == list(dict.fromkeys(stops)), accepted
+    job = wait_for_job(client, accepted["job_url"])
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    return job, next(loc for loc in report["locations"] if loc["label"] == label)

@@ -259,9 +259,14 @@ def _click_bar(page: Any, label: str, stop: str) -> None:
 
 
 def _confirm(page: Any, label: str, selector: str = ".confirm-yes") -> None:
-    """Press a button of the location's exclusion box and wait for the re-solve and the reload."""
-    with page.expect_navigation(timeout=60_000):
+    """Press a button of the location's exclusion box and wait for the re-solve and the reload: the PUT
+    answers 202 with a job, the page follows the job (GET /api/v1/jobs/…) and reloads once it is done."""
+    with page.expect_navigation(timeout=60_000), \
+            page.expect_response(lambda r: "/excluded" in r.url, timeout=60_000) as put, \
+            page.expect_response(lambda r: "/api/v1/jobs/" in r.url, timeout=60_000) as polled:
         page.locator(f"#exclusion-{label} {selector}").click()
+    assert put.value.request.method == "PUT" and put.value.status == 202
+    assert polled.value.status == 200
     _wait_for_charts(page)
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from tests.sessions_support import wait_for_job
+from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.handeye import rotation_angle_deg
 from vantage.store.models import HandEye, RobotPose, Session
 
@@ -283,10 +283,8 @@ def test_excluding_a_view_re_solves_the_hand_eye(client, robot_session) -> None:
     folder, _ = robot_session
     report = _import(client, _zip_folder(folder))
     sid, label = report["session"]["id"], report["locations"][1]["label"]
-    r = client.put(f"/api/v1/sessions/{sid}/locations/{label}/excluded", json={"stops": ["03"]})
-    assert r.status_code == 200, r.text
-    after = next(loc for loc in client.get(f"/api/v1/sessions/{sid}/report").json()["locations"]
-                 if loc["label"] == label)
+    job, after = exclude_views(client, sid, label, ["03"])
+    assert job["status"] == "done", job
     assert after["handeye"]["n_stops"] == 7 and "03" not in [s["stop"] for s in after["handeye"]["per_stop"]]
 
 

@@ -212,7 +212,8 @@ def test_bearer_scripts_need_no_header(migrated, db_factory) -> None:  # type: i
     with TestClient(create_app(migrated.model_copy(update={"token": SecretStr(token)}))) as guarded:
         response = guarded.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []},
                                headers={"Authorization": f"Bearer {token}"})
-    assert response.status_code == 200, response.text
+        assert response.status_code == 202, response.text
+        assert wait_for_job(guarded, response.json()["job_url"])["status"] == "done"
 
 
 # --- 4: non-finite numbers ------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from tests.sessions_support import wait_for_job
+from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.board import Board, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, calibrate_detections, correspondences_from_detections
 from vantage.core.detection import detect_file
@@ -102,18 +102,17 @@ def test_stored_files_and_no_leftovers(client, imported, migrated) -> None:  # t
 def test_exclude_and_include_a_view_resolves(client, imported, db_factory) -> None:  # type: ignore[no-untyped-def]
     _, session_id, _ = imported
     before = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"][1]
-    url = f"/api/v1/sessions/{session_id}/locations/{before['label']}/excluded"
     stop = before["views"][2]["stop"]
-    after = client.put(url, json={"stops": [stop]})
-    assert after.status_code == 200, after.text
-    body = after.json()
+    job, body = exclude_views(client, session_id, before["label"], [stop])
+    assert job["status"] == "done" and job["kind"] == "resolve", job
     assert body["n_views"] == before["n_views"] - 1
     assert body["dY_mean_mm"] != pytest.approx(before["dY_mean_mm"], abs=1e-9)
     assert next(v for v in body["views"] if v["stop"] == stop)["excluded"]
     with db_factory() as db:
         loc = db.scalar(select(CameraLocation).where(CameraLocation.label == before["label"]))
         assert loc is not None and loc.n_views == before["n_views"] - 1
-    restored = client.put(url, json={"stops": []}).json()
+    job, restored = exclude_views(client, session_id, before["label"], [])
+    assert job["status"] == "done", job
     assert restored["dY_mean_mm"] == pytest.approx(before["dY_mean_mm"], abs=1e-9)
     assert restored["calibration"]["fx"] == pytest.approx(before["calibration"]["fx"], abs=1e-9)
 
@@ -237,7 +236,7 @@ def _comparable(report: dict) -> dict:
 
 def test_export_then_import_reproduces_the_report(client, imported, tmp_path) -> None:  # type: ignore[no-untyped-def]
     _, session_id, _ = imported
-    client.put(f"/api/v1/sessions/{session_id}/locations/LOC3/excluded", json={"stops": ["02"]})
+    assert exclude_views(client, session_id, "LOC3", ["02"])[0]["status"] == "done"
     loc2 = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "opencv"})
     client.post(f"/api/v1/sessions/{session_id}/locations",
                 files={"file": ("loc2.yml", loc2.content)}, data={"label": "LOC9", "d_mm": "2000"})
@@ -303,9 +302,10 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     shift = abs(loc1["dY_mean_mm"] - before["locations"][0]["dY_mean_mm"])
     assert 0 < shift < 3 * loc1["uncertainty"]["dY_mean_sigma_mm"], (shift, loc1["uncertainty"])
     # Excluding a view re-solves LOC1 and, its poses depending on the calibration, its averaging study.
-    resolved = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]}).json()
+    job, resolved = exclude_views(client, session_id, "LOC1", ["02"])
+    assert job["status"] == "done", job
     assert resolved["averaging"][0]["rms_px"] != loc1["averaging"][0]["rms_px"]
-    client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []})
+    assert exclude_views(client, session_id, "LOC1", [])[0]["status"] == "done"
     after = client.get(f"/api/v1/sessions/{session_id}/report").json()
     # Tracker readings alone re-run the existing studies (the rows are updated in place).
     buf_tracker = io.BytesIO()

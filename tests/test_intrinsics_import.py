@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sessions_support import wait_for_job
+from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.camera_model import CameraModel
 from vantage.core.formats import write_model
 
@@ -97,8 +97,8 @@ def test_excluding_a_view_in_shared_mode_re_solves_every_location(client, sessio
     report = _import(client, files, "shared")
     sid = report["session"]["id"]
     before = {loc["label"]: loc for loc in report["locations"]}
-    r = client.put(f"/api/v1/sessions/{sid}/locations/LOC2/excluded", json={"stops": ["03"]})
-    assert r.status_code == 200, r.text
+    job, _ = exclude_views(client, sid, "LOC2", ["03"])
+    assert job["status"] == "done", job
     after = {loc["label"]: loc for loc in client.get(f"/api/v1/sessions/{sid}/report").json()["locations"]}
     assert len({loc["calibration"]["fx"] for loc in after.values()}) == 1
     for label in before:  # one camera model moved, so every location's ΔY moved (LOC2's by a view too)

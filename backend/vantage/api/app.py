@@ -22,6 +22,7 @@ from vantage.api.upload import BodyLimitMiddleware
 from vantage.services import detection_pool
 from vantage.services.importer import Imports, recover
 from vantage.services.jobs import JobRunner, check_queue_config, queue_enabled
+from vantage.services.resolve import Resolves
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
 from vantage.web import filters
@@ -56,11 +57,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         runner = JobRunner(app.state.session_factory)
         app.state.jobs = runner
         app.state.imports = Imports(app.state.session_factory, settings, runner, live_factory(settings.rerun_url))
+        app.state.resolves = Resolves(app.state.session_factory, settings, runner)
         if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none
             from vantage.services import queue
 
             queue.claim_store(app.state.session_factory, settings.data_dir)
             app.state.imports = queue.QueuedImports(app.state.session_factory, settings)
+            app.state.resolves = queue.QueuedResolves(app.state.session_factory, settings)
         try:
             yield
         finally:

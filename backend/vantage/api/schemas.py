@@ -147,4 +147,16 @@ class ExcludeIn(BaseModel):
     stops: list[str] = Field(description="stop ids to exclude; the rest are included", examples=[["03", "07"]])
 
 
+class ResolveAccepted(BaseModel):
+    """A queued re-solve after an exclusion: poll `job_url`; the session's report has the result once done."""
+
+    session_id: int = Field(examples=[12])
+    label: str = Field(examples=["LOC2"])
+    excluded: list[str] = Field(description="the stops the re-solve leaves out (all others are included)",
+                                examples=[["03", "07"]])
+    job_id: str = Field(examples=["3f2a9c0d4b8e4f0e9a7c1d2e3f405162"])
+    job_url: str = Field(examples=["/api/v1/jobs/3f2a9c0d4b8e4f0e9a7c1d2e3f405162"])
+    session_url: str = Field(examples=["/sessions/12"])
+
+
 Report = dict[str, Any]

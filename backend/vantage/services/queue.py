@@ -1,7 +1,8 @@
 """Jobs on a distributed task queue: procrastinate over PostgreSQL (`VANTAGE_QUEUE=procrastinate`).
 
-The server commits a job's row and its procrastinate task in one transaction (the task's INSERT runs on
-the request's own connection) and runs no job itself; `vantage worker` processes on any machine that
+Imports, extensions and re-solves after an exclusion go there. The server commits a job's row and its
+procrastinate task in one transaction (the task's INSERT runs on the request's own connection) and runs
+no job itself; `vantage worker` processes on any machine that
 shares the database and `VANTAGE_DATA_DIR` take the tasks. A task carries only the job id: the upload,
 the session and the kind of work are in the job row and the data folder.
 
@@ -50,6 +51,7 @@ from vantage.services.importer import (
     start_import,
 )
 from vantage.services.jobs import QUEUE_KIND, Progress, check_queue_config, failure_message, queue_enabled, worker_name
+from vantage.services.resolve import RESOLVE_KIND, ResolveTicket, run_resolve, start_resolve
 from vantage.settings import Settings
 from vantage.store.models import DataStore, Image, Job, JobStatus, utcnow
 
@@ -83,8 +85,10 @@ def _job_manager() -> procrastinate.manager.JobManager:
     return procrastinate.manager.JobManager(procrastinate.PsycopgConnector())
 
 
-def enqueue(db: Session, job_id: str, upload: Path) -> int:
-    """Defer the task of job `job_id` in `db`'s transaction (both commit, or neither); returns the task id."""
+def enqueue(db: Session, job_id: str, upload: Path | None) -> int:
+    """Defer the task of job `job_id` in `db`'s transaction (both commit, or neither); returns the task id.
+    `upload`: the zip of an import or extension (None for a re-solve, which reads only the database and
+    the stored burst frames)."""
     job = db.get(Job, job_id)
     assert job is not None
     deferrer = procrastinate.tasks.configure_task(
@@ -92,7 +96,8 @@ def enqueue(db: Session, job_id: str, upload: Path) -> int:
         connection=_driver_connection(db))
     task_id = deferrer.defer(job_id=job_id)
     # `upload` is the server's path of the zip (a worker finds it by name in its own data folder).
-    job.params = {**(job.params or {}), "queue": QUEUE_KIND, "queue_task_id": task_id, "upload": str(upload)}
+    job.params = {**(job.params or {}), "queue": QUEUE_KIND, "queue_task_id": task_id,
+                  **({"upload": str(upload)} if upload is not None else {})}
     db.flush()
     return task_id
 
@@ -109,7 +114,8 @@ def cancel_queued(db: Session, job: Job) -> bool:
     job.status, job.finished_at = JobStatus.FAILED, utcnow()
     job.step, job.error = "cancelled", f"cancelled: session {job.session_id} was deleted before a worker took the job"
     db.flush()
-    Path(params["upload"]).unlink(missing_ok=True)
+    if "upload" in params:
+        Path(params["upload"]).unlink(missing_ok=True)
     return True
 
 
@@ -129,6 +135,19 @@ class QueuedImports:
         with self.factory() as db, db.begin():
             ticket = start_extend(db, self.settings, zip_path, session_id)
             enqueue(db, ticket.job_id, zip_path)
+        return ticket
+
+
+class QueuedResolves:
+    """`Resolves` for the task queue: the same checks and job row, its task deferred to `vantage worker`s."""
+
+    def __init__(self, factory: sessionmaker[Session], settings: Settings) -> None:
+        self.factory, self.settings = factory, settings
+
+    def start(self, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
+        with self.factory() as db, db.begin():
+            ticket = start_resolve(db, session_id, label, exclude)
+            enqueue(db, ticket.job_id, None)
         return ticket
 
 
@@ -220,8 +239,11 @@ def _clear_runs(ticket: ImportTicket) -> None:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _discard(factory: sessionmaker[Session], kind: str, ticket: ImportTicket) -> None:
-    """A failed job's leftovers: its upload, every run's unpacked files, an import's hidden session."""
+def _discard(factory: sessionmaker[Session], kind: str, ticket: ImportTicket | None) -> None:
+    """A failed job's leftovers: its upload, every run's unpacked files, an import's hidden session (a
+    re-solve, without a ticket, leaves none: its transaction rolled back)."""
+    if ticket is None:
+        return
     if kind == "extend":
         discard_extend(ticket)
     else:
@@ -250,8 +272,9 @@ class WorkerRuntime:
         """The job row, locked, if this run still owns it; else raise Superseded."""
         return self._check(db.get(Job, job_id, with_for_update=True, populate_existing=True), attempt)
 
-    def _begin(self, job_id: str, attempt: int) -> tuple[str, ImportTicket] | None:
-        """Take the job for this run (None: nothing to do); its earlier runs' unpacked files are removed."""
+    def _begin(self, job_id: str, attempt: int) -> tuple[str, ImportTicket | None] | None:
+        """Take the job for this run (None: nothing to do); its earlier runs' unpacked files are removed.
+        The ticket is None for a re-solve (no upload)."""
         with self.factory() as db, db.begin():
             job = db.get(Job, job_id, with_for_update=True)
             if job is None or job.status in (JobStatus.DONE, JobStatus.FAILED):
@@ -264,9 +287,10 @@ class WorkerRuntime:
                 + (f": worker {lost} was lost" if lost else ""))
             params = job.params or {}
             job.params = {**params, "attempt": attempt, "lost": params.get("lost", []) + ([lost] if lost else [])}
-            ticket = _ticket(job, self.settings)
             kind = job.kind
-        _clear_runs(ticket)
+            ticket = None if kind == RESOLVE_KIND else _ticket(job, self.settings)
+        if ticket is not None:
+            _clear_runs(ticket)
         return kind, ticket
 
     def _claim(self, job_id: str, attempt: int, db: Session) -> None:
@@ -294,7 +318,7 @@ class WorkerRuntime:
         if begun is None:
             return
         kind, ticket = begun
-        if not ticket.zip_path.is_file():
+        if ticket is not None and not ticket.zip_path.is_file():
             message = (f"the upload {ticket.zip_path.name} is not in {ticket.zip_path.parent}: does this worker's "
                        "VANTAGE_DATA_DIR hold the server's data folder?")
             if self._fail(job_id, attempt, message, "starting"):
@@ -302,9 +326,13 @@ class WorkerRuntime:
             return
         progress = Progress(self.factory, job_id)
         progress.guard = lambda job: self._check(job, attempt)
-        run = run_extend if kind == "extend" else run_import
+        claim = functools.partial(self._claim, job_id, attempt)
         try:
-            run(self.factory, self.settings, ticket, progress, claim=functools.partial(self._claim, job_id, attempt))
+            if ticket is None:
+                run_resolve(self.factory, self.settings, job_id, progress, claim=claim)
+            else:
+                run = run_extend if kind == "extend" else run_import
+                run(self.factory, self.settings, ticket, progress, claim=claim)
         except Superseded:
             log.warning("job %s: a newer run took it over; this run (%s, run %d) stops", job_id, self.name, attempt)
             return
@@ -326,7 +354,8 @@ class WorkerRuntime:
             job.error = (f"the worker running this job was lost on each of its {runs} run(s) (the last: "
                          f"{job.worker or 'before it started'}; no heartbeat for {self.settings.worker_stall_s:g} s); "
                          f"gave up after VANTAGE_JOB_ATTEMPTS={self.settings.job_attempts} runs")
-            kind, ticket = job.kind, _ticket(job, self.settings)
+            kind = job.kind
+            ticket = None if kind == RESOLVE_KIND else _ticket(job, self.settings)
         _discard(self.factory, kind, ticket)
 
 

@@ -1,12 +1,18 @@
 """Re-solve a stored location (views excluded or included again) from its stored corners; only the averaging
-study reads images (its burst frames, from the store)."""
+study reads images (its burst frames, from the store).
+
+A re-solve after an exclusion is a job like an import (`start_resolve` in the request, `run_resolve` in
+the server's job runner or, with `VANTAGE_QUEUE=procrastinate`, in a `vantage worker`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy.orm import Session
+from sqlalchemy import update
+from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core import resampling
 from vantage.core.board import Board
@@ -15,9 +21,11 @@ from vantage.errors import ConflictError, InvalidInputError
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
-from vantage.services.sessions import active_job
+from vantage.services.jobs import JobRunner, Progress, job_owner
+from vantage.services.sessions import active_job, get_location
+from vantage.settings import Settings
 from vantage.store.files import ImageStore
-from vantage.store.models import CalibrationSource, CameraLocation
+from vantage.store.models import CalibrationSource, CameraLocation, Job, JobStatus, utcnow
 from vantage.store.models import Session as SessionRow
 
 
@@ -25,10 +33,34 @@ def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
     return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
 
 
-def resolve_location(db: Session, location: CameraLocation, exclude: list[str], data_dir: Path) -> None:
-    """Calibrate `location` again without the stops in `exclude`; update ΔY, the registration and (its
-    poses depend on the calibration) the averaging study, whose burst frames are read from the store
-    under `data_dir`. Refused while a job of the session runs (it would overwrite this result)."""
+#: `Job.kind` of a re-solve after an exclusion (`PUT …/locations/{label}/excluded`).
+RESOLVE_KIND = "resolve"
+
+
+@dataclass(frozen=True)
+class ResolveTicket:
+    """A queued re-solve: `label` of session `session_id` with exactly the stops `exclude` left out."""
+
+    session_id: int
+    job_id: str
+    label: str
+    exclude: list[str]
+
+
+def lock_session_jobs(db: Session, session_id: int) -> None:
+    """Serialize the start of jobs on one session until `db` commits: a no-op UPDATE of the session row
+    takes its row lock on PostgreSQL and the database's write lock on SQLite, so a second request that
+    checks for an active job after this one waits and then sees the job this one adds."""
+    db.execute(update(SessionRow).where(SessionRow.id == session_id).values(name=SessionRow.name))
+
+
+def start_resolve(db: Session, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
+    """Check a re-solve of location `label` without the stops in `exclude` and create its queued job; the
+    caller commits, then runs `run_resolve` (in-process, or on the task queue). Refused with a 4xx at once:
+    an unknown location or stop, a location not calibrated from images, fewer than MIN_VIEWS views left,
+    a job of the session queued or running (409)."""
+    location = get_location(db, session_id, label)
+    lock_session_jobs(db, session_id)
     job = active_job(db, location.session_id)
     if job is not None:
         raise ConflictError(f"session {location.session_id} has a {job.status.value} job {job.id}; "
@@ -43,8 +75,58 @@ def resolve_location(db: Session, location: CameraLocation, exclude: list[str], 
     if unknown:
         raise InvalidInputError(f"location {location.label} has no stop(s) {', '.join(unknown)}")
     # a stop whose board was not found is a note of the new verdict (`analysis.solve_location`), not an error
-    resolve_session(location.session, data_dir, {location.label: exclude})
+    usable = [v.stop_id for v in location.views if v.detected and v.stop_id not in set(exclude)]
+    if len(usable) < analysis.MIN_VIEWS:
+        raise InvalidInputError(f"location {location.label}: {len(usable)} usable view(s), at least "
+                                f"{analysis.MIN_VIEWS} needed after excluding {', '.join(exclude)}")
+    job = Job(kind=RESOLVE_KIND, session_id=session_id, step="queued",
+              params={"label": label, "exclude": list(exclude), **job_owner()})
+    db.add(job)
     db.flush()
+    return ResolveTicket(session_id, job.id, label, list(exclude))
+
+
+def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str, progress: Progress,
+                claim: Callable[[Session], None] | None = None) -> None:
+    """The job of `start_resolve`: re-solve the session from its stored corners and commit the results
+    and the job's `done` in one transaction (`claim(db)`, when given, marks it done there — the task
+    queue's ownership check). Any error rolls everything back: the stored results stay as they were."""
+    with factory() as db, db.begin():
+        job = db.get(Job, job_id)
+        if job is None or job.session_id is None:
+            raise InvalidInputError(f"job {job_id}: its session was deleted")
+        label, exclude = job.params["label"], list(job.params["exclude"])
+        # No flush until the end: on SQLite a write here would hold the database's write lock, and the
+        # progress reports (their own transactions) would wait for it.
+        with db.no_autoflush:
+            location = get_location(db, job.session_id, label)
+            resolve_session(location.session, settings.data_dir, {label: exclude}, resample=settings.resample,
+                            progress=progress)
+        progress(0.97, "storing the re-solved results")
+        if claim is not None:
+            claim(db)
+        else:
+            job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
+        db.flush()
+
+
+class Resolves:
+    """Starts re-solves in this process: the job row, then `run_resolve` on the runner."""
+
+    def __init__(self, factory: sessionmaker[Session], settings: Settings, runner: JobRunner) -> None:
+        self.factory, self.settings, self.runner = factory, settings, runner
+
+    def start(self, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
+        with self.factory() as db, db.begin():
+            ticket = start_resolve(db, session_id, label, exclude)
+        self.runner.submit(ticket.job_id,
+                           lambda progress: run_resolve(self.factory, self.settings, ticket.job_id, progress))
+        return ticket
+
+
+#: The note `analysis.solve_location` adds for excluded stops whose board was not found; it is recomputed
+#: for the new exclusions, so a re-solve does not carry the old one forward.
+_EXCLUDED_UNDETECTED_NOTE = "excluded, but their board was not found anyway"
 
 
 def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
@@ -55,19 +137,24 @@ def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], op
     corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
                if v.detected and v.corners_px is not None}
     failures = {v.stop_id: v.failure_reason or "not found" for v in location.views if not v.detected}
+    # The detection notes (board size hint, labelling margin) were made from the images at import: kept.
+    notes = [n for n in (cal.verdict or {}).get("notes", []) if _EXCLUDED_UNDETECTED_NOTE not in n]
     return analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
-                                   failures, options, exclude=exclude, resample=resample)
+                                   failures, options, exclude=exclude, notes=notes, resample=resample)
 
 
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
-                    resample: int = resampling.DEFAULT_GROUPS) -> None:
+                    resample: int = resampling.DEFAULT_GROUPS,
+                    progress: Callable[[float, str], None] | None = None) -> None:
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
 
     Registrations and averaging studies (burst frames read from the store under `data_dir`) are redone
     where the camera model changed: every location in `shared` mode (one model), the re-solved ones
-    (those in `exclude`, or all when it is None) otherwise.
+    (those in `exclude`, or all when it is None) otherwise. `progress(fraction 0..0.95, step)` is told each
+    step, when given (not from inside a write transaction on SQLite: its report would wait for that one).
     """
+    report = progress or (lambda fraction, step: None)
     a = session.analysis or {}
     mode = a.get("intrinsics", "per_location")
     board = analysis.board_from_spec(session.board_spec)
@@ -75,8 +162,13 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     located = [loc for loc in session.locations
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
-    outcomes = [_stored_solve(board, loc, overrides.get(loc.label, [v.stop_id for v in loc.views if v.excluded]),
-                              options, resample) for loc in located]
+    outcomes = []
+    for i, loc in enumerate(located):
+        report(0.05 + 0.55 * i / len(located),
+               f"calibrating {loc.label} from its stored corners ({i + 1}/{len(located)})")
+        outcomes.append(_stored_solve(board, loc, overrides.get(loc.label, [v.stop_id for v in loc.views
+                                                                            if v.excluded]), options, resample))
+    report(0.6, f"intrinsics: {mode}")
     file_shared = None
     if mode == "file":
         stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
@@ -89,14 +181,16 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
     method = a.get("registration", "svd")
     store = ImageStore(data_dir)
-    for loc, outcome in zip(located, outcomes, strict=True):
+    for i, (loc, outcome) in enumerate(zip(located, outcomes, strict=True)):
         changed = mode == "shared" or exclude is None or loc.label in overrides
+        step = 0.35 / len(located)
         if not changed:
             # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
             loc.uncertainty = {**(loc.uncertainty or {}), **{k: outcome.uncertainty[k] for k in
                                                                ("consistency", "shared_intrinsics")
                                                                if k in outcome.uncertainty}}
             continue
+        report(0.6 + step * i, f"registering {loc.label}")
         registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
         outcome.uncertainty["overall_error_sigma_mm"] = analysis.error_sigma(board, outcome, tracker, registration)
         outcome.uncertainty["error_method"] = "jackknife over the registered stops (refit without each)"
@@ -108,7 +202,9 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             bursts: dict[str, list[Path]] = {}
             for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
                 bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
+            report(0.6 + step * (i + 0.2), f"averaging study at {loc.label}")
             analysis.apply_averaging(loc, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
                                                                    method=method))
+            report(0.6 + step * (i + 0.6), f"filter study at {loc.label}")
             analysis.apply_filters(loc, analysis.filter_study(board, outcome.model, bursts, tracker or None,
                                                               analysis.filters_of(a), method=method))

@@ -19,12 +19,13 @@ from vantage.api.schemas import (
     ImportAccepted,
     LocationSummary,
     Report,
+    ResolveAccepted,
     SessionOut,
     SessionPatch,
     error_responses,
 )
 from vantage.api.upload import receive_zip
-from vantage.services import cleanup, export, importer, report, resolve
+from vantage.services import cleanup, export, importer, report
 from vantage.services import sessions as svc
 from vantage.settings import Settings
 from vantage.store.db import transaction
@@ -127,9 +128,14 @@ def delete_session(session_id: SessionId, request: Request, settings: SettingsDe
                     background=BackgroundTask(cleanup.collect_quietly, factory, settings.data_dir))
 
 
-@router.put("/{session_id}/locations/{label}/excluded", summary="Exclude views of a location and re-solve it",
+@router.put("/{session_id}/locations/{label}/excluded", status_code=status.HTTP_202_ACCEPTED,
+            response_model=ResolveAccepted, summary="Exclude views of a location and re-solve it (a job)",
             responses=error_responses(400, 404, 409))
-def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, db: SessionDep, settings: SettingsDep) -> Report:
-    location = svc.get_location(db, session_id, label)
-    resolve.resolve_location(db, location, list(dict.fromkeys(body.stops)), settings.data_dir)
-    return report.location_dict(location)
+def set_excluded(session_id: SessionId, label: str, body: ExcludeIn, request: Request) -> ResolveAccepted:
+    """Queue the re-solve with exactly `stops` excluded; 409 while a job of the session is queued or running.
+    The job commits the new results whole, or (failed) changes nothing."""
+    ticket = request.app.state.resolves.start(session_id, label, list(dict.fromkeys(body.stops)))
+    return ResolveAccepted(session_id=ticket.session_id, label=ticket.label, excluded=ticket.exclude,
+                           job_id=ticket.job_id,
+                           job_url=str(request.app.url_path_for("get_job", job_id=ticket.job_id)),
+                           session_url=str(request.app.url_path_for("session_page", session_id=ticket.session_id)))

@@ -163,13 +163,39 @@
 
   const UNDO_KEY = `vantage-exclusion-${sessionId}`;
 
-  /** Re-solve `label` with `stops` excluded, remember how to undo it, and reload on this location's panel. */
+  /** Poll the re-solve's job (as the upload page does), showing its step and progress in `status` and `bar`;
+   * resolves when it is done, rejects with the job's error when it failed. */
+  function followJob(jobUrl, status, bar) {
+    return new Promise((resolve, reject) => {
+      const poll = () => fetch(jobUrl, { credentials: "same-origin" }).then((r) => {
+        if (r.status === 404) return reject(new Error("the job no longer exists (was the database reset?)"));
+        return r.json().then((j) => {
+          bar.value = j.progress;
+          if (j.status === "done") return resolve(j);
+          if (j.status === "failed") return reject(new Error(j.error || "the re-solve failed"));
+          status.textContent = j.status === "queued" ? "Re-solving: waiting for a worker…"
+            : `Re-solving: ${j.step} (${Math.round(j.progress * 100)} %)`;
+          setTimeout(poll, 400);
+        });
+      }).catch(() => setTimeout(poll, 1000));  // the server away for a moment: ask again
+      poll();
+    });
+  }
+
+  /** Re-solve `label` with `stops` excluded (a job: PUT answers 202), follow it, remember how to undo it,
+   * and reload on this location's panel; on failure the stored results are unchanged and the box says why. */
   function resolveAndReload(loc, stops, what) {
     const box = document.getElementById(`exclusion-${loc.label}`);
     const before = loc.views.filter((v) => v.excluded).map((v) => v.stop);
+    const status = box.querySelector(".status");
     box.querySelectorAll("button").forEach((b) => { b.disabled = true; });
-    box.querySelector(".status").textContent = "Re-solving…";
-    return setExcluded(loc.label, stops).then(() => {
+    box.querySelectorAll("progress").forEach((b) => b.remove());
+    const bar = document.createElement("progress");
+    bar.className = "resolve-progress"; bar.max = 1; bar.value = 0;
+    status.before(bar, " ");
+    status.textContent = "Re-solving…";
+    return setExcluded(loc.label, stops).then((accepted) => followJob(accepted.job_url, status, bar)).then(() => {
+      status.textContent = `Re-solved ${loc.label}; reloading…`;
       sessionStorage.setItem(UNDO_KEY, JSON.stringify({ label: loc.label, before, what,
         rms_px: loc.rms_px, dY_mean_mm: loc.dY_mean_mm }));
       // Come back to this location's panel, open, after the reload (only the first one starts open).
@@ -177,7 +203,8 @@
       window.location.reload();
     }).catch((e) => {
       box.querySelectorAll("button").forEach((b) => { b.disabled = false; });
-      box.querySelector(".status").textContent = `Could not re-solve ${loc.label}: ${e.message}`;
+      bar.remove();
+      status.textContent = `Could not re-solve ${loc.label} (nothing was changed): ${e.message}`;
     });
   }
 

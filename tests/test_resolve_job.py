@@ -1,0 +1,158 @@
+"""Re-solving after an exclusion is a job (`PUT …/locations/{label}/excluded` → 202): through the real API
+and job runner on a simulated session, on SQLite and (`make test-postgres`) PostgreSQL."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select, update
+
+from tests.sessions_support import exclude_views, wait_for_job
+from vantage.errors import ConflictError
+from vantage.services import resolve
+from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
+
+pytestmark = pytest.mark.slow
+
+
+def _import(client, zip_path: Path) -> int:  # type: ignore[no-untyped-def]
+    r = client.post("/api/v1/sessions/import", files={"archive": (zip_path.name, zip_path.read_bytes(),
+                                                                  "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    return r.json()["session_id"]
+
+
+def _report(client, session_id: int) -> dict:  # type: ignore[no-untyped-def]
+    return client.get(f"/api/v1/sessions/{session_id}/report").json()
+
+
+class _Blocked:
+    """Holds the server's job runner (one job at a time) on a job of its own until released, so that a job
+    queued meanwhile stays queued: its state is seen without racing it."""
+
+    def __init__(self, client) -> None:  # type: ignore[no-untyped-def]
+        self.runner, self.release = client.app.state.jobs, threading.Event()
+        self.started = threading.Event()
+
+    def __enter__(self) -> _Blocked:
+        def hold(_progress: object) -> None:
+            self.started.set()
+            assert self.release.wait(timeout=300)
+        self.runner.submit("blocker", hold)
+        assert self.started.wait(timeout=60)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release.set()
+        self.runner.wait("blocker", timeout=60)
+
+
+def test_the_put_answers_202_with_the_job_and_a_second_one_meanwhile_is_409(client, simulated) -> None:  # type: ignore[no-untyped-def]
+    session_id = _import(client, simulated()[1])
+    before = _report(client, session_id)
+    url = f"/api/v1/sessions/{session_id}/locations/LOC2/excluded"
+    with _Blocked(client):
+        r = client.put(url, json={"stops": ["03", "03"]})
+        assert r.status_code == 202, r.text
+        accepted = r.json()
+        assert accepted["label"] == "LOC2" and accepted["excluded"] == ["03"]
+        assert accepted["session_url"] == f"/sessions/{session_id}"
+        job = client.get(accepted["job_url"]).json()
+        assert job["status"] == "queued" and job["kind"] == "resolve" and job["session_id"] == session_id
+        again = client.put(url, json={"stops": []})
+        assert again.status_code == 409, again.text
+        assert again.json()["detail"] == (f"session {session_id} has a queued job {accepted['job_id']}; "
+                                          "wait for it to finish")
+        other = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]})
+        assert other.status_code == 409  # the whole session: one camera model (analysis.intrinsics shared)
+        assert client.delete(f"/api/v1/sessions/{session_id}").status_code == 409
+        assert _report(client, session_id) == before  # nothing changes until the job runs
+    job = wait_for_job(client, accepted["job_url"])
+    assert job["status"] == "done" and job["progress"] == 1.0 and job["worker"], job
+    loc2 = next(loc for loc in _report(client, session_id)["locations"] if loc["label"] == "LOC2")
+    assert [v["stop"] for v in loc2["views"] if v["excluded"]] == ["03"]
+    assert loc2["n_views"] == next(loc for loc in before["locations"] if loc["label"] == "LOC2")["n_views"] - 1
+
+
+def test_bad_exclusions_are_refused_in_the_request_and_make_no_job(client, simulated, db_factory) -> None:  # type: ignore[no-untyped-def]
+    session_id = _import(client, simulated()[1])
+    url = f"/api/v1/sessions/{session_id}/locations/LOC1/excluded"
+    unknown = client.put(url, json={"stops": ["99"]})
+    assert unknown.status_code == 422 and unknown.json()["detail"] == "location LOC1 has no stop(s) 99"
+    too_many = client.put(url, json={"stops": ["01", "02", "03", "04"]})
+    assert too_many.status_code == 422
+    assert too_many.json()["detail"] == ("location LOC1: 2 usable view(s), at least 3 needed after excluding "
+                                         "01, 02, 03, 04")
+    assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC9/excluded", json={"stops": []}).status_code == 404
+    with db_factory() as db:
+        assert db.scalars(select(Job.kind)).all() == ["import"]
+
+
+def test_two_requests_at_once_one_job_the_other_409(client, simulated, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """The start of a re-solve holds the session until it commits: a second one waits, then sees the first
+    one's job (without the lock both would see none and both add a job)."""
+    session_id = _import(client, simulated()[1])
+    outcome: dict[str, object] = {}
+
+    def second() -> None:
+        with db_factory() as db, db.begin():
+            try:
+                outcome["ticket"] = resolve.start_resolve(db, session_id, "LOC2", [])
+            except ConflictError as exc:
+                outcome["error"] = str(exc)
+
+    with db_factory() as db, db.begin():
+        first = resolve.start_resolve(db, session_id, "LOC2", ["03"])
+        thread = threading.Thread(target=second)
+        thread.start()
+        thread.join(timeout=1.0)  # it waits for this transaction (if it ran at all by now)
+        assert "ticket" not in outcome, "a second re-solve started while the first one's job was not committed"
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+    assert outcome == {"error": f"session {session_id} has a queued job {first.job_id}; wait for it to finish"}
+    with db_factory() as db:
+        assert db.scalars(select(Job.id).where(Job.kind == "resolve")).all() == [first.job_id]
+        db.execute(update(Job).where(Job.id == first.job_id).values(status=JobStatus.FAILED))  # not run here
+        db.commit()
+
+
+def test_a_failed_resolve_changes_nothing(client, simulated, migrated, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """A burst frame lost from the data folder: the averaging study of the re-solve cannot read it, the
+    job fails saying so, and the stored results are those from before (one transaction, rolled back)."""
+    session_id = _import(client, simulated(locations=2, stops=5, burst=4)[1])
+    before = _report(client, session_id)
+    with db_factory() as db:
+        path = db.scalars(select(Image.path).join(BurstFrame, BurstFrame.image_id == Image.id)).first()
+    assert path is not None
+    lost = migrated.data_dir / path
+    lost.unlink()
+    r = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "failed", job
+    assert f"{lost.name}: cannot read file" in job["error"] and job["step"].startswith("failed while averaging"), job
+    assert _report(client, session_id) == before
+    # The session is free again: the next job runs (and, the frame still missing, fails the same way).
+    assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []}).status_code == 202
+
+
+def test_a_resolve_keeps_the_detection_notes(client, simulated, db_factory) -> None:  # type: ignore[no-untyped-def]
+    """The notes the import made from the images (a board declared too small, labels close to flipping) are
+    part of the verdict after a re-solve from the stored corners; the note on excluded stops whose board was
+    not found is the new exclusion's, not the old one's."""
+    session_id = _import(client, simulated()[1])
+    note = ("the declared board 11x8 (inner corners) looks too small: in 6 of 6 views the printed grid continues "
+            "past it; the board likely has 12x8 inner corners — check the board size")
+    with db_factory() as db, db.begin():
+        cal = db.scalars(select(Calibration).join(CameraLocation).where(
+            CameraLocation.session_id == session_id, CameraLocation.label == "LOC2")).one()
+        stale = "stop(s) 05 excluded, but their board was not found anyway"
+        cal.verdict = {**cal.verdict, "notes": [note, stale], "warnings": [*cal.verdict["warnings"], note, stale]}
+    job, loc2 = exclude_views(client, session_id, "LOC2", ["03"])
+    assert job["status"] == "done", job
+    verdict = loc2["calibration"]["verdict"]
+    assert verdict["notes"] == [note] and note in verdict["warnings"] and stale not in verdict["warnings"]
+    assert exclude_views(client, session_id, "LOC2", [])[1]["calibration"]["verdict"]["notes"] == [note]
