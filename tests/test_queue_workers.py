@@ -316,6 +316,78 @@ def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settin
 
 
 @NEEDS_POSTGRES
+def test_a_resolve_after_an_exclusion_runs_on_a_worker_and_a_failed_one_changes_nothing(
+        queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
+    """PUT …/excluded queues a task (the server runs none); while it waits, another PUT is 409; a worker runs
+    it and commits; a re-solve that fails on the worker (a burst frame lost from the data folder) leaves
+    the stored results as they were, and a session whose re-solve is still queued can be deleted."""
+    from vantage.api.app import create_app
+    from vantage.services import queue
+
+    _, zip_path = simulated(locations=2, stops=5, burst=4)
+    runtime = queue.WorkerRuntime(queued, factory, "in-test:2")
+    app = queue.make_app(queued)
+
+    def drain() -> None:
+        async def run() -> None:
+            async with app.open_async():
+                await app.run_worker_async(queues=[queue.QUEUE_NAME], wait=False, install_signal_handlers=False,
+                                           additional_context={"vantage": runtime})
+        asyncio.run(run())
+
+    with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
+        r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
+                                                                      "application/zip")})
+        assert r.status_code == 202, r.text
+        session_id = r.json()["session_id"]
+        drain()
+        assert client.get(r.json()["job_url"]).json()["status"] == "done"
+        before_loc2 = client.get(f"/api/v1/sessions/{session_id}/report").json()["locations"]
+        url = f"/api/v1/sessions/{session_id}/locations/LOC2/excluded"
+
+        put = client.put(url, json={"stops": ["03"]})
+        assert put.status_code == 202, put.text
+        job_url = put.json()["job_url"]
+        assert client.get(job_url).json()["status"] == "queued"
+        with factory() as db:
+            job = db.get(Job, put.json()["job_id"])
+            assert job is not None and job.kind == "resolve" and "upload" not in job.params
+            assert db.execute(text("SELECT status FROM procrastinate_jobs WHERE id = :i"),
+                              {"i": job.params["queue_task_id"]}).scalar() == "todo"
+        busy = client.put(url, json={"stops": []})
+        assert busy.status_code == 409 and f"queued job {put.json()['job_id']}" in busy.json()["detail"]
+        drain()
+        job = client.get(job_url).json()
+        assert job["status"] == "done" and job["worker"] == "in-test:2", job
+        after = client.get(f"/api/v1/sessions/{session_id}/report").json()
+        loc2 = next(loc for loc in after["locations"] if loc["label"] == "LOC2")
+        assert [v["stop"] for v in loc2["views"] if v["excluded"]] == ["03"]
+        assert loc2["n_views"] == next(loc for loc in before_loc2 if loc["label"] == "LOC2")["n_views"] - 1
+
+        with factory() as db:
+            path = db.scalars(select(Image.path).join(BurstFrame, BurstFrame.image_id == Image.id)).first()
+        assert path is not None
+        (queued.data_dir / path).unlink()
+        put = client.put(url, json={"stops": []})
+        assert put.status_code == 202, put.text
+        drain()
+        job = client.get(put.json()["job_url"]).json()
+        assert job["status"] == "failed" and job["worker"] == "in-test:2", job
+        assert "cannot read file" in job["error"] and job["step"].startswith("failed while averaging"), job
+        assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
+
+        lost = client.put(url, json={"stops": []}).json()  # its worker lost on every run: failed, nothing to discard
+        runtime.give_up(lost["job_id"], queued.job_attempts)
+        job = client.get(lost["job_url"]).json()
+        assert job["status"] == "failed" and f"lost on each of its {queued.job_attempts} run(s)" in job["error"], job
+        assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
+        queued_again = client.put(url, json={"stops": []}).json()
+        assert client.delete(f"/api/v1/sessions/{session_id}").status_code == 204
+        job = client.get(queued_again["job_url"]).json()
+        assert job["status"] == "failed" and job["error"].startswith("cancelled: session"), job
+
+
+@NEEDS_POSTGRES
 def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Settings, factory, simulated) -> None:  # type: ignore[no-untyped-def]
     """Another worker is committing an import of the same images (its image rows inserted, not committed):
     this worker's commit waits for it, then reuses those rows. (Without the wait its INSERT of the same
