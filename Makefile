@@ -43,7 +43,7 @@ test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres
 bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines into bench/results.json
 	$(UV) run --frozen python -m bench.run
 
-bench-queue: setup ## Benchmark 9 (minutes, needs PostgreSQL: .ci/postgres): 8 imports through 2 `vantage worker`s vs 1
+bench-queue: setup ## Benchmark 13 (minutes, needs PostgreSQL: .ci/postgres): 8 imports through 2 `vantage worker`s vs 1
 	@url=$$(.ci/postgres) && VANTAGE_BENCH_DATABASE_URL=$$url $(UV) run --frozen python -m bench.queue_workers
 
 lint: setup ## ruff over the code

@@ -1,4 +1,4 @@
-"""Benchmark 9: 8 simulated imports through 2 `vantage worker` processes vs 1 (VANTAGE_QUEUE=procrastinate).
+"""Benchmark 13: 8 simulated imports through 2 `vantage worker` processes vs 1 (VANTAGE_QUEUE=procrastinate).
 
     python -m bench.queue_workers                     # needs PostgreSQL: VANTAGE_BENCH_DATABASE_URL, else .ci/postgres
     make bench-queue                                  # the same, with .ci/postgres started first
@@ -9,12 +9,18 @@ registered with the queue first (untimed), then the 8 imports are queued in one 
 runs from that commit to the last job's `finished_at` (database clock). Each worker runs one job at a
 time with VANTAGE_WORKERS=1 (detection in its own process), so one worker uses one core and two use the
 machine's two. Rounds alternate which side goes first; the figure is the median of the per-round
-throughput ratios (2 workers / 1 worker). The row is merged into bench/results.json as id 9.
+throughput ratios (2 workers / 1 worker). The row is merged into bench/results.json as id 13.
+
+What the queue itself adds to the timed span is reported too (`queue_gaps_s`): per worker, the time from
+the commit to its first job's start plus the gaps between the end of one of its jobs (`finished_at`, set
+when its commit begins) and the start of its next (`started_at`) — the commit, the clean-up, fetching
+the next task and taking the job.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -112,6 +118,7 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
                             raise RuntimeError(f"imports failed: {failed}")
                         t1 = db.scalar(select(func.max(Job.finished_at)).where(Job.id.in_(job_ids)))
                         used = {j.worker for j in jobs}
+                        gaps = _queue_gaps(t0, jobs)
                         break
                 if time.monotonic() > deadline:
                     raise RuntimeError("imports did not finish in 30 min")
@@ -127,7 +134,22 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
             engine.dispose()
     shutil.rmtree(data, ignore_errors=True)
     seconds = (t1 - t0).total_seconds()
-    return {"seconds": seconds, "imports_per_s": IMPORTS / seconds, "workers_used": len(used), "cpu_s": cpu_s}
+    return {"seconds": seconds, "imports_per_s": IMPORTS / seconds, "workers_used": len(used), "cpu_s": cpu_s,
+            "queue_gaps_s": gaps}
+
+
+def _queue_gaps(t0: Any, jobs: list[Any]) -> float:
+    """Seconds the workers were not running a job within the timed span, summed over workers: from `t0`
+    to each worker's first `started_at`, and from each `finished_at` to that worker's next `started_at`."""
+    by_worker: dict[str, list[Any]] = {}
+    for j in jobs:
+        by_worker.setdefault(j.worker, []).append(j)
+    total = 0.0
+    for mine in by_worker.values():
+        mine.sort(key=lambda j: j.started_at)
+        total += (mine[0].started_at - t0).total_seconds()
+        total += sum((b.started_at - a.finished_at).total_seconds() for a, b in itertools.pairwise(mine))
+    return total
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -145,17 +167,18 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
     _, zip_path = simulated(root, f"queue-l{locations}-s{stops}", locations=locations, stops=stops)
     server = server_url()
     load = LoadSampler()
-    one_s, two_s, used, cpu1, cpu2 = [], [], [], [], []
+    one_s, two_s, used, cpu1, cpu2, gaps1, gaps2 = [], [], [], [], [], [], []
     for r in range(rounds):
         order = (1, 2) if r % 2 == 0 else (2, 1)
         for workers in order:
             got = one_round(server, zip_path, workers, root)
             (one_s if workers == 1 else two_s).append(got["seconds"])
             (cpu1 if workers == 1 else cpu2).append(got["cpu_s"])
+            (gaps1 if workers == 1 else gaps2).append(got["queue_gaps_s"])
             if workers == 2:
                 used.append(got["workers_used"])
             print(f"round {r + 1}, {workers} worker(s): {got['seconds']:.2f} s, {got['imports_per_s']:.2f} imports/s, "
-                  f"worker CPU {got['cpu_s']:.1f} s", flush=True)
+                  f"worker CPU {got['cpu_s']:.1f} s, workers idle between jobs {got['queue_gaps_s']:.2f} s", flush=True)
     ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
     spread = summary(ratios)
     entry = result(13, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
@@ -164,9 +187,12 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
                    rounds, spread, one_worker_s=summary(one_s), two_workers_s=summary(two_s),
                    one_worker_cpu_s=summary(cpu1), two_workers_cpu_s=summary(cpu2),
                    one_worker_cores_busy=summary([c / w for c, w in zip(cpu1, one_s, strict=True)]),
+                   one_worker_queue_gaps_s=summary(gaps1), two_workers_queue_gaps_s=summary(gaps2),
                    workers_used_with_two=used, load_1min=load.stop(), machine=machine())
     doc = json.loads(out.read_text()) if out.exists() else {"results": []}
-    doc["results"] = sorted([r for r in doc.get("results", []) if r["id"] != 9] + [entry], key=lambda r: r["id"])
+    # (An earlier version wrote this row as id 9, which is the filter study's: that row goes too.)
+    doc["results"] = sorted([r for r in doc.get("results", []) if r["id"] != 13 and not (
+        r["id"] == 9 and "worker processes (procrastinate" in r["name"])] + [entry], key=lambda r: r["id"])
     out.write_text(json.dumps(doc, indent=2, ensure_ascii=False) + "\n")
     return entry
 
