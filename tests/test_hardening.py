@@ -213,6 +213,7 @@ def test_bearer_scripts_need_no_header(migrated, db_factory) -> None:  # type: i
         response = guarded.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []},
                                headers={"Authorization": f"Bearer {token}"})
         assert response.status_code == 202, response.text
+        guarded.headers["Authorization"] = f"Bearer {token}"  # the script polls its job the same way
         assert wait_for_job(guarded, response.json()["job_url"])["status"] == "done"
 
 
