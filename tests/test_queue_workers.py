@@ -160,6 +160,15 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
             report = httpx.get(f"{url}/api/v1/sessions/{a['session_id']}/report", timeout=30).json()
             assert [loc["label"] for loc in report["locations"]] == ["LOC1", "LOC2", "LOC3"]
             assert all(loc["n_views"] == 6 and loc["rms_px"] is not None for loc in report["locations"])
+        # A re-solve after an exclusion goes to a worker process too.
+        put = httpx.put(f"{url}/api/v1/sessions/{accepted[0]['session_id']}/locations/LOC2/excluded", timeout=30,
+                        headers=dict(SCRIPT_HEADERS), json={"stops": ["03"]})
+        assert put.status_code == 202, put.text
+        resolved = _until("the re-solve ends", lambda: (j := _job(url, put.json()["job_url"]))["status"] in (
+            "done", "failed") and j, 120, procs)
+        assert resolved["status"] == "done" and resolved["worker"] in {w.name for w in workers}, resolved
+        report = httpx.get(f"{url}/api/v1/sessions/{accepted[0]['session_id']}/report", timeout=30).json()
+        assert [v["stop"] for v in report["locations"][1]["views"] if v["excluded"]] == ["03"]
 
         # kill -9 of the worker running a job: after STALL_S without its heartbeat the other runs it from the start
         victim_upload = _upload(url, long)

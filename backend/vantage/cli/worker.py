@@ -13,7 +13,7 @@ from vantage.settings import get_settings
 @click.option("--concurrency", type=click.IntRange(1, 64), default=1, show_default=True,
               help="Jobs this process runs at once (each detects on VANTAGE_WORKERS processes).")
 def worker(concurrency: int) -> None:
-    """Run queued imports and extensions until stopped (Ctrl-C / SIGTERM lets running jobs finish).
+    """Run queued imports, extensions and re-solves until stopped (Ctrl-C / SIGTERM lets running jobs finish).
 
     Start any number, on any machines that share the PostgreSQL database (VANTAGE_DATABASE_URL) and the
     data folder (VANTAGE_DATA_DIR, a shared file system); see README "Running on several machines".
