@@ -369,6 +369,56 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     assert unexpected_errors(watched, module_server) == []
 
 
+def test_a_resolve_that_fails_says_why_on_the_page_and_changes_nothing(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    """The page follows the re-solve's job; when the job fails (here: a stored view's corners cut short in the
+    database) the box says why, the page does not reload, and the stored results are those from before."""
+    from sqlalchemy import select
+
+    from vantage.store.models import CameraLocation, View
+
+    page = watched.page
+    stub_viewer(page, module_server)
+    label = "LOC3"
+    engine = make_engine(module_server.settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    with factory() as db, db.begin():
+        view = db.scalars(select(View).join(CameraLocation).where(
+            CameraLocation.session_id == uploaded.session_id, CameraLocation.label == label,
+            View.detected.is_(True)).order_by(View.stop_id)).first()
+        assert view is not None and view.corners_px is not None
+        view_id, stop, corners = view.id, view.stop_id, view.corners_px
+        view.corners_px = corners[:5]
+    try:
+        before = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
+        page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+        _wait_for_charts(page)
+        page.locator(f"details.location[data-location='{label}'] summary").click()
+        page.evaluate("window.__notReloaded = true")
+        worst = max((v for v in _location(module_server, uploaded.session_id, label)["views"] if v["detected"]),
+                    key=lambda v: v["rms_px"])["stop"]
+        _click_bar(page, label, worst)
+        with page.expect_response(lambda r: "/api/v1/jobs/" in r.url, timeout=60_000):
+            page.locator(f"#exclusion-{label} .confirm-yes").click()
+        status = page.locator(f"#exclusion-{label} .status")
+        page.wait_for_function(f"""() => document.querySelector('#exclusion-{label} .status').textContent
+                                   .startsWith('Could not re-solve')""", timeout=60_000)
+        text = status.inner_text()
+        assert text.startswith(f"Could not re-solve {label} (nothing was changed): "), text
+        assert text.endswith(f"view '{stop}' has 5 image points, its object points need 88"), text  # the job's
+        assert page.evaluate("window.__notReloaded") is True
+        assert page.locator(f"#exclusion-{label} progress").count() == 0
+        assert page.locator(f"#exclusion-{label} .confirm-yes").is_enabled()  # it can be tried again
+        assert _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report") == before
+    finally:
+        with factory() as db, db.begin():
+            restored = db.get(View, view_id)
+            assert restored is not None
+            restored.corners_px = corners
+        engine.dispose()
+    assert unexpected_errors(watched, module_server) == []
+
+
 def _count(page: Any) -> int:
     text = page.inner_text("#placement-count")
     m = re.match(r"(\d+) placements?\b", text)
