@@ -2,9 +2,9 @@
 
 Imports, extensions and re-solves after an exclusion go there. The server commits a job's row and its
 procrastinate task in one transaction (the task's INSERT runs on the request's own connection) and runs
-no job itself; `vantage worker` processes on any machine that
-shares the database and `VANTAGE_DATA_DIR` take the tasks. A task carries only the job id: the upload,
-the session and the kind of work are in the job row and the data folder.
+no job itself; `vantage worker` processes on any machine that shares the database and `VANTAGE_DATA_DIR`
+take the tasks. A task carries only the job id: the upload, the session and the kind of work are in the
+job row and the data folder (a re-solve has no upload: its stops are in the job's params).
 
 A worker that is lost (kill -9, a machine gone) stops sending procrastinate's heartbeat (every
 `worker_stall_s / 5` s). Every worker sweeps every `worker_stall_s / 2` s, one at a time (an advisory
