@@ -259,9 +259,14 @@ def _click_bar(page: Any, label: str, stop: str) -> None:
 
 
 def _confirm(page: Any, label: str, selector: str = ".confirm-yes") -> None:
-    """Press a button of the location's exclusion box and wait for the re-solve and the reload."""
-    with page.expect_navigation(timeout=60_000):
+    """Press a button of the location's exclusion box and wait for the re-solve and the reload: the PUT
+    answers 202 with a job, the page follows the job (GET /api/v1/jobs/…) and reloads once it is done."""
+    with page.expect_navigation(timeout=60_000), \
+            page.expect_response(lambda r: "/excluded" in r.url, timeout=60_000) as put, \
+            page.expect_response(lambda r: "/api/v1/jobs/" in r.url, timeout=60_000) as polled:
         page.locator(f"#exclusion-{label} {selector}").click()
+    assert put.value.request.method == "PUT" and put.value.status == 202
+    assert polled.value.status == 200
     _wait_for_charts(page)
 
 
@@ -361,6 +366,56 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     _confirm(page, label)
     assert excluded_line.inner_text() == "none" and _row(page, label) == row_before
     assert f"included stop {worst} again and re-solved" in page.locator(f"#exclusion-{label}").inner_text()
+    assert unexpected_errors(watched, module_server) == []
+
+
+def test_a_resolve_that_fails_says_why_on_the_page_and_changes_nothing(
+        uploaded: Uploaded, module_server: LiveServer, watched: Any) -> None:  # noqa: F811
+    """The page follows the re-solve's job; when the job fails (here: a stored view's corners cut short in the
+    database) the box says why, the page does not reload, and the stored results are those from before."""
+    from sqlalchemy import select
+
+    from vantage.store.models import CameraLocation, View
+
+    page = watched.page
+    stub_viewer(page, module_server)
+    label = "LOC3"
+    engine = make_engine(module_server.settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    with factory() as db, db.begin():
+        view = db.scalars(select(View).join(CameraLocation).where(
+            CameraLocation.session_id == uploaded.session_id, CameraLocation.label == label,
+            View.detected.is_(True)).order_by(View.stop_id)).first()
+        assert view is not None and view.corners_px is not None
+        view_id, stop, corners = view.id, view.stop_id, view.corners_px
+        view.corners_px = corners[:5]
+    try:
+        before = _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report")
+        page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+        _wait_for_charts(page)
+        page.locator(f"details.location[data-location='{label}'] summary").click()
+        page.evaluate("window.__notReloaded = true")
+        worst = max((v for v in _location(module_server, uploaded.session_id, label)["views"] if v["detected"]),
+                    key=lambda v: v["rms_px"])["stop"]
+        _click_bar(page, label, worst)
+        with page.expect_response(lambda r: "/api/v1/jobs/" in r.url, timeout=60_000):
+            page.locator(f"#exclusion-{label} .confirm-yes").click()
+        status = page.locator(f"#exclusion-{label} .status")
+        page.wait_for_function(f"""() => document.querySelector('#exclusion-{label} .status').textContent
+                                   .startsWith('Could not re-solve')""", timeout=60_000)
+        text = status.inner_text()
+        assert text.startswith(f"Could not re-solve {label} (nothing was changed): "), text
+        assert text.endswith(f"view '{stop}' has 5 image points, its object points need 88"), text  # the job's
+        assert page.evaluate("window.__notReloaded") is True
+        assert page.locator(f"#exclusion-{label} progress").count() == 0
+        assert page.locator(f"#exclusion-{label} .confirm-yes").is_enabled()  # it can be tried again
+        assert _api(module_server, f"/api/v1/sessions/{uploaded.session_id}/report") == before
+    finally:
+        with factory() as db, db.begin():
+            restored = db.get(View, view_id)
+            assert restored is not None
+            restored.corners_px = corners
+        engine.dispose()
     assert unexpected_errors(watched, module_server) == []
 
 

@@ -36,12 +36,12 @@ def test_blob_refuses_what_is_not_n_by_2(bad: object) -> None:
         points_to_blob(bad)
 
 
-def _first_view_id(factory) -> int:  # type: ignore[no-untyped-def]
+def _first_view_id(factory) -> int:
     with factory() as db:
         return db.scalars(select(View.id).order_by(View.id).limit(1)).one()
 
 
-def test_orm_round_trip_keeps_lists_nan_and_inf(migrated: Settings, db_factory) -> None:  # type: ignore[no-untyped-def]
+def test_orm_round_trip_keeps_lists_nan_and_inf(migrated: Settings, db_factory) -> None:
     make_synthetic_session(db_factory, migrated.data_dir)
     vid = _first_view_id(db_factory)
     odd = [[1.5, math.nan], [math.inf, -math.inf], [0.1 + 0.2, -0.0]]
