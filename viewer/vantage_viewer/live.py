@@ -55,15 +55,18 @@ def _best_effort(method: Callable[P, T]) -> Callable[P, T | None]:
         try:
             return method(*args, **kwargs)
         except Exception as exc:  # the import must not fail because the viewer is gone
-            if not getattr(self, "_warned", False):
+            if isinstance(self, LiveStream) and not self._warned:
                 log.warning("live Rerun stream: %s failed (%s); the import goes on without it", method.__name__, exc)
-                self._warned = True  # type: ignore[attr-defined]
+                self._warned = True
             return None
     return wrapper
 
 
 class LiveStream:
     """A recording stream connected over gRPC to a Rerun viewer (or any `rerun` listening at `url`)."""
+
+    #: Set once a call failed and was logged: later failures of the same stream stay quiet.
+    _warned: bool = False
 
     def __init__(self, url: str, *, session_id: int | None = None, name: str = "import in progress",
                  board: Board | None = None, flush_timeout_s: float = 2.0) -> None:

@@ -255,10 +255,10 @@ def detections_to_corners(
         raise InvalidInputError(f"location {label}, image {stop}: {msg}")
     if not sizes:
         raise InvalidInputError(f"location {label}: no images")
-    corners = {s: d.corners_px for s, d in detections.items() if d.found}
+    corners = {s: d.corners_px for s, d in detections.items() if d.found and d.corners_px is not None}
     failures = {s: f"{d.reason}: {d.message}" if d.message else str(d.reason)
                 for s, d in detections.items() if not d.found}
-    return corners, failures, next(iter(sizes))  # type: ignore[return-value]
+    return corners, failures, next(iter(sizes))
 
 
 def detection_notes(detections: dict[str, Detection], board: Board) -> list[str]:

@@ -364,7 +364,10 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 new_robot: RobotPoses | None = None
                 if ext.robot_csv is not None:
                     rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
-                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)  # type: ignore[arg-type]
+                    if rotation is None:
+                        raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
+                                                "its rotation convention")
+                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)
                     check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
                         s for f in ext.files.values() for s in f.images})
                     robot.update(new_robot.by_stop())
@@ -417,8 +420,9 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 if "handeye" in u:
                     handeye_svc.apply(loc, u["handeye"])
                 if loc.label in ext.bursts:
-                    put_bursts(db, store, loc, root, ext.bursts[loc.label],
-                               (loc.calibration.image_width, loc.calibration.image_height),  # type: ignore[union-attr]
+                    cal = loc.calibration
+                    assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
+                    put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height),
                                staged)
                 if u.get("study") is not None:
                     analysis.apply_averaging(loc, u["study"])

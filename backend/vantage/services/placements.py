@@ -13,7 +13,7 @@ from typing import Any
 
 from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
 from sqlalchemy.ext.compiler import compiles
-from sqlalchemy.orm import InstrumentedAttribute, QueryableAttribute, Session
+from sqlalchemy.orm import QueryableAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.errors import InvalidInputError
@@ -189,7 +189,7 @@ def _folded_like_sqlite(element: _FoldedLike, compiler: SQLCompiler, **kw: Any) 
     return f"{column} LIKE {pattern} ESCAPE '{_LIKE_ESCAPE}'"
 
 
-def _contains(column: ColumnElement[str] | InstrumentedAttribute[str], param: str) -> ColumnElement[bool]:
+def _contains(column: _Expr, param: str) -> ColumnElement[bool]:
     return _FoldedLike(column, bindparam(param))
 
 
@@ -259,7 +259,7 @@ def _terms(keys: frozenset[str]) -> _Terms:
          lambda: or_(dy >= bindparam("min_abs_dy_mm"), dy <= bindparam("min_abs_dy_neg"))),
         ("max_abs_dy_mm", t.location, lambda: dy >= bindparam("max_abs_dy_neg")),
         ("max_abs_dy_mm", t.location, lambda: dy <= bindparam("max_abs_dy_mm")),
-        ("image_filter", t.location, lambda: _contains(CameraLocation.best_filter, "image_filter")),  # type: ignore[arg-type]
+        ("image_filter", t.location, lambda: _contains(CameraLocation.best_filter, "image_filter")),
     ):
         if key in keys:
             kind.append(term())

@@ -127,7 +127,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
     if reference is None or len(located) < 2:
         out["message"] = "the predictor needs the reference and at least one other analysed location"
         return out
-    data = [pred.LocationDY(loc.label, loc.d_mm, loc.delta_y_mean_mm) for loc in located]  # type: ignore[arg-type]
+    data = [pred.LocationDY(loc.label, loc.d_mm, _measured_dy(loc)) for loc in located]
     others = sorted((loc for loc in located if not loc.is_reference), key=lambda x: abs(x.d_mm - reference.d_mm))
     partner = with_label or others[0].label
     try:
@@ -240,6 +240,13 @@ def _spot_mm(locations: list[dict[str, Any]], d0_mm: float | None) -> float | No
     return ref["d_mm"] + d0_mm
 
 
+def _measured_dy(loc: CameraLocation) -> float:
+    """ΔY mean (mm) of a location the caller kept because it has one."""
+    if loc.delta_y_mean_mm is None:
+        raise ValueError(f"location {loc.label} has no ΔY yet")
+    return loc.delta_y_mean_mm
+
+
 def _location_input(loc: CameraLocation) -> rec_core.LocationInput:
     """The recommendation's view of one stored location (σ from `camera_location.uncertainty`)."""
     u = loc.uncertainty or {}
@@ -250,7 +257,7 @@ def _location_input(loc: CameraLocation) -> rec_core.LocationInput:
     points = tuple(rec_core.AveragingPoint(t.n_frames, float(value)) for t in trials
                    if (value := t.overall_mm if tracker_criterion else t.pose_scatter_mm) is not None)
     return rec_core.LocationInput(
-        label=loc.label, d_mm=loc.d_mm, dY_mm=loc.delta_y_mean_mm,  # type: ignore[arg-type]
+        label=loc.label, d_mm=loc.d_mm, dY_mm=_measured_dy(loc),
         dY_sigma_mm=u.get("dY_mean_sigma_mm"), error_mm=loc.overall_error_mm,
         error_sigma_mm=u.get("overall_error_sigma_mm") if loc.overall_error_mm is not None else None,
         error_source="tracker" if loc.overall_error_mm is not None else None, is_reference=loc.is_reference,
@@ -270,7 +277,7 @@ def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
     """Which intrinsics mode produced the numbers, the shared model, and each location's consistency check."""
     mode = (session.analysis or {}).get("intrinsics", "per_location")
     per = {loc.label: (loc.uncertainty or {}) for loc in session.locations}
-    shared = next((_public_uncertainty(u)["shared_intrinsics"] for u in per.values()  # type: ignore[index]
+    shared = next(((_public_uncertainty(u) or {})["shared_intrinsics"] for u in per.values()
                    if u.get("shared_intrinsics")), None)
     return {
         "mode": mode, "shared": shared,

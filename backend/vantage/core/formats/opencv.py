@@ -261,9 +261,11 @@ def read_board(text: str, length_unit: str | None = None) -> Board | None:
     missing = [key for key, v in values.items() if v is None]
     if missing:
         raise InvalidInputError(f"{where}: board field(s) {', '.join(repr(k) for k in missing)} missing")
-    cols = as_int(values["board_width"], "board_width", where)
-    rows = as_int(values["board_height"], "board_height", where)
-    return Board(cols=cols, rows=rows, square_mm=float(values["square_size"]) * scale)  # type: ignore[arg-type]
+    width, height, square = values["board_width"], values["board_height"], values["square_size"]
+    assert width is not None and height is not None and square is not None  # none is missing (above)
+    cols = as_int(width, "board_width", where)
+    rows = as_int(height, "board_height", where)
+    return Board(cols=cols, rows=rows, square_mm=float(square) * scale)
 
 
 def _read_views(fs: cv2.FileStorage, where: str, mm_per: float) -> list[ViewPose]:
