@@ -12,11 +12,11 @@ from vantage.services import handeye as handeye_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.jobs import ensure_no_active_job
 from vantage.services.manifest import LABEL_RE
-from vantage.services.resolve import tracker_points
+from vantage.services.resolve import measure_location, store_measured, tracker_points
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import put_location_result, stored_model
+from vantage.store.results import stored_model
 
 model_of = stored_model
 #: Largest calibration file read (upload or `LOCx/calibration.*` of an import); real ones are kilobytes.
@@ -79,11 +79,6 @@ def add_location_from_calibration(
     session.locations.append(location)
     tracker = tracker_points(location)
     method = AnalysisOptions.of_stored(session.analysis).registration
-    registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
-    outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
-    put_location_result(location, outcome)
-    analysis.apply_registration(location, registration)
-    handeye_svc.apply(location, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
-                                                  handeye_svc.robot_of(session), tracker, outcome.std))
+    store_measured(location, measure_location(board, outcome, tracker, method, handeye_svc.robot_of(session)))
     db.flush()
     return location

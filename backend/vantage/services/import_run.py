@@ -234,11 +234,8 @@ def analyse_locations(
                                                 file_shared)
     outcomes = []
     for outcome in solved_outcomes:
-        registration = analysis.register_location(board, outcome, tracker, opts.registration) if tracker else None
-        outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
-        handeye = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome), robot or {},
-                                    tracker, outcome.std) if robot else None
-        outcomes.append((outcome, registration, handeye))
+        m = resolve.measure_location(board, outcome, tracker, opts.registration, robot or {})
+        outcomes.append((m.result, m.registration, m.handeye))
     results: dict[str, Any] = {}
     for i, (loc_in, (outcome, registration, handeye)) in enumerate(zip(locations, outcomes, strict=True)):
         f = files[loc_in.label]

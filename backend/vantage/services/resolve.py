@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import update
@@ -17,6 +18,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
+from vantage.core.registration import Method, Registration
 from vantage.core.result import LocationResult
 from vantage.errors import InvalidInputError
 from vantage.services import analysis
@@ -34,6 +36,36 @@ from vantage.store.results import put_location_result
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
     return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
+
+
+@dataclass(frozen=True)
+class Measured:
+    """A location's result against the references: its registration to the tracker (None: no tracker or
+    too few shared stops), the result with the detection error's σ, and the hand-eye result (None: no
+    robot poses)."""
+
+    result: LocationResult
+    registration: Registration | None
+    handeye: dict[str, Any] | None
+
+
+def measure_location(board: Board, result: LocationResult, tracker: dict[str, np.ndarray], method: Method,
+                     robot: dict[str, np.ndarray]) -> Measured:
+    """Register `result` to the tracker points (stop → tracker frame, mm) by `method`, add the detection
+    error's jackknife σ, and solve hand-eye against the robot poses (stop → base_from_flange, mm) — the
+    one sequence an import, an extension, an added calibration and a re-solve all run."""
+    registration = analysis.register_location(board, result, tracker, method) if tracker else None
+    result = analysis.with_error_sigma(board, result, tracker, registration)
+    handeye = handeye_svc.solve(board, result.model, handeye_svc.views_of_outcome(result), robot,
+                                tracker, result.std) if robot else None
+    return Measured(result, registration, handeye)
+
+
+def store_measured(location: CameraLocation, m: Measured) -> None:
+    """Write a measured result into `location`'s rows (calibration, views, registration, hand-eye)."""
+    put_location_result(location, m.result)
+    analysis.apply_registration(location, m.registration)
+    handeye_svc.apply(location, m.handeye)
 
 
 #: `Job.kind` of a re-solve after an exclusion (`PUT …/locations/{label}/excluded`).
@@ -191,12 +223,9 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                                                                if k in outcome.uncertainty}}
             continue
         report(0.6 + step * i, f"registering {loc.label}")
-        registration = analysis.register_location(board, outcome, tracker, method) if tracker else None
-        outcome = analysis.with_error_sigma(board, outcome, tracker, registration)
-        put_location_result(loc, outcome)
-        analysis.apply_registration(loc, registration)
-        handeye_svc.apply(loc, handeye_svc.solve(board, outcome.model, handeye_svc.views_of_outcome(outcome),
-                                                 handeye_svc.robot_of(session), tracker, outcome.std))
+        measured = measure_location(board, outcome, tracker, method, handeye_svc.robot_of(session))
+        store_measured(loc, measured)
+        outcome = measured.result
         if loc.burst_frames:
             bursts: dict[str, list[Path]] = {}
             for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
