@@ -18,9 +18,7 @@ import argparse
 import io
 import json
 import os
-import shutil
 import statistics
-import time
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
@@ -45,23 +43,9 @@ def _with_analysis(zip_path: Path, analysis: dict[str, str], dest: Path) -> Path
 
 
 def _import(root: Path, zip_path: Path, resample: int) -> tuple[float, float]:
-    from vantage.services import importer
-    from vantage.store.db import make_engine, make_session_factory
+    from bench.run import timed_import
 
-    settings = data_dir(root, "parts", 1).model_copy(update={"resample": resample})
-    engine = make_engine(settings.resolved_database_url)
-    factory = make_session_factory(engine)
-    upload = importer.new_upload_path(settings)
-    shutil.copyfile(zip_path, upload)
-    try:
-        t0, c0 = time.perf_counter(), time.process_time()
-        with factory() as db, db.begin():
-            ticket = importer.start_import(db, settings, upload)
-        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        return time.perf_counter() - t0, time.process_time() - c0
-    finally:
-        engine.dispose()
-        shutil.rmtree(settings.data_dir, ignore_errors=True)
+    return timed_import(data_dir(root, "parts", 1).model_copy(update={"resample": resample}), zip_path)
 
 
 def main(argv: list[str] | None = None) -> None:

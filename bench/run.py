@@ -24,10 +24,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
 from bench.frontend import bench_cli_startup, bench_page_weight
+
+if TYPE_CHECKING:
+    from vantage.settings import Settings
 
 BENCH_DIR = Path(__file__).resolve().parent
 RESULTS = BENCH_DIR / "results.json"
@@ -96,10 +99,16 @@ def _service_import(ctx: Context, zip_path: Path, workers: int) -> tuple[float, 
     """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into a fresh migrated data
     dir (setup untimed). CPU time counts every thread of this process, not the detection workers."""
     from bench.fixtures import data_dir
+
+    return timed_import(data_dir(ctx.root, f"import-w{workers}", workers), zip_path)
+
+
+def timed_import(settings: Settings, zip_path: Path) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into the fresh migrated
+    data dir of `settings`, which is removed afterwards (setup untimed)."""
     from vantage.services import importer
     from vantage.store.db import make_engine, make_session_factory
 
-    settings = data_dir(ctx.root, f"import-w{workers}", workers)
     engine = make_engine(settings.resolved_database_url)
     factory = make_session_factory(engine)
     upload = importer.new_upload_path(settings)
