@@ -311,7 +311,7 @@ def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and
 @pytest.mark.slow
 def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_factory) -> None:
     """An imported session of images: excluding a view re-solves the location and rewrites its error."""
-    from tests.sessions_support import wait_for_job
+    from tests.sessions_support import exclude_views, wait_for_job
 
     _, zip_path = simulated()
     response = client.post("/api/v1/sessions/import",
@@ -328,9 +328,9 @@ def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_
     cut = {"board": board, "max_error_mm": before}
     n_before = client.get(url, params={**cut, "limit": 1}).json()["total"]
     stops = [v["stop"] for v in loc["views"] if v["detected"]]
-    put = client.put(f"/api/v1/sessions/{sid}/locations/{loc['label']}/excluded", json={"stops": stops[:1]})
-    assert put.status_code == 200, put.text
-    after = client.get(f"/api/v1/sessions/{sid}/report").json()["locations"][1]["overall_error_mm"]
+    job, resolved = exclude_views(client, sid, loc["label"], stops[:1])
+    assert job["status"] == "done", job
+    after = resolved["overall_error_mm"]
     assert after != before
     _check_copies_and_counts(client, db_factory)
     rows = client.get(url, params={"board": board, "limit": 1000}).json()["rows"]

@@ -24,9 +24,12 @@ def test_the_report_route_answers_the_typed_report(client) -> None:
     assert {"delta_y_mean_mm", "delta_y_sum_mm", "overall_error_mm", "views", "calibration"} <= set(location)
     assert not {"dY_mean_mm", "dY_sum_mm", "error_mm"} & set(location)  # one name per quantity
     assert schemas["ReportView"]["properties"]["tvec_mm"]["description"] == "cam_from_board translation, mm"
-    excluded = openapi["paths"]["/api/v1/sessions/{session_id}/locations/{label}/excluded"]["put"]
-    assert excluded["responses"]["200"]["content"]["application/json"]["schema"] == {
+    added = openapi["paths"]["/api/v1/sessions/{session_id}/locations"]["post"]
+    assert added["responses"]["201"]["content"]["application/json"]["schema"] == {
         "$ref": "#/components/schemas/ReportLocation"}
+    excluded = openapi["paths"]["/api/v1/sessions/{session_id}/locations/{label}/excluded"]["put"]
+    assert excluded["responses"]["202"]["content"]["application/json"]["schema"] == {
+        "$ref": "#/components/schemas/ResolveAccepted"}  # a queued re-solve; the report has its result
 
 
 def test_a_stored_report_validates_against_the_schema(client, db_factory, migrated) -> None:
