@@ -15,8 +15,9 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -263,6 +264,24 @@ def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Setting
     assert not upload.exists()
 
 
+def _in_test_worker(settings: Settings, factory: sessionmaker[Session],
+                    name: str) -> tuple[Any, Callable[[], None]]:
+    """A worker named `name` run inside the test: (its runtime, drain), each call of drain runs every task
+    queued by then, then returns."""
+    from vantage.services import queue
+
+    runtime = queue.WorkerRuntime(settings, factory, name)
+    app = queue.make_app(settings)
+
+    def drain() -> None:
+        async def run() -> None:
+            async with app.open_async():
+                await app.run_worker_async(queues=[queue.QUEUE_NAME], wait=False, install_signal_handlers=False,
+                                           additional_context={"vantage": runtime})
+        asyncio.run(run())
+    return runtime, drain
+
+
 def _zip(files: dict[str, bytes]) -> bytes:
     import io
     import zipfile
@@ -281,7 +300,6 @@ def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settin
     import json
 
     from vantage.api.app import create_app
-    from vantage.services import queue
 
     folder, _ = simulated(locations=3, stops=4)
     files = {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
@@ -291,15 +309,7 @@ def test_an_import_and_an_extension_run_on_a_procrastinate_worker(queued: Settin
     ext = {k: v for k, v in files.items() if k.startswith("LOC3/")}
     ext["session.json"] = json.dumps({"format": "vantage-session/1", "locations": manifest["locations"][2:]}).encode()
     ext["tracker.csv"] = files["tracker.csv"]
-    runtime = queue.WorkerRuntime(queued, factory, "in-test:1")
-    app = queue.make_app(queued)
-
-    def drain() -> None:
-        async def run() -> None:
-            async with app.open_async():
-                await app.run_worker_async(queues=[queue.QUEUE_NAME], wait=False, install_signal_handlers=False,
-                                           additional_context={"vantage": runtime})
-        asyncio.run(run())
+    _, drain = _in_test_worker(queued, factory, "in-test:1")
 
     with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
         r = client.post("/api/v1/sessions/import", files={"archive": ("a.zip", _zip(first), "application/zip")})
@@ -331,18 +341,9 @@ def test_a_resolve_after_an_exclusion_runs_on_a_worker_and_a_failed_one_changes_
     it and commits; a re-solve that fails on the worker (a burst frame lost from the data folder) leaves
     the stored results as they were, and a session whose re-solve is still queued can be deleted."""
     from vantage.api.app import create_app
-    from vantage.services import queue
 
     _, zip_path = simulated(locations=2, stops=5, burst=4)
-    runtime = queue.WorkerRuntime(queued, factory, "in-test:2")
-    app = queue.make_app(queued)
-
-    def drain() -> None:
-        async def run() -> None:
-            async with app.open_async():
-                await app.run_worker_async(queues=[queue.QUEUE_NAME], wait=False, install_signal_handlers=False,
-                                           additional_context={"vantage": runtime})
-        asyncio.run(run())
+    runtime, drain = _in_test_worker(queued, factory, "in-test:2")
 
     with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
         r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
