@@ -18,21 +18,24 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
    Labels then follow the image; the decision flips only where board x is perpendicular to +u (non-square)
    or at 45° from it (square); `order_margin` says how far a view is from that flip.
 
-**Bounded failure.** Classic `findChessboardCorners` with adaptive thresholds takes seconds to *fail* on a
-board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a plain-threshold
-search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs the classic
-detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px (milliseconds,
-robust to noise), then — for larger images, where that copy can shrink the squares below what the detector
-resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and never
-the adaptive classic search. Where both fail, a *probe* (SB with LARGER on the ≤ 800 px copy, ≈ 30–100 ms,
-then where that shows no cut board on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds the largest grid of any size: a
-part of the board cut by the image border ends the search (SB with EXHAUSTIVE would take seconds to fail
-there); otherwise `findChessboardCornersSB` runs at full resolution with NORMALIZE | EXHAUSTIVE, then with
-ACCURACY added (blurred boards; skipped when the probe saw a board larger than declared). Neither flag set
-finds a superset of the other's boards on real views. A failing view's message names the passes tried and what
-the probe saw. Corners are then refined with `cornerSubPix` on the full-resolution, unblurred image (float32
-if averaged), with a window sized from the square size in pixels, and every point must be an X-junction of the
-image.
+**Bounded failure, never a false rejection.** Classic `findChessboardCorners` with adaptive thresholds takes
+seconds to *fail* on a board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a
+plain-threshold search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs
+the classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
+(milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below what the
+detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and
+never the adaptive classic search. Where both fail, a *probe* (SB with LARGER on the ≤ 800 px copy, ≈ 30–100 ms,
+then on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds the largest grid of any size. The probe only speeds the search
+up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography with one
+radial term, so that it bends like the lens; `frame_cut`), grown by every further row of corners the image
+shows, puts a declared corner outside the image or within a few px of its border however the part sits in the
+board. Otherwise every pass runs: `findChessboardCornersSB` at full resolution with flags 0 (the fastest where
+it succeeds), with NORMALIZE | EXHAUSTIVE, then with ACCURACY added (blurred boards; skipped when the probe saw
+a board larger than declared); no flag set finds a superset of the others' boards on real views. The "sb"
+detector runs SB with flags 0 first, then the probes, the other SB passes and the classic passes last. A
+failing view's message names the passes tried and what the probe saw. Corners are then refined with
+`cornerSubPix` on the full-resolution, unblurred image (float32 if averaged), with a window sized from the
+square size in pixels, and every point must be an X-junction of the image.
 
 **Board size.** `grid_extension` looks for further rows and columns of corners past the detected grid's
 edges; `board_size_hint` turns them (and the probe's sizes where the board was not found) into a warning
@@ -54,9 +57,9 @@ if TYPE_CHECKING:
     from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
 from vantage.core.board import Board
+from vantage.core.frame_cut import cut_edges
 from vantage.core.junctions import CLEAN_PROBE_SHARE, grid_extension
 from vantage.core.junctions import clean_grid as _clean_grid
-from vantage.core.junctions import extension as _extension
 from vantage.core.junctions import sample as _sample
 from vantage.core.junctions import square_px as _square_px
 from vantage.errors import InvalidInputError
@@ -194,7 +197,7 @@ def _classic_pass(small: MatLike, board: Board, levels: int) -> NDArray[np.float
 #: whole boards that NORMALIZE alone misses after seconds of trying). Not LARGER for detection: on boards
 #: whose outer squares are cut by the paper edge it counts their outer corners as a further row.
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
-#: Flags of the last pass, run only where the probe saw no grid cut by the image border: ACCURACY
+#: Flags of the last SB pass: ACCURACY
 #: (super-resolution, ≈ 3× the time) finds blurred boards the first pass does not.
 SB_ACCURACY_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 #: The probe looks for the largest grid of at least this many inner corners (cols, rows), on the small copy.
@@ -205,6 +208,8 @@ PROBE_PATTERN = (4, 4)
 #: with the ≤ 1600 px probe alone); the full-resolution checks keep them from rejecting whole boards (none
 #: of the 190 boards found in 286 views was lost, 19 of them found by SB past both probes).
 QUICK_PROBE_PATTERNS = ((3, 3), (4, 4))
+#: The last probe's smallest grid, on the ≤ 1600 px copy, where the others saw a part but no cut.
+RETRY_PROBE_PATTERN = (5, 5)
 
 
 @dataclass(frozen=True)
@@ -242,18 +247,6 @@ def _fit(grid: NDArray[np.float64], board: Board) -> tuple[NDArray[np.float64] |
     return block, (int(g.shape[1] - board.cols), int(g.shape[0] - board.rows))
 
 
-def _border_cut(grid: NDArray[np.float64], shape: tuple[int, int], squares: float = 1.25) -> tuple[str, ...]:
-    """Image edges ("left", "right", "top", "bottom") within `squares` squares of a (rows, cols, 2) px grid
-    (1.25: the next corner past the last visible one would be inside the image)."""
-    h, w = shape
-    sq = _square_px(grid)
-    pts = grid.reshape(-1, 2)
-    m = squares * sq
-    edges = (("left", pts[:, 0].min() < m), ("right", pts[:, 0].max() > w - 1 - m),
-             ("top", pts[:, 1].min() < m), ("bottom", pts[:, 1].max() > h - 1 - m))
-    return tuple(name for name, near in edges if near)
-
-
 def _larger_or_equal(seen: tuple[int, int], board: Board) -> bool:
     """Whether a grid of `seen` (cols, rows) corners holds the board's cols×rows either way."""
     c, r = seen
@@ -273,37 +266,47 @@ def _probe(img8: NDArray[np.uint8], board: Board, max_side: int,
     """SB with LARGER for the largest grid of any size on the ≤ `max_side` copy: (its (cols, rows) or None,
     the image edges that cut the board, or () when nothing shows the board is cut).
 
-    Cut only if the part seen is made of real corners (checked on the full-resolution image), ends at the
-    image border, and is still smaller than the board when grown by the rows and columns that continue it
-    inside the image: on noisy or blurred views the probe may stop early or string non-corners, which must
-    not stop SB."""
+    The probe only speeds the search up: a cut is declared only where the part seen is made of real corners
+    (refined and checked on the full-resolution image) and the grid fitted to it, with lens curvature and
+    grown by every row of corners that continues it, puts a declared corner outside the image or within
+    `frame_cut.BORDER_PX` of its border however the part sits in the board (`frame_cut.cut_edges`)."""
     small, levels = _halved(img8, max_side)
     probe = _sb(small, pattern, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER)
     if probe is None:
         return None, ()
     probe = (probe + 0.5) * 2**levels - 0.5
     seen = (int(probe.shape[1]), int(probe.shape[0]))
-    if not _larger_or_equal(seen, board) and _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
-        dc, dr = _extension(probe, img8)
-        if not _larger_or_equal((seen[0] + dc, seen[1] + dr), board):
-            return seen, _border_cut(probe, img8.shape, 1.25 + max(dc, dr))
-    return seen, ()
+    if _larger_or_equal(seen, board) or not _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
+        return seen, ()
+    hw = subpix_half_window(_square_px(probe))
+    c32 = np.ascontiguousarray(probe.reshape(-1, 1, 2), dtype=np.float32)
+    refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), _SUBPIX_CRITERIA).reshape(probe.shape)
+    return seen, cut_edges(refined.astype(np.float64), img8, board.pattern_size)
 
 
-def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
-    """The detector chain (module docstring); the first pass that finds the declared grid wins."""
-    tried: list[str] = []
-    if detector == "classic":
-        corners = _classic(img8, board)
-        tried.append(f"classic (plain threshold, ≤ {CLASSIC_MAX_SIDE} px"
-                     + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if max(img8.shape) > CLASSIC_MAX_SIDE else ")"))
-        if corners is not None:
-            return _Raw(corners, "classic", tried=tuple(tried))
-    # The probe, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), where it finds most
-    # cut boards, then on the ≤ 1600 px copy (≈ 0.1–0.3 s), which finds the grids of partial views the small
-    # copy misses: the largest grid of any size says whether the board is cut by the image border — then
-    # no pass can find it, and SB with EXHAUSTIVE would take seconds to fail (4.7 s on a 1280×960 view) —
-    # and what is there at all. A view is rejected only on a cut the full-resolution checks confirm.
+def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tuple[int, int] | None,
+               plain: bool = True) -> NDArray[np.float64] | None:
+    """SB at full resolution: flags 0 (fastest where it succeeds: 1.4 s on a 1920×1200 view where
+    NORMALIZE | EXHAUSTIVE failed after 5.8 s), then NORMALIZE | EXHAUSTIVE, then with ACCURACY (skipped
+    where the probe saw a board larger than declared); (n, 2) px or None. Each pass finds boards the others miss."""
+    exact = (board.pattern_size, board.pattern_size[::-1])
+    passes = ([(0, "SB (plain)")] if plain else []) + [(SB_FLAGS, "SB (exhaustive)"),
+                                                        (SB_ACCURACY_FLAGS, "SB (exhaustive, accuracy)")]
+    for flags, label in passes:
+        if flags == SB_ACCURACY_FLAGS and seen is not None and _larger_or_equal(seen, board) and seen not in exact:
+            return None  # a larger board: ACCURACY would not find this one
+        grid = _sb(img8, board.pattern_size, flags)
+        tried.append(label)
+        if grid is not None:
+            corners, _ = _fit(grid, board)
+            if corners is not None:
+                return corners
+    return None
+
+
+def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+    """The probes, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px
+    one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ())."""
     seen: tuple[int, int] | None = None
     cut: tuple[str, ...] = ()
     probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN)]
@@ -314,22 +317,49 @@ def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _R
         if (label := f"a probe for a grid of any size (SB, ≤ {max_side} px)") not in tried:
             tried.append(label)
         if cut:
-            return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
-    grid = _sb(img8, board.pattern_size, SB_FLAGS)
-    tried.append("SB (exhaustive)")
-    if grid is not None:
-        corners, _ = _fit(grid, board)
+            return seen, cut
+    if seen is not None and not _larger_or_equal(seen, board):
+        # a part no fit describes (SB with LARGER strings a row that is not one): once more from a larger start
+        seen_again, cut = _probe(img8, board, CLASSIC_SECOND_MAX_SIDE, RETRY_PROBE_PATTERN)
+        seen = seen_again or seen
+    return seen, cut
+
+
+def _classic_label(img8: NDArray[np.uint8]) -> str:
+    return (f"classic (plain threshold, ≤ {CLASSIC_MAX_SIDE} px"
+            + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if max(img8.shape) > CLASSIC_MAX_SIDE else ")"))
+
+
+def _raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
+    """The detector chain (module docstring); the first pass that finds the declared grid wins.
+
+    "classic": the classic passes, the probes (a board they show cut ends the search), SB flags 0,
+    NORMALIZE | EXHAUSTIVE, with ACCURACY. "sb": SB flags 0, the probes, the other SB passes, the classic
+    passes. Both try every detector before giving up on a board the probes do not show cut.
+    """
+    tried: list[str] = []
+    if detector == "classic":
+        corners = _classic(img8, board)
+        tried.append(_classic_label(img8))
+        if corners is not None:
+            return _Raw(corners, "classic", tried=tuple(tried))
+    else:
+        grid = _sb(img8, board.pattern_size, 0)
+        tried.append("SB (plain)")
+        corners = _fit(grid, board)[0] if grid is not None else None
         if corners is not None:
             return _Raw(corners, "sb", tried=tuple(tried))
-    exact = (board.pattern_size, board.pattern_size[::-1])
-    if seen is not None and _larger_or_equal(seen, board) and seen not in exact:
-        return _Raw(None, None, seen=seen, tried=tuple(tried))  # a larger board: ACCURACY would not find this one
-    grid = _sb(img8, board.pattern_size, SB_ACCURACY_FLAGS)
-    tried.append("SB (exhaustive, accuracy)")
-    if grid is not None:
-        corners, _ = _fit(grid, board)
+    seen, cut = _probes(img8, board, tried)
+    if cut:
+        return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
+    corners = _sb_passes(img8, board, tried, seen, plain=detector == "classic")
+    if corners is not None:
+        return _Raw(corners, "sb", tried=tuple(tried))
+    if detector == "sb":
+        corners = _classic(img8, board)
+        tried.append(_classic_label(img8))
         if corners is not None:
-            return _Raw(corners, "sb", tried=tuple(tried))
+            return _Raw(corners, "classic", tried=tuple(tried))
     return _Raw(None, None, seen=seen, tried=tuple(tried))
 
 
@@ -485,11 +515,10 @@ def detect_corners(image: NDArray[np.generic], board: Board, *, name: str = "ima
 
     `image` uint8, or float32 on 0…255 (an averaged burst: detection runs on the rounded uint8 copy,
     cornerSubPix on the float32). `detector` "classic" (plain-threshold classic on a ≤ 800 px copy, then on a
-    blurred ≤ 1600 px one, then SB)
-    or "sb" (SB only). `half_window` (px) overrides the cornerSubPix half-window sized from the square
-    (`subpix_half_window`); 11 reproduces OpenCV's sample calibration.cpp. Returns a Detection; a
-    missing board is data (`reason`), not an exception. Raises
-    InvalidInputError only for an array that is not an image (wrong shape, NaN).
+    blurred ≤ 1600 px one, then the SB passes) or "sb" (the SB passes first, the classic ones last).
+    `half_window` (px) overrides the cornerSubPix half-window sized from the square (`subpix_half_window`);
+    11 reproduces OpenCV's sample calibration.cpp. Returns a Detection; a missing board is data (`reason`), not
+    an exception. Raises InvalidInputError only for an array that is not an image (wrong shape, NaN).
     """
     if detector not in DETECTORS:
         raise InvalidInputError(f"detector must be one of {DETECTORS}, got {detector!r}")

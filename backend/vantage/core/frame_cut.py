@@ -1,0 +1,263 @@
+"""Whether a chessboard is cut by the image border, from the part of it a probe found: a fitted grid, never a
+rule of thumb in squares.
+
+Pixel coordinates are OpenCV's (the centre of the top-left pixel is (0, 0)); a grid is a (rows, cols, 2) px
+array, its index (j, i) the grid point (i, j) (i along a row, j down the columns). Images are (h, w) grey,
+uint8 or float32 on 0…255.
+
+The part is fitted by a plane homography followed by one radial distortion term about the image centre
+(`GridModel`): the extrapolation then bends the way the lens bends the rows (barrel distortion pulls the
+outer rows inwards, which a homography alone would push out of the image). The part is grown row by row
+while the next row predicted by the fit is made of X-junctions; a side ends where the next row, well inside
+the image, is clearly not made of corners. A view is cut only when every way of placing the grown part in
+the declared board that those ends allow puts a declared corner outside the image or within
+`BORDER_PX` of its border.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from vantage.core.junctions import junctions, square_px
+
+#: A declared corner closer than this to the image border, px, counts as out of frame (the detectors and
+#: cornerSubPix need a few pixels round a corner).
+BORDER_PX = 3.0
+#: A predicted row is made of corners when this share of its points are X-junctions of the grid's parity
+#: with at least JUNCTION_CONTRAST of the part's median contrast, and clearly ends when at most END_SHARE are.
+JUNCTION_CONTRAST = 0.35
+CORNER_SHARE = 0.75
+END_SHARE = 0.25
+
+#: The part is a grid when FIT_SHARE of its points lie within FIT_TOLERANCE squares of the fit.
+FIT_TOLERANCE = 0.1
+FIT_SHARE = 0.9
+
+RowState = Literal["corners", "end", "outside", "unclear"]
+SIDES = ("left", "right", "top", "bottom")
+
+
+@dataclass(frozen=True)
+class GridModel:
+    """px = centre + (q − centre)·(1 + k·|q − centre|²/scale²), q = H·(i, j, 1): grid indices (i, j) to px.
+
+    `h` (9,) the homography row-major (grid index → undistorted px), `k` the radial term (negative: barrel),
+    `centre` (2,) px, `scale` px (half the image diagonal, so that k is dimensionless).
+    """
+
+    h: NDArray[np.float64]
+    k: float
+    centre: NDArray[np.float64]
+    scale: float
+
+    def __call__(self, ij: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(n, 2) px of grid points `ij` (n, 2); NaN where the radial term folds back (far past the image)."""
+        return _project(np.append(self.h[:8], self.k), ij, self.centre, self.scale)
+
+
+def _project(p: NDArray[np.float64], ij: NDArray[np.float64], centre: NDArray[np.float64],
+             scale: float) -> NDArray[np.float64]:
+    H = np.append(p[:8], 1.0).reshape(3, 3)
+    q = np.column_stack([ij, np.ones(len(ij))]) @ H.T
+    q = q[:, :2] / q[:, 2:3]
+    d = q - centre
+    r2 = np.sum(d * d, axis=1) / scale**2
+    out = centre + d * (1.0 + p[8] * r2)[:, None]
+    out[1.0 + 3.0 * p[8] * r2 <= 0] = np.nan  # past the fold the model says nothing
+    return np.asarray(out, dtype=np.float64)
+
+
+def fit_grid(grid: NDArray[np.float64], image_size: tuple[int, int]) -> GridModel:
+    """Least-squares `GridModel` of a (rows, cols, 2) px grid (≥ 3×3) in an image of `image_size` (w, h) px."""
+    rows, cols = grid.shape[:2]
+    jj, ii = np.mgrid[0:rows, 0:cols]
+    ij = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    uv = grid.reshape(-1, 2)
+    w, h = image_size
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    scale = 0.5 * float(np.hypot(w, h))
+    H0, _ = cv2.findHomography(ij, uv, 0)
+    if H0 is None or abs(H0[2, 2]) < 1e-12:
+        raise ValueError("degenerate grid")
+    x0 = np.append((H0 / H0[2, 2]).ravel()[:8], 0.0)
+
+    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.nan_to_num(_project(p, ij, centre, scale) - uv, nan=1e3).ravel()
+
+    # robust: the probe's grid may hold a point a fraction of a square off (seen on renders)
+    fit = least_squares(residual, x0, x_scale="jac", loss="soft_l1", f_scale=0.5)
+    p = fit.x if fit.success else x0
+    return GridModel(np.append(p[:8], 1.0), float(p[8]), centre, scale)
+
+
+def _fitted_part(part: NDArray[np.float64], image_size: tuple[int, int]
+                 ) -> tuple[NDArray[np.float64], GridModel] | None:
+    """(the largest block of a (rows, cols, 2) px part the fit describes, its GridModel), or None.
+
+    SB with LARGER sometimes strings one edge row that is not a row of the board; the edge row or column
+    furthest from the fit is dropped until FIT_SHARE of the points lie within FIT_TOLERANCE squares of it.
+    """
+    while part.shape[0] >= 3 and part.shape[1] >= 3:
+        try:
+            model = fit_grid(part, image_size)
+        except ValueError:
+            return None
+        rows, cols = part.shape[:2]
+        jj, ii = np.mgrid[0:rows, 0:cols]
+        ij = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+        off = np.linalg.norm(np.nan_to_num(model(ij) - part.reshape(-1, 2), nan=1e6), axis=1).reshape(rows, cols)
+        if np.mean(off <= FIT_TOLERANCE * square_px(part)) >= FIT_SHARE:
+            return part, model
+        edges = {"top": off[0].mean(), "bottom": off[-1].mean(), "left": off[:, 0].mean(), "right": off[:, -1].mean()}
+        worst = max(edges, key=lambda k: edges[k])
+        part = {"top": part[1:], "bottom": part[:-1], "left": part[:, 1:], "right": part[:, :-1]}[worst]
+    return None
+
+
+def _side_points(side: str, n: int, lo: tuple[int, int], hi: tuple[int, int]) -> NDArray[np.float64]:
+    """Grid indices (m, 2) of the n-th row past `side` of the grid spanning i ∈ [lo0, hi0], j ∈ [lo1, hi1]."""
+    (i0, j0), (i1, j1) = lo, hi
+    if side in ("left", "right"):
+        along = np.arange(j0, j1 + 1, dtype=np.float64)
+        fixed = float(i0 - n if side == "left" else i1 + n)
+        return np.column_stack([np.full(along.size, fixed), along])
+    along = np.arange(i0, i1 + 1, dtype=np.float64)
+    fixed = float(j0 - n if side == "top" else j1 + n)
+    return np.column_stack([along, np.full(along.size, fixed)])
+
+
+class _Judge:
+    """X-junction tests of grid points predicted by a fitted model, against the part's own corners."""
+
+    _OFFS = np.array([(1, 1), (1, -1), (-1, -1), (-1, 1)], dtype=np.float64) * 0.3
+
+    def __init__(self, model: GridModel, blurred: NDArray[np.float32], part_ij: NDArray[np.float64]) -> None:
+        self.model, self.img = model, blurred
+        h, w = blurred.shape
+        self.size = (w, h)
+        strength, sign = self._junctions(part_ij)
+        self.ref = float(np.median(strength))
+        self.sigma = float(np.sign(np.median(sign * self._parity(part_ij))))
+
+    @staticmethod
+    def _parity(ij: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.where(np.rint(ij.sum(axis=1)).astype(int) % 2 == 0, 1.0, -1.0)
+
+    def _junctions(self, ij: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        quads = np.array([self.model(ij + o) for o in self._OFFS])
+        return junctions(self.img, np.nan_to_num(quads, nan=-1e6))
+
+    def inside(self, ij: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(m,) whether the predicted points lie inside the image, at least BORDER_PX from its border."""
+        uv = self.model(ij)
+        w, h = self.size
+        with np.errstate(invalid="ignore"):
+            return np.asarray((uv[:, 0] >= BORDER_PX) & (uv[:, 0] <= w - 1 - BORDER_PX)
+                    & (uv[:, 1] >= BORDER_PX) & (uv[:, 1] <= h - 1 - BORDER_PX), dtype=bool)
+
+    def corner_share(self, ij: NDArray[np.float64], parity: bool = False) -> float:
+        """Share of the points `ij` (m, 2) that are X-junctions (of the part's parity, if `parity`)."""
+        strength, sign = self._junctions(ij)
+        strong = strength >= JUNCTION_CONTRAST * self.ref
+        if parity:
+            strong &= sign * self._parity(ij) == self.sigma
+        return float(np.mean(strong))
+
+    def state(self, ij: NDArray[np.float64]) -> RowState:
+        """"outside" (a point past the border), "corners", "end" (clearly no corners there) or "unclear"."""
+        if not self.inside(ij).all():
+            return "outside"
+        if self.ref <= 0 or self.sigma == 0:
+            return "unclear"
+        share = self.corner_share(ij, parity=True)
+        return "corners" if share >= CORNER_SHARE else "end" if share <= END_SHARE else "unclear"
+
+
+def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tuple[int, int],
+              _dense: bool = True) -> tuple[str, ...]:
+    """The image edges that cut the board, from a (rows, cols, 2) px part of it, or () when it is not shown cut.
+
+    `pattern` (cols, rows) inner corners of the declared board; `image` (h, w) grey. () whenever some placement
+    of the part in the board that the image allows keeps every declared corner ≥ BORDER_PX inside the image —
+    then only a detector can tell — and when the part does not fit the board at all (another board).
+    """
+    if part.shape[0] < 3 or part.shape[1] < 3:
+        return ()
+    img = np.asarray(image, dtype=np.float32)
+    h, w = img.shape
+    fitted = _fitted_part(part, (w, h))
+    if fitted is None:
+        return ()  # not a grid the fit describes: the probe strung points that are not this board's rows
+    part, model = fitted
+    rows, cols = part.shape[:2]
+    jj, ii = np.mgrid[0:rows, 0:cols]
+    part_ij = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    blurred = np.asarray(cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * square_px(part))), dtype=np.float32)
+    judge = _Judge(model, blurred, part_ij)
+    if judge.ref <= 0:
+        return ()
+    halves = [judge.corner_share(part_ij[part_ij[:, 0] < cols - 1] + (0.5, 0.0)),
+              judge.corner_share(part_ij[part_ij[:, 1] < rows - 1] + (0.0, 0.5))]
+    if any(END_SHARE < share < CORNER_SHARE for share in halves):
+        return ()  # unclear whether the part holds every corner or every other one
+    if any(share >= CORNER_SHARE for share in halves):
+        # the points half-way between the part's are corners too: SB strung every other row (or column);
+        # the fit, evaluated at the half steps, gives the full lattice
+        if not _dense:
+            return ()
+        ii2 = np.arange(0, cols - 0.5, 0.5) if halves[0] >= CORNER_SHARE else np.arange(cols, dtype=np.float64)
+        jj2 = np.arange(0, rows - 0.5, 0.5) if halves[1] >= CORNER_SHARE else np.arange(rows, dtype=np.float64)
+        gi, gj = np.meshgrid(ii2, jj2)
+        dense = model(np.column_stack([gi.ravel(), gj.ravel()])).reshape(len(jj2), len(ii2), 2)
+        return cut_edges(dense, image, pattern, _dense=False)
+    lo, hi = [0, 0], [cols - 1, rows - 1]
+    most = max(pattern)
+    grew = True
+    while grew:  # grow the part by every row the fit predicts onto real corners
+        grew = False
+        for side in SIDES:
+            if hi[0] - lo[0] + 1 > most or hi[1] - lo[1] + 1 > most:
+                return ()  # larger than the board either way: not this board's part
+            if judge.state(_side_points(side, 1, (lo[0], lo[1]), (hi[0], hi[1]))) == "corners":
+                axis, step = (0, -1) if side == "left" else (0, 1) if side == "right" else \
+                    (1, -1) if side == "top" else (1, 1)
+                (lo if step < 0 else hi)[axis] += step
+                grew = True
+    c_seen, r_seen = hi[0] - lo[0] + 1, hi[1] - lo[1] + 1
+    ends = {s: judge.state(_side_points(s, 1, (lo[0], lo[1]), (hi[0], hi[1]))) == "end" for s in SIDES}
+    cut: set[str] = set()
+    placements = 0
+    for cols_b, rows_b in {pattern, pattern[::-1]}:
+        need_c, need_r = cols_b - c_seen, rows_b - r_seen
+        if need_c < 0 or need_r < 0:
+            continue
+        for a_left in range(need_c + 1):
+            for a_top in range(need_r + 1):
+                extra = {"left": a_left, "right": need_c - a_left, "top": a_top, "bottom": need_r - a_top}
+                if any(extra[s] and ends[s] for s in SIDES):
+                    continue  # the board visibly ends there
+                placements += 1
+                i = np.arange(lo[0] - a_left, hi[0] + extra["right"] + 1)
+                j = np.arange(lo[1] - a_top, hi[1] + extra["bottom"] + 1)
+                gi, gj = np.meshgrid(i, j)
+                full = np.column_stack([gi.ravel(), gj.ravel()]).astype(np.float64)
+                out = ~judge.inside(full)
+                if not out.any():
+                    return ()  # this placement fits in the image: a detector must decide
+                uv = model(full[out])
+                with np.errstate(invalid="ignore"):
+                    cut.update(name for name, hit in (
+                        ("left", np.any(uv[:, 0] < BORDER_PX)), ("right", np.any(uv[:, 0] > w - 1 - BORDER_PX)),
+                        ("top", np.any(uv[:, 1] < BORDER_PX)), ("bottom", np.any(uv[:, 1] > h - 1 - BORDER_PX)),
+                    ) if hit)
+                if np.isnan(uv).any():
+                    cut.update(s for s in SIDES if extra[s])
+    if not placements:
+        return ()
+    return tuple(s for s in SIDES if s in cut)
