@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 from vantage.core.board import Board
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, CameraModel, DistortionModel, ViewPose
 from vantage.core.detection import Detection
+from vantage.core.observations import pose_support_problem
 from vantage.errors import CalibrationError, InvalidInputError
 
 #: Names of OpenCV's stdDeviationsIntrinsics entries, in its order.
@@ -158,10 +159,10 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
             raise InvalidInputError(f"view {v.name!r}: object points must be (n, 3) mm, got shape {obj.shape}")
         if len(img) != len(obj):
             raise InvalidInputError(f"view {v.name!r} has {len(img)} image points, its object points need {len(obj)}")
-        if len(img) < 4:
-            raise InvalidInputError(f"view {v.name!r} has {len(img)} points, a view needs at least 4")
         if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):
             raise InvalidInputError(f"view {v.name!r}: correspondences contain NaN or inf")
+        if (problem := pose_support_problem(obj)) is not None:
+            raise InvalidInputError(f"view {v.name!r} refused: {problem}")
         if v.name in names:
             raise InvalidInputError(f"view name {v.name!r} appears twice; names must be unique")
         names.add(v.name)
