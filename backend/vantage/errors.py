@@ -72,3 +72,14 @@ class DegenerateGeometryError(VantageError, ValueError):
 
 class CalibrationError(VantageError):
     """OpenCV could not calibrate from the given views (too few, all rejected, diverged)."""
+
+
+class UnavailableError(VantageError):
+    """The request is fine but the server cannot do it now: the disk is full, the database is locked, the data
+    folder is read-only, or a bounded piece of work ran out of time. `insufficient_storage` marks a full disk
+    (HTTP 507, else 503); `retry_after_s` is the hint of when to try again, seconds."""
+
+    def __init__(self, message: str, *, retry_after_s: int = 30, insufficient_storage: bool = False) -> None:
+        super().__init__(message)
+        self.retry_after_s = int(retry_after_s)
+        self.insufficient_storage = insufficient_storage

@@ -39,6 +39,19 @@ class Settings(BaseSettings):
         description="Shared secret for the API (Authorization: Bearer) and the login page; required to serve on "
                     "a non-loopback address. Unset or empty: no login.",
     )
+    allowed_hosts: str = Field(
+        default="",
+        description="Comma-separated extra Host names (name or name:port) a server without a token answers to, "
+                    "e.g. behind a reverse proxy; it always answers to 127.0.0.1, localhost and [::1] on its port.",
+    )
+    plan_max_candidates: int = Field(default=2000, ge=1, le=100_000, description="Most candidates of one plan.")
+    plan_max_work: float = Field(
+        default=2e10, gt=0, description="Most estimated floating-point operations of one plan "
+                                        "(candidates × stops³ and × stops × corners; README \"Plan\").")
+    plan_max_memory_mb: float = Field(default=512, gt=0, description="Most array memory of one plan in flight, MiB.")
+    plan_timeout_s: float = Field(default=120, gt=0, description="A plan over HTTP stops after this many seconds.")
+    plan_concurrency: int = Field(default=2, ge=1, le=64,
+                                  description="Plans computed at once over HTTP; the others wait for a turn.")
     rerun_url: str | None = Field(
         default=None, description="If set, imports stream poses live to this Rerun viewer (rerun+http://…/proxy).",
     )

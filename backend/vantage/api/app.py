@@ -7,6 +7,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
+import anyio
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
@@ -44,6 +45,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.settings = settings
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
+        app.state.plan_limiter = anyio.CapacityLimiter(settings.plan_concurrency)
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
         filters.install(app.state.templates)
         recover(app.state.session_factory, settings)

@@ -8,9 +8,9 @@ from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import DataError
+from sqlalchemy.exc import DataError, OperationalError, StatementError
 
-from vantage.api.finite_json import finite
+from vantage.api.finite_json import FiniteJSONResponse, finite
 from vantage.api.upload import PayloadTooLargeError
 from vantage.errors import (
     MAX_QUOTED_CHARS,
@@ -19,9 +19,11 @@ from vantage.errors import (
     DegenerateGeometryError,
     InvalidInputError,
     NotFoundError,
+    UnavailableError,
     VantageError,
     quoted,
 )
+from vantage.services.faults import fault_of
 
 _STATUS: list[tuple[type[VantageError], int]] = [
     (PayloadTooLargeError, 413),
@@ -35,7 +37,14 @@ _STATUS: list[tuple[type[VantageError], int]] = [
 
 
 def status_for(error: VantageError) -> int:
+    if isinstance(error, UnavailableError):
+        return 507 if error.insufficient_storage else 503
     return next(code for cls, code in _STATUS if isinstance(error, cls))
+
+
+def headers_for(error: VantageError) -> dict[str, str]:
+    """`Retry-After` (seconds) for an error the client may retry."""
+    return {"Retry-After": str(error.retry_after_s)} if isinstance(error, UnavailableError) else {}
 
 
 async def _handle(_request: Request, exc: Exception) -> JSONResponse:
@@ -43,7 +52,34 @@ async def _handle(_request: Request, exc: Exception) -> JSONResponse:
     body: dict[str, object] = {"detail": str(exc), "error": type(exc).__name__}
     if isinstance(exc, DegenerateGeometryError) and exc.singular_values:
         body["singular_values"] = list(exc.singular_values)
-    return JSONResponse(body, status_code=status_for(exc))
+    return FiniteJSONResponse(body, status_code=status_for(exc), headers=headers_for(exc))
+
+
+def _unicode_error(exc: BaseException) -> UnicodeError | None:
+    seen = 0
+    current: BaseException | None = exc
+    while current is not None and seen < 10:
+        if isinstance(current, UnicodeError):
+            return current
+        current = getattr(current, "orig", None) or current.__cause__ or current.__context__
+        seen += 1
+    return None
+
+
+async def _handle_fault(request: Request, exc: Exception) -> JSONResponse:
+    """A full disk, a locked database, a read-only data folder: 507/503 with a sentence and Retry-After. Text
+    that cannot be stored (a lone surrogate such as "\\ud800": no UTF-8 for it): a 422. Anything else is a
+    bug and stays a 500."""
+    fault = fault_of(exc)
+    if fault is not None:
+        return await _handle(request, fault)
+    bad_text = _unicode_error(exc)
+    if bad_text is not None and "surrogate" in bad_text.reason:
+        return FiniteJSONResponse({"detail": f"a text value of this request cannot be stored: {bad_text.reason} "
+                                   f"({quoted(getattr(bad_text, 'object', '')[getattr(bad_text, 'start', 0):][:8])}); "
+                                   "send valid Unicode (no lone surrogates such as \\ud800)",
+                                   "error": "InvalidInputError"}, status_code=422)
+    raise exc
 
 
 async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
@@ -51,7 +87,7 @@ async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
     request's fault, so a 422 naming the database's reason, not a 500."""
     assert isinstance(exc, DataError)
     reason = str(getattr(exc, "orig", exc)).splitlines()[0]
-    return JSONResponse({"detail": f"the database cannot take a value of this request: {reason}",
+    return FiniteJSONResponse({"detail": f"the database cannot take a value of this request: {reason}",
                          "error": "InvalidInputError"}, status_code=422)
 
 
@@ -70,10 +106,12 @@ async def _handle_validation(_request: Request, exc: Exception) -> JSONResponse:
     hundred characters: the default answer would quote a 50 MB field back whole."""
     assert isinstance(exc, RequestValidationError)
     errors = [{**e, "input": _short_input(e["input"])} if "input" in e else e for e in exc.errors()]
-    return JSONResponse({"detail": finite(jsonable_encoder(errors))}, status_code=422)
+    return FiniteJSONResponse({"detail": finite(jsonable_encoder(errors))}, status_code=422)
 
 
 def install(app: FastAPI) -> None:
     app.add_exception_handler(VantageError, _handle)
     app.add_exception_handler(RequestValidationError, _handle_validation)
     app.add_exception_handler(DataError, _handle_data_error)
+    for kind in (OSError, OperationalError, StatementError, UnicodeError):
+        app.add_exception_handler(kind, _handle_fault)

@@ -41,5 +41,11 @@ class FiniteJSONResponse(JSONResponse):
     def render(self, content: Any) -> bytes:
         try:
             return super().render(content)
+        except UnicodeEncodeError:  # a lone surrogate (echoed input): \\ud800 escapes are valid JSON
+            return json.dumps(finite(content), allow_nan=False, ensure_ascii=True, separators=(",", ":")).encode()
         except ValueError:
-            return super().render(finite(content))
+            try:
+                return super().render(finite(content))
+            except UnicodeEncodeError:
+                return json.dumps(finite(content), allow_nan=False, ensure_ascii=True,
+                                  separators=(",", ":")).encode()

@@ -101,7 +101,11 @@ _ERROR_DESCRIPTIONS = {
     404: "the session, location, job or image does not exist",
     409: "the request clashes with the current state",
     413: "the upload is over VANTAGE_MAX_UPLOAD_MB (any other request body: over 16 MiB)",
+    421: "no token is set and the Host header names a host this server is not bound to (VANTAGE_ALLOWED_HOSTS)",
     422: "invalid input: the message names the field and what was expected",
+    503: "the server cannot do it now (database locked, data folder read-only, a plan past its time limit); "
+         "Retry-After says when to try again",
+    507: "the disk of the data folder is full; nothing was stored",
 }
 
 

@@ -62,20 +62,23 @@ def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, averagin
     if (cell_file is None) == (session_id is None):
         raise click.UsageError("give either CELL_FILE or --session ID")
     try:
+        from vantage.services.plan import budget_of
+        from vantage.settings import get_settings
+
+        budget = budget_of(get_settings())
         if cell_file is not None:
             from vantage.core.plan_cell import load_cell, plan_cell
 
-            out = plan_cell(load_cell(cell_file), seed)
+            out = plan_cell(load_cell(cell_file), seed, budget)
         else:
             assert session_id is not None  # one of the two, checked above
             from vantage.services.plan import plan_session
-            from vantage.settings import get_settings
             from vantage.store.db import make_engine, make_session_factory
 
             engine = make_engine(get_settings().resolved_database_url)
             try:
                 with make_session_factory(engine)() as db:
-                    out = plan_session(db, session_id, averaging_n=averaging_n)
+                    out = plan_session(db, session_id, averaging_n=averaging_n, budget=budget)
             finally:
                 engine.dispose()
         if rrd_path is not None:

@@ -39,7 +39,6 @@ from vantage.errors import InvalidInputError
 #: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
 #: solver's degrees of freedom). Real cameras: take it from a session (`vantage plan --session`).
 DEFAULT_CORNER_NOISE_PX = 0.021
-MAX_CANDIDATES = 2000
 
 
 @dataclass(frozen=True)
@@ -92,12 +91,9 @@ def _candidates(value: Any) -> dict[str, Any]:
                 "step_mm": _number(r["step_mm"], "candidates.rail.step_mm", positive=True)}
         if np.linalg.norm(rail["direction"]) < 1e-9:
             raise InvalidInputError("cell field candidates.rail.direction must not be the zero vector")
-        if rail["length_mm"] / rail["step_mm"] + 1 > MAX_CANDIDATES:
-            raise InvalidInputError(f"cell field candidates.rail.step_mm gives more than {MAX_CANDIDATES} candidates")
         return {"rail": rail}
     g = _object(c["grid"], "candidates.grid", ("x_mm", "y_mm", "z_mm"))
     grid = {}
-    count = 1
     for key in ("x_mm", "y_mm", "z_mm"):
         if key not in g:
             raise InvalidInputError(f"cell field candidates.grid.{key} is required ([from, to, step], mm)")
@@ -107,10 +103,27 @@ def _candidates(value: Any) -> dict[str, Any]:
         if not step > 0:
             raise InvalidInputError(f"cell field candidates.grid.{key}: step must be positive, got {step}")
         grid[key] = [lo, hi, step]
-        count *= int(math.floor((hi - lo) / step + 1e-9)) + 1
-    if count > MAX_CANDIDATES:
-        raise InvalidInputError(f"cell field candidates.grid makes {count} candidates, at most {MAX_CANDIDATES}")
     return {"grid": grid}
+
+
+def _steps(span: float, step: float) -> float:
+    """Samples from 0 to `span` every `step` (both ends included), as a float: it may be astronomically large."""
+    ratio = span / step
+    return float(math.floor(ratio + 1e-9) + 1) if math.isfinite(ratio) else math.inf
+
+
+def candidate_count(cell_file: CellFile) -> float:
+    """How many candidates the cell's `candidates` make (a float: a hostile grid may make 1e300), before any
+    is built: the scenario's rail locations, the rail's samples, or the grid's product of samples."""
+    spec = cell_file.candidates
+    if spec is None:
+        return float(cell_file.scenario.rail.locations)
+    if "rail" in spec:
+        return _steps(spec["rail"]["length_mm"], spec["rail"]["step_mm"])
+    count = 1.0
+    for lo, hi, step in spec["grid"].values():
+        count *= _steps(hi - lo, step)
+    return count
 
 
 def cell_from_dict(data: Any) -> CellFile:
@@ -264,9 +277,19 @@ def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], 
     return kind, candidates, unplaceable, (start, direction) if kind != "grid" else None
 
 
-def plan_cell(cell_file: CellFile, seed: int = 4) -> dict[str, Any]:
-    """The whole plan of a cell file for a seed: `planner.plan` plus `kind` and `assumptions`."""
+def plan_cell(cell_file: CellFile, seed: int = 4, budget: planner.PlanBudget | None = None) -> dict[str, Any]:
+    """The whole plan of a cell file for a seed: `planner.plan` plus `kind` and `assumptions`.
+
+    `budget` (default `planner.PlanBudget()`) is checked against the cell's candidates, stops and board
+    corners before anything is built (`planner.PlanTooLargeError`), and between batches of candidates."""
     s = cell_file.scenario
+    budget = budget or planner.PlanBudget()
+    count = candidate_count(cell_file)
+    if count > budget.max_candidates:
+        raise planner.PlanTooLargeError(
+            f"cell field candidates makes {count:.4g} candidates, at most {budget.max_candidates} "
+            "(VANTAGE_PLAN_MAX_CANDIDATES)")
+    budget.admit(int(count), s.path.stops, s.board.cols * s.board.rows)
     cell = scenario_cell(s, seed)
     kind, candidates, unplaceable, rail = candidate_poses(cell_file)
     dY_at = None
@@ -277,7 +300,8 @@ def plan_cell(cell_file: CellFile, seed: int = 4) -> dict[str, Any]:
             T = _aimed(s, start + d_mm * direction)
             return float(planner.delta_y_closed_form(cell.board, planner.invert(T), cell.world_from_board).mean())
 
-    out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, dY_at=dY_at, unplaceable=unplaceable)
+    out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, dY_at=dY_at, unplaceable=unplaceable,
+                       budget=budget)
     out["kind"] = kind
     out["assumptions"] = assumptions(cell, cell_file.noise, cell_file.limits,
                                      source=f"cell file (scenario '{s.name}'), stops drawn with seed {seed}",

@@ -121,7 +121,7 @@ def _look_at(position: NDArray[np.float64], target: NDArray[np.float64], up: NDA
 def plan_measured(model: CameraModel, board: Board, locations: Sequence[MeasuredLocation], *, dist_model: str,
                   tracker_noise_mm: float, corner_noise_px: float | None = None, averaging_n: int = 1,
                   limits: planner.VisibilityLimits | None = None, samples: int = 61,
-                  source: str = "a measured session") -> dict[str, Any]:
+                  source: str = "a measured session", budget: planner.PlanBudget | None = None) -> dict[str, Any]:
     """The plan of a measured session (module docstring): `planner.plan` output plus `own_locations`
     (predicted vs measured error at the session's own poses, with Spearman's ρ) and `assumptions`."""
     limits = limits or planner.VisibilityLimits()
@@ -172,7 +172,8 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
         T = _look_at(pos, aim, up_or_R) if aim is not None else _fixed(pos, up_or_R)
         return float(planner.delta_y_closed_form(board, planner.invert(T), cell.world_from_board).mean())
 
-    out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable)
+    out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable,
+                       budget=budget)
     out["kind"] = "session"
     own = [planner.predict_candidate(cell, planner.Candidate(poses[loc.label], loc.d_mm, loc.label), noise, limits)
            for loc in ordered]

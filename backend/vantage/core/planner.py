@@ -37,6 +37,7 @@ Not modelled: the detector's bias (cornerSubPix on rendered or real images has a
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -47,10 +48,82 @@ from numpy.typing import NDArray
 from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, UnavailableError
 
 Mat4 = NDArray[np.float64]
 IntrinsicsMode = Literal["per_location", "known"]
+
+
+class PlanTooLargeError(InvalidInputError):
+    """A plan whose estimated work or memory, computed from its inputs before it starts, passes a limit."""
+
+
+class PlanStoppedError(UnavailableError):
+    """A plan stopped between two batches of candidates: its deadline passed, or its client went away."""
+
+
+def plan_cost(n_candidates: int, n_stops: int, n_corners: int) -> tuple[float, float]:
+    """(floating-point operations, bytes per candidate in flight) a plan of these sizes needs, estimated.
+
+    Per candidate: the projections and jacobians of every stop's corners (≈ 400 operations and ≈ 300 bytes
+    of arrays per stop and corner), and the stops' joint covariance (3M × 3M): its projection onto the
+    registration's residual space and eigendecomposition (≈ 350·M³) and the 256 samples of its spread
+    (≈ 4700·M²), with ≈ 10 such matrices alive (720·M² bytes). The bytes came out 1.5–2× numpy's peak
+    allocation (tracemalloc) on cells of 8–100 stops and 88–2400 corners; one operation took 1–5 ns there.
+    """
+    m, n = float(n_stops), float(n_corners)
+    per_candidate_ops = 350.0 * m**3 + 4700.0 * m**2 + 400.0 * m * n
+    per_candidate_bytes = 300.0 * m * n + 720.0 * m**2 + 8000.0 * m
+    return n_candidates * per_candidate_ops, per_candidate_bytes
+
+
+@dataclass(frozen=True)
+class PlanBudget:
+    """The bounds of one plan (README "Plan"; settings VANTAGE_PLAN_*), checked before it starts, and the
+    conditions that stop it between batches of candidates.
+
+    `max_candidates`; `max_work`: estimated floating-point operations (`plan_cost`); `max_memory_mb`:
+    arrays in flight, MiB (the batch of candidates shrinks to fit it; one candidate over it is refused);
+    `deadline`: a `time.monotonic()` instant after which the plan stops (None: none); `cancelled`:
+    returns True once the plan's result is no longer wanted (its client went away).
+    """
+
+    max_candidates: int = 2000
+    max_work: float = 2e10
+    max_memory_mb: float = 512.0
+    timeout_s: float | None = None
+    deadline: float | None = None
+    cancelled: Callable[[], bool] | None = None
+
+    def admit(self, n_candidates: int, n_stops: int, n_corners: int) -> int:
+        """The batch size (candidates at once) for a plan of these sizes; `PlanTooLargeError` naming the
+        limit it passes."""
+        sizes = f"{n_candidates} candidates × {n_stops} stops × {n_corners} board corners"
+        if n_candidates > self.max_candidates:
+            raise PlanTooLargeError(f"the plan has {sizes}: more than {self.max_candidates} candidates "
+                                    "(VANTAGE_PLAN_MAX_CANDIDATES)")
+        ops, per_candidate = plan_cost(n_candidates, n_stops, n_corners)
+        budget = self.max_memory_mb * 2**20
+        if per_candidate > budget:
+            raise PlanTooLargeError(
+                f"the plan has {sizes}: one candidate needs about {per_candidate / 2**20:.3g} MiB, over the limit "
+                f"of {self.max_memory_mb:g} MiB (VANTAGE_PLAN_MAX_MEMORY_MB); use fewer stops or corners")
+        if ops > self.max_work:
+            raise PlanTooLargeError(
+                f"the plan has {sizes}: about {ops:.2g} operations, over the limit of {self.max_work:.2g} "
+                "(VANTAGE_PLAN_MAX_WORK); use fewer stops, candidates or corners")
+        return max(1, min(_CHUNK, int(budget // per_candidate)))
+
+    def checkpoint(self, done: int, total: int) -> None:
+        """Raise `PlanStoppedError` if the plan must stop now (`done` of `total` candidates predicted)."""
+        if self.cancelled is not None and self.cancelled():
+            raise PlanStoppedError(f"the plan was stopped after {done} of {total} candidates: its client went away")
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            limit = f"{self.timeout_s:g} s " if self.timeout_s is not None else ""
+            raise PlanStoppedError(
+                f"the plan ran past its time limit {limit}(VANTAGE_PLAN_TIMEOUT_S) after {done} of {total} "
+                "candidates; plan fewer candidates or stops, or retry when the server is less busy",
+                retry_after_s=60)
 
 
 
@@ -221,12 +294,18 @@ _CHUNK = 64
 
 
 def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
-                       limits: VisibilityLimits | None = None) -> list[CandidatePrediction]:
-    """Visibility, ΔY and the predicted detection error of every candidate (module docstring), batched."""
+                       limits: VisibilityLimits | None = None, budget: PlanBudget | None = None
+                       ) -> list[CandidatePrediction]:
+    """Visibility, ΔY and the predicted detection error of every candidate (module docstring), batched.
+
+    `budget` (default `PlanBudget()`) is checked before any work (`PlanTooLargeError`) and between
+    batches (`PlanStoppedError`)."""
     limits = limits or VisibilityLimits()
+    budget = budget or PlanBudget()
     if not candidates:
         return []
     board = cell.board
+    chunk = budget.admit(len(candidates), len(cell.stop_ids), board.cols * board.rows)
     world_from_cam = np.array([np.asarray(c.world_from_cam, dtype=np.float64) for c in candidates])
     cam_from_world = np.array([invert(T) for T in world_from_cam])
     T_cb = np.einsum("cij,mjk->cmik", cam_from_world, cell.world_from_board)
@@ -239,8 +318,9 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     code = np.empty(R.shape[:2], dtype=int)
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
-    for lo in range(0, len(candidates), _CHUNK):  # chunks keep the (candidates × stops × corners) arrays in cache
-        sl = slice(lo, lo + _CHUNK)
+    for lo in range(0, len(candidates), chunk):  # chunks keep the (candidates × stops × corners) arrays in cache
+        budget.checkpoint(lo, len(candidates))
+        sl = slice(lo, lo + chunk)
         code[sl], value[sl] = prop.visibility(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
                                               board.centre_board(), limits.margin_px, limits.max_obliquity_deg,
                                               limits.min_square_px)
@@ -286,9 +366,10 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
 
 
 def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
-                      limits: VisibilityLimits | None = None) -> CandidatePrediction:
+                      limits: VisibilityLimits | None = None, budget: PlanBudget | None = None
+                      ) -> CandidatePrediction:
     """`predict_candidates` of one candidate."""
-    return predict_candidates(cell, [candidate], noise, limits)[0]
+    return predict_candidates(cell, [candidate], noise, limits, budget)[0]
 
 
 def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
@@ -314,7 +395,7 @@ def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> 
 
 def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
          *, dY_at: Callable[[float], float] | None = None,
-         unplaceable: Sequence[tuple[int, str]] = ()) -> dict[str, Any]:
+         unplaceable: Sequence[tuple[int, str]] = (), budget: PlanBudget | None = None) -> dict[str, Any]:
     """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
 
     `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
@@ -324,12 +405,12 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
     `CandidatePrediction.to_dict()`), `best` (the usable candidate of least predicted overall error, with
     `reason`; None if no candidate is usable), `dY_zero_d_mm` (rail only: the zero crossing of the
     predicted ΔY nearest the rail's middle, or None) with `dY_zero_all_d_mm`, `message` (why there is
-    no best, or None), `comparison` (best vs ΔY zero, a sentence).
+    no best, or None), `comparison` (best vs ΔY zero, a sentence). `budget` as `predict_candidates`.
     """
     limits = limits or VisibilityLimits()
     bad = dict(unplaceable)
     placed = [k for k in range(len(candidates)) if k not in bad]
-    predicted = dict(zip(placed, predict_candidates(cell, [candidates[k] for k in placed], noise, limits),
+    predicted = dict(zip(placed, predict_candidates(cell, [candidates[k] for k in placed], noise, limits, budget),
                          strict=True))
     predictions: list[CandidatePrediction] = []
     for k, cand in enumerate(candidates):

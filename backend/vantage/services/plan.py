@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -9,9 +11,11 @@ from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
 from vantage.core.plan_cell import cell_from_dict, plan_cell
+from vantage.core.planner import PlanBudget
 from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.errors import InvalidInputError
 from vantage.services.sessions import get_session
+from vantage.settings import Settings
 from vantage.store.models import CameraLocation
 from vantage.store.results import camera_model, location_result, registration_of
 
@@ -20,9 +24,19 @@ from vantage.store.results import camera_model, location_result, registration_of
 SESSION_TRACKER_NOISE_MM = 0.02
 
 
-def plan_from_cell(data: Any, seed: int = 4) -> dict[str, Any]:
-    """The plan of a CELL.json document (already parsed JSON); `InvalidInputError` names a bad field."""
-    return plan_cell(cell_from_dict(data), seed)
+def budget_of(settings: Settings, *, timed: bool = False, cancelled: Callable[[], bool] | None = None
+              ) -> PlanBudget:
+    """The plan bounds of VANTAGE_PLAN_*; `timed`: with a deadline VANTAGE_PLAN_TIMEOUT_S from now."""
+    return PlanBudget(max_candidates=settings.plan_max_candidates, max_work=settings.plan_max_work,
+                      max_memory_mb=settings.plan_max_memory_mb,
+                      timeout_s=settings.plan_timeout_s if timed else None,
+                      deadline=time.monotonic() + settings.plan_timeout_s if timed else None, cancelled=cancelled)
+
+
+def plan_from_cell(data: Any, seed: int = 4, budget: PlanBudget | None = None) -> dict[str, Any]:
+    """The plan of a CELL.json document (already parsed JSON); `InvalidInputError` names a bad field,
+    `PlanTooLargeError` a passed bound."""
+    return plan_cell(cell_from_dict(data), seed, budget)
 
 
 def _measured(loc: CameraLocation) -> MeasuredLocation:
@@ -39,7 +53,8 @@ def _measured(loc: CameraLocation) -> MeasuredLocation:
         residual_sq_px2=float(sum(np.sum(r**2) for r in residuals)), n_corners=sum(len(r) for r in residuals))
 
 
-def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[str, Any]:
+def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: PlanBudget | None = None
+                 ) -> dict[str, Any]:
     """The plan of stored session `session_id`: its reference calibration, board, stops and residual σ."""
     session = get_session(db, session_id)
     located = [loc for loc in session.locations if loc.calibration is not None and loc.views]
@@ -57,7 +72,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[
     if not any(m.cam_from_board for m in measured):
         raise InvalidInputError(f"session {session_id} has no board poses to plan from")
     out = plan_measured(model, board, measured, dist_model=cal.dist_model, tracker_noise_mm=SESSION_TRACKER_NOISE_MM,
-                        averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')")
+                        averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')", budget=budget)
     out["session_id"] = session_id
     out["assumptions"]["tracker_noise_source"] = "assumed (a session does not measure it)"
     return out

@@ -1,0 +1,118 @@
+"""Hardening, round three: what an outside test of the running server still got through, each as a case
+against the real API, database and files (issue items 1, 3, 5, 6, 7, 8, 9, 10).
+
+1 bounded plans (work and memory computed before a plan starts; a deadline; a client that went away).
+3 DNS rebinding: the Host check without a token. 5 CSV formula injection. 6 full disk, locked database,
+read-only data folder. 7 lone surrogates, 5001-digit integers, overflows. 8 health, multipart limits.
+9 two jobs of one session at the same instant. 10 conversions that cannot carry a field say so.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import anyio
+import pytest
+from fastapi.testclient import TestClient
+
+from tests.conftest import SCRIPT_HEADERS
+from vantage.api.app import create_app
+from vantage.api.routes.plan import bounded_plan
+from vantage.core import planner
+from vantage.core.plan_cell import cell_from_dict, plan_cell
+from vantage.settings import Settings
+
+RAIL = {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0], "length_mm": 1330, "step_mm": 70}
+
+# --- 1: every plan has a bound on its work, computed before it starts ----------------------------------------
+
+#: (case, cell body, the limit the 422 names)
+PLAN_CASES = [
+    ("999 stops", {"path": {"stops": 999}}, "VANTAGE_PLAN_MAX_MEMORY_MB"),
+    ("200 stops x 2000 candidates", {"path": {"stops": 200}, "candidates": {"rail": {**RAIL, "step_mm": 0.7}}},
+     "VANTAGE_PLAN_MAX_WORK"),
+    ("2000x2000 corners", {"board": {"cols": 2000, "rows": 2000, "square_mm": 0.1}}, "VANTAGE_PLAN_MAX_MEMORY_MB"),
+    ("a grid of 1e300 candidates", {"candidates": {"grid": {"x_mm": [0, 1e300, 1], "y_mm": [0, 1e300, 1],
+                                                            "z_mm": [0, 0, 1]}}}, "VANTAGE_PLAN_MAX_CANDIDATES"),
+    ("a rail of 1e600 candidates", {"candidates": {"rail": {**RAIL, "length_mm": 1e300, "step_mm": 1e-300}}},
+     "VANTAGE_PLAN_MAX_CANDIDATES"),
+]
+
+
+@pytest.mark.parametrize(("cell", "limit"), [c[1:] for c in PLAN_CASES], ids=[c[0] for c in PLAN_CASES])
+def test_a_plan_past_its_bounds_is_refused_before_it_starts(client: TestClient, cell: dict, limit: str,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    started: list[int] = []
+    monkeypatch.setattr("vantage.core.plan_cell.scenario_cell", lambda *a: started.append(1))  # nothing built
+    response = client.post(client.app.url_path_for("plan_cell"), json=cell)
+    assert response.status_code == 422, response.text
+    assert limit in response.json()["detail"] and response.json()["error"] == "PlanTooLargeError"
+    assert not started
+
+
+def test_the_bounds_are_settings(migrated: Settings) -> None:
+    tight = migrated.model_copy(update={"plan_max_candidates": 5})
+    with TestClient(create_app(tight), headers=dict(SCRIPT_HEADERS)) as c:
+        response = c.post("/api/v1/plan", json={"candidates": {"rail": RAIL}})
+    assert response.status_code == 422 and "makes 20 candidates, at most 5" in response.json()["detail"], response.text
+
+
+def test_a_plan_past_its_deadline_stops_with_a_503(migrated: Settings) -> None:
+    hurried = migrated.model_copy(update={"plan_timeout_s": 1e-9})
+    with TestClient(create_app(hurried), headers=dict(SCRIPT_HEADERS)) as c:
+        response = c.post("/api/v1/plan", json={"candidates": {"rail": RAIL}})
+    assert response.status_code == 503, response.text
+    assert "VANTAGE_PLAN_TIMEOUT_S" in response.json()["detail"] and "0 of 20 candidates" in response.json()["detail"]
+    assert int(response.headers["retry-after"]) > 0
+
+
+def test_a_plan_stops_between_batches_once_it_is_no_longer_wanted() -> None:
+    cell_file = cell_from_dict({"candidates": {"rail": {**RAIL, "step_mm": 5}}})  # 267 candidates: 5 batches
+    batches: list[int] = []
+
+    def cancelled() -> bool:
+        batches.append(1)
+        return len(batches) > 2
+
+    with pytest.raises(planner.PlanStoppedError, match="after 128 of 267 candidates: its client went away"):
+        plan_cell(cell_file, 4, planner.PlanBudget(cancelled=cancelled))
+
+
+def test_the_batch_shrinks_to_the_memory_bound_and_the_numbers_stay_the_same() -> None:
+    cell_file = cell_from_dict({"candidates": {"rail": RAIL}, "path": {"stops": 12}})
+    whole = plan_cell(cell_file, 4)
+    assert planner.PlanBudget(max_memory_mb=0.6).admit(20, 12, 88) == 1
+    one_by_one = plan_cell(cell_file, 4, planner.PlanBudget(max_memory_mb=0.6))
+    assert one_by_one["candidates"] == whole["candidates"] and one_by_one["best"] == whole["best"]
+
+
+class _GoneRequest:
+    """A request whose client goes away while its plan runs."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+        self.polls = 0
+
+    async def is_disconnected(self) -> bool:
+        self.polls += 1
+        return self.polls > 1
+
+
+def test_a_client_that_goes_away_stops_its_plan(client: TestClient) -> None:
+    request = _GoneRequest(client.app)
+    seen = threading.Event()
+
+    def work(budget: planner.PlanBudget) -> dict:
+        deadline = time.monotonic() + 30  # the condition comes within one poll (0.25 s); this only bounds a failure
+        while not (budget.cancelled and budget.cancelled()) and time.monotonic() < deadline:
+            seen.wait(0.01)
+        budget.checkpoint(0, 1)
+        return {}
+
+    async def run() -> None:
+        await bounded_plan(request, work)  # type: ignore[arg-type]
+
+    with pytest.raises(planner.PlanStoppedError, match="client went away"):
+        anyio.run(run)
