@@ -16,6 +16,7 @@ from typing import Any
 import anyio
 import pytest
 from fastapi.testclient import TestClient
+from pydantic import SecretStr
 
 from tests.conftest import SCRIPT_HEADERS
 from vantage.api.app import create_app
@@ -116,3 +117,64 @@ def test_a_client_that_goes_away_stops_its_plan(client: TestClient) -> None:
 
     with pytest.raises(planner.PlanStoppedError, match="client went away"):
         anyio.run(run)
+
+
+# --- 3: DNS rebinding: without a token the server answers only to its own Host -------------------------------
+
+#: (case, Host header, answered): TestClient's server is ("testserver", 80).
+HOST_CASES = [
+    ("the test server", "testserver", True),
+    ("loopback name", "localhost", True),
+    ("loopback address", "127.0.0.1", True),
+    ("loopback v6", "[::1]", True),
+    ("a foreign name", "evil.example", False),
+    ("a foreign name on the port", "evil.example:80", False),
+    ("loopback on another port", "127.0.0.1:8001", False),
+    ("a subdomain of localhost", "localhost.evil.example", False),
+    ("garbage", "[::1", False),
+]
+
+
+@pytest.mark.parametrize(("host", "answered"), [c[1:] for c in HOST_CASES], ids=[c[0] for c in HOST_CASES])
+def test_without_a_token_only_own_hosts_are_answered(client: TestClient, db_factory, migrated, host: str,
+                                                     answered: bool) -> None:
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    listing = client.get("/api/v1/sessions", headers={"Host": host})
+    origin = f"http://{host}"
+    rename = client.patch(f"/api/v1/sessions/{sid}", json={"name": "renamed"},
+                          headers={"Host": host, "Origin": origin})
+    if answered:
+        assert listing.status_code == 200 and rename.status_code == 200, (listing.text, rename.text)
+        return
+    assert listing.status_code == 421 and rename.status_code == 421, (listing.text, rename.text)
+    assert "VANTAGE_ALLOWED_HOSTS" in listing.json()["detail"]
+    with db_factory() as db:
+        from vantage.store.models import Session as SessionRow
+        assert db.get(SessionRow, sid).name != "renamed"
+
+
+def test_allowed_hosts_are_a_setting(migrated: Settings) -> None:
+    proxied = migrated.model_copy(update={"allowed_hosts": "vantage.lab.example, other.example:8443"})
+    with TestClient(create_app(proxied), headers=dict(SCRIPT_HEADERS)) as c:
+        assert c.get("/api/v1/sessions", headers={"Host": "vantage.lab.example"}).status_code == 200
+        assert c.get("/api/v1/sessions", headers={"Host": "other.example:8443"}).status_code == 200
+        assert c.get("/api/v1/sessions", headers={"Host": "other.example:80"}).status_code == 421
+
+
+def test_the_viewer_page_never_writes_a_foreign_host(db_factory, migrated: Settings) -> None:
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    token = "s3cret-token-for-the-tests-0123456789"
+    guarded = migrated.model_copy(update={"token": SecretStr(token)})
+    with TestClient(create_app(guarded)) as c:
+        page = c.get(f"/sessions/{sid}/viewer", headers={"Host": "evil.example", "Authorization": f"Bearer {token}"})
+    assert page.status_code == 200, page.text
+    from urllib.parse import quote
+
+    recording = f"/api/v1/sessions/{sid}/recording.rrd"
+    assert f'href="http://testserver{recording}"' in page.text and quote(f"http://testserver{recording}", safe="/") \
+        in page.text
+    assert "evil.example" + recording not in page.text and "evil.example/api" not in page.text

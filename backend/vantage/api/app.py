@@ -18,7 +18,7 @@ from vantage.api import error_pages, errors
 from vantage.api.caching import ValidatorsMiddleware
 from vantage.api.finite_json import FiniteJSONResponse
 from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, plan, readme, sessions, viewer
-from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
+from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, allowed_hosts_of, token_of
 from vantage.api.upload import BodyLimitMiddleware
 from vantage.services import detection_pool
 from vantage.services.cleanup import recover
@@ -96,7 +96,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(BodyLimitMiddleware)
-    app.add_middleware(AccessMiddleware, token=token_of(settings))
+    app.state.allowed_hosts = allowed_hosts_of(settings)
+    app.add_middleware(AccessMiddleware, token=token_of(settings), allowed_hosts=app.state.allowed_hosts)
     app.add_middleware(SecurityHeadersMiddleware)
     # Outside the headers (which hash vendor pages' inline scripts in the identity body): ETags and 304s, then
     # zstd/br/gzip of text, JSON and WebAssembly (the Rerun viewer's 43 MB wasm goes out as ≈ 12 MB).

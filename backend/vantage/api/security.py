@@ -16,6 +16,12 @@ Access (README "Access and security"):
   origin cannot add it without a CORS preflight, which Vantage never grants) and an ``Origin`` — or,
   lacking one, a ``Referer`` — naming this server's host and port. A bearer token is never sent by the
   browser on its own, so bearer requests need neither.
+- Host check without a token (DNS rebinding: a page of ``evil.example`` whose name the attacker then points
+  at 127.0.0.1 is same-origin with this server in the browser, but its requests carry ``Host:
+  evil.example``): a request is answered only when its ``Host`` names the address the server is bound to,
+  127.0.0.1, localhost or [::1], on the server's port, or an entry of ``VANTAGE_ALLOWED_HOSTS``
+  (`host_allowed`); any other gets 421. With a token the token is the guard, and URLs the pages build
+  (`own_url`) use the Host only when it passes the same check.
 - The same rule without a token: with no authentication at all, any page the user opens could post to
   the server (a ``no-cors`` fetch of a form is a "simple request" the browser sends without asking), so
   a state-changing request is refused when its ``Origin``/``Referer`` names another origin, and needs
@@ -160,6 +166,49 @@ def same_origin(headers: Headers, scheme: str) -> bool:
     return _host_port(origin.netloc, origin.scheme) == _host_port(host, origin.scheme or scheme)
 
 
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
+
+
+def allowed_hosts_of(settings: Settings) -> frozenset[str]:
+    """VANTAGE_ALLOWED_HOSTS as lower-case entries: 'name' (any port) or 'name:port' ('[v6]:port')."""
+    return frozenset(e.strip().lower() for e in settings.allowed_hosts.split(",") if e.strip())
+
+
+def host_allowed(host: str | None, server: tuple[str, int | None] | None, allowed: frozenset[str] = frozenset()
+                 ) -> bool:
+    """Whether a request's Host header names this server (module docstring): its bound address (`server`,
+    the ASGI scope's (host, port)) or a loopback name on its port, or an entry of `allowed`. A request
+    without Host (HTTP/1.0; no browser sends one) passes."""
+    if host is None:
+        return True
+    parsed = _host_port(host, "http")
+    if parsed is None:
+        return False
+    name, port = parsed
+    bracketed = f"[{name}]" if ":" in name else name
+    if name in allowed or bracketed in allowed or f"{bracketed}:{port}" in allowed:
+        return True
+    if server is None:
+        return name in LOOPBACK_NAMES
+    server_name = str(server[0]).strip("[]").lower()
+    return (name in LOOPBACK_NAMES or name == server_name) and (server[1] is None or port == server[1])
+
+
+def own_url(scope: Scope, path: str, allowed: frozenset[str] = frozenset()) -> str:
+    """The absolute URL of `path` on this server: on the request's Host when `host_allowed` takes it, else on
+    the address the server is bound to (so a page never writes a foreign Host into a link)."""
+    headers = Headers(scope=scope)
+    scheme = scope.get("scheme", "http")
+    host = headers.get("host")
+    server = scope.get("server")
+    if host is None or not host_allowed(host, server, allowed):
+        name, port = server if server else ("127.0.0.1", None)
+        name = f"[{name}]" if ":" in str(name) else str(name)
+        default = 443 if scheme == "https" else 80
+        host = name if port in (None, default) else f"{name}:{port}"
+    return f"{scheme}://{host}{path}"
+
+
 def cross_origin_refusal(headers: Headers, scheme: str, method: str) -> str | None:
     """Why a state-changing request without a token must be refused (CSRF), or None to let it through.
 
@@ -204,9 +253,10 @@ class AccessMiddleware:
     'none' (no token configured), 'bearer' or 'cookie'.
     """
 
-    def __init__(self, app: ASGIApp, token: str | None) -> None:
+    def __init__(self, app: ASGIApp, token: str | None, allowed_hosts: frozenset[str] = frozenset()) -> None:
         self.app = app
         self.token = token
+        self.allowed_hosts = allowed_hosts
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -218,6 +268,13 @@ class AccessMiddleware:
             return
         state = scope.setdefault("state", {})
         if self.token is None:
+            host = Headers(scope=scope).get("host")
+            if not host_allowed(host, scope.get("server"), self.allowed_hosts):
+                await _send_json(send, 421, f"this server does not answer to Host {quoted(host, 100)}: without "
+                                 "VANTAGE_TOKEN it answers only to the address it is bound to (127.0.0.1, localhost, "
+                                 "[::1] on its port) and to VANTAGE_ALLOWED_HOSTS (DNS rebinding protection)",
+                                 "MisdirectedRequest")
+                return
             if scope["method"] not in SAFE_METHODS:
                 refusal = cross_origin_refusal(Headers(scope=scope), scope.get("scheme", "http"), scope["method"])
                 if refusal is not None:

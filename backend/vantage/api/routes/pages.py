@@ -15,6 +15,7 @@ from vantage import __version__
 from vantage.api import finite_json
 from vantage.api.deps import SessionDep, SessionId
 from vantage.api.routes.placements import MAX_OFFSET, FilterDep
+from vantage.api.security import own_url
 from vantage.errors import InvalidInputError, NotFoundError
 from vantage.services import report
 from vantage.services import sessions as svc
@@ -55,8 +56,9 @@ def upload_page(request: Request) -> HTMLResponse:
 def session_page(request: Request, session_id: SessionId, db: SessionDep,
                  with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
     data = report.build_report(db, session_id, with_).model_dump(mode="json", by_alias=True)
+    recording = str(request.app.url_path_for("session_recording", session_id=session_id))
     return _render(request, "session.html", r=data, report_json=_script_json(data),
-                   recording_url=str(request.url_for("session_recording", session_id=session_id)))
+                   recording_url=own_url(request.scope, recording, request.app.state.allowed_hosts))
 
 
 @router.get("/placements", response_class=HTMLResponse, name="placements_page")

@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from vantage import __version__
 from vantage.api.deps import SessionDep, SessionId, SettingsDep
 from vantage.api.schemas import AUTH_ERRORS, error_responses
+from vantage.api.security import own_url
 from vantage.errors import NotFoundError
 from vantage.services.sessions import get_session
 from vantage_viewer import web_assets
@@ -37,7 +38,8 @@ def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsD
 @router.get("/sessions/{session_id}/viewer", response_class=HTMLResponse, name="session_viewer_page")
 def session_viewer_page(session_id: SessionId, request: Request, db: SessionDep) -> HTMLResponse:
     session = get_session(db, session_id)
-    recording_url = str(request.url_for("session_recording", session_id=session_id))
+    recording_url = own_url(request.scope, str(request.app.url_path_for("session_recording", session_id=session_id)),
+                            request.app.state.allowed_hosts)
     return request.app.state.templates.TemplateResponse(
         request, "session_viewer.html", {"session": session, "recording_url": recording_url, "version": __version__},
     )
