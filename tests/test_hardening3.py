@@ -178,3 +178,34 @@ def test_the_viewer_page_never_writes_a_foreign_host(db_factory, migrated: Setti
     assert f'href="http://testserver{recording}"' in page.text and quote(f"http://testserver{recording}", safe="/") \
         in page.text
     assert "evil.example" + recording not in page.text and "evil.example/api" not in page.text
+
+
+# --- 5: CSV formula injection ---------------------------------------------------------------------------------
+
+#: (case, session name as typed, its cell in placements.csv)
+FORMULA_CASES = [
+    ("equals", '=HYPERLINK("http://evil.example","x")', '\'=HYPERLINK("http://evil.example","x")'),
+    ("plus", "+cmd|' /C calc'!A0", "'+cmd|' /C calc'!A0"),
+    ("minus", "-2+3", "'-2+3"),
+    ("at", "@SUM(A1:A9)", "'@SUM(A1:A9)"),
+    ("tab", "\t=1+1", "'\t=1+1"),
+    ("carriage return", "\r=1+1", "'\r=1+1"),
+    ("plain text", "rail 2 (LOC1 = reference)", "rail 2 (LOC1 = reference)"),
+]
+
+
+@pytest.mark.parametrize(("name", "cell"), [c[1:] for c in FORMULA_CASES], ids=[c[0] for c in FORMULA_CASES])
+def test_placements_csv_never_starts_a_cell_with_a_formula(client: TestClient, db_factory, migrated, name: str,
+                                                           cell: str) -> None:
+    import csv
+    import io
+
+    from tests.factories import make_synthetic_session
+
+    make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2"), name=name)
+    response = client.get("/api/v1/placements.csv")
+    assert response.status_code == 200, response.text
+    rows = list(csv.DictReader(io.StringIO(response.text, newline="")))
+    assert rows and {r["session"] for r in rows} == {cell}
+    numbers = [r["d_mm"] for r in rows] + [r["delta_y_mean_mm"] for r in rows if r["delta_y_mean_mm"]]
+    assert all(float(v) == float(v) for v in numbers)  # numbers, negative ones too, stay numbers

@@ -350,12 +350,27 @@ def query_placements(
 CSV_COLUMNS = [c.name for c in COLUMNS]
 
 
+#: First characters that make a spreadsheet read a cell as a formula (or, for tab and CR, that a spreadsheet
+#: strips before looking for one): `=HYPERLINK(…)`, `+cmd|…`, `-2+3`, `@SUM(…)`.
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def spreadsheet_safe(value: object) -> object:
+    """A text cell that a spreadsheet would run as a formula, prefixed with `'` (OWASP's advice: shown as
+    text, the `'` hidden by Excel, LibreOffice and Google Sheets); numbers, times and other text as they are."""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
 def placements_csv(rows: list[Any]) -> str:
-    """`rows` (PlacementRow) as CSV with a header of COLUMNS' names; times in ISO 8601."""
+    """`rows` (PlacementRow) as CSV with a header of COLUMNS' names; times in ISO 8601; text cells that
+    start like a formula prefixed with `'` (`spreadsheet_safe`). Lines end in CRLF (RFC 4180), so a cell
+    holding a CR or LF is quoted (with "\\n" alone Python's csv leaves a bare CR unquoted: a row split)."""
     out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\n")
+    writer = csv.writer(out, lineterminator="\r\n")
     writer.writerow(CSV_COLUMNS)
     for row in rows:
         values = (getattr(row, name) for name in CSV_COLUMNS)
-        writer.writerow(v.isoformat() if isinstance(v, datetime) else v for v in values)
+        writer.writerow(v.isoformat() if isinstance(v, datetime) else spreadsheet_safe(v) for v in values)
     return out.getvalue()
