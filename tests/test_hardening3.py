@@ -209,3 +209,103 @@ def test_placements_csv_never_starts_a_cell_with_a_formula(client: TestClient, d
     assert rows and {r["session"] for r in rows} == {cell}
     numbers = [r["d_mm"] for r in rows] + [r["delta_y_mean_mm"] for r in rows if r["delta_y_mean_mm"]]
     assert all(float(v) == float(v) for v in numbers)  # numbers, negative ones too, stay numbers
+
+
+# --- 7: lone surrogates, 5001-digit integers, overflows: 422, and one line from the CLI --------------------------
+
+BIG = "1" * 5001
+
+#: (case, method, url (session id as {sid}), raw JSON body, what the 422 names)
+ODD_INPUT_CASES = [
+    ("surrogate in a name", "PATCH", "/api/v1/sessions/{sid}", '{"name": "a\\ud800b"}', "name"),
+    ("surrogate in notes", "PATCH", "/api/v1/sessions/{sid}", '{"notes": "\\udfff"}', "notes"),
+    ("surrogate in a cell name", "POST", "/api/v1/plan", '{"name": "\\ud800"}', "name"),
+    ("surrogate in a cell key", "POST", "/api/v1/plan", '{"board": {"\\ud800": 1}}', "surrogate"),
+    ("grid step 1e-300", "POST", "/api/v1/plan",
+     '{"candidates": {"grid": {"x_mm": [0, 1, 1e-300], "y_mm": [0, 0, 1], "z_mm": [0, 0, 1]}}}',
+     "VANTAGE_PLAN_MAX_CANDIDATES"),
+    ("averaging_n 10**400", "POST", "/api/v1/plan", '{"averaging_n": 1' + "0" * 400 + "}", "averaging_n"),
+    ("corner noise 1e300", "POST", "/api/v1/plan", '{"corner_noise_px": 1e300}', "corner_noise_px"),
+    ("tracker noise 1e300", "POST", "/api/v1/plan", '{"tracker": {"noise_mm": 1e300}}', "tracker.noise_mm"),
+]
+
+
+@pytest.mark.parametrize(("method", "url", "body", "needle"), [c[1:] for c in ODD_INPUT_CASES],
+                         ids=[c[0] for c in ODD_INPUT_CASES])
+def test_odd_input_is_a_422(client: TestClient, db_factory, migrated, method: str, url: str, body: str,
+                            needle: str) -> None:
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    response = client.request(method, url.format(sid=sid), content=body.encode(),
+                              headers={"content-type": "application/json"})
+    assert response.status_code == 422, response.text
+    assert needle in response.text
+    with db_factory() as db:
+        from vantage.store.models import Session as SessionRow
+        assert db.get(SessionRow, sid).name == "synthetic rail"
+
+
+def _session_json_with(folder, text_change) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file():
+                data = p.read_bytes()
+                z.writestr(p.relative_to(folder).as_posix(),
+                           text_change(data.decode()).encode() if p.name == "session.json" else data)
+    return buf.getvalue()
+
+
+def test_a_5001_digit_integer_in_session_json_is_a_422(client: TestClient, simulated) -> None:
+    folder, _ = simulated(locations=2, stops=4)
+    body = _session_json_with(folder, lambda t: t.replace("{", '{"x": ' + BIG + ",", 1))
+    response = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", body, "application/zip")})
+    assert response.status_code == 422 and "more than 4300 digits" in response.json()["detail"], response.text
+    assert client.get("/api/v1/sessions").json() == []
+
+
+def _cli(args: list[str], env: dict[str, str]):
+    from click.testing import CliRunner
+
+    from vantage.cli.main import cli
+
+    return CliRunner().invoke(cli, args, env=env)
+
+
+CLI_CASES = [
+    ("plan: a surrogate", "plan", '{"name": "\\ud800"}', "lone surrogate"),
+    ("plan: 5001 digits", "plan", '{"averaging_n": ' + BIG + "}", "more than 4300 digits"),
+    ("plan: 999 stops", "plan", '{"path": {"stops": 999}}', "VANTAGE_PLAN_MAX_MEMORY_MB"),
+    ("plan: noise 1e300", "plan", '{"corner_noise_px": 1e300}', "corner_noise_px"),
+    ("simulate: 5001 digits", "simulate", '{"path": {"stops": ' + BIG + "}}", "more than 4300 digits"),
+]
+
+
+@pytest.mark.parametrize(("command", "cell", "needle"), [c[1:] for c in CLI_CASES], ids=[c[0] for c in CLI_CASES])
+def test_the_cli_prints_one_line_not_a_traceback(tmp_path, command: str, cell: str, needle: str) -> None:
+    path = tmp_path / "cell.json"
+    path.write_text(cell, encoding="utf-8")
+    args = ["plan", str(path)] if command == "plan" else ["simulate", str(tmp_path / "out"), "--scenario", str(path)]
+    result = _cli(args, {"VANTAGE_DATA_DIR": str(tmp_path / "data")})
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit), result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and needle in lines[0], result.output
+    assert "Traceback" not in result.output
+
+
+def test_import_dir_prints_one_line_for_a_5001_digit_session_json(tmp_path, simulated) -> None:
+    import shutil
+
+    folder, _ = simulated(locations=2, stops=4)
+    copy = tmp_path / "session"
+    shutil.copytree(folder, copy)
+    manifest = copy / "session.json"
+    manifest.write_text(manifest.read_text().replace("{", '{"x": ' + BIG + ",", 1))
+    result = _cli(["import", str(copy)], {"VANTAGE_DATA_DIR": str(tmp_path / "data"), "VANTAGE_DATABASE_URL": ""})
+    assert result.exit_code == 1, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "more than 4300 digits" in lines[0], result.output

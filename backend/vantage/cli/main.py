@@ -10,6 +10,7 @@ To add a command, add one line to `COMMANDS` (or `DB_COMMANDS`): name → ("modu
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
 
 import click
@@ -58,6 +59,18 @@ class LazyGroup(click.Group):
             raise TypeError(f"{self.lazy[cmd_name][0]} is not a click command")
         return command
 
+    def invoke(self, ctx: click.Context) -> Any:
+        """Run the command; an error that is not click's own ends it with one line (`one_line`), never a
+        traceback (VANTAGE_DEBUG=1 shows it)."""
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Abort, click.exceptions.Exit):
+            raise
+        except Exception as exc:
+            if os.environ.get("VANTAGE_DEBUG"):
+                raise
+            raise click.ClickException(one_line(exc)) from exc
+
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         """The command list from the table's help lines, so listing them imports none of them."""
         rows = []
@@ -71,6 +84,25 @@ class LazyGroup(click.Group):
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)
+
+
+def one_line(exc: BaseException) -> str:
+    """What a failed command prints: a domain error's message, an infrastructure fault's sentence (a full disk,
+    a locked database, a read-only data folder), an input number too large, else the exception named."""
+    from vantage.errors import VantageError
+    from vantage.services.faults import fault_of
+
+    fault = fault_of(exc)
+    if isinstance(exc, VantageError) or fault is not None:
+        return " ".join(str(fault or exc).split())
+    if isinstance(exc, ValueError) and "integer string conversion" in str(exc):
+        return "a number of the input has more than 4300 digits"
+    if isinstance(exc, OverflowError):
+        return f"a number of the input is too large ({exc})"
+    if isinstance(exc, UnicodeError):
+        return f"a text of the input is not valid Unicode ({exc.reason if hasattr(exc, 'reason') else exc})"
+    text = " ".join(str(exc).split())[:300]
+    return f"internal error: {type(exc).__name__}: {text} (VANTAGE_DEBUG=1 shows the traceback)"
 
 
 @click.group(cls=LazyGroup, lazy=COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})

@@ -33,7 +33,7 @@ from vantage.core.rotation import matrix_from_zyx
 from vantage.core.simulate import geometry, tracker
 from vantage.core.simulate.scenario import PLANNER_KEYS, Scenario, scenario_from_dict
 from vantage.core.simulate.scene import TAG_GEOMETRY, rng_for
-from vantage.errors import InvalidInputError
+from vantage.errors import InvalidInputError, quoted
 
 #: σ per image axis, px: Vantage's detector on the simulator's default rendering (reprojection RMS
 #: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
@@ -126,16 +126,46 @@ def candidate_count(cell_file: CellFile) -> float:
     return count
 
 
+#: Largest σ the planner takes, px and mm: its variances (σ²) must stay far from overflowing a float.
+MAX_NOISE = 1e3
+#: Most frames averaged per stop (as `vantage plan --averaging-n`).
+MAX_AVERAGING_N = 1024
+
+
+def _valid_text(value: Any, where: str, depth: int = 0) -> None:
+    """Refuse a lone surrogate (a JSON "\\ud800" escape: no UTF-8 exists for it) in any key or string."""
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise InvalidInputError(f"cell field {where or '(top level)'} holds a lone surrogate "
+                                    f"(U+{ord(value[exc.start]):04X}); send valid Unicode") from None
+    elif isinstance(value, dict) and depth < 20:
+        for key, item in value.items():
+            _valid_text(key, where, depth + 1)
+            _valid_text(item, f"{where}.{key}" if where else str(key), depth + 1)
+    elif isinstance(value, list) and depth < 20:
+        for i, item in enumerate(value):
+            _valid_text(item, f"{where}[{i}]", depth + 1)
+
+
 def cell_from_dict(data: Any) -> CellFile:
     """A validated `CellFile` from a CELL.json document; raises `InvalidInputError` naming the field."""
     if not isinstance(data, dict):
         raise InvalidInputError(f"a cell file must be a JSON object, got {type(data).__name__}")
+    _valid_text(data, "")
     scenario = scenario_from_dict({k: v for k, v in data.items() if k not in PLANNER_KEYS})
+    if not scenario.tracker.noise_mm <= MAX_NOISE:
+        raise InvalidInputError(f"cell field tracker.noise_mm must be at most {MAX_NOISE:g} mm for a plan, got "
+                                f"{scenario.tracker.noise_mm!r}")
     candidates = _candidates(data["candidates"]) if "candidates" in data else None
     sigma = _number(data.get("corner_noise_px", DEFAULT_CORNER_NOISE_PX), "corner_noise_px", positive=True)
+    if sigma > MAX_NOISE:
+        raise InvalidInputError(f"cell field corner_noise_px must be at most {MAX_NOISE:g} px, got {sigma!r}")
     n = data.get("averaging_n", 1)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise InvalidInputError(f"cell field averaging_n must be a positive integer, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_AVERAGING_N:
+        raise InvalidInputError(f"cell field averaging_n must be an integer from 1 to {MAX_AVERAGING_N}, "
+                                f"got {quoted(n)}")
     mode = data.get("intrinsics", "per_location")
     if mode not in ("per_location", "known"):
         raise InvalidInputError(f"cell field intrinsics must be 'per_location' or 'known', got {mode!r}")
@@ -167,6 +197,8 @@ def load_cell(path: str | Path) -> CellFile:
         raise InvalidInputError(f"cell file {p} is not JSON: {exc.msg} at line {exc.lineno}") from exc
     except UnicodeDecodeError as exc:
         raise InvalidInputError(f"cell file {p} is not UTF-8 text") from exc
+    except ValueError as exc:  # Python refuses integers of more than 4300 digits
+        raise InvalidInputError(f"cell file {p}: a number has more than 4300 digits") from exc
     return cell_from_dict(data)
 
 

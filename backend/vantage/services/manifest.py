@@ -164,6 +164,8 @@ def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
         raw = json.loads(data)
     except json.JSONDecodeError as exc:
         raise InvalidInputError(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise InvalidInputError(f"{source}: a number has more than 4300 digits") from None
     except RecursionError:
         raise InvalidInputError(f"{source}: JSON nested too deeply") from None
     if not isinstance(raw, dict):
@@ -210,6 +212,8 @@ def parse_extension_manifest(data: bytes) -> tuple[list[LocationIn], RobotIn | N
         parsed = ExtensionManifest.model_validate(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise InvalidInputError(f"{MANIFEST_NAME}: a number has more than 4300 digits") from None
     except RecursionError:
         raise InvalidInputError(f"{MANIFEST_NAME}: JSON nested too deeply") from None
     except ValidationError as exc:
