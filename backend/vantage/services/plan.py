@@ -11,8 +11,8 @@ from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
 from vantage.core.plan_cell import cell_from_dict, plan_cell
-from vantage.core.planner import PlanBudget
 from vantage.core.plan_session import MeasuredLocation, plan_measured
+from vantage.core.planner import PlanBudget
 from vantage.errors import InvalidInputError
 from vantage.services.sessions import get_session
 from vantage.settings import Settings
