@@ -39,7 +39,8 @@ def test_json_summary_lists_what_the_target_cannot_carry(tmp_path: Path) -> None
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
     assert summary["views"] == 13 and summary["to"] == "ros"
-    assert summary["not_carried"] == ["overall RMS reprojection error", "13 per-view extrinsics"]
+    assert summary["not_carried"] == ["overall RMS reprojection error", "13 per-view extrinsics",
+                                      "board geometry (board_width 9, board_height 6, square_size 0.025 mm)"]
     assert read_model(tmp_path / "left.yaml").fx == summary["fx"]
 
 

@@ -309,3 +309,113 @@ def test_import_dir_prints_one_line_for_a_5001_digit_session_json(tmp_path, simu
     assert result.exit_code == 1, result.output
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and "more than 4300 digits" in lines[0], result.output
+
+
+# --- 10: a conversion that cannot carry a field says so --------------------------------------------------------
+
+_OPENCV_WITH_BOARD = """%YAML:1.0
+---
+image_width: 640
+image_height: 480
+board_width: 9
+board_height: 6
+square_size: 25.
+camera_matrix: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 800., 0., 319.5, 0., 800., 239.5, 0., 0., 1. ]
+distortion_coefficients: !!opencv-matrix
+   rows: 5
+   cols: 1
+   dt: d
+   data: [ 0.1, -0.05, 0., 0., 0. ]
+"""
+_KALIBR_FULL = """cam0:
+  T_cam_imu:
+  - [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975]
+  - [0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768]
+  - [-0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949]
+  - [0.0, 0.0, 0.0, 1.0]
+  T_cn_cnm1:
+  - [1.0, 0.0, 0.0, 0.1]
+  - [0.0, 1.0, 0.0, 0.0]
+  - [0.0, 0.0, 1.0, 0.0]
+  - [0.0, 0.0, 0.0, 1.0]
+  timeshift_cam_imu: 0.0013
+  camera_model: pinhole
+  distortion_coeffs: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
+  distortion_model: radtan
+  intrinsics: [458.654, 457.296, 367.215, 248.375]
+  resolution: [752, 480]
+  rostopic: /stereo/left/image_raw
+"""
+_MRCAL_POSED = """{
+    'lensmodel':  'LENSMODEL_OPENCV4',
+    'intrinsics': [ 800.0, 801.0, 319.5, 239.5, 0.1, -0.05, 0.0, 0.0,],
+    'extrinsics': [ 0.1, -0.2, 0.05, 100.0, 20.0, -5.0,],
+    'imagersize': [ 640, 480,],
+}
+"""
+
+#: (case, IN's name and text, --to, OUT's name, lines "not carried" must name, lines it must not)
+CONVERT_CASES = [
+    ("opencv board into opencv: carried", "cal.yml", _OPENCV_WITH_BOARD, "opencv", "out.yml", [],
+     ["board geometry"]),
+    ("opencv board into ros", "cal.yml", _OPENCV_WITH_BOARD, "ros", "out.yaml",
+     ["board geometry (board_width 9, board_height 6, square_size 25 mm)"], []),
+    ("kalibr into kalibr", "chain.yaml", _KALIBR_FULL, "kalibr", "out.yaml",
+     ["Kalibr T_cam_imu", "Kalibr T_cn_cnm1", "Kalibr timeshift_cam_imu"], ["rostopic"]),
+    ("kalibr into mrcal", "chain.yaml", _KALIBR_FULL, "mrcal", "out.cameramodel",
+     ["Kalibr T_cam_imu", "Kalibr rostopic '/stereo/left/image_raw'"], []),
+    ("mrcal poses into mrcal", "cam.cameramodel", _MRCAL_POSED, "mrcal", "out.cameramodel",
+     ["mrcal extrinsics rt_cam_ref [0.1, -0.2, 0.05, 100, 20, -5] (written as identity)"], []),
+    ("mrcal poses into opencv", "cam.cameramodel", _MRCAL_POSED, "opencv", "out.yml",
+     ["mrcal extrinsics rt_cam_ref"], []),
+]
+
+
+@pytest.mark.parametrize(("name", "text", "to", "out", "named", "not_named"), [c[1:] for c in CONVERT_CASES],
+                         ids=[c[0] for c in CONVERT_CASES])
+def test_convert_names_every_field_it_cannot_carry(tmp_path, name: str, text: str, to: str, out: str,
+                                                   named: list[str], not_named: list[str]) -> None:
+    import json
+
+    from vantage.core.formats import read_file_board
+
+    src = tmp_path / name
+    src.write_text(text)
+    result = _cli(["convert", str(src), str(tmp_path / out), "--to", to, "--json"], {})
+    assert result.exit_code == 0, result.output
+    lost = json.loads(result.output)["not_carried"]
+    for needle in named:
+        assert any(needle in line for line in lost), (needle, lost)
+    for needle in not_named:
+        assert not any(needle in line for line in lost), (needle, lost)
+    written = (tmp_path / out).read_text()
+    if name == "cal.yml" and to == "opencv":  # carried: the converted file keeps the board the original states
+        board = read_file_board(written.encode(), "opencv")
+        assert board is not None and (board.cols, board.rows, board.square_mm) == (9, 6, 25.0)
+    if to == "kalibr":
+        assert "/stereo/left/image_raw" in written
+
+
+_CAHVOR = "C = 0.1 0.2 0.3\nA = 0 0 1\nH = 800 0 320\nV = 0 800 240\nO = 0 0 1\nR = 0 0 0\n"
+_BOUGUET = ("% Intrinsic and Extrinsic Camera Parameters\n\n%-- Focal length:\nfc = [ 657.3 ; 657.7 ];\n\n"
+            "%-- Principal point:\ncc = [ 303.1 ; 242.6 ];\n\nalpha_c = 0.0;\n"
+            "kc = [ -0.25 ; 0.12 ; -0.0002 ; 0.00005 ; 0.0 ];\n")
+
+
+@pytest.mark.parametrize(("name", "text", "kind"), [("cam.cahvor", _CAHVOR, "CAHVOR"),
+                                                    ("Calib_Results.m", _BOUGUET, "Bouguet")])
+@pytest.mark.parametrize("named_from", [None, "opencv"])
+def test_a_file_of_another_tool_is_named_as_unsupported(tmp_path, name: str, text: str, kind: str,
+                                                        named_from: str | None) -> None:
+    src = tmp_path / name
+    src.write_text(text)
+    args = ["convert", str(src), str(tmp_path / "out.yaml"), "--to", "ros"] + (["--from", named_from] if named_from
+                                                                             else [])
+    result = _cli(args, {})
+    assert result.exit_code == 1, result.output
+    line = result.output.strip()
+    assert kind in line and "does not read" in line and len(line.splitlines()) == 1, line

@@ -8,7 +8,17 @@ from pathlib import Path
 import click
 
 from vantage.cli.choices import FormatChoice
-from vantage.core.formats import LENGTH_UNITS, differences, read_model, variant_for, write_model
+from vantage.core.formats import (
+    LENGTH_UNITS,
+    detect_format,
+    differences,
+    fields_not_carried,
+    file_fields,
+    read_file_board,
+    read_model,
+    variant_for,
+    write_model,
+)
 from vantage.errors import InvalidInputError
 
 
@@ -33,13 +43,25 @@ def convert(src: Path, dst: Path, to_fmt: str, from_fmt: str | None, length_unit
     """
     try:
         model = read_model(src, from_fmt, length_unit=length_unit, camera=camera)
+        data = src.read_bytes()
+        extra = file_fields(data, from_fmt or detect_format(data, src.name), length_unit=length_unit, camera=camera)
     except InvalidInputError as exc:
         raise click.ClickException(str(exc) if str(exc).startswith((str(src), src.name)) else f"{src}: {exc}") from None
+    # what OUT can hold of IN's own fields is carried: the board into OpenCV, the image topic into Kalibr
+    board = extra.get("board")
+    rostopic = extra.get("kalibr", {}).get("rostopic") if to_fmt == "kalibr" else None
+    options = {"rostopic": rostopic} if isinstance(rostopic, str) else {}
     try:
-        text = write_model(model, to_fmt, length_unit=out_length_unit, kind=variant_for(to_fmt, dst))
+        text = write_model(model, to_fmt, length_unit=out_length_unit, kind=variant_for(to_fmt, dst),
+                           board=board, **options)
         lost = differences(model, read_model(text.encode(), to_fmt, filename=dst.name))
+        board_back = read_file_board(text.encode(), to_fmt, length_unit=out_length_unit) if board is not None else None
+        written_topic = file_fields(text, to_fmt).get("kalibr", {}).get("rostopic") if to_fmt == "kalibr" else None
     except InvalidInputError as exc:
         raise click.ClickException(f"{dst}: {exc}") from None
+    carried_board = board_back is not None and board is not None and (board_back.cols, board_back.rows) == (
+        board.cols, board.rows) and abs(board_back.square_mm - board.square_mm) <= 1e-9 * board.square_mm
+    lost += fields_not_carried(extra, to_fmt, board_written=carried_board, rostopic_written=written_topic)
     try:
         dst.write_text(text)
     except OSError as exc:

@@ -10,6 +10,7 @@ Lengths: Vantage models hold mm. A file's translations are in the file's unit: M
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ import numpy as np
 
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
-from vantage.core.formats import kalibr, matlab, mrcal, opencv, ros
+from vantage.core.formats import _yaml, kalibr, matlab, mrcal, opencv, ros
 from vantage.core.formats._common import DEFAULT_LENGTH_UNIT, MM_PER_UNIT
 from vantage.core.formats.registry import (
     CALIBRATION_SUFFIXES,
@@ -38,7 +39,8 @@ Format = str
 LENGTH_UNITS: tuple[str, ...] = tuple(MM_PER_UNIT)
 
 __all__ = ["CALIBRATION_SUFFIXES", "FORMATS", "LENGTH_UNITS", "FileFormat", "Format", "detect_format",
-           "differences", "get_format", "read_file_board", "read_model", "variant_for", "write_model"]
+           "differences", "fields_not_carried", "file_fields", "get_format", "read_file_board", "read_model",
+           "unsupported_kind", "variant_for", "write_model"]
 
 
 # --- the built-in formats (conventions in docs/formats.md and each module's docstring) ----------------------
@@ -126,7 +128,8 @@ register(FileFormat(
 register(FileFormat(
     "kalibr", "Kalibr camchain YAML",
     read=lambda text, *, length_unit, camera: kalibr.read(text, camera),
-    write=lambda model, *, variant, length_unit, board, camera_name, **options: kalibr.write(model),
+    write=lambda model, *, variant, length_unit, board, camera_name, **options: kalibr.write(
+        model, rostopic=options.get("rostopic")),
     sniff=_sniff_kalibr, media_type="application/x-yaml", suffixes=(".yaml", ".yml"),
     cannot_carry="skew; k3 and the rational terms; per-view extrinsics; RMS"))
 register(FileFormat(
@@ -172,10 +175,32 @@ def detect_format(text_or_bytes: str | bytes, filename: str | None = None) -> Fo
             fallback = fmt.name
     if fallback is not None:
         return fallback
+    kind = unsupported_kind(probe.text)
+    if kind is not None:
+        raise InvalidInputError(f"{name}: looks like {kind}, which Vantage does not read (it reads "
+                                f"{', '.join(FORMATS)})")
     raise InvalidInputError(
         f"{name}: could not tell its camera-model format from the content; expected one of "
         f"{', '.join(FORMATS)} (name it explicitly, e.g. --from opencv)"
     )
+
+
+#: Camera-model files of other tools, told by their fields: (what it is, field names that must all appear).
+_UNSUPPORTED = (
+    ("a CAHVOR/CAHVORE camera model (JPL)", ("C", "A", "H", "V")),
+    ("a result of Bouguet's Camera Calibration Toolbox (Calib_Results.m)", ("fc", "cc", "kc")),
+)
+
+
+def unsupported_kind(text: str) -> str | None:
+    """What a camera-model file Vantage does not read looks like (CAHVOR, Bouguet's Calib_Results.m), or None.
+
+    Both are `name = value` lines (CAHVOR: `C = x y z`, `A = …`; Bouguet: MATLAB `fc = [ … ];`)."""
+    names = {m.group(1) for m in re.finditer(r"(?m)^\s*([A-Za-z][A-Za-z0-9_]*)\s*[=:]", text[:200_000])}
+    for kind, fields in _UNSUPPORTED:
+        if all(f in names for f in fields):
+            return kind
+    return None
 
 
 def read_model(
@@ -208,7 +233,11 @@ def read_model(
     try:
         return spec.read(text, length_unit=length_unit, camera=camera)
     except InvalidInputError as exc:
-        raise InvalidInputError(f"{filename}: {exc}" if filename else str(exc)) from None
+        kind = unsupported_kind(text)
+        # named with --from, but another tool's file: say what it is, not the parse error
+        message = str(exc) if kind is None else (f"this looks like {kind}, not a {spec.name} file; Vantage does "
+                                                 f"not read it (it reads {', '.join(FORMATS)})")
+        raise InvalidInputError(f"{filename}: {message}" if filename else message) from None
 
 
 def read_file_board(data: bytes, fmt: Format, *, length_unit: str | None = None) -> Board | None:
@@ -303,4 +332,66 @@ def differences(before: CameraModel, after: CameraModel, rtol: float = 1e-12) ->
         if any(a.rms_px is not None and (b.rms_px is None or not close(a.rms_px, b.rms_px))
                for a, b in pairs):
             lost.append("per-view RMS")
+    return lost
+
+
+def file_fields(data: str | bytes, fmt: Format, *, length_unit: str | None = None, camera: str | None = None
+                ) -> dict[str, Any]:
+    """Fields of a camera-model file that a `CameraModel` does not hold, so a conversion can carry or name
+    them: `board` (OpenCV's board_width, board_height, square_size as a `Board`, mm), `kalibr` (the
+    camera's T_cam_imu, T_cn_cnm1, timeshift_cam_imu, cam_overlaps, rostopic present, and the other
+    cameras of the chain), `mrcal` (a non-identity `extrinsics` rt_cam_ref (6,), Rodrigues rad then
+    translation in the file's unit; `valid_intrinsics_region`, `optimization_inputs` when present)."""
+    text = _text(data, f"{fmt} file")
+    out: dict[str, Any] = {}
+    if fmt == "opencv":
+        board = read_file_board(text.encode(), fmt, length_unit=length_unit)
+        if board is not None:
+            out["board"] = board
+    elif fmt == "kalibr":
+        chain = _yaml.loads(text, "Kalibr camchain file")
+        names = kalibr.cameras(chain) if isinstance(chain, dict) else []
+        name = camera or (names[0] if len(names) == 1 else None)
+        entry = chain.get(name) if isinstance(chain, dict) and name else None
+        if isinstance(entry, dict):
+            out["kalibr"] = {k: entry[k] for k in ("T_cam_imu", "T_cn_cnm1", "timeshift_cam_imu", "cam_overlaps",
+                                                   "rostopic") if k in entry}
+            out["other_cameras"] = [n for n in names if n != name]
+    elif fmt == "mrcal":
+        data_ = mrcal._literal(text)
+        if isinstance(data_, dict):
+            extr = data_.get("extrinsics")
+            found: dict[str, Any] = {}
+            if extr is not None and np.any(np.asarray(extr, dtype=float) != 0):
+                found["extrinsics"] = [float(v) for v in extr]
+            found.update({k: True for k in ("valid_intrinsics_region", "optimization_inputs")
+                          if data_.get(k) is not None})
+            if found:
+                out["mrcal"] = found
+    return out
+
+
+def fields_not_carried(fields: dict[str, Any], to_fmt: Format, *, board_written: bool = False,
+                       rostopic_written: str | None = None) -> list[str]:
+    """One line per field of `file_fields` that a file of `to_fmt` does not hold (`board_written`: OUT got
+    the board; `rostopic_written`: the topic OUT was written with)."""
+    lost: list[str] = []
+    board = fields.get("board")
+    if board is not None and not (to_fmt == "opencv" and board_written):
+        lost.append(f"board geometry (board_width {board.cols}, board_height {board.rows}, square_size "
+                    f"{board.square_mm:g} mm)")
+    for key, value in fields.get("kalibr", {}).items():
+        if key == "rostopic":
+            if to_fmt != "kalibr" or rostopic_written != value:
+                lost.append(f"Kalibr rostopic {value!r}" + (f" (written as {rostopic_written!r})"
+                                                             if to_fmt == "kalibr" else ""))
+        else:
+            lost.append(f"Kalibr {key}")
+    if fields.get("other_cameras"):
+        lost.append(f"the camchain's other camera(s) {', '.join(fields['other_cameras'])}")
+    found = fields.get("mrcal", {})
+    if "extrinsics" in found:
+        rt = ", ".join(f"{v:g}" for v in found["extrinsics"])
+        lost.append(f"mrcal extrinsics rt_cam_ref [{rt}]" + (" (written as identity)" if to_fmt == "mrcal" else ""))
+    lost += [f"mrcal {k}" for k in ("valid_intrinsics_region", "optimization_inputs") if k in found]
     return lost
