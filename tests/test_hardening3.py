@@ -419,3 +419,146 @@ def test_a_file_of_another_tool_is_named_as_unsupported(tmp_path, name: str, tex
     assert result.exit_code == 1, result.output
     line = result.output.strip()
     assert kind in line and "does not read" in line and len(line.splitlines()) == 1, line
+
+
+# --- 6: a full disk, a locked database, a read-only data folder: 507/503 with a sentence, never a 500 ------------
+
+
+def test_a_write_locked_sqlite_database_is_a_503_with_retry_after(client: TestClient, db_factory, migrated,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import sqlite3
+
+    from tests.factories import make_synthetic_session
+
+    if migrated.database_url:
+        pytest.skip("the lock is SQLite's (a second connection holding its write lock)")
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    monkeypatch.setattr("vantage.store.db.SQLITE_BUSY_TIMEOUT_MS", 100)  # the wait before "locked", not the lock
+    client.app.state.engine.dispose()  # new connections take the short wait
+    other = sqlite3.connect(migrated.data_dir / "vantage.sqlite3", timeout=0.1)
+    try:
+        other.execute("BEGIN IMMEDIATE")  # a real write lock, held by another connection
+        response = client.patch(f"/api/v1/sessions/{sid}", json={"name": "renamed"})
+    finally:
+        other.rollback()
+        other.close()
+    assert response.status_code == 503, response.text
+    assert "database is locked" in response.json()["detail"] and int(response.headers["retry-after"]) > 0
+    assert client.get(f"/api/v1/sessions/{sid}").json()["name"] == "synthetic rail"
+
+
+def _writes_refused(folder) -> bool:
+    try:
+        (folder / "probe").write_bytes(b"x")
+    except OSError:
+        return True
+    (folder / "probe").unlink()
+    return False
+
+
+@pytest.fixture
+def read_only_folder(tmp_path):
+    """A real folder this process cannot write: mode 0555, or for root (whom modes do not stop) the immutable
+    flag; skips where neither holds."""
+    import os
+    import shutil
+    import subprocess
+
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        undo = ["chmod", "755", str(folder)]
+    elif shutil.which("chattr") and subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode == 0:
+        undo = ["chattr", "-i", str(folder)]
+    else:
+        pytest.skip("no way to make a folder read-only for this user here")
+    try:
+        if not _writes_refused(folder):
+            pytest.skip("this file system lets the folder be written anyway")
+        yield folder
+    finally:
+        subprocess.run(undo, check=False)
+
+
+def test_starting_on_a_read_only_data_folder_is_refused_in_one_sentence(read_only_folder,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("uvicorn.run", lambda *a, **k: pytest.fail("the server started"))
+    result = _cli(["serve"], {"VANTAGE_DATA_DIR": str(read_only_folder), "VANTAGE_DATABASE_URL": ""})
+    assert result.exit_code == 1, result.output
+    line = result.output.strip()
+    assert len(line.splitlines()) == 1 and "cannot be written" in line and str(read_only_folder) in line, line
+    assert "Traceback" not in result.output
+
+
+def test_an_upload_into_a_read_only_data_folder_is_a_503(migrated: Settings, read_only_folder, simulated) -> None:
+    import shutil
+
+    from vantage.services.importer import staging_root
+
+    _, zip_path = simulated(locations=2, stops=4)
+    staging = staging_root(migrated)
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.symlink_to(read_only_folder, target_is_directory=True)  # where uploads are received: read-only
+    try:
+        with TestClient(create_app(migrated), headers=dict(SCRIPT_HEADERS)) as c:
+            response = c.post("/api/v1/sessions/import",
+                              files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+            assert c.get("/api/v1/sessions").json() == []
+    finally:
+        staging.unlink()
+    assert response.status_code == 503, response.text
+    assert "cannot be written" in response.json()["detail"] and "retry-after" in response.headers
+
+
+def test_a_job_that_meets_a_full_disk_fails_with_a_sentence() -> None:
+    from vantage.services.jobs import failure_message
+
+    try:
+        with open("/dev/full", "wb") as full:  # a real ENOSPC: writes to /dev/full always fail so
+            full.write(b"x" * 65536)
+            full.flush()
+    except OSError as exc:
+        message = failure_message(exc, "job-1")
+    else:
+        pytest.skip("/dev/full is not available")
+    assert message.startswith("the disk of the data folder is full") and "Errno" not in message
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A real 64 KiB file system (tmpfs); skips where this process may not mount one."""
+    import subprocess
+
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a small file system here (needs root)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_an_upload_onto_a_full_disk_is_a_507(migrated: Settings, tiny_disk, simulated) -> None:
+    import shutil
+
+    from vantage.services.importer import staging_root
+
+    _, zip_path = simulated(locations=2, stops=4)
+    assert zip_path.stat().st_size > 4 * 64 * 1024
+    staging = staging_root(migrated)
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.symlink_to(tiny_disk, target_is_directory=True)
+    try:
+        with TestClient(create_app(migrated), headers=dict(SCRIPT_HEADERS)) as c:
+            response = c.post("/api/v1/sessions/import",
+                              files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+            assert c.get("/api/v1/sessions").json() == []
+        assert list(tiny_disk.iterdir()) == []  # the partial upload was removed
+    finally:
+        staging.unlink()
+    assert response.status_code == 507, response.text
+    assert response.json()["detail"].startswith("the disk of the data folder is full")
+    assert int(response.headers["retry-after"]) > 0

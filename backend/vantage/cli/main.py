@@ -137,7 +137,9 @@ def serve(host: str | None, port: int | None) -> None:
         check_queue_config(settings)
     except ConfigurationError as exc:
         raise click.ClickException(str(exc)) from None
-    settings.ensure_data_dir()
+    from vantage.services.faults import check_writable
+
+    check_writable(settings.data_dir)  # one sentence, not a traceback from the migration or the first upload
     migrate.upgrade(settings.resolved_database_url)
     access = "token required" if settings.token else "no login (loopback only)"
     click.echo(f"Vantage {__version__} on http://{settings.host}:{settings.port}/ "

@@ -9,17 +9,21 @@ error handler and the job runner use it, so neither shows a raw ``OSError: [Errn
 from __future__ import annotations
 
 import errno
+import os
+from pathlib import Path
 
 from vantage.errors import UnavailableError
 
 _FULL = (errno.ENOSPC, errno.EDQUOT)
-_READ_ONLY = (errno.EROFS,)
+#: A read-only file system, or a folder the server's user may not write (mode bits, an immutable flag).
+_READ_ONLY = (errno.EROFS, errno.EACCES, errno.EPERM)
 #: Substrings of database messages (SQLite's and PostgreSQL's) and what they mean.
 _DB_MESSAGES = (
     ("database is locked", "locked"), ("database table is locked", "locked"), ("database is busy", "locked"),
     ("lock timeout", "locked"), ("could not obtain lock", "locked"),
     ("database or disk is full", "full"), ("no space left on device", "full"), ("disk quota exceeded", "full"),
     ("readonly database", "read-only"), ("read-only file system", "read-only"),
+    ("unable to open database file", "read-only"),
 )
 
 
@@ -62,5 +66,25 @@ def full_disk(reason: str) -> UnavailableError:
 
 def read_only(path: str | None) -> UnavailableError:
     where = f" ({path})" if path else ""
-    return UnavailableError(f"the data folder{where} is read-only; nothing was stored — make VANTAGE_DATA_DIR "
-                            "writable for the server's user and retry", retry_after_s=300)
+    return UnavailableError(f"the data folder cannot be written{where}: it is read-only or not the server's user's; "
+                            "nothing was stored — make VANTAGE_DATA_DIR writable and retry", retry_after_s=300)
+
+
+def check_writable(folder: Path) -> None:
+    """Create `folder` if needed and write and remove a file in it; `UnavailableError` in one sentence if that
+    fails (a read-only folder, a full disk), so a server does not start on a folder it cannot use."""
+    probe = folder / f".vantage-write-check-{os.getpid()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(probe, "wb") as out:
+            out.write(b"ok")
+            out.flush()
+            os.fsync(out.fileno())
+        probe.unlink()
+    except OSError as exc:
+        fault = fault_of(exc)
+        reason = exc.strerror or type(exc).__name__
+        raise UnavailableError(f"the data folder {folder} cannot be written ({reason}); "
+                               + ("free some space" if fault is not None and fault.insufficient_storage else
+                                  "make VANTAGE_DATA_DIR a folder the server's user may write")
+                               + ", or point VANTAGE_DATA_DIR elsewhere") from None

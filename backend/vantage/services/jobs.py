@@ -22,6 +22,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError, ConflictError, VantageError
+from vantage.services.faults import fault_of
 from vantage.settings import Settings
 from vantage.store.models import Job, JobStatus, utcnow
 
@@ -94,6 +95,9 @@ def failure_message(exc: BaseException, job_id: str) -> str:
     """The `error` a failed job shows: a domain error's own message, else the exception named (logged)."""
     if isinstance(exc, VantageError):
         return str(exc)
+    fault = fault_of(exc)  # a full disk, a locked database, a read-only data folder: a sentence, not the exception
+    if fault is not None:
+        return str(fault)
     log.error("job %s failed:\n%s", job_id, "".join(traceback.format_exception(exc)))
     return f"internal error: {type(exc).__name__}: {exc}"
 
