@@ -562,3 +562,54 @@ def test_an_upload_onto_a_full_disk_is_a_507(migrated: Settings, tiny_disk, simu
     assert response.status_code == 507, response.text
     assert response.json()["detail"].startswith("the disk of the data folder is full")
     assert int(response.headers["retry-after"]) > 0
+
+
+# --- 8: health on its own path; every multipart field counts against VANTAGE_MAX_UPLOAD_MB ----------------------
+
+
+def test_health_answers_while_every_request_thread_is_busy(client: TestClient, db_factory, migrated,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    release, entered = threading.Event(), threading.Event()
+
+    def slow_recording(*args: Any, **kwargs: Any) -> bytes:
+        entered.set()
+        release.wait(60)
+        return b"RRF2"
+
+    monkeypatch.setattr("vantage.api.routes.viewer.session_recording_bytes", slow_recording)
+    limiter = client.portal.call(anyio.to_thread.current_default_thread_limiter)
+    tokens = limiter.total_tokens
+    client.portal.call(setattr, limiter, "total_tokens", 1)  # one request thread, taken by the download below
+    download = threading.Thread(target=client.get, args=(f"/api/v1/sessions/{sid}/recording.rrd",))
+    answers: list[int] = []
+    try:
+        download.start()
+        assert entered.wait(30)
+        probe = threading.Thread(target=lambda: answers.append(client.get("/api/v1/health").status_code))
+        probe.start()
+        probe.join(20)  # bounds a failure (a health check queued behind the download); it answers at once
+        assert answers == [200]
+    finally:
+        release.set()
+        download.join(30)
+        client.portal.call(setattr, limiter, "total_tokens", tokens)
+
+
+def test_every_multipart_field_counts_against_the_upload_limit(migrated: Settings, simulated) -> None:
+    _, zip_path = simulated(locations=2, stops=4)
+    small = migrated.model_copy(update={"max_upload_mb": (zip_path.stat().st_size + 2**20) / 2**20})
+    boundary = "vantage-test-boundary"
+    body = (f'--{boundary}\r\nContent-Disposition: form-data; name="note"\r\n\r\n'.encode() + b"x" * (2 << 20)
+            + f'\r\n--{boundary}\r\nContent-Disposition: form-data; name="archive"; filename="s.zip"\r\n'
+              f"Content-Type: application/zip\r\n\r\n".encode() + zip_path.read_bytes()
+            + f"\r\n--{boundary}--\r\n".encode())
+    with TestClient(create_app(small), headers=dict(SCRIPT_HEADERS)) as c:
+        # streamed without a Content-Length (chunked), so only counting the fields as they arrive can stop it
+        response = c.post("/api/v1/sessions/import", content=(body[k:k + 65536] for k in range(0, len(body), 65536)),
+                          headers={"content-type": f"multipart/form-data; boundary={boundary}"})
+        assert response.status_code == 413, response.text
+        assert "VANTAGE_MAX_UPLOAD_MB" in response.json()["detail"]
+        assert c.get("/api/v1/sessions").json() == []

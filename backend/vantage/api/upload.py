@@ -28,6 +28,8 @@ MAX_REQUEST_BODY_BYTES = 16 << 20
 #: The zip uploads, which `receive_zip` streams to disk and stops at VANTAGE_MAX_UPLOAD_MB itself.
 STREAMED_UPLOADS = re.compile(r"^/api/v1/sessions/(import|[0-9]+/extend)$")
 
+#: Longest header line of one multipart part, bytes.
+MAX_PART_HEADER = 16 << 10
 #: Bytes gathered from the socket before one write to the file (in a worker thread).
 WRITE_BATCH = 1 << 20
 
@@ -104,7 +106,7 @@ async def _raw(request: Request, out, max_bytes: int) -> int:
 
 async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:
     state: dict[str, Any] = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False,
-                             "found": False, "size": 0}
+                             "found": False, "size": 0, "total": 0}
     writer = _Writer(out)
 
     def on_part_begin() -> None:
@@ -113,9 +115,17 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
 
     def on_header_field(data: bytes, start: int, end: int) -> None:
         state["header_field"] += data[start:end]
+        on_header_bytes(end - start)
 
     def on_header_value(data: bytes, start: int, end: int) -> None:
         state["header_value"] += data[start:end]
+        on_header_bytes(end - start)
+
+    def on_header_bytes(n: int) -> None:  # part headers too: a 400 MiB header line would be held in memory
+        state["total"] += n
+        if state["total"] > max_bytes or len(state["header_field"]) + len(state["header_value"]) > MAX_PART_HEADER:
+            raise _too_large(max_bytes) if state["total"] > max_bytes else InvalidInputError(
+                f"a multipart part header is over {MAX_PART_HEADER} bytes")
 
     def on_header_end() -> None:
         state["headers"][state["header_field"].lower()] = state["header_value"]
@@ -129,10 +139,11 @@ async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, fie
             state["found"] = True
 
     def on_part_data(data: bytes, start: int, end: int) -> None:
+        state["total"] += end - start  # every field counts against the limit, not only the archive
+        if state["total"] > max_bytes:
+            raise _too_large(max_bytes)
         if state["in_target"]:
             state["size"] += end - start
-            if state["size"] > max_bytes:
-                raise _too_large(max_bytes)
             writer.pending += data[start:end]  # written by the loop below, off the event loop
 
     parser = MultipartParser(boundary, callbacks={
