@@ -613,3 +613,42 @@ def test_every_multipart_field_counts_against_the_upload_limit(migrated: Setting
         assert response.status_code == 413, response.text
         assert "VANTAGE_MAX_UPLOAD_MB" in response.json()["detail"]
         assert c.get("/api/v1/sessions").json() == []
+
+
+def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Settings) -> None:
+    import socket
+
+    import uvicorn
+
+    from vantage.api.serving import uvicorn_options
+
+    async def app(scope, receive, send) -> None:
+        if scope["type"] == "http":
+            await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", b"2")]})
+            await send({"type": "http.response.body", "body": b"ok"})
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    options = uvicorn_options(migrated.model_copy(update={"header_timeout_s": 0.5}))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, lifespan="off", log_level="warning",
+                                           **options))
+    runner = threading.Thread(target=server.run)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 30  # bounds a failure to start
+        while not server.started and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert server.started
+        with socket.create_connection(("127.0.0.1", port), timeout=20) as slow, \
+                socket.create_connection(("127.0.0.1", port), timeout=20) as fine:
+            slow.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
+            fine.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+            assert fine.recv(4096).startswith(b"HTTP/1.1 200")
+            answer = b""
+            while chunk := slow.recv(4096):  # until the server closes the connection
+                answer += chunk
+            assert answer.startswith(b"HTTP/1.1 408")
+    finally:
+        server.should_exit = True
+        runner.join(30)

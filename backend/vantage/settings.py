@@ -44,6 +44,13 @@ class Settings(BaseSettings):
         description="Comma-separated extra Host names (name or name:port) a server without a token answers to, "
                     "e.g. behind a reverse proxy; it always answers to 127.0.0.1, localhost and [::1] on its port.",
     )
+    header_timeout_s: float = Field(default=10, gt=0, le=3600,
+                                    description="A client must send a request's headers within this many seconds.")
+    keep_alive_s: int = Field(default=5, ge=1, le=3600, description="Idle keep-alive connections close after this.")
+    graceful_shutdown_s: int = Field(default=15, ge=1, le=3600,
+                                     description="On SIGTERM, requests still running after this many seconds are cut.")
+    max_connections: int = Field(default=500, ge=10, le=100_000,
+                                 description="Connections at once; more are answered 503 at once.")
     plan_max_candidates: int = Field(default=2000, ge=1, le=100_000, description="Most candidates of one plan.")
     plan_max_work: float = Field(
         default=2e10, gt=0, description="Most estimated floating-point operations of one plan "

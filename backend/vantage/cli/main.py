@@ -144,7 +144,10 @@ def serve(host: str | None, port: int | None) -> None:
     access = "token required" if settings.token else "no login (loopback only)"
     click.echo(f"Vantage {__version__} on http://{settings.host}:{settings.port}/ "
                f"(database {settings.resolved_database_url.split('://')[0]}; {access})")
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    from vantage.api.serving import uvicorn_options
+
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
+                **uvicorn_options(settings))
 
 
 @cli.command()
