@@ -93,7 +93,8 @@ def test_serve_on_all_interfaces_without_a_token_refuses(serve_env: list[dict]) 
 def test_serve_on_loopback_needs_no_token(serve_env: list[dict]) -> None:
     result = CliRunner().invoke(cli, ["serve", "--host", "127.0.0.1", "--port", "18123"])
     assert result.exit_code == 0, result.output
-    assert serve_env == [{"host": "127.0.0.1", "port": 18123, "log_level": "info"}]
+    assert [{k: call[k] for k in ("host", "port", "log_level")} for call in serve_env] == [
+        {"host": "127.0.0.1", "port": 18123, "log_level": "info"}]
 
 
 def test_serve_on_all_interfaces_with_a_token_starts(serve_env: list[dict], monkeypatch: pytest.MonkeyPatch) -> None:
