@@ -652,3 +652,48 @@ def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Setting
     finally:
         server.should_exit = True
         runner.join(30)
+
+
+# --- 9: two jobs of one session in the same instant: the database keeps one ------------------------------------
+
+
+def test_the_database_keeps_one_active_job_per_session(db_factory, migrated) -> None:
+    from sqlalchemy.exc import IntegrityError
+
+    from tests.factories import make_synthetic_session
+    from vantage.store.models import Job, JobStatus
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    with db_factory() as db, db.begin():
+        db.add(Job(kind="extend", session_id=sid, status=JobStatus.DONE, step="done"))
+        db.add(Job(kind="extend", session_id=sid, status=JobStatus.RUNNING, step="running"))
+    with db_factory() as other, pytest.raises(IntegrityError), other.begin():  # a second connection, a second job
+        other.add(Job(kind="resolve", session_id=sid, status=JobStatus.QUEUED, step="queued"))
+    with db_factory() as db:
+        from sqlalchemy import func, select
+        assert db.scalar(select(func.count()).select_from(Job).where(Job.session_id == sid)) == 2
+
+
+def test_an_extension_racing_another_job_gets_409_not_202(client: TestClient, db_factory, migrated,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+    import zipfile
+
+    from tests.factories import make_synthetic_session
+    from vantage.store.models import Job, JobStatus
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    # the race: the other request's job is in, and this request's check ran before it was (so it saw none)
+    monkeypatch.setattr("vantage.services.importer.ensure_no_active_job", lambda *a, **k: None)
+    with db_factory() as db, db.begin():
+        db.add(Job(kind="resolve", session_id=sid, status=JobStatus.QUEUED, step="queued"))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("tracker.csv", "stop,x_mm,y_mm,z_mm\n01,0,0,0\n02,1,0,0\n03,0,1,0\n")
+    response = client.post(f"/api/v1/sessions/{sid}/extend", files={"archive": ("x.zip", buf.getvalue(),
+                                                                                "application/zip")})
+    assert response.status_code == 409, response.text
+    assert "same instant" in response.json()["detail"]
+    with db_factory() as db:
+        from sqlalchemy import func, select
+        assert db.scalar(select(func.count()).select_from(Job).where(Job.session_id == sid)) == 1

@@ -8,7 +8,7 @@ from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from sqlalchemy.exc import DataError, OperationalError, StatementError
+from sqlalchemy.exc import DataError, IntegrityError, OperationalError, StatementError
 
 from vantage.api.finite_json import FiniteJSONResponse, finite
 from vantage.api.upload import PayloadTooLargeError
@@ -24,6 +24,7 @@ from vantage.errors import (
     quoted,
 )
 from vantage.services.faults import fault_of
+from vantage.store.models import ACTIVE_JOB_INDEX
 
 _STATUS: list[tuple[type[VantageError], int]] = [
     (PayloadTooLargeError, 413),
@@ -82,6 +83,17 @@ async def _handle_fault(request: Request, exc: Exception) -> JSONResponse:
     raise exc
 
 
+async def _handle_integrity(request: Request, exc: Exception) -> JSONResponse:
+    """A second queued or running job of one session, stopped by the database's unique partial index (two
+    requests that passed the active-job check in the same instant): 409, as the check itself answers."""
+    reason = str(getattr(exc, "orig", exc))
+    if ACTIVE_JOB_INDEX in reason or "UNIQUE constraint failed: job.session_id" in reason:
+        return await _handle(request, ConflictError(
+            "another job of this session was started at the same instant and is queued or running; wait for it "
+            "to finish"))
+    raise exc
+
+
 async def _handle_data_error(_request: Request, exc: Exception) -> JSONResponse:
     """A value the database cannot store or compare (PostgreSQL refuses NUL bytes in text, for one): the
     request's fault, so a 422 naming the database's reason, not a 500."""
@@ -113,5 +125,6 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(VantageError, _handle)
     app.add_exception_handler(RequestValidationError, _handle_validation)
     app.add_exception_handler(DataError, _handle_data_error)
+    app.add_exception_handler(IntegrityError, _handle_integrity)
     for kind in (OSError, OperationalError, StatementError, UnicodeError):
         app.add_exception_handler(kind, _handle_fault)

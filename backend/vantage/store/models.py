@@ -31,6 +31,7 @@ from sqlalchemy import (
     UniqueConstraint,
     event,
     select,
+    text,
     update,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, attributes, mapped_column, relationship
@@ -469,10 +470,19 @@ class AveragingTrial(Base):
     location: Mapped[CameraLocation] = relationship(back_populates="averaging_trials")
 
 
+#: The unique partial index on job.session_id over queued and running jobs (migration f3a91c0d7b52).
+ACTIVE_JOB_INDEX = "uq_job_active_session"
+
+
 class Job(Base):
     """Long work run outside a request (import + analysis), with progress the UI polls."""
 
     __tablename__ = "job"
+    # One queued or running job per session, kept by the database: two requests starting a job on one session
+    # in the same instant cannot both pass the active-job check (the second insert fails; the API says 409).
+    __table_args__ = (Index(ACTIVE_JOB_INDEX, "session_id", unique=True,
+                            sqlite_where=text("status IN ('queued', 'running')"),
+                            postgresql_where=text("status IN ('queued', 'running')")),)
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_job_id)
     kind: Mapped[str] = mapped_column(String(64))
