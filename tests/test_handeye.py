@@ -202,7 +202,7 @@ def test_failing_solvers_are_reported_never_nan() -> None:
     implausible = [n for n, s in d["solvers"].items() if s["outlier"]]
     assert failed and implausible, d["solvers"]
     for name in failed:
-        assert d["solvers"][name]["reason"] and "base_from_cam" not in d["solvers"][name]
+        assert d["solvers"][name]["reason"] and d["solvers"][name]["base_from_cam"] is None
     assert r.start not in failed + implausible
     assert any("failed" in w and failed[0] in w for w in d["warnings"])
     assert np.all(np.isfinite(np.asarray(d["base_from_cam"]))) and math.isfinite(d["overall_mm"])

@@ -162,7 +162,10 @@ class HandEyeResult(ErrorStats):
         """JSON-ready: 4×4 matrices in mm, angles deg, per-stop errors, solvers with status."""
         solvers: dict[str, Any] = {}
         for name, s in self.solvers.items():
-            entry: dict[str, Any] = {"ok": s.ok, "reason": s.reason, "outlier": s.outlier}
+            # every key always present (None for a failed solver): readers never have to guess
+            entry: dict[str, Any] = {"ok": s.ok, "reason": s.reason, "outlier": s.outlier, "base_from_cam": None,
+                                     "flange_from_board": None, "overall_mm": None, "rotation_to_refined_deg": None,
+                                     "translation_to_refined_mm": None}
             if s.ok and s.base_from_cam is not None and s.flange_from_board is not None:
                 entry.update(
                     base_from_cam=s.base_from_cam.tolist(), flange_from_board=s.flange_from_board.tolist(),
