@@ -9,13 +9,15 @@ from vantage.core.simulate import Scenario, simulate_session, with_overrides
 
 
 def make_simulated_session(root: Path, locations: int = 3, stops: int = 6, burst: int | None = None,
-                           path: str = "pickplace", seed: int = 4, robot: bool = False) -> tuple[Path, Path]:
+                           path: str = "pickplace", seed: int = 4, robot: bool = False,
+                           mount: str | None = None) -> tuple[Path, Path]:
     """(session folder, zip of it) of a simulated session under `root`; deterministic for the arguments."""
-    folder = root / f"sim-l{locations}-s{stops}-b{burst or 0}-{path}-{seed}{'-robot' if robot else ''}"
+    folder = root / (f"sim-l{locations}-s{stops}-b{burst or 0}-{path}-{seed}{'-robot' if robot else ''}"
+                     f"{'-' + mount if mount else ''}")
     zip_path = folder.with_suffix(".zip")
     if not zip_path.exists():
         scenario = with_overrides(Scenario(), locations=locations, stops=stops, burst=burst, path=path,
-                                  robot=robot or None)
+                                  robot=robot or None, mount=mount)
         simulate_session(scenario, folder, seed, zip_output=True, workers=1)
     return folder, zip_path
 

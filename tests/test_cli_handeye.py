@@ -56,7 +56,8 @@ def test_handeye_table(poses) -> None:
     folder, path, _ = poses
     res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv")])
     assert res.exit_code == 0, res.output
-    assert "base_from_cam (mm):" in res.output and "robot-based error" in res.output and "daniilidis" in res.output
+    assert "base_from_cam (mm; the camera in the robot base frame):" in res.output
+    assert "robot-based error" in res.output and "daniilidis" in res.output
 
 
 def test_handeye_bad_input(poses, tmp_path: Path) -> None:
@@ -72,3 +73,27 @@ def test_handeye_bad_input(poses, tmp_path: Path) -> None:
     bad.write_text(json.dumps(doc))
     res = CliRunner().invoke(cli, ["handeye", str(bad), str(folder / "robot.csv")])
     assert res.exit_code == 1 and "non-finite pose" in res.output
+
+
+def test_handeye_eye_in_hand_recovers_flange_from_cam(simulated, tmp_path: Path) -> None:
+    """`vantage simulate --robot --mount eye_in_hand` rendered, calibrated, then `vantage handeye --mount
+    eye_in_hand`: flange_from_cam and base_from_board against the simulator's truth."""
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    assert json.loads((folder / "session.json").read_text())["robot"]["mount"] == "eye_in_hand"
+    images = [str(p) for p in sorted((folder / "LOC1").glob("*.png"))]
+    res = CliRunner().invoke(cli, ["calibrate", *images, "--board", "11x8", "--square-mm", "15", "--json"])
+    assert res.exit_code == 0, res.output
+    path = tmp_path / "poses.json"
+    path.write_text(res.output)
+    res = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--mount", "eye_in_hand", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["mount"] == "eye_in_hand" and "base_from_cam" not in doc
+    Y, Y_true = np.asarray(doc["flange_from_cam"]), np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    # the images' own calibration limits it, as for eye-to-hand above
+    assert rotation_angle_deg(Y[:3, :3], Y_true[:3, :3]) < 0.15 and np.linalg.norm(Y[:3, 3] - Y_true[:3, 3]) < 3.0
+    Z, Z_true = np.asarray(doc["base_from_board"]), np.asarray(truth["base_from_board"]["matrix"])
+    assert np.linalg.norm(Z[:3, 3] - Z_true[:3, 3]) < 3.0
+    table = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--mount", "eye_in_hand"])
+    assert "flange_from_cam (mm; the camera in the flange (tool0) frame):" in table.output

@@ -319,3 +319,20 @@ def test_deleting_the_session_deletes_its_robot_and_hand_eye(client, robot_sessi
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(RobotPose)) == 0
         assert db.scalar(select(func.count()).select_from(HandEye)) == 0
+
+
+def test_eye_in_hand_session_through_the_import_and_page(client, simulated, db_factory) -> None:
+    """session.json's robot.mount eye_in_hand: stored on the session, solved as the dual problem, reported
+    as flange_from_cam + base_from_board near the simulator's truth, the page names the mount."""
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    report = _import(client, _zip_folder(folder))
+    he = report["locations"][0]["handeye"]
+    assert he["mount"] == "eye_in_hand" and he["camera_transform"] == "flange_from_cam", he
+    assert he["robot"]["mount"] == "eye_in_hand" and he["tracker_from_base"] is None
+    Y, Y_true = np.asarray(he["flange_from_cam"]), np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    assert rotation_angle_deg(Y[:3, :3], Y_true[:3, :3]) < 0.15 and np.linalg.norm(Y[:3, 3] - Y_true[:3, 3]) < 3.0
+    with db_factory() as db:
+        assert db.get(Session, report["session"]["id"]).robot_mount == "eye_in_hand"
+    page = client.get(f"/sessions/{report['session']['id']}")
+    assert page.status_code == 200 and "eye-in-hand" in page.text and "flange_from_cam" in page.text

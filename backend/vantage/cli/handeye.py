@@ -1,4 +1,5 @@
-"""`vantage handeye`: the eye-to-hand hand-eye calibration of one camera from its board poses and robot.csv.
+"""`vantage handeye`: the hand-eye calibration of one camera (eye-to-hand or eye-in-hand, `--mount`) from
+its board poses and robot.csv.
 
 CAMERA_POSES.json is what `vantage calibrate --json` prints: the intrinsics (fx, fy, cx, cy px, dist in
 OpenCV order), the board (cols × rows inner corners, square_mm) and per view `name`, `rvec` (rad) and
@@ -16,7 +17,7 @@ import click
 import numpy as np
 
 from vantage.core.board import Board
-from vantage.core.handeye import solve_hand_eye
+from vantage.core.handeye import FRAMES, MOUNTS, solve_hand_eye
 from vantage.core.robot_pose import ROTATIONS, read_robot_poses
 from vantage.core.rotation import matrix_from_rvec
 from vantage.errors import InvalidInputError, VantageError
@@ -66,14 +67,14 @@ def load_camera_poses(path: Path, board_spec: str | None, square_mm: float | Non
 
 
 def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None = None,
-        square_mm: float | None = None) -> dict[str, Any]:
+        square_mm: float | None = None, mount: str = "eye_to_hand") -> dict[str, Any]:
     """The `--json` document: the hand-eye result of the stops both files have."""
     K, dist, board, poses = load_camera_poses(camera_poses, board_spec, square_mm)
-    robot = read_robot_poses(robot_csv, rotation)
+    robot = read_robot_poses(robot_csv, rotation, mount=mount)
     flange = robot.by_stop()
     stops = [s for s in poses if s in flange]
     result = solve_hand_eye(stops, np.array([flange[s] for s in stops]), np.array([poses[s] for s in stops]),
-                            board.object_points(), K, dist, board.centre_board())
+                            board.object_points(), K, dist, board.centre_board(), mount=mount)
     doc = result.to_dict()
     doc["stops_without_robot_pose"] = sorted(set(poses) - set(flange))
     doc["robot_stops_without_view"] = sorted(set(flange) - set(poses))
@@ -81,12 +82,17 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
 
 
 def _print(doc: dict[str, Any]) -> None:
-    B = np.asarray(doc["base_from_cam"])
-    click.echo(f"hand-eye from {doc['n_stops']} stops ({doc['method']}, started from {doc['start']})")
-    click.echo("base_from_cam (mm):")
+    cam_key, board_key = FRAMES[doc["mount"]]
+    B = np.asarray(doc[cam_key])
+    click.echo(f"hand-eye ({doc['mount']}) from {doc['n_stops']} stops ({doc['method']}, started from {doc['start']})")
+    where = "the flange (tool0) frame" if cam_key == "flange_from_cam" else "the robot base frame"
+    click.echo(f"{cam_key} (mm; the camera in {where}):")
     for row in B[:3]:
         click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
-    sd = doc["base_from_cam_sd"]
+    click.echo(f"{board_key} (mm):")
+    for row in np.asarray(doc[board_key])[:3]:
+        click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
+    sd = doc[f"{cam_key}_sd"]
     if sd:
         click.echo(f"  1σ (jackknife): rotation {sd['rotation_deg']:.4f}°, translation "
                    + ", ".join(f"{v:.3f}" for v in sd["translation_mm"]) + " mm")
@@ -122,13 +128,18 @@ def _print(doc: dict[str, Any]) -> None:
                    "Fanuc euler_xyz_deg).")
 @click.option("--board", "board_spec", default=None, help="Inner corners COLSxROWS, if the poses file has no board.")
 @click.option("--square-mm", type=float, default=None, help="Square size, mm (with --board).")
+@click.option("--mount", type=click.Choice(MOUNTS), default="eye_to_hand", show_default=True,
+              help="eye_to_hand: the camera stands still, the board rides on the flange (base_from_cam, "
+                   "flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
+                   "base_from_board).")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def handeye_cmd(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None, square_mm: float | None,
-                as_json: bool) -> None:
-    """Eye-to-hand hand-eye calibration: base_from_cam from CAMERA_POSES.json (`vantage calibrate --json`)
-    and the flange poses of ROBOT_CSV (stop,x_mm,y_mm,z_mm + rotation columns)."""
+                mount: str, as_json: bool) -> None:
+    """Hand-eye calibration from CAMERA_POSES.json (`vantage calibrate --json`) and the flange poses of
+    ROBOT_CSV (stop,x_mm,y_mm,z_mm + rotation columns): base_from_cam (eye-to-hand) or flange_from_cam
+    (eye-in-hand, `--mount eye_in_hand`)."""
     try:
-        doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm)
+        doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm, mount)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
     if as_json:

@@ -1,4 +1,13 @@
-"""Eye-to-hand hand-eye calibration: the camera in the robot base frame from the robot's own poses.
+"""Hand-eye calibration, eye-to-hand or eye-in-hand: the camera's mount from the robot's own poses.
+
+Mounts (`MOUNTS`): **eye_to_hand** — the camera stands still, the board rides on the flange; the unknowns
+are ``base_from_cam`` and ``flange_from_board``. **eye_in_hand** — the camera rides on the flange, the board
+stands still; the unknowns are ``flange_from_cam`` and ``base_from_board``, linked by
+``base_from_flange_i · flange_from_cam · cam_from_board_i = base_from_board``. That is the eye-to-hand
+equation below with flange_from_base_i = inv(base_from_flange_i) in place of base_from_flange_i (the dual
+problem), so both mounts run the same solvers, refinement and leave-one-out; the eye-in-hand board-centre
+errors are turned back into the robot base frame (e_base = R(base_from_flange_i) · e_flange), so both
+report in the base frame. The eye-to-hand description follows.
 
 Frames (mm): robot base, flange (tool0), board (OpenCV object points), camera (OpenCV). Per stop i the
 robot reports ``base_from_flange_i`` and the camera sees ``cam_from_board_i``; the unknowns are the
@@ -71,6 +80,22 @@ from vantage.core.handeye_refine import robust_weights as _robust_weights
 from vantage.core.registration import ErrorStats
 from vantage.errors import InvalidInputError
 
+Mount = Literal["eye_to_hand", "eye_in_hand"]
+MOUNTS: tuple[str, ...] = ("eye_to_hand", "eye_in_hand")
+#: mount → (name of the camera's transform, name of the board's transform), target frame first.
+FRAMES: dict[str, tuple[str, str]] = {"eye_to_hand": ("base_from_cam", "flange_from_board"),
+                                      "eye_in_hand": ("flange_from_cam", "base_from_board")}
+
+
+def check_mount(mount: str) -> str:
+    """`mount` if it is one of `MOUNTS`; else `InvalidInputError` naming the choices."""
+    if mount not in MOUNTS:
+        raise InvalidInputError(f"robot.mount {mount!r} is not one of {', '.join(MOUNTS)} (eye_to_hand: the camera "
+                                "stands still and the board rides on the flange; eye_in_hand: the camera rides on the "
+                                "flange)")
+    return mount
+
+
 #: name → (OpenCV function family, method constant)
 SOLVERS: dict[str, tuple[str, int]] = {
     "shah": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
@@ -114,8 +139,9 @@ def _project_to_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class SolverResult:
-    """One closed-form solver's answer (`ok`), or why it failed (`reason`). Transforms 4×4, mm;
-    `overall_mm`: the mean board-centre error (base frame, mm) its pair of transforms leaves."""
+    """One closed-form solver's answer (`ok`), or why it failed (`reason`). Transforms 4×4, mm, of the
+    eye-to-hand form (for eye_in_hand: flange_from_cam in `base_from_cam`, base_from_board in
+    `flange_from_board`, the dual problem); `overall_mm`: the mean board-centre error its pair leaves."""
 
     name: str
     ok: bool
@@ -130,15 +156,18 @@ class SolverResult:
 class HandEyeResult(ErrorStats):
     """The refined hand-eye calibration of one camera location and its diagnostics (module docstring).
 
-    `base_from_cam`, `flange_from_board` (4, 4), mm. `errors_mm` (n, 3): per stop, camera-predicted
-    minus robot-predicted board centre, base frame, mm. `loo_errors_mm` (n,): ‖e‖ of each stop under
-    the solution without it (None for fewer than `MIN_STOPS` + 1 stops). `sd_rotation_deg`,
-    `sd_translation_mm` (3,): jackknife standard deviation of base_from_cam (None without LOO).
+    `cam_pose`, `board_pose` (4, 4), mm: base_from_cam and flange_from_board (eye_to_hand), or
+    flange_from_cam and base_from_board (eye_in_hand) — `FRAMES[mount]` names them. `errors_mm` (n, 3):
+    per stop, camera-predicted minus robot-predicted board centre, base frame, mm. `loo_errors_mm` (n,):
+    ‖e‖ of each stop under the solution without it (None for fewer than `MIN_STOPS` + 1 stops).
+    `sd_rotation_deg`, `sd_translation_mm` (3,): jackknife standard deviation of the camera's transform
+    (rotation deg, translation mm in its target frame; None without LOO). The solvers' entries and the
+    diagnostics are those of the dual (eye-to-hand) form; their camera transform is `cam_pose`'s.
     """
 
     stops: tuple[str, ...]
-    base_from_cam: Mat4
-    flange_from_board: Mat4
+    cam_pose: Mat4
+    board_pose: Mat4
     method: str
     start: str
     solvers: dict[str, SolverResult]
@@ -156,23 +185,51 @@ class HandEyeResult(ErrorStats):
     rotation_axis_spread_deg: float | None
     corners_source: str
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    mount: str = "eye_to_hand"
 
+    def _named(self, name: str) -> Mat4:
+        cam, board = FRAMES[self.mount]
+        if name not in (cam, board):
+            raise AttributeError(f"a {self.mount} result has {cam} and {board}, not {name}")
+        return self.cam_pose if name == cam else self.board_pose
+
+    @property
+    def base_from_cam(self) -> Mat4:
+        """eye_to_hand: the camera in the robot base frame (4, 4), mm."""
+        return self._named("base_from_cam")
+
+    @property
+    def flange_from_board(self) -> Mat4:
+        """eye_to_hand: the board in the flange frame (4, 4), mm."""
+        return self._named("flange_from_board")
+
+    @property
+    def flange_from_cam(self) -> Mat4:
+        """eye_in_hand: the camera in the flange frame (4, 4), mm."""
+        return self._named("flange_from_cam")
+
+    @property
+    def base_from_board(self) -> Mat4:
+        """eye_in_hand: the board in the robot base frame (4, 4), mm."""
+        return self._named("base_from_board")
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: 4×4 matrices in mm, angles deg, per-stop errors, solvers with status."""
+        """JSON-ready: 4×4 matrices in mm under their frame names (`FRAMES[mount]`; `camera_transform` and
+        `board_transform` say which), angles deg, per-stop errors, solvers with status."""
+        cam_key, board_key = FRAMES[self.mount]
         solvers: dict[str, Any] = {}
         for name, s in self.solvers.items():
             # every key always present (None for a failed solver): readers never have to guess
-            entry: dict[str, Any] = {"ok": s.ok, "reason": s.reason, "outlier": s.outlier, "base_from_cam": None,
-                                     "flange_from_board": None, "overall_mm": None, "rotation_to_refined_deg": None,
+            entry: dict[str, Any] = {"ok": s.ok, "reason": s.reason, "outlier": s.outlier, cam_key: None,
+                                     board_key: None, "overall_mm": None, "rotation_to_refined_deg": None,
                                      "translation_to_refined_mm": None}
             if s.ok and s.base_from_cam is not None and s.flange_from_board is not None:
-                entry.update(
-                    base_from_cam=s.base_from_cam.tolist(), flange_from_board=s.flange_from_board.tolist(),
-                    overall_mm=s.overall_mm,
-                    rotation_to_refined_deg=rotation_angle_deg(s.base_from_cam[:3, :3], self.base_from_cam[:3, :3]),
-                    translation_to_refined_mm=float(np.linalg.norm(s.base_from_cam[:3, 3] - self.base_from_cam[:3, 3])),
-                )
+                entry.update({
+                    cam_key: s.base_from_cam.tolist(), board_key: s.flange_from_board.tolist(),
+                    "overall_mm": s.overall_mm,
+                    "rotation_to_refined_deg": rotation_angle_deg(s.base_from_cam[:3, :3], self.cam_pose[:3, :3]),
+                    "translation_to_refined_mm": float(np.linalg.norm(s.base_from_cam[:3, 3] - self.cam_pose[:3, 3])),
+                })
             solvers[name] = entry
         per_stop = [
             {"stop": s, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
@@ -181,11 +238,12 @@ class HandEyeResult(ErrorStats):
             for i, (s, e) in enumerate(zip(self.stops, self.errors_mm, strict=True))
         ]
         safe: dict[str, Any] = json_safe({
-            "base_from_cam": self.base_from_cam.tolist(), "flange_from_board": self.flange_from_board.tolist(),
+            "mount": self.mount, "camera_transform": cam_key, "board_transform": board_key,
+            cam_key: self.cam_pose.tolist(), board_key: self.board_pose.tolist(),
             "method": self.method, "start": self.start, "solvers": solvers, "n_stops": len(self.stops),
             "ex_mm": self.ex_mm, "ey_mm": self.ey_mm, "ez_mm": self.ez_mm, "overall_mm": self.overall_mm,
             "rms_mm": self.rms_mm, "max_mm": self.max_mm, "loo_overall_mm": self.loo_overall_mm,
-            "base_from_cam_sd": None if self.sd_translation_mm is None else {
+            f"{cam_key}_sd": None if self.sd_translation_mm is None else {
                 "rotation_deg": self.sd_rotation_deg, "translation_mm": self.sd_translation_mm.tolist(),
                 "method": "jackknife over the leave-one-stop-out solutions"},
             "reprojection_rms_px": self.reprojection_rms_px, "jacobian_condition": self.jacobian_condition,
@@ -324,6 +382,16 @@ def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float
     return a
 
 
+def _base_frame(errors: NDArray[np.float64], base_from_flange: NDArray[np.float64], mount: str) -> NDArray[
+        np.float64]:
+    """(n, 3) board-centre errors in the robot base frame: eye-in-hand's dual form measures them in the
+    flange frame of each stop, turned here by R(base_from_flange_i); eye-to-hand's already are."""
+    if mount == "eye_to_hand":
+        return errors
+    out: NDArray[np.float64] = np.einsum("nij,nj->ni", base_from_flange[:, :3, :3], errors)
+    return out
+
+
 def _solve_once(F: NDArray[np.float64], C: NDArray[np.float64], observed: NDArray[np.float64], P: NDArray[np.float64],
                 K: NDArray[np.float64], dist: NDArray[np.float64], centre: NDArray[np.float64],
                 solvers: tuple[str, ...]) -> tuple[dict[str, SolverResult], str, _Problem, Any]:
@@ -356,10 +424,12 @@ def solve_hand_eye(
     shuffles: int = DEFAULT_SHUFFLES,
     loo: Literal["one_step", "exact"] = "one_step",
     seed: int = 0,
+    mount: str = "eye_to_hand",
 ) -> HandEyeResult:
-    """Hand-eye calibration of one eye-to-hand camera (module docstring).
+    """Hand-eye calibration of one camera, eye-to-hand or eye-in-hand (`mount`, module docstring).
 
-    `stops` (n,) ids; `base_from_flange` (n, 4, 4) the robot's flange poses, base frame, mm;
+    `stops` (n,) ids; `base_from_flange` (n, 4, 4) the robot's flange poses, base frame, mm (as the
+    controller reports them, for either mount);
     `cam_from_board` (n, 4, 4) the camera's board poses (OpenCV camera frame, mm); `object_points_mm`
     (N, 3) board frame; `K` (3, 3) px and `dist` (OpenCV order) the camera's intrinsics, held fixed;
     `centre_board_mm` (3,) the board point whose error is reported (the board centre);
@@ -375,7 +445,10 @@ def solve_hand_eye(
                                 f"board pose, got {n}")
     if len(set(names)) != n:
         raise InvalidInputError(f"stop ids must be unique, got {list(names)}")
-    F = _as_stack("base_from_flange", base_from_flange, n)
+    check_mount(mount)
+    F_robot = _as_stack("base_from_flange", base_from_flange, n)
+    # the dual problem: eye-in-hand's flange_from_base_i plays eye-to-hand's base_from_flange_i
+    F = F_robot if mount == "eye_to_hand" else invert(F_robot)
     C = _as_stack("cam_from_board", cam_from_board, n)
     P = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
     Km = np.asarray(K, dtype=np.float64).reshape(3, 3)
@@ -412,7 +485,7 @@ def solve_hand_eye(
     Jn = J / np.where(col > 0, col, 1.0)
     ev = np.linalg.eigvalsh(np.einsum("ij,ik->jk", Jn, Jn))  # squared singular values: 12×12, no SVD of (m, 12)
     condition = float(math.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else math.inf
-    errors = centre_errors(B, X, F, C, centre)
+    errors = _base_frame(centre_errors(B, X, F, C, centre), F_robot, mount)
 
     loo_err = sd_rot = sd_t = None
     if n > MIN_STOPS and refined:
@@ -476,7 +549,7 @@ def solve_hand_eye(
         warnings.append(f"only {n} stops: the leave-one-out error and the spreads rest on few samples")
     rms_px = float(np.sqrt(np.mean(r**2)))
     return HandEyeResult(
-        stops=names, base_from_cam=B, flange_from_board=X, method=method, start=start, solvers=found,
+        stops=names, cam_pose=B, board_pose=X, mount=mount, method=method, start=start, solvers=found,
         errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px, jacobian_condition=condition,
         sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
         order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,

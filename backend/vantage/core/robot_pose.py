@@ -138,20 +138,36 @@ def _quat_from_matrix(m: NDArray[np.float64]) -> tuple[float, float, float, floa
     return float(sign * q[0]), float(sign * q[1]), float(sign * q[2]), float(sign * q[3])
 
 
+class FlangePoses(dict[str, NDArray[np.float64]]):
+    """stop → base_from_flange (4, 4), mm, and the robot's `mount` (eye_to_hand: the camera stands still,
+    eye_in_hand: it rides on the flange), which says how the hand-eye calibration reads these poses."""
+
+    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str = "eye_to_hand") -> None:
+        super().__init__(poses or {})
+        self.mount = mount
+
+
+def mount_of(poses: object) -> str:
+    """The mount of a stop → pose mapping: a `FlangePoses`' own, else eye_to_hand."""
+    return str(getattr(poses, "mount", "eye_to_hand"))
+
+
 @dataclass(frozen=True)
 class RobotPoses:
     """Flange poses per stop: `stops` (n,), `base_from_flange` (n, 4, 4) with translation in mm,
-    `lines` (n,) the file line of each stop, `rotation` the convention the file was written in."""
+    `lines` (n,) the file line of each stop, `rotation` the convention the file was written in, `mount`
+    how the camera is mounted (session.json's robot.mount)."""
 
     source: str
     rotation: str
     stops: tuple[str, ...]
     base_from_flange: NDArray[np.float64]
     lines: tuple[int, ...]
+    mount: str = "eye_to_hand"
 
-    def by_stop(self) -> dict[str, NDArray[np.float64]]:
-        """stop → base_from_flange (4, 4), mm."""
-        return {s: self.base_from_flange[i] for i, s in enumerate(self.stops)}
+    def by_stop(self) -> FlangePoses:
+        """stop → base_from_flange (4, 4), mm, carrying the mount."""
+        return FlangePoses({s: self.base_from_flange[i] for i, s in enumerate(self.stops)}, self.mount)
 
 
 def header_for(rotation: str) -> tuple[str, ...]:
@@ -160,10 +176,14 @@ def header_for(rotation: str) -> tuple[str, ...]:
     return POSITION_COLUMNS + ROTATION_COLUMNS[rotation]
 
 
-def read_robot_poses(source: str | Path, rotation: str, text: str | None = None) -> RobotPoses:
+def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
+                     mount: str = "eye_to_hand") -> RobotPoses:
     """Parse a robot.csv (module docstring) written in `rotation`; `source` is a path, or the display
-    name when `text` holds the CSV. Raises `InvalidInputError` naming the line for any bad input."""
+    name when `text` holds the CSV; `mount` (eye_to_hand | eye_in_hand) travels with the poses. Raises
+    `InvalidInputError` naming the line for any bad input."""
     _check_rotation_name(rotation)
+    if mount not in ("eye_to_hand", "eye_in_hand"):
+        raise InvalidInputError(f"robot.mount {mount!r} is not one of eye_to_hand, eye_in_hand")
     name, header, rows = _read_rows(source, text)
     expected = header_for(rotation)
     if tuple(header) != expected:
@@ -228,7 +248,7 @@ def read_robot_poses(source: str | Path, rotation: str, text: str | None = None)
         raise InvalidInputError(
             f"{name}: every coordinate is below {METRE_ABS_LIMIT_MM:g} in magnitude and the stops span only "
             f"{span:.3g}; these look like metres, expected millimetres (multiply by 1000)")
-    return RobotPoses(name, rotation, tuple(stops), np.array(poses), tuple(lines))
+    return RobotPoses(name, rotation, tuple(stops), np.array(poses), tuple(lines), mount)
 
 
 def check_stops(poses: RobotPoses, image_stops: Iterable[str]) -> None:

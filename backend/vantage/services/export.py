@@ -40,7 +40,8 @@ def manifest_of(session: SessionRow) -> dict:
         # Sessions stored before analysis.intrinsics existed were analysed per location: say so, or the
         # re-import would take today's default.
         "analysis": {"intrinsics": "per_location", **(session.analysis or {})},
-        **({"robot": {"rotation": "axis_angle_rad", "name": session.robot_name or ""}} if session.robot_poses else {}),
+        **({"robot": {"rotation": "axis_angle_rad", "name": session.robot_name or "",
+                      "mount": session.robot_mount or "eye_to_hand"}} if session.robot_poses else {}),
     }
 
 

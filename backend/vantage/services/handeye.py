@@ -20,7 +20,7 @@ from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.result import LocationResult
-from vantage.core.robot_pose import RobotPoses
+from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
 from vantage.errors import InvalidInputError
 from vantage.store.models import CameraLocation, HandEye, RobotPose
@@ -34,6 +34,7 @@ ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
 def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
     """Store robot.csv's flange poses on `session` (a stop given again replaces its pose)."""
     session.robot_rotation = poses.rotation
+    session.robot_mount = poses.mount
     if name is not None:
         session.robot_name = name
     existing = {p.stop_id: p for p in session.robot_poses}
@@ -46,9 +47,9 @@ def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
         row.rvec = rvec_from_matrix(T[:3, :3]).tolist()
 
 
-def robot_of(session: SessionRow) -> dict[str, np.ndarray]:
-    """stop → base_from_flange (4, 4), mm, of the stored robot poses."""
-    out = {}
+def robot_of(session: SessionRow) -> FlangePoses:
+    """stop → base_from_flange (4, 4), mm, of the stored robot poses, with the session's mount."""
+    out = FlangePoses(mount=session.robot_mount or "eye_to_hand")
     for p in session.robot_poses:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)
@@ -67,7 +68,7 @@ def views_of_location(location: CameraLocation) -> list[ViewData]:
     return [(v.stop, np.asarray(v.rvec), np.asarray(v.tvec_mm), v.corners_px) for v in views if v.posed]
 
 
-def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[str, np.ndarray],
+def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mapping[str, np.ndarray],
           tracker: dict[str, np.ndarray] | None = None,
           intrinsics_std: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
     """The hand-eye result of one location as the report's `handeye` dict, or None without robot poses.
@@ -77,10 +78,12 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[s
     else the poses' own projections (an imported calibration). `intrinsics_std` (the calibration's 1σ
     of fx, fy, cx, cy, px) adds `intrinsics_sd`: the intrinsics are held fixed, so their error passes
     into base_from_cam untouched — a principal-point error σ_c turns it by σ_c/f rad, a focal error
-    σ_f/f moves it along the line of sight by σ_f/f × the boards' depth.
+    σ_f/f moves it along the line of sight by σ_f/f × the boards' depth. The mount (eye_to_hand or
+    eye_in_hand) is `robot`'s own when it is a `FlangePoses` (`robot_of`, `RobotPoses.by_stop`).
     """
     if not robot:
         return None
+    mount = mount_of(robot)
     shared = [v for v in views if v[0] in robot]
     missing = sorted(v[0] for v in views if v[0] not in robot)
     base = {"stops_without_robot_pose": missing}
@@ -95,13 +98,14 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[s
         corners = np.array([v[3] for v in shared])
     try:
         result = he_core.solve_hand_eye(stops, F, C, board.object_points(), model.K, model.dist,
-                                        board.centre_board(), corners)
+                                        board.centre_board(), corners, mount=mount)
     except InvalidInputError as exc:
         return {**base, "message": str(exc)}
     out = {**base, **result.to_dict()}
     if missing:
         out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
-    out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {})
+    # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
+    out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {}) if mount == "eye_to_hand" else None
     out["intrinsics_sd"] = _intrinsics_sd(model, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
     return he_core.json_safe(out)
 
@@ -178,5 +182,6 @@ def report_dict(location: CameraLocation) -> dict[str, Any] | None:
     reg = next((r for r in location.registrations if r.n_frames == 1), None)
     out["tracker_overall_mm"] = reg.overall_mm if reg is not None else None
     robot = location.session
-    out["robot"] = {"name": robot.robot_name, "rotation": robot.robot_rotation, "n_poses": len(robot.robot_poses)}
+    out["robot"] = {"name": robot.robot_name, "rotation": robot.robot_rotation,
+                    "mount": robot.robot_mount or "eye_to_hand", "n_poses": len(robot.robot_poses)}
     return out

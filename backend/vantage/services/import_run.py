@@ -134,7 +134,7 @@ def _robot(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> RobotPoses |
     """robot.csv's flange poses, in the convention of session.json's robot block; each stop must have an image."""
     if plan.robot_csv is None or plan.robot is None:
         return None
-    poses = read_robot_poses(ready(root / plan.robot_csv), plan.robot.rotation)
+    poses = read_robot_poses(ready(root / plan.robot_csv), plan.robot.rotation, mount=plan.robot.mount)
     check_stops(poses, {s for f in plan.files.values() for s in f.images} | {
         s for f in plan.files.values() if f.calibration is not None for s in poses.stops})
     return poses
@@ -364,10 +364,12 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                     if rotation is None:
                         raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
                                                 "its rotation convention")
-                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)
+                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation,
+                                                 mount=ext.robot.mount if ext.robot else robot.mount)
                     check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
                         s for f in ext.files.values() for s in f.images})
                     robot.update(new_robot.by_stop())
+                    robot.mount = new_robot.mount
                 results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
                                             progress, live, span=(0.05, 0.6), ready=ready,
                                             robot=robot or None) if ext.locations else {}

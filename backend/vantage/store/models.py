@@ -188,6 +188,8 @@ class Session(Base):
     # The robot of robot.csv (session.json "robot"): its name and the rotation convention its file used.
     robot_name: Mapped[str | None] = mapped_column(String(200), nullable=True)
     robot_rotation: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    # eye_to_hand (the camera stands still) or eye_in_hand (it rides on the flange); None: eye_to_hand
+    robot_mount: Mapped[str | None] = mapped_column(String(16), nullable=True)
     robot_poses: Mapped[list[RobotPose]] = relationship(
         back_populates="session", cascade="all, delete-orphan", passive_deletes=True, order_by="RobotPose.stop_id",
     )

@@ -146,6 +146,12 @@ class RobotSpec:
     enabled: bool = _f(False, "write robot.csv (the flange poses) and the hand-eye truth (`vantage simulate --robot`)")
     name: str = _f("sim-robot", "robot name written to session.json")
     rotation: Rotation = _f("axis_angle_rad", "rotation convention of robot.csv (README \"Robot poses\")")
+    mount: Literal["eye_to_hand", "eye_in_hand"] = _f(
+        "eye_to_hand", "eye_to_hand: the cameras stand still and the board rides on the flange; eye_in_hand: the "
+        "(single) camera rides on the flange and the board stands still where it is at the first stop")
+    camera_offset_mm: list[float] = _f([0.0, -60.0, 90.0], "eye_in_hand: flange_from_cam translation (the camera "
+                                       "centre in the flange frame), mm")
+    camera_rzyx_deg: list[float] = _f([3.0, -2.0, 1.5], "eye_in_hand: flange_from_cam rotation Rz(α)·Ry(β)·Rx(γ), deg")
     base_position_mm: list[float] = _f([0.0, 650.0, -450.0], "robot base origin in the world frame, mm")
     base_rzyx_deg: list[float] = _f([-90.0, 0.0, 0.0], "world_from_base rotation Rz(α)·Ry(β)·Rx(γ), deg")
     board_offset_mm: list[float] = _f([-75.0, -52.5, 110.0],
@@ -179,7 +185,7 @@ _VECTOR_LENGTHS = {
     "rail.aim_point_mm": 3, "rail.fixed_rzyx_deg": 3, "path.start_mm": 3, "path.end_mm": 3,
     "path.pick_mm": 3, "path.place_mm": 3, "render.gradient": 2, "tracker.smr_offset_mm": 3,
     "tracker.rzyx_deg": 3, "tracker.translation_mm": 3, "robot.base_position_mm": 3, "robot.base_rzyx_deg": 3,
-    "robot.board_offset_mm": 3, "robot.board_rzyx_deg": 3,
+    "robot.board_offset_mm": 3, "robot.board_rzyx_deg": 3, "robot.camera_offset_mm": 3, "robot.camera_rzyx_deg": 3,
 }
 
 
@@ -277,6 +283,10 @@ def _validate(s: Scenario) -> None:
         raise InvalidInputError("scenario field rail.direction must not be the zero vector")
     if any(n < 1 for n in s.burst.levels):
         raise InvalidInputError(f"scenario field burst.levels must be positive frame counts, got {s.burst.levels}")
+    n_locations = len(s.rail.d_mm) if s.rail.d_mm is not None else s.rail.locations
+    if s.robot.enabled and s.robot.mount == "eye_in_hand" and n_locations != 1:
+        raise InvalidInputError(f"scenario field robot.mount 'eye_in_hand' puts one camera on the flange: "
+                                f"rail.locations must be 1, got {n_locations}")
     if s.rail.locations > 99 or s.path.stops > 999:
         raise InvalidInputError(f"at most 99 locations and 999 stops, got {s.rail.locations} and {s.path.stops}")
 
@@ -309,7 +319,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | None = None,
                    burst: int | None = None, path: str | None = None,
-                   image_size: tuple[int, int] | None = None, robot: bool | None = None) -> Scenario:
+                   image_size: tuple[int, int] | None = None, robot: bool | None = None,
+                   mount: str | None = None) -> Scenario:
     """A copy of `s` with the CLI's overrides applied.
 
     `image_size` (w, h) keeps the field of view: the pixel pitch, explicit focal lengths and the
@@ -327,6 +338,8 @@ def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | No
         d["path"]["kind"] = path
     if robot is not None:
         d["robot"]["enabled"] = robot
+    if mount is not None:
+        d["robot"]["mount"] = mount
     if image_size is not None:
         w, h = image_size
         scale = w / d["camera"]["width_px"]
