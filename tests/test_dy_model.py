@@ -42,8 +42,20 @@ def test_a_straight_delta_y_keeps_the_line() -> None:
     rng = np.random.default_rng(1)
     d = np.linspace(0, 400, 6)
     y = 20.0 - 0.05 * d + rng.normal(0, 0.3, d.size)  # far inside the linear part: no bend to fit
+    # L is not fixed by straight data (only A/L is): the fit says so, with no σ, and it does every time
+    for _ in range(3):
+        with pytest.raises(dy_model.UndeterminedFitError) as err:
+            dy_model.fit_geometric(d, y)
+        assert str(err.value) == dy_model.UNDETERMINED
+    assert "explained by the line" in dy_model.UNDETERMINED and not any(ch.isdigit() for ch in dy_model.UNDETERMINED)
+
+
+def test_a_bent_delta_y_is_determined() -> None:
+    rng = np.random.default_rng(2)
+    d = np.linspace(0, 2000, 6)
+    y = dy_model.model_dY(d, 50.0, 1000.0, 600.0) + rng.normal(0, 0.05, d.size)
     fit = dy_model.fit_geometric(d, y)
-    assert dy_model.choose(dy_model.line_s_mm(d, y), fit.s_mm) == "line"
+    assert abs(fit.L_mm - 600.0) < 5 * fit.L_se_mm and fit.L_se_mm < 100
 
 
 def test_too_few_locations_are_refused() -> None:

@@ -7,6 +7,7 @@ by 1.5 px in a random direction with probability 0.2. Truth: the projected corne
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -14,7 +15,17 @@ import numpy as np
 import pytest
 
 from tests.test_averaging import BOARD, DIST, NOISE_GREY, POSES, K, detect, render
-from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, filter_study, median_frames, parse_filters
+from vantage.core.filters import (
+    COST_MODEL,
+    DEFAULT_FILTERS,
+    FilterSpec,
+    cost_ops_per_px,
+    cost_reference_ms,
+    decode_reference_ms,
+    filter_study,
+    median_frames,
+    parse_filters,
+)
 from vantage.core.simulate import Scenario, build_scene, ground_truth, with_overrides
 from vantage.errors import InvalidInputError
 from vantage.services.manifest import parse_manifest
@@ -155,13 +166,30 @@ def test_a_spatial_filter_bias_on_corners_is_measured_and_reported() -> None:
     assert abs(reported - true_bias) < 0.5 * true_bias + 0.01, (reported, true_bias)
 
 
-def test_costs_are_measured_against_a_decode() -> None:
+def test_costs_come_from_the_cost_model_and_the_timing_is_information_only() -> None:
     bursts, _ = _bursts(0.0, frames=8)
-    study = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
-    assert study.decode_ms > 0
-    for r in study.results:
-        assert r.cost_ms > 0 and r.cost_ratio == pytest.approx(r.cost_ms / study.decode_ms)
-    assert study.resamples == 0 and "no uncertainty" in study.basis  # one stop: nothing to resample
+    timed = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3], measure_cost=True)
+    plain = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
+    assert timed.decode_ms == decode_reference_ms() > 0 and timed.cost_model == COST_MODEL
+    assert timed.measured_decode_ms is not None and plain.measured_decode_ms is None
+    for r, p in zip(timed.results, plain.results, strict=True):
+        assert r.cost_ops_per_px == cost_ops_per_px(r.spec) > 0 and r.cost_ms == cost_reference_ms(r.spec)
+        assert r.cost_ratio == pytest.approx(r.cost_ms / timed.decode_ms)
+        assert r.measured_ms is not None and r.measured_ms > 0 and p.measured_ms is None
+        # everything but the timing is the same with and without it
+        assert dataclasses.replace(r, measured_ms=None) == p
+    assert timed.best == plain.best and timed.basis == plain.basis
+    assert timed.resamples == 0 and "no uncertainty" in timed.basis  # one stop: nothing to resample
+
+
+def test_the_cost_model_counts_operations() -> None:
+    mean1, mean8, median8, gauss1, gauss2 = parse_filters([
+        {"kind": "mean", "n": 1}, {"kind": "mean", "n": 8}, {"kind": "median", "n": 8},
+        {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "gaussian", "sigma_px": 2.0}])
+    assert cost_ops_per_px(mean8) == 9 and cost_ops_per_px(mean1) == 2
+    assert cost_ops_per_px(median8) == 2 * 19 + 1 + 2  # Batcher's network sorts 8 values in 19 exchanges
+    assert cost_ops_per_px(gauss1) == 2 + 4 * 9 and cost_ops_per_px(gauss2) == 2 + 4 * 17
+    assert cost_ops_per_px(mean1) < cost_ops_per_px(mean8) < cost_ops_per_px(median8)
 
 
 def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:

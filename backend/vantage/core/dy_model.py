@@ -23,6 +23,26 @@ from numpy.typing import ArrayLike, NDArray
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
 FORMULA = "ΔY = A·(d − d0)/√((d − d0)² + L²)"
+#: What an undetermined fit reports (no σ: its parameters are not fixed by the data).
+UNDETERMINED = ("undetermined — the data are explained by the line: ΔY is straight over the measured locations, "
+                "so A and L cannot be told apart (only A/L is fixed) and the model adds nothing to the line")
+#: Reciprocal condition number of the column-scaled Jacobian below which the fit counts as undetermined:
+#: √ε of float64, the precision to which a least-squares optimum (and so its covariance) is fixed.
+RCOND_LIMIT = math.sqrt(float(np.finfo(np.float64).eps))
+
+
+class UndeterminedFitError(DegenerateGeometryError):
+    """The Jacobian at the optimum is singular to working precision: the data do not fix the parameters."""
+
+
+def _determined(jac: NDArray[np.float64]) -> bool:
+    """Whether the (n, 3) Jacobian has full rank to working precision: its columns scaled to unit norm (so the
+    units of A, d0, L do not matter), the smallest singular value over the largest must exceed `RCOND_LIMIT`."""
+    norms = np.linalg.norm(jac, axis=0)
+    if not np.all(np.isfinite(jac)) or np.any(norms == 0):
+        return False
+    sv = np.linalg.svd(jac / norms, compute_uv=False)
+    return bool(sv[-1] > RCOND_LIMIT * sv[0])
 
 
 @dataclass(frozen=True)
@@ -53,7 +73,10 @@ def model_dY(d_mm: NDArray[np.float64], A_mm: float, d0_mm: float, L_mm: float) 
 
 def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
     """Least-squares fit of the model to (d, ΔY) of n ≥ 4 locations (mm); raises `InvalidInputError` for
-    fewer, `DegenerateGeometryError` when ΔY does not vary enough along d to determine three parameters."""
+    fewer, `DegenerateGeometryError` when ΔY does not vary enough along d to determine three parameters,
+    and `UndeterminedFitError` (its message `UNDETERMINED`, no figure in it) when the Jacobian at the
+    optimum is singular to working precision — the straight line explains the data and the model's L is
+    not fixed, so no σ is given (a σ of such a fit depends only on where the optimiser stopped)."""
     d = np.asarray(d_mm, dtype=np.float64).ravel()
     y = np.asarray(dY_mm, dtype=np.float64).ravel()
     if len(d) != len(y) or len(d) < 4:
@@ -83,8 +106,10 @@ def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
     dof = len(d) - 3
     rss = float(np.sum(best.fun**2))
     s2 = rss / dof
+    jac = np.asarray(best.jac, dtype=np.float64)
+    if not _determined(jac):
+        raise UndeterminedFitError(UNDETERMINED)
     try:
-        jac = np.asarray(best.jac, dtype=np.float64)
         cov = np.linalg.inv(jac.T @ jac) * s2
         se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError as exc:

@@ -32,19 +32,22 @@ the location's camera model, and reports per candidate:
 * its uncertainty: a paired bootstrap over stops (fixed seed) of the criterion — the overall error when
   there is a reference, else the pose scatter — so that candidates are compared on the same resampled
   stops;
-* the cost: ms to compute one filtered image from its N decoded frames, scaled to a 1280×960 frame, and
-  its ratio to the time of decoding one PNG frame of the burst (measured on the machine that ran it).
+* the cost, from a fixed cost model (`cost_ops_per_px`, version `COST_MODEL`): arithmetic operations per
+  output pixel of the filter, and from it the ms per 1280×960 frame on the reference machine
+  (`REFERENCE_NS_PER_OP`, a table measured once and shipped with the code) and the ratio to decoding one
+  PNG frame there. It is a pure function of the filter, so the same data always give the same choice; the
+  time measured on the machine that runs the study (`measure_cost=True`) is carried only as information
+  (`measured_ms`) and enters no decision.
 
 Choice: the candidate with the least criterion is the *leader*. Every candidate whose paired bootstrap
 interval of (its criterion − the leader's) contains 0 is "within the noise" of the leader; the
-recommendation is the cheapest of the leader and those (never a winner by noise), and `decisive` says
-whether the leader beats the runner-up by more than the noise.
+recommendation is the cheapest (by the cost model) of the leader and those (never a winner by noise), and
+`decisive` says whether the leader beats the runner-up by more than the noise.
 """
 
 from __future__ import annotations
 
 import functools
-import io
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -76,6 +79,15 @@ SPATIAL_PARAMS: dict[str, dict[str, tuple[float, float, float, bool, bool]]] = {
 MAX_FRAMES = 1024
 #: The frame size every cost is scaled to (px), the paper's camera.
 COST_FRAME_PX = 1280 * 960
+#: The version of the cost model (`cost_ops_per_px` and `REFERENCE_NS_PER_OP`); stored with every study.
+COST_MODEL = "filter-cost/1"
+#: ns per counted operation of each filter stage, measured once on the reference machine (a shared 2-core
+#: x86-64 VM, load ≈ 8; best of 5 on 1280×960 uint8 frames, the stage's default parameters): shipped data, not
+#: a live timing, so the cost a decision uses is the same on every machine and every run. `decode` is ns per
+#: pixel of decoding one PNG of a board image. A new measurement is a new `COST_MODEL` version.
+REFERENCE_NS_PER_OP: dict[str, float] = {
+    "mean": 0.15, "median": 0.31, "gaussian": 0.27, "bilateral": 0.17, "nlmeans": 0.62, "decode": 12.0,
+}
 
 
 @dataclass(frozen=True)
@@ -264,6 +276,57 @@ def to_dicts(specs: Sequence[FilterSpec]) -> list[dict[str, Any]]:
     return [{"kind": s.kind, **s.params} for s in specs]
 
 
+# --- the cost model --------------------------------------------------------------------------------------------
+
+
+def _gaussian_ksize(sigma_px: float) -> int:
+    """The kernel width (px) `cv2.GaussianBlur` picks for σ px on a float32 image: round(8σ + 1), made odd."""
+    return int(round(sigma_px * 8 + 1)) | 1
+
+
+def _stage_ops(spec: FilterSpec) -> dict[str, float]:
+    """Operations per output pixel of each stage of `spec` (stage name as in `REFERENCE_NS_PER_OP`).
+
+    mean of N: N accumulates and one scale; median of N (N > 1): one min and one max per compare-exchange of
+    the sorting network (`_network`), one conversion and, for even N, the two-value mean; Gaussian σ: a
+    separable kernel of k taps per axis, one multiply and one add per tap; bilateral: per neighbour in its
+    disc of diameter d, a difference, a weight look-up, and a multiply-add for the sum and one for the
+    weights; non-local means: per offset of the search window, an incremental patch-distance update (4), a
+    weight look-up and two multiply-adds.
+    """
+    n = spec.n_frames
+    ops: dict[str, float] = {}
+    if spec.temporal == "median" and n > 1:
+        ops["median"] = 2.0 * len(_network(n)) + 1.0 + (2.0 if n % 2 == 0 else 0.0)
+    else:
+        ops["mean"] = float(n + 1)
+    p = dict(spec.spatial_params)
+    if spec.spatial == "gaussian":
+        ops["gaussian"] = 4.0 * _gaussian_ksize(float(p["sigma_px"]))
+    elif spec.spatial == "bilateral":
+        r = int(p["d_px"]) // 2
+        disc = sum(1 for i in range(-r, r + 1) for j in range(-r, r + 1) if i * i + j * j <= r * r)
+        ops["bilateral"] = 6.0 * disc
+    elif spec.spatial == "nlmeans":
+        ops["nlmeans"] = 8.0 * int(p["search_px"]) ** 2 + 2.0
+    return ops
+
+
+def cost_ops_per_px(spec: FilterSpec) -> float:
+    """Arithmetic operations per output pixel of `spec` (the cost model `COST_MODEL`; see `_stage_ops`)."""
+    return float(sum(_stage_ops(spec).values()))
+
+
+def cost_reference_ms(spec: FilterSpec) -> float:
+    """ms to filter one 1280×960 frame on the reference machine by the cost model (`REFERENCE_NS_PER_OP`)."""
+    return sum(ops * REFERENCE_NS_PER_OP[stage] for stage, ops in _stage_ops(spec).items()) * COST_FRAME_PX * 1e-6
+
+
+def decode_reference_ms() -> float:
+    """ms to decode one 1280×960 PNG frame on the reference machine (`REFERENCE_NS_PER_OP["decode"]`)."""
+    return REFERENCE_NS_PER_OP["decode"] * COST_FRAME_PX * 1e-6
+
+
 # --- the study -----------------------------------------------------------------------------------------------
 
 
@@ -281,10 +344,12 @@ class FilterResult:
     registration: Registration | None
     criterion_value: float | None
     criterion_sigma: float | None  # bootstrap standard deviation of `criterion_value`
-    cost_ms: float  # per filtered image, scaled to a 1280×960 frame
-    cost_ratio: float  # cost_ms / the decode of one PNG frame (same scaling)
+    cost_ms: float  # the cost model's ms per 1280×960 frame on the reference machine (`cost_reference_ms`)
+    cost_ratio: float  # cost_ms / the reference decode of one PNG frame
     within_noise_of_leader: bool = False
     note: str | None = None
+    cost_ops_per_px: float = 0.0  # the cost model (`cost_ops_per_px`): what the choice compares
+    measured_ms: float | None = None  # timed on this machine (information only; None unless measure_cost)
 
 
 @dataclass(frozen=True)
@@ -296,9 +361,11 @@ class FilterStudy:
     best: FilterSpec | None  # the recommendation: cheapest within the leader's noise
     decisive: bool  # the leader beats every other candidate by more than the noise
     basis: str
-    decode_ms: float
+    decode_ms: float  # the reference decode of one 1280×960 PNG frame (`decode_reference_ms`)
     resamples: int
     confidence: float
+    cost_model: str = COST_MODEL
+    measured_decode_ms: float | None = None  # timed on this machine (information only)
 
 
 @dataclass
@@ -350,7 +417,7 @@ def filter_study(
     resamples: int = 500,
     confidence: float = 0.95,
     seed: int = 0,
-    measure_cost: bool = True,
+    measure_cost: bool = False,
     max_groups: int = 4,
 ) -> FilterStudy:
     """Compare `candidates` on per-stop bursts (stop id → (H, W) uint8 frames of a static board).
@@ -362,8 +429,9 @@ def filter_study(
     Each candidate uses the first `max_groups` disjoint groups of every stop (N = 1 spatial filters on
     single frames would otherwise cost a detection per frame).
     Paired bootstrap: `resamples` draws of the stops with replacement (seeded by `seed`); 0 disables the
-    uncertainty (every candidate then counts as distinct). `measure_cost` times the filters (False gives
-    cost 0, for tests of the figures alone). The figures do not depend on `workers`.
+    uncertainty (every candidate then counts as distinct). Costs come from the cost model (`cost_ops_per_px`);
+    `measure_cost` also times the filters on this machine, for information only (`measured_ms`): no
+    decision uses it. The figures do not depend on `workers`.
     """
     if not bursts:
         raise InvalidInputError("the filter study needs at least one stop burst")
@@ -374,13 +442,14 @@ def filter_study(
     obj = board.object_points()
     c_board = board.centre_board()
     acc = {c: _Acc() for c in candidates}
-    costs: dict[FilterSpec, float] = {}
-    decode_ms = 0.0
+    costs = {c: cost_ops_per_px(c) for c in candidates}
+    measured: dict[FilterSpec, float] = {}
+    measured_decode: float | None = None
 
     for stop, frames in bursts.items():
         frames = list(frames)
-        if measure_cost and not costs:
-            decode_ms, costs = _measure_costs(frames, candidates)
+        if measure_cost and measured_decode is None:
+            measured_decode, measured = _measure_costs(frames, candidates)
         whole = mean_frames(frames)
         ref_corners = detect(to_uint8(whole), whole)
         tasks = []
@@ -464,7 +533,7 @@ def filter_study(
     boot = {c: np.array([np.nan if (v := crit(c, d)) is None else v for d in draws]) for c in candidates}
 
     scored = [c for c in candidates if point[c] is not None]
-    leader = min(scored, key=lambda c: (point[c], costs.get(c, 0.0))) if scored else None
+    leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
     alpha = (1.0 - confidence) / 2.0
     within: dict[FilterSpec, bool] = {}
     for c in scored:
@@ -476,7 +545,7 @@ def filter_study(
         diff = diff[np.isfinite(diff)]
         within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
     close = [c for c in scored if within.get(c)]
-    best = min(close, key=lambda c: (costs.get(c, 0.0), point[c])) if close else None
+    best = min(close, key=lambda c: (costs[c], point[c])) if close else None
     decisive = leader is not None and len(close) == 1
     basis = _basis(leader, best, close, point, costs, criterion, decisive, confidence, bool(draws))
 
@@ -513,11 +582,12 @@ def filter_study(
             registration=reg,
             criterion_value=reg.overall_mm if (with_ref and reg is not None) else point[c],
             criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
-            cost_ms=costs.get(c, 0.0), cost_ratio=costs.get(c, 0.0) / decode_ms if decode_ms > 0 else 0.0,
+            cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
             within_noise_of_leader=within.get(c, False), note="; ".join(notes) or None,
+            cost_ops_per_px=costs[c], measured_ms=measured.get(c),
         ))
     return FilterStudy(tuple(results), criterion, reference if with_ref else None, leader, best, decisive, basis,
-                       decode_ms, len(draws), confidence)
+                       decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
 
 
 def _basis(leader: FilterSpec | None, best: FilterSpec | None, close: list[FilterSpec],
@@ -536,16 +606,18 @@ def _basis(leader: FilterSpec | None, best: FilterSpec | None, close: list[Filte
         return (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap); "
                 f"{leader.name} is also the cheapest of them")
     return (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap): "
-            f"recommending the cheapest of those, {best.name} ({costs.get(best, 0.0):.1f} ms per frame)")
+            f"recommending the cheapest of those, {best.name} ({costs[best]:.0f} operations per pixel, "
+            f"cost model {COST_MODEL})")
 
 
 def _measure_costs(frames: Sequence[NDArray[np.generic]],
                    candidates: Sequence[FilterSpec]) -> tuple[float, dict[FilterSpec, float]]:
-    """(decode ms, candidate → ms per filtered image), both scaled to a 1280×960 frame."""
+    """(decode ms, candidate → ms per filtered image) timed on this machine, both scaled to a 1280×960 frame:
+    information beside the cost model, never an input to a decision."""
     first = np.asarray(frames[0])
     scale = COST_FRAME_PX / float(first.shape[0] * first.shape[1])
     ok, png = cv2.imencode(".png", first)
-    buf = np.frombuffer(io.BytesIO(png.tobytes()).getvalue(), dtype=np.uint8) if ok else None
+    buf = np.frombuffer(png.tobytes(), dtype=np.uint8) if ok else None
     decode = _timed_ms(lambda: cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)) * scale if buf is not None else 0.0
     costs: dict[FilterSpec, float] = {}
     for c in candidates:

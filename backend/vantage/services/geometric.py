@@ -27,6 +27,9 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
     try:
         fit = dy_model.fit_geometric(d, y)
         line_s = dy_model.line_s_mm(d, y)
+    except dy_model.UndeterminedFitError as exc:  # the line explains the data: it is the choice, no σ
+        out.update(message=str(exc), chosen="line", reason=str(exc))
+        return out
     except VantageError as exc:
         out["message"] = str(exc)
         return out
