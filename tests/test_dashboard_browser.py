@@ -305,6 +305,8 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     _click_bar(page, label, worst)
     box = page.locator(f"#exclusion-{label}")
     assert f"Exclude stop {worst}" in box.inner_text() and "undo" in box.inner_text()
+    # the session's intrinsics are shared (the default): the box says every location is recomputed
+    assert "every location's ΔY" in box.inner_text() and "other locations keep" not in box.inner_text()
     page.wait_for_timeout(300)  # had the click changed anything, the PUT would have gone out by now
     assert _location(module_server, uploaded.session_id, label) == before
     box.locator(".confirm-no").click()

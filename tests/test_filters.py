@@ -232,10 +232,25 @@ def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, sim
         assert [row["filter"] for row in fs["rows"]] == [s.name for s in DEFAULT_FILTERS]
         best = [row for row in fs["rows"] if row["is_best"]]
         assert len(best) == 1 and best[0]["filter"] == fs["best"]["filter"] == loc["best_filter"]
-        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in fs["rows"])
-        assert all(row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+        # 8-frame bursts: mean×16 and mean×32 have no group (left out with a note), every other row has its σ
+        ran = [row for row in fs["rows"] if row["groups"] > 0]
+        assert {row["filter"] for row in fs["rows"]} - {row["filter"] for row in ran} == {"mean×16", "mean×32"}
+        assert all(row["note"] for row in fs["rows"] if row not in ran)
+        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in ran)
+        assert all(row["cost_ops_per_px"] > 0 and row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+        # the averaging table is the mean×N family of this study: the same rows, each with its σ
+        family = [row for row in fs["rows"] if row["kind"] == "mean"]
+        assert [t["n_frames"] for t in loc["averaging"]] == [row["n_frames"] for row in family] == [1, 2, 4, 8, 16, 32]
+        for t, row in zip(loc["averaging"], family, strict=True):
+            assert (t["criterion_value"], t["criterion_sigma"], t["is_best"]) == (
+                row["criterion_value"], row["criterion_sigma"], row["is_best"])
+        assert fs["best"]["filter"] in fs["within_noise"] and fs["best"]["n_frames"] >= 1
     spot = report["filter_recommendation"]
     assert spot is not None and spot["filter"] in {loc["best_filter"] for loc in report["locations"]}
+    # one answer: the recommendation names the same filter and its N, and nothing else names another N
+    rec = report["recommendation"]
+    assert rec["averaging"] == spot and f"Process the frames with {spot['filter']} ({spot['n_frames']} frame" in rec[
+        "summary"] and "Average N" not in rec["summary"]
     page = client.get(f"/sessions/{sid}")
     assert page.status_code == 200 and "Image filter" in page.text and 'id="filter-chart"' in page.text
     rows = client.get("/api/v1/placements", params={"q": report["session"]["name"]}).json()["rows"]

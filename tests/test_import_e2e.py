@@ -316,11 +316,10 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     rerun = client.get(f"/api/v1/sessions/{session_id}/report").json()
     assert rerun["locations"][0]["averaging"] == after["locations"][0]["averaging"]
 
-    def figures(report: dict) -> list:  # the filter study's figures; its costs are timed, so they differ
-        return [{k: v for k, v in row.items() if not k.startswith("cost")}
-                for row in report["locations"][0]["filters"]["rows"]]
+    def figures(report: dict) -> list:  # the filter study's figures (its costs come from the cost model)
+        return list(report["locations"][0]["filters"]["rows"])
 
-    assert figures(rerun) == figures(after) and len(figures(after)) == 6
+    assert figures(rerun) == figures(after) and len(figures(after)) == 10
     # a 3-frame burst: the default 8-frame candidates are left out with a note, the single-frame ones ran
     assert {r["filter"]: r["groups"] for r in figures(after)}["mean×8"] == 0
     assert {r["filter"]: r["groups"] for r in figures(after)}["gaussian σ=1 px"] == 3

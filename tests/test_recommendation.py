@@ -1,11 +1,11 @@
 """The recommendation: one scenario per disagreement in the evidence, each must produce its conflict;
-evidence that agrees produces none; the averaging N is interpolated for the recommended spot."""
+evidence that agrees produces none; the frame processing (filter and N) is the nearest study's."""
 
 from __future__ import annotations
 
 import pytest
 
-from vantage.core.recommendation import AveragingPoint, LocationInput, recommend
+from vantage.core.recommendation import FrameChoice, LocationInput, recommend
 
 
 def _rail(dY: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
@@ -98,24 +98,30 @@ def test_no_reference_or_one_location_gives_no_recommendation() -> None:
     assert recommend([LocationInput("A", 0.0, 1.0), LocationInput("B", 10.0, -1.0)]) is None
 
 
-def test_averaging_is_one_N_interpolated_for_the_spot() -> None:
-    """Two studies bracket the recommended d: their curves, relative to N = 1, are mixed by distance."""
-    study_a = tuple(AveragingPoint(n, v) for n, v in [(1, 0.10), (2, 0.07), (4, 0.055), (8, 0.05), (16, 0.06)])
-    study_b = tuple(AveragingPoint(n, v) for n, v in [(1, 0.12), (2, 0.08), (4, 0.06), (8, 0.058), (16, 0.054)])
-    crit = "least overall detection error"
-    locs = _rail(AGREEING, LOC2={"averaging": study_a, "averaging_criterion": crit},
-                 LOC4={"averaging": study_b, "averaging_criterion": crit})
+def _choice(name: str, n: int, within: tuple[str, ...] = (), decisive: bool = False) -> FrameChoice:
+    kind = name.split("×")[0]
+    return FrameChoice(filter=name, kind=kind, params=(("n", n),), n_frames=n, within_noise=(name, *within),
+                       decisive=decisive, basis=f"{name} is the cheapest within the noise")
+
+
+def test_the_frame_processing_is_one_filter_and_its_n_for_the_spot() -> None:
+    """The nearest study's choice, the filter named with its N; two studies either side that disagree say so."""
+    locs = _rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, ("mean×4", "mean×16"))},
+                 LOC4={"frames": _choice("median×8", 8)})
     r = recommend(locs)
     assert r is not None and r.averaging is not None
-    assert r.averaging["from"] == ["LOC2", "LOC4"]
-    wa, wb = r.averaging["weights"]
-    rel = {n: wa * a.value / 0.10 + wb * b.value / 0.12 for a, b in zip(study_a, study_b, strict=True)
-           for n in [a.n_frames]}
-    assert r.averaging["n_frames"] == min(rel, key=rel.get)
-    assert "interpolated between the studies at LOC2 (best N = 8) and LOC4 (best N = 16)" in r.averaging["basis"]
-    assert f"Average N = {r.averaging['n_frames']} frames." in r.summary
-    only = recommend(_rail(AGREEING, LOC5={"averaging": study_b, "averaging_criterion": crit}))
-    assert only is not None and only.averaging["from"] == ["LOC5"] and only.averaging["n_frames"] == 16
+    assert r.averaging["filter"] in ("mean×8", "median×8") and r.averaging["n_frames"] == 8
+    assert r.averaging["from_locations"][0] in ("LOC2", "LOC4") and len(r.averaging["from_locations"]) == 2
+    assert not r.averaging["decisive"] and "not settled" in r.averaging["basis"]
+    assert f"Process the frames with {r.averaging['filter']} (8 frames per image" in r.summary
+    assert "Average N" not in r.summary
+    agree = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, ("mean×4",))},
+                            LOC4={"frames": _choice("mean×8", 8)}))
+    assert agree is not None and agree.averaging is not None and agree.averaging["filter"] == "mean×8"
+    only = recommend(_rail(AGREEING, LOC5={"frames": _choice("mean×1", 1, decisive=True)}))
+    assert only is not None and only.averaging is not None
+    assert only.averaging["from_locations"] == ["LOC5"] and only.averaging["decisive"]
+    assert "Process the frames with mean×1 (1 frame per image)." in only.summary
 
 
 @pytest.mark.parametrize("sigma", [None, 0.05])

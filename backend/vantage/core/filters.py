@@ -58,7 +58,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.averaging import Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
+from vantage.core.averaging import LEVELS, Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
 from vantage.core.board import Board
 from vantage.core.registration import Method, Registration, kabsch, register
 from vantage.errors import DegenerateGeometryError, InvalidInputError
@@ -259,13 +259,14 @@ def parse_filters(raw: Sequence[Mapping[str, Any]], where: str = "analysis.filte
     return specs
 
 
-#: The default candidates: the plain single frame, the temporal mean and median of 8, a Gaussian and a
+#: The default candidates: the frame-averaging family mean×N for N in `vantage.core.averaging.LEVELS` (the
+#: averaging study is this family: same images, same criterion), the median of 8, a Gaussian and a
 #: bilateral filter on single frames, and the mean of 8 with a light Gaussian. Bursts shorter than a
 #: candidate's N leave it out with a note. Non-local means is opt-in (declare it in `analysis.filters`):
 #: it costs 0.6–1.9 s per 1280×960 frame here (20–50 decodes), more than a camera's frame period, and
 #: alone it took most of a default study's time.
 DEFAULT_FILTERS: tuple[FilterSpec, ...] = parse_filters([
-    {"kind": "mean", "n": 1}, {"kind": "mean", "n": 8}, {"kind": "median", "n": 8},
+    *({"kind": "mean", "n": n} for n in LEVELS), {"kind": "median", "n": 8},
     {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "bilateral"},
     {"kind": "mean+gaussian", "n": 8, "sigma_px": 0.8},
 ])
@@ -545,9 +546,7 @@ def filter_study(
         diff = diff[np.isfinite(diff)]
         within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
     close = [c for c in scored if within.get(c)]
-    best = min(close, key=lambda c: (costs[c], point[c])) if close else None
-    decisive = leader is not None and len(close) == 1
-    basis = _basis(leader, best, close, point, costs, criterion, decisive, confidence, bool(draws))
+    best, decisive, basis = choose(leader, close, point, criterion, confidence, bool(draws))
 
     results = []
     for c in candidates:
@@ -590,24 +589,36 @@ def filter_study(
                        decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
 
 
-def _basis(leader: FilterSpec | None, best: FilterSpec | None, close: list[FilterSpec],
-           point: Mapping[FilterSpec, float | None], costs: Mapping[FilterSpec, float], criterion: str,
-           decisive: bool, confidence: float, resampled: bool) -> str:
-    if leader is None or best is None:
-        return "no candidate could be scored (too few detected stops)"
-    unit = "mm"
-    lead = f"{leader.name} has the {criterion.split(' (')[0]} ({point[leader]:.4f} {unit})"
+def frames_text(spec: FilterSpec) -> str:
+    """How many frames one image of `spec` takes, in words: "8 frames per image" / "1 frame per image"."""
+    return f"{spec.n_frames} frame{'s' if spec.n_frames != 1 else ''} per image"
+
+
+def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mapping[FilterSpec, float | None],
+           criterion: str, confidence: float, resampled: bool) -> tuple[FilterSpec | None, bool, str]:
+    """(recommended filter, decisive, the sentence that says why) from the `leader` (least criterion) and the
+    candidates `close` to it (within the noise, the leader among them), `point` their criterion (mm).
+
+    The recommendation is the cheapest of `close` by the cost model (`cost_ops_per_px`; ties to the smaller
+    criterion, then the name): a pure function of its arguments, so the same study always gives the same
+    choice. Decisive: the leader alone is within its own noise."""
+    if leader is None or not close:
+        return None, False, "no candidate could be scored (too few detected stops)"
+    best = min(close, key=lambda c: (cost_ops_per_px(c), point[c] if point[c] is not None else math.inf, c.name))
+    decisive = len(close) == 1
+    lead = f"{leader.name} ({frames_text(leader)}) has the {criterion.split(' (')[0]} ({point[leader]:.4f} mm)"
     if not resampled:
-        return f"{lead}; one stop only, so no uncertainty: treat the choice as unconfirmed"
+        return best, decisive, f"{lead}; one stop only, so no uncertainty: treat the choice as unconfirmed"
     if decisive:
-        return f"{lead} and beats every other candidate by more than the noise ({confidence:.0%} paired bootstrap)"
+        return best, decisive, (f"{lead} and beats every other candidate by more than the noise "
+                                f"({confidence:.0%} paired bootstrap)")
     others = ", ".join(c.name for c in close if c != leader)
     if best == leader:
-        return (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap); "
-                f"{leader.name} is also the cheapest of them")
-    return (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap): "
-            f"recommending the cheapest of those, {best.name} ({costs[best]:.0f} operations per pixel, "
-            f"cost model {COST_MODEL})")
+        return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired "
+                                f"bootstrap); {leader.name} is also the cheapest of them")
+    return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap): "
+                            f"recommending the cheapest of those, {best.name} ({frames_text(best)}; "
+                            f"{cost_ops_per_px(best):.0f} operations per pixel, cost model {COST_MODEL})")
 
 
 def _measure_costs(frames: Sequence[NDArray[np.generic]],

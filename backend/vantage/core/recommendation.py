@@ -8,7 +8,7 @@ evidence plugs in the same way. Output (`Recommendation.as_dict`) is the report'
   `bracket` (the zero crossing between the two locations where ΔY changes sign, σ(ΔY) of both propagated
   by Fieller, plus a curvature term from the nearest third location), `weighted_lsq` (the line weighted
   by 1/σ(ΔY)², Fieller interval) and `two_point` (the paper's reference + nearest location);
-* `averaging`: one N for that position (`recommend_averaging`);
+* `averaging`: the frame processing for that position, one filter and its N together (`recommend_frames`);
 * `conflicts`: one sentence per disagreement in the evidence, each saying what it means for the decision
   — never empty when the evidence disagrees.
 
@@ -30,11 +30,18 @@ NOISE_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
-class AveragingPoint:
-    """One averaging level of a location's study: N frames and the criterion's value (smaller is better)."""
+class FrameChoice:
+    """A location's frame-processing study, decided (`vantage.core.filters.choose`): the recommended `filter`
+    (its name, kind and parameters) with its `n_frames` frames per image, the candidates `within_noise` of
+    the best criterion (the leader among them), whether the choice is `decisive`, and the sentence why."""
 
+    filter: str
+    kind: str
+    params: tuple[tuple[str, float], ...]
     n_frames: int
-    value: float
+    within_noise: tuple[str, ...]
+    decisive: bool
+    basis: str
 
 
 @dataclass(frozen=True)
@@ -45,7 +52,7 @@ class LocationInput:
     `error_sigma_mm` the measured detection error (None: not measured) from `error_source` ("tracker", …);
     `degenerate_registration`: the error's registration could not fix all rotations; `intrinsics_message`:
     set when the location's own intrinsics disagree with the shared model (the sentence to show);
-    `averaging`: its frame-averaging study (empty: none), `averaging_criterion` what its values measure.
+    `frames`: its frame-processing study's choice (None: no bursts).
     """
 
     label: str
@@ -58,8 +65,7 @@ class LocationInput:
     is_reference: bool = False
     degenerate_registration: bool = False
     intrinsics_message: str | None = None
-    averaging: tuple[AveragingPoint, ...] = ()
-    averaging_criterion: str | None = None
+    frames: FrameChoice | None = None
 
 
 @dataclass
@@ -208,50 +214,55 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
     return out
 
 
-def recommend_averaging(locs: list[LocationInput], d_abs_mm: float) -> dict[str, Any] | None:
-    """One N for a camera at `d_abs_mm` (same origin as `LocationInput.d_mm`) from the studies nearby.
+def recommend_frames(locs: list[LocationInput], d_abs_mm: float) -> dict[str, Any] | None:
+    """The frame processing for a camera at `d_abs_mm` (same origin as `LocationInput.d_mm`): one filter and
+    its N together, from the frame-processing studies (`FrameChoice`) of the locations nearest the spot.
 
-    Each study's values are divided by its N = 1 value (so studies at different distances compare as
-    relative improvement); with a study on each side of the position the two relative curves are
-    interpolated linearly in d over the levels both have, else the nearest study is used alone. The N
-    with the least (interpolated) relative value is recommended. None without any study.
-    """
-    studies = [x for x in locs if x.averaging and any(p.n_frames == 1 and p.value > 0 for p in x.averaging)]
-    if not studies:
+    The nearest studied location's choice; when the two studied locations either side of the spot choose
+    differently, both are named and the choice is not decisive. None without any study."""
+    studied = [x for x in locs if x.frames is not None]
+    if not studied:
         return None
-
-    def relative(x: LocationInput) -> dict[int, float]:
-        base = next(p.value for p in x.averaging if p.n_frames == 1)
-        return {p.n_frames: p.value / base for p in x.averaging if math.isfinite(p.value)}
-
-    def best_of(x: LocationInput) -> int:
-        r = relative(x)
-        return min(r, key=lambda n: (r[n], n))
-
-    left = [x for x in studies if x.d_mm <= d_abs_mm]
-    right = [x for x in studies if x.d_mm > d_abs_mm]
-    criterion = studies[0].averaging_criterion or "the study's criterion"
-    if left and right:
-        a, b = max(left, key=lambda x: x.d_mm), min(right, key=lambda x: x.d_mm)
-        wb = (d_abs_mm - a.d_mm) / (b.d_mm - a.d_mm)
-        ra, rb = relative(a), relative(b)
-        levels = sorted(set(ra) & set(rb))
-        if levels:
-            mixed = {n: (1 - wb) * ra[n] + wb * rb[n] for n in levels}
-            n_best = min(levels, key=lambda n: (mixed[n], n))
-            return {"n_frames": n_best, "from": [a.label, b.label], "weights": [1 - wb, wb],
-                    "basis": f"interpolated between the studies at {a.label} (best N = {best_of(a)}) and {b.label} "
-                             f"(best N = {best_of(b)}) with weights {1 - wb:.2f} / {wb:.2f}, each relative to its "
-                             f"N = 1 value; criterion: {criterion}."}
-    near = min(studies, key=lambda x: abs(x.d_mm - d_abs_mm))
-    n_best = best_of(near)
-    return {"n_frames": n_best, "from": [near.label], "weights": [1.0],
-            "basis": f"from the study at {near.label}, the nearest location with bursts "
-                     f"({abs(near.d_mm - d_abs_mm) / 10:.1f} cm away); criterion: {criterion}."}
+    first = min(studied, key=lambda x: (abs(x.d_mm - d_abs_mm), x.d_mm))
+    fc = first.frames
+    assert fc is not None
+    out: dict[str, Any] = {
+        "filter": fc.filter, "kind": fc.kind, "params": dict(fc.params), "n_frames": fc.n_frames,
+        "within_noise": list(fc.within_noise), "from_locations": [first.label], "decisive": fc.decisive,
+        "basis": f"at {first.label}, the studied location nearest the spot: {fc.basis}",
+    }
+    below = [x for x in studied if x.d_mm <= d_abs_mm]
+    above = [x for x in studied if x.d_mm > d_abs_mm]
+    if below and above:
+        lo, hi = max(below, key=lambda x: x.d_mm), min(above, key=lambda x: x.d_mm)
+        other = hi if lo is first else lo
+        if other is not first and other.frames is not None:
+            out["from_locations"].append(other.label)
+            if other.frames.filter != fc.filter:
+                out["decisive"] = False
+                out["basis"] += (f"; {other.label}, on the other side of the spot, recommends {other.frames.filter} "
+                                 f"({other.frames.n_frames} frame{'s' if other.frames.n_frames != 1 else ''} per "
+                                 "image) instead, so the choice is not settled")
+    return out
 
 
-def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recommendation | None:
-    """The recommendation over `locations` (module docstring), or None without a reference and one other."""
+def frames_sentence(frames: dict[str, Any]) -> str:
+    """The headline's sentence of `recommend_frames`: the filter and N together, and what is within the noise."""
+    n = frames["n_frames"]
+    text = f"Process the frames with {frames['filter']} ({n} frame{'s' if n != 1 else ''} per image"
+    others = [w for w in frames.get("within_noise", []) if w != frames["filter"]]
+    if others:
+        text += f"; {', '.join(others)} within the noise of the best"
+    text += ")"
+    if not frames["decisive"] and len(frames["from_locations"]) > 1:
+        text += f", not settled between {' and '.join(frames['from_locations'])}"
+    return text + "."
+
+
+def recommend(locations: list[LocationInput], confidence: float = 0.95,
+              caveats: tuple[str, ...] = ()) -> Recommendation | None:
+    """The recommendation over `locations` (module docstring), or None without a reference and one other.
+    `caveats`: sentences the caller's data preparation adds (e.g. the stops some locations miss), listed first."""
     locs = [x for x in locations if math.isfinite(x.dY_mm) and math.isfinite(x.d_mm)]
     ref = next((x for x in locs if x.is_reference), None)
     if ref is None or len(locs) < 2:
@@ -261,14 +272,14 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recom
     basis = next((b for b in BASES if b in est), None)
     d_mm = est[basis]["d_mm"] if basis else None
     interval = tuple(est[basis]["interval_mm"]) if basis and est[basis]["interval_mm"] else None
-    conflicts = conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)
+    conflicts = list(caveats) + conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)
     if basis is None or d_mm is None:
         return Recommendation(None, None, confidence, None, None, None, ref.label, None,
                               conflicts + [f"No position can be predicted: {'; '.join(notes)}."],
                               "No recommendation: ΔY gives no zero crossing on these locations.", est)
     d_abs = ref.d_mm + d_mm
     nearest = min(locs, key=lambda x: abs(x.d_mm - d_abs))
-    averaging = recommend_averaging(locs, d_abs)
+    averaging = recommend_frames(locs, d_abs)
     words = {"bracket": f"between {' and '.join(est['bracket']['between'])} where ΔY changes sign"
              if "bracket" in est else "", "weighted_lsq": f"least-squares line over {len(locs)} locations",
              "two_point": "two-point f, the paper's way"}[basis]
@@ -277,7 +288,7 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95) -> Recom
                f"({100 * confidence:.0f} % interval {_interval_text(interval)}; {words}); "
                f"nearest measured location {nearest.label}.")
     if averaging:
-        summary += f" Average N = {averaging['n_frames']} frames."
+        summary += f" {frames_sentence(averaging)}"
     if conflicts:
         summary += f" {len(conflicts)} caveat{'s' if len(conflicts) > 1 else ''} below."
     for e in est.values():

@@ -6,15 +6,19 @@ Lengths mm, angles degrees (display), f in mm of ΔY per cm of travel *and* per 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Any
 
+import numpy as np
 from sqlalchemy.orm import Session
 
 from vantage.core import evidence as evidence_core
+from vantage.core import filters as filt
 from vantage.core import prediction as pred
 from vantage.core import recommendation as rec_core
+from vantage.core import stop_effects
 from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import VantageError
 from vantage.services import analysis, geometric, location_details
@@ -79,6 +83,7 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
     result = location_result(loc) if loc.calibration is not None else None
     rows = {v.stop_id: v for v in loc.views}
     views = result.views if result is not None else tuple(view_result(v) for v in loc.views)
+    filters = filters_view(loc.filter_study)
     return {
         "id": loc.id, "label": loc.label, "d_mm": loc.d_mm, "d_cm": loc.d_mm / 10.0, "is_reference": loc.is_reference,
         "position_mm": ([loc.position_x_mm, loc.position_y_mm, loc.position_z_mm]
@@ -91,18 +96,84 @@ def location_dict(loc: CameraLocation) -> dict[str, Any]:
         "uncertainty": _public_uncertainty(loc.uncertainty),
         "registration_geometry": location_details.registration_geometry(reg) if reg else None,
         "export_formats": location_details.export_formats(loc, analysis.board_from_spec(loc.session.board_spec)),
-        "averaging": [
-            {"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
-             "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
-             "pose_scatter_mm": t.pose_scatter_mm, "rms_px": t.rms_px, "criterion": t.criterion,
-             "is_best": t.is_best}
-            for t in loc.averaging_trials
-        ],
-        "filters": loc.filter_study,
-        "best_filter": loc.best_filter,
+        "averaging": averaging_view(loc, filters),
+        "filters": filters,
+        "best_filter": filters["best"]["filter"] if filters and filters.get("best") else None,
         "views": [_view_dict(v, rows[v.stop]) for v in views],
         "handeye": handeye_svc.report_dict(loc),
     }
+
+
+def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A location's stored filter study as the report shows it: every row's cost from the cost model
+    (`vantage.core.filters.cost_ops_per_px`, the version in `cost_model`) and the recommendation decided
+    again from the stored rows by `vantage.core.filters.choose` — the cheapest (by the model) of the leader and
+    the candidates within its noise — so the report is a pure function of the stored study, whatever machine
+    or clock ran it. `within_noise` lists those candidates; `best` carries its N (`n_frames`)."""
+    if not stored:
+        return stored
+    fs = copy.deepcopy(stored)
+    rows = fs.get("rows") or []
+    specs: dict[str, filt.FilterSpec] = {}
+    for row in rows:
+        try:
+            spec = filt.spec_from_dict({"kind": row["kind"], **(row.get("params") or {})})
+        except VantageError:
+            continue
+        specs[row["filter"]] = spec
+        row["n_frames"] = spec.n_frames
+        row["cost_ops_per_px"] = filt.cost_ops_per_px(spec)
+        row["cost_ms"] = filt.cost_reference_ms(spec)
+        row["cost_ratio"] = row["cost_ms"] / filt.decode_reference_ms()
+    fs["decode_ms"], fs["cost_model"] = filt.decode_reference_ms(), filt.COST_MODEL
+    known = [r for r in rows if r["filter"] in specs]
+    leader = next((specs[r["filter"]] for r in known if r.get("is_leader")), None)
+    close = [specs[r["filter"]] for r in known if r.get("within_noise") and r.get("criterion_value") is not None]
+    point = {specs[r["filter"]]: r.get("criterion_value") for r in known}
+    best, decisive, basis = filt.choose(leader, close, point, fs.get("criterion", "least criterion"),
+                                        float(fs.get("confidence", 0.95)), int(fs.get("resamples", 0)) > 0)
+    for row in rows:
+        row["is_best"] = best is not None and specs.get(row["filter"]) == best
+    fs["best"] = None if best is None else {"filter": best.name, "kind": best.kind, "params": best.params,
+                                            "n_frames": best.n_frames}
+    fs["decisive"], fs["basis"] = decisive, basis
+    fs["within_noise"] = [c.name for c in close]
+    return fs
+
+
+def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The frame-averaging table: the mean×N family of the location's filter study (the same images and
+    criterion as every other candidate, each row with its bootstrap σ; ★ only on the study's recommendation,
+    which is never a winner by noise). A location stored before the family existed shows its old averaging
+    trials without σ and without a best."""
+    family = sorted((r for r in (filters or {}).get("rows", []) if r.get("kind") == "mean"),
+                    key=lambda r: r["n_frames"])
+    if family:
+        assert filters is not None
+        return [{"n_frames": r["n_frames"], "ex_mm": r.get("ex_mm"), "ey_mm": r.get("ey_mm"), "ez_mm": r.get("ez_mm"),
+                 "overall_mm": r.get("overall_mm"), "corner_scatter_px": r.get("corner_scatter_px"),
+                 "pose_scatter_mm": r.get("pose_scatter_mm"), "rms_px": r.get("rms_px"),
+                 "criterion": filters.get("criterion"), "is_best": bool(r.get("is_best")),
+                 "criterion_value": r.get("criterion_value"), "criterion_sigma": r.get("criterion_sigma"),
+                 "within_noise": bool(r.get("within_noise")), "images": r.get("detected"), "filter": r["filter"]}
+                for r in family]
+    return [{"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
+             "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
+             "pose_scatter_mm": t.pose_scatter_mm, "rms_px": t.rms_px, "criterion": t.criterion,
+             "is_best": None}
+            for t in loc.averaging_trials]
+
+
+def frame_choice(filters: dict[str, Any] | None) -> rec_core.FrameChoice | None:
+    """The recommendation's view of a location's decided filter study (`filters_view`), None without one."""
+    best = (filters or {}).get("best")
+    if not best:
+        return None
+    assert filters is not None
+    return rec_core.FrameChoice(
+        filter=best["filter"], kind=best["kind"], params=tuple(sorted(best["params"].items())),
+        n_frames=int(best["n_frames"]), within_noise=tuple(filters.get("within_noise", [])),
+        decisive=bool(filters["decisive"]), basis=str(filters["basis"]))
 
 
 def location_report(loc: CameraLocation) -> ReportLocation:
@@ -119,15 +190,75 @@ def _rows(p: pred.Prediction) -> list[dict[str, Any]]:
     ]
 
 
+def stop_set(session: SessionRow) -> stop_effects.StopSet | None:
+    """The analysed locations' ΔY over one stop set (`vantage.core.stop_effects`), from their views' Δy
+    (detected, not excluded); None when a location has no view with a Δy (an imported calibration without
+    per-view extrinsics) or the stops cannot be compared: each location's stored ΔY is used as it is."""
+    located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
+    table: dict[str, dict[str, float]] = {}
+    for loc in located:
+        per: dict[str, list[float]] = {}
+        for v in loc.views:
+            if v.detected and not v.excluded and v.dy_mm is not None:
+                per.setdefault(v.stop_id, []).append(float(v.dy_mm))
+        if not per:
+            return None
+        table[loc.label] = {s: float(np.mean(x)) for s, x in per.items()}
+    if len(table) < 2:
+        return None
+    try:
+        ss = stop_effects.stop_set_dY(table)
+    except VantageError:
+        return None
+    # a complete location keeps its stored ΔY to the last bit (the same figure as its row in the table)
+    ss.dY_mm.update({loc.label: _measured_dy(loc) for loc in located if not ss.missing.get(loc.label)
+                     and ss.method != "common stops"})
+    return ss
+
+
+def stop_set_dict(ss: stop_effects.StopSet | None) -> dict[str, Any] | None:
+    """The report's `prediction.stop_set`: which stops every compared ΔY refers to and what is missing."""
+    if ss is None:
+        return None
+    return {"stops": list(ss.stops), "method": ss.method, "dY_mm": dict(ss.dY_mm),
+            "missing": {k: list(v) for k, v in ss.missing.items() if v}, "left_out": list(ss.left_out),
+            "sigma_added_mm": {k: v for k, v in ss.sigma_added_mm.items() if v}, "residual_sd_mm": ss.residual_sd_mm}
+
+
+def _stops_text(stops: list[str] | tuple[str, ...]) -> str:
+    return ("stop " if len(stops) == 1 else "stops ") + ", ".join(stops)
+
+
+def stop_caveat(ss: stop_effects.StopSet | None) -> str | None:
+    """The caveat naming the stops some locations miss, how ΔY was compared and how much σ it added."""
+    if ss is None or not ss.incomplete:
+        return None
+    lacking = "; ".join(f"{label} lacks {_stops_text(m)}" for label, m in ss.missing.items() if m)
+    if ss.method == "common stops":
+        return (f"Not every location saw every stop ({lacking}): ΔY is compared over the {len(ss.stops)} stops all "
+                f"locations saw, leaving out {_stops_text(ss.left_out)} — a mean over another stop set would "
+                "move ΔY by those stops' effect, not by the location.")
+    widened = ", ".join(f"{label} by ± {ss.sigma_added_mm[label]:.3f} mm" for label, m in ss.missing.items() if m)
+    return (f"Not every location saw every stop ({lacking}): every location's ΔY is compared over the same "
+            f"{len(ss.stops)} stops by the stop-effect model Δy = location + stop (residual {ss.residual_sd_mm:.3f} "
+            f"mm), and σ(ΔY) is widened for what is missing ({widened}).")
+
+
 def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[str, Any]:
-    """Two-point (the paper's way) and least-squares predictors over the analysed locations."""
+    """Two-point (the paper's way) and least-squares predictors over the analysed locations, their ΔY
+    compared over one stop set (`stop_set`)."""
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
     out: dict[str, Any] = {"dY_basis": "mean over views", "two_point": None, "lstsq": None, "message": None}
     reference = next((loc for loc in located if loc.is_reference), None)
     if reference is None or len(located) < 2:
         out["message"] = "the predictor needs the reference and at least one other analysed location"
         return out
-    data = [pred.LocationDY(loc.label, loc.d_mm, _measured_dy(loc)) for loc in located]
+    ss = stop_set(session)
+    out["stop_set"] = stop_set_dict(ss)
+    if ss is not None and ss.incomplete:
+        out["dY_basis"] = f"mean over views, compared over the same stops ({ss.method})"
+    data = [pred.LocationDY(loc.label, loc.d_mm, ss.dY_mm[loc.label] if ss else _measured_dy(loc))
+            for loc in located]
     others = sorted((loc for loc in located if not loc.is_reference), key=lambda x: abs(x.d_mm - reference.d_mm))
     partner = with_label or others[0].label
     try:
@@ -201,43 +332,17 @@ def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | 
 
 
 def filter_for_spot(locations: list[dict[str, Any]], d_mm: float | None) -> dict[str, Any] | None:
-    """The image filter for a camera at `d_mm` along the rail (mm; None: at the reference location), from the
-    filter studies of the nearest studied location(s): the nearest one's choice; when the two locations either
-    side of `d_mm` both have a study and choose differently, that is said in `basis` and the choice is
-    marked not decisive."""
-    studied = [loc for loc in locations if loc.get("filters") and loc["filters"].get("best")]
-    if not studied:
+    """The frame processing (filter and N together) for a camera at `d_mm` along the rail (mm; None: at the
+    reference location), from the report's locations (`location_dict`): `vantage.core.recommendation.
+    recommend_frames` over their decided filter studies."""
+    if not locations:
         return None
     if d_mm is None:
         ref = next((loc for loc in locations if loc["is_reference"]), locations[0])
         d_mm = ref["d_mm"]
-    nearest = sorted(studied, key=lambda loc: abs(loc["d_mm"] - d_mm))
-    first = nearest[0]
-    fs = first["filters"]
-    out = {"filter": fs["best"]["filter"], "kind": fs["best"]["kind"], "params": fs["best"]["params"],
-           "from_locations": [first["label"]], "decisive": bool(fs["decisive"]),
-           "basis": f"at {first['label']}, the studied location nearest the spot: {fs['basis']}"}
-    below = [loc for loc in studied if loc["d_mm"] <= d_mm]
-    above = [loc for loc in studied if loc["d_mm"] > d_mm]
-    if below and above:
-        lo = max(below, key=lambda loc: loc["d_mm"])
-        hi = min(above, key=lambda loc: loc["d_mm"])
-        other = hi if lo is first else lo
-        if other is not first:
-            out["from_locations"].append(other["label"])
-            if other["filters"]["best"]["filter"] != out["filter"]:
-                out["decisive"] = False
-                out["basis"] += (f"; {other['label']}, on the other side of the spot, recommends "
-                                 f"{other['filters']['best']['filter']} instead, so the choice is not settled")
-    return out
-
-
-def _spot_mm(locations: list[dict[str, Any]], d0_mm: float | None) -> float | None:
-    """The predicted optimum as a rail position (mm): d0 is measured from the reference location."""
-    if d0_mm is None or not locations:
-        return None
-    ref = next((loc for loc in locations if loc["is_reference"]), locations[0])
-    return ref["d_mm"] + d0_mm
+    inputs = [rec_core.LocationInput(label=loc["label"], d_mm=loc["d_mm"], dY_mm=0.0,
+                                     frames=frame_choice(loc["filters"])) for loc in locations]
+    return rec_core.recommend_frames(inputs, d_mm)
 
 
 def _measured_dy(loc: CameraLocation) -> float:
@@ -247,30 +352,39 @@ def _measured_dy(loc: CameraLocation) -> float:
     return loc.delta_y_mean_mm
 
 
-def _location_input(loc: CameraLocation) -> rec_core.LocationInput:
-    """The recommendation's view of one stored location (σ from `camera_location.uncertainty`)."""
+def _location_input(loc: CameraLocation, ss: stop_effects.StopSet | None = None) -> rec_core.LocationInput:
+    """The recommendation's view of one stored location (σ from `camera_location.uncertainty`); with `ss`
+    its ΔY over the session's stop set and σ(ΔY) widened by what that adds (`vantage.core.stop_effects`)."""
     u = loc.uncertainty or {}
+    dY, sigma = _measured_dy(loc), u.get("dY_mean_sigma_mm")
+    if ss is not None:
+        dY = ss.dY_mm[loc.label]
+        added = ss.sigma_added_mm.get(loc.label, 0.0)
+        if sigma is not None and added:
+            sigma = math.hypot(sigma, added)
     reg = _primary_registration(loc)
     check = u.get("consistency") or {}
-    trials = [t for t in loc.averaging_trials]
-    tracker_criterion = any(t.overall_mm is not None for t in trials)
-    points = tuple(rec_core.AveragingPoint(t.n_frames, float(value)) for t in trials
-                   if (value := t.overall_mm if tracker_criterion else t.pose_scatter_mm) is not None)
     return rec_core.LocationInput(
-        label=loc.label, d_mm=loc.d_mm, dY_mm=_measured_dy(loc),
-        dY_sigma_mm=u.get("dY_mean_sigma_mm"), error_mm=loc.overall_error_mm,
+        label=loc.label, d_mm=loc.d_mm, dY_mm=dY,
+        dY_sigma_mm=sigma, error_mm=loc.overall_error_mm,
         error_sigma_mm=u.get("overall_error_sigma_mm") if loc.overall_error_mm is not None else None,
         error_source="tracker" if loc.overall_error_mm is not None else None, is_reference=loc.is_reference,
         degenerate_registration=bool(reg and reg.degenerate),
         intrinsics_message=check.get("message") if check.get("flagged") else None,
-        averaging=points, averaging_criterion=trials[0].criterion if trials else None)
+        frames=frame_choice(filters_view(loc.filter_study)))
 
 
 def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
     """The report's `recommendation` (vantage.core.recommendation), None before two analysed locations."""
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
-    r = rec_core.recommend([_location_input(loc) for loc in located])
-    return r.as_dict() if r else None
+    ss = stop_set(session) if len(located) >= 2 else None
+    caveat = stop_caveat(ss)
+    r = rec_core.recommend([_location_input(loc, ss) for loc in located], caveats=(caveat,) if caveat else ())
+    if r is None:
+        return None
+    out = r.as_dict()
+    out["stops_left_out"] = None if ss is None or not ss.incomplete else stop_set_dict(ss)
+    return out
 
 
 def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
@@ -288,9 +402,10 @@ def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
 
 
 def _with_filter(rec: dict[str, Any] | None, locations: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The recommendation with the image filter for its position (`filter_for_spot`; None without studies)."""
+    """The recommendation with the frame processing for its position as `filter`: the same document as its
+    `averaging` (one study, one answer: the filter and its N together; None without studies)."""
     if rec is not None:
-        rec["filter"] = filter_for_spot(locations, _spot_mm(locations, rec.get("d_mm")))
+        rec["filter"] = rec.get("averaging")
     return rec
 
 
@@ -302,8 +417,9 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
     locations = [location_dict(loc) for loc in session.locations]
     recommendation = _with_filter(recommendation_dict(session), locations)
     best_n = [
-        {"location": loc["label"], "n_frames": t["n_frames"], "criterion": t["criterion"]}
-        for loc in locations for t in loc["averaging"] if t["is_best"]
+        {"location": loc["label"], "n_frames": loc["filters"]["best"]["n_frames"],
+         "criterion": loc["filters"]["criterion"], "filter": loc["filters"]["best"]["filter"]}
+        for loc in locations if loc["filters"] and loc["filters"].get("best")
     ]
     return Report.model_validate({
         "session": {

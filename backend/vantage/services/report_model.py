@@ -148,7 +148,13 @@ class AveragingTrial(_Out):
     pose_scatter_mm: float | None
     rms_px: float | None
     criterion: str | None
-    is_best: bool | None
+    is_best: bool | None = Field(description="the location's recommended frame processing (never a winner by "
+                                             "noise); null for a study stored without uncertainty")
+    criterion_value: float | None = Field(default=None, description="the study's criterion at this N, mm")
+    criterion_sigma: float | None = Field(default=None, description="its paired-bootstrap σ, mm")
+    within_noise: bool | None = Field(default=None, description="within the noise of the best candidate")
+    images: int | None = Field(default=None, description="filtered images the board was found in")
+    filter: str | None = Field(default=None, description="the family member's name in the filter study (mean×N)")
 
 
 class ReportView(_Out):
@@ -185,8 +191,9 @@ class ReportLocation(_Out):
                                                        "resampled intrinsics σ, the intrinsics mode and check")
     registration_geometry: RegistrationGeometry | None
     export_formats: list[ExportFormat]
-    averaging: list[AveragingTrial]
-    filters: JSONObject | None = Field(description="the filter study (criterion, best, rows, …)")
+    averaging: list[AveragingTrial] = Field(description="the mean×N family of the filter study")
+    filters: JSONObject | None = Field(description="the filter study (criterion, best with its n_frames, "
+                                                   "within_noise, cost_model, rows with cost_ops_per_px, …)")
     best_filter: str | None
     views: list[ReportView]
     handeye: JSONObject | None = Field(description="the hand-eye result against the robot's poses, or a message")
@@ -251,12 +258,18 @@ class ReportPrediction(_Out):
     d0_mm: float | None = Field(default=None, description="the headline d0 from the reference, mm")
     basis: str | None = Field(default=None, description="bracket | lstsq | two_point")
     sentence: str | None = None
+    stop_set: JSONObject | None = Field(default=None, description="the stops every compared ΔY refers to: "
+                                        "stops, method (complete | stop effects | common stops), dY_mm by "
+                                        "location, missing, left_out, sigma_added_mm, residual_sd_mm")
 
 
 class AveragingBest(_Out):
+    """A location's recommended frame processing: the filter and its N together."""
+
     location: str
     n_frames: int
     criterion: str | None
+    filter: str | None = None
 
 
 class ReportIntrinsics(_Out):

@@ -139,16 +139,19 @@
       const withTracker = loc.averaging.some((t) => t.overall_mm !== null);
       const what = withTracker ? "overall detection error" : "pose scatter";
       criteria.add(what);
-      const ys = loc.averaging.map((t) => (withTracker ? t.overall_mm : t.pose_scatter_mm));
+      // the mean×N family of the filter study: its criterion ± σ (older studies: the stored figure, no σ)
+      const family = loc.averaging.some((t) => t.criterion_value !== null && t.criterion_value !== undefined);
+      const ys = loc.averaging.map((t) => (family ? t.criterion_value : (withTracker ? t.overall_mm : t.pose_scatter_mm)));
+      const sd = loc.averaging.map((t) => t.criterion_sigma || 0);
       traces.push({ x: loc.averaging.map((t) => t.n_frames), y: ys, mode: "lines+markers", type: "scatter",
-        name: `${loc.label}: ${what} (mm)`,
+        name: `${loc.label}: ${what} (mm)`, error_y: family ? { type: "data", array: sd, visible: true } : undefined,
         hovertemplate: `${loc.label}: N = %{x} frames, ${what} %{y:.4f} mm<extra></extra>` });
       loc.averaging.forEach((t, i) => { if (t.is_best) { best.x.push(t.n_frames); best.y.push(ys[i]); best.text.push(loc.label); } });
     }
     if (best.x.length) {
-      traces.push({ ...best, mode: "markers", type: "scatter", name: "best N of each location (least error)",
+      traces.push({ ...best, mode: "markers", type: "scatter", name: "recommended (the cheapest within the noise)",
         marker: { symbol: "star", size: 14, color: "#2e7d32" },
-        hovertemplate: "%{text}: best N = %{x} frames (%{y:.4f} mm)<extra></extra>" });
+        hovertemplate: "%{text}: recommended N = %{x} frames (%{y:.4f} mm)<extra></extra>" });
     }
     const ytitle = criteria.size === 1 ? `${[...criteria][0]} (mm)` : "overall detection error, or pose scatter without a tracker (mm)";
     Plotly.newPlot(el, traces, { ...layoutBase, xaxis: axis("frames averaged per stop, N (log scale)",
@@ -219,10 +222,17 @@
     box.replaceChildren();
     box.className = "confirm exclusion";
     const text = document.createElement("p");
-    text.textContent = including
-      ? `Include stop ${stop} in ${loc.label}'s calibration again and re-solve ${loc.label}?`
-      : `Exclude stop ${stop} (RMS ${fmt(view && view.rms_px, 3)} px) from ${loc.label}'s calibration and re-solve `
-        + `${loc.label}? Its ΔY, errors and verdict are recomputed; other locations are unchanged. You can undo it.`;
+    // What the re-solve recomputes (services.resolve.resolve_session): under shared intrinsics one camera model
+    // is solved over every location's views, so every location changes; otherwise only this one.
+    const scope = report.intrinsics.mode === "shared"
+      ? `The intrinsics are shared, so the camera model is solved again over every location's views: every `
+        + `location's ΔY, errors, verdict and frame studies are recomputed, not only ${loc.label}'s.`
+      : `Only ${loc.label} is recomputed (its ΔY, errors, verdict and frame studies); the other locations keep `
+        + `their results, and only their consistency check against the joint model is refreshed.`;
+    text.textContent = (including
+      ? `Include stop ${stop} in ${loc.label}'s calibration again and re-solve? `
+      : `Exclude stop ${stop} (RMS ${fmt(view && view.rms_px, 3)} px) from ${loc.label}'s calibration and re-solve? `)
+      + `${scope} You can undo it.`;
     const status = document.createElement("span");
     status.className = "status";
     box.append(text, button(including ? "Include and re-solve" : "Exclude and re-solve",
