@@ -719,19 +719,19 @@ def test_every_chart_has_titled_axes_with_units_legends_and_hover_text(
     assert re.search(r"‖e‖ = \d+\.\d{3} mm \(ex -?\d", text), text
     _screenshot(page, "dashboard_session_charts.png")
 
-    # Averaging (stored trials of another session): titled, and the best N marked and named.
+    # Averaging (stored trials of another session, from before the filter study held the mean×N family, so
+    # without σ): titled, and no best starred — a best without its noise is not shown as one.
     _add_averaging_study(module_server, other_session)
     page.goto(f"{module_server.url}/sessions/{other_session}")
     _wait_for_charts(page)
     assert _titles(page, "averaging-chart") == ("frames averaged per stop, N (log scale)",
                                                 "overall detection error (mm)")
     legend = page.locator("#averaging-chart .legendtext").all_text_contents()
-    assert legend == ["LOC1: overall detection error (mm)", "best N of each location (least error)"]
-    star = page.locator("#averaging-chart .scatterlayer .trace").nth(1).locator("path.point").first
-    # The star sits on the line's point at N = 16; plotly shows one of the two, both with N and mm.
-    text = _hover(page, "averaging-chart", star)
-    assert re.search(r"N = 16 frames, overall detection error 0\.1600 mm|best N = 16 frames \(0\.1600 mm\)", text), text
-    assert page.evaluate("document.getElementById('averaging-chart').data[1].x") == [16]
+    assert legend == ["LOC1: overall detection error (mm)"]
+    point = page.locator("#averaging-chart .scatterlayer .trace").nth(0).locator("path.point").nth(4)
+    text = _hover(page, "averaging-chart", point)
+    assert re.search(r"N = 16 frames, overall detection error 0\.1600 mm", text), text
+    assert "★" not in page.locator("table.averaging").first.inner_text()
     _screenshot(page, "dashboard_session_averaging.png")
     assert unexpected_errors(watched, module_server) == []
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from vantage.core.recommendation import FrameChoice, LocationInput, recommend
+from vantage.core.recommendation import FrameChoice, LocationInput, conflicts_of, recommend, with_d_sigma
 
 
 def _rail(dY: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
@@ -47,11 +47,22 @@ def test_least_error_not_at_least_dY_is_a_conflict() -> None:
     assert far is not None and any("larger than the noise" in c for c in far.conflicts)
 
 
-def test_two_point_and_least_squares_disagreeing_is_a_conflict() -> None:
-    # ΔY bends: flat near the reference, steep further on; the paper's two-point f extrapolates far out.
+def test_two_point_and_least_squares_disagree_only_when_their_printed_intervals_do_not_overlap() -> None:
+    # ΔY bends: flat near the reference, steep further on; the paper's two-point f extrapolates far out, but its
+    # interval (with the curvature it cannot see) is wide enough to hold the line's answer: no contradiction.
     r = recommend(_rail([30.0, 29.0, 20.0, 0.5, -25.0], sigma=0.05))
     assert r is not None
-    assert any(c.startswith("The paper's two-point estimate") and "not linear" in c for c in r.conflicts), r.conflicts
+    tp, ls = r.estimates["two_point"], r.estimates["weighted_lsq"]
+    assert tp["interval_mm"][0] <= ls["d_mm"] <= tp["interval_mm"][1]
+    assert not any(c.startswith("The paper's two-point estimate") for c in r.conflicts), r.conflicts
+    # Disjoint intervals are a conflict, and the sentence quotes the very intervals printed with the estimates.
+    locs = _rail([30.0, 15.2, 0.4, -14.8, -30.1])
+    est = {"two_point": {"d_mm": 1676.0, "interval_mm": [1500.0, 1900.0], "between": ["LOC1", "LOC2"]},
+           "weighted_lsq": {"d_mm": 814.0, "interval_mm": [790.0, 840.0]}}
+    conflicts = conflicts_of(locs, locs[0], est, "weighted_lsq", 814.0, (790.0, 840.0))
+    sentence = next(c for c in conflicts if c.startswith("The paper's two-point estimate"))
+    assert "95 % interval 150.0 … 190.0 cm" in sentence and "95 % interval 79.0 … 84.0 cm" in sentence
+    assert "do not overlap" in sentence and "combined" not in sentence
 
 
 def test_optimum_outside_the_measured_rail_is_a_conflict() -> None:
@@ -130,3 +141,15 @@ def test_the_interval_needs_sigma_or_says_where_it_is_missing(sigma: float | Non
     assert r is not None
     missing = [c for c in r.conflicts if c.startswith("No σ(ΔY) is known")]
     assert bool(missing) == (sigma is None)
+
+
+def test_the_headline_interval_includes_the_stated_uncertainty_of_d() -> None:
+    bare = recommend(_rail(AGREEING, errors=AGREEING_ERRORS), d_sigma_mm=0.0)
+    r = recommend(_rail(AGREEING, errors=AGREEING_ERRORS), d_sigma_mm=5.0)
+    assert bare is not None and r is not None and bare.interval_mm is not None and r.interval_mm is not None
+    assert r.d_mm == bare.d_mm and r.d_sigma_mm == 5.0
+    assert r.interval_mm == with_d_sigma(bare.d_mm, bare.interval_mm, 5.0, 0.95)
+    lo, hi = r.interval_mm
+    assert lo < bare.interval_mm[0] and hi > bare.interval_mm[1]
+    assert hi - r.d_mm >= 1.959 * 5.0 and r.d_mm - lo >= 1.959 * 5.0  # never narrower than σ_d alone
+    assert f"{lo / 10:.1f} … {hi / 10:.1f} cm, with ± 5 mm (1σ) for the measured d" in r.summary

@@ -14,7 +14,8 @@ Figures (thresholds are the defaults of `assess`):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -180,8 +181,8 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
                    std_resampled=std_resampled)
     worst = sorted(((v.name, v.rms_px) for v in result.views), key=lambda t: -t[1])
     warnings = []
-    if n > views_max:
-        warnings.append(f"{n} views: more than the {views_max} recommended (fine, slower)")
+    if (many := views_warning(n, views_max)) is not None:
+        warnings.append(many)
     median = float(np.median([r for _, r in worst]))
     for v in result.views:
         tilt = np.degrees(v.tilt_rad)
@@ -193,6 +194,27 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
                             f"(and over the {rms_good_px} px limit); consider excluding it")
     warnings += degenerate_model_warnings(result)
     return Verdict(checks=checks, coverage_counts=counts, worst_views=worst, warnings=warnings)
+
+
+_VIEWS_WARNING = re.compile(r"^\d+ views: more than the \d+ recommended")
+
+
+def views_warning(n_views: int, views_max: int = 20) -> str | None:
+    """The warning for a solve over more than `views_max` views (None when it has no more)."""
+    return f"{n_views} views: more than the {views_max} recommended (fine, slower)" if n_views > views_max else None
+
+
+def solve_warnings(warnings: Sequence[str], n_views: int, views_max: int = 20) -> list[str]:
+    """`warnings` for a solve over `n_views` views: a stored view-count warning (written for whichever solve
+    was assessed) replaced by the one for this count, and each warning once, in its first place."""
+    out: list[str] = []
+    for w in warnings:
+        if _VIEWS_WARNING.match(w):
+            continue
+        if w not in out:
+            out.append(w)
+    many = views_warning(n_views, views_max)
+    return ([many] if many else []) + out
 
 
 #: A distortion coefficient whose σ exceeds this multiple of its magnitude is not determined by the data

@@ -25,6 +25,10 @@ from vantage.core import prediction as pred
 from vantage.errors import VantageError
 
 BASES = ("bracket", "weighted_lsq", "two_point")
+#: The stated 1σ of a measured d (mm) when the session states none: a tape or rail scale read to the
+#: millimetre at the same point of the mount (README "Candidate locations": an error in d is the same error
+#: in the answer), so the headline interval includes it.
+D_SIGMA_MM = 1.0
 #: Two measured errors closer than this many combined σ are "within the noise".
 NOISE_SIGMAS = 2.0
 
@@ -83,9 +87,10 @@ class Recommendation:
     conflicts: list[str]
     summary: str
     estimates: dict[str, dict[str, Any]] = field(default_factory=dict)
+    d_sigma_mm: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
-        return {
+        return {"d_sigma_mm": self.d_sigma_mm,
             "d_mm": self.d_mm, "interval_mm": list(self.interval_mm) if self.interval_mm else None,
             "confidence": self.confidence, "basis": self.basis, "nearest_location": self.nearest_location,
             "move_mm": self.move_mm, "from_location": self.from_location, "averaging": self.averaging,
@@ -137,13 +142,6 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
     return out
 
 
-def _halfwidth(e: dict[str, Any], key: str = "interval_mm") -> float | None:
-    iv = e.get(key)
-    if iv is None:
-        return None
-    return float(max(abs(e["d_mm"] - iv[0]), abs(iv[1] - e["d_mm"])))
-
-
 def _error_text(x: LocationInput) -> str:
     s = f" ± {x.error_sigma_mm:.3f}" if x.error_sigma_mm is not None else ""
     return f"{x.error_mm:.3f}{s} mm"
@@ -171,16 +169,16 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
                        "outside the measured rail: it is an extrapolation; measure a location near it before "
                        "mounting.")
     tp, ls = est.get("two_point"), est.get("weighted_lsq")
-    if tp is not None and ls is not None:
-        # The two-point's noise interval (σ(ΔY) alone): a gap beyond it and the line's interval is the
-        # curvature the two points cannot see.
-        h1, h2 = _halfwidth(tp, "noise_interval_mm"), _halfwidth(ls)
-        gap = abs(tp["d_mm"] - ls["d_mm"])
-        if h1 is not None and h2 is not None and gap > math.hypot(h1, h2):
-            out.append(f"The paper's two-point estimate ({'–'.join(tp['between'])}: {_cm(tp['d_mm'])}) and the "
-                       f"least-squares line ({_cm(ls['d_mm'])}) differ by {_cm(gap)}, more than their combined "
-                       f"interval (± {_cm(math.hypot(h1, h2))}): ΔY is not linear over the rail, so the "
-                       f"{(basis or 'weighted_lsq').replace('_', ' ')} estimate is used.")
+    if tp is not None and ls is not None and tp.get("interval_mm") and ls.get("interval_mm"):
+        # The intervals compared are the ones printed with the estimates: they disagree only when they do not
+        # overlap (each already holds its σ(ΔY) and, for the two-point, the curvature it cannot see).
+        a, b = tp["interval_mm"], ls["interval_mm"]
+        if a[1] < b[0] or b[1] < a[0]:
+            pct = f"{100 * confidence:.0f} %"
+            out.append(f"The paper's two-point estimate ({'–'.join(tp['between'])}: {_cm(tp['d_mm'])}, {pct} "
+                       f"interval {_interval_text(tuple(a))}) and the least-squares line ({_cm(ls['d_mm'])}, "
+                       f"{pct} interval {_interval_text(tuple(b))}) do not overlap: ΔY is not linear over the rail, "
+                       f"so the {(basis or 'weighted_lsq').replace('_', ' ')} estimate is used.")
     measured = [x for x in locs if x.error_mm is not None]
     if len(measured) >= 2:
         best = min(measured, key=lambda x: math.inf if x.error_mm is None else x.error_mm)
@@ -259,10 +257,19 @@ def frames_sentence(frames: dict[str, Any]) -> str:
     return text + "."
 
 
+def with_d_sigma(d_mm: float, interval: tuple[float, float], d_sigma_mm: float,
+                 confidence: float) -> tuple[float, float]:
+    """`interval` (mm) around `d_mm` widened by the stated 1σ `d_sigma_mm` (mm) of the measured d: each side's
+    half-width combined in quadrature with its quantile times σ_d (an error in d is the same error in d0)."""
+    q = pred.normal_quantile(confidence) * d_sigma_mm
+    return (d_mm - math.hypot(d_mm - interval[0], q), d_mm + math.hypot(interval[1] - d_mm, q))
+
+
 def recommend(locations: list[LocationInput], confidence: float = 0.95,
-              caveats: tuple[str, ...] = ()) -> Recommendation | None:
+              caveats: tuple[str, ...] = (), d_sigma_mm: float = D_SIGMA_MM) -> Recommendation | None:
     """The recommendation over `locations` (module docstring), or None without a reference and one other.
-    `caveats`: sentences the caller's data preparation adds (e.g. the stops some locations miss), listed first."""
+    `caveats`: sentences the caller's data preparation adds (e.g. the stops some locations miss), listed first.
+    `d_sigma_mm`: the stated 1σ of a measured d (mm); the headline interval includes it (`with_d_sigma`)."""
     locs = [x for x in locations if math.isfinite(x.dY_mm) and math.isfinite(x.d_mm)]
     ref = next((x for x in locs if x.is_reference), None)
     if ref is None or len(locs) < 2:
@@ -272,6 +279,8 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95,
     basis = next((b for b in BASES if b in est), None)
     d_mm = est[basis]["d_mm"] if basis else None
     interval = tuple(est[basis]["interval_mm"]) if basis and est[basis]["interval_mm"] else None
+    if interval is not None and d_mm is not None and d_sigma_mm > 0:
+        interval = with_d_sigma(d_mm, (interval[0], interval[1]), d_sigma_mm, confidence)
     conflicts = list(caveats) + conflicts_of(locs, ref, est, basis, d_mm, interval, confidence)
     if basis is None or d_mm is None:
         return Recommendation(None, None, confidence, None, None, None, ref.label, None,
@@ -284,8 +293,9 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95,
              if "bracket" in est else "", "weighted_lsq": f"least-squares line over {len(locs)} locations",
              "two_point": "two-point f, the paper's way"}[basis]
     direction = "along the rail" if d_mm >= 0 else "back along the rail (before the reference)"
+    with_d = f", with ± {d_sigma_mm:g} mm (1σ) for the measured d" if interval is not None and d_sigma_mm > 0 else ""
     summary = (f"Mount the camera {_cm(abs(d_mm))} from {ref.label} {direction} "
-               f"({100 * confidence:.0f} % interval {_interval_text(interval)}; {words}); "
+               f"({100 * confidence:.0f} % interval {_interval_text(interval)}{with_d}; {words}); "
                f"nearest measured location {nearest.label}.")
     if averaging:
         summary += f" {frames_sentence(averaging)}"
@@ -298,5 +308,6 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95,
             e["noise_interval_mm"] = list(e["noise_interval_mm"])
     return Recommendation(d_mm=float(d_mm), interval_mm=interval, confidence=confidence, basis=basis,
                           nearest_location=nearest.label, move_mm=float(d_mm), from_location=ref.label,
-                          averaging=averaging, conflicts=conflicts, summary=summary, estimates=est)
+                          averaging=averaging, conflicts=conflicts, summary=summary, estimates=est,
+                          d_sigma_mm=d_sigma_mm)
 

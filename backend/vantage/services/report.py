@@ -17,15 +17,15 @@ from sqlalchemy.orm import Session
 from vantage.core import evidence as evidence_core
 from vantage.core import filters as filt
 from vantage.core import prediction as pred
+from vantage.core import quality, stop_effects
 from vantage.core import recommendation as rec_core
-from vantage.core import stop_effects
 from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import VantageError
 from vantage.services import analysis, geometric, location_details
 from vantage.services import handeye as handeye_svc
 from vantage.services.report_model import Report, ReportLocation
 from vantage.services.sessions import get_session
-from vantage.store.models import CameraLocation, Registration, View
+from vantage.store.models import CalibrationSource, CameraLocation, Registration, View
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import location_result, view_result
 
@@ -65,15 +65,37 @@ def _floats(a: Any) -> list[float] | None:
     return None if a is None else [float(x) for x in a]
 
 
+def _solve_views(loc: CameraLocation, result: LocationResult) -> tuple[int, int]:
+    """(views, locations) of the solve the location's intrinsics come from: under shared intrinsics the joint
+    solve over every image-based location's used views, else the location's own."""
+    if (loc.uncertainty or {}).get("intrinsics_mode") != "shared":
+        return result.n_views, 1
+    joint = [x for x in loc.session.locations if x.calibration is not None and x.n_views
+             and x.calibration.source == CalibrationSource.IMAGES]
+    return sum(int(x.n_views or 0) for x in joint), len(joint)
+
+
 def _calibration_dict(loc: CameraLocation, result: LocationResult) -> dict[str, Any]:
     cal, m = loc.calibration, result.model
     assert cal is not None
+    n_solve, n_locs = _solve_views(loc, result)
+    checks = location_details.calibration_checks(cal, n_solve, result.uncertainty.get("std_resampled"))
+    verdict = dict(result.verdict)
+    warnings = quality.solve_warnings(list(verdict.get("warnings") or []), n_solve)
+    if verdict.get("warnings") is not None:
+        verdict["warnings"] = warnings
+    if checks is not None:
+        checks["warnings"] = warnings
+        if n_locs > 1:  # the count is the joint solve's: say so beside this location's own
+            for c in checks["checks"]:
+                if c["name"] == "n_views":
+                    c["message"] += (f" in the joint solve over {n_locs} locations (shared intrinsics; "
+                                     f"{result.n_views} of them at {loc.label})")
     return {
         "source": result.source, "source_format": result.source_format, "fx": m.fx, "fy": m.fy,
         "cx": m.cx, "cy": m.cy, "skew": m.skew, "dist": m.dist.tolist(), "dist_model": m.dist_model,
         "image_size": list(result.image_size), "rms_px": m.rms_px, "std": dict(result.std),
-        "verdict": dict(result.verdict), "checks": location_details.calibration_checks(
-            cal, result.n_views, result.uncertainty.get("std_resampled")),
+        "verdict": verdict, "checks": checks,
     }
 
 
@@ -379,7 +401,9 @@ def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
     ss = stop_set(session) if len(located) >= 2 else None
     caveat = stop_caveat(ss)
-    r = rec_core.recommend([_location_input(loc, ss) for loc in located], caveats=(caveat,) if caveat else ())
+    d_sigma = (session.analysis or {}).get("d_sigma_mm")
+    r = rec_core.recommend([_location_input(loc, ss) for loc in located], caveats=(caveat,) if caveat else (),
+                           d_sigma_mm=float(d_sigma) if isinstance(d_sigma, (int, float)) else rec_core.D_SIGMA_MM)
     if r is None:
         return None
     out = r.as_dict()

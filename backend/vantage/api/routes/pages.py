@@ -42,8 +42,9 @@ def sessions_page(request: Request, db: SessionDep) -> HTMLResponse:
     latest = sessions[0] if sessions else None
     headline = report.prediction_dict(latest) if latest else None
     recommendation = report.recommendation_dict(latest) if latest else None
+    positions = {s.id: (recommendation if s is latest else report.recommendation_dict(s)) for s in sessions}
     return _render(request, "sessions.html", sessions=sessions, latest=latest, headline=headline,
-                   recommendation=recommendation)
+                   recommendation=recommendation, positions=positions)
 
 
 @router.get("/upload", response_class=HTMLResponse, name="upload_page")
