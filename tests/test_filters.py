@@ -7,6 +7,7 @@ by 1.5 px in a random direction with probability 0.2. Truth: the projected corne
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -14,7 +15,17 @@ import numpy as np
 import pytest
 
 from tests.test_averaging import BOARD, DIST, NOISE_GREY, POSES, K, detect, render
-from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, filter_study, median_frames, parse_filters
+from vantage.core.filters import (
+    COST_MODEL,
+    DEFAULT_FILTERS,
+    FilterSpec,
+    cost_ops_per_px,
+    cost_reference_ms,
+    decode_reference_ms,
+    filter_study,
+    median_frames,
+    parse_filters,
+)
 from vantage.core.simulate import Scenario, build_scene, ground_truth, with_overrides
 from vantage.errors import InvalidInputError
 from vantage.services.manifest import parse_manifest
@@ -155,13 +166,30 @@ def test_a_spatial_filter_bias_on_corners_is_measured_and_reported() -> None:
     assert abs(reported - true_bias) < 0.5 * true_bias + 0.01, (reported, true_bias)
 
 
-def test_costs_are_measured_against_a_decode() -> None:
+def test_costs_come_from_the_cost_model_and_the_timing_is_information_only() -> None:
     bursts, _ = _bursts(0.0, frames=8)
-    study = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
-    assert study.decode_ms > 0
-    for r in study.results:
-        assert r.cost_ms > 0 and r.cost_ratio == pytest.approx(r.cost_ms / study.decode_ms)
-    assert study.resamples == 0 and "no uncertainty" in study.basis  # one stop: nothing to resample
+    timed = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3], measure_cost=True)
+    plain = filter_study({"00": bursts["00"]}, detect, K, DIST, BOARD, DEFAULT_FILTERS[:3])
+    assert timed.decode_ms == decode_reference_ms() > 0 and timed.cost_model == COST_MODEL
+    assert timed.measured_decode_ms is not None and plain.measured_decode_ms is None
+    for r, p in zip(timed.results, plain.results, strict=True):
+        assert r.cost_ops_per_px == cost_ops_per_px(r.spec) > 0 and r.cost_ms == cost_reference_ms(r.spec)
+        assert r.cost_ratio == pytest.approx(r.cost_ms / timed.decode_ms)
+        assert r.measured_ms is not None and r.measured_ms > 0 and p.measured_ms is None
+        # everything but the timing is the same with and without it
+        assert dataclasses.replace(r, measured_ms=None) == p
+    assert timed.best == plain.best and timed.basis == plain.basis
+    assert timed.resamples == 0 and "no uncertainty" in timed.basis  # one stop: nothing to resample
+
+
+def test_the_cost_model_counts_operations() -> None:
+    mean1, mean8, median8, gauss1, gauss2 = parse_filters([
+        {"kind": "mean", "n": 1}, {"kind": "mean", "n": 8}, {"kind": "median", "n": 8},
+        {"kind": "gaussian", "sigma_px": 1.0}, {"kind": "gaussian", "sigma_px": 2.0}])
+    assert cost_ops_per_px(mean8) == 9 and cost_ops_per_px(mean1) == 2
+    assert cost_ops_per_px(median8) == 2 * 19 + 1 + 2  # Batcher's network sorts 8 values in 19 exchanges
+    assert cost_ops_per_px(gauss1) == 2 + 4 * 9 and cost_ops_per_px(gauss2) == 2 + 4 * 17
+    assert cost_ops_per_px(mean1) < cost_ops_per_px(mean8) < cost_ops_per_px(median8)
 
 
 def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
@@ -204,10 +232,25 @@ def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, sim
         assert [row["filter"] for row in fs["rows"]] == [s.name for s in DEFAULT_FILTERS]
         best = [row for row in fs["rows"] if row["is_best"]]
         assert len(best) == 1 and best[0]["filter"] == fs["best"]["filter"] == loc["best_filter"]
-        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in fs["rows"])
-        assert all(row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+        # 8-frame bursts: mean×16 and mean×32 have no group (left out with a note), every other row has its σ
+        ran = [row for row in fs["rows"] if row["groups"] > 0]
+        assert {row["filter"] for row in fs["rows"]} - {row["filter"] for row in ran} == {"mean×16", "mean×32"}
+        assert all(row["note"] for row in fs["rows"] if row not in ran)
+        assert all(row["criterion_sigma"] is not None and row["criterion_sigma"] > 0 for row in ran)
+        assert all(row["cost_ops_per_px"] > 0 and row["cost_ms"] > 0 for row in fs["rows"]) and fs["basis"]
+        # the averaging table is the mean×N family of this study: the same rows, each with its σ
+        family = [row for row in fs["rows"] if row["kind"] == "mean"]
+        assert [t["n_frames"] for t in loc["averaging"]] == [row["n_frames"] for row in family] == [1, 2, 4, 8, 16, 32]
+        for t, row in zip(loc["averaging"], family, strict=True):
+            assert (t["criterion_value"], t["criterion_sigma"], t["is_best"]) == (
+                row["criterion_value"], row["criterion_sigma"], row["is_best"])
+        assert fs["best"]["filter"] in fs["within_noise"] and fs["best"]["n_frames"] >= 1
     spot = report["filter_recommendation"]
     assert spot is not None and spot["filter"] in {loc["best_filter"] for loc in report["locations"]}
+    # one answer: the recommendation names the same filter and its N, and nothing else names another N
+    rec = report["recommendation"]
+    assert rec["averaging"] == spot and f"Process the frames with {spot['filter']} ({spot['n_frames']} frame" in rec[
+        "summary"] and "Average N" not in rec["summary"]
     page = client.get(f"/sessions/{sid}")
     assert page.status_code == 200 and "Image filter" in page.text and 'id="filter-chart"' in page.text
     rows = client.get("/api/v1/placements", params={"q": report["session"]["name"]}).json()["rows"]

@@ -1,11 +1,11 @@
 """The recommendation: one scenario per disagreement in the evidence, each must produce its conflict;
-evidence that agrees produces none; the averaging N is interpolated for the recommended spot."""
+evidence that agrees produces none; the frame processing (filter and N) is the nearest study's."""
 
 from __future__ import annotations
 
 import pytest
 
-from vantage.core.recommendation import AveragingPoint, LocationInput, recommend
+from vantage.core.recommendation import FrameChoice, LocationInput, conflicts_of, recommend, with_d_sigma
 
 
 def _rail(dY: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
@@ -47,11 +47,22 @@ def test_least_error_not_at_least_dY_is_a_conflict() -> None:
     assert far is not None and any("larger than the noise" in c for c in far.conflicts)
 
 
-def test_two_point_and_least_squares_disagreeing_is_a_conflict() -> None:
-    # ΔY bends: flat near the reference, steep further on; the paper's two-point f extrapolates far out.
+def test_two_point_and_least_squares_disagree_only_when_their_printed_intervals_do_not_overlap() -> None:
+    # ΔY bends: flat near the reference, steep further on; the paper's two-point f extrapolates far out, but its
+    # interval (with the curvature it cannot see) is wide enough to hold the line's answer: no contradiction.
     r = recommend(_rail([30.0, 29.0, 20.0, 0.5, -25.0], sigma=0.05))
     assert r is not None
-    assert any(c.startswith("The paper's two-point estimate") and "not linear" in c for c in r.conflicts), r.conflicts
+    tp, ls = r.estimates["two_point"], r.estimates["weighted_lsq"]
+    assert tp["interval_mm"][0] <= ls["d_mm"] <= tp["interval_mm"][1]
+    assert not any(c.startswith("The paper's two-point estimate") for c in r.conflicts), r.conflicts
+    # Disjoint intervals are a conflict, and the sentence quotes the very intervals printed with the estimates.
+    locs = _rail([30.0, 15.2, 0.4, -14.8, -30.1])
+    est = {"two_point": {"d_mm": 1676.0, "interval_mm": [1500.0, 1900.0], "between": ["LOC1", "LOC2"]},
+           "weighted_lsq": {"d_mm": 814.0, "interval_mm": [790.0, 840.0]}}
+    conflicts = conflicts_of(locs, locs[0], est, "weighted_lsq", 814.0, (790.0, 840.0))
+    sentence = next(c for c in conflicts if c.startswith("The paper's two-point estimate"))
+    assert "95 % interval 150.0 … 190.0 cm" in sentence and "95 % interval 79.0 … 84.0 cm" in sentence
+    assert "do not overlap" in sentence and "combined" not in sentence
 
 
 def test_optimum_outside_the_measured_rail_is_a_conflict() -> None:
@@ -98,24 +109,30 @@ def test_no_reference_or_one_location_gives_no_recommendation() -> None:
     assert recommend([LocationInput("A", 0.0, 1.0), LocationInput("B", 10.0, -1.0)]) is None
 
 
-def test_averaging_is_one_N_interpolated_for_the_spot() -> None:
-    """Two studies bracket the recommended d: their curves, relative to N = 1, are mixed by distance."""
-    study_a = tuple(AveragingPoint(n, v) for n, v in [(1, 0.10), (2, 0.07), (4, 0.055), (8, 0.05), (16, 0.06)])
-    study_b = tuple(AveragingPoint(n, v) for n, v in [(1, 0.12), (2, 0.08), (4, 0.06), (8, 0.058), (16, 0.054)])
-    crit = "least overall detection error"
-    locs = _rail(AGREEING, LOC2={"averaging": study_a, "averaging_criterion": crit},
-                 LOC4={"averaging": study_b, "averaging_criterion": crit})
+def _choice(name: str, n: int, within: tuple[str, ...] = (), decisive: bool = False) -> FrameChoice:
+    kind = name.split("×")[0]
+    return FrameChoice(filter=name, kind=kind, params=(("n", n),), n_frames=n, within_noise=(name, *within),
+                       decisive=decisive, basis=f"{name} is the cheapest within the noise")
+
+
+def test_the_frame_processing_is_one_filter_and_its_n_for_the_spot() -> None:
+    """The nearest study's choice, the filter named with its N; two studies either side that disagree say so."""
+    locs = _rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, ("mean×4", "mean×16"))},
+                 LOC4={"frames": _choice("median×8", 8)})
     r = recommend(locs)
     assert r is not None and r.averaging is not None
-    assert r.averaging["from"] == ["LOC2", "LOC4"]
-    wa, wb = r.averaging["weights"]
-    rel = {n: wa * a.value / 0.10 + wb * b.value / 0.12 for a, b in zip(study_a, study_b, strict=True)
-           for n in [a.n_frames]}
-    assert r.averaging["n_frames"] == min(rel, key=rel.get)
-    assert "interpolated between the studies at LOC2 (best N = 8) and LOC4 (best N = 16)" in r.averaging["basis"]
-    assert f"Average N = {r.averaging['n_frames']} frames." in r.summary
-    only = recommend(_rail(AGREEING, LOC5={"averaging": study_b, "averaging_criterion": crit}))
-    assert only is not None and only.averaging["from"] == ["LOC5"] and only.averaging["n_frames"] == 16
+    assert r.averaging["filter"] in ("mean×8", "median×8") and r.averaging["n_frames"] == 8
+    assert r.averaging["from_locations"][0] in ("LOC2", "LOC4") and len(r.averaging["from_locations"]) == 2
+    assert not r.averaging["decisive"] and "not settled" in r.averaging["basis"]
+    assert f"Process the frames with {r.averaging['filter']} (8 frames per image" in r.summary
+    assert "Average N" not in r.summary
+    agree = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, ("mean×4",))},
+                            LOC4={"frames": _choice("mean×8", 8)}))
+    assert agree is not None and agree.averaging is not None and agree.averaging["filter"] == "mean×8"
+    only = recommend(_rail(AGREEING, LOC5={"frames": _choice("mean×1", 1, decisive=True)}))
+    assert only is not None and only.averaging is not None
+    assert only.averaging["from_locations"] == ["LOC5"] and only.averaging["decisive"]
+    assert "Process the frames with mean×1 (1 frame per image)." in only.summary
 
 
 @pytest.mark.parametrize("sigma", [None, 0.05])
@@ -124,3 +141,15 @@ def test_the_interval_needs_sigma_or_says_where_it_is_missing(sigma: float | Non
     assert r is not None
     missing = [c for c in r.conflicts if c.startswith("No σ(ΔY) is known")]
     assert bool(missing) == (sigma is None)
+
+
+def test_the_headline_interval_includes_the_stated_uncertainty_of_d() -> None:
+    bare = recommend(_rail(AGREEING, errors=AGREEING_ERRORS), d_sigma_mm=0.0)
+    r = recommend(_rail(AGREEING, errors=AGREEING_ERRORS), d_sigma_mm=5.0)
+    assert bare is not None and r is not None and bare.interval_mm is not None and r.interval_mm is not None
+    assert r.d_mm == bare.d_mm and r.d_sigma_mm == 5.0
+    assert r.interval_mm == with_d_sigma(bare.d_mm, bare.interval_mm, 5.0, 0.95)
+    lo, hi = r.interval_mm
+    assert lo < bare.interval_mm[0] and hi > bare.interval_mm[1]
+    assert hi - r.d_mm >= 1.959 * 5.0 and r.d_mm - lo >= 1.959 * 5.0  # never narrower than σ_d alone
+    assert f"{lo / 10:.1f} … {hi / 10:.1f} cm, with ± 5 mm (1σ) for the measured d" in r.summary
