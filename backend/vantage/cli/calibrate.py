@@ -197,6 +197,8 @@ def _print_table(doc: dict[str, Any]) -> None:
     for key in ("fx", "fy", "cx", "cy"):
         jk = f"  jackknife ± {3 * rs[key]:.2f} (3σ)" if rs.get(key) is not None else ""
         click.echo(f"  {key:<3} {doc[key]:10.3f} px  {pm(key)}{jk}")
+    if std.get("skew") is not None:
+        click.echo(f"  γ   {doc['skew']:10.4f} px  {pm('skew')}")
     click.echo("  dist " + " ".join(f"{d:+.5f}" for d in doc["dist"]))
     click.echo(f"{'view':<16} {'rms px':>8} {'tilt °':>7} {'dy mm':>9}")
     for v in sorted(doc["views"], key=lambda v: -v["rms_px"]):
@@ -229,6 +231,8 @@ def _help_epilog() -> str:
 @click.option("--fix-aspect-ratio", is_flag=True, help="Keep fx = fy.")
 @click.option("--fix-principal-point", is_flag=True, help="Keep (cx, cy) at the image centre.")
 @click.option("--zero-tangential", is_flag=True, help="Force p1 = p2 = 0.")
+@click.option("--skew", is_flag=True, default=DEFAULTS.skew,
+              help="Estimate the skew γ = K[0, 1] (Zhang's 7-parameter intrinsics; OpenCV's solve refined).")
 @click.option("--exclude", multiple=True, metavar="NAME", help="Leave a view out (file name or stem); repeatable.")
 @click.option("--correspondences", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Calibrate from a JSON file of corner correspondences instead of images.")
@@ -237,11 +241,12 @@ def _help_epilog() -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None,
                   dist_model: DistortionModel, detector: Detector, fix_aspect_ratio: bool, fix_principal_point: bool,
-                  zero_tangential: bool, exclude: tuple[str, ...], correspondences: Path | None, resample: int,
-                  as_json: bool) -> None:
+                  zero_tangential: bool, skew: bool, exclude: tuple[str, ...], correspondences: Path | None,
+                  resample: int, as_json: bool) -> None:
     """Calibrate a camera (Zhang, OpenCV) from chessboard IMAGES, or from --correspondences FILE.json."""
     options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,
-                                 fix_principal_point=fix_principal_point, zero_tangential=zero_tangential)
+                                 fix_principal_point=fix_principal_point, zero_tangential=zero_tangential,
+                                 skew=skew)
     not_found: list[Detection] = []
     notes: list[str] = []
     low: list[Detection] = []

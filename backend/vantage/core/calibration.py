@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 from vantage.core.board import Board
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, CameraModel, DistortionModel, ViewPose
 from vantage.core.detection import Detection
+from vantage.core.skew_refinement import refine_with_skew
 from vantage.errors import CalibrationError, InvalidInputError
 
 #: Names of OpenCV's stdDeviationsIntrinsics entries, in its order.
@@ -44,6 +45,8 @@ class CalibrationOptions:
     fix_aspect_ratio: bool = False
     fix_principal_point: bool = False
     zero_tangential: bool = False
+    #: Estimate Zhang's skew γ = K[0, 1] (px): OpenCV's solve, then `vantage.core.skew_refinement`.
+    skew: bool = False
 
     def __post_init__(self) -> None:
         if self.dist_model not in DIST_LENGTH:
@@ -235,10 +238,13 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
             name=v.name, rvec=rvec, tvec_mm=tvec, std_rvec=std_ex[i, :3].copy(), std_tvec_mm=std_ex[i, 3:].copy(),
             rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), residuals_px=resid,
             image_points_px=v.image_points_px, tilt_rad=_tilt(rvec, tvec, v.object_points_mm)))
-    return CalibrationResult(
+    solved = CalibrationResult(
         fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
         dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
         options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
+    if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
+        return refine_with_skew(solved)
+    return solved
 
 
 def calibrate_detections(detections: Sequence[Detection], board: Board, options: CalibrationOptions | None = None,

@@ -44,11 +44,13 @@ class AnalysisOptions:
     #: session folder (from the import plan; not part of the stored options).
     intrinsics_file: Path | None = None
     intrinsics_images: dict[str, Path] | None = field(default=None, hash=False)
+    #: Estimate the skew γ = K[0, 1] (`vantage.core.skew_refinement`); `analysis.skew`.
+    skew: bool = False
 
     @property
     def options(self) -> CalibrationOptions:
         """The calibration's options (`vantage.core.calibration`)."""
-        return CalibrationOptions(dist_model=self.dist_model)
+        return CalibrationOptions(dist_model=self.dist_model, skew=self.skew)
 
     @classmethod
     def of_stored(cls, stored: Mapping[str, Any] | None, resample: int = resampling.DEFAULT_GROUPS
@@ -62,7 +64,8 @@ class AnalysisOptions:
                    detector=a.get("detector", DEFAULTS.detector),
                    registration=a.get("registration", DEFAULTS.registration),
                    filters=DEFAULTS.filters if raw_filters is None else parse_filters(raw_filters),
-                   intrinsics=a.get("intrinsics", STORED_INTRINSICS_DEFAULT), resample=resample)
+                   intrinsics=a.get("intrinsics", STORED_INTRINSICS_DEFAULT), resample=resample,
+                   skew=bool(a.get("skew", DEFAULTS.skew)))
 
 
 #: The defaults of session.json's `analysis` block and of the CLI's options.

@@ -98,6 +98,8 @@ class AnalysisIn(_Strict):
         default=DEFAULTS.intrinsics,
         description="one camera model per location, one joint model for all, or the model of "
                     "intrinsics.yml / the intrinsics/ image set (README \"Intrinsics\")")
+    skew: bool = Field(default=DEFAULTS.skew, description="estimate the skew γ = K[0, 1], px (Zhang's 7-parameter "
+                                                          "intrinsics; OpenCV's solve refined by least squares)")
 
 
 class RobotIn(_Strict):
