@@ -1,0 +1,585 @@
+"""One joint adjustment over every observed corner of every location: intrinsics, poses and the hand-eye chain.
+
+The sequential path solves intrinsics, then board poses, then the hand-eye on top, each step treating the one
+before as exact. Here every unknown is adjusted at once over the reprojection of every corner:
+
+- the intrinsics (`vantage.core.projection` vector: fx fy cx cy γ and OpenCV distortion, px and
+  dimensionless), shared by every location or one set per location;
+- per location with robot poses (eye-to-hand): base_from_cam_k, with flange_from_board shared by every
+  location; the board pose of stop i is then cam_from_board_ki = base_from_cam_k⁻¹ · base_from_flange_ki ·
+  flange_from_board (base_from_flange the robot's reported poses, held fixed);
+- per location without robot poses: every view's cam_from_board.
+
+Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
+their board ids (`corner_ids`, indices into the board's object points), so partial views count; weights
+default to 1. Cost: scipy `least_squares` (trust-region reflective) with a soft-L1 loss of scale `f_scale_px`
+and the Jacobian's sparsity pattern (a corner depends on its intrinsics, its location's base_from_cam or its
+own view's pose, and flange_from_board): finite differences then cost one residual evaluation per colour
+group, about 20 whatever the number of views. Parameter blocks are switched on and off as mrcal's problem
+selections (`Blocks`): a block off is held at its start.
+
+Rotations are perturbations: R = Rod(ω)·R₀ (ω rad, in the transform's target frame), so σ(ω) is the angle σ
+about each axis. Covariance: s²·(JᵀJ)⁻¹ at the solution with s² = Σ r² / (m − n), the residuals' own scale;
+σ of every reported quantity is read from it. Frames and units: image px (OpenCV pixel centres), board and
+base frames mm, camera frame OpenCV's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
+from scipy.spatial.transform import Rotation
+
+from vantage.core.board import Board
+from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
+from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, DistortionModel
+from vantage.core.handeye import solve_hand_eye
+from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector, project_cam
+from vantage.errors import CalibrationError, InvalidInputError
+
+F64 = NDArray[np.float64]
+Mat4 = NDArray[np.float64]
+#: Scale of the soft-L1 loss, px: corner residuals well below it count fully, far beyond it as |r|.
+F_SCALE_PX = 1.0
+#: Floor of the corner σ that weighs the robot's priors, px (noise-free corners would make them weightless).
+MIN_CORNER_SIGMA_PX = 0.01
+
+
+@dataclass(frozen=True)
+class Blocks:
+    """Which parameter blocks are adjusted (mrcal's problem selections); a block off is held at its start.
+
+    `skew` frees γ (with `intrinsics`); `distortion` frees the coefficients `dist_model` leaves free."""
+
+    intrinsics: bool = True
+    distortion: bool = True
+    skew: bool = False
+    poses: bool = True
+    hand_eye: bool = True
+
+
+@dataclass(frozen=True)
+class RobotSigma:
+    """The robot's repeatability, to adjust each reported flange pose as a measurement: σ per axis of position
+    (mm, base frame) and orientation (deg), and the corner noise σ per image axis (px) that weighs the two."""
+
+    position_mm: float
+    rotation_deg: float
+    corner_px: float
+
+    def __post_init__(self) -> None:
+        if not (self.position_mm > 0 and self.rotation_deg > 0 and self.corner_px > 0):
+            raise InvalidInputError(f"robot and corner σ must be positive, got {self.position_mm} mm, "
+                                    f"{self.rotation_deg} deg, {self.corner_px} px")
+
+
+@dataclass
+class LocationData:
+    """One location's observations and start.
+
+    `stops` (n,) ids; `image_points_px` per stop (n_i, 2) px; `corner_ids` per stop (n_i,) indices into the
+    object points; `weights` per stop (n_i,) or None (all 1); `cam_from_board` (n, 4, 4) mm the start poses
+    (the sequential path's); `base_from_flange` (n, 4, 4) mm the robot's poses or None (no chain);
+    `base_from_cam` (4, 4) mm the chain's start (needed with `base_from_flange`)."""
+
+    label: str
+    stops: tuple[str, ...]
+    image_points_px: list[F64]
+    corner_ids: list[NDArray[np.int64]]
+    cam_from_board: F64
+    weights: list[F64] | None = None
+    base_from_flange: F64 | None = None
+    base_from_cam: Mat4 | None = None
+
+
+@dataclass
+class LocationAdjusted:
+    """One location after the adjustment: intrinsics (13,) and σ (13,) (None = held), view poses cam_from_board
+    (n, 4, 4) mm, base_from_cam (4, 4) mm with σ of its rotation (3,) deg and translation (3,) mm, RMS px."""
+
+    label: str
+    intrinsics: F64
+    std_intrinsics: F64
+    cam_from_board: F64
+    rms_px: float
+    base_from_cam: Mat4 | None = None
+    sd_base_from_cam_rotation_deg: F64 | None = None
+    sd_base_from_cam_translation_mm: F64 | None = None
+
+
+@dataclass
+class JointResult:
+    """The adjustment: per location results, shared flange_from_board (4, 4) mm with σ (deg, mm), the overall
+    RMS px, s (px, the residuals' own scale), `source` ("joint" or "sequential": which one produced the
+    numbers, the sequential start being the fallback), the covariance of the free parameters with their names,
+    seconds, and warnings."""
+
+    locations: list[LocationAdjusted]
+    source: Literal["joint", "sequential"]
+    rms_px: float
+    sigma_px: float
+    flange_from_board: Mat4 | None = None
+    sd_flange_from_board_rotation_deg: F64 | None = None
+    sd_flange_from_board_translation_mm: F64 | None = None
+    covariance: F64 | None = None
+    parameter_names: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    nfev: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+def _rigid(R: F64, t: F64) -> Mat4:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _inv(T: F64) -> F64:
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def _perturbed(T0: F64, p: F64) -> F64:
+    """T0 (…, 4, 4) with rotation Rod(ω)·R₀ and translation t₀ + δt, p (…, 6) = (ω rad, δt mm)."""
+    p = p.reshape(-1, 6)
+    T = np.array(T0, dtype=np.float64).reshape(-1, 4, 4).copy()
+    T[:, :3, :3] = Rotation.from_rotvec(p[:, :3]).as_matrix() @ T[:, :3, :3]
+    T[:, :3, 3] += p[:, 3:]
+    return T
+
+
+class _Problem:
+    """Parameter layout, residuals and sparsity of one adjustment (module docstring)."""
+
+    def __init__(self, locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
+                 shared: bool, dist_model: DistortionModel, blocks: Blocks, flange_from_board0: Mat4 | None,
+                 robot_sigma: RobotSigma | None = None):
+        self.locs = list(locations)
+        self.P = object_points_mm
+        self.shared = shared
+        self.intr0 = [np.asarray(v, dtype=np.float64).copy() for v in intrinsics0]
+        self.X0 = flange_from_board0
+        free: list[int] = []
+        if blocks.intrinsics:
+            free += [0, 1, 2, 3] + ([4] if blocks.skew else [])
+        if blocks.distortion:
+            free += [DIST_OFFSET + j for j in DIST_FREE[dist_model]]
+        self.free_intr = sorted(free)
+        self.names: list[str] = []
+        self.slices: dict[str, slice] = {}
+        n_sets = 1 if shared else len(self.locs)
+        for s in range(n_sets):
+            self._add(f"intrinsics/{s}", len(self.free_intr),
+                      [f"{'' if shared else self.locs[s].label + '.'}{INTRINSIC_NAMES[j]}" for j in self.free_intr])
+        self.chained = [loc.base_from_flange is not None for loc in self.locs]
+        if any(self.chained) and blocks.hand_eye:
+            if flange_from_board0 is None:
+                raise InvalidInputError("the hand-eye chain needs a start flange_from_board")
+            self._add("flange_from_board", 6, [f"flange_from_board.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+        for k, loc in enumerate(self.locs):
+            if self.chained[k]:
+                if loc.base_from_cam is None:
+                    raise InvalidInputError(f"location {loc.label}: robot poses given without a start base_from_cam")
+                if blocks.hand_eye:
+                    self._add(f"base_from_cam/{k}", 6,
+                              [f"{loc.label}.base_from_cam.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+                if robot_sigma is not None:  # each reported flange pose corrected, at the cost of its prior
+                    self._add(f"robot/{k}", 6 * len(loc.stops),
+                              [f"{loc.label}.{s}.flange.{a}" for s in loc.stops
+                               for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+            elif blocks.poses:
+                self._add(f"poses/{k}", 6 * len(loc.stops),
+                          [f"{loc.label}.{s}.{a}" for s in loc.stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+        # Flat observations: view index per corner, location per view.
+        view_loc, view_stop, ids, img, w, first = [], [], [], [], [], [0]
+        for k, loc in enumerate(self.locs):
+            if len(loc.image_points_px) != len(loc.stops) or len(loc.corner_ids) != len(loc.stops):
+                raise InvalidInputError(f"location {loc.label}: {len(loc.stops)} stops but "
+                                        f"{len(loc.image_points_px)} image point sets, {len(loc.corner_ids)} id sets")
+            for i in range(len(loc.stops)):
+                pts = np.asarray(loc.image_points_px[i], dtype=np.float64).reshape(-1, 2)
+                cid = np.asarray(loc.corner_ids[i], dtype=np.int64).ravel()
+                if len(cid) != len(pts) or (len(cid) and (cid.min() < 0 or cid.max() >= len(self.P))):
+                    raise InvalidInputError(f"location {loc.label} stop {loc.stops[i]!r}: {len(pts)} corners with "
+                                            f"{len(cid)} ids in 0..{len(self.P) - 1}")
+                view_loc.append(k)
+                view_stop.append(i)
+                ids.append(cid)
+                img.append(pts)
+                w.append(np.ones(len(pts)) if loc.weights is None else np.asarray(loc.weights[i], float).ravel())
+                first.append(first[-1] + len(pts))
+        self.view_loc = np.array(view_loc)
+        self.view_stop = np.array(view_stop)
+        counts = np.diff(first)
+        self.corner_view = np.repeat(np.arange(len(view_loc)), counts)
+        self.ids = np.concatenate(ids)
+        self.img = np.concatenate(img)
+        self.w = np.repeat(np.concatenate(w), 2)
+        self.n = sum(s.stop - s.start for s in self.slices.values())
+        self.robot_sigma = robot_sigma
+        self.robot_keys = [key for key in self.slices if key.startswith("robot/")]
+        self.m_reprojection = 2 * len(self.img)
+        self.m = self.m_reprojection + sum(self.slices[key].stop - self.slices[key].start for key in self.robot_keys)
+
+    def _add(self, key: str, size: int, names: list[str]) -> None:
+        start = self.slices[next(reversed(self.slices))].stop if self.slices else 0
+        self.slices[key] = slice(start, start + size)
+        self.names += names
+
+    def start(self) -> F64:
+        """The start: intrinsics at their start values, every transform perturbation zero."""
+        x = np.zeros(self.n)
+        for s, v0 in enumerate(self.intr0):
+            if f"intrinsics/{s}" in self.slices:
+                x[self.slices[f"intrinsics/{s}"]] = v0[self.free_intr]
+        return x
+
+    def intrinsics(self, x: F64) -> list[F64]:
+        out = []
+        for s, v0 in enumerate(self.intr0):
+            v = v0.copy()
+            if f"intrinsics/{s}" in self.slices:
+                v[self.free_intr] = x[self.slices[f"intrinsics/{s}"]]
+            out.append(v)
+        return out
+
+    def transforms(self, x: F64) -> tuple[Mat4 | None, list[Mat4 | None], list[F64]]:
+        """flange_from_board, base_from_cam per location (None without a chain), cam_from_board per location."""
+        X = self.X0
+        if X is not None and "flange_from_board" in self.slices:
+            X = _perturbed(X, x[self.slices["flange_from_board"]])[0]
+        B: list[Mat4 | None] = []
+        C: list[F64] = []
+        for k, loc in enumerate(self.locs):
+            if self.chained[k]:
+                assert loc.base_from_cam is not None and loc.base_from_flange is not None and X is not None
+                key = f"base_from_cam/{k}"
+                Bk = _perturbed(loc.base_from_cam, x[self.slices[key]])[0] if key in self.slices else loc.base_from_cam
+                B.append(Bk)
+                F = loc.base_from_flange
+                if f"robot/{k}" in self.slices:
+                    F = _perturbed(F, x[self.slices[f"robot/{k}"]])
+                C.append(np.einsum("ij,njk,kl->nil", _inv(Bk), F, X))
+            else:
+                B.append(None)
+                key = f"poses/{k}"
+                C.append(_perturbed(loc.cam_from_board, x[self.slices[key]]) if key in self.slices
+                         else np.asarray(loc.cam_from_board, dtype=np.float64))
+        return X, B, C
+
+    def projected(self, x: F64) -> F64:
+        _, _, C = self.transforms(x)
+        views = np.concatenate([c for c in C])[self._view_flat()]
+        T = views[self.corner_view]
+        p_cam = np.einsum("nij,nj->ni", T[:, :3, :3], self.P[self.ids]) + T[:, :3, 3]
+        intr = self.intrinsics(x)
+        if self.shared:
+            return project_cam(p_cam, intr[0])
+        out = np.empty((len(p_cam), 2))
+        loc_of = self.view_loc[self.corner_view]
+        for s, v in enumerate(intr):
+            sel = loc_of == s
+            out[sel] = project_cam(p_cam[sel], v)
+        return out
+
+    def _view_flat(self) -> NDArray[np.int64]:
+        offsets = np.concatenate([[0], np.cumsum([len(loc.stops) for loc in self.locs])])
+        return np.asarray(offsets[self.view_loc] + self.view_stop, dtype=np.int64)
+
+    def residuals(self, x: F64) -> F64:
+        """Weighted reprojection residuals (px), then the robot poses' priors (in px of corner noise)."""
+        r = np.asarray((self.projected(x) - self.img).ravel() * self.w, dtype=np.float64)
+        if not self.robot_keys:
+            return r
+        rs = self.robot_sigma
+        assert rs is not None
+        scale = np.tile(rs.corner_px / np.array([np.radians(rs.rotation_deg)] * 3 + [rs.position_mm] * 3), 1)
+        priors = [(x[self.slices[key]].reshape(-1, 6) * scale).ravel() for key in self.robot_keys]
+        return np.concatenate([r, *priors])
+
+    def _robot_offset(self, key: str) -> int:
+        """Column of `key`'s first parameter minus its first prior row after the reprojection rows."""
+        before = 0
+        for other in self.robot_keys:
+            if other == key:
+                return int(self.slices[key].start) - before
+            before += self.slices[other].stop - self.slices[other].start
+        raise KeyError(key)
+
+    def sparsity(self) -> coo_matrix:
+        row_view = np.repeat(self.corner_view, 2)
+        rows = np.arange(self.m_reprojection)
+        loc_of = self.view_loc[row_view]
+        rr: list[NDArray[np.int64]] = []
+        cc: list[NDArray[np.int64]] = []
+        for key, sl in self.slices.items():
+            kind, _, idx = key.partition("/")
+            width = sl.stop - sl.start
+            if kind == "flange_from_board" or (kind == "intrinsics" and self.shared):
+                sel, base = rows, np.full(self.m_reprojection, sl.start)
+            elif kind in ("intrinsics", "base_from_cam"):
+                sel = rows[loc_of == int(idx)]
+                base = np.full(len(sel), sl.start)
+            else:  # per-view poses or flange corrections of location idx: 6 columns of the row's own view
+                sel = rows[loc_of == int(idx)]
+                base, width = sl.start + 6 * self.view_stop[row_view[sel]], 6
+                if kind == "robot":  # and each correction's own prior row
+                    prior_rows = self.m_reprojection + np.arange(sl.start, sl.stop) - self._robot_offset(key)
+                    rr.append(prior_rows)
+                    cc.append(np.arange(sl.start, sl.stop))
+            rr.append(np.repeat(sel, width))
+            cc.append((base[:, None] + np.arange(width)[None, :]).ravel())
+        r, c = np.concatenate(rr), np.concatenate(cc)
+        return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(self.m, self.n))
+
+
+def _colour_groups(S: csc_matrix) -> list[NDArray[np.int64]]:
+    """Columns of sparsity pattern `S` (m, n) in groups that share no row (greedy), so one residual evaluation
+    gives a finite difference of every column of a group."""
+    rows_of = [S.indices[S.indptr[j]:S.indptr[j + 1]] for j in range(S.shape[1])]
+    groups: list[list[int]] = []
+    used: list[NDArray[np.bool_]] = []
+    for j, rows in enumerate(rows_of):
+        for g, mask in zip(groups, used, strict=True):
+            if not mask[rows].any():
+                g.append(j)
+                mask[rows] = True
+                break
+        else:
+            mask = np.zeros(S.shape[0], dtype=bool)
+            mask[rows] = True
+            groups.append([j])
+            used.append(mask)
+    return [np.array(g, dtype=np.int64) for g in groups]
+
+
+def _grouped_differences(fun: Callable[[F64], F64], x: F64, S: csc_matrix,
+                         groups: list[NDArray[np.int64]]) -> csr_matrix:
+    """Forward-difference Jacobian of `fun` at `x` with pattern `S` (csc) and column `groups`: one evaluation
+    per group, step √ε·max(1, |x_j|)."""
+    f0 = fun(x)
+    h = np.sqrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(x))
+    data = np.zeros(S.nnz)
+    for g in groups:
+        xp = x.copy()
+        xp[g] += h[g]
+        df = fun(xp) - f0
+        for j in g:
+            lo, hi = S.indptr[j], S.indptr[j + 1]
+            data[lo:hi] = df[S.indices[lo:hi]] / h[j]
+    return csc_matrix((data, S.indices, S.indptr), shape=S.shape).tocsr()
+
+
+@dataclass
+class _Solution:
+    x: F64
+    fun: F64
+    jac: csr_matrix
+    converged: bool
+    iterations: int
+    message: str
+
+
+def levenberg_marquardt(fun: Callable[[F64], F64], jac: Callable[[F64], csr_matrix], x0: F64, f_scale: float,
+                        max_iterations: int = 100, tol: float = 1e-10) -> _Solution:
+    """Minimise Σ f²·ρ((r/f)²)/2 with the soft-L1 ρ(z) = 2(√(1+z) − 1) by Levenberg–Marquardt on the normal
+    equations of the sparse Jacobian (iteratively reweighted: weight ρ'(z) = 1/√(1+z) per residual), Marquardt's
+    diagonal damping. Stops when the relative cost decrease and the step (relative to x) are both below `tol`.
+
+    Why not scipy's trust-region solver: with dense exact steps it takes a full SVD of the (m, n) Jacobian every
+    iteration (0.3 s at 30 000 × 51), and with its sparse LSMR steps it converged linearly here (100 iterations
+    without converging); the normal equations are n × n, at most a few hundred, and converge in ~10 steps."""
+
+    def cost(r: F64) -> float:
+        return float(np.sum(f_scale**2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
+
+    x, r = x0.copy(), fun(x0)
+    c, lam, message = cost(r), 1e-3, "the iteration limit was reached"
+    J = jac(x)
+    for it in range(1, max_iterations + 1):
+        w = 1 / np.sqrt(1 + (r / f_scale) ** 2)
+        A = np.asarray((J.T @ csr_matrix(J.multiply(w[:, None]))).toarray())
+        g = J.T @ (w * r)
+        diag = np.maximum(np.diag(A), 1e-12)
+        while True:
+            dx = np.linalg.solve(A + lam * np.diag(diag), -g)
+            r_new = fun(x + dx)
+            c_new = cost(r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if c_new <= c:
+                break
+            lam *= 4.0
+            if lam > 1e12:
+                return _Solution(x, r, J, c_new - c < tol * c, it, "no step lowers the cost")
+        x, r = x + dx, r_new
+        small_step = np.linalg.norm(dx) <= tol * (np.linalg.norm(x) + tol)
+        small_decrease = c - c_new <= tol * c or c_new <= 1e-24
+        c, lam = c_new, max(lam / 3.0, 1e-9)
+        J = jac(x)
+        if small_step or small_decrease:
+            return _Solution(x, r, J, True, it, "converged")
+    return _Solution(x, r, J, False, max_iterations, message)
+
+
+def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
+           dist_model: DistortionModel, *, shared: bool = True, blocks: Blocks | None = None,
+           flange_from_board0: Mat4 | None = None, robot_sigma: RobotSigma | None = None,
+           f_scale_px: float = F_SCALE_PX,
+           max_nfev: int = 100) -> JointResult:
+    """The joint adjustment (module docstring) from the sequential path's start.
+
+    `object_points_mm` (N, 3) board frame, mm; `intrinsics0` one 13-vector (`projection.INTRINSIC_NAMES`; px)
+    when `shared`, else one per location; `flange_from_board0` (4, 4) mm the chain's start (with robot poses).
+    Returns `source` "joint"; when the solver fails or ends worse than its start, the start is returned with
+    `source` "sequential" and the reason in `warnings`. Raises InvalidInputError for inconsistent inputs,
+    CalibrationError when there are fewer residuals than parameters.
+    """
+    t0 = time.perf_counter()
+    blk = blocks or Blocks()
+    n_sets = 1 if shared else len(locations)
+    if len(intrinsics0) != n_sets:
+        raise InvalidInputError(f"{'shared' if shared else 'per-location'} intrinsics need {n_sets} start "
+                                f"vector(s), got {len(intrinsics0)}")
+    if DIST_LENGTH[dist_model] > 8:
+        raise InvalidInputError(f"distortion model {dist_model} is longer than OpenCV's 8 coefficients")
+    pb = _Problem(locations, np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3), intrinsics0, shared,
+                  dist_model, blk, flange_from_board0, robot_sigma)
+    if pb.m <= pb.n:
+        raise CalibrationError(f"joint adjustment: {pb.m} residuals cannot determine {pb.n} parameters")
+    x0 = pb.start()
+    r0 = pb.residuals(x0)
+    warnings: list[str] = []
+    S = pb.sparsity().tocsc()
+    groups = _colour_groups(S)
+    try:
+        sol = levenberg_marquardt(pb.residuals, lambda x: _grouped_differences(pb.residuals, x, S, groups), x0,
+                                  f_scale_px, max_iterations=max_nfev)
+        ok = bool(np.all(np.isfinite(sol.x))) and sol.converged and float(sol.fun @ sol.fun) <= float(r0 @ r0)
+        if not ok:
+            warnings.append(f"the joint adjustment did not improve on the sequential start ({sol.message})")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        ok, sol = False, None
+        warnings.append(f"the joint adjustment failed ({exc})")
+    x = sol.x if ok and sol is not None else x0
+    r = pb.residuals(x)
+    dof = pb.m - pb.n
+    s2 = float(r @ r) / dof
+    cov = None
+    sigma = np.full(pb.n, np.nan)
+    if ok and sol is not None:
+        JTJ = (sol.jac.T @ sol.jac).toarray()
+        try:
+            cov = np.linalg.inv(JTJ) * s2
+            sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        except np.linalg.LinAlgError:
+            warnings.append("the Jacobian is singular: some parameter is not determined by the data; no σ")
+    X, B, C = pb.transforms(x)
+    intr = pb.intrinsics(x)
+    e = (pb.projected(x) - pb.img)
+    loc_of = pb.view_loc[pb.corner_view]
+    out = []
+    for k, loc in enumerate(locations):
+        s = 0 if shared else k
+        std = np.full(len(INTRINSIC_NAMES), np.nan)
+        if f"intrinsics/{s}" in pb.slices:
+            std[pb.free_intr] = sigma[pb.slices[f"intrinsics/{s}"]]
+        la = LocationAdjusted(loc.label, intr[s], std, C[k], float(np.sqrt(np.mean(np.sum(e[loc_of == k] ** 2, 1)))),
+                              base_from_cam=B[k])
+        key = f"base_from_cam/{k}"
+        if key in pb.slices:
+            sg = sigma[pb.slices[key]]
+            la.sd_base_from_cam_rotation_deg, la.sd_base_from_cam_translation_mm = np.degrees(sg[:3]), sg[3:]
+        out.append(la)
+    res = JointResult(out, "joint" if ok else "sequential", float(np.sqrt(np.mean(np.sum(e**2, 1)))),
+                      float(np.sqrt(s2)), flange_from_board=X, covariance=cov, parameter_names=pb.names,
+                      seconds=time.perf_counter() - t0, nfev=sol.iterations if sol is not None else 0,
+                      warnings=warnings)
+    if "flange_from_board" in pb.slices:
+        sg = sigma[pb.slices["flange_from_board"]]
+        res.sd_flange_from_board_rotation_deg, res.sd_flange_from_board_translation_mm = np.degrees(sg[:3]), sg[3:]
+    return res
+
+
+def corner_ids(object_points_mm: F64, board: Board) -> NDArray[np.int64]:
+    """Board ids (row-major index r·cols + c of `Board.object_points()`) of object points (n, 3) mm; raises
+    InvalidInputError for a point that is not one of the board's inner corners (0.1 % of a square)."""
+    p = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
+    c = p[:, 0] / board.square_mm
+    r = p[:, 1] / board.square_mm
+    ci, ri = np.rint(c).astype(np.int64), np.rint(r).astype(np.int64)
+    bad = (np.abs(c - ci) > 1e-3) | (np.abs(r - ri) > 1e-3) | (ci < 0) | (ci >= board.cols) | (ri < 0) \
+        | (ri >= board.rows) | (np.abs(p[:, 2]) > 1e-6)
+    if np.any(bad):
+        j = int(np.flatnonzero(bad)[0])
+        raise InvalidInputError(f"object point {p[j].tolist()} mm is not an inner corner of board "
+                                f"{board.cols}x{board.rows} ({board.square_mm:g} mm)")
+    return ri * board.cols + ci
+
+
+@dataclass
+class HandEyeAdjustment:
+    """The sequential path (`sequential`: its base_from_cam per location and flange_from_board, mm) and the joint
+    adjustment started from it (`joint`, whose `source` says which produced its numbers)."""
+
+    sequential_base_from_cam: list[Mat4]
+    sequential_flange_from_board: Mat4
+    sequential_seconds: float
+    joint: JointResult
+
+
+def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange: dict[str, F64], board: Board,
+                   image_size: tuple[int, int], options: CalibrationOptions | None = None, *,
+                   blocks: Blocks | None = None,
+                   robot_repeatability: tuple[float, float] | None = None) -> HandEyeAdjustment:
+    """Eye-to-hand cameras at several locations, one shared camera model: the sequential path, then the joint
+    adjustment from it.
+
+    `views` per location label: its views in stop order (names unique per location; image px, board mm);
+    `base_from_flange` per label (n, 4, 4) mm, the robot's reported flange poses of those stops. Sequential:
+    one calibration of every view (`vantage.core.calibration`, shared intrinsics), then each location's
+    hand-eye (`vantage.core.handeye.solve_hand_eye`) on its poses; the joint start's flange_from_board is the
+    first location's. `robot_repeatability` (σ position mm, σ rotation deg per axis) adjusts each reported flange
+    pose as a measurement of that σ, weighed against the corners' σ (the shared calibration's RMS / √2); None
+    holds them exact. Raises what those raise (InvalidInputError, CalibrationError).
+    """
+    opts = options or CalibrationOptions()
+    labels = list(views)
+    if set(labels) != set(base_from_flange):
+        raise InvalidInputError(f"views of {sorted(labels)} but robot poses of {sorted(base_from_flange)}")
+    t0 = time.perf_counter()
+    flat = [ViewCorrespondence(f"{lab}/{v.name}", v.image_points_px, v.object_points_mm)
+            for lab in labels for v in views[lab]]
+    cal = calibrate(flat, image_size, opts, board=board)
+    P = board.object_points()
+    centre = P.mean(axis=0)
+    locs, B0, X0s = [], [], []
+    for lab in labels:
+        vs = views[lab]
+        poses = np.array([_rigid(Rotation.from_rotvec(cal.view(f"{lab}/{v.name}").rvec).as_matrix(),
+                                 cal.view(f"{lab}/{v.name}").tvec_mm) for v in vs])
+        full = all(len(v.image_points_px) == len(P) for v in vs)
+        ids = [corner_ids(v.object_points_mm, board) for v in vs]
+        img = np.array([v.image_points_px[np.argsort(i)] for v, i in zip(vs, ids, strict=True)]) if full else None
+        he = solve_hand_eye([v.name for v in vs], base_from_flange[lab], poses, P, cal.K, cal.dist, centre, img)
+        B0.append(he.base_from_cam)
+        X0s.append(he.flange_from_board)
+        locs.append(LocationData(lab, tuple(v.name for v in vs), [v.image_points_px for v in vs], ids, poses,
+                                 base_from_flange=np.asarray(base_from_flange[lab], dtype=np.float64),
+                                 base_from_cam=he.base_from_cam))
+    seq_seconds = time.perf_counter() - t0
+    intr0 = intrinsic_vector(cal.fx, cal.fy, cal.cx, cal.cy, cal.skew, cal.dist)
+    joint = adjust(locs, P, [intr0], opts.dist_model, shared=True,
+                   blocks=blocks or Blocks(skew=opts.skew), flange_from_board0=X0s[0],
+                   robot_sigma=None if robot_repeatability is None else
+                   RobotSigma(robot_repeatability[0], robot_repeatability[1],
+                              max(cal.rms_px / np.sqrt(2), MIN_CORNER_SIGMA_PX)))
+    return HandEyeAdjustment(B0, X0s[0], seq_seconds, joint)

@@ -1,0 +1,80 @@
+"""The joint adjustment (`vantage.core.joint_adjustment`) on simulated eye-to-hand cells with ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vantage.core.calibration import ViewCorrespondence
+from vantage.core.handeye import rotation_angle_deg
+from vantage.core.joint_adjustment import Blocks, hand_eye_joint
+from vantage.core.simulate import build_scene, geometry, scenario_from_dict
+from vantage.core.simulate.robot import robot_truth
+
+
+def _cell(stops: int, locations: int, seed: int, sigma_px: float, robot_noise: bool = True, partial: bool = False
+          ) -> tuple:
+    sc = build_scene(scenario_from_dict({
+        "path": {"stops": stops}, "rail": {"locations": locations},
+        "robot": {"enabled": True, **({} if robot_noise else {"position_noise_mm": 0.0, "rotation_noise_deg": 0.0})}}),
+        seed)
+    truth = robot_truth(sc)
+    rng = np.random.default_rng(seed)
+    obj = sc.board.object_points()
+    views, flange = {}, {}
+    for k, label in enumerate(sc.labels):
+        vs = []
+        for v in sc.views[k]:
+            img = geometry.project(sc.model, v.cam_from_board, obj) + rng.normal(0, sigma_px, (len(obj), 2))
+            keep = np.arange(len(obj))
+            if partial and v.i == 1:  # a partial view: only the board's first rows are seen
+                keep = keep[: len(obj) // 2]
+            vs.append(ViewCorrespondence(sc.stop_ids[v.i], img[keep], obj[keep]))
+        views[label] = vs
+        flange[label] = truth.base_from_flange_reported
+    return sc, truth, views, flange
+
+
+def test_noise_free_cell_with_partial_views_is_recovered_exactly() -> None:
+    sc, truth, views, flange = _cell(stops=5, locations=2, seed=5, sigma_px=0.0, robot_noise=False, partial=True)
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size)
+    assert res.joint.source == "joint", res.joint.warnings
+    for k, loc in enumerate(res.joint.locations):
+        assert loc.base_from_cam is not None
+        assert np.linalg.norm(loc.base_from_cam[:3, 3] - truth.base_from_cam[k][:3, 3]) < 1e-6
+        assert rotation_angle_deg(loc.base_from_cam[:3, :3], truth.base_from_cam[k][:3, :3]) < 1e-5  # arccos resolution
+    fx = res.joint.locations[0].intrinsics[0]
+    assert abs(fx - sc.model.fx) < 1e-6
+    assert res.joint.rms_px < 1e-8
+
+
+def test_blocks_off_are_held_at_their_start() -> None:
+    sc, _, views, flange = _cell(stops=5, locations=2, seed=6, sigma_px=0.05)
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size,
+                         blocks=Blocks(intrinsics=False, distortion=False))
+    assert res.joint.source == "joint"
+    assert not any(n.endswith((".fx", "fx", "k1")) for n in res.joint.parameter_names)
+    assert np.all(np.isnan(res.joint.locations[0].std_intrinsics))
+
+
+@pytest.mark.slow
+def test_eight_stops_intrinsics_estimated_base_from_cam_near_truth() -> None:
+    """6 locations × 8 stops, corners projected with 0.03 px noise per axis (cornerSubPix on the simulator's
+    renders leaves ≈ 0.04 px RMS), the robot's default repeatability: base_from_cam within 0.3 mm, and its
+    rotation error within 3σ of the adjustment's own covariance (the σ is checked, not only the value)."""
+    sc, truth, views, flange = _cell(stops=8, locations=6, seed=3, sigma_px=0.03)
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size,
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    assert res.joint.source == "joint", res.joint.warnings
+    joint_dt, seq_dt = [], []
+    for k, loc in enumerate(res.joint.locations):
+        T = truth.base_from_cam[k]
+        assert loc.base_from_cam is not None and loc.sd_base_from_cam_rotation_deg is not None
+        dt = float(np.linalg.norm(loc.base_from_cam[:3, 3] - T[:3, 3]))
+        dr = rotation_angle_deg(loc.base_from_cam[:3, :3], T[:3, :3])
+        joint_dt.append(dt)
+        seq_dt.append(float(np.linalg.norm(res.sequential_base_from_cam[k][:3, 3] - T[:3, 3])))
+        assert dt < 0.3, f"{loc.label}: base_from_cam {dt:.3f} mm from the truth"
+        assert dr < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), f"{loc.label}: {dr:.4f}°"
+    assert np.mean(joint_dt) < np.mean(seq_dt), f"joint {joint_dt}, sequential {seq_dt} mm"
