@@ -36,7 +36,7 @@ from typing import Any
 import click
 import numpy as np
 
-from vantage.core import resampling
+from vantage.core import crossval, resampling
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import (
     CalibrationOptions,
@@ -44,6 +44,7 @@ from vantage.core.calibration import (
     ViewCorrespondence,
     calibrate,
     calibrate_detections,
+    correspondences_from_detections,
 )
 from vantage.core.camera_model import DIST_LENGTH, DistortionModel
 from vantage.core.detection import DETECTORS, Detection, Detector, canonical_order, detect_file, read_image
@@ -290,3 +291,48 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
         click.echo(json.dumps(doc, indent=2))
     else:
         _print_table(doc)
+
+
+@click.command("crossval")
+@click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6.")
+@click.option("--square-mm", type=float, help="Square size, mm.")
+@click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
+              show_default=True, help="Distortion model.")
+@click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
+              help="classic (fast, SB as fallback) or sb.")
+@click.option("--correspondences", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Cross-validate from a JSON file of corner correspondences instead of images.")
+@click.option("--grid", "columns", type=click.IntRange(min=4, max=200), default=crossval.GRID_COLUMNS,
+              show_default=True, help="Grid points across the image width of the maps.")
+def crossval_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None,
+                 dist_model: DistortionModel, detector: Detector, correspondences: Path | None, columns: int) -> None:
+    """Cross-validate a calibration (two disjoint halves of the views) and print JSON: the halves' projection
+    difference at the working distance against their predicted uncertainty, a verdict, and the per-pixel
+    projection-uncertainty map of the whole set (px)."""
+    options = CalibrationOptions(dist_model=dist_model)
+    try:
+        if correspondences is not None:
+            if images:
+                raise click.UsageError("give either IMAGES or --correspondences, not both")
+            views, size, _ = load_correspondences(correspondences)
+        else:
+            if not images or board_spec is None or square_mm is None:
+                raise click.UsageError("give IMAGE files with --board COLSxROWS and --square-mm "
+                                       "(or --correspondences FILE.json)")
+            cols, rows = _parse_board(board_spec)
+            board = Board(cols, rows, square_mm)
+            detections = [replace(detect_file(p, board, detector=detector), name=_view_name(p)) for p in images]
+            unreadable = [d for d in detections if d.reason == "unreadable"]
+            if unreadable:
+                raise click.ClickException(unreadable[0].message)
+            found = [d for d in detections if d.found]
+            sizes = sorted({d.image_size for d in found})
+            if len(sizes) != 1:
+                raise click.ClickException(f"board {cols}x{rows} found in {len(found)} of {len(images)} images"
+                                           + (f" of {len(sizes)} sizes; one camera gives one size" if sizes else ""))
+            views, size = correspondences_from_detections(found, board), sizes[0]
+        result = crossval.cross_validate(views, size, options, columns=columns)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(json.dumps(result.as_dict(), indent=1))

@@ -19,6 +19,7 @@ from vantage import __version__
 #: name → ("module:attribute" of the click command, the one-line help `vantage --help` lists).
 COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("vantage.cli.calibrate:calibrate_cmd", "Zhang calibration with σ, per-view RMS and the verdict."),
+    "crossval": ("vantage.cli.calibrate:crossval_cmd", "Cross-validate a calibration: two halves against their σ."),
     "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
     "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),
     "handeye": ("vantage.cli.handeye:handeye_cmd", "Eye-to-hand hand-eye calibration from camera and robot poses."),
