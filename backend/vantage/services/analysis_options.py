@@ -20,6 +20,7 @@ from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, parse_filters
 from vantage.core.registration import Method
 
 IntrinsicsMode = Literal["per_location", "shared", "file"]
+Adjustment = Literal["sequential", "joint"]
 #: `analysis.intrinsics` of a session stored before the field existed: each location had its own model.
 STORED_INTRINSICS_DEFAULT: IntrinsicsMode = "per_location"
 
@@ -46,6 +47,9 @@ class AnalysisOptions:
     intrinsics_images: dict[str, Path] | None = field(default=None, hash=False)
     #: Estimate the skew γ = K[0, 1] (`vantage.core.skew_refinement`); `analysis.skew`.
     skew: bool = False
+    #: "joint": the hand-eye numbers from one adjustment over every corner (`services.joint_stage`);
+    #: "sequential": intrinsics, poses, then each location's hand-eye. `analysis.adjustment`.
+    adjustment: Adjustment = "sequential"
 
     @property
     def options(self) -> CalibrationOptions:
@@ -65,7 +69,7 @@ class AnalysisOptions:
                    registration=a.get("registration", DEFAULTS.registration),
                    filters=DEFAULTS.filters if raw_filters is None else parse_filters(raw_filters),
                    intrinsics=a.get("intrinsics", STORED_INTRINSICS_DEFAULT), resample=resample,
-                   skew=bool(a.get("skew", DEFAULTS.skew)))
+                   skew=bool(a.get("skew", DEFAULTS.skew)), adjustment=a.get("adjustment", DEFAULTS.adjustment))
 
 
 #: The defaults of session.json's `analysis` block and of the CLI's options.

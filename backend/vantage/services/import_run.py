@@ -28,7 +28,7 @@ from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
-from vantage.services import analysis, resolve
+from vantage.services import analysis, joint_stage, resolve
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -236,6 +236,11 @@ def analyse_locations(
     for outcome in solved_outcomes:
         m = resolve.measure_location(board, outcome, tracker, opts.registration, robot or {})
         outcomes.append((m.result, m.registration, m.handeye))
+    # --- hook: analysis.adjustment = "joint" (services.joint_stage; the sequential numbers are its start) ---
+    if opts.adjustment == "joint" and robot:
+        outcomes = joint_stage.adjust_measured(board, outcomes, robot, shared=opts.intrinsics != "per_location",
+                                               skew=opts.skew)
+    # --- end of hook ---
     results: dict[str, Any] = {}
     for i, (loc_in, (outcome, registration, handeye)) in enumerate(zip(locations, outcomes, strict=True)):
         f = files[loc_in.label]

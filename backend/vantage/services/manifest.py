@@ -28,7 +28,7 @@ from vantage.core.filters import parse_filters
 from vantage.core.registration import Method
 from vantage.core.robot_pose import Rotation
 from vantage.errors import InvalidInputError
-from vantage.services.analysis_options import DEFAULTS, IntrinsicsMode
+from vantage.services.analysis_options import DEFAULTS, Adjustment, IntrinsicsMode
 
 MANIFEST_NAME = "session.json"
 TRACKER_NAME = "tracker.csv"
@@ -100,6 +100,9 @@ class AnalysisIn(_Strict):
                     "intrinsics.yml / the intrinsics/ image set (README \"Intrinsics\")")
     skew: bool = Field(default=DEFAULTS.skew, description="estimate the skew γ = K[0, 1], px (Zhang's 7-parameter "
                                                           "intrinsics; OpenCV's solve refined by least squares)")
+    adjustment: Adjustment = Field(default=DEFAULTS.adjustment,
+                                   description="hand-eye numbers from the sequential path or from one joint "
+                                               "adjustment over every corner of every location")
 
 
 class RobotIn(_Strict):

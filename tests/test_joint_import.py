@@ -1,0 +1,62 @@
+"""`analysis.adjustment: joint` through the whole import: rendered images of a simulated robot cell (detection,
+calibration, the sequential hand-eye), then the joint adjustment stage; the report says which path produced
+the numbers and keeps the sequential ones beside them."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.sessions_support import wait_for_job
+from vantage.core.handeye import rotation_angle_deg
+
+pytestmark = pytest.mark.slow
+
+
+def _zip(folder: Path, analysis: dict) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            rel = p.relative_to(folder).as_posix()
+            if not p.is_file() or rel == "ground_truth.json":
+                continue
+            data = p.read_bytes()
+            if rel == "session.json":
+                doc = json.loads(data)
+                doc["name"] = doc["name"] + " joint"
+                doc.setdefault("analysis", {}).update(analysis)
+                data = json.dumps(doc).encode()
+            z.writestr(rel, data)
+    return buf.getvalue()
+
+
+def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
+    folder, _ = simulated(locations=3, stops=8, robot=True)
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    r = client.post("/api/v1/sessions/import",
+                    files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    joint_mm, seq_mm = [], []
+    for loc, loc_true in zip(report["locations"], truth["locations"], strict=True):
+        he = loc["handeye"]
+        adj = he["adjustment"]
+        assert adj["source"] == "joint", adj
+        T = np.asarray(loc_true["base_from_cam"]["matrix"])
+        B, S = np.asarray(he["base_from_cam"]), np.asarray(adj["sequential"]["base_from_cam"])
+        joint_mm.append(float(np.linalg.norm(B[:3, 3] - T[:3, 3])))
+        seq_mm.append(float(np.linalg.norm(S[:3, 3] - T[:3, 3])))
+        rot = rotation_angle_deg(B[:3, :3], T[:3, :3])
+        sd = adj["base_from_cam_sd"]
+        print(f"{loc['label']}: joint {joint_mm[-1]:.3f} mm {rot:.4f}° (σ {sd['rotation_deg']} deg, "
+              f"{sd['translation_mm']} mm), sequential {seq_mm[-1]:.3f} mm")
+        assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), (loc["label"], rot)
+        assert len(he["per_stop"]) == 8 and np.isfinite(he["overall_mm"])
+    assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
