@@ -59,7 +59,18 @@ def camera_model(spec: CameraSpec) -> CameraModel:
 
 
 def board_of(spec: BoardSpec) -> Board:
-    """The `vantage.core.board.Board` of a board spec (outline = the squares' extent)."""
+    """The `vantage.core.board.Board` of a board spec (outline = the squares' extent); a
+    `vantage.core.targets.Charuco` for a ChArUco spec."""
+    if spec.target == "charuco":
+        from vantage.core.targets import Charuco
+
+        try:
+            return Charuco(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing,
+                           outline_width_mm=(spec.cols + 1) * spec.square_mm,
+                           outline_height_mm=(spec.rows + 1) * spec.square_mm, marker_mm=spec.marker_mm,
+                           dictionary=spec.dictionary, legacy_pattern=spec.legacy_pattern)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"scenario field {exc}") from None
     return Board(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing,
                  outline_width_mm=(spec.cols + 1) * spec.square_mm,
                  outline_height_mm=(spec.rows + 1) * spec.square_mm)

@@ -35,7 +35,45 @@ def board_texture(spec: BoardSpec, texels_per_mm: float) -> tuple[NDArray[np.flo
     Texel (i, j) covers board x ∈ [origin + j/ρ, origin + (j+1)/ρ) mm, likewise y with i; the origin
     is the board's top-left edge, (−square − margin) in both axes. The top-left outer square is dark.
     """
+    if spec.target == "charuco":
+        return _charuco_texture(spec.cols, spec.rows, spec.square_mm, spec.margin_mm, spec.black, spec.white,
+                                texels_per_mm, spec.marker_mm, spec.dictionary, spec.legacy_pattern)
     return _texture(spec.cols, spec.rows, spec.square_mm, spec.margin_mm, spec.black, spec.white, texels_per_mm)
+
+
+@functools.lru_cache(maxsize=4)
+def _charuco_texture(cols: int, rows: int, s: float, m: float, black: float, white: float, rho: float,
+                     marker_mm: float, dictionary: str, legacy: bool) -> tuple[NDArray[np.float32], float]:
+    """The ChArUco board as OpenCV's `CharucoBoard` lays it out: its marker squares white with the marker
+    drawn in (`generateImageMarker`, nearest texels), the other squares dark; texels as `_texture`."""
+    from vantage.core.targets import Charuco
+    from vantage.core.targets.types import DICTIONARIES
+
+    board = Charuco(cols=cols, rows=rows, square_mm=s, marker_mm=marker_mm, dictionary=dictionary,
+                    legacy_pattern=legacy)
+    cv_board = board.cv_board()
+    tex, origin = _texture(cols, rows, s, m, black, white, rho)
+    x = origin + (np.arange(tex.shape[1]) + 0.5) / rho
+    y = origin + (np.arange(tex.shape[0]) + 0.5) / rho
+    ix = np.floor((x + s) / s).astype(int)  # square index 0..cols along x; −1 or cols+1 in the border
+    iy = np.floor((y + s) / s).astype(int)
+    marker_square = np.zeros((rows + 1, cols + 1), dtype=bool)
+    objs = [np.asarray(c)[:, :2] - s for c in cv_board.getObjPoints()]  # OpenCV's origin: the outer corner
+    for c in objs:
+        sq = np.floor((c.mean(axis=0) + s) / s).astype(int)
+        marker_square[sq[1], sq[0]] = True
+    in_x, in_y = (ix >= 0) & (ix <= cols), (iy >= 0) & (iy <= rows)
+    inside = in_y[:, None] & in_x[None, :]
+    dark = inside & ~marker_square[np.clip(iy, 0, rows)[:, None], np.clip(ix, 0, cols)[None, :]]
+    tex = np.where(dark, black, white).astype(np.float32)
+    d = cv2.aruco.getPredefinedDictionary(DICTIONARIES[dictionary])
+    side = int(round(marker_mm * rho))
+    for c, marker_id in zip(objs, np.asarray(cv_board.getIds()).ravel(), strict=True):
+        img = cv2.aruco.generateImageMarker(d, int(marker_id), side, borderBits=1)
+        j0 = int(round((c[0, 0] - origin) * rho))
+        i0 = int(round((c[0, 1] - origin) * rho))
+        tex[i0:i0 + side, j0:j0 + side] = np.where(img > 127, white, black).astype(np.float32)
+    return tex, origin
 
 
 @functools.lru_cache(maxsize=4)

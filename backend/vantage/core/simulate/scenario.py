@@ -60,6 +60,11 @@ class BoardSpec:
     black: float = _f(0.06, "reflectance of the dark squares, 0..1", "fraction")
     white: float = _f(0.85, "reflectance of the light squares and the border, 0..1", "fraction")
     pairing: Literal["x_edges", "y_edges"] = _f("x_edges", "corner pairing of the ΔY metric (README \"Conventions\")")
+    target: Literal["chessboard", "charuco"] = _f(
+        "chessboard", "target type: 'chessboard', or 'charuco' (ArUco markers in the white squares)")
+    marker_mm: float = _f(11.0, "charuco: marker side, mm (smaller than square_mm)", "positive")
+    dictionary: str = _f("DICT_5X5_100", "charuco: OpenCV's ArUco dictionary of the markers")
+    legacy_pattern: bool = _f(False, "charuco: the pattern of OpenCV < 4.6 and calib.io (even row counts differ)")
 
 
 @dataclass
@@ -261,6 +266,10 @@ def _validate(s: Scenario) -> None:
     if s.board.cols < 2 or s.board.rows < 2:
         raise InvalidInputError(f"scenario field board.cols/rows need at least 2 inner corners, "
                                 f"got {s.board.cols}x{s.board.rows}")
+    if s.board.target == "charuco":
+        from vantage.core.simulate.geometry import board_of  # the target's own checks (dictionary, marker)
+
+        board_of(s.board)
     if s.board.black >= s.board.white:
         raise InvalidInputError(f"scenario field board.black ({s.board.black}) must be darker than board.white "
                                 f"({s.board.white})")
