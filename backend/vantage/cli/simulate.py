@@ -44,13 +44,16 @@ def _image_size(_ctx: click.Context, _param: click.Parameter, value: str | None)
                    "defaults shown here, and the options given replace its values.")
 @click.option("--robot", "robot", is_flag=True, default=None, show_default="off",
               help="Also write robot.csv (flange poses with repeatability noise) and the hand-eye truth.")
+@click.option("--target", type=click.Choice(["chessboard", "charuco"]), default=None, show_default="chessboard",
+              help="Board type: a chessboard, or a ChArUco board (9x7 squares of 20 mm, 15 mm DICT_4X4_50 markers, "
+                   "unless the scenario sets the board); session.json declares it as board.type.")
 @click.option("--zip", "zip_output", is_flag=True, show_default="off", help="Also write OUT_DIR.zip (deterministic).")
 @click.option("--workers", type=click.IntRange(1, 64), default=None, show_default="auto: one per core",
               help="Render processes.")
 @click.option("--json", "as_json", is_flag=True, show_default="off", help="Print a JSON summary instead of the table.")
 def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None, burst: int | None,
              path_kind: str | None, image_size: tuple[int, int] | None, scenario_file: Path | None,
-             robot: bool | None, zip_output: bool, workers: int | None, as_json: bool) -> None:
+             robot: bool | None, target: str | None, zip_output: bool, workers: int | None, as_json: bool) -> None:
     """Write a synthetic session to OUT_DIR: session.json, LOCk/<stop>.png, tracker.csv, ground_truth.json
     (and robot.csv with --robot)."""
     from vantage.core.simulate import Scenario, load_scenario, simulate_session, with_overrides
@@ -59,7 +62,7 @@ def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None,
     try:
         base = load_scenario(scenario_file) if scenario_file else Scenario()
         scenario = with_overrides(base, locations=locations, stops=stops, burst=burst, path=path_kind,
-                                  image_size=image_size, robot=robot or None)
+                                  image_size=image_size, robot=robot or None, target=target)
         gt = simulate_session(scenario, out_dir, seed, zip_output=zip_output, workers=workers)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc

@@ -18,7 +18,7 @@ import numpy as np
 from vantage.core import averaging as avg
 from vantage.core import filters as filt
 from vantage.core import registration as reg_core
-from vantage.core import resampling
+from vantage.core import resampling, targets
 from vantage.core.board import Board, board_centres_cam, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.calibration import ViewResult as ViewSolution
@@ -39,13 +39,22 @@ ProgressFn = Callable[[float, str], None]
 
 
 def board_from_spec(spec: BoardSpec) -> Board:
+    """The stored board: a chessboard `Board`, or the `vantage.core.targets` type its `target_type` names."""
+    if spec.target_type not in (None, "chessboard"):
+        return targets.target_from_fields({
+            "cols": spec.cols, "rows": spec.rows, "square_mm": spec.square_mm, "pairing": spec.pairing.value,
+            "use_outline": spec.use_outline, "outline_width_mm": spec.outline_width_mm,
+            "outline_height_mm": spec.outline_height_mm, **(spec.target or {}), "type": spec.target_type})
     return Board(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing.value,
                  use_outline=spec.use_outline, outline_width_mm=spec.outline_width_mm,
                  outline_height_mm=spec.outline_height_mm)
 
 
 def board_from_manifest(b: Any) -> Board:
-    """Board from the `board` object of session.json (`vantage.services.manifest.BoardIn`)."""
+    """Board from the `board` object of session.json (`vantage.services.manifest.BoardIn`); a `board.type`
+    other than chessboard gives that `vantage.core.targets` type."""
+    if getattr(b, "type", "chessboard") != "chessboard":
+        return targets.target_from_fields(b.model_dump())
     return Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing, use_outline=b.use_outline,
                  outline_width_mm=b.outline_width_mm, outline_height_mm=b.outline_height_mm)
 
@@ -165,8 +174,8 @@ def solve_location(
             + (f" (board not found in {len(failures)} image(s) — {why})" if failures else "")
             + (f" after excluding {', '.join(exclude)}" if exclude else "")
         )
-    obj = board.object_points()
-    views_in = [ViewCorrespondence(name=s, image_points_px=corners[s], object_points_mm=obj) for s in sorted(corners)]
+    # Per-view object points: a partial view (NaN rows, `vantage.core.targets`) gives only the corners it saw
+    views_in = [ViewCorrespondence(s, *targets.view_points(board, corners[s])) for s in sorted(corners)]
     result = calibrate(views_in, image_size, options, exclude=exclude, board=board)
     poses = {vr.name: vr for vr in result.views}
     views = [_solved_view(s, corners.get(s), failures.get(s), s in exclude, poses.get(s))
@@ -193,9 +202,10 @@ def _solved_view(stop: str, corners_px: np.ndarray | None, failure: str | None, 
         return ViewResult(stop=stop, detected=False, failure_reason=failure)
     if pose is None:
         return ViewResult(stop=stop, detected=True, excluded=excluded, corners_px=_floats(corners_px, (-1, 2)))
-    return ViewResult(stop=stop, detected=True, excluded=excluded, corners_px=_floats(corners_px, (-1, 2)),
+    corners = _floats(corners_px, (-1, 2))  # a partial view's residuals: on its corner list, NaN unseen
+    return ViewResult(stop=stop, detected=True, excluded=excluded, corners_px=corners,
                       rvec=_floats(pose.rvec, (3,)), tvec_mm=_floats(pose.tvec_mm, (3,)), rms_px=float(pose.rms_px),
-                      residuals_px=_floats(pose.residuals_px, (-1, 2)))
+                      residuals_px=targets.on_grid(corners, pose.residuals_px))
 
 
 def _floats(a: Any, shape: tuple[int, ...]) -> np.ndarray:

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from vantage.core.board import Board
 from vantage.core.detection import Detection, Detector, detect_file
+from vantage.core.targets import detect_file_as_detection, kind_of
 from vantage.errors import InvalidInputError
 from vantage.store.files import image_dimensions
 
@@ -39,6 +40,8 @@ def detect_image_file(path: Path, board: Board, detector: Detector, max_pixels: 
         return Detection(path.name, (0, 0), reason="unreadable",
                          message=f"{w}×{h} px is over the limit of {max_pixels / 1e6:g} megapixels "
                                  "(VANTAGE_MAX_IMAGE_MEGAPIXELS)")
+    if kind_of(board) != "chessboard":  # a ChArUco target: its corners by id, NaN rows for those not seen
+        return detect_file_as_detection(path, board)
     return detect_file(path, board, detector=detector)
 
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from vantage.core import intrinsics as intr
-from vantage.core import resampling
+from vantage.core import resampling, targets
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel
@@ -70,8 +70,7 @@ class SharedModel:
 
 def used_views(board: Board, outcome: LocationResult) -> list[ViewCorrespondence]:
     """The correspondences of the views `outcome` calibrated with (detected, not excluded), by stop."""
-    obj = board.object_points()
-    return [ViewCorrespondence(v.stop, np.asarray(v.corners_px, dtype=np.float64), obj)
+    return [ViewCorrespondence(v.stop, *targets.view_points(board, v.corners_px))
             for v in outcome.views if v.detected and not v.excluded and v.corners_px is not None]
 
 
@@ -133,8 +132,8 @@ def image_set_model(board: Board, detections: dict[str, Detection], image_size: 
     if len(found) < MIN_VIEWS:
         raise InvalidInputError(f"{name}: the board was found in {len(found)} of {len(detections)} image(s), "
                                 f"at least {MIN_VIEWS} usable views are needed (10–20 that fill the frame are best)")
-    obj = board.object_points()
-    views = [ViewCorrespondence(s, np.asarray(d.corners_px, dtype=np.float64), obj) for s, d in sorted(found.items())]
+    views = [ViewCorrespondence(s, *targets.view_points(board, d.corners_px)) for s, d in sorted(found.items())
+             if d.corners_px is not None]
     return correspondence_set_model(board, views, image_size, options, resample, name)
 
 
@@ -157,10 +156,11 @@ def _repose(board: Board, result: LocationResult, shared: SharedModel,
     views = tuple(replace(v, rvec=np.asarray(poses[v.stop][0], dtype=np.float64).reshape(3),
                           tvec_mm=np.asarray(poses[v.stop][1], dtype=np.float64).reshape(3),
                           rms_px=float(poses[v.stop][2]),
-                          residuals_px=np.asarray(poses[v.stop][3], dtype=np.float64).reshape(-1, 2))
+                          residuals_px=poses[v.stop][3] if v.corners_px is None
+                          else targets.on_grid(v.corners_px, poses[v.stop][3]))  # NaN rows: corners not seen
                   if v.stop in poses else v for v in result.views)
     used = [v for v in views if v.stop in poses]
-    rms = float(np.sqrt(np.mean([float(np.mean(np.sum(np.asarray(v.residuals_px) ** 2, axis=1))) for v in used])))
+    rms = float(np.sqrt(np.mean([float(np.nanmean(np.sum(np.asarray(v.residuals_px) ** 2, axis=1))) for v in used])))
     model = CameraModel(fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, dist=m.dist.copy(), dist_model=m.dist_model,
                         image_size=m.image_size, skew=m.skew, rms_px=rms, views=poses_of(used))
     return with_displacement(board, replace(result, views=views, model=model, std=dict(shared.std)))

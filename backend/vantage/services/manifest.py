@@ -21,7 +21,7 @@ from typing import Annotated, Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from vantage.core import formats
+from vantage.core import formats, targets
 from vantage.core.camera_model import MAX_IMAGE_SIDE_PX, DistortionModel
 from vantage.core.detection import Detector
 from vantage.core.filters import parse_filters
@@ -56,6 +56,21 @@ class BoardIn(_Strict):
     use_outline: bool = False
     outline_width_mm: float | None = Field(default=None, gt=0)
     outline_height_mm: float | None = Field(default=None, gt=0)
+    # The calibration target (vantage.core.targets); a board without `type` is a chessboard, as before.
+    type: str = Field(default="chessboard", description="chessboard, charuco or aprilgrid", examples=["charuco"])
+    dictionary: str | None = Field(default=None, max_length=40, description="charuco: OpenCV's ArUco dictionary",
+                                   examples=["DICT_5X5_100"])
+    marker_mm: float | None = Field(default=None, gt=0, le=1000, description="charuco: marker side, mm")
+    legacy_pattern: bool = Field(default=False, description="charuco: pattern of OpenCV < 4.6 / calib.io")
+    first_marker: int = Field(default=0, ge=0, le=100_000, description="charuco: id of the board's first marker")
+
+    @model_validator(mode="after")
+    def _target(self) -> BoardIn:
+        if self.type in targets.TARGET_KINDS and self.type not in targets.detector_kinds():
+            raise InvalidInputError(f"board.type: {self.type!r} targets have no detector in Vantage yet (detectors: "
+                                    f"{', '.join(targets.detector_kinds())})")
+        targets.target_from_fields(self.model_dump())  # InvalidInputError naming board.<field> and its value
+        return self
 
 
 class CameraIn(_Strict):

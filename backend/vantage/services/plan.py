@@ -36,7 +36,8 @@ def _measured(loc: CameraLocation) -> MeasuredLocation:
         cam_from_board={v.stop: v.cam_from_board for v in used},
         tracker_from_cam=None if reg is None else registration_of(reg).tracker_from_cam,
         overall_error_mm=loc.overall_error_mm, delta_y_mean_mm=loc.delta_y_mean_mm,
-        residual_sq_px2=float(sum(np.sum(r**2) for r in residuals)), n_corners=sum(len(r) for r in residuals))
+        residual_sq_px2=float(sum(np.nansum(r**2) for r in residuals)),
+        n_corners=sum(int(np.isfinite(r).all(axis=1).sum()) for r in residuals))  # partial views: NaN unseen
 
 
 def plan_session(db: Session, session_id: int, *, averaging_n: int = 1) -> dict[str, Any]:

@@ -7,6 +7,7 @@ from typing import Any, cast
 from sqlalchemy import CursorResult, delete, exists, select
 from sqlalchemy.orm import Session, selectinload
 
+from vantage.core import targets
 from vantage.errors import NotFoundError
 from vantage.services.jobs import ensure_no_active_job
 from vantage.services.manifest import Manifest
@@ -97,13 +98,25 @@ def update_session(db: Session, session_id: int, *, name: str | None = None, not
     return session
 
 
+def _target_columns(b: Any) -> dict[str, Any]:
+    """board_spec's target_type and target of session.json's board (`vantage.core.targets`)."""
+    if b.type == "chessboard":
+        return {}
+    target = targets.target_from_fields(b.model_dump())
+    fields = targets.target_fields(target)
+    kind = fields.pop("type")
+    return {"target_type": kind, "target": fields}
+
+
 def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatus, is_demo: bool = False) -> SessionRow:
     """The session, its board and camera rows from a validated manifest (locations come with analysis)."""
     b = manifest.board
     board = BoardSpec(
-        name=f"{b.cols}x{b.rows} @ {b.square_mm:g} mm", cols=b.cols, rows=b.rows, square_mm=b.square_mm,
+        name=f"{'' if b.type == 'chessboard' else b.type + ' '}{b.cols}x{b.rows} @ {b.square_mm:g} mm",
+        cols=b.cols, rows=b.rows, square_mm=b.square_mm,
         pairing=EdgePairing(b.pairing), use_outline=b.use_outline,
         outline_width_mm=b.outline_width_mm, outline_height_mm=b.outline_height_mm,
+        **_target_columns(b),
     )
     c = manifest.camera
     camera = Camera(name=c.name, width_px=c.width_px, height_px=c.height_px, pixel_size_um=c.pixel_size_um,

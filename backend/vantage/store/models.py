@@ -134,6 +134,10 @@ class BoardSpec(Base):
     use_outline: Mapped[bool] = mapped_column(Boolean, default=False)
     outline_width_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     outline_height_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    target_type: Mapped[str] = mapped_column(String(20), default="chessboard", server_default="chessboard",
+                                             doc="chessboard, charuco or aprilgrid (vantage.core.targets)")
+    target: Mapped[dict[str, Any] | None] = mapped_column(
+        JSON, nullable=True, doc="the fields of board.type beyond the chessboard's (dictionary, marker_mm, …)")
 
 
 class Camera(Base):

@@ -20,6 +20,7 @@ from vantage.core.board import Board, delta_y, labelled_corners_cam, location_di
 from vantage.core.camera_model import CameraModel
 from vantage.core.rotation import matrix_from_zyx, rvec_from_matrix
 from vantage.core.simulate.scenario import BoardSpec, CameraSpec, PathSpec, RailSpec
+from vantage.core.targets import Charuco
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
 Mat4 = NDArray[np.float64]
@@ -62,8 +63,6 @@ def board_of(spec: BoardSpec) -> Board:
     """The `vantage.core.board.Board` of a board spec (outline = the squares' extent); a
     `vantage.core.targets.Charuco` for a ChArUco spec."""
     if spec.target == "charuco":
-        from vantage.core.targets import Charuco
-
         try:
             return Charuco(cols=spec.cols, rows=spec.rows, square_mm=spec.square_mm, pairing=spec.pairing,
                            outline_width_mm=(spec.cols + 1) * spec.square_mm,
@@ -225,10 +224,15 @@ def frame_clearance_px(model: CameraModel, cam_from_board: Mat4, spec: BoardSpec
 
 def corners_in_frame(model: CameraModel, cam_from_board: Mat4, board: Board) -> int:
     """Number of inner corners whose projection lies inside the image."""
+    return int(len(visible_corner_ids(model, cam_from_board, board)))
+
+
+def visible_corner_ids(model: CameraModel, cam_from_board: Mat4, board: Board) -> NDArray[np.int64]:
+    """Ids (rows of `board.object_points()`) of the inner corners whose projection lies inside the image."""
     uv = project(model, cam_from_board, board.object_points())
     w, h = model.image_size
     inside = (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] <= h - 1)
-    return int(inside.sum())
+    return np.flatnonzero(inside).astype(np.int64)
 
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from vantage.core.camera_model import CameraModel
 from vantage.core.simulate.geometry import Mat4, board_outline_board, project
 from vantage.core.simulate.scenario import BoardSpec, RenderSpec
+from vantage.core.targets import DICTIONARIES, Charuco
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
 
@@ -46,9 +47,6 @@ def _charuco_texture(cols: int, rows: int, s: float, m: float, black: float, whi
                      marker_mm: float, dictionary: str, legacy: bool) -> tuple[NDArray[np.float32], float]:
     """The ChArUco board as OpenCV's `CharucoBoard` lays it out: its marker squares white with the marker
     drawn in (`generateImageMarker`, nearest texels), the other squares dark; texels as `_texture`."""
-    from vantage.core.targets import Charuco
-    from vantage.core.targets.types import DICTIONARIES
-
     board = Charuco(cols=cols, rows=rows, square_mm=s, marker_mm=marker_mm, dictionary=dictionary,
                     legacy_pattern=legacy)
     cv_board = board.cv_board()

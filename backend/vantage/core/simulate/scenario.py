@@ -316,10 +316,20 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(data)
 
 
+#: The ChArUco board `--target charuco` renders in place of the default chessboard: 9 × 7 squares of 20 mm
+#: (180 × 140 mm, the default board's extent) with 15 mm DICT_4X4_50 markers.
+CHARUCO_PRESET: dict[str, Any] = {"cols": 8, "rows": 6, "square_mm": 20.0, "marker_mm": 15.0,
+                                  "dictionary": "DICT_4X4_50"}
+
+
 def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | None = None,
                    burst: int | None = None, path: str | None = None,
-                   image_size: tuple[int, int] | None = None, robot: bool | None = None) -> Scenario:
+                   image_size: tuple[int, int] | None = None, robot: bool | None = None,
+                   target: str | None = None) -> Scenario:
     """A copy of `s` with the CLI's overrides applied.
+
+    `target` "charuco" renders a ChArUco board; a board left at the default chessboard's size becomes
+    `CHARUCO_PRESET` (about the same extent, squares large enough for its markers to be read).
 
     `image_size` (w, h) keeps the field of view: the pixel pitch, explicit focal lengths and the
     principal-point offset scale with the width ratio (a smaller sensor behind the same optics).
@@ -336,6 +346,12 @@ def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | No
         d["path"]["kind"] = path
     if robot is not None:
         d["robot"]["enabled"] = robot
+    if target is not None:
+        default = BoardSpec()
+        if target == "charuco" and (d["board"]["cols"], d["board"]["rows"], d["board"]["square_mm"]) == (
+                default.cols, default.rows, default.square_mm):
+            d["board"].update(CHARUCO_PRESET)
+        d["board"]["target"] = target
     if image_size is not None:
         w, h = image_size
         scale = w / d["camera"]["width_px"]

@@ -163,7 +163,9 @@ def burst_model(scene: Scene) -> dict[str, Any]:
     view = scene.views[k][i]
     signal = render.expose(render.render_reflectance(scene.model, view.cam_from_board, s.board, s.render),
                            scene.model, s.render)
-    uv = geometry.project(scene.model, view.cam_from_board, scene.board.object_points())
+    # the corners inside the image (a partial middle view has some outside, which cornerSubPix refuses)
+    uv = geometry.project(scene.model, view.cam_from_board, scene.board.object_points())[
+        geometry.visible_corner_ids(scene.model, view.cam_from_board, scene.board)]
     sigma_c = bursts.corner_noise_px(
         signal, uv, scene.square_px(),
         lambda img, t: render.add_noise(img, s.render, rng_for(scene.seed, TAG_NOISE_MC, t)), s.burst.noise_trials)
@@ -216,6 +218,7 @@ def ground_truth(scene: Scene) -> dict[str, Any]:
                      "partial": v.partial, "corners_in_frame": v.corners_in_frame,
                      "clearance_px": v.clearance_px}
             if v.partial:
+                entry["visible_corner_ids"] = geometry.visible_corner_ids(m, v.cam_from_board, scene.board).tolist()
                 entry["world_from_board_rendered"] = _pose_json(scene.world_from_cam[k] @ v.cam_from_board)
             if len(v.burst_shifts_px):
                 entry["burst_shifts_px"] = v.burst_shifts_px.tolist()

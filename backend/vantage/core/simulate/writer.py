@@ -21,10 +21,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.simulate import render
 from vantage.core.simulate.scenario import BoardSpec, RenderSpec
 from vantage.core.simulate.scene import TAG_BURST, TAG_IMAGE, Scene, burst_pose, rng_for
+from vantage.core.targets import kind_of, target_fields
 
 SESSION_FORMAT = "vantage-session/1"
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
@@ -46,13 +48,18 @@ def session_json(scene: Scene) -> dict[str, Any]:
         "format": SESSION_FORMAT, "name": s.name.strip() or default_name(scene), "notes": s.notes,
         "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "pairing": b.pairing,
                   "use_outline": False, "outline_width_mm": b.outline_width_mm,
-                  "outline_height_mm": b.outline_height_mm},
+                  "outline_height_mm": b.outline_height_mm, **_target_fields(b)},
         "camera": {"name": s.camera.name, "width_px": s.camera.width_px, "height_px": s.camera.height_px,
                    "pixel_size_um": s.camera.pixel_size_um, "lens_mm": s.camera.lens_mm},
         "locations": [{"label": label, "d_mm": float(scene.d_mm[k]), "reference": k == 0,
                        "position_mm": scene.world_from_cam[k][:3, 3].tolist()}
                       for k, label in enumerate(scene.labels)],
     }
+
+
+def _target_fields(board: Board) -> dict[str, Any]:
+    """The `board.type` fields of a ChArUco board (none for a chessboard, whose session.json is as before)."""
+    return target_fields(board) if kind_of(board) != "chessboard" else {}
 
 
 def tracker_csv(scene: Scene) -> str:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from vantage.core.board import Board
 from vantage.core.detection import Detection, detect_corners, read_image
 from vantage.core.targets.charuco import detect_charuco
-from vantage.core.targets.observation import MIN_CORNERS, Observation, view_points, visible
+from vantage.core.targets.observation import MIN_CORNERS, Observation, on_grid, view_points, visible
 from vantage.core.targets.types import (
     DICTIONARIES,
     TARGET_KINDS,
@@ -34,7 +34,7 @@ from vantage.errors import InvalidInputError
 
 __all__ = ["DICTIONARIES", "MIN_CORNERS", "TARGET_KINDS", "AprilGrid", "Charuco", "Observation", "Target",
            "TargetKind", "describe", "detect", "detect_file_as_detection", "detector_kinds", "kind_of",
-           "register_detector", "target_from_fields", "view_points", "visible"]
+           "on_grid", "register_detector", "target_fields", "target_from_fields", "view_points", "visible"]
 
 #: A target's detector: (grey image (h, w), target, name) → Observation.
 TargetDetector = Callable[[NDArray[np.generic], Any, str], Observation]

@@ -72,3 +72,19 @@ def view_points(board: Board, corners_px: NDArray[np.floating]) -> tuple[NDArray
     gives every corner, a partial one (NaN rows) only its own — the per-view sets `calibrateCamera` takes."""
     ids, px = visible(corners_px)
     return px, board.object_points()[ids]
+
+
+def on_grid(corners_px: NDArray[np.floating], per_corner: NDArray[np.floating]) -> NDArray[np.float64]:
+    """(n_corners, 2) values of the corners a view saw (`per_corner` (N, 2), e.g. residuals px, in id order)
+    spread over the view's (n_corners, 2) px corner list, NaN where a corner was not seen; a full view's
+    values as they are."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(per_corner, dtype=np.float64).reshape(-1, 2)
+    if len(v) == len(c):
+        return v
+    ok = np.isfinite(c).all(axis=1)
+    if int(ok.sum()) != len(v):
+        raise InvalidInputError(f"{len(v)} values for a view that saw {int(ok.sum())} of {len(c)} corners")
+    out = np.full_like(c, np.nan)
+    out[ok] = v
+    return out
