@@ -94,8 +94,15 @@ def test_partial_charuco_views_are_imported_with_their_true_corners(client, char
             partial_used += 1
             assert len(ids) < board.n_corners
     assert partial_used >= 1
-    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    session_id = r.json()["session_id"]
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     assert np.isfinite(report["locations"][0]["delta_y_mean_mm"])
+    # the board it declares, printable: the route serves the SVG of exactly this target
+    svg = client.get(client.app.url_path_for("board_svg", session_id=session_id))
+    assert svg.status_code == 200 and svg.headers["content-type"].startswith("image/svg+xml")
+    assert "ChArUco 8x6 inner corners, 20 mm squares, 15 mm DICT_4X4_50 markers" in svg.text
+    assert 'width="200.0000mm"' in svg.text
+    assert client.get(client.app.url_path_for("board_svg", session_id=session_id + 99)).status_code == 404
 
 
 def test_cut_views_keep_fx_cx_cy_within_the_uncut_views_sigma(charuco_session) -> None:

@@ -18,6 +18,7 @@ from vantage import __version__
 
 #: name → ("module:attribute" of the click command, the one-line help `vantage --help` lists).
 COMMANDS: dict[str, tuple[str, str]] = {
+    "board": ("vantage.cli.board:board_cmd", "A printable SVG of the board a session.json or target.yaml declares."),
     "calibrate": ("vantage.cli.calibrate:calibrate_cmd", "Zhang calibration with σ, per-view RMS and the verdict."),
     "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
     "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),

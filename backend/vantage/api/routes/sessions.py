@@ -25,7 +25,7 @@ from vantage.api.schemas import (
     error_responses,
 )
 from vantage.api.upload import receive_zip
-from vantage.services import cleanup, export, importer, report
+from vantage.services import cleanup, export, importer, report, targets
 from vantage.services import sessions as svc
 from vantage.settings import Settings
 from vantage.store.db import transaction
@@ -110,6 +110,13 @@ def export_session(session_id: SessionId, db: SessionDep, settings: SettingsDep)
         raise
     return FileResponse(dest, media_type="application/zip", filename=f"vantage-session-{session_id}.zip",
                         background=BackgroundTask(dest.unlink, missing_ok=True))
+
+
+@router.get("/{session_id}/board.svg", summary="The session's calibration target, printable at its true size",
+            response_class=Response, responses={**BY_ID, 200: {"content": {"image/svg+xml": {}}}})
+def board_svg(session_id: SessionId, db: SessionDep) -> Response:
+    return Response(targets.session_board_svg(db, session_id), media_type="image/svg+xml",
+                    headers={"Content-Disposition": f'inline; filename="vantage-board-{session_id}.svg"'})
 
 
 @router.patch("/{session_id}", response_model=SessionOut, summary="Rename a session and/or edit its notes",

@@ -25,6 +25,7 @@ from vantage.core.targets.types import (
     TARGET_KINDS,
     AprilGrid,
     Charuco,
+    CircleGrid,
     Target,
     TargetKind,
     describe,
@@ -32,7 +33,8 @@ from vantage.core.targets.types import (
 )
 from vantage.errors import InvalidInputError
 
-__all__ = ["DICTIONARIES", "MIN_CORNERS", "TARGET_KINDS", "AprilGrid", "Charuco", "Observation", "Target",
+__all__ = ["DICTIONARIES", "MIN_CORNERS", "TARGET_KINDS", "AprilGrid", "Charuco", "CircleGrid", "Observation",
+           "Target",
            "TargetKind", "describe", "detect", "detect_file_as_detection", "detector_kinds", "kind_of",
            "on_grid", "register_detector", "target_fields", "target_from_fields", "view_points", "visible"]
 
@@ -126,6 +128,9 @@ def target_from_fields(fields: Mapping[str, Any]) -> Board:
                        dictionary=str(_field(fields, "dictionary", kind)),
                        legacy_pattern=bool(fields.get("legacy_pattern") or False),
                        first_marker=int(fields.get("first_marker") or 0))
+    if kind == "circlegrid":
+        return CircleGrid.of(int(_field(fields, "cols", kind)), int(_field(fields, "rows", kind)),
+                             float(_field(fields, "square_mm", kind)), bool(fields.get("asymmetric") or False))
     grid = AprilGrid.of(int(_field(fields, "tag_cols", kind)), int(_field(fields, "tag_rows", kind)),
                         float(_field(fields, "tag_mm", kind)), float(fields.get("tag_spacing") or 0.3),
                         str(fields.get("family") or "tag36h11"))
@@ -140,4 +145,6 @@ def target_fields(target: Board) -> dict[str, Any]:
     if isinstance(target, AprilGrid):
         return {"type": "aprilgrid", "tag_cols": target.tag_cols, "tag_rows": target.tag_rows,
                 "tag_mm": target.tag_mm, "tag_spacing": target.spacing, "family": target.family}
+    if isinstance(target, CircleGrid):
+        return {"type": "circlegrid", "asymmetric": target.asymmetric}
     return {"type": "chessboard"}

@@ -13,7 +13,11 @@ corner, x along the columns, y along the rows, z = 0). A partial view keeps its 
   counts differ; a mismatch finds markers but no corners).
 * `AprilGrid` — Kalibr's target: `tag_cols` × `tag_rows` AprilTags of side `tag_mm` with gaps of
   `spacing` · `tag_mm`; its points are the tag corners, 2·tag_cols × 2·tag_rows (not evenly spaced).
-  `cols`, `rows` count those points; `square_mm` is the tag side (used only for pixel-size hints).
+  `cols`, `rows` count those points; `square_mm` is the tag side (used only for pixel-size hints). Its
+  points are in Kalibr's target frame (origin at tag 0's bottom-left corner, x right and y *up* on the print,
+  tag ids row-major from the bottom row), so a grid printed by Kalibr or by Vantage is the same board.
+* `CircleGrid` — circle centres (symmetric or OpenCV's asymmetric layout), read from Kalibr's target files
+  and printable; no detector yet.
 """
 
 from __future__ import annotations
@@ -28,8 +32,8 @@ from numpy.typing import NDArray
 from vantage.core.board import Board
 from vantage.errors import InvalidInputError
 
-TargetKind = Literal["chessboard", "charuco", "aprilgrid"]
-TARGET_KINDS: tuple[TargetKind, ...] = ("chessboard", "charuco", "aprilgrid")
+TargetKind = Literal["chessboard", "charuco", "aprilgrid", "circlegrid"]
+TARGET_KINDS: tuple[TargetKind, ...] = ("chessboard", "charuco", "aprilgrid", "circlegrid")
 
 #: OpenCV's predefined ArUco / AprilTag dictionaries by name ("DICT_5X5_100", …).
 DICTIONARIES: dict[str, int] = {n: int(getattr(cv2.aruco, n)) for n in dir(cv2.aruco)
@@ -133,6 +137,35 @@ class AprilGrid(Board):
         return float(self._axis(self.tag_rows)[-1])
 
 
+@dataclass(frozen=True)
+class CircleGrid(Board):
+    """A grid of `cols` × `rows` circle centres `square_mm` apart (Kalibr's and OpenCV's circle grid);
+    `asymmetric`: OpenCV's asymmetric layout (every other row shifted by half a column step, columns
+    2·`square_mm` apart). Board frame mm, origin at the first centre. Build it with `CircleGrid.of`."""
+
+    asymmetric: bool = False
+
+    @classmethod
+    def of(cls, cols: int, rows: int, spacing_mm: float, asymmetric: bool = False) -> CircleGrid:
+        """The grid of `cols` × `rows` circles, centres `spacing_mm` mm apart."""
+        return cls(cols=cols, rows=rows, square_mm=float(spacing_mm), asymmetric=asymmetric)
+
+    @property
+    def radius_mm(self) -> float:
+        """Printed circle radius, mm: a third of the centre spacing (OpenCV's and Kalibr's patterns)."""
+        return self.square_mm / 3.0
+
+    def object_points(self) -> NDArray[np.float64]:
+        """(cols·rows, 3) circle centres, board frame, mm, row-major (OpenCV's findCirclesGrid order)."""
+        c, r = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        x = (2 * c + r % 2) * self.square_mm if self.asymmetric else c * self.square_mm
+        return np.column_stack([x.ravel(), (r * self.square_mm).ravel(), np.zeros(c.size)]).astype(np.float64)
+
+    @property
+    def width_mm(self) -> float:
+        return float(self.object_points()[:, 0].max())
+
+
 #: AprilTag families as Kalibr names them → OpenCV's dictionary.
 _APRIL_FAMILIES = {"tag36h11": "DICT_APRILTAG_36H11", "tag25h9": "DICT_APRILTAG_25H9",
                    "tag16h5": "DICT_APRILTAG_16H5", "tag36h10": "DICT_APRILTAG_36H10"}
@@ -143,7 +176,7 @@ def april_dictionary(family: str) -> str:
     return _APRIL_FAMILIES[family]
 
 
-Target = Board | Charuco | AprilGrid
+Target = Board | Charuco | AprilGrid | CircleGrid
 
 
 def kind_of(target: Board) -> TargetKind:
@@ -152,6 +185,8 @@ def kind_of(target: Board) -> TargetKind:
         return "charuco"
     if isinstance(target, AprilGrid):
         return "aprilgrid"
+    if isinstance(target, CircleGrid):
+        return "circlegrid"
     return "chessboard"
 
 
@@ -164,4 +199,7 @@ def describe(target: Board) -> str:
     if isinstance(target, AprilGrid):
         return (f"AprilGrid {target.tag_cols}x{target.tag_rows} {target.family} tags of {target.tag_mm:g} mm, "
                 f"spacing {target.spacing:g}")
+    if isinstance(target, CircleGrid):
+        layout = "asymmetric" if target.asymmetric else "symmetric"
+        return f"{layout} circle grid {target.cols}x{target.rows}, {target.square_mm:g} mm spacing"
     return f"chessboard {target.cols}x{target.rows} inner corners, {target.square_mm:g} mm squares"
