@@ -83,6 +83,7 @@ def test_the_printed_aprilgrid_is_kalibrs_layout() -> None:
     img, origin = _raster(target_svg(grid))
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.markerBorderBits = 2  # Kalibr's tags
     d = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36H11), params)
     corners, ids, _ = d.detectMarkers(img)
     assert sorted(ids.ravel().tolist()) == list(range(12))

@@ -6,7 +6,7 @@ as everywhere (origin at the first inner corner, x along the columns, y along th
 marked, so the printed p1 is the one Vantage labels. The layout follows the board's own convention:
 chessboard — the square diagonally outside corner 0 is dark (`vantage.core.detection`'s colour rule);
 ChArUco — OpenCV's `CharucoBoard` (markers in its white squares, one SVG cell per marker bit); AprilGrid —
-Kalibr's (tags of `tag_mm` including their black border, a black square of the gap's size at each gap
+Kalibr's (tags of `tag_mm` including their 2-bit black border, a black square of the gap's size at each gap
 crossing, tag 0 at the bottom left: Kalibr's target frame has y up); circle grid — circles of a third of
 the spacing.
 """
@@ -21,6 +21,8 @@ import numpy as np
 from vantage.core.board import Board
 from vantage.core.targets.types import DICTIONARIES, AprilGrid, Charuco, CircleGrid, april_dictionary, describe
 
+#: Black border of Kalibr's AprilGrid tags, in bits (its tag side `tag_mm` spans 6 + 2·2 bits for tag36h11).
+APRILGRID_BORDER_BITS = 2
 #: White margin around the pattern, mm, and the height of the text band below it.
 MARGIN_MM = 10.0
 TEXT_MM = 24.0
@@ -30,11 +32,11 @@ def _rect(x: float, y: float, w: float, h: float) -> str:
     return f'<rect x="{x:.4f}" y="{y:.4f}" width="{w:.4f}" height="{h:.4f}"/>'
 
 
-def _marker_cells(dictionary: str, marker_id: int) -> np.ndarray:
-    """(n, n) bool, True where the marker (with its 1-cell black border) is black."""
+def _marker_cells(dictionary: str, marker_id: int, border: int = 1) -> np.ndarray:
+    """(n, n) bool, True where the marker (with its `border`-cell black border) is black."""
     d = cv2.aruco.getPredefinedDictionary(DICTIONARIES[dictionary])
-    n = int(d.markerSize) + 2
-    return np.asarray(cv2.aruco.generateImageMarker(d, marker_id, n, borderBits=1)) < 128
+    n = int(d.markerSize) + 2 * border
+    return np.asarray(cv2.aruco.generateImageMarker(d, marker_id, n, borderBits=border)) < 128
 
 
 def _marker(cells: np.ndarray, x0: float, y0: float, side: float) -> list[str]:
@@ -75,7 +77,7 @@ def _aprilgrid(grid: AprilGrid) -> tuple[list[str], float, float, float, float]:
     dictionary = april_dictionary(grid.family)
     for r in range(grid.tag_rows):
         for c in range(grid.tag_cols):
-            shapes += _marker(_marker_cells(dictionary, r * grid.tag_cols + c), c * (t + g),
+            shapes += _marker(_marker_cells(dictionary, r * grid.tag_cols + c, APRILGRID_BORDER_BITS), c * (t + g),
                               top - r * (t + g) - t, t)
     shapes += [_rect(c * (t + g) - g, top - r * (t + g), g, g) for r in range(grid.tag_rows + 1)
                for c in range(grid.tag_cols + 1)]
