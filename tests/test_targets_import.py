@@ -168,3 +168,26 @@ def test_bad_charuco_input_is_refused_naming_the_field(client, charuco_session, 
     with db_factory() as db:
         for model in (Session, CameraLocation, View, BoardSpec):
             assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
+
+
+def test_charuco_bursts_and_robot_poses_feed_the_studies_and_the_hand_eye(client, tmp_path) -> None:
+    """A ChArUco session with bursts and robot poses, one view cut by the border: the averaging study reads
+    the ChArUco bursts and the hand-eye solves (the cut view's corners are then the poses' projections)."""
+    s = with_overrides(Scenario(), locations=1, stops=6, burst=4, path="pickplace", robot=True, target="charuco")
+    d = s.to_dict()
+    d["render"]["partial_fraction"] = 0.2
+    d["path"]["max_obliquity_deg"] = 45.0
+    d["burst"]["levels"] = [1, 2, 4]
+    gt = simulate_session(scenario_from_dict(d), tmp_path / "s", 8, zip_output=True, workers=1)
+    assert any(v["partial"] for v in gt.data["locations"][0]["views"])
+    r = _import(client, gt.zip_path.read_bytes())
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    loc = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()["locations"][0]
+    trials = {t["n_frames"]: t for t in loc["averaging"]}
+    # 4 frames a stop: two disjoint groups (a scatter) up to N = 2, one group at N = 4
+    assert all(trials[n]["rms_px"] is not None for n in (1, 2, 4)), trials
+    assert all(trials[n]["corner_scatter_px"] is not None for n in (1, 2)), trials
+    assert loc["handeye"] is not None and "message" not in loc["handeye"], loc["handeye"]
+    assert loc["handeye"]["corners"] == "projected from the camera's board poses"

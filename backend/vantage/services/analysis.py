@@ -352,11 +352,20 @@ def averaging_study(
 
     def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
-        return detect_corners(frame_f32, board).corners_px
+        return _study_corners(frame_f32, board)
 
     return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board,
                                p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True,
                                workers=workers, method=method)
+
+
+def _study_corners(frame_f32: np.ndarray, board: Board) -> np.ndarray | None:
+    """(n_corners, 2) px of a burst frame, or None: the chessboard detector, or the target's own (a ChArUco
+    frame counts only with every corner seen — the studies compare the same corners across frames)."""
+    if targets.kind_of(board) == "chessboard":
+        return detect_corners(frame_f32, board).corners_px
+    o = targets.detect(frame_f32, board)
+    return o.grid(board.n_corners) if o.found and len(o.ids) == board.n_corners else None
 
 
 def filters_of(options: Mapping[str, Any]) -> tuple[filt.FilterSpec, ...]:
@@ -373,7 +382,7 @@ def filter_study(
     the detection error is against the tracker readings when there are any."""
 
     def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
-        return detect_corners(frame_f32, board).corners_px
+        return _study_corners(frame_f32, board)
 
     return filt.filter_study(_BurstFiles(bursts), detect, model.K, model.dist, board, candidates,
                              p_reference_mm=tracker or None, reference="tracker", method=method, workers=workers)

@@ -91,7 +91,8 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: dict[s
     C = np.array([_pose(v[1], v[2]) for v in shared])
     F = np.array([robot[s] for s in stops])
     corners = None
-    if all(v[3] is not None and len(v[3]) == board.n_corners for v in shared):
+    # every view fully seen (a partial ChArUco view has NaN rows: then the poses' projections stand in)
+    if all(v[3] is not None and len(v[3]) == board.n_corners and np.isfinite(v[3]).all() for v in shared):
         corners = np.array([v[3] for v in shared])
     try:
         result = he_core.solve_hand_eye(stops, F, C, board.object_points(), model.K, model.dist,
