@@ -103,6 +103,12 @@ def test_partial_charuco_views_are_imported_with_their_true_corners(client, char
     assert "ChArUco 8x6 inner corners, 20 mm squares, 15 mm DICT_4X4_50 markers" in svg.text
     assert 'width="200.0000mm"' in svg.text
     assert client.get(client.app.url_path_for("board_svg", session_id=session_id + 99)).status_code == 404
+    # the placements filter by target type
+    url = client.app.url_path_for("list_placements")
+    assert client.get(url, params={"board_type": "charuco"}).json()["total"] == 1
+    assert client.get(url, params={"board_type": "chessboard"}).json()["total"] == 0
+    bad = client.get(url, params={"board_type": "charucoo"})
+    assert bad.status_code == 422 and "board_type filter 'charucoo': one of chessboard" in bad.json()["detail"]
 
 
 def test_cut_views_keep_fx_cx_cy_within_the_uncut_views_sigma(charuco_session) -> None:

@@ -16,7 +16,8 @@ from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import QueryableAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
 
-from vantage.errors import InvalidInputError
+from vantage.core import targets
+from vantage.errors import InvalidInputError, quoted
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
 from vantage.store.models import Session as SessionRow
 
@@ -38,6 +39,7 @@ class PlacementFilter:
     session_id: int | None = None
     image_filter: str | None = None  # the location's recommended image filter contains this text
     max_handeye_error_mm: float | None = None
+    board_type: str | None = None  # the calibration target type: chessboard, charuco, aprilgrid, circlegrid
 
 
 def _parse_board(spec: str) -> tuple[int, int, float | None]:
@@ -204,6 +206,11 @@ def _parameters(flt: PlacementFilter) -> dict[str, Any]:
         p["cols"], p["rows"], square = _parse_board(flt.board)
         if square is not None:  # |square_mm − square| < 1e-6 as a range, which the board index serves
             p["square_lo"], p["square_hi"] = square - 1e-6, square + 1e-6
+    if flt.board_type:
+        if flt.board_type not in targets.TARGET_KINDS:
+            raise InvalidInputError(f"board_type filter {quoted(flt.board_type, 40)}: one of "
+                                    f"{', '.join(targets.TARGET_KINDS)}")
+        p["board_type"] = flt.board_type
     if flt.date_from is not None:
         p["date_from"] = flt.date_from
     if flt.date_to is not None:
@@ -250,6 +257,8 @@ def _terms(keys: frozenset[str]) -> _Terms:
         ("rows", t.board_copy, lambda: CameraLocation.board_rows == bindparam("rows")),
         ("square_lo", t.board_copy, lambda: CameraLocation.board_square_mm > bindparam("square_lo")),
         ("square_hi", t.board_copy, lambda: CameraLocation.board_square_mm < bindparam("square_hi")),
+        ("board_type", t.session, lambda: SessionRow.board_spec_id.in_(
+            select(BoardSpec.id).where(BoardSpec.target_type == bindparam("board_type")))),
         ("date_from", t.session, lambda: SessionRow.created_at >= bindparam("date_from")),
         ("date_to", t.session, lambda: SessionRow.created_at <= bindparam("date_to")),
         ("max_error_mm", t.location, lambda: CameraLocation.overall_error_mm <= bindparam("max_error_mm")),

@@ -59,12 +59,14 @@ def placement_filter(
     = None,
     max_handeye_error_mm: Annotated[float | None, Query(
         ge=0, allow_inf_nan=False, description="robot-based (hand-eye) overall error at most, mm")] = None,
+    board_type: Annotated[str | None, Query(max_length=20, description="the calibration target type",
+                                            examples=["charuco"])] = None,
 ) -> PlacementFilter:
     return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
                            date_to=_when("date_to", date_to, True),
                            max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
                            text=q or None, image_filter=image_filter or None,
-                           max_handeye_error_mm=max_handeye_error_mm)
+                           max_handeye_error_mm=max_handeye_error_mm, board_type=board_type or None)
 
 
 FilterDep = Annotated[PlacementFilter, Depends(placement_filter)]
