@@ -47,13 +47,17 @@ def _image_size(_ctx: click.Context, _param: click.Parameter, value: str | None)
 @click.option("--mount", type=click.Choice(["eye_to_hand", "eye_in_hand"]), default=None,
               show_default="eye_to_hand", help="With --robot: eye_in_hand puts the camera on the flange (one "
               "location; the board stands still).")
+@click.option("--target", type=click.Choice(["chessboard", "charuco"]), default=None, show_default="chessboard",
+              help="Board type: a chessboard, or a ChArUco board (9x7 squares of 20 mm, 15 mm DICT_4X4_50 markers, "
+                   "unless the scenario sets the board); session.json declares it as board.type.")
 @click.option("--zip", "zip_output", is_flag=True, show_default="off", help="Also write OUT_DIR.zip (deterministic).")
 @click.option("--workers", type=click.IntRange(1, 64), default=None, show_default="auto: one per core",
               help="Render processes.")
 @click.option("--json", "as_json", is_flag=True, show_default="off", help="Print a JSON summary instead of the table.")
 def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None, burst: int | None,
              path_kind: str | None, image_size: tuple[int, int] | None, scenario_file: Path | None,
-             robot: bool | None, mount: str | None, zip_output: bool, workers: int | None, as_json: bool) -> None:
+             robot: bool | None, mount: str | None, target: str | None, zip_output: bool, workers: int | None,
+             as_json: bool) -> None:
     """Write a synthetic session to OUT_DIR: session.json, LOCk/<stop>.png, tracker.csv, ground_truth.json
     (and robot.csv with --robot)."""
     from vantage.core.simulate import Scenario, load_scenario, simulate_session, with_overrides
@@ -64,7 +68,7 @@ def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None,
         if mount == "eye_in_hand" and locations is None:
             locations = 1  # one camera on the flange
         scenario = with_overrides(base, locations=locations, stops=stops, burst=burst, path=path_kind,
-                                  image_size=image_size, robot=robot or None, mount=mount)
+                                  image_size=image_size, robot=robot or None, mount=mount, target=target)
         gt = simulate_session(scenario, out_dir, seed, zip_output=zip_output, workers=workers)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc

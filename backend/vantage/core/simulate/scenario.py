@@ -60,6 +60,11 @@ class BoardSpec:
     black: float = _f(0.06, "reflectance of the dark squares, 0..1", "fraction")
     white: float = _f(0.85, "reflectance of the light squares and the border, 0..1", "fraction")
     pairing: Literal["x_edges", "y_edges"] = _f("x_edges", "corner pairing of the ΔY metric (README \"Conventions\")")
+    target: Literal["chessboard", "charuco"] = _f(
+        "chessboard", "target type: 'chessboard', or 'charuco' (ArUco markers in the white squares)")
+    marker_mm: float = _f(11.0, "charuco: marker side, mm (smaller than square_mm)", "positive")
+    dictionary: str = _f("DICT_5X5_100", "charuco: OpenCV's ArUco dictionary of the markers")
+    legacy_pattern: bool = _f(False, "charuco: the pattern of OpenCV < 4.6 and calib.io (even row counts differ)")
 
 
 @dataclass
@@ -267,6 +272,10 @@ def _validate(s: Scenario) -> None:
     if s.board.cols < 2 or s.board.rows < 2:
         raise InvalidInputError(f"scenario field board.cols/rows need at least 2 inner corners, "
                                 f"got {s.board.cols}x{s.board.rows}")
+    if s.board.target == "charuco":
+        from vantage.core.simulate.geometry import board_of  # the target's own checks (dictionary, marker)
+
+        board_of(s.board)
     if s.board.black >= s.board.white:
         raise InvalidInputError(f"scenario field board.black ({s.board.black}) must be darker than board.white "
                                 f"({s.board.white})")
@@ -317,11 +326,20 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(data)
 
 
+#: The ChArUco board `--target charuco` renders in place of the default chessboard: 9 × 7 squares of 20 mm
+#: (180 × 140 mm, the default board's extent) with 15 mm DICT_4X4_50 markers.
+CHARUCO_PRESET: dict[str, Any] = {"cols": 8, "rows": 6, "square_mm": 20.0, "marker_mm": 15.0,
+                                  "dictionary": "DICT_4X4_50"}
+
+
 def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | None = None,
                    burst: int | None = None, path: str | None = None,
                    image_size: tuple[int, int] | None = None, robot: bool | None = None,
-                   mount: str | None = None) -> Scenario:
+                   mount: str | None = None, target: str | None = None) -> Scenario:
     """A copy of `s` with the CLI's overrides applied.
+
+    `target` "charuco" renders a ChArUco board; a board left at the default chessboard's size becomes
+    `CHARUCO_PRESET` (about the same extent, squares large enough for its markers to be read).
 
     `image_size` (w, h) keeps the field of view: the pixel pitch, explicit focal lengths and the
     principal-point offset scale with the width ratio (a smaller sensor behind the same optics).
@@ -340,6 +358,12 @@ def with_overrides(s: Scenario, *, locations: int | None = None, stops: int | No
         d["robot"]["enabled"] = robot
     if mount is not None:
         d["robot"]["mount"] = mount
+    if target is not None:
+        default = BoardSpec()
+        if target == "charuco" and (d["board"]["cols"], d["board"]["rows"], d["board"]["square_mm"]) == (
+                default.cols, default.rows, default.square_mm):
+            d["board"].update(CHARUCO_PRESET)
+        d["board"]["target"] = target
     if image_size is not None:
         w, h = image_size
         scale = w / d["camera"]["width_px"]
