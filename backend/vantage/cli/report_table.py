@@ -202,12 +202,13 @@ def render_report(report: Report) -> str:
     lines += [*_prediction(data["prediction"]), ""]
     fr = report.filter_recommendation
     if fr:
-        lines += [f"Image filter for the recommended spot: {fr['filter']}"
+        lines += [f"Frame processing for the recommended spot: {fr['filter']}, N = {fr.get('n_frames', 1)}"
                   f"{'' if fr.get('decisive') else ' (not decisive)'} — {fr['basis']}", ""]
     best = report.averaging_best
     if best:
-        lines += ["Best averaging: " + ", ".join(f"{a.location} N = {a.n_frames}" for a in best)
-                  + f" frames ({best[0].criterion})", ""]
+        lines += ["Frame processing per location: " + ", ".join(f"{a.location} {a.filter} (N = {a.n_frames})"
+                                                                for a in best)
+                  + f" ({best[0].criterion})", ""]
     lines += [*_locations(report.locations), ""]
     for loc in report.locations:
         lines += [*_location_details(loc), ""]

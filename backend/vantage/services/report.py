@@ -401,9 +401,8 @@ def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
     ss = stop_set(session) if len(located) >= 2 else None
     caveat = stop_caveat(ss)
-    d_sigma = (session.analysis or {}).get("d_sigma_mm")
     r = rec_core.recommend([_location_input(loc, ss) for loc in located], caveats=(caveat,) if caveat else (),
-                           d_sigma_mm=float(d_sigma) if isinstance(d_sigma, (int, float)) else rec_core.D_SIGMA_MM)
+                           d_sigma_mm=rec_core.D_SIGMA_MM)
     if r is None:
         return None
     out = r.as_dict()
