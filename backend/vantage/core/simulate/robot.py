@@ -22,7 +22,7 @@ from vantage.core.robot_pose import write_robot_csv
 from vantage.core.rotation import matrix_from_rvec, matrix_from_zyx
 from vantage.core.simulate.geometry import Mat4, invert, rigid, rvec_tvec
 from vantage.core.simulate.scenario import RobotSpec
-from vantage.core.simulate.scene import Scene, rng_for
+from vantage.core.simulate.scene import Scene, measured_stops, rng_for
 
 #: Seed key of the repeatability noise (the scene's own keys are 1..7).
 TAG_ROBOT = 8
@@ -73,7 +73,9 @@ def robot_truth(scene: Scene) -> RobotTruth:
 
 def robot_csv(scene: Scene, truth: RobotTruth) -> str:
     """robot.csv: the reported flange poses, in the scenario's rotation convention."""
-    return write_robot_csv(scene.stop_ids, truth.base_from_flange_reported, truth.spec.rotation)
+    keep = measured_stops(scene)
+    return write_robot_csv([scene.stop_ids[i] for i in keep], truth.base_from_flange_reported[keep],
+                           truth.spec.rotation)
 
 
 def session_block(truth: RobotTruth) -> dict[str, Any]:

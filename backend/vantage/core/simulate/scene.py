@@ -19,6 +19,7 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.simulate import bursts, geometry, render, tracker
 from vantage.core.simulate.geometry import Mat4
 from vantage.core.simulate.scenario import Scenario
+from vantage.core.targets import kind_of
 from vantage.errors import InvalidInputError
 
 TAG_GEOMETRY, TAG_PARTIAL, TAG_TRACKER, TAG_VIBRATION, TAG_IMAGE, TAG_BURST, TAG_NOISE_MC, TAG_SPIKE = range(1, 9)
@@ -129,6 +130,17 @@ def build_scene(scenario: Scenario, seed: int) -> Scene:
     p_true, p_meas = tracker.tracker_readings(T_tw, p_world, s.tracker.noise_mm, rng_for(seed, TAG_TRACKER))
     return Scene(s, seed, model, board, labels, d_mm, world_from_cam, stop_ids, tilts, world_from_board,
                  views, T_tw, p_world, p_true, p_meas)
+
+
+def measured_stops(scene: Scene) -> list[int]:
+    """The stops whose tracker reading and robot pose are written. A partial view's board is shifted in its
+    camera's image (a rendering device), so for a target whose partial views are used (not the chessboard,
+    whose cut views the detector refuses) its stop's reading would not be of the board rendered: those
+    stops get none."""
+    if kind_of(scene.board) == "chessboard":
+        return list(range(len(scene.stop_ids)))
+    shifted = {v.i for row in scene.views for v in row if v.partial}
+    return [i for i in range(len(scene.stop_ids)) if i not in shifted]
 
 
 def burst_pose(scene: Scene, view: View, frame: int) -> Mat4:

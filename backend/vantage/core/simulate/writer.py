@@ -25,7 +25,7 @@ from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.simulate import render
 from vantage.core.simulate.scenario import BoardSpec, RenderSpec
-from vantage.core.simulate.scene import TAG_BURST, TAG_IMAGE, Scene, burst_pose, rng_for
+from vantage.core.simulate.scene import TAG_BURST, TAG_IMAGE, Scene, burst_pose, measured_stops, rng_for
 from vantage.core.targets import kind_of, target_fields
 
 SESSION_FORMAT = "vantage-session/1"
@@ -63,10 +63,10 @@ def _target_fields(board: Board) -> dict[str, Any]:
 
 
 def tracker_csv(scene: Scene) -> str:
-    """tracker.csv: `stop,x_mm,y_mm,z_mm`, the measured SMR per stop in the tracker frame, mm."""
+    """tracker.csv: `stop,x_mm,y_mm,z_mm`, the measured SMR per stop in the tracker frame, mm (`measured_stops`)."""
     rows = ["stop,x_mm,y_mm,z_mm"]
-    rows += [f"{sid},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for sid, p in zip(scene.stop_ids, scene.smr_tracker,
-                                                                         strict=True)]
+    rows += [f"{scene.stop_ids[i]},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}"
+             for i, p in ((i, scene.smr_tracker[i]) for i in measured_stops(scene))]
     return "\n".join(rows) + "\n"
 
 
