@@ -18,7 +18,7 @@ from tests.sessions_support import wait_for_job
 from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.simulate import Scenario, build_scene, geometry, scenario_from_dict, simulate_session, with_overrides
 from vantage.core.targets import Charuco, detect_charuco, view_points
-from vantage.store.models import BoardSpec, CameraLocation, Session, View
+from vantage.store.models import BoardSpec, CameraLocation, Job, JobStatus, Session, View
 
 pytestmark = pytest.mark.slow
 
@@ -160,10 +160,11 @@ def _zip_with(zip_path: Path, change) -> bytes:
     (lambda b: b.update(dictionary="DICT_4X4_100", first_marker=60), ("job", "are not on the declared board")),
     (lambda b: b.update(dictionary="DICT_6X6_250"), ("job", "no DICT_6X6_250 marker found; the image holds")),
 ])
-def test_bad_charuco_input_is_refused_naming_the_field(client, charuco_session, db_factory, change,
+def test_bad_charuco_input_is_refused_naming_the_field(client, charuco_session, db_factory, migrated, change,
                                                        expected) -> None:
     _, zip_path, _ = charuco_session
     r = _import(client, _zip_with(zip_path, change))
+    job_id = None
     if expected[0] == "http":
         assert r.status_code == 422, r.text
         assert expected[1] in r.json()["detail"], r.json()["detail"]
@@ -171,9 +172,16 @@ def test_bad_charuco_input_is_refused_naming_the_field(client, charuco_session, 
         assert r.status_code == 202, r.text
         job = wait_for_job(client, r.json()["job_url"])
         assert job["status"] == "failed" and expected[1] in job["error"], job["error"]
-    with db_factory() as db:
+        assert not job["error"].startswith("internal error")
+        job_id = job["id"]
+    with db_factory() as db:  # nothing stored: no rows, only the failed job's own, no image or staged file
         for model in (Session, CameraLocation, View, BoardSpec):
             assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
+        jobs = db.scalars(select(Job)).all()
+        assert all(j.status == JobStatus.FAILED for j in jobs) and [j.id for j in jobs] == ([job_id] if job_id else [])
+    for sub in ("images", "staging"):
+        folder = migrated.data_dir / sub
+        assert not folder.exists() or not [p for p in folder.rglob("*") if p.is_file()], sub
 
 
 def test_charuco_bursts_and_robot_poses_feed_the_studies_and_the_hand_eye(client, tmp_path) -> None:
