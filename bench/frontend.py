@@ -120,7 +120,7 @@ def bench_page_weight(ctx: Any) -> dict[str, Any]:
     recording): first visit with a browser's Accept-Encoding against the same requests uncompressed (what the
     server sent before it compressed, for every visit), and a revisit with the validators of the first."""
     from bench.fixtures import data_dir, stored_session
-    from bench.run import Server
+    from bench.server import Server
 
     s = ctx.sizes
     settings = data_dir(ctx.root, "page-weight")

@@ -23,10 +23,10 @@ from tests.factories import DIST, STOPS, K, make_synthetic_session
 from vantage.api.app import create_app
 from vantage.cli.main import cli
 from vantage.errors import ConflictError
+from vantage.jobs.runner import JobRunner
 from vantage.services import cleanup, importer
 from vantage.services import sessions as svc
 from vantage.services.cleanup import collect_garbage, collect_quietly
-from vantage.services.jobs import JobRunner
 from vantage.settings import get_settings
 from vantage.store.files import ImageStore, store_lock
 from vantage.store.models import BurstFrame, CameraLocation, Image, Job, JobStatus

@@ -1,8 +1,12 @@
-"""Layers import downward only (README "Architecture"): core ← store ← services ← api / web / cli / viewer.
+"""Layers import downward only (docs/architecture.md): core ← store ← jobs ← services (their analysis stages,
+`services.pipeline`, read no database) ← jobs.contrib ← api / web / cli / viewer, and no module imports
+itself back through others.
 
-`layer_violations` is the checker; the tests run it on the real tree and on a planted one. It reads every
-import of every module (also those inside functions, where the heavy ones are deferred), resolves relative
-imports to the module they name, and judges each against the rules of the layer the module is in.
+`layer_violations` is the checker of the layers; the tests run it on the real tree and on a planted one. It
+reads every import of every module (also those inside functions, where the heavy ones are deferred), resolves
+relative imports to the module they name, and judges each against the rules of the layer the module is in.
+`import_cycles` finds the circles between modules (also deferred imports: a deferred import only hides a
+circle from the interpreter, not from a reader), in the product's packages and in bench/.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = (ROOT / "backend" / "vantage", ROOT / "viewer" / "vantage_viewer")
+#: Where import circles are looked for: the product's packages and the benchmarks.
+CYCLE_PACKAGES = (*PACKAGES, ROOT / "bench")
 
 WEB_FRAMEWORK = ("fastapi", "starlette", "uvicorn", "jinja2")
 
@@ -34,8 +40,20 @@ RULES = (
     Rule("vantage.core", only=("numpy", "scipy", "cv2", "yaml", "vantage.core", "vantage.errors")),
     Rule("vantage.store", forbidden=("fastapi", "starlette", "rerun", "vantage.services", "vantage.api",
                                      "vantage.web", "vantage.cli", "vantage_viewer")),
-    Rule("vantage.services", forbidden=(*WEB_FRAMEWORK, "rerun", "vantage.api", "vantage.web", "vantage.cli",
-                                        "vantage_viewer")),
+    # jobs: the runner, progress and the active-job check sit under every use case; the task-queue adapter
+    # (`vantage.jobs.contrib`) dispatches the use cases' jobs, so it sits above the services
+    Rule("vantage.jobs.contrib", forbidden=(*WEB_FRAMEWORK, "rerun", "vantage.api", "vantage.web", "vantage.cli",
+                                            "vantage_viewer")),
+    Rule("vantage.jobs", forbidden=(*WEB_FRAMEWORK, "rerun", "procrastinate", "vantage.pipeline", "vantage.services",
+                                    "vantage.api", "vantage.web", "vantage.cli", "vantage_viewer")),
+    # the analysis stages: typed inputs to typed outputs; no database, no jobs, no files but the images read
+    Rule("vantage.services.pipeline", only=("numpy", "scipy", "cv2", "vantage.core", "vantage.errors",
+                                            "vantage.services.pipeline", "vantage.services.analysis",
+                                            "vantage.services.analysis_options", "vantage.services.intrinsics",
+                                            "vantage.services.handeye")),
+    # use cases take a job queue (`vantage.jobs.JobQueue`); none of them imports the task queue
+    Rule("vantage.services", forbidden=(*WEB_FRAMEWORK, "rerun", "procrastinate", "vantage.jobs.contrib",
+                                        "vantage.api", "vantage.web", "vantage.cli", "vantage_viewer")),
     Rule("vantage.api", forbidden=("vantage.cli",)),
     Rule("vantage.web", forbidden=("vantage.api", "vantage.cli", "vantage_viewer", "sqlalchemy")),
     Rule("vantage.cli", forbidden=("vantage.api", "vantage.web")),
@@ -104,6 +122,118 @@ def layer_violations(package_dirs: tuple[Path, ...] = PACKAGES, rules: tuple[Rul
                     continue
                 found[rule.layer].append(f"{module} imports {name}")
     return found
+
+
+def _modules(package_dirs: tuple[Path, ...]) -> dict[str, Path]:
+    return {_module_name(path, d): path for d in package_dirs for path in sorted(d.rglob("*.py"))}
+
+
+def import_graph(package_dirs: tuple[Path, ...] = CYCLE_PACKAGES) -> dict[str, set[str]]:
+    """Module → the modules of `package_dirs` it imports (anywhere in its body). `from pkg import sub` is an
+    edge to the submodule `pkg.sub` (not to the package's `__init__`); `from pkg import name` to `pkg`."""
+    modules = _modules(package_dirs)
+
+    def known(name: str) -> str | None:  # the longest module name that `name` starts with
+        parts = name.split(".")
+        while parts and ".".join(parts) not in modules:
+            parts.pop()
+        return ".".join(parts) or None
+
+    graph: dict[str, set[str]] = {}
+    for module, path in modules.items():
+        is_package = path.name == "__init__.py"
+        edges: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level == 0:
+                    base = node.module or ""
+                else:
+                    here = module.split(".") if is_package else module.split(".")[:-1]
+                    up = here[: len(here) - (node.level - 1)]
+                    base = ".".join([*up, node.module] if node.module else up)
+                targets = [f"{base}.{alias.name}" for alias in node.names if alias.name != "*"] or [base]
+            else:
+                continue
+            edges.update(t for t in map(known, targets) if t is not None and t != module)
+        graph[module] = edges
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The circles of `graph`: each strongly connected component of more than one module, sorted (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def _path_through(graph: dict[str, set[str]], component: list[str]) -> str:
+    """One circle inside `component`, written a → b → … → a (for the failure message)."""
+    start, members = component[0], set(component)
+    path, seen = [start], {start}
+    while True:
+        nxt = sorted(graph[path[-1]] & members)
+        back = next((n for n in nxt if n == start), None)
+        if back is not None and len(path) > 1:
+            return " → ".join([*path, start])
+        step = next((n for n in nxt if n not in seen), None)
+        if step is None:
+            return " → ".join([*path, "…"])
+        path.append(step)
+        seen.add(step)
+
+
+def test_no_import_cycles_between_modules() -> None:
+    """No module imports itself back through others, at module level or deferred inside a function."""
+    graph = import_graph()
+    assert [_path_through(graph, c) for c in import_cycles(graph)] == []
+
+
+def test_the_cycle_checker_finds_planted_circles(tmp_path: Path) -> None:
+    dirs = _plant(tmp_path, {
+        "vantage/services/a.py": "from vantage.services import b\n",
+        "vantage/services/b.py": "def f():\n    from .c import x\n",  # deferred: still a circle
+        "vantage/services/c.py": "from vantage.services.a import y\n",
+        "vantage/core/formats/__init__.py": "from vantage.core.formats import one\n",
+        "vantage/core/formats/one.py": "import numpy\n",  # a package importing its submodule: no circle
+        "vantage/core/p.py": "import vantage.core.q\n",
+        "vantage/core/q.py": "from vantage.core import p\n",
+    })
+    graph = import_graph(dirs)
+    assert graph["vantage.services.b"] == {"vantage.services.c"}
+    assert import_cycles(graph) == [["vantage.core.p", "vantage.core.q"],
+                                    ["vantage.services.a", "vantage.services.b", "vantage.services.c"]]
+    circle = _path_through(graph, ["vantage.core.p", "vantage.core.q"])
+    assert circle == "vantage.core.p → vantage.core.q → vantage.core.p"
 
 
 @pytest.fixture(scope="module")

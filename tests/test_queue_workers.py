@@ -225,13 +225,14 @@ def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the
 def test_a_job_whose_worker_is_lost_on_every_run_fails_saying_so(queued: Settings, factory, simulated) -> None:
     """The sweep requeues a lost worker's task, then fails the job on its last run — real procrastinate
     tables; the lost workers are registered workers whose heartbeat is made old."""
-    from vantage.services import importer, queue
+    from vantage.jobs.contrib import procrastinate as queue
+    from vantage.services import importer
 
     settings = queued.model_copy(update={"job_attempts": 2})
     _, zip_path = simulated(locations=3, stops=4)
     upload = importer.new_upload_path(settings)
     upload.write_bytes(zip_path.read_bytes())
-    ticket = queue.QueuedImports(factory, settings).start(upload)
+    ticket = importer.Imports(factory, settings, queue.ProcrastinateQueue()).start(upload)
     app = queue.make_app(settings)
     runtime = queue.WorkerRuntime(settings, factory, "ghost:1")
 
@@ -268,7 +269,7 @@ def _in_test_worker(settings: Settings, factory: sessionmaker[Session],
                     name: str) -> tuple[Any, Callable[[], None]]:
     """A worker named `name` run inside the test: (its runtime, drain), each call of drain runs every task
     queued by then, then returns."""
-    from vantage.services import queue
+    from vantage.jobs.contrib import procrastinate as queue
 
     runtime = queue.WorkerRuntime(settings, factory, name)
     app = queue.make_app(settings)
@@ -404,13 +405,14 @@ def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Se
     sha256 failed the job with a unique violation once the other committed.)"""
     import threading
 
-    from vantage.services import importer, queue
+    from vantage.jobs.contrib import procrastinate as queue
+    from vantage.services import importer
     from vantage.store.files import ImageStore
 
     folder, zip_path = simulated(locations=3, stops=4)
     upload = importer.new_upload_path(queued)
     upload.write_bytes(zip_path.read_bytes())
-    ticket = queue.QueuedImports(factory, queued).start(upload)
+    ticket = importer.Imports(factory, queued, queue.ProcrastinateQueue()).start(upload)
     store = ImageStore(queued.data_dir)
     files = sorted(folder.glob("LOC*/*.png"))
     runtime = queue.WorkerRuntime(queued, factory, "worker-b:2")
@@ -441,7 +443,7 @@ def test_a_commit_waits_for_another_workers_commit_of_the_same_images(queued: Se
 def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one_is_409(
         queued: Settings, factory, simulated) -> None:
     from vantage.api.app import create_app
-    from vantage.services import queue
+    from vantage.jobs.contrib import procrastinate as queue
 
     _, zip_path = simulated(locations=3, stops=4)
     with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
@@ -484,7 +486,7 @@ def test_deleting_a_session_whose_job_is_queued_removes_the_task_and_a_taken_one
 
 @NEEDS_POSTGRES
 def test_a_worker_refuses_a_data_folder_that_is_not_the_servers(queued: Settings, factory, tmp_path: Path) -> None:
-    from vantage.services import queue
+    from vantage.jobs.contrib import procrastinate as queue
 
     with pytest.raises(ConfigurationError, match="no server has named a data folder"):
         queue.check_worker_store(queued, factory)

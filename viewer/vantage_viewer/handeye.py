@@ -18,6 +18,7 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from vantage_viewer.geometry import Placement
+from vantage_viewer.palette import location_color
 from vantage_viewer.reader import SessionData
 
 BASE_COLOR = (90, 90, 90)
@@ -53,8 +54,6 @@ def log_robot(rec: rr.RecordingStream, session: SessionData, placement: Placemen
     rec.log("world/robot/flanges", rr.Points3D(F[:, :3, 3], radii=[2.5], colors=[BASE_COLOR], labels=stops),
             rr.Arrows3D(origins=F[:, :3, 3], vectors=FLANGE_AXIS_MM * F[:, :3, 2], colors=[(0, 90, 220)]), static=True)
     c = np.append(session.board.centre_board(), 1.0)
-    from vantage_viewer.scene import location_color  # a cycle at import time: scene imports this module
-
     for index, loc in enumerate(session.locations):
         h = loc.handeye
         if h is None:

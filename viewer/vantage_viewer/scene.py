@@ -58,6 +58,7 @@ from vantage_viewer.geometry import (
     transform_points,
 )
 from vantage_viewer.handeye import log_robot
+from vantage_viewer.palette import location_color
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
@@ -65,17 +66,10 @@ TIMELINE = "stop"
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
 
-PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-                    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)],
-                   dtype=np.uint8)
 DETECTED = (40, 220, 40)
 REPROJECTED = (255, 40, 200)
 TRACKER = (255, 200, 0)
 CORNER_LABELS = ("p1", "p2", "p3", "p4")
-
-
-def location_color(index: int) -> NDArray[np.uint8]:
-    return PALETTE[index % len(PALETTE)]
 
 
 def location_path(label: str, placement: Placement) -> str:

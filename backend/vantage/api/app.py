@@ -19,10 +19,11 @@ from vantage.api.finite_json import FiniteJSONResponse
 from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, plan, readme, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, token_of
 from vantage.api.upload import BodyLimitMiddleware
+from vantage.jobs.queue import JobQueue
+from vantage.jobs.runner import JobRunner, check_queue_config, queue_enabled
 from vantage.services import detection_pool
 from vantage.services.cleanup import recover
 from vantage.services.importer import Imports
-from vantage.services.jobs import JobRunner, check_queue_config, queue_enabled
 from vantage.services.resolve import Resolves
 from vantage.settings import Settings, get_settings
 from vantage.store.db import make_engine, make_session_factory
@@ -49,14 +50,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recover(app.state.session_factory, settings)
         runner = JobRunner(app.state.session_factory)
         app.state.jobs = runner
-        app.state.imports = Imports(app.state.session_factory, settings, runner, live_factory(settings.rerun_url))
-        app.state.resolves = Resolves(app.state.session_factory, settings, runner)
+        jobs: JobQueue = runner
         if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none
-            from vantage.services import queue
+            from vantage.jobs.contrib import procrastinate
 
-            queue.claim_store(app.state.session_factory, settings.data_dir)
-            app.state.imports = queue.QueuedImports(app.state.session_factory, settings)
-            app.state.resolves = queue.QueuedResolves(app.state.session_factory, settings)
+            procrastinate.claim_store(app.state.session_factory, settings.data_dir)
+            jobs = procrastinate.ProcrastinateQueue()
+        app.state.queue = jobs
+        app.state.imports = Imports(app.state.session_factory, settings, jobs, live_factory(settings.rerun_url))
+        app.state.resolves = Resolves(app.state.session_factory, settings, jobs)
         try:
             yield
         finally:

@@ -94,7 +94,7 @@ def serve(host: str | None, port: int | None) -> None:
     from vantage.api.app import create_app
     from vantage.api.security import check_bind
     from vantage.errors import ConfigurationError
-    from vantage.services.jobs import check_queue_config
+    from vantage.jobs.runner import check_queue_config
     from vantage.settings import get_settings
     from vantage.store import migrate
 

@@ -30,8 +30,8 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     """Import a session folder or zip in this process, with a progress bar; return the session id.
 
     With `into`, the folder or zip extends that stored session (new locations, bursts, tracker readings)."""
+    from vantage.jobs.runner import JobRunner
     from vantage.services import detection_pool, importer
-    from vantage.services.jobs import JobRunner
     from vantage.store.models import Job, JobStatus
 
     settings, engine, factory = _open_db()

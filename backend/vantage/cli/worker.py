@@ -20,7 +20,7 @@ def worker(concurrency: int) -> None:
     Refuses to start when the data folder is missing, not writable or not the server's.
     """
     from vantage.errors import ConfigurationError
-    from vantage.services import queue
+    from vantage.jobs.contrib import procrastinate as queue
     from vantage.store.db import make_engine, make_session_factory
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

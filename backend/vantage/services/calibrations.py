@@ -7,10 +7,10 @@ from sqlalchemy.orm import Session
 
 from vantage.core.formats import detect_format, get_format, read_file_board, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
+from vantage.jobs.active import ensure_no_active_job
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services.analysis_options import AnalysisOptions
-from vantage.services.jobs import ensure_no_active_job
 from vantage.services.manifest import LABEL_RE
 from vantage.services.resolve import measure_location, store_measured, tracker_points
 from vantage.services.sessions import get_session

@@ -36,7 +36,7 @@ from sqlalchemy import Select, delete, exists, select, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConflictError
-from vantage.services.jobs import ensure_no_active_job, fail_interrupted_jobs
+from vantage.jobs.active import ensure_no_active_job, fail_interrupted_jobs
 from vantage.services.sessions import delete_session_rows, delete_unused_specs
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, Swept, staging_dir, store_lock

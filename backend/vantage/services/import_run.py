@@ -28,6 +28,7 @@ from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
+from vantage.jobs.progress import Progress
 from vantage.services import analysis, resolve
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
@@ -36,7 +37,6 @@ from vantage.services.archive import ZipExtraction, ZipLimits
 from vantage.services.calibrations import MAX_CALIBRATION_BYTES
 from vantage.services.import_persist import persist_location, persist_plan, put_bursts, put_tracker
 from vantage.services.import_plan import ImportPlan, LocationFiles, check_tracker_stops
-from vantage.services.jobs import Progress
 from vantage.services.manifest import LocationIn
 from vantage.services.sessions import get_session
 from vantage.settings import Settings

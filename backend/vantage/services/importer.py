@@ -18,10 +18,11 @@ from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from vantage.jobs.active import ensure_no_active_job, job_owner
+from vantage.jobs.queue import JobQueue
 from vantage.services.archive import ZipLimits
 from vantage.services.import_plan import index_source, plan_extension_source, plan_session_source
 from vantage.services.import_run import ImportTicket, run_extend, run_import, staging_root
-from vantage.services.jobs import JobRunner, ensure_no_active_job, job_owner
 from vantage.services.sessions import create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.models import Job, SessionStatus
@@ -94,22 +95,26 @@ def discard_extend(ticket: ImportTicket) -> None:
 
 
 class Imports:
-    """Starts imports: creates the hidden session and job, then runs the job on the runner."""
+    """Starts imports and extensions: creates the (hidden) session and the job, then hands the job to `queue`."""
 
-    def __init__(self, factory: sessionmaker[Session], settings: Settings, runner: JobRunner,
+    def __init__(self, factory: sessionmaker[Session], settings: Settings, queue: JobQueue,
                  live_factory: Callable[[int], Any] | None = None) -> None:
         """`live_factory(session_id)` makes an observer with `log_outcome(label, board, outcome, registration)`
         (the interfaces pass the Rerun live stream, `vantage_viewer.live.live_factory`, when VANTAGE_RERUN_URL
-        is set)."""
-        self.factory, self.settings, self.runner = factory, settings, runner
+        is set); it is used only when `queue` runs jobs in this process."""
+        self.factory, self.settings, self.queue = factory, settings, queue
         self.live_factory = live_factory
+
+    def _live(self, session_id: int) -> Any:
+        return self.live_factory(session_id) if self.live_factory and self.queue.runs_here else None
 
     def extend(self, zip_path: Path, session_id: int, *, owned: bool = True) -> ImportTicket:
         """Queue an extension of a stored session (new locations, bursts, tracker readings)."""
         with self.factory() as db, db.begin():
             ticket = start_extend(db, self.settings, zip_path, session_id, owned=owned)
-        live = self.live_factory(ticket.session_id) if self.live_factory else None
-        self.runner.submit(
+            self.queue.defer(db, ticket.job_id, zip_path if owned else None)
+        live = self._live(ticket.session_id)
+        self.queue.submit(
             ticket.job_id,
             lambda progress: run_extend(self.factory, self.settings, ticket, progress, live),
             on_failure=lambda: discard_extend(ticket),
@@ -119,8 +124,9 @@ class Imports:
     def start(self, zip_path: Path, *, is_demo: bool = False, owned: bool = True) -> ImportTicket:
         with self.factory() as db, db.begin():
             ticket = start_import(db, self.settings, zip_path, is_demo=is_demo, owned=owned)
-        live = self.live_factory(ticket.session_id) if self.live_factory else None
-        self.runner.submit(
+            self.queue.defer(db, ticket.job_id, zip_path if owned else None)
+        live = self._live(ticket.session_id)
+        self.queue.submit(
             ticket.job_id,
             lambda progress: run_import(self.factory, self.settings, ticket, progress, live),
             on_failure=lambda: discard_import(self.factory, ticket),

@@ -21,11 +21,13 @@ from vantage.core.calibration import CalibrationOptions
 from vantage.core.registration import Method, Registration
 from vantage.core.result import LocationResult
 from vantage.errors import InvalidInputError
+from vantage.jobs.active import ensure_no_active_job, job_owner
+from vantage.jobs.progress import Progress
+from vantage.jobs.queue import JobQueue
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
-from vantage.services.jobs import JobRunner, Progress, ensure_no_active_job, job_owner
 from vantage.services.sessions import get_location
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
@@ -143,15 +145,16 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
 
 
 class Resolves:
-    """Starts re-solves in this process: the job row, then `run_resolve` on the runner."""
+    """Starts re-solves: the job row, then `run_resolve` on `queue`."""
 
-    def __init__(self, factory: sessionmaker[Session], settings: Settings, runner: JobRunner) -> None:
-        self.factory, self.settings, self.runner = factory, settings, runner
+    def __init__(self, factory: sessionmaker[Session], settings: Settings, queue: JobQueue) -> None:
+        self.factory, self.settings, self.queue = factory, settings, queue
 
     def start(self, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
         with self.factory() as db, db.begin():
             ticket = start_resolve(db, session_id, label, exclude)
-        self.runner.submit(ticket.job_id,
+            self.queue.defer(db, ticket.job_id, None)
+        self.queue.submit(ticket.job_id,
                            lambda progress: run_resolve(self.factory, self.settings, ticket.job_id, progress))
         return ticket
 

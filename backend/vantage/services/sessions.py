@@ -8,14 +8,14 @@ from sqlalchemy import CursorResult, delete, exists, select
 from sqlalchemy.orm import Session, selectinload
 
 from vantage.errors import NotFoundError
-from vantage.services.jobs import ensure_no_active_job
+from vantage.jobs.active import ensure_no_active_job
+from vantage.jobs.queue import JobQueue
 from vantage.services.manifest import Manifest
 from vantage.store.models import (
     BoardSpec,
     Camera,
     CameraLocation,
     EdgePairing,
-    Job,
     SessionStatus,
 )
 from vantage.store.models import Session as SessionRow
@@ -45,21 +45,13 @@ def get_location(db: Session, session_id: int, label: str) -> CameraLocation:
     raise NotFoundError(f"session {session_id} has no location {label!r} (it has {labels})")
 
 
-def delete_session(db: Session, session_id: int) -> None:
-    """Delete a ready session and everything under it; refused while one of its jobs runs (a job on the
-    task queue that no worker has taken yet is removed from the queue instead)."""
+def delete_session(db: Session, session_id: int, queue: JobQueue | None = None) -> None:
+    """Delete a ready session and everything under it; refused while one of its jobs runs (a job that
+    waits on `queue` with no worker on it yet is taken off it instead)."""
     session = get_session(db, session_id, allow_importing=True)
-    ensure_no_active_job(db, session_id, dispose=lambda job: _taken_off_the_queue(db, job))
+    dispose = None if queue is None else (lambda job: queue.cancel_queued(db, job))
+    ensure_no_active_job(db, session_id, dispose=dispose)
     delete_session_rows(db, session)
-
-
-def _taken_off_the_queue(db: Session, job: Job) -> bool:
-    """True when `job` was on the task queue with no worker on it yet, and is now removed from it."""
-    if not (job.params or {}).get("queue"):
-        return False
-    from vantage.services.queue import cancel_queued  # procrastinate only for jobs on its queue
-
-    return cancel_queued(db, job)
 
 
 def delete_session_rows(db: Session, session: SessionRow) -> None:

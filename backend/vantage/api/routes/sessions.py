@@ -123,7 +123,7 @@ def delete_session(session_id: SessionId, request: Request, settings: SettingsDe
     """Delete the session; then, after the response, collect the images nothing uses any more (best-effort)."""
     factory = request.app.state.session_factory
     with transaction(factory) as db:  # committed here: the collection after the response must see the delete
-        svc.delete_session(db, session_id)
+        svc.delete_session(db, session_id, request.app.state.queue)
     return Response(status_code=status.HTTP_204_NO_CONTENT,
                     background=BackgroundTask(cleanup.collect_quietly, factory, settings.data_dir))
 

@@ -40,18 +40,11 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError
-from vantage.services.importer import (
-    ImportTicket,
-    discard_extend,
-    discard_import,
-    run_extend,
-    run_import,
-    staging_root,
-    start_extend,
-    start_import,
-)
-from vantage.services.jobs import QUEUE_KIND, Progress, check_queue_config, failure_message, queue_enabled, worker_name
-from vantage.services.resolve import RESOLVE_KIND, ResolveTicket, run_resolve, start_resolve
+from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.progress import JobFn, Progress
+from vantage.jobs.runner import check_queue_config, failure_message, queue_enabled, worker_name
+from vantage.services.importer import ImportTicket, discard_extend, discard_import, run_extend, run_import, staging_root
+from vantage.services.resolve import RESOLVE_KIND, run_resolve
 from vantage.settings import Settings
 from vantage.store.models import DataStore, Image, Job, JobStatus, utcnow
 
@@ -119,36 +112,20 @@ def cancel_queued(db: Session, job: Job) -> bool:
     return True
 
 
-class QueuedImports:
-    """`Imports` for the task queue: the same tickets, their jobs deferred to `vantage worker`s."""
+class ProcrastinateQueue:
+    """The `JobQueue` (`vantage.jobs.queue`) of `VANTAGE_QUEUE=procrastinate`: `defer` inserts the job's task
+    in the transaction that creates its row; `submit` does nothing (a `vantage worker` runs the job)."""
 
-    def __init__(self, factory: sessionmaker[Session], settings: Settings) -> None:
-        self.factory, self.settings = factory, settings
+    runs_here = False
 
-    def start(self, zip_path: Path, *, is_demo: bool = False) -> ImportTicket:
-        with self.factory() as db, db.begin():
-            ticket = start_import(db, self.settings, zip_path, is_demo=is_demo)
-            enqueue(db, ticket.job_id, zip_path)
-        return ticket
+    def defer(self, db: Session, job_id: str, upload: Path | None) -> None:
+        enqueue(db, job_id, upload)
 
-    def extend(self, zip_path: Path, session_id: int) -> ImportTicket:
-        with self.factory() as db, db.begin():
-            ticket = start_extend(db, self.settings, zip_path, session_id)
-            enqueue(db, ticket.job_id, zip_path)
-        return ticket
+    def submit(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None = None) -> None:
+        """Nothing: the job's task is in the queue since its commit."""
 
-
-class QueuedResolves:
-    """`Resolves` for the task queue: the same checks and job row, its task deferred to `vantage worker`s."""
-
-    def __init__(self, factory: sessionmaker[Session], settings: Settings) -> None:
-        self.factory, self.settings = factory, settings
-
-    def start(self, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
-        with self.factory() as db, db.begin():
-            ticket = start_resolve(db, session_id, label, exclude)
-            enqueue(db, ticket.job_id, None)
-        return ticket
+    def cancel_queued(self, db: Session, job: Job) -> bool:
+        return cancel_queued(db, job)
 
 
 # --- the data folder's identity -------------------------------------------------------------------------------

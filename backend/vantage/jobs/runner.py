@@ -1,0 +1,119 @@
+"""The in-process job runner: long work runs outside the request, on a small thread pool of this process
+(one job at a time by default, so two imports do not fight over the two cores; the detection inside a job
+uses a process pool). It is one `JobQueue` (`vantage.jobs.queue`); with `VANTAGE_QUEUE=procrastinate` the
+other one, `vantage.jobs.contrib.procrastinate`, sends jobs to a task queue in PostgreSQL instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import traceback
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.errors import ConfigurationError, VantageError
+from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.progress import JobFn, Progress
+from vantage.settings import Settings
+from vantage.store.models import Job, JobStatus, utcnow
+
+log = logging.getLogger(__name__)
+
+
+def queue_enabled(settings: Settings) -> bool:
+    """Do jobs go to the task queue (`vantage worker`s) rather than this process?"""
+    return settings.queue == QUEUE_KIND
+
+
+def check_queue_config(settings: Settings) -> None:
+    """Refuse a task queue on anything but PostgreSQL (raises ConfigurationError)."""
+    if queue_enabled(settings) and not settings.resolved_database_url.startswith("postgresql"):
+        raise ConfigurationError(
+            "VANTAGE_QUEUE=procrastinate needs PostgreSQL (VANTAGE_DATABASE_URL=postgresql+psycopg://…); "
+            "on SQLite jobs run in the server's process (leave VANTAGE_QUEUE unset)")
+
+
+def worker_name() -> str:
+    """`host:pid` of this process, as the job's `worker` field shows it."""
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def failure_message(exc: BaseException, job_id: str) -> str:
+    """The `error` a failed job shows: a domain error's own message, else the exception named (logged)."""
+    if isinstance(exc, VantageError):
+        return str(exc)
+    log.error("job %s failed:\n%s", job_id, "".join(traceback.format_exception(exc)))
+    return f"internal error: {type(exc).__name__}: {exc}"
+
+
+class JobRunner:
+    """The `JobQueue` of this process: `submit` runs the job on a thread of its pool (`max_workers` jobs at once)."""
+
+    runs_here = True
+
+    def __init__(self, factory: sessionmaker[Session], max_workers: int = 1) -> None:
+        self._factory = factory
+        self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="vantage-job")
+        self._futures: dict[str, Future[None]] = {}
+
+    def defer(self, db: Session, job_id: str, upload: Path | None) -> None:
+        """Nothing to record in the transaction: the job runs here once it is committed (`submit`)."""
+
+    def cancel_queued(self, db: Session, job: Job) -> bool:
+        """A job of this process is never waiting on a queue that could drop it: False."""
+        return False
+
+    def submit(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None = None) -> Future[None]:
+        future = self._pool.submit(self._run, job_id, fn, on_failure)
+        self._futures[job_id] = future
+        return future
+
+    def is_active(self, job_id: str) -> bool:
+        future = self._futures.get(job_id)
+        return future is not None and not future.done()
+
+    def wait_briefly(self, job_id: str, seconds: float) -> None:
+        """Block until the job ends or `seconds` pass, whichever is first."""
+        future = self._futures.get(job_id)
+        if future is not None:
+            try:
+                future.exception(timeout=seconds)
+            except TimeoutError:
+                pass
+
+    def wait(self, job_id: str, timeout: float | None = None) -> None:
+        future = self._futures.get(job_id)
+        if future is not None:
+            future.result(timeout=timeout)
+
+    def shutdown(self, wait: bool = True) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=True)
+
+    def _set(self, job_id: str, **fields: object) -> None:
+        with self._factory() as db, db.begin():
+            job = db.get(Job, job_id)
+            if job is not None:
+                for key, value in fields.items():
+                    setattr(job, key, value)
+
+    def _run(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None) -> None:
+        self._set(job_id, status=JobStatus.RUNNING, started_at=utcnow(), step="starting", worker=worker_name())
+        progress = Progress(self._factory, job_id)
+        try:
+            fn(progress)
+        except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
+            message = failure_message(exc, job_id)
+            if on_failure is not None:
+                try:
+                    on_failure()
+                except Exception:
+                    log.exception("cleanup of failed job %s failed", job_id)
+            self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
+                      step=f"failed while {progress.step}" if progress.step else "failed")
+            return
+        self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())

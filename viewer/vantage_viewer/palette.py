@@ -1,0 +1,16 @@
+"""The locations' colours (RGB, 0-255), one per location index, shared by the scene, the robot chain and the
+live stream."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+                    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)],
+                   dtype=np.uint8)
+
+
+def location_color(index: int) -> NDArray[np.uint8]:
+    """The colour of the location at `index` (RGB uint8), the palette repeating after ten."""
+    return PALETTE[index % len(PALETTE)]
