@@ -233,7 +233,8 @@ def test_session_page_with_the_real_viewer_logs_no_error(uploaded: Uploaded, mod
         page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
         _wait_for_charts(page)
     assert rrd.value.status == 200
-    page.wait_for_timeout(2_000)  # the viewer's start-up requests (fonts, update check) have failed by now
+    # the viewer's start-up requests (fonts, update check) have ended, failed offline, once the network is idle
+    page.wait_for_load_state("networkidle", timeout=60_000)
     assert unexpected_errors(watched, module_server) == []
 
 
@@ -302,10 +303,16 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     kept = next(v["stop"] for v in detected if v["stop"] != worst)
 
     # A click only asks; Cancel leaves everything as it was.
+    sent: list[str] = []
+    page.on("request", lambda request: sent.append(f"{request.method} {request.url}"))
     _click_bar(page, label, worst)
     box = page.locator(f"#exclusion-{label}")
     assert f"Exclude stop {worst}" in box.inner_text() and "undo" in box.inner_text()
-    page.wait_for_timeout(300)  # had the click changed anything, the PUT would have gone out by now
+    # A request the click had made is sent before this one (the page's own fetch, issued after the click's
+    # handlers ran), so once this one is seen, no PUT among the requests means the click sent none.
+    page.evaluate("() => fetch('/api/v1/health').then(r => r.status)")
+    assert any(s.startswith("GET ") and s.endswith("/api/v1/health") for s in sent), sent
+    assert not [s for s in sent if s.startswith("PUT ")], sent
     assert _location(module_server, uploaded.session_id, label) == before
     box.locator(".confirm-no").click()
     assert box.is_hidden() and excluded_line.inner_text() == "none"
@@ -529,7 +536,7 @@ def test_a_failing_upload_shows_the_servers_message_and_stays(module_server: Liv
     assert "board: missing required field" in direct.json()["detail"]
     assert page.inner_text("#phase") == "Failed"
     assert page.locator("#upload-button").is_enabled()
-    page.wait_for_timeout(500)
+    page.wait_for_load_state("networkidle", timeout=30_000)  # a navigation away would be a request of its own
     assert page.url == f"{module_server.url}/upload"
     assert _api(module_server, "/api/v1/sessions") == sessions_before
     _screenshot(page, "dashboard_upload_failed.png")

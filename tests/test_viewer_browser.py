@@ -31,13 +31,18 @@ def test_session_viewer_page_renders_the_scene(live_server, chromium_page, db_fa
         page.wait_for_timeout(250)
     assert fetched.get(rrd_url) == 200, f"the viewer did not load the recording; fetched {fetched}"
     assert fetched.get(f"{live_server.url}/viewer/re_viewer_bg.wasm") == 200
-    page.wait_for_timeout(8_000)  # decode the .rrd and draw a few frames under software GL
-    assert "Rerun has crashed" not in frame.locator("body").inner_text()
-    png = canvas.screenshot()
+    # The .rrd is decoded and drawn under software GL in its own time: screenshots until the scene shows.
+    # A loading screen or an empty viewer is nearly flat; the scene (frustums, boards, images, charts) is not.
+    deadline = time.monotonic() + 90
+    while True:
+        assert "Rerun has crashed" not in frame.locator("body").inner_text()
+        png = canvas.screenshot()
+        pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
+        colours = len(np.unique(pixels.reshape(-1, 3).astype(np.uint8), axis=0))
+        if (pixels.std() > 12 and colours > 300) or time.monotonic() > deadline:
+            break
+        page.wait_for_timeout(500)
     ARTIFACTS_DIR.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS_DIR / "viewer_session.png").write_bytes(png)
-    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
     assert pixels.shape[0] > 300 and pixels.shape[1] > 600
-    # A loading screen or an empty viewer is nearly flat; the scene (frustums, boards, images, charts) is not.
-    colours = len(np.unique(pixels.reshape(-1, 3).astype(np.uint8), axis=0))
     assert pixels.std() > 12 and colours > 300, (pixels.std(), colours, page.console_lines[-20:])
