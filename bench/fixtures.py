@@ -115,7 +115,7 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
     from vantage.core.result import LocationResult, ViewResult
     from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
     from vantage.core.simulate.geometry import look_at
-    from vantage.services.analysis import apply_registration, register_location, with_displacement
+    from vantage.services.analysis import register_location, with_displacement
     from vantage.store.db import make_engine, make_session_factory
     from vantage.store.files import ImageStore
     from vantage.store.models import (
@@ -127,7 +127,7 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
     )
     from vantage.store.models import Image as ImageRow
     from vantage.store.models import Session as SessionRow
-    from vantage.store.results import poses, put_location_result
+    from vantage.store.results import apply_registration, poses, put_location_result
 
     rng = np.random.default_rng(seed)
     board = Board(cols=9, rows=6, square_mm=25.0)

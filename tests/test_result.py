@@ -15,7 +15,7 @@ from vantage.core.result import LocationResult, ViewResult
 from vantage.core.rotation import matrix_from_rvec
 from vantage.services import analysis
 from vantage.store.models import CameraLocation
-from vantage.store.results import location_result, put_location_result, registration_of
+from vantage.store.results import location_result, put_location_result, registration_of, registration_row
 
 
 def _solved(exclude: tuple[str, ...] = (), failures: dict[str, str] | None = None) -> LocationResult:
@@ -90,7 +90,7 @@ def test_registration_to_a_row_and_back() -> None:
     tracker = {s: R @ c + t + rng.normal(0, 0.05, 3) for s, c in centres.items()}
     r = analysis.register_location(corner_sim.scene(4).board, result, tracker)
     assert r is not None and not r.degenerate
-    back = registration_of(analysis.registration_row(r))
+    back = registration_of(registration_row(r))
     assert back.stops == r.stops and back.method == r.method
     np.testing.assert_allclose(back.R, r.R, atol=1e-12)
     np.testing.assert_array_equal(back.t_mm, r.t_mm)

@@ -7,6 +7,7 @@ units as in README "Conventions": poses are cam_from_board with tvec in mm.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
 from dataclasses import replace
@@ -29,7 +30,7 @@ from vantage.core.quality import assess
 from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import InvalidInputError
 from vantage.services import detection_pool
-from vantage.store.models import AveragingTrial, BoardSpec, CameraLocation, Registration
+from vantage.store.models import BoardSpec
 
 #: Fewer usable views than this cannot give a trustworthy calibration (the paper recommends 10–20).
 MIN_VIEWS = 3
@@ -317,26 +318,11 @@ def with_error_sigma(board: Board, result: LocationResult, tracker: dict[str, np
                                    error_method="jackknife over the registered stops (refit without each)")
 
 
-def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
-    a, b, g = r.angles_rad
-    per_stop = [
-        {"stop": s, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
-         "norm_mm": float(np.linalg.norm(e)),
-         "loo_mm": None if r.loo_errors_mm is None else float(r.loo_errors_mm[i])}
-        for i, (s, e) in enumerate(zip(r.stops, r.errors_mm, strict=True))
-    ]
-    return Registration(
-        n_frames=n_frames, method=r.method, alpha_rad=a, beta_rad=b, gamma_rad=g,
-        x_mm=float(r.t_mm[0]), y_mm=float(r.t_mm[1]), z_mm=float(r.t_mm[2]), ex_mm=r.ex_mm, ey_mm=r.ey_mm,
-        ez_mm=r.ez_mm, overall_mm=r.overall_mm, rms_mm=r.rms_mm, max_mm=r.max_mm, loo_overall_mm=r.loo_overall_mm,
-        degenerate=r.degenerate, singular_values=[float(x) for x in r.singular_values_mm], per_stop=per_stop,
-    )
-
-
 def averaging_study(
-    board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
+    board: Board, model: CameraModel, bursts: Mapping[str, Sequence[Path]] | BurstFiles,
+    tracker: dict[str, np.ndarray] | None,
     levels: Sequence[int] = AVERAGING_LEVELS, method: reg_core.Method = "svd", workers: int = 1,
-) -> Any:
+) -> avg.AveragingStudy:
     """The frame-averaging study of one location (see vantage.core.averaging.study); `workers` threads
     detect a stop's N-averages concurrently (VANTAGE_WORKERS: OpenCV releases the GIL)."""
 
@@ -344,7 +330,7 @@ def averaging_study(
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
         return detect_corners(frame_f32, board).corners_px
 
-    return avg.averaging_study(_BurstFiles(bursts), detect, model.K, model.dist, board,
+    return avg.averaging_study(_frames(bursts), detect, model.K, model.dist, board,
                                p_tracker_mm=tracker or None, levels=levels, allow_degenerate=True,
                                workers=workers, method=method)
 
@@ -356,7 +342,8 @@ def filters_of(options: Mapping[str, Any]) -> tuple[filt.FilterSpec, ...]:
 
 
 def filter_study(
-    board: Board, model: CameraModel, bursts: dict[str, list[Path]], tracker: dict[str, np.ndarray] | None,
+    board: Board, model: CameraModel, bursts: Mapping[str, Sequence[Path]] | BurstFiles,
+    tracker: dict[str, np.ndarray] | None,
     candidates: Sequence[filt.FilterSpec] = filt.DEFAULT_FILTERS, method: reg_core.Method = "svd", workers: int = 1,
 ) -> filt.FilterStudy:
     """The filter study of one location (see vantage.core.filters) on its bursts, read one stop at a time;
@@ -365,49 +352,16 @@ def filter_study(
     def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
         return detect_corners(frame_f32, board).corners_px
 
-    return filt.filter_study(_BurstFiles(bursts), detect, model.K, model.dist, board, candidates,
+    return filt.filter_study(_frames(bursts), detect, model.K, model.dist, board, candidates,
                              p_reference_mm=tracker or None, reference="tracker", method=method, workers=workers)
 
 
-def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
-    """The JSON stored with a location (and served in its report as `filters`): lengths mm, pixels px,
-    costs ms per 1280×960 frame."""
-    rows = []
-    for r in study.results:
-        reg = r.registration
-        rows.append({
-            "filter": r.spec.name, "kind": r.spec.kind, "params": r.spec.params, "n_frames": r.spec.n_frames,
-            "groups": r.groups, "detected": r.detected,
-            "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None,
-            "ez_mm": reg.ez_mm if reg else None, "overall_mm": reg.overall_mm if reg else None,
-            "criterion_value": r.criterion_value, "criterion_sigma": r.criterion_sigma,
-            "corner_scatter_px": r.corner_scatter_px, "pose_scatter_mm": r.pose_scatter_mm,
-            "rms_px": r.reproj_rms_px, "corner_shift_px": r.corner_shift_px,
-            "cost_ms": r.cost_ms, "cost_ratio": r.cost_ratio, "within_noise": r.within_noise_of_leader,
-            "is_best": study.best == r.spec, "is_leader": study.leader == r.spec, "note": r.note,
-        })
-    return {
-        "criterion": study.criterion, "reference": study.reference,
-        "best": None if study.best is None else {"filter": study.best.name, "kind": study.best.kind,
-                                                  "params": study.best.params},
-        "leader": None if study.leader is None else study.leader.name,
-        "decisive": study.decisive, "basis": study.basis, "decode_ms": study.decode_ms,
-        "resamples": study.resamples, "confidence": study.confidence, "rows": rows,
-    }
-
-
-def apply_filters(location: CameraLocation, study: filt.FilterStudy) -> None:
-    """Store the filter study on the location (`filter_study` JSON, `best_filter` for the placements query)."""
-    location.filter_study = filter_study_dict(study)
-    location.best_filter = study.best.name if study.best is not None else None
-
-
-class _BurstFiles(Mapping[str, list[np.ndarray]]):
+class BurstFiles(Mapping[str, list[np.ndarray]]):
     """stop → its decoded frames, read from the files on access: the study holds one burst at a time
     (8 stops × 32 frames of 1280×960 decoded at once were 315 MB)."""
 
-    def __init__(self, paths: dict[str, list[Path]]) -> None:
-        self._paths = paths
+    def __init__(self, paths: Mapping[str, Sequence[Path]]) -> None:
+        self._paths = {stop: list(ps) for stop, ps in paths.items()}
 
     def __getitem__(self, stop: str) -> list[np.ndarray]:
         return [read_image(p) for p in self._paths[stop]]
@@ -419,52 +373,32 @@ class _BurstFiles(Mapping[str, list[np.ndarray]]):
         return len(self._paths)
 
 
-# --- persistence of registrations and studies (a location's result: `vantage.store.results`) -------------
+class DecodedOnce(BurstFiles):
+    """`BurstFiles` whose files are decoded on their first access only: the raw arrays are kept in `scratch`
+    (a folder of .npy files) for the next study of the same bursts, and one stop's frames are in memory at a
+    time. `decoded` counts the files decoded."""
+
+    def __init__(self, paths: Mapping[str, Sequence[Path]], scratch: Path) -> None:
+        super().__init__(paths)
+        self._scratch = scratch
+        self._index = {stop: i for i, stop in enumerate(self._paths)}
+        self._lock = threading.Lock()
+        self.decoded = 0
+
+    def __getitem__(self, stop: str) -> list[np.ndarray]:
+        frames = []
+        for k, path in enumerate(self._paths[stop]):
+            raw = self._scratch / f"{self._index[stop]}-{k}.npy"
+            with self._lock:
+                if raw.is_file():
+                    frames.append(np.load(raw))
+                    continue
+                frame = read_image(path)
+                np.save(raw, frame)
+                self.decoded += 1
+            frames.append(frame)
+        return frames
 
 
-def _put_registration(location: CameraLocation, row: Registration) -> None:
-    """Insert or update (in place: the unit of work would insert before it deletes) the row for its N."""
-    existing = next((x for x in location.registrations if x.n_frames == row.n_frames), None)
-    if existing is None:
-        location.registrations.append(row)
-        return
-    for column in Registration.__table__.columns.keys():
-        if column not in ("id", "location_id"):
-            setattr(existing, column, getattr(row, column))
-
-
-def apply_registration(location: CameraLocation, r: reg_core.Registration | None) -> None:
-    if r is None:
-        location.registrations[:] = [x for x in location.registrations if x.n_frames != 1]
-        location.overall_error_mm = None
-        return
-    _put_registration(location, registration_row(r, 1))
-    location.overall_error_mm = r.overall_mm
-
-
-def apply_averaging(location: CameraLocation, study: Any) -> None:
-    """Replace the location's averaging trials (and their N > 1 registrations) with `study`'s.
-
-    Rows are updated in place by N: the unit of work inserts before it deletes, so a clear-and-append
-    would break the (location, N) unique keys.
-    """
-    by_n = {t.n_frames: t for t in location.averaging_trials}
-    produced: set[int] = set()
-    for level in study.levels:
-        r = level.registration
-        row = by_n.get(level.n_frames)
-        if row is None:
-            row = AveragingTrial(n_frames=level.n_frames)
-            location.averaging_trials.append(row)
-        row.ex_mm, row.ey_mm, row.ez_mm = (r.ex_mm, r.ey_mm, r.ez_mm) if r else (None, None, None)
-        row.overall_mm = r.overall_mm if r else None
-        row.corner_scatter_px, row.pose_scatter_mm = level.corner_scatter_px, level.pose_scatter_mm
-        row.rms_px, row.criterion, row.is_best = level.reproj_rms_px, study.criterion, level.n_frames == study.best_n
-        produced.add(level.n_frames)
-        if level.n_frames != 1:
-            if r is not None:
-                _put_registration(location, registration_row(r, level.n_frames))
-            else:
-                location.registrations[:] = [x for x in location.registrations if x.n_frames != level.n_frames]
-    location.averaging_trials[:] = [t for t in location.averaging_trials if t.n_frames in produced]
-    location.registrations[:] = [x for x in location.registrations if x.n_frames == 1 or x.n_frames in produced]
+def _frames(bursts: Mapping[str, Sequence[Path]] | BurstFiles) -> BurstFiles:
+    return bursts if isinstance(bursts, BurstFiles) else BurstFiles(bursts)

@@ -8,11 +8,11 @@ from sqlalchemy.orm import Session
 from vantage.core.formats import detect_format, get_format, read_file_board, read_model, write_model
 from vantage.errors import ConflictError, InvalidInputError
 from vantage.jobs.active import ensure_no_active_job
-from vantage.services import analysis
+from vantage.services import analysis, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.manifest import LABEL_RE
-from vantage.services.resolve import measure_location, store_measured, tracker_points
+from vantage.services.resolve import store_analysis, tracker_points
 from vantage.services.sessions import get_session
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
@@ -79,6 +79,6 @@ def add_location_from_calibration(
     session.locations.append(location)
     tracker = tracker_points(location)
     method = AnalysisOptions.of_stored(session.analysis).registration
-    store_measured(location, measure_location(board, outcome, tracker, method, handeye_svc.robot_of(session)))
+    store_analysis(location, pipeline.measure(board, outcome, tracker, method, handeye_svc.robot_of(session)))
     db.flush()
     return location

@@ -3,25 +3,39 @@ transaction (the job commits it whole, or nothing: README "Import layout")."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from vantage.core.board import Board
+from vantage.core.location_analysis import LocationAnalysis
+from vantage.core.robot_pose import RobotPoses
 from vantage.errors import InvalidInputError
-from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services.import_plan import ImportPlan, LocationFiles
 from vantage.services.manifest import LocationIn
 from vantage.store.files import ImageStore, StagedFiles
 from vantage.store.models import BurstFrame, CameraLocation, Image, TrackerReading
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import put_location_result
+from vantage.store.results import put_location_analysis
 
 #: Hashes per `IN (...)` lookup of stored images (well under SQLite's and PostgreSQL's parameter limits).
 _LOOKUP_BATCH = 500
+
+
+@dataclass(frozen=True)
+class PlanAnalysis:
+    """What an import job found for a new session's plan (`import_run.analyse_plan`): the board (mm), the
+    tracker readings (stop → point in the tracker frame, mm), the robot poses (None: no robot.csv) and each
+    location's analysis (label → `LocationAnalysis`)."""
+
+    board: Board
+    tracker: dict[str, np.ndarray]
+    robot: RobotPoses | None
+    locations: dict[str, LocationAnalysis]
 
 
 def store_files(store: ImageStore, db: Session, paths: list[Path], width_height: dict[Path, tuple[int, int]],
@@ -76,11 +90,11 @@ def put_bursts(db: Session, store: ImageStore, location: CameraLocation, root: P
 
 
 def persist_location(db: Session, store: ImageStore, session: SessionRow, root: Path, loc_in: LocationIn,
-                     files: LocationFiles, r: dict[str, Any], staged: StagedFiles | None = None) -> CameraLocation:
-    """A new location row with its files, calibration, views, registration and averaging study."""
+                     files: LocationFiles, la: LocationAnalysis, staged: StagedFiles | None = None) -> CameraLocation:
+    """A new location row with its files and its analysis (calibration, views, registration, hand-eye, studies)."""
     if any(loc.label == loc_in.label for loc in session.locations):
         raise InvalidInputError(f"session {session.id} already has location {loc_in.label}")
-    outcome = r["outcome"]
+    outcome = la.result
     pos = loc_in.position_mm
     location = CameraLocation(
         label=loc_in.label, d_mm=loc_in.d_mm, is_reference=loc_in.reference and not any(
@@ -91,25 +105,20 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     session.locations.append(location)
     paths = [root / rel for rel in files.images.values()]
     ids = store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
-    put_location_result(location, outcome, {stop: ids[root / rel] for stop, rel in files.images.items()})
-    analysis.apply_registration(location, r["registration"])
-    if r["study"] is not None:
-        analysis.apply_averaging(location, r["study"])
-    if r.get("filters") is not None:
-        analysis.apply_filters(location, r["filters"])
-    handeye_svc.apply(location, r.get("handeye"))
+    put_location_analysis(location, la, {stop: ids[root / rel] for stop, rel in files.images.items()})
+    handeye_svc.apply(location, la.handeye)
     put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
     return location
 
 
 def persist_plan(db: Session, store: ImageStore, session: SessionRow, root: Path, plan: ImportPlan,
-                 result: dict[str, Any], staged: StagedFiles | None = None) -> None:
+                 result: PlanAnalysis, staged: StagedFiles | None = None) -> None:
     """The rows of a new session's locations (`plan.locations`, files under `root`), its tracker readings
     and robot poses, from `result` (`import_run.analyse_plan`)."""
-    put_tracker(session, result["tracker"])
-    if result.get("robot") is not None:
-        handeye_svc.put_robot(session, result["robot"], plan.robot.name if plan.robot else None)
+    put_tracker(session, result.tracker)
+    if result.robot is not None:
+        handeye_svc.put_robot(session, result.robot, plan.robot.name if plan.robot else None)
     for loc_in in plan.locations:
         persist_location(db, store, session, root, loc_in, plan.files[loc_in.label],
-                         result["locations"][loc_in.label], staged)
+                         result.locations[loc_in.label], staged)
     db.flush()

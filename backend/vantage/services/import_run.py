@@ -1,4 +1,5 @@
-"""The import and extension jobs: unpack what the request's plan names, analyse it, commit it whole.
+"""The import job (and what the extension job shares with it, `import_extend`): unpack what the request's plan
+names, analyse it, commit it whole.
 
 The job reads its plan (`Job.plan`, `vantage.services.import_plan`) and the session row the request
 created — board, camera, analysis options — and never the upload's directory or session.json again.
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -24,26 +25,24 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.board import Board
 from vantage.core.formats import detect_format, read_file_board, read_model
+from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, resolve
-from vantage.services import handeye as handeye_svc
+from vantage.services import analysis, pipeline
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.archive import ZipExtraction, ZipLimits
 from vantage.services.calibrations import MAX_CALIBRATION_BYTES
-from vantage.services.import_persist import persist_location, persist_plan, put_bursts, put_tracker
+from vantage.services.import_persist import PlanAnalysis, persist_plan
 from vantage.services.import_plan import ImportPlan, LocationFiles, check_tracker_stops
 from vantage.services.manifest import LocationIn
-from vantage.services.sessions import get_session
 from vantage.settings import Settings
 from vantage.store.files import ImageStore, Ready, StagedFiles, on_disk, staging_dir, store_lock
 from vantage.store.models import Job, SessionStatus
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import location_result
 
 
 @dataclass(frozen=True)
@@ -78,7 +77,7 @@ def load_plan(db: Session, job_id: str) -> ImportPlan:
     return ImportPlan.from_json(job.plan)
 
 
-def _first_step(plan: ImportPlan) -> str:
+def first_step(plan: ImportPlan) -> str:
     return "unpacking the zip" if plan.source == "zip" else "reading the folder"
 
 
@@ -109,7 +108,7 @@ class _Files:
 
 
 @contextmanager
-def _staged_plan(ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> Iterator[tuple[_Files, StagedFiles]]:
+def staged_plan(ticket: ImportTicket, plan: ImportPlan, settings: Settings) -> Iterator[tuple[_Files, StagedFiles]]:
     """The plan's files (`_Files`) and their staging for the store, both stopped on leaving."""
     files = _Files(ticket, plan, settings)
     try:
@@ -145,13 +144,15 @@ def analyse_locations(
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
     span: tuple[float, float] = (0.05, 0.9), ready: Ready = on_disk, image_size: tuple[int, int] | None = None,
     robot: dict[str, np.ndarray] | None = None,
-) -> dict[str, Any]:
+) -> dict[str, LocationAnalysis]:
     """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
     blocks until a file is on disk, for an extraction still running). A location's calibration file must
     match `image_size` (w, h) px when the session states it, and the size of the other locations' images.
     With `robot` (stop → base_from_flange, mm) also the hand-eye calibration, under the final camera model.
 
-    Returns label → {"outcome", "registration", "study", "handeye"}; progress runs over `span`.
+    Detection and the per-location solves run here (overlapped: a location is solved as soon as its images
+    are detected); calibrate → measure → study are `pipeline.analyse`. Returns label → its
+    `LocationAnalysis`; progress runs over `span`.
     """
     lo, hi = span
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
@@ -228,34 +229,30 @@ def analyse_locations(
             label, size = next(iter(from_images.items()))
             analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{cal.name}", o.model, None, board,
                                                 size, f"the images of location {label}")
-    progress(lo + 0.72 * (hi - lo), f"intrinsics: {opts.intrinsics}")
     file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
-    solved_outcomes = intrinsics_svc.apply_mode(opts.intrinsics, board, solved_outcomes, opts.options, opts.resample,
-                                                file_shared)
-    outcomes = []
-    for outcome in solved_outcomes:
-        m = resolve.measure_location(board, outcome, tracker, opts.registration, robot or {})
-        outcomes.append((m.result, m.registration, m.handeye))
-    results: dict[str, Any] = {}
-    for i, (loc_in, (outcome, registration, handeye)) in enumerate(zip(locations, outcomes, strict=True)):
-        f = files[loc_in.label]
-        study = None
-        if f.bursts:  # one study at a time (each on VANTAGE_WORKERS threads): one decoded burst in memory
-            progress(lo + (hi - lo) * (0.75 + 0.25 * i / n), f"averaging study at {loc_in.label}")
-            study = analysis.averaging_study(board, outcome.model, {s: [ready(root / p) for p in ps]
-                                                                    for s, ps in f.bursts.items()},
-                                             tracker or None, method=opts.registration,
-                                             workers=settings.workers)
-            progress(lo + (hi - lo) * (0.75 + 0.25 * (i + 0.5) / n), f"filter study at {loc_in.label}")
-            filters = analysis.filter_study(board, outcome.model, {s: [ready(root / p) for p in ps]
-                                                                   for s, ps in f.bursts.items()},
-                                            tracker or None, opts.filters, method=opts.registration,
-                                            workers=settings.workers)
-        if live is not None:
-            live.log_outcome(loc_in.label, board, outcome, registration)
-        results[loc_in.label] = {"outcome": outcome, "registration": registration, "study": study,
-                                 "filters": filters if f.bursts else None, "handeye": handeye}
-    return results
+    inputs = pipeline.Inputs(board, opts, tracker, robot or {}, settings.workers)
+    on_location = None if live is None else (
+        lambda la: live.log_outcome(la.label, board, la.result, la.registration))
+    analysed = pipeline.analyse(inputs, solved_outcomes, _ReadyBursts(root, files, ready), file_model=file_shared,
+                                progress=progress, span=(lo + 0.72 * (hi - lo), hi), on_location=on_location)
+    return dict(analysed.locations)
+
+
+class _ReadyBursts(Mapping[str, Mapping[str, list[Path]]]):
+    """label → stop → the burst's frame files under `root`, each waited for (`ready`) only when the study of
+    its location asks for them (the extraction may still be writing them)."""
+
+    def __init__(self, root: Path, files: dict[str, LocationFiles], ready: Ready) -> None:
+        self._root, self._files, self._ready = root, files, ready
+
+    def __getitem__(self, label: str) -> dict[str, list[Path]]:
+        return {s: [self._ready(self._root / p) for p in ps] for s, ps in self._files[label].bursts.items()}
+
+    def __iter__(self) -> Iterator[str]:
+        return (label for label, f in self._files.items() if f.bursts)
+
+    def __len__(self) -> int:
+        return sum(1 for f in self._files.values() if f.bursts)
 
 
 def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dict[tuple[str, str], Any],
@@ -278,16 +275,16 @@ def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dic
 
 def analyse_plan(plan: ImportPlan, root: Path, board: Board, opts: AnalysisOptions,
                  image_size: tuple[int, int] | None, settings: Settings, progress: Progress, live: Any = None,
-                 ready: Ready = on_disk) -> dict[str, Any]:
+                 ready: Ready = on_disk) -> PlanAnalysis:
     """Analyse every location of a new session's `plan` (files under `root`); returns the board, tracker
-    points, robot poses and per-location results."""
+    points, robot poses and per-location analyses."""
     opts = dataclasses.replace(opts, intrinsics_file=plan.intrinsics_file, intrinsics_images=plan.intrinsics_images)
     tracker = _tracker(plan, root, ready)
     robot = _robot(plan, root, ready)
     results = analyse_locations(root, plan.locations, plan.files, board, opts, tracker, settings,
                                 progress, live, ready=ready, image_size=image_size,
                                 robot=robot.by_stop() if robot else None)
-    return {"board": board, "tracker": tracker, "locations": results, "robot": robot}
+    return PlanAnalysis(board, tracker, robot, results)
 
 
 def run_import(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
@@ -305,9 +302,9 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         opts = AnalysisOptions.of_stored(session.analysis, resample=settings.resample)
         cam = session.camera
         size = (cam.width_px, cam.height_px) if cam.width_px and cam.height_px else None
-    progress(0.01, _first_step(plan))
+    progress(0.01, first_step(plan))
     # Detection starts on the first images while the rest are still being unpacked.
-    with _staged_plan(ticket, plan, settings) as (files, staged):
+    with staged_plan(ticket, plan, settings) as (files, staged):
         try:
             result = analyse_plan(plan, files.root, board, opts, size, settings, progress, live, files.ready)
             files.finish()
@@ -324,111 +321,4 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 raise InvalidInputError(f"session {ticket.session_id} was deleted during its import")
             persist_plan(db, store, session, files.root, plan, result, staged)
             session.status = SessionStatus.READY
-    ticket.discard_upload()
-
-
-def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
-               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
-    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction
-    (`claim(db)` first in it, as in `run_import`).
-
-    New tracker readings re-register every location (from its stored poses) and re-run the averaging
-    studies; new bursts re-run that location's study. The files come as an import's do: unpacked in the
-    plan's order while the analysis runs, staged ahead, renamed into the store.
-    """
-    with factory() as db:
-        ext = load_plan(db, ticket.job_id)
-    progress(0.01, _first_step(ext))
-    with _staged_plan(ticket, ext, settings) as (files, staged):
-        root, ready, store = files.root, files.ready, staged.store
-        try:
-            with factory() as db:
-                session = get_session(db, ticket.session_id)
-                board = analysis.board_from_spec(session.board_spec)
-                # The new locations are solved on their own first; a session-wide intrinsics mode re-solves
-                # every location below (`resolve.resolve_session`).
-                opts = dataclasses.replace(AnalysisOptions.of_stored(session.analysis, resample=settings.resample),
-                                           intrinsics="per_location")
-                session_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
-                existing = {loc.label: loc for loc in session.locations}
-                tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
-                if ext.tracker_csv is not None:
-                    new_points = read_points(ready(root / ext.tracker_csv), strict_columns=True)
-                    check_tracker_stops(new_points.stops, {v.stop_id for loc in session.locations for v in loc.views}
-                                        | {s for f in ext.files.values() for s in f.images})
-                    tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
-                robot = handeye_svc.robot_of(session)
-                new_robot: RobotPoses | None = None
-                if ext.robot_csv is not None:
-                    rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
-                    if rotation is None:
-                        raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
-                                                "its rotation convention")
-                    new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)
-                    check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
-                        s for f in ext.files.values() for s in f.images})
-                    robot.update(new_robot.by_stop())
-                results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
-                                            progress, live, span=(0.05, 0.6), ready=ready,
-                                            robot=robot or None) if ext.locations else {}
-                # Existing locations: registration when the tracker changed, study when its bursts or the tracker did.
-                updates: dict[str, dict[str, Any]] = {}
-                for label, loc in existing.items():
-                    outcome = location_result(loc)
-                    u: dict[str, Any] = {}
-                    if ext.tracker_csv is not None:
-                        u["registration"] = analysis.register_location(board, outcome, tracker, opts.registration)
-                    if robot and (ext.robot_csv is not None or ext.tracker_csv is not None):
-                        u["handeye"] = handeye_svc.solve(board, outcome.model, handeye_svc.views_of_location(loc),
-                                                         robot, tracker,
-                                                         loc.calibration.std if loc.calibration else None)
-                    bursts: dict[str, list[Path]] = {f.stop_id: [] for f in loc.burst_frames}
-                    for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
-                        bursts[f.stop_id].append(store.absolute(f.image.path))
-                    bursts.update({s: [ready(root / p) for p in ps] for s, ps in ext.bursts.get(label, {}).items()})
-                    if bursts and (label in ext.bursts or ext.tracker_csv is not None):
-                        progress(0.6 + 0.3 * len(updates) / max(len(existing), 1), f"averaging study at {label}")
-                        u["study"] = analysis.averaging_study(board, outcome.model, bursts, tracker or None,
-                                                              method=opts.registration, workers=settings.workers)
-                        progress(0.6 + 0.3 * (len(updates) + 0.5) / max(len(existing), 1), f"filter study at {label}")
-                        u["filters"] = analysis.filter_study(board, outcome.model, bursts, tracker or None,
-                                                             opts.filters, method=opts.registration,
-                                                             workers=settings.workers)
-                    updates[label] = u
-            files.finish()
-        except BaseException:
-            files.close()
-            raise
-        progress(0.92, "storing images and results")
-        with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
-            if claim is not None:
-                claim(db)
-            session = get_session(db, ticket.session_id)
-            put_tracker(session, {s: p for s, p in tracker.items()})
-            if new_robot is not None:
-                handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
-            for loc_in in ext.locations:
-                persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
-                                 staged)
-            for loc in session.locations:
-                u = updates.get(loc.label, {})
-                if "registration" in u:
-                    analysis.apply_registration(loc, u["registration"])
-                if "handeye" in u:
-                    handeye_svc.apply(loc, u["handeye"])
-                if loc.label in ext.bursts:
-                    cal = loc.calibration
-                    assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
-                    put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height),
-                               staged)
-                if u.get("study") is not None:
-                    analysis.apply_averaging(loc, u["study"])
-                if u.get("filters") is not None:
-                    analysis.apply_filters(loc, u["filters"])
-            if ext.locations and session_mode != "per_location":
-                # One camera model for the whole session: the new locations' views join it, so every location is
-                # re-solved under it (registrations and studies included).
-                # (No progress report here: it writes the job row, which this open write transaction would block.)
-                db.flush()
-                resolve.resolve_session(session, settings.data_dir, resample=settings.resample)
     ticket.discard_upload()

@@ -6,7 +6,7 @@ session row in status `importing` (hidden from every list) and a job holding the
 (`import_run.run_import`) unpacks and analyses from the plan, moves the image files into the
 content-addressed store and commits all rows in one transaction (`import_persist`), flipping the session
 to `ready`. On failure the session row and the staging folder are removed (`discard_import`).
-An extension (`start_extend`, `import_run.run_extend`) takes the same path for what it adds.
+An extension (`start_extend`, `import_extend.run_extend`) takes the same path for what it adds.
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.queue import JobQueue
 from vantage.services.archive import ZipLimits
+from vantage.services.import_extend import run_extend
 from vantage.services.import_plan import index_source, plan_extension_source, plan_session_source
-from vantage.services.import_run import ImportTicket, run_extend, run_import, staging_root
+from vantage.services.import_run import ImportTicket, run_import, staging_root
 from vantage.services.sessions import create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.models import Job, SessionStatus

@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from sqlalchemy import update
@@ -18,13 +17,13 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
-from vantage.core.registration import Method, Registration
+from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.progress import Progress
 from vantage.jobs.queue import JobQueue
-from vantage.services import analysis
+from vantage.services import analysis, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -33,41 +32,17 @@ from vantage.settings import Settings
 from vantage.store.files import ImageStore
 from vantage.store.models import CalibrationSource, CameraLocation, Job, JobStatus, utcnow
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import put_location_result
+from vantage.store.results import put_location_analysis
 
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
     return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
 
 
-@dataclass(frozen=True)
-class Measured:
-    """A location's result against the references: its registration to the tracker (None: no tracker or
-    too few shared stops), the result with the detection error's σ, and the hand-eye result (None: no
-    robot poses)."""
-
-    result: LocationResult
-    registration: Registration | None
-    handeye: dict[str, Any] | None
-
-
-def measure_location(board: Board, result: LocationResult, tracker: dict[str, np.ndarray], method: Method,
-                     robot: dict[str, np.ndarray]) -> Measured:
-    """Register `result` to the tracker points (stop → tracker frame, mm) by `method`, add the detection
-    error's jackknife σ, and solve hand-eye against the robot poses (stop → base_from_flange, mm) — the
-    one sequence an import, an extension, an added calibration and a re-solve all run."""
-    registration = analysis.register_location(board, result, tracker, method) if tracker else None
-    result = analysis.with_error_sigma(board, result, tracker, registration)
-    handeye = handeye_svc.solve(board, result.model, handeye_svc.views_of_outcome(result), robot,
-                                tracker, result.std) if robot else None
-    return Measured(result, registration, handeye)
-
-
-def store_measured(location: CameraLocation, m: Measured) -> None:
-    """Write a measured result into `location`'s rows (calibration, views, registration, hand-eye)."""
-    put_location_result(location, m.result)
-    analysis.apply_registration(location, m.registration)
-    handeye_svc.apply(location, m.handeye)
+def store_analysis(location: CameraLocation, la: LocationAnalysis) -> None:
+    """Write a location's analysis into its rows (`store.results.put_location_analysis`) and its hand-eye."""
+    put_location_analysis(location, la)
+    handeye_svc.apply(location, la.handeye)
 
 
 #: `Job.kind` of a re-solve after an exclusion (`PUT …/locations/{label}/excluded`).
@@ -203,7 +178,6 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                f"calibrating {loc.label} from its stored corners ({i + 1}/{len(located)})")
         outcomes.append(_stored_solve(board, loc, overrides.get(loc.label, [v.stop_id for v in loc.views
                                                                             if v.excluded]), options, resample))
-    report(0.6, f"intrinsics: {mode}")
     file_shared = None
     if mode == "file":
         stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
@@ -212,30 +186,28 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             raise InvalidInputError(f"session {session.id}: analysis.intrinsics is 'file' but no stored model "
                                     "of the intrinsics file is left to re-solve with")
         file_shared = intrinsics_svc.SharedModel.from_dict(stored)
-    outcomes = intrinsics_svc.apply_mode(mode, board, outcomes, options, resample, file_shared)
-    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
-    method = opts.registration
+    # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise.
+    recompute = None if mode == "shared" or exclude is None else set(overrides)
     store = ImageStore(data_dir)
-    for i, (loc, outcome) in enumerate(zip(located, outcomes, strict=True)):
-        changed = mode == "shared" or exclude is None or loc.label in overrides
-        step = 0.35 / len(located)
-        if not changed:
-            # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
-            loc.uncertainty = {**(loc.uncertainty or {}), **{k: outcome.uncertainty[k] for k in
-                                                               ("consistency", "shared_intrinsics")
-                                                               if k in outcome.uncertainty}}
+    bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+    inputs = pipeline.Inputs(board, opts, tracker, handeye_svc.robot_of(session))
+    done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
+                            span=(0.6, 0.95))
+    for loc in located:
+        if loc.label in done.locations:
+            store_analysis(loc, done.locations[loc.label])
             continue
-        report(0.6 + step * i, f"registering {loc.label}")
-        measured = measure_location(board, outcome, tracker, method, handeye_svc.robot_of(session))
-        store_measured(loc, measured)
-        outcome = measured.result
-        if loc.burst_frames:
-            bursts: dict[str, list[Path]] = {}
-            for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
-                bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
-            report(0.6 + step * (i + 0.2), f"averaging study at {loc.label}")
-            analysis.apply_averaging(loc, analysis.averaging_study(board, outcome.model, bursts, tracker or None,
-                                                                   method=method))
-            report(0.6 + step * (i + 0.6), f"filter study at {loc.label}")
-            analysis.apply_filters(loc, analysis.filter_study(board, outcome.model, bursts, tracker or None,
-                                                              opts.filters, method=method))
+        # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
+        calibrated = done.calibrated[loc.label]
+        loc.uncertainty = {**(loc.uncertainty or {}), **{k: calibrated.uncertainty[k] for k in
+                                                           ("consistency", "shared_intrinsics")
+                                                           if k in calibrated.uncertainty}}
+
+
+def _stored_bursts(location: CameraLocation, store: ImageStore) -> dict[str, list[Path]]:
+    """stop → the stored frame files of the location's bursts, in frame order."""
+    bursts: dict[str, list[Path]] = {}
+    for f in sorted(location.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+        bursts.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
+    return bursts

@@ -1,8 +1,10 @@
-"""A location's result (`vantage.core.result.LocationResult`) to and from its rows: the one place they meet.
+"""A location's analysis (`vantage.core.location_analysis.LocationAnalysis`: its `LocationResult`, tracker
+registration and burst study) to and from its rows: the one place they meet (`put_location_analysis`).
 
 Rows: `camera_location` (ΔY, n_views, RMS, uncertainty), its `calibration` (the camera model, σ, verdict)
-and its `view`s (pose, corners, residuals, Δy); a `registration` row back into the core's tracker
-registration (`registration_of`). Units and frames stay those of the result (mm, px,
+and its `view`s (pose, corners, residuals, Δy); its `registration`s (N = 1: the location's; N > 1: the
+averaging study's), `averaging_trial`s and `filter_study`; a `registration` row back into the core's
+tracker registration (`registration_of`). Units and frames stay those of the result (mm, px,
 cam_from_board; README "Conventions"); arrays are stored as JSON lists of floats, which read back exactly.
 """
 
@@ -12,12 +14,15 @@ from typing import Any, cast
 
 import numpy as np
 
+from vantage.core import averaging as avg
+from vantage.core import filters as filt
 from vantage.core import registration as reg_core
 from vantage.core.camera_model import CameraModel, DistortionModel, ViewPose
+from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import FloatArray, LocationResult, ViewResult
 from vantage.core.rotation import matrix_from_zyx
 from vantage.errors import InvalidInputError
-from vantage.store.models import Calibration, CalibrationSource, CameraLocation, Registration, View
+from vantage.store.models import AveragingTrial, Calibration, CalibrationSource, CameraLocation, Registration, View
 
 
 def _list(a: FloatArray | None) -> list[Any] | None:
@@ -128,3 +133,116 @@ def registration_of(row: Registration) -> reg_core.Registration:
         t_mm=np.array([row.x_mm, row.y_mm, row.z_mm], dtype=np.float64),
         singular_values_mm=np.asarray(row.singular_values, dtype=np.float64), degenerate=row.degenerate,
     )
+
+
+# --- registrations and studies ---------------------------------------------------------------------------
+
+
+def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registration:
+    a, b, g = r.angles_rad
+    per_stop = [
+        {"stop": s, "ex_mm": float(e[0]), "ey_mm": float(e[1]), "ez_mm": float(e[2]),
+         "norm_mm": float(np.linalg.norm(e)),
+         "loo_mm": None if r.loo_errors_mm is None else float(r.loo_errors_mm[i])}
+        for i, (s, e) in enumerate(zip(r.stops, r.errors_mm, strict=True))
+    ]
+    return Registration(
+        n_frames=n_frames, method=r.method, alpha_rad=a, beta_rad=b, gamma_rad=g,
+        x_mm=float(r.t_mm[0]), y_mm=float(r.t_mm[1]), z_mm=float(r.t_mm[2]), ex_mm=r.ex_mm, ey_mm=r.ey_mm,
+        ez_mm=r.ez_mm, overall_mm=r.overall_mm, rms_mm=r.rms_mm, max_mm=r.max_mm, loo_overall_mm=r.loo_overall_mm,
+        degenerate=r.degenerate, singular_values=[float(x) for x in r.singular_values_mm], per_stop=per_stop,
+    )
+
+
+def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
+    """The JSON stored with a location (and served in its report as `filters`): lengths mm, pixels px,
+    costs ms per 1280×960 frame."""
+    rows = []
+    for r in study.results:
+        reg = r.registration
+        rows.append({
+            "filter": r.spec.name, "kind": r.spec.kind, "params": r.spec.params, "n_frames": r.spec.n_frames,
+            "groups": r.groups, "detected": r.detected,
+            "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None,
+            "ez_mm": reg.ez_mm if reg else None, "overall_mm": reg.overall_mm if reg else None,
+            "criterion_value": r.criterion_value, "criterion_sigma": r.criterion_sigma,
+            "corner_scatter_px": r.corner_scatter_px, "pose_scatter_mm": r.pose_scatter_mm,
+            "rms_px": r.reproj_rms_px, "corner_shift_px": r.corner_shift_px,
+            "cost_ms": r.cost_ms, "cost_ratio": r.cost_ratio, "within_noise": r.within_noise_of_leader,
+            "is_best": study.best == r.spec, "is_leader": study.leader == r.spec, "note": r.note,
+        })
+    return {
+        "criterion": study.criterion, "reference": study.reference,
+        "best": None if study.best is None else {"filter": study.best.name, "kind": study.best.kind,
+                                                  "params": study.best.params},
+        "leader": None if study.leader is None else study.leader.name,
+        "decisive": study.decisive, "basis": study.basis, "decode_ms": study.decode_ms,
+        "resamples": study.resamples, "confidence": study.confidence, "rows": rows,
+    }
+
+
+def apply_filters(location: CameraLocation, study: filt.FilterStudy) -> None:
+    """Store the filter study on the location (`filter_study` JSON, `best_filter` for the placements query)."""
+    location.filter_study = filter_study_dict(study)
+    location.best_filter = study.best.name if study.best is not None else None
+
+
+def _put_registration(location: CameraLocation, row: Registration) -> None:
+    """Insert or update (in place: the unit of work would insert before it deletes) the row for its N."""
+    existing = next((x for x in location.registrations if x.n_frames == row.n_frames), None)
+    if existing is None:
+        location.registrations.append(row)
+        return
+    for column in Registration.__table__.columns.keys():
+        if column not in ("id", "location_id"):
+            setattr(existing, column, getattr(row, column))
+
+
+def apply_registration(location: CameraLocation, r: reg_core.Registration | None) -> None:
+    if r is None:
+        location.registrations[:] = [x for x in location.registrations if x.n_frames != 1]
+        location.overall_error_mm = None
+        return
+    _put_registration(location, registration_row(r, 1))
+    location.overall_error_mm = r.overall_mm
+
+
+def apply_averaging(location: CameraLocation, study: avg.AveragingStudy) -> None:
+    """Replace the location's averaging trials (and their N > 1 registrations) with `study`'s.
+
+    Rows are updated in place by N: the unit of work inserts before it deletes, so a clear-and-append
+    would break the (location, N) unique keys.
+    """
+    by_n = {t.n_frames: t for t in location.averaging_trials}
+    produced: set[int] = set()
+    for level in study.levels:
+        r = level.registration
+        row = by_n.get(level.n_frames)
+        if row is None:
+            row = AveragingTrial(n_frames=level.n_frames)
+            location.averaging_trials.append(row)
+        row.ex_mm, row.ey_mm, row.ez_mm = (r.ex_mm, r.ey_mm, r.ez_mm) if r else (None, None, None)
+        row.overall_mm = r.overall_mm if r else None
+        row.corner_scatter_px, row.pose_scatter_mm = level.corner_scatter_px, level.pose_scatter_mm
+        row.rms_px, row.criterion, row.is_best = level.reproj_rms_px, study.criterion, level.n_frames == study.best_n
+        produced.add(level.n_frames)
+        if level.n_frames != 1:
+            if r is not None:
+                _put_registration(location, registration_row(r, level.n_frames))
+            else:
+                location.registrations[:] = [x for x in location.registrations if x.n_frames != level.n_frames]
+    location.averaging_trials[:] = [t for t in location.averaging_trials if t.n_frames in produced]
+    location.registrations[:] = [x for x in location.registrations if x.n_frames == 1 or x.n_frames in produced]
+
+
+def put_location_analysis(location: CameraLocation, analysis: LocationAnalysis,
+                          image_ids: dict[str, int] | None = None) -> None:
+    """Write a location's analysis into its rows: the result (calibration, views; `image_ids` stop → image
+    row id for new views), the registration at N = 1 (or its removal), and, when the analysis has one, the
+    burst study (averaging trials and their registrations, the filter study). The hand-eye rows are written
+    by `vantage.services.handeye.apply` (that module owns their shape while it changes)."""
+    put_location_result(location, analysis.result, image_ids)
+    apply_registration(location, analysis.registration)
+    if analysis.study is not None:
+        apply_averaging(location, analysis.study.averaging)
+        apply_filters(location, analysis.study.filters)

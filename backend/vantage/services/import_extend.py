@@ -1,0 +1,161 @@
+"""The extension job: what an upload adds to a stored session (new locations, bursts, tracker readings, robot
+poses), analysed as an import's are, and the stages it reruns on the stored locations whose inputs changed;
+all committed in one transaction. The request side is `importer.start_extend`."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from vantage.core.location_analysis import BurstStudy, HandEyeResult
+from vantage.core.registration import Registration
+from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
+from vantage.core.tables import read_points
+from vantage.errors import InvalidInputError
+from vantage.jobs.progress import Progress
+from vantage.services import analysis, pipeline, resolve
+from vantage.services import handeye as handeye_svc
+from vantage.services.analysis_options import AnalysisOptions
+from vantage.services.import_persist import persist_location, put_bursts, put_tracker
+from vantage.services.import_plan import ImportPlan, check_tracker_stops
+from vantage.services.import_run import ImportTicket, analyse_locations, first_step, load_plan, staged_plan
+from vantage.services.sessions import get_session
+from vantage.settings import Settings
+from vantage.store.files import ImageStore, Ready, store_lock
+from vantage.store.models import CameraLocation
+from vantage.store.models import Session as SessionRow
+from vantage.store.results import apply_averaging, apply_filters, apply_registration, location_result
+
+
+@dataclass(frozen=True)
+class _Remeasured:
+    """What an extension recomputes of a location it does not add (each part None: left as stored)."""
+
+    registration: tuple[Registration | None] | None = None  # a 1-tuple: the new registration may be None
+    handeye: tuple[HandEyeResult | None] | None = None
+    study: BurstStudy | None = None
+
+
+def _references(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready
+                ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], RobotPoses | None]:
+    """(tracker stop → point mm, robot stop → base_from_flange mm, the extension's own robot poses or None):
+    the stored readings with the extension's new ones over them."""
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+    stored_stops = {v.stop_id for loc in session.locations for v in loc.views}
+    if ext.tracker_csv is not None:
+        new_points = read_points(ready(root / ext.tracker_csv), strict_columns=True)
+        check_tracker_stops(new_points.stops, stored_stops | {s for f in ext.files.values() for s in f.images})
+        tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
+    robot = handeye_svc.robot_of(session)
+    new_robot: RobotPoses | None = None
+    if ext.robot_csv is not None:
+        rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
+        if rotation is None:
+            raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
+                                    "its rotation convention")
+        new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation)
+        check_stops(new_robot, stored_stops | {s for f in ext.files.values() for s in f.images})
+        robot.update(new_robot.by_stop())
+    return tracker, robot, new_robot
+
+
+def _remeasure(loc: CameraLocation, inputs: pipeline.Inputs, ext: ImportPlan, store: ImageStore, root: Path,
+               ready: Ready, report: Callable[[str], None]) -> _Remeasured:
+    """The stages an extension reruns on a stored location: the registration when the tracker changed, the
+    hand-eye when the robot poses or the tracker did, the burst study when its bursts or the tracker did."""
+    board, opts, tracker, robot = inputs.board, inputs.options, inputs.tracker, inputs.robot
+    outcome = location_result(loc)
+    registration = (pipeline.register(board, outcome, tracker, opts.registration),) \
+        if ext.tracker_csv is not None else None
+    handeye = (pipeline.hand_eye(board, outcome, robot, tracker, handeye_svc.views_of_location(loc),
+                                 loc.calibration.std if loc.calibration else None),) \
+        if robot and (ext.robot_csv is not None or ext.tracker_csv is not None) else None
+    bursts: dict[str, list[Path]] = {f.stop_id: [] for f in loc.burst_frames}
+    for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+        bursts[f.stop_id].append(store.absolute(f.image.path))
+    bursts.update({s: [ready(root / p) for p in ps] for s, ps in ext.bursts.get(loc.label, {}).items()})
+    burst_study = None
+    if bursts and (loc.label in ext.bursts or ext.tracker_csv is not None):
+        report(f"averaging study at {loc.label}")
+        burst_study = pipeline.study(board, outcome.model, bursts, tracker or None, opts.filters,
+                                     method=opts.registration, workers=inputs.workers,
+                                     on_step=lambda: report(f"filter study at {loc.label}"))
+    return _Remeasured(registration, handeye, burst_study)
+
+
+def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: ImportTicket, progress: Progress,
+               live: Any = None, claim: Callable[[Session], None] | None = None) -> None:
+    """Analyse what the extension adds, recompute what it changes, commit it all in one transaction
+    (`claim(db)` first in it, as in `run_import`).
+
+    New tracker readings re-register every location (from its stored poses) and re-run the averaging
+    studies; new bursts re-run that location's study. The files come as an import's do: unpacked in the
+    plan's order while the analysis runs, staged ahead, renamed into the store.
+    """
+    with factory() as db:
+        ext = load_plan(db, ticket.job_id)
+    progress(0.01, first_step(ext))
+    with staged_plan(ticket, ext, settings) as (files, staged):
+        root, ready, store = files.root, files.ready, staged.store
+        try:
+            with factory() as db:
+                session = get_session(db, ticket.session_id)
+                board = analysis.board_from_spec(session.board_spec)
+                # The new locations are solved on their own first; a session-wide intrinsics mode re-solves
+                # every location below (`resolve.resolve_session`).
+                opts = dataclasses.replace(AnalysisOptions.of_stored(session.analysis, resample=settings.resample),
+                                           intrinsics="per_location")
+                session_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
+                tracker, robot, new_robot = _references(session, ext, root, ready)
+                results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
+                                            progress, live, span=(0.05, 0.6), ready=ready,
+                                            robot=robot or None) if ext.locations else {}
+                inputs = pipeline.Inputs(board, opts, tracker, robot, settings.workers)
+                n = max(len(session.locations), 1)
+                updates = {}
+                for i, loc in enumerate(session.locations):
+                    updates[loc.label] = _remeasure(loc, inputs, ext, store, root, ready, functools.partial(
+                        progress, 0.6 + 0.3 * i / n))
+            files.finish()
+        except BaseException:
+            files.close()
+            raise
+        progress(0.92, "storing images and results")
+        with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+            if claim is not None:
+                claim(db)
+            session = get_session(db, ticket.session_id)
+            put_tracker(session, {s: p for s, p in tracker.items()})
+            if new_robot is not None:
+                handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
+            for loc_in in ext.locations:
+                persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
+                                 staged)
+            for loc in session.locations:
+                u = updates.get(loc.label, _Remeasured())
+                if u.registration is not None:
+                    apply_registration(loc, u.registration[0])
+                if u.handeye is not None:
+                    handeye_svc.apply(loc, u.handeye[0])
+                if loc.label in ext.bursts:
+                    cal = loc.calibration
+                    assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
+                    put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height),
+                               staged)
+                if u.study is not None:
+                    apply_averaging(loc, u.study.averaging)
+                    apply_filters(loc, u.study.filters)
+            if ext.locations and session_mode != "per_location":
+                # One camera model for the whole session: the new locations' views join it, so every location is
+                # re-solved under it (registrations and studies included).
+                # (No progress report here: it writes the job row, which this open write transaction would block.)
+                db.flush()
+                resolve.resolve_session(session, settings.data_dir, resample=settings.resample)
+    ticket.discard_upload()
