@@ -31,12 +31,19 @@ NOT_FIGURES = {"cost_ms", "cost_ratio", "decode_ms", "id", "session_id", "create
 JOB_TIMEOUT_S = 1200.0
 
 
+def _costed(parent: dict[str, Any], key: str, value: Any) -> bool:
+    """Whether `parent[key]` is decided by measured costs: a filter study's `basis` (it quotes ms per frame), the
+    recommended filter of the session (`filter_recommendation`, the recommendation's `filter` object)."""
+    return (key == "basis" and "leader" in parent) or key == "filter_recommendation" or (
+        key == "filter" and isinstance(value, dict))
+
+
 def figures(doc: Any) -> Any:
     """`doc` (a report, or part of one) without timings, ids, times and URLs; floats rounded to 10 significant
     digits (same inputs through the same maths agree to the last bit; the rounding only keeps the JSON short)."""
     if isinstance(doc, dict):
         return {k: figures(v) for k, v in sorted(doc.items())
-                if k not in NOT_FIGURES and not k.endswith(("_at", "_url"))}
+                if k not in NOT_FIGURES and not k.endswith(("_at", "_url")) and not _costed(doc, k, v)}
     if isinstance(doc, list):
         return [figures(v) for v in doc]
     if isinstance(doc, float) and math.isfinite(doc) and doc != 0.0:
