@@ -33,15 +33,16 @@ def test_session_viewer_page_renders_the_scene(live_server, chromium_page, db_fa
     assert fetched.get(f"{live_server.url}/viewer/re_viewer_bg.wasm") == 200
     # The .rrd is decoded and drawn under software GL in its own time: screenshots until the scene shows.
     # A loading screen or an empty viewer is nearly flat; the scene (frustums, boards, images, charts) is not.
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 120
     while True:
-        assert "Rerun has crashed" not in frame.locator("body").inner_text()
-        png = canvas.screenshot()
+        png = canvas.screenshot(timeout=120_000)
         pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
         colours = len(np.unique(pixels.reshape(-1, 3).astype(np.uint8), axis=0))
         if (pixels.std() > 12 and colours > 300) or time.monotonic() > deadline:
             break
         page.wait_for_timeout(500)
+    # (its page is busy drawing under software GL: a read of its text may wait for a frame to finish)
+    assert "Rerun has crashed" not in frame.locator("body").inner_text(timeout=120_000)
     ARTIFACTS_DIR.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS_DIR / "viewer_session.png").write_bytes(png)
     assert pixels.shape[0] > 300 and pixels.shape[1] > 600
