@@ -23,7 +23,7 @@ from vantage.errors import (
     VantageError,
     quoted,
 )
-from vantage.services.faults import fault_of
+from vantage.faults import fault_of
 from vantage.store.models import ACTIVE_JOB_INDEX
 
 _STATUS: list[tuple[type[VantageError], int]] = [

@@ -92,7 +92,7 @@ def one_line(exc: BaseException) -> str:
     """What a failed command prints: a domain error's message, an infrastructure fault's sentence (a full disk,
     a locked database, a read-only data folder), an input number too large, else the exception named."""
     from vantage.errors import VantageError
-    from vantage.services.faults import fault_of
+    from vantage.faults import fault_of
 
     fault = fault_of(exc)
     if isinstance(exc, VantageError) or fault is not None:
@@ -128,7 +128,7 @@ def serve(host: str | None, port: int | None) -> None:
     from vantage.api.app import create_app
     from vantage.api.security import check_bind
     from vantage.errors import ConfigurationError
-    from vantage.services.jobs import check_queue_config
+    from vantage.jobs.runner import check_queue_config
     from vantage.settings import get_settings
     from vantage.store import migrate
 
@@ -139,7 +139,7 @@ def serve(host: str | None, port: int | None) -> None:
         check_queue_config(settings)
     except ConfigurationError as exc:
         raise click.ClickException(str(exc)) from None
-    from vantage.services.faults import check_writable
+    from vantage.faults import check_writable
 
     check_writable(settings.data_dir)  # one sentence, not a traceback from the migration or the first upload
     migrate.upgrade(settings.resolved_database_url)
