@@ -1,7 +1,7 @@
 """robot mount (eye_to_hand or eye_in_hand) of a session's robot
 
 Revision ID: f3a1d0e8b7c2
-Revises: e5b7a2c91d04
+Revises: a7c3e9f2b418
 Create Date: 2026-12-23 16:40:00
 """
 
@@ -13,7 +13,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "f3a1d0e8b7c2"
-down_revision: str | Sequence[str] | None = "e5b7a2c91d04"
+down_revision: str | Sequence[str] | None = "a7c3e9f2b418"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

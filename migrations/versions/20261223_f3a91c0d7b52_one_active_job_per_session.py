@@ -5,7 +5,7 @@ active job and both got 202; with this index the second insert fails and is answ
 already share a session (from before the index) are failed, all but the newest, so the index can be made.
 
 Revision ID: f3a91c0d7b52
-Revises: e5b7a2c91d04
+Revises: f3a1d0e8b7c2
 Create Date: 2026-12-23 16:55:00
 """
 
@@ -17,7 +17,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = 'f3a91c0d7b52'
-down_revision: str | Sequence[str] | None = 'e5b7a2c91d04'
+down_revision: str | Sequence[str] | None = 'f3a1d0e8b7c2'
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
