@@ -46,6 +46,7 @@ RULES = (
 EXCEPTIONS = {
     ("vantage.cli.main", "vantage.api.app"): "`vantage serve` runs the API's app",
     ("vantage.cli.main", "vantage.api.security"): "`vantage serve` refuses to bind without a token",
+    ("vantage.cli.main", "vantage.api.serving"): "`vantage serve` runs uvicorn with the API's timeouts",
 }
 
 

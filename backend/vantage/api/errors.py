@@ -75,10 +75,11 @@ async def _handle_fault(request: Request, exc: Exception) -> JSONResponse:
     if fault is not None:
         return await _handle(request, fault)
     bad_text = _unicode_error(exc)
-    if bad_text is not None and "surrogate" in bad_text.reason:
-        return FiniteJSONResponse({"detail": f"a text value of this request cannot be stored: {bad_text.reason} "
-                                   f"({quoted(getattr(bad_text, 'object', '')[getattr(bad_text, 'start', 0):][:8])}); "
-                                   "send valid Unicode (no lone surrogates such as \\ud800)",
+    reason = str(getattr(bad_text, "reason", ""))
+    if bad_text is not None and "surrogate" in reason:
+        text = str(getattr(bad_text, "object", ""))[int(getattr(bad_text, "start", 0)):][:8]
+        return FiniteJSONResponse({"detail": f"a text value of this request cannot be stored: {reason} "
+                                   f"({quoted(text)}); send valid Unicode (no lone surrogates such as \\ud800)",
                                    "error": "InvalidInputError"}, status_code=422)
     raise exc
 
