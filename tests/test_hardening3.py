@@ -615,10 +615,36 @@ def test_every_multipart_field_counts_against_the_upload_limit(migrated: Setting
         assert c.get("/api/v1/sessions").json() == []
 
 
+class _Served:
+    """A real uvicorn server for `app` on a free loopback port, in a thread (context manager; `.port`)."""
+
+    def __init__(self, app: Any, **options: Any) -> None:
+        import socket
+
+        import uvicorn
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",
+                                                    **options))
+        self.thread = threading.Thread(target=self.server.run)
+
+    def __enter__(self) -> _Served:
+        self.thread.start()
+        deadline = time.monotonic() + 60  # bounds a failure to start
+        while not self.server.started and time.monotonic() < deadline and self.thread.is_alive():
+            time.sleep(0.01)
+        assert self.server.started
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.should_exit = True
+        self.thread.join(30)
+
+
 def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Settings) -> None:
     import socket
-
-    import uvicorn
 
     from vantage.api.serving import uvicorn_options
 
@@ -627,21 +653,10 @@ def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Setting
             await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", b"2")]})
             await send({"type": "http.response.body", "body": b"ok"})
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     options = uvicorn_options(migrated.model_copy(update={"header_timeout_s": 0.5}))
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, lifespan="off", log_level="warning",
-                                           **options))
-    runner = threading.Thread(target=server.run)
-    runner.start()
-    try:
-        deadline = time.monotonic() + 30  # bounds a failure to start
-        while not server.started and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert server.started
-        with socket.create_connection(("127.0.0.1", port), timeout=20) as slow, \
-                socket.create_connection(("127.0.0.1", port), timeout=20) as fine:
+    with _Served(app, lifespan="off", **options) as served:
+        with socket.create_connection(("127.0.0.1", served.port), timeout=20) as slow, \
+                socket.create_connection(("127.0.0.1", served.port), timeout=20) as fine:
             slow.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
             fine.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
             assert fine.recv(4096).startswith(b"HTTP/1.1 200")
@@ -649,9 +664,6 @@ def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Setting
             while chunk := slow.recv(4096):  # until the server closes the connection
                 answer += chunk
             assert answer.startswith(b"HTTP/1.1 408")
-    finally:
-        server.should_exit = True
-        runner.join(30)
 
 
 # --- 9: two jobs of one session in the same instant: the database keeps one ------------------------------------
