@@ -268,12 +268,33 @@ def test_a_5001_digit_integer_in_session_json_is_a_422(client: TestClient, simul
     assert client.get("/api/v1/sessions").json() == []
 
 
+def test_a_5001_digit_integer_in_an_extensions_session_json_is_a_422(client: TestClient, db_factory,
+                                                                      migrated) -> None:
+    import io
+    import zipfile
+
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("session.json", '{"locations": [], "x": ' + BIG + "}")
+    response = client.post(f"/api/v1/sessions/{sid}/extend", files={"archive": ("x.zip", buf.getvalue(),
+                                                                                "application/zip")})
+    assert response.status_code == 422 and "more than 4300 digits" in response.json()["detail"], response.text
+
+
 def _cli(args: list[str], env: dict[str, str]):
     from click.testing import CliRunner
 
     from vantage.cli.main import cli
+    from vantage.settings import get_settings
 
-    return CliRunner().invoke(cli, args, env=env)
+    get_settings.cache_clear()  # the settings of `env`, not those an earlier test read
+    try:
+        return CliRunner().invoke(cli, args, env=env)
+    finally:
+        get_settings.cache_clear()
 
 
 CLI_CASES = [

@@ -212,10 +212,12 @@ def parse_extension_manifest(data: bytes) -> tuple[list[LocationIn], RobotIn | N
         parsed = ExtensionManifest.model_validate(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InvalidInputError(f"{MANIFEST_NAME}: not valid UTF-8 JSON ({exc})") from None
-    except ValueError:  # Python refuses integers of more than 4300 digits
-        raise InvalidInputError(f"{MANIFEST_NAME}: a number has more than 4300 digits") from None
     except RecursionError:
         raise InvalidInputError(f"{MANIFEST_NAME}: JSON nested too deeply") from None
     except ValidationError as exc:
         raise InvalidInputError(_describe(exc, MANIFEST_NAME)) from None
+    except InvalidInputError:
+        raise
+    except ValueError:  # Python refuses integers of more than 4300 digits
+        raise InvalidInputError(f"{MANIFEST_NAME}: a number has more than 4300 digits") from None
     return parsed.locations, parsed.robot
