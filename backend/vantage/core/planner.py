@@ -110,7 +110,7 @@ class PlanBudget:
                 f"of {self.max_memory_mb:g} MiB (VANTAGE_PLAN_MAX_MEMORY_MB); use fewer stops or corners")
         if ops > self.max_work:
             raise PlanTooLargeError(
-                f"the plan has {sizes}: about {ops:.2g} operations, over the limit of {self.max_work:.2g} "
+                f"the plan has {sizes}: about {ops:.3g} operations, over the limit of {self.max_work:.3g} "
                 "(VANTAGE_PLAN_MAX_WORK); use fewer stops, candidates or corners")
         return max(1, min(_CHUNK, int(budget // per_candidate)))
 
