@@ -7,7 +7,8 @@ import pytest
 
 from vantage.core.calibration import ViewCorrespondence
 from vantage.core.handeye import rotation_angle_deg
-from vantage.core.joint_adjustment import Blocks, hand_eye_joint
+from vantage.core.joint_adjustment import Blocks, LocationData, adjust, hand_eye_joint
+from vantage.core.projection import intrinsic_vector
 from vantage.core.simulate import build_scene, geometry, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 
@@ -78,3 +79,32 @@ def test_eight_stops_intrinsics_estimated_base_from_cam_near_truth() -> None:
         assert dt < 0.3, f"{loc.label}: base_from_cam {dt:.3f} mm from the truth"
         assert dr < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), f"{loc.label}: {dr:.4f}°"
     assert np.mean(joint_dt) < np.mean(seq_dt), f"joint {joint_dt}, sequential {seq_dt} mm"
+
+
+def test_per_location_intrinsics_and_free_view_poses() -> None:
+    """One intrinsics set per location, one location chained to the robot and one with free view poses: a
+    noise-free cell started off the truth comes back to it."""
+    sc, truth, views, flange = _cell(stops=5, locations=2, seed=8, sigma_px=0.0, robot_noise=False)
+    P = sc.board.object_points()
+    m = sc.model
+    true_intr = intrinsic_vector(m.fx, m.fy, m.cx, m.cy, 0.0, m.dist)
+    start = true_intr.copy()
+    start[:4] += (4.0, -3.0, 2.0, -1.5)
+    locs = []
+    for k, lab in enumerate(sc.labels):
+        poses = np.array([v.cam_from_board for v in sc.views[k]])
+        shifted = poses.copy()
+        shifted[:, :3, 3] += 1.0
+        B = truth.base_from_cam[k].copy()
+        B[:3, 3] += 2.0
+        locs.append(LocationData(lab, tuple(v.name for v in views[lab]), [v.image_points_px for v in views[lab]],
+                                 [np.arange(len(P))] * len(views[lab]), shifted,
+                                 base_from_flange=flange[lab] if k == 0 else None, base_from_cam=B if k == 0 else None))
+    res = adjust(locs, P, [start, start], m.dist_model, shared=False, flange_from_board0=truth.flange_from_board)
+    assert res.source == "joint", res.warnings
+    for loc in res.locations:
+        assert np.allclose(loc.intrinsics[:4], true_intr[:4], atol=1e-5), loc.intrinsics[:4]
+    B = res.locations[0].base_from_cam
+    assert B is not None and np.linalg.norm(B[:3, 3] - truth.base_from_cam[0][:3, 3]) < 1e-5
+    assert np.allclose(res.locations[1].cam_from_board, [v.cam_from_board for v in sc.views[1]], atol=1e-5)
+    assert res.locations[1].base_from_cam is None
