@@ -7,7 +7,9 @@ before as exact. Here every unknown is adjusted at once over the reprojection of
   dimensionless), shared by every location or one set per location;
 - per location with robot poses (eye-to-hand): base_from_cam_k, with flange_from_board shared by every
   location; the board pose of stop i is then cam_from_board_ki = base_from_cam_k⁻¹ · base_from_flange_ki ·
-  flange_from_board (base_from_flange the robot's reported poses, held fixed);
+  flange_from_board (base_from_flange the robot's reported poses, held fixed, or with `RobotSigma` each
+  corrected by a small rigid motion that pays a prior of the robot's repeatability; one correction per stop
+  id, as a session has one robot pose per stop);
 - per location without robot poses: every view's cam_from_board.
 
 Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
@@ -193,13 +195,16 @@ class _Problem:
                 if blocks.hand_eye:
                     self._add(f"base_from_cam/{k}", 6,
                               [f"{loc.label}.base_from_cam.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
-                if robot_sigma is not None:  # each reported flange pose corrected, at the cost of its prior
-                    self._add(f"robot/{k}", 6 * len(loc.stops),
-                              [f"{loc.label}.{s}.flange.{a}" for s in loc.stops
-                               for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
             elif blocks.poses:
                 self._add(f"poses/{k}", 6 * len(loc.stops),
                           [f"{loc.label}.{s}.{a}" for s in loc.stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+        # One robot pose per stop id (robot.csv has one): stops of the same id share one correction.
+        self.robot_stops = sorted({s for k, loc in enumerate(self.locs) if self.chained[k] for s in loc.stops})
+        self.robot_index = [np.array([self.robot_stops.index(s) for s in loc.stops], dtype=np.int64)
+                            if self.chained[k] else np.zeros(0, dtype=np.int64) for k, loc in enumerate(self.locs)]
+        if robot_sigma is not None and self.robot_stops:  # each reported flange pose corrected, at its prior's cost
+            self._add("robot", 6 * len(self.robot_stops),
+                      [f"{s}.flange.{a}" for s in self.robot_stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
         # Flat observations: view index per corner, location per view.
         view_loc, view_stop, ids, img, w, first = [], [], [], [], [], [0]
         for k, loc in enumerate(self.locs):
@@ -227,9 +232,8 @@ class _Problem:
         self.w = np.repeat(np.concatenate(w), 2)
         self.n = sum(s.stop - s.start for s in self.slices.values())
         self.robot_sigma = robot_sigma
-        self.robot_keys = [key for key in self.slices if key.startswith("robot/")]
         self.m_reprojection = 2 * len(self.img)
-        self.m = self.m_reprojection + sum(self.slices[key].stop - self.slices[key].start for key in self.robot_keys)
+        self.m = self.m_reprojection + (6 * len(self.robot_stops) if "robot" in self.slices else 0)
 
     def _add(self, key: str, size: int, names: list[str]) -> None:
         start = self.slices[next(reversed(self.slices))].stop if self.slices else 0
@@ -267,8 +271,8 @@ class _Problem:
                 Bk = _perturbed(loc.base_from_cam, x[self.slices[key]])[0] if key in self.slices else loc.base_from_cam
                 B.append(Bk)
                 F = loc.base_from_flange
-                if f"robot/{k}" in self.slices:
-                    F = _perturbed(F, x[self.slices[f"robot/{k}"]])
+                if "robot" in self.slices:
+                    F = _perturbed(F, x[self.slices["robot"]].reshape(-1, 6)[self.robot_index[k]])
                 C.append(np.einsum("ij,njk,kl->nil", _inv(Bk), F, X))
             else:
                 B.append(None)
@@ -299,22 +303,12 @@ class _Problem:
     def residuals(self, x: F64) -> F64:
         """Weighted reprojection residuals (px), then the robot poses' priors (in px of corner noise)."""
         r = np.asarray((self.projected(x) - self.img).ravel() * self.w, dtype=np.float64)
-        if not self.robot_keys:
+        if "robot" not in self.slices:
             return r
         rs = self.robot_sigma
         assert rs is not None
         scale = np.tile(rs.corner_px / np.array([np.radians(rs.rotation_deg)] * 3 + [rs.position_mm] * 3), 1)
-        priors = [(x[self.slices[key]].reshape(-1, 6) * scale).ravel() for key in self.robot_keys]
-        return np.concatenate([r, *priors])
-
-    def _robot_offset(self, key: str) -> int:
-        """Column of `key`'s first parameter minus its first prior row after the reprojection rows."""
-        before = 0
-        for other in self.robot_keys:
-            if other == key:
-                return int(self.slices[key].start) - before
-            before += self.slices[other].stop - self.slices[other].start
-        raise KeyError(key)
+        return np.concatenate([r, (x[self.slices["robot"]].reshape(-1, 6) * scale).ravel()])
 
     def sparsity(self) -> coo_matrix:
         row_view = np.repeat(self.corner_view, 2)
@@ -330,13 +324,17 @@ class _Problem:
             elif kind in ("intrinsics", "base_from_cam"):
                 sel = rows[loc_of == int(idx)]
                 base = np.full(len(sel), sl.start)
-            else:  # per-view poses or flange corrections of location idx: 6 columns of the row's own view
+            elif kind == "robot":  # the correction of the row's stop, and each correction's own prior row
+                chained = np.array(self.chained)[loc_of]
+                sel = rows[chained]
+                stop_global = np.array([self.robot_index[k][i] for k, i in
+                                        zip(loc_of[sel], self.view_stop[row_view[sel]], strict=True)], dtype=np.int64)
+                base, width = sl.start + 6 * stop_global, 6
+                rr.append(self.m_reprojection + np.arange(sl.stop - sl.start))
+                cc.append(np.arange(sl.start, sl.stop))
+            else:  # per-view poses of location idx: 6 columns of the row's own view
                 sel = rows[loc_of == int(idx)]
                 base, width = sl.start + 6 * self.view_stop[row_view[sel]], 6
-                if kind == "robot":  # and each correction's own prior row
-                    prior_rows = self.m_reprojection + np.arange(sl.start, sl.stop) - self._robot_offset(key)
-                    rr.append(prior_rows)
-                    cc.append(np.arange(sl.start, sl.stop))
             rr.append(np.repeat(sel, width))
             cc.append((base[:, None] + np.arange(width)[None, :]).ravel())
         r, c = np.concatenate(rr), np.concatenate(cc)
