@@ -29,13 +29,13 @@ base frames mm, camera frame OpenCV's.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
+from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
 from vantage.core.board import Board
@@ -43,6 +43,7 @@ from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, cal
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, DistortionModel
 from vantage.core.handeye import solve_hand_eye
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector, project_cam
+from vantage.core.sparse_lm import colour_groups, grouped_differences, levenberg_marquardt
 from vantage.errors import CalibrationError, InvalidInputError
 
 F64 = NDArray[np.float64]
@@ -341,93 +342,6 @@ class _Problem:
         return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(self.m, self.n))
 
 
-def _colour_groups(S: csc_matrix) -> list[NDArray[np.int64]]:
-    """Columns of sparsity pattern `S` (m, n) in groups that share no row (greedy), so one residual evaluation
-    gives a finite difference of every column of a group."""
-    rows_of = [S.indices[S.indptr[j]:S.indptr[j + 1]] for j in range(S.shape[1])]
-    groups: list[list[int]] = []
-    used: list[NDArray[np.bool_]] = []
-    for j, rows in enumerate(rows_of):
-        for g, mask in zip(groups, used, strict=True):
-            if not mask[rows].any():
-                g.append(j)
-                mask[rows] = True
-                break
-        else:
-            mask = np.zeros(S.shape[0], dtype=bool)
-            mask[rows] = True
-            groups.append([j])
-            used.append(mask)
-    return [np.array(g, dtype=np.int64) for g in groups]
-
-
-def _grouped_differences(fun: Callable[[F64], F64], x: F64, S: csc_matrix,
-                         groups: list[NDArray[np.int64]]) -> csr_matrix:
-    """Forward-difference Jacobian of `fun` at `x` with pattern `S` (csc) and column `groups`: one evaluation
-    per group, step √ε·max(1, |x_j|)."""
-    f0 = fun(x)
-    h = np.sqrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(x))
-    data = np.zeros(S.nnz)
-    for g in groups:
-        xp = x.copy()
-        xp[g] += h[g]
-        df = fun(xp) - f0
-        for j in g:
-            lo, hi = S.indptr[j], S.indptr[j + 1]
-            data[lo:hi] = df[S.indices[lo:hi]] / h[j]
-    return csc_matrix((data, S.indices, S.indptr), shape=S.shape).tocsr()
-
-
-@dataclass
-class _Solution:
-    x: F64
-    fun: F64
-    jac: csr_matrix
-    converged: bool
-    iterations: int
-    message: str
-
-
-def levenberg_marquardt(fun: Callable[[F64], F64], jac: Callable[[F64], csr_matrix], x0: F64, f_scale: float,
-                        max_iterations: int = 100, tol: float = 1e-10) -> _Solution:
-    """Minimise Σ f²·ρ((r/f)²)/2 with the soft-L1 ρ(z) = 2(√(1+z) − 1) by Levenberg–Marquardt on the normal
-    equations of the sparse Jacobian (iteratively reweighted: weight ρ'(z) = 1/√(1+z) per residual), Marquardt's
-    diagonal damping. Stops when the relative cost decrease and the step (relative to x) are both below `tol`.
-
-    Why not scipy's trust-region solver: with dense exact steps it takes a full SVD of the (m, n) Jacobian every
-    iteration (0.3 s at 30 000 × 51), and with its sparse LSMR steps it converged linearly here (100 iterations
-    without converging); the normal equations are n × n, at most a few hundred, and converge in ~10 steps."""
-
-    def cost(r: F64) -> float:
-        return float(np.sum(f_scale**2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
-
-    x, r = x0.copy(), fun(x0)
-    c, lam, message = cost(r), 1e-3, "the iteration limit was reached"
-    J = jac(x)
-    for it in range(1, max_iterations + 1):
-        w = 1 / np.sqrt(1 + (r / f_scale) ** 2)
-        A = np.asarray((J.T @ csr_matrix(J.multiply(w[:, None]))).toarray())
-        g = J.T @ (w * r)
-        diag = np.maximum(np.diag(A), 1e-12)
-        while True:
-            dx = np.linalg.solve(A + lam * np.diag(diag), -g)
-            r_new = fun(x + dx)
-            c_new = cost(r_new) if np.all(np.isfinite(r_new)) else np.inf
-            if c_new <= c:
-                break
-            lam *= 4.0
-            if lam > 1e12:
-                return _Solution(x, r, J, c_new - c < tol * c, it, "no step lowers the cost")
-        x, r = x + dx, r_new
-        small_step = np.linalg.norm(dx) <= tol * (np.linalg.norm(x) + tol)
-        small_decrease = c - c_new <= tol * c or c_new <= 1e-24
-        c, lam = c_new, max(lam / 3.0, 1e-9)
-        J = jac(x)
-        if small_step or small_decrease:
-            return _Solution(x, r, J, True, it, "converged")
-    return _Solution(x, r, J, False, max_iterations, message)
-
-
 def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
            dist_model: DistortionModel, *, shared: bool = True, blocks: Blocks | None = None,
            flange_from_board0: Mat4 | None = None, robot_sigma: RobotSigma | None = None,
@@ -457,9 +371,9 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     r0 = pb.residuals(x0)
     warnings: list[str] = []
     S = pb.sparsity().tocsc()
-    groups = _colour_groups(S)
+    groups = colour_groups(S)
     try:
-        sol = levenberg_marquardt(pb.residuals, lambda x: _grouped_differences(pb.residuals, x, S, groups), x0,
+        sol = levenberg_marquardt(pb.residuals, lambda x: grouped_differences(pb.residuals, x, S, groups), x0,
                                   f_scale_px, max_iterations=max_nfev)
         ok = bool(np.all(np.isfinite(sol.x))) and sol.converged and float(sol.fun @ sol.fun) <= float(r0 @ r0)
         if not ok:
