@@ -14,8 +14,9 @@ before as exact. Here every unknown is adjusted at once over the reprojection of
 
 Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
 their board ids (`corner_ids`, indices into the board's object points), so partial views count; weights
-default to 1. Cost: scipy `least_squares` (trust-region reflective) with a soft-L1 loss of scale `f_scale_px`
-and the Jacobian's sparsity pattern (a corner depends on its intrinsics, its location's base_from_cam or its
+default to 1; with `RobotSigma`, each flange correction's prior follows. Minimised by `vantage.core.sparse_lm`
+(Levenberg–Marquardt, soft-L1 loss of scale `f_scale_px`; why not scipy's `least_squares`: see there) with the
+Jacobian's sparsity pattern (a corner depends on its intrinsics, its location's base_from_cam or its
 own view's pose, and flange_from_board): finite differences then cost one residual evaluation per colour
 group, about 20 whatever the number of views. Parameter blocks are switched on and off as mrcal's problem
 selections (`Blocks`): a block off is held at its start.
