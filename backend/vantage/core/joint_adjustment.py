@@ -7,13 +7,16 @@ before as exact. Here every unknown is adjusted at once over the reprojection of
   dimensionless), shared by every location or one set per location;
 - per location with robot poses (eye-to-hand): base_from_cam_k, with flange_from_board shared by every
   location; the board pose of stop i is then cam_from_board_ki = base_from_cam_k⁻¹ · base_from_flange_ki ·
-  flange_from_board (base_from_flange the robot's reported poses, held fixed);
+  flange_from_board (base_from_flange the robot's reported poses, held fixed, or with `RobotSigma` each
+  corrected by a small rigid motion that pays a prior of the robot's repeatability; one correction per stop
+  id, as a session has one robot pose per stop);
 - per location without robot poses: every view's cam_from_board.
 
 Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
 their board ids (`corner_ids`, indices into the board's object points), so partial views count; weights
-default to 1. Cost: scipy `least_squares` (trust-region reflective) with a soft-L1 loss of scale `f_scale_px`
-and the Jacobian's sparsity pattern (a corner depends on its intrinsics, its location's base_from_cam or its
+default to 1; with `RobotSigma`, each flange correction's prior follows. Minimised by `vantage.core.sparse_lm`
+(Levenberg–Marquardt, soft-L1 loss of scale `f_scale_px`; why not scipy's `least_squares`: see there) with the
+Jacobian's sparsity pattern (a corner depends on its intrinsics, its location's base_from_cam or its
 own view's pose, and flange_from_board): finite differences then cost one residual evaluation per colour
 group, about 20 whatever the number of views. Parameter blocks are switched on and off as mrcal's problem
 selections (`Blocks`): a block off is held at its start.
@@ -27,13 +30,13 @@ base frames mm, camera frame OpenCV's.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
+from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
 from vantage.core.board import Board
@@ -41,6 +44,7 @@ from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, cal
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, DistortionModel
 from vantage.core.handeye import solve_hand_eye
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector, project_cam
+from vantage.core.sparse_lm import colour_groups, grouped_differences, levenberg_marquardt
 from vantage.errors import CalibrationError, InvalidInputError
 
 F64 = NDArray[np.float64]
@@ -193,13 +197,16 @@ class _Problem:
                 if blocks.hand_eye:
                     self._add(f"base_from_cam/{k}", 6,
                               [f"{loc.label}.base_from_cam.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
-                if robot_sigma is not None:  # each reported flange pose corrected, at the cost of its prior
-                    self._add(f"robot/{k}", 6 * len(loc.stops),
-                              [f"{loc.label}.{s}.flange.{a}" for s in loc.stops
-                               for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
             elif blocks.poses:
                 self._add(f"poses/{k}", 6 * len(loc.stops),
                           [f"{loc.label}.{s}.{a}" for s in loc.stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+        # One robot pose per stop id (robot.csv has one): stops of the same id share one correction.
+        self.robot_stops = sorted({s for k, loc in enumerate(self.locs) if self.chained[k] for s in loc.stops})
+        self.robot_index = [np.array([self.robot_stops.index(s) for s in loc.stops], dtype=np.int64)
+                            if self.chained[k] else np.zeros(0, dtype=np.int64) for k, loc in enumerate(self.locs)]
+        if robot_sigma is not None and self.robot_stops:  # each reported flange pose corrected, at its prior's cost
+            self._add("robot", 6 * len(self.robot_stops),
+                      [f"{s}.flange.{a}" for s in self.robot_stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
         # Flat observations: view index per corner, location per view.
         view_loc, view_stop, ids, img, w, first = [], [], [], [], [], [0]
         for k, loc in enumerate(self.locs):
@@ -227,9 +234,8 @@ class _Problem:
         self.w = np.repeat(np.concatenate(w), 2)
         self.n = sum(s.stop - s.start for s in self.slices.values())
         self.robot_sigma = robot_sigma
-        self.robot_keys = [key for key in self.slices if key.startswith("robot/")]
         self.m_reprojection = 2 * len(self.img)
-        self.m = self.m_reprojection + sum(self.slices[key].stop - self.slices[key].start for key in self.robot_keys)
+        self.m = self.m_reprojection + (6 * len(self.robot_stops) if "robot" in self.slices else 0)
 
     def _add(self, key: str, size: int, names: list[str]) -> None:
         start = self.slices[next(reversed(self.slices))].stop if self.slices else 0
@@ -267,8 +273,8 @@ class _Problem:
                 Bk = _perturbed(loc.base_from_cam, x[self.slices[key]])[0] if key in self.slices else loc.base_from_cam
                 B.append(Bk)
                 F = loc.base_from_flange
-                if f"robot/{k}" in self.slices:
-                    F = _perturbed(F, x[self.slices[f"robot/{k}"]])
+                if "robot" in self.slices:
+                    F = _perturbed(F, x[self.slices["robot"]].reshape(-1, 6)[self.robot_index[k]])
                 C.append(np.einsum("ij,njk,kl->nil", _inv(Bk), F, X))
             else:
                 B.append(None)
@@ -299,22 +305,12 @@ class _Problem:
     def residuals(self, x: F64) -> F64:
         """Weighted reprojection residuals (px), then the robot poses' priors (in px of corner noise)."""
         r = np.asarray((self.projected(x) - self.img).ravel() * self.w, dtype=np.float64)
-        if not self.robot_keys:
+        if "robot" not in self.slices:
             return r
         rs = self.robot_sigma
         assert rs is not None
         scale = np.tile(rs.corner_px / np.array([np.radians(rs.rotation_deg)] * 3 + [rs.position_mm] * 3), 1)
-        priors = [(x[self.slices[key]].reshape(-1, 6) * scale).ravel() for key in self.robot_keys]
-        return np.concatenate([r, *priors])
-
-    def _robot_offset(self, key: str) -> int:
-        """Column of `key`'s first parameter minus its first prior row after the reprojection rows."""
-        before = 0
-        for other in self.robot_keys:
-            if other == key:
-                return int(self.slices[key].start) - before
-            before += self.slices[other].stop - self.slices[other].start
-        raise KeyError(key)
+        return np.concatenate([r, (x[self.slices["robot"]].reshape(-1, 6) * scale).ravel()])
 
     def sparsity(self) -> coo_matrix:
         row_view = np.repeat(self.corner_view, 2)
@@ -330,104 +326,21 @@ class _Problem:
             elif kind in ("intrinsics", "base_from_cam"):
                 sel = rows[loc_of == int(idx)]
                 base = np.full(len(sel), sl.start)
-            else:  # per-view poses or flange corrections of location idx: 6 columns of the row's own view
+            elif kind == "robot":  # the correction of the row's stop, and each correction's own prior row
+                chained = np.array(self.chained)[loc_of]
+                sel = rows[chained]
+                stop_global = np.array([self.robot_index[k][i] for k, i in
+                                        zip(loc_of[sel], self.view_stop[row_view[sel]], strict=True)], dtype=np.int64)
+                base, width = sl.start + 6 * stop_global, 6
+                rr.append(self.m_reprojection + np.arange(sl.stop - sl.start))
+                cc.append(np.arange(sl.start, sl.stop))
+            else:  # per-view poses of location idx: 6 columns of the row's own view
                 sel = rows[loc_of == int(idx)]
                 base, width = sl.start + 6 * self.view_stop[row_view[sel]], 6
-                if kind == "robot":  # and each correction's own prior row
-                    prior_rows = self.m_reprojection + np.arange(sl.start, sl.stop) - self._robot_offset(key)
-                    rr.append(prior_rows)
-                    cc.append(np.arange(sl.start, sl.stop))
             rr.append(np.repeat(sel, width))
             cc.append((base[:, None] + np.arange(width)[None, :]).ravel())
         r, c = np.concatenate(rr), np.concatenate(cc)
         return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(self.m, self.n))
-
-
-def _colour_groups(S: csc_matrix) -> list[NDArray[np.int64]]:
-    """Columns of sparsity pattern `S` (m, n) in groups that share no row (greedy), so one residual evaluation
-    gives a finite difference of every column of a group."""
-    rows_of = [S.indices[S.indptr[j]:S.indptr[j + 1]] for j in range(S.shape[1])]
-    groups: list[list[int]] = []
-    used: list[NDArray[np.bool_]] = []
-    for j, rows in enumerate(rows_of):
-        for g, mask in zip(groups, used, strict=True):
-            if not mask[rows].any():
-                g.append(j)
-                mask[rows] = True
-                break
-        else:
-            mask = np.zeros(S.shape[0], dtype=bool)
-            mask[rows] = True
-            groups.append([j])
-            used.append(mask)
-    return [np.array(g, dtype=np.int64) for g in groups]
-
-
-def _grouped_differences(fun: Callable[[F64], F64], x: F64, S: csc_matrix,
-                         groups: list[NDArray[np.int64]]) -> csr_matrix:
-    """Forward-difference Jacobian of `fun` at `x` with pattern `S` (csc) and column `groups`: one evaluation
-    per group, step √ε·max(1, |x_j|)."""
-    f0 = fun(x)
-    h = np.sqrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(x))
-    data = np.zeros(S.nnz)
-    for g in groups:
-        xp = x.copy()
-        xp[g] += h[g]
-        df = fun(xp) - f0
-        for j in g:
-            lo, hi = S.indptr[j], S.indptr[j + 1]
-            data[lo:hi] = df[S.indices[lo:hi]] / h[j]
-    return csc_matrix((data, S.indices, S.indptr), shape=S.shape).tocsr()
-
-
-@dataclass
-class _Solution:
-    x: F64
-    fun: F64
-    jac: csr_matrix
-    converged: bool
-    iterations: int
-    message: str
-
-
-def levenberg_marquardt(fun: Callable[[F64], F64], jac: Callable[[F64], csr_matrix], x0: F64, f_scale: float,
-                        max_iterations: int = 100, tol: float = 1e-10) -> _Solution:
-    """Minimise Σ f²·ρ((r/f)²)/2 with the soft-L1 ρ(z) = 2(√(1+z) − 1) by Levenberg–Marquardt on the normal
-    equations of the sparse Jacobian (iteratively reweighted: weight ρ'(z) = 1/√(1+z) per residual), Marquardt's
-    diagonal damping. Stops when the relative cost decrease and the step (relative to x) are both below `tol`.
-
-    Why not scipy's trust-region solver: with dense exact steps it takes a full SVD of the (m, n) Jacobian every
-    iteration (0.3 s at 30 000 × 51), and with its sparse LSMR steps it converged linearly here (100 iterations
-    without converging); the normal equations are n × n, at most a few hundred, and converge in ~10 steps."""
-
-    def cost(r: F64) -> float:
-        return float(np.sum(f_scale**2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
-
-    x, r = x0.copy(), fun(x0)
-    c, lam, message = cost(r), 1e-3, "the iteration limit was reached"
-    J = jac(x)
-    for it in range(1, max_iterations + 1):
-        w = 1 / np.sqrt(1 + (r / f_scale) ** 2)
-        A = np.asarray((J.T @ csr_matrix(J.multiply(w[:, None]))).toarray())
-        g = J.T @ (w * r)
-        diag = np.maximum(np.diag(A), 1e-12)
-        while True:
-            dx = np.linalg.solve(A + lam * np.diag(diag), -g)
-            r_new = fun(x + dx)
-            c_new = cost(r_new) if np.all(np.isfinite(r_new)) else np.inf
-            if c_new <= c:
-                break
-            lam *= 4.0
-            if lam > 1e12:
-                return _Solution(x, r, J, c_new - c < tol * c, it, "no step lowers the cost")
-        x, r = x + dx, r_new
-        small_step = np.linalg.norm(dx) <= tol * (np.linalg.norm(x) + tol)
-        small_decrease = c - c_new <= tol * c or c_new <= 1e-24
-        c, lam = c_new, max(lam / 3.0, 1e-9)
-        J = jac(x)
-        if small_step or small_decrease:
-            return _Solution(x, r, J, True, it, "converged")
-    return _Solution(x, r, J, False, max_iterations, message)
 
 
 def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
@@ -459,9 +372,9 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     r0 = pb.residuals(x0)
     warnings: list[str] = []
     S = pb.sparsity().tocsc()
-    groups = _colour_groups(S)
+    groups = colour_groups(S)
     try:
-        sol = levenberg_marquardt(pb.residuals, lambda x: _grouped_differences(pb.residuals, x, S, groups), x0,
+        sol = levenberg_marquardt(pb.residuals, lambda x: grouped_differences(pb.residuals, x, S, groups), x0,
                                   f_scale_px, max_iterations=max_nfev)
         ok = bool(np.all(np.isfinite(sol.x))) and sol.converged and float(sol.fun @ sol.fun) <= float(r0 @ r0)
         if not ok:
