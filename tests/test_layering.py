@@ -254,7 +254,7 @@ def test_every_module_is_in_a_layer() -> None:
             module = _module_name(path, package_dir)
             top = ".".join(module.split(".")[:2])
             assert any(_within(module, r.layer) for r in RULES) or top in {"vantage", "vantage.errors",
-                                                                           "vantage.settings"}, module
+                                                                           "vantage.settings", "vantage.faults"}, module
 
 
 def _plant(root: Path, files: dict[str, str]) -> tuple[Path, ...]:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -24,12 +23,11 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 
+from vantage.core.calibration_types import CalibrationResult, ViewResult
+from vantage.core.calibration_types import view_tilt as _tilt
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector
 from vantage.errors import CalibrationError
-
-if TYPE_CHECKING:
-    from vantage.core.calibration import CalibrationResult
 
 F64 = NDArray[np.float64]
 
@@ -73,7 +71,6 @@ def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
     per-view and overall RMS px, and `std` including "skew". Raises CalibrationError when the refinement
     fails to converge or the Jacobian is rank-deficient (a parameter the views cannot determine).
     """
-    from vantage.core.calibration import CalibrationResult, ViewResult, _tilt  # the caller's module: no cycle
 
     t0 = time.perf_counter()
     used = [c for c in result.correspondences if c.name not in set(result.excluded)]

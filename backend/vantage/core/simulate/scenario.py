@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 from vantage.core.robot_pose import Rotation
+from vantage.core.targets import Charuco
 from vantage.errors import InvalidInputError
 
 PathKind = Literal["linear", "pickplace"]
@@ -273,9 +274,11 @@ def _validate(s: Scenario) -> None:
         raise InvalidInputError(f"scenario field board.cols/rows need at least 2 inner corners, "
                                 f"got {s.board.cols}x{s.board.rows}")
     if s.board.target == "charuco":
-        from vantage.core.simulate.geometry import board_of  # the target's own checks (dictionary, marker)
-
-        board_of(s.board)
+        try:  # the target's own checks (dictionary, marker)
+            Charuco(cols=s.board.cols, rows=s.board.rows, square_mm=s.board.square_mm, pairing=s.board.pairing,
+                    marker_mm=s.board.marker_mm, dictionary=s.board.dictionary, legacy_pattern=s.board.legacy_pattern)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"scenario field {exc}") from None
     if s.board.black >= s.board.white:
         raise InvalidInputError(f"scenario field board.black ({s.board.black}) must be darker than board.white "
                                 f"({s.board.white})")
