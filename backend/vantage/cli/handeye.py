@@ -18,7 +18,9 @@ import numpy as np
 
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES, MOUNTS, solve_hand_eye
+from vantage.core.handeye_checks import after_solve, prepare, verdict
 from vantage.core.robot_pose import ROTATIONS, read_robot_poses
+from vantage.core.robot_pose_files import POSE_FORMATS, UNITS, read_pose_file
 from vantage.core.rotation import matrix_from_rvec
 from vantage.errors import InvalidInputError, VantageError
 
@@ -67,15 +69,39 @@ def load_camera_poses(path: Path, board_spec: str | None, square_mm: float | Non
 
 
 def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None = None,
-        square_mm: float | None = None, mount: str = "eye_to_hand") -> dict[str, Any]:
-    """The `--json` document: the hand-eye result of the stops both files have."""
+        square_mm: float | None = None, mount: str | None = None, poses_format: str = "csv",
+        units: str = "auto") -> dict[str, Any]:
+    """The `--json` document: the hand-eye result of the stops both files have, after the checks of
+    `vantage.core.handeye_checks` (direction, units, pairing; refused with the reason when they fail).
+    `mount` None: found from the data. `poses_format` csv (robot.csv) or one of `POSE_FORMATS` (paired
+    with the views in the order of CAMERA_POSES), `units` of those (auto, mm, m)."""
     K, dist, board, poses = load_camera_poses(camera_poses, board_spec, square_mm)
-    robot = read_robot_poses(robot_csv, rotation, mount=mount)
+    units_note = "robot.csv: positions in millimetres (its columns say so)"
+    if poses_format == "csv":
+        robot = read_robot_poses(robot_csv, rotation, mount=mount)
+        units_declared = True
+    else:
+        pf = read_pose_file(robot_csv, poses_format, units=units, stops=list(poses), mount=mount)
+        robot, units_note, units_declared = pf.poses, pf.units_note, units != "auto"
     flange = robot.by_stop()
     stops = [s for s in poses if s in flange]
-    result = solve_hand_eye(stops, np.array([flange[s] for s in stops]), np.array([poses[s] for s in stops]),
-                            board.object_points(), K, dist, board.centre_board(), mount=mount)
+    F = np.array([flange[s] for s in stops]).reshape(-1, 4, 4)
+    C = np.array([poses[s] for s in stops]).reshape(-1, 4, 4)
+    if len(stops) < 3:
+        raise InvalidInputError(f"{len(stops)} stops have both a view and a robot pose; hand-eye needs 3 or more")
+    pre = prepare(F, C, mount or "eye_to_hand", mount is not None, units_declared)
+    if pre.refusal is not None:
+        raise InvalidInputError(f"hand-eye not solved: {pre.refusal}")
+    F = F.copy()
+    F[:, :3, 3] *= pre.scale
+    result = solve_hand_eye(stops, F, C, board.object_points(), K, dist, board.centre_board(), mount=pre.mount,
+                            loo="exact")
+    after = after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
+                        result.sd_translation_mm)
     doc = result.to_dict()
+    doc["units"] = units_note + ("" if pre.scale == 1.0 else f"; then × {pre.scale:g} (the checks below)")
+    doc["checks"] = [c.to_dict() for c in pre.checks + after]
+    doc["verdict"] = verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
     doc["stops_without_robot_pose"] = sorted(set(poses) - set(flange))
     doc["robot_stops_without_view"] = sorted(set(flange) - set(poses))
     return doc
@@ -114,6 +140,14 @@ def _print(doc: dict[str, Any]) -> None:
     click.echo(f"solver spread {fmt(doc['solver_spread_mm'], ' mm')} / {fmt(doc['solver_spread_deg'], '°')}; "
                f"order spread {fmt(doc['order_spread_mm'], ' mm')}; rotation diversity "
                f"{doc['rotation_diversity_deg']:.1f}°; Jacobian condition {fmt(doc['jacobian_condition'], '')}")
+    if doc.get("units"):
+        click.echo(f"units: {doc['units']}")
+    for c in doc.get("checks") or []:
+        click.echo(f"check {c['name']}: {c['status']} — {c['value']} (limit {c['limit']}); {c['message']}"
+                   + ("" if c["action"] == "none" else f"; action: {c['action']}"))
+    v = doc.get("verdict")
+    if v:
+        click.echo(f"verdict: {v['verdict']} — {v['reason']}; {v['action']}")
     for w in doc["warnings"]:
         click.echo(f"warning: {w}")
     if doc["stops_without_robot_pose"]:
@@ -128,18 +162,23 @@ def _print(doc: dict[str, Any]) -> None:
                    "Fanuc euler_xyz_deg).")
 @click.option("--board", "board_spec", default=None, help="Inner corners COLSxROWS, if the poses file has no board.")
 @click.option("--square-mm", type=float, default=None, help="Square size, mm (with --board).")
-@click.option("--mount", type=click.Choice(MOUNTS), default="eye_to_hand", show_default=True,
+@click.option("--poses-format", type=click.Choice(("csv", *POSE_FORMATS)), default="csv", show_default=True,
+              help="ROBOT_CSV's format: robot.csv, or a file of 4×4 matrices (one row-major per line), easy_handeye "
+                   "samples YAML, MoveIt Calibration samples YAML (paired with the views in file order).")
+@click.option("--units", type=click.Choice(UNITS), default="auto", show_default=True,
+              help="Units of a matrix/YAML pose file (robot.csv is mm).")
+@click.option("--mount", type=click.Choice(MOUNTS), default=None, show_default="found from the data",
               help="eye_to_hand: the camera stands still, the board rides on the flange (base_from_cam, "
                    "flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
                    "base_from_board).")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def handeye_cmd(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None, square_mm: float | None,
-                mount: str, as_json: bool) -> None:
+                poses_format: str, units: str, mount: str | None, as_json: bool) -> None:
     """Hand-eye calibration from CAMERA_POSES.json (`vantage calibrate --json`) and the flange poses of
     ROBOT_CSV (stop,x_mm,y_mm,z_mm + rotation columns): base_from_cam (eye-to-hand) or flange_from_cam
     (eye-in-hand, `--mount eye_in_hand`)."""
     try:
-        doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm, mount)
+        doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm, mount, poses_format, units)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
     if as_json:

@@ -186,6 +186,8 @@ class HandEyeResult(ErrorStats):
     corners_source: str
     warnings: tuple[str, ...] = field(default_factory=tuple)
     mount: str = "eye_to_hand"
+    #: the camera's transform re-solved without each stop (n × (4, 4) mm), None without leave-one-out
+    loo_cam_poses: tuple[Mat4, ...] | None = None
 
     def _named(self, name: str) -> Mat4:
         cam, board = FRAMES[self.mount]
@@ -488,6 +490,7 @@ def solve_hand_eye(
     errors = _base_frame(centre_errors(B, X, F, C, centre), F_robot, mount)
 
     loo_err = sd_rot = sd_t = None
+    Bs: list[Mat4] = []
     if n > MIN_STOPS and refined:
         per_stop = len(P) * 2
         if loo == "exact":
@@ -498,7 +501,6 @@ def solve_hand_eye(
         else:
             params = _loo_one_step(problem, x, J, problem.residuals(x) * _robust_weights(r), n, per_stop)
         loo_err = np.empty(n)
-        Bs = []
         for i, p in enumerate(params):
             Bi, Xi = problem.transforms(p)
             Bs.append(Bi)
@@ -553,4 +555,5 @@ def solve_hand_eye(
         errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px, jacobian_condition=condition,
         sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
         order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
-        rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings))
+        rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings),
+        loo_cam_poses=None if loo_err is None else tuple(Bs))

@@ -142,14 +142,16 @@ class FlangePoses(dict[str, NDArray[np.float64]]):
     """stop → base_from_flange (4, 4), mm, and the robot's `mount` (eye_to_hand: the camera stands still,
     eye_in_hand: it rides on the flange), which says how the hand-eye calibration reads these poses."""
 
-    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str = "eye_to_hand") -> None:
+    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str | None = None) -> None:
         super().__init__(poses or {})
+        #: None: not declared (solved eye_to_hand unless the data say otherwise)
         self.mount = mount
 
 
-def mount_of(poses: object) -> str:
-    """The mount of a stop → pose mapping: a `FlangePoses`' own, else eye_to_hand."""
-    return str(getattr(poses, "mount", "eye_to_hand"))
+def mount_of(poses: object) -> tuple[str, bool]:
+    """(mount, declared) of a stop → pose mapping: a `FlangePoses`' own, else (eye_to_hand, False)."""
+    mount = getattr(poses, "mount", None)
+    return (str(mount), True) if mount is not None else ("eye_to_hand", False)
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,7 @@ class RobotPoses:
     stops: tuple[str, ...]
     base_from_flange: NDArray[np.float64]
     lines: tuple[int, ...]
-    mount: str = "eye_to_hand"
+    mount: str | None = None
 
     def by_stop(self) -> FlangePoses:
         """stop → base_from_flange (4, 4), mm, carrying the mount."""
@@ -177,12 +179,12 @@ def header_for(rotation: str) -> tuple[str, ...]:
 
 
 def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
-                     mount: str = "eye_to_hand") -> RobotPoses:
+                     mount: str | None = None) -> RobotPoses:
     """Parse a robot.csv (module docstring) written in `rotation`; `source` is a path, or the display
     name when `text` holds the CSV; `mount` (eye_to_hand | eye_in_hand) travels with the poses. Raises
     `InvalidInputError` naming the line for any bad input."""
     _check_rotation_name(rotation)
-    if mount not in ("eye_to_hand", "eye_in_hand"):
+    if mount not in ("eye_to_hand", "eye_in_hand", None):
         raise InvalidInputError(f"robot.mount {mount!r} is not one of eye_to_hand, eye_in_hand")
     name, header, rows = _read_rows(source, text)
     expected = header_for(rotation)

@@ -41,7 +41,8 @@ def manifest_of(session: SessionRow) -> dict:
         # re-import would take today's default.
         "analysis": {"intrinsics": "per_location", **(session.analysis or {})},
         **({"robot": {"rotation": "axis_angle_rad", "name": session.robot_name or "",
-                      "mount": session.robot_mount or "eye_to_hand"}} if session.robot_poses else {}),
+                      **({"mount": session.robot_mount} if session.robot_mount else {})}}
+           if session.robot_poses else {}),
     }
 
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from vantage.core import handeye as he_core
+from vantage.core import handeye_checks
 from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
@@ -49,7 +50,7 @@ def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
 
 def robot_of(session: SessionRow) -> FlangePoses:
     """stop → base_from_flange (4, 4), mm, of the stored robot poses, with the session's mount."""
-    out = FlangePoses(mount=session.robot_mount or "eye_to_hand")
+    out = FlangePoses(mount=session.robot_mount)
     for p in session.robot_poses:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)
@@ -83,7 +84,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     """
     if not robot:
         return None
-    mount = mount_of(robot)
+    mount, declared = mount_of(robot)
     shared = [v for v in views if v[0] in robot]
     missing = sorted(v[0] for v in views if v[0] not in robot)
     base = {"stops_without_robot_pose": missing}
@@ -96,12 +97,23 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     corners = None
     if all(v[3] is not None and len(v[3]) == board.n_corners for v in shared):
         corners = np.array([v[3] for v in shared])
+    # robot.csv declares mm in its column names: the units are never rescaled, only refused
+    pre = handeye_checks.prepare(F, C, mount, declared, units_declared=True)
+    checks = [c.to_dict() for c in pre.checks]
+    if pre.refusal is not None:
+        return {**base, "message": f"hand-eye not solved: {pre.refusal}", "checks": checks,
+                "verdict": handeye_checks.verdict(pre.checks, None, None)}
+    mount = pre.mount
     try:
         result = he_core.solve_hand_eye(stops, F, C, board.object_points(), model.K, model.dist,
-                                        board.centre_board(), corners, mount=mount)
+                                        board.centre_board(), corners, mount=mount, loo="exact")
     except InvalidInputError as exc:
-        return {**base, "message": str(exc)}
+        return {**base, "message": str(exc), "checks": checks}
+    after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
+                                       result.sd_translation_mm)
     out = {**base, **result.to_dict()}
+    out["checks"] = checks + [c.to_dict() for c in after]
+    out["verdict"] = handeye_checks.verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
     if missing:
         out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
     # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
@@ -183,5 +195,5 @@ def report_dict(location: CameraLocation) -> dict[str, Any] | None:
     out["tracker_overall_mm"] = reg.overall_mm if reg is not None else None
     robot = location.session
     out["robot"] = {"name": robot.robot_name, "rotation": robot.robot_rotation,
-                    "mount": robot.robot_mount or "eye_to_hand", "n_poses": len(robot.robot_poses)}
+                    "mount": robot.robot_mount, "n_poses": len(robot.robot_poses)}
     return out

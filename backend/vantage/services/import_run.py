@@ -365,7 +365,7 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                         raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
                                                 "its rotation convention")
                     new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation,
-                                                 mount=ext.robot.mount if ext.robot else robot.mount)
+                                                 mount=(ext.robot.mount if ext.robot else None) or robot.mount)
                     check_stops(new_robot, {v.stop_id for loc in session.locations for v in loc.views} | {
                         s for f in ext.files.values() for s in f.images})
                     robot.update(new_robot.by_stop())

@@ -105,8 +105,9 @@ class RobotIn(_Strict):
 
     rotation: Rotation = Field(description="rotation columns of robot.csv", examples=["axis_angle_rad"])
     name: str = Field(default="", max_length=200, examples=["UR10e"])
-    mount: Literal["eye_to_hand", "eye_in_hand"] = Field(
-        default="eye_to_hand", description="eye_to_hand: the camera stands still and the board rides on the flange "
+    mount: Literal["eye_to_hand", "eye_in_hand"] | None = Field(
+        default=None, description="not given: found from the data (eye_to_hand unless the poses fit only the other "
+        "way); eye_to_hand: the camera stands still and the board rides on the flange "
         "(solved: base_from_cam, flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
         "base_from_board)")
 

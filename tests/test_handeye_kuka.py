@@ -1,0 +1,107 @@
+"""A real robot set, imported as recorded: RWHE-Calib kuka_2 (28 images 1920×1200, a 24×17 board of 15 mm
+squares standing still, the camera on a KUKA flange, the controller's 4×4 poses in metres with no word on
+their direction). The tool must find the units and the direction itself, and then match OpenCV's best
+closed form (Tsai, Park, Horaud) refined on the same corners: board-centre error and leave-one-out error
+within 10 %. One test: detecting the 28 views is the slow part, and nothing is cached on disk."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.conftest import shared_path
+from vantage.core import handeye as he
+from vantage.core import handeye_checks as hc
+from vantage.core.board import Board
+from vantage.core.handeye_refine import RefinementProblem, invert, refine
+from vantage.core.robot_pose_files import read_matrix_poses
+
+pytestmark = pytest.mark.slow
+
+BOARD = Board(cols=24, rows=17, square_mm=15.0)
+
+
+def _opencv_refined(F, C, corners, K, dist, keep, method):
+    """OpenCV's eye-in-hand closed form (cam2gripper = flange_from_cam) on the stops `keep`, refined over the
+    same corners by the same reprojection cost: (flange_from_cam, base_from_board), mm."""
+    Fk, Ck = F[keep], C[keep]
+    R, t = cv2.calibrateHandEye(list(Fk[:, :3, :3]), list(Fk[:, :3, 3:]), list(Ck[:, :3, :3]), list(Ck[:, :3, 3:]),
+                                method=method)
+    Y = np.eye(4)
+    Y[:3, :3], Y[:3, 3] = R, t.ravel()
+    Z = he._average_flange_from_board(Fk, Y, Ck)  # base_from_board from every stop, rotation-averaged
+    problem = RefinementProblem(invert(Fk), BOARD.object_points(), corners[keep], K, dist, Y, Z)
+    return problem.transforms(refine(problem).x)
+
+
+def test_kuka_2_as_recorded_direction_units_and_opencv_parity() -> None:
+    folder = shared_path("datasets", "rwhe-kuka-2")
+    images = sorted(folder.glob("im_*.png"))
+    assert len(images) == 28
+    P = BOARD.object_points().astype(np.float32)
+    corners, size = [], None
+    for path in images:
+        grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        size = grey.shape[::-1]
+        ok, c = cv2.findChessboardCornersSB(grey, (BOARD.cols, BOARD.rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        assert ok, path.name
+        corners.append(c.reshape(-1, 2).astype(np.float64))
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera([P] * len(corners), [c.astype(np.float32) for c in corners],
+                                                     size, None, None)
+    assert rms < 0.5
+    C = np.array([he.rigid(cv2.Rodrigues(r)[0], t) for r, t in zip(rvecs, tvecs, strict=True)])
+    corners_px = np.array(corners)
+    stops = [p.stem for p in images]
+
+    # units: detected, and stated
+    pf = read_matrix_poses(folder / "RobotPosesVec.txt", stops=stops)
+    assert pf.units == "m" and "metres" in pf.units_note
+    # … and found from the motions alone, when the reader is told (wrongly) that the file is mm
+    as_mm = read_matrix_poses(folder / "RobotPosesVec.txt", stops=stops, units="mm")
+    pre_mm = hc.prepare(as_mm.poses.base_from_flange, C, "eye_to_hand", mount_declared=False, units_declared=False)
+    assert pre_mm.refusal is None and pre_mm.scale == 1000.0 and pre_mm.mount == "eye_in_hand"
+    # declared mm and wrong: refused with the reason, not solved
+    refused = hc.prepare(as_mm.poses.base_from_flange, C, "eye_to_hand", mount_declared=False, units_declared=True)
+    assert refused.refusal is not None and "units were declared" in refused.refusal
+
+    # direction: the default eye-to-hand does not fit; the check says so and solves eye-in-hand
+    F = pf.poses.base_from_flange
+    pre = hc.prepare(F, C, "eye_to_hand", mount_declared=False, units_declared=False)
+    direction = next(c for c in pre.checks if c.name == "pose direction and units")
+    print(direction.message, "|", direction.value)
+    assert pre.refusal is None and pre.mount == "eye_in_hand" and direction.status == "fixed"
+    assert "eye-in-hand" in direction.message
+    assert next(c for c in pre.checks if c.name == "image–pose pairing").status == "ok"
+    # declared eye-to-hand: the poses are taken as tool→base instead — the same solve
+    declared = hc.prepare(F, C, "eye_to_hand", mount_declared=True, units_declared=False)
+    assert declared.mount == "eye_in_hand" and "tool→base" in declared.checks[1].message
+    # a pairing shifted by one (a lost image) is named
+    shifted, best = hc.pairing_check(invert(F[:-1]), C[1:])
+    assert shifted.status == "fail" and best == -1, shifted
+
+    centre = BOARD.centre_board()
+    r = he.solve_hand_eye(stops, F, C, BOARD.object_points(), K, dist, centre, corners_px, mount=pre.mount,
+                          loo="exact", shuffles=0)
+    assert r.method == "refined" and r.loo_overall_mm is not None
+    best_overall = best_loo = np.inf
+    n = len(stops)
+    for method in (cv2.CALIB_HAND_EYE_TSAI, cv2.CALIB_HAND_EYE_PARK, cv2.CALIB_HAND_EYE_HORAUD):
+        Y, Z = _opencv_refined(F, C, corners_px, K, dist, np.arange(n), method)
+        overall = float(np.linalg.norm(he._base_frame(he.centre_errors(Y, Z, invert(F), C, centre), F,
+                                                      "eye_in_hand"), axis=1).mean())
+        if overall < best_overall:
+            best_overall, best_method = overall, method
+    loo = []
+    for i in range(n):
+        Y, Z = _opencv_refined(F, C, corners_px, K, dist, np.arange(n) != i, best_method)
+        loo.append(float(np.linalg.norm(he.centre_errors(Y, Z, invert(F[i:i + 1]), C[i:i + 1], centre)[0])))
+    best_loo = float(np.mean(loo))
+    print(f"kuka_2: vantage overall {r.overall_mm:.4f} mm, LOO {r.loo_overall_mm:.4f} mm; OpenCV best refined "
+          f"overall {best_overall:.4f} mm, LOO {best_loo:.4f} mm; flange_from_cam t {r.flange_from_cam[:3, 3]}")
+    assert r.overall_mm <= 1.10 * best_overall
+    assert r.loo_overall_mm <= 1.10 * best_loo
+    # and the eye-to-hand reading, as the tool used to take it, is far off: the check matters
+    wrong = he.solve_hand_eye(stops, F, C, BOARD.object_points(), K, dist, centre, corners_px, mount="eye_to_hand",
+                              loo="one_step", shuffles=0)
+    assert wrong.overall_mm > 20 * r.overall_mm
