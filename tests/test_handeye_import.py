@@ -56,7 +56,7 @@ def robot_session(simulated):
 def test_simulator_writes_robot_csv_and_truth(robot_session) -> None:
     folder, truth = robot_session
     manifest = json.loads((folder / "session.json").read_text())
-    assert manifest["robot"] == {"rotation": "axis_angle_rad", "name": "sim-robot"}
+    assert manifest["robot"] == {"rotation": "axis_angle_rad", "name": "sim-robot", "mount": "eye_to_hand"}
     assert (folder / "robot.csv").read_text().splitlines()[0] == "stop,x_mm,y_mm,z_mm,rx_rad,ry_rad,rz_rad"
     for loc in truth["locations"]:
         assert np.asarray(loc["base_from_cam"]["matrix"]).shape == (4, 4)

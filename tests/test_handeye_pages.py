@@ -83,3 +83,34 @@ def test_every_page_answers_for_a_degenerate_robot_motion(client, db_factory, mi
         for s_name, s in r.get("solvers", {}).items():
             if not s["ok"]:
                 assert s_name in page and "failed" in page
+
+
+def test_a_consistent_robot_shows_the_frames_exports_checks_and_verdict(client, db_factory, migrated) -> None:
+    """Robot poses that agree with the camera's (base = world, the board 100 mm off the flange): the page shows
+    the camera's rotation as rpy, quaternion and 4×4 beside its position, the exports and the checks."""
+    truth = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2"))
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = _rz(20.0), (10.0, -20.0, 100.0)
+    model = CameraModel(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], dist=DIST, dist_model="k1k2p1p2k3",
+                        image_size=(WIDTH, HEIGHT))
+    with db_factory() as db, db.begin():
+        session = db.get(SessionRow, truth.session_id)
+        assert session is not None
+        session.robot_rotation = "axis_angle_rad"
+        for stop in sorted(truth.world_from_board):
+            W = np.eye(4)
+            W[:3, :3], W[:3, 3] = truth.world_from_board[stop]
+            T = W @ np.linalg.inv(X)
+            rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
+            session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
+                                                 z_mm=float(T[2, 3]), rvec=rvec))
+        db.flush()
+        for loc in session.locations:
+            handeye_svc.update_location(loc, BOARD, model)
+        h = session.locations[0].hand_eye.result
+    assert "message" not in h, h
+    assert h["verdict"]["verdict"] in ("good", "poor data", "insufficient motion")
+    page = client.get(f"/sessions/{truth.session_id}").text
+    assert "handeye-verdict" in page and "roll, pitch, yaw" in page and "quaternion x, y, z, w" in page
+    assert "&lt;origin xyz=" in page and "static_transform_publisher" in page and "base_link" in page
+    assert "pose direction and units" in page and "image–pose pairing" in page

@@ -19,6 +19,7 @@ import numpy as np
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES, MOUNTS, solve_hand_eye
 from vantage.core.handeye_checks import after_solve, prepare, verdict
+from vantage.core.robot_frames import EXPORTS, describe, exports, mount_frames
 from vantage.core.robot_pose import ROTATIONS, read_robot_poses
 from vantage.core.robot_pose_files import POSE_FORMATS, UNITS, read_pose_file
 from vantage.core.rotation import matrix_from_rvec
@@ -102,6 +103,9 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
     doc["units"] = units_note + ("" if pre.scale == 1.0 else f"; then × {pre.scale:g} (the checks below)")
     doc["checks"] = [c.to_dict() for c in pre.checks + after]
     doc["verdict"] = verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
+    parent, child = mount_frames(pre.mount)
+    doc["camera_frames"] = {"parent": parent, "child": child, **describe(result.cam_pose)}
+    doc["exports"] = exports(result.cam_pose, parent, child)
     doc["stops_without_robot_pose"] = sorted(set(poses) - set(flange))
     doc["robot_stops_without_view"] = sorted(set(flange) - set(poses))
     return doc
@@ -115,6 +119,11 @@ def _print(doc: dict[str, Any]) -> None:
     click.echo(f"{cam_key} (mm; the camera in {where}):")
     for row in B[:3]:
         click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
+    f = doc.get("camera_frames")
+    if f:
+        click.echo(f"  = {f['child']} in {f['parent']}: position {', '.join(f'{v:.3f}' for v in f['position_mm'])} mm; "
+                   f"rpy {', '.join(f'{v:.4f}' for v in f['rpy_deg'])} deg; quaternion xyzw "
+                   f"{', '.join(f'{v:.6f}' for v in f['quaternion_xyzw'])}")
     click.echo(f"{board_key} (mm):")
     for row in np.asarray(doc[board_key])[:3]:
         click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
@@ -171,9 +180,12 @@ def _print(doc: dict[str, Any]) -> None:
               help="eye_to_hand: the camera stands still, the board rides on the flange (base_from_cam, "
                    "flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
                    "base_from_board).")
+@click.option("--export", "export_fmt", type=click.Choice(EXPORTS), default=None,
+              help="Print only the camera's transform in this robot format (URDF joint, ROS 2 "
+                   "static_transform_publisher command or launch file, TF YAML, 4×4 JSON/CSV, UR, KUKA, ABB).")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def handeye_cmd(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | None, square_mm: float | None,
-                poses_format: str, units: str, mount: str | None, as_json: bool) -> None:
+                poses_format: str, units: str, mount: str | None, export_fmt: str | None, as_json: bool) -> None:
     """Hand-eye calibration from CAMERA_POSES.json (`vantage calibrate --json`) and the flange poses of
     ROBOT_CSV (stop,x_mm,y_mm,z_mm + rotation columns): base_from_cam (eye-to-hand) or flange_from_cam
     (eye-in-hand, `--mount eye_in_hand`)."""
@@ -181,7 +193,9 @@ def handeye_cmd(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: 
         doc = run(camera_poses, robot_csv, rotation, board_spec, square_mm, mount, poses_format, units)
     except VantageError as exc:
         raise click.ClickException(str(exc)) from exc
-    if as_json:
+    if export_fmt:
+        click.echo(doc["exports"][export_fmt], nl=False)
+    elif as_json:
         click.echo(json.dumps(doc, indent=2))
     else:
         _print(doc)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from vantage.core import handeye as he_core
-from vantage.core import handeye_checks
+from vantage.core import handeye_checks, robot_frames
 from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
@@ -114,6 +114,9 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     out = {**base, **result.to_dict()}
     out["checks"] = checks + [c.to_dict() for c in after]
     out["verdict"] = handeye_checks.verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
+    parent, child = robot_frames.mount_frames(mount)
+    out["camera_frames"] = {"parent": parent, "child": child, **robot_frames.describe(result.cam_pose)}
+    out["exports"] = robot_frames.exports(result.cam_pose, parent, child)
     if missing:
         out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
     # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
