@@ -66,6 +66,10 @@ def test_camera_pose_within_1_mm_and_0_05_deg_of_the_truth(mount: str, stops: in
     assert d[f"{cam_key}_sd"] is not None
     # the robot-based error is in the base frame and of the size the noise implies (sub-mm)
     assert r.overall_mm < 0.5
+    # split-half cross-validation: the two half-fits differ by about what the σ predicts (within ×4 either way)
+    sh = d["split_half"]
+    assert sh is not None and sh["cross_prediction_mm"] < 1.0
+    assert sh["predicted_difference_mm"] / 4 < sh["difference_mm"] + 0.02 < 4 * sh["predicted_difference_mm"] + 0.05
 
 
 def test_the_wrong_mount_does_not_fit() -> None:

@@ -24,6 +24,7 @@ from vantage.core.robot_pose import ROTATIONS, read_robot_poses
 from vantage.core.robot_pose_files import POSE_FORMATS, UNITS, read_pose_file
 from vantage.core.rotation import matrix_from_rvec
 from vantage.errors import InvalidInputError, VantageError
+from vantage.services.handeye import intrinsics_sd
 
 
 def load_camera_poses(path: Path, board_spec: str | None, square_mm: float | None) -> tuple[
@@ -77,6 +78,10 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
     `mount` None: found from the data. `poses_format` csv (robot.csv) or one of `POSE_FORMATS` (paired
     with the views in the order of CAMERA_POSES), `units` of those (auto, mm, m)."""
     K, dist, board, poses = load_camera_poses(camera_poses, board_spec, square_mm)
+    try:
+        intrinsics_std = json.loads(camera_poses.read_text(encoding="utf-8")).get("std") or {}
+    except (OSError, ValueError, AttributeError):
+        intrinsics_std = {}
     units_note = "robot.csv: positions in millimetres (its columns say so)"
     if poses_format == "csv":
         robot = read_robot_poses(robot_csv, rotation, mount=mount)
@@ -100,6 +105,7 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
     after = after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                         result.sd_translation_mm)
     doc = result.to_dict()
+    doc["intrinsics_sd"] = intrinsics_sd(K[0, 0], K[1, 1], intrinsics_std, float(np.mean(C[:, 2, 3])))
     doc["units"] = units_note + ("" if pre.scale == 1.0 else f"; then × {pre.scale:g} (the checks below)")
     doc["checks"] = [c.to_dict() for c in pre.checks + after]
     doc["verdict"] = verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
@@ -129,8 +135,22 @@ def _print(doc: dict[str, Any]) -> None:
         click.echo("  " + " ".join(f"{v:12.5f}" for v in row))
     sd = doc[f"{cam_key}_sd"]
     if sd:
-        click.echo(f"  1σ (jackknife): rotation {sd['rotation_deg']:.4f}°, translation "
-                   + ", ".join(f"{v:.3f}" for v in sd["translation_mm"]) + " mm")
+        click.echo(f"  1σ (jackknife over exact leave-one-out re-solves): rotation {sd['rotation_deg']:.4f}°, "
+                   "translation " + ", ".join(f"{v:.3f}" for v in sd["translation_mm"]) + " mm")
+    isd = doc.get("intrinsics_sd")
+    if isd:
+        click.echo(f"  + the intrinsics' share (held fixed): rotation {isd['rotation_deg']:.4f}°, translation "
+                   f"{isd['translation_mm']:.3f} mm along the line of sight")
+        if sd:
+            rot = (sd["rotation_deg"] ** 2 + isd["rotation_deg"] ** 2) ** 0.5
+            t = (sum(v * v for v in sd["translation_mm"]) + isd["translation_mm"] ** 2) ** 0.5
+            click.echo(f"  total 1σ: rotation {rot:.4f}°, translation {t:.3f} mm (norm)")
+    sh = doc.get("split_half")
+    if sh:
+        click.echo(f"split-half: the two half-fits differ by {sh['difference_mm']:.3f} mm / "
+                   f"{sh['difference_deg']:.4f}° (σ predicts {sh['predicted_difference_mm'] or 0:.3f} mm / "
+                   f"{sh['predicted_difference_deg'] or 0:.4f}°); each half predicts the other's board centres to "
+                   f"{sh['cross_prediction_mm']:.3f} mm")
     click.echo(f"robot-based error (base frame): Ex {doc['ex_mm']:.3f}  Ey {doc['ey_mm']:.3f}  Ez {doc['ez_mm']:.3f}  "
                f"overall {doc['overall_mm']:.3f}  RMS {doc['rms_mm']:.3f}  max {doc['max_mm']:.3f} mm"
                + (f"  LOO {doc['loo_overall_mm']:.3f} mm" if doc["loo_overall_mm"] is not None else ""))

@@ -188,6 +188,8 @@ class HandEyeResult(ErrorStats):
     mount: str = "eye_to_hand"
     #: the camera's transform re-solved without each stop (n × (4, 4) mm), None without leave-one-out
     loo_cam_poses: tuple[Mat4, ...] | None = None
+    #: split-half cross-validation (`split_half`), None below `MIN_SPLIT_STOPS` stops
+    split_half: dict[str, Any] | None = None
 
     def _named(self, name: str) -> Mat4:
         cam, board = FRAMES[self.mount]
@@ -254,6 +256,7 @@ class HandEyeResult(ErrorStats):
             "rotation_diversity_deg": self.rotation_diversity_deg,
             "rotation_axis_spread_deg": self.rotation_axis_spread_deg,
             "corners": self.corners_source, "per_stop": per_stop, "warnings": list(self.warnings),
+            "split_half": self.split_half,
         })
         return safe
 
@@ -384,6 +387,41 @@ def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float
     return a
 
 
+#: Split-half cross-validation needs this many stops (two halves of 4).
+MIN_SPLIT_STOPS = 8
+
+
+def split_half(problem: _Problem, x: NDArray[np.float64], base_from_flange: NDArray[np.float64],
+               cam_from_board: NDArray[np.float64], centre: NDArray[np.float64], mount: str,
+               sd_translation_mm: NDArray[np.float64] | None, sd_rotation_deg: float | None) -> dict[str, Any] | None:
+    """Fit the even and the odd stops (capture order) separately (warm-started from the full solution `x`),
+    predict each half's board centres with the other half's fit, and compare the two fits' camera transforms
+    with what the jackknife σ predicts for their difference (each half-fit has about √2 × the full set's σ,
+    their difference 2 ×: the norm of 2·σ_t, mm, and 2·σ_rot, deg). Frames and units as `solve_hand_eye`."""
+    n = len(base_from_flange)
+    if n < MIN_SPLIT_STOPS:
+        return None
+    halves = [np.arange(n) % 2 == 0, np.arange(n) % 2 == 1]
+    fits = []
+    for keep in halves:
+        res = _refine(problem, x, keep)
+        if not np.all(np.isfinite(res.x)):
+            return None
+        fits.append(problem.transforms(res.x))
+    predicted = []
+    for (B, X), other in zip(fits, halves[::-1], strict=True):
+        e = centre_errors(B, X, problem.F[other], cam_from_board[other], centre)
+        predicted.append(float(np.mean(np.linalg.norm(e, axis=1))))
+    (Ba, _), (Bb, _) = fits
+    return {"difference_mm": float(np.linalg.norm(Ba[:3, 3] - Bb[:3, 3])),
+            "difference_deg": rotation_angle_deg(Ba[:3, :3], Bb[:3, :3]),
+            "predicted_difference_mm": None if sd_translation_mm is None else float(
+                2 * np.linalg.norm(sd_translation_mm)),
+            "predicted_difference_deg": None if sd_rotation_deg is None else 2 * sd_rotation_deg,
+            "cross_prediction_mm": float(np.mean(predicted)),
+            "method": "fit the even stops and the odd stops apart; each half predicts the other's board centres"}
+
+
 def _base_frame(errors: NDArray[np.float64], base_from_flange: NDArray[np.float64], mount: str) -> NDArray[
         np.float64]:
     """(n, 3) board-centre errors in the robot base frame: eye-in-hand's dual form measures them in the
@@ -424,7 +462,7 @@ def solve_hand_eye(
     *,
     solvers: tuple[str, ...] = tuple(SOLVERS),
     shuffles: int = DEFAULT_SHUFFLES,
-    loo: Literal["one_step", "exact"] = "one_step",
+    loo: Literal["one_step", "exact"] = "exact",
     seed: int = 0,
     mount: str = "eye_to_hand",
 ) -> HandEyeResult:
@@ -556,4 +594,5 @@ def solve_hand_eye(
         sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
         order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
         rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings),
-        loo_cam_poses=None if loo_err is None else tuple(Bs))
+        loo_cam_poses=None if loo_err is None else tuple(Bs),
+        split_half=split_half(problem, x, F_robot, C, centre, mount, sd_t, sd_rot) if refined else None)

@@ -121,15 +121,17 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
         out["warnings"].append(f"stop(s) {', '.join(missing[:8])} have no robot pose and were left out")
     # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
     out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {}) if mount == "eye_to_hand" else None
-    out["intrinsics_sd"] = _intrinsics_sd(model, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
+    out["intrinsics_sd"] = intrinsics_sd(model.fx, model.fy, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
     return he_core.json_safe(out)
 
 
-def _intrinsics_sd(model: CameraModel, std: Mapping[str, Any], depth_mm: float) -> dict[str, Any] | None:
+def intrinsics_sd(fx: float, fy: float, std: Mapping[str, Any], depth_mm: float) -> dict[str, Any] | None:
+    """The intrinsics' share of the camera transform's σ: `fx`, `fy` px, `std` the calibration's 1σ of fx,
+    cx, cy (px), `depth_mm` the boards' mean depth (camera z, mm); rotation deg, translation mm."""
     if not all(isinstance(std.get(k), int | float) for k in ("fx", "cx", "cy")):
         return None
-    rot = math.degrees(math.hypot(std["cx"] / model.fx, std["cy"] / model.fy))
-    return {"rotation_deg": rot, "translation_mm": std["fx"] / model.fx * depth_mm,
+    rot = math.degrees(math.hypot(std["cx"] / fx, std["cy"] / fy))
+    return {"rotation_deg": rot, "translation_mm": std["fx"] / fx * depth_mm,
             "method": "first order from the calibration's 1σ of fx, cx, cy (a lower bound: resampling "
                       "spreads are larger)"}
 
