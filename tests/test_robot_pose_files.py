@@ -111,3 +111,10 @@ def test_bad_moveit_samples() -> None:
         read_pose_file("m.yaml", "moveit", yaml.safe_dump([{"effector_wrt_world": [1, 2, 3]}]))
     with pytest.raises(InvalidInputError, match="not one of"):
         read_pose_file("m.yaml", "kinect", "[]")
+
+
+def test_robot_csv_refuses_a_huge_position_naming_line_and_column() -> None:
+    from vantage.core.robot_pose import read_robot_poses
+    text = "stop,x_mm,y_mm,z_mm,rx_rad,ry_rad,rz_rad\n01,100,200,300,0,0,0\n02,100,200,1e15,0,0.1,0\n"
+    with pytest.raises(InvalidInputError, match=r"robot.csv line 3 \(stop '02'\): z_mm is 1e\+15 mm, beyond"):
+        read_robot_poses("robot.csv", "axis_angle_rad", text)

@@ -61,6 +61,8 @@ CONTROLLERS: dict[str, str] = {
     "euler_zyx_deg": "KUKA (A, B, C: about Z, then the new Y, then the new X, deg)",
     "euler_xyz_deg": "Fanuc (W, P, R: about the fixed X, then fixed Y, then fixed Z, deg)",
 }
+#: No robot cell is 1000 km across: a flange position beyond this (mm) is refused.
+MAX_POSITION_MM = 1e6
 #: A quaternion may deviate from unit norm by this much (rounding of 4–6 printed decimals).
 QUATERNION_TOLERANCE = 1e-3
 
@@ -210,6 +212,10 @@ def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
         check_stop(name, line, stop, seen, "one flange pose per stop")
         key = f"stop {stop!r}"
         t = [_number(name, line, key, row, c, "mm") for c in POSITION_COLUMNS[1:]]
+        for column, v in zip(POSITION_COLUMNS[1:], t, strict=True):
+            if abs(v) > MAX_POSITION_MM:
+                raise InvalidInputError(f"{name} line {line} ({key}): {column} is {v:.4g} mm, beyond "
+                                        f"±{MAX_POSITION_MM:g} mm (no robot cell is that large)")
         unit = "rad" if rotation.endswith("_rad") else ("deg" if rotation.endswith("_deg") else "")
         vals = [_number(name, line, key, row, c, unit or "a quaternion component") for c in ROTATION_COLUMNS[rotation]]
         where = f"{name} line {line} ({key})"
