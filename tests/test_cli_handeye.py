@@ -97,3 +97,31 @@ def test_handeye_eye_in_hand_recovers_flange_from_cam(simulated, tmp_path: Path)
     assert np.linalg.norm(Z[:3, 3] - Z_true[:3, 3]) < 3.0
     table = CliRunner().invoke(cli, ["handeye", str(path), str(folder / "robot.csv"), "--mount", "eye_in_hand"])
     assert "flange_from_cam (mm; the camera in the flange (tool0) frame):" in table.output
+
+
+def test_handeye_matrix_file_in_metres_without_a_mount(simulated, tmp_path: Path) -> None:
+    """An eye-in-hand set given as a 4×4 matrix file in metres, no mount and no units said: the checks find
+    both, the units are stated, and `--export urdf` prints the camera's joint in metres."""
+    from vantage.core.robot_pose_files import write_matrix_poses
+
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    images = [str(p) for p in sorted((folder / "LOC1").glob("*.png"))]
+    res = CliRunner().invoke(cli, ["calibrate", *images, "--board", "11x8", "--square-mm", "15", "--json"])
+    assert res.exit_code == 0, res.output
+    path = tmp_path / "poses.json"
+    path.write_text(res.output)
+    robot = read_robot_poses(folder / "robot.csv", "axis_angle_rad")
+    matrices = tmp_path / "RobotPosesVec.txt"
+    matrices.write_text(write_matrix_poses(robot.base_from_flange, "m"))
+    res = CliRunner().invoke(cli, ["handeye", str(path), str(matrices), "--poses-format", "matrix", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["mount"] == "eye_in_hand" and "metres" in doc["units"]
+    direction = next(c for c in doc["checks"] if c["name"] == "pose direction and units")
+    assert direction["status"] == "fixed" and "eye-in-hand" in direction["message"]
+    Y_true = np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    assert np.linalg.norm(np.asarray(doc["flange_from_cam"])[:3, 3] - Y_true[:3, 3]) < 3.0
+    urdf = CliRunner().invoke(cli, ["handeye", str(path), str(matrices), "--poses-format", "matrix",
+                                    "--export", "urdf"])
+    assert urdf.exit_code == 0 and '<parent link="tool0"/>' in urdf.output and "<origin xyz=" in urdf.output

@@ -183,7 +183,7 @@ def _location_details(loc: ReportLocation) -> list[str]:
             key = h.get("camera_transform") or "base_from_cam"
             t = [row[3] for row in h[key][:3]]
             frame = "flange (tool0) frame" if key == "flange_from_cam" else "robot base"
-            lines.append(f"  hand-eye (robot reference, {key}): camera at x {fixed(t[0], 1)}, y {fixed(t[1], 1)}, "
+            lines.append(f"  hand-eye (robot reference): {key}, camera at x {fixed(t[0], 1)}, y {fixed(t[1], 1)}, "
                          f"z {fixed(t[2], 1, 'mm')} in the {frame}; error overall {fixed(h.get('overall_mm'), 3)}, "
                          f"RMS {fixed(h.get('rms_mm'), 3)}, max {fixed(h.get('max_mm'), 3)}, leave-one-out "
                          f"{fixed(h.get('loo_overall_mm'), 3, 'mm')}")
