@@ -61,6 +61,11 @@ def test_every_page_answers_for_a_degenerate_robot_motion(client, db_factory, mi
             results.append(loc.hand_eye.result)
     # the case must exercise what broke the page: at least one solver failed, or the whole solve refused
     assert any("message" in r or any(not s["ok"] for s in r["solvers"].values()) for r in results), results
+    if kind in ("rotation_about_z_only", "pure_translations", "one_pose_at_every_stop"):
+        # refused before solving, with the banner's verdict and the one action that would help
+        for r in results:
+            assert "message" in r and r["verdict"]["verdict"] == "insufficient motion", r
+            assert "tilt the flange" in r["verdict"]["action"]
 
     pages = {
         "session page": client.app.url_path_for("session_page", session_id=str(sid)),
