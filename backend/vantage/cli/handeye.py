@@ -103,7 +103,7 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
     result = solve_hand_eye(stops, F, C, board.object_points(), K, dist, board.centre_board(), mount=pre.mount,
                             loo="exact")
     after = after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
-                        result.sd_translation_mm)
+                        result.sd_translation_mm, result.loo_errors_mm)
     doc = result.to_dict()
     doc["intrinsics_sd"] = intrinsics_sd(K[0, 0], K[1, 1], intrinsics_std, float(np.mean(C[:, 2, 3])))
     doc["units"] = units_note + ("" if pre.scale == 1.0 else f"; then × {pre.scale:g} (the checks below)")

@@ -36,7 +36,7 @@ SHIFT_FLOOR_DEG = 0.2
 AXIS_CLUSTER_DEG = 10.0
 MIN_DISTINCT_AXES = 3
 #: A stop whose removal moves the camera by more than this many σ (jackknife) is named as influential.
-INFLUENCE_LIMIT_SIGMA = 3.0
+INFLUENCE_LIMIT_SIGMA = 4.0
 #: Last-third mean error over first-third mean error above this: the rig drifted during capture.
 DRIFT_LIMIT_RATIO = 2.0
 
@@ -251,10 +251,26 @@ def distinct_axes(G: NDArray[np.float64]) -> int:
     return len(centres)
 
 
+#: A stop the others predict this many times worse than the median stop (leave-one-out error) is an outlier.
+OUTLIER_LIMIT_RATIO = 4.0
+
+
 def influence_check(stops: tuple[str, ...], loo_cam: list[NDArray[np.float64]], cam: NDArray[np.float64],
-                    sd_translation_mm: NDArray[np.float64]) -> Check:
-    """How far removing each stop moves the camera transform (mm, from the leave-one-out solutions `loo_cam`,
-    4×4 mm each), in units of the jackknife σ (the norm of `sd_translation_mm`); the worst stop named."""
+                    sd_translation_mm: NDArray[np.float64], loo_errors_mm: NDArray[np.float64] | None = None) -> Check:
+    """Each stop's effect on the result: how far removing it moves the camera transform (mm, from the
+    leave-one-out solutions `loo_cam`, 4×4 mm each) against a typical stop's share of the jackknife σ
+    (`sd_translation_mm`), and how badly the other stops predict it (`loo_errors_mm` (n,), mm, against the
+    median stop); the worst stop named."""
+    if loo_errors_mm is not None and len(loo_errors_mm) > 6:
+        worst = int(np.argmax(loo_errors_mm))
+        med = float(np.median(loo_errors_mm))
+        ratio_e = float(loo_errors_mm[worst]) / med if med > 0 else math.inf
+        if ratio_e > OUTLIER_LIMIT_RATIO:
+            return Check("per-stop influence", "warn", f"stop {stops[worst]}: left-out error "
+                         f"{float(loo_errors_mm[worst]):.3g} mm, {ratio_e:.3g} × the median stop's",
+                         f"≤ {OUTLIER_LIMIT_RATIO:g} × the median", f"the other stops predict stop {stops[worst]} "
+                         "far worse than any other: its image or its robot pose is wrong",
+                         f"look at stop {stops[worst]}'s image and pose; re-take it or exclude it")
     moves = np.array([float(np.linalg.norm(T[:3, 3] - cam[:3, 3])) for T in loo_cam])
     k = int(np.argmax(moves))
     # the jackknife σ of one stop's removal is σ/√(n−1) of the full set's spread; compare like with like
@@ -323,11 +339,12 @@ def prepare(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, mount_de
 
 def after_solve(stops: tuple[str, ...], errors_mm: NDArray[np.float64], cam: NDArray[np.float64],
                 loo_cam: tuple[NDArray[np.float64], ...] | None,
-                sd_translation_mm: NDArray[np.float64] | None) -> tuple[Check, ...]:
+                sd_translation_mm: NDArray[np.float64] | None,
+                loo_errors_mm: NDArray[np.float64] | None = None) -> tuple[Check, ...]:
     """The checks of a solved set: per-stop influence (with leave-one-out) and drift."""
     out = []
     if loo_cam is not None and sd_translation_mm is not None:
-        out.append(influence_check(stops, list(loo_cam), cam, sd_translation_mm))
+        out.append(influence_check(stops, list(loo_cam), cam, sd_translation_mm, loo_errors_mm))
     out.append(drift_check(stops, errors_mm))
     return tuple(out)
 

@@ -110,7 +110,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     except InvalidInputError as exc:
         return {**base, "message": str(exc), "checks": checks}
     after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
-                                       result.sd_translation_mm)
+                                       result.sd_translation_mm, result.loo_errors_mm)
     out = {**base, **result.to_dict()}
     out["checks"] = checks + [c.to_dict() for c in after]
     out["verdict"] = handeye_checks.verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
