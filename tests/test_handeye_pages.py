@@ -119,3 +119,4 @@ def test_a_consistent_robot_shows_the_frames_exports_checks_and_verdict(client, 
     assert "handeye-verdict" in page and "roll, pitch, yaw" in page and "quaternion x, y, z, w" in page
     assert "&lt;origin xyz=" in page and "static_transform_publisher" in page and "base_link" in page
     assert "pose direction and units" in page and "image–pose pairing" in page
+    assert ("Split-half cross-validation" in page) == (h.get("split_half") is not None)
