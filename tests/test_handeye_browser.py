@@ -55,7 +55,7 @@ def test_handeye_section_shows_the_report(module_server: LiveServer, module_brow
             assert cell == f"{loc['handeye']['overall_mm']:.3f}"
         first = report["locations"][0]
         details = page.locator(f"#handeye-{first['label']}")
-        details.locator("summary").click()
+        details.locator(":scope > summary").click()
         chart = page.locator(f"#handeye-chart-{first['label']}")
         page.wait_for_function(f"() => document.querySelector('#handeye-chart-{first['label']} .main-svg') !== null",
                                timeout=20_000)
