@@ -61,6 +61,8 @@ CONTROLLERS: dict[str, str] = {
     "euler_zyx_deg": "KUKA (A, B, C: about Z, then the new Y, then the new X, deg)",
     "euler_xyz_deg": "Fanuc (W, P, R: about the fixed X, then fixed Y, then fixed Z, deg)",
 }
+#: No robot cell is 1000 km across: a flange position beyond this (mm) is refused.
+MAX_POSITION_MM = 1e6
 #: A quaternion may deviate from unit norm by this much (rounding of 4–6 printed decimals).
 QUATERNION_TOLERANCE = 1e-3
 
@@ -142,14 +144,16 @@ class FlangePoses(dict[str, NDArray[np.float64]]):
     """stop → base_from_flange (4, 4), mm, and the robot's `mount` (eye_to_hand: the camera stands still,
     eye_in_hand: it rides on the flange), which says how the hand-eye calibration reads these poses."""
 
-    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str = "eye_to_hand") -> None:
+    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str | None = None) -> None:
         super().__init__(poses or {})
+        #: None: not declared (solved eye_to_hand unless the data say otherwise)
         self.mount = mount
 
 
-def mount_of(poses: object) -> str:
-    """The mount of a stop → pose mapping: a `FlangePoses`' own, else eye_to_hand."""
-    return str(getattr(poses, "mount", "eye_to_hand"))
+def mount_of(poses: object) -> tuple[str, bool]:
+    """(mount, declared) of a stop → pose mapping: a `FlangePoses`' own, else (eye_to_hand, False)."""
+    mount = getattr(poses, "mount", None)
+    return (str(mount), True) if mount is not None else ("eye_to_hand", False)
 
 
 @dataclass(frozen=True)
@@ -163,7 +167,7 @@ class RobotPoses:
     stops: tuple[str, ...]
     base_from_flange: NDArray[np.float64]
     lines: tuple[int, ...]
-    mount: str = "eye_to_hand"
+    mount: str | None = None
 
     def by_stop(self) -> FlangePoses:
         """stop → base_from_flange (4, 4), mm, carrying the mount."""
@@ -177,12 +181,12 @@ def header_for(rotation: str) -> tuple[str, ...]:
 
 
 def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
-                     mount: str = "eye_to_hand") -> RobotPoses:
+                     mount: str | None = None) -> RobotPoses:
     """Parse a robot.csv (module docstring) written in `rotation`; `source` is a path, or the display
     name when `text` holds the CSV; `mount` (eye_to_hand | eye_in_hand) travels with the poses. Raises
     `InvalidInputError` naming the line for any bad input."""
     _check_rotation_name(rotation)
-    if mount not in ("eye_to_hand", "eye_in_hand"):
+    if mount not in ("eye_to_hand", "eye_in_hand", None):
         raise InvalidInputError(f"robot.mount {mount!r} is not one of eye_to_hand, eye_in_hand")
     name, header, rows = _read_rows(source, text)
     expected = header_for(rotation)
@@ -208,6 +212,10 @@ def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
         check_stop(name, line, stop, seen, "one flange pose per stop")
         key = f"stop {stop!r}"
         t = [_number(name, line, key, row, c, "mm") for c in POSITION_COLUMNS[1:]]
+        for column, v in zip(POSITION_COLUMNS[1:], t, strict=True):
+            if abs(v) > MAX_POSITION_MM:
+                raise InvalidInputError(f"{name} line {line} ({key}): {column} is {v:.4g} mm, beyond "
+                                        f"±{MAX_POSITION_MM:g} mm (no robot cell is that large)")
         unit = "rad" if rotation.endswith("_rad") else ("deg" if rotation.endswith("_deg") else "")
         vals = [_number(name, line, key, row, c, unit or "a quaternion component") for c in ROTATION_COLUMNS[rotation]]
         where = f"{name} line {line} ({key})"
