@@ -24,11 +24,31 @@ SHARED_DIR = Path(os.environ.get("VANTAGE_SHARED_DIR", REPO_ROOT.parent / "share
 ARTIFACTS_DIR = REPO_ROOT / "tests" / "artifacts"
 
 
+#: Small real data sets carried by the repository (each folder has its PROVENANCE.md, SHA256SUMS and licence note).
+TEST_DATA_DIR = REPO_ROOT / "tests" / "data"
+
+
+def in_repo_path(*parts: str) -> Path | None:
+    """The in-repo copy of a ../shared path, or None: `("datasets", name, ...)` lives at tests/data/name/...."""
+    rest = parts[1:] if parts[:1] == ("datasets",) else parts
+    if not rest:
+        return None
+    path = TEST_DATA_DIR.joinpath(*rest)
+    return path if path.exists() else None
+
+
 def shared_path(*parts: str) -> Path:
-    """A path under ../shared, or skip the test saying what is missing."""
+    """A real-data path: the in-repo copy under tests/data when there is one, else under ../shared.
+
+    Only the larger sets stay in ../shared; when one is absent the test skips naming the set and the path.
+    """
+    local = in_repo_path(*parts)
+    if local is not None:
+        return local
     path = SHARED_DIR.joinpath(*parts)
     if not path.exists():
-        pytest.skip(f"real data not available: {path} is absent (the ../shared folder is not part of the project)")
+        name = "/".join(parts[:2])
+        pytest.skip(f"real data set {name!r} not available: {path} is absent (only the small sets are carried in tests/data)")
     return path
 
 
