@@ -48,7 +48,8 @@ def shared_path(*parts: str) -> Path:
     path = SHARED_DIR.joinpath(*parts)
     if not path.exists():
         name = "/".join(parts[:2])
-        pytest.skip(f"real data set {name!r} not available: {path} is absent (only the small sets are carried in tests/data)")
+        pytest.skip(f"real data set {name!r} not available: {path} is absent "
+                    "(only the small sets are carried in tests/data)")
     return path
 
 

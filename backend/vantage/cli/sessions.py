@@ -109,13 +109,43 @@ def _print_report(session_id: int, as_json: bool) -> None:
     click.echo(render_report(data), nl=False)
 
 
+def _write_document(session_id: int, html_path: Path | None, pdf_path: Path | None, d_unit: str) -> None:
+    """Write the report document (HTML and/or PDF) of a session; nothing is written when it cannot be built."""
+    from vantage.services.report_document import build_document, render_pdf
+
+    _, engine, factory = _open_db()
+    try:
+        with factory() as db:
+            doc = build_document(db, session_id, d_unit)
+    except VantageError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        engine.dispose()
+    if html_path is not None:
+        html_path.write_text(doc.html, encoding="utf-8")
+        click.echo(f"wrote {html_path}", err=True)
+    if pdf_path is not None:
+        pdf_path.write_bytes(render_pdf(doc.html))
+        click.echo(f"wrote {pdf_path}", err=True)
+
+
 @click.command("report")
 @click.argument("session_id", type=int)
 @click.option("--json", "as_json", is_flag=True, help="The same JSON document as GET /api/v1/sessions/ID/report.")
-def report_cmd(session_id: int, as_json: bool) -> None:
+@click.option("--html", "html_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the report to hand over as one self-contained HTML file.")
+@click.option("--pdf", "pdf_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the same report as PDF.")
+@click.option("--unit", "d_unit", type=click.Choice(["mm", "cm"]), default="mm", show_default=True,
+              help="Unit of d along the rail in the HTML/PDF document.")
+def report_cmd(session_id: int, as_json: bool, html_path: Path | None, pdf_path: Path | None, d_unit: str) -> None:
     """Print a session's report as the page shows it: the answer with its intervals, per location ΔY, the
     errors Ex/Ey/Ez against the tracker, tracker_from_cam, the verdicts and their failing checks, degeneracy
-    warnings and the averaging study. `vantage sessions` lists the ids."""
+    warnings and the averaging study. `vantage sessions` lists the ids. With --html/--pdf, write the report
+    document (every section, charts as vector images, inputs and their SHA-256, a sign-off block) instead."""
+    if html_path is not None or pdf_path is not None:
+        _write_document(session_id, html_path, pdf_path, d_unit)
+        return
     _print_report(session_id, as_json)
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, Response
 from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 
@@ -25,7 +25,7 @@ from vantage.api.schemas import (
     error_responses,
 )
 from vantage.api.upload import receive_zip
-from vantage.services import cleanup, export, importer, report
+from vantage.services import cleanup, export, importer, report, report_document
 from vantage.services import sessions as svc
 from vantage.settings import Settings
 from vantage.store.db import transaction
@@ -97,6 +97,28 @@ def get_report(session_id: SessionId, db: SessionDep,
                with_: Annotated[str | None, Query(alias="with", description="partner location of the two-point f")]
                = None) -> Report:
     return report.build_report(db, session_id, with_)
+
+
+DUnit = Annotated[str, Query(description="unit of d along the rail in the document: mm or cm")]
+
+
+def _attachment(name: str) -> dict[str, str]:
+    return {"Content-Disposition": f'attachment; filename="{name}"'}
+
+
+@router.get("/{session_id}/report.html", summary="The report to hand over: one self-contained HTML document",
+            response_class=HTMLResponse, responses=error_responses(400, 404))
+def get_report_html(session_id: SessionId, db: SessionDep, d_unit: DUnit = "mm") -> HTMLResponse:
+    doc = report_document.build_document(db, session_id, d_unit)
+    return HTMLResponse(doc.html, headers=_attachment(f"{doc.filename_stem}.html"))
+
+
+@router.get("/{session_id}/report.pdf", summary="The report to hand over, as PDF (the HTML document printed)",
+            response_class=Response, responses=error_responses(400, 404))
+def get_report_pdf(session_id: SessionId, db: SessionDep, d_unit: DUnit = "mm") -> Response:
+    doc = report_document.build_document(db, session_id, d_unit)
+    return Response(report_document.render_pdf(doc.html), media_type="application/pdf",
+                    headers=_attachment(f"{doc.filename_stem}.pdf"))
 
 
 @router.get("/{session_id}/export.zip", summary="The session as a zip in the import layout (re-importable)",

@@ -365,9 +365,20 @@
     el.scrollIntoView();
   }
 
+  /** Printing: every closed section (the other locations, hand-eye) opened for the print, closed again after. */
+  function printAllSections() {
+    let opened = [];
+    window.addEventListener("beforeprint", () => {
+      opened = [...document.querySelectorAll("details:not([open])")];
+      opened.forEach((d) => { d.open = true; });
+      window.dispatchEvent(new Event("resize"));  // plotly redraws the charts that were hidden at full width
+    });
+    window.addEventListener("afterprint", () => { opened.forEach((d) => { d.open = false; }); opened = []; });
+  }
+
   window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, registrationCharts, setExcluded };
   openFromHash();
   dyChart(); averagingChart(); viewCharts(); coverageCharts(); registrationCharts();
-  offerUndo(); sessionEditing();
+  offerUndo(); sessionEditing(); printAllSections();
   document.body.dataset.chartsReady = "1";
 })();

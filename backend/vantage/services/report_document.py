@@ -1,0 +1,594 @@
+"""The session report as a document to hand over: one self-contained HTML file (inline CSS, every chart an
+inline SVG, no script, no external resource) and a PDF of it (WeasyPrint).
+
+It carries the recommendation with its interval and caveats, the locations table, the charts, the quality
+checks, the registration to the tracker, the hand-eye result (4×4, roll/pitch/yaw, quaternion, σ), the
+averaging and filter studies, the inputs (camera, board, options, software version, a SHA-256 over the
+stored inputs) and a signature block. Lengths mm unless a header says otherwise; d (along the rail) in the
+unit the caller chooses (mm or cm), stated in every header; angles degrees; pixels OpenCV's.
+
+The document is a pure function of the stored session: no generation time or other clock reading is
+written into it, so the same stored inputs give the same bytes (HTML and PDF).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from html import escape
+from importlib.metadata import version
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sqlalchemy.orm import Session
+
+from vantage import __version__
+from vantage.core.rotation import zyx_from_matrix
+from vantage.errors import InvalidInputError
+from vantage.services import report as report_svc
+from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, heatmap, xy_chart
+from vantage.services.sessions import get_session
+from vantage.store.models import Session as SessionRow
+
+D_UNITS = {"mm": 1.0, "cm": 10.0}  # d unit → mm per unit
+RMS_LIMIT_PX = 0.5  # the reprojection-RMS check's limit (vantage.core.quality), drawn on the per-view charts
+#: Libraries whose version is printed under "Inputs": the ones the numbers come from.
+LIBRARIES = ("numpy", "scipy", "opencv-python-headless")
+
+JSONObject = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ReportDocument:
+    """A rendered report: the HTML text, the SHA-256 (hex) over the stored inputs, and a file-name stem."""
+
+    html: str
+    inputs_sha256: str
+    filename_stem: str
+
+
+def check_d_unit(d_unit: str) -> str:
+    """`d_unit` if it is one Vantage shows d in ('mm' or 'cm'); InvalidInputError naming it otherwise."""
+    if d_unit not in D_UNITS:
+        raise InvalidInputError(f"unit for d must be one of {', '.join(D_UNITS)}, got {d_unit!r}")
+    return d_unit
+
+
+# --- the inputs and their hash -------------------------------------------------------------------------------
+
+
+def stored_inputs(session: SessionRow) -> JSONObject:
+    """What the results are computed from, as stored: camera, board, analysis options, each location's rail
+    position and views (image SHA-256, excluded or not, burst frames), imported calibrations, tracker
+    readings (mm) and robot poses (mm, rad). Names, notes and ids are not inputs and are left out."""
+    b, c = session.board_spec, session.camera
+    locations = []
+    for loc in sorted(session.locations, key=lambda x: x.label):
+        cal = loc.calibration
+        imported = None
+        if cal is not None and cal.source.value == "imported":
+            imported = {"format": cal.source_format, "fx": cal.fx, "fy": cal.fy, "cx": cal.cx, "cy": cal.cy,
+                        "skew": cal.skew, "dist_model": cal.dist_model, "dist": list(cal.dist),
+                        "image_size": [cal.image_width, cal.image_height]}
+        locations.append({
+            "label": loc.label, "d_mm": loc.d_mm, "is_reference": loc.is_reference,
+            "board": [loc.board_cols, loc.board_rows, loc.board_square_mm],
+            "views": sorted(([v.stop_id, v.image.sha256 if v.image else None, v.excluded] for v in loc.views),
+                            key=lambda v: str(v[0])),
+            "burst_frames": sorted([f.stop_id, f.frame_index, f.image.sha256] for f in loc.burst_frames),
+            "imported_calibration": imported,
+        })
+    return {
+        "camera": {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
+                   "pixel_size_um": c.pixel_size_um, "lens_mm": c.lens_mm},
+        "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "pairing": b.pairing.value,
+                  "use_outline": b.use_outline, "outline_width_mm": b.outline_width_mm,
+                  "outline_height_mm": b.outline_height_mm},
+        "analysis": session.analysis,
+        "locations": locations,
+        "tracker_mm": sorted([t.stop_id, t.x_mm, t.y_mm, t.z_mm] for t in session.tracker_readings),
+        "robot": {"rotation": session.robot_rotation,
+                  "poses": sorted([p.stop_id, p.x_mm, p.y_mm, p.z_mm, list(p.rvec)] for p in session.robot_poses)},
+    }
+
+
+def inputs_sha256(inputs: JSONObject) -> str:
+    """SHA-256 (hex) of the canonical JSON of `stored_inputs` (sorted keys, no spaces, floats as repr)."""
+    text = json.dumps(inputs, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# --- formatting ----------------------------------------------------------------------------------------------
+
+
+def _num(value: Any, digits: int = 3, unit: str = "") -> str:
+    if value is None or isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return "—"
+    text = f"{value:.{digits}f}"
+    if text.startswith("-") and float(text) == 0:
+        text = text[1:]
+    return f"{text} {unit}" if unit else text
+
+
+def _e(value: Any) -> str:
+    return escape(str(value))
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "", caption: str = "") -> str:
+    """A table; cells are HTML already escaped by the caller."""
+    cap = f"<caption>{caption}</caption>" if caption else ""
+    return (f'<table class="data {cls}">{cap}<thead><tr>' + "".join(f"<th>{h}</th>" for h in head)
+            + "</tr></thead><tbody>" + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>"
+                                               for r in rows) + "</tbody></table>")
+
+
+def _section(sid: str, title: str, body: str) -> str:
+    return f'<section id="{sid}"><h2>{_e(title)}</h2>{body}</section>'
+
+
+class _Units:
+    """d in the chosen unit (from mm), with the digits that unit is shown with."""
+
+    def __init__(self, d_unit: str) -> None:
+        self.name = check_d_unit(d_unit)
+        self.per = D_UNITS[d_unit]
+        self.digits = 0 if d_unit == "mm" else 1
+
+    def dv(self, mm: float | None) -> float | None:
+        return None if mm is None else mm / self.per
+
+    def d(self, mm: float | None, unit: bool = False) -> str:
+        return _num(self.dv(mm), self.digits, self.name if unit else "")
+
+
+# --- sections ------------------------------------------------------------------------------------------------
+
+
+def _caveats(r: JSONObject) -> list[str]:
+    """Everything that limits how far the recommendation can be trusted, as plain sentences."""
+    out = [str(c) for c in ((r.get("recommendation") or {}).get("conflicts") or [])]
+    g = r.get("prediction_geometric") or {}
+    if g.get("caveat"):
+        out.append(f"Geometric ΔY model: {g['caveat']}.")
+    for loc in r["locations"]:
+        reg = loc.get("registration")
+        if reg and reg.get("degenerate"):
+            out.append(f"{loc['label']}: the robot stops are (nearly) collinear, so the registration to the tracker "
+                       "is degenerate and its errors understate the real ones.")
+        checks = ((loc.get("calibration") or {}).get("checks") or {}).get("checks") or []
+        bad = [c["name"] for c in checks if c.get("status") == "bad"]
+        if bad:
+            out.append(f"{loc['label']}: the calibration fails the check(s) {', '.join(bad)}.")
+        he = loc.get("handeye") or {}
+        out.extend(f"{loc['label']} hand-eye: {w}" for w in he.get("warnings") or [])
+    for label in (r.get("intrinsics") or {}).get("inconsistent") or []:
+        out.append(f"{label}: its intrinsics disagree with the other locations' (intrinsics consistency check).")
+    fr = r.get("filter_recommendation")
+    if fr and not fr.get("decisive"):
+        out.append(f"The image filter choice ({fr['filter']}) is not decisive: {fr['basis']}.")
+    return list(dict.fromkeys(out))
+
+
+def _recommendation(r: JSONObject, u: _Units) -> str:
+    rec, p = r.get("recommendation"), r["prediction"]
+    parts = []
+    if rec and rec.get("d_mm") is not None:
+        move = rec.get("move_mm")
+        if move is not None:
+            direction = "along the rail" if move >= 0 else "back along the rail (before the reference)"
+            parts.append(f'<p class="headline" id="doc-move">Move the camera {u.d(abs(move), True)} from '
+                         f"{_e(rec.get('from_location'))} {direction}.</p>")
+        conf = rec.get("confidence")
+        iv = rec.get("interval_mm")
+        interval = (f"{u.d(iv[0])} … {u.d(iv[1], True)}" if iv else "unbounded")
+        parts.append(f'<p id="doc-recommendation">{_e(rec.get("summary") or "")}</p>')
+        parts.append(_table(["quantity", "value"], [
+            [f"position d from the reference ({u.name})", u.d(rec["d_mm"])],
+            [f"{round(100 * conf) if conf is not None else '—'} % interval ({u.name})", interval],
+            ["basis", _e(str(rec.get("basis") or "—").replace("_", " "))],
+            ["nearest measured location", _e(rec.get("nearest_location") or "—")],
+            ["frames to average per stop", _e(f"N = {rec['averaging']['n_frames']} ({rec['averaging'].get('basis')})"
+                                              if isinstance(rec.get("averaging"), dict) else "no burst study")],
+            ["intrinsics", _e(str((r.get("intrinsics") or {}).get("mode", "")).replace("_", " "))],
+            ["image filter for the spot", _e(r["filter_recommendation"]["filter"]) if r.get("filter_recommendation")
+             else "no filter study"],
+        ], cls="recommendation-table"))
+        est = rec.get("estimates") or {}
+        rows = []
+        names = {"bracket": "between the bracketing locations", "weighted_lsq": "least-squares line",
+                 "two_point": "two-point f (the paper's way)"}
+        for key, name in names.items():
+            e = est.get(key)
+            if e:
+                eiv = e.get("interval_mm")
+                rows.append([_e(name) + (f" ({_e(' and '.join(e['between']))})" if e.get("between") else ""),
+                             u.d(e.get("d_mm")), f"{u.d(eiv[0])} … {u.d(eiv[1])}" if eiv else "not bounded"])
+        if rows:
+            parts.append(_table(["estimate of d0", f"d0 ({u.name})", f"interval ({u.name})"], rows, cls="estimates"))
+    elif rec:
+        parts.append(f'<p class="headline" id="doc-recommendation">{_e(rec.get("summary"))}</p>')
+    else:
+        parts.append(f'<p class="headline" id="doc-recommendation">{_e(p.get("message") or "No prediction yet.")}'
+                     "</p>")
+    caveats = _caveats(r)
+    parts.append("<h3>Caveats</h3>" + ('<ul class="caveats" id="doc-caveats">' + "".join(
+        f"<li>{_e(c)}</li>" for c in caveats) + "</ul>" if caveats else '<p id="doc-caveats">None found.</p>'))
+    return _section("doc-answer", "Recommendation", "".join(parts))
+
+
+def _verdict(loc: JSONObject) -> str:
+    judged = (loc.get("calibration") or {}).get("checks")
+    if not judged:
+        return "— (imported)" if loc.get("calibration") else "—"
+    checks = judged.get("checks") or []
+    bad = [c["name"] for c in checks if c.get("status") == "bad"]
+    advice = [c["name"] for c in checks if c.get("status") == "advice"]
+    if bad:
+        return "failed: " + ", ".join(bad)
+    return "good · advice: " + ", ".join(advice) if advice else "good"
+
+
+def _locations(r: JSONObject, u: _Units) -> str:
+    head = ["Location", f"d ({u.name})", "ΔY mean (mm)", "ΔY Σ (mm)", "Overall error (mm)", "Ex (mm)", "Ey (mm)",
+            "Ez (mm)", "Reprojection RMS (px)", "Views used", "Verdict"]
+    rows = [[_e(loc["label"]) + (" (reference)" if loc["is_reference"] else ""), u.d(loc["d_mm"]),
+             _num(loc["delta_y_mean_mm"], 3), _num(loc["delta_y_sum_mm"], 2), _num(loc["overall_error_mm"], 3),
+             _num(loc["ex_mm"], 3), _num(loc["ey_mm"], 3), _num(loc["ez_mm"], 3), _num(loc["rms_px"], 3),
+             f"{loc['n_views'] or 0} / {loc['n_images']}", _e(_verdict(loc))] for loc in r["locations"]]
+    return _section("doc-locations", "Locations", _table(head, rows, cls="locations") +
+                    '<p class="meta">ΔY is the mean of the views’ Δy unless marked Σ; the overall error is the mean '
+                    "‖e‖ of the board centres against the tracker after registration.</p>")
+
+
+def _dy_chart(r: JSONObject, u: _Units) -> str:
+    locs = [loc for loc in r["locations"] if loc["delta_y_mean_mm"] is not None]
+    if not locs:
+        return "<p>No location analysed yet.</p>"
+    ref = next((loc for loc in locs if loc["is_reference"]), locs[0])
+    xs = [u.dv(loc["d_mm"]) or 0.0 for loc in locs]
+    series = [Series("measured ΔY (mean over views)", xs, [loc["delta_y_mean_mm"] for loc in locs],
+                     labels=[loc["label"] for loc in locs])]
+    p = r["prediction"]
+    span = [min(xs), max(xs)]
+    rec = r.get("recommendation") or {}
+    if rec.get("d_mm") is not None:
+        span += [u.dv(ref["d_mm"] + rec["d_mm"]) or 0.0]
+    grid = [min(span) + (max(span) - min(span)) * k / 20 for k in range(21)]
+
+    def line(f_mm_per_mm: float, at_ref_mm: float) -> list[float]:
+        return [at_ref_mm + f_mm_per_mm * (g * u.per - ref["d_mm"]) for g in grid]
+
+    if p.get("lstsq"):
+        ls = p["lstsq"]
+        series.append(Series(f"least squares over {ls['n']} locations", grid, line(ls["f_mm_per_mm"],
+                                                                                   ls["intercept_mm"]),
+                             kind="line", color=PALETTE[1]))
+    if p.get("two_point"):
+        two = p["two_point"]
+        series.append(Series(f"two-point line {two['reference']}–{two['with']}", grid,
+                             line(two["f_mm_per_mm"], two["dY_ref_mm"]), kind="line", color=PALETTE[4], dash=True))
+    if rec.get("d_mm") is not None:
+        iv = rec.get("interval_mm")
+        x = u.dv(ref["d_mm"] + rec["d_mm"]) or 0.0
+        err = [(u.dv(ref["d_mm"] + iv[0]) or 0.0, u.dv(ref["d_mm"] + iv[1]) or 0.0)] if iv else []
+        conf = rec.get("confidence")
+        series.append(Series("recommended position" + (f", bar = {round(100 * conf)} % interval" if iv and conf
+                                                       else ""), [x], [0.0], color=PALETTE[2], marker="star",
+                             xerr=err))
+    return xy_chart("ΔY along the rail", f"d along the rail ({u.name})", "ΔY, mean over views (mm)", series,
+                    zero_line=True)
+
+
+def _prediction_table(r: JSONObject, u: _Units) -> str:
+    p = r["prediction"]
+    two = p.get("two_point")
+    if not two:
+        return ""
+    ls = p.get("lstsq")
+    head = ["Location", f"d ({u.name})", "Predicted ΔY, two-point (mm)", "Measured ΔY (mm)", "Residual (mm)"]
+    if ls:
+        head += ["LSQ predicted (mm)", f"{round(100 * ls['confidence'])} % prediction interval (mm)"]
+    rows = []
+    for i, row in enumerate(two["rows"]):
+        cells = [_e(row["location"]), u.d(row["d_mm"]), _num(row["predicted_dY_mm"], 3),
+                 _num(row["measured_dY_mm"], 3), _num(row["residual_mm"], 3)]
+        if ls and i < len(ls["rows"]):
+            lr = ls["rows"][i]
+            cells += [_num(lr["predicted_dY_mm"], 3), f"{_num(lr['pi_low_mm'], 2)} … {_num(lr['pi_high_mm'], 2)}"]
+        rows.append(cells)
+    text = (f"<p>Two-point f from {_e(two['reference'])} and {_e(two['with'])}: "
+            f"{_num(two['f_mm_per_cm'], 4)} mm of ΔY per cm of travel")
+    if ls:
+        text += (f"; least squares over {ls['n']} locations: {_num(ls['f_mm_per_cm'], 4)} ± "
+                 f"{_num(ls['f_se_mm_per_cm'], 4)} mm per cm (1σ), R² = {_num(ls['r2'], 4)}")
+    return text + ".</p>" + _table(head, rows, cls="prediction")
+
+
+def _evidence(r: JSONObject) -> str:
+    ev = r.get("evidence")
+    if not ev:
+        body = "<p>Needs the detection error (tracker readings) at three or more locations.</p>"
+    elif ev.get("message"):
+        body = f"<p>{_e(ev['message'])}</p>"
+    else:
+        body = "<ul>" + "".join(f"<li>{_e(s)}</li>" for s in ev.get("statements") or []) + "</ul>"
+    return _section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
+
+
+def _checks(loc: JSONObject) -> str:
+    cal = loc.get("calibration")
+    if not cal:
+        return "<p>No calibration.</p>"
+    judged = cal.get("checks")
+    if not judged:
+        return f"<p>Imported calibration ({_e(cal.get('source_format'))}): not judged.</p>"
+    rows = [[_e(c["name"]), _e(c["kind"]), _e(c["status"]), _num(c.get("value"), 3), _num(c.get("threshold"), 3),
+             _e(c["message"]) + (f": <em>{_e(c['action'])}</em>" if c.get("action") else "")]
+            for c in judged["checks"]]
+    warnings = "".join(f'<p class="warn">warning: {_e(w)}</p>' for w in judged.get("warnings") or [])
+    return _table(["check", "kind", "status", "value", "limit", "message"], rows, cls="checks") + warnings
+
+
+def _intrinsics(loc: JSONObject) -> str:
+    c = loc.get("calibration")
+    if not c:
+        return ""
+    std = c.get("std") or {}
+    rows = [[f"{k} (px)", _num(c[k], 3), _num(std.get(k), 3)] for k in ("fx", "fy", "cx", "cy")]
+    names = [k for k in std if k not in ("fx", "fy", "cx", "cy")]
+    for i, value in enumerate(c["dist"]):
+        name = names[i] if i < len(names) else f"dist[{i}]"
+        rows.append([_e(name), _num(value, 5), _num(std.get(name), 5)])
+    return (_table(["parameter", "value", "σ"], rows, cls="params",
+                   caption=f"Intrinsics ({_e(c['source'])}; model {_e(c['dist_model'])}; image "
+                           f"{c['image_size'][0]} × {c['image_size'][1]} px; RMS {_num(c.get('rms_px'), 3, 'px')})"))
+
+
+def _view_charts(loc: JSONObject) -> str:
+    used = sorted((v for v in loc["views"] if v["detected"] and not v["excluded"] and v["rms_px"] is not None),
+                  key=lambda v: -v["rms_px"])
+    out = []
+    if used:
+        out.append(bar_chart(f"{loc['label']}: reprojection error per view, worst first", "stop (view)",
+                             "RMS reprojection error (px)", [v["stop"] for v in used],
+                             [Bars("RMS of a view in the solve (px)", [v["rms_px"] for v in used])],
+                             limit=(RMS_LIMIT_PX, f"limit {RMS_LIMIT_PX} px (the RMS check)")))
+    counts = ((loc.get("calibration") or {}).get("verdict") or {}).get("coverage_counts")
+    if counts:
+        w, h = loc["calibration"]["image_size"]
+        out.append(heatmap(f"{loc['label']}: image coverage by corners ({len(counts[0])} × {len(counts)} cells)",
+                           "image u (px)", "image v (px, top = 0)", counts, w, h))
+    views = [[_e(v["stop"]), "yes" if v["detected"] else _e(f"no ({v['failure_reason']})"),
+              "yes" if v["excluded"] else "no", _num(v["rms_px"], 3), _num(v["dy_mm"], 3),
+              f'<span class="hash">{_e((v["image_sha256"] or "—")[:16])}</span>'] for v in loc["views"]]
+    out.append(_table(["stop", "board found", "excluded", "RMS (px)", "Δy (mm)", "image SHA-256 (first 16)"], views,
+                      cls="views"))
+    return "".join(out)
+
+
+def _registration(loc: JSONObject) -> str:
+    g = loc.get("registration")
+    if not g:
+        return "<p>Not registered to the tracker.</p>"
+    geo = loc.get("registration_geometry") or {}
+    stops = sorted(g["per_stop"], key=lambda s: -s["norm_mm"])
+    chart = bar_chart(f"{loc['label']}: detection error per stop against the tracker, worst first", "stop",
+                      "‖e‖ (mm)", [s["stop"] for s in stops],
+                      [Bars("‖e‖ of the fit over all stops (mm)", [s["norm_mm"] for s in stops]),
+                       Bars("leave-one-out ‖e‖ (mm)", [s["loo_mm"] for s in stops], color=PALETTE[1])])
+    pose = _table(["α (°)", "β (°)", "γ (°)", "x (mm)", "y (mm)", "z (mm)"],
+                  [[_num(g["alpha_deg"], 4), _num(g["beta_deg"], 4), _num(g["gamma_deg"], 4), _num(g["x_mm"], 3),
+                    _num(g["y_mm"], 3), _num(g["z_mm"], 3)]], cls="tracker-from-cam",
+                  caption=f"tracker_from_cam ({_e(g['method'])}, {len(g['per_stop'])} stops): "
+                          "R = Rz(α)·Ry(β)·Rx(γ), p_tracker = R·p_cam + t")
+    summary = _table(["figure", "value (mm)"], [
+        ["Ex, Ey, Ez (mean |e| per axis)", f"{_num(g['ex_mm'])}, {_num(g['ey_mm'])}, {_num(g['ez_mm'])}"],
+        ["overall (mean ‖e‖)", _num(g["overall_mm"])], ["RMS ‖e‖", _num(g["rms_mm"])],
+        ["max ‖e‖", _num(g["max_mm"])], ["leave-one-out mean ‖e‖", _num(g["loo_overall_mm"])],
+        ["singular values of the centred stops", ", ".join(_num(s, 1) for s in g["singular_values_mm"])],
+    ], cls="registration-summary")
+    per = _table(["stop", "ex (mm)", "ey (mm)", "ez (mm)", "‖e‖ (mm)", "leave-one-out ‖e‖ (mm)"],
+                 [[_e(s["stop"]), _num(s["ex_mm"]), _num(s["ey_mm"]), _num(s["ez_mm"]), _num(s["norm_mm"]),
+                   _num(s["loo_mm"])] for s in stops], cls="per-stop")
+    note = f'<p class="{"warn" if g["degenerate"] else "meta"}">{_e(geo.get("geometry_note") or "")}</p>'
+    return pose + summary + note + chart + per
+
+
+def _handeye(loc: JSONObject) -> str:
+    h = loc.get("handeye")
+    if not h:
+        return ""
+    if h.get("message"):
+        return f"<h3>Hand-eye</h3><p>{_e(h['message'])}</p>"
+    T = np.asarray(h["base_from_cam"], dtype=float)
+    yaw, pitch, roll = (math.degrees(a) for a in zyx_from_matrix(T[:3, :3]))
+    qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
+    if qw < 0:  # one of the two equal quaternions: w ≥ 0
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    sd = h.get("base_from_cam_sd") or {}
+    matrix = _table(["", "col 1", "col 2", "col 3", "t (mm)"],
+                    [[f"row {i + 1}", *(_num(v, 6) for v in T[i, :3]), _num(T[i, 3], 3)] for i in range(4)],
+                    cls="matrix", caption="base_from_cam (4×4; rotation unitless, translation mm): "
+                                          "p_base = R·p_cam + t")
+    figures = _table(["figure", "value"], [
+        ["roll γ, pitch β, yaw α (°), R = Rz(α)·Ry(β)·Rx(γ)", f"{_num(roll, 4)}, {_num(pitch, 4)}, {_num(yaw, 4)}"],
+        ["quaternion (w, x, y, z)", ", ".join(_num(float(q), 6) for q in (qw, qx, qy, qz))],
+        ["σ translation x, y, z (mm, jackknife)", ", ".join(_num(v, 3) for v in sd.get("translation_mm") or [])
+         or "—"],
+        ["σ rotation (°, jackknife)", _num(sd.get("rotation_deg"), 4)],
+        ["error overall / RMS / max / leave-one-out (mm)",
+         " / ".join(_num(h.get(k), 3) for k in ("overall_mm", "rms_mm", "max_mm", "loo_overall_mm"))],
+        ["Ex / Ey / Ez (mm, robot base frame)", " / ".join(_num(h.get(k), 3) for k in ("ex_mm", "ey_mm", "ez_mm"))],
+        ["method, start, stops", _e(f"{h.get('method')}, {h.get('start')}, {h.get('n_stops')}")],
+        ["reprojection RMS (px)", _num(h.get("reprojection_rms_px"), 3)],
+        ["rotation diversity (°)", _num(h.get("rotation_diversity_deg"), 1)],
+    ], cls="handeye-figures")
+    stops = h.get("per_stop") or []
+    chart = bar_chart(f"{loc['label']}: hand-eye error per stop (robot base frame)", "stop", "‖e‖ (mm)",
+                      [s["stop"] for s in stops], [Bars("‖e‖ (mm)", [s["norm_mm"] for s in stops], color=PALETTE[3])]
+                      ) if stops else ""
+    warnings = "".join(f'<p class="warn">{_e(w)}</p>' for w in h.get("warnings") or [])
+    return "<h3>Hand-eye: the camera in the robot base frame</h3>" + matrix + figures + warnings + chart
+
+
+def _averaging(r: JSONObject) -> str:
+    locs = [loc for loc in r["locations"] if loc["averaging"]]
+    if not locs:
+        return ""
+    series, tables = [], []
+    for i, loc in enumerate(locs):
+        tracker = any(t["overall_mm"] is not None for t in loc["averaging"])
+        ys = [t["overall_mm"] if tracker else t["pose_scatter_mm"] for t in loc["averaging"]]
+        pts = [(t["n_frames"], y) for t, y in zip(loc["averaging"], ys, strict=True) if y is not None]
+        series.append(Series(f"{loc['label']}: {'overall error' if tracker else 'pose scatter'} (mm)",
+                             [x for x, _ in pts], [y for _, y in pts], kind="lines+markers",
+                             color=PALETTE[i % len(PALETTE)]))
+        rows = [[f"{t['n_frames']}{' ★ best' if t['is_best'] else ''}", _num(t["ex_mm"]), _num(t["ey_mm"]),
+                 _num(t["ez_mm"]), _num(t["overall_mm"]), _num(t["corner_scatter_px"], 4),
+                 _num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
+        tables.append(_table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
+                              "corner scatter (px)", "pose scatter (mm)"], rows, cls="averaging",
+                             caption=f"{_e(loc['label'])}: criterion {_e(loc['averaging'][0]['criterion'])}"))
+    chart = xy_chart("Frame averaging: error against frames averaged per stop", "frames averaged per stop, N "
+                     "(log scale)", "error (mm)", series, x_log=True)
+    return _section("doc-averaging", "Frame averaging", chart + "".join(tables))
+
+
+def _filters(r: JSONObject) -> str:
+    locs = [loc for loc in r["locations"] if loc.get("filters") and loc["filters"].get("rows")]
+    if not locs:
+        return _section("doc-filters", "Image filter study", "<p>No filter study in this session.</p>")
+    parts = []
+    for loc in locs:
+        fs = loc["filters"]
+        rows = fs["rows"]
+        parts.append(bar_chart(f"{loc['label']}: filter study, {fs['criterion']}", "filter",
+                               "criterion ± 1 σ (bootstrap)", [x["filter"] for x in rows],
+                               [Bars("criterion value", [x["criterion_value"] for x in rows], color=PALETTE[0],
+                                     err=[x["criterion_sigma"] for x in rows])]))
+        best = fs.get("best") or {}
+        parts.append(_table(
+            ["filter", "images (detected)", "Ex (mm)", "Ey (mm)", "Ez (mm)", "criterion ± σ", "corner shift (px)",
+             "cost (ms / frame)", "cost (× decode)", "within noise"],
+            [[_e(x["filter"]) + (" ★" if x["is_best"] else ""), f"{x['groups']} ({x['detected']})",
+              _num(x["ex_mm"]), _num(x["ey_mm"]), _num(x["ez_mm"]),
+              _num(x["criterion_value"], 4) + (f" ± {_num(x['criterion_sigma'], 4)}"
+                                               if x.get("criterion_sigma") is not None else ""),
+              _num(x["corner_shift_px"], 4), _num(x["cost_ms"], 1), _num(x["cost_ratio"], 2),
+              "yes" if x["within_noise"] else "no"] for x in rows], cls="filter-study",
+            caption=f"{_e(loc['label'])}: recommended {_e(best.get('filter', 'none'))}: {_e(fs['basis'])}"))
+    return _section("doc-filters", "Image filter study", "".join(parts))
+
+
+def _inputs(r: JSONObject, session: SessionRow, digest: str, inputs: JSONObject) -> str:
+    c, b = r["camera"], r["board"]
+    n_images = sum(len(loc["views"]) for loc in inputs["locations"])
+    n_burst = sum(len(loc["burst_frames"]) for loc in inputs["locations"])
+    libs = ", ".join(f"{name} {_safe_version(name)}" for name in LIBRARIES)
+    rows = [
+        ["camera", _e(f"{c['name']}, {c['width_px']} × {c['height_px']} px, pixel "
+                      f"{_num(c['pixel_size_um'], 2, 'µm')}, lens {_num(c['lens_mm'], 1, 'mm')}")],
+        ["board", _e(f"{b['cols']} × {b['rows']} inner corners, {_num(b['square_mm'], 3, 'mm')} squares "
+                     f"(extent {_num(b['width_mm'], 1)} × {_num(b['height_mm'], 1)} mm), pairing {b['pairing']}, "
+                     f"outline {'used' if b['use_outline'] else 'not used'}")],
+        ["locations", _e(f"{len(inputs['locations'])}; {n_images} views, {n_burst} burst frames")],
+        ["tracker readings", str(len(inputs["tracker_mm"]))],
+        ["robot poses", str(len(inputs["robot"]["poses"]))],
+        ["analysis options", f"<code>{_e(json.dumps(r['session']['analysis'], sort_keys=True))}</code>"],
+        ["software", _e(f"Vantage {__version__}; {libs}")],
+        ["SHA-256 of the stored inputs", f'<code id="doc-inputs-sha256">{digest}</code>'],
+    ]
+    return _section("doc-inputs", "Inputs", _table(["input", "value"], rows, cls="inputs") + (
+        '<p class="meta">The SHA-256 is taken over the canonical JSON (sorted keys) of: camera, board, analysis '
+        "options, each location's label, rail position d (mm), reference flag, board, views (stop, image SHA-256, "
+        "excluded), burst frames (stop, index, image SHA-256) and imported calibration, the tracker readings (mm) "
+        "and the robot poses (mm, rad). The same stored inputs give the same hash and the same report.</p>"))
+
+
+def _safe_version(name: str) -> str:
+    try:
+        return version(name)
+    except Exception:  # a library installed without metadata: its version is unknown, not an error
+        return "unknown"
+
+
+SIGNATURE = ('<section id="doc-signature"><h2>Sign-off</h2><table class="signature"><thead><tr><th>role</th>'
+             "<th>name</th><th>date</th><th>signature</th></tr></thead><tbody>"
+             + "".join(f"<tr><td>{role}</td><td></td><td></td><td></td></tr>" for role in
+                       ("Measured by", "Checked by", "Approved by (customer)"))
+             + "</tbody></table></section>")
+
+CSS = """
+@page { size: A4; margin: 14mm 12mm 16mm; @bottom-right { content: "page " counter(page) " of " counter(pages);
+  font: 8pt sans-serif; color: #555; } }
+body { font: 10pt/1.4 sans-serif; color: #1d2430; margin: 1.5rem auto; max-width: 190mm; }
+h1 { font-size: 16pt; margin: 0 0 .2rem; } h2 { font-size: 13pt; border-bottom: 1px solid #ccd; margin-top: 1.4rem; }
+h3 { font-size: 11pt; margin: 1rem 0 .3rem; }
+table.data { border-collapse: collapse; margin: .4rem 0 1rem; font-size: 8.5pt; width: 100%; }
+table.data th, table.data td { border-bottom: 1px solid #d9dee5; padding: .15rem .35rem; text-align: right;
+  vertical-align: top; }
+table.data th:first-child, table.data td:first-child { text-align: left; }
+table.data caption { text-align: left; font-weight: bold; padding: .2rem 0; }
+table.locations td:last-child, table.checks td:last-child, table.inputs td:last-child { text-align: left; }
+table.inputs code, .hash { word-break: break-all; font-size: 8pt; }
+thead { display: table-header-group; } tr { break-inside: avoid; }
+svg.chart { width: 100%; height: auto; break-inside: avoid; margin: .3rem 0 .8rem; }
+svg.chart .axis-title { font-weight: bold; }
+.headline { font-size: 13pt; font-weight: bold; }
+.meta { color: #5b6675; font-size: 9pt; } .warn { color: #8a4b00; }
+ul.caveats li { color: #6b3d00; }
+section.location { break-before: page; }
+table.signature { width: 100%; border-collapse: collapse; margin-top: .6rem; }
+table.signature td, table.signature th { border: 1px solid #999; padding: .9rem .4rem; text-align: left; }
+"""
+
+
+def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple[str, str]:
+    """(the HTML document, SHA-256 of the stored inputs) of report `r` (`build_report(...).model_dump`)."""
+    u = _Units(d_unit)
+    inputs = stored_inputs(session)
+    digest = inputs_sha256(inputs)
+    s = r["session"]
+    head = (f'<header><h1 id="doc-title">Camera placement report: {_e(s["name"])}</h1><p class="meta">Session '
+            f"{s['id']} · {len(r['locations'])} locations · d (along the rail) in {u.name}, other lengths in mm · "
+            f"ΔY is the mean over a location's views unless marked Σ · Vantage {_e(__version__)} · inputs SHA-256 "
+            f"{digest[:16]}…</p>" + (f'<p class="notes">{_e(s["notes"])}</p>' if s.get("notes") else "")
+            + "</header>")
+    per_location = []
+    for loc in r["locations"]:
+        per_location.append(
+            f'<section class="location" id="doc-location-{_e(loc["label"])}"><h2>Location {_e(loc["label"])}'
+            f"{' (reference)' if loc['is_reference'] else ''}, d = {u.d(loc['d_mm'], True)}</h2>"
+            "<h3>Quality checks</h3>" + _checks(loc) + _intrinsics(loc) + "<h3>Views</h3>" + _view_charts(loc)
+            + "<h3>Registration to the tracker</h3>" + _registration(loc) + _handeye(loc) + "</section>")
+    body = (head + _recommendation(r, u) + _locations(r, u)
+            + _section("doc-prediction", "ΔY along the rail", _dy_chart(r, u) + _prediction_table(r, u))
+            + _evidence(r) + _averaging(r) + _filters(r) + "".join(per_location)
+            + _inputs(r, session, digest, inputs) + SIGNATURE)
+    html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
+            f"<title>Vantage report: {_e(s['name'])} (session {s['id']})</title>"
+            '<meta name="generator" content="Vantage ' + _e(__version__) + '">'
+            f"<style>{CSS}</style></head><body>{body}</body></html>\n")
+    return html, digest
+
+
+def build_document(db: Session, session_id: int, d_unit: str = "mm") -> ReportDocument:
+    """The report document of session `session_id` (NotFoundError when there is none; InvalidInputError for a
+    `d_unit` other than 'mm' or 'cm')."""
+    check_d_unit(d_unit)
+    report = report_svc.build_report(db, session_id).model_dump(mode="json", by_alias=True)
+    session = get_session(db, session_id)
+    html, digest = render_html(report, session, d_unit)
+    return ReportDocument(html, digest, f"vantage-session-{session_id}-report")
+
+
+def render_pdf(html: str) -> bytes:
+    """The PDF of a report document (WeasyPrint; A4, the document's own print stylesheet). Deterministic: the
+    same HTML gives the same bytes (no creation date is written)."""
+    import weasyprint  # type: ignore[import-untyped]  # deferred: it loads Pango and fonts, which only the PDF needs
+
+    return bytes(weasyprint.HTML(string=html).write_pdf())
