@@ -132,8 +132,23 @@ def _svg(title: str, body: list[str], legend: list[tuple[str, str, str]], width:
     return (f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {width} {height + max(0, y - (height - 22))}" '
             f'role="img" class="chart" font-family="sans-serif" font-size="11">'
             f'<title>{escape(title)}</title>'
-            f'<text x="{MARGIN_L}" y="22" font-size="13" font-weight="bold">{escape(title)}</text>'
+            + _title_lines(title)
             + "".join(body) + "".join(rows) + "</svg>")
+
+
+def _title_lines(title: str, width_chars: int = 92) -> str:
+    """The chart's title in bold, broken at spaces into lines of at most `width_chars` (two at most fit)."""
+    lines, line = [], ""
+    for word in title.split(" "):
+        if line and len(line) + 1 + len(word) > width_chars:
+            lines.append(line)
+            line = word
+        else:
+            line = f"{line} {word}" if line else word
+    lines.append(line)
+    size = 13 if len(lines) == 1 else 11.5
+    return "".join(f'<text x="{MARGIN_L}" y="{16 + 14 * i if len(lines) > 1 else 22}" font-size="{size}" '
+                   f'font-weight="bold">{escape(text)}</text>' for i, text in enumerate(lines[:2]))
 
 
 def _extent(values: list[float], pad: float = 0.08, include_zero: bool = False) -> tuple[float, float]:

@@ -196,7 +196,7 @@ def _recommendation(r: JSONObject, u: _Units) -> str:
             ["intrinsics", _e(str((r.get("intrinsics") or {}).get("mode", "")).replace("_", " "))],
             ["image filter for the spot", _e(r["filter_recommendation"]["filter"]) if r.get("filter_recommendation")
              else "no filter study"],
-        ], cls="recommendation-table"))
+        ], cls="recommendation-table kv"))
         est = rec.get("estimates") or {}
         rows = []
         names = {"bracket": "between the bracketing locations", "weighted_lsq": "least-squares line",
@@ -390,7 +390,7 @@ def _registration(loc: JSONObject) -> str:
         ["overall (mean ‖e‖)", _num(g["overall_mm"])], ["RMS ‖e‖", _num(g["rms_mm"])],
         ["max ‖e‖", _num(g["max_mm"])], ["leave-one-out mean ‖e‖", _num(g["loo_overall_mm"])],
         ["singular values of the centred stops", ", ".join(_num(s, 1) for s in g["singular_values_mm"])],
-    ], cls="registration-summary")
+    ], cls="registration-summary kv")
     per = _table(["stop", "ex (mm)", "ey (mm)", "ez (mm)", "‖e‖ (mm)", "leave-one-out ‖e‖ (mm)"],
                  [[_e(s["stop"]), _num(s["ex_mm"]), _num(s["ey_mm"]), _num(s["ez_mm"]), _num(s["norm_mm"]),
                    _num(s["loo_mm"])] for s in stops], cls="per-stop")
@@ -426,7 +426,7 @@ def _handeye(loc: JSONObject) -> str:
         ["method, start, stops", _e(f"{h.get('method')}, {h.get('start')}, {h.get('n_stops')}")],
         ["reprojection RMS (px)", _num(h.get("reprojection_rms_px"), 3)],
         ["rotation diversity (°)", _num(h.get("rotation_diversity_deg"), 1)],
-    ], cls="handeye-figures")
+    ], cls="handeye-figures kv")
     stops = h.get("per_stop") or []
     chart = bar_chart(f"{loc['label']}: hand-eye error per stop (robot base frame)", "stop", "‖e‖ (mm)",
                       [s["stop"] for s in stops], [Bars("‖e‖ (mm)", [s["norm_mm"] for s in stops], color=PALETTE[3])]
@@ -466,8 +466,9 @@ def _filters(r: JSONObject) -> str:
     for loc in locs:
         fs = loc["filters"]
         rows = fs["rows"]
-        parts.append(bar_chart(f"{loc['label']}: filter study, {fs['criterion']}", "filter",
-                               "criterion ± 1 σ (bootstrap)", [x["filter"] for x in rows],
+        unit = "mm" if "mm" in fs["criterion"] else ("px" if "px" in fs["criterion"] else "as the criterion")
+        parts.append(bar_chart(f"{loc['label']}: filter study, {fs['criterion']}", "filter (no bar: not computed)",
+                               f"criterion ± 1 σ, bootstrap ({unit})", [x["filter"] for x in rows],
                                [Bars("criterion value", [x["criterion_value"] for x in rows], color=PALETTE[0],
                                      err=[x["criterion_sigma"] for x in rows])]))
         best = fs.get("best") or {}
@@ -502,7 +503,7 @@ def _inputs(r: JSONObject, session: SessionRow, digest: str, inputs: JSONObject)
         ["software", _e(f"Vantage {__version__}; {libs}")],
         ["SHA-256 of the stored inputs", f'<code id="doc-inputs-sha256">{digest}</code>'],
     ]
-    return _section("doc-inputs", "Inputs", _table(["input", "value"], rows, cls="inputs") + (
+    return _section("doc-inputs", "Inputs", _table(["input", "value"], rows, cls="inputs kv") + (
         '<p class="meta">The SHA-256 is taken over the canonical JSON (sorted keys) of: camera, board, analysis '
         "options, each location's label, rail position d (mm), reference flag, board, views (stop, image SHA-256, "
         "excluded), burst frames (stop, index, image SHA-256) and imported calibration, the tracker readings (mm) "
@@ -533,7 +534,7 @@ table.data th, table.data td { border-bottom: 1px solid #d9dee5; padding: .15rem
   vertical-align: top; }
 table.data th:first-child, table.data td:first-child { text-align: left; }
 table.data caption { text-align: left; font-weight: bold; padding: .2rem 0; }
-table.locations td:last-child, table.checks td:last-child, table.inputs td:last-child { text-align: left; }
+table.locations td:last-child, table.checks td:last-child, table.kv td:last-child { text-align: left; }
 table.inputs code, .hash { word-break: break-all; font-size: 8pt; }
 thead { display: table-header-group; } tr { break-inside: avoid; }
 svg.chart { width: 100%; height: auto; break-inside: avoid; margin: .3rem 0 .8rem; }

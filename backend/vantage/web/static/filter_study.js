@@ -22,5 +22,5 @@
     margin: { l: 70, r: 20, t: 30, b: 110 }, font: { size: 12 }, legend: { orientation: "h" },
     xaxis: { title: { text: "candidate filter" }, type: "category" },
     yaxis: { title: { text: withRef ? "overall detection error (mm), ± 1 σ bootstrap" : "pose scatter (mm), ± 1 σ bootstrap" } },
-  }, { displaylogo: false, responsive: true });
+  }, window.vantagePlotConfig);
 })();

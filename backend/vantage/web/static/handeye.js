@@ -16,6 +16,6 @@
       margin: { l: 60, r: 20, t: 30, b: 50 }, font: { size: 12 }, legend: { orientation: "h" }, barmode: "group",
       xaxis: { title: { text: "stop" }, type: "category" },
       yaxis: { title: { text: "board-centre error, base frame (mm)" } },
-    }, { displaylogo: false, responsive: true });
+    }, window.vantagePlotConfig);
   }
 })();

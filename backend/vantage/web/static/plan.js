@@ -2,7 +2,7 @@
 (function () {
   const el = document.getElementById("plan-config");
   const cfg = { apiUrl: el.dataset.apiUrl, sessionId: el.dataset.sessionId ? Number(el.dataset.sessionId) : null };
-  const config = { responsive: true, displaylogo: false };
+  const config = window.vantagePlotConfig;
   const layoutBase = { height: 480, margin: { t: 40, r: 70, b: 60, l: 70 }, legend: { orientation: "h", y: -0.2 } };
   const $ = (id) => document.getElementById(id);
   const fmt = (v, n = 3) => (v === null || v === undefined || Number.isNaN(v) ? "—" : Number(v).toFixed(n));

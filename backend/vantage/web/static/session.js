@@ -9,7 +9,7 @@
     margin: { l: 70, r: 20, t: 40, b: 60 }, font: { size: 12 },
     legend: { orientation: "h", x: 0, y: 1.02, yanchor: "bottom" }, showlegend: true,
   };
-  const config = { displaylogo: false, responsive: true };
+  const config = window.vantagePlotConfig;
   const HEADERS = { "Content-Type": "application/json", "X-Requested-With": "vantage" };
   const RMS_LIMIT_PX = 0.5;
 
