@@ -208,6 +208,24 @@
     });
   }
 
+  /** The views table's checkboxes: ticking one asks (as a click on its bar does); cancelling unticks it. */
+  function viewTables() {
+    document.querySelectorAll("input.exclude-view").forEach((box) => {
+      box.addEventListener("change", () => {
+        const loc = report.locations.find((l) => l.label === box.dataset.location);
+        if (loc) askExclusion(loc, box.dataset.stop);
+      });
+    });
+  }
+
+  /** Every checkbox of `label`'s views table back to the stored exclusion (after a cancel). */
+  function resetChecks(loc) {
+    document.querySelectorAll(`input.exclude-view[data-location="${CSS.escape(loc.label)}"]`).forEach((box) => {
+      const view = loc.views.find((v) => v.stop === box.dataset.stop);
+      box.checked = Boolean(view && view.excluded);
+    });
+  }
+
   /** Ask before excluding (or including) a view: nothing changes until the user confirms. */
   function askExclusion(loc, stop) {
     const box = document.getElementById(`exclusion-${loc.label}`);
@@ -227,8 +245,11 @@
     status.className = "status";
     box.append(text, button(including ? "Include and re-solve" : "Exclude and re-solve",
       () => resolveAndReload(loc, [...excluded], what), "confirm-yes"),
-    " ", button("Cancel", () => { box.hidden = true; box.replaceChildren(); }, "confirm-no"), " ", status);
+    " ", button("Cancel", () => { box.hidden = true; box.replaceChildren(); resetChecks(loc);
+      const origin = document.getElementById(`exclude-${loc.label}-${stop}`);
+      if (origin) origin.focus(); }, "confirm-no"), " ", status);
     box.hidden = false;
+    box.querySelector("button.confirm-yes").focus();  // keyboard users land on the question's answer
   }
 
   /** After a re-solve: what changed, and one click to undo it. */
@@ -249,6 +270,7 @@
     box.append(text, button("Undo", () => resolveAndReload(loc, saved.before, `undid: ${saved.what}`), "undo"),
       " ", button("Dismiss", () => { box.hidden = true; }, "dismiss"), " ", status);
     box.hidden = false;
+    box.querySelector("button.undo").focus();  // the next key press can undo what was just done
   }
 
   function viewCharts() {
@@ -379,6 +401,6 @@
   window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, registrationCharts, setExcluded };
   openFromHash();
   dyChart(); averagingChart(); viewCharts(); coverageCharts(); registrationCharts();
-  offerUndo(); sessionEditing(); printAllSections();
+  viewTables(); offerUndo(); sessionEditing(); printAllSections();
   document.body.dataset.chartsReady = "1";
 })();
