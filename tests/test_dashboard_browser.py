@@ -229,9 +229,10 @@ def test_session_page_with_the_real_viewer_logs_no_error(uploaded: Uploaded, mod
     test_viewer_browser's business.)"""
     page = watched.page
     recording = f"{module_server.url}/api/v1/sessions/{uploaded.session_id}/recording.rrd"
+    page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
+    _wait_for_charts(page)
     with page.expect_response(lambda r: r.url.startswith(recording), timeout=120_000) as rrd:
-        page.goto(f"{module_server.url}/sessions/{uploaded.session_id}")
-        _wait_for_charts(page)
+        page.locator("#viewer-panel > summary").click()  # the viewer loads when its panel is opened
     assert rrd.value.status == 200
     page.wait_for_timeout(2_000)  # the viewer's start-up requests (fonts, update check) have failed by now
     assert unexpected_errors(watched, module_server) == []

@@ -106,3 +106,25 @@ def test_printing_the_page_keeps_the_last_column_and_opens_every_location(module
         table_right = page.evaluate("() => document.querySelector('#locations').getBoundingClientRect().right")
         body_right = page.evaluate("() => document.querySelector('main').getBoundingClientRect().right")
         assert table_right <= body_right + 1
+
+
+def test_the_3d_viewer_loads_only_when_its_panel_is_opened(module_browser: Any,  # noqa: F811
+                                                           module_server: LiveServer,  # noqa: F811
+                                                           stored_session: int) -> None:
+    with watched_page(module_browser) as watched:
+        page = watched.page
+        requested: list[str] = []
+        page.on("request", lambda r: requested.append(r.url))
+        sizes: dict[str, int] = {}
+        page.on("requestfinished", lambda r: sizes.__setitem__(r.url, r.sizes()["responseBodySize"]))
+        _open(page, module_server, stored_session)
+        page.wait_for_load_state("load")
+        assert not [u for u in requested if "/viewer/" in u or u.endswith("recording.rrd")], requested
+        before_kb = sum(sizes.values()) / 1024
+        assert before_kb < 2.5 * 1024, f"{before_kb:.0f} KiB before the 3D panel is opened"
+        frame = page.locator("#rerun-viewer")
+        assert frame.get_attribute("src") is None and "/viewer/" in (frame.get_attribute("data-src") or "")
+        with page.expect_request(lambda r: "/viewer/" in r.url, timeout=30_000):
+            page.locator("#viewer-panel > summary").click()
+        assert "/viewer/" in (frame.get_attribute("src") or "")
+        assert unexpected_errors(watched, module_server) == []

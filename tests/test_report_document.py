@@ -173,3 +173,14 @@ def test_cli_writes_the_same_html_as_the_api(client, synthetic, migrated, tmp_pa
         assert missing.exit_code != 0 and "4242" in missing.output and not (tmp_path / "no.html").exists()
     finally:
         get_settings.cache_clear()
+
+
+def test_cli_report_says_the_averaging_in_a_sentence_not_a_repr() -> None:
+    from vantage.cli.report_table import _recommendation
+
+    lines = _recommendation({"summary": "s", "d_mm": None, "averaging": {
+        "n_frames": 4, "from": ["LOC2", "LOC3"], "weights": [0.0805, 0.9195],
+        "basis": "interpolated between the studies at LOC2 and LOC3 with weights 0.08 / 0.92."}})
+    text = "\n".join(lines)
+    assert "averaging: N = 4 frames per stop (interpolated between the studies at LOC2 and LOC3" in text
+    assert "[" not in text and "{" not in text

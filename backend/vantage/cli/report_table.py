@@ -63,7 +63,10 @@ def _recommendation(rec: dict[str, Any]) -> list[str]:
                      + (f"; nearest measured location {rec['nearest_location']}" if rec.get("nearest_location")
                         else ""))
     averaging = rec.get("averaging")
-    if averaging:
+    if isinstance(averaging, dict) and averaging.get("n_frames") is not None:
+        basis = f" ({str(averaging['basis']).rstrip('.')})" if averaging.get("basis") else ""
+        lines.append(f"  averaging: N = {averaging['n_frames']} frames per stop{basis}.")
+    elif averaging:
         lines.append(f"  averaging: {averaging if isinstance(averaging, str) else _short(averaging)}")
     for conflict in rec.get("conflicts") or []:
         lines.append(f"  ! {conflict if isinstance(conflict, str) else _short(conflict)}")

@@ -387,11 +387,21 @@
     el.scrollIntoView();
   }
 
+  /** The Rerun viewer (a 12 MB download) loads only when its panel is opened, once. */
+  function lazyViewer() {
+    const panel = document.getElementById("viewer-panel");
+    const frame = document.getElementById("rerun-viewer");
+    if (!panel || !frame || !frame.dataset.src) return;
+    const load = () => { if (panel.open && !frame.src) frame.src = frame.dataset.src; };
+    panel.addEventListener("toggle", load);
+    load();
+  }
+
   /** Printing: every closed section (the other locations, hand-eye) opened for the print, closed again after. */
   function printAllSections() {
     let opened = [];
     window.addEventListener("beforeprint", () => {
-      opened = [...document.querySelectorAll("details:not([open])")];
+      opened = [...document.querySelectorAll("details:not([open]):not(#viewer-panel)")];
       opened.forEach((d) => { d.open = true; });
       window.dispatchEvent(new Event("resize"));  // plotly redraws the charts that were hidden at full width
     });
@@ -401,6 +411,6 @@
   window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, registrationCharts, setExcluded };
   openFromHash();
   dyChart(); averagingChart(); viewCharts(); coverageCharts(); registrationCharts();
-  viewTables(); offerUndo(); sessionEditing(); printAllSections();
+  viewTables(); offerUndo(); sessionEditing(); printAllSections(); lazyViewer();
   document.body.dataset.chartsReady = "1";
 })();
