@@ -1,5 +1,7 @@
 // Upload with a progress bar, then follow the analysis job until it is done, then open the session.
-// Each step (the upload, then each step the job reports) is listed with the time it took.
+// One line per stage (the upload, then each stage the job reports, its counter such as "21/48 images" shown
+// in place), with the time it took. The analysis bar is weighted by each stage's share of the time of past
+// analyses measured in this browser (localStorage), when there are any, and shows an estimate of the time left.
 (function () {
   const form = document.getElementById("upload-form");
   const box = document.getElementById("progress-box");
@@ -18,27 +20,86 @@
   let jobStarted = null;
   let ticker = null;
 
+  const SHARES_KEY = "vantage-stage-shares";  // {stage: mean share of an analysis' time, n: analyses measured}
+  const stages = new Map();  // stage name → {name, counter, started, spent, item}
+  let shown = 0;  // the analysis bar never goes back
+
   const seconds = (ms) => `${(ms / 1000).toFixed(1)} s`;
 
-  function render(entry, now) {
-    entry.item.textContent = `${entry.name}: ${seconds(now - entry.started)}`;
+  /** A job step as (stage, counter, fraction done within the stage): "detecting the board: 21/48 images" →
+   * ("detecting the board", "21/48 images", 0.4375). */
+  function parseStep(text) {
+    const m = /^(.*?)[:\s(]*(\d+)\s*\/\s*(\d+)(.*)$/.exec(text || "");
+    if (!m || !m[1]) return { stage: text, counter: "", frac: null };
+    const done = Number(m[2]), total = Number(m[3]);
+    return { stage: m[1].trim(), counter: `${done}/${total}${m[4].replace(/\)$/, "")}`.trim(),
+      frac: total > 0 ? Math.min(1, done / total) : null };
   }
 
-  // Close the step being timed (if any) and start timing `name`.
-  function startStep(name) {
+  function render(entry, now) {
+    const spent = entry.spent + (entry === current ? now - entry.started : 0);
+    entry.item.textContent = `${entry.name}${entry.counter ? ` (${entry.counter})` : ""}: ${seconds(spent)}`;
+  }
+
+  // Close the stage being timed (if any) and time `name`: a stage seen before is continued on its own line.
+  function startStep(name, counter) {
     const now = performance.now();
-    if (current) render(current, now);
+    if (current) { current.spent += now - current.started; render(current, now); }
     if (name === null) { current = null; return; }
-    const item = document.createElement("li");
-    times.appendChild(item);
-    current = { name, started: now, item };
+    let entry = stages.get(name);
+    if (!entry) {
+      const item = document.createElement("li");
+      times.appendChild(item);
+      entry = { name, counter: "", spent: 0, started: now, item };
+      stages.set(name, entry);
+    }
+    entry.started = now;
+    entry.counter = counter || "";
+    current = entry;
     render(current, now);
+  }
+
+  function pastShares() {
+    try { return JSON.parse(localStorage.getItem(SHARES_KEY) || "null"); } catch (e) { return null; }
+  }
+
+  /** After a finished analysis: fold each stage's share of its time into the running mean of past ones. */
+  function rememberShares() {
+    const analysed = [...stages.values()].filter((e) => e.name !== "Upload" && !e.name.startsWith("Waiting"));
+    const total = analysed.reduce((a, e) => a + e.spent, 0);
+    if (!(total > 0)) return;
+    const old = pastShares() || { n: 0, shares: {} };
+    const n = Math.min(old.n, 9);  // the last ten analyses or so
+    const shares = { ...old.shares };
+    for (const e of analysed) shares[e.name] = ((shares[e.name] || 0) * n + e.spent / total) / (n + 1);
+    for (const k of Object.keys(shares)) if (!analysed.some((e) => e.name === k)) shares[k] *= n / (n + 1);
+    try { localStorage.setItem(SHARES_KEY, JSON.stringify({ n: n + 1, shares })); } catch (e) { /* private mode */ }
+  }
+
+  /** The analysis' fraction done: weighted by the past stage shares when every stage seen so far has one,
+   * otherwise the job's own progress. Never less than what was shown before. */
+  function weighted(serverProgress, step) {
+    const past = pastShares();
+    let p = serverProgress;
+    const seen = [...stages.values()].filter((e) => e.name !== "Upload" && !e.name.startsWith("Waiting"));
+    if (past && past.shares && seen.length && seen.every((e) => e.name in past.shares)) {
+      const finished = seen.filter((e) => e !== current).reduce((a, e) => a + past.shares[e.name], 0);
+      const within = step.frac === null ? 0.5 : step.frac;
+      p = Math.min(0.99, finished + (current && current.name in past.shares ? past.shares[current.name] * within : 0));
+    }
+    shown = Math.max(shown, p);
+    return shown;
   }
 
   function tick() {
     const now = performance.now();
     if (current) render(current, now);
-    if (jobStarted !== null) jobStatus.textContent = `${Math.round(job.value * 100)} % · ${seconds(now - jobStarted)}`;
+    if (jobStarted !== null) {
+      const elapsed = now - jobStarted;
+      let text = `${Math.round(job.value * 100)} % · ${seconds(elapsed)}`;
+      if (job.value >= 0.03 && job.value < 1) text += ` · about ${seconds(elapsed * (1 - job.value) / job.value)} left`;
+      jobStatus.textContent = text;
+    }
   }
 
   function finish() {
@@ -63,12 +124,15 @@
       if (r.status === 404) throw new Error("gone");
       return r.json();
     }).then((j) => {
-      job.value = j.progress;
-      if (j.step && (!current || current.name !== j.step)) startStep(j.step);
-      step.textContent = `${j.step} (${Math.round(j.progress * 100)} %)`;
+      const parsed = parseStep(j.step);
+      if (j.step && (!current || current.name !== parsed.stage)) startStep(parsed.stage, parsed.counter);
+      else if (current) current.counter = parsed.counter;
+      job.value = j.status === "done" ? 1 : weighted(j.progress, parsed);
+      step.textContent = `${j.step} (${Math.round(job.value * 100)} %)`;
       tick();
       if (j.status === "done") {
         finish();
+        rememberShares();
         phase.textContent = "Done";
         window.location.assign(sessionUrl);
       } else if (j.status === "failed") {
@@ -89,6 +153,8 @@
     err.textContent = "";
     hint.hidden = true;
     times.replaceChildren();
+    stages.clear();
+    shown = 0;
     box.hidden = false;
     form.querySelector("button").disabled = true;
     phase.textContent = "Uploading";

@@ -1,0 +1,72 @@
+"""Upload progress in real Chromium: one line per stage, updated in place (its counter and time), a bar that
+never goes back, an estimate of the time left, and each stage's measured share of the analysis remembered
+for the next upload's weighted bar."""
+
+from __future__ import annotations
+
+import json
+import re
+from typing import Any
+
+import pytest
+
+from tests.browser_support import (  # noqa: F401
+    LiveServer,
+    module_browser,
+    module_server,
+    stub_viewer,
+    unexpected_errors,
+    watched_page,
+)
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+RECORD = """() => {
+  const save = () => {
+    const log = JSON.parse(sessionStorage.getItem("progress-log") || "[]");
+    log.push({steps: [...document.querySelectorAll("#step-times li")].map((li) => li.textContent),
+              job: document.getElementById("job-progress").value,
+              status: document.getElementById("job-status").textContent});
+    sessionStorage.setItem("progress-log", JSON.stringify(log));
+  };
+  sessionStorage.removeItem("progress-log");
+  new MutationObserver(save).observe(document.getElementById("progress-box"),
+                                     {subtree: true, childList: true, characterData: true, attributes: true});
+}"""
+
+
+def _upload(page: Any, server: LiveServer, zip_path: Any) -> list[dict[str, Any]]:
+    stub_viewer(page, server)
+    page.goto(f"{server.url}/upload")
+    page.evaluate(RECORD)
+    page.set_input_files("#archive", str(zip_path))
+    page.click("#upload-button")
+    page.wait_for_url(re.compile(r"/sessions/\d+$"), timeout=300_000)
+    return json.loads(page.evaluate("sessionStorage.getItem('progress-log')") or "[]")
+
+
+def test_progress_has_one_line_per_stage_an_eta_and_remembers_the_stage_shares(
+        module_browser: Any, module_server: LiveServer, simulated: Any) -> None:  # noqa: F811
+    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    with watched_page(module_browser) as watched:
+        page = watched.page
+        for run in (1, 2):
+            log = _upload(page, module_server, zip_path)
+            assert log, "the progress box never changed"
+            last = log[-1]["steps"]
+            names = [s.rsplit(": ", 1)[0].split(" (")[0] for s in last]
+            assert len(names) == len(set(names)), f"a stage has more than one line: {last}"
+            assert names[0] == "Upload" and any(n == "detecting the board" for n in names), names
+            counters = [s for e in log for s in e["steps"] if s.startswith("detecting the board (")]
+            assert counters and all(re.fullmatch(r"detecting the board \(\d+/\d+ images\): \d+\.\d s", s)
+                                    for s in counters), counters
+            jobs = [e["job"] for e in log]
+            assert jobs == sorted(jobs) and jobs[-1] == 1.0
+            statuses = [e["status"] for e in log]
+            assert any(re.search(r"\d+ % · \d+\.\d s · about \d+\.\d s left", s) for s in statuses), statuses
+            assert re.fullmatch(r"100 % · \d+\.\d s", statuses[-1]), statuses[-1]
+            stored = json.loads(page.evaluate("localStorage.getItem('vantage-stage-shares')"))
+            assert stored["n"] == run
+            assert sum(stored["shares"].values()) == pytest.approx(1.0, abs=1e-6)
+            assert "detecting the board" in stored["shares"] and "Upload" not in stored["shares"]
+        assert unexpected_errors(watched, module_server) == []
