@@ -107,14 +107,16 @@ def _attachment(name: str) -> dict[str, str]:
 
 
 @router.get("/{session_id}/report.html", summary="The report to hand over: one self-contained HTML document",
-            response_class=HTMLResponse, responses=error_responses(400, 404))
-def get_report_html(session_id: SessionId, db: SessionDep, d_unit: DUnit = "mm") -> HTMLResponse:
+            response_class=Response, responses={**error_responses(404),
+                                                200: {"content": {"text/html": {"schema": {"type": "string"}}}}})
+def get_report_html(session_id: SessionId, db: SessionDep, d_unit: DUnit = "mm") -> Response:
     doc = report_document.build_document(db, session_id, d_unit)
     return HTMLResponse(doc.html, headers=_attachment(f"{doc.filename_stem}.html"))
 
 
 @router.get("/{session_id}/report.pdf", summary="The report to hand over, as PDF (the HTML document printed)",
-            response_class=Response, responses=error_responses(400, 404))
+            response_class=Response, responses={**error_responses(404), 200: {"content": {
+                "application/pdf": {"schema": {"type": "string", "format": "binary"}}}}})
 def get_report_pdf(session_id: SessionId, db: SessionDep, d_unit: DUnit = "mm") -> Response:
     doc = report_document.build_document(db, session_id, d_unit)
     return Response(report_document.render_pdf(doc.html), media_type="application/pdf",
