@@ -184,3 +184,22 @@ def test_cli_report_says_the_averaging_in_a_sentence_not_a_repr() -> None:
     text = "\n".join(lines)
     assert "averaging: N = 4 frames per stop (interpolated between the studies at LOC2 and LOC3" in text
     assert "[" not in text and "{" not in text
+
+
+@pytest.mark.parametrize("unit", ["mm", "cm"])
+def test_cli_report_text_in_one_unit_of_d(db_factory, synthetic, unit) -> None:
+    from vantage.cli.report_table import render_report
+    from vantage.services.report import build_report
+
+    with db_factory() as db:
+        report = build_report(db, synthetic)
+    text = render_report(report, unit)
+    other = "cm" if unit == "mm" else "mm"
+    answer = text[:text.index("Locations")]
+    d_lines = [line for line in answer.splitlines() if "d0 =" in line or line.strip().startswith(("d =", "move"))]
+    assert d_lines and all(f" {unit}" in line for line in d_lines), d_lines
+    assert not [line for line in d_lines if re.search(rf"\d {other}(?![/\w])", line)], d_lines
+    head = next(line for line in text.splitlines() if line.strip().startswith("location"))
+    assert f"d {unit}" in head
+    row = next(line for line in text.splitlines() if line.strip().startswith("LOC2"))
+    assert row.split()[1] == ("300" if unit == "mm" else "30.0")

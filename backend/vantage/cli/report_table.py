@@ -33,6 +33,16 @@ def with_uncertainty(value: float, sigma: float | None, unit: str = "") -> str:
     return f"{text} {unit}" if unit else text
 
 
+#: mm per unit of d, and the decimals d is shown with in that unit.
+D_UNITS = {"mm": (1.0, 0), "cm": (10.0, 1)}
+
+
+def d_text(mm: float | None, unit: str, with_unit: bool = True) -> str:
+    """A length along the rail (given in mm) in `unit` ('mm' or 'cm'), with its digits and unit."""
+    per, digits = D_UNITS[unit]
+    return fixed(None if mm is None else mm / per, digits, unit if with_unit else "")
+
+
 def _table(head: list[str], rows: list[list[str]], left: frozenset[int] = frozenset({0})) -> list[str]:
     """Columns padded to their widest cell; the columns in `left` left-aligned, the others (numbers) right."""
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
@@ -44,7 +54,7 @@ def _table(head: list[str], rows: list[list[str]], left: frozenset[int] = frozen
     return [line(head), *(line(r) for r in rows)]
 
 
-def _recommendation(rec: dict[str, Any]) -> list[str]:
+def _recommendation(rec: dict[str, Any], unit: str = "mm") -> list[str]:
     """The `recommendation` block (when the report has one): where to put the camera, with its interval."""
     lines = ["Recommendation"]
     if rec.get("summary"):
@@ -52,14 +62,14 @@ def _recommendation(rec: dict[str, Any]) -> list[str]:
     if rec.get("d_mm") is not None:
         interval = rec.get("interval_mm")
         conf = rec.get("confidence")
-        span = (f", {round(100 * conf)} % interval {fixed(interval[0], 0)} … {fixed(interval[1], 0, 'mm')}"
-                if interval and conf is not None else (f", interval {fixed(interval[0], 0)} … "
-                                                       f"{fixed(interval[1], 0, 'mm')}" if interval else ""))
-        lines.append(f"  d = {fixed(rec['d_mm'], 0, 'mm')} from the reference{span}"
+        span = (f", {round(100 * conf)} % interval {d_text(interval[0], unit, False)} … {d_text(interval[1], unit)}"
+                if interval and conf is not None else (f", interval {d_text(interval[0], unit, False)} … "
+                                                       f"{d_text(interval[1], unit)}" if interval else ""))
+        lines.append(f"  d = {d_text(rec['d_mm'], unit)} from the reference{span}"
                      + (f" (basis: {rec['basis']})" if rec.get("basis") else ""))
     if rec.get("move_mm") is not None:
         origin = f" from {rec['from_location']}" if rec.get("from_location") else ""
-        lines.append(f"  move {fixed(rec['move_mm'], 0, 'mm')}{origin}"
+        lines.append(f"  move {d_text(rec['move_mm'], unit)}{origin}"
                      + (f"; nearest measured location {rec['nearest_location']}" if rec.get("nearest_location")
                         else ""))
     averaging = rec.get("averaging")
@@ -80,22 +90,23 @@ def _short(value: Any) -> str:
     return str(value)
 
 
-def _prediction(p: dict[str, Any]) -> list[str]:
+def _prediction(p: dict[str, Any], unit: str = "cm") -> list[str]:
     lines = ["Answer"]
     lines.append(f"  {p.get('sentence') or p.get('message') or 'no prediction yet'}")
     if p.get("bracket"):
         b = p["bracket"]
         lines.append(f"  between {b['between'][0]} and {b['between'][1]} (ΔY changes sign): d0 = "
-                     f"{fixed(b['d0_cm'], 1, 'cm')}" + (f", local f = {fixed(b['f_mm_per_cm'], DIGITS['f'])} mm/cm"
+                     f"{d_text(b['d0_mm'], unit)}" + (f", local f = {fixed(b['f_mm_per_cm'], DIGITS['f'])} mm/cm"
                                                          if b.get("f_mm_per_cm") is not None else ""))
     ls = p.get("lstsq")
+    per = D_UNITS[unit][0]
     if ls:
         interval = ls.get("d0_interval_mm")
-        span = (f", {round(100 * ls['confidence'])} % interval {fixed(interval[0] / 10, 1)} … "
-                f"{fixed(interval[1] / 10, 1, 'cm')}" if interval else "; the data do not bound it at "
+        span = (f", {round(100 * ls['confidence'])} % interval {d_text(interval[0], unit, False)} … "
+                f"{d_text(interval[1], unit)}" if interval else "; the data do not bound it at "
                 f"{round(100 * ls['confidence'])} %")
         lines.append(f"  least squares over {ls['n']} locations: d0 = "
-                     f"{with_uncertainty(ls['d0_cm'], (ls.get('d0_se_mm') or 0) / 10, 'cm')} (1σ){span}; "
+                     f"{with_uncertainty(ls['d0_mm'] / per, (ls.get('d0_se_mm') or 0) / per, unit)} (1σ){span}; "
                      f"f = {with_uncertainty(ls['f_mm_per_cm'], ls.get('f_se_mm_per_cm'), 'mm/cm')}, "
                      f"R² = {fixed(ls['r2'], 4)}")
     elif p.get("lstsq_message"):
@@ -103,7 +114,7 @@ def _prediction(p: dict[str, Any]) -> list[str]:
     two = p.get("two_point")
     if two:
         lines.append(f"  two-point f from {two['reference']} and {two['with']} (the paper's way): d0 = "
-                     f"{fixed(two['d0_cm'], 1, 'cm')}, f = {fixed(two['f_mm_per_cm'], DIGITS['f'])} mm/cm")
+                     f"{d_text(two['d0_mm'], unit)}, f = {fixed(two['f_mm_per_cm'], DIGITS['f'])} mm/cm")
     return lines
 
 
@@ -122,13 +133,13 @@ def _checks(loc: ReportLocation) -> list[dict[str, Any]]:
     return list(raw)
 
 
-def _locations(locations: list[ReportLocation]) -> list[str]:
-    head = ["location", "d cm", "ΔY mm", "ΔY Σ mm", "error mm", "Ex mm", "Ey mm", "Ez mm", "RMS px", "views",
+def _locations(locations: list[ReportLocation], unit: str = "cm") -> list[str]:
+    head = ["location", f"d {unit}", "ΔY mm", "ΔY Σ mm", "error mm", "Ex mm", "Ey mm", "Ez mm", "RMS px", "views",
             "verdict"]
     rows = []
     for loc in locations:
         rows.append([
-            loc.label + (" (ref)" if loc.is_reference else ""), fixed(loc.d_cm, DIGITS["cm"]),
+            loc.label + (" (ref)" if loc.is_reference else ""), d_text(loc.d_mm, unit, False),
             fixed(loc.delta_y_mean_mm, DIGITS["delta_y"]), fixed(loc.delta_y_sum_mm, DIGITS["delta_y_sum"]),
             fixed(loc.overall_error_mm, DIGITS["mm"]), fixed(loc.ex_mm, DIGITS["mm"]),
             fixed(loc.ey_mm, DIGITS["mm"]), fixed(loc.ez_mm, DIGITS["mm"]),
@@ -192,8 +203,9 @@ def _location_details(loc: ReportLocation) -> list[str]:
     return lines
 
 
-def render_report(report: Report) -> str:
-    """The report of one session as the text `vantage report ID` prints."""
+def render_report(report: Report, d_unit: str | None = None) -> str:
+    """The report of one session as the text `vantage report ID` prints; with `d_unit` ('mm' or 'cm') every
+    length along the rail is in that unit (without: the recommendation in mm, the estimates and table in cm)."""
     s, c, b = report.session, report.camera, report.board
     data = report.model_dump(mode="json", by_alias=True)  # the blocks below read the JSON the page reads
     lines = [f"{s.name} (session {s.id}, created {s.created_at[:16].replace('T', ' ')} UTC)",
@@ -201,8 +213,8 @@ def render_report(report: Report) -> str:
              f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
     if report.recommendation:
-        lines += [*_recommendation(report.recommendation), ""]
-    lines += [*_prediction(data["prediction"]), ""]
+        lines += [*_recommendation(report.recommendation, d_unit or "mm"), ""]
+    lines += [*_prediction(data["prediction"], d_unit or "cm"), ""]
     fr = report.filter_recommendation
     if fr:
         lines += [f"Image filter for the recommended spot: {fr['filter']}"
@@ -211,7 +223,7 @@ def render_report(report: Report) -> str:
     if best:
         lines += ["Best averaging: " + ", ".join(f"{a.location} N = {a.n_frames}" for a in best)
                   + f" frames ({best[0].criterion})", ""]
-    lines += [*_locations(report.locations), ""]
+    lines += [*_locations(report.locations, d_unit or "cm"), ""]
     for loc in report.locations:
         lines += [*_location_details(loc), ""]
     ev = report.evidence

@@ -90,7 +90,7 @@ def import_cmd(source: Path, rerun_url: str | None, into: int | None, as_json: b
         click.echo(f"session {session_id} imported; `vantage report {session_id}` prints it")
 
 
-def _print_report(session_id: int, as_json: bool) -> None:
+def _print_report(session_id: int, as_json: bool, d_unit: str | None = None) -> None:
     from vantage.services.report import build_report
 
     _, engine, factory = _open_db()
@@ -106,7 +106,7 @@ def _print_report(session_id: int, as_json: bool) -> None:
         return
     from vantage.cli.report_table import render_report
 
-    click.echo(render_report(data), nl=False)
+    click.echo(render_report(data, d_unit), nl=False)
 
 
 def _write_document(session_id: int, html_path: Path | None, pdf_path: Path | None, d_unit: str) -> None:
@@ -136,17 +136,18 @@ def _write_document(session_id: int, html_path: Path | None, pdf_path: Path | No
               help="Write the report to hand over as one self-contained HTML file.")
 @click.option("--pdf", "pdf_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the same report as PDF.")
-@click.option("--unit", "d_unit", type=click.Choice(["mm", "cm"]), default="mm", show_default=True,
-              help="Unit of d along the rail in the HTML/PDF document.")
-def report_cmd(session_id: int, as_json: bool, html_path: Path | None, pdf_path: Path | None, d_unit: str) -> None:
+@click.option("--unit", "d_unit", type=click.Choice(["mm", "cm"]), default=None,
+              help="Unit of every d along the rail (the document's default: mm).")
+def report_cmd(session_id: int, as_json: bool, html_path: Path | None, pdf_path: Path | None,
+               d_unit: str | None) -> None:
     """Print a session's report as the page shows it: the answer with its intervals, per location ΔY, the
     errors Ex/Ey/Ez against the tracker, tracker_from_cam, the verdicts and their failing checks, degeneracy
     warnings and the averaging study. `vantage sessions` lists the ids. With --html/--pdf, write the report
     document (every section, charts as vector images, inputs and their SHA-256, a sign-off block) instead."""
     if html_path is not None or pdf_path is not None:
-        _write_document(session_id, html_path, pdf_path, d_unit)
+        _write_document(session_id, html_path, pdf_path, d_unit or "mm")
         return
-    _print_report(session_id, as_json)
+    _print_report(session_id, as_json, d_unit)
 
 
 
