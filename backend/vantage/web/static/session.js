@@ -9,7 +9,7 @@
     margin: { l: 70, r: 20, t: 40, b: 60 }, font: { size: 12 },
     legend: { orientation: "h", x: 0, y: 1.02, yanchor: "bottom" }, showlegend: true,
   };
-  const config = { displaylogo: false, responsive: true };
+  const config = window.vantagePlotConfig;
   const HEADERS = { "Content-Type": "application/json", "X-Requested-With": "vantage" };
   const RMS_LIMIT_PX = 0.5;
 
@@ -211,6 +211,24 @@
     });
   }
 
+  /** The views table's checkboxes: ticking one asks (as a click on its bar does); cancelling unticks it. */
+  function viewTables() {
+    document.querySelectorAll("input.exclude-view").forEach((box) => {
+      box.addEventListener("change", () => {
+        const loc = report.locations.find((l) => l.label === box.dataset.location);
+        if (loc) askExclusion(loc, box.dataset.stop);
+      });
+    });
+  }
+
+  /** Every checkbox of `label`'s views table back to the stored exclusion (after a cancel). */
+  function resetChecks(loc) {
+    document.querySelectorAll(`input.exclude-view[data-location="${CSS.escape(loc.label)}"]`).forEach((box) => {
+      const view = loc.views.find((v) => v.stop === box.dataset.stop);
+      box.checked = Boolean(view && view.excluded);
+    });
+  }
+
   /** Ask before excluding (or including) a view: nothing changes until the user confirms. */
   function askExclusion(loc, stop) {
     const box = document.getElementById(`exclusion-${loc.label}`);
@@ -237,8 +255,11 @@
     status.className = "status";
     box.append(text, button(including ? "Include and re-solve" : "Exclude and re-solve",
       () => resolveAndReload(loc, [...excluded], what), "confirm-yes"),
-    " ", button("Cancel", () => { box.hidden = true; box.replaceChildren(); }, "confirm-no"), " ", status);
+    " ", button("Cancel", () => { box.hidden = true; box.replaceChildren(); resetChecks(loc);
+      const origin = document.getElementById(`exclude-${loc.label}-${stop}`);
+      if (origin) origin.focus(); }, "confirm-no"), " ", status);
     box.hidden = false;
+    box.querySelector("button.confirm-yes").focus();  // keyboard users land on the question's answer
   }
 
   /** After a re-solve: what changed, and one click to undo it. */
@@ -259,6 +280,7 @@
     box.append(text, button("Undo", () => resolveAndReload(loc, saved.before, `undid: ${saved.what}`), "undo"),
       " ", button("Dismiss", () => { box.hidden = true; }, "dismiss"), " ", status);
     box.hidden = false;
+    box.querySelector("button.undo").focus();  // the next key press can undo what was just done
   }
 
   function viewCharts() {
@@ -375,9 +397,30 @@
     el.scrollIntoView();
   }
 
+  /** The Rerun viewer (a 12 MB download) loads only when its panel is opened, once. */
+  function lazyViewer() {
+    const panel = document.getElementById("viewer-panel");
+    const frame = document.getElementById("rerun-viewer");
+    if (!panel || !frame || !frame.dataset.src) return;
+    const load = () => { if (panel.open && !frame.src) frame.src = frame.dataset.src; };
+    panel.addEventListener("toggle", load);
+    load();
+  }
+
+  /** Printing: every closed section (the other locations, hand-eye) opened for the print, closed again after. */
+  function printAllSections() {
+    let opened = [];
+    window.addEventListener("beforeprint", () => {
+      opened = [...document.querySelectorAll("details:not([open]):not(#viewer-panel)")];
+      opened.forEach((d) => { d.open = true; });
+      window.dispatchEvent(new Event("resize"));  // plotly redraws the charts that were hidden at full width
+    });
+    window.addEventListener("afterprint", () => { opened.forEach((d) => { d.open = false; }); opened = []; });
+  }
+
   window.vantageCharts = { dyChart, averagingChart, viewCharts, coverageCharts, registrationCharts, setExcluded };
   openFromHash();
   dyChart(); averagingChart(); viewCharts(); coverageCharts(); registrationCharts();
-  offerUndo(); sessionEditing();
+  viewTables(); offerUndo(); sessionEditing(); printAllSections(); lazyViewer();
   document.body.dataset.chartsReady = "1";
 })();
