@@ -50,7 +50,7 @@ RULES = (
     Rule("vantage.services.pipeline", only=("numpy", "scipy", "cv2", "vantage.core", "vantage.errors",
                                             "vantage.services.pipeline", "vantage.services.analysis",
                                             "vantage.services.analysis_options", "vantage.services.intrinsics",
-                                            "vantage.services.handeye")),
+                                            "vantage.services.handeye", "vantage.services.joint_stage")),
     # use cases take a job queue (`vantage.jobs.JobQueue`); none of them imports the task queue
     Rule("vantage.services", forbidden=(*WEB_FRAMEWORK, "rerun", "procrastinate", "vantage.jobs.contrib",
                                         "vantage.api", "vantage.web", "vantage.cli", "vantage_viewer")),

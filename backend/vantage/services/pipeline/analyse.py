@@ -17,6 +17,7 @@ from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.intrinsics import SharedModel
+from vantage.services.joint_stage import adjust_measured
 from vantage.services.pipeline.calibrate import calibrate
 from vantage.services.pipeline.measure import measure
 from vantage.services.pipeline.study import study
@@ -61,20 +62,36 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     report(lo, f"intrinsics: {opts.intrinsics}")
     calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model)
     chosen = [r for r in calibrated if recompute is None or r.label in recompute]
-    out: dict[str, LocationAnalysis] = {}
+    measured: list[LocationAnalysis] = []
     for i, result in enumerate(chosen):
+        report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}")
+        measured.append(measure(inputs.board, result, inputs.tracker, opts.registration, inputs.robot))
+    if opts.adjustment == "joint" and inputs.robot:
+        measured = _adjusted(inputs, measured)
+    out: dict[str, LocationAnalysis] = {}
+    for i, located in enumerate(measured):
         at = lo + (hi - lo) * i / len(chosen)
         step = (hi - lo) / len(chosen)
-        report(at, f"registering {result.label}")
-        located = measure(inputs.board, result, inputs.tracker, opts.registration, inputs.robot)
-        frames = (bursts or {}).get(result.label)
+        frames = (bursts or {}).get(located.label)
         if frames:
-            report(at + 0.2 * step, f"averaging study at {result.label}")
-            filter_step = functools.partial(report, at + 0.6 * step, f"filter study at {result.label}")
+            report(at + 0.2 * step, f"averaging study at {located.label}")
+            filter_step = functools.partial(report, at + 0.6 * step, f"filter study at {located.label}")
             located = dataclasses.replace(located, study=study(
                 inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
                 method=opts.registration, workers=inputs.workers, on_step=filter_step))
-        out[result.label] = located
+        out[located.label] = located
         if on_location is not None:
             on_location(located)
     return Analysis({r.label: r for r in calibrated}, out)
+
+
+def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:
+    """`analysis.adjustment: joint`: the eye-to-hand locations' hand-eye numbers from one adjustment over
+    every corner (`services.joint_stage`; the sequential numbers are its start and its fallback). An
+    eye-in-hand hand-eye keeps its sequential numbers (the joint chain covers eye-to-hand only)."""
+    if any(m.handeye is not None and m.handeye.get("mount", "eye_to_hand") != "eye_to_hand" for m in measured):
+        return measured
+    adjusted = adjust_measured(inputs.board, [(m.result, m.registration, m.handeye) for m in measured],
+                                           dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
+                                           skew=inputs.options.skew)
+    return [dataclasses.replace(m, handeye=h) for m, (_, _, h) in zip(measured, adjusted, strict=True)]
