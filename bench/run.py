@@ -669,21 +669,64 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
     every = {(label, p.stem): p for p in sorted((folder / label).glob("*.png"))}
     whole = {k: p for k, p in every.items() if k[1] not in partial}
     counts: dict[str, int] = {}
+    lost: set[str] = set()
 
     def analyse(images: dict[tuple[str, str], Path], name: str) -> None:
         dets = analysis.detect_many(images, board, workers=1)
         corners, failures, size = analysis.detections_to_corners(label, {k[1]: d for k, d in dets.items()})
         analysis.solve_location(label, board, corners, size, failures, CalibrationOptions())
         counts[name] = len(failures)
+        lost.update(stop for stop in failures if stop not in partial)
 
     pairs = interleave(lambda: analyse(every, "all"), lambda: analyse(whole, "whole"), s.partial_repeats)
+    if lost:  # the figure is only honest with every whole view found
+        raise SystemExit(f"benchmark 8: whole views not found: {sorted(lost)}")
     st = summary(pairs.ratios())
     return result(8, f"analysis of a location, {len(partial)} of {len(every)} images with the board partly out of "
                   "frame", st["median"], "× without them", "<= 1.5",
                   f"the same location without those images ({len(whole)} images), median "
                   f"{summary(pairs.baseline_s)['median']:.2f} s", s.partial_repeats, st,
                   with_partial_s=summary(pairs.candidate_s), not_found=counts.get("all"),
-                  not_found_without=counts.get("whole"))
+                  not_found_without=counts.get("whole"), whole_views_lost=len(lost),
+                  **({} if ctx.quick else _large_view_detection(s.partial_repeats)))
+
+
+#: A real 1920×1200 view (rwhe-kuka-2, 24x17 inner corners), for the detection time against plain SB.
+LARGE_VIEW = ("rwhe-kuka-2", "im_10.png", (24, 17))
+
+
+def _large_view_detection(repeats: int) -> dict[str, Any]:
+    """Vantage's detection of one real 1920×1200 file (default and "sb" detectors, decode included) against
+    cv2.imread + `findChessboardCornersSB(flags=0)` on the same file, interleaved; {} where the data is absent."""
+    import cv2
+
+    from vantage.core.board import Board
+    from vantage.core.detection import DETECTORS, Detector, detect_file
+
+    shared = Path(os.environ.get("VANTAGE_SHARED_DIR", Path(__file__).resolve().parents[2] / "shared"))
+    folder = shared / "datasets" / LARGE_VIEW[0]
+    if not (folder / LARGE_VIEW[1]).is_file():
+        return {}
+    path, board = folder / LARGE_VIEW[1], Board(*LARGE_VIEW[2], 15.0)
+
+    def plain() -> None:
+        ok, _ = cv2.findChessboardCornersSB(cv2.imread(str(path), cv2.IMREAD_GRAYSCALE), board.pattern_size, flags=0)
+        assert ok, path
+
+    out: dict[str, Any] = {"large_view": f"{LARGE_VIEW[0]}/{LARGE_VIEW[1]} (1920×1200)"}
+    for detector in DETECTORS:
+        if not detect_file(path, board, detector=detector).found:
+            out[f"large_view_{detector}_found"] = False  # no time for a view not found
+            continue
+
+        def ours(detector: Detector = detector) -> None:
+            assert detect_file(path, board, detector=detector).found, path
+
+        pairs = interleave(ours, plain, repeats)
+        out[f"large_view_{detector}_vs_plain_sb"] = summary(pairs.ratios())
+        out[f"large_view_{detector}_s"] = summary(pairs.candidate_s)
+        out["large_view_plain_sb_s"] = summary(pairs.baseline_s)
+    return out
 
 
 # --- 9: the filter study ---------------------------------------------------------------------------------------

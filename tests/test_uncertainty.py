@@ -147,3 +147,56 @@ def test_d0_interval_contains_the_true_balanced_position_in_every_mode() -> None
         assert table[mode]["seeds"] == 20
         assert table[mode]["coverage"] >= 0.9, (mode, table[mode])
     assert table["shared"]["fx_err_px"] < table["per_location"]["fx_err_px"], table
+
+
+# --- the warm-started jackknife gives the σ of cold re-solves ---------------------------------------------------
+
+def _real_views(folder: str, pattern: str, board):
+    from tests.conftest import shared_path
+    from vantage.core.calibration import correspondences_from_detections
+    from vantage.core.detection import detect_file
+
+    dets = [detect_file(p, board) for p in sorted(shared_path("datasets", folder).glob(pattern))]
+    return correspondences_from_detections(dets, board), dets[0].image_size
+
+
+def _cold_jackknife_std(views, size, options: CalibrationOptions) -> np.ndarray:
+    """σ of fx, fy, cx, cy (px) from re-solves from scratch (OpenCV's own start, full criteria) per group."""
+    values = []
+    for group in resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS):
+        drop = set(group.tolist())
+        r = calibrate([v for i, v in enumerate(views) if i not in drop], size, options)
+        values.append([r.fx, r.fy, r.cx, r.cy])
+    return resampling.jackknife_std(np.array(values))
+
+
+@pytest.mark.parametrize("folder, pattern, board_spec, options", [
+    ("opencv-left", "left*.jpg", (9, 6, 25.0), CalibrationOptions()),
+    ("opencv-left", "right*.jpg", (9, 6, 25.0), CalibrationOptions(fix_aspect_ratio=True, dist_model="k1k2")),
+    ("opencv-left", "left*.jpg", (9, 6, 25.0), CalibrationOptions(fix_principal_point=True, dist_model="rational")),
+    pytest.param("rwhe-kuka-2", "im_*.png", (24, 17, 15.0), CalibrationOptions(), marks=pytest.mark.slow),
+])
+def test_warm_started_jackknife_equals_cold_re_solves_to_3_digits(folder, pattern, board_spec, options) -> None:
+    from vantage.core.board import Board
+
+    views, size = _real_views(folder, pattern, Board(*board_spec))
+    full = calibrate(views, size, options)
+    warm = resampling.resample_calibration(full)
+    assert warm is not None
+    solver = resampling._ReplicateSolver(views, options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                                         np.array([v.tvec_mm for v in full.views]))
+    if options.dist_model != "rational":  # (the rational model goes to OpenCV's LM)
+        assert solver.solve(list(range(1, len(views)))) is not None  # the warm start converges (no fallback)
+    cold = _cold_jackknife_std(views, size, options)
+    for i, key in enumerate(("fx", "fy", "cx", "cy")):
+        if warm.std[key] is None:
+            assert key in options.fixed()
+            continue
+        assert abs(warm.std[key] - cold[i]) <= 5e-4 * cold[i], (key, warm.std[key], cold[i])
+    # without the poses (OpenCV's warm-started LM) the same σ too
+    used = [c for c in full.correspondences if c.name in {v.name for v in full.views}]
+    lm = resampling.resample_intrinsics(used, size, options, full.K, full.dist)
+    assert lm is not None
+    for i, key in enumerate(("fx", "fy", "cx", "cy")):
+        if lm.std[key] is not None:
+            assert abs(lm.std[key] - cold[i]) <= 5e-4 * cold[i], (key, lm.std[key], cold[i])
