@@ -94,10 +94,10 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
     return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
 
-#: Gauss–Newton iterations of a replicate at most, and the step (relative to each intrinsic's size, or absolute
-#: below 1) under which it has converged: quadratic convergence from the full solution takes 2–4.
-_GN_MAX_ITERATIONS = 8
-_GN_STEP_TOLERANCE = 1e-9
+#: Gauss–Newton iterations of a replicate at most, and the cost reduction its step predicts (relative to the
+#: cost) under which it has converged: 2–4 iterations from the full solution.
+_GN_MAX_ITERATIONS = 10
+_GN_COST_TOLERANCE = 1e-11
 
 
 class _ReplicateSolver:
@@ -176,8 +176,8 @@ class _ReplicateSolver:
                 return None
             d_theta = self.T @ d_free
             new_theta = theta + d_theta
-            if np.all(np.abs(d_theta) <= _GN_STEP_TOLERANCE * np.maximum(np.abs(theta), 1.0)):
-                return self._intrinsics(new_theta)  # converged: this step no longer moves the answer
+            if float(d_free @ rhs) <= _GN_COST_TOLERANCE * cost:
+                return self._intrinsics(new_theta)  # converged: this step no longer lowers the cost
             K, dist = self._intrinsics(new_theta)
             new_rv, new_tv = rv.copy(), tv.copy()
             for j, (_U, W, _V, _bi, bp, _c) in enumerate(blocks):
