@@ -73,6 +73,8 @@ class Sizes:
     startup_repeats: int = 15
     handeye_stops: int = 30
     handeye_repeats: int = 9
+    scale_views: tuple[int, ...] = (50, 200, 500)
+    scale_repeats: int = 3
 
 
 FULL = Sizes()
@@ -82,7 +84,7 @@ QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_location
               avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
               filt_stops=3, filt_burst=4, filt_repeats=1, resample_locations=2, resample_stops=4,
               resample_repeats=1, weight_locations=2, weight_views=3, startup_repeats=2,
-              handeye_stops=8, handeye_repeats=2)
+              handeye_stops=8, handeye_repeats=2, scale_views=(10, 20), scale_repeats=1)
 
 
 class Context:
@@ -811,7 +813,7 @@ def bench_resampling(ctx: Context) -> dict[str, Any]:
     st = summary(pairs.ratios())
     return result(10, f"import of {s.resample_locations} locations × {s.resample_stops} stops ({n_images} images) "
                   f"with resampled σ (jackknife, ≤ {DEFAULT_GROUPS} groups)", st["median"], "× without resampling",
-                  "<= 2",
+                  "<= 1.25",
                   f"the same import with VANTAGE_RESAMPLE=0, median {summary(pairs.baseline_s)['median']:.2f} s",
                   s.resample_repeats, st, with_resampling_s=summary(pairs.candidate_s))
 
@@ -907,10 +909,102 @@ def bench_handeye(ctx: Context) -> dict[str, Any]:
                   overall_mm=he["overall_mm"])
 
 
+# --- 16: calibration at scale -------------------------------------------------------------------------------------
+
+
+def _scale_views(n: int, seed: int = 16) -> tuple[Any, list[Any]]:
+    """(board, n views) of an 11x8 board (15 mm) at random poses 0.5–1.1 m before a 1920×1200 camera (fx 1800 px,
+    k1 −0.12), every corner ≥ 20 px inside the image, projected with the simulator's distortion + 0.08 px noise."""
+    import cv2
+    import numpy as np
+
+    from vantage.core.board import Board
+    from vantage.core.calibration import ViewCorrespondence
+    from vantage.core.camera_model import CameraModel
+    from vantage.core.simulate.geometry import project
+
+    board = Board(11, 8, 15.0)
+    model = CameraModel(fx=1800.0, fy=1800.0, cx=959.5, cy=599.5, dist=np.array([-0.12, 0.08, 5e-4, -3e-4, 0.0]),
+                        dist_model="k1k2p1p2k3", image_size=(1920, 1200))
+    rng = np.random.default_rng(seed)
+    obj = board.object_points()
+    views: list[Any] = []
+    while len(views) < n:
+        R = cv2.Rodrigues(rng.uniform(-0.6, 0.6, 3) * np.array([1.0, 1.0, 0.5]))[0]
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = np.array([rng.uniform(-250, 250), rng.uniform(-150, 150), rng.uniform(500, 1100)]) - R @ obj.mean(0)
+        uv = project(model, T, obj)
+        if uv.min() < 20 or uv[:, 0].max() > 1899 or uv[:, 1].max() > 1179:
+            continue
+        views.append(ViewCorrespondence(f"{len(views):03d}", uv + rng.normal(0, 0.08, uv.shape), obj))
+    return board, views
+
+
+def _scale_pairs(views: list[Any], options: Any, criteria: tuple[int, int, float], repeats: int) -> dict[str, Any]:
+    """Interleaved rounds of Vantage's calibration + jackknife of `views` against plain calibrateCamera."""
+    import cv2
+
+    from vantage.core.calibration import calibrate
+    from vantage.core.resampling import resample_calibration
+
+    obj = [v.object_points_mm.astype("float32") for v in views]
+    img = [v.image_points_px.astype("float32").reshape(-1, 1, 2) for v in views]
+    calib_s: list[float] = []
+    jk_s: list[float] = []
+
+    def ours() -> float:
+        t0 = time.perf_counter()
+        result = calibrate(views, (1920, 1200), options)
+        t1 = time.perf_counter()
+        resample_calibration(result)
+        t2 = time.perf_counter()
+        calib_s.append(t1 - t0)
+        jk_s.append(t2 - t1)
+        return t2 - t0
+
+    def plain() -> None:
+        cv2.calibrateCamera(obj, img, (1920, 1200), None, None, flags=options.cv_flags(),  # type: ignore[call-overload]
+                            criteria=criteria)
+
+    pairs = interleave(lambda: None, plain, repeats, warmup=0, candidate_time=ours)
+    return {"ratio": summary(pairs.ratios()), "plain_s": summary(pairs.baseline_s),
+            "calibrate_s": summary(calib_s), "jackknife_s": summary(jk_s),
+            "calibrate_only_ratio": summary([c / b for c, b in zip(calib_s, pairs.baseline_s, strict=True)])}
+
+
+def bench_calibration_scale(ctx: Context) -> dict[str, Any]:
+    """Vantage's calibration with its σ (`calibrate`: OpenCV's σ of every parameter, per-view residuals; then the
+    jackknife of `resample_calibration`) against `cv2.calibrateCamera` on the same corners, flags and criteria,
+    at 50, 200 and 500 views of 1920×1200. The value is the largest ratio over the sizes."""
+    import cv2
+
+    from vantage.core.calibration import CalibrationOptions
+
+    s = ctx.sizes
+    options = CalibrationOptions()
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    per_size: dict[str, Any] = {}
+    worst: dict[str, float] | None = None
+    for n in s.scale_views:
+        _, views = _scale_views(n)
+        per_size[str(n)] = _scale_pairs(views, options, criteria, s.scale_repeats)
+        st = per_size[str(n)]["ratio"]
+        if worst is None or st["median"] > worst["median"]:
+            worst = st
+    assert worst is not None
+    sizes = ", ".join(map(str, s.scale_views))
+    return result(16, f"calibration of {sizes} views (corners, 1920×1200) with its σ (OpenCV's and the jackknife)",
+                  worst["median"], "× cv2.calibrateCamera (worst size)", "<= 1.2",
+                  "cv2.calibrateCamera on the same corners, flags and criteria", s.scale_repeats, worst,
+                  per_size=per_size)
+
+
 BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
     10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup, 14: bench_plan, 15: bench_handeye,
+    16: bench_calibration_scale,
 }
 
 
