@@ -200,3 +200,29 @@ def test_warm_started_jackknife_equals_cold_re_solves_to_3_digits(folder, patter
     for i, key in enumerate(("fx", "fy", "cx", "cy")):
         if lm.std[key] is not None:
             assert abs(lm.std[key] - cold[i]) <= 5e-4 * cold[i], (key, lm.std[key], cold[i])
+
+
+def test_refined_poses_of_a_replicate_equal_solve_pose() -> None:
+    """σ(ΔY) with every view re-posed from its full-model pose (Gauss–Newton) equals the one with solvePnP +
+    LM from scratch-ish (the pose given as a guess), to 3 significant digits, on real views."""
+    from vantage.core.board import Board
+
+    board = Board(9, 6, 25.0)
+    views, size = _real_views("opencv-left", "left*.jpg", board)
+    full = calibrate(views, size, OPTIONS)
+    reps = resampling.resample_calibration(full)
+    rv, tv = np.array([v.rvec for v in full.views]), np.array([v.tvec_mm for v in full.views])
+    fast = resampling.dy_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    for v, r, t in zip(views, rv, tv, strict=True):
+        a = resampling.refine_pose(v, reps.K[0], reps.dist[0], r, t)
+        b = resampling.solve_pose(v, reps.K[0], reps.dist[0], r, t)
+        assert np.abs(a[0] - b[0]).max() < 1e-7 and np.abs(a[1] - b[1]).max() < 1e-5  # rad, mm
+    means = []
+    for Kk, dk in zip(reps.K, reps.dist, strict=True):
+        poses = [resampling.solve_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rv, tv, strict=True)]
+        from vantage.core.board import delta_y, labelled_corners_cam
+
+        means.append(float(np.mean(delta_y(labelled_corners_cam(board, np.array([p[0] for p in poses]),
+                                                                 np.array([p[1] for p in poses]))))))
+    slow = float(resampling.jackknife_std(np.array(means)))
+    assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow

@@ -6,14 +6,17 @@ replicate is never the degenerate resample a bootstrap draws now and then (a han
 of 8). Its variance estimate is conservative (Efron–Stein: it over- rather than under-estimates), the
 direction that matters for a σ someone acts on.
 
+Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `refine_pose`):
+a replicate differs from it by about σ, so a few Gauss–Newton steps reach the minimum a cold re-solve finds.
+
 Jackknife: the n items are dealt round-robin into g = min(n, max_groups) groups (g = n is the plain
 delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1)/g · Σ_k (θ_k − θ̄)².
 
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
-views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view with
-`solvePnP`, and ΔY is recomputed over all of them — the jackknife spread is what an error in the camera
-model does to ΔY), and each view's own pose noise (σ of its rvec from the Gauss–Newton covariance of
+views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view from its
+full-model pose, `refine_pose`, and ΔY is recomputed over all of them — the jackknife spread is what an
+error in the camera model does to ΔY), and each view's own pose noise (σ of its rvec from the Gauss–Newton covariance of
 its reprojection, scaled by its residuals, carried through Δy). σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
 
 Frames and units: image points px (OpenCV pixel centres), object points board frame mm, poses
@@ -259,6 +262,38 @@ def solve_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[n
     return np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3)
 
 
+def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
+                rvec0: NDArray[np.float64], tvec0: NDArray[np.float64],
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """cam_from_board (rvec rad, tvec mm) of one view under a camera model close to the one its pose `rvec0`,
+    `tvec0` was solved with (a jackknife replicate's): Gauss–Newton on the reprojection from that pose, 2–3
+    steps; `solve_pose` where it does not converge. Same minimum as `solve_pose` (tests)."""
+    obj = view.object_points_mm.astype(np.float64)
+    img = view.image_points_px.astype(np.float64)
+    r = np.asarray(rvec0, dtype=np.float64).reshape(3).copy()
+    t = np.asarray(tvec0, dtype=np.float64).reshape(3).copy()
+    proj, jac = cv2.projectPoints(obj, r, t, K, dist)
+    res = (img - proj.reshape(-1, 2)).ravel()
+    cost = float(res @ res)
+    for _ in range(_GN_MAX_ITERATIONS):
+        J = np.asarray(jac, dtype=np.float64)[:, :6]
+        g = J.T @ res
+        try:
+            step = np.linalg.solve(J.T @ J, g)
+        except np.linalg.LinAlgError:
+            break
+        if float(step @ g) <= _GN_COST_TOLERANCE * cost:
+            return r + step[:3], t + step[3:]
+        r_new, t_new = r + step[:3], t + step[3:]
+        proj, jac = cv2.projectPoints(obj, r_new, t_new, K, dist)
+        res = (img - proj.reshape(-1, 2)).ravel()
+        new_cost = float(res @ res)
+        if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
+            break
+        r, t, cost = r_new, t_new, new_cost
+    return solve_pose(view, K, dist, rvec0, tvec0)
+
+
 def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
              rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """σ of (rvec rad, tvec mm) of one view given the camera model, and its RMS px.
@@ -326,7 +361,7 @@ def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDA
     if replicates is not None:
         means = []
         for Kk, dk in zip(replicates.K, replicates.dist, strict=True):
-            poses = [solve_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rvecs, tvecs, strict=True)]
+            poses = [refine_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rvecs, tvecs, strict=True)]
             dys = delta_y(labelled_corners_cam(board, np.array([p[0] for p in poses]), np.array([p[1] for p in poses])))
             means.append(float(np.mean(dys)))
         sigma_intr = float(jackknife_std(np.array(means)))
