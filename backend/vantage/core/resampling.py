@@ -168,15 +168,15 @@ class _ReplicateSolver:
             q = self.T.shape[1]
             S, rhs = np.zeros((q, q)), np.zeros(q)
             Vinv = []
-            for U, W, V, bi, bp, _c in blocks:
-                vi = np.linalg.inv(V)
-                Vinv.append(vi)
-                S += U - W @ vi @ W.T
-                rhs += bi - W @ vi @ bp
             try:
+                for U, W, V, bi, bp, _c in blocks:
+                    vi = np.linalg.inv(V)
+                    Vinv.append(vi)
+                    S += U - W @ vi @ W.T
+                    rhs += bi - W @ vi @ bp
                 d_free = np.linalg.solve(S, rhs)
             except np.linalg.LinAlgError:
-                return None
+                return None  # a degenerate view or intrinsics block: OpenCV's damped solver decides
             d_theta = self.T @ d_free
             new_theta = theta + d_theta
             if float(d_free @ rhs) <= _GN_COST_TOLERANCE * cost:
