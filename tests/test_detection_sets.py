@@ -101,3 +101,22 @@ def test_a_margin_less_distorted_board_cut_by_the_border_is_rejected_fast() -> N
     assert not det.found and det.reason == "not_found"
     assert "cut by the image's bottom edge" in det.message and "partly out of frame" in det.message
     assert "SB (" not in det.message  # decided by the fitted grid, no full-resolution SB pass
+
+
+def test_the_fitted_grid_bends_like_the_lens() -> None:
+    """A 6x6 part of the distorted board, fitted with one radial term, predicts the whole board's corners to a
+    few px (a homography alone, which barrel distortion defeats, is tens of px off at the far corners)."""
+    from vantage.core.frame_cut import fit_grid
+
+    T = _cam_from_board((0.3, -0.5, 0.2), 330.0)
+    truth = project(MODEL, T, BOARD.object_points()).reshape(BOARD.rows, BOARD.cols, 2)
+    part = truth[2:8, 3:9]  # rows 2..7, columns 3..8
+    model = fit_grid(part, MODEL.image_size)
+    jj, ii = np.mgrid[0:BOARD.rows, 0:BOARD.cols]
+    ij = np.column_stack([ii.ravel() - 3, jj.ravel() - 2]).astype(np.float64)
+    curved = np.linalg.norm(model(ij) - truth.reshape(-1, 2), axis=1).max()
+    H, _ = cv2.findHomography(np.column_stack([ii[2:8, 3:9].ravel() - 3, jj[2:8, 3:9].ravel() - 2]).astype(float),
+                              part.reshape(-1, 2), 0)
+    flat = np.linalg.norm(cv2.perspectiveTransform(ij.reshape(-1, 1, 2), H).reshape(-1, 2) - truth.reshape(-1, 2),
+                          axis=1).max()
+    assert curved < 2.0 and flat > 5 * curved, (curved, flat)  # measured: 0.85 px against 19 px
