@@ -104,8 +104,8 @@ def test_a_margin_less_distorted_board_cut_by_the_border_is_rejected_fast() -> N
 
 
 def test_the_fitted_grid_bends_like_the_lens() -> None:
-    """A 6x6 part of the distorted board, fitted with one radial term, predicts the whole board's corners to a
-    few px (a homography alone, which barrel distortion defeats, is tens of px off at the far corners)."""
+    """A 6x6 part of the distorted board, fitted with one radial term, predicts the whole board's corners to
+    under 2 px (a homography alone, which barrel distortion defeats, is ≈ 19 px off at the far corners)."""
     from vantage.core.frame_cut import fit_grid
 
     T = _cam_from_board((0.3, -0.5, 0.2), 330.0)
