@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -221,14 +222,23 @@ def _help_epilog() -> str:
     return "\n\n".join("\b\n" + para for para in text.split("\n\n"))
 
 
+def _view_inputs(command: Callable[..., None]) -> Callable[..., None]:
+    """The inputs `calibrate` and `crossval` share: the images, the board, the distortion model, the detector."""
+    for option in reversed([
+        click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path)),
+        click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6."),
+        click.option("--square-mm", type=float, help="Square size, mm."),
+        click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
+                     show_default=True, help="Distortion model."),
+        click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
+                     help="classic (fast, SB as fallback) or sb."),
+    ]):
+        command = option(command)
+    return command
+
+
 @click.command("calibrate", epilog=_help_epilog())
-@click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6.")
-@click.option("--square-mm", type=float, help="Square size, mm.")
-@click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
-              show_default=True, help="Distortion model.")
-@click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
-              help="classic (fast, SB as fallback) or sb.")
+@_view_inputs
 @click.option("--fix-aspect-ratio", is_flag=True, help="Keep fx = fy.")
 @click.option("--fix-principal-point", is_flag=True, help="Keep (cx, cy) at the image centre.")
 @click.option("--zero-tangential", is_flag=True, help="Force p1 = p2 = 0.")
@@ -294,13 +304,7 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
 
 
 @click.command("crossval")
-@click.argument("images", nargs=-1, type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6.")
-@click.option("--square-mm", type=float, help="Square size, mm.")
-@click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
-              show_default=True, help="Distortion model.")
-@click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
-              help="classic (fast, SB as fallback) or sb.")
+@_view_inputs
 @click.option("--correspondences", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Cross-validate from a JSON file of corner correspondences instead of images.")
 @click.option("--grid", "columns", type=click.IntRange(min=4, max=200), default=crossval.GRID_COLUMNS,
