@@ -52,7 +52,7 @@ from vantage.core.detection import DETECTORS, Detection, Detector, canonical_ord
 from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
 from vantage.core.quality import assess
 from vantage.errors import InvalidInputError, VantageError
-from vantage.services.analysis_options import DEFAULTS
+from vantage.services.analysis_options import BY_DATA_MODEL, DEFAULTS, distortion_options
 
 
 def _parse_board(text: str) -> tuple[int, int]:
@@ -229,7 +229,8 @@ def _view_inputs(command: Callable[..., None]) -> Callable[..., None]:
         click.option("--board", "board_spec", help="Inner corners COLSxROWS, e.g. 9x6."),
         click.option("--square-mm", type=float, help="Square size, mm."),
         click.option("--model", "dist_model", type=click.Choice(sorted(DIST_LENGTH)), default=DEFAULTS.dist_model,
-                     show_default=True, help="Distortion model."),
+                     help=f"Distortion model [default: chosen by the data: {BY_DATA_MODEL}, k3 dropped when its "
+                          "σ exceeds its value]."),
         click.option("--detector", type=click.Choice(DETECTORS), default=DEFAULTS.detector, show_default=True,
                      help="classic (fast, SB as fallback) or sb."),
     ]):
@@ -251,11 +252,11 @@ def _view_inputs(command: Callable[..., None]) -> Callable[..., None]:
               help="Jackknife groups (leave-one-group-out re-solves) for std_resampled; 0 disables.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None,
-                  dist_model: DistortionModel, detector: Detector, fix_aspect_ratio: bool, fix_principal_point: bool,
-                  zero_tangential: bool, skew: bool, exclude: tuple[str, ...], correspondences: Path | None,
-                  resample: int, as_json: bool) -> None:
+                  dist_model: DistortionModel | None, detector: Detector, fix_aspect_ratio: bool,
+                  fix_principal_point: bool, zero_tangential: bool, skew: bool, exclude: tuple[str, ...],
+                  correspondences: Path | None, resample: int, as_json: bool) -> None:
     """Calibrate a camera (Zhang, OpenCV) from chessboard IMAGES, or from --correspondences FILE.json."""
-    options = CalibrationOptions(dist_model=dist_model, fix_aspect_ratio=fix_aspect_ratio,
+    options = CalibrationOptions(**distortion_options(dist_model), fix_aspect_ratio=fix_aspect_ratio,
                                  fix_principal_point=fix_principal_point, zero_tangential=zero_tangential,
                                  skew=skew)
     not_found: list[Detection] = []
@@ -310,11 +311,12 @@ def calibrate_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: f
 @click.option("--grid", "columns", type=click.IntRange(min=4, max=200), default=crossval.GRID_COLUMNS,
               show_default=True, help="Grid points across the image width of the maps.")
 def crossval_cmd(images: tuple[Path, ...], board_spec: str | None, square_mm: float | None,
-                 dist_model: DistortionModel, detector: Detector, correspondences: Path | None, columns: int) -> None:
+                 dist_model: DistortionModel | None, detector: Detector, correspondences: Path | None,
+                 columns: int) -> None:
     """Cross-validate a calibration (two disjoint halves of the views) and print JSON: the halves' projection
     difference at the working distance against their predicted uncertainty, a verdict, and the per-pixel
     projection-uncertainty map of the whole set (px)."""
-    options = CalibrationOptions(dist_model=dist_model)
+    options = CalibrationOptions(dist_model=dist_model or BY_DATA_MODEL)  # both halves under one model
     try:
         if correspondences is not None:
             if images:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -77,6 +78,9 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     initialisation). `image_size` (width, height) px. Raises InvalidInputError (shapes, NaN, unknown
     exclude names), CalibrationError (fewer than 2 views left, OpenCV failing or diverging).
     Two views do solve; their σ are large and the quality verdict says so.
+    With `options.drop_undetermined_k3` and model k1k2p1p2k3, a k3 the views do not determine
+    (`k3_undetermined`) is dropped: the result is the k1k2p1p2 solve, its `k3_dropped` the (k3, σ_k3) of
+    the first one. The result's options are those of the solve it is (the flag off: its model is fixed).
     """
     opts = options or CalibrationOptions()
     all_views = _validate(views)
@@ -91,6 +95,31 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     if len(used) < 2:
         raise CalibrationError(f"calibration needs at least 2 usable views, got {len(used)}"
                                + (f" after excluding {excl}" if excl else ""))
+    solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board)
+    if opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3" and k3_undetermined(solved):
+        # the views do not determine k3: the model is the next simpler one, and the result says why
+        k3, sigma_k3 = float(solved.dist[4]), solved.std["k3"]
+        first = solved.seconds
+        solved = _solve(used, all_views, (w, h), replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False),
+                        excl, board)
+        solved.seconds += first
+        solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
+    if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
+        return replace(refine_with_skew(solved), k3_dropped=solved.k3_dropped)
+    return solved
+
+
+def k3_undetermined(result: CalibrationResult) -> bool:
+    """Whether `result` (model k1k2p1p2k3) leaves k3 undetermined: its 1σ exceeds |k3| (both unitless), or
+    OpenCV gave no finite σ for it."""
+    sigma = result.std.get("k3")
+    return sigma is None or not np.isfinite(sigma) or float(sigma) > abs(float(result.dist[4]))
+
+
+def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondence], size: tuple[int, int],
+           opts: CalibrationOptions, excl: list[str], board: Board | None) -> CalibrationResult:
+    """OpenCV's solve of the validated `used` views (px, mm) of an image `size` (w, h) px under `opts`."""
+    w, h = size
     obj = [v.object_points_mm.astype(np.float32) for v in used]
     img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
     t0 = time.perf_counter()
@@ -127,13 +156,10 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
             name=v.name, rvec=rvec, tvec_mm=tvec, std_rvec=std_ex[i, :3].copy(), std_tvec_mm=std_ex[i, 3:].copy(),
             rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), residuals_px=resid,
             image_points_px=v.image_points_px, tilt_rad=_tilt(rvec, tvec, v.object_points_mm)))
-    solved = CalibrationResult(
+    return CalibrationResult(
         fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
         dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
         options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
-    if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
-        return refine_with_skew(solved)
-    return solved
 
 
 def calibrate_detections(detections: Sequence[Detection], board: Board, options: CalibrationOptions | None = None,

@@ -36,6 +36,10 @@ class CalibrationOptions:
     zero_tangential: bool = False
     #: Estimate Zhang's skew γ = K[0, 1] (px): OpenCV's solve, then `vantage.core.skew_refinement`.
     skew: bool = False
+    #: The model chosen by the data: with `dist_model` k1k2p1p2k3, a k3 whose σ exceeds |k3| is dropped and
+    #: the views re-solved with k1k2p1p2 (`vantage.core.calibration.calibrate`); the result's options then
+    #: name the model solved, with this False.
+    drop_undetermined_k3: bool = False
 
     def __post_init__(self) -> None:
         if self.dist_model not in DIST_LENGTH:
@@ -113,6 +117,9 @@ class CalibrationResult:
     excluded: list[str] = field(default_factory=list)
     board: Board | None = None
     seconds: float = 0.0
+    #: (k3, σ_k3), unitless, of the k1k2p1p2k3 solve this k1k2p1p2 result replaced because σ_k3 > |k3|
+    #: (`CalibrationOptions.drop_undetermined_k3`); None when the model was solved as asked.
+    k3_dropped: tuple[float, float] | None = None
 
     @property
     def K(self) -> NDArray[np.float64]:

@@ -8,6 +8,8 @@ Figures (thresholds are the defaults of `assess`):
   counts come back for a heatmap, rows = image v, columns = image u.
 - Views (advice): 10–20 recommended (Zhang's paper); fewer is advice while the σ checks pass, and bad
   when one of them fails (then too few views is the likely cause); more is fine.
+- Distortion model (a notice): when the model was chosen by the data and k3 dropped (σ_k3 > |k3|), the
+  check `dist_model` names k3 and σ_k3 (value σ_k3, threshold |k3|).
 - Per view: RMS sorted worst first; a warning when a view's board is seen within `edge_on_deg` of
   edge-on (its pose is ill-conditioned even when OpenCV converges) or its RMS is over 3× the median.
 """
@@ -193,7 +195,33 @@ def assess(result: CalibrationResult, *, rms_good_px: float = 0.5, conf_max_rel:
             warnings.append(f"view {v.name!r}: RMS {v.rms_px:.3f} px is over 3× the median {median:.3f} px "
                             f"(and over the {rms_good_px} px limit); consider excluding it")
     warnings += degenerate_model_warnings(result)
+    if result.k3_dropped is not None:
+        checks.append(model_choice_check(*result.k3_dropped))
     return Verdict(checks=checks, coverage_counts=counts, worst_views=worst, warnings=warnings)
+
+
+#: Name of the notice of a model chosen by the data (`model_choice_check`).
+MODEL_CHOICE = "dist_model"
+
+
+def stored_notices(stored_checks: Sequence[Mapping[str, Any]]) -> list[Check]:
+    """The checks of a stored verdict (`Verdict.as_dict`'s entries, or a list of them) that `judge` cannot
+    recompute from the stored figures: the model choice (its k3 and σ_k3 are of a solve not stored)."""
+    return [Check(**{k: c[k] for k in ("name", "value", "threshold", "status", "message", "kind", "action")})
+            for c in stored_checks if c.get("name") == MODEL_CHOICE]
+
+
+def model_choice_check(k3: float, sigma_k3: float) -> Check:
+    """The notice of a distortion model chosen by the data: k3 (unitless) and its 1σ in the k1k2p1p2k3
+    solve, σ larger than |k3|, so the calibration is the k1k2p1p2 solve (`calibration.calibrate`).
+    Advice with status "good": the model was chosen, nothing is wrong."""
+    finite = bool(np.isfinite(sigma_k3))
+    figures = (f"k3 = {k3:.3g} ± {sigma_k3:.2g} (1σ), σ larger than |k3|" if finite
+               else f"k3 = {k3:.3g} without a finite σ")
+    return Check(MODEL_CHOICE, float(sigma_k3) if finite else abs(k3), abs(k3), "good",
+                 f"distortion model k1k2p1p2, chosen by the data: in the k1k2p1p2k3 solve {figures}, so these "
+                 "views do not determine k3; it was dropped and the camera solved without it "
+                 "(name the model, analysis.dist_model or --model, to keep it)", kind="advice")
 
 
 _VIEWS_WARNING = re.compile(r"^\d+ views: more than the \d+ recommended")

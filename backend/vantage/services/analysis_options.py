@@ -19,6 +19,10 @@ from vantage.core.detection import Detector
 from vantage.core.filters import DEFAULT_FILTERS, FilterSpec, parse_filters
 from vantage.core.registration import Method
 
+#: The model a calibration whose model nobody named starts from; its k3 is dropped when the views do not
+#: determine it (`vantage.core.calibration.calibrate`, `CalibrationOptions.drop_undetermined_k3`).
+BY_DATA_MODEL: DistortionModel = "k1k2p1p2k3"
+
 IntrinsicsMode = Literal["per_location", "shared", "file"]
 Adjustment = Literal["sequential", "joint"]
 #: `analysis.intrinsics` of a session stored before the field existed: each location had its own model.
@@ -29,8 +33,9 @@ STORED_INTRINSICS_DEFAULT: IntrinsicsMode = "per_location"
 class AnalysisOptions:
     """How a session's locations are analysed (README "Import layout", `analysis`)."""
 
-    #: Distortion terms of the calibration (`vantage.core.camera_model.DistortionModel`).
-    dist_model: DistortionModel = "k1k2p1p2k3"
+    #: Distortion terms of the calibration (`vantage.core.camera_model.DistortionModel`); None (not named
+    #: in session.json, or null) = chosen by the data: `BY_DATA_MODEL`, k3 dropped when σ_k3 > |k3|.
+    dist_model: DistortionModel | None = None
     #: Board detector: "classic" (with the SB passes as fallback) or "sb" (README "Detection on real images").
     detector: Detector = "classic"
     #: Fit of `tracker_from_cam` (and of every averaging and filter study row): "svd" or the paper's "simplex".
@@ -54,7 +59,7 @@ class AnalysisOptions:
     @property
     def options(self) -> CalibrationOptions:
         """The calibration's options (`vantage.core.calibration`)."""
-        return CalibrationOptions(dist_model=self.dist_model, skew=self.skew)
+        return CalibrationOptions(**distortion_options(self.dist_model), skew=self.skew)
 
     @classmethod
     def of_stored(cls, stored: Mapping[str, Any] | None, resample: int = resampling.DEFAULT_GROUPS
@@ -64,7 +69,7 @@ class AnalysisOptions:
         `STORED_INTRINSICS_DEFAULT`."""
         a = stored or {}
         raw_filters = a.get("filters")
-        return cls(dist_model=a.get("dist_model", DEFAULTS.dist_model),
+        return cls(dist_model=a.get("dist_model") or DEFAULTS.dist_model,
                    detector=a.get("detector", DEFAULTS.detector),
                    registration=a.get("registration", DEFAULTS.registration),
                    filters=DEFAULTS.filters if raw_filters is None else parse_filters(raw_filters),
@@ -74,3 +79,8 @@ class AnalysisOptions:
 
 #: The defaults of session.json's `analysis` block and of the CLI's options.
 DEFAULTS = AnalysisOptions()
+
+
+def distortion_options(dist_model: DistortionModel | None) -> dict[str, Any]:
+    """`CalibrationOptions` fields for a named model (kept as it is), or None: chosen by the data."""
+    return {"dist_model": dist_model or BY_DATA_MODEL, "drop_undetermined_k3": dist_model is None}

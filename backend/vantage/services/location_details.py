@@ -39,6 +39,7 @@ def calibration_checks(cal: Calibration, n_views: int,
     checks = quality.judge(cal.rms_px, params, {k: cal.std.get(k) for k in params},
                            None if counts is None else np.asarray(counts, dtype=np.int64), n_views,
                            std_resampled={k: v for k, v in (std_resampled or {}).items() if k in params})
+    checks += quality.stored_notices(stored["checks"])
     statuses = {c.status for c in checks}
     status = "bad" if "bad" in statuses else ("advice" if "advice" in statuses else "good")
     return {

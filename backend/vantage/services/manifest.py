@@ -103,7 +103,9 @@ class LocationIn(_Strict):
 class AnalysisIn(_Strict):
     """`analysis` of session.json; the defaults are `analysis_options.DEFAULTS`, which the job parses it into."""
 
-    dist_model: DistortionModel = DEFAULTS.dist_model
+    dist_model: DistortionModel | None = Field(
+        default=DEFAULTS.dist_model, description="distortion model; null or absent: chosen by the data "
+                                                 "(k1k2p1p2k3, k3 dropped when its σ exceeds its value)")
     detector: Detector = DEFAULTS.detector
     registration: Method = DEFAULTS.registration
     filters: list[dict[str, Any]] | None = Field(
