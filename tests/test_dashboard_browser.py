@@ -801,9 +801,12 @@ def test_verdicts_registration_details_and_downloads_on_the_session_page(
         for link in item.locator("a.download").all():
             response = page.request.get(f"{module_server.url}{link.get_attribute('href')}")
             assert response.status == 200, (link.get_attribute("href"), response.text())
-    # The simulated model has k3 ≠ 0, which Kalibr's radtan cannot carry: not offered, and said why.
-    assert all(not f["ok"] and "k3" in f["reason"] for loc in report["locations"] for f in loc["export_formats"]
-               if f["format"] == "kalibr")
+    # Kalibr's radtan has no k3: offered for a k1k2p1p2 model (the default where the views leave k3
+    # undetermined), else not offered, and said why.
+    for loc in report["locations"]:
+        kalibr = next(f for f in loc["export_formats"] if f["format"] == "kalibr")
+        assert kalibr["ok"] == (loc["calibration"]["dist_model"] == "k1k2p1p2"), (loc["label"], kalibr)
+        assert kalibr["ok"] or "k3" in kalibr["reason"]
     assert unexpected_errors(watched, module_server) == []
 
 

@@ -15,9 +15,10 @@ from sqlalchemy import func, select
 
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.board import Board, delta_y, labelled_corners_cam, location_displacement
-from vantage.core.calibration import CalibrationOptions, calibrate_detections, correspondences_from_detections
+from vantage.core.calibration import calibrate_detections, correspondences_from_detections
 from vantage.core.detection import detect_file
 from vantage.core.intrinsics import joint_calibrate, split_views
+from vantage.services.analysis_options import DEFAULTS
 from vantage.store.models import CameraLocation, Image, Job, Session, View
 
 pytestmark = pytest.mark.slow
@@ -59,7 +60,7 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
     detections = {loc["label"]: [detect_file(p, board) for p in sorted((folder / loc["label"]).glob("*.png"))]
                   for loc in report["locations"]}
     joint = joint_calibrate({label: correspondences_from_detections(d, board) for label, d in detections.items()},
-                            detections["LOC1"][0].image_size, CalibrationOptions(dist_model="k1k2p1p2k3"), board)
+                            detections["LOC1"][0].image_size, DEFAULTS.options, board)
     for loc in report["locations"]:
         poses = split_views(joint, loc["label"])
         dys = delta_y(labelled_corners_cam(board, [r for _, r, _ in poses], [t for _, _, t in poses]))
@@ -69,7 +70,7 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
         assert loc["calibration"]["fx"] == pytest.approx(joint.fx, abs=1e-9)
         assert loc["n_views"] == len(detections[loc["label"]])
         # Its own calibration is kept for the consistency check: that is the per-location solve.
-        own = calibrate_detections(detections[loc["label"]], board, CalibrationOptions(dist_model="k1k2p1p2k3"))
+        own = calibrate_detections(detections[loc["label"]], board, DEFAULTS.options)
         u = loc["uncertainty"]
         assert u["own_intrinsics"]["fx"] == pytest.approx(own.fx, abs=1e-9)
         assert u["consistency"]["flagged"] is False, u["consistency"]
@@ -133,9 +134,10 @@ def test_calibration_export_then_import_as_a_new_location(client, imported) -> N
     for fmt in ("opencv", "matlab", "ros", "mrcal"):
         r = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": fmt})
         assert r.status_code == 200 and r.text, fmt
-    # Kalibr's radtan has no k3: the export refuses, naming it, rather than dropping a fitted coefficient.
+    # Kalibr's radtan has no k3: the default model drops an undetermined k3 (these renders' lens has none), so
+    # the export carries it; a model with k3 would be refused, naming it, rather than lose a fitted coefficient.
     r = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "kalibr"})
-    assert r.status_code == 422 and "k3" in r.json()["detail"]
+    assert loc2["calibration"]["dist_model"] == "k1k2p1p2" and r.status_code == 200, r.text
     exported = client.get(f"/api/v1/sessions/{session_id}/locations/LOC2/calibration", params={"format": "opencv"})
     added = client.post(f"/api/v1/sessions/{session_id}/locations",
                         files={"file": ("loc2.yml", exported.content, "application/x-yaml")},

@@ -1,14 +1,18 @@
 """A report is a pure function of the stored inputs and the analysis options: the same bytes after a
-re-solve and its undo, and after an export is imported again (through the real API and job runner, on a
-simulated session with bursts, so the filter study and its cost model are in it)."""
+re-solve and its undo, after an export is imported again, and whether the import ran with 1 or 2 workers
+(through the real API and job runner, on simulated sessions with bursts, so the filter study and its cost
+model are in it)."""
 
 from __future__ import annotations
 
 import json
 
 import pytest
+from fastapi.testclient import TestClient
 
+from tests.conftest import SCRIPT_HEADERS
 from tests.sessions_support import exclude_views, wait_for_job
+from vantage.api.app import create_app
 
 pytestmark = pytest.mark.slow
 
@@ -50,3 +54,17 @@ def test_the_same_inputs_give_the_same_report_bytes(client, simulated, migrated)
     assert exported.status_code == 200
     copy = _import(client, exported.content)
     assert _canonical(client.get(f"/api/v1/sessions/{copy}/report").json()) == _canonical(report)
+
+
+def test_one_and_two_workers_give_the_same_report_bytes(migrated, simulated) -> None:
+    # 3 locations: the import solves them on up to `workers` threads, detects on `workers` processes and
+    # runs the burst studies on `workers` threads; the order results come back in must not show
+    _, zip_path = simulated(locations=3, stops=5, burst=4)
+    reports = {}
+    for workers in (1, 2):  # one app at a time: its job runner is the only one taking the import
+        with TestClient(create_app(migrated.model_copy(update={"workers": workers})),
+                        headers=dict(SCRIPT_HEADERS)) as client:
+            sid = _import(client, zip_path.read_bytes())
+            reports[workers] = client.get(f"/api/v1/sessions/{sid}/report").json()
+    assert all(loc["filters"] for loc in reports[1]["locations"])
+    assert _canonical(reports[1]) == _canonical(reports[2])
