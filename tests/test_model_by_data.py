@@ -96,3 +96,23 @@ def test_the_choice_is_made_once_and_named_options_are_untouched() -> None:
     kept = calibrate(views, size, AnalysisOptions(dist_model="k1k2p1p2k3").options)
     assert kept.dist_model == "k1k2p1p2k3" and kept.k3_dropped is None
     assert not any(c.name == "dist_model" for c in assess(kept).checks)
+
+
+def test_the_cli_chooses_by_the_data_unless_a_model_is_named(tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from vantage.cli.main import cli
+
+    views, size = _views(np.random.default_rng(1), 8)  # k3 undetermined (the test above)
+    path = tmp_path / "views.json"
+    path.write_text(json.dumps({"image_size": list(size), "object_points": views[0].object_points_mm.tolist(),
+                                "views": [{"name": v.name, "image_points": v.image_points_px.tolist()}
+                                          for v in views]}))
+    docs = {}
+    for named in ([], ["--model", "k1k2p1p2k3"]):
+        res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(path), "--resample", "0", "--json",
+                                       *named])
+        assert res.exit_code == 0, res.output
+        docs[bool(named)] = json.loads(res.output)
+    assert docs[False]["dist_model"] == "k1k2p1p2" and "dist_model" in docs[False]["verdict"]["checks"]
+    assert docs[True]["dist_model"] == "k1k2p1p2k3" and "dist_model" not in docs[True]["verdict"]["checks"]
