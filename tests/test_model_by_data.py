@@ -45,6 +45,7 @@ def _checks(loc: dict) -> dict[str, dict]:
     return {c["name"]: c for c in loc["calibration"]["checks"]["checks"]}
 
 
+@pytest.mark.slow  # an import through the API and job runner (7–16 s on a loaded machine)
 def test_an_undetermined_k3_is_dropped_and_the_notice_says_why(client, simulated) -> None:
     _, zip_path = simulated(locations=2, stops=5)
     report = _import(client, zip_path.read_bytes())
@@ -59,6 +60,7 @@ def test_an_undetermined_k3_is_dropped_and_the_notice_says_why(client, simulated
         assert not any("k3 = " in w for w in cal["checks"]["warnings"])  # no "k3 σ > value" warning left
 
 
+@pytest.mark.slow  # an import through the API and job runner (7–16 s on a loaded machine)
 def test_a_named_model_is_kept(client, simulated, tmp_path) -> None:
     folder, _ = simulated(locations=2, stops=5)
     report = _import(client, _with_model(folder, tmp_path, "k1k2p1p2k3").read_bytes())
