@@ -10,13 +10,24 @@ import click
 from vantage.errors import VantageError
 
 
+def ranked(candidates: list[dict]) -> list[dict]:
+    """The candidates best first: the usable ones by predicted overall error (mm, ascending; the first is
+    the plan's `best`), then the unusable ones in the plan's order (rail order, or x, y, z on a grid)."""
+    usable = sorted((c for c in candidates if c["usable"] and c["predicted_overall_mm"] is not None),
+                    key=lambda c: c["predicted_overall_mm"])
+    return usable + [c for c in candidates if not (c["usable"] and c["predicted_overall_mm"] is not None)]
+
+
 def _table(out: dict) -> None:
     kind = out.get("kind")
     click.echo(f"{len(out['candidates'])} candidates ({kind}); {out['assumptions']['stops']} stops; "
                f"σ = {out['assumptions']['effective_corner_noise_px']:.3f} px per axis; "
                f"intrinsics {out['assumptions']['intrinsics']}")
-    click.echo(f"{'where':<24}{'usable':>7}{'stops':>6}{'ΔY mean':>9}{'overall':>9}{'10–90 %':>15}  reasons")
-    for c in out["candidates"]:
+    if out["best"]:
+        click.echo(f"best: {out['best']['reason']}")
+    best_at = out["best"]["position_mm"] if out["best"] else None
+    click.echo(f"  {'where':<24}{'usable':>7}{'stops':>6}{'ΔY mean':>9}{'overall':>9}{'10–90 %':>15}  reasons")
+    for c in ranked(out["candidates"]):
         where = (f"d = {c['d_mm']:.0f} mm" if c["d_mm"] is not None
                  else "(" + ", ".join(f"{v:.0f}" for v in c["position_mm"]) + ")")
         if c.get("label"):
@@ -25,11 +36,11 @@ def _table(out: dict) -> None:
         spread = (f"{c['predicted_overall_p10_mm']:.3f}–{c['predicted_overall_p90_mm']:.3f}"
                   if c["predicted_overall_mm"] is not None else "")
         dy = f"{c['predicted_dY_mean_mm']:.2f}" if c["predicted_dY_mean_mm"] is not None else "—"
-        click.echo(f"{where:<24}{'yes' if c['usable'] else 'no':>7}{c['visible_stops']:>6}"
+        mark = "* " if best_at is not None and c["position_mm"] == best_at else "  "
+        click.echo(f"{mark}{where:<24}{'yes' if c['usable'] else 'no':>7}{c['visible_stops']:>6}"
                    f"{dy:>9}{overall:>9}{spread:>15}  {'; '.join(c['reasons'])}")
+    click.echo("* the best candidate; rows best first (usable by predicted overall error, then the unusable)")
     click.echo("lengths mm; ΔY is the mean over stops; overall is the mean ‖e‖ after the best-fit rigid transform")
-    if out["best"]:
-        click.echo(f"best: {out['best']['reason']}")
     if out.get("comparison"):
         click.echo(out["comparison"])
     if out.get("message"):

@@ -20,6 +20,8 @@ fields and out-of-range values raise `InvalidInputError` naming the field.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import json
 import math
 from dataclasses import dataclass
@@ -67,13 +69,26 @@ def _vector(value: Any, name: str, n: int) -> list[float]:
     return [_number(v, f"{name}[{i}]") for i, v in enumerate(value)]
 
 
+def _unknown(where: str, key: str, known: tuple[str, ...]) -> InvalidInputError:
+    """The error for an unknown key `key` at `where` (dotted; '' at the top level): the keys known there,
+    and the closest of them when the key looks like a typo of one (difflib's ratio ≥ 0.6)."""
+    field = f"{where}.{key}" if where else key
+    close = difflib.get_close_matches(key, known, n=1) if isinstance(key, str) else []
+    hint = f"did you mean {close[0]}? " if close else ""
+    return InvalidInputError(f"unknown cell field {quoted(field)} ({hint}known here: {', '.join(known)})")
+
+
 def _object(value: Any, name: str, known: tuple[str, ...]) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise InvalidInputError(f"cell field {name} must be an object, got {value!r}")
     for key in value:
         if key not in known:
-            raise InvalidInputError(f"unknown cell field '{name}.{key}' (known here: {', '.join(known)})")
+            raise _unknown(name, key, known)
     return value
+
+
+#: The top-level keys of a cell file: the planner's own first, then the scenario's sections.
+CELL_KEYS = PLANNER_KEYS + tuple(f.name for f in dataclasses.fields(Scenario))
 
 
 def _candidates(value: Any) -> dict[str, Any]:
@@ -154,6 +169,9 @@ def cell_from_dict(data: Any) -> CellFile:
     if not isinstance(data, dict):
         raise InvalidInputError(f"a cell file must be a JSON object, got {type(data).__name__}")
     _valid_text(data, "")
+    for key in data:
+        if key not in CELL_KEYS:
+            raise _unknown("", key, CELL_KEYS)
     scenario = scenario_from_dict({k: v for k, v in data.items() if k not in PLANNER_KEYS})
     if not scenario.tracker.noise_mm <= MAX_NOISE:
         raise InvalidInputError(f"cell field tracker.noise_mm must be at most {MAX_NOISE:g} mm for a plan, got "

@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import math
+import re
 from numbers import Real
 
 from fastapi.templating import Jinja2Templates
+
+from vantage.services.report_document import D_UNITS, check_d_unit
+
+#: Decimals d is shown with in each unit (as the report document: whole mm, 0.1 cm).
+D_DIGITS = {"mm": 0, "cm": 1}
 
 
 def num(value: object, digits: int = 2, unit: str = "") -> str:
@@ -17,5 +23,32 @@ def num(value: object, digits: int = 2, unit: str = "") -> str:
     return f"{text} {unit}".rstrip() if unit else text
 
 
+def d_length(value_mm: object, d_unit: str, with_unit: bool = False) -> str:
+    """A distance along the rail `value_mm` (mm) in the page's unit `d_unit` ('mm' or 'cm'), as `num`."""
+    unit = check_d_unit(d_unit)
+    value = value_mm / D_UNITS[unit] if isinstance(value_mm, Real) and not isinstance(value_mm, bool) else None
+    return num(value, D_DIGITS[unit], unit if with_unit else "")
+
+
+#: A length the analysis's sentences give in cm ("12.3 cm", "1.5 … 20.0 cm"): always a d along the rail.
+_CM_IN_TEXT = re.compile(r"(?<![\w.])(-?\d+\.\d)((?: … )(-?\d+\.\d))? cm\b")
+
+
+def d_prose(text: object, d_unit: str) -> str:
+    """A sentence of the analysis (lengths along the rail written in cm, to 0.1 cm) with those lengths in
+    `d_unit`; 'mm per cm' (a slope f) and other units are left alone."""
+    unit = check_d_unit(d_unit)
+    if not isinstance(text, str) or unit == "cm":
+        return "" if text is None else str(text)
+
+    def convert(m: re.Match[str]) -> str:
+        to = (lambda v: num(float(v) * 10.0 / D_UNITS[unit], D_DIGITS[unit]))
+        return f"{to(m.group(1))} … {to(m.group(3))} {unit}" if m.group(2) else f"{to(m.group(1))} {unit}"
+
+    return _CM_IN_TEXT.sub(convert, text)
+
+
 def install(templates: Jinja2Templates) -> None:
     templates.env.filters["num"] = num
+    templates.env.filters["d"] = d_length
+    templates.env.filters["d_prose"] = d_prose

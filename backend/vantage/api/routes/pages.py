@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from importlib.metadata import version
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import plotly
 from fastapi import APIRouter, Query, Request
@@ -25,6 +25,8 @@ from vantage.store.models import Image
 router = APIRouter(include_in_schema=False)
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 PAGE_SIZE = 50
+#: The unit d is shown in on a page (`?d_unit=`, remembered by d_unit.js); mm unless asked.
+DUnitQ = Annotated[Literal["mm", "cm"], Query(description="unit of d on the page")]
 
 
 def _render(request: Request, template: str, **context: object) -> HTMLResponse:
@@ -55,10 +57,10 @@ def upload_page(request: Request) -> HTMLResponse:
 
 @router.get("/sessions/{session_id}", response_class=HTMLResponse, name="session_page")
 def session_page(request: Request, session_id: SessionId, db: SessionDep,
-                 with_: Annotated[str | None, Query(alias="with")] = None) -> HTMLResponse:
+                 with_: Annotated[str | None, Query(alias="with")] = None, d_unit: DUnitQ = "mm") -> HTMLResponse:
     data = report.build_report(db, session_id, with_).model_dump(mode="json", by_alias=True)
     recording = str(request.app.url_path_for("session_recording", session_id=session_id))
-    return _render(request, "session.html", r=data, report_json=_script_json(data),
+    return _render(request, "session.html", r=data, report_json=_script_json(data), d_unit=d_unit,
                    recording_url=own_url(request.scope, recording, request.app.state.allowed_hosts))
 
 

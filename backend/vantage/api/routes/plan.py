@@ -12,6 +12,7 @@ from fastapi.responses import HTMLResponse
 
 from vantage import __version__
 from vantage.api.deps import SessionId
+from vantage.api.routes.pages import DUnitQ
 from vantage.api.schemas import AUTH_ERRORS, error_responses
 from vantage.core.planner import PlanBudget
 from vantage.services import plan as svc
@@ -75,9 +76,11 @@ async def plan_session(request: Request, session_id: SessionId) -> dict[str, Any
 
 
 @pages.get("/plan", response_class=HTMLResponse, name="plan_page")
-def plan_page(request: Request, session: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None) -> HTMLResponse:
+def plan_page(request: Request, session: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+              d_unit: DUnitQ = "mm") -> HTMLResponse:
     """The planner page: a cell file form, or a session's plan (`?session=ID`)."""
     api_url = (str(request.app.url_path_for("plan_session", session_id=session)) if session is not None
                else str(request.app.url_path_for("plan_cell")))
     return request.app.state.templates.TemplateResponse(
-        request, "plan.html", {"version": __version__, "session_id": session, "api_url": api_url})
+        request, "plan.html", {"version": __version__, "session_id": session, "api_url": api_url,
+                             "d_unit": d_unit})

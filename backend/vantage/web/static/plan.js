@@ -7,11 +7,17 @@
   const $ = (id) => document.getElementById(id);
   const fmt = (v, n = 3) => (v === null || v === undefined || Number.isNaN(v) ? "—" : Number(v).toFixed(n));
   const axis = (text, extra = {}) => ({ title: { text }, ...extra });
+  // d (along the rail) in the page's unit (d_unit.js); positions and errors stay in mm.
+  const D = window.vantageDUnit || { unit: "mm", per: 1, digits: 0 };
+  const dOf = (mm) => mm / D.per;
+  const dText = (mm) => dOf(mm).toFixed(D.digits);
 
   function showError(message) {
     const el = $("plan-error");
     el.textContent = message;
     el.hidden = !message;
+    // An error replaces the result: a plan of the previous cell must not read as this cell's.
+    if (message) $("plan-result").hidden = true;
   }
 
   function railChart(plan) {
@@ -19,34 +25,34 @@
     const ok = c.filter((x) => x.usable);
     const bad = c.filter((x) => !x.usable);
     const traces = [
-      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_p90_mm), mode: "lines", line: { width: 0 },
+      { x: ok.map((x) => dOf(x.d_mm)), y: ok.map((x) => x.predicted_overall_p90_mm), mode: "lines", line: { width: 0 },
         showlegend: false, hoverinfo: "skip" },
-      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_p10_mm), mode: "lines", line: { width: 0 },
+      { x: ok.map((x) => dOf(x.d_mm)), y: ok.map((x) => x.predicted_overall_p10_mm), mode: "lines", line: { width: 0 },
         fill: "tonexty", fillcolor: "rgba(31,111,235,0.15)", name: "10–90 % of one measurement" },
-      { x: ok.map((x) => x.d_mm), y: ok.map((x) => x.predicted_overall_mm), mode: "lines+markers",
+      { x: ok.map((x) => dOf(x.d_mm)), y: ok.map((x) => x.predicted_overall_mm), mode: "lines+markers",
         name: "predicted overall error (mm)", line: { color: "#1f6feb" } },
-      { x: c.map((x) => x.d_mm), y: c.map((x) => x.predicted_dY_mean_mm), mode: "lines", yaxis: "y2",
+      { x: c.map((x) => dOf(x.d_mm)), y: c.map((x) => x.predicted_dY_mean_mm), mode: "lines", yaxis: "y2",
         name: "predicted ΔY, mean over stops (mm)", line: { color: "#e36209", dash: "dot" } },
     ];
     if (bad.length) {
-      traces.push({ x: bad.map((x) => x.d_mm), y: bad.map(() => 0), mode: "markers", name: "unusable (see table)",
+      traces.push({ x: bad.map((x) => dOf(x.d_mm)), y: bad.map(() => 0), mode: "markers", name: "unusable (see table)",
         marker: { symbol: "x", color: "#c62828", size: 9 }, text: bad.map((x) => x.reasons.join("; ")),
-        hovertemplate: "d = %{x:.0f} mm: %{text}<extra></extra>" });
+        hovertemplate: `d = %{x:.${D.digits}f} ${D.unit}: %{text}<extra></extra>` });
     }
     if (plan.best && plan.best.d_mm !== null) {
-      traces.push({ x: [plan.best.d_mm], y: [plan.best.predicted_overall_mm], mode: "markers", name: "best candidate",
+      traces.push({ x: [dOf(plan.best.d_mm)], y: [plan.best.predicted_overall_mm], mode: "markers", name: "best candidate",
         marker: { symbol: "star", size: 16, color: "#2e7d32" } });
     }
     const own = plan.own_locations && plan.own_locations.rows.filter((r) => r.measured_overall_mm !== null);
     if (own && own.length) {
-      traces.push({ x: own.map((r) => r.d_mm), y: own.map((r) => r.measured_overall_mm), mode: "markers+text",
+      traces.push({ x: own.map((r) => dOf(r.d_mm)), y: own.map((r) => r.measured_overall_mm), mode: "markers+text",
         text: own.map((r) => r.label), textposition: "top center", name: "measured overall error (mm)",
         marker: { color: "#6f42c1", size: 10 } });
     }
-    const shapes = plan.dY_zero_d_mm === null ? [] : [{ type: "line", x0: plan.dY_zero_d_mm, x1: plan.dY_zero_d_mm,
+    const shapes = plan.dY_zero_d_mm === null ? [] : [{ type: "line", x0: dOf(plan.dY_zero_d_mm), x1: dOf(plan.dY_zero_d_mm),
       yref: "paper", y0: 0, y1: 1, line: { color: "#e36209", dash: "dash" } }];
     Plotly.newPlot($("plan-map"), traces, { ...layoutBase, title: { text: "Predicted detection error along the rail" },
-      xaxis: axis("d along the rail (mm)"), yaxis: axis("overall detection error (mm)", { rangemode: "tozero" }),
+      xaxis: axis(`d along the rail (${D.unit})`), yaxis: axis("overall detection error (mm)", { rangemode: "tozero" }),
       yaxis2: axis("ΔY, mean over stops (mm)", { overlaying: "y", side: "right", zeroline: true }), shapes }, config);
   }
 
@@ -86,7 +92,7 @@
     for (const c of plan.candidates) {
       const tr = document.createElement("tr");
       if (plan.best && c.position_mm.join() === plan.best.position_mm.join()) tr.className = "best";
-      const cells = [c.position_mm.map((v) => v.toFixed(0)).join(", "), c.d_mm === null ? "—" : c.d_mm.toFixed(0),
+      const cells = [c.position_mm.map((v) => v.toFixed(0)).join(", "), c.d_mm === null ? "—" : dText(c.d_mm),
         c.usable ? "yes" : "no", c.visible_stops, fmt(c.predicted_dY_mean_mm, 2), fmt(c.predicted_ex_mm), fmt(c.predicted_ey_mm),
         fmt(c.predicted_ez_mm), fmt(c.predicted_overall_mm),
         c.usable ? `${fmt(c.predicted_overall_p10_mm)}–${fmt(c.predicted_overall_p90_mm)}` : "—", c.reasons.join("; ")];
@@ -104,7 +110,7 @@
     ob.innerHTML = "";
     for (const r of own.rows) {
       const tr = document.createElement("tr");
-      for (const v of [r.label, r.d_mm.toFixed(0), fmt(r.predicted_overall_mm), `${fmt(r.predicted_overall_p10_mm)}–${fmt(r.predicted_overall_p90_mm)}`,
+      for (const v of [r.label, dText(r.d_mm), fmt(r.predicted_overall_mm), `${fmt(r.predicted_overall_p10_mm)}–${fmt(r.predicted_overall_p90_mm)}`,
         fmt(r.measured_overall_mm), fmt(r.predicted_dY_mean_mm, 2), fmt(r.measured_dY_mean_mm, 2)]) {
         const td = document.createElement("td"); td.textContent = v; tr.appendChild(td);
       }
@@ -114,8 +120,8 @@
 
   function show(plan) {
     showError("");
-    $("plan-answer").hidden = false;
-    $("plan-best").textContent = plan.best ? `Best candidate: ${plan.best.d_mm !== null ? `d = ${plan.best.d_mm.toFixed(0)} mm, ` : ""}`
+    $("plan-result").hidden = false;
+    $("plan-best").textContent = plan.best ? `Best candidate: ${plan.best.d_mm !== null ? `d = ${dText(plan.best.d_mm)} ${D.unit}, ` : ""}`
       + `optical centre at (${plan.best.position_mm.map((v) => v.toFixed(0)).join(", ")}) mm — ${plan.best.reason}.` : "No usable candidate.";
     $("plan-comparison").textContent = plan.comparison || "";
     $("plan-message").textContent = plan.message || "";

@@ -12,6 +12,8 @@
   const config = window.vantagePlotConfig;
   const HEADERS = { "Content-Type": "application/json", "X-Requested-With": "vantage" };
   const RMS_LIMIT_PX = 0.5;
+  // d (along the rail) in the unit the page was rendered in (d_unit.js): mm per unit and decimals shown.
+  const D = window.vantageDUnit || { unit: "mm", per: 1, digits: 0 };
 
   // --- shared helpers -------------------------------------------------------------------------------------
 
@@ -46,16 +48,16 @@
     const out = [];
     const add = (basis, d0Mm, name, interval) => {
       if (d0Mm === undefined || d0Mm === null) return;
-      const x = d0Mm / 10 + ref.d_cm, headline = p.basis === basis;
+      const x = d0Mm / D.per + ref.d, headline = p.basis === basis;
       const t = { x: [x], y: [0], mode: "markers", type: "scatter",
         name: `${name}${headline ? " — the headline answer" : ""}`,
         marker: { symbol: headline ? "star" : "star-open", size: headline ? 16 : 12,
           color: { bracket: "#2e7d32", lstsq: "#d9480f", two_point: "#555" }[basis] },
-        hovertemplate: `${name}<br>d0 = %{x:.1f} cm along the rail<extra></extra>` };
+        hovertemplate: `${name}<br>d0 = %{x:.${D.digits}f} ${D.unit} along the rail<extra></extra>` };
       if (interval) {
-        const [a, b] = interval.map((v) => v / 10 + ref.d_cm);
+        const [a, b] = interval.map((v) => v / D.per + ref.d);
         t.error_x = { type: "data", symmetric: false, array: [b - x], arrayminus: [x - a], color: t.marker.color };
-        t.hovertemplate = `${name}<br>d0 = %{x:.1f} cm, interval ${a.toFixed(1)} … ${b.toFixed(1)} cm<extra></extra>`;
+        t.hovertemplate = `${name}<br>d0 = %{x:.${D.digits}f} ${D.unit}, interval ${a.toFixed(D.digits)} … ${b.toFixed(D.digits)} ${D.unit}<extra></extra>`;
       }
       out.push(t);
     };
@@ -78,36 +80,37 @@
     const locs = report.locations.filter((l) => l.delta_y_mean_mm !== null);
     if (!locs.length) { el.textContent = "No location analysed yet."; return; }
     const traces = [{
-      x: locs.map((l) => l.d_cm), y: locs.map((l) => l.delta_y_mean_mm), text: locs.map((l) => l.label),
+      x: locs.map((l) => l.d_mm / D.per), y: locs.map((l) => l.delta_y_mean_mm), text: locs.map((l) => l.label),
       customdata: locs.map((l) => [l.n_views, l.delta_y_sum_mm]),
       mode: "markers+text", textposition: "top center", type: "scatter", name: "measured ΔY (mean over views)",
       marker: { size: 10, color: "#1f6feb" },
-      hovertemplate: "%{text}: d = %{x:.1f} cm<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; "
+      hovertemplate: `%{text}: d = %{x:.${D.digits}f} ${D.unit}<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; "
         + "Σ %{customdata[1]:.2f} mm)<extra></extra>",
     }];
     const p = report.prediction;
-    const ref = report.locations.find((l) => l.is_reference) || locs[0];
-    const ds = locs.map((l) => l.d_cm - ref.d_cm);
+    const refLoc = report.locations.find((l) => l.is_reference) || locs[0];
+    const ref = { label: refLoc.label, d: refLoc.d_mm / D.per };
+    const ds = locs.map((l) => l.d_mm / D.per - ref.d);
     let lo = Math.min(0, ...ds), hi = Math.max(...ds);
-    if (p.d0_mm !== undefined && p.d0_mm !== null) { lo = Math.min(lo, p.d0_mm / 10); hi = Math.max(hi, p.d0_mm / 10); }
+    if (p.d0_mm !== undefined && p.d0_mm !== null) { lo = Math.min(lo, p.d0_mm / D.per); hi = Math.max(hi, p.d0_mm / D.per); }
     const pad = 0.08 * (hi - lo || 1); lo -= pad; hi += pad;
     const xs = [...Array(41).keys()].map((i) => lo + (hi - lo) * i / 40);
     if (p.two_point) {
-      const f = p.two_point.f_mm_per_cm, a = p.two_point.dY_ref_mm;
-      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", type: "scatter",
+      const f = p.two_point.f_mm_per_cm, a = p.two_point.dY_ref_mm, fx = f * D.per / 10;
+      traces.push({ x: xs.map((x) => x + ref.d), y: xs.map((x) => a + fx * x), mode: "lines", type: "scatter",
         name: `two-point line ${p.two_point.reference}–${p.two_point.with} (eq. 4), f = ${f.toFixed(3)} mm/cm`,
         line: { dash: "dash", color: "#888" },
-        hovertemplate: "two-point line: d = %{x:.1f} cm, ΔY = %{y:.3f} mm<extra></extra>" });
+        hovertemplate: `two-point line: d = %{x:.${D.digits}f} ${D.unit}, ΔY = %{y:.3f} mm<extra></extra>` });
     }
     if (p.lstsq) {
-      const f = p.lstsq.f_mm_per_cm, a = p.lstsq.intercept_mm;
-      traces.push({ x: xs.map((x) => x + ref.d_cm), y: xs.map((x) => a + f * x), mode: "lines", type: "scatter",
+      const f = p.lstsq.f_mm_per_cm, a = p.lstsq.intercept_mm, fx = f * D.per / 10;
+      traces.push({ x: xs.map((x) => x + ref.d), y: xs.map((x) => a + fx * x), mode: "lines", type: "scatter",
         name: `least squares over ${p.lstsq.n} locations, f = ${f.toFixed(3)} ± ${p.lstsq.f_se_mm_per_cm.toFixed(3)} mm/cm (1σ)`,
-        line: { color: "#d9480f" }, hovertemplate: "least squares: d = %{x:.1f} cm, ΔY = %{y:.3f} mm<extra></extra>" });
+        line: { color: "#d9480f" }, hovertemplate: `least squares: d = %{x:.${D.digits}f} ${D.unit}, ΔY = %{y:.3f} mm<extra></extra>` });
       const band = p.lstsq.rows;
       if (band.length && band[0].pi_low_mm !== null) {
         const sorted = [...band].sort((u, v) => u.d_cm - v.d_cm);
-        traces.push({ x: sorted.map((r) => r.d_cm + ref.d_cm).concat([...sorted].reverse().map((r) => r.d_cm + ref.d_cm)),
+        traces.push({ x: sorted.map((r) => r.d_mm / D.per + ref.d).concat([...sorted].reverse().map((r) => r.d_mm / D.per + ref.d)),
           y: sorted.map((r) => r.pi_high_mm).concat([...sorted].reverse().map((r) => r.pi_low_mm)), type: "scatter", mode: "lines",
           fill: "toself", fillcolor: "rgba(217,72,15,0.12)", line: { width: 0 },
           name: `${Math.round(100 * p.lstsq.confidence)} % prediction interval of a new location's ΔY`, hoverinfo: "skip" });
@@ -115,13 +118,13 @@
     }
     const geo = report.prediction_geometric;
     if (geo && geo.fit) {  // the geometric ΔY model beside the line (services/geometric.py)
-      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / 10), y: geo.fit.curve.map((c) => c.dY_mm), mode: "lines",
+      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / D.per), y: geo.fit.curve.map((c) => c.dY_mm), mode: "lines",
         name: `geometric model${geo.chosen === "geometric" ? " (chosen by residuals)" : ""}`,
         line: { color: "#2e7d32", dash: "dot" } });
     }
     traces.push(...d0Traces(p, ref));
     Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 110 },
-      xaxis: axis(`d along the rail from ${ref.label} at ${ref.d_cm.toFixed(1)} cm (cm)`, { zeroline: false }),
+      xaxis: axis(`d along the rail from ${ref.label} at ${ref.d.toFixed(D.digits)} ${D.unit} (${D.unit})`, { zeroline: false }),
       yaxis: axis("ΔY, mean over views (mm)"),
       shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0, y1: 0, line: { color: "#aaa", width: 1 } }],
       annotations: [{ xref: "paper", x: 1, y: 0, text: "ΔY = 0", showarrow: false, xanchor: "right", yanchor: "bottom",
