@@ -78,7 +78,7 @@ def test_plan_page_draws_the_map_and_explains_bad_input(live_server, chromium_pa
     page.click("#plan-submit")
     page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
     titles = page.locator("#plan-map .xtitle, #plan-map .ytitle, #plan-map .y2title").all_text_contents()
-    assert "d along the rail (mm)" in titles and "overall detection error (mm)" in titles, titles
+    assert "d along the rail (cm)" in titles and "overall detection error (mm)" in titles, titles  # cm by default
     assert "ΔY, mean over stops (mm)" in titles
     assert page.locator("#plan-best").text_content().startswith("Best candidate: d = ")
     assert page.locator("#plan-candidates tbody tr").count() == 27

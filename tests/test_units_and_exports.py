@@ -127,16 +127,19 @@ def test_d_length_in_either_unit() -> None:
 def test_session_page_shows_d_in_the_chosen_unit(client, db_factory, migrated) -> None:
     sid = make_synthetic_session(db_factory, migrated.data_dir).session_id
     url = client.app.url_path_for("session_page", session_id=str(sid))
-    mm, cm = client.get(url).text, client.get(url, params={"d_unit": "cm"}).text
+    mm, cm = client.get(url, params={"d_unit": "mm"}).text, client.get(url, params={"d_unit": "cm"}).text
+    assert client.get(url).text == cm  # cm unless asked
     head = re.compile(r'<table class="data" id="locations">\s*<thead><tr><th>Location</th><th>(.*?)</th>')
     assert head.search(mm).group(1) == "d (mm)" and head.search(cm).group(1) == "d (cm)"
     cell = re.compile(r'<tr data-location="LOC2">\s*<td>LOC2</td>\s*<td>(.*?)</td>')
     assert cell.search(mm).group(1) == "300" and cell.search(cm).group(1) == "30.0"  # LOC2 at 300 mm
     assert " cm" not in re.sub(r"mm per cm|mm/cm|d_unit=cm|>cm<|value=\"cm\"", "", mm.split("<h2>Locations")[0])
-    assert '<option value="cm" selected>' in cm and "d_unit=cm" in cm  # the selector, the plan link
+    assert '<option value="cm" selected>' in cm and '<option value="mm" selected>' in mm  # the selector
+    assert f"/sessions/{sid}/report.html?d_unit=mm" in mm  # the report downloads in the page's unit
     assert client.get(url, params={"d_unit": "inch"}).status_code == 422
-    plan = client.get(client.app.url_path_for("plan_page"), params={"d_unit": "cm"}).text
-    assert "<th>d (cm)</th>" in plan and '<option value="cm" selected>' in plan
+    plan = client.get(client.app.url_path_for("plan_page"), params={"d_unit": "mm"}).text
+    assert "<th>d (mm)</th>" in plan and '<option value="mm" selected>' in plan
+    assert "<th>d (cm)</th>" in client.get(client.app.url_path_for("plan_page")).text
 
 
 @pytest.mark.browser
@@ -155,19 +158,19 @@ def test_plan_page_unit_is_remembered_and_an_error_hides_the_old_plan(live_serve
     page.wait_for_function("() => document.body.dataset.planReady === 'error'", timeout=30_000)
     assert "did you mean corner_noise_px?" in page.locator("#plan-error").text_content()
     assert not page.locator("#plan-result").is_visible() and not page.locator("#plan-candidates").is_visible()
-    # cm chosen: the page reloads in cm, and /plan opened bare comes back in cm
-    page.select_option("#d-unit", "cm")
-    page.wait_for_url("**/plan?d_unit=cm")
+    # mm chosen: the page reloads in mm, and /plan opened bare (cm by default) comes back in mm
+    page.select_option("#d-unit", "mm")
+    page.wait_for_url("**/plan?d_unit=mm")
     page.goto(f"{live_server.url}/plan")
-    page.wait_for_url("**/plan?d_unit=cm")
+    page.wait_for_url("**/plan?d_unit=mm")
     page.fill("#cell-json", json.dumps(SMALL_RAIL))
     page.click("#plan-submit")
     page.wait_for_function("() => document.body.dataset.planReady === '1'", timeout=60_000)
     assert not page.locator("#plan-error").is_visible()
     titles = page.locator("#plan-map .xtitle").all_text_contents()
-    assert titles == ["d along the rail (cm)"], titles
-    assert page.locator("#plan-candidates thead th").nth(1).text_content() == "d (cm)"
+    assert titles == ["d along the rail (mm)"], titles
+    assert page.locator("#plan-candidates thead th").nth(1).text_content() == "d (mm)"
     d_cells = page.locator("#plan-candidates tbody tr td:nth-child(2)").all_text_contents()
-    assert d_cells[:3] == ["0.0", "13.3", "26.6"], d_cells
-    assert re.match(r"Best candidate: d = \d+\.\d cm, ", page.locator("#plan-best").text_content())
+    assert d_cells[:3] == ["0", "133", "266"], d_cells
+    assert re.match(r"Best candidate: d = \d+ mm, ", page.locator("#plan-best").text_content())
     assert errors == []

@@ -25,7 +25,7 @@ from vantage.store.models import Image
 router = APIRouter(include_in_schema=False)
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 PAGE_SIZE = 50
-#: The unit d is shown in on a page (`?d_unit=`, remembered by d_unit.js); mm unless asked.
+#: The unit d is shown in on a page (`?d_unit=`, remembered by d_unit.js); cm unless asked (the paper's rail is in cm).
 DUnitQ = Annotated[Literal["mm", "cm"], Query(description="unit of d on the page")]
 
 
@@ -57,7 +57,7 @@ def upload_page(request: Request) -> HTMLResponse:
 
 @router.get("/sessions/{session_id}", response_class=HTMLResponse, name="session_page")
 def session_page(request: Request, session_id: SessionId, db: SessionDep,
-                 with_: Annotated[str | None, Query(alias="with")] = None, d_unit: DUnitQ = "mm") -> HTMLResponse:
+                 with_: Annotated[str | None, Query(alias="with")] = None, d_unit: DUnitQ = "cm") -> HTMLResponse:
     data = report.build_report(db, session_id, with_).model_dump(mode="json", by_alias=True)
     recording = str(request.app.url_path_for("session_recording", session_id=session_id))
     return _render(request, "session.html", r=data, report_json=_script_json(data), d_unit=d_unit,

@@ -77,7 +77,7 @@ async def plan_session(request: Request, session_id: SessionId) -> dict[str, Any
 
 @pages.get("/plan", response_class=HTMLResponse, name="plan_page")
 def plan_page(request: Request, session: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-              d_unit: DUnitQ = "mm") -> HTMLResponse:
+              d_unit: DUnitQ = "cm") -> HTMLResponse:
     """The planner page: a cell file form, or a session's plan (`?session=ID`)."""
     api_url = (str(request.app.url_path_for("plan_session", session_id=session)) if session is not None
                else str(request.app.url_path_for("plan_cell")))

@@ -8,7 +8,7 @@
   const fmt = (v, n = 3) => (v === null || v === undefined || Number.isNaN(v) ? "—" : Number(v).toFixed(n));
   const axis = (text, extra = {}) => ({ title: { text }, ...extra });
   // d (along the rail) in the page's unit (d_unit.js); positions and errors stay in mm.
-  const D = window.vantageDUnit || { unit: "mm", per: 1, digits: 0 };
+  const D = window.vantageDUnit || { unit: "cm", per: 10, digits: 1 };
   const dOf = (mm) => mm / D.per;
   const dText = (mm) => dOf(mm).toFixed(D.digits);
 

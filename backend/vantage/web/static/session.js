@@ -13,7 +13,7 @@
   const HEADERS = { "Content-Type": "application/json", "X-Requested-With": "vantage" };
   const RMS_LIMIT_PX = 0.5;
   // d (along the rail) in the unit the page was rendered in (d_unit.js): mm per unit and decimals shown.
-  const D = window.vantageDUnit || { unit: "mm", per: 1, digits: 0 };
+  const D = window.vantageDUnit || { unit: "cm", per: 10, digits: 1 };
 
   // --- shared helpers -------------------------------------------------------------------------------------
 
@@ -84,7 +84,7 @@
       customdata: locs.map((l) => [l.n_views, l.delta_y_sum_mm]),
       mode: "markers+text", textposition: "top center", type: "scatter", name: "measured ΔY (mean over views)",
       marker: { size: 10, color: "#1f6feb" },
-      hovertemplate: `%{text}: d = %{x:.${D.digits}f} ${D.unit}<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; "
+      hovertemplate: `%{text}: d = %{x:.${D.digits}f} ${D.unit}<br>ΔY = %{y:.3f} mm (mean over %{customdata[0]} views; `
         + "Σ %{customdata[1]:.2f} mm)<extra></extra>",
     }];
     const p = report.prediction;
