@@ -19,7 +19,7 @@ from vantage.cli.plan import ranked
 from vantage.core.plan_cell import cell_from_dict
 from vantage.errors import InvalidInputError
 from vantage.services import placements as pl
-from vantage.web.filters import d_length
+from vantage.web.filters import d_length, d_prose
 
 SMALL_RAIL = {"candidates": {"rail": {"start_mm": [-840, -1050, 385], "direction": [1, 0, 0],
                                       "length_mm": 1330, "step_mm": 133}}}
@@ -122,6 +122,14 @@ def test_d_length_in_either_unit() -> None:
     assert d_length(-12.0, "cm") == "-1.2" and d_length(None, "cm") == "—"
     with pytest.raises(InvalidInputError, match="'inch'"):
         d_length(1.0, "inch")
+
+
+def test_the_analysis_sentences_follow_the_unit() -> None:
+    text = ("Mount the camera 12.3 cm from LOC1 (95 % interval -1.5 … 20.0 cm); f = 0.0805 mm of ΔY per cm "
+            "of travel, 3.0 mm off.")
+    assert d_prose(text, "mm") == ("Mount the camera 123 mm from LOC1 (95 % interval -15 … 200 mm); f = 0.0805 mm "
+                                   "of ΔY per cm of travel, 3.0 mm off.")
+    assert d_prose(text, "cm") == text and d_prose(None, "mm") == ""
 
 
 def test_session_page_shows_d_in_the_chosen_unit(client, db_factory, migrated) -> None:

@@ -41,8 +41,10 @@ def d_prose(text: object, d_unit: str) -> str:
     if not isinstance(text, str) or unit == "cm":
         return "" if text is None else str(text)
 
+    def to(cm: str) -> str:
+        return num(float(cm) * 10.0 / D_UNITS[unit], D_DIGITS[unit])
+
     def convert(m: re.Match[str]) -> str:
-        to = (lambda v: num(float(v) * 10.0 / D_UNITS[unit], D_DIGITS[unit]))
         return f"{to(m.group(1))} … {to(m.group(3))} {unit}" if m.group(2) else f"{to(m.group(1))} {unit}"
 
     return _CM_IN_TEXT.sub(convert, text)
