@@ -148,6 +148,8 @@ def test_session_page_shows_d_in_the_chosen_unit(client, db_factory, migrated) -
     plan = client.get(client.app.url_path_for("plan_page"), params={"d_unit": "mm"}).text
     assert "<th>d (mm)</th>" in plan and '<option value="mm" selected>' in plan
     assert "<th>d (cm)</th>" in client.get(client.app.url_path_for("plan_page")).text
+    listing = client.get(client.app.url_path_for("sessions_page"), params={"d_unit": "mm"}).text
+    assert "<th>d (mm)</th>" in listing and "<td>300</td>" in listing  # the list's latest answer too
 
 
 @pytest.mark.browser

@@ -40,14 +40,14 @@ def _script_json(data: object) -> str:
 
 
 @router.get("/", response_class=HTMLResponse, name="sessions_page")
-def sessions_page(request: Request, db: SessionDep) -> HTMLResponse:
+def sessions_page(request: Request, db: SessionDep, d_unit: DUnitQ = "cm") -> HTMLResponse:
     sessions = svc.list_sessions(db)
     latest = sessions[0] if sessions else None
     headline = report.prediction_dict(latest) if latest else None
     recommendation = report.recommendation_dict(latest) if latest else None
     positions = {s.id: (recommendation if s is latest else report.recommendation_dict(s)) for s in sessions}
     return _render(request, "sessions.html", sessions=sessions, latest=latest, headline=headline,
-                   recommendation=recommendation, positions=positions)
+                   recommendation=recommendation, positions=positions, d_unit=d_unit)
 
 
 @router.get("/upload", response_class=HTMLResponse, name="upload_page")
