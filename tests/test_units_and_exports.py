@@ -184,3 +184,21 @@ def test_plan_page_unit_is_remembered_and_an_error_hides_the_old_plan(live_serve
     assert d_cells[:3] == ["0", "133", "266"], d_cells
     assert re.match(r"Best candidate: d = \d+ mm, ", page.locator("#plan-best").text_content())
     assert errors == []
+
+
+@pytest.mark.browser
+def test_session_page_chart_follows_the_unit(live_server, chromium_page, db_factory) -> None:  # noqa: F811
+    sid = make_synthetic_session(db_factory, live_server.settings.data_dir).session_id
+    page = chromium_page
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.route("**/viewer/**", lambda route: route.abort())  # the embedded viewer is not under test here
+    page.goto(f"{live_server.url}/sessions/{sid}")
+    page.select_option("#d-unit", "mm")
+    page.wait_for_url(f"**/sessions/{sid}?d_unit=mm")
+    page.wait_for_selector("#dy-chart .xtitle")
+    assert page.locator("#dy-chart .xtitle").text_content() == "d along the rail from LOC1 at 0 mm (mm)"
+    xs = page.evaluate("document.getElementById('dy-chart').data[0].x")
+    assert xs == [0, 300, 600]  # the locations at 0, 300 and 600 mm
+    assert re.fullmatch(r"Move the camera \d+ mm from LOC1 .*\.", page.inner_text("#move-sentence"))
+    assert errors == []
