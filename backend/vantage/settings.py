@@ -62,6 +62,19 @@ class Settings(BaseSettings):
     rerun_url: str | None = Field(
         default=None, description="If set, imports stream poses live to this Rerun viewer (rerun+http://…/proxy).",
     )
+    rerun_timeout_s: float = Field(
+        default=2, gt=0, le=600,
+        description="The live Rerun stream's connect and each send wait at most this long; an endpoint that does "
+                    "not answer in time is dropped once, with a warning, and the import goes on without it.",
+    )
+    jobs: int = Field(default=1, ge=1, le=64,
+                      description="Jobs the server runs at once in its own process (each detects on "
+                                  "VANTAGE_WORKERS processes); the others wait their turn, queued.")
+    cancel_wait_s: float = Field(
+        default=30, ge=0, le=3600,
+        description="DELETE of a session whose job runs asks the job to stop and waits this long for it to "
+                    "reach its next stage boundary; still running then, the answer is 202 (DELETE again).",
+    )
 
     queue: Literal["inline", "procrastinate"] = Field(
         default="inline",

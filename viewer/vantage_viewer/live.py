@@ -12,6 +12,13 @@ logged under ``world/locations/<label>``; after each call the cameras are placed
 recording's rule (`place_locations`), and a location that cannot be placed yet sits at the world origin
 until it can (the README entity says so). Streaming is best effort: an error (no viewer, a dropped
 connection) is logged once as a warning and never raised into the import.
+
+Every wait on the network is bounded by `timeout_s` (VANTAGE_RERUN_TIMEOUT_S): before the SDK connects, the
+endpoint must answer an HTTP/2 handshake (`probe`) within it, since the SDK's own connection to an endpoint
+that accepts and never answers cannot be closed (its disconnect, and the process's exit, wait for ever); each
+flush waits at most that long. An endpoint that fails either is dropped at once, with one warning: the
+stream goes on with no sink (the calls still check their arguments), so a dead or silent viewer costs at
+most `timeout_s`, once.
 """
 
 from __future__ import annotations
@@ -19,8 +26,13 @@ from __future__ import annotations
 import functools
 import logging
 import re
+import socket
+import ssl
+import threading
+import time
 from collections.abc import Callable
 from typing import Any, ParamSpec, TypeVar
+from urllib.parse import urlsplit
 
 import numpy as np
 import rerun as rr
@@ -53,6 +65,8 @@ def _best_effort(method: Callable[P, T]) -> Callable[P, T | None]:
     def wrapper(*args: P.args, **kwargs: P.kwargs) -> T | None:
         self = args[0]
         try:
+            if isinstance(self, LiveStream) and method.__name__ != "close":
+                self._open()
             return method(*args, **kwargs)
         except Exception as exc:  # the import must not fail because the viewer is gone
             if isinstance(self, LiveStream) and not self._warned:
@@ -62,22 +76,102 @@ def _best_effort(method: Callable[P, T]) -> Callable[P, T | None]:
     return wrapper
 
 
+#: The client's connection preface of HTTP/2 (RFC 9113 §3.4) and an empty SETTINGS frame.
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def probe(url: str, timeout_s: float) -> None:
+    """Check within `timeout_s` seconds (in all) that a gRPC server answers at `url` (rerun+http://host:port/…,
+    rerun+https://…, rerun://…): it must answer the HTTP/2 connection preface with its SETTINGS frame.
+    Raises OSError (or TimeoutError) saying what failed."""
+    parts = urlsplit(url)
+    tls = parts.scheme != "rerun+http"
+    host, port = parts.hostname, parts.port or (443 if tls else 9876)
+    if not host:
+        raise OSError(f"{url!r} names no host")
+    deadline = time.monotonic() + timeout_s
+
+    def left() -> float:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError(f"{url} did not answer within {timeout_s:g} s")
+        return remaining
+
+    sock: socket.socket = socket.create_connection((host, port), timeout=left())
+    try:
+        if tls:
+            context = ssl.create_default_context()
+            context.set_alpn_protocols(["h2"])
+            sock.settimeout(left())
+            sock = context.wrap_socket(sock, server_hostname=host)
+        sock.settimeout(left())
+        sock.sendall(_H2_PREFACE)
+        head = b""
+        while len(head) < 9:
+            sock.settimeout(left())
+            try:
+                chunk = sock.recv(9 - len(head))
+            except TimeoutError:
+                raise TimeoutError(f"{url} accepted the connection but did not answer within {timeout_s:g} s") \
+                    from None
+            if not chunk:
+                raise OSError(f"{url} closed the connection without an HTTP/2 answer")
+            head += chunk
+        if head[3] != 0x04:  # frame type SETTINGS
+            raise OSError(f"{url} answered, but not as an HTTP/2 (gRPC) server")
+    finally:
+        sock.close()
+
+
+class _NoSink:
+    """Stands in for the recording stream once the endpoint is dropped: every call does nothing."""
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        return lambda *args, **kwargs: None
+
+
 class LiveStream:
-    """A recording stream connected over gRPC to a Rerun viewer (or any `rerun` listening at `url`)."""
+    """A recording stream connected over gRPC to a Rerun viewer (or any `rerun` listening at `url`).
+
+    `timeout_s` bounds the handshake before connecting and each flush (seconds); the connection is made on
+    the first call (in the job's thread, not the request's)."""
 
     #: Set once a call failed and was logged: later failures of the same stream stay quiet.
     _warned: bool = False
 
     def __init__(self, url: str, *, session_id: int | None = None, name: str = "import in progress",
-                 board: Board | None = None, flush_timeout_s: float = 2.0) -> None:
+                 board: Board | None = None, timeout_s: float = 2.0, flush_timeout_s: float | None = None) -> None:
         self.url = url
         self.session = SessionData(id=session_id or 0, name=name, board=board or Board(2, 2, 1.0), locations=[])
         self._board_known = board is not None
-        self.flush_timeout_s = flush_timeout_s
+        self.timeout_s = timeout_s
+        self.flush_timeout_s = timeout_s if flush_timeout_s is None else flush_timeout_s
         self._sequence: dict[str, int] = {}
         self._placement_key: tuple | None = None
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(session_id) if session_id else None)
-        self.rec.connect_grpc(url)
+        self._recording_id = recording_id(session_id) if session_id else None
+        self.rec: Any = None
+        #: Why the endpoint was dropped (None: connected, or not tried yet).
+        self.dropped: str | None = None
+
+    def _open(self) -> None:
+        """Connect on first use, once the endpoint has answered the handshake; else drop it (one warning)."""
+        if self.rec is not None:
+            return
+        try:
+            probe(self.url, self.timeout_s)
+        except OSError as exc:
+            self._drop(str(exc) or type(exc).__name__)
+            return
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self._recording_id)
+        self.rec.connect_grpc(self.url)
+
+    def _drop(self, reason: str) -> None:
+        if self.dropped is None:
+            log.warning("live Rerun stream to %s dropped: %s; the import goes on without it", self.url, reason)
+        self.dropped = reason
+        rec, self.rec = self.rec, _NoSink()
+        if isinstance(rec, rr.RecordingStream):
+            _disconnect_within(rec, self.timeout_s)
 
     # -- what the import calls ------------------------------------------------------------------------------
 
@@ -143,12 +237,22 @@ class LiveStream:
 
     @_best_effort
     def flush(self) -> None:
-        self.rec.flush(timeout_sec=self.flush_timeout_s)
+        """Wait at most `flush_timeout_s` for what was logged to be sent; a timeout drops the endpoint."""
+        try:
+            self.rec.flush(timeout_sec=self.flush_timeout_s)
+        except Exception as exc:  # the SDK's "Flush timed out": the viewer went away
+            self._drop(f"a flush did not finish within {self.flush_timeout_s:g} s ({exc})")
 
     @_best_effort
     def close(self) -> None:
-        self.rec.flush(timeout_sec=self.flush_timeout_s)
-        self.rec.disconnect()
+        """Flush and disconnect, each bounded by the timeouts (nothing to do if nothing was sent)."""
+        if self.rec is None:
+            self.rec = _NoSink()
+            return
+        self.flush()
+        rec, self.rec = self.rec, _NoSink()
+        if isinstance(rec, rr.RecordingStream):
+            _disconnect_within(rec, self.timeout_s)
 
     def __enter__(self) -> LiveStream:
         return self
@@ -184,6 +288,16 @@ class LiveStream:
                 log_camera(self.rec, loc, f"world/locations/{loc.label}", world_from_cam, location_color(i))
             self.rec.send_blueprint(_live_blueprint(self.session, placement), make_active=first, make_default=True)
             self._placement_key = key
+
+
+def _disconnect_within(rec: rr.RecordingStream, timeout_s: float) -> None:
+    """Disconnect `rec` on a daemon thread, waiting at most `timeout_s` seconds (the SDK's disconnect can wait
+    for ever on an endpoint that stopped answering)."""
+    done = threading.Thread(target=rec.disconnect, name="vantage-rerun-disconnect", daemon=True)
+    done.start()
+    done.join(timeout_s)
+    if done.is_alive():
+        log.warning("live Rerun stream: the disconnect did not finish within %g s; left to finish alone", timeout_s)
 
 
 def _placement_key(session: SessionData, placement: Placement) -> tuple:

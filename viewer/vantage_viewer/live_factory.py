@@ -9,10 +9,11 @@ from collections.abc import Callable
 from typing import Any
 
 
-def live_factory(rerun_url: str | None) -> Callable[[int], Any] | None:
-    """`session_id → LiveStream` to the Rerun viewer at `rerun_url` (VANTAGE_RERUN_URL), or None when unset."""
+def live_factory(rerun_url: str | None, timeout_s: float = 2.0) -> Callable[[int], Any] | None:
+    """`session_id → LiveStream` to the Rerun viewer at `rerun_url` (VANTAGE_RERUN_URL), or None when unset;
+    its handshake and each flush wait at most `timeout_s` seconds (VANTAGE_RERUN_TIMEOUT_S)."""
     if not rerun_url:
         return None
     from vantage_viewer.live import LiveStream
 
-    return lambda session_id: LiveStream(rerun_url, session_id=session_id)
+    return lambda session_id: LiveStream(rerun_url, session_id=session_id, timeout_s=timeout_s)

@@ -50,7 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
         filters.install(app.state.templates)
         recover(app.state.session_factory, settings)
-        runner = JobRunner(app.state.session_factory)
+        runner = JobRunner(app.state.session_factory, max_workers=settings.jobs)
         app.state.jobs = runner
         jobs: JobQueue = runner
         if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none
@@ -59,7 +59,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             procrastinate.claim_store(app.state.session_factory, settings.data_dir)
             jobs = procrastinate.ProcrastinateQueue()
         app.state.queue = jobs
-        app.state.imports = Imports(app.state.session_factory, settings, jobs, live_factory(settings.rerun_url))
+        live = live_factory(settings.rerun_url, settings.rerun_timeout_s)
+        app.state.imports = Imports(app.state.session_factory, settings, jobs, live)
         app.state.resolves = Resolves(app.state.session_factory, settings, jobs)
         try:
             yield

@@ -42,7 +42,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     from vantage_viewer.live_factory import live_factory
 
     runner = JobRunner(factory)
-    imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url))
+    imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url, settings.rerun_timeout_s))
     source = source.resolve()
     try:
         # Read in place (a folder's files, or the zip's entries): nothing is copied or zipped first.

@@ -1,7 +1,12 @@
 """The in-process job runner: long work runs outside the request, on a small thread pool of this process
-(one job at a time by default, so two imports do not fight over the two cores; the detection inside a job
-uses a process pool). It is one `JobQueue` (`vantage.jobs.queue`); with `VANTAGE_QUEUE=procrastinate` the
-other one, `vantage.jobs.contrib.procrastinate`, sends jobs to a task queue in PostgreSQL instead.
+(`VANTAGE_JOBS` jobs at once, one by default, so two imports do not fight over the two cores; the detection
+inside a job uses a process pool). It is one `JobQueue` (`vantage.jobs.queue`); with
+`VANTAGE_QUEUE=procrastinate` the other one, `vantage.jobs.contrib.procrastinate`, sends jobs to a task queue
+in PostgreSQL instead.
+
+A job asked to stop (`jobs.cancel.request_cancel`, or the runner shutting down) stops at its next stage
+boundary and ends failed with the reason, its rows never committed and its staged files removed
+(`on_failure`), as any failed job; a queued job asked to stop ends so without running.
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import threading
 import traceback
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -19,6 +25,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.errors import ConfigurationError, VantageError
 from vantage.faults import fault_of
 from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled, cancel_reason, mark_cancelled
 from vantage.jobs.progress import JobFn, Progress
 from vantage.settings import Settings
 from vantage.store.models import Job, JobStatus, utcnow
@@ -62,8 +69,11 @@ class JobRunner:
 
     def __init__(self, factory: sessionmaker[Session], max_workers: int = 1) -> None:
         self._factory = factory
+        self.max_workers = max_workers
         self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="vantage-job")
         self._futures: dict[str, Future[None]] = {}
+        #: Set by `shutdown`: every running job stops at its next stage boundary, queued ones do not start.
+        self._stopping = threading.Event()
 
     def defer(self, db: Session, job_id: str, upload: Path | None) -> None:
         """Nothing to record in the transaction: the job runs here once it is committed (`submit`)."""
@@ -96,6 +106,10 @@ class JobRunner:
             future.result(timeout=timeout)
 
     def shutdown(self, wait: bool = True) -> None:
+        """Stop: queued jobs never start (they stay queued; the next start fails them as interrupted), running
+        ones stop at their next stage boundary (failed, nothing committed, staged files removed); with
+        `wait`, return once they have."""
+        self._stopping.set()
         self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def _set(self, job_id: str, **fields: object) -> None:
@@ -105,18 +119,42 @@ class JobRunner:
                 for key, value in fields.items():
                     setattr(job, key, value)
 
+    def _start(self, job_id: str) -> str | None:
+        """Mark the job running; or, when it was asked to stop while queued, end it cancelled and return why."""
+        with self._factory() as db, db.begin():
+            job = db.get(Job, job_id)
+            if job is None:
+                return None
+            reason = cancel_reason(job)
+            if reason is not None:
+                mark_cancelled(job, reason)
+                return reason
+            job.status, job.started_at, job.step, job.worker = JobStatus.RUNNING, utcnow(), "starting", worker_name()
+        return None
+
+    @staticmethod
+    def _clean_up(job_id: str, on_failure: Callable[[], None] | None) -> None:
+        if on_failure is not None:
+            try:
+                on_failure()
+            except Exception:
+                log.exception("cleanup of failed job %s failed", job_id)
+
     def _run(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None) -> None:
-        self._set(job_id, status=JobStatus.RUNNING, started_at=utcnow(), step="starting", worker=worker_name())
-        progress = Progress(self._factory, job_id)
+        if self._start(job_id) is not None:
+            self._clean_up(job_id, on_failure)
+            return
+        progress = Progress(self._factory, job_id, stop=self._stopping)
         try:
             fn(progress)
+        except JobCancelled as exc:
+            self._clean_up(job_id, on_failure)
+            log.info("job %s stopped while %s: %s", job_id, progress.step or "starting", exc)
+            self._set(job_id, status=JobStatus.FAILED, error=str(exc), finished_at=utcnow(), step=CANCELLED_STEP)
+            return
         except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
             message = failure_message(exc, job_id)
-            if on_failure is not None:
-                try:
-                    on_failure()
-                except Exception:
-                    log.exception("cleanup of failed job %s failed", job_id)
+            self._clean_up(job_id, on_failure)
             self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
                       step=f"failed while {progress.step}" if progress.step else "failed")
             return

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
-from fastapi.responses import FileResponse, HTMLResponse, Response
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 
@@ -25,6 +25,8 @@ from vantage.api.schemas import (
     error_responses,
 )
 from vantage.api.upload import receive_zip
+from vantage.jobs.active import active_job
+from vantage.jobs.cancel import request_cancel, wait_stopped
 from vantage.services import cleanup, export, importer, report, report_document, targets
 from vantage.services import sessions as svc
 from vantage.settings import Settings
@@ -149,12 +151,34 @@ def update_session(session_id: SessionId, body: SessionPatch, db: SessionDep) ->
     return _summary(svc.update_session(db, session_id, name=body.name, notes=body.notes))
 
 
-@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(404, 409))
+@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={**error_responses(404, 409), 202: {"description": "its job is being cancelled"}})
 def delete_session(session_id: SessionId, request: Request, settings: SettingsDep) -> Response:
-    """Delete the session; then, after the response, collect the images nothing uses any more (best-effort)."""
+    """Delete the session; then, after the response, collect the images nothing uses any more (best-effort).
+
+    While a job of the session runs, the job is asked to stop (`DELETE /api/v1/jobs/{id}`) and the request
+    waits up to VANTAGE_CANCEL_WAIT_S for it to reach its next stage boundary, then deletes; a job still
+    running then answers 202 naming the job (DELETE again once it has stopped)."""
     factory = request.app.state.session_factory
-    with transaction(factory) as db:  # committed here: the collection after the response must see the delete
-        svc.delete_session(db, session_id, request.app.state.queue)
+    queue = request.app.state.queue
+    with transaction(factory) as db:  # committed here: the job must see the cancellation at once
+        svc.get_session(db, session_id, allow_importing=True)
+        job = active_job(db, session_id)
+        if job is not None and not queue.cancel_queued(db, job):
+            request_cancel(db, job.id)
+            job_id = job.id
+        else:
+            job_id = None
+            svc.delete_session(db, session_id, queue)
+    if job_id is not None:
+        if wait_stopped(factory, job_id, settings.cancel_wait_s) is None:
+            return JSONResponse(status_code=status.HTTP_202_ACCEPTED, content={
+                "detail": f"session {session_id}: its job {job_id} was asked to stop and is still running; "
+                          "it stops at its next stage; DELETE the session again once the job has ended",
+                "job_id": job_id, "job_url": str(request.app.url_path_for("get_job", job_id=job_id))})
+        with transaction(factory) as db:  # an import's own cleanup may have removed the hidden session
+            if db.get(SessionRow, session_id) is not None:
+                svc.delete_session(db, session_id, queue)
     return Response(status_code=status.HTTP_204_NO_CONTENT,
                     background=BackgroundTask(cleanup.collect_quietly, factory, settings.data_dir))
 

@@ -41,6 +41,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError
 from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled
 from vantage.jobs.progress import JobFn, Progress
 from vantage.jobs.runner import check_queue_config, failure_message, queue_enabled, worker_name
 from vantage.services.importer import ImportTicket, discard_extend, discard_import, run_extend, run_import, staging_root
@@ -278,12 +279,14 @@ class WorkerRuntime:
         job = self._owned(db, job_id, attempt)
         job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
 
-    def _fail(self, job_id: str, attempt: int, message: str, step: str) -> bool:
+    def _fail(self, job_id: str, attempt: int, message: str, while_step: str, step: str | None = None) -> bool:
+        """End the job failed with `message` if this run still owns it; its step `step`, or "failed while
+        `while_step`". False: a newer run has it (nothing changed)."""
         try:
             with self.factory() as db, db.begin():
                 job = self._owned(db, job_id, attempt)
                 job.status, job.error, job.finished_at = JobStatus.FAILED, message, utcnow()
-                job.step = f"failed while {step}" if step else "failed"
+                job.step = step or (f"failed while {while_step}" if while_step else "failed")
         except Superseded:
             return False
         return True
@@ -316,6 +319,10 @@ class WorkerRuntime:
                 run(self.factory, self.settings, ticket, progress, claim=claim)
         except Superseded:
             log.warning("job %s: a newer run took it over; this run (%s, run %d) stops", job_id, self.name, attempt)
+            return
+        except JobCancelled as exc:  # asked to stop (`jobs.cancel`): nothing was committed; not retried
+            if self._fail(job_id, attempt, str(exc), "", step=CANCELLED_STEP):
+                _discard(self.factory, kind, ticket)
             return
         except Exception as exc:  # the job ends failed with a reason, or is retried after a database error
             if isinstance(exc, sa_exc.OperationalError) and attempt < self.settings.job_attempts:
