@@ -42,7 +42,8 @@ def ensure_no_active_job(db: Session, session_id: int | None = None,
     raise ConflictError(
         f"session {job.session_id} has a {job.status.value} job {job.id} ({job.kind}, pid "
         f"{owner.get('owner_pid', '?')} on {owner.get('owner_host', '?')}); wait for it to finish (a job a "
-        "stopped server left behind is marked failed when `vantage serve` starts)"
+        f"stopped server left behind is marked failed when `vantage serve` starts), or cancel it: DELETE "
+        f"/api/v1/jobs/{job.id}"
     )
 
 

@@ -72,6 +72,7 @@ class JobRunner:
         self.max_workers = max_workers
         self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="vantage-job")
         self._futures: dict[str, Future[None]] = {}
+        self._cleanups: dict[str, Callable[[], None] | None] = {}
         #: Set by `shutdown`: every running job stops at its next stage boundary, queued ones do not start.
         self._stopping = threading.Event()
 
@@ -85,7 +86,22 @@ class JobRunner:
     def submit(self, job_id: str, fn: JobFn, on_failure: Callable[[], None] | None = None) -> Future[None]:
         future = self._pool.submit(self._run, job_id, fn, on_failure)
         self._futures[job_id] = future
+        self._cleanups[job_id] = on_failure
+        future.add_done_callback(lambda _: self._cleanups.pop(job_id, None))
         return future
+
+    def drop_waiting(self, job_id: str) -> bool:
+        """After its cancellation was committed (`jobs.cancel.request_cancel`): if job `job_id` is still waiting
+        for a thread of this runner, take it out, end it cancelled and clean up after it (its `on_failure`),
+        and return True; False when it has started (it stops at its next stage boundary) or is not ours.
+        Call outside any transaction (the clean-up opens its own)."""
+        future = self._futures.get(job_id)
+        on_failure = self._cleanups.get(job_id)
+        if future is None or not future.cancel():
+            return False
+        self._start(job_id)  # reads the cancellation: ends the job cancelled
+        self._clean_up(job_id, on_failure)
+        return True
 
     def is_active(self, job_id: str) -> bool:
         future = self._futures.get(job_id)

@@ -9,7 +9,7 @@ from vantage.jobs.active import ACTIVE
 from vantage.jobs.cancel import request_cancel
 from vantage.jobs.queue import JobQueue
 from vantage.store.db import transaction
-from vantage.store.models import Job
+from vantage.store.models import Job, JobStatus
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=error_responses(*AUTH_ERRORS, 404))
 
@@ -39,4 +39,8 @@ def cancel_job(job_id: str, request: Request) -> JobOut:
         if not queue.cancel_queued(db, job):
             request_cancel(db, job_id)
         out = JobOut.model_validate(job)
+    runner = request.app.state.jobs
+    if out.status == JobStatus.QUEUED.value and runner.drop_waiting(job_id):  # never started: ended at once
+        with transaction(request.app.state.session_factory) as db:
+            out = JobOut.model_validate(db.get(Job, job_id))
     return out

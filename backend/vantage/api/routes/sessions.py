@@ -31,6 +31,7 @@ from vantage.services import cleanup, export, importer, report, report_document,
 from vantage.services import sessions as svc
 from vantage.settings import Settings
 from vantage.store.db import transaction
+from vantage.store.models import JobStatus
 from vantage.store.models import Session as SessionRow
 
 router = APIRouter(prefix="/sessions", tags=["sessions"], responses=error_responses(*AUTH_ERRORS, 422))
@@ -152,23 +153,23 @@ def update_session(session_id: SessionId, body: SessionPatch, db: SessionDep) ->
 
 
 @router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT,
-               responses={**error_responses(404, 409), 202: {"description": "its job is being cancelled"}})
+               responses={**error_responses(404, 409), 202: {"description": "its running job is being cancelled"}})
 def delete_session(session_id: SessionId, request: Request, settings: SettingsDep) -> Response:
     """Delete the session; then, after the response, collect the images nothing uses any more (best-effort).
 
-    While a job of the session runs, the job is asked to stop (`DELETE /api/v1/jobs/{id}`) and the request
-    waits up to VANTAGE_CANCEL_WAIT_S for it to reach its next stage boundary, then deletes; a job still
-    running then answers 202 naming the job (DELETE again once it has stopped)."""
+    While a job of the session runs in this server, the job is asked to stop (as `DELETE /api/v1/jobs/{id}`)
+    and the request waits up to VANTAGE_CANCEL_WAIT_S for it to reach its next stage boundary, then deletes;
+    a job still running then answers 202 naming the job (DELETE again once it has ended). A queued job, or
+    one run by another process, answers 409 naming it (cancel it with `DELETE /api/v1/jobs/{id}`)."""
     factory = request.app.state.session_factory
-    queue = request.app.state.queue
+    queue, runner = request.app.state.queue, request.app.state.jobs
     with transaction(factory) as db:  # committed here: the job must see the cancellation at once
         svc.get_session(db, session_id, allow_importing=True)
         job = active_job(db, session_id)
-        if job is not None and not queue.cancel_queued(db, job):
-            request_cancel(db, job.id)
-            job_id = job.id
+        job_id = job.id if job is not None and job.status == JobStatus.RUNNING and runner.is_active(job.id) else None
+        if job_id is not None:
+            request_cancel(db, job_id)
         else:
-            job_id = None
             svc.delete_session(db, session_id, queue)
     if job_id is not None:
         if wait_stopped(factory, job_id, settings.cancel_wait_s) is None:
@@ -176,7 +177,7 @@ def delete_session(session_id: SessionId, request: Request, settings: SettingsDe
                 "detail": f"session {session_id}: its job {job_id} was asked to stop and is still running; "
                           "it stops at its next stage; DELETE the session again once the job has ended",
                 "job_id": job_id, "job_url": str(request.app.url_path_for("get_job", job_id=job_id))})
-        with transaction(factory) as db:  # an import's own cleanup may have removed the hidden session
+        with transaction(factory) as db:  # an import's own cleanup has removed its hidden session
             if db.get(SessionRow, session_id) is not None:
                 svc.delete_session(db, session_id, queue)
     return Response(status_code=status.HTTP_204_NO_CONTENT,
