@@ -22,6 +22,7 @@ from sqlalchemy import func, select
 from tests.conftest import SCRIPT_HEADERS
 from tests.sessions_support import wait_for_job
 from vantage.api.app import create_app
+from vantage.jobs.active import INTERRUPTED
 from vantage.jobs.cancel import BY_USER, CANCELLED_STEP, cancel_reason
 from vantage.services import pipeline
 from vantage.settings import Settings
@@ -156,3 +157,24 @@ def test_a_job_queued_behind_another_is_cancelled_at_once(client, db_factory, si
     release.set()
     assert wait_for_job(client, first["job_url"])["status"] == "done"
     assert client.get(f"/api/v1/sessions/{first['session_id']}").status_code == 200
+
+
+def test_the_server_stopping_stops_a_running_import_at_its_next_stage(migrated, db_factory, simulated,
+                                                                      monkeypatch) -> None:
+    """The shutdown (SIGTERM: the app's lifespan ends) does not wait for the whole job: the running import
+    stops at its next stage boundary, fails as interrupted and leaves nothing behind."""
+    client = TestClient(create_app(migrated), headers=dict(SCRIPT_HEADERS))
+    client.__enter__()  # its start-up writes the store's lock file
+    rows, files = _rows(db_factory), _files(migrated.data_dir)
+    runner = client.app.state.jobs
+    _Hold(monkeypatch, db_factory, release=lambda job: runner._stopping.is_set())
+    try:
+        accepted = _post(client, simulated()[1])
+        _at_stage(client, accepted["job_url"])
+    finally:
+        client.__exit__(None, None, None)  # runs the shutdown; returns once the job has stopped
+    with db_factory() as db:
+        job = db.get(Job, accepted["job_id"])
+        assert (job.status, job.step, job.error) == (JobStatus.FAILED, CANCELLED_STEP, INTERRUPTED)
+    assert _rows(db_factory) == rows
+    assert _files(migrated.data_dir) == files

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError, VantageError
 from vantage.faults import fault_of
-from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.active import INTERRUPTED, QUEUE_KIND
 from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled, cancel_reason, mark_cancelled
 from vantage.jobs.progress import JobFn, Progress
 from vantage.settings import Settings
@@ -160,7 +160,7 @@ class JobRunner:
         if self._start(job_id) is not None:
             self._clean_up(job_id, on_failure)
             return
-        progress = Progress(self._factory, job_id, stop=self._stopping)
+        progress = Progress(self._factory, job_id, stop=self._stopping, stop_reason=INTERRUPTED)
         try:
             fn(progress)
         except JobCancelled as exc:
