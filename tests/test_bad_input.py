@@ -297,6 +297,12 @@ def test_malformed_multipart_is_a_422(strict_client) -> None:
     assert response.status_code == 422 and "malformed multipart" in response.json()["detail"]
 
 
+def test_a_json_body_that_is_not_text_is_a_422(strict_client) -> None:
+    # found by the schema fuzzer: FastAPI answers an undecodable body with a 400 that no route documents
+    response = strict_client.post("/api/v1/plan", content=b"]\x13\xff", headers={"content-type": "application/json"})
+    assert response.status_code == 422 and "not UTF-8" in response.json()["detail"], response.text
+
+
 def test_wrong_content_type(strict_client) -> None:
     response = strict_client.post("/api/v1/sessions/import", content=b"x", headers={"content-type": "text/plain"})
     assert response.status_code == 422 and "multipart/form-data" in response.json()["detail"]

@@ -6,9 +6,11 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError, StatementError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from vantage.api.finite_json import FiniteJSONResponse, finite
 from vantage.api.upload import PayloadTooLargeError
@@ -122,7 +124,22 @@ async def _handle_validation(_request: Request, exc: Exception) -> JSONResponse:
     return FiniteJSONResponse({"detail": finite(jsonable_encoder(errors))}, status_code=422)
 
 
+#: FastAPI's answer to a body it cannot decode at all (not UTF-8, so not JSON): a 400 no route documents.
+_UNPARSED_BODY = "There was an error parsing the body"
+
+
+async def _handle_http(request: Request, exc: Exception) -> Any:
+    """Starlette's HTTP errors as they are, except a JSON body that is not even text: the same 422 as any
+    other malformed body, with a sentence saying what was wrong."""
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 400 and exc.detail == _UNPARSED_BODY:
+        return FiniteJSONResponse({"detail": "the request body cannot be read as JSON: it is not UTF-8 text",
+                                   "error": "InvalidInputError"}, status_code=422)
+    return await http_exception_handler(request, exc)
+
+
 def install(app: FastAPI) -> None:
+    app.add_exception_handler(StarletteHTTPException, _handle_http)
     app.add_exception_handler(VantageError, _handle)
     app.add_exception_handler(RequestValidationError, _handle_validation)
     app.add_exception_handler(DataError, _handle_data_error)
