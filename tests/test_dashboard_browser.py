@@ -234,8 +234,8 @@ def test_session_page_with_the_real_viewer_logs_no_error(uploaded: Uploaded, mod
     with page.expect_response(lambda r: r.url.startswith(recording), timeout=120_000) as rrd:
         page.locator("#viewer-panel > summary").click()  # the viewer loads when its panel is opened
     assert rrd.value.status == 200
-    # the viewer's start-up requests (fonts, update check) have ended, failed offline, once the network is idle
-    page.wait_for_load_state("networkidle", timeout=60_000)
+    # the recording has been read whole (the page never reaches "network idle": the viewer keeps a connection)
+    assert rrd.value.finished() is None
     assert unexpected_errors(watched, module_server) == []
 
 
@@ -415,7 +415,7 @@ def test_a_resolve_that_fails_says_why_on_the_page_and_changes_nothing(
                                    .startsWith('Could not re-solve')""", timeout=60_000)
         text = status.inner_text()
         assert text.startswith(f"Could not re-solve {label} (nothing was changed): "), text
-        assert text.endswith(f"view '{stop}' has 5 image points, its object points need 88"), text  # the job's
+        assert text.endswith(f"view '{stop}' refused: 5 corners, a stable pose needs at least 6"), text  # the job's
         assert page.evaluate("window.__notReloaded") is True
         assert page.locator(f"#exclusion-{label} progress").count() == 0
         assert page.locator(f"#exclusion-{label} .confirm-yes").is_enabled()  # it can be tried again

@@ -493,7 +493,7 @@ def test_a_session_whose_pngs_carry_trailing_bytes_imports(client, simulated) ->
     assert job["status"] == "done", job["error"]
 
 
-def test_script_headers_are_what_the_readme_documents() -> None:
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert "curl -H 'X-Requested-With: vantage'" in readme
+def test_script_headers_are_what_the_security_page_documents() -> None:
+    security = (Path(__file__).resolve().parents[1] / "docs" / "security.md").read_text()
+    assert "curl -H 'X-Requested-With: vantage'" in security
     assert SCRIPT_HEADERS == {"X-Requested-With": "vantage"}

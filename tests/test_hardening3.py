@@ -533,7 +533,7 @@ def test_an_upload_into_a_read_only_data_folder_is_a_503(migrated: Settings, rea
 
 
 def test_a_job_that_meets_a_full_disk_fails_with_a_sentence() -> None:
-    from vantage.services.jobs import failure_message
+    from vantage.jobs.runner import failure_message
 
     try:
         with open("/dev/full", "wb") as full:  # a real ENOSPC: writes to /dev/full always fail so

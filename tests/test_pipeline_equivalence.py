@@ -63,6 +63,8 @@ def test_a_re_solve_that_restores_the_exclusions_gives_the_import_back(flows) ->
         flat_a, flat_b = _flat(a["handeye"]), _flat(b["handeye"])
         assert flat_a.keys() == flat_b.keys()
         for key, value in flat_b.items():
+            if key.startswith("/exports/"):  # text renderings (URDF, 4×4 CSV, …) of the floats compared here
+                continue
             if isinstance(value, float):
                 assert flat_a[key] == pytest.approx(value, rel=1e-6, abs=1e-5), key
             else:
