@@ -317,15 +317,19 @@ def test_requests_to_missing_things_are_404_json(strict_client, url) -> None:
     assert "does not exist" in response.json()["detail"]
 
 
-def test_delete_while_the_job_runs_is_refused(strict_client, base_files, db_factory) -> None:
+def test_delete_while_the_job_runs_cancels_it_or_is_refused(strict_client, base_files, db_factory) -> None:
+    """A running in-process job is cancelled at its next stage and the session deleted (204); a job still
+    queued is named in a 409 and finishes; never a delete that races past the job."""
     response = strict_client.post("/api/v1/sessions/import", files={"archive": ("s.zip", _zip(base_files))})
     assert response.status_code == 202
     session_id = response.json()["session_id"]
-    refused = strict_client.delete(f"/api/v1/sessions/{session_id}")
+    deleted = strict_client.delete(f"/api/v1/sessions/{session_id}")
     job = wait_for_job(strict_client, response.json()["job_url"])
-    if job["status"] == "done" and refused.status_code == 204:
-        pytest.fail("the delete raced past the job instead of being refused")
-    assert refused.status_code == 409, refused.text
-    assert "wait for it to finish" in refused.json()["detail"]
+    if deleted.status_code == 204:
+        assert job["status"] == "failed" and "cancelled" in job["error"], job
+        assert strict_client.get(f"/api/v1/sessions/{session_id}").status_code == 404
+        return
+    assert deleted.status_code == 409, deleted.text
+    assert "wait for it to finish" in deleted.json()["detail"]
     assert job["status"] == "done"
     assert strict_client.delete(f"/api/v1/sessions/{session_id}").status_code == 204
