@@ -216,7 +216,7 @@ def model_choice_check(k3: float, sigma_k3: float) -> Check:
     solve, σ larger than |k3|, so the calibration is the k1k2p1p2 solve (`calibration.calibrate`).
     Advice with status "good": the model was chosen, nothing is wrong."""
     finite = bool(np.isfinite(sigma_k3))
-    figures = (f"k3 = {k3:.3g} ± {sigma_k3:.2g} (1σ), σ larger than |k3|" if finite
+    figures = (f"k3 = {k3:.3g} ± {sigma_k3:.2g} (1σ), σ larger than the limit |k3| = {abs(k3):.3g}" if finite
                else f"k3 = {k3:.3g} without a finite σ")
     return Check(MODEL_CHOICE, float(sigma_k3) if finite else abs(k3), abs(k3), "good",
                  f"distortion model k1k2p1p2, chosen by the data: in the k1k2p1p2k3 solve {figures}, so these "
