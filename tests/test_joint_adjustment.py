@@ -68,17 +68,17 @@ def test_eight_stops_intrinsics_estimated_base_from_cam_near_truth() -> None:
     res = hand_eye_joint(views, flange, sc.board, sc.model.image_size,
                          robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
     assert res.joint.source == "joint", res.joint.warnings
-    joint_dt, seq_dt = [], []
+    joint_err_mm, seq_err_mm = [], []
     for k, loc in enumerate(res.joint.locations):
         T = truth.base_from_cam[k]
         assert loc.base_from_cam is not None and loc.sd_base_from_cam_rotation_deg is not None
-        dt = float(np.linalg.norm(loc.base_from_cam[:3, 3] - T[:3, 3]))
-        dr = rotation_angle_deg(loc.base_from_cam[:3, :3], T[:3, :3])
-        joint_dt.append(dt)
-        seq_dt.append(float(np.linalg.norm(res.sequential_base_from_cam[k][:3, 3] - T[:3, 3])))
-        assert dt < 0.3, f"{loc.label}: base_from_cam {dt:.3f} mm from the truth"
-        assert dr < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), f"{loc.label}: {dr:.4f}°"
-    assert np.mean(joint_dt) < np.mean(seq_dt), f"joint {joint_dt}, sequential {seq_dt} mm"
+        err_mm = float(np.linalg.norm(loc.base_from_cam[:3, 3] - T[:3, 3]))
+        err_deg = rotation_angle_deg(loc.base_from_cam[:3, :3], T[:3, :3])
+        joint_err_mm.append(err_mm)
+        seq_err_mm.append(float(np.linalg.norm(res.sequential_base_from_cam[k][:3, 3] - T[:3, 3])))
+        assert err_mm < 0.3, f"{loc.label}: base_from_cam {err_mm:.3f} mm from the truth"
+        assert err_deg < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), f"{loc.label}: {err_deg:.4f}°"
+    assert np.mean(joint_err_mm) < np.mean(seq_err_mm), f"joint {joint_err_mm}, sequential {seq_err_mm} mm"
 
 
 def test_per_location_intrinsics_and_free_view_poses() -> None:
