@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "crossval": ("vantage.cli.calibrate:crossval_cmd", "Cross-validate a calibration: two halves against their σ."),
     "convert": ("vantage.cli.convert:convert", "Convert a camera model between OpenCV, MATLAB, ROS, Kalibr, mrcal."),
     "export": ("vantage.cli.sessions:export_cmd", "Export a session as a zip, or one location's calibration."),
-    "handeye": ("vantage.cli.handeye:handeye_cmd", "Hand-eye calibration (eye-to-hand or eye-in-hand) from camera and robot poses."),
+    "handeye": ("vantage.cli.handeye:handeye_cmd", "Hand-eye calibration, eye-to-hand or eye-in-hand."),
     "import": ("vantage.cli.sessions:import_cmd", "Import and analyse a session folder or zip."),
     "plan": ("vantage.cli.plan:plan_cmd", "Predict ΔY and the detection error over candidate camera positions."),
     "predict": ("vantage.cli.predict:predict", "The ΔY predictor (paper eq. 4) and d0 from a table."),
