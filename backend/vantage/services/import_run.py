@@ -158,7 +158,7 @@ def analyse_locations(
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
     images.update({(intrinsics_svc.INTRINSICS_KEY, stop): root / rel
                    for stop, rel in (opts.intrinsics_images or {}).items()})
-    progress(lo, f"detecting the board in {len(images)} images")
+    progress(lo, f"detecting the board: 0/{len(images)} images")
 
     def on_detect(done: int, total: int) -> None:
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
