@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -92,10 +93,44 @@ def settings(tmp_path: Path, database_url: str | None) -> Settings:
     return Settings(data_dir=tmp_path / "data", database_url=database_url)
 
 
+@pytest.fixture(scope="session")
+def migrated_template(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A database migrated to the head once per test run, which `migrated` copies for each test: a file on
+    SQLite, a template database on PostgreSQL. Running the migrations for every test cost about 0.2 CPU-s each."""
+    if TEST_DATABASE_URL is None:
+        template = Settings(data_dir=tmp_path_factory.mktemp("migrated-template"), database_url=None)
+        migrate.upgrade(template.resolved_database_url)
+        yield str(template.data_dir / "vantage.sqlite3")
+        return
+    server = make_url(TEST_DATABASE_URL)
+    name = f"vantage_template_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(server, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        migrate.upgrade(server.set(database=name).render_as_string(hide_password=False))
+        yield name
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+    finally:
+        admin.dispose()
+
+
 @pytest.fixture
-def migrated(settings: Settings) -> Settings:
+def migrated(settings: Settings, migrated_template: str) -> Settings:
+    """`settings` with its database at the migrations' head (a copy of `migrated_template`)."""
     settings.ensure_data_dir()
-    migrate.upgrade(settings.resolved_database_url)
+    if TEST_DATABASE_URL is None:
+        shutil.copyfile(migrated_template, settings.data_dir / "vantage.sqlite3")
+        return settings
+    url = make_url(settings.resolved_database_url)
+    admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:  # the empty database `database_url` made, re-made from the template
+            conn.execute(text(f'DROP DATABASE "{url.database}" WITH (FORCE)'))
+            conn.execute(text(f'CREATE DATABASE "{url.database}" TEMPLATE "{migrated_template}"'))
+    finally:
+        admin.dispose()
     return settings
 
 
