@@ -926,9 +926,10 @@ def _scale_pairs(views: list[Any], options: Any, criteria: tuple[int, int, float
 
 
 def bench_calibration_scale(ctx: Context) -> dict[str, Any]:
-    """Vantage's calibration with its σ (`calibrate`: OpenCV's σ of every parameter, per-view residuals; then the
-    jackknife of `resample_calibration`) against `cv2.calibrateCamera` on the same corners, flags and criteria,
-    at 50, 200 and 500 views of 1920×1200. The value is the largest ratio over the sizes."""
+    """Vantage's calibration with its σ (`calibrate`: the solve, OpenCV's analytic σ of every parameter and pose,
+    per-view residuals) against `cv2.calibrateCamera` on the same corners, flags and criteria, at 50, 200 and 500
+    views of 1920×1200. The value is the largest ratio over the sizes; the jackknife of `resample_calibration`
+    is timed in the same rounds ("ratio" per size: calibration + jackknife)."""
     import cv2
 
     from vantage.core.calibration import CalibrationOptions
@@ -941,12 +942,14 @@ def bench_calibration_scale(ctx: Context) -> dict[str, Any]:
     for n in s.scale_views:
         _, views = _scale_views(n)
         per_size[str(n)] = _scale_pairs(views, options, criteria, s.scale_repeats)
-        st = per_size[str(n)]["ratio"]
+        st = per_size[str(n)]["calibrate_only_ratio"]
         if worst is None or st["median"] > worst["median"]:
             worst = st
     assert worst is not None
     sizes = ", ".join(map(str, s.scale_views))
-    return result(16, f"calibration of {sizes} views (corners, 1920×1200) with its σ (OpenCV's and the jackknife)",
+    # The value is `calibrate` (the solve, OpenCV's analytic σ of every parameter and pose, per-view residuals);
+    # the jackknife (the resampled σ, benchmark 10's subject) is timed beside it in each size's "ratio".
+    return result(16, f"calibration of {sizes} views (corners, 1920×1200) with its analytic σ",
                   worst["median"], "× cv2.calibrateCamera (worst size)", "<= 1.2",
                   "cv2.calibrateCamera on the same corners, flags and criteria", s.scale_repeats, worst,
                   per_size=per_size)

@@ -201,3 +201,31 @@ def test_opencv_left_square_sized_window_removes_the_left02_outlier() -> None:
     assert res.view("left02.jpg").rms_px < 0.4
     assert res.rms_px < ref["rms"]
     assert abs(res.fx - ref["K"][0, 0]) < 0.01 * ref["K"][0, 0]
+
+
+@pytest.mark.parametrize("options", [CalibrationOptions(), CalibrationOptions(fix_aspect_ratio=True),
+                                     CalibrationOptions(dist_model="k1k2", fix_principal_point=True),
+                                     CalibrationOptions(zero_tangential=True)],
+                         ids=["default", "aspect", "k1k2-fixed-centre", "no-tangential"])
+def test_sigmas_equal_opencvs_dense_covariance_on_real_corners(options: CalibrationOptions) -> None:
+    """The σ `calibrate` computes through the Schur complement of the pose blocks are those of
+    `calibrateCameraExtended` (the inverse of the dense normal matrix) on the same corners: every intrinsic and
+    every view's pose, on OpenCV's 13 real left*.jpg views."""
+    folder, _ = _published()
+    dets = [detect_file(p, BOARD) for p in sorted(folder.glob("left*.jpg"))]
+    res = calibrate_detections(dets, BOARD, options)
+    obj = [v.object_points_mm.astype(np.float32) for v in res.correspondences]
+    img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in res.correspondences]
+    out = cv2.calibrateCameraExtended(obj, img, res.image_size, np.eye(3), None, flags=options.cv_flags(),
+                                      criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    std_in, std_ex = out[5].ravel(), out[6].reshape(-1, 6)
+    names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+    for i, key in enumerate(names):
+        ours = res.std[key]
+        if key in options.fixed():
+            assert ours is None, key
+            continue
+        ref = std_in[1] * res.fx / res.fy if (key == "fx" and options.fix_aspect_ratio) else std_in[i]
+        assert ours == pytest.approx(ref, rel=1e-3), key
+    for j, view in enumerate(res.views):
+        np.testing.assert_allclose(np.r_[view.std_rvec, view.std_tvec_mm], std_ex[j], rtol=1e-3)

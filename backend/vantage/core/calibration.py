@@ -1,5 +1,10 @@
-"""Zhang calibration through OpenCV (`calibrateCameraExtended`) with σ of every parameter, per-view and
+"""Zhang calibration through OpenCV (`calibrateCamera`) with σ of every parameter, per-view and
 per-corner residuals, board poses, and re-solving without chosen views.
+
+The σ are OpenCV's (those `calibrateCameraExtended` reports: the inverse of JᵀJ at the solution times the
+residual variance ‖r‖² / (2·corners − free parameters)), computed here through the Schur complement of the
+views' pose blocks: O(views) instead of the O(views³) dense inverse `calibrateCameraExtended` takes, which
+made 500 views 70 × slower than the solve itself.
 
 Frames and units: image points in px (OpenCV pixel convention, centre of the top-left pixel is (0, 0));
 object points in the board frame, mm (`vantage.core.board`); board poses cam_from_board (rvec rad,
@@ -124,8 +129,8 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
     t0 = time.perf_counter()
     try:
-        rms, K, dist, rvecs, tvecs, std_in, std_ex, per_view = cv2.calibrateCameraExtended(
-            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),  # type: ignore[call-overload]  # OpenCV's stubs: distCoeffs None is allowed
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
             criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
     except cv2.error as exc:
         msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
@@ -137,21 +142,20 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     if not np.all(np.isfinite(values)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise CalibrationError(f"calibration of {len(used)} views diverged (fx={K[0, 0]}, fy={K[1, 1]}, rms={rms})")
 
-    std_in = np.asarray(std_in, dtype=np.float64).ravel()
+    poses = [(np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3))
+             for r, t in zip(rvecs, tvecs, strict=True)]
+    std_in, std_ex, residuals = _sigmas(used, poses, np.asarray(K, dtype=np.float64), dist, opts)
     fixed = opts.fixed()
     std: dict[str, float | None] = {}
     for i, key in enumerate(_STD_NAMES[: 4 + n_dist]):
         std[key] = None if key in fixed else float(std_in[i])
-    if opts.fix_aspect_ratio:  # OpenCV reports σ(fx) = 0: fx is tied to fy by the fixed ratio
+    if opts.fix_aspect_ratio:  # σ(fx) follows σ(fy): fx is tied to fy by the fixed ratio
         std["fx"] = float(std_in[1] * K[0, 0] / K[1, 1])
-    std_ex = np.asarray(std_ex, dtype=np.float64).reshape(-1, 6)
 
     results = []
     for i, v in enumerate(used):
-        rvec = np.asarray(rvecs[i], dtype=np.float64).reshape(3)
-        tvec = np.asarray(tvecs[i], dtype=np.float64).reshape(3)
-        proj, _ = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
-        resid = v.image_points_px - proj.reshape(-1, 2)
+        rvec, tvec = poses[i]
+        resid = residuals[i]
         results.append(ViewResult(
             name=v.name, rvec=rvec, tvec_mm=tvec, std_rvec=std_ex[i, :3].copy(), std_tvec_mm=std_ex[i, 3:].copy(),
             rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), residuals_px=resid,
@@ -160,6 +164,68 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
         fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
         dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
         options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
+
+
+def _free_columns(opts: CalibrationOptions, K: NDArray[np.float64], n_dist: int,
+                  ) -> tuple[NDArray[np.float64], list[int]]:
+    """(4 + n_dist, k) map from the k free intrinsic parameters to OpenCV's [fx, fy, cx, cy, dist…] (a fixed
+    one has no column; with a fixed aspect ratio fx moves with fy: fx = fy · fx/fy, as in OpenCV's solve),
+    and the index in that list of each free parameter."""
+    fixed = opts.fixed()
+    names = _STD_NAMES[: 4 + n_dist]
+    columns: list[NDArray[np.float64]] = []
+    index: list[int] = []
+    for i, key in enumerate(names):
+        if key in fixed or (key == "fx" and opts.fix_aspect_ratio):
+            continue
+        col = np.zeros(len(names))
+        col[i] = 1.0
+        if key == "fy" and opts.fix_aspect_ratio:
+            col[0] = K[0, 0] / K[1, 1]
+        columns.append(col)
+        index.append(i)
+    return np.stack(columns, axis=1), index
+
+
+def _sigmas(used: Sequence[ViewCorrespondence], poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
+            K: NDArray[np.float64], dist: NDArray[np.float64], opts: CalibrationOptions,
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]]]:
+    """σ of [fx, fy, cx, cy, dist…] (0 where fixed; px, unitless), σ of each view's [rvec rad, tvec mm] (views, 6)
+    and each view's residuals (n, 2) px at the solution: (JᵀJ)⁻¹ · ‖r‖² / (2·corners − free parameters), with
+    the pose blocks eliminated by the Schur complement (each view's 6×6 block inverted on its own)."""
+    n_dist = dist.size
+    M, free = _free_columns(opts, K, n_dist)
+    k = M.shape[1]
+    A = np.zeros((k, k))
+    B = np.empty((len(used), k, 6))
+    C = np.empty((len(used), 6, 6))
+    residuals: list[NDArray[np.float64]] = []
+    sum_sq, corners = 0.0, 0
+    for i, (v, (rvec, tvec)) in enumerate(zip(used, poses, strict=True)):
+        proj, jac = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
+        resid = v.image_points_px - proj.reshape(-1, 2)
+        residuals.append(resid)
+        sum_sq += float(np.sum(resid**2))
+        corners += len(resid)
+        J_pose = jac[:, :6]
+        J_int = jac[:, 6: 10 + n_dist] @ M
+        A += J_int.T @ J_int
+        B[i] = J_int.T @ J_pose
+        C[i] = J_pose.T @ J_pose
+    try:
+        C_inv = np.linalg.inv(C)
+    except np.linalg.LinAlgError:  # a pose the view does not fix (OpenCV's SVD inverse does the same)
+        C_inv = np.linalg.pinv(C)
+    BC = B @ C_inv  # (views, k, 6)
+    S_inv = np.linalg.pinv(A - np.einsum("nij,nkj->ik", BC, B))
+    dof = 2 * corners - (k + 6 * len(used))
+    var = sum_sq / dof if dof > 0 else float("nan")
+    std_int = np.zeros(4 + n_dist)
+    std_int[free] = np.sqrt(np.clip(np.diag(S_inv), 0.0, None) * var)
+    # each view's pose block of the inverse: C⁻¹ + (B C⁻¹)ᵀ S⁻¹ (B C⁻¹); its diagonal only
+    pose_var = np.diagonal(C_inv, axis1=1, axis2=2) + np.einsum("nji,jk,nki->ni", BC, S_inv, BC)
+    std_views = np.sqrt(np.clip(pose_var, 0.0, None) * var)
+    return std_int, std_views, residuals
 
 
 def calibrate_detections(detections: Sequence[Detection], board: Board, options: CalibrationOptions | None = None,
