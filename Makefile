@@ -50,7 +50,7 @@ bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines 
 bench-queue: setup ## Benchmark 13 (minutes, needs PostgreSQL: .ci/postgres): 8 imports through 2 `vantage worker`s vs 1
 	@url=$$(.ci/postgres) && VANTAGE_BENCH_DATABASE_URL=$$url $(UV) run --frozen python -m bench.queue_workers
 
-lint: setup ## ruff over the code, then mypy (strict on the core; settings in pyproject.toml)
+lint: setup ## ruff over the code, then mypy --strict (settings in pyproject.toml)
 	$(UV) run --frozen ruff check backend viewer tests migrations bench
 	$(UV) run --frozen mypy
 

@@ -13,6 +13,7 @@ Create Date: 2026-12-16 18:00:01.000000
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 from alembic import op
 
@@ -40,9 +41,10 @@ $$;
 """
 
 
-def _driver_connection():
-    """The psycopg connection of Alembic's transaction: the schema is many statements with `%` in them,
-    which psycopg runs as one simple query when no parameters are given."""
+def _driver_connection() -> Any:
+    """The psycopg connection of Alembic's transaction (SQLAlchemy types a driver's connection as Any): the
+    schema is many statements with `%` in them, which psycopg runs as one simple query when no parameters
+    are given."""
     return op.get_bind().connection.driver_connection
 
 

@@ -38,7 +38,8 @@ def project_to_rotation(m: NDArray[np.float64]) -> NDArray[np.float64]:
     """The proper rotation nearest (Frobenius) to the 3×3 matrix `m`."""
     u, _, vt = np.linalg.svd(m)
     d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+    rotation: NDArray[np.float64] = u @ np.diag([1.0, 1.0, d]) @ vt
+    return rotation
 
 
 @dataclass(frozen=True)

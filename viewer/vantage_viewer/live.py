@@ -42,11 +42,11 @@ from vantage.core.registration import Registration
 from vantage.core.result import LocationResult
 from vantage_viewer.blueprint import blueprint
 from vantage_viewer.geometry import Placement, place_locations
+from vantage_viewer.palette import location_color
 from vantage_viewer.reader import CameraData, LocationData, RegistrationData, SessionData, ViewData
 from vantage_viewer.recording import APPLICATION_ID, recording_id
 from vantage_viewer.scene import (
     TIMELINE,
-    location_color,
     log_boards,
     log_camera,
     log_world,
@@ -147,7 +147,7 @@ class LiveStream:
         self.timeout_s = timeout_s
         self.flush_timeout_s = timeout_s if flush_timeout_s is None else flush_timeout_s
         self._sequence: dict[str, int] = {}
-        self._placement_key: tuple | None = None
+        self._placement_key: tuple[object, ...] | None = None
         self._recording_id = recording_id(session_id) if session_id else None
         self.rec: Any = None
         #: Why the endpoint was dropped (None: connected, or not tried yet).
@@ -300,7 +300,7 @@ def _disconnect_within(rec: rr.RecordingStream, timeout_s: float) -> None:
         log.warning("live Rerun stream: the disconnect did not finish within %g s; left to finish alone", timeout_s)
 
 
-def _placement_key(session: SessionData, placement: Placement) -> tuple:
+def _placement_key(session: SessionData, placement: Placement) -> tuple[object, ...]:
     """What the re-logged entities depend on, comparable (numpy arrays are not)."""
     frames = tuple((lb, r.tobytes(), t.tobytes()) for lb, (r, t) in sorted(placement.world_from_cam.items()))
     locations = tuple((loc.label, loc.camera is not None, loc.delta_y_mean_mm, loc.overall_error_mm)

@@ -13,4 +13,5 @@ PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 
 def location_color(index: int) -> NDArray[np.uint8]:
     """The colour of the location at `index` (RGB uint8), the palette repeating after ten."""
-    return PALETTE[index % len(PALETTE)]
+    color: NDArray[np.uint8] = PALETTE[index % len(PALETTE)]
+    return color

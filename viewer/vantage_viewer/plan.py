@@ -8,6 +8,7 @@ registered, as in the session's own scene), mm. Colour: green (least predicted o
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -26,7 +27,7 @@ def _colours(errors: list[float | None]) -> np.ndarray:
     return out
 
 
-def log_plan(rec: rr.RecordingStream, plan: dict) -> None:
+def log_plan(rec: rr.RecordingStream, plan: dict[str, Any]) -> None:
     """Log the candidates (world/plan/candidates) and the best one (world/plan/best) to `rec`."""
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     cands = plan["candidates"]
@@ -42,7 +43,7 @@ def log_plan(rec: rr.RecordingStream, plan: dict) -> None:
                                                labels=[f"best: {best['predicted_overall_mm']:.3f} mm"]), static=True)
 
 
-def plan_recording_bytes(plan: dict) -> bytes:
+def plan_recording_bytes(plan: dict[str, Any]) -> bytes:
     """The .rrd of a plan; a session's plan shares the session recording's id, so opening both files
     (`rerun session.rrd plan.rrd`) shows the candidates in the session's own scene."""
     session_id = plan.get("session_id")
@@ -53,6 +54,6 @@ def plan_recording_bytes(plan: dict) -> bytes:
     return memory.drain_as_bytes()
 
 
-def save_plan(plan: dict, path: Path) -> None:
+def save_plan(plan: dict[str, Any], path: Path) -> None:
     """Write the plan's recording to `path` (.rrd)."""
     Path(path).write_bytes(plan_recording_bytes(plan))

@@ -34,7 +34,7 @@ from vantage.store.results import camera_model, registration_of
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
 
-def stop_sort_key(stop: str) -> tuple:
+def stop_sort_key(stop: str) -> tuple[tuple[int, int, str], ...]:
     """Natural order of stop ids: '2' < '10', 'a2' < 'a10'; digits compare as numbers."""
     return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", stop) if p)
 

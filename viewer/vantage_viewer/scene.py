@@ -51,6 +51,7 @@ from vantage.store.files import sniff_image_type
 from vantage_viewer.geometry import (
     FRUSTUM_PATH,
     Placement,
+    Rigid,
     board_parts,
     compose,
     frustum_points,
@@ -184,7 +185,7 @@ def camera_properties(loc: LocationData) -> rr.AnyValues:
                         rms_px=loc.rms_px)
 
 
-def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: tuple | None,
+def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
                color: NDArray[np.uint8]) -> None:
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
     world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre and its

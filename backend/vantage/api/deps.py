@@ -19,7 +19,8 @@ def get_db(request: Request) -> Iterator[Session]:
 
 
 def get_settings_dep(request: Request) -> Settings:
-    return request.app.state.settings
+    settings: Settings = request.app.state.settings
+    return settings
 
 
 #: Largest primary key the schema can hold (PostgreSQL INTEGER); larger path ids would overflow the driver.

@@ -18,6 +18,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, Response
+from fastapi.templating import Jinja2Templates
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from vantage import __version__
@@ -56,8 +57,9 @@ def _field_of(message: str) -> str | None:
 
 
 def _render(request: Request, template: str, status_code: int, **context: object) -> HTMLResponse:
-    return request.app.state.templates.TemplateResponse(request, template, {"version": __version__, **context},
-                                                        status_code=status_code)
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(request, template, {"version": __version__, **context},
+                                     status_code=status_code)
 
 
 def _placements_form(request: Request, status: int, messages: list[tuple[str | None, str]]) -> HTMLResponse:

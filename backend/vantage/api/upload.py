@@ -11,7 +11,7 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
@@ -37,7 +37,7 @@ WRITE_BATCH = 1 << 20
 class _Writer:
     """Buffers what arrives and writes it a batch at a time off the event loop."""
 
-    def __init__(self, out) -> None:
+    def __init__(self, out: BinaryIO) -> None:
         self.out, self.pending = out, bytearray()
 
     async def add(self, data: bytes) -> None:
@@ -87,12 +87,12 @@ async def receive_zip(request: Request, dest: Path, max_bytes: int, field: str =
     return size
 
 
-def _sync(out) -> None:
+def _sync(out: BinaryIO) -> None:
     out.flush()
     os.fsync(out.fileno())
 
 
-async def _raw(request: Request, out, max_bytes: int) -> int:
+async def _raw(request: Request, out: BinaryIO, max_bytes: int) -> int:
     size = 0
     writer = _Writer(out)
     async for chunk in request.stream():
@@ -104,7 +104,7 @@ async def _raw(request: Request, out, max_bytes: int) -> int:
     return size
 
 
-async def _multipart(request: Request, out, boundary: bytes, max_bytes: int, field: str) -> int:
+async def _multipart(request: Request, out: BinaryIO, boundary: bytes, max_bytes: int, field: str) -> int:
     state: dict[str, Any] = {"header_field": b"", "header_value": b"", "headers": {}, "in_target": False,
                              "found": False, "size": 0, "total": 0}
     writer = _Writer(out)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 
-class FormatChoice(click.Choice):
+class FormatChoice(click.Choice[str]):
     """The registered camera-model formats (`vantage.core.formats.registry`); the registry is imported
     only when an argument is checked or help is shown, so a command's module stays light to import."""
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 
 from vantage.errors import VantageError
 
 
-def ranked(candidates: list[dict]) -> list[dict]:
+def ranked(candidates: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The candidates best first: the usable ones by predicted overall error (mm, ascending; the first is
     the plan's `best`), then the unusable ones in the plan's order (rail order, or x, y, z on a grid)."""
     usable = sorted((c for c in candidates if c["usable"] and c["predicted_overall_mm"] is not None),
@@ -18,7 +19,7 @@ def ranked(candidates: list[dict]) -> list[dict]:
     return usable + [c for c in candidates if not (c["usable"] and c["predicted_overall_mm"] is not None)]
 
 
-def _table(out: dict) -> None:
+def _table(out: dict[str, Any]) -> None:
     kind = out.get("kind")
     click.echo(f"{len(out['candidates'])} candidates ({kind}); {out['assumptions']['stops']} stops; "
                f"σ = {out['assumptions']['effective_corner_noise_px']:.3f} px per axis; "

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import click
 
-from vantage.core.prediction import MM_PER_CM, Prediction, f_per_cm, f_per_mm, predict_locations
+from vantage.core.prediction import MM_PER_CM, LocationDY, Prediction, f_per_cm, f_per_mm, predict_locations
 from vantage.core.tables import read_locations
 from vantage.errors import VantageError
 
 
-def _default_reference(name: str, locations: list) -> str:
+def _default_reference(name: str, locations: list[LocationDY]) -> str:
     at_zero = [loc.label for loc in locations if loc.d_mm == 0.0]
     if len(at_zero) != 1:
         raise click.ClickException(
@@ -22,9 +23,9 @@ def _default_reference(name: str, locations: list) -> str:
     return at_zero[0]
 
 
-def prediction_json(pred: Prediction) -> dict:
+def prediction_json(pred: Prediction) -> dict[str, Any]:
     """The JSON document of `vantage predict` (d in cm, ΔY in mm, f in mm per cm of travel)."""
-    out: dict = {
+    out: dict[str, Any] = {
         "method": pred.method,
         "reference": pred.reference,
         "with": pred.with_label,

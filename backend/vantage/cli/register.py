@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -14,7 +15,7 @@ from vantage.errors import VantageError
 from vantage.services.analysis_options import DEFAULTS
 
 
-def registration_json(reg: Registration) -> dict:
+def registration_json(reg: Registration) -> dict[str, Any]:
     """The JSON document of `vantage register` (angles in degrees, lengths in mm)."""
     a, b, g = (math.degrees(x) for x in reg.angles_rad)
     loo = reg.loo_errors_mm

@@ -6,15 +6,20 @@ import shutil
 import sys
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from vantage.cli.choices import FormatChoice
 from vantage.errors import VantageError
-from vantage.settings import get_settings
+from vantage.settings import Settings, get_settings
+
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
+    from sqlalchemy.orm import Session, sessionmaker
 
 
-def _open_db():
+def _open_db() -> tuple[Settings, Engine, sessionmaker[Session]]:
     from vantage.store import migrate
     from vantage.store.db import make_engine, make_session_factory
 

@@ -52,7 +52,7 @@ def job_owner() -> dict[str, object]:
     return {"owner_pid": os.getpid(), "owner_host": socket.gethostname()}
 
 
-def _owner_alive(params: dict) -> bool:
+def _owner_alive(params: dict[str, object]) -> bool:
     pid, host = params.get("owner_pid"), params.get("owner_host")
     if not isinstance(pid, int) or host != socket.gethostname() or pid == os.getpid():
         return False

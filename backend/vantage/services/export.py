@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import zipfile
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 from sqlalchemy.orm import Session
 
@@ -21,7 +22,7 @@ from vantage.store.models import Session as SessionRow
 _EXT = {"image/png": ".png", "image/jpeg": ".jpg", "image/tiff": ".tif", "image/bmp": ".bmp"}
 
 
-def manifest_of(session: SessionRow) -> dict:
+def manifest_of(session: SessionRow) -> dict[str, Any]:
     b, c = session.board_spec, session.camera
     return {
         "format": FORMAT_TAG, "name": session.name, "notes": session.notes,

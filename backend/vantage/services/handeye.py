@@ -123,7 +123,8 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
     out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {}) if mount == "eye_to_hand" else None
     out["intrinsics_sd"] = intrinsics_sd(model.fx, model.fy, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
-    return he_core.json_safe(out)
+    safe: dict[str, Any] = he_core.json_safe(out)
+    return safe
 
 
 def intrinsics_sd(fx: float, fy: float, std: Mapping[str, Any], depth_mm: float) -> dict[str, Any] | None:

@@ -88,7 +88,7 @@ def export_formats(location: CameraLocation, board: Any) -> list[dict[str, Any]]
 
 
 #: export_formats' answers by model and board (insertion order: the oldest goes first when it is full).
-_EXPORT_CACHE: dict[tuple, tuple[dict[str, Any], ...]] = {}
+_EXPORT_CACHE: dict[tuple[object, ...], tuple[dict[str, Any], ...]] = {}
 _EXPORT_CACHE_SIZE = 512
 _EXPORT_LOCK = threading.Lock()
 

@@ -246,6 +246,7 @@ class _Terms:
 def _terms(keys: frozenset[str]) -> _Terms:
     t = _Terms([], [], [], [], [], "text" in keys)
     dy = CameraLocation.delta_y_mean_mm
+    term: Callable[[], ColumnElement[bool]]
     for key, kind, term in (
         ("session_id", t.session, lambda: SessionRow.id == bindparam("session_id")),
         ("camera", t.camera, lambda: _contains(Camera.name, "camera")),
@@ -280,7 +281,7 @@ def _text_term() -> ColumnElement[bool]:
                _contains(CameraLocation.label, "text"))
 
 
-def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Select:
+def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Select[*tuple[Any, ...]]:
     # Plain columns, not entities: a page of rows then costs no ORM identity-map work.
     column, nullable = _SORTS[sort]
     order = column.desc() if descending else column.asc()
@@ -301,7 +302,7 @@ def _page_statement(t: _Terms, sort: str, descending: bool, paged: bool) -> Sele
     return q.limit(bindparam("limit", type_=Integer)) if paged else q
 
 
-def _count_statement(t: _Terms, excluding: bool) -> Select:
+def _count_statement(t: _Terms, excluding: bool) -> Select[int]:
     """count(*) of the matching placements, reading index entries only (no row of a joined table is built).
 
     `status = 'ready'` is not a term: SQLite has no statistics and takes that equality, which nearly every
@@ -325,7 +326,8 @@ def _count_statement(t: _Terms, excluding: bool) -> Select:
 
 
 @lru_cache(maxsize=256)
-def _statements(keys: frozenset[str], sort: str, descending: bool, paged: bool) -> tuple[Select, Select, Select]:
+def _statements(keys: frozenset[str], sort: str, descending: bool,
+                paged: bool) -> tuple[Select[*tuple[Any, ...]], Select[int], Select[int]]:
     """(page, count, count excluding `:hidden` sessions) of one filter shape, built once: a request only
     binds its values, and SQLAlchemy finds the compiled form by the statement's memoised cache key."""
     t = _terms(keys)

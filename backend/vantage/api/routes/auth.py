@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Form, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api import security
@@ -21,7 +22,8 @@ def _token(request: Request) -> str | None:
 
 
 def _login_page(request: Request, next_path: str, error: str | None = None, status_code: int = 200) -> HTMLResponse:
-    return request.app.state.templates.TemplateResponse(
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(
         request, "login.html", {"version": __version__, "next": next_path, "error": error}, status_code=status_code)
 
 

@@ -36,11 +36,11 @@ def docs_asset(asset_version: str, name: str) -> FileResponse:
 
 
 def _asset_url(request: Request, name: str) -> str:
-    return request.app.url_path_for("docs_asset", asset_version=ASSET_VERSION, name=name)
+    return str(request.app.url_path_for("docs_asset", asset_version=ASSET_VERSION, name=name))
 
 
 def _favicon(request: Request) -> str:
-    return request.app.url_path_for("static", path="favicon.svg")
+    return str(request.app.url_path_for("static", path="favicon.svg"))
 
 
 @router.get("/docs", name="swagger_ui")

@@ -13,7 +13,7 @@ from typing import Literal
 
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, Field
-from sqlalchemy import text
+from sqlalchemy import Engine, text
 
 from vantage import __version__
 from vantage.api.schemas import error_responses
@@ -31,7 +31,7 @@ class Health(BaseModel):
     database: Literal["sqlite", "postgresql"] = Field(examples=["sqlite"])
 
 
-def _ping(engine) -> None:
+def _ping(engine: Engine) -> None:
     with engine.connect() as conn:
         conn.execute(text("SELECT 1"))
 

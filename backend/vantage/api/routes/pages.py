@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 import plotly
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.templating import Jinja2Templates
 from sqlalchemy import select
 
 from vantage import __version__
@@ -30,7 +31,8 @@ DUnitQ = Annotated[Literal["mm", "cm"], Query(description="unit of d on the page
 
 
 def _render(request: Request, template: str, **context: object) -> HTMLResponse:
-    return request.app.state.templates.TemplateResponse(request, template, {"version": __version__, **context})
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(request, template, {"version": __version__, **context})
 
 
 def _script_json(data: object) -> str:

@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import anyio
 from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import HTMLResponse
+from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api.deps import SessionId
@@ -81,6 +82,7 @@ def plan_page(request: Request, session: Annotated[int | None, Query(ge=1, le=2*
     """The planner page: a cell file form, or a session's plan (`?session=ID`)."""
     api_url = (str(request.app.url_path_for("plan_session", session_id=session)) if session is not None
                else str(request.app.url_path_for("plan_cell")))
-    return request.app.state.templates.TemplateResponse(
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(
         request, "plan.html", {"version": __version__, "session_id": session, "api_url": api_url,
                              "d_unit": d_unit})

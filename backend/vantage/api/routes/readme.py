@@ -8,6 +8,7 @@ from pathlib import Path
 
 from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
+from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.errors import NotFoundError
@@ -28,7 +29,8 @@ def _known() -> frozenset[str]:
 
 def _page(request: Request, path: Path, title: str) -> HTMLResponse:
     text = path.read_text(encoding="utf-8")
-    return request.app.state.templates.TemplateResponse(
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(
         request, "readme.html", {"version": __version__, "sections": sections(text, _known()), "title": title})
 
 

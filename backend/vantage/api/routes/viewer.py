@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
+from fastapi.templating import Jinja2Templates
 
 from vantage import __version__
 from vantage.api.deps import SessionDep, SessionId, SettingsDep
@@ -40,7 +41,8 @@ def session_viewer_page(session_id: SessionId, request: Request, db: SessionDep)
     session = get_session(db, session_id)
     recording_url = own_url(request.scope, str(request.app.url_path_for("session_recording", session_id=session_id)),
                             request.app.state.allowed_hosts)
-    return request.app.state.templates.TemplateResponse(
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(
         request, "session_viewer.html", {"session": session, "recording_url": recording_url, "version": __version__},
     )
 
