@@ -44,3 +44,53 @@ def test_a_stored_report_validates_against_the_schema(client, db_factory, migrat
     # The validation can fail: a report with the old spelling is refused.
     bad = {**body, "locations": [{**{k: v for k, v in loc1.items() if k != "delta_y_mean_mm"}, "dY_mean_mm": 1.0}]}
     assert any("delta_y_mean_mm" in e.message or "dY_mean_mm" in e.message for e in validator.iter_errors(bad))
+
+
+#: Report fields still served as free JSON objects (typed as `JSONObject` in `services.report_model`): each
+#: needs its own model before it leaves this list; a field typed since then, or a new free one, fails the walk.
+STILL_FREE = {
+    "Report.session.analysis",
+    "Report.locations[].uncertainty",
+    "Report.locations[].filters",
+    "Report.locations[].handeye",
+    "Report.prediction_geometric",
+}
+_SHAPES = ("string", "number", "integer", "boolean", "null")
+
+
+def _free_fields(schema: dict[str, Any], components: dict[str, Any], path: str, seen: frozenset[str]) -> list[str]:
+    """Paths under `schema` whose value is an object without declared properties (or of any type at all)."""
+    if "$ref" in schema:
+        name = schema["$ref"].rsplit("/", 1)[-1]
+        return [] if name in seen else _free_fields(components[name], components, path, seen | {name})
+    out: list[str] = []
+    alternatives = [s for key in ("anyOf", "oneOf", "allOf") for s in schema.get(key, [])]
+    for s in alternatives:
+        out += _free_fields(s, components, path, seen)
+    kind = schema.get("type")
+    if kind == "array":
+        out += _free_fields(schema.get("items", {}), components, path + "[]", seen)
+    elif kind == "object" or "properties" in schema:
+        props, extra = schema.get("properties") or {}, schema.get("additionalProperties")
+        for key, sub in props.items():
+            out += _free_fields(sub, components, f"{path}.{key}", seen)
+        if isinstance(extra, dict) and extra:
+            out += _free_fields(extra, components, path + "{}", seen)
+        elif not props and extra is not False and "properties" not in schema:
+            out.append(path)  # an object of anything
+    elif kind not in _SHAPES and not alternatives and "const" not in schema and "enum" not in schema:
+        out.append(path)  # a value of any type
+    return out
+
+
+def test_every_report_field_is_typed_in_openapi(client) -> None:
+    components = client.get("/openapi.json").json()["components"]["schemas"]
+    free = _free_fields({"$ref": "#/components/schemas/Report"}, components, "Report", frozenset())
+    assert sorted(set(free)) == sorted(STILL_FREE)
+    # the walk can fail: a free object and an untyped value anywhere below the report are both found
+    components = {**components, "Evidence": {"type": "object", "additionalProperties": True},
+                  "StopSet": {**components["StopSet"],
+                              "properties": {**components["StopSet"]["properties"], "extra": {}}}}
+    found = set(_free_fields({"$ref": "#/components/schemas/Report"}, components, "Report", frozenset()))
+    assert {"Report.evidence", "Report.prediction.stop_set.extra",
+            "Report.recommendation.stops_left_out.extra"} <= found

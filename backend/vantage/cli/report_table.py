@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from vantage.services.report_model import Report, ReportLocation
+from vantage.services.report_model import Evidence, Report, ReportLocation, Verdict
 
 #: Digits after the point for values without an uncertainty, by kind (as the session page shows them).
 DIGITS = {"mm": 3, "cm": 1, "px": 3, "deg": 3, "delta_y": 3, "delta_y_sum": 2, "f": 4, "position": 2}
@@ -127,10 +127,8 @@ def _verdict_cell(loc: ReportLocation) -> str:
 
 
 def _checks(loc: ReportLocation) -> list[dict[str, Any]]:
-    raw = ((loc.calibration.verdict if loc.calibration else None) or {}).get("checks") or []
-    if isinstance(raw, dict):  # as_dict() keys the checks by name
-        return [{"name": name, **check} for name, check in raw.items()]
-    return list(raw)
+    verdict = loc.calibration.verdict if loc.calibration else None
+    return [c.model_dump() for c in verdict.checks] if isinstance(verdict, Verdict) else []
 
 
 def _locations(locations: list[ReportLocation], unit: str = "cm") -> list[str]:
@@ -155,7 +153,8 @@ def _location_details(loc: ReportLocation) -> list[str]:
     for check in _checks(loc):
         if check.get("status") not in ("good", "fixed"):
             lines.append(f"  {check.get('status')}: {check['name']}: {check.get('message', '')}")
-    for warning in ((loc.calibration.verdict if loc.calibration else None) or {}).get("warnings") or []:
+    verdict = loc.calibration.verdict if loc.calibration else None
+    for warning in verdict.warnings if isinstance(verdict, Verdict) else []:
         lines.append(f"  warning: {warning}")
     reg = loc.registration
     if reg:
@@ -215,12 +214,12 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
              f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
     if report.recommendation:
-        lines += [*_recommendation(report.recommendation, d_unit or "mm"), ""]
+        lines += [*_recommendation(data["recommendation"], d_unit or "mm"), ""]
     lines += [*_prediction(data["prediction"], d_unit or "cm"), ""]
     fr = report.filter_recommendation
     if fr:
-        lines += [f"Frame processing for the recommended spot: {fr['filter']}, N = {fr.get('n_frames', 1)}"
-                  f"{'' if fr.get('decisive') else ' (not decisive)'} — {fr['basis']}", ""]
+        lines += [f"Frame processing for the recommended spot: {fr.filter}, N = {fr.n_frames}"
+                  f"{'' if fr.decisive else ' (not decisive)'} — {fr.basis}", ""]
     best = report.averaging_best
     if best:
         lines += ["Frame processing per location: " + ", ".join(f"{a.location} {a.filter} (N = {a.n_frames})"
@@ -232,5 +231,5 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
     ev = report.evidence
     if ev:
         lines.append("Evidence")
-        lines += [f"  {text}" for text in ev.get("statements") or [ev.get("message", "")]]
+        lines += [f"  {text}" for text in (ev.statements if isinstance(ev, Evidence) else [ev.message])]
     return "\n".join(lines).rstrip() + "\n"

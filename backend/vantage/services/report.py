@@ -23,7 +23,36 @@ from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import VantageError
 from vantage.services import analysis, geometric, location_details
 from vantage.services import handeye as handeye_svc
-from vantage.services.report_model import Report, ReportLocation
+from vantage.services.report_model import (
+    AveragingBest,
+    AveragingTrial,
+    CalibrationChecks,
+    Consistency,
+    Estimate,
+    Evidence,
+    EvidenceMessage,
+    ExportFormat,
+    FrameProcessing,
+    NoVerdict,
+    Recommendation,
+    RegistrationGeometry,
+    Report,
+    ReportBoard,
+    ReportCalibration,
+    ReportCamera,
+    ReportIntrinsics,
+    ReportLocation,
+    ReportPrediction,
+    ReportRegistration,
+    ReportSession,
+    ReportTracker,
+    ReportUnits,
+    ReportView,
+    SharedIntrinsics,
+    StopError,
+    StopSet,
+    Verdict,
+)
 from vantage.services.sessions import get_session
 from vantage.store.models import CalibrationSource, CameraLocation, Registration, View
 from vantage.store.models import Session as SessionRow
@@ -34,15 +63,16 @@ def _primary_registration(loc: CameraLocation) -> Registration | None:
     return next((r for r in loc.registrations if r.n_frames == 1), None)
 
 
-def _registration_dict(r: Registration) -> dict[str, Any]:
-    return {
-        "method": r.method, "n_frames": r.n_frames,
-        "alpha_deg": math.degrees(r.alpha_rad), "beta_deg": math.degrees(r.beta_rad),
-        "gamma_deg": math.degrees(r.gamma_rad), "x_mm": r.x_mm, "y_mm": r.y_mm, "z_mm": r.z_mm,
-        "ex_mm": r.ex_mm, "ey_mm": r.ey_mm, "ez_mm": r.ez_mm, "overall_mm": r.overall_mm, "rms_mm": r.rms_mm,
-        "max_mm": r.max_mm, "loo_overall_mm": r.loo_overall_mm, "degenerate": r.degenerate,
-        "singular_values_mm": r.singular_values, "per_stop": r.per_stop,
-    }
+def _registration(r: Registration) -> ReportRegistration:
+    """A stored registration row (tracker_from_cam: angles rad → deg, mm) as the report shows it."""
+    return ReportRegistration(
+        method=r.method, n_frames=r.n_frames,
+        alpha_deg=math.degrees(r.alpha_rad), beta_deg=math.degrees(r.beta_rad),
+        gamma_deg=math.degrees(r.gamma_rad), x_mm=r.x_mm, y_mm=r.y_mm, z_mm=r.z_mm,
+        ex_mm=r.ex_mm, ey_mm=r.ey_mm, ez_mm=r.ez_mm, overall_mm=r.overall_mm, rms_mm=r.rms_mm,
+        max_mm=r.max_mm, loo_overall_mm=r.loo_overall_mm, degenerate=r.degenerate,
+        singular_values_mm=r.singular_values, per_stop=[StopError.model_validate(e) for e in r.per_stop],
+    )
 
 
 def _public_uncertainty(u: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -55,10 +85,10 @@ def _public_uncertainty(u: dict[str, Any] | None) -> dict[str, Any] | None:
     return out
 
 
-def _view_dict(v: ViewResult, row: View) -> dict[str, Any]:
-    return {"stop": v.stop, "detected": v.detected, "failure_reason": v.failure_reason, "excluded": v.excluded,
-            "rms_px": v.rms_px, "dy_mm": v.dy_mm, "image_sha256": row.image.sha256 if row.image else None,
-            "rvec": _floats(v.rvec), "tvec_mm": _floats(v.tvec_mm)}
+def _view(v: ViewResult, row: View) -> ReportView:
+    return ReportView(stop=v.stop, detected=v.detected, failure_reason=v.failure_reason, excluded=v.excluded,
+                      rms_px=v.rms_px, dy_mm=v.dy_mm, image_sha256=row.image.sha256 if row.image else None,
+                      rvec=_floats(v.rvec), tvec_mm=_floats(v.tvec_mm))
 
 
 def _floats(a: Any) -> list[float] | None:
@@ -75,7 +105,7 @@ def _solve_views(loc: CameraLocation, result: LocationResult) -> tuple[int, int]
     return sum(int(x.n_views or 0) for x in joint), len(joint)
 
 
-def _calibration_dict(loc: CameraLocation, result: LocationResult) -> dict[str, Any]:
+def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibration:
     cal, m = loc.calibration, result.model
     assert cal is not None
     n_solve, n_locs = _solve_views(loc, result)
@@ -91,39 +121,47 @@ def _calibration_dict(loc: CameraLocation, result: LocationResult) -> dict[str, 
                 if c["name"] == "n_views":
                     c["message"] += (f" in the joint solve over {n_locs} locations (shared intrinsics; "
                                      f"{result.n_views} of them at {loc.label})")
-    return {
-        "source": result.source, "source_format": result.source_format, "fx": m.fx, "fy": m.fy,
-        "cx": m.cx, "cy": m.cy, "skew": m.skew, "dist": m.dist.tolist(), "dist_model": m.dist_model,
-        "image_size": list(result.image_size), "rms_px": m.rms_px, "std": dict(result.std),
-        "verdict": verdict, "checks": checks,
-    }
+    return ReportCalibration(
+        source=result.source, source_format=result.source_format, fx=m.fx, fy=m.fy,
+        cx=m.cx, cy=m.cy, skew=m.skew, dist=m.dist.tolist(), dist_model=m.dist_model,
+        image_size=list(result.image_size), rms_px=m.rms_px, std=dict(result.std),
+        verdict=Verdict.model_validate(verdict) if verdict else NoVerdict(),
+        checks=None if checks is None else CalibrationChecks.model_validate(checks),
+    )
 
 
-def location_dict(loc: CameraLocation) -> dict[str, Any]:
-    """One location of the report (`report_model.ReportLocation`), from its result (`location_result`)."""
+def _position_mm(loc: CameraLocation) -> list[float] | None:
+    """The location's measured optical centre (tracker frame, mm), None before a registration."""
+    x, y, z = loc.position_x_mm, loc.position_y_mm, loc.position_z_mm
+    return None if x is None or y is None or z is None else [x, y, z]
+
+
+def location_report(loc: CameraLocation) -> ReportLocation:
+    """One location of the report, from its result (`location_result`) and its stored rows."""
     reg = _primary_registration(loc)
     result = location_result(loc) if loc.calibration is not None else None
     rows = {v.stop_id: v for v in loc.views}
     views = result.views if result is not None else tuple(view_result(v) for v in loc.views)
     filters = filters_view(loc.filter_study)
-    return {
-        "id": loc.id, "label": loc.label, "d_mm": loc.d_mm, "d_cm": loc.d_mm / 10.0, "is_reference": loc.is_reference,
-        "position_mm": ([loc.position_x_mm, loc.position_y_mm, loc.position_z_mm]
-                        if loc.position_x_mm is not None else None),
-        "delta_y_mean_mm": loc.delta_y_mean_mm, "delta_y_sum_mm": loc.delta_y_sum_mm, "n_views": loc.n_views,
-        "n_images": len(loc.views), "rms_px": loc.rms_px, "overall_error_mm": loc.overall_error_mm,
-        "ex_mm": reg.ex_mm if reg else None, "ey_mm": reg.ey_mm if reg else None, "ez_mm": reg.ez_mm if reg else None,
-        "calibration": None if result is None else _calibration_dict(loc, result),
-        "registration": _registration_dict(reg) if reg else None,
-        "uncertainty": _public_uncertainty(loc.uncertainty),
-        "registration_geometry": location_details.registration_geometry(reg) if reg else None,
-        "export_formats": location_details.export_formats(loc, analysis.board_from_spec(loc.session.board_spec)),
-        "averaging": averaging_view(loc, filters),
-        "filters": filters,
-        "best_filter": filters["best"]["filter"] if filters and filters.get("best") else None,
-        "views": [_view_dict(v, rows[v.stop]) for v in views],
-        "handeye": handeye_svc.report_dict(loc),
-    }
+    board = analysis.board_from_spec(loc.session.board_spec)
+    return ReportLocation(
+        id=loc.id, label=loc.label, d_mm=loc.d_mm, d_cm=loc.d_mm / 10.0, is_reference=loc.is_reference,
+        position_mm=_position_mm(loc),
+        delta_y_mean_mm=loc.delta_y_mean_mm, delta_y_sum_mm=loc.delta_y_sum_mm, n_views=loc.n_views,
+        n_images=len(loc.views), rms_px=loc.rms_px, overall_error_mm=loc.overall_error_mm,
+        ex_mm=reg.ex_mm if reg else None, ey_mm=reg.ey_mm if reg else None, ez_mm=reg.ez_mm if reg else None,
+        calibration=None if result is None else _calibration(loc, result),
+        registration=_registration(reg) if reg else None,
+        uncertainty=_public_uncertainty(loc.uncertainty),
+        registration_geometry=(RegistrationGeometry(**location_details.registration_geometry(reg))
+                               if reg else None),
+        export_formats=[ExportFormat(**f) for f in location_details.export_formats(loc, board)],
+        averaging=averaging_view(loc, filters),
+        filters=filters,
+        best_filter=filters["best"]["filter"] if filters and filters.get("best") else None,
+        views=[_view(v, rows[v.stop]) for v in views],
+        handeye=handeye_svc.report_dict(loc),
+    )
 
 
 def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -163,7 +201,7 @@ def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
     return fs
 
 
-def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[dict[str, Any]]:
+def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[AveragingTrial]:
     """The frame-averaging table: the mean×N family of the location's filter study (the same images and
     criterion as every other candidate, each row with its bootstrap σ; ★ only on the study's recommendation,
     which is never a winner by noise). A location stored before the family existed shows its old averaging
@@ -172,17 +210,16 @@ def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[
                     key=lambda r: r["n_frames"])
     if family:
         assert filters is not None
-        return [{"n_frames": r["n_frames"], "ex_mm": r.get("ex_mm"), "ey_mm": r.get("ey_mm"), "ez_mm": r.get("ez_mm"),
-                 "overall_mm": r.get("overall_mm"), "corner_scatter_px": r.get("corner_scatter_px"),
-                 "pose_scatter_mm": r.get("pose_scatter_mm"), "rms_px": r.get("rms_px"),
-                 "criterion": filters.get("criterion"), "is_best": bool(r.get("is_best")),
-                 "criterion_value": r.get("criterion_value"), "criterion_sigma": r.get("criterion_sigma"),
-                 "within_noise": bool(r.get("within_noise")), "images": r.get("detected"), "filter": r["filter"]}
-                for r in family]
-    return [{"n_frames": t.n_frames, "ex_mm": t.ex_mm, "ey_mm": t.ey_mm, "ez_mm": t.ez_mm,
-             "overall_mm": t.overall_mm, "corner_scatter_px": t.corner_scatter_px,
-             "pose_scatter_mm": t.pose_scatter_mm, "rms_px": t.rms_px, "criterion": t.criterion,
-             "is_best": None}
+        return [AveragingTrial(
+            n_frames=r["n_frames"], ex_mm=r.get("ex_mm"), ey_mm=r.get("ey_mm"), ez_mm=r.get("ez_mm"),
+            overall_mm=r.get("overall_mm"), corner_scatter_px=r.get("corner_scatter_px"),
+            pose_scatter_mm=r.get("pose_scatter_mm"), rms_px=r.get("rms_px"), criterion=filters.get("criterion"),
+            is_best=bool(r.get("is_best")), criterion_value=r.get("criterion_value"),
+            criterion_sigma=r.get("criterion_sigma"), within_noise=bool(r.get("within_noise")),
+            images=r.get("detected"), filter=r["filter"]) for r in family]
+    return [AveragingTrial(n_frames=t.n_frames, ex_mm=t.ex_mm, ey_mm=t.ey_mm, ez_mm=t.ez_mm,
+                           overall_mm=t.overall_mm, corner_scatter_px=t.corner_scatter_px,
+                           pose_scatter_mm=t.pose_scatter_mm, rms_px=t.rms_px, criterion=t.criterion, is_best=None)
             for t in loc.averaging_trials]
 
 
@@ -196,11 +233,6 @@ def frame_choice(filters: dict[str, Any] | None) -> rec_core.FrameChoice | None:
         filter=best["filter"], kind=best["kind"], params=tuple(sorted(best["params"].items())),
         n_frames=int(best["n_frames"]), within_noise=tuple(filters.get("within_noise", [])),
         decisive=bool(filters["decisive"]), basis=str(filters["basis"]))
-
-
-def location_report(loc: CameraLocation) -> ReportLocation:
-    """One location of the report, typed."""
-    return ReportLocation.model_validate(location_dict(loc))
 
 
 def _rows(p: pred.Prediction) -> list[dict[str, Any]]:
@@ -238,13 +270,14 @@ def stop_set(session: SessionRow) -> stop_effects.StopSet | None:
     return ss
 
 
-def stop_set_dict(ss: stop_effects.StopSet | None) -> dict[str, Any] | None:
+def stop_set_doc(ss: stop_effects.StopSet | None) -> StopSet | None:
     """The report's `prediction.stop_set`: which stops every compared ΔY refers to and what is missing."""
     if ss is None:
         return None
-    return {"stops": list(ss.stops), "method": ss.method, "dY_mm": dict(ss.dY_mm),
-            "missing": {k: list(v) for k, v in ss.missing.items() if v}, "left_out": list(ss.left_out),
-            "sigma_added_mm": {k: v for k, v in ss.sigma_added_mm.items() if v}, "residual_sd_mm": ss.residual_sd_mm}
+    return StopSet(stops=list(ss.stops), method=ss.method, dY_mm=dict(ss.dY_mm),
+                   missing={k: list(v) for k, v in ss.missing.items() if v}, left_out=list(ss.left_out),
+                   sigma_added_mm={k: v for k, v in ss.sigma_added_mm.items() if v},
+                   residual_sd_mm=ss.residual_sd_mm)
 
 
 def _stops_text(stops: list[str] | tuple[str, ...]) -> str:
@@ -276,7 +309,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
         out["message"] = "the predictor needs the reference and at least one other analysed location"
         return out
     ss = stop_set(session)
-    out["stop_set"] = stop_set_dict(ss)
+    out["stop_set"] = stop_set_doc(ss)
     if ss is not None and ss.incomplete:
         out["dY_basis"] = f"mean over views, compared over the same stops ({ss.method})"
     data = [pred.LocationDY(loc.label, loc.d_mm, ss.dY_mm[loc.label] if ss else _measured_dy(loc))
@@ -329,7 +362,9 @@ def _bracket(data: list[pred.LocationDY], reference: CameraLocation) -> dict[str
             "f_mm_per_cm": None if b.f_mm_per_mm is None else pred.f_per_cm(b.f_mm_per_mm)}
 
 
-def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | None:
+def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | EvidenceMessage | None:
+    """|ΔY| against the detection error (the tracker's, else the robot's) over the analysed locations, with
+    d0 (mm from the reference) when the prediction has one; a message below 3 such locations."""
     rows = [(loc.label, loc.d_mm, loc.delta_y_mean_mm, loc.overall_error_mm) for loc in session.locations
             if loc.delta_y_mean_mm is not None and loc.overall_error_mm is not None]
     source = "tracker"
@@ -338,33 +373,36 @@ def evidence_dict(session: SessionRow, d0_mm: float | None) -> dict[str, Any] | 
                 if loc.delta_y_mean_mm is not None and loc.handeye_overall_mm is not None]
         source = "robot" if rows else source
     if len(rows) < 3:
-        return {"message": f"the evidence check needs the detection error at 3 or more locations, "
-                           f"{len(rows)} have one"} if rows else None
+        return EvidenceMessage(message=f"the evidence check needs the detection error at 3 or more locations, "
+                                       f"{len(rows)} have one") if rows else None
     try:
         ev = evidence_core.evidence_check(
             labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], dY_mm=[r[2] for r in rows],
             error_mm=[r[3] for r in rows], d0_mm=d0_mm, error_source=source,
         )
     except VantageError as exc:
-        return {"message": str(exc)}
-    out = dataclasses.asdict(ev)
-    out["statements"] = ev.facts()
-    out["least_error_at_least_abs_dY"] = ev.least_error_at_least_abs_dY
-    return out
+        return EvidenceMessage(message=str(exc))
+    return Evidence(**dataclasses.asdict(ev), statements=ev.facts(),
+                    least_error_at_least_abs_dY=ev.least_error_at_least_abs_dY)
 
 
-def filter_for_spot(locations: list[dict[str, Any]], d_mm: float | None) -> dict[str, Any] | None:
+def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> FrameProcessing | None:
     """The frame processing (filter and N together) for a camera at `d_mm` along the rail (mm; None: at the
-    reference location), from the report's locations (`location_dict`): `vantage.core.recommendation.
+    reference location), from the report's locations (`location_report`): `vantage.core.recommendation.
     recommend_frames` over their decided filter studies."""
     if not locations:
         return None
     if d_mm is None:
-        ref = next((loc for loc in locations if loc["is_reference"]), locations[0])
-        d_mm = ref["d_mm"]
-    inputs = [rec_core.LocationInput(label=loc["label"], d_mm=loc["d_mm"], dY_mm=0.0,
-                                     frames=frame_choice(loc["filters"])) for loc in locations]
-    return rec_core.recommend_frames(inputs, d_mm)
+        ref = next((loc for loc in locations if loc.is_reference), locations[0])
+        d_mm = ref.d_mm
+    inputs = [rec_core.LocationInput(label=loc.label, d_mm=loc.d_mm, dY_mm=0.0,
+                                     frames=frame_choice(loc.filters)) for loc in locations]
+    return _frame_processing(rec_core.recommend_frames(inputs, d_mm))
+
+
+def _frame_processing(frames: dict[str, Any] | None) -> FrameProcessing | None:
+    """`vantage.core.recommendation.recommend_frames`' answer, typed."""
+    return None if frames is None else FrameProcessing(**frames)
 
 
 def _measured_dy(loc: CameraLocation) -> float:
@@ -396,8 +434,10 @@ def _location_input(loc: CameraLocation, ss: stop_effects.StopSet | None = None)
         frames=frame_choice(filters_view(loc.filter_study)))
 
 
-def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
-    """The report's `recommendation` (vantage.core.recommendation), None before two analysed locations."""
+def recommendation_of(session: SessionRow) -> Recommendation | None:
+    """The report's `recommendation` (vantage.core.recommendation), None before two analysed locations. Its
+    `filter` is the frame processing for its position: the same document as its `averaging` (one study, one
+    answer: the filter and its N together; None without studies)."""
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
     ss = stop_set(session) if len(located) >= 2 else None
     caveat = stop_caveat(ss)
@@ -405,66 +445,68 @@ def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
                            d_sigma_mm=rec_core.D_SIGMA_MM)
     if r is None:
         return None
-    out = r.as_dict()
-    out["stops_left_out"] = None if ss is None or not ss.incomplete else stop_set_dict(ss)
-    return out
+    frames = _frame_processing(r.averaging)
+    return Recommendation(
+        d_sigma_mm=r.d_sigma_mm, d_mm=r.d_mm, interval_mm=list(r.interval_mm) if r.interval_mm else None,
+        confidence=r.confidence, basis=r.basis, nearest_location=r.nearest_location, move_mm=r.move_mm,
+        from_location=r.from_location, averaging=frames, conflicts=list(r.conflicts), summary=r.summary,
+        estimates={name: Estimate(**e) for name, e in r.estimates.items()},
+        stops_left_out=None if ss is None or not ss.incomplete else stop_set_doc(ss), filter=frames)
 
 
-def intrinsics_dict(session: SessionRow) -> dict[str, Any]:
-    """Which intrinsics mode produced the numbers, the shared model, and each location's consistency check."""
+def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
+    """`recommendation_of` as JSON-able data (the sessions page's positions)."""
+    r = recommendation_of(session)
+    return None if r is None else r.model_dump(mode="json")
+
+
+def intrinsics_of(session: SessionRow) -> ReportIntrinsics:
+    """Which intrinsics mode produced the numbers, the shared model (px, read from the locations' stored
+    uncertainty), and each location's consistency check."""
     mode = (session.analysis or {}).get("intrinsics", "per_location")
     per = {loc.label: (loc.uncertainty or {}) for loc in session.locations}
     shared = next(((_public_uncertainty(u) or {})["shared_intrinsics"] for u in per.values()
                    if u.get("shared_intrinsics")), None)
-    return {
-        "mode": mode, "shared": shared,
-        "by_location": {label: u.get("intrinsics_mode") for label, u in per.items()},
-        "consistency": [u["consistency"] for u in per.values() if u.get("consistency")],
-        "inconsistent": [label for label, u in per.items() if (u.get("consistency") or {}).get("flagged")],
-    }
-
-
-def _with_filter(rec: dict[str, Any] | None, locations: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The recommendation with the frame processing for its position as `filter`: the same document as its
-    `averaging` (one study, one answer: the filter and its N together; None without studies)."""
-    if rec is not None:
-        rec["filter"] = rec.get("averaging")
-    return rec
+    return ReportIntrinsics(
+        mode=mode, shared=None if shared is None else SharedIntrinsics.model_validate(shared),
+        by_location={label: u.get("intrinsics_mode") for label, u in per.items()},
+        consistency=[Consistency.model_validate(u["consistency"]) for u in per.values() if u.get("consistency")],
+        inconsistent=[label for label, u in per.items() if (u.get("consistency") or {}).get("flagged")],
+    )
 
 
 def build_report(db: Session, session_id: int, with_label: str | None = None) -> Report:
     """The report of session `session_id` (NotFoundError when there is none)."""
     session = get_session(db, session_id)
     b, c = session.board_spec, session.camera
-    prediction = prediction_dict(session, with_label)
-    locations = [location_dict(loc) for loc in session.locations]
-    recommendation = _with_filter(recommendation_dict(session), locations)
+    prediction = ReportPrediction.model_validate(prediction_dict(session, with_label))
+    locations = [location_report(loc) for loc in session.locations]
+    recommendation = recommendation_of(session)
     best_n = [
-        {"location": loc["label"], "n_frames": loc["filters"]["best"]["n_frames"],
-         "criterion": loc["filters"]["criterion"], "filter": loc["filters"]["best"]["filter"]}
-        for loc in locations if loc["filters"] and loc["filters"].get("best")
+        AveragingBest(location=loc.label, n_frames=loc.filters["best"]["n_frames"],
+                      criterion=loc.filters["criterion"], filter=loc.filters["best"]["filter"])
+        for loc in locations if loc.filters and loc.filters.get("best")
     ]
-    return Report.model_validate({
-        "session": {
-            "id": session.id, "name": session.name, "notes": session.notes,
-            "created_at": session.created_at.isoformat(), "is_demo": session.is_demo, "analysis": session.analysis,
-        },
-        "camera": {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
-                   "pixel_size_um": c.pixel_size_um, "lens_mm": c.lens_mm},
-        "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "pairing": b.pairing.value,
-                  "use_outline": b.use_outline, "outline_width_mm": b.outline_width_mm,
-                  "outline_height_mm": b.outline_height_mm,
-                  "width_mm": (b.cols - 1) * b.square_mm, "height_mm": (b.rows - 1) * b.square_mm},
-        "tracker": {"n_readings": len(session.tracker_readings)},
-        "locations": locations,
-        "prediction": prediction,
-        "prediction_geometric": geometric.geometric_dict(session),
-        "averaging_best": best_n,
-        "evidence": evidence_dict(session, prediction.get("d0_mm")),
-        "recommendation": recommendation,
+    return Report(
+        session=ReportSession(id=session.id, name=session.name, notes=session.notes,
+                              created_at=session.created_at.isoformat(), is_demo=session.is_demo,
+                              analysis=session.analysis),
+        camera=ReportCamera(name=c.name, width_px=c.width_px, height_px=c.height_px,
+                            pixel_size_um=c.pixel_size_um, lens_mm=c.lens_mm),
+        board=ReportBoard(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
+                          use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
+                          outline_height_mm=b.outline_height_mm,
+                          width_mm=(b.cols - 1) * b.square_mm, height_mm=(b.rows - 1) * b.square_mm),
+        tracker=ReportTracker(n_readings=len(session.tracker_readings)),
+        locations=locations,
+        prediction=prediction,
+        prediction_geometric=geometric.geometric_dict(session),
+        averaging_best=best_n,
+        evidence=evidence_of(session, prediction.d0_mm),
+        recommendation=recommendation,
         # the image filter for the recommended position (the reference's when there is none)
-        "filter_recommendation": recommendation["filter"] if recommendation else filter_for_spot(locations, None),
-        "intrinsics": intrinsics_dict(session),
-        "units": {"length": "mm", "angle": "deg", "f": "mm of ΔY per cm of travel (f_mm_per_cm)",
-                  "dY": "mean over views unless the key says sum"},
-    })
+        filter_recommendation=recommendation.filter if recommendation else filter_for_spot(locations, None),
+        intrinsics=intrinsics_of(session),
+        units=ReportUnits(length="mm", angle="deg", f="mm of ΔY per cm of travel (f_mm_per_cm)",
+                          dY="mean over views unless the key says sum"),
+    )

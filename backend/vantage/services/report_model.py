@@ -4,16 +4,16 @@ GET /api/v1/sessions/{id}/report answers (its OpenAPI schema), what the page and
 Lengths mm (d also in cm, as the page shows it), angles degrees, f in mm of ΔY per cm of travel *and* per
 mm (both labelled), pixels OpenCV's. ΔY figures are the **mean** over a location's views unless a key says
 `sum`; a location's fields carry the names of `vantage.core.result.LocationResult` (`delta_y_mean_mm`,
-`delta_y_sum_mm`, `overall_error_mm`). Sub-documents whose keys vary with the analysis (the verdict, the
-uncertainty, the filter and hand-eye studies, the recommendation, the evidence) are JSON objects
-described here and in the README.
+`delta_y_sum_mm`, `overall_error_mm`). A key that a sub-document has only in some cases (an estimate's
+`chi2` only when weighted, the evidence's `message` instead of its figures) is typed `X | MISSING`: absent
+from the JSON when not set, never a `null` standing in for it.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import MISSING, BaseModel, ConfigDict, Field
 
 JSONObject = dict[str, Any]
 
@@ -21,6 +21,168 @@ JSONObject = dict[str, Any]
 class _Out(BaseModel):
     # every key the report builds is declared: a key added without its field is an error, not a silent drop
     model_config = ConfigDict(extra="forbid")
+
+
+#: A filter's parameters (`vantage.core.filters.FilterSpec.params`): name → number or word.
+FilterParams = dict[str, int | float | str | bool]
+
+
+class FrameProcessing(_Out):
+    """The frame processing for one camera position: a filter and its N together
+    (`vantage.core.recommendation.recommend_frames`)."""
+
+    filter: str
+    kind: str
+    params: FilterParams
+    n_frames: int
+    within_noise: list[str] = Field(description="the candidates within the noise of the best")
+    from_locations: list[str] = Field(description="the studied locations it comes from (two when they disagree)")
+    decisive: bool
+    basis: str
+
+
+class Estimate(_Out):
+    """One basis of the recommended position (`vantage.core.recommendation`), d in mm from the reference."""
+
+    d_mm: float
+    interval_mm: list[float] | None = Field(description="at the recommendation's confidence; null: unbounded")
+    between: list[str] | MISSING = Field(default=MISSING, description="the two locations of a crossing")
+    model_mm: float | None | MISSING = Field(default=MISSING, description="curvature term added to the interval")
+    third: str | None | MISSING = Field(default=MISSING, description="the location that gave the curvature")
+    noise_interval_mm: list[float] | None | MISSING = Field(default=MISSING, description="from σ(ΔY) alone")
+    weighted: bool | MISSING = Field(default=MISSING, description="least squares weighted by σ(ΔY)")
+    f_mm_per_mm: float | MISSING = MISSING
+    chi2: float | MISSING = MISSING
+    dof: int | MISSING = MISSING
+    scale: float | MISSING = MISSING
+
+
+class Recommendation(_Out):
+    """Where to put the camera (`vantage.core.recommendation.Recommendation`), d in mm from the reference."""
+
+    d_sigma_mm: float = Field(description="the locations' own position σ added to the interval, mm")
+    d_mm: float | None
+    interval_mm: list[float] | None
+    confidence: float
+    basis: str | None = Field(description="bracket | weighted_lsq | two_point")
+    nearest_location: str | None
+    move_mm: float | None = Field(description="from `from_location`, mm")
+    from_location: str
+    averaging: FrameProcessing | None = Field(description="the frame processing for the recommended position")
+    conflicts: list[str]
+    summary: str
+    estimates: dict[str, Estimate] = Field(description="every basis that could be computed, by name")
+    stops_left_out: StopSet | None = Field(description="the stop set, when not every location saw every stop")
+    filter: FrameProcessing | None = Field(description="the same document as `averaging`")
+
+
+class EvidenceMessage(_Out):
+    message: str = Field(description="why there is no evidence check")
+
+
+class Evidence(_Out):
+    """|ΔY| against the detection error over the locations (`vantage.core.evidence.Evidence`), mm."""
+
+    n: int
+    spearman_rho: float
+    spearman_p: float
+    least_error_label: str
+    least_error_mm: float
+    least_error_abs_dY_mm: float
+    least_abs_dY_label: str
+    least_abs_dY_mm: float
+    least_abs_dY_error_mm: float
+    least_error_d_mm: float | None
+    d0_mm: float | None
+    least_error_to_d0_mm: float | None
+    nearest_d0_label: str | None
+    error_source: str = Field(description="tracker | robot")
+    statements: list[str]
+    least_error_at_least_abs_dY: bool
+
+
+class StopSet(_Out):
+    """The stops every compared ΔY refers to (`vantage.core.stop_effects.StopSet`)."""
+
+    stops: list[str]
+    method: str = Field(description="complete | stop effects | common stops")
+    dY_mm: dict[str, float] = Field(description="ΔY (mean) by location over these stops, mm")
+    missing: dict[str, list[str]] = Field(description="the stops each incomplete location lacks")
+    left_out: list[str]
+    sigma_added_mm: dict[str, float] = Field(description="σ(ΔY) added by what is missing, by location, mm")
+    residual_sd_mm: float | None
+
+
+class Consistency(_Out):
+    """A location's own intrinsics against the shared ones (`vantage.core.intrinsics.Consistency`), px."""
+
+    label: str
+    own: dict[str, float]
+    shared: dict[str, float]
+    z: dict[str, float | None] = Field(description="|own − shared| / combined σ per parameter")
+    worst: str | None
+    worst_z: float | None
+    flagged: bool
+    limit_sigmas: float
+    message: str
+
+
+class StdResampled(_Out):
+    """The jackknife σ of the intrinsics (px)."""
+
+    fx: float | None
+    fy: float | None
+    cx: float | None
+    cy: float | None
+    method: str
+    n: int
+    n_views: int
+
+
+class SharedIntrinsics(_Out):
+    """The camera model every location shares in `shared` / `file` mode, px (without its jackknife replicates)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    skew: float
+    dist: list[float]
+    dist_model: str
+    image_size: list[int]
+    std: dict[str, float | None]
+    std_resampled: StdResampled | None
+    source: str
+
+
+class VerdictCheck(_Out):
+    name: str
+    value: float | None
+    threshold: float | None
+    status: str
+    message: str
+    kind: str
+    action: str | None
+
+
+class WorstView(_Out):
+    stop: str
+    rms_px: float
+
+
+class Verdict(_Out):
+    """The quality verdict stored with an image calibration."""
+
+    notes: list[str]
+    ok: bool
+    checks: list[VerdictCheck]
+    coverage_counts: list[list[int]] = Field(description="detected corners per image cell")
+    worst_views: list[WorstView]
+    warnings: list[str]
+
+
+class NoVerdict(_Out):
+    """The verdict of a model read from a file: nothing to judge (`{}`)."""
 
 
 class ReportSession(_Out):
@@ -86,9 +248,9 @@ class ReportCalibration(_Out):
     dist_model: str
     image_size: list[int] = Field(description="[width, height] px")
     rms_px: float | None
-    std: JSONObject | None = Field(description="analytic 1σ of each parameter (px for fx…cy)")
-    verdict: JSONObject | None = Field(description="the stored quality verdict: checks, warnings, notes, "
-                                                   "coverage_counts, worst_views")
+    std: dict[str, float | None] | None = Field(description="analytic 1σ of each parameter (px for fx…cy)")
+    verdict: Verdict | NoVerdict | None = Field(description="the stored quality verdict ({} for a model read "
+                                                            "from a file)")
     checks: CalibrationChecks | None
 
 
@@ -258,9 +420,7 @@ class ReportPrediction(_Out):
     d0_mm: float | None = Field(default=None, description="the headline d0 from the reference, mm")
     basis: str | None = Field(default=None, description="bracket | lstsq | two_point")
     sentence: str | None = None
-    stop_set: JSONObject | None = Field(default=None, description="the stops every compared ΔY refers to: "
-                                        "stops, method (complete | stop effects | common stops), dY_mm by "
-                                        "location, missing, left_out, sigma_added_mm, residual_sd_mm")
+    stop_set: StopSet | None = Field(default=None, description="the stops every compared ΔY refers to")
 
 
 class AveragingBest(_Out):
@@ -274,9 +434,9 @@ class AveragingBest(_Out):
 
 class ReportIntrinsics(_Out):
     mode: str = Field(description="shared | per_location | file")
-    shared: JSONObject | None
+    shared: SharedIntrinsics | None
     by_location: dict[str, str | None]
-    consistency: list[JSONObject]
+    consistency: list[Consistency]
     inconsistent: list[str]
 
 
@@ -298,8 +458,9 @@ class Report(_Out):
     prediction: ReportPrediction
     prediction_geometric: JSONObject | None = Field(description="the predictor from measured positions")
     averaging_best: list[AveragingBest]
-    evidence: JSONObject | None = Field(description="|ΔY| against the detection error: Spearman ρ, statements")
-    recommendation: JSONObject | None = Field(description="where to put the camera, with its interval")
-    filter_recommendation: JSONObject | None
+    evidence: Evidence | EvidenceMessage | None = Field(description="|ΔY| against the detection error")
+    recommendation: Recommendation | None = Field(description="where to put the camera, with its interval")
+    filter_recommendation: FrameProcessing | None = Field(description="the frame processing for the recommended "
+                                                      "position (the reference's when there is none)")
     intrinsics: ReportIntrinsics
     units: ReportUnits
