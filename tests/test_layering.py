@@ -286,3 +286,37 @@ def test_the_checker_catches_planted_violations(tmp_path: Path) -> None:
     assert found["vantage.services"] == ["vantage.services.s imports vantage.api"]
     assert found["vantage_viewer"] == ["vantage_viewer.scene imports fastapi"]
     assert found["vantage.store"] == found["vantage.api"] == found["vantage.web"] == []
+
+
+#: The rows of a location's analysis (`vantage.store.models`), which only `vantage.store.results` writes.
+RESULT_ROWS = frozenset({"AveragingTrial", "Calibration", "HandEye", "Registration", "View"})
+
+
+def result_row_writers(packages: tuple[Path, ...]) -> list[str]:
+    """`module: Row(` for every construction of a result row (`RESULT_ROWS`, imported from
+    `vantage.store.models`) outside `vantage.store.results`."""
+    out = []
+    for package in packages:
+        for path in sorted(package.rglob("*.py")):
+            module = ".".join(path.relative_to(package.parent).with_suffix("").parts)
+            if module == "vantage.store.results":
+                continue
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+            rows = {alias.asname or alias.name for node in ast.walk(tree)
+                    if isinstance(node, ast.ImportFrom) and node.module == "vantage.store.models"
+                    for alias in node.names if alias.name in RESULT_ROWS}
+            out += [f"{module}: {node.func.id}(" for node in ast.walk(tree)
+                    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in rows]
+    return out
+
+
+def test_only_store_results_writes_the_result_rows() -> None:
+    assert result_row_writers(PACKAGES) == []
+
+
+def test_the_row_check_finds_a_planted_writer(tmp_path: Path) -> None:
+    package = tmp_path / "vantage"
+    (package / "services").mkdir(parents=True)
+    (package / "services" / "handeye.py").write_text(
+        "from vantage.store.models import HandEye as Row\n\ndef apply(location):\n    location.hand_eye = Row()\n")
+    assert result_row_writers((package,)) == ["vantage.services.handeye: Row("]

@@ -24,9 +24,9 @@ from vantage.core.result import LocationResult
 from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
 from vantage.errors import InvalidInputError
-from vantage.store.models import CameraLocation, HandEye, RobotPose
+from vantage.store.models import CameraLocation, RobotPose
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import view_result
+from vantage.store.results import handeye_of, put_handeye, view_result
 
 #: (stop, rvec (3,) rad, tvec (3,) mm, detected corners (N, 2) px or None) of one used view.
 ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
@@ -171,18 +171,8 @@ def _tracker_from_base(result: he_core.HandEyeResult, F: np.ndarray, board: Boar
 
 
 def apply(location: CameraLocation, result: dict[str, Any] | None) -> None:
-    """Write a `solve` result into `location` (None removes an earlier one)."""
-    if result is None:
-        location.hand_eye = None
-        location.handeye_overall_mm = None
-        return
-    if location.hand_eye is None:
-        location.hand_eye = HandEye(result={})
-    row = location.hand_eye
-    row.result = result
-    row.overall_mm, row.rms_mm = result.get("overall_mm"), result.get("rms_mm")
-    row.max_mm, row.loo_overall_mm = result.get("max_mm"), result.get("loo_overall_mm")
-    location.handeye_overall_mm = row.overall_mm
+    """Write a `solve` result into `location`'s rows (None removes an earlier one): `store.results.put_handeye`."""
+    put_handeye(location, result)
 
 
 def update_location(location: CameraLocation, board: Board, model: CameraModel) -> None:
@@ -195,9 +185,9 @@ def update_location(location: CameraLocation, board: Board, model: CameraModel) 
 
 def report_dict(location: CameraLocation) -> dict[str, Any] | None:
     """The report's `handeye` entry of a location, with the tracker-based error beside it when there is one."""
-    if location.hand_eye is None:
+    out = handeye_of(location)
+    if out is None:
         return None
-    out = dict(location.hand_eye.result)
     reg = next((r for r in location.registrations if r.n_frames == 1), None)
     out["tracker_overall_mm"] = reg.overall_mm if reg is not None else None
     robot = location.session

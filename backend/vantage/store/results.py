@@ -3,9 +3,10 @@ registration and burst study) to and from its rows: the one place they meet (`pu
 
 Rows: `camera_location` (ΔY, n_views, RMS, uncertainty), its `calibration` (the camera model, σ, verdict)
 and its `view`s (pose, corners, residuals, Δy); its `registration`s (N = 1: the location's; N > 1: the
-averaging study's), `averaging_trial`s and `filter_study`; a `registration` row back into the core's
-tracker registration (`registration_of`). Units and frames stay those of the result (mm, px,
-cam_from_board; README "Conventions"); arrays are stored as JSON lists of floats, which read back exactly.
+averaging study's), `averaging_trial`s and `filter_study`; its `hand_eye` row (`put_handeye`, `handeye_of`);
+a `registration` row back into the core's tracker registration (`registration_of`). Units and frames stay
+those of the result (mm, px, cam_from_board; README "Conventions"); arrays are stored as JSON lists of
+floats, which read back exactly.
 """
 
 from __future__ import annotations
@@ -22,7 +23,15 @@ from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import FloatArray, LocationResult, ViewResult
 from vantage.core.rotation import matrix_from_zyx
 from vantage.errors import InvalidInputError
-from vantage.store.models import AveragingTrial, Calibration, CalibrationSource, CameraLocation, Registration, View
+from vantage.store.models import (
+    AveragingTrial,
+    Calibration,
+    CalibrationSource,
+    CameraLocation,
+    HandEye,
+    Registration,
+    View,
+)
 
 
 def _list(a: FloatArray | None) -> list[Any] | None:
@@ -239,10 +248,32 @@ def put_location_analysis(location: CameraLocation, analysis: LocationAnalysis,
                           image_ids: dict[str, int] | None = None) -> None:
     """Write a location's analysis into its rows: the result (calibration, views; `image_ids` stop → image
     row id for new views), the registration at N = 1 (or its removal), and, when the analysis has one, the
-    burst study (averaging trials and their registrations, the filter study). The hand-eye rows are written
-    by `vantage.services.handeye.apply` (that module owns their shape while it changes)."""
+    burst study (averaging trials and their registrations, the filter study). The hand-eye row is written by
+    `put_handeye`, which the use cases call through `vantage.services.handeye.apply`."""
     put_location_result(location, analysis.result, image_ids)
     apply_registration(location, analysis.registration)
     if analysis.study is not None:
         apply_averaging(location, analysis.study.averaging)
         apply_filters(location, analysis.study.filters)
+
+
+def put_handeye(location: CameraLocation, result: dict[str, Any] | None) -> None:
+    """Write a hand-eye result (`vantage.services.handeye.solve`'s JSON-safe document: base_from_cam or
+    flange_from_cam 4×4 mm, the robot-based detection errors mm) into the location's `hand_eye` row, its error
+    columns and the location's `handeye_overall_mm` (the placements query's); None removes an earlier one."""
+    if result is None:
+        location.hand_eye = None
+        location.handeye_overall_mm = None
+        return
+    if location.hand_eye is None:
+        location.hand_eye = HandEye(result={})
+    row = location.hand_eye
+    row.result = result
+    row.overall_mm, row.rms_mm = result.get("overall_mm"), result.get("rms_mm")
+    row.max_mm, row.loo_overall_mm = result.get("max_mm"), result.get("loo_overall_mm")
+    location.handeye_overall_mm = row.overall_mm
+
+
+def handeye_of(location: CameraLocation) -> dict[str, Any] | None:
+    """The stored hand-eye document of a location (a copy; as `put_handeye` wrote it), None without one."""
+    return None if location.hand_eye is None else dict(location.hand_eye.result)
