@@ -49,11 +49,7 @@ def test_a_stored_report_validates_against_the_schema(client, db_factory, migrat
 #: Report fields still served as free JSON objects (typed as `JSONObject` in `services.report_model`): each
 #: needs its own model before it leaves this list; a field typed since then, or a new free one, fails the walk.
 STILL_FREE = {
-    "Report.session.analysis",
-    "Report.locations[].uncertainty",
-    "Report.locations[].filters",
     "Report.locations[].handeye",
-    "Report.prediction_geometric",
 }
 _SHAPES = ("string", "number", "integer", "boolean", "null")
 

@@ -179,15 +179,15 @@ def _location_details(loc: ReportLocation) -> list[str]:
         lines.append("  averaging study (frames averaged per stop):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
     fs = loc.filters
-    if fs and fs.get("rows"):
+    if fs and fs.rows:
         head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
-        rows = [[r["filter"], fixed(r.get("criterion_value"), 4), fixed(r.get("criterion_sigma"), 4),
-                 fixed(r.get("corner_shift_px"), 4), fixed(r.get("cost_ms"), 1), fixed(r.get("cost_ratio"), 2),
-                 "recommended" if r.get("is_best") else ("within noise" if r.get("within_noise") else "")]
-                for r in fs["rows"]]
-        lines.append(f"  filter study ({fs['criterion']}):")
+        rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
+                 fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2),
+                 "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
+                for r in fs.rows]
+        lines.append(f"  filter study ({fs.criterion}):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
-        lines.append(f"    {fs['basis']}")
+        lines.append(f"    {fs.basis}")
     h = loc.handeye
     if h:
         if "message" in h:

@@ -32,7 +32,9 @@ from vantage.services.report_model import (
     Evidence,
     EvidenceMessage,
     ExportFormat,
+    FilterStudy,
     FrameProcessing,
+    GeometricPrediction,
     NoVerdict,
     Recommendation,
     RegistrationGeometry,
@@ -48,9 +50,11 @@ from vantage.services.report_model import (
     ReportTracker,
     ReportUnits,
     ReportView,
+    SessionAnalysis,
     SharedIntrinsics,
     StopError,
     StopSet,
+    Uncertainty,
     Verdict,
 )
 from vantage.services.sessions import get_session
@@ -152,12 +156,13 @@ def location_report(loc: CameraLocation) -> ReportLocation:
         ex_mm=reg.ex_mm if reg else None, ey_mm=reg.ey_mm if reg else None, ez_mm=reg.ez_mm if reg else None,
         calibration=None if result is None else _calibration(loc, result),
         registration=_registration(reg) if reg else None,
-        uncertainty=_public_uncertainty(loc.uncertainty),
+        uncertainty=None if loc.uncertainty is None else Uncertainty.model_validate(
+            _public_uncertainty(loc.uncertainty)),
         registration_geometry=(RegistrationGeometry(**location_details.registration_geometry(reg))
                                if reg else None),
         export_formats=[ExportFormat(**f) for f in location_details.export_formats(loc, board)],
         averaging=averaging_view(loc, filters),
-        filters=filters,
+        filters=None if filters is None else FilterStudy.model_validate(filters),
         best_filter=filters["best"]["filter"] if filters and filters.get("best") else None,
         views=[_view(v, rows[v.stop]) for v in views],
         handeye=handeye_svc.report_dict(loc),
@@ -221,6 +226,11 @@ def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[
                            overall_mm=t.overall_mm, corner_scatter_px=t.corner_scatter_px,
                            pose_scatter_mm=t.pose_scatter_mm, rms_px=t.rms_px, criterion=t.criterion, is_best=None)
             for t in loc.averaging_trials]
+
+
+def _frames_of(study: FilterStudy | None) -> rec_core.FrameChoice | None:
+    """The recommendation's view of a location's decided filter study in the report."""
+    return None if study is None else frame_choice(study.model_dump())
 
 
 def frame_choice(filters: dict[str, Any] | None) -> rec_core.FrameChoice | None:
@@ -396,7 +406,7 @@ def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> Fram
         ref = next((loc for loc in locations if loc.is_reference), locations[0])
         d_mm = ref.d_mm
     inputs = [rec_core.LocationInput(label=loc.label, d_mm=loc.d_mm, dY_mm=0.0,
-                                     frames=frame_choice(loc.filters)) for loc in locations]
+                                     frames=_frames_of(loc.filters)) for loc in locations]
     return _frame_processing(rec_core.recommend_frames(inputs, d_mm))
 
 
@@ -483,14 +493,15 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
     locations = [location_report(loc) for loc in session.locations]
     recommendation = recommendation_of(session)
     best_n = [
-        AveragingBest(location=loc.label, n_frames=loc.filters["best"]["n_frames"],
-                      criterion=loc.filters["criterion"], filter=loc.filters["best"]["filter"])
-        for loc in locations if loc.filters and loc.filters.get("best")
+        AveragingBest(location=loc.label, n_frames=loc.filters.best.n_frames, criterion=loc.filters.criterion,
+                      filter=loc.filters.best.filter)
+        for loc in locations if loc.filters is not None and loc.filters.best is not None
     ]
     return Report(
         session=ReportSession(id=session.id, name=session.name, notes=session.notes,
                               created_at=session.created_at.isoformat(), is_demo=session.is_demo,
-                              analysis=session.analysis),
+                              analysis=None if session.analysis is None
+                              else SessionAnalysis.model_validate(session.analysis)),
         camera=ReportCamera(name=c.name, width_px=c.width_px, height_px=c.height_px,
                             pixel_size_um=c.pixel_size_um, lens_mm=c.lens_mm),
         board=ReportBoard(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
@@ -500,7 +511,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         tracker=ReportTracker(n_readings=len(session.tracker_readings)),
         locations=locations,
         prediction=prediction,
-        prediction_geometric=geometric.geometric_dict(session),
+        prediction_geometric=GeometricPrediction.model_validate(geometric.geometric_dict(session)),
         averaging_best=best_n,
         evidence=evidence_of(session, prediction.d0_mm),
         recommendation=recommendation,

@@ -185,13 +185,166 @@ class NoVerdict(_Out):
     """The verdict of a model read from a file: nothing to judge (`{}`)."""
 
 
+class SessionAnalysis(_Out):
+    """session.json's `analysis` as stored (`services.manifest.AnalysisIn`); an option a session was stored
+    without (before it existed) is absent."""
+
+    dist_model: str | None | MISSING = MISSING
+    detector: str | MISSING = MISSING
+    registration: str | MISSING = MISSING
+    filters: list[FilterParams] | None | MISSING = Field(
+        default=MISSING, description="candidate filters ({kind, …params}); null: the default set")
+    intrinsics: str | MISSING = MISSING
+    skew: bool | MISSING = MISSING
+    adjustment: str | MISSING = MISSING
+
+
+class OwnIntrinsics(_Out):
+    """A location's own calibration beside the shared one (px)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    std: dict[str, float | None]
+    std_resampled: StdResampled | None
+    rms_px: float | None
+    verdict: Verdict | NoVerdict
+
+
+class Uncertainty(_Out):
+    """A location's σ (`camera_location.uncertainty`, without the jackknife replicates): σ(ΔY) mm and its parts,
+    the intrinsics mode and its consistency check, the resampled intrinsics σ px, the error's σ mm."""
+
+    std_resampled: StdResampled | None | MISSING = MISSING
+    intrinsics_mode: str | MISSING = Field(default=MISSING, description="per_location | shared | file")
+    intrinsics_source: str | None | MISSING = MISSING
+    dY_mean_sigma_mm: float | MISSING = MISSING
+    dY_sum_sigma_mm: float | MISSING = MISSING
+    dY_intrinsics_sigma_mm: float | MISSING = MISSING
+    dY_views_sigma_mm: float | MISSING = MISSING
+    n_views: int | MISSING = MISSING
+    method: str | MISSING = Field(default=MISSING, description="how σ(ΔY) was found")
+    own_intrinsics: OwnIntrinsics | MISSING = MISSING
+    consistency: Consistency | None | MISSING = MISSING
+    shared_intrinsics: SharedIntrinsics | None | MISSING = MISSING
+    overall_error_sigma_mm: float | None | MISSING = MISSING
+    error_method: str | MISSING = MISSING
+
+
+class FilterBest(_Out):
+    filter: str
+    kind: str
+    params: FilterParams
+    n_frames: int
+
+
+class FilterRow(_Out):
+    """One candidate of a location's filter study: errors mm against the tracker (or robot), scatter px/mm,
+    costs by the cost model (ms per 1280×960 frame on the reference machine)."""
+
+    filter: str
+    kind: str
+    params: FilterParams
+    n_frames: int
+    groups: int
+    detected: int = Field(description="filtered images the board was found in")
+    ex_mm: float | None
+    ey_mm: float | None
+    ez_mm: float | None
+    overall_mm: float | None
+    criterion_value: float | None
+    criterion_sigma: float | None = Field(description="paired-bootstrap σ of the criterion, mm")
+    corner_scatter_px: float | None
+    pose_scatter_mm: float | None
+    rms_px: float | None
+    corner_shift_px: float | None
+    cost_ms: float
+    cost_ratio: float = Field(description="cost_ms / the reference decode of one frame")
+    within_noise: bool
+    is_best: bool
+    is_leader: bool
+    note: str | None
+    cost_ops_per_px: float | MISSING = Field(default=MISSING, description="the cost model's figure (absent for a "
+                                                                          "filter this version cannot read)")
+
+
+class FilterStudy(_Out):
+    """A location's filter study, its recommendation decided again from the stored rows
+    (`services.report.filters_view`)."""
+
+    criterion: str
+    reference: str | None = Field(description="tracker | robot: what the detection error was measured against")
+    best: FilterBest | None
+    leader: str | None
+    decisive: bool
+    basis: str
+    decode_ms: float
+    resamples: int
+    confidence: float
+    rows: list[FilterRow]
+    cost_model: str
+    within_noise: list[str]
+
+
+class GeometricRow(_Out):
+    location: str
+    d_mm: float
+    measured_dY_mm: float
+    predicted_dY_mm: float
+    residual_mm: float
+
+
+class CurvePoint(_Out):
+    d_mm: float = Field(description="along the rail, absolute, mm")
+    dY_mm: float
+
+
+class GeometricFit(_Out):
+    """ΔY(d) of the geometric model (`vantage.core.dy_model`), mm; `d0_abs_mm` along the rail, `d0_mm` from
+    the reference."""
+
+    A_mm: float
+    A_se_mm: float | None
+    L_mm: float
+    L_se_mm: float | None
+    d0_abs_mm: float
+    d0_mm: float
+    d0_cm: float
+    d0_se_mm: float | None
+    s_mm: float
+    n: int
+    rows: list[GeometricRow]
+    curve: list[CurvePoint]
+
+
+class GeometricLine(_Out):
+    s_mm: float
+    d0_abs_mm: float | None
+    d0_mm: float | None
+
+
+class GeometricPrediction(_Out):
+    """The predictor from measured positions (`services.geometric.geometric_dict`) against the line."""
+
+    model: str
+    dY_basis: str
+    fit: GeometricFit | None
+    message: str | None
+    line: GeometricLine | MISSING = MISSING
+    chosen: str | MISSING = Field(default=MISSING, description="geometric | line")
+    reason: str | MISSING = MISSING
+    line_extrapolated: bool | MISSING = MISSING
+    caveat: str | None | MISSING = MISSING
+
+
 class ReportSession(_Out):
     id: int
     name: str
     notes: str
     created_at: str = Field(description="ISO 8601, UTC")
     is_demo: bool
-    analysis: JSONObject | None = Field(description="the analysis options of session.json as stored")
+    analysis: SessionAnalysis | None = Field(description="the analysis options of session.json as stored")
 
 
 class ReportCamera(_Out):
@@ -349,13 +502,11 @@ class ReportLocation(_Out):
     ez_mm: float | None
     calibration: ReportCalibration | None
     registration: ReportRegistration | None
-    uncertainty: JSONObject | None = Field(description="σ(ΔY) (dY_mean_sigma_mm, …), σ of the error, the "
-                                                       "resampled intrinsics σ, the intrinsics mode and check")
+    uncertainty: Uncertainty | None
     registration_geometry: RegistrationGeometry | None
     export_formats: list[ExportFormat]
     averaging: list[AveragingTrial] = Field(description="the mean×N family of the filter study")
-    filters: JSONObject | None = Field(description="the filter study (criterion, best with its n_frames, "
-                                                   "within_noise, cost_model, rows with cost_ops_per_px, …)")
+    filters: FilterStudy | None
     best_filter: str | None
     views: list[ReportView]
     handeye: JSONObject | None = Field(description="the hand-eye result against the robot's poses, or a message")
@@ -456,7 +607,7 @@ class Report(_Out):
     tracker: ReportTracker
     locations: list[ReportLocation]
     prediction: ReportPrediction
-    prediction_geometric: JSONObject | None = Field(description="the predictor from measured positions")
+    prediction_geometric: GeometricPrediction | None
     averaging_best: list[AveragingBest]
     evidence: Evidence | EvidenceMessage | None = Field(description="|ΔY| against the detection error")
     recommendation: Recommendation | None = Field(description="where to put the camera, with its interval")
