@@ -46,11 +46,8 @@ def test_a_stored_report_validates_against_the_schema(client, db_factory, migrat
     assert any("delta_y_mean_mm" in e.message or "dY_mean_mm" in e.message for e in validator.iter_errors(bad))
 
 
-#: Report fields still served as free JSON objects (typed as `JSONObject` in `services.report_model`): each
-#: needs its own model before it leaves this list; a field typed since then, or a new free one, fails the walk.
-STILL_FREE = {
-    "Report.locations[].handeye",
-}
+#: Report fields served as free JSON objects: none (a field typed `dict[str, Any]` would show up here).
+STILL_FREE: set[str] = set()
 _SHAPES = ("string", "number", "integer", "boolean", "null")
 
 

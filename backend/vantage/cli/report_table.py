@@ -188,7 +188,7 @@ def _location_details(loc: ReportLocation) -> list[str]:
         lines.append(f"  filter study ({fs.criterion}):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
         lines.append(f"    {fs.basis}")
-    h = loc.handeye
+    h = loc.handeye.model_dump() if loc.handeye else None  # the stored document's keys, as the page reads them
     if h:
         if "message" in h:
             lines.append(f"  hand-eye: {h['message']}")

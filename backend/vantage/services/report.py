@@ -35,6 +35,7 @@ from vantage.services.report_model import (
     FilterStudy,
     FrameProcessing,
     GeometricPrediction,
+    HandEyeReport,
     NoVerdict,
     Recommendation,
     RegistrationGeometry,
@@ -134,6 +135,12 @@ def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibrati
     )
 
 
+def _handeye(loc: CameraLocation) -> HandEyeReport | None:
+    """The location's stored hand-eye document (`services.handeye.report_dict`), typed."""
+    doc = handeye_svc.report_dict(loc)
+    return None if doc is None else HandEyeReport.model_validate(doc)
+
+
 def _position_mm(loc: CameraLocation) -> list[float] | None:
     """The location's measured optical centre (tracker frame, mm), None before a registration."""
     x, y, z = loc.position_x_mm, loc.position_y_mm, loc.position_z_mm
@@ -165,7 +172,7 @@ def location_report(loc: CameraLocation) -> ReportLocation:
         filters=None if filters is None else FilterStudy.model_validate(filters),
         best_filter=filters["best"]["filter"] if filters and filters.get("best") else None,
         views=[_view(v, rows[v.stop]) for v in views],
-        handeye=handeye_svc.report_dict(loc),
+        handeye=_handeye(loc),
     )
 
 

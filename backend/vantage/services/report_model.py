@@ -11,11 +11,7 @@ from the JSON when not set, never a `null` standing in for it.
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import MISSING, BaseModel, ConfigDict, Field
-
-JSONObject = dict[str, Any]
 
 
 class _Out(BaseModel):
@@ -338,6 +334,165 @@ class GeometricPrediction(_Out):
     caveat: str | None | MISSING = MISSING
 
 
+Matrix4 = list[list[float]]  # a 4×4 rigid transform, rows, translation mm
+
+
+class HandEyeSolver(_Out):
+    """One closed-form solver's answer (`vantage.core.handeye`); its transform under the mount's frame names
+    (base_from_cam and flange_from_board eye-to-hand, flange_from_cam and base_from_board eye-in-hand)."""
+
+    ok: bool
+    reason: str | None
+    outlier: bool
+    base_from_cam: Matrix4 | None | MISSING = MISSING
+    flange_from_board: Matrix4 | None | MISSING = MISSING
+    flange_from_cam: Matrix4 | None | MISSING = MISSING
+    base_from_board: Matrix4 | None | MISSING = MISSING
+    overall_mm: float | None
+    rotation_to_refined_deg: float | None
+    translation_to_refined_mm: float | None
+
+
+class TransformSd(_Out):
+    """The camera transform's jackknife σ over the leave-one-stop-out solutions."""
+
+    rotation_deg: float | None
+    translation_mm: list[float] = Field(description="σ of x, y, z, mm")
+    method: str
+
+
+class HandEyeStop(_Out):
+    stop: str
+    ex_mm: float
+    ey_mm: float
+    ez_mm: float
+    norm_mm: float
+    loo_mm: float | None = Field(description="‖e‖ under the solve without this stop")
+
+
+class SplitHalf(_Out):
+    """The even and the odd stops solved apart, mm and degrees."""
+
+    difference_mm: float
+    difference_deg: float
+    predicted_difference_mm: float | None
+    predicted_difference_deg: float | None
+    cross_prediction_mm: float
+    method: str
+
+
+class HandEyeCheck(_Out):
+    """One check of the poses or the solve (`vantage.core.handeye_checks.Check`): value and limit as text."""
+
+    name: str
+    status: str = Field(description="ok | warn | fail | fixed")
+    value: str
+    limit: str
+    message: str
+    action: str
+
+
+class HandEyeVerdict(_Out):
+    verdict: str
+    reason: str
+    action: str
+
+
+class CameraFrames(_Out):
+    """The camera's transform as robots read it (`vantage.core.robot_frames.describe`)."""
+
+    parent: str
+    child: str
+    position_mm: list[float]
+    rpy_deg: list[float]
+    quaternion_xyzw: list[float]
+    matrix_mm: Matrix4
+
+
+class RobotStop(_Out):
+    stop: str
+    norm_mm: float
+
+
+class TrackerFromBase(_Out):
+    """The robot's predicted board centres (base frame) registered to the tracker's, mm; or why not."""
+
+    matrix: Matrix4 | MISSING = MISSING
+    n_stops: int | MISSING = MISSING
+    overall_mm: float | MISSING = MISSING
+    rms_mm: float | MISSING = MISSING
+    max_mm: float | MISSING = MISSING
+    singular_values_mm: list[float] | MISSING = MISSING
+    per_stop: list[RobotStop] | MISSING = MISSING
+    meaning: str | MISSING = MISSING
+    message: str | MISSING = MISSING
+
+
+class IntrinsicsSd(_Out):
+    """The intrinsics' share of the camera transform's σ (first order)."""
+
+    rotation_deg: float
+    translation_mm: float
+    method: str
+
+
+class RobotInfo(_Out):
+    name: str
+    rotation: str | None
+    mount: str | None
+    n_poses: int
+
+
+class HandEyeReport(_Out):
+    """A location's hand-eye result against the robot's flange poses (`services.handeye.solve`, as stored) with
+    the tracker-based error beside it; transforms mm under the mount's frame names (`camera_transform`,
+    `board_transform`). Without a solve, `message` says why (and `checks`, `verdict` when the poses were
+    refused); a key the stored document does not have is absent."""
+
+    stops_without_robot_pose: list[str] | MISSING = MISSING
+    message: str | MISSING = MISSING
+    mount: str | MISSING = Field(default=MISSING, description="eye_to_hand | eye_in_hand")
+    camera_transform: str | MISSING = MISSING
+    board_transform: str | MISSING = MISSING
+    base_from_cam: Matrix4 | MISSING = MISSING
+    flange_from_board: Matrix4 | MISSING = MISSING
+    flange_from_cam: Matrix4 | MISSING = MISSING
+    base_from_board: Matrix4 | MISSING = MISSING
+    method: str | MISSING = MISSING
+    start: str | MISSING = MISSING
+    solvers: dict[str, HandEyeSolver] | MISSING = MISSING
+    n_stops: int | MISSING = MISSING
+    ex_mm: float | None | MISSING = MISSING
+    ey_mm: float | None | MISSING = MISSING
+    ez_mm: float | None | MISSING = MISSING
+    overall_mm: float | None | MISSING = MISSING
+    rms_mm: float | None | MISSING = MISSING
+    max_mm: float | None | MISSING = MISSING
+    loo_overall_mm: float | None | MISSING = MISSING
+    base_from_cam_sd: TransformSd | None | MISSING = MISSING
+    flange_from_cam_sd: TransformSd | None | MISSING = MISSING
+    reprojection_rms_px: float | None | MISSING = MISSING
+    jacobian_condition: float | None | MISSING = MISSING
+    solver_spread_deg: float | None | MISSING = MISSING
+    solver_spread_mm: float | None | MISSING = MISSING
+    order_spread_deg: float | None | MISSING = MISSING
+    order_spread_mm: float | None | MISSING = MISSING
+    rotation_diversity_deg: float | None | MISSING = MISSING
+    rotation_axis_spread_deg: float | None | MISSING = MISSING
+    corners: str | MISSING = Field(default=MISSING, description="detected | projected: the corners the solve used")
+    per_stop: list[HandEyeStop] | MISSING = MISSING
+    warnings: list[str] | MISSING = MISSING
+    split_half: SplitHalf | None | MISSING = MISSING
+    checks: list[HandEyeCheck] | MISSING = MISSING
+    verdict: HandEyeVerdict | MISSING = MISSING
+    camera_frames: CameraFrames | MISSING = MISSING
+    exports: dict[str, str] | MISSING = Field(default=MISSING, description="the transform in each robot format")
+    tracker_from_base: TrackerFromBase | None | MISSING = MISSING
+    intrinsics_sd: IntrinsicsSd | None | MISSING = MISSING
+    tracker_overall_mm: float | None = Field(description="the tracker-based detection error, mm")
+    robot: RobotInfo
+
+
 class ReportSession(_Out):
     id: int
     name: str
@@ -509,7 +664,7 @@ class ReportLocation(_Out):
     filters: FilterStudy | None
     best_filter: str | None
     views: list[ReportView]
-    handeye: JSONObject | None = Field(description="the hand-eye result against the robot's poses, or a message")
+    handeye: HandEyeReport | None = Field(description="the hand-eye result against the robot's poses, or a message")
 
 
 class PredictionRow(_Out):
