@@ -24,9 +24,9 @@ from vantage.core.result import LocationResult
 from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
 from vantage.errors import InvalidInputError
-from vantage.store.models import CameraLocation, HandEye, RobotPose
+from vantage.store.models import CameraLocation, RobotPose
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import view_result
+from vantage.store.results import handeye_of, put_handeye, view_result
 
 #: (stop, rvec (3,) rad, tvec (3,) mm, detected corners (N, 2) px or None) of one used view.
 ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
@@ -123,7 +123,8 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     # eye-in-hand: the board stands still, so the robot predicts one board centre and there is nothing to register
     out["tracker_from_base"] = _tracker_from_base(result, F, board, tracker or {}) if mount == "eye_to_hand" else None
     out["intrinsics_sd"] = intrinsics_sd(model.fx, model.fy, intrinsics_std or {}, float(np.mean(C[:, 2, 3])))
-    return he_core.json_safe(out)
+    safe: dict[str, Any] = he_core.json_safe(out)
+    return safe
 
 
 def intrinsics_sd(fx: float, fy: float, std: Mapping[str, Any], depth_mm: float) -> dict[str, Any] | None:
@@ -170,18 +171,8 @@ def _tracker_from_base(result: he_core.HandEyeResult, F: np.ndarray, board: Boar
 
 
 def apply(location: CameraLocation, result: dict[str, Any] | None) -> None:
-    """Write a `solve` result into `location` (None removes an earlier one)."""
-    if result is None:
-        location.hand_eye = None
-        location.handeye_overall_mm = None
-        return
-    if location.hand_eye is None:
-        location.hand_eye = HandEye(result={})
-    row = location.hand_eye
-    row.result = result
-    row.overall_mm, row.rms_mm = result.get("overall_mm"), result.get("rms_mm")
-    row.max_mm, row.loo_overall_mm = result.get("max_mm"), result.get("loo_overall_mm")
-    location.handeye_overall_mm = row.overall_mm
+    """Write a `solve` result into `location`'s rows (None removes an earlier one): `store.results.put_handeye`."""
+    put_handeye(location, result)
 
 
 def update_location(location: CameraLocation, board: Board, model: CameraModel) -> None:
@@ -194,9 +185,9 @@ def update_location(location: CameraLocation, board: Board, model: CameraModel) 
 
 def report_dict(location: CameraLocation) -> dict[str, Any] | None:
     """The report's `handeye` entry of a location, with the tracker-based error beside it when there is one."""
-    if location.hand_eye is None:
+    out = handeye_of(location)
+    if out is None:
         return None
-    out = dict(location.hand_eye.result)
     reg = next((r for r in location.registrations if r.n_frames == 1), None)
     out["tracker_overall_mm"] = reg.overall_mm if reg is not None else None
     robot = location.session
