@@ -70,6 +70,13 @@ class Settings(BaseSettings):
     jobs: int = Field(default=1, ge=1, le=64,
                       description="Jobs the server runs at once in its own process (each detects on "
                                   "VANTAGE_WORKERS processes); the others wait their turn, queued.")
+    job_max_work_s: float = Field(
+        default=1800, gt=0,
+        description="Most estimated work of one job (import, extension, re-solve), seconds on the reference "
+                    "machine by the fixed cost model (docs/limits.md \"Jobs\"); a larger one is refused at once.")
+    job_max_megapixels: float = Field(
+        default=20_000, gt=0, description="Most megapixels one job decodes (images, intrinsics images and burst "
+                                          "frames together); a larger one is refused at once.")
     cancel_wait_s: float = Field(
         default=30, ge=0, le=3600,
         description="DELETE of a session whose job runs asks the job to stop and waits this long for it to "

@@ -24,6 +24,7 @@ from vantage.services.archive import ZipLimits
 from vantage.services.import_extend import run_extend
 from vantage.services.import_plan import index_source, plan_extension_source, plan_session_source
 from vantage.services.import_run import ImportTicket, run_import, staging_root
+from vantage.services.job_work import check_plan
 from vantage.services.sessions import create_session_rows, delete_session_rows, get_session
 from vantage.settings import Settings
 from vantage.store.models import Job, SessionStatus
@@ -56,7 +57,9 @@ def start_import(db: Session, settings: Settings, zip_path: Path, *, is_demo: bo
     rather than a failed job; what was found is the job's plan.
     """
     limits = ZipLimits(max_total_bytes=settings.max_unzipped_bytes)
-    manifest, plan = plan_session_source(index_source(zip_path, limits))
+    index = index_source(zip_path, limits)
+    manifest, plan = plan_session_source(index)
+    check_plan(plan, index, settings, manifest.board.cols * manifest.board.rows, manifest.analysis.filters)
     session = create_session_rows(db, manifest, status=SessionStatus.IMPORTING, is_demo=is_demo)
     job = Job(kind=kind, session_id=session.id, step="queued", params=_params(zip_path, owned), plan=plan.to_json())
     db.add(job)
@@ -83,6 +86,8 @@ def start_extend(db: Session, settings: Settings, zip_path: Path, session_id: in
     index = index_source(zip_path, limits)
     session = get_session(db, session_id)
     plan = plan_extension_source(index, {loc.label for loc in session.locations}, session.robot_rotation)
+    board = session.board_spec
+    check_plan(plan, index, settings, board.cols * board.rows, (session.analysis or {}).get("filters"))
     ensure_no_active_job(db, session_id)
     job = Job(kind="extend", session_id=session.id, step="queued", params=_params(zip_path, owned),
               plan=plan.to_json())

@@ -27,6 +27,7 @@ from vantage.services import analysis, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
+from vantage.services.job_work import check_resolve
 from vantage.services.sessions import get_location
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
@@ -66,11 +67,13 @@ def lock_session_jobs(db: Session, session_id: int) -> None:
     db.execute(update(SessionRow).where(SessionRow.id == session_id).values(name=SessionRow.name))
 
 
-def start_resolve(db: Session, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
+def start_resolve(db: Session, session_id: int, label: str, exclude: list[str],
+                  settings: Settings | None = None) -> ResolveTicket:
     """Check a re-solve of location `label` without the stops in `exclude` and create its queued job; the
     caller commits, then runs `run_resolve` (in-process, or on the task queue). Refused with a 4xx at once:
     an unknown location or stop, a location not calibrated from images, fewer than MIN_VIEWS views left,
-    a job of the session queued or running (409)."""
+    a job of the session queued or running (409), with `settings` a work estimate over VANTAGE_JOB_MAX_WORK_S
+    (`job_work.check_resolve`, counting every image-based location's views)."""
     location = get_location(db, session_id, label)
     lock_session_jobs(db, session_id)
     ensure_no_active_job(db, location.session_id)
@@ -88,6 +91,11 @@ def start_resolve(db: Session, session_id: int, label: str, exclude: list[str]) 
     if len(usable) < analysis.MIN_VIEWS:
         raise InvalidInputError(f"location {location.label}: {len(usable)} usable view(s), at least "
                                 f"{analysis.MIN_VIEWS} needed after excluding {', '.join(exclude)}")
+    if settings is not None:
+        board = location.session.board_spec
+        views = sum(len(loc.views) for loc in location.session.locations
+                    if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES)
+        check_resolve(views, board.cols * board.rows, settings)
     job = Job(kind=RESOLVE_KIND, session_id=session_id, step="queued",
               params={"label": label, "exclude": list(exclude), **job_owner()})
     db.add(job)
@@ -127,7 +135,7 @@ class Resolves:
 
     def start(self, session_id: int, label: str, exclude: list[str]) -> ResolveTicket:
         with self.factory() as db, db.begin():
-            ticket = start_resolve(db, session_id, label, exclude)
+            ticket = start_resolve(db, session_id, label, exclude, self.settings)
             self.queue.defer(db, ticket.job_id, None)
         self.queue.submit(ticket.job_id,
                            lambda progress: run_resolve(self.factory, self.settings, ticket.job_id, progress))
