@@ -730,3 +730,40 @@ def test_an_extension_racing_another_job_gets_409_not_202(client: TestClient, db
     with db_factory() as db:
         from sqlalchemy import func, select
         assert db.scalar(select(func.count()).select_from(Job).where(Job.session_id == sid)) == 1
+
+
+# --- 8: a large upload refused before its body is read still gets its answer -----------------------------------
+
+
+@pytest.mark.parametrize("size", [4 << 20, 24 << 20])
+def test_a_large_upload_without_the_csrf_header_reads_the_403(migrated: Settings, size: int) -> None:
+    import http.client
+    import json
+
+    app = create_app(migrated)
+    with _Served(app) as served:
+        conn = http.client.HTTPConnection("127.0.0.1", served.port, timeout=60)
+        try:  # a script's upload without X-Requested-With: the whole body goes out before the answer is read
+            conn.request("POST", app.url_path_for("import_session"), body=b"\0" * size,
+                         headers={"Content-Type": "multipart/form-data; boundary=x"})
+            response = conn.getresponse()
+            assert response.status == 403
+            body = json.loads(response.read())
+        finally:
+            conn.close()
+    assert body["error"] == "CsrfError"
+    assert "X-Requested-With: vantage" in body["detail"]
+
+
+def test_a_body_past_the_upload_limit_is_not_read_for_a_refusal(migrated: Settings) -> None:
+    import socket
+
+    app = create_app(migrated.model_copy(update={"max_upload_mb": 1}))
+    with _Served(app) as served, socket.create_connection(("127.0.0.1", served.port), timeout=30) as s:
+        s.sendall(f"POST /api/v1/sessions/import HTTP/1.1\r\nHost: 127.0.0.1:{served.port}\r\n".encode()
+                  + b"Content-Length: 5000000000\r\n\r\n")  # 5 GB declared, none sent: answered at once, then closed
+        answer = b""
+        while chunk := s.recv(4096):
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 403")
+    assert b"connection: close" in answer.lower()

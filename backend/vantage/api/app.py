@@ -100,7 +100,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(BodyLimitMiddleware)
     app.state.allowed_hosts = allowed_hosts_of(settings)
-    app.add_middleware(AccessMiddleware, token=token_of(settings), allowed_hosts=app.state.allowed_hosts)
+    app.add_middleware(AccessMiddleware, token=token_of(settings), allowed_hosts=app.state.allowed_hosts,
+                       drain_bytes=settings.max_upload_bytes)
     app.add_middleware(SecurityHeadersMiddleware)
     # Outside the headers (which hash vendor pages' inline scripts in the identity body): ETags and 304s, then
     # zstd/br/gzip of text, JSON and WebAssembly (the Rerun viewer's 43 MB wasm goes out as ≈ 12 MB).

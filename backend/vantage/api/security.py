@@ -31,6 +31,7 @@ Access (README "Access and security"):
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import ipaddress
@@ -38,7 +39,7 @@ import json
 import re
 import time
 from base64 import b64encode
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from typing import Literal
 from urllib.parse import quote, urlsplit
 
@@ -239,6 +240,26 @@ async def _send_json(send: Send, status: int, detail: str, error: str,
     await send({"type": "http.response.body", "body": body})
 
 
+async def _drain(scope: Scope, receive: Receive, limit_bytes: int) -> bool:
+    """Read and discard the request's body, at most about `limit_bytes` of it; True when it was read whole.
+
+    A refusal answered before the body is read would be lost: the server closes the connection with the
+    body unread, and a client still sending it sees "connection reset by peer" instead of the answer."""
+    declared = Headers(scope=scope).get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit_bytes:
+        return False
+    seen = 0
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":  # the client went away
+            return False
+        seen += len(message.get("body", b""))
+        if not message.get("more_body", False):
+            return True
+        if seen > limit_bytes:
+            return False
+
+
 async def _redirect(send: Send, location: str) -> None:
     await send({"type": "http.response.start", "status": 303, "headers": [
         (b"location", location.encode("latin-1")), (b"content-length", b"0"), (b"cache-control", b"no-store")]})
@@ -253,32 +274,48 @@ class AccessMiddleware:
     'none' (no token configured), 'bearer' or 'cookie'.
     """
 
-    def __init__(self, app: ASGIApp, token: str | None, allowed_hosts: frozenset[str] = frozenset()) -> None:
+    def __init__(self, app: ASGIApp, token: str | None, allowed_hosts: frozenset[str] = frozenset(),
+                 drain_bytes: int = 2048 * 2**20) -> None:
+        """`drain_bytes`: the most of a refused request's body read (and discarded) before the refusal is sent,
+        so that a client sending it reads the answer (VANTAGE_MAX_UPLOAD_MB)."""
         self.app = app
         self.token = token
         self.allowed_hosts = allowed_hosts
+        self.drain_bytes = drain_bytes
+
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send, status: int, detail: str, error: str,
+                      extra_headers: Iterable[tuple[bytes, bytes]] = ()) -> None:
+        """Answer `status` after reading the request's body (`_drain`); when it could not be read whole, with
+        `Connection: close`."""
+        whole = await _drain(scope, receive, self.drain_bytes)
+        await _send_json(send, status, detail, error, [*extra_headers, *(() if whole else [(b"connection",
+                                                                                              b"close")])])
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        await self._dispatch(scope, receive, send, functools.partial(self._refuse, scope, receive, send))
+
+    async def _dispatch(self, scope: Scope, receive: Receive, send: Send, refuse: Callable[..., Awaitable[None]]
+                        ) -> None:
         path: str = scope["path"]
         if "\x00" in path or b"%00" in scope.get("query_string", b""):
-            await _send_json(send, 422, "NUL characters are not allowed in the URL", "InvalidInputError")
+            await refuse(422, "NUL characters are not allowed in the URL", "InvalidInputError")
             return
         state = scope.setdefault("state", {})
         if self.token is None:
             host = Headers(scope=scope).get("host")
             if not host_allowed(host, scope.get("server"), self.allowed_hosts):
-                await _send_json(send, 421, f"this server does not answer to Host {quoted(host, 100)}: without "
-                                 "VANTAGE_TOKEN it answers only to the address it is bound to (127.0.0.1, localhost, "
-                                 "[::1] on its port) and to VANTAGE_ALLOWED_HOSTS (DNS rebinding protection)",
-                                 "MisdirectedRequest")
+                await refuse(421, f"this server does not answer to Host {quoted(host, 100)}: without "
+                             "VANTAGE_TOKEN it answers only to the address it is bound to (127.0.0.1, localhost, "
+                             "[::1] on its port) and to VANTAGE_ALLOWED_HOSTS (DNS rebinding protection)",
+                             "MisdirectedRequest")
                 return
             if scope["method"] not in SAFE_METHODS:
                 refusal = cross_origin_refusal(Headers(scope=scope), scope.get("scheme", "http"), scope["method"])
                 if refusal is not None:
-                    await _send_json(send, 403, refusal, "CsrfError")
+                    await refuse(403, refusal, "CsrfError")
                     return
             state["auth"] = "none"
             await self.app(scope, receive, send)
@@ -293,8 +330,8 @@ class AccessMiddleware:
         if authorization is not None:
             scheme, _, given = authorization.partition(" ")
             if scheme.lower() != "bearer" or not tokens_match(given.strip(), self.token):
-                await _send_json(send, 401, "wrong token: send Authorization: Bearer <VANTAGE_TOKEN>",
-                                 "Unauthorized", [(b"www-authenticate", b'Bearer error="invalid_token"')])
+                await refuse(401, "wrong token: send Authorization: Bearer <VANTAGE_TOKEN>",
+                             "Unauthorized", [(b"www-authenticate", b'Bearer error="invalid_token"')])
                 return
             state["auth"] = "bearer"
             await self.app(scope, receive, send)
@@ -302,9 +339,9 @@ class AccessMiddleware:
         cookie = _cookie(headers, COOKIE_NAME)
         if cookie is None or not session_cookie_valid(cookie, self.token):
             if is_api or method not in SAFE_METHODS:
-                await _send_json(send, 401, "this server needs its token: send Authorization: Bearer "
-                                 "<VANTAGE_TOKEN>, or log in at /login", "Unauthorized",
-                                 [(b"www-authenticate", b"Bearer")])
+                await refuse(401, "this server needs its token: send Authorization: Bearer "
+                             "<VANTAGE_TOKEN>, or log in at /login", "Unauthorized",
+                             [(b"www-authenticate", b"Bearer")])
             else:
                 query = scope.get("query_string", b"").decode("latin-1")
                 target = path + (f"?{query}" if query else "")
@@ -312,12 +349,12 @@ class AccessMiddleware:
             return
         if method not in SAFE_METHODS:
             if headers.get(CSRF_HEADER) != CSRF_HEADER_VALUE and path not in CSRF_HEADER_EXEMPT:
-                await _send_json(send, 403, f"cookie-authenticated {method} needs the header "
-                                 f"X-Requested-With: {CSRF_HEADER_VALUE} (CSRF protection)", "CsrfError")
+                await refuse(403, f"cookie-authenticated {method} needs the header "
+                             f"X-Requested-With: {CSRF_HEADER_VALUE} (CSRF protection)", "CsrfError")
                 return
             if not same_origin(headers, scope.get("scheme", "http")):
-                await _send_json(send, 403, f"cookie-authenticated {method} must come from a page of this "
-                                 "server (Origin/Referer differs from Host)", "CsrfError")
+                await refuse(403, f"cookie-authenticated {method} must come from a page of this "
+                             "server (Origin/Referer differs from Host)", "CsrfError")
                 return
         state["auth"] = "cookie"
         await self.app(scope, receive, send)
