@@ -178,3 +178,83 @@ def test_the_server_stopping_stops_a_running_import_at_its_next_stage(migrated, 
         assert (job.status, job.step, job.error) == (JobStatus.FAILED, CANCELLED_STEP, INTERRUPTED)
     assert _rows(db_factory) == rows
     assert _files(migrated.data_dir) == files
+
+
+def test_a_job_in_a_long_stage_does_not_hold_the_shutdown(migrated, db_factory, simulated, monkeypatch) -> None:
+    """A job that reaches no stage boundary within VANTAGE_JOB_STOP_WAIT_S of the shutdown is given up: the
+    shutdown returns, the job ends failed as interrupted and its hidden session and files are removed."""
+    client = TestClient(create_app(migrated.model_copy(update={"job_stop_wait_s": 0.5})),
+                        headers=dict(SCRIPT_HEADERS))
+    client.__enter__()
+    rows, files = _rows(db_factory), _files(migrated.data_dir)
+    stage_ends = threading.Event()  # the long stage: it ends only when the test is over
+    _Hold(monkeypatch, db_factory, release=lambda job: stage_ends.is_set())
+    try:
+        try:
+            accepted = _post(client, simulated()[1])
+            _at_stage(client, accepted["job_url"])
+        finally:
+            client.__exit__(None, None, None)  # returns with the job still in its stage
+        with db_factory() as db:
+            job = db.get(Job, accepted["job_id"])
+            assert (job.status, job.step, job.error) == (JobStatus.FAILED, "interrupted", INTERRUPTED)
+        assert _rows(db_factory) == rows
+        assert _files(migrated.data_dir) == files
+    finally:
+        stage_ends.set()
+
+
+def test_sigterm_stops_vantage_serve_while_a_job_runs(tmp_path: Path) -> None:
+    """A real `vantage serve` with an import in its filter study (20 non-local-means candidates: minutes
+    without a stage boundary) exits on SIGTERM within the issue's 60 s, the job ended as interrupted."""
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    import httpx
+
+    from tests.test_job_work import TWENTY_NLMEANS, _opencv_bursts, _session, _zip
+    from tests.test_job_work import views as _views_fixture
+    from vantage.store.db import make_engine, make_session_factory
+
+    views = _views_fixture.__wrapped__()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    data = tmp_path / "data"
+    env = {**os.environ, "VANTAGE_DATA_DIR": str(data), "VANTAGE_PORT": str(port), "VANTAGE_JOB_MAX_WORK_S": "1e9",
+           "VANTAGE_JOB_STOP_WAIT_S": "2", "VANTAGE_GRACEFUL_SHUTDOWN_S": "2", "VANTAGE_WORKERS": "1"}
+    env.pop("VANTAGE_DATABASE_URL", None)
+    server = subprocess.Popen([str(Path(sys.executable).parent / "vantage"), "serve"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        with httpx.Client(base_url=base, headers=dict(SCRIPT_HEADERS), timeout=30) as http:
+            def up() -> bool:
+                try:
+                    return http.get("/api/v1/health").status_code == 200
+                except httpx.TransportError:
+                    assert server.poll() is None, "vantage serve exited at start"
+                    return False
+            _until(up, "vantage serve answering")
+            files = _session(views[:8], _opencv_bursts(views, 4, 4), TWENTY_NLMEANS)
+            r = http.post("/api/v1/sessions/import", files={"archive": ("s.zip", _zip(files), "application/zip")})
+            assert r.status_code == 202, r.text
+            accepted = r.json()
+            _until(lambda: "study" in http.get(accepted["job_url"]).json()["step"], "the job in its study")
+        server.send_signal(signal.SIGTERM)
+        # the condition: the process has exited (uvicorn re-raises the SIGTERM it handled once it is done)
+        assert server.wait(timeout=60) in (0, -signal.SIGTERM)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    engine = make_engine(f"sqlite:///{data / 'vantage.sqlite3'}")
+    try:
+        with make_session_factory(engine)() as db:
+            job = db.get(Job, accepted["job_id"])
+            assert (job.status, job.error) == (JobStatus.FAILED, INTERRUPTED), (job.step, job.error)
+    finally:
+        engine.dispose()

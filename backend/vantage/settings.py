@@ -77,6 +77,10 @@ class Settings(BaseSettings):
     job_max_megapixels: float = Field(
         default=20_000, gt=0, description="Most megapixels one job decodes (images, intrinsics images and burst "
                                           "frames together); a larger one is refused at once.")
+    job_stop_wait_s: float = Field(
+        default=10, ge=0, le=3600,
+        description="On SIGTERM, jobs running in the server get this many seconds to reach their next stage "
+                    "boundary; one still running then is ended as interrupted (nothing of it is committed).")
     cancel_wait_s: float = Field(
         default=30, ge=0, le=3600,
         description="DELETE of a session whose job runs asks the job to stop and waits this long for it to "

@@ -50,7 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
         filters.install(app.state.templates)
         recover(app.state.session_factory, settings)
-        runner = JobRunner(app.state.session_factory, max_workers=settings.jobs)
+        runner = JobRunner(app.state.session_factory, max_workers=settings.jobs, stop_wait_s=settings.job_stop_wait_s)
         app.state.jobs = runner
         jobs: JobQueue = runner
         if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none

@@ -11,13 +11,16 @@ boundary and ends failed with the reason, its rows never committed and its stage
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
+import queue
 import socket
 import threading
+import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future
 from pathlib import Path
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -62,15 +65,77 @@ def failure_message(exc: BaseException, job_id: str) -> str:
     return f"internal error: {type(exc).__name__}: {exc}"
 
 
+#: The step of a job the server gave up waiting for when it stopped (`JobRunner.shutdown`).
+ABANDONED_STEP = "interrupted"
+
+
+class DaemonPool:
+    """At most `max_workers` daemon threads running submitted calls in order, each with its `Future`.
+
+    Unlike `ThreadPoolExecutor`, whose threads the interpreter joins at exit, a call still running when the
+    process ends does not keep it alive: a job in the middle of a long stage cannot hold a stopping server."""
+
+    def __init__(self, max_workers: int, name: str) -> None:
+        self.max_workers, self.name = max_workers, name
+        self._queue: queue.SimpleQueue[tuple[Future[None], Callable[[], None]] | None] = queue.SimpleQueue()
+        self._threads: list[threading.Thread] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def submit(self, fn: Callable[..., None], *args: object) -> Future[None]:
+        future: Future[None] = Future()
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("the job pool is shut down")
+            self._queue.put((future, functools.partial(fn, *args)))
+            if len(self._threads) < self.max_workers:
+                thread = threading.Thread(target=self._work, name=f"{self.name}_{len(self._threads)}", daemon=True)
+                self._threads.append(thread)
+                thread.start()
+        return future
+
+    def _work(self) -> None:
+        while (item := self._queue.get()) is not None:
+            future, fn = item
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                fn()
+            except BaseException as exc:  # the future carries it, as ThreadPoolExecutor's would
+                future.set_exception(exc)
+            else:
+                future.set_result(None)
+
+    def shutdown(self) -> None:
+        """Take no more calls, cancel those still waiting; the running ones go on (their threads then end)."""
+        with self._lock:
+            self._closed = True
+            while True:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not None:
+                    item[0].cancel()
+            for _ in self._threads:
+                self._queue.put(None)
+
+
 class JobRunner:
-    """The `JobQueue` of this process: `submit` runs the job on a thread of its pool (`max_workers` jobs at once)."""
+    """The `JobQueue` of this process: `submit` runs the job on a thread of its pool (`max_workers` jobs at once).
+
+    `stop_wait_s`: how long `shutdown` waits for running jobs to reach their next stage boundary
+    (VANTAGE_JOB_STOP_WAIT_S); a job still running then is given up (see `shutdown`)."""
 
     runs_here = True
 
-    def __init__(self, factory: sessionmaker[Session], max_workers: int = 1) -> None:
+    def __init__(self, factory: sessionmaker[Session], max_workers: int = 1, stop_wait_s: float = 10.0) -> None:
         self._factory = factory
         self.max_workers = max_workers
-        self._pool = ThreadPoolExecutor(max_workers=max_workers, thread_name_prefix="vantage-job")
+        self.stop_wait_s = stop_wait_s
+        self._pool = DaemonPool(max_workers, "vantage-job")
+        #: Jobs `shutdown` gave up on: their thread, should it reach a boundary, neither cleans nor writes again.
+        self._abandoned: set[str] = set()
         self._futures: dict[str, Future[None]] = {}
         self._cleanups: dict[str, Callable[[], None] | None] = {}
         #: Set by `shutdown`: every running job stops at its next stage boundary, queued ones do not start.
@@ -123,10 +188,30 @@ class JobRunner:
 
     def shutdown(self, wait: bool = True) -> None:
         """Stop: queued jobs never start (they stay queued; the next start fails them as interrupted), running
-        ones stop at their next stage boundary (failed, nothing committed, staged files removed); with
-        `wait`, return once they have."""
+        ones stop at their next stage boundary (failed, nothing committed, staged files removed). With `wait`,
+        return once they have, or after `stop_wait_s`: a job still running then (a long stage without a
+        boundary) is ended failed as interrupted and cleaned up after (its `on_failure`) here; its thread,
+        a daemon, no longer holds the process, and its transaction never commits."""
         self._stopping.set()
-        self._pool.shutdown(wait=wait, cancel_futures=True)
+        self._pool.shutdown()
+        if not wait:
+            return
+        deadline = time.monotonic() + self.stop_wait_s
+        for future in list(self._futures.values()):
+            try:
+                future.exception(timeout=max(deadline - time.monotonic(), 0.0))
+            except (TimeoutError, CancelledError):
+                pass
+        for job_id, future in list(self._futures.items()):
+            if future.running():
+                self._abandon(job_id)
+
+    def _abandon(self, job_id: str) -> None:
+        self._abandoned.add(job_id)
+        log.warning("job %s did not reach a stage boundary within %g s of the shutdown: ended as interrupted",
+                    job_id, self.stop_wait_s)
+        self._clean_up(job_id, self._cleanups.pop(job_id, None))
+        self._set(job_id, status=JobStatus.FAILED, error=INTERRUPTED, finished_at=utcnow(), step=ABANDONED_STEP)
 
     def _set(self, job_id: str, **fields: object) -> None:
         with self._factory() as db, db.begin():
@@ -164,14 +249,19 @@ class JobRunner:
         try:
             fn(progress)
         except JobCancelled as exc:
+            if job_id in self._abandoned:  # `shutdown` has ended it and cleaned up after it
+                return
             self._clean_up(job_id, on_failure)
             log.info("job %s stopped while %s: %s", job_id, progress.step or "starting", exc)
             self._set(job_id, status=JobStatus.FAILED, error=str(exc), finished_at=utcnow(), step=CANCELLED_STEP)
             return
         except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
+            if job_id in self._abandoned:
+                return
             message = failure_message(exc, job_id)
             self._clean_up(job_id, on_failure)
             self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
                       step=f"failed while {progress.step}" if progress.step else "failed")
             return
-        self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
+        if job_id not in self._abandoned:
+            self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
