@@ -555,3 +555,61 @@ def test_migrations_apply_the_queue_schema_on_postgresql_only(migrated: Settings
         assert scalar("SELECT to_regclass('procrastinate_jobs')") is not None
     finally:
         engine.dispose()
+
+
+@NEEDS_POSTGRES
+def test_delete_of_a_running_queued_job_cancels_it_at_a_stage_boundary_leaving_nothing(
+        queued: Settings, factory, simulated, monkeypatch: pytest.MonkeyPatch) -> None:
+    """DELETE /api/v1/jobs/{id} of a job a procrastinate worker runs: 202 at once (it is running), the mark on
+    its row; the worker's next progress call (the stage boundary) stops it: failed, step `cancelled`, the
+    task not retried, and no session, location, view or image row, stored image or staged file is left."""
+    import threading
+
+    from vantage.api.app import create_app
+    from vantage.jobs.cancel import BY_USER, CANCELLED_STEP, cancel_reason
+    from vantage.services import pipeline
+
+    _, zip_path = simulated(locations=2, stops=5, burst=4)
+    _, drain = _in_test_worker(queued, factory, "in-test:3")
+    original, held = pipeline.analyse, threading.Event()
+
+    def hold(*args: Any, **kwargs: Any) -> Any:  # the job waits at the start of its stages until it is cancelled
+        job_id = kwargs["progress"]._job_id
+        held.set()
+
+        def marked() -> bool:
+            with factory() as db:
+                job = db.get(Job, job_id)
+                return job is not None and cancel_reason(job) is not None
+        _until("the cancellation on the job's row", marked, 120, [])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "analyse", hold)
+    with TestClient(create_app(queued), headers=dict(SCRIPT_HEADERS)) as client:
+        r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(),
+                                                                      "application/zip")})
+        assert r.status_code == 202, r.text
+        accepted = r.json()
+        worker = threading.Thread(target=drain)
+        worker.start()
+        try:
+            _until("the job held at its stages", held.is_set, 120, [])
+            job = client.get(accepted["job_url"]).json()
+            assert job["status"] == "running" and job["worker"] == "in-test:3", job
+            d = client.delete(f"/api/v1/jobs/{accepted['job_id']}")
+            assert d.status_code == 202, d.text
+            assert d.json()["status"] == "running"  # it stops at its next stage boundary, on the worker
+        finally:
+            worker.join(180)
+        assert not worker.is_alive()
+        job = client.get(accepted["job_url"]).json()
+        assert (job["status"], job["step"], job["error"]) == ("failed", CANCELLED_STEP, BY_USER), job
+        assert client.get(f"/api/v1/sessions/{accepted['session_id']}").status_code == 404
+    with factory() as db:
+        for model in (SessionRow, CameraLocation, View, Image, BurstFrame, TrackerReading):
+            assert db.scalar(select(func.count()).select_from(model)) == 0, model.__name__
+        task = db.get(Job, accepted["job_id"]).params["queue_task_id"]
+        assert db.execute(text("SELECT status FROM procrastinate_jobs WHERE id = :i"), {"i": task}).scalar() \
+            not in ("todo", "doing")  # ended, not to be run again
+    assert not [p for p in (queued.data_dir / "images").rglob("*") if p.is_file()]
+    assert not list((queued.data_dir / "staging").iterdir())
