@@ -767,3 +767,63 @@ def test_a_body_past_the_upload_limit_is_not_read_for_a_refusal(migrated: Settin
             answer += chunk
     assert answer.startswith(b"HTTP/1.1 403")
     assert b"connection: close" in answer.lower()
+
+
+# --- the issue's list, items without a regression test of their own until now ------------------------------------
+
+
+def test_a_job_that_meets_a_locked_database_fails_with_a_sentence(migrated: Settings) -> None:
+    """Item 6: a job failed "OperationalError … database is locked"; now the sentence with its retry hint."""
+    import sqlite3
+
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.exc import OperationalError
+
+    from vantage.jobs.runner import failure_message
+
+    path = migrated.data_dir / "locked.sqlite3"
+    holder = sqlite3.connect(path)
+    holder.execute("CREATE TABLE t (x)")
+    holder.commit()
+    holder.execute("BEGIN IMMEDIATE")  # another connection's real write lock
+    engine = create_engine(f"sqlite:///{path}", connect_args={"timeout": 0.05})
+    try:
+        with pytest.raises(OperationalError) as caught, engine.begin() as conn:
+            conn.execute(text("INSERT INTO t VALUES (1)"))
+    finally:
+        engine.dispose()
+        holder.rollback()
+        holder.close()
+    message = failure_message(caught.value, "job-1")
+    assert message.startswith("the database is locked") and "OperationalError" not in message, message
+    assert "retry" in message
+
+
+def test_a_resolve_racing_another_job_gets_409_not_202(client: TestClient, db_factory, migrated,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """Item 9, the re-solve's side: its check saw no job, another request's job is in: 409, not a second job."""
+    from tests.factories import make_synthetic_session
+    from vantage.store.models import Job, JobStatus
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    monkeypatch.setattr("vantage.services.resolve.ensure_no_active_job", lambda *a, **k: None)
+    with db_factory() as db, db.begin():
+        db.add(Job(kind="extend", session_id=sid, status=JobStatus.RUNNING, step="running"))
+    response = client.put(client.app.url_path_for("set_excluded", session_id=sid, label="LOC1"),
+                          json={"stops": ["01"]})
+    assert response.status_code == 409, response.text
+    assert "same instant" in response.json()["detail"]
+    with db_factory() as db:
+        from sqlalchemy import func, select
+        assert db.scalar(select(func.count()).select_from(Job).where(Job.session_id == sid)) == 1
+
+
+def test_a_lone_surrogate_in_a_stop_id_is_a_422(client: TestClient, db_factory, migrated) -> None:
+    """Item 7: a stop id of an exclusion holding a lone surrogate; the 422 echoes it escaped."""
+    from tests.factories import make_synthetic_session
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2")).session_id
+    response = client.put(client.app.url_path_for("set_excluded", session_id=sid, label="LOC1"),
+                          content='{"stops": ["0\\ud8001"]}', headers={"Content-Type": "application/json"})
+    assert response.status_code == 422, response.text
+    assert "\\ud800" in response.text or "surrogate" in response.text
