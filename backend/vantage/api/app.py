@@ -50,7 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
         filters.install(app.state.templates)
         recover(app.state.session_factory, settings)
-        runner = JobRunner(app.state.session_factory, max_workers=settings.jobs)
+        runner = JobRunner(app.state.session_factory, max_workers=settings.jobs, stop_wait_s=settings.job_stop_wait_s)
         app.state.jobs = runner
         jobs: JobQueue = runner
         if queue_enabled(settings):  # jobs go to `vantage worker`s; this process runs none
@@ -100,7 +100,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(BodyLimitMiddleware)
     app.state.allowed_hosts = allowed_hosts_of(settings)
-    app.add_middleware(AccessMiddleware, token=token_of(settings), allowed_hosts=app.state.allowed_hosts)
+    app.add_middleware(AccessMiddleware, token=token_of(settings), allowed_hosts=app.state.allowed_hosts,
+                       drain_bytes=settings.max_upload_bytes)
     app.add_middleware(SecurityHeadersMiddleware)
     # Outside the headers (which hash vendor pages' inline scripts in the identity body): ETags and 304s, then
     # zstd/br/gzip of text, JSON and WebAssembly (the Rerun viewer's 43 MB wasm goes out as ≈ 12 MB).
