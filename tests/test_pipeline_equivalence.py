@@ -2,8 +2,8 @@
 orchestrations of one pipeline (`vantage.services.pipeline`): on the same inputs they give the same figures.
 
 `tests/pipeline_figures.py` runs them through the API on a demo-like session and a robot session; here they
-are checked against each other. The study stage decodes a location's bursts once for both of its studies;
-its figures are those of the two studies run apart.
+are checked against each other. The study stage is one filter study; its averaging table is that study's
+mean×N rows.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import pytest
 from tests.pipeline_figures import DEMO_LIKE, figures, run_flows
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
-from vantage.core.detection import read_image
 from vantage.core.tables import read_points
 from vantage.services import analysis, pipeline
 from vantage.store.results import filter_study_dict
@@ -104,19 +103,11 @@ def _burst_files(folder: Path) -> dict[str, list[Path]]:
     return {d.name: sorted(d.glob("*.png")) for d in sorted((folder / "LOC1" / "bursts").iterdir())}
 
 
-def test_the_study_decodes_each_frame_once_and_keeps_the_studies_figures(simulated, tmp_path: Path) -> None:
-    """`DecodedOnce` decodes a file on its first access only (then reads the raw copy back, bit for bit), and
-    the study stage's two studies are those of `averaging_study` and `filter_study` run apart on the files."""
+def test_the_study_is_the_filter_study_and_its_averaging_rows_are_the_mean_family(simulated) -> None:
+    """The study stage runs one frame-processing study, the filter study run apart on the same files; its
+    averaging table is the mean×N rows of that study (same figures, same criterion), not a second study."""
     folder, _ = simulated(**DEMO_LIKE)
     bursts = _burst_files(folder)
-    frames = analysis.DecodedOnce(bursts, tmp_path)
-    first = {stop: frames[stop] for stop in frames}
-    again = {stop: frames[stop] for stop in frames}
-    assert frames.decoded == sum(len(ps) for ps in bursts.values()) == DEMO_LIKE["stops"] * DEMO_LIKE["burst"]
-    for stop, paths in bursts.items():
-        for a, b, p in zip(first[stop], again[stop], paths, strict=True):
-            assert a.dtype == b.dtype and np.array_equal(a, b) and np.array_equal(a, read_image(p))
-
     manifest = json.loads((folder / "session.json").read_text())
     truth = json.loads((folder / "ground_truth.json").read_text())["intrinsics"]
     board = Board(**{k: manifest["board"][k] for k in ("cols", "rows", "square_mm", "pairing")})
@@ -126,16 +117,18 @@ def test_the_study_decodes_each_frame_once_and_keeps_the_studies_figures(simulat
     pts = read_points(folder / "tracker.csv", strict_columns=True)
     tracker = {s: pts.points_mm[i] for i, s in enumerate(pts.stops)}
 
-    both = pipeline.study(board, model, bursts, tracker, method="svd", workers=1, scratch_dir=tmp_path)
-    apart_avg = analysis.averaging_study(board, model, bursts, tracker, method="svd")
+    both = pipeline.study(board, model, bursts, tracker, method="svd", workers=1)
     apart_filters = analysis.filter_study(board, model, bursts, tracker, method="svd")
     assert _figures_of(both.filters) == _figures_of(apart_filters)
+    family = sorted((r for r in apart_filters.results if r.spec.is_plain_mean), key=lambda r: r.spec.n_frames)
+    assert len(family) >= 2
     assert [(lv.n_frames, lv.registration.overall_mm if lv.registration else None, lv.corner_scatter_px,
-             lv.pose_scatter_mm) for lv in both.averaging.levels] == \
-        [(lv.n_frames, lv.registration.overall_mm if lv.registration else None, lv.corner_scatter_px,
-          lv.pose_scatter_mm) for lv in apart_avg.levels]
-    assert both.averaging.best_n == apart_avg.best_n and both.filters.leader == apart_filters.leader
-    assert not list(tmp_path.glob("vantage-bursts-*"))  # the scratch copies are removed
+             lv.pose_scatter_mm, lv.detected) for lv in both.averaging.levels] == \
+        [(r.spec.n_frames, r.registration.overall_mm if r.registration else None, r.corner_scatter_px,
+          r.pose_scatter_mm, r.detected) for r in family]
+    assert both.averaging.criterion == apart_filters.criterion
+    best = apart_filters.best
+    assert both.averaging.best_n == (best.n_frames if best is not None and best.is_plain_mean else None)
 
 
 def _figures_of(study: Any) -> dict[str, Any]:

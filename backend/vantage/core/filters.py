@@ -58,7 +58,17 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.averaging import LEVELS, Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
+from vantage.core.averaging import (
+    LEVELS,
+    AveragingStudy,
+    Detector,
+    LevelResult,
+    board_pose,
+    detect_images,
+    group_burst,
+    mean_frames,
+    to_uint8,
+)
 from vantage.core.board import Board
 from vantage.core.registration import Method, Registration, kabsch, register
 from vantage.errors import DegenerateGeometryError, InvalidInputError
@@ -351,6 +361,8 @@ class FilterResult:
     note: str | None = None
     cost_ops_per_px: float = 0.0  # the cost model (`cost_ops_per_px`): what the choice compares
     measured_ms: float | None = None  # timed on this machine (information only; None unless measure_cost)
+    groups_per_stop: dict[str, int] = field(default_factory=dict)  # stop → its filtered images
+    scatter_dof: int = 0  # degrees of freedom of `pose_scatter_mm` (Σ over stops of detected images − 1)
 
 
 @dataclass(frozen=True)
@@ -372,6 +384,7 @@ class FilterStudy:
 @dataclass
 class _Acc:
     groups: int = 0
+    groups_per_stop: dict[str, int] = field(default_factory=dict)
     detected: int = 0
     corner_ss: float = 0.0
     corner_dof: int = 0
@@ -469,6 +482,7 @@ def filter_study(
         for c, views in per.items():
             a = acc[c]
             a.groups += len(views)
+            a.groups_per_stop[stop] = len(views)
             ck, pk = [], []
             for _g, corners in views:
                 if corners is None:
@@ -583,10 +597,24 @@ def filter_study(
             criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
             cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
             within_noise_of_leader=within.get(c, False), note="; ".join(notes) or None,
-            cost_ops_per_px=costs[c], measured_ms=measured.get(c),
+            cost_ops_per_px=costs[c], measured_ms=measured.get(c), groups_per_stop=dict(a.groups_per_stop),
+            scatter_dof=pose_dof,
         ))
     return FilterStudy(tuple(results), criterion, reference if with_ref else None, leader, best, decisive, basis,
                        decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
+
+
+def averaging_of(study: FilterStudy) -> AveragingStudy:
+    """The paper's frame-averaging table as a view of `study`: its plain mean×N rows (N ascending), the same
+    images, figures (mm, px) and criterion as every other candidate, no detection of its own. Best N: the
+    study's recommendation when it is a plain mean (never a winner by noise, `choose`), else None."""
+    family = sorted((r for r in study.results if r.spec.is_plain_mean), key=lambda r: r.spec.n_frames)
+    levels = tuple(LevelResult(
+        n_frames=r.spec.n_frames, groups_per_stop=dict(r.groups_per_stop), detected=r.detected,
+        corner_scatter_px=r.corner_scatter_px, pose_scatter_mm=r.pose_scatter_mm, reproj_rms_px=r.reproj_rms_px,
+        registration=r.registration, note=r.note, scatter_dof=r.scatter_dof) for r in family)
+    best = study.best.n_frames if study.best is not None and study.best.is_plain_mean else None
+    return AveragingStudy(levels, best, study.criterion)
 
 
 def frames_text(spec: FilterSpec) -> str:

@@ -9,8 +9,8 @@ writes and reads its rows) and what the report and the viewer read back:
 - `handeye`: the hand-eye result against the robot's flange poses (None without robot poses), still the
   JSON-safe dict `vantage.services.handeye.solve` returns (mm, rad; base_from_cam, flange_from_board) while
   that module's owner reworks it — `HandEyeResult` names the type so the rest does not change when it does,
-- `study`: the burst study (`BurstStudy`: the averaging study, the mean×N family, and the filter study of
-  the same decoded frames; None without bursts).
+- `study`: the burst study (`BurstStudy`: one filter study, and its mean×N family as the averaging table;
+  None without bursts).
 """
 
 from __future__ import annotations
@@ -30,8 +30,9 @@ HandEyeResult = dict[str, Any]
 
 @dataclass(frozen=True)
 class BurstStudy:
-    """The studies of one location's bursts, from one decode of their frames: the averaging study (mean of
-    N frames for N in the levels; mm, px) and the filter study (every candidate filter; mm, px, ms)."""
+    """The frame-processing study of one location's bursts: the filter study (every candidate filter; mm, px,
+    ms) and `averaging`, its mean×N rows as the paper's averaging table (`vantage.core.filters.averaging_of`:
+    the same images and criterion, not a second study)."""
 
     averaging: AveragingStudy
     filters: FilterStudy

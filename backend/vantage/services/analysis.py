@@ -7,7 +7,6 @@ units as in README "Conventions": poses are cam_from_board with tvec in mm.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import as_completed
 from dataclasses import replace
@@ -333,8 +332,10 @@ def averaging_study(
     tracker: dict[str, np.ndarray] | None,
     levels: Sequence[int] = AVERAGING_LEVELS, method: reg_core.Method = "svd", workers: int = 1,
 ) -> avg.AveragingStudy:
-    """The frame-averaging study of one location (see vantage.core.averaging.study); `workers` threads
-    detect a stop's N-averages concurrently (VANTAGE_WORKERS: OpenCV releases the GIL)."""
+    """The paper's stand-alone frame-averaging study of one location (`vantage.core.averaging`; every disjoint
+    N-average, mm, px): not run by the import, whose averaging table is the mean×N family of the filter study
+    (`vantage.services.pipeline.study`); kept as the baseline of benchmark 9 and for the simulator's checks.
+    `workers` threads detect a stop's N-averages concurrently (OpenCV releases the GIL)."""
 
     def detect(_frame_u8: np.ndarray, frame_f32: np.ndarray) -> np.ndarray | None:
         # detect_corners detects on the rounded copy and refines on the float32 average itself.
@@ -390,33 +391,6 @@ class BurstFiles(Mapping[str, list[np.ndarray]]):
 
     def __len__(self) -> int:
         return len(self._paths)
-
-
-class DecodedOnce(BurstFiles):
-    """`BurstFiles` whose files are decoded on their first access only: the raw arrays are kept in `scratch`
-    (a folder of .npy files) for the next study of the same bursts, and one stop's frames are in memory at a
-    time. `decoded` counts the files decoded."""
-
-    def __init__(self, paths: Mapping[str, Sequence[Path]], scratch: Path) -> None:
-        super().__init__(paths)
-        self._scratch = scratch
-        self._index = {stop: i for i, stop in enumerate(self._paths)}
-        self._lock = threading.Lock()
-        self.decoded = 0
-
-    def __getitem__(self, stop: str) -> list[np.ndarray]:
-        frames = []
-        for k, path in enumerate(self._paths[stop]):
-            raw = self._scratch / f"{self._index[stop]}-{k}.npy"
-            with self._lock:
-                if raw.is_file():
-                    frames.append(np.load(raw))
-                    continue
-                frame = read_image(path)
-                np.save(raw, frame)
-                self.decoded += 1
-            frames.append(frame)
-        return frames
 
 
 def _frames(bursts: Mapping[str, Sequence[Path]] | BurstFiles) -> BurstFiles:

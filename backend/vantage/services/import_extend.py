@@ -85,10 +85,9 @@ def _remeasure(loc: CameraLocation, inputs: pipeline.Inputs, ext: ImportPlan, st
     bursts.update({s: [ready(root / p) for p in ps] for s, ps in ext.bursts.get(loc.label, {}).items()})
     burst_study = None
     if bursts and (loc.label in ext.bursts or ext.tracker_csv is not None):
-        report(f"averaging study at {loc.label}")
+        report(f"frame-processing study at {loc.label}")
         burst_study = pipeline.study(board, outcome.model, bursts, tracker or None, opts.filters,
-                                     method=opts.registration, workers=inputs.workers,
-                                     on_step=lambda: report(f"filter study at {loc.label}"))
+                                     method=opts.registration, workers=inputs.workers)
     return _Remeasured(registration, handeye, burst_study)
 
 

@@ -7,7 +7,7 @@ no stage reads the database or knows where it runs (a job thread, a worker proce
                                             `calibrate.calibrate` (per_location | shared | file)
     measure     a calibrated location → its tracker registration, σ of the detection error and hand-eye
                                             `measure.measure`
-    study       a location's bursts → `BurstStudy` (averaging and filter studies, one decode)
+    study       a location's bursts → `BurstStudy` (one filter study, mean×N among its candidates)
                                             `study.study`
 
 `analyse.analyse` runs calibrate → measure → study for the locations a use case says to recompute, and

@@ -5,7 +5,6 @@ recompute and where the result goes; this module decides nothing about the datab
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,11 +73,10 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
         step = (hi - lo) / len(chosen)
         frames = (bursts or {}).get(located.label)
         if frames:
-            report(at + 0.2 * step, f"averaging study at {located.label}")
-            filter_step = functools.partial(report, at + 0.6 * step, f"filter study at {located.label}")
+            report(at + 0.2 * step, f"frame-processing study at {located.label} (filters, mean×N among them)")
             located = dataclasses.replace(located, study=study(
                 inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
-                method=opts.registration, workers=inputs.workers, on_step=filter_step))
+                method=opts.registration, workers=inputs.workers))
         out[located.label] = located
         if on_location is not None:
             on_location(located)
