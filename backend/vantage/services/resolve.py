@@ -1,14 +1,17 @@
-"""Re-solve a stored location (views excluded or included again) from its stored corners; only the averaging
-study reads images (its burst frames, from the store).
+"""Re-solve a stored location (views excluded or included again) from its stored corners, recomputing only what
+depends on the change; only a frame-processing study reads images (its burst frames, from the store), and only
+where the intrinsics it used moved by more than their σ.
 
 A re-solve after an exclusion is a job like an import (`start_resolve` in the request, `run_resolve` in
 the server's job runner or, with `VANTAGE_QUEUE=procrastinate`, in a `vantage worker`)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import update
@@ -27,6 +30,7 @@ from vantage.services import analysis, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
+from vantage.services.pipeline.analyse import study_intrinsics
 from vantage.services.sessions import get_location
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
@@ -140,7 +144,7 @@ _EXCLUDED_UNDETECTED_NOTE = "excluded, but their board was not found anyway"
 
 
 def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int) -> LocationResult:
+                  resample: int, dy_sigma: bool = True) -> LocationResult:
     """`solve_location` of a stored image-based location from its stored corners."""
     cal = location.calibration
     assert cal is not None
@@ -150,7 +154,59 @@ def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], op
     # The detection notes (board size hint, labelling margin) were made from the images at import: kept.
     notes = [n for n in (cal.verdict or {}).get("notes", []) if _EXCLUDED_UNDETECTED_NOTE not in n]
     return analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
-                                   failures, options, exclude=exclude, notes=notes, resample=resample)
+                                   failures, options, exclude=exclude, notes=notes, resample=resample,
+                                   dy_sigma=dy_sigma)
+
+
+def _own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
+               resample: int, changed: bool) -> tuple[LocationResult, bool]:
+    """(the location's own solve, whether it was computed in full). A location whose views and exclusions did
+    not change (`changed` False) has the same own solve as when it was stored: it is solved once without the
+    resampling (one calibration: the poses and corners the shared mode needs) and takes its stored
+    resampled σ and verdict (`own_intrinsics`) — checked against that solve (fx, fy, cx, cy px and their σ
+    must be the stored ones to the bit; otherwise, or when nothing is stored, it is solved in full)."""
+    own = (location.uncertainty or {}).get("own_intrinsics")
+    if changed or not own or resample == 0:
+        return _stored_solve(board, location, exclude, options, resample), True
+    quick = _stored_solve(board, location, exclude, options, 0, dy_sigma=False)
+    m = quick.model
+    if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
+            own.get("std") != quick.std or own.get("verdict") is None:
+        return _stored_solve(board, location, exclude, options, resample), True
+    return dataclasses.replace(quick, verdict=dict(own["verdict"]),
+                               uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), False
+
+
+#: The distortion coefficients in OpenCV's order, as `std` names them.
+_DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+
+def study_still_holds(used: dict[str, Any] | None, now: dict[str, Any]) -> str | None:
+    """Why a stored burst study made with the intrinsics `used` still holds under `now` (both
+    `pipeline.analyse.study_intrinsics`: fx, fy, cx, cy px, dist, σ): every parameter moved by no more than
+    its σ (the larger of the two models' σ, so the test is the same both ways: a re-solve and its undo
+    agree). None: a parameter moved by more (named in no message: the study simply runs again), or nothing
+    is known of the study's intrinsics, or the distortion model changed."""
+    if not used or used.get("dist_model") != now.get("dist_model") or len(used.get("dist", [])) != len(now["dist"]):
+        return None
+    old = {"fx": used["fx"], "fy": used["fy"], "cx": used["cx"], "cy": used["cy"],
+           **dict(zip(_DIST_NAMES, used["dist"], strict=False))}
+    new = {"fx": now["fx"], "fy": now["fy"], "cx": now["cx"], "cy": now["cy"],
+           **dict(zip(_DIST_NAMES, now["dist"], strict=False))}
+    worst = 0.0
+    for key, value in new.items():
+        sigmas = [s for s in ((used.get("std") or {}).get(key), (now.get("std") or {}).get(key)) if s is not None]
+        moved = abs(float(value) - float(old[key]))
+        if not sigmas:  # a fixed parameter: it holds only unchanged
+            if moved != 0.0:
+                return None
+            continue
+        sigma = max(float(x) for x in sigmas)
+        if moved > sigma:
+            return None
+        worst = max(worst, moved / sigma if sigma > 0 else 0.0)
+    return (f"the intrinsics it used moved by at most {worst:.2f} σ (fx, fy, cx, cy and the distortion), "
+            "so its frames are not decoded again")
 
 
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
@@ -159,10 +215,14 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
 
-    Registrations and averaging studies (burst frames read from the store under `data_dir`) are redone
-    where the camera model changed: every location in `shared` mode (one model), the re-solved ones
-    (those in `exclude`, or all when it is None) otherwise. `progress(fraction 0..0.95, step)` is told each
-    step, when given (not from inside a write transaction on SQLite: its report would wait for that one).
+    Own calibrations: a location whose exclusions do not change keeps its stored own solve (`_own_solve`);
+    with `exclude` None every one is solved again. Poses, ΔY, registrations and hand-eye are redone where the
+    camera model changed: every location in `shared` mode (one model), the re-solved ones (those in
+    `exclude`, or all when it is None) otherwise. A frame-processing study (burst frames read from the store
+    under `data_dir`) is redone for those only where the intrinsics it used moved by more than their σ
+    (`study_still_holds`; always when `exclude` is None). `progress(fraction 0..0.95, step)` is told each
+    step, when given, naming what is redone and what is kept (not from inside a write transaction on SQLite:
+    its report would wait for that one).
     """
     report = progress or (lambda fraction, step: None)
     opts = AnalysisOptions.of_stored(session.analysis, resample=resample)
@@ -174,10 +234,14 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     overrides = exclude or {}
     outcomes = []
     for i, loc in enumerate(located):
-        report(0.05 + 0.55 * i / len(located),
-               f"calibrating {loc.label} from its stored corners ({i + 1}/{len(located)})")
-        outcomes.append(_stored_solve(board, loc, overrides.get(loc.label, [v.stop_id for v in loc.views
-                                                                            if v.excluded]), options, resample))
+        before = [v.stop_id for v in loc.views if v.excluded]
+        wanted = overrides.get(loc.label, before)
+        outcome, full = _own_solve(board, loc, wanted, options, resample,
+                                   changed=exclude is None or sorted(wanted) != sorted(before))
+        report(0.05 + 0.55 * (i + 1) / len(located),
+               f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
+               f"({i + 1}/{len(located)})")
+        outcomes.append(outcome)
     file_shared = None
     if mode == "file":
         stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
@@ -192,11 +256,26 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
     inputs = pipeline.Inputs(board, opts, tracker, handeye_svc.robot_of(session))
+    by_label = {loc.label: loc for loc in located}
+
+    def keep_study(measured: LocationAnalysis) -> str | None:
+        loc = by_label[measured.label]
+        if exclude is None or not loc.filter_study:
+            return None
+        return study_still_holds((loc.uncertainty or {}).get("study_intrinsics"),
+                                 study_intrinsics(measured.result))
+
+    report(0.6, "recomputing " + ("every location's poses, ΔY, registration and hand-eye under the new shared "
+                                  "model" if recompute is None else f"{', '.join(sorted(recompute))} only"))
     done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
-                            span=(0.6, 0.95))
+                            span=(0.6, 0.95), keep_study=keep_study)
     for loc in located:
         if loc.label in done.locations:
-            store_analysis(loc, done.locations[loc.label])
+            la = done.locations[loc.label]
+            used = (loc.uncertainty or {}).get("study_intrinsics")
+            if la.study is None and used is not None and loc.filter_study:  # the stored study stays: so does its model
+                la = dataclasses.replace(la, result=la.result.with_uncertainty(study_intrinsics=used))
+            store_analysis(loc, la)
             continue
         # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
         calibrated = done.calibrated[loc.label]

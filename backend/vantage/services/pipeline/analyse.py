@@ -8,6 +8,7 @@ import dataclasses
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,11 +51,16 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
             bursts: Mapping[str, Mapping[str, Sequence[Path]]] | None = None, *,
             recompute: Collection[str] | None = None, file_model: SharedModel | None = None,
             progress: Report | None = None, span: tuple[float, float] = (0.0, 1.0),
-            on_location: Callable[[LocationAnalysis], None] | None = None) -> Analysis:
+            on_location: Callable[[LocationAnalysis], None] | None = None,
+            keep_study: Callable[[LocationAnalysis], str | None] | None = None) -> Analysis:
     """Calibrate `solved` (each location's own solve, session order) under the session's intrinsics mode, then
     measure and study each location in `recompute` (labels; None: all) — its bursts from `bursts` (label →
     stop → frame files). `file_model`: the model of `file` mode. `progress(fraction, step)` runs over `span`;
-    `on_location(analysis)` is told each finished location (the live stream)."""
+    `on_location(analysis)` is told each finished location (the live stream). `keep_study(measured)`, when
+    given, may return why the location's stored study still holds (its frames are then neither decoded nor
+    studied, and its `study` is None, so the stored one stays); None runs the study. A study that runs
+    records the intrinsics it used (`study_intrinsics`: fx, fy, cx, cy px, dist, their σ) in the result's
+    uncertainty, which is what `keep_study` compares a later model with."""
     report = progress or (lambda fraction, step: None)
     lo, hi = span
     opts = inputs.options
@@ -72,15 +78,32 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
         at = lo + (hi - lo) * i / len(chosen)
         step = (hi - lo) / len(chosen)
         frames = (bursts or {}).get(located.label)
-        if frames:
+        kept = keep_study(located) if frames and keep_study is not None else None
+        if kept is not None:
+            report(at + 0.2 * step, f"frame-processing study at {located.label} kept: {kept}")
+        elif frames:
             report(at + 0.2 * step, f"frame-processing study at {located.label} (filters, mean×N among them)")
-            located = dataclasses.replace(located, study=study(
-                inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
-                method=opts.registration, workers=inputs.workers))
+            located = dataclasses.replace(
+                located, study=study(inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
+                                     method=opts.registration, workers=inputs.workers),
+                result=located.result.with_uncertainty(study_intrinsics=study_intrinsics(located.result)))
         out[located.label] = located
         if on_location is not None:
             on_location(located)
     return Analysis({r.label: r for r in calibrated}, out)
+
+
+def study_intrinsics(result: LocationResult) -> dict[str, Any]:
+    """The camera model a burst study of `result` uses: fx, fy, cx, cy (px), the distortion (OpenCV order) and
+    the σ of each (px; fx…cy the larger of the covariance and the resampled σ, as the report prints them)."""
+    m = result.model
+    resampled = result.uncertainty.get("std_resampled") or {}
+    std: dict[str, float | None] = {}
+    for key, value in result.std.items():
+        extra = resampled.get(key) if key in ("fx", "fy", "cx", "cy") else None
+        std[key] = None if value is None else max(float(value), float(extra)) if extra is not None else float(value)
+    return {"fx": m.fx, "fy": m.fy, "cx": m.cx, "cy": m.cy, "dist": [float(x) for x in m.dist],
+            "dist_model": m.dist_model, "std": std}
 
 
 def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:

@@ -244,12 +244,16 @@
     box.className = "confirm exclusion";
     const text = document.createElement("p");
     // What the re-solve recomputes (services.resolve.resolve_session): under shared intrinsics one camera model
-    // is solved over every location's views, so every location changes; otherwise only this one.
+    // is solved over every location's views, so every location's poses change; otherwise only this one. A
+    // frame-processing study is redone only where the intrinsics it used moved by more than their σ.
+    const study = `A frame-processing study is redone only where the intrinsics it used moved by more than `
+      + `their σ (the progress names each kept one).`;
     const scope = report.intrinsics.mode === "shared"
       ? `The intrinsics are shared, so the camera model is solved again over every location's views: every `
-        + `location's ΔY, errors, verdict and frame studies are recomputed, not only ${loc.label}'s.`
-      : `Only ${loc.label} is recomputed (its ΔY, errors, verdict and frame studies); the other locations keep `
-        + `their results, and only their consistency check against the joint model is refreshed.`;
+        + `location's poses, ΔY, errors, registration, hand-eye and verdict are recomputed, not only ${loc.label}'s `
+        + `(the other locations' own calibrations are unchanged and not redone). ${study}`
+      : `Only ${loc.label} is recomputed (its ΔY, errors, registration, hand-eye and verdict); the other locations `
+        + `keep their results, and only their consistency check against the joint model is refreshed. ${study}`;
     text.textContent = (including
       ? `Include stop ${stop} in ${loc.label}'s calibration again and re-solve? `
       : `Exclude stop ${stop} (RMS ${fmt(view && view.rms_px, 3)} px) from ${loc.label}'s calibration and re-solve? `)
