@@ -43,10 +43,12 @@ def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
     return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
 
 
-def store_analysis(location: CameraLocation, la: LocationAnalysis) -> None:
-    """Write a location's analysis into its rows (`store.results.put_location_analysis`) and its hand-eye."""
+def store_analysis(location: CameraLocation, la: LocationAnalysis, keep_handeye: bool = False) -> None:
+    """Write a location's analysis into its rows (`store.results.put_location_analysis`) and its hand-eye
+    (with `keep_handeye`, the stored hand-eye stays)."""
     put_location_analysis(location, la)
-    handeye_svc.apply(location, la.handeye)
+    if not keep_handeye:
+        handeye_svc.apply(location, la.handeye)
 
 
 #: `Job.kind` of a re-solve after an exclusion (`PUT …/locations/{label}/excluded`).
@@ -233,11 +235,13 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
     outcomes = []
+    same_views: set[str] = set()  # the locations whose views (and exclusions) this re-solve does not change
     for i, loc in enumerate(located):
         before = [v.stop_id for v in loc.views if v.excluded]
         wanted = overrides.get(loc.label, before)
-        outcome, full = _own_solve(board, loc, wanted, options, resample,
-                                   changed=exclude is None or sorted(wanted) != sorted(before))
+        if exclude is not None and sorted(wanted) == sorted(before):
+            same_views.add(loc.label)
+        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views)
         report(0.05 + 0.55 * (i + 1) / len(located),
                f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
                f"({i + 1}/{len(located)})")
@@ -265,17 +269,34 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         return study_still_holds((loc.uncertainty or {}).get("study_intrinsics"),
                                  study_intrinsics(measured.result))
 
+    kept_handeye: set[str] = set()
+
+    def keep_handeye(calibrated: LocationResult) -> str | None:
+        """A location whose views did not change keeps its hand-eye when the model moved within its σ."""
+        loc = by_label[calibrated.label]
+        if calibrated.label not in same_views or loc.hand_eye is None:
+            return None
+        why = study_still_holds((loc.uncertainty or {}).get("handeye_intrinsics"), study_intrinsics(calibrated))
+        if why is not None:
+            kept_handeye.add(calibrated.label)
+        return why
+
     report(0.6, "recomputing " + ("every location's poses, ΔY, registration and hand-eye under the new shared "
                                   "model" if recompute is None else f"{', '.join(sorted(recompute))} only"))
     done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
-                            span=(0.6, 0.95), keep_study=keep_study)
+                            span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye)
     for loc in located:
         if loc.label in done.locations:
             la = done.locations[loc.label]
-            used = (loc.uncertainty or {}).get("study_intrinsics")
-            if la.study is None and used is not None and loc.filter_study:  # the stored study stays: so does its model
-                la = dataclasses.replace(la, result=la.result.with_uncertainty(study_intrinsics=used))
-            store_analysis(loc, la)
+            old = loc.uncertainty or {}
+            if la.study is None and old.get("study_intrinsics") is not None and loc.filter_study:
+                # the stored study stays: so does the model it used
+                la = dataclasses.replace(la, result=la.result.with_uncertainty(
+                    study_intrinsics=old["study_intrinsics"]))
+            if loc.label in kept_handeye:
+                la = dataclasses.replace(la, result=la.result.with_uncertainty(
+                    handeye_intrinsics=old["handeye_intrinsics"]))
+            store_analysis(loc, la, keep_handeye=loc.label in kept_handeye)
             continue
         # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
         calibrated = done.calibrated[loc.label]

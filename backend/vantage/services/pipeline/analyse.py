@@ -52,7 +52,8 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
             recompute: Collection[str] | None = None, file_model: SharedModel | None = None,
             progress: Report | None = None, span: tuple[float, float] = (0.0, 1.0),
             on_location: Callable[[LocationAnalysis], None] | None = None,
-            keep_study: Callable[[LocationAnalysis], str | None] | None = None) -> Analysis:
+            keep_study: Callable[[LocationAnalysis], str | None] | None = None,
+            keep_handeye: Callable[[LocationResult], str | None] | None = None) -> Analysis:
     """Calibrate `solved` (each location's own solve, session order) under the session's intrinsics mode, then
     measure and study each location in `recompute` (labels; None: all) — its bursts from `bursts` (label →
     stop → frame files). `file_model`: the model of `file` mode. `progress(fraction, step)` runs over `span`;
@@ -60,7 +61,9 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     given, may return why the location's stored study still holds (its frames are then neither decoded nor
     studied, and its `study` is None, so the stored one stays); None runs the study. A study that runs
     records the intrinsics it used (`study_intrinsics`: fx, fy, cx, cy px, dist, their σ) in the result's
-    uncertainty, which is what `keep_study` compares a later model with."""
+    uncertainty, which is what `keep_study` compares a later model with. `keep_handeye(calibrated)` likewise
+    for the hand-eye (`handeye_intrinsics`; the location's `handeye` is then None and the stored one stays;
+    not with `analysis.adjustment: joint`, which adjusts every location's hand-eye together)."""
     report = progress or (lambda fraction, step: None)
     lo, hi = span
     opts = inputs.options
@@ -68,10 +71,17 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model)
     chosen = [r for r in calibrated if recompute is None or r.label in recompute]
     measured: list[LocationAnalysis] = []
+    joint = opts.adjustment == "joint" and bool(inputs.robot)
     for i, result in enumerate(chosen):
-        report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}")
-        measured.append(measure(inputs.board, result, inputs.tracker, opts.registration, inputs.robot))
-    if opts.adjustment == "joint" and inputs.robot:
+        kept = keep_handeye(result) if keep_handeye is not None and inputs.robot and not joint else None
+        report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}"
+               + (f"; its hand-eye kept: {kept}" if kept else ""))
+        located = measure(inputs.board, result, inputs.tracker, opts.registration, {} if kept else inputs.robot)
+        if inputs.robot and not kept:
+            located = dataclasses.replace(located, result=located.result.with_uncertainty(
+                handeye_intrinsics=study_intrinsics(located.result)))
+        measured.append(located)
+    if joint:
         measured = _adjusted(inputs, measured)
     out: dict[str, LocationAnalysis] = {}
     for i, located in enumerate(measured):
@@ -94,8 +104,9 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
 
 
 def study_intrinsics(result: LocationResult) -> dict[str, Any]:
-    """The camera model a burst study of `result` uses: fx, fy, cx, cy (px), the distortion (OpenCV order) and
-    the σ of each (px; fx…cy the larger of the covariance and the resampled σ, as the report prints them)."""
+    """The camera model a burst study (or a hand-eye) of `result` uses: fx, fy, cx, cy (px), the distortion
+    (OpenCV order) and the σ of each (px; fx…cy the larger of the covariance and the resampled σ, as the report
+    prints them)."""
     m = result.model
     resampled = result.uncertainty.get("std_resampled") or {}
     std: dict[str, float | None] = {}

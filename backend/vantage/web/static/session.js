@@ -246,11 +246,11 @@
     // What the re-solve recomputes (services.resolve.resolve_session): under shared intrinsics one camera model
     // is solved over every location's views, so every location's poses change; otherwise only this one. A
     // frame-processing study is redone only where the intrinsics it used moved by more than their σ.
-    const study = `A frame-processing study is redone only where the intrinsics it used moved by more than `
-      + `their σ (the progress names each kept one).`;
+    const study = `A frame-processing study, and the hand-eye of a location whose views did not change, is redone `
+      + `only where the intrinsics it used moved by more than their σ (the progress names each kept one).`;
     const scope = report.intrinsics.mode === "shared"
       ? `The intrinsics are shared, so the camera model is solved again over every location's views: every `
-        + `location's poses, ΔY, errors, registration, hand-eye and verdict are recomputed, not only ${loc.label}'s `
+        + `location's poses, ΔY, errors, registration and verdict are recomputed, not only ${loc.label}'s `
         + `(the other locations' own calibrations are unchanged and not redone). ${study}`
       : `Only ${loc.label} is recomputed (its ΔY, errors, registration, hand-eye and verdict); the other locations `
         + `keep their results, and only their consistency check against the joint model is refreshed. ${study}`;
