@@ -1,6 +1,7 @@
-"""One report, one set of numbers: on the demo's scene (6 locations, 8 stops, tracker and robot) every figure
-that appears in two places — the session page, the report JSON, `vantage report` (JSON and text), the home
-page — is the same number, and every interval a sentence cites is the one printed beside it."""
+"""One report, one set of numbers: on the demo's scene (6 locations, 8 stops, tracker and robot: the robot
+session, its hand-eye included) and on a burst session (the frame-processing study) every figure that appears
+in two places — the session page, the report JSON, `vantage report` (JSON and text), the home page — is the
+same number, and every interval or figure a sentence cites is the one printed beside it."""
 
 from __future__ import annotations
 
@@ -106,3 +107,118 @@ def test_every_figure_in_two_places_is_the_same_number(client, demo) -> None:
             assert html.unescape(page).count(f"warning: {w}") <= sum(
                 1 for x in report["locations"] if w in (((x["calibration"] or {}).get("checks") or {})
                                                         .get("warnings") or []))
+
+    # the robot's hand-eye: the page's table and `vantage report`'s line carry the report's numbers
+    text = _cli(["report", str(sid)])
+    solved = [loc for loc in report["locations"] if loc["handeye"] and "message" not in loc["handeye"]]
+    assert len(solved) == len(report["locations"])  # the demo's robot: every location has its hand-eye
+    for loc in solved:
+        h = loc["handeye"]
+        key = h.get("camera_transform") or "base_from_cam"
+        x, y, z = (row[3] for row in h[key][:3])
+        table = _block(page, r'<table class="data" id="handeye-table">', "</table>")
+        row = _cells(_block(table, rf'<tr data-location="{re.escape(loc["label"])}">', "</tr>"))
+        assert row[1:5] == [f"{h[k]:.3f}" for k in ("overall_mm", "rms_mm", "max_mm", "loo_overall_mm")], row
+        assert row[7].startswith(f"{x:.1f}, {y:.1f}, {z:.1f}"), row
+        line = next(ln for ln in _cli_section(text, loc["label"]) if "hand-eye (robot reference)" in ln)
+        assert (f"camera at x {x:.1f}, y {y:.1f}, z {z:.1f} mm" in line
+                and f"error overall {h['overall_mm']:.3f}, RMS {h['rms_mm']:.3f}, max {h['max_mm']:.3f}, "
+                    f"leave-one-out {h['loo_overall_mm']:.3f} mm" in line), line
+
+
+def _cli_section(text: str, label: str) -> list[str]:
+    """The lines of `vantage report`'s block of location `label` (its name alone on a line, to a blank line)."""
+    lines = text.splitlines()
+    start = lines.index(label)
+    end = next((i for i in range(start, len(lines)) if not lines[i].strip()), len(lines))
+    return lines[start + 1:end]
+
+
+def _fmt(value: float | None, digits: int) -> str:
+    """A figure as the page and the CLI print it: `digits` decimals, "—" when there is none."""
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def _block(page: str, start: str, end: str) -> str:
+    """The first piece of `page` from the regex `start` to the next `end` (exclusive)."""
+    m = re.search(start + "(.*?)" + re.escape(end), page, re.S)
+    assert m is not None, start
+    return m.group(1)
+
+
+def _cells(row_html: str) -> list[str]:
+    """The text of each <td> of one table row (tags, hidden helper text and note markers dropped)."""
+    cells = re.findall(r"<td[^>]*>(.*?)</td>", row_html, re.S)
+    clean = [re.sub(r'<span class="(?:visually-hidden|hint note)"[^>]*>.*?</span>\)?', "", c, flags=re.S)
+             for c in cells]
+    return [" ".join(html.unescape(re.sub(r"<[^>]+>", " ", c)).replace("★", "").split()) for c in clean]
+
+
+def _rows(page: str, table_class: str, label: str) -> list[list[str]]:
+    """The body rows (cell texts) of the page's `table_class` table of location `label`."""
+    body = _block(_block(page, rf'<table class="data {table_class}" data-location="{re.escape(label)}">', "</table>"),
+                  "<tbody>", "</tbody>")
+    return [_cells(r) for r in re.findall(r"<tr[^>]*>(.*?)</tr>", body, re.S)]
+
+
+def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, simulated, migrated,
+                                                                       monkeypatch) -> None:
+    """A burst session (tracker, 3 locations × 5 stops, 8 frames per stop): every filter-study figure on the page,
+    in the report JSON and in `vantage report` is the same number; the averaging table is the filter study's
+    mean×N rows; the one recommendation (filter and N) is the same in every place; the number a basis
+    sentence cites is the leader's printed criterion."""
+    _, zip_path = simulated(locations=3, stops=5, burst=8)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("b.zip", zip_path.read_bytes(), "application/zip")})
+    assert r.status_code == 202 and wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    sid = r.json()["session_id"]
+    monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
+    monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.resolved_database_url)
+    get_settings.cache_clear()
+    try:
+        report = client.get(f"/api/v1/sessions/{sid}/report").json()
+        assert json.loads(_cli(["report", str(sid), "--json"])) == report
+        text = _cli(["report", str(sid)])
+    finally:
+        get_settings.cache_clear()
+    page = client.get(f"/sessions/{sid}").text
+    embedded = re.search(r'<script id="report-data" type="application/json">(.*?)</script>', page, re.S)
+    assert embedded is not None and json.loads(embedded.group(1)) == report
+
+    studied = [loc for loc in report["locations"] if loc["filters"]]
+    assert len(studied) == 3
+    for loc in studied:
+        fs, label = loc["filters"], loc["label"]
+        section = _cli_section(text, label)
+        shown = _rows(page, "filter-study", label)
+        assert [row[0] for row in shown] == [row["filter"] for row in fs["rows"]]
+        by_name = {}
+        for row, cells in zip(fs["rows"], shown, strict=True):
+            criterion = _fmt(row["criterion_value"], 4) + (f" ± {row['criterion_sigma']:.4f}"
+                                                           if row["criterion_sigma"] is not None else "")
+            assert cells[5] == criterion and cells[2:5] == [_fmt(row[k], 3) for k in ("ex_mm", "ey_mm", "ez_mm")]
+            assert cells[12] == ("yes" if row["within_noise"] else "no")
+            by_name[row["filter"]] = cells
+            # the CLI's filter table: the same criterion and σ on the filter's line
+            line = next(ln.strip() for ln in section if ln.strip().startswith(row["filter"] + " "))
+            assert line[len(row["filter"]):].split()[:2] == [_fmt(row["criterion_value"], 4),
+                                                             _fmt(row["criterion_sigma"], 4)], line
+        # the averaging table is the mean×N rows of that study, number for number
+        family = [row for row in fs["rows"] if row["kind"] == "mean"]
+        assert [t["n_frames"] for t in loc["averaging"]] == sorted(row["n_frames"] for row in family)
+        for t, cells in zip(loc["averaging"], _rows(page, "averaging", label), strict=True):
+            assert cells[0] == str(t["n_frames"]) and cells[5] == by_name[f"mean×{t['n_frames']}"][5]
+            assert cells[4] == _fmt(t["overall_mm"], 3)
+        # one recommendation: the caption, the ★, the CLI's "recommended" line, the stored best_filter
+        best = fs["best"]["filter"]
+        assert loc["best_filter"] == best and f"Recommended: {best}" in html.unescape(page)
+        assert [row["filter"] for row in fs["rows"] if row["is_best"]] == [best]
+        assert any(ln.strip().startswith(best + " ") and ln.rstrip().endswith("recommended") for ln in section)
+        # the figure the basis sentence cites is the leader's printed criterion
+        leader = next(row for row in fs["rows"] if row["is_leader"])
+        assert f"({leader['criterion_value']:.4f} mm)" in fs["basis"] and fs["basis"] in text
+    # the frame processing of the recommended spot: one filter and its N, the same in every place
+    fr = report["filter_recommendation"]
+    assert fr is not None and fr == (report["recommendation"] or {}).get("averaging", fr)
+    assert f"Frame processing for the recommended spot: {fr['filter']}, N = {fr['n_frames']}" in text
+    if report["recommendation"] and report["recommendation"]["averaging"]:
+        assert _text(page, "rec-averaging").startswith(f"{fr['filter']}, N = {fr['n_frames']} frame")
