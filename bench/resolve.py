@@ -24,16 +24,17 @@ from bench.common import summary
 TARGET = 0.15
 
 
-def demo_scene(root: Path, bursts: int = 0) -> Path:
+def demo_scene(root: Path, bursts: int = 0, quick: bool = False) -> Path:
     """The zip of the demo's scene (seed 4, as `vantage demo`) under `root`, rendered once; `bursts` frames per
-    stop (0: none, as the demo)."""
+    stop (0: none, as the demo). `quick`: 2 locations × 4 stops of 640×480 px (`bench.run --quick`)."""
     from vantage.core.simulate import Scenario, simulate_session, with_overrides
 
-    folder = root / f"resolve-demo-b{bursts}"
+    folder = root / f"resolve-demo-b{bursts}{'-quick' if quick else ''}"
     zip_path = folder.with_name(folder.name + ".zip")
     if not zip_path.exists():
         shutil.rmtree(folder, ignore_errors=True)
-        scenario = with_overrides(Scenario(), path="pickplace", robot=True, burst=bursts or None)
+        small = {"locations": 2, "stops": 4, "image_size": (640, 480)} if quick else {}
+        scenario = with_overrides(Scenario(), path="pickplace", robot=True, burst=bursts or None, **small)
         simulate_session(scenario, folder, 4, zip_output=True)
     return zip_path
 
@@ -83,11 +84,12 @@ def _mark_done(factory: Any, job_id: str) -> None:
         job.status, job.progress, job.step = JobStatus.DONE, 1.0, "done"
 
 
-def measure(root: Path, repeats: int, bursts: int = 0) -> dict[str, Any]:
-    """`repeats` rounds (after one untimed warm-up round) of `one_round` on the demo scene: the ratios, the
-    seconds and the 1-minute load at each round."""
-    zip_path = demo_scene(root, bursts)
-    one_round(root, zip_path)  # warm-up: page cache, lazy imports
+def measure(root: Path, repeats: int, bursts: int = 0, quick: bool = False) -> dict[str, Any]:
+    """`repeats` rounds (after one untimed warm-up round, not with `quick`) of `one_round` on the demo scene:
+    the ratios, the seconds and the 1-minute load at each round."""
+    zip_path = demo_scene(root, bursts, quick)
+    if not quick:
+        one_round(root, zip_path)  # warm-up: page cache, lazy imports
     rounds, loads = [], []
     for _ in range(repeats):
         rounds.append(one_round(root, zip_path))
@@ -105,7 +107,7 @@ def bench_resolve(ctx: Any) -> dict[str, Any]:
     from bench.common import result
 
     repeats = 1 if ctx.quick else 5
-    m = measure(ctx.root, repeats)
+    m = measure(ctx.root, repeats, quick=ctx.quick)
     st = summary(m["ratios"])
     return result(17, "re-solve after excluding one view, demo session (6 × 8 images, shared intrinsics, robot)",
                   st["median"], "× its import", f"<= {TARGET}",

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
 from bench.frontend import bench_cli_startup, bench_page_weight
+from bench.resolve import bench_resolve
 from bench.server import Server
 
 if TYPE_CHECKING:
@@ -956,7 +957,7 @@ BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
     10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup, 14: bench_plan, 15: bench_handeye,
-    16: bench_calibration_scale,
+    16: bench_calibration_scale, 17: bench_resolve,
 }
 
 
