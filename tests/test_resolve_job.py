@@ -121,22 +121,51 @@ def test_two_requests_at_once_one_job_the_other_409(client, simulated, db_factor
         db.commit()
 
 
-def test_a_failed_resolve_changes_nothing(client, simulated, migrated, db_factory) -> None:
-    """A burst frame lost from the data folder: the averaging study of the re-solve cannot read it, the
-    job fails saying so, and the stored results are those from before (one transaction, rolled back)."""
+def _set_study_intrinsics(db_factory, session_id: int, label: str, change) -> None:
+    """Replace `uncertainty.study_intrinsics` of `label` (the model its stored burst study used) by `change(it)`
+    (None: removed, as for a study stored before the model was recorded)."""
+    with db_factory() as db, db.begin():
+        loc = db.scalars(select(CameraLocation).where(CameraLocation.session_id == session_id,
+                                                      CameraLocation.label == label)).one()
+        u = dict(loc.uncertainty)
+        new = change(u.pop("study_intrinsics"))
+        loc.uncertainty = u if new is None else {**u, "study_intrinsics": new}
+
+
+def test_a_resolve_reads_the_bursts_only_to_redo_a_study_and_a_failed_one_changes_nothing(
+        client, simulated, migrated, db_factory) -> None:
+    """A burst frame lost from the data folder. A re-solve whose intrinsics moved within the σ of those the
+    stored study used keeps that study and reads no burst frame: it succeeds, the study's figures unchanged.
+    One that must redo the study (nothing known of its intrinsics) cannot read the frame: the job fails saying
+    so, and the stored results are those from before (one transaction, rolled back)."""
     session_id = _import(client, simulated(locations=2, stops=5, burst=4)[1])
-    before = _report(client, session_id)
+    imported = _report(client, session_id)
+    assert all(loc["uncertainty"]["study_intrinsics"]["fx"] == loc["calibration"]["fx"]
+               for loc in imported["locations"])  # each study records the model it used
     with db_factory() as db:
         path = db.scalars(select(Image.path).join(BurstFrame, BurstFrame.image_id == Image.id)).first()
     assert path is not None
     lost = migrated.data_dir / path
     lost.unlink()
-    r = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": ["02"]})
+    # σ made wide: every move is within it, so no study is redone and no frame is read
+    for label in ("LOC1", "LOC2"):
+        _set_study_intrinsics(db_factory, session_id, label, lambda used: {
+            **used, "std": {k: (None if v is None else 1e6) for k, v in used["std"].items()}})
+    job, loc1 = exclude_views(client, session_id, "LOC1", ["02"])
+    assert job["status"] == "done", job
+    assert loc1["filters"] == next(loc["filters"] for loc in imported["locations"] if loc["label"] == "LOC1")
+    assert loc1["calibration"]["fx"] != next(loc["calibration"]["fx"] for loc in imported["locations"]
+                                             if loc["label"] == "LOC1")  # the model did move
+    before = _report(client, session_id)
+    _set_study_intrinsics(db_factory, session_id, "LOC1", lambda used: None)
+    before_row = _report(client, session_id)
+    r = client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []})
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
     assert job["status"] == "failed", job
-    assert f"{lost.name}: cannot read file" in job["error"] and job["step"].startswith("failed while averaging"), job
-    assert _report(client, session_id) == before
+    assert f"{lost.name}: cannot read file" in job["error"], job
+    assert job["step"].startswith("failed while frame-processing study at LOC1"), job
+    assert _report(client, session_id) == before_row != before
     # The session is free again: the next job runs (and, the frame still missing, fails the same way).
     assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []}).status_code == 202
 
