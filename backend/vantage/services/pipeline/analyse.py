@@ -5,10 +5,10 @@ recompute and where the result goes; this module decides nothing about the datab
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,11 +51,19 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
             bursts: Mapping[str, Mapping[str, Sequence[Path]]] | None = None, *,
             recompute: Collection[str] | None = None, file_model: SharedModel | None = None,
             progress: Report | None = None, span: tuple[float, float] = (0.0, 1.0),
-            on_location: Callable[[LocationAnalysis], None] | None = None) -> Analysis:
+            on_location: Callable[[LocationAnalysis], None] | None = None,
+            keep_study: Callable[[LocationAnalysis], str | None] | None = None,
+            keep_handeye: Callable[[LocationResult], str | None] | None = None) -> Analysis:
     """Calibrate `solved` (each location's own solve, session order) under the session's intrinsics mode, then
     measure and study each location in `recompute` (labels; None: all) — its bursts from `bursts` (label →
     stop → frame files). `file_model`: the model of `file` mode. `progress(fraction, step)` runs over `span`;
-    `on_location(analysis)` is told each finished location (the live stream)."""
+    `on_location(analysis)` is told each finished location (the live stream). `keep_study(measured)`, when
+    given, may return why the location's stored study still holds (its frames are then neither decoded nor
+    studied, and its `study` is None, so the stored one stays); None runs the study. A study that runs
+    records the intrinsics it used (`study_intrinsics`: fx, fy, cx, cy px, dist, their σ) in the result's
+    uncertainty, which is what `keep_study` compares a later model with. `keep_handeye(calibrated)` likewise
+    for the hand-eye (`handeye_intrinsics`; the location's `handeye` is then None and the stored one stays;
+    not with `analysis.adjustment: joint`, which adjusts every location's hand-eye together)."""
     report = progress or (lambda fraction, step: None)
     lo, hi = span
     opts = inputs.options
@@ -63,26 +71,50 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model)
     chosen = [r for r in calibrated if recompute is None or r.label in recompute]
     measured: list[LocationAnalysis] = []
+    joint = opts.adjustment == "joint" and bool(inputs.robot)
     for i, result in enumerate(chosen):
-        report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}")
-        measured.append(measure(inputs.board, result, inputs.tracker, opts.registration, inputs.robot))
-    if opts.adjustment == "joint" and inputs.robot:
+        kept = keep_handeye(result) if keep_handeye is not None and inputs.robot and not joint else None
+        report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}"
+               + (f"; its hand-eye kept: {kept}" if kept else ""))
+        located = measure(inputs.board, result, inputs.tracker, opts.registration, {} if kept else inputs.robot)
+        if inputs.robot and not kept:
+            located = dataclasses.replace(located, result=located.result.with_uncertainty(
+                handeye_intrinsics=study_intrinsics(located.result)))
+        measured.append(located)
+    if joint:
         measured = _adjusted(inputs, measured)
     out: dict[str, LocationAnalysis] = {}
     for i, located in enumerate(measured):
         at = lo + (hi - lo) * i / len(chosen)
         step = (hi - lo) / len(chosen)
         frames = (bursts or {}).get(located.label)
-        if frames:
-            report(at + 0.2 * step, f"averaging study at {located.label}")
-            filter_step = functools.partial(report, at + 0.6 * step, f"filter study at {located.label}")
-            located = dataclasses.replace(located, study=study(
-                inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
-                method=opts.registration, workers=inputs.workers, on_step=filter_step))
+        kept = keep_study(located) if frames and keep_study is not None else None
+        if kept is not None:
+            report(at + 0.2 * step, f"frame-processing study at {located.label} kept: {kept}")
+        elif frames:
+            report(at + 0.2 * step, f"frame-processing study at {located.label} (filters, mean×N among them)")
+            located = dataclasses.replace(
+                located, study=study(inputs.board, located.result.model, frames, inputs.tracker or None, opts.filters,
+                                     method=opts.registration, workers=inputs.workers),
+                result=located.result.with_uncertainty(study_intrinsics=study_intrinsics(located.result)))
         out[located.label] = located
         if on_location is not None:
             on_location(located)
     return Analysis({r.label: r for r in calibrated}, out)
+
+
+def study_intrinsics(result: LocationResult) -> dict[str, Any]:
+    """The camera model a burst study (or a hand-eye) of `result` uses: fx, fy, cx, cy (px), the distortion
+    (OpenCV order) and the σ of each (px; fx…cy the larger of the covariance and the resampled σ, as the report
+    prints them)."""
+    m = result.model
+    resampled = result.uncertainty.get("std_resampled") or {}
+    std: dict[str, float | None] = {}
+    for key, value in result.std.items():
+        extra = resampled.get(key) if key in ("fx", "fy", "cx", "cy") else None
+        std[key] = None if value is None else max(float(value), float(extra)) if extra is not None else float(value)
+    return {"fx": m.fx, "fy": m.fy, "cx": m.cx, "cy": m.cy, "dist": [float(x) for x in m.dist],
+            "dist_model": m.dist_model, "std": std}
 
 
 def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:
