@@ -77,6 +77,7 @@ from vantage.core.handeye_refine import loo_one_step as _loo_one_step
 from vantage.core.handeye_refine import project_points as project_points
 from vantage.core.handeye_refine import refine as _refine
 from vantage.core.handeye_refine import robust_weights as _robust_weights
+from vantage.core.observations import MIN_POSE_CORNERS
 from vantage.core.registration import ErrorStats
 from vantage.errors import InvalidInputError
 
@@ -473,8 +474,9 @@ def solve_hand_eye(
     `cam_from_board` (n, 4, 4) the camera's board poses (OpenCV camera frame, mm); `object_points_mm`
     (N, 3) board frame; `K` (3, 3) px and `dist` (OpenCV order) the camera's intrinsics, held fixed;
     `centre_board_mm` (3,) the board point whose error is reported (the board centre);
-    `image_points_px` (n, N, 2) detected corners in the object points' order, or None to use the
-    poses' own projections. `shuffles` re-runs with the stops in seeded random orders (0: none).
+    `image_points_px` (n, N, 2) detected corners in the object points' order (a corner a partial view does
+    not see: a NaN row; at least `MIN_POSE_CORNERS` per view), or None to use the poses' own projections.
+    `shuffles` re-runs with the stops in seeded random orders (0: none).
     Raises `InvalidInputError` for fewer than `MIN_STOPS` stops, mismatched shapes, NaN or improper
     rotations, or when every solver fails.
     """
@@ -503,9 +505,16 @@ def solve_hand_eye(
         observed = np.asarray(image_points_px, dtype=np.float64)
         if observed.shape != (n, len(P), 2):
             raise InvalidInputError(f"image points must be ({n}, {len(P)}, 2) px, got {observed.shape}")
-        if not np.all(np.isfinite(observed)):
-            raise InvalidInputError("image points contain NaN or inf")
-        source = "detected"
+        if np.isinf(observed).any():
+            raise InvalidInputError("image points contain inf (an unseen corner is a NaN row)")
+        seen = np.isfinite(observed).all(axis=-1).sum(axis=1)
+        few = np.flatnonzero(seen < MIN_POSE_CORNERS)
+        if few.size:
+            raise InvalidInputError(f"stop {names[int(few[0])]}: {int(seen[few[0]])} corners seen, the hand-eye needs "
+                                    f"at least {MIN_POSE_CORNERS} per view")
+        partial = int(np.count_nonzero(seen < len(P)))
+        source = "detected" if not partial else (f"detected (observed corners by id: {partial} partial view"
+                                                 f"{'s' if partial > 1 else ''}, {int(seen.min())}–{len(P)} corners)")
 
     found, start, problem, res = _solve_once(F, C, observed, P, Km, d, centre, solvers)
     warnings: list[str] = []
@@ -587,7 +596,7 @@ def solve_hand_eye(
                         "combination of the camera and board placement is barely constrained by these stops")
     if n < 6:
         warnings.append(f"only {n} stops: the leave-one-out error and the spreads rest on few samples")
-    rms_px = float(np.sqrt(np.mean(r**2)))
+    rms_px = float(np.sqrt(np.sum(r**2) / (2 * max(int(problem.seen.sum()), 1))))  # over the seen corners
     return HandEyeResult(
         stops=names, cam_pose=B, board_pose=X, mount=mount, method=method, start=start, solvers=found,
         errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px, jacobian_condition=condition,

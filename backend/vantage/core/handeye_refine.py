@@ -56,6 +56,19 @@ class RefinementProblem:
     dist: NDArray[np.float64]
     B0: Mat4
     X0: Mat4
+    #: (n, N) the corners each stop sees: a partial view (ChArUco, or cut by the image border) has NaN rows in
+    #: `observed` for the others, which count neither in the residuals nor in the Jacobian (set from `observed`)
+    seen: NDArray[np.bool_] = field(init=False)
+
+    def __post_init__(self) -> None:
+        obs = np.asarray(self.observed, dtype=np.float64)
+        self.seen = np.isfinite(obs).all(axis=-1)
+        self.observed = np.where(self.seen[..., None], obs, 0.0)
+
+    def _mask(self, rows: NDArray[np.bool_] | None) -> NDArray[np.float64]:
+        """(m,) 1 for the u, v rows of a seen corner, 0 for an unseen one (the residuals' order)."""
+        seen = self.seen if rows is None else self.seen[rows]
+        return np.repeat(seen.ravel(), 2).astype(np.float64)
 
     def transforms(self, x: NDArray[np.float64]) -> tuple[Mat4, Mat4]:
         B = rigid(self.B0[:3, :3] @ cv2.Rodrigues(x[0:3])[0], self.B0[:3, 3] + x[3:6])
@@ -76,7 +89,7 @@ class RefinementProblem:
         base = project_corners(invert(B) @ F @ X, self.P, self.K, self.dist)
         moved = project_corners(np.concatenate(poses), self.P, self.K, self.dist).reshape(12, *base.shape)
         J: NDArray[np.float64] = ((moved - base) / steps[:, None, None, None]).reshape(12, -1).T
-        return J
+        return J * self._mask(rows)[:, None]
 
     def jacobian(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
         """(m, 12) analytic Jacobian of `residuals`: OpenCV's ∂(u, v)/∂p of every camera-frame corner p,
@@ -100,13 +113,15 @@ class RefinementProblem:
             -np.cross((duv @ (RbtRf @ RX)).reshape(n, N, 2, 3), self.P[None, :, None, :]),
             (duv @ RbtRf).reshape(n, N, 2, 3),
         ], axis=-1)  # (n, N, 2, 12)
-        return J.reshape(-1, 12)
+        out: NDArray[np.float64] = J.reshape(-1, 12)
+        return out if self.seen.all() else out * self._mask(rows)[:, None]
 
     def residuals(self, x: NDArray[np.float64], rows: NDArray[np.bool_] | None = None) -> NDArray[np.float64]:
         B, X = self.transforms(x)
         F = self.F if rows is None else self.F[rows]
         obs = self.observed if rows is None else self.observed[rows]
-        return (project_corners(invert(B) @ F @ X, self.P, self.K, self.dist) - obs).ravel()
+        r = (project_corners(invert(B) @ F @ X, self.P, self.K, self.dist) - obs).ravel()
+        return r if self.seen.all() else r * self._mask(rows)
 
 
 def project_points(p_cam_mm: ArrayLike, K: ArrayLike, dist: ArrayLike) -> NDArray[np.float64]:

@@ -144,10 +144,15 @@ class FlangePoses(dict[str, NDArray[np.float64]]):
     """stop → base_from_flange (4, 4), mm, and the robot's `mount` (eye_to_hand: the camera stands still,
     eye_in_hand: it rides on the flange), which says how the hand-eye calibration reads these poses."""
 
-    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str | None = None) -> None:
+    def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str | None = None,
+                 units_note: str | None = None, units_declared: bool = True) -> None:
         super().__init__(poses or {})
         #: None: not declared (solved eye_to_hand unless the data say otherwise)
         self.mount = mount
+        #: the pose file's sentence on its units (None: robot.csv, whose columns declare mm)
+        self.units_note = units_note
+        #: False: the units were detected from the values, and the motions may still rescale them
+        self.units_declared = units_declared
 
 
 def mount_of(poses: object) -> tuple[str, bool]:
@@ -160,7 +165,8 @@ def mount_of(poses: object) -> tuple[str, bool]:
 class RobotPoses:
     """Flange poses per stop: `stops` (n,), `base_from_flange` (n, 4, 4) with translation in mm,
     `lines` (n,) the file line of each stop, `rotation` the convention the file was written in, `mount`
-    how the camera is mounted (session.json's robot.mount)."""
+    how the camera is mounted (session.json's robot.mount); `rotation` is the pose file's format for a pose
+    file (`vantage.core.robot_pose_files`), whose `units_note` says how its units were read."""
 
     source: str
     rotation: str
@@ -168,10 +174,13 @@ class RobotPoses:
     base_from_flange: NDArray[np.float64]
     lines: tuple[int, ...]
     mount: str | None = None
+    units_note: str | None = None
+    units_declared: bool = True
 
     def by_stop(self) -> FlangePoses:
-        """stop → base_from_flange (4, 4), mm, carrying the mount."""
-        return FlangePoses({s: self.base_from_flange[i] for i, s in enumerate(self.stops)}, self.mount)
+        """stop → base_from_flange (4, 4), mm, carrying the mount and the units note."""
+        return FlangePoses({s: self.base_from_flange[i] for i, s in enumerate(self.stops)}, self.mount,
+                           self.units_note, self.units_declared)
 
 
 def header_for(rotation: str) -> tuple[str, ...]:

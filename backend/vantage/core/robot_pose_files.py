@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,23 +46,36 @@ POSE_FORMATS: tuple[str, ...] = ("matrix", "easy_handeye", "moveit")
 UNITS: tuple[str, ...] = ("auto", "mm", "m")
 #: Rotation rows printed to 6–9 decimals are orthonormal to this (max |RRᵀ − I|).
 ORTHONORMAL_TOLERANCE = 1e-4
+#: Largest pose file read (a million stops of 16 numbers is 200 MB; no capture has that many).
+MAX_FILE_BYTES = 16 << 20
 #: No robot cell is 1000 km across: a position beyond this (mm, after unit conversion) is an error.
 MAX_ABS_MM = 1e6
 
 
 @dataclass(frozen=True)
 class PoseFile:
-    """A pose file read: the poses (translation mm) and the sentence saying which units were used and why."""
+    """A pose file read: the poses (translation mm, carrying the units note), the units used (mm or m), the
+    sentence saying which and why, and whether they were declared (else detected)."""
 
     poses: RobotPoses
     units: str
     units_note: str
+    units_declared: bool = False
+
+
+def _pose_file(poses: RobotPoses, used: str, note: str, units: str) -> PoseFile:
+    declared = units != "auto"
+    return PoseFile(replace(poses, units_note=note, units_declared=declared), used, note, declared)
 
 
 def _text(source: str | Path, text: str | None) -> tuple[str, str]:
     name = Path(source).name if text is None else str(source)
     if text is None:
         try:
+            size = Path(source).stat().st_size
+            if size > MAX_FILE_BYTES:
+                raise InvalidInputError(f"{name}: {size} bytes; a pose file may have at most "
+                                        f"{MAX_FILE_BYTES >> 20} MiB")
             text = Path(source).read_text(encoding="utf-8-sig")
         except (OSError, UnicodeDecodeError) as exc:
             raise InvalidInputError(f"{name}: cannot read the pose file ({exc})") from None
@@ -116,15 +129,28 @@ def _units(name: str, T: NDArray[np.float64], units: str) -> tuple[NDArray[np.fl
     return out, used, note
 
 
-def _stop_ids(name: str, n: int, stops: Sequence[str] | None) -> tuple[str, ...]:
+def capture_order(stops: Sequence[str]) -> list[str]:
+    """`stops` in capture order: sorted by name with digit runs compared as numbers (``im_2`` before ``im_10``)."""
+    return sorted(stops, key=lambda s: [(0, int(p), p) if p.isdigit() else (1, 0, p)
+                                        for p in re.split(r"(\d+)", s) if p])
+
+
+def _stop_ids(name: str, n: int, stops: Sequence[str] | None, lines: Sequence[int], what: str = "line") -> tuple[
+        str, ...]:
+    """The stop of each of the `n` poses: `stops` in file order (one per pose) or 01, 02, … when None.
+    `lines` (n,) the file line (or sample number, `what`) of each pose, named in the error."""
     if stops is None:
         return tuple(f"{i + 1:02d}" for i in range(n))
-    if len(stops) != n:
-        raise InvalidInputError(f"{name}: {n} poses for {len(stops)} images; a pose file without stop ids needs one "
-                                f"pose per image, in capture order")
     dup = sorted({s for s in stops if list(stops).count(s) > 1})
     if dup:
         raise InvalidInputError(f"{name}: stop id(s) {', '.join(dup)} repeated")
+    if len(stops) != n:
+        if n > len(stops):
+            where = f"{name} {what} {lines[len(stops)]}: pose {len(stops) + 1} has no image"
+        else:
+            where = f"{name}: image {stops[n]} (and {len(stops) - n - 1} more) has no pose"
+        raise InvalidInputError(f"{where} — {n} poses for {len(stops)} images; a pose file without stop ids "
+                                "needs one pose per image, in capture order (file-name order)")
     return tuple(stops)
 
 
@@ -156,8 +182,8 @@ def read_matrix_poses(source: str | Path, text: str | None = None, *, units: str
     if not mats:
         raise InvalidInputError(f"{name}: no poses; expected one line of 16 numbers per robot stop")
     T_mm, used, note = _units(name, np.array(mats), units)
-    ids = _stop_ids(name, len(mats), stops)
-    return PoseFile(RobotPoses(name, "matrix", ids, T_mm, tuple(lines), mount), used, note)
+    ids = _stop_ids(name, len(mats), stops, lines)
+    return _pose_file(RobotPoses(name, "matrix", ids, T_mm, tuple(lines), mount), used, note, units)
 
 
 def _yaml(name: str, body: str) -> Any:
@@ -206,8 +232,9 @@ def read_easy_handeye_samples(source: str | Path, text: str | None = None, *, un
         T[:3, :3], T[:3, 3] = rotation_matrix("quat_xyzw", q), t
         mats.append(T)
     T_mm, used, note = _units(name, np.array(mats), units)
-    ids = _stop_ids(name, len(mats), stops)
-    return PoseFile(RobotPoses(name, "easy_handeye", ids, T_mm, tuple(range(1, len(mats) + 1)), mount), used, note)
+    numbers = tuple(range(1, len(mats) + 1))
+    ids = _stop_ids(name, len(mats), stops, numbers, "sample")
+    return _pose_file(RobotPoses(name, "easy_handeye", ids, T_mm, numbers, mount), used, note, units)
 
 
 def read_moveit_samples(source: str | Path, text: str | None = None, *, units: str = "m",
@@ -230,13 +257,37 @@ def read_moveit_samples(source: str | Path, text: str | None = None, *, units: s
         _check_matrix(f"{where} (effector_wrt_world)", T)
         mats.append(T)
     T_mm, used, note = _units(name, np.array(mats), units)
-    ids = _stop_ids(name, len(mats), stops)
-    return PoseFile(RobotPoses(name, "moveit", ids, T_mm, tuple(range(1, len(mats) + 1)), mount), used, note)
+    numbers = tuple(range(1, len(mats) + 1))
+    ids = _stop_ids(name, len(mats), stops, numbers, "sample")
+    return _pose_file(RobotPoses(name, "moveit", ids, T_mm, numbers, mount), used, note, units)
+
+
+#: File endings read as YAML by `detect_format` (easy_handeye2 writes ``.samples``, MoveIt ``.yaml``).
+YAML_SUFFIXES = (".yaml", ".yml", ".samples")
+
+
+def detect_format(name: str, text: str) -> str:
+    """The format of the pose file `name` holding `text`: a YAML file (`YAML_SUFFIXES`) by the keys of its
+    first sample (``robot``: easy_handeye, ``effector_wrt_world``: moveit), any other file ``matrix``."""
+    if Path(name).suffix.lower() not in YAML_SUFFIXES:
+        return "matrix"
+    first = _entries(name, _yaml(name, text))[0]
+    keys = set(first) if isinstance(first, dict) else set()
+    if "robot" in keys:
+        return "easy_handeye"
+    if "effector_wrt_world" in keys:
+        return "moveit"
+    raise InvalidInputError(f"{name} sample 1: keys {', '.join(sorted(map(str, keys))) or '(none)'}; expected "
+                            "`robot` (easy_handeye samples) or `effector_wrt_world` (MoveIt Calibration samples)")
 
 
 def read_pose_file(source: str | Path, fmt: str, text: str | None = None, *, units: str = "auto",
                    stops: Sequence[str] | None = None, mount: str | None = None) -> PoseFile:
-    """Dispatch on `fmt` (one of `POSE_FORMATS`); ``auto`` units are detected for every format."""
+    """Dispatch on `fmt` (one of `POSE_FORMATS`, or ``auto``: `detect_format`); ``auto`` units are detected
+    for every format."""
+    if fmt == "auto":
+        source, text = _text(source, text)
+        fmt = detect_format(source, text)
     if fmt == "matrix":
         return read_matrix_poses(source, text, units=units, stops=stops, mount=mount)
     if fmt == "easy_handeye":

@@ -95,16 +95,24 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     C = np.array([_pose(v[1], v[2]) for v in shared])
     F = np.array([robot[s] for s in stops])
     corners = None
-    # every view fully seen (a partial ChArUco view has NaN rows: then the poses' projections stand in)
-    if all(v[3] is not None and len(v[3]) == board.n_corners and np.isfinite(v[3]).all() for v in shared):
-        corners = np.array([v[3] for v in shared])
-    # robot.csv declares mm in its column names: the units are never rescaled, only refused
-    pre = handeye_checks.prepare(F, C, mount, declared, units_declared=True)
+    # the observed corners, by id (a partial ChArUco or cut view has NaN rows for the corners it does not see);
+    # the poses' projections stand in only when a view has no corners at all (an imported calibration)
+    if all(v[3] is not None and len(v[3]) == board.n_corners for v in shared):
+        corners = np.array([v[3] for v in shared], dtype=np.float64)
+    # robot.csv declares mm in its column names, as does a pose file's declared unit: those are never rescaled,
+    # only refused; a pose file's detected unit is confirmed (or rescaled) from the motions
+    units_note = getattr(robot, "units_note", None)
+    pre = handeye_checks.prepare(F, C, mount, declared, units_declared=getattr(robot, "units_declared", True))
     checks = [c.to_dict() for c in pre.checks]
+    if units_note is not None:
+        base["pose_units"] = {"note": units_note, "rescaled_by": pre.scale}
     if pre.refusal is not None:
         return {**base, "message": f"hand-eye not solved: {pre.refusal}", "checks": checks,
                 "verdict": handeye_checks.verdict(pre.checks, None, None)}
     mount = pre.mount
+    if pre.scale != 1.0:
+        F = F.copy()
+        F[:, :3, 3] *= pre.scale
     try:
         result = he_core.solve_hand_eye(stops, F, C, board.object_points(), model.K, model.dist,
                                         board.centre_board(), corners, mount=mount, loo="exact")
@@ -189,7 +197,11 @@ def update_location(location: CameraLocation, board: Board, model: CameraModel) 
     session = location.session
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
     std = location.calibration.std if location.calibration is not None else None
-    apply(location, solve(board, model, views_of_location(location), robot_of(session), tracker, std))
+    robot = robot_of(session)
+    # the stored poses are in mm already; a pose file's units note (how they were read) stays with the result
+    before = location.hand_eye.result.get("pose_units") if location.hand_eye is not None else None
+    robot.units_note = before.get("note") if isinstance(before, dict) else None
+    apply(location, solve(board, model, views_of_location(location), robot, tracker, std))
 
 
 def report_dict(location: CameraLocation) -> dict[str, Any] | None:

@@ -217,9 +217,21 @@ def plan_intrinsics(tree: Tree, mode: str, declared: set[str]) -> tuple[Path | N
     return None, images
 
 
-def _robot_csv(tree: Tree, robot: RobotIn | None, stored_rotation: str | None = None) -> Path | None:
+def _robot_csv(tree: Tree, robot: RobotIn | None, stored_rotation: str | None = None,
+               extension: bool = False) -> Path | None:
     """robot.csv (relative to the session folder) if present; it needs a rotation convention, from the
-    `robot` block of session.json or (an extension) the stored session's."""
+    `robot` block of session.json or (an extension) the stored session's. Or the pose file robot.poses names
+    (imports only)."""
+    if robot is not None and robot.poses is not None:  # a pose file as a robot or a ROS tool wrote it
+        if extension:
+            raise InvalidInputError(f"{MANIFEST_NAME}: robot.poses: an extension adds robot poses as {ROBOT_NAME}")
+        if not tree.is_file(robot.poses):
+            raise InvalidInputError(f"{MANIFEST_NAME}: robot.poses names {robot.poses!r}, which is not a file at "
+                                    "the top of the session")
+        if tree.is_file(ROBOT_NAME):
+            raise InvalidInputError(f"{MANIFEST_NAME}: robot.poses names {robot.poses!r} and there is a "
+                                    f"{ROBOT_NAME} too; give one of them")
+        return Path(robot.poses)
     present = tree.is_file(ROBOT_NAME)
     if present and robot is None and stored_rotation is None:
         raise InvalidInputError(f"{ROBOT_NAME}: {MANIFEST_NAME} has no \"robot\" block; robot.csv needs "
@@ -389,7 +401,7 @@ def plan_extension(names: Sequence[PurePosixPath], manifest_data: bytes | None, 
     if missing:
         raise InvalidInputError(f"location(s) {', '.join(missing)} declared in {MANIFEST_NAME} have no folder")
     tracker = Path(TRACKER_NAME) if tree.is_file(TRACKER_NAME) else None
-    robot_rel = _robot_csv(tree, robot, stored_robot_rotation)
+    robot_rel = _robot_csv(tree, robot, stored_robot_rotation, extension=True)
     if not new_files and not bursts and tracker is None and robot_rel is None:
         raise InvalidInputError("the extension holds nothing to add: new locations, bursts, a tracker.csv "
                                 "or a robot.csv")

@@ -28,6 +28,7 @@ from vantage.core.formats import detect_format, read_file_board, read_model
 from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
+from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
@@ -133,6 +134,11 @@ def _robot(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> RobotPoses |
     """robot.csv's flange poses, in the convention of session.json's robot block; each stop must have an image."""
     if plan.robot_csv is None or plan.robot is None:
         return None
+    if plan.robot.poses is not None:  # a pose file without stop ids: one pose per image, in capture order
+        stops = capture_order(list({s for f in plan.files.values() for s in f.images}))
+        return read_pose_file(ready(root / plan.robot_csv), plan.robot.format, units=plan.robot.units,
+                              stops=stops, mount=plan.robot.mount).poses
+    assert plan.robot.rotation is not None  # session.json's validation: robot.csv comes with its rotation
     poses = read_robot_poses(ready(root / plan.robot_csv), plan.robot.rotation, mount=plan.robot.mount)
     check_stops(poses, {s for f in plan.files.values() for s in f.images} | {
         s for f in plan.files.values() if f.calibration is not None for s in poses.stops})

@@ -123,15 +123,32 @@ class AnalysisIn(_Strict):
 
 
 class RobotIn(_Strict):
-    """The robot whose flange poses robot.csv holds: the rotation convention of that file (README "Robot poses")."""
+    """The robot whose flange poses robot.csv holds: the rotation convention of that file (README "Robot poses");
+    or `poses`, a pose file as a robot or a ROS tool wrote it (docs/robot-poses.md), with its format and units."""
 
-    rotation: Rotation = Field(description="rotation columns of robot.csv", examples=["axis_angle_rad"])
+    rotation: Rotation | None = Field(default=None, description="rotation columns of robot.csv (needed with "
+                                      "robot.csv)", examples=["axis_angle_rad"])
+    poses: str | None = Field(default=None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$",
+                              description="instead of robot.csv: a pose file at the top of the session folder, "
+                              "one pose per image in capture order", examples=["RobotPosesVec.txt"])
+    format: Literal["auto", "matrix", "easy_handeye", "moveit"] = Field(
+        default="auto", description="the pose file's format (auto: .yaml/.yml/.samples by their keys, else matrix)")
+    units: Literal["auto", "mm", "m"] = Field(default="auto", description="the pose file's position units "
+                                              "(auto: detected, and stated in the report)")
     name: str = Field(default="", max_length=200, examples=["UR10e"])
     mount: Literal["eye_to_hand", "eye_in_hand"] | None = Field(
         default=None, description="not given: found from the data (eye_to_hand unless the poses fit only the other "
         "way); eye_to_hand: the camera stands still and the board rides on the flange "
         "(solved: base_from_cam, flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
         "base_from_board)")
+
+    @model_validator(mode="after")
+    def _source(self) -> RobotIn:
+        if self.poses is None and self.rotation is None:
+            raise ValueError("robot.rotation is required with robot.csv (or name a pose file in robot.poses)")
+        if self.poses is not None and self.rotation is not None:
+            raise ValueError(f"robot.rotation is for robot.csv; robot.poses {self.poses!r} is read by its format")
+        return self
 
 
 class Manifest(_Strict):
