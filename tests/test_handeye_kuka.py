@@ -2,15 +2,22 @@
 squares standing still, the camera on a KUKA flange, the controller's 4×4 poses in metres with no word on
 their direction). The tool must find the units and the direction itself, and then match OpenCV's best
 closed form (Tsai, Park, Horaud) refined on the same corners: board-centre error and leave-one-out error
-within 10 %. One test: detecting the 28 views is the slow part, and nothing is cached on disk."""
+within 10 %. And the same set imported as recorded through the import (session.json naming its pose file,
+its images under one location): the direction, the units and the solve stated in the report. Detecting the
+28 views is the slow part of each, and nothing is cached on disk."""
 
 from __future__ import annotations
+
+import io
+import json
+import zipfile
 
 import cv2
 import numpy as np
 import pytest
 
 from tests.conftest import shared_path
+from tests.sessions_support import wait_for_job
 from vantage.core import handeye as he
 from vantage.core import handeye_checks as hc
 from vantage.core.board import Board
@@ -105,3 +112,39 @@ def test_kuka_2_as_recorded_direction_units_and_opencv_parity() -> None:
     wrong = he.solve_hand_eye(stops, F, C, BOARD.object_points(), K, dist, centre, corners_px, mount="eye_to_hand",
                               loo="one_step", shuffles=0)
     assert wrong.overall_mm > 20 * r.overall_mm
+
+
+def kuka_zip(folder, manifest_robot: dict) -> bytes:
+    """The set as recorded, zipped as a session: its 28 images under location ``flange`` and its pose file
+    beside session.json, unconverted."""
+    manifest = {"format": "vantage-session/1", "name": "rwhe kuka_2", "board": {"cols": 24, "rows": 17,
+                "square_mm": 15.0}, "camera": {"name": "kuka_2 camera"},
+                "locations": [{"label": "flange", "d_mm": 0}], "robot": manifest_robot}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
+        z.writestr("session.json", json.dumps(manifest))
+        z.write(folder / "RobotPosesVec.txt", "RobotPosesVec.txt")
+        for path in sorted(folder.glob("im_*.png")):
+            z.write(path, f"flange/{path.name}")
+    return buf.getvalue()
+
+
+def test_kuka_2_imported_as_recorded_finds_direction_and_units(client) -> None:
+    folder = shared_path("datasets", "rwhe-kuka-2")
+    r = client.post("/api/v1/sessions/import", files={"archive": ("kuka.zip", kuka_zip(
+        folder, {"poses": "RobotPosesVec.txt", "name": "KUKA"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"], timeout_s=900.0)
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    he_ = report["locations"][0]["handeye"]
+    checks = {c["name"]: c for c in he_["checks"]}
+    direction = checks["pose direction and units"]
+    print(he_["mount"], he_["overall_mm"], he_["loo_overall_mm"], "|", he_["pose_units"], "|", direction["message"])
+    # the units read from the values (metres) and stated; the direction found from the motions: eye-in-hand
+    assert "metres (detected" in he_["pose_units"]["note"] and he_["pose_units"]["rescaled_by"] == 1.0
+    assert he_["mount"] == "eye_in_hand" and direction["status"] == "fixed" and "eye-in-hand" in direction["message"]
+    assert checks["image–pose pairing"]["status"] == "ok"
+    assert he_["robot"]["rotation"] == "matrix" and he_["robot"]["n_poses"] == 28
+    # solved as well as the hand-made comparison above does with OpenCV's own calibration (0.56 mm there)
+    assert he_["method"] == "refined" and he_["overall_mm"] < 1.0 and he_["loo_overall_mm"] < 1.2

@@ -4,18 +4,24 @@ against the simulator that made them; and bad pose files refused naming the line
 
 from __future__ import annotations
 
+import io
+import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from scipy.spatial.transform import Rotation
+from sqlalchemy import func, select
 
+from tests.sessions_support import wait_for_job
 from vantage.core import handeye_checks as hc
 from vantage.core.robot_pose_files import capture_order, detect_format, read_matrix_poses, read_pose_file
 from vantage.core.simulate import build_scene, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 from vantage.errors import InvalidInputError
+from vantage.store.models import RobotPose, Session
 
 DATA = Path(__file__).parent / "data" / "robot-poses"
 
@@ -131,3 +137,73 @@ def test_bad_yaml_samples_name_the_sample_and_field() -> None:
         read_pose_file("s.yaml", "auto", yaml.safe_dump(doc))
     with pytest.raises(InvalidInputError, match=r"x.yaml sample 1: keys a, b; expected `robot`"):
         read_pose_file("x.yaml", "auto", "- {a: 1, b: 2}\n")
+
+
+def _session_zip(pose_name: str | None, pose_text: str, robot: dict, extra: dict[str, bytes] | None = None) -> bytes:
+    """A small session: three real board images (OpenCV's left01–03) under location ``cam``, a pose file."""
+    manifest = {"format": "vantage-session/1", "name": "pose file", "board": {"cols": 9, "rows": 6, "square_mm": 25},
+                "camera": {"name": "cam"}, "locations": [{"label": "cam", "d_mm": 0}], "robot": robot}
+    left = Path(__file__).parent / "data" / "opencv-left"
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("session.json", json.dumps(manifest))
+        if pose_name is not None:
+            z.writestr(pose_name, pose_text)
+        for name, data in (extra or {}).items():
+            z.writestr(name, data)
+        for i in (1, 2, 3):
+            z.write(left / f"left0{i}.jpg", f"cam/left0{i}.jpg")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("too few rows", "poses.txt: image left03 (and 0 more) has no pose — 2 poses for 3 images"),
+    ("not orthonormal", "poses.txt line 2: the rotation (fields m00…m22) is not orthonormal"),
+    ("nan", "poses.txt line 1: field m23 (row 3, column 4) is nan"),
+])
+def test_a_bad_pose_file_fails_the_import_and_stores_nothing(client, db_factory, case: str, expected: str) -> None:
+    lines = _matrix_lines(3)
+    if case == "too few rows":
+        lines = lines[:2]
+    elif case == "not orthonormal":
+        cells = lines[1].split()
+        cells[5] = "0.2"
+        lines[1] = " ".join(cells)
+    else:
+        cells = lines[0].split()
+        cells[11] = "nan"
+        lines[0] = " ".join(cells)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", _session_zip(
+        "poses.txt", "\n".join(lines) + "\n", {"poses": "poses.txt"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "failed" and expected in job["error"], job
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(Session)) == 0
+        assert db.scalar(select(func.count()).select_from(RobotPose)) == 0
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("missing file", "robot.poses names 'poses.txt', which is not a file at the top of the session"),
+    ("and robot.csv", "robot.poses names 'poses.txt' and there is a robot.csv too"),
+    ("and a rotation", "robot.rotation is for robot.csv"),
+    ("neither", "robot.rotation is required with robot.csv"),
+])
+def test_a_bad_pose_file_declaration_is_a_422(client, db_factory, case: str, expected: str) -> None:
+    text = "\n".join(_matrix_lines(3)) + "\n"
+    robot: dict = {"poses": "poses.txt"}
+    name: str | None = "poses.txt"
+    extra = None
+    if case == "missing file":
+        name = None
+    elif case == "and robot.csv":
+        extra = {"robot.csv": b"stop,x_mm,y_mm,z_mm,rx_rad,ry_rad,rz_rad\n"}
+    elif case == "and a rotation":
+        robot["rotation"] = "axis_angle_rad"
+    else:
+        robot = {"name": "r"}
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", _session_zip(name, text, robot, extra),
+                                                                 "application/zip")})
+    assert r.status_code == 422 and expected in r.json()["detail"], r.text
+    with db_factory() as db:
+        assert db.scalar(select(func.count()).select_from(Session)) == 0
