@@ -18,7 +18,7 @@ import numpy as np
 
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES, MOUNTS, solve_hand_eye
-from vantage.core.handeye_checks import after_solve, prepare, verdict
+from vantage.core.handeye_checks import after_solve, intrinsics_drift_check, prepare, verdict
 from vantage.core.robot_frames import EXPORTS, describe, exports, mount_frames
 from vantage.core.robot_pose import ROTATIONS, read_robot_poses
 from vantage.core.robot_pose_files import POSE_FORMATS, UNITS, read_pose_file
@@ -104,6 +104,8 @@ def run(camera_poses: Path, robot_csv: Path, rotation: str, board_spec: str | No
                             loo="exact")
     after = after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                         result.sd_translation_mm, result.loo_errors_mm)
+    # camera poses carry no detected corners: the intrinsics drift needs the images (`vantage import`)
+    after += (intrinsics_drift_check(result.stops, board.object_points(), None, K, dist, (0, 0)),)
     doc = result.to_dict()
     doc["intrinsics_sd"] = intrinsics_sd(K[0, 0], K[1, 1], intrinsics_std, float(np.mean(C[:, 2, 3])))
     doc["units"] = units_note + ("" if pre.scale == 1.0 else f"; then × {pre.scale:g} (the checks below)")

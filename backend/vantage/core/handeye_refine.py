@@ -62,7 +62,7 @@ class RefinementProblem:
 
     def __post_init__(self) -> None:
         obs = np.asarray(self.observed, dtype=np.float64)
-        self.seen = np.isfinite(obs).all(axis=-1)
+        self.seen = np.asarray(np.isfinite(obs).all(axis=-1), dtype=np.bool_)
         self.observed = np.where(self.seen[..., None], obs, 0.0)
 
     def _mask(self, rows: NDArray[np.bool_] | None) -> NDArray[np.float64]:

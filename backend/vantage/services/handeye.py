@@ -22,6 +22,7 @@ from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.result import LocationResult
 from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
+from vantage.core.robot_pose_files import capture_order
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
 from vantage.errors import InvalidInputError
 from vantage.store.models import CameraLocation, HandEye, RobotPose
@@ -87,7 +88,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     mount, declared = mount_of(robot)
     shared = [v for v in views if v[0] in robot]
     missing = sorted(v[0] for v in views if v[0] not in robot)
-    base = {"stops_without_robot_pose": missing}
+    base: dict[str, Any] = {"stops_without_robot_pose": missing}
     if len(shared) < he_core.MIN_STOPS:
         return {**base, "message": f"hand-eye calibration needs at least {he_core.MIN_STOPS} stops with both a "
                                    f"board pose and a robot pose, {len(shared)} have both"}
@@ -120,6 +121,10 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
         return {**base, "message": str(exc), "checks": checks}
     after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                                        result.sd_translation_mm, result.loo_errors_mm)
+    order = [stops.index(s) for s in capture_order(stops)]
+    after += (handeye_checks.intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
+                                                    None if corners is None else corners[order], model.K,
+                                                    model.dist, model.image_size),)
     out = {**base, **result.to_dict()}
     out["checks"] = checks + [c.to_dict() for c in after]
     out["verdict"] = handeye_checks.verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)

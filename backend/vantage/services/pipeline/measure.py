@@ -32,7 +32,7 @@ def hand_eye(board: Board, result: LocationResult, robot: Mapping[str, np.ndarra
     if not robot:
         return None
     own = views_of_outcome(result) if views is None else list(views)
-    return solve(board, result.model, own, dict(robot), dict(tracker),
+    return solve(board, result.model, own, robot, dict(tracker),  # as given: a FlangePoses carries mount, units
                  result.std if intrinsics_std is None else intrinsics_std)
 
 
