@@ -145,6 +145,9 @@ def test_kuka_2_imported_as_recorded_finds_direction_and_units(client) -> None:
     assert "metres (detected" in he_["pose_units"]["note"] and he_["pose_units"]["rescaled_by"] == 1.0
     assert he_["mount"] == "eye_in_hand" and direction["status"] == "fixed" and "eye-in-hand" in direction["message"]
     assert checks["image–pose pairing"]["status"] == "ok"
+    drift = checks["intrinsics drift"]  # tested on the real corners: the set's 28 stops in file-name order
+    print("intrinsics drift:", drift["status"], drift["value"])
+    assert drift["value"] != "—" and "first third" in drift["value"]
     assert he_["robot"]["rotation"] == "matrix" and he_["robot"]["n_poses"] == 28
     # solved as well as the hand-made comparison above does with OpenCV's own calibration (0.56 mm there)
     assert he_["method"] == "refined" and he_["overall_mm"] < 1.0 and he_["loo_overall_mm"] < 1.2
