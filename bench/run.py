@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
 from bench.frontend import bench_cli_startup, bench_page_weight
+from bench.handeye_stage import bench_handeye
 from bench.server import Server
 
 if TYPE_CHECKING:
@@ -806,59 +807,6 @@ def bench_plan(ctx: Context) -> dict[str, Any]:
                   f"simulate + import one candidate (8 images, 1 worker), median "
                   f"{summary(pairs.baseline_s)['median']:.2f} s", repeats, st,
                   plan_s=summary(pairs.candidate_s), usable=sum(c["usable"] for c in plans[-1]["candidates"]))
-
-
-# --- 15: hand-eye against calibration of the same location --------------------------------------------------------
-
-
-def bench_handeye(ctx: Context) -> dict[str, Any]:
-    """The import's hand-eye stage of one location (seven solvers, refinement, leave-one-out, shuffles,
-    tracker_from_base) against its calibration stage (solve_location: Zhang, ΔY, verdict), on the same
-    corners: the simulator's pick-and-place poses projected through the true intrinsics, 0.05 px noise."""
-    import numpy as np
-
-    from vantage.core.calibration import CalibrationOptions
-    from vantage.core.handeye import project_corners
-    from vantage.core.simulate import build_scene, scenario_from_dict
-    from vantage.core.simulate.robot import robot_truth
-    from vantage.services import analysis
-    from vantage.services import handeye as handeye_svc
-
-    s = ctx.sizes
-    scene = build_scene(scenario_from_dict({"path": {"kind": "pickplace", "stops": s.handeye_stops},
-                                            "robot": {"enabled": True}}), 4)
-    truth = robot_truth(scene)
-    k = len(scene.labels) // 2
-    C = np.array([v.cam_from_board for v in scene.views[k]])
-    corners_px = project_corners(C, scene.board.object_points(), scene.model.K, scene.model.dist)
-    corners_px += 0.05 * np.random.default_rng(2).standard_normal(corners_px.shape)
-    corners = dict(zip(scene.stop_ids, corners_px, strict=True))
-    robot = dict(zip(scene.stop_ids, truth.base_from_flange_reported, strict=True))
-    tracker = dict(zip(scene.stop_ids, scene.smr_tracker, strict=True))
-    out: dict[str, Any] = {}
-
-    def calibrate() -> None:
-        out["outcome"] = analysis.solve_location(scene.labels[k], scene.board, corners, scene.model.image_size, {},
-                                                 CalibrationOptions())
-
-    calibrate()
-
-    def handeye() -> None:
-        o = out["outcome"]
-        out["handeye"] = handeye_svc.solve(scene.board, o.model, handeye_svc.views_of_outcome(o), robot, tracker,
-                                           o.std)
-
-    pairs = interleave(handeye, calibrate, s.handeye_repeats)
-    st = summary(pairs.ratios())
-    he = out["handeye"]
-    B = np.asarray(he["base_from_cam"])
-    return result(15, f"hand-eye of a location, {s.handeye_stops} stops ({len(he['solvers'])} solvers, refinement, "
-                  "leave-one-out, order shuffles)", st["median"], "× calibration", "<= 1",
-                  f"solve_location of the same {s.handeye_stops} views (Zhang, ΔY, verdict), median "
-                  f"{summary(pairs.baseline_s)['median'] * 1e3:.1f} ms", s.handeye_repeats, st,
-                  handeye_ms=round(summary(pairs.candidate_s)["median"] * 1e3, 1),
-                  base_from_cam_error_mm=float(np.linalg.norm(B[:3, 3] - truth.base_from_cam[k][:3, 3])),
-                  overall_mm=he["overall_mm"])
 
 
 # --- 16: calibration at scale -------------------------------------------------------------------------------------

@@ -1,0 +1,98 @@
+"""Benchmark 15: the hand-eye stage of one location against the calibration of the same views.
+
+The candidate is what the import runs per location once the robot's poses are known (`services.handeye.solve`):
+the checks before solving (rotation axes, direction and units, pairing), the seven OpenCV closed forms, the
+soft-L1 refinement over every corner, exact leave-one-out (one warm-started re-solve per stop), the split-half
+fits, the order shuffles, the checks after it (influence, drift, the intrinsics drift: two calibrations of a
+third of the stops each) and the exports. The row's baseline is the import's calibration of the same views
+(`analysis.solve_location`: Zhang, ΔY, the verdict and the resampled σ); the bare calibration without the
+resampled σ (resample=0) is timed in the same rounds too, and its ratio is written beside it (`details`), so
+the row cannot meet its target only because its baseline grew. Every round times the three alternately
+(order rotated), and the 1-minute load is sampled before each round.
+
+Top-level imports stay light (see bench/run.py).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+from bench.common import result, summary
+
+
+def bench_handeye(ctx: Any) -> dict[str, Any]:
+    """Row 15 (module docstring): the simulator's pick-and-place poses of `ctx.sizes.handeye_stops` stops, the
+    corners projected through the true intrinsics with 0.05 px noise (px), the robot's reported flange poses
+    (base frame, mm) and the tracker's board centres (tracker frame, mm)."""
+    import numpy as np
+
+    from vantage.core.calibration import CalibrationOptions
+    from vantage.core.handeye import project_corners
+    from vantage.core.simulate import build_scene, scenario_from_dict
+    from vantage.core.simulate.robot import robot_truth
+    from vantage.services import analysis
+    from vantage.services import handeye as handeye_svc
+
+    s = ctx.sizes
+    scene = build_scene(scenario_from_dict({"path": {"kind": "pickplace", "stops": s.handeye_stops},
+                                            "robot": {"enabled": True}}), 4)
+    truth = robot_truth(scene)
+    k = len(scene.labels) // 2
+    C = np.array([v.cam_from_board for v in scene.views[k]])
+    corners_px = project_corners(C, scene.board.object_points(), scene.model.K, scene.model.dist)
+    corners_px += 0.05 * np.random.default_rng(2).standard_normal(corners_px.shape)
+    corners = dict(zip(scene.stop_ids, corners_px, strict=True))
+    robot = dict(zip(scene.stop_ids, truth.base_from_flange_reported, strict=True))
+    tracker = dict(zip(scene.stop_ids, scene.smr_tracker, strict=True))
+    out: dict[str, Any] = {}
+
+    def calibrate() -> None:
+        out["outcome"] = analysis.solve_location(scene.labels[k], scene.board, corners, scene.model.image_size, {},
+                                                 CalibrationOptions())
+
+    def calibrate_bare() -> None:
+        analysis.solve_location(scene.labels[k], scene.board, corners, scene.model.image_size, {},
+                                CalibrationOptions(), resample=0)
+
+    def handeye() -> None:
+        o = out["outcome"]
+        out["handeye"] = handeye_svc.solve(scene.board, o.model, handeye_svc.views_of_outcome(o), robot, tracker,
+                                           o.std)
+
+    runs = {"handeye": handeye, "calibration": calibrate, "bare": calibrate_bare}
+    wall: dict[str, list[float]] = {name: [] for name in runs}
+    cpu: dict[str, list[float]] = {name: [] for name in runs}
+    loads: list[float] = []
+    calibrate()
+    handeye()  # warm-up: imports, OpenCV's first calls
+    order = list(runs)
+    for r in range(s.handeye_repeats):
+        loads.append(os.getloadavg()[0])
+        for name in order[r % 3:] + order[:r % 3]:
+            c0, t0 = time.process_time(), time.perf_counter()
+            runs[name]()
+            wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
+
+    def ratio(a: str, b: str, clock: dict[str, list[float]]) -> list[float]:
+        return [x / y for x, y in zip(clock[a], clock[b], strict=True)]
+
+    st = summary(ratio("handeye", "calibration", wall))
+    he = out["handeye"]
+    B = np.asarray(he["base_from_cam"])
+    checks = {c["name"]: c["status"] for c in he.get("checks", [])}
+    return result(15, f"hand-eye of a location, {s.handeye_stops} stops (checks, {len(he['solvers'])} solvers, "
+                  "refinement, exact leave-one-out, split-half, intrinsics drift)", st["median"], "× calibration",
+                  "<= 1", f"solve_location of the same {s.handeye_stops} views (Zhang, ΔY, verdict, resampled σ), "
+                  f"median {summary(wall['calibration'])['median'] * 1e3:.1f} ms", s.handeye_repeats, st,
+                  handeye_ms=round(summary(wall["handeye"])["median"] * 1e3, 1),
+                  vs_bare_calibration=summary(ratio("handeye", "bare", wall)),
+                  bare_calibration_ms=round(summary(wall["bare"])["median"] * 1e3, 1),
+                  cpu_ratio=summary(ratio("handeye", "calibration", cpu)),
+                  cpu_ratio_vs_bare=summary(ratio("handeye", "bare", cpu)),
+                  loadavg_1min={"min": min(loads), "max": max(loads)},
+                  loo="exact (one warm-started re-solve per stop)", checks=checks,
+                  base_from_cam_error_mm=float(np.linalg.norm(B[:3, 3] - truth.base_from_cam[k][:3, 3])),
+                  overall_mm=he["overall_mm"])
