@@ -150,3 +150,41 @@ def test_detectors_register_once_and_dispatch_by_kind(strong) -> None:
     assert detect(images[0], scene.board, name="a").found
     with pytest.raises(InvalidInputError, match="board.type: no detector for 'aprilgrid'"):
         detect(images[0], AprilGrid.of(2, 2, 20.0, 0.3))
+
+
+def test_a_cut_charuco_burst_feeds_both_studies_by_corner_id(tmp_path) -> None:
+    """A burst of 4 frames at a stop whose ChArUco board is cut by the border: each N-average keeps the corners
+    it shows by id, so the averaging and the filter studies use that stop (they refused it before: a frame
+    counted only with every corner seen). The scatter is over the ids every group shows, and small."""
+    import cv2
+
+    from vantage.core.filters import FilterSpec
+    from vantage.core.simulate import render_burst_frame
+    from vantage.services import analysis
+
+    sc = scenario_from_dict({"board": BOARD, "camera": {"dist": [-0.1, 0.05, 0, 0, 0]}, "rail": {"locations": 1},
+                             "path": {"stops": 4}, "burst": {"frames": 4},
+                             "render": {"partial_fraction": 0.5}})
+    scene = build_scene(sc, 3)
+    bursts: dict[str, list] = {}
+    for view in scene.views[0]:
+        if not view.partial:
+            continue
+        paths = []
+        for f in range(4):
+            p = tmp_path / f"{view.i}-{f}.png"
+            cv2.imwrite(str(p), render_burst_frame(scene, 0, view.i, f))
+            paths.append(p)
+        o = detect_charuco(cv2.imread(str(paths[0]), cv2.IMREAD_GRAYSCALE), scene.board)
+        if o.found and 6 <= len(o.ids) < scene.board.n_corners:
+            bursts[str(view.i)] = paths
+    assert bursts  # else the scene no longer has a usable cut view
+    study = analysis.averaging_study(scene.board, scene.model, bursts, None, levels=(1, 2))
+    for level in study.levels:
+        assert level.detected == sum(4 // level.n_frames for _ in bursts), level
+        assert level.corner_scatter_px is not None and 0 < level.corner_scatter_px < 0.2, level
+        assert level.reproj_rms_px is not None and level.reproj_rms_px < 0.5, level
+    filt = analysis.filter_study(scene.board, scene.model, bursts, None, candidates=(FilterSpec("mean", 2),))
+    (row,) = filt.results
+    assert row.detected == 2 * len(bursts) and row.corner_scatter_px is not None, row
+    assert row.corner_shift_px is not None and np.isfinite(row.corner_shift_px) and row.corner_shift_px < 0.2, row

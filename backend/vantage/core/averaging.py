@@ -147,11 +147,28 @@ def detect_images(images: Sequence[Callable[[], NDArray[np.float32]]], detect: D
     return [corners_of(make) for make in images]
 
 
+def seen(corners_px: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """(n,) True for the corner ids a frame shows: its finite rows (a partial target view has NaN rows)."""
+    return np.asarray(np.isfinite(corners_px).all(axis=1), dtype=bool)
+
+
+def scatter_ss(corners: Sequence[NDArray[np.float64]]) -> tuple[float, int]:
+    """(Σ squared distances px² of each group's corners from their mean, degrees of freedom) over the corner
+    ids every group of a stop shows: k groups of (n, 2) px, NaN rows for ids not seen (a partial view)."""
+    arr = np.array(corners)
+    common = np.isfinite(arr).all(axis=(0, 2))
+    arr = arr[:, common]
+    return float(np.sum((arr - arr.mean(axis=0)) ** 2)), (len(corners) - 1) * int(common.sum())
+
+
 def board_pose(corners_px: NDArray[np.float64], obj: NDArray[np.float64], K: NDArray[np.float64],
                dist: NDArray[np.float64], flag: int = cv2.SOLVEPNP_IPPE,
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """(rvec (3,), tvec (3,) mm, Σ squared reprojection residuals px²) of cam_from_board from `corners_px`
-    (n, 2) px of the object points `obj` (n, 3) mm, camera `K` (3, 3) px and `dist` (OpenCV order)."""
+    (n, 2) px of the object points `obj` (n, 3) mm, camera `K` (3, 3) px and `dist` (OpenCV order); rows
+    of ids not seen (NaN, a partial view) are left out."""
+    keep = seen(corners_px)
+    corners_px, obj = corners_px[keep], obj[keep]
     ok, rvec, tvec = cv2.solvePnP(obj, corners_px.reshape(-1, 1, 2), K, dist, flags=flag)
     if not ok:
         raise InvalidInputError("solvePnP found no board pose for a detected set of corners")
@@ -231,16 +248,16 @@ def averaging_study(
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
                 a.detected += 1
                 a.reproj_ss += sq
-                a.reproj_count += board.n_corners
+                a.reproj_count += int(seen(corners).sum())
                 corners_k.append(corners)
                 centres_k.append(centre)
                 if g == 0:
                     a.first_centre[stop] = centre
             k = len(corners_k)
             if k >= 2:
-                ck = np.array(corners_k)
-                a.corner_ss += float(np.sum((ck - ck.mean(axis=0)) ** 2))
-                a.corner_dof += (k - 1) * board.n_corners
+                ss, dof = scatter_ss(corners_k)
+                a.corner_ss += ss
+                a.corner_dof += dof
                 pk = np.array(centres_k)
                 a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
                 a.pose_dof += k - 1

@@ -261,20 +261,54 @@ def _halved_levels(img8: NDArray[np.uint8], max_side: int) -> int:
     return levels
 
 
+#: The textured region of a view (`_board_roi`): pixels of the ¼-size copy whose morphological gradient is
+#: at least this share of its 99th percentile, their bounding box padded by ROI_PAD_PX of that copy.
+ROI_GRADIENT_SHARE = 0.5
+ROI_PAD_PX = 3
+
+
+def _board_roi(small: MatLike) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) px of `small` bounding its strongly textured region (where a board's squares are), or
+    None where that is most of the image (cluttered views: the probe then searches all of it).
+
+    Found on a copy of `small` halved twice (a few ms): only a faster place to look first, never evidence —
+    the probe's part is checked and grown on the full-resolution image (`frame_cut.cut_edges`)."""
+    tiny = cv2.pyrDown(cv2.pyrDown(small))
+    grad = cv2.morphologyEx(tiny, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8))
+    ys, xs = np.nonzero(grad >= ROI_GRADIENT_SHARE * max(float(np.percentile(grad, 99)), 1.0))
+    if not len(xs):
+        return None
+    h, w = small.shape[:2]
+    x0, y0 = max(0, (int(xs.min()) - ROI_PAD_PX) * 4), max(0, (int(ys.min()) - ROI_PAD_PX) * 4)
+    x1, y1 = min(w, (int(xs.max()) + ROI_PAD_PX + 1) * 4), min(h, (int(ys.max()) + ROI_PAD_PX + 1) * 4)
+    if (x1 - x0) * (y1 - y0) > 0.6 * w * h:
+        return None
+    return x0, y0, x1, y1
+
+
 def _probe(img8: NDArray[np.uint8], board: Board, max_side: int,
-           pattern: tuple[int, int] = PROBE_PATTERN) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+           pattern: tuple[int, int] = PROBE_PATTERN,
+           roi: bool = False) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
     """SB with LARGER for the largest grid of any size on the ≤ `max_side` copy: (its (cols, rows) or None,
     the image edges that cut the board, or () when nothing shows the board is cut).
 
     The probe only speeds the search up: a cut is declared only where the part seen is made of real corners
     (refined and checked on the full-resolution image) and the grid fitted to it, with lens curvature and
     grown by every row of corners that continues it, puts a declared corner outside the image or within
-    `frame_cut.BORDER_PX` of its border however the part sits in the board (`frame_cut.cut_edges`)."""
+    `frame_cut.BORDER_PX` of its border however the part sits in the board (`frame_cut.cut_edges`). With
+    `roi`, SB searches only the copy's textured region (`_board_roi`; (None, ()) where there is none)."""
     small, levels = _halved(img8, max_side)
+    x0, y0 = 0, 0
+    if roi:
+        box = _board_roi(small)
+        if box is None:
+            return None, ()
+        x0, y0, x1, y1 = box
+        small = np.ascontiguousarray(small[y0:y1, x0:x1])
     probe = _sb(small, pattern, cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER)
     if probe is None:
         return None, ()
-    probe = (probe + 0.5) * 2**levels - 0.5
+    probe = (probe + [x0, y0] + 0.5) * 2**levels - 0.5
     seen = (int(probe.shape[1]), int(probe.shape[0]))
     if _larger_or_equal(seen, board) or not _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
         return seen, ()
@@ -309,15 +343,17 @@ def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tu
     one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ())."""
     seen: tuple[int, int] | None = None
     cut: tuple[str, ...] = ()
-    probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN)]
+    probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN, False)]
     if _halved_levels(img8, CLASSIC_MAX_SIDE) > _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE):
-        probes[:0] = [(CLASSIC_MAX_SIDE, p) for p in QUICK_PROBE_PATTERNS]  # a smaller copy exists: it first
-    for max_side, pattern in probes:
-        seen, cut = _probe(img8, board, max_side, pattern)
+        # a smaller copy exists: it first, its textured region before the whole of it
+        probes[:0] = [(CLASSIC_MAX_SIDE, p, roi) for roi in (True, False) for p in QUICK_PROBE_PATTERNS]
+    for max_side, pattern, roi in probes:
+        found, cut = _probe(img8, board, max_side, pattern, roi)
+        seen = found if found is not None or roi else seen  # the whole copy's answer stands
         if (label := f"a probe for a grid of any size (SB, ≤ {max_side} px)") not in tried:
             tried.append(label)
         if cut:
-            return seen, cut
+            return found, cut
     if seen is not None and not _larger_or_equal(seen, board):
         # a part no fit describes (SB with LARGER strings a row that is not one): once more from a larger start
         seen_again, cut = _probe(img8, board, CLASSIC_SECOND_MAX_SIDE, RETRY_PROBE_PATTERN)

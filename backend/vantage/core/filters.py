@@ -58,7 +58,17 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.averaging import LEVELS, Detector, board_pose, detect_images, group_burst, mean_frames, to_uint8
+from vantage.core.averaging import (
+    LEVELS,
+    Detector,
+    board_pose,
+    detect_images,
+    group_burst,
+    mean_frames,
+    scatter_ss,
+    seen,
+    to_uint8,
+)
 from vantage.core.board import Board
 from vantage.core.registration import Method, Registration, kabsch, register
 from vantage.errors import DegenerateGeometryError, InvalidInputError
@@ -477,16 +487,16 @@ def filter_study(
                 centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
                 a.detected += 1
                 a.reproj_ss += sq
-                a.reproj_count += board.n_corners
+                a.reproj_count += int(seen(corners).sum())
                 ck.append(corners)
                 pk.append(centre)
                 a.centres.setdefault(stop, []).append(centre)
             if ck:
                 a.mean_corners[stop] = np.mean(ck, axis=0)
             if len(ck) >= 2:
-                arr = np.array(ck)
-                a.corner_ss += float(np.sum((arr - arr.mean(axis=0)) ** 2))
-                a.corner_dof += (len(ck) - 1) * board.n_corners
+                ss, dof = scatter_ss(ck)
+                a.corner_ss += ss
+                a.corner_dof += dof
                 parr = np.array(pk)
                 a.pose_ss[stop] = float(np.sum((parr - parr.mean(axis=0)) ** 2))
                 a.pose_dof[stop] = len(pk) - 1
@@ -569,7 +579,8 @@ def filter_study(
             else:
                 notes.append(f"only {len(have)} stops detected with this filter; registration needs 3")
         pose_dof = sum(a.pose_dof.values())
-        shifts = list(a.mean_corners.values())
+        shifts = [d[seen(d)] for d in a.mean_corners.values()]  # the ids every group and the whole mean show
+        shifts = [d for d in shifts if len(d)]
         b = boot[c][np.isfinite(boot[c])]
         results.append(FilterResult(
             spec=c, groups=a.groups, detected=a.detected,

@@ -73,6 +73,31 @@ def _project(p: NDArray[np.float64], ij: NDArray[np.float64], centre: NDArray[np
     return np.asarray(out, dtype=np.float64)
 
 
+def _jacobian(p: NDArray[np.float64], ij: NDArray[np.float64], centre: NDArray[np.float64],
+              scale: float) -> NDArray[np.float64]:
+    """(2n, 9) derivative of `_project`'s px (rows u0, v0, u1, v1, …) by its 9 parameters at grid indices `ij`
+    (n, 2); rows of points past the fold (NaN in `_project`, a constant residual) are 0."""
+    i, j = ij[:, 0], ij[:, 1]
+    a = p[0] * i + p[1] * j + p[2]
+    b = p[3] * i + p[4] * j + p[5]
+    w = p[6] * i + p[7] * j + 1.0
+    q = np.column_stack([a / w, b / w])
+    n = len(ij)
+    dq = np.zeros((n, 2, 8))  # d(qx, qy) / d(p0 … p7), q the undistorted px
+    dq[:, 0, 0], dq[:, 0, 1], dq[:, 0, 2] = i / w, j / w, 1.0 / w
+    dq[:, 1, 3], dq[:, 1, 4], dq[:, 1, 5] = i / w, j / w, 1.0 / w
+    dq[:, 0, 6], dq[:, 0, 7] = -q[:, 0] * i / w, -q[:, 0] * j / w
+    dq[:, 1, 6], dq[:, 1, 7] = -q[:, 1] * i / w, -q[:, 1] * j / w
+    d = q - centre
+    r2 = np.sum(d * d, axis=1) / scale**2
+    k = p[8]
+    # out = centre + d·(1 + k·r2): d out / d q = (1 + k·r2)·I + (2k / scale²)·d dᵀ
+    m = (1.0 + k * r2)[:, None, None] * np.eye(2) + (2.0 * k / scale**2) * d[:, :, None] * d[:, None, :]
+    jac = np.concatenate([m @ dq, (d * r2[:, None])[:, :, None]], axis=2)
+    jac[1.0 + 3.0 * k * r2 <= 0] = 0.0
+    return np.asarray(jac.reshape(2 * n, 9), dtype=np.float64)
+
+
 def fit_grid(grid: NDArray[np.float64], image_size: tuple[int, int]) -> GridModel:
     """Least-squares `GridModel` of a (rows, cols, 2) px grid (≥ 3×3) in an image of `image_size` (w, h) px."""
     rows, cols = grid.shape[:2]
@@ -90,8 +115,12 @@ def fit_grid(grid: NDArray[np.float64], image_size: tuple[int, int]) -> GridMode
     def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.nan_to_num(_project(p, ij, centre, scale) - uv, nan=1e3).ravel()
 
-    # robust: the probe's grid may hold a point a fraction of a square off (seen on renders)
-    fit = least_squares(residual, x0, x_scale="jac", loss="soft_l1", f_scale=0.5)
+    # robust: the probe's grid may hold a point a fraction of a square off (seen on renders); the analytic
+    # Jacobian (`_jacobian`) instead of finite differences: a third of the CPU of a cut view's rejection
+    def jacobian(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        return _jacobian(p, ij, centre, scale)
+
+    fit = least_squares(residual, x0, jac=jacobian, x_scale="jac", loss="soft_l1", f_scale=0.5)
     p = fit.x if fit.success else x0
     return GridModel(np.append(p[:8], 1.0), float(p[8]), centre, scale)
 

@@ -347,11 +347,12 @@ def averaging_study(
 
 def _study_corners(frame_f32: np.ndarray, board: Board) -> np.ndarray | None:
     """(n_corners, 2) px of a burst frame, or None: the chessboard detector, or the target's own (a ChArUco
-    frame counts only with every corner seen — the studies compare the same corners across frames)."""
+    frame partly cut or covered keeps the corners it shows by id, NaN rows for the others: the studies
+    compare, per stop, the ids every frame shows)."""
     if targets.kind_of(board) == "chessboard":
         return detect_corners(frame_f32, board).corners_px
     o = targets.detect(frame_f32, board)
-    return o.grid(board.n_corners) if o.found and len(o.ids) == board.n_corners else None
+    return o.grid(board.n_corners) if o.found else None
 
 
 def filters_of(options: Mapping[str, Any]) -> tuple[filt.FilterSpec, ...]:
