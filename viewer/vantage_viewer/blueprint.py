@@ -7,8 +7,9 @@ import rerun.blueprint as rrb
 
 from vantage.errors import InvalidInputError
 from vantage_viewer.geometry import Placement
+from vantage_viewer.handeye import ROBOT_ROOT, eye_in_hand_locations
 from vantage_viewer.reader import SessionData
-from vantage_viewer.scene import TIMELINE, filter_path, location_path
+from vantage_viewer.scene import LABELLED_MAX, TIMELINE, filter_path, location_path
 
 
 def selected_location(session: SessionData, placement: Placement, label: str | None = None) -> str | None:
@@ -54,17 +55,31 @@ def blueprint(session: SessionData, placement: Placement, selected: str | None =
             *_filter_views(session, label),
         ))
     spatial.append(rrb.Spatial3DView(name="Pattern-centric (board frame)", origin="/pattern"))
-    # The two charts share one tab container with more than half the column: a chart's legend is not scrolled,
-    # so in a short chart it showed only the first three locations.
-    right.append(rrb.Tabs(rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px"),
-                          rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm")))
+    if eye_in_hand_locations(session):  # the camera rides on the flange: the robot's own frame comes first
+        spatial.insert(0, rrb.Spatial3DView(name="Robot base frame (eye-in-hand: the camera on the flange)",
+                                            origin=f"/{ROBOT_ROOT}"))
+    n = len(session.locations)
+    # A chart's legend is not scrolled: the charts get the share of the column their legend needs (one line per
+    # location), and with many locations the time panel is collapsed to one row (its controls and the slider).
+    legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
+    right.append(rrb.Tabs(rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px",
+                                             plot_legend=legend),
+                          rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm", plot_legend=legend)))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Tabs(*spatial, active_tab=0),
-            rrb.Vertical(*right, row_shares=[2, 3] if label is not None else [1]),
+            rrb.Vertical(*right, row_shares=chart_shares(n) if label is not None else [1]),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(timeline=TIMELINE, expanded=True),
+        # paused: the viewer opens on the first stop instead of playing through them
+        rrb.TimePanel(timeline=TIMELINE, state="expanded" if n <= LABELLED_MAX else "collapsed", play_state="paused"),
         rrb.BlueprintPanel(expanded=False),
         rrb.SelectionPanel(expanded=False),
     )
+
+
+def chart_shares(n_locations: int) -> list[int]:
+    """Row shares of the right column (the selected camera's images, the charts) for `n_locations` legend lines:
+    2 : 3 up to six locations, then the charts grow by one share per two locations (12 locations: 2 : 6, three
+    quarters of the column)."""
+    return [2, max(3, (n_locations + 1) // 2)]

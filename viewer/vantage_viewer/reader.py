@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.handeye import FRAMES as HANDEYE_FRAMES
 from vantage.core.registration import Registration as TrackerRegistration
 from vantage.core.result import ViewResult
 from vantage.core.rotation import matrix_from_rvec
@@ -138,6 +139,9 @@ class SessionData:
     tracker: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → (3,) mm, tracker frame
     cache_dir: Path | None = None  # where derived images are cached (`vantage_viewer.undistort`); None: no cache
     robot: dict[str, NDArray[np.float64]] = field(default_factory=dict)  # stop → base_from_flange (4, 4), mm
+    #: eye_to_hand (the cameras stand still, the board rides on the flange) or eye_in_hand (the camera rides on
+    #: the flange, the board stands still)
+    robot_mount: str = "eye_to_hand"
 
     @property
     def stops(self) -> list[str]:
@@ -202,8 +206,17 @@ def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
         views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
         registration_note=note, delta_y_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
         rms_px=loc.rms_px, best_filter=(loc.filter_study or {}).get("best"),
-        handeye=loc.hand_eye.result if loc.hand_eye is not None and "base_from_cam" in loc.hand_eye.result else None,
+        handeye=solved_handeye(loc.hand_eye.result if loc.hand_eye is not None else None),
     )
+
+
+def solved_handeye(result: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A stored hand-eye result that has a camera transform (eye_to_hand: base_from_cam + flange_from_board;
+    eye_in_hand: flange_from_cam + base_from_board, mm), else None (a `{"message": ...}` of a refused solve)."""
+    if result is None:
+        return None
+    cam_key, board_key = HANDEYE_FRAMES.get(result.get("mount", "eye_to_hand"), HANDEYE_FRAMES["eye_to_hand"])
+    return result if result.get(cam_key) is not None and result.get(board_key) is not None else None
 
 
 def _add_filter_frames(db: Session, rows: Sequence[CameraLocation], locations: list[LocationData],
@@ -255,4 +268,4 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
         T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)
         robot[p.stop_id] = T
     return SessionData(id=s.id, name=s.name, board=board, locations=locations, tracker=tracker,
-                       cache_dir=data_dir / "cache", robot=robot)
+                       cache_dir=data_dir / "cache", robot=robot, robot_mount=s.robot_mount or "eye_to_hand")

@@ -7,7 +7,7 @@ from pathlib import Path
 import rerun as rr
 from sqlalchemy.orm import Session
 
-from vantage_viewer.blueprint import blueprint
+from vantage_viewer.blueprint import blueprint, selected_location
 from vantage_viewer.geometry import place_locations
 from vantage_viewer.reader import SessionData, read_session
 from vantage_viewer.scene import log_session
@@ -29,7 +29,7 @@ def build(rec: rr.RecordingStream, session: SessionData, *, selected: str | None
     """Send the blueprint, then log the whole scene of `session` to `rec` (whatever its sink)."""
     placement = place_locations(session.locations)
     rec.send_blueprint(blueprint(session, placement, selected), make_active=True, make_default=True)
-    log_session(rec, session, placement, undistort=undistort)
+    log_session(rec, session, placement, undistort=undistort, selected=selected_location(session, placement, selected))
 
 
 def recording_bytes(session: SessionData, *, selected: str | None = None, undistort: bool = True) -> bytes:

@@ -25,6 +25,9 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
     world/tracker/points                     tracker readings; centres/LOC1, errors_x50/LOC1 after registration
     world/robot                              the robot base frame, placed through a location's base_from_cam
                                              (`vantage_viewer.handeye`): flanges per stop and the hand-eye chain
+    robot                                    eye-in-hand: the base frame, the flange moving along `stop` with
+                                             the camera on it (flange_from_cam), the board fixed at
+                                             base_from_board (`vantage_viewer.handeye`)
         metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop` (stop "01" is #1, `stop_index`)
     pattern                                  pattern-centric tree (board frame): pattern/board, and per
                                              location pattern/LOC1/frustums (every pose's frustum as a line
@@ -57,7 +60,7 @@ from vantage_viewer.geometry import (
     stacked_poses,
     transform_points,
 )
-from vantage_viewer.handeye import log_robot
+from vantage_viewer.handeye import log_eye_in_hand, log_robot
 from vantage_viewer.palette import location_color
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
@@ -70,6 +73,8 @@ DETECTED = (40, 220, 40)
 REPROJECTED = (255, 40, 200)
 TRACKER = (255, 200, 0)
 CORNER_LABELS = ("p1", "p2", "p3", "p4")
+#: Up to this many locations every camera's label is drawn in 3D; beyond, only the selected camera's.
+LABELLED_MAX = 6
 
 
 def location_path(label: str, placement: Placement) -> str:
@@ -185,11 +190,12 @@ def camera_properties(loc: LocationData) -> rr.AnyValues:
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: tuple | None,
-               color: NDArray[np.uint8]) -> None:
+               color: NDArray[np.uint8], *, show_label: bool = True) -> None:
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
-    world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre and its
-    pinhole frustum."""
-    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)], show_labels=True)
+    world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre (drawn if
+    `show_label`, else shown on hover) and its pinhole frustum."""
+    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)],
+                        show_labels=show_label)
     if world_from_cam is not None:
         r, t = world_from_cam
         rec.log(base, rr.Transform3D(translation=t, mat3x3=r),
@@ -428,13 +434,15 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
 
 
 def log_location(rec: rr.RecordingStream, session: SessionData, placement: Placement, index: int, *,
-                 undistort: UndistortCache | None, stops: dict[str, int] | None = None) -> None:
-    """Everything of one location: camera, boards, current board, images and metrics."""
+                 undistort: UndistortCache | None, stops: dict[str, int] | None = None,
+                 show_label: bool = True) -> None:
+    """Everything of one location: camera (its label drawn if `show_label`), boards, current board, images and
+    metrics."""
     loc = session.locations[index]
     stops = stops if stops is not None else stop_index(session)
     base = location_path(loc.label, placement)
     color = location_color(index)
-    log_camera(rec, loc, base, placement.world_from_cam.get(loc.label), color)
+    log_camera(rec, loc, base, placement.world_from_cam.get(loc.label), color, show_label=show_label)
     log_boards(rec, session.board, base, loc.views, color)
     send_current_board(rec, session.board, base, loc, stops)
     send_images(rec, base, loc, stops, undistort)
@@ -467,15 +475,30 @@ def log_filter_comparison(rec: rr.RecordingStream, loc: LocationData) -> None:
         "the filter the location's filter study recommends."), static=True)
 
 
+def labelled_cameras(session: SessionData, selected: str | None) -> set[str]:
+    """The locations whose label is drawn in the 3D views: every one up to `LABELLED_MAX` locations, beyond that
+    only the `selected` one (the labels of 12 cameras on a rail overlap); the others name themselves on hover
+    (their entity path ends in the label) and in the README."""
+    labels = [loc.label for loc in session.locations]
+    if len(labels) <= LABELLED_MAX:
+        return set(labels)
+    return {selected} if selected in labels else set()
+
+
 def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placement, *,
-                undistort: bool = True) -> None:
-    """The whole scene of a session; undistorted images come from (and go to) the session's cache dir."""
+                undistort: bool = True, selected: str | None = None) -> None:
+    """The whole scene of a session; undistorted images come from (and go to) the session's cache dir.
+    `selected`: the location the layout shows (`blueprint.selected_location`), whose camera keeps its label
+    in a crowded scene (`labelled_cameras`)."""
     stops = stop_index(session)
     cache = UndistortCache(session.cache_dir) if undistort else None
+    labelled = labelled_cameras(session, selected)
     log_world(rec, session, placement)
     for i in range(len(session.locations)):
-        log_location(rec, session, placement, i, undistort=cache, stops=stops)
+        log_location(rec, session, placement, i, undistort=cache, stops=stops,
+                     show_label=session.locations[i].label in labelled)
         log_filter_comparison(rec, session.locations[i])
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
     log_robot(rec, session, placement)
+    log_eye_in_hand(rec, session, stops, send_board_geometry, image_plane_mm)
