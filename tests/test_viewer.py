@@ -456,3 +456,60 @@ def test_stop_sequence_falls_back_to_the_natural_order_for_other_ids() -> None:
     assert stop_sequence(["a1", "a2", "a10"]) == {"a1": 1, "a2": 2, "a10": 3}
     assert stop_sequence(["1", "01"]) == {"1": 1, "01": 2}  # the same number twice: positions instead
     assert stop_sequence([]) == {}
+
+
+def _transform(rrd: Rrd, entity: str, t: int | None) -> np.ndarray:
+    """The 4×4 (mm) Transform3D an entity has at `stop` value `t` (None: its static one), from its float32 columns
+    (rerun's mat3x3 is column-major)."""
+    cols = rrd.columns[entity]
+    translation = dict(cols["Transform3D:translation"])[t][0]
+    mat = dict(cols["Transform3D:mat3x3"])[t][0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.reshape(mat, (3, 3), order="F"), translation
+    return T
+
+
+@pytest.mark.slow  # renders, detects and imports a simulated eye-in-hand session (shared with the hand-eye tests)
+def test_eye_in_hand_camera_rides_on_the_flange(client, simulated, db_factory, migrated, tmp_path) -> None:
+    """`vantage simulate --robot --mount eye_in_hand`, imported: the recording's robot tree puts the camera at
+    base_from_flange · flange_from_cam at each stop, within 3 mm / 0.2° of the simulator's truth, and the board
+    fixed at base_from_board; the robot's frame is the first 3D tab."""
+    import io
+    import json
+    import zipfile
+
+    from tests.sessions_support import wait_for_job
+    from vantage.core.handeye import rotation_angle_deg
+
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file() and p.name != "ground_truth.json":
+                z.writestr(p.relative_to(folder).as_posix(), p.read_bytes())
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", buf.getvalue(), "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    rrd, _, _ = _recording(db_factory, migrated, r.json()["session_id"], tmp_path)
+    Y_true = np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    B_true = np.asarray(truth["base_from_board"]["matrix"])
+    flange_true = {s["stop"]: np.asarray(s["base_from_flange_true"]["matrix"]) for s in truth["robot"]["stops"]}
+    Y = _transform(rrd, "/robot/flange/LOC1", None)
+    np.testing.assert_allclose(np.reshape(rrd.static("/robot/flange/LOC1", "flange_from_cam"), (4, 4))[:3, :3],
+                               Y[:3, :3], atol=1e-6)
+    stops = sorted(flange_true)
+    for stop in (stops[0], stops[len(stops) // 2]):
+        cam = _transform(rrd, "/robot/flange", int(stop)) @ Y
+        cam_true = flange_true[stop] @ Y_true
+        assert np.linalg.norm(cam[:3, 3] - cam_true[:3, 3]) < 3.0, stop
+        assert rotation_angle_deg(cam[:3, :3], cam_true[:3, :3]) < 0.2, stop
+    # the camera moves between the stops; the board stays where the hand-eye puts it
+    moved = _transform(rrd, "/robot/flange", int(stops[0]))[:3, 3] - _transform(rrd, "/robot/flange",
+                                                                                int(stops[-1]))[:3, 3]
+    assert np.linalg.norm(moved) > 50.0
+    B = _transform(rrd, "/robot/boards/LOC1", None)
+    assert np.linalg.norm(B[:3, 3] - B_true[:3, 3]) < 3.0 and rotation_angle_deg(B[:3, :3], B_true[:3, :3]) < 0.2
+    assert rrd.static("/robot/boards/LOC1/mesh", "Mesh3D:vertex_positions")
+    texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
+    assert "Robot base frame (eye-in-hand: the camera on the flange)" in texts
