@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import rerun_cli
 from click.testing import CliRunner
+from rerun.blueprint.components import PanelState, PlayState
 from rerun.chunk import RrdReader
 from rerun.error_utils import RerunWarning
 
@@ -437,6 +438,7 @@ def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_facto
     for loc in stored.locations:
         root = "/world/locations" if loc.label != "LOC3" else "/unplaced"
         assert rrd.static(f"{root}/{loc.label}", "Points3D:labels") == [loc.label]
+        assert rrd.static(f"{root}/{loc.label}", "Points3D:show_labels") == [True]  # three cameras: all labelled
         assert rrd.static(f"{root}/{loc.label}", "d_mm") == [loc.d_mm]
         assert rrd.static(f"{root}/{loc.label}", "delta_y_mean_mm") == [pytest.approx(loc.delta_y_mean_mm, rel=1e-12)]
         assert rrd.static(f"{root}/{loc.label}", "rms_px") == [pytest.approx(loc.rms_px, rel=1e-12)]
@@ -513,3 +515,47 @@ def test_eye_in_hand_camera_rides_on_the_flange(client, simulated, db_factory, m
     assert rrd.static("/robot/boards/LOC1/mesh", "Mesh3D:vertex_positions")
     texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
     assert "Robot base frame (eye-in-hand: the camera on the flange)" in texts
+
+
+def _blueprint_columns(rrd: Rrd) -> dict[str, dict[str, list]]:
+    """The blueprint's entities: entity path → column name → its values (every row)."""
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in rrd.blueprint_chunks:
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            out[chunk.entity_path][name] += [v for v in batch.column(name).to_pylist() if v is not None]
+    return out
+
+
+def test_twelve_locations_label_legend_and_pause(migrated, db_factory, tmp_path) -> None:
+    """A 12-location session: only the selected camera's label is drawn (all twelve keep it for hover), every
+    location has its series in both charts, whose legend is on and whose share of the column grows for twelve
+    legend lines, and the timeline opens paused with the time panel collapsed to its one row."""
+    from bench.fixtures import stored_session
+
+    sid = stored_session(migrated, 12, 3, width=96, height=72)
+    rrd, _, _ = _recording(db_factory, migrated, sid, tmp_path)
+    labels = [f"LOC{i + 1}" for i in range(12)]
+    shown = {lb: rrd.static(f"/world/locations/{lb}", "Points3D:show_labels") for lb in labels}
+    assert {lb for lb, s in shown.items() if s == [True]} == {"LOC1"}, shown  # LOC1, the reference, is selected
+    for lb in labels:
+        assert rrd.static(f"/world/locations/{lb}", "Points3D:labels") == [lb]
+        for metric in ("rms_px", "dy_mm"):
+            assert rrd.static(f"/metrics/{metric}/{lb}", "SeriesLines:names") == [lb]
+            assert len(rrd.columns[f"/metrics/{metric}/{lb}"]["Scalars:scalars"]) == 3
+    bp = _blueprint_columns(rrd)
+    charts = {cols["ViewBlueprint:display_name"][0][0]: name for name, cols in bp.items()
+              if cols.get("ViewBlueprint:class_identifier") == [["TimeSeries"]]}
+    assert set(charts) == {"Reprojection RMS per view (px)", "Δy per view (mm)"}
+    for view in charts.values():
+        assert bp[f"{view}/PlotLegend"]["PlotLegend:visible"] == [[True]]
+    chart_tabs = next(name for name, cols in bp.items() if sorted(cols.get("ContainerBlueprint:contents", [[]])[0])
+                      == sorted(v.lstrip("/") for v in charts.values()))
+    column = next(cols for cols in bp.values() if chart_tabs.lstrip("/") in cols.get("ContainerBlueprint:contents",
+                                                                                     [[]])[0])
+    images_share, charts_share = column["ContainerBlueprint:row_shares"][0]
+    assert charts_share / (images_share + charts_share) >= 0.75  # 2 : 3 (0.6) for up to six locations
+    panel = bp["/time_panel"]
+    assert panel["TimePanelBlueprint:play_state"] == [[PlayState.Paused.value]]
+    assert panel["TimePanelBlueprint:state"] == [[PanelState.Collapsed.value]]
+    assert panel["TimePanelBlueprint:timeline"] == [["stop"]]
