@@ -8,6 +8,7 @@ AnyValues, compared to 1e-9.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -323,15 +324,24 @@ def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:
     assert web_assets.wasm_length(wasm.content, 0) == len(wasm.content) > 1_000_000
     js = client.get(app.url_path_for("viewer_asset", name="re_viewer.js"))
     assert js.headers["content-type"].startswith("text/javascript") and b"wasm_bindgen" in js.content
-    index = client.get(app.url_path_for("viewer_index"))
+    rrd_url = f"http://testserver/api/v1/sessions/{synthetic.session_id}/recording.rrd"
+    index = client.get(app.url_path_for("viewer_index"), params={"url": rrd_url})
     assert index.headers["content-type"].startswith("text/html") and b'src="re_viewer.js"' in index.content
+    alone = client.get(app.url_path_for("viewer_index"))  # no recording named: what to open, not a blank canvas
+    assert alone.status_code == 200 and b"re_viewer.js" not in alone.content
+    link = re.search(r'<a href="([^"]+)">sessions list</a>', alone.text)
+    assert link and urlsplit(link.group(1)).path == app.url_path_for("sessions_page"), alone.text
     assert client.get(app.url_path_for("viewer_asset", name="secrets.txt")).status_code == 404
     page = client.get(app.url_path_for("session_viewer_page", session_id=synthetic.session_id))
     assert page.status_code == 200
     src = page.text.split('id="rerun-viewer"')[1].split('src="')[1].split('"')[0].replace("&amp;", "&")
     query = parse_qs(urlsplit(src).query)
     assert urlsplit(src).path == "/viewer/" and query["renderer"] == ["webgl"]
-    assert query["url"] == [f"http://testserver/api/v1/sessions/{synthetic.session_id}/recording.rrd"]
+    assert query["url"] == [rrd_url]
+    # a status line stands over the viewer until it has the recording (viewer.js hides it), shown from the start
+    status = page.text.split('class="rerun-loading"')[1].split("</p>")[0]
+    assert 'role="status"' in status and " hidden" not in status.split(">")[0] and "Loading the 3D viewer" in status
+    assert f'data-recording="{rrd_url}"' in page.text and "/static/viewer.js" in page.text
     assert client.get(app.url_path_for("session_viewer_page", session_id=12345)).status_code == 404
 
 

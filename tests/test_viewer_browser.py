@@ -1,4 +1,5 @@
-"""The session's 3D page in a real browser: the Rerun web viewer, served by Vantage itself, renders the scene."""
+"""The session's 3D page in a real browser: the Rerun web viewer, served by Vantage itself, renders the scene, and
+the status line over it goes once the recording has arrived."""
 
 from __future__ import annotations
 
@@ -31,6 +32,8 @@ def test_session_viewer_page_renders_the_scene(live_server, chromium_page, db_fa
         page.wait_for_timeout(250)
     assert fetched.get(rrd_url) == 200, f"the viewer did not load the recording; fetched {fetched}"
     assert fetched.get(f"{live_server.url}/viewer/re_viewer_bg.wasm") == 200
+    # the status line over the viewer goes once the viewer has the whole recording (viewer.js)
+    page.locator(".rerun-loading").wait_for(state="hidden", timeout=60_000)
     # The .rrd is decoded and drawn under software GL in its own time: screenshots until the scene shows.
     # A loading screen or an empty viewer is nearly flat; the scene (frustums, boards, images, charts) is not.
     deadline = time.monotonic() + 120

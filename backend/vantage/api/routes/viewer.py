@@ -53,8 +53,12 @@ def _asset(name: str, settings: SettingsDep) -> FileResponse:
                         headers={"Cache-Control": "public, max-age=3600"})
 
 
-@router.get("/viewer/", name="viewer_index")
-def viewer_index(settings: SettingsDep) -> FileResponse:
+@router.get("/viewer/", name="viewer_index", response_model=None)
+def viewer_index(request: Request, settings: SettingsDep, url: str | None = None) -> FileResponse | HTMLResponse:
+    """The Rerun web viewer for the recording at `url`; without one, a page saying what to open (the viewer alone
+    would show an empty canvas)."""
+    if not url:
+        return request.app.state.templates.TemplateResponse(request, "viewer_index.html", {"version": __version__})
     return _asset("index.html", settings)
 
 
