@@ -440,7 +440,7 @@ def _bare_arrays(session: Any) -> list[tuple[str, str, dict[str, Any]]]:
         if loc.label in placement.world_from_cam:
             r, t = placement.world_from_cam[loc.label]
             out.append((base, "transform", {"mat3x3": r[None], "translation": t[None]}))
-        out.append((f"{base}/camera", "pinhole", {"K": cam.K, "resolution": [cam.width, cam.height],
+        out.append((f"{base}/camera", "pinhole", {"K": cam.K, "resolution": list(cam.image_size),
                                                   "distance": image_plane_mm(loc)}))
         out.append((f"{base}/boards", "points3d", {"positions": transform_points(rs, ts, parts.centre[None])[:, 0]}))
         out.append((f"{base}/boards/mesh", "mesh", {
@@ -471,7 +471,7 @@ def _bare_arrays(session: Any) -> list[tuple[str, str, dict[str, Any]]]:
                 "seq": seq, "values": np.array([getattr(v, name) for v in views])}))
         r_bc = np.transpose(rs, (0, 2, 1))
         t_bc = -np.einsum("nij,nj->ni", r_bc, ts)
-        frustums = transform_points(r_bc, t_bc, frustum_points(cam.K, cam.width, cam.height, depth))
+        frustums = transform_points(r_bc, t_bc, frustum_points(cam.K, *cam.image_size, depth))
         out.append((f"pattern/{loc.label}/frustums", "strips", {"strips": frustums[:, FRUSTUM_PATH]}))
         out.append((f"pattern/{loc.label}/centres", "points3d", {"positions": t_bc}))
     if misses := cache.misses:

@@ -22,10 +22,10 @@ from tests.conftest import SCRIPT_HEADERS
 from tests.sessions_support import wait_for_job
 from vantage.api.app import create_app
 from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
 from vantage.settings import Settings
 from vantage_viewer import live as live_mod
 from vantage_viewer.live import LiveStream
-from vantage_viewer.reader import CameraData
 
 HANG_BOUND_S = 60.0  # far above the 0.3 s timeout: only a hang reaches it
 
@@ -73,8 +73,8 @@ def test_a_silent_endpoint_is_tried_once_and_dropped(silent_url, monkeypatch, ca
         real_probe(url, timeout_s)
 
     monkeypatch.setattr(live_mod, "probe", counted)
-    camera = CameraData(fx=800.0, fy=800.0, cx=320.0, cy=240.0, skew=0.0, dist=np.zeros(5), dist_model="opencv",
-                        width=640, height=480)
+    camera = CameraModel(fx=800.0, fy=800.0, cx=320.0, cy=240.0, dist=np.zeros(5), dist_model="k1k2p1p2k3",
+                         image_size=(640, 480))
     stream = LiveStream(silent_url, session_id=7, board=Board(9, 6, 20.0), timeout_s=0.3)
 
     def use() -> None:

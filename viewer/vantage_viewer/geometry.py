@@ -146,9 +146,9 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
         for loc in registered:
             reg = loc.registration
             assert reg is not None
-            placed[loc.label] = reg.tracker_from_cam
+            placed[loc.label] = (reg.R, reg.t_mm)
             how[loc.label] = (f"registered to the tracker ({reg.method}, overall error {reg.overall_mm:.3f} mm "
-                              f"over {reg.n_stops} stops)")
+                              f"over {len(reg.stops)} stops)")
     else:
         world = "camera"
         candidates = [loc for loc in locations if loc.is_reference and loc.posed_views()]

@@ -157,7 +157,7 @@ def log_eye_in_hand(rec: rr.RecordingStream, session: SessionData, stops: dict[s
                 static=True)
         if loc.camera is not None:
             k = loc.camera
-            rec.log(f"{cam}/camera", rr.Pinhole(image_from_camera=k.K, resolution=[k.width, k.height],
+            rec.log(f"{cam}/camera", rr.Pinhole(image_from_camera=k.K, resolution=list(k.image_size),
                                                 camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane_mm(loc),
                                                 color=color), static=True)
         board = f"{ROBOT_ROOT}/boards/{loc.label}"

@@ -38,11 +38,13 @@ import numpy as np
 import rerun as rr
 
 from vantage.core.board import Board
+from vantage.core.camera_model import CameraModel
+from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.registration import Registration
 from vantage.core.result import LocationResult
 from vantage_viewer.blueprint import blueprint
 from vantage_viewer.geometry import Placement, place_locations
-from vantage_viewer.reader import CameraData, LocationData, RegistrationData, SessionData, ViewData
+from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.recording import APPLICATION_ID, recording_id
 from vantage_viewer.scene import (
     TIMELINE,
@@ -176,22 +178,33 @@ class LiveStream:
     # -- what the import calls ------------------------------------------------------------------------------
 
     @_best_effort
-    def log_location(self, label: str, camera: CameraData | None, *, d_mm: float = 0.0,
-                     is_reference: bool | None = None, registration: RegistrationData | None = None,
+    def log_location(self, label: str, camera: CameraModel | None, *, d_mm: float = 0.0,
+                     is_reference: bool | None = None, registration: Registration | None = None,
                      board: Board | None = None) -> None:
-        """A location's camera (intrinsics, optional tracker registration); the first one is the reference
-        unless `is_reference` says otherwise."""
+        """A location's camera (intrinsics, optional tracker registration: a degenerate one does not place the
+        camera); the first one is the reference unless `is_reference` says otherwise."""
         if board is not None:
             self._set_board(board)
         ref = is_reference if is_reference is not None else not self.session.locations
+        self._set_analysis(label, None if camera is None else LocationAnalysis(
+            result=LocationResult(label=label, image_size=camera.image_size, model=camera, source="images",
+                                  views=(), delta_y_sum_mm=0.0, delta_y_mean_mm=0.0, n_views=0),
+            registration=registration), d_mm=d_mm, is_reference=ref)
+        self._replace()
+
+    def _set_analysis(self, label: str, analysis: LocationAnalysis | None, *, d_mm: float | None = None,
+                      is_reference: bool | None = None) -> None:
+        """Add the location or give it `analysis` (and d mm, the reference flag where given); its views stay."""
         loc = self._location(label)
         if loc is None:
-            loc = LocationData(label=label, d_mm=d_mm, is_reference=ref, camera=camera)
+            loc = LocationData(label=label, d_mm=d_mm or 0.0, is_reference=bool(is_reference), analysis=analysis)
             self.session.locations.append(loc)
-        else:
-            loc.camera, loc.d_mm, loc.is_reference = camera, d_mm, ref
-        loc.registration = registration
-        self._replace()
+            return
+        loc.analysis = analysis
+        if d_mm is not None:
+            loc.d_mm = d_mm
+        if is_reference is not None:
+            loc.is_reference = is_reference
 
     @_best_effort
     def log_view(self, label: str, view: ViewData) -> None:
@@ -224,12 +237,9 @@ class LiveStream:
         """A whole analysed location: its result (camera model, views, ΔY) and its tracker registration, if
         any (a degenerate one is not used to place the camera)."""
         self._set_board(board)
-        reg = None if registration is None or registration.degenerate else RegistrationData.of(registration)
-        self.log_location(label, CameraData.of(result.model), registration=reg)
-        loc = self._location(label)
-        assert loc is not None
-        loc.delta_y_mean_mm = result.delta_y_mean_mm
-        loc.overall_error_mm = None if reg is None else reg.overall_mm
+        if self._location(label) is None:
+            self.log_location(label, result.model, registration=registration)
+        self._set_analysis(label, LocationAnalysis(result=result, registration=registration))
         for v in result.views:
             self.log_view(label, ViewData.of(v))
         self._replace()

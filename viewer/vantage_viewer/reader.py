@@ -24,13 +24,14 @@ from sqlalchemy.orm import Session, selectinload
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.handeye import FRAMES as HANDEYE_FRAMES
+from vantage.core.location_analysis import HandEyeResult, LocationAnalysis
 from vantage.core.registration import Registration as TrackerRegistration
 from vantage.core.result import ViewResult
 from vantage.core.rotation import matrix_from_rvec
 from vantage.services.sessions import get_session
 from vantage.store.arrays import points_from_blob
-from vantage.store.models import BurstFrame, CameraLocation, Image, Registration, View
-from vantage.store.results import camera_model, registration_of
+from vantage.store.models import BurstFrame, CameraLocation, Image, View
+from vantage.store.results import location_result, registration_of
 
 Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 
@@ -38,35 +39,6 @@ Rigid = tuple[NDArray[np.float64], NDArray[np.float64]]
 def stop_sort_key(stop: str) -> tuple:
     """Natural order of stop ids: '2' < '10', 'a2' < 'a10'; digits compare as numbers."""
     return tuple((0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", stop) if p)
-
-
-@dataclass(frozen=True)
-class CameraData:
-    """Intrinsics of one location: K in px, OpenCV distortion, image size (width, height) px (`of` a
-    location result's `CameraModel`)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    skew: float
-    dist: NDArray[np.float64]
-    dist_model: str
-    width: int
-    height: int
-    rms_px: float | None = None
-
-    @property
-    def K(self) -> NDArray[np.float64]:
-        """3×3 camera matrix, px."""
-        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @classmethod
-    def of(cls, model: CameraModel) -> CameraData:
-        """The intrinsics of `model` (its per-view poses are the views' own)."""
-        return cls(fx=model.fx, fy=model.fy, cx=model.cx, cy=model.cy, skew=model.skew,
-                   dist=np.asarray(model.dist, dtype=np.float64), dist_model=model.dist_model,
-                   width=model.image_size[0], height=model.image_size[1], rms_px=model.rms_px)
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,40 +63,66 @@ class ViewData(ViewResult):
         return matrix_from_rvec(self.rvec), np.asarray(self.tvec_mm, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class RegistrationData:
-    """A usable tracker registration (n_frames = 1, not degenerate): tracker_from_cam and its errors (mm)."""
-
-    tracker_from_cam: Rigid
-    method: str
-    overall_mm: float
-    rms_mm: float
-    n_stops: int
-
-    @classmethod
-    def of(cls, r: TrackerRegistration) -> RegistrationData:
-        """The scene's view of a core registration (usable or not: `registration_data` decides)."""
-        return cls((r.R, r.t_mm), r.method, r.overall_mm, r.rms_mm, len(r.stops))
-
-
 @dataclass
 class LocationData:
+    """A stored location as the scene shows it: its analysis (`LocationAnalysis`: the result with the camera
+    model, ΔY and views, the tracker registration and the hand-eye result; None while it has no camera model)
+    and what the store keeps beside it: d (mm), the reference flag, its views with their stored images (the
+    analysis's own views, in natural stop order), and the filter comparison's frames."""
+
     label: str
     d_mm: float
     is_reference: bool
-    camera: CameraData | None
+    analysis: LocationAnalysis | None = None
     views: list[ViewData] = field(default_factory=list)
-    registration: RegistrationData | None = None
-    registration_note: str | None = None
-    delta_y_mean_mm: float | None = None
-    overall_error_mm: float | None = None
-    rms_px: float | None = None
     #: The filter study's recommendation ({"filter", "kind", "params"}) and the burst frames of the stop shown
     #: raw beside filtered: the first stop (natural order) with enough frames for it.
     best_filter: dict[str, Any] | None = None
     filter_stop: str | None = None
     filter_frames: list[Path] = field(default_factory=list)
-    handeye: dict[str, Any] | None = None  # the stored hand-eye result (`vantage.services.handeye`), or None
+
+    @property
+    def camera(self) -> CameraModel | None:
+        """The location's camera model (K px, OpenCV distortion, image size px), or None before it has one."""
+        return None if self.analysis is None else self.analysis.result.model
+
+    @property
+    def registration(self) -> TrackerRegistration | None:
+        """The usable tracker registration (tracker_from_cam, mm): None without one or when it is degenerate."""
+        reg = None if self.analysis is None else self.analysis.registration
+        return None if reg is None or reg.degenerate else reg
+
+    @property
+    def registration_note(self) -> str | None:
+        """Why the stored registration does not place the camera (degenerate), or None."""
+        reg = None if self.analysis is None else self.analysis.registration
+        if reg is None or not reg.degenerate:
+            return None
+        sv = ", ".join(f"{s:.3g}" for s in reg.singular_values_mm)
+        return f"registration is degenerate (singular values {sv} mm): not used to place the camera"
+
+    @property
+    def handeye(self) -> HandEyeResult | None:
+        """The solved hand-eye result (`solved_handeye`), or None."""
+        return None if self.analysis is None else solved_handeye(self.analysis.handeye)
+
+    @property
+    def delta_y_mean_mm(self) -> float | None:
+        """ΔY of the location (mean of its views' Δy, mm), or None before it has a posed view."""
+        result = None if self.analysis is None else self.analysis.result
+        return None if result is None or result.n_views == 0 else result.delta_y_mean_mm
+
+    @property
+    def overall_error_mm(self) -> float | None:
+        """The tracker registration's overall detection error (mm), or None without a usable registration."""
+        reg = self.registration
+        return None if reg is None else reg.overall_mm
+
+    @property
+    def rms_px(self) -> float | None:
+        """The calibration's reprojection RMS (px), or None."""
+        camera = self.camera
+        return None if camera is None else camera.rms_px
 
     def posed_views(self) -> list[ViewData]:
         return [v for v in self.views if v.posed]
@@ -152,18 +150,6 @@ class SessionData:
 
 def _array(value: object, shape: tuple[int, ...]) -> NDArray[np.float64] | None:
     return None if value is None else np.asarray(value, dtype=np.float64).reshape(shape)
-
-
-def registration_data(rows: list[Registration]) -> tuple[RegistrationData | None, str | None]:
-    """The single-frame, non-degenerate registration of a location, or None and why not."""
-    single = [r for r in rows if r.n_frames == 1]
-    if not single:
-        return None, None
-    r = registration_of(single[0])
-    if r.degenerate:
-        sv = ", ".join(f"{s:.3g}" for s in r.singular_values_mm)
-        return None, f"registration is degenerate (singular values {sv} mm): not used to place the camera"
-    return RegistrationData.of(r), None
 
 
 def _json_text(column: Any) -> Any:
@@ -197,20 +183,20 @@ def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
 
 
 def location_data(loc: CameraLocation, views: list[ViewData]) -> LocationData:
-    """A location's camera, registration and denormalised results with its `views` (sorted by stop here)."""
-    cal = loc.calibration
-    camera = None if cal is None else CameraData.of(camera_model(cal))
-    registration, note = registration_data(loc.registrations)
-    return LocationData(
-        label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, camera=camera,
-        views=sorted(views, key=lambda v: stop_sort_key(v.stop)), registration=registration,
-        registration_note=note, delta_y_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
-        rms_px=loc.rms_px, best_filter=(loc.filter_study or {}).get("best"),
-        handeye=solved_handeye(loc.hand_eye.result if loc.hand_eye is not None else None),
-    )
+    """A location's analysis read back from its rows (`vantage.store.results`) with its `views` (sorted by stop
+    in natural order here): the result, the single-frame registration and the stored hand-eye result."""
+    views = sorted(views, key=lambda v: stop_sort_key(v.stop))
+    analysis = None
+    if loc.calibration is not None:
+        single = [r for r in loc.registrations if r.n_frames == 1]
+        analysis = LocationAnalysis(result=location_result(loc, views),
+                                    registration=registration_of(single[0]) if single else None,
+                                    handeye=loc.hand_eye.result if loc.hand_eye is not None else None)
+    return LocationData(label=loc.label, d_mm=loc.d_mm, is_reference=loc.is_reference, analysis=analysis,
+                        views=views, best_filter=(loc.filter_study or {}).get("best"))
 
 
-def solved_handeye(result: dict[str, Any] | None) -> dict[str, Any] | None:
+def solved_handeye(result: HandEyeResult | None) -> HandEyeResult | None:
     """A stored hand-eye result that has a camera transform (eye_to_hand: base_from_cam + flange_from_board;
     eye_in_hand: flange_from_cam + base_from_board, mm), else None (a `{"message": ...}` of a refused solve)."""
     if result is None:

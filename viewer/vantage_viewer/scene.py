@@ -206,7 +206,7 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(base, label, camera_properties(loc), static=True)
     if loc.camera is not None:
         cam = loc.camera
-        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
+        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.image_size),
                              camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=image_plane_mm(loc), color=color)
         rec.log(f"{base}/camera", pinhole, static=True)
 
@@ -375,7 +375,7 @@ def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[
     """Stops both saw, the camera-derived board centres mapped to the tracker frame T·c_cam (n, 3) mm, and the
     matching tracker points (n, 3) mm. Needs `loc.registration`."""
     assert loc.registration is not None
-    t_from_c = loc.registration.tracker_from_cam
+    t_from_c = (loc.registration.R, loc.registration.t_mm)
     stops, centres, points = [], [], []
     for v in loc.posed_views():
         if v.stop in tracker:
@@ -424,7 +424,7 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         r_cb, t_cb = stacked_poses(posed)
         r_bc = np.transpose(r_cb, (0, 2, 1))  # board_from_cam = inv(cam_from_board), per stop
         t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
-        corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, loc.camera.width, loc.camera.height,
+        corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, *loc.camera.image_size,
                                                               depth))
         rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],  # type: ignore[arg-type]
                                                                  radii=[0.004 * depth]), static=True)

@@ -10,6 +10,7 @@ cam_from_board; README "Conventions"); arrays are stored as JSON lists of floats
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, cast
 
 import numpy as np
@@ -65,17 +66,19 @@ def stored_model(location: CameraLocation) -> CameraModel:
     return camera_model(cal, poses([view_result(v) for v in location.views]))
 
 
-def location_result(location: CameraLocation) -> LocationResult:
+def location_result(location: CameraLocation, views: Sequence[ViewResult] | None = None) -> LocationResult:
     """The `LocationResult` the rows of `location` hold (no images needed). Its `replicates` are None: the
-    store keeps the jackknife's σ (in `uncertainty`), not its replicates."""
+    store keeps the jackknife's σ (in `uncertainty`), not its replicates. `views`: its view rows already read
+    (the viewer's one query for a whole session), else `location.views` is loaded."""
     cal = location.calibration
     if cal is None:
         raise InvalidInputError(f"location {location.label} has no calibration yet")
-    views = tuple(sorted((view_result(v) for v in location.views), key=lambda v: v.stop))
-    model = camera_model(cal, poses(views))
+    read = (view_result(v) for v in location.views) if views is None else views
+    ordered = tuple(sorted(read, key=lambda v: v.stop))
+    model = camera_model(cal, poses(ordered))
     return LocationResult(
         label=location.label, image_size=(cal.image_width, cal.image_height), model=model,
-        source="images" if cal.source == CalibrationSource.IMAGES else "imported", views=views,
+        source="images" if cal.source == CalibrationSource.IMAGES else "imported", views=ordered,
         delta_y_sum_mm=location.delta_y_sum_mm or 0.0, delta_y_mean_mm=location.delta_y_mean_mm or 0.0,
         n_views=location.n_views or 0, std=dict(cal.std or {}), verdict=dict(cal.verdict or {}),
         source_format=cal.source_format, uncertainty=dict(location.uncertainty or {}),
