@@ -14,3 +14,9 @@ PALETTE = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 def location_color(index: int) -> NDArray[np.uint8]:
     """The colour of the location at `index` (RGB uint8), the palette repeating after ten."""
     return PALETTE[index % len(PALETTE)]
+
+
+def packed(color: NDArray[np.uint8] | tuple[int, int, int], n: int = 1) -> NDArray[np.uint32]:
+    """`color` (RGB 0-255) as `n` opaque 0xRRGGBBAA values: the form rerun stores, so it converts nothing."""
+    r, g, b = (int(c) for c in color[:3])
+    return np.full(n, (r << 24) | (g << 16) | (b << 8) | 0xFF, dtype=np.uint32)

@@ -61,7 +61,7 @@ from vantage_viewer.geometry import (
     transform_points,
 )
 from vantage_viewer.handeye import log_eye_in_hand, log_robot
-from vantage_viewer.palette import location_color
+from vantage_viewer.palette import location_color, packed
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
@@ -194,7 +194,7 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
     world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre (drawn if
     `show_label`, else shown on hover) and its pinhole frustum."""
-    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)],
+    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=packed(color), labels=[camera_label(loc)],
                         show_labels=show_label)
     if world_from_cam is not None:
         r, t = world_from_cam
@@ -226,7 +226,7 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
     radius = 0.08 * board.square_mm
     path = f"{base}/boards"
     rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=[1.5 * radius],
-                              colors=[color], labels=[v.stop for v in posed], show_labels=False),
+                              colors=packed(color), labels=[v.stop for v in posed], show_labels=False),
             rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
                          cam_from_board_t_mm=ts.reshape(-1)), static=True)
     triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
@@ -234,10 +234,10 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
                                       triangle_indices=triangles.reshape(-1, 3),
                                       vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
     # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
-    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=[color],  # type: ignore[arg-type]
+    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=packed(color),  # type: ignore[arg-type]
                                                radii=[0.5 * radius]), static=True)
     rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
-                                           colors=[color], labels=list(CORNER_LABELS) * n, show_labels=False),
+                                           colors=packed(color), labels=list(CORNER_LABELS) * n, show_labels=False),
             static=True)
 
 
@@ -271,14 +271,14 @@ def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: S
         {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
          "Mesh3D:triangle_indices": lengths(nt)}))
     rec.send_columns(f"{path}/outline", indexes=index, columns=_rows(rr.LineStrips3D.columns(
-        strips=[mesh.outline] * shown, colors=[color] * rows, radii=[0.5 * radius] * rows),
+        strips=[mesh.outline] * shown, colors=packed(color, rows), radii=np.full(rows, 0.5 * radius, np.float32)),
         {"LineStrips3D:strips": lengths(1)}))
     rec.send_columns(f"{path}/corners", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown, colors=[color] * rows,
-        radii=[radius] * rows, show_labels=[True] * rows), {"Points3D:positions": lengths(4),
+        positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown, colors=packed(color, rows),
+        radii=np.full(rows, radius, np.float32), show_labels=[True] * rows), {"Points3D:positions": lengths(4),
                                                             "Points3D:labels": lengths(4)}))
     rec.send_columns(f"{path}/centre", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.centre, (shown, 1)), colors=[color] * rows, radii=[1.5 * radius] * rows),
+        positions=np.tile(parts.centre, (shown, 1)), colors=packed(color, rows), radii=np.full(rows, 1.5 * radius, np.float32)),
         {"Points3D:positions": lengths(1)}))
 
 
@@ -331,20 +331,20 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     has_image = np.array([im is not None for im in images], dtype=np.int64)
     per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
     rec.send_columns(f"{cam}/image", indexes=index, columns=_rows(rr.EncodedImage.columns(
-        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=[0.0] * n), per_image))
+        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)), per_image))
     if undistort is not None and loc.camera is not None:
         K, dist = loc.camera.K, loc.camera.dist
         jpegs = [undistort.get(b, K, dist) for b in blobs]
         rec.send_columns(f"{cam}/undistorted", indexes=index, columns=_rows(rr.EncodedImage.columns(
-            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=[0.0] * n), per_image))
+            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)), per_image))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
     reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
                    and v.residuals_px is not None else np.zeros((0, 2)) for v in views]
     for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
                                                 ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
         rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=_rows(rr.Points2D.columns(
-            positions=np.concatenate(points).reshape(-1, 2), colors=[color] * n, radii=[radius] * n,
-            draw_order=[order] * n), {"Points2D:positions": [len(p) for p in points]}))
+            positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n), radii=np.full(n, radius, np.float32),
+            draw_order=np.full(n, order, np.float32)), {"Points2D:positions": [len(p) for p in points]}))
 
 
 def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int],
@@ -363,7 +363,7 @@ def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int
                          ("dy_mm", [(v.stop, v.dy_mm) for v in loc.posed_views()])):
         pairs = [(stops[s], float(x)) for s, x in values if x is not None]
         path = f"metrics/{name}/{loc.label}"
-        rec.log(path, rr.SeriesLines(colors=[color], names=[loc.label]), rr.SeriesPoints(colors=[color]),
+        rec.log(path, rr.SeriesLines(colors=packed(color), names=[loc.label]), rr.SeriesPoints(colors=packed(color)),
                 static=True)
         if pairs:
             seq, val = zip(*pairs, strict=True)
@@ -426,9 +426,9 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
         corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, *loc.camera.image_size,
                                                               depth))
-        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],  # type: ignore[arg-type]
+        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=packed(color),  # type: ignore[arg-type]
                                                                  radii=[0.004 * depth]), static=True)
-        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=[color], radii=[0.02 * depth],
+        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=packed(color), radii=[0.02 * depth],
                                                             labels=[v.stop for v in posed], show_labels=False),
                 static=True)
 
