@@ -39,6 +39,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 
 import cv2
@@ -252,11 +253,23 @@ def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: S
     """A board's mesh, outline, labelled corners and centre in its own frame (mm) under `path`, one column send
     per kind: at stop index seq[i] the whole board if visible[i], else nothing (empty rows hide it). With `seq`
     None the one row of `visible` is static."""
+    rgb = (int(color[0]), int(color[1]), int(color[2]))
+    key = None if seq is None else tuple(int(k) for k in seq)
+    for name, index, columns in board_geometry_columns(board, key, tuple(bool(v) for v in visible), rgb):
+        rec.send_columns(f"{path}/{name}", indexes=index, columns=columns)
+
+
+@functools.lru_cache(maxsize=64)
+def board_geometry_columns(board: Board, seq: tuple[int, ...] | None, visible: tuple[bool, ...],
+                           color: tuple[int, int, int]) -> tuple[tuple[str, list[rr.TimeColumn],
+                                                                       list[rr.ComponentColumn]], ...]:
+    """The columns `send_board_geometry` sends, (entity name under the board, time index, columns) per kind.
+    Every location's current board is the same board in the same colour, shown or hidden at the stops it did or
+    did not see: locations with the same stops share one conversion (the columns are read, never changed)."""
     parts = board_parts(board)
     mesh = parts.mesh
     shown = int(sum(visible))
     radius = 0.08 * board.square_mm
-    color = (int(color[0]), int(color[1]), int(color[2]))
 
     def lengths(per_board: int) -> NDArray[np.int64]:
         return np.where(np.asarray(visible, dtype=bool), per_board, 0)
@@ -264,22 +277,24 @@ def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: S
     index = [] if seq is None else _stop_column(seq)
     rows = len(visible)
     nv, nt = len(mesh.vertex_positions), len(mesh.triangle_indices)
-    rec.send_columns(f"{path}/mesh", indexes=index, columns=_rows(rr.Mesh3D.columns(
-        vertex_positions=np.tile(mesh.vertex_positions, (shown, 1)),
-        vertex_colors=np.tile(mesh.vertex_colors, (shown, 1)),
-        triangle_indices=np.tile(mesh.triangle_indices, (shown, 1))),
-        {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
-         "Mesh3D:triangle_indices": lengths(nt)}))
-    rec.send_columns(f"{path}/outline", indexes=index, columns=_rows(rr.LineStrips3D.columns(
-        strips=[mesh.outline] * shown, colors=packed(color, rows), radii=np.full(rows, 0.5 * radius, np.float32)),
-        {"LineStrips3D:strips": lengths(1)}))
-    rec.send_columns(f"{path}/corners", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown, colors=packed(color, rows),
-        radii=np.full(rows, radius, np.float32), show_labels=[True] * rows), {"Points3D:positions": lengths(4),
-                                                            "Points3D:labels": lengths(4)}))
-    rec.send_columns(f"{path}/centre", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.centre, (shown, 1)), colors=packed(color, rows), radii=np.full(rows, 1.5 * radius, np.float32)),
-        {"Points3D:positions": lengths(1)}))
+    return (
+        ("mesh", index, _rows(rr.Mesh3D.columns(
+            vertex_positions=np.tile(mesh.vertex_positions, (shown, 1)),
+            vertex_colors=np.tile(mesh.vertex_colors, (shown, 1)),
+            triangle_indices=np.tile(mesh.triangle_indices, (shown, 1))),
+            {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
+             "Mesh3D:triangle_indices": lengths(nt)})),
+        ("outline", index, _rows(rr.LineStrips3D.columns(
+            strips=[mesh.outline] * shown, colors=packed(color, rows),
+            radii=np.full(rows, 0.5 * radius, np.float32)), {"LineStrips3D:strips": lengths(1)})),
+        ("corners", index, _rows(rr.Points3D.columns(
+            positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown,
+            colors=packed(color, rows), radii=np.full(rows, radius, np.float32), show_labels=[True] * rows),
+            {"Points3D:positions": lengths(4), "Points3D:labels": lengths(4)})),
+        ("centre", index, _rows(rr.Points3D.columns(
+            positions=np.tile(parts.centre, (shown, 1)), colors=packed(color, rows),
+            radii=np.full(rows, 1.5 * radius, np.float32)), {"Points3D:positions": lengths(1)})),
+    )
 
 
 def send_current_board(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData,
@@ -331,7 +346,8 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     has_image = np.array([im is not None for im in images], dtype=np.int64)
     per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
     rec.send_columns(f"{cam}/image", indexes=index, columns=_rows(rr.EncodedImage.columns(
-        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)), per_image))
+        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)),
+        per_image))
     if undistort is not None and loc.camera is not None:
         K, dist = loc.camera.K, loc.camera.dist
         jpegs = [undistort.get(b, K, dist) for b in blobs]
@@ -343,8 +359,9 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
                                                 ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
         rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=_rows(rr.Points2D.columns(
-            positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n), radii=np.full(n, radius, np.float32),
-            draw_order=np.full(n, order, np.float32)), {"Points2D:positions": [len(p) for p in points]}))
+            positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n),
+            radii=np.full(n, radius, np.float32), draw_order=np.full(n, order, np.float32)),
+            {"Points2D:positions": [len(p) for p in points]}))
 
 
 def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int],
