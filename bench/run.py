@@ -416,11 +416,12 @@ def _bare_arrays(session: Any) -> list[tuple[str, str, dict[str, Any]]]:
         FRUSTUM_PATH,
         board_parts,
         frustum_points,
+        image_plane_mm,
         place_locations,
         stacked_poses,
         transform_points,
     )
-    from vantage_viewer.scene import image_plane_mm, location_path
+    from vantage_viewer.scene import location_path
     from vantage_viewer.undistort import UndistortCache
 
     placement = place_locations(session.locations)

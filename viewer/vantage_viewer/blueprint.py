@@ -6,10 +6,11 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from vantage.errors import InvalidInputError
+from vantage_viewer.boards import TIMELINE
 from vantage_viewer.geometry import Placement
 from vantage_viewer.handeye import ROBOT_ROOT, eye_in_hand_locations
 from vantage_viewer.reader import SessionData
-from vantage_viewer.scene import LABELLED_MAX, TIMELINE, filter_path, location_path
+from vantage_viewer.scene import LABELLED_MAX, filter_path, location_path
 
 
 def selected_location(session: SessionData, placement: Placement, label: str | None = None) -> str | None:

@@ -260,3 +260,9 @@ def frustum_points(K: NDArray[np.float64], width: int, height: int, depth_mm: fl
 #: One strip through the five `frustum_points` tracing all 8 edges (the image rectangle, then the four rays
 #: from the optical centre 0; two rays are drawn twice, as no path covers each edge once).
 FRUSTUM_PATH = [1, 2, 3, 4, 1, 0, 3, 0, 2, 0, 4]
+
+
+def image_plane_mm(loc: LocationData) -> float:
+    """Frustum depth drawn for a camera: a quarter of its median board distance (mm), 100 mm without poses."""
+    z = [float(v.tvec_mm[2]) for v in loc.posed_views() if v.tvec_mm is not None]
+    return 0.25 * float(np.median(z)) if z else 100.0

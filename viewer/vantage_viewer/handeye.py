@@ -29,14 +29,12 @@ the `stop` timeline, base → flange (the robot's pose) → camera (flange_from_
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-
 import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
 
-from vantage.core.board import Board
-from vantage_viewer.geometry import Placement
+from vantage_viewer.boards import send_board_geometry
+from vantage_viewer.geometry import Placement, image_plane_mm
 from vantage_viewer.palette import location_color
 from vantage_viewer.reader import LocationData, SessionData
 
@@ -45,11 +43,6 @@ FLANGE_AXIS_MM = 60.0
 #: Root of the eye-in-hand robot scene (the base frame), outside `world`.
 ROBOT_ROOT = "robot"
 
-#: `scene.send_board_geometry`, passed in (the scene imports this module): (rec, board, path, seq, visible, colour)
-BoardGeometry = Callable[[rr.RecordingStream, Board, str, Sequence[int] | None, Sequence[bool],
-                          tuple[int, int, int]], None]
-#: `scene.image_plane_mm`: the frustum depth drawn for a location's camera, mm.
-PlaneDepth = Callable[[LocationData], float]
 
 
 def mount_of(loc: LocationData) -> str:
@@ -125,8 +118,7 @@ def log_robot(rec: rr.RecordingStream, session: SessionData, placement: Placemen
                                                                      radii=[0.8]), static=True)
 
 
-def log_eye_in_hand(rec: rr.RecordingStream, session: SessionData, stops: dict[str, int],
-                    board_geometry: BoardGeometry, plane_mm: PlaneDepth) -> None:
+def log_eye_in_hand(rec: rr.RecordingStream, session: SessionData, stops: dict[str, int]) -> None:
     """The eye-in-hand robot scene under `robot` (module docstring): the flange moving through the stops with
     each eye-in-hand camera on it at its flange_from_cam, and each location's board fixed at its base_from_board
     (mm). `stops` maps stop id → value on the `stop` timeline (`scene.stop_index`)."""
@@ -158,12 +150,12 @@ def log_eye_in_hand(rec: rr.RecordingStream, session: SessionData, stops: dict[s
         if loc.camera is not None:
             k = loc.camera
             rec.log(f"{cam}/camera", rr.Pinhole(image_from_camera=k.K, resolution=list(k.image_size),
-                                                camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=plane_mm(loc),
-                                                color=color), static=True)
+                                                camera_xyz=rr.ViewCoordinates.RDF,
+                                                image_plane_distance=image_plane_mm(loc), color=color), static=True)
         board = f"{ROBOT_ROOT}/boards/{loc.label}"
         rec.log(board, rr.Transform3D(translation=B[:3, 3], mat3x3=B[:3, :3]), rr.AnyValues(base_from_board=B.ravel()),
                 static=True)
-        board_geometry(rec, session.board, board, None, [True], rgb)
+        send_board_geometry(rec, session.board, board, None, [True], rgb)
         strips = []
         for v in loc.posed_views():
             if v.stop not in session.robot:

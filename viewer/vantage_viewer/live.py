@@ -43,19 +43,12 @@ from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.registration import Registration
 from vantage.core.result import LocationResult
 from vantage_viewer.blueprint import blueprint
+from vantage_viewer.boards import TIMELINE, log_boards, send_board_geometry, send_board_poses
 from vantage_viewer.geometry import Placement, place_locations
+from vantage_viewer.palette import location_color
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.recording import APPLICATION_ID, recording_id
-from vantage_viewer.scene import (
-    TIMELINE,
-    location_color,
-    log_boards,
-    log_camera,
-    log_world,
-    send_board_geometry,
-    send_board_poses,
-    send_view_images,
-)
+from vantage_viewer.scene import log_camera, log_world, send_view_images
 
 log = logging.getLogger(__name__)
 P = ParamSpec("P")

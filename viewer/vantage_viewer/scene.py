@@ -1,4 +1,5 @@
-"""One logging function per thing in the scene. Every function takes an explicit `rr.RecordingStream`.
+"""One logging function per thing in the scene (the boards in `vantage_viewer.boards`, the robot in
+`vantage_viewer.handeye`). Every function takes an explicit `rr.RecordingStream`.
 
 The scene is columnar: whatever changes along the `stop` timeline goes out as one `send_columns` per
 entity (a row per stop), and the many small static things (every board pose of a location, every camera
@@ -39,8 +40,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -52,12 +52,20 @@ from vantage.core.detection import read_image
 from vantage.core.filters import spec_from_dict
 from vantage.errors import InvalidInputError
 from vantage.store.files import sniff_image_type
+from vantage_viewer.boards import (
+    REPROJECTED,
+    log_boards,
+    send_board_geometry,
+    send_current_board,
+    split_rows,
+    stop_column,
+)
 from vantage_viewer.geometry import (
     FRUSTUM_PATH,
     Placement,
-    board_parts,
     compose,
     frustum_points,
+    image_plane_mm,
     stacked_poses,
     transform_points,
 )
@@ -66,14 +74,11 @@ from vantage_viewer.palette import location_color, packed
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
-TIMELINE = "stop"
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
 
 DETECTED = (40, 220, 40)
-REPROJECTED = (255, 40, 200)
 TRACKER = (255, 200, 0)
-CORNER_LABELS = ("p1", "p2", "p3", "p4")
 #: Up to this many locations every camera's label is drawn in 3D; beyond, only the selected camera's.
 LABELLED_MAX = 6
 
@@ -105,19 +110,6 @@ def stop_sequence(stops: Sequence[str]) -> dict[str, int]:
     if stops and None not in numbers and len(set(numbers)) == len(numbers):
         return {s: n for s, n in zip(stops, numbers, strict=True) if n is not None}
     return {s: i + 1 for i, s in enumerate(stops)}
-
-
-def _stop_column(seq: Sequence[int]) -> list[rr.TimeColumn]:
-    return [rr.TimeColumn(TIMELINE, sequence=np.asarray(seq, dtype=np.int64))]
-
-
-def _rows(columns: rr.ComponentColumnList, lengths: Mapping[str, Sequence[int] | NDArray[np.int64]]
-          ) -> list[rr.ComponentColumn]:
-    """`columns` of one archetype with the components named in `lengths` (e.g. "Points3D:positions") split
-    into rows of those lengths; every other component gets one value per row, which applies to all of the
-    row's instances (a colour, a radius)."""
-    return [c.partition(lengths[c.component_descriptor().component])
-            if c.component_descriptor().component in lengths else c for c in columns]
 
 
 def log_world(rec: rr.RecordingStream, session: SessionData, placement: Placement,
@@ -164,12 +156,6 @@ def readme(session: SessionData, placement: Placement, stops: dict[str, int] | N
     return "\n".join(lines) + "\n"
 
 
-def image_plane_mm(loc: LocationData) -> float:
-    """Frustum depth drawn for a camera: a quarter of its median board distance (mm), 100 mm without poses."""
-    z = [float(v.tvec_mm[2]) for v in loc.posed_views() if v.tvec_mm is not None]
-    return 0.25 * float(np.median(z)) if z else 100.0
-
-
 def camera_label(loc: LocationData) -> str:
     """The text drawn at a camera in the 3D views: its label only (several cameras' figures overlapped there);
     the figures are the entity's properties (`camera_properties`) and in the README."""
@@ -212,110 +198,6 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(f"{base}/camera", pinhole, static=True)
 
 
-def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence[ViewData],
-               color: NDArray[np.uint8]) -> None:
-    """Every posed view's board at its stored pose, static, as one batch per kind in the camera frame (mm):
-    `base/boards` (centres labelled by stop id, and the exact poses), its mesh, outline and corners p1…p4."""
-    posed = [v for v in views if v.posed]
-    if not posed:
-        return
-    n = len(posed)
-    rs, ts = stacked_poses(posed)
-    parts = board_parts(board)
-    mesh = parts.mesh
-    nv = len(mesh.vertex_positions)
-    radius = 0.08 * board.square_mm
-    path = f"{base}/boards"
-    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=[1.5 * radius],
-                              colors=packed(color), labels=[v.stop for v in posed], show_labels=False),
-            rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
-                         cam_from_board_t_mm=ts.reshape(-1)), static=True)
-    triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
-    rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
-                                      triangle_indices=triangles.reshape(-1, 3),
-                                      vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
-    # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
-    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=packed(color),  # type: ignore[arg-type]
-                                               radii=[0.5 * radius]), static=True)
-    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
-                                           colors=packed(color), labels=list(CORNER_LABELS) * n, show_labels=False),
-            static=True)
-
-
-def send_board_poses(rec: rr.RecordingStream, path: str, seq: Sequence[int], views: Sequence[ViewData]) -> None:
-    """Transform3D cam_from_board of posed `views` at stop indices `seq`, one column send."""
-    rs, ts = stacked_poses(views)
-    rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Transform3D.columns(translation=ts, mat3x3=rs))
-
-
-def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: Sequence[int] | None,
-                        visible: Sequence[bool], color: NDArray[np.uint8] | tuple[int, int, int]) -> None:
-    """A board's mesh, outline, labelled corners and centre in its own frame (mm) under `path`, one column send
-    per kind: at stop index seq[i] the whole board if visible[i], else nothing (empty rows hide it). With `seq`
-    None the one row of `visible` is static."""
-    rgb = (int(color[0]), int(color[1]), int(color[2]))
-    key = None if seq is None else tuple(int(k) for k in seq)
-    for name, index, columns in board_geometry_columns(board, key, tuple(bool(v) for v in visible), rgb):
-        rec.send_columns(f"{path}/{name}", indexes=index, columns=columns)
-
-
-@functools.lru_cache(maxsize=64)
-def board_geometry_columns(board: Board, seq: tuple[int, ...] | None, visible: tuple[bool, ...],
-                           color: tuple[int, int, int]) -> tuple[tuple[str, list[rr.TimeColumn],
-                                                                       list[rr.ComponentColumn]], ...]:
-    """The columns `send_board_geometry` sends, (entity name under the board, time index, columns) per kind.
-    Every location's current board is the same board in the same colour, shown or hidden at the stops it did or
-    did not see: locations with the same stops share one conversion (the columns are read, never changed)."""
-    parts = board_parts(board)
-    mesh = parts.mesh
-    shown = int(sum(visible))
-    radius = 0.08 * board.square_mm
-
-    def lengths(per_board: int) -> NDArray[np.int64]:
-        return np.where(np.asarray(visible, dtype=bool), per_board, 0)
-
-    index = [] if seq is None else _stop_column(seq)
-    rows = len(visible)
-    nv, nt = len(mesh.vertex_positions), len(mesh.triangle_indices)
-    return (
-        ("mesh", index, _rows(rr.Mesh3D.columns(
-            vertex_positions=np.tile(mesh.vertex_positions, (shown, 1)),
-            vertex_colors=np.tile(mesh.vertex_colors, (shown, 1)),
-            triangle_indices=np.tile(mesh.triangle_indices, (shown, 1))),
-            {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
-             "Mesh3D:triangle_indices": lengths(nt)})),
-        ("outline", index, _rows(rr.LineStrips3D.columns(
-            strips=[mesh.outline] * shown, colors=packed(color, rows),
-            radii=np.full(rows, 0.5 * radius, np.float32)), {"LineStrips3D:strips": lengths(1)})),
-        ("corners", index, _rows(rr.Points3D.columns(
-            positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown,
-            colors=packed(color, rows), radii=np.full(rows, radius, np.float32), show_labels=[True] * rows),
-            {"Points3D:positions": lengths(4), "Points3D:labels": lengths(4)})),
-        ("centre", index, _rows(rr.Points3D.columns(
-            positions=np.tile(parts.centre, (shown, 1)), colors=packed(color, rows),
-            radii=np.full(rows, 1.5 * radius, np.float32)), {"Points3D:positions": lengths(1)})),
-    )
-
-
-def send_current_board(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData,
-                       stops: dict[str, int]) -> None:
-    """`base/board`: the board of the current stop, moving along the `stop` timeline; at stops this location
-    did not see it vanishes. The geometry only needs a row where it appears or vanishes (latest-at)."""
-    posed = loc.posed_views()
-    if not posed:
-        return
-    send_board_poses(rec, f"{base}/board", [stops[v.stop] for v in posed], posed)
-    seen = {v.stop for v in posed}
-    seq, visible, before = [], [], False
-    for stop, k in stops.items():
-        now = stop in seen
-        if now != before:
-            seq.append(k)
-            visible.append(now)
-            before = now
-    send_board_geometry(rec, board, f"{base}/board", seq, visible, REPROJECTED)
-
-
 def _image(view: ViewData) -> tuple[bytes, str] | None:
     """The stored file's bytes and media type, or None if the view has no (readable) image file."""
     if view.image_path is None:
@@ -338,27 +220,27 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     undistorted copy (skipped when `undistort` is None) and the detected and reprojected corners (reprojected =
     detected + stored residuals), px; rows without a view, image or corners are empty."""
     cam = f"{base}/camera"
-    index = _stop_column([k for k, _ in rows])
+    index = stop_column([k for k, _ in rows])
     views = [v for _, v in rows]
     n = len(views)
     images = [None if v is None else _image(v) for v in views]
     blobs = [im[0] for im in images if im is not None]
     has_image = np.array([im is not None for im in images], dtype=np.int64)
     per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
-    rec.send_columns(f"{cam}/image", indexes=index, columns=_rows(rr.EncodedImage.columns(
+    rec.send_columns(f"{cam}/image", indexes=index, columns=split_rows(rr.EncodedImage.columns(
         blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)),
         per_image))
     if undistort is not None and loc.camera is not None:
         K, dist = loc.camera.K, loc.camera.dist
         jpegs = [undistort.get(b, K, dist) for b in blobs]
-        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=_rows(rr.EncodedImage.columns(
+        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=split_rows(rr.EncodedImage.columns(
             blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)), per_image))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
     reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
                    and v.residuals_px is not None else np.zeros((0, 2)) for v in views]
     for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
                                                 ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
-        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=_rows(rr.Points2D.columns(
+        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=split_rows(rr.Points2D.columns(
             positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n),
             radii=np.full(n, radius, np.float32), draw_order=np.full(n, order, np.float32)),
             {"Points2D:positions": [len(p) for p in points]}))
@@ -384,7 +266,7 @@ def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int
                 static=True)
         if pairs:
             seq, val = zip(*pairs, strict=True)
-            rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
+            rec.send_columns(path, indexes=stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
 
 
 def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[np.float64]]
@@ -518,4 +400,4 @@ def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placem
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
     log_robot(rec, session, placement)
-    log_eye_in_hand(rec, session, stops, send_board_geometry, image_plane_mm)
+    log_eye_in_hand(rec, session, stops)
