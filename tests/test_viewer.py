@@ -8,6 +8,7 @@ AnyValues, compared to 1e-9.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -22,6 +23,7 @@ import numpy as np
 import pytest
 import rerun_cli
 from click.testing import CliRunner
+from rerun.blueprint.components import PanelState, PlayState
 from rerun.chunk import RrdReader
 from rerun.error_utils import RerunWarning
 
@@ -322,15 +324,24 @@ def test_recording_route_and_viewer_files(client, db_factory, migrated) -> None:
     assert web_assets.wasm_length(wasm.content, 0) == len(wasm.content) > 1_000_000
     js = client.get(app.url_path_for("viewer_asset", name="re_viewer.js"))
     assert js.headers["content-type"].startswith("text/javascript") and b"wasm_bindgen" in js.content
-    index = client.get(app.url_path_for("viewer_index"))
+    rrd_url = f"http://testserver/api/v1/sessions/{synthetic.session_id}/recording.rrd"
+    index = client.get(app.url_path_for("viewer_index"), params={"url": rrd_url})
     assert index.headers["content-type"].startswith("text/html") and b'src="re_viewer.js"' in index.content
+    alone = client.get(app.url_path_for("viewer_index"))  # no recording named: what to open, not a blank canvas
+    assert alone.status_code == 200 and b"re_viewer.js" not in alone.content
+    link = re.search(r'<a href="([^"]+)">sessions list</a>', alone.text)
+    assert link and urlsplit(link.group(1)).path == app.url_path_for("sessions_page"), alone.text
     assert client.get(app.url_path_for("viewer_asset", name="secrets.txt")).status_code == 404
     page = client.get(app.url_path_for("session_viewer_page", session_id=synthetic.session_id))
     assert page.status_code == 200
     src = page.text.split('id="rerun-viewer"')[1].split('src="')[1].split('"')[0].replace("&amp;", "&")
     query = parse_qs(urlsplit(src).query)
     assert urlsplit(src).path == "/viewer/" and query["renderer"] == ["webgl"]
-    assert query["url"] == [f"http://testserver/api/v1/sessions/{synthetic.session_id}/recording.rrd"]
+    assert query["url"] == [rrd_url]
+    # a status line stands over the viewer until it has the recording (viewer.js hides it), shown from the start
+    status = page.text.split('class="rerun-loading"')[1].split("</p>")[0]
+    assert 'role="status"' in status and " hidden" not in status.split(">")[0] and "Loading the 3D viewer" in status
+    assert f'data-recording="{rrd_url}"' in page.text and "/static/viewer.js" in page.text
     assert client.get(app.url_path_for("session_viewer_page", session_id=12345)).status_code == 404
 
 
@@ -437,6 +448,7 @@ def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_facto
     for loc in stored.locations:
         root = "/world/locations" if loc.label != "LOC3" else "/unplaced"
         assert rrd.static(f"{root}/{loc.label}", "Points3D:labels") == [loc.label]
+        assert rrd.static(f"{root}/{loc.label}", "Points3D:show_labels") == [True]  # three cameras: all labelled
         assert rrd.static(f"{root}/{loc.label}", "d_mm") == [loc.d_mm]
         assert rrd.static(f"{root}/{loc.label}", "delta_y_mean_mm") == [pytest.approx(loc.delta_y_mean_mm, rel=1e-12)]
         assert rrd.static(f"{root}/{loc.label}", "rms_px") == [pytest.approx(loc.rms_px, rel=1e-12)]
@@ -456,3 +468,104 @@ def test_stop_sequence_falls_back_to_the_natural_order_for_other_ids() -> None:
     assert stop_sequence(["a1", "a2", "a10"]) == {"a1": 1, "a2": 2, "a10": 3}
     assert stop_sequence(["1", "01"]) == {"1": 1, "01": 2}  # the same number twice: positions instead
     assert stop_sequence([]) == {}
+
+
+def _transform(rrd: Rrd, entity: str, t: int | None) -> np.ndarray:
+    """The 4×4 (mm) Transform3D an entity has at `stop` value `t` (None: its static one), from its float32 columns
+    (rerun's mat3x3 is column-major)."""
+    cols = rrd.columns[entity]
+    translation = dict(cols["Transform3D:translation"])[t][0]
+    mat = dict(cols["Transform3D:mat3x3"])[t][0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.reshape(mat, (3, 3), order="F"), translation
+    return T
+
+
+@pytest.mark.slow  # renders, detects and imports a simulated eye-in-hand session (shared with the hand-eye tests)
+def test_eye_in_hand_camera_rides_on_the_flange(client, simulated, db_factory, migrated, tmp_path) -> None:
+    """`vantage simulate --robot --mount eye_in_hand`, imported: the recording's robot tree puts the camera at
+    base_from_flange · flange_from_cam at each stop, within 3 mm / 0.2° of the simulator's truth, and the board
+    fixed at base_from_board; the robot's frame is the first 3D tab."""
+    import io
+    import json
+    import zipfile
+
+    from tests.sessions_support import wait_for_job
+    from vantage.core.handeye import rotation_angle_deg
+
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for p in sorted(folder.rglob("*")):
+            if p.is_file() and p.name != "ground_truth.json":
+                z.writestr(p.relative_to(folder).as_posix(), p.read_bytes())
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", buf.getvalue(), "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    rrd, _, _ = _recording(db_factory, migrated, r.json()["session_id"], tmp_path)
+    Y_true = np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    B_true = np.asarray(truth["base_from_board"]["matrix"])
+    flange_true = {s["stop"]: np.asarray(s["base_from_flange_true"]["matrix"]) for s in truth["robot"]["stops"]}
+    Y = _transform(rrd, "/robot/flange/LOC1", None)
+    np.testing.assert_allclose(np.reshape(rrd.static("/robot/flange/LOC1", "flange_from_cam"), (4, 4))[:3, :3],
+                               Y[:3, :3], atol=1e-6)
+    stops = sorted(flange_true)
+    for stop in (stops[0], stops[len(stops) // 2]):
+        cam = _transform(rrd, "/robot/flange", int(stop)) @ Y
+        cam_true = flange_true[stop] @ Y_true
+        assert np.linalg.norm(cam[:3, 3] - cam_true[:3, 3]) < 3.0, stop
+        assert rotation_angle_deg(cam[:3, :3], cam_true[:3, :3]) < 0.2, stop
+    # the camera moves between the stops; the board stays where the hand-eye puts it
+    moved = _transform(rrd, "/robot/flange", int(stops[0]))[:3, 3] - _transform(rrd, "/robot/flange",
+                                                                                int(stops[-1]))[:3, 3]
+    assert np.linalg.norm(moved) > 50.0
+    B = _transform(rrd, "/robot/boards/LOC1", None)
+    assert np.linalg.norm(B[:3, 3] - B_true[:3, 3]) < 3.0 and rotation_angle_deg(B[:3, :3], B_true[:3, :3]) < 0.2
+    assert rrd.static("/robot/boards/LOC1/mesh", "Mesh3D:vertex_positions")
+    texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
+    assert "Robot base frame (eye-in-hand: the camera on the flange)" in texts
+
+
+def _blueprint_columns(rrd: Rrd) -> dict[str, dict[str, list]]:
+    """The blueprint's entities: entity path → column name → its values (every row)."""
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for chunk in rrd.blueprint_chunks:
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            out[chunk.entity_path][name] += [v for v in batch.column(name).to_pylist() if v is not None]
+    return out
+
+
+def test_twelve_locations_label_legend_and_pause(migrated, db_factory, tmp_path) -> None:
+    """A 12-location session: only the selected camera's label is drawn (all twelve keep it for hover), every
+    location has its series in both charts, whose legend is on and whose share of the column grows for twelve
+    legend lines, and the timeline opens paused with the time panel collapsed to its one row."""
+    from bench.fixtures import stored_session
+
+    sid = stored_session(migrated, 12, 3, width=96, height=72)
+    rrd, _, _ = _recording(db_factory, migrated, sid, tmp_path)
+    labels = [f"LOC{i + 1}" for i in range(12)]
+    shown = {lb: rrd.static(f"/world/locations/{lb}", "Points3D:show_labels") for lb in labels}
+    assert {lb for lb, s in shown.items() if s == [True]} == {"LOC1"}, shown  # LOC1, the reference, is selected
+    for lb in labels:
+        assert rrd.static(f"/world/locations/{lb}", "Points3D:labels") == [lb]
+        for metric in ("rms_px", "dy_mm"):
+            assert rrd.static(f"/metrics/{metric}/{lb}", "SeriesLines:names") == [lb]
+            assert len(rrd.columns[f"/metrics/{metric}/{lb}"]["Scalars:scalars"]) == 3
+    bp = _blueprint_columns(rrd)
+    charts = {cols["ViewBlueprint:display_name"][0][0]: name for name, cols in bp.items()
+              if cols.get("ViewBlueprint:class_identifier") == [["TimeSeries"]]}
+    assert set(charts) == {"Reprojection RMS per view (px)", "Δy per view (mm)"}
+    for view in charts.values():
+        assert bp[f"{view}/PlotLegend"]["PlotLegend:visible"] == [[True]]
+    chart_tabs = next(name for name, cols in bp.items() if sorted(cols.get("ContainerBlueprint:contents", [[]])[0])
+                      == sorted(v.lstrip("/") for v in charts.values()))
+    column = next(cols for cols in bp.values() if chart_tabs.lstrip("/") in cols.get("ContainerBlueprint:contents",
+                                                                                     [[]])[0])
+    images_share, charts_share = column["ContainerBlueprint:row_shares"][0]
+    assert charts_share / (images_share + charts_share) >= 0.75  # 2 : 3 (0.6) for up to six locations
+    panel = bp["/time_panel"]
+    assert panel["TimePanelBlueprint:play_state"] == [[PlayState.Paused.value]]
+    assert panel["TimePanelBlueprint:state"] == [[PanelState.Collapsed.value]]
+    assert panel["TimePanelBlueprint:timeline"] == [["stop"]]

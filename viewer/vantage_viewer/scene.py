@@ -1,4 +1,5 @@
-"""One logging function per thing in the scene. Every function takes an explicit `rr.RecordingStream`.
+"""One logging function per thing in the scene (the boards in `vantage_viewer.boards`, the robot in
+`vantage_viewer.handeye`). Every function takes an explicit `rr.RecordingStream`.
 
 The scene is columnar: whatever changes along the `stop` timeline goes out as one `send_columns` per
 entity (a row per stop), and the many small static things (every board pose of a location, every camera
@@ -25,6 +26,9 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
     world/tracker/points                     tracker readings; centres/LOC1, errors_x50/LOC1 after registration
     world/robot                              the robot base frame, placed through a location's base_from_cam
                                              (`vantage_viewer.handeye`): flanges per stop and the hand-eye chain
+    robot                                    eye-in-hand: the base frame, the flange moving along `stop` with
+                                             the camera on it (flange_from_cam), the board fixed at
+                                             base_from_board (`vantage_viewer.handeye`)
         metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop` (stop "01" is #1, `stop_index`)
     pattern                                  pattern-centric tree (board frame): pattern/board, and per
                                              location pattern/LOC1/frustums (every pose's frustum as a line
@@ -36,7 +40,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -48,29 +52,36 @@ from vantage.core.detection import read_image
 from vantage.core.filters import spec_from_dict
 from vantage.errors import InvalidInputError
 from vantage.store.files import sniff_image_type
+from vantage_viewer.boards import (
+    REPROJECTED,
+    log_boards,
+    send_board_geometry,
+    send_current_board,
+    split_rows,
+    stop_column,
+)
 from vantage_viewer.geometry import (
     FRUSTUM_PATH,
     Placement,
     Rigid,
-    board_parts,
     compose,
     frustum_points,
+    image_plane_mm,
     stacked_poses,
     transform_points,
 )
-from vantage_viewer.handeye import log_robot
-from vantage_viewer.palette import location_color
+from vantage_viewer.handeye import log_eye_in_hand, log_robot
+from vantage_viewer.palette import location_color, packed
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
-TIMELINE = "stop"
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
 
 DETECTED = (40, 220, 40)
-REPROJECTED = (255, 40, 200)
 TRACKER = (255, 200, 0)
-CORNER_LABELS = ("p1", "p2", "p3", "p4")
+#: Up to this many locations every camera's label is drawn in 3D; beyond, only the selected camera's.
+LABELLED_MAX = 6
 
 
 def location_path(label: str, placement: Placement) -> str:
@@ -100,19 +111,6 @@ def stop_sequence(stops: Sequence[str]) -> dict[str, int]:
     if stops and None not in numbers and len(set(numbers)) == len(numbers):
         return {s: n for s, n in zip(stops, numbers, strict=True) if n is not None}
     return {s: i + 1 for i, s in enumerate(stops)}
-
-
-def _stop_column(seq: Sequence[int]) -> list[rr.TimeColumn]:
-    return [rr.TimeColumn(TIMELINE, sequence=np.asarray(seq, dtype=np.int64))]
-
-
-def _rows(columns: rr.ComponentColumnList, lengths: Mapping[str, Sequence[int] | NDArray[np.int64]]
-          ) -> list[rr.ComponentColumn]:
-    """`columns` of one archetype with the components named in `lengths` (e.g. "Points3D:positions") split
-    into rows of those lengths; every other component gets one value per row, which applies to all of the
-    row's instances (a colour, a radius)."""
-    return [c.partition(lengths[c.component_descriptor().component])
-            if c.component_descriptor().component in lengths else c for c in columns]
 
 
 def log_world(rec: rr.RecordingStream, session: SessionData, placement: Placement,
@@ -159,12 +157,6 @@ def readme(session: SessionData, placement: Placement, stops: dict[str, int] | N
     return "\n".join(lines) + "\n"
 
 
-def image_plane_mm(loc: LocationData) -> float:
-    """Frustum depth drawn for a camera: a quarter of its median board distance (mm), 100 mm without poses."""
-    z = [float(v.tvec_mm[2]) for v in loc.posed_views() if v.tvec_mm is not None]
-    return 0.25 * float(np.median(z)) if z else 100.0
-
-
 def camera_label(loc: LocationData) -> str:
     """The text drawn at a camera in the 3D views: its label only (several cameras' figures overlapped there);
     the figures are the entity's properties (`camera_properties`) and in the README."""
@@ -186,11 +178,12 @@ def camera_properties(loc: LocationData) -> rr.AnyValues:
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
-               color: NDArray[np.uint8]) -> None:
+               color: NDArray[np.uint8], *, show_label: bool = True) -> None:
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
-    world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre and its
-    pinhole frustum."""
-    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=[color], labels=[camera_label(loc)], show_labels=True)
+    world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre (drawn if
+    `show_label`, else shown on hover) and its pinhole frustum."""
+    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=packed(color), labels=[camera_label(loc)],
+                        show_labels=show_label)
     if world_from_cam is not None:
         r, t = world_from_cam
         rec.log(base, rr.Transform3D(translation=t, mat3x3=r),
@@ -201,99 +194,9 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(base, label, camera_properties(loc), static=True)
     if loc.camera is not None:
         cam = loc.camera
-        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
+        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.image_size),
                              camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=image_plane_mm(loc), color=color)
         rec.log(f"{base}/camera", pinhole, static=True)
-
-
-def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence[ViewData],
-               color: NDArray[np.uint8]) -> None:
-    """Every posed view's board at its stored pose, static, as one batch per kind in the camera frame (mm):
-    `base/boards` (centres labelled by stop id, and the exact poses), its mesh, outline and corners p1…p4."""
-    posed = [v for v in views if v.posed]
-    if not posed:
-        return
-    n = len(posed)
-    rs, ts = stacked_poses(posed)
-    parts = board_parts(board)
-    mesh = parts.mesh
-    nv = len(mesh.vertex_positions)
-    radius = 0.08 * board.square_mm
-    path = f"{base}/boards"
-    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=[1.5 * radius],
-                              colors=[color], labels=[v.stop for v in posed], show_labels=False),
-            rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
-                         cam_from_board_t_mm=ts.reshape(-1)), static=True)
-    triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
-    rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
-                                      triangle_indices=triangles.reshape(-1, 3),
-                                      vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
-    # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
-    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=[color],  # type: ignore[arg-type]
-                                               radii=[0.5 * radius]), static=True)
-    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
-                                           colors=[color], labels=list(CORNER_LABELS) * n, show_labels=False),
-            static=True)
-
-
-def send_board_poses(rec: rr.RecordingStream, path: str, seq: Sequence[int], views: Sequence[ViewData]) -> None:
-    """Transform3D cam_from_board of posed `views` at stop indices `seq`, one column send."""
-    rs, ts = stacked_poses(views)
-    rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Transform3D.columns(translation=ts, mat3x3=rs))
-
-
-def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: Sequence[int] | None,
-                        visible: Sequence[bool], color: NDArray[np.uint8] | tuple[int, int, int]) -> None:
-    """A board's mesh, outline, labelled corners and centre in its own frame (mm) under `path`, one column send
-    per kind: at stop index seq[i] the whole board if visible[i], else nothing (empty rows hide it). With `seq`
-    None the one row of `visible` is static."""
-    parts = board_parts(board)
-    mesh = parts.mesh
-    shown = int(sum(visible))
-    radius = 0.08 * board.square_mm
-    color = (int(color[0]), int(color[1]), int(color[2]))
-
-    def lengths(per_board: int) -> NDArray[np.int64]:
-        return np.where(np.asarray(visible, dtype=bool), per_board, 0)
-
-    index = [] if seq is None else _stop_column(seq)
-    rows = len(visible)
-    nv, nt = len(mesh.vertex_positions), len(mesh.triangle_indices)
-    rec.send_columns(f"{path}/mesh", indexes=index, columns=_rows(rr.Mesh3D.columns(
-        vertex_positions=np.tile(mesh.vertex_positions, (shown, 1)),
-        vertex_colors=np.tile(mesh.vertex_colors, (shown, 1)),
-        triangle_indices=np.tile(mesh.triangle_indices, (shown, 1))),
-        {"Mesh3D:vertex_positions": lengths(nv), "Mesh3D:vertex_colors": lengths(nv),
-         "Mesh3D:triangle_indices": lengths(nt)}))
-    rec.send_columns(f"{path}/outline", indexes=index, columns=_rows(rr.LineStrips3D.columns(
-        strips=[mesh.outline] * shown, colors=[color] * rows, radii=[0.5 * radius] * rows),
-        {"LineStrips3D:strips": lengths(1)}))
-    rec.send_columns(f"{path}/corners", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.corners, (shown, 1)), labels=list(CORNER_LABELS) * shown, colors=[color] * rows,
-        radii=[radius] * rows, show_labels=[True] * rows), {"Points3D:positions": lengths(4),
-                                                            "Points3D:labels": lengths(4)}))
-    rec.send_columns(f"{path}/centre", indexes=index, columns=_rows(rr.Points3D.columns(
-        positions=np.tile(parts.centre, (shown, 1)), colors=[color] * rows, radii=[1.5 * radius] * rows),
-        {"Points3D:positions": lengths(1)}))
-
-
-def send_current_board(rec: rr.RecordingStream, board: Board, base: str, loc: LocationData,
-                       stops: dict[str, int]) -> None:
-    """`base/board`: the board of the current stop, moving along the `stop` timeline; at stops this location
-    did not see it vanishes. The geometry only needs a row where it appears or vanishes (latest-at)."""
-    posed = loc.posed_views()
-    if not posed:
-        return
-    send_board_poses(rec, f"{base}/board", [stops[v.stop] for v in posed], posed)
-    seen = {v.stop for v in posed}
-    seq, visible, before = [], [], False
-    for stop, k in stops.items():
-        now = stop in seen
-        if now != before:
-            seq.append(k)
-            visible.append(now)
-            before = now
-    send_board_geometry(rec, board, f"{base}/board", seq, visible, REPROJECTED)
 
 
 def _image(view: ViewData) -> tuple[bytes, str] | None:
@@ -318,28 +221,30 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     undistorted copy (skipped when `undistort` is None) and the detected and reprojected corners (reprojected =
     detected + stored residuals), px; rows without a view, image or corners are empty."""
     cam = f"{base}/camera"
-    index = _stop_column([k for k, _ in rows])
+    index = stop_column([k for k, _ in rows])
     views = [v for _, v in rows]
     n = len(views)
     images = [None if v is None else _image(v) for v in views]
     blobs = [im[0] for im in images if im is not None]
     has_image = np.array([im is not None for im in images], dtype=np.int64)
     per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
-    rec.send_columns(f"{cam}/image", indexes=index, columns=_rows(rr.EncodedImage.columns(
-        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=[0.0] * n), per_image))
+    rec.send_columns(f"{cam}/image", indexes=index, columns=split_rows(rr.EncodedImage.columns(
+        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)),
+        per_image))
     if undistort is not None and loc.camera is not None:
         K, dist = loc.camera.K, loc.camera.dist
         jpegs = [undistort.get(b, K, dist) for b in blobs]
-        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=_rows(rr.EncodedImage.columns(
-            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=[0.0] * n), per_image))
+        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=split_rows(rr.EncodedImage.columns(
+            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)), per_image))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
     reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
                    and v.residuals_px is not None else np.zeros((0, 2)) for v in views]
     for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
                                                 ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
-        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=_rows(rr.Points2D.columns(
-            positions=np.concatenate(points).reshape(-1, 2), colors=[color] * n, radii=[radius] * n,
-            draw_order=[order] * n), {"Points2D:positions": [len(p) for p in points]}))
+        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=split_rows(rr.Points2D.columns(
+            positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n),
+            radii=np.full(n, radius, np.float32), draw_order=np.full(n, order, np.float32)),
+            {"Points2D:positions": [len(p) for p in points]}))
 
 
 def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int],
@@ -358,11 +263,11 @@ def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int
                          ("dy_mm", [(v.stop, v.dy_mm) for v in loc.posed_views()])):
         pairs = [(stops[s], float(x)) for s, x in values if x is not None]
         path = f"metrics/{name}/{loc.label}"
-        rec.log(path, rr.SeriesLines(colors=[color], names=[loc.label]), rr.SeriesPoints(colors=[color]),
+        rec.log(path, rr.SeriesLines(colors=packed(color), names=[loc.label]), rr.SeriesPoints(colors=packed(color)),
                 static=True)
         if pairs:
             seq, val = zip(*pairs, strict=True)
-            rec.send_columns(path, indexes=_stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
+            rec.send_columns(path, indexes=stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
 
 
 def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[np.float64]]
@@ -370,7 +275,7 @@ def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[
     """Stops both saw, the camera-derived board centres mapped to the tracker frame T·c_cam (n, 3) mm, and the
     matching tracker points (n, 3) mm. Needs `loc.registration`."""
     assert loc.registration is not None
-    t_from_c = loc.registration.tracker_from_cam
+    t_from_c = (loc.registration.R, loc.registration.t_mm)
     stops, centres, points = [], [], []
     for v in loc.posed_views():
         if v.stop in tracker:
@@ -419,23 +324,25 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         r_cb, t_cb = stacked_poses(posed)
         r_bc = np.transpose(r_cb, (0, 2, 1))  # board_from_cam = inv(cam_from_board), per stop
         t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
-        corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, loc.camera.width, loc.camera.height,
+        corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, *loc.camera.image_size,
                                                               depth))
-        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=[color],  # type: ignore[arg-type]
+        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=packed(color),  # type: ignore[arg-type]
                                                                  radii=[0.004 * depth]), static=True)
-        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=[color], radii=[0.02 * depth],
+        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=packed(color), radii=[0.02 * depth],
                                                             labels=[v.stop for v in posed], show_labels=False),
                 static=True)
 
 
 def log_location(rec: rr.RecordingStream, session: SessionData, placement: Placement, index: int, *,
-                 undistort: UndistortCache | None, stops: dict[str, int] | None = None) -> None:
-    """Everything of one location: camera, boards, current board, images and metrics."""
+                 undistort: UndistortCache | None, stops: dict[str, int] | None = None,
+                 show_label: bool = True) -> None:
+    """Everything of one location: camera (its label drawn if `show_label`), boards, current board, images and
+    metrics."""
     loc = session.locations[index]
     stops = stops if stops is not None else stop_index(session)
     base = location_path(loc.label, placement)
     color = location_color(index)
-    log_camera(rec, loc, base, placement.world_from_cam.get(loc.label), color)
+    log_camera(rec, loc, base, placement.world_from_cam.get(loc.label), color, show_label=show_label)
     log_boards(rec, session.board, base, loc.views, color)
     send_current_board(rec, session.board, base, loc, stops)
     send_images(rec, base, loc, stops, undistort)
@@ -468,15 +375,30 @@ def log_filter_comparison(rec: rr.RecordingStream, loc: LocationData) -> None:
         "the filter the location's filter study recommends."), static=True)
 
 
+def labelled_cameras(session: SessionData, selected: str | None) -> set[str]:
+    """The locations whose label is drawn in the 3D views: every one up to `LABELLED_MAX` locations, beyond that
+    only the `selected` one (the labels of 12 cameras on a rail overlap); the others name themselves on hover
+    (their entity path ends in the label) and in the README."""
+    labels = [loc.label for loc in session.locations]
+    if len(labels) <= LABELLED_MAX:
+        return set(labels)
+    return {selected} if selected in labels else set()
+
+
 def log_session(rec: rr.RecordingStream, session: SessionData, placement: Placement, *,
-                undistort: bool = True) -> None:
-    """The whole scene of a session; undistorted images come from (and go to) the session's cache dir."""
+                undistort: bool = True, selected: str | None = None) -> None:
+    """The whole scene of a session; undistorted images come from (and go to) the session's cache dir.
+    `selected`: the location the layout shows (`blueprint.selected_location`), whose camera keeps its label
+    in a crowded scene (`labelled_cameras`)."""
     stops = stop_index(session)
     cache = UndistortCache(session.cache_dir) if undistort else None
+    labelled = labelled_cameras(session, selected)
     log_world(rec, session, placement)
     for i in range(len(session.locations)):
-        log_location(rec, session, placement, i, undistort=cache, stops=stops)
+        log_location(rec, session, placement, i, undistort=cache, stops=stops,
+                     show_label=session.locations[i].label in labelled)
         log_filter_comparison(rec, session.locations[i])
     log_tracker(rec, session, placement)
     log_pattern_centric(rec, session)
     log_robot(rec, session, placement)
+    log_eye_in_hand(rec, session, stops)
