@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vantage.core.calibration import ViewCorrespondence
-from vantage.core.joint_adjustment import hand_eye_joint
+from vantage.core.joint_handeye import hand_eye_joint
 from vantage.core.simulate import build_scene, geometry, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 

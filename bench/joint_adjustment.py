@@ -18,7 +18,7 @@ import numpy as np
 from bench.common import summary
 from vantage.core.calibration import ViewCorrespondence
 from vantage.core.handeye import rotation_angle_deg
-from vantage.core.joint_adjustment import hand_eye_joint
+from vantage.core.joint_handeye import hand_eye_joint
 from vantage.core.simulate import build_scene, geometry, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 

@@ -1,4 +1,5 @@
-"""The joint adjustment (`vantage.core.joint_adjustment`) on simulated eye-to-hand cells with ground truth."""
+"""The joint adjustment (`vantage.core.joint_adjustment`) on simulated eye-to-hand and eye-in-hand cells with ground
+truth."""
 
 from __future__ import annotations
 
@@ -7,17 +8,19 @@ import pytest
 
 from vantage.core.calibration import ViewCorrespondence
 from vantage.core.handeye import rotation_angle_deg
-from vantage.core.joint_adjustment import Blocks, LocationData, adjust, hand_eye_joint
+from vantage.core.joint_adjustment import Blocks, LocationData, adjust
+from vantage.core.joint_handeye import hand_eye_joint
 from vantage.core.projection import intrinsic_vector
 from vantage.core.simulate import build_scene, geometry, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 
 
-def _cell(stops: int, locations: int, seed: int, sigma_px: float, robot_noise: bool = True, partial: bool = False
-          ) -> tuple:
+def _cell(stops: int, locations: int, seed: int, sigma_px: float, robot_noise: bool = True, partial: bool = False,
+          mount: str = "eye_to_hand") -> tuple:
     sc = build_scene(scenario_from_dict({
         "path": {"stops": stops}, "rail": {"locations": locations},
-        "robot": {"enabled": True, **({} if robot_noise else {"position_noise_mm": 0.0, "rotation_noise_deg": 0.0})}}),
+        "robot": {"enabled": True, "mount": mount,
+                  **({} if robot_noise else {"position_noise_mm": 0.0, "rotation_noise_deg": 0.0})}}),
         seed)
     truth = robot_truth(sc)
     rng = np.random.default_rng(seed)
@@ -108,3 +111,44 @@ def test_per_location_intrinsics_and_free_view_poses() -> None:
     assert B is not None and np.linalg.norm(B[:3, 3] - truth.base_from_cam[0][:3, 3]) < 1e-5
     assert np.allclose(res.locations[1].cam_from_board, [v.cam_from_board for v in sc.views[1]], atol=1e-5)
     assert res.locations[1].base_from_cam is None
+
+
+def _eye_in_hand_errors(res, truth) -> tuple[float, float]:
+    loc = res.joint.locations[0]
+    assert loc.base_from_cam is not None  # the camera slot holds flange_from_cam eye-in-hand
+    Y = truth.flange_from_cam
+    return (float(np.linalg.norm(loc.base_from_cam[:3, 3] - Y[:3, 3])),
+            rotation_angle_deg(loc.base_from_cam[:3, :3], Y[:3, :3]))
+
+
+def test_eye_in_hand_noise_free_cell_is_recovered_exactly() -> None:
+    """The dual chain: flange_from_cam and base_from_board from a noise-free eye-in-hand cell, intrinsics free."""
+    sc, truth, views, flange = _cell(stops=6, locations=1, seed=5, sigma_px=0.0, robot_noise=False,
+                                     mount="eye_in_hand")
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand")
+    assert res.joint.source == "joint" and res.joint.mount == "eye_in_hand", res.joint.warnings
+    assert any("flange_from_cam" in n for n in res.joint.parameter_names)
+    err_mm, err_deg = _eye_in_hand_errors(res, truth)
+    assert err_mm < 1e-6 and err_deg < 1e-5, (err_mm, err_deg)
+    assert res.joint.flange_from_board is not None  # the board slot holds base_from_board
+    assert np.linalg.norm(res.joint.flange_from_board[:3, 3] - truth.base_from_board[:3, 3]) < 1e-6
+
+
+def test_eye_in_hand_eight_stops_intrinsics_estimated() -> None:
+    """Eye-in-hand, 8 stops, corners with 0.03 px noise per axis, the robot's default repeatability adjusted as a
+    measurement: flange_from_cam within 0.3 mm / 0.02° of the truth and within 3σ of its own covariance."""
+    sc, truth, views, flange = _cell(stops=8, locations=1, seed=3, sigma_px=0.03, mount="eye_in_hand")
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand",
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    assert res.joint.source == "joint", res.joint.warnings
+    err_mm, err_deg = _eye_in_hand_errors(res, truth)
+    loc = res.joint.locations[0]
+    assert loc.sd_base_from_cam_rotation_deg is not None and loc.sd_base_from_cam_translation_mm is not None
+    seq_mm = float(np.linalg.norm(res.sequential_base_from_cam[0][:3, 3] - truth.flange_from_cam[:3, 3]))
+    print(f"eye-in-hand flange_from_cam: joint {err_mm:.4f} mm {err_deg:.5f}°, sequential {seq_mm:.4f} mm; "
+          f"σ {np.linalg.norm(loc.sd_base_from_cam_translation_mm):.4f} mm "
+          f"{np.linalg.norm(loc.sd_base_from_cam_rotation_deg):.5f}°")
+    assert err_mm < 0.3 and err_deg < 0.02, (err_mm, err_deg)
+    assert err_mm < 3 * float(np.linalg.norm(loc.sd_base_from_cam_translation_mm)), err_mm
+    assert err_deg < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), err_deg

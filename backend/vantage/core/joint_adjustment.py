@@ -5,11 +5,17 @@ before as exact. Here every unknown is adjusted at once over the reprojection of
 
 - the intrinsics (`vantage.core.projection` vector: fx fy cx cy γ and OpenCV distortion, px and
   dimensionless), shared by every location or one set per location;
-- per location with robot poses (eye-to-hand): base_from_cam_k, with flange_from_board shared by every
-  location; the board pose of stop i is then cam_from_board_ki = base_from_cam_k⁻¹ · base_from_flange_ki ·
-  flange_from_board (base_from_flange the robot's reported poses, held fixed, or with `RobotSigma` each
-  corrected by a small rigid motion that pays a prior of the robot's repeatability; one correction per stop
-  id, as a session has one robot pose per stop);
+- per location with robot poses, eye-to-hand (`mount`, `vantage.core.handeye.MOUNTS`): base_from_cam_k, with
+  flange_from_board shared by every location; the board pose of stop i is then cam_from_board_ki =
+  base_from_cam_k⁻¹ · base_from_flange_ki · flange_from_board (base_from_flange the robot's reported poses, held
+  fixed, or with `RobotSigma` each corrected by a small rigid motion that pays a prior of the robot's
+  repeatability; one correction per stop id, as a session has one robot pose per stop);
+- eye-in-hand, the dual chain: the camera rides on the flange, the board stands still; the unknowns are
+  flange_from_cam_k and base_from_board (shared), cam_from_board_ki = flange_from_cam_k⁻¹ ·
+  base_from_flange_ki⁻¹ · base_from_board. The robot's correction perturbs base_from_flange before its
+  inversion, so its prior is the same repeatability (base frame) as eye-to-hand. The result's
+  `base_from_cam` and `flange_from_board` slots then hold flange_from_cam and base_from_board
+  (`vantage.core.handeye.FRAMES[mount]` names them, as `HandEyeResult` does);
 - per location without robot poses: every view's cam_from_board.
 
 Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
@@ -39,11 +45,9 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
-from vantage.core.board import Board
-from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, DistortionModel
-from vantage.core.handeye import solve_hand_eye
-from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector, project_cam
+from vantage.core.handeye import FRAMES, Mount, check_mount
+from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, project_cam
 from vantage.core.sparse_lm import colour_groups, grouped_differences, levenberg_marquardt
 from vantage.errors import CalibrationError, InvalidInputError
 
@@ -89,8 +93,9 @@ class LocationData:
 
     `stops` (n,) ids; `image_points_px` per stop (n_i, 2) px; `corner_ids` per stop (n_i,) indices into the
     object points; `weights` per stop (n_i,) or None (all 1); `cam_from_board` (n, 4, 4) mm the start poses
-    (the sequential path's); `base_from_flange` (n, 4, 4) mm the robot's poses or None (no chain);
-    `base_from_cam` (4, 4) mm the chain's start (needed with `base_from_flange`)."""
+    (the sequential path's); `base_from_flange` (n, 4, 4) mm the robot's reported poses (either mount) or None
+    (no chain); `base_from_cam` (4, 4) mm the camera transform's start (needed with `base_from_flange`):
+    base_from_cam eye-to-hand, flange_from_cam eye-in-hand."""
 
     label: str
     stops: tuple[str, ...]
@@ -105,7 +110,8 @@ class LocationData:
 @dataclass
 class LocationAdjusted:
     """One location after the adjustment: intrinsics (13,) and σ (13,) (None = held), view poses cam_from_board
-    (n, 4, 4) mm, base_from_cam (4, 4) mm with σ of its rotation (3,) deg and translation (3,) mm, RMS px."""
+    (n, 4, 4) mm, the camera's transform (4, 4) mm (base_from_cam eye-to-hand, flange_from_cam eye-in-hand) with
+    σ of its rotation (3,) deg and translation (3,) mm in its target frame, RMS px."""
 
     label: str
     intrinsics: F64
@@ -119,7 +125,8 @@ class LocationAdjusted:
 
 @dataclass
 class JointResult:
-    """The adjustment: per location results, shared flange_from_board (4, 4) mm with σ (deg, mm), the overall
+    """The adjustment: per location results, the shared board transform (4, 4) mm with σ (deg, mm) —
+    flange_from_board eye-to-hand, base_from_board eye-in-hand (`mount`; `FRAMES[mount]`) —, the overall
     RMS px, s (px, the residuals' own scale), `source` ("joint" or "sequential": which one produced the
     numbers, the sequential start being the fallback), the covariance of the free parameters with their names,
     seconds, and warnings."""
@@ -136,6 +143,13 @@ class JointResult:
     seconds: float = 0.0
     nfev: int = 0
     warnings: list[str] = field(default_factory=list)
+    mount: str = "eye_to_hand"
+    #: one intrinsics set for every location (else one per location)
+    shared: bool = True
+    #: parameter block → its columns in `covariance` ("intrinsics/s", "base_from_cam/k", "flange_from_board",
+    #: "poses/k", "robot"), and the indices into the 13-vector of the intrinsics that were free
+    slices: dict[str, slice] = field(default_factory=dict)
+    free_intrinsics: list[int] = field(default_factory=list)
 
 
 def _rigid(R: F64, t: F64) -> Mat4:
@@ -167,8 +181,10 @@ class _Problem:
 
     def __init__(self, locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
                  shared: bool, dist_model: DistortionModel, blocks: Blocks, flange_from_board0: Mat4 | None,
-                 robot_sigma: RobotSigma | None = None):
+                 robot_sigma: RobotSigma | None = None, mount: Mount = "eye_to_hand"):
         self.locs = list(locations)
+        self.mount = mount
+        cam_name, board_name = FRAMES[mount]
         self.P = object_points_mm
         self.shared = shared
         self.intr0 = [np.asarray(v, dtype=np.float64).copy() for v in intrinsics0]
@@ -188,15 +204,15 @@ class _Problem:
         self.chained = [loc.base_from_flange is not None for loc in self.locs]
         if any(self.chained) and blocks.hand_eye:
             if flange_from_board0 is None:
-                raise InvalidInputError("the hand-eye chain needs a start flange_from_board")
-            self._add("flange_from_board", 6, [f"flange_from_board.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+                raise InvalidInputError(f"the hand-eye chain needs a start {board_name}")
+            self._add("flange_from_board", 6, [f"{board_name}.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
         for k, loc in enumerate(self.locs):
             if self.chained[k]:
                 if loc.base_from_cam is None:
-                    raise InvalidInputError(f"location {loc.label}: robot poses given without a start base_from_cam")
+                    raise InvalidInputError(f"location {loc.label}: robot poses given without a start {cam_name}")
                 if blocks.hand_eye:
                     self._add(f"base_from_cam/{k}", 6,
-                              [f"{loc.label}.base_from_cam.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+                              [f"{loc.label}.{cam_name}.{a}" for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
             elif blocks.poses:
                 self._add(f"poses/{k}", 6 * len(loc.stops),
                           [f"{loc.label}.{s}.{a}" for s in loc.stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
@@ -260,7 +276,8 @@ class _Problem:
         return out
 
     def transforms(self, x: F64) -> tuple[Mat4 | None, list[Mat4 | None], list[F64]]:
-        """flange_from_board, base_from_cam per location (None without a chain), cam_from_board per location."""
+        """The board's transform, the camera's per location (None without a chain), cam_from_board per location
+        (`FRAMES[mount]` names the first two)."""
         X = self.X0
         if X is not None and "flange_from_board" in self.slices:
             X = _perturbed(X, x[self.slices["flange_from_board"]])[0]
@@ -275,6 +292,8 @@ class _Problem:
                 F = loc.base_from_flange
                 if "robot" in self.slices:
                     F = _perturbed(F, x[self.slices["robot"]].reshape(-1, 6)[self.robot_index[k]])
+                if self.mount == "eye_in_hand":  # the dual chain: flange_from_base in base_from_flange's place
+                    F = _inv(F)
                 C.append(np.einsum("ij,njk,kl->nil", _inv(Bk), F, X))
             else:
                 B.append(None)
@@ -346,17 +365,18 @@ class _Problem:
 def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
            dist_model: DistortionModel, *, shared: bool = True, blocks: Blocks | None = None,
            flange_from_board0: Mat4 | None = None, robot_sigma: RobotSigma | None = None,
-           f_scale_px: float = F_SCALE_PX,
-           max_nfev: int = 100) -> JointResult:
+           f_scale_px: float = F_SCALE_PX, max_nfev: int = 100, mount: Mount = "eye_to_hand") -> JointResult:
     """The joint adjustment (module docstring) from the sequential path's start.
 
     `object_points_mm` (N, 3) board frame, mm; `intrinsics0` one 13-vector (`projection.INTRINSIC_NAMES`; px)
-    when `shared`, else one per location; `flange_from_board0` (4, 4) mm the chain's start (with robot poses).
+    when `shared`, else one per location; `flange_from_board0` (4, 4) mm the board transform's start (with robot
+    poses): flange_from_board eye-to-hand, base_from_board eye-in-hand (`mount`).
     Returns `source` "joint"; when the solver fails or ends worse than its start, the start is returned with
     `source` "sequential" and the reason in `warnings`. Raises InvalidInputError for inconsistent inputs,
     CalibrationError when there are fewer residuals than parameters.
     """
     t0 = time.perf_counter()
+    check_mount(mount)
     blk = blocks or Blocks()
     n_sets = 1 if shared else len(locations)
     if len(intrinsics0) != n_sets:
@@ -365,7 +385,7 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     if DIST_LENGTH[dist_model] > 8:
         raise InvalidInputError(f"distortion model {dist_model} is longer than OpenCV's 8 coefficients")
     pb = _Problem(locations, np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3), intrinsics0, shared,
-                  dist_model, blk, flange_from_board0, robot_sigma)
+                  dist_model, blk, flange_from_board0, robot_sigma, mount)
     if pb.m <= pb.n:
         raise CalibrationError(f"joint adjustment: {pb.m} residuals cannot determine {pb.n} parameters")
     x0 = pb.start()
@@ -415,84 +435,9 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     res = JointResult(out, "joint" if ok else "sequential", float(np.sqrt(np.mean(np.sum(e**2, 1)))),
                       float(np.sqrt(s2)), flange_from_board=X, covariance=cov, parameter_names=pb.names,
                       seconds=time.perf_counter() - t0, nfev=sol.iterations if sol is not None else 0,
-                      warnings=warnings)
+                      warnings=warnings, mount=mount, shared=shared, slices=dict(pb.slices),
+                      free_intrinsics=list(pb.free_intr))
     if "flange_from_board" in pb.slices:
         sg = sigma[pb.slices["flange_from_board"]]
         res.sd_flange_from_board_rotation_deg, res.sd_flange_from_board_translation_mm = np.degrees(sg[:3]), sg[3:]
     return res
-
-
-def corner_ids(object_points_mm: F64, board: Board) -> NDArray[np.int64]:
-    """Board ids (row-major index r·cols + c of `Board.object_points()`) of object points (n, 3) mm; raises
-    InvalidInputError for a point that is not one of the board's inner corners (0.1 % of a square)."""
-    p = np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3)
-    c = p[:, 0] / board.square_mm
-    r = p[:, 1] / board.square_mm
-    ci, ri = np.rint(c).astype(np.int64), np.rint(r).astype(np.int64)
-    bad = (np.abs(c - ci) > 1e-3) | (np.abs(r - ri) > 1e-3) | (ci < 0) | (ci >= board.cols) | (ri < 0) \
-        | (ri >= board.rows) | (np.abs(p[:, 2]) > 1e-6)
-    if np.any(bad):
-        j = int(np.flatnonzero(bad)[0])
-        raise InvalidInputError(f"object point {p[j].tolist()} mm is not an inner corner of board "
-                                f"{board.cols}x{board.rows} ({board.square_mm:g} mm)")
-    return ri * board.cols + ci
-
-
-@dataclass
-class HandEyeAdjustment:
-    """The sequential path (`sequential`: its base_from_cam per location and flange_from_board, mm) and the joint
-    adjustment started from it (`joint`, whose `source` says which produced its numbers)."""
-
-    sequential_base_from_cam: list[Mat4]
-    sequential_flange_from_board: Mat4
-    sequential_seconds: float
-    joint: JointResult
-
-
-def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange: dict[str, F64], board: Board,
-                   image_size: tuple[int, int], options: CalibrationOptions | None = None, *,
-                   blocks: Blocks | None = None,
-                   robot_repeatability: tuple[float, float] | None = None) -> HandEyeAdjustment:
-    """Eye-to-hand cameras at several locations, one shared camera model: the sequential path, then the joint
-    adjustment from it.
-
-    `views` per location label: its views in stop order (names unique per location; image px, board mm);
-    `base_from_flange` per label (n, 4, 4) mm, the robot's reported flange poses of those stops. Sequential:
-    one calibration of every view (`vantage.core.calibration`, shared intrinsics), then each location's
-    hand-eye (`vantage.core.handeye.solve_hand_eye`) on its poses; the joint start's flange_from_board is the
-    first location's. `robot_repeatability` (σ position mm, σ rotation deg per axis) adjusts each reported flange
-    pose as a measurement of that σ, weighed against the corners' σ (the shared calibration's RMS / √2); None
-    holds them exact. Raises what those raise (InvalidInputError, CalibrationError).
-    """
-    opts = options or CalibrationOptions()
-    labels = list(views)
-    if set(labels) != set(base_from_flange):
-        raise InvalidInputError(f"views of {sorted(labels)} but robot poses of {sorted(base_from_flange)}")
-    t0 = time.perf_counter()
-    flat = [ViewCorrespondence(f"{lab}/{v.name}", v.image_points_px, v.object_points_mm)
-            for lab in labels for v in views[lab]]
-    cal = calibrate(flat, image_size, opts, board=board)
-    P = board.object_points()
-    centre = P.mean(axis=0)
-    locs, B0, X0s = [], [], []
-    for lab in labels:
-        vs = views[lab]
-        poses = np.array([_rigid(Rotation.from_rotvec(cal.view(f"{lab}/{v.name}").rvec).as_matrix(),
-                                 cal.view(f"{lab}/{v.name}").tvec_mm) for v in vs])
-        full = all(len(v.image_points_px) == len(P) for v in vs)
-        ids = [corner_ids(v.object_points_mm, board) for v in vs]
-        img = np.array([v.image_points_px[np.argsort(i)] for v, i in zip(vs, ids, strict=True)]) if full else None
-        he = solve_hand_eye([v.name for v in vs], base_from_flange[lab], poses, P, cal.K, cal.dist, centre, img)
-        B0.append(he.base_from_cam)
-        X0s.append(he.flange_from_board)
-        locs.append(LocationData(lab, tuple(v.name for v in vs), [v.image_points_px for v in vs], ids, poses,
-                                 base_from_flange=np.asarray(base_from_flange[lab], dtype=np.float64),
-                                 base_from_cam=he.base_from_cam))
-    seq_seconds = time.perf_counter() - t0
-    intr0 = intrinsic_vector(cal.fx, cal.fy, cal.cx, cal.cy, cal.skew, cal.dist)
-    joint = adjust(locs, P, [intr0], opts.dist_model, shared=True,
-                   blocks=blocks or Blocks(skew=opts.skew), flange_from_board0=X0s[0],
-                   robot_sigma=None if robot_repeatability is None else
-                   RobotSigma(robot_repeatability[0], robot_repeatability[1],
-                              max(cal.rms_px / np.sqrt(2), MIN_CORNER_SIGMA_PX)))
-    return HandEyeAdjustment(B0, X0s[0], seq_seconds, joint)

@@ -1,11 +1,16 @@
 """`analysis.adjustment: joint`: the joint adjustment (`vantage.core.joint_adjustment`) as a stage after the
-sequential measurement of every location, replacing each location's hand-eye numbers with the joint ones.
+sequential measurement of every location, replacing each location's hand-eye numbers with the joint ones:
+eye-to-hand (base_from_cam per location, flange_from_board shared) or eye-in-hand (the dual chain:
+flange_from_cam, base_from_board; `vantage.core.handeye.FRAMES`), as the session's robot.mount says.
 
 The stage is called from one marked hook in the import (`import_run`); it takes the measured locations as the
-sequential path left them and returns them with their `handeye` dicts updated: base_from_cam and
-flange_from_board (mm), the per-stop board-centre errors recomputed from them, and an `adjustment` block saying
-which path produced the numbers ("joint", or "sequential" when the adjustment failed or did not improve), its
-RMS and s (px) and σ of base_from_cam (deg, mm) from its covariance. Locations without a hand-eye result, or
+sequential path left them and returns them with their `handeye` dicts updated: the camera's and the board's
+transforms (mm, under their mount's names), the board-centre error statistics recomputed from them (robot base
+frame, mm, both mounts), and an `adjustment` block saying which path produced the numbers ("joint", or
+"sequential" when the adjustment failed or did not improve), its RMS and s (px), σ of the camera's transform
+(deg, mm) from its covariance, and `uncertainty_map`: the per-pixel σ (px) of the projection of a point at the
+working distance (the median board depth), held in the camera's mount frame (`vantage.core.joint_uncertainty`),
+None when the adjustment has no covariance. Locations without a hand-eye result, or
 whose views lack detected corners, are left as they are. Units: mm, px, deg.
 """
 
@@ -17,7 +22,9 @@ import numpy as np
 
 from vantage.core import handeye as he_core
 from vantage.core.board import Board
-from vantage.core.joint_adjustment import Blocks, LocationData, adjust
+from vantage.core.handeye import FRAMES
+from vantage.core.joint_adjustment import Blocks, JointResult, LocationData, adjust
+from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
 from vantage.core.rotation import matrix_from_rvec
@@ -35,18 +42,24 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
     """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
     with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
     `robot` stop → base_from_flange (4, 4) mm; `shared`: one camera model for every location (the session's
-    `analysis.intrinsics` is "shared"), else one per location."""
+    `analysis.intrinsics` is "shared"), else one per location. The mount is the first solved hand-eye's; a
+    location of another mount keeps its sequential numbers."""
     P = board.object_points()
     idx, locs, intr0 = [], [], []
     X0 = None
+    mounts = [he.get("mount", "eye_to_hand") for _, _, he in measured if he and he.get("mount", "eye_to_hand") in FRAMES]
+    if not mounts:
+        return measured
+    mount = mounts[0]
+    cam_key, board_key = FRAMES[mount]
     for i, (result, _, he) in enumerate(measured):
-        if not he or "base_from_cam" not in he:
+        if not he or cam_key not in he or he.get("mount", "eye_to_hand") != mount:
             continue
         views = [v for v in result.used_views() if v.stop in robot and v.corners_px is not None
                  and len(v.corners_px) == len(P)]
         if len(views) < he_core.MIN_STOPS:
             continue
-        X0 = np.asarray(he["flange_from_board"], dtype=np.float64) if X0 is None else X0
+        X0 = np.asarray(he[board_key], dtype=np.float64) if X0 is None else X0
         m = result.model
         intr0.append(intrinsic_vector(m.fx, m.fy, m.cx, m.cy, m.skew, m.dist))
         idx.append(i)
@@ -55,35 +68,60 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                                  [np.arange(len(P))] * len(views),
                                  np.array([_pose(v.rvec, v.tvec_mm) for v in views]),
                                  base_from_flange=np.array([robot[v.stop] for v in views]),
-                                 base_from_cam=np.asarray(he["base_from_cam"], dtype=np.float64)))
+                                 base_from_cam=np.asarray(he[cam_key], dtype=np.float64)))
     if not locs:
         return measured
     joint = adjust(locs, P, intr0[:1] if shared else intr0, result.model.dist_model, shared=shared,
-                   blocks=Blocks(skew=skew), flange_from_board0=X0)
+                   blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount)
     out = list(measured)
-    for i, loc, la in zip(idx, locs, joint.locations, strict=True):
+    for k, (i, loc, la) in enumerate(zip(idx, locs, joint.locations, strict=True)):
         result, registration, he = measured[i]
         assert he is not None and la.base_from_cam is not None and joint.flange_from_board is not None
         new = dict(he)
         if joint.source == "joint":
-            F = np.asarray(loc.base_from_flange)
-            C = la.cam_from_board
-            errors = he_core.centre_errors(la.base_from_cam, joint.flange_from_board, F, C, board.centre_board())
+            errors = _centre_errors(mount, la.base_from_cam, joint.flange_from_board, np.asarray(loc.base_from_flange),
+                                    la.cam_from_board, board.centre_board())
             norms = np.linalg.norm(errors, axis=1)
-            new.update(base_from_cam=la.base_from_cam.tolist(), flange_from_board=joint.flange_from_board.tolist(),
+            new.update({cam_key: la.base_from_cam.tolist(), board_key: joint.flange_from_board.tolist()},
                        ex_mm=float(np.mean(np.abs(errors[:, 0]))), ey_mm=float(np.mean(np.abs(errors[:, 1]))),
                        ez_mm=float(np.mean(np.abs(errors[:, 2]))), overall_mm=float(np.mean(norms)),
                        rms_mm=float(np.sqrt(np.mean(norms**2))), max_mm=float(np.max(norms)))
         new["adjustment"] = he_core.json_safe({
             "source": joint.source, "rms_px": joint.rms_px, "sigma_px": joint.sigma_px,
-            "shared_intrinsics": shared, "iterations": joint.nfev, "warnings": joint.warnings,
-            "base_from_cam_sd": None if la.sd_base_from_cam_rotation_deg is None else {
+            "shared_intrinsics": shared, "mount": mount, "iterations": joint.nfev, "warnings": joint.warnings,
+            f"{cam_key}_sd": None if la.sd_base_from_cam_rotation_deg is None else {
                 "rotation_deg": la.sd_base_from_cam_rotation_deg.tolist(),
                 "translation_mm": la.sd_base_from_cam_translation_mm.tolist() if
                 la.sd_base_from_cam_translation_mm is not None else None,
                 "method": "covariance of the joint adjustment, s²(JᵀJ)⁻¹ with the residuals' own scale"},
-            "sequential": {"base_from_cam": he["base_from_cam"], "flange_from_board": he["flange_from_board"],
+            "uncertainty_map": _uncertainty_map(joint, k, result.model.image_size, la.cam_from_board,
+                                                board.centre_board()),
+            "sequential": {cam_key: he[cam_key], board_key: he[board_key],
                            "kept": "the solvers, the leave-one-out errors and their jackknife σ"},
         })
         out[i] = (result, registration, new)
     return out
+
+
+def _centre_errors(mount: str, cam_pose: np.ndarray, board_pose: np.ndarray, base_from_flange: np.ndarray,
+                   cam_from_board: np.ndarray, centre_board_mm: np.ndarray) -> np.ndarray:
+    """(n, 3) board-centre error per stop, robot base frame, mm: eye-to-hand `he_core.centre_errors`; eye-in-hand
+    the dual chain's error (flange frame) turned into the base frame, e_base = R(base_from_flange_i)·e_flange, as
+    `vantage.core.handeye` reports it. Poses (4, 4) / (n, 4, 4) mm, `centre_board_mm` (3,) board frame."""
+    if mount != "eye_in_hand":
+        return he_core.centre_errors(cam_pose, board_pose, base_from_flange, cam_from_board, centre_board_mm)
+    flange_from_base = np.linalg.inv(base_from_flange)
+    e_flange = he_core.centre_errors(cam_pose, board_pose, flange_from_base, cam_from_board, centre_board_mm)
+    return np.einsum("nij,nj->ni", base_from_flange[:, :3, :3], e_flange)
+
+
+def _uncertainty_map(joint: JointResult, k: int, image_size: tuple[int, int], cam_from_board: np.ndarray,
+                     centre_board_mm: np.ndarray) -> dict[str, Any] | None:
+    """The projection-uncertainty map of location `k` at its working distance, the median depth (camera z, mm)
+    of the board centre `centre_board_mm` (3,) board frame over its views `cam_from_board` (n, 4, 4) mm; None
+    without the joint covariance."""
+    if joint.source != "joint" or joint.covariance is None:
+        return None
+    c = np.append(np.asarray(centre_board_mm, dtype=np.float64), 1.0)
+    z = float(np.median(np.einsum("nij,j->ni", cam_from_board, c)[:, 2]))
+    return projection_uncertainty(joint, k, image_size, z).as_dict()

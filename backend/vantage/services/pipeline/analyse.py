@@ -86,11 +86,8 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
 
 
 def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:
-    """`analysis.adjustment: joint`: the eye-to-hand locations' hand-eye numbers from one adjustment over
-    every corner (`services.joint_stage`; the sequential numbers are its start and its fallback). An
-    eye-in-hand hand-eye keeps its sequential numbers (the joint chain covers eye-to-hand only)."""
-    if any(m.handeye is not None and m.handeye.get("mount", "eye_to_hand") != "eye_to_hand" for m in measured):
-        return measured
+    """`analysis.adjustment: joint`: the hand-eye numbers (eye-to-hand or eye-in-hand, the dual chain) from one
+    adjustment over every corner (`services.joint_stage`; the sequential numbers are its start and fallback)."""
     adjusted = adjust_measured(inputs.board, [(m.result, m.registration, m.handeye) for m in measured],
                                            dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
                                            skew=inputs.options.skew)
