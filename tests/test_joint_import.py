@@ -59,4 +59,51 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
               f"{sd['translation_mm']} mm), sequential {seq_mm[-1]:.3f} mm")
         assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), (loc["label"], rot)
         assert len(he["per_stop"]) == 8 and np.isfinite(he["overall_mm"])
+        _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
+    page = client.get(f"/sessions/{r.json()['session_id']}")
+    assert page.status_code == 200
+    assert 'id="uncertainty-map"' in page.text and "Projection uncertainty at the working distance (px" in page.text
+
+
+def _check_uncertainty_map(m: dict, label: str) -> None:
+    """The map is titled, in px, at a working distance, and grows toward the image corners (fewer corners there
+    than at the centre, where every view puts the board)."""
+    assert m["unit"] == "px" and "working distance" in m["title"] and m["working_distance_mm"] > 0, m["title"]
+    values = np.asarray(m["values"])
+    assert values.shape == tuple(m["grid"]["shape"]) and np.all(np.isfinite(values)) and np.all(values > 0)
+    rows, cols = values.shape
+    centre = values[rows // 2, cols // 2]
+    corners = [values[0, 0], values[0, -1], values[-1, 0], values[-1, -1]]
+    print(f"{label}: σ map at {m['working_distance_mm']:.0f} mm: centre {centre:.4f} px, corners "
+          f"{np.round(corners, 4).tolist()} px, median {m['median_px']:.4f}, max {m['max_px']:.4f} px")
+    assert min(corners) > centre, (label, centre, corners)
+
+
+def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
+    """Eye-in-hand through the import (rendered images, 8 stops, intrinsics estimated): the dual chain's
+    flange_from_cam from the joint adjustment, against the truth, within 3σ of its own covariance."""
+    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+    truth = json.loads((folder / "ground_truth.json").read_text())
+    r = client.post("/api/v1/sessions/import",
+                    files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    loc = report["locations"][0]
+    he = loc["handeye"]
+    adj = he["adjustment"]
+    assert adj["source"] == "joint" and adj["mount"] == "eye_in_hand", adj
+    T = np.asarray(truth["locations"][0]["flange_from_cam"]["matrix"])
+    Y, S = np.asarray(he["flange_from_cam"]), np.asarray(adj["sequential"]["flange_from_cam"])
+    err_mm = float(np.linalg.norm(Y[:3, 3] - T[:3, 3]))
+    seq_mm = float(np.linalg.norm(S[:3, 3] - T[:3, 3]))
+    rot = rotation_angle_deg(Y[:3, :3], T[:3, :3])
+    sd = adj["flange_from_cam_sd"]
+    print(f"eye-in-hand import: flange_from_cam joint {err_mm:.3f} mm {rot:.4f}° (σ {sd['rotation_deg']} deg, "
+          f"{sd['translation_mm']} mm), sequential {seq_mm:.3f} mm {rotation_angle_deg(S[:3, :3], T[:3, :3]):.4f}°")
+    assert err_mm < 3 * float(np.linalg.norm(sd["translation_mm"])), err_mm
+    assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), rot
+    assert np.isfinite(he["overall_mm"])
+    _check_uncertainty_map(adj["uncertainty_map"], loc["label"])

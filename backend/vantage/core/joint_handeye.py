@@ -17,9 +17,9 @@ from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, cal
 from vantage.core.handeye import Mount, check_mount, solve_hand_eye
 from vantage.core.handeye_refine import rigid
 from vantage.core.joint_adjustment import (
+    F64,
     MIN_CORNER_SIGMA_PX,
     Blocks,
-    F64,
     JointResult,
     LocationData,
     Mat4,
@@ -71,8 +71,8 @@ def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange:
     one calibration of every view (`vantage.core.calibration`, shared intrinsics), then each location's
     hand-eye (`vantage.core.handeye.solve_hand_eye`) on its poses; the joint start's board transform is the
     first location's. Eye-in-hand, the camera transforms returned are flange_from_cam and the board's
-    base_from_board (`vantage.core.handeye.FRAMES`). `robot_repeatability` (σ position mm, σ rotation deg per axis) adjusts each reported flange
-    pose as a measurement of that σ, weighed against the corners' σ (the shared calibration's RMS / √2); None
+    base_from_board (`vantage.core.handeye.FRAMES`). `robot_repeatability` (σ position mm, σ rotation deg per
+    axis) adjusts each reported flange pose as a measurement of that σ, weighed against the corners' σ (the shared calibration's RMS / √2); None
     holds them exact. Raises what those raise (InvalidInputError, CalibrationError).
     """
     opts = options or CalibrationOptions()

@@ -12,6 +12,13 @@ frame, mm, both mounts), and an `adjustment` block saying which path produced th
 working distance (the median board depth), held in the camera's mount frame (`vantage.core.joint_uncertainty`),
 None when the adjustment has no covariance. Locations without a hand-eye result, or
 whose views lack detected corners, are left as they are. Units: mm, px, deg.
+
+The robot's reported flange poses are adjusted as measurements of its repeatability (`ROBOT_REPEATABILITY`,
+σ per axis; `vantage.core.joint_adjustment.RobotSigma`), weighed against the corners' σ (the views' RMS / √2):
+held exact, the robot's own scatter is forced into the camera's transform and the intrinsics (on renders of an
+eye-to-hand cell, 8 stops, 0.32–0.41 mm from the truth held exact against 0.06–0.07 mm adjusted; eye-in-hand
+12.8 mm against 0.63 mm, docs/analysis.md). The session cannot declare its robot's repeatability yet: the
+value assumed is written in the `adjustment` block.
 """
 
 from __future__ import annotations
@@ -23,11 +30,15 @@ import numpy as np
 from vantage.core import handeye as he_core
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES
-from vantage.core.joint_adjustment import Blocks, JointResult, LocationData, adjust
+from vantage.core.joint_adjustment import MIN_CORNER_SIGMA_PX, Blocks, JointResult, LocationData, RobotSigma, adjust
 from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
 from vantage.core.rotation import matrix_from_rvec
+
+#: The robot's repeatability the adjustment assumes: σ per axis of the reported flange position (mm, base frame)
+#: and orientation (deg); a datasheet repeatability of ±0.03 mm is about 3σ of the position's scatter.
+ROBOT_REPEATABILITY = (0.01, 0.002)
 
 
 def _pose(rvec: Any, tvec: Any) -> np.ndarray:
@@ -46,11 +57,14 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
     location of another mount keeps its sequential numbers."""
     P = board.object_points()
     idx, locs, intr0 = [], [], []
+    rms: list[float] = []
     X0 = None
-    mounts = [he.get("mount", "eye_to_hand") for _, _, he in measured if he and he.get("mount", "eye_to_hand") in FRAMES]
+    mounts = [he.get("mount", "eye_to_hand") for _, _, he in measured if he]
     if not mounts:
         return measured
     mount = mounts[0]
+    if mount not in FRAMES:
+        return measured
     cam_key, board_key = FRAMES[mount]
     for i, (result, _, he) in enumerate(measured):
         if not he or cam_key not in he or he.get("mount", "eye_to_hand") != mount:
@@ -63,6 +77,7 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
         m = result.model
         intr0.append(intrinsic_vector(m.fx, m.fy, m.cx, m.cy, m.skew, m.dist))
         idx.append(i)
+        rms += [float(v.rms_px) for v in views if v.rms_px is not None]
         locs.append(LocationData(result.label, tuple(v.stop for v in views),
                                  [np.asarray(v.corners_px, dtype=np.float64) for v in views],
                                  [np.arange(len(P))] * len(views),
@@ -71,8 +86,11 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                                  base_from_cam=np.asarray(he[cam_key], dtype=np.float64)))
     if not locs:
         return measured
+    corner_px = max(float(np.sqrt(np.mean(np.square(rms))) / np.sqrt(2)) if rms else MIN_CORNER_SIGMA_PX,
+                    MIN_CORNER_SIGMA_PX)
+    robot_sigma = RobotSigma(ROBOT_REPEATABILITY[0], ROBOT_REPEATABILITY[1], corner_px)
     joint = adjust(locs, P, intr0[:1] if shared else intr0, result.model.dist_model, shared=shared,
-                   blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount)
+                   blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount, robot_sigma=robot_sigma)
     out = list(measured)
     for k, (i, loc, la) in enumerate(zip(idx, locs, joint.locations, strict=True)):
         result, registration, he = measured[i]
@@ -86,21 +104,34 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                        ex_mm=float(np.mean(np.abs(errors[:, 0]))), ey_mm=float(np.mean(np.abs(errors[:, 1]))),
                        ez_mm=float(np.mean(np.abs(errors[:, 2]))), overall_mm=float(np.mean(norms)),
                        rms_mm=float(np.sqrt(np.mean(norms**2))), max_mm=float(np.max(norms)))
-        new["adjustment"] = he_core.json_safe({
-            "source": joint.source, "rms_px": joint.rms_px, "sigma_px": joint.sigma_px,
-            "shared_intrinsics": shared, "mount": mount, "iterations": joint.nfev, "warnings": joint.warnings,
-            f"{cam_key}_sd": None if la.sd_base_from_cam_rotation_deg is None else {
-                "rotation_deg": la.sd_base_from_cam_rotation_deg.tolist(),
-                "translation_mm": la.sd_base_from_cam_translation_mm.tolist() if
-                la.sd_base_from_cam_translation_mm is not None else None,
-                "method": "covariance of the joint adjustment, s²(JᵀJ)⁻¹ with the residuals' own scale"},
-            "uncertainty_map": _uncertainty_map(joint, k, result.model.image_size, la.cam_from_board,
-                                                board.centre_board()),
-            "sequential": {cam_key: he[cam_key], board_key: he[board_key],
-                           "kept": "the solvers, the leave-one-out errors and their jackknife σ"},
-        })
+        new["adjustment"] = _block(joint, k, he, mount, shared, robot_sigma, result.model.image_size, board)
         out[i] = (result, registration, new)
     return out
+
+
+def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: bool, robot_sigma: RobotSigma,
+           image_size: tuple[int, int], board: Board) -> dict[str, Any]:
+    """The `adjustment` block of location `k` (module docstring): which path produced the numbers, RMS and s
+    px, the assumed robot σ, σ of the camera's transform (deg, mm), the uncertainty map and the sequential
+    numbers kept (`he`, the sequential handeye dict)."""
+    cam_key, board_key = FRAMES[mount]
+    la = joint.locations[k]
+    return he_core.json_safe({
+        "source": joint.source, "rms_px": joint.rms_px, "sigma_px": joint.sigma_px,
+        "shared_intrinsics": shared, "mount": mount,
+        "robot_repeatability": {"position_mm": robot_sigma.position_mm, "rotation_deg": robot_sigma.rotation_deg,
+                                "corner_px": robot_sigma.corner_px,
+                                "source": "assumed (σ per axis; the session does not declare it)"},
+        "iterations": joint.nfev, "warnings": joint.warnings,
+        f"{cam_key}_sd": None if la.sd_base_from_cam_rotation_deg is None else {
+            "rotation_deg": la.sd_base_from_cam_rotation_deg.tolist(),
+            "translation_mm": la.sd_base_from_cam_translation_mm.tolist() if
+            la.sd_base_from_cam_translation_mm is not None else None,
+            "method": "covariance of the joint adjustment, s²(JᵀJ)⁻¹ with the residuals' own scale"},
+        "uncertainty_map": _uncertainty_map(joint, k, image_size, la.cam_from_board, board.centre_board()),
+        "sequential": {cam_key: he[cam_key], board_key: he[board_key],
+                       "kept": "the solvers, the leave-one-out errors and their jackknife σ"},
+    })
 
 
 def _centre_errors(mount: str, cam_pose: np.ndarray, board_pose: np.ndarray, base_from_flange: np.ndarray,
