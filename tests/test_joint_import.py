@@ -82,7 +82,8 @@ def _check_uncertainty_map(m: dict, label: str) -> None:
 
 def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     """Eye-in-hand through the import (rendered images, 8 stops, intrinsics estimated): the dual chain's
-    flange_from_cam from the joint adjustment, against the truth, within 3σ of its own covariance."""
+    flange_from_cam from the joint adjustment within 3σ of the truth by its own covariance and nearer than the
+    sequential path (0.63 mm / 0.064° against 1.78 mm / 0.046°, σ 0.53 mm / 0.039°: one camera's 8 views)."""
     folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
     truth = json.loads((folder / "ground_truth.json").read_text())
     r = client.post("/api/v1/sessions/import",
@@ -104,6 +105,7 @@ def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     print(f"eye-in-hand import: flange_from_cam joint {err_mm:.3f} mm {rot:.4f}° (σ {sd['rotation_deg']} deg, "
           f"{sd['translation_mm']} mm), sequential {seq_mm:.3f} mm {rotation_angle_deg(S[:3, :3], T[:3, :3]):.4f}°")
     assert err_mm < 3 * float(np.linalg.norm(sd["translation_mm"])), err_mm
+    assert err_mm < seq_mm, (err_mm, seq_mm)
     assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), rot
     assert np.isfinite(he["overall_mm"])
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
