@@ -1,15 +1,20 @@
-"""Benchmarks 9 and 10: what a session page costs on the wire, and how fast the CLI starts.
+"""Benchmarks 11, 12, 17 and 18: what a session page costs on the wire, how fast the CLI starts, and — in
+Debian's headless Chromium — the bytes of the demo's session page before its 3D panel is opened and the time to
+its headline against a static page of the same size from the same server.
 
 Top-level imports stay light (see bench/run.py).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import shutil
 import subprocess
 import sys
 from html.parser import HTMLParser
+from pathlib import Path
 from typing import Any
 from urllib.parse import urljoin, urlsplit
 
@@ -166,3 +171,164 @@ def bench_cli_startup(ctx: Any) -> dict[str, Any]:
                   f"`python -c pass`, median {summary(main.baseline_s)['median'] * 1e3:.0f} ms", s.startup_repeats, st,
                   median_ms={name: round(summary(p.candidate_s)["median"] * 1e3, 1) for name, p in pairs.items()},
                   ratio={name: round(summary(p.ratios())["median"], 2) for name, p in pairs.items()})
+
+
+# --- 17 and 18: the demo's session page in headless Chromium --------------------------------------------------
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+#: Where the static copy of the page is served from by the same server (`static_app`).
+STATIC_PREFIX = "/bench-static"
+
+
+def demo_data(root: Path) -> tuple[Path, int]:
+    """A data dir holding the `make demo` session (6 locations × 8 stops, rendered and imported once by
+    `vantage.cli.sessions.seed_demo` in a subprocess, then kept in `root/demo-data`); (data dir, session id)."""
+    data = root / "demo-data"
+    marker = data / "bench-demo.json"
+    if marker.exists():
+        return data, int(json.loads(marker.read_text())["session_id"])
+    shutil.rmtree(data, ignore_errors=True)
+    data.mkdir(parents=True)
+    code = "from vantage.cli.sessions import seed_demo; print('DEMO', seed_demo())"
+    proc = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, VANTAGE_DATA_DIR=str(data),
+                                                                  VANTAGE_DATABASE_URL=""),
+                          capture_output=True, text=True, check=True)
+    sid = int(next(line.split()[1] for line in proc.stdout.splitlines() if line.startswith("DEMO ")))
+    marker.write_text(json.dumps({"session_id": sid}))
+    return data, sid
+
+
+def static_app() -> Any:
+    """The app, with the directory VANTAGE_BENCH_STATIC served under /bench-static: the baseline page comes from
+    the same server (same middleware, same compression) as the page it is compared with."""
+    from fastapi.staticfiles import StaticFiles
+
+    from vantage.api.app import create_app
+
+    app = create_app()
+    app.mount(STATIC_PREFIX, StaticFiles(directory=os.environ["VANTAGE_BENCH_STATIC"]), name="bench_static")
+    return app
+
+
+def static_twin(html: str) -> str:
+    """The page without any script (no chart, no plotly.js), padded with a comment to the same number of bytes:
+    what a static page of the same size costs to show, headline (`elementtiming="headline"`) included."""
+    bare = re.sub(r"<script\b[^>]*>.*?</script>", "", html, flags=re.S)
+    pad = len(html.encode()) - len(bare.encode()) - len("<!---->")
+    return bare.replace("</body>", f"<!--{'x' * max(pad, 0)}--></body>")
+
+
+#: Resolves with the render time (ms from navigation start) of the element marked elementtiming="headline".
+HEADLINE_MS = """() => new Promise((resolve) => {
+  new PerformanceObserver((list) => {
+    const e = list.getEntries().find((x) => x.identifier === "headline");
+    if (e) resolve(e.renderTime || e.loadTime);
+  }).observe({ type: "element", buffered: true });
+})"""
+
+#: Resolves after two animation frames.
+NEXT_FRAMES = "() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))"
+
+#: Bytes received for the document and every resource so far (transferSize: headers and encoded body).
+BYTES_SO_FAR = """() => performance.getEntriesByType("navigation").concat(performance.getEntriesByType("resource"))
+  .reduce((n, e) => n + e.transferSize, 0)"""
+
+
+def headline_ms(browser: Any, url: str) -> float:
+    """Milliseconds from navigation start to the paint of the headline, in a fresh context (nothing cached)."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    try:
+        page = context.new_page()
+        page.goto(url, wait_until="commit")
+        return float(page.evaluate(HEADLINE_MS))
+    finally:
+        context.close()
+
+
+def bytes_before_viewer(browser: Any, url: str) -> dict[str, Any]:
+    """Bytes a first visit receives for the page scrolled to its end, every chart drawn, the 3D panel closed."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800})
+    try:
+        page = context.new_page()
+        viewer: list[str] = []
+        page.on("request", lambda r: viewer.append(r.url) if "/viewer/" in r.url else None)
+        page.goto(url, wait_until="load")
+        page.wait_for_selector("body[data-charts-ready='1']", timeout=120_000)
+        at_load = int(page.evaluate(BYTES_SO_FAR))
+        height = int(page.evaluate("document.body.scrollHeight"))
+        for y in range(0, height + 800, 600):  # as a reader scrolls: each chart drawn as it comes into view
+            page.evaluate(f"window.scrollTo(0, {y})")
+            page.evaluate(NEXT_FRAMES)  # the IntersectionObserver delivers with the next frame
+        page.wait_for_function("() => window.vantageLazy.waiting() === 0", timeout=120_000)
+        page.wait_for_load_state("networkidle")
+        return {"bytes": int(page.evaluate(BYTES_SO_FAR)), "at_load": at_load, "viewer_requests": len(viewer),
+                "charts": int(page.evaluate("document.querySelectorAll('.js-plotly-plot').length"))}
+    finally:
+        context.close()
+
+
+def _chromium_page_bench(ctx: Any) -> dict[str, Any]:
+    """Both browser figures of the demo's session page, measured once per run (17 and 18 share it)."""
+    if "chromium_page" in ctx.cache:
+        return ctx.cache["chromium_page"]
+    from playwright.sync_api import sync_playwright
+
+    from bench.fixtures import data_dir, stored_session
+    from bench.server import Server
+
+    if ctx.quick:  # a tiny stored session instead of the demo (rendering the demo takes minutes)
+        settings = data_dir(ctx.root, "chromium-page")
+        data, sid = settings.data_dir, stored_session(settings, 2, 3)
+    else:
+        data, sid = demo_data(ctx.root)
+    static = Path(ctx.root) / "chromium-static"
+    static.mkdir(parents=True, exist_ok=True)
+    server = Server(data, app="bench.frontend:static_app", env={"VANTAGE_BENCH_STATIC": str(static)})
+    try:
+        page = f"/sessions/{sid}"
+        status, html = server.get(page)
+        if status != 200:
+            raise RuntimeError(f"GET {page} answered {status}")
+        (static / "page.html").write_text(static_twin(html.decode()))
+        base = f"http://127.0.0.1:{server.port}"
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            try:
+                weight = bytes_before_viewer(browser, base + page)
+                pairs = interleave(lambda: None, lambda: None, ctx.sizes.headline_repeats,
+                                   candidate_time=lambda: headline_ms(browser, base + page) / 1e3,
+                                   baseline_time=lambda: headline_ms(browser, f"{base}{STATIC_PREFIX}/page.html") / 1e3)
+            finally:
+                browser.close()
+    finally:
+        server.stop()
+    out = {"weight": weight, "pairs": pairs, "html_bytes": len(html), "session": "demo" if not ctx.quick else "2×3"}
+    ctx.cache["chromium_page"] = out
+    return out
+
+
+def bench_bytes_before_viewer(ctx: Any) -> dict[str, Any]:
+    """Bytes a first visit to the demo's session page receives, scrolled to the end (every chart drawn), with the
+    3D panel (the Rerun viewer) never opened. Absolute, against the issue's 2.5 MB."""
+    m = _chromium_page_bench(ctx)
+    w = m["weight"]
+    return result(17, f"bytes before the 3D panel is opened, {m['session']} session page, first visit scrolled to the "
+                  "end (headless Chromium)", w["bytes"] / 1e6, "MB", "<= 2.5",
+                  "— (absolute; transferSize of the document and every resource)", 1, None,
+                  bytes_at_load=w["at_load"], charts_drawn=w["charts"], viewer_requests=w["viewer_requests"])
+
+
+def bench_time_to_headline(ctx: Any) -> dict[str, Any]:
+    """Time from navigation start to the headline's paint (Element Timing) on the session page, against the same
+    for a static page of the same byte size (the page without its scripts) from the same server; fresh contexts."""
+    m = _chromium_page_bench(ctx)
+    pairs = m["pairs"]
+    st = summary(pairs.ratios())
+    return result(18, f"time to the headline, {m['session']} session page (headless Chromium, nothing cached)",
+                  st["median"], "× static page", "<= 3",
+                  f"a static page of the same {m['html_bytes']} bytes from the same server, median "
+                  f"{summary(pairs.baseline_s)['median'] * 1e3:.0f} ms", ctx.sizes.headline_repeats, st,
+                  page_ms=round(summary(pairs.candidate_s)["median"] * 1e3, 1),
+                  static_ms=round(summary(pairs.baseline_s)["median"] * 1e3, 1))

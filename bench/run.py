@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
-from bench.frontend import bench_cli_startup, bench_page_weight
+from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.server import Server
 
 if TYPE_CHECKING:
@@ -75,6 +75,7 @@ class Sizes:
     handeye_repeats: int = 9
     scale_views: tuple[int, ...] = (50, 200, 500)
     scale_repeats: int = 3
+    headline_repeats: int = 9
 
 
 FULL = Sizes()
@@ -84,7 +85,8 @@ QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_location
               avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
               filt_stops=3, filt_burst=4, filt_repeats=1, resample_locations=2, resample_stops=4,
               resample_repeats=1, weight_locations=2, weight_views=3, startup_repeats=2,
-              handeye_stops=8, handeye_repeats=2, scale_views=(10, 20), scale_repeats=1)
+              handeye_stops=8, handeye_repeats=2, scale_views=(10, 20), scale_repeats=1,
+              headline_repeats=1)
 
 
 class Context:
@@ -956,7 +958,7 @@ BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     1: bench_import_one_worker, 2: bench_import_two_workers, 3: bench_peak_rss, 4: bench_registration,
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
     10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup, 14: bench_plan, 15: bench_handeye,
-    16: bench_calibration_scale,
+    16: bench_calibration_scale, 17: bench_bytes_before_viewer, 18: bench_time_to_headline,
 }
 
 

@@ -22,11 +22,12 @@ def _free_port() -> int:
 class Server:
     """A real uvicorn serving the app on 127.0.0.1 in a subprocess."""
 
-    def __init__(self, data: Path) -> None:
+    def __init__(self, data: Path, app: str = "vantage.api.app:create_app", env: dict[str, str] | None = None) -> None:
+        """`app`: the factory uvicorn calls (module:function); `env`: more environment for the server process."""
         self.port = _free_port()
-        env = dict(os.environ, VANTAGE_DATA_DIR=str(data), VANTAGE_DATABASE_URL="")
+        env = dict(os.environ, VANTAGE_DATA_DIR=str(data), VANTAGE_DATABASE_URL="", **(env or {}))
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "vantage.api.app:create_app", "--factory", "--host", "127.0.0.1",
+            [sys.executable, "-m", "uvicorn", app, "--factory", "--host", "127.0.0.1",
              "--port", str(self.port), "--log-level", "warning", "--no-access-log"], env=env, cwd=BENCH_DIR.parent)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:

@@ -204,3 +204,58 @@ def test_a_full_session_dropped_into_add_to_this_session_says_use_upload(
     _screenshot(page, "extend_full_session.png")
     allow = (f"{module_server.url}/api/v1/sessions/{stored_session}/extend",)
     assert unexpected_errors(offline, module_server, allow=allow) == []
+
+
+#: Stores the render time (ms after navigation start) of the element marked elementtiming="headline".
+HEADLINE_OBSERVER = """new PerformanceObserver((list) => {
+  const e = list.getEntries().find((x) => x.identifier === "headline");
+  if (e) window.__headlineMs = e.renderTime || e.loadTime;
+}).observe({ type: "element", buffered: true });"""
+
+
+def test_the_headline_and_tables_paint_before_any_chart_script_and_charts_draw_as_they_scroll_in(
+        offline: Any, module_server: LiveServer, stored_session: int) -> None:  # noqa: F811
+    page = offline.page
+    stub_viewer(page, module_server)
+    held: list[Any] = []
+    page.route("**/static/vendor/plotly-*.min.js", lambda route: held.append(route))  # held back until released
+    page.add_init_script(HEADLINE_OBSERVER)
+    page.goto(f"{module_server.url}/sessions/{stored_session}", wait_until="commit")
+    page.wait_for_function("() => window.__headlineMs > 0", timeout=20_000)  # painted while plotly.js is pending
+    assert held and page.evaluate("typeof Plotly") == "undefined"
+    assert page.locator("#answer .headline").first.is_visible()
+    assert page.locator("#locations tbody tr").count() == 3 and page.locator(".js-plotly-plot").count() == 0
+    held[0].continue_()
+    page.wait_for_selector("body[data-charts-ready='1']", timeout=30_000)
+    page.wait_for_selector("#dy-chart .main-svg", timeout=10_000)  # on the first screen: drawn at once
+    waiting = page.evaluate("window.vantageLazy.waiting()")
+    assert waiting > 0 and page.locator("#views-LOC3 .main-svg").count() == 0  # in a closed panel: not yet
+    views = page.locator("#views-LOC1")
+    views.scroll_into_view_if_needed()
+    views.locator(".main-svg").first.wait_for(timeout=10_000)  # drawn as it came into view
+    assert page.evaluate("window.vantageLazy.waiting()") < waiting
+    page.evaluate("() => window.dispatchEvent(new Event('beforeprint'))")  # printing gets every chart
+    assert page.evaluate("window.vantageLazy.waiting()") == 0
+    for chart in ("views-LOC2", "views-LOC3", "registration-LOC1"):  # (this session stores no coverage counts)
+        assert page.locator(f"#{chart} .main-svg").count() >= 1, f"{chart} not drawn for print"
+    drawn = page.locator("[data-drawn='1']")
+    assert drawn.count() == page.locator("[data-drawn='1'].js-plotly-plot").count() == 5  # ΔY, 3 × views, 1 registration
+    assert unexpected_errors(offline, module_server) == []
+
+
+def test_the_session_page_reads_without_javascript(module_browser: Any, module_server: LiveServer,  # noqa: F811
+                                                   stored_session: int) -> None:
+    context = module_browser.new_context(java_script_enabled=False)
+    try:
+        page = context.new_page()
+        page.goto(f"{module_server.url}/sessions/{stored_session}")
+        assert re.match(r"Move the camera ", page.locator("#answer .headline").first.inner_text())
+        assert page.locator("#locations tbody tr").count() == 3
+        assert page.locator("#locations thead th").last.inner_text() == "Verdict"
+        assert page.locator("#session-target").inner_text().startswith("chessboard ")
+        board = page.locator("#board-svg").get_attribute("href")
+        assert board == f"/api/v1/sessions/{stored_session}/board.svg"
+        svg = httpx.get(module_server.url + board, timeout=30)
+        assert svg.status_code == 200 and svg.headers["content-type"].startswith("image/svg+xml")
+    finally:
+        context.close()

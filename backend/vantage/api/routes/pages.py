@@ -16,8 +16,9 @@ from vantage.api import finite_json
 from vantage.api.deps import SessionDep, SessionId
 from vantage.api.routes.placements import MAX_OFFSET, FilterDep
 from vantage.api.security import own_url
+from vantage.core import targets
 from vantage.errors import InvalidInputError, NotFoundError
-from vantage.services import report
+from vantage.services import analysis, report
 from vantage.services import sessions as svc
 from vantage.services.placements import COLUMNS, SORT_KEYS, query_placements
 from vantage.store.models import Image
@@ -60,7 +61,9 @@ def session_page(request: Request, session_id: SessionId, db: SessionDep,
                  with_: Annotated[str | None, Query(alias="with")] = None, d_unit: DUnitQ = "cm") -> HTMLResponse:
     data = report.build_report(db, session_id, with_).model_dump(mode="json", by_alias=True)
     recording = str(request.app.url_path_for("session_recording", session_id=session_id))
-    return _render(request, "session.html", r=data, report_json=_script_json(data), d_unit=d_unit,
+    target = targets.describe(analysis.board_from_spec(svc.get_session(db, session_id).board_spec))
+    return _render(request, "session.html", r=data, report_json=_script_json(data), d_unit=d_unit, target=target,
+                   board_svg=str(request.app.url_path_for("board_svg", session_id=session_id)),
                    recording_url=own_url(request.scope, recording, request.app.state.allowed_hosts))
 
 

@@ -18,9 +18,10 @@
         "<br>cost %{customdata[1]:.1f} ms per 1280×960 frame (%{customdata[2]:.2f} × decode)<extra></extra>",
     };
   });
-  Plotly.newPlot(el, traces, {
+  const draw = () => Plotly.newPlot(el, traces, {
     margin: { l: 70, r: 20, t: 30, b: 110 }, font: { size: 12 }, legend: { orientation: "h" },
     xaxis: { title: { text: "candidate filter" }, type: "category" },
     yaxis: { title: { text: withRef ? "overall detection error (mm), ± 1 σ bootstrap" : "pose scatter (mm), ± 1 σ bootstrap" } },
   }, window.vantagePlotConfig);
+  if (window.vantageLazy) window.vantageLazy.chart(el, draw); else draw();  // drawn when scrolled to
 })();

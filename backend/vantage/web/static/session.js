@@ -20,6 +20,12 @@
   /** An axis with a rendered title (and any other axis settings). */
   function axis(text, extra) { return { title: { text }, ...(extra || {}) }; }
 
+  /** Plotly.newPlot(el, …) once `el` scrolls into view (charts.js: vantageLazy), then `then()` (its handlers). */
+  function plot(el, traces, layout, cfg, then) {
+    const draw = () => { Plotly.newPlot(el, traces, layout, cfg); if (then) then(); };
+    if (window.vantageLazy) window.vantageLazy.chart(el, draw); else draw();
+  }
+
   function fmt(v, digits) { return v === null || v === undefined ? "—" : Number(v).toFixed(digits); }
 
   async function send(method, url, body) {
@@ -123,7 +129,7 @@
         line: { color: "#2e7d32", dash: "dot" } });
     }
     traces.push(...d0Traces(p, ref));
-    Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 110 },
+    plot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 110 },
       xaxis: axis(`d along the rail from ${ref.label} at ${ref.d.toFixed(D.digits)} ${D.unit} (${D.unit})`, { zeroline: false }),
       yaxis: axis("ΔY, mean over views (mm)"),
       shapes: [{ type: "line", xref: "paper", x0: 0, x1: 1, y0: 0, y1: 0, line: { color: "#aaa", width: 1 } }],
@@ -157,7 +163,7 @@
         hovertemplate: "%{text}: recommended N = %{x} frames (%{y:.4f} mm)<extra></extra>" });
     }
     const ytitle = criteria.size === 1 ? `${[...criteria][0]} (mm)` : "overall detection error, or pose scatter without a tracker (mm)";
-    Plotly.newPlot(el, traces, { ...layoutBase, xaxis: axis("frames averaged per stop, N (log scale)",
+    plot(el, traces, { ...layoutBase, xaxis: axis("frames averaged per stop, N (log scale)",
       { type: "log", tickvals: [1, 2, 4, 8, 16, 32] }), yaxis: axis(ytitle) }, config);
   }
 
@@ -310,13 +316,12 @@
       traces.push({ type: "scatter", mode: "lines", name: `limit ${RMS_LIMIT_PX} px (the RMS check)`,
         x: [order[0], order[order.length - 1]], y: [RMS_LIMIT_PX, RMS_LIMIT_PX], line: { color: "#c62828", dash: "dot" },
         hovertemplate: `limit ${RMS_LIMIT_PX} px<extra></extra>` });
-      Plotly.newPlot(el, traces, { ...layoutBase, barmode: "overlay", margin: { ...layoutBase.margin, t: 70 },
+      plot(el, traces, { ...layoutBase, barmode: "overlay", margin: { ...layoutBase.margin, t: 70 },
         xaxis: axis("stop (view), worst first", { type: "category", categoryorder: "array", categoryarray: order }),
-        yaxis: axis("RMS reprojection error (px)", { range: [0, top] }) }, config);
-      el.on("plotly_click", (ev) => {
+        yaxis: axis("RMS reprojection error (px)", { range: [0, top] }) }, config, () => el.on("plotly_click", (ev) => {
         const point = ev.points.find((pt) => pt.data.type === "bar");
         if (point) askExclusion(loc, point.x);
-      });
+      }));
     }
   }
 
@@ -332,7 +337,7 @@
       const cw = w / cols, ch = h / rows;
       const xs = [...Array(cols).keys()].map((i) => (i + 0.5) * cw), ys = [...Array(rows).keys()].map((j) => (j + 0.5) * ch);
       const custom = counts.map((row, j) => row.map((_, i) => [i * cw, (i + 1) * cw, j * ch, (j + 1) * ch]));
-      Plotly.newPlot(el, [{ type: "heatmap", x: xs, y: ys, z: counts, customdata: custom, colorscale: [[0, "#ffffff"], [1, "#08306b"]], zmin: 0,
+      plot(el, [{ type: "heatmap", x: xs, y: ys, z: counts, customdata: custom, colorscale: [[0, "#ffffff"], [1, "#08306b"]], zmin: 0,
         name: "corners per cell", showscale: true, colorbar: { title: { text: "corners per cell" } },
         hovertemplate: "u %{customdata[0]:.0f}–%{customdata[1]:.0f} px, v %{customdata[2]:.0f}–%{customdata[3]:.0f} px: "
           + "%{z} corners<extra></extra>" }],
@@ -359,7 +364,7 @@
           x: stops.map((s) => s.stop), y: stops.map((s) => s.loo_mm), marker: { symbol: "diamond", size: 9, color: "#d9480f" },
           hovertemplate: "stop %{x}: leave-one-out ‖e‖ = %{y:.3f} mm<extra></extra>" });
       }
-      Plotly.newPlot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 70 },
+      plot(el, traces, { ...layoutBase, margin: { ...layoutBase.margin, t: 70 },
         xaxis: axis("stop, worst first", { type: "category", categoryorder: "array", categoryarray: stops.map((s) => s.stop) }),
         yaxis: axis("detection error ‖e‖ against the tracker (mm)", { rangemode: "tozero" }) }, config);
     }
@@ -416,6 +421,7 @@
     window.addEventListener("beforeprint", () => {
       opened = [...document.querySelectorAll("details:not([open]):not(#viewer-panel)")];
       opened.forEach((d) => { d.open = true; });
+      if (window.vantageLazy) window.vantageLazy.drawAll();  // every chart on paper, not only those scrolled to
       window.dispatchEvent(new Event("resize"));  // plotly redraws the charts that were hidden at full width
     });
     window.addEventListener("afterprint", () => { opened.forEach((d) => { d.open = false; }); opened = []; });
