@@ -18,6 +18,7 @@ import re
 from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import pytest
 
@@ -212,7 +213,7 @@ def test_a_new_users_first_session_end_to_end(module_browser: Any, module_server
         with page.expect_request(lambda r: "/viewer/" in r.url, timeout=30_000):
             page.keyboard.press("Enter")
         src = page.locator("#rerun-viewer").get_attribute("src") or ""
-        assert "/viewer/?url=" in src and f"sessions%2F{sid}%2F" in src, src  # this session's recording
+        assert f"/viewer/?url={module_server.url}/api/v1/sessions/{sid}/recording.rrd&" in unquote(src), src
         assert "left out of this test" in page.frame_locator("#rerun-viewer").locator("body").inner_text()
 
         violations = axe_violations(page, module_server)
