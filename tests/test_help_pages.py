@@ -48,3 +48,19 @@ def test_raw_html_is_escaped_and_headings_get_ids() -> None:
     assert "<script>" not in html and "&lt;script&gt;" in html
     assert 'href="/help/plan#top"' in html
     assert [s.id for s in sections("# T\n\n## One two\n\ntext\n\n### Three!\n")] == ["t", "one-two", "three"]
+
+
+def test_the_readmes_screenshots_exist_small_and_are_served_to_the_help_page(client) -> None:
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    shots = re.findall(r"!\[[^\]]+\]\((docs/img/[a-z0-9-]+\.png)\)", text)
+    assert {"docs/img/upload.png", "docs/img/session.png", "docs/img/report.png"} <= set(shots)
+    page = client.get(client.app.url_path_for("readme_page")).text
+    for shot in shots:
+        data = (REPO_ROOT / shot).read_bytes()
+        assert data.startswith(b"\x89PNG") and len(data) <= 150 * 1024, (shot, len(data))
+        url = "/help/img/" + shot.rsplit("/", 1)[1]
+        assert f'src="{url}"' in page
+        served = client.get(url)
+        assert served.status_code == 200 and served.content == data
+    assert client.get("/help/img/..%2Fpyproject.toml").status_code == 404
+    assert client.get("/help/img/missing.png").status_code == 404

@@ -239,7 +239,7 @@ def test_the_headline_and_tables_paint_before_any_chart_script_and_charts_draw_a
     for chart in ("views-LOC2", "views-LOC3", "registration-LOC1"):  # (this session stores no coverage counts)
         assert page.locator(f"#{chart} .main-svg").count() >= 1, f"{chart} not drawn for print"
     drawn = page.locator("[data-drawn='1']")
-    assert drawn.count() == page.locator("[data-drawn='1'].js-plotly-plot").count() == 5  # ΔY, 3 × views, 1 registration
+    assert drawn.count() == page.locator("[data-drawn='1'].js-plotly-plot").count() == 5  # ΔY, 3 views, 1 registration
     assert unexpected_errors(offline, module_server) == []
 
 

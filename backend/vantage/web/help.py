@@ -50,6 +50,8 @@ def render_markdown(text: str, known: frozenset[str] = frozenset()) -> str:
             if child.type == "link_open":
                 href = str(child.attrGet("href") or "")
                 child.attrSet("href", page_href(href, known))
+            elif child.type == "image" and str(child.attrGet("src") or "").startswith(("docs/img/", "img/")):
+                child.attrSet("src", "/help/img/" + str(child.attrGet("src")).rsplit("/", 1)[1])  # pages.help_image
     options: Any = _MD.options
     return str(_MD.renderer.render(tokens, options, {}))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated, Literal
@@ -21,11 +22,13 @@ from vantage.errors import InvalidInputError, NotFoundError
 from vantage.services import analysis, report
 from vantage.services import sessions as svc
 from vantage.services.placements import COLUMNS, SORT_KEYS, query_placements
+from vantage.settings import PROJECT_ROOT
 from vantage.store.models import Image
 
 router = APIRouter(include_in_schema=False)
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 PAGE_SIZE = 50
+HELP_IMAGES = PROJECT_ROOT / "docs" / "img"
 #: The unit d is shown in on a page (`?d_unit=`, remembered by d_unit.js); cm unless asked (the paper's rail is in cm).
 DUnitQ = Annotated[Literal["mm", "cm"], Query(description="unit of d on the page")]
 
@@ -83,6 +86,15 @@ def plotly_js() -> FileResponse:
     """plotly.js from the installed `plotly` package (no CDN: Vantage runs offline)."""
     return FileResponse(PLOTLY_JS, media_type="text/javascript",
                         headers={"Cache-Control": "public, max-age=31536000, immutable"})
+
+
+@router.get("/help/img/{name}", name="help_image")
+def help_image(name: str) -> FileResponse:
+    """A screenshot of docs/img/ (the README's, shown by /readme too); only plain PNG names."""
+    path = HELP_IMAGES / name
+    if not re.fullmatch(r"[a-z0-9-]{1,64}\.png", name) or not path.is_file():
+        raise NotFoundError(f"no help image {name!r} (docs/img/ holds the README's screenshots, NAME.png)")
+    return FileResponse(path, media_type="image/png", headers={"Cache-Control": "public, max-age=3600"})
 
 
 @router.get("/images/{sha256}", name="image_file")
