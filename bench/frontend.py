@@ -220,8 +220,10 @@ def static_twin(html: str) -> str:
     return bare.replace("</body>", f"<!--{'x' * max(pad, 0)}--></body>")
 
 
-#: Resolves with the render time (ms from navigation start) of the element marked elementtiming="headline".
-HEADLINE_MS = """() => new Promise((resolve) => {
+#: Resolves with the render time (ms from navigation start) of the element marked elementtiming="headline"
+#: (rejects when none is painted within 5 minutes).
+HEADLINE_MS = """() => new Promise((resolve, reject) => {
+  setTimeout(() => reject(new Error("no element with elementtiming=headline painted in 300 s")), 300000);
   new PerformanceObserver((list) => {
     const e = list.getEntries().find((x) => x.identifier === "headline");
     if (e) resolve(e.renderTime || e.loadTime);
@@ -241,27 +243,28 @@ def headline_ms(browser: Any, url: str) -> float:
     context = browser.new_context(viewport={"width": 1280, "height": 800})
     try:
         page = context.new_page()
-        page.goto(url, wait_until="commit")
+        page.goto(url, wait_until="commit", timeout=300_000)
         return float(page.evaluate(HEADLINE_MS))
     finally:
         context.close()
 
 
 def bytes_before_viewer(browser: Any, url: str) -> dict[str, Any]:
-    """Bytes a first visit receives for the page scrolled to its end, every chart drawn, the 3D panel closed."""
+    """Bytes a first visit receives for the page scrolled to its end and every chart drawn (those in closed
+    sections too), the 3D panel closed."""
     context = browser.new_context(viewport={"width": 1280, "height": 800})
     try:
         page = context.new_page()
         viewer: list[str] = []
         page.on("request", lambda r: viewer.append(r.url) if "/viewer/" in r.url else None)
-        page.goto(url, wait_until="load")
+        page.goto(url, wait_until="load", timeout=300_000)
         page.wait_for_selector("body[data-charts-ready='1']", timeout=120_000)
         at_load = int(page.evaluate(BYTES_SO_FAR))
         height = int(page.evaluate("document.body.scrollHeight"))
         for y in range(0, height + 800, 600):  # as a reader scrolls: each chart drawn as it comes into view
             page.evaluate(f"window.scrollTo(0, {y})")
             page.evaluate(NEXT_FRAMES)  # the IntersectionObserver delivers with the next frame
-        page.wait_for_function("() => window.vantageLazy.waiting() === 0", timeout=120_000)
+        page.evaluate("() => window.vantageLazy.drawAll()")  # and those in closed sections, as if each were opened
         page.wait_for_load_state("networkidle")
         return {"bytes": int(page.evaluate(BYTES_SO_FAR)), "at_load": at_load, "viewer_requests": len(viewer),
                 "charts": int(page.evaluate("document.querySelectorAll('.js-plotly-plot').length"))}
