@@ -208,6 +208,19 @@ class OwnIntrinsics(_Out):
     verdict: Verdict | NoVerdict
 
 
+class StudyIntrinsics(_Out):
+    """The camera model a location's burst study or hand-eye used (so a re-solve can tell whether it still
+    holds): fx, fy, cx, cy px, the distortion in OpenCV order, and σ of each (px; unitless for distortion)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: list[float]
+    dist_model: str
+    std: dict[str, float | None]
+
+
 class Uncertainty(_Out):
     """A location's σ (`camera_location.uncertainty`, without the jackknife replicates): σ(ΔY) mm and its parts,
     the intrinsics mode and its consistency check, the resampled intrinsics σ px, the error's σ mm."""
@@ -226,6 +239,8 @@ class Uncertainty(_Out):
     shared_intrinsics: SharedIntrinsics | None | MISSING = MISSING
     overall_error_sigma_mm: float | None | MISSING = MISSING
     error_method: str | MISSING = MISSING
+    study_intrinsics: StudyIntrinsics | MISSING = MISSING
+    handeye_intrinsics: StudyIntrinsics | MISSING = MISSING
 
 
 class FilterBest(_Out):
