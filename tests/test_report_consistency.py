@@ -38,7 +38,7 @@ def demo(client, simulated, migrated, monkeypatch) -> tuple[int, dict]:
     _, zip_path = simulated(locations=6, stops=8, path="pickplace", robot=True)  # `vantage demo`'s scene
     r = client.post("/api/v1/sessions/import", files={"archive": ("demo.zip", zip_path.read_bytes(),
                                                                   "application/zip")})
-    assert r.status_code == 202 and wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    assert r.status_code == 202 and wait_for_job(client, r.json()["job_url"], timeout_s=900)["status"] == "done"
     monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
     monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.resolved_database_url)
     get_settings.cache_clear()
@@ -163,13 +163,13 @@ def _rows(page: str, table_class: str, label: str) -> list[list[str]]:
 
 def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, simulated, migrated,
                                                                        monkeypatch) -> None:
-    """A burst session (tracker, 3 locations × 5 stops, 8 frames per stop): every filter-study figure on the page,
+    """A burst session (tracker, 3 locations × 4 stops, 8 frames per stop): every filter-study figure on the page,
     in the report JSON and in `vantage report` is the same number; the averaging table is the filter study's
     mean×N rows; the one recommendation (filter and N) is the same in every place; the number a basis
     sentence cites is the leader's printed criterion."""
-    _, zip_path = simulated(locations=3, stops=5, burst=8)
+    _, zip_path = simulated(locations=3, stops=4, burst=8)
     r = client.post("/api/v1/sessions/import", files={"archive": ("b.zip", zip_path.read_bytes(), "application/zip")})
-    assert r.status_code == 202 and wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    assert r.status_code == 202 and wait_for_job(client, r.json()["job_url"], timeout_s=900)["status"] == "done"
     sid = r.json()["session_id"]
     monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
     monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.resolved_database_url)

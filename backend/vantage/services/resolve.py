@@ -207,8 +207,7 @@ def study_still_holds(used: dict[str, Any] | None, now: dict[str, Any]) -> str |
         if moved > sigma:
             return None
         worst = max(worst, moved / sigma if sigma > 0 else 0.0)
-    return (f"the intrinsics it used moved by at most {worst:.2f} σ (fx, fy, cx, cy and the distortion), "
-            "so its frames are not decoded again")
+    return f"the intrinsics it used moved by at most {worst:.2f} σ (fx, fy, cx, cy and the distortion)"
 
 
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
@@ -266,8 +265,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         loc = by_label[measured.label]
         if exclude is None or not loc.filter_study:
             return None
-        return study_still_holds((loc.uncertainty or {}).get("study_intrinsics"),
-                                 study_intrinsics(measured.result))
+        why = study_still_holds((loc.uncertainty or {}).get("study_intrinsics"), study_intrinsics(measured.result))
+        return None if why is None else f"{why}; its burst frames are not decoded again"
 
     kept_handeye: set[str] = set()
 
@@ -281,8 +280,9 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             kept_handeye.add(calibrated.label)
         return why
 
-    report(0.6, "recomputing " + ("every location's poses, ΔY, registration and hand-eye under the new shared "
-                                  "model" if recompute is None else f"{', '.join(sorted(recompute))} only"))
+    report(0.6, "recomputing " + ("every location's poses, ΔY and registration under the new shared model (a "
+                                  "hand-eye or study only where its intrinsics moved by more than σ)"
+                                  if recompute is None else f"{', '.join(sorted(recompute))} only"))
     done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
                             span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye)
     for loc in located:
