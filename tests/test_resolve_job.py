@@ -12,6 +12,7 @@ from sqlalchemy import select, update
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.errors import ConflictError
 from vantage.services import resolve
+from vantage.services.resolve import study_still_holds
 from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
 
 pytestmark = pytest.mark.slow
@@ -187,3 +188,19 @@ def test_a_resolve_keeps_the_detection_notes(client, simulated, db_factory) -> N
     verdict = loc2["calibration"]["verdict"]
     assert verdict["notes"] == [note] and note in verdict["warnings"] and stale not in verdict["warnings"]
     assert exclude_views(client, session_id, "LOC2", [])[1]["calibration"]["verdict"]["notes"] == [note]
+
+
+def test_a_study_holds_while_every_parameter_moved_within_sigma_and_the_test_is_symmetric() -> None:
+    """`study_still_holds`: within the larger σ of the two models every way round; beyond it, a moved fixed
+    parameter (σ None), another distortion model or nothing known of the study's model: the study runs again."""
+    used = {"fx": 1000.0, "fy": 1001.0, "cx": 640.0, "cy": 480.0, "dist": [-0.1, 0.02, 0.0, 0.0, 0.0],
+            "dist_model": "k1k2p1p2", "std": {"fx": 2.0, "fy": 2.0, "cx": 1.0, "cy": 1.0, "k1": 0.01, "k2": 0.01,
+                                               "p1": None, "p2": None, "k3": None}}
+    near = {**used, "fx": 1001.5, "dist": [-0.105, 0.02, 0.0, 0.0, 0.0], "std": {**used["std"], "fx": 1.0}}
+    assert study_still_holds(used, near) == study_still_holds(near, used) is not None
+    assert "0.75 σ" in (study_still_holds(used, near) or "")  # fx moved 1.5 px against the larger σ, 2 px
+    far = {**used, "cx": 641.5}
+    assert study_still_holds(used, far) is None and study_still_holds(far, used) is None
+    assert study_still_holds(used, {**used, "dist": [-0.1, 0.02, 0.0, 0.0, 1e-9]}) is None  # k3 fixed, moved
+    assert study_still_holds(used, {**used, "dist_model": "k1k2p1p2k3"}) is None
+    assert study_still_holds(None, used) is None
