@@ -102,3 +102,25 @@ def test_intrinsics_drift_names_a_focal_length_that_grows() -> None:
     # without detected corners it says it was not tested
     none = hc.intrinsics_drift_check(stops, P, None, K, dist, scene.model.image_size)
     assert none.status == "ok" and none.message.startswith("not tested")
+
+
+def test_exact_leave_one_out_matches_full_re_solves() -> None:
+    """`loo_exact` (Gauss–Newton from the one-step estimate) lands where scipy's full re-solve does, on
+    partial views too."""
+    from vantage.core.handeye_refine import RefinementProblem, loo_exact, refine, robust_weights
+
+    scene, truth = _scene(10)
+    K, dist, P = scene.model.K, scene.model.dist, scene.board.object_points()
+    C_true = np.array([v.cam_from_board for v in scene.views[0]])
+    corners = he.project_corners(C_true, P, K, dist) + 0.1 * np.random.default_rng(3).standard_normal((10, len(P), 2))
+    corners[1][corners[1][:, 0] > np.quantile(corners[1][:, 0], 0.5)] = np.nan
+    C = _pnp(P, corners, K, dist)
+    F = he.invert(truth.base_from_flange_reported)  # the dual problem, as solve_hand_eye poses it
+    start = he.closed_form(F, C, scene.board.centre_board(), ("tsai",))["tsai"]
+    problem = RefinementProblem(F, P, corners, K, dist, start.base_from_cam, start.flange_from_board)
+    res = refine(problem)
+    r = problem.residuals(res.x)
+    fast = loo_exact(problem, res.x, res.jac, r * robust_weights(r), 10, 2 * len(P))
+    for i, x_i in enumerate(fast):
+        full = refine(problem, res.x, np.arange(10) != i).x
+        np.testing.assert_allclose(x_i, full, atol=2e-7)

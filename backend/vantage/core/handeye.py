@@ -18,8 +18,8 @@ flange), linked by
 
 Solution, in order:
 
-1. Every closed-form solver OpenCV has: ``calibrateRobotWorldHandEye`` (Shah, Li) on the inverted
-   chain board_from_cam_i · cam_from_base = board_from_flange · flange_from_base_i, and
+1. Every closed-form solver OpenCV has (`vantage.core.handeye_solvers`): ``calibrateRobotWorldHandEye``
+   (Shah, Li) on the inverted chain board_from_cam_i · cam_from_base = board_from_flange · flange_from_base_i, and
    ``calibrateHandEye`` (Tsai, Park, Horaud, Andreff, Daniilidis) on the eye-to-hand inversion
    (gripper poses flange_from_base_i, target poses cam_from_board_i → base_from_cam; flange_from_board
    is then the rotation-averaged flange_from_base_i · base_from_cam · cam_from_board_i). A solver that
@@ -30,15 +30,18 @@ Solution, in order:
    ``least_squares``, robust ``soft_l1`` loss with a scale of `F_SCALE_PX` px, intrinsics fixed —
    started from the closed-form result with the smallest board-centre error. Without detected
    corners (an imported calibration, the CLI), the corners are the board's object points projected
-   through the camera's own per-stop pose, so the cost is the pose misfit measured in pixels.
+   through the camera's own per-stop pose, so the cost is the pose misfit measured in pixels. A partial
+   view (ChArUco, or a board cut by the image border) enters with the corners it saw, by id: the
+   unseen ones are NaN rows and add no residual.
 
 Detection error in the robot base frame, per stop: the board centre c (mean of p1…p4, board frame)
 seen by the camera, base_from_cam · cam_from_board_i · c, minus where the robot puts it,
 base_from_flange_i · flange_from_board · c. Ex, Ey, Ez = mean |e| per base axis, overall = mean ‖e‖,
-RMS = √(mean ‖e‖²), max. Leave-one-stop-out: the refinement re-solved without the stop's residuals,
-by one Gauss–Newton step from the full solution (`loo="one_step"`, exact to first order; the test
-suite compares it with full re-solves, `loo="exact"`), then the stop predicted; `loo_overall_mm` is
-the mean of those ‖e‖. The spread of the leave-one-out solutions is the jackknife standard deviation
+RMS = √(mean ‖e‖²), max. Leave-one-stop-out: the refinement re-solved without the stop's residuals —
+`loo="exact"` (the default) to convergence, by robust Gauss–Newton from the one-step estimate
+(`handeye_refine.loo_exact`; the tests compare it with scipy's full re-solves), or `loo="one_step"` by
+that one Gauss–Newton step from the full solution (exact to first order) — then the stop predicted;
+`loo_overall_mm` is the mean of those ‖e‖. The spread of the leave-one-out solutions is the jackknife standard deviation
 of base_from_cam (rotation deg, translation mm), which — unlike the pixel covariance — holds when the
 robot's errors, correlated over all corners of a stop, dominate.
 
@@ -70,13 +73,22 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.handeye_refine import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
-from vantage.core.handeye_refine import Mat4, invert, project_corners, rigid
+from vantage.core.handeye_refine import Mat4, invert, project_corners
 from vantage.core.handeye_refine import RefinementFailure as _Failed
 from vantage.core.handeye_refine import RefinementProblem as _Problem
+from vantage.core.handeye_refine import loo_exact as _loo_exact
 from vantage.core.handeye_refine import loo_one_step as _loo_one_step
 from vantage.core.handeye_refine import project_points as project_points
 from vantage.core.handeye_refine import refine as _refine
+from vantage.core.handeye_refine import rigid as rigid  # re-exported
 from vantage.core.handeye_refine import robust_weights as _robust_weights
+from vantage.core.handeye_solvers import OUTLIER_FACTOR as OUTLIER_FACTOR  # re-exported, as the names below
+from vantage.core.handeye_solvers import SOLVERS as SOLVERS
+from vantage.core.handeye_solvers import SolverResult as SolverResult
+from vantage.core.handeye_solvers import _average_flange_from_board as _average_flange_from_board
+from vantage.core.handeye_solvers import centre_errors as centre_errors
+from vantage.core.handeye_solvers import closed_form as closed_form
+from vantage.core.handeye_solvers import rotation_angle_deg as rotation_angle_deg
 from vantage.core.observations import MIN_POSE_CORNERS
 from vantage.core.registration import ErrorStats
 from vantage.errors import InvalidInputError
@@ -97,60 +109,15 @@ def check_mount(mount: str) -> str:
     return mount
 
 
-#: name → (OpenCV function family, method constant)
-SOLVERS: dict[str, tuple[str, int]] = {
-    "shah": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
-    "li": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI),
-    "tsai": ("hand_eye", cv2.CALIB_HAND_EYE_TSAI),
-    "park": ("hand_eye", cv2.CALIB_HAND_EYE_PARK),
-    "horaud": ("hand_eye", cv2.CALIB_HAND_EYE_HORAUD),
-    "andreff": ("hand_eye", cv2.CALIB_HAND_EYE_ANDREFF),
-    "daniilidis": ("hand_eye", cv2.CALIB_HAND_EYE_DANIILIDIS),
-}
 MIN_STOPS = 3
 #: Relative flange rotations below this (deg) leave hand-eye poorly observable.
 MIN_DIVERSITY_DEG = 30.0
 #: Relative rotation axes all within this angle (deg) of each other: the rotations share one axis.
 MIN_AXIS_SPREAD_DEG = 10.0
-OUTLIER_FACTOR = 10.0
 #: Column-scaled Jacobian condition numbers above this mean some combination of the 12 parameters is
 #: barely constrained by the data.
 MAX_CONDITION = 1e4
 DEFAULT_SHUFFLES = 2
-
-
-def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle, deg, of the rotation R_a·R_bᵀ."""
-    d = np.asarray(R_a) @ np.asarray(R_b).T
-    return math.degrees(math.acos(float(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def _is_rotation(R: NDArray[np.float64], tol: float = 1e-6) -> bool:
-    return bool(np.all(np.isfinite(R)) and np.allclose(R @ R.T, np.eye(3), atol=tol)
-                and abs(np.linalg.det(R) - 1.0) < tol)
-
-
-def _project_to_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Nearest proper rotation (Frobenius) to a 3×3 matrix, e.g. a mean of rotations."""
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    R: NDArray[np.float64] = U @ D @ Vt
-    return R
-
-
-@dataclass(frozen=True)
-class SolverResult:
-    """One closed-form solver's answer (`ok`), or why it failed (`reason`). Transforms 4×4, mm, of the
-    eye-to-hand form (for eye_in_hand: flange_from_cam in `base_from_cam`, base_from_board in
-    `flange_from_board`, the dual problem); `overall_mm`: the mean board-centre error its pair leaves."""
-
-    name: str
-    ok: bool
-    reason: str | None = None
-    base_from_cam: Mat4 | None = None
-    flange_from_board: Mat4 | None = None
-    overall_mm: float | None = None
-    outlier: bool = False
 
 
 @dataclass(frozen=True)
@@ -271,80 +238,6 @@ def json_safe(value: object) -> Any:
     if isinstance(value, list | tuple):
         return [json_safe(v) for v in value]
     return value
-
-
-# --- closed-form solvers -----------------------------------------------------------------------------------
-
-
-def _average_flange_from_board(flange_from_base: NDArray[np.float64], base_from_cam: Mat4,
-                               cam_from_board: NDArray[np.float64]) -> Mat4:
-    X = flange_from_base @ base_from_cam @ cam_from_board
-    return rigid(_project_to_rotation(X[:, :3, :3].sum(axis=0)), X[:, :3, 3].mean(axis=0))
-
-
-def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64]) -> tuple[
-        Mat4, Mat4]:
-    """(base_from_cam, flange_from_board) of one OpenCV solver; raises on failure (any exception)."""
-    family, method = SOLVERS[name]
-    flange_from_base = invert(base_from_flange)
-    if family == "robot_world":
-        board_from_cam = invert(cam_from_board)
-        R_cb, t_cb, R_bf, t_bf = cv2.calibrateRobotWorldHandEye(
-            list(board_from_cam[:, :3, :3]), list(board_from_cam[:, :3, 3:]),
-            list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]), method=method)
-        cam_from_base = rigid(R_cb, t_cb)
-        board_from_flange = rigid(R_bf, t_bf)
-        base_from_cam, flange_from_board = invert(cam_from_base), invert(board_from_flange)
-    else:
-        R, t = cv2.calibrateHandEye(list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]),
-                                    list(cam_from_board[:, :3, :3]), list(cam_from_board[:, :3, 3:]), method=method)
-        base_from_cam = rigid(R, t)
-        flange_from_board = _average_flange_from_board(flange_from_base, base_from_cam, cam_from_board)
-    for label, T in (("base_from_cam", base_from_cam), ("flange_from_board", flange_from_board)):
-        if not np.all(np.isfinite(T)):
-            raise ValueError(f"{label} is not finite")
-        if not _is_rotation(T[:3, :3], 1e-4):
-            raise ValueError(f"{label} has no proper rotation (det {np.linalg.det(T[:3, :3]):.3g})")
-    return base_from_cam, flange_from_board
-
-
-def centre_errors(base_from_cam: Mat4, flange_from_board: Mat4, base_from_flange: NDArray[np.float64],
-                  cam_from_board: NDArray[np.float64], centre_board_mm: ArrayLike) -> NDArray[np.float64]:
-    """(n, 3) base-frame error per stop, mm: base_from_cam·cam_from_board_i·c − base_from_flange_i·flange_from_board·c.
-
-    `base_from_flange`, `cam_from_board` (n, 4, 4) mm; `centre_board_mm` (3,) the board point c (board frame)."""
-    c = np.append(np.asarray(centre_board_mm, dtype=np.float64).reshape(3), 1.0)
-    seen = np.einsum("ij,njk,k->ni", base_from_cam, cam_from_board, c)
-    robot = np.einsum("nij,jk,k->ni", base_from_flange, flange_from_board, c)
-    errors: NDArray[np.float64] = (seen - robot)[:, :3]
-    return errors
-
-
-def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64],
-                centre_board_mm: ArrayLike, solvers: tuple[str, ...] = tuple(SOLVERS)) -> dict[str, SolverResult]:
-    """Every solver's (base_from_cam, flange_from_board) with its mean board-centre error, or its failure."""
-    out: dict[str, SolverResult] = {}
-    for name in solvers:
-        try:
-            with np.errstate(all="ignore"):
-                B, X = _run_solver(name, base_from_flange, cam_from_board)
-            err = centre_errors(B, X, base_from_flange, cam_from_board, centre_board_mm)
-            overall = float(np.mean(np.linalg.norm(err, axis=1)))
-            if not math.isfinite(overall):
-                raise ValueError("the board-centre error is not finite")
-            out[name] = SolverResult(name, True, None, B, X, overall)
-        except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
-            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-            out[name] = SolverResult(name, False, f"{type(exc).__name__}: {msg}"[:300])
-    healthy = [s for s in out.values() if s.ok]
-    if healthy:
-        best = min(s.overall_mm for s in healthy if s.overall_mm is not None)
-        for name, s in list(out.items()):
-            if s.ok and s.overall_mm is not None and s.overall_mm > OUTLIER_FACTOR * best + 1.0:
-                out[name] = SolverResult(name, True, f"implausible: board-centre error {s.overall_mm:.4g} mm, the "
-                                         f"best solver's {best:.4g} mm", s.base_from_cam, s.flange_from_board,
-                                         s.overall_mm, outlier=True)
-    return out
 
 
 def _diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
@@ -540,13 +433,11 @@ def solve_hand_eye(
     Bs: list[Mat4] = []
     if n > MIN_STOPS and refined:
         per_stop = len(P) * 2
+        weighted = problem.residuals(x) * _robust_weights(r)
         if loo == "exact":
-            params = []
-            for i in range(n):
-                keep = np.arange(n) != i
-                params.append(_refine(problem, x, keep).x)
+            params = _loo_exact(problem, x, J, weighted, n, per_stop)
         else:
-            params = _loo_one_step(problem, x, J, problem.residuals(x) * _robust_weights(r), n, per_stop)
+            params = _loo_one_step(problem, x, J, weighted, n, per_stop)
         loo_err = np.empty(n)
         for i, p in enumerate(params):
             Bi, Xi = problem.transforms(p)

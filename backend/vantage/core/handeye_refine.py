@@ -6,7 +6,7 @@ project through cam_from_board_i = B⁻¹·F_i·X and the camera's intrinsics (K
 fixed). `RefinementProblem.residuals` are predicted minus observed corners (px); `refine` minimises them
 with scipy's ``least_squares`` (trust-region reflective, soft-L1 loss of scale `F_SCALE_PX` px), with the
 analytic Jacobian `RefinementProblem.jacobian`; `loo_one_step` re-solves without each stop by one
-Gauss–Newton step.
+Gauss–Newton step, `loo_exact` to convergence.
 """
 
 from __future__ import annotations
@@ -178,6 +178,42 @@ def loo_one_step(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[
         Hi = H - Ji.T @ Ji
         gi = g - Ji.T @ ri
         out.append(x - np.linalg.lstsq(Hi, gi, rcond=None)[0])
+    return out
+
+
+#: Gauss–Newton steps of an exact leave-one-out re-solve before it falls back to `refine`; and the step (rad,
+#: mm: the parameters' own units) below which it has converged.
+LOO_MAX_STEPS = 8
+LOO_STEP_TOL = 1e-7
+
+
+def loo_exact(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
+              n: int, per_stop: int) -> list[NDArray[np.float64]]:
+    """Parameters without each stop, re-solved to convergence: from the one-step estimate (`loo_one_step`, on
+    the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops —
+    the normal equations Jᵀ·W·J δ = −Jᵀ·W·r with the soft-L1 weights W = ρ′ recomputed each step (iteratively
+    reweighted least squares: its fixed point is the stationary point `refine` finds) — until the step is
+    below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by `refine`."""
+    out = []
+    for i, x_i in enumerate(loo_one_step(problem, x, J, r, n, per_stop)):
+        keep = np.arange(n) != i
+        for _ in range(LOO_MAX_STEPS):
+            ri = problem.residuals(x_i, keep)
+            Ji = problem.jacobian(x_i, keep)
+            Jw = Ji * (robust_weights(ri) ** 2)[:, None]
+            H = np.einsum("ij,ik->jk", Jw, Ji)  # two operands: a three-operand einsum is 10 × slower here
+            g = np.einsum("ij,i->j", Jw, ri)
+            step = -np.linalg.solve(H, g) if np.all(np.isfinite(H)) else np.full(12, np.nan)
+            if not np.all(np.isfinite(step)):
+                break
+            x_i = x_i + step
+            if float(np.abs(step).max()) < LOO_STEP_TOL:
+                break
+        else:
+            x_i = refine(problem, x_i, keep).x
+        if not np.all(np.isfinite(x_i)):
+            x_i = refine(problem, x, keep).x
+        out.append(x_i)
     return out
 
 

@@ -1,0 +1,138 @@
+"""The closed-form hand-eye solvers: every OpenCV solver on one data set, with its board-centre error.
+
+Frames and units as in `vantage.core.handeye` (the eye-to-hand form; eye-in-hand is solved as its dual):
+base_from_flange F_i (robot base frame, mm), cam_from_board C_i (OpenCV camera frame, mm); each solver gives
+base_from_cam B and flange_from_board X (4×4, mm), scored by the mean board-centre error (mm, base frame).
+`calibrateRobotWorldHandEye` (Shah, Li) and `calibrateHandEye` (Tsai, Park, Horaud, Andreff, Daniilidis; its
+flange_from_board then the rotation-averaged X_i = F_i⁻¹·B·C_i). A solver that raises, returns NaN or an
+improper rotation is reported as failed with the reason, one whose error is more than `OUTLIER_FACTOR` × the
+best + 1 mm as an outlier.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vantage.core.handeye_refine import Mat4, invert, rigid
+
+#: name → (OpenCV function family, method constant)
+SOLVERS: dict[str, tuple[str, int]] = {
+    "shah": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH),
+    "li": ("robot_world", cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI),
+    "tsai": ("hand_eye", cv2.CALIB_HAND_EYE_TSAI),
+    "park": ("hand_eye", cv2.CALIB_HAND_EYE_PARK),
+    "horaud": ("hand_eye", cv2.CALIB_HAND_EYE_HORAUD),
+    "andreff": ("hand_eye", cv2.CALIB_HAND_EYE_ANDREFF),
+    "daniilidis": ("hand_eye", cv2.CALIB_HAND_EYE_DANIILIDIS),
+}
+OUTLIER_FACTOR = 10.0
+
+
+def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
+    """Angle, deg, of the rotation R_a·R_bᵀ."""
+    d = np.asarray(R_a) @ np.asarray(R_b).T
+    return math.degrees(math.acos(float(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _is_rotation(R: NDArray[np.float64], tol: float = 1e-6) -> bool:
+    return bool(np.all(np.isfinite(R)) and np.allclose(R @ R.T, np.eye(3), atol=tol)
+                and abs(np.linalg.det(R) - 1.0) < tol)
+
+
+def _project_to_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Nearest proper rotation (Frobenius) to a 3×3 matrix, e.g. a mean of rotations."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R: NDArray[np.float64] = U @ D @ Vt
+    return R
+
+
+@dataclass(frozen=True)
+class SolverResult:
+    """One closed-form solver's answer (`ok`), or why it failed (`reason`). Transforms 4×4, mm, of the
+    eye-to-hand form (for eye_in_hand: flange_from_cam in `base_from_cam`, base_from_board in
+    `flange_from_board`, the dual problem); `overall_mm`: the mean board-centre error its pair leaves."""
+
+    name: str
+    ok: bool
+    reason: str | None = None
+    base_from_cam: Mat4 | None = None
+    flange_from_board: Mat4 | None = None
+    overall_mm: float | None = None
+    outlier: bool = False
+
+
+def _average_flange_from_board(flange_from_base: NDArray[np.float64], base_from_cam: Mat4,
+                               cam_from_board: NDArray[np.float64]) -> Mat4:
+    X = flange_from_base @ base_from_cam @ cam_from_board
+    return rigid(_project_to_rotation(X[:, :3, :3].sum(axis=0)), X[:, :3, 3].mean(axis=0))
+
+
+def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64]) -> tuple[
+        Mat4, Mat4]:
+    """(base_from_cam, flange_from_board) of one OpenCV solver; raises on failure (any exception)."""
+    family, method = SOLVERS[name]
+    flange_from_base = invert(base_from_flange)
+    if family == "robot_world":
+        board_from_cam = invert(cam_from_board)
+        R_cb, t_cb, R_bf, t_bf = cv2.calibrateRobotWorldHandEye(
+            list(board_from_cam[:, :3, :3]), list(board_from_cam[:, :3, 3:]),
+            list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]), method=method)
+        cam_from_base = rigid(R_cb, t_cb)
+        board_from_flange = rigid(R_bf, t_bf)
+        base_from_cam, flange_from_board = invert(cam_from_base), invert(board_from_flange)
+    else:
+        R, t = cv2.calibrateHandEye(list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]),
+                                    list(cam_from_board[:, :3, :3]), list(cam_from_board[:, :3, 3:]), method=method)
+        base_from_cam = rigid(R, t)
+        flange_from_board = _average_flange_from_board(flange_from_base, base_from_cam, cam_from_board)
+    for label, T in (("base_from_cam", base_from_cam), ("flange_from_board", flange_from_board)):
+        if not np.all(np.isfinite(T)):
+            raise ValueError(f"{label} is not finite")
+        if not _is_rotation(T[:3, :3], 1e-4):
+            raise ValueError(f"{label} has no proper rotation (det {np.linalg.det(T[:3, :3]):.3g})")
+    return base_from_cam, flange_from_board
+
+
+def centre_errors(base_from_cam: Mat4, flange_from_board: Mat4, base_from_flange: NDArray[np.float64],
+                  cam_from_board: NDArray[np.float64], centre_board_mm: ArrayLike) -> NDArray[np.float64]:
+    """(n, 3) base-frame error per stop, mm: base_from_cam·cam_from_board_i·c − base_from_flange_i·flange_from_board·c.
+
+    `base_from_flange`, `cam_from_board` (n, 4, 4) mm; `centre_board_mm` (3,) the board point c (board frame)."""
+    c = np.append(np.asarray(centre_board_mm, dtype=np.float64).reshape(3), 1.0)
+    seen = np.einsum("ij,njk,k->ni", base_from_cam, cam_from_board, c)
+    robot = np.einsum("nij,jk,k->ni", base_from_flange, flange_from_board, c)
+    errors: NDArray[np.float64] = (seen - robot)[:, :3]
+    return errors
+
+
+def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64],
+                centre_board_mm: ArrayLike, solvers: tuple[str, ...] = tuple(SOLVERS)) -> dict[str, SolverResult]:
+    """Every solver's (base_from_cam, flange_from_board) with its mean board-centre error, or its failure."""
+    out: dict[str, SolverResult] = {}
+    for name in solvers:
+        try:
+            with np.errstate(all="ignore"):
+                B, X = _run_solver(name, base_from_flange, cam_from_board)
+            err = centre_errors(B, X, base_from_flange, cam_from_board, centre_board_mm)
+            overall = float(np.mean(np.linalg.norm(err, axis=1)))
+            if not math.isfinite(overall):
+                raise ValueError("the board-centre error is not finite")
+            out[name] = SolverResult(name, True, None, B, X, overall)
+        except (cv2.error, ValueError, np.linalg.LinAlgError) as exc:
+            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            out[name] = SolverResult(name, False, f"{type(exc).__name__}: {msg}"[:300])
+    healthy = [s for s in out.values() if s.ok]
+    if healthy:
+        best = min(s.overall_mm for s in healthy if s.overall_mm is not None)
+        for name, s in list(out.items()):
+            if s.ok and s.overall_mm is not None and s.overall_mm > OUTLIER_FACTOR * best + 1.0:
+                out[name] = SolverResult(name, True, f"implausible: board-centre error {s.overall_mm:.4g} mm, the "
+                                         f"best solver's {best:.4g} mm", s.base_from_cam, s.flange_from_board,
+                                         s.overall_mm, outlier=True)
+    return out
