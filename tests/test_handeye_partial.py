@@ -1,6 +1,6 @@
 """The hand-eye on partial views (a ChArUco board partly seen, a chessboard cut by the image border): the
 observed corners with their ids (NaN rows for the unseen ones) enter the refinement, not the poses' own
-projections; and the intrinsics drift check (fx, fy, cx, cy of the first vs the last third of the stops).
+projections; and the intrinsics drift check (`vantage.core.handeye_intrinsics`: fx, fy, cx, cy of the first vs the last third of the stops).
 The simulator's eye-in-hand robot, its corners projected through the true camera with 0.05 px noise."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import pytest
 
 from vantage.core import handeye as he
 from vantage.core import handeye_checks as hc
+from vantage.core.handeye_intrinsics import intrinsics_drift_check
 from vantage.core.simulate import build_scene, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 from vantage.errors import InvalidInputError
@@ -84,7 +85,7 @@ def test_intrinsics_drift_names_a_focal_length_that_grows() -> None:
     rng = np.random.default_rng(2)
     steady = he.project_corners(C_true, P, K, dist) + 0.05 * rng.standard_normal((len(C_true), len(P), 2))
     stops = tuple(f"{i + 1:02d}" for i in range(30))
-    ok = hc.intrinsics_drift_check(stops, P, steady, K, dist, scene.model.image_size)
+    ok = intrinsics_drift_check(stops, P, steady, K, dist, scene.model.image_size)
     print(ok.value)
     assert ok.status == "ok", ok
     # the last third of the stops seen with a focal length +0.7 % (the camera warming up)
@@ -93,14 +94,14 @@ def test_intrinsics_drift_names_a_focal_length_that_grows() -> None:
     warm[1, 1] *= 1.007
     drifted = steady.copy()
     drifted[20:] = he.project_corners(C_true[20:], P, warm, dist) + 0.05 * rng.standard_normal((10, len(P), 2))
-    bad = hc.intrinsics_drift_check(stops, P, drifted, K, dist, scene.model.image_size)
+    bad = intrinsics_drift_check(stops, P, drifted, K, dist, scene.model.image_size)
     print(bad.value, "|", bad.message)
     assert bad.status == "warn" and bad.message.startswith(("fx", "fy")) and "fx +0.7" in bad.value
     assert "warm" in bad.action
     # and the verdict says so
     assert hc.verdict((bad,), 0.3, 60.0)["verdict"] == "poor data"
     # without detected corners it says it was not tested
-    none = hc.intrinsics_drift_check(stops, P, None, K, dist, scene.model.image_size)
+    none = intrinsics_drift_check(stops, P, None, K, dist, scene.model.image_size)
     assert none.status == "ok" and none.message.startswith("not tested")
 
 

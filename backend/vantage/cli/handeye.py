@@ -18,7 +18,8 @@ import numpy as np
 
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES, MOUNTS, solve_hand_eye
-from vantage.core.handeye_checks import after_solve, intrinsics_drift_check, prepare, verdict
+from vantage.core.handeye_checks import after_solve, prepare, verdict
+from vantage.core.handeye_intrinsics import intrinsics_drift_check
 from vantage.core.robot_frames import EXPORTS, describe, exports, mount_frames
 from vantage.core.robot_pose import ROTATIONS, read_robot_poses
 from vantage.core.robot_pose_files import POSE_FORMATS, UNITS, read_pose_file

@@ -20,6 +20,7 @@ from vantage.core import handeye_checks, robot_frames
 from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.handeye_intrinsics import intrinsics_drift_check
 from vantage.core.result import LocationResult
 from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
 from vantage.core.robot_pose_files import capture_order
@@ -122,7 +123,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                                        result.sd_translation_mm, result.loo_errors_mm)
     order = [stops.index(s) for s in capture_order(stops)]
-    after += (handeye_checks.intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
+    after += (intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
                                                     None if corners is None else corners[order], model.K,
                                                     model.dist, model.image_size),)
     out = {**base, **result.to_dict()}
