@@ -145,9 +145,12 @@ def test_kuka_2_imported_as_recorded_finds_direction_and_units(client) -> None:
     assert "metres (detected" in he_["pose_units"]["note"] and he_["pose_units"]["rescaled_by"] == 1.0
     assert he_["mount"] == "eye_in_hand" and direction["status"] == "fixed" and "eye-in-hand" in direction["message"]
     assert checks["image–pose pairing"]["status"] == "ok"
-    drift = checks["intrinsics drift"]  # tested on the real corners: the set's 28 stops in file-name order
+    # tested on the real corners, the 28 stops in file-name order: the set's focal length and principal point
+    # shrink along the capture (first third fx 1058.8, middle 1056.4, last 1055.4 px by OpenCV's own
+    # calibration, while interleaved thirds agree within 0.4 px): a trend in capture order, named
+    drift = checks["intrinsics drift"]
     print("intrinsics drift:", drift["status"], drift["value"])
-    assert drift["value"] != "—" and "first third" in drift["value"]
+    assert drift["status"] == "warn" and "first third" in drift["value"] and "fx -0.2" in drift["value"]
     assert he_["robot"]["rotation"] == "matrix" and he_["robot"]["n_poses"] == 28
     # solved as well as the hand-made comparison above does with OpenCV's own calibration (0.56 mm there)
     assert he_["method"] == "refined" and he_["overall_mm"] < 1.0 and he_["loo_overall_mm"] < 1.2
