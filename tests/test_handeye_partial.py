@@ -1,7 +1,8 @@
 """The hand-eye on partial views (a ChArUco board partly seen, a chessboard cut by the image border): the
 observed corners with their ids (NaN rows for the unseen ones) enter the refinement, not the poses' own
 projections; the exact leave-one-out; and the intrinsics drift check (`vantage.core.handeye_intrinsics`: fx,
-fy, cx, cy of the first vs the last third of the stops). The simulator's eye-in-hand robot, its corners projected through the true camera with 0.05 px noise."""
+fy, cx, cy of the first vs the last third of the stops). The simulator's eye-in-hand robot, its corners
+projected through the true camera with 0.05 px noise."""
 
 from __future__ import annotations
 

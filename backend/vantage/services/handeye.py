@@ -207,6 +207,8 @@ def update_location(location: CameraLocation, board: Board, model: CameraModel) 
     # the stored poses are in mm already; a pose file's units note (how they were read) stays with the result
     before = location.hand_eye.result.get("pose_units") if location.hand_eye is not None else None
     robot.units_note = before.get("note") if isinstance(before, dict) else None
+    # stored as read: a detected unit the motions rescaled at import is rescaled the same way again
+    robot.units_declared = not (isinstance(before, dict) and before.get("rescaled_by", 1.0) != 1.0)
     apply(location, solve(board, model, views_of_location(location), robot, tracker, std))
 
 
