@@ -1,7 +1,8 @@
 """The hand-eye on partial views (a ChArUco board partly seen, a chessboard cut by the image border): the
 observed corners with their ids (NaN rows for the unseen ones) enter the refinement, not the poses' own
-projections; and the intrinsics drift check (fx, fy, cx, cy of the first vs the last third of the stops).
-The simulator's eye-in-hand robot, its corners projected through the true camera with 0.05 px noise."""
+projections; the exact leave-one-out; and the intrinsics drift check (`vantage.core.handeye_intrinsics`: fx,
+fy, cx, cy of the first vs the last third of the stops). The simulator's eye-in-hand robot, its corners
+projected through the true camera with 0.05 px noise."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 
 from vantage.core import handeye as he
 from vantage.core import handeye_checks as hc
+from vantage.core.handeye_intrinsics import intrinsics_drift_check
 from vantage.core.simulate import build_scene, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
 from vantage.errors import InvalidInputError
@@ -84,7 +86,7 @@ def test_intrinsics_drift_names_a_focal_length_that_grows() -> None:
     rng = np.random.default_rng(2)
     steady = he.project_corners(C_true, P, K, dist) + 0.05 * rng.standard_normal((len(C_true), len(P), 2))
     stops = tuple(f"{i + 1:02d}" for i in range(30))
-    ok = hc.intrinsics_drift_check(stops, P, steady, K, dist, scene.model.image_size)
+    ok = intrinsics_drift_check(stops, P, steady, K, dist, scene.model.image_size)
     print(ok.value)
     assert ok.status == "ok", ok
     # the last third of the stops seen with a focal length +0.7 % (the camera warming up)
@@ -93,12 +95,34 @@ def test_intrinsics_drift_names_a_focal_length_that_grows() -> None:
     warm[1, 1] *= 1.007
     drifted = steady.copy()
     drifted[20:] = he.project_corners(C_true[20:], P, warm, dist) + 0.05 * rng.standard_normal((10, len(P), 2))
-    bad = hc.intrinsics_drift_check(stops, P, drifted, K, dist, scene.model.image_size)
+    bad = intrinsics_drift_check(stops, P, drifted, K, dist, scene.model.image_size)
     print(bad.value, "|", bad.message)
     assert bad.status == "warn" and bad.message.startswith(("fx", "fy")) and "fx +0.7" in bad.value
     assert "warm" in bad.action
     # and the verdict says so
     assert hc.verdict((bad,), 0.3, 60.0)["verdict"] == "poor data"
     # without detected corners it says it was not tested
-    none = hc.intrinsics_drift_check(stops, P, None, K, dist, scene.model.image_size)
+    none = intrinsics_drift_check(stops, P, None, K, dist, scene.model.image_size)
     assert none.status == "ok" and none.message.startswith("not tested")
+
+
+def test_exact_leave_one_out_matches_full_re_solves() -> None:
+    """`loo_exact` (Gauss–Newton from the one-step estimate) lands where scipy's full re-solve does, on
+    partial views too."""
+    from vantage.core.handeye_refine import RefinementProblem, loo_exact, refine, robust_weights
+
+    scene, truth = _scene(10)
+    K, dist, P = scene.model.K, scene.model.dist, scene.board.object_points()
+    C_true = np.array([v.cam_from_board for v in scene.views[0]])
+    corners = he.project_corners(C_true, P, K, dist) + 0.1 * np.random.default_rng(3).standard_normal((10, len(P), 2))
+    corners[1][corners[1][:, 0] > np.quantile(corners[1][:, 0], 0.5)] = np.nan
+    C = _pnp(P, corners, K, dist)
+    F = he.invert(truth.base_from_flange_reported)  # the dual problem, as solve_hand_eye poses it
+    start = he.closed_form(F, C, scene.board.centre_board(), ("tsai",))["tsai"]
+    problem = RefinementProblem(F, P, corners, K, dist, start.base_from_cam, start.flange_from_board)
+    res = refine(problem)
+    r = problem.residuals(res.x)
+    fast = loo_exact(problem, res.x, res.jac, r * robust_weights(r), 10, 2 * len(P))
+    for i, x_i in enumerate(fast):
+        full = refine(problem, res.x, np.arange(10) != i).x
+        np.testing.assert_allclose(x_i, full, atol=2e-7)

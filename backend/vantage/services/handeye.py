@@ -20,6 +20,7 @@ from vantage.core import handeye_checks, robot_frames
 from vantage.core import registration as reg_core
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.handeye_intrinsics import intrinsics_drift_check
 from vantage.core.result import LocationResult
 from vantage.core.robot_pose import FlangePoses, RobotPoses, mount_of
 from vantage.core.robot_pose_files import capture_order
@@ -122,7 +123,7 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                                        result.sd_translation_mm, result.loo_errors_mm)
     order = [stops.index(s) for s in capture_order(stops)]
-    after += (handeye_checks.intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
+    after += (intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
                                                     None if corners is None else corners[order], model.K,
                                                     model.dist, model.image_size),)
     out = {**base, **result.to_dict()}
@@ -197,6 +198,8 @@ def update_location(location: CameraLocation, board: Board, model: CameraModel) 
     # the stored poses are in mm already; a pose file's units note (how they were read) stays with the result
     before = location.hand_eye.result.get("pose_units") if location.hand_eye is not None else None
     robot.units_note = before.get("note") if isinstance(before, dict) else None
+    # stored as read: a detected unit the motions rescaled at import is rescaled the same way again
+    robot.units_declared = not (isinstance(before, dict) and before.get("rescaled_by", 1.0) != 1.0)
     apply(location, solve(board, model, views_of_location(location), robot, tracker, std))
 
 
