@@ -33,16 +33,16 @@ demo: setup ## Seed a simulated demo session (once), migrate and serve on http:/
 
 
 test: setup ## Run the whole test suite (fails if no test ran)
-	@$(UV) run --frozen pytest $(PYTEST_ARGS); rc=$$?; \
+	@$(UV) run --frozen pytest --durations=15 $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 test-fast: setup ## The edit loop: the suite without slow and browser tests
 	@$(UV) run --frozen pytest -m "not slow and not browser" $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-fast: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
-test-postgres: setup ## Run the database tests again on PostgreSQL (.ci/postgres starts a local server)
+test-postgres: setup ## Run the database tests again on PostgreSQL: the quick ones and the slow ones marked postgres
 	@url=$$(.ci/postgres) && VANTAGE_TEST_DATABASE_URL=$$url $(MAKE) --no-print-directory test \
-		PYTEST_ARGS='-m "db and not browser" $(PYTEST_ARGS)'
+		PYTEST_ARGS='-m "db and not browser and (not slow or postgres)" $(PYTEST_ARGS)'
 
 bench: setup ## Run the benchmarks (minutes): ratios against same-run baselines into bench/results.json
 	$(UV) run --frozen python -m bench.run

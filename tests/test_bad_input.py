@@ -22,7 +22,7 @@ from tests.sessions_support import wait_for_job
 from vantage.api.app import create_app
 from vantage.store.models import BoardSpec, Camera, CameraLocation, Image, Job, JobStatus, Session, TrackerReading
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 Files = dict[str, bytes]
 

@@ -17,7 +17,7 @@ import pytest
 
 from tests.browser_support import free_port
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 
 class Server:

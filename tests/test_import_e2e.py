@@ -21,7 +21,7 @@ from vantage.core.intrinsics import joint_calibrate, split_views
 from vantage.services.analysis_options import DEFAULTS
 from vantage.store.models import CameraLocation, Image, Job, Session, View
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 
 def _upload(client, data: bytes, name: str = "session.zip"):

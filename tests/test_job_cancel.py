@@ -28,7 +28,7 @@ from vantage.services import pipeline
 from vantage.settings import Settings
 from vantage.store.models import Base, Job, JobStatus
 
-pytestmark = pytest.mark.slow  # real imports (a few seconds each)
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]  # real imports (a few seconds each)
 
 WAIT_S = 120.0
 

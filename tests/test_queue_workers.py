@@ -129,6 +129,7 @@ def _store_matches_rows(factory: sessionmaker[Session], data_dir: Path) -> None:
 
 @NEEDS_POSTGRES
 @pytest.mark.slow
+@pytest.mark.postgres
 def test_two_workers_share_six_imports_and_a_killed_workers_job_ends_done_on_the_other(
         queued: Settings, factory: sessionmaker[Session], simulated, tmp_path: Path) -> None:
     _, small = simulated()  # 3 locations × 6 stops

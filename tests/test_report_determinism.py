@@ -14,7 +14,7 @@ from tests.conftest import SCRIPT_HEADERS
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.api.app import create_app
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 
 def _import(client, data: bytes) -> int:

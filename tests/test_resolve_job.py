@@ -14,7 +14,7 @@ from vantage.errors import ConflictError
 from vantage.services import resolve
 from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 
 def _import(client, zip_path: Path) -> int:
