@@ -15,7 +15,7 @@ from vantage.services import resolve
 from vantage.services.resolve import study_still_holds
 from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
 
 def _import(client, zip_path: Path) -> int:
