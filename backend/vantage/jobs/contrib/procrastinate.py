@@ -24,8 +24,6 @@ import asyncio
 import functools
 import logging
 import shutil
-import tempfile
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,26 +33,27 @@ import procrastinate
 from procrastinate import exceptions as pq_exceptions
 from procrastinate import jobs as pq_jobs
 from sqlalchemy import exc as sa_exc
-from sqlalchemy import inspect, select, text
+from sqlalchemy import text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError
 from vantage.jobs.active import QUEUE_KIND
 from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled
+from vantage.jobs.contrib.data_store import STORE_ID_FILE as STORE_ID_FILE  # re-exported: the queue's public names
+from vantage.jobs.contrib.data_store import check_worker_store
+from vantage.jobs.contrib.data_store import claim_store as claim_store
 from vantage.jobs.progress import JobFn, Progress
 from vantage.jobs.runner import check_queue_config, failure_message, queue_enabled, worker_name
 from vantage.services.importer import ImportTicket, discard_extend, discard_import, run_extend, run_import, staging_root
 from vantage.services.resolve import RESOLVE_KIND, run_resolve
 from vantage.settings import Settings
-from vantage.store.models import DataStore, Image, Job, JobStatus, utcnow
+from vantage.store.models import Job, JobStatus, utcnow
 
 log = logging.getLogger(__name__)
 
 TASK_NAME = "vantage.run_job"
 QUEUE_NAME = "vantage"
-#: Marker file in the data folder; its content equals the database's `data_store` row.
-STORE_ID_FILE = "store-id"
 #: pg advisory lock keys: the stalled-job sweep (one worker sweeps at a time), and the commit of a job's rows.
 _SWEEP_LOCK = 0x76616E74  # "vant"
 _COMMIT_LOCK = 0x76616E75
@@ -127,73 +126,6 @@ class ProcrastinateQueue:
 
     def cancel_queued(self, db: Session, job: Job) -> bool:
         return cancel_queued(db, job)
-
-
-# --- the data folder's identity -------------------------------------------------------------------------------
-
-
-def _marker(data_dir: Path) -> str | None:
-    path = data_dir / STORE_ID_FILE
-    return path.read_text().strip() if path.is_file() else None
-
-
-def claim_store(factory: sessionmaker[Session], data_dir: Path) -> str:
-    """The server's side: name its data folder as this database's store (`data_store` row and
-    `<data_dir>/store-id`), or check that it is. Raises ConfigurationError when the folder belongs to
-    another database, or when the database names images and the folder has no marker."""
-    on_disk = _marker(data_dir)
-    with factory() as db, db.begin():
-        db.execute(text("LOCK TABLE data_store IN EXCLUSIVE MODE"))  # two servers starting at once
-        row = db.scalars(select(DataStore)).first()
-        if row is None:
-            store_id = on_disk or uuid.uuid4().hex
-            db.add(DataStore(store_id=store_id))
-        else:
-            store_id = row.store_id
-            if on_disk is None and db.scalars(select(Image.id).limit(1)).first() is not None:
-                raise ConfigurationError(
-                    f"VANTAGE_DATA_DIR {data_dir} has no {STORE_ID_FILE}, but this database's images are in the "
-                    f"data folder {store_id}: point VANTAGE_DATA_DIR at that folder")
-    if on_disk is None:
-        tmp = data_dir / f".{STORE_ID_FILE}.{uuid.uuid4().hex}"
-        tmp.write_text(store_id + "\n")
-        tmp.replace(data_dir / STORE_ID_FILE)
-    elif on_disk != store_id:
-        raise ConfigurationError(
-            f"VANTAGE_DATA_DIR {data_dir} belongs to another database (its {STORE_ID_FILE} is {on_disk}; this "
-            f"database's data folder is {store_id})")
-    return store_id
-
-
-def check_worker_store(settings: Settings, factory: sessionmaker[Session]) -> str:
-    """A worker's start-up check: the data folder exists, this user can write to it, and it is the one
-    the server of this database uses (same `store-id`). Raises ConfigurationError saying what is wrong."""
-    data_dir = settings.data_dir
-    shared = "all machines must mount the same shared folder there (README \"Running on several machines\")"
-    if not data_dir.is_dir():
-        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} does not exist: {shared}")
-    try:
-        for sub in ("staging", "images"):
-            (data_dir / sub).mkdir(exist_ok=True)
-            with tempfile.NamedTemporaryFile(dir=data_dir / sub, prefix=".write-test-"):
-                pass
-    except OSError as exc:
-        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} is not writable by this worker "
-                                 f"({exc.strerror}: {exc.filename}); it writes uploads' staging and images there"
-                                 ) from None
-    with factory() as db:
-        if not inspect(db.connection()).has_table("procrastinate_jobs"):
-            raise ConfigurationError("the database has no task queue: run `vantage db upgrade`")
-        row = db.scalars(select(DataStore)).first()
-    if row is None:
-        raise ConfigurationError("no server has named a data folder for this database yet: start "
-                                 "`vantage serve` with VANTAGE_QUEUE=procrastinate once, then the workers")
-    on_disk = _marker(data_dir)
-    if on_disk != row.store_id:
-        found = f"its {STORE_ID_FILE} is {on_disk}" if on_disk else f"it has no {STORE_ID_FILE}"
-        raise ConfigurationError(f"VANTAGE_DATA_DIR {data_dir} is not the data folder of this database's server "
-                                 f"({found}, the server's is {row.store_id}): {shared}")
-    return row.store_id
 
 
 # --- the worker side: run, supersede, give up -----------------------------------------------------------------
