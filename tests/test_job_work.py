@@ -217,3 +217,9 @@ def test_a_resolve_past_its_work_bound_is_refused(db_factory, migrated: Settings
     assert "calibration" in response.json()["detail"]
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(Job)) == 0
+
+
+def test_a_jpeg_whose_frame_header_sits_past_a_large_exif_block_is_read(tmp_path: Path, views) -> None:
+    exif = b"\xff\xe1" + struct.pack(">H", 40_002) + b"Exif\0\0" + b"\0" * 39_994  # an APP1 segment of 40 kB
+    files = _session([views[0][:2] + exif + views[0][2:], views[1]], {})
+    assert _estimate(tmp_path, files).megapixels == pytest.approx(2 * 640 * 480 / 1e6)

@@ -45,7 +45,8 @@ DETECT_NS_PER_PX = 100.0
 CALIBRATE_NS_PER_CORNER = 40_000.0
 #: Groups per candidate and stop the filter study uses (`core.filters.filter_study` `max_groups`).
 STUDY_GROUPS = 4
-#: Bytes of an image file read for its header.
+#: Bytes of an image file read for its header: first `FIRST_READ_BYTES`, then up to `HEADER_BYTES`.
+FIRST_READ_BYTES = 1 << 12
 HEADER_BYTES = 1 << 18
 
 
@@ -183,15 +184,13 @@ class PixelReader:
         if name is None:
             return self.cap_px
         try:
-            if self._zip is not None:
-                with self._zip.open(name) as f:
-                    head = f.read(HEADER_BYTES)
-            else:
-                with open(self.index.path / name, "rb") as f:
-                    head = f.read(HEADER_BYTES)
+            with self._zip.open(name) if self._zip is not None else open(self.index.path / name, "rb") as f:
+                head = f.read(FIRST_READ_BYTES)  # a PNG's or a plain JPEG's header; EXIF or TIFF may need more
+                px = header_pixels(head)
+                if px is None and len(head) == FIRST_READ_BYTES:
+                    px = header_pixels(head + f.read(HEADER_BYTES - FIRST_READ_BYTES))
         except (OSError, zipfile.BadZipFile, RuntimeError, NotImplementedError):
             return self.cap_px
-        px = header_pixels(head)
         return self.cap_px if px is None else px
 
 
