@@ -120,6 +120,27 @@ def _intrinsics_yml(width: int, height: int) -> bytes:
     return write_model(model, "opencv", kind="yaml").encode()
 
 
+def _with_bursts(files: Files, frames: int, frame: Callable[[bytes], bytes] = lambda image: image,
+                 filters: list[dict] | None = None) -> Files:
+    """Every image of LOC1 also as a burst of `frames` frames (`frame(image)`), with `analysis.filters`."""
+    images = {k: v for k, v in files.items() if k.startswith("LOC1/") and k.count("/") == 1}
+    out = {**files, **{f"LOC1/bursts/{Path(k).stem}/{i:03d}{Path(k).suffix}": frame(v) for k, v in images.items()
+                       for i in range(frames)}}
+    return _manifest(out, lambda m: m.setdefault("analysis", {}).update(filters=filters)) if filters else out
+
+
+def _png_header(width: int, height: int) -> bytes:
+    """Only the signature and IHDR chunk of a `width` × `height` PNG: what the work bound reads."""
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+
+
+#: 20 legal filter candidates: non-local means, search window 51 px (issue 31 item 4).
+_NLMEANS_20 = [{"kind": "nlmeans", "h_dn": 1.0 + k, "search_px": 51} for k in range(20)]
+
 # (id, build(files) -> zip bytes, expected: ("http", status, needle) or ("job", needle))
 CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("zip-slip", lambda f: _zip({**f, "../evil.png": b"x"}), ("http", 422, "contains '..'")),
@@ -133,6 +154,10 @@ CASES: list[tuple[str, Callable[[Files], bytes], tuple]] = [
     ("invalid-json", lambda f: _zip({**f, "session.json": b"{\"name\": "}), ("http", 422, "invalid JSON")),
     ("unknown-field", lambda f: _zip(_manifest(f, lambda m: m.update(colour="red"))), ("http", 422, "colour: unknown field")),
     ("missing-field", lambda f: _zip(_manifest(f, lambda m: m.pop("board"))), ("http", 422, "board: missing required field")),
+    ("20-nlmeans-candidates-on-bursts", lambda f: _zip(_with_bursts(f, 4, filters=_NLMEANS_20)),
+     ("http", 422, "above VANTAGE_JOB_MAX_WORK_S")),
+    ("50-MP-burst-frames", lambda f: _zip(_with_bursts(f, 128, lambda _: _png_header(8660, 5774))),
+     ("http", 422, "above VANTAGE_JOB_MAX_MEGAPIXELS")),
     ("negative-d", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].update(d_mm=-10))),
      ("http", 422, "locations.1.d_mm")),
     ("missing-d", lambda f: _zip(_manifest(f, lambda m: m["locations"][1].pop("d_mm"))),
