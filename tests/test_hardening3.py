@@ -827,3 +827,28 @@ def test_a_lone_surrogate_in_a_stop_id_is_a_422(client: TestClient, db_factory, 
                           content='{"stops": ["0\\ud8001"]}', headers={"Content-Type": "application/json"})
     assert response.status_code == 422, response.text
     assert "\\ud800" in response.text or "surrogate" in response.text
+
+
+def test_an_export_onto_a_full_disk_is_a_507_and_leaves_no_partial_file(migrated: Settings, db_factory,
+                                                                         tiny_disk) -> None:
+    """Item 6, the export's side: the zip is written to the staging folder first; a full disk is a 507."""
+    import shutil
+
+    from tests.factories import make_synthetic_session
+    from vantage.services.importer import staging_root
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir).session_id
+    stored = sum(p.stat().st_size for p in (migrated.data_dir / "images").rglob("*") if p.is_file())
+    assert stored > 2 * 64 * 1024  # its images alone (PNG: no room to compress) cannot fit the 64 KiB disk
+    staging = staging_root(migrated)
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.symlink_to(tiny_disk, target_is_directory=True)
+    try:
+        with TestClient(create_app(migrated), headers=dict(SCRIPT_HEADERS)) as c:
+            response = c.get(c.app.url_path_for("export_session", session_id=sid))
+        assert list(tiny_disk.iterdir()) == []  # the partial zip was removed
+    finally:
+        staging.unlink()
+    assert response.status_code == 507, response.text[:300]
+    assert response.json()["detail"].startswith("the disk of the data folder is full")
+    assert int(response.headers["retry-after"]) > 0
