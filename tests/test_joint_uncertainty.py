@@ -35,10 +35,12 @@ def _adjusted(seed: int) -> tuple:
     return sc, truth, intr, adjust([loc], P, [intr], m.dist_model, flange_from_board0=truth.flange_from_board)
 
 
+@pytest.mark.slow
 def test_map_predicts_the_scatter_of_a_base_frame_point() -> None:
     """σ of the map at the image centre and near a corner against the spread of the same base-frame point's
     projection over 24 independent noise draws (each its own adjustment): within the sampling error of a
-    standard deviation from 24 draws (±35 % covers it at about 3σ)."""
+    standard deviation from 24 draws (±35 % is about 2.4 times its 15 % sampling error; seen: centre 0.176
+    against 0.175 px, corner 2.83 against 2.13 px, the corner's distortion extrapolation being the less linear)."""
     sc, truth, intr, first = _adjusted(0)
     w, h = sc.model.image_size
     z = float(np.median([v.cam_from_board[2, 3] for v in sc.views[0]]))
