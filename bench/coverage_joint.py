@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -76,6 +77,8 @@ def main() -> None:
     for seed in range(args.seeds):
         for key, values in one_seed(seed, args.mount).items():
             hits.setdefault(key, []).extend(values)
+        running = {k: round(float(np.mean(v)), 3) for k, v in hits.items()}
+        print(f"seed {seed}: running coverage {running}", file=sys.stderr, flush=True)
     print(json.dumps({"seeds": args.seeds, "mount": args.mount, "corner_sigma_px": SIGMA_PX, "target": "0.90 … 0.99",
                       "coverage": {k: {"fraction": float(np.mean(v)), "n": len(v)} for k, v in hits.items()}},
                      indent=1))
