@@ -72,8 +72,9 @@ def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange:
     hand-eye (`vantage.core.handeye.solve_hand_eye`) on its poses; the joint start's board transform is the
     first location's. Eye-in-hand, the camera transforms returned are flange_from_cam and the board's
     base_from_board (`vantage.core.handeye.FRAMES`). `robot_repeatability` (σ position mm, σ rotation deg per
-    axis) adjusts each reported flange pose as a measurement of that σ, weighed against the corners' σ (the shared calibration's RMS / √2); None
-    holds them exact. Raises what those raise (InvalidInputError, CalibrationError).
+    axis) adjusts each reported flange pose as a measurement of that σ, weighed against the corners' σ (the
+    shared calibration's RMS / √2); None holds them exact. Raises what those raise (InvalidInputError,
+    CalibrationError).
     """
     opts = options or CalibrationOptions()
     check_mount(mount)
