@@ -61,6 +61,8 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
         assert len(he["per_stop"]) == 8 and np.isfinite(he["overall_mm"])
         _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
+    # the robot's flange poses adjusted as measurements (held exact it was 0.32–0.41 mm): seen 0.06–0.07 mm
+    assert max(joint_mm) < 0.3, joint_mm
     page = client.get(f"/sessions/{r.json()['session_id']}")
     assert page.status_code == 200
     assert 'id="uncertainty-map"' in page.text and "Projection uncertainty at the working distance (px" in page.text
