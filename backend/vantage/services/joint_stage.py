@@ -116,7 +116,7 @@ def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: b
     numbers kept (`he`, the sequential handeye dict)."""
     cam_key, board_key = FRAMES[mount]
     la = joint.locations[k]
-    return he_core.json_safe({
+    block: dict[str, Any] = he_core.json_safe({
         "source": joint.source, "rms_px": joint.rms_px, "sigma_px": joint.sigma_px,
         "shared_intrinsics": shared, "mount": mount,
         "robot_repeatability": {"position_mm": robot_sigma.position_mm, "rotation_deg": robot_sigma.rotation_deg,
@@ -132,6 +132,7 @@ def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: b
         "sequential": {cam_key: he[cam_key], board_key: he[board_key],
                        "kept": "the solvers, the leave-one-out errors and their jackknife σ"},
     })
+    return block
 
 
 def _centre_errors(mount: str, cam_pose: np.ndarray, board_pose: np.ndarray, base_from_flange: np.ndarray,
@@ -143,7 +144,8 @@ def _centre_errors(mount: str, cam_pose: np.ndarray, board_pose: np.ndarray, bas
         return he_core.centre_errors(cam_pose, board_pose, base_from_flange, cam_from_board, centre_board_mm)
     flange_from_base = np.linalg.inv(base_from_flange)
     e_flange = he_core.centre_errors(cam_pose, board_pose, flange_from_base, cam_from_board, centre_board_mm)
-    return np.einsum("nij,nj->ni", base_from_flange[:, :3, :3], e_flange)
+    e_base: np.ndarray = np.einsum("nij,nj->ni", base_from_flange[:, :3, :3], e_flange)
+    return e_base
 
 
 def _uncertainty_map(joint: JointResult, k: int, image_size: tuple[int, int], cam_from_board: np.ndarray,

@@ -60,7 +60,9 @@ def viewer_index(request: Request, settings: SettingsDep, url: str | None = None
     """The Rerun web viewer for the recording at `url`; without one, a page saying what to open (the viewer alone
     would show an empty canvas)."""
     if not url:
-        return request.app.state.templates.TemplateResponse(request, "viewer_index.html", {"version": __version__})
+        page: HTMLResponse = request.app.state.templates.TemplateResponse(request, "viewer_index.html",
+                                                                           {"version": __version__})
+        return page
     return _asset("index.html", settings)
 
 
