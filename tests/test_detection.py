@@ -195,7 +195,7 @@ def test_second_classic_pass_finds_what_the_halved_copy_misses_without_sb() -> N
     """On the simulator's 1280×960 views the ≤ 800 px copy shrinks the squares below what the plain
     threshold resolves; the blurred full-size pass finds every whole view, so SB (≈ 0.1 s each) is not
     needed, and the corners are as accurate as ever (cornerSubPix runs on the unblurred image)."""
-    from vantage.core import detection
+    from vantage.core import detection_chain as detection
     from vantage.core.simulate import Scenario, build_scene, geometry, render_view
 
     scene = build_scene(Scenario(), 4)

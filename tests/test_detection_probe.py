@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import shared_path
-from vantage.core import detection
+from vantage.core import detection_chain as chain
 from vantage.core.board import Board
 from vantage.core.detection import detect_corners, read_image
 from vantage.core.frame_cut import _jacobian, _project
@@ -52,8 +52,8 @@ def cut_view():
 def test_the_textured_region_holds_every_visible_corner_of_a_cut_board(cut_view) -> None:
     img, board, truth = cut_view
     h, w = img.shape
-    small, levels = detection._halved(img, detection.CLASSIC_MAX_SIDE)
-    box = detection._board_roi(small)
+    small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+    box = chain._board_roi(small)
     assert box is not None  # a board on a plain background: a region much smaller than the image
     x0, y0, x1, y1 = box
     assert (x1 - x0) * (y1 - y0) < 0.6 * small.shape[0] * small.shape[1]
@@ -62,8 +62,8 @@ def test_the_textured_region_holds_every_visible_corner_of_a_cut_board(cut_view)
     uv = (truth[inside] + 0.5) / 2**levels - 0.5
     assert (uv[:, 0] >= x0).all() and (uv[:, 0] < x1).all() and (uv[:, 1] >= y0).all() and (uv[:, 1] < y1).all()
     # rejected from that region alone: its probe's part, checked and grown at full resolution, reaches the edge
-    cuts = [detection._probe(img, board, detection.CLASSIC_MAX_SIDE, p, roi=True)[1]
-            for p in detection.QUICK_PROBE_PATTERNS]
+    cuts = [chain._probe(img, board, chain.CLASSIC_MAX_SIDE, p, roi=True)[1]
+            for p in chain.QUICK_PROBE_PATTERNS]
     assert any(cuts), cuts
     det = detect_corners(img, board, name="cut")
     assert not det.found and "partly out of frame" in det.message and "SB (" not in det.message, det.message
@@ -79,8 +79,8 @@ def test_on_a_cluttered_real_view_the_region_holds_the_board_or_is_not_used() ->
         img = cv2.resize(read_image(path), None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
         det = detect_corners(img, board, name=path.name)
         assert det.found and det.corners_px is not None, det.message
-        small, levels = detection._halved(img, detection.CLASSIC_MAX_SIDE)
-        box = detection._board_roi(small)
+        small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+        box = chain._board_roi(small)
         if box is None:
             continue
         uv = (det.corners_px + 0.5) / 2**levels - 0.5
