@@ -113,6 +113,13 @@ def test_a_square_board_is_labelled_by_its_markers_not_the_image() -> None:
     ({"type": "charuco", "cols": 11, "rows": 8, "dictionary": "DICT_4X4_50", "marker_mm": 11}, "board.dictionary",
      "holds 50"),
     ({"type": "chessboard", "marker_mm": 11}, "board.marker_mm", "11"),
+    ({"type": "charuco", "dictionary": "DICT_4X4_50", "marker_mm": "eleven"}, "board.marker_mm", "'eleven'"),
+    ({"type": "charuco", "dictionary": "DICT_4X4_50", "marker_mm": 11, "legacy_pattern": "yes"},
+     "board.legacy_pattern", "'yes'"),
+    ({"type": "charuco", "dictionary": "DICT_4X4_50", "marker_mm": 11, "first_marker": -1}, "board.first_marker",
+     "-1"),
+    ({"type": "charuco", "dictionary": "DICT_4X4_50", "marker_mm": 11, "first_marker": 1.5}, "board.first_marker",
+     "1.5"),
 ])
 def test_bad_target_fields_are_named(fields: dict, field: str, found: str) -> None:
     with pytest.raises(InvalidInputError) as exc:

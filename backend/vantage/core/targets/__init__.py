@@ -108,6 +108,37 @@ def _field(fields: Mapping[str, Any], key: str, kind: str) -> Any:
     return fields[key]
 
 
+def _number(fields: Mapping[str, Any], key: str, kind: str) -> float:
+    """board.`key` as a float (a length, mm): refused naming the field when it is not a number."""
+    value = _field(fields, key, kind)
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        return float(value)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"board.{key}: a number of mm, got {value!r}") from None
+
+
+def _flag(fields: Mapping[str, Any], key: str) -> bool:
+    """board.`key` as true or false (absent: false): a string like 'yes' is refused, not read as true."""
+    value = fields.get(key)
+    if value is None:
+        return False
+    if not isinstance(value, bool):
+        raise InvalidInputError(f"board.{key}: true or false, got {value!r}")
+    return value
+
+
+def _marker_id(fields: Mapping[str, Any], key: str) -> int:
+    """board.`key` as a marker id: a whole number ≥ 0 (absent: 0)."""
+    value = fields.get(key)
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value) or value < 0:
+        raise InvalidInputError(f"board.{key}: a marker id (a whole number ≥ 0), got {value!r}")
+    return int(value)
+
+
 def target_from_fields(fields: Mapping[str, Any]) -> Board:
     """The target a board spec declares (session.json's `board`: `type` and its fields; the chessboard's
     cols, rows, square_mm, pairing, use_outline, outline_*). Errors name the field and what was found."""
@@ -124,10 +155,9 @@ def target_from_fields(fields: Mapping[str, Any]) -> Board:
                                     f"{fields[extra[0]]!r}); set board.type to 'charuco' or 'aprilgrid'")
         return Board(**common)
     if kind == "charuco":
-        return Charuco(**common, marker_mm=float(_field(fields, "marker_mm", kind)),
+        return Charuco(**common, marker_mm=_number(fields, "marker_mm", kind),
                        dictionary=str(_field(fields, "dictionary", kind)),
-                       legacy_pattern=bool(fields.get("legacy_pattern") or False),
-                       first_marker=int(fields.get("first_marker") or 0))
+                       legacy_pattern=_flag(fields, "legacy_pattern"), first_marker=_marker_id(fields, "first_marker"))
     if kind == "circlegrid":
         return CircleGrid.of(int(_field(fields, "cols", kind)), int(_field(fields, "rows", kind)),
                              float(_field(fields, "square_mm", kind)), bool(fields.get("asymmetric") or False))
