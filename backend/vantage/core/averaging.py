@@ -280,11 +280,14 @@ def averaging_study(
             notes.append(f"no stop gave two detected {n}-frame averages, so no scatter")
         reg = None
         if p_tracker_mm is not None:
-            stops = [s for s in bursts if s in first_centre]
+            detected_stops = [s for s in bursts if s in first_centre]
+            # a stop without a reading (e.g. a view cut by the border, whose partial target the studies
+            # use) is left out of the registration only, as the filter study does
+            missing = [s for s in detected_stops if s not in p_tracker_mm]
+            if missing:
+                notes.append(f"stops without a tracker reading left out of the registration: {missing}")
+            stops = [s for s in detected_stops if s in p_tracker_mm]
             if len(stops) >= 3:
-                missing = [s for s in stops if s not in p_tracker_mm]
-                if missing:
-                    raise InvalidInputError(f"no tracker reading for stops {missing}")
                 ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
                                         stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
                 reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)
