@@ -65,7 +65,10 @@ def _api(server: LiveServer, path: str, **params: Any) -> Any:
 
 
 def _wait_for_charts(page: Any) -> None:
+    """The page's scripts ran; then every chart drawn now, also those not scrolled to (the page draws a chart as
+    it scrolls into view — test_pages_browser checks that —, these tests read every chart)."""
     page.wait_for_selector("body[data-charts-ready='1']", timeout=30_000)
+    page.evaluate("() => window.vantageLazy.drawAll()")
 
 
 @dataclass(frozen=True)
