@@ -94,7 +94,7 @@ def test_etags_give_304_and_change_with_the_content(client: TestClient, session_
 
 def test_cache_rules(client: TestClient, session_id: int) -> None:
     page = client.get(f"/sessions/{session_id}")
-    plotly_url = re.search(r'<script src="([^"]*plotly[^"]*)"', page.text)[1]
+    plotly_url = re.search(r'<script (?:defer )?src="([^"]*plotly[^"]*)"', page.text)[1]
     import plotly
 
     assert f"/static/vendor/plotly-{plotly.__version__}.min.js" in plotly_url
