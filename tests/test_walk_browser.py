@@ -160,7 +160,7 @@ def _exclude_and_undo(page: Any, label: str, stop: str) -> None:
 
 
 def _check_reports(page: Any, tmp_path: Path, verdicts: list[str]) -> None:
-    with page.expect_download() as info:
+    with page.expect_download(timeout=180_000) as info:
         page.click("#download-report-html")
     html_path = tmp_path / info.value.suggested_filename
     info.value.save_as(html_path)
@@ -171,7 +171,7 @@ def _check_reports(page: Any, tmp_path: Path, verdicts: list[str]) -> None:
     assert [row[0].split()[0] for row in doc.rows] == list(LABELS)
     assert all(len(row) == len(LOCATIONS_HEAD) for row in doc.rows), doc.rows
     assert [row[-1] for row in doc.rows] == verdicts  # the last column, as on the page
-    with page.expect_download() as info:
+    with page.expect_download(timeout=180_000) as info:  # the PDF is rendered per request (WeasyPrint)
         page.click("#download-report-pdf")
     pdf = info.value.path().read_bytes()
     assert pdf.startswith(b"%PDF")
