@@ -17,7 +17,7 @@
   }
 
   // Charts drawn as they come into view: a page of 19 charts draws the one or two on screen, the rest as the
-  // reader scrolls to them (or opens their <details>). drawAll() draws every one still waiting (printing).
+  // reader scrolls to them or opens their <details>. drawAll() draws every one still waiting (printing).
   const pending = new Map();
   const observer = "IntersectionObserver" in window ? new IntersectionObserver((entries) => {
     entries.forEach((e) => { if (e.isIntersecting) draw(e.target); });
@@ -31,6 +31,12 @@
     fn();
     el.dataset.drawn = "1";
   }
+
+  // A section opened: its charts are drawn at once (the reader opened it to see them), at the width it has now.
+  document.addEventListener("toggle", (ev) => {
+    const section = ev.target;
+    if (section.open) [...pending.keys()].filter((el) => section.contains(el)).forEach(draw);
+  }, true);  // toggle does not bubble: listen in the capture phase
 
   window.vantageLazy = {
     /** Call `fn` (which draws into `el`) once, when `el` comes within 300 px of the viewport. */
