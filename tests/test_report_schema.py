@@ -87,3 +87,14 @@ def test_every_report_field_is_typed_in_openapi(client) -> None:
     found = set(_free_fields({"$ref": "#/components/schemas/Report"}, components, "Report", frozenset()))
     assert {"Report.evidence", "Report.prediction.stop_set.extra",
             "Report.recommendation.stops_left_out.extra"} <= found
+
+
+def test_the_reports_analysis_options_are_session_jsons() -> None:
+    # the report's copy of the stored options forbids unknown keys: an option added to session.json's schema
+    # without its field here would fail every report of a session that names it
+    from vantage.services.manifest import AnalysisIn
+    from vantage.services.report_model import SessionAnalysis
+
+    assert list(SessionAnalysis.model_fields) == list(AnalysisIn.model_fields)
+    stored = AnalysisIn().model_dump()
+    assert SessionAnalysis.model_validate(stored).model_dump() == stored

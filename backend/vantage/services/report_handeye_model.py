@@ -1,0 +1,198 @@
+"""The report's hand-eye document (pydantic): a location's hand-eye result against the robot's flange poses
+as `services.handeye.solve` stored it. Transforms 4×4 with translation mm, angles degrees."""
+
+from __future__ import annotations
+
+from pydantic import MISSING, Field
+
+from vantage.services.report_base import Matrix4
+from vantage.services.report_base import ReportDoc as _Out
+
+
+class HandEyeSolver(_Out):
+    """One closed-form solver's answer (`vantage.core.handeye`); its transform under the mount's frame names
+    (base_from_cam and flange_from_board eye-to-hand, flange_from_cam and base_from_board eye-in-hand)."""
+
+    ok: bool
+    reason: str | None
+    outlier: bool
+    base_from_cam: Matrix4 | None | MISSING = MISSING
+    flange_from_board: Matrix4 | None | MISSING = MISSING
+    flange_from_cam: Matrix4 | None | MISSING = MISSING
+    base_from_board: Matrix4 | None | MISSING = MISSING
+    overall_mm: float | None
+    rotation_to_refined_deg: float | None
+    translation_to_refined_mm: float | None
+
+
+class TransformSd(_Out):
+    """The camera transform's jackknife σ over the leave-one-stop-out solutions."""
+
+    rotation_deg: float | None
+    translation_mm: list[float] = Field(description="σ of x, y, z, mm")
+    method: str
+
+
+class HandEyeStop(_Out):
+    stop: str
+    ex_mm: float
+    ey_mm: float
+    ez_mm: float
+    norm_mm: float
+    loo_mm: float | None = Field(description="‖e‖ under the solve without this stop")
+
+
+class SplitHalf(_Out):
+    """The even and the odd stops solved apart, mm and degrees."""
+
+    difference_mm: float | None  # None: not finite (every float of the stored document is JSON-safe)
+    difference_deg: float | None
+    predicted_difference_mm: float | None
+    predicted_difference_deg: float | None
+    cross_prediction_mm: float | None
+    method: str
+
+
+class HandEyeCheck(_Out):
+    """One check of the poses or the solve (`vantage.core.handeye_checks.Check`): value and limit as text."""
+
+    name: str
+    status: str = Field(description="ok | warn | fail | fixed")
+    value: str
+    limit: str
+    message: str
+    action: str
+
+
+class HandEyeVerdict(_Out):
+    verdict: str
+    reason: str
+    action: str
+
+
+class CameraFrames(_Out):
+    """The camera's transform as robots read it (`vantage.core.robot_frames.describe`)."""
+
+    parent: str
+    child: str
+    position_mm: list[float]
+    rpy_deg: list[float]
+    quaternion_xyzw: list[float]
+    matrix_mm: Matrix4
+
+
+class RobotStop(_Out):
+    stop: str
+    norm_mm: float
+
+
+class TrackerFromBase(_Out):
+    """The robot's predicted board centres (base frame) registered to the tracker's, mm; or why not."""
+
+    matrix: Matrix4 | MISSING = MISSING
+    n_stops: int | MISSING = MISSING
+    overall_mm: float | MISSING = MISSING
+    rms_mm: float | MISSING = MISSING
+    max_mm: float | MISSING = MISSING
+    singular_values_mm: list[float] | MISSING = MISSING
+    per_stop: list[RobotStop] | MISSING = MISSING
+    meaning: str | MISSING = MISSING
+    message: str | MISSING = MISSING
+
+
+class IntrinsicsSd(_Out):
+    """The intrinsics' share of the camera transform's σ (first order)."""
+
+    rotation_deg: float
+    translation_mm: float
+    method: str
+
+
+class JointSd(_Out):
+    """base_from_cam's σ from the joint adjustment's covariance: rotation about x, y, z deg, translation mm."""
+
+    rotation_deg: list[float]
+    translation_mm: list[float] | None
+    method: str
+
+
+class SequentialTransforms(_Out):
+    """The sequential path's transforms beside the joint adjustment's (4×4, mm)."""
+
+    base_from_cam: Matrix4
+    flange_from_board: Matrix4
+    kept: str = Field(description="what of the sequential result the document keeps")
+
+
+class JointAdjustment(_Out):
+    """The joint adjustment over every corner of every location (`analysis.adjustment: joint`,
+    `services.joint_stage`)."""
+
+    source: str = Field(description="joint | sequential: which path produced the numbers")
+    rms_px: float | None
+    sigma_px: float | None
+    shared_intrinsics: bool
+    iterations: int
+    warnings: list[str]
+    base_from_cam_sd: JointSd | None
+    sequential: SequentialTransforms
+
+
+class RobotInfo(_Out):
+    """The session's robot (robot.csv's convention and session.json's name and mount)."""
+
+    name: str | None
+    rotation: str | None
+    mount: str | None
+    n_poses: int
+
+
+class HandEyeReport(_Out):
+    """A location's hand-eye result against the robot's flange poses (`services.handeye.solve`, as stored) with
+    the tracker-based error beside it; transforms mm under the mount's frame names (`camera_transform`,
+    `board_transform`). Without a solve, `message` says why (and `checks`, `verdict` when the poses were
+    refused); a key the stored document does not have is absent."""
+
+    stops_without_robot_pose: list[str] | MISSING = MISSING
+    message: str | MISSING = MISSING
+    mount: str | MISSING = Field(default=MISSING, description="eye_to_hand | eye_in_hand")
+    camera_transform: str | MISSING = MISSING
+    board_transform: str | MISSING = MISSING
+    base_from_cam: Matrix4 | MISSING = MISSING
+    flange_from_board: Matrix4 | MISSING = MISSING
+    flange_from_cam: Matrix4 | MISSING = MISSING
+    base_from_board: Matrix4 | MISSING = MISSING
+    method: str | MISSING = MISSING
+    start: str | MISSING = MISSING
+    solvers: dict[str, HandEyeSolver] | MISSING = MISSING
+    n_stops: int | MISSING = MISSING
+    ex_mm: float | None | MISSING = MISSING
+    ey_mm: float | None | MISSING = MISSING
+    ez_mm: float | None | MISSING = MISSING
+    overall_mm: float | None | MISSING = MISSING
+    rms_mm: float | None | MISSING = MISSING
+    max_mm: float | None | MISSING = MISSING
+    loo_overall_mm: float | None | MISSING = MISSING
+    base_from_cam_sd: TransformSd | None | MISSING = MISSING
+    flange_from_cam_sd: TransformSd | None | MISSING = MISSING
+    reprojection_rms_px: float | None | MISSING = MISSING
+    jacobian_condition: float | None | MISSING = MISSING
+    solver_spread_deg: float | None | MISSING = MISSING
+    solver_spread_mm: float | None | MISSING = MISSING
+    order_spread_deg: float | None | MISSING = MISSING
+    order_spread_mm: float | None | MISSING = MISSING
+    rotation_diversity_deg: float | None | MISSING = MISSING
+    rotation_axis_spread_deg: float | None | MISSING = MISSING
+    corners: str | MISSING = Field(default=MISSING, description="detected | projected: the corners the solve used")
+    per_stop: list[HandEyeStop] | MISSING = MISSING
+    warnings: list[str] | MISSING = MISSING
+    split_half: SplitHalf | None | MISSING = MISSING
+    checks: list[HandEyeCheck] | MISSING = MISSING
+    verdict: HandEyeVerdict | MISSING = MISSING
+    camera_frames: CameraFrames | MISSING = MISSING
+    exports: dict[str, str] | MISSING = Field(default=MISSING, description="the transform in each robot format")
+    tracker_from_base: TrackerFromBase | None | MISSING = MISSING
+    intrinsics_sd: IntrinsicsSd | None | MISSING = MISSING
+    adjustment: JointAdjustment | MISSING = MISSING
+    tracker_overall_mm: float | None = Field(description="the tracker-based detection error, mm")
+    robot: RobotInfo
