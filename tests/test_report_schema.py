@@ -6,8 +6,12 @@ from __future__ import annotations
 from typing import Any
 
 import jsonschema_rs
+import pytest
+from pydantic import ValidationError
 
 from tests.factories import make_synthetic_session
+from vantage.services.manifest import AnalysisIn
+from vantage.services.report_model import Estimate, HandEyeReport, SessionAnalysis
 
 
 def _validator(openapi: dict[str, Any], name: str) -> Any:
@@ -92,9 +96,18 @@ def test_every_report_field_is_typed_in_openapi(client) -> None:
 def test_the_reports_analysis_options_are_session_jsons() -> None:
     # the report's copy of the stored options forbids unknown keys: an option added to session.json's schema
     # without its field here would fail every report of a session that names it
-    from vantage.services.manifest import AnalysisIn
-    from vantage.services.report_model import SessionAnalysis
-
     assert list(SessionAnalysis.model_fields) == list(AnalysisIn.model_fields)
     stored = AnalysisIn().model_dump()
     assert SessionAnalysis.model_validate(stored).model_dump() == stored
+
+
+def test_a_key_a_document_lacks_stays_absent_and_an_unknown_key_is_refused() -> None:
+    refused = {"stops_without_robot_pose": ["07"], "message": "hand-eye calibration needs at least 3 stops with "
+               "both a board pose and a robot pose, 2 have both", "tracker_overall_mm": None,
+               "robot": {"name": None, "rotation": "axis_angle_rad", "mount": None, "n_poses": 2}}
+    assert HandEyeReport.model_validate(refused).model_dump(mode="json") == refused  # no null figures added
+    weighted = {"d_mm": 412.0, "interval_mm": [380.5, 450.25], "weighted": True, "f_mm_per_mm": -0.02,
+                "chi2": 1.5, "dof": 2, "scale": 1.1}
+    assert list(Estimate.model_validate(weighted).model_dump(mode="json")) == list(weighted)
+    with pytest.raises(ValidationError, match="overal_mm"):
+        HandEyeReport.model_validate({**refused, "overal_mm": 1.0})
