@@ -210,6 +210,7 @@ def test_report_table_of_a_session_with_unregistered_locations(db_factory, migra
     """Locations without a registration or a calibration verdict print dashes and say why, never fail."""
     from tests.factories import make_synthetic_session
     from vantage.services.report import build_report
+    from vantage.services.report_model import EvidenceMessage
 
     session_id = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
     with db_factory() as db:
@@ -218,4 +219,4 @@ def test_report_table_of_a_session_with_unregistered_locations(db_factory, migra
     assert text.count("no tracker registration") == 2  # LOC2 and LOC3
     row = next(line for line in text.splitlines() if line.strip().startswith("LOC2"))
     assert row.split()[4:8] == ["—", "—", "—", "—"]  # error, Ex, Ey, Ez
-    assert data.evidence is not None and data.evidence["message"] in text
+    assert isinstance(data.evidence, EvidenceMessage) and data.evidence.message in text

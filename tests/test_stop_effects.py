@@ -74,7 +74,7 @@ def test_on_renders_removing_any_one_view_moves_d0_by_less_than_its_sigma(client
     sid = r.json()["session_id"]
     with db_factory() as db:
         base = build_report(db, sid).recommendation
-        assert base is not None and base["interval_mm"] is not None and base["stops_left_out"] is None
+        assert base is not None and base.interval_mm is not None and base.stops_left_out is None
         views = db.scalars(select(View).join(CameraLocation).where(CameraLocation.session_id == sid)).all()
         moved = []
         for view in views:
@@ -89,14 +89,15 @@ def test_on_renders_removing_any_one_view_moves_d0_by_less_than_its_sigma(client
                 monkeypatch.setattr(report_svc, "stop_set", lambda session: None)
             rec = build_report(db, sid).recommendation
             monkeypatch.undo()
-            assert rec is not None and rec["interval_mm"] is not None
-            lo, hi = rec["interval_mm"]
-            sigma = (hi - lo) / (2 * normal_quantile(rec["confidence"]))
+            assert rec is not None and rec.interval_mm is not None
+            lo, hi = rec.interval_mm
+            sigma = (hi - lo) / (2 * normal_quantile(rec.confidence))
             label = db.get(CameraLocation, view.location_id).label
             if not naive:
-                assert any(f"{label} lacks stop {view.stop_id}" in c for c in rec["conflicts"]), rec["conflicts"]
-                assert rec["stops_left_out"]["missing"] == {label: [view.stop_id]}
-            moved.append((abs(rec["d_mm"] - base["d_mm"]) / sigma, label, view.stop_id))
+                assert any(f"{label} lacks stop {view.stop_id}" in c for c in rec.conflicts), rec.conflicts
+                assert rec.stops_left_out is not None and rec.stops_left_out.missing == {label: [view.stop_id]}
+            assert rec.d_mm is not None and base.d_mm is not None
+            moved.append((abs(rec.d_mm - base.d_mm) / sigma, label, view.stop_id))
             view = db.get(View, view.id)
             view.excluded = False
             db.get(CameraLocation, view.location_id).delta_y_mean_mm = stored
