@@ -150,9 +150,12 @@ def test_report_table_renders_a_recommendation_when_the_report_has_one(in_env: S
     data = _report_json(in_env.spatial_id)
     assert data["recommendation"]["summary"] in render_report(Report.model_validate(data))  # the stored session's own
     assert "Recommendation" not in render_report(Report.model_validate({**data, "recommendation": None}))
-    data["recommendation"] = {
+    frames = {"filter": "mean×4", "kind": "mean", "params": {"n": 4}, "n_frames": 4, "within_noise": [],
+              "from_locations": ["LOC2"], "decisive": True, "basis": "at LOC2, the studied location nearest the spot"}
+    data["recommendation"] = {  # a typed document: the stored one with every figure the block prints replaced
+        **data["recommendation"],
         "d_mm": 812.4, "interval_mm": [700.2, 930.9], "confidence": 0.95, "basis": "bracket",
-        "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": "N = 4 frames",
+        "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": frames,
         "conflicts": ["the least error is at LOC1, not at the least |ΔY|"], "summary": "Mount the camera at d = 81 cm.",
     }
     text = render_report(Report.model_validate(data))
