@@ -150,9 +150,12 @@ def test_report_table_renders_a_recommendation_when_the_report_has_one(in_env: S
     data = _report_json(in_env.spatial_id)
     assert data["recommendation"]["summary"] in render_report(Report.model_validate(data))  # the stored session's own
     assert "Recommendation" not in render_report(Report.model_validate({**data, "recommendation": None}))
-    data["recommendation"] = {
+    frames = {"filter": "mean×4", "kind": "mean", "params": {"n": 4}, "n_frames": 4, "within_noise": [],
+              "from_locations": ["LOC2"], "decisive": True, "basis": "at LOC2, the studied location nearest the spot"}
+    data["recommendation"] = {  # a typed document: the stored one with every figure the block prints replaced
+        **data["recommendation"],
         "d_mm": 812.4, "interval_mm": [700.2, 930.9], "confidence": 0.95, "basis": "bracket",
-        "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": "N = 4 frames",
+        "nearest_location": "LOC2", "move_mm": 146.1, "from_location": "LOC2", "averaging": frames,
         "conflicts": ["the least error is at LOC1, not at the least |ΔY|"], "summary": "Mount the camera at d = 81 cm.",
     }
     text = render_report(Report.model_validate(data))
@@ -210,6 +213,7 @@ def test_report_table_of_a_session_with_unregistered_locations(db_factory, migra
     """Locations without a registration or a calibration verdict print dashes and say why, never fail."""
     from tests.factories import make_synthetic_session
     from vantage.services.report import build_report
+    from vantage.services.report_model import EvidenceMessage
 
     session_id = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
     with db_factory() as db:
@@ -218,4 +222,4 @@ def test_report_table_of_a_session_with_unregistered_locations(db_factory, migra
     assert text.count("no tracker registration") == 2  # LOC2 and LOC3
     row = next(line for line in text.splitlines() if line.strip().startswith("LOC2"))
     assert row.split()[4:8] == ["—", "—", "—", "—"]  # error, Ex, Ey, Ez
-    assert data.evidence is not None and data.evidence["message"] in text
+    assert isinstance(data.evidence, EvidenceMessage) and data.evidence.message in text
