@@ -117,25 +117,70 @@ class JointSd(_Out):
 
 
 class SequentialTransforms(_Out):
-    """The sequential path's transforms beside the joint adjustment's (4×4, mm)."""
+    """The sequential path's transforms beside the joint adjustment's (4×4, mm), under the mount's frame names
+    (eye-to-hand base_from_cam + flange_from_board, eye-in-hand flange_from_cam + base_from_board)."""
 
-    base_from_cam: Matrix4
-    flange_from_board: Matrix4
+    base_from_cam: Matrix4 | MISSING = MISSING
+    flange_from_board: Matrix4 | MISSING = MISSING
+    flange_from_cam: Matrix4 | MISSING = MISSING
+    base_from_board: Matrix4 | MISSING = MISSING
     kept: str = Field(description="what of the sequential result the document keeps")
+
+
+class RobotRepeatability(_Out):
+    """The σ the joint adjustment gives the robot's reported flange poses (per axis) and the corners."""
+
+    position_mm: float
+    rotation_deg: float
+    corner_px: float | None
+    source: str = Field(description="where the figures come from (assumed when the session does not declare them)")
+
+
+class UncertaintyGrid(_Out):
+    shape: list[int] = Field(description="rows, cols")
+    u_px: list[float]
+    v_px: list[float]
+
+
+class UncertaintyMap(_Out):
+    """The projection-uncertainty map at the working distance (`vantage.core.joint_uncertainty`), px."""
+
+    title: str
+    unit: str
+    working_distance_mm: float
+    fixed_in: str = Field(description="the frame the point is held in: the camera's mount frame")
+    method: str
+    parameters: list[str]
+    grid: UncertaintyGrid
+    values: list[list[float]] = Field(description="σ px, rows × cols of the grid")
+    median_px: float
+    p95_px: float
+    max_px: float
 
 
 class JointAdjustment(_Out):
     """The joint adjustment over every corner of every location (`analysis.adjustment: joint`,
-    `services.joint_stage`)."""
+    `services.joint_stage`); the camera transform's σ under the mount's frame name."""
 
     source: str = Field(description="joint | sequential: which path produced the numbers")
     rms_px: float | None
     sigma_px: float | None
     shared_intrinsics: bool
+    mount: str | MISSING = Field(default=MISSING, description="eye_to_hand | eye_in_hand")
+    robot_repeatability: RobotRepeatability | MISSING = MISSING
     iterations: int
     warnings: list[str]
-    base_from_cam_sd: JointSd | None
+    base_from_cam_sd: JointSd | None | MISSING = MISSING
+    flange_from_cam_sd: JointSd | None | MISSING = MISSING
+    uncertainty_map: UncertaintyMap | None | MISSING = MISSING
     sequential: SequentialTransforms
+
+
+class PoseUnits(_Out):
+    """How the robot pose file's units were read (declared or detected) and any rescale."""
+
+    note: str
+    rescaled_by: float | None
 
 
 class RobotInfo(_Out):
@@ -194,5 +239,6 @@ class HandEyeReport(_Out):
     tracker_from_base: TrackerFromBase | None | MISSING = MISSING
     intrinsics_sd: IntrinsicsSd | None | MISSING = MISSING
     adjustment: JointAdjustment | MISSING = MISSING
+    pose_units: PoseUnits | MISSING = MISSING
     tracker_overall_mm: float | None = Field(description="the tracker-based detection error, mm")
     robot: RobotInfo
