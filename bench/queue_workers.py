@@ -7,9 +7,12 @@ Not part of `bench.run` (whose eight run on SQLite and in the test suite's quick
 PostgreSQL server. Each round gets a fresh database and data folder: the workers are started and
 registered with the queue first (untimed), then the 8 imports are queued in one transaction; the time
 runs from that commit to the last job's `finished_at` (database clock). Each worker runs one job at a
-time with VANTAGE_WORKERS=1 (detection in its own process), so one worker uses one core and two use the
-machine's two. Rounds alternate which side goes first; the figure is the median of the per-round
-throughput ratios (2 workers / 1 worker). The row is merged into bench/results.json as id 13.
+time with VANTAGE_WORKERS=1 (detection in its own process) and is confined to one core of its own: CPU
+affinity set before it starts (its threads inherit it), one OpenBLAS/OpenMP/OpenCV thread in its
+environment (`bench.import_child.pinned_env`). So one worker uses one core and two use two, and the ratio
+measures the queue's scaling rather than how many cores one unpinned worker's threads already fill.
+Rounds alternate which side goes first; the figure is the median of the per-round throughput ratios
+(2 workers / 1 worker). The row is merged into bench/results.json as id 13.
 
 What the queue itself adds to the timed span is reported too (`queue_gaps_s`): per worker, the time from
 the commit to its first job's start plus the gaps between the end of one of its jobs (`finished_at`, set
@@ -20,6 +23,7 @@ the next task and taking the job.
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import os
@@ -39,6 +43,7 @@ from sqlalchemy import create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
 from bench.common import result, summary, table
+from bench.import_child import cores_for, pinned_env
 from bench.run import BENCH_DIR, RESULTS, LoadSampler, machine
 
 REPO = BENCH_DIR.parent
@@ -83,11 +88,15 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
         engine = make_engine(url)
         factory = make_session_factory(engine)
         queue.claim_store(factory, data)
-        env = {**os.environ, "VANTAGE_DATA_DIR": str(data), "VANTAGE_DATABASE_URL": url,
-               "VANTAGE_QUEUE": "procrastinate", "VANTAGE_WORKERS": "1"}
+        env = pinned_env({**os.environ, "VANTAGE_DATA_DIR": str(data), "VANTAGE_DATABASE_URL": url,
+                          "VANTAGE_QUEUE": "procrastinate", "VANTAGE_WORKERS": "1"})
+        cores = cores_for(workers)
         logs = [open(data / f"worker{k}.log", "wb") for k in range(workers)]  # noqa: SIM115 (closed below)
+        # each worker process on its own core (set before it runs anything: its threads inherit it)
         procs = [subprocess.Popen([sys.executable, "-m", "vantage.cli.main", "worker"], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=log, start_new_session=True) for log in logs]
+                                  stdout=subprocess.DEVNULL, stderr=log, start_new_session=True,
+                                  preexec_fn=functools.partial(os.sched_setaffinity, 0, {cores[k % len(cores)]}))
+                 for k, log in enumerate(logs)]
         try:
             deadline = time.monotonic() + 120
             with engine.connect() as conn:
@@ -181,14 +190,15 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
                   f"worker CPU {got['cpu_s']:.1f} s, workers idle between jobs {got['queue_gaps_s']:.2f} s", flush=True)
     ratios = [a / b for a, b in zip(one_s, two_s, strict=True)]
     spread = summary(ratios)
-    entry = result(13, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker processes "
-                   "(procrastinate, PostgreSQL)", spread["median"], "× throughput", ">= 1.7",
+    entry = result(13, f"{IMPORTS} simulated imports ({locations}×{stops} images 1280×960) through 2 worker "
+                   "processes, one core each (procrastinate, PostgreSQL)", spread["median"], "× throughput", ">= 1.8",
                    f"the same through 1 worker process, median {summary(one_s)['median']:.1f} s",
                    rounds, spread, one_worker_s=summary(one_s), two_workers_s=summary(two_s),
                    one_worker_cpu_s=summary(cpu1), two_workers_cpu_s=summary(cpu2),
                    one_worker_cores_busy=summary([c / w for c, w in zip(cpu1, one_s, strict=True)]),
                    one_worker_queue_gaps_s=summary(gaps1), two_workers_queue_gaps_s=summary(gaps2),
-                   workers_used_with_two=used, load_1min=load.stop(), machine=machine())
+                   workers_used_with_two=used, cores={"one_worker": cores_for(1), "two_workers": cores_for(2)},
+                   load_1min=load.stop(), machine=machine())
     doc = json.loads(out.read_text()) if out.exists() else {"results": []}
     # (An earlier version wrote this row as id 9, which is the filter study's: that row goes too.)
     doc["results"] = sorted([r for r in doc.get("results", []) if r["id"] != 13 and not (

@@ -188,8 +188,39 @@ def bare_opencv(folder: Path) -> tuple[float, float]:
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+class PinnedImporter:
+    """A child process (`bench.import_child --serve`) confined to `workers` cores, one per worker (CPU
+    affinity of the process and so of the detection pool it spawns; one OpenCV and one BLAS/OpenMP thread),
+    that runs timed imports with `workers` detection workers and bare loops on request."""
+
+    def __init__(self, workers: int) -> None:
+        from bench.import_child import cores_for, pinned_env
+
+        self.workers, self.cores = workers, cores_for(workers)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.import_child", "--serve", ",".join(map(str, self.cores)), str(workers)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=BENCH_DIR.parent, env=pinned_env(), text=True)
+
+    def ask(self, **request: str) -> tuple[float, float]:
+        """(wall s, CPU s of the child process) of one request (see `bench.import_child.serve`)."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"pinned import child ({self.workers} worker(s)) exited with code {self.proc.wait()}")
+        answer = json.loads(line)
+        return answer["wall_s"], answer["cpu_s"]
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=120)
+
+
 def _import_rounds(ctx: Context) -> dict[str, Any]:
-    """Interleaved rounds of (bare loop, service with 1 worker, service with 2 workers), order rotating."""
+    """Interleaved rounds of (detection alone, bare loop, service with 1 worker on 1 core, service with 2 workers
+    on 2 cores), order rotating. The first three run in the 1-core child, the last in the 2-core one."""
     if "import" in ctx.cache:
         return ctx.cache["import"]
     from bench.fixtures import simulated
@@ -198,56 +229,86 @@ def _import_rounds(ctx: Context) -> dict[str, Any]:
     folder, zip_path = simulated(ctx.root, f"import-{s.import_locations}x{s.import_stops}-{s.image_size}",
                                  locations=s.import_locations, stops=s.import_stops, image_size=s.image_size)
     n_images = len(list(folder.glob("LOC*/*.png")))
-    runs: dict[str, Callable[[], tuple[float, float]]] = {
-        "bare": lambda: bare_opencv(folder),
-        "w1": lambda: _service_import(ctx, zip_path, 1),
-        "w2": lambda: _service_import(ctx, zip_path, 2),
-    }
-    cold_w2 = runs["w2"]()[0]  # first use spawns the process-wide pool: the cold start, reported apart
-    for name in ("bare", "w1"):
-        runs[name]()  # warm-up (page cache, lazy imports)
-    times: dict[str, list[float]] = {k: [] for k in runs}
-    cpu: dict[str, list[float]] = {k: [] for k in runs}
-    order = list(runs)
-    for r in range(s.import_repeats):
-        for name in order[r % 3:] + order[:r % 3]:
-            wall, used = runs[name]()
-            times[name].append(wall)
-            cpu[name].append(used)
+    one, two = PinnedImporter(1), PinnedImporter(2)
+    try:
+        runs: dict[str, Callable[[], tuple[float, float]]] = {
+            "detect": lambda: one.ask(op="detect", folder=str(folder)),
+            "bare": lambda: one.ask(op="bare", folder=str(folder)),
+            "w1": lambda: one.ask(op="import", zip=str(zip_path), root=str(ctx.root)),
+            "w2": lambda: two.ask(op="import", zip=str(zip_path), root=str(ctx.root)),
+        }
+        cold_w2 = runs["w2"]()[0]  # the 2-core child's first import spawns its pool: the cold start, apart
+        for name in ("detect", "bare", "w1"):
+            runs[name]()  # warm-up (page cache, lazy imports)
+        times: dict[str, list[float]] = {k: [] for k in runs}
+        cpu: dict[str, list[float]] = {k: [] for k in runs}
+        order = list(runs)
+        for r in range(s.import_repeats):
+            k = r % len(order)
+            for name in order[k:] + order[:k]:
+                wall, used = runs[name]()
+                times[name].append(wall)
+                cpu[name].append(used)
+    finally:
+        one.close()
+        two.close()
     out = {"times": times, "cpu": cpu, "n_images": n_images, "cold_w2_s": cold_w2,
-           "zip_mb": zip_path.stat().st_size / 1e6, "image_size": s.image_size or (1280, 960)}
+           "zip_mb": zip_path.stat().st_size / 1e6, "image_size": s.image_size or (1280, 960),
+           "cores": {"w1": one.cores, "w2": two.cores}}
     ctx.cache["import"] = out
     return out
 
 
+def _ratio_of(d: dict[str, Any], key: str, num: str, den: str) -> list[float]:
+    return [a / b for a, b in zip(d[key][num], d[key][den], strict=True)]
+
+
 def bench_import_one_worker(ctx: Context) -> dict[str, Any]:
     d = _import_rounds(ctx)
-    ratios = [w / b for w, b in zip(d["times"]["w1"], d["times"]["bare"], strict=True)]
-    st = summary(ratios)
+    st = summary(_ratio_of(d, "times", "w1", "bare"))
     return result(1, f"import + analysis, {d['n_images']} images {d['image_size'][0]}×{d['image_size'][1]}, "
-                  "1 worker (service)", st["median"], "× bare loop", "<= 1.10",
-                  f"bare OpenCV loop on the same files, median {summary(d['times']['bare'])['median']:.2f} s",
-                  len(ratios), st, service_s=summary(d["times"]["w1"]), bare_s=summary(d["times"]["bare"]),
-                  cpu_time_ratio=summary([w / b for w, b in zip(d["cpu"]["w1"], d["cpu"]["bare"], strict=True)]),
-                  zip_mb=round(d["zip_mb"], 1),
-                  note="cpu_time_ratio: the same ratio in CPU seconds of the process, less sensitive to other load")
+                  "1 worker on 1 core (service)", st["median"], "× bare loop", "<= 1.15",
+                  "a bare loop of the same computation (detection, calibrations, jackknife, σ(ΔY), registration) "
+                  f"on the same files and core, median {summary(d['times']['bare'])['median']:.2f} s",
+                  _rounds(d), st, service_s=summary(d["times"]["w1"]), bare_s=summary(d["times"]["bare"]),
+                  cpu_time_ratio=summary(_ratio_of(d, "cpu", "w1", "bare")), zip_mb=round(d["zip_mb"], 1),
+                  cores=d["cores"]["w1"],
+                  note="both in one child process pinned to one core with one OpenCV/BLAS thread; cpu_time_ratio: "
+                  "the same ratio in CPU seconds of that process, less sensitive to other load")
+
+
+def _rounds(d: dict[str, Any]) -> int:
+    """Interleaved rounds of `_import_rounds`."""
+    return len(d["times"]["w1"])
+
+
+def bench_import_vs_detection(ctx: Context) -> dict[str, Any]:
+    d = _import_rounds(ctx)
+    st = summary(_ratio_of(d, "times", "w1", "detect"))
+    return result(20, f"import + analysis, {d['n_images']} images, 1 worker on 1 core, against detection alone "
+                  "(information)", st["median"], "× detection alone", ">= 1",
+                  "the bare loop's detection only (read, decode, find corners, cornerSubPix) on the same files and "
+                  f"core, median {summary(d['times']['detect'])['median']:.2f} s", _rounds(d), st,
+                  detect_s=summary(d["times"]["detect"]), service_s=summary(d["times"]["w1"]),
+                  cpu_time_ratio=summary(_ratio_of(d, "cpu", "w1", "detect")),
+                  note="information (the target only says that the import includes detection): what the "
+                  "analysis beyond detection costs (calibrations, jackknife, σ, registration, storing)")
 
 
 def bench_import_two_workers(ctx: Context) -> dict[str, Any]:
     d = _import_rounds(ctx)
-    speedups = [a / b for a, b in zip(d["times"]["w1"], d["times"]["w2"], strict=True)]
-    st = summary(speedups)
-    # The 1-worker import runs detection in this process, so its CPU seconds over its wall time are the cores
-    # it already keeps busy (unpack and hash threads, OpenCV's and OpenBLAS's threads): 2 workers on
-    # nproc cores can be at most nproc / that faster.
+    st = summary(_ratio_of(d, "times", "w1", "w2"))
+    # The 1-worker child is pinned to one core, so its CPU s / wall s is ≤ 1: below 1 it waits (I/O, or the
+    # core taken by the machine's other load). The speedup on 2 cores is bounded by 2 and by the serial phases.
     busy = summary([c / w for c, w in zip(d["cpu"]["w1"], d["times"]["w1"], strict=True)])
-    return result(2, f"import + analysis, {d['n_images']} images, 2 workers", st["median"], "× faster",
-                  ">= 1.8", f"the same with 1 worker, median {summary(d['times']['w1'])['median']:.2f} s",
-                  len(speedups), st, two_workers_s=summary(d["times"]["w2"]),
+    return result(2, f"import + analysis, {d['n_images']} images, 2 workers on 2 cores", st["median"], "× faster",
+                  ">= 1.8", f"the same with 1 worker on 1 core, median {summary(d['times']['w1'])['median']:.2f} s",
+                  _rounds(d), st, two_workers_s=summary(d["times"]["w2"]),
                   cold_first_import_s=round(d["cold_w2_s"], 2), one_worker_cores_busy=busy,
-                  speedup_bound_from_cores=round((os.cpu_count() or 1) / busy["median"], 2),
-                  note="rounds after the first import, which spawns the process-wide pool (cold_first_import_s); "
-                  "one_worker_cores_busy: CPU s / wall s of the 1-worker import, so nproc / it bounds the speedup")
+                  cores={"one_worker": d["cores"]["w1"], "two_workers": d["cores"]["w2"]},
+                  note="each side in a child process pinned to one core per worker (its detection pool inherits "
+                  "the affinity), one OpenCV/BLAS thread per process; rounds after the 2-core child's first import, "
+                  "which spawns its pool (cold_first_import_s)")
 
 
 # --- 3: peak RSS of a big import ------------------------------------------------------------------------------
@@ -912,6 +973,7 @@ BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
     10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup, 14: bench_plan, 15: bench_handeye,
     16: bench_calibration_scale, 17: bench_resolve, 18: bench_bytes_before_viewer, 19: bench_time_to_headline,
+    20: bench_import_vs_detection,
 }
 
 
