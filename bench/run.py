@@ -210,11 +210,14 @@ class PinnedImporter:
         if not line:
             raise RuntimeError(f"pinned import child ({self.workers} worker(s)) exited with code {self.proc.wait()}")
         answer = json.loads(line)
+        if answer["cores"] != self.cores:
+            raise RuntimeError(f"pinned import child runs on cores {answer['cores']}, expected {self.cores}")
         return answer["wall_s"], answer["cpu_s"]
 
     def close(self) -> None:
-        if self.proc.stdin is not None:
-            self.proc.stdin.close()
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            if pipe is not None:
+                pipe.close()
         self.proc.wait(timeout=120)
 
 
