@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from bench.bare_import import _calibrate, _jackknife
+
 from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.resampling import resample_calibration
 
