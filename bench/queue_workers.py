@@ -75,7 +75,8 @@ def fresh_database(server: str) -> Iterator[str]:
 
 def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str, float]:
     """Seconds from queueing `IMPORTS` imports of `zip_path` to the last one done, on `workers` workers."""
-    from vantage.services import importer, queue
+    from vantage.jobs.contrib import procrastinate as queue
+    from vantage.services import importer
     from vantage.settings import Settings
     from vantage.store import migrate
     from vantage.store.db import make_engine, make_session_factory
