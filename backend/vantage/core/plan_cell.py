@@ -6,7 +6,7 @@ as there; `vantage simulate --scenario CELL.json` reads the same file and ignore
     "candidates": {"rail": {"start_mm": [x, y, z], "direction": [1, 0, 0], "length_mm": 1330, "step_mm": 50}}
                or {"grid": {"x_mm": [from, to, step], "y_mm": [from, to, step], "z_mm": [from, to, step]}},
     "corner_noise_px": 0.02, "averaging_n": 1,
-    "intrinsics": "per_location" | "known",
+    "intrinsics": "shared" | "per_location" | "known",
     "visibility": {"margin_px": …, "max_obliquity_deg": …, "min_square_px": 8, "min_stops": 4}
 
 Candidates are optical-centre positions in the scenario's world frame (mm), each aimed by the
@@ -184,9 +184,10 @@ def cell_from_dict(data: Any) -> CellFile:
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_AVERAGING_N:
         raise InvalidInputError(f"cell field averaging_n must be an integer from 1 to {MAX_AVERAGING_N}, "
                                 f"got {quoted(n)}")
-    mode = data.get("intrinsics", "per_location")
-    if mode not in ("per_location", "known"):
-        raise InvalidInputError(f"cell field intrinsics must be 'per_location' or 'known', got {mode!r}")
+    mode = data.get("intrinsics", planner.INTRINSICS_MODES[0])
+    if mode not in planner.INTRINSICS_MODES:
+        raise InvalidInputError(f"cell field intrinsics must be one of {', '.join(map(repr, planner.INTRINSICS_MODES))}"
+                                f", got {quoted(mode)}")
     v = _object(data.get("visibility", {}), "visibility", ("margin_px", "max_obliquity_deg", "min_square_px",
                                                           "min_stops"))
     min_stops = v.get("min_stops", 4)
@@ -350,8 +351,11 @@ def plan_cell(cell_file: CellFile, seed: int = 4, budget: planner.PlanBudget | N
             T = _aimed(s, start + d_mm * direction)
             return float(planner.delta_y_closed_form(cell.board, planner.invert(T), cell.world_from_board).mean())
 
+    # the shared solve pools the views of the scenario's own rail locations (the session it simulates)
+    own = candidate_poses(dataclasses.replace(cell_file, candidates=None))
+    pool = [c for k, c in enumerate(own[1]) if k not in dict(own[2])]
     out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, dY_at=dY_at, unplaceable=unplaceable,
-                       budget=budget)
+                       budget=budget, pool=pool)
     out["kind"] = kind
     out["assumptions"] = assumptions(cell, cell_file.noise, cell_file.limits,
                                      source=f"cell file (scenario '{s.name}'), stops drawn with seed {seed}",
@@ -359,6 +363,15 @@ def plan_cell(cell_file: CellFile, seed: int = 4, budget: planner.PlanBudget | N
                                           if s.rail.aim == "point"
                                           else f"fixed rotation {s.rail.fixed_rzyx_deg} deg (rail.aim = 'fixed')"))
     return out
+
+
+#: What each intrinsics mode of a prediction assumes the import solves (`assumptions`).
+INTRINSICS_NOTES = {
+    "shared": "shared: one camera model estimated from every location's views (the import's default), each "
+              "location's board poses its own",
+    "per_location": "per_location: each location calibrated from its own views",
+    "known": "known: the intrinsics taken as exact (an intrinsics file)",
+}
 
 
 def assumptions(cell: planner.Cell, noise: planner.NoiseModel, limits: planner.VisibilityLimits, *,
@@ -380,6 +393,7 @@ def assumptions(cell: planner.Cell, noise: planner.NoiseModel, limits: planner.V
         "effective_corner_noise_px": noise.sigma_px,
         "tracker_noise_mm": noise.tracker_noise_mm,
         "intrinsics": noise.intrinsics,
+        "intrinsics_note": INTRINSICS_NOTES[noise.intrinsics],
         "dist_model": noise.dist_model,
         "visibility": {"margin_px": limits.margin_px, "max_obliquity_deg": limits.max_obliquity_deg,
                        "min_square_px": limits.min_square_px, "min_stops": limits.min_stops},

@@ -158,19 +158,13 @@ def visibility(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_b
     return code, value
 
 
-def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64, centre_board: F64,
-              ref_from_cam: F64, sigma_px: float, tracker_noise_mm: float, intrinsics_cols: list[int] | None,
-              tie_fy: bool) -> dict[str, F64]:
-    """First-order Ex, Ey, Ez, overall and the overall's spread (mm) per candidate, (C,) arrays.
-
-    `R`, `t` (C, M, …) cam_from_board; `visible` (C, M); `ref_from_cam` (C, 4, 4); `intrinsics_cols`
-    None for known intrinsics. Also `cond` (C,): condition number of the intrinsics' Schur complement
-    (∞ when the visible stops do not determine them). Candidates need ≥ 1 visible stop; the caller
-    discards those with too few.
-    """
-    C, M = visible.shape
-    mask = visible.astype(np.float64)
+def _normal_equations(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64,
+                      intrinsics_cols: list[int] | None, tie_fy: bool) -> tuple[F64, F64, F64]:
+    """Per (C, M) stop its Gauss–Newton normal equations JᵀJ (C, M, 6 + p, 6 + p) over its 2N corner
+    residuals (px) in the columns (ω rad, δt mm, intrinsics), the inverse of its pose block Cinv
+    (C, M, 6, 6) (identity where not visible) and RXb = R·X_board (C, M, N, 3) mm, camera frame."""
     N = len(corners_board)
+    C, M = visible.shape
     RXb = np.swapaxes(R @ corners_board.T, -1, -2)                     # (C, M, N, 3)
     X = RXb + t[:, :, None, :]
     X = np.where(visible[:, :, None, None], X, np.array([0.0, 0.0, 1000.0]))
@@ -194,7 +188,38 @@ def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], co
     J_flat = J.reshape(C, M, 6 + len(cols), 2 * N)                     # (C, M, 6 + k, 2N)
     JtJ = J_flat @ np.swapaxes(J_flat, -1, -2)
     Cm = np.where(visible[:, :, None, None], JtJ[..., :6, :6], np.eye(6))
-    Cinv = np.linalg.inv(Cm)
+    return JtJ, np.linalg.inv(Cm), RXb
+
+
+def intrinsics_information(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64,
+                           intrinsics_cols: list[int], tie_fy: bool) -> F64:
+    """(C, p, p) information on the intrinsics (px⁻² per unit of fx, fy, cx, cy px and distortion) of each
+    candidate's visible stops with their poses eliminated (the Schur complement A − Σ B·C⁻¹·Bᵀ), per
+    unit corner variance; `R`, `t` (C, M, …) cam_from_board, mm. Summed over locations it is the
+    information of a shared calibration that pools their views (each location's poses its own)."""
+    JtJ, Cinv, _ = _normal_equations(model, R, t, visible, corners_board, intrinsics_cols, tie_fy)
+    mask = visible.astype(np.float64)[..., None, None]
+    B = JtJ[..., 6:, :6] * mask
+    A = (JtJ[..., 6:, 6:] * mask).sum(axis=1)
+    S: F64 = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+    return S
+
+
+def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64, centre_board: F64,
+              ref_from_cam: F64, sigma_px: float, tracker_noise_mm: float, intrinsics_cols: list[int] | None,
+              tie_fy: bool, pooled_information: F64 | None = None) -> dict[str, F64]:
+    """First-order Ex, Ey, Ez, overall and the overall's spread (mm) per candidate, (C,) arrays.
+
+    `R`, `t` (C, M, …) cam_from_board; `visible` (C, M); `ref_from_cam` (C, 4, 4); `intrinsics_cols`
+    None for known intrinsics. `pooled_information` (p, p) (`intrinsics_information` units): what the
+    other locations of a shared calibration add to each candidate's own information on the intrinsics
+    (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number of the
+    intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates need
+    ≥ 1 visible stop; the caller discards those with too few.
+    """
+    C, M = visible.shape
+    mask = visible.astype(np.float64)
+    JtJ, Cinv, _ = _normal_equations(model, R, t, visible, corners_board, intrinsics_cols, tie_fy)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
     g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
     R_rc = ref_from_cam[:, None, :3, :3]
@@ -210,6 +235,8 @@ def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], co
         A = (JtJ[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)     # (C, p, p)
         BC = B @ Cinv
         S = A - (BC @ np.swapaxes(B, -1, -2)).sum(axis=1)
+        if pooled_information is not None:
+            S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
         Sn = S / (scale[:, :, None] * scale[:, None, :])
         cond = np.linalg.cond(Sn)

@@ -52,11 +52,15 @@ def nearest_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
     return R
 
 
-def corner_noise_from_residuals(locations: Sequence[MeasuredLocation], dist_model: str) -> float:
-    """σ per image axis, px: √(Σ r² / dof) pooled over the locations, dof = 2·corners − (intrinsics + 6·views)."""
+def corner_noise_from_residuals(locations: Sequence[MeasuredLocation], dist_model: str,
+                                intrinsics: planner.IntrinsicsMode = "per_location") -> float:
+    """σ per image axis, px: √(Σ r² / dof) pooled over the locations, dof = 2·corners − (intrinsics + 6·views),
+    the intrinsics counted once per location ("per_location"), once in all ("shared") or not at all ("known")."""
     p = 4 + len(DIST_FREE[dist_model])
     ss = sum(loc.residual_sq_px2 for loc in locations)
-    dof = sum(2 * loc.n_corners - p - 6 * len(loc.cam_from_board) for loc in locations)
+    per_location = p if intrinsics == "per_location" else 0
+    dof = sum(2 * loc.n_corners - per_location - 6 * len(loc.cam_from_board) for loc in locations)
+    dof -= p if intrinsics == "shared" else 0
     if dof <= 0 or ss <= 0:
         raise InvalidInputError("the session's residuals leave no degrees of freedom to estimate the corner noise")
     return math.sqrt(ss / dof)
@@ -121,15 +125,20 @@ def _look_at(position: NDArray[np.float64], target: NDArray[np.float64], up: NDA
 def plan_measured(model: CameraModel, board: Board, locations: Sequence[MeasuredLocation], *, dist_model: str,
                   tracker_noise_mm: float, corner_noise_px: float | None = None, averaging_n: int = 1,
                   limits: planner.VisibilityLimits | None = None, samples: int = 61,
-                  source: str = "a measured session", budget: planner.PlanBudget | None = None) -> dict[str, Any]:
+                  source: str = "a measured session", budget: planner.PlanBudget | None = None,
+                  intrinsics: planner.IntrinsicsMode = "shared") -> dict[str, Any]:
     """The plan of a measured session (module docstring): `planner.plan` output plus `own_locations`
-    (predicted vs measured error at the session's own poses, with Spearman's ρ) and `assumptions`."""
+    (predicted vs measured error at the session's own poses, with Spearman's ρ and a sentence computed
+    from where each measured value falls in its band, `band_sentence`) and `assumptions`. `intrinsics`:
+    the mode the session's import solved them in ("shared": pooled over the session's own located
+    locations)."""
     limits = limits or planner.VisibilityLimits()
     located = [loc for loc in locations if loc.cam_from_board]
     reference = next((loc for loc in located if loc.is_reference), located[0] if located else None)
     if reference is None:
         raise InvalidInputError("the session has no analysed location to plan from")
-    sigma = corner_noise_px if corner_noise_px is not None else corner_noise_from_residuals(located, dist_model)
+    sigma = (corner_noise_px if corner_noise_px is not None
+             else corner_noise_from_residuals(located, dist_model, intrinsics))
     poses = _world_from_cams(located, reference)
     world_from_ref = poses[reference.label]
     stops: dict[str, Mat4] = {s: world_from_ref @ T for s, T in reference.cam_from_board.items()}
@@ -140,9 +149,10 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
     stop_ids = tuple(sorted(stops))
     cell = planner.Cell(model, board, np.array([stops[s] for s in stop_ids]), stop_ids)
     noise = planner.NoiseModel(corner_noise_px=sigma, averaging_n=averaging_n, tracker_noise_mm=tracker_noise_mm,
-                               intrinsics="per_location", dist_model=dist_model)
+                               intrinsics=intrinsics, dist_model=dist_model)
 
     ordered = [loc for loc in located if loc.label in poses]
+    pool = [planner.Candidate(poses[loc.label], loc.d_mm, loc.label) for loc in ordered]
     kind, aim, up_or_R = _aim([poses[loc.label] for loc in ordered])
     candidates: list[planner.Candidate] = []
     unplaceable: list[tuple[int, str]] = []
@@ -173,10 +183,9 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
         return float(planner.delta_y_closed_form(board, planner.invert(T), cell.world_from_board).mean())
 
     out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable,
-                       budget=budget)
+                       budget=budget, pool=pool)
     out["kind"] = "session"
-    own = [planner.predict_candidate(cell, planner.Candidate(poses[loc.label], loc.d_mm, loc.label), noise, limits)
-           for loc in ordered]
+    own = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
     rows: list[dict[str, Any]] = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
              "predicted_overall_mm": p.overall_mm, "predicted_overall_p10_mm": p.overall_p10_mm,
              "predicted_overall_p90_mm": p.overall_p90_mm, "measured_overall_mm": loc.overall_error_mm,
@@ -190,9 +199,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
 
         value = spearmanr([p for p, _ in pairs], [m for _, m in pairs]).statistic
         rho = None if not np.isfinite(value) else float(value)
-    out["own_locations"] = {"rows": rows, "spearman": rho, "n": len(pairs),
-                            "note": "predicted at each location's measured pose; one measured overall over a "
-                                    "location's stops scatters within its 10–90 % band"}
+    out["own_locations"] = {"rows": rows, "spearman": rho, "n": len(pairs), "note": band_sentence(rows)}
     out["assumptions"] = assumptions(
         cell, noise, limits, source=source,
         aim=(f"looks at {np.round(aim, 1).tolist()} mm, the point nearest to the locations' optical axes"
@@ -203,6 +210,26 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
                                    if reference.tracker_from_cam is not None else
                                    "the reference location's camera frame (no registration)")
     return out
+
+
+def band_sentence(rows: Sequence[dict[str, Any]]) -> str:
+    """The sentence under the own-locations band, computed from it: how many measured overall errors (mm)
+    fall below, inside and above their own predicted 10–90 % band (80 % of repeats would fall inside)."""
+    rated = [r for r in rows if r.get("measured_overall_mm") is not None
+             and r.get("predicted_overall_p10_mm") is not None and r.get("predicted_overall_p90_mm") is not None]
+    if not rated:
+        return "predicted at each location's measured pose; no location has both a measured and a predicted error"
+    below = [r["label"] for r in rated if r["measured_overall_mm"] < r["predicted_overall_p10_mm"]]
+    above = [r["label"] for r in rated if r["measured_overall_mm"] > r["predicted_overall_p90_mm"]]
+    inside = len(rated) - len(below) - len(above)
+    n = len(rated)
+    parts = [f"{inside} of {n} measured overall error{'s' if n > 1 else ''} within {'its' if n == 1 else 'their'} "
+             "predicted 10–90 % band (8 of 10 would be, if the prediction holds)"]
+    if below:
+        parts.append(f"{len(below)} below it ({', '.join(below)}: the prediction is pessimistic there)")
+    if above:
+        parts.append(f"{len(above)} above it ({', '.join(above)}: the prediction is optimistic there)")
+    return "predicted at each location's measured pose; " + "; ".join(parts)
 
 
 def _fixed(position: NDArray[np.float64], R_flat: NDArray[np.float64]) -> Mat4:

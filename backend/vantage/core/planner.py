@@ -18,8 +18,11 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
 * **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
   image axis (σ = corner_noise_px / √averaging_n) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
-  visible stop's pose, jointly with the intrinsics when they are calibrated from the
-  same views (`intrinsics="per_location"`, what the importer does) or alone (`"known"`) → the joint
+  visible stop's pose, jointly with the intrinsics as the import solves them: `intrinsics="shared"`
+  (the import's default: one model estimated from every location's views, each location's poses its
+  own, so the intrinsics' information is the candidate's own plus that of the session's other
+  locations, and their σ shrinks about as 1/√L with L locations), `"per_location"` (each location
+  calibrated from its own views) or `"known"` (exact intrinsics) → the joint
   covariance of the board centres in the camera frame → rotated into `ref`, plus the tracker noise
   → projected onto the residual space of the best-fit rigid transform (the registration fits 6
   parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
@@ -51,7 +54,9 @@ from vantage.core.camera_model import CameraModel
 from vantage.errors import InvalidInputError, UnavailableError
 
 Mat4 = NDArray[np.float64]
-IntrinsicsMode = Literal["per_location", "known"]
+IntrinsicsMode = Literal["shared", "per_location", "known"]
+#: The planner's intrinsics modes, the import's default first (`vantage.services.analysis_options`).
+INTRINSICS_MODES: tuple[str, ...] = ("shared", "per_location", "known")
 
 
 class PlanTooLargeError(InvalidInputError):
@@ -151,15 +156,18 @@ class NoiseModel:
 
     `corner_noise_px`: σ of each detected corner coordinate, px, per image axis, for one frame;
     `averaging_n`: frames averaged per stop (σ scales as 1/√N; the detector's bias floor is not
-    modelled); `tracker_noise_mm`: σ per axis of a tracker reading, mm; `intrinsics`: "per_location"
-    (calibrated from the same views, jointly uncertain) or "known"; `dist_model` and
-    `fix_aspect_ratio`: the free intrinsics of a per-location calibration (as `CalibrationOptions`).
+    modelled); `tracker_noise_mm`: σ per axis of a tracker reading, mm; `intrinsics`: "shared" (one model
+    from every location's views, the import's default), "per_location" (each location from its own
+    views) or "known"; `shared_locations`: in "shared" mode the number L of locations the shared
+    solve pools (None: as many as the plan's pool, `predict_candidates`); `dist_model` and
+    `fix_aspect_ratio`: the free intrinsics of a calibration (as `CalibrationOptions`).
     """
 
     corner_noise_px: float = 0.03
     averaging_n: int = 1
     tracker_noise_mm: float = 0.0
-    intrinsics: IntrinsicsMode = "per_location"
+    intrinsics: IntrinsicsMode = "shared"
+    shared_locations: int | None = None
     dist_model: str = "k1k2p1p2k3"
     fix_aspect_ratio: bool = False
 
@@ -293,13 +301,43 @@ def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str
 _CHUNK = 64
 
 
+def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
+                       ) -> NDArray[np.float64] | None:
+    """What a shared calibration's other L − 1 locations add to a candidate's information on the
+    intrinsics: (L − 1) × the mean information of the usable poses of `pool` (the session's or the
+    scenario's locations, world frame, mm), L = `noise.shared_locations` or len(pool); None outside
+    "shared" mode or when no pose of the pool is usable (then each candidate's own views count alone)."""
+    if noise.intrinsics != "shared" or not pool:
+        return None
+    L = noise.shared_locations if noise.shared_locations is not None else len(pool)
+    if L <= 1:
+        return None
+    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
+    board = cell.board
+    total, n = None, 0
+    for lo in range(0, len(pool), _CHUNK):
+        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + _CHUNK]])
+        T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
+        R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
+        code, _ = prop.visibility(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
+                                  board.object_points(), (board.rows, board.cols), board.centre_board(),
+                                  limits.margin_px, limits.max_obliquity_deg, limits.min_square_px)
+        ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
+        if len(ok):
+            S = prop.intrinsics_information(cell.model, R[ok], t[ok], code[ok] < 0, board.object_points(), cols, tie)
+            total = S.sum(axis=0) if total is None else total + S.sum(axis=0)
+            n += len(ok)
+    return None if total is None else total * ((L - 1) / n)
+
+
 def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
-                       limits: VisibilityLimits | None = None, budget: PlanBudget | None = None
-                       ) -> list[CandidatePrediction]:
+                       limits: VisibilityLimits | None = None, budget: PlanBudget | None = None,
+                       pool: Sequence[Candidate] | None = None) -> list[CandidatePrediction]:
     """Visibility, ΔY and the predicted detection error of every candidate (module docstring), batched.
 
     `budget` (default `PlanBudget()`) is checked before any work (`PlanTooLargeError`) and between
-    batches (`PlanStoppedError`)."""
+    batches (`PlanStoppedError`). `pool`: in "shared" mode the locations whose views the shared
+    calibration pools with each candidate's (`pooled_information`; default: the candidates)."""
     limits = limits or VisibilityLimits()
     budget = budget or PlanBudget()
     if not candidates:
@@ -315,6 +353,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     obj = board.object_points()
     outline = board_outline_board(board, cell.board_margin_mm)
     cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
+    pooled = pooled_information(cell, candidates if pool is None else pool, noise, limits)
     code = np.empty(R.shape[:2], dtype=int)
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
@@ -330,7 +369,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
         got = prop.propagate(cell.model, R[usable_here], t[usable_here], code[usable_here] < 0, obj,
                              board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm,
-                             cols if noise.intrinsics == "per_location" else None, tie)
+                             None if noise.intrinsics == "known" else cols, tie, pooled)
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
     visible = code < 0
@@ -366,10 +405,10 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
 
 
 def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
-                      limits: VisibilityLimits | None = None, budget: PlanBudget | None = None
-                      ) -> CandidatePrediction:
-    """`predict_candidates` of one candidate."""
-    return predict_candidates(cell, [candidate], noise, limits, budget)[0]
+                      limits: VisibilityLimits | None = None, budget: PlanBudget | None = None,
+                      pool: Sequence[Candidate] | None = None) -> CandidatePrediction:
+    """`predict_candidates` of one candidate (in "shared" mode give the `pool` of the shared solve)."""
+    return predict_candidates(cell, [candidate], noise, limits, budget, pool)[0]
 
 
 def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
@@ -395,7 +434,8 @@ def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> 
 
 def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
          *, dY_at: Callable[[float], float] | None = None,
-         unplaceable: Sequence[tuple[int, str]] = (), budget: PlanBudget | None = None) -> dict[str, Any]:
+         unplaceable: Sequence[tuple[int, str]] = (), budget: PlanBudget | None = None,
+         pool: Sequence[Candidate] | None = None) -> dict[str, Any]:
     """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
 
     `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
@@ -405,13 +445,15 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
     `CandidatePrediction.to_dict()`), `best` (the usable candidate of least predicted overall error, with
     `reason`; None if no candidate is usable), `dY_zero_d_mm` (rail only: the zero crossing of the
     predicted ΔY nearest the rail's middle, or None) with `dY_zero_all_d_mm`, `message` (why there is
-    no best, or None), `comparison` (best vs ΔY zero, a sentence). `budget` as `predict_candidates`.
+    no best, or None), `comparison` (best vs ΔY zero, a sentence). `budget` and `pool` as
+    `predict_candidates` (default pool: the placeable candidates).
     """
     limits = limits or VisibilityLimits()
     bad = dict(unplaceable)
     placed = [k for k in range(len(candidates)) if k not in bad]
-    predicted = dict(zip(placed, predict_candidates(cell, [candidates[k] for k in placed], noise, limits, budget),
-                         strict=True))
+    placed_candidates = [candidates[k] for k in placed]
+    predicted = dict(zip(placed, predict_candidates(cell, placed_candidates, noise, limits, budget,
+                                                    placed_candidates if pool is None else pool), strict=True))
     predictions: list[CandidatePrediction] = []
     for k, cand in enumerate(candidates):
         if k in bad:

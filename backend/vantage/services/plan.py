@@ -12,8 +12,9 @@ from sqlalchemy.orm import Session
 from vantage.core.board import Board
 from vantage.core.plan_cell import cell_from_dict, plan_cell
 from vantage.core.plan_session import MeasuredLocation, plan_measured
-from vantage.core.planner import PlanBudget
+from vantage.core.planner import IntrinsicsMode, PlanBudget
 from vantage.errors import InvalidInputError
+from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.sessions import get_session
 from vantage.settings import Settings
 from vantage.store.models import CameraLocation
@@ -22,6 +23,10 @@ from vantage.store.results import camera_model, location_result, registration_of
 #: σ per axis of a tracker reading assumed when planning from a session, mm (the simulator's default;
 #: a laser tracker's is ≈ 0.015–0.03 mm at these ranges).
 SESSION_TRACKER_NOISE_MM = 0.02
+
+
+#: The planner's intrinsics mode of a session's `analysis.intrinsics`: an intrinsics file is a known model.
+_PLANNER_MODE: dict[str, IntrinsicsMode] = {"shared": "shared", "per_location": "per_location", "file": "known"}
 
 
 def budget_of(settings: Settings, *, timed: bool = False, cancelled: Callable[[], bool] | None = None
@@ -72,8 +77,12 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: 
     measured = [_measured(loc) for loc in located]
     if not any(m.cam_from_board for m in measured):
         raise InvalidInputError(f"session {session_id} has no board poses to plan from")
+    stored_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
+    mode = _PLANNER_MODE[stored_mode]
     out = plan_measured(model, board, measured, dist_model=cal.dist_model, tracker_noise_mm=SESSION_TRACKER_NOISE_MM,
-                        averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')", budget=budget)
+                        averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')", budget=budget,
+                        intrinsics=mode)
+    out["assumptions"]["intrinsics_source"] = f"the session's own analysis.intrinsics ({stored_mode!r})"
     out["session_id"] = session_id
     out["assumptions"]["tracker_noise_source"] = "assumed (a session does not measure it)"
     return out
