@@ -8,7 +8,7 @@ import pytest
 
 from vantage.core import planner
 from vantage.core.plan_cell import cell_from_dict, plan_cell
-from vantage.core.plan_session import MeasuredLocation, plan_measured
+from vantage.core.plan_session import MeasuredLocation, band_sentence, plan_measured
 from vantage.core.simulate import Scenario, build_scene, ground_truth
 from vantage.errors import InvalidInputError
 
@@ -68,3 +68,34 @@ def test_no_board_poses_are_refused(scene) -> None:
     empty = [MeasuredLocation("LOC1", 0.0, True, {}, None, None, None, 0.0, 0)]
     with pytest.raises(InvalidInputError, match="no analysed location"):
         plan_measured(scene.model, scene.board, empty, dist_model="k1k2p1p2k3", tracker_noise_mm=0.02)
+
+
+def _row(label: str, measured: float | None, p10: float = 0.02, p90: float = 0.04) -> dict:
+    return {"label": label, "measured_overall_mm": measured, "predicted_overall_p10_mm": p10,
+            "predicted_overall_p90_mm": p90}
+
+
+def test_the_band_sentence_is_computed_from_the_band() -> None:
+    below = band_sentence([_row("LOC1", 0.01), _row("LOC2", 0.015)])
+    assert "0 of 2 measured overall errors within their predicted 10–90 % band" in below
+    assert "2 below it (LOC1, LOC2" in below and "above" not in below
+    mixed = band_sentence([_row("LOC1", 0.03), _row("LOC2", 0.05), _row("LOC3", 0.02)])  # edges count inside
+    assert "2 of 3" in mixed and "1 above it (LOC3" not in mixed and "1 above it (LOC2" in mixed
+    assert "below" not in mixed
+    assert "no location has both" in band_sentence([_row("LOC1", None)])
+
+
+def test_a_session_plans_in_its_own_intrinsics_mode_and_its_note_reads_its_band(scene) -> None:
+    measured = _measured(scene)
+    kwargs = dict(dist_model="k1k2p1p2k3", tracker_noise_mm=0.02, corner_noise_px=SIGMA)
+    shared = plan_measured(scene.model, scene.board, measured, **kwargs)
+    per = plan_measured(scene.model, scene.board, measured, intrinsics="per_location", **kwargs)
+    assert shared["assumptions"]["intrinsics"] == "shared" and per["assumptions"]["intrinsics"] == "per_location"
+    for a, b in zip(shared["own_locations"]["rows"], per["own_locations"]["rows"], strict=True):
+        assert a["predicted_overall_mm"] < b["predicted_overall_mm"]
+    # measured values far below every band: the sentence must not say they are inside it
+    rows = shared["own_locations"]["rows"]
+    low = [MeasuredLocation(**{**m.__dict__, "overall_error_mm": r["predicted_overall_p10_mm"] / 2})
+           for m, r in zip(measured, rows, strict=True)]
+    note = plan_measured(scene.model, scene.board, low, **kwargs)["own_locations"]["note"]
+    assert f"0 of {len(rows)} measured overall errors within" in note and f"{len(rows)} below it" in note

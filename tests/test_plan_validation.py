@@ -1,9 +1,10 @@
 """The planner against rendered truth: simulate the default scene at candidate positions, import it
 through the API (detection, per-location calibration, registration), and compare the measured overall
-detection error with the planner's prediction for the same scene and seed.
+detection error with the planner's prediction for the same scene and seed, both in the import's default
+intrinsics mode (`shared`: one model from every location's views).
 
-One measured overall over 8 stops scatters by ±40 % around its expectation (the stops' errors are
-correlated through the location's own intrinsics; the planner's 10–90 % band says so), so each
+One measured overall over 8 stops scatters around its expectation (the stops' errors are correlated
+through the intrinsics; the planner's 10–90 % band says so), so each
 candidate is measured at three seeds and the means are compared: Spearman rank correlation across the
 candidates ≥ 0.8 and each measured/predicted ratio in [0.5, 2]. `pytest -s` prints the table the
 README quotes.
@@ -33,11 +34,7 @@ def _measured(client, tmp_path, seed: int) -> list[dict]:
     scenario = scenario_from_dict({"rail": {"d_mm": D_MM}})
     folder = tmp_path / f"seed{seed}"
     simulate_session(scenario, folder, seed, workers=1)
-    # The planner's default models intrinsics calibrated at each location from its own stops, so the
-    # sessions are analysed that way (analysis.intrinsics "per_location"; the import's default is "shared").
-    manifest = json.loads((folder / "session.json").read_text())
-    manifest.setdefault("analysis", {})["intrinsics"] = "per_location"
-    (folder / "session.json").write_text(json.dumps(manifest))
+    assert "intrinsics" not in json.loads((folder / "session.json").read_text()).get("analysis", {})  # the default
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         for p in sorted(folder.rglob("*")):
@@ -51,7 +48,7 @@ def _measured(client, tmp_path, seed: int) -> list[dict]:
     return report["locations"]
 
 
-def _sigma_from_residuals(loc: dict, n_intrinsics: int = 9) -> float:
+def _sigma_from_residuals(loc: dict, n_intrinsics: int = 9) -> float:  # each location's dof, as printed before
     """σ per image axis, px, from a location's reprojection RMS and the solver's degrees of freedom."""
     n_views = loc["n_views"]
     n = n_views * 88

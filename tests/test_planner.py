@@ -88,7 +88,8 @@ def test_first_order_prediction_matches_a_monte_carlo_of_the_solver(scene, k: in
     sigma = 0.021
     cell = scenario_cell(Scenario(), SEED)
     pred = planner.predict_candidate(cell, planner.Candidate(scene.world_from_cam[k]),
-                                     planner.NoiseModel(corner_noise_px=sigma, tracker_noise_mm=0.02))
+                                     planner.NoiseModel(corner_noise_px=sigma, tracker_noise_mm=0.02,
+                                                        intrinsics="per_location"))
     mc = _monte_carlo_overall(scene, k, sigma, 40, np.random.default_rng(10 + k))
     se = mc.std() / np.sqrt(len(mc))
     assert abs(pred.overall_mm - mc.mean()) < 4 * se, (pred.overall_mm, mc.mean(), se)
@@ -105,6 +106,47 @@ def test_known_intrinsics_predict_less_than_per_location(scene) -> None:
     assert halved.overall_mm == pytest.approx(known.overall_mm / 2, rel=1e-6)  # σ/√N, linear propagation
 
 
+def test_shared_intrinsics_pool_the_locations_information(scene) -> None:
+    """The shared solve's intrinsics information is the candidate's own plus (L − 1) × the pool's mean: with
+    L copies of one location it lies between per_location (L = 1) and known (L → ∞), approaching known."""
+    cell = scenario_cell(Scenario(), SEED)
+    cand = planner.Candidate(scene.world_from_cam[2])
+
+    def overall(mode: str, L: int | None = None, pool: list | None = None) -> float:
+        got = planner.predict_candidate(cell, cand, planner.NoiseModel(intrinsics=mode, shared_locations=L),
+                                        pool=pool)
+        assert got.overall_mm is not None
+        return got.overall_mm
+
+    per, known = overall("per_location"), overall("known")
+    assert overall("shared", 1, [cand]) == pytest.approx(per, rel=1e-9)
+    six = overall("shared", 6, [cand])
+    assert known < six < per
+    assert overall("shared", 10**7, [cand]) == pytest.approx(known, rel=1e-3)
+    # the pool of the scene's six locations: its mean information, times five, joins the candidate's own
+    pool = [planner.Candidate(T) for T in scene.world_from_cam]
+    pooled = overall("shared", None, pool)
+    assert known < pooled < per
+    S = planner.pooled_information(cell, pool, planner.NoiseModel(), planner.VisibilityLimits())
+    one = planner.pooled_information(cell, pool[:1], planner.NoiseModel(shared_locations=2),
+                                     planner.VisibilityLimits())
+    assert S is not None and one is not None and np.all(np.isfinite(S))
+    assert planner.pooled_information(cell, pool, planner.NoiseModel(intrinsics="per_location"),
+                                      planner.VisibilityLimits()) is None
+
+
+def test_a_cell_plans_in_the_imports_default_mode_and_says_so() -> None:
+    shared = plan_cell(cell_from_dict({"rail": {"locations": 4}}), SEED)
+    per = plan_cell(cell_from_dict({"rail": {"locations": 4}, "intrinsics": "per_location"}), SEED)
+    assert shared["assumptions"]["intrinsics"] == "shared"
+    assert "the import's default" in shared["assumptions"]["intrinsics_note"]
+    assert per["assumptions"]["intrinsics"] == "per_location"
+    for a, b in zip(shared["candidates"], per["candidates"], strict=True):
+        assert a["predicted_overall_mm"] < b["predicted_overall_mm"]  # four locations' views pin the intrinsics
+    out = CliRunner().invoke(cli, ["plan", "--help"])
+    assert "shared" in out.output
+
+
 def test_unknown_and_out_of_range_cell_fields_name_the_field() -> None:
     cases = [
         ({"candidates": {"rail": {"start_mm": [0, 0, 0], "direction": [1, 0, 0], "length_mm": 10,
@@ -113,7 +155,7 @@ def test_unknown_and_out_of_range_cell_fields_name_the_field() -> None:
         ({"candidates": {"ring": {}}}, "candidates.ring"),
         ({"corner_noise_px": -0.1}, "corner_noise_px"),
         ({"averaging_n": 0}, "averaging_n"),
-        ({"intrinsics": "shared"}, "intrinsics"),
+        ({"intrinsics": "pooled"}, "intrinsics"),
         ({"visibility": {"min_stops": 2}}, "visibility.min_stops"),
         ({"rail": {"locatons": 3}}, "rail.locatons"),
         ({"camera": {"width_px": -5}}, "camera.width_px"),

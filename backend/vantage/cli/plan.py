@@ -23,7 +23,7 @@ def _table(out: dict[str, Any]) -> None:
     kind = out.get("kind")
     click.echo(f"{len(out['candidates'])} candidates ({kind}); {out['assumptions']['stops']} stops; "
                f"σ = {out['assumptions']['effective_corner_noise_px']:.3f} px per axis; "
-               f"intrinsics {out['assumptions']['intrinsics']}")
+               f"intrinsics {out['assumptions'].get('intrinsics_note', out['assumptions']['intrinsics'])}")
     if out["best"]:
         click.echo(f"best: {out['best']['reason']}")
     best_at = out["best"]["position_mm"] if out["best"] else None
@@ -68,7 +68,8 @@ def plan_cmd(cell_file: Path | None, session_id: int | None, seed: int, averagin
     """Predict ΔY and the detection error at every candidate camera position of CELL_FILE (or a session).
 
     CELL_FILE is a scenario file (`vantage simulate --scenario`) plus "candidates" (a rail or a grid of
-    optical-centre positions, mm), "corner_noise_px", "averaging_n", "intrinsics" and "visibility";
+    optical-centre positions, mm), "corner_noise_px", "averaging_n", "intrinsics" ("shared", the import's
+    default, "per_location" or "known"; a session plan takes the session's own) and "visibility";
     see the README, "Plan".
     """
     if (cell_file is None) == (session_id is None):

@@ -123,6 +123,9 @@
     $("plan-result").hidden = false;
     $("plan-best").textContent = plan.best ? `Best candidate: ${plan.best.d_mm !== null ? `d = ${dText(plan.best.d_mm)} ${D.unit}, ` : ""}`
       + `optical centre at (${plan.best.position_mm.map((v) => v.toFixed(0)).join(", ")}) mm — ${plan.best.reason}.` : "No usable candidate.";
+    const a = plan.assumptions || {};
+    $("plan-mode").textContent = a.intrinsics_note
+      ? `The prediction assumes the intrinsics ${a.intrinsics_note}${a.intrinsics_source ? ` — ${a.intrinsics_source}` : ""}.` : "";
     $("plan-comparison").textContent = plan.comparison || "";
     $("plan-message").textContent = plan.message || "";
     $("plan-dy").hidden = true;
