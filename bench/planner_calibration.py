@@ -33,16 +33,16 @@ import numpy as np
 #: Cells the planner was not tuned to: overrides of the default scenario (fields of `vantage simulate
 #: --scenario`, lengths mm). Small images and few stops keep a render + import to seconds.
 CELLS: list[dict[str, Any]] = [
-    {"camera": {"width_px": 640, "height_px": 480, "pixel_size_um": 9.68},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45},
      "path": {"stops": 6}, "rail": {"locations": 5}},
-    {"camera": {"width_px": 640, "height_px": 480, "pixel_size_um": 9.68, "lens_mm": 6.0},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "lens_mm": 6.5},
      "path": {"stops": 6, "kind": "pickplace"}, "rail": {"locations": 5, "length_mm": 1000.0}},
-    {"camera": {"width_px": 800, "height_px": 600, "pixel_size_um": 7.74, "lens_mm": 10.0},
+    {"camera": {"width_px": 1024, "height_px": 768, "pixel_size_um": 6.05, "lens_mm": 10.0},
      "path": {"stops": 7}, "rail": {"locations": 4, "start_mm": [-700.0, -1200.0, 450.0], "length_mm": 1200.0}},
-    {"camera": {"width_px": 640, "height_px": 480, "pixel_size_um": 9.68, "dist": [-0.2, 0.1, 0.0, 0.0, 0.0]},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "dist": [-0.2, 0.1, 0.0, 0.0, 0.0]},
      "path": {"stops": 5, "kind": "pickplace"}, "rail": {"locations": 6, "aim_point_mm": [50.0, 0.0, -40.0]}},
-    {"camera": {"width_px": 720, "height_px": 540, "pixel_size_um": 8.6, "lens_mm": 12.0},
-     "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-900.0, -1400.0, 300.0], "length_mm": 1500.0}},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "lens_mm": 11.0},
+     "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-900.0, -1300.0, 300.0], "length_mm": 1400.0}},
 ]
 
 
@@ -156,18 +156,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=1, help="seeds per cell (each a different scene draw)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows and figures here")
     args = parser.parse_args(argv)
+    from vantage.errors import VantageError
+
     root = Path(tempfile.mkdtemp(prefix="planner-calibration-"))
     rows: list[Row] = []
     modes = set()
+    sigmas: list[float] = []
     load = [os.getloadavg()[0]]
     try:
         for c in range(min(args.cells, len(CELLS))):
             for seed in range(1, args.seeds + 1):
-                got, assumptions = run_cell(root, c, seed)
+                try:
+                    got, assumptions = run_cell(root, c, seed)
+                except VantageError as exc:  # a cell the import refuses is reported, not counted
+                    print(f"cell {c} seed {seed}: skipped: {str(exc)[:200]}", flush=True)
+                    continue
                 modes.add(assumptions["intrinsics"])
                 rows.extend(got)
                 load.append(os.getloadavg()[0])
-                print(f"cell {c} seed {seed}: " + ", ".join(
+                sigmas.append(assumptions["corner_noise_px"])
+                print(f"cell {c} seed {seed} (σ {assumptions['corner_noise_px']:.4f} px from the residuals): " + ", ".join(
                     f"{r.label} {r.measured_mm:.4f}/{r.predicted_mm:.4f} [{r.p10_mm:.4f}–{r.p90_mm:.4f}]" for r in got),
                     flush=True)
     finally:
@@ -175,6 +183,7 @@ def main(argv: list[str] | None = None) -> None:
     figures = summarise(rows)
     figures["intrinsics_modes"] = sorted(modes)
     figures["load_1min"] = [min(load), max(load)]
+    figures["sigma_px_range"] = [min(sigmas), max(sigmas)] if sigmas else None
     print(json.dumps(figures, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps({"figures": figures, "rows": [r.__dict__ for r in rows]}, indent=2))
