@@ -175,7 +175,8 @@ def main(argv: list[str] | None = None) -> None:
                 rows.extend(got)
                 load.append(os.getloadavg()[0])
                 sigmas.append(assumptions["corner_noise_px"])
-                print(f"cell {c} seed {seed} (σ {assumptions['corner_noise_px']:.4f} px from the residuals): " + ", ".join(
+                head = f"cell {c} seed {seed} (σ {assumptions['corner_noise_px']:.4f} px from the residuals): "
+                print(head + ", ".join(
                     f"{r.label} {r.measured_mm:.4f}/{r.predicted_mm:.4f} [{r.p10_mm:.4f}–{r.p90_mm:.4f}]" for r in got),
                     flush=True)
     finally:
