@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -126,6 +127,20 @@ def separated_subset(rows: list[Row]) -> list[Row]:
     return kept
 
 
+def _candidate_means(rows: list[Row]) -> list[Row]:
+    """One row per candidate (cell, location) with the mean over its seeds of prediction and measurement,
+    and the band of that mean: the single band's width / √(seeds), centred on the mean prediction (the
+    seeds' draws are independent). `seed` holds the number of seeds."""
+    out = []
+    for key in sorted({(r.cell, r.label) for r in rows}):
+        mine = [r for r in rows if (r.cell, r.label) == key]
+        pred = float(np.mean([r.predicted_mm for r in mine]))
+        half = float(np.mean([r.p90_mm - r.p10_mm for r in mine])) / 2 / math.sqrt(len(mine))
+        out.append(Row(key[0], len(mine), key[1], pred, pred - half, pred + half,
+                       float(np.mean([r.measured_mm for r in mine]))))
+    return out
+
+
 def summarise(rows: list[Row]) -> dict[str, Any]:
     """The figures of bench/README.md row 21 (module docstring)."""
     from scipy.stats import spearmanr
@@ -143,7 +158,19 @@ def summarise(rows: list[Row]) -> dict[str, Any]:
         per_cell[c] = {"n": len(mine), "ratio_mean": float(np.mean([r.measured_mm / r.predicted_mm for r in mine])),
                        "rho": (float(spearmanr([r.predicted_mm for r in mine], [r.measured_mm for r in mine]).statistic)
                                if len(mine) >= 3 else None)}
-    return {"locations": len(rows), "ratio_mean": float(ratio.mean()), "ratio_median": float(np.median(ratio)),
+    means = _candidate_means(rows)
+    sub_means = separated_subset(means)
+    concord_means, pairs_means = separated_concordance(means)
+    return {"candidates": len(means), "seeds_per_candidate": [min(m.seed for m in means), max(m.seed for m in means)],
+            "means_ratio_mean": float(np.mean([m.measured_mm / m.predicted_mm for m in means])),
+            "means_rho_all": float(spearmanr([m.predicted_mm for m in means],
+                                             [m.measured_mm for m in means]).statistic),
+            "means_separated_pairs": pairs_means, "means_separated_concordance": concord_means,
+            "means_rho_separated_subset": (float(spearmanr([m.predicted_mm for m in sub_means],
+                                                           [m.measured_mm for m in sub_means]).statistic)
+                                           if len(sub_means) >= 3 else None),
+            "means_separated_subset_n": len(sub_means),
+            "locations": len(rows), "ratio_mean": float(ratio.mean()), "ratio_median": float(np.median(ratio)),
             "ratio_p10": float(np.percentile(ratio, 10)), "ratio_p90": float(np.percentile(ratio, 90)),
             "inside_band": float(inside), "rho_all": rho_all, "rho_separated_subset": rho_sub,
             "separated_subset_n": len(sub), "separated_pairs": pairs, "separated_concordance": concord,
@@ -154,8 +181,19 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=len(CELLS), help="how many of the cells (from the first)")
     parser.add_argument("--seeds", type=int, default=1, help="seeds per cell (each a different scene draw)")
+    parser.add_argument("--first-seed", type=int, default=1, help="the first seed (seeds first … first + K − 1)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows and figures here")
+    parser.add_argument("--summarise", type=Path, nargs="+", default=None,
+                        help="only summarise the rows of these --json files (earlier runs, e.g. other seeds)")
     args = parser.parse_args(argv)
+    if args.summarise:
+        saved = [json.loads(p.read_text()) for p in args.summarise]
+        rows = [Row(**r) for d in saved for r in d["rows"]]
+        figures = summarise(rows)
+        figures["load_1min"] = [min(d["figures"]["load_1min"][0] for d in saved),
+                                max(d["figures"]["load_1min"][1] for d in saved)]
+        print(json.dumps(figures, indent=2))
+        return
     from vantage.errors import VantageError
 
     root = Path(tempfile.mkdtemp(prefix="planner-calibration-"))
@@ -165,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
     load = [os.getloadavg()[0]]
     try:
         for c in range(min(args.cells, len(CELLS))):
-            for seed in range(1, args.seeds + 1):
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
                 try:
                     got, assumptions = run_cell(root, c, seed)
                 except VantageError as exc:  # a cell the import refuses is reported, not counted
