@@ -53,6 +53,12 @@ def test_plan_a_stored_session(client, simulated) -> None:
     own = plan["own_locations"]
     assert [r["label"] for r in own["rows"]] == ["LOC1", "LOC2", "LOC3"] and own["n"] == 3
     assert own["spearman"] is not None
+    # the session's own intrinsics mode (the import's default), said; the note counts the band as drawn
+    assert plan["assumptions"]["intrinsics"] == "shared"
+    assert plan["assumptions"]["intrinsics_source"] == "the session's own analysis.intrinsics ('shared')"
+    inside = sum(r["predicted_overall_p10_mm"] <= r["measured_overall_mm"] <= r["predicted_overall_p90_mm"]
+                 for r in own["rows"])
+    assert f"{inside} of 3 measured overall errors within" in own["note"]
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     for row, loc in zip(own["rows"], report["locations"], strict=True):
         assert row["measured_overall_mm"] == loc["overall_error_mm"]
@@ -134,6 +140,8 @@ def test_plan_from_a_session_page(live_server, chromium_page: Any, simulated) ->
     assert page.locator("#plan-own-table tbody tr").count() == 4
     rho = expected["own_locations"]["spearman"]
     assert f"ρ = {rho:.2f}" in page.locator("#plan-own-rho").text_content()
+    assert expected["own_locations"]["note"] in page.locator("#plan-own-rho").text_content()
+    assert "shared: one camera model" in page.locator("#plan-mode").text_content()
     legend = page.locator("#plan-map .legendtext").all_text_contents()
     assert "measured overall error (mm)" in legend and "best candidate" in legend
     page.screenshot(path="tests/artifacts/plan_session.png", full_page=True)
