@@ -144,5 +144,13 @@ def test_plan_from_a_session_page(live_server, chromium_page: Any, simulated) ->
     assert "shared: one camera model" in page.locator("#plan-mode").text_content()
     legend = page.locator("#plan-map .legendtext").all_text_contents()
     assert "measured overall error (mm)" in legend and "best candidate" in legend
+    assert "predicted at the location's pose, 10–90 % (mm)" in legend
+    # the drawn error bars are the bands computed at the locations' poses
+    drawn = page.evaluate("""() => { const t = document.getElementById('plan-map').data
+        .find((d) => d.name && d.name.startsWith("predicted at the location's pose"));
+        return t.y.flatMap((y, i) => [y - t.error_y.arrayminus[i], y + t.error_y.array[i]]); }""")
+    rows = [r for r in expected["own_locations"]["rows"] if r["predicted_overall_mm"] is not None]
+    bands = [v for r in rows for v in (r["predicted_overall_p10_mm"], r["predicted_overall_p90_mm"])]
+    assert drawn == pytest.approx(bands)
     page.screenshot(path="tests/artifacts/plan_session.png", full_page=True)
     assert errors == []

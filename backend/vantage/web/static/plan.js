@@ -45,6 +45,14 @@
     }
     const own = plan.own_locations && plan.own_locations.rows.filter((r) => r.measured_overall_mm !== null);
     if (own && own.length) {
+      // each location's own prediction at its measured pose with the 10–90 % band computed there: the band
+      // the sentence under the table counts (the rail's band is at the candidates' poses, not these)
+      const rated = own.filter((r) => r.predicted_overall_mm !== null);
+      traces.push({ x: rated.map((r) => dOf(r.d_mm)), y: rated.map((r) => r.predicted_overall_mm), mode: "markers",
+        name: "predicted at the location's pose, 10–90 % (mm)", marker: { symbol: "diamond-open", color: "#1f6feb", size: 9 },
+        error_y: { type: "data", symmetric: false, color: "#1f6feb",
+          array: rated.map((r) => r.predicted_overall_p90_mm - r.predicted_overall_mm),
+          arrayminus: rated.map((r) => r.predicted_overall_mm - r.predicted_overall_p10_mm) } });
       traces.push({ x: own.map((r) => dOf(r.d_mm)), y: own.map((r) => r.measured_overall_mm), mode: "markers+text",
         text: own.map((r) => r.label), textposition: "top center", name: "measured overall error (mm)",
         marker: { color: "#6f42c1", size: 10 } });
