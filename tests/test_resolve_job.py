@@ -204,3 +204,37 @@ def test_a_study_holds_while_every_parameter_moved_within_sigma_and_the_test_is_
     assert study_still_holds(used, {**used, "dist": [-0.1, 0.02, 0.0, 0.0, 1e-9]}) is None  # k3 fixed, moved
     assert study_still_holds(used, {**used, "dist_model": "k1k2p1p2k3"}) is None
     assert study_still_holds(None, used) is None
+
+
+def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_model(
+        client, simulated, monkeypatch) -> None:
+    """Under shared intrinsics a re-solve calibrates each location whose views did not change once, to check
+    its stored own solve: where the data dropped k3 that one solve is the k1k2p1p2 one (not the k1k2p1p2k3
+    solve first), without resampling; the changed location is solved in full, with no σ(ΔY) under its own
+    model (the shared model's replaces it, as at import)."""
+    from vantage.core import calibration
+
+    session_id = _import(client, simulated()[1])
+    imported = _report(client, session_id)
+    assert all(loc["calibration"]["dist_model"] == "k1k2p1p2" for loc in imported["locations"])  # k3 dropped
+    solves: list[str] = []
+    real_solve, real_stored = calibration._solve, resolve._stored_solve
+
+    def counted(*args, **kwargs):
+        solves.append(args[3].dist_model)  # _solve(used, all_views, size, opts, …)
+        return real_solve(*args, **kwargs)
+
+    calls: dict[str, tuple] = {}
+
+    def stored(board, location, exclude, options, resample, dy_sigma=True):
+        solves.clear()
+        out = real_stored(board, location, exclude, options, resample, dy_sigma)
+        calls[location.label] = (tuple(solves), resample > 0, dy_sigma)
+        return out
+
+    monkeypatch.setattr(calibration, "_solve", counted)
+    monkeypatch.setattr(resolve, "_stored_solve", stored)
+    job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    assert calls.pop("LOC2") == (("k1k2p1p2k3", "k1k2p1p2"), True, False)
+    assert calls == {label: (("k1k2p1p2",), False, False) for label in ("LOC1", "LOC3")}

@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import update
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, selectinload, sessionmaker
 
 from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.location_analysis import LocationAnalysis
+from vantage.core.quality import MODEL_CHOICE
 from vantage.core.result import LocationResult
 from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
@@ -35,7 +36,7 @@ from vantage.services.pipeline.analyse import study_intrinsics
 from vantage.services.sessions import get_location
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
-from vantage.store.models import CalibrationSource, CameraLocation, Job, JobStatus, utcnow
+from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, utcnow
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import put_location_analysis
 
@@ -119,6 +120,7 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         if job is None or job.session_id is None:
             raise InvalidInputError(f"job {job_id}: its session was deleted")
         label, exclude = job.params["label"], list(job.params["exclude"])
+        _load_session(db, job.session_id)
         # No flush until the end: on SQLite a write here would hold the database's write lock, and the
         # progress reports (their own transactions) would wait for it.
         with db.no_autoflush:
@@ -131,6 +133,18 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         else:
             job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
         db.flush()
+
+
+def _load_session(db: Session, session_id: int) -> None:
+    """Load session `session_id` with every row a re-solve reads or replaces (its locations with their views,
+    calibration, hand-eye, burst frames and their images, registrations and averaging trials; its tracker
+    readings and robot poses) in a few queries, instead of one lazy load per location and relationship."""
+    per_location = [selectinload(SessionRow.locations).selectinload(rel) for rel in (
+        CameraLocation.views, CameraLocation.calibration, CameraLocation.hand_eye, CameraLocation.burst_frames,
+        CameraLocation.registrations, CameraLocation.averaging_trials)]
+    frames = selectinload(SessionRow.locations).selectinload(CameraLocation.burst_frames).selectinload(BurstFrame.image)
+    db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
+        *per_location, frames, selectinload(SessionRow.tracker_readings), selectinload(SessionRow.robot_poses))).one()
 
 
 class Resolves:
@@ -169,22 +183,38 @@ def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], op
 
 
 def _own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-               resample: int, changed: bool) -> tuple[LocationResult, bool]:
+               resample: int, changed: bool, own_dy_sigma: bool) -> tuple[LocationResult, bool]:
     """(the location's own solve, whether it was computed in full). A location whose views and exclusions did
     not change (`changed` False) has the same own solve as when it was stored: it is solved once without the
     resampling (one calibration: the poses and corners the shared mode needs) and takes its stored
     resampled σ and verdict (`own_intrinsics`) — checked against that solve (fx, fy, cx, cy px and their σ
-    must be the stored ones to the bit; otherwise, or when nothing is stored, it is solved in full)."""
+    must be the stored ones to the bit; otherwise, or when nothing is stored, it is solved in full).
+    Where the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the
+    k1k2p1p2 solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same
+    bits, without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. `own_dy_sigma`:
+    σ(ΔY) under the location's own model in a full solve (as the import: only in `per_location` mode; the
+    mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`)."""
     own = (location.uncertainty or {}).get("own_intrinsics")
     if changed or not own or resample == 0:
-        return _stored_solve(board, location, exclude, options, resample), True
+        return _stored_solve(board, location, exclude, options, resample, dy_sigma=own_dy_sigma), True
+    if _k3_was_dropped(own, options):
+        options = dataclasses.replace(options, dist_model="k1k2p1p2", drop_undetermined_k3=False)
     quick = _stored_solve(board, location, exclude, options, 0, dy_sigma=False)
     m = quick.model
     if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
             own.get("std") != quick.std or own.get("verdict") is None:
-        return _stored_solve(board, location, exclude, options, resample), True
+        return _stored_solve(board, location, exclude, options, resample, dy_sigma=own_dy_sigma), True
     return dataclasses.replace(quick, verdict=dict(own["verdict"]),
                                uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), False
+
+
+def _k3_was_dropped(own: dict[str, Any], options: CalibrationOptions) -> bool:
+    """Whether the stored own solve `own` (`own_intrinsics`) is the k1k2p1p2 solve `calibrate` chose under
+    `options` because the views left k3 undetermined: the options let the data choose, and its verdict
+    carries the model-choice notice (`quality.model_choice_check`)."""
+    checks = (own.get("verdict") or {}).get("checks") or []
+    return options.drop_undetermined_k3 and options.dist_model == "k1k2p1p2k3" and \
+        any(c.get("name") == MODEL_CHOICE for c in checks)
 
 
 #: The distortion coefficients in OpenCV's order, as `std` names them.
@@ -248,7 +278,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         wanted = overrides.get(loc.label, before)
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
-        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views)
+        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
+                                   own_dy_sigma=mode == "per_location")
         report(0.05 + 0.55 * (i + 1) / len(located),
                f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
                f"({i + 1}/{len(located)})")
