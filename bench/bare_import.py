@@ -48,12 +48,8 @@ def _manifest(folder: Path) -> tuple[dict[str, Any], tuple[int, int], np.ndarray
 
 def _detect(path: Path, pattern: tuple[int, int]) -> tuple[np.ndarray | None, tuple[int, int]]:
     """(corners (n, 1, 2) float32 px or None, (w, h) px) of one image file."""
-    from vantage.core.detection import (
-        CLASSIC_MAX_SIDE,
-        CLASSIC_SECOND_BLUR_PX,
-        CLASSIC_SECOND_MAX_SIDE,
-        subpix_half_window,
-    )
+    from vantage.core.detection import subpix_half_window
+    from vantage.core.detection_chain import CLASSIC_MAX_SIDE, CLASSIC_SECOND_BLUR_PX, CLASSIC_SECOND_MAX_SIDE
 
     img = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
     size = img.shape[::-1]

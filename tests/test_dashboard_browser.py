@@ -313,7 +313,7 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
     box = page.locator(f"#exclusion-{label}")
     assert f"Exclude stop {worst}" in box.inner_text() and "undo" in box.inner_text()
     # the session's intrinsics are shared (the default): the box says every location is recomputed
-    assert "every location's ΔY" in box.inner_text() and "other locations keep" not in box.inner_text()
+    assert "every location's poses, ΔY" in box.inner_text() and "other locations keep" not in box.inner_text()
     # A request the click had made is sent before this one (the page's own fetch, issued after the click's
     # handlers ran), so once this one is seen, no PUT among the requests means the click sent none.
     page.evaluate("() => fetch('/api/v1/health').then(r => r.status)")

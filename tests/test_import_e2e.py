@@ -303,10 +303,17 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     assert loc1["uncertainty"]["intrinsics_source"] == "joint solve over 18 views of 3 location(s)"
     shift = abs(loc1["delta_y_mean_mm"] - before["locations"][0]["delta_y_mean_mm"])
     assert 0 < shift < 3 * loc1["uncertainty"]["dY_mean_sigma_mm"], (shift, loc1["uncertainty"])
-    # Excluding a view re-solves LOC1 and, its poses depending on the calibration, its averaging study.
+    # Excluding a view re-solves LOC1; its frame-processing study is redone only when the intrinsics it used
+    # moved by more than their σ (`resolve.study_still_holds`), and otherwise kept with the model it used.
     job, resolved = exclude_views(client, session_id, "LOC1", ["02"])
     assert job["status"] == "done", job
-    assert resolved["averaging"][0]["rms_px"] != loc1["averaging"][0]["rms_px"]
+    used_before = loc1["uncertainty"]["study_intrinsics"]
+    used_after = resolved["uncertainty"]["study_intrinsics"]
+    if used_after == used_before:  # kept: the rows are the same rows, made with the model recorded
+        assert resolved["averaging"] == loc1["averaging"]
+        assert resolved["calibration"]["fx"] != loc1["calibration"]["fx"]  # while the location was re-solved
+    else:  # redone under the new model
+        assert resolved["averaging"][0]["rms_px"] != loc1["averaging"][0]["rms_px"]
     assert exclude_views(client, session_id, "LOC1", [])[0]["status"] == "done"
     after = client.get(f"/api/v1/sessions/{session_id}/report").json()
     # Tracker readings alone re-run the existing studies (the rows are updated in place).

@@ -47,7 +47,9 @@ def _upload(page: Any, server: LiveServer, zip_path: Any) -> list[dict[str, Any]
 
 def test_progress_has_one_line_per_stage_an_eta_and_remembers_the_stage_shares(
         module_browser: Any, module_server: LiveServer, simulated: Any) -> None:  # noqa: F811
-    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    # 36 images: the page polls the job every 0.4 s, so the detection stage has to outlast a few polls even on
+    # an idle machine (with 18 images and the calibration's σ now O(views), CI saw it finish between two polls)
+    _, zip_path = simulated(locations=3, stops=12, path="pickplace")
     with watched_page(module_browser) as watched:
         page = watched.page
         for run in (1, 2):

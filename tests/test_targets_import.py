@@ -204,4 +204,5 @@ def test_charuco_bursts_and_robot_poses_feed_the_studies_and_the_hand_eye(client
     assert all(trials[n]["rms_px"] is not None for n in (1, 2, 4)), trials
     assert all(trials[n]["corner_scatter_px"] is not None for n in (1, 2)), trials
     assert loc["handeye"] is not None and "message" not in loc["handeye"], loc["handeye"]
-    assert loc["handeye"]["corners"] == "projected from the camera's board poses"
+    # the partial ChArUco views' own corners, by id (not corners projected from the board poses)
+    assert loc["handeye"]["corners"].startswith("detected (observed corners by id: "), loc["handeye"]["corners"]
