@@ -131,60 +131,33 @@ def timed_import(settings: Settings, zip_path: Path) -> tuple[float, float]:
 
 
 def bare_opencv(folder: Path) -> tuple[float, float]:
-    """Seconds of the bare OpenCV calls the service makes, on the same files: per location read + imdecode,
-    the classic detector on a ≤ 800 px copy, then on a blurred ≤ 1600 px copy, SB at full size where both
-    fail, cornerSubPix on the float32 image with the service's window, calibrateCameraExtended with the
-    service's flags and criteria."""
+    """Seconds of the bare OpenCV calls the service makes, on the same files: per location read + imdecode and
+    the detector's passes (`bench.bare_import._detect`: the classic detector on a ≤ 800 px copy, then on a blurred
+    ≤ 1600 px copy, SB at full size where both fail, cornerSubPix with the service's window), then
+    `calibrateCamera` with the service's flags and criteria (`bench.import_parts`' baseline; benchmark 1's is
+    `bench.bare_import.bare_loop`)."""
     import cv2
     import numpy as np
 
+    from bench.bare_import import _detect
     from vantage.core.calibration import CalibrationOptions
-    from vantage.core.detection import (
-        CLASSIC_MAX_SIDE,
-        CLASSIC_SECOND_BLUR_PX,
-        CLASSIC_SECOND_MAX_SIDE,
-        subpix_half_window,
-    )
 
     manifest = json.loads((folder / "session.json").read_text())
     b = manifest["board"]
     pattern = (b["cols"], b["rows"])
     obj = np.zeros((b["cols"] * b["rows"], 3), np.float32)
     obj[:, :2] = np.mgrid[0:b["cols"], 0:b["rows"]].T.reshape(-1, 2) * b["square_mm"]
-    subpix = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
     solve = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     flags = CalibrationOptions(dist_model=manifest.get("analysis", {}).get("dist_model", "k1k2p1p2k3")).cv_flags()
     t0, c0 = time.perf_counter(), time.process_time()
     for loc in manifest["locations"]:
         objs, imgs, size = [], [], None
         for path in sorted((folder / loc["label"]).glob("*.png")):
-            img = cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_GRAYSCALE)
-            size = img.shape[::-1]
-            ok, levels = False, -1
-            for max_side, blur in ((CLASSIC_MAX_SIDE, 0.0), (CLASSIC_SECOND_MAX_SIDE, CLASSIC_SECOND_BLUR_PX)):
-                small, k = img, 0
-                while max(small.shape) > max_side:
-                    small, k = cv2.pyrDown(small), k + 1
-                if k == levels:  # no second, larger copy
-                    break
-                levels = k
-                ok, corners = cv2.findChessboardCorners(cv2.GaussianBlur(small, (0, 0), blur) if blur else small,
-                                                        pattern, flags=0)
-                if ok:
-                    corners = ((corners + 0.5) * 2**levels - 0.5).astype(np.float32)
-                    break
-            if not ok:
-                ok, corners = cv2.findChessboardCornersSB(img, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-            if not ok:
-                continue
-            grid = corners.reshape(b["rows"], b["cols"], 2)
-            square = min(np.linalg.norm(np.diff(grid, axis=0), axis=2).min(),
-                         np.linalg.norm(np.diff(grid, axis=1), axis=2).min())
-            hw = subpix_half_window(float(square))
-            corners = cv2.cornerSubPix(img.astype(np.float32), corners, (hw, hw), (-1, -1), subpix)
-            objs.append(obj)
-            imgs.append(corners)
-        cv2.calibrateCameraExtended(objs, imgs, size, np.eye(3), None, flags=flags, criteria=solve)
+            corners, size = _detect(path, pattern)
+            if corners is not None:
+                objs.append(obj)
+                imgs.append(corners)
+        cv2.calibrateCamera(objs, imgs, size, np.eye(3), None, flags=flags, criteria=solve)
     return time.perf_counter() - t0, time.process_time() - c0
 
 
