@@ -8,6 +8,7 @@ import json
 import random
 import shutil
 import tempfile
+import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -207,3 +208,24 @@ def stored_session(settings: Settings, n_locations: int, n_views: int, *, width:
         engine.dispose()
         shutil.rmtree(scratch, ignore_errors=True)
     return sid
+
+
+def timed_import(settings: Settings, zip_path: Path) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into the fresh migrated
+    data dir of `settings`, which is removed afterwards (setup untimed)."""
+    from vantage.services import importer
+    from vantage.store.db import make_engine, make_session_factory
+
+    engine = make_engine(settings.resolved_database_url)
+    factory = make_session_factory(engine)
+    upload = importer.new_upload_path(settings)
+    shutil.copyfile(zip_path, upload)
+    try:
+        t0, c0 = time.perf_counter(), time.process_time()
+        with factory() as db, db.begin():
+            ticket = importer.start_import(db, settings, upload)
+        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+        return time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        engine.dispose()
+        shutil.rmtree(settings.data_dir, ignore_errors=True)

@@ -74,8 +74,7 @@ def serve(cores: set[int], workers: int) -> None:
 
     cv2.setNumThreads(1)
     from bench.bare_import import bare_loop, detect_folder
-    from bench.fixtures import data_dir
-    from bench.run import timed_import
+    from bench.fixtures import data_dir, timed_import
     from vantage.services import detection_pool
 
     out = sys.stdout

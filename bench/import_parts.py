@@ -43,7 +43,7 @@ def _with_analysis(zip_path: Path, analysis: dict[str, str], dest: Path) -> Path
 
 
 def _import(root: Path, zip_path: Path, resample: int) -> tuple[float, float]:
-    from bench.run import timed_import
+    from bench.fixtures import timed_import
 
     return timed_import(data_dir(root, "parts", 1).model_copy(update={"resample": resample}), zip_path)
 

@@ -23,16 +23,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from bench.common import interleave, per_call, percentile, result, summary, table, timed
 from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.handeye_stage import bench_handeye
 from bench.resolve import bench_resolve
 from bench.server import Server
-
-if TYPE_CHECKING:
-    from vantage.settings import Settings
 
 BENCH_DIR = Path(__file__).resolve().parent
 RESULTS = BENCH_DIR / "results.json"
@@ -104,30 +101,9 @@ class Context:
 def _service_import(ctx: Context, zip_path: Path, workers: int) -> tuple[float, float]:
     """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into a fresh migrated data
     dir (setup untimed). CPU time counts every thread of this process, not the detection workers."""
-    from bench.fixtures import data_dir
+    from bench.fixtures import data_dir, timed_import
 
     return timed_import(data_dir(ctx.root, f"import-w{workers}", workers), zip_path)
-
-
-def timed_import(settings: Settings, zip_path: Path) -> tuple[float, float]:
-    """(wall s, CPU s of this process) of start_import + run_import of `zip_path` into the fresh migrated
-    data dir of `settings`, which is removed afterwards (setup untimed)."""
-    from vantage.services import importer
-    from vantage.store.db import make_engine, make_session_factory
-
-    engine = make_engine(settings.resolved_database_url)
-    factory = make_session_factory(engine)
-    upload = importer.new_upload_path(settings)
-    shutil.copyfile(zip_path, upload)
-    try:
-        t0, c0 = time.perf_counter(), time.process_time()
-        with factory() as db, db.begin():
-            ticket = importer.start_import(db, settings, upload)
-        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        return time.perf_counter() - t0, time.process_time() - c0
-    finally:
-        engine.dispose()
-        shutil.rmtree(settings.data_dir, ignore_errors=True)
 
 
 def bare_opencv(folder: Path) -> tuple[float, float]:
