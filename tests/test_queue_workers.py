@@ -380,12 +380,19 @@ def test_a_resolve_after_an_exclusion_runs_on_a_worker_and_a_failed_one_changes_
             path = db.scalars(select(Image.path).join(BurstFrame, BurstFrame.image_id == Image.id)).first()
         assert path is not None
         (queued.data_dir / path).unlink()
+        # the study must be redone (nothing known of the intrinsics it used), so the lost frame is read (a
+        # re-solve within the σ of the stored study's intrinsics reads no frame: tests/test_resolve_job.py)
+        with factory() as db, db.begin():
+            for row in db.scalars(select(CameraLocation).where(CameraLocation.session_id == session_id)):
+                row.uncertainty = {k: v for k, v in row.uncertainty.items() if k != "study_intrinsics"}
+        after = client.get(f"/api/v1/sessions/{session_id}/report").json()
         put = client.put(url, json={"stops": []})
         assert put.status_code == 202, put.text
         drain()
         job = client.get(put.json()["job_url"]).json()
         assert job["status"] == "failed" and job["worker"] == "in-test:2", job
-        assert "cannot read file" in job["error"] and job["step"].startswith("failed while averaging"), job
+        assert "cannot read file" in job["error"], job
+        assert job["step"].startswith("failed while frame-processing study at LOC"), job
         assert client.get(f"/api/v1/sessions/{session_id}/report").json() == after
 
         lost = client.put(url, json={"stops": []}).json()  # its worker lost on every run: failed, nothing to discard
