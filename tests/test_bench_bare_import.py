@@ -55,8 +55,7 @@ def test_pinned_child_answers_on_its_cores(tmp_path: Path) -> None:
     child = PinnedImporter(1)
     try:
         assert len(child.cores) == 1
-        wall, cpu = child.ask(op="detect", folder=str(tmp_path))  # raises unless the child ran on child.cores
-        assert wall >= 0 and cpu >= 0
+        child.ask(op="detect", folder=str(tmp_path))  # raises unless the child answered from child.cores
         with pytest.raises(RuntimeError, match="exited with code 1"):
             child.ask(op="nonsense")
     finally:
