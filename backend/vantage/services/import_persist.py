@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 from sqlalchemy import select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
@@ -18,7 +20,7 @@ from vantage.services import handeye as handeye_svc
 from vantage.services.import_plan import ImportPlan, LocationFiles
 from vantage.services.manifest import LocationIn
 from vantage.store.files import ImageStore, StagedFiles
-from vantage.store.models import BurstFrame, CameraLocation, Image, TrackerReading
+from vantage.store.models import BurstFrame, CameraLocation, Image, TrackerReading, utcnow
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import put_location_analysis
 
@@ -50,7 +52,7 @@ def store_files(store: ImageStore, db: Session, paths: list[Path], width_height:
     for k in range(0, len(hashes), _LOOKUP_BATCH):
         chunk = hashes[k:k + _LOOKUP_BATCH]
         known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
-    new: dict[str, Image] = {}
+    new: dict[str, dict[str, object]] = {}
     for path in paths:
         info = infos[path]
         if info.sha256 in known or info.sha256 in new:
@@ -60,11 +62,20 @@ def store_files(store: ImageStore, db: Session, paths: list[Path], width_height:
         else:
             store.put(path, info)
         w, h = width_height.get(path, (0, 0))
-        new[info.sha256] = Image(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
-                                 media_type=info.media_type, width=w, height=h)
-        db.add(new[info.sha256])
-    db.flush()
-    return {p: known[i.sha256] if i.sha256 in known else new[i.sha256].id for p, i in infos.items()}
+        new[info.sha256] = dict(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                                media_type=info.media_type, width=w, height=h, created_at=utcnow())
+    if new:
+        # Another import of the same files may insert them between the lookup and this insert (two jobs at
+        # once): the row it commits is reused (PostgreSQL waits for its transaction), the file is the same
+        # content at the same path either way.
+        insert = pg_insert if db.get_bind().dialect.name == "postgresql" else sqlite_insert
+        fresh = sorted(new)
+        for k in range(0, len(fresh), _LOOKUP_BATCH):
+            chunk = fresh[k:k + _LOOKUP_BATCH]
+            db.execute(insert(Image).values([new[h] for h in chunk]).on_conflict_do_nothing(
+                index_elements=["sha256"]))
+            known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
+    return {p: known[i.sha256] for p, i in infos.items()}
 
 
 def put_tracker(session: SessionRow, tracker: dict[str, np.ndarray]) -> None:
