@@ -19,6 +19,7 @@ from vantage.core import recommendation as rec_core
 from vantage.core import stop_effects
 from vantage.errors import VantageError
 from vantage.services import geometric
+from vantage.services.report_base import read_stored
 from vantage.services.report_location import (
     filters_view,
     frame_choice,
@@ -287,9 +288,11 @@ def intrinsics_of(session: SessionRow) -> ReportIntrinsics:
     shared = next(((public_uncertainty(u) or {})["shared_intrinsics"] for u in per.values()
                    if u.get("shared_intrinsics")), None)
     return ReportIntrinsics(
-        mode=mode, shared=None if shared is None else SharedIntrinsics.model_validate(shared),
+        mode=mode,
+        shared=None if shared is None else read_stored(SharedIntrinsics, shared, "the shared intrinsics"),
         by_location={label: u.get("intrinsics_mode") for label, u in per.items()},
-        consistency=[Consistency.model_validate(u["consistency"]) for u in per.values() if u.get("consistency")],
+        consistency=[read_stored(Consistency, u["consistency"], f"the intrinsics consistency of location {label}")
+                     for label, u in per.items() if u.get("consistency")],
         inconsistent=[label for label, u in per.items() if (u.get("consistency") or {}).get("flagged")],
     )
 
@@ -310,7 +313,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         session=ReportSession(id=session.id, name=session.name, notes=session.notes,
                               created_at=session.created_at.isoformat(), is_demo=session.is_demo,
                               analysis=None if session.analysis is None
-                              else SessionAnalysis.model_validate(session.analysis)),
+                              else read_stored(SessionAnalysis, session.analysis, "the analysis options")),
         camera=ReportCamera(name=c.name, width_px=c.width_px, height_px=c.height_px,
                             pixel_size_um=c.pixel_size_um, lens_mm=c.lens_mm),
         board=ReportBoard(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,

@@ -16,6 +16,7 @@ from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import VantageError
 from vantage.services import analysis, location_details
 from vantage.services import handeye as handeye_svc
+from vantage.services.report_base import read_stored
 from vantage.services.report_model import (
     AveragingTrial,
     CalibrationChecks,
@@ -41,15 +42,17 @@ def primary_registration(loc: CameraLocation) -> Registration | None:
     return next((r for r in loc.registrations if r.n_frames == 1), None)
 
 
-def _registration(r: Registration) -> ReportRegistration:
-    """A stored registration row (tracker_from_cam: angles rad → deg, mm) as the report shows it."""
+def _registration(r: Registration, label: str) -> ReportRegistration:
+    """A stored registration row (tracker_from_cam: angles rad → deg, mm) of location `label` as the report
+    shows it."""
     return ReportRegistration(
         method=r.method, n_frames=r.n_frames,
         alpha_deg=math.degrees(r.alpha_rad), beta_deg=math.degrees(r.beta_rad),
         gamma_deg=math.degrees(r.gamma_rad), x_mm=r.x_mm, y_mm=r.y_mm, z_mm=r.z_mm,
         ex_mm=r.ex_mm, ey_mm=r.ey_mm, ez_mm=r.ez_mm, overall_mm=r.overall_mm, rms_mm=r.rms_mm,
         max_mm=r.max_mm, loo_overall_mm=r.loo_overall_mm, degenerate=r.degenerate,
-        singular_values_mm=r.singular_values, per_stop=[StopError.model_validate(e) for e in r.per_stop],
+        singular_values_mm=r.singular_values,
+        per_stop=[read_stored(StopError, e, f"the registration of location {label}") for e in r.per_stop],
     )
 
 
@@ -103,7 +106,8 @@ def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibrati
         source=result.source, source_format=result.source_format, fx=m.fx, fy=m.fy,
         cx=m.cx, cy=m.cy, skew=m.skew, dist=m.dist.tolist(), dist_model=m.dist_model,
         image_size=list(result.image_size), rms_px=m.rms_px, std=dict(result.std),
-        verdict=Verdict.model_validate(verdict) if verdict else NoVerdict(),
+        verdict=(read_stored(Verdict, verdict, f"the calibration verdict of location {loc.label}") if verdict
+                 else NoVerdict()),
         checks=None if checks is None else CalibrationChecks.model_validate(checks),
     )
 
@@ -111,7 +115,7 @@ def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibrati
 def _handeye(loc: CameraLocation) -> HandEyeReport | None:
     """The location's stored hand-eye document (`services.handeye.report_dict`), typed."""
     doc = handeye_svc.report_dict(loc)
-    return None if doc is None else HandEyeReport.model_validate(doc)
+    return None if doc is None else read_stored(HandEyeReport, doc, f"the hand-eye result of location {loc.label}")
 
 
 def _position_mm(loc: CameraLocation) -> list[float] | None:
@@ -135,14 +139,15 @@ def location_report(loc: CameraLocation) -> ReportLocation:
         n_images=len(loc.views), rms_px=loc.rms_px, overall_error_mm=loc.overall_error_mm,
         ex_mm=reg.ex_mm if reg else None, ey_mm=reg.ey_mm if reg else None, ez_mm=reg.ez_mm if reg else None,
         calibration=None if result is None else _calibration(loc, result),
-        registration=_registration(reg) if reg else None,
-        uncertainty=None if loc.uncertainty is None else Uncertainty.model_validate(
-            public_uncertainty(loc.uncertainty)),
+        registration=_registration(reg, loc.label) if reg else None,
+        uncertainty=None if loc.uncertainty is None else read_stored(
+            Uncertainty, public_uncertainty(loc.uncertainty), f"the uncertainty of location {loc.label}"),
         registration_geometry=(RegistrationGeometry(**location_details.registration_geometry(reg))
                                if reg else None),
         export_formats=[ExportFormat(**f) for f in location_details.export_formats(loc, board)],
         averaging=averaging_view(loc, filters),
-        filters=None if filters is None else FilterStudy.model_validate(filters),
+        filters=(None if filters is None
+                 else read_stored(FilterStudy, filters, f"the filter study of location {loc.label}")),
         best_filter=filters["best"]["filter"] if filters and filters.get("best") else None,
         views=[_view(v, rows[v.stop]) for v in views],
         handeye=_handeye(loc),
