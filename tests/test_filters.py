@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -207,6 +210,76 @@ def test_simulator_spikes_name_the_median_as_the_true_best_filter() -> None:
     a = build_scene(base, seed=1).views[0][0].burst_shifts_px
     assert np.array_equal(a, build_scene(with_overrides(Scenario(), locations=2, stops=4, burst=16),
                                          seed=1).views[0][0].burst_shifts_px)
+
+
+#: The figures of `pinned_studies` as the study gave them before `filter_study` was split into its stages
+#: (written by `write_pin` from that code; regenerate only for an intended change of the study's figures).
+PIN = Path(__file__).parent / "data" / "filter_study_pin.json"
+
+
+def _jsonable(x: Any) -> Any:
+    """A study's value as JSON: dataclasses field by field, arrays as lists, filters by name."""
+    if isinstance(x, FilterSpec):
+        return x.name
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def pinned_studies() -> dict[str, Any]:
+    """Three studies that reach every branch of `filter_study`: with reference points (spiky bursts, five
+    candidates); without (a stop too short for some candidates, three groups a stop); and a detector that
+    misses the board in some images, with the simplex registration on two worker threads."""
+    spiky, centres = _bursts(SPIKE_RATE, frames=16)
+    calm, _ = _bursts(0.0, frames=8)
+    short = {**calm, "00": calm["00"][:3]}
+
+    def flaky(u8: np.ndarray, f32: np.ndarray) -> np.ndarray | None:  # misses by image content, not by call order
+        return None if int(u8[::37, ::41].sum()) % 5 == 0 else detect(u8, f32)
+
+    return {
+        "reference": filter_study(spiky, detect, K, DIST, BOARD, [MEAN8, MEDIAN8, *DEFAULT_FILTERS[:3]],
+                                  p_reference_mm=centres, resamples=200),
+        "no_reference": filter_study(short, detect, K, DIST, BOARD, DEFAULT_FILTERS[:5], max_groups=3,
+                                     resamples=100, seed=3),
+        "missed_boards": filter_study(calm, flaky, K, DIST, BOARD, DEFAULT_FILTERS[:4], p_reference_mm=centres,
+                                      resamples=80, method="simplex", workers=2),
+    }
+
+
+def write_pin() -> None:
+    PIN.write_text(json.dumps(_jsonable(pinned_studies()), indent=1, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def _same(a: Any, b: Any, where: str = "") -> list[str]:
+    """Where `a` and `b` differ: numbers to 1e-9 relative (the last bits of OpenCV's corner refinement may
+    differ between CPUs), everything else exactly."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if a.keys() != b.keys():
+            return [f"{where}: keys {sorted(a)} != {sorted(b)}"]
+        return [d for k in a for d in _same(a[k], b[k], f"{where}.{k}")]
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{where}: {len(a)} items != {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _same(x, y, f"{where}[{i}]")]
+    if isinstance(a, float) and isinstance(b, float) and not isinstance(a, bool):
+        ok = (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+        return [] if ok else [f"{where}: {a!r} != {b!r}"]
+    return [] if a == b and type(a) is type(b) else [f"{where}: {a!r} != {b!r}"]
+
+
+def test_the_study_gives_the_figures_it_gave_before_its_split() -> None:
+    now = json.loads(json.dumps(_jsonable(pinned_studies())))
+    assert _same(now, json.loads(PIN.read_text(encoding="utf-8"))) == []
+    assert now["reference"]["results"][0]["registration"] is not None  # the pin reaches the registration
+    assert any("left out at stops" in (r["note"] or "") for r in now["no_reference"]["results"])
+    assert any("was found in" in (r["note"] or "") for r in now["missed_boards"]["results"])
 
 
 @pytest.mark.slow

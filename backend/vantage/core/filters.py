@@ -4,7 +4,7 @@ spatial filter; its names are re-exported here) and their fixed cost model.
 
 The study (`filter_study`) runs every candidate on disjoint groups of N consecutive frames of every stop's
 burst (a spatial-only candidate has N = 1), detects the corners and solves each group's board pose with
-the location's camera model, and reports per candidate:
+the location's camera model (that pass: `vantage.core.filter_groups`), and reports per candidate:
 
 * with reference points (a laser tracker, or the robot's own prediction of the board centre): one
   registration of every filtered image's board centre to its stop's reference point — Ex, Ey, Ez, overall
@@ -47,15 +47,10 @@ from vantage.core.averaging import (
     AveragingStudy,
     Detector,
     LevelResult,
-    board_pose,
-    detect_images,
-    group_burst,
-    mean_frames,
-    scatter_ss,
     seen,
-    to_uint8,
 )
 from vantage.core.board import Board
+from vantage.core.filter_groups import Camera, CandidateSums, add_stop
 from vantage.core.filter_specs import (
     COST_FRAME_PX,
     COST_MODEL,
@@ -128,22 +123,6 @@ class FilterStudy:
     measured_decode_ms: float | None = None  # timed on this machine (information only)
 
 
-@dataclass
-class _Acc:
-    groups: int = 0
-    groups_per_stop: dict[str, int] = field(default_factory=dict)
-    detected: int = 0
-    corner_ss: float = 0.0
-    corner_dof: int = 0
-    reproj_ss: float = 0.0
-    reproj_count: int = 0
-    pose_ss: dict[str, float] = field(default_factory=dict)  # stop → Σ‖c − c̄‖² of its group centres
-    pose_dof: dict[str, int] = field(default_factory=dict)
-    centres: dict[str, list[NDArray[np.float64]]] = field(default_factory=dict)  # stop → group centres, mm
-    mean_corners: dict[str, NDArray[np.float64]] = field(default_factory=dict)
-    short: list[str] = field(default_factory=list)
-
-
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
     """Median ms of `repeats` calls; a call slower than 0.1 s is timed once (its noise is small beside it)."""
     times: list[float] = []
@@ -198,158 +177,150 @@ def filter_study(
         raise InvalidInputError("the filter study needs at least one stop burst")
     if not candidates:
         raise InvalidInputError("the filter study needs at least one candidate filter")
-    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
-    dist = np.asarray(dist, dtype=np.float64).ravel()
-    obj = board.object_points()
-    c_board = board.centre_board()
-    acc = {c: _Acc() for c in candidates}
-    costs = {c: cost_ops_per_px(c) for c in candidates}
+    camera = Camera.of(np.asarray(K, dtype=np.float64).reshape(3, 3), np.asarray(dist, dtype=np.float64).ravel(),
+                       board)
+    sums = {c: CandidateSums() for c in candidates}
     measured: dict[FilterSpec, float] = {}
     measured_decode: float | None = None
-
-    for stop, frames in bursts.items():
-        frames = list(frames)
+    for stop, burst in bursts.items():
+        frames = list(burst)
         if measure_cost and measured_decode is None:
             measured_decode, measured = _measure_costs(frames, candidates)
-        whole = mean_frames(frames)
-        ref_corners = detect(to_uint8(whole), whole)
-        tasks = []
-        for c in candidates:
-            if len(frames) < c.n_frames:
-                acc[c].short.append(stop)
-                continue
-            groups = group_burst(frames, c.n_frames)[:max_groups]
-            tasks += [(c, g, group) for g, group in enumerate(groups)]
-
-        found = detect_images([functools.partial(t[0].apply, t[2]) for t in tasks], detect, board, stop, workers,
-                              "vantage-filter")
-        per: dict[FilterSpec, list[tuple[int, NDArray[np.float64] | None]]] = {}
-        for (c, g, _), corners in zip(tasks, found, strict=True):
-            per.setdefault(c, []).append((g, corners))
-        for c, views in per.items():
-            a = acc[c]
-            a.groups += len(views)
-            a.groups_per_stop[stop] = len(views)
-            ck, pk = [], []
-            for _g, corners in views:
-                if corners is None:
-                    continue
-                rvec, tvec, sq = board_pose(corners, obj, K, dist)
-                centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
-                a.detected += 1
-                a.reproj_ss += sq
-                a.reproj_count += int(seen(corners).sum())
-                ck.append(corners)
-                pk.append(centre)
-                a.centres.setdefault(stop, []).append(centre)
-            if ck:
-                a.mean_corners[stop] = np.mean(ck, axis=0)
-            if len(ck) >= 2:
-                ss, dof = scatter_ss(ck)
-                a.corner_ss += ss
-                a.corner_dof += dof
-                parr = np.array(pk)
-                a.pose_ss[stop] = float(np.sum((parr - parr.mean(axis=0)) ** 2))
-                a.pose_dof[stop] = len(pk) - 1
-            if ref_corners is not None and stop in a.mean_corners:
-                a.mean_corners[stop] = a.mean_corners[stop] - np.asarray(ref_corners, dtype=np.float64)
-            else:
-                a.mean_corners.pop(stop, None)
-        del frames, tasks, found, per, whole
+        add_stop(sums, candidates, stop, frames, detect, camera, board, workers, max_groups)
+        del frames
 
     stops = list(bursts)
-    with_ref = p_reference_mm is not None
-    refs: Mapping[str, ArrayLike] = p_reference_mm or {}
-    if with_ref:
-        criterion = (f"least overall detection error (mean ‖e‖ over the filtered images, mm, after registration "
-                     f"to the {reference})")
-    else:
-        criterion = "least pose scatter (RMS spread of the board centre over a stop's filtered images, mm)"
+    crit = _Criterion(sums, p_reference_mm)
+    point = {c: crit.value(c, stops) for c in candidates}
+    rng = np.random.default_rng(seed)
+    draws = [list(rng.choice(stops, size=len(stops), replace=True)) for _ in range(resamples)] if len(stops) > 1 else []
+    boot = {c: np.array([np.nan if (v := crit.value(c, d)) is None else v for d in draws]) for c in candidates}
+    costs = {c: cost_ops_per_px(c) for c in candidates}
+    scored = [c for c in candidates if point[c] is not None]
+    leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
+    within = _within_noise(scored, leader, boot, bool(draws), confidence)
+    close = [c for c in scored if within.get(c)]
+    best, decisive, basis = choose(leader, close, point, crit.criterion(reference), confidence, bool(draws))
+    results = [_result(c, crit, stops, point[c], boot[c], within.get(c, False), costs[c], measured.get(c),
+                       method, allow_degenerate) for c in candidates]
+    return FilterStudy(tuple(results), crit.criterion(reference), reference if crit.with_ref else None, leader, best,
+                       decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
 
-    def points(c: FilterSpec, sample: Sequence[str]) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
-        """Every group centre of the sampled stops (cam, mm) with its stop's reference point (mm)."""
-        a, cs, ps, ids = acc[c], [], [], []
+
+class _Criterion:
+    """The study's criterion of a candidate over a sample of stops (repeats allowed: a bootstrap draw): with
+    reference points, the overall detection error (mm) of one registration of every group centre (camera
+    frame, mm) to its stop's reference point (mm); without, the pooled pose scatter (mm)."""
+
+    def __init__(self, sums: Mapping[FilterSpec, CandidateSums], p_reference_mm: Mapping[str, ArrayLike] | None
+                 ) -> None:
+        self.sums = sums
+        self.with_ref = p_reference_mm is not None
+        self.refs: Mapping[str, ArrayLike] = p_reference_mm or {}
+
+    def criterion(self, reference: str) -> str:
+        """The criterion in words, naming the `reference` ("tracker", "robot")."""
+        if self.with_ref:
+            return (f"least overall detection error (mean ‖e‖ over the filtered images, mm, after registration "
+                    f"to the {reference})")
+        return "least pose scatter (RMS spread of the board centre over a stop's filtered images, mm)"
+
+    def stops_with_ref(self, c: FilterSpec, sample: Sequence[str]) -> list[str]:
+        """The stops of `sample` where `c` found the board and that have a reference point."""
+        a = self.sums[c]
+        return [s for s in sample if s in a.centres and s in self.refs]
+
+    def points(self, c: FilterSpec, sample: Sequence[str]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
+        """Every group centre of the sampled stops (cam, mm) with its stop's reference point (mm) and an id
+        "stop#k.g" (k: the place in `sample`, g: the group)."""
+        a, cs, ps, ids = self.sums[c], [], [], []
         for k, s in enumerate(sample):
-            if s in a.centres and s in refs:
-                ref = np.asarray(refs[s], dtype=np.float64)
+            if s in a.centres and s in self.refs:
+                ref = np.asarray(self.refs[s], dtype=np.float64)
                 for g, centre in enumerate(a.centres[s]):
                     cs.append(centre)
                     ps.append(ref)
                     ids.append(f"{s}#{k}.{g}")
         return np.array(cs).reshape(-1, 3), np.array(ps).reshape(-1, 3), ids
 
-    def crit(c: FilterSpec, sample: Sequence[str]) -> float | None:
-        a = acc[c]
-        if with_ref:
-            if len({s for s in sample if s in a.centres and s in refs}) < 3:
+    def value(self, c: FilterSpec, sample: Sequence[str]) -> float | None:
+        """The criterion (mm) of `c` over `sample`; None with fewer than 3 referenced stops or no scatter."""
+        a = self.sums[c]
+        if self.with_ref:
+            if len(set(self.stops_with_ref(c, sample))) < 3:
                 return None
-            cs, ps, _ = points(c, sample)
+            cs, ps, _ = self.points(c, sample)
             return _overall(cs, ps)
         ss = sum(a.pose_ss.get(s, 0.0) for s in sample)
         dof = sum(a.pose_dof.get(s, 0) for s in sample)
         return math.sqrt(ss / dof) if dof else None
 
-    point = {c: crit(c, stops) for c in candidates}
-    rng = np.random.default_rng(seed)
-    draws = [list(rng.choice(stops, size=len(stops), replace=True)) for _ in range(resamples)] if len(stops) > 1 else []
-    boot = {c: np.array([np.nan if (v := crit(c, d)) is None else v for d in draws]) for c in candidates}
 
-    scored = [c for c in candidates if point[c] is not None]
-    leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
+def _within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],
+                  resampled: bool, confidence: float) -> dict[FilterSpec, bool]:
+    """Candidate → whether its paired bootstrap interval of (criterion − the leader's, mm) at `confidence`
+    reaches 0 (at least 10 finite draws); the leader is within its own noise, and without draws only it."""
     alpha = (1.0 - confidence) / 2.0
     within: dict[FilterSpec, bool] = {}
     for c in scored:
-        if c == leader or not draws:
+        if c == leader or not resampled:
             within[c] = c == leader
             continue
         assert leader is not None  # scored is not empty
         diff = boot[c] - boot[leader]
         diff = diff[np.isfinite(diff)]
         within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
-    close = [c for c in scored if within.get(c)]
-    best, decisive, basis = choose(leader, close, point, criterion, confidence, bool(draws))
+    return within
 
-    results = []
-    for c in candidates:
-        a = acc[c]
-        notes = []
-        if a.short:
-            notes.append(f"left out at stops with fewer than {c.n_frames} frames: {a.short}")
-        if a.groups and a.detected < a.groups:
-            notes.append(f"the board was found in {a.detected} of {a.groups} filtered images")
-        reg = None
-        if with_ref:
-            have = [s for s in stops if s in a.centres and s in refs]
-            if len(have) >= 3:
-                cs, ps, ids = points(c, stops)
-                try:
-                    reg = register(cs, ps, stops=[i.split("#")[0] + "/" + i.split(".")[-1] for i in ids],
-                                   method=method, allow_degenerate=allow_degenerate)
-                except (DegenerateGeometryError, InvalidInputError) as exc:
-                    notes.append(f"no registration: {exc}")
-            else:
-                notes.append(f"only {len(have)} stops detected with this filter; registration needs 3")
-        pose_dof = sum(a.pose_dof.values())
-        shifts = [d[seen(d)] for d in a.mean_corners.values()]  # the ids every group and the whole mean show
-        shifts = [d for d in shifts if len(d)]
-        b = boot[c][np.isfinite(boot[c])]
-        results.append(FilterResult(
-            spec=c, groups=a.groups, detected=a.detected,
-            corner_scatter_px=math.sqrt(a.corner_ss / a.corner_dof) if a.corner_dof else None,
-            pose_scatter_mm=math.sqrt(sum(a.pose_ss.values()) / pose_dof) if pose_dof else None,
-            reproj_rms_px=math.sqrt(a.reproj_ss / a.reproj_count) if a.reproj_count else None,
-            corner_shift_px=(float(np.sqrt(np.mean(np.sum(np.concatenate(shifts) ** 2, axis=1))))
-                             if shifts else None),
-            registration=reg,
-            criterion_value=reg.overall_mm if (with_ref and reg is not None) else point[c],
-            criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
-            cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
-            within_noise_of_leader=within.get(c, False), note="; ".join(notes) or None,
-            cost_ops_per_px=costs[c], measured_ms=measured.get(c), groups_per_stop=dict(a.groups_per_stop),
-            scatter_dof=pose_dof,
-        ))
-    return FilterStudy(tuple(results), criterion, reference if with_ref else None, leader, best, decisive, basis,
-                       decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
+
+def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method: Method, allow_degenerate: bool,
+                  notes: list[str]) -> Registration | None:
+    """The registration of every filtered image of `c` to its stop's reference (mm), None (and why, appended to
+    `notes`) with fewer than 3 referenced stops or degenerate geometry."""
+    have = crit.stops_with_ref(c, stops)
+    if len(have) < 3:
+        notes.append(f"only {len(have)} stops detected with this filter; registration needs 3")
+        return None
+    cs, ps, ids = crit.points(c, stops)
+    try:
+        return register(cs, ps, stops=[i.split("#")[0] + "/" + i.split(".")[-1] for i in ids], method=method,
+                        allow_degenerate=allow_degenerate)
+    except (DegenerateGeometryError, InvalidInputError) as exc:
+        notes.append(f"no registration: {exc}")
+        return None
+
+
+def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float | None, boot: NDArray[Any],
+            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool
+            ) -> FilterResult:
+    """The figures of candidate `c` (module docstring) from its sums, its criterion over every stop (`point`,
+    mm) and its bootstrap draws (`boot`, mm; NaN: not computable in that draw)."""
+    a = crit.sums[c]
+    notes = []
+    if a.short:
+        notes.append(f"left out at stops with fewer than {c.n_frames} frames: {a.short}")
+    if a.groups and a.detected < a.groups:
+        notes.append(f"the board was found in {a.detected} of {a.groups} filtered images")
+    reg = _registration(c, crit, stops, method, allow_degenerate, notes) if crit.with_ref else None
+    pose_dof = sum(a.pose_dof.values())
+    shifts = [d[seen(d)] for d in a.mean_corners.values()]  # the ids every group and the whole mean show
+    shifts = [d for d in shifts if len(d)]
+    b = boot[np.isfinite(boot)]
+    return FilterResult(
+        spec=c, groups=a.groups, detected=a.detected,
+        corner_scatter_px=math.sqrt(a.corner_ss / a.corner_dof) if a.corner_dof else None,
+        pose_scatter_mm=math.sqrt(sum(a.pose_ss.values()) / pose_dof) if pose_dof else None,
+        reproj_rms_px=math.sqrt(a.reproj_ss / a.reproj_count) if a.reproj_count else None,
+        corner_shift_px=(float(np.sqrt(np.mean(np.sum(np.concatenate(shifts) ** 2, axis=1)))) if shifts else None),
+        registration=reg,
+        criterion_value=reg.overall_mm if (crit.with_ref and reg is not None) else point,
+        criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
+        cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
+        within_noise_of_leader=within, note="; ".join(notes) or None,
+        cost_ops_per_px=cost, measured_ms=measured_ms, groups_per_stop=dict(a.groups_per_stop),
+        scatter_dof=pose_dof,
+    )
 
 
 def averaging_of(study: FilterStudy) -> AveragingStudy:
