@@ -1,4 +1,8 @@
-"""SQLAlchemy 2 models for the whole Vantage domain (see README "Conventions").
+"""SQLAlchemy 2 models for the whole Vantage domain (see README "Conventions"): a session, its camera locations
+and the rows of their analysis here; the declarative base, column types and enumerations in
+`vantage.store.model_base`, the board, camera and image rows in `vantage.store.reference_models`, the job and
+data-folder rows in `vantage.store.job_models`. Every model is importable from this module, and importing it
+registers them all on `Base.metadata` (Alembic's `env.py` reads that).
 
 Units: every length is millimetres, every angle radians, pixel coordinates follow OpenCV (origin at the
 centre of the top-left pixel). Small arrays (rvec, corners, distortion) are JSON lists so the schema is
@@ -8,151 +12,47 @@ are denormalised onto `CameraLocation` so the query stays one indexed table scan
 
 from __future__ import annotations
 
-import enum
-import uuid
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import (
     JSON,
     Boolean,
     Connection,
-    DateTime,
-    Dialect,
-    Enum,
     Float,
     ForeignKey,
     Index,
     Integer,
-    MetaData,
     String,
     Text,
-    TypeDecorator,
     UniqueConstraint,
     event,
     select,
-    text,
     update,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, attributes, mapped_column, relationship
+from sqlalchemy.orm import Mapped, attributes, mapped_column, relationship
 
 from vantage.store.arrays import PointArray
+from vantage.store.job_models import ACTIVE_JOB_INDEX, DataStore, Job, new_job_id
+from vantage.store.model_base import (
+    NAMING_CONVENTION,
+    Base,
+    CalibrationSource,
+    EdgePairing,
+    JobStatus,
+    SessionStatus,
+    UTCDateTime,
+    string_enum,
+    utcnow,
+)
+from vantage.store.reference_models import BoardSpec, Camera, Image
 
-NAMING_CONVENTION = {
-    "ix": "ix_%(column_0_label)s",
-    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
-    "ck": "ck_%(table_name)s_%(constraint_name)s",
-    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
-    "pk": "pk_%(table_name)s",
-}
-
-
-def utcnow() -> datetime:
-    """Timezone-aware now in UTC (SQLite's func.now() would be naive)."""
-    return datetime.now(UTC)
-
-
-class UTCDateTime(TypeDecorator[datetime]):
-    """A timezone-aware datetime stored as UTC on both backends.
-
-    SQLite has no time zone type: SQLAlchemy writes the wall-clock digits of an aware value and reads a naive
-    one back. This converts every value to UTC on the way in (naive values are taken to be UTC already) and
-    marks it UTC on the way out, so SQLite and PostgreSQL return the same aware datetime.
-    """
-
-    impl = DateTime(timezone=True)
-    cache_ok = True
-
-    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
-        if value is None:
-            return None
-        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
-
-    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
-        if value is None:
-            return None
-        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
-
-
-def new_job_id() -> str:
-    return uuid.uuid4().hex
-
-
-class Base(DeclarativeBase):
-    metadata = MetaData(naming_convention=NAMING_CONVENTION)
-    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
-
-
-class EdgePairing(enum.StrEnum):
-    """Which board edges Δy compares (README "Conventions", paper eq. 1).
-
-    ``x_edges``: p1, p2 on the x = 0 edge, p3, p4 on the x = W edge (default).
-    ``y_edges``: p1, p2 on the y = 0 edge, p3, p4 on the y = H edge.
-    """
-
-    X_EDGES = "x_edges"
-    Y_EDGES = "y_edges"
-
-
-class CalibrationSource(enum.StrEnum):
-    IMAGES = "images"
-    IMPORTED = "imported"
-
-
-class SessionStatus(enum.StrEnum):
-    """`importing` while its import job runs (hidden from lists); `ready` once committed whole."""
-
-    IMPORTING = "importing"
-    READY = "ready"
-
-
-class JobStatus(enum.StrEnum):
-    QUEUED = "queued"
-    RUNNING = "running"
-    DONE = "done"
-    FAILED = "failed"
-
-
-def _enum(cls: type[enum.StrEnum]) -> Enum:
-    # Stored as plain strings (no native ENUM type) so adding a member needs no ALTER TYPE.
-    return Enum(cls, native_enum=False, length=32, values_callable=lambda e: [m.value for m in e])
-
-
-class BoardSpec(Base):
-    """A checkerboard: inner-corner grid, square size and the ΔY corner labelling it is scored with."""
-
-    __tablename__ = "board_spec"
-    # The placements board filter (cols × rows, optionally the square) finds its boards here: every import
-    # makes its own board row, so there are as many boards as sessions.
-    __table_args__ = (Index("ix_board_spec_cols_rows_square_mm", "cols", "rows", "square_mm"),)
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    name: Mapped[str] = mapped_column(String(200), default="")
-    cols: Mapped[int] = mapped_column(Integer, doc="inner corners along the board x axis")
-    rows: Mapped[int] = mapped_column(Integer, doc="inner corners along the board y axis")
-    square_mm: Mapped[float] = mapped_column(Float)
-    pairing: Mapped[EdgePairing] = mapped_column(_enum(EdgePairing), default=EdgePairing.X_EDGES)
-    use_outline: Mapped[bool] = mapped_column(Boolean, default=False)
-    outline_width_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
-    outline_height_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
-    target_type: Mapped[str] = mapped_column(String(20), default="chessboard", server_default="chessboard",
-                                             doc="chessboard, charuco or aprilgrid (vantage.core.targets)")
-    target: Mapped[dict[str, Any] | None] = mapped_column(
-        JSON, nullable=True, doc="the fields of board.type beyond the chessboard's (dictionary, marker_mm, …)")
-
-
-class Camera(Base):
-    """A physical camera (body + lens) used in one or more sessions."""
-
-    __tablename__ = "camera"
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    name: Mapped[str] = mapped_column(String(200), index=True)
-    width_px: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    height_px: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    pixel_size_um: Mapped[float | None] = mapped_column(Float, nullable=True)
-    lens_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
-    serial: Mapped[str | None] = mapped_column(String(200), nullable=True)
+__all__ = [
+    "ACTIVE_JOB_INDEX", "NAMING_CONVENTION", "AveragingTrial", "Base", "BoardSpec", "BurstFrame", "Calibration",
+    "CalibrationSource", "Camera", "CameraLocation", "DataStore", "EdgePairing", "HandEye", "Image", "Job",
+    "JobStatus", "Registration", "RobotPose", "Session", "SessionStatus", "TrackerReading", "UTCDateTime", "View",
+    "new_job_id", "utcnow",
+]
 
 
 class Session(Base):
@@ -172,7 +72,7 @@ class Session(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, index=True)
     is_demo: Mapped[bool] = mapped_column(Boolean, default=False)
     status: Mapped[SessionStatus] = mapped_column(
-        _enum(SessionStatus), default=SessionStatus.READY, server_default=SessionStatus.READY.value, index=True,
+        string_enum(SessionStatus), default=SessionStatus.READY, server_default=SessionStatus.READY.value, index=True,
     )
     analysis: Mapped[dict[str, Any]] = mapped_column(
         JSON, default=dict, doc="analysis options of session.json (distortion model, detector, …)",
@@ -281,7 +181,7 @@ class Calibration(Base):
     location_id: Mapped[int] = mapped_column(
         ForeignKey("camera_location.id", ondelete="CASCADE"), unique=True,
     )
-    source: Mapped[CalibrationSource] = mapped_column(_enum(CalibrationSource))
+    source: Mapped[CalibrationSource] = mapped_column(string_enum(CalibrationSource))
     source_format: Mapped[str | None] = mapped_column(String(32), nullable=True)
     fx: Mapped[float] = mapped_column(Float)
     fy: Mapped[float] = mapped_column(Float)
@@ -298,21 +198,6 @@ class Calibration(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     location: Mapped[CameraLocation] = relationship(back_populates="calibration")
-
-
-class Image(Base):
-    """An uploaded image file, stored once under data_dir by its SHA-256."""
-
-    __tablename__ = "image"
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    sha256: Mapped[str] = mapped_column(String(64), unique=True)
-    size_bytes: Mapped[int] = mapped_column(Integer)
-    path: Mapped[str] = mapped_column(String(300), doc="relative to data_dir")
-    media_type: Mapped[str] = mapped_column(String(64))
-    width: Mapped[int] = mapped_column(Integer)
-    height: Mapped[int] = mapped_column(Integer)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
 class View(Base):
@@ -474,54 +359,6 @@ class AveragingTrial(Base):
     is_best: Mapped[bool] = mapped_column(Boolean, default=False)
 
     location: Mapped[CameraLocation] = relationship(back_populates="averaging_trials")
-
-
-#: The unique partial index on job.session_id over queued and running jobs (migration f3a91c0d7b52).
-ACTIVE_JOB_INDEX = "uq_job_active_session"
-
-
-class Job(Base):
-    """Long work run outside a request (import + analysis), with progress the UI polls."""
-
-    __tablename__ = "job"
-    # One queued or running job per session, kept by the database: two requests starting a job on one session
-    # in the same instant cannot both pass the active-job check (the second insert fails; the API says 409).
-    __table_args__ = (Index(ACTIVE_JOB_INDEX, "session_id", unique=True,
-                            sqlite_where=text("status IN ('queued', 'running')"),
-                            postgresql_where=text("status IN ('queued', 'running')")),)
-
-    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_job_id)
-    kind: Mapped[str] = mapped_column(String(64))
-    session_id: Mapped[int | None] = mapped_column(
-        ForeignKey("session.id", ondelete="SET NULL"), nullable=True, index=True,
-    )
-    status: Mapped[JobStatus] = mapped_column(_enum(JobStatus), default=JobStatus.QUEUED, index=True)
-    progress: Mapped[float] = mapped_column(Float, default=0.0, doc="0..1")
-    step: Mapped[str] = mapped_column(Text, default="")
-    error: Mapped[str | None] = mapped_column(Text, nullable=True)
-    params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
-    # An import's or extension's plan (vantage.services.import_plan.ImportPlan.to_json), written with the job in
-    # the request that checked the upload; deferred: the progress polls never load it.
-    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
-    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
-    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
-    worker: Mapped[str | None] = mapped_column(
-        String(300), nullable=True, doc="host:pid of the process that ran (or runs) it",
-    )
-
-
-class DataStore(Base):
-    """The identity of the data folder (`VANTAGE_DATA_DIR`) that holds this database's images.
-
-    One row, written with the same id into `<data_dir>/store-id` by the server; a `vantage worker` on
-    another machine compares the two before taking jobs (README "Running on several machines").
-    """
-
-    __tablename__ = "data_store"
-
-    store_id: Mapped[str] = mapped_column(String(32), primary_key=True)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
 # --- camera_location's copy of its session's board -------------------------------------------------------------
