@@ -145,7 +145,8 @@ class FlangePoses(dict[str, NDArray[np.float64]]):
     eye_in_hand: it rides on the flange), which says how the hand-eye calibration reads these poses."""
 
     def __init__(self, poses: dict[str, NDArray[np.float64]] | None = None, mount: str | None = None,
-                 units_note: str | None = None, units_declared: bool = True) -> None:
+                 units_note: str | None = None, units_declared: bool = True,
+                 repeatability: tuple[float, float] | None = None) -> None:
         super().__init__(poses or {})
         #: None: not declared (solved eye_to_hand unless the data say otherwise)
         self.mount = mount
@@ -153,6 +154,9 @@ class FlangePoses(dict[str, NDArray[np.float64]]):
         self.units_note = units_note
         #: False: the units were detected from the values, and the motions may still rescale them
         self.units_declared = units_declared
+        #: the declared repeatability (σ per axis: position mm, orientation deg; session.json's
+        #: robot.repeatability), None: not declared
+        self.repeatability = repeatability
 
 
 def mount_of(poses: object) -> tuple[str, bool]:
@@ -176,11 +180,13 @@ class RobotPoses:
     mount: str | None = None
     units_note: str | None = None
     units_declared: bool = True
+    #: σ per axis (position mm, orientation deg) session.json declares (robot.repeatability); None: not declared
+    repeatability: tuple[float, float] | None = None
 
     def by_stop(self) -> FlangePoses:
-        """stop → base_from_flange (4, 4), mm, carrying the mount and the units note."""
+        """stop → base_from_flange (4, 4), mm, carrying the mount, the units note and the repeatability."""
         return FlangePoses({s: self.base_from_flange[i] for i, s in enumerate(self.stops)}, self.mount,
-                           self.units_note, self.units_declared)
+                           self.units_note, self.units_declared, self.repeatability)
 
 
 def header_for(rotation: str) -> tuple[str, ...]:

@@ -42,7 +42,8 @@ def manifest_of(session: SessionRow) -> dict[str, Any]:
         # re-import would take today's default.
         "analysis": {"intrinsics": "per_location", **(session.analysis or {})},
         **({"robot": {"rotation": "axis_angle_rad", "name": session.robot_name or "",
-                      **({"mount": session.robot_mount} if session.robot_mount else {})}}
+                      **({"mount": session.robot_mount} if session.robot_mount else {}),
+                      **({"repeatability": session.robot_repeatability} if session.robot_repeatability else {})}}
            if session.robot_poses else {}),
     }
 

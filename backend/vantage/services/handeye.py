@@ -35,11 +35,15 @@ ViewData = tuple[str, np.ndarray, np.ndarray, np.ndarray | None]
 
 
 def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
-    """Store robot.csv's flange poses on `session` (a stop given again replaces its pose)."""
+    """Store robot.csv's flange poses on `session` (a stop given again replaces its pose), with their mount and
+    declared repeatability."""
     session.robot_rotation = poses.rotation
     session.robot_mount = poses.mount
     if name is not None:
         session.robot_name = name
+    if poses.repeatability is not None:  # an extension without its own declaration keeps the session's
+        session.robot_repeatability = {"translation_mm": float(poses.repeatability[0]),
+                                       "rotation_deg": float(poses.repeatability[1])}
     existing = {p.stop_id: p for p in session.robot_poses}
     for stop, T in poses.by_stop().items():
         row = existing.get(stop)
@@ -51,8 +55,11 @@ def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
 
 
 def robot_of(session: SessionRow) -> FlangePoses:
-    """stop → base_from_flange (4, 4), mm, of the stored robot poses, with the session's mount."""
-    out = FlangePoses(mount=session.robot_mount)
+    """stop → base_from_flange (4, 4), mm, of the stored robot poses, with the session's mount and declared
+    repeatability (σ per axis, mm and deg; None when session.json did not declare it)."""
+    rep = session.robot_repeatability
+    out = FlangePoses(mount=session.robot_mount, repeatability=None if not rep else
+                      (float(rep["translation_mm"]), float(rep["rotation_deg"])))
     for p in session.robot_poses:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)

@@ -62,9 +62,13 @@ def _references(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready
                                     "its rotation convention")
         new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation,
                                      mount=(ext.robot.mount if ext.robot else None) or robot.mount)
+        rep = ext.robot.repeatability if ext.robot is not None else None
+        new_robot = dataclasses.replace(new_robot, repeatability=robot.repeatability if rep is None else
+                                        (rep.translation_mm, rep.rotation_deg))
         check_stops(new_robot, stored_stops | {s for f in ext.files.values() for s in f.images})
         robot.update(new_robot.by_stop())
         robot.mount = new_robot.mount
+        robot.repeatability = new_robot.repeatability
     return tracker, robot, new_robot
 
 

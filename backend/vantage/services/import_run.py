@@ -134,15 +134,18 @@ def _robot(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> RobotPoses |
     """robot.csv's flange poses, in the convention of session.json's robot block; each stop must have an image."""
     if plan.robot_csv is None or plan.robot is None:
         return None
+    rep = plan.robot.repeatability
+    declared = None if rep is None else (rep.translation_mm, rep.rotation_deg)
     if plan.robot.poses is not None:  # a pose file without stop ids: one pose per image, in capture order
         stops = capture_order(list({s for f in plan.files.values() for s in f.images}))
-        return read_pose_file(ready(root / plan.robot_csv), plan.robot.format, units=plan.robot.units,
-                              stops=stops, mount=plan.robot.mount).poses
+        return dataclasses.replace(read_pose_file(ready(root / plan.robot_csv), plan.robot.format,
+                                                  units=plan.robot.units, stops=stops, mount=plan.robot.mount).poses,
+                                   repeatability=declared)
     assert plan.robot.rotation is not None  # session.json's validation: robot.csv comes with its rotation
     poses = read_robot_poses(ready(root / plan.robot_csv), plan.robot.rotation, mount=plan.robot.mount)
     check_stops(poses, {s for f in plan.files.values() for s in f.images} | {
         s for f in plan.files.values() if f.calibration is not None for s in poses.stops})
-    return poses
+    return dataclasses.replace(poses, repeatability=declared)
 
 
 def analyse_locations(

@@ -13,12 +13,12 @@ working distance (the median board depth), held in the camera's mount frame (`va
 None when the adjustment has no covariance. Locations without a hand-eye result, or
 whose views lack detected corners, are left as they are. Units: mm, px, deg.
 
-The robot's reported flange poses are adjusted as measurements of its repeatability (`ROBOT_REPEATABILITY`,
-σ per axis; `vantage.core.joint_adjustment.RobotSigma`), weighed against the corners' σ (the views' RMS / √2):
-held exact, the robot's own scatter is forced into the camera's transform and the intrinsics (on renders of an
-eye-to-hand cell, 8 stops, 0.32–0.41 mm from the truth held exact against 0.06–0.07 mm adjusted; eye-in-hand
-12.8 mm against 0.63 mm, docs/analysis.md). The session cannot declare its robot's repeatability yet: the
-value assumed is written in the `adjustment` block.
+The robot's reported flange poses are adjusted as measurements of its repeatability (σ per axis;
+`vantage.core.joint_adjustment.RobotSigma`), weighed against the corners' σ (the views' RMS / √2): held exact,
+the robot's own scatter is forced into the camera's transform and the intrinsics (on renders of an eye-to-hand
+cell, 8 stops, 0.32–0.41 mm from the truth held exact against 0.06–0.07 mm adjusted; eye-in-hand 12.8 mm
+against 0.63 mm, docs/analysis.md). The repeatability is session.json's `robot.repeatability` ("declared" in
+the `adjustment` block), else `ROBOT_REPEATABILITY` ("assumed").
 """
 
 from __future__ import annotations
@@ -48,13 +48,16 @@ def _pose(rvec: Any, tvec: Any) -> np.ndarray:
 
 
 def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict[str, Any] | None]],
-                    robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False
+                    robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False,
+                    repeatability: tuple[float, float] | None = None
                     ) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
     """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
     with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
     `robot` stop → base_from_flange (4, 4) mm; `shared`: one camera model for every location (the session's
-    `analysis.intrinsics` is "shared"), else one per location. The mount is the first solved hand-eye's; a
-    location of another mount keeps its sequential numbers."""
+    `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported
+    flange position mm and orientation deg, session.json's robot.repeatability) is the prior of the flange
+    poses' adjustment; None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved
+    hand-eye's; a location of another mount keeps its sequential numbers."""
     P = board.object_points()
     idx, locs, intr0 = [], [], []
     rms: list[float] = []
@@ -88,7 +91,8 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
         return measured
     corner_px = max(float(np.sqrt(np.mean(np.square(rms))) / np.sqrt(2)) if rms else MIN_CORNER_SIGMA_PX,
                     MIN_CORNER_SIGMA_PX)
-    robot_sigma = RobotSigma(ROBOT_REPEATABILITY[0], ROBOT_REPEATABILITY[1], corner_px)
+    position_mm, rotation_deg = ROBOT_REPEATABILITY if repeatability is None else repeatability
+    robot_sigma = RobotSigma(position_mm, rotation_deg, corner_px)
     joint = adjust(locs, P, intr0[:1] if shared else intr0, result.model.dist_model, shared=shared,
                    blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount, robot_sigma=robot_sigma)
     out = list(measured)
@@ -104,16 +108,17 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                        ex_mm=float(np.mean(np.abs(errors[:, 0]))), ey_mm=float(np.mean(np.abs(errors[:, 1]))),
                        ez_mm=float(np.mean(np.abs(errors[:, 2]))), overall_mm=float(np.mean(norms)),
                        rms_mm=float(np.sqrt(np.mean(norms**2))), max_mm=float(np.max(norms)))
-        new["adjustment"] = _block(joint, k, he, mount, shared, robot_sigma, result.model.image_size, board)
+        new["adjustment"] = _block(joint, k, he, mount, shared, robot_sigma, repeatability is not None,
+                                   result.model.image_size, board)
         out[i] = (result, registration, new)
     return out
 
 
 def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: bool, robot_sigma: RobotSigma,
-           image_size: tuple[int, int], board: Board) -> dict[str, Any]:
+           declared: bool, image_size: tuple[int, int], board: Board) -> dict[str, Any]:
     """The `adjustment` block of location `k` (module docstring): which path produced the numbers, RMS and s
-    px, the assumed robot σ, σ of the camera's transform (deg, mm), the uncertainty map and the sequential
-    numbers kept (`he`, the sequential handeye dict)."""
+    px, the robot σ (`declared` by session.json or assumed), σ of the camera's transform (deg, mm), the
+    uncertainty map and the sequential numbers kept (`he`, the sequential handeye dict)."""
     cam_key, board_key = FRAMES[mount]
     la = joint.locations[k]
     block: dict[str, Any] = he_core.json_safe({
@@ -121,7 +126,8 @@ def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: b
         "shared_intrinsics": shared, "mount": mount,
         "robot_repeatability": {"position_mm": robot_sigma.position_mm, "rotation_deg": robot_sigma.rotation_deg,
                                 "corner_px": robot_sigma.corner_px,
-                                "source": "assumed (σ per axis; the session does not declare it)"},
+                                "source": "declared (σ per axis, session.json robot.repeatability)" if declared
+                                else "assumed (σ per axis; session.json declares no robot.repeatability)"},
         "iterations": joint.nfev, "warnings": joint.warnings,
         f"{cam_key}_sd": None if la.sd_base_from_cam_rotation_deg is None else {
             "rotation_deg": la.sd_base_from_cam_rotation_deg.tolist(),

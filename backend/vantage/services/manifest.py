@@ -122,6 +122,16 @@ class AnalysisIn(_Strict):
                                                "adjustment over every corner of every location")
 
 
+class RepeatabilityIn(_Strict):
+    """The robot's declared repeatability: σ per axis of a reported flange pose (position mm, base frame;
+    orientation deg). A datasheet's ISO 9283 "±0.03 mm" is about 3σ of the position's scatter: write 0.01."""
+
+    translation_mm: float = Field(gt=0, le=100, description="σ per axis of the reported flange position, mm",
+                                  examples=[0.01])
+    rotation_deg: float = Field(gt=0, le=10, description="σ per axis of the reported flange orientation, deg",
+                                examples=[0.002])
+
+
 class RobotIn(_Strict):
     """The robot whose flange poses robot.csv holds: the rotation convention of that file (README "Robot poses");
     or `poses`, a pose file as a robot or a ROS tool wrote it (docs/robot-poses.md), with its format and units."""
@@ -141,6 +151,9 @@ class RobotIn(_Strict):
         "way); eye_to_hand: the camera stands still and the board rides on the flange "
         "(solved: base_from_cam, flange_from_board); eye_in_hand: the camera rides on the flange (flange_from_cam, "
         "base_from_board)")
+    repeatability: RepeatabilityIn | None = Field(
+        default=None, description="σ per axis of the reported flange poses, the prior of their adjustment in "
+        "analysis.adjustment: joint; not given: 0.01 mm / 0.002° assumed, and the report says so")
 
     @model_validator(mode="after")
     def _source(self) -> RobotIn:

@@ -195,6 +195,8 @@ class Session(Base):
     robot_rotation: Mapped[str | None] = mapped_column(String(32), nullable=True)
     # eye_to_hand (the camera stands still) or eye_in_hand (it rides on the flange); None: eye_to_hand
     robot_mount: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    # session.json's robot.repeatability: {"translation_mm", "rotation_deg"}, σ per axis; None: not declared
+    robot_repeatability: Mapped[dict[str, float] | None] = mapped_column(JSON, nullable=True)
     robot_poses: Mapped[list[RobotPose]] = relationship(
         back_populates="session", cascade="all, delete-orphan", passive_deletes=True, order_by="RobotPose.stop_id",
     )

@@ -122,5 +122,6 @@ def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[Location
     adjustment over every corner (`services.joint_stage`; the sequential numbers are its start and fallback)."""
     adjusted = adjust_measured(inputs.board, [(m.result, m.registration, m.handeye) for m in measured],
                                            dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
-                                           skew=inputs.options.skew)
+                                           skew=inputs.options.skew,
+                                           repeatability=getattr(inputs.robot, "repeatability", None))
     return [dataclasses.replace(m, handeye=h) for m, (_, _, h) in zip(measured, adjusted, strict=True)]
