@@ -1,14 +1,14 @@
 """The joint adjustment under a declared robot repeatability that is not the simulator's truth:
 `python -m bench.joint_prior [--root DIR] [--scales 0.5 1 2]`.
 
-Renders the robot cells the import tests use (tests/test_joint_import.py: pick-and-place path, eye-to-hand
-3 locations × 8 stops, eye-in-hand the camera on the flange, 8 stops; seed 4, the simulator's repeatability
-σ 0.01 mm / 0.002° per axis), runs the import's analysis on them once (detection, shared calibration, the sequential hand-eye: `import_run.analyse_plan` with
-`analysis.adjustment: sequential`), then the joint stage (`services.joint_stage.adjust_measured`) on those
-same measurements with the repeatability declared at each scale × the truth. Prints per mount and scale the
-camera transform's distance to the truth (base_from_cam eye-to-hand, flange_from_cam eye-in-hand: mm and deg,
-per location) against its own σ (the norm of the per-axis σ), and the sequential path's. Accuracy, not time:
-no figure here is timed.
+Renders the robot cells the import tests use (tests/test_joint_import.py: pick-and-place path, eye-to-hand 3
+locations × 8 stops, eye-in-hand the camera on the flange, 8 stops; seed 4, the simulator's repeatability σ 0.01
+mm / 0.002° per axis), runs the import's analysis on them once (detection, shared calibration, the sequential
+hand-eye: `import_run.analyse_plan` with `analysis.adjustment: sequential`), then the joint stage
+(`services.joint_stage.adjust_measured`) on those same measurements with the repeatability declared at each scale
+× the truth. Prints per mount and scale the camera transform's distance to the truth (base_from_cam eye-to-hand,
+flange_from_cam eye-in-hand: mm and deg, per location) against its own σ (the norm of the per-axis σ), and the
+sequential path's. Accuracy, not time: no figure here is timed.
 """
 
 from __future__ import annotations

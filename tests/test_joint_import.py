@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 
 from tests.sessions_support import wait_for_job
+from vantage.core.board import Board
 from vantage.core.handeye import rotation_angle_deg
+from vantage.core.joint_errors import chain_errors
 
 pytestmark = pytest.mark.slow
 
 
-def _zip(folder: Path, analysis: dict) -> bytes:
+def _zip(folder: Path, analysis: dict, robot: dict | None = None) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         for p in sorted(folder.rglob("*")):
@@ -30,16 +32,43 @@ def _zip(folder: Path, analysis: dict) -> bytes:
                 doc = json.loads(data)
                 doc["name"] = doc["name"] + " joint"
                 doc.setdefault("analysis", {}).update(analysis)
+                doc["robot"].update(robot or {})
                 data = json.dumps(doc).encode()
             z.writestr(rel, data)
     return buf.getvalue()
 
 
+def _true_overall_mm(truth: dict, mount: str, used: set[str]) -> float:
+    """The overall error's truth over the stops `used` (`vantage.core.joint_errors`): the chain's error at the true
+    flange poses and board transform."""
+    stops = [s for s in truth["robot"]["stops"] if s["stop"] in used]
+    b = truth["board"]
+    centre_board_mm = Board(cols=b["cols"], rows=b["rows"], square_mm=b["square_mm"]).centre_board()
+    F = np.array([s["base_from_flange_reported"]["matrix"] for s in stops])
+    F_true = np.array([s["base_from_flange_true"]["matrix"] for s in stops])
+    board = np.asarray(truth["flange_from_board" if mount == "eye_to_hand" else "base_from_board"]["matrix"])
+    return float(np.linalg.norm(chain_errors(mount, F, F_true, board, centre_board_mm), axis=1).mean())
+
+
+def _check_overall_sd(he: dict, truth: dict, mount: str) -> None:
+    """The overall error's 95 % interval from the joint covariance holds its truth."""
+    sd = he["adjustment"]["overall_sd"]
+    true_mm = _true_overall_mm(truth, mount, {row["stop"] for row in he["per_stop"]})
+    print(f"{mount}: overall {he['overall_mm']:.4f} mm (σ {sd['sd_mm']:.4f}, 95 % {sd['interval_95_mm']}), "
+          f"truth {true_mm:.4f} mm")
+    assert sd["overall_mm"] == pytest.approx(he["overall_mm"])
+    assert sd["interval_95_mm"][0] <= true_mm <= sd["interval_95_mm"][1], (sd, true_mm)
+
+
 def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
+    """Eye-to-hand, 3 locations × 8 stops, with the robot's repeatability declared in session.json (here the
+    simulator's own σ, so the figures are those of the matched prior: bench/joint_prior.py varies it)."""
     folder, _ = simulated(locations=3, stops=8, robot=True)
     truth = json.loads((folder / "ground_truth.json").read_text())
-    r = client.post("/api/v1/sessions/import",
-                    files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
+    declared = {"translation_mm": truth["robot"]["position_noise_mm"],
+                "rotation_deg": truth["robot"]["rotation_noise_deg"]}
+    archive = _zip(folder, {"adjustment": "joint"}, {"repeatability": declared})
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", archive, "application/zip")})
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
     assert job["status"] == "done", job
@@ -60,12 +89,20 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
         assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), (loc["label"], rot)
         assert len(he["per_stop"]) == 8 and np.isfinite(he["overall_mm"])
         _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
+        rep = adj["robot_repeatability"]
+        assert rep["source"].startswith("declared") and (rep["position_mm"], rep["rotation_deg"]) == (
+            declared["translation_mm"], declared["rotation_deg"]), rep
+        _check_overall_sd(he, truth, "eye_to_hand")
     assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
     # the robot's flange poses adjusted as measurements (held exact it was 0.32–0.41 mm): seen 0.06–0.07 mm
     assert max(joint_mm) < 0.3, joint_mm
     page = client.get(f"/sessions/{r.json()['session_id']}")
     assert page.status_code == 200
     assert 'id="uncertainty-map"' in page.text and "Projection uncertainty at the working distance (px" in page.text
+    # the declaration is stored with the session and written back by its export
+    exported = client.get(f"/api/v1/sessions/{r.json()['session_id']}/export.zip")
+    with zipfile.ZipFile(io.BytesIO(exported.content)) as z:
+        assert json.loads(z.read("session.json"))["robot"]["repeatability"] == declared
 
 
 def _check_uncertainty_map(m: dict, label: str) -> None:
@@ -111,3 +148,5 @@ def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), rot
     assert np.isfinite(he["overall_mm"])
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
+    assert adj["robot_repeatability"]["source"].startswith("assumed"), adj["robot_repeatability"]
+    _check_overall_sd(he, truth, "eye_in_hand")

@@ -150,6 +150,10 @@ class JointResult:
     #: "poses/k", "robot"), and the indices into the 13-vector of the intrinsics that were free
     slices: dict[str, slice] = field(default_factory=dict)
     free_intrinsics: list[int] = field(default_factory=list)
+    #: with `RobotSigma`: the stop ids of the flange corrections (the "robot" block's order) and the corrections
+    #: (len(robot_stops), 6) = (ω rad, δt mm), base frame: corrected = Rod(ω)·R, t + δt of the reported pose
+    robot_stops: list[str] = field(default_factory=list)
+    robot_correction: F64 | None = None
 
 
 def _rigid(R: F64, t: F64) -> Mat4:
@@ -158,7 +162,8 @@ def _rigid(R: F64, t: F64) -> Mat4:
     return T
 
 
-def _inv(T: F64) -> F64:
+def invert_rigid(T: F64) -> F64:
+    """The inverse of rigid transforms T (…, 4, 4) mm."""
     out = np.zeros_like(T)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     out[..., :3, :3] = Rt
@@ -167,7 +172,7 @@ def _inv(T: F64) -> F64:
     return out
 
 
-def _perturbed(T0: F64, p: F64) -> F64:
+def perturbed(T0: F64, p: F64) -> F64:
     """T0 (…, 4, 4) with rotation Rod(ω)·R₀ and translation t₀ + δt, p (…, 6) = (ω rad, δt mm)."""
     p = p.reshape(-1, 6)
     T = np.array(T0, dtype=np.float64).reshape(-1, 4, 4).copy()
@@ -280,25 +285,25 @@ class _Problem:
         (`FRAMES[mount]` names the first two)."""
         X = self.X0
         if X is not None and "flange_from_board" in self.slices:
-            X = _perturbed(X, x[self.slices["flange_from_board"]])[0]
+            X = perturbed(X, x[self.slices["flange_from_board"]])[0]
         B: list[Mat4 | None] = []
         C: list[F64] = []
         for k, loc in enumerate(self.locs):
             if self.chained[k]:
                 assert loc.base_from_cam is not None and loc.base_from_flange is not None and X is not None
                 key = f"base_from_cam/{k}"
-                Bk = _perturbed(loc.base_from_cam, x[self.slices[key]])[0] if key in self.slices else loc.base_from_cam
+                Bk = perturbed(loc.base_from_cam, x[self.slices[key]])[0] if key in self.slices else loc.base_from_cam
                 B.append(Bk)
                 F = loc.base_from_flange
                 if "robot" in self.slices:
-                    F = _perturbed(F, x[self.slices["robot"]].reshape(-1, 6)[self.robot_index[k]])
+                    F = perturbed(F, x[self.slices["robot"]].reshape(-1, 6)[self.robot_index[k]])
                 if self.mount == "eye_in_hand":  # the dual chain: flange_from_base in base_from_flange's place
-                    F = _inv(F)
-                C.append(np.einsum("ij,njk,kl->nil", _inv(Bk), F, X))
+                    F = invert_rigid(F)
+                C.append(np.einsum("ij,njk,kl->nil", invert_rigid(Bk), F, X))
             else:
                 B.append(None)
                 key = f"poses/{k}"
-                C.append(_perturbed(loc.cam_from_board, x[self.slices[key]]) if key in self.slices
+                C.append(perturbed(loc.cam_from_board, x[self.slices[key]]) if key in self.slices
                          else np.asarray(loc.cam_from_board, dtype=np.float64))
         return X, B, C
 
@@ -437,6 +442,8 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
                       seconds=time.perf_counter() - t0, nfev=sol.iterations if sol is not None else 0,
                       warnings=warnings, mount=mount, shared=shared, slices=dict(pb.slices),
                       free_intrinsics=list(pb.free_intr))
+    if "robot" in pb.slices:
+        res.robot_stops, res.robot_correction = list(pb.robot_stops), x[pb.slices["robot"]].reshape(-1, 6).copy()
     if "flange_from_board" in pb.slices:
         sg = sigma[pb.slices["flange_from_board"]]
         res.sd_flange_from_board_rotation_deg, res.sd_flange_from_board_translation_mm = np.degrees(sg[:3]), sg[3:]

@@ -6,12 +6,13 @@ flange_from_cam, base_from_board; `vantage.core.handeye.FRAMES`), as the session
 The stage is called from one marked hook in the import (`import_run`); it takes the measured locations as the
 sequential path left them and returns them with their `handeye` dicts updated: the camera's and the board's
 transforms (mm, under their mount's names), the board-centre error statistics recomputed from them (robot base
-frame, mm, both mounts), and an `adjustment` block saying which path produced the numbers ("joint", or
-"sequential" when the adjustment failed or did not improve), its RMS and s (px), σ of the camera's transform
-(deg, mm) from its covariance, and `uncertainty_map`: the per-pixel σ (px) of the projection of a point at the
-working distance (the median board depth), held in the camera's mount frame (`vantage.core.joint_uncertainty`),
-None when the adjustment has no covariance. Locations without a hand-eye result, or
-whose views lack detected corners, are left as they are. Units: mm, px, deg.
+frame, mm, both mounts; `vantage.core.joint_errors`), and an `adjustment` block saying which path produced the
+numbers ("joint", or "sequential" when the adjustment failed or did not improve), its RMS and s (px), σ of the
+camera's transform (deg, mm) from its covariance, and `uncertainty_map`: the per-pixel σ (px) of the projection of
+a point at the working distance (the median board depth), held in the camera's mount frame
+(`vantage.core.joint_uncertainty`), None when the adjustment has no covariance, and `overall_sd`: σ and the 95 %
+interval of the overall error (mm, from the joint covariance; None with the sequential numbers). Locations without
+a hand-eye result, or whose views lack detected corners, are left as they are. Units: mm, px, deg.
 
 The robot's reported flange poses are adjusted as measurements of its repeatability (σ per axis;
 `vantage.core.joint_adjustment.RobotSigma`), weighed against the corners' σ (the views' RMS / √2): held exact,
@@ -31,6 +32,7 @@ from vantage.core import handeye as he_core
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES
 from vantage.core.joint_adjustment import MIN_CORNER_SIGMA_PX, Blocks, JointResult, LocationData, RobotSigma, adjust
+from vantage.core.joint_errors import location_errors, overall_error
 from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
@@ -100,9 +102,11 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
         result, registration, he = measured[i]
         assert he is not None and la.base_from_cam is not None and joint.flange_from_board is not None
         new = dict(he)
+        overall = None
         if joint.source == "joint":
-            errors = _centre_errors(mount, la.base_from_cam, joint.flange_from_board, np.asarray(loc.base_from_flange),
-                                    la.cam_from_board, board.centre_board())
+            errors = location_errors(joint, loc, board.centre_board())
+            if joint.covariance is not None:
+                overall = overall_error(joint, loc, board.centre_board())
             norms = np.linalg.norm(errors, axis=1)
             new.update({cam_key: la.base_from_cam.tolist(), board_key: joint.flange_from_board.tolist()},
                        ex_mm=float(np.mean(np.abs(errors[:, 0]))), ey_mm=float(np.mean(np.abs(errors[:, 1]))),
@@ -110,6 +114,7 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                        rms_mm=float(np.sqrt(np.mean(norms**2))), max_mm=float(np.max(norms)))
         new["adjustment"] = _block(joint, k, he, mount, shared, robot_sigma, repeatability is not None,
                                    result.model.image_size, board)
+        new["adjustment"]["overall_sd"] = None if overall is None else he_core.json_safe(overall.as_dict())
         out[i] = (result, registration, new)
     return out
 
@@ -139,19 +144,6 @@ def _block(joint: JointResult, k: int, he: dict[str, Any], mount: str, shared: b
                        "kept": "the solvers, the leave-one-out errors and their jackknife σ"},
     })
     return block
-
-
-def _centre_errors(mount: str, cam_pose: np.ndarray, board_pose: np.ndarray, base_from_flange: np.ndarray,
-                   cam_from_board: np.ndarray, centre_board_mm: np.ndarray) -> np.ndarray:
-    """(n, 3) board-centre error per stop, robot base frame, mm: eye-to-hand `he_core.centre_errors`; eye-in-hand
-    the dual chain's error (flange frame) turned into the base frame, e_base = R(base_from_flange_i)·e_flange, as
-    `vantage.core.handeye` reports it. Poses (4, 4) / (n, 4, 4) mm, `centre_board_mm` (3,) board frame."""
-    if mount != "eye_in_hand":
-        return he_core.centre_errors(cam_pose, board_pose, base_from_flange, cam_from_board, centre_board_mm)
-    flange_from_base = np.linalg.inv(base_from_flange)
-    e_flange = he_core.centre_errors(cam_pose, board_pose, flange_from_base, cam_from_board, centre_board_mm)
-    e_base: np.ndarray = np.einsum("nij,nj->ni", base_from_flange[:, :3, :3], e_flange)
-    return e_base
 
 
 def _uncertainty_map(joint: JointResult, k: int, image_size: tuple[int, int], cam_from_board: np.ndarray,

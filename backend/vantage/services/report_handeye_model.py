@@ -158,6 +158,18 @@ class UncertaintyMap(_Out):
     max_px: float
 
 
+class OverallSd(_Out):
+    """σ and the 95 % interval of the overall error (mean ‖e‖, mm) from the joint covariance
+    (`vantage.core.joint_errors`)."""
+
+    overall_mm: float
+    sd_mm: float
+    interval_95_mm: list[float] = Field(description="2.5 and 97.5 % of the draws, mm")
+    median_mm: float
+    draws: int
+    method: str
+
+
 class JointAdjustment(_Out):
     """The joint adjustment over every corner of every location (`analysis.adjustment: joint`,
     `services.joint_stage`); the camera transform's σ under the mount's frame name."""
@@ -173,6 +185,7 @@ class JointAdjustment(_Out):
     base_from_cam_sd: JointSd | None | MISSING = MISSING
     flange_from_cam_sd: JointSd | None | MISSING = MISSING
     uncertainty_map: UncertaintyMap | None | MISSING = MISSING
+    overall_sd: OverallSd | None | MISSING = MISSING
     sequential: SequentialTransforms
 
 
