@@ -15,8 +15,10 @@ from scipy.spatial.transform import Rotation
 
 from tests.factories import make_synthetic_session
 from vantage.core.rotation import matrix_from_zyx
+from vantage.errors import InvalidInputError
 from vantage.services import report_document as rd
 from vantage.services.report_charts import nice_ticks
+from vantage.services.report_location_doc import handeye_html
 from vantage.settings import get_settings
 from vantage.store.models import Session as SessionRow
 
@@ -92,7 +94,7 @@ def test_d_unit_mm_is_in_every_header_and_a_bad_unit_is_refused(db_factory, synt
     head, rows = _locations_table(html)
     assert head[1] == "d (mm)" and rows[1][1] == "300"
     assert "(cm)" not in html
-    with pytest.raises(rd.InvalidInputError, match="got 'inch'"):
+    with pytest.raises(InvalidInputError, match="got 'inch'"):
         _doc(db_factory, synthetic, "inch")
     r = client.get(client.app.url_path_for("get_report_html", session_id=str(synthetic)), params={"d_unit": "inch"})
     assert r.status_code == 422 and "inch" in r.json()["detail"]
@@ -120,7 +122,7 @@ def test_handeye_block_gives_the_matrix_rpy_and_a_unit_quaternion() -> None:
     loc = {"label": "LOC1", "handeye": {"base_from_cam": T.tolist(), "base_from_cam_sd": {
         "translation_mm": [0.1, 0.2, 0.3], "rotation_deg": 0.01}, "per_stop": [], "warnings": [],
         "overall_mm": 0.5, "n_stops": 8, "method": "park", "start": "tsai"}}
-    html = rd._handeye(loc)
+    html = handeye_html(loc)
     assert "roll γ, pitch β, yaw α" in html and "10.0000, -20.0000, 30.0000" in html
     w, x, y, z = (float(v) for v in re.search(r"<td>quaternion \(w, x, y, z\)</td><td>(.*?)</td>", html)
                   .group(1).split(", "))

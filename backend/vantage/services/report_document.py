@@ -8,38 +8,32 @@ stored inputs) and a signature block. Lengths mm unless a header says otherwise;
 unit the caller chooses (mm or cm), stated in every header; angles degrees; pixels OpenCV's.
 
 The document is a pure function of the stored session: no generation time or other clock reading is
-written into it, so the same stored inputs give the same bytes (HTML and PDF).
+written into it, so the same stored inputs give the same bytes (HTML and PDF). The HTML pieces (numbers, tables,
+d's unit) are `services.report_html`; each location's section is `services.report_location_doc`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from html import escape
 from importlib.metadata import version
-from typing import Any
 
-import numpy as np
-from scipy.spatial.transform import Rotation
 from sqlalchemy.orm import Session
 
 from vantage import __version__
-from vantage.core.rotation import zyx_from_matrix
-from vantage.errors import InvalidInputError
 from vantage.services import report as report_svc
-from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, heatmap, xy_chart
+from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, xy_chart
+from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, esc, num, section, table
+from vantage.services.report_location_doc import location_section
 from vantage.services.sessions import get_session
 from vantage.store.models import Session as SessionRow
 
-D_UNITS = {"mm": 1.0, "cm": 10.0}  # d unit → mm per unit
-RMS_LIMIT_PX = 0.5  # the reprojection-RMS check's limit (vantage.core.quality), drawn on the per-view charts
+__all__ = ["D_UNITS", "LIBRARIES", "ReportDocument", "build_document", "check_d_unit", "inputs_sha256", "render_html",
+           "render_pdf", "stored_inputs"]
+
 #: Libraries whose version is printed under "Inputs": the ones the numbers come from.
 LIBRARIES = ("numpy", "scipy", "opencv-python-headless")
-
-JSONObject = dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -49,13 +43,6 @@ class ReportDocument:
     html: str
     inputs_sha256: str
     filename_stem: str
-
-
-def check_d_unit(d_unit: str) -> str:
-    """`d_unit` if it is one Vantage shows d in ('mm' or 'cm'); InvalidInputError naming it otherwise."""
-    if d_unit not in D_UNITS:
-        raise InvalidInputError(f"unit for d must be one of {', '.join(D_UNITS)}, got {d_unit!r}")
-    return d_unit
 
 
 # --- the inputs and their hash -------------------------------------------------------------------------------
@@ -105,46 +92,6 @@ def inputs_sha256(inputs: JSONObject) -> str:
 # --- formatting ----------------------------------------------------------------------------------------------
 
 
-def _num(value: Any, digits: int = 3, unit: str = "") -> str:
-    if value is None or isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        return "—"
-    text = f"{value:.{digits}f}"
-    if text.startswith("-") and float(text) == 0:
-        text = text[1:]
-    return f"{text} {unit}" if unit else text
-
-
-def _e(value: Any) -> str:
-    return escape(str(value))
-
-
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "", caption: str = "") -> str:
-    """A table; cells are HTML already escaped by the caller."""
-    cap = f"<caption>{caption}</caption>" if caption else ""
-    return (f'<table class="data {cls}">{cap}<thead><tr>' + "".join(f"<th>{h}</th>" for h in head)
-            + "</tr></thead><tbody>" + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>"
-                                               for r in rows) + "</tbody></table>")
-
-
-def _section(sid: str, title: str, body: str) -> str:
-    return f'<section id="{sid}"><h2>{_e(title)}</h2>{body}</section>'
-
-
-class _Units:
-    """d in the chosen unit (from mm), with the digits that unit is shown with."""
-
-    def __init__(self, d_unit: str) -> None:
-        self.name = check_d_unit(d_unit)
-        self.per = D_UNITS[d_unit]
-        self.digits = 0 if d_unit == "mm" else 1
-
-    def dv(self, mm: float | None) -> float | None:
-        return None if mm is None else mm / self.per
-
-    def d(self, mm: float | None, unit: bool = False) -> str:
-        return _num(self.dv(mm), self.digits, self.name if unit else "")
-
-
 # --- sections ------------------------------------------------------------------------------------------------
 
 
@@ -173,7 +120,7 @@ def _caveats(r: JSONObject) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def _recommendation(r: JSONObject, u: _Units) -> str:
+def _recommendation(r: JSONObject, u: Units) -> str:
     rec, p = r.get("recommendation"), r["prediction"]
     parts = []
     if rec and rec.get("d_mm") is not None:
@@ -181,20 +128,20 @@ def _recommendation(r: JSONObject, u: _Units) -> str:
         if move is not None:
             direction = "along the rail" if move >= 0 else "back along the rail (before the reference)"
             parts.append(f'<p class="headline" id="doc-move">Move the camera {u.d(abs(move), True)} from '
-                         f"{_e(rec.get('from_location'))} {direction}.</p>")
+                         f"{esc(rec.get('from_location'))} {direction}.</p>")
         conf = rec.get("confidence")
         iv = rec.get("interval_mm")
         interval = (f"{u.d(iv[0])} … {u.d(iv[1], True)}" if iv else "unbounded")
-        parts.append(f'<p id="doc-recommendation">{_e(rec.get("summary") or "")}</p>')
-        parts.append(_table(["quantity", "value"], [
+        parts.append(f'<p id="doc-recommendation">{esc(rec.get("summary") or "")}</p>')
+        parts.append(table(["quantity", "value"], [
             [f"position d from the reference ({u.name})", u.d(rec["d_mm"])],
             [f"{round(100 * conf) if conf is not None else '—'} % interval ({u.name})", interval],
-            ["basis", _e(str(rec.get("basis") or "—").replace("_", " "))],
-            ["nearest measured location", _e(rec.get("nearest_location") or "—")],
-            ["frames to average per stop", _e(f"N = {rec['averaging']['n_frames']} ({rec['averaging'].get('basis')})"
+            ["basis", esc(str(rec.get("basis") or "—").replace("_", " "))],
+            ["nearest measured location", esc(rec.get("nearest_location") or "—")],
+            ["frames to average per stop", esc(f"N = {rec['averaging']['n_frames']} ({rec['averaging'].get('basis')})"
                                               if isinstance(rec.get("averaging"), dict) else "no burst study")],
-            ["intrinsics", _e(str((r.get("intrinsics") or {}).get("mode", "")).replace("_", " "))],
-            ["image filter for the spot", _e(r["filter_recommendation"]["filter"]) if r.get("filter_recommendation")
+            ["intrinsics", esc(str((r.get("intrinsics") or {}).get("mode", "")).replace("_", " "))],
+            ["image filter for the spot", esc(r["filter_recommendation"]["filter"]) if r.get("filter_recommendation")
              else "no filter study"],
         ], cls="recommendation-table kv"))
         est = rec.get("estimates") or {}
@@ -205,19 +152,19 @@ def _recommendation(r: JSONObject, u: _Units) -> str:
             e = est.get(key)
             if e:
                 eiv = e.get("interval_mm")
-                rows.append([_e(name) + (f" ({_e(' and '.join(e['between']))})" if e.get("between") else ""),
+                rows.append([esc(name) + (f" ({esc(' and '.join(e['between']))})" if e.get("between") else ""),
                              u.d(e.get("d_mm")), f"{u.d(eiv[0])} … {u.d(eiv[1])}" if eiv else "not bounded"])
         if rows:
-            parts.append(_table(["estimate of d0", f"d0 ({u.name})", f"interval ({u.name})"], rows, cls="estimates"))
+            parts.append(table(["estimate of d0", f"d0 ({u.name})", f"interval ({u.name})"], rows, cls="estimates"))
     elif rec:
-        parts.append(f'<p class="headline" id="doc-recommendation">{_e(rec.get("summary"))}</p>')
+        parts.append(f'<p class="headline" id="doc-recommendation">{esc(rec.get("summary"))}</p>')
     else:
-        parts.append(f'<p class="headline" id="doc-recommendation">{_e(p.get("message") or "No prediction yet.")}'
+        parts.append(f'<p class="headline" id="doc-recommendation">{esc(p.get("message") or "No prediction yet.")}'
                      "</p>")
     caveats = _caveats(r)
     parts.append("<h3>Caveats</h3>" + ('<ul class="caveats" id="doc-caveats">' + "".join(
-        f"<li>{_e(c)}</li>" for c in caveats) + "</ul>" if caveats else '<p id="doc-caveats">None found.</p>'))
-    return _section("doc-answer", "Recommendation", "".join(parts))
+        f"<li>{esc(c)}</li>" for c in caveats) + "</ul>" if caveats else '<p id="doc-caveats">None found.</p>'))
+    return section("doc-answer", "Recommendation", "".join(parts))
 
 
 def _verdict(loc: JSONObject) -> str:
@@ -232,19 +179,19 @@ def _verdict(loc: JSONObject) -> str:
     return "good · advice: " + ", ".join(advice) if advice else "good"
 
 
-def _locations(r: JSONObject, u: _Units) -> str:
+def _locations(r: JSONObject, u: Units) -> str:
     head = ["Location", f"d ({u.name})", "ΔY mean (mm)", "ΔY Σ (mm)", "Overall error (mm)", "Ex (mm)", "Ey (mm)",
             "Ez (mm)", "Reprojection RMS (px)", "Views used", "Verdict"]
-    rows = [[_e(loc["label"]) + (" (reference)" if loc["is_reference"] else ""), u.d(loc["d_mm"]),
-             _num(loc["delta_y_mean_mm"], 3), _num(loc["delta_y_sum_mm"], 2), _num(loc["overall_error_mm"], 3),
-             _num(loc["ex_mm"], 3), _num(loc["ey_mm"], 3), _num(loc["ez_mm"], 3), _num(loc["rms_px"], 3),
-             f"{loc['n_views'] or 0} / {loc['n_images']}", _e(_verdict(loc))] for loc in r["locations"]]
-    return _section("doc-locations", "Locations", _table(head, rows, cls="locations") +
+    rows = [[esc(loc["label"]) + (" (reference)" if loc["is_reference"] else ""), u.d(loc["d_mm"]),
+             num(loc["delta_y_mean_mm"], 3), num(loc["delta_y_sum_mm"], 2), num(loc["overall_error_mm"], 3),
+             num(loc["ex_mm"], 3), num(loc["ey_mm"], 3), num(loc["ez_mm"], 3), num(loc["rms_px"], 3),
+             f"{loc['n_views'] or 0} / {loc['n_images']}", esc(_verdict(loc))] for loc in r["locations"]]
+    return section("doc-locations", "Locations", table(head, rows, cls="locations") +
                     '<p class="meta">ΔY is the mean of the views’ Δy unless marked Σ; the overall error is the mean '
                     "‖e‖ of the board centres against the tracker after registration.</p>")
 
 
-def _dy_chart(r: JSONObject, u: _Units) -> str:
+def _dy_chart(r: JSONObject, u: Units) -> str:
     locs = [loc for loc in r["locations"] if loc["delta_y_mean_mm"] is not None]
     if not locs:
         return "<p>No location analysed yet.</p>"
@@ -283,7 +230,7 @@ def _dy_chart(r: JSONObject, u: _Units) -> str:
                     zero_line=True)
 
 
-def _prediction_table(r: JSONObject, u: _Units) -> str:
+def _prediction_table(r: JSONObject, u: Units) -> str:
     p = r["prediction"]
     two = p.get("two_point")
     if not two:
@@ -294,18 +241,18 @@ def _prediction_table(r: JSONObject, u: _Units) -> str:
         head += ["LSQ predicted (mm)", f"{round(100 * ls['confidence'])} % prediction interval (mm)"]
     rows = []
     for i, row in enumerate(two["rows"]):
-        cells = [_e(row["location"]), u.d(row["d_mm"]), _num(row["predicted_dY_mm"], 3),
-                 _num(row["measured_dY_mm"], 3), _num(row["residual_mm"], 3)]
+        cells = [esc(row["location"]), u.d(row["d_mm"]), num(row["predicted_dY_mm"], 3),
+                 num(row["measured_dY_mm"], 3), num(row["residual_mm"], 3)]
         if ls and i < len(ls["rows"]):
             lr = ls["rows"][i]
-            cells += [_num(lr["predicted_dY_mm"], 3), f"{_num(lr['pi_low_mm'], 2)} … {_num(lr['pi_high_mm'], 2)}"]
+            cells += [num(lr["predicted_dY_mm"], 3), f"{num(lr['pi_low_mm'], 2)} … {num(lr['pi_high_mm'], 2)}"]
         rows.append(cells)
-    text = (f"<p>Two-point f from {_e(two['reference'])} and {_e(two['with'])}: "
-            f"{_num(two['f_mm_per_cm'], 4)} mm of ΔY per cm of travel")
+    text = (f"<p>Two-point f from {esc(two['reference'])} and {esc(two['with'])}: "
+            f"{num(two['f_mm_per_cm'], 4)} mm of ΔY per cm of travel")
     if ls:
-        text += (f"; least squares over {ls['n']} locations: {_num(ls['f_mm_per_cm'], 4)} ± "
-                 f"{_num(ls['f_se_mm_per_cm'], 4)} mm per cm (1σ), R² = {_num(ls['r2'], 4)}")
-    return text + ".</p>" + _table(head, rows, cls="prediction")
+        text += (f"; least squares over {ls['n']} locations: {num(ls['f_mm_per_cm'], 4)} ± "
+                 f"{num(ls['f_se_mm_per_cm'], 4)} mm per cm (1σ), R² = {num(ls['r2'], 4)}")
+    return text + ".</p>" + table(head, rows, cls="prediction")
 
 
 def _evidence(r: JSONObject) -> str:
@@ -313,126 +260,10 @@ def _evidence(r: JSONObject) -> str:
     if not ev:
         body = "<p>Needs the detection error (tracker readings) at three or more locations.</p>"
     elif ev.get("message"):
-        body = f"<p>{_e(ev['message'])}</p>"
+        body = f"<p>{esc(ev['message'])}</p>"
     else:
-        body = "<ul>" + "".join(f"<li>{_e(s)}</li>" for s in ev.get("statements") or []) + "</ul>"
-    return _section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
-
-
-def _checks(loc: JSONObject) -> str:
-    cal = loc.get("calibration")
-    if not cal:
-        return "<p>No calibration.</p>"
-    judged = cal.get("checks")
-    if not judged:
-        return f"<p>Imported calibration ({_e(cal.get('source_format'))}): not judged.</p>"
-    rows = [[_e(c["name"]), _e(c["kind"]), _e(c["status"]), _num(c.get("value"), 3), _num(c.get("threshold"), 3),
-             _e(c["message"]) + (f": <em>{_e(c['action'])}</em>" if c.get("action") else "")]
-            for c in judged["checks"]]
-    warnings = "".join(f'<p class="warn">warning: {_e(w)}</p>' for w in judged.get("warnings") or [])
-    return _table(["check", "kind", "status", "value", "limit", "message"], rows, cls="checks") + warnings
-
-
-def _intrinsics(loc: JSONObject) -> str:
-    c = loc.get("calibration")
-    if not c:
-        return ""
-    std = c.get("std") or {}
-    rows = [[f"{k} (px)", _num(c[k], 3), _num(std.get(k), 3)] for k in ("fx", "fy", "cx", "cy")]
-    names = [k for k in std if k not in ("fx", "fy", "cx", "cy")]
-    for i, value in enumerate(c["dist"]):
-        name = names[i] if i < len(names) else f"dist[{i}]"
-        rows.append([_e(name), _num(value, 5), _num(std.get(name), 5)])
-    return (_table(["parameter", "value", "σ"], rows, cls="params",
-                   caption=f"Intrinsics ({_e(c['source'])}; model {_e(c['dist_model'])}; image "
-                           f"{c['image_size'][0]} × {c['image_size'][1]} px; RMS {_num(c.get('rms_px'), 3, 'px')})"))
-
-
-def _view_charts(loc: JSONObject) -> str:
-    used = sorted((v for v in loc["views"] if v["detected"] and not v["excluded"] and v["rms_px"] is not None),
-                  key=lambda v: -v["rms_px"])
-    out = []
-    if used:
-        out.append(bar_chart(f"{loc['label']}: reprojection error per view, worst first", "stop (view)",
-                             "RMS reprojection error (px)", [v["stop"] for v in used],
-                             [Bars("RMS of a view in the solve (px)", [v["rms_px"] for v in used])],
-                             limit=(RMS_LIMIT_PX, f"limit {RMS_LIMIT_PX} px (the RMS check)")))
-    counts = ((loc.get("calibration") or {}).get("verdict") or {}).get("coverage_counts")
-    if counts:
-        w, h = loc["calibration"]["image_size"]
-        out.append(heatmap(f"{loc['label']}: image coverage by corners ({len(counts[0])} × {len(counts)} cells)",
-                           "image u (px)", "image v (px, top = 0)", counts, w, h))
-    views = [[_e(v["stop"]), "yes" if v["detected"] else _e(f"no ({v['failure_reason']})"),
-              "yes" if v["excluded"] else "no", _num(v["rms_px"], 3), _num(v["dy_mm"], 3),
-              f'<span class="hash">{_e((v["image_sha256"] or "—")[:16])}</span>'] for v in loc["views"]]
-    out.append(_table(["stop", "board found", "excluded", "RMS (px)", "Δy (mm)", "image SHA-256 (first 16)"], views,
-                      cls="views"))
-    return "".join(out)
-
-
-def _registration(loc: JSONObject) -> str:
-    g = loc.get("registration")
-    if not g:
-        return "<p>Not registered to the tracker.</p>"
-    geo = loc.get("registration_geometry") or {}
-    stops = sorted(g["per_stop"], key=lambda s: -s["norm_mm"])
-    chart = bar_chart(f"{loc['label']}: detection error per stop against the tracker, worst first", "stop",
-                      "‖e‖ (mm)", [s["stop"] for s in stops],
-                      [Bars("‖e‖ of the fit over all stops (mm)", [s["norm_mm"] for s in stops]),
-                       Bars("leave-one-out ‖e‖ (mm)", [s["loo_mm"] for s in stops], color=PALETTE[1])])
-    pose = _table(["α (°)", "β (°)", "γ (°)", "x (mm)", "y (mm)", "z (mm)"],
-                  [[_num(g["alpha_deg"], 4), _num(g["beta_deg"], 4), _num(g["gamma_deg"], 4), _num(g["x_mm"], 3),
-                    _num(g["y_mm"], 3), _num(g["z_mm"], 3)]], cls="tracker-from-cam",
-                  caption=f"tracker_from_cam ({_e(g['method'])}, {len(g['per_stop'])} stops): "
-                          "R = Rz(α)·Ry(β)·Rx(γ), p_tracker = R·p_cam + t")
-    summary = _table(["figure", "value (mm)"], [
-        ["Ex, Ey, Ez (mean |e| per axis)", f"{_num(g['ex_mm'])}, {_num(g['ey_mm'])}, {_num(g['ez_mm'])}"],
-        ["overall (mean ‖e‖)", _num(g["overall_mm"])], ["RMS ‖e‖", _num(g["rms_mm"])],
-        ["max ‖e‖", _num(g["max_mm"])], ["leave-one-out mean ‖e‖", _num(g["loo_overall_mm"])],
-        ["singular values of the centred stops", ", ".join(_num(s, 1) for s in g["singular_values_mm"])],
-    ], cls="registration-summary kv")
-    per = _table(["stop", "ex (mm)", "ey (mm)", "ez (mm)", "‖e‖ (mm)", "leave-one-out ‖e‖ (mm)"],
-                 [[_e(s["stop"]), _num(s["ex_mm"]), _num(s["ey_mm"]), _num(s["ez_mm"]), _num(s["norm_mm"]),
-                   _num(s["loo_mm"])] for s in stops], cls="per-stop")
-    note = f'<p class="{"warn" if g["degenerate"] else "meta"}">{_e(geo.get("geometry_note") or "")}</p>'
-    return pose + summary + note + chart + per
-
-
-def _handeye(loc: JSONObject) -> str:
-    h = loc.get("handeye")
-    if not h:
-        return ""
-    if h.get("message"):
-        return f"<h3>Hand-eye</h3><p>{_e(h['message'])}</p>"
-    T = np.asarray(h["base_from_cam"], dtype=float)
-    yaw, pitch, roll = (math.degrees(a) for a in zyx_from_matrix(T[:3, :3]))
-    qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
-    if qw < 0:  # one of the two equal quaternions: w ≥ 0
-        qx, qy, qz, qw = -qx, -qy, -qz, -qw
-    sd = h.get("base_from_cam_sd") or {}
-    matrix = _table(["", "col 1", "col 2", "col 3", "t (mm)"],
-                    [[f"row {i + 1}", *(_num(v, 6) for v in T[i, :3]), _num(T[i, 3], 3)] for i in range(4)],
-                    cls="matrix", caption="base_from_cam (4×4; rotation unitless, translation mm): "
-                                          "p_base = R·p_cam + t")
-    figures = _table(["figure", "value"], [
-        ["roll γ, pitch β, yaw α (°), R = Rz(α)·Ry(β)·Rx(γ)", f"{_num(roll, 4)}, {_num(pitch, 4)}, {_num(yaw, 4)}"],
-        ["quaternion (w, x, y, z)", ", ".join(_num(float(q), 6) for q in (qw, qx, qy, qz))],
-        ["σ translation x, y, z (mm, jackknife)", ", ".join(_num(v, 3) for v in sd.get("translation_mm") or [])
-         or "—"],
-        ["σ rotation (°, jackknife)", _num(sd.get("rotation_deg"), 4)],
-        ["error overall / RMS / max / leave-one-out (mm)",
-         " / ".join(_num(h.get(k), 3) for k in ("overall_mm", "rms_mm", "max_mm", "loo_overall_mm"))],
-        ["Ex / Ey / Ez (mm, robot base frame)", " / ".join(_num(h.get(k), 3) for k in ("ex_mm", "ey_mm", "ez_mm"))],
-        ["method, start, stops", _e(f"{h.get('method')}, {h.get('start')}, {h.get('n_stops')}")],
-        ["reprojection RMS (px)", _num(h.get("reprojection_rms_px"), 3)],
-        ["rotation diversity (°)", _num(h.get("rotation_diversity_deg"), 1)],
-    ], cls="handeye-figures kv")
-    stops = h.get("per_stop") or []
-    chart = bar_chart(f"{loc['label']}: hand-eye error per stop (robot base frame)", "stop", "‖e‖ (mm)",
-                      [s["stop"] for s in stops], [Bars("‖e‖ (mm)", [s["norm_mm"] for s in stops], color=PALETTE[3])]
-                      ) if stops else ""
-    warnings = "".join(f'<p class="warn">{_e(w)}</p>' for w in h.get("warnings") or [])
-    return "<h3>Hand-eye: the camera in the robot base frame</h3>" + matrix + figures + warnings + chart
+        body = "<ul>" + "".join(f"<li>{esc(s)}</li>" for s in ev.get("statements") or []) + "</ul>"
+    return section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
 
 
 def _averaging(r: JSONObject) -> str:
@@ -447,21 +278,21 @@ def _averaging(r: JSONObject) -> str:
         series.append(Series(f"{loc['label']}: {'overall error' if tracker else 'pose scatter'} (mm)",
                              [x for x, _ in pts], [y for _, y in pts], kind="lines+markers",
                              color=PALETTE[i % len(PALETTE)]))
-        rows = [[f"{t['n_frames']}{' ★ best' if t['is_best'] else ''}", _num(t["ex_mm"]), _num(t["ey_mm"]),
-                 _num(t["ez_mm"]), _num(t["overall_mm"]), _num(t["corner_scatter_px"], 4),
-                 _num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
-        tables.append(_table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
+        rows = [[f"{t['n_frames']}{' ★ best' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
+                 num(t["ez_mm"]), num(t["overall_mm"]), num(t["corner_scatter_px"], 4),
+                 num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
+        tables.append(table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
                               "corner scatter (px)", "pose scatter (mm)"], rows, cls="averaging",
-                             caption=f"{_e(loc['label'])}: criterion {_e(loc['averaging'][0]['criterion'])}"))
+                             caption=f"{esc(loc['label'])}: criterion {esc(loc['averaging'][0]['criterion'])}"))
     chart = xy_chart("Frame averaging: error against frames averaged per stop", "frames averaged per stop, N "
                      "(log scale)", "error (mm)", series, x_log=True)
-    return _section("doc-averaging", "Frame averaging", chart + "".join(tables))
+    return section("doc-averaging", "Frame averaging", chart + "".join(tables))
 
 
 def _filters(r: JSONObject) -> str:
     locs = [loc for loc in r["locations"] if loc.get("filters") and loc["filters"].get("rows")]
     if not locs:
-        return _section("doc-filters", "Image filter study", "<p>No filter study in this session.</p>")
+        return section("doc-filters", "Image filter study", "<p>No filter study in this session.</p>")
     parts = []
     for loc in locs:
         fs = loc["filters"]
@@ -472,17 +303,17 @@ def _filters(r: JSONObject) -> str:
                                [Bars("criterion value", [x["criterion_value"] for x in rows], color=PALETTE[0],
                                      err=[x["criterion_sigma"] for x in rows])]))
         best = fs.get("best") or {}
-        parts.append(_table(
+        parts.append(table(
             ["filter", "images (detected)", "Ex (mm)", "Ey (mm)", "Ez (mm)", "criterion ± σ", "corner shift (px)",
              "cost (ms / frame)", "cost (× decode)", "within noise"],
-            [[_e(x["filter"]) + (" ★" if x["is_best"] else ""), f"{x['groups']} ({x['detected']})",
-              _num(x["ex_mm"]), _num(x["ey_mm"]), _num(x["ez_mm"]),
-              _num(x["criterion_value"], 4) + (f" ± {_num(x['criterion_sigma'], 4)}"
+            [[esc(x["filter"]) + (" ★" if x["is_best"] else ""), f"{x['groups']} ({x['detected']})",
+              num(x["ex_mm"]), num(x["ey_mm"]), num(x["ez_mm"]),
+              num(x["criterion_value"], 4) + (f" ± {num(x['criterion_sigma'], 4)}"
                                                if x.get("criterion_sigma") is not None else ""),
-              _num(x["corner_shift_px"], 4), _num(x["cost_ms"], 1), _num(x["cost_ratio"], 2),
+              num(x["corner_shift_px"], 4), num(x["cost_ms"], 1), num(x["cost_ratio"], 2),
               "yes" if x["within_noise"] else "no"] for x in rows], cls="filter-study",
-            caption=f"{_e(loc['label'])}: recommended {_e(best.get('filter', 'none'))}: {_e(fs['basis'])}"))
-    return _section("doc-filters", "Image filter study", "".join(parts))
+            caption=f"{esc(loc['label'])}: recommended {esc(best.get('filter', 'none'))}: {esc(fs['basis'])}"))
+    return section("doc-filters", "Image filter study", "".join(parts))
 
 
 def _inputs(r: JSONObject, session: SessionRow, digest: str, inputs: JSONObject) -> str:
@@ -491,19 +322,19 @@ def _inputs(r: JSONObject, session: SessionRow, digest: str, inputs: JSONObject)
     n_burst = sum(len(loc["burst_frames"]) for loc in inputs["locations"])
     libs = ", ".join(f"{name} {_safe_version(name)}" for name in LIBRARIES)
     rows = [
-        ["camera", _e(f"{c['name']}, {c['width_px']} × {c['height_px']} px, pixel "
-                      f"{_num(c['pixel_size_um'], 2, 'µm')}, lens {_num(c['lens_mm'], 1, 'mm')}")],
-        ["board", _e(f"{b['cols']} × {b['rows']} inner corners, {_num(b['square_mm'], 3, 'mm')} squares "
-                     f"(extent {_num(b['width_mm'], 1)} × {_num(b['height_mm'], 1)} mm), pairing {b['pairing']}, "
+        ["camera", esc(f"{c['name']}, {c['width_px']} × {c['height_px']} px, pixel "
+                      f"{num(c['pixel_size_um'], 2, 'µm')}, lens {num(c['lens_mm'], 1, 'mm')}")],
+        ["board", esc(f"{b['cols']} × {b['rows']} inner corners, {num(b['square_mm'], 3, 'mm')} squares "
+                     f"(extent {num(b['width_mm'], 1)} × {num(b['height_mm'], 1)} mm), pairing {b['pairing']}, "
                      f"outline {'used' if b['use_outline'] else 'not used'}")],
-        ["locations", _e(f"{len(inputs['locations'])}; {n_images} views, {n_burst} burst frames")],
+        ["locations", esc(f"{len(inputs['locations'])}; {n_images} views, {n_burst} burst frames")],
         ["tracker readings", str(len(inputs["tracker_mm"]))],
         ["robot poses", str(len(inputs["robot"]["poses"]))],
-        ["analysis options", f"<code>{_e(json.dumps(r['session']['analysis'], sort_keys=True))}</code>"],
-        ["software", _e(f"Vantage {__version__}; {libs}")],
+        ["analysis options", f"<code>{esc(json.dumps(r['session']['analysis'], sort_keys=True))}</code>"],
+        ["software", esc(f"Vantage {__version__}; {libs}")],
         ["SHA-256 of the stored inputs", f'<code id="doc-inputs-sha256">{digest}</code>'],
     ]
-    return _section("doc-inputs", "Inputs", _table(["input", "value"], rows, cls="inputs kv") + (
+    return section("doc-inputs", "Inputs", table(["input", "value"], rows, cls="inputs kv") + (
         '<p class="meta">The SHA-256 is taken over the canonical JSON (sorted keys) of: camera, board, analysis '
         "options, each location's label, rail position d (mm), reference flag, board, views (stop, image SHA-256, "
         "excluded), burst frames (stop, index, image SHA-256) and imported calibration, the tracker readings (mm) "
@@ -550,29 +381,22 @@ table.signature td, table.signature th { border: 1px solid #999; padding: .9rem 
 
 def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple[str, str]:
     """(the HTML document, SHA-256 of the stored inputs) of report `r` (`build_report(...).model_dump`)."""
-    u = _Units(d_unit)
+    u = Units(d_unit)
     inputs = stored_inputs(session)
     digest = inputs_sha256(inputs)
     s = r["session"]
-    head = (f'<header><h1 id="doc-title">Camera placement report: {_e(s["name"])}</h1><p class="meta">Session '
+    head = (f'<header><h1 id="doc-title">Camera placement report: {esc(s["name"])}</h1><p class="meta">Session '
             f"{s['id']} · {len(r['locations'])} locations · d (along the rail) in {u.name}, other lengths in mm · "
-            f"ΔY is the mean over a location's views unless marked Σ · Vantage {_e(__version__)} · inputs SHA-256 "
-            f"{digest[:16]}…</p>" + (f'<p class="notes">{_e(s["notes"])}</p>' if s.get("notes") else "")
+            f"ΔY is the mean over a location's views unless marked Σ · Vantage {esc(__version__)} · inputs SHA-256 "
+            f"{digest[:16]}…</p>" + (f'<p class="notes">{esc(s["notes"])}</p>' if s.get("notes") else "")
             + "</header>")
-    per_location = []
-    for loc in r["locations"]:
-        per_location.append(
-            f'<section class="location" id="doc-location-{_e(loc["label"])}"><h2>Location {_e(loc["label"])}'
-            f"{' (reference)' if loc['is_reference'] else ''}, d = {u.d(loc['d_mm'], True)}</h2>"
-            "<h3>Quality checks</h3>" + _checks(loc) + _intrinsics(loc) + "<h3>Views</h3>" + _view_charts(loc)
-            + "<h3>Registration to the tracker</h3>" + _registration(loc) + _handeye(loc) + "</section>")
     body = (head + _recommendation(r, u) + _locations(r, u)
-            + _section("doc-prediction", "ΔY along the rail", _dy_chart(r, u) + _prediction_table(r, u))
-            + _evidence(r) + _averaging(r) + _filters(r) + "".join(per_location)
+            + section("doc-prediction", "ΔY along the rail", _dy_chart(r, u) + _prediction_table(r, u))
+            + _evidence(r) + _averaging(r) + _filters(r) + "".join(location_section(loc, u) for loc in r["locations"])
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
-            f"<title>Vantage report: {_e(s['name'])} (session {s['id']})</title>"
-            '<meta name="generator" content="Vantage ' + _e(__version__) + '">'
+            f"<title>Vantage report: {esc(s['name'])} (session {s['id']})</title>"
+            '<meta name="generator" content="Vantage ' + esc(__version__) + '">'
             f"<style>{CSS}</style></head><body>{body}</body></html>\n")
     return html, digest
 
