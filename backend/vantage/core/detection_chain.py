@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
 from vantage.core.board import Board
 from vantage.core.frame_cut import cut_edges
+from vantage.core.frame_cut_lattice import junction_lattice
 from vantage.core.junctions import CLEAN_PROBE_SHARE
 from vantage.core.junctions import clean_grid as _clean_grid
 from vantage.core.junctions import square_px as _square_px
@@ -201,13 +202,38 @@ def _probe(img8: NDArray[np.uint8], board: Board, max_side: int,
     if probe is None:
         return None, ()
     probe = (probe + [x0, y0] + 0.5) * 2**levels - 0.5
-    seen = (int(probe.shape[1]), int(probe.shape[0]))
-    if _larger_or_equal(seen, board) or not _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
-        return seen, ()
-    hw = subpix_half_window(_square_px(probe))
-    c32 = np.ascontiguousarray(probe.reshape(-1, 1, 2), dtype=np.float32)
-    refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), SUBPIX_CRITERIA).reshape(probe.shape)
-    return seen, cut_edges(refined.astype(np.float64), img8, board.pattern_size)
+    return (int(probe.shape[1]), int(probe.shape[0])), _cut_of(probe, img8, board)
+
+
+def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) -> tuple[str, ...]:
+    """The edges that cut the board, from a (rows, cols, 2) full-resolution px part a probe found (`_probe`):
+    () unless the part is made of real corners, refined at full resolution, and its fitted grid shows the
+    declared board cut (`frame_cut.cut_edges`)."""
+    if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board) \
+            or not _clean_grid(part, img8, CLEAN_PROBE_SHARE):
+        return ()
+    hw = subpix_half_window(_square_px(part))
+    c32 = np.ascontiguousarray(part.reshape(-1, 1, 2), dtype=np.float32)
+    refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), SUBPIX_CRITERIA).reshape(part.shape)
+    return cut_edges(refined.astype(np.float64), img8, board.pattern_size)
+
+
+#: What the failure message calls the junction-lattice probe.
+LATTICE_LABEL = f"a junction-lattice probe (≤ {CLASSIC_MAX_SIDE} px)"
+
+
+def _lattice_probe(img8: NDArray[np.uint8], board: Board) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+    """The cheapest proof of a cut (≈ 10 ms on a 640×480 copy, where one SB probe takes 10–150 ms): the
+    largest lattice of X-junctions on the ≤ CLASSIC_MAX_SIDE copy (`frame_cut_lattice`), checked, refined
+    and grown at full resolution like an SB probe's part (`_cut_of`). (its (cols, rows), the edges that cut
+    the board), or (None, ()) where it shows no cut — then the SB probes run as if it had not."""
+    small, levels = _halved(img8, CLASSIC_MAX_SIDE)
+    lattice = junction_lattice(np.asarray(small, dtype=np.uint8))
+    if lattice is None:
+        return None, ()
+    part = (lattice + 0.5) * 2**levels - 0.5
+    cut = _cut_of(part, img8, board)
+    return ((int(part.shape[1]), int(part.shape[0])), cut) if cut else (None, ())
 
 
 def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tuple[int, int] | None,
@@ -233,8 +259,11 @@ def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tu
 def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
     """The probes, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px
     one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ())."""
+    found, cut = _lattice_probe(img8, board)
+    tried.append(LATTICE_LABEL)
+    if cut:
+        return found, cut
     seen: tuple[int, int] | None = None
-    cut: tuple[str, ...] = ()
     probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN, False)]
     if _halved_levels(img8, CLASSIC_MAX_SIDE) > _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE):
         # a smaller copy exists: it first, its textured region before the whole of it

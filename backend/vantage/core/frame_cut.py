@@ -22,7 +22,6 @@ from typing import Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 
 from vantage.core.junctions import junctions, square_px
 
@@ -98,6 +97,62 @@ def _jacobian(p: NDArray[np.float64], ij: NDArray[np.float64], centre: NDArray[n
     return np.asarray(jac.reshape(2 * n, 9), dtype=np.float64)
 
 
+#: The robust loss of the grid fit: soft-L1 with this scale, px (a point a fraction of a square off — seen on
+#: renders in the probe's grid — pulls the fit by its square root, not its square).
+FIT_LOSS_SCALE_PX = 0.5
+#: The fit has converged when its last step moved no fitted point by more than this, px.
+FIT_STEP_PX = 1e-4
+
+
+def _robust_cost(r: NDArray[np.float64]) -> float:
+    """Soft-L1 cost of residuals `r` px: Σ 2f²(√(1 + (r/f)²) − 1), f = FIT_LOSS_SCALE_PX."""
+    f2 = FIT_LOSS_SCALE_PX**2
+    return float(np.sum(2.0 * f2 * (np.sqrt(1.0 + r * r / f2) - 1.0)))
+
+
+def robust_fit(x0: NDArray[np.float64], ij: NDArray[np.float64], uv: NDArray[np.float64],
+               centre: NDArray[np.float64], scale: float, iterations: int = 60) -> NDArray[np.float64]:
+    """The 9 `_project` parameters minimising the soft-L1 cost of `_project(p, ij) − uv` (px), from `x0`.
+
+    `ij` (n, 2) grid indices, `uv` (n, 2) px, `centre` (2,) px, `scale` px. Levenberg–Marquardt on the
+    iteratively reweighted normal equations (weights 1/√(1 + (r/f)²), the soft-L1 loss's), with the analytic
+    Jacobian: the minimum `scipy.optimize.least_squares(loss="soft_l1")` reaches, at a few ms instead of
+    tens (its Python overhead per iteration was most of a cut view's fit). A point past the radial fold
+    counts as a residual of 1000 px (a constant: it drops out of the Jacobian)."""
+    target = uv.ravel()
+
+    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(np.nan_to_num(_project(p, ij, centre, scale).ravel() - target, nan=1e3), dtype=np.float64)
+
+    p = np.asarray(x0, dtype=np.float64).copy()
+    r = residual(p)
+    cost, lam = _robust_cost(r), 1e-3
+    for _ in range(iterations):
+        jac = _jacobian(p, ij, centre, scale)
+        wgt = 1.0 / np.sqrt(1.0 + r * r / FIT_LOSS_SCALE_PX**2)
+        a = jac.T @ (wgt[:, None] * jac)
+        g = jac.T @ (wgt * r)
+        diag = np.maximum(np.diag(a), 1e-12)
+        while True:
+            try:
+                step = np.linalg.solve(a + lam * np.diag(diag), -g)
+            except np.linalg.LinAlgError:
+                return p
+            trial = p + step
+            r_trial = residual(trial)
+            c_trial = _robust_cost(r_trial)
+            if c_trial <= cost:
+                break
+            lam *= 4.0
+            if lam > 1e10:
+                return p
+        converged = float(np.abs(jac @ step).max()) <= FIT_STEP_PX  # the step moves no point by more
+        p, r, cost, lam = trial, r_trial, c_trial, max(lam / 3.0, 1e-12)
+        if converged:
+            break
+    return p
+
+
 def fit_grid(grid: NDArray[np.float64], image_size: tuple[int, int]) -> GridModel:
     """Least-squares `GridModel` of a (rows, cols, 2) px grid (≥ 3×3) in an image of `image_size` (w, h) px."""
     rows, cols = grid.shape[:2]
@@ -112,16 +167,7 @@ def fit_grid(grid: NDArray[np.float64], image_size: tuple[int, int]) -> GridMode
         raise ValueError("degenerate grid")
     x0 = np.append((H0 / H0[2, 2]).ravel()[:8], 0.0)
 
-    def residual(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.nan_to_num(_project(p, ij, centre, scale) - uv, nan=1e3).ravel()
-
-    # robust: the probe's grid may hold a point a fraction of a square off (seen on renders); the analytic
-    # Jacobian (`_jacobian`) instead of finite differences: a third of the CPU of a cut view's rejection
-    def jacobian(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        return _jacobian(p, ij, centre, scale)
-
-    fit = least_squares(residual, x0, jac=jacobian, x_scale="jac", loss="soft_l1", f_scale=0.5)
-    p = fit.x if fit.success else x0
+    p = robust_fit(x0, ij, uv, centre, scale)
     return GridModel(np.append(p[:8], 1.0), float(p[8]), centre, scale)
 
 
