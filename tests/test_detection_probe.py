@@ -14,6 +14,7 @@ from vantage.core import detection_chain as chain
 from vantage.core.board import Board
 from vantage.core.detection import detect_corners, read_image
 from vantage.core.frame_cut import _jacobian, _project
+from vantage.core.junctions import square_px
 from vantage.core.simulate import Scenario, build_scene, render_view, scenario_from_dict, with_overrides
 from vantage.core.simulate.geometry import project
 
@@ -87,3 +88,95 @@ def test_on_a_cluttered_real_view_the_region_holds_the_board_or_is_not_used() ->
         x0, y0, x1, y1 = box
         assert (uv[:, 0] >= x0).all() and (uv[:, 0] < x1).all() and (uv[:, 1] >= y0).all() and \
             (uv[:, 1] < y1).all(), (path.name, box)
+
+
+# --- the junction lattice: the cheapest proof of a cut ---------------------------------------------------------
+
+def test_the_robust_fit_reaches_least_squares_soft_l1_minimum() -> None:
+    """`frame_cut.robust_fit` (its own Levenberg–Marquardt) against scipy's `least_squares(loss="soft_l1")` on a
+    curved 5x7 grid with noise and one point half a square off: the same model to 1e-3 px, past the part too."""
+    from scipy.optimize import least_squares
+
+    from vantage.core.frame_cut import FIT_LOSS_SCALE_PX, fit_grid
+
+    rng = np.random.default_rng(3)
+    p_true = np.array([41.0, 6.0, 420.0, -4.0, 39.0, 300.0, 4e-4, -6e-4, -0.2])
+    centre, scale = np.array([639.5, 479.5]), 800.0
+    jj, ii = np.mgrid[0:5, 0:7]
+    ij = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    uv = _project(p_true, ij, centre, scale) + rng.normal(0, 0.05, (35, 2))
+    uv[17] += (20.0, -8.0)  # half a square off
+    model = fit_grid(uv.reshape(5, 7, 2), (1280, 960))
+    x0 = np.append(p_true[:8] * (1 + 1e-3), 0.0)
+    ref = least_squares(lambda p: (_project(p, ij, centre, scale) - uv).ravel(), x0,
+                        jac=lambda p: _jacobian(p, ij, centre, scale), x_scale="jac", loss="soft_l1",
+                        f_scale=FIT_LOSS_SCALE_PX, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    far = np.column_stack([np.repeat(np.arange(-3.0, 10.0), 11), np.tile(np.arange(-3.0, 8.0), 13)])
+    assert np.abs(model(far) - _project(ref.x, far, centre, scale)).max() < 1e-3
+    # and robust: the point half a square off moves the fit of the others by a small fraction of a px
+    assert np.abs(model(ij) - _project(p_true, ij, centre, scale)).max() < 0.1
+
+
+@pytest.fixture(scope="module")
+def bench_scene():
+    """Benchmark 8's scene (1280×960, 16 stops along a line, a quarter of them pushed partly out of frame)."""
+    d = with_overrides(Scenario(), locations=1, stops=16, path="linear").to_dict()
+    d["render"]["partial_fraction"] = 0.25
+    return build_scene(scenario_from_dict(d), 4)
+
+
+def test_every_cut_view_of_benchmark_8_is_rejected_by_the_junction_lattice_alone(bench_scene) -> None:
+    """Each of the four cut views: the lattice of the ≤ 800 px copy, checked and grown at full resolution,
+    shows the cut — no SB probe and no SB pass runs; the part it names is made of the view's true corners."""
+    scene = bench_scene
+    cut_views = [v for v in scene.views[0] if v.partial]
+    assert len(cut_views) == 4
+    for view in cut_views:
+        img = render_view(scene, 0, view.i)
+        det = detect_corners(img, scene.board, name=f"cut-{view.i}")
+        assert not det.found and "partly out of frame" in det.message, det.message
+        assert chain.LATTICE_LABEL in det.message and "SB" not in det.message, det.message
+        small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+        lattice = (chain.junction_lattice(small) + 0.5) * 2**levels - 0.5
+        truth = project(scene.model, view.cam_from_board, scene.board.object_points())
+        gap = np.linalg.norm(lattice.reshape(-1, 1, 2) - truth[None], axis=2).min(axis=1)
+        # every lattice point a true corner: to the ≤ 800 px copy's pixel, far less than a quarter of a square
+        assert gap.max() < 0.25 * square_px(truth.reshape(scene.board.rows, scene.board.cols, 2))
+
+
+def test_a_whole_view_shows_no_cut_and_its_lattice_is_the_whole_board(bench_scene) -> None:
+    """A whole view of the same scene: the lattice is the full 11x8 board (every true corner) and shows no cut."""
+    scene = bench_scene
+    view = next(v for v in scene.views[0] if not v.partial)
+    img = render_view(scene, 0, view.i)
+    small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+    lattice = chain.junction_lattice(small)
+    assert lattice is not None and sorted(lattice.shape[:2]) == sorted(scene.board.pattern_size[::-1])
+    truth = project(scene.model, view.cam_from_board, scene.board.object_points())
+    full = (lattice.reshape(-1, 2) + 0.5) * 2**levels - 0.5
+    gap = np.linalg.norm(full[:, None] - truth[None], axis=2).min(axis=0)
+    assert gap.max() < 0.25 * square_px(truth.reshape(scene.board.rows, scene.board.cols, 2))
+    assert chain._lattice_probe(img, scene.board) == (None, ())
+
+
+def test_on_real_views_the_lattice_is_the_board_and_never_a_cut() -> None:
+    """opencv-left's 26 views (640×480, cluttered, every board whole): no lattice is taken for a cut, and on
+    nearly every view the lattice is the whole 9x6 board (each point within a quarter of a square of a detected
+    corner); elsewhere it is a smaller pattern of the background."""
+    folder = shared_path("datasets", "opencv-left")
+    board = Board(9, 6, 25.0)
+    whole = 0
+    paths = sorted(folder.glob("left*.jpg")) + sorted(folder.glob("right*.jpg"))
+    assert len(paths) == 26
+    for path in paths:
+        img = read_image(path)
+        det = detect_corners(img, board, name=path.name)
+        assert det.found and det.corners_px is not None, det.message
+        lattice = chain.junction_lattice(img)
+        assert chain._lattice_probe(img, board) == (None, ()), path.name
+        if lattice is None:
+            continue
+        assert chain._cut_of(lattice, img, board) == (), path.name
+        gap = np.linalg.norm(lattice.reshape(-1, 1, 2) - det.corners_px[None], axis=2).min(axis=1)
+        whole += int(lattice.shape[0] * lattice.shape[1] == board.n_corners and gap.max() < 0.25 * det.square_px)
+    assert whole >= 24

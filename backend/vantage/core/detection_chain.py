@@ -228,7 +228,7 @@ def _lattice_probe(img8: NDArray[np.uint8], board: Board) -> tuple[tuple[int, in
     and grown at full resolution like an SB probe's part (`_cut_of`). (its (cols, rows), the edges that cut
     the board), or (None, ()) where it shows no cut — then the SB probes run as if it had not."""
     small, levels = _halved(img8, CLASSIC_MAX_SIDE)
-    lattice = junction_lattice(np.asarray(small, dtype=np.uint8))
+    lattice = junction_lattice(np.asarray(small, dtype=np.uint8), enough=board.n_corners)
     if lattice is None:
         return None, ()
     part = (lattice + 0.5) * 2**levels - 0.5

@@ -36,11 +36,15 @@ MAX_CANDIDATES = 3000
 #: at least LATTICE_STRENGTH of the start's strength (`_junction_strength`).
 LATTICE_TOLERANCE = 0.3
 LATTICE_STRENGTH = 0.3
+#: Neighbours looked at round a start (real views hold edge points that are no junctions between the
+#: corners) and round a predicted lattice point.
+START_NEIGHBOURS = 24
+GROW_NEIGHBOURS = 4
 #: Two candidates are of opposite parity when their orientations' dot product is below −PARITY_DOT.
 PARITY_DOT = 0.5
 #: Starts tried (the strongest candidates first) before giving up, and the smallest steps, px, and the
 #: largest ratio of the two steps' lengths a start may have.
-MAX_STARTS = 6
+MAX_STARTS = 40
 MIN_STEP_PX = 4.0
 MAX_STEP_RATIO = 2.5
 
@@ -72,8 +76,8 @@ def _start_steps(pts: NDArray[np.float64], axis: NDArray[np.float64], tree: cKDT
     must be two pairs of opposite steps; None where they are not (an edge of the board, clutter)."""
     if len(pts) < 5:
         return None
-    _, idx = tree.query(pts[k], min(9, len(pts)))
-    idx = [int(m) for m in idx[1:] if float(axis[m] @ axis[k]) < -PARITY_DOT][:4]
+    _, idx = tree.query(pts[k], min(START_NEIGHBOURS + 1, len(pts)))
+    idx = [int(m) for m in idx[1:] if m < len(pts) and float(axis[m] @ axis[k]) < -PARITY_DOT][:4]
     if len(idx) < 4:
         return None
     v = pts[idx] - pts[k]
@@ -138,10 +142,13 @@ def _grow(pts: NDArray[np.float64], axis: NDArray[np.float64], g: NDArray[np.flo
             break
         base = np.array([pts[cells[c]] for c, _, _ in props])
         step = np.array([s for _, _, s in props])
-        dist, idx = tree.query(base + step, 1)
+        dist, near = tree.query(base + step, GROW_NEIGHBOURS)
+        near = np.minimum(near, len(pts) - 1)  # (a missing neighbour is "at infinity": dist says so)
         parent_axis = np.array([axis[cells[c]] for c, _, _ in props])
-        ok = (dist <= LATTICE_TOLERANCE * np.linalg.norm(step, axis=1)) \
-            & (np.sum(axis[idx] * parent_axis, axis=1) < -PARITY_DOT)
+        fits = (dist <= LATTICE_TOLERANCE * np.linalg.norm(step, axis=1)[:, None]) \
+            & (np.einsum("mkc,mc->mk", axis[near], parent_axis) < -PARITY_DOT)
+        ok = fits.any(axis=1)
+        idx = near[np.arange(len(props)), np.argmax(fits, axis=1)]  # the nearest candidate that fits
         if ok.any():
             ea = np.array([own[c][0] for c, _, _ in props])
             eb = np.array([own[c][1] for c, _, _ in props])
@@ -181,9 +188,11 @@ def _largest_rectangle(filled: NDArray[np.bool_]) -> tuple[int, int, int, int]:
     return best
 
 
-def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3) -> NDArray[np.float64] | None:
+def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | None = None
+                     ) -> NDArray[np.float64] | None:
     """The largest rectangular lattice (rows, cols, 2) px of X-junctions in a grey image, at least
-    `smallest` × `smallest`, or None. Candidates are tried strongest first (MAX_STARTS starts)."""
+    `smallest` × `smallest`, or None. Candidates are tried strongest first (MAX_STARTS starts, fewer once a
+    lattice of `enough` points is found)."""
     g = cv2.GaussianBlur(img8.astype(np.float32), (0, 0), SADDLE_BLUR_PX)
     pts, axis = saddle_points(g)
     if len(pts) < smallest * smallest:
@@ -193,7 +202,7 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3) -> NDArray[np.f
     covered: set[int] = set()
     starts = 0
     for k in range(len(pts)):
-        if starts >= MAX_STARTS:
+        if starts >= MAX_STARTS or (best is not None and enough is not None and best.shape[0] * best.shape[1] >= enough):
             break
         if k in covered:
             continue  # a start inside a lattice already grown grows the same lattice
