@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 from vantage.core.board import Board
 from vantage.core.frame_cut import cut_edges
 from vantage.core.frame_cut_lattice import junction_lattice
-from vantage.core.junctions import CLEAN_PROBE_SHARE
+from vantage.core.junctions import CLEAN_PROBE_SHARE, junction_blur_px
 from vantage.core.junctions import clean_grid as _clean_grid
 from vantage.core.junctions import square_px as _square_px
 
@@ -209,13 +209,16 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
     """The edges that cut the board, from a (rows, cols, 2) full-resolution px part a probe found (`_probe`):
     () unless the part is made of real corners, refined at full resolution, and its fitted grid shows the
     declared board cut (`frame_cut.cut_edges`)."""
-    if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board) \
-            or not _clean_grid(part, img8, CLEAN_PROBE_SHARE):
+    if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board):
+        return ()
+    # one blur for both junction tests (a full-resolution blur is a large share of a cut view's cost)
+    blurred = cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part))
+    if not _clean_grid(part, img8, CLEAN_PROBE_SHARE, blurred=blurred):
         return ()
     hw = subpix_half_window(_square_px(part))
     c32 = np.ascontiguousarray(part.reshape(-1, 1, 2), dtype=np.float32)
     refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), SUBPIX_CRITERIA).reshape(part.shape)
-    return cut_edges(refined.astype(np.float64), img8, board.pattern_size)
+    return cut_edges(refined.astype(np.float64), img8, board.pattern_size, blurred=blurred)
 
 
 #: What the failure message calls the junction-lattice probe.

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.junctions import junctions, square_px
+from vantage.core.junctions import junction_blur_px, junctions, square_px
 
 #: A declared corner closer than this to the image border, px, counts as out of frame (the detectors and
 #: cornerSubPix need a few pixels round a corner).
@@ -255,17 +255,17 @@ class _Judge:
 
 
 def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tuple[int, int],
-              _dense: bool = True) -> tuple[str, ...]:
+              _dense: bool = True, blurred: NDArray[np.float32] | None = None) -> tuple[str, ...]:
     """The image edges that cut the board, from a (rows, cols, 2) px part of it, or () when it is not shown cut.
 
     `pattern` (cols, rows) inner corners of the declared board; `image` (h, w) grey. () whenever some placement
     of the part in the board that the image allows keeps every declared corner ≥ BORDER_PX inside the image —
     then only a detector can tell — and when the part does not fit the board at all (another board).
+    `blurred`: the image already blurred by `junctions.junction_blur_px` of the part (else blurred here).
     """
     if part.shape[0] < 3 or part.shape[1] < 3:
         return ()
-    img = np.asarray(image, dtype=np.float32)
-    h, w = img.shape
+    h, w = np.shape(image)[:2]
     fitted = _fitted_part(part, (w, h))
     if fitted is None:
         return ()  # not a grid the fit describes: the probe strung points that are not this board's rows
@@ -273,7 +273,9 @@ def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tu
     rows, cols = part.shape[:2]
     jj, ii = np.mgrid[0:rows, 0:cols]
     part_ij = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
-    blurred = np.asarray(cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * square_px(part))), dtype=np.float32)
+    if blurred is None:
+        img = np.asarray(image, dtype=np.float32)
+        blurred = np.asarray(cv2.GaussianBlur(img, (0, 0), junction_blur_px(part)), dtype=np.float32)
     judge = _Judge(model, blurred, part_ij)
     if judge.ref <= 0:
         return ()
@@ -290,7 +292,7 @@ def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tu
         jj2 = np.arange(0, rows - 0.5, 0.5) if halves[1] >= CORNER_SHARE else np.arange(rows, dtype=np.float64)
         gi, gj = np.meshgrid(ii2, jj2)
         dense = model(np.column_stack([gi.ravel(), gj.ravel()])).reshape(len(jj2), len(ii2), 2)
-        return cut_edges(dense, image, pattern, _dense=False)
+        return cut_edges(dense, image, pattern, _dense=False, blurred=blurred)
     lo, hi = [0, 0], [cols - 1, rows - 1]
     most = max(pattern)
     grew = True

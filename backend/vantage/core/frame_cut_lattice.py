@@ -45,6 +45,8 @@ PARITY_DOT = 0.5
 #: Starts tried (the strongest candidates first) before giving up, and the smallest steps, px, and the
 #: largest ratio of the two steps' lengths a start may have.
 MAX_STARTS = 40
+#: Starts are taken among this many strongest candidates.
+START_POOL = 400
 MIN_STEP_PX = 4.0
 MAX_STEP_RATIO = 2.5
 
@@ -70,14 +72,23 @@ def saddle_points(g: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[
     return np.column_stack([xs, ys]).astype(np.float64), axis
 
 
-def _start_steps(pts: NDArray[np.float64], axis: NDArray[np.float64], tree: cKDTree,
-                 k: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """The two lattice steps (2,) px at point `k`: its nearest neighbours of the other parity (`saddle_points`)
-    must be two pairs of opposite steps; None where they are not (an edge of the board, clutter)."""
-    if len(pts) < 5:
-        return None
-    _, idx = tree.query(pts[k], min(START_NEIGHBOURS + 1, len(pts)))
-    idx = [int(m) for m in idx[1:] if m < len(pts) and float(axis[m] @ axis[k]) < -PARITY_DOT][:4]
+def _other_parity_neighbours(pts: NDArray[np.float64], axis: NDArray[np.float64], tree: cKDTree,
+                             count: int) -> list[NDArray[np.intp]]:
+    """For each of the first `count` candidates, the indices of its (up to) four nearest neighbours of the other
+    parity (`saddle_points`) among its START_NEIGHBOURS nearest — in one batch query."""
+    _, nn = tree.query(pts[:count], min(START_NEIGHBOURS + 1, len(pts)))
+    nn = np.asarray(nn).reshape(count, -1)[:, 1:]
+    valid = nn < len(pts)
+    safe = np.where(valid, nn, 0)
+    other = valid & (np.einsum("kmc,kc->km", axis[safe], axis[:count]) < -PARITY_DOT)
+    return [row[keep][:4] for row, keep in zip(nn, other, strict=True)]
+
+
+def _start_steps(pts: NDArray[np.float64], k: int, idx: NDArray[np.intp]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The two lattice steps (2,) px at point `k` from its four nearest neighbours of the other parity `idx`
+    (`_other_parity_neighbours`): they must be two pairs of opposite steps; None where they are not (an edge
+    of the board, clutter)."""
     if len(idx) < 4:
         return None
     v = pts[idx] - pts[k]
@@ -198,15 +209,16 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | N
     if len(pts) < smallest * smallest:
         return None
     tree = cKDTree(pts)
+    neighbours = _other_parity_neighbours(pts, axis, tree, min(len(pts), START_POOL))
     best: NDArray[np.float64] | None = None
     covered: set[int] = set()
     starts = 0
-    for k in range(len(pts)):
+    for k in range(len(neighbours)):
         if starts >= MAX_STARTS or (best is not None and enough is not None and best.shape[0] * best.shape[1] >= enough):
             break
         if k in covered:
             continue  # a start inside a lattice already grown grows the same lattice
-        steps = _start_steps(pts, axis, tree, k)
+        steps = _start_steps(pts, k, neighbours[k])
         starts += 1
         if steps is None:
             continue

@@ -111,10 +111,17 @@ CLEAN_CONTRAST = 0.2
 CLEAN_PROBE_SHARE = 0.9
 
 
-def clean_grid(grid: NDArray[np.float64], image: NDArray[np.generic], share: float = 1.0) -> bool:
-    """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image."""
-    img = np.asarray(image, dtype=np.float32)
-    blurred = cv2.GaussianBlur(img, (0, 0), max(0.8, 0.12 * square_px(grid)))
+def junction_blur_px(grid: NDArray[np.float64]) -> float:
+    """Gaussian σ, px, of the blur before the X-junction tests of a (rows, cols, 2) px grid: 0.12 of a square."""
+    return max(0.8, 0.12 * square_px(grid))
+
+
+def clean_grid(grid: NDArray[np.float64], image: NDArray[np.generic], share: float = 1.0,
+               blurred: NDArray[np.float32] | None = None) -> bool:
+    """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image
+    (`blurred`: the image already blurred by `junction_blur_px(grid)`, to share one blur between tests)."""
+    if blurred is None:
+        blurred = cv2.GaussianBlur(np.asarray(image, dtype=np.float32), (0, 0), junction_blur_px(grid))
     ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
     quads = np.array([grid + 0.3 * (sx * ex + sy * ey) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
     strength, _ = junctions(blurred, quads.reshape(4, -1, 2))
