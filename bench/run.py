@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -642,11 +643,14 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
     whole = {k: p for k, p in every.items() if k[1] not in partial}
     counts: dict[str, int] = {}
     lost: set[str] = set()
+    cpu: dict[str, list[float]] = {"all": [], "whole": []}  # CPU seconds of the process (every thread)
 
     def analyse(images: dict[tuple[str, str], Path], name: str) -> None:
+        c0 = time.process_time()
         dets = analysis.detect_many(images, board, workers=1)
         corners, failures, size = analysis.detections_to_corners(label, {k[1]: d for k, d in dets.items()})
         analysis.solve_location(label, board, corners, size, failures, CalibrationOptions())
+        cpu[name].append(time.process_time() - c0)
         counts[name] = len(failures)
         lost.update(stop for stop in failures if stop not in partial)
 
@@ -654,12 +658,17 @@ def bench_partial(ctx: Context) -> dict[str, Any]:
     if lost:  # the figure is only honest with every whole view found
         raise SystemExit(f"benchmark 8: whole views not found: {sorted(lost)}")
     st = summary(pairs.ratios())
+    rounds = slice(1, None)  # the warm-up round is not timed
+    cpu_ratios = [a / b for a, b in zip(cpu["all"][rounds], cpu["whole"][rounds], strict=True)]
     return result(8, f"analysis of a location, {len(partial)} of {len(every)} images with the board partly out of "
                   "frame", st["median"], "× without them", "<= 1.5",
                   f"the same location without those images ({len(whole)} images), median "
                   f"{summary(pairs.baseline_s)['median']:.2f} s", s.partial_repeats, st,
                   with_partial_s=summary(pairs.candidate_s), not_found=counts.get("all"),
                   not_found_without=counts.get("whole"), whole_views_lost=len(lost),
+                  cpu_time_ratio=summary(cpu_ratios), cut_views_cpu_s=round(statistics.median(
+                      a - b for a, b in zip(cpu["all"][rounds], cpu["whole"][rounds], strict=True)), 3),
+                  load_1min=round(os.getloadavg()[0], 1),
                   **({} if ctx.quick else _large_view_detection(s.partial_repeats)))
 
 

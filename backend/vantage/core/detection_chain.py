@@ -212,7 +212,7 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
     if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board):
         return ()
     # one blur for both junction tests (a full-resolution blur is a large share of a cut view's cost)
-    blurred = cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part))
+    blurred = np.asarray(cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part)), dtype=np.float32)
     if not _clean_grid(part, img8, CLEAN_PROBE_SHARE, blurred=blurred):
         return ()
     hw = subpix_half_window(_square_px(part))

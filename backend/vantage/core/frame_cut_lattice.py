@@ -16,8 +16,6 @@ X-junction of the image (`frame_cut`), so a seed holding a point that is not a c
 
 from __future__ import annotations
 
-from collections import deque
-
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -204,7 +202,7 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | N
     """The largest rectangular lattice (rows, cols, 2) px of X-junctions in a grey image, at least
     `smallest` × `smallest`, or None. Candidates are tried strongest first (MAX_STARTS starts, fewer once a
     lattice of `enough` points is found)."""
-    g = cv2.GaussianBlur(img8.astype(np.float32), (0, 0), SADDLE_BLUR_PX)
+    g = np.asarray(cv2.GaussianBlur(img8.astype(np.float32), (0, 0), SADDLE_BLUR_PX), dtype=np.float32)
     pts, axis = saddle_points(g)
     if len(pts) < smallest * smallest:
         return None
@@ -214,7 +212,7 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | N
     covered: set[int] = set()
     starts = 0
     for k in range(len(neighbours)):
-        if starts >= MAX_STARTS or (best is not None and enough is not None and best.shape[0] * best.shape[1] >= enough):
+        if starts >= MAX_STARTS or (best is not None and enough is not None and best.size // 2 >= enough):
             break
         if k in covered:
             continue  # a start inside a lattice already grown grows the same lattice

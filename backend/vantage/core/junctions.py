@@ -121,7 +121,8 @@ def clean_grid(grid: NDArray[np.float64], image: NDArray[np.generic], share: flo
     """Whether at least `share` of the points of a (rows, cols, 2) px grid are X-junctions of the image
     (`blurred`: the image already blurred by `junction_blur_px(grid)`, to share one blur between tests)."""
     if blurred is None:
-        blurred = cv2.GaussianBlur(np.asarray(image, dtype=np.float32), (0, 0), junction_blur_px(grid))
+        blurred = np.asarray(cv2.GaussianBlur(np.asarray(image, dtype=np.float32), (0, 0), junction_blur_px(grid)),
+                             dtype=np.float32)
     ex, ey = np.gradient(grid, axis=1), np.gradient(grid, axis=0)
     quads = np.array([grid + 0.3 * (sx * ex + sy * ey) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
     strength, _ = junctions(blurred, quads.reshape(4, -1, 2))
