@@ -62,13 +62,10 @@ def test_the_textured_region_holds_every_visible_corner_of_a_cut_board(cut_view)
     assert 0 < inside.sum() < board.n_corners
     uv = (truth[inside] + 0.5) / 2**levels - 0.5
     assert (uv[:, 0] >= x0).all() and (uv[:, 0] < x1).all() and (uv[:, 1] >= y0).all() and (uv[:, 1] < y1).all()
-    # rejected from that region alone: its probe's part, checked and grown at full resolution, reaches the edge
-    cuts = [chain._probe(img, board, chain.CLASSIC_MAX_SIDE, p, roi=True)[1]
-            for p in chain.QUICK_PROBE_PATTERNS]
-    assert any(cuts), cuts
+    # rejected before any SB probe (the junction lattice shows the cut; SB on that region, its RNG seeded,
+    # finds a 4x7 part there that does not show it)
     det = detect_corners(img, board, name="cut")
-    assert not det.found and "partly out of frame" in det.message and "SB (" not in det.message, det.message
-    assert "(SB, ≤ 1600 px)" not in det.message
+    assert not det.found and "partly out of frame" in det.message and "SB" not in det.message, det.message
 
 
 def test_on_a_cluttered_real_view_the_region_holds_the_board_or_is_not_used() -> None:

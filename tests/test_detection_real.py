@@ -12,6 +12,7 @@ from tests.conftest import shared_path
 from tests.synthetic_board import render_view
 from vantage.core.board import Board
 from vantage.core.detection import detect_corners, detect_file, read_image
+from vantage.core.detection_chain import LATTICE_LABEL
 from vantage.core.detection_notes import board_size_hint, low_margin_views, low_margin_warning
 from vantage.core.junctions import grid_extension
 
@@ -130,16 +131,15 @@ def _left_x2(stem: str) -> np.ndarray:
 
 
 def test_a_board_cut_by_the_border_is_rejected_by_the_small_probe() -> None:
-    """A real board pushed a third of the frame out to the right: the ≤ 800 px probe's strip, checked at full
-    resolution, ends at the right edge — no probe on the ≤ 1600 px copy and no SB pass runs."""
+    """A real board pushed a third of the frame out to the right: the ≤ 800 px copy's junction lattice, checked
+    and grown at full resolution, ends at the right edge — no SB probe and no SB pass runs."""
     img = _left_x2("left08")
     h, w = img.shape
     shifted = cv2.warpAffine(img, np.float32([[1, 0, 0.35 * w], [0, 1, 0]]), (w, h), borderValue=128)
     det = detect_corners(shifted, BOARD, name="left08-shifted")
     assert not det.found and "cut by the image's right edge" in det.message, det.message
-    assert "a probe for a grid of any size (SB, ≤ 800 px)" in det.message
-    assert "a probe for a grid of any size (SB, ≤ 1600 px)" not in det.message
-    assert "SB (exhaustive" not in det.message
+    assert LATTICE_LABEL in det.message and "SB" not in det.message, det.message
+    assert det.grid_seen is not None and det.grid_seen[0] * det.grid_seen[1] < BOARD.n_corners
 
 
 @pytest.mark.parametrize("stem", ["left06", "left09"])

@@ -118,8 +118,15 @@ class _Raw:
     tried: tuple[str, ...] = ()
 
 
+#: `findChessboardCornersSB` draws from OpenCV's random generator: seeded before every call, so that a view's
+#: result does not depend on what the process detected before it (it did: the same cut view gave a 4x7, 4x4 or
+#: 4x8 grid with LARGER by the order of earlier calls). 0 is the state a fresh process starts from.
+SB_RNG_SEED = 0
+
+
 def _sb(img8: MatLike, pattern: tuple[int, int], flags: int) -> NDArray[np.float64] | None:
     """SB detection; (rows', cols', 2) px grid in OpenCV's order (≥ `pattern` with LARGER), or None."""
+    cv2.setRNGSeed(SB_RNG_SEED)
     ok, corners, meta = cv2.findChessboardCornersSBWithMeta(img8, pattern, flags=flags)
     if not ok or corners is None or meta is None:
         return None
