@@ -24,10 +24,11 @@ plain-threshold search is slow on noisy full-size images (0.5–0.7 s per 1280×
 the classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
 (milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below what the
 detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and
-never the adaptive classic search. Where both fail, a *probe* (SB with LARGER on the ≤ 800 px copy, ≈ 30–100 ms —
-its strongly textured region first, `_board_roi`, ≈ 10–30 ms —, then on the ≤ 1600 px copy, ≈ 0.1–0.3 s) finds
-the largest grid of any size. The probe only speeds the search
-up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography with one
+never the adaptive classic search. Where both fail, the *probes* look for the part of the board the view shows:
+first the largest lattice of X-junctions (saddle points) on the ≤ 800 px copy (`frame_cut_lattice`, ≈ 10 ms, no
+chessboard detector), then SB with LARGER for the largest grid of any size on that copy (≈ 30–100 ms — its
+strongly textured region first, `_board_roi`, ≈ 10–30 ms —) and on the ≤ 1600 px copy (≈ 0.1–0.3 s). The probes
+only speed the search up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography with one
 radial term, so that it bends like the lens; `frame_cut`), grown by every further row of corners the image
 shows, puts a declared corner outside the image or within a few px of its border however the part sits in the
 board. Otherwise every pass runs: `findChessboardCornersSB` at full resolution with flags 0 (the fastest where

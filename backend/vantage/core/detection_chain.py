@@ -1,6 +1,7 @@
 """The detector chain of `vantage.core.detection` (its module docstring says what runs when): the classic passes
-on halved copies, the SB probes that find the largest grid of any size and show a board cut by the image
-border (`frame_cut`), and the full-resolution SB passes; the failure message naming what was tried and seen.
+on halved copies, the probes that find the part of the board a view shows and whether the image border cuts it
+(`frame_cut`) — the junction lattice (`frame_cut_lattice`), then SB for the largest grid of any size —, and the
+full-resolution SB passes; the failure message naming what was tried and seen.
 
 Pixel coordinates are OpenCV's (the centre of the top-left pixel is (0, 0)); grids are (rows, cols, 2) px in
 OpenCV's order, corners (n, 2) px in the board's row-major object-point order. Images are (h, w) grey uint8.
@@ -267,8 +268,9 @@ def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tu
 
 
 def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
-    """The probes, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px
-    one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ())."""
+    """The probes: the junction lattice (≈ 10 ms), then SB on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100
+    ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ()). A lattice
+    that shows no cut leaves the SB probes to run as if it had not been looked for."""
     found, cut = _lattice_probe(img8, board)
     tried.append(LATTICE_LABEL)
     if cut:
