@@ -18,26 +18,26 @@ axis, even mirrored). Vantage re-orders every detection by three rules, in this 
    Labels then follow the image; the decision flips only where board x is perpendicular to +u (non-square)
    or at 45° from it (square); `order_margin` says how far a view is from that flip.
 
-**Bounded failure, never a false rejection.** Classic `findChessboardCorners` with adaptive thresholds takes
-seconds to *fail* on a board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a
+**Bounded failure, never a false rejection.** Classic `findChessboardCorners` with adaptive thresholds takes seconds
+to *fail* on a board partly out of frame (docs/opencv-notes.md: 2.6 s; 3–12 s measured here), and even a
 plain-threshold search is slow on noisy full-size images (0.5–0.7 s per 1280×960 view). The default detector runs
 the classic detector with a plain threshold (flags 0) on a copy halved until its long side is ≤ 800 px
 (milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below what the
 detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and
 never the adaptive classic search. Where both fail, the *probes* look for the part of the board the view shows:
 first the largest lattice of X-junctions (saddle points) on the ≤ 800 px copy (`frame_cut_lattice`, ≈ 10 ms, no
-chessboard detector), then SB with LARGER for the largest grid of any size on that copy (≈ 30–100 ms — its
-strongly textured region first, `_board_roi`, ≈ 10–30 ms —) and on the ≤ 1600 px copy (≈ 0.1–0.3 s). The probes
-only speed the search up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography with one
-radial term, so that it bends like the lens; `frame_cut`), grown by every further row of corners the image
-shows, puts a declared corner outside the image or within a few px of its border however the part sits in the
-board. Otherwise every pass runs: `findChessboardCornersSB` at full resolution with flags 0 (the fastest where
-it succeeds), with NORMALIZE | EXHAUSTIVE, then with ACCURACY added (blurred boards; skipped when the probe saw
-a board larger than declared); no flag set finds a superset of the others' boards on real views. The "sb"
-detector runs SB with flags 0 first, then the probes, the other SB passes and the classic passes last. A
-failing view's message names the passes tried and what the probe saw. Corners are then refined with
-`cornerSubPix` on the full-resolution, unblurred image (float32 if averaged), with a window sized from the
-square size in pixels, and every point must be an X-junction of the image.
+chessboard detector), then SB with LARGER for the largest grid of any size on that copy (≈ 30–100 ms — its strongly
+textured region first, `_board_roi`, ≈ 10–30 ms —) and on the ≤ 1600 px copy (≈ 0.1–0.3 s). The probes only speed
+the search up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography
+with one radial term, so that it bends like the lens; `frame_cut`), grown by every further row of corners the image
+shows, puts a declared corner outside the image or within a few px of its border however the part sits in the board.
+Otherwise every pass runs: `findChessboardCornersSB` at full resolution with flags 0 (the fastest where it
+succeeds), with NORMALIZE | EXHAUSTIVE, then with ACCURACY added (blurred boards; skipped when the probe saw a board
+larger than declared); no flag set finds a superset of the others' boards on real views. The "sb" detector runs SB
+with flags 0 first, then the probes, the other SB passes and the classic passes last. A failing view's message names
+the passes tried and what the probe saw. Corners are then refined with `cornerSubPix` on the full-resolution,
+unblurred image (float32 if averaged), with a window sized from the square size in pixels, and every point must be
+an X-junction of the image.
 
 **Board size.** `grid_extension` looks for further rows and columns of corners past the detected grid's
 edges; `board_size_hint` turns them (and the probe's sizes where the board was not found) into a warning

@@ -71,15 +71,14 @@ def saddle_points(g: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[
 
 
 def _other_parity_neighbours(pts: NDArray[np.float64], axis: NDArray[np.float64], tree: cKDTree,
-                             count: int) -> list[NDArray[np.intp]]:
-    """For each of the first `count` candidates, the indices of its (up to) four nearest neighbours of the other
-    parity (`saddle_points`) among its START_NEIGHBOURS nearest — in one batch query."""
+                             count: int) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """(indices (count, m), mask (count, m)) of the START_NEIGHBOURS nearest neighbours of each of the first
+    `count` candidates and which of them are of the other parity (`saddle_points`) — in one batch query."""
     _, nn = tree.query(pts[:count], min(START_NEIGHBOURS + 1, len(pts)))
     nn = np.asarray(nn).reshape(count, -1)[:, 1:]
     valid = nn < len(pts)
     safe = np.where(valid, nn, 0)
-    other = valid & (np.einsum("kmc,kc->km", axis[safe], axis[:count]) < -PARITY_DOT)
-    return [row[keep][:4] for row, keep in zip(nn, other, strict=True)]
+    return nn, valid & (np.einsum("kmc,kc->km", axis[safe], axis[:count]) < -PARITY_DOT)
 
 
 def _start_steps(pts: NDArray[np.float64], k: int, idx: NDArray[np.intp]
@@ -112,15 +111,18 @@ def _local_steps(pts: NDArray[np.float64], cells: dict[tuple[int, int], int], ce
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The lattice steps (2,) px at `cell` from its grown neighbours (the mean of the steps to them along each
     direction), `fallback`'s along a direction with none."""
-    p = pts[cells[cell]]
+    i, j = cell
     out = []
-    for along, default in enumerate(fallback):
-        found = []
-        for sign in (1, -1):
-            other = (cell[0] + sign, cell[1]) if along == 0 else (cell[0], cell[1] + sign)
-            if other in cells:
-                found.append(sign * (pts[cells[other]] - p))
-        out.append(np.mean(found, axis=0) if found else default)
+    for ahead, behind, default in (((i + 1, j), (i - 1, j), fallback[0]), ((i, j + 1), (i, j - 1), fallback[1])):
+        a, b = cells.get(ahead), cells.get(behind)
+        if a is not None and b is not None:
+            out.append((pts[a] - pts[b]) / 2)
+        elif a is not None:
+            out.append(pts[a] - pts[cells[cell]])
+        elif b is not None:
+            out.append(pts[cells[cell]] - pts[b])
+        else:
+            out.append(default)
     return out[0], out[1]
 
 
@@ -135,10 +137,10 @@ def _junction_strengths(g: NDArray[np.float32], p: NDArray[np.float64], ea: NDAr
 
 
 def _grow(pts: NDArray[np.float64], axis: NDArray[np.float64], g: NDArray[np.float32], tree: cKDTree, k: int,
-          steps: tuple[NDArray[np.float64], NDArray[np.float64]]) -> dict[tuple[int, int], int]:
+          steps: tuple[NDArray[np.float64], NDArray[np.float64]], used: set[int]) -> dict[tuple[int, int], int]:
     """Lattice cell (i, j) → candidate index, grown breadth first from candidate `k` at (0, 0) with its `steps`
     through candidates of alternating parity that are X-junctions of the blurred image `g` (one batch of
-    image samples per ring of cells)."""
+    image samples per ring of cells), none of the candidates `used` by a lattice grown before."""
     cells = {(0, 0): k}
     own = {(0, 0): (steps[0].copy(), steps[1].copy())}
     floor = LATTICE_STRENGTH * float(_junction_strengths(g, pts[k:k + 1], steps[0][None], steps[1][None])[0])
@@ -164,7 +166,7 @@ def _grow(pts: NDArray[np.float64], axis: NDArray[np.float64], g: NDArray[np.flo
             strong = np.zeros(len(props), dtype=bool)
             strong[ok] = _junction_strengths(g, pts[idx[ok]], ea[ok], eb[ok]) >= floor
             ok &= strong
-        taken = set(cells.values())
+        taken = used | set(cells.values())
         added = []
         for (cell, nxt, _), m, good in zip(props, idx, ok, strict=True):
             if good and nxt not in cells and int(m) not in taken:
@@ -207,20 +209,20 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | N
     if len(pts) < smallest * smallest:
         return None
     tree = cKDTree(pts)
-    neighbours = _other_parity_neighbours(pts, axis, tree, min(len(pts), START_POOL))
+    near, other = _other_parity_neighbours(pts, axis, tree, min(len(pts), START_POOL))
     best: NDArray[np.float64] | None = None
     covered: set[int] = set()
     starts = 0
-    for k in range(len(neighbours)):
+    for k in range(len(near)):
         if starts >= MAX_STARTS or (best is not None and enough is not None and best.size // 2 >= enough):
             break
         if k in covered:
             continue  # a start inside a lattice already grown grows the same lattice
-        steps = _start_steps(pts, k, neighbours[k])
+        steps = _start_steps(pts, k, near[k][other[k]][:4])
         starts += 1
         if steps is None:
             continue
-        cells = _grow(pts, axis, g, tree, k, steps)
+        cells = _grow(pts, axis, g, tree, k, steps, covered)  # lattices are disjoint: none grown twice
         covered.update(cells.values())
         ij = np.array(list(cells))
         lo = ij.min(axis=0)
