@@ -177,3 +177,19 @@ def test_on_real_views_the_lattice_is_the_board_and_never_a_cut() -> None:
         gap = np.linalg.norm(lattice.reshape(-1, 1, 2) - det.corners_px[None], axis=2).min(axis=1)
         whole += int(lattice.shape[0] * lattice.shape[1] == board.n_corners and gap.max() < 0.25 * det.square_px)
     assert whole >= 24
+
+
+def test_sb_on_a_view_does_not_depend_on_the_calls_before_it(cut_view) -> None:
+    """SB draws from OpenCV's random generator: unseeded, the same textured region gave a 4x7, 4x4 or 4x8 grid
+    by the order of earlier SB calls. Seeded before every call (`_sb`), it gives one answer whatever ran before."""
+    img, _, _ = cut_view
+    small, _ = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+    x0, y0, x1, y1 = chain._board_roi(small)
+    crop = np.ascontiguousarray(small[y0:y1, x0:x1])
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_LARGER
+    answers = []
+    for _ in range(4):
+        grid = chain._sb(crop, (4, 4), flags)
+        answers.append(None if grid is None else grid.round(3).tobytes())
+        chain._sb(small, (3, 3), flags)  # another SB call in between, as the chain makes them
+    assert answers[0] is not None and len(set(answers)) == 1
