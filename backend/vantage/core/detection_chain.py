@@ -1,6 +1,7 @@
 """The detector chain of `vantage.core.detection` (its module docstring says what runs when): the classic passes
-on halved copies, the SB probes that find the largest grid of any size and show a board cut by the image
-border (`frame_cut`), and the full-resolution SB passes; the failure message naming what was tried and seen.
+on halved copies, the probes that find the part of the board a view shows and whether the image border cuts it
+(`frame_cut`) — the junction lattice (`frame_cut_lattice`), then SB for the largest grid of any size —, and the
+full-resolution SB passes; the failure message naming what was tried and seen.
 
 Pixel coordinates are OpenCV's (the centre of the top-left pixel is (0, 0)); grids are (rows, cols, 2) px in
 OpenCV's order, corners (n, 2) px in the board's row-major object-point order. Images are (h, w) grey uint8.
@@ -20,7 +21,8 @@ if TYPE_CHECKING:
 
 from vantage.core.board import Board
 from vantage.core.frame_cut import cut_edges
-from vantage.core.junctions import CLEAN_PROBE_SHARE
+from vantage.core.frame_cut_lattice import junction_lattice
+from vantage.core.junctions import CLEAN_PROBE_SHARE, junction_blur_px
 from vantage.core.junctions import clean_grid as _clean_grid
 from vantage.core.junctions import square_px as _square_px
 
@@ -117,8 +119,15 @@ class _Raw:
     tried: tuple[str, ...] = ()
 
 
+#: `findChessboardCornersSB` draws from OpenCV's random generator: seeded before every call, so that a view's
+#: result does not depend on what the process detected before it (it did: the same cut view gave a 4x7, 4x4 or
+#: 4x8 grid with LARGER by the order of earlier calls). 0 is the state a fresh process starts from.
+SB_RNG_SEED = 0
+
+
 def _sb(img8: MatLike, pattern: tuple[int, int], flags: int) -> NDArray[np.float64] | None:
     """SB detection; (rows', cols', 2) px grid in OpenCV's order (≥ `pattern` with LARGER), or None."""
+    cv2.setRNGSeed(SB_RNG_SEED)
     ok, corners, meta = cv2.findChessboardCornersSBWithMeta(img8, pattern, flags=flags)
     if not ok or corners is None or meta is None:
         return None
@@ -201,13 +210,41 @@ def _probe(img8: NDArray[np.uint8], board: Board, max_side: int,
     if probe is None:
         return None, ()
     probe = (probe + [x0, y0] + 0.5) * 2**levels - 0.5
-    seen = (int(probe.shape[1]), int(probe.shape[0]))
-    if _larger_or_equal(seen, board) or not _clean_grid(probe, img8, CLEAN_PROBE_SHARE):
-        return seen, ()
-    hw = subpix_half_window(_square_px(probe))
-    c32 = np.ascontiguousarray(probe.reshape(-1, 1, 2), dtype=np.float32)
-    refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), SUBPIX_CRITERIA).reshape(probe.shape)
-    return seen, cut_edges(refined.astype(np.float64), img8, board.pattern_size)
+    return (int(probe.shape[1]), int(probe.shape[0])), _cut_of(probe, img8, board)
+
+
+def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) -> tuple[str, ...]:
+    """The edges that cut the board, from a (rows, cols, 2) full-resolution px part a probe found (`_probe`):
+    () unless the part is made of real corners, refined at full resolution, and its fitted grid shows the
+    declared board cut (`frame_cut.cut_edges`)."""
+    if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board):
+        return ()
+    # one blur for both junction tests (a full-resolution blur is a large share of a cut view's cost)
+    blurred = np.asarray(cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part)), dtype=np.float32)
+    if not _clean_grid(part, img8, CLEAN_PROBE_SHARE, blurred=blurred):
+        return ()
+    hw = subpix_half_window(_square_px(part))
+    c32 = np.ascontiguousarray(part.reshape(-1, 1, 2), dtype=np.float32)
+    refined = cv2.cornerSubPix(img8, c32, (hw, hw), (-1, -1), SUBPIX_CRITERIA).reshape(part.shape)
+    return cut_edges(refined.astype(np.float64), img8, board.pattern_size, blurred=blurred)
+
+
+#: What the failure message calls the junction-lattice probe.
+LATTICE_LABEL = f"a junction-lattice probe (≤ {CLASSIC_MAX_SIDE} px)"
+
+
+def _lattice_probe(img8: NDArray[np.uint8], board: Board) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+    """The cheapest proof of a cut (≈ 10 ms on a 640×480 copy, where one SB probe takes 10–150 ms): the
+    largest lattice of X-junctions on the ≤ CLASSIC_MAX_SIDE copy (`frame_cut_lattice`), checked, refined
+    and grown at full resolution like an SB probe's part (`_cut_of`). (its (cols, rows), the edges that cut
+    the board), or (None, ()) where it shows no cut — then the SB probes run as if it had not."""
+    small, levels = _halved(img8, CLASSIC_MAX_SIDE)
+    lattice = junction_lattice(np.asarray(small, dtype=np.uint8), enough=board.n_corners)
+    if lattice is None:
+        return None, ()
+    part = (lattice + 0.5) * 2**levels - 0.5
+    cut = _cut_of(part, img8, board)
+    return ((int(part.shape[1]), int(part.shape[0])), cut) if cut else (None, ())
 
 
 def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tuple[int, int] | None,
@@ -231,10 +268,14 @@ def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tu
 
 
 def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
-    """The probes, first on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px
-    one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ())."""
+    """The probes: the junction lattice (≈ 10 ms), then SB on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100
+    ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ()). A lattice
+    that shows no cut leaves the SB probes to run as if it had not been looked for."""
+    found, cut = _lattice_probe(img8, board)
+    tried.append(LATTICE_LABEL)
+    if cut:
+        return found, cut
     seen: tuple[int, int] | None = None
-    cut: tuple[str, ...] = ()
     probes = [(CLASSIC_SECOND_MAX_SIDE, PROBE_PATTERN, False)]
     if _halved_levels(img8, CLASSIC_MAX_SIDE) > _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE):
         # a smaller copy exists: it first, its textured region before the whole of it
