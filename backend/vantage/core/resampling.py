@@ -326,6 +326,142 @@ def dy_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np
     return float(np.sqrt(out))
 
 
+def _rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(n, 3, 3) rotations of Rodrigues vectors (n, 3) rad (Rodrigues' formula, vectorised)."""
+    theta = np.linalg.norm(rvecs, axis=1)
+    small = theta < 1e-12
+    k = rvecs / np.where(small, 1.0, theta)[:, None]
+    Kx = np.zeros((len(rvecs), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
+    R: NDArray[np.float64] = np.eye(3) + s * Kx + c * (Kx @ Kx)
+    R[small] = np.eye(3)
+    return R
+
+
+class _Reposer:
+    """Every view of a location re-posed under another camera model, all views at once (`repose`).
+
+    Gauss–Newton on each view's reprojection from its full-model pose (cam_from_board: R, t mm), the views'
+    6 × 6 normal equations built together from one `cv2.projectPoints` of every corner (its ∂(u, v)/∂p of the
+    camera-frame corner p; a pose update is R ← Rod(δω)·R, t ← t + δt, so ∂p/∂δω = −[R·P]× and ∂p/∂δt = I).
+    The convergence test and the descent check are `refine_pose`'s, per view; a view that does not converge
+    goes to `refine_pose` itself. Same minimum as `refine_pose` (tests: σ(ΔY) equal to 3 significant
+    digits and more), at one projection per Gauss–Newton step of the location instead of one per view.
+    Image points px, object points board frame mm."""
+
+    def __init__(self, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
+                 tvecs: NDArray[np.float64]) -> None:
+        self.views = list(views)
+        self.obj = np.concatenate([v.object_points_mm for v in self.views]).astype(np.float64).reshape(-1, 3)
+        self.img = np.concatenate([v.image_points_px for v in self.views]).astype(np.float64).reshape(-1, 2)
+        counts = np.array([len(v.object_points_mm) for v in self.views])
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        self.owner = np.repeat(np.arange(len(self.views)), counts)
+        self.equal = bool(np.all(counts == counts[0]))
+        self.rvecs = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
+        self.tvecs = np.asarray(tvecs, dtype=np.float64).reshape(-1, 3)
+        self.R0 = _rotations(self.rvecs)
+
+    def _project(self, R: NDArray[np.float64], t: NDArray[np.float64], K: NDArray[np.float64],
+                 dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Under g models K (g, 3, 3), dist (g, m) with poses R (g, n, 3, 3), t (g, n, 3) mm: (R·P (g, M, 3),
+        residuals (g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3), cost per view (g, n) px²)."""
+        q = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
+        p = q + t[:, self.owner]
+        proj, duv = np.empty((len(K), len(self.obj), 2)), np.empty((len(K), len(self.obj), 2, 3))
+        for k in range(len(K)):
+            uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[k], dist[k])
+            proj[k], duv[k] = uv.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, 3:6].reshape(-1, 2, 3)
+        res = self.img - proj
+        return q, res, duv, np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
+
+    def _normal(self, J: NDArray[np.float64], res: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Each view's normal equations (JᵀJ (g, n, 6, 6), Jᵀr (g, n, 6)) from the corners' Jacobian rows
+        J (g, M, 2, 6) and residuals (g, M, 2): one batched product when every view has as many corners."""
+        g_models, n = J.shape[0], len(self.views)
+        if self.equal:
+            Jv = J.reshape(g_models, n, -1, 6)
+            JT = np.swapaxes(Jv, 2, 3)
+            return JT @ Jv, (JT @ res.reshape(g_models, n, -1, 1))[..., 0]
+        H, grad = np.empty((g_models, n, 6, 6)), np.empty((g_models, n, 6))
+        for i, (a, b) in enumerate(zip(self.starts, [*self.starts[1:], len(self.obj)], strict=True)):
+            Jv = J[:, a:b].reshape(g_models, -1, 6)
+            JT = np.swapaxes(Jv, 1, 2)
+            H[:, i], grad[:, i] = JT @ Jv, (JT @ res[:, a:b].reshape(g_models, -1, 1))[..., 0]
+        return H, grad
+
+    def _start(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
+               dist0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The start of every view under each model (R (g, n, 3, 3), t (g, n, 3) mm): the full-model pose
+        moved by its first-order change with the intrinsics, δ = (J_pᵀJ_p)⁻¹J_pᵀ(r − J_θ·(θ_k − θ)), the
+        Jacobians J_p (pose) and J_θ (fx, fy, cx, cy, distortion) and residuals r those of the full model
+        `K0`, `dist0` — so Gauss–Newton starts about σ²-close to the replicate's minimum."""
+        q, res, duv, _ = self._project(self.R0[None], self.tvecs[None], K0[None], dist0[None])
+        p = (q + self.tvecs[self.owner])[0].reshape(-1, 1, 3)
+        _, jac = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K0, dist0)
+        Jt = np.asarray(jac, dtype=np.float64)[:, 6:10 + dist0.size].reshape(-1, 2, 4 + dist0.size)
+        theta0 = np.concatenate([[K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2]], dist0])
+        d_theta = np.column_stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], dist]) - theta0  # (g, q)
+        moved = res - np.einsum("maj,gj->gma", Jt, d_theta)  # (g, M, 2) px: residuals to first order
+        H, grad = self._normal(np.broadcast_to(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3),
+                                               (len(K), len(self.obj), 2, 6)), moved)
+        step = np.linalg.solve(H, grad[..., None])[..., 0]  # (g, n, 6)
+        R = _rotations(step[..., :3].reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
+        return R, self.tvecs + step[..., 3:]
+
+    def repose(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
+               dist0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(g, n, 3, 3) the views' rotations (cam_from_board) under each of g models `K` (g, 3, 3) px and
+        `dist` (g, m), close to the full model `K0`, `dist0` their poses were solved with."""
+        g_models, n = len(K), len(self.views)
+        R, t = self._start(K, dist, K0, dist0)
+        q, res, duv, cost = self._project(R, t, K, dist)
+        active = np.ones((g_models, n), dtype=bool)
+        failed = np.zeros((g_models, n), dtype=bool)
+        for _ in range(_GN_MAX_ITERATIONS):
+            H, grad = self._normal(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3), res)
+            try:
+                step = np.linalg.solve(H, grad[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                failed |= active
+                break
+            converged = active & (np.sum(step * grad, axis=2) <= _GN_COST_TOLERANCE * cost)
+            R[active] = _rotations(step[active][:, :3]) @ R[active]
+            t[active] += step[active][:, 3:]
+            active &= ~converged
+            if not active.any():
+                break
+            q, res, duv, new_cost = self._project(R, t, K, dist)
+            worse = active & (~np.isfinite(new_cost) | (new_cost > cost * (1 + 1e-9) + 1e-12))
+            failed |= worse
+            active &= ~worse
+            cost = np.where(active, new_cost, cost)
+            if not active.any():
+                break
+        failed |= active  # not converged in _GN_MAX_ITERATIONS
+        for k, i in zip(*np.nonzero(failed), strict=True):
+            R[k, i] = _rotations(refine_pose(self.views[i], K[k], dist[k], self.rvecs[i], self.tvecs[i])[0][None])[0]
+        return R
+
+
+def replicate_dy_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
+                       tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                       replicates: IntrinsicsReplicates) -> NDArray[np.float64]:
+    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed from its
+    full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board) by `_Reposer`. Δy =
+    (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4)."""
+    p = board.labelled_corners_board()
+    lever = p[0] + p[1] - p[2] - p[3]
+    R = _Reposer(views, rvecs, tvecs).repose(
+        np.asarray(replicates.K, dtype=np.float64),
+        np.asarray(replicates.dist, dtype=np.float64).reshape(len(replicates.K), -1),
+        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel())
+    out: NDArray[np.float64] = np.mean(R[:, :, 1, :] @ lever, axis=1)
+    return out
+
+
 @dataclass(frozen=True)
 class DYUncertainty:
     """σ of a location's ΔY (mm): `mean_mm`, `sum_mm` and their parts (intrinsics jackknife, view poses)."""
@@ -359,12 +495,8 @@ def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDA
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
     if replicates is not None:
-        means = []
-        for Kk, dk in zip(replicates.K, replicates.dist, strict=True):
-            poses = [refine_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rvecs, tvecs, strict=True)]
-            dys = delta_y(labelled_corners_cam(board, np.array([p[0] for p in poses]), np.array([p[1] for p in poses])))
-            means.append(float(np.mean(dys)))
-        sigma_intr = float(jackknife_std(np.array(means)))
+        means = replicate_dy_means(board, views, rvecs, tvecs, K, dist, replicates)
+        sigma_intr = float(jackknife_std(means))
         method = f"{replicates.method} of the intrinsics over {replicates.n} view groups + view poses (Gauss–Newton σ)"
     mean = float(np.hypot(sigma_intr, sigma_views))
     return DYUncertainty(mean_mm=mean, sum_mm=n * mean, intrinsics_mm=sigma_intr, views_mm=sigma_views,
