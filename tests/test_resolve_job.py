@@ -238,3 +238,49 @@ def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_mode
     assert job["status"] == "done", job
     assert calls.pop("LOC2") == (("k1k2p1p2k3", "k1k2p1p2"), True, False)
     assert calls == {label: (("k1k2p1p2",), False, False) for label in ("LOC1", "LOC3")}
+
+
+def _without(zip_path: Path, member: str, out: Path) -> Path:
+    """A copy of the session zip `zip_path` without the file `member` (e.g. "LOC2/02.png")."""
+    import zipfile
+
+    with zipfile.ZipFile(zip_path) as src, zipfile.ZipFile(out, "w") as dst:
+        names = src.namelist()
+        assert member in names, names
+        for name in names:
+            if name != member:
+                dst.writestr(src.getinfo(name), src.read(name))
+    return out
+
+
+def _figures(report: dict) -> dict:
+    """What a re-solve recomputes, by location: ΔY (mean, sum, views), the camera model and its σ, σ(ΔY) and
+    its parts, the registration's error, and every used view's Δy and pose; the prediction and the shared
+    intrinsics. (The views' list itself differs: an excluded view is listed, an absent one is not.)"""
+    out: dict = {"prediction": {k: report["prediction"].get(k) for k in ("d0_mm", "basis", "lstsq", "two_point")},
+                 "shared": report["intrinsics"]["shared"]}
+    for loc in report["locations"]:
+        cal = {k: v for k, v in loc["calibration"].items() if k != "verdict"}
+        out[loc["label"]] = {
+            "dY": (loc["delta_y_mean_mm"], loc["delta_y_sum_mm"], loc["n_views"]), "calibration": cal,
+            "uncertainty": loc["uncertainty"], "error_mm": loc["overall_error_mm"],
+            "views": [(v["stop"], v["dy_mm"], v["rvec"], v["tvec_mm"]) for v in loc["views"]
+                      if v["detected"] and not v["excluded"]]}
+    return out
+
+
+def test_a_resolve_equals_a_fresh_import_of_the_same_inputs_without_the_excluded_view(
+        client, simulated, tmp_path) -> None:
+    """The re-solve after excluding LOC2's stop 02 and the import of the same files without that image give
+    the same figures, to the bit: the two paths make the same computation (σ(ΔY) included)."""
+    _, zip_path = simulated()
+    session_id = _import(client, zip_path)
+    job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    resolved = _figures(_report(client, session_id))
+    fresh = _figures(_report(client, _import(client, _without(zip_path, "LOC2/02.png", tmp_path / "s.zip"))))
+    assert [s for s, *_ in resolved["LOC2"]["views"]] == [s for s, *_ in fresh["LOC2"]["views"]]
+    assert "02" not in [s for s, *_ in resolved["LOC2"]["views"]]
+    assert resolved["LOC2"]["uncertainty"]["dY_mean_sigma_mm"] > 0
+    for key in resolved:
+        assert resolved[key] == fresh[key], key

@@ -120,11 +120,11 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         if job is None or job.session_id is None:
             raise InvalidInputError(f"job {job_id}: its session was deleted")
         label, exclude = job.params["label"], list(job.params["exclude"])
-        _load_session(db, job.session_id)
+        loaded = _load_session(db, job.session_id)  # referred to while it works (`_load_session`)
         # No flush until the end: on SQLite a write here would hold the database's write lock, and the
         # progress reports (their own transactions) would wait for it.
         with db.no_autoflush:
-            location = get_location(db, job.session_id, label)
+            location = get_location(db, loaded.id, label)
             resolve_session(location.session, settings.data_dir, {label: exclude}, resample=settings.resample,
                             progress=progress)
         progress(0.97, "storing the re-solved results")
@@ -135,15 +135,17 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         db.flush()
 
 
-def _load_session(db: Session, session_id: int) -> None:
+def _load_session(db: Session, session_id: int) -> SessionRow:
     """Load session `session_id` with every row a re-solve reads or replaces (its locations with their views,
     calibration, hand-eye, burst frames and their images, registrations and averaging trials; its tracker
-    readings and robot poses) in a few queries, instead of one lazy load per location and relationship."""
+    readings and robot poses) in a few queries, instead of one lazy load per location and relationship.
+    The caller keeps the returned row while it works: the session's identity map holds its objects weakly,
+    so a row nobody refers to is dropped and would be loaded again, lazily."""
     per_location = [selectinload(SessionRow.locations).selectinload(rel) for rel in (
         CameraLocation.views, CameraLocation.calibration, CameraLocation.hand_eye, CameraLocation.burst_frames,
         CameraLocation.registrations, CameraLocation.averaging_trials)]
     frames = selectinload(SessionRow.locations).selectinload(CameraLocation.burst_frames).selectinload(BurstFrame.image)
-    db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
+    return db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
         *per_location, frames, selectinload(SessionRow.tracker_readings), selectinload(SessionRow.robot_poses))).one()
 
 
