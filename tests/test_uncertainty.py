@@ -226,3 +226,65 @@ def test_refined_poses_of_a_replicate_equal_solve_pose() -> None:
                                                                  np.array([p[1] for p in poses]))))))
     slow = float(resampling.jackknife_std(np.array(means)))
     assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow
+
+
+def _dy_sigma_by_refine_pose(board, views, rv, tv, reps) -> float:
+    """σ(ΔY) of the intrinsics as it was computed before the views were re-posed together: every view re-posed
+    under every replicate by `refine_pose` on its own (mm)."""
+    from vantage.core.board import delta_y, labelled_corners_cam
+
+    means = []
+    for Kk, dk in zip(reps.K, reps.dist, strict=True):
+        poses = [resampling.refine_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rv, tv, strict=True)]
+        means.append(float(np.mean(delta_y(labelled_corners_cam(board, np.array([p[0] for p in poses]),
+                                                                 np.array([p[1] for p in poses]))))))
+    return float(resampling.jackknife_std(np.array(means)))
+
+
+def _demo_joint(partial: bool):
+    """The demo's scene (6 locations × 8 stops, corner noise) under its joint model: (board, the model's
+    calibration, its replicates, LOC3's views under it); `partial`: every other view of LOC3 without its
+    first 20 corners (views of unequal corner counts)."""
+    import dataclasses
+
+    sc = corner_sim.scene(4)
+    views = [dataclasses.replace(v, name=f"{k}/{v.name}") for k in range(len(sc.labels))
+             for v in corner_sim.draw_views(sc, k, 11)]
+    if partial:
+        views = [dataclasses.replace(v, object_points_mm=v.object_points_mm[20:],
+                                     image_points_px=v.image_points_px[20:])
+                 if v.name.startswith("2/") and i % 2 else v for i, v in enumerate(views)]
+    full = calibrate(views, sc.model.image_size, OPTIONS)
+    return sc.board, full, resampling.resample_calibration(full), [v for v in views if v.name.startswith("2/")]
+
+
+@pytest.mark.parametrize("case", ["demo", "demo-partial", "opencv-left", "opencv-right-k1k2",
+                                  pytest.param("rwhe-kuka-2", marks=pytest.mark.slow)])
+def test_sigma_dy_with_the_views_reposed_together_equals_refine_pose_to_3_digits(case) -> None:
+    """σ(ΔY) (its intrinsics part, and the total) from every view re-posed under all replicates at once equals
+    the one from `refine_pose` per view and replicate to 3 significant digits (5e-4 relative), on the demo's
+    scene under its joint model (full and partial views) and on the real sets."""
+    from vantage.core.board import Board
+
+    if case.startswith("demo"):
+        board, full, reps, views = _demo_joint(case == "demo-partial")
+    else:
+        folder, pattern, spec, options = {
+            "opencv-left": ("opencv-left", "left*.jpg", (9, 6, 25.0), OPTIONS),
+            "opencv-right-k1k2": ("opencv-left", "right*.jpg", (9, 6, 25.0),
+                                  CalibrationOptions(fix_aspect_ratio=True, dist_model="k1k2")),
+            "rwhe-kuka-2": ("rwhe-kuka-2", "im_*.png", (24, 17, 15.0), OPTIONS)}[case]
+        board = Board(*spec)
+        views, size = _real_views(folder, pattern, board)
+        full = calibrate(views, size, options)
+        reps = resampling.resample_calibration(full)
+    assert reps is not None
+    by = {v.name: v for v in full.views}
+    rv = np.array([by[v.name].rvec for v in views])
+    tv = np.array([by[v.name].tvec_mm for v in views])
+    fast = resampling.dy_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    slow = _dy_sigma_by_refine_pose(board, views, rv, tv, reps)
+    assert slow > 0
+    assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow, (fast.intrinsics_mm, slow)
+    total = float(np.hypot(slow, fast.views_mm))
+    assert abs(fast.mean_mm - total) <= 5e-4 * total

@@ -382,9 +382,9 @@ class _Reposer:
         J (g, M, 2, 6) and residuals (g, M, 2): one batched product when every view has as many corners."""
         g_models, n = J.shape[0], len(self.views)
         if self.equal:
-            Jv = J.reshape(g_models, n, -1, 6)
-            JT = np.swapaxes(Jv, 2, 3)
-            return JT @ Jv, (JT @ res.reshape(g_models, n, -1, 1))[..., 0]
+            Jn = J.reshape(g_models, n, -1, 6)
+            JnT = np.swapaxes(Jn, 2, 3)
+            return JnT @ Jn, (JnT @ res.reshape(g_models, n, -1, 1))[..., 0]
         H, grad = np.empty((g_models, n, 6, 6)), np.empty((g_models, n, 6))
         for i, (a, b) in enumerate(zip(self.starts, [*self.starts[1:], len(self.obj)], strict=True)):
             Jv = J[:, a:b].reshape(g_models, -1, 6)
@@ -408,7 +408,7 @@ class _Reposer:
         H, grad = self._normal(np.broadcast_to(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3),
                                                (len(K), len(self.obj), 2, 6)), moved)
         step = np.linalg.solve(H, grad[..., None])[..., 0]  # (g, n, 6)
-        R = _rotations(step[..., :3].reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
+        R = _rotations(np.asarray(step[..., :3], dtype=np.float64).reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
         return R, self.tvecs + step[..., 3:]
 
     def repose(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
@@ -428,7 +428,7 @@ class _Reposer:
                 failed |= active
                 break
             converged = active & (np.sum(step * grad, axis=2) <= _GN_COST_TOLERANCE * cost)
-            R[active] = _rotations(step[active][:, :3]) @ R[active]
+            R[active] = _rotations(np.asarray(step[active][:, :3], dtype=np.float64)) @ R[active]
             t[active] += step[active][:, 3:]
             active &= ~converged
             if not active.any():
