@@ -6,7 +6,7 @@ replicate is never the degenerate resample a bootstrap draws now and then (a han
 of 8). Its variance estimate is conservative (Efron–Stein: it over- rather than under-estimates), the
 direction that matters for a σ someone acts on.
 
-Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `refine_pose`):
+Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `_Reposer`):
 a replicate differs from it by about σ, so a few Gauss–Newton steps reach the minimum a cold re-solve finds.
 
 Jackknife: the n items are dealt round-robin into g = min(n, max_groups) groups (g = n is the plain
@@ -15,9 +15,10 @@ delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
 views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view from its
-full-model pose, `refine_pose`, and ΔY is recomputed over all of them — the jackknife spread is what an
-error in the camera model does to ΔY), and each view's own pose noise (σ of its rvec from the Gauss–Newton covariance of
-its reprojection, scaled by its residuals, carried through Δy). σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
+full-model pose, all views and replicates together, `_Reposer`, and ΔY is recomputed over all of them — the
+jackknife spread is what an error in the camera model does to ΔY), and each view's own pose noise (σ of its
+rvec from the Gauss–Newton covariance of its reprojection, scaled by its residuals, carried through Δy).
+σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
 
 Frames and units: image points px (OpenCV pixel centres), object points board frame mm, poses
 cam_from_board (rvec rad, tvec mm), Δy and ΔY mm (camera y), errors mm.
