@@ -288,3 +288,21 @@ def test_sigma_dy_with_the_views_reposed_together_equals_refine_pose_to_3_digits
     assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow, (fast.intrinsics_mm, slow)
     total = float(np.hypot(slow, fast.views_mm))
     assert abs(fast.mean_mm - total) <= 5e-4 * total
+
+
+@pytest.mark.parametrize("m", [4, 5, 8])
+def test_the_batched_projection_and_its_jacobian_equal_opencvs(m) -> None:
+    """`project_with_jacobian` of 3 models × 60 camera-frame points (mm) equals `cv2.projectPoints` (px) and its
+    ∂(u, v)/∂tvec (= ∂(u, v)/∂p at a zero pose) to rounding."""
+    import cv2
+
+    rng = np.random.default_rng(m)
+    p = rng.normal(size=(3, 60, 3)) * [200.0, 150.0, 50.0] + [0.0, 0.0, 900.0]
+    K = np.array([[[1000.0 + 3 * i, 0.0, 640.0 + i], [0.0, 1010.0 - i, 480.0 - i], [0.0, 0.0, 1.0]] for i in range(3)])
+    dist = rng.normal(size=(3, m)) * 0.05
+    uv, jac = resampling.project_with_jacobian(p, K, dist)
+    for g in range(3):
+        ref_uv, ref_jac = cv2.projectPoints(p[g].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[g], dist[g])
+        assert np.abs(uv[g] - ref_uv.reshape(-1, 2)).max() < 1e-9  # px
+        ref = ref_jac[:, 3:6].reshape(-1, 2, 3)
+        assert np.abs(jac[g] - ref).max() < 1e-12 * np.abs(ref).max()

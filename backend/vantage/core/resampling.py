@@ -341,6 +341,36 @@ def _rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
     return R
 
 
+def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
+                          dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy of K, no skew; k1 k2 p1 p2 [k3 [k4 k5
+    k6]]) of camera-frame points p (g, M, 3) mm under g models K (g, 3, 3) px, dist (g, m), m ∈ {4, 5, 8},
+    with its Jacobian in the point: ((g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once."""
+    k = np.zeros((len(K), 8))
+    k[:, :dist.shape[1]] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
+    fx, fy, cx, cy = K[:, 0, 0:1], K[:, 1, 1:2], K[:, 0, 2:3], K[:, 1, 2:3]
+    z = p[..., 2]
+    x, y = p[..., 0] / z, p[..., 1] / z
+    r2 = x * x + y * y
+    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    radial = a / b
+    d_radial = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    dxd_dx = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
+    cross = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y  # ∂xd/∂y = ∂yd/∂x
+    dyd_dy = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
+    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
+    jac = np.empty((*p.shape[:-1], 2, 3))
+    jac[..., 0, 0], jac[..., 0, 1] = fx * dxd_dx / z, fx * cross / z
+    jac[..., 0, 2] = -fx * (dxd_dx * x + cross * y) / z
+    jac[..., 1, 0], jac[..., 1, 1] = fy * cross / z, fy * dyd_dy / z
+    jac[..., 1, 2] = -fy * (cross * x + dyd_dy * y) / z
+    return uv, jac
+
+
 class _Reposer:
     """Every view of a location re-posed under another camera model, all views at once (`repose`).
 
@@ -369,12 +399,18 @@ class _Reposer:
                  dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         """Under g models K (g, 3, 3), dist (g, m) with poses R (g, n, 3, 3), t (g, n, 3) mm: (R·P (g, M, 3),
         residuals (g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3), cost per view (g, n) px²)."""
-        q = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
+        if self.equal:  # (g, n, N, 3) = P (n, N, 3) @ Rᵀ: a batched product, not a gather of M rotations
+            q = (self.obj.reshape(len(self.views), -1, 3)[None] @ np.swapaxes(R, 2, 3)).reshape(len(K), -1, 3)
+        else:
+            q = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
         p = q + t[:, self.owner]
-        proj, duv = np.empty((len(K), len(self.obj), 2)), np.empty((len(K), len(self.obj), 2, 3))
-        for k in range(len(K)):
-            uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[k], dist[k])
-            proj[k], duv[k] = uv.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, 3:6].reshape(-1, 2, 3)
+        if dist.shape[1] in (4, 5, 8) and not np.any(K[:, 0, 1]):
+            proj, duv = project_with_jacobian(p, K, dist)
+        else:  # a thin-prism or tilted model, or a skewed K: OpenCV's projection, one model at a time
+            proj, duv = np.empty((len(K), len(self.obj), 2)), np.empty((len(K), len(self.obj), 2, 3))
+            for k in range(len(K)):
+                uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[k], dist[k])
+                proj[k], duv[k] = uv.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, 3:6].reshape(-1, 2, 3)
         res = self.img - proj
         return q, res, duv, np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
 
