@@ -296,11 +296,13 @@ def test_the_batched_projection_and_its_jacobian_equal_opencvs(m) -> None:
     ∂(u, v)/∂tvec (= ∂(u, v)/∂p at a zero pose) to rounding."""
     import cv2
 
+    from vantage.core import reposing
+
     rng = np.random.default_rng(m)
     p = rng.normal(size=(3, 60, 3)) * [200.0, 150.0, 50.0] + [0.0, 0.0, 900.0]
     K = np.array([[[1000.0 + 3 * i, 0.0, 640.0 + i], [0.0, 1010.0 - i, 480.0 - i], [0.0, 0.0, 1.0]] for i in range(3)])
     dist = rng.normal(size=(3, m)) * 0.05
-    uv, jac = resampling.project_with_jacobian(p, K, dist)
+    uv, jac = reposing.project_with_jacobian(p, K, dist)
     for g in range(3):
         ref_uv, ref_jac = cv2.projectPoints(p[g].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[g], dist[g])
         assert np.abs(uv[g] - ref_uv.reshape(-1, 2)).max() < 1e-9  # px

@@ -6,7 +6,7 @@ replicate is never the degenerate resample a bootstrap draws now and then (a han
 of 8). Its variance estimate is conservative (Efron–Stein: it over- rather than under-estimates), the
 direction that matters for a σ someone acts on.
 
-Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `_Reposer`):
+Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `Reposer`):
 a replicate differs from it by about σ, so a few Gauss–Newton steps reach the minimum a cold re-solve finds.
 
 Jackknife: the n items are dealt round-robin into g = min(n, max_groups) groups (g = n is the plain
@@ -15,7 +15,7 @@ delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
 views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view from its
-full-model pose, all views and replicates together, `_Reposer`, and ΔY is recomputed over all of them — the
+full-model pose, all views and replicates together, `Reposer`, and ΔY is recomputed over all of them — the
 jackknife spread is what an error in the camera model does to ΔY), and each view's own pose noise (σ of its
 rvec from the Gauss–Newton covariance of its reprojection, scaled by its residuals, carried through Δy).
 σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
@@ -35,6 +35,9 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
+from vantage.core.reposing import GN_COST_TOLERANCE, GN_MAX_ITERATIONS, Reposer
+from vantage.core.reposing import refine_pose as refine_pose
+from vantage.core.reposing import solve_pose as solve_pose
 from vantage.errors import InvalidInputError
 
 METHOD = "jackknife"
@@ -98,11 +101,6 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
     return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
 
-#: Gauss–Newton iterations of a replicate at most, and the cost reduction its step predicts (relative to the
-#: cost) under which it has converged: 2–4 iterations from the full solution.
-_GN_MAX_ITERATIONS = 10
-_GN_COST_TOLERANCE = 1e-11
-
 
 class _ReplicateSolver:
     """Re-solves of one calibration without groups of its views, warm-started from its full solution.
@@ -165,7 +163,7 @@ class _ReplicateSolver:
         rv, tv = self.rvecs[list(keep)].copy(), self.tvecs[list(keep)].copy()
         blocks = [self.blocks[i] for i in keep]
         cost = sum(float(b[5]) for b in blocks)
-        for _ in range(_GN_MAX_ITERATIONS):
+        for _ in range(GN_MAX_ITERATIONS):
             q = self.T.shape[1]
             S, rhs = np.zeros((q, q)), np.zeros(q)
             Vinv = []
@@ -180,7 +178,7 @@ class _ReplicateSolver:
                 return None  # a degenerate view or intrinsics block: OpenCV's damped solver decides
             d_theta = self.T @ d_free
             new_theta = theta + d_theta
-            if float(d_free @ rhs) <= _GN_COST_TOLERANCE * cost:
+            if float(d_free @ rhs) <= GN_COST_TOLERANCE * cost:
                 return self._intrinsics(new_theta)  # converged: this step no longer lowers the cost
             K, dist = self._intrinsics(new_theta)
             new_rv, new_tv = rv.copy(), tv.copy()
@@ -243,58 +241,6 @@ def resample_calibration(result: CalibrationResult, max_groups: int = DEFAULT_GR
                                tvecs=np.array([v.tvec_mm for v in result.views]))
 
 
-def solve_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
-               rvec0: NDArray[np.float64] | None = None,
-               tvec0: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """cam_from_board (rvec rad, tvec mm) of one view for a given camera model: `solvePnP`, then
-    Levenberg–Marquardt refinement (`solvePnPRefineLM`). `rvec0`/`tvec0` start it (else IPPE/homography)."""
-    obj = view.object_points_mm.astype(np.float64)
-    img = view.image_points_px.astype(np.float64)
-    if rvec0 is not None and tvec0 is not None:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, np.asarray(rvec0, dtype=np.float64).reshape(3, 1).copy(),
-                                np.asarray(tvec0, dtype=np.float64).reshape(3, 1).copy(), useExtrinsicGuess=True,
-                                flags=cv2.SOLVEPNP_ITERATIVE)
-    else:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE if np.allclose(obj[:, 2], 0)
-                                else cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise InvalidInputError(f"view {view.name!r}: solvePnP found no pose")
-    r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r, t)
-    return np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3)
-
-
-def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
-                rvec0: NDArray[np.float64], tvec0: NDArray[np.float64],
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """cam_from_board (rvec rad, tvec mm) of one view under a camera model close to the one its pose `rvec0`,
-    `tvec0` was solved with (a jackknife replicate's): Gauss–Newton on the reprojection from that pose, 2–3
-    steps; `solve_pose` where it does not converge. Same minimum as `solve_pose` (tests)."""
-    obj = view.object_points_mm.astype(np.float64)
-    img = view.image_points_px.astype(np.float64)
-    r = np.asarray(rvec0, dtype=np.float64).reshape(3).copy()
-    t = np.asarray(tvec0, dtype=np.float64).reshape(3).copy()
-    proj, jac = cv2.projectPoints(obj, r, t, K, dist)
-    res = (img - proj.reshape(-1, 2)).ravel()
-    cost = float(res @ res)
-    for _ in range(_GN_MAX_ITERATIONS):
-        J = np.asarray(jac, dtype=np.float64)[:, :6]
-        g = J.T @ res
-        try:
-            step = np.linalg.solve(J.T @ J, g)
-        except np.linalg.LinAlgError:
-            break
-        if float(step @ g) <= _GN_COST_TOLERANCE * cost:
-            return r + step[:3], t + step[3:]
-        r_new, t_new = r + step[:3], t + step[3:]
-        proj, jac = cv2.projectPoints(obj, r_new, t_new, K, dist)
-        res = (img - proj.reshape(-1, 2)).ravel()
-        new_cost = float(res @ res)
-        if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
-            break
-        r, t, cost = r_new, t_new, new_cost
-    return solve_pose(view, K, dist, rvec0, tvec0)
-
-
 def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
              rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """σ of (rvec rad, tvec mm) of one view given the camera model, and its RMS px.
@@ -327,171 +273,15 @@ def dy_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np
     return float(np.sqrt(out))
 
 
-def _rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(n, 3, 3) rotations of Rodrigues vectors (n, 3) rad (Rodrigues' formula, vectorised)."""
-    theta = np.linalg.norm(rvecs, axis=1)
-    small = theta < 1e-12
-    k = rvecs / np.where(small, 1.0, theta)[:, None]
-    Kx = np.zeros((len(rvecs), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
-    R: NDArray[np.float64] = np.eye(3) + s * Kx + c * (Kx @ Kx)
-    R[small] = np.eye(3)
-    return R
-
-
-def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
-                          dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy of K, no skew; k1 k2 p1 p2 [k3 [k4 k5
-    k6]]) of camera-frame points p (g, M, 3) mm under g models K (g, 3, 3) px, dist (g, m), m ∈ {4, 5, 8},
-    with its Jacobian in the point: ((g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once."""
-    k = np.zeros((len(K), 8))
-    k[:, :dist.shape[1]] = dist
-    k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
-    fx, fy, cx, cy = K[:, 0, 0:1], K[:, 1, 1:2], K[:, 0, 2:3], K[:, 1, 2:3]
-    z = p[..., 2]
-    x, y = p[..., 0] / z, p[..., 1] / z
-    r2 = x * x + y * y
-    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    radial = a / b
-    d_radial = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    dxd_dx = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
-    cross = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y  # ∂xd/∂y = ∂yd/∂x
-    dyd_dy = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
-    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
-    jac = np.empty((*p.shape[:-1], 2, 3))
-    jac[..., 0, 0], jac[..., 0, 1] = fx * dxd_dx / z, fx * cross / z
-    jac[..., 0, 2] = -fx * (dxd_dx * x + cross * y) / z
-    jac[..., 1, 0], jac[..., 1, 1] = fy * cross / z, fy * dyd_dy / z
-    jac[..., 1, 2] = -fy * (cross * x + dyd_dy * y) / z
-    return uv, jac
-
-
-class _Reposer:
-    """Every view of a location re-posed under another camera model, all views at once (`repose`).
-
-    Gauss–Newton on each view's reprojection from its full-model pose (cam_from_board: R, t mm), the views'
-    6 × 6 normal equations built together from one `cv2.projectPoints` of every corner (its ∂(u, v)/∂p of the
-    camera-frame corner p; a pose update is R ← Rod(δω)·R, t ← t + δt, so ∂p/∂δω = −[R·P]× and ∂p/∂δt = I).
-    The convergence test and the descent check are `refine_pose`'s, per view; a view that does not converge
-    goes to `refine_pose` itself. Same minimum as `refine_pose` (tests: σ(ΔY) equal to 3 significant
-    digits and more), at one projection per Gauss–Newton step of the location instead of one per view.
-    Image points px, object points board frame mm."""
-
-    def __init__(self, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
-                 tvecs: NDArray[np.float64]) -> None:
-        self.views = list(views)
-        self.obj = np.concatenate([v.object_points_mm for v in self.views]).astype(np.float64).reshape(-1, 3)
-        self.img = np.concatenate([v.image_points_px for v in self.views]).astype(np.float64).reshape(-1, 2)
-        counts = np.array([len(v.object_points_mm) for v in self.views])
-        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        self.owner = np.repeat(np.arange(len(self.views)), counts)
-        self.equal = bool(np.all(counts == counts[0]))
-        self.rvecs = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
-        self.tvecs = np.asarray(tvecs, dtype=np.float64).reshape(-1, 3)
-        self.R0 = _rotations(self.rvecs)
-
-    def _project(self, R: NDArray[np.float64], t: NDArray[np.float64], K: NDArray[np.float64],
-                 dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """Under g models K (g, 3, 3), dist (g, m) with poses R (g, n, 3, 3), t (g, n, 3) mm: (R·P (g, M, 3),
-        residuals (g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3), cost per view (g, n) px²)."""
-        if self.equal:  # (g, n, N, 3) = P (n, N, 3) @ Rᵀ: a batched product, not a gather of M rotations
-            q = (self.obj.reshape(len(self.views), -1, 3)[None] @ np.swapaxes(R, 2, 3)).reshape(len(K), -1, 3)
-        else:
-            q = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
-        p = q + t[:, self.owner]
-        if dist.shape[1] in (4, 5, 8) and not np.any(K[:, 0, 1]):
-            proj, duv = project_with_jacobian(p, K, dist)
-        else:  # a thin-prism or tilted model, or a skewed K: OpenCV's projection, one model at a time
-            proj, duv = np.empty((len(K), len(self.obj), 2)), np.empty((len(K), len(self.obj), 2, 3))
-            for k in range(len(K)):
-                uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[k], dist[k])
-                proj[k], duv[k] = uv.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, 3:6].reshape(-1, 2, 3)
-        res = self.img - proj
-        return q, res, duv, np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
-
-    def _normal(self, J: NDArray[np.float64], res: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """Each view's normal equations (JᵀJ (g, n, 6, 6), Jᵀr (g, n, 6)) from the corners' Jacobian rows
-        J (g, M, 2, 6) and residuals (g, M, 2): one batched product when every view has as many corners."""
-        g_models, n = J.shape[0], len(self.views)
-        if self.equal:
-            Jn = J.reshape(g_models, n, -1, 6)
-            JnT = np.swapaxes(Jn, 2, 3)
-            return JnT @ Jn, (JnT @ res.reshape(g_models, n, -1, 1))[..., 0]
-        H, grad = np.empty((g_models, n, 6, 6)), np.empty((g_models, n, 6))
-        for i, (a, b) in enumerate(zip(self.starts, [*self.starts[1:], len(self.obj)], strict=True)):
-            Jv = J[:, a:b].reshape(g_models, -1, 6)
-            JT = np.swapaxes(Jv, 1, 2)
-            H[:, i], grad[:, i] = JT @ Jv, (JT @ res[:, a:b].reshape(g_models, -1, 1))[..., 0]
-        return H, grad
-
-    def _start(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
-               dist0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The start of every view under each model (R (g, n, 3, 3), t (g, n, 3) mm): the full-model pose
-        moved by its first-order change with the intrinsics, δ = (J_pᵀJ_p)⁻¹J_pᵀ(r − J_θ·(θ_k − θ)), the
-        Jacobians J_p (pose) and J_θ (fx, fy, cx, cy, distortion) and residuals r those of the full model
-        `K0`, `dist0` — so Gauss–Newton starts about σ²-close to the replicate's minimum."""
-        q, res, duv, _ = self._project(self.R0[None], self.tvecs[None], K0[None], dist0[None])
-        p = (q + self.tvecs[self.owner])[0].reshape(-1, 1, 3)
-        _, jac = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K0, dist0)
-        Jt = np.asarray(jac, dtype=np.float64)[:, 6:10 + dist0.size].reshape(-1, 2, 4 + dist0.size)
-        theta0 = np.concatenate([[K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2]], dist0])
-        d_theta = np.column_stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], dist]) - theta0  # (g, q)
-        moved = res - np.einsum("maj,gj->gma", Jt, d_theta)  # (g, M, 2) px: residuals to first order
-        H, grad = self._normal(np.broadcast_to(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3),
-                                               (len(K), len(self.obj), 2, 6)), moved)
-        step = np.linalg.solve(H, grad[..., None])[..., 0]  # (g, n, 6)
-        R = _rotations(np.asarray(step[..., :3], dtype=np.float64).reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
-        return R, self.tvecs + step[..., 3:]
-
-    def repose(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
-               dist0: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(g, n, 3, 3) the views' rotations (cam_from_board) under each of g models `K` (g, 3, 3) px and
-        `dist` (g, m), close to the full model `K0`, `dist0` their poses were solved with."""
-        g_models, n = len(K), len(self.views)
-        R, t = self._start(K, dist, K0, dist0)
-        q, res, duv, cost = self._project(R, t, K, dist)
-        active = np.ones((g_models, n), dtype=bool)
-        failed = np.zeros((g_models, n), dtype=bool)
-        for _ in range(_GN_MAX_ITERATIONS):
-            H, grad = self._normal(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3), res)
-            try:
-                step = np.linalg.solve(H, grad[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                failed |= active
-                break
-            converged = active & (np.sum(step * grad, axis=2) <= _GN_COST_TOLERANCE * cost)
-            R[active] = _rotations(np.asarray(step[active][:, :3], dtype=np.float64)) @ R[active]
-            t[active] += step[active][:, 3:]
-            active &= ~converged
-            if not active.any():
-                break
-            q, res, duv, new_cost = self._project(R, t, K, dist)
-            worse = active & (~np.isfinite(new_cost) | (new_cost > cost * (1 + 1e-9) + 1e-12))
-            failed |= worse
-            active &= ~worse
-            cost = np.where(active, new_cost, cost)
-            if not active.any():
-                break
-        failed |= active  # not converged in _GN_MAX_ITERATIONS
-        for k, i in zip(*np.nonzero(failed), strict=True):
-            R[k, i] = _rotations(refine_pose(self.views[i], K[k], dist[k], self.rvecs[i], self.tvecs[i])[0][None])[0]
-        return R
-
-
 def replicate_dy_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
                        tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
                        replicates: IntrinsicsReplicates) -> NDArray[np.float64]:
     """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed from its
-    full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board) by `_Reposer`. Δy =
+    full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board) by `Reposer`. Δy =
     (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4)."""
     p = board.labelled_corners_board()
     lever = p[0] + p[1] - p[2] - p[3]
-    R = _Reposer(views, rvecs, tvecs).repose(
+    R = Reposer(views, rvecs, tvecs).repose(
         np.asarray(replicates.K, dtype=np.float64),
         np.asarray(replicates.dist, dtype=np.float64).reshape(len(replicates.K), -1),
         np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel())
