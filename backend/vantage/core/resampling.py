@@ -6,7 +6,7 @@ replicate is never the degenerate resample a bootstrap draws now and then (a han
 of 8). Its variance estimate is conservative (Efron–Stein: it over- rather than under-estimates), the
 direction that matters for a σ someone acts on.
 
-Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `refine_pose`):
+Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `Reposer`):
 a replicate differs from it by about σ, so a few Gauss–Newton steps reach the minimum a cold re-solve finds.
 
 Jackknife: the n items are dealt round-robin into g = min(n, max_groups) groups (g = n is the plain
@@ -15,9 +15,10 @@ delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
 views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view from its
-full-model pose, `refine_pose`, and ΔY is recomputed over all of them — the jackknife spread is what an
-error in the camera model does to ΔY), and each view's own pose noise (σ of its rvec from the Gauss–Newton covariance of
-its reprojection, scaled by its residuals, carried through Δy). σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
+full-model pose, all views and replicates together, `Reposer`, and ΔY is recomputed over all of them — the
+jackknife spread is what an error in the camera model does to ΔY), and each view's own pose noise (σ of its
+rvec from the Gauss–Newton covariance of its reprojection, scaled by its residuals, carried through Δy).
+σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
 
 Frames and units: image points px (OpenCV pixel centres), object points board frame mm, poses
 cam_from_board (rvec rad, tvec mm), Δy and ΔY mm (camera y), errors mm.
@@ -34,6 +35,9 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
+from vantage.core.reposing import GN_COST_TOLERANCE, GN_MAX_ITERATIONS, Reposer
+from vantage.core.reposing import refine_pose as refine_pose
+from vantage.core.reposing import solve_pose as solve_pose
 from vantage.errors import InvalidInputError
 
 METHOD = "jackknife"
@@ -97,11 +101,6 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
     return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
 
-#: Gauss–Newton iterations of a replicate at most, and the cost reduction its step predicts (relative to the
-#: cost) under which it has converged: 2–4 iterations from the full solution.
-_GN_MAX_ITERATIONS = 10
-_GN_COST_TOLERANCE = 1e-11
-
 
 class _ReplicateSolver:
     """Re-solves of one calibration without groups of its views, warm-started from its full solution.
@@ -164,7 +163,7 @@ class _ReplicateSolver:
         rv, tv = self.rvecs[list(keep)].copy(), self.tvecs[list(keep)].copy()
         blocks = [self.blocks[i] for i in keep]
         cost = sum(float(b[5]) for b in blocks)
-        for _ in range(_GN_MAX_ITERATIONS):
+        for _ in range(GN_MAX_ITERATIONS):
             q = self.T.shape[1]
             S, rhs = np.zeros((q, q)), np.zeros(q)
             Vinv = []
@@ -179,7 +178,7 @@ class _ReplicateSolver:
                 return None  # a degenerate view or intrinsics block: OpenCV's damped solver decides
             d_theta = self.T @ d_free
             new_theta = theta + d_theta
-            if float(d_free @ rhs) <= _GN_COST_TOLERANCE * cost:
+            if float(d_free @ rhs) <= GN_COST_TOLERANCE * cost:
                 return self._intrinsics(new_theta)  # converged: this step no longer lowers the cost
             K, dist = self._intrinsics(new_theta)
             new_rv, new_tv = rv.copy(), tv.copy()
@@ -242,58 +241,6 @@ def resample_calibration(result: CalibrationResult, max_groups: int = DEFAULT_GR
                                tvecs=np.array([v.tvec_mm for v in result.views]))
 
 
-def solve_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
-               rvec0: NDArray[np.float64] | None = None,
-               tvec0: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """cam_from_board (rvec rad, tvec mm) of one view for a given camera model: `solvePnP`, then
-    Levenberg–Marquardt refinement (`solvePnPRefineLM`). `rvec0`/`tvec0` start it (else IPPE/homography)."""
-    obj = view.object_points_mm.astype(np.float64)
-    img = view.image_points_px.astype(np.float64)
-    if rvec0 is not None and tvec0 is not None:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, np.asarray(rvec0, dtype=np.float64).reshape(3, 1).copy(),
-                                np.asarray(tvec0, dtype=np.float64).reshape(3, 1).copy(), useExtrinsicGuess=True,
-                                flags=cv2.SOLVEPNP_ITERATIVE)
-    else:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE if np.allclose(obj[:, 2], 0)
-                                else cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise InvalidInputError(f"view {view.name!r}: solvePnP found no pose")
-    r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r, t)
-    return np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3)
-
-
-def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
-                rvec0: NDArray[np.float64], tvec0: NDArray[np.float64],
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """cam_from_board (rvec rad, tvec mm) of one view under a camera model close to the one its pose `rvec0`,
-    `tvec0` was solved with (a jackknife replicate's): Gauss–Newton on the reprojection from that pose, 2–3
-    steps; `solve_pose` where it does not converge. Same minimum as `solve_pose` (tests)."""
-    obj = view.object_points_mm.astype(np.float64)
-    img = view.image_points_px.astype(np.float64)
-    r = np.asarray(rvec0, dtype=np.float64).reshape(3).copy()
-    t = np.asarray(tvec0, dtype=np.float64).reshape(3).copy()
-    proj, jac = cv2.projectPoints(obj, r, t, K, dist)
-    res = (img - proj.reshape(-1, 2)).ravel()
-    cost = float(res @ res)
-    for _ in range(_GN_MAX_ITERATIONS):
-        J = np.asarray(jac, dtype=np.float64)[:, :6]
-        g = J.T @ res
-        try:
-            step = np.linalg.solve(J.T @ J, g)
-        except np.linalg.LinAlgError:
-            break
-        if float(step @ g) <= _GN_COST_TOLERANCE * cost:
-            return r + step[:3], t + step[3:]
-        r_new, t_new = r + step[:3], t + step[3:]
-        proj, jac = cv2.projectPoints(obj, r_new, t_new, K, dist)
-        res = (img - proj.reshape(-1, 2)).ravel()
-        new_cost = float(res @ res)
-        if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
-            break
-        r, t, cost = r_new, t_new, new_cost
-    return solve_pose(view, K, dist, rvec0, tvec0)
-
-
 def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
              rvec: NDArray[np.float64], tvec: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """σ of (rvec rad, tvec mm) of one view given the camera model, and its RMS px.
@@ -324,6 +271,22 @@ def dy_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np
         minus = delta_y(labelled_corners_cam(board, (rvec - step)[None], tvec[None]))[0]
         out += ((plus - minus) / 2.0) ** 2  # (∂Δy/∂r_k · σ_k)²
     return float(np.sqrt(out))
+
+
+def replicate_dy_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
+                       tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                       replicates: IntrinsicsReplicates) -> NDArray[np.float64]:
+    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed from its
+    full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board) by `Reposer`. Δy =
+    (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4)."""
+    p = board.labelled_corners_board()
+    lever = p[0] + p[1] - p[2] - p[3]
+    R = Reposer(views, rvecs, tvecs).repose(
+        np.asarray(replicates.K, dtype=np.float64),
+        np.asarray(replicates.dist, dtype=np.float64).reshape(len(replicates.K), -1),
+        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel())
+    out: NDArray[np.float64] = np.mean(R[:, :, 1, :] @ lever, axis=1)
+    return out
 
 
 @dataclass(frozen=True)
@@ -359,12 +322,8 @@ def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDA
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
     if replicates is not None:
-        means = []
-        for Kk, dk in zip(replicates.K, replicates.dist, strict=True):
-            poses = [refine_pose(v, Kk, dk, r, t) for v, r, t in zip(views, rvecs, tvecs, strict=True)]
-            dys = delta_y(labelled_corners_cam(board, np.array([p[0] for p in poses]), np.array([p[1] for p in poses])))
-            means.append(float(np.mean(dys)))
-        sigma_intr = float(jackknife_std(np.array(means)))
+        means = replicate_dy_means(board, views, rvecs, tvecs, K, dist, replicates)
+        sigma_intr = float(jackknife_std(means))
         method = f"{replicates.method} of the intrinsics over {replicates.n} view groups + view poses (Gauss–Newton σ)"
     mean = float(np.hypot(sigma_intr, sigma_views))
     return DYUncertainty(mean_mm=mean, sum_mm=n * mean, intrinsics_mm=sigma_intr, views_mm=sigma_views,
