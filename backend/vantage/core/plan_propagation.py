@@ -47,7 +47,8 @@ def expected_norm(eigenvalues: F64) -> F64:
     e = r·Λ^½·u with r ~ χ(3) independent of u uniform on the sphere, so E‖e‖ = E[r]·E_u[√(uᵀΛu)];
     the sphere average is a 512-point Fibonacci quadrature (relative error < 1e-4 for condition ≤ 1e4).
     """
-    mean: NDArray[np.float64] = _CHI3_MEAN * np.sqrt(eigenvalues @ _SPHERE_SQ.T).mean(axis=-1)
+    q = eigenvalues @ _SPHERE_SQ.T
+    mean: NDArray[np.float64] = _CHI3_MEAN * np.sqrt(q, out=q).mean(axis=-1)  # in place: q is large
     return mean
 
 
@@ -60,55 +61,108 @@ def skew(v: F64) -> F64:
     return out
 
 
-def project(model: CameraModel, X: F64, jacobians: bool = False) -> tuple[F64, F64 | None, F64 | None]:
-    """Pixels (..., 2) of camera-frame points X (..., 3) mm (depth must be positive), and optionally the
-    jacobians ∂(u, v)/∂X_cam (2, 3, ...) and ∂(u, v)/∂(fx, fy, cx, cy, dist…) (2, 4 + len(dist), ...),
-    component axes first (so each component is one contiguous array)."""
+def _distortion(model: CameraModel) -> tuple[F64, bool]:
+    """(k1 k2 p1 p2 k3 k4 k5 k6) of `model` padded with zeros, and whether its model is rational."""
     d = np.zeros(8)
     d[: len(model.dist)] = model.dist
-    k1, k2, p1, p2, k3, k4, k5, k6 = d
-    rational = bool(k4 or k5 or k6) or len(model.dist) > 5
-    inv_z = 1.0 / X[..., 2]
-    x, y = X[..., 0] * inv_z, X[..., 1] * inv_z
-    xx, yy, xy = x * x, y * y, x * y
-    r2 = xx + yy
-    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    da = k1 + r2 * (2 * k2 + 3 * k3 * r2)
-    if rational:
-        b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        radial = a / b
-        dradial = (da * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
-    else:
-        b, radial, dradial = None, a, da
-    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx)
-    yd = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy
-    uv = np.stack([model.fx * xd + model.cx, model.fy * yd + model.cy], axis=-1)
-    if not jacobians:
-        return uv, None, None
-    cross = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y       # ∂xd/∂y = ∂yd/∂x
-    du_dx = model.fx * inv_z * (radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x)
-    du_dy = model.fx * inv_z * cross
-    dv_dx = model.fy * inv_z * cross
-    dv_dy = model.fy * inv_z * (radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x)
-    # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded into the rows below
-    J_X = np.array([[du_dx, du_dy, -(du_dx * x + du_dy * y)], [dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)]])
-    zero, one = np.zeros_like(x), np.ones_like(x)
-    r4, r6 = r2 * r2, r2 * r2 * r2
-    by_k = [r2, r4, r6] if b is None else [r2 / b, r4 / b, r6 / b, -radial * r2 / b, -radial * r4 / b,
-                                           -radial * r6 / b]
-    u_cols, v_cols = [xd, zero, one, zero], [zero, yd, zero, one]
-    for j in range(len(model.dist)):  # OpenCV order k1 k2 p1 p2 k3 k4 k5 k6
-        if j == 2:
-            dx_, dy_ = 2 * xy, r2 + 2 * yy
-        elif j == 3:
-            dx_, dy_ = r2 + 2 * xx, 2 * xy
+    return d, bool(d[5] or d[6] or d[7]) or len(model.dist) > 5
+
+
+class _Pinhole:
+    """`cv2.projectPoints`' pinhole with distortion of camera-frame points given by component arrays X0, X1, X2
+    (each (...,) mm, depth positive), with the intermediates its jacobians reuse (normalised x, y; r², the
+    radial factor and its derivative in r²); `u`, `v` the pixels."""
+
+    def __init__(self, model: CameraModel, X0: F64, X1: F64, X2: F64) -> None:
+        (k1, k2, p1, p2, k3, k4, k5, k6), rational = _distortion(model)
+        self.model, self.p1, self.p2 = model, p1, p2
+        self.inv_z = inv_z = 1.0 / X2
+        self.x = x = X0 * inv_z
+        self.y = y = X1 * inv_z
+        self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
+        self.r2 = r2 = xx + yy
+        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        da = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        if rational:
+            b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+            self.radial = a / b
+            self.dradial = (da * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
+            self.b: F64 | None = b
         else:
-            f = by_k[{0: 0, 1: 1, 4: 2, 5: 3, 6: 4, 7: 5}[j]] if (b is not None or j in (0, 1, 4)) else zero
-            dx_, dy_ = x * f, y * f
-        u_cols.append(model.fx * dx_)
-        v_cols.append(model.fy * dy_)
-    J_K = np.array([u_cols, v_cols])
-    return uv, J_X, J_K
+            self.b, self.radial, self.dradial = None, a, da
+        radial = self.radial
+        self.xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx)
+        self.yd = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy
+        self.u = model.fx * self.xd + model.cx
+        self.v = model.fy * self.yd + model.cy
+
+    def d_pixels_d_point(self) -> tuple[tuple[F64, F64, F64], tuple[F64, F64, F64]]:
+        """∂(u, v)/∂X_cam: two rows of three component arrays, px/mm."""
+        m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
+        radial, dradial, inv_z = self.radial, self.dradial, self.inv_z
+        cross = 2 * self.xy * dradial + 2 * p1 * x + 2 * p2 * y       # ∂xd/∂y = ∂yd/∂x
+        du_dx = m.fx * inv_z * (radial + 2 * self.xx * dradial + 2 * p1 * y + 6 * p2 * x)
+        du_dy = m.fx * inv_z * cross
+        dv_dx = m.fy * inv_z * cross
+        dv_dy = m.fy * inv_z * (radial + 2 * self.yy * dradial + 6 * p1 * y + 2 * p2 * x)
+        # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded into the rows below
+        return ((du_dx, du_dy, -(du_dx * x + du_dy * y)), (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
+
+    def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
+        """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
+        m, x, y = self.model, self.x, self.y
+        if col < 4:
+            return ((self.xd, 0.0), (0.0, self.yd), (1.0, 0.0), (0.0, 1.0))[col]
+        j = col - 4
+        if j == 2:
+            dx, dy = 2 * self.xy, self.r2 + 2 * self.yy
+        elif j == 3:
+            dx, dy = self.r2 + 2 * self.xx, 2 * self.xy
+        else:
+            power = {0: 1, 1: 2, 4: 3, 5: 1, 6: 2, 7: 3}[j]
+            r2 = self.r2
+            r2n = r2 if power == 1 else r2 * r2 if power == 2 else r2 * r2 * r2
+            if self.b is None:
+                f = r2n if j in (0, 1, 4) else np.zeros_like(x)
+            else:
+                f = r2n / self.b if j in (0, 1, 4) else -self.radial * r2n / self.b
+            dx, dy = x * f, y * f
+        return m.fx * dx, m.fy * dy
+
+
+def project(model: CameraModel, X: F64) -> F64:
+    """Pixels (..., 2) of camera-frame points X (..., 3) mm (depth must be positive)."""
+    p = _Pinhole(model, X[..., 0], X[..., 1], X[..., 2])
+    return np.stack([p.u, p.v], axis=-1)
+
+
+def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64) -> None:
+    """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
+    and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame."""
+    rows = p.d_pixels_d_point()
+    for r in range(2):
+        jx = rows[r]
+        # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
+        np.subtract(v[1] * jx[2], v[2] * jx[1], out=J[..., 0, r, :])
+        np.subtract(v[2] * jx[0], v[0] * jx[2], out=J[..., 1, r, :])
+        np.subtract(v[0] * jx[1], v[1] * jx[0], out=J[..., 2, r, :])
+        for k in range(3):
+            J[..., 3 + k, r, :] = jx[k]
+    for k, col in enumerate(cols):
+        du, dv = p.d_pixels_d_intrinsic(col)
+        J[..., 6 + k, 0, :], J[..., 6 + k, 1, :] = du, dv
+    if cols and tie_fy:  # fy = fx · (fy/fx): the fx column carries both
+        J[..., 6, 1, :] += p.yd * (p.model.fy / p.model.fx)
+
+
+def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], tie_fy: bool) -> tuple[F64, F64]:
+    """Pixels (..., N, 2) of camera-frame corners X_cam (..., N, 3) mm and the jacobian (..., 6 + len(cols), 2, N)
+    of each corner's (u, v) px by the pose perturbation (ω rad, δt mm: X_cam' = X_cam + ω × v + δt, with
+    v = R·X_board (..., N, 3) mm) and by the intrinsics `cols` (`free_intrinsics`)."""
+    p = _Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
+    J = np.empty(X_cam.shape[:-2] + (6 + len(cols), 2, X_cam.shape[-2]))
+    _write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, J)
+    return np.stack([p.u, p.v], axis=-1), J
 
 
 def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool) -> tuple[list[int], bool]:
@@ -125,32 +179,28 @@ def _unit_normals(shape: tuple[int, int], seed: int) -> F64:
     return np.random.default_rng(seed).standard_normal(shape)
 
 
-def visibility(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
-               centre_board: F64, margin_px: float, max_obliquity_deg: float, min_square_px: float
-               ) -> tuple[NDArray[np.int_], F64]:
-    """Per (C, M) stop: the index into `PROBLEMS` of its first failing check (−1 if visible) and the value
-    that failed (clearance px, obliquity deg, square px; NaN for the others). `R` (C, M, 3, 3), `t` (C, M, 3)
-    are cam_from_board; outline (Q, 3), corners (N, 3), centre (3,) in the board frame, mm."""
+def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, centre_board: F64
+                    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64, F64]:
+    """Per (C, M) stop: behind (an outline point at depth ≤ 1 mm), back (the camera behind the board's plane),
+    the outline's clearance inside the image (px) and the obliquity of the board (deg)."""
     X_out = np.swapaxes(R @ outline_board.T, -1, -2) + t[:, :, None, :]
     behind = np.any(X_out[..., 2] <= 1.0, axis=2)
     centre = R @ centre_board + t
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
-    back = facing <= 0
     obliquity = np.degrees(np.arccos(np.clip(facing / np.linalg.norm(centre, axis=-1), -1.0, 1.0)))
     safe = np.where(behind[..., None, None], np.array([0.0, 0.0, 1000.0]), X_out)
-    uv_out = project(model, safe)[0]
+    uv_out = project(model, safe)
     w, h = model.image_size
     clearance = np.minimum.reduce([uv_out[..., 0].min(axis=2), uv_out[..., 1].min(axis=2),
                                    (w - 1) - uv_out[..., 0].max(axis=2), (h - 1) - uv_out[..., 1].max(axis=2)])
-    X_c = np.swapaxes(R @ corners_board.T, -1, -2) + t[:, :, None, :]
-    safe_c = np.where(behind[..., None, None], np.array([0.0, 0.0, 1000.0]), X_c)
-    uv = project(model, safe_c)[0].reshape(R.shape[:2] + board_shape + (2,))
-    square = np.minimum(np.linalg.norm(np.diff(uv, axis=3), axis=-1).min(axis=(2, 3)),
-                        np.linalg.norm(np.diff(uv, axis=2), axis=-1).min(axis=(2, 3)))
-    code = np.full(R.shape[:2], -1)
-    value = np.full(R.shape[:2], np.nan)
-    checks = [(behind, None), (back, None), (clearance < margin_px, clearance),
-              (obliquity > max_obliquity_deg, obliquity), (square < min_square_px, square)]
+    return behind, facing <= 0, clearance, obliquity
+
+
+def _first_failing(checks: list[tuple[NDArray[np.bool_], F64 | None]], shape: tuple[int, ...]
+                   ) -> tuple[NDArray[np.int_], F64]:
+    """The index of the first failing check per element (−1: none fails) and its value (NaN: none carried)."""
+    code = np.full(shape, -1)
+    value = np.full(shape, np.nan)
     for k in reversed(range(len(checks))):  # the first failing check wins
         fail, v = checks[k]
         code = np.where(fail, k, code)
@@ -158,118 +208,197 @@ def visibility(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_b
     return code, value
 
 
-def _normal_equations(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64,
-                      intrinsics_cols: list[int] | None, tie_fy: bool) -> tuple[F64, F64, F64]:
-    """Per (C, M) stop its Gauss–Newton normal equations JᵀJ (C, M, 6 + p, 6 + p) over its 2N corner
-    residuals (px) in the columns (ω rad, δt mm, intrinsics), the inverse of its pose block Cinv
-    (C, M, 6, 6) (identity where not visible) and RXb = R·X_board (C, M, N, 3) mm, camera frame."""
+def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
+    """(C, M) smallest projected side (px) between neighbouring corners of pixels u, v (C, M, N), N = rows·cols."""
+    shape = u.shape[:2] + board_shape
+    u, v = u.reshape(shape), v.reshape(shape)
+    along = np.sqrt(np.diff(u, axis=3) ** 2 + np.diff(v, axis=3) ** 2).min(axis=(2, 3))
+    across = np.sqrt(np.diff(u, axis=2) ** 2 + np.diff(v, axis=2) ** 2).min(axis=(2, 3))
+    return np.minimum(along, across)
+
+
+#: Corners (candidates × stops × board corners) per batch of the jacobians: their arrays stay in the cache.
+_POINTS_PER_BATCH = 12_000
+
+
+def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
+           centre_board: F64, limits: tuple[float, float, float, int], cols: list[int] | None, tie_fy: bool
+           ) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
+    """Visibility of every (C, M) stop and the Gauss–Newton normal equations of those that may be used.
+
+    `R` (C, M, 3, 3), `t` (C, M, 3) are cam_from_board; outline (Q, 3), corners (N, 3), centre (3,) in the
+    board frame, mm; `limits` (margin px, max obliquity deg, min square px, min stops). Returns `code`
+    (C, M): the index into `PROBLEMS` of the stop's first failing check (−1 if visible), `value` (C, M):
+    the value that failed (clearance px, obliquity deg, square px; NaN for the others), `normal`
+    (C, M, 6 + p, 6 + p): JᵀJ over each stop's 2N corner residuals (px) in the columns (ω rad, δt mm,
+    intrinsics `cols`; p = 0 when `cols` is None), and `has_normal` (C,): the candidates whose `normal`
+    was computed (those with `min stops` stops passing the checks before the square size; zeros elsewhere).
+    One projection of the corners serves both the square-size check and the jacobians.
+    """
+    margin_px, max_obliquity_deg, min_square_px, min_stops = limits
+    C, M = R.shape[:2]
     N = len(corners_board)
-    C, M = visible.shape
-    RXb = np.swapaxes(R @ corners_board.T, -1, -2)                     # (C, M, N, 3)
-    X = RXb + t[:, :, None, :]
-    X = np.where(visible[:, :, None, None], X, np.array([0.0, 0.0, 1000.0]))
-    _, J_X, J_K = project(model, X, jacobians=True)
-    assert J_X is not None and J_K is not None
-    # J (C, M, 6 + p, 2N): the columns (ω, δt, intrinsics) of each stop's 2N residuals, written in place.
-    # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns.
-    v = np.moveaxis(RXb, -1, 0)                                        # (3, C, M, N)
-    cols = list(intrinsics_cols or [])
-    J = np.empty((C, M, 6 + len(cols), 2, N))
-    for r in range(2):
-        jx = J_X[r]
-        J[:, :, 0, r] = v[1] * jx[2] - v[2] * jx[1]
-        J[:, :, 1, r] = v[2] * jx[0] - v[0] * jx[2]
-        J[:, :, 2, r] = v[0] * jx[1] - v[1] * jx[0]
-        J[:, :, 3:6, r] = np.moveaxis(jx, 0, 2)
-        for k, col in enumerate(cols):
-            J[:, :, 6 + k, r] = J_K[r, col]
-        if cols and tie_fy:
-            J[:, :, 6, r] += J_K[r, 1] * (model.fy / model.fx)
-    J_flat = J.reshape(C, M, 6 + len(cols), 2 * N)                     # (C, M, 6 + k, 2N)
-    JtJ = J_flat @ np.swapaxes(J_flat, -1, -2)
-    Cm = np.where(visible[:, :, None, None], JtJ[..., :6, :6], np.eye(6))
-    return JtJ, np.linalg.inv(Cm), RXb
+    behind, back, clearance, obliquity = _outline_checks(model, R, t, outline_board, centre_board)
+    before_square = [(behind, None), (back, None), (clearance < margin_px, clearance),
+                     (obliquity > max_obliquity_deg, obliquity)]
+    passing = ~(behind | back | (clearance < margin_px) | (obliquity > max_obliquity_deg))
+    has_normal = passing.sum(axis=1) >= min_stops
+    free = [] if cols is None else cols
+    K = 6 + len(free)
+    normal = np.zeros((C, M, K, K))
+    square = np.empty((C, M))
+    # v = R·X_board (C, M, 3, N) by one matrix product; X_cam = v + t, the behind stops' corners moved to
+    # the optical axis (their values are never used; this keeps the projection finite)
+    v_all = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ corners_board.T).reshape(C, M, 3, N)
+    batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
+    J_all = np.empty((min(batch, int(has_normal.sum())), M, K, 2, N))  # reused: one allocation per survey
+    for with_normal in (False, True):
+        rows = np.flatnonzero(has_normal == with_normal)
+        for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
+            idx = rows[lo:lo + batch] if with_normal else rows
+            sl = slice(idx[0], idx[-1] + 1) if len(idx) == idx[-1] - idx[0] + 1 else idx
+            v = v_all[sl]
+            hide = behind[sl][..., None]
+            X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
+            if hide.any():
+                X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
+            p = _Pinhole(model, X[0], X[1], X[2])
+            square[sl] = _smallest_square_px(p.u, p.v, board_shape)
+            if with_normal:
+                J = J_all[:len(idx)]
+                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, J)
+                J_flat = J.reshape(len(idx), M, K, 2 * N)
+                normal[sl] = J_flat @ np.swapaxes(J_flat, -1, -2)
+    code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
+    return code, value, normal, has_normal
 
 
-def intrinsics_information(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64,
-                           intrinsics_cols: list[int], tie_fy: bool) -> F64:
+def visibility(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
+               centre_board: F64, margin_px: float, max_obliquity_deg: float, min_square_px: float
+               ) -> tuple[NDArray[np.int_], F64]:
+    """`survey`'s `code` and `value` alone (no normal equations); arguments as there."""
+    code, value, _, _ = survey(model, R, t, outline_board, corners_board, board_shape, centre_board,
+                               (margin_px, max_obliquity_deg, min_square_px, R.shape[1] + 1), None, False)
+    return code, value
+
+
+def _pose_inverse(normal: F64, visible: NDArray[np.bool_]) -> F64:
+    """(C, M, 6, 6) inverse of each stop's pose block of `normal` (identity where the stop is not visible)."""
+    Cm = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
+    inv: F64 = np.linalg.inv(Cm)
+    return inv
+
+
+def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     """(C, p, p) information on the intrinsics (px⁻² per unit of fx, fy, cx, cy px and distortion) of each
     candidate's visible stops with their poses eliminated (the Schur complement A − Σ B·C⁻¹·Bᵀ), per
-    unit corner variance; `R`, `t` (C, M, …) cam_from_board, mm. Summed over locations it is the
-    information of a shared calibration that pools their views (each location's poses its own)."""
-    JtJ, Cinv, _ = _normal_equations(model, R, t, visible, corners_board, intrinsics_cols, tie_fy)
+    unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
+    over locations it is the information of a shared calibration that pools their views (each
+    location's poses its own)."""
+    Cinv = _pose_inverse(normal, visible)
     mask = visible.astype(np.float64)[..., None, None]
-    B = JtJ[..., 6:, :6] * mask
-    A = (JtJ[..., 6:, 6:] * mask).sum(axis=1)
+    B = normal[..., 6:, :6] * mask
+    A = (normal[..., 6:, 6:] * mask).sum(axis=1)
     S: F64 = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
     return S
 
 
-def propagate(model: CameraModel, R: F64, t: F64, visible: NDArray[np.bool_], corners_board: F64, centre_board: F64,
-              ref_from_cam: F64, sigma_px: float, tracker_noise_mm: float, intrinsics_cols: list[int] | None,
-              tie_fy: bool, pooled_information: F64 | None = None) -> dict[str, F64]:
-    """First-order Ex, Ey, Ez, overall and the overall's spread (mm) per candidate, (C,) arrays.
-
-    `R`, `t` (C, M, …) cam_from_board; `visible` (C, M); `ref_from_cam` (C, 4, 4); `intrinsics_cols`
-    None for known intrinsics. `pooled_information` (p, p) (`intrinsics_information` units): what the
-    other locations of a shared calibration add to each candidate's own information on the intrinsics
-    (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number of the
-    intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates need
-    ≥ 1 visible stop; the caller discards those with too few.
-    """
+def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_board: F64, ref_from_cam: F64,
+                      intrinsics: bool, pooled_information: F64 | None) -> tuple[F64, F64, F64]:
+    """(Σ (C, 3M, 3M) of the visible board centres in the ref frame per unit corner variance, mm²·px⁻²;
+    cond (C,) of the intrinsics' Schur complement; R·c_board (C, M, 3) mm). Arguments as `propagate`."""
     C, M = visible.shape
     mask = visible.astype(np.float64)
-    JtJ, Cinv, _ = _normal_equations(model, R, t, visible, corners_board, intrinsics_cols, tie_fy)
+    Cinv = _pose_inverse(normal, visible)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
     g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
-    R_rc = ref_from_cam[:, None, :3, :3]
-    g = R_rc @ g                                                       # (C, M, 3, 6), in the ref frame
+    g = ref_from_cam[:, None, :3, :3] @ g                              # (C, M, 3, 6), in the ref frame
     gC = g @ Cinv
     D = gC @ np.swapaxes(g, -1, -2) * mask[..., None, None]            # (C, M, 3, 3)
     Sigma = np.zeros((C, 3 * M, 3 * M))
     for m in range(M):
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
-    if intrinsics_cols:
-        B = JtJ[..., 6:, :6] * mask[..., None, None]                   # (C, M, p, 6)
-        A = (JtJ[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)     # (C, p, p)
-        BC = B @ Cinv
-        S = A - (BC @ np.swapaxes(B, -1, -2)).sum(axis=1)
+    if intrinsics:
+        B = normal[..., 6:, :6] * mask[..., None, None]                # (C, M, p, 6)
+        A = (normal[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)  # (C, p, p)
+        S = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
         if pooled_information is not None:
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
-        Sn = S / (scale[:, :, None] * scale[:, None, :])
+        outer = scale[:, :, None] * scale[:, None, :]
+        Sn = S / outer
         cond = np.linalg.cond(Sn)
         good = np.isfinite(cond) & (cond < 1e14)
         Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
-        S_inv = np.linalg.inv(Sn) / (scale[:, :, None] * scale[:, None, :])
+        S_inv = np.linalg.inv(Sn) / outer
         H = (gC @ np.swapaxes(B, -1, -2)).reshape(C, 3 * M, -1)       # (C, 3M, p)
         Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
         cond = np.where(good, cond, np.inf)
-    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
-    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
-    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
-    # the registration's residual: remove the span of a small rigid motion of the visible centres
-    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)  # translation cancels below
+    return Sigma, cond, centre_cam
+
+
+def _registration_residual(Sigma: F64, centres: F64, mask: F64) -> F64:
+    """P·Σ·Pᵀ (C, 3M, 3M): the covariance Σ of the visible centres `centres` (C, M, 3) mm with the span of a
+    small rigid motion of them removed (the best-fit rigid transform absorbs it; collinear stops leave one
+    fewer); `mask` (C, M) 1 for the visible stops."""
+    C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
     A_fit = np.concatenate([-skew(q), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1) * mask[..., None, None]
     A_fit = A_fit.reshape(C, 3 * M, 6)
-    P = np.eye(3 * M) - A_fit @ np.linalg.pinv(np.swapaxes(A_fit, -1, -2) @ A_fit, rcond=1e-10) @ np.swapaxes(
-        A_fit, -1, -2)
-    E = P @ Sigma @ np.swapaxes(P, -1, -2)                              # (C, 3M, 3M)
+    A_t = np.swapaxes(A_fit, -1, -2)
+    P = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
+    E: F64 = P @ Sigma @ np.swapaxes(P, -1, -2)
+    return E
+
+
+def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
+    """Ex, Ey, Ez, overall and the overall's spread (mm, (C,) each) of residuals with covariance E (C, 3M, 3M) mm²
+    over the visible stops `mask` (C, M) (the module docstring of `vantage.core.planner`)."""
+    C, M = mask.shape
+    n_vis = mask.sum(axis=1, keepdims=True)
     blocks = np.stack([E[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] for m in range(M)], axis=1)   # (C, M, 3, 3)
     sd = np.sqrt(np.clip(np.einsum("cmii->cmi", blocks), 0.0, None))
     weights = mask / np.maximum(n_vis, 1)
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
     lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
-    mean_norm = expected_norm(lam)
-    overall = (mean_norm * weights).sum(axis=1)
+    overall = (expected_norm(lam) * weights).sum(axis=1)
     w, V = np.linalg.eigh((E + np.swapaxes(E, -1, -2)) / 2)
     root = V * np.sqrt(np.clip(w, 0.0, None))[:, None, :]
     z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
-    e = (z @ np.swapaxes(root, -1, -2)).reshape(C, _JOINT_SAMPLES, M, 3)
-    sample_overall = (np.sqrt((e * e).sum(axis=-1)) * weights[:, None, :]).sum(axis=2)   # (C, samples)
+    e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
+    e2 = np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
+    norms = np.add(e2[..., 0::3], e2[..., 1::3])                       # (C, samples, M)
+    norms += e2[..., 2::3]
+    np.sqrt(norms, out=norms)
+    sample_overall = (norms @ weights[:, :, None])[..., 0]              # (C, samples)
     p10, p90 = np.percentile(sample_overall, [10, 90], axis=1)
     return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall, "overall_sd_mm": sample_overall.std(axis=1),
-            "overall_p10_mm": p10, "overall_p90_mm": p90, "cond": cond}
+            "overall_p10_mm": p10, "overall_p90_mm": p90}
+
+
+def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
+              sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None
+              ) -> dict[str, F64]:
+    """First-order Ex, Ey, Ez, overall and the overall's spread (mm) per candidate, (C,) arrays.
+
+    `normal` (C, M, 6 + p, 6 + p): `survey`'s normal equations; `R`, `t` (C, M, …) cam_from_board;
+    `visible` (C, M); `ref_from_cam` (C, 4, 4); `intrinsics`: whether `normal` holds the intrinsics'
+    columns (False for known intrinsics). `pooled_information` (p, p) (`intrinsics_information` units):
+    what the other locations of a shared calibration add to each candidate's own information on the
+    intrinsics (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number
+    of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
+    need ≥ 1 visible stop; the caller discards those with too few.
+    """
+    M = visible.shape[1]
+    mask = visible.astype(np.float64)
+    Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
+                                                pooled_information)
+    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
+    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
+    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
+    # the registration's residual: translation cancels in the centred centres
+    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
+    E = _registration_residual(Sigma, centres, mask)
+    return {**_error_statistics(E, mask), "cond": cond}

@@ -251,6 +251,14 @@ def invert(T: Mat4) -> Mat4:
     return out
 
 
+def invert_many(T: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Inverses (K, 4, 4) of rigid 4×4 transforms T (K, 4, 4)."""
+    R_t = np.swapaxes(T[:, :3, :3], -1, -2)
+    out = np.tile(np.eye(4), (len(T), 1, 1))
+    out[:, :3, :3], out[:, :3, 3] = R_t, -(R_t @ T[:, :3, 3:])[..., 0]
+    return out
+
+
 def delta_y_direction_board(board: Board) -> NDArray[np.float64]:
     """D = p1 + p2 − p3 − p4 (3,), board frame, mm: Δy of a view is (camera y axis in board frame) · D."""
     p = board.labelled_corners_board()
@@ -301,6 +309,10 @@ def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str
 _CHUNK = 64
 
 
+def _limits(limits: VisibilityLimits) -> tuple[float, float, float, int]:
+    return limits.margin_px, limits.max_obliquity_deg, limits.min_square_px, limits.min_stops
+
+
 def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
                        ) -> NDArray[np.float64] | None:
     """What a shared calibration's other L − 1 locations add to a candidate's information on the
@@ -319,12 +331,12 @@ def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel,
         T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + _CHUNK]])
         T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
         R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
-        code, _ = prop.visibility(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
-                                  board.object_points(), (board.rows, board.cols), board.centre_board(),
-                                  limits.margin_px, limits.max_obliquity_deg, limits.min_square_px)
+        code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
+                                         board.object_points(), (board.rows, board.cols), board.centre_board(),
+                                         _limits(limits), cols, tie)
         ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
         if len(ok):
-            S = prop.intrinsics_information(cell.model, R[ok], t[ok], code[ok] < 0, board.object_points(), cols, tie)
+            S = prop.intrinsics_information(normal[ok], code[ok] < 0)
             total = S.sum(axis=0) if total is None else total + S.sum(axis=0)
             n += len(ok)
     return None if total is None else total * ((L - 1) / n)
@@ -345,7 +357,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     board = cell.board
     chunk = budget.admit(len(candidates), len(cell.stop_ids), board.cols * board.rows)
     world_from_cam = np.array([np.asarray(c.world_from_cam, dtype=np.float64) for c in candidates])
-    cam_from_world = np.array([invert(T) for T in world_from_cam])
+    cam_from_world = invert_many(world_from_cam)
     T_cb = np.einsum("cij,mjk->cmik", cam_from_world, cell.world_from_board)
     R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
     dy = np.einsum("cj,mjk,k->cm", cam_from_world[:, 1, :3], cell.world_from_board[:, :3, :3],
@@ -357,50 +369,63 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     code = np.empty(R.shape[:2], dtype=int)
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
-    for lo in range(0, len(candidates), chunk):  # chunks keep the (candidates × stops × corners) arrays in cache
+    known = noise.intrinsics == "known"
+    for lo in range(0, len(candidates), chunk):  # chunks bound the memory in flight (`PlanBudget`)
         budget.checkpoint(lo, len(candidates))
         sl = slice(lo, lo + chunk)
-        code[sl], value[sl] = prop.visibility(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
-                                              board.centre_board(), limits.margin_px, limits.max_obliquity_deg,
-                                              limits.min_square_px)
-        usable_here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops) + lo
-        if len(usable_here) == 0:
+        code[sl], value[sl], normal, _ = prop.survey(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
+                                                     board.centre_board(), _limits(limits), None if known else cols,
+                                                     tie)
+        here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops)
+        if len(here) == 0:
             continue
+        usable_here = here + lo
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
-        got = prop.propagate(cell.model, R[usable_here], t[usable_here], code[usable_here] < 0, obj,
-                             board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm,
-                             None if noise.intrinsics == "known" else cols, tie, pooled)
+        got = prop.propagate(normal[here], code[usable_here] < 0, R[usable_here], t[usable_here], board.centre_board(),
+                             ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, not known, pooled)
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
+    return _predictions(cell, candidates, world_from_cam, dy, code, value, stats, limits)
+
+
+def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: NDArray[np.float64],
+                 dy: NDArray[np.float64], code: NDArray[np.int_], value: NDArray[np.float64],
+                 stats: dict[str, NDArray[np.float64]], limits: VisibilityLimits) -> list[CandidatePrediction]:
+    """One `CandidatePrediction` per candidate from the batched results: `dy` (C, M) Δy per stop mm, `code`
+    and `value` (C, M) of `plan_propagation.survey`, `stats` the (C,) arrays of `propagate` (NaN where
+    not predicted)."""
     visible = code < 0
     n_visible = visible.sum(axis=1)
     usable = n_visible >= limits.min_stops
     limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
+    ids = list(cell.stop_ids)
+    positions = world_from_cam[:, :3, 3].tolist()
+    dY_mean, dY_sum = dy.mean(axis=1).tolist(), dy.sum(axis=1).tolist()
+    figures = {k: v.tolist() for k, v in stats.items() if k != "cond"}
+    determined = np.isfinite(stats["cond"]).tolist() if "cond" in stats else [False] * len(candidates)
     out = []
     for c, cand in enumerate(candidates):
         reasons = []
-        for k, kind in enumerate(prop.PROBLEMS if n_visible[c] < len(cell.stop_ids) else ()):
+        partial = int(n_visible[c]) < len(ids)
+        for k, kind in enumerate(prop.PROBLEMS if partial else ()):
             failing = np.flatnonzero(code[c] == k)
             if len(failing):
-                stops = [cell.stop_ids[i] for i in failing]
+                stops = [ids[i] for i in failing]
                 reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
                                + problem_text(kind, value[c, failing].tolist(), limit_of.get(kind)))
-        base = dict(position_mm=world_from_cam[c, :3, 3].tolist(), d_mm=cand.d_mm, label=cand.label,
-                    visible_stops=int(n_visible[c]),
-                    visible_stop_ids=[cell.stop_ids[i] for i in np.flatnonzero(visible[c])],
-                    dY_mean_mm=float(dy[c].mean()), dY_sum_mm=float(dy[c].sum()))
+        base = dict(position_mm=positions[c], d_mm=cand.d_mm, label=cand.label, visible_stops=int(n_visible[c]),
+                    visible_stop_ids=[ids[i] for i in np.flatnonzero(visible[c])] if partial else list(ids),
+                    dY_mean_mm=dY_mean[c], dY_sum_mm=dY_sum[c])
         if not usable[c]:
-            reasons.insert(0, f"unusable: {n_visible[c]} of {len(cell.stop_ids)} stops visible, "
-                              f"needs {limits.min_stops}")
+            reasons.insert(0, f"unusable: {n_visible[c]} of {len(ids)} stops visible, needs {limits.min_stops}")
             out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
-            continue
-        if not np.isfinite(stats["cond"][c]):
+        elif not determined[c]:
             reasons.insert(0, "unusable: the visible stops do not determine the intrinsics (their normal "
                               "equations are singular)")
             out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
-            continue
-        errors: dict[str, Any] = {k: float(v[c]) for k, v in stats.items() if k != "cond"}
-        out.append(CandidatePrediction(**base, usable=True, reasons=reasons, **errors))
+        else:
+            errors: dict[str, Any] = {k: v[c] for k, v in figures.items()}
+            out.append(CandidatePrediction(**base, usable=True, reasons=reasons, **errors))
     return out
 
 
