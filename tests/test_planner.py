@@ -239,10 +239,12 @@ def test_cli_plan_rrd_holds_the_candidates(tmp_path) -> None:
     assert {"/world/plan/candidates", "/world/plan/best"} <= entities
 
 
-@pytest.mark.parametrize("dist", [[-0.1, 0.05, 0.001, -0.002, 0.01], [0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02]])
+@pytest.mark.parametrize("dist", [[-0.1, 0.05, 0.001, -0.002, 0.01], [0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02],
+                                  [-0.1, 0.05, 0.0, 0.0, 0.0]])
 def test_vectorised_projection_and_jacobians_equal_opencv(dist: list[float]) -> None:
-    """`plan_propagation.project` (numpy, batched) against cv2.projectPoints: pixels, ∂/∂tvec (= ∂/∂X_cam
-    for a translation), and ∂/∂(fx, fy, cx, cy, dist)."""
+    """`plan_propagation.residual_jacobian` (numpy, batched) against cv2.projectPoints at rvec = 0 (there the
+    perturbation ω is rvec's): pixels, ∂/∂ω, ∂/∂δt and ∂/∂(fx, fy, cx, cy, dist); and the tied-fy column
+    ∂/∂fx + (fy/fx)·∂/∂fy."""
     from vantage.core import plan_propagation as prop
     from vantage.core.camera_model import CameraModel
 
@@ -250,14 +252,20 @@ def test_vectorised_projection_and_jacobians_equal_opencv(dist: list[float]) -> 
                         dist_model="rational" if len(dist) == 8 else "k1k2p1p2k3", image_size=(1280, 960))
     rng = np.random.default_rng(3)
     X = rng.uniform([-300, -200, 800], [300, 200, 1500], size=(50, 3))
-    uv, J_X, J_K = prop.project(model, X, jacobians=True)
-    J_X, J_K = np.moveaxis(J_X, (0, 1), (-2, -1)), np.moveaxis(J_K, (0, 1), (-2, -1))  # (50, 2, k)
+    cols = list(range(4 + len(dist)))
+    uv, J = prop.residual_jacobian(model, X, X, cols, False)           # rvec = tvec = 0: R·X_board = X
+    J = J.transpose(2, 1, 0)                                           # (50, 2, 6 + p), OpenCV's layout
     ref, jac = cv2.projectPoints(X, np.zeros(3), np.zeros(3), model.K, model.dist)
     assert np.allclose(uv, ref.reshape(-1, 2), atol=1e-9)
+    assert np.allclose(prop.project(model, X), uv, atol=1e-12)
     jac = jac.reshape(50, 2, -1)
-    assert np.allclose(J_X, jac[:, :, 3:6], rtol=1e-7, atol=1e-9)
-    assert np.allclose(J_K[..., 2:], jac[:, :, 8:8 + 2 + len(dist)], rtol=1e-7, atol=1e-7)
-    assert np.allclose(J_K[..., :2], jac[:, :, 6:8], rtol=1e-9)
+    assert np.allclose(J[..., :3], jac[:, :, 0:3], rtol=1e-7, atol=1e-7)
+    assert np.allclose(J[..., 3:6], jac[:, :, 3:6], rtol=1e-7, atol=1e-9)
+    assert np.allclose(J[..., 8:], jac[:, :, 8:8 + 2 + len(dist)], rtol=1e-7, atol=1e-7)
+    assert np.allclose(J[..., 6:8], jac[:, :, 6:8], rtol=1e-9)
+    _, tied = prop.residual_jacobian(model, X, X, [0, 2, 3], True)
+    tied = tied.transpose(2, 1, 0)
+    assert np.allclose(tied[..., 6], jac[:, :, 6] + jac[:, :, 7] * (model.fy / model.fx), rtol=1e-9)
 
 
 def test_expected_norm_equals_a_large_sample() -> None:

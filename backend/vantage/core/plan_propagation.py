@@ -81,8 +81,8 @@ class _Pinhole:
         self.y = y = X1 * inv_z
         self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
         self.r2 = r2 = xx + yy
-        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        da = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1 + r2 * (k1 + r2 * k2)  # (k2 + 0 is k2)
+        da = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
         if rational:
             b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
             self.radial = a / b
@@ -91,22 +91,39 @@ class _Pinhole:
         else:
             self.b, self.radial, self.dradial = None, a, da
         radial = self.radial
-        self.xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx)
-        self.yd = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy
+        self.xd, self.yd = x * radial, y * radial
+        if p1 or p2:  # (adding ±0 changes no value)
+            self.xd += 2 * p1 * xy
+            self.xd += p2 * (r2 + 2 * xx)
+            self.yd += p1 * (r2 + 2 * yy)
+            self.yd += 2 * p2 * xy
         self.u = model.fx * self.xd + model.cx
         self.v = model.fy * self.yd + model.cy
 
-    def d_pixels_d_point(self) -> tuple[tuple[F64, F64, F64], tuple[F64, F64, F64]]:
-        """∂(u, v)/∂X_cam: two rows of three component arrays, px/mm."""
+    def d_pixels_d_point(self, out_u: tuple[F64, F64, F64], out_v: tuple[F64, F64, F64]) -> None:
+        """∂(u, v)/∂X_cam (px/mm) written into two rows of three component arrays `out_u`, `out_v`."""
         m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
-        radial, dradial, inv_z = self.radial, self.dradial, self.inv_z
-        cross = 2 * self.xy * dradial + 2 * p1 * x + 2 * p2 * y       # ∂xd/∂y = ∂yd/∂x
-        du_dx = m.fx * inv_z * (radial + 2 * self.xx * dradial + 2 * p1 * y + 6 * p2 * x)
-        du_dy = m.fx * inv_z * cross
-        dv_dx = m.fy * inv_z * cross
-        dv_dy = m.fy * inv_z * (radial + 2 * self.yy * dradial + 6 * p1 * y + 2 * p2 * x)
-        # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded into the rows below
-        return ((du_dx, du_dy, -(du_dx * x + du_dy * y)), (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
+        dradial = self.dradial
+        cross = 2 * self.xy * dradial                                  # ∂xd/∂y = ∂yd/∂x
+        _add_scaled(cross, 2 * p1, x)
+        _add_scaled(cross, 2 * p2, y)
+        for out, f, sq, (c_y, c_x) in ((out_u, m.fx, self.xx, (2 * p1, 6 * p2)),
+                                       (out_v, m.fy, self.yy, (6 * p1, 2 * p2))):
+            diagonal = self.radial + 2 * sq * dradial
+            _add_scaled(diagonal, c_y, y)
+            _add_scaled(diagonal, c_x, x)
+            scale = f * self.inv_z
+            d_dx, d_dy, d_dz = out
+            if out is out_u:
+                np.multiply(scale, diagonal, out=d_dx)
+                np.multiply(scale, cross, out=d_dy)
+            else:
+                np.multiply(scale, cross, out=d_dx)
+                np.multiply(scale, diagonal, out=d_dy)
+            # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y)
+            np.multiply(d_dx, x, out=d_dz)
+            d_dz += d_dy * y
+            np.negative(d_dz, out=d_dz)
 
     def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
         """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
@@ -136,18 +153,24 @@ def project(model: CameraModel, X: F64) -> F64:
     return np.stack([p.u, p.v], axis=-1)
 
 
+def _add_scaled(acc: F64, coef: float, arr: F64) -> None:
+    """acc += coef·arr in place, skipped when coef is 0 (adding ±0 changes no value)."""
+    if coef:
+        acc += coef * arr
+
+
 def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64) -> None:
     """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
     and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame."""
-    rows = p.d_pixels_d_point()
+    rows = [tuple(J[..., 3 + k, r, :] for k in range(3)) for r in range(2)]
+    p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
     for r in range(2):
         jx = rows[r]
         # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
-        np.subtract(v[1] * jx[2], v[2] * jx[1], out=J[..., 0, r, :])
-        np.subtract(v[2] * jx[0], v[0] * jx[2], out=J[..., 1, r, :])
-        np.subtract(v[0] * jx[1], v[1] * jx[0], out=J[..., 2, r, :])
-        for k in range(3):
-            J[..., 3 + k, r, :] = jx[k]
+        for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
+            out = J[..., k, r, :]
+            np.multiply(v[a], jx[b], out=out)
+            out -= v[b] * jx[a]
     for k, col in enumerate(cols):
         du, dv = p.d_pixels_d_intrinsic(col)
         J[..., 6 + k, 0, :], J[..., 6 + k, 1, :] = du, dv
@@ -364,18 +387,29 @@ def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
     lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
     overall = (expected_norm(lam) * weights).sum(axis=1)
-    w, V = np.linalg.eigh((E + np.swapaxes(E, -1, -2)) / 2)
-    root = V * np.sqrt(np.clip(w, 0.0, None))[:, None, :]
-    z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
-    e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
-    e2 = np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
-    norms = np.add(e2[..., 0::3], e2[..., 1::3])                       # (C, samples, M)
-    norms += e2[..., 2::3]
-    np.sqrt(norms, out=norms)
-    sample_overall = (norms @ weights[:, :, None])[..., 0]              # (C, samples)
+    sample_overall = _joint_sample(E, weights)
     p10, p90 = np.percentile(sample_overall, [10, 90], axis=1)
     return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall, "overall_sd_mm": sample_overall.std(axis=1),
             "overall_p10_mm": p10, "overall_p90_mm": p90}
+
+
+def _joint_sample(E: F64, weights: F64) -> F64:
+    """(C, samples) the weighted mean over stops of ‖e_m‖ for a fixed sample of residuals e ~ N(0, E), E
+    (C, 3M, 3M) mm², `weights` (C, M): e = V·√Λ·z with E = V·Λ·Vᵀ (`numpy.linalg.eigh`) and z a fixed
+    unit-Gaussian sample (the same plan gives the same numbers)."""
+    M = weights.shape[1]
+    Es = E + np.swapaxes(E, -1, -2)
+    Es *= 0.5
+    w, root = np.linalg.eigh(Es)
+    root *= np.sqrt(np.clip(w, 0.0, None))[:, None, :]
+    z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
+    e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
+    np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
+    norms = np.add(e[..., 0::3], e[..., 1::3])                         # (C, samples, M)
+    norms += e[..., 2::3]
+    np.sqrt(norms, out=norms)
+    sample: F64 = (norms @ weights[:, :, None])[..., 0]
+    return sample
 
 
 def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
