@@ -162,7 +162,7 @@ def _add_scaled(acc: F64, coef: float, arr: F64) -> None:
 def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64) -> None:
     """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
     and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame."""
-    rows = [tuple(J[..., 3 + k, r, :] for k in range(3)) for r in range(2)]
+    rows = [(J[..., 3, r, :], J[..., 4, r, :], J[..., 5, r, :]) for r in range(2)]
     p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
     for r in range(2):
         jx = rows[r]
@@ -237,7 +237,8 @@ def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
     u, v = u.reshape(shape), v.reshape(shape)
     along = np.sqrt(np.diff(u, axis=3) ** 2 + np.diff(v, axis=3) ** 2).min(axis=(2, 3))
     across = np.sqrt(np.diff(u, axis=2) ** 2 + np.diff(v, axis=2) ** 2).min(axis=(2, 3))
-    return np.minimum(along, across)
+    smallest: F64 = np.minimum(along, across)
+    return smallest
 
 
 #: Corners (candidates × stops × board corners) per batch of the jacobians: their arrays stay in the cache.

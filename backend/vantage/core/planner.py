@@ -40,207 +40,27 @@ Not modelled: the detector's bias (cornerSubPix on rendered or real images has a
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
-from vantage.core.camera_model import CameraModel
-from vantage.errors import InvalidInputError, UnavailableError
-
-Mat4 = NDArray[np.float64]
-IntrinsicsMode = Literal["shared", "per_location", "known"]
-#: The planner's intrinsics modes, the import's default first (`vantage.services.analysis_options`).
-INTRINSICS_MODES: tuple[str, ...] = ("shared", "per_location", "known")
-
-
-class PlanTooLargeError(InvalidInputError):
-    """A plan whose estimated work or memory, computed from its inputs before it starts, passes a limit."""
-
-
-class PlanStoppedError(UnavailableError):
-    """A plan stopped between two batches of candidates: its deadline passed, or its client went away."""
-
-
-def plan_cost(n_candidates: int, n_stops: int, n_corners: int) -> tuple[float, float]:
-    """(floating-point operations, bytes per candidate in flight) a plan of these sizes needs, estimated.
-
-    Per candidate: the projections and jacobians of every stop's corners (≈ 400 operations and ≈ 300 bytes
-    of arrays per stop and corner), and the stops' joint covariance (3M × 3M): its projection onto the
-    registration's residual space and eigendecomposition (≈ 350·M³) and the 256 samples of its spread
-    (≈ 4700·M²), with ≈ 10 such matrices alive (720·M² bytes). The bytes came out 1.5–2× numpy's peak
-    allocation (tracemalloc) on cells of 8–100 stops and 88–2400 corners; one operation took 1–5 ns there.
-    """
-    m, n = float(n_stops), float(n_corners)
-    per_candidate_ops = 350.0 * m**3 + 4700.0 * m**2 + 400.0 * m * n
-    per_candidate_bytes = 300.0 * m * n + 720.0 * m**2 + 8000.0 * m
-    return n_candidates * per_candidate_ops, per_candidate_bytes
-
-
-@dataclass(frozen=True)
-class PlanBudget:
-    """The bounds of one plan (README "Plan"; settings VANTAGE_PLAN_*), checked before it starts, and the
-    conditions that stop it between batches of candidates.
-
-    `max_candidates`; `max_work`: estimated floating-point operations (`plan_cost`); `max_memory_mb`:
-    arrays in flight, MiB (the batch of candidates shrinks to fit it; one candidate over it is refused);
-    `deadline`: a `time.monotonic()` instant after which the plan stops (None: none); `cancelled`:
-    returns True once the plan's result is no longer wanted (its client went away).
-    """
-
-    max_candidates: int = 2000
-    max_work: float = 2e10
-    max_memory_mb: float = 512.0
-    timeout_s: float | None = None
-    deadline: float | None = None
-    cancelled: Callable[[], bool] | None = None
-
-    def admit(self, n_candidates: int, n_stops: int, n_corners: int) -> int:
-        """The batch size (candidates at once) for a plan of these sizes; `PlanTooLargeError` naming the
-        limit it passes."""
-        sizes = f"{n_candidates} candidates × {n_stops} stops × {n_corners} board corners"
-        if n_candidates > self.max_candidates:
-            raise PlanTooLargeError(f"the plan has {sizes}: more than {self.max_candidates} candidates "
-                                    "(VANTAGE_PLAN_MAX_CANDIDATES)")
-        ops, per_candidate = plan_cost(n_candidates, n_stops, n_corners)
-        budget = self.max_memory_mb * 2**20
-        if per_candidate > budget:
-            raise PlanTooLargeError(
-                f"the plan has {sizes}: one candidate needs about {per_candidate / 2**20:.3g} MiB, over the limit "
-                f"of {self.max_memory_mb:g} MiB (VANTAGE_PLAN_MAX_MEMORY_MB); use fewer stops or corners")
-        if ops > self.max_work:
-            raise PlanTooLargeError(
-                f"the plan has {sizes}: about {ops:.3g} operations, over the limit of {self.max_work:.3g} "
-                "(VANTAGE_PLAN_MAX_WORK); use fewer stops, candidates or corners")
-        return max(1, min(_CHUNK, int(budget // per_candidate)))
-
-    def checkpoint(self, done: int, total: int) -> None:
-        """Raise `PlanStoppedError` if the plan must stop now (`done` of `total` candidates predicted)."""
-        if self.cancelled is not None and self.cancelled():
-            raise PlanStoppedError(f"the plan was stopped after {done} of {total} candidates: its client went away")
-        if self.deadline is not None and time.monotonic() > self.deadline:
-            limit = f"{self.timeout_s:g} s " if self.timeout_s is not None else ""
-            raise PlanStoppedError(
-                f"the plan ran past its time limit {limit}(VANTAGE_PLAN_TIMEOUT_S) after {done} of {total} "
-                "candidates; plan fewer candidates or stops, or retry when the server is less busy",
-                retry_after_s=60)
-
-
-
-@dataclass(frozen=True)
-class VisibilityLimits:
-    """When a stop counts as visible from a candidate (defaults documented in the README, "Plan").
-
-    `margin_px`: the board outline stays this far inside the image, px (the simulator's
-    `render.frame_margin_px`); `max_obliquity_deg`: largest angle between the board normal and the
-    line of sight to its centre, degrees (beyond ≈ 55° the classic detector fails on rendered views);
-    `min_square_px`: smallest projected square side, px (below ≈ 8 px corners merge at the
-    detector's pyramid level); `min_stops`: fewest visible stops for a usable candidate (a registration
-    needs 3, a per-location calibration's σ are poor below 4).
-    """
-
-    margin_px: float = 20.0
-    max_obliquity_deg: float = 55.0
-    min_square_px: float = 8.0
-    min_stops: int = 4
-
-
-@dataclass(frozen=True)
-class NoiseModel:
-    """What the prediction assumes about the measurement.
-
-    `corner_noise_px`: σ of each detected corner coordinate, px, per image axis, for one frame;
-    `averaging_n`: frames averaged per stop (σ scales as 1/√N; the detector's bias floor is not
-    modelled); `tracker_noise_mm`: σ per axis of a tracker reading, mm; `intrinsics`: "shared" (one model
-    from every location's views, the import's default), "per_location" (each location from its own
-    views) or "known"; `shared_locations`: in "shared" mode the number L of locations the shared
-    solve pools (None: as many as the plan's pool, `predict_candidates`); `dist_model` and
-    `fix_aspect_ratio`: the free intrinsics of a calibration (as `CalibrationOptions`).
-    """
-
-    corner_noise_px: float = 0.03
-    averaging_n: int = 1
-    tracker_noise_mm: float = 0.0
-    intrinsics: IntrinsicsMode = "shared"
-    shared_locations: int | None = None
-    dist_model: str = "k1k2p1p2k3"
-    fix_aspect_ratio: bool = False
-
-    @property
-    def sigma_px(self) -> float:
-        return self.corner_noise_px / math.sqrt(self.averaging_n)
-
-
-@dataclass(frozen=True)
-class Cell:
-    """The fixed part of a plan: camera model, board, the robot's stops and the reporting frame.
-
-    `world_from_board` (M, 4, 4) per stop, mm; `stop_ids` (M,); `ref_from_world` (4, 4): the frame of
-    Ex, Ey, Ez (the tracker's); `board_margin_mm`: white border beyond the outer squares, mm (the
-    outline is the inner grid plus one square plus this margin on every side).
-    """
-
-    model: CameraModel
-    board: Board
-    world_from_board: NDArray[np.float64]
-    stop_ids: tuple[str, ...]
-    ref_from_world: Mat4 = field(default_factory=lambda: np.eye(4))
-    board_margin_mm: float = 0.0
-
-    def __post_init__(self) -> None:
-        T = np.asarray(self.world_from_board, dtype=np.float64)
-        if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
-            raise InvalidInputError(f"world_from_board must be (M, 4, 4) with M ≥ 1, got {T.shape}")
-        if len(self.stop_ids) != len(T):
-            raise InvalidInputError(f"{len(self.stop_ids)} stop ids for {len(T)} stops")
-        object.__setattr__(self, "world_from_board", T)
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid)."""
-
-    world_from_cam: Mat4
-    d_mm: float | None = None
-    label: str | None = None
-
-
-@dataclass
-class CandidatePrediction:
-    """The prediction for one candidate (module docstring); lengths mm, errors in the `ref` frame."""
-
-    position_mm: list[float]
-    d_mm: float | None
-    label: str | None
-    usable: bool
-    visible_stops: int
-    visible_stop_ids: list[str]
-    dY_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
-    dY_sum_mm: float | None
-    reasons: list[str]
-    ex_mm: float | None = None
-    ey_mm: float | None = None
-    ez_mm: float | None = None
-    overall_mm: float | None = None
-    overall_sd_mm: float | None = None
-    overall_p10_mm: float | None = None
-    overall_p90_mm: float | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
-            "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
-            "predicted_dY_mean_mm": self.dY_mean_mm, "predicted_dY_sum_mm": self.dY_sum_mm,
-            "predicted_ex_mm": self.ex_mm, "predicted_ey_mm": self.ey_mm, "predicted_ez_mm": self.ez_mm,
-            "predicted_overall_mm": self.overall_mm, "predicted_overall_sd_mm": self.overall_sd_mm,
-            "predicted_overall_p10_mm": self.overall_p10_mm, "predicted_overall_p90_mm": self.overall_p90_mm,
-            "reasons": self.reasons,
-        }
+from vantage.core.planner_budget import CHUNK
+from vantage.core.planner_budget import PlanBudget as PlanBudget
+from vantage.core.planner_budget import PlanStoppedError as PlanStoppedError
+from vantage.core.planner_budget import PlanTooLargeError as PlanTooLargeError
+from vantage.core.planner_budget import plan_cost as plan_cost
+from vantage.core.planner_types import INTRINSICS_MODES as INTRINSICS_MODES
+from vantage.core.planner_types import Candidate as Candidate
+from vantage.core.planner_types import CandidatePrediction as CandidatePrediction
+from vantage.core.planner_types import Cell as Cell
+from vantage.core.planner_types import IntrinsicsMode as IntrinsicsMode
+from vantage.core.planner_types import Mat4 as Mat4
+from vantage.core.planner_types import NoiseModel as NoiseModel
+from vantage.core.planner_types import VisibilityLimits as VisibilityLimits
 
 
 def invert(T: Mat4) -> Mat4:
@@ -305,10 +125,6 @@ def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str
     return text.format(lo=lo, hi=hi, limit=f"{limit:g}")
 
 
-#: Candidates per batch of the vectorised propagation.
-_CHUNK = 64
-
-
 def _limits(limits: VisibilityLimits) -> tuple[float, float, float, int]:
     return limits.margin_px, limits.max_obliquity_deg, limits.min_square_px, limits.min_stops
 
@@ -327,8 +143,8 @@ def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel,
     cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
     board = cell.board
     total, n = None, 0
-    for lo in range(0, len(pool), _CHUNK):
-        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + _CHUNK]])
+    for lo in range(0, len(pool), CHUNK):
+        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + CHUNK]])
         T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
         R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
         code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
@@ -496,49 +312,65 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         out["message"] = "no candidates to plan"
         return out
     if usable:
-        ranked = sorted(usable, key=lambda p: math.inf if p.overall_mm is None else p.overall_mm)
-        best = ranked[0]
-        entry = best.to_dict()
-        reason = (f"least predicted overall error of {len(usable)} usable candidate"
-                  f"{'s' if len(usable) > 1 else ''}: {best.overall_mm:.3f} mm (a measurement over its "
-                  f"{best.visible_stops} stops would fall in {best.overall_p10_mm:.3f}–{best.overall_p90_mm:.3f} mm "
-                  f"in 8 of 10 repeats)")
-        if len(ranked) > 1:
-            second = ranked[1]
-            reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
-                       + (" — within that spread, so the two are not told apart by one measurement"
-                          if second.overall_mm is not None and best.overall_p90_mm is not None
-                          and second.overall_mm <= best.overall_p90_mm else ""))
-        entry["reason"] = reason
-        out["best"] = entry
+        out["best"] = _best_entry(usable)
     else:
-        counts: dict[str, int] = {}
-        for p in predictions:
-            for r in p.reasons[1:] or p.reasons:
-                key = r.split(": ", 1)[-1].split(" (")[0]  # the check, without the stops and values
-                counts[key] = counts.get(key, 0) + 1
-        common = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
-        out["message"] = (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
-                          f"visible stops); most common reasons: "
-                          + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
-    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
-    if len(railed) >= 2:
-        railed.sort()
-        d, y = [r[0] for r in railed], [r[1] for r in railed]
-        roots = zero_crossings(d, y)
-        if dY_at is not None:
-            refined: list[float] = []
-            for root in roots:
-                j = int(np.searchsorted(d, root))
-                lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
-                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else root)
-            roots = refined
-        out["dY_zero_all_d_mm"] = roots
-        if roots:
-            middle = (d[0] + d[-1]) / 2
-            out["dY_zero_d_mm"] = min(roots, key=lambda r: abs(r - middle))
+        out["message"] = _no_best_message(predictions, limits)
+    out["dY_zero_all_d_mm"], out["dY_zero_d_mm"] = _rail_zero(predictions, dY_at)
     out["comparison"] = _comparison(out, predictions)
     return out
+
+
+def _best_entry(usable: list[CandidatePrediction]) -> dict[str, Any]:
+    """The usable candidate of least predicted overall error, as `to_dict()` with its `reason`."""
+    ranked = sorted(usable, key=lambda p: math.inf if p.overall_mm is None else p.overall_mm)
+    best = ranked[0]
+    entry = best.to_dict()
+    reason = (f"least predicted overall error of {len(usable)} usable candidate"
+              f"{'s' if len(usable) > 1 else ''}: {best.overall_mm:.3f} mm (a measurement over its "
+              f"{best.visible_stops} stops would fall in {best.overall_p10_mm:.3f}–{best.overall_p90_mm:.3f} mm "
+              f"in 8 of 10 repeats)")
+    if len(ranked) > 1:
+        second = ranked[1]
+        reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
+                   + (" — within that spread, so the two are not told apart by one measurement"
+                      if second.overall_mm is not None and best.overall_p90_mm is not None
+                      and second.overall_mm <= best.overall_p90_mm else ""))
+    entry["reason"] = reason
+    return entry
+
+
+def _no_best_message(predictions: list[CandidatePrediction], limits: VisibilityLimits) -> str:
+    """Why no candidate is usable: the three most common reasons, with how many candidates each stops."""
+    counts: dict[str, int] = {}
+    for p in predictions:
+        for r in p.reasons[1:] or p.reasons:
+            key = r.split(": ", 1)[-1].split(" (")[0]  # the check, without the stops and values
+            counts[key] = counts.get(key, 0) + 1
+    common = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
+    return (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
+            f"visible stops); most common reasons: "
+            + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
+
+
+def _rail_zero(predictions: list[CandidatePrediction], dY_at: Callable[[float], float] | None
+               ) -> tuple[list[float], float | None]:
+    """(every d, mm, where the predicted ΔY crosses zero along the rail — refined by `dY_at` when given —
+    and the one nearest the rail's middle, or None)."""
+    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
+    if len(railed) < 2:
+        return [], None
+    railed.sort()
+    d, y = [r[0] for r in railed], [r[1] for r in railed]
+    roots = zero_crossings(d, y)
+    if dY_at is not None:
+        refined: list[float] = []
+        for root in roots:
+            j = int(np.searchsorted(d, root))
+            lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
+            refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else root)
+        roots = refined
+    middle = (d[0] + d[-1]) / 2
+    return roots, min(roots, key=lambda r: abs(r - middle)) if roots else None
 
 
 def _comparison(out: dict[str, Any], predictions: list[CandidatePrediction]) -> str | None:
