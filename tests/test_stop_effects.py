@@ -7,7 +7,7 @@ import pytest
 from sqlalchemy import select
 
 from tests.sessions_support import wait_for_job
-from vantage.core.prediction import normal_quantile
+from vantage.core.prediction_crossing import normal_quantile
 from vantage.core.stop_effects import stop_set_dY
 from vantage.errors import InvalidInputError
 from vantage.services import report as report_svc

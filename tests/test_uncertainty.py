@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from bench import corner_sim
 
-from vantage.core import prediction as pred
+from vantage.core import prediction_crossing as crossing
 from vantage.core import resampling
 from vantage.core.calibration import CalibrationOptions, calibrate
 from vantage.core.quality import assess
@@ -98,13 +98,13 @@ def test_a_zoom_change_at_one_location_is_flagged() -> None:
 def test_weighted_line_recovers_an_exact_line_and_scales_for_misfit() -> None:
     d = np.array([0.0, 200.0, 400.0, 600.0])
     y = 30.0 - 0.05 * d
-    w = pred.fit_line_weighted(d, y, [0.1, 0.1, 0.2, 0.1])
+    w = crossing.fit_line_weighted(d, y, [0.1, 0.1, 0.2, 0.1])
     assert w.f_mm_per_mm == pytest.approx(-0.05) and w.d0_mm == pytest.approx(600.0)
     assert w.scale == 1.0  # no misfit: σ taken as known
     lo, hi = w.d0_interval_mm()
     assert lo < 600.0 < hi
     bent = y + np.array([0.0, 2.0, 2.0, 0.0])
-    wb = pred.fit_line_weighted(d, bent, [0.1, 0.1, 0.2, 0.1])
+    wb = crossing.fit_line_weighted(d, bent, [0.1, 0.1, 0.2, 0.1])
     assert wb.scale > 100  # the points scatter far more than their σ: the covariance grows
 
 
@@ -118,15 +118,15 @@ def test_crossing_interval_covers_the_truth_at_its_level() -> None:
     for _ in range(2000):
         ya = f * (d_a - d0) + rng.normal(0, s_a)
         yb = f * (d_b - d0) + rng.normal(0, s_b)
-        _, iv = pred.crossing((d_a, ya, s_a), (d_b, yb, s_b))
+        _, iv = crossing.crossing((d_a, ya, s_a), (d_b, yb, s_b))
         hits += iv is not None and iv[0] <= d0 <= iv[1]
     assert 0.93 <= hits / 2000 <= 0.97, hits / 2000
 
 
 def test_bracket_adds_a_curvature_term_from_both_sides() -> None:
-    rows = [pred.LocationSigma(f"L{i}", d, 50 * np.sin((700.0 - d) / 600.0), 0.01)
+    rows = [crossing.LocationSigma(f"L{i}", d, 50 * np.sin((700.0 - d) / 600.0), 0.01)
             for i, d in enumerate([0.0, 300.0, 600.0, 900.0, 1200.0])]
-    c = pred.bracket_crossing(rows)
+    c = crossing.bracket_crossing(rows)
     assert c is not None and c.labels == ("L2", "L3")
     assert c.model_mm > 0 and c.third in ("L1", "L4")
     lo, hi = c.interval_mm

@@ -22,6 +22,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from vantage.core import prediction as pred
+from vantage.core.prediction_crossing import (
+    LocationSigma,
+    bracket_crossing,
+    fit_line_weighted,
+    normal_quantile,
+    two_point_crossing,
+)
 from vantage.errors import VantageError
 
 BASES = ("bracket", "weighted_lsq", "two_point")
@@ -109,10 +116,10 @@ def _interval_text(iv: tuple[float, float] | None) -> str:
 def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
                notes: list[str]) -> dict[str, dict[str, Any]]:
     """Every basis that can be computed, d in mm from the reference."""
-    rows = [pred.LocationSigma(x.label, x.d_mm - ref.d_mm, x.dY_mm, x.dY_sigma_mm) for x in locs]
+    rows = [LocationSigma(x.label, x.d_mm - ref.d_mm, x.dY_mm, x.dY_sigma_mm) for x in locs]
     out: dict[str, dict[str, Any]] = {}
     try:
-        c = pred.bracket_crossing(rows, confidence)
+        c = bracket_crossing(rows, confidence)
         if c is not None:
             out["bracket"] = {"d_mm": c.d0_mm, "interval_mm": c.interval_mm, "between": list(c.labels),
                               "model_mm": c.model_mm, "third": c.third, "noise_interval_mm": c.noise_interval_mm}
@@ -122,7 +129,7 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
         sig = [r.sigma_mm for r in rows if r.sigma_mm is not None]
         try:
             if len(sig) == len(rows) and all(s > 0 for s in sig):
-                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)
+                w = fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)
                 out["weighted_lsq"] = {"d_mm": w.d0_mm, "interval_mm": w.d0_interval_mm(), "weighted": True,
                                        "f_mm_per_mm": w.f_mm_per_mm, "chi2": w.chi2, "dof": w.dof, "scale": w.scale}
             else:  # no σ(ΔY) stored: the ordinary line, its interval from the scatter
@@ -134,7 +141,7 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
     others = sorted((r for r in rows if r.label != ref.label), key=lambda r: abs(r.d_mm))
     if others:
         try:
-            c = pred.two_point_crossing(rows, ref.label, others[0].label, confidence)
+            c = two_point_crossing(rows, ref.label, others[0].label, confidence)
             out["two_point"] = {"d_mm": c.d0_mm, "interval_mm": c.interval_mm, "between": list(c.labels),
                                 "model_mm": c.model_mm, "third": c.third, "noise_interval_mm": c.noise_interval_mm}
         except VantageError as exc:
@@ -261,7 +268,7 @@ def with_d_sigma(d_mm: float, interval: tuple[float, float], d_sigma_mm: float,
                  confidence: float) -> tuple[float, float]:
     """`interval` (mm) around `d_mm` widened by the stated 1σ `d_sigma_mm` (mm) of the measured d: each side's
     half-width combined in quadrature with its quantile times σ_d (an error in d is the same error in d0)."""
-    q = pred.normal_quantile(confidence) * d_sigma_mm
+    q = normal_quantile(confidence) * d_sigma_mm
     return (d_mm - math.hypot(d_mm - interval[0], q), d_mm + math.hypot(interval[1] - d_mm, q))
 
 
