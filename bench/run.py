@@ -816,14 +816,21 @@ def bench_plan(ctx: Context) -> dict[str, Any]:
         return seconds
 
     plans: list[dict[str, Any]] = []
-    pairs = interleave(lambda: plans.append(plan_cell(cell, 4)), lambda: None, repeats, warmup=1,
-                       baseline_time=simulate_and_import)
+    plan_cpu_s: list[float] = []
+
+    def one_plan() -> None:
+        t0 = time.process_time()
+        plans.append(plan_cell(cell, 4))
+        plan_cpu_s.append(time.process_time() - t0)
+
+    pairs = interleave(one_plan, lambda: None, repeats, warmup=1, baseline_time=simulate_and_import)
     st = summary(pairs.ratios())
     return result(14, f"plan of {n_candidates} rail candidates (default scene, 8 stops)", st["median"],
                   "× simulate + import of one candidate", "<= 0.02",
                   f"simulate + import one candidate (8 images, 1 worker), median "
                   f"{summary(pairs.baseline_s)['median']:.2f} s", repeats, st,
-                  plan_s=summary(pairs.candidate_s), usable=sum(c["usable"] for c in plans[-1]["candidates"]))
+                  plan_s=summary(pairs.candidate_s), plan_cpu_s=summary(plan_cpu_s[1:]),
+                  usable=sum(c["usable"] for c in plans[-1]["candidates"]))
 
 
 # --- 16: calibration at scale -------------------------------------------------------------------------------------
