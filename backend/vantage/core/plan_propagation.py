@@ -206,7 +206,9 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
                     ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64, F64]:
     """Per (C, M) stop: behind (an outline point at depth ≤ 1 mm), back (the camera behind the board's plane),
     the outline's clearance inside the image (px) and the obliquity of the board (deg)."""
-    X_out = np.swapaxes(R @ outline_board.T, -1, -2) + t[:, :, None, :]
+    C, M = R.shape[:2]
+    RXo = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ outline_board.T).reshape(C, M, 3, -1)  # one product
+    X_out = np.swapaxes(RXo, -1, -2) + t[:, :, None, :]
     behind = np.any(X_out[..., 2] <= 1.0, axis=2)
     centre = R @ centre_board + t
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
@@ -352,7 +354,9 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
         outer = scale[:, :, None] * scale[:, None, :]
         Sn = S / outer
-        cond = np.linalg.cond(Sn)
+        lam = np.abs(np.linalg.eigvalsh(Sn))  # Sn is symmetric: its singular values are |eigenvalues|
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
+            cond = lam.max(axis=-1) / lam.min(axis=-1)
         good = np.isfinite(cond) & (cond < 1e14)
         Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
         S_inv = np.linalg.inv(Sn) / outer
