@@ -299,15 +299,6 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     return code, value, normal, has_normal
 
 
-def visibility(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
-               centre_board: F64, margin_px: float, max_obliquity_deg: float, min_square_px: float
-               ) -> tuple[NDArray[np.int_], F64]:
-    """`survey`'s `code` and `value` alone (no normal equations); arguments as there."""
-    code, value, _, _ = survey(model, R, t, outline_board, corners_board, board_shape, centre_board,
-                               (margin_px, max_obliquity_deg, min_square_px, R.shape[1] + 1), None, False)
-    return code, value
-
-
 def _pose_inverse(normal: F64, visible: NDArray[np.bool_]) -> F64:
     """(C, M, 6, 6) inverse of each stop's pose block of `normal` (identity where the stop is not visible)."""
     Cm = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
