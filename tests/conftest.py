@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import os
+import resource
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -58,13 +61,58 @@ def shared_path(*parts: str) -> Path:
 #: that uses the database gets a fresh database of its own on that server, dropped afterwards.
 TEST_DATABASE_URL = os.environ.get("VANTAGE_TEST_DATABASE_URL") or None
 #: Fixtures that put a test on the database; such tests get the `db` marker (`pytest -m db` selects them).
-DB_FIXTURES = {"settings", "migrated", "db_factory", "client", "database_url"}
+DB_FIXTURES = {"settings", "migrated", "db_factory", "client", "database_url", "imported_session"}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if DB_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.db)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
+                     help="list the N tests and the N test files that used the most CPU time (this process, its "
+                          "threads and its finished child processes; setup and teardown included). Unlike "
+                          "--durations, it hardly depends on what else the machine runs.")
+
+
+#: CPU seconds of each test (node id), filled when --cpu-durations is given.
+_CPU_S: dict[str, float] = {}
+
+
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its children that have been waited for."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    if item.config.getoption("--cpu-durations") is None:
+        return (yield)
+    start = _cpu_s()  # a session fixture's first build is charged to the test that asked for it first
+    try:
+        return (yield)
+    finally:
+        _CPU_S[item.nodeid] = _cpu_s() - start
+
+
+def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:
+    n = config.getoption("--cpu-durations")
+    if n is None or not _CPU_S:
+        return
+    by_file: dict[str, float] = {}
+    for nodeid, seconds in _CPU_S.items():
+        by_file[nodeid.split("::")[0]] = by_file.get(nodeid.split("::")[0], 0.0) + seconds
+    total = sum(_CPU_S.values())
+    terminalreporter.write_sep("=", f"most CPU time: {total:.1f} s in {len(_CPU_S)} tests, {_cpu_s():.1f} s in "
+                                    "the whole run (start-up, imports and collection included)")
+    for nodeid, seconds in sorted(_CPU_S.items(), key=lambda kv: -kv[1])[:n]:
+        terminalreporter.write_line(f"{seconds:8.2f}s  {nodeid}")
+    terminalreporter.write_sep("-", "by test file")
+    for path, seconds in sorted(by_file.items(), key=lambda kv: -kv[1])[:n]:
+        terminalreporter.write_line(f"{seconds:8.2f}s  {path}")
 
 
 @pytest.fixture
@@ -117,21 +165,114 @@ def migrated_template(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]
 
 
 @pytest.fixture
-def migrated(settings: Settings, migrated_template: str) -> Settings:
-    """`settings` with its database at the migrations' head (a copy of `migrated_template`)."""
+def migrated(settings: Settings, migrated_template: str, request: pytest.FixtureRequest) -> Settings:
+    """`settings` with its database at the migrations' head (a copy of `migrated_template`); for a test that
+    uses `imported_session`, a copy of that session's imported template instead (database and data dir)."""
     settings.ensure_data_dir()
+    template: str | ImportedTemplate = migrated_template
+    if "imported_session" in request.fixturenames:
+        template = request.getfixturevalue("imported_templates")(**request.getfixturevalue("imported_spec"))
+        shutil.copytree(template.data_dir, settings.data_dir, dirs_exist_ok=True)
     if TEST_DATABASE_URL is None:
-        shutil.copyfile(migrated_template, settings.data_dir / "vantage.sqlite3")
+        if isinstance(template, str):
+            shutil.copyfile(template, settings.data_dir / "vantage.sqlite3")
         return settings
+    _recreate_from(settings, template if isinstance(template, str) else template.database)
+    return settings
+
+
+def _recreate_from(settings: Settings, template_db: str) -> None:
+    """Re-make the (empty) PostgreSQL database of `settings` as a copy of the database `template_db`."""
     url = make_url(settings.resolved_database_url)
-    admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
+    admin = create_engine(make_url(TEST_DATABASE_URL or ""), isolation_level="AUTOCOMMIT")
     try:
         with admin.connect() as conn:  # the empty database `database_url` made, re-made from the template
             conn.execute(text(f'DROP DATABASE "{url.database}" WITH (FORCE)'))
-            conn.execute(text(f'CREATE DATABASE "{url.database}" TEMPLATE "{migrated_template}"'))
+            conn.execute(text(f'CREATE DATABASE "{url.database}" TEMPLATE "{template_db}"'))
     finally:
         admin.dispose()
-    return settings
+
+
+@dataclass(frozen=True)
+class ImportedTemplate:
+    """A simulated session imported once per test run through the API (upload, job, report), kept as a
+    template: its data dir (image store; the SQLite file too) and, on PostgreSQL, a template database."""
+
+    data_dir: Path
+    database: str  # the SQLite file in `data_dir`, or the PostgreSQL template database's name
+    folder: Path  # the simulated session's folder (session.json, images, truth)
+    zip_path: Path
+    session_id: int
+    job: dict[str, Any]  # the import job's JSON as `GET job_url` answered when it was done
+
+
+@pytest.fixture(scope="session")
+def imported_templates(tmp_path_factory: pytest.TempPathFactory, migrated_template: str,
+                       simulated: Callable[..., tuple[Path, Path]]) -> Iterator[Callable[..., ImportedTemplate]]:
+    """`imported_templates(**simulated kwargs) -> ImportedTemplate`: each simulated session imported once per
+    test run, the way a test would (`POST /api/v1/sessions/import` on a fresh migrated database, the job run to
+    the end). An import costs seconds of CPU; a copy of its result, milliseconds."""
+    from tests.sessions_support import wait_for_job
+
+    built: dict[Path, ImportedTemplate] = {}  # by the simulated folder: the same session for the same arguments
+    databases: list[str] = []
+
+    def build(**kwargs: Any) -> ImportedTemplate:
+        folder, zip_path = simulated(**kwargs)
+        if folder in built:
+            return built[folder]
+        data_dir = tmp_path_factory.mktemp("imported-template") / "data"
+        settings = Settings(data_dir=data_dir, database_url=None)
+        settings.ensure_data_dir()
+        database = str(data_dir / "vantage.sqlite3")
+        if TEST_DATABASE_URL is None:
+            shutil.copyfile(migrated_template, database)
+        else:
+            database = f"vantage_imported_{uuid.uuid4().hex[:12]}"
+            admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
+            try:
+                with admin.connect() as conn:
+                    conn.execute(text(f'CREATE DATABASE "{database}" TEMPLATE "{migrated_template}"'))
+            finally:
+                admin.dispose()
+            databases.append(database)
+            url = make_url(TEST_DATABASE_URL).set(database=database).render_as_string(hide_password=False)
+            settings = Settings(data_dir=data_dir, database_url=url)
+        # the app's lifespan disposes of its engine: no connection is left on the template afterwards
+        with TestClient(create_app(settings), headers=dict(SCRIPT_HEADERS)) as client:
+            r = client.post("/api/v1/sessions/import",
+                            files={"archive": (zip_path.name, zip_path.read_bytes(), "application/zip")})
+            assert r.status_code == 202, r.text
+            job = wait_for_job(client, r.json()["job_url"])
+            assert job["status"] == "done", job
+        built[folder] = ImportedTemplate(data_dir, database, folder, zip_path, r.json()["session_id"], job)
+        return built[folder]
+
+    yield build
+    if databases:
+        admin = create_engine(make_url(TEST_DATABASE_URL or ""), isolation_level="AUTOCOMMIT")
+        try:
+            with admin.connect() as conn:
+                for name in databases:
+                    conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        finally:
+            admin.dispose()
+
+
+@pytest.fixture
+def imported_spec() -> dict[str, Any]:
+    """The `simulated(...)` arguments of the session `imported_session` starts from (the default session: 3
+    locations × 6 stops, pick-and-place path); override this fixture in a module to start from another."""
+    return {}
+
+
+@pytest.fixture
+def imported_session(migrated: Settings, imported_templates: Callable[..., ImportedTemplate],
+                     imported_spec: dict[str, Any]) -> ImportedTemplate:
+    """The simulated session of `imported_spec`, already imported through the API into this test's database and
+    data dir (`migrated` starts from a copy of its template, so `client` and `db_factory` see it): the same
+    rows, files and job as the test's own upload would have made, without re-running the import."""
+    return imported_templates(**imported_spec)
 
 
 @pytest.fixture

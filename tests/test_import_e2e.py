@@ -42,10 +42,9 @@ def _files_under(path: Path) -> list[Path]:
 
 
 @pytest.fixture
-def imported(client, simulated, migrated):
-    folder, zip_path = simulated()
-    session_id, job = _import(client, zip_path)
-    return folder, session_id, job
+def imported(imported_session):
+    """The default simulated session imported through the API (once per run; each test gets a copy)."""
+    return imported_session.folder, imported_session.session_id, imported_session.job
 
 
 def test_import_report_equals_the_core_on_the_same_files(client, imported, db_factory) -> None:

@@ -309,16 +309,11 @@ def test_board_counts_stay_exact_through_imports_additions_deletes_reimports_and
 
 
 @pytest.mark.slow
-def test_board_counts_stay_exact_through_a_real_exclusion(client, simulated, db_factory) -> None:
+def test_board_counts_stay_exact_through_a_real_exclusion(client, imported_session, db_factory) -> None:
     """An imported session of images: excluding a view re-solves the location and rewrites its error."""
-    from tests.sessions_support import exclude_views, wait_for_job
+    from tests.sessions_support import exclude_views
 
-    _, zip_path = simulated()
-    response = client.post("/api/v1/sessions/import",
-                           files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
-    assert response.status_code == 202, response.text
-    assert wait_for_job(client, response.json()["job_url"])["status"] == "done"
-    sid = response.json()["session_id"]
+    sid = imported_session.session_id
     _import(client, _calibration_zip("other", (9, 6, 25.0)))
     report = client.get(f"/api/v1/sessions/{sid}/report").json()
     board = "{cols}x{rows}".format(**report["board"])

@@ -51,8 +51,8 @@ class _Blocked:
         self.runner.wait("blocker", timeout=60)
 
 
-def test_the_put_answers_202_with_the_job_and_a_second_one_meanwhile_is_409(client, simulated) -> None:
-    session_id = _import(client, simulated()[1])
+def test_the_put_answers_202_with_the_job_and_a_second_one_meanwhile_is_409(client, imported_session) -> None:
+    session_id = imported_session.session_id
     before = _report(client, session_id)
     url = f"/api/v1/sessions/{session_id}/locations/LOC2/excluded"
     with _Blocked(client):
@@ -79,8 +79,8 @@ def test_the_put_answers_202_with_the_job_and_a_second_one_meanwhile_is_409(clie
     assert loc2["n_views"] == next(loc for loc in before["locations"] if loc["label"] == "LOC2")["n_views"] - 1
 
 
-def test_bad_exclusions_are_refused_in_the_request_and_make_no_job(client, simulated, db_factory) -> None:
-    session_id = _import(client, simulated()[1])
+def test_bad_exclusions_are_refused_in_the_request_and_make_no_job(client, imported_session, db_factory) -> None:
+    session_id = imported_session.session_id
     url = f"/api/v1/sessions/{session_id}/locations/LOC1/excluded"
     unknown = client.put(url, json={"stops": ["99"]})
     assert unknown.status_code == 422 and unknown.json()["detail"] == "location LOC1 has no stop(s) 99"
@@ -93,10 +93,10 @@ def test_bad_exclusions_are_refused_in_the_request_and_make_no_job(client, simul
         assert db.scalars(select(Job.kind)).all() == ["import"]
 
 
-def test_two_requests_at_once_one_job_the_other_409(client, simulated, db_factory) -> None:
+def test_two_requests_at_once_one_job_the_other_409(client, imported_session, db_factory) -> None:
     """The start of a re-solve holds the session until it commits: a second one waits, then sees the first
     one's job (without the lock both would see none and both add a job)."""
-    session_id = _import(client, simulated()[1])
+    session_id = imported_session.session_id
     outcome: dict[str, object] = {}
 
     def second() -> None:
@@ -171,11 +171,11 @@ def test_a_resolve_reads_the_bursts_only_to_redo_a_study_and_a_failed_one_change
     assert client.put(f"/api/v1/sessions/{session_id}/locations/LOC1/excluded", json={"stops": []}).status_code == 202
 
 
-def test_a_resolve_keeps_the_detection_notes(client, simulated, db_factory) -> None:
+def test_a_resolve_keeps_the_detection_notes(client, imported_session, db_factory) -> None:
     """The notes the import made from the images (a board declared too small, labels close to flipping) are
     part of the verdict after a re-solve from the stored corners; the note on excluded stops whose board was
     not found is the new exclusion's, not the old one's."""
-    session_id = _import(client, simulated()[1])
+    session_id = imported_session.session_id
     note = ("the declared board 11x8 (inner corners) looks too small: in 6 of 6 views the printed grid continues "
             "past it; the board likely has 12x8 inner corners — check the board size")
     with db_factory() as db, db.begin():
@@ -207,14 +207,14 @@ def test_a_study_holds_while_every_parameter_moved_within_sigma_and_the_test_is_
 
 
 def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_model(
-        client, simulated, monkeypatch) -> None:
+        client, imported_session, monkeypatch) -> None:
     """Under shared intrinsics a re-solve calibrates each location whose views did not change once, to check
     its stored own solve: where the data dropped k3 that one solve is the k1k2p1p2 one (not the k1k2p1p2k3
     solve first), without resampling; the changed location is solved in full, with no σ(ΔY) under its own
     model (the shared model's replaces it, as at import)."""
     from vantage.core import calibration
 
-    session_id = _import(client, simulated()[1])
+    session_id = imported_session.session_id
     imported = _report(client, session_id)
     assert all(loc["calibration"]["dist_model"] == "k1k2p1p2" for loc in imported["locations"])  # k3 dropped
     solves: list[str] = []
