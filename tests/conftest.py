@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import os
+
+# One BLAS thread per test process, set before numpy is first imported (here: plugins do not import it). The
+# suite's matrices are small; a second OpenBLAS thread only spins, and on a loaded machine it spins against the
+# other processes: on 30 quick hand-eye and uncertainty tests, 25 CPU-s with one thread against more than twice
+# that with two (docs/development.md). The detection workers inherit it; the caller's setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import resource
 import shutil
 import uuid
