@@ -385,37 +385,66 @@ def _latencies(server: Server, paths: list[str], n: int) -> dict[str, list[float
     return out
 
 
+def _p95_ratios(blocks: list[dict[str, list[float]]], primary: str, health: str) -> tuple[float, list[float]]:
+    """(pooled p95 of `primary` / pooled p95 of `health`, the same ratio per block)."""
+    per_block = [percentile(b[primary], 95) / percentile(b[health], 95) for b in blocks]
+    pooled = percentile([x for b in blocks for x in b[primary]], 95) / percentile([x for b in blocks
+                                                                                   for x in b[health]], 95)
+    return pooled, per_block
+
+
 def bench_placements(ctx: Context) -> dict[str, Any]:
+    """Placements p95 against health p95, on the machine as it is and under a CPU load the benchmark makes
+    (`bench.load.CpuLoad`: two busy processes per core, each ending by itself); the value is the larger of
+    the two pooled ratios, so the row meets its target only if both do."""
     from bench.fixtures import bulk_placements, data_dir
+    from bench.load import CpuLoad, default_processes
 
     s = ctx.sizes
     settings = data_dir(ctx.root, "placements")
     insert_s, _ = timed(lambda: bulk_placements(settings, s.sessions))
     server = Server(settings.data_dir)
     health = "/api/v1/health"
+    primary = PLACEMENT_FILTERS[PRIMARY_FILTER]
+    busy = 1 if ctx.quick else default_processes()
+    loaded_load: list[float] = []
     try:
-        status, body = server.get(PLACEMENT_FILTERS[PRIMARY_FILTER])
+        status, body = server.get(primary)
         total = json.loads(body)["total"]
         _latencies(server, [health, *PLACEMENT_FILTERS.values()], 5)  # warm-up
-        primary = PLACEMENT_FILTERS[PRIMARY_FILTER]
         blocks = [_latencies(server, [health, primary], s.requests) for _ in range(s.blocks)]
         others = _latencies(server, [health, *[p for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER]],
                             max(s.requests // 2, 5))
+        loaded = []
+        for _ in range(s.blocks):  # each block under a fresh load of at most 120 s (a block takes a few)
+            with CpuLoad(busy, 120.0) as load:
+                loaded.append(_latencies(server, [health, primary], s.requests))
+                loaded_load.append(os.getloadavg()[0])
+                if load.running() < busy:
+                    raise RuntimeError("the CPU load ended before its block of requests: raise CpuLoad's seconds")
     finally:
         server.stop()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
-    ratios = [percentile(b[primary], 95) / percentile(b[health], 95) for b in blocks]
+    value_idle, ratios = _p95_ratios(blocks, primary, health)
+    value_loaded, ratios_loaded = _p95_ratios(loaded, primary, health)
     pooled_p = [x for b in blocks for x in b[primary]]
     pooled_h = [x for b in blocks for x in b[health]]
-    value = percentile(pooled_p, 95) / percentile(pooled_h, 95)
+    loaded_p = [x for b in loaded for x in b[primary]]
+    loaded_h = [x for b in loaded for x in b[health]]
     other = {k: round(percentile(others[p], 95) / percentile(others[health], 95), 2)
              for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER}
-    return result(5, f"GET /api/v1/placements?{primary.split('?')[1]}, {s.sessions} sessions × 6 locations, p95",
-                  value, "× health p95", "<= 2",
-                  f"GET /api/v1/health on the same server, p95 {percentile(pooled_h, 95) * 1e3:.2f} ms",
-                  s.blocks, summary(ratios), requests_each=len(pooled_p),
+    return result(5, f"GET /api/v1/placements?{primary.split('?')[1]}, {s.sessions} sessions × 6 locations, p95, "
+                     f"as is and with {busy} busy processes", max(value_idle, value_loaded), "× health p95", "<= 2",
+                  f"GET /api/v1/health on the same server, p95 {percentile(pooled_h, 95) * 1e3:.2f} ms "
+                  f"({percentile(loaded_h, 95) * 1e3:.2f} ms under the load)",
+                  s.blocks, summary(ratios + ratios_loaded), requests_each=len(pooled_p),
+                  ratio_as_is=round(value_idle, 3), ratio_as_is_blocks=summary(ratios),
+                  ratio_loaded=round(value_loaded, 3), ratio_loaded_blocks=summary(ratios_loaded),
+                  busy_processes=busy, load_1min_at_loaded_blocks=[round(x, 2) for x in loaded_load],
                   placements_p95_ms=round(percentile(pooled_p, 95) * 1e3, 2),
-                  placements_p50_ms=round(percentile(pooled_p, 50) * 1e3, 2), matching_rows=total,
+                  placements_p50_ms=round(percentile(pooled_p, 50) * 1e3, 2),
+                  loaded_placements_p95_ms=round(percentile(loaded_p, 95) * 1e3, 2),
+                  loaded_health_p95_ms=round(percentile(loaded_h, 95) * 1e3, 2), matching_rows=total,
                   other_filters_p95_ratio=other, bulk_insert_s=round(insert_s, 2))
 
 

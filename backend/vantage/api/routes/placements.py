@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import UTC, date, datetime, time
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 
 from vantage.api.deps import SessionDep
@@ -37,7 +37,9 @@ MAX_FILTER_CHARS = 200
 MAX_OFFSET = 2**31 - 1
 
 
-def placement_filter(
+# `async`: it only parses its parameters, so it runs on the event loop (a sync dependency costs a thread
+# hop per request, which with the session's two was most of what the API's own part of a request spent).
+async def placement_filter(
     camera: Annotated[str | None, Query(max_length=MAX_FILTER_CHARS, description="camera name contains")] = None,
     board: Annotated[str | None, Query(max_length=40, description="COLSxROWS inner corners, optional @square_mm",
                                        examples=["11x8"])] = None,
@@ -80,10 +82,13 @@ class CSVResponse(PlainTextResponse):
 
 
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
-def list_placements(db: SessionDep, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
+def list_placements(request: Request, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
                     offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
                     limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
-    total, rows = query_placements(db, flt, sort, desc, offset, limit)
+    # The session is opened here, in the route's own thread, not by `SessionDep` (a sync generator
+    # dependency: two more thread hops per request, ≈ 1 ms of CPU under load). Read-only: one transaction.
+    with request.app.state.session_factory() as db, db.begin():
+        total, rows = query_placements(db, flt, sort, desc, offset, limit)
     # One validation of the whole page (the rows' attributes read in pydantic-core) and its JSON, returned
     # as is: FastAPI would otherwise validate the returned model a second time before serialising it.
     page = PlacementPage.model_validate({"total": total, "offset": offset, "limit": limit, "rows": rows},
