@@ -55,16 +55,69 @@ def main() -> None:
     factory = make_session_factory(engine)
     upload = importer.new_upload_path(settings)
     shutil.copyfile(zip_src, upload)
+    sampler = RssSampler()
     t0 = time.perf_counter()
     with factory() as db, db.begin():
         ticket = importer.start_import(db, settings, upload)
-    importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+    importer.run_import(factory, settings, ticket, sampler.progress)
     seconds = time.perf_counter() - t0
+    sampler.stop()
     detection_pool.shutdown_pools()
     engine.dispose()
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    print(json.dumps({"self_mib": own, "worker_mib": kids, "seconds": seconds, "session_id": ticket.session_id}))
+    print(json.dumps({"self_mib": own, "worker_mib": kids, "seconds": seconds, "session_id": ticket.session_id,
+                      "rss_by_step": sampler.by_step()}))
+
+
+def rss_mib() -> float:
+    """VmRSS of this process, MiB (Linux /proc)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+class RssSampler:
+    """This process's RSS every 0.1 s, each sample filed under the import's current progress message with
+    its number ("detecting the board: 120/4752 images" → "detecting the board"), for `by_step`: where the
+    resident memory grows while the zip is read."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.step, self.samples = "starting", [("starting", 0.0, rss_mib())]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def progress(self, fraction: float, message: str, *args: object, **kwargs: object) -> None:
+        self.step = message.split(":")[0]
+        self.samples.append((self.step, fraction, rss_mib()))
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            self.samples.append((self.step, -1.0, rss_mib()))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def by_step(self) -> list[dict[str, object]]:
+        """Per step in the order first seen: the RSS at its first sample and its peak, MiB; for the detection
+        step also the RSS at each tenth of its progress reports (does it grow with the images read?)."""
+        steps: dict[str, dict[str, object]] = {}
+        for step, fraction, mib in self.samples:
+            entry = steps.setdefault(step, {"step": step, "first_mib": round(mib, 1), "peak_mib": mib, "at": []})
+            entry["peak_mib"] = round(max(float(entry["peak_mib"]), mib), 1)  # type: ignore[arg-type]
+            if fraction >= 0:
+                entry["at"].append((round(fraction, 3), round(mib, 1)))  # type: ignore[union-attr]
+        for entry in steps.values():
+            at = entry.pop("at")
+            if len(at) > 10:  # type: ignore[arg-type]
+                entry["progress_mib"] = [at[i * (len(at) - 1) // 10] for i in range(11)]  # type: ignore[index]
+        return list(steps.values())
 
 
 def serve(cores: set[int], workers: int) -> None:

@@ -46,6 +46,7 @@ class Sizes:
     rss_locations: int = 4  # × rss_stops × (1 + rss_burst) images: 1188 PNGs, ≈ 570 MB
     rss_stops: int = 9
     rss_burst: int = 32
+    rss_big_locations: int = 16  # × rss_stops × (1 + rss_burst): 4752 PNGs, ≈ 2.1 GiB, rendered in a temp dir
     reg_stops: int = 12
     reg_repeats: int = 15
     reg_svd_calls: int = 500
@@ -79,7 +80,8 @@ class Sizes:
 
 FULL = Sizes()
 QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_locations=1,
-              rss_stops=3, rss_burst=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20, sessions=40, requests=10,
+              rss_stops=3, rss_burst=2, rss_big_locations=2, reg_stops=6, reg_repeats=2, reg_svd_calls=20,
+              sessions=40, requests=10,
               blocks=1, rrd_locations=2, rrd_views=3, rrd_repeats=1, avg_frames=4, avg_shape=(48, 64),
               avg_repeats=2, avg_calls=1, partial_stops=4, partial_repeats=1,
               filt_stops=3, filt_burst=4, filt_repeats=1, resample_locations=2, resample_stops=4,
@@ -283,18 +285,13 @@ def _tree_rss_mib(pid: int) -> float:
     return total
 
 
-def bench_peak_rss(ctx: Context) -> dict[str, Any]:
-    import zipfile
+#: Bytes of one rendered 1280×960 PNG of the simulation, about (for the free-disk check of the 2 GiB case).
+PNG_BYTES = 0.47 * 2**20
 
-    from bench.fixtures import simulated
 
-    s = ctx.sizes
-    folder, zip_path = simulated(ctx.root, f"rss-{s.rss_locations}x{s.rss_stops}x{s.rss_burst}-{s.image_size}",
-                                 locations=s.rss_locations, stops=s.rss_stops, burst=s.rss_burst,
-                                 image_size=s.image_size if ctx.quick else None)
-    with zipfile.ZipFile(zip_path) as z:
-        infos = z.infolist()
-    pngs = [i for i in infos if i.filename.endswith(".png")]
+def _import_peak(ctx: Context, zip_path: Path) -> dict[str, Any]:
+    """One import of `zip_path` in a child process (`bench.import_child`): its peak RSS, its workers', the
+    process tree's (polled here) and the child's RSS by import step."""
     data = Path(tempfile.mkdtemp(prefix="rss-", dir=ctx.root))
     workers = "1" if ctx.quick else "2"  # quick: no second pool to spawn
     proc = subprocess.Popen([sys.executable, "-m", "bench.import_child", str(zip_path), str(data), workers],
@@ -308,14 +305,48 @@ def bench_peak_rss(ctx: Context) -> dict[str, Any]:
     if proc.returncode != 0:
         raise RuntimeError(f"import child failed with exit code {proc.returncode}")
     child = json.loads(out.strip().splitlines()[-1])
-    return result(3, f"peak RSS importing a {zip_path.stat().st_size / 2**20:.0f} MiB zip", child["self_mib"], "MiB",
+    return {"zip_mib": round(zip_path.stat().st_size / 2**20, 1), "self_mib": round(child["self_mib"], 1),
+            "worker_peak_mib": round(child["worker_mib"], 1), "tree_sum_peak_mib": round(tree_peak, 1),
+            "import_s": round(child["seconds"], 1), "rss_by_step": child["rss_by_step"]}
+
+
+def bench_peak_rss(ctx: Context) -> dict[str, Any]:
+    """Peak RSS of the importing process for a 547 MiB zip (4 locations, rendered once into the bench's
+    folder) and a 2 GiB one (16 locations, the same stops and bursts, rendered into a temporary folder and
+    removed afterwards: ≈ 20 min of rendering on 2 cores). The value is the 2 GiB import's."""
+    import zipfile
+
+    from bench.fixtures import simulated
+
+    s = ctx.sizes
+    size = s.image_size if ctx.quick else None
+    _, small_zip = simulated(ctx.root, f"rss-{s.rss_locations}x{s.rss_stops}x{s.rss_burst}-{size}",
+                             locations=s.rss_locations, stops=s.rss_stops, burst=s.rss_burst, image_size=size)
+    small = _import_peak(ctx, small_zip)
+    images = s.rss_big_locations * s.rss_stops * (1 + s.rss_burst)
+    need = 3.5 * images * PNG_BYTES  # the rendered folder, its zip, the upload's copy, what the job unpacks
+    free = shutil.disk_usage(ctx.root).free
+    if free < need:
+        raise RuntimeError(f"benchmark 3 needs {need / 2**30:.1f} GiB free under {ctx.root} for its 2 GiB zip; "
+                           f"{free / 2**30:.1f} GiB are")
+    scratch = Path(tempfile.mkdtemp(prefix="rss-big-", dir=ctx.root))
+    try:
+        render_s, (_, big_zip) = timed(lambda: simulated(
+            scratch, "big", locations=s.rss_big_locations, stops=s.rss_stops, burst=s.rss_burst, image_size=size))
+        with zipfile.ZipFile(big_zip) as z:
+            pngs = [i for i in z.infolist() if i.filename.endswith(".png")]
+        big = _import_peak(ctx, big_zip)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return result(3, f"peak RSS importing a {big['zip_mib'] / 1024:.2f} GiB zip", big["self_mib"], "MiB",
                   "<= 300", "— (absolute; the import process itself)", 1, None,
-                  zip_mib=round(zip_path.stat().st_size / 2**20, 1),
+                  zip_mib=big["zip_mib"],
                   zip_holds=f"{len(pngs)} PNGs ({sum(i.file_size for i in pngs) / 2**20:.0f} MiB): "
-                            f"{s.rss_locations} locations × {s.rss_stops} stops, each stop 1 image + a burst of "
-                            f"{s.rss_burst} frames",
-                  worker_peak_mib=round(child["worker_mib"], 1), tree_sum_peak_mib=round(tree_peak, 1),
-                  import_s=round(child["seconds"], 1))
+                            f"{s.rss_big_locations} locations × {s.rss_stops} stops, each stop 1 image + a burst of "
+                            f"{s.rss_burst} frames", render_s=round(render_s, 1), big=big,
+                  small=small, small_locations=s.rss_locations,
+                  growth_mib_per_location=round((big["self_mib"] - small["self_mib"])
+                                                / (s.rss_big_locations - s.rss_locations), 2))
 
 
 # --- 4: registration ------------------------------------------------------------------------------------------
