@@ -99,6 +99,11 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     page = client.get(f"/sessions/{r.json()['session_id']}")
     assert page.status_code == 200
     assert 'id="uncertainty-map"' in page.text and "Projection uncertainty at the working distance (px" in page.text
+    # the page says what the flange poses were held to, and the overall error's σ and interval the report has
+    first = report["locations"][0]["handeye"]["adjustment"]
+    assert page.text.count('class="handeye-prior"') == 3 and first["robot_repeatability"]["source"] in page.text
+    o = first["overall_sd"]
+    assert f"σ {o['sd_mm']:.3f}; 95 % {o['interval_95_mm'][0]:.3f}–{o['interval_95_mm'][1]:.3f}" in page.text
     # the declaration is stored with the session and written back by its export
     exported = client.get(f"/api/v1/sessions/{r.json()['session_id']}/export.zip")
     with zipfile.ZipFile(io.BytesIO(exported.content)) as z:
