@@ -63,7 +63,6 @@ the refinement's Jacobian (columns scaled to unit norm).
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -72,6 +71,18 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core.handeye_diagnostics import MAX_CONDITION as MAX_CONDITION  # re-exported, as the names below
+from vantage.core.handeye_diagnostics import MIN_AXIS_SPREAD_DEG as MIN_AXIS_SPREAD_DEG
+from vantage.core.handeye_diagnostics import MIN_DIVERSITY_DEG as MIN_DIVERSITY_DEG
+from vantage.core.handeye_diagnostics import MIN_SPLIT_STOPS as MIN_SPLIT_STOPS
+from vantage.core.handeye_diagnostics import (
+    diagnostic_warnings,
+    jacobian_condition,
+    order_spread,
+    pairwise_spread,
+    rotation_diversity,
+)
+from vantage.core.handeye_diagnostics import split_half as split_half
 from vantage.core.handeye_refine import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
 from vantage.core.handeye_refine import Mat4, invert, project_corners
 from vantage.core.handeye_refine import RefinementFailure as _Failed
@@ -110,13 +121,6 @@ def check_mount(mount: str) -> str:
 
 
 MIN_STOPS = 3
-#: Relative flange rotations below this (deg) leave hand-eye poorly observable.
-MIN_DIVERSITY_DEG = 30.0
-#: Relative rotation axes all within this angle (deg) of each other: the rotations share one axis.
-MIN_AXIS_SPREAD_DEG = 10.0
-#: Column-scaled Jacobian condition numbers above this mean some combination of the 12 parameters is
-#: barely constrained by the data.
-MAX_CONDITION = 1e4
 DEFAULT_SHUFFLES = 2
 
 
@@ -240,32 +244,6 @@ def json_safe(value: object) -> Any:
     return value
 
 
-def _diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
-    """(largest relative rotation angle, deg; largest angle between relative-rotation axes of the pairs
-    that turn more than 2°, deg, sign-free, or None) over the (n, 3, 3) flange rotations."""
-    i, j = np.triu_indices(len(R), 1)
-    if i.size == 0:
-        return 0.0, None
-    rel = np.swapaxes(R[i], 1, 2) @ R[j]
-    angle = np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    axis = np.stack([rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]], axis=1)
-    turning = (np.degrees(angle) > 2.0) & (angle < np.pi - 1e-3)  # near 180° the skew part loses the axis
-    spread = None
-    if np.count_nonzero(turning) >= 2:
-        A = axis[turning] / np.linalg.norm(axis[turning], axis=1, keepdims=True)
-        spread = math.degrees(math.acos(float(np.clip(np.abs(np.einsum("ik,jk->ij", A, A)), 0.0, 1.0).min())))
-    return float(np.degrees(angle.max())), spread
-
-
-def _spread(transforms: list[Mat4]) -> tuple[float, float]:
-    """(largest pairwise rotation angle, deg; largest pairwise translation distance, mm)."""
-    deg = mm = 0.0
-    for a, b in itertools.combinations(transforms, 2):
-        deg = max(deg, rotation_angle_deg(a[:3, :3], b[:3, :3]))
-        mm = max(mm, float(np.linalg.norm(a[:3, 3] - b[:3, 3])))
-    return deg, mm
-
-
 def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float64]:
     a = np.asarray(T, dtype=np.float64)
     if a.ndim != 3 or a.shape[1:] != (4, 4) or (n is not None and len(a) != n):
@@ -279,41 +257,6 @@ def _as_stack(name: str, T: ArrayLike, n: int | None = None) -> NDArray[np.float
     if bad_rows.size:
         raise InvalidInputError(f"{name}: transform {int(bad_rows[0])} has no proper rotation (RRᵀ ≠ I or det ≠ 1)")
     return a
-
-
-#: Split-half cross-validation needs this many stops (two halves of 4).
-MIN_SPLIT_STOPS = 8
-
-
-def split_half(problem: _Problem, x: NDArray[np.float64], base_from_flange: NDArray[np.float64],
-               cam_from_board: NDArray[np.float64], centre: NDArray[np.float64], mount: str,
-               sd_translation_mm: NDArray[np.float64] | None, sd_rotation_deg: float | None) -> dict[str, Any] | None:
-    """Fit the even and the odd stops (capture order) separately (warm-started from the full solution `x`),
-    predict each half's board centres with the other half's fit, and compare the two fits' camera transforms
-    with what the jackknife σ predicts for their difference (each half-fit has about √2 × the full set's σ,
-    their difference 2 ×: the norm of 2·σ_t, mm, and 2·σ_rot, deg). Frames and units as `solve_hand_eye`."""
-    n = len(base_from_flange)
-    if n < MIN_SPLIT_STOPS:
-        return None
-    halves = [np.arange(n) % 2 == 0, np.arange(n) % 2 == 1]
-    fits = []
-    for keep in halves:
-        res = _refine(problem, x, keep)
-        if not np.all(np.isfinite(res.x)):
-            return None
-        fits.append(problem.transforms(res.x))
-    predicted = []
-    for (B, X), other in zip(fits, halves[::-1], strict=True):
-        e = centre_errors(B, X, problem.F[other], cam_from_board[other], centre)
-        predicted.append(float(np.mean(np.linalg.norm(e, axis=1))))
-    (Ba, _), (Bb, _) = fits
-    return {"difference_mm": float(np.linalg.norm(Ba[:3, 3] - Bb[:3, 3])),
-            "difference_deg": rotation_angle_deg(Ba[:3, :3], Bb[:3, :3]),
-            "predicted_difference_mm": None if sd_translation_mm is None else float(
-                2 * np.linalg.norm(sd_translation_mm)),
-            "predicted_difference_deg": None if sd_rotation_deg is None else 2 * sd_rotation_deg,
-            "cross_prediction_mm": float(np.mean(predicted)),
-            "method": "fit the even stops and the odd stops apart; each half predicts the other's board centres"}
 
 
 def _base_frame(errors: NDArray[np.float64], base_from_flange: NDArray[np.float64], mount: str) -> NDArray[
@@ -373,13 +316,8 @@ def solve_hand_eye(
     Raises `InvalidInputError` for fewer than `MIN_STOPS` stops, mismatched shapes, NaN or improper
     rotations, or when every solver fails.
     """
-    names = tuple(str(s) for s in stops)
+    names = _stop_names(stops)
     n = len(names)
-    if n < MIN_STOPS:
-        raise InvalidInputError(f"hand-eye calibration needs at least {MIN_STOPS} stops with a robot pose and a "
-                                f"board pose, got {n}")
-    if len(set(names)) != n:
-        raise InvalidInputError(f"stop ids must be unique, got {list(names)}")
     check_mount(mount)
     F_robot = _as_stack("base_from_flange", base_from_flange, n)
     # the dual problem: eye-in-hand's flange_from_base_i plays eye-to-hand's base_from_flange_i
@@ -392,22 +330,7 @@ def solve_hand_eye(
     unknown = [s for s in solvers if s not in SOLVERS]
     if unknown:
         raise InvalidInputError(f"unknown hand-eye solver(s) {unknown}; known: {', '.join(SOLVERS)}")
-    if image_points_px is None:
-        observed, source = project_corners(C, P, Km, d), "projected from the camera's board poses"
-    else:
-        observed = np.asarray(image_points_px, dtype=np.float64)
-        if observed.shape != (n, len(P), 2):
-            raise InvalidInputError(f"image points must be ({n}, {len(P)}, 2) px, got {observed.shape}")
-        if np.isinf(observed).any():
-            raise InvalidInputError("image points contain inf (an unseen corner is a NaN row)")
-        seen = np.isfinite(observed).all(axis=-1).sum(axis=1)
-        few = np.flatnonzero(seen < MIN_POSE_CORNERS)
-        if few.size:
-            raise InvalidInputError(f"stop {names[int(few[0])]}: {int(seen[few[0]])} corners seen, the hand-eye needs "
-                                    f"at least {MIN_POSE_CORNERS} per view")
-        partial = int(np.count_nonzero(seen < len(P)))
-        source = "detected" if not partial else (f"detected (observed corners by id: {partial} partial view"
-                                                 f"{'s' if partial > 1 else ''}, {int(seen.min())}–{len(P)} corners)")
+    observed, source = _observed_corners(names, C, P, Km, d, image_points_px)
 
     found, start, problem, res = _solve_once(F, C, observed, P, Km, d, centre, solvers)
     warnings: list[str] = []
@@ -418,81 +341,95 @@ def solve_hand_eye(
     elif not res.success:
         warnings.append(f"the refinement stopped before converging ({res.message})")
     B, X = problem.transforms(x)
-    method = "refined" if refined else start
     r = problem.residuals(x)
     if not np.all(np.isfinite(r)):  # the start itself projects a corner behind the camera
         r = np.where(np.isfinite(r), r, 0.0)
     J = res.jac if refined else np.zeros((r.size, 12))
-    col = np.linalg.norm(J, axis=0)
-    Jn = J / np.where(col > 0, col, 1.0)
-    ev = np.linalg.eigvalsh(np.einsum("ij,ik->jk", Jn, Jn))  # squared singular values: 12×12, no SVD of (m, 12)
-    condition = float(math.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else math.inf
+    condition = jacobian_condition(J)
     errors = _base_frame(centre_errors(B, X, F, C, centre), F_robot, mount)
-
-    loo_err = sd_rot = sd_t = None
-    Bs: list[Mat4] = []
-    if n > MIN_STOPS and refined:
-        per_stop = len(P) * 2
-        weighted = problem.residuals(x) * _robust_weights(r)
-        if loo == "exact":
-            params = _loo_exact(problem, x, J, weighted, n, per_stop)
-        else:
-            params = _loo_one_step(problem, x, J, weighted, n, per_stop)
-        loo_err = np.empty(n)
-        for i, p in enumerate(params):
-            Bi, Xi = problem.transforms(p)
-            Bs.append(Bi)
-            loo_err[i] = float(np.linalg.norm(centre_errors(Bi, Xi, F[i:i + 1], C[i:i + 1], centre)[0]))
-        rots = [cv2.Rodrigues(Bi[:3, :3] @ B[:3, :3].T)[0].ravel() for Bi in Bs]
-        rv = np.array(rots)
-        tv = np.array([Bi[:3, 3] for Bi in Bs])
-        jack = (n - 1) / n
-        sd_rot = math.degrees(math.sqrt(jack * float(np.sum((rv - rv.mean(axis=0)) ** 2))))
-        sd_t = np.sqrt(jack * np.sum((tv - tv.mean(axis=0)) ** 2, axis=0))
+    held_out = _leave_one_out(problem, x, J, r, B, F, C, centre, loo) if n > MIN_STOPS and refined else None
+    loo_err, Bs, sd_rot, sd_t = held_out if held_out is not None else (None, [], None, None)
 
     healthy = [s.base_from_cam for s in found.values() if s.ok and not s.outlier and s.base_from_cam is not None]
-    s_deg, s_mm = _spread(healthy) if len(healthy) >= 2 else (None, None)
-    o_deg = o_mm = None
-    if shuffles > 0:
-        rng = np.random.default_rng(seed)
-        o_deg = o_mm = 0.0
-        for _ in range(shuffles):
-            order = rng.permutation(n)
-            # The refinement's cost is a sum over stops (order-free); the closed-form start is what an order
-            # changes, as users of OpenCV's solvers see it.
-            redo = closed_form(F[order], C[order], centre, (start,))[start]
-            if not redo.ok or redo.base_from_cam is None:
-                continue
-            start_B = found[start].base_from_cam
-            assert start_B is not None  # the start is a healthy solver
-            o_deg = max(o_deg, rotation_angle_deg(redo.base_from_cam[:3, :3], start_B[:3, :3]))
-            o_mm = max(o_mm, float(np.linalg.norm(redo.base_from_cam[:3, 3] - start_B[:3, 3])))
-    diversity, axis_spread = _diversity(F[:, :3, :3])
-
-    failed = [s.name for s in found.values() if not s.ok]
-    outliers = [s.name for s in found.values() if s.outlier]
-    if failed:
-        warnings.append(f"solver(s) {', '.join(failed)} failed; the refinement starts from {start}")
-    if outliers:
-        warnings.append(f"solver(s) {', '.join(outliers)} gave implausible results (left out of the spread)")
-    if diversity < MIN_DIVERSITY_DEG:
-        warnings.append(f"rotation diversity {diversity:.3g}° < {MIN_DIVERSITY_DEG:g}°: the flange barely turns "
-                        "between stops, and hand-eye calibration is unobservable from pure translations; turn the "
-                        "flange by 30° or more about at least two different axes")
-    elif axis_spread is not None and axis_spread < MIN_AXIS_SPREAD_DEG:
-        warnings.append(f"the relative rotations all turn about nearly one axis (spread {axis_spread:.3g}°); the "
-                        "translation along it is poorly determined: turn about a second axis too")
-    if condition > MAX_CONDITION:
-        warnings.append(f"the refinement's Jacobian is ill-conditioned ({condition:.3g} > {MAX_CONDITION:g}): some "
-                        "combination of the camera and board placement is barely constrained by these stops")
-    if n < 6:
-        warnings.append(f"only {n} stops: the leave-one-out error and the spreads rest on few samples")
+    s_deg, s_mm = pairwise_spread(healthy) if len(healthy) >= 2 else (None, None)
+    start_B = found[start].base_from_cam
+    assert start_B is not None  # the start is a healthy solver
+    o_deg, o_mm = order_spread(F, C, centre, start, start_B, shuffles, seed)
+    diversity, axis_spread = rotation_diversity(F[:, :3, :3])
+    warnings += diagnostic_warnings(found, start, diversity, axis_spread, condition, n)
     rms_px = float(np.sqrt(np.sum(r**2) / (2 * max(int(problem.seen.sum()), 1))))  # over the seen corners
     return HandEyeResult(
-        stops=names, cam_pose=B, board_pose=X, mount=mount, method=method, start=start, solvers=found,
-        errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px, jacobian_condition=condition,
-        sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg, solver_spread_mm=s_mm,
-        order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
+        stops=names, cam_pose=B, board_pose=X, mount=mount, method="refined" if refined else start, start=start,
+        solvers=found, errors_mm=errors, loo_errors_mm=loo_err, reprojection_rms_px=rms_px,
+        jacobian_condition=condition, sd_rotation_deg=sd_rot, sd_translation_mm=sd_t, solver_spread_deg=s_deg,
+        solver_spread_mm=s_mm, order_spread_deg=o_deg, order_spread_mm=o_mm, rotation_diversity_deg=diversity,
         rotation_axis_spread_deg=axis_spread, corners_source=source, warnings=tuple(warnings),
         loo_cam_poses=None if loo_err is None else tuple(Bs),
         split_half=split_half(problem, x, F_robot, C, centre, mount, sd_t, sd_rot) if refined else None)
+
+
+def _stop_names(stops: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """The stop ids as strings; `InvalidInputError` for fewer than `MIN_STOPS` or a repeated id."""
+    names = tuple(str(s) for s in stops)
+    if len(names) < MIN_STOPS:
+        raise InvalidInputError(f"hand-eye calibration needs at least {MIN_STOPS} stops with a robot pose and a "
+                                f"board pose, got {len(names)}")
+    if len(set(names)) != len(names):
+        raise InvalidInputError(f"stop ids must be unique, got {list(names)}")
+    return names
+
+
+def _observed_corners(names: tuple[str, ...], C: NDArray[np.float64], P: NDArray[np.float64],
+                      K: NDArray[np.float64], dist: NDArray[np.float64],
+                      image_points_px: ArrayLike | None) -> tuple[NDArray[np.float64], str]:
+    """((n, N, 2) px corners the refinement fits, where they came from): `image_points_px` checked against the
+    (N, 3) board-frame object points `P` (a NaN row per unseen corner), or, when None, `P` projected through
+    each stop's cam_from_board `C` (n, 4, 4) mm with `K` (3, 3) px and `dist`. Raises `InvalidInputError` for a
+    wrong shape, an inf, or a view with fewer than `MIN_POSE_CORNERS` corners."""
+    n = len(names)
+    if image_points_px is None:
+        return project_corners(C, P, K, dist), "projected from the camera's board poses"
+    observed = np.asarray(image_points_px, dtype=np.float64)
+    if observed.shape != (n, len(P), 2):
+        raise InvalidInputError(f"image points must be ({n}, {len(P)}, 2) px, got {observed.shape}")
+    if np.isinf(observed).any():
+        raise InvalidInputError("image points contain inf (an unseen corner is a NaN row)")
+    seen = np.isfinite(observed).all(axis=-1).sum(axis=1)
+    few = np.flatnonzero(seen < MIN_POSE_CORNERS)
+    if few.size:
+        raise InvalidInputError(f"stop {names[int(few[0])]}: {int(seen[few[0]])} corners seen, the hand-eye needs "
+                                f"at least {MIN_POSE_CORNERS} per view")
+    partial = int(np.count_nonzero(seen < len(P)))
+    source = "detected" if not partial else (f"detected (observed corners by id: {partial} partial view"
+                                             f"{'s' if partial > 1 else ''}, {int(seen.min())}–{len(P)} corners)")
+    return observed, source
+
+
+def _leave_one_out(problem: _Problem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
+                   B: Mat4, F: NDArray[np.float64], C: NDArray[np.float64], centre: NDArray[np.float64],
+                   loo: Literal["one_step", "exact"]) -> tuple[NDArray[np.float64], list[Mat4], float, NDArray[
+                       np.float64]]:
+    """Leave-one-stop-out from the refined parameters `x` (Jacobian `J`, residuals `r` px) of the dual problem:
+    (per stop ‖e‖ mm of its board centre under the solution without it, those solutions' base_from_cam (4, 4) mm,
+    jackknife σ of base_from_cam's rotation deg and (3,) translation mm). `B` (4, 4) mm the full solution's
+    base_from_cam; `F`, `C` (n, 4, 4) mm, `centre` (3,) board frame mm as `solve_hand_eye`."""
+    n = len(F)
+    per_stop = len(problem.P) * 2
+    weighted = problem.residuals(x) * _robust_weights(r)
+    if loo == "exact":
+        params = _loo_exact(problem, x, J, weighted, n, per_stop)
+    else:
+        params = _loo_one_step(problem, x, J, weighted, n, per_stop)
+    loo_err = np.empty(n)
+    Bs: list[Mat4] = []
+    for i, p in enumerate(params):
+        Bi, Xi = problem.transforms(p)
+        Bs.append(Bi)
+        loo_err[i] = float(np.linalg.norm(centre_errors(Bi, Xi, F[i:i + 1], C[i:i + 1], centre)[0]))
+    rots = [cv2.Rodrigues(Bi[:3, :3] @ B[:3, :3].T)[0].ravel() for Bi in Bs]
+    rv = np.array(rots)
+    tv = np.array([Bi[:3, 3] for Bi in Bs])
+    jack = (n - 1) / n
+    sd_rot = math.degrees(math.sqrt(jack * float(np.sum((rv - rv.mean(axis=0)) ** 2))))
+    sd_t = np.sqrt(jack * np.sum((tv - tv.mean(axis=0)) ** 2, axis=0))
+    return loo_err, Bs, sd_rot, sd_t
