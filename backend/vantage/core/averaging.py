@@ -219,87 +219,14 @@ def averaging_study(
         raise InvalidInputError("the averaging study needs at least one stop burst")
     K = np.asarray(K, dtype=np.float64).reshape(3, 3)
     dist = np.asarray(dist, dtype=np.float64).ravel()
-    obj = board.object_points()
-    c_board = board.centre_board()
     ns = sorted(set(int(x) for x in levels))
     acc = {n: _LevelSums() for n in ns}
     # Stops outer, levels inner: each stop's burst is taken from `bursts` once and dropped before the next,
     # so a lazy mapping (the import reads a stop's files on access) holds one burst in memory at a time.
     for stop, frames in bursts.items():
-        # Every (level, group) average of this stop is detected independently: with `workers` > 1 in
-        # threads (OpenCV releases the GIL), all sharing the one decoded burst.
-        tasks = [(n, g, group) for n in ns if len(frames) >= n for g, group in enumerate(group_burst(frames, n))]
-
-        found = detect_images([functools.partial(mean_frames, t[2]) for t in tasks], detect, board, stop, workers,
-                              "vantage-avg")
-        per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
-        for (n, g), corners in zip([t[:2] for t in tasks], found, strict=True):  # no name keeps a group alive
-            per_level.setdefault(n, []).append((g, corners))
-        for n in ns:
-            if n not in per_level:
-                continue
-            a = acc[n]
-            corners_k, centres_k = [], []
-            a.groups[stop] = len(per_level[n])
-            for g, corners in per_level[n]:
-                if corners is None:
-                    continue
-                rvec, tvec, sq = board_pose(corners, obj, K, dist, pnp_flag)
-                centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
-                a.detected += 1
-                a.reproj_ss += sq
-                a.reproj_count += int(seen(corners).sum())
-                corners_k.append(corners)
-                centres_k.append(centre)
-                if g == 0:
-                    a.first_centre[stop] = centre
-            k = len(corners_k)
-            if k >= 2:
-                ss, dof = scatter_ss(corners_k)
-                a.corner_ss += ss
-                a.corner_dof += dof
-                pk = np.array(centres_k)
-                a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
-                a.pose_dof += k - 1
-        del frames, tasks, found, per_level
-    results: list[LevelResult] = []
-    for n in ns:
-        a = acc[n]
-        groups, detected, first_centre = a.groups, a.detected, a.first_centre
-        corner_ss, corner_dof, pose_ss, pose_dof = a.corner_ss, a.corner_dof, a.pose_ss, a.pose_dof
-        reproj_ss, reproj_count = a.reproj_ss, a.reproj_count
-        notes = []
-        if not groups:
-            results.append(LevelResult(n, {}, 0, None, None, None, None,
-                                       f"no burst has {n} frames"))
-            continue
-        short = sorted(set(bursts) - set(groups))
-        if short:
-            notes.append(f"stops with fewer than {n} frames left out: {short}")
-        if corner_dof == 0:
-            notes.append(f"no stop gave two detected {n}-frame averages, so no scatter")
-        reg = None
-        if p_tracker_mm is not None:
-            detected_stops = [s for s in bursts if s in first_centre]
-            # a stop without a reading (e.g. a view cut by the border, whose partial target the studies
-            # use) is left out of the registration only, as the filter study does
-            missing = [s for s in detected_stops if s not in p_tracker_mm]
-            if missing:
-                notes.append(f"stops without a tracker reading left out of the registration: {missing}")
-            stops = [s for s in detected_stops if s in p_tracker_mm]
-            if len(stops) >= 3:
-                ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
-                                        stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
-                reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)
-            else:
-                notes.append(f"only {len(stops)} stops detected at N = {n}; registration needs 3")
-        results.append(LevelResult(
-            n_frames=n, groups_per_stop=groups, detected=detected,
-            corner_scatter_px=float(np.sqrt(corner_ss / corner_dof)) if corner_dof else None,
-            pose_scatter_mm=float(np.sqrt(pose_ss / pose_dof)) if pose_dof else None,
-            reproj_rms_px=float(np.sqrt(reproj_ss / reproj_count)) if reproj_count else None,
-            registration=reg, note="; ".join(notes) or None, scatter_dof=int(pose_dof),
-        ))
+        _add_stop(acc, stop, frames, detect, K, dist, board, pnp_flag, workers)
+        del frames
+    results = [_level_result(n, acc[n], bursts, p_tracker_mm, method, allow_degenerate) for n in ns]
     if p_tracker_mm is not None:
         criterion = "least overall detection error (mean ‖e‖, mm, after registration to the tracker)"
         scored = [(r.registration.overall_mm, r.n_frames) for r in results if r.registration is not None]
@@ -308,3 +235,85 @@ def averaging_study(
         scored = [(r.pose_scatter_mm, r.n_frames) for r in results if r.pose_scatter_mm is not None]
     best = min(scored)[1] if scored else None
     return AveragingStudy(levels=tuple(results), best_n=best, criterion=criterion)
+
+
+def _add_stop(acc: dict[int, _LevelSums], stop: str, frames: Sequence[NDArray[np.uint8]], detect: Detector,
+              K: NDArray[np.float64], dist: NDArray[np.float64], board: Board, pnp_flag: int, workers: int) -> None:
+    """Add one stop's burst (of (H, W) uint8 frames) to every level's sums in `acc` (N → sums): each disjoint
+    N-average detected, its pose solved with `K` (3, 3) px and `dist`, its board centre (camera frame, mm) kept."""
+    obj = board.object_points()
+    c_board = board.centre_board()
+    # Every (level, group) average of this stop is detected independently: with `workers` > 1 in
+    # threads (OpenCV releases the GIL), all sharing the one decoded burst.
+    tasks = [(n, g, group) for n in acc if len(frames) >= n for g, group in enumerate(group_burst(frames, n))]
+
+    found = detect_images([functools.partial(mean_frames, t[2]) for t in tasks], detect, board, stop, workers,
+                          "vantage-avg")
+    per_level: dict[int, list[tuple[int, NDArray[np.float64] | None]]] = {}
+    for (n, g), corners in zip([t[:2] for t in tasks], found, strict=True):  # no name keeps a group alive
+        per_level.setdefault(n, []).append((g, corners))
+    for n in acc:
+        if n not in per_level:
+            continue
+        a = acc[n]
+        corners_k, centres_k = [], []
+        a.groups[stop] = len(per_level[n])
+        for g, corners in per_level[n]:
+            if corners is None:
+                continue
+            rvec, tvec, sq = board_pose(corners, obj, K, dist, pnp_flag)
+            centre = cv2.Rodrigues(rvec)[0] @ c_board + tvec
+            a.detected += 1
+            a.reproj_ss += sq
+            a.reproj_count += int(seen(corners).sum())
+            corners_k.append(corners)
+            centres_k.append(centre)
+            if g == 0:
+                a.first_centre[stop] = centre
+        k = len(corners_k)
+        if k >= 2:
+            ss, dof = scatter_ss(corners_k)
+            a.corner_ss += ss
+            a.corner_dof += dof
+            pk = np.array(centres_k)
+            a.pose_ss += float(np.sum((pk - pk.mean(axis=0)) ** 2))
+            a.pose_dof += k - 1
+
+
+def _level_result(n: int, a: _LevelSums, bursts: Mapping[str, object], p_tracker_mm: Mapping[str, ArrayLike] | None,
+                  method: Method, allow_degenerate: bool) -> LevelResult:
+    """Level N's row from its sums `a`: the scatters (px, mm), the reprojection RMS (px) and, with `p_tracker_mm`
+    (stop → (3,) mm, tracker frame), the registration of the stops' first N-average board centres."""
+    groups, detected, first_centre = a.groups, a.detected, a.first_centre
+    corner_ss, corner_dof, pose_ss, pose_dof = a.corner_ss, a.corner_dof, a.pose_ss, a.pose_dof
+    reproj_ss, reproj_count = a.reproj_ss, a.reproj_count
+    notes = []
+    if not groups:
+        return LevelResult(n, {}, 0, None, None, None, None, f"no burst has {n} frames")
+    short = sorted(set(bursts) - set(groups))
+    if short:
+        notes.append(f"stops with fewer than {n} frames left out: {short}")
+    if corner_dof == 0:
+        notes.append(f"no stop gave two detected {n}-frame averages, so no scatter")
+    reg = None
+    if p_tracker_mm is not None:
+        detected_stops = [s for s in bursts if s in first_centre]
+        # a stop without a reading (e.g. a view cut by the border, whose partial target the studies
+        # use) is left out of the registration only, as the filter study does
+        missing = [s for s in detected_stops if s not in p_tracker_mm]
+        if missing:
+            notes.append(f"stops without a tracker reading left out of the registration: {missing}")
+        stops = [s for s in detected_stops if s in p_tracker_mm]
+        if len(stops) >= 3:
+            ids, c, p = match_stops(stops, [first_centre[s] for s in stops],
+                                    stops, [np.asarray(p_tracker_mm[s], dtype=np.float64) for s in stops])
+            reg = register(c, p, ids, method=method, allow_degenerate=allow_degenerate)
+        else:
+            notes.append(f"only {len(stops)} stops detected at N = {n}; registration needs 3")
+    return LevelResult(
+        n_frames=n, groups_per_stop=groups, detected=detected,
+        corner_scatter_px=float(np.sqrt(corner_ss / corner_dof)) if corner_dof else None,
+        pose_scatter_mm=float(np.sqrt(pose_ss / pose_dof)) if pose_dof else None,
+        reproj_rms_px=float(np.sqrt(reproj_ss / reproj_count)) if reproj_count else None,
+        registration=reg, note="; ".join(notes) or None, scatter_dof=int(pose_dof),
+    )
