@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 from scipy.sparse import csr_matrix
 
-from vantage.core.calibration_types import CalibrationResult, ViewResult
+from vantage.core.calibration_types import CalibrationResult, ViewCorrespondence, ViewResult
 from vantage.core.calibration_types import view_tilt as _tilt
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector
@@ -64,6 +64,63 @@ def _split(x: F64, base: F64, layout: _Layout, n_views: int) -> tuple[F64, F64, 
     return intr, poses[:, :3], poses[:, 3:]
 
 
+class _Cost:
+    """The reprojection cost of the views `used` over x = (free intrinsics, per view rvec rad and tvec mm): residuals
+    projected − detected (2 per corner, px) and their sparse Jacobian, as a `least_squares` problem."""
+
+    def __init__(self, used: list[ViewCorrespondence], base: F64, layout: _Layout, n_dist: int) -> None:
+        self.used, self.base, self.layout, self.n_dist = used, base, layout, n_dist
+        self.img = np.concatenate([c.image_points_px for c in used])
+        counts = np.array([len(c.object_points_mm) for c in used])
+        self.starts = np.concatenate([[0], np.cumsum(counts)])
+        self.m = 2 * int(counts.sum())
+
+    def normalised(self, x: F64) -> tuple[F64, list[tuple[F64, F64]]]:
+        """Intrinsics and, per view, the distorted normalised points (n, 2) and their Jacobian (2n, 6 + n_dist)
+        in rvec, tvec, dist (OpenCV's projectPoints with K = I)."""
+        intr, rv, tv = _split(x, self.base, self.layout, len(self.used))
+        out: list[tuple[F64, F64]] = []
+        for i, c in enumerate(self.used):
+            pts, jac = cv2.projectPoints(c.object_points_mm, rv[i], tv[i], np.eye(3),
+                                         intr[DIST_OFFSET:DIST_OFFSET + self.n_dist])
+            d = np.asarray(jac, dtype=np.float64)
+            out.append((np.asarray(pts, dtype=np.float64).reshape(-1, 2),
+                        np.hstack([d[:, :6], d[:, 10:10 + self.n_dist]])))
+        return intr, out
+
+    def residuals(self, x: F64) -> F64:
+        intr, per_view = self.normalised(x)
+        xd = np.concatenate([p for p, _ in per_view])
+        fx, fy, cx, cy, g = intr[:5]
+        uv = np.stack([fx * xd[:, 0] + g * xd[:, 1] + cx, fy * xd[:, 1] + cy], axis=1)
+        return np.asarray(uv - self.img, dtype=np.float64).ravel()
+
+    def jacobian(self, x: F64) -> csr_matrix:
+        intr, per_view = self.normalised(x)
+        fx, fy, _, _, g = intr[:5]
+        M = np.array([[fx, g], [0.0, fy]])
+        free = list(self.layout.free)
+        nf = len(free)
+        J = np.zeros((self.m, x.size))
+        for i, (xd, d) in enumerate(per_view):
+            rows = slice(2 * self.starts[i], 2 * self.starts[i + 1])
+            n = len(xd)
+            d3 = d.reshape(n, 2, -1)
+            md = np.einsum("ab,nbk->nak", M, d3)  # d(u, v)/d(rvec, tvec, dist)
+            J[rows, nf + 6 * i: nf + 6 * i + 6] = md[:, :, :6].reshape(2 * n, 6)
+            blocks = np.zeros((n, 2, len(INTRINSIC_NAMES)))
+            blocks[:, 0, 0] = xd[:, 0]
+            blocks[:, 1, 1] = xd[:, 1]
+            blocks[:, 0, 2] = 1.0
+            blocks[:, 1, 3] = 1.0
+            blocks[:, 0, 4] = xd[:, 1]
+            blocks[:, :, DIST_OFFSET:DIST_OFFSET + self.n_dist] = md[:, :, 6:]
+            if self.layout.aspect_ratio is not None:  # fx = ratio·fy
+                blocks[:, :, 1] += self.layout.aspect_ratio * blocks[:, :, 0]
+            J[rows, :nf] = blocks[:, :, free].reshape(2 * n, nf)
+        return csr_matrix(J)
+
+
 def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
     """`result` (an OpenCV solve of planar views) re-solved with the skew γ (px) free; same views and options.
 
@@ -75,8 +132,6 @@ def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
     t0 = time.perf_counter()
     used = [c for c in result.correspondences if c.name not in set(result.excluded)]
     n_views = len(used)
-    obj = np.concatenate([c.object_points_mm for c in used])
-    img = np.concatenate([c.image_points_px for c in used])
     counts = np.array([len(c.object_points_mm) for c in used])
     view_of = np.repeat(np.arange(n_views), counts)
     layout = _layout(result)
@@ -84,74 +139,16 @@ def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
     x0 = np.concatenate([base[list(layout.free)],
                          np.concatenate([np.concatenate([v.rvec, v.tvec_mm]) for v in result.views])])
     nf = len(layout.free)
-
     n_dist = DIST_LENGTH[result.dist_model]
-    starts = np.concatenate([[0], np.cumsum(counts)])
-    free = list(layout.free)
-
-    def normalised(x: F64) -> tuple[F64, list[tuple[F64, F64]]]:
-        """Intrinsics and, per view, the distorted normalised points (n, 2) and their Jacobian (2n, 6 + n_dist)
-        in rvec, tvec, dist (OpenCV's projectPoints with K = I)."""
-        intr, rv, tv = _split(x, base, layout, n_views)
-        out: list[tuple[F64, F64]] = []
-        for i, c in enumerate(used):
-            pts, jac = cv2.projectPoints(c.object_points_mm, rv[i], tv[i], np.eye(3),
-                                         intr[DIST_OFFSET:DIST_OFFSET + n_dist])
-            d = np.asarray(jac, dtype=np.float64)
-            out.append((np.asarray(pts, dtype=np.float64).reshape(-1, 2),
-                        np.hstack([d[:, :6], d[:, 10:10 + n_dist]])))
-        return intr, out
-
-    def residuals(x: F64) -> F64:
-        intr, per_view = normalised(x)
-        xd = np.concatenate([p for p, _ in per_view])
-        fx, fy, cx, cy, g = intr[:5]
-        uv = np.stack([fx * xd[:, 0] + g * xd[:, 1] + cx, fy * xd[:, 1] + cy], axis=1)
-        return np.asarray(uv - img, dtype=np.float64).ravel()
-
-    def jacobian(x: F64) -> csr_matrix:
-        intr, per_view = normalised(x)
-        fx, fy, _, _, g = intr[:5]
-        M = np.array([[fx, g], [0.0, fy]])
-        J = np.zeros((m, x0.size))
-        for i, (xd, d) in enumerate(per_view):
-            rows = slice(2 * starts[i], 2 * starts[i + 1])
-            n = len(xd)
-            d3 = d.reshape(n, 2, -1)
-            md = np.einsum("ab,nbk->nak", M, d3)  # d(u, v)/d(rvec, tvec, dist)
-            J[rows, nf + 6 * i: nf + 6 * i + 6] = md[:, :, :6].reshape(2 * n, 6)
-            blocks = np.zeros((n, 2, len(INTRINSIC_NAMES)))
-            blocks[:, 0, 0] = xd[:, 0]
-            blocks[:, 1, 1] = xd[:, 1]
-            blocks[:, 0, 2] = 1.0
-            blocks[:, 1, 3] = 1.0
-            blocks[:, 0, 4] = xd[:, 1]
-            blocks[:, :, DIST_OFFSET:DIST_OFFSET + n_dist] = md[:, :, 6:]
-            if layout.aspect_ratio is not None:  # fx = ratio·fy
-                blocks[:, :, 1] += layout.aspect_ratio * blocks[:, :, 0]
-            J[rows, :nf] = blocks[:, :, free].reshape(2 * n, nf)
-        return csr_matrix(J)
-
-    m = 2 * len(obj)
+    cost = _Cost(used, base, layout, n_dist)
     # lsmr's default tolerances stall on this ill-conditioned problem (γ is weakly observable): solve each
     # trust-region step to rounding.
-    sol = least_squares(residuals, x0, jac=jacobian, method="trf", x_scale="jac",
+    sol = least_squares(cost.residuals, x0, jac=cost.jacobian, method="trf", x_scale="jac",
                         ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=200,
                         tr_options={"atol": 1e-14, "btol": 1e-14, "maxiter": 5000})
     if not sol.success and sol.status <= 0:
         raise CalibrationError(f"skew refinement of {n_views} views did not converge: {sol.message}")
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    JTJ = J.T @ J
-    dof = m - x0.size
-    if dof <= 0:
-        raise CalibrationError(f"skew refinement: {m} residuals cannot determine {x0.size} parameters")
-    sv = np.linalg.svd(J, compute_uv=False)
-    if sv[-1] <= sv[0] * 1e-12:
-        raise CalibrationError(f"skew refinement: the views do not determine every parameter (Jacobian singular "
-                               f"values {sv[0]:.3g} … {sv[-1]:.3g})")
-    r = sol.fun
-    s2 = float(r @ r) / dof
-    sigma = np.sqrt(np.diag(np.linalg.inv(JTJ)) * s2)
+    sigma = _sigma(sol, cost.m)
     intr, rv, tv = _split(sol.x, base, layout, n_views)
 
     std: dict[str, float | None] = {}
@@ -174,3 +171,20 @@ def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
         image_size=result.image_size, rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), std=std,
         views=views, options=result.options, correspondences=result.correspondences, excluded=result.excluded,
         board=result.board, seconds=result.seconds + time.perf_counter() - t0)
+
+
+def _sigma(sol: OptimizeResult, m: int) -> F64:
+    """σ of every parameter of the solution `sol` over `m` residuals (px): the Gauss–Newton covariance
+    s²·(JᵀJ)⁻¹, s² = Σr²/(m − n). Raises CalibrationError without degrees of freedom or for a singular Jacobian."""
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    JTJ = J.T @ J
+    dof = m - sol.x.size
+    if dof <= 0:
+        raise CalibrationError(f"skew refinement: {m} residuals cannot determine {sol.x.size} parameters")
+    sv = np.linalg.svd(J, compute_uv=False)
+    if sv[-1] <= sv[0] * 1e-12:
+        raise CalibrationError(f"skew refinement: the views do not determine every parameter (Jacobian singular "
+                               f"values {sv[0]:.3g} … {sv[-1]:.3g})")
+    r = sol.fun
+    s2 = float(r @ r) / dof
+    return np.asarray(np.sqrt(np.diag(np.linalg.inv(JTJ)) * s2), dtype=np.float64)
