@@ -185,6 +185,23 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
     out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable,
                        budget=budget, pool=pool)
     out["kind"] = "session"
+    out["own_locations"] = _own_locations(cell, ordered, pool, noise, limits)
+    out["assumptions"] = assumptions(
+        cell, noise, limits, source=source,
+        aim=(f"looks at {np.round(aim, 1).tolist()} mm, the point nearest to the locations' optical axes"
+             if aim is not None else "the locations' mean orientation"),
+        sigma_source=("given" if corner_noise_px is not None else
+                      "estimated from the session's reprojection residuals (σ per image axis)"))
+    out["assumptions"]["frame"] = ("the tracker frame (the reference location's registration)"
+                                   if reference.tracker_from_cam is not None else
+                                   "the reference location's camera frame (no registration)")
+    return out
+
+
+def _own_locations(cell: planner.Cell, ordered: Sequence[MeasuredLocation], pool: list[planner.Candidate],
+                   noise: planner.NoiseModel, limits: planner.VisibilityLimits) -> dict[str, Any]:
+    """Predicted against measured error (mm) at the session's own located locations `ordered` (their candidates
+    `pool`, world frame mm): one row each, Spearman's ρ over the rows with both (from 3), and `band_sentence`."""
     own = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
     rows: list[dict[str, Any]] = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
              "predicted_overall_mm": p.overall_mm, "predicted_overall_p10_mm": p.overall_p10_mm,
@@ -199,17 +216,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
 
         value = spearmanr([p for p, _ in pairs], [m for _, m in pairs]).statistic
         rho = None if not np.isfinite(value) else float(value)
-    out["own_locations"] = {"rows": rows, "spearman": rho, "n": len(pairs), "note": band_sentence(rows)}
-    out["assumptions"] = assumptions(
-        cell, noise, limits, source=source,
-        aim=(f"looks at {np.round(aim, 1).tolist()} mm, the point nearest to the locations' optical axes"
-             if aim is not None else "the locations' mean orientation"),
-        sigma_source=("given" if corner_noise_px is not None else
-                      "estimated from the session's reprojection residuals (σ per image axis)"))
-    out["assumptions"]["frame"] = ("the tracker frame (the reference location's registration)"
-                                   if reference.tracker_from_cam is not None else
-                                   "the reference location's camera frame (no registration)")
-    return out
+    return {"rows": rows, "spearman": rho, "n": len(pairs), "note": band_sentence(rows)}
 
 
 def band_sentence(rows: Sequence[dict[str, Any]]) -> str:
