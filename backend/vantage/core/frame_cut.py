@@ -254,6 +254,24 @@ class _Judge:
         return "corners" if share >= CORNER_SHARE else "end" if share <= END_SHARE else "unclear"
 
 
+def _grown(judge: _Judge, cols: int, rows: int, most: int) -> tuple[list[int], list[int]] | None:
+    """The (cols, rows) part's lattice extent ([i, j] low, [i, j] high) grown by every row or column the fit
+    predicts onto real corners, or None once it is larger than `most` corners either way."""
+    lo, hi = [0, 0], [cols - 1, rows - 1]
+    grew = True
+    while grew:
+        grew = False
+        for side in SIDES:
+            if hi[0] - lo[0] + 1 > most or hi[1] - lo[1] + 1 > most:
+                return None
+            if judge.state(_side_points(side, 1, (lo[0], lo[1]), (hi[0], hi[1]))) == "corners":
+                axis, step = (0, -1) if side == "left" else (0, 1) if side == "right" else \
+                    (1, -1) if side == "top" else (1, 1)
+                (lo if step < 0 else hi)[axis] += step
+                grew = True
+    return lo, hi
+
+
 def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tuple[int, int],
               _dense: bool = True, blurred: NDArray[np.float32] | None = None) -> tuple[str, ...]:
     """The image edges that cut the board, from a (rows, cols, 2) px part of it, or () when it is not shown cut.
@@ -293,19 +311,10 @@ def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tu
         gi, gj = np.meshgrid(ii2, jj2)
         dense = model(np.column_stack([gi.ravel(), gj.ravel()])).reshape(len(jj2), len(ii2), 2)
         return cut_edges(dense, image, pattern, _dense=False, blurred=blurred)
-    lo, hi = [0, 0], [cols - 1, rows - 1]
-    most = max(pattern)
-    grew = True
-    while grew:  # grow the part by every row the fit predicts onto real corners
-        grew = False
-        for side in SIDES:
-            if hi[0] - lo[0] + 1 > most or hi[1] - lo[1] + 1 > most:
-                return ()  # larger than the board either way: not this board's part
-            if judge.state(_side_points(side, 1, (lo[0], lo[1]), (hi[0], hi[1]))) == "corners":
-                axis, step = (0, -1) if side == "left" else (0, 1) if side == "right" else \
-                    (1, -1) if side == "top" else (1, 1)
-                (lo if step < 0 else hi)[axis] += step
-                grew = True
+    grown = _grown(judge, cols, rows, max(pattern))
+    if grown is None:
+        return ()  # larger than the board either way: not this board's part
+    lo, hi = grown
     c_seen, r_seen = hi[0] - lo[0] + 1, hi[1] - lo[1] + 1
     ends = {s: judge.state(_side_points(s, 1, (lo[0], lo[1]), (hi[0], hi[1]))) == "end" for s in SIDES}
     cut: set[str] = set()
