@@ -367,6 +367,24 @@ class _Problem:
         return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(self.m, self.n))
 
 
+def _adjusted(pb: _Problem, locations: Sequence[LocationData], x: F64, sigma: F64, e: F64, B: list[Mat4 | None],
+              C: list[F64]) -> list[LocationAdjusted]:
+    """Each location at `x`: intrinsics and σ (`sigma`), poses `C`, camera transform `B` and σ, RMS px of `e` (m, 2)."""
+    intr, loc_of, out = pb.intrinsics(x), pb.view_loc[pb.corner_view], []
+    for k, loc in enumerate(locations):
+        s = 0 if pb.shared else k
+        std = np.full(len(INTRINSIC_NAMES), np.nan)
+        if f"intrinsics/{s}" in pb.slices:
+            std[pb.free_intr] = sigma[pb.slices[f"intrinsics/{s}"]]
+        la = LocationAdjusted(loc.label, intr[s], std, C[k], float(np.sqrt(np.mean(np.sum(e[loc_of == k] ** 2, 1)))),
+                              base_from_cam=B[k])
+        if (key := f"base_from_cam/{k}") in pb.slices:
+            sg = sigma[pb.slices[key]]
+            la.sd_base_from_cam_rotation_deg, la.sd_base_from_cam_translation_mm = np.degrees(sg[:3]), sg[3:]
+        out.append(la)
+    return out
+
+
 def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
            dist_model: DistortionModel, *, shared: bool = True, blocks: Blocks | None = None,
            flange_from_board0: Mat4 | None = None, robot_sigma: RobotSigma | None = None,
@@ -382,7 +400,6 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     """
     t0 = time.perf_counter()
     check_mount(mount)
-    blk = blocks or Blocks()
     n_sets = 1 if shared else len(locations)
     if len(intrinsics0) != n_sets:
         raise InvalidInputError(f"{'shared' if shared else 'per-location'} intrinsics need {n_sets} start "
@@ -390,7 +407,7 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     if DIST_LENGTH[dist_model] > 8:
         raise InvalidInputError(f"distortion model {dist_model} is longer than OpenCV's 8 coefficients")
     pb = _Problem(locations, np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3), intrinsics0, shared,
-                  dist_model, blk, flange_from_board0, robot_sigma, mount)
+                  dist_model, blocks or Blocks(), flange_from_board0, robot_sigma, mount)
     if pb.m <= pb.n:
         raise CalibrationError(f"joint adjustment: {pb.m} residuals cannot determine {pb.n} parameters")
     x0 = pb.start()
@@ -409,10 +426,8 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
         warnings.append(f"the joint adjustment failed ({exc})")
     x = sol.x if ok and sol is not None else x0
     r = pb.residuals(x)
-    dof = pb.m - pb.n
-    s2 = float(r @ r) / dof
-    cov = None
-    sigma = np.full(pb.n, np.nan)
+    s2 = float(r @ r) / (pb.m - pb.n)
+    cov, sigma = None, np.full(pb.n, np.nan)
     if ok and sol is not None:
         JTJ = (sol.jac.T @ sol.jac).toarray()
         try:
@@ -421,27 +436,12 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
         except np.linalg.LinAlgError:
             warnings.append("the Jacobian is singular: some parameter is not determined by the data; no σ")
     X, B, C = pb.transforms(x)
-    intr = pb.intrinsics(x)
     e = (pb.projected(x) - pb.img)
-    loc_of = pb.view_loc[pb.corner_view]
-    out = []
-    for k, loc in enumerate(locations):
-        s = 0 if shared else k
-        std = np.full(len(INTRINSIC_NAMES), np.nan)
-        if f"intrinsics/{s}" in pb.slices:
-            std[pb.free_intr] = sigma[pb.slices[f"intrinsics/{s}"]]
-        la = LocationAdjusted(loc.label, intr[s], std, C[k], float(np.sqrt(np.mean(np.sum(e[loc_of == k] ** 2, 1)))),
-                              base_from_cam=B[k])
-        key = f"base_from_cam/{k}"
-        if key in pb.slices:
-            sg = sigma[pb.slices[key]]
-            la.sd_base_from_cam_rotation_deg, la.sd_base_from_cam_translation_mm = np.degrees(sg[:3]), sg[3:]
-        out.append(la)
-    res = JointResult(out, "joint" if ok else "sequential", float(np.sqrt(np.mean(np.sum(e**2, 1)))),
-                      float(np.sqrt(s2)), flange_from_board=X, covariance=cov, parameter_names=pb.names,
-                      seconds=time.perf_counter() - t0, nfev=sol.iterations if sol is not None else 0,
-                      warnings=warnings, mount=mount, shared=shared, slices=dict(pb.slices),
-                      free_intrinsics=list(pb.free_intr))
+    res = JointResult(_adjusted(pb, locations, x, sigma, e, B, C), "joint" if ok else "sequential",
+                      float(np.sqrt(np.mean(np.sum(e**2, 1)))), float(np.sqrt(s2)), flange_from_board=X,
+                      covariance=cov, parameter_names=pb.names, seconds=time.perf_counter() - t0,
+                      nfev=sol.iterations if sol is not None else 0, warnings=warnings, mount=mount, shared=shared,
+                      slices=dict(pb.slices), free_intrinsics=list(pb.free_intr))
     if "robot" in pb.slices:
         res.robot_stops, res.robot_correction = list(pb.robot_stops), x[pb.slices["robot"]].reshape(-1, 6).copy()
     if "flange_from_board" in pb.slices:
