@@ -273,27 +273,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     located = [loc for loc in session.locations
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
-    outcomes = []
-    same_views: set[str] = set()  # the locations whose views (and exclusions) this re-solve does not change
-    for i, loc in enumerate(located):
-        before = [v.stop_id for v in loc.views if v.excluded]
-        wanted = overrides.get(loc.label, before)
-        if exclude is not None and sorted(wanted) == sorted(before):
-            same_views.add(loc.label)
-        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
-                                   own_dy_sigma=mode == "per_location")
-        report(0.05 + 0.55 * (i + 1) / len(located),
-               f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
-               f"({i + 1}/{len(located)})")
-        outcomes.append(outcome)
-    file_shared = None
-    if mode == "file":
-        stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
-                       if (loc.uncertainty or {}).get("shared_intrinsics")), None)
-        if stored is None:
-            raise InvalidInputError(f"session {session.id}: analysis.intrinsics is 'file' but no stored model "
-                                    "of the intrinsics file is left to re-solve with")
-        file_shared = intrinsics_svc.SharedModel.from_dict(stored)
+    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode == "per_location", report)
+    file_shared = _stored_file_model(session, located) if mode == "file" else None
     # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise.
     recompute = None if mode == "shared" or exclude is None else set(overrides)
     store = ImageStore(data_dir)
@@ -326,6 +307,45 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                                   if recompute is None else f"{', '.join(sorted(recompute))} only"))
     done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
                             span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye)
+    _store(located, done, kept_handeye)
+
+
+def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
+                options: CalibrationOptions, resample: int, own_dy_sigma: bool,
+                report: Callable[[float, str], None]) -> tuple[list[LocationResult], set[str]]:
+    """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
+    labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6."""
+    overrides = exclude or {}
+    outcomes = []
+    same_views: set[str] = set()
+    for i, loc in enumerate(located):
+        before = [v.stop_id for v in loc.views if v.excluded]
+        wanted = overrides.get(loc.label, before)
+        if exclude is not None and sorted(wanted) == sorted(before):
+            same_views.add(loc.label)
+        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
+                                   own_dy_sigma=own_dy_sigma)
+        report(0.05 + 0.55 * (i + 1) / len(located),
+               f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
+               f"({i + 1}/{len(located)})")
+        outcomes.append(outcome)
+    return outcomes, same_views
+
+
+def _stored_file_model(session: SessionRow, located: list[CameraLocation]) -> intrinsics_svc.SharedModel:
+    """The intrinsics file's model as the session stored it (`analysis.intrinsics` 'file'); InvalidInputError
+    when no location keeps one."""
+    stored = next(((loc.uncertainty or {}).get("shared_intrinsics") for loc in located
+                   if (loc.uncertainty or {}).get("shared_intrinsics")), None)
+    if stored is None:
+        raise InvalidInputError(f"session {session.id}: analysis.intrinsics is 'file' but no stored model "
+                                "of the intrinsics file is left to re-solve with")
+    return intrinsics_svc.SharedModel.from_dict(stored)
+
+
+def _store(located: list[CameraLocation], done: pipeline.Analysis, kept_handeye: set[str]) -> None:
+    """Write the re-solve `done` into the located locations' rows; a location whose hand-eye is in `kept_handeye`
+    keeps it, and the intrinsics it was computed with, as a kept study keeps its own."""
     for loc in located:
         if loc.label in done.locations:
             la = done.locations[loc.label]
