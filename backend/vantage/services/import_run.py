@@ -173,32 +173,7 @@ def analyse_locations(
         progress(lo + 0.7 * (hi - lo) * done / max(total, 1), f"detecting the board: {done}/{total} images")
 
     def solve(loc_in: LocationIn) -> LocationResult:
-        """The result of one location: its calibration (from the images or its file) and ΔY."""
-        f = files[loc_in.label]
-        if f.calibration is not None:
-            path = ready(root / f.calibration)
-            if path.stat().st_size > MAX_CALIBRATION_BYTES:
-                raise InvalidInputError(f"{f.calibration}: {path.stat().st_size} bytes; a calibration file may "
-                                        f"have at most {MAX_CALIBRATION_BYTES >> 20} MiB")
-            data = path.read_bytes()
-            fmt = detect_format(data, path.name)
-            model = read_model(path, fmt)
-            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{path.name}", model,
-                                                read_file_board(data, fmt), board, image_size,
-                                                "session.json's camera")
-            outcome = analysis.location_from_model(loc_in.label, board, model, fmt)
-        else:
-            dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
-            corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
-            notes = analysis.detection_notes(dets, board)
-            try:
-                outcome = analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
-                                                  exclude=loc_in.exclude, notes=notes, resample=opts.resample,
-                                                  dy_sigma=opts.intrinsics == "per_location")
-            except InvalidInputError as exc:
-                hint = next((n for n in notes if "looks too small" in n), None)
-                raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc
-        return outcome
+        return _solve_location(root, loc_in, files[loc_in.label], board, opts, image_size, ready, detections)
 
     n = len(locations)
     # Calibrations on VANTAGE_WORKERS threads (OpenCV releases the GIL), each started as soon as its
@@ -230,14 +205,7 @@ def analyse_locations(
         finally:
             for fut in solved.values():
                 fut.cancel()
-    from_images = {loc_in.label: o.image_size for loc_in, o in zip(locations, solved_outcomes, strict=True)
-                   if files[loc_in.label].calibration is None}
-    for loc_in, o in zip(locations, solved_outcomes, strict=True):
-        cal = files[loc_in.label].calibration
-        if cal is not None and from_images:
-            label, size = next(iter(from_images.items()))
-            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{cal.name}", o.model, None, board,
-                                                size, f"the images of location {label}")
+    _check_file_sizes(locations, files, solved_outcomes, board)
     file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
     inputs = pipeline.Inputs(board, opts, tracker, robot or {}, settings.workers)
     on_location = None if live is None else (
@@ -245,6 +213,49 @@ def analyse_locations(
     analysed = pipeline.analyse(inputs, solved_outcomes, _ReadyBursts(root, files, ready), file_model=file_shared,
                                 progress=progress, span=(lo + 0.72 * (hi - lo), hi), on_location=on_location)
     return dict(analysed.locations)
+
+
+def _solve_location(root: Path, loc_in: LocationIn, f: LocationFiles, board: Board, opts: AnalysisOptions,
+                    image_size: tuple[int, int] | None, ready: Ready,
+                    detections: dict[tuple[str, str], Any]) -> LocationResult:
+    """The result of one location: its calibration (from its images' `detections`, keyed (label, stop), or from
+    its file under `root`, checked against `image_size` (w, h) px when given) and ΔY."""
+    if f.calibration is not None:
+        path = ready(root / f.calibration)
+        if path.stat().st_size > MAX_CALIBRATION_BYTES:
+            raise InvalidInputError(f"{f.calibration}: {path.stat().st_size} bytes; a calibration file may "
+                                    f"have at most {MAX_CALIBRATION_BYTES >> 20} MiB")
+        data = path.read_bytes()
+        fmt = detect_format(data, path.name)
+        model = read_model(path, fmt)
+        analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{path.name}", model,
+                                            read_file_board(data, fmt), board, image_size,
+                                            "session.json's camera")
+        return analysis.location_from_model(loc_in.label, board, model, fmt)
+    dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
+    corners, failures, size = analysis.detections_to_corners(loc_in.label, dets)
+    notes = analysis.detection_notes(dets, board)
+    try:
+        return analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
+                                       exclude=loc_in.exclude, notes=notes, resample=opts.resample,
+                                       dy_sigma=opts.intrinsics == "per_location")
+    except InvalidInputError as exc:
+        hint = next((n for n in notes if "looks too small" in n), None)
+        raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc
+
+
+def _check_file_sizes(locations: list[LocationIn], files: dict[str, LocationFiles], outcomes: list[LocationResult],
+                      board: Board) -> None:
+    """A location's calibration file must match the image size (w, h) px of the first location solved from
+    images, when there is one: `InvalidInputError` naming both otherwise."""
+    from_images = {loc_in.label: o.image_size for loc_in, o in zip(locations, outcomes, strict=True)
+                   if files[loc_in.label].calibration is None}
+    for loc_in, o in zip(locations, outcomes, strict=True):
+        cal = files[loc_in.label].calibration
+        if cal is not None and from_images:
+            label, size = next(iter(from_images.items()))
+            analysis.check_imported_calibration(loc_in.label, f"{loc_in.label}/{cal.name}", o.model, None, board,
+                                                size, f"the images of location {label}")
 
 
 class _ReadyBursts(Mapping[str, Mapping[str, list[Path]]]):
