@@ -58,7 +58,8 @@ depend on the order, its cost being a sum over the stops), the rotation diversit
 the relative rotation between two stops' flange orientations, deg; below `MIN_DIVERSITY_DEG` the
 problem is poorly observable — pure translations leave the rotation about their direction free —
 and a warning says so) with the spread of the relative rotation axes, and the condition number of
-the refinement's Jacobian (columns scaled to unit norm).
+the refinement's Jacobian (columns scaled to unit norm); they, and the split-half cross-validation, are
+`vantage.core.handeye_diagnostics`.
 """
 
 from __future__ import annotations
