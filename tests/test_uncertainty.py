@@ -10,6 +10,7 @@ from bench import corner_sim
 from vantage.core import prediction_crossing as crossing
 from vantage.core import resampling
 from vantage.core.calibration import CalibrationOptions, calibrate
+from vantage.core.calibration_replicates import ReplicateSolver
 from vantage.core.quality import assess
 from vantage.services import analysis
 from vantage.services import intrinsics as intrinsics_svc
@@ -183,8 +184,8 @@ def test_warm_started_jackknife_equals_cold_re_solves_to_3_digits(folder, patter
     full = calibrate(views, size, options)
     warm = resampling.resample_calibration(full)
     assert warm is not None
-    solver = resampling._ReplicateSolver(views, options, full.K, full.dist, np.array([v.rvec for v in full.views]),
-                                         np.array([v.tvec_mm for v in full.views]))
+    solver = ReplicateSolver(views, options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
     if options.dist_model != "rational":  # (the rational model goes to OpenCV's LM)
         assert solver.solve(list(range(1, len(views)))) is not None  # the warm start converges (no fallback)
     cold = _cold_jackknife_std(views, size, options)
@@ -308,3 +309,29 @@ def test_the_batched_projection_and_its_jacobian_equal_opencvs(m) -> None:
         assert np.abs(uv[g] - ref_uv.reshape(-1, 2)).max() < 1e-9  # px
         ref = ref_jac[:, 3:6].reshape(-1, 2, 3)
         assert np.abs(jac[g] - ref).max() < 1e-12 * np.abs(ref).max()
+    # ∂(u, v)/∂(fx, fy, cx, cy, dist…): OpenCV's columns after rvec and tvec
+    jt = reposing.intrinsics_jacobian(p, K, dist)
+    for g in range(3):
+        _, ref_jac = cv2.projectPoints(p[g].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[g], dist[g])
+        ref = ref_jac[:, 6:10 + m].reshape(-1, 2, 4 + m)
+        assert jt.shape == (3, 60, 2, 4 + m)
+        assert np.abs(jt[g] - ref).max() < 1e-12 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_the_jackknife_of_the_demos_joint_model_equals_cold_re_solves_to_3_digits(partial) -> None:
+    """The jackknife σ of fx, fy, cx, cy of the demo's joint model (48 views; every other view of one location
+    without 20 corners: views of unequal corner counts), all replicates solved together by Gauss–Newton from
+    the full solution, equals the one from re-solves from scratch to 3 significant digits, with no replicate
+    left to OpenCV's LM."""
+    _board, full, reps, _views = _demo_joint(partial)
+    assert reps is not None
+    used = {v.name for v in full.views}
+    views = [c for c in full.correspondences if c.name in used]
+    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
+    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    assert all(s is not None for s in solver.solve_all(groups))  # no fallback
+    cold = _cold_jackknife_std(views, full.image_size, full.options)
+    for i, key in enumerate(("fx", "fy", "cx", "cy")):
+        assert abs(reps.std[key] - cold[i]) <= 5e-4 * cold[i], (key, reps.std[key], cold[i])

@@ -75,7 +75,7 @@ def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[
     return solve_pose(view, K, dist, rvec0, tvec0)
 
 
-def _rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
+def rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
     """(n, 3, 3) rotations of Rodrigues vectors (n, 3) rad (Rodrigues' formula, vectorised)."""
     theta = np.linalg.norm(rvecs, axis=1)
     small = theta < 1e-12
@@ -119,6 +119,47 @@ def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
     return uv, jac
 
 
+def intrinsics_jacobian(p: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                        out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """∂(u, v)/∂(fx, fy, cx, cy, dist…) (g, M, 2, 4 + m) px per unit of each parameter, of the projection of
+    `project_with_jacobian` (OpenCV's model, no skew; dist (g, m) in OpenCV order k1 k2 p1 p2 [k3 [k4 k5 k6]],
+    m ∈ {4, 5, 8}) of camera-frame points p (g, M, 3) mm under g models K (g, 3, 3) px: the columns of
+    `cv2.projectPoints`' Jacobian after rvec and tvec (tests: equal to rounding); written into `out` when given
+    (an array of that shape, or a view of one)."""
+    m = dist.shape[1]
+    k = np.zeros((len(K), 8))
+    k[:, :m] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
+    fx, fy = K[:, 0, 0:1], K[:, 1, 1:2]
+    z = p[..., 2]
+    x, y = p[..., 0] / z, p[..., 1] / z
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    r6 = r4 * r2
+    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    radial = a / b
+    xy2 = 2 * x * y
+    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
+    jac = np.empty((*p.shape[:-1], 2, 4 + m)) if out is None else out
+    jac[..., 0, 1], jac[..., 0, 3], jac[..., 1, 0], jac[..., 1, 2] = 0.0, 0.0, 0.0, 0.0
+    jac[..., 0, 0], jac[..., 1, 1], jac[..., 0, 2], jac[..., 1, 3] = xd, yd, 1.0, 1.0
+    # ∂radial/∂k for k1 k2 k3 (numerator) and k4 k5 k6 (denominator); p1, p2 enter xd, yd directly
+    powers = {0: r2, 1: r4, 4: r6, 5: r2, 6: r4, 7: r6}
+    fxx, fyy = fx * x, fy * y
+    inv_b, minus_radial_b = 1.0 / b, -radial / b  # ∂radial/∂k: r^2j / b (k1 k2 k3), −a·r^2j / b² (k4 k5 k6)
+    for j in range(m):
+        if j == 2:
+            jac[..., 0, 6], jac[..., 1, 6] = fx * xy2, fy * (r2 + 2 * y * y)
+        elif j == 3:
+            jac[..., 0, 7], jac[..., 1, 7] = fx * (r2 + 2 * x * x), fy * xy2
+        else:
+            d_radial = powers[j] * (inv_b if j < 5 else minus_radial_b)
+            jac[..., 0, 4 + j], jac[..., 1, 4 + j] = fxx * d_radial, fyy * d_radial
+    return jac
+
+
 class Reposer:
     """Every view of a location re-posed under another camera model, all views at once (`repose`).
 
@@ -141,7 +182,7 @@ class Reposer:
         self.equal = bool(np.all(counts == counts[0]))
         self.rvecs = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
         self.tvecs = np.asarray(tvecs, dtype=np.float64).reshape(-1, 3)
-        self.R0 = _rotations(self.rvecs)
+        self.R0 = rotations(self.rvecs)
 
     def _project(self, R: NDArray[np.float64], t: NDArray[np.float64], K: NDArray[np.float64],
                  dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
@@ -193,7 +234,7 @@ class Reposer:
         H, grad = self._normal(np.broadcast_to(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3),
                                                (len(K), len(self.obj), 2, 6)), moved)
         step = np.linalg.solve(H, grad[..., None])[..., 0]  # (g, n, 6)
-        R = _rotations(np.asarray(step[..., :3], dtype=np.float64).reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
+        R = rotations(np.asarray(step[..., :3], dtype=np.float64).reshape(-1, 3)).reshape(len(K), -1, 3, 3) @ self.R0
         return R, self.tvecs + step[..., 3:]
 
     def repose(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
@@ -213,7 +254,7 @@ class Reposer:
                 failed |= active
                 break
             converged = active & (np.sum(step * grad, axis=2) <= GN_COST_TOLERANCE * cost)
-            R[active] = _rotations(np.asarray(step[active][:, :3], dtype=np.float64)) @ R[active]
+            R[active] = rotations(np.asarray(step[active][:, :3], dtype=np.float64)) @ R[active]
             t[active] += step[active][:, 3:]
             active &= ~converged
             if not active.any():
@@ -227,5 +268,5 @@ class Reposer:
                 break
         failed |= active  # not converged in GN_MAX_ITERATIONS
         for k, i in zip(*np.nonzero(failed), strict=True):
-            R[k, i] = _rotations(refine_pose(self.views[i], K[k], dist[k], self.rvecs[i], self.tvecs[i])[0][None])[0]
+            R[k, i] = rotations(refine_pose(self.views[i], K[k], dist[k], self.rvecs[i], self.tvecs[i])[0][None])[0]
         return R

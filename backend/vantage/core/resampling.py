@@ -6,7 +6,7 @@ replicate is never the degenerate resample a bootstrap draws now and then (a han
 of 8). Its variance estimate is conservative (Efron–Stein: it over- rather than under-estimates), the
 direction that matters for a σ someone acts on.
 
-Every re-solve starts from the full solution (K, distortion, poses: `_ReplicateSolver`, `Reposer`):
+Every re-solve starts from the full solution (K, distortion, poses: `ReplicateSolver`, `Reposer`):
 a replicate differs from it by about σ, so a few Gauss–Newton steps reach the minimum a cold re-solve finds.
 
 Jackknife: the n items are dealt round-robin into g = min(n, max_groups) groups (g = n is the plain
@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
-from vantage.core.reposing import GN_COST_TOLERANCE, GN_MAX_ITERATIONS, Reposer
+from vantage.core.calibration_replicates import ReplicateSolver
+from vantage.core.reposing import Reposer
 from vantage.core.reposing import refine_pose as refine_pose
 from vantage.core.reposing import solve_pose as solve_pose
 from vantage.errors import InvalidInputError
@@ -92,7 +93,7 @@ class IntrinsicsReplicates:
 def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], options: CalibrationOptions,
            K0: NDArray[np.float64], dist0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """K, dist of `views` by OpenCV's Levenberg–Marquardt from the full solve's K0, dist0 (the fallback of
-    `_ReplicateSolver`; a replicate differs from the full solution by about σ, so a few iterations suffice)."""
+    `ReplicateSolver`; a replicate differs from the full solution by about σ, so a few iterations suffice)."""
     obj = [v.object_points_mm.astype(np.float32) for v in views]
     img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in views]
     flags = options.cv_flags() | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_LU
@@ -102,98 +103,6 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
 
 
 
-class _ReplicateSolver:
-    """Re-solves of one calibration without groups of its views, warm-started from its full solution.
-
-    Gauss–Newton on the reprojection error in the free intrinsics (those `options` leave free, the way
-    `CalibrationOptions.cv_flags` tells OpenCV) and every kept view's pose, started at the full solution's
-    K, distortion and poses (cam_from_board, rvec rad / tvec mm), the poses eliminated per view (Schur
-    complement: a 6×6 block each, so the cost is linear in the views). The first step of every replicate
-    reuses the full solution's Jacobians (their sum minus the dropped views'). It solves the same least-squares
-    problem as `calibrateCamera`, so it converges to the same minimum (tests: σ equal to a cold re-solve's to
-    3 significant digits). Image points px, object points board frame mm.
-    """
-
-    def __init__(self, views: Sequence[ViewCorrespondence], options: CalibrationOptions, K: NDArray[np.float64],
-                 dist: NDArray[np.float64], rvecs: NDArray[np.float64], tvecs: NDArray[np.float64]) -> None:
-        self.views, self.options = list(views), options
-        self.K, self.dist = np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()
-        self.rvecs = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
-        self.tvecs = np.asarray(tvecs, dtype=np.float64).reshape(-1, 3)
-        self.T = self._free_map()
-        self.blocks = [self._block(i, self.K, self.dist, self.rvecs[i], self.tvecs[i]) for i in range(len(self.views))]
-
-    def _free_map(self) -> NDArray[np.float64]:
-        """(4 + m, q) map from the q free intrinsics to (fx, fy, cx, cy, dist…): fixed ones get no column;
-        with a fixed aspect ratio fx moves with fy."""
-        nd = self.dist.size
-        fixed = self.options.fixed()
-        cols: list[NDArray[np.float64]] = []
-        e = np.eye(4 + nd)
-        if self.options.fix_aspect_ratio:
-            cols.append(e[0] * (self.K[0, 0] / self.K[1, 1]) + e[1])
-        else:
-            cols += [e[0], e[1]]
-        cols += [e[2 + k] for k, name in enumerate(("cx", "cy")) if name not in fixed]
-        names = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-        cols += [e[4 + k] for k in range(nd) if names[k] not in fixed]
-        return np.array(cols).T
-
-    def _block(self, i: int, K: NDArray[np.float64], dist: NDArray[np.float64], rvec: NDArray[np.float64],
-               tvec: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """(U, W, V, b_intr, b_pose, cost) of view i: the normal-equation blocks of its reprojection."""
-        v = self.views[i]
-        proj, jac = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
-        r = (v.image_points_px - proj.reshape(-1, 2)).ravel()
-        jac = np.asarray(jac, dtype=np.float64)
-        Jp = np.asarray(jac[:, :6], dtype=np.float64)
-        Ji = np.asarray(jac[:, 6:] @ self.T, dtype=np.float64)
-        blocks: tuple[NDArray[np.float64], ...] = (Ji.T @ Ji, Ji.T @ Jp, Jp.T @ Jp, Ji.T @ r, Jp.T @ r,
-                                                   np.array(float(r @ r)))
-        return blocks
-
-    def _intrinsics(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(K, dist) of the full intrinsic vector (fx, fy, cx, cy, dist…)."""
-        K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
-        return K, theta[4:].copy()
-
-    def solve(self, keep: Sequence[int]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """(K, dist) of the views `keep` (indices), or None where Gauss–Newton does not converge."""
-        theta = np.concatenate([[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]], self.dist])
-        rv, tv = self.rvecs[list(keep)].copy(), self.tvecs[list(keep)].copy()
-        blocks = [self.blocks[i] for i in keep]
-        cost = sum(float(b[5]) for b in blocks)
-        for _ in range(GN_MAX_ITERATIONS):
-            q = self.T.shape[1]
-            S, rhs = np.zeros((q, q)), np.zeros(q)
-            Vinv = []
-            try:
-                for U, W, V, bi, bp, _c in blocks:
-                    vi = np.linalg.inv(V)
-                    Vinv.append(vi)
-                    S += U - W @ vi @ W.T
-                    rhs += bi - W @ vi @ bp
-                d_free = np.linalg.solve(S, rhs)
-            except np.linalg.LinAlgError:
-                return None  # a degenerate view or intrinsics block: OpenCV's damped solver decides
-            d_theta = self.T @ d_free
-            new_theta = theta + d_theta
-            if float(d_free @ rhs) <= GN_COST_TOLERANCE * cost:
-                return self._intrinsics(new_theta)  # converged: this step no longer lowers the cost
-            K, dist = self._intrinsics(new_theta)
-            new_rv, new_tv = rv.copy(), tv.copy()
-            for j, (_U, W, _V, _bi, bp, _c) in enumerate(blocks):
-                d_pose = Vinv[j] @ (bp - W.T @ d_free)
-                new_rv[j] += d_pose[:3]
-                new_tv[j] += d_pose[3:]
-            new_blocks = [self._block(i, K, dist, new_rv[j], new_tv[j]) for j, i in enumerate(keep)]
-            new_cost = sum(float(b[5]) for b in new_blocks)
-            if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
-                return None  # not descending: leave it to OpenCV's damped solver
-            theta, rv, tv, blocks, cost = new_theta, new_rv, new_tv, new_blocks, new_cost
-        return None
-
-
 def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
                         options: CalibrationOptions, K: NDArray[np.float64], dist: NDArray[np.float64],
                         max_groups: int = DEFAULT_GROUPS, rvecs: NDArray[np.float64] | None = None,
@@ -201,7 +110,7 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     """Jackknife of a calibration of `views` (those it used) whose full solution is `K`, `dist` and, when
     given, the poses `rvecs` (n, 3) rad / `tvecs` (n, 3) mm of the views (cam_from_board).
 
-    With the poses every replicate is warm-started from the full solution (`_ReplicateSolver`; OpenCV's
+    With the poses every replicate is warm-started from the full solution (`ReplicateSolver`; OpenCV's
     warm-started LM where it does not converge, for the rational model and for a skewed K); without them
     OpenCV's, from K and dist (CALIB_USE_INTRINSIC_GUESS | CALIB_USE_LU; `calibrateCamera` takes no pose guess).
     Returns None when fewer than 3 views (a replicate needs 2) or `max_groups` < 2 (resampling off).
@@ -214,12 +123,13 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     # the rational model's undamped Gauss–Newton step overshoots (k4…k6 nearly redundant with k1…k3): OpenCV's LM
     solver = None
     if rvecs is not None and tvecs is not None and options.dist_model != "rational" and K[0, 1] == 0:
-        solver = _ReplicateSolver(views, options, K, dist, rvecs, tvecs)
+        solver = ReplicateSolver(views, options, K, dist, rvecs, tvecs)
+    groups = jackknife_groups(n, max_groups)
+    warm = solver.solve_all(groups) if solver is not None else [None] * len(groups)
     Ks, ds = [], []
-    for group in jackknife_groups(n, max_groups):
+    for group, solved in zip(groups, warm, strict=True):
         drop = set(group.tolist())
         keep = [i for i in range(n) if i not in drop]
-        solved = solver.solve(keep) if solver is not None else None
         Kk, dk = solved if solved is not None else _solve([views[i] for i in keep], image_size, options, K, dist)
         Ks.append(Kk)
         ds.append(dk)
