@@ -403,7 +403,11 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
             time.sleep(0.2)
     finally:
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=20)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:  # seen on a loaded machine; what it saved was seen complete above
+            proc.kill()
+            proc.wait()
     with warnings.catch_warnings():  # a stream cut by Ctrl-C has no footer; reading it says so
         warnings.filterwarnings("ignore", category=RerunWarning, message=".*no footer.*")
         rrd = Rrd(out)
