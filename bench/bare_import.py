@@ -121,13 +121,13 @@ def _jackknife(values: list[float]) -> float:
     return float(np.sqrt((len(v) - 1) / len(v) * np.sum((v - v.mean()) ** 2))) if len(v) > 1 else 0.0
 
 
-def _dy(p_board: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> float:
+def _delta_y(p_board: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> float:
     """Δy (mm) of one pose (rvec rad, tvec mm): (y_p1 + y_p2) − (y_p3 + y_p4) in the camera frame."""
     y = (p_board @ cv2.Rodrigues(rvec)[0].T + tvec)[:, 1]
     return float(y[0] + y[1] - y[2] - y[3])
 
 
-def _dy_sigma(obj: np.ndarray, imgs: list[np.ndarray], cal: dict[str, Any], p_board: np.ndarray) -> float:
+def _delta_y_sigma(obj: np.ndarray, imgs: list[np.ndarray], cal: dict[str, Any], p_board: np.ndarray) -> float:
     """σ of the location's mean ΔY (mm): view poses' Gauss–Newton σ and the intrinsics' jackknife."""
     obj64, var_views = obj.astype(np.float64), 0.0
     for img, r, t in zip(imgs, cal["rvecs"], cal["tvecs"], strict=True):
@@ -139,7 +139,7 @@ def _dy_sigma(obj: np.ndarray, imgs: list[np.ndarray], cal: dict[str, Any], p_bo
         for k in range(3):
             step = np.zeros(3)
             step[k] = max(float(sd[k]), 1e-9)
-            var_views += ((_dy(p_board, r + step, t) - _dy(p_board, r - step, t)) / 2) ** 2
+            var_views += ((_delta_y(p_board, r + step, t) - _delta_y(p_board, r - step, t)) / 2) ** 2
     means = []
     for Kk, dk in cal["reps"]:
         dys = []
@@ -147,7 +147,7 @@ def _dy_sigma(obj: np.ndarray, imgs: list[np.ndarray], cal: dict[str, Any], p_bo
             _, rk, tk = cv2.solvePnP(obj64, img.astype(np.float64), Kk, dk, r.reshape(3, 1).copy(),
                                      t.reshape(3, 1).copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
             rk, tk = cv2.solvePnPRefineLM(obj64, img.astype(np.float64), Kk, dk, rk, tk)
-            dys.append(_dy(p_board, rk.ravel(), tk.ravel()))
+            dys.append(_delta_y(p_board, rk.ravel(), tk.ravel()))
         means.append(float(np.mean(dys)))
     return float(np.hypot(_jackknife(means), np.sqrt(var_views) / len(imgs)))
 
@@ -205,7 +205,7 @@ def bare_loop(folder: Path) -> tuple[float, float]:
     for label, (_, imgs, size) in found.items():
         cals[label] = cal = _calibrate(obj, imgs, size, flags)
         if not shared:
-            _dy_sigma(obj, imgs, cal, p_board)
+            _delta_y_sigma(obj, imgs, cal, p_board)
     if shared:
         all_imgs = [c for _, imgs, _ in found.values() for c in imgs]
         joint = _calibrate(obj, all_imgs, next(iter(found.values()))[2], flags)
@@ -218,7 +218,7 @@ def bare_loop(folder: Path) -> tuple[float, float]:
                 rv.append(rk.ravel())
                 tv.append(tk.ravel())
             cals[label] = {**joint, "rvecs": np.array(rv), "tvecs": np.array(tv)}
-            _dy_sigma(obj, imgs, cals[label], p_board)
+            _delta_y_sigma(obj, imgs, cals[label], p_board)
     for label, (stops, _, _) in found.items():
         _register(stops, cals[label], centre, tracker)
     return time.perf_counter() - t0, time.process_time() - c0

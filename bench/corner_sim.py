@@ -36,7 +36,7 @@ def draw_views(sc: Scene, k: int, noise_seed: int, sigma_px: float = CORNER_SIGM
                                obj) for v in sc.views[k]]
 
 
-def true_dY_mean(sc: Scene, k: int) -> float:
+def true_delta_y_mean(sc: Scene, k: int) -> float:
     """True ΔY (mean over the stops, mm) of location `k`."""
     return float(np.mean(geometry.location_delta_y(sc.board, geometry.invert(sc.world_from_cam[k]),
                                                    sc.world_from_board)))

@@ -60,8 +60,9 @@ def run_seed(seed: int, resample: int = resampling.DEFAULT_GROUPS) -> list[ModeR
         file_shared = intrinsics_svc.correspondence_set_model(sc.board, intr_views, sc.model.image_size, OPTIONS,
                                                               resample, "intrinsics/") if mode == "file" else None
         outcomes = intrinsics_svc.apply_mode(mode, sc.board, base, OPTIONS, resample, file_shared)
-        inputs = [LocationInput(o.label, float(sc.d_mm[k]), o.delta_y_mean_mm, o.uncertainty.get("dY_mean_sigma_mm"),
-                                is_reference=k == 0) for k, o in enumerate(outcomes)]
+        inputs = [LocationInput(o.label, float(sc.d_mm[k]), o.delta_y_mean_mm,
+                                o.uncertainty.get("delta_y_mean_sigma_mm"), is_reference=k == 0)
+                  for k, o in enumerate(outcomes)]
         rec = recommend(inputs)
         assert rec is not None and rec.d_mm is not None
         iv = rec.interval_mm

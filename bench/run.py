@@ -363,7 +363,7 @@ PLACEMENT_FILTERS = {
     "error only": "/api/v1/placements?max_error_mm=0.3",
     "last week": "/api/v1/placements?date_from=2026-11-24",
     "camera text": "/api/v1/placements?camera=cam-07",
-    "|ΔY| band": "/api/v1/placements?max_abs_dy_mm=0.05",
+    "|ΔY| band": "/api/v1/placements?max_abs_delta_y_mm=0.05",
 }
 PRIMARY_FILTER = "board + error"
 
@@ -484,7 +484,7 @@ def _bare_arrays(session: Any) -> list[tuple[str, str, dict[str, Any]]]:
                              ("reprojected", [v.corners_px + v.residuals_px for v in views])):
             out.append((f"{base}/camera/corners/{name}", "points2d", {
                 "seq": seq, "positions": np.concatenate(points), "lengths": [len(p) for p in points]}))
-        for name in ("rms_px", "dy_mm"):
+        for name in ("rms_px", "delta_y_mm"):
             out.append((f"metrics/{name}/{loc.label}", "scalars", {
                 "seq": seq, "values": np.array([getattr(v, name) for v in views])}))
         r_bc = np.transpose(rs, (0, 2, 1))

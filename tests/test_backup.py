@@ -25,7 +25,7 @@ def sqlite_db(migrated: Settings, db_factory, monkeypatch: pytest.MonkeyPatch) -
             s = Session(name=name, notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15.0),
                         camera=Camera(name="cam"))
             loc = CameraLocation(label="LOC1", d_mm=0.0, is_reference=True)
-            loc.views.extend(View(stop_id=f"{i:02d}", dy_mm=0.25 * i) for i in range(1, 13))
+            loc.views.extend(View(stop_id=f"{i:02d}", delta_y_mm=0.25 * i) for i in range(1, 13))
             s.locations.append(loc)
             db.add(s)
     monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
@@ -49,7 +49,7 @@ def test_backup_while_others_read_and_write(sqlite_db: Path, tmp_path: Path) -> 
         reader.execute("BEGIN")
         assert reader.execute("SELECT count(*) FROM view").fetchone()[0] == 24  # a read transaction is open
         writer.execute("BEGIN IMMEDIATE")  # and a write transaction holds the write lock, uncommitted
-        writer.execute("UPDATE view SET dy_mm = -99 WHERE stop_id = '01'")
+        writer.execute("UPDATE view SET delta_y_mm = -99 WHERE stop_id = '01'")
         writer.execute("DELETE FROM view WHERE stop_id = '12'")
         dest = tmp_path / "copy.sqlite3"
         result = CliRunner().invoke(cli, ["db", "backup", str(dest), "--json"])

@@ -35,7 +35,7 @@ def test_calibrate_real_images_json() -> None:
     v = doc["views"][0]
     assert v["name"] == "left01" and len(v["rvec"]) == 3 and len(v["tvec"]) == 3
     R = cv2.Rodrigues(np.array(v["rvec"]))[0]
-    assert abs(v["dy_mm"] + 2 * BOARD.width_mm * R[1, 0]) < 1e-6  # DESIGN.md: Δy = −2W·R[1,0]
+    assert abs(v["delta_y_mm"] + 2 * BOARD.width_mm * R[1, 0]) < 1e-6  # DESIGN.md: Δy = −2W·R[1,0]
     assert set(doc["verdict"]["checks"]) >= {"rms_px", "conf_fx", "conf_cx", "coverage", "n_views"}
     assert np.array(doc["verdict"]["coverage_counts"]).shape == (10, 10)
 
@@ -96,7 +96,7 @@ def test_correspondences_file(tmp_path: Path) -> None:
                                    _synthetic_views(8))), "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
-    assert abs(doc["fx"] - 700) < 3 and len(doc["views"]) == 8 and doc["views"][0]["dy_mm"] is not None
+    assert abs(doc["fx"] - 700) < 3 and len(doc["views"]) == 8 and doc["views"][0]["delta_y_mm"] is not None
 
 
 def test_correspondences_nan_and_wrong_count_fail_with_the_view_named(tmp_path: Path) -> None:
@@ -158,7 +158,7 @@ def _sb_views(tmp_path: Path, with_image: bool) -> list[dict]:
 def test_correspondences_get_the_canonical_order_of_the_detector(tmp_path: Path) -> None:
     detected = json.loads(CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "9x6", "--square-mm", "25",
                                                    "--json"]).output)
-    dy = {v["name"]: v["dy_mm"] for v in detected["views"]}
+    dy = {v["name"]: v["delta_y_mm"] for v in detected["views"]}
     given = _sb_views(tmp_path, with_image=True)
     doc = {"image_size": [640, 480], "board": {"cols": 9, "rows": 6, "square_mm": 25.0}, "views": given}
     (tmp_path / "sb.json").write_text(json.dumps(doc))
@@ -167,12 +167,12 @@ def test_correspondences_get_the_canonical_order_of_the_detector(tmp_path: Path)
     for v in json.loads(res.output)["views"]:
         # SB's corners are refined otherwise and the intrinsics differ a little: Δy agrees to 1.5 mm (0.7 mm
         # seen); a flipped view is off by 2|Δy|, ≥ 28 mm on these views
-        assert v["dy_mm"] == pytest.approx(dy[v["name"]], abs=1.5), v["name"]
+        assert v["delta_y_mm"] == pytest.approx(dy[v["name"]], abs=1.5), v["name"]
     # Taken as given, SB's order flips Δy where it starts at the other end of the board.
     (tmp_path / "as_given.json").write_text(json.dumps({**doc, "corner_order": "as_given"}))
     raw = json.loads(CliRunner().invoke(cli, ["calibrate", "--correspondences", str(tmp_path / "as_given.json"),
                                               "--json"]).output)
-    flipped = [v["name"] for v in raw["views"] if np.sign(v["dy_mm"]) != np.sign(dy[v["name"]])]
+    flipped = [v["name"] for v in raw["views"] if np.sign(v["delta_y_mm"]) != np.sign(dy[v["name"]])]
     assert flipped, "SB's order equals the canonical one on every view: this test no longer shows the flip"
 
 
@@ -202,7 +202,7 @@ def test_correspondences_of_a_square_board_are_ordered_from_the_points(tmp_path:
                                     "views": vs}))
         res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(path), "--json"])
         assert res.exit_code == 0, res.output
-        out.append([v["dy_mm"] for v in json.loads(res.output)["views"]])
+        out.append([v["delta_y_mm"] for v in json.loads(res.output)["views"]])
     assert out[0] == pytest.approx(out[1], abs=1e-6)  # a quarter-turned labelling gives the same Δy
 
 

@@ -51,8 +51,8 @@ def test_predict_paper_table_v_two_point_json() -> None:
     doc = json.loads(out)
     assert round(doc["f_mm_per_cm"], 3) == -0.717 and round(doc["d0_cm"], 1) == 117.5
     rows = {r["location"]: r for r in doc["rows"]}
-    assert round(rows["LOC5"]["predicted_dY_mm"], 4) == -51.2594
-    assert rows["LOC3"]["measured_dY_mm"] == 12.125 and rows["LOC3"]["d_cm"] == 114.5
+    assert round(rows["LOC5"]["predicted_delta_y_mm"], 4) == -51.2594
+    assert rows["LOC3"]["measured_delta_y_mm"] == 12.125 and rows["LOC3"]["d_cm"] == 114.5
 
 
 def test_predict_simple_table_given_f_and_lstsq(tmp_path: Path) -> None:
@@ -61,7 +61,8 @@ def test_predict_simple_table_given_f_and_lstsq(tmp_path: Path) -> None:
     code, out = _run("predict", str(table), "--reference", "LOC1", "--f-mm-per-cm", "-0.88", "--json")
     assert code == 0, out
     rows = {r["location"]: r for r in json.loads(out)["rows"]}
-    assert round(rows["LOC3"]["predicted_dY_mm"], 3) == 15.294 and round(rows["OPTIMUM"]["predicted_dY_mm"], 2) == -1.25
+    assert round(rows["LOC3"]["predicted_delta_y_mm"], 3) == 15.294
+    assert round(rows["OPTIMUM"]["predicted_delta_y_mm"], 2) == -1.25
     code, out = _run("predict", str(table), "--lstsq", "--json")  # reference = the row at d = 0
     assert code == 0, out
     doc = json.loads(out)
@@ -72,7 +73,7 @@ def test_predict_simple_table_given_f_and_lstsq(tmp_path: Path) -> None:
     assert doc["d0_cm"] == pytest.approx(-intercept / slope, rel=1e-9)
     lo, hi = doc["d0_ci_cm"]
     assert lo < doc["d0_cm"] < hi and doc["f_se_mm_per_cm"] > 0 and 0.9 < doc["r2"] <= 1
-    assert all(r["pi_low_mm"] < r["predicted_dY_mm"] < r["pi_high_mm"] for r in doc["rows"])
+    assert all(r["pi_low_mm"] < r["predicted_delta_y_mm"] < r["pi_high_mm"] for r in doc["rows"])
     code, out = _run("predict", str(table), "--reference", "LOC1", "--with", "LOC4")
     assert code == 0 and "d0 =" in out and "LOC5" in out
 
@@ -170,7 +171,7 @@ def test_table_readers_directly() -> None:
     with pytest.raises(InvalidInputError, match=r"t\.csv line 3: reference_dY_mm 11.0 differs from 10.0 on line 2"):
         read_locations("t.csv", paper)
     locs = read_locations("t.csv", "\ufefflocation,d_cm,dY_mm\r\nA,0,1\r\n\r\nB,2.5,-3\r\n")
-    assert [(x.label, x.d_mm, x.dY_mm) for x in locs] == [("A", 0.0, 1.0), ("B", 25.0, -3.0)]
+    assert [(x.label, x.d_mm, x.delta_y_mm) for x in locs] == [("A", 0.0, 1.0), ("B", 25.0, -3.0)]
     metres = np.array([[1.2, 0.3, 0.9], [1.5, 0.2, 0.9], [1.1, 0.6, 1.0]])
     assert looks_like_metres(metres) and not looks_like_metres(metres * 1000.0)
     assert not looks_like_metres(np.array([[0.0, 0.0, 0.0], [8.0, 0.0, 0.0], [0.0, 6.0, 0.0]]))  # spread ≥ 5 mm

@@ -56,7 +56,7 @@ def test_colour_rule_labels_the_physical_corners_at_any_inplane_angle(inplane_de
     assert _err_px(det.corners_px, true_corners(BOARD, K, rvec, tvec)) < 1.0  # a wrong label is ≥ 1 square off
 
 
-def test_image_rotated_180_keeps_physical_corners_and_flips_dy_as_physics_says() -> None:
+def test_image_rotated_180_keeps_physical_corners_and_flips_delta_y_as_physics_says() -> None:
     rvec, tvec = _pose(0.2)
     img = render_view(BOARD, K, rvec, tvec, SIZE, noise_sigma=2.0, seed=3)
     a = detect_corners(img, BOARD)
@@ -75,7 +75,7 @@ def test_image_rotated_180_keeps_physical_corners_and_flips_dy_as_physics_says()
     assert abs(dy(a.corners_px)) > 10
 
 
-def test_symmetric_board_uses_the_image_rule_and_keeps_dy_on_a_180_turn() -> None:
+def test_symmetric_board_uses_the_image_rule_and_keeps_delta_y_on_a_180_turn() -> None:
     board = Board(8, 6, 20.0)  # cols + rows even: a half turn maps the printed pattern onto itself
     rvec, tvec = _pose(0.2, board=board)
     img = render_view(board, K, rvec, tvec, SIZE, noise_sigma=2.0, seed=4)

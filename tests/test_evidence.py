@@ -31,15 +31,16 @@ def _spearman_by_hand(x: list[float], y: list[float]) -> float:
 def test_paper_table_iv_least_error_is_loc2_not_the_optimum() -> None:
     rows = _table4()
     labels = [r["location"] for r in rows]
-    dY = [float(r["averaged_displacement_mm"]) for r in rows]
+    delta_y = [float(r["averaged_displacement_mm"]) for r in rows]
     err = [float(r["overall_error_mm"]) for r in rows]
     d_mm = [TABLE_V_D_CM[k] * 10.0 if k in TABLE_V_D_CM else None for k in labels]
-    ev = evidence_check(labels, dY, err, d_mm=d_mm, d0_mm=84.25 * 530.0 / 38.0)
+    ev = evidence_check(labels, delta_y, err, d_mm=d_mm, d0_mm=84.25 * 530.0 / 38.0)
     assert ev.n == 7
     assert (ev.least_error_label, ev.least_error_mm) == ("LOC2", 0.93)
-    assert (ev.least_abs_dY_label, ev.least_abs_dY_mm, ev.least_abs_dY_error_mm) == ("OPTIMUM", 0.25, 1.25)
-    assert not ev.least_error_at_least_abs_dY
-    assert ev.spearman_rho == pytest.approx(_spearman_by_hand([abs(v) for v in dY], err), abs=1e-12)
+    assert (ev.least_abs_delta_y_label, ev.least_abs_delta_y_mm,
+            ev.least_abs_delta_y_error_mm) == ("OPTIMUM", 0.25, 1.25)
+    assert not ev.least_error_at_least_abs_delta_y
+    assert ev.spearman_rho == pytest.approx(_spearman_by_hand([abs(v) for v in delta_y], err), abs=1e-12)
     assert 0.05 < ev.spearman_p < 0.5  # ρ ≈ 0.57 over 7 locations is not significant at 5 %
     assert ev.least_error_d_mm == 530.0
     assert ev.least_error_to_d0_mm == pytest.approx(1175.066 - 530.0, abs=0.01)
@@ -52,7 +53,7 @@ def test_paper_table_iv_least_error_is_loc2_not_the_optimum() -> None:
 def test_a_perfect_rule_is_reported_as_such() -> None:
     ev = evidence_check(["A", "B", "C", "D"], [-30.0, 10.0, 1.0, 50.0], [2.0, 1.2, 0.9, 3.0])
     assert ev.spearman_rho == pytest.approx(1.0)
-    assert ev.least_error_at_least_abs_dY and ev.least_error_label == "C"
+    assert ev.least_error_at_least_abs_delta_y and ev.least_error_label == "C"
 
 
 def test_bad_inputs_raise() -> None:

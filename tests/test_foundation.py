@@ -76,7 +76,7 @@ def test_foreign_keys_enforced(db_factory) -> None:
 def test_deleting_a_session_cascades_to_its_locations_and_views(db_factory) -> None:
     with db_factory() as db, db.begin():
         session = _make_session(db)
-        session.locations[0].views.append(View(stop_id="01", dy_mm=1.0))
+        session.locations[0].views.append(View(stop_id="01", delta_y_mm=1.0))
         sid = session.id
     with db_factory() as db, db.begin():
         # Delete at the SQL level: the cascade is the database's, not the ORM's.

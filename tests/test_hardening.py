@@ -243,7 +243,7 @@ def test_non_finite_form_and_query_numbers_are_refused(client, db_factory, migra
     session_id = _seeded(db_factory, migrated.data_dir)
     response = _add_location(client, session_id, write_model(MODEL, "ros"), "ros", d_mm=value)
     assert response.status_code == 422 and "d_mm" in response.text
-    for name in ("max_error_mm", "min_abs_dy_mm", "max_abs_dy_mm"):
+    for name in ("max_error_mm", "min_abs_delta_y_mm", "max_abs_delta_y_mm"):
         response = client.get("/api/v1/placements", params={name: value})
         assert response.status_code == 422, (name, response.text)
 

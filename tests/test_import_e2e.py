@@ -74,7 +74,7 @@ def test_import_report_equals_the_core_on_the_same_files(client, imported, db_fa
         u = loc["uncertainty"]
         assert u["own_intrinsics"]["fx"] == pytest.approx(own.fx, abs=1e-9)
         assert u["consistency"]["flagged"] is False, u["consistency"]
-        assert u["dY_mean_sigma_mm"] > 0 and u["std_resampled"]["method"] == "jackknife"
+        assert u["delta_y_mean_sigma_mm"] > 0 and u["std_resampled"]["method"] == "jackknife"
     assert report["recommendation"]["basis"] in ("bracket", "weighted_lsq", "two_point")
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(View)) == sum(len(x["views"]) for x in report["locations"])
@@ -87,7 +87,7 @@ def test_import_recovers_the_simulated_truth(client, imported) -> None:
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     for loc, true_loc in zip(report["locations"], truth["locations"], strict=True):
         # Δy error from the pose error: ~2W·δθ with δθ ≈ 1e-4 rad at these σ; 1 mm is a loose bound.
-        assert loc["delta_y_mean_mm"] == pytest.approx(true_loc["delta_Y_mean_mm"], abs=1.0)
+        assert loc["delta_y_mean_mm"] == pytest.approx(true_loc["delta_y_mean_mm"], abs=1.0)
         assert loc["calibration"]["fx"] == pytest.approx(truth["intrinsics"]["fx"], rel=0.01)
         reg = loc["registration"]
         assert reg is not None and not reg["degenerate"]
@@ -302,7 +302,7 @@ def test_extend_a_session_with_a_location_tracker_readings_and_bursts(client, si
     # analysis.intrinsics): LOC1 is re-posed under it, and its ΔY moves within its σ.
     assert loc1["uncertainty"]["intrinsics_source"] == "joint solve over 18 views of 3 location(s)"
     shift = abs(loc1["delta_y_mean_mm"] - before["locations"][0]["delta_y_mean_mm"])
-    assert 0 < shift < 3 * loc1["uncertainty"]["dY_mean_sigma_mm"], (shift, loc1["uncertainty"])
+    assert 0 < shift < 3 * loc1["uncertainty"]["delta_y_mean_sigma_mm"], (shift, loc1["uncertainty"])
     # Excluding a view re-solves LOC1; its frame-processing study is redone only when the intrinsics it used
     # moved by more than their σ (`resolve.study_still_holds`), and otherwise kept with the model it used.
     job, resolved = exclude_views(client, session_id, "LOC1", ["02"])

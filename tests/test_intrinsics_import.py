@@ -59,7 +59,8 @@ def test_file_mode_with_an_intrinsics_file_uses_that_model_everywhere(client, se
         # without σ is taken as exact, and the report says so).
         u = loc["uncertainty"]
         assert "intrinsics taken as exact" in u["method"]
-        assert abs(loc["delta_y_mean_mm"] - true_loc["delta_Y_mean_mm"]) < 5 * u["dY_mean_sigma_mm"], (loc["label"], u)
+        sigma = u["delta_y_mean_sigma_mm"]
+        assert abs(loc["delta_y_mean_mm"] - true_loc["delta_y_mean_mm"]) < 5 * sigma, (loc["label"], u)
         assert u["consistency"]["flagged"] is False
     assert report["recommendation"]["d_mm"] is not None
 
@@ -86,8 +87,8 @@ def test_per_location_mode_keeps_each_calibration_and_checks_consistency(client,
         u = loc["uncertainty"]
         assert u["own_intrinsics"]["fx"] == loc["calibration"]["fx"]
         assert u["consistency"]["shared"]["fx"] == report["intrinsics"]["shared"]["fx"]
-        assert u["dY_mean_sigma_mm"] > 0
-        assert u["dY_sum_sigma_mm"] == pytest.approx(loc["n_views"] * u["dY_mean_sigma_mm"])
+        assert u["delta_y_mean_sigma_mm"] > 0
+        assert u["delta_y_sum_sigma_mm"] == pytest.approx(loc["n_views"] * u["delta_y_mean_sigma_mm"])
         assert loc["registration"] is not None and 0 < u["overall_error_sigma_mm"] < loc["overall_error_mm"]
     assert len(report["intrinsics"]["consistency"]) == len(report["locations"])
 

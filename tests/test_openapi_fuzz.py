@@ -39,7 +39,7 @@ def _seed(db_factory) -> None:
                           camera=Camera(name="cam"), status=SessionStatus.READY)
         location = CameraLocation(label="LOC1", d_mm=0.0, is_reference=True, delta_y_mean_mm=1.5,
                                   delta_y_sum_mm=12.0, n_views=8, overall_error_mm=0.4, rms_px=0.2)
-        location.views.extend(View(stop_id=f"{i:02d}", dy_mm=0.1 * i) for i in range(1, 9))
+        location.views.extend(View(stop_id=f"{i:02d}", delta_y_mm=0.1 * i) for i in range(1, 9))
         session.locations.append(location)
         db.add(session)
 

@@ -67,7 +67,7 @@ CASES = [
     ({"board": "9x6"}, lambda r: r["board"][:2] == (9, 6)),
     ({"board": "11x8@15"}, lambda r: r["board"] == (11, 8, 15.0)),
     ({"max_error_mm": 1.0}, lambda r: r["err"] is not None and r["err"] <= 1.0),
-    ({"min_abs_dy_mm": 20, "max_abs_dy_mm": 50}, lambda r: 20 <= abs(r["dy"]) <= 50),
+    ({"min_abs_delta_y_mm": 20, "max_abs_delta_y_mm": 50}, lambda r: 20 <= abs(r["dy"]) <= 50),
     ({"date_from": "2026-03-01", "date_to": "2026-06-30"},
      lambda r: datetime(2026, 3, 1, tzinfo=UTC) <= r["created"]
      <= datetime(2026, 6, 30, 23, 59, 59, 999999, tzinfo=UTC)),
@@ -240,7 +240,7 @@ def _import(client, data: bytes) -> int:
 
 BOARD_FILTERS = [{"board": "11x8"}, {"board": "11x8@15"}, {"board": "9x6"}, {"board": "10x6"},
                  {"board": "11x8", "max_error_mm": 1.0}, {"board": "9x6", "camera": "cam of b"},
-                 {"board": "11x8", "min_abs_dy_mm": 0.0, "max_abs_dy_mm": 1e9}]
+                 {"board": "11x8", "min_abs_delta_y_mm": 0.0, "max_abs_delta_y_mm": 1e9}]
 
 
 def _check_copies_and_counts(client, db_factory) -> None:

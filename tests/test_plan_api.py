@@ -28,13 +28,14 @@ def test_plan_a_cell_over_http(client) -> None:
     assert response.status_code == 200, response.text
     plan = response.json()
     assert len(plan["candidates"]) == 20 and plan["best"]["usable"]
-    assert plan["dY_zero_d_mm"] is not None
+    assert plan["delta_y_zero_d_mm"] is not None
     # a candidate at the aim point (no pose), one behind the board: explained in a valid JSON answer
     grid = {"candidates": {"grid": {"x_mm": [0, 0, 1], "y_mm": [-1000, 1000, 1000], "z_mm": [0, 0, 1]}}}
     odd = client.post(app.url_path_for("plan_cell"), json=grid, headers={"X-Requested-With": "vantage"})
     assert odd.status_code == 200, odd.text
     by_y = {round(c["position_mm"][1]): c for c in odd.json()["candidates"]}
-    assert by_y[0]["predicted_dY_mean_mm"] is None and by_y[0]["reasons"][0].startswith("unusable: camera position")
+    assert by_y[0]["predicted_delta_y_mean_mm"] is None
+    assert by_y[0]["reasons"][0].startswith("unusable: camera position")
     assert "back of the board" in " ".join(by_y[1000]["reasons"])
     short_start = {"candidates": {"rail": {**RAIL["candidates"]["rail"], "start_mm": [0, 0]}}}
     for bad, field in ((short_start, "candidates.rail.start_mm"),
@@ -63,7 +64,7 @@ def test_plan_a_stored_session(client, simulated) -> None:
     for row, loc in zip(own["rows"], report["locations"], strict=True):
         assert row["measured_overall_mm"] == loc["overall_error_mm"]
         # the closed-form ΔY at the location's measured pose equals its measured ΔY within the pose noise
-        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["delta_y_mean_mm"], abs=1.0)
+        assert row["predicted_delta_y_mean_mm"] == pytest.approx(loc["delta_y_mean_mm"], abs=1.0)
     assert 0.005 < plan["assumptions"]["corner_noise_px"] < 0.1
     assert plan["assumptions"]["corner_noise_source"].startswith("estimated from the session's")
     assert len(plan["candidates"]) == 61 and plan["best"] is not None

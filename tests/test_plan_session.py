@@ -39,10 +39,10 @@ def test_exact_measurements_give_the_scenarios_own_plan(scene) -> None:
                         tracker_noise_mm=0.02, corner_noise_px=SIGMA)
     truth = ground_truth(scene)
     for row, cand, loc in zip(out["own_locations"]["rows"], cell_plan["candidates"], truth["locations"], strict=True):
-        assert row["predicted_dY_mean_mm"] == pytest.approx(loc["delta_Y_mean_mm"], abs=1e-6)
+        assert row["predicted_delta_y_mean_mm"] == pytest.approx(loc["delta_y_mean_mm"], abs=1e-6)
         assert row["predicted_overall_mm"] == pytest.approx(cand["predicted_overall_mm"], rel=1e-6)
     # the aim point and the up direction are recovered, so the candidates' ΔY zero is the true one
-    assert out["dY_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.5)
+    assert out["delta_y_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.5)
     assert "the point nearest to the locations' optical axes" in out["assumptions"]["aim"]
     assert out["assumptions"]["frame"].startswith("the tracker frame")
 
@@ -54,7 +54,7 @@ def test_without_a_registration_the_world_is_the_reference_camera(scene) -> None
     assert camera["assumptions"]["frame"].startswith("the reference location's camera frame")
     for a, b in zip(registered["own_locations"]["rows"], camera["own_locations"]["rows"], strict=True):
         assert b["predicted_overall_mm"] == pytest.approx(a["predicted_overall_mm"], rel=1e-6)  # frame-invariant
-    assert camera["dY_zero_d_mm"] == pytest.approx(registered["dY_zero_d_mm"], abs=0.5)
+    assert camera["delta_y_zero_d_mm"] == pytest.approx(registered["delta_y_zero_d_mm"], abs=0.5)
 
 
 def test_one_location_predicts_itself_and_says_there_is_no_line(scene) -> None:

@@ -56,10 +56,10 @@ def test_rail_delta_y_equals_ground_truth(scene) -> None:
     truth = ground_truth(scene)
     assert [c["label"] for c in out["candidates"]] == scene.labels
     for c, loc in zip(out["candidates"], truth["locations"], strict=True):
-        assert c["predicted_dY_mean_mm"] == pytest.approx(loc["delta_Y_mean_mm"], abs=1e-9)
-        assert c["predicted_dY_sum_mm"] == pytest.approx(loc["delta_Y_sum_mm"], abs=1e-9)
+        assert c["predicted_delta_y_mean_mm"] == pytest.approx(loc["delta_y_mean_mm"], abs=1e-9)
+        assert c["predicted_delta_y_sum_mm"] == pytest.approx(loc["delta_y_sum_mm"], abs=1e-9)
         assert c["usable"] and c["visible_stops"] == 8
-    assert out["dY_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.01)
+    assert out["delta_y_zero_d_mm"] == pytest.approx(truth["balanced_position"]["d_mm"], abs=0.01)
 
 
 def _monte_carlo_overall(scene, k: int, sigma: float, trials: int, rng) -> np.ndarray:
@@ -198,7 +198,7 @@ def test_board_never_fits_the_image() -> None:
     out = plan_cell(cell_from_dict({"camera": {"lens_mm": 60.0}}), SEED)
     assert out["best"] is None
     assert "the board leaves the image (6 candidates)" in out["message"]
-    assert all(np.isfinite(c["predicted_dY_mean_mm"]) for c in out["candidates"])  # the ΔY curve stays
+    assert all(np.isfinite(c["predicted_delta_y_mean_mm"]) for c in out["candidates"])  # the ΔY curve stays
 
 
 def test_cli_plan_json_contract(tmp_path) -> None:
@@ -209,13 +209,13 @@ def test_cli_plan_json_contract(tmp_path) -> None:
     assert result.exit_code == 0, result.output
     out = json.loads(result.output)
     assert len(out["candidates"]) == 27 and out["kind"] == "rail"
-    keys = {"position_mm", "d_mm", "usable", "visible_stops", "predicted_dY_mean_mm", "predicted_ex_mm",
+    keys = {"position_mm", "d_mm", "usable", "visible_stops", "predicted_delta_y_mean_mm", "predicted_ex_mm",
             "predicted_ey_mm", "predicted_ez_mm", "predicted_overall_mm", "reasons"}
     assert keys <= set(out["candidates"][0])
     best = out["best"]
     assert best["usable"] and best["predicted_overall_mm"] == min(
         c["predicted_overall_mm"] for c in out["candidates"] if c["usable"])
-    assert 0 <= out["dY_zero_d_mm"] <= 1330
+    assert 0 <= out["delta_y_zero_d_mm"] <= 1330
     assert out["assumptions"]["corner_noise_px"] == 0.021 and out["assumptions"]["averaging_n"] == 1
     table = CliRunner().invoke(cli, ["plan", str(path)])
     assert table.exit_code == 0 and "best: least predicted overall error" in table.output

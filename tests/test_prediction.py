@@ -10,11 +10,11 @@ import pytest
 
 from tests.conftest import shared_path
 from vantage.core.prediction import (
-    LocationDY,
+    LocationDeltaY,
     f_per_cm,
     f_per_mm,
     fit_line,
-    predict_dY,
+    predict_delta_y,
     predict_locations,
     two_point_f,
     zero_crossing_d,
@@ -52,7 +52,7 @@ def test_table_v_two_point_reproduces_every_printed_cell() -> None:
     assert f_per_cm(f) == pytest.approx(-38.0 / 53.0, rel=1e-15)
     mismatches = []
     for r in rows:
-        pred = float(predict_dY(float(r["reference_dY_mm"]), f, float(r["d_cm"]) * 10.0))
+        pred = float(predict_delta_y(float(r["reference_dY_mm"]), f, float(r["d_cm"]) * 10.0))
         if not _same_to_printed(f_per_cm(f), r["f_mm_per_cm"]):
             mismatches.append((r["location"], "f", f_per_cm(f), r["f_mm_per_cm"]))
         if not _same_to_printed(pred, r["predicted_dY_mm"]):
@@ -64,7 +64,7 @@ def test_table_v_with_the_printed_f_does_not_reproduce_it() -> None:
     """Why full precision matters: the rounded −0.717 misses the printed LOC5 prediction by 0.03 mm."""
     rows = _rows("table5_prediction.csv")
     loc5 = next(r for r in rows if r["location"] == "LOC5")
-    pred = float(predict_dY(84.25, f_per_mm(-0.717), float(loc5["d_cm"]) * 10.0))
+    pred = float(predict_delta_y(84.25, f_per_mm(-0.717), float(loc5["d_cm"]) * 10.0))
     assert not _same_to_printed(pred, loc5["predicted_dY_mm"])
 
 
@@ -72,7 +72,7 @@ def test_table_v_optimum_is_117_5_cm() -> None:
     f = two_point_f(84.25, 46.25, 530.0)
     d0_cm = zero_crossing_d(84.25, f) / 10.0
     assert round(d0_cm, 1) == 117.5
-    assert float(predict_dY(84.25, f, d0_cm * 10.0)) == pytest.approx(0.0, abs=1e-12)
+    assert float(predict_delta_y(84.25, f, d0_cm * 10.0)) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_table_vi_given_f_reproduces_every_printed_cell() -> None:
@@ -81,7 +81,7 @@ def test_table_vi_given_f_reproduces_every_printed_cell() -> None:
     mismatches = []
     for r in rows:
         f = f_per_mm(float(r["f_mm_per_cm"]))
-        pred = float(predict_dY(float(r["reference_dY_mm"]), f, float(r["d_cm"]) * 10.0))
+        pred = float(predict_delta_y(float(r["reference_dY_mm"]), f, float(r["d_cm"]) * 10.0))
         if not _same_to_printed(pred, r["predicted_dY_mm"]):
             mismatches.append((r["location"], pred, r["predicted_dY_mm"]))
     assert mismatches == []
@@ -92,19 +92,19 @@ def test_table_vi_f_is_not_a_full_precision_two_point_f() -> None:
     rows = {r["location"]: r for r in _rows("table6_prediction_second_scenario.csv")}
     f4 = two_point_f(53.75, -21.125, 855.0)
     assert round(f_per_cm(f4), 2) == -0.88
-    pred3 = float(predict_dY(53.75, f4, 437.0))
+    pred3 = float(predict_delta_y(53.75, f4, 437.0))
     assert not _same_to_printed(pred3, rows["LOC3"]["predicted_dY_mm"])
 
 
 def test_predict_locations_on_the_paper_csv_through_the_table_reader() -> None:
     locs = read_locations(shared_path("paper", "table5_prediction.csv"))
-    assert locs[0].label == "REF" and locs[0].d_mm == 0.0 and locs[0].dY_mm == 84.25
+    assert locs[0].label == "REF" and locs[0].d_mm == 0.0 and locs[0].delta_y_mm == 84.25
     pred = predict_locations(locs, "REF", with_label="LOC2")
     assert pred.method == "two_point"
     assert round(pred.d0_mm / 10.0, 1) == 117.5
     by = {r.label: r for r in pred.rows}
-    assert round(by["LOC3"].predicted_dY_mm, 5) == 2.15566
-    assert by["LOC4"].residual_mm == pytest.approx(-26.875 - by["LOC4"].predicted_dY_mm)
+    assert round(by["LOC3"].predicted_delta_y_mm, 5) == 2.15566
+    assert by["LOC4"].residual_mm == pytest.approx(-26.875 - by["LOC4"].predicted_delta_y_mm)
 
 
 def _line_data(seed: int, n: int = 8, sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
@@ -172,12 +172,12 @@ def test_paper_table_v_lstsq_line() -> None:
     fit = pred.fit
     assert fit is not None and fit.n == 6
     d = np.array([loc.d_mm for loc in locs])
-    y = np.array([loc.dY_mm for loc in locs])
+    y = np.array([loc.delta_y_mm for loc in locs])
     slope, intercept = np.polyfit(d, y, 1)
     assert pred.f_mm_per_mm == pytest.approx(slope, rel=1e-12)
     assert pred.d0_mm == pytest.approx(-intercept / slope, rel=1e-12)
     for row in pred.rows:
-        assert row.pi_low_mm < row.measured_dY_mm < row.pi_high_mm
+        assert row.pi_low_mm < row.measured_delta_y_mm < row.pi_high_mm
 
 
 def test_bad_inputs_raise() -> None:
@@ -191,18 +191,18 @@ def test_bad_inputs_raise() -> None:
         two_point_f(1.0, 2.0, 0.0)
     with pytest.raises(DegenerateGeometryError, match="f = 0"):
         zero_crossing_d(5.0, 0.0)
-    locs = [LocationDY("A", 0.0, 10.0), LocationDY("B", 100.0, 5.0)]
+    locs = [LocationDeltaY("A", 0.0, 10.0), LocationDeltaY("B", 100.0, 5.0)]
     with pytest.raises(InvalidInputError, match="not among"):
         predict_locations(locs, "Z", with_label="B")
     with pytest.raises(InvalidInputError, match="exactly one"):
         predict_locations(locs, "A", with_label="B", f_mm_per_mm=-0.1)
     with pytest.raises(InvalidInputError, match="unique"):
-        predict_locations([*locs, LocationDY("A", 5.0, 1.0)], "A", with_label="B")
+        predict_locations([*locs, LocationDeltaY("A", 5.0, 1.0)], "A", with_label="B")
 
 
 def test_d_is_rebased_on_the_reference() -> None:
     """Rail positions instead of distances: the answer is the same, in mm from the reference."""
-    locs = [LocationDY("A", 1000.0, 84.25), LocationDY("B", 1530.0, 46.25)]
+    locs = [LocationDeltaY("A", 1000.0, 84.25), LocationDeltaY("B", 1530.0, 46.25)]
     pred = predict_locations(locs, "A", with_label="B")
     assert pred.d0_mm == pytest.approx(84.25 * 530.0 / 38.0, rel=1e-12)
     assert pred.rows[1].d_mm == pytest.approx(530.0)

@@ -8,14 +8,14 @@ import pytest
 from vantage.core.recommendation import FrameChoice, LocationInput, conflicts_of, recommend, with_d_sigma
 
 
-def _rail(dY: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
+def _rail(delta_y: list[float], sigma: float = 0.05, errors: list[float] | None = None, err_sigma: float = 0.004,
           step: float = 250.0, **extra: dict) -> list[LocationInput]:
     """Locations every `step` mm with the given ΔY (mm); errors from a tracker where given."""
     out = []
-    for i, y in enumerate(dY):
+    for i, y in enumerate(delta_y):
         kw = dict(extra.get(f"LOC{i + 1}", {}))
         out.append(LocationInput(
-            label=f"LOC{i + 1}", d_mm=i * step, dY_mm=y, dY_sigma_mm=sigma, is_reference=i == 0,
+            label=f"LOC{i + 1}", d_mm=i * step, delta_y_mm=y, delta_y_sigma_mm=sigma, is_reference=i == 0,
             error_mm=None if errors is None else errors[i], error_sigma_mm=None if errors is None else err_sigma,
             error_source=None if errors is None else "tracker", **kw))
     return out
@@ -36,7 +36,7 @@ def test_agreeing_evidence_gives_no_conflict() -> None:
                                 "from_location", "averaging", "conflicts", "summary"}
 
 
-def test_least_error_not_at_least_dY_is_a_conflict() -> None:
+def test_least_error_not_at_least_delta_y_is_a_conflict() -> None:
     errors = [0.090, 0.054, 0.059, 0.069, 0.088]  # LOC2 least, LOC3 least |ΔY|
     r = recommend(_rail(AGREEING, errors=errors, err_sigma=0.006))
     assert r is not None

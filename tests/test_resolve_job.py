@@ -226,10 +226,10 @@ def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_mode
 
     calls: dict[str, tuple] = {}
 
-    def stored(board, location, exclude, options, resample, dy_sigma=True):
+    def stored(board, location, exclude, options, resample, delta_y_sigma=True):
         solves.clear()
-        out = real_stored(board, location, exclude, options, resample, dy_sigma)
-        calls[location.label] = (tuple(solves), resample > 0, dy_sigma)
+        out = real_stored(board, location, exclude, options, resample, delta_y_sigma)
+        calls[location.label] = (tuple(solves), resample > 0, delta_y_sigma)
         return out
 
     monkeypatch.setattr(calibration, "_solve", counted)

@@ -40,7 +40,7 @@ def test_result_to_rows_and_back_is_equal() -> None:
     assert back.replicates is None and result.replicates is not None  # σ stored, replicates not
     # The comparison can fail: one Δy changed by a micrometre is a different result.
     v = result.used_views()[0]
-    changed = dataclasses.replace(result, views=tuple(dataclasses.replace(w, dy_mm=(w.dy_mm or 0.0) + 1e-3)
+    changed = dataclasses.replace(result, views=tuple(dataclasses.replace(w, delta_y_mm=(w.delta_y_mm or 0.0) + 1e-3)
                                                       if w.stop == v.stop else w for w in result.views))
     assert changed != result
     # Written twice (a re-solve) the rows are updated in place, not duplicated.
@@ -55,10 +55,10 @@ def test_result_fields_carry_their_frames() -> None:
     assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
     assert np.allclose(T[:3, 3], v.tvec_mm)
     # corners_cam_mm are the labelled corners p1…p4 in the camera frame, Δy = (y1 + y2) − (y3 + y4) (eq. 1).
-    assert v.corners_cam_mm is not None and v.dy_mm is not None
+    assert v.corners_cam_mm is not None and v.delta_y_mm is not None
     y = v.corners_cam_mm[:, 1]
-    assert v.dy_mm == pytest.approx((y[0] + y[1]) - (y[2] + y[3]), abs=1e-12)
-    dys = [u.dy_mm for u in result.used_views()]
+    assert v.delta_y_mm == pytest.approx((y[0] + y[1]) - (y[2] + y[3]), abs=1e-12)
+    dys = [u.delta_y_mm for u in result.used_views()]
     assert result.delta_y_mean_mm == pytest.approx(np.mean(dys)) and result.delta_y_sum_mm == pytest.approx(np.sum(dys))
     with pytest.raises(ValueError, match="no board pose"):
         _ = ViewResult(stop="99", detected=False).cam_from_board
@@ -66,7 +66,7 @@ def test_result_fields_carry_their_frames() -> None:
 
 def test_zero_bracket_interpolates_between_the_sign_change() -> None:
     # ΔY(d) = 50·sin((700 − d)/600): zero at d = 700, between the locations at 600 and 900.
-    rows = [pred.LocationDY(f"L{i}", d, 50 * np.sin((700.0 - d) / 600.0))
+    rows = [pred.LocationDeltaY(f"L{i}", d, 50 * np.sin((700.0 - d) / 600.0))
             for i, d in enumerate([900.0, 0.0, 300.0, 600.0, 1200.0])]  # any order: sorted by d
     b = pred.zero_bracket(rows)
     assert b is not None and b.between == ("L3", "L0")
@@ -74,9 +74,9 @@ def test_zero_bracket_interpolates_between_the_sign_change() -> None:
     assert b.d_mm == pytest.approx(600 + 300 * ya / (ya - yb), abs=1e-9)
     assert abs(b.d_mm - 700.0) < 5.0  # the chord's zero is near the sine's
     assert b.f_mm_per_mm == pytest.approx((yb - ya) / 300.0)
-    assert pred.zero_bracket([pred.LocationDY("a", 0.0, 1.0), pred.LocationDY("b", 100.0, 2.0)]) is None
-    exact = pred.zero_bracket([pred.LocationDY("a", 0.0, -1.0), pred.LocationDY("b", 100.0, 0.0),
-                               pred.LocationDY("c", 200.0, 1.0)])
+    assert pred.zero_bracket([pred.LocationDeltaY("a", 0.0, 1.0), pred.LocationDeltaY("b", 100.0, 2.0)]) is None
+    exact = pred.zero_bracket([pred.LocationDeltaY("a", 0.0, -1.0), pred.LocationDeltaY("b", 100.0, 0.0),
+                               pred.LocationDeltaY("c", 200.0, 1.0)])
     assert exact is not None and exact.d_mm == pytest.approx(100.0)  # a location at exactly ΔY = 0
 
 

@@ -26,7 +26,7 @@ def _seed(db_factory) -> int:
         session = Session(name="guarded", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15.0),
                           camera=Camera(name="cam"), status=SessionStatus.READY)
         location = CameraLocation(label="LOC1", d_mm=0.0, is_reference=True, n_views=2)
-        location.views.extend([View(stop_id="01", dy_mm=1.0), View(stop_id="02", dy_mm=2.0)])
+        location.views.extend([View(stop_id="01", delta_y_mm=1.0), View(stop_id="02", delta_y_mm=2.0)])
         session.locations.append(location)
         db.add(session)
         db.flush()

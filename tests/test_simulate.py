@@ -142,12 +142,12 @@ def test_balanced_position_lies_inside_the_default_rail(demo_scene) -> None:
     truth = ground_truth(demo_scene)
     d0 = truth["balanced_position"]["d_mm"]
     assert d0 is not None and 0 < d0 < demo_scene.d_mm[-1]
-    dY = [loc["delta_Y_sum_mm"] for loc in truth["locations"]]
-    assert dY[0] > 0 > dY[-1]
+    delta_y = [loc["delta_y_sum_mm"] for loc in truth["locations"]]
+    assert delta_y[0] > 0 > delta_y[-1]
     at_d0 = geometry.delta_y_sum_at(demo_scene.board, demo_scene.scenario.rail, demo_scene.world_from_board, d0)
     assert abs(at_d0) < 1e-6
     # sum = Σ Δy over views and mean = sum / n, from vantage.core.board
-    assert truth["locations"][0]["delta_Y_mean_mm"] == pytest.approx(dY[0] / len(demo_scene.stop_ids))
+    assert truth["locations"][0]["delta_y_mean_mm"] == pytest.approx(delta_y[0] / len(demo_scene.stop_ids))
 
 
 def test_every_default_view_keeps_the_board_in_frame_with_margin(demo_scene) -> None:

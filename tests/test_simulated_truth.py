@@ -82,13 +82,13 @@ def test_balanced_position_from_the_predictor(demo) -> None:
     for loc in truth["locations"]:
         r = results[loc["label"]]
         dys = delta_y(labelled_corners_cam(board, [v.rvec for v in r.views], [v.tvec_mm for v in r.views]))
-        rows.append(pred.LocationDY(loc["label"], loc["d_mm"], float(np.mean(dys))))
+        rows.append(pred.LocationDeltaY(loc["label"], loc["d_mm"], float(np.mean(dys))))
     true_d0 = truth["balanced_position"]["d_mm"]
     lstsq = pred.predict_locations(rows, "LOC1", lstsq=True)
     # The line through six locations of a sine-like ΔY(d): within a few cm of the truth.
     assert abs(lstsq.d0_mm - true_d0) < 50.0, (lstsq.d0_mm, true_d0)
     # Interpolating between the two locations that bracket the zero (the report's headline) is much closer.
-    assert sum(a.dY_mm * b.dY_mm < 0 for a, b in zip(rows, rows[1:], strict=False)) == 1
+    assert sum(a.delta_y_mm * b.delta_y_mm < 0 for a, b in zip(rows, rows[1:], strict=False)) == 1
     bracket = pred.zero_bracket(rows)
     assert bracket is not None
     assert abs(bracket.d_mm - true_d0) < 10.0, (bracket, true_d0)

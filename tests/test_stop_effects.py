@@ -8,7 +8,7 @@ from sqlalchemy import select
 
 from tests.sessions_support import wait_for_job
 from vantage.core.prediction import normal_quantile
-from vantage.core.stop_effects import stop_set_dY
+from vantage.core.stop_effects import stop_set_delta_y
 from vantage.errors import InvalidInputError
 from vantage.services import report as report_svc
 from vantage.services.report import build_report
@@ -27,11 +27,11 @@ def test_a_missing_stop_is_filled_by_the_stop_effects_not_by_the_other_stops() -
     truth = {label: float(np.mean(list(row.values()))) for label, row in full.items()}
     gap = {k: dict(v) for k, v in full.items()}
     del gap["LOC2"]["03"]
-    ss = stop_set_dY(gap)
+    ss = stop_set_delta_y(gap)
     assert ss.method == "stop effects" and ss.missing == {"LOC1": (), "LOC2": ("03",), "LOC3": ()}
     assert ss.stops == tuple(sorted(b))
     for label in a:
-        assert ss.dY_mm[label] == pytest.approx(truth[label], abs=1e-9)
+        assert ss.delta_y_mm[label] == pytest.approx(truth[label], abs=1e-9)
     # the plain mean over the remaining views is off by the missing stop's effect
     plain = float(np.mean(list(gap["LOC2"].values())))
     assert abs(plain - truth["LOC2"]) > 1.0
@@ -46,18 +46,18 @@ def test_the_added_sigma_covers_what_the_model_cannot_see() -> None:
         full = _table(a, b, noise=0.2, seed=seed)
         truth = float(np.mean(list(full["LOC3"].values())))
         del full["LOC3"]["02"]
-        ss = stop_set_dY(full)
-        misses.append(abs(ss.dY_mm["LOC3"] - truth) / ss.sigma_added_mm["LOC3"])
+        ss = stop_set_delta_y(full)
+        misses.append(abs(ss.delta_y_mm["LOC3"] - truth) / ss.sigma_added_mm["LOC3"])
     # a 1σ band: about 68 % of the draws within it (binomial sd over 200 draws ≈ 3.3 %)
     assert 0.55 < float(np.mean(np.array(misses) < 1.0)) < 0.85, np.mean(np.array(misses) < 1.0)
 
 
 def test_without_residual_freedom_the_common_stops_are_used_and_named() -> None:
-    ss = stop_set_dY({"LOC1": {"01": 1.0, "02": 3.0}, "LOC2": {"01": 0.0}})
+    ss = stop_set_delta_y({"LOC1": {"01": 1.0, "02": 3.0}, "LOC2": {"01": 0.0}})
     assert ss.method == "common stops" and ss.stops == ("01",) and ss.left_out == ("02",)
-    assert ss.dY_mm == {"LOC1": 1.0, "LOC2": 0.0}
+    assert ss.delta_y_mm == {"LOC1": 1.0, "LOC2": 0.0}
     with pytest.raises(InvalidInputError, match="LOC2"):
-        stop_set_dY({"LOC1": {"01": 1.0}, "LOC2": {}})
+        stop_set_delta_y({"LOC1": {"01": 1.0}, "LOC2": {}})
 
 
 @pytest.mark.slow
@@ -82,7 +82,7 @@ def test_on_renders_removing_any_one_view_moves_d0_by_less_than_its_sigma(client
             loc = db.get(CameraLocation, view.location_id)
             stored = loc.delta_y_mean_mm
             # what a re-solve stores: the mean over the views left (the calibration's own change aside)
-            loc.delta_y_mean_mm = float(np.mean([v.dy_mm for v in loc.views if v.detected and not v.excluded]))
+            loc.delta_y_mean_mm = float(np.mean([v.delta_y_mm for v in loc.views if v.detected and not v.excluded]))
             db.flush()
             db.expire_all()
             if naive:

@@ -28,33 +28,33 @@ def _outcomes(sc, noise_seed: int, resample: int = resampling.DEFAULT_GROUPS, fx
 
 
 @pytest.mark.slow
-def test_resampled_sigma_of_fx_and_dY_within_a_factor_2_of_the_true_spread() -> None:
+def test_resampled_sigma_of_fx_and_delta_y_within_a_factor_2_of_the_true_spread() -> None:
     """30 independent corner-noise draws of one location: the spread of fx (and of ΔY) over them is the true
     sampling σ; the jackknife σ of each draw must be within a factor 2 of it (median over the draws)."""
     sc = corner_sim.scene(4)
     k = 2
-    fx, dY, sd_fx, sd_dY, sd_fx_analytic = [], [], [], [], []
+    fx, delta_y_means, sd_fx, sd_delta_y, sd_fx_analytic = [], [], [], [], []
     for draw in range(30):
         views = corner_sim.draw_views(sc, k, 1000 + draw)
         r = calibrate(views, sc.model.image_size, OPTIONS)
         reps = resampling.resample_calibration(r)
-        u = resampling.dy_uncertainty(sc.board, views, np.array([v.rvec for v in r.views]),
+        u = resampling.delta_y_uncertainty(sc.board, views, np.array([v.rvec for v in r.views]),
                                       np.array([v.tvec_mm for v in r.views]), r.K, r.dist, reps)
         fx.append(r.fx)
         sd_fx.append(reps.std["fx"])
         sd_fx_analytic.append(r.std["fx"])
         from vantage.core.board import delta_y, labelled_corners_cam
 
-        dY.append(float(np.mean(delta_y(labelled_corners_cam(sc.board, [v.rvec for v in r.views],
+        delta_y_means.append(float(np.mean(delta_y(labelled_corners_cam(sc.board, [v.rvec for v in r.views],
                                                              [v.tvec_mm for v in r.views])))))
-        sd_dY.append(u.mean_mm)
-    true_fx, true_dY = float(np.std(fx, ddof=1)), float(np.std(dY, ddof=1))
+        sd_delta_y.append(u.mean_mm)
+    true_fx, true_delta_y = float(np.std(fx, ddof=1)), float(np.std(delta_y_means, ddof=1))
     ratio_fx = float(np.median(sd_fx)) / true_fx
-    ratio_dY = float(np.median(sd_dY)) / true_dY
+    ratio_delta_y = float(np.median(sd_delta_y)) / true_delta_y
     assert 0.5 <= ratio_fx <= 2.0, (ratio_fx, true_fx, np.median(sd_fx), np.median(sd_fx_analytic))
-    assert 0.5 <= ratio_dY <= 2.0, (ratio_dY, true_dY, np.median(sd_dY))
+    assert 0.5 <= ratio_delta_y <= 2.0, (ratio_delta_y, true_delta_y, np.median(sd_delta_y))
     # ΔY's error is the true ΔY's: no bias beyond the noise.
-    assert abs(np.mean(dY) - corner_sim.true_dY_mean(sc, k)) < 3 * true_dY
+    assert abs(np.mean(delta_y_means) - corner_sim.true_delta_y_mean(sc, k)) < 3 * true_delta_y
 
 
 def test_the_verdict_uses_the_larger_sigma_and_says_which() -> None:
@@ -212,7 +212,7 @@ def test_refined_poses_of_a_replicate_equal_solve_pose() -> None:
     full = calibrate(views, size, OPTIONS)
     reps = resampling.resample_calibration(full)
     rv, tv = np.array([v.rvec for v in full.views]), np.array([v.tvec_mm for v in full.views])
-    fast = resampling.dy_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    fast = resampling.delta_y_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
     for v, r, t in zip(views, rv, tv, strict=True):
         a = resampling.refine_pose(v, reps.K[0], reps.dist[0], r, t)
         b = resampling.solve_pose(v, reps.K[0], reps.dist[0], r, t)

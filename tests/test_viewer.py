@@ -252,7 +252,7 @@ def test_images_corners_undistorted_and_scalars_on_the_stop_timeline(db_factory,
     for stop, k in at.items():  # what the viewer shows at stop k: the latest row at or before k
         latest = [mesh_rows[j] for j in sorted(mesh_rows) if j <= k][-1:] or [[]]
         assert len(latest[0]) == (n_vertices if stop in STOPS["LOC2"] else 0), stop
-    for name, attr in (("rms_px", "rms_px"), ("dy_mm", "dy_mm")):
+    for name, attr in (("rms_px", "rms_px"), ("delta_y_mm", "delta_y_mm")):
         series = dict(rrd.columns[f"/metrics/{name}/LOC1"]["Scalars:scalars"])
         assert sorted(series) == [at[s] for s in STOPS["LOC1"]]
         for view in stored["LOC1"].views:
@@ -454,7 +454,7 @@ def test_stop_timeline_uses_the_stop_ids_and_cameras_carry_short_labels(db_facto
         assert rrd.static(f"{root}/{loc.label}", "rms_px") == [pytest.approx(loc.rms_px, rel=1e-12)]
         if loc.overall_error_mm is not None:
             assert rrd.static(f"{root}/{loc.label}", "overall_error_mm") == [pytest.approx(loc.overall_error_mm)]
-        for metric in ("rms_px", "dy_mm"):
+        for metric in ("rms_px", "delta_y_mm"):
             assert rrd.static(f"/metrics/{metric}/{loc.label}", "SeriesLines:names") == [loc.label]
     assert f"ΔY (mean) {stored.locations[0].delta_y_mean_mm:+.2f} mm" in readme
     texts = str([c.to_record_batch().to_pydict() for c in rrd.blueprint_chunks])
@@ -550,7 +550,7 @@ def test_twelve_locations_label_legend_and_pause(migrated, db_factory, tmp_path)
     assert {lb for lb, s in shown.items() if s == [True]} == {"LOC1"}, shown  # LOC1, the reference, is selected
     for lb in labels:
         assert rrd.static(f"/world/locations/{lb}", "Points3D:labels") == [lb]
-        for metric in ("rms_px", "dy_mm"):
+        for metric in ("rms_px", "delta_y_mm"):
             assert rrd.static(f"/metrics/{metric}/{lb}", "SeriesLines:names") == [lb]
             assert len(rrd.columns[f"/metrics/{metric}/{lb}"]["Scalars:scalars"]) == 3
     bp = _blueprint_columns(rrd)

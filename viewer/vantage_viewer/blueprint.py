@@ -65,7 +65,8 @@ def blueprint(session: SessionData, placement: Placement, selected: str | None =
     legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
     right.append(rrb.Tabs(rrb.TimeSeriesView(name="Reprojection RMS per view (px)", origin="/metrics/rms_px",
                                              plot_legend=legend),
-                          rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/dy_mm", plot_legend=legend)))
+                          rrb.TimeSeriesView(name="Δy per view (mm)", origin="/metrics/delta_y_mm",
+                                             plot_legend=legend)))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Tabs(*spatial, active_tab=0),

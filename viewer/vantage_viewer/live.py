@@ -215,7 +215,7 @@ class LiveStream:
             send_board_poses(self.rec, f"{base}/board", [k], [view])
             send_board_geometry(self.rec, self.session.board, f"{base}/board", [k], [True], color)
             self.rec.set_time(TIMELINE, sequence=k)
-            for name, value in (("rms_px", view.rms_px), ("dy_mm", view.dy_mm)):
+            for name, value in (("rms_px", view.rms_px), ("delta_y_mm", view.delta_y_mm)):
                 if value is not None:
                     self.rec.log(f"metrics/{name}/{label}", rr.Scalars(float(value)))
             self.rec.reset_time()

@@ -163,7 +163,7 @@ def _json_text(column: Any) -> Any:
 _VIEW_COLUMNS = (View.location_id, View.stop_id, View.detected, View.excluded, View.failure_reason,
                  _json_text(View.rvec), _json_text(View.tvec_mm), View.rms_px,
                  type_coerce(View.corners_px, LargeBinary), type_coerce(View.residuals_px, LargeBinary),
-                 View.dy_mm, Image.path, Image.media_type)
+                 View.delta_y_mm, Image.path, Image.media_type)
 
 
 def _loads(text: str | None) -> Any:
@@ -177,7 +177,7 @@ def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
     return ViewData(
         stop=stop, detected=detected, excluded=excluded, failure_reason=reason, rvec=_array(rvec, (3,)),
         tvec_mm=_array(tvec, (3,)), rms_px=rms, corners_px=None if corners is None else points_from_blob(corners),
-        residuals_px=None if residuals is None else points_from_blob(residuals), dy_mm=dy,
+        residuals_px=None if residuals is None else points_from_blob(residuals), delta_y_mm=dy,
         image_path=None if path is None else data_dir / path, media_type=media,
     )
 

@@ -29,7 +29,8 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
     robot                                    eye-in-hand: the base frame, the flange moving along `stop` with
                                              the camera on it (flange_from_cam), the board fixed at
                                              base_from_board (`vantage_viewer.handeye`)
-        metrics/rms_px/LOC1, metrics/dy_mm/LOC1  per-view scalars on timeline `stop` (stop "01" is #1, `stop_index`)
+        metrics/rms_px/LOC1, metrics/delta_y_mm/LOC1  per-view scalars on timeline `stop`
+                                             (stop "01" is #1, `stop_index`)
     pattern                                  pattern-centric tree (board frame): pattern/board, and per
                                              location pattern/LOC1/frustums (every pose's frustum as a line
                                              strip) and pattern/LOC1/centres (optical centres, by stop id)
@@ -260,7 +261,7 @@ def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: di
 def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int], color: NDArray[np.uint8]) -> None:
     """Per-view reprojection RMS (px) and Δy (mm) of a location as two series on `stop` (one column batch each)."""
     for name, values in (("rms_px", [(v.stop, v.rms_px) for v in loc.posed_views()]),
-                         ("dy_mm", [(v.stop, v.dy_mm) for v in loc.posed_views()])):
+                         ("delta_y_mm", [(v.stop, v.delta_y_mm) for v in loc.posed_views()])):
         pairs = [(stops[s], float(x)) for s, x in values if x is not None]
         path = f"metrics/{name}/{loc.label}"
         rec.log(path, rr.SeriesLines(colors=packed(color), names=[loc.label]), rr.SeriesPoints(colors=packed(color)),

@@ -28,8 +28,8 @@ from vantage.errors import VantageError
 
 Handler = Callable[[Request, Any], Response | Awaitable[Response]]
 #: Query fields of the placements form, in the order the form shows them.
-PLACEMENT_FIELDS = ("camera", "board", "date_from", "date_to", "max_error_mm", "min_abs_dy_mm", "max_abs_dy_mm", "q",
-                    "sort", "desc", "page")
+PLACEMENT_FIELDS = ("camera", "board", "date_from", "date_to", "max_error_mm", "min_abs_delta_y_mm",
+                    "max_abs_delta_y_mm", "q", "sort", "desc", "page")
 TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
           409: "Conflict", 413: "Too large", 422: "Cannot use this input"}
 

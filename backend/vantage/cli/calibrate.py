@@ -16,7 +16,7 @@ top-left pixel is (0, 0)):
     }
 
 With "board", the object points are `Board.object_points()` (row-major: index r·cols + c is (c·s, r·s, 0))
-and each view's Δy is reported; with bare object points `dy_mm` is null. Δy depends on which printed
+and each view's Δy is reported; with bare object points `delta_y_mm` is null. Δy depends on which printed
 corner is point 0, so with "board" the points are put in Vantage's canonical order (README "Canonical
 corner order") whatever order another detector gave them in: on boards with cols + rows odd (9x6) that
 order is fixed by the square colours and needs each view's "image"; without it such a file is refused
@@ -175,7 +175,8 @@ def result_to_dict(result: CalibrationResult, not_found: list[Detection] | None 
         {"cols": result.board.cols, "rows": result.board.rows, "square_mm": result.board.square_mm},
         "views": [{"name": v.name, "rms_px": v.rms_px, "rvec": v.rvec.tolist(), "tvec": v.tvec_mm.tolist(),
                    "std_rvec": v.std_rvec.tolist(), "std_tvec": v.std_tvec_mm.tolist(),
-                   "tilt_deg": math.degrees(v.tilt_rad), "dy_mm": dy} for v, dy in zip(result.views, dys, strict=True)],
+                   "tilt_deg": math.degrees(v.tilt_rad), "delta_y_mm": dy}
+                  for v, dy in zip(result.views, dys, strict=True)],
         "std": result.std,
         "std_resampled": reps.as_dict() if reps else None,
         "excluded": result.excluded,
@@ -204,7 +205,7 @@ def _print_table(doc: dict[str, Any]) -> None:
     click.echo("  dist " + " ".join(f"{d:+.5f}" for d in doc["dist"]))
     click.echo(f"{'view':<16} {'rms px':>8} {'tilt °':>7} {'dy mm':>9}")
     for v in sorted(doc["views"], key=lambda v: -v["rms_px"]):
-        dy = "" if v["dy_mm"] is None else f"{v['dy_mm']:9.2f}"
+        dy = "" if v["delta_y_mm"] is None else f"{v['delta_y_mm']:9.2f}"
         click.echo(f"{v['name']:<16} {v['rms_px']:8.3f} {v['tilt_deg']:7.1f} {dy:>9}")
     verdict = doc["verdict"]
     click.echo(f"verdict: {'OK' if verdict['ok'] else 'NOT OK'}")

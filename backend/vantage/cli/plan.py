@@ -36,7 +36,7 @@ def _table(out: dict[str, Any]) -> None:
         overall = f"{c['predicted_overall_mm']:.3f}" if c["predicted_overall_mm"] is not None else "—"
         spread = (f"{c['predicted_overall_p10_mm']:.3f}–{c['predicted_overall_p90_mm']:.3f}"
                   if c["predicted_overall_mm"] is not None else "")
-        dy = f"{c['predicted_dY_mean_mm']:.2f}" if c["predicted_dY_mean_mm"] is not None else "—"
+        dy = f"{c['predicted_delta_y_mean_mm']:.2f}" if c["predicted_delta_y_mean_mm"] is not None else "—"
         mark = "* " if best_at is not None and c["position_mm"] == best_at else "  "
         click.echo(f"{mark}{where:<24}{'yes' if c['usable'] else 'no':>7}{c['visible_stops']:>6}"
                    f"{dy:>9}{overall:>9}{spread:>15}  {'; '.join(c['reasons'])}")

@@ -8,12 +8,12 @@ from typing import Any
 
 import click
 
-from vantage.core.prediction import MM_PER_CM, LocationDY, Prediction, f_per_cm, f_per_mm, predict_locations
+from vantage.core.prediction import MM_PER_CM, LocationDeltaY, Prediction, f_per_cm, f_per_mm, predict_locations
 from vantage.core.tables import read_locations
 from vantage.errors import VantageError
 
 
-def _default_reference(name: str, locations: list[LocationDY]) -> str:
+def _default_reference(name: str, locations: list[LocationDeltaY]) -> str:
     at_zero = [loc.label for loc in locations if loc.d_mm == 0.0]
     if len(at_zero) != 1:
         raise click.ClickException(
@@ -29,7 +29,7 @@ def prediction_json(pred: Prediction) -> dict[str, Any]:
         "method": pred.method,
         "reference": pred.reference,
         "with": pred.with_label,
-        "reference_dY_mm": pred.dY_ref_mm,
+        "reference_delta_y_mm": pred.delta_y_ref_mm,
         "f_mm_per_cm": f_per_cm(pred.f_mm_per_mm),
         "f_mm_per_mm": pred.f_mm_per_mm,
         "d0_cm": pred.d0_mm / MM_PER_CM,
@@ -37,8 +37,8 @@ def prediction_json(pred: Prediction) -> dict[str, Any]:
         "rows": [],
     }
     for r in pred.rows:
-        row = {"location": r.label, "d_cm": r.d_mm / MM_PER_CM, "predicted_dY_mm": r.predicted_dY_mm,
-               "measured_dY_mm": r.measured_dY_mm, "residual_mm": r.residual_mm}
+        row = {"location": r.label, "d_cm": r.d_mm / MM_PER_CM, "predicted_delta_y_mm": r.predicted_delta_y_mm,
+               "measured_delta_y_mm": r.measured_delta_y_mm, "residual_mm": r.residual_mm}
         if r.pi_low_mm is not None:
             row["pi_low_mm"], row["pi_high_mm"] = r.pi_low_mm, r.pi_high_mm
         out["rows"].append(row)
@@ -46,7 +46,7 @@ def prediction_json(pred: Prediction) -> dict[str, Any]:
     if fit is not None:
         interval = fit.d0_interval_mm()
         out.update({
-            "intercept_dY_mm": fit.intercept_mm,
+            "intercept_delta_y_mm": fit.intercept_mm,
             "intercept_se_mm": fit.intercept_se_mm,
             "f_se_mm_per_cm": f_per_cm(fit.f_se_mm_per_mm),
             "r2": fit.r2,
@@ -65,7 +65,7 @@ def prediction_json(pred: Prediction) -> dict[str, Any]:
 def _table(pred: Prediction) -> str:
     lines = [f"method {pred.method}, reference {pred.reference}"
              + (f", f from {pred.with_label}" if pred.with_label else "")]
-    lines.append(f"f = {f_per_cm(pred.f_mm_per_mm):.6g} mm per cm   ΔY_r = {pred.dY_ref_mm:.6g} mm   "
+    lines.append(f"f = {f_per_cm(pred.f_mm_per_mm):.6g} mm per cm   ΔY_r = {pred.delta_y_ref_mm:.6g} mm   "
                  f"d0 = {pred.d0_mm / MM_PER_CM:.4g} cm")
     fit = pred.fit
     if fit is not None:
@@ -79,7 +79,7 @@ def _table(pred: Prediction) -> str:
         head += f"{'PI_low':>10}{'PI_high':>10}"
     lines.append(head)
     for r in pred.rows:
-        line = (f"{r.label:<12}{r.d_mm / MM_PER_CM:>10.4g}{r.predicted_dY_mm:>15.6g}{r.measured_dY_mm:>14.6g}"
+        line = (f"{r.label:<12}{r.d_mm / MM_PER_CM:>10.4g}{r.predicted_delta_y_mm:>15.6g}{r.measured_delta_y_mm:>14.6g}"
                 f"{r.residual_mm:>14.4g}")
         if r.pi_low_mm is not None:
             line += f"{r.pi_low_mm:>10.4g}{r.pi_high_mm:>10.4g}"

@@ -77,8 +77,8 @@ def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None,
     summary = {
         "out_dir": str(out_dir), "zip": str(gt.zip_path) if gt.zip_path else None, "seed": seed,
         "seconds": round(seconds, 2),
-        "locations": [{"label": loc["label"], "d_mm": loc["d_mm"], "delta_Y_mean_mm": loc["delta_Y_mean_mm"],
-                       "delta_Y_sum_mm": loc["delta_Y_sum_mm"]} for loc in data["locations"]],
+        "locations": [{"label": loc["label"], "d_mm": loc["d_mm"], "delta_y_mean_mm": loc["delta_y_mean_mm"],
+                       "delta_y_sum_mm": loc["delta_y_sum_mm"]} for loc in data["locations"]],
         "balanced_d_mm": data["balanced_position"]["d_mm"],
         "best_n": data["bursts"]["best_n"],
     }
@@ -90,7 +90,7 @@ def simulate(out_dir: Path, seed: int, locations: int | None, stops: int | None,
                f"{f', bursts of {scenario.burst.frames}' if scenario.burst.frames else ''}) in {seconds:.1f} s")
     click.echo(f"{'location':<9}{'d (mm)':>9}{'ΔY mean (mm)':>15}{'ΔY sum (mm)':>14}")
     for loc in summary["locations"]:
-        click.echo(f"{loc['label']:<9}{loc['d_mm']:>9.1f}{loc['delta_Y_mean_mm']:>15.2f}{loc['delta_Y_sum_mm']:>14.2f}")
+        click.echo(f"{loc['label']:<9}{loc['d_mm']:>9.1f}{loc['delta_y_mean_mm']:>15.2f}{loc['delta_y_sum_mm']:>14.2f}")
     balanced = summary["balanced_d_mm"]
     click.echo("true balanced position: " + (f"d = {balanced:.1f} mm" if balanced is not None else "not on the rail"))
     click.echo(f"true best averaging level N: {summary['best_n']}")

@@ -157,9 +157,9 @@ class Displacement:
     n_views: int
 
 
-def location_displacement(dy_mm: ArrayLike) -> Displacement:
+def location_displacement(delta_y_mm: ArrayLike) -> Displacement:
     """ΔY from the per-view Δy (n,), mm. Raises on an empty or non-finite input."""
-    d = np.asarray(dy_mm, dtype=np.float64).ravel()
+    d = np.asarray(delta_y_mm, dtype=np.float64).ravel()
     if d.size == 0:
         raise InvalidInputError("ΔY needs at least one view")
     if not np.all(np.isfinite(d)):

@@ -24,7 +24,7 @@ class Evidence:
     """Facts about |ΔY| (mm) versus detection error (mm) over `n` locations.
 
     `spearman_rho`, `spearman_p` (two-sided, scipy.stats.spearmanr; ties get average ranks).
-    `least_error_*`: the location with the smallest error; `least_abs_dY_*`: with the smallest |ΔY|.
+    `least_error_*`: the location with the smallest error; `least_abs_delta_y_*`: with the smallest |ΔY|.
     `least_error_d_mm`, `d0_mm`, `least_error_to_d0_mm` (mm from the reference) are set when d and d0
     were given and the least-error location has a d; `nearest_d0_label` is the location closest to d0.
     """
@@ -34,10 +34,10 @@ class Evidence:
     spearman_p: float
     least_error_label: str
     least_error_mm: float
-    least_error_abs_dY_mm: float
-    least_abs_dY_label: str
-    least_abs_dY_mm: float
-    least_abs_dY_error_mm: float
+    least_error_abs_delta_y_mm: float
+    least_abs_delta_y_label: str
+    least_abs_delta_y_mm: float
+    least_abs_delta_y_error_mm: float
     least_error_d_mm: float | None = None
     d0_mm: float | None = None
     least_error_to_d0_mm: float | None = None
@@ -45,8 +45,8 @@ class Evidence:
     error_source: str = "tracker"
 
     @property
-    def least_error_at_least_abs_dY(self) -> bool:
-        return self.least_error_label == self.least_abs_dY_label
+    def least_error_at_least_abs_delta_y(self) -> bool:
+        return self.least_error_label == self.least_abs_delta_y_label
 
     def facts(self) -> list[str]:
         """One plain sentence per finding, for the report page and the CLI."""
@@ -57,10 +57,10 @@ class Evidence:
             f"Spearman rank correlation of |ΔY| with the detection error: ρ = {self.spearman_rho:.3f}, "
             f"p = {self.spearman_p:.3g}, n = {self.n} locations.",
             f"Least detection error: {self.least_error_label} ({self.least_error_mm:.3g} mm, "
-            f"|ΔY| = {self.least_error_abs_dY_mm:.4g} mm).",
-            f"Least |ΔY|: {self.least_abs_dY_label} ({self.least_abs_dY_mm:.4g} mm, error "
-            f"{self.least_abs_dY_error_mm:.3g} mm).",
-            "The least error is at the least |ΔY|." if self.least_error_at_least_abs_dY
+            f"|ΔY| = {self.least_error_abs_delta_y_mm:.4g} mm).",
+            f"Least |ΔY|: {self.least_abs_delta_y_label} ({self.least_abs_delta_y_mm:.4g} mm, error "
+            f"{self.least_abs_delta_y_error_mm:.3g} mm).",
+            "The least error is at the least |ΔY|." if self.least_error_at_least_abs_delta_y
             else "The least error is NOT at the least |ΔY|.",
         ]
         if self.least_error_to_d0_mm is not None:
@@ -71,7 +71,7 @@ class Evidence:
 
 def evidence_check(
     labels: list[str] | tuple[str, ...],
-    dY_mm: ArrayLike,
+    delta_y_mm: ArrayLike,
     error_mm: ArrayLike,
     d_mm: list[float | None] | tuple[float | None, ...] | None = None,
     d0_mm: float | None = None,
@@ -79,7 +79,7 @@ def evidence_check(
 ) -> Evidence:
     """Evidence for the ΔY rule over n ≥ 3 locations.
 
-    `labels` (n,), `dY_mm` (n,) ΔY per location (mm; sign ignored), `error_mm` (n,) detection error
+    `labels` (n,), `delta_y_mm` (n,) ΔY per location (mm; sign ignored), `error_mm` (n,) detection error
     (mm, e.g. the overall mean ‖e‖). `d_mm` (n,) optional travel from the reference (mm, None where
     unknown) and `d0_mm` the predicted optimum (mm). `error_source` says what the errors were measured
     against: "tracker" (laser tracker) or "robot" (the hand-eye calibration's robot-based error). Ties
@@ -88,7 +88,7 @@ def evidence_check(
     a constant column (no ranking possible).
     """
     names = [str(x) for x in labels]
-    dy = np.abs(np.asarray(dY_mm, dtype=np.float64).ravel())
+    dy = np.abs(np.asarray(delta_y_mm, dtype=np.float64).ravel())
     err = np.asarray(error_mm, dtype=np.float64).ravel()
     n = len(names)
     if dy.size != n or err.size != n:
@@ -108,11 +108,12 @@ def evidence_check(
 
     res = stats.spearmanr(dy, err)
     i_err = int(np.argmin(err))
-    i_dy = int(np.argmin(dy))
+    i_delta_y = int(np.argmin(dy))
     ev: dict[str, Any] = dict(
         error_source=error_source, n=n, spearman_rho=float(res.statistic), spearman_p=float(res.pvalue),
-        least_error_label=names[i_err], least_error_mm=float(err[i_err]), least_error_abs_dY_mm=float(dy[i_err]),
-        least_abs_dY_label=names[i_dy], least_abs_dY_mm=float(dy[i_dy]), least_abs_dY_error_mm=float(err[i_dy]),
+        least_error_label=names[i_err], least_error_mm=float(err[i_err]), least_error_abs_delta_y_mm=float(dy[i_err]),
+        least_abs_delta_y_label=names[i_delta_y], least_abs_delta_y_mm=float(dy[i_delta_y]),
+        least_abs_delta_y_error_mm=float(err[i_delta_y]),
     )
     if d_mm is not None:
         if len(d_mm) != n:

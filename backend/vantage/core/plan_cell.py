@@ -343,19 +343,19 @@ def plan_cell(cell_file: CellFile, seed: int = 4, budget: planner.PlanBudget | N
     budget.admit(int(count), s.path.stops, s.board.cols * s.board.rows)
     cell = scenario_cell(s, seed)
     kind, candidates, unplaceable, rail = candidate_poses(cell_file)
-    dY_at = None
+    delta_y_at = None
     if rail is not None:
         start, direction = rail
 
-        def dY_at(d_mm: float) -> float:
+        def delta_y_at(d_mm: float) -> float:
             T = _aimed(s, start + d_mm * direction)
             return float(planner.delta_y_closed_form(cell.board, planner.invert(T), cell.world_from_board).mean())
 
     # the shared solve pools the views of the scenario's own rail locations (the session it simulates)
     own = candidate_poses(dataclasses.replace(cell_file, candidates=None))
     pool = [c for k, c in enumerate(own[1]) if k not in dict(own[2])]
-    out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, dY_at=dY_at, unplaceable=unplaceable,
-                       budget=budget, pool=pool)
+    out = planner.plan(cell, candidates, cell_file.noise, cell_file.limits, delta_y_at=delta_y_at,
+                       unplaceable=unplaceable, budget=budget, pool=pool)
     out["kind"] = kind
     out["assumptions"] = assumptions(cell, cell_file.noise, cell_file.limits,
                                      source=f"cell file (scenario '{s.name}'), stops drawn with seed {seed}",
@@ -397,7 +397,7 @@ def assumptions(cell: planner.Cell, noise: planner.NoiseModel, limits: planner.V
         "dist_model": noise.dist_model,
         "visibility": {"margin_px": limits.margin_px, "max_obliquity_deg": limits.max_obliquity_deg,
                        "min_square_px": limits.min_square_px, "min_stops": limits.min_stops},
-        "dY_basis": "mean over all stops (closed form, no rendering)",
+        "delta_y_basis": "mean over all stops (closed form, no rendering)",
         "error_model": "first-order propagation: corner noise → (JᵀJ)⁻¹σ² of poses (and intrinsics) → board "
                        "centres → residual of the best-fit rigid transform; detector bias not modelled",
     }

@@ -176,20 +176,21 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
                 unplaceable.append((len(candidates), str(exc)))
             candidates.append(planner.Candidate(T, reference.d_mm + float(s)))
 
-    def dY_at(d_mm: float) -> float:
-        assert rail is not None  # the planner is given dY_at only with a rail
+    def delta_y_at(d_mm: float) -> float:
+        assert rail is not None  # the planner is given delta_y_at only with a rail
         pos = rail[0] + (d_mm - reference.d_mm) * rail[1]
         T = _look_at(pos, aim, up_or_R) if aim is not None else _fixed(pos, up_or_R)
         return float(planner.delta_y_closed_form(board, planner.invert(T), cell.world_from_board).mean())
 
-    out = planner.plan(cell, candidates, noise, limits, dY_at=dY_at if rail else None, unplaceable=unplaceable,
-                       budget=budget, pool=pool)
+    out = planner.plan(cell, candidates, noise, limits, delta_y_at=delta_y_at if rail else None,
+                       unplaceable=unplaceable, budget=budget, pool=pool)
     out["kind"] = "session"
     own = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
     rows: list[dict[str, Any]] = [{"label": loc.label, "d_mm": loc.d_mm, "position_mm": p.position_mm,
              "predicted_overall_mm": p.overall_mm, "predicted_overall_p10_mm": p.overall_p10_mm,
              "predicted_overall_p90_mm": p.overall_p90_mm, "measured_overall_mm": loc.overall_error_mm,
-             "predicted_dY_mean_mm": p.dY_mean_mm, "measured_dY_mean_mm": loc.delta_y_mean_mm, "usable": p.usable}
+             "predicted_delta_y_mean_mm": p.delta_y_mean_mm, "measured_delta_y_mean_mm": loc.delta_y_mean_mm,
+             "usable": p.usable}
             for loc, p in zip(ordered, own, strict=True)]
     pairs: list[tuple[float, float]] = [(r["predicted_overall_mm"], r["measured_overall_mm"]) for r in rows
              if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]

@@ -220,8 +220,8 @@ class CandidatePrediction:
     usable: bool
     visible_stops: int
     visible_stop_ids: list[str]
-    dY_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
-    dY_sum_mm: float | None
+    delta_y_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
+    delta_y_sum_mm: float | None
     reasons: list[str]
     ex_mm: float | None = None
     ey_mm: float | None = None
@@ -235,7 +235,7 @@ class CandidatePrediction:
         return {
             "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
             "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
-            "predicted_dY_mean_mm": self.dY_mean_mm, "predicted_dY_sum_mm": self.dY_sum_mm,
+            "predicted_delta_y_mean_mm": self.delta_y_mean_mm, "predicted_delta_y_sum_mm": self.delta_y_sum_mm,
             "predicted_ex_mm": self.ex_mm, "predicted_ey_mm": self.ey_mm, "predicted_ez_mm": self.ez_mm,
             "predicted_overall_mm": self.overall_mm, "predicted_overall_sd_mm": self.overall_sd_mm,
             "predicted_overall_p10_mm": self.overall_p10_mm, "predicted_overall_p90_mm": self.overall_p90_mm,
@@ -388,7 +388,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
         base = dict(position_mm=world_from_cam[c, :3, 3].tolist(), d_mm=cand.d_mm, label=cand.label,
                     visible_stops=int(n_visible[c]),
                     visible_stop_ids=[cell.stop_ids[i] for i in np.flatnonzero(visible[c])],
-                    dY_mean_mm=float(dy[c].mean()), dY_sum_mm=float(dy[c].sum()))
+                    delta_y_mean_mm=float(dy[c].mean()), delta_y_sum_mm=float(dy[c].sum()))
         if not usable[c]:
             reasons.insert(0, f"unusable: {n_visible[c]} of {len(cell.stop_ids)} stops visible, "
                               f"needs {limits.min_stops}")
@@ -411,9 +411,9 @@ def predict_candidate(cell: Cell, candidate: Candidate, noise: NoiseModel,
     return predict_candidates(cell, [candidate], noise, limits, budget, pool)[0]
 
 
-def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]:
+def zero_crossings(d_mm: Sequence[float], delta_y_mm: Sequence[float]) -> list[float]:
     """Every d (mm) where ΔY (mm) changes sign between neighbouring rail samples, by linear interpolation."""
-    d, y = np.asarray(d_mm, dtype=np.float64), np.asarray(dY_mm, dtype=np.float64)
+    d, y = np.asarray(d_mm, dtype=np.float64), np.asarray(delta_y_mm, dtype=np.float64)
     out = []
     for a in range(len(d) - 1):
         if y[a] == 0.0:
@@ -425,26 +425,26 @@ def zero_crossings(d_mm: Sequence[float], dY_mm: Sequence[float]) -> list[float]
     return out
 
 
-def refine_zero(dY_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> float:
+def refine_zero(delta_y_at: Callable[[float], float], lo_mm: float, hi_mm: float) -> float:
     """d (mm) in [lo_mm, hi_mm] where the closed-form ΔY(d) is zero (Brent, to 1e-3 mm); ends must bracket it."""
     from scipy.optimize import brentq  # here: only the rail refinement needs it
 
-    return float(brentq(dY_at, lo_mm, hi_mm, xtol=1e-3))
+    return float(brentq(delta_y_at, lo_mm, hi_mm, xtol=1e-3))
 
 
 def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits | None = None,
-         *, dY_at: Callable[[float], float] | None = None,
+         *, delta_y_at: Callable[[float], float] | None = None,
          unplaceable: Sequence[tuple[int, str]] = (), budget: PlanBudget | None = None,
          pool: Sequence[Candidate] | None = None) -> dict[str, Any]:
     """Predict every candidate and name the best; the JSON contract of `vantage plan --json` (README "Plan").
 
-    `candidates` in order (along the rail when they have `d_mm`); `dY_at(d_mm)` gives the closed-form
+    `candidates` in order (along the rail when they have `d_mm`); `delta_y_at(d_mm)` gives the closed-form
     ΔY (mean, mm) at any d of the rail, used to refine the zero crossing between two candidates;
     `unplaceable` lists (index, reason) of candidates whose pose could not be formed (their entry in
     `candidates` is then ignored and reported unusable). Returns a dict: `candidates` (list of
     `CandidatePrediction.to_dict()`), `best` (the usable candidate of least predicted overall error, with
-    `reason`; None if no candidate is usable), `dY_zero_d_mm` (rail only: the zero crossing of the
-    predicted ΔY nearest the rail's middle, or None) with `dY_zero_all_d_mm`, `message` (why there is
+    `reason`; None if no candidate is usable), `delta_y_zero_d_mm` (rail only: the zero crossing of the
+    predicted ΔY nearest the rail's middle, or None) with `delta_y_zero_all_d_mm`, `message` (why there is
     no best, or None), `comparison` (best vs ΔY zero, a sentence). `budget` and `pool` as
     `predict_candidates` (default pool: the placeable candidates).
     """
@@ -460,13 +460,13 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
             T = np.asarray(cand.world_from_cam, dtype=np.float64)
             predictions.append(CandidatePrediction(
                 position_mm=T[:3, 3].tolist(), d_mm=cand.d_mm, label=cand.label, usable=False, visible_stops=0,
-                visible_stop_ids=[], dY_mean_mm=None, dY_sum_mm=None,
+                visible_stop_ids=[], delta_y_mean_mm=None, delta_y_sum_mm=None,
                 reasons=[f"unusable: {bad[k]}"]))
         else:
             predictions.append(predicted[k])
     usable = [p for p in predictions if p.usable and p.overall_mm is not None]
     out: dict[str, Any] = {"candidates": [p.to_dict() for p in predictions], "best": None, "message": None,
-                 "dY_zero_d_mm": None, "dY_zero_all_d_mm": [], "comparison": None}
+                 "delta_y_zero_d_mm": None, "delta_y_zero_all_d_mm": [], "comparison": None}
     if not predictions:
         out["message"] = "no candidates to plan"
         return out
@@ -496,37 +496,38 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         out["message"] = (f"none of the {len(predictions)} candidates is usable (each needs {limits.min_stops} "
                           f"visible stops); most common reasons: "
                           + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
-    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
+    railed = [(p.d_mm, p.delta_y_mean_mm) for p in predictions if p.d_mm is not None and p.delta_y_mean_mm is not None]
     if len(railed) >= 2:
         railed.sort()
         d, y = [r[0] for r in railed], [r[1] for r in railed]
         roots = zero_crossings(d, y)
-        if dY_at is not None:
+        if delta_y_at is not None:
             refined: list[float] = []
             for root in roots:
                 j = int(np.searchsorted(d, root))
                 lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
-                refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else root)
+                brackets = lo < hi and delta_y_at(lo) * delta_y_at(hi) < 0
+                refined.append(refine_zero(delta_y_at, lo, hi) if brackets else root)
             roots = refined
-        out["dY_zero_all_d_mm"] = roots
+        out["delta_y_zero_all_d_mm"] = roots
         if roots:
             middle = (d[0] + d[-1]) / 2
-            out["dY_zero_d_mm"] = min(roots, key=lambda r: abs(r - middle))
+            out["delta_y_zero_d_mm"] = min(roots, key=lambda r: abs(r - middle))
     out["comparison"] = _comparison(out, predictions)
     return out
 
 
 def _comparison(out: dict[str, Any], predictions: list[CandidatePrediction]) -> str | None:
     """One sentence: does the least predicted error sit where ΔY crosses zero?"""
-    best, zero = out["best"], out["dY_zero_d_mm"]
+    best, zero = out["best"], out["delta_y_zero_d_mm"]
     if best is None:
         return None
     if best["d_mm"] is None:
         return (f"least predicted error at {_fmt_pos(best['position_mm'])} "
-                f"(predicted ΔY there {best['predicted_dY_mean_mm']:+.1f} mm, mean over stops)")
+                f"(predicted ΔY there {best['predicted_delta_y_mean_mm']:+.1f} mm, mean over stops)")
     if zero is None:
         return (f"least predicted error at d = {best['d_mm']:.0f} mm; ΔY does not cross zero on this rail "
-                f"(predicted ΔY {best['predicted_dY_mean_mm']:+.1f} mm there)")
+                f"(predicted ΔY {best['predicted_delta_y_mean_mm']:+.1f} mm there)")
     near = min((p for p in predictions if p.usable and p.d_mm is not None), key=lambda p: abs(p.d_mm - zero))
     gap = abs(best["d_mm"] - zero)
     head = (f"least predicted error at d = {best['d_mm']:.0f} mm ({best['predicted_overall_mm']:.3f} mm); "

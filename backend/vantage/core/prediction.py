@@ -55,23 +55,23 @@ def _vector(name: str, values: ArrayLike) -> NDArray[np.float64]:
     return a
 
 
-def two_point_f(dY_ref_mm: float, dY_other_mm: float, d_mm: float) -> float:
+def two_point_f(delta_y_ref_mm: float, delta_y_other_mm: float, d_mm: float) -> float:
     """f (mm/mm) = (ΔY_other − ΔY_ref) / d from two locations `d_mm` apart (the paper's way)."""
     d = _finite("d_mm", d_mm)
     if d == 0.0:
         raise InvalidInputError("the two locations for f must be at different d; got d = 0 mm")
-    return (_finite("dY_other_mm", dY_other_mm) - _finite("dY_ref_mm", dY_ref_mm)) / d
+    return (_finite("delta_y_other_mm", delta_y_other_mm) - _finite("delta_y_ref_mm", delta_y_ref_mm)) / d
 
 
-def predict_dY(dY_ref_mm: float, f_mm_per_mm: float, d_mm: ArrayLike) -> NDArray[np.float64]:
+def predict_delta_y(delta_y_ref_mm: float, f_mm_per_mm: float, d_mm: ArrayLike) -> NDArray[np.float64]:
     """Predicted ΔY (mm), shape of `d_mm`: ΔY_r + f · d (eq. 4); d in mm from the reference."""
     d = np.asarray(d_mm, dtype=np.float64)
     if not np.all(np.isfinite(d)):
         raise InvalidInputError("d_mm contains NaN or inf")
-    return _finite("dY_ref_mm", dY_ref_mm) + _finite("f", f_mm_per_mm) * d
+    return _finite("delta_y_ref_mm", delta_y_ref_mm) + _finite("f", f_mm_per_mm) * d
 
 
-def zero_crossing_d(dY_ref_mm: float, f_mm_per_mm: float) -> float:
+def zero_crossing_d(delta_y_ref_mm: float, f_mm_per_mm: float) -> float:
     """d0 (mm from the reference) where ΔY_r + f·d = 0: the predicted optimum, −ΔY_r / f.
 
     Raises `DegenerateGeometryError` when f = 0 (a flat line never crosses zero, or is zero everywhere).
@@ -79,7 +79,7 @@ def zero_crossing_d(dY_ref_mm: float, f_mm_per_mm: float) -> float:
     f = _finite("f", f_mm_per_mm)
     if f == 0.0:
         raise DegenerateGeometryError("f = 0: ΔY does not change with d, so there is no zero crossing")
-    return -_finite("dY_ref_mm", dY_ref_mm) / f
+    return -_finite("delta_y_ref_mm", delta_y_ref_mm) / f
 
 
 @dataclass(frozen=True)
@@ -158,15 +158,15 @@ class LineFit:
         return (lo, hi)
 
 
-def fit_line(d_mm: ArrayLike, dY_mm: ArrayLike, confidence: float = 0.95) -> LineFit:
+def fit_line(d_mm: ArrayLike, delta_y_mm: ArrayLike, confidence: float = 0.95) -> LineFit:
     """Ordinary least squares ΔY = a + f·d over n ≥ 3 locations.
 
-    `d_mm` (n,): travel from the reference, mm; `dY_mm` (n,): measured ΔY, mm. Raises
+    `d_mm` (n,): travel from the reference, mm; `delta_y_mm` (n,): measured ΔY, mm. Raises
     `InvalidInputError` for fewer than 3 points, mismatched lengths or NaN, and
     `DegenerateGeometryError` when all d are equal (no slope).
     """
     d = _vector("d_mm", d_mm)
-    y = _vector("dY_mm", dY_mm)
+    y = _vector("delta_y_mm", delta_y_mm)
     if d.size != y.size:
         raise InvalidInputError(f"{d.size} distances but {y.size} ΔY values")
     if d.size < 3:
@@ -199,12 +199,12 @@ def fit_line(d_mm: ArrayLike, dY_mm: ArrayLike, confidence: float = 0.95) -> Lin
 
 
 @dataclass(frozen=True)
-class LocationDY:
+class LocationDeltaY:
     """One measured location: `label`, travel `d_mm` from the reference (mm) and its ΔY (mm)."""
 
     label: str
     d_mm: float
-    dY_mm: float
+    delta_y_mm: float
 
 
 @dataclass(frozen=True)
@@ -213,28 +213,28 @@ class RowPrediction:
 
     label: str
     d_mm: float
-    predicted_dY_mm: float
-    measured_dY_mm: float
+    predicted_delta_y_mm: float
+    measured_delta_y_mm: float
     pi_low_mm: float | None = None
     pi_high_mm: float | None = None
 
     @property
     def residual_mm(self) -> float:
         """measured − predicted, mm."""
-        return self.measured_dY_mm - self.predicted_dY_mm
+        return self.measured_delta_y_mm - self.predicted_delta_y_mm
 
 
 @dataclass(frozen=True)
 class Prediction:
     """The predictor applied to a set of locations.
 
-    `dY_ref_mm` is ΔY at d = 0 used by eq. 4 (the measured reference for two_point/given_f, the fitted
+    `delta_y_ref_mm` is ΔY at d = 0 used by eq. 4 (the measured reference for two_point/given_f, the fitted
     intercept for lstsq); `d0_mm` the predicted optimum (mm from the reference); `fit` the lstsq details.
     """
 
     method: Method
     reference: str
-    dY_ref_mm: float
+    delta_y_ref_mm: float
     f_mm_per_mm: float
     d0_mm: float
     rows: tuple[RowPrediction, ...]
@@ -242,13 +242,13 @@ class Prediction:
     fit: LineFit | None = None
 
 
-def _reference(locations: list[LocationDY], reference: str) -> LocationDY:
+def _reference(locations: list[LocationDeltaY], reference: str) -> LocationDeltaY:
     labels = [loc.label for loc in locations]
     if len(set(labels)) != len(labels):
         dup = sorted({x for x in labels if labels.count(x) > 1})
         raise InvalidInputError(f"location labels must be unique; repeated: {dup}")
     for loc in locations:
-        if not (math.isfinite(loc.d_mm) and math.isfinite(loc.dY_mm)):
+        if not (math.isfinite(loc.d_mm) and math.isfinite(loc.delta_y_mm)):
             raise InvalidInputError(f"location {loc.label!r} has a non-finite d or ΔY")
     for loc in locations:
         if loc.label == reference:
@@ -257,7 +257,7 @@ def _reference(locations: list[LocationDY], reference: str) -> LocationDY:
 
 
 def predict_locations(
-    locations: list[LocationDY],
+    locations: list[LocationDeltaY],
     reference: str,
     *,
     with_label: str | None = None,
@@ -275,38 +275,38 @@ def predict_locations(
         raise InvalidInputError("choose exactly one way to get f: a second location, a given f, or lstsq")
     ref = _reference(locations, reference)
     d_rel = np.array([loc.d_mm - ref.d_mm for loc in locations])
-    measured = np.array([loc.dY_mm for loc in locations])
+    measured = np.array([loc.delta_y_mm for loc in locations])
     fit: LineFit | None = None
     if lstsq:
         fit = fit_line(d_rel, measured, confidence)
         method: Method = "lstsq"
-        dY_ref, f = fit.intercept_mm, fit.f_mm_per_mm
+        delta_y_ref, f = fit.intercept_mm, fit.f_mm_per_mm
         d0 = fit.d0_mm
         pred = fit.predict(d_rel)
         half = fit.prediction_halfwidth(d_rel)
         rows = tuple(
-            RowPrediction(loc.label, float(dd), float(p), loc.dY_mm, float(p - h), float(p + h))
+            RowPrediction(loc.label, float(dd), float(p), loc.delta_y_mm, float(p - h), float(p + h))
             for loc, dd, p, h in zip(locations, d_rel, pred, half, strict=True)
         )
     else:
-        dY_ref = ref.dY_mm
+        delta_y_ref = ref.delta_y_mm
         if with_label is not None:
             if with_label == reference:
                 raise InvalidInputError(f"the second location must differ from the reference {reference!r}")
             other = _reference(locations, with_label)
-            f = two_point_f(ref.dY_mm, other.dY_mm, other.d_mm - ref.d_mm)
+            f = two_point_f(ref.delta_y_mm, other.delta_y_mm, other.d_mm - ref.d_mm)
             method = "two_point"
         else:
             assert f_mm_per_mm is not None  # exactly one way to get f, checked above
             f = _finite("f_mm_per_mm", f_mm_per_mm)
             method = "given_f"
-        d0 = zero_crossing_d(dY_ref, f)
-        pred = predict_dY(dY_ref, f, d_rel)
+        d0 = zero_crossing_d(delta_y_ref, f)
+        pred = predict_delta_y(delta_y_ref, f, d_rel)
         rows = tuple(
-            RowPrediction(loc.label, float(dd), float(p), loc.dY_mm)
+            RowPrediction(loc.label, float(dd), float(p), loc.delta_y_mm)
             for loc, dd, p in zip(locations, d_rel, pred, strict=True)
         )
-    return Prediction(method=method, reference=reference, dY_ref_mm=float(dY_ref), f_mm_per_mm=float(f),
+    return Prediction(method=method, reference=reference, delta_y_ref_mm=float(delta_y_ref), f_mm_per_mm=float(f),
                       d0_mm=float(d0), rows=rows, with_label=with_label, fit=fit)
 
 
@@ -375,14 +375,14 @@ class WeightedLineFit:
         return fieller_interval(self.intercept_mm, self.f_mm_per_mm, self.cov, self.quantile)
 
 
-def fit_line_weighted(d_mm: ArrayLike, dY_mm: ArrayLike, sigma_mm: ArrayLike,
+def fit_line_weighted(d_mm: ArrayLike, delta_y_mm: ArrayLike, sigma_mm: ArrayLike,
                       confidence: float = 0.95) -> WeightedLineFit:
     """Weighted least squares over n ≥ 3 locations; `sigma_mm` (n,) the 1σ of each ΔY (mm, > 0).
 
     Raises `InvalidInputError` (fewer than 3 points, mismatched lengths, NaN, σ ≤ 0) and
     `DegenerateGeometryError` when all d are equal.
     """
-    d, y, s = _vector("d_mm", d_mm), _vector("dY_mm", dY_mm), _vector("sigma_mm", sigma_mm)
+    d, y, s = _vector("d_mm", d_mm), _vector("delta_y_mm", delta_y_mm), _vector("sigma_mm", sigma_mm)
     if not (d.size == y.size == s.size):
         raise InvalidInputError(f"{d.size} distances, {y.size} ΔY values and {s.size} σ; expected one each")
     if d.size < 3:
@@ -491,7 +491,7 @@ def _parabola_root(points: list[tuple[float, float]], near: float) -> float | No
 
 def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma, others: list[LocationSigma],
                      confidence: float) -> Crossing:
-    d0, noise = crossing((a.d_mm, a.dY_mm, a.sigma_mm), (b.d_mm, b.dY_mm, b.sigma_mm), confidence)
+    d0, noise = crossing((a.d_mm, a.delta_y_mm, a.sigma_mm), (b.d_mm, b.delta_y_mm, b.sigma_mm), confidence)
     model: float | None = None
     third = None
     lo, hi = min(a.d_mm, b.d_mm), max(a.d_mm, b.d_mm)
@@ -502,10 +502,10 @@ def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma
     if not thirds and others:
         thirds = [min(others, key=lambda o: min(abs(o.d_mm - a.d_mm), abs(o.d_mm - b.d_mm)))]
     for t in thirds:
-        r = _parabola_root([(a.d_mm, a.dY_mm), (b.d_mm, b.dY_mm), (t.d_mm, t.dY_mm)], d0)
+        r = _parabola_root([(a.d_mm, a.delta_y_mm), (b.d_mm, b.delta_y_mm), (t.d_mm, t.delta_y_mm)], d0)
         if r is not None and (model is None or abs(r - d0) > model):
             model, third = abs(r - d0), t.label
-    brackets = a.dY_mm == 0.0 or b.dY_mm == 0.0 or a.dY_mm * b.dY_mm < 0
+    brackets = a.delta_y_mm == 0.0 or b.delta_y_mm == 0.0 or a.delta_y_mm * b.delta_y_mm < 0
     return Crossing(labels, d0, noise, model, confidence, third, (lo, hi) if brackets else None)
 
 
@@ -515,7 +515,7 @@ class LocationSigma:
 
     label: str
     d_mm: float
-    dY_mm: float
+    delta_y_mm: float
     sigma_mm: float | None
 
 
@@ -528,7 +528,7 @@ def bracket_crossing(locations: list[LocationSigma], confidence: float = 0.95) -
     """
     ordered = sorted(locations, key=lambda loc: loc.d_mm)
     for i, (a, b) in enumerate(zip(ordered, ordered[1:], strict=False)):
-        if a.dY_mm == 0.0 or a.dY_mm * b.dY_mm < 0:
+        if a.delta_y_mm == 0.0 or a.delta_y_mm * b.delta_y_mm < 0:
             others = ordered[:i] + ordered[i + 2:]
             return _with_model_term((a.label, b.label), a, b, others, confidence)
     return None
@@ -562,7 +562,7 @@ class ZeroBracket:
     f_mm_per_mm: float | None
 
 
-def zero_bracket(locations: list[LocationDY]) -> ZeroBracket | None:
+def zero_bracket(locations: list[LocationDeltaY]) -> ZeroBracket | None:
     """The zero crossing of ΔY by linear interpolation between the two neighbours (ordered by `d_mm`) where
     it changes sign; None when no two neighbours bracket a zero.
 
@@ -573,12 +573,12 @@ def zero_bracket(locations: list[LocationDY]) -> ZeroBracket | None:
     """
     ordered = sorted(locations, key=lambda loc: loc.d_mm)
     for a, b in zip(ordered, ordered[1:], strict=False):
-        if a.dY_mm == 0:
+        if a.delta_y_mm == 0:
             d = a.d_mm
-        elif a.dY_mm * b.dY_mm < 0:
-            d = a.d_mm + (b.d_mm - a.d_mm) * a.dY_mm / (a.dY_mm - b.dY_mm)
+        elif a.delta_y_mm * b.delta_y_mm < 0:
+            d = a.d_mm + (b.d_mm - a.d_mm) * a.delta_y_mm / (a.delta_y_mm - b.delta_y_mm)
         else:
             continue
-        f = (b.dY_mm - a.dY_mm) / (b.d_mm - a.d_mm) if b.d_mm != a.d_mm else None
+        f = (b.delta_y_mm - a.delta_y_mm) / (b.d_mm - a.d_mm) if b.d_mm != a.d_mm else None
         return ZeroBracket((a.label, b.label), float(d), None if f is None else float(f))
     return None

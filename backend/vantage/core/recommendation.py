@@ -52,7 +52,7 @@ class FrameChoice:
 class LocationInput:
     """Everything the recommendation uses of one location.
 
-    `d_mm`: along the rail (any origin, mm); `dY_mm` ± `dY_sigma_mm` (None: unknown); `error_mm` ±
+    `d_mm`: along the rail (any origin, mm); `delta_y_mm` ± `delta_y_sigma_mm` (None: unknown); `error_mm` ±
     `error_sigma_mm` the measured detection error (None: not measured) from `error_source` ("tracker", …);
     `degenerate_registration`: the error's registration could not fix all rotations; `intrinsics_message`:
     set when the location's own intrinsics disagree with the shared model (the sentence to show);
@@ -61,8 +61,8 @@ class LocationInput:
 
     label: str
     d_mm: float
-    dY_mm: float
-    dY_sigma_mm: float | None = None
+    delta_y_mm: float
+    delta_y_sigma_mm: float | None = None
     error_mm: float | None = None
     error_sigma_mm: float | None = None
     error_source: str | None = None
@@ -109,7 +109,7 @@ def _interval_text(iv: tuple[float, float] | None) -> str:
 def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
                notes: list[str]) -> dict[str, dict[str, Any]]:
     """Every basis that can be computed, d in mm from the reference."""
-    rows = [pred.LocationSigma(x.label, x.d_mm - ref.d_mm, x.dY_mm, x.dY_sigma_mm) for x in locs]
+    rows = [pred.LocationSigma(x.label, x.d_mm - ref.d_mm, x.delta_y_mm, x.delta_y_sigma_mm) for x in locs]
     out: dict[str, dict[str, Any]] = {}
     try:
         c = pred.bracket_crossing(rows, confidence)
@@ -122,11 +122,11 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
         sig = [r.sigma_mm for r in rows if r.sigma_mm is not None]
         try:
             if len(sig) == len(rows) and all(s > 0 for s in sig):
-                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)
+                w = pred.fit_line_weighted([r.d_mm for r in rows], [r.delta_y_mm for r in rows], sig, confidence)
                 out["weighted_lsq"] = {"d_mm": w.d0_mm, "interval_mm": w.d0_interval_mm(), "weighted": True,
                                        "f_mm_per_mm": w.f_mm_per_mm, "chi2": w.chi2, "dof": w.dof, "scale": w.scale}
             else:  # no σ(ΔY) stored: the ordinary line, its interval from the scatter
-                f = pred.fit_line([r.d_mm for r in rows], [r.dY_mm for r in rows], confidence)
+                f = pred.fit_line([r.d_mm for r in rows], [r.delta_y_mm for r in rows], confidence)
                 out["weighted_lsq"] = {"d_mm": f.d0_mm, "interval_mm": f.d0_interval_mm(), "weighted": False,
                                        "f_mm_per_mm": f.f_mm_per_mm}
         except VantageError as exc:
@@ -182,10 +182,10 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
     measured = [x for x in locs if x.error_mm is not None]
     if len(measured) >= 2:
         best = min(measured, key=lambda x: math.inf if x.error_mm is None else x.error_mm)
-        least_dy = min(measured, key=lambda x: abs(x.dY_mm))
-        if best.label != least_dy.label:
-            diff = float((least_dy.error_mm or 0.0) - (best.error_mm or 0.0))  # both measured
-            s = [x.error_sigma_mm for x in (best, least_dy) if x.error_sigma_mm is not None]
+        least_delta_y = min(measured, key=lambda x: abs(x.delta_y_mm))
+        if best.label != least_delta_y.label:
+            diff = float((least_delta_y.error_mm or 0.0) - (best.error_mm or 0.0))  # both measured
+            s = [x.error_sigma_mm for x in (best, least_delta_y) if x.error_sigma_mm is not None]
             if len(s) == 2:
                 comb = math.hypot(*s)
                 noise = ("the difference is within the noise" if diff <= NOISE_SIGMAS * comb else
@@ -194,7 +194,8 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
             else:
                 noise = "no σ is known for the errors, so it cannot be said whether the difference is noise"
             out.append(f"The measured errors ({best.error_source or 'measured'}) favour {best.label} "
-                       f"({_error_text(best)}) over the ΔY optimum near {least_dy.label} ({_error_text(least_dy)}); "
+                       f"({_error_text(best)}) over the ΔY optimum near {least_delta_y.label} "
+                       f"({_error_text(least_delta_y)}); "
                        f"{noise}.")
     degenerate = [x.label for x in locs if x.degenerate_registration]
     if degenerate:
@@ -205,7 +206,7 @@ def conflicts_of(locs: list[LocationInput], ref: LocationInput, est: dict[str, d
         if x.intrinsics_message:
             out.append(f"{x.intrinsics_message}: the intrinsics at {x.label} disagree with the shared camera "
                        "model by more than 3σ, so its ΔY may rest on the wrong camera model.")
-    missing = [x.label for x in locs if x.dY_sigma_mm is None]
+    missing = [x.label for x in locs if x.delta_y_sigma_mm is None]
     if missing and basis is not None:
         out.append(f"No σ(ΔY) is known at {', '.join(missing)} (analysed without resampling): the interval comes "
                    "from the locations' scatter about the line only.")
@@ -270,7 +271,7 @@ def recommend(locations: list[LocationInput], confidence: float = 0.95,
     """The recommendation over `locations` (module docstring), or None without a reference and one other.
     `caveats`: sentences the caller's data preparation adds (e.g. the stops some locations miss), listed first.
     `d_sigma_mm`: the stated 1σ of a measured d (mm); the headline interval includes it (`with_d_sigma`)."""
-    locs = [x for x in locations if math.isfinite(x.dY_mm) and math.isfinite(x.d_mm)]
+    locs = [x for x in locations if math.isfinite(x.delta_y_mm) and math.isfinite(x.d_mm)]
     ref = next((x for x in locs if x.is_reference), None)
     if ref is None or len(locs) < 2:
         return None

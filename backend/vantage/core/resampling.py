@@ -312,7 +312,7 @@ def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.
     return np.sqrt(np.clip(np.diag(cov), 0.0, None)), float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
 
 
-def dy_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np.float64],
+def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np.float64],
                        std_rvec: NDArray[np.float64]) -> float:
     """σ of one view's Δy (mm) from σ of its rvec (rad, 3,), by central differences (translation cancels)."""
     out = 0.0
@@ -327,7 +327,7 @@ def dy_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np
 
 
 @dataclass(frozen=True)
-class DYUncertainty:
+class DeltaYUncertainty:
     """σ of a location's ΔY (mm): `mean_mm`, `sum_mm` and their parts (intrinsics jackknife, view poses)."""
 
     mean_mm: float
@@ -338,14 +338,14 @@ class DYUncertainty:
     method: str
 
     def as_dict(self) -> dict[str, object]:
-        return {"dY_mean_sigma_mm": self.mean_mm, "dY_sum_sigma_mm": self.sum_mm,
-                "dY_intrinsics_sigma_mm": self.intrinsics_mm, "dY_views_sigma_mm": self.views_mm,
+        return {"delta_y_mean_sigma_mm": self.mean_mm, "delta_y_sum_sigma_mm": self.sum_mm,
+                "delta_y_intrinsics_sigma_mm": self.intrinsics_mm, "delta_y_views_sigma_mm": self.views_mm,
                 "n_views": self.n_views, "method": self.method}
 
 
-def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
+def delta_y_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
                    tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
-                   replicates: IntrinsicsReplicates | None) -> DYUncertainty:
+                   replicates: IntrinsicsReplicates | None) -> DeltaYUncertainty:
     """σ(ΔY) of one location (module docstring) from its used `views`, their poses (n, 3) rad / mm under
     the camera model `K`, `dist`, and the jackknife `replicates` of that model (None: taken as exact)."""
     n = len(views)
@@ -354,7 +354,7 @@ def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDA
     var_views = 0.0
     for v, r, t in zip(views, rvecs, tvecs, strict=True):
         sd, _ = pose_std(v, K, dist, r, t)
-        var_views += dy_sigma_from_pose(board, r, t, sd[:3]) ** 2
+        var_views += delta_y_sigma_from_pose(board, r, t, sd[:3]) ** 2
     sigma_views = float(np.sqrt(var_views)) / n
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
@@ -367,7 +367,7 @@ def dy_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDA
         sigma_intr = float(jackknife_std(np.array(means)))
         method = f"{replicates.method} of the intrinsics over {replicates.n} view groups + view poses (Gauss–Newton σ)"
     mean = float(np.hypot(sigma_intr, sigma_views))
-    return DYUncertainty(mean_mm=mean, sum_mm=n * mean, intrinsics_mm=sigma_intr, views_mm=sigma_views,
+    return DeltaYUncertainty(mean_mm=mean, sum_mm=n * mean, intrinsics_mm=sigma_intr, views_mm=sigma_views,
                          n_views=n, method=method)
 
 

@@ -63,7 +63,7 @@ class ViewResult:
     * `rvec` (3,) rad and `tvec_mm` (3,) mm: cam_from_board (module docstring);
     * `rms_px`: the view's reprojection RMS, px; `residuals_px` (cols·rows, 2) px: reprojected − detected;
     * `corners_cam_mm` (4, 3) mm: the labelled corners p1…p4 in the camera frame (README "Conventions");
-    * `dy_mm`: Δy of the view (paper eq. 1), `(y_p1 + y_p2) − (y_p3 + y_p4)` in camera y, mm.
+    * `delta_y_mm`: Δy of the view (paper eq. 1), `(y_p1 + y_p2) − (y_p3 + y_p4)` in camera y, mm.
     """
 
     stop: str
@@ -76,7 +76,7 @@ class ViewResult:
     rms_px: float | None = None
     residuals_px: FloatArray | None = None
     corners_cam_mm: FloatArray | None = None
-    dy_mm: float | None = None
+    delta_y_mm: float | None = None
 
     def __eq__(self, other: object) -> bool:  # arrays inside, so also not hashable
         return same(self, other)

@@ -31,7 +31,7 @@ from vantage.errors import InvalidInputError
 class StopSet:
     """The locations' ΔY over one stop set (module docstring); lengths mm.
 
-    `stops`: the stop set S every `dY_mm` refers to; `method`: "complete" (every location saw every stop of S),
+    `stops`: the stop set S every `delta_y_mm` refers to; `method`: "complete" (every location saw every stop of S),
     "stop effects" (the model filled the missing cells) or "common stops" (S is the intersection);
     `missing`: label → the stops of the union it lacks; `left_out`: stops of the union not in S (common stops
     only); `sigma_added_mm`: label → the σ the imputation adds (0 for a complete location); `residual_sd_mm`:
@@ -39,7 +39,7 @@ class StopSet:
 
     stops: tuple[str, ...]
     method: str
-    dY_mm: dict[str, float]
+    delta_y_mm: dict[str, float]
     missing: dict[str, tuple[str, ...]] = field(default_factory=dict)
     left_out: tuple[str, ...] = ()
     sigma_added_mm: dict[str, float] = field(default_factory=dict)
@@ -50,32 +50,32 @@ class StopSet:
         return any(self.missing.values())
 
 
-def stop_set_dY(dy_mm: Mapping[str, Mapping[str, float]]) -> StopSet:
+def stop_set_delta_y(delta_y_mm: Mapping[str, Mapping[str, float]]) -> StopSet:
     """The ΔY (mean, mm) of every location over one stop set, from its views' Δy (label → stop → Δy mm).
 
     Locations are kept in the given order, stops sorted; raises `InvalidInputError` for a location with no
     view or a non-finite Δy."""
-    labels = list(dy_mm)
+    labels = list(delta_y_mm)
     for label in labels:
-        if not dy_mm[label]:
+        if not delta_y_mm[label]:
             raise InvalidInputError(f"location {label}: no view with a Δy to compare over the stops")
-        if not all(math.isfinite(v) for v in dy_mm[label].values()):
+        if not all(math.isfinite(v) for v in delta_y_mm[label].values()):
             raise InvalidInputError(f"location {label}: a view's Δy is NaN or inf")
-    union = sorted({s for label in labels for s in dy_mm[label]})
-    missing = {label: tuple(s for s in union if s not in dy_mm[label]) for label in labels}
-    means = {label: float(np.mean([dy_mm[label][s] for s in union if s in dy_mm[label]])) for label in labels}
+    union = sorted({s for label in labels for s in delta_y_mm[label]})
+    missing = {label: tuple(s for s in union if s not in delta_y_mm[label]) for label in labels}
+    means = {label: float(np.mean([delta_y_mm[label][s] for s in union if s in delta_y_mm[label]])) for label in labels}
     if not any(missing.values()):
         return StopSet(tuple(union), "complete", means, missing, (), {label: 0.0 for label in labels}, None)
-    cells = [(i, j, dy_mm[label][s]) for i, label in enumerate(labels) for j, s in enumerate(union)
-             if s in dy_mm[label]]
+    cells = [(i, j, delta_y_mm[label][s]) for i, label in enumerate(labels) for j, s in enumerate(union)
+             if s in delta_y_mm[label]]
     n_l, n_s = len(labels), len(union)
     dof = len(cells) - (n_l + n_s - 1)
     if dof <= 0:
-        common = [s for s in union if all(s in dy_mm[label] for label in labels)]
+        common = [s for s in union if all(s in delta_y_mm[label] for label in labels)]
         if not common:
             raise InvalidInputError("the locations share no stop and too few views to model the stops' effects")
-        dY = {label: float(np.mean([dy_mm[label][s] for s in common])) for label in labels}
-        return StopSet(tuple(common), "common stops", dY, missing, tuple(s for s in union if s not in common),
+        delta_y = {label: float(np.mean([delta_y_mm[label][s] for s in common])) for label in labels}
+        return StopSet(tuple(common), "common stops", delta_y, missing, tuple(s for s in union if s not in common),
                        {label: 0.0 for label in labels}, None)
     X = np.zeros((len(cells), n_l + n_s))
     y = np.empty(len(cells))
@@ -87,10 +87,10 @@ def stop_set_dY(dy_mm: Mapping[str, Mapping[str, float]]) -> StopSet:
     resid = y - X @ coef
     s_r = math.sqrt(float(resid @ resid) / dof)
     b_mean = float(np.mean(coef[n_l:]))
-    dY, added = {}, {}
+    delta_y, added = {}, {}
     for i, label in enumerate(labels):
         k = len(missing[label])
         n = n_s - k
-        dY[label] = means[label] if k == 0 else float(coef[i]) + b_mean
+        delta_y[label] = means[label] if k == 0 else float(coef[i]) + b_mean
         added[label] = 0.0 if k == 0 else s_r * math.sqrt(k * (1.0 + k / n)) / n_s
-    return StopSet(tuple(union), "stop effects", dY, missing, (), added, s_r)
+    return StopSet(tuple(union), "stop effects", delta_y, missing, (), added, s_r)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.prediction import MM_PER_CM, LocationDY
+from vantage.core.prediction import MM_PER_CM, LocationDeltaY
 from vantage.errors import InvalidInputError
 
 LOCATION_COLUMNS = ("location", "d_cm", "dY_mm")
@@ -91,7 +91,7 @@ def _number(name: str, line: int, key: str, row: dict[str, str], column: str, un
     return value
 
 
-def read_locations(source: str | Path, text: str | None = None) -> list[LocationDY]:
+def read_locations(source: str | Path, text: str | None = None) -> list[LocationDeltaY]:
     """Locations (label, d in mm from the reference, ΔY in mm) from a locations CSV (module docstring).
 
     `source` is a path, or a display name when `text` holds the CSV. Labels must be unique and
@@ -100,7 +100,7 @@ def read_locations(source: str | Path, text: str | None = None) -> list[Location
     name, header, rows = _read_rows(source, text)
     paper = "dY_mm" not in header and all(c in header for c in PAPER_COLUMNS)
     _require(name, header, PAPER_COLUMNS if paper else LOCATION_COLUMNS)
-    out: list[LocationDY] = []
+    out: list[LocationDeltaY] = []
     seen: dict[str, int] = {}
     ref_value: tuple[int, float] | None = None
     for line, row in rows:
@@ -112,7 +112,7 @@ def read_locations(source: str | Path, text: str | None = None) -> list[Location
         seen[label] = line
         key = f"location {label!r}"
         d_mm = _number(name, line, key, row, "d_cm", "cm") * MM_PER_CM
-        dY = _number(name, line, key, row, "measured_dY_mm" if paper else "dY_mm", "mm")
+        delta_y = _number(name, line, key, row, "measured_dY_mm" if paper else "dY_mm", "mm")
         if paper:
             ref = _number(name, line, key, row, "reference_dY_mm", "mm")
             if ref_value is not None and ref != ref_value[1]:
@@ -121,14 +121,14 @@ def read_locations(source: str | Path, text: str | None = None) -> list[Location
                     f"{ref_value[0]}; expected one reference per table"
                 )
             ref_value = (line, ref)
-        out.append(LocationDY(label, d_mm, dY))
+        out.append(LocationDeltaY(label, d_mm, delta_y))
     if not out:
         raise InvalidInputError(f"{name}: no data rows; expected one row per location")
     if paper and ref_value is not None:
         if PAPER_REFERENCE_LABEL in seen:
             raise InvalidInputError(f"{name}: a row is labelled {PAPER_REFERENCE_LABEL!r}, the name kept for the "
                                     "reference of a paper-format table")
-        out.insert(0, LocationDY(PAPER_REFERENCE_LABEL, 0.0, ref_value[1]))
+        out.insert(0, LocationDeltaY(PAPER_REFERENCE_LABEL, 0.0, ref_value[1]))
     return out
 
 

@@ -131,14 +131,14 @@ def with_displacement(board: Board, result: LocationResult) -> LocationResult:
 
 
 def _displacement(board: Board, views: list[ViewResult]) -> tuple[list[ViewResult], float, float, int]:
-    """(views with corners_cam_mm and dy_mm filled in, ΔY sum mm, ΔY mean mm, n) over the posed views."""
+    """(views with corners_cam_mm and delta_y_mm filled in, ΔY sum mm, ΔY mean mm, n) over the posed views."""
     used = [v for v in views if v.posed]
     if not used:
         raise InvalidInputError("no usable view left for ΔY")
     corners = labelled_corners_cam(board, [v.rvec for v in used if v.rvec is not None],
                                    [v.tvec_mm for v in used if v.tvec_mm is not None])
     dys = delta_y(corners)
-    filled = {v.stop: replace(v, corners_cam_mm=c, dy_mm=float(dy))
+    filled = {v.stop: replace(v, corners_cam_mm=c, delta_y_mm=float(dy))
               for v, c, dy in zip(used, corners, dys, strict=True)}
     d = location_displacement(dys)
     return [filled.get(v.stop, v) for v in views], d.sum_mm, d.mean_mm, d.n_views
@@ -148,7 +148,7 @@ def solve_location(
     label: str, board: Board, corners: dict[str, np.ndarray], image_size: tuple[int, int],
     failures: dict[str, str], options: CalibrationOptions, exclude: Sequence[str] = (),
     notes: Sequence[str] = (),
-    resample: int = resampling.DEFAULT_GROUPS, dy_sigma: bool = True,
+    resample: int = resampling.DEFAULT_GROUPS, delta_y_sigma: bool = True,
 ) -> LocationResult:
     """Calibrate one location from its detected corners (stop → (cols·rows, 2) px) and compute ΔY.
 
@@ -156,7 +156,7 @@ def solve_location(
     `exclude` names stops to leave out: one that is no view at all is an error, one whose board was not
     found is a note. `notes` (board size, labelling margin) join the verdict's warnings.
     `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`);
-    `dy_sigma` False skips σ(ΔY) under this location's own model (a shared model will replace it).
+    `delta_y_sigma` False skips σ(ΔY) under this location's own model (a shared model will replace it).
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
     unknown = sorted(set(exclude) - set(corners) - set(failures))
@@ -183,9 +183,9 @@ def solve_location(
     views, dsum, dmean, n = _displacement(board, views)
     reps = resampling.resample_calibration(result, resample) if resample else None
     used = {c.name: c for c in result.correspondences}
-    sigma = resampling.dy_uncertainty(
+    sigma = resampling.delta_y_uncertainty(
         board, [used[v.name] for v in result.views], np.array([v.rvec for v in result.views]),
-        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps).as_dict() if dy_sigma else {}
+        np.array([v.tvec_mm for v in result.views]), result.K, result.dist, reps).as_dict() if delta_y_sigma else {}
     return LocationResult(
         label=label, image_size=image_size, model=result.camera_model(), source="images",
         views=tuple(views), std=dict(result.std), verdict=verdict_dict(result, notes, reps.std if reps else None),

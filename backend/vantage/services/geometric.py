@@ -1,4 +1,4 @@
-"""The geometric ΔY model of a session's locations beside the paper's line (`vantage.core.dy_model`)."""
+"""The geometric ΔY model of a session's locations beside the paper's line (`vantage.core.delta_y_model`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from vantage.core import dy_model
+from vantage.core import delta_y_model
 from vantage.errors import VantageError
 from vantage.store.models import Session as SessionRow
 
@@ -16,7 +16,8 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
     which of the two the report chooses, and whether the line's zero is extrapolated. d in mm: `d0_mm`
     from the reference (as `prediction.d0_mm`), `d0_abs_mm` and the curve's `d_mm` absolute along the rail."""
     located = sorted((loc for loc in session.locations if loc.delta_y_mean_mm is not None), key=lambda x: x.d_mm)
-    out: dict[str, Any] = {"model": dy_model.FORMULA, "dY_basis": "mean over views", "fit": None, "message": None}
+    out: dict[str, Any] = {"model": delta_y_model.FORMULA, "delta_y_basis": "mean over views", "fit": None,
+                           "message": None}
     if len(located) < 4:
         out["message"] = (f"the geometric model has 3 parameters and needs ΔY at 4 or more locations, "
                           f"{len(located)} have one")
@@ -25,9 +26,9 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
     d = np.array([loc.d_mm for loc in located])
     y = np.array([loc.delta_y_mean_mm for loc in located], dtype=np.float64)
     try:
-        fit = dy_model.fit_geometric(d, y)
-        line_s = dy_model.line_s_mm(d, y)
-    except dy_model.UndeterminedFitError as exc:  # the line explains the data: it is the choice, no σ
+        fit = delta_y_model.fit_geometric(d, y)
+        line_s = delta_y_model.line_s_mm(d, y)
+    except delta_y_model.UndeterminedFitError as exc:  # the line explains the data: it is the choice, no σ
         out.update(message=str(exc), chosen="line", reason=str(exc))
         return out
     except VantageError as exc:
@@ -38,7 +39,7 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
     lo, hi = float(d.min()), float(d.max())
     pad = 0.1 * (hi - lo)
     xs = np.linspace(min(lo - pad, fit.d0_mm), max(hi + pad, fit.d0_mm), 81)
-    chosen = dy_model.choose(line_s, fit.s_mm)
+    chosen = delta_y_model.choose(line_s, fit.s_mm)
     line_outside = line_d0_abs is not None and not lo <= line_d0_abs <= hi
     geo_outside = not lo <= fit.d0_mm <= hi
     caveat = None
@@ -53,10 +54,10 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
         "A_mm": fit.A_mm, "A_se_mm": fit.A_se_mm, "L_mm": fit.L_mm, "L_se_mm": fit.L_se_mm,
         "d0_abs_mm": fit.d0_mm, "d0_mm": fit.d0_mm - reference.d_mm, "d0_cm": (fit.d0_mm - reference.d_mm) / 10,
         "d0_se_mm": fit.d0_se_mm, "s_mm": fit.s_mm, "n": fit.n,
-        "rows": [{"location": loc.label, "d_mm": loc.d_mm, "measured_dY_mm": loc.delta_y_mean_mm,
-                  "predicted_dY_mm": float(p), "residual_mm": float(loc.delta_y_mean_mm - p)}
+        "rows": [{"location": loc.label, "d_mm": loc.d_mm, "measured_delta_y_mm": loc.delta_y_mean_mm,
+                  "predicted_delta_y_mm": float(p), "residual_mm": float(loc.delta_y_mean_mm - p)}
                  for loc, p in zip(located, fit.predict(d), strict=True)],
-        "curve": [{"d_mm": float(x), "dY_mm": float(v)} for x, v in zip(xs, fit.predict(xs), strict=True)],
+        "curve": [{"d_mm": float(x), "delta_y_mm": float(v)} for x, v in zip(xs, fit.predict(xs), strict=True)],
     }
     out["line"] = {"s_mm": line_s, "d0_abs_mm": line_d0_abs,
                    "d0_mm": None if line_d0_abs is None else line_d0_abs - reference.d_mm}

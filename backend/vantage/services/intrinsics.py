@@ -166,7 +166,7 @@ def _repose(board: Board, result: LocationResult, shared: SharedModel,
     return with_displacement(board, replace(result, views=views, model=model, std=dict(shared.std)))
 
 
-def _dy_sigma(board: Board, outcome: LocationResult, shared: SharedModel | None) -> dict[str, Any]:
+def _delta_y_sigma(board: Board, outcome: LocationResult, shared: SharedModel | None) -> dict[str, Any]:
     views = used_views(board, outcome)
     by = {v.stop: v for v in outcome.views}
     rv = np.array([by[v.name].rvec for v in views])
@@ -176,7 +176,7 @@ def _dy_sigma(board: Board, outcome: LocationResult, shared: SharedModel | None)
         K, dist = outcome.model.K, outcome.model.dist
     else:
         reps, K, dist = shared.replicates, shared.model.K, shared.model.dist
-    return resampling.dy_uncertainty(board, views, rv, tv, K, dist, reps).as_dict()
+    return resampling.delta_y_uncertainty(board, views, rv, tv, K, dist, reps).as_dict()
 
 
 def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
@@ -229,7 +229,7 @@ def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel 
         o = _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
         o = replace(o, verdict=_shared_verdict(o, shared) if shared.result is not None else {})
     entries: dict[str, Any] = {
-        **_dy_sigma(board, o, None if mode == "per_location" else shared),
+        **_delta_y_sigma(board, o, None if mode == "per_location" else shared),
         "intrinsics_mode": mode, "intrinsics_source": "own calibration" if mode == "per_location"
         else shared.source if shared else None,
         "own_intrinsics": own, "consistency": check.as_dict() if check else None,

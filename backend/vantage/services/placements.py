@@ -33,8 +33,8 @@ class PlacementFilter:
     date_from: datetime | None = None
     date_to: datetime | None = None
     max_error_mm: float | None = None
-    min_abs_dy_mm: float | None = None
-    max_abs_dy_mm: float | None = None
+    min_abs_delta_y_mm: float | None = None
+    max_abs_delta_y_mm: float | None = None
     text: str | None = None
     session_id: int | None = None
     image_filter: str | None = None  # the location's recommended image filter contains this text
@@ -91,7 +91,7 @@ def _board_name(cols: int, rows: int, square_mm: float) -> str:
     return f"{cols}x{rows}@{square_mm:g}mm"
 
 
-_DY = CameraLocation.delta_y_mean_mm
+_DELTA_Y = CameraLocation.delta_y_mean_mm
 #: Every column of the placements, in the order of the API's fields, the CSV and the page's table.
 COLUMNS: tuple[PlacementColumn, ...] = (
     PlacementColumn("session_id", (SessionRow.id,), int, "the session's id (the API's and the CLI's)",
@@ -111,8 +111,8 @@ COLUMNS: tuple[PlacementColumn, ...] = (
     PlacementColumn("is_reference", (CameraLocation.is_reference,), bool, "the session's reference location"),
     PlacementColumn("d_mm", (CameraLocation.d_mm,), float, "distance along the rail from the reference, mm",
                     sorts=(("d_mm", CameraLocation.d_mm),), heading="d (cm)", cell="cm"),
-    PlacementColumn("delta_y_mean_mm", (_DY,), float, "ΔY, mean over the location's views, mm", nullable=True,
-                    sorts=(("delta_y_mean_mm", _DY), ("abs_delta_y_mm", func.abs(_DY))),
+    PlacementColumn("delta_y_mean_mm", (_DELTA_Y,), float, "ΔY, mean over the location's views, mm", nullable=True,
+                    sorts=(("delta_y_mean_mm", _DELTA_Y), ("abs_delta_y_mm", func.abs(_DELTA_Y))),
                     heading="ΔY mean (mm)", cell="num3"),
     PlacementColumn("delta_y_sum_mm", (CameraLocation.delta_y_sum_mm,), float, "ΔY, sum over the views, mm",
                     nullable=True),
@@ -220,10 +220,10 @@ def _parameters(flt: PlacementFilter) -> dict[str, Any]:
     if flt.max_handeye_error_mm is not None:
         p["max_handeye_error_mm"] = flt.max_handeye_error_mm
     # |ΔY| bounds as ranges of ΔY itself (exact: negation is exact), so the ΔY index serves them.
-    if flt.min_abs_dy_mm is not None:
-        p["min_abs_dy_mm"], p["min_abs_dy_neg"] = flt.min_abs_dy_mm, -flt.min_abs_dy_mm
-    if flt.max_abs_dy_mm is not None:
-        p["max_abs_dy_mm"], p["max_abs_dy_neg"] = flt.max_abs_dy_mm, -flt.max_abs_dy_mm
+    if flt.min_abs_delta_y_mm is not None:
+        p["min_abs_delta_y_mm"], p["min_abs_delta_y_neg"] = flt.min_abs_delta_y_mm, -flt.min_abs_delta_y_mm
+    if flt.max_abs_delta_y_mm is not None:
+        p["max_abs_delta_y_mm"], p["max_abs_delta_y_neg"] = flt.max_abs_delta_y_mm, -flt.max_abs_delta_y_mm
     if flt.text:
         p["text"] = _like_pattern(flt.text)
     if flt.image_filter:
@@ -265,10 +265,10 @@ def _terms(keys: frozenset[str]) -> _Terms:
         ("max_error_mm", t.location, lambda: CameraLocation.overall_error_mm <= bindparam("max_error_mm")),
         ("max_handeye_error_mm", t.location,
          lambda: CameraLocation.handeye_overall_mm <= bindparam("max_handeye_error_mm")),
-        ("min_abs_dy_mm", t.location,
-         lambda: or_(dy >= bindparam("min_abs_dy_mm"), dy <= bindparam("min_abs_dy_neg"))),
-        ("max_abs_dy_mm", t.location, lambda: dy >= bindparam("max_abs_dy_neg")),
-        ("max_abs_dy_mm", t.location, lambda: dy <= bindparam("max_abs_dy_mm")),
+        ("min_abs_delta_y_mm", t.location,
+         lambda: or_(dy >= bindparam("min_abs_delta_y_mm"), dy <= bindparam("min_abs_delta_y_neg"))),
+        ("max_abs_delta_y_mm", t.location, lambda: dy >= bindparam("max_abs_delta_y_neg")),
+        ("max_abs_delta_y_mm", t.location, lambda: dy <= bindparam("max_abs_delta_y_mm")),
         ("image_filter", t.location, lambda: _contains(CameraLocation.best_filter, "image_filter")),
     ):
         if key in keys:

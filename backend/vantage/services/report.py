@@ -56,8 +56,8 @@ from vantage.store.models import Session as SessionRow
 
 def _rows(p: pred.Prediction) -> list[dict[str, Any]]:
     return [
-        {"location": r.label, "d_mm": r.d_mm, "d_cm": r.d_mm / 10, "predicted_dY_mm": r.predicted_dY_mm,
-         "measured_dY_mm": r.measured_dY_mm, "residual_mm": r.residual_mm,
+        {"location": r.label, "d_mm": r.d_mm, "d_cm": r.d_mm / 10, "predicted_delta_y_mm": r.predicted_delta_y_mm,
+         "measured_delta_y_mm": r.measured_delta_y_mm, "residual_mm": r.residual_mm,
          "pi_low_mm": r.pi_low_mm, "pi_high_mm": r.pi_high_mm}
         for r in p.rows
     ]
@@ -72,19 +72,19 @@ def stop_set(session: SessionRow) -> stop_effects.StopSet | None:
     for loc in located:
         per: dict[str, list[float]] = {}
         for v in loc.views:
-            if v.detected and not v.excluded and v.dy_mm is not None:
-                per.setdefault(v.stop_id, []).append(float(v.dy_mm))
+            if v.detected and not v.excluded and v.delta_y_mm is not None:
+                per.setdefault(v.stop_id, []).append(float(v.delta_y_mm))
         if not per:
             return None
         table[loc.label] = {s: float(np.mean(x)) for s, x in per.items()}
     if len(table) < 2:
         return None
     try:
-        ss = stop_effects.stop_set_dY(table)
+        ss = stop_effects.stop_set_delta_y(table)
     except VantageError:
         return None
     # a complete location keeps its stored ΔY to the last bit (the same figure as its row in the table)
-    ss.dY_mm.update({loc.label: _measured_dy(loc) for loc in located if not ss.missing.get(loc.label)
+    ss.delta_y_mm.update({loc.label: _measured_delta_y(loc) for loc in located if not ss.missing.get(loc.label)
                      and ss.method != "common stops"})
     return ss
 
@@ -93,7 +93,7 @@ def stop_set_doc(ss: stop_effects.StopSet | None) -> StopSet | None:
     """The report's `prediction.stop_set`: which stops every compared ΔY refers to and what is missing."""
     if ss is None:
         return None
-    return StopSet(stops=list(ss.stops), method=ss.method, dY_mm=dict(ss.dY_mm),
+    return StopSet(stops=list(ss.stops), method=ss.method, delta_y_mm=dict(ss.delta_y_mm),
                    missing={k: list(v) for k, v in ss.missing.items() if v}, left_out=list(ss.left_out),
                    sigma_added_mm={k: v for k, v in ss.sigma_added_mm.items() if v},
                    residual_sd_mm=ss.residual_sd_mm)
@@ -122,7 +122,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
     """Two-point (the paper's way) and least-squares predictors over the analysed locations, their ΔY
     compared over one stop set (`stop_set`)."""
     located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
-    out: dict[str, Any] = {"dY_basis": "mean over views", "two_point": None, "lstsq": None, "message": None}
+    out: dict[str, Any] = {"delta_y_basis": "mean over views", "two_point": None, "lstsq": None, "message": None}
     reference = next((loc for loc in located if loc.is_reference), None)
     if reference is None or len(located) < 2:
         out["message"] = "the predictor needs the reference and at least one other analysed location"
@@ -130,8 +130,8 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
     ss = stop_set(session)
     out["stop_set"] = stop_set_doc(ss)
     if ss is not None and ss.incomplete:
-        out["dY_basis"] = f"mean over views, compared over the same stops ({ss.method})"
-    data = [pred.LocationDY(loc.label, loc.d_mm, ss.dY_mm[loc.label] if ss else _measured_dy(loc))
+        out["delta_y_basis"] = f"mean over views, compared over the same stops ({ss.method})"
+    data = [pred.LocationDeltaY(loc.label, loc.d_mm, ss.delta_y_mm[loc.label] if ss else _measured_delta_y(loc))
             for loc in located]
     others = sorted((loc for loc in located if not loc.is_reference), key=lambda x: abs(x.d_mm - reference.d_mm))
     partner = with_label or others[0].label
@@ -139,7 +139,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
         two = pred.predict_locations(data, reference.label, with_label=partner)
         out["two_point"] = {
             "reference": reference.label, "with": partner, "f_mm_per_mm": two.f_mm_per_mm,
-            "f_mm_per_cm": pred.f_per_cm(two.f_mm_per_mm), "dY_ref_mm": two.dY_ref_mm, "d0_mm": two.d0_mm,
+            "f_mm_per_cm": pred.f_per_cm(two.f_mm_per_mm), "delta_y_ref_mm": two.delta_y_ref_mm, "d0_mm": two.d0_mm,
             "d0_cm": two.d0_mm / 10, "rows": _rows(two),
         }
     except VantageError as exc:
@@ -170,7 +170,7 @@ def prediction_dict(session: SessionRow, with_label: str | None = None) -> dict[
     return out
 
 
-def _bracket(data: list[pred.LocationDY], reference: CameraLocation) -> dict[str, Any] | None:
+def _bracket(data: list[pred.LocationDeltaY], reference: CameraLocation) -> dict[str, Any] | None:
     """The zero crossing between the two neighbours where ΔY (mean) changes sign (`pred.zero_bracket`), with
     d0 measured from the reference (mm, cm) and the local f per cm."""
     b = pred.zero_bracket(data)
@@ -196,13 +196,13 @@ def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | Evidence
                                        f"{len(rows)} have one") if rows else None
     try:
         ev = evidence_core.evidence_check(
-            labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], dY_mm=[r[2] for r in rows],
+            labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], delta_y_mm=[r[2] for r in rows],
             error_mm=[r[3] for r in rows], d0_mm=d0_mm, error_source=source,
         )
     except VantageError as exc:
         return EvidenceMessage(message=str(exc))
     return Evidence(**dataclasses.asdict(ev), statements=ev.facts(),
-                    least_error_at_least_abs_dY=ev.least_error_at_least_abs_dY)
+                    least_error_at_least_abs_delta_y=ev.least_error_at_least_abs_delta_y)
 
 
 def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> FrameProcessing | None:
@@ -214,7 +214,7 @@ def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> Fram
     if d_mm is None:
         ref = next((loc for loc in locations if loc.is_reference), locations[0])
         d_mm = ref.d_mm
-    inputs = [rec_core.LocationInput(label=loc.label, d_mm=loc.d_mm, dY_mm=0.0,
+    inputs = [rec_core.LocationInput(label=loc.label, d_mm=loc.d_mm, delta_y_mm=0.0,
                                      frames=frames_of(loc.filters)) for loc in locations]
     return _frame_processing(rec_core.recommend_frames(inputs, d_mm))
 
@@ -224,7 +224,7 @@ def _frame_processing(frames: dict[str, Any] | None) -> FrameProcessing | None:
     return None if frames is None else FrameProcessing(**frames)
 
 
-def _measured_dy(loc: CameraLocation) -> float:
+def _measured_delta_y(loc: CameraLocation) -> float:
     """ΔY mean (mm) of a location the caller kept because it has one."""
     if loc.delta_y_mean_mm is None:
         raise ValueError(f"location {loc.label} has no ΔY yet")
@@ -235,17 +235,17 @@ def _location_input(loc: CameraLocation, ss: stop_effects.StopSet | None = None)
     """The recommendation's view of one stored location (σ from `camera_location.uncertainty`); with `ss`
     its ΔY over the session's stop set and σ(ΔY) widened by what that adds (`vantage.core.stop_effects`)."""
     u = loc.uncertainty or {}
-    dY, sigma = _measured_dy(loc), u.get("dY_mean_sigma_mm")
+    delta_y, sigma = _measured_delta_y(loc), u.get("delta_y_mean_sigma_mm")
     if ss is not None:
-        dY = ss.dY_mm[loc.label]
+        delta_y = ss.delta_y_mm[loc.label]
         added = ss.sigma_added_mm.get(loc.label, 0.0)
         if sigma is not None and added:
             sigma = math.hypot(sigma, added)
     reg = primary_registration(loc)
     check = u.get("consistency") or {}
     return rec_core.LocationInput(
-        label=loc.label, d_mm=loc.d_mm, dY_mm=dY,
-        dY_sigma_mm=sigma, error_mm=loc.overall_error_mm,
+        label=loc.label, d_mm=loc.d_mm, delta_y_mm=delta_y,
+        delta_y_sigma_mm=sigma, error_mm=loc.overall_error_mm,
         error_sigma_mm=u.get("overall_error_sigma_mm") if loc.overall_error_mm is not None else None,
         error_source="tracker" if loc.overall_error_mm is not None else None, is_reference=loc.is_reference,
         degenerate_registration=bool(reg and reg.degenerate),
@@ -328,5 +328,5 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         filter_recommendation=recommendation.filter if recommendation else filter_for_spot(locations, None),
         intrinsics=intrinsics_of(session),
         units=ReportUnits(length="mm", angle="deg", f="mm of ΔY per cm of travel (f_mm_per_cm)",
-                          dY="mean over views unless the key says sum"),
+                          delta_y="mean over views unless the key says sum"),
     )

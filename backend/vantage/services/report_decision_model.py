@@ -71,17 +71,17 @@ class Evidence(_Out):
     spearman_p: float
     least_error_label: str
     least_error_mm: float
-    least_error_abs_dY_mm: float
-    least_abs_dY_label: str
-    least_abs_dY_mm: float
-    least_abs_dY_error_mm: float
+    least_error_abs_delta_y_mm: float
+    least_abs_delta_y_label: str
+    least_abs_delta_y_mm: float
+    least_abs_delta_y_error_mm: float
     least_error_d_mm: float | None
     d0_mm: float | None
     least_error_to_d0_mm: float | None
     nearest_d0_label: str | None
     error_source: str = Field(description="tracker | robot")
     statements: list[str]
-    least_error_at_least_abs_dY: bool
+    least_error_at_least_abs_delta_y: bool
 
 
 class StopSet(_Out):
@@ -89,7 +89,7 @@ class StopSet(_Out):
 
     stops: list[str]
     method: str = Field(description="complete | stop effects | common stops")
-    dY_mm: dict[str, float] = Field(description="ΔY (mean) by location over these stops, mm")
+    delta_y_mm: dict[str, float] = Field(description="ΔY (mean) by location over these stops, mm")
     missing: dict[str, list[str]] = Field(description="the stops each incomplete location lacks")
     left_out: list[str]
     sigma_added_mm: dict[str, float] = Field(description="σ(ΔY) added by what is missing, by location, mm")
@@ -99,18 +99,18 @@ class StopSet(_Out):
 class GeometricRow(_Out):
     location: str
     d_mm: float
-    measured_dY_mm: float
-    predicted_dY_mm: float
+    measured_delta_y_mm: float
+    predicted_delta_y_mm: float
     residual_mm: float
 
 
 class CurvePoint(_Out):
     d_mm: float = Field(description="along the rail, absolute, mm")
-    dY_mm: float
+    delta_y_mm: float
 
 
 class GeometricFit(_Out):
-    """ΔY(d) of the geometric model (`vantage.core.dy_model`), mm; `d0_abs_mm` along the rail, `d0_mm` from
+    """ΔY(d) of the geometric model (`vantage.core.delta_y_model`), mm; `d0_abs_mm` along the rail, `d0_mm` from
     the reference."""
 
     A_mm: float
@@ -137,7 +137,7 @@ class GeometricPrediction(_Out):
     """The predictor from measured positions (`services.geometric.geometric_dict`) against the line."""
 
     model: str
-    dY_basis: str
+    delta_y_basis: str
     fit: GeometricFit | None
     message: str | None
     line: GeometricLine | MISSING = MISSING

@@ -244,7 +244,7 @@ def _locations(r: JSONObject, u: _Units) -> str:
                     "‖e‖ of the board centres against the tracker after registration.</p>")
 
 
-def _dy_chart(r: JSONObject, u: _Units) -> str:
+def _delta_y_chart(r: JSONObject, u: _Units) -> str:
     locs = [loc for loc in r["locations"] if loc["delta_y_mean_mm"] is not None]
     if not locs:
         return "<p>No location analysed yet.</p>"
@@ -270,7 +270,7 @@ def _dy_chart(r: JSONObject, u: _Units) -> str:
     if p.get("two_point"):
         two = p["two_point"]
         series.append(Series(f"two-point line {two['reference']}–{two['with']}", grid,
-                             line(two["f_mm_per_mm"], two["dY_ref_mm"]), kind="line", color=PALETTE[4], dash=True))
+                             line(two["f_mm_per_mm"], two["delta_y_ref_mm"]), kind="line", color=PALETTE[4], dash=True))
     if rec.get("d_mm") is not None:
         iv = rec.get("interval_mm")
         x = u.dv(ref["d_mm"] + rec["d_mm"]) or 0.0
@@ -294,11 +294,11 @@ def _prediction_table(r: JSONObject, u: _Units) -> str:
         head += ["LSQ predicted (mm)", f"{round(100 * ls['confidence'])} % prediction interval (mm)"]
     rows = []
     for i, row in enumerate(two["rows"]):
-        cells = [_e(row["location"]), u.d(row["d_mm"]), _num(row["predicted_dY_mm"], 3),
-                 _num(row["measured_dY_mm"], 3), _num(row["residual_mm"], 3)]
+        cells = [_e(row["location"]), u.d(row["d_mm"]), _num(row["predicted_delta_y_mm"], 3),
+                 _num(row["measured_delta_y_mm"], 3), _num(row["residual_mm"], 3)]
         if ls and i < len(ls["rows"]):
             lr = ls["rows"][i]
-            cells += [_num(lr["predicted_dY_mm"], 3), f"{_num(lr['pi_low_mm'], 2)} … {_num(lr['pi_high_mm'], 2)}"]
+            cells += [_num(lr["predicted_delta_y_mm"], 3), f"{_num(lr['pi_low_mm'], 2)} … {_num(lr['pi_high_mm'], 2)}"]
         rows.append(cells)
     text = (f"<p>Two-point f from {_e(two['reference'])} and {_e(two['with'])}: "
             f"{_num(two['f_mm_per_cm'], 4)} mm of ΔY per cm of travel")
@@ -363,7 +363,7 @@ def _view_charts(loc: JSONObject) -> str:
         out.append(heatmap(f"{loc['label']}: image coverage by corners ({len(counts[0])} × {len(counts)} cells)",
                            "image u (px)", "image v (px, top = 0)", counts, w, h))
     views = [[_e(v["stop"]), "yes" if v["detected"] else _e(f"no ({v['failure_reason']})"),
-              "yes" if v["excluded"] else "no", _num(v["rms_px"], 3), _num(v["dy_mm"], 3),
+              "yes" if v["excluded"] else "no", _num(v["rms_px"], 3), _num(v["delta_y_mm"], 3),
               f'<span class="hash">{_e((v["image_sha256"] or "—")[:16])}</span>'] for v in loc["views"]]
     out.append(_table(["stop", "board found", "excluded", "RMS (px)", "Δy (mm)", "image SHA-256 (first 16)"], views,
                       cls="views"))
@@ -567,7 +567,7 @@ def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple
             "<h3>Quality checks</h3>" + _checks(loc) + _intrinsics(loc) + "<h3>Views</h3>" + _view_charts(loc)
             + "<h3>Registration to the tracker</h3>" + _registration(loc) + _handeye(loc) + "</section>")
     body = (head + _recommendation(r, u) + _locations(r, u)
-            + _section("doc-prediction", "ΔY along the rail", _dy_chart(r, u) + _prediction_table(r, u))
+            + _section("doc-prediction", "ΔY along the rail", _delta_y_chart(r, u) + _prediction_table(r, u))
             + _evidence(r) + _averaging(r) + _filters(r) + "".join(per_location)
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'

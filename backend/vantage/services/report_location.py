@@ -65,7 +65,7 @@ def public_uncertainty(u: dict[str, Any] | None) -> dict[str, Any] | None:
 
 def _view(v: ViewResult, row: View) -> ReportView:
     return ReportView(stop=v.stop, detected=v.detected, failure_reason=v.failure_reason, excluded=v.excluded,
-                      rms_px=v.rms_px, dy_mm=v.dy_mm, image_sha256=row.image.sha256 if row.image else None,
+                      rms_px=v.rms_px, delta_y_mm=v.delta_y_mm, image_sha256=row.image.sha256 if row.image else None,
                       rvec=_floats(v.rvec), tvec_mm=_floats(v.tvec_mm))
 
 

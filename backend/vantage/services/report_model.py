@@ -260,7 +260,7 @@ class ReportView(_Out):
     failure_reason: str | None
     excluded: bool
     rms_px: float | None
-    dy_mm: float | None = Field(description="Δy of the view (paper eq. 1), camera y, mm")
+    delta_y_mm: float | None = Field(description="Δy of the view (paper eq. 1), camera y, mm")
     image_sha256: str | None
     rvec: list[float] | None = Field(description="cam_from_board rotation (Rodrigues), rad")
     tvec_mm: list[float] | None = Field(description="cam_from_board translation, mm")
@@ -298,8 +298,8 @@ class PredictionRow(_Out):
     location: str
     d_mm: float
     d_cm: float
-    predicted_dY_mm: float
-    measured_dY_mm: float
+    predicted_delta_y_mm: float
+    measured_delta_y_mm: float
     residual_mm: float
     pi_low_mm: float | None
     pi_high_mm: float | None
@@ -310,7 +310,7 @@ class TwoPoint(_Out):
     with_: str = Field(alias="with")
     f_mm_per_mm: float
     f_mm_per_cm: float
-    dY_ref_mm: float
+    delta_y_ref_mm: float
     d0_mm: float
     d0_cm: float
     rows: list[PredictionRow]
@@ -344,7 +344,7 @@ class Bracket(_Out):
 
 
 class ReportPrediction(_Out):
-    dY_basis: str
+    delta_y_basis: str
     two_point: TwoPoint | None
     lstsq: LeastSquares | None
     message: str | None
@@ -377,7 +377,7 @@ class ReportUnits(_Out):
     length: str
     angle: str
     f: str
-    dY: str
+    delta_y: str
 
 
 class Report(_Out):

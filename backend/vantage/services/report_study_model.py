@@ -129,10 +129,10 @@ class Uncertainty(_Out):
     std_resampled: StdResampled | None | MISSING = MISSING
     intrinsics_mode: str | MISSING = Field(default=MISSING, description="per_location | shared | file")
     intrinsics_source: str | None | MISSING = MISSING
-    dY_mean_sigma_mm: float | MISSING = MISSING
-    dY_sum_sigma_mm: float | MISSING = MISSING
-    dY_intrinsics_sigma_mm: float | MISSING = MISSING
-    dY_views_sigma_mm: float | MISSING = MISSING
+    delta_y_mean_sigma_mm: float | MISSING = MISSING
+    delta_y_sum_sigma_mm: float | MISSING = MISSING
+    delta_y_intrinsics_sigma_mm: float | MISSING = MISSING
+    delta_y_views_sigma_mm: float | MISSING = MISSING
     n_views: int | MISSING = MISSING
     method: str | MISSING = Field(default=MISSING, description="how σ(ΔY) was found")
     own_intrinsics: OwnIntrinsics | MISSING = MISSING

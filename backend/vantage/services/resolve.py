@@ -168,7 +168,7 @@ _EXCLUDED_UNDETECTED_NOTE = "excluded, but their board was not found anyway"
 
 
 def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int, dy_sigma: bool = True) -> LocationResult:
+                  resample: int, delta_y_sigma: bool = True) -> LocationResult:
     """`solve_location` of a stored image-based location from its stored corners."""
     cal = location.calibration
     assert cal is not None
@@ -179,11 +179,11 @@ def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], op
     notes = [n for n in (cal.verdict or {}).get("notes", []) if _EXCLUDED_UNDETECTED_NOTE not in n]
     return analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
                                    failures, options, exclude=exclude, notes=notes, resample=resample,
-                                   dy_sigma=dy_sigma)
+                                   delta_y_sigma=delta_y_sigma)
 
 
 def _own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-               resample: int, changed: bool, own_dy_sigma: bool) -> tuple[LocationResult, bool]:
+               resample: int, changed: bool, own_delta_y_sigma: bool) -> tuple[LocationResult, bool]:
     """(the location's own solve, whether it was computed in full). A location whose views and exclusions did
     not change (`changed` False) has the same own solve as when it was stored: it is solved once without the
     resampling (one calibration: the poses and corners the shared mode needs) and takes its stored
@@ -191,19 +191,19 @@ def _own_solve(board: Board, location: CameraLocation, exclude: list[str], optio
     must be the stored ones to the bit; otherwise, or when nothing is stored, it is solved in full).
     Where the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the
     k1k2p1p2 solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same
-    bits, without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. `own_dy_sigma`:
+    bits, without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. `own_delta_y_sigma`:
     σ(ΔY) under the location's own model in a full solve (as the import: only in `per_location` mode; the
     mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`)."""
     own = (location.uncertainty or {}).get("own_intrinsics")
     if changed or not own or resample == 0:
-        return _stored_solve(board, location, exclude, options, resample, dy_sigma=own_dy_sigma), True
+        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), True
     if _k3_was_dropped(own, options):
         options = dataclasses.replace(options, dist_model="k1k2p1p2", drop_undetermined_k3=False)
-    quick = _stored_solve(board, location, exclude, options, 0, dy_sigma=False)
+    quick = _stored_solve(board, location, exclude, options, 0, delta_y_sigma=False)
     m = quick.model
     if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
             own.get("std") != quick.std or own.get("verdict") is None:
-        return _stored_solve(board, location, exclude, options, resample, dy_sigma=own_dy_sigma), True
+        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), True
     return dataclasses.replace(quick, verdict=dict(own["verdict"]),
                                uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), False
 
@@ -279,7 +279,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
         outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
-                                   own_dy_sigma=mode == "per_location")
+                                   own_delta_y_sigma=mode == "per_location")
         report(0.05 + 0.55 * (i + 1) / len(located),
                f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
                f"({i + 1}/{len(located)})")

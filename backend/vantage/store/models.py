@@ -340,7 +340,7 @@ class View(Base):
     corners_px: Mapped[list[Any] | None] = mapped_column(PointArray, nullable=True, doc="N×2 detected, px")
     residuals_px: Mapped[list[Any] | None] = mapped_column(PointArray, nullable=True, doc="N×2 reproj − detected")
     corners_cam_mm: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True, doc="p1..p4, 4×3")
-    dy_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    delta_y_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
 
     location: Mapped[CameraLocation] = relationship(back_populates="views")
     image: Mapped[Image | None] = relationship()

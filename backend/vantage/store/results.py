@@ -63,7 +63,7 @@ def view_result(row: View) -> ViewResult:
         stop=row.stop_id, detected=row.detected, failure_reason=row.failure_reason, excluded=row.excluded,
         corners_px=_array(row.corners_px, (-1, 2)), rvec=_array(row.rvec, (3,)), tvec_mm=_array(row.tvec_mm, (3,)),
         rms_px=row.rms_px, residuals_px=_array(row.residuals_px, (-1, 2)),
-        corners_cam_mm=_array(row.corners_cam_mm, (4, 3)), dy_mm=row.dy_mm,
+        corners_cam_mm=_array(row.corners_cam_mm, (4, 3)), delta_y_mm=row.delta_y_mm,
     )
 
 
@@ -125,7 +125,7 @@ def put_location_result(location: CameraLocation, result: LocationResult,
             row.corners_px = _list(vo.corners_px)
         row.rvec, row.tvec_mm, row.rms_px = _list(vo.rvec), _list(vo.tvec_mm), vo.rms_px
         row.residuals_px = _list(vo.residuals_px)
-        row.corners_cam_mm, row.dy_mm = _list(vo.corners_cam_mm), vo.dy_mm
+        row.corners_cam_mm, row.delta_y_mm = _list(vo.corners_cam_mm), vo.delta_y_mm
     location.delta_y_sum_mm, location.delta_y_mean_mm = result.delta_y_sum_mm, result.delta_y_mean_mm
     location.n_views, location.rms_px = result.n_views, m.rms_px
     location.uncertainty = dict(result.uncertainty) or None

@@ -48,9 +48,9 @@ def placement_filter(
                                                                     "that whole day", examples=["2026-12-31"])] = None,
     max_error_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
                                                 description="overall detection error at most, mm")] = None,
-    min_abs_dy_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
+    min_abs_delta_y_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
                                                  description="|ΔY| (mean) at least, mm")] = None,
-    max_abs_dy_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
+    max_abs_delta_y_mm: Annotated[float | None, Query(ge=0, allow_inf_nan=False,
                                                  description="|ΔY| (mean) at most, mm")] = None,
     q: Annotated[str | None, Query(max_length=MAX_FILTER_CHARS,
                                    description="text in session name, notes or location label")] = None,
@@ -64,7 +64,8 @@ def placement_filter(
 ) -> PlacementFilter:
     return PlacementFilter(camera=camera or None, board=board or None, date_from=_when("date_from", date_from, False),
                            date_to=_when("date_to", date_to, True),
-                           max_error_mm=max_error_mm, min_abs_dy_mm=min_abs_dy_mm, max_abs_dy_mm=max_abs_dy_mm,
+                           max_error_mm=max_error_mm, min_abs_delta_y_mm=min_abs_delta_y_mm,
+                           max_abs_delta_y_mm=max_abs_delta_y_mm,
                            text=q or None, image_filter=image_filter or None,
                            max_handeye_error_mm=max_handeye_error_mm, board_type=board_type or None)
 

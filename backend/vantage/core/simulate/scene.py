@@ -239,7 +239,7 @@ def ground_truth(scene: Scene) -> dict[str, Any]:
             "label": label, "d_mm": float(scene.d_mm[k]), "reference": k == 0,
             "world_from_cam": _pose_json(scene.world_from_cam[k]), "cam_from_world": _pose_json(cam_from_world),
             "delta_y_mm": dict(zip(scene.stop_ids, dy.tolist(), strict=True)),
-            "delta_Y_sum_mm": disp.sum_mm, "delta_Y_mean_mm": disp.mean_mm,
+            "delta_y_sum_mm": disp.sum_mm, "delta_y_mean_mm": disp.mean_mm,
             "views": views,
         })
     lo, hi = float(scene.d_mm[0]), float(scene.d_mm[-1])

@@ -31,7 +31,7 @@
         fill: "tonexty", fillcolor: "rgba(31,111,235,0.15)", name: "10–90 % of one measurement" },
       { x: ok.map((x) => dOf(x.d_mm)), y: ok.map((x) => x.predicted_overall_mm), mode: "lines+markers",
         name: "predicted overall error (mm)", line: { color: "#1f6feb" } },
-      { x: c.map((x) => dOf(x.d_mm)), y: c.map((x) => x.predicted_dY_mean_mm), mode: "lines", yaxis: "y2",
+      { x: c.map((x) => dOf(x.d_mm)), y: c.map((x) => x.predicted_delta_y_mean_mm), mode: "lines", yaxis: "y2",
         name: "predicted ΔY, mean over stops (mm)", line: { color: "#e36209", dash: "dot" } },
     ];
     if (bad.length) {
@@ -57,7 +57,7 @@
         text: own.map((r) => r.label), textposition: "top center", name: "measured overall error (mm)",
         marker: { color: "#6f42c1", size: 10 } });
     }
-    const shapes = plan.dY_zero_d_mm === null ? [] : [{ type: "line", x0: dOf(plan.dY_zero_d_mm), x1: dOf(plan.dY_zero_d_mm),
+    const shapes = plan.delta_y_zero_d_mm === null ? [] : [{ type: "line", x0: dOf(plan.delta_y_zero_d_mm), x1: dOf(plan.delta_y_zero_d_mm),
       yref: "paper", y0: 0, y1: 1, line: { color: "#e36209", dash: "dash" } }];
     Plotly.newPlot($("plan-map"), traces, { ...layoutBase, title: { text: "Predicted detection error along the rail" },
       xaxis: axis(`d along the rail (${D.unit})`), yaxis: axis("overall detection error (mm)", { rangemode: "tozero" }),
@@ -89,7 +89,7 @@
     { ...layoutBase, title: { text: `Predicted detection error (blank: unusable) at ${where}` }, ...axes }, config);
     $("plan-dy").hidden = false;
     Plotly.newPlot($("plan-dy"), [{ type: "heatmap", x: values[a], y: values[b], colorscale: "RdBu", zmid: 0,
-      z: grid((c) => c.predicted_dY_mean_mm), colorbar: { title: { text: "ΔY, mean over stops (mm)" } },
+      z: grid((c) => c.predicted_delta_y_mean_mm), colorbar: { title: { text: "ΔY, mean over stops (mm)" } },
       hovertemplate: `${names[a]} %{x} mm, ${names[b]} %{y} mm: ΔY %{z:.2f} mm<extra></extra>` }, ...best],
     { ...layoutBase, title: { text: `Predicted ΔY at ${where}` }, ...axes }, config);
   }
@@ -101,7 +101,7 @@
       const tr = document.createElement("tr");
       if (plan.best && c.position_mm.join() === plan.best.position_mm.join()) tr.className = "best";
       const cells = [c.position_mm.map((v) => v.toFixed(0)).join(", "), c.d_mm === null ? "—" : dText(c.d_mm),
-        c.usable ? "yes" : "no", c.visible_stops, fmt(c.predicted_dY_mean_mm, 2), fmt(c.predicted_ex_mm), fmt(c.predicted_ey_mm),
+        c.usable ? "yes" : "no", c.visible_stops, fmt(c.predicted_delta_y_mean_mm, 2), fmt(c.predicted_ex_mm), fmt(c.predicted_ey_mm),
         fmt(c.predicted_ez_mm), fmt(c.predicted_overall_mm),
         c.usable ? `${fmt(c.predicted_overall_p10_mm)}–${fmt(c.predicted_overall_p90_mm)}` : "—", c.reasons.join("; ")];
       for (const v of cells) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
@@ -119,7 +119,7 @@
     for (const r of own.rows) {
       const tr = document.createElement("tr");
       for (const v of [r.label, dText(r.d_mm), fmt(r.predicted_overall_mm), `${fmt(r.predicted_overall_p10_mm)}–${fmt(r.predicted_overall_p90_mm)}`,
-        fmt(r.measured_overall_mm), fmt(r.predicted_dY_mean_mm, 2), fmt(r.measured_dY_mean_mm, 2)]) {
+        fmt(r.measured_overall_mm), fmt(r.predicted_delta_y_mean_mm, 2), fmt(r.measured_delta_y_mean_mm, 2)]) {
         const td = document.createElement("td"); td.textContent = v; tr.appendChild(td);
       }
       ob.appendChild(tr);

@@ -102,7 +102,7 @@
     const pad = 0.08 * (hi - lo || 1); lo -= pad; hi += pad;
     const xs = [...Array(41).keys()].map((i) => lo + (hi - lo) * i / 40);
     if (p.two_point) {
-      const f = p.two_point.f_mm_per_cm, a = p.two_point.dY_ref_mm, fx = f * D.per / 10;
+      const f = p.two_point.f_mm_per_cm, a = p.two_point.delta_y_ref_mm, fx = f * D.per / 10;
       traces.push({ x: xs.map((x) => x + ref.d), y: xs.map((x) => a + fx * x), mode: "lines", type: "scatter",
         name: `two-point line ${p.two_point.reference}–${p.two_point.with} (eq. 4), f = ${f.toFixed(3)} mm/cm`,
         line: { dash: "dash", color: "#888" },
@@ -124,7 +124,7 @@
     }
     const geo = report.prediction_geometric;
     if (geo && geo.fit) {  // the geometric ΔY model beside the line (services/geometric.py)
-      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / D.per), y: geo.fit.curve.map((c) => c.dY_mm), mode: "lines",
+      traces.push({ x: geo.fit.curve.map((c) => c.d_mm / D.per), y: geo.fit.curve.map((c) => c.delta_y_mm), mode: "lines",
         name: `geometric model${geo.chosen === "geometric" ? " (chosen by residuals)" : ""}`,
         line: { color: "#2e7d32", dash: "dot" } });
     }

@@ -62,23 +62,23 @@ class GeometricFit:
 
     def predict(self, d_mm: ArrayLike) -> NDArray[np.float64]:
         """ΔY (mm) at d (mm, absolute along the rail)."""
-        return model_dY(np.asarray(d_mm, dtype=np.float64), self.A_mm, self.d0_mm, self.L_mm)
+        return model_delta_y(np.asarray(d_mm, dtype=np.float64), self.A_mm, self.d0_mm, self.L_mm)
 
 
-def model_dY(d_mm: NDArray[np.float64], A_mm: float, d0_mm: float, L_mm: float) -> NDArray[np.float64]:
+def model_delta_y(d_mm: NDArray[np.float64], A_mm: float, d0_mm: float, L_mm: float) -> NDArray[np.float64]:
     """The model's ΔY (mm) at `d_mm` (mm) for parameters A (mm), d0 (mm), L (mm)."""
     u = d_mm - d0_mm
     return A_mm * u / np.sqrt(u * u + L_mm * L_mm)
 
 
-def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
+def fit_geometric(d_mm: ArrayLike, delta_y_mm: ArrayLike) -> GeometricFit:
     """Least-squares fit of the model to (d, ΔY) of n ≥ 4 locations (mm); raises `InvalidInputError` for
     fewer, `DegenerateGeometryError` when ΔY does not vary enough along d to determine three parameters,
     and `UndeterminedFitError` (its message `UNDETERMINED`, no figure in it) when the Jacobian at the
     optimum is singular to working precision — the straight line explains the data and the model's L is
     not fixed, so no σ is given (a σ of such a fit depends only on where the optimiser stopped)."""
     d = np.asarray(d_mm, dtype=np.float64).ravel()
-    y = np.asarray(dY_mm, dtype=np.float64).ravel()
+    y = np.asarray(delta_y_mm, dtype=np.float64).ravel()
     if len(d) != len(y) or len(d) < 4:
         raise InvalidInputError(f"the geometric ΔY model has 3 parameters and needs 4 or more locations, got {len(d)}")
     if not (np.all(np.isfinite(d)) and np.all(np.isfinite(y))):
@@ -93,7 +93,7 @@ def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
     best = None
 
     def _residuals(q: NDArray[np.float64]) -> NDArray[np.float64]:
-        return model_dY(d, q[0], q[1], abs(q[2])) - y
+        return model_delta_y(d, q[0], q[1], abs(q[2])) - y
 
     for L0 in (0.5 * span, span, 2 * span, 4 * span):  # a few starts: the fit is not convex in L
         start = np.array([slope * L0 if slope != 0 else float(np.ptp(y)), np.clip(d0_line, d.min() - 2 * span,
@@ -120,10 +120,10 @@ def fit_geometric(d_mm: ArrayLike, dY_mm: ArrayLike) -> GeometricFit:
                         math.sqrt(s2), len(d))
 
 
-def line_s_mm(d_mm: ArrayLike, dY_mm: ArrayLike) -> float:
+def line_s_mm(d_mm: ArrayLike, delta_y_mm: ArrayLike) -> float:
     """Residual standard error √(RSS/(n − 2)) of the least-squares line through (d, ΔY), mm (n ≥ 3)."""
     d = np.asarray(d_mm, dtype=np.float64).ravel()
-    y = np.asarray(dY_mm, dtype=np.float64).ravel()
+    y = np.asarray(delta_y_mm, dtype=np.float64).ravel()
     if len(d) < 3:
         raise InvalidInputError(f"a line's residual error needs 3 or more locations, got {len(d)}")
     coef = np.polyfit(d, y, 1)
