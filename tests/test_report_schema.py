@@ -3,6 +3,7 @@ report (a stored session with known geometry) validates against it."""
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import jsonschema_rs
@@ -111,3 +112,26 @@ def test_a_key_a_document_lacks_stays_absent_and_an_unknown_key_is_refused() -> 
     assert list(Estimate.model_validate(weighted).model_dump(mode="json")) == list(weighted)
     with pytest.raises(ValidationError, match="overal_mm"):
         HandEyeReport.model_validate({**refused, "overal_mm": 1.0})
+
+
+#: ΔY spelled any other way than `delta_y` (a `dy`/`delta_y`/`DY` word between underscores, or `delta_Y`).
+_OLD_DELTA_Y = re.compile(r"(?:^|_)d[yY](?:_|$)|delta_Y|[a-z]DY")
+
+
+def _old_spellings(openapi: dict[str, Any]) -> list[str]:
+    """Every property of every schema and every parameter of every operation that spells ΔY the old way."""
+    names = [f"{schema}.{prop}" for schema, body in openapi["components"]["schemas"].items()
+             for prop in body.get("properties") or {}]
+    names += [f"{path}?{p['name']}" for path, ops in openapi["paths"].items() for op in ops.values()
+              for p in op.get("parameters", [])]
+    return [n for n in names if _OLD_DELTA_Y.search(n.rsplit(".", 1)[-1].rsplit("?", 1)[-1])]
+
+
+def test_delta_y_is_spelled_one_way_in_the_api(client) -> None:
+    openapi = client.get("/openapi.json").json()
+    assert _old_spellings(openapi) == []
+    # the check can fail: a planted property and a planted query parameter are both found
+    planted = {**openapi, "components": {"schemas": {**openapi["components"]["schemas"],
+                                                     "Planted": {"properties": {"least_dY_planted": {}}}}},
+               "paths": {"/x": {"get": {"parameters": [{"name": "abs_dy_planted"}]}}}}
+    assert sorted(_old_spellings(planted)) == ["/x?abs_dy_planted", "Planted.least_dY_planted"]
