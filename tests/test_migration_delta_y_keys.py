@@ -8,7 +8,8 @@ import importlib.util
 import json
 from pathlib import Path
 
-from sqlalchemy import inspect, select, text
+from sqlalchemy import JSON, Integer, column, inspect, select, text
+from sqlalchemy import table as sa_table
 
 from tests.factories import make_synthetic_session
 from vantage.settings import Settings
@@ -55,9 +56,10 @@ def test_the_migration_renames_the_column_and_the_keys_both_ways(migrated: Setti
         assert list(docs[ids[0]])[:4] == list(OLD_KEYS)  # the keys keep their order
         assert docs[ids[1]] is None
         # a document as the previous version wrote it, on a location the test did not touch
+        table = sa_table("camera_location", column("id", Integer), column("uncertainty", JSON))
         with engine.begin() as conn:
-            conn.execute(text("UPDATE camera_location SET uncertainty = :u WHERE id = :i"),
-                         {"u": json.dumps({"dY_mean_sigma_mm": 0.5, "n_views": 3}), "i": ids[2]})
+            conn.execute(table.update().where(table.c.id == ids[2])
+                         .values(uncertainty={"dY_mean_sigma_mm": 0.5, "n_views": 3}))
         engine.dispose()
 
         migrate.upgrade(url)
