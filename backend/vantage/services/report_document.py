@@ -217,7 +217,7 @@ def _dy_chart(r: JSONObject, u: Units) -> str:
     if p.get("two_point"):
         two = p["two_point"]
         series.append(Series(f"two-point line {two['reference']}–{two['with']}", grid,
-                             line(two["f_mm_per_mm"], two["dY_ref_mm"]), kind="line", color=PALETTE[4], dash=True))
+                             line(two["f_mm_per_mm"], two["delta_y_ref_mm"]), kind="line", color=PALETTE[4], dash=True))
     if rec.get("d_mm") is not None:
         iv = rec.get("interval_mm")
         x = u.dv(ref["d_mm"] + rec["d_mm"]) or 0.0
