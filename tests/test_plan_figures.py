@@ -34,7 +34,7 @@ _RAIL = {"start_mm": [-1400.0, -1050.0, 385.0], "direction": [1.0, 0.0, 0.0], "l
 #: Figures printed to 3 decimals (mm) on the page; ΔY to 2.
 _MM_FIELDS = ("predicted_ex_mm", "predicted_ey_mm", "predicted_ez_mm", "predicted_overall_mm",
               "predicted_overall_sd_mm", "predicted_overall_p10_mm", "predicted_overall_p90_mm")
-_DY_FIELDS = ("predicted_dY_mean_mm", "predicted_dY_sum_mm")
+_DELTA_Y_FIELDS = ("predicted_delta_y_mean_mm", "predicted_delta_y_sum_mm")
 
 
 def _cells() -> dict[str, dict[str, Any]]:
@@ -64,7 +64,7 @@ def _session_plan() -> dict[str, Any]:
                          samples=21)
 
 
-_KEYS = ("candidates", "best", "message", "dY_zero_d_mm", "dY_zero_all_d_mm", "comparison")
+_KEYS = ("candidates", "best", "message", "delta_y_zero_d_mm", "delta_y_zero_all_d_mm", "comparison")
 
 
 def _plans() -> dict[str, dict[str, Any]]:
@@ -107,14 +107,14 @@ def test_plan_figures_equal_the_recorded_ones(name: str, plans, recorded) -> Non
             assert a[key] == b[key], f"{where} {key}"
         for key in _MM_FIELDS:
             _same_number(a[key], b[key], 3, f"{where} {key}")
-        for key in _DY_FIELDS:
+        for key in _DELTA_Y_FIELDS:
             _same_number(a[key], b[key], 2, f"{where} {key}")
     assert new["message"] == old["message"] and new["comparison"] == old["comparison"], name
     assert (new["best"] is None) == (old["best"] is None), name
     if old["best"] is not None:
         assert new["best"]["reason"] == old["best"]["reason"]
         assert new["best"]["position_mm"] == old["best"]["position_mm"]
-    _same_number(new["dY_zero_d_mm"], old["dY_zero_d_mm"], 1, f"{name} dY_zero_d_mm")
+    _same_number(new["delta_y_zero_d_mm"], old["delta_y_zero_d_mm"], 1, f"{name} delta_y_zero_d_mm")
     if "own_locations" in old:  # the session's own poses: predicted vs measured, ρ and the band sentence
         a, b = new["own_locations"], old["own_locations"]
         assert a["note"] == b["note"] and a["n"] == b["n"]
@@ -123,7 +123,7 @@ def test_plan_figures_equal_the_recorded_ones(name: str, plans, recorded) -> Non
             assert ra["usable"] == rb["usable"] and ra["label"] == rb["label"]
             for key in ("predicted_overall_mm", "predicted_overall_p10_mm", "predicted_overall_p90_mm"):
                 _same_number(ra[key], rb[key], 3, f"{name} own row {k} {key}")
-            _same_number(ra["predicted_dY_mean_mm"], rb["predicted_dY_mean_mm"], 2, f"{name} own row {k} ΔY")
+            _same_number(ra["predicted_delta_y_mean_mm"], rb["predicted_delta_y_mean_mm"], 2, f"{name} own row {k} ΔY")
 
 
 def test_the_fixed_plans_cover_unusable_candidates_and_every_mode(recorded) -> None:

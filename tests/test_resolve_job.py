@@ -262,9 +262,9 @@ def _figures(report: dict) -> dict:
     for loc in report["locations"]:
         cal = {k: v for k, v in loc["calibration"].items() if k != "verdict"}
         out[loc["label"]] = {
-            "dY": (loc["delta_y_mean_mm"], loc["delta_y_sum_mm"], loc["n_views"]), "calibration": cal,
+            "delta_y": (loc["delta_y_mean_mm"], loc["delta_y_sum_mm"], loc["n_views"]), "calibration": cal,
             "uncertainty": loc["uncertainty"], "error_mm": loc["overall_error_mm"],
-            "views": [(v["stop"], v["dy_mm"], v["rvec"], v["tvec_mm"]) for v in loc["views"]
+            "views": [(v["stop"], v["delta_y_mm"], v["rvec"], v["tvec_mm"]) for v in loc["views"]
                       if v["detected"] and not v["excluded"]]}
     return out
 
@@ -281,6 +281,6 @@ def test_a_resolve_equals_a_fresh_import_of_the_same_inputs_without_the_excluded
     fresh = _figures(_report(client, _import(client, _without(zip_path, "LOC2/02.png", tmp_path / "s.zip"))))
     assert [s for s, *_ in resolved["LOC2"]["views"]] == [s for s, *_ in fresh["LOC2"]["views"]]
     assert "02" not in [s for s, *_ in resolved["LOC2"]["views"]]
-    assert resolved["LOC2"]["uncertainty"]["dY_mean_sigma_mm"] > 0
+    assert resolved["LOC2"]["uncertainty"]["delta_y_mean_sigma_mm"] > 0
     for key in resolved:
         assert resolved[key] == fresh[key], key

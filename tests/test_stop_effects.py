@@ -8,7 +8,7 @@ from sqlalchemy import select
 
 from tests.sessions_support import wait_for_job
 from vantage.core.prediction_crossing import normal_quantile
-from vantage.core.stop_effects import stop_set_dY
+from vantage.core.stop_effects import stop_set_delta_y
 from vantage.errors import InvalidInputError
 from vantage.services import report as report_svc
 from vantage.services.report import build_report

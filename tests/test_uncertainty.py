@@ -229,7 +229,7 @@ def test_refined_poses_of_a_replicate_equal_solve_pose() -> None:
     assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow
 
 
-def _dy_sigma_by_refine_pose(board, views, rv, tv, reps) -> float:
+def _delta_y_sigma_by_refine_pose(board, views, rv, tv, reps) -> float:
     """σ(ΔY) of the intrinsics as it was computed before the views were re-posed together: every view re-posed
     under every replicate by `refine_pose` on its own (mm)."""
     from vantage.core.board import delta_y, labelled_corners_cam
@@ -261,7 +261,7 @@ def _demo_joint(partial: bool):
 
 @pytest.mark.parametrize("case", ["demo", "demo-partial", "opencv-left", "opencv-right-k1k2",
                                   pytest.param("rwhe-kuka-2", marks=pytest.mark.slow)])
-def test_sigma_dy_with_the_views_reposed_together_equals_refine_pose_to_3_digits(case) -> None:
+def test_sigma_delta_y_with_the_views_reposed_together_equals_refine_pose_to_3_digits(case) -> None:
     """σ(ΔY) (its intrinsics part, and the total) from every view re-posed under all replicates at once equals
     the one from `refine_pose` per view and replicate to 3 significant digits (5e-4 relative), on the demo's
     scene under its joint model (full and partial views) and on the real sets."""
@@ -283,8 +283,8 @@ def test_sigma_dy_with_the_views_reposed_together_equals_refine_pose_to_3_digits
     by = {v.name: v for v in full.views}
     rv = np.array([by[v.name].rvec for v in views])
     tv = np.array([by[v.name].tvec_mm for v in views])
-    fast = resampling.dy_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
-    slow = _dy_sigma_by_refine_pose(board, views, rv, tv, reps)
+    fast = resampling.delta_y_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    slow = _delta_y_sigma_by_refine_pose(board, views, rv, tv, reps)
     assert slow > 0
     assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow, (fast.intrinsics_mm, slow)
     total = float(np.hypot(slow, fast.views_mm))

@@ -7,7 +7,7 @@ names, in batches by id; every other key and value of the document is kept as it
 back. No other stored JSON document holds a ΔY key (filter_study, hand_eye.result, job.params/plan have none).
 
 Revision ID: d4e1a7c0b953
-Revises: f3a91c0d7b52
+Revises: b81e4c2d9a07
 Create Date: 2026-12-23 23:00:00
 """
 
@@ -20,7 +20,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = 'd4e1a7c0b953'
-down_revision: str | Sequence[str] | None = 'f3a91c0d7b52'
+down_revision: str | Sequence[str] | None = "b81e4c2d9a07"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -216,7 +216,7 @@ def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: ND
     limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
     ids = list(cell.stop_ids)
     positions = world_from_cam[:, :3, 3].tolist()
-    dY_mean, dY_sum = dy.mean(axis=1).tolist(), dy.sum(axis=1).tolist()
+    delta_y_mean, delta_y_sum = dy.mean(axis=1).tolist(), dy.sum(axis=1).tolist()
     figures = {k: v.tolist() for k, v in stats.items() if k != "cond"}
     determined = np.isfinite(stats["cond"]).tolist() if "cond" in stats else [False] * len(candidates)
     out = []
@@ -231,7 +231,7 @@ def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: ND
                                + problem_text(kind, value[c, failing].tolist(), limit_of.get(kind)))
         base = dict(position_mm=positions[c], d_mm=cand.d_mm, label=cand.label, visible_stops=int(n_visible[c]),
                     visible_stop_ids=[ids[i] for i in np.flatnonzero(visible[c])] if partial else list(ids),
-                    dY_mean_mm=dY_mean[c], dY_sum_mm=dY_sum[c])
+                    delta_y_mean_mm=delta_y_mean[c], delta_y_sum_mm=delta_y_sum[c])
         if not usable[c]:
             reasons.insert(0, f"unusable: {n_visible[c]} of {len(ids)} stops visible, needs {limits.min_stops}")
             out.append(CandidatePrediction(**base, usable=False, reasons=reasons))
@@ -315,7 +315,7 @@ def plan(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel, limits:
         out["best"] = _best_entry(usable)
     else:
         out["message"] = _no_best_message(predictions, limits)
-    out["dY_zero_all_d_mm"], out["dY_zero_d_mm"] = _rail_zero(predictions, dY_at)
+    out["delta_y_zero_all_d_mm"], out["delta_y_zero_d_mm"] = _rail_zero(predictions, delta_y_at)
     out["comparison"] = _comparison(out, predictions)
     return out
 
@@ -352,22 +352,22 @@ def _no_best_message(predictions: list[CandidatePrediction], limits: VisibilityL
             + "; ".join(f"{r} ({n} candidate{'s' if n > 1 else ''})" for r, n in common))
 
 
-def _rail_zero(predictions: list[CandidatePrediction], dY_at: Callable[[float], float] | None
+def _rail_zero(predictions: list[CandidatePrediction], delta_y_at: Callable[[float], float] | None
                ) -> tuple[list[float], float | None]:
-    """(every d, mm, where the predicted ΔY crosses zero along the rail — refined by `dY_at` when given —
+    """(every d, mm, where the predicted ΔY crosses zero along the rail — refined by `delta_y_at` when given —
     and the one nearest the rail's middle, or None)."""
-    railed = [(p.d_mm, p.dY_mean_mm) for p in predictions if p.d_mm is not None and p.dY_mean_mm is not None]
+    railed = [(p.d_mm, p.delta_y_mean_mm) for p in predictions if p.d_mm is not None and p.delta_y_mean_mm is not None]
     if len(railed) < 2:
         return [], None
     railed.sort()
     d, y = [r[0] for r in railed], [r[1] for r in railed]
     roots = zero_crossings(d, y)
-    if dY_at is not None:
+    if delta_y_at is not None:
         refined: list[float] = []
         for root in roots:
             j = int(np.searchsorted(d, root))
             lo, hi = d[max(j - 1, 0)], d[min(j, len(d) - 1)]
-            refined.append(refine_zero(dY_at, lo, hi) if lo < hi and dY_at(lo) * dY_at(hi) < 0 else root)
+            refined.append(refine_zero(delta_y_at, lo, hi) if lo < hi and delta_y_at(lo) * delta_y_at(hi) < 0 else root)
         roots = refined
     middle = (d[0] + d[-1]) / 2
     return roots, min(roots, key=lambda r: abs(r - middle)) if roots else None

@@ -110,8 +110,8 @@ class CandidatePrediction:
     usable: bool
     visible_stops: int
     visible_stop_ids: list[str]
-    dY_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
-    dY_sum_mm: float | None
+    delta_y_mean_mm: float | None  # None only for a candidate no camera pose could be aimed from
+    delta_y_sum_mm: float | None
     reasons: list[str]
     ex_mm: float | None = None
     ey_mm: float | None = None
@@ -125,7 +125,7 @@ class CandidatePrediction:
         return {
             "position_mm": self.position_mm, "d_mm": self.d_mm, "label": self.label, "usable": self.usable,
             "visible_stops": self.visible_stops, "visible_stop_ids": self.visible_stop_ids,
-            "predicted_dY_mean_mm": self.dY_mean_mm, "predicted_dY_sum_mm": self.dY_sum_mm,
+            "predicted_delta_y_mean_mm": self.delta_y_mean_mm, "predicted_delta_y_sum_mm": self.delta_y_sum_mm,
             "predicted_ex_mm": self.ex_mm, "predicted_ey_mm": self.ey_mm, "predicted_ez_mm": self.ez_mm,
             "predicted_overall_mm": self.overall_mm, "predicted_overall_sd_mm": self.overall_sd_mm,
             "predicted_overall_p10_mm": self.overall_p10_mm, "predicted_overall_p90_mm": self.overall_p90_mm,

@@ -167,7 +167,7 @@ def fit_line(d_mm: ArrayLike, delta_y_mm: ArrayLike, confidence: float = 0.95) -
     `DegenerateGeometryError` when all d are equal (no slope).
     """
     d = finite_vector("d_mm", d_mm)
-    y = finite_vector("dY_mm", dY_mm)
+    y = finite_vector("delta_y_mm", delta_y_mm)
     if d.size != y.size:
         raise InvalidInputError(f"{d.size} distances but {y.size} ΔY values")
     if d.size < 3:

@@ -79,14 +79,14 @@ class WeightedLineFit:
         return fieller_interval(self.intercept_mm, self.f_mm_per_mm, self.cov, self.quantile)
 
 
-def fit_line_weighted(d_mm: ArrayLike, dY_mm: ArrayLike, sigma_mm: ArrayLike,
+def fit_line_weighted(d_mm: ArrayLike, delta_y_mm: ArrayLike, sigma_mm: ArrayLike,
                       confidence: float = 0.95) -> WeightedLineFit:
     """Weighted least squares over n ≥ 3 locations; `sigma_mm` (n,) the 1σ of each ΔY (mm, > 0).
 
     Raises `InvalidInputError` (fewer than 3 points, mismatched lengths, NaN, σ ≤ 0) and
     `DegenerateGeometryError` when all d are equal.
     """
-    d, y, s = finite_vector("d_mm", d_mm), finite_vector("dY_mm", dY_mm), finite_vector("sigma_mm", sigma_mm)
+    d, y, s = finite_vector("d_mm", d_mm), finite_vector("delta_y_mm", delta_y_mm), finite_vector("sigma_mm", sigma_mm)
     if not (d.size == y.size == s.size):
         raise InvalidInputError(f"{d.size} distances, {y.size} ΔY values and {s.size} σ; expected one each")
     if d.size < 3:
@@ -195,7 +195,7 @@ def _parabola_root(points: list[tuple[float, float]], near: float) -> float | No
 
 def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma, others: list[LocationSigma],
                      confidence: float) -> Crossing:
-    d0, noise = crossing((a.d_mm, a.dY_mm, a.sigma_mm), (b.d_mm, b.dY_mm, b.sigma_mm), confidence)
+    d0, noise = crossing((a.d_mm, a.delta_y_mm, a.sigma_mm), (b.d_mm, b.delta_y_mm, b.sigma_mm), confidence)
     model: float | None = None
     third = None
     lo, hi = min(a.d_mm, b.d_mm), max(a.d_mm, b.d_mm)
@@ -206,10 +206,10 @@ def _with_model_term(labels: tuple[str, str], a: LocationSigma, b: LocationSigma
     if not thirds and others:
         thirds = [min(others, key=lambda o: min(abs(o.d_mm - a.d_mm), abs(o.d_mm - b.d_mm)))]
     for t in thirds:
-        r = _parabola_root([(a.d_mm, a.dY_mm), (b.d_mm, b.dY_mm), (t.d_mm, t.dY_mm)], d0)
+        r = _parabola_root([(a.d_mm, a.delta_y_mm), (b.d_mm, b.delta_y_mm), (t.d_mm, t.delta_y_mm)], d0)
         if r is not None and (model is None or abs(r - d0) > model):
             model, third = abs(r - d0), t.label
-    brackets = a.dY_mm == 0.0 or b.dY_mm == 0.0 or a.dY_mm * b.dY_mm < 0
+    brackets = a.delta_y_mm == 0.0 or b.delta_y_mm == 0.0 or a.delta_y_mm * b.delta_y_mm < 0
     return Crossing(labels, d0, noise, model, confidence, third, (lo, hi) if brackets else None)
 
 
@@ -219,7 +219,7 @@ class LocationSigma:
 
     label: str
     d_mm: float
-    dY_mm: float
+    delta_y_mm: float
     sigma_mm: float | None
 
 
@@ -232,7 +232,7 @@ def bracket_crossing(locations: list[LocationSigma], confidence: float = 0.95) -
     """
     ordered = sorted(locations, key=lambda loc: loc.d_mm)
     for i, (a, b) in enumerate(zip(ordered, ordered[1:], strict=False)):
-        if a.dY_mm == 0.0 or a.dY_mm * b.dY_mm < 0:
+        if a.delta_y_mm == 0.0 or a.delta_y_mm * b.delta_y_mm < 0:
             others = ordered[:i] + ordered[i + 2:]
             return _with_model_term((a.label, b.label), a, b, others, confidence)
     return None

@@ -116,7 +116,7 @@ def _interval_text(iv: tuple[float, float] | None) -> str:
 def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
                notes: list[str]) -> dict[str, dict[str, Any]]:
     """Every basis that can be computed, d in mm from the reference."""
-    rows = [LocationSigma(x.label, x.d_mm - ref.d_mm, x.dY_mm, x.dY_sigma_mm) for x in locs]
+    rows = [LocationSigma(x.label, x.d_mm - ref.d_mm, x.delta_y_mm, x.delta_y_sigma_mm) for x in locs]
     out: dict[str, dict[str, Any]] = {}
     try:
         c = bracket_crossing(rows, confidence)
@@ -129,7 +129,7 @@ def _estimates(locs: list[LocationInput], ref: LocationInput, confidence: float,
         sig = [r.sigma_mm for r in rows if r.sigma_mm is not None]
         try:
             if len(sig) == len(rows) and all(s > 0 for s in sig):
-                w = fit_line_weighted([r.d_mm for r in rows], [r.dY_mm for r in rows], sig, confidence)
+                w = fit_line_weighted([r.d_mm for r in rows], [r.delta_y_mm for r in rows], sig, confidence)
                 out["weighted_lsq"] = {"d_mm": w.d0_mm, "interval_mm": w.d0_interval_mm(), "weighted": True,
                                        "f_mm_per_mm": w.f_mm_per_mm, "chi2": w.chi2, "dof": w.dof, "scale": w.scale}
             else:  # no σ(ΔY) stored: the ordinary line, its interval from the scatter

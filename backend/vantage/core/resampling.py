@@ -183,7 +183,7 @@ def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArr
     return float(np.sqrt(out))
 
 
-def replicate_dy_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
+def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
                        tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
                        replicates: IntrinsicsReplicates) -> NDArray[np.float64]:
     """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed from its
@@ -232,7 +232,7 @@ def delta_y_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
     if replicates is not None:
-        means = replicate_dy_means(board, views, rvecs, tvecs, K, dist, replicates)
+        means = replicate_delta_y_means(board, views, rvecs, tvecs, K, dist, replicates)
         sigma_intr = float(jackknife_std(means))
         method = f"{replicates.method} of the intrinsics over {replicates.n} view groups + view poses (Gauss–Newton σ)"
     mean = float(np.hypot(sigma_intr, sigma_views))

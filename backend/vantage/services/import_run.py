@@ -238,7 +238,7 @@ def _solve_location(root: Path, loc_in: LocationIn, f: LocationFiles, board: Boa
     try:
         return analysis.solve_location(loc_in.label, board, corners, size, failures, opts.options,
                                        exclude=loc_in.exclude, notes=notes, resample=opts.resample,
-                                       dy_sigma=opts.intrinsics == "per_location")
+                                       delta_y_sigma=opts.intrinsics == "per_location")
     except InvalidInputError as exc:
         hint = next((n for n in notes if "looks too small" in n), None)
         raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc

@@ -191,7 +191,7 @@ def _locations(r: JSONObject, u: Units) -> str:
                     "‖e‖ of the board centres against the tracker after registration.</p>")
 
 
-def _dy_chart(r: JSONObject, u: Units) -> str:
+def _delta_y_chart(r: JSONObject, u: Units) -> str:
     locs = [loc for loc in r["locations"] if loc["delta_y_mean_mm"] is not None]
     if not locs:
         return "<p>No location analysed yet.</p>"
@@ -241,11 +241,11 @@ def _prediction_table(r: JSONObject, u: Units) -> str:
         head += ["LSQ predicted (mm)", f"{round(100 * ls['confidence'])} % prediction interval (mm)"]
     rows = []
     for i, row in enumerate(two["rows"]):
-        cells = [esc(row["location"]), u.d(row["d_mm"]), num(row["predicted_dY_mm"], 3),
-                 num(row["measured_dY_mm"], 3), num(row["residual_mm"], 3)]
+        cells = [esc(row["location"]), u.d(row["d_mm"]), num(row["predicted_delta_y_mm"], 3),
+                 num(row["measured_delta_y_mm"], 3), num(row["residual_mm"], 3)]
         if ls and i < len(ls["rows"]):
             lr = ls["rows"][i]
-            cells += [num(lr["predicted_dY_mm"], 3), f"{num(lr['pi_low_mm'], 2)} … {num(lr['pi_high_mm'], 2)}"]
+            cells += [num(lr["predicted_delta_y_mm"], 3), f"{num(lr['pi_low_mm'], 2)} … {num(lr['pi_high_mm'], 2)}"]
         rows.append(cells)
     text = (f"<p>Two-point f from {esc(two['reference'])} and {esc(two['with'])}: "
             f"{num(two['f_mm_per_cm'], 4)} mm of ΔY per cm of travel")
@@ -391,7 +391,7 @@ def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple
             f"{digest[:16]}…</p>" + (f'<p class="notes">{esc(s["notes"])}</p>' if s.get("notes") else "")
             + "</header>")
     body = (head + _recommendation(r, u) + _locations(r, u)
-            + section("doc-prediction", "ΔY along the rail", _dy_chart(r, u) + _prediction_table(r, u))
+            + section("doc-prediction", "ΔY along the rail", _delta_y_chart(r, u) + _prediction_table(r, u))
             + _evidence(r) + _averaging(r) + _filters(r) + "".join(location_section(loc, u) for loc in r["locations"])
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'

@@ -70,7 +70,7 @@ def _view_charts(loc: JSONObject) -> str:
         out.append(heatmap(f"{loc['label']}: image coverage by corners ({len(counts[0])} × {len(counts)} cells)",
                            "image u (px)", "image v (px, top = 0)", counts, w, h))
     views = [[esc(v["stop"]), "yes" if v["detected"] else esc(f"no ({v['failure_reason']})"),
-              "yes" if v["excluded"] else "no", num(v["rms_px"], 3), num(v["dy_mm"], 3),
+              "yes" if v["excluded"] else "no", num(v["rms_px"], 3), num(v["delta_y_mm"], 3),
               f'<span class="hash">{esc((v["image_sha256"] or "—")[:16])}</span>'] for v in loc["views"]]
     out.append(table(["stop", "board found", "excluded", "RMS (px)", "Δy (mm)", "image SHA-256 (first 16)"], views,
                       cls="views"))

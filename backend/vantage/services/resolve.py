@@ -311,7 +311,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
 
 
 def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
-                options: CalibrationOptions, resample: int, own_dy_sigma: bool,
+                options: CalibrationOptions, resample: int, own_delta_y_sigma: bool,
                 report: Callable[[float, str], None]) -> tuple[list[LocationResult], set[str]]:
     """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
     labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6."""
@@ -324,7 +324,7 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
         outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
-                                   own_dy_sigma=own_dy_sigma)
+                                   own_delta_y_sigma=own_delta_y_sigma)
         report(0.05 + 0.55 * (i + 1) / len(located),
                f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
                f"({i + 1}/{len(located)})")
