@@ -30,6 +30,7 @@ from vantage.store.models import (
     CameraLocation,
     EdgePairing,
     Registration,
+    RobotPose,
     TrackerReading,
 )
 from vantage.store.models import Image as ImageRow
@@ -50,6 +51,26 @@ LOOK_AT = np.array([0.0, 1000.0, 200.0])
 #: Stops each location saw: LOC3 shares none with the others (so it cannot be placed without a registration).
 STOPS = {"LOC1": ["01", "02", "03", "04", "05", "06"], "LOC2": ["02", "03", "04", "05", "06", "07"],
          "LOC3": ["08", "09", "10"]}
+
+
+def add_robot_poses(session: SessionRow, base_from_flange: dict[str, NDArray[np.float64]]) -> None:
+    """Store a robot pose (axis-angle, rad; position mm) per stop: `base_from_flange` maps stop → 4×4 (mm)."""
+    session.robot_rotation = "axis_angle_rad"
+    for stop, T in base_from_flange.items():
+        rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
+        session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
+                                             z_mm=float(T[2, 3]), rvec=rvec))
+
+
+def flanges_seeing(truth: SyntheticSession, flange_from_board: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+    """stop → base_from_flange (4×4, mm) of a robot holding the board at `flange_from_board` (4×4, mm), the
+    synthetic world frame taken as the robot base."""
+    out = {}
+    for stop in sorted(truth.world_from_board):
+        W = np.eye(4)
+        W[:3, :3], W[:3, 3] = truth.world_from_board[stop]
+        out[stop] = W @ np.linalg.inv(flange_from_board)
+    return out
 
 
 def _rot(axis: Sequence[float], angle: float) -> NDArray[np.float64]:

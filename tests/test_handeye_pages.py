@@ -4,14 +4,12 @@ solver that fails (or every one) is a row saying so, never a 500 — the templat
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 
-from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, make_synthetic_session
+from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, add_robot_poses, flanges_seeing, make_synthetic_session
 from vantage.core.camera_model import CameraModel
 from vantage.services import handeye as handeye_svc
-from vantage.store.models import RobotPose
 from vantage.store.models import Session as SessionRow
 
 
@@ -47,12 +45,8 @@ def test_every_page_answers_for_a_degenerate_robot_motion(client, db_factory, mi
     with db_factory() as db, db.begin():
         session = db.get(SessionRow, sid)
         assert session is not None
-        session.robot_rotation, session.robot_name = "axis_angle_rad", f"degenerate {kind}"
-        for i, stop in enumerate(truth.all_stops()):
-            T = _motion(kind, i)
-            rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
-            session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
-                                                 z_mm=float(T[2, 3]), rvec=rvec))
+        session.robot_name = f"degenerate {kind}"
+        add_robot_poses(session, {stop: _motion(kind, i) for i, stop in enumerate(truth.all_stops())})
         db.flush()
         results = []
         for loc in session.locations:
@@ -101,14 +95,7 @@ def test_a_consistent_robot_shows_the_frames_exports_checks_and_verdict(client, 
     with db_factory() as db, db.begin():
         session = db.get(SessionRow, truth.session_id)
         assert session is not None
-        session.robot_rotation = "axis_angle_rad"
-        for stop in sorted(truth.world_from_board):
-            W = np.eye(4)
-            W[:3, :3], W[:3, 3] = truth.world_from_board[stop]
-            T = W @ np.linalg.inv(X)
-            rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
-            session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
-                                                 z_mm=float(T[2, 3]), rvec=rvec))
+        add_robot_poses(session, flanges_seeing(truth, X))
         db.flush()
         for loc in session.locations:
             handeye_svc.update_location(loc, BOARD, model)

@@ -9,19 +9,17 @@ import copy
 import logging
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, make_synthetic_session
+from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, add_robot_poses, flanges_seeing, make_synthetic_session
 from vantage.core.camera_model import CameraModel
 from vantage.core.filters import FilterSpec
 from vantage.services import analysis
 from vantage.services import handeye as handeye_svc
 from vantage.services.report_base import read_stored
 from vantage.services.report_model import HandEyeReport, SessionAnalysis, Uncertainty
-from vantage.store.models import RobotPose
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import apply_filters
 
@@ -48,14 +46,7 @@ def _stored_session(db_factory: Any, data_dir: Any) -> int:
         session = db.get(SessionRow, truth.session_id)
         assert session is not None
         session.analysis = {"intrinsics": "per_location", "registration": "svd", "detector": "sb"}
-        session.robot_rotation = "axis_angle_rad"
-        for stop in sorted(truth.world_from_board):
-            W = np.eye(4)
-            W[:3, :3], W[:3, 3] = truth.world_from_board[stop]
-            T = W @ np.linalg.inv(X)
-            rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
-            session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
-                                                 z_mm=float(T[2, 3]), rvec=rvec))
+        add_robot_poses(session, flanges_seeing(truth, X))
         db.flush()
         loc = next(x for x in session.locations if x.label == "LOC1")
         handeye_svc.update_location(loc, BOARD, MODEL)
