@@ -70,10 +70,14 @@ def _classic(img8: NDArray[np.uint8], board: Board) -> NDArray[np.float64] | Non
     """
     first, k1 = _halved(img8, CLASSIC_MAX_SIDE)
     found = _classic_pass(first, board, k1)
-    if found is not None:
-        return found
+    return found if found is not None else _classic_second(img8, board, k1)
+
+
+def _classic_second(img8: NDArray[np.uint8], board: Board, k1: int) -> NDArray[np.float64] | None:
+    """The classic detector's second pass (`_classic`), on the blurred ≤ CLASSIC_SECOND_MAX_SIDE copy; None
+    where that copy is the first one (`k1` halvings: the image is no larger than it)."""
     second, k2 = _halved(img8, CLASSIC_SECOND_MAX_SIDE)
-    if k2 == k1:  # the image is no larger than the first copy
+    if k2 == k1:
         return None
     return _classic_pass(cv2.GaussianBlur(second, (0, 0), CLASSIC_SECOND_BLUR_PX), board, k2)
 
@@ -233,12 +237,16 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
 LATTICE_LABEL = f"a junction-lattice probe (≤ {CLASSIC_MAX_SIDE} px)"
 
 
-def _lattice_probe(img8: NDArray[np.uint8], board: Board) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+def _lattice_probe(img8: NDArray[np.uint8], board: Board,
+                   small: MatLike | None = None) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
     """The cheapest proof of a cut (≈ 10 ms on a 640×480 copy, where one SB probe takes 10–150 ms): the
-    largest lattice of X-junctions on the ≤ CLASSIC_MAX_SIDE copy (`frame_cut_lattice`), checked, refined
-    and grown at full resolution like an SB probe's part (`_cut_of`). (its (cols, rows), the edges that cut
-    the board), or (None, ()) where it shows no cut — then the SB probes run as if it had not."""
-    small, levels = _halved(img8, CLASSIC_MAX_SIDE)
+    largest lattice of X-junctions on the ≤ CLASSIC_MAX_SIDE copy (`frame_cut_lattice`; `small`, when given,
+    is that copy, already made), checked, refined and grown at full resolution like an SB probe's part
+    (`_cut_of`). (its (cols, rows), the edges that cut the board), or (None, ()) where it shows no cut — then
+    the SB probes run as if it had not."""
+    levels = _halved_levels(img8, CLASSIC_MAX_SIDE)
+    if small is None:
+        small, _ = _halved(img8, CLASSIC_MAX_SIDE)
     lattice = junction_lattice(np.asarray(small, dtype=np.uint8), enough=board.n_corners)
     if lattice is None:
         return None, ()
@@ -267,11 +275,16 @@ def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tu
     return None
 
 
-def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
-    """The probes: the junction lattice (≈ 10 ms), then SB on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100
-    ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ()). A lattice
-    that shows no cut leaves the SB probes to run as if it had not been looked for."""
-    found, cut = _lattice_probe(img8, board)
+#: The probes' answer: (the largest grid seen (cols, rows) or None, the edges that cut the board or ()).
+_Seen = tuple[tuple[int, int] | None, tuple[str, ...]]
+
+
+def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str], lattice: _Seen | None = None) -> _Seen:
+    """The probes: the junction lattice (≈ 10 ms; `lattice`, its answer where it already ran), then SB on the
+    ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest
+    grid seen, edges that cut the board or ()). A lattice that shows no cut leaves the SB probes to run as if it
+    had not been looked for."""
+    found, cut = lattice if lattice is not None else _lattice_probe(img8, board)
     tried.append(LATTICE_LABEL)
     if cut:
         return found, cut
@@ -294,9 +307,42 @@ def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[tu
     return seen, cut
 
 
-def _classic_label(img8: NDArray[np.uint8]) -> str:
+def _classic_label(img8: NDArray[np.uint8], second: bool = True) -> str:
+    """What the failure message calls the classic passes (`second`: whether the second one ran)."""
     return (f"classic (plain threshold, ≤ {CLASSIC_MAX_SIDE} px"
-            + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if max(img8.shape) > CLASSIC_MAX_SIDE else ")"))
+            + (f" and blurred ≤ {CLASSIC_SECOND_MAX_SIDE} px)" if second and max(img8.shape) > CLASSIC_MAX_SIDE
+               else ")"))
+
+
+def _reaches_border(small: MatLike) -> bool:
+    """Whether the strongly textured region of the ≤ CLASSIC_MAX_SIDE copy `small` (`_board_roi`) reaches the
+    copy's border (within ROI_PAD_PX of its ¼-size copy): the sign of a board the border may cut. Only which
+    pass runs first follows from it, never a result (a view is cut only on `frame_cut`'s proof)."""
+    box = _board_roi(small)
+    if box is None:
+        return False  # no region (clutter, or no texture): the usual order
+    x0, y0, x1, y1 = box
+    h, w = small.shape[:2]
+    return x0 == 0 or y0 == 0 or x1 == w or y1 == h
+
+
+def _classic_first(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[_Raw | None, _Seen | None]:
+    """The "classic" detector's start: the classic passes, with the junction-lattice probe between them where
+    the first fails on a view whose texture reaches the image border. (the chain's answer where it is decided —
+    the board found, or shown cut by the lattice, so that the second pass, ≈ 10–20 ms to fail on a 1280×960
+    view, cannot find it — else None; the lattice probe's answer where it ran, for `_probes`)."""
+    first, k1 = _halved(img8, CLASSIC_MAX_SIDE)
+    corners = _classic_pass(first, board, k1)
+    lattice: _Seen | None = None
+    if corners is None and _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE) < k1 and _reaches_border(first):
+        lattice = _lattice_probe(img8, board, first)
+        if lattice[1]:
+            tried += [_classic_label(img8, second=False), LATTICE_LABEL]
+            return _Raw(None, None, seen=lattice[0], cut=lattice[1], tried=tuple(tried)), lattice
+    if corners is None:
+        corners = _classic_second(img8, board, k1)
+    tried.append(_classic_label(img8))
+    return (_Raw(corners, "classic", tried=tuple(tried)) if corners is not None else None), lattice
 
 
 def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
@@ -307,18 +353,18 @@ def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Ra
     passes. Both try every detector before giving up on a board the probes do not show cut.
     """
     tried: list[str] = []
+    lattice: _Seen | None = None
     if detector == "classic":
-        corners = _classic(img8, board)
-        tried.append(_classic_label(img8))
-        if corners is not None:
-            return _Raw(corners, "classic", tried=tuple(tried))
+        decided, lattice = _classic_first(img8, board, tried)
+        if decided is not None:
+            return decided
     else:
         grid = _sb(img8, board.pattern_size, 0)
         tried.append("SB (plain)")
         corners = _fit(grid, board)[0] if grid is not None else None
         if corners is not None:
             return _Raw(corners, "sb", tried=tuple(tried))
-    seen, cut = _probes(img8, board, tried)
+    seen, cut = _probes(img8, board, tried, lattice)
     if cut:
         return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     corners = _sb_passes(img8, board, tried, seen, plain=detector == "classic")
