@@ -133,6 +133,8 @@ def test_every_cut_view_of_benchmark_8_is_rejected_by_the_junction_lattice_alone
         det = detect_corners(img, scene.board, name=f"cut-{view.i}")
         assert not det.found and "partly out of frame" in det.message, det.message
         assert chain.LATTICE_LABEL in det.message and "SB" not in det.message, det.message
+        # shown cut from the textured region at the border before the second classic pass (10–20 ms to fail)
+        assert f"blurred ≤ {chain.CLASSIC_SECOND_MAX_SIDE} px" not in det.message, det.message
         small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
         lattice = (chain.junction_lattice(small) + 0.5) * 2**levels - 0.5
         truth = project(scene.model, view.cam_from_board, scene.board.object_points())
@@ -154,6 +156,41 @@ def test_a_whole_view_shows_no_cut_and_its_lattice_is_the_whole_board(bench_scen
     gap = np.linalg.norm(full[:, None] - truth[None], axis=2).min(axis=0)
     assert gap.max() < 0.25 * square_px(truth.reshape(scene.board.rows, scene.board.cols, 2))
     assert chain._lattice_probe(img, scene.board) == (None, ())
+
+
+def test_a_whole_board_whose_texture_reaches_the_border_is_found_with_the_same_corners(bench_scene) -> None:
+    """A whole view of the scene whose first classic pass fails, moved 410 px left (the background's own right
+    strip fills the gap): its outer squares reach the image border, its leftmost corner 23 px inside. The
+    lattice of its textured region runs before the second pass and shows no cut; the board is found, every
+    corner where the unmoved view's is, moved."""
+    scene = bench_scene
+    img = render_view(scene, 0, 3)
+    shift = 410
+    moved = np.ascontiguousarray(np.hstack([img[:, shift:], img[:, img.shape[1] - shift:]]))
+    first, levels = chain._halved(moved, chain.CLASSIC_MAX_SIDE)
+    box = chain._region_at_border(first)
+    assert box is not None and box[0] == 0
+    assert chain._classic_pass(first, scene.board, levels) is None  # so the region's lattice runs first
+    assert chain._lattice_probe(moved, scene.board, first, box) == (None, ())
+    det, ref = detect_corners(moved, scene.board), detect_corners(img, scene.board)
+    assert det.found and ref.found and det.detector == "classic", det.message
+    np.testing.assert_allclose(det.corners_px, ref.corners_px - [shift, 0], atol=1e-3)
+    assert det.corners_px[:, 0].min() < 25
+
+
+def test_a_probe_part_with_a_point_off_the_image_is_no_evidence(bench_scene) -> None:
+    """SB on a halved copy can place an edge corner just off the image (opencv-left03 doubled and moved a third
+    of the frame down: cornerSubPix raised "initial corner is outside the image" and the detection with it).
+    Such a part proves nothing: `_cut_of` says () and the chain goes on."""
+    scene = bench_scene
+    view = next(v for v in scene.views[0] if v.partial)
+    img = render_view(scene, 0, view.i)
+    small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+    part = (chain.junction_lattice(small) + 0.5) * 2**levels - 0.5
+    assert chain._cut_of(part, img, scene.board) != ()  # as found: the cut is shown
+    left = np.unravel_index(np.argmin(part[..., 0]), part.shape[:2])
+    part[left + (0,)] = -0.4  # the leftmost point half a pixel off the image
+    assert chain._cut_of(part, img, scene.board) == ()
 
 
 def test_on_real_views_the_lattice_is_the_board_and_never_a_cut() -> None:

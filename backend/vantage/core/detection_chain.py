@@ -223,6 +223,11 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
     declared board cut (`frame_cut.cut_edges`)."""
     if _larger_or_equal((int(part.shape[1]), int(part.shape[0])), board):
         return ()
+    h, w = img8.shape[:2]
+    if not np.all((part[..., 0] >= 0) & (part[..., 0] <= w - 1) & (part[..., 1] >= 0) & (part[..., 1] <= h - 1)):
+        # a probe's point off the image (SB on a halved copy can place an edge corner there): not a part that
+        # can be refined, so no evidence (cornerSubPix raised on it: opencv-left03 doubled, shifted down)
+        return ()
     # one blur for both junction tests (a full-resolution blur is a large share of a cut view's cost)
     blurred = np.asarray(cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part)), dtype=np.float32)
     if not _clean_grid(part, img8, CLEAN_PROBE_SHARE, blurred=blurred):
@@ -233,24 +238,30 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
     return cut_edges(refined.astype(np.float64), img8, board.pattern_size, blurred=blurred)
 
 
+#: The probes' answer: (the largest grid seen (cols, rows) or None, the edges that cut the board or ()).
+_Seen = tuple[tuple[int, int] | None, tuple[str, ...]]
 #: What the failure message calls the junction-lattice probe.
 LATTICE_LABEL = f"a junction-lattice probe (≤ {CLASSIC_MAX_SIDE} px)"
 
 
-def _lattice_probe(img8: NDArray[np.uint8], board: Board,
-                   small: MatLike | None = None) -> tuple[tuple[int, int] | None, tuple[str, ...]]:
+def _lattice_probe(img8: NDArray[np.uint8], board: Board, small: MatLike | None = None,
+                   box: tuple[int, int, int, int] | None = None) -> _Seen:
     """The cheapest proof of a cut (≈ 10 ms on a 640×480 copy, where one SB probe takes 10–150 ms): the
     largest lattice of X-junctions on the ≤ CLASSIC_MAX_SIDE copy (`frame_cut_lattice`; `small`, when given,
-    is that copy, already made), checked, refined and grown at full resolution like an SB probe's part
-    (`_cut_of`). (its (cols, rows), the edges that cut the board), or (None, ()) where it shows no cut — then
-    the SB probes run as if it had not."""
+    is that copy, already made; `box` (x0, y0, x1, y1) px of it, when given, the only region searched),
+    checked, refined and grown at full resolution like an SB probe's part (`_cut_of`). (its (cols, rows), the
+    edges that cut the board), or (None, ()) where it shows no cut — then the SB probes run as if it had not."""
     levels = _halved_levels(img8, CLASSIC_MAX_SIDE)
     if small is None:
         small, _ = _halved(img8, CLASSIC_MAX_SIDE)
-    lattice = junction_lattice(np.asarray(small, dtype=np.uint8), enough=board.n_corners)
+    x0, y0 = 0, 0
+    if box is not None:
+        x0, y0, x1, y1 = box
+        small = small[y0:y1, x0:x1]
+    lattice = junction_lattice(np.ascontiguousarray(small, dtype=np.uint8), enough=board.n_corners)
     if lattice is None:
         return None, ()
-    part = (lattice + 0.5) * 2**levels - 0.5
+    part = (lattice + [x0, y0] + 0.5) * 2**levels - 0.5
     cut = _cut_of(part, img8, board)
     return ((int(part.shape[1]), int(part.shape[0])), cut) if cut else (None, ())
 
@@ -275,16 +286,11 @@ def _sb_passes(img8: NDArray[np.uint8], board: Board, tried: list[str], seen: tu
     return None
 
 
-#: The probes' answer: (the largest grid seen (cols, rows) or None, the edges that cut the board or ()).
-_Seen = tuple[tuple[int, int] | None, tuple[str, ...]]
-
-
-def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str], lattice: _Seen | None = None) -> _Seen:
-    """The probes: the junction lattice (≈ 10 ms; `lattice`, its answer where it already ran), then SB on the
-    ≤ 800 px copy (a quarter of the pixels: ≈ 30–100 ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest
-    grid seen, edges that cut the board or ()). A lattice that shows no cut leaves the SB probes to run as if it
-    had not been looked for."""
-    found, cut = lattice if lattice is not None else _lattice_probe(img8, board)
+def _probes(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> _Seen:
+    """The probes: the junction lattice (≈ 10 ms), then SB on the ≤ 800 px copy (a quarter of the pixels: ≈ 30–100
+    ms), then on the ≤ 1600 px one (≈ 0.1–0.3 s): (largest grid seen, edges that cut the board or ()). A lattice
+    that shows no cut leaves the SB probes to run as if it had not been looked for."""
+    found, cut = _lattice_probe(img8, board)
     tried.append(LATTICE_LABEL)
     if cut:
         return found, cut
@@ -314,35 +320,37 @@ def _classic_label(img8: NDArray[np.uint8], second: bool = True) -> str:
                else ")"))
 
 
-def _reaches_border(small: MatLike) -> bool:
-    """Whether the strongly textured region of the ≤ CLASSIC_MAX_SIDE copy `small` (`_board_roi`) reaches the
-    copy's border (within ROI_PAD_PX of its ¼-size copy): the sign of a board the border may cut. Only which
-    pass runs first follows from it, never a result (a view is cut only on `frame_cut`'s proof)."""
+def _region_at_border(small: MatLike) -> tuple[int, int, int, int] | None:
+    """The strongly textured region (x0, y0, x1, y1) px of the ≤ CLASSIC_MAX_SIDE copy `small` (`_board_roi`)
+    where it reaches the copy's border (within ROI_PAD_PX of its ¼-size copy) — the sign of a board the border
+    may cut —, else None (no region: clutter or no texture). Only which pass runs first follows from it, never a
+    result (a view is cut only on `frame_cut`'s proof)."""
     box = _board_roi(small)
     if box is None:
-        return False  # no region (clutter, or no texture): the usual order
+        return None
     x0, y0, x1, y1 = box
     h, w = small.shape[:2]
-    return x0 == 0 or y0 == 0 or x1 == w or y1 == h
+    return box if x0 == 0 or y0 == 0 or x1 == w or y1 == h else None
 
 
-def _classic_first(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> tuple[_Raw | None, _Seen | None]:
-    """The "classic" detector's start: the classic passes, with the junction-lattice probe between them where
-    the first fails on a view whose texture reaches the image border. (the chain's answer where it is decided —
-    the board found, or shown cut by the lattice, so that the second pass, ≈ 10–20 ms to fail on a 1280×960
-    view, cannot find it — else None; the lattice probe's answer where it ran, for `_probes`)."""
+def _classic_first(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> _Raw | None:
+    """The "classic" detector's start: the classic passes — where the first fails on a view whose texture
+    reaches the image border, with the junction-lattice probe of that textured region between them. The
+    chain's answer where it is decided (the board found, or shown cut by the lattice: then the second pass,
+    ≈ 10–20 ms to fail on a 1280×960 view, cannot find it), else None. A region that shows no cut leaves the
+    probes to search the whole copy later, as if it had not been looked at."""
     first, k1 = _halved(img8, CLASSIC_MAX_SIDE)
     corners = _classic_pass(first, board, k1)
-    lattice: _Seen | None = None
-    if corners is None and _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE) < k1 and _reaches_border(first):
-        lattice = _lattice_probe(img8, board, first)
-        if lattice[1]:
+    if corners is None and _halved_levels(img8, CLASSIC_SECOND_MAX_SIDE) < k1 \
+            and (box := _region_at_border(first)) is not None:
+        seen, cut = _lattice_probe(img8, board, first, box)
+        if cut:
             tried += [_classic_label(img8, second=False), LATTICE_LABEL]
-            return _Raw(None, None, seen=lattice[0], cut=lattice[1], tried=tuple(tried)), lattice
+            return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     if corners is None:
         corners = _classic_second(img8, board, k1)
     tried.append(_classic_label(img8))
-    return (_Raw(corners, "classic", tried=tuple(tried)) if corners is not None else None), lattice
+    return _Raw(corners, "classic", tried=tuple(tried)) if corners is not None else None
 
 
 def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
@@ -353,9 +361,8 @@ def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Ra
     passes. Both try every detector before giving up on a board the probes do not show cut.
     """
     tried: list[str] = []
-    lattice: _Seen | None = None
     if detector == "classic":
-        decided, lattice = _classic_first(img8, board, tried)
+        decided = _classic_first(img8, board, tried)
         if decided is not None:
             return decided
     else:
@@ -364,7 +371,7 @@ def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Ra
         corners = _fit(grid, board)[0] if grid is not None else None
         if corners is not None:
             return _Raw(corners, "sb", tried=tuple(tried))
-    seen, cut = _probes(img8, board, tried, lattice)
+    seen, cut = _probes(img8, board, tried)
     if cut:
         return _Raw(None, None, seen=seen, cut=cut, tried=tuple(tried))
     corners = _sb_passes(img8, board, tried, seen, plain=detector == "classic")

@@ -225,7 +225,7 @@ class _Judge:
         return np.where(np.rint(ij.sum(axis=1)).astype(int) % 2 == 0, 1.0, -1.0)
 
     def _junctions(self, ij: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        quads = np.array([self.model(ij + o) for o in self._OFFS])
+        quads = self.model((ij[None] + self._OFFS[:, None]).reshape(-1, 2)).reshape(4, len(ij), 2)  # one projection
         return junctions(self.img, np.nan_to_num(quads, nan=-1e6))
 
     def inside(self, ij: NDArray[np.float64]) -> NDArray[np.bool_]:

@@ -62,7 +62,9 @@ def saddle_points(g: NDArray[np.float32]) -> tuple[NDArray[np.float64], NDArray[
     if top <= 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
     peak = cv2.dilate(s, np.ones((2 * SADDLE_NMS_PX + 1,) * 2, np.uint8))
-    ys, xs = np.nonzero((s >= peak) & (s >= SADDLE_SHARE * top))
+    ys, xs = np.nonzero(s >= SADDLE_SHARE * top)  # a few thousand of the copy's pixels: then the maxima
+    at_peak = s[ys, xs] >= peak[ys, xs]
+    ys, xs = ys[at_peak], xs[at_peak]
     order = np.argsort(s[ys, xs])[::-1][:MAX_CANDIDATES]
     ys, xs = ys[order], xs[order]
     axis = np.column_stack([ixx[ys, xs] - iyy[ys, xs], 2.0 * ixy[ys, xs]]).astype(np.float64)
