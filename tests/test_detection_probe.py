@@ -193,6 +193,29 @@ def test_a_probe_part_with_a_point_off_the_image_is_no_evidence(bench_scene) -> 
     assert chain._cut_of(part, img, scene.board) == ()
 
 
+def test_the_cut_test_blurs_only_round_what_it_looks_at_and_decides_the_same(bench_scene) -> None:
+    """`frame_cut.BlurredRegions`: for each cut view of benchmark 8, the cut test with the image blurred only
+    round the points it can sample names the same edges as with the whole image blurred; the region holds the
+    whole-image blur's values (to float32 rounding) and is a small share of the image."""
+    from vantage.core.frame_cut import BlurredRegions, cut_edges
+    from vantage.core.junctions import junction_blur_px
+
+    scene = bench_scene
+    for view in (v for v in scene.views[0] if v.partial):
+        img = render_view(scene, 0, view.i)
+        small, levels = chain._halved(img, chain.CLASSIC_MAX_SIDE)
+        part = (chain.junction_lattice(small) + 0.5) * 2**levels - 0.5
+        sigma = junction_blur_px(part)
+        full = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
+        regions = BlurredRegions(img, sigma)
+        edges = cut_edges(part, img, scene.board.pattern_size, blurred=regions)
+        assert edges and edges == cut_edges(part, img, scene.board.pattern_size, blurred=full)
+        assert regions.done is not None
+        x0, y0, x1, y1 = regions.done
+        assert (x1 - x0) * (y1 - y0) < 0.25 * img.size
+        np.testing.assert_allclose(regions.image[y0:y1, x0:x1], full[y0:y1, x0:x1], rtol=0, atol=1e-4)
+
+
 def test_on_real_views_the_lattice_is_the_board_and_never_a_cut() -> None:
     """opencv-left's 26 views (640×480, cluttered, every board whole): no lattice is taken for a cut, and on
     nearly every view the lattice is the whole 9x6 board (each point within a quarter of a square of a detected

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
 from vantage.core.board import Board
-from vantage.core.frame_cut import cut_edges
+from vantage.core.frame_cut import BlurredRegions, cut_edges
 from vantage.core.frame_cut_lattice import junction_lattice
 from vantage.core.junctions import CLEAN_PROBE_SHARE, junction_blur_px
 from vantage.core.junctions import clean_grid as _clean_grid
@@ -228,9 +228,12 @@ def _cut_of(part: NDArray[np.float64], img8: NDArray[np.uint8], board: Board) ->
         # a probe's point off the image (SB on a halved copy can place an edge corner there): not a part that
         # can be refined, so no evidence (cornerSubPix raised on it: opencv-left03 doubled, shifted down)
         return ()
-    # one blur for both junction tests (a full-resolution blur is a large share of a cut view's cost)
-    blurred = np.asarray(cv2.GaussianBlur(img8.astype(np.float32), (0, 0), junction_blur_px(part)), dtype=np.float32)
-    if not _clean_grid(part, img8, CLEAN_PROBE_SHARE, blurred=blurred):
+    # one blur for both junction tests, and only round the points they look at (`frame_cut.BlurredRegions`)
+    blurred = BlurredRegions(img8, junction_blur_px(part))
+    reach = 0.5 * _square_px(part) + np.abs(np.diff(part, axis=0)).max() + np.abs(np.diff(part, axis=1)).max()
+    flat = part.reshape(-1, 2)
+    if not _clean_grid(part, img8, CLEAN_PROBE_SHARE,
+                       blurred=blurred.cover(np.vstack([flat.min(axis=0) - reach, flat.max(axis=0) + reach]))):
         return ()
     hw = subpix_half_window(_square_px(part))
     c32 = np.ascontiguousarray(part.reshape(-1, 1, 2), dtype=np.float32)

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.junctions import junction_blur_px, junctions, square_px
+from vantage.core.junctions import junction_blur_px, sample, square_px
 
 #: A declared corner closer than this to the image border, px, counts as out of frame (the detectors and
 #: cornerSubPix need a few pixels round a corner).
@@ -207,6 +207,76 @@ def _side_points(side: str, n: int, lo: tuple[int, int], hi: tuple[int, int]) ->
     return np.column_stack([along, np.full(along.size, fixed)])
 
 
+def quad_junctions(img: NDArray[np.float32], quads: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """`junctions.junctions` — (strength, sign) of the X-junctions whose quadrant centres are `quads` (4, m, 2)
+    px — with the four quadrants sampled in one call (the same values: each sample is its own)."""
+    m = quads.shape[1]
+    q = sample(img, np.ascontiguousarray(quads).reshape(-1, 2)).reshape(4, m)
+    strength = np.abs(q - np.roll(q, -1, axis=0)).min(axis=0)
+    return strength, np.sign((q[0] + q[2]) - (q[1] + q[3]))
+
+
+class BlurredRegions:
+    """A grey image Gaussian-blurred by `sigma` px only where asked (`cover`): `image`, full size, float32, holds
+    the blurred values in every region asked for so far — each blurred with the kernel's reach of the image
+    round it, so those of the whole image blurred (`cv2.GaussianBlur`, the same border at the image's edges; to
+    float32 rounding: ≤ 3e-5 grey levels seen at the image's right edge) — and 0 elsewhere. A cut view's tests look at a few hundred points round the part; blurring the
+    whole 1280×960 image for them was ≈ a tenth of a cut view's cost."""
+
+    def __init__(self, image: NDArray[np.generic], sigma: float) -> None:
+        self.src, self.sigma = np.asarray(image), float(sigma)
+        h, w = self.src.shape[:2]
+        self.image = np.zeros((h, w), np.float32)
+        self.done: tuple[int, int, int, int] | None = None  # (x0, y0, x1, y1) px blurred so far
+        # OpenCV's float kernel: ksize = round(8σ + 1) | 1, i.e. a reach of ≤ 4σ + 1 px
+        self.reach = int(np.ceil(4.0 * self.sigma)) + 2
+
+    def cover(self, pts: NDArray[np.float64] | None) -> NDArray[np.float32]:
+        """`image`, blurred at least wherever a bilinear sample at `pts` (m, 2) px reads (None: everywhere)."""
+        h, w = self.image.shape
+        if pts is None or not np.isfinite(pts).all():
+            box = (0, 0, w, h)
+        else:
+            lo, hi = np.floor(pts.min(axis=0)).astype(int) - 1, np.floor(pts.max(axis=0)).astype(int) + 3
+            box = (max(0, int(lo[0])), max(0, int(lo[1])), min(w, int(hi[0])), min(h, int(hi[1])))
+        if self.done is not None:
+            d = self.done
+            if box[0] >= d[0] and box[1] >= d[1] and box[2] <= d[2] and box[3] <= d[3]:
+                return self.image
+            box = (min(box[0], d[0]), min(box[1], d[1]), max(box[2], d[2]), max(box[3], d[3]))
+        x0, y0, x1, y1 = box
+        if x1 <= x0 or y1 <= y0:
+            return self.image
+        sx0, sy0 = max(0, x0 - self.reach), max(0, y0 - self.reach)
+        sx1, sy1 = min(w, x1 + self.reach), min(h, y1 + self.reach)
+        src = self.src[sy0:sy1, sx0:sx1].astype(np.float32)
+        out = cv2.GaussianBlur(src, (0, 0), self.sigma)
+        self.image[y0:y1, x0:x1] = out[y0 - sy0:y1 - sy0, x0 - sx0:x1 - sx0]
+        self.done = box
+        return self.image
+
+
+def _reach_px(model: GridModel, lo: tuple[float, float], hi: tuple[float, float]) -> NDArray[np.float64] | None:
+    """px (m, 2) of the boundary of the grid-index box [lo, hi] (i, j) under `model`, whose bounding box holds
+    the model's px of every index inside the box; None where it need not (the homography's horizon or the
+    radial fold inside the box). The homography maps the box to a convex quadrilateral when its denominator
+    keeps its sign at the four corners; the radial term is then one-to-one on it when no corner is past the
+    fold (the fold lies outside a disc about the centre), so the inside maps inside the boundary's image."""
+    (i0, j0), (i1, j1) = lo, hi
+    corners = np.array([(i0, j0), (i1, j0), (i1, j1), (i0, j1)], dtype=np.float64)
+    H = model.h.reshape(3, 3)
+    wden = np.column_stack([corners, np.ones(4)]) @ H[2]
+    if not (np.all(wden > 0) or np.all(wden < 0)):
+        return None
+    n_i, n_j = max(2, int(np.ceil((i1 - i0) * 4)) + 1), max(2, int(np.ceil((j1 - j0) * 4)) + 1)
+    ii, jj = np.linspace(i0, i1, n_i), np.linspace(j0, j1, n_j)
+    edge = np.vstack([np.column_stack([ii, np.full(n_i, j0)]), np.column_stack([ii, np.full(n_i, j1)]),
+                      np.column_stack([np.full(n_j, i0), jj]), np.column_stack([np.full(n_j, i1), jj])])
+    px = model(edge)
+    return px if np.isfinite(px).all() and np.isfinite(model(corners)).all() else None
+
+
 class _Judge:
     """X-junction tests of grid points predicted by a fitted model, against the part's own corners."""
 
@@ -226,7 +296,7 @@ class _Judge:
 
     def _junctions(self, ij: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         quads = self.model((ij[None] + self._OFFS[:, None]).reshape(-1, 2)).reshape(4, len(ij), 2)  # one projection
-        return junctions(self.img, np.nan_to_num(quads, nan=-1e6))
+        return quad_junctions(self.img, np.nan_to_num(quads, nan=-1e6))
 
     def inside(self, ij: NDArray[np.float64]) -> NDArray[np.bool_]:
         """(m,) whether the predicted points lie inside the image, at least BORDER_PX from its border."""
@@ -273,13 +343,14 @@ def _grown(judge: _Judge, cols: int, rows: int, most: int) -> tuple[list[int], l
 
 
 def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tuple[int, int],
-              _dense: bool = True, blurred: NDArray[np.float32] | None = None) -> tuple[str, ...]:
+              _dense: bool = True, blurred: NDArray[np.float32] | BlurredRegions | None = None) -> tuple[str, ...]:
     """The image edges that cut the board, from a (rows, cols, 2) px part of it, or () when it is not shown cut.
 
     `pattern` (cols, rows) inner corners of the declared board; `image` (h, w) grey. () whenever some placement
     of the part in the board that the image allows keeps every declared corner ≥ BORDER_PX inside the image —
     then only a detector can tell — and when the part does not fit the board at all (another board).
-    `blurred`: the image already blurred by `junctions.junction_blur_px` of the part (else blurred here).
+    `blurred`: the image already blurred by `junctions.junction_blur_px` of the part (else blurred here), or a
+    `BlurredRegions` of it, blurred here only round every point the tests below can look at.
     """
     if part.shape[0] < 3 or part.shape[1] < 3:
         return ()
@@ -294,7 +365,12 @@ def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tu
     if blurred is None:
         img = np.asarray(image, dtype=np.float32)
         blurred = np.asarray(cv2.GaussianBlur(img, (0, 0), junction_blur_px(part)), dtype=np.float32)
-    judge = _Judge(model, blurred, part_ij)
+    most = max(pattern)
+    # every index the tests sample: the part, the rows it can grow by (to `most` either way) and one past, ± 0.3
+    k_i, k_j = max(most - cols, 0) + 2, max(most - rows, 0) + 2
+    judged = blurred if isinstance(blurred, np.ndarray) else blurred.cover(
+        _reach_px(model, (-k_i - 0.5, -k_j - 0.5), (cols - 1 + k_i + 0.5, rows - 1 + k_j + 0.5)))
+    judge = _Judge(model, judged, part_ij)
     if judge.ref <= 0:
         return ()
     halves = [judge.corner_share(part_ij[part_ij[:, 0] < cols - 1] + (0.5, 0.0)),
@@ -311,7 +387,7 @@ def cut_edges(part: NDArray[np.float64], image: NDArray[np.generic], pattern: tu
         gi, gj = np.meshgrid(ii2, jj2)
         dense = model(np.column_stack([gi.ravel(), gj.ravel()])).reshape(len(jj2), len(ii2), 2)
         return cut_edges(dense, image, pattern, _dense=False, blurred=blurred)
-    grown = _grown(judge, cols, rows, max(pattern))
+    grown = _grown(judge, cols, rows, most)
     if grown is None:
         return ()  # larger than the board either way: not this board's part
     lo, hi = grown

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from vantage.core.junctions import junctions
+from vantage.core.frame_cut import quad_junctions
 
 #: Gaussian σ, px, before the second derivatives (on the ≤ 800 px copy the probe searches).
 SADDLE_BLUR_PX = 1.5
@@ -134,8 +134,12 @@ def _junction_strengths(g: NDArray[np.float32], p: NDArray[np.float64], ea: NDAr
     steps are `ea`, `eb` (m, 2) px: the least difference between neighbouring quadrants, sampled 0.3 of a step
     along the diagonals (≈ 0 at the outer corner of a square against the paper, where two quadrants are paper)."""
     quads = np.array([p + 0.3 * (sa * ea + sb * eb) for sa, sb in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
-    strength, _ = junctions(g, quads)
+    strength, _ = quad_junctions(g, quads)
     return strength
+
+
+#: The four lattice steps from a cell, (di, dj), in the order the growth tries them.
+_DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 
 def _grow(pts: NDArray[np.float64], axis: NDArray[np.float64], g: NDArray[np.float32], tree: cKDTree, k: int,
@@ -146,34 +150,39 @@ def _grow(pts: NDArray[np.float64], axis: NDArray[np.float64], g: NDArray[np.flo
     cells = {(0, 0): k}
     own = {(0, 0): (steps[0].copy(), steps[1].copy())}
     floor = LATTICE_STRENGTH * float(_junction_strengths(g, pts[k:k + 1], steps[0][None], steps[1][None])[0])
+    taken = set(used) | {k}  # the candidates in this lattice or an earlier one
     frontier = [(0, 0)]
     while frontier:
-        props = [(cell, (cell[0] + di, cell[1] + dj), di * own[cell][0] + dj * own[cell][1])
-                 for cell in frontier for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
-                 if (cell[0] + di, cell[1] + dj) not in cells]
-        if not props:
+        parents, nexts, signs = [], [], []
+        for cell in frontier:
+            for di, dj in _DIRECTIONS:
+                nxt = (cell[0] + di, cell[1] + dj)
+                if nxt not in cells:
+                    parents.append(cell)
+                    nexts.append(nxt)
+                    signs.append((di, dj))
+        if not parents:
             break
-        base = np.array([pts[cells[c]] for c, _, _ in props])
-        step = np.array([s for _, _, s in props])
-        dist, near = tree.query(base + step, GROW_NEIGHBOURS)
+        parent = np.fromiter((cells[c] for c in parents), dtype=np.intp, count=len(parents))
+        ea = np.array([own[c][0] for c in parents])
+        eb = np.array([own[c][1] for c in parents])
+        sign = np.array(signs, dtype=np.float64)
+        step = sign[:, :1] * ea + sign[:, 1:] * eb
+        dist, near = tree.query(pts[parent] + step, GROW_NEIGHBOURS)
         near = np.minimum(near, len(pts) - 1)  # (a missing neighbour is "at infinity": dist says so)
-        parent_axis = np.array([axis[cells[c]] for c, _, _ in props])
         fits = (dist <= LATTICE_TOLERANCE * np.linalg.norm(step, axis=1)[:, None]) \
-            & (np.einsum("mkc,mc->mk", axis[near], parent_axis) < -PARITY_DOT)
+            & (np.einsum("mkc,mc->mk", axis[near], axis[parent]) < -PARITY_DOT)
         ok = fits.any(axis=1)
-        idx = near[np.arange(len(props)), np.argmax(fits, axis=1)]  # the nearest candidate that fits
+        idx = near[np.arange(len(parents)), np.argmax(fits, axis=1)]  # the nearest candidate that fits
         if ok.any():
-            ea = np.array([own[c][0] for c, _, _ in props])
-            eb = np.array([own[c][1] for c, _, _ in props])
-            strong = np.zeros(len(props), dtype=bool)
+            strong = np.zeros(len(parents), dtype=bool)
             strong[ok] = _junction_strengths(g, pts[idx[ok]], ea[ok], eb[ok]) >= floor
             ok &= strong
-        taken = used | set(cells.values())
         added = []
-        for (cell, nxt, _), m, good in zip(props, idx, ok, strict=True):
-            if good and nxt not in cells and int(m) not in taken:
-                cells[nxt] = int(m)
-                taken.add(int(m))
+        for cell, nxt, m, good in zip(parents, nexts, idx.tolist(), ok.tolist(), strict=True):
+            if good and nxt not in cells and m not in taken:
+                cells[nxt] = m
+                taken.add(m)
                 own[nxt] = own[cell]
                 added.append(nxt)
         for nxt in added:
