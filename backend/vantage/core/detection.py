@@ -25,9 +25,12 @@ the classic detector with a plain threshold (flags 0) on a copy halved until its
 (milliseconds, robust to noise), then — for larger images, where that copy can shrink the squares below what the
 detector resolves — on a copy halved to ≤ 1600 px and blurred by 1 px (≈ 5 ms to succeed, ≈ 15 ms to fail), and
 never the adaptive classic search. Where both fail, the *probes* look for the part of the board the view shows:
-first the largest lattice of X-junctions (saddle points) on the ≤ 800 px copy (`frame_cut_lattice`, ≈ 10 ms, no
+first the largest lattice of X-junctions (saddle points) on the ≤ 800 px copy (`frame_cut_lattice`, ≈ 5–10 ms, no
 chessboard detector), then SB with LARGER for the largest grid of any size on that copy (≈ 30–100 ms — its strongly
-textured region first, `_board_roi`, ≈ 10–30 ms —) and on the ≤ 1600 px copy (≈ 0.1–0.3 s). The probes only speed
+textured region first, `_board_roi`, ≈ 10–30 ms —) and on the ≤ 1600 px copy (≈ 0.1–0.3 s). Where the first
+classic pass fails on a view whose strongly textured region reaches the image border (a board the border may cut),
+the lattice of that region runs before the second pass (≈ 10–20 ms to fail at 1280×960), and a cut it proves ends
+the search there. The probes only speed
 the search up: the view is declared partly out of frame only when the grid fitted to the part seen (a homography
 with one radial term, so that it bends like the lens; `frame_cut`), grown by every further row of corners the image
 shows, puts a declared corner outside the image or within a few px of its border however the part sits in the board.

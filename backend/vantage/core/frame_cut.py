@@ -221,8 +221,9 @@ class BlurredRegions:
     """A grey image Gaussian-blurred by `sigma` px only where asked (`cover`): `image`, full size, float32, holds
     the blurred values in every region asked for so far — each blurred with the kernel's reach of the image
     round it, so those of the whole image blurred (`cv2.GaussianBlur`, the same border at the image's edges; to
-    float32 rounding: ≤ 3e-5 grey levels seen at the image's right edge) — and 0 elsewhere. A cut view's tests look at a few hundred points round the part; blurring the
-    whole 1280×960 image for them was ≈ a tenth of a cut view's cost."""
+    float32 rounding: ≤ 3e-5 grey levels seen at the image's right edge) — and 0 elsewhere. A cut view's tests
+    look at a few hundred points round the part; blurring the whole 1280×960 image for them (and converting it
+    to float32) was ≈ a tenth of a cut view's cost."""
 
     def __init__(self, image: NDArray[np.generic], sigma: float) -> None:
         self.src, self.sigma = np.asarray(image), float(sigma)
