@@ -359,8 +359,9 @@ def _classic_first(img8: NDArray[np.uint8], board: Board, tried: list[str]) -> _
 def raw_detect(img8: NDArray[np.uint8], board: Board, detector: Detector) -> _Raw:
     """The detector chain (module docstring); the first pass that finds the declared grid wins.
 
-    "classic": the classic passes, the probes (a board they show cut ends the search), SB flags 0,
-    NORMALIZE | EXHAUSTIVE, with ACCURACY. "sb": SB flags 0, the probes, the other SB passes, the classic
+    "classic": the classic passes (with the lattice of a textured region at the border between them,
+    `_classic_first`), the probes (a board they show cut ends the search), SB flags 0, NORMALIZE | EXHAUSTIVE,
+    with ACCURACY. "sb": SB flags 0, the probes, the other SB passes, the classic
     passes. Both try every detector before giving up on a board the probes do not show cut.
     """
     tried: list[str] = []
