@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from vantage.core.handeye_refine import Mat4
 from vantage.core.handeye_refine import RefinementProblem as _Problem
-from vantage.core.handeye_refine import refine as _refine
+from vantage.core.handeye_refine import resolve_subsets
 from vantage.core.handeye_solvers import SolverResult, centre_errors, closed_form, rotation_angle_deg
 
 #: Relative flange rotations below this (deg) leave hand-eye poorly observable.
@@ -114,7 +114,8 @@ def diagnostic_warnings(found: dict[str, SolverResult], start: str, diversity_de
 def split_half(problem: _Problem, x: NDArray[np.float64], base_from_flange: NDArray[np.float64],
                cam_from_board: NDArray[np.float64], centre: NDArray[np.float64], mount: str,
                sd_translation_mm: NDArray[np.float64] | None, sd_rotation_deg: float | None) -> dict[str, Any] | None:
-    """Fit the even and the odd stops (capture order) separately (warm-started from the full solution `x`),
+    """Fit the even and the odd stops (capture order) separately (warm-started from the full solution `x`, by
+    robust Gauss–Newton to the stationary point the refinement finds: `handeye_refine.resolve_subsets`),
     predict each half's board centres with the other half's fit, and compare the two fits' camera transforms
     with what the jackknife σ predicts for their difference (each half-fit has about √2 × the full set's σ,
     their difference 2 ×: the norm of 2·σ_t, mm, and 2·σ_rot, deg). Frames and units as `solve_hand_eye`."""
@@ -123,11 +124,10 @@ def split_half(problem: _Problem, x: NDArray[np.float64], base_from_flange: NDAr
         return None
     halves = [np.arange(n) % 2 == 0, np.arange(n) % 2 == 1]
     fits = []
-    for keep in halves:
-        res = _refine(problem, x, keep)
-        if not np.all(np.isfinite(res.x)):
+    for x_half in resolve_subsets(problem, np.array([x, x]), np.array(halves), x):
+        if not np.all(np.isfinite(x_half)):
             return None
-        fits.append(problem.transforms(res.x))
+        fits.append(problem.transforms(x_half))
     predicted = []
     for (B, X), other in zip(fits, halves[::-1], strict=True):
         e = centre_errors(B, X, problem.F[other], cam_from_board[other], centre)

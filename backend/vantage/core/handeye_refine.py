@@ -18,6 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core.handeye_replicates import gauss_newton
+
 Mat4 = NDArray[np.float64]
 #: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
 F_SCALE_PX = 1.0
@@ -193,26 +195,25 @@ def loo_exact(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.
     the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops —
     the normal equations Jᵀ·W·J δ = −Jᵀ·W·r with the soft-L1 weights W = ρ′ recomputed each step (iteratively
     reweighted least squares: its fixed point is the stationary point `refine` finds) — until the step is
-    below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by `refine`."""
+    below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by `refine`. All n
+    re-solves step together (`handeye_replicates.gauss_newton`)."""
+    keep = ~np.eye(n, dtype=bool)
+    starts = np.array(loo_one_step(problem, x, J, r, n, per_stop))
+    return resolve_subsets(problem, starts, keep, x)
+
+
+def resolve_subsets(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_],
+                    x: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """Parameters (12,) of each subset of the stops (`keep` (m, n)) re-solved from its start (`starts` (m, 12)) by
+    robust Gauss–Newton (`loo_exact`); one not converged in `LOO_MAX_STEPS` steps is finished by `refine`, and one
+    that ends non-finite is re-solved by `refine` from the full solution `x`."""
+    xs, converged = gauss_newton(problem, starts, keep, LOO_MAX_STEPS, LOO_STEP_TOL)
     out = []
-    for i, x_i in enumerate(loo_one_step(problem, x, J, r, n, per_stop)):
-        keep = np.arange(n) != i
-        for _ in range(LOO_MAX_STEPS):
-            ri = problem.residuals(x_i, keep)
-            Ji = problem.jacobian(x_i, keep)
-            Jw = Ji * (robust_weights(ri) ** 2)[:, None]
-            H = np.einsum("ij,ik->jk", Jw, Ji)  # two operands: a three-operand einsum is 10 × slower here
-            g = np.einsum("ij,i->j", Jw, ri)
-            step = -np.linalg.solve(H, g) if np.all(np.isfinite(H)) else np.full(12, np.nan)
-            if not np.all(np.isfinite(step)):
-                break
-            x_i = x_i + step
-            if float(np.abs(step).max()) < LOO_STEP_TOL:
-                break
-        else:
-            x_i = refine(problem, x_i, keep).x
+    for x_i, ok, rows in zip(xs, converged, keep, strict=True):
+        if not ok:
+            x_i = refine(problem, x_i, rows).x
         if not np.all(np.isfinite(x_i)):
-            x_i = refine(problem, x, keep).x
+            x_i = refine(problem, x, rows).x
         out.append(x_i)
     return out
 

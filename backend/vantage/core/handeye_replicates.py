@@ -1,0 +1,191 @@
+"""Many re-solves of one hand-eye refinement at once: leave-one-stop-out and split-half, in one numpy pass.
+
+Frames and units as in `vantage.core.handeye_refine`: the robot reports F_j (n, 4, 4) per stop (the dual
+problem's base_from_flange_j, mm); the unknowns are B = base_from_cam and X = flange_from_board, parameters
+x (12,) = ω_B (rad), δt_B (mm), ω_X (rad), δt_X (mm) about the problem's start (B0, X0); the corners P
+(N, 3) mm (board frame) of stop j land in the camera at p = R_cⱼ·P + t_cⱼ with cam_from_board_j =
+B⁻¹·F_j·X, and project through K (px) and OpenCV's distortion (held fixed).
+
+A replicate is one subset of the stops (a `keep` row) re-solved from its own start. Every replicate's
+robust Gauss–Newton step (iteratively reweighted least squares on the soft-L1 loss, as
+`handeye_refine.loo_exact` states it) is computed in one pass over all (replicate, stop) pairs: each stop's
+residuals depend on x only through its camera pose, so its normal-equation block is the 6 × 6 pose block
+Aⱼ = J_poseᵀ·W·J_pose (px² per unit of a camera-frame rotation φ rad and translation τ mm) carried to the
+12 parameters by the pose's exact derivative Dⱼ (6 × 12): H = Σⱼ Dⱼᵀ·Aⱼ·Dⱼ, g = Σⱼ Dⱼᵀ·J_poseᵀ·W·rⱼ. That
+is the same H and g as the full (m, 12) Jacobian `RefinementProblem.jacobian` gives (the tests compare
+them), for a quarter of its products and without a Python loop per replicate.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from vantage.core.handeye_refine import RefinementProblem
+
+#: Points (replicates × stops × corners) evaluated per numpy pass: bounds the pass's memory (≈ 200 bytes a point).
+CHUNK_POINTS = 200_000
+
+
+def rotations(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(m, 3, 3) rotation matrices of (m, 3) rotation vectors (rad): Rodrigues' formula, a series below 1e-4 rad."""
+    theta = np.linalg.norm(w, axis=1)
+    small = theta < 1e-4
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
+    S = skew(w)
+    out: NDArray[np.float64] = np.eye(3) + a[:, None, None] * S + b[:, None, None] * (S @ S)
+    return out
+
+
+def skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors: [v]×·w = v × w."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
+                          dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """((..., 2) px, (..., 2, 3) px/mm): camera-frame points p (..., 3) mm projected through K (3, 3) px and
+    OpenCV's distortion (k1 k2 p1 p2 [k3 [k4 k5 k6]]), and ∂(u, v)/∂p — cv2.projectPoints' model and its
+    `dpdt` block; longer distortion models go to OpenCV itself."""
+    u, v, du, dv = _project(p[..., 0], p[..., 1], p[..., 2], K, dist)
+    return np.stack([u, v], axis=-1), np.stack([np.stack(du, -1), np.stack(dv, -1)], axis=-2)
+
+
+Parts = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float64], K: NDArray[np.float64],
+             dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], Parts, Parts]:
+    """(u, v px, (∂u/∂X, ∂u/∂Y, ∂u/∂Z), (∂v/∂X, …) px/mm) of camera-frame points given by their coordinates X, Y,
+    Z (mm, arrays of one shape: contiguous arrays keep numpy's loops fast) — `project_with_jacobian`."""
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    if d.size not in (0, 4, 5, 8):
+        import cv2
+
+        p = np.stack([X, Y, Z], axis=-1)
+        uv, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, d)
+        uv, jac = uv.reshape(*X.shape, 2), jac[:, 3:6].reshape(*X.shape, 2, 3)
+        return (uv[..., 0], uv[..., 1], (jac[..., 0, 0], jac[..., 0, 1], jac[..., 0, 2]),
+                (jac[..., 1, 0], jac[..., 1, 1], jac[..., 1, 2]))
+    k = np.zeros(8)
+    k[:d.size] = d
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
+    iz = 1.0 / Z
+    x, y = X * iz, Y * iz
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    radial = num / den
+    d_radial = ((k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)) * den - num * (k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2))) / den**2
+    xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+    cross = 2.0 * xy * d_radial + 2.0 * p1 * x + 2.0 * p2 * y  # ∂xd/∂y = ∂yd/∂x
+    dxx = radial + 2.0 * x2 * d_radial + 2.0 * p1 * y + 6.0 * p2 * x
+    dyy = radial + 2.0 * y2 * d_radial + 6.0 * p1 * y + 2.0 * p2 * x
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    # ∂(x, y)/∂p = [[1/z, 0, −x/z], [0, 1/z, −y/z]]
+    du_dx, du_dy = (fx * dxx + s * cross) * iz, (fx * cross + s * dyy) * iz
+    dv_dx, dv_dy = fy * cross * iz, fy * dyy * iz
+    return (fx * xd + s * yd + cx, fy * yd + cy, (du_dx, du_dy, -(du_dx * x + du_dy * y)),
+            (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
+
+
+def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
+                     keep: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(H (m, 12, 12), g (m, 12)) of each replicate's robust Gauss–Newton step at its parameters `xs` (m, 12)
+    over the stops its `keep` row (m, n) holds: H = Jᵀ·W·J, g = Jᵀ·W·r with r the corner residuals (px) and W the
+    soft-L1 weights ρ′ (`handeye_refine.robust_weights` squared), unseen corners weighing nothing."""
+    from vantage.core.handeye_refine import F_SCALE_PX
+
+    m, n = len(xs), len(problem.F)
+    RB = problem.B0[:3, :3] @ rotations(xs[:, 0:3])
+    tB = problem.B0[:3, 3] + xs[:, 3:6]
+    RX = problem.X0[:3, :3] @ rotations(xs[:, 6:9])
+    tX = problem.X0[:3, 3] + xs[:, 9:12]
+    RF, tF = problem.F[:, :3, :3], problem.F[:, :3, 3]
+    RBt = np.swapaxes(RB, 1, 2)
+    RbtRf = RBt[:, None] @ RF[None]  # (m, n, 3, 3)
+    Rc = RbtRf @ RX[:, None]  # cam_from_board of every (replicate, stop)
+    q = np.einsum("nij,aj->ani", RF, tX) + tF[None] - tB[:, None]  # (m, n, 3) base frame, mm
+    tc = np.einsum("aij,anj->ani", RBt, q)
+    P = problem.P
+    # each camera-frame coordinate (m, n, N), mm, as its own contiguous array
+    X, Y, Z = (Rc[:, :, i, 0, None] * P[:, 0] + Rc[:, :, i, 1, None] * P[:, 1] + Rc[:, :, i, 2, None] * P[:, 2]
+               + tc[:, :, i, None] for i in range(3))
+    u, v, du, dv = _project(X, Y, Z, problem.K, problem.dist)
+    obs = problem.observed
+    ru, rv = u - obs[None, :, :, 0], v - obs[None, :, :, 1]
+    mask = problem.seen[None] & keep[:, :, None]
+    wu = mask / np.sqrt(1.0 + (ru / F_SCALE_PX) ** 2)
+    wv = mask / np.sqrt(1.0 + (rv / F_SCALE_PX) ** 2)
+    rows = []
+    for a in (du, dv):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a; then τ: a
+        rows.append(np.stack([Y * a[2] - Z * a[1], Z * a[0] - X * a[2], X * a[1] - Y * a[0], *a], axis=2))
+    J = np.concatenate(rows, axis=3)  # (m, n, 6, 2N)
+    w = np.concatenate([wu, wv], axis=2)[:, :, None, :]
+    r = np.concatenate([ru, rv], axis=2)[..., None]
+    Jw = J * w
+    A = Jw @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
+    b = (Jw @ r)[..., 0]  # (m, n, 6)
+    # the pose's derivative: φ = −ω_B + R_c·ω_X, τ = −R_Bᵀ·δt_B + [t_c]×·R_c·ω_X + R_Bᵀ·R_F·δt_X
+    D = np.zeros((m, n, 6, 12))
+    D[:, :, 0:3, 0:3] = -np.eye(3)
+    D[:, :, 0:3, 6:9] = Rc
+    D[:, :, 3:6, 3:6] = -RBt[:, None]
+    D[:, :, 3:6, 6:9] = skew(tc) @ Rc
+    D[:, :, 3:6, 9:12] = RbtRf
+    Dt = np.swapaxes(D, -1, -2)
+    H = (Dt @ A @ D).sum(axis=1)
+    g = (Dt @ b[..., None])[..., 0].sum(axis=1)
+    return H, g
+
+
+def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_], max_steps: int,
+                 tol: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """(parameters (m, 12), converged (m,)): each replicate's robust Gauss–Newton from its start (`starts` (m, 12))
+    over its `keep` row (m, n) of stops, until its step's largest entry is below `tol` (rad, mm) or `max_steps`
+    steps. A replicate whose step is not finite (a singular H, a corner behind the camera) stops where it was,
+    flagged converged as `handeye_refine.loo_exact` always took it; one that runs out of steps is flagged not
+    converged, its last parameters returned."""
+    xs = np.array(starts, dtype=np.float64, copy=True)
+    done = np.zeros(len(xs), dtype=bool)
+    converged = np.zeros(len(xs), dtype=bool)
+    per = max(1, CHUNK_POINTS // max(1, problem.observed.shape[0] * problem.observed.shape[1]))
+    for _ in range(max_steps):
+        active = np.flatnonzero(~done)
+        if active.size == 0:
+            break
+        for lo in range(0, active.size, per):
+            idx = active[lo:lo + per]
+            with np.errstate(all="ignore"):
+                H, g = normal_equations(problem, xs[idx], keep[idx])
+            steps = _steps(H, g)
+            finite = np.isfinite(steps).all(axis=1)
+            xs[idx[finite]] += steps[finite]
+            small = finite & (np.abs(np.where(finite[:, None], steps, 0.0)).max(axis=1) < tol)
+            done[idx[~finite | small]] = True
+            converged[idx[~finite | small]] = True
+    return xs, converged
+
+
+def _steps(H: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(m, 12) Gauss–Newton steps −H⁻¹·g; NaN rows where H or g is not finite or H is singular."""
+    ok = np.isfinite(H).all(axis=(1, 2)) & np.isfinite(g).all(axis=1)
+    steps = np.full(g.shape, np.nan)
+    try:
+        steps[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+    except np.linalg.LinAlgError:  # one singular H fails the batch: solve them one by one
+        for j in np.flatnonzero(ok):
+            try:
+                steps[j] = -np.linalg.solve(H[j], g[j])
+            except np.linalg.LinAlgError:
+                pass
+    return steps
