@@ -192,11 +192,11 @@ LOO_STEP_TOL = 1e-7
 def loo_exact(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
               n: int, per_stop: int) -> list[NDArray[np.float64]]:
     """Parameters without each stop, re-solved to convergence: from the one-step estimate (`loo_one_step`, on
-    the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops —
-    the normal equations Jᵀ·W·J δ = −Jᵀ·W·r with the soft-L1 weights W = ρ′ recomputed each step (iteratively
-    reweighted least squares: its fixed point is the stationary point `refine` finds) — until the step is
-    below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by `refine`. All n
-    re-solves step together (`handeye_replicates.gauss_newton`)."""
+    the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops — the
+    gradient Jᵀ·ρ′·r of the soft-L1 cost and its Gauss–Newton Hessian recomputed each step
+    (`handeye_replicates.normal_equations`: the step's fixed point is the stationary point `refine` finds) —
+    until the step is below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by
+    `refine`. All n re-solves step together (`handeye_replicates.gauss_newton`)."""
     keep = ~np.eye(n, dtype=bool)
     starts = np.array(loo_one_step(problem, x, J, r, n, per_stop))
     return resolve_subsets(problem, starts, keep, x)

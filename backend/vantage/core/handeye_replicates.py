@@ -7,13 +7,13 @@ x (12,) = ω_B (rad), δt_B (mm), ω_X (rad), δt_X (mm) about the problem's sta
 B⁻¹·F_j·X, and project through K (px) and OpenCV's distortion (held fixed).
 
 A replicate is one subset of the stops (a `keep` row) re-solved from its own start. Every replicate's
-robust Gauss–Newton step (iteratively reweighted least squares on the soft-L1 loss, as
-`handeye_refine.loo_exact` states it) is computed in one pass over all (replicate, stop) pairs: each stop's
-residuals depend on x only through its camera pose, so its normal-equation block is the 6 × 6 pose block
-Aⱼ = J_poseᵀ·W·J_pose (px² per unit of a camera-frame rotation φ rad and translation τ mm) carried to the
-12 parameters by the pose's exact derivative Dⱼ (6 × 12): H = Σⱼ Dⱼᵀ·Aⱼ·Dⱼ, g = Σⱼ Dⱼᵀ·J_poseᵀ·W·rⱼ. That
-is the same H and g as the full (m, 12) Jacobian `RefinementProblem.jacobian` gives (the tests compare
-them), for a quarter of its products and without a Python loop per replicate.
+robust Gauss–Newton step on the soft-L1 loss (`normal_equations`) is computed in one pass over all
+(replicate, stop) pairs: each stop's residuals depend on x only through its camera pose, so its
+normal-equation block is the 6 × 6 pose block Aⱼ = J_poseᵀ·W·J_pose (px² per unit of a camera-frame rotation
+φ rad and translation τ mm) carried to the 12 parameters by the pose's exact derivative Dⱼ (6 × 12):
+H = Σⱼ Dⱼᵀ·Aⱼ·Dⱼ, g = Σⱼ Dⱼᵀ·J_poseᵀ·W′·rⱼ. That is the same H and g as the full (m, 12) Jacobian
+`RefinementProblem.jacobian` gives (the tests compare them), for a quarter of its products and without a
+Python loop per replicate.
 """
 
 from __future__ import annotations
@@ -101,8 +101,12 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
 def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
                      keep: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(H (m, 12, 12), g (m, 12)) of each replicate's robust Gauss–Newton step at its parameters `xs` (m, 12)
-    over the stops its `keep` row (m, n) holds: H = Jᵀ·W·J, g = Jᵀ·W·r with r the corner residuals (px) and W the
-    soft-L1 weights ρ′ (`handeye_refine.robust_weights` squared), unseen corners weighing nothing."""
+    over the stops its `keep` row (m, n) holds, r being the corner residuals (px), z = 1 + (r/f)² (f =
+    `handeye_refine.F_SCALE_PX`): g = Jᵀ·ρ′·r with the soft-L1 loss's ρ′ = z^−½ — the robust cost's gradient,
+    zero at the stationary point `handeye_refine.refine` finds — and H = Jᵀ·(ρ′ + 2ρ″·(r/f)²)·J = Jᵀ·z^−³ᐟ²·J,
+    the cost's Gauss–Newton Hessian as scipy's least_squares forms it (its curvature term makes the steps
+    converge in two where ρ′ alone, the reweighted least squares, takes three). Unseen corners weigh nothing.
+    Units: H px² per (rad or mm)², g px² per rad or mm, in the parameters' order."""
     from vantage.core.handeye_refine import F_SCALE_PX
 
     m, n = len(xs), len(problem.F)
@@ -124,17 +128,17 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
     obs = problem.observed
     ru, rv = u - obs[None, :, :, 0], v - obs[None, :, :, 1]
     mask = problem.seen[None] & keep[:, :, None]
-    wu = mask / np.sqrt(1.0 + (ru / F_SCALE_PX) ** 2)
-    wv = mask / np.sqrt(1.0 + (rv / F_SCALE_PX) ** 2)
+    zu, zv = 1.0 + (ru / F_SCALE_PX) ** 2, 1.0 + (rv / F_SCALE_PX) ** 2
+    wu, wv = mask / np.sqrt(zu), mask / np.sqrt(zv)
+    hu, hv = wu / zu, wv / zv
     rows = []
     for a in (du, dv):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a; then τ: a
         rows.append(np.stack([Y * a[2] - Z * a[1], Z * a[0] - X * a[2], X * a[1] - Y * a[0], *a], axis=2))
     J = np.concatenate(rows, axis=3)  # (m, n, 6, 2N)
     w = np.concatenate([wu, wv], axis=2)[:, :, None, :]
     r = np.concatenate([ru, rv], axis=2)[..., None]
-    Jw = J * w
-    A = Jw @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
-    b = (Jw @ r)[..., 0]  # (m, n, 6)
+    A = (J * np.concatenate([hu, hv], axis=2)[:, :, None, :]) @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
+    b = ((J * w) @ r)[..., 0]  # (m, n, 6)
     # the pose's derivative: φ = −ω_B + R_c·ω_X, τ = −R_Bᵀ·δt_B + [t_c]×·R_c·ω_X + R_Bᵀ·R_F·δt_X
     D = np.zeros((m, n, 6, 12))
     D[:, :, 0:3, 0:3] = -np.eye(3)
@@ -143,9 +147,9 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
     D[:, :, 3:6, 6:9] = skew(tc) @ Rc
     D[:, :, 3:6, 9:12] = RbtRf
     Dt = np.swapaxes(D, -1, -2)
-    H = (Dt @ A @ D).sum(axis=1)
-    g = (Dt @ b[..., None])[..., 0].sum(axis=1)
-    return H, g
+    H = Dt @ A @ D
+    g = (Dt @ b[..., None])[..., 0]
+    return H.sum(axis=1), g.sum(axis=1)
 
 
 def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_], max_steps: int,
