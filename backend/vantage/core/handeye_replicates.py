@@ -26,8 +26,10 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from vantage.core.handeye_refine import RefinementProblem
 
-#: Points (replicates × stops × corners) evaluated per numpy pass: bounds the pass's memory (≈ 200 bytes a point).
-CHUNK_POINTS = 200_000
+#: Points (replicates × stops × corners) evaluated per numpy pass: each of the pass's arrays then stays below
+#: 120 kB, in the processor's cache and under the allocator's threshold for fresh (zeroed, page-faulted) memory
+#: — measured on 30 stops of 88 corners, 2 × faster than 30 000 points and 4 × than all 30 replicates at once.
+CHUNK_POINTS = 15_000
 
 
 def rotations(w: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -125,20 +127,23 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
     X, Y, Z = (Rc[:, :, i, 0, None] * P[:, 0] + Rc[:, :, i, 1, None] * P[:, 1] + Rc[:, :, i, 2, None] * P[:, 2]
                + tc[:, :, i, None] for i in range(3))
     u, v, du, dv = _project(X, Y, Z, problem.K, problem.dist)
-    obs = problem.observed
-    ru, rv = u - obs[None, :, :, 0], v - obs[None, :, :, 1]
-    mask = problem.seen[None] & keep[:, :, None]
-    zu, zv = 1.0 + (ru / F_SCALE_PX) ** 2, 1.0 + (rv / F_SCALE_PX) ** 2
-    wu, wv = mask / np.sqrt(zu), mask / np.sqrt(zv)
-    hu, hv = wu / zu, wv / zv
-    rows = []
-    for a in (du, dv):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a; then τ: a
-        rows.append(np.stack([Y * a[2] - Z * a[1], Z * a[0] - X * a[2], X * a[1] - Y * a[0], *a], axis=2))
-    J = np.concatenate(rows, axis=3)  # (m, n, 6, 2N)
-    w = np.concatenate([wu, wv], axis=2)[:, :, None, :]
-    r = np.concatenate([ru, rv], axis=2)[..., None]
-    A = (J * np.concatenate([hu, hv], axis=2)[:, :, None, :]) @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
-    b = ((J * w) @ r)[..., 0]  # (m, n, 6)
+    N = len(P)
+    # rows u and v of every corner side by side along the last axis: (m, n, 2, N) → (m, n, 2N) in one layout
+    r = np.empty((m, n, 2, N))
+    np.subtract(u, problem.observed[None, :, :, 0], out=r[:, :, 0])
+    np.subtract(v, problem.observed[None, :, :, 1], out=r[:, :, 1])
+    z = 1.0 + (r / F_SCALE_PX) ** 2
+    w = (problem.seen[None] & keep[:, :, None])[:, :, None, :] / np.sqrt(z)  # ρ′, 0 for a corner not counted
+    J = np.empty((m, n, 6, 2, N))
+    for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
+        J[:, :, 0, row] = Y * a[2] - Z * a[1]
+        J[:, :, 1, row] = Z * a[0] - X * a[2]
+        J[:, :, 2, row] = X * a[1] - Y * a[0]
+        for k in range(3):  # … and against a translation τ: a
+            J[:, :, 3 + k, row] = a[k]
+    J = J.reshape(m, n, 6, 2 * N)
+    A = (J * (w / z).reshape(m, n, 1, 2 * N)) @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
+    b = (J @ (w * r).reshape(m, n, 2 * N, 1))[..., 0]  # (m, n, 6)
     # the pose's derivative: φ = −ω_B + R_c·ω_X, τ = −R_Bᵀ·δt_B + [t_c]×·R_c·ω_X + R_Bᵀ·R_F·δt_X
     D = np.zeros((m, n, 6, 12))
     D[:, :, 0:3, 0:3] = -np.eye(3)
