@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.handeye_replicates import gauss_newton
+from vantage.core.handeye_replicates import downdated_starts, gauss_newton
 
 Mat4 = NDArray[np.float64]
 #: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
@@ -191,14 +191,18 @@ LOO_STEP_TOL = 1e-7
 
 def loo_exact(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
               n: int, per_stop: int) -> list[NDArray[np.float64]]:
-    """Parameters without each stop, re-solved to convergence: from the one-step estimate (`loo_one_step`, on
-    the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops — the
-    gradient Jᵀ·ρ′·r of the soft-L1 cost and its Gauss–Newton Hessian recomputed each step
+    """Parameters without each stop, re-solved to convergence: from the one-step estimate (one Newton step from
+    the full solution `x` on the other stops' cost: `handeye_replicates.downdated_starts`; where that is singular,
+    `loo_one_step` on the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the
+    kept stops — the gradient Jᵀ·ρ′·r of the soft-L1 cost and its Gauss–Newton Hessian recomputed each step
     (`handeye_replicates.normal_equations`: the step's fixed point is the stationary point `refine` finds) —
     until the step is below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by
     `refine`. All n re-solves step together (`handeye_replicates.gauss_newton`)."""
     keep = ~np.eye(n, dtype=bool)
-    starts = np.array(loo_one_step(problem, x, J, r, n, per_stop))
+    starts = downdated_starts(problem, x)
+    singular = ~np.isfinite(starts).all(axis=1)
+    if singular.any():
+        starts[singular] = np.array(loo_one_step(problem, x, J, r, n, per_stop))[singular]
     return resolve_subsets(problem, starts, keep, x)
 
 

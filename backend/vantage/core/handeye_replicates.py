@@ -100,15 +100,16 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
             (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
 
 
-def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
-                     keep: NDArray[np.bool_]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: NDArray[np.bool_],
+                     per_stop: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(H (m, 12, 12), g (m, 12)) of each replicate's robust Gauss–Newton step at its parameters `xs` (m, 12)
     over the stops its `keep` row (m, n) holds, r being the corner residuals (px), z = 1 + (r/f)² (f =
     `handeye_refine.F_SCALE_PX`): g = Jᵀ·ρ′·r with the soft-L1 loss's ρ′ = z^−½ — the robust cost's gradient,
     zero at the stationary point `handeye_refine.refine` finds — and H = Jᵀ·(ρ′ + 2ρ″·(r/f)²)·J = Jᵀ·z^−³ᐟ²·J,
     the cost's Gauss–Newton Hessian as scipy's least_squares forms it (its curvature term makes the steps
     converge in two where ρ′ alone, the reweighted least squares, takes three). Unseen corners weigh nothing.
-    Units: H px² per (rad or mm)², g px² per rad or mm, in the parameters' order."""
+    Units: H px² per (rad or mm)², g px² per rad or mm, in the parameters' order. `per_stop`: each stop's share
+    apart, (m, n, 12, 12) and (m, n, 12)."""
     from vantage.core.handeye_refine import F_SCALE_PX
 
     m, n = len(xs), len(problem.F)
@@ -154,7 +155,19 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64],
     Dt = np.swapaxes(D, -1, -2)
     H = Dt @ A @ D
     g = (Dt @ b[..., None])[..., 0]
-    return H.sum(axis=1), g.sum(axis=1)
+    return (H, g) if per_stop else (H.sum(axis=1), g.sum(axis=1))
+
+
+def downdated_starts(problem: RefinementProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(n, 12) the parameters without each stop to first order: one Newton step from the full solution `x` on the
+    other stops' cost, from the full solution's own per-stop blocks (H − Hᵢ)·δ = −(g − gᵢ); NaN rows where
+    H − Hᵢ is singular (a stop the solution cannot do without)."""
+    n = len(problem.F)
+    Hj, gj = normal_equations(problem, x[None], np.ones((1, n), dtype=bool), per_stop=True)
+    with np.errstate(all="ignore"):
+        steps = _steps(Hj[0].sum(axis=0) - Hj[0], gj[0].sum(axis=0) - gj[0])
+    out: NDArray[np.float64] = x + steps
+    return out
 
 
 def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_], max_steps: int,

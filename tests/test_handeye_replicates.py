@@ -1,0 +1,109 @@
+"""The batched re-solves of the hand-eye refinement (`vantage.core.handeye_replicates`): its projection and
+derivative against OpenCV's, its normal equations against the full Jacobian's, and its re-solves (exact
+leave-one-out, split-half) against scipy's one subset at a time — partial views, small chunks and the
+fallback included. The simulator's eye-to-hand pick-and-place robot, corners with 0.1 px noise."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from vantage.core import handeye as he
+from vantage.core import handeye_refine as hr
+from vantage.core import handeye_replicates as rep
+from vantage.core.simulate import build_scene, scenario_from_dict
+from vantage.core.simulate.robot import robot_truth
+
+
+def _problem(stops: int = 10, partial: bool = True) -> hr.RefinementProblem:
+    scene = build_scene(scenario_from_dict({"path": {"kind": "pickplace", "stops": stops}, "rail": {"locations": 1},
+                                            "robot": {"enabled": True}}), 4)
+    truth = robot_truth(scene)
+    K, dist, P = scene.model.K, scene.model.dist, scene.board.object_points()
+    C = np.array([v.cam_from_board for v in scene.views[0]])
+    corners = he.project_corners(C, P, K, dist) + 0.1 * np.random.default_rng(3).standard_normal((stops, len(P), 2))
+    if partial:  # a view cut by the image border: half its corners unseen
+        corners[1][corners[1][:, 0] > np.quantile(corners[1][:, 0], 0.5)] = np.nan
+    F = truth.base_from_flange_reported
+    start = he.closed_form(F, C, scene.board.centre_board(), ("tsai",))["tsai"]
+    return hr.RefinementProblem(F, P, corners, K, dist, start.base_from_cam, start.flange_from_board)
+
+
+@pytest.mark.parametrize("n_dist", [0, 4, 5, 8, 14])
+def test_projection_and_its_derivative_are_opencvs(n_dist: int) -> None:
+    rng = np.random.default_rng(n_dist)
+    K = np.array([[1650.0, 0.0, 641.0], [0.0, 1648.0, 479.0], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.12, 0.09, 4e-4, -3e-4, 0.03, 0.01, -0.02, 0.005, 1e-3, -1e-3, 2e-3, -2e-3, 0.0, 0.0])[:n_dist]
+    p = np.column_stack([rng.uniform(-300, 300, 200), rng.uniform(-200, 200, 200), rng.uniform(400, 1500, 200)])
+    uv, duv = rep.project_with_jacobian(p, K, dist)
+    uv_cv, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist if n_dist else None)
+    np.testing.assert_allclose(uv, uv_cv.reshape(-1, 2), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(duv, jac[:, 3:6].reshape(-1, 2, 3), rtol=1e-9, atol=1e-12)
+
+
+def test_rotations_are_opencvs_rodrigues() -> None:
+    w = np.vstack([np.random.default_rng(1).normal(size=(20, 3)), [[1e-9, -2e-9, 3e-9], [0.0, 0.0, 0.0],
+                                                                  [np.pi - 1e-6, 0.0, 0.0], [5e-5, 0.0, -5e-5]]])
+    for R, v in zip(rep.rotations(w), w, strict=True):
+        np.testing.assert_allclose(R, cv2.Rodrigues(v)[0], atol=1e-14)
+
+
+def test_normal_equations_are_the_full_jacobians() -> None:
+    """H = Jᵀ·z^−³ᐟ²·J and g = Jᵀ·z^−½·r (z = 1 + (r/f)²) of each replicate, from its pose blocks, equal the same
+    products of `RefinementProblem.jacobian` and `residuals` over the replicate's stops — a partial view too."""
+    problem = _problem()
+    rng = np.random.default_rng(5)
+    xs = np.concatenate([rng.normal(scale=1e-3, size=(4, 3)), rng.normal(scale=0.5, size=(4, 3)),
+                         rng.normal(scale=1e-3, size=(4, 3)), rng.normal(scale=0.5, size=(4, 3))], axis=1)
+    keep = rng.random((4, 10)) > 0.3
+    keep[:, 1] = True  # the partial view counts in every replicate
+    H, g = rep.normal_equations(problem, xs, keep)
+    for x, rows, H_i, g_i in zip(xs, keep, H, g, strict=True):
+        r, J = problem.residuals(x, rows), problem.jacobian(x, rows)
+        z = 1.0 + (r / hr.F_SCALE_PX) ** 2
+        np.testing.assert_allclose(H_i, (J * z[:, None] ** -1.5).T @ J, rtol=1e-10, atol=1e-6)
+        np.testing.assert_allclose(g_i, (J * z[:, None] ** -0.5).T @ r, rtol=1e-9, atol=1e-7)
+
+
+def test_batched_re_solves_land_where_scipy_does_one_by_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Exact leave-one-out and the split halves, all at once, against scipy's full re-solve of each subset; and the
+    same with one replicate per chunk, and with the Gauss–Newton cut short (the `refine` fallback finishes)."""
+    problem = _problem()
+    res = hr.refine(problem)
+    r = problem.residuals(res.x)
+    loo = np.array(hr.loo_exact(problem, res.x, res.jac, r * hr.robust_weights(r), 10, 2 * len(problem.P)))
+    for i, x_i in enumerate(loo):
+        np.testing.assert_allclose(x_i, hr.refine(problem, res.x, np.arange(10) != i).x, atol=2e-7)
+    halves = np.array([np.arange(10) % 2 == 0, np.arange(10) % 2 == 1])
+    split = hr.resolve_subsets(problem, np.array([res.x, res.x]), halves, res.x)
+    for x_h, rows in zip(split, halves, strict=True):
+        # five stops move the solution further: scipy stops on its cost's change (`ftol`) up to 3e-7 short of the
+        # stationary point, which the Gauss–Newton steps reach (a gradient 100 × smaller than scipy's)
+        full = hr.refine(problem, res.x, rows).x
+        np.testing.assert_allclose(x_h, full, atol=1e-6)
+        _, g = rep.normal_equations(problem, np.array([x_h, full]), np.array([rows, rows]))
+        assert np.abs(g[0]).max() <= np.abs(g[1]).max()
+    monkeypatch.setattr(rep, "CHUNK_POINTS", 1)
+    one_by_one = hr.resolve_subsets(problem, np.array([res.x, res.x]), halves, res.x)
+    np.testing.assert_allclose(np.array(one_by_one), np.array(split), rtol=0, atol=1e-12)
+    starts = np.array([res.x, res.x])
+    xs, converged = rep.gauss_newton(problem, starts, halves, 1, hr.LOO_STEP_TOL)
+    assert not converged.any()  # one step from the full solution does not reach a half's solution
+    monkeypatch.setattr(hr, "LOO_MAX_STEPS", 1)
+    finished = hr.resolve_subsets(problem, starts, halves, res.x)
+    np.testing.assert_allclose(np.array(finished), np.array(split), atol=1e-6)
+
+
+def test_two_steps_reach_the_leave_one_out_solutions() -> None:
+    """From the downdated start (one Newton step from the full solution on the other stops' blocks), the
+    Gauss–Newton Hessian with the loss's curvature term converges (step below `LOO_STEP_TOL`) in two steps for
+    every stop of a 30-stop set; and the start is the first-order estimate scipy's one-step one is, only closer."""
+    problem = _problem(30, partial=False)
+    res = hr.refine(problem)
+    starts = rep.downdated_starts(problem, res.x)
+    xs, converged = rep.gauss_newton(problem, starts, ~np.eye(30, dtype=bool), 2, hr.LOO_STEP_TOL)
+    assert converged.all()
+    r = problem.residuals(res.x)
+    one_step = np.array(hr.loo_one_step(problem, res.x, res.jac, r * hr.robust_weights(r), 30, 2 * len(problem.P)))
+    assert np.abs(starts - xs).max() < np.abs(one_step - xs).max()
