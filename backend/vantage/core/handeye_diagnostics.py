@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.handeye_refine import Mat4
+from vantage.core.handeye_refine import Mat4, resolve_subsets
 from vantage.core.handeye_refine import RefinementProblem as _Problem
-from vantage.core.handeye_refine import resolve_subsets
 from vantage.core.handeye_solvers import SolverResult, centre_errors, closed_form, rotation_angle_deg
 
 #: Relative flange rotations below this (deg) leave hand-eye poorly observable.

@@ -72,8 +72,9 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
         import cv2
 
         p = np.stack([X, Y, Z], axis=-1)
-        uv, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, d)
-        uv, jac = uv.reshape(*X.shape, 2), jac[:, 3:6].reshape(*X.shape, 2, 3)
+        uv_cv, jac_cv = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, d)
+        uv = np.asarray(uv_cv, dtype=np.float64).reshape(*X.shape, 2)
+        jac = np.asarray(jac_cv, dtype=np.float64)[:, 3:6].reshape(*X.shape, 2, 3)
         return (uv[..., 0], uv[..., 1], (jac[..., 0, 0], jac[..., 0, 1], jac[..., 0, 2]),
                 (jac[..., 1, 0], jac[..., 1, 1], jac[..., 1, 2]))
     k = np.zeros(8)
@@ -135,14 +136,14 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
     np.subtract(v, problem.observed[None, :, :, 1], out=r[:, :, 1])
     z = 1.0 + (r / F_SCALE_PX) ** 2
     w = (problem.seen[None] & keep[:, :, None])[:, :, None, :] / np.sqrt(z)  # ρ′, 0 for a corner not counted
-    J = np.empty((m, n, 6, 2, N))
+    J5 = np.empty((m, n, 6, 2, N))
     for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
-        J[:, :, 0, row] = Y * a[2] - Z * a[1]
-        J[:, :, 1, row] = Z * a[0] - X * a[2]
-        J[:, :, 2, row] = X * a[1] - Y * a[0]
+        J5[:, :, 0, row] = Y * a[2] - Z * a[1]
+        J5[:, :, 1, row] = Z * a[0] - X * a[2]
+        J5[:, :, 2, row] = X * a[1] - Y * a[0]
         for k in range(3):  # … and against a translation τ: a
-            J[:, :, 3 + k, row] = a[k]
-    J = J.reshape(m, n, 6, 2 * N)
+            J5[:, :, 3 + k, row] = a[k]
+    J = J5.reshape(m, n, 6, 2 * N)
     A = (J * (w / z).reshape(m, n, 1, 2 * N)) @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
     b = (J @ (w * r).reshape(m, n, 2 * N, 1))[..., 0]  # (m, n, 6)
     # the pose's derivative: φ = −ω_B + R_c·ω_X, τ = −R_Bᵀ·δt_B + [t_c]×·R_c·ω_X + R_Bᵀ·R_F·δt_X
@@ -178,8 +179,8 @@ def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: 
     flagged converged as `handeye_refine.loo_exact` always took it; one that runs out of steps is flagged not
     converged, its last parameters returned."""
     xs = np.array(starts, dtype=np.float64, copy=True)
-    done = np.zeros(len(xs), dtype=bool)
-    converged = np.zeros(len(xs), dtype=bool)
+    done: NDArray[np.bool_] = np.zeros(len(xs), dtype=bool)
+    converged: NDArray[np.bool_] = np.zeros(len(xs), dtype=bool)
     per = max(1, CHUNK_POINTS // max(1, problem.observed.shape[0] * problem.observed.shape[1]))
     for _ in range(max_steps):
         active = np.flatnonzero(~done)
@@ -190,7 +191,7 @@ def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: 
             with np.errstate(all="ignore"):
                 H, g = normal_equations(problem, xs[idx], keep[idx])
             steps = _steps(H, g)
-            finite = np.isfinite(steps).all(axis=1)
+            finite = np.asarray(np.isfinite(steps).all(axis=1), dtype=bool)
             xs[idx[finite]] += steps[finite]
             small = finite & (np.abs(np.where(finite[:, None], steps, 0.0)).max(axis=1) < tol)
             done[idx[~finite | small]] = True
