@@ -93,6 +93,6 @@ def bench_handeye(ctx: Any) -> dict[str, Any]:
                   cpu_ratio=summary(ratio("handeye", "calibration", cpu)),
                   cpu_ratio_vs_bare=summary(ratio("handeye", "bare", cpu)),
                   loadavg_1min={"min": min(loads), "max": max(loads)},
-                  loo="exact (one warm-started re-solve per stop)", checks=checks,
+                  loo="exact (one warm-started re-solve per stop, all stepping together)", checks=checks,
                   base_from_cam_error_mm=float(np.linalg.norm(B[:3, 3] - truth.base_from_cam[k][:3, 3])),
                   overall_mm=he["overall_mm"])

@@ -38,8 +38,9 @@ Detection error in the robot base frame, per stop: the board centre c (mean of p
 seen by the camera, base_from_cam · cam_from_board_i · c, minus where the robot puts it,
 base_from_flange_i · flange_from_board · c. Ex, Ey, Ez = mean |e| per base axis, overall = mean ‖e‖,
 RMS = √(mean ‖e‖²), max. Leave-one-stop-out: the refinement re-solved without the stop's residuals —
-`loo="exact"` (the default) to convergence, by robust Gauss–Newton from the one-step estimate
-(`handeye_refine.loo_exact`; the tests compare it with scipy's full re-solves), or `loo="one_step"` by
+`loo="exact"` (the default) to convergence, by robust Gauss–Newton from the one-step estimate, every stop's
+re-solve stepping together (`handeye_refine.loo_exact`, `vantage.core.handeye_replicates`; the tests compare
+it with scipy's full re-solves), or `loo="one_step"` by
 that one Gauss–Newton step from the full solution (exact to first order) — then the stop predicted;
 `loo_overall_mm` is the mean of those ‖e‖. The spread of the leave-one-out solutions is the jackknife standard deviation
 of base_from_cam (rotation deg, translation mm), which — unlike the pixel covariance — holds when the

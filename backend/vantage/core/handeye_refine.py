@@ -6,7 +6,8 @@ project through cam_from_board_i = B⁻¹·F_i·X and the camera's intrinsics (K
 fixed). `RefinementProblem.residuals` are predicted minus observed corners (px); `refine` minimises them
 with scipy's ``least_squares`` (trust-region reflective, soft-L1 loss of scale `F_SCALE_PX` px), with the
 analytic Jacobian `RefinementProblem.jacobian`; `loo_one_step` re-solves without each stop by one
-Gauss–Newton step, `loo_exact` to convergence.
+Gauss–Newton step, `loo_exact` to convergence, and `resolve_subsets` any subsets of the stops (the split
+halves), all of them at once (`vantage.core.handeye_replicates`).
 """
 
 from __future__ import annotations
