@@ -107,3 +107,15 @@ def test_two_steps_reach_the_leave_one_out_solutions() -> None:
     r = problem.residuals(res.x)
     one_step = np.array(hr.loo_one_step(problem, res.x, res.jac, r * hr.robust_weights(r), 30, 2 * len(problem.P)))
     assert np.abs(starts - xs).max() < np.abs(one_step - xs).max()
+
+
+def test_a_singular_replicate_stays_at_its_start_and_spares_the_others() -> None:
+    """A subset whose normal equations are singular (here: no stop at all, H = 0) stops where it started, as the
+    loop one stop at a time did; the batch's other replicates still reach their solutions."""
+    problem = _problem()
+    res = hr.refine(problem)
+    keep = np.array([np.arange(10) != 3, np.zeros(10, dtype=bool)])
+    xs, converged = rep.gauss_newton(problem, np.array([res.x, res.x]), keep, hr.LOO_MAX_STEPS, hr.LOO_STEP_TOL)
+    assert converged.all()
+    np.testing.assert_array_equal(xs[1], res.x)
+    np.testing.assert_allclose(xs[0], hr.refine(problem, res.x, keep[0]).x, atol=2e-7)
