@@ -19,11 +19,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core.handeye_replicates import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
 from vantage.core.handeye_replicates import downdated_starts, gauss_newton
 
 Mat4 = NDArray[np.float64]
-#: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
-F_SCALE_PX = 1.0
 
 
 def rigid(R: ArrayLike, t: ArrayLike) -> Mat4:

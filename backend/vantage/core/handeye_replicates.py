@@ -18,13 +18,27 @@ Python loop per replicate.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from vantage.core.handeye_refine import RefinementProblem
+#: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|
+#: (`handeye_refine.refine` hands it to scipy; `handeye_refine.F_SCALE_PX` is this).
+F_SCALE_PX = 1.0
+
+
+class RefinementProblem(Protocol):
+    """What the re-solves read of `handeye_refine.RefinementProblem` (its docstring has the frames and units)."""
+
+    F: NDArray[np.float64]
+    P: NDArray[np.float64]
+    observed: NDArray[np.float64]
+    seen: NDArray[np.bool_]
+    K: NDArray[np.float64]
+    dist: NDArray[np.float64]
+    B0: NDArray[np.float64]
+    X0: NDArray[np.float64]
 
 #: Points (replicates × stops × corners) evaluated per numpy pass: each of the pass's arrays then stays below
 #: 120 kB, in the processor's cache and under the allocator's threshold for fresh (zeroed, page-faulted) memory
@@ -105,14 +119,12 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
                      per_stop: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(H (m, 12, 12), g (m, 12)) of each replicate's robust Gauss–Newton step at its parameters `xs` (m, 12)
     over the stops its `keep` row (m, n) holds, r being the corner residuals (px), z = 1 + (r/f)² (f =
-    `handeye_refine.F_SCALE_PX`): g = Jᵀ·ρ′·r with the soft-L1 loss's ρ′ = z^−½ — the robust cost's gradient,
+    `F_SCALE_PX`): g = Jᵀ·ρ′·r with the soft-L1 loss's ρ′ = z^−½ — the robust cost's gradient,
     zero at the stationary point `handeye_refine.refine` finds — and H = Jᵀ·(ρ′ + 2ρ″·(r/f)²)·J = Jᵀ·z^−³ᐟ²·J,
     the cost's Gauss–Newton Hessian as scipy's least_squares forms it (its curvature term makes the steps
     converge in two where ρ′ alone, the reweighted least squares, takes three). Unseen corners weigh nothing.
     Units: H px² per (rad or mm)², g px² per rad or mm, in the parameters' order. `per_stop`: each stop's share
     apart, (m, n, 12, 12) and (m, n, 12)."""
-    from vantage.core.handeye_refine import F_SCALE_PX
-
     m, n = len(xs), len(problem.F)
     RB = problem.B0[:3, :3] @ rotations(xs[:, 0:3])
     tB = problem.B0[:3, 3] + xs[:, 3:6]
