@@ -172,9 +172,9 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
 
 
 def downdated_starts(problem: RefinementProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(n, 12) the parameters without each stop to first order: one Newton step from the full solution `x` on the
-    other stops' cost, from the full solution's own per-stop blocks (H − Hᵢ)·δ = −(g − gᵢ); NaN rows where
-    H − Hᵢ is singular (a stop the solution cannot do without)."""
+    """(n, 12) the parameters (rad, mm) without each stop to first order: one Newton step from the full solution
+    `x` on the other stops' cost, from the full solution's own per-stop blocks (H − Hᵢ)·δ = −(g − gᵢ); NaN rows
+    where H − Hᵢ is singular (a stop the solution cannot do without)."""
     n = len(problem.F)
     Hj, gj = normal_equations(problem, x[None], np.ones((1, n), dtype=bool), per_stop=True)
     with np.errstate(all="ignore"):
