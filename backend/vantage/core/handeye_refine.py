@@ -6,7 +6,8 @@ project through cam_from_board_i = B⁻¹·F_i·X and the camera's intrinsics (K
 fixed). `RefinementProblem.residuals` are predicted minus observed corners (px); `refine` minimises them
 with scipy's ``least_squares`` (trust-region reflective, soft-L1 loss of scale `F_SCALE_PX` px), with the
 analytic Jacobian `RefinementProblem.jacobian`; `loo_one_step` re-solves without each stop by one
-Gauss–Newton step, `loo_exact` to convergence.
+Gauss–Newton step, `loo_exact` to convergence, and `resolve_subsets` any subsets of the stops (the split
+halves), all of them at once (`vantage.core.handeye_replicates`).
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core.handeye_replicates import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
+from vantage.core.handeye_replicates import downdated_starts, gauss_newton
+
 Mat4 = NDArray[np.float64]
-#: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|.
-F_SCALE_PX = 1.0
 
 
 def rigid(R: ArrayLike, t: ArrayLike) -> Mat4:
@@ -189,30 +191,33 @@ LOO_STEP_TOL = 1e-7
 
 def loo_exact(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
               n: int, per_stop: int) -> list[NDArray[np.float64]]:
-    """Parameters without each stop, re-solved to convergence: from the one-step estimate (`loo_one_step`, on
-    the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the kept stops —
-    the normal equations Jᵀ·W·J δ = −Jᵀ·W·r with the soft-L1 weights W = ρ′ recomputed each step (iteratively
-    reweighted least squares: its fixed point is the stationary point `refine` finds) — until the step is
-    below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by `refine`."""
+    """Parameters without each stop, re-solved to convergence: from the one-step estimate (one Newton step from
+    the full solution `x` on the other stops' cost: `handeye_replicates.downdated_starts`; where that is singular,
+    `loo_one_step` on the full solution's Jacobian `J` and weighted residuals `r`), robust Gauss–Newton on the
+    kept stops — the gradient Jᵀ·ρ′·r of the soft-L1 cost and its Gauss–Newton Hessian recomputed each step
+    (`handeye_replicates.normal_equations`: the step's fixed point is the stationary point `refine` finds) —
+    until the step is below `LOO_STEP_TOL`; a stop that does not converge in `LOO_MAX_STEPS` is re-solved by
+    `refine`. All n re-solves step together (`handeye_replicates.gauss_newton`)."""
+    keep = ~np.eye(n, dtype=bool)
+    starts = downdated_starts(problem, x)
+    singular = ~np.isfinite(starts).all(axis=1)
+    if singular.any():
+        starts[singular] = np.array(loo_one_step(problem, x, J, r, n, per_stop))[singular]
+    return resolve_subsets(problem, starts, keep, x)
+
+
+def resolve_subsets(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_],
+                    x: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """Parameters (12,) of each subset of the stops (`keep` (m, n)) re-solved from its start (`starts` (m, 12)) by
+    robust Gauss–Newton (`loo_exact`); one not converged in `LOO_MAX_STEPS` steps is finished by `refine`, and one
+    that ends non-finite is re-solved by `refine` from the full solution `x`."""
+    xs, converged = gauss_newton(problem, starts, keep, LOO_MAX_STEPS, LOO_STEP_TOL)
     out = []
-    for i, x_i in enumerate(loo_one_step(problem, x, J, r, n, per_stop)):
-        keep = np.arange(n) != i
-        for _ in range(LOO_MAX_STEPS):
-            ri = problem.residuals(x_i, keep)
-            Ji = problem.jacobian(x_i, keep)
-            Jw = Ji * (robust_weights(ri) ** 2)[:, None]
-            H = np.einsum("ij,ik->jk", Jw, Ji)  # two operands: a three-operand einsum is 10 × slower here
-            g = np.einsum("ij,i->j", Jw, ri)
-            step = -np.linalg.solve(H, g) if np.all(np.isfinite(H)) else np.full(12, np.nan)
-            if not np.all(np.isfinite(step)):
-                break
-            x_i = x_i + step
-            if float(np.abs(step).max()) < LOO_STEP_TOL:
-                break
-        else:
-            x_i = refine(problem, x_i, keep).x
+    for x_i, ok, rows in zip(xs, converged, keep, strict=True):
+        if not ok:
+            x_i = refine(problem, x_i, rows).x
         if not np.all(np.isfinite(x_i)):
-            x_i = refine(problem, x, keep).x
+            x_i = refine(problem, x, rows).x
         out.append(x_i)
     return out
 
