@@ -1,14 +1,16 @@
-"""The planner's figures on fixed plans equal those recorded before its numerics were reworked for speed.
+"""The planner's figures on fixed plans equal those recorded, so a rework of its numerics for speed changes none.
 
 `tests/data/plan_figures.json` holds every figure the plan page and `vantage plan` print (per candidate:
 usability, visible stops, ΔY, Ex/Ey/Ez, overall and its 10–90 % band and sd, the reasons; the best, its
 reason, the ΔY zero and the comparison sentence; a session's own rows, ρ and band sentence) of five fixed
-plans (four cell files, one measured session), recorded at commit 7ef7847 (before the batched
-jacobians). A rework of the planner must leave them equal: to 1e-6 mm and 1e-9 relative (three orders
-below the 0.001 mm the page prints), and every printed text identical. The band's fixed joint sample
-goes through an eigendecomposition whose near-equal eigenvalues make it sensitive to the last bits of the
-normal equations (summing them in another order moved a p90 by 0.003 mm), so a rework must keep their
-arithmetic. Re-record (`python -m tests.test_plan_figures`) only for an intended change of the figures,
+plans (four cell files, one measured session). Recorded at commit 7ef7847 (before the batched jacobians);
+the band and sd re-recorded once when their fixed joint sample moved from the eigendecomposition of the
+residuals' covariance (whose eigenvectors within near-equal eigenvalues follow the last bits of the normal
+equations: summing them in another order moved a p90 by 0.003 mm) to the Cholesky factor of the centres'
+covariance, which follows them continuously (`tests/test_plan_band.py` holds the new band against a brute
+Monte Carlo of the model); every other figure was unchanged by that. A rework of the planner must leave them
+equal: to 1e-6 mm and 1e-9 relative (three orders below the 0.001 mm the page prints), and every printed
+text identical. Re-record (`python -m tests.test_plan_figures`) only for an intended change of the figures,
 and say why.
 """
 

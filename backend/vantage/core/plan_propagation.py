@@ -357,24 +357,23 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     return Sigma, cond, centre_cam
 
 
-def _registration_residual(Sigma: F64, centres: F64, mask: F64) -> F64:
-    """P·Σ·Pᵀ (C, 3M, 3M): the covariance Σ of the visible centres `centres` (C, M, 3) mm with the span of a
-    small rigid motion of them removed (the best-fit rigid transform absorbs it; collinear stops leave one
-    fewer); `mask` (C, M) 1 for the visible stops."""
+def registration_projection(centres: F64, mask: F64) -> F64:
+    """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
+    the span of a small rigid motion of them (the best-fit rigid transform absorbs it; collinear stops leave
+    one fewer); `mask` (C, M) 1 for the visible stops. A residual's covariance is P·Σ·Pᵀ."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
     A_fit = np.concatenate([-skew(q), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1) * mask[..., None, None]
     A_fit = A_fit.reshape(C, 3 * M, 6)
     A_t = np.swapaxes(A_fit, -1, -2)
-    P = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
-    E: F64 = P @ Sigma @ np.swapaxes(P, -1, -2)
-    return E
+    P: F64 = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
+    return P
 
 
 def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
-    """Ex, Ey, Ez, overall and the overall's spread (mm, (C,) each) of residuals with covariance E (C, 3M, 3M) mm²
-    over the visible stops `mask` (C, M) (the module docstring of `vantage.core.planner`)."""
+    """Ex, Ey, Ez and overall (mm, (C,) each) of residuals with covariance E (C, 3M, 3M) mm² over the visible
+    stops `mask` (C, M) (the module docstring of `vantage.core.planner`)."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     blocks = np.stack([E[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] for m in range(M)], axis=1)   # (C, M, 3, 3)
@@ -383,21 +382,54 @@ def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
     lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
     overall = (expected_norm(lam) * weights).sum(axis=1)
-    sample_overall = _joint_sample(E, weights)
-    p10, p90 = np.percentile(sample_overall, [10, 90], axis=1)
-    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall, "overall_sd_mm": sample_overall.std(axis=1),
-            "overall_p10_mm": p10, "overall_p90_mm": p90}
+    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall}
 
 
-def _joint_sample(E: F64, weights: F64) -> F64:
-    """(C, samples) the weighted mean over stops of ‖e_m‖ for a fixed sample of residuals e ~ N(0, E), E
-    (C, 3M, 3M) mm², `weights` (C, M): e = V·√Λ·z with E = V·Λ·Vᵀ (`numpy.linalg.eigh`) and z a fixed
-    unit-Gaussian sample (the same plan gives the same numbers)."""
+def band(Sigma: F64, P: F64, mask: F64) -> dict[str, F64]:
+    """The spread a measured overall would show (mm, (C,) each: sd, 10th and 90th percentiles) from
+    `joint_sample` of residuals P·e, e ~ N(0, Σ): `Sigma` (C, 3M, 3M) mm² of the centres (zero rows for the
+    stops not visible), `P` (C, 3M, 3M) the registration's projection, `mask` (C, M) the visible stops."""
+    weights = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1)
+    sample = joint_sample(Sigma, P, weights)
+    p10, p90 = np.percentile(sample, [10, 90], axis=1)
+    return {"overall_sd_mm": sample.std(axis=1), "overall_p10_mm": p10, "overall_p90_mm": p90}
+
+
+def _cholesky(S: F64) -> F64:
+    """Lower Cholesky factors (C, n, n) of symmetric positive definite S (C, n, n); a candidate whose S
+    is not numerically positive definite gets the root V·√Λ of its eigendecomposition instead (any
+    root L with L·Lᵀ = S samples the same Gaussian)."""
+    try:
+        L: F64 = np.linalg.cholesky(S)
+        return L
+    except np.linalg.LinAlgError:
+        pass
+    L = np.empty_like(S)
+    for c in range(len(S)):
+        try:
+            L[c] = np.linalg.cholesky(S[c])
+        except np.linalg.LinAlgError:
+            w, V = np.linalg.eigh(S[c])
+            L[c] = V * np.sqrt(np.clip(w, 0.0, None))
+    return L
+
+
+def joint_sample(Sigma: F64, P: F64, weights: F64) -> F64:
+    """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = P·L·z, mm.
+
+    `Sigma` (C, 3M, 3M) mm²: the centres' covariance before the registration (positive definite over the
+    visible stops; its zero rows, the stops not visible, get a unit placeholder); L its Cholesky factor
+    (Σ = L·Lᵀ, unique, so the sample follows Σ continuously — no eigenvector choice within near-equal
+    eigenvalues); `P` (C, 3M, 3M) the registration's projection (`registration_projection`), so
+    r ~ N(0, P·Σ·Pᵀ); z a fixed unit-Gaussian sample (the same plan gives the same numbers); `weights`
+    (C, M), zero for the stops not visible.
+    """
     M = weights.shape[1]
-    Es = E + np.swapaxes(E, -1, -2)
-    Es *= 0.5
-    w, root = np.linalg.eigh(Es)
-    root *= np.sqrt(np.clip(w, 0.0, None))[:, None, :]
+    S = Sigma + np.swapaxes(Sigma, -1, -2)
+    S *= 0.5
+    idx = np.arange(3 * M)
+    S[:, idx, idx] += np.repeat(weights == 0.0, 3, axis=1)  # placeholders: weight 0, and P keeps them apart
+    root = P @ _cholesky(S)
     z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
     e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
     np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
@@ -406,6 +438,25 @@ def _joint_sample(E: F64, weights: F64) -> F64:
     np.sqrt(norms, out=norms)
     sample: F64 = (norms @ weights[:, :, None])[..., 0]
     return sample
+
+
+def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
+                   sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None
+                   ) -> tuple[F64, F64, F64, F64]:
+    """The first-order model of the registration's residuals, arguments as `propagate`: (Σ (C, 3M, 3M) mm² of
+    the visible board centres in the ref frame with the tracker noise, zero rows for the other stops; P
+    (C, 3M, 3M) the registration's projection, so the residuals' covariance is P·Σ·Pᵀ; `mask` (C, M) 1 for
+    the visible stops; `cond` (C,) as `propagate`)."""
+    M = visible.shape[1]
+    mask = visible.astype(np.float64)
+    Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
+                                                pooled_information)
+    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
+    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
+    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
+    # the registration's residual: translation cancels in the centred centres
+    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
+    return Sigma, registration_projection(centres, mask), mask, cond
 
 
 def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
@@ -421,14 +472,7 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
     need ≥ 1 visible stop; the caller discards those with too few.
     """
-    M = visible.shape[1]
-    mask = visible.astype(np.float64)
-    Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
-                                                pooled_information)
-    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
-    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
-    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
-    # the registration's residual: translation cancels in the centred centres
-    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
-    E = _registration_residual(Sigma, centres, mask)
-    return {**_error_statistics(E, mask), "cond": cond}
+    Sigma, P, mask, cond = residual_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
+                                          tracker_noise_mm, intrinsics, pooled_information)
+    E = P @ Sigma @ np.swapaxes(P, -1, -2)
+    return {**_error_statistics(E, mask), **band(Sigma, P, mask), "cond": cond}

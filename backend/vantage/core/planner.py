@@ -28,10 +28,13 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
   per stop a 3×3 covariance Σ_i of the residual e_i. Then Ex = mean_i √(2/π)·√Σ_i[x,x] (E|N(0, s²)| =
   s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (a quadrature on the sphere), with the
-  standard deviation and 10th–90th percentiles a measured overall over these stops would show (a
-  fixed 256-point sample of the residuals' joint Gaussian: the stops' errors are correlated through
-  the intrinsics): the uncertainty of any comparison with a measurement. Deterministic: the same plan
-  gives the same numbers.
+  standard deviation and 10th–90th percentiles a measured overall over these stops would show: the
+  uncertainty of any comparison with a measurement. They come from a fixed 256-point sample of the
+  residuals' joint Gaussian (the stops' errors are correlated through the intrinsics), r = P·L·z with L
+  the Cholesky factor of the centres' covariance Σ (unique, so the band follows the inputs continuously),
+  P the registration's projection and z a seeded unit-Gaussian sample (`plan_propagation.joint_sample`);
+  against a brute Monte Carlo of the same model its percentiles sit within a 256-point sample's error
+  (`tests/test_plan_band.py`). Deterministic: the same plan gives the same numbers.
 
 Not modelled: the detector's bias (cornerSubPix on rendered or real images has a systematic floor of
 ≈ 0.02 px that does not average away), lens-model mismatch, tracker-to-board offsets.

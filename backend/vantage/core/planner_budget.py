@@ -29,7 +29,7 @@ def plan_cost(n_candidates: int, n_stops: int, n_corners: int) -> tuple[float, f
 
     Per candidate: the projections and jacobians of every stop's corners (≈ 400 operations and ≈ 300 bytes
     of arrays per stop and corner), and the stops' joint covariance (3M × 3M): its projection onto the
-    registration's residual space and eigendecomposition (≈ 350·M³) and the 256 samples of its spread
+    registration's residual space and Cholesky factor (≈ 350·M³) and the 256 samples of its spread
     (≈ 4700·M²), with ≈ 10 such matrices alive (720·M² bytes). The bytes came out 1.5–2× numpy's peak
     allocation (tracemalloc) on cells of 8–100 stops and 88–2400 corners; one operation took 1–5 ns there.
     """
