@@ -159,9 +159,51 @@ def _add_scaled(acc: F64, coef: float, arr: F64) -> None:
         acc += coef * arr
 
 
-def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64) -> None:
+def _constant_columns(cols: list[int], tie_fy: bool) -> list[tuple[int, int, float]]:
+    """(column, row, value) of the intrinsics' jacobian entries that are the same for every corner: ∂v/∂fx
+    (0 unless fy is tied to fx), ∂u/∂fy, and ∂(u, v)/∂(cx, cy)."""
+    fixed = {(0, 1): 0.0, (1, 0): 0.0, (2, 0): 1.0, (2, 1): 0.0, (3, 0): 0.0, (3, 1): 1.0}
+    if tie_fy:
+        del fixed[(0, 1)]
+    return [(6 + k, row, value) for k, col in enumerate(cols) for (c, row), value in fixed.items() if c == col]
+
+
+def fill_constant_columns(J: F64, cols: list[int], tie_fy: bool) -> None:
+    """Write the constant entries (`_constant_columns`) of a jacobian buffer J (..., 6 + len(cols), 2, N),
+    once: `_write_jacobian(..., constants=False)` then leaves them."""
+    for column, row, value in _constant_columns(cols, tie_fy):
+        J[..., column, row, :] = value
+
+
+def _write_intrinsics(p: _Pinhole, cols: list[int], tie_fy: bool, J: F64) -> None:
+    """The varying entries of ∂(u, v)/∂ intrinsics `cols` (px per px of fx, fy; px per unit of distortion
+    in OpenCV's order) into J (..., 6 + len(cols), 2, N)."""
+    m = p.model
+    scaled: tuple[F64, F64] | None = None
+    for k, col in enumerate(cols):
+        ju, jv = J[..., 6 + k, 0, :], J[..., 6 + k, 1, :]
+        if col == 0:
+            ju[...] = p.xd
+            if tie_fy:  # fy = fx · (fy/fx): the fx column carries both
+                np.multiply(p.yd, m.fy / m.fx, out=jv)
+        elif col == 1:
+            jv[...] = p.yd
+        elif col >= 4 and p.b is None and col - 4 in (0, 1, 4):  # radial: (fx·x, fy·y)·r²ⁿ
+            if scaled is None:
+                scaled = (m.fx * p.x, m.fy * p.y)
+            r2 = p.r2
+            r2n = r2 if col == 4 else r2 * r2 if col == 5 else r2 * r2 * r2
+            np.multiply(scaled[0], r2n, out=ju)
+            np.multiply(scaled[1], r2n, out=jv)
+        elif col >= 4:
+            ju[...], jv[...] = p.d_pixels_d_intrinsic(col)
+
+
+def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64,
+                    constants: bool = True) -> None:
     """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
-    and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame."""
+    and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame.
+    `constants=False`: J's constant entries were written already (`fill_constant_columns`)."""
     rows = [(J[..., 3, r, :], J[..., 4, r, :], J[..., 5, r, :]) for r in range(2)]
     p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
     for r in range(2):
@@ -171,11 +213,9 @@ def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_f
             out = J[..., k, r, :]
             np.multiply(v[a], jx[b], out=out)
             out -= v[b] * jx[a]
-    for k, col in enumerate(cols):
-        du, dv = p.d_pixels_d_intrinsic(col)
-        J[..., 6 + k, 0, :], J[..., 6 + k, 1, :] = du, dv
-    if cols and tie_fy:  # fy = fx · (fy/fx): the fx column carries both
-        J[..., 6, 1, :] += p.yd * (p.model.fy / p.model.fx)
+    if constants:
+        fill_constant_columns(J, cols, tie_fy)
+    _write_intrinsics(p, cols, tie_fy, J)
 
 
 def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], tie_fy: bool) -> tuple[F64, F64]:
@@ -237,9 +277,11 @@ def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
     """(C, M) smallest projected side (px) between neighbouring corners of pixels u, v (C, M, N), N = rows·cols."""
     shape = u.shape[:2] + board_shape
     u, v = u.reshape(shape), v.reshape(shape)
-    along = np.sqrt(np.diff(u, axis=3) ** 2 + np.diff(v, axis=3) ** 2).min(axis=(2, 3))
-    across = np.sqrt(np.diff(u, axis=2) ** 2 + np.diff(v, axis=2) ** 2).min(axis=(2, 3))
-    smallest: F64 = np.minimum(along, across)
+    du, dv = u[..., 1:] - u[..., :-1], v[..., 1:] - v[..., :-1]                  # along a row
+    along = du * du + dv * dv
+    du, dv = u[..., 1:, :] - u[..., :-1, :], v[..., 1:, :] - v[..., :-1, :]      # across rows
+    across = du * du + dv * dv
+    smallest: F64 = np.sqrt(np.minimum(along.min(axis=(2, 3)), across.min(axis=(2, 3))))  # √ of the least
     return smallest
 
 
@@ -278,6 +320,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     v_all = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ corners_board.T).reshape(C, M, 3, N)
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
     J_all = np.empty((min(batch, int(has_normal.sum())), M, K, 2, N))  # reused: one allocation per survey
+    fill_constant_columns(J_all, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
@@ -292,7 +335,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, J)
+                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, J, constants=False)
                 J_flat = J.reshape(len(idx), M, K, 2 * N)
                 normal[sl] = J_flat @ np.swapaxes(J_flat, -1, -2)
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
