@@ -275,3 +275,33 @@ def test_expected_norm_equals_a_large_sample() -> None:
     for lam in ([1.0, 1.0, 1.0], [1.0, 1e-2, 1e-4], [4.0, 1.0, 0.25]):
         z = rng.standard_normal((1_000_000, 3))
         assert expected_norm(np.array(lam)) == pytest.approx(np.sqrt(z**2 @ np.array(lam)).mean(), rel=2e-3)
+
+
+@pytest.mark.parametrize(("dist", "cols", "tie"), [
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], [0, 1, 2, 3, 4, 5, 6, 7, 8], False),
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], [0, 2, 3, 4, 5], True),                      # fy tied to fx
+    ([0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02], list(range(12)), False),       # rational
+    ([-0.1, 0.05, 0.0, 0.0, 0.0], None, False),                                       # known intrinsics
+])
+def test_survey_normal_equations_equal_the_jacobians_product(dist: list[float], cols: list[int] | None,
+                                                             tie: bool) -> None:
+    """`survey` sums JᵀJ as its u rows' and v rows' products over their own columns (`row_split_layout`):
+    equal to the full product of `residual_jacobian`'s jacobian, for every intrinsics layout."""
+    from vantage.core import plan_propagation as prop
+    from vantage.core.camera_model import CameraModel
+
+    model = CameraModel(fx=1650.0, fy=1640.0, cx=641.0, cy=478.0, dist=np.array(dist),
+                        dist_model="rational" if len(dist) == 8 else "k1k2p1p2k3", image_size=(1280, 960))
+    board = planner.Board(11, 8, 15.0)
+    rng = np.random.default_rng(8)
+    R = np.array([[cv2.Rodrigues(rng.normal(scale=0.3, size=3))[0] for _ in range(3)] for _ in range(2)])
+    t = rng.uniform([-60, -40, 700], [60, 40, 900], size=(2, 3, 3))
+    obj = board.object_points()
+    _, _, normal, has = prop.survey(model, R, t, planner.board_outline_board(board, 0.0), obj,
+                                    (board.rows, board.cols), board.centre_board(), (0.0, 89.0, 1.0, 1), cols, tie)
+    assert has.all()
+    v = np.einsum("cmij,nj->cmni", R, obj)
+    _, J = prop.residual_jacobian(model, v + t[:, :, None, :], v, [] if cols is None else cols, tie)
+    J = J.reshape(2, 3, J.shape[2], -1)
+    expected = J @ np.swapaxes(J, -1, -2)
+    assert np.allclose(normal, expected, rtol=1e-12, atol=1e-9 * np.abs(expected).max())

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -168,20 +169,24 @@ def _constant_columns(cols: list[int], tie_fy: bool) -> list[tuple[int, int, flo
     return [(6 + k, row, value) for k, col in enumerate(cols) for (c, row), value in fixed.items() if c == col]
 
 
-def fill_constant_columns(J: F64, cols: list[int], tie_fy: bool) -> None:
-    """Write the constant entries (`_constant_columns`) of a jacobian buffer J (..., 6 + len(cols), 2, N),
-    once: `_write_jacobian(..., constants=False)` then leaves them."""
+#: A jacobian's entry by (column, row): column 0–2 ω, 3–5 δt, 6 + k intrinsic k; row 0 u, 1 v → its (..., N) view.
+Entry = Callable[[int, int], F64]
+
+
+def fill_constant_columns(entry: Entry, cols: list[int], tie_fy: bool) -> None:
+    """Write the constant entries (`_constant_columns`) of a jacobian buffer, once:
+    `_write_jacobian(..., constants=False)` then leaves them."""
     for column, row, value in _constant_columns(cols, tie_fy):
-        J[..., column, row, :] = value
+        entry(column, row)[...] = value
 
 
-def _write_intrinsics(p: _Pinhole, cols: list[int], tie_fy: bool, J: F64) -> None:
+def _write_intrinsics(p: _Pinhole, cols: list[int], tie_fy: bool, entry: Entry) -> None:
     """The varying entries of ∂(u, v)/∂ intrinsics `cols` (px per px of fx, fy; px per unit of distortion
-    in OpenCV's order) into J (..., 6 + len(cols), 2, N)."""
+    in OpenCV's order)."""
     m = p.model
     scaled: tuple[F64, F64] | None = None
     for k, col in enumerate(cols):
-        ju, jv = J[..., 6 + k, 0, :], J[..., 6 + k, 1, :]
+        ju, jv = entry(6 + k, 0), entry(6 + k, 1)
         if col == 0:
             ju[...] = p.xd
             if tie_fy:  # fy = fx · (fy/fx): the fx column carries both
@@ -199,23 +204,49 @@ def _write_intrinsics(p: _Pinhole, cols: list[int], tie_fy: bool, J: F64) -> Non
             ju[...], jv[...] = p.d_pixels_d_intrinsic(col)
 
 
-def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64,
+def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, entry: Entry,
                     constants: bool = True) -> None:
-    """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
-    and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame.
-    `constants=False`: J's constant entries were written already (`fill_constant_columns`)."""
-    rows = [(J[..., 3, r, :], J[..., 4, r, :], J[..., 5, r, :]) for r in range(2)]
+    """Fill a jacobian, ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm) and the
+    intrinsics `cols`, through `entry` (`Entry`); `v` = R·X_board, three (..., N) component arrays, mm,
+    camera frame. `constants=False`: its constant entries were written already (`fill_constant_columns`)."""
+    rows = [(entry(3, r), entry(4, r), entry(5, r)) for r in range(2)]
     p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
     for r in range(2):
         jx = rows[r]
         # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
         for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
-            out = J[..., k, r, :]
+            out = entry(k, r)
             np.multiply(v[a], jx[b], out=out)
             out -= v[b] * jx[a]
     if constants:
-        fill_constant_columns(J, cols, tie_fy)
-    _write_intrinsics(p, cols, tie_fy, J)
+        fill_constant_columns(entry, cols, tie_fy)
+    _write_intrinsics(p, cols, tie_fy, entry)
+
+
+def _laid_entry(J: F64, position: list[int]) -> Entry:
+    """`Entry` of a jacobian J (..., M, 2, K, N) in the column order `position` (`row_split_layout`)."""
+
+    def entry(column: int, row: int) -> F64:
+        view: F64 = J[..., row, position[column], :]
+        return view
+
+    return entry
+
+
+def row_split_layout(cols: list[int], tie_fy: bool) -> tuple[list[int], tuple[int, int], tuple[int, int]]:
+    """A column order of the jacobian in which the columns the u rows use and those the v rows use are each
+    one contiguous range, so that JᵀJ = J_uᵀJ_u + J_vᵀJ_v is two products without the other row's zeros.
+
+    Returns (`position`: the layout index of each column, in `_write_jacobian`'s numbering; the u range; the v
+    range). Order: cx and (untied) fx, which only u uses; ω, δt, a tied fx and the distortion, which both use;
+    fy and cy, which only v uses."""
+    intr = {col: 6 + k for k, col in enumerate(cols)}
+    u_only = [intr[c] for c in ((2, 0) if not tie_fy else (2,)) if c in intr]
+    v_only = [intr[c] for c in (1, 3) if c in intr]
+    both = [c for c in range(6 + len(cols)) if c not in u_only and c not in v_only]
+    order = u_only + both + v_only
+    position = [order.index(c) for c in range(len(order))]
+    return position, (0, len(u_only) + len(both)), (len(u_only), len(order))
 
 
 def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], tie_fy: bool) -> tuple[F64, F64]:
@@ -224,7 +255,12 @@ def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], t
     v = R·X_board (..., N, 3) mm) and by the intrinsics `cols` (`free_intrinsics`)."""
     p = _Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
     J = np.empty(X_cam.shape[:-2] + (6 + len(cols), 2, X_cam.shape[-2]))
-    _write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, J)
+
+    def entry(column: int, row: int) -> F64:
+        view: F64 = J[..., column, row, :]
+        return view
+
+    _write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, entry)
     return np.stack([p.u, p.v], axis=-1), J
 
 
@@ -319,8 +355,11 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # the optical axis (their values are never used; this keeps the projection finite)
     v_all = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ corners_board.T).reshape(C, M, 3, N)
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
-    J_all = np.empty((min(batch, int(has_normal.sum())), M, K, 2, N))  # reused: one allocation per survey
-    fill_constant_columns(J_all, free, tie_fy)
+    # the jacobian in `row_split_layout`, (batch, M, row, column, N): reused, one allocation per survey
+    position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
+    pos = np.array(position)
+    J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
+    fill_constant_columns(_laid_entry(J_all, position), free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
@@ -335,9 +374,13 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, J, constants=False)
-                J_flat = J.reshape(len(idx), M, K, 2 * N)
-                normal[sl] = J_flat @ np.swapaxes(J_flat, -1, -2)
+                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, _laid_entry(J, position),
+                                constants=False)
+                Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
+                laid = np.zeros((len(idx), M, K, K))
+                laid[..., u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
+                laid[..., v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
+                normal[sl] = laid[..., pos[:, None], pos[None, :]]            # back to the columns' order
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
 
@@ -443,18 +486,17 @@ def _cholesky(S: F64) -> F64:
     is not numerically positive definite gets the root V·√Λ of its eigendecomposition instead (any
     root L with L·Lᵀ = S samples the same Gaussian)."""
     try:
-        L: F64 = np.linalg.cholesky(S)
-        return L
+        return np.asarray(np.linalg.cholesky(S), dtype=np.float64)
     except np.linalg.LinAlgError:
         pass
-    L = np.empty_like(S)
+    roots: F64 = np.empty_like(S)
     for c in range(len(S)):
         try:
-            L[c] = np.linalg.cholesky(S[c])
+            roots[c] = np.linalg.cholesky(S[c])
         except np.linalg.LinAlgError:
             w, V = np.linalg.eigh(S[c])
-            L[c] = V * np.sqrt(np.clip(w, 0.0, None))
-    return L
+            roots[c] = V * np.sqrt(np.clip(w, 0.0, None))
+    return roots
 
 
 def joint_sample(Sigma: F64, P: F64, weights: F64) -> F64:
