@@ -150,3 +150,25 @@ def test_a_covariance_cholesky_refuses_is_sampled_through_its_eigendecomposition
     L = prop._cholesky(np.stack([good, singular]))
     assert np.allclose(L[0], np.linalg.cholesky(good))
     assert np.allclose(L[1] @ L[1].T, singular, atol=1e-12)
+
+
+def _prediction(d_mm: float, overall: float, p10: float, p90: float) -> planner.CandidatePrediction:
+    return planner.CandidatePrediction(
+        position_mm=[d_mm, 0.0, 0.0], d_mm=d_mm, label=None, usable=True, visible_stops=8,
+        visible_stop_ids=[f"{i:02d}" for i in range(1, 9)], delta_y_mean_mm=1000.0 - d_mm, delta_y_sum_mm=0.0,
+        reasons=[], ex_mm=0.0, ey_mm=0.0, ez_mm=0.0, overall_mm=overall, overall_sd_mm=0.01,
+        overall_p10_mm=p10, overall_p90_mm=p90)
+
+
+@pytest.mark.parametrize(("other_mm", "inside"), [(0.055, True), (0.09, False), (0.045, False)])
+def test_the_sentences_say_within_only_of_a_value_inside_the_band(other_mm: float, inside: bool) -> None:
+    """The best's reason and the comparison sentence are computed from the best's band [p10, p90]: "within"
+    only for a value inside it — above p90, or (a band that does not hold its own mean) below p10, not."""
+    best = _prediction(0.0, 0.04, 0.05, 0.08)
+    reason = planner._best_entry([best, _prediction(500.0, other_mm, 0.01, 0.2)])["reason"]
+    assert ("within that spread" in reason) is inside, reason
+    rail = [best] + [_prediction(d, 1.0, 0.5, 1.5) for d in (100.0, 200.0, 300.0, 400.0)]
+    rail.append(_prediction(1000.0, other_mm, 0.01, 0.2))  # the candidate nearest the ΔY zero
+    out = {"best": planner._best_entry(rail[:1]), "delta_y_zero_d_mm": 1000.0}
+    sentence = planner._comparison(out, rail)
+    assert sentence is not None and ("within the best one's 10–90 % band" in sentence) is inside, sentence

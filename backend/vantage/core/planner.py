@@ -336,10 +336,14 @@ def _best_entry(usable: list[CandidatePrediction]) -> dict[str, Any]:
         second = ranked[1]
         reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
                    + (" — within that spread, so the two are not told apart by one measurement"
-                      if second.overall_mm is not None and best.overall_p90_mm is not None
-                      and second.overall_mm <= best.overall_p90_mm else ""))
+                      if _in_band(second.overall_mm, best.overall_p10_mm, best.overall_p90_mm) else ""))
     entry["reason"] = reason
     return entry
+
+
+def _in_band(value_mm: float | None, p10_mm: float | None, p90_mm: float | None) -> bool:
+    """Whether `value_mm` lies inside the 10–90 % band [p10, p90] (mm); False when any is missing."""
+    return value_mm is not None and p10_mm is not None and p90_mm is not None and p10_mm <= value_mm <= p90_mm
 
 
 def _no_best_message(predictions: list[CandidatePrediction], limits: VisibilityLimits) -> str:
@@ -394,7 +398,7 @@ def _comparison(out: dict[str, Any], predictions: list[CandidatePrediction]) -> 
             f"predicts {near.overall_mm:.3f} mm")
     if gap <= 1.5 * _rail_step(predictions):
         return head + " — they coincide (within 1.5 rail steps)"
-    if near.overall_mm <= best["predicted_overall_p90_mm"]:
+    if _in_band(near.overall_mm, best["predicted_overall_p10_mm"], best["predicted_overall_p90_mm"]):
         return head + (" — apart, but within the best one's 10–90 % band: one measurement at each would not "
                        "tell them apart")
     factor = near.overall_mm / best["predicted_overall_mm"]
