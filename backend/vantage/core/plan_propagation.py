@@ -457,12 +457,28 @@ def registration_projection(centres: F64, mask: F64) -> F64:
     return P
 
 
-def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
-    """Ex, Ey, Ez and overall (mm, (C,) each) of residuals with covariance E (C, 3M, 3M) mm² over the visible
-    stops `mask` (C, M) (the module docstring of `vantage.core.planner`)."""
+def residual_root(Sigma: F64, P: F64, mask: F64) -> F64:
+    """(C, 3M, 3M) a root of the registration residuals' covariance, P·L with L·Lᵀ = Σ (mm): `Sigma` (C, 3M, 3M)
+    mm² of the centres before the registration (positive definite over the visible stops; its zero rows,
+    the stops not visible, get a unit placeholder, which P keeps apart and their weight 0 leaves out), L
+    its Cholesky factor (unique, so the root follows Σ continuously — no eigenvector choice within
+    near-equal eigenvalues), `P` (C, 3M, 3M) the registration's projection (`registration_projection`),
+    `mask` (C, M) 1 for the visible stops. The residuals r = P·L·z, z ~ N(0, I), have covariance P·Σ·Pᵀ."""
+    S = Sigma + np.swapaxes(Sigma, -1, -2)
+    S *= 0.5
+    idx = np.arange(S.shape[-1])
+    S[:, idx, idx] += np.repeat(mask == 0.0, 3, axis=1)
+    root: F64 = P @ _cholesky(S)
+    return root
+
+
+def _error_statistics(root: F64, mask: F64) -> dict[str, F64]:
+    """Ex, Ey, Ez and overall (mm, (C,) each) of the residuals r = root·z over the visible stops `mask` (C, M)
+    (the module docstring of `vantage.core.planner`); `root` (C, 3M, 3M) mm from `residual_root`."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
-    blocks = np.stack([E[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] for m in range(M)], axis=1)   # (C, M, 3, 3)
+    rows = root.reshape(C, M, 3, -1)
+    blocks = rows @ np.swapaxes(rows, -1, -2)                          # (C, M, 3, 3): each stop's covariance
     sd = np.sqrt(np.clip(np.einsum("cmii->cmi", blocks), 0.0, None))
     weights = mask / np.maximum(n_vis, 1)
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
@@ -471,12 +487,11 @@ def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
     return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall}
 
 
-def band(Sigma: F64, P: F64, mask: F64) -> dict[str, F64]:
-    """The spread a measured overall would show (mm, (C,) each: sd, 10th and 90th percentiles) from
-    `joint_sample` of residuals P·e, e ~ N(0, Σ): `Sigma` (C, 3M, 3M) mm² of the centres (zero rows for the
-    stops not visible), `P` (C, 3M, 3M) the registration's projection, `mask` (C, M) the visible stops."""
+def band(root: F64, mask: F64) -> dict[str, F64]:
+    """The spread a measured overall would show (mm, (C,) each: sd, 10th and 90th percentiles) from the
+    `joint_sample` of the residuals r = root·z (`residual_root`); `mask` (C, M) the visible stops."""
     weights = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1)
-    sample = joint_sample(Sigma, P, weights)
+    sample = joint_sample(root, weights)
     p10, p90 = np.percentile(sample, [10, 90], axis=1)
     return {"overall_sd_mm": sample.std(axis=1), "overall_p10_mm": p10, "overall_p90_mm": p90}
 
@@ -499,22 +514,11 @@ def _cholesky(S: F64) -> F64:
     return roots
 
 
-def joint_sample(Sigma: F64, P: F64, weights: F64) -> F64:
-    """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = P·L·z, mm.
-
-    `Sigma` (C, 3M, 3M) mm²: the centres' covariance before the registration (positive definite over the
-    visible stops; its zero rows, the stops not visible, get a unit placeholder); L its Cholesky factor
-    (Σ = L·Lᵀ, unique, so the sample follows Σ continuously — no eigenvector choice within near-equal
-    eigenvalues); `P` (C, 3M, 3M) the registration's projection (`registration_projection`), so
-    r ~ N(0, P·Σ·Pᵀ); z a fixed unit-Gaussian sample (the same plan gives the same numbers); `weights`
-    (C, M), zero for the stops not visible.
-    """
+def joint_sample(root: F64, weights: F64) -> F64:
+    """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = root·z, mm:
+    `root` (C, 3M, 3M) from `residual_root`, z a fixed unit-Gaussian sample (the same plan gives the same
+    numbers), `weights` (C, M), zero for the stops not visible."""
     M = weights.shape[1]
-    S = Sigma + np.swapaxes(Sigma, -1, -2)
-    S *= 0.5
-    idx = np.arange(3 * M)
-    S[:, idx, idx] += np.repeat(weights == 0.0, 3, axis=1)  # placeholders: weight 0, and P keeps them apart
-    root = P @ _cholesky(S)
     z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
     e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
     np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
@@ -559,5 +563,5 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     """
     Sigma, P, mask, cond = residual_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
                                           tracker_noise_mm, intrinsics, pooled_information)
-    E = P @ Sigma @ np.swapaxes(P, -1, -2)
-    return {**_error_statistics(E, mask), **band(Sigma, P, mask), "cond": cond}
+    root = residual_root(Sigma, P, mask)
+    return {**_error_statistics(root, mask), **band(root, mask), "cond": cond}
