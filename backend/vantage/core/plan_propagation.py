@@ -1,24 +1,26 @@
-"""The planner's numerics for many candidates at once: projection with jacobians, visibility, error propagation.
+"""The planner's numerics for many candidates at once: visibility, normal equations, error propagation, the band.
 
 Arrays are batched over C candidates and M stops (N corners per board, Q outline points). Frames and
 units as `vantage.core.planner`: mm, OpenCV camera frame, px. A pose perturbation is (ω, δt) in the
 camera frame, R' = (I + [ω]×)·R, t' = t + δt, so X_cam' = X_cam + ω × (R·X_board) + δt; to first order
 the board centres' covariance does not depend on how the pose is parametrised, so this is the same
 propagation as through OpenCV's (rvec, tvec).
-The projection is `cv2.projectPoints`' pinhole with distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational;
-like OpenCV it ignores a skew term); `tests/test_planner.py` checks it and its jacobians against OpenCV.
+The projection and its jacobians are `vantage.core.plan_jacobian`'s (`cv2.projectPoints`' model).
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.camera_model import DIST_FREE, CameraModel
+from vantage.core.camera_model import CameraModel
+from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, laid_entry, row_split_layout, write_jacobian
+from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
+from vantage.core.plan_jacobian import project as project
+from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 
 F64 = NDArray[np.float64]
 
@@ -60,216 +62,6 @@ def skew(v: F64) -> F64:
     out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
     out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
     return out
-
-
-def _distortion(model: CameraModel) -> tuple[F64, bool]:
-    """(k1 k2 p1 p2 k3 k4 k5 k6) of `model` padded with zeros, and whether its model is rational."""
-    d = np.zeros(8)
-    d[: len(model.dist)] = model.dist
-    return d, bool(d[5] or d[6] or d[7]) or len(model.dist) > 5
-
-
-class _Pinhole:
-    """`cv2.projectPoints`' pinhole with distortion of camera-frame points given by component arrays X0, X1, X2
-    (each (...,) mm, depth positive), with the intermediates its jacobians reuse (normalised x, y; r², the
-    radial factor and its derivative in r²); `u`, `v` the pixels."""
-
-    def __init__(self, model: CameraModel, X0: F64, X1: F64, X2: F64) -> None:
-        (k1, k2, p1, p2, k3, k4, k5, k6), rational = _distortion(model)
-        self.model, self.p1, self.p2 = model, p1, p2
-        self.inv_z = inv_z = 1.0 / X2
-        self.x = x = X0 * inv_z
-        self.y = y = X1 * inv_z
-        self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
-        self.r2 = r2 = xx + yy
-        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1 + r2 * (k1 + r2 * k2)  # (k2 + 0 is k2)
-        da = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
-        if rational:
-            b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-            self.radial = a / b
-            self.dradial = (da * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
-            self.b: F64 | None = b
-        else:
-            self.b, self.radial, self.dradial = None, a, da
-        radial = self.radial
-        self.xd, self.yd = x * radial, y * radial
-        if p1 or p2:  # (adding ±0 changes no value)
-            self.xd += 2 * p1 * xy
-            self.xd += p2 * (r2 + 2 * xx)
-            self.yd += p1 * (r2 + 2 * yy)
-            self.yd += 2 * p2 * xy
-        self.u = model.fx * self.xd + model.cx
-        self.v = model.fy * self.yd + model.cy
-
-    def d_pixels_d_point(self, out_u: tuple[F64, F64, F64], out_v: tuple[F64, F64, F64]) -> None:
-        """∂(u, v)/∂X_cam (px/mm) written into two rows of three component arrays `out_u`, `out_v`."""
-        m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
-        dradial = self.dradial
-        cross = 2 * self.xy * dradial                                  # ∂xd/∂y = ∂yd/∂x
-        _add_scaled(cross, 2 * p1, x)
-        _add_scaled(cross, 2 * p2, y)
-        for out, f, sq, (c_y, c_x) in ((out_u, m.fx, self.xx, (2 * p1, 6 * p2)),
-                                       (out_v, m.fy, self.yy, (6 * p1, 2 * p2))):
-            diagonal = self.radial + 2 * sq * dradial
-            _add_scaled(diagonal, c_y, y)
-            _add_scaled(diagonal, c_x, x)
-            scale = f * self.inv_z
-            d_dx, d_dy, d_dz = out
-            if out is out_u:
-                np.multiply(scale, diagonal, out=d_dx)
-                np.multiply(scale, cross, out=d_dy)
-            else:
-                np.multiply(scale, cross, out=d_dx)
-                np.multiply(scale, diagonal, out=d_dy)
-            # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y)
-            np.multiply(d_dx, x, out=d_dz)
-            d_dz += d_dy * y
-            np.negative(d_dz, out=d_dz)
-
-    def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
-        """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
-        m, x, y = self.model, self.x, self.y
-        if col < 4:
-            return ((self.xd, 0.0), (0.0, self.yd), (1.0, 0.0), (0.0, 1.0))[col]
-        j = col - 4
-        if j == 2:
-            dx, dy = 2 * self.xy, self.r2 + 2 * self.yy
-        elif j == 3:
-            dx, dy = self.r2 + 2 * self.xx, 2 * self.xy
-        else:
-            power = {0: 1, 1: 2, 4: 3, 5: 1, 6: 2, 7: 3}[j]
-            r2 = self.r2
-            r2n = r2 if power == 1 else r2 * r2 if power == 2 else r2 * r2 * r2
-            if self.b is None:
-                f = r2n if j in (0, 1, 4) else np.zeros_like(x)
-            else:
-                f = r2n / self.b if j in (0, 1, 4) else -self.radial * r2n / self.b
-            dx, dy = x * f, y * f
-        return m.fx * dx, m.fy * dy
-
-
-def project(model: CameraModel, X: F64) -> F64:
-    """Pixels (..., 2) of camera-frame points X (..., 3) mm (depth must be positive)."""
-    p = _Pinhole(model, X[..., 0], X[..., 1], X[..., 2])
-    return np.stack([p.u, p.v], axis=-1)
-
-
-def _add_scaled(acc: F64, coef: float, arr: F64) -> None:
-    """acc += coef·arr in place, skipped when coef is 0 (adding ±0 changes no value)."""
-    if coef:
-        acc += coef * arr
-
-
-def _constant_columns(cols: list[int], tie_fy: bool) -> list[tuple[int, int, float]]:
-    """(column, row, value) of the intrinsics' jacobian entries that are the same for every corner: ∂v/∂fx
-    (0 unless fy is tied to fx), ∂u/∂fy, and ∂(u, v)/∂(cx, cy)."""
-    fixed = {(0, 1): 0.0, (1, 0): 0.0, (2, 0): 1.0, (2, 1): 0.0, (3, 0): 0.0, (3, 1): 1.0}
-    if tie_fy:
-        del fixed[(0, 1)]
-    return [(6 + k, row, value) for k, col in enumerate(cols) for (c, row), value in fixed.items() if c == col]
-
-
-#: A jacobian's entry by (column, row): column 0–2 ω, 3–5 δt, 6 + k intrinsic k; row 0 u, 1 v → its (..., N) view.
-Entry = Callable[[int, int], F64]
-
-
-def fill_constant_columns(entry: Entry, cols: list[int], tie_fy: bool) -> None:
-    """Write the constant entries (`_constant_columns`) of a jacobian buffer, once:
-    `_write_jacobian(..., constants=False)` then leaves them."""
-    for column, row, value in _constant_columns(cols, tie_fy):
-        entry(column, row)[...] = value
-
-
-def _write_intrinsics(p: _Pinhole, cols: list[int], tie_fy: bool, entry: Entry) -> None:
-    """The varying entries of ∂(u, v)/∂ intrinsics `cols` (px per px of fx, fy; px per unit of distortion
-    in OpenCV's order)."""
-    m = p.model
-    scaled: tuple[F64, F64] | None = None
-    for k, col in enumerate(cols):
-        ju, jv = entry(6 + k, 0), entry(6 + k, 1)
-        if col == 0:
-            ju[...] = p.xd
-            if tie_fy:  # fy = fx · (fy/fx): the fx column carries both
-                np.multiply(p.yd, m.fy / m.fx, out=jv)
-        elif col == 1:
-            jv[...] = p.yd
-        elif col >= 4 and p.b is None and col - 4 in (0, 1, 4):  # radial: (fx·x, fy·y)·r²ⁿ
-            if scaled is None:
-                scaled = (m.fx * p.x, m.fy * p.y)
-            r2 = p.r2
-            r2n = r2 if col == 4 else r2 * r2 if col == 5 else r2 * r2 * r2
-            np.multiply(scaled[0], r2n, out=ju)
-            np.multiply(scaled[1], r2n, out=jv)
-        elif col >= 4:
-            ju[...], jv[...] = p.d_pixels_d_intrinsic(col)
-
-
-def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, entry: Entry,
-                    constants: bool = True) -> None:
-    """Fill a jacobian, ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm) and the
-    intrinsics `cols`, through `entry` (`Entry`); `v` = R·X_board, three (..., N) component arrays, mm,
-    camera frame. `constants=False`: its constant entries were written already (`fill_constant_columns`)."""
-    rows = [(entry(3, r), entry(4, r), entry(5, r)) for r in range(2)]
-    p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
-    for r in range(2):
-        jx = rows[r]
-        # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
-        for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
-            out = entry(k, r)
-            np.multiply(v[a], jx[b], out=out)
-            out -= v[b] * jx[a]
-    if constants:
-        fill_constant_columns(entry, cols, tie_fy)
-    _write_intrinsics(p, cols, tie_fy, entry)
-
-
-def _laid_entry(J: F64, position: list[int]) -> Entry:
-    """`Entry` of a jacobian J (..., M, 2, K, N) in the column order `position` (`row_split_layout`)."""
-
-    def entry(column: int, row: int) -> F64:
-        view: F64 = J[..., row, position[column], :]
-        return view
-
-    return entry
-
-
-def row_split_layout(cols: list[int], tie_fy: bool) -> tuple[list[int], tuple[int, int], tuple[int, int]]:
-    """A column order of the jacobian in which the columns the u rows use and those the v rows use are each
-    one contiguous range, so that JᵀJ = J_uᵀJ_u + J_vᵀJ_v is two products without the other row's zeros.
-
-    Returns (`position`: the layout index of each column, in `_write_jacobian`'s numbering; the u range; the v
-    range). Order: cx and (untied) fx, which only u uses; ω, δt, a tied fx and the distortion, which both use;
-    fy and cy, which only v uses."""
-    intr = {col: 6 + k for k, col in enumerate(cols)}
-    u_only = [intr[c] for c in ((2, 0) if not tie_fy else (2,)) if c in intr]
-    v_only = [intr[c] for c in (1, 3) if c in intr]
-    both = [c for c in range(6 + len(cols)) if c not in u_only and c not in v_only]
-    order = u_only + both + v_only
-    position = [order.index(c) for c in range(len(order))]
-    return position, (0, len(u_only) + len(both)), (len(u_only), len(order))
-
-
-def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], tie_fy: bool) -> tuple[F64, F64]:
-    """Pixels (..., N, 2) of camera-frame corners X_cam (..., N, 3) mm and the jacobian (..., 6 + len(cols), 2, N)
-    of each corner's (u, v) px by the pose perturbation (ω rad, δt mm: X_cam' = X_cam + ω × v + δt, with
-    v = R·X_board (..., N, 3) mm) and by the intrinsics `cols` (`free_intrinsics`)."""
-    p = _Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
-    J = np.empty(X_cam.shape[:-2] + (6 + len(cols), 2, X_cam.shape[-2]))
-
-    def entry(column: int, row: int) -> F64:
-        view: F64 = J[..., column, row, :]
-        return view
-
-    _write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, entry)
-    return np.stack([p.u, p.v], axis=-1), J
-
-
-def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool) -> tuple[list[int], bool]:
-    """(columns of `project`'s intrinsics jacobian a per-location calibration frees, whether fy is tied to fx)."""
-    cols = [0, 1, 2, 3] + [4 + i for i in DIST_FREE[dist_model] if i < len(model.dist)]
-    if fix_aspect_ratio:
-        cols.remove(1)
-    return cols, fix_aspect_ratio
 
 
 @functools.lru_cache(maxsize=4)
@@ -359,7 +151,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
     pos = np.array(position)
     J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
-    fill_constant_columns(_laid_entry(J_all, position), free, tie_fy)
+    fill_constant_columns(laid_entry(J_all, position), free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
@@ -370,11 +162,11 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
                 X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
-            p = _Pinhole(model, X[0], X[1], X[2])
+            p = Pinhole(model, X[0], X[1], X[2])
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, _laid_entry(J, position),
+                write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, laid_entry(J, position),
                                 constants=False)
                 Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
                 laid = np.zeros((len(idx), M, K, K))
