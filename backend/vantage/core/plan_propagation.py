@@ -1,12 +1,11 @@
-"""The planner's numerics for many candidates at once: projection with jacobians, visibility, error propagation.
+"""The planner's numerics for many candidates at once: visibility, normal equations, error propagation, the band.
 
 Arrays are batched over C candidates and M stops (N corners per board, Q outline points). Frames and
 units as `vantage.core.planner`: mm, OpenCV camera frame, px. A pose perturbation is (ω, δt) in the
 camera frame, R' = (I + [ω]×)·R, t' = t + δt, so X_cam' = X_cam + ω × (R·X_board) + δt; to first order
 the board centres' covariance does not depend on how the pose is parametrised, so this is the same
 propagation as through OpenCV's (rvec, tvec).
-The projection is `cv2.projectPoints`' pinhole with distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational;
-like OpenCV it ignores a skew term); `tests/test_planner.py` checks it and its jacobians against OpenCV.
+The projection and its jacobians are `vantage.core.plan_jacobian`'s (`cv2.projectPoints`' model).
 """
 
 from __future__ import annotations
@@ -17,7 +16,11 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.camera_model import DIST_FREE, CameraModel
+from vantage.core.camera_model import CameraModel
+from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, laid_entry, row_split_layout, write_jacobian
+from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
+from vantage.core.plan_jacobian import project as project
+from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 
 F64 = NDArray[np.float64]
 
@@ -61,141 +64,6 @@ def skew(v: F64) -> F64:
     return out
 
 
-def _distortion(model: CameraModel) -> tuple[F64, bool]:
-    """(k1 k2 p1 p2 k3 k4 k5 k6) of `model` padded with zeros, and whether its model is rational."""
-    d = np.zeros(8)
-    d[: len(model.dist)] = model.dist
-    return d, bool(d[5] or d[6] or d[7]) or len(model.dist) > 5
-
-
-class _Pinhole:
-    """`cv2.projectPoints`' pinhole with distortion of camera-frame points given by component arrays X0, X1, X2
-    (each (...,) mm, depth positive), with the intermediates its jacobians reuse (normalised x, y; r², the
-    radial factor and its derivative in r²); `u`, `v` the pixels."""
-
-    def __init__(self, model: CameraModel, X0: F64, X1: F64, X2: F64) -> None:
-        (k1, k2, p1, p2, k3, k4, k5, k6), rational = _distortion(model)
-        self.model, self.p1, self.p2 = model, p1, p2
-        self.inv_z = inv_z = 1.0 / X2
-        self.x = x = X0 * inv_z
-        self.y = y = X1 * inv_z
-        self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
-        self.r2 = r2 = xx + yy
-        a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1 + r2 * (k1 + r2 * k2)  # (k2 + 0 is k2)
-        da = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
-        if rational:
-            b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-            self.radial = a / b
-            self.dradial = (da * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
-            self.b: F64 | None = b
-        else:
-            self.b, self.radial, self.dradial = None, a, da
-        radial = self.radial
-        self.xd, self.yd = x * radial, y * radial
-        if p1 or p2:  # (adding ±0 changes no value)
-            self.xd += 2 * p1 * xy
-            self.xd += p2 * (r2 + 2 * xx)
-            self.yd += p1 * (r2 + 2 * yy)
-            self.yd += 2 * p2 * xy
-        self.u = model.fx * self.xd + model.cx
-        self.v = model.fy * self.yd + model.cy
-
-    def d_pixels_d_point(self, out_u: tuple[F64, F64, F64], out_v: tuple[F64, F64, F64]) -> None:
-        """∂(u, v)/∂X_cam (px/mm) written into two rows of three component arrays `out_u`, `out_v`."""
-        m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
-        dradial = self.dradial
-        cross = 2 * self.xy * dradial                                  # ∂xd/∂y = ∂yd/∂x
-        _add_scaled(cross, 2 * p1, x)
-        _add_scaled(cross, 2 * p2, y)
-        for out, f, sq, (c_y, c_x) in ((out_u, m.fx, self.xx, (2 * p1, 6 * p2)),
-                                       (out_v, m.fy, self.yy, (6 * p1, 2 * p2))):
-            diagonal = self.radial + 2 * sq * dradial
-            _add_scaled(diagonal, c_y, y)
-            _add_scaled(diagonal, c_x, x)
-            scale = f * self.inv_z
-            d_dx, d_dy, d_dz = out
-            if out is out_u:
-                np.multiply(scale, diagonal, out=d_dx)
-                np.multiply(scale, cross, out=d_dy)
-            else:
-                np.multiply(scale, cross, out=d_dx)
-                np.multiply(scale, diagonal, out=d_dy)
-            # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y)
-            np.multiply(d_dx, x, out=d_dz)
-            d_dz += d_dy * y
-            np.negative(d_dz, out=d_dz)
-
-    def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
-        """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
-        m, x, y = self.model, self.x, self.y
-        if col < 4:
-            return ((self.xd, 0.0), (0.0, self.yd), (1.0, 0.0), (0.0, 1.0))[col]
-        j = col - 4
-        if j == 2:
-            dx, dy = 2 * self.xy, self.r2 + 2 * self.yy
-        elif j == 3:
-            dx, dy = self.r2 + 2 * self.xx, 2 * self.xy
-        else:
-            power = {0: 1, 1: 2, 4: 3, 5: 1, 6: 2, 7: 3}[j]
-            r2 = self.r2
-            r2n = r2 if power == 1 else r2 * r2 if power == 2 else r2 * r2 * r2
-            if self.b is None:
-                f = r2n if j in (0, 1, 4) else np.zeros_like(x)
-            else:
-                f = r2n / self.b if j in (0, 1, 4) else -self.radial * r2n / self.b
-            dx, dy = x * f, y * f
-        return m.fx * dx, m.fy * dy
-
-
-def project(model: CameraModel, X: F64) -> F64:
-    """Pixels (..., 2) of camera-frame points X (..., 3) mm (depth must be positive)."""
-    p = _Pinhole(model, X[..., 0], X[..., 1], X[..., 2])
-    return np.stack([p.u, p.v], axis=-1)
-
-
-def _add_scaled(acc: F64, coef: float, arr: F64) -> None:
-    """acc += coef·arr in place, skipped when coef is 0 (adding ±0 changes no value)."""
-    if coef:
-        acc += coef * arr
-
-
-def _write_jacobian(p: _Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, J: F64) -> None:
-    """Fill J (..., 6 + len(cols), 2, N): ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm)
-    and the intrinsics `cols`; `v` = R·X_board, three (..., N) component arrays, mm, camera frame."""
-    rows = [(J[..., 3, r, :], J[..., 4, r, :], J[..., 5, r, :]) for r in range(2)]
-    p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
-    for r in range(2):
-        jx = rows[r]
-        # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
-        for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
-            out = J[..., k, r, :]
-            np.multiply(v[a], jx[b], out=out)
-            out -= v[b] * jx[a]
-    for k, col in enumerate(cols):
-        du, dv = p.d_pixels_d_intrinsic(col)
-        J[..., 6 + k, 0, :], J[..., 6 + k, 1, :] = du, dv
-    if cols and tie_fy:  # fy = fx · (fy/fx): the fx column carries both
-        J[..., 6, 1, :] += p.yd * (p.model.fy / p.model.fx)
-
-
-def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], tie_fy: bool) -> tuple[F64, F64]:
-    """Pixels (..., N, 2) of camera-frame corners X_cam (..., N, 3) mm and the jacobian (..., 6 + len(cols), 2, N)
-    of each corner's (u, v) px by the pose perturbation (ω rad, δt mm: X_cam' = X_cam + ω × v + δt, with
-    v = R·X_board (..., N, 3) mm) and by the intrinsics `cols` (`free_intrinsics`)."""
-    p = _Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
-    J = np.empty(X_cam.shape[:-2] + (6 + len(cols), 2, X_cam.shape[-2]))
-    _write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, J)
-    return np.stack([p.u, p.v], axis=-1), J
-
-
-def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool) -> tuple[list[int], bool]:
-    """(columns of `project`'s intrinsics jacobian a per-location calibration frees, whether fy is tied to fx)."""
-    cols = [0, 1, 2, 3] + [4 + i for i in DIST_FREE[dist_model] if i < len(model.dist)]
-    if fix_aspect_ratio:
-        cols.remove(1)
-    return cols, fix_aspect_ratio
-
-
 @functools.lru_cache(maxsize=4)
 def _unit_normals(shape: tuple[int, int], seed: int) -> F64:
     """A fixed unit-Gaussian sample (seeded: the same plan gives the same numbers)."""
@@ -237,9 +105,11 @@ def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
     """(C, M) smallest projected side (px) between neighbouring corners of pixels u, v (C, M, N), N = rows·cols."""
     shape = u.shape[:2] + board_shape
     u, v = u.reshape(shape), v.reshape(shape)
-    along = np.sqrt(np.diff(u, axis=3) ** 2 + np.diff(v, axis=3) ** 2).min(axis=(2, 3))
-    across = np.sqrt(np.diff(u, axis=2) ** 2 + np.diff(v, axis=2) ** 2).min(axis=(2, 3))
-    smallest: F64 = np.minimum(along, across)
+    du, dv = u[..., 1:] - u[..., :-1], v[..., 1:] - v[..., :-1]                  # along a row
+    along = du * du + dv * dv
+    du, dv = u[..., 1:, :] - u[..., :-1, :], v[..., 1:, :] - v[..., :-1, :]      # across rows
+    across = du * du + dv * dv
+    smallest: F64 = np.sqrt(np.minimum(along.min(axis=(2, 3)), across.min(axis=(2, 3))))  # √ of the least
     return smallest
 
 
@@ -277,7 +147,11 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # the optical axis (their values are never used; this keeps the projection finite)
     v_all = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ corners_board.T).reshape(C, M, 3, N)
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
-    J_all = np.empty((min(batch, int(has_normal.sum())), M, K, 2, N))  # reused: one allocation per survey
+    # the jacobian in `row_split_layout`, (batch, M, row, column, N): reused, one allocation per survey
+    position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
+    pos = np.array(position)
+    J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
+    fill_constant_columns(laid_entry(J_all, position), free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
@@ -288,13 +162,17 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
                 X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
-            p = _Pinhole(model, X[0], X[1], X[2])
+            p = Pinhole(model, X[0], X[1], X[2])
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                _write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, J)
-                J_flat = J.reshape(len(idx), M, K, 2 * N)
-                normal[sl] = J_flat @ np.swapaxes(J_flat, -1, -2)
+                write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, laid_entry(J, position),
+                                constants=False)
+                Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
+                laid = np.zeros((len(idx), M, K, K))
+                laid[..., u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
+                laid[..., v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
+                normal[sl] = laid[..., pos[:, None], pos[None, :]]            # back to the columns' order
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
 
@@ -357,47 +235,82 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     return Sigma, cond, centre_cam
 
 
-def _registration_residual(Sigma: F64, centres: F64, mask: F64) -> F64:
-    """P·Σ·Pᵀ (C, 3M, 3M): the covariance Σ of the visible centres `centres` (C, M, 3) mm with the span of a
-    small rigid motion of them removed (the best-fit rigid transform absorbs it; collinear stops leave one
-    fewer); `mask` (C, M) 1 for the visible stops."""
+def registration_projection(centres: F64, mask: F64) -> F64:
+    """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
+    the span of a small rigid motion of them (the best-fit rigid transform absorbs it; collinear stops leave
+    one fewer); `mask` (C, M) 1 for the visible stops. A residual's covariance is P·Σ·Pᵀ."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
     A_fit = np.concatenate([-skew(q), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1) * mask[..., None, None]
     A_fit = A_fit.reshape(C, 3 * M, 6)
     A_t = np.swapaxes(A_fit, -1, -2)
-    P = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
-    E: F64 = P @ Sigma @ np.swapaxes(P, -1, -2)
-    return E
+    P: F64 = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
+    return P
 
 
-def _error_statistics(E: F64, mask: F64) -> dict[str, F64]:
-    """Ex, Ey, Ez, overall and the overall's spread (mm, (C,) each) of residuals with covariance E (C, 3M, 3M) mm²
-    over the visible stops `mask` (C, M) (the module docstring of `vantage.core.planner`)."""
+def residual_root(Sigma: F64, P: F64, mask: F64) -> F64:
+    """(C, 3M, 3M) a root of the registration residuals' covariance, P·L with L·Lᵀ = Σ (mm): `Sigma` (C, 3M, 3M)
+    mm² of the centres before the registration (positive definite over the visible stops; its zero rows,
+    the stops not visible, get a unit placeholder, which P keeps apart and their weight 0 leaves out), L
+    its Cholesky factor (unique, so the root follows Σ continuously — no eigenvector choice within
+    near-equal eigenvalues), `P` (C, 3M, 3M) the registration's projection (`registration_projection`),
+    `mask` (C, M) 1 for the visible stops. The residuals r = P·L·z, z ~ N(0, I), have covariance P·Σ·Pᵀ."""
+    S = Sigma + np.swapaxes(Sigma, -1, -2)
+    S *= 0.5
+    idx = np.arange(S.shape[-1])
+    S[:, idx, idx] += np.repeat(mask == 0.0, 3, axis=1)
+    root: F64 = P @ _cholesky(S)
+    return root
+
+
+def _error_statistics(root: F64, mask: F64) -> dict[str, F64]:
+    """Ex, Ey, Ez and overall (mm, (C,) each) of the residuals r = root·z over the visible stops `mask` (C, M)
+    (the module docstring of `vantage.core.planner`); `root` (C, 3M, 3M) mm from `residual_root`."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
-    blocks = np.stack([E[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] for m in range(M)], axis=1)   # (C, M, 3, 3)
+    rows = root.reshape(C, M, 3, -1)
+    blocks = rows @ np.swapaxes(rows, -1, -2)                          # (C, M, 3, 3): each stop's covariance
     sd = np.sqrt(np.clip(np.einsum("cmii->cmi", blocks), 0.0, None))
     weights = mask / np.maximum(n_vis, 1)
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
     lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
     overall = (expected_norm(lam) * weights).sum(axis=1)
-    sample_overall = _joint_sample(E, weights)
-    p10, p90 = np.percentile(sample_overall, [10, 90], axis=1)
-    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall, "overall_sd_mm": sample_overall.std(axis=1),
-            "overall_p10_mm": p10, "overall_p90_mm": p90}
+    return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall}
 
 
-def _joint_sample(E: F64, weights: F64) -> F64:
-    """(C, samples) the weighted mean over stops of ‖e_m‖ for a fixed sample of residuals e ~ N(0, E), E
-    (C, 3M, 3M) mm², `weights` (C, M): e = V·√Λ·z with E = V·Λ·Vᵀ (`numpy.linalg.eigh`) and z a fixed
-    unit-Gaussian sample (the same plan gives the same numbers)."""
+def band(root: F64, mask: F64) -> dict[str, F64]:
+    """The spread a measured overall would show (mm, (C,) each: sd, 10th and 90th percentiles) from the
+    `joint_sample` of the residuals r = root·z (`residual_root`); `mask` (C, M) the visible stops."""
+    weights = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1)
+    sample = joint_sample(root, weights)
+    p10, p90 = np.percentile(sample, [10, 90], axis=1)
+    return {"overall_sd_mm": sample.std(axis=1), "overall_p10_mm": p10, "overall_p90_mm": p90}
+
+
+def _cholesky(S: F64) -> F64:
+    """Lower Cholesky factors (C, n, n) of symmetric positive definite S (C, n, n); a candidate whose S
+    is not numerically positive definite gets the root V·√Λ of its eigendecomposition instead (any
+    root L with L·Lᵀ = S samples the same Gaussian)."""
+    try:
+        return np.asarray(np.linalg.cholesky(S), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        pass
+    roots: F64 = np.empty_like(S)
+    for c in range(len(S)):
+        try:
+            roots[c] = np.linalg.cholesky(S[c])
+        except np.linalg.LinAlgError:
+            w, V = np.linalg.eigh(S[c])
+            roots[c] = V * np.sqrt(np.clip(w, 0.0, None))
+    return roots
+
+
+def joint_sample(root: F64, weights: F64) -> F64:
+    """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = root·z, mm:
+    `root` (C, 3M, 3M) from `residual_root`, z a fixed unit-Gaussian sample (the same plan gives the same
+    numbers), `weights` (C, M), zero for the stops not visible."""
     M = weights.shape[1]
-    Es = E + np.swapaxes(E, -1, -2)
-    Es *= 0.5
-    w, root = np.linalg.eigh(Es)
-    root *= np.sqrt(np.clip(w, 0.0, None))[:, None, :]
     z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
     e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
     np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
@@ -406,6 +319,25 @@ def _joint_sample(E: F64, weights: F64) -> F64:
     np.sqrt(norms, out=norms)
     sample: F64 = (norms @ weights[:, :, None])[..., 0]
     return sample
+
+
+def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
+                   sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None
+                   ) -> tuple[F64, F64, F64, F64]:
+    """The first-order model of the registration's residuals, arguments as `propagate`: (Σ (C, 3M, 3M) mm² of
+    the visible board centres in the ref frame with the tracker noise, zero rows for the other stops; P
+    (C, 3M, 3M) the registration's projection, so the residuals' covariance is P·Σ·Pᵀ; `mask` (C, M) 1 for
+    the visible stops; `cond` (C,) as `propagate`)."""
+    M = visible.shape[1]
+    mask = visible.astype(np.float64)
+    Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
+                                                pooled_information)
+    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
+    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
+    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
+    # the registration's residual: translation cancels in the centred centres
+    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
+    return Sigma, registration_projection(centres, mask), mask, cond
 
 
 def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
@@ -421,14 +353,7 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
     need ≥ 1 visible stop; the caller discards those with too few.
     """
-    M = visible.shape[1]
-    mask = visible.astype(np.float64)
-    Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
-                                                pooled_information)
-    m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
-    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
-    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
-    # the registration's residual: translation cancels in the centred centres
-    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
-    E = _registration_residual(Sigma, centres, mask)
-    return {**_error_statistics(E, mask), "cond": cond}
+    Sigma, P, mask, cond = residual_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
+                                          tracker_noise_mm, intrinsics, pooled_information)
+    root = residual_root(Sigma, P, mask)
+    return {**_error_statistics(root, mask), **band(root, mask), "cond": cond}

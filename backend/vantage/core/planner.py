@@ -28,10 +28,13 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   parameters to the centres, which absorbs part of the error; collinear stops leave one fewer) →
   per stop a 3×3 covariance Σ_i of the residual e_i. Then Ex = mean_i √(2/π)·√Σ_i[x,x] (E|N(0, s²)| =
   s√(2/π)), likewise Ey, Ez, and overall = mean_i E‖e_i‖ (a quadrature on the sphere), with the
-  standard deviation and 10th–90th percentiles a measured overall over these stops would show (a
-  fixed 256-point sample of the residuals' joint Gaussian: the stops' errors are correlated through
-  the intrinsics): the uncertainty of any comparison with a measurement. Deterministic: the same plan
-  gives the same numbers.
+  standard deviation and 10th–90th percentiles a measured overall over these stops would show: the
+  uncertainty of any comparison with a measurement. They come from a fixed 256-point sample of the
+  residuals' joint Gaussian (the stops' errors are correlated through the intrinsics), r = P·L·z with L
+  the Cholesky factor of the centres' covariance Σ (unique, so the band follows the inputs continuously),
+  P the registration's projection and z a seeded unit-Gaussian sample (`plan_propagation.joint_sample`);
+  against a brute Monte Carlo of the same model its percentiles sit within a 256-point sample's error
+  (`tests/test_plan_band.py`). Deterministic: the same plan gives the same numbers.
 
 Not modelled: the detector's bias (cornerSubPix on rendered or real images has a systematic floor of
 ≈ 0.02 px that does not average away), lens-model mismatch, tracker-to-board offsets.
@@ -333,10 +336,14 @@ def _best_entry(usable: list[CandidatePrediction]) -> dict[str, Any]:
         second = ranked[1]
         reason += (f"; the next best predicts {second.overall_mm:.3f} mm"
                    + (" — within that spread, so the two are not told apart by one measurement"
-                      if second.overall_mm is not None and best.overall_p90_mm is not None
-                      and second.overall_mm <= best.overall_p90_mm else ""))
+                      if _in_band(second.overall_mm, best.overall_p10_mm, best.overall_p90_mm) else ""))
     entry["reason"] = reason
     return entry
+
+
+def _in_band(value_mm: float | None, p10_mm: float | None, p90_mm: float | None) -> bool:
+    """Whether `value_mm` lies inside the 10–90 % band [p10, p90] (mm); False when any is missing."""
+    return value_mm is not None and p10_mm is not None and p90_mm is not None and p10_mm <= value_mm <= p90_mm
 
 
 def _no_best_message(predictions: list[CandidatePrediction], limits: VisibilityLimits) -> str:
@@ -391,7 +398,7 @@ def _comparison(out: dict[str, Any], predictions: list[CandidatePrediction]) -> 
             f"predicts {near.overall_mm:.3f} mm")
     if gap <= 1.5 * _rail_step(predictions):
         return head + " — they coincide (within 1.5 rail steps)"
-    if near.overall_mm <= best["predicted_overall_p90_mm"]:
+    if _in_band(near.overall_mm, best["predicted_overall_p10_mm"], best["predicted_overall_p90_mm"]):
         return head + (" — apart, but within the best one's 10–90 % band: one measurement at each would not "
                        "tell them apart")
     factor = near.overall_mm / best["predicted_overall_mm"]
