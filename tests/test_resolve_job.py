@@ -206,17 +206,11 @@ def test_a_study_holds_while_every_parameter_moved_within_sigma_and_the_test_is_
     assert study_still_holds(None, used) is None
 
 
-def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_model(
-        client, imported_session, monkeypatch) -> None:
-    """Under shared intrinsics a re-solve calibrates each location whose views did not change once, to check
-    its stored own solve: where the data dropped k3 that one solve is the k1k2p1p2 one (not the k1k2p1p2k3
-    solve first), without resampling; the changed location is solved in full, with no σ(ΔY) under its own
-    model (the shared model's replaces it, as at import)."""
+def _count_solves(monkeypatch) -> dict[str, tuple]:
+    """label → (the distortion models `calibration._solve` ran for it, resampled, σ(ΔY) under its own model) of
+    every `resolve._stored_solve` the next re-solve makes (a location it does not solve is not named)."""
     from vantage.core import calibration
 
-    session_id = imported_session.session_id
-    imported = _report(client, session_id)
-    assert all(loc["calibration"]["dist_model"] == "k1k2p1p2" for loc in imported["locations"])  # k3 dropped
     solves: list[str] = []
     real_solve, real_stored = calibration._solve, resolve._stored_solve
 
@@ -234,10 +228,74 @@ def test_a_location_whose_views_did_not_change_is_solved_once_in_its_chosen_mode
 
     monkeypatch.setattr(calibration, "_solve", counted)
     monkeypatch.setattr(resolve, "_stored_solve", stored)
+    return calls
+
+
+def _digests(db_factory, session_id: int) -> dict[str, str | None]:
+    with db_factory() as db:
+        return dict(db.execute(select(CameraLocation.label, Calibration.own_solve_digest).join(Calibration).where(
+            CameraLocation.session_id == session_id)).all())
+
+
+def test_a_location_whose_inputs_did_not_change_is_not_calibrated_again(
+        client, imported_session, db_factory, monkeypatch) -> None:
+    """Under shared intrinsics a re-solve takes the stored own solve of each location whose views did not change
+    when the digest of its inputs (corners, exclusions, options, code) is the one stored with it: no calibration
+    at all. The changed location is solved in full, with no σ(ΔY) under its own model (the shared model's
+    replaces it, as at import), and stores the digest of its new inputs."""
+    session_id = imported_session.session_id
+    imported = _digests(db_factory, session_id)
+    assert sorted(imported) == ["LOC1", "LOC2", "LOC3"] and all(len(d or "") == 64 for d in imported.values())
+    assert len(set(imported.values())) == 3
+    calls = _count_solves(monkeypatch)
+    steps: list[str] = []
+    monkeypatch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+    job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    assert calls == {"LOC2": (("k1k2p1p2k3", "k1k2p1p2"), True, False)}
+    assert steps == [resolve.REUSED, resolve.SOLVED, resolve.REUSED]
+    after = _digests(db_factory, session_id)
+    assert after["LOC1"] == imported["LOC1"] and after["LOC3"] == imported["LOC3"]
+    assert after["LOC2"] not in (None, imported["LOC2"])
+    calls.clear()
+    job, _ = exclude_views(client, session_id, "LOC2", [])  # the undo: LOC2's inputs are those of the import
+    assert job["status"] == "done", job
+    assert calls == {"LOC2": (("k1k2p1p2k3", "k1k2p1p2"), True, False)}
+    assert _digests(db_factory, session_id) == imported
+
+
+def _recording(own_solve, steps: list[str]):
+    def recorded(*args, **kwargs):
+        out = own_solve(*args, **kwargs)
+        steps.append(out[1])
+        return out
+    return recorded
+
+
+@pytest.mark.parametrize("stored", [None, "0" * 64], ids=["no-digest", "another-digest"])
+def test_without_its_digest_an_unchanged_location_is_solved_once_in_its_chosen_model(
+        client, imported_session, db_factory, monkeypatch, stored) -> None:
+    """A location stored without a digest (a session stored before digests) or with another one (other inputs
+    or code) is calibrated once, to check its stored own solve: where the data dropped k3 that one solve is the
+    k1k2p1p2 one (not the k1k2p1p2k3 solve first), without resampling; proved equal, it is stored with the
+    digest of its inputs, and the next re-solve takes it without calibrating."""
+    session_id = imported_session.session_id
+    imported = _digests(db_factory, session_id)
+    with db_factory() as db, db.begin():
+        db.execute(update(Calibration).values(own_solve_digest=stored))
+    report = _report(client, session_id)
+    assert all(loc["calibration"]["dist_model"] == "k1k2p1p2" for loc in report["locations"])  # k3 dropped
+    calls = _count_solves(monkeypatch)
     job, _ = exclude_views(client, session_id, "LOC2", ["02"])
     assert job["status"] == "done", job
     assert calls.pop("LOC2") == (("k1k2p1p2k3", "k1k2p1p2"), True, False)
     assert calls == {label: (("k1k2p1p2",), False, False) for label in ("LOC1", "LOC3")}
+    after = _digests(db_factory, session_id)
+    assert {k: after[k] for k in ("LOC1", "LOC3")} == {k: imported[k] for k in ("LOC1", "LOC3")}
+    calls.clear()
+    job, _ = exclude_views(client, session_id, "LOC2", [])
+    assert job["status"] == "done", job
+    assert list(calls) == ["LOC2"]
 
 
 def _without(zip_path: Path, member: str, out: Path) -> Path:

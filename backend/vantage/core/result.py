@@ -110,7 +110,10 @@ class LocationResult:
     the posed views' Δy, mm, over `n_views` views. `uncertainty`: σ(ΔY), σ of the detection error,
     the resampled intrinsics σ, the intrinsics mode and the consistency check (JSON).
     `replicates`: the jackknife of the location's own calibration (None: resampling off, too few
-    views, or a result read back from the store, which keeps only its σ).
+    views, or a result read back from the store, which keeps only its σ). `own_solve_digest`: the digest of
+    the inputs of the location's own calibration (`vantage.services.solve_digest`; None: not computed, or
+    an imported calibration), kept through every stage after it, so a re-solve can tell a stored own solve
+    whose inputs did not change.
     """
 
     label: str
@@ -126,6 +129,7 @@ class LocationResult:
     source_format: str | None = None
     uncertainty: Mapping[str, Any] = field(default_factory=dict)
     replicates: IntrinsicsReplicates | None = field(default=None, repr=False, compare=False)
+    own_solve_digest: str | None = field(default=None, compare=False)
 
     def __eq__(self, other: object) -> bool:  # arrays inside, so also not hashable
         return same(self, other)

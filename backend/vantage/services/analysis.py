@@ -29,6 +29,7 @@ from vantage.core.quality import assess
 from vantage.core.result import LocationResult, ViewResult
 from vantage.errors import InvalidInputError
 from vantage.services import detection_pool
+from vantage.services.solve_digest import own_solve_digest
 from vantage.store.models import BoardSpec
 
 #: Fewer usable views than this cannot give a trustworthy calibration (the paper recommends 10–20).
@@ -157,11 +158,13 @@ def solve_location(
     found is a note. `notes` (board size, labelling margin) join the verdict's warnings.
     `resample` caps the jackknife groups of the resampled σ (0: no resampling; `vantage.core.resampling`);
     `delta_y_sigma` False skips σ(ΔY) under this location's own model (a shared model will replace it).
+    The result's `own_solve_digest` is the digest of these arguments (`solve_digest.own_solve_digest`).
     Raises InvalidInputError naming the location when fewer than MIN_VIEWS usable views remain.
     """
     unknown = sorted(set(exclude) - set(corners) - set(failures))
     if unknown:
         raise InvalidInputError(f"location {label}: cannot exclude stop(s) {', '.join(unknown)}: no such view")
+    digest = own_solve_digest(board, corners, failures, image_size, options, exclude, notes, resample)
     undetected = sorted(set(exclude) & set(failures))
     notes = list(notes) + ([f"stop(s) {', '.join(undetected)} excluded, but their board was not found anyway"]
                            if undetected else [])
@@ -192,6 +195,7 @@ def solve_location(
         delta_y_sum_mm=dsum, delta_y_mean_mm=dmean, n_views=n, replicates=reps,
         uncertainty={"std_resampled": reps.as_dict() if reps else None, "intrinsics_mode": "per_location",
                      "intrinsics_source": "own calibration", **sigma},
+        own_solve_digest=digest,
     )
 
 

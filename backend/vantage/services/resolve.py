@@ -34,11 +34,12 @@ from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.job_work import check_resolve
 from vantage.services.pipeline.analyse import study_intrinsics
 from vantage.services.sessions import get_location
+from vantage.services.solve_digest import own_solve_digest
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
 from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, utcnow
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import put_location_analysis
+from vantage.store.results import location_result, put_location_analysis
 
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
@@ -169,9 +170,17 @@ class Resolves:
 _EXCLUDED_UNDETECTED_NOTE = "excluded, but their board was not found anyway"
 
 
-def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int, delta_y_sigma: bool = True) -> LocationResult:
-    """`solve_location` of a stored image-based location from its stored corners."""
+@dataclass(frozen=True)
+class _StoredInputs:
+    """The arguments of `analysis.solve_location` for a stored image-based location: its stored corners
+    (stop → (N, 2) px), the stops whose board was not found (stop → reason) and the detection notes."""
+
+    corners: dict[str, np.ndarray]
+    failures: dict[str, str]
+    notes: list[str]
+
+
+def _stored_inputs(location: CameraLocation) -> _StoredInputs:
     cal = location.calibration
     assert cal is not None
     corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
@@ -179,35 +188,92 @@ def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], op
     failures = {v.stop_id: v.failure_reason or "not found" for v in location.views if not v.detected}
     # The detection notes (board size hint, labelling margin) were made from the images at import: kept.
     notes = [n for n in (cal.verdict or {}).get("notes", []) if _EXCLUDED_UNDETECTED_NOTE not in n]
-    return analysis.solve_location(location.label, board, corners, (cal.image_width, cal.image_height),
-                                   failures, options, exclude=exclude, notes=notes, resample=resample,
+    return _StoredInputs(corners, failures, notes)
+
+
+def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
+                  resample: int, delta_y_sigma: bool = True) -> LocationResult:
+    """`solve_location` of a stored image-based location from its stored corners."""
+    cal = location.calibration
+    assert cal is not None
+    given = _stored_inputs(location)
+    return analysis.solve_location(location.label, board, given.corners, (cal.image_width, cal.image_height),
+                                   given.failures, options, exclude=exclude, notes=given.notes, resample=resample,
                                    delta_y_sigma=delta_y_sigma)
 
 
+#: How `_own_solve` came by a location's own solve (the re-solve's progress step names it).
+SOLVED, REUSED, CHECKED = "solved again", "unchanged (same inputs: stored solve reused)", "unchanged (same views)"
+
+
 def _own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-               resample: int, changed: bool, own_delta_y_sigma: bool) -> tuple[LocationResult, bool]:
-    """(the location's own solve, whether it was computed in full). A location whose views and exclusions did
-    not change (`changed` False) has the same own solve as when it was stored: it is solved once without the
-    resampling (one calibration: the poses and corners the shared mode needs) and takes its stored
-    resampled σ and verdict (`own_intrinsics`) — checked against that solve (fx, fy, cx, cy px and their σ
-    must be the stored ones to the bit; otherwise, or when nothing is stored, it is solved in full).
-    Where the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the
-    k1k2p1p2 solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same
-    bits, without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. `own_delta_y_sigma`:
-    σ(ΔY) under the location's own model in a full solve (as the import: only in `per_location` mode; the
-    mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`)."""
+               resample: int, changed: bool, mode: str) -> tuple[LocationResult, str]:
+    """(the location's own solve, how it was had: SOLVED, REUSED or CHECKED). A location whose views and
+    exclusions did not change (`changed` False) has the same own solve as when it was stored:
+
+    * REUSED: the digest of its inputs now (`solve_digest.own_solve_digest`: corners, exclusions, options,
+      resampling, code) is the one stored with its calibration: the stored own solve is taken without
+      calibrating (`_reused_own_solve`).
+    * CHECKED (no digest stored, as in a session stored before digests, or another one): it is solved once
+      without the resampling (one calibration: the poses and corners the shared mode needs) and takes its
+      stored resampled σ and verdict (`own_intrinsics`) — checked against that solve (fx, fy, cx, cy px and
+      their σ must be the stored ones to the bit; otherwise, or when nothing is stored, SOLVED in full). Where
+      the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the k1k2p1p2
+      solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same bits,
+      without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat.
+
+    `mode`: the session's `analysis.intrinsics`; a full solve has σ(ΔY) under the location's own model only in
+    `per_location` mode, as the import (the mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`).
+    A stored solve is reused in `per_location` mode only from rows stored in that mode (they hold its poses)."""
+    own_delta_y_sigma = mode == "per_location"
     own = (location.uncertainty or {}).get("own_intrinsics")
-    if changed or not own or resample == 0:
-        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), True
+    if changed or not own:
+        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
+    cal = location.calibration
+    assert cal is not None
+    given = _stored_inputs(location)
+    digest = own_solve_digest(board, given.corners, given.failures, (cal.image_width, cal.image_height), options,
+                              exclude, given.notes, resample)
+    rows_fit = mode != "per_location" or (location.uncertainty or {}).get("intrinsics_mode") == "per_location"
+    if digest is not None and digest == cal.own_solve_digest and own.get("verdict") is not None and rows_fit:
+        return _reused_own_solve(location, own), REUSED
+    if resample == 0:
+        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
+    quick_options = options
     if _k3_was_dropped(own, options):
-        options = dataclasses.replace(options, dist_model="k1k2p1p2", drop_undetermined_k3=False)
-    quick = _stored_solve(board, location, exclude, options, 0, delta_y_sigma=False)
+        quick_options = dataclasses.replace(options, dist_model="k1k2p1p2", drop_undetermined_k3=False)
+    quick = _stored_solve(board, location, exclude, quick_options, 0, delta_y_sigma=False)
     m = quick.model
     if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
             own.get("std") != quick.std or own.get("verdict") is None:
-        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), True
-    return dataclasses.replace(quick, verdict=dict(own["verdict"]),
-                               uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), False
+        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
+    # Proved equal to the stored solve: from now on it is known by the digest of the full solve's inputs.
+    return dataclasses.replace(quick, verdict=dict(own["verdict"]), own_solve_digest=digest,
+                               uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), CHECKED
+
+
+def _reused_own_solve(location: CameraLocation, own: dict[str, Any]) -> LocationResult:
+    """The own solve of an unchanged location as the re-solve's calibrate stage reads it, from its rows,
+    without calibrating: what `_own_solve`'s CHECKED path gives, to the bit, for every field that stage
+    reads. The own record `own` (`uncertainty.own_intrinsics`) gives fx, fy, cx, cy px, their σ, the
+    resampled σ, the RMS px and the verdict; the view rows give the corners (px), the exclusions and
+    the stops whose board was not found. The poses: with `intrinsics_mode` per_location the rows hold the
+    own solve itself (its cam_from_board, rad and mm, and its distortion); in shared and file mode they hold
+    the shared model's, which the stage replaces (it poses every used view again under the mode's model and
+    reads of an own solve only its K, σ, RMS, verdict and corners), so they are left out and the distortion
+    is the stored row's (the shared model's: the own one is not stored)."""
+    stored = location_result(location)
+    per_location = (location.uncertainty or {}).get("intrinsics_mode") == "per_location"
+    views = tuple(v if v.detected else dataclasses.replace(v, failure_reason=v.failure_reason or "not found")
+                  for v in stored.views)  # as `_stored_inputs` names a failure
+    if not per_location:
+        views = tuple(dataclasses.replace(v, rvec=None, tvec_mm=None, rms_px=None, residuals_px=None,
+                                          corners_cam_mm=None, delta_y_mm=None) for v in views)
+    model = dataclasses.replace(stored.model, fx=own["fx"], fy=own["fy"], cx=own["cx"], cy=own["cy"],
+                                rms_px=own.get("rms_px"), views=stored.model.views if per_location else [])
+    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]), verdict=dict(own["verdict"]),
+                               uncertainty={"std_resampled": own.get("std_resampled"),
+                                            "intrinsics_mode": "per_location", "intrinsics_source": "own calibration"})
 
 
 def _k3_was_dropped(own: dict[str, Any], options: CalibrationOptions) -> bool:
@@ -273,7 +339,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     located = [loc for loc in session.locations
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
-    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode == "per_location", report)
+    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode, report)
     file_shared = _stored_file_model(session, located) if mode == "file" else None
     # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise.
     recompute = None if mode == "shared" or exclude is None else set(overrides)
@@ -311,7 +377,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
 
 
 def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
-                options: CalibrationOptions, resample: int, own_delta_y_sigma: bool,
+                options: CalibrationOptions, resample: int, mode: str,
                 report: Callable[[float, str], None]) -> tuple[list[LocationResult], set[str]]:
     """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
     labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6."""
@@ -323,11 +389,9 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
         wanted = overrides.get(loc.label, before)
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
-        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
-                                   own_delta_y_sigma=own_delta_y_sigma)
-        report(0.05 + 0.55 * (i + 1) / len(located),
-               f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
-               f"({i + 1}/{len(located)})")
+        outcome, how = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
+                                  mode=mode)
+        report(0.05 + 0.55 * (i + 1) / len(located), f"{loc.label}: own calibration {how} ({i + 1}/{len(located)})")
         outcomes.append(outcome)
     return outcomes, same_views
 

@@ -197,6 +197,9 @@ class Calibration(Base):
     rms_px: Mapped[float | None] = mapped_column(Float, nullable=True)
     std: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict, doc="1σ of every parameter")
     verdict: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    own_solve_digest: Mapped[str | None] = mapped_column(
+        String(64), nullable=True, doc="sha256 of the inputs of the location's own solve (services.solve_digest): "
+        "a re-solve reuses the stored own solve (uncertainty.own_intrinsics) while it matches; None: recompute")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     location: Mapped[CameraLocation] = relationship(back_populates="calibration")

@@ -1,12 +1,12 @@
 """A location's analysis (`vantage.core.location_analysis.LocationAnalysis`: its `LocationResult`, tracker
 registration and burst study) to and from its rows: the one place they meet (`put_location_analysis`).
 
-Rows: `camera_location` (ΔY, n_views, RMS, uncertainty), its `calibration` (the camera model, σ, verdict)
-and its `view`s (pose, corners, residuals, Δy); its `registration`s (N = 1: the location's; N > 1: the
-averaging study's), `averaging_trial`s and `filter_study`; its `hand_eye` row (`put_handeye`, `handeye_of`);
-a `registration` row back into the core's tracker registration (`registration_of`). Units and frames stay
-those of the result (mm, px, cam_from_board; README "Conventions"); arrays are stored as JSON lists of
-floats, which read back exactly.
+Rows: `camera_location` (ΔY, n_views, RMS, uncertainty), its `calibration` (the camera model, σ, verdict, the
+digest of its own solve's inputs) and its `view`s (pose, corners, residuals, Δy); its `registration`s (N = 1:
+the location's; N > 1: the averaging study's), `averaging_trial`s and `filter_study`; its `hand_eye` row
+(`put_handeye`, `handeye_of`); a `registration` row back into the core's tracker registration
+(`registration_of`). Units and frames stay those of the result (mm, px, cam_from_board; README "Conventions");
+arrays are stored as JSON lists of floats, which read back exactly.
 """
 
 from __future__ import annotations
@@ -91,6 +91,7 @@ def location_result(location: CameraLocation, views: Sequence[ViewResult] | None
         delta_y_sum_mm=location.delta_y_sum_mm or 0.0, delta_y_mean_mm=location.delta_y_mean_mm or 0.0,
         n_views=location.n_views or 0, std=dict(cal.std or {}), verdict=dict(cal.verdict or {}),
         source_format=cal.source_format, uncertainty=dict(location.uncertainty or {}),
+        own_solve_digest=cal.own_solve_digest,
     )
 
 
@@ -112,6 +113,7 @@ def put_location_result(location: CameraLocation, result: LocationResult,
     cal.dist, cal.dist_model = m.dist.tolist(), m.dist_model
     cal.image_width, cal.image_height = result.image_size
     cal.rms_px, cal.std, cal.verdict = m.rms_px, dict(result.std), dict(result.verdict)
+    cal.own_solve_digest = result.own_solve_digest
     existing = {v.stop_id: v for v in location.views}
     for vo in result.views:
         row = existing.get(vo.stop)
