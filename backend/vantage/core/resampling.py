@@ -172,14 +172,13 @@ def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.
 def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArray[np.float64],
                        std_rvec: NDArray[np.float64]) -> float:
     """σ of one view's Δy (mm) from σ of its rvec (rad, 3,), by central differences (translation cancels)."""
+    steps = np.diag([max(float(std_rvec[k]), 1e-9) for k in range(3)])
+    # the six perturbed poses in one call (row by row the same arithmetic as one call each): +h_k, then −h_k
+    dy = delta_y(labelled_corners_cam(board, np.concatenate([rvec + steps, rvec - steps]), np.repeat(
+        np.asarray(tvec, dtype=np.float64).reshape(1, 3), 6, axis=0)))
     out = 0.0
     for k in range(3):
-        h = max(float(std_rvec[k]), 1e-9)
-        step = np.zeros(3)
-        step[k] = h
-        plus = delta_y(labelled_corners_cam(board, (rvec + step)[None], tvec[None]))[0]
-        minus = delta_y(labelled_corners_cam(board, (rvec - step)[None], tvec[None]))[0]
-        out += ((plus - minus) / 2.0) ** 2  # (∂Δy/∂r_k · σ_k)²
+        out += ((dy[k] - dy[3 + k]) / 2.0) ** 2  # (∂Δy/∂r_k · σ_k)²
     return float(np.sqrt(out))
 
 

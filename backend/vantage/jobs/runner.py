@@ -7,6 +7,8 @@ in PostgreSQL instead.
 A job asked to stop (`jobs.cancel.request_cancel`, or the runner shutting down) stops at its next stage
 boundary and ends failed with the reason, its rows never committed and its staged files removed
 (`on_failure`), as any failed job; a queued job asked to stop ends so without running.
+
+A job's numpy and SciPy work runs with one BLAS thread (`vantage.jobs.blas.one_blas_thread`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.errors import ConfigurationError, VantageError
 from vantage.faults import fault_of
 from vantage.jobs.active import INTERRUPTED, QUEUE_KIND
+from vantage.jobs.blas import one_blas_thread
 from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled, cancel_reason, mark_cancelled
 from vantage.jobs.progress import JobFn, Progress
 from vantage.settings import Settings
@@ -247,7 +250,8 @@ class JobRunner:
             return
         progress = Progress(self._factory, job_id, stop=self._stopping, stop_reason=INTERRUPTED)
         try:
-            fn(progress)
+            with one_blas_thread():
+                fn(progress)
         except JobCancelled as exc:
             if job_id in self._abandoned:  # `shutdown` has ended it and cleaned up after it
                 return

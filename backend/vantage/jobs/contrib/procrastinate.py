@@ -39,6 +39,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.errors import ConfigurationError
 from vantage.jobs.active import QUEUE_KIND
+from vantage.jobs.blas import one_blas_thread
 from vantage.jobs.cancel import CANCELLED_STEP, JobCancelled
 from vantage.jobs.contrib.data_store import STORE_ID_FILE as STORE_ID_FILE  # re-exported: the queue's public names
 from vantage.jobs.contrib.data_store import check_worker_store
@@ -244,11 +245,12 @@ class WorkerRuntime:
         progress.guard = guard
         claim = functools.partial(self._claim, job_id, attempt)
         try:
-            if ticket is None:
-                run_resolve(self.factory, self.settings, job_id, progress, claim=claim)
-            else:
-                run = run_extend if kind == "extend" else run_import
-                run(self.factory, self.settings, ticket, progress, claim=claim)
+            with one_blas_thread():
+                if ticket is None:
+                    run_resolve(self.factory, self.settings, job_id, progress, claim=claim)
+                else:
+                    run = run_extend if kind == "extend" else run_import
+                    run(self.factory, self.settings, ticket, progress, claim=claim)
         except Superseded:
             log.warning("job %s: a newer run took it over; this run (%s, run %d) stops", job_id, self.name, attempt)
             return

@@ -1,0 +1,82 @@
+"""A job runs its numpy/SciPy work with one BLAS thread (`vantage.jobs.blas`), whatever the process had before,
+and the count before it comes back when the last job ends. (The suite itself runs with OPENBLAS_NUM_THREADS=1,
+so each test first raises the count to two — otherwise a job would see one thread with or without the limit —
+from a thread of its own: once the main thread sets the count, OpenBLAS ignores the other threads' settings.)"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Callable, Iterator
+
+from threadpoolctl import threadpool_info, threadpool_limits
+
+from vantage.jobs.blas import one_blas_thread
+from vantage.jobs.runner import JobRunner
+from vantage.store.models import Job, JobStatus
+
+
+def _blas_threads() -> set[int]:
+    return {int(i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas"}
+
+
+@contextlib.contextmanager
+def _two_blas_threads() -> Iterator[None]:
+    """Two BLAS threads for the block (set and restored from a thread other than the main one)."""
+    limits: list[threadpool_limits] = []
+    _in_a_thread(lambda: limits.append(threadpool_limits(2, user_api="blas")))
+    try:
+        yield
+    finally:
+        _in_a_thread(limits[0].restore_original_limits)
+
+
+def _in_a_thread(fn: Callable[[], object]) -> None:
+    thread = threading.Thread(target=fn)
+    thread.start()
+    thread.join(timeout=30)
+
+
+def test_nested_and_concurrent_jobs_share_one_limit_lifted_by_the_last() -> None:
+    with _two_blas_threads():
+        assert _blas_threads() == {2}
+        first_in, second_done = threading.Event(), threading.Event()
+        seen: dict[str, set[int]] = {}
+
+        def first() -> None:
+            with one_blas_thread():
+                first_in.set()
+                assert second_done.wait(timeout=30)
+                seen["first, after the second ended"] = _blas_threads()
+
+        thread = threading.Thread(target=first)
+        thread.start()
+        assert first_in.wait(timeout=30)
+        with one_blas_thread():
+            seen["second"] = _blas_threads()
+            with one_blas_thread():
+                seen["nested"] = _blas_threads()
+        second_done.set()
+        thread.join(timeout=30)
+        assert seen == {"second": {1}, "nested": {1}, "first, after the second ended": {1}}
+        assert _blas_threads() == {2}
+
+
+def test_a_job_of_the_runner_sees_one_blas_thread(db_factory) -> None:
+    with db_factory() as db, db.begin():
+        job = Job(kind="import", step="queued", params={})
+        db.add(job)
+        db.flush()
+        job_id = job.id
+    seen: list[set[int]] = []
+    with _two_blas_threads():
+        runner = JobRunner(db_factory)
+        try:
+            runner.submit(job_id, lambda progress: seen.append(_blas_threads()))
+            runner.wait(job_id, timeout=60)
+        finally:
+            runner.shutdown()
+        assert _blas_threads() == {2}
+    assert seen == [{1}]
+    with db_factory() as db:
+        assert db.get(Job, job_id).status == JobStatus.DONE
