@@ -6,7 +6,8 @@ robot, shared intrinsics, resampled σ), rendered once. Each round imports it in
 (`start_import` + `run_import`, 1 detection worker: timed), then runs the re-solve job of excluding one view
 at LOC2 (`start_resolve` + `run_resolve`, the job the page starts: timed), then its undo (timed, reported
 beside). The figure is the median over rounds of re-solve / import of the same round (the two back to back,
-so the machine's load is nearly the same for both), with its min…max and the 1-minute load.
+so the machine's load is nearly the same for both), with its min…max and the 1-minute load. Both jobs run with
+one BLAS thread, as the job runner runs them (`vantage.jobs.blas`).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def one_round(root: Path, zip_path: Path, label: str = "LOC2", stop: str = "02")
     """Wall seconds of the import, of the re-solve excluding `stop` at `label`, and of its undo, in one fresh
     data dir (removed after), with the re-solve job's progress steps."""
     from bench.fixtures import data_dir
+    from vantage.jobs.blas import one_blas_thread
     from vantage.services import importer, resolve
     from vantage.store.db import make_engine, make_session_factory
 
@@ -56,7 +58,8 @@ def one_round(root: Path, zip_path: Path, label: str = "LOC2", stop: str = "02")
         t0 = time.perf_counter()
         with factory() as db, db.begin():
             ticket = importer.start_import(db, settings, upload)
-        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+        with one_blas_thread():  # as the job runner runs every job
+            importer.run_import(factory, settings, ticket, lambda *a, **k: None)
         t_import = time.perf_counter() - t0
         _mark_done(factory, ticket.job_id)
 
@@ -64,7 +67,8 @@ def one_round(root: Path, zip_path: Path, label: str = "LOC2", stop: str = "02")
             t = time.perf_counter()
             with factory() as db, db.begin():
                 job = resolve.start_resolve(db, ticket.session_id, label, exclude)
-            resolve.run_resolve(factory, settings, job.job_id, lambda f, step: steps.append(step))
+            with one_blas_thread():
+                resolve.run_resolve(factory, settings, job.job_id, lambda f, step: steps.append(step))
             return time.perf_counter() - t
 
         t_exclude = resolved([stop])
