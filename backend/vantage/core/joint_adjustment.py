@@ -17,6 +17,9 @@ before as exact. Here every unknown is adjusted at once over the reprojection of
   `base_from_cam` and `flange_from_board` slots then hold flange_from_cam and base_from_board
   (`vantage.core.handeye.FRAMES[mount]` names them, as `HandEyeResult` does);
 - per location without robot poses: every view's cam_from_board.
+- with tracker readings (eye-to-hand): tracker_from_base and the SMR point on the board
+  (`vantage.core.joint_tracker`), each reading a residual weighed by the tracker's σ; left out, with a warning,
+  when the readings cannot determine them (collinear stops, a board that never turns).
 
 Residual of corner j of view (k, i): w_kij · (projected − detected), px, with the detected corners given with
 their board ids (`corner_ids`, indices into the board's object points), so partial views count; weights
@@ -35,150 +38,36 @@ base frames mm, camera frame OpenCV's.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
-from scipy.spatial.transform import Rotation
 
+from vantage.core import joint_tracker as jt
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH, DistortionModel
 from vantage.core.handeye import FRAMES, Mount, check_mount
+from vantage.core.joint_types import (
+    F64,
+    F_SCALE_PX,
+    MIN_CORNER_SIGMA_PX,
+    Blocks,
+    JointResult,
+    LocationAdjusted,
+    LocationData,
+    Mat4,
+    RobotSigma,
+    invert_rigid,
+    perturbed,
+)
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, project_cam
 from vantage.core.sparse_lm import colour_groups, grouped_differences, levenberg_marquardt
 from vantage.errors import CalibrationError, InvalidInputError
 
-F64 = NDArray[np.float64]
-Mat4 = NDArray[np.float64]
-#: Scale of the soft-L1 loss, px: corner residuals well below it count fully, far beyond it as |r|.
-F_SCALE_PX = 1.0
-#: Floor of the corner σ that weighs the robot's priors, px (noise-free corners would make them weightless).
-MIN_CORNER_SIGMA_PX = 0.01
-
-
-@dataclass(frozen=True)
-class Blocks:
-    """Which parameter blocks are adjusted (mrcal's problem selections); a block off is held at its start.
-
-    `skew` frees γ (with `intrinsics`); `distortion` frees the coefficients `dist_model` leaves free."""
-
-    intrinsics: bool = True
-    distortion: bool = True
-    skew: bool = False
-    poses: bool = True
-    hand_eye: bool = True
-
-
-@dataclass(frozen=True)
-class RobotSigma:
-    """The robot's repeatability, to adjust each reported flange pose as a measurement: σ per axis of position
-    (mm, base frame) and orientation (deg), and the corner noise σ per image axis (px) that weighs the two."""
-
-    position_mm: float
-    rotation_deg: float
-    corner_px: float
-
-    def __post_init__(self) -> None:
-        if not (self.position_mm > 0 and self.rotation_deg > 0 and self.corner_px > 0):
-            raise InvalidInputError(f"robot and corner σ must be positive, got {self.position_mm} mm, "
-                                    f"{self.rotation_deg} deg, {self.corner_px} px")
-
-
-@dataclass
-class LocationData:
-    """One location's observations and start.
-
-    `stops` (n,) ids; `image_points_px` per stop (n_i, 2) px; `corner_ids` per stop (n_i,) indices into the
-    object points; `weights` per stop (n_i,) or None (all 1); `cam_from_board` (n, 4, 4) mm the start poses
-    (the sequential path's); `base_from_flange` (n, 4, 4) mm the robot's reported poses (either mount) or None
-    (no chain); `base_from_cam` (4, 4) mm the camera transform's start (needed with `base_from_flange`):
-    base_from_cam eye-to-hand, flange_from_cam eye-in-hand."""
-
-    label: str
-    stops: tuple[str, ...]
-    image_points_px: list[F64]
-    corner_ids: list[NDArray[np.int64]]
-    cam_from_board: F64
-    weights: list[F64] | None = None
-    base_from_flange: F64 | None = None
-    base_from_cam: Mat4 | None = None
-
-
-@dataclass
-class LocationAdjusted:
-    """One location after the adjustment: intrinsics (13,) and σ (13,) (None = held), view poses cam_from_board
-    (n, 4, 4) mm, the camera's transform (4, 4) mm (base_from_cam eye-to-hand, flange_from_cam eye-in-hand) with
-    σ of its rotation (3,) deg and translation (3,) mm in its target frame, RMS px."""
-
-    label: str
-    intrinsics: F64
-    std_intrinsics: F64
-    cam_from_board: F64
-    rms_px: float
-    base_from_cam: Mat4 | None = None
-    sd_base_from_cam_rotation_deg: F64 | None = None
-    sd_base_from_cam_translation_mm: F64 | None = None
-
-
-@dataclass
-class JointResult:
-    """The adjustment: per location results, the shared board transform (4, 4) mm with σ (deg, mm) —
-    flange_from_board eye-to-hand, base_from_board eye-in-hand (`mount`; `FRAMES[mount]`) —, the overall
-    RMS px, s (px, the residuals' own scale), `source` ("joint" or "sequential": which one produced the
-    numbers, the sequential start being the fallback), the covariance of the free parameters with their names,
-    seconds, and warnings."""
-
-    locations: list[LocationAdjusted]
-    source: Literal["joint", "sequential"]
-    rms_px: float
-    sigma_px: float
-    flange_from_board: Mat4 | None = None
-    sd_flange_from_board_rotation_deg: F64 | None = None
-    sd_flange_from_board_translation_mm: F64 | None = None
-    covariance: F64 | None = None
-    parameter_names: list[str] = field(default_factory=list)
-    seconds: float = 0.0
-    nfev: int = 0
-    warnings: list[str] = field(default_factory=list)
-    mount: str = "eye_to_hand"
-    #: one intrinsics set for every location (else one per location)
-    shared: bool = True
-    #: parameter block → its columns in `covariance` ("intrinsics/s", "base_from_cam/k", "flange_from_board",
-    #: "poses/k", "robot"), and the indices into the 13-vector of the intrinsics that were free
-    slices: dict[str, slice] = field(default_factory=dict)
-    free_intrinsics: list[int] = field(default_factory=list)
-    #: with `RobotSigma`: the stop ids of the flange corrections (the "robot" block's order) and the corrections
-    #: (len(robot_stops), 6) = (ω rad, δt mm), base frame: corrected = Rod(ω)·R, t + δt of the reported pose
-    robot_stops: list[str] = field(default_factory=list)
-    robot_correction: F64 | None = None
-
-
-def _rigid(R: F64, t: F64) -> Mat4:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
-
-
-def invert_rigid(T: F64) -> F64:
-    """The inverse of rigid transforms T (…, 4, 4) mm."""
-    out = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, T[..., :3, 3])
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def perturbed(T0: F64, p: F64) -> F64:
-    """T0 (…, 4, 4) with rotation Rod(ω)·R₀ and translation t₀ + δt, p (…, 6) = (ω rad, δt mm)."""
-    p = p.reshape(-1, 6)
-    T = np.array(T0, dtype=np.float64).reshape(-1, 4, 4).copy()
-    T[:, :3, :3] = Rotation.from_rotvec(p[:, :3]).as_matrix() @ T[:, :3, :3]
-    T[:, :3, 3] += p[:, 3:]
-    return T
+__all__ = ["F64", "F_SCALE_PX", "MIN_CORNER_SIGMA_PX", "Blocks", "JointResult", "LocationAdjusted", "LocationData",
+           "Mat4", "RobotSigma", "adjust", "invert_rigid", "perturbed"]
 
 
 class _Problem:
@@ -186,7 +75,8 @@ class _Problem:
 
     def __init__(self, locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
                  shared: bool, dist_model: DistortionModel, blocks: Blocks, flange_from_board0: Mat4 | None,
-                 robot_sigma: RobotSigma | None = None, mount: Mount = "eye_to_hand"):
+                 robot_sigma: RobotSigma | None = None, mount: Mount = "eye_to_hand",
+                 tracker: jt.TrackerData | None = None):
         self.locs = list(locations)
         self.mount = mount
         cam_name, board_name = FRAMES[mount]
@@ -228,6 +118,12 @@ class _Problem:
         if robot_sigma is not None and self.robot_stops:  # each reported flange pose corrected, at its prior's cost
             self._add("robot", 6 * len(self.robot_stops),
                       [f"{s}.flange.{a}" for s in self.robot_stops for a in ("ωx", "ωy", "ωz", "x", "y", "z")])
+        self.tracker = tracker
+        if tracker is not None:  # the readings' stops index the robot corrections (-1: a stop without one)
+            self._add("tracker_from_base", 6, [f"tracker_from_base.{a}" for a in jt.AXES])
+            self._add("smr", 3, [f"smr.{a}" for a in ("x", "y", "z")])
+            self.tracker_index = np.array([self.robot_stops.index(s) if s in self.robot_stops else -1
+                                           for s in tracker.stops], dtype=np.int64)
         # Flat observations: view index per corner, location per view.
         view_loc, view_stop, ids, img, w, first = [], [], [], [], [], [0]
         for k, loc in enumerate(self.locs):
@@ -256,7 +152,8 @@ class _Problem:
         self.n = sum(s.stop - s.start for s in self.slices.values())
         self.robot_sigma = robot_sigma
         self.m_reprojection = 2 * len(self.img)
-        self.m = self.m_reprojection + (6 * len(self.robot_stops) if "robot" in self.slices else 0)
+        self.m_prior = 6 * len(self.robot_stops) if "robot" in self.slices else 0
+        self.m = self.m_reprojection + self.m_prior + (3 * len(tracker.stops) if tracker is not None else 0)
 
     def _add(self, key: str, size: int, names: list[str]) -> None:
         start = self.slices[next(reversed(self.slices))].stop if self.slices else 0
@@ -326,15 +223,36 @@ class _Problem:
         offsets = np.concatenate([[0], np.cumsum([len(loc.stops) for loc in self.locs])])
         return np.asarray(offsets[self.view_loc] + self.view_stop, dtype=np.int64)
 
+    def tracker_chain(self, x: F64) -> tuple[F64, F64, Mat4, F64]:
+        """(tracker_from_base (4, 4), the readings' corrected base_from_flange (n, 4, 4), flange_from_board (4, 4),
+        the SMR point (3,) board frame), mm, at `x`."""
+        tr = self.tracker
+        assert tr is not None and tr.tracker_from_base0 is not None and self.X0 is not None
+        X = self.X0
+        if "flange_from_board" in self.slices:
+            X = perturbed(X, x[self.slices["flange_from_board"]])[0]
+        F = np.asarray(tr.base_from_flange, dtype=np.float64)
+        if "robot" in self.slices:
+            p = np.zeros((len(F), 6))
+            has = self.tracker_index >= 0
+            p[has] = x[self.slices["robot"]].reshape(-1, 6)[self.tracker_index[has]]
+            F = perturbed(F, p)
+        T = jt.perturbed_transform(tr.tracker_from_base0, x[self.slices["tracker_from_base"]])
+        return T, F, X, tr.smr_board0_mm + x[self.slices["smr"]]
+
     def residuals(self, x: F64) -> F64:
-        """Weighted reprojection residuals (px), then the robot poses' priors (in px of corner noise)."""
+        """Weighted reprojection residuals (px), then the robot poses' priors and the tracker readings (in px of
+        corner noise)."""
         r = np.asarray((self.projected(x) - self.img).ravel() * self.w, dtype=np.float64)
-        if "robot" not in self.slices:
-            return r
-        rs = self.robot_sigma
-        assert rs is not None
-        scale = np.tile(rs.corner_px / np.array([np.radians(rs.rotation_deg)] * 3 + [rs.position_mm] * 3), 1)
-        return np.concatenate([r, (x[self.slices["robot"]].reshape(-1, 6) * scale).ravel()])
+        parts = [r]
+        if "robot" in self.slices:
+            rs = self.robot_sigma
+            assert rs is not None
+            scale = rs.corner_px / np.array([np.radians(rs.rotation_deg)] * 3 + [rs.position_mm] * 3)
+            parts.append((x[self.slices["robot"]].reshape(-1, 6) * scale).ravel())
+        if self.tracker is not None:
+            parts.append(jt.residuals(self.tracker, *self.tracker_chain(x)))
+        return np.concatenate(parts) if len(parts) > 1 else r
 
     def sparsity(self) -> coo_matrix:
         row_view = np.repeat(self.corner_view, 2)
@@ -345,6 +263,8 @@ class _Problem:
         for key, sl in self.slices.items():
             kind, _, idx = key.partition("/")
             width = sl.stop - sl.start
+            if kind in ("tracker_from_base", "smr"):
+                continue  # the readings' rows only (`_tracker_sparsity`)
             if kind == "flange_from_board" or (kind == "intrinsics" and self.shared):
                 sel, base = rows, np.full(self.m_reprojection, sl.start)
             elif kind in ("intrinsics", "base_from_cam"):
@@ -363,8 +283,24 @@ class _Problem:
                 base, width = sl.start + 6 * self.view_stop[row_view[sel]], 6
             rr.append(np.repeat(sel, width))
             cc.append((base[:, None] + np.arange(width)[None, :]).ravel())
+        if self.tracker is not None:
+            self._tracker_sparsity(rr, cc)
         r, c = np.concatenate(rr), np.concatenate(cc)
         return coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(self.m, self.n))
+
+    def _tracker_sparsity(self, rr: list[NDArray[np.int64]], cc: list[NDArray[np.int64]]) -> None:
+        """A reading's 3 rows depend on tracker_from_base, the SMR point, flange_from_board and its stop's
+        robot correction."""
+        first = self.m_reprojection + self.m_prior
+        shared = [np.arange(self.slices[k].start, self.slices[k].stop)
+                  for k in ("tracker_from_base", "smr", "flange_from_board") if k in self.slices]
+        for j, i_robot in enumerate(self.tracker_index):
+            cols = list(shared)
+            if i_robot >= 0 and "robot" in self.slices:
+                cols.append(self.slices["robot"].start + 6 * int(i_robot) + np.arange(6))
+            c = np.concatenate(cols)
+            rr.append(np.repeat(first + 3 * j + np.arange(3), len(c)))
+            cc.append(np.tile(c, 3))
 
 
 def _adjusted(pb: _Problem, locations: Sequence[LocationData], x: F64, sigma: F64, e: F64, B: list[Mat4 | None],
@@ -388,12 +324,15 @@ def _adjusted(pb: _Problem, locations: Sequence[LocationData], x: F64, sigma: F6
 def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0: Sequence[F64],
            dist_model: DistortionModel, *, shared: bool = True, blocks: Blocks | None = None,
            flange_from_board0: Mat4 | None = None, robot_sigma: RobotSigma | None = None,
-           f_scale_px: float = F_SCALE_PX, max_nfev: int = 100, mount: Mount = "eye_to_hand") -> JointResult:
+           f_scale_px: float = F_SCALE_PX, max_nfev: int = 100, mount: Mount = "eye_to_hand",
+           tracker: jt.TrackerData | None = None) -> JointResult:
     """The joint adjustment (module docstring) from the sequential path's start.
 
     `object_points_mm` (N, 3) board frame, mm; `intrinsics0` one 13-vector (`projection.INTRINSIC_NAMES`; px)
     when `shared`, else one per location; `flange_from_board0` (4, 4) mm the board transform's start (with robot
-    poses): flange_from_board eye-to-hand, base_from_board eye-in-hand (`mount`).
+    poses): flange_from_board eye-to-hand, base_from_board eye-in-hand (`mount`). `tracker` (eye-to-hand, with
+    robot poses): the tracker's readings, adjusted with tracker_from_base and the SMR point as unknowns when they
+    determine them (`vantage.core.joint_tracker`; otherwise left out, `result.tracker.source` "sequential").
     Returns `source` "joint"; when the solver fails or ends worse than its start, the start is returned with
     `source` "sequential" and the reason in `warnings`. Raises InvalidInputError for inconsistent inputs,
     CalibrationError when there are fewer residuals than parameters.
@@ -406,13 +345,14 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
                                 f"vector(s), got {len(intrinsics0)}")
     if DIST_LENGTH[dist_model] > 8:
         raise InvalidInputError(f"distortion model {dist_model} is longer than OpenCV's 8 coefficients")
+    warnings: list[str] = []
+    tracker, tracker_out = _tracker_start(tracker, locations, flange_from_board0, mount, warnings)
     pb = _Problem(locations, np.asarray(object_points_mm, dtype=np.float64).reshape(-1, 3), intrinsics0, shared,
-                  dist_model, blocks or Blocks(), flange_from_board0, robot_sigma, mount)
+                  dist_model, blocks or Blocks(), flange_from_board0, robot_sigma, mount, tracker)
     if pb.m <= pb.n:
         raise CalibrationError(f"joint adjustment: {pb.m} residuals cannot determine {pb.n} parameters")
     x0 = pb.start()
     r0 = pb.residuals(x0)
-    warnings: list[str] = []
     S = pb.sparsity().tocsc()
     groups = colour_groups(S)
     try:
@@ -447,4 +387,55 @@ def adjust(locations: Sequence[LocationData], object_points_mm: F64, intrinsics0
     if "flange_from_board" in pb.slices:
         sg = sigma[pb.slices["flange_from_board"]]
         res.sd_flange_from_board_rotation_deg, res.sd_flange_from_board_translation_mm = np.degrees(sg[:3]), sg[3:]
+    if tracker_out is not None:
+        res.tracker = _tracker_result(pb, x, cov, tracker_out) if ok else dataclasses.replace(
+            tracker_out, source="sequential", message="the joint adjustment fell back to its sequential start, so "
+                                                      "the numbers are the sequential registration's")
+    return res
+
+
+def _tracker_start(tracker: jt.TrackerData | None, locations: Sequence[LocationData], X0: Mat4 | None, mount: Mount,
+                   warnings: list[str]) -> tuple[jt.TrackerData | None, jt.TrackerAdjusted | None]:
+    """(the readings the problem adjusts, or None; the tracker block's start) — None, None without readings; the
+    readings left out (with the reason in the block and in `warnings`) when they cannot determine
+    tracker_from_base and the SMR point (`joint_tracker.observability`)."""
+    if tracker is None:
+        return None, None
+    if mount != "eye_to_hand":
+        raise InvalidInputError(f"tracker readings join the {mount} chain nowhere: the tracker reads the board, "
+                                "which stands still eye-in-hand")
+    if X0 is None or not any(loc.base_from_flange is not None for loc in locations):
+        raise InvalidInputError("tracker readings in the joint adjustment need the hand-eye chain (robot poses and "
+                                "a start flange_from_board)")
+    T0 = tracker.tracker_from_base0
+    if T0 is None:
+        T0 = jt.start_transform(tracker.base_from_flange, X0, tracker.smr_board0_mm, tracker.points_mm)
+        tracker = dataclasses.replace(tracker, tracker_from_base0=T0)
+    ratios, message = jt.observability(tracker, X0, T0)
+    out = jt.TrackerAdjusted("joint", list(tracker.stops), tracker.sigma_mm, ratios.tolist(), message)
+    if message is None:
+        return tracker, out
+    warnings.append(message)
+    return None, dataclasses.replace(out, source="sequential")
+
+
+def _tracker_result(pb: _Problem, x: F64, cov: F64 | None, out: jt.TrackerAdjusted) -> jt.TrackerAdjusted:
+    """The tracker block at the solution `x`: transform, SMR point, residuals (mm) and, with the covariance
+    `cov`, their σ (deg, mm), σ of the predicted SMR positions (mm)."""
+    if pb.tracker is None:
+        return out
+    T, F, X, s = pb.tracker_chain(x)
+    res = dataclasses.replace(out, tracker_from_base=T, smr_board_mm=s,
+                              residuals_mm=jt.smr_points(T, F, X, s) - pb.tracker.points_mm)
+    if cov is not None:
+        a, b = pb.slices["tracker_from_base"], pb.slices["smr"]
+        sg = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        res.sd_rotation_deg, res.sd_translation_mm, res.sd_smr_mm = np.degrees(sg[a][:3]), sg[a][3:], sg[b]
+        block = cov[a, a]
+        lever = jt.smr_points(T, F, X, s) - T[:3, 3]  # ∂p/∂(ω, δt) = [−[R₀q]×, I] per point
+        G = np.zeros((len(lever), 3, 6))
+        G[:, :, 3:] = np.eye(3)
+        G[:, 0, 1], G[:, 0, 2], G[:, 1, 2] = lever[:, 2], -lever[:, 1], lever[:, 0]
+        G[:, 1, 0], G[:, 2, 0], G[:, 2, 1] = -lever[:, 2], lever[:, 1], -lever[:, 0]
+        res.sd_at_points_mm = float(np.sqrt(np.mean(np.einsum("nai,ij,naj->n", G, block, G))))
     return res

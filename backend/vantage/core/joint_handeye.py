@@ -26,6 +26,7 @@ from vantage.core.joint_adjustment import (
     RobotSigma,
     adjust,
 )
+from vantage.core.joint_tracker import TRACKER_SIGMA_MM, TrackerData
 from vantage.core.projection import intrinsic_vector
 from vantage.errors import InvalidInputError
 
@@ -62,7 +63,8 @@ def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange:
                    image_size: tuple[int, int], options: CalibrationOptions | None = None, *,
                    blocks: Blocks | None = None,
                    robot_repeatability: tuple[float, float] | None = None,
-                   mount: Mount = "eye_to_hand") -> HandEyeAdjustment:
+                   mount: Mount = "eye_to_hand", tracker: dict[str, F64] | None = None,
+                   tracker_sigma_mm: float = TRACKER_SIGMA_MM) -> HandEyeAdjustment:
     """Hand-eye cameras at several locations (eye-to-hand; eye-in-hand: one camera on the flange, `mount`), one
     shared camera model: the sequential path, then the joint adjustment from it.
 
@@ -74,7 +76,9 @@ def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange:
     base_from_board (`vantage.core.handeye.FRAMES`). `robot_repeatability` (σ position mm, σ rotation deg per
     axis) adjusts each reported flange pose as a measurement of that σ, weighed against the corners' σ (the
     shared calibration's RMS / √2); None holds them exact. Raises what those raise (InvalidInputError,
-    CalibrationError).
+    CalibrationError). `tracker` (eye-to-hand): stop → the SMR read there (3,) tracker frame mm, of σ
+    `tracker_sigma_mm` per axis, joins the adjustment with tracker_from_base and the SMR point as unknowns
+    (`vantage.core.joint_tracker`; the SMR's start is the board centre).
     """
     opts = options or CalibrationOptions()
     check_mount(mount)
@@ -104,9 +108,18 @@ def hand_eye_joint(views: dict[str, list[ViewCorrespondence]], base_from_flange:
                                  base_from_cam=he.cam_pose))
     seq_seconds = time.perf_counter() - t0
     intr0 = intrinsic_vector(cal.fx, cal.fy, cal.cx, cal.cy, cal.skew, cal.dist)
+    corner_px = max(cal.rms_px / np.sqrt(2), MIN_CORNER_SIGMA_PX)
+    readings = None
+    if tracker:
+        flange = {s: F for lab in labels for s, F in zip((v.name for v in views[lab]), base_from_flange[lab],
+                                                        strict=True)}
+        stops = tuple(s for s in sorted(flange) if s in tracker)
+        readings = TrackerData(stops, np.array([tracker[s] for s in stops], dtype=np.float64).reshape(-1, 3),
+                               np.array([flange[s] for s in stops], dtype=np.float64).reshape(-1, 4, 4),
+                               tracker_sigma_mm, corner_px, centre)
     joint = adjust(locs, P, [intr0], opts.dist_model, shared=True,
                    blocks=blocks or Blocks(skew=opts.skew), flange_from_board0=X0s[0],
                    robot_sigma=None if robot_repeatability is None else
-                   RobotSigma(robot_repeatability[0], robot_repeatability[1],
-                              max(cal.rms_px / np.sqrt(2), MIN_CORNER_SIGMA_PX)), mount=mount)
+                   RobotSigma(robot_repeatability[0], robot_repeatability[1], corner_px), mount=mount,
+                   tracker=readings)
     return HandEyeAdjustment(B0, X0s[0], seq_seconds, joint)
