@@ -16,6 +16,10 @@ the bias of ‖·‖), so draws of those parameters from their joint Gaussian ar
 σ is the draws' standard deviation and the interval their 2.5–97.5 % percentiles. The truth the interval is
 checked against (bench/coverage_joint.py) is the same formula at the true flange poses and board transform:
 the error a perfect camera would see, the robot's own error at the board centre.
+
+With tracker readings in the adjustment (`vantage.core.joint_tracker`), `registration_error` is the paper's
+detection error against the tracker in the same chain — the predicted SMR reading minus the one read, tracker
+frame mm — with its σ and interval drawn the same way.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.joint_adjustment import F64, JointResult, LocationData, Mat4, invert_rigid, perturbed
+from vantage.core.joint_tracker import TrackerData, perturbed_transform, smr_points
 from vantage.errors import InvalidInputError
 
 #: Draws of the Monte-Carlo interval; a fixed seed keeps a report reproducible.
@@ -119,6 +124,55 @@ def overall_error(result: JointResult, location: LocationData, centre_board_mm: 
     Xd = perturbed(np.broadcast_to(X, (draws, 4, 4)), d[:, 6 * n:]) if board_cols is not None \
         else np.broadcast_to(X, (draws, 4, 4))
     overall = np.linalg.norm(chain_errors(result.mount, F, corrected, Xd, centre_board_mm), axis=-1).mean(axis=-1)
+    lo, med, hi = np.percentile(overall, [2.5, 50.0, 97.5])
+    return OverallError(e, float(np.linalg.norm(e, axis=1).mean()), float(np.std(overall, ddof=1)),
+                        (float(lo), float(hi)), float(med), draws)
+
+
+def registration_error(result: JointResult, data: TrackerData, draws: int = DRAWS, seed: int = SEED) -> OverallError:
+    """The tracker registration error of a joint adjustment with tracker readings `data` (its stops, reported
+    base_from_flange and readings, `vantage.core.joint_tracker`): per reading e = tracker_from_base · F̃ ·
+    flange_from_board · s − p (tracker frame, mm), the overall error mean ‖e‖ with its σ, 95 % interval and median
+    from draws of tracker_from_base, the SMR point, flange_from_board and the readings' flange corrections from the
+    joint covariance (as `overall_error`). Raises InvalidInputError when the tracker block is not the joint's or the
+    adjustment has no covariance."""
+    tr = result.tracker
+    if tr is None or tr.source != "joint" or tr.tracker_from_base is None or tr.smr_board_mm is None \
+            or result.covariance is None or result.flange_from_board is None:
+        raise InvalidInputError("the registration error's σ needs the joint adjustment's tracker block and "
+                                f"covariance; the tracker's numbers are {'absent' if tr is None else tr.source!r}")
+    F = np.asarray(data.base_from_flange, dtype=np.float64)
+    n = len(F)
+    index = np.array([result.robot_stops.index(s) if s in result.robot_stops else -1 for s in data.stops])
+    has = np.flatnonzero(index >= 0) if result.robot_correction is not None else np.zeros(0, dtype=np.int64)
+    p_hat = np.zeros((n, 6))
+    if result.robot_correction is not None:
+        p_hat[has] = result.robot_correction[index[has]]
+    sl = result.slices
+    cols = list(range(sl["tracker_from_base"].start, sl["tracker_from_base"].stop)) \
+        + list(range(sl["smr"].start, sl["smr"].stop))
+    board = sl.get("flange_from_board")
+    if board is not None:
+        cols += list(range(board.start, board.stop))
+    robot = sl.get("robot")
+    if robot is not None:
+        cols += [robot.start + 6 * int(index[i]) + a for i in has for a in range(6)]
+    cov = result.covariance[np.ix_(cols, cols)]
+    w, V = np.linalg.eigh((cov + cov.T) / 2)
+    d = (np.random.default_rng(seed).standard_normal((draws, len(cols))) * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+    T = perturbed_transform(tr.tracker_from_base, d[:, :6])
+    s = tr.smr_board_mm + d[:, 6:9]
+    at = 9
+    X = np.broadcast_to(np.asarray(result.flange_from_board, dtype=np.float64), (draws, 4, 4))
+    if board is not None:
+        X, at = perturbed_transform(result.flange_from_board, d[:, at:at + 6]), at + 6
+    p = np.broadcast_to(p_hat, (draws, n, 6)).copy()
+    if robot is not None and len(has):
+        p[:, has] += d[:, at:].reshape(draws, len(has), 6)
+    Fd = perturbed(np.broadcast_to(F, (draws, n, 4, 4)), p).reshape(draws, n, 4, 4)
+    overall = np.linalg.norm(smr_points(T, Fd, X, s) - data.points_mm, axis=-1).mean(axis=-1)
+    e = smr_points(tr.tracker_from_base, perturbed(F, p_hat), result.flange_from_board, tr.smr_board_mm) \
+        - data.points_mm
     lo, med, hi = np.percentile(overall, [2.5, 50.0, 97.5])
     return OverallError(e, float(np.linalg.norm(e, axis=1).mean()), float(np.std(overall, ddof=1)),
                         (float(lo), float(hi)), float(med), draws)

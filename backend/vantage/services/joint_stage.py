@@ -32,7 +32,8 @@ from vantage.core import handeye as he_core
 from vantage.core.board import Board
 from vantage.core.handeye import FRAMES
 from vantage.core.joint_adjustment import MIN_CORNER_SIGMA_PX, Blocks, JointResult, LocationData, RobotSigma, adjust
-from vantage.core.joint_errors import location_errors, overall_error
+from vantage.core.joint_errors import location_errors, overall_error, registration_error
+from vantage.core.joint_tracker import MIN_READINGS, TRACKER_SIGMA_MM, TrackerData
 from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
@@ -51,7 +52,7 @@ def _pose(rvec: Any, tvec: Any) -> np.ndarray:
 
 def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict[str, Any] | None]],
                     robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False,
-                    repeatability: tuple[float, float] | None = None
+                    repeatability: tuple[float, float] | None = None, tracker: dict[str, np.ndarray] | None = None
                     ) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
     """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
     with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
@@ -59,7 +60,10 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
     `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported
     flange position mm and orientation deg, session.json's robot.repeatability) is the prior of the flange
     poses' adjustment; None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved
-    hand-eye's; a location of another mount keeps its sequential numbers."""
+    hand-eye's; a location of another mount keeps its sequential numbers. `tracker` (stop → the SMR read there,
+    tracker frame mm; eye-to-hand) joins the adjustment with tracker_from_base and the SMR point as unknowns
+    (`tracker_block`); every location's `adjustment.tracker` says which path produced its numbers.
+    """
     P = board.object_points()
     idx, locs, intr0 = [], [], []
     rms: list[float] = []
@@ -95,8 +99,11 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                     MIN_CORNER_SIGMA_PX)
     position_mm, rotation_deg = ROBOT_REPEATABILITY if repeatability is None else repeatability
     robot_sigma = RobotSigma(position_mm, rotation_deg, corner_px)
+    readings = tracker_data(locs, tracker or {}, corner_px, board) if mount == "eye_to_hand" else None
     joint = adjust(locs, P, intr0[:1] if shared else intr0, result.model.dist_model, shared=shared,
-                   blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount, robot_sigma=robot_sigma)
+                   blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount, robot_sigma=robot_sigma,
+                   tracker=readings)
+    tracker_doc = None if readings is None else tracker_block(joint, readings, board)
     out = list(measured)
     for k, (i, loc, la) in enumerate(zip(idx, locs, joint.locations, strict=True)):
         result, registration, he = measured[i]
@@ -115,6 +122,8 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
         new["adjustment"] = _block(joint, k, he, mount, shared, robot_sigma, repeatability is not None,
                                    result.model.image_size, board)
         new["adjustment"]["overall_sd"] = None if overall is None else he_core.json_safe(overall.as_dict())
+        if tracker_doc is not None:
+            new["adjustment"]["tracker"] = _with_sequential(tracker_doc, he.get("tracker_from_base"))
         out[i] = (result, registration, new)
     return out
 
@@ -156,3 +165,71 @@ def _uncertainty_map(joint: JointResult, k: int, image_size: tuple[int, int], ca
     c = np.append(np.asarray(centre_board_mm, dtype=np.float64), 1.0)
     z = float(np.median(np.einsum("nij,j->ni", cam_from_board, c)[:, 2]))
     return projection_uncertainty(joint, k, image_size, z).as_dict()
+
+
+def tracker_data(locs: list[LocationData], tracker: dict[str, np.ndarray], corner_px: float,
+                 board: Board) -> TrackerData | None:
+    """The tracker's readings of the chained stops (`locs`' stops with a reading; stop → SMR, tracker frame mm) with
+    their reported base_from_flange (mm), σ `TRACKER_SIGMA_MM` (assumed) against the corners' `corner_px`, the SMR's
+    start at the board centre; None with fewer than `MIN_READINGS`."""
+    flange: dict[str, np.ndarray] = {}
+    for loc in locs:
+        assert loc.base_from_flange is not None
+        flange.update({s: F for s, F in zip(loc.stops, loc.base_from_flange, strict=True) if s in tracker})
+    stops = tuple(sorted(flange))
+    if len(stops) < MIN_READINGS:
+        return None
+    return TrackerData(stops, np.array([np.asarray(tracker[s], dtype=np.float64) for s in stops]),
+                       np.array([flange[s] for s in stops]), TRACKER_SIGMA_MM, corner_px, board.centre_board())
+
+
+def tracker_block(joint: JointResult, readings: TrackerData, board: Board) -> dict[str, Any]:
+    """The `adjustment.tracker` document (one for the session's chain): `source` joint | sequential, the reason when
+    the tracker was left out, the observability check, and with the joint numbers tracker_from_base (4×4 mm) and
+    its σ (deg, mm, and at the SMR points mm), the SMR point (board frame mm, and its offset from the board centre)
+    with σ, and the registration error (tracker frame mm: mean, RMS, max, per stop) with its σ and 95 % interval
+    (`vantage.core.joint_errors.registration_error`)."""
+    tr = joint.tracker
+    assert tr is not None
+    doc: dict[str, Any] = {
+        "source": tr.source, "message": tr.message, "n_readings": len(readings.stops),
+        "tracker_sigma_mm": tr.sigma_mm,
+        "tracker_sigma_source": "assumed (σ per axis; session.json declares no tracker σ)",
+        "singular_ratios": tr.singular_ratios,
+        "method": "tracker_from_base and the SMR point adjusted with the hand-eye chain; each reading's residual "
+                  "(predicted − read, tracker frame) weighed by the tracker's σ against the corners'",
+    }
+    if tr.source != "joint" or tr.tracker_from_base is None or tr.residuals_mm is None or tr.smr_board_mm is None:
+        left_out: dict[str, Any] = he_core.json_safe(doc)
+        return left_out
+    norms = np.linalg.norm(tr.residuals_mm, axis=1)
+    doc.update({
+        "tracker_from_base": tr.tracker_from_base.tolist(),
+        "tracker_from_base_sd": None if tr.sd_rotation_deg is None or tr.sd_translation_mm is None else {
+            "rotation_deg": tr.sd_rotation_deg.tolist(), "translation_mm": tr.sd_translation_mm.tolist(),
+            "at_points_mm": tr.sd_at_points_mm,
+            "method": "covariance of the joint adjustment, s²(JᵀJ)⁻¹ with the residuals' own scale; at the SMR "
+                      "points: RMS over the stops of √trace of their 3×3 covariance"},
+        "smr_board_mm": tr.smr_board_mm.tolist(),
+        "smr_offset_mm": (tr.smr_board_mm - board.centre_board()).tolist(),
+        "smr_sd_mm": None if tr.sd_smr_mm is None else tr.sd_smr_mm.tolist(),
+        "overall_mm": float(norms.mean()), "rms_mm": float(np.sqrt(np.mean(norms**2))), "max_mm": float(norms.max()),
+        "per_stop": [{"stop": s, "norm_mm": float(n)} for s, n in zip(readings.stops, norms, strict=True)],
+        "overall_sd": None,
+    })
+    if joint.covariance is not None:
+        sd = registration_error(joint, readings).as_dict()
+        sd["method"] = ("draws of tracker_from_base, the SMR point, flange_from_board and the flange corrections "
+                        "from the joint covariance, pushed through mean ‖e‖: σ their spread, the interval their "
+                        "2.5–97.5 % (the error the true chain shows; the fitted one sits below it)")
+        doc["overall_sd"] = sd
+    out: dict[str, Any] = he_core.json_safe(doc)
+    return out
+
+
+def _with_sequential(doc: dict[str, Any], sequential: Any) -> dict[str, Any]:
+    """`doc` with the sequential registration's numbers (`services.handeye`'s `tracker_from_base`: its matrix and
+    overall error mm, or why it has none) beside it; the fallback's numbers when `doc` is not the joint's."""
+    seq = sequential if isinstance(sequential, dict) else {}
+    return {**doc, "sequential": {"tracker_from_base": seq.get("matrix"), "overall_mm": seq.get("overall_mm"),
+                                  "message": seq.get("message") if seq else "no sequential registration"}}

@@ -170,6 +170,53 @@ class OverallSd(_Out):
     method: str
 
 
+class JointTrackerSd(_Out):
+    """tracker_from_base's σ from the joint covariance: rotation about x, y, z deg and translation mm (tracker
+    frame), and at the SMR points (RMS over the stops of √trace of their 3×3 covariance) mm."""
+
+    rotation_deg: list[float]
+    translation_mm: list[float]
+    at_points_mm: float | None
+    method: str
+
+
+class SequentialTracker(_Out):
+    """The sequential registration (the robot's predicted board centres onto the readings, `tracker_from_base` of
+    the hand-eye document) beside the joint one: its matrix and overall error mm, or why it has none."""
+
+    tracker_from_base: Matrix4 | None
+    overall_mm: float | None
+    message: str | None
+
+
+class JointTracker(_Out):
+    """The laser tracker in the joint adjustment (eye-to-hand; `vantage.core.joint_tracker`): tracker_from_base
+    and the SMR point as unknowns, each reading weighed by the tracker's σ. With `source` "sequential" the readings
+    were left out (`message` says why: they cannot determine the rotation or the SMR offset, or the adjustment fell
+    back) and the numbers are the sequential registration's (`sequential`)."""
+
+    source: str = Field(description="joint | sequential: which path produced the tracker's numbers")
+    message: str | None = Field(description="why the tracker was left out of the joint adjustment, or null")
+    n_readings: int
+    tracker_sigma_mm: float = Field(description="σ per axis of a reading, mm")
+    tracker_sigma_source: str
+    singular_ratios: list[float] = Field(description="normalised singular values of the readings' Jacobian "
+                                                     "w.r.t. tracker_from_base and the SMR point, largest first")
+    method: str
+    tracker_from_base: Matrix4 | MISSING = MISSING
+    tracker_from_base_sd: JointTrackerSd | None | MISSING = MISSING
+    smr_board_mm: list[float] | MISSING = Field(default=MISSING, description="the SMR point, board frame, mm")
+    smr_offset_mm: list[float] | MISSING = Field(default=MISSING, description="its offset from the board centre, mm")
+    smr_sd_mm: list[float] | None | MISSING = MISSING
+    overall_mm: float | MISSING = Field(default=MISSING, description="registration error, mean ‖e‖ mm (tracker "
+                                                                     "frame, predicted − read)")
+    rms_mm: float | MISSING = MISSING
+    max_mm: float | MISSING = MISSING
+    per_stop: list[RobotStop] | MISSING = MISSING
+    overall_sd: OverallSd | None | MISSING = MISSING
+    sequential: SequentialTracker
+
+
 class JointAdjustment(_Out):
     """The joint adjustment over every corner of every location (`analysis.adjustment: joint`,
     `services.joint_stage`); the camera transform's σ under the mount's frame name."""
@@ -186,6 +233,7 @@ class JointAdjustment(_Out):
     flange_from_cam_sd: JointSd | None | MISSING = MISSING
     uncertainty_map: UncertaintyMap | None | MISSING = MISSING
     overall_sd: OverallSd | None | MISSING = MISSING
+    tracker: JointTracker | MISSING = MISSING
     sequential: SequentialTransforms
 
 

@@ -119,9 +119,11 @@ def study_intrinsics(result: LocationResult) -> dict[str, Any]:
 
 def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:
     """`analysis.adjustment: joint`: the hand-eye numbers (eye-to-hand or eye-in-hand, the dual chain) from one
-    adjustment over every corner (`services.joint_stage`; the sequential numbers are its start and fallback)."""
+    adjustment over every corner (`services.joint_stage`; the sequential numbers are its start and fallback), with
+    the tracker's readings (tracker_from_base and the SMR point as unknowns) when the session has them."""
     adjusted = adjust_measured(inputs.board, [(m.result, m.registration, m.handeye) for m in measured],
                                            dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
                                            skew=inputs.options.skew,
-                                           repeatability=getattr(inputs.robot, "repeatability", None))
+                                           repeatability=getattr(inputs.robot, "repeatability", None),
+                                           tracker=dict(inputs.tracker))
     return [dataclasses.replace(m, handeye=h) for m, (_, _, h) in zip(measured, adjusted, strict=True)]
