@@ -93,6 +93,7 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
         assert rep["source"].startswith("declared") and (rep["position_mm"], rep["rotation_deg"]) == (
             declared["translation_mm"], declared["rotation_deg"]), rep
         _check_overall_sd(he, truth, "eye_to_hand")
+    _check_tracker(report, truth)
     assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
     # the robot's flange poses adjusted as measurements (held exact it was 0.32–0.41 mm): seen 0.06–0.07 mm
     assert max(joint_mm) < 0.3, joint_mm
@@ -102,12 +103,40 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     # the page says what the flange poses were held to, and the overall error's σ and interval the report has
     first = report["locations"][0]["handeye"]["adjustment"]
     assert page.text.count('class="handeye-prior"') == 3 and first["robot_repeatability"]["source"] in page.text
+    assert page.text.count('class="handeye-tracker" data-source="joint"') == 3
+    assert f"registration error {first['tracker']['overall_mm']:.3f} mm" in page.text
     o = first["overall_sd"]
     assert f"σ {o['sd_mm']:.3f}; 95 % {o['interval_95_mm'][0]:.3f}–{o['interval_95_mm'][1]:.3f}" in page.text
     # the declaration is stored with the session and written back by its export
     exported = client.get(f"/api/v1/sessions/{r.json()['session_id']}/export.zip")
     with zipfile.ZipFile(io.BytesIO(exported.content)) as z:
         assert json.loads(z.read("session.json"))["robot"]["repeatability"] == declared
+
+
+def _check_tracker(report: dict, truth: dict) -> None:
+    """The tracker joined the adjustment (pick-and-place: the readings span a plane and the board turns):
+    tracker_from_base near the truth at the SMR points, the SMR point at the board centre, the misfit the tracker's
+    noise; one block for the session's chain, the same in every location, with each location's sequential
+    registration beside it."""
+    blocks = [loc["handeye"]["adjustment"]["tracker"] for loc in report["locations"]]
+    tk = blocks[0]
+    same = [{k: v for k, v in b.items() if k != "sequential"} for b in blocks]  # the sequential one is per location
+    assert all(b == same[0] for b in same) and tk["source"] == "joint" and tk["message"] is None, tk
+    T = np.asarray(tk["tracker_from_base"])
+    T_true = np.asarray(truth["tracker"]["tracker_from_world"]["matrix"]) @ np.asarray(
+        truth["robot"]["world_from_base"]["matrix"])
+    base_from_world = np.linalg.inv(np.asarray(truth["robot"]["world_from_base"]["matrix"]))
+    q = np.array([base_from_world[:3, :3] @ s["smr_world_mm"] + base_from_world[:3, 3] for s in truth["stops"]])
+    at_smr = np.linalg.norm(q @ T[:3, :3].T + T[:3, 3] - (q @ T_true[:3, :3].T + T_true[:3, 3]), axis=1).mean()
+    smr_mm = float(np.linalg.norm(tk["smr_offset_mm"]))
+    sd = tk["tracker_from_base_sd"]
+    print(f"tracker: tracker_from_base at the SMR points {at_smr:.4f} mm (σ {sd['at_points_mm']:.4f}), SMR "
+          f"{smr_mm:.4f} mm from the centre (σ {tk['smr_sd_mm']}), misfit {tk['overall_mm']:.4f} mm (σ "
+          f"{tk['overall_sd']['sd_mm']:.4f}, 95 % {tk['overall_sd']['interval_95_mm']}); sequential "
+          f"{tk['sequential']['overall_mm']:.4f} mm")
+    assert at_smr < 0.06 and smr_mm < 0.06, (at_smr, smr_mm)
+    assert 0.02 < tk["overall_mm"] < 0.04 and tk["overall_sd"]["overall_mm"] == tk["overall_mm"], tk["overall_mm"]
+    assert tk["sequential"]["tracker_from_base"] is not None and tk["n_readings"] == len(truth["stops"])
 
 
 def _check_uncertainty_map(m: dict, label: str) -> None:
