@@ -184,3 +184,28 @@ def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert adj["robot_repeatability"]["source"].startswith("assumed"), adj["robot_repeatability"]
     _check_overall_sd(he, truth, "eye_in_hand")
+
+
+def test_the_straight_line_import_keeps_the_sequential_registration_and_says_why(client, simulated) -> None:
+    """The straight-line path (2 locations × 6 rendered stops): the readings cannot determine tracker_from_base's
+    rotation about the line, so the joint adjustment leaves the tracker out; the report's tracker block says
+    "sequential" with the reason, the hand-eye numbers stay the joint's, and the page prints the warning."""
+    folder, _ = simulated(locations=2, stops=6, robot=True, path="linear")
+    r = client.post("/api/v1/sessions/import",
+                    files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    for loc in report["locations"]:
+        adj = loc["handeye"]["adjustment"]
+        tk = adj["tracker"]
+        print(f"{loc['label']}: {tk['message']} (sequential: {tk['sequential']})")
+        assert adj["source"] == "joint" and tk["source"] == "sequential", (adj["source"], tk["source"])
+        assert "rotation of tracker_from_base" in tk["message"] and tk["message"] in adj["warnings"]
+        assert "tracker_from_base" not in tk and "overall_mm" not in tk, sorted(tk)
+        # the sequential registration meets the same line and says so itself
+        assert tk["sequential"]["tracker_from_base"] is None and "collinear" in tk["sequential"]["message"]
+    page = client.get(f"/sessions/{r.json()['session_id']}")
+    assert page.text.count('class="handeye-tracker" data-source="sequential"') == 2
+    assert "the joint adjustment leaves the tracker out" in page.text and "collinear" in page.text

@@ -161,7 +161,7 @@ def observability(data: TrackerData, flange_from_board: F64, tracker_from_base: 
             "(nearly) one orientation between the stops")
     return ratios, (f"the tracker readings cannot determine {what} (normalised singular values down to "
                     f"{ratios[-1]:.2g}, below {MIN_SINGULAR_RATIO:g}); the joint adjustment leaves the tracker out "
-                    "and its numbers are the sequential registration's")
+                    "and the registration falls back to the sequential one")
 
 
 def residuals(data: TrackerData, tracker_from_base: F64, base_from_flange: F64, flange_from_board: F64,
