@@ -124,7 +124,15 @@ class _Problem:
             self._add("smr", 3, [f"smr.{a}" for a in ("x", "y", "z")])
             self.tracker_index = np.array([self.robot_stops.index(s) if s in self.robot_stops else -1
                                            for s in tracker.stops], dtype=np.int64)
-        # Flat observations: view index per corner, location per view.
+        self._flatten()
+        self.n = sum(s.stop - s.start for s in self.slices.values())
+        self.robot_sigma = robot_sigma
+        self.m_reprojection = 2 * len(self.img)
+        self.m_prior = 6 * len(self.robot_stops) if "robot" in self.slices else 0
+        self.m = self.m_reprojection + self.m_prior + (3 * len(tracker.stops) if tracker is not None else 0)
+
+    def _flatten(self) -> None:
+        """Flat observations: view index per corner, location per view, board ids, image points px, weights."""
         view_loc, view_stop, ids, img, w, first = [], [], [], [], [], [0]
         for k, loc in enumerate(self.locs):
             if len(loc.image_points_px) != len(loc.stops) or len(loc.corner_ids) != len(loc.stops):
@@ -149,11 +157,6 @@ class _Problem:
         self.ids = np.concatenate(ids)
         self.img = np.concatenate(img)
         self.w = np.repeat(np.concatenate(w), 2)
-        self.n = sum(s.stop - s.start for s in self.slices.values())
-        self.robot_sigma = robot_sigma
-        self.m_reprojection = 2 * len(self.img)
-        self.m_prior = 6 * len(self.robot_stops) if "robot" in self.slices else 0
-        self.m = self.m_reprojection + self.m_prior + (3 * len(tracker.stops) if tracker is not None else 0)
 
     def _add(self, key: str, size: int, names: list[str]) -> None:
         start = self.slices[next(reversed(self.slices))].stop if self.slices else 0
