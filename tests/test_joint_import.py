@@ -137,6 +137,11 @@ def _check_tracker(report: dict, truth: dict) -> None:
     assert at_smr < 0.06 and smr_mm < 0.06, (at_smr, smr_mm)
     assert 0.02 < tk["overall_mm"] < 0.04 and tk["overall_sd"]["overall_mm"] == tk["overall_mm"], tk["overall_mm"]
     assert tk["sequential"]["tracker_from_base"] is not None and tk["n_readings"] == len(truth["stops"])
+    # the interval is the true chain's error: the tracker's own noise, measured − true reading
+    noise_mm = float(np.mean([np.linalg.norm(np.subtract(s["smr_tracker_measured_mm"], s["smr_tracker_true_mm"]))
+                              for s in truth["stops"]]))
+    lo, hi = tk["overall_sd"]["interval_95_mm"]
+    assert lo <= noise_mm <= hi, (lo, noise_mm, hi)
 
 
 def _check_uncertainty_map(m: dict, label: str) -> None:
