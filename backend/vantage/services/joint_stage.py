@@ -20,6 +20,11 @@ the robot's own scatter is forced into the camera's transform and the intrinsics
 cell, 8 stops, 0.32–0.41 mm from the truth held exact against 0.06–0.07 mm adjusted; eye-in-hand 12.8 mm
 against 0.63 mm, docs/analysis.md). The repeatability is session.json's `robot.repeatability` ("declared" in
 the `adjustment` block), else `ROBOT_REPEATABILITY` ("assumed").
+
+With the session's tracker readings (eye-to-hand), tracker_from_base and the SMR point join the unknowns
+(`vantage.core.joint_tracker`, the readings' σ `TRACKER_SIGMA_MM`, assumed); `adjustment.tracker` (`tracker_block`)
+says "joint", or "sequential" with the reason when the readings cannot determine them (collinear stops, a board
+that never turns) or the adjustment fell back, and keeps each location's sequential registration beside it.
 """
 
 from __future__ import annotations
