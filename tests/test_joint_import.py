@@ -20,7 +20,7 @@ from vantage.core.joint_errors import chain_errors
 pytestmark = pytest.mark.slow
 
 
-def _zip(folder: Path, analysis: dict, robot: dict | None = None) -> bytes:
+def _zip(folder: Path, analysis: dict, robot: dict | None = None, tracker: dict | None = None) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         for p in sorted(folder.rglob("*")):
@@ -33,6 +33,8 @@ def _zip(folder: Path, analysis: dict, robot: dict | None = None) -> bytes:
                 doc["name"] = doc["name"] + " joint"
                 doc.setdefault("analysis", {}).update(analysis)
                 doc["robot"].update(robot or {})
+                if tracker is not None:
+                    doc["tracker"] = tracker
                 data = json.dumps(doc).encode()
             z.writestr(rel, data)
     return buf.getvalue()
@@ -67,7 +69,9 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     truth = json.loads((folder / "ground_truth.json").read_text())
     declared = {"translation_mm": truth["robot"]["position_noise_mm"],
                 "rotation_deg": truth["robot"]["rotation_noise_deg"]}
-    archive = _zip(folder, {"adjustment": "joint"}, {"repeatability": declared})
+    # the tracker's σ declared as the simulator's noise: the figures are those of the matched weight
+    tracker_declared = {"sigma_mm": truth["tracker"]["noise_mm"]}
+    archive = _zip(folder, {"adjustment": "joint"}, {"repeatability": declared}, tracker_declared)
     r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", archive, "application/zip")})
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
@@ -107,10 +111,15 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     assert f"registration error {first['tracker']['overall_mm']:.3f} mm" in page.text
     o = first["overall_sd"]
     assert f"σ {o['sd_mm']:.3f}; 95 % {o['interval_95_mm'][0]:.3f}–{o['interval_95_mm'][1]:.3f}" in page.text
-    # the declaration is stored with the session and written back by its export
+    tk = first["tracker"]
+    assert tk["tracker_sigma_mm"] == tracker_declared["sigma_mm"] and tk["tracker_sigma_source"].startswith(
+        "declared"), tk["tracker_sigma_source"]
+    assert f"σ {tk['tracker_sigma_mm']:.3f} mm per axis, {tk['tracker_sigma_source']}" in page.text
+    # the declarations are stored with the session and written back by its export
     exported = client.get(f"/api/v1/sessions/{r.json()['session_id']}/export.zip")
     with zipfile.ZipFile(io.BytesIO(exported.content)) as z:
-        assert json.loads(z.read("session.json"))["robot"]["repeatability"] == declared
+        manifest = json.loads(z.read("session.json"))
+    assert manifest["robot"]["repeatability"] == declared and manifest["tracker"] == tracker_declared
 
 
 def _check_tracker(report: dict, truth: dict) -> None:

@@ -284,3 +284,59 @@ def test_a_resolve_equals_a_fresh_import_of_the_same_inputs_without_the_excluded
     assert resolved["LOC2"]["uncertainty"]["delta_y_mean_sigma_mm"] > 0
     for key in resolved:
         assert resolved[key] == fresh[key], key
+
+
+def _joint_zip(zip_path: Path, intrinsics: str, out: Path, drop: str | None = None) -> Path:
+    """A copy of the robot session zip `zip_path` analysed with `analysis.adjustment: joint` under `intrinsics`, the
+    tracker's σ declared (0.03 mm; the simulator's noise is 0.02, the assumed σ 0.02), without the file `drop`."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(zip_path) as src, zipfile.ZipFile(out, "w") as dst:
+        assert drop is None or drop in src.namelist(), src.namelist()
+        for info in src.infolist():
+            if info.filename == drop:
+                continue
+            data = src.read(info)
+            if info.filename == "session.json":
+                doc = json.loads(data)
+                doc.setdefault("analysis", {}).update(adjustment="joint", intrinsics=intrinsics)
+                doc["tracker"] = {"sigma_mm": 0.03}
+                data = json.dumps(doc).encode()
+            dst.writestr(info, data)
+    return out
+
+
+def _joint_figures(report: dict) -> dict:
+    """`_figures` and every location's hand-eye: the joint adjustment's numbers, σ, uncertainty map, overall error,
+    tracker block and the sequential numbers kept beside them."""
+    return {**_figures(report), "handeye": {loc["label"]: loc["handeye"] for loc in report["locations"]}}
+
+
+@pytest.mark.parametrize("intrinsics", ["shared", "per_location"])
+def test_a_joint_resolve_equals_a_fresh_import_and_its_undo_the_import(client, simulated, tmp_path, intrinsics) -> None:
+    """`analysis.adjustment: joint` with a robot and a tracker (2 locations × 6 rendered stops): the re-solve after
+    excluding LOC2's stop 02 runs the import's joint stage on the same inputs — every location (the adjustment
+    couples them, also with one camera model per location), the stored flange poses with the bits the import used,
+    the tracker's declared σ — so it equals the import without that image to the bit; the undo equals the import."""
+    _, zip_path = simulated(locations=2, stops=6, robot=True)
+    session_id = _import(client, _joint_zip(zip_path, intrinsics, tmp_path / "all.zip"))
+    imported = _joint_figures(_report(client, session_id))
+    tracker = imported["handeye"]["LOC1"]["adjustment"]["tracker"]
+    assert tracker["source"] == "joint" and tracker["tracker_sigma_source"].startswith("declared"), tracker
+    assert tracker["tracker_sigma_mm"] == 0.03
+    job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    resolved = _joint_figures(_report(client, session_id))
+    fresh = _joint_figures(_report(client, _import(
+        client, _joint_zip(zip_path, intrinsics, tmp_path / "without.zip", drop="LOC2/02.png"))))
+    assert "02" not in [s for s, *_ in resolved["LOC2"]["views"]]
+    assert [row["stop"] for row in resolved["handeye"]["LOC2"]["per_stop"]] == ["01", "03", "04", "05", "06"]
+    assert resolved["handeye"]["LOC1"] != imported["handeye"]["LOC1"]  # the unchanged location's moved too
+    for key in resolved:
+        assert resolved[key] == fresh[key], key
+    job, _ = exclude_views(client, session_id, "LOC2", [])
+    assert job["status"] == "done", job
+    undone = _joint_figures(_report(client, session_id))
+    for key in imported:
+        assert undone[key] == imported[key], key

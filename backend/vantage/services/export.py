@@ -45,6 +45,8 @@ def manifest_of(session: SessionRow) -> dict[str, Any]:
                       **({"mount": session.robot_mount} if session.robot_mount else {}),
                       **({"repeatability": session.robot_repeatability} if session.robot_repeatability else {})}}
            if session.robot_poses else {}),
+        **({"tracker": {"sigma_mm": session.tracker_sigma_mm}}
+           if session.tracker_sigma_mm is not None and session.tracker_readings else {}),
     }
 
 

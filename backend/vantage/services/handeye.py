@@ -9,6 +9,7 @@ predicted board centres to the tracker's, which says how far the robot's kinemat
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -52,6 +53,18 @@ def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
             session.robot_poses.append(row)
         row.x_mm, row.y_mm, row.z_mm = (float(v) for v in T[:3, 3])
         row.rvec = rvec_from_matrix(T[:3, :3]).tolist()
+
+
+def as_stored(poses: RobotPoses) -> RobotPoses:
+    """`poses` with each base_from_flange (4, 4), mm, as `put_robot` stores it and `robot_of` reads it back
+    (rotation through its rotation vector): the import computes with the bits a re-solve of the session reads, so
+    the two give the same hand-eye (the joint adjustment's stopping rule would otherwise turn the rotation's
+    1e-16 round trip into differences of 1e-8 and another iteration count)."""
+    F = np.array(poses.base_from_flange, dtype=np.float64)
+    for T in F:
+        T[:3, :3] = matrix_from_rvec(np.asarray(rvec_from_matrix(T[:3, :3]).tolist(), dtype=np.float64))
+        T[3] = (0.0, 0.0, 0.0, 1.0)
+    return dataclasses.replace(poses, base_from_flange=F)
 
 
 def robot_of(session: SessionRow) -> FlangePoses:

@@ -167,6 +167,9 @@ def plan_import(names: Sequence[PurePosixPath], manifest: Manifest) -> ImportPla
         require_one_source(files)
         check_excluded(loc, files)
         locations[loc.label] = files
+    if manifest.tracker is not None and not tree.is_file(TRACKER_NAME):
+        raise InvalidInputError(f"{MANIFEST_NAME}: tracker.sigma_mm is declared but the session has no "
+                                f"{TRACKER_NAME} (its readings)")
     return ImportPlan(kind="import", source="zip", locations=list(manifest.locations), files=locations,
                       tracker_csv=Path(TRACKER_NAME) if tree.is_file(TRACKER_NAME) else None,
                       robot_csv=robot_pose_file(tree, manifest.robot), robot=manifest.robot,

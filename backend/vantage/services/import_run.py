@@ -32,7 +32,8 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, pipeline
+from vantage.services import analysis, joint_stage, pipeline
+from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.archive import ZipExtraction, ZipLimits
@@ -295,15 +296,17 @@ def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dic
 
 def analyse_plan(plan: ImportPlan, root: Path, board: Board, opts: AnalysisOptions,
                  image_size: tuple[int, int] | None, settings: Settings, progress: Progress, live: Any = None,
-                 ready: Ready = on_disk) -> PlanAnalysis:
+                 ready: Ready = on_disk, tracker_sigma_mm: float | None = None) -> PlanAnalysis:
     """Analyse every location of a new session's `plan` (files under `root`); returns the board, tracker
-    points, robot poses and per-location analyses."""
+    points, robot poses and per-location analyses. `tracker_sigma_mm`: the tracker's declared σ per axis of a
+    reading, mm (session.json's tracker.sigma_mm; None: assumed), for the joint adjustment."""
     opts = dataclasses.replace(opts, intrinsics_file=plan.intrinsics_file, intrinsics_images=plan.intrinsics_images)
-    tracker = _tracker(plan, root, ready)
+    tracker = joint_stage.TrackerReadings(_tracker(plan, root, ready), tracker_sigma_mm)
     robot = _robot(plan, root, ready)
     results = analyse_locations(root, plan.locations, plan.files, board, opts, tracker, settings,
                                 progress, live, ready=ready, image_size=image_size,
-                                robot=robot.by_stop() if robot else None)
+                                # the bits a re-solve reads back from what persist_plan stores of `robot`
+                                robot=handeye_svc.as_stored(robot).by_stop() if robot else None)
     return PlanAnalysis(board, tracker, robot, results)
 
 
@@ -322,11 +325,13 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         opts = AnalysisOptions.of_stored(session.analysis, resample=settings.resample)
         cam = session.camera
         size = (cam.width_px, cam.height_px) if cam.width_px and cam.height_px else None
+        tracker_sigma_mm = session.tracker_sigma_mm
     progress(0.01, first_step(plan))
     # Detection starts on the first images while the rest are still being unpacked.
     with staged_plan(ticket, plan, settings) as (files, staged):
         try:
-            result = analyse_plan(plan, files.root, board, opts, size, settings, progress, live, files.ready)
+            result = analyse_plan(plan, files.root, board, opts, size, settings, progress, live, files.ready,
+                                  tracker_sigma_mm=tracker_sigma_mm)
             files.finish()
         except BaseException:
             files.close()

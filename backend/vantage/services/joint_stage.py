@@ -22,13 +22,15 @@ against 0.63 mm, docs/analysis.md). The repeatability is session.json's `robot.r
 the `adjustment` block), else `ROBOT_REPEATABILITY` ("assumed").
 
 With the session's tracker readings (eye-to-hand), tracker_from_base and the SMR point join the unknowns
-(`vantage.core.joint_tracker`, the readings' σ `TRACKER_SIGMA_MM`, assumed); `adjustment.tracker` (`tracker_block`)
+(`vantage.core.joint_tracker`), each reading weighed by the tracker's σ: session.json's `tracker.sigma_mm`
+("declared"), else `TRACKER_SIGMA_MM` ("assumed"); `adjustment.tracker` (`tracker_block`)
 says "joint", or "sequential" with the reason when the readings cannot determine them (collinear stops, a board
 that never turns) or the adjustment fell back, and keeps each location's sequential registration beside it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -43,6 +45,8 @@ from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
 from vantage.core.rotation import matrix_from_rvec
+from vantage.services.analysis_options import AnalysisOptions
+from vantage.store.models import Session as SessionRow
 
 #: The robot's repeatability the adjustment assumes: σ per axis of the reported flange position (mm, base frame)
 #: and orientation (deg); a datasheet repeatability of ±0.03 mm is about 3σ of the position's scatter.
@@ -55,10 +59,34 @@ def _pose(rvec: Any, tvec: Any) -> np.ndarray:
     return T
 
 
+class TrackerReadings(dict[str, np.ndarray]):
+    """stop → the SMR point the tracker read there (3,), tracker frame, mm, carrying the tracker's σ per axis of a
+    reading (mm) as session.json declares it (`tracker.sigma_mm`); None: not declared (`TRACKER_SIGMA_MM` is
+    assumed, and the report says so)."""
+
+    def __init__(self, points: Mapping[str, np.ndarray] | None = None, sigma_mm: float | None = None) -> None:
+        super().__init__(points or {})
+        self.sigma_mm = sigma_mm
+
+
+def tracker_of(session: SessionRow) -> TrackerReadings:
+    """The stored tracker readings of `session` (stop → SMR point (3,), tracker frame, mm) with its declared σ
+    (mm, None when session.json declared none): what the import's joint stage adjusted, read back for a re-solve."""
+    return TrackerReadings({t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings},
+                           session.tracker_sigma_mm)
+
+
+def couples_locations(options: AnalysisOptions, robot: Mapping[str, np.ndarray]) -> bool:
+    """Whether a change at one location moves every location's hand-eye: `analysis.adjustment: joint` with robot
+    poses adjusts every location in one problem (flange_from_board, the flange corrections and the tracker's
+    unknowns are shared), so a re-solve must measure them all, each from its full own solve, as the import did."""
+    return options.adjustment == "joint" and bool(robot)
+
+
 def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict[str, Any] | None]],
                     robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False,
-                    repeatability: tuple[float, float] | None = None, tracker: dict[str, np.ndarray] | None = None
-                    ) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
+                    repeatability: tuple[float, float] | None = None, tracker: dict[str, np.ndarray] | None = None,
+                    tracker_sigma_mm: float | None = None) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
     """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
     with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
     `robot` stop → base_from_flange (4, 4) mm; `shared`: one camera model for every location (the session's
@@ -67,7 +95,9 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
     poses' adjustment; None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved
     hand-eye's; a location of another mount keeps its sequential numbers. `tracker` (stop → the SMR read there,
     tracker frame mm; eye-to-hand) joins the adjustment with tracker_from_base and the SMR point as unknowns
-    (`tracker_block`); every location's `adjustment.tracker` says which path produced its numbers.
+    (`tracker_block`); every location's `adjustment.tracker` says which path produced its numbers. Each reading is
+    weighed by `tracker_sigma_mm` (σ per axis, mm, session.json's tracker.sigma_mm); None: `TRACKER_SIGMA_MM`,
+    written as assumed.
     """
     P = board.object_points()
     idx, locs, intr0 = [], [], []
@@ -104,11 +134,12 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                     MIN_CORNER_SIGMA_PX)
     position_mm, rotation_deg = ROBOT_REPEATABILITY if repeatability is None else repeatability
     robot_sigma = RobotSigma(position_mm, rotation_deg, corner_px)
-    readings = tracker_data(locs, tracker or {}, corner_px, board) if mount == "eye_to_hand" else None
+    readings = tracker_data(locs, tracker or {}, corner_px, board, tracker_sigma_mm) \
+        if mount == "eye_to_hand" else None
     joint = adjust(locs, P, intr0[:1] if shared else intr0, result.model.dist_model, shared=shared,
                    blocks=Blocks(skew=skew), flange_from_board0=X0, mount=mount, robot_sigma=robot_sigma,
                    tracker=readings)
-    tracker_doc = None if readings is None else tracker_block(joint, readings, board)
+    tracker_doc = None if readings is None else tracker_block(joint, readings, board, tracker_sigma_mm is not None)
     out = list(measured)
     for k, (i, loc, la) in enumerate(zip(idx, locs, joint.locations, strict=True)):
         result, registration, he = measured[i]
@@ -173,10 +204,10 @@ def _uncertainty_map(joint: JointResult, k: int, image_size: tuple[int, int], ca
 
 
 def tracker_data(locs: list[LocationData], tracker: dict[str, np.ndarray], corner_px: float,
-                 board: Board) -> TrackerData | None:
+                 board: Board, sigma_mm: float | None = None) -> TrackerData | None:
     """The tracker's readings of the chained stops (`locs`' stops with a reading; stop → SMR, tracker frame mm) with
-    their reported base_from_flange (mm), σ `TRACKER_SIGMA_MM` (assumed) against the corners' `corner_px`, the SMR's
-    start at the board centre; None with fewer than `MIN_READINGS`."""
+    their reported base_from_flange (mm), σ `sigma_mm` per axis (mm; None: `TRACKER_SIGMA_MM`, assumed) against the
+    corners' `corner_px`, the SMR's start at the board centre; None with fewer than `MIN_READINGS`."""
     flange: dict[str, np.ndarray] = {}
     for loc in locs:
         assert loc.base_from_flange is not None
@@ -185,21 +216,23 @@ def tracker_data(locs: list[LocationData], tracker: dict[str, np.ndarray], corne
     if len(stops) < MIN_READINGS:
         return None
     return TrackerData(stops, np.array([np.asarray(tracker[s], dtype=np.float64) for s in stops]),
-                       np.array([flange[s] for s in stops]), TRACKER_SIGMA_MM, corner_px, board.centre_board())
+                       np.array([flange[s] for s in stops]), TRACKER_SIGMA_MM if sigma_mm is None else sigma_mm,
+                       corner_px, board.centre_board())
 
 
-def tracker_block(joint: JointResult, readings: TrackerData, board: Board) -> dict[str, Any]:
+def tracker_block(joint: JointResult, readings: TrackerData, board: Board, declared: bool = False) -> dict[str, Any]:
     """The `adjustment.tracker` document (one for the session's chain): `source` joint | sequential, the reason when
-    the tracker was left out, the observability check, and with the joint numbers tracker_from_base (4×4 mm) and
-    its σ (deg, mm, and at the SMR points mm), the SMR point (board frame mm, and its offset from the board centre)
-    with σ, and the registration error (tracker frame mm: mean, RMS, max, per stop) with its σ and 95 % interval
-    (`vantage.core.joint_errors.registration_error`)."""
+    the tracker was left out, the tracker's σ (mm) and whether session.json `declared` it, the observability check,
+    and with the joint numbers tracker_from_base (4×4 mm) and its σ (deg, mm, and at the SMR points mm), the SMR
+    point (board frame mm, and its offset from the board centre) with σ, and the registration error (tracker frame
+    mm: mean, RMS, max, per stop) with its σ and 95 % interval (`vantage.core.joint_errors.registration_error`)."""
     tr = joint.tracker
     assert tr is not None
     doc: dict[str, Any] = {
         "source": tr.source, "message": tr.message, "n_readings": len(readings.stops),
         "tracker_sigma_mm": tr.sigma_mm,
-        "tracker_sigma_source": "assumed (σ per axis; session.json declares no tracker σ)",
+        "tracker_sigma_source": "declared (σ per axis, session.json tracker.sigma_mm)" if declared
+        else "assumed (σ per axis; session.json declares no tracker.sigma_mm)",
         "singular_ratios": tr.singular_ratios,
         "method": "tracker_from_base and the SMR point adjusted with the hand-eye chain; each reading's residual "
                   "(predicted − read, tracker frame) weighed by the tracker's σ against the corners'",

@@ -164,6 +164,14 @@ class RobotIn(_Strict):
         return self
 
 
+class TrackerIn(_Strict):
+    """The tracker whose readings tracker.csv holds: its declared σ per axis of a reading (tracker frame, mm), the
+    weight of each reading in `analysis.adjustment: joint`. A datasheet's MPE (e.g. "±15 µm + 6 µm/m") is about 2σ
+    at the distance it is stated for: at 5 m it is 0.045 mm, so write 0.023."""
+
+    sigma_mm: float = Field(gt=0, le=10, description="σ per axis of a tracker reading, mm", examples=[0.02])
+
+
 class Manifest(_Strict):
     """`session.json`."""
 
@@ -175,6 +183,9 @@ class Manifest(_Strict):
     locations: list[LocationIn] = Field(min_length=1)
     analysis: AnalysisIn = Field(default_factory=AnalysisIn)
     robot: RobotIn | None = None
+    tracker: TrackerIn | None = Field(
+        default=None, description="the tracker of tracker.csv: its σ per axis of a reading, the weight of the "
+        "readings in analysis.adjustment: joint; not given: 0.02 mm assumed, and the report says so")
 
     @model_validator(mode="after")
     def _locations(self) -> Manifest:

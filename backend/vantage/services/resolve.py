@@ -27,7 +27,7 @@ from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.progress import Progress
 from vantage.jobs.queue import JobQueue
-from vantage.services import analysis, pipeline
+from vantage.services import analysis, joint_stage, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -273,14 +273,17 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     located = [loc for loc in session.locations
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
-    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode == "per_location", report)
+    robot = handeye_svc.robot_of(session)
+    # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
+    coupled = joint_stage.couples_locations(opts, robot)
+    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode == "per_location", report,
+                                       full=coupled and mode == "per_location")
     file_shared = _stored_file_model(session, located) if mode == "file" else None
     # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise.
-    recompute = None if mode == "shared" or exclude is None else set(overrides)
+    recompute = None if mode == "shared" or exclude is None or coupled else set(overrides)
     store = ImageStore(data_dir)
     bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
-    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
-    inputs = pipeline.Inputs(board, opts, tracker, handeye_svc.robot_of(session))
+    inputs = pipeline.Inputs(board, opts, joint_stage.tracker_of(session), robot)
     by_label = {loc.label: loc for loc in located}
 
     def keep_study(measured: LocationAnalysis) -> str | None:
@@ -312,9 +315,10 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
 
 def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
                 options: CalibrationOptions, resample: int, own_delta_y_sigma: bool,
-                report: Callable[[float, str], None]) -> tuple[list[LocationResult], set[str]]:
+                report: Callable[[float, str], None], full: bool = False) -> tuple[list[LocationResult], set[str]]:
     """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
-    labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6."""
+    labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6.
+    `full`: every own solve in full, as the import made it, also where the views did not change."""
     overrides = exclude or {}
     outcomes = []
     same_views: set[str] = set()
@@ -323,10 +327,10 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
         wanted = overrides.get(loc.label, before)
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
-        outcome, full = _own_solve(board, loc, wanted, options, resample, changed=loc.label not in same_views,
-                                   own_delta_y_sigma=own_delta_y_sigma)
+        outcome, solved = _own_solve(board, loc, wanted, options, resample,
+                                     changed=full or loc.label not in same_views, own_delta_y_sigma=own_delta_y_sigma)
         report(0.05 + 0.55 * (i + 1) / len(located),
-               f"{loc.label}: own calibration {'solved again' if full else 'unchanged (same views)'} "
+               f"{loc.label}: own calibration {'solved again' if solved else 'unchanged (same views)'} "
                f"({i + 1}/{len(located)})")
         outcomes.append(outcome)
     return outcomes, same_views

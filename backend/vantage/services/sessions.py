@@ -114,7 +114,8 @@ def create_session_rows(db: Session, manifest: Manifest, *, status: SessionStatu
     camera = Camera(name=c.name, width_px=c.width_px, height_px=c.height_px, pixel_size_um=c.pixel_size_um,
                     lens_mm=c.lens_mm, serial=c.serial)
     session = SessionRow(name=manifest.name, notes=manifest.notes, board_spec=board, camera=camera,
-                         status=status, is_demo=is_demo, analysis=manifest.analysis.model_dump())
+                         status=status, is_demo=is_demo, analysis=manifest.analysis.model_dump(),
+                         tracker_sigma_mm=manifest.tracker.sigma_mm if manifest.tracker is not None else None)
     db.add(session)
     db.flush()
     return session

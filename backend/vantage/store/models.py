@@ -90,6 +90,8 @@ class Session(Base):
     tracker_readings: Mapped[list[TrackerReading]] = relationship(
         back_populates="session", cascade="all, delete-orphan", passive_deletes=True,
     )
+    # session.json's tracker.sigma_mm: σ per axis of a tracker reading, mm; None: not declared (assumed)
+    tracker_sigma_mm: Mapped[float | None] = mapped_column(Float, nullable=True)
     # The robot of robot.csv (session.json "robot"): its name and the rotation convention its file used.
     robot_name: Mapped[str | None] = mapped_column(String(200), nullable=True)
     robot_rotation: Mapped[str | None] = mapped_column(String(32), nullable=True)

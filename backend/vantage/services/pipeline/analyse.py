@@ -125,5 +125,6 @@ def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[Location
                                            dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
                                            skew=inputs.options.skew,
                                            repeatability=getattr(inputs.robot, "repeatability", None),
-                                           tracker=dict(inputs.tracker))
+                                           tracker=dict(inputs.tracker),
+                                           tracker_sigma_mm=getattr(inputs.tracker, "sigma_mm", None))
     return [dataclasses.replace(m, handeye=h) for m, (_, _, h) in zip(measured, adjusted, strict=True)]
