@@ -15,7 +15,7 @@ from vantage.core.joint_tracker import TRACKER_SIGMA_MM
 from vantage.errors import InvalidInputError
 from vantage.services import joint_stage
 from vantage.services.import_plan import plan_import
-from vantage.services.manifest import parse_manifest
+from vantage.services.manifest import parse_extension_manifest, parse_manifest
 from vantage.store.models import Session as SessionRow
 from vantage.store.models import TrackerReading
 
@@ -87,3 +87,10 @@ def test_the_declared_sigma_weighs_the_readings_and_an_undeclared_one_is_the_ass
     assumed = joint_stage.tracker_data(_locs(board), readings, 0.05, board)
     assert declared is not None and assumed is not None
     assert declared.sigma_mm == 0.012 and assumed.sigma_mm == TRACKER_SIGMA_MM
+
+
+def test_an_extension_manifest_cannot_declare_it() -> None:
+    """An extension keeps the session's σ (`tracker_of`); its session.json names the field it cannot carry."""
+    raw = json.dumps({"locations": [], "tracker": {"sigma_mm": 0.02}}).encode()
+    with pytest.raises(InvalidInputError, match=r"tracker: unknown field"):
+        parse_extension_manifest(raw)
