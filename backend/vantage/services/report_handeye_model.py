@@ -199,7 +199,8 @@ class JointTracker(_Out):
     message: str | None = Field(description="why the tracker was left out of the joint adjustment, or null")
     n_readings: int
     tracker_sigma_mm: float = Field(description="σ per axis of a reading, mm")
-    tracker_sigma_source: str
+    tracker_sigma_source: str = Field(description="declared (session.json tracker.sigma_mm) or assumed (0.02 mm), "
+                                                  "with what it means")
     singular_ratios: list[float] = Field(description="normalised singular values of the readings' Jacobian "
                                                      "w.r.t. tracker_from_base and the SMR point, largest first")
     method: str
