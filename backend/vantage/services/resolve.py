@@ -305,12 +305,22 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
             kept_handeye.add(calibrated.label)
         return why
 
-    report(0.6, "recomputing " + ("every location's poses, ΔY and registration under the new shared model (a "
-                                  "hand-eye or study only where its intrinsics moved by more than σ)"
-                                  if recompute is None else f"{', '.join(sorted(recompute))} only"))
+    report(0.6, _recompute_step(recompute, coupled and mode != "shared"))
     done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
                             span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye)
     _store(located, done, kept_handeye)
+
+
+def _recompute_step(recompute: set[str] | None, coupled: bool) -> str:
+    """The progress step naming what the re-solve recomputes: the labels in `recompute`, or every location (None),
+    under the new shared model or, `coupled` by the joint adjustment in their own models, for their hand-eye."""
+    if recompute is not None:
+        return f"recomputing {', '.join(sorted(recompute))} only"
+    if coupled:
+        return ("recomputing every location's poses, ΔY, registration and hand-eye: one joint adjustment couples "
+                "them (a study only where its intrinsics moved by more than σ)")
+    return ("recomputing every location's poses, ΔY and registration under the new shared model (a hand-eye or "
+            "study only where its intrinsics moved by more than σ)")
 
 
 def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
