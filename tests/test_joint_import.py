@@ -20,7 +20,7 @@ from vantage.core.joint_errors import chain_errors
 pytestmark = pytest.mark.slow
 
 
-def _zip(folder: Path, analysis: dict, robot: dict | None = None) -> bytes:
+def _zip(folder: Path, analysis: dict, robot: dict | None = None, tracker: dict | None = None) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         for p in sorted(folder.rglob("*")):
@@ -33,6 +33,8 @@ def _zip(folder: Path, analysis: dict, robot: dict | None = None) -> bytes:
                 doc["name"] = doc["name"] + " joint"
                 doc.setdefault("analysis", {}).update(analysis)
                 doc["robot"].update(robot or {})
+                if tracker is not None:
+                    doc["tracker"] = tracker
                 data = json.dumps(doc).encode()
             z.writestr(rel, data)
     return buf.getvalue()
@@ -67,7 +69,9 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     truth = json.loads((folder / "ground_truth.json").read_text())
     declared = {"translation_mm": truth["robot"]["position_noise_mm"],
                 "rotation_deg": truth["robot"]["rotation_noise_deg"]}
-    archive = _zip(folder, {"adjustment": "joint"}, {"repeatability": declared})
+    # the tracker's σ declared as the simulator's noise: the figures are those of the matched weight
+    tracker_declared = {"sigma_mm": truth["tracker"]["noise_mm"]}
+    archive = _zip(folder, {"adjustment": "joint"}, {"repeatability": declared}, tracker_declared)
     r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", archive, "application/zip")})
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
@@ -93,6 +97,7 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
         assert rep["source"].startswith("declared") and (rep["position_mm"], rep["rotation_deg"]) == (
             declared["translation_mm"], declared["rotation_deg"]), rep
         _check_overall_sd(he, truth, "eye_to_hand")
+    _check_tracker(report, truth)
     assert np.mean(joint_mm) < np.mean(seq_mm), (joint_mm, seq_mm)
     # the robot's flange poses adjusted as measurements (held exact it was 0.32–0.41 mm): seen 0.06–0.07 mm
     assert max(joint_mm) < 0.3, joint_mm
@@ -102,12 +107,50 @@ def test_joint_adjustment_stage_in_the_import(client, simulated) -> None:
     # the page says what the flange poses were held to, and the overall error's σ and interval the report has
     first = report["locations"][0]["handeye"]["adjustment"]
     assert page.text.count('class="handeye-prior"') == 3 and first["robot_repeatability"]["source"] in page.text
+    assert page.text.count('class="handeye-tracker" data-source="joint"') == 3
+    assert f"registration error {first['tracker']['overall_mm']:.3f} mm" in page.text
     o = first["overall_sd"]
     assert f"σ {o['sd_mm']:.3f}; 95 % {o['interval_95_mm'][0]:.3f}–{o['interval_95_mm'][1]:.3f}" in page.text
-    # the declaration is stored with the session and written back by its export
+    tk = first["tracker"]
+    assert tk["tracker_sigma_mm"] == tracker_declared["sigma_mm"] and tk["tracker_sigma_source"].startswith(
+        "declared"), tk["tracker_sigma_source"]
+    assert f"σ {tk['tracker_sigma_mm']:.3f} mm per axis, {tk['tracker_sigma_source']}" in page.text
+    # the declarations are stored with the session and written back by its export
     exported = client.get(f"/api/v1/sessions/{r.json()['session_id']}/export.zip")
     with zipfile.ZipFile(io.BytesIO(exported.content)) as z:
-        assert json.loads(z.read("session.json"))["robot"]["repeatability"] == declared
+        manifest = json.loads(z.read("session.json"))
+    assert manifest["robot"]["repeatability"] == declared and manifest["tracker"] == tracker_declared
+
+
+def _check_tracker(report: dict, truth: dict) -> None:
+    """The tracker joined the adjustment (pick-and-place: the readings span a plane and the board turns):
+    tracker_from_base near the truth at the SMR points, the SMR point at the board centre, the misfit the tracker's
+    noise; one block for the session's chain, the same in every location, with each location's sequential
+    registration beside it."""
+    blocks = [loc["handeye"]["adjustment"]["tracker"] for loc in report["locations"]]
+    tk = blocks[0]
+    same = [{k: v for k, v in b.items() if k != "sequential"} for b in blocks]  # the sequential one is per location
+    assert all(b == same[0] for b in same) and tk["source"] == "joint" and tk["message"] is None, tk
+    T = np.asarray(tk["tracker_from_base"])
+    T_true = np.asarray(truth["tracker"]["tracker_from_world"]["matrix"]) @ np.asarray(
+        truth["robot"]["world_from_base"]["matrix"])
+    base_from_world = np.linalg.inv(np.asarray(truth["robot"]["world_from_base"]["matrix"]))
+    q = np.array([base_from_world[:3, :3] @ s["smr_world_mm"] + base_from_world[:3, 3] for s in truth["stops"]])
+    at_smr = np.linalg.norm(q @ T[:3, :3].T + T[:3, 3] - (q @ T_true[:3, :3].T + T_true[:3, 3]), axis=1).mean()
+    smr_mm = float(np.linalg.norm(tk["smr_offset_mm"]))
+    sd = tk["tracker_from_base_sd"]
+    print(f"tracker: tracker_from_base at the SMR points {at_smr:.4f} mm (σ {sd['at_points_mm']:.4f}), SMR "
+          f"{smr_mm:.4f} mm from the centre (σ {tk['smr_sd_mm']}), misfit {tk['overall_mm']:.4f} mm (σ "
+          f"{tk['overall_sd']['sd_mm']:.4f}, 95 % {tk['overall_sd']['interval_95_mm']}); sequential "
+          f"{tk['sequential']['overall_mm']:.4f} mm")
+    assert at_smr < 0.06 and smr_mm < 0.06, (at_smr, smr_mm)
+    assert 0.02 < tk["overall_mm"] < 0.04 and tk["overall_sd"]["overall_mm"] == tk["overall_mm"], tk["overall_mm"]
+    assert tk["sequential"]["tracker_from_base"] is not None and tk["n_readings"] == len(truth["stops"])
+    # the interval is the true chain's error: the tracker's own noise, measured − true reading
+    noise_mm = float(np.mean([np.linalg.norm(np.subtract(s["smr_tracker_measured_mm"], s["smr_tracker_true_mm"]))
+                              for s in truth["stops"]]))
+    lo, hi = tk["overall_sd"]["interval_95_mm"]
+    assert lo <= noise_mm <= hi, (lo, noise_mm, hi)
 
 
 def _check_uncertainty_map(m: dict, label: str) -> None:
@@ -155,3 +198,28 @@ def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert adj["robot_repeatability"]["source"].startswith("assumed"), adj["robot_repeatability"]
     _check_overall_sd(he, truth, "eye_in_hand")
+
+
+def test_the_straight_line_import_keeps_the_sequential_registration_and_says_why(client, simulated) -> None:
+    """The straight-line path (2 locations × 6 rendered stops): the readings cannot determine tracker_from_base's
+    rotation about the line, so the joint adjustment leaves the tracker out; the report's tracker block says
+    "sequential" with the reason, the hand-eye numbers stay the joint's, and the page prints the warning."""
+    folder, _ = simulated(locations=2, stops=6, robot=True, path="linear")
+    r = client.post("/api/v1/sessions/import",
+                    files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    report = client.get(f"/api/v1/sessions/{r.json()['session_id']}/report").json()
+    for loc in report["locations"]:
+        adj = loc["handeye"]["adjustment"]
+        tk = adj["tracker"]
+        print(f"{loc['label']}: {tk['message']} (sequential: {tk['sequential']})")
+        assert adj["source"] == "joint" and tk["source"] == "sequential", (adj["source"], tk["source"])
+        assert "rotation of tracker_from_base" in tk["message"] and tk["message"] in adj["warnings"]
+        assert "tracker_from_base" not in tk and "overall_mm" not in tk, sorted(tk)
+        # the sequential registration meets the same line and says so itself
+        assert tk["sequential"]["tracker_from_base"] is None and "collinear" in tk["sequential"]["message"]
+    page = client.get(f"/sessions/{r.json()['session_id']}")
+    assert page.text.count('class="handeye-tracker" data-source="sequential"') == 2
+    assert "the joint adjustment leaves the tracker out" in page.text and "collinear" in page.text
