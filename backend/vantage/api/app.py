@@ -17,6 +17,7 @@ from vantage import __version__
 from vantage.api import error_pages, errors
 from vantage.api.caching import ValidatorsMiddleware
 from vantage.api.finite_json import FiniteJSONResponse
+from vantage.api.response_memo import ResponseMemo
 from vantage.api.routes import auth, calibrations, docs, health, jobs, pages, placements, plan, readme, sessions, viewer
 from vantage.api.security import AccessMiddleware, SecurityHeadersMiddleware, allowed_hosts_of, token_of
 from vantage.api.upload import BodyLimitMiddleware
@@ -27,6 +28,7 @@ from vantage.services.cleanup import recover
 from vantage.services.importer import Imports
 from vantage.services.resolve import Resolves
 from vantage.settings import Settings, get_settings
+from vantage.store.data_version import DataVersion
 from vantage.store.db import make_engine, make_session_factory
 from vantage.web import filters
 from vantage_viewer.live_factory import live_factory
@@ -46,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.settings = settings
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
+        app.state.placement_pages = ResponseMemo(DataVersion(engine))
         app.state.plan_limiter = anyio.CapacityLimiter(settings.plan_concurrency)
         app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
         filters.install(app.state.templates)
@@ -67,6 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             runner.shutdown(wait=True)
             detection_pool.shutdown_pools()
+            app.state.placement_pages.close()
             engine.dispose()
 
     app = FastAPI(

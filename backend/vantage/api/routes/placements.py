@@ -7,8 +7,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import PlainTextResponse, Response
+from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep
+from vantage.api.response_memo import ResponseMemo
 from vantage.api.schemas import AUTH_ERRORS, PlacementPage, error_responses
 from vantage.errors import InvalidInputError, quoted
 from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
@@ -82,19 +84,32 @@ class CSVResponse(PlainTextResponse):
     media_type = "text/csv"
 
 
-@router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
-def list_placements(request: Request, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
-                    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
-                    limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
+def _page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, offset: int, limit: int) -> bytes:
+    """The JSON body of one page of placements, read in one read-only transaction."""
     # The session is opened here, in the route's own thread, not by `SessionDep` (a sync generator
-    # dependency: two more thread hops per request, ≈ 1 ms of CPU under load). Read-only: one transaction.
+    # dependency: two more thread hops per request, ≈ 1 ms of CPU under load).
     with request.app.state.session_factory() as db, db.begin():
         total, rows = query_placements(db, flt, sort, desc, offset, limit)
     # One validation of the whole page (the rows' attributes read in pydantic-core) and its JSON, returned
     # as is: FastAPI would otherwise validate the returned model a second time before serialising it.
     page = PlacementPage.model_validate({"total": total, "offset": offset, "limit": limit, "rows": rows},
                                         from_attributes=True)
-    return Response(page.model_dump_json(), media_type="application/json")
+    return page.model_dump_json().encode()
+
+
+@router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
+async def list_placements(request: Request, flt: FilterDep, sort: SortQ = "date", desc: bool = True,
+                          offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
+                          limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
+    # A page is a pure function of its query and the stored data: built once per data version of the
+    # database (`ResponseMemo`), in the thread pool; a page already built is answered from the event loop.
+    pages: ResponseMemo = request.app.state.placement_pages
+    key, version = (flt, sort, desc, offset, limit), pages.version()  # the version before the data
+    memo = pages.get(key, version)
+    if memo is None:
+        body = await run_in_threadpool(_page_json, request, flt, sort, desc, offset, limit)
+        memo = pages.put(key, version, body)
+    return Response(memo.body, media_type="application/json", headers={"ETag": memo.etag})
 
 
 # response_class=Response (no media type of its own) keeps the error responses documented as JSON, which they are.
