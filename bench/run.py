@@ -11,6 +11,7 @@ Top-level imports stay light: spawned detection workers re-import this module as
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -398,20 +399,26 @@ PLACEMENT_FILTERS = {
     "|ΔY| band": "/api/v1/placements?max_abs_delta_y_mm=0.05",
 }
 PRIMARY_FILTER = "board + error"
+#: The primary filter as a page never answered before (0.3 mm plus n × 1e-13 mm: the same rows, a new key), so
+#: it is read from the database each time, past the server's memo of pages (`vantage.api.response_memo`).
+FRESH_PRIMARY = PLACEMENT_FILTERS[PRIMARY_FILTER].replace("max_error_mm=0.3", "max_error_mm=0.3{i}")
+_FRESH = itertools.count(1)
 
 
 def _latencies(server: Server, paths: list[str], n: int) -> dict[str, list[float]]:
-    """n GETs of each path, interleaved request by request on one keep-alive connection; seconds each."""
+    """n GETs of each path, interleaved request by request on one keep-alive connection; seconds each. A path
+    ending in `{i}` is a new URL each time (a number never used before formatted in, `FRESH_PRIMARY`)."""
     conn = server.connection()
     out: dict[str, list[float]] = {p: [] for p in paths}
     try:
         for i in range(n):
             for p in paths[i % len(paths):] + paths[:i % len(paths)]:
+                url = p.replace("{i}", f"{next(_FRESH):012d}") if p.endswith("{i}") else p
                 t0 = time.perf_counter()
-                status, body = server.get(p, conn)
+                status, body = server.get(url, conn)
                 out[p].append(time.perf_counter() - t0)
                 if status != 200:
-                    raise RuntimeError(f"GET {p} answered {status}: {body[:200]!r}")
+                    raise RuntimeError(f"GET {url} answered {status}: {body[:200]!r}")
     finally:
         conn.close()
     return out
@@ -428,7 +435,9 @@ def _p95_ratios(blocks: list[dict[str, list[float]]], primary: str, health: str)
 def bench_placements(ctx: Context) -> dict[str, Any]:
     """Placements p95 against health p95, on the machine as it is and under a CPU load the benchmark makes
     (`bench.load.CpuLoad`: two busy processes per core, each ending by itself); the value is the larger of
-    the two pooled ratios, so the row meets its target only if both do."""
+    the two pooled ratios, so the row meets its target only if both do. The repeated page is answered from
+    the server's memo of pages by data version after its first request; each block also times the same
+    filter as a page never asked before (`FRESH_PRIMARY`: read from the database), reported beside it."""
     from bench.fixtures import bulk_placements, data_dir
     from bench.load import CpuLoad, default_processes
 
@@ -438,19 +447,20 @@ def bench_placements(ctx: Context) -> dict[str, Any]:
     server = Server(settings.data_dir)
     health = "/api/v1/health"
     primary = PLACEMENT_FILTERS[PRIMARY_FILTER]
+    series = [health, primary, FRESH_PRIMARY]
     busy = 1 if ctx.quick else default_processes()
     loaded_load: list[float] = []
     try:
         status, body = server.get(primary)
         total = json.loads(body)["total"]
-        _latencies(server, [health, *PLACEMENT_FILTERS.values()], 5)  # warm-up
-        blocks = [_latencies(server, [health, primary], s.requests) for _ in range(s.blocks)]
+        _latencies(server, [*series, *PLACEMENT_FILTERS.values()], 5)  # warm-up
+        blocks = [_latencies(server, series, s.requests) for _ in range(s.blocks)]
         others = _latencies(server, [health, *[p for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER]],
                             max(s.requests // 2, 5))
         loaded = []
         for _ in range(s.blocks):  # each block under a fresh load of at most 120 s (a block takes a few)
             with CpuLoad(busy, 120.0) as load:
-                loaded.append(_latencies(server, [health, primary], s.requests))
+                loaded.append(_latencies(server, series, s.requests))
                 loaded_load.append(os.getloadavg()[0])
                 if load.running() < busy:
                     raise RuntimeError("the CPU load ended before its block of requests: raise CpuLoad's seconds")
@@ -459,24 +469,30 @@ def bench_placements(ctx: Context) -> dict[str, Any]:
         shutil.rmtree(settings.data_dir, ignore_errors=True)
     value_idle, ratios = _p95_ratios(blocks, primary, health)
     value_loaded, ratios_loaded = _p95_ratios(loaded, primary, health)
-    pooled_p = [x for b in blocks for x in b[primary]]
-    pooled_h = [x for b in blocks for x in b[health]]
-    loaded_p = [x for b in loaded for x in b[primary]]
-    loaded_h = [x for b in loaded for x in b[health]]
+    fresh_idle, fresh_ratios = _p95_ratios(blocks, FRESH_PRIMARY, health)
+    fresh_loaded, fresh_ratios_loaded = _p95_ratios(loaded, FRESH_PRIMARY, health)
+
+    def p95_ms(bs: list[dict[str, list[float]]], path: str, q: float = 95) -> float:
+        return round(percentile([x for b in bs for x in b[path]], q) * 1e3, 2)
+
     other = {k: round(percentile(others[p], 95) / percentile(others[health], 95), 2)
              for k, p in PLACEMENT_FILTERS.items() if k != PRIMARY_FILTER}
     return result(5, f"GET /api/v1/placements?{primary.split('?')[1]}, {s.sessions} sessions × 6 locations, p95, "
                      f"as is and with {busy} busy processes", max(value_idle, value_loaded), "× health p95", "<= 2",
-                  f"GET /api/v1/health on the same server, p95 {percentile(pooled_h, 95) * 1e3:.2f} ms "
-                  f"({percentile(loaded_h, 95) * 1e3:.2f} ms under the load)",
-                  s.blocks, summary(ratios + ratios_loaded), requests_each=len(pooled_p),
+                  f"GET /api/v1/health on the same server, p95 {p95_ms(blocks, health):.2f} ms "
+                  f"({p95_ms(loaded, health):.2f} ms under the load)",
+                  s.blocks, summary(ratios + ratios_loaded), requests_each=sum(len(b[primary]) for b in blocks),
                   ratio_as_is=round(value_idle, 3), ratio_as_is_blocks=summary(ratios),
                   ratio_loaded=round(value_loaded, 3), ratio_loaded_blocks=summary(ratios_loaded),
+                  never_asked_ratio_as_is=round(fresh_idle, 3), never_asked_ratio_as_is_blocks=summary(fresh_ratios),
+                  never_asked_ratio_loaded=round(fresh_loaded, 3),
+                  never_asked_ratio_loaded_blocks=summary(fresh_ratios_loaded),
                   busy_processes=busy, load_1min_at_loaded_blocks=[round(x, 2) for x in loaded_load],
-                  placements_p95_ms=round(percentile(pooled_p, 95) * 1e3, 2),
-                  placements_p50_ms=round(percentile(pooled_p, 50) * 1e3, 2),
-                  loaded_placements_p95_ms=round(percentile(loaded_p, 95) * 1e3, 2),
-                  loaded_health_p95_ms=round(percentile(loaded_h, 95) * 1e3, 2), matching_rows=total,
+                  placements_p95_ms=p95_ms(blocks, primary), placements_p50_ms=p95_ms(blocks, primary, 50),
+                  never_asked_p95_ms=p95_ms(blocks, FRESH_PRIMARY),
+                  never_asked_p50_ms=p95_ms(blocks, FRESH_PRIMARY, 50),
+                  loaded_placements_p95_ms=p95_ms(loaded, primary), loaded_health_p95_ms=p95_ms(loaded, health),
+                  loaded_never_asked_p95_ms=p95_ms(loaded, FRESH_PRIMARY), matching_rows=total,
                   other_filters_p95_ratio=other, bulk_insert_s=round(insert_s, 2))
 
 
