@@ -28,10 +28,7 @@ if TYPE_CHECKING:
     from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
 from vantage.core.board import Board
-from vantage.core.calibration_types import (
-    _STD_NAMES,
-    view_tilt,
-)
+from vantage.core.calibration_types import _STD_NAMES
 from vantage.core.calibration_types import CalibrationOptions as CalibrationOptions
 from vantage.core.calibration_types import CalibrationResult as CalibrationResult
 from vantage.core.calibration_types import ViewCorrespondence as ViewCorrespondence
@@ -41,8 +38,6 @@ from vantage.core.detection import Detection
 from vantage.core.observations import pose_support_problem
 from vantage.core.skew_refinement import refine_with_skew
 from vantage.errors import CalibrationError, InvalidInputError
-
-_tilt = view_tilt
 
 
 def correspondences_from_detections(detections: Iterable[Detection], board: Board) -> list[ViewCorrespondence]:
@@ -54,6 +49,9 @@ def correspondences_from_detections(detections: Iterable[Detection], board: Boar
 
 def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
     out, names = [], set()
+    # Views of a whole board share one object-point array: its pose support is checked once (by identity; the
+    # arrays stay referenced by `views` throughout, so an id is not reused within the loop).
+    support: dict[int, str | None] = {}
     for v in views:
         img = np.asarray(v.image_points_px, dtype=np.float64)
         obj = np.asarray(v.object_points_mm, dtype=np.float64)
@@ -65,7 +63,9 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
             raise InvalidInputError(f"view {v.name!r} has {len(img)} image points, its object points need {len(obj)}")
         if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):
             raise InvalidInputError(f"view {v.name!r}: correspondences contain NaN or inf")
-        if (problem := pose_support_problem(obj)) is not None:
+        if (problem := support.get(id(obj), "")) == "":
+            problem = support[id(obj)] = pose_support_problem(obj)
+        if problem is not None:
             raise InvalidInputError(f"view {v.name!r} refused: {problem}")
         if v.name in names:
             raise InvalidInputError(f"view name {v.name!r} appears twice; names must be unique")
@@ -144,7 +144,8 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
 
     poses = [(np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3))
              for r, t in zip(rvecs, tvecs, strict=True)]
-    std_in, std_ex, residuals = _sigmas(used, poses, np.asarray(K, dtype=np.float64), dist, opts)
+    std_in, std_ex, residuals, view_rms = _sigmas(used, poses, np.asarray(K, dtype=np.float64), dist, opts)
+    tilts = _view_tilts(poses, used)
     fixed = opts.fixed()
     std: dict[str, float | None] = {}
     for i, key in enumerate(_STD_NAMES[: 4 + n_dist]):
@@ -155,11 +156,10 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     results = []
     for i, v in enumerate(used):
         rvec, tvec = poses[i]
-        resid = residuals[i]
         results.append(ViewResult(
             name=v.name, rvec=rvec, tvec_mm=tvec, std_rvec=std_ex[i, :3].copy(), std_tvec_mm=std_ex[i, 3:].copy(),
-            rms_px=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))), residuals_px=resid,
-            image_points_px=v.image_points_px, tilt_rad=_tilt(rvec, tvec, v.object_points_mm)))
+            rms_px=float(view_rms[i]), residuals_px=residuals[i],
+            image_points_px=v.image_points_px, tilt_rad=float(tilts[i])))
     return CalibrationResult(
         fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
         dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
@@ -187,31 +187,61 @@ def _free_columns(opts: CalibrationOptions, K: NDArray[np.float64], n_dist: int,
     return np.stack(columns, axis=1), index
 
 
+def _by_corner_count(used: Sequence[ViewCorrespondence]) -> list[NDArray[np.intp]]:
+    """Indices of `used` grouped by the views' corner count (whole boards: one group), so per-view arrays
+    stack into (views, corners, …) blocks."""
+    counts = np.array([len(v.image_points_px) for v in used])
+    return [np.flatnonzero(counts == m) for m in np.unique(counts)]
+
+
+def _view_tilts(poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
+                used: Sequence[ViewCorrespondence]) -> NDArray[np.float64]:
+    """`view_tilt` (rad) of every view at once: poses cam_from_board (rvec rad, tvec mm), board points mm."""
+    R = np.stack([cv2.Rodrigues(r)[0] for r, _ in poses])
+    t = np.stack([t for _, t in poses])
+    means: dict[int, NDArray[np.float64]] = {}  # by identity: whole-board views share one array
+    for v in used:
+        if id(v.object_points_mm) not in means:
+            means[id(v.object_points_mm)] = v.object_points_mm.mean(axis=0)
+    centre = np.einsum("nij,nj->ni", R, np.stack([means[id(v.object_points_mm)] for v in used])) + t
+    cosang = np.abs(np.einsum("ni,ni->n", R[:, :, 2], centre)) / np.maximum(np.linalg.norm(centre, axis=1), 1e-12)
+    return np.arccos(np.clip(cosang, 0.0, 1.0))
+
+
 def _sigmas(used: Sequence[ViewCorrespondence], poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
             K: NDArray[np.float64], dist: NDArray[np.float64], opts: CalibrationOptions,
-            ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]]]:
-    """σ of [fx, fy, cx, cy, dist…] (0 where fixed; px, unitless), σ of each view's [rvec rad, tvec mm] (views, 6)
-    and each view's residuals (n, 2) px at the solution: (JᵀJ)⁻¹ · ‖r‖² / (2·corners − free parameters), with
-    the pose blocks eliminated by the Schur complement (each view's 6×6 block inverted on its own)."""
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]], NDArray[np.float64]]:
+    """σ of [fx, fy, cx, cy, dist…] (0 where fixed; px, unitless), σ of each view's [rvec rad, tvec mm] (views, 6),
+    each view's residuals (n, 2) px at the solution and its RMS (px): (JᵀJ)⁻¹ · ‖r‖² / (2·corners − free
+    parameters), with the pose blocks eliminated by the Schur complement (each view's 6×6 block inverted on
+    its own). OpenCV projects one pose a call; the products are batched over the views of one corner count."""
     n_dist = dist.size
     M, free = _free_columns(opts, K, n_dist)
     k = M.shape[1]
     A = np.zeros((k, k))
     B = np.empty((len(used), k, 6))
     C = np.empty((len(used), 6, 6))
+    view_rms = np.empty(len(used))
     residuals: list[NDArray[np.float64]] = []
-    sum_sq, corners = 0.0, 0
-    for i, (v, (rvec, tvec)) in enumerate(zip(used, poses, strict=True)):
+    jacobians: list[NDArray[np.float64]] = []
+    for v, (rvec, tvec) in zip(used, poses, strict=True):
         proj, jac = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
-        resid = v.image_points_px - proj.reshape(-1, 2)
-        residuals.append(resid)
-        sum_sq += float(np.sum(resid**2))
-        corners += len(resid)
-        J_pose = jac[:, :6]
-        J_int = jac[:, 6: 10 + n_dist] @ M
-        A += J_int.T @ J_int
-        B[i] = J_int.T @ J_pose
-        C[i] = J_pose.T @ J_pose
+        residuals.append(v.image_points_px - proj.reshape(-1, 2))
+        jacobians.append(jac)
+    sum_sq, corners = 0.0, 0
+    for group in _by_corner_count(used):
+        J = np.stack([jacobians[i] for i in group])  # (g, 2m, 10 + dist…): rows u0, v0, u1, v1, …
+        r = np.stack([residuals[i] for i in group])  # (g, m, 2) px
+        J_pose = J[:, :, :6]
+        J_int = J[:, :, 6: 10 + n_dist] @ M
+        flat = J_int.reshape(-1, k)
+        A += flat.T @ flat
+        B[group] = np.transpose(J_int, (0, 2, 1)) @ J_pose
+        C[group] = np.transpose(J_pose, (0, 2, 1)) @ J_pose
+        per_view = np.sum(r**2, axis=(1, 2))
+        view_rms[group] = np.sqrt(per_view / r.shape[1])
+        sum_sq += float(np.sum(per_view))
+        corners += r.shape[0] * r.shape[1]
     try:
         C_inv = np.linalg.inv(C)
     except np.linalg.LinAlgError:  # a pose the view does not fix (OpenCV's SVD inverse does the same)
@@ -225,7 +255,7 @@ def _sigmas(used: Sequence[ViewCorrespondence], poses: Sequence[tuple[NDArray[np
     # each view's pose block of the inverse: C⁻¹ + (B C⁻¹)ᵀ S⁻¹ (B C⁻¹); its diagonal only
     pose_var = np.diagonal(C_inv, axis1=1, axis2=2) + np.einsum("nji,jk,nki->ni", BC, S_inv, BC)
     std_views = np.sqrt(np.clip(pose_var, 0.0, None) * var)
-    return std_int, std_views, residuals
+    return std_int, std_views, residuals, view_rms
 
 
 def calibrate_detections(detections: Sequence[Detection], board: Board, options: CalibrationOptions | None = None,
