@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board
 from vantage_viewer.geometry import board_parts, stacked_poses, transform_points
-from vantage_viewer.palette import packed
+from vantage_viewer.palette import packed, radii
 from vantage_viewer.reader import LocationData, ViewData
 
 TIMELINE = "stop"
@@ -53,7 +53,7 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
     nv = len(mesh.vertex_positions)
     radius = 0.08 * board.square_mm
     path = f"{base}/boards"
-    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=[1.5 * radius],
+    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=radii(1.5 * radius),
                               colors=packed(color), labels=[v.stop for v in posed], show_labels=False),
             rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
                          cam_from_board_t_mm=ts.reshape(-1)), static=True)
@@ -63,8 +63,8 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
                                       vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
     # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
     rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=packed(color),  # type: ignore[arg-type]
-                                               radii=[0.5 * radius]), static=True)
-    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=[radius],
+                                               radii=radii(0.5 * radius)), static=True)
+    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=radii(radius),
                                            colors=packed(color), labels=list(CORNER_LABELS) * n, show_labels=False),
             static=True)
 

@@ -21,3 +21,9 @@ def packed(color: NDArray[np.uint8] | tuple[int, int, int], n: int = 1) -> NDArr
     """`color` (RGB 0-255) as `n` opaque 0xRRGGBBAA values: the form rerun stores, so it converts nothing."""
     r, g, b = (int(c) for c in color[:3])
     return np.full(n, (r << 24) | (g << 16) | (b << 8) | 0xFF, dtype=np.uint32)
+
+
+def radii(*values: float) -> NDArray[np.float32]:
+    """Radii (scene units: mm in 3D, px in 2D) as the float32 array rerun stores: a Python list costs it a type
+    inference per call (≈ 3 × the time of the whole archetype for one-element batches)."""
+    return np.array(values, dtype=np.float32)

@@ -72,7 +72,7 @@ from vantage_viewer.geometry import (
     transform_points,
 )
 from vantage_viewer.handeye import log_eye_in_hand, log_robot
-from vantage_viewer.palette import location_color, packed
+from vantage_viewer.palette import location_color, packed, radii
 from vantage_viewer.reader import LocationData, SessionData, ViewData
 from vantage_viewer.undistort import UndistortCache
 
@@ -174,8 +174,10 @@ def camera_figures(loc: LocationData) -> str:
 def camera_properties(loc: LocationData) -> rr.AnyValues:
     """A location's figures as properties of its camera entity (shown when the camera is selected): d (mm),
     ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out."""
-    return rr.AnyValues(d_mm=loc.d_mm, delta_y_mean_mm=loc.delta_y_mean_mm, overall_error_mm=loc.overall_error_mm,
-                        rms_px=loc.rms_px)
+    figures = {"d_mm": loc.d_mm, "delta_y_mean_mm": loc.delta_y_mean_mm, "overall_error_mm": loc.overall_error_mm,
+               "rms_px": loc.rms_px}
+    # float64 arrays of one value: what rerun stores for a float, without its per-value type inference
+    return rr.AnyValues(**{k: np.array([v], dtype=np.float64) for k, v in figures.items() if v is not None})
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
@@ -183,7 +185,7 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
     world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre (drawn if
     `show_label`, else shown on hover) and its pinhole frustum."""
-    label = rr.Points3D([[0.0, 0.0, 0.0]], radii=[3.0], colors=packed(color), labels=[camera_label(loc)],
+    label = rr.Points3D(np.zeros((1, 3)), radii=radii(3.0), colors=packed(color), labels=[camera_label(loc)],
                         show_labels=show_label)
     if world_from_cam is not None:
         r, t = world_from_cam
@@ -195,8 +197,9 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(base, label, camera_properties(loc), static=True)
     if loc.camera is not None:
         cam = loc.camera
-        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=list(cam.image_size),
-                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=image_plane_mm(loc), color=color)
+        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=np.array(cam.image_size, dtype=np.float32),
+                             camera_xyz=rr.ViewCoordinates.RDF, color=packed(color),
+                             image_plane_distance=np.array([image_plane_mm(loc)], dtype=np.float32))
         rec.log(f"{base}/camera", pinhole, static=True)
 
 
@@ -295,7 +298,7 @@ def log_tracker(rec: rr.RecordingStream, session: SessionData, placement: Placem
     stops = sorted(session.tracker, key=order.__getitem__)
     points = np.array([session.tracker[s] for s in stops])
     radius = 0.1 * session.board.square_mm
-    rec.log("world/tracker/points", rr.Points3D(points, radii=[radius], colors=[TRACKER], labels=stops,
+    rec.log("world/tracker/points", rr.Points3D(points, radii=radii(radius), colors=[TRACKER], labels=stops,
                                                 show_labels=False), static=True)
     for i, loc in enumerate(session.locations):
         if loc.registration is None:
@@ -304,10 +307,10 @@ def log_tracker(rec: rr.RecordingStream, session: SessionData, placement: Placem
         if not seen:
             continue
         color = location_color(i)
-        rec.log(f"world/tracker/centres/{loc.label}", rr.Points3D(centres, radii=[radius], colors=[color],
+        rec.log(f"world/tracker/centres/{loc.label}", rr.Points3D(centres, radii=radii(radius), colors=[color],
                                                                    labels=seen, show_labels=False), static=True)
         rec.log(f"{error_entity()}/{loc.label}", rr.Arrows3D(origins=p, vectors=ERROR_MAGNIFICATION * (centres - p),
-                                                             colors=[color], radii=[0.3 * radius]), static=True)
+                                                             colors=[color], radii=radii(0.3 * radius)), static=True)
 
 
 def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
@@ -328,8 +331,8 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, *loc.camera.image_size,
                                                               depth))
         rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=packed(color),  # type: ignore[arg-type]
-                                                                 radii=[0.004 * depth]), static=True)
-        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=packed(color), radii=[0.02 * depth],
+                                                                 radii=radii(0.004 * depth)), static=True)
+        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=packed(color), radii=radii(0.02 * depth),
                                                             labels=[v.stop for v in posed], show_labels=False),
                 static=True)
 
