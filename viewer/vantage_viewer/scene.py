@@ -42,6 +42,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -177,7 +178,8 @@ def camera_properties(loc: LocationData) -> rr.AnyValues:
     figures = {"d_mm": loc.d_mm, "delta_y_mean_mm": loc.delta_y_mean_mm, "overall_error_mm": loc.overall_error_mm,
                "rms_px": loc.rms_px}
     # float64 arrays of one value: what rerun stores for a float, without its per-value type inference
-    return rr.AnyValues(**{k: np.array([v], dtype=np.float64) for k, v in figures.items() if v is not None})
+    arrays: dict[str, Any] = {k: np.array([v], dtype=np.float64) for k, v in figures.items() if v is not None}
+    return rr.AnyValues(**arrays)
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
@@ -198,8 +200,7 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
     if loc.camera is not None:
         cam = loc.camera
         pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=np.array(cam.image_size, dtype=np.float32),
-                             camera_xyz=rr.ViewCoordinates.RDF, color=packed(color),
-                             image_plane_distance=np.array([image_plane_mm(loc)], dtype=np.float32))
+                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=image_plane_mm(loc), color=color)
         rec.log(f"{base}/camera", pinhole, static=True)
 
 

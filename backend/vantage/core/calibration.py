@@ -205,7 +205,8 @@ def _view_tilts(poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]
             means[id(v.object_points_mm)] = v.object_points_mm.mean(axis=0)
     centre = np.einsum("nij,nj->ni", R, np.stack([means[id(v.object_points_mm)] for v in used])) + t
     cosang = np.abs(np.einsum("ni,ni->n", R[:, :, 2], centre)) / np.maximum(np.linalg.norm(centre, axis=1), 1e-12)
-    return np.arccos(np.clip(cosang, 0.0, 1.0))
+    tilts: NDArray[np.float64] = np.arccos(np.clip(cosang, 0.0, 1.0))
+    return tilts
 
 
 def _sigmas(used: Sequence[ViewCorrespondence], poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]],
@@ -227,7 +228,7 @@ def _sigmas(used: Sequence[ViewCorrespondence], poses: Sequence[tuple[NDArray[np
     for v, (rvec, tvec) in zip(used, poses, strict=True):
         proj, jac = cv2.projectPoints(v.object_points_mm, rvec, tvec, K, dist)
         residuals.append(v.image_points_px - proj.reshape(-1, 2))
-        jacobians.append(jac)
+        jacobians.append(np.asarray(jac, dtype=np.float64))
     sum_sq, corners = 0.0, 0
     for group in _by_corner_count(used):
         J = np.stack([jacobians[i] for i in group])  # (g, 2m, 10 + dist…): rows u0, v0, u1, v1, …
