@@ -46,10 +46,28 @@ CELLS: list[dict[str, Any]] = [
      "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-900.0, -1300.0, 300.0], "length_mm": 1400.0}},
 ]
 
+#: Held-out cells (`--held-out`), never looked at while choosing the corner-noise model
+#: (`vantage.core.corner_noise`): candidates that differ by more than one measurement's band, from rails
+#: that run towards the work area (the viewing distance changes along them) or are longer and closer.
+HELD_OUT: list[dict[str, Any]] = [
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45},
+     "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-500.0, -2000.0, 500.0],
+                                    "direction": [0.25, 1.0, 0.0], "length_mm": 1150.0}},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "lens_mm": 6.5},
+     "path": {"stops": 6, "kind": "pickplace"}, "rail": {"locations": 6, "start_mm": [-1200.0, -1000.0, 400.0],
+                                                         "length_mm": 2400.0}},
+    {"camera": {"width_px": 1024, "height_px": 768, "pixel_size_um": 6.05, "lens_mm": 10.0},
+     "path": {"stops": 7}, "rail": {"locations": 5, "start_mm": [300.0, -2200.0, 550.0],
+                                    "direction": [-0.2, 1.0, 0.0], "length_mm": 1250.0}},
+    {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "lens_mm": 6.5},
+     "path": {"stops": 7}, "rail": {"locations": 5, "start_mm": [-1000.0, -800.0, 350.0], "length_mm": 2000.0}},
+]
+
 
 @dataclass(frozen=True)
 class Row:
-    """One location of one cell and seed: predicted overall (mm) with its 10–90 % band, measured (mm)."""
+    """One location of one cell and seed: predicted overall (mm) with its 10–90 % band, measured (mm);
+    `model`: the corner noise the prediction assumed ("pooled": one σ; "shaped": `corner_noise`)."""
 
     cell: int
     seed: int
@@ -58,6 +76,7 @@ class Row:
     p10_mm: float
     p90_mm: float
     measured_mm: float
+    model: str = "pooled"
 
 
 def _scenario(overrides: dict[str, Any]) -> Any:
@@ -71,16 +90,87 @@ def _scenario(overrides: dict[str, Any]) -> Any:
     return scenario_from_dict(d)
 
 
-def run_cell(root: Path, index: int, seed: int) -> tuple[list[Row], dict[str, Any]]:
-    """Render, import and plan cell `index` with `seed`; its locations' rows and the plan's assumptions."""
+@dataclass(frozen=True)
+class ViewRow:
+    """One posed view of one location: its residual σ (px per axis, `corner_noise.view_rms_px`), seen corners,
+    and what the planner knows of it before mounting (`corner_noise.view_geometry`: square px at the board
+    centre, obliquity degrees, distance mm of the board centre)."""
+
+    cell: int
+    seed: int
+    label: str
+    rms_px: float
+    corners: int
+    square_px: float
+    obliquity_deg: float
+    distance_mm: float
+
+
+def _view_rows(session: Any, index: int, seed: int) -> list[ViewRow]:
+    from vantage.core.corner_noise import view_geometry, view_rms_px
+    from vantage.store.results import location_result
+
+    board = session.board_spec
+    centre = np.array([(board.cols - 1) * board.square_mm / 2, (board.rows - 1) * board.square_mm / 2, 0.0])
+    out = []
+    for loc in session.locations:
+        if loc.calibration is None:
+            continue
+        for v in location_result(loc).used_views():
+            if v.residuals_px is None or not v.residuals_px.size:
+                continue
+            T = v.cam_from_board
+            square, oblique = view_geometry(T[:3, :3], T[:3, 3], loc.calibration.fx, board.square_mm, centre)
+            rms, n = view_rms_px(v.residuals_px)
+            out.append(ViewRow(index, seed, loc.label, rms, n, float(square), float(oblique),
+                               float(np.linalg.norm(T[:3, :3] @ centre + T[:3, 3]))))
+    return out
+
+
+def view_fit(views: list[ViewRow]) -> dict[str, Any]:
+    """Step 1 of the corner-noise question: ordinary least squares of log(view σ) on each property alone
+    and on log square + log sec θ together, with R², per cell demeaned (each cell and seed has its own
+    pooled σ, so only the spread within a session says how σ depends on the view)."""
+    keys = sorted({(v.cell, v.seed) for v in views})
+    y = np.log([v.rms_px for v in views])
+    group = np.array([keys.index((v.cell, v.seed)) for v in views])
+    feats = {"log_square_px": np.log([v.square_px for v in views]),
+             "log_sec_obliquity": -np.log(np.cos(np.radians([v.obliquity_deg for v in views]))),
+             "log_distance_mm": np.log([v.distance_mm for v in views])}
+
+    def demean(a: Any) -> Any:
+        a = np.asarray(a, dtype=np.float64).copy()
+        for g in range(len(keys)):
+            a[group == g] -= a[group == g].mean()
+        return a
+
+    yd = demean(y)
+    out: dict[str, Any] = {"views": len(views), "sessions": len(keys), "sd_log_sigma_within": float(yd.std())}
+    for combo in (["log_square_px"], ["log_sec_obliquity"], ["log_distance_mm"],
+                  ["log_square_px", "log_sec_obliquity"]):
+        X = np.column_stack([demean(feats[k]) for k in combo])
+        coef, *_ = np.linalg.lstsq(X, yd, rcond=None)
+        resid = yd - X @ coef
+        dof = max(len(yd) - len(keys) - len(combo), 1)
+        cov = np.linalg.inv(X.T @ X) * float(resid @ resid) / dof
+        out[" + ".join(combo)] = {"coef": [float(c) for c in coef], "se": [float(e) for e in np.sqrt(np.diag(cov))],
+                                  "r2": 1.0 - float(resid @ resid) / float(yd @ yd)}
+    return out
+
+
+def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int
+             ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """Render, import and plan cell `cells[index]` with `seed`, once with each corner-noise model; its
+    locations' rows (both models), the shaped plan's assumptions and its posed views (`ViewRow`)."""
     from bench.fixtures import data_dir
     from vantage.core.simulate import simulate_session
     from vantage.services import importer
     from vantage.services.plan import plan_session
+    from vantage.services.sessions import get_session
     from vantage.store.db import make_engine, make_session_factory
 
     folder = root / f"cell{index}-s{seed}"
-    gt = simulate_session(_scenario(CELLS[index]), folder, seed, zip_output=True, workers=1)
+    gt = simulate_session(_scenario(cells[index]), folder, seed, zip_output=True, workers=1)
     assert gt.zip_path is not None
     settings = data_dir(root, f"cell{index}", workers=1)
     engine = make_engine(settings.resolved_database_url)
@@ -92,16 +182,18 @@ def run_cell(root: Path, index: int, seed: int) -> tuple[list[Row], dict[str, An
             ticket = importer.start_import(db, settings, upload)
         importer.run_import(factory, settings, ticket, lambda *a, **k: None)
         with factory() as db:
-            out = plan_session(db, ticket.session_id)
+            outs = {m: plan_session(db, ticket.session_id, noise_shape=m == "shaped") for m in ("pooled", "shaped")}
+            views = _view_rows(get_session(db, ticket.session_id), index, seed)
     finally:
         engine.dispose()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
         shutil.rmtree(folder, ignore_errors=True)
         gt.zip_path.unlink(missing_ok=True)
     rows = [Row(index, seed, r["label"], r["predicted_overall_mm"], r["predicted_overall_p10_mm"],
-                r["predicted_overall_p90_mm"], r["measured_overall_mm"]) for r in out["own_locations"]["rows"]
+                r["predicted_overall_p90_mm"], r["measured_overall_mm"], m)
+            for m, out in outs.items() for r in out["own_locations"]["rows"]
             if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
-    return rows, out["assumptions"]
+    return rows, outs["shaped"]["assumptions"], views
 
 
 def separated_concordance(rows: list[Row]) -> tuple[float | None, int]:
@@ -177,11 +269,17 @@ def summarise(rows: list[Row]) -> dict[str, Any]:
             "per_cell": per_cell}
 
 
+def summarise_models(rows: list[Row]) -> dict[str, Any]:
+    """`summarise` of each corner-noise model's rows (`Row.model`), keyed by model."""
+    return {m: summarise([r for r in rows if r.model == m]) for m in sorted({r.model for r in rows})}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cells", type=int, default=len(CELLS), help="how many of the cells (from the first)")
     parser.add_argument("--seeds", type=int, default=1, help="seeds per cell (each a different scene draw)")
     parser.add_argument("--first-seed", type=int, default=1, help="the first seed (seeds first … first + K − 1)")
+    parser.add_argument("--held-out", action="store_true", help="the held-out cells (HELD_OUT) instead of CELLS")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows and figures here")
     parser.add_argument("--summarise", type=Path, nargs="+", default=None,
                         help="only summarise the rows of these --json files (earlier runs, e.g. other seeds)")
@@ -189,43 +287,49 @@ def main(argv: list[str] | None = None) -> None:
     if args.summarise:
         saved = [json.loads(p.read_text()) for p in args.summarise]
         rows = [Row(**r) for d in saved for r in d["rows"]]
-        figures = summarise(rows)
+        figures = summarise_models(rows)
         figures["load_1min"] = [min(d["figures"]["load_1min"][0] for d in saved),
                                 max(d["figures"]["load_1min"][1] for d in saved)]
         print(json.dumps(figures, indent=2))
         return
     from vantage.errors import VantageError
 
+    cells = HELD_OUT if args.held_out else CELLS
     root = Path(tempfile.mkdtemp(prefix="planner-calibration-"))
     rows: list[Row] = []
+    views: list[ViewRow] = []
     modes = set()
     sigmas: list[float] = []
     load = [os.getloadavg()[0]]
     try:
-        for c in range(min(args.cells, len(CELLS))):
+        for c in range(min(args.cells, len(cells))):
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 try:
-                    got, assumptions = run_cell(root, c, seed)
+                    got, assumptions, got_views = run_cell(root, cells, c, seed)
                 except VantageError as exc:  # a cell the import refuses is reported, not counted
                     print(f"cell {c} seed {seed}: skipped: {str(exc)[:200]}", flush=True)
                     continue
                 modes.add(assumptions["intrinsics"])
                 rows.extend(got)
+                views.extend(got_views)
                 load.append(os.getloadavg()[0])
                 sigmas.append(assumptions["corner_noise_px"])
                 head = f"cell {c} seed {seed} (σ {assumptions['corner_noise_px']:.4f} px from the residuals): "
                 print(head + ", ".join(
-                    f"{r.label} {r.measured_mm:.4f}/{r.predicted_mm:.4f} [{r.p10_mm:.4f}–{r.p90_mm:.4f}]" for r in got),
-                    flush=True)
+                    f"{r.model[0]} {r.label} {r.measured_mm:.4f}/{r.predicted_mm:.4f} [{r.p10_mm:.4f}–{r.p90_mm:.4f}]"
+                    for r in got) + f"; shape {assumptions.get('corner_noise_shape')}", flush=True)
     finally:
         shutil.rmtree(root, ignore_errors=True)
-    figures = summarise(rows)
+    figures = summarise_models(rows)
+    figures["cells"] = "held-out" if args.held_out else "tuning"
     figures["intrinsics_modes"] = sorted(modes)
     figures["load_1min"] = [min(load), max(load)]
     figures["sigma_px_range"] = [min(sigmas), max(sigmas)] if sigmas else None
+    figures["view_fit"] = view_fit(views) if views else None
     print(json.dumps(figures, indent=2))
     if args.json is not None:
-        args.json.write_text(json.dumps({"figures": figures, "rows": [r.__dict__ for r in rows]}, indent=2))
+        args.json.write_text(json.dumps({"figures": figures, "rows": [r.__dict__ for r in rows],
+                                         "views": [v.__dict__ for v in views]}, indent=2))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from vantage.core import planner
 from vantage.core.board import Board
 from vantage.core.camera_model import DIST_FREE, CameraModel
+from vantage.core.corner_noise import NoiseShape, fit_shape, view_geometry
 from vantage.core.plan_cell import assumptions
 from vantage.errors import InvalidInputError
 
@@ -32,7 +33,9 @@ Mat4 = NDArray[np.float64]
 @dataclass(frozen=True)
 class MeasuredLocation:
     """One analysed location: `cam_from_board` per stop id (4, 4) mm, `tracker_from_cam` (4, 4) or None,
-    the measured overall error (mm) and ΔY mean (mm) or None, and its residuals (Σ r², px²; corners; views)."""
+    the measured overall error (mm) and ΔY mean (mm) or None, and its residuals (Σ r², px²; corners; views);
+    `view_sigma_px`: per stop id, (σ px per axis, seen corners) of that view's residuals
+    (`corner_noise.view_rms_px`), for the corner-noise shape (empty: the pooled σ for every view)."""
 
     label: str
     d_mm: float
@@ -43,6 +46,7 @@ class MeasuredLocation:
     delta_y_mean_mm: float | None
     residual_sq_px2: float
     n_corners: int
+    view_sigma_px: dict[str, tuple[float, int]] = field(default_factory=dict)
 
 
 def nearest_rotation(M: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -64,6 +68,23 @@ def corner_noise_from_residuals(locations: Sequence[MeasuredLocation], dist_mode
     if dof <= 0 or ss <= 0:
         raise InvalidInputError("the session's residuals leave no degrees of freedom to estimate the corner noise")
     return math.sqrt(ss / dof)
+
+
+def session_noise_shape(model: CameraModel, board: Board, locations: Sequence[MeasuredLocation]) -> NoiseShape:
+    """`corner_noise.fit_shape` over the views of `locations` with residuals (`view_sigma_px`), their geometry
+    from each view's cam_from_board (mm) and the model's fx (px)."""
+    square, oblique, sigma, corners = [], [], [], []
+    for loc in locations:
+        for stop, (s, n) in loc.view_sigma_px.items():
+            T = loc.cam_from_board.get(stop)
+            if T is None:
+                continue
+            sq, ob = view_geometry(T[:3, :3], T[:3, 3], model.fx, board.square_mm, board.centre_board())
+            square.append(float(sq))
+            oblique.append(float(ob))
+            sigma.append(s)
+            corners.append(n)
+    return fit_shape(square, oblique, sigma, corners)
 
 
 def _world_from_cams(locations: Sequence[MeasuredLocation], reference: MeasuredLocation) -> dict[str, Mat4]:
@@ -126,12 +147,13 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
                   tracker_noise_mm: float, corner_noise_px: float | None = None, averaging_n: int = 1,
                   limits: planner.VisibilityLimits | None = None, samples: int = 61,
                   source: str = "a measured session", budget: planner.PlanBudget | None = None,
-                  intrinsics: planner.IntrinsicsMode = "shared") -> dict[str, Any]:
+                  intrinsics: planner.IntrinsicsMode = "shared", noise_shape: bool = True) -> dict[str, Any]:
     """The plan of a measured session (module docstring): `planner.plan` output plus `own_locations`
     (predicted vs measured error at the session's own poses, with Spearman's ρ and a sentence computed
     from where each measured value falls in its band, `band_sentence`) and `assumptions`. `intrinsics`:
     the mode the session's import solved them in ("shared": pooled over the session's own located
-    locations)."""
+    locations). `noise_shape`: σ per view shaped by the session's own residuals (`session_noise_shape`; False:
+    the pooled σ for every view)."""
     limits = limits or planner.VisibilityLimits()
     located = [loc for loc in locations if loc.cam_from_board]
     reference = next((loc for loc in located if loc.is_reference), located[0] if located else None)
@@ -148,8 +170,9 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
                 stops[s] = poses[loc.label] @ T
     stop_ids = tuple(sorted(stops))
     cell = planner.Cell(model, board, np.array([stops[s] for s in stop_ids]), stop_ids)
+    shape = session_noise_shape(model, board, located) if noise_shape and corner_noise_px is None else None
     noise = planner.NoiseModel(corner_noise_px=sigma, averaging_n=averaging_n, tracker_noise_mm=tracker_noise_mm,
-                               intrinsics=intrinsics, dist_model=dist_model)
+                               intrinsics=intrinsics, dist_model=dist_model, shape=shape)
 
     ordered = [loc for loc in located if loc.label in poses]
     pool = [planner.Candidate(poses[loc.label], loc.d_mm, loc.label) for loc in ordered]
@@ -192,6 +215,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
              if aim is not None else "the locations' mean orientation"),
         sigma_source=("given" if corner_noise_px is not None else
                       "estimated from the session's reprojection residuals (σ per image axis)"))
+    out["assumptions"]["corner_noise_shape"] = None if shape is None else shape.to_dict()
     out["assumptions"]["frame"] = ("the tracker frame (the reference location's registration)"
                                    if reference.tracker_from_cam is not None else
                                    "the reference location's camera frame (no registration)")

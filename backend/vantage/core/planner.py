@@ -17,7 +17,8 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   and D = p1 + p2 − p3 − p4 in the board frame (D = (−2W, 0, 0) for `x_edges`, so Δy = −2W·R[1,0]).
   ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
 * **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
-  image axis (σ = corner_noise_px / √averaging_n) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
+  image axis (σ = corner_noise_px / √averaging_n; times g of each view with `noise.shape`, `core.corner_noise`:
+  each stop's JᵀJ divided by g²) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
   visible stop's pose, jointly with the intrinsics as the import solves them: `intrinsics="shared"`
   (the import's default: one model estimated from every location's views, each location's poses its
   own, so the intrinsics' information is the candidate's own plus that of the session's other
@@ -48,6 +49,7 @@ from numpy.typing import NDArray
 
 from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
+from vantage.core.corner_noise import weigh_normal
 from vantage.core.planner_budget import CHUNK
 from vantage.core.planner_budget import PlanBudget as PlanBudget
 from vantage.core.planner_budget import PlanStoppedError as PlanStoppedError
@@ -150,6 +152,7 @@ def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel,
         code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
                                          board.object_points(), (board.rows, board.cols), board.centre_board(),
                                          _limits(limits), cols, tie)
+        normal = weigh_normal(noise.shape, normal, R, t, cell.model.fx, board.square_mm, board.centre_board())
         ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
         if len(ok):
             S = prop.intrinsics_information(normal[ok], code[ok] < 0)
@@ -192,6 +195,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
         code[sl], value[sl], normal, _ = prop.survey(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
                                                      board.centre_board(), _limits(limits), None if known else cols,
                                                      tie)
+        normal = weigh_normal(noise.shape, normal, R[sl], t[sl], cell.model.fx, board.square_mm, board.centre_board())
         here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops)
         if len(here) == 0:
             continue

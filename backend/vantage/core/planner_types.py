@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
+from vantage.core.corner_noise import NoiseShape
 from vantage.errors import InvalidInputError
 
 Mat4 = NDArray[np.float64]
@@ -50,7 +51,8 @@ class NoiseModel:
     from every location's views, the import's default), "per_location" (each location from its own
     views) or "known"; `shared_locations`: in "shared" mode the number L of locations the shared
     solve pools (None: as many as the plan's pool, `predict_candidates`); `dist_model` and
-    `fix_aspect_ratio`: the free intrinsics of a calibration (as `CalibrationOptions`).
+    `fix_aspect_ratio`: the free intrinsics of a calibration (as `CalibrationOptions`); `shape`: how σ
+    varies between views (`vantage.core.corner_noise`; None: `corner_noise_px` for every view).
     """
 
     corner_noise_px: float = 0.03
@@ -60,6 +62,7 @@ class NoiseModel:
     shared_locations: int | None = None
     dist_model: str = "k1k2p1p2k3"
     fix_aspect_ratio: bool = False
+    shape: NoiseShape | None = None
 
     @property
     def sigma_px(self) -> float:

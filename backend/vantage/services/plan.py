@@ -10,6 +10,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from vantage.core.board import Board
+from vantage.core.corner_noise import view_rms_px
 from vantage.core.plan_cell import cell_from_dict, plan_cell
 from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.core.planner import IntrinsicsMode, PlanBudget
@@ -56,12 +57,15 @@ def _measured(loc: CameraLocation) -> MeasuredLocation:
         tracker_from_cam=None if reg is None else registration_of(reg).tracker_from_cam,
         overall_error_mm=loc.overall_error_mm, delta_y_mean_mm=loc.delta_y_mean_mm,
         residual_sq_px2=float(sum(np.nansum(r**2) for r in residuals)),
-        n_corners=sum(int(np.isfinite(r).all(axis=1).sum()) for r in residuals))  # partial views: NaN unseen
+        n_corners=sum(int(np.isfinite(r).all(axis=1).sum()) for r in residuals),  # partial views: NaN unseen
+        view_sigma_px={v.stop: view_rms_px(v.residuals_px) for v in used
+                       if v.residuals_px is not None and np.isfinite(v.residuals_px).all(axis=1).sum() > 3})
 
 
-def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: PlanBudget | None = None
-                 ) -> dict[str, Any]:
-    """The plan of stored session `session_id`: its reference calibration, board, stops and residual σ."""
+def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: PlanBudget | None = None,
+                 noise_shape: bool = True) -> dict[str, Any]:
+    """The plan of stored session `session_id`: its reference calibration, board, stops and residual σ
+    (`noise_shape`: shaped per view by the session's residuals, `plan_measured`)."""
     session = get_session(db, session_id)
     located = [loc for loc in session.locations if loc.calibration is not None and loc.views]
     if not located:
@@ -81,7 +85,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: 
     mode = _PLANNER_MODE[stored_mode]
     out = plan_measured(model, board, measured, dist_model=cal.dist_model, tracker_noise_mm=SESSION_TRACKER_NOISE_MM,
                         averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')", budget=budget,
-                        intrinsics=mode)
+                        intrinsics=mode, noise_shape=noise_shape)
     out["assumptions"]["intrinsics_source"] = f"the session's own analysis.intrinsics ({stored_mode!r})"
     out["session_id"] = session_id
     out["assumptions"]["tracker_noise_source"] = "assumed (a session does not measure it)"
