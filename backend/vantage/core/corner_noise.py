@@ -118,7 +118,12 @@ def fit_shape(square_px: Sequence[float], obliquity_deg: Sequence[float], rms_px
     y = np.log(rms)
     start = np.linalg.lstsq(X, y, rcond=None)[0]
     f_scale = max(float(np.median(np.abs(y - X @ start))) * 1.4826, 1e-3)
-    fit = least_squares(lambda p: X @ p - y, start, loss="soft_l1", f_scale=f_scale)
+
+    def misfit(p: F64) -> F64:
+        out: F64 = X @ p - y
+        return out
+
+    fit = least_squares(misfit, start, loss="soft_l1", f_scale=f_scale)
     a, b = (float(np.clip(v, -MAX_EXPONENT, MAX_EXPONENT)) for v in fit.x[1:])
     resid = y - X @ np.array([fit.x[0], a, b])
     r2 = 1.0 - float(np.var(resid)) / float(np.var(y)) if np.var(y) > 0 else 0.0
