@@ -48,14 +48,14 @@ CELLS: list[dict[str, Any]] = [
 
 #: Held-out cells (`--held-out`), never looked at while choosing the corner-noise model
 #: (`vantage.core.corner_noise`): candidates that differ by more than one measurement's band, from rails
-#: that run towards the work area (the viewing distance changes along them) or are longer and closer.
+#: that are longer (1.5–2.0 m), closer to the path (0.8–1.3 m), or run towards the work area (cell 2: the
+#: viewing distance changes along it). Chosen for their geometry only; cells 0 and 1 replaced two that the
+#: simulator refused (a rail along the line of sight, a rail too long for the stops' tilt limits).
 HELD_OUT: list[dict[str, Any]] = [
     {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45},
-     "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-500.0, -2000.0, 500.0],
-                                    "direction": [0.25, 1.0, 0.0], "length_mm": 1150.0}},
+     "path": {"stops": 6}, "rail": {"locations": 5, "start_mm": [-900.0, -1300.0, 450.0], "length_mm": 1800.0}},
     {"camera": {"width_px": 960, "height_px": 720, "pixel_size_um": 6.45, "lens_mm": 6.5},
-     "path": {"stops": 6, "kind": "pickplace"}, "rail": {"locations": 6, "start_mm": [-1200.0, -1000.0, 400.0],
-                                                         "length_mm": 2400.0}},
+     "path": {"stops": 7}, "rail": {"locations": 6, "start_mm": [-1100.0, -1000.0, 380.0], "length_mm": 1500.0}},
     {"camera": {"width_px": 1024, "height_px": 768, "pixel_size_um": 6.05, "lens_mm": 10.0},
      "path": {"stops": 7}, "rail": {"locations": 5, "start_mm": [300.0, -2200.0, 550.0],
                                     "direction": [-0.2, 1.0, 0.0], "length_mm": 1250.0}},
@@ -288,6 +288,8 @@ def main(argv: list[str] | None = None) -> None:
         saved = [json.loads(p.read_text()) for p in args.summarise]
         rows = [Row(**r) for d in saved for r in d["rows"]]
         figures = summarise_models(rows)
+        views = [ViewRow(**v) for d in saved for v in d.get("views", [])]
+        figures["view_fit"] = view_fit(views) if views else None
         figures["load_1min"] = [min(d["figures"]["load_1min"][0] for d in saved),
                                 max(d["figures"]["load_1min"][1] for d in saved)]
         print(json.dumps(figures, indent=2))
