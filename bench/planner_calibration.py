@@ -1,5 +1,5 @@
 """The planner's prediction against renders of cells it was not tuned to (bench/README.md, row 21):
-`python -m bench.planner_calibration [--cells N] [--seeds K]`.
+`python -m bench.planner_calibration [--cells N] [--seeds K] [--held-out]`.
 
 Each cell is the default scenario with the camera, the rail and the stops changed (image size and lens,
 rail start, length and number of locations, aim point, stop count and path). Per cell and seed the
@@ -13,8 +13,12 @@ Printed: the mean and median of measured/predicted over every location of every 
 measured values inside their own band, Spearman's ρ over all the locations, and ρ over the pairs of
 locations whose predictions differ by more than the band (the pairs a single measurement can rank:
 the fraction of such pairs ranked the same way, as a concordance, and ρ on a greedy subset whose
-consecutive predictions differ by more than the lower one's band). Not a timed benchmark: figures of
-accuracy, written with the machine's load.
+consecutive predictions differ by more than the lower one's band). Each session is planned twice, with
+one pooled σ ("pooled") and with σ per view shaped by its own residuals ("shaped", `core.corner_noise`),
+and the figures are printed per model. `view_fit`: how each posed view's residual σ (px) depends on what
+the planner knows before mounting (square px, obliquity, distance), per session demeaned, with R².
+`--held-out`: the cells of `HELD_OUT` instead, never used while choosing the model. Not a timed
+benchmark: figures of accuracy, written with the machine's load.
 """
 
 from __future__ import annotations
