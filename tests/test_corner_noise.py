@@ -108,3 +108,36 @@ def test_the_planner_propagates_each_views_sigma() -> None:
     normal = np.ones((1, 2, 6, 6))
     assert weigh_normal(None, normal, np.tile(np.eye(3), (1, 2, 1, 1)), np.ones((1, 2, 3)), 1.0, 1.0,
                         np.zeros(3)) is normal
+
+
+def test_a_session_plan_fits_its_views_noise_and_reports_it() -> None:
+    """`plan_measured` fits the shape to the session's own views (`MeasuredLocation.view_sigma_px`): views whose
+    σ grows as their squares shrink (a = 1, exactly) give a ≈ 1 in `assumptions.corner_noise_shape`, and raise
+    the prediction of the locations that see smaller squares relative to the others; `noise_shape=False` keeps
+    one σ for every view."""
+    from vantage.core.corner_noise import view_geometry as geometry
+    from vantage.core.plan_session import MeasuredLocation, plan_measured
+
+    scene = build_scene(Scenario(), 4)
+    board = scene.board
+    located = []
+    for k, label in enumerate(scene.labels):
+        cam_from_world = planner.invert(scene.world_from_cam[k])
+        poses = {sid: cam_from_world @ T for sid, T in zip(scene.stop_ids, scene.world_from_board, strict=True)}
+        sigma = {sid: (0.03 * 20.0 / float(geometry(T[:3, :3], T[:3, 3], scene.model.fx, board.square_mm,
+                                                   board.centre_board())[0]), CORNERS) for sid, T in poses.items()}
+        located.append(MeasuredLocation(
+            label=label, d_mm=float(scene.d_mm[k]), is_reference=k == 0, cam_from_board=poses,
+            tracker_from_cam=scene.tracker_from_world @ scene.world_from_cam[k], overall_error_mm=None,
+            delta_y_mean_mm=None, residual_sq_px2=float(sum(s**2 * 2 * CORNERS for s, _ in sigma.values())),
+            n_corners=CORNERS * len(poses), view_sigma_px=sigma))
+    kw = dict(dist_model="k1k2p1p2k3", tracker_noise_mm=0.0)
+    shaped = plan_measured(scene.model, board, located, **kw)
+    flat = plan_measured(scene.model, board, located, noise_shape=False, **kw)
+    got = shaped["assumptions"]["corner_noise_shape"]
+    assert got["views"] == len(located) * len(scene.stop_ids)
+    assert got["a_square"] == pytest.approx(1.0, abs=0.05) and got["r2"] > 0.95
+    assert flat["assumptions"]["corner_noise_shape"] is None
+    ratio = [s["predicted_overall_mm"] / f["predicted_overall_mm"]
+             for s, f in zip(shaped["own_locations"]["rows"], flat["own_locations"]["rows"], strict=True)]
+    assert max(ratio) / min(ratio) > 1.02  # the locations' order of noise changes, not only its level
