@@ -16,12 +16,16 @@ X-junction of the image (`frame_cut`), so a seed holding a point that is not a c
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from vantage.core.junctions import junctions
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Gaussian σ, px, before the second derivatives (on the ≤ 800 px copy the probe searches).
 SADDLE_BLUR_PX = 1.5
@@ -208,6 +212,8 @@ def junction_lattice(img8: NDArray[np.uint8], smallest: int = 3, enough: int | N
     pts, axis = saddle_points(g)
     if len(pts) < smallest * smallest:
         return None
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs every importer of the detector ≈ 38 MB
+
     tree = cKDTree(pts)
     near, other = _other_parity_neighbours(pts, axis, tree, min(len(pts), START_POOL))
     best: NDArray[np.float64] | None = None

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 F64 = NDArray[np.float64]
 
@@ -65,14 +64,20 @@ def project_cam(p_cam: F64, intrinsics: F64) -> F64:
 
 def rotate(rvecs: F64, points: F64) -> F64:
     """R(rvec_j)·point_j for rvecs (n, 3) rad (Rodrigues) and points (n, 3); one rotation per point."""
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs every importer ≈ 38 MB
+
     return Rotation.from_rotvec(rvecs).apply(points)
 
 
 def matrices(rvecs: F64) -> F64:
     """Rotation matrices (n, 3, 3) of Rodrigues vectors (n, 3) rad."""
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs every importer ≈ 38 MB
+
     return Rotation.from_rotvec(np.atleast_2d(rvecs)).as_matrix()
 
 
 def rvecs_of(R: F64) -> F64:
     """Rodrigues vectors (n, 3) rad of rotation matrices (n, 3, 3)."""
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs every importer ≈ 38 MB
+
     return Rotation.from_matrix(R).as_rotvec()

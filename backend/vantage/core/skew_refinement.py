@@ -16,18 +16,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import OptimizeResult, least_squares
-from scipy.sparse import csr_matrix
 
 from vantage.core.calibration_types import CalibrationResult, ViewCorrespondence, ViewResult
 from vantage.core.calibration_types import view_tilt as _tilt
 from vantage.core.camera_model import DIST_FREE, DIST_LENGTH
 from vantage.core.projection import DIST_OFFSET, INTRINSIC_NAMES, intrinsic_vector
 from vantage.errors import CalibrationError
+
+if TYPE_CHECKING:  # scipy.optimize and scipy.sparse are imported where used: ≈ 50 MB for every importer
+    from scipy.optimize import OptimizeResult
+    from scipy.sparse import csr_matrix
 
 F64 = NDArray[np.float64]
 
@@ -96,6 +99,8 @@ class _Cost:
         return np.asarray(uv - self.img, dtype=np.float64).ravel()
 
     def jacobian(self, x: F64) -> csr_matrix:
+        from scipy.sparse import csr_matrix
+
         intr, per_view = self.normalised(x)
         fx, fy, _, _, g = intr[:5]
         M = np.array([[fx, g], [0.0, fy]])
@@ -128,6 +133,8 @@ def refine_with_skew(result: CalibrationResult) -> CalibrationResult:
     per-view and overall RMS px, and `std` including "skew". Raises CalibrationError when the refinement
     fails to converge or the Jacobian is rank-deficient (a parameter the views cannot determine).
     """
+
+    from scipy.optimize import least_squares
 
     t0 = time.perf_counter()
     used = [c for c in result.correspondences if c.name not in set(result.excluded)]

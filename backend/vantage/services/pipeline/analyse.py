@@ -17,7 +17,6 @@ from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.intrinsics import SharedModel
-from vantage.services.joint_stage import adjust_measured
 from vantage.services.pipeline.calibrate import calibrate
 from vantage.services.pipeline.measure import measure
 from vantage.services.pipeline.study import study
@@ -120,6 +119,10 @@ def study_intrinsics(result: LocationResult) -> dict[str, Any]:
 def _adjusted(inputs: Inputs, measured: list[LocationAnalysis]) -> list[LocationAnalysis]:
     """`analysis.adjustment: joint`: the hand-eye numbers (eye-to-hand or eye-in-hand, the dual chain) from one
     adjustment over every corner (`services.joint_stage`; the sequential numbers are its start and fallback)."""
+    # here: the joint adjustment's scipy.sparse and scipy.spatial cost every importer ≈ 40 MB; a session
+    # without a robot never needs them
+    from vantage.services.joint_stage import adjust_measured
+
     adjusted = adjust_measured(inputs.board, [(m.result, m.registration, m.handeye) for m in measured],
                                            dict(inputs.robot), shared=inputs.options.intrinsics != "per_location",
                                            skew=inputs.options.skew,
