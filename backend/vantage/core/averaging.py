@@ -92,7 +92,9 @@ def averaged_burst(frames: Sequence[NDArray[np.generic]], n: int) -> list[NDArra
 
 def to_uint8(frame_f32: NDArray[np.float32]) -> NDArray[np.uint8]:
     """Rounded, clipped uint8 copy of an averaged frame (for detectors that need 8-bit input)."""
-    return np.clip(np.rint(frame_f32), 0, 255).astype(np.uint8)
+    r = np.rint(frame_f32)  # rounded and clipped in place: one float32 temporary, not two
+    np.clip(r, 0, 255, out=r)
+    return r.astype(np.uint8)
 
 
 @dataclass(frozen=True)

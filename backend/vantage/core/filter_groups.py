@@ -71,6 +71,7 @@ def add_stop(sums: Mapping[FilterSpec, CandidateSums], candidates: Sequence[Filt
     solved with `camera`. A candidate that needs more frames than the burst has records the stop as short."""
     whole = mean_frames(frames)
     ref_corners = detect(to_uint8(whole), whole)
+    del whole  # 4 bytes a pixel: not kept while the candidates' images are made and detected
     tasks = []
     for c in candidates:
         if len(frames) < c.n_frames:

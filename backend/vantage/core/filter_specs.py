@@ -171,7 +171,10 @@ def median_frames(frames: Sequence[NDArray[np.generic]]) -> NDArray[np.float32]:
         a[i] = lo
     if n % 2:
         return a[n // 2].astype(np.float32)
-    return (a[n // 2 - 1].astype(np.float32) + a[n // 2].astype(np.float32)) * np.float32(0.5)
+    out = a[n // 2 - 1].astype(np.float32)  # the two middle values summed and halved in place: one float32 image
+    out += a[n // 2]
+    out *= np.float32(0.5)
+    return out
 
 
 def spec_from_dict(raw: Mapping[str, Any], where: str = "filter") -> FilterSpec:

@@ -182,8 +182,10 @@ def filter_study(
     sums = {c: CandidateSums() for c in candidates}
     measured: dict[FilterSpec, float] = {}
     measured_decode: float | None = None
-    for stop, burst in bursts.items():
-        frames = list(burst)
+    # Each stop's burst is taken from `bursts` once (a lazy mapping decodes it on access) and dropped before the
+    # next is taken, so one burst is in memory at a time: no loop variable keeps the last one alive.
+    for stop in bursts:
+        frames = list(bursts[stop])
         if measure_cost and measured_decode is None:
             measured_decode, measured = _measure_costs(frames, candidates)
         add_stop(sums, candidates, stop, frames, detect, camera, board, workers, max_groups)
