@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vantage.core.rotation import zyx_from_matrix
 from vantage.services.report_charts import PALETTE, Bars, bar_chart, heatmap
@@ -114,6 +113,8 @@ def handeye_html(loc: JSONObject) -> str:
         return f"<h3>Hand-eye</h3><p>{esc(h['message'])}</p>"
     T = np.asarray(h["base_from_cam"], dtype=float)
     yaw, pitch, roll = (math.degrees(a) for a in zyx_from_matrix(T[:3, :3]))
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs every importer of the API ≈ 38 MB
+
     qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
     if qw < 0:  # one of the two equal quaternions: w ≥ 0
         qx, qy, qz, qw = -qx, -qy, -qz, -qw

@@ -14,7 +14,6 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq
 
 from vantage.core.board import Board, delta_y, labelled_corners_cam, location_displacement
 from vantage.core.camera_model import CameraModel
@@ -293,6 +292,8 @@ def delta_y_sum_at(board: Board, rail: RailSpec, world_from_board: list[Mat4], d
 def balanced_positions(board: Board, rail: RailSpec, world_from_board: list[Mat4],
                        lo_mm: float, hi_mm: float, samples: int = 241) -> list[float]:
     """Every d in [lo_mm, hi_mm] where the true ΔY crosses zero, mm (sampled, then Brent's method to 1e-6 mm)."""
+    from scipy.optimize import brentq  # here: scipy.optimize costs every importer of the simulator ≈ 50 MB
+
     grid = np.linspace(lo_mm, hi_mm, samples)
     values = np.array([delta_y_sum_at(board, rail, world_from_board, d) for d in grid])
     roots = []
