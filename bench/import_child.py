@@ -87,33 +87,37 @@ class RssSampler:
     def __init__(self) -> None:
         import threading
 
-        self.step, self.samples = "starting", [("starting", 0.0, rss_mib())]
+        self.step, self.samples = "starting", [("starting", 0.0, rss_mib(), time.perf_counter())]
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def progress(self, fraction: float, message: str, *args: object, **kwargs: object) -> None:
         self.step = message.split(":")[0]
-        self.samples.append((self.step, fraction, rss_mib()))
+        self.samples.append((self.step, fraction, rss_mib(), time.perf_counter()))
 
     def _run(self) -> None:
         while not self._stop.wait(0.1):
-            self.samples.append((self.step, -1.0, rss_mib()))
+            self.samples.append((self.step, -1.0, rss_mib(), time.perf_counter()))
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join()
 
     def by_step(self) -> list[dict[str, object]]:
-        """Per step in the order first seen: the RSS at its first sample and its peak, MiB; for the detection
-        step also the RSS at each tenth of its progress reports (does it grow with the images read?)."""
+        """Per step in the order first seen: the RSS at its first sample and its peak, MiB, and the wall seconds
+        from its first sample to the last before another step's (`seconds`, ±0.1 s); for the detection step
+        also the RSS at each tenth of its progress reports (does it grow with the images read?)."""
         steps: dict[str, dict[str, object]] = {}
-        for step, fraction, mib in self.samples:
-            entry = steps.setdefault(step, {"step": step, "first_mib": round(mib, 1), "peak_mib": mib, "at": []})
+        for step, fraction, mib, t in self.samples:
+            entry = steps.setdefault(step, {"step": step, "first_mib": round(mib, 1), "peak_mib": mib, "at": [],
+                                            "t0": t})
             entry["peak_mib"] = round(max(float(entry["peak_mib"]), mib), 1)  # type: ignore[arg-type]
+            entry["seconds"] = round(t - float(entry["t0"]), 2)  # type: ignore[arg-type]
             if fraction >= 0:
                 entry["at"].append((round(fraction, 3), round(mib, 1)))  # type: ignore[union-attr]
         for entry in steps.values():
+            entry.pop("t0")
             at = entry.pop("at")
             if len(at) > 10:  # type: ignore[arg-type]
                 entry["progress_mib"] = [at[i * (len(at) - 1) // 10] for i in range(11)]  # type: ignore[index]
