@@ -13,7 +13,7 @@ import pytest
 from vantage.core.board import Board
 from vantage.core.joint_tracker import TRACKER_SIGMA_MM
 from vantage.errors import InvalidInputError
-from vantage.services import joint_stage
+from vantage.services import joint_inputs, joint_stage
 from vantage.services.import_plan import plan_import
 from vantage.services.manifest import parse_extension_manifest, parse_manifest
 from vantage.store.models import Session as SessionRow
@@ -63,9 +63,9 @@ def test_a_tracker_sigma_without_tracker_csv_is_refused() -> None:
 def test_the_stored_session_gives_its_readings_with_the_declared_sigma() -> None:
     session = SessionRow(name="cell", tracker_sigma_mm=0.012)
     session.tracker_readings.append(TrackerReading(stop_id="01", x_mm=1.5, y_mm=-2.0, z_mm=3.25))
-    read = joint_stage.tracker_of(session)
+    read = joint_inputs.tracker_of(session)
     assert read.sigma_mm == 0.012 and list(read) == ["01"] and read["01"].tolist() == [1.5, -2.0, 3.25]
-    assert joint_stage.tracker_of(SessionRow(name="cell")).sigma_mm is None
+    assert joint_inputs.tracker_of(SessionRow(name="cell")).sigma_mm is None
 
 
 def _locs(board: Board, n: int = 5) -> list:

@@ -20,7 +20,7 @@ from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, joint_stage, pipeline, resolve
+from vantage.services import analysis, joint_inputs, pipeline, resolve
 from vantage.services import handeye as handeye_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.import_persist import persist_location, put_bursts, put_tracker
@@ -47,7 +47,7 @@ def _references(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready
                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], RobotPoses | None]:
     """(tracker stop → point mm, robot stop → base_from_flange mm, the extension's own robot poses or None):
     the stored readings with the extension's new ones over them."""
-    tracker = joint_stage.tracker_of(session)  # with the session's declared σ
+    tracker = joint_inputs.tracker_of(session)  # with the session's declared σ
     stored_stops = {v.stop_id for loc in session.locations for v in loc.views}
     if ext.tracker_csv is not None:
         new_points = read_points(ready(root / ext.tracker_csv), strict_columns=True)

@@ -32,7 +32,7 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, joint_stage, pipeline
+from vantage.services import analysis, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -301,7 +301,7 @@ def analyse_plan(plan: ImportPlan, root: Path, board: Board, opts: AnalysisOptio
     points, robot poses and per-location analyses. `tracker_sigma_mm`: the tracker's declared σ per axis of a
     reading, mm (session.json's tracker.sigma_mm; None: assumed), for the joint adjustment."""
     opts = dataclasses.replace(opts, intrinsics_file=plan.intrinsics_file, intrinsics_images=plan.intrinsics_images)
-    tracker = joint_stage.TrackerReadings(_tracker(plan, root, ready), tracker_sigma_mm)
+    tracker = joint_inputs.TrackerReadings(_tracker(plan, root, ready), tracker_sigma_mm)
     robot = _robot(plan, root, ready)
     results = analyse_locations(root, plan.locations, plan.files, board, opts, tracker, settings,
                                 progress, live, ready=ready, image_size=image_size,

@@ -30,7 +30,6 @@ that never turns) or the adjustment fell back, and keeps each location's sequent
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -45,8 +44,6 @@ from vantage.core.joint_uncertainty import projection_uncertainty
 from vantage.core.projection import intrinsic_vector
 from vantage.core.result import LocationResult
 from vantage.core.rotation import matrix_from_rvec
-from vantage.services.analysis_options import AnalysisOptions
-from vantage.store.models import Session as SessionRow
 
 #: The robot's repeatability the adjustment assumes: σ per axis of the reported flange position (mm, base frame)
 #: and orientation (deg); a datasheet repeatability of ±0.03 mm is about 3σ of the position's scatter.
@@ -57,30 +54,6 @@ def _pose(rvec: Any, tvec: Any) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = matrix_from_rvec(np.asarray(rvec, dtype=np.float64)), np.asarray(tvec, dtype=np.float64)
     return T
-
-
-class TrackerReadings(dict[str, np.ndarray]):
-    """stop → the SMR point the tracker read there (3,), tracker frame, mm, carrying the tracker's σ per axis of a
-    reading (mm) as session.json declares it (`tracker.sigma_mm`); None: not declared (`TRACKER_SIGMA_MM` is
-    assumed, and the report says so)."""
-
-    def __init__(self, points: Mapping[str, np.ndarray] | None = None, sigma_mm: float | None = None) -> None:
-        super().__init__(points or {})
-        self.sigma_mm = sigma_mm
-
-
-def tracker_of(session: SessionRow) -> TrackerReadings:
-    """The stored tracker readings of `session` (stop → SMR point (3,), tracker frame, mm) with its declared σ
-    (mm, None when session.json declared none): what the import's joint stage adjusted, read back for a re-solve."""
-    return TrackerReadings({t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings},
-                           session.tracker_sigma_mm)
-
-
-def couples_locations(options: AnalysisOptions, robot: Mapping[str, np.ndarray]) -> bool:
-    """Whether a change at one location moves every location's hand-eye: `analysis.adjustment: joint` with robot
-    poses adjusts every location in one problem (flange_from_board, the flange corrections and the tracker's
-    unknowns are shared), so a re-solve must measure them all, each from its full own solve, as the import did."""
-    return options.adjustment == "joint" and bool(robot)
 
 
 def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict[str, Any] | None]],

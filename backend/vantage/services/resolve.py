@@ -27,7 +27,7 @@ from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.progress import Progress
 from vantage.jobs.queue import JobQueue
-from vantage.services import analysis, joint_stage, pipeline
+from vantage.services import analysis, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -341,7 +341,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     overrides = exclude or {}
     robot = handeye_svc.robot_of(session)
     # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
-    coupled = joint_stage.couples_locations(opts, robot)
+    coupled = joint_inputs.couples_locations(opts, robot)
     outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode, report,
                                        full=coupled and mode == "per_location")
     file_shared = _stored_file_model(session, located) if mode == "file" else None
@@ -349,7 +349,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     recompute = None if mode == "shared" or exclude is None or coupled else set(overrides)
     store = ImageStore(data_dir)
     bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
-    inputs = pipeline.Inputs(board, opts, joint_stage.tracker_of(session), robot)
+    inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot)
     by_label = {loc.label: loc for loc in located}
 
     def keep_study(measured: LocationAnalysis) -> str | None:

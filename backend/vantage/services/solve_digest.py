@@ -15,12 +15,11 @@ from __future__ import annotations
 import functools
 import hashlib
 from collections.abc import Mapping, Sequence
-from importlib import resources
+from importlib import metadata, resources
 from pathlib import Path
 
 import cv2
 import numpy as np
-import scipy
 
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
@@ -31,7 +30,7 @@ def code_digest() -> str | None:
     """sha256 (hex) of the source that computes an own solve (every module of `vantage.core`, and
     `vantage.services.analysis`) and of the OpenCV, numpy and scipy versions; None when the source cannot
     be read (then no digest is made and nothing is reused)."""
-    h = hashlib.sha256(f"cv2 {cv2.__version__}; numpy {np.__version__}; scipy {scipy.__version__}".encode())
+    h = hashlib.sha256(f"cv2 {cv2.__version__}; numpy {np.__version__}; scipy {metadata.version('scipy')}".encode())
     try:
         core = Path(str(resources.files("vantage.core")))
         files = sorted(core.rglob("*.py")) + [Path(str(resources.files("vantage.services"))) / "analysis.py"]
