@@ -10,6 +10,7 @@ import os
 # that with two (docs/development.md). The detection workers inherit it; the caller's setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import multiprocessing
 import resource
 import shutil
 import uuid
@@ -25,6 +26,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.api.app import create_app
+from vantage.services import detection_pool
 from vantage.settings import Settings
 from vantage.store import migrate
 from vantage.store.db import make_engine, make_session_factory
@@ -89,9 +91,32 @@ _CPU_S: dict[str, float] = {}
 
 
 def _cpu_s() -> float:
-    """CPU seconds (user + system) of this process and of its children that have been waited for."""
+    """CPU seconds (user + system) of this process, of its children that have been waited for, and of its
+    live multiprocessing children (the detection workers, kept for the whole run by `_detection_workers`)."""
+    live = 0.0
+    for child in multiprocessing.active_children():  # reaps the finished ones first: RUSAGE_CHILDREN has them
+        try:  # utime and stime, fields 14 and 15 of /proc/PID/stat, counted after the ")" closing the name
+            fields = Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        live += (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
     own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime + live
+
+
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _detection_workers() -> Iterator[None]:
+    """One set of detection workers for the whole run: the run holds the pools (`detection_pool.hold`), so an
+    app's shutdown or a CLI import leaves them running for the next test instead of spawning new ones (each
+    worker ≈ 1 CPU-s to start: numpy, OpenCV and vantage imported again)."""
+    detection_pool.hold()
+    try:
+        yield
+    finally:
+        detection_pool.release()
 
 
 @pytest.hookimpl(wrapper=True)

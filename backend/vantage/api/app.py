@@ -62,11 +62,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         live = live_factory(settings.rerun_url, settings.rerun_timeout_s)
         app.state.imports = Imports(app.state.session_factory, settings, jobs, live)
         app.state.resolves = Resolves(app.state.session_factory, settings, jobs)
+        detection_pool.hold()  # released last: a process running apps in a row (tests) keeps its workers
         try:
             yield
         finally:
             runner.shutdown(wait=True)
-            detection_pool.shutdown_pools()
+            detection_pool.release()
             engine.dispose()
 
     app = FastAPI(

@@ -49,6 +49,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
     runner = JobRunner(factory)
     imports = importer.Imports(factory, settings, runner, live_factory(settings.rerun_url, settings.rerun_timeout_s))
     source = source.resolve()
+    detection_pool.hold()  # the workers stop at the end unless the calling process holds them too
     try:
         # Read in place (a folder's files, or the zip's entries): nothing is copied or zipped first.
         ticket = (imports.extend(source, into, owned=False) if into is not None
@@ -73,7 +74,7 @@ def run_import_here(source: Path, *, is_demo: bool = False, rerun_url: str | Non
         return ticket.session_id
     finally:
         runner.shutdown()
-        detection_pool.shutdown_pools()
+        detection_pool.release()
         engine.dispose()
 
 

@@ -21,6 +21,7 @@ def worker(concurrency: int) -> None:
     """
     from vantage.errors import ConfigurationError
     from vantage.jobs.contrib import procrastinate as queue
+    from vantage.services import detection_pool
     from vantage.store.db import make_engine, make_session_factory
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -32,12 +33,11 @@ def worker(concurrency: int) -> None:
                    f"a job whose worker sends no heartbeat for {settings.worker_stall_s:g} s runs again "
                    f"(at most {settings.job_attempts} runs)", err=True)
 
+    detection_pool.hold()
     try:
         queue.run_worker(settings, make_session_factory(engine), concurrency, on_ready=ready)
     except ConfigurationError as exc:
         raise click.ClickException(str(exc)) from None
     finally:
-        from vantage.services import detection_pool
-
-        detection_pool.shutdown_pools()
+        detection_pool.release()
         engine.dispose()

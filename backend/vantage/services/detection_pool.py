@@ -7,6 +7,12 @@ SQLAlchemy imports took 2–4 s per worker on the 2-core machines and made a 2-w
 images 6× slower than a 1-worker one. The pool is created on first use and kept, so later imports in
 the same process (the server) start detecting at once.
 
+Who stops it: each owner of a stretch of work (the app's lifespan, `vantage import`, `vantage worker`) calls
+`hold()` at its start and `release()` at its end, and the last `release()` stops the workers. A process that
+runs many apps or imports in a row (a test run, a script) holds the pools itself around them all, so the
+workers — each ≈ 1 CPU-s to spawn and import numpy and OpenCV — start once, not once per app. Workers left at
+interpreter exit are stopped by `concurrent.futures`' own exit hook.
+
 A worker exits as soon as the process that started it dies (`_exit_with_parent`): a server killed with
 SIGKILL, or by the kernel's OOM killer, runs no shutdown, and its workers would otherwise wait for tasks
 under PID 1 for good — and keep multiprocessing's resource tracker alive with them, which exits once the
@@ -99,8 +105,33 @@ def pool(workers: int) -> ProcessPoolExecutor:
         return p
 
 
+#: How many owners hold the pools now (`hold` / `release`).
+_holders = 0
+
+
+def hold() -> None:
+    """Keep the pools until the matching `release()`: an owner's start (an app's lifespan, a one-off import)."""
+    global _holders
+    with _lock:
+        _holders += 1
+
+
+def release() -> None:
+    """An owner's end: stop the pools' workers if no other owner still holds them (see `hold`).
+
+    Raises RuntimeError when called more often than `hold()` (a caller's bug, not bad input)."""
+    global _holders
+    with _lock:
+        if _holders == 0:
+            raise RuntimeError("detection_pool.release() called without a matching hold()")
+        _holders -= 1
+        if _holders:
+            return
+    shutdown_pools()
+
+
 def shutdown_pools() -> None:
-    """Stop every pool's workers (they also stop when the process exits)."""
+    """Stop every pool's workers now, whoever holds them (they also stop when the process exits)."""
     with _lock:
         pools = list(_pools.values())
         _pools.clear()
