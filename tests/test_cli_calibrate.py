@@ -217,6 +217,7 @@ def test_rational_model_on_ordinary_data_warns_that_it_is_degenerate() -> None:
     assert not [w for w in json.loads(plain.output)["verdict"]["warnings"] if "σ larger" in w]  # p2 ≈ 0 is fine
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_board_declared_one_row_short_is_named(tmp_path: Path) -> None:
     res = CliRunner().invoke(cli, ["calibrate", *_left(), "--board", "8x6", "--square-mm", "25", "--json"])
     assert res.exit_code == 0, res.output

@@ -30,6 +30,10 @@ class Stored:
     linear_id: int  # collinear stops
 
 
+#: Tests on the module's two CLI imports with bursts: ≈ 23 CPU-s of set-up, past the edit loop's budget.
+_ON_STORED = pytest.mark.slow
+
+
 def _invoke(args: list[str]) -> str:
     result = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
@@ -72,6 +76,7 @@ def _report_json(session_id: int) -> dict:
     return json.loads(_invoke(["report", str(session_id), "--json"]))
 
 
+@_ON_STORED
 def test_sessions_lists_ids_names_and_answers(in_env: Stored) -> None:
     rows = json.loads(_invoke(["sessions", "--json"]))
     assert [r["id"] for r in rows] == [in_env.linear_id, in_env.spatial_id]  # newest first
@@ -100,6 +105,7 @@ def test_sessions_on_an_empty_database_says_how_to_add_one(tmp_path: Path, monke
         get_settings.cache_clear()
 
 
+@_ON_STORED
 def test_report_table_shows_what_the_page_shows(in_env: Stored) -> None:
     data = _report_json(in_env.spatial_id)
     text = _invoke(["report", str(in_env.spatial_id)])
@@ -136,6 +142,7 @@ def test_report_table_shows_what_the_page_shows(in_env: Stored) -> None:
         assert statement in text
 
 
+@_ON_STORED
 def test_report_table_warns_of_a_degenerate_registration(in_env: Stored) -> None:
     data = _report_json(in_env.linear_id)
     assert all(loc["registration"]["degenerate"] for loc in data["locations"])
@@ -145,6 +152,7 @@ def test_report_table_warns_of_a_degenerate_registration(in_env: Stored) -> None
     assert ", ".join(f"{s:.2f}" for s in sv) in text
 
 
+@_ON_STORED
 def test_report_table_renders_a_recommendation_when_the_report_has_one(in_env: Stored) -> None:
     """The `recommendation` key (added by the report's owner) is shown when present, absent otherwise."""
     data = _report_json(in_env.spatial_id)
@@ -173,6 +181,7 @@ def test_with_uncertainty_rounds_to_two_significant_digits_of_sigma() -> None:
     assert with_uncertainty(1.0, None, "mm") == "1.000 mm"
 
 
+@_ON_STORED
 def test_view_without_a_display_fails_at_once_suggesting_save(in_env: Stored) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")} | in_env.env
     # A timeout only to keep a regression (a hang waiting for the viewer) from stalling the suite.

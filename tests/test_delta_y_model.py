@@ -64,6 +64,7 @@ def test_too_few_locations_are_refused() -> None:
         delta_y_model.fit_geometric([0, 100, 200], [1.0, 0.0, -1.0])
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_report_has_the_geometric_model_next_to_the_line(client, simulated) -> None:
     from tests.test_plan_api import _import
 

@@ -66,7 +66,8 @@ def test_true_board_size_shows_no_extension_on_real_images() -> None:
     assert board_size_hint(detections, BOARD) is None
 
 
-@pytest.mark.parametrize("declared, missing", [((8, 6), (1, 0)), ((9, 5), (0, 1))])
+@pytest.mark.parametrize("declared, missing", [  # 9x5: SB's exhaustive pass over every view, > 3 CPU-s
+    ((8, 6), (1, 0)), pytest.param((9, 5), (0, 1), marks=pytest.mark.slow)])
 def test_board_declared_one_short_is_named_with_its_likely_size(declared: tuple[int, int],
                                                                 missing: tuple[int, int]) -> None:
     board = Board(*declared, 25.0)

@@ -109,6 +109,7 @@ def test_an_alias_bomb_upload_is_a_small_422(client, db_factory, migrated, fmt: 
         assert db.scalar(select(func.count()).select_from(CameraLocation)) == 2
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_error_messages_quote_at_most_a_few_hundred_characters(client, db_factory, migrated) -> None:
     session_id = _seeded(db_factory, migrated.data_dir)
     huge = "[" + ", ".join(["'abc'"] * 200_000) + "]"  # a 1.4 MB list of strings where numbers belong
@@ -479,6 +480,7 @@ def test_a_png_with_bytes_after_iend_is_read_and_a_truncated_one_named(tmp_path:
         image_dimensions(garbage)
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_a_session_whose_pngs_carry_trailing_bytes_imports(client, simulated) -> None:
     folder, _ = simulated()
     buf = io.BytesIO()

@@ -56,6 +56,7 @@ def _rows(data_dir: Path, session_id: int) -> list[tuple]:
         engine.dispose()
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_a_folder_is_read_in_place_and_matches_its_zip(data_env: Path, simulated) -> None:
     folder, zip_path = simulated(locations=2, stops=5, burst=2)
     before = _snapshot(folder)

@@ -45,9 +45,8 @@ def test_plan_a_cell_over_http(client) -> None:
         assert refused.status_code == 422 and field in refused.json()["detail"], refused.text
 
 
-def test_plan_a_stored_session(client, simulated) -> None:
-    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
-    session_id = _import(client, zip_path)
+def test_plan_a_stored_session(imported_session, client) -> None:
+    session_id = imported_session.session_id  # simulated(): 3 locations × 6 stops, pick-and-place, imported
     response = client.get(client.app.url_path_for("plan_session", session_id=session_id))
     assert response.status_code == 200, response.text
     plan = response.json()

@@ -533,12 +533,8 @@ def test_the_queue_needs_postgresql(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "needs PostgreSQL" in proc.stderr
 
 
-def test_in_process_jobs_name_their_worker(client, simulated) -> None:
-    from tests.sessions_support import wait_for_job
-
-    _, zip_path = simulated(locations=3, stops=4)
-    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
-    job = wait_for_job(client, r.json()["job_url"])
+def test_in_process_jobs_name_their_worker(imported_session) -> None:
+    job = imported_session.job  # the shared import's job, run through the API by this process
     assert job["status"] == "done" and job["worker"] == f"{socket.gethostname()}:{os.getpid()}"
 
 

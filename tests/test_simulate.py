@@ -77,6 +77,7 @@ def _files(folder: Path) -> dict[str, bytes]:
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow  # set-up > 3 CPU-s (the edit loop's budget); `make test` and CI run it
 def test_same_seed_gives_identical_bytes_other_seed_differs(tmp_path: Path) -> None:
     scenario = with_overrides(Scenario(), locations=2, stops=3, image_size=(640, 480), burst=2)
     a = simulate_session(scenario, tmp_path / "a", seed=11, zip_output=True, workers=1)
