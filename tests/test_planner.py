@@ -305,14 +305,3 @@ def test_survey_normal_equations_equal_the_jacobians_product(dist: list[float], 
     J = J.reshape(2, 3, J.shape[2], -1)
     expected = J @ np.swapaxes(J, -1, -2)
     assert np.allclose(normal, expected, rtol=1e-12, atol=1e-9 * np.abs(expected).max())
-
-
-@pytest.mark.parametrize("n", [1, 2, 7, 256])
-def test_the_bands_percentiles_equal_numpys(n: int) -> None:
-    from vantage.core.plan_propagation import percentiles
-
-    sample = np.random.default_rng(n).standard_normal((5, n))
-    sample[0] = 1.0  # ties
-    qs = (0.0, 10.0, 37.5, 50.0, 90.0, 100.0)
-    for q, got in zip(qs, percentiles(sample, qs), strict=True):
-        assert np.array_equal(got, np.percentile(sample, q, axis=1)), (n, q)

@@ -284,24 +284,8 @@ def band(root: F64, mask: F64) -> dict[str, F64]:
     `joint_sample` of the residuals r = root·z (`residual_root`); `mask` (C, M) the visible stops."""
     weights = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1)
     sample = joint_sample(root, weights)
-    p10, p90 = percentiles(sample, (10.0, 90.0))
+    p10, p90 = np.percentile(sample, [10, 90], axis=1)
     return {"overall_sd_mm": sample.std(axis=1), "overall_p10_mm": p10, "overall_p90_mm": p90}
-
-
-def percentiles(sample: F64, qs: tuple[float, ...]) -> list[F64]:
-    """`np.percentile(sample, q, axis=1)` (its default linear method, the same values) of each q in `qs` (%) for
-    `sample` (C, n) of any unit, through one partial sort of the ranks they need (np.percentile's general
-    path costs more than the partition at (C, 256))."""
-    n = sample.shape[1]
-    positions = [(n - 1) * (q / 100) for q in qs]
-    ranks = sorted({k for h in positions for k in (math.floor(h), min(math.floor(h) + 1, n - 1))})
-    part = np.partition(sample, ranks, axis=1)
-    out = []
-    for h in positions:
-        lo = math.floor(h)
-        a, b, t = part[:, lo], part[:, min(lo + 1, n - 1)], h - lo
-        out.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)  # numpy's two-sided lerp
-    return out
 
 
 def _cholesky(S: F64) -> F64:
@@ -326,18 +310,14 @@ def joint_sample(root: F64, weights: F64) -> F64:
     """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = root·z, mm:
     `root` (C, 3M, 3M) from `residual_root`, z a fixed unit-Gaussian sample (the same plan gives the same
     numbers), `weights` (C, M), zero for the stops not visible."""
-    C, M = weights.shape
-    n = 3 * M
-    z = _unit_normals((_JOINT_SAMPLES, n), 20261217 + M)
-    # e[s, c, i] = Σ_j z[s, j]·root[c, i, j]: one matrix product over every candidate's columns at once
-    # (the stacked product's per-candidate calls cost more than their arithmetic at these sizes)
-    e = (z @ root.transpose(2, 0, 1).reshape(n, C * n)).reshape(_JOINT_SAMPLES, C, n)
+    M = weights.shape[1]
+    z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
+    e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
     np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
-    norms = np.add(e[..., 0::3], e[..., 1::3])                         # (samples, C, M)
+    norms = np.add(e[..., 0::3], e[..., 1::3])                         # (C, samples, M)
     norms += e[..., 2::3]
     np.sqrt(norms, out=norms)
-    norms *= weights
-    sample: F64 = norms.sum(axis=2).T
+    sample: F64 = (norms @ weights[:, :, None])[..., 0]
     return sample
 
 
