@@ -305,3 +305,21 @@ def test_survey_normal_equations_equal_the_jacobians_product(dist: list[float], 
     J = J.reshape(2, 3, J.shape[2], -1)
     expected = J @ np.swapaxes(J, -1, -2)
     assert np.allclose(normal, expected, rtol=1e-12, atol=1e-9 * np.abs(expected).max())
+
+
+def test_the_plans_products_stay_under_blas_threading_and_equal_one_product(monkeypatch) -> None:
+    from vantage.core import plan_propagation as prop
+
+    sizes = []
+    real = np.matmul
+
+    def recording(a, b, **kw):
+        sizes.append(a.shape[0] * a.shape[1] * b.shape[1])
+        return real(a, b, **kw)
+
+    a, b = np.random.default_rng(3).standard_normal((2000, 3)), np.random.default_rng(4).standard_normal((3, 88))
+    monkeypatch.setattr(prop.np, "matmul", recording)
+    got = prop.single_threaded_product(a, b)
+    assert len(sizes) > 1 and max(sizes) < prop._THREADED_PRODUCT
+    assert np.allclose(got, a @ b, rtol=1e-15, atol=1e-15)
+    assert prop.single_threaded_product(a[:10], b).shape == (10, 88)

@@ -32,6 +32,26 @@ _JOINT_SAMPLES = 256
 _CHI3_MEAN = 2.0 * math.sqrt(2.0 / math.pi)
 
 
+#: OpenBLAS runs a matrix product of m·n·k above this on its worker threads, which then spin waiting for the
+#: next one (≈ a core of CPU in all for the plan's small products, at no gain in time); `single_threaded_product`
+#: keeps each product under it.
+_THREADED_PRODUCT = 65536 * 4
+
+
+def single_threaded_product(a: F64, b: F64) -> F64:
+    """a (m, k) @ b (k, n) (any unit) as products of row blocks of a, each of m·n·k under `_THREADED_PRODUCT`
+    (every block's rows are the same arithmetic as in one product)."""
+    m, k = a.shape
+    n = b.shape[1]
+    rows = max(1, (_THREADED_PRODUCT - 1) // max(1, k * n))
+    if m <= rows:
+        return a @ b
+    out = np.empty((m, n))
+    for lo in range(0, m, rows):
+        np.matmul(a[lo:lo + rows], b, out=out[lo:lo + rows])
+    return out
+
+
 def _fibonacci_sphere(n: int) -> F64:
     """(n, 3) nearly uniform unit vectors (a Fibonacci lattice): a deterministic quadrature on the sphere."""
     k = np.arange(n) + 0.5
@@ -50,7 +70,8 @@ def expected_norm(eigenvalues: F64) -> F64:
     e = r·Λ^½·u with r ~ χ(3) independent of u uniform on the sphere, so E‖e‖ = E[r]·E_u[√(uᵀΛu)];
     the sphere average is a 512-point Fibonacci quadrature (relative error < 1e-4 for condition ≤ 1e4).
     """
-    q = eigenvalues @ _SPHERE_SQ.T
+    q = single_threaded_product(eigenvalues.reshape(-1, 3), _SPHERE_SQ.T)
+    q = q.reshape(eigenvalues.shape[:-1] + (-1,))
     mean: NDArray[np.float64] = _CHI3_MEAN * np.sqrt(q, out=q).mean(axis=-1)  # in place: q is large
     return mean
 
@@ -75,7 +96,7 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
     """Per (C, M) stop: behind (an outline point at depth ≤ 1 mm), back (the camera behind the board's plane),
     the outline's clearance inside the image (px) and the obliquity of the board (deg)."""
     C, M = R.shape[:2]
-    RXo = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ outline_board.T).reshape(C, M, 3, -1)  # one product
+    RXo = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), outline_board.T).reshape(C, M, 3, -1)
     X_out = np.swapaxes(RXo, -1, -2) + t[:, :, None, :]
     behind = np.any(X_out[..., 2] <= 1.0, axis=2)
     centre = R @ centre_board + t
@@ -143,9 +164,10 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     K = 6 + len(free)
     normal = np.zeros((C, M, K, K))
     square = np.empty((C, M))
-    # v = R·X_board (C, M, 3, N) by one matrix product; X_cam = v + t, the behind stops' corners moved to
-    # the optical axis (their values are never used; this keeps the projection finite)
-    v_all = (np.ascontiguousarray(R).reshape(C * M * 3, 3) @ corners_board.T).reshape(C, M, 3, N)
+    # v = R·X_board (C, M, 3, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the behind
+    # stops' corners moved to the optical axis (their values are never used; this keeps the projection finite)
+    v_all = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), corners_board.T)
+    v_all = v_all.reshape(C, M, 3, N)
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
     # the jacobian in `row_split_layout`, (batch, M, row, column, N): reused, one allocation per survey
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
