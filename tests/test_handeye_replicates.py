@@ -109,13 +109,44 @@ def test_two_steps_reach_the_leave_one_out_solutions() -> None:
     assert np.abs(starts - xs).max() < np.abs(one_step - xs).max()
 
 
-def test_a_singular_replicate_stays_at_its_start_and_spares_the_others() -> None:
-    """A subset whose normal equations are singular (here: no stop at all, H = 0) stops where it started, as the
-    loop one stop at a time did; the batch's other replicates still reach their solutions."""
+def test_a_singular_replicate_is_not_converged_and_spares_the_others() -> None:
+    """A subset whose normal equations are singular (here: no stop at all, H = 0) stops where it started and is
+    flagged not converged (for `refine` to finish, as scipy did for each subset); the batch's other replicates
+    still reach their solutions."""
     problem = _problem()
     res = hr.refine(problem)
     keep = np.array([np.arange(10) != 3, np.zeros(10, dtype=bool)])
     xs, converged = rep.gauss_newton(problem, np.array([res.x, res.x]), keep, hr.LOO_MAX_STEPS, hr.LOO_STEP_TOL)
-    assert converged.all()
+    assert converged.tolist() == [True, False]
     np.testing.assert_array_equal(xs[1], res.x)
     np.testing.assert_allclose(xs[0], hr.refine(problem, res.x, keep[0]).x, atol=2e-7)
+
+
+def _robust_cost(problem: hr.RefinementProblem, x: np.ndarray, rows: np.ndarray) -> float:
+    r = problem.residuals(x, rows)
+    return float((2.0 * (np.sqrt(1.0 + (r / hr.F_SCALE_PX) ** 2) - 1.0)).sum())
+
+
+def test_a_degenerate_half_is_finished_by_refine_and_its_steps_never_raise_the_cost() -> None:
+    """Four stops whose flange rotations share one axis leave the hand-eye undetermined about it (H nearly
+    singular, condition > 1e15): its Gauss–Newton from the full solution is flagged not converged — its steps
+    are kept only while the robust cost does not rise — and `resolve_subsets` hands it to `refine`; the
+    well-posed other half converges as before."""
+    base = _problem(10, partial=False)
+    F = base.F.copy()
+    for j in range(4):
+        F[j, :3, :3] = F[0, :3, :3] @ cv2.Rodrigues(np.array([0.0, 0.0, 0.08 * (j - 1.5)]))[0]
+    C = np.linalg.inv(base.B0)[None] @ F @ base.X0[None]
+    noise = 0.1 * np.random.default_rng(3).standard_normal((10, len(base.P), 2))
+    problem = hr.RefinementProblem(F, base.P, he.project_corners(C, base.P, base.K, base.dist) + noise, base.K,
+                                   base.dist, base.B0, base.X0)
+    res = hr.refine(problem)
+    halves = np.array([np.arange(10) < 4, np.arange(10) >= 4])
+    H, _ = rep.normal_equations(problem, res.x[None], halves[:1])
+    assert np.linalg.cond(H[0]) > 1e15
+    xs, converged = rep.gauss_newton(problem, np.array([res.x, res.x]), halves, hr.LOO_MAX_STEPS, hr.LOO_STEP_TOL)
+    assert converged.tolist() == [False, True]
+    assert _robust_cost(problem, xs[0], halves[0]) <= _robust_cost(problem, res.x, halves[0])
+    out = hr.resolve_subsets(problem, np.array([res.x, res.x]), halves, res.x)
+    np.testing.assert_array_equal(out[0], hr.refine(problem, xs[0], halves[0]).x)
+    np.testing.assert_array_equal(out[1], xs[1])

@@ -277,10 +277,10 @@ def test_without_its_digest_an_unchanged_location_is_solved_once_in_its_chosen_m
         client, imported_session, db_factory, monkeypatch, stored) -> None:
     """A location stored without a digest (a session stored before digests) or with another one (other inputs
     or code) is calibrated once, to check its stored own solve: where the data dropped k3 that one solve is the
-    k1k2p1p2 one (not the k1k2p1p2k3 solve first), without resampling; proved equal, it is stored with the
-    digest of its inputs, and the next re-solve takes it without calibrating."""
+    k1k2p1p2 one (not the k1k2p1p2k3 solve first), without resampling. Proved equal in K and σ, it still earns no
+    digest: its resampled σ and verdict are the stored ones, made with the import's resampling and code, which
+    the check did not recompute. So it is stored without one and the next re-solve checks it again."""
     session_id = imported_session.session_id
-    imported = _digests(db_factory, session_id)
     with db_factory() as db, db.begin():
         db.execute(update(Calibration).values(own_solve_digest=stored))
     report = _report(client, session_id)
@@ -288,14 +288,16 @@ def test_without_its_digest_an_unchanged_location_is_solved_once_in_its_chosen_m
     calls = _count_solves(monkeypatch)
     job, _ = exclude_views(client, session_id, "LOC2", ["02"])
     assert job["status"] == "done", job
+    checked = {label: (("k1k2p1p2",), False, False) for label in ("LOC1", "LOC3")}
     assert calls.pop("LOC2") == (("k1k2p1p2k3", "k1k2p1p2"), True, False)
-    assert calls == {label: (("k1k2p1p2",), False, False) for label in ("LOC1", "LOC3")}
+    assert calls == checked
     after = _digests(db_factory, session_id)
-    assert {k: after[k] for k in ("LOC1", "LOC3")} == {k: imported[k] for k in ("LOC1", "LOC3")}
+    assert (after["LOC1"], after["LOC3"]) == (None, None) and len(after["LOC2"] or "") == 64
     calls.clear()
     job, _ = exclude_views(client, session_id, "LOC2", [])
     assert job["status"] == "done", job
-    assert list(calls) == ["LOC2"]
+    assert calls.pop("LOC2") == (("k1k2p1p2k3", "k1k2p1p2"), True, False)
+    assert calls == checked
 
 
 def _without(zip_path: Path, member: str, out: Path) -> Path:

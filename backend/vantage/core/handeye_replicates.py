@@ -125,6 +125,14 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
     converge in two where ρ′ alone, the reweighted least squares, takes three). Unseen corners weigh nothing.
     Units: H px² per (rad or mm)², g px² per rad or mm, in the parameters' order. `per_stop`: each stop's share
     apart, (m, n, 12, 12) and (m, n, 12)."""
+    H, g, _ = _normal_equations(problem, xs, keep, per_stop)
+    return H, g
+
+
+def _normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: NDArray[np.bool_],
+                      per_stop: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """`normal_equations` and each replicate's robust cost (m,) px² at `xs`: Σ 2f²·(√z − 1) over the counted
+    corners, twice the `cost` of scipy's soft-L1 least squares."""
     m, n = len(xs), len(problem.F)
     RB = problem.B0[:3, :3] @ rotations(xs[:, 0:3])
     tB = problem.B0[:3, 3] + xs[:, 3:6]
@@ -147,7 +155,10 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
     np.subtract(u, problem.observed[None, :, :, 0], out=r[:, :, 0])
     np.subtract(v, problem.observed[None, :, :, 1], out=r[:, :, 1])
     z = 1.0 + (r / F_SCALE_PX) ** 2
-    w = (problem.seen[None] & keep[:, :, None])[:, :, None, :] / np.sqrt(z)  # ρ′, 0 for a corner not counted
+    counted = (problem.seen[None] & keep[:, :, None])[:, :, None, :]
+    root = np.sqrt(z)
+    w = counted / root  # ρ′, 0 for a corner not counted
+    cost = (2.0 * F_SCALE_PX**2 * np.where(counted, root - 1.0, 0.0)).sum(axis=(1, 2, 3))
     J5 = np.empty((m, n, 6, 2, N))
     for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
         J5[:, :, 0, row] = Y * a[2] - Z * a[1]
@@ -168,7 +179,7 @@ def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: 
     Dt = np.swapaxes(D, -1, -2)
     H = Dt @ A @ D
     g = (Dt @ b[..., None])[..., 0]
-    return (H, g) if per_stop else (H.sum(axis=1), g.sum(axis=1))
+    return (H, g, cost) if per_stop else (H.sum(axis=1), g.sum(axis=1), cost)
 
 
 def downdated_starts(problem: RefinementProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -183,14 +194,24 @@ def downdated_starts(problem: RefinementProblem, x: NDArray[np.float64]) -> NDAr
     return out
 
 
+#: A step is undone when the robust cost after it exceeds the cost before it by more than this fraction of it:
+#: the rounding of the cost's sum (a few 1e-16 of it per corner) is no rise.
+COST_RISE_RTOL = 1e-10
+
+
 def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: NDArray[np.bool_], max_steps: int,
                  tol: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """(parameters (m, 12), converged (m,)): each replicate's robust Gauss–Newton from its start (`starts` (m, 12))
-    over its `keep` row (m, n) of stops, until its step's largest entry is below `tol` (rad, mm) or `max_steps`
-    steps. A replicate whose step is not finite (a singular H, a corner behind the camera) stops where it was,
-    flagged converged as `handeye_refine.loo_exact` always took it; one that runs out of steps is flagged not
-    converged, its last parameters returned."""
+    """(parameters (m, 12) rad and mm, converged (m,)): each replicate's robust Gauss–Newton from its start
+    (`starts` (m, 12)) over its `keep` row (m, n) of stops, until its step's largest entry is below `tol` (rad,
+    mm) or `max_steps` steps. Flagged not converged, for `refine` to finish (`handeye_refine.resolve_subsets`):
+    a replicate whose step is not finite (a singular H, e.g. stops whose rotations share one axis; a corner
+    behind the camera), stopped where it was; one whose step raised the robust cost (a near-singular H's huge
+    step: more than `COST_RISE_RTOL` of it), stopped where it was before that step; one that runs out of steps,
+    at its last parameters. The step below `tol` that converges is not checked against the cost: it moves no
+    parameter by more than `tol`."""
     xs = np.array(starts, dtype=np.float64, copy=True)
+    before = xs.copy()  # each replicate's parameters before its last step
+    cost_before = np.full(len(xs), np.inf)  # … and the robust cost there, px²
     done: NDArray[np.bool_] = np.zeros(len(xs), dtype=bool)
     converged: NDArray[np.bool_] = np.zeros(len(xs), dtype=bool)
     per = max(1, CHUNK_POINTS // max(1, problem.observed.shape[0] * problem.observed.shape[1]))
@@ -201,13 +222,16 @@ def gauss_newton(problem: RefinementProblem, starts: NDArray[np.float64], keep: 
         for lo in range(0, active.size, per):
             idx = active[lo:lo + per]
             with np.errstate(all="ignore"):
-                H, g = normal_equations(problem, xs[idx], keep[idx])
+                H, g, cost = _normal_equations(problem, xs[idx], keep[idx])
+            rose = ~(cost <= cost_before[idx] * (1.0 + COST_RISE_RTOL))  # NaN cost: rose
+            xs[idx[rose]] = before[idx[rose]]
             steps = _steps(H, g)
-            finite = np.asarray(np.isfinite(steps).all(axis=1), dtype=bool)
+            finite = np.asarray(np.isfinite(steps).all(axis=1), dtype=bool) & ~rose
+            before[idx], cost_before[idx] = xs[idx], cost
             xs[idx[finite]] += steps[finite]
             small = finite & (np.abs(np.where(finite[:, None], steps, 0.0)).max(axis=1) < tol)
             done[idx[~finite | small]] = True
-            converged[idx[~finite | small]] = True
+            converged[idx[small]] = True
     return xs, converged
 
 

@@ -220,7 +220,9 @@ def _own_solve(board: Board, location: CameraLocation, exclude: list[str], optio
       their σ must be the stored ones to the bit; otherwise, or when nothing is stored, SOLVED in full). Where
       the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the k1k2p1p2
       solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same bits,
-      without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat.
+      without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. It has no digest
+      (`own_solve_digest` None): the σ and verdict it takes as stored may be another resampling's or code's,
+      so it is never reused as though its digest were proved (its rows keep no digest where they are written).
 
     `mode`: the session's `analysis.intrinsics`; a full solve has σ(ΔY) under the location's own model only in
     `per_location` mode, as the import (the mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`).
@@ -247,8 +249,10 @@ def _own_solve(board: Board, location: CameraLocation, exclude: list[str], optio
     if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
             own.get("std") != quick.std or own.get("verdict") is None:
         return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
-    # Proved equal to the stored solve: from now on it is known by the digest of the full solve's inputs.
-    return dataclasses.replace(quick, verdict=dict(own["verdict"]), own_solve_digest=digest,
+    # Proved equal to the stored solve in K and σ, not in what the digest covers besides (the resampled σ and the
+    # verdict, taken as stored, were made with the import's resampling and code): no digest, only a full solve
+    # earns one, and the next re-solve checks it again.
+    return dataclasses.replace(quick, verdict=dict(own["verdict"]), own_solve_digest=None,
                                uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), CHECKED
 
 

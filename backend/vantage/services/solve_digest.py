@@ -5,18 +5,21 @@ made from takes that solve as stored (`services.resolve`) instead of calibrating
 The inputs are everything `solve_location`'s own calibration, resampled σ and verdict are a function of: the
 board, every detected view's corners (px, as float64, NaN rows of a partial view kept as such), the stops whose
 board was not found, the exclusions, the image size (px), the calibration options, the detection notes and the
-resampling's group count; and the code that computes it: the source of `vantage.core` and of
-`vantage.services.analysis`, and the versions of OpenCV, numpy and scipy. A change to any of them gives another
-digest, and the own solve is computed again.
+resampling's group count; and the code that computes it: the source of the modules it runs (`solve_modules`,
+read from the imports), and the versions of OpenCV, numpy and scipy. A change to any of them gives another
+digest, and the own solve is computed again; a change to a module the solve does not import does not.
 """
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
-from collections.abc import Mapping, Sequence
-from importlib import resources
+import importlib.util
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from types import CodeType, ModuleType
 
 import cv2
 import numpy as np
@@ -27,16 +30,108 @@ from vantage.core.calibration import CalibrationOptions
 
 
 @functools.cache
+def solve_modules() -> tuple[str, ...]:
+    """The modules (dotted names, sorted) whose source an own solve runs: `vantage.services.analysis` (whose
+    other imports serve its other functions) and the modules of every name `analysis.solve_location` refers to
+    (through the functions of that module it calls), with every `vantage` module they import, at any depth and
+    from inside functions too, and the packages holding them. Read from the source (`ast`), not by hand: a new import joins the list by itself; a module
+    nothing of the solve imports (the planner, the simulator, the detection) is not in it."""
+    from vantage.services import analysis
+
+    seen = {"vantage.services", "vantage.services.analysis", "vantage"}
+    todo = _referenced_modules(analysis, analysis.solve_location)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        parts = name.split(".")
+        todo |= {".".join(parts[:i]) for i in range(1, len(parts))}  # the packages it is imported through
+        todo |= _imported_modules(name) - seen
+    return tuple(sorted(seen))
+
+
+def _referenced_modules(module: ModuleType, fn: Callable[..., object]) -> set[str]:
+    """The `vantage` modules of the globals of `module` that function `fn` refers to, following the functions
+    of `module` itself it calls."""
+    out: set[str] = set()
+    todo, done = [fn], set()
+    while todo:
+        f = todo.pop()
+        if f in done:
+            continue
+        done.add(f)
+        codes = [getattr(f, "__code__", None)]
+        names: set[str] = set()
+        while codes:
+            code = codes.pop()
+            if code is not None:
+                names |= set(code.co_names)
+                codes += [c for c in code.co_consts if isinstance(c, CodeType)]
+        for name in names:
+            obj = module.__dict__.get(name)
+            if isinstance(obj, ModuleType):
+                out.add(obj.__name__)
+            elif getattr(obj, "__module__", None) == module.__name__ and hasattr(obj, "__code__"):
+                todo.append(obj)
+            elif str(getattr(obj, "__module__", "")).startswith("vantage."):
+                out.add(str(getattr(obj, "__module__")))
+    return {m for m in out if m.split(".")[0] == "vantage"}
+
+
+def _imported_modules(name: str) -> set[str]:
+    """The `vantage` modules module `name`'s source imports (anywhere in it); OSError when it has no source."""
+    path = _source(name)
+    tree = ast.parse(path.read_bytes(), str(path))
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[:len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            out.add(base)
+            out |= {f"{base}.{a.name}" for a in node.names if _is_module(f"{base}.{a.name}")}
+    return {m for m in out if m.split(".")[0] == "vantage"}
+
+
+def _is_module(name: str) -> bool:
+    if name.split(".")[0] != "vantage":
+        return False
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ImportError:
+        return False
+
+
+def _source(name: str) -> Path:
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
+        raise OSError(f"module {name}: no source file")
+    return Path(spec.origin)
+
+
+#: One thread computes the code's digest; the others wait for it (and Python 3.11's `ast.parse` is not safe
+#: in two threads at once).
+_code_lock = threading.Lock()
+
+
 def code_digest() -> str | None:
-    """sha256 (hex) of the source that computes an own solve (every module of `vantage.core`, and
-    `vantage.services.analysis`) and of the OpenCV, numpy and scipy versions; None when the source cannot
-    be read (then no digest is made and nothing is reused)."""
+    """sha256 (hex) of the source that computes an own solve (`solve_modules`) and of the OpenCV, numpy and
+    scipy versions; None when that source cannot be read (then no digest is made and nothing is reused)."""
+    with _code_lock:
+        return _code_digest()
+
+
+@functools.cache
+def _code_digest() -> str | None:
     h = hashlib.sha256(f"cv2 {cv2.__version__}; numpy {np.__version__}; scipy {scipy.__version__}".encode())
     try:
-        core = Path(str(resources.files("vantage.core")))
-        files = sorted(core.rglob("*.py")) + [Path(str(resources.files("vantage.services"))) / "analysis.py"]
-        for path in files:
-            h.update(path.relative_to(core.parent).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+        for name in solve_modules():
+            h.update(name.encode() + b"\0" + _source(name).read_bytes() + b"\0")
     except OSError:
         return None
     return h.hexdigest()
@@ -53,7 +148,7 @@ def own_solve_digest(board: Board, corners: Mapping[str, np.ndarray], failures: 
     if code is None or " at 0x" in described:
         return None
     h = hashlib.sha256(f"own-solve/1\n{code}\n{described}\n{tuple(image_size)!r}\nresample {int(resample)}\n"
-                       f"exclude {sorted(set(exclude))!r}\nnotes {list(notes)!r}\n"
+                       f"exclude {sorted(set(exclude) & set(corners))!r}\nnotes {list(notes)!r}\n"
                        f"failures {sorted(failures.items())!r}\n".encode())
     for stop in sorted(corners):
         c = np.ascontiguousarray(corners[stop], dtype=np.float64)
