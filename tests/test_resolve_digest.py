@@ -86,3 +86,26 @@ def simulated_views():
         img, _ = cv2.projectPoints(obj - [150, 105, 0], np.array([rx, ry, 0.05]), np.array([0.0, 0, 700]), K, None)
         corners[f"{i + 1:02d}"] = img.reshape(-1, 2)
     return board, corners, (640, 480)
+
+
+def test_an_excluded_stop_whose_board_was_not_found_does_not_change_the_digest(simulated_views) -> None:
+    """The import may exclude a stop whose board was not found (a note, no view left out); the re-solve rebuilds
+    the exclusions from the stored views, where that stop is no excluded view: both digests are the same."""
+    assert _digest(exclude=["02", "05"]) == _digest()
+    board, corners, size = simulated_views
+    options = CalibrationOptions(dist_model="k1k2p1p2")
+    failures = {"07": "no board found"}
+    out = solve_location("LOC1", board, corners, size, failures, options, exclude=["02", "07"], resample=0)
+    excluded = [v.stop for v in out.views if v.excluded]
+    assert excluded == ["02"]
+    assert out.own_solve_digest == own_solve_digest(board, corners, failures, size, options, excluded, [], 0)
+
+
+def test_the_code_digest_covers_the_modules_the_solve_imports_and_no_others() -> None:
+    """`solve_modules` is read from the imports: the calibration, its resampling and quality checks and the
+    solve itself are in it; the planner, the simulator, the hand-eye and the detection pool are not."""
+    modules = set(solve_digest.solve_modules())
+    assert {"vantage.services.analysis", "vantage.core.calibration", "vantage.core.resampling",
+            "vantage.core.quality", "vantage.core.board", "vantage.core.result"} <= modules
+    assert not modules & {"vantage.core.planner", "vantage.core.simulate", "vantage.core.handeye",
+                          "vantage.services.detection_pool", "vantage.services.resolve"}
