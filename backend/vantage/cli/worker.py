@@ -19,6 +19,9 @@ def worker(concurrency: int) -> None:
     data folder (VANTAGE_DATA_DIR, a shared file system); see README "Running on several machines".
     Refuses to start when the data folder is missing, not writable or not the server's.
     """
+    from vantage.jobs.blas import one_thread_environment
+
+    one_thread_environment()  # before numpy loads (the queue's modules import it): one BLAS thread from the start
     from vantage.errors import ConfigurationError
     from vantage.jobs.contrib import procrastinate as queue
     from vantage.store.db import make_engine, make_session_factory

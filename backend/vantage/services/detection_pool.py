@@ -27,6 +27,7 @@ from vantage.core.board import Board
 from vantage.core.detection import Detection, Detector, detect_file
 from vantage.core.targets import detect_file_as_detection, kind_of
 from vantage.errors import InvalidInputError
+from vantage.jobs.blas import one_thread_environment
 from vantage.store.files import image_dimensions
 
 
@@ -89,10 +90,14 @@ _lock = threading.Lock()
 
 
 def pool(workers: int) -> ProcessPoolExecutor:
-    """The process-wide pool of `workers` spawned detection workers (created on first use, then reused)."""
+    """The process-wide pool of `workers` spawned detection workers (created on first use, then reused).
+    Creating it sets one BLAS/OpenMP thread in this process's environment where the user set none
+    (`jobs.blas.one_thread_environment`): the workers start with it."""
     with _lock:
         p = _pools.get(workers)
         if p is None or getattr(p, "_broken", False) or getattr(p, "_shutdown_thread", False):
+            # one BLAS/OpenMP thread in the workers, which inherit the environment and load numpy on start
+            one_thread_environment()
             p = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                     initializer=_worker_init, initargs=(os.getpid(),))
             _pools[workers] = p

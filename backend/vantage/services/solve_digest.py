@@ -17,9 +17,8 @@ import functools
 import hashlib
 import importlib.util
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import CodeType, ModuleType
 
 import cv2
 import numpy as np
@@ -36,10 +35,8 @@ def solve_modules() -> tuple[str, ...]:
     (through the functions of that module it calls), with every `vantage` module they import, at any depth and
     from inside functions too, and the packages holding them. Read from the source (`ast`), not by hand: a new import joins the list by itself; a module
     nothing of the solve imports (the planner, the simulator, the detection) is not in it."""
-    from vantage.services import analysis
-
     seen = {"vantage.services", "vantage.services.analysis", "vantage"}
-    todo = _referenced_modules(analysis, analysis.solve_location)
+    todo = _referenced_modules("vantage.services.analysis", "solve_location")
     while todo:
         name = todo.pop()
         if name in seen:
@@ -51,31 +48,32 @@ def solve_modules() -> tuple[str, ...]:
     return tuple(sorted(seen))
 
 
-def _referenced_modules(module: ModuleType, fn: Callable[..., object]) -> set[str]:
-    """The `vantage` modules of the globals of `module` that function `fn` refers to, following the functions
-    of `module` itself it calls."""
+def _referenced_modules(module: str, fn: str) -> set[str]:
+    """The `vantage` modules whose names function `fn` of module `module` refers to, following the functions
+    of `module` it calls, read from the module's source (`module`'s own imports give the names' modules)."""
+    tree = ast.parse(_source(module).read_bytes())
+    imported: dict[str, str] = {}  # a top-level name → the module it comes from (itself a module, or its module)
+    functions: dict[str, ast.AST] = {}
+    for node in tree.body:
+        if isinstance(node, ast.Import):
+            imported |= {(a.asname or a.name.split(".")[0]): (a.name if a.asname else a.name.split(".")[0])
+                         for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            imported |= {(a.asname or a.name): (f"{node.module}.{a.name}" if _is_module(f"{node.module}.{a.name}")
+                                                else node.module) for a in node.names}
+        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            functions[node.name] = node
     out: set[str] = set()
     todo, done = [fn], set()
     while todo:
-        f = todo.pop()
-        if f in done:
+        name = todo.pop()
+        if name in done or name not in functions:
             continue
-        done.add(f)
-        codes = [getattr(f, "__code__", None)]
-        names: set[str] = set()
-        while codes:
-            code = codes.pop()
-            if code is not None:
-                names |= set(code.co_names)
-                codes += [c for c in code.co_consts if isinstance(c, CodeType)]
-        for name in names:
-            obj = module.__dict__.get(name)
-            if isinstance(obj, ModuleType):
-                out.add(obj.__name__)
-            elif getattr(obj, "__module__", None) == module.__name__ and hasattr(obj, "__code__"):
-                todo.append(obj)
-            elif str(getattr(obj, "__module__", "")).startswith("vantage."):
-                out.add(str(getattr(obj, "__module__")))
+        done.add(name)
+        for used in {n.id for n in ast.walk(functions[name]) if isinstance(n, ast.Name)}:
+            if used in imported:
+                out.add(imported[used])
+            todo.append(used)
     return {m for m in out if m.split(".")[0] == "vantage"}
 
 
