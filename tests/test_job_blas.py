@@ -6,6 +6,7 @@ from a thread of its own: once the main thread sets the count, OpenBLAS ignores 
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from collections.abc import Callable, Iterator
 
@@ -80,3 +81,35 @@ def test_a_job_of_the_runner_sees_one_blas_thread(db_factory) -> None:
     assert seen == [{1}]
     with db_factory() as db:
         assert db.get(Job, job_id).status == JobStatus.DONE
+
+
+def test_the_thread_environment_sets_only_what_the_user_left_unset() -> None:
+    from vantage.jobs.blas import THREAD_VARS, one_thread_environment
+
+    env = {"PATH": "/bin"}
+    assert one_thread_environment(env) == list(THREAD_VARS)
+    assert env == {"PATH": "/bin", **dict.fromkeys(THREAD_VARS, "1")}
+    mine = {"OPENBLAS_NUM_THREADS": "4"}
+    assert one_thread_environment(mine) == ["OMP_NUM_THREADS", "MKL_NUM_THREADS"]
+    assert mine["OPENBLAS_NUM_THREADS"] == "4"  # the user's, kept
+
+
+def test_the_detection_pool_starts_its_workers_with_one_blas_thread(monkeypatch) -> None:
+    """The spawned workers inherit the environment the pool is created under, before they load numpy: it has
+    one BLAS/OpenMP thread where the user set none, the user's count where they did."""
+    from vantage.jobs.blas import THREAD_VARS
+    from vantage.services import detection_pool
+
+    seen: list[dict[str, str | None]] = []
+
+    class Recorded:
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            seen.append({name: os.environ.get(name) for name in THREAD_VARS})
+
+    for name in THREAD_VARS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    monkeypatch.setattr(detection_pool, "ProcessPoolExecutor", Recorded)
+    monkeypatch.setattr(detection_pool, "_pools", {})
+    detection_pool.pool(2)
+    assert seen == [{"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "3"}]
