@@ -33,8 +33,9 @@ def solve_modules() -> tuple[str, ...]:
     """The modules (dotted names, sorted) whose source an own solve runs: `vantage.services.analysis` (whose
     other imports serve its other functions) and the modules of every name `analysis.solve_location` refers to
     (through the functions of that module it calls), with every `vantage` module they import, at any depth and
-    from inside functions too, and the packages holding them. Read from the source (`ast`), not by hand: a new import joins the list by itself; a module
-    nothing of the solve imports (the planner, the simulator, the detection) is not in it."""
+    from inside functions too, and the packages holding them. Read from the source (`ast`), not by hand: a new
+    import joins the list by itself; a module nothing of the solve imports (the planner, the simulator, the
+    hand-eye) is not in it."""
     seen = {"vantage.services", "vantage.services.analysis", "vantage"}
     todo = _referenced_modules("vantage.services.analysis", "solve_location")
     while todo:
