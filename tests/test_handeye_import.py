@@ -190,14 +190,35 @@ def test_bad_robot_manifest_is_a_422(client, robot_session, db_factory, case: st
         assert db.scalar(select(func.count()).select_from(Session)) == 0
 
 
-def test_export_round_trip_keeps_the_robot(client, robot_session, tmp_path) -> None:
-    folder, _ = robot_session
-    first = _import(client, _zip_folder(folder))
+def _canonical(report: dict) -> bytes:
+    """The report's bytes without what names the stored copy (ids, the creation time), keys sorted (as
+    tests/test_report_determinism.py compares reports)."""
+    r = json.loads(json.dumps(report))
+    for key in ("id", "created_at", "is_demo"):
+        r["session"].pop(key)
+    for loc in r["locations"]:
+        loc.pop("id")
+    return json.dumps(r, sort_keys=True, ensure_ascii=False).encode()
+
+
+def _stored_robot(db_factory, sid: int) -> list[tuple]:
+    with db_factory() as db:
+        return [(p.stop_id, p.x_mm, p.y_mm, p.z_mm, p.rvec) for p in db.get(Session, sid).robot_poses]
+
+
+def _export_and_reimport(client, db_factory, first: dict) -> None:
+    """Export → import of a robot session: the very robot rows stored again, and the report the same bytes."""
     exported = client.get(f"/api/v1/sessions/{first['session']['id']}/export.zip")
     assert exported.status_code == 200
     second = _import(client, exported.content)
-    for a, b in zip(first["locations"], second["locations"], strict=True):
-        np.testing.assert_allclose(a["handeye"]["base_from_cam"], b["handeye"]["base_from_cam"], atol=1e-4)
+    assert _stored_robot(db_factory, second["session"]["id"]) == _stored_robot(db_factory, first["session"]["id"])
+    assert all(loc["handeye"]["method"] == "refined" for loc in second["locations"])
+    assert _canonical(second) == _canonical(first)
+
+
+def test_export_round_trip_keeps_the_robot(client, robot_session, db_factory, tmp_path) -> None:
+    folder, _ = robot_session
+    _export_and_reimport(client, db_factory, _import(client, _zip_folder(folder)))
     shutil.rmtree(tmp_path, ignore_errors=True)
 
 
@@ -336,3 +357,4 @@ def test_eye_in_hand_session_through_the_import_and_page(client, simulated, db_f
         assert db.get(Session, report["session"]["id"]).robot_mount == "eye_in_hand"
     page = client.get(f"/sessions/{report['session']['id']}")
     assert page.status_code == 200 and "eye-in-hand" in page.text and "flange_from_cam" in page.text
+    _export_and_reimport(client, db_factory, report)

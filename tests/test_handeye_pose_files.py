@@ -139,7 +139,7 @@ def test_bad_yaml_samples_name_the_sample_and_field() -> None:
         read_pose_file("x.yaml", "auto", "- {a: 1, b: 2}\n")
 
 
-def _session_zip(pose_name: str | None, pose_text: str, robot: dict, extra: dict[str, bytes] | None = None) -> bytes:
+def _session_zip(pose_name: str | None, pose_text: str, robot: dict | None, extra: dict[str, bytes] | None = None) -> bytes:
     """A small session: three real board images (OpenCV's left01–03) under location ``cam``, a pose file."""
     manifest = {"format": "vantage-session/1", "name": "pose file", "board": {"cols": 9, "rows": 6, "square_mm": 25},
                 "camera": {"name": "cam"}, "locations": [{"label": "cam", "d_mm": 0}], "robot": robot}
@@ -207,3 +207,69 @@ def test_a_bad_pose_file_declaration_is_a_422(client, db_factory, case: str, exp
     assert r.status_code == 422 and expected in r.json()["detail"], r.text
     with db_factory() as db:
         assert db.scalar(select(func.count()).select_from(Session)) == 0
+
+
+def _extend(client, sid: int, files: dict[str, bytes | str]) -> dict:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    r = client.post(f"/api/v1/sessions/{sid}/extend", files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
+    assert r.status_code == 202, r.text
+    return wait_for_job(client, r.json()["job_url"])
+
+
+def _import_job(client, data: bytes) -> int:
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", data, "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    return int(r.json()["session_id"])
+
+
+def _stored_poses(db_factory, sid: int) -> list[tuple]:
+    with db_factory() as db:
+        return [(p.stop_id, p.x_mm, p.y_mm, p.z_mm, p.rvec) for p in db.get(Session, sid).robot_poses]
+
+
+def test_an_extension_reads_a_pose_file_as_the_import_does(client, db_factory) -> None:
+    """The same pose file and session.json robot block, given to an import or to an extension of the session
+    imported without it: the same rows stored (to the bit) and the same hand-eye entry with its units note."""
+    text = "\n".join(_matrix_lines(3)) + "\n"
+    robot = {"poses": "poses.txt", "format": "matrix", "units": "auto"}
+    imported = _import_job(client, _session_zip("poses.txt", text, robot))
+    bare = _import_job(client, _session_zip(None, "", None))
+    job = _extend(client, bare, {"session.json": json.dumps({"robot": robot}), "poses.txt": text})
+    assert job["status"] == "done", job
+    assert _stored_poses(db_factory, bare) == _stored_poses(db_factory, imported)
+    assert [p[1] for p in _stored_poses(db_factory, bare)] == pytest.approx([500.0, 510.0, 520.0])  # metres → mm
+    he = [client.get(f"/api/v1/sessions/{s}/report").json()["locations"][0]["handeye"] for s in (imported, bare)]
+    assert "metres" in he[0]["pose_units"]["note"]
+    assert he[1] == he[0]
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("too few rows", "poses.txt: image left03 (and 0 more) has no pose — 2 poses for 3 images"),
+    ("nan", "poses.txt line 1: field m23 (row 3, column 4) is nan"),
+    ("not orthonormal", "poses.txt line 2: the rotation (fields m00…m22) is not orthonormal"),
+])
+def test_a_bad_pose_file_fails_the_extension_and_stores_nothing(client, db_factory, case: str, expected: str) -> None:
+    lines = _matrix_lines(3)
+    if case == "too few rows":
+        lines = lines[:2]
+    elif case == "nan":
+        cells = lines[0].split()
+        cells[11] = "nan"
+        lines[0] = " ".join(cells)
+    else:
+        cells = lines[1].split()
+        cells[5] = "0.2"
+        lines[1] = " ".join(cells)
+    sid = _import_job(client, _session_zip(None, "", None))
+    before = client.get(f"/api/v1/sessions/{sid}/report").content
+    job = _extend(client, sid, {"session.json": json.dumps({"robot": {"poses": "poses.txt"}}),
+                                "poses.txt": "\n".join(lines) + "\n"})
+    assert job["status"] == "failed" and expected in job["error"], job
+    assert _stored_poses(db_factory, sid) == []
+    with db_factory() as db:
+        assert db.get(Session, sid).robot_rotation is None
+    assert client.get(f"/api/v1/sessions/{sid}/report").content == before

@@ -120,3 +120,25 @@ def _literal(text: str) -> str:
     import re
 
     return re.escape(text)
+
+
+def test_a_rotation_vector_is_kept_as_written() -> None:
+    """robot.csv in axis_angle_rad (as an export writes it): the vectors are kept as read, to be stored so; a
+    vector → matrix → vector round trip does not return the same bits for many of them."""
+    from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix
+    from vantage.services.handeye import stored_rvecs
+
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(200, 3))
+    rv = axes / np.linalg.norm(axes, axis=1, keepdims=True) * rng.uniform(0.01, math.pi - 0.01, (200, 1))
+    rows = ["stop,x_mm,y_mm,z_mm,rx_rad,ry_rad,rz_rad"] + [
+        ",".join([f"s{i:03d}", repr(500.0 + i), "-200.25", "812.5", *map(repr, r.tolist())]) for i, r in enumerate(rv)]
+    poses = read_robot_poses("robot.csv", "axis_angle_rad", "\n".join(rows) + "\n")
+    assert poses.rvecs is not None and poses.rvecs.tolist() == rv.tolist()
+    assert stored_rvecs(poses) == rv.tolist()
+    for T, r in zip(poses.base_from_flange, rv, strict=True):
+        assert T[:3, :3].tolist() == matrix_from_rvec(r).tolist()
+    assert sum(rvec_from_matrix(matrix_from_rvec(r)).tolist() != r.tolist() for r in rv) > 20
+    # another convention has no vectors of its own: its rotation vector comes from the matrix
+    quat = read_robot_poses("q.csv", "quat_wxyz", "stop,x_mm,y_mm,z_mm,qw,qx,qy,qz\na,500,0,800,1,0,0,0\n")
+    assert quat.rvecs is None and stored_rvecs(quat) == [[0.0, 0.0, 0.0]]

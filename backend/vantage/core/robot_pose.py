@@ -182,6 +182,10 @@ class RobotPoses:
     units_declared: bool = True
     #: σ per axis (position mm, orientation deg) session.json declares (robot.repeatability); None: not declared
     repeatability: tuple[float, float] | None = None
+    #: (n, 3) rad: the rotation vectors as the file wrote them (robot.csv in `axis_angle_rad`, as an export writes
+    #: it), stored as read — a matrix → rotation vector → matrix round trip does not reach a fixed point; None
+    #: for every other convention (their rotation vector is computed from the matrix)
+    rvecs: NDArray[np.float64] | None = None
 
     def by_stop(self) -> FlangePoses:
         """stop → base_from_flange (4, 4), mm, carrying the mount, the units note and the repeatability."""
@@ -271,7 +275,8 @@ def read_robot_poses(source: str | Path, rotation: str, text: str | None = None,
         raise InvalidInputError(
             f"{name}: every coordinate is below {METRE_ABS_LIMIT_MM:g} in magnitude and the stops span only "
             f"{span:.3g}; these look like metres, expected millimetres (multiply by 1000)")
-    return RobotPoses(name, rotation, tuple(stops), np.array(poses), tuple(lines), mount)
+    return RobotPoses(name, rotation, tuple(stops), np.array(poses), tuple(lines), mount,
+                      rvecs=np.array(raw_rot, dtype=np.float64) if rotation == "axis_angle_rad" else None)
 
 
 def check_stops(poses: RobotPoses, image_stops: Iterable[str]) -> None:

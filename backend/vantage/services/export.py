@@ -10,9 +10,8 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from vantage.core.formats import write_model
-from vantage.core.robot_pose import write_robot_csv
+from vantage.core.robot_pose import header_for
 from vantage.services import analysis
-from vantage.services import handeye as handeye_svc
 from vantage.services.calibrations import model_of
 from vantage.services.manifest import FORMAT_TAG
 from vantage.services.sessions import get_session
@@ -86,6 +85,16 @@ def write_session_zip(db: Session, data_dir: Path, session_id: int, dest: Path) 
                                                for t in sorted(session.tracker_readings, key=lambda t: t.stop_id)]
             z.writestr("tracker.csv", "\n".join(rows) + "\n")
         if session.robot_poses:  # written in one convention whatever the upload's (the manifest says which)
-            robot = handeye_svc.robot_of(session)
-            z.writestr("robot.csv", write_robot_csv(list(robot), list(robot.values()), "axis_angle_rad"))
+            z.writestr("robot.csv", robot_csv_of(session))
     return dest
+
+
+def robot_csv_of(session: SessionRow) -> str:
+    """robot.csv of the stored flange poses (base frame; position mm, rotation vector rad) in `axis_angle_rad`,
+    each number as the shortest text that reads back to the same float: the re-import stores the very rows (its
+    reader keeps a rotation vector as written), so its hand-eye and report are the same to the bit."""
+    rows = [",".join(header_for("axis_angle_rad"))]
+    for p in session.robot_poses:
+        cells = [repr(float(v)) for v in (p.x_mm, p.y_mm, p.z_mm, *p.rvec)]
+        rows.append(",".join([p.stop_id, *cells]))
+    return "\n".join(rows) + "\n"

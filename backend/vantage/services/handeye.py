@@ -46,13 +46,22 @@ def put_robot(session: SessionRow, poses: RobotPoses, name: str | None) -> None:
         session.robot_repeatability = {"translation_mm": float(poses.repeatability[0]),
                                        "rotation_deg": float(poses.repeatability[1])}
     existing = {p.stop_id: p for p in session.robot_poses}
-    for stop, T in poses.by_stop().items():
+    for i, (stop, rvec) in enumerate(zip(poses.stops, stored_rvecs(poses), strict=True)):
         row = existing.get(stop)
         if row is None:
             row = RobotPose(stop_id=stop, x_mm=0.0, y_mm=0.0, z_mm=0.0, rvec=[])
             session.robot_poses.append(row)
-        row.x_mm, row.y_mm, row.z_mm = (float(v) for v in T[:3, 3])
-        row.rvec = rvec_from_matrix(T[:3, :3]).tolist()
+        row.x_mm, row.y_mm, row.z_mm = (float(v) for v in poses.base_from_flange[i, :3, 3])
+        row.rvec = rvec
+
+
+def stored_rvecs(poses: RobotPoses) -> list[list[float]]:
+    """The rotation vector (rad) `put_robot` stores per stop of `poses`: the file's own when it wrote rotation
+    vectors (robot.csv in axis_angle_rad, as an export writes it: the re-import stores the very numbers), else
+    the rotation vector of each base_from_flange's rotation."""
+    if poses.rvecs is not None:
+        return [[float(v) for v in r] for r in poses.rvecs]
+    return [rvec_from_matrix(T[:3, :3]).tolist() for T in poses.base_from_flange]
 
 
 def as_stored(poses: RobotPoses) -> RobotPoses:
@@ -61,8 +70,8 @@ def as_stored(poses: RobotPoses) -> RobotPoses:
     the two give the same hand-eye (the joint adjustment's stopping rule would otherwise turn the rotation's
     1e-16 round trip into differences of 1e-8 and another iteration count)."""
     F = np.array(poses.base_from_flange, dtype=np.float64)
-    for T in F:
-        T[:3, :3] = matrix_from_rvec(np.asarray(rvec_from_matrix(T[:3, :3]).tolist(), dtype=np.float64))
+    for T, rvec in zip(F, stored_rvecs(poses), strict=True):
+        T[:3, :3] = matrix_from_rvec(np.asarray(rvec, dtype=np.float64))
         T[3] = (0.0, 0.0, 0.0, 1.0)
     return dataclasses.replace(poses, base_from_flange=F)
 

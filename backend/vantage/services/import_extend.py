@@ -1,6 +1,6 @@
 """The extension job: what an upload adds to a stored session (new locations, bursts, tracker readings, robot
-poses), analysed as an import's are, and the stages it reruns on the stored locations whose inputs changed;
-all committed in one transaction. The request side is `importer.start_extend`."""
+poses — robot.csv or a pose file as a robot or a ROS tool wrote it), analysed as an import's are, and the stages
+it reruns on the stored locations whose inputs changed; all committed in one transaction. The request side is `importer.start_extend`."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.core.location_analysis import BurstStudy, HandEyeResult
 from vantage.core.registration import Registration
-from vantage.core.robot_pose import RobotPoses, check_stops, read_robot_poses
+from vantage.core.robot_pose import FlangePoses, RobotPoses, check_stops, read_robot_poses
+from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
@@ -54,22 +55,42 @@ def _references(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready
         check_tracker_stops(new_points.stops, stored_stops | {s for f in ext.files.values() for s in f.images})
         tracker.update({s: new_points.points_mm[i] for i, s in enumerate(new_points.stops)})
     robot = handeye_svc.robot_of(session)
-    new_robot: RobotPoses | None = None
-    if ext.robot_csv is not None:
-        rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
-        if rotation is None:
-            raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
-                                    "its rotation convention")
-        new_robot = read_robot_poses(ready(root / ext.robot_csv), rotation,
-                                     mount=(ext.robot.mount if ext.robot else None) or robot.mount)
-        rep = ext.robot.repeatability if ext.robot is not None else None
-        new_robot = dataclasses.replace(new_robot, repeatability=robot.repeatability if rep is None else
-                                        (rep.translation_mm, rep.rotation_deg))
-        check_stops(new_robot, stored_stops | {s for f in ext.files.values() for s in f.images})
-        robot.update(new_robot.by_stop())
+    new_robot = _new_robot(session, ext, root, ready, robot, stored_stops)
+    if new_robot is not None:
+        # the bits a re-solve reads back from what put_robot stores (`handeye.as_stored`)
+        robot.update(handeye_svc.as_stored(new_robot).by_stop())
         robot.mount = new_robot.mount
         robot.repeatability = new_robot.repeatability
+        if new_robot.units_note is not None:  # a pose file's units: how they were read goes into the report
+            robot.units_note, robot.units_declared = new_robot.units_note, new_robot.units_declared
     return tracker, robot, new_robot
+
+
+def _new_robot(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready, robot: FlangePoses,
+               stored_stops: set[str]) -> RobotPoses | None:
+    """The extension's robot poses (base_from_flange, mm), read as an import reads them: robot.csv in the
+    rotation convention of the extension's robot block (or the stored session's), or the pose file its
+    `robot.poses` names (`vantage.core.robot_pose_files`), one pose per image in capture order over the
+    extension's new images (over the stored views when it adds none). Errors name the file and the line or
+    sample; nothing is stored (the job raises before its transaction)."""
+    if ext.robot_csv is None:
+        return None
+    mount = (ext.robot.mount if ext.robot else None) or robot.mount
+    rep = ext.robot.repeatability if ext.robot is not None else None
+    repeatability = robot.repeatability if rep is None else (rep.translation_mm, rep.rotation_deg)
+    new_stops = {s for f in ext.files.values() for s in f.images}
+    if ext.robot is not None and ext.robot.poses is not None:
+        stops = capture_order(list(new_stops or stored_stops))
+        pose_file = read_pose_file(ready(root / ext.robot_csv), ext.robot.format, units=ext.robot.units,
+                                   stops=stops, mount=mount)
+        return dataclasses.replace(pose_file.poses, repeatability=repeatability)
+    rotation = ext.robot.rotation if ext.robot is not None else session.robot_rotation
+    if rotation is None:
+        raise InvalidInputError("robot.csv: the session has no robot block in session.json to say "
+                                "its rotation convention")
+    poses = read_robot_poses(ready(root / ext.robot_csv), rotation, mount=mount)
+    check_stops(poses, stored_stops | new_stops)
+    return dataclasses.replace(poses, repeatability=repeatability)
 
 
 def _remeasure(loc: CameraLocation, inputs: pipeline.Inputs, ext: ImportPlan, store: ImageStore, root: Path,

@@ -202,10 +202,8 @@ def robot_pose_file(tree: Tree, robot: RobotIn | None, stored_rotation: str | No
                extension: bool = False) -> Path | None:
     """robot.csv (relative to the session folder) if present; it needs a rotation convention, from the
     `robot` block of session.json or (an extension) the stored session's. Or the pose file robot.poses names
-    (imports only)."""
+    (imports and extensions alike)."""
     if robot is not None and robot.poses is not None:  # a pose file as a robot or a ROS tool wrote it
-        if extension:
-            raise InvalidInputError(f"{MANIFEST_NAME}: robot.poses: an extension adds robot poses as {ROBOT_NAME}")
         if not tree.is_file(robot.poses):
             raise InvalidInputError(f"{MANIFEST_NAME}: robot.poses names {robot.poses!r}, which is not a file at "
                                     "the top of the session")
