@@ -213,12 +213,24 @@ def _export_and_reimport(client, db_factory, first: dict) -> None:
     second = _import(client, exported.content)
     assert _stored_robot(db_factory, second["session"]["id"]) == _stored_robot(db_factory, first["session"]["id"])
     assert all(loc["handeye"]["method"] == "refined" for loc in second["locations"])
+    # the one name that differs: the convention of the file read (an export writes rotation vectors)
+    conventions = [{loc["handeye"]["robot"].pop("rotation") for loc in r["locations"]} for r in (first, second)]
+    assert conventions[1] == {"axis_angle_rad"}
     assert _canonical(second) == _canonical(first)
 
 
 def test_export_round_trip_keeps_the_robot(client, robot_session, db_factory, tmp_path) -> None:
+    """Imported in quaternions (stored as the rotation vectors of their matrices, full-precision floats), exported
+    as rotation vectors, imported again: the same rows and report to the bit."""
+    from vantage.core.robot_pose import read_robot_poses, write_robot_csv
+
     folder, _ = robot_session
-    _export_and_reimport(client, db_factory, _import(client, _zip_folder(folder)))
+    poses = read_robot_poses(folder / "robot.csv", "axis_angle_rad")
+    manifest = json.loads((folder / "session.json").read_text())
+    manifest["robot"]["rotation"] = "quat_wxyz"
+    quat = {"robot.csv": write_robot_csv(poses.stops, poses.base_from_flange, "quat_wxyz").encode(),
+            "session.json": json.dumps(manifest).encode()}
+    _export_and_reimport(client, db_factory, _import(client, _zip_folder(folder, replace=quat)))
     shutil.rmtree(tmp_path, ignore_errors=True)
 
 
