@@ -139,7 +139,8 @@ def test_bad_yaml_samples_name_the_sample_and_field() -> None:
         read_pose_file("x.yaml", "auto", "- {a: 1, b: 2}\n")
 
 
-def _session_zip(pose_name: str | None, pose_text: str, robot: dict | None, extra: dict[str, bytes] | None = None) -> bytes:
+def _session_zip(pose_name: str | None, pose_text: str, robot: dict | None,
+                 extra: dict[str, bytes] | None = None) -> bytes:
     """A small session: three real board images (OpenCV's left01–03) under location ``cam``, a pose file."""
     manifest = {"format": "vantage-session/1", "name": "pose file", "board": {"cols": 9, "rows": 6, "square_mm": 25},
                 "camera": {"name": "cam"}, "locations": [{"label": "cam", "d_mm": 0}], "robot": robot}

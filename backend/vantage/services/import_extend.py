@@ -1,6 +1,7 @@
 """The extension job: what an upload adds to a stored session (new locations, bursts, tracker readings, robot
 poses — robot.csv or a pose file as a robot or a ROS tool wrote it), analysed as an import's are, and the stages
-it reruns on the stored locations whose inputs changed; all committed in one transaction. The request side is `importer.start_extend`."""
+it reruns on the stored locations whose inputs changed; all committed in one transaction. The request side is
+`importer.start_extend`."""
 
 from __future__ import annotations
 
