@@ -8,6 +8,7 @@ Frames and units: image points px (OpenCV pixel centres), object points board fr
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numpy.typing import NDArray
@@ -160,11 +161,28 @@ class ReplicateSolver:
                     ok[k] = False  # a degenerate view or intrinsics block: OpenCV's damped solver decides
             return d_free, gain, d_pose, ok
 
-    def solve_all(self, groups: Sequence[NDArray[np.int64]]) -> list[
+    def solve_all(self, groups: Sequence[NDArray[np.int64]], workers: int = 1) -> list[
             tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
         """(K, dist) of the views without each group (indices), in order; None for a replicate where
         Gauss–Newton does not converge (a singular step, a step that raises the cost, or not converged in
-        `GN_MAX_ITERATIONS`)."""
+        `GN_MAX_ITERATIONS`).
+
+        With `workers` > 1 the replicates are split into that many consecutive batches, each solved on a
+        thread of its own (numpy's products and LAPACK release the GIL). A replicate's arithmetic does not
+        depend on the others in its batch (every product, inverse and sum is per replicate, as when converged
+        ones leave the batch), so the result is the same to the bit as with one batch."""
+        k = max(1, min(int(workers), len(groups)))
+        if k == 1:
+            return self._solve_batch(groups)
+        bounds = [len(groups) * i // k for i in range(k + 1)]
+        batches = [list(groups[bounds[i]:bounds[i + 1]]) for i in range(k)]
+        with ThreadPoolExecutor(max_workers=k, thread_name_prefix="vantage-replicates") as pool:
+            parts = list(pool.map(self._solve_batch, batches))
+        return [r for part in parts for r in part]
+
+    def _solve_batch(self, groups: Sequence[NDArray[np.int64]]) -> list[
+            tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
+        """`solve_all` of one batch of replicates together, on the calling thread."""
         g, n = len(groups), len(self.views)
         keep = np.ones((g, n), dtype=bool)
         for k, group in enumerate(groups):

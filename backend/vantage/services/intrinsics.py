@@ -13,6 +13,7 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -87,9 +88,10 @@ def _max_std(std: dict[str, Any], resampled: dict[str, Any] | None) -> dict[str,
 
 
 def joint_model(board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
-                resample: int) -> SharedModel | None:
+                resample: int, workers: int = 1) -> SharedModel | None:
     """The joint calibration over every image-based location's used views (None with fewer than 2 such
-    locations' views in one image size — then there is nothing to share)."""
+    locations' views in one image size — then there is nothing to share); its jackknife's replicates on
+    `workers` threads (the same figures to the bit)."""
     located = _image_based(outcomes)
     sizes = {o.image_size for o in located}
     if len(sizes) > 1:
@@ -100,7 +102,7 @@ def joint_model(board: Board, outcomes: list[LocationResult], options: Calibrati
         return None
     views = {o.label: used_views(board, o) for o in located}
     result = intr.joint_calibrate(views, located[0].image_size, options, board=board)
-    reps = resampling.resample_calibration(result, resample) if resample else None
+    reps = resampling.resample_calibration(result, resample, workers) if resample else None
     n = sum(len(v) for v in views.values())
     return SharedModel(result.camera_model(), dict(result.std), reps,
                        f"joint solve over {n} views of {len(located)} location(s)", result)
@@ -187,12 +189,14 @@ def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
 
 
 def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
-               resample: int, file_shared: SharedModel | None = None) -> list[LocationResult]:
+               resample: int, file_shared: SharedModel | None = None, workers: int = 1) -> list[LocationResult]:
     """`outcomes` (each from `solve_location`, its own calibration) under `mode`, in the same order.
 
     Every image-based result's `uncertainty` gets σ(ΔY), the mode, its own intrinsics and the consistency
     check against the shared model (the joint solve, or `file_shared`, the file's model in `file` mode);
     in `shared` and `file` mode its views are posed again under the shared model.
+    With `workers` > 1 the joint model's jackknife and the locations (each independent of the others once
+    the shared model is known) run on that many threads; every figure is the same to the bit.
     """
     if mode not in intr.MODES:
         raise InvalidInputError(f"analysis.intrinsics must be one of {', '.join(intr.MODES)}, got {mode!r}")
@@ -204,9 +208,16 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options:
     else:
         # The joint solve is the reference of the consistency check in per_location mode too (no resampling
         # there: the check's σ is dominated by the location's own).
-        shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0) \
+        shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0, workers) \
             if len(_image_based(outcomes)) >= 2 or mode == "shared" else None
-    return [_under_mode(mode, board, o, shared) if o.source == "images" else o for o in outcomes]
+
+    def one(o: LocationResult) -> LocationResult:
+        return _under_mode(mode, board, o, shared) if o.source == "images" else o
+
+    if workers <= 1 or len(outcomes) < 2:
+        return [one(o) for o in outcomes]
+    with ThreadPoolExecutor(max_workers=min(workers, len(outcomes)), thread_name_prefix="vantage-modes") as pool:
+        return list(pool.map(one, outcomes))  # in order; the first failing location's error is raised
 
 
 def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel | None) -> LocationResult:

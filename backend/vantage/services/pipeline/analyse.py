@@ -67,7 +67,8 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     lo, hi = span
     opts = inputs.options
     report(lo, f"intrinsics: {opts.intrinsics}")
-    calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model)
+    calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model,
+                           inputs.workers)
     chosen = [r for r in calibrated if recompute is None or r.label in recompute]
     measured: list[LocationAnalysis] = []
     joint = opts.adjustment == "joint" and bool(inputs.robot)

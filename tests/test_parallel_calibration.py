@@ -1,0 +1,85 @@
+"""The import's serial tail on several threads: the joint model's jackknife replicates split over threads and
+the locations put under the shared model on threads give every figure equal to the bit to one thread's."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from bench import corner_sim
+
+from vantage.core import resampling
+from vantage.core.calibration import CalibrationOptions, calibrate
+from vantage.core.calibration_replicates import ReplicateSolver
+from vantage.services import analysis
+from vantage.services import intrinsics as intrinsics_svc
+
+OPTIONS = CalibrationOptions()
+
+
+def _joint_views(partial: bool) -> list:
+    """The demo's 6 locations × 8 stops of corners (px, board mm), named "k/stop"; `partial`: every other view
+    of the third location without its first 20 corners (views of unequal corner counts)."""
+    sc = corner_sim.scene(4)
+    views = [dataclasses.replace(v, name=f"{k}/{v.name}") for k in range(len(sc.labels))
+             for v in corner_sim.draw_views(sc, k, 11)]
+    if partial:
+        views = [dataclasses.replace(v, object_points_mm=v.object_points_mm[20:],
+                                     image_points_px=v.image_points_px[20:])
+                 if v.name.startswith("2/") and i % 2 else v for i, v in enumerate(views)]
+    return views
+
+
+@pytest.mark.parametrize("partial", [False, True])
+@pytest.mark.parametrize("workers", [2, 3])
+def test_replicates_split_over_threads_equal_one_batch_to_the_bit(partial, workers) -> None:
+    """`solve_all` of the joint model's 20 jackknife replicates on 2 or 3 threads returns every K (px) and
+    distortion exactly as all of them in one batch, in the same order."""
+    sc = corner_sim.scene(4)
+    full = calibrate(_joint_views(partial), sc.model.image_size, OPTIONS)
+    used = {v.name for v in full.views}
+    views = [c for c in full.correspondences if c.name in used]
+    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
+    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    one = solver.solve_all(groups)
+    split = solver.solve_all(groups, workers=workers)
+    assert len(one) == len(split) == len(groups)
+    assert all(r is not None for r in one)
+    for a, b in zip(one, split, strict=True):
+        assert a is not None and b is not None
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    # and the jackknife σ built from them
+    seq = resampling.resample_calibration(full)
+    par = resampling.resample_calibration(full, workers=workers)
+    assert seq is not None and par is not None
+    assert seq.std == par.std and np.array_equal(seq.K, par.K) and np.array_equal(seq.dist, par.dist)
+
+
+def _outcomes(sc) -> list:
+    out = []
+    for k, label in enumerate(sc.labels):
+        views = corner_sim.draw_views(sc, k, 5)
+        out.append(analysis.solve_location(label, sc.board, {v.name: v.image_points_px for v in views},
+                                           sc.model.image_size, {}, OPTIONS, resample=resampling.DEFAULT_GROUPS))
+    return out
+
+
+@pytest.mark.parametrize("mode", ["shared", "per_location"])
+def test_apply_mode_on_two_threads_equals_one_thread_to_the_bit(mode) -> None:
+    """The demo's 6 locations under `mode` with 2 threads: every location's camera model, view poses (rad, mm)
+    and uncertainty (σ(ΔY) mm, the shared model's jackknife, the consistency check) equal one thread's."""
+    sc = corner_sim.scene(4)
+    outcomes = _outcomes(sc)
+    one = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS)
+    two = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, workers=2)
+    assert [o.label for o in two] == [o.label for o in one]
+    for a, b in zip(one, two, strict=True):
+        assert a.uncertainty == b.uncertainty
+        assert (a.model.fx, a.model.fy, a.model.cx, a.model.cy, a.model.rms_px) == \
+               (b.model.fx, b.model.fy, b.model.cx, b.model.cy, b.model.rms_px)
+        assert np.array_equal(a.model.dist, b.model.dist)
+        for va, vb in zip(a.views, b.views, strict=True):
+            assert np.array_equal(va.rvec, vb.rvec) and np.array_equal(va.tvec_mm, vb.tvec_mm)
+    assert all(o.uncertainty["intrinsics_mode"] == mode for o in two)
