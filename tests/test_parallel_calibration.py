@@ -83,3 +83,26 @@ def test_apply_mode_on_two_threads_equals_one_thread_to_the_bit(mode) -> None:
         for va, vb in zip(a.views, b.views, strict=True):
             assert np.array_equal(va.rvec, vb.rvec) and np.array_equal(va.tvec_mm, vb.tvec_mm)
     assert all(o.uncertainty["intrinsics_mode"] == mode for o in two)
+
+
+@pytest.mark.parametrize("drop", [False, True])
+@pytest.mark.parametrize("location", [None, 2])
+def test_the_k1k2_solve_started_ahead_gives_the_same_calibration(location, drop, monkeypatch) -> None:
+    """`calibrate` with 2 workers (the k1k2p1p2 solve started beside the k1k2p1p2k3 one) returns the same K (px),
+    distortion, σ, view poses (rad, mm) and k3 decision as with one: the joint demo views and one location's 8
+    views, k3 kept or dropped (the decision `k3_undetermined` makes fixed here, so both branches run)."""
+    from vantage.core import calibration
+
+    monkeypatch.setattr(calibration, "k3_undetermined", lambda result: drop)
+    sc = corner_sim.scene(4)
+    views = _joint_views(False) if location is None else corner_sim.draw_views(sc, location, 11)
+    options = CalibrationOptions(drop_undetermined_k3=True)  # the import's default
+    one = calibrate(views, sc.model.image_size, options)
+    two = calibrate(views, sc.model.image_size, options, workers=2)
+    assert (one.k3_dropped is not None) == (two.k3_dropped is not None) == drop
+    if drop:
+        assert one.k3_dropped == two.k3_dropped and one.dist_model == two.dist_model == "k1k2p1p2"
+    assert np.array_equal(one.K, two.K) and np.array_equal(one.dist, two.dist) and one.std == two.std
+    assert one.rms_px == two.rms_px
+    for a, b in zip(one.views, two.views, strict=True):
+        assert np.array_equal(a.rvec, b.rvec) and np.array_equal(a.tvec_mm, b.tvec_mm)

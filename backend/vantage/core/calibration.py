@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -76,7 +78,7 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
 
 def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
               options: CalibrationOptions | None = None, *, exclude: Iterable[str] = (),
-              board: Board | None = None) -> CalibrationResult:
+              board: Board | None = None, workers: int = 1) -> CalibrationResult:
     """Zhang calibration of the views not in `exclude` (names).
 
     `views`: image points (n, 2) px and object points (n, 3) mm, board frame (planar, z = 0 for OpenCV's
@@ -86,6 +88,8 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     With `options.drop_undetermined_k3` and model k1k2p1p2k3, a k3 the views do not determine
     (`k3_undetermined`) is dropped: the result is the k1k2p1p2 solve, its `k3_dropped` the (k3, σ_k3) of
     the first one. The result's options are those of the solve it is (the flag off: its model is fixed).
+    With `workers` > 1 that k1k2p1p2 solve runs on a second thread beside the first (OpenCV releases the
+    GIL) and is used only if k3 is dropped: the same result, one solve's wall time instead of two.
     """
     opts = options or CalibrationOptions()
     all_views = _validate(views)
@@ -100,18 +104,30 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     if len(used) < 2:
         raise CalibrationError(f"calibration needs at least 2 usable views, got {len(used)}"
                                + (f" after excluding {excl}" if excl else ""))
-    solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board)
-    if opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3" and k3_undetermined(solved):
-        # the views do not determine k3: the model is the next simpler one, and the result says why
-        k3, sigma_k3 = float(solved.dist[4]), solved.std["k3"]
-        first = solved.seconds
-        solved = _solve(used, all_views, (w, h), replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False),
-                        excl, board)
-        solved.seconds += first
-        solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
+    may_drop = opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3"
+    simpler = replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False)
+    ahead_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-k1k2") \
+        if may_drop and workers > 1 else None
+    with ahead_pool if ahead_pool is not None else nullcontext() as pool:
+        ahead = None if pool is None else pool.submit(_solve, used, all_views, (w, h), simpler, excl, board)
+        solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board)
+        if may_drop and k3_undetermined(solved):
+            # the views do not determine k3: the model is the next simpler one, and the result says why
+            k3, sigma_k3 = float(solved.dist[4]), solved.std["k3"]
+            first = solved.seconds
+            solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board)
+            solved.seconds += first
+            solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
     if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
         return replace(refine_with_skew(solved), k3_dropped=solved.k3_dropped)
     return solved
+
+
+def _simpler(ahead: Future[CalibrationResult] | None, used: Sequence[ViewCorrespondence],
+             all_views: list[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions, excl: list[str],
+             board: Board | None) -> CalibrationResult:
+    """The k1k2p1p2 solve (`opts`) of `calibrate`: the one started ahead on a thread, or solved now."""
+    return ahead.result() if ahead is not None else _solve(used, all_views, size, opts, excl, board)
 
 
 def k3_undetermined(result: CalibrationResult) -> bool:

@@ -101,7 +101,7 @@ def joint_model(board: Board, outcomes: list[LocationResult], options: Calibrati
     if not located:
         return None
     views = {o.label: used_views(board, o) for o in located}
-    result = intr.joint_calibrate(views, located[0].image_size, options, board=board)
+    result = intr.joint_calibrate(views, located[0].image_size, options, board=board, workers=workers)
     reps = resampling.resample_calibration(result, resample, workers) if resample else None
     n = sum(len(v) for v in views.values())
     return SharedModel(result.camera_model(), dict(result.std), reps,
