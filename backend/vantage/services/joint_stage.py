@@ -56,14 +56,28 @@ def _pose(rvec: Any, tvec: Any) -> np.ndarray:
     return T
 
 
+def _flange_poses(robot: dict[str, np.ndarray], stops: list[str], he: dict[str, Any]) -> np.ndarray:
+    """base_from_flange (n, 4, 4) mm of `stops` as the location's sequential hand-eye `he` solved with them: `robot`
+    (stop → 4×4, translations as read) with the translations multiplied by `he`'s `pose_units.rescaled_by` (a pose
+    file whose detected unit the motions corrected by ×1000 or ×0.001; `services.handeye.solve`), so the joint
+    adjustment, its flange-pose prior (σ in mm) and the tracker's readings see the same mm poses."""
+    units = he.get("pose_units")
+    scale = units.get("rescaled_by") if isinstance(units, dict) else None
+    F = np.array([robot[s] for s in stops], dtype=np.float64)
+    if scale is not None and float(scale) != 1.0:
+        F[:, :3, 3] *= float(scale)
+    return F
+
+
 def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict[str, Any] | None]],
                     robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False,
                     repeatability: tuple[float, float] | None = None, tracker: dict[str, np.ndarray] | None = None,
                     tracker_sigma_mm: float | None = None) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
     """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
     with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
-    `robot` stop → base_from_flange (4, 4) mm; `shared`: one camera model for every location (the session's
-    `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported
+    `robot` stop → base_from_flange (4, 4) mm as read: a location whose hand-eye rescaled them
+    (`pose_units.rescaled_by`) is adjusted with them rescaled the same way (`_flange_poses`); `shared`: one camera
+    model for every location (the session's `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported
     flange position mm and orientation deg, session.json's robot.repeatability) is the prior of the flange
     poses' adjustment; None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved
     hand-eye's; a location of another mount keeps its sequential numbers. `tracker` (stop → the SMR read there,
@@ -99,7 +113,7 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                                  [np.asarray(v.corners_px, dtype=np.float64) for v in views],
                                  [np.arange(len(P))] * len(views),
                                  np.array([_pose(v.rvec, v.tvec_mm) for v in views]),
-                                 base_from_flange=np.array([robot[v.stop] for v in views]),
+                                 base_from_flange=_flange_poses(robot, [v.stop for v in views], he),
                                  base_from_cam=np.asarray(he[cam_key], dtype=np.float64)))
     if not locs:
         return measured
