@@ -73,18 +73,17 @@ def adjust_measured(board: Board, measured: list[tuple[LocationResult, Any, dict
                     robot: dict[str, np.ndarray], *, shared: bool, skew: bool = False,
                     repeatability: tuple[float, float] | None = None, tracker: dict[str, np.ndarray] | None = None,
                     tracker_sigma_mm: float | None = None) -> list[tuple[LocationResult, Any, dict[str, Any] | None]]:
-    """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them)
-    with the hand-eye of every location that has one replaced by the joint adjustment's (module docstring).
-    `robot` stop → base_from_flange (4, 4) mm as read: a location whose hand-eye rescaled them
-    (`pose_units.rescaled_by`) is adjusted with them rescaled the same way (`_flange_poses`); `shared`: one camera
-    model for every location (the session's `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported
-    flange position mm and orientation deg, session.json's robot.repeatability) is the prior of the flange
-    poses' adjustment; None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved
-    hand-eye's; a location of another mount keeps its sequential numbers. `tracker` (stop → the SMR read there,
-    tracker frame mm; eye-to-hand) joins the adjustment with tracker_from_base and the SMR point as unknowns
-    (`tracker_block`); every location's `adjustment.tracker` says which path produced its numbers. Each reading is
-    weighed by `tracker_sigma_mm` (σ per axis, mm, session.json's tracker.sigma_mm); None: `TRACKER_SIGMA_MM`,
-    written as assumed.
+    """`measured` ((result, registration, handeye dict) per location, as `resolve.measure_location` gives them) with the
+    hand-eye of every location that has one replaced by the joint adjustment's (module docstring). `robot` stop →
+    base_from_flange (4, 4) mm as read: a location whose hand-eye rescaled them (`pose_units.rescaled_by`) is adjusted
+    with them rescaled the same way (`_flange_poses`); `shared`: one camera model for every location (the session's
+    `analysis.intrinsics` is "shared"), else one per location. `repeatability` (σ per axis of the reported flange
+    position mm and orientation deg, session.json's robot.repeatability) is the prior of the flange poses' adjustment;
+    None: `ROBOT_REPEATABILITY`, written as assumed. The mount is the first solved hand-eye's; a location of another
+    mount keeps its sequential numbers. `tracker` (stop → the SMR read there, tracker frame mm; eye-to-hand) joins the
+    adjustment with tracker_from_base and the SMR point as unknowns (`tracker_block`); every location's
+    `adjustment.tracker` says which path produced its numbers. Each reading is weighed by `tracker_sigma_mm` (σ per
+    axis, mm, session.json's tracker.sigma_mm); None: `TRACKER_SIGMA_MM`, written as assumed.
     """
     P = board.object_points()
     idx, locs, intr0 = [], [], []
