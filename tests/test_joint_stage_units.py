@@ -7,16 +7,23 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
+from tests.factories import BOARD, add_robot_poses, flanges_seeing, make_synthetic_session
 from vantage.core.calibration_types import CalibrationOptions
+from vantage.core.handeye_solvers import rotation_angle_deg
 from vantage.core.robot_pose import FlangePoses
 from vantage.core.simulate import build_scene, geometry, scenario_from_dict
 from vantage.core.simulate.robot import robot_truth
+from vantage.services import handeye as handeye_svc
 from vantage.services.analysis import solve_location
 from vantage.services.joint_stage import adjust_measured
 from vantage.services.pipeline.measure import hand_eye
+from vantage.services.resolve import resolve_session
+from vantage.store.models import Session as SessionRow
+from vantage.store.results import location_result
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +96,42 @@ def test_poses_rescaled_from_metres_give_the_joint_numbers_of_the_same_poses_in_
     for a, b in zip(exact, metres, strict=True):
         np.testing.assert_allclose(b["base_from_cam"], a["base_from_cam"], atol=1e-5)
         assert b["overall_mm"] == pytest.approx(a["overall_mm"], abs=1e-5)
+
+
+def test_a_resolve_rescales_stored_poses_as_the_import_did_and_adjusts_them_jointly(db_factory, migrated) -> None:
+    """A stored session whose robot poses are in metres (stored as read; the import's hand-eye rescaled them ×1000
+    and said so in `pose_units`), `analysis.adjustment: joint`: the re-solve rescales them again (not refused as
+    declared mm) and the joint adjustment sees them in mm: the camera within 4σ (its own covariance) of where
+    the synthetic cell has it (a 2-location cell of small motions: σ 0.5–1.7 mm, 0.02–0.11°)."""
+    truth = make_synthetic_session(db_factory, migrated.data_dir, locations=("LOC1", "LOC2"))
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = cv2.Rodrigues(np.radians([0.0, 0.0, 20.0]))[0], (10.0, -20.0, 100.0)
+    metres = _scaled(flanges_seeing(truth, X), 0.001)
+    note = "poses.txt: positions read as millimetres (detected)"
+    with db_factory() as db, db.begin():
+        session = db.get(SessionRow, truth.session_id)
+        assert session is not None
+        session.analysis = {"adjustment": "joint", "intrinsics": "shared"}
+        add_robot_poses(session, metres)
+        db.flush()
+        robot = handeye_svc.robot_of(session)
+        robot.units_note, robot.units_declared = note, False  # as the import read the pose file
+        for loc in session.locations:
+            result = location_result(loc)
+            handeye_svc.apply(loc, hand_eye(BOARD, result, robot, {}))
+            assert loc.hand_eye.result["pose_units"]["rescaled_by"] == pytest.approx(1000.0)
+    with db_factory() as db, db.begin():
+        session = db.get(SessionRow, truth.session_id)
+        resolve_session(session, migrated.data_dir, resample=0)
+    with db_factory() as db:
+        session = db.get(SessionRow, truth.session_id)
+        for loc in session.locations:
+            he = loc.hand_eye.result
+            assert "message" not in he, he.get("message")
+            assert he["pose_units"] == {"note": note, "rescaled_by": pytest.approx(1000.0)}
+            assert he["adjustment"]["source"] == "joint", he["adjustment"]
+            r_wc, t_wc = truth.world_from_cam[loc.label]
+            sd = he["adjustment"]["base_from_cam_sd"]  # the joint covariance's σ (mm, deg)
+            found = np.asarray(he["base_from_cam"])
+            assert np.all(np.abs(found[:3, 3] - t_wc) < 4 * np.asarray(sd["translation_mm"])), (found, t_wc, sd)
+            assert rotation_angle_deg(found[:3, :3], r_wc) < 4 * np.linalg.norm(sd["rotation_deg"]), sd
