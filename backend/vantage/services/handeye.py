@@ -78,10 +78,18 @@ def as_stored(poses: RobotPoses) -> RobotPoses:
 
 def robot_of(session: SessionRow) -> FlangePoses:
     """stop → base_from_flange (4, 4), mm, of the stored robot poses, with the session's mount and declared
-    repeatability (σ per axis, mm and deg; None when session.json did not declare it)."""
+    repeatability (σ per axis, mm and deg; None when session.json did not declare it), and how a pose file's
+    units were read (the first stored hand-eye's `pose_units`): the poses are stored as read, so a detected unit
+    the import's motions rescaled is rescaled again by every later solve (re-solve, added calibration,
+    extension) rather than refused as declared."""
     rep = session.robot_repeatability
     out = FlangePoses(mount=session.robot_mount, repeatability=None if not rep else
                       (float(rep["translation_mm"]), float(rep["rotation_deg"])))
+    units = next((u for loc in session.locations if loc.hand_eye is not None
+                  for u in [loc.hand_eye.result.get("pose_units")] if isinstance(u, dict)), None)
+    if units is not None:
+        out.units_note = units.get("note")
+        out.units_declared = units.get("rescaled_by", 1.0) == 1.0
     for p in session.robot_poses:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = matrix_from_rvec(p.rvec), (p.x_mm, p.y_mm, p.z_mm)

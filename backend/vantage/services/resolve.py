@@ -344,11 +344,6 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES]
     overrides = exclude or {}
     robot = handeye_svc.robot_of(session)
-    # the poses are stored as read: a pose file's detected unit the import's motions rescaled is rescaled again
-    units = next((u for loc in located if loc.hand_eye is not None
-                  for u in [loc.hand_eye.result.get("pose_units")] if isinstance(u, dict)), None)
-    if units is not None:
-        robot.units_note, robot.units_declared = units.get("note"), units.get("rescaled_by", 1.0) == 1.0
     # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
     coupled = joint_inputs.couples_locations(opts, robot)
     outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode, report,
