@@ -1,7 +1,16 @@
-"""The FastAPI application factory."""
+"""The FastAPI application factory.
+
+What does not depend on the settings is built once per process and shared by every app `create_app` makes: the
+routes (FastAPI resolves each route's parameters and response models when a router is included, ≈ 0.1 CPU-s for
+this app's ≈ 100 routes), the page templates (Jinja compiles each template once per environment) and the OpenAPI
+document. A process that builds many apps (the tests, one per test) pays for them once; a server, once anyway.
+"""
 
 from __future__ import annotations
 
+import copy
+import functools
+import json
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -11,6 +20,7 @@ import anyio
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
+from starlette.routing import BaseRoute
 from starlette_compress import CompressMiddleware
 
 from vantage import __version__
@@ -50,8 +60,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.session_factory = make_session_factory(engine)
         app.state.placement_pages = ResponseMemo(DataVersion(engine))
         app.state.plan_limiter = anyio.CapacityLimiter(settings.plan_concurrency)
-        app.state.templates = Jinja2Templates(directory=WEB_DIR / "templates")
-        filters.install(app.state.templates)
+        app.state.templates = page_templates()
         recover(app.state.session_factory, settings)
         runner = JobRunner(app.state.session_factory, max_workers=settings.jobs, stop_wait_s=settings.job_stop_wait_s)
         app.state.jobs = runner
@@ -85,22 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     errors.install(app)
     error_pages.install(app)  # pages answer errors as pages, the API keeps JSON
-    api = APIRouter(prefix="/api/v1")
-    api.include_router(health.router)
-    api.include_router(sessions.router)
-    api.include_router(jobs.router)
-    api.include_router(placements.router)
-    api.include_router(calibrations.router)
-    api.include_router(viewer.api_router)
-    api.include_router(plan.router)
-    app.include_router(api)
-    app.include_router(pages.router)
-    app.include_router(plan.pages)
-    app.include_router(viewer.router)
-    app.include_router(auth.router)
-    app.include_router(docs.router)
-    app.include_router(readme.router)
-    app.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    app.router.routes.extend(_routes())
     _document_bearer_auth(app)
     # The last added runs first: headers go on every response, the access check's refusals included.
     app.add_middleware(BodyLimitMiddleware)
@@ -115,6 +109,48 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+@functools.cache
+def page_templates() -> Jinja2Templates:
+    """The page templates with the house's filters, one environment per process (templates compiled once each;
+    Jinja still reloads a template whose file changed)."""
+    templates = Jinja2Templates(directory=WEB_DIR / "templates")
+    filters.install(templates)
+    return templates
+
+
+@functools.cache
+def _routes() -> tuple[BaseRoute, ...]:
+    """Every route of the app (API under /api/v1, pages, viewer, docs, /static), included once per process into
+    a router configured as FastAPI configures an app's own (`default_response_class`), whose entries each app
+    then shares: FastAPI keeps a route's resolved parameters and response models on the included entry.
+
+    Shared entries carry no app, so `app.dependency_overrides` is not consulted by these routes (nothing in the
+    product or its tests overrides a dependency)."""
+    root = APIRouter(default_response_class=FiniteJSONResponse)
+    api = APIRouter(prefix="/api/v1")
+    api.include_router(health.router)
+    api.include_router(sessions.router)
+    api.include_router(jobs.router)
+    api.include_router(placements.router)
+    api.include_router(calibrations.router)
+    api.include_router(viewer.api_router)
+    api.include_router(plan.router)
+    root.include_router(api)
+    root.include_router(pages.router)
+    root.include_router(plan.pages)
+    root.include_router(viewer.router)
+    root.include_router(auth.router)
+    root.include_router(docs.router)
+    root.include_router(readme.router)
+    root.mount("/static", StaticFiles(directory=WEB_DIR / "static"), name="static")
+    return tuple(root.routes)
+
+
+#: The OpenAPI document of the apps `create_app` made in this process, by their `servers` (FastAPI adds the
+#: request's root path there): the same routes, title and version give the same document (≈ 0.5 CPU-s to build).
+_OPENAPI_DOCUMENTS: dict[str, dict[str, Any]] = {}
+
+
 def _document_bearer_auth(app: FastAPI) -> None:
     """Declare the bearer token in the OpenAPI schema, so Swagger UI's "Authorize" sends it (a bearer request
     needs no CSRF header, which Swagger UI's own requests lack). Optional: `{}` is the no-token case."""
@@ -122,12 +158,15 @@ def _document_bearer_auth(app: FastAPI) -> None:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            schema = build()
-            schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
-                "type": "http", "scheme": "bearer",
-                "description": "VANTAGE_TOKEN; needed only when the server has one (README, Access and security)"}}
-            schema["security"] = [{"bearer": []}, {}]
-            app.openapi_schema = schema
+            key = json.dumps(app.servers, sort_keys=True)
+            if key not in _OPENAPI_DOCUMENTS:
+                schema = build()
+                schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
+                    "type": "http", "scheme": "bearer",
+                    "description": "VANTAGE_TOKEN; needed only when the server has one (README, Access and security)"}}
+                schema["security"] = [{"bearer": []}, {}]
+                _OPENAPI_DOCUMENTS[key] = copy.deepcopy(schema)
+            app.openapi_schema = copy.deepcopy(_OPENAPI_DOCUMENTS[key])  # each app its own, as before
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
