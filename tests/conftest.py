@@ -10,6 +10,7 @@ import os
 # that with two (docs/development.md). The detection workers inherit it; the caller's setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import copy
 import multiprocessing
 import resource
 import shutil
@@ -199,11 +200,19 @@ def migrated_template(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]
 @pytest.fixture
 def migrated(settings: Settings, migrated_template: str, request: pytest.FixtureRequest) -> Settings:
     """`settings` with its database at the migrations' head (a copy of `migrated_template`); for a test that
-    uses `imported_session`, a copy of that session's imported template instead (database and data dir)."""
+    uses `imported_session` or a `seeded_database` fixture, a copy of that template instead (database and data
+    dir)."""
     settings.ensure_data_dir()
-    template: str | ImportedTemplate = migrated_template
-    if "imported_session" in request.fixturenames:
+    template: str | ImportedTemplate | SeededTemplate = migrated_template
+    sources = [name for name in request.fixturenames if name in _SEEDS or name == "imported_session"]
+    if len(sources) > 1:
+        raise pytest.UsageError(f"{request.node.nodeid}: a test's database starts from one template, not from "
+                                f"each of {', '.join(sources)}")
+    if sources == ["imported_session"]:
         template = request.getfixturevalue("imported_templates")(**request.getfixturevalue("imported_spec"))
+    elif sources:
+        template = request.getfixturevalue("seeded_templates")(sources[0])
+    if not isinstance(template, str):
         shutil.copytree(template.data_dir, settings.data_dir, dirs_exist_ok=True)
     if TEST_DATABASE_URL is None:
         if isinstance(template, str):
@@ -221,6 +230,98 @@ def _recreate_from(settings: Settings, template_db: str) -> None:
         with admin.connect() as conn:  # the empty database `database_url` made, re-made from the template
             conn.execute(text(f'DROP DATABASE "{url.database}" WITH (FORCE)'))
             conn.execute(text(f'CREATE DATABASE "{url.database}" TEMPLATE "{template_db}"'))
+    finally:
+        admin.dispose()
+
+
+#: The seeds `seeded_database` made fixtures of, by the fixture's name (unique in the suite).
+_SEEDS: dict[str, Callable[[sessionmaker[Session], Path], Any]] = {}
+
+
+def seeded_database(seed: Callable[[sessionmaker[Session], Path], Any]) -> Any:
+    """Make `seed(factory, data_dir) -> value` a fixture of the same name: a test that asks for it starts from a
+    database and data dir that `seed` filled once per test run (on a copy of `migrated_template`), copied for
+    the test like `migrated_template` is, and gets a copy of `value`. For seeds of many rows that tests only read
+    or change in their own copy: inserting them again for each test cost up to 0.3 CPU-s."""
+    name = seed.__name__
+    if _SEEDS.setdefault(name, seed) is not seed:
+        raise pytest.UsageError(f"two seeded databases are named {name!r} ({seed.__module__} and "
+                                f"{_SEEDS[name].__module__}): fixture names of seeds must be unique")
+
+    @pytest.fixture(name=name)
+    def fixture(migrated: Settings, seeded_templates: Callable[[str], SeededTemplate]) -> Any:
+        return copy.deepcopy(seeded_templates(name).value)
+
+    fixture.__doc__ = seed.__doc__
+    return fixture
+
+
+@dataclass(frozen=True)
+class SeededTemplate:
+    """A database a seed filled once per test run: its data dir (the SQLite file too) and, on PostgreSQL, its
+    template database; `value` is what the seed returned."""
+
+    data_dir: Path
+    database: str
+    value: Any
+
+
+@pytest.fixture(scope="session")
+def seeded_templates(tmp_path_factory: pytest.TempPathFactory,
+                     migrated_template: str) -> Iterator[Callable[[str], SeededTemplate]]:
+    """`seeded_templates(name) -> SeededTemplate`: the seed registered as `name`, run once per test run."""
+    built: dict[str, SeededTemplate] = {}
+
+    def build(name: str) -> SeededTemplate:
+        if name not in built:
+            data_dir = tmp_path_factory.mktemp(f"seeded-{name}") / "data"
+            database = _template_copy(migrated_template, data_dir)
+            settings = Settings(data_dir=data_dir, database_url=_url_of(database))
+            engine = make_engine(settings.resolved_database_url)
+            try:
+                value = _SEEDS[name](make_session_factory(engine), data_dir)
+            finally:
+                engine.dispose()  # no connection left on a template
+            built[name] = SeededTemplate(data_dir, database, value)
+        return built[name]
+
+    yield build
+    _drop_databases([t.database for t in built.values()])
+
+
+def _template_copy(migrated_template: str, data_dir: Path) -> str:
+    """A new database at the migrations' head for a template: the SQLite file in `data_dir`, or the name of a new
+    PostgreSQL database made from `migrated_template`."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    if TEST_DATABASE_URL is None:
+        shutil.copyfile(migrated_template, data_dir / "vantage.sqlite3")
+        return str(data_dir / "vantage.sqlite3")
+    database = f"vantage_seeded_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{database}" TEMPLATE "{migrated_template}"'))
+    finally:
+        admin.dispose()
+    return database
+
+
+def _url_of(database: str) -> str | None:
+    """The URL of a template database `_template_copy` made: None on SQLite (the data dir's file)."""
+    if TEST_DATABASE_URL is None:
+        return None
+    return make_url(TEST_DATABASE_URL).set(database=database).render_as_string(hide_password=False)
+
+
+def _drop_databases(names: list[str]) -> None:
+    """Drop the PostgreSQL template databases `names` (nothing on SQLite: the files go with the temporary dirs)."""
+    if TEST_DATABASE_URL is None or not names:
+        return
+    admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as conn:
+            for name in names:
+                conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
     finally:
         admin.dispose()
 

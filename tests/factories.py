@@ -115,6 +115,22 @@ def render_board(board: Board, cam_from_board: Rigid, px_per_mm: float = 4.0) ->
                                borderValue=128)
 
 
+#: The encoded image of BOARD at each exact pose, by (extension, r, t): a view's image depends on nothing else,
+#: and the sessions' true poses repeat (constant cameras and path), so each is rendered and encoded once per
+#: process (≈ 3 ms a view, 15 views a session) and every session stores the bytes it would have rendered.
+_ENCODED: dict[tuple[str, bytes, bytes], bytes] = {}
+
+
+def _encoded_view(ext: str, r: NDArray[np.float64], t: NDArray[np.float64]) -> bytes:
+    """The PNG/JPEG (`ext`) bytes of BOARD seen at cam_from_board = (r, t), t in mm (OpenCV camera frame)."""
+    key = (ext, r.tobytes(), t.tobytes())
+    if key not in _ENCODED:
+        ok, buf = cv2.imencode(ext, render_board(BOARD, (r, t)))
+        assert ok
+        _ENCODED[key] = buf.tobytes()
+    return _ENCODED[key]
+
+
 @dataclass
 class SyntheticSession:
     session_id: int
@@ -173,10 +189,8 @@ def make_synthetic_session(factory: sessionmaker[Session], data_dir: Path, *, re
                 views.append(ViewResult(stop=stop, corners_px=detected, rvec=rvec, tvec_mm=t, rms_px=rms,
                                         residuals_px=residuals))
                 ext = ".png" if label != "LOC2" else ".jpg"
-                ok, buf = cv2.imencode(ext, render_board(board, (r, t)))
-                assert ok
                 tmp = scratch / f"{label}-{stop}{ext}"
-                tmp.write_bytes(buf.tobytes())
+                tmp.write_bytes(_encoded_view(ext, r, t))
                 info = store.put(tmp)
                 truth.image_paths[(label, stop)] = store.absolute(info.rel_path)
                 images[stop] = db.query(ImageRow).filter_by(sha256=info.sha256).one_or_none() or ImageRow(

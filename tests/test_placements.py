@@ -9,6 +9,7 @@ from datetime import UTC, datetime, timedelta
 
 import pytest
 
+from tests.conftest import seeded_database
 from vantage.services.placements import COLUMNS, SORT_KEYS
 from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
 
@@ -17,12 +18,12 @@ BOARDS = [(11, 8, 15.0), (9, 6, 25.0)]
 T0 = datetime(2026, 1, 1, tzinfo=UTC)
 
 
-@pytest.fixture
-def seeded(db_factory):
+@seeded_database
+def seeded(factory, data_dir):
     """60 sessions × 5 locations = 300 placements with known values, plus one hidden importing session."""
     rng = random.Random(7)
     rows = []
-    with db_factory() as db, db.begin():
+    with factory() as db, db.begin():
         for i in range(60):
             cam = CAMERAS[i % 3]
             cols, rs, sq = BOARDS[i % 2]
