@@ -19,8 +19,8 @@ T0 = datetime(2026, 1, 1, tzinfo=UTC)
 
 
 @seeded_database
-def seeded(factory, data_dir):
-    """60 sessions × 5 locations = 300 placements with known values, plus one hidden importing session."""
+def placements_seed(factory, data_dir):
+    """60 sessions × 5 locations = 300 placements with known values (inserted once per run, copied per test)."""
     rng = random.Random(7)
     rows = []
     with factory() as db, db.begin():
@@ -42,11 +42,19 @@ def seeded(factory, data_dir):
                 rows.append({"session": s.name, "camera": cam, "board": (cols, rs, sq), "created": created,
                              "label": f"LOC{k + 1}", "dy": dy, "err": err, "filter": best})
             db.add(s)
+    return rows
+
+
+@pytest.fixture
+def seeded(client, placements_seed, db_factory):
+    """The 300 placements of `placements_seed`, plus one hidden session still importing: added once the app runs
+    (the app's start would clear it as left over from an unclean stop), so every listing must leave it out."""
+    with db_factory() as db, db.begin():
         hidden = Session(name="run hidden", notes="", board_spec=BoardSpec(cols=11, rows=8, square_mm=15),
                          camera=Camera(name=CAMERAS[0]), status=SessionStatus.IMPORTING)
         hidden.locations.append(CameraLocation(label="LOC1", d_mm=0, delta_y_mean_mm=1.0, overall_error_mm=0.1))
         db.add(hidden)
-    return rows
+    return placements_seed
 
 
 def _fetch_all(client, **params):
