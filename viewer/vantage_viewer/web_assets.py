@@ -18,10 +18,8 @@ import shutil
 import tempfile
 import threading
 import zipfile
+from importlib import import_module
 from pathlib import Path
-
-import rerun
-import rerun_bindings
 
 ASSETS = ("index.html", "re_viewer.js", "re_viewer_bg.wasm")
 MEDIA_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -39,7 +37,9 @@ class AssetsUnavailableError(RuntimeError):
 
 
 def version() -> str:
-    return rerun.__version__
+    """The installed rerun-sdk's version. rerun is imported here, not with this module: the API imports this
+    module at start and the SDK costs ≈ 1 CPU-s and tens of MB to import, which only the viewer's files need."""
+    return str(import_module("rerun").__version__)
 
 
 def _leb128(buf: mmap.mmap | bytes, pos: int) -> tuple[int, int]:
@@ -85,7 +85,7 @@ def _from_extension_module(path: Path) -> dict[str, bytes]:
 
 def read_assets() -> dict[str, bytes]:
     """The three files as bytes, from rerun's web_viewer.zip if the wheel has one, else its extension module."""
-    archive = Path(rerun.__file__).parent / "web_viewer.zip"
+    archive = Path(import_module("rerun").__file__ or "").parent / "web_viewer.zip"
     if archive.is_file():
         with zipfile.ZipFile(archive) as z:
             names = {Path(n).name: n for n in z.namelist()}
@@ -93,7 +93,7 @@ def read_assets() -> dict[str, bytes]:
             if missing:
                 raise AssetsUnavailableError(f"{archive} lacks {', '.join(missing)}")
             return {a: z.read(names[a]) for a in ASSETS}
-    module = Path(rerun_bindings.rerun_bindings.__file__)
+    module = Path(import_module("rerun_bindings.rerun_bindings").__file__ or "")
     return _from_extension_module(module)
 
 

@@ -18,7 +18,6 @@ from vantage.api.security import own_url
 from vantage.errors import NotFoundError
 from vantage.services.sessions import get_session
 from vantage_viewer import web_assets
-from vantage_viewer.recording import session_recording_bytes
 
 api_router = APIRouter(prefix="/sessions", tags=["viewer"], responses=error_responses(*AUTH_ERRORS, 422))
 router = APIRouter(include_in_schema=False)
@@ -31,6 +30,8 @@ router = APIRouter(include_in_schema=False)
                            **error_responses(404)})
 def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep,
                       location: str | None = None) -> Response:
+    from vantage_viewer.recording import session_recording_bytes  # the Rerun SDK, imported on first use
+
     data = session_recording_bytes(db, session_id, settings.data_dir, selected=location or None)
     return Response(data, media_type="application/octet-stream", headers={
         "Content-Disposition": f'inline; filename="vantage-session-{session_id}.rrd"', "Cache-Control": "no-store"})
