@@ -27,11 +27,20 @@ ENTRY_POINTS = ("vantage.api.app", "vantage.jobs.contrib.procrastinate", "vantag
                 "vantage.services.importer", "vantage.services.import_run", "vantage.services.detection_pool")
 
 
+#: Entry points that load no Rerun SDK either (≈ 56 MB): the API server imports it when a recording or the
+#: viewer's files are first asked for.
+NO_RERUN = ("vantage.api.app",)
+
+
 @pytest.mark.parametrize("module", ENTRY_POINTS)
 def test_the_processes_that_import_load_no_scipy(module: str) -> None:
-    probe = f"import sys, {module}; print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
+    probe = (f"import sys, {module}; print(sorted(m for m in sys.modules "
+             "if m.split('.')[0] in ('scipy', 'rerun', 'rerun_bindings')))")
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, check=True)
-    assert json.loads(done.stdout.strip().replace("'", '"')) == [], f"importing {module} loads scipy"
+    loaded = json.loads(done.stdout.strip().replace("'", '"'))
+    assert [m for m in loaded if m.split(".")[0] == "scipy"] == [], f"importing {module} loads scipy"
+    if module in NO_RERUN:
+        assert loaded == [], f"importing {module} loads the Rerun SDK: {loaded[:5]}"
 
 
 def test_an_import_without_a_robot_loads_no_scipy(tmp_path: Path, simulated, monkeypatch) -> None:
