@@ -1,4 +1,4 @@
-"""Apps made by `create_app` in one process share their routes, templates and OpenAPI document, not their state."""
+"""Apps made by `create_app` in one process share their routes and page templates, not their state."""
 
 from __future__ import annotations
 
@@ -11,17 +11,6 @@ from vantage.api.app import create_app
 from vantage.settings import Settings
 from vantage.store import migrate
 from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
-
-
-def test_each_app_has_its_own_copy_of_the_shared_openapi_document(migrated: Settings) -> None:
-    first, second = create_app(migrated), create_app(migrated)
-    document = first.openapi()
-    assert second.openapi() == document and second.openapi() is not document
-    document["info"]["title"] = "changed by a caller"
-    document["paths"].clear()
-    third = create_app(migrated).openapi()
-    assert third["info"]["title"] == "Vantage" and "/api/v1/health" in third["paths"]
-    assert third["components"]["securitySchemes"]["bearer"]["scheme"] == "bearer"
 
 
 def test_apps_sharing_routes_each_answer_from_their_own_database(migrated: Settings, db_factory,

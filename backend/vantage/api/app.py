@@ -2,15 +2,14 @@
 
 What does not depend on the settings is built once per process and shared by every app `create_app` makes: the
 routes (FastAPI resolves each route's parameters and response models when a router is included, ≈ 0.1 CPU-s for
-this app's ≈ 100 routes), the page templates (Jinja compiles each template once per environment) and the OpenAPI
-document. A process that builds many apps (the tests, one per test) pays for them once; a server, once anyway.
+this app's ≈ 100 routes), and the page templates (Jinja compiles each template once per environment). Not the
+OpenAPI document: each app builds its own when first asked, since it lists what is registered then (file
+formats). A process that builds many apps (the tests, one per test) pays for them once; a server, once anyway.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
-import json
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -146,11 +145,6 @@ def _routes() -> tuple[BaseRoute, ...]:
     return tuple(root.routes)
 
 
-#: The OpenAPI document of the apps `create_app` made in this process, by their `servers` (FastAPI adds the
-#: request's root path there): the same routes, title and version give the same document (≈ 0.5 CPU-s to build).
-_OPENAPI_DOCUMENTS: dict[str, dict[str, Any]] = {}
-
-
 def _document_bearer_auth(app: FastAPI) -> None:
     """Declare the bearer token in the OpenAPI schema, so Swagger UI's "Authorize" sends it (a bearer request
     needs no CSRF header, which Swagger UI's own requests lack). Optional: `{}` is the no-token case."""
@@ -158,15 +152,12 @@ def _document_bearer_auth(app: FastAPI) -> None:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            key = json.dumps(app.servers, sort_keys=True)
-            if key not in _OPENAPI_DOCUMENTS:
-                schema = build()
-                schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
-                    "type": "http", "scheme": "bearer",
-                    "description": "VANTAGE_TOKEN; needed only when the server has one (README, Access and security)"}}
-                schema["security"] = [{"bearer": []}, {}]
-                _OPENAPI_DOCUMENTS[key] = copy.deepcopy(schema)
-            app.openapi_schema = copy.deepcopy(_OPENAPI_DOCUMENTS[key])  # each app its own, as before
+            schema = build()
+            schema.setdefault("components", {})["securitySchemes"] = {"bearer": {
+                "type": "http", "scheme": "bearer",
+                "description": "VANTAGE_TOKEN; needed only when the server has one (README, Access and security)"}}
+            schema["security"] = [{"bearer": []}, {}]
+            app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]

@@ -7,9 +7,12 @@ iframe, so there is one port, no CDN and no gRPC listener.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
+from sqlalchemy.orm import Session
 
 from vantage import __version__
 from vantage.api.deps import SessionDep, SessionId, SettingsDep
@@ -23,6 +26,14 @@ api_router = APIRouter(prefix="/sessions", tags=["viewer"], responses=error_resp
 router = APIRouter(include_in_schema=False)
 
 
+def session_recording_bytes(db: Session, session_id: int, data_dir: Path, *, selected: str | None = None) -> bytes:
+    """`vantage_viewer.recording.session_recording_bytes`, imported on the first call: it loads the Rerun SDK
+    (≈ 56 MB), which a server that is never asked for a recording need not hold."""
+    from vantage_viewer.recording import session_recording_bytes as build
+
+    return build(db, session_id, data_dir, selected=selected)
+
+
 @api_router.get("/{session_id}/recording.rrd", name="session_recording",
                 summary="The session as a Rerun recording (.rrd with its blueprint)",
                 response_class=Response,
@@ -30,8 +41,6 @@ router = APIRouter(include_in_schema=False)
                            **error_responses(404)})
 def session_recording(session_id: SessionId, db: SessionDep, settings: SettingsDep,
                       location: str | None = None) -> Response:
-    from vantage_viewer.recording import session_recording_bytes  # the Rerun SDK, imported on first use
-
     data = session_recording_bytes(db, session_id, settings.data_dir, selected=location or None)
     return Response(data, media_type="application/octet-stream", headers={
         "Content-Disposition": f'inline; filename="vantage-session-{session_id}.rrd"', "Cache-Control": "no-store"})
