@@ -7,9 +7,12 @@ iframe, so there is one port, no CDN and no gRPC listener.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
+from sqlalchemy.orm import Session
 
 from vantage import __version__
 from vantage.api.deps import SessionDep, SessionId, SettingsDep
@@ -18,10 +21,17 @@ from vantage.api.security import own_url
 from vantage.errors import NotFoundError
 from vantage.services.sessions import get_session
 from vantage_viewer import web_assets
-from vantage_viewer.recording import session_recording_bytes
 
 api_router = APIRouter(prefix="/sessions", tags=["viewer"], responses=error_responses(*AUTH_ERRORS, 422))
 router = APIRouter(include_in_schema=False)
+
+
+def session_recording_bytes(db: Session, session_id: int, data_dir: Path, *, selected: str | None = None) -> bytes:
+    """`vantage_viewer.recording.session_recording_bytes`, imported on the first call: it loads the Rerun SDK
+    (≈ 56 MB), which a server that is never asked for a recording need not hold."""
+    from vantage_viewer.recording import session_recording_bytes as build
+
+    return build(db, session_id, data_dir, selected=selected)
 
 
 @api_router.get("/{session_id}/recording.rrd", name="session_recording",
