@@ -8,7 +8,9 @@ third of the stops each) and the exports. The row's baseline is the import's cal
 (`analysis.solve_location`: Zhang, ΔY, the verdict and the resampled σ); the bare calibration without the
 resampled σ (resample=0) is timed in the same rounds too, and its ratio is written beside it (`details`), so
 the row cannot meet its target only because its baseline grew. Every round times the three alternately
-(order rotated), and the 1-minute load is sampled before each round.
+(order rotated), and the 1-minute load is sampled before each round. All three run with one BLAS thread, as
+the job runner runs every import's stages (`vantage.jobs.blas`; OpenBLAS's second thread spins on these small
+matrices), as benchmark 17 does.
 
 Top-level imports stay light (see bench/run.py).
 """
@@ -65,16 +67,19 @@ def bench_handeye(ctx: Any) -> dict[str, Any]:
     wall: dict[str, list[float]] = {name: [] for name in runs}
     cpu: dict[str, list[float]] = {name: [] for name in runs}
     loads: list[float] = []
-    calibrate()
-    handeye()  # warm-up: imports, OpenCV's first calls
-    order = list(runs)
-    for r in range(s.handeye_repeats):
-        loads.append(os.getloadavg()[0])
-        for name in order[r % 3:] + order[:r % 3]:
-            c0, t0 = time.process_time(), time.perf_counter()
-            runs[name]()
-            wall[name].append(time.perf_counter() - t0)
-            cpu[name].append(time.process_time() - c0)
+    from vantage.jobs.blas import one_blas_thread
+
+    with one_blas_thread():  # as the job runner runs every job
+        calibrate()
+        handeye()  # warm-up: imports, OpenCV's first calls
+        order = list(runs)
+        for r in range(s.handeye_repeats):
+            loads.append(os.getloadavg()[0])
+            for name in order[r % 3:] + order[:r % 3]:
+                c0, t0 = time.process_time(), time.perf_counter()
+                runs[name]()
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
 
     def ratio(a: str, b: str, clock: dict[str, list[float]]) -> list[float]:
         return [x / y for x, y in zip(clock[a], clock[b], strict=True)]
