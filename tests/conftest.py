@@ -355,22 +355,11 @@ def imported_templates(tmp_path_factory: pytest.TempPathFactory, migrated_templa
         if folder in built:
             return built[folder]
         data_dir = tmp_path_factory.mktemp("imported-template") / "data"
-        settings = Settings(data_dir=data_dir, database_url=None)
-        settings.ensure_data_dir()
-        database = str(data_dir / "vantage.sqlite3")
-        if TEST_DATABASE_URL is None:
-            shutil.copyfile(migrated_template, database)
-        else:
-            database = f"vantage_imported_{uuid.uuid4().hex[:12]}"
-            admin = create_engine(make_url(TEST_DATABASE_URL), isolation_level="AUTOCOMMIT")
-            try:
-                with admin.connect() as conn:
-                    conn.execute(text(f'CREATE DATABASE "{database}" TEMPLATE "{migrated_template}"'))
-            finally:
-                admin.dispose()
+        database = _template_copy(migrated_template, data_dir)
+        if TEST_DATABASE_URL is not None:
             databases.append(database)
-            url = make_url(TEST_DATABASE_URL).set(database=database).render_as_string(hide_password=False)
-            settings = Settings(data_dir=data_dir, database_url=url)
+        settings = Settings(data_dir=data_dir, database_url=_url_of(database))
+        settings.ensure_data_dir()
         # the app's lifespan disposes of its engine: no connection is left on the template afterwards
         with TestClient(create_app(settings), headers=dict(SCRIPT_HEADERS)) as client:
             r = client.post("/api/v1/sessions/import",
@@ -382,14 +371,7 @@ def imported_templates(tmp_path_factory: pytest.TempPathFactory, migrated_templa
         return built[folder]
 
     yield build
-    if databases:
-        admin = create_engine(make_url(TEST_DATABASE_URL or ""), isolation_level="AUTOCOMMIT")
-        try:
-            with admin.connect() as conn:
-                for name in databases:
-                    conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        finally:
-            admin.dispose()
+    _drop_databases(databases)
 
 
 @pytest.fixture
