@@ -72,3 +72,31 @@ def test_progress_has_one_line_per_stage_an_eta_and_remembers_the_stage_shares(
             assert sum(stored["shares"].values()) == pytest.approx(1.0, abs=1e-6)
             assert "detecting the board" in stored["shares"] and "Upload" not in stored["shares"]
         assert unexpected_errors(watched, module_server) == []
+
+
+def test_a_page_that_reads_the_job_only_after_it_ended_still_shows_every_stage(
+        module_browser: Any, module_server: LiveServer, simulated: Any) -> None:  # noqa: F811
+    # The job's answers are held back until the job has ended: the page then reads one answer only, as a page
+    # polling less often than the stages change would; each stage still gets its line, from the job's record.
+    _, zip_path = simulated(locations=2, stops=4, path="pickplace")
+
+    def when_done(route: Any) -> None:
+        for _ in range(600):
+            answer = route.fetch()
+            if answer.json()["status"] in ("done", "failed"):
+                route.fulfill(response=answer)
+                return
+            page.wait_for_timeout(200)
+        raise AssertionError("the job did not end")
+
+    with watched_page(module_browser) as watched:
+        page = watched.page
+        page.route(re.compile(r"/api/v1/jobs/[0-9a-f]{32}$"), when_done)
+        log = _upload(page, module_server, zip_path)
+        last = log[-1]["steps"]
+        names = [s.rsplit(": ", 1)[0].split(" (")[0] for s in last]
+        assert names[:3] == ["Upload", "Waiting for the analysis to start", "unpacking the zip"], names
+        assert "detecting the board (8/8 images)" in [s.rsplit(": ", 1)[0] for s in last], last
+        assert names.index("detecting the board") < names.index("intrinsics: shared"), names
+        assert all(re.fullmatch(r".*: \d+\.\d s", s) for s in last), last
+        assert unexpected_errors(watched, module_server) == []

@@ -25,6 +25,12 @@ class ImportAccepted(BaseModel):
     session_url: str = Field(examples=["/sessions/12"])
 
 
+class JobStage(BaseModel):
+    stage: str = Field(examples=["detecting the board"], description="a step's text without its counter")
+    seconds: float = Field(ge=0, examples=[2.4], description="time spent in the stage so far, s")
+    step: str = Field(examples=["detecting the board: 48/48 images"], description="the stage's latest step text")
+
+
 class JobOut(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
@@ -34,12 +40,20 @@ class JobOut(BaseModel):
     status: str = Field(examples=["running"], description="queued | running | done | failed")
     progress: float = Field(ge=0, le=1, examples=[0.42])
     step: str = Field(examples=["detecting the board: 21/48 images"])
+    stages: list[JobStage] = Field(default_factory=list, description=(
+        "every stage passed so far, in order, with its time — a reader polling less often than stages change "
+        "still sees each one"))
     error: str | None = Field(default=None, examples=[None])
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
     worker: str | None = Field(default=None, examples=["cell-3:41207"],
                                description="host:pid of the process that ran (or runs) the job; null while queued")
+
+    @field_validator("stages", mode="before")
+    @classmethod
+    def _none_is_no_stages(cls, value: object) -> object:
+        return [] if value is None else value
 
 
 class LocationSummary(BaseModel):

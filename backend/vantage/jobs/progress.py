@@ -7,6 +7,7 @@ from every call after that."""
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -16,13 +17,26 @@ from sqlalchemy.orm import Session, sessionmaker
 from vantage.jobs.cancel import JobCancelled, cancel_reason
 from vantage.store.models import Job
 
+#: A step's counter, as the upload page reads it: "detecting the board: 21/48 images" → stage "detecting the board".
+_COUNTER = re.compile(r"^(.*?)[:\s(]*(\d+)\s*/\s*(\d+)(.*)$")
+
+
+def stage_of(step: str) -> str:
+    """The stage a step text names: the text before its "done/total" counter, or the whole text without one."""
+    m = _COUNTER.match(step)
+    return m.group(1).strip() if m and m.group(1) else step
+
 
 class Progress:
     """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`.
 
     `guard(job)`, when set, sees the job row before each write and may raise to stop the work (a queued
     job's run that a newer run took over). `stop`, when set, is checked at every call: set, the job stops
-    (`JobCancelled` with `stop_reason`), without waiting for a write."""
+    (`JobCancelled` with `stop_reason`), without waiting for a write.
+
+    Every write also records the stages passed so far (`Job.stages`: each stage's name, in the order first
+    entered, with the seconds spent in it on this process's monotonic clock), so a reader polling less often
+    than stages change still sees each one. A stage entered again continues its own entry."""
 
     guard: Callable[[Job], None] | None = None
 
@@ -39,6 +53,27 @@ class Progress:
         self._lock = threading.Lock()
         self.fraction = 0.0
         self.step = ""
+        self._spent: dict[str, float] = {}  # stage → seconds spent in it before `_since`
+        self._latest: dict[str, str] = {}  # stage → its latest step text (with its counter)
+        self._current: str | None = None
+        self._since = 0.0
+
+    def _enter(self, step: str, now: float) -> None:
+        stage = stage_of(step)
+        self._latest[stage] = step
+        if stage == self._current:
+            return
+        if self._current is not None:
+            self._spent[self._current] += now - self._since
+        self._spent.setdefault(stage, 0.0)
+        self._current, self._since = stage, now
+
+    def stages(self, now: float | None = None) -> list[dict[str, str | float]]:
+        """The stages passed so far, in the order first entered: `{"stage": name, "seconds": s, "step": its
+        latest step text}`, the current one's time counted up to `now` (monotonic seconds; default the present)."""
+        t = time.monotonic() if now is None else now
+        return [{"stage": name, "seconds": round(spent + (t - self._since if name == self._current else 0.0), 3),
+                 "step": self._latest[name]} for name, spent in self._spent.items()]
 
     def __call__(self, fraction: float, step: str | None = None, force: bool = False) -> None:
         fraction = min(max(float(fraction), 0.0), 1.0)
@@ -49,9 +84,10 @@ class Progress:
         with self._lock:
             changed_step = step is not None and step != self.step
             self.fraction = max(self.fraction, fraction)
+            now = time.monotonic()
             if step is not None:
                 self.step = step
-            now = time.monotonic()
+                self._enter(step, now)
             if not (force or changed_step or now - self._last >= self._min_interval):
                 return
             self._last = now
@@ -66,6 +102,7 @@ class Progress:
                         raise JobCancelled(reason)
                     job.progress = self.fraction
                     job.step = self.step
+                    job.stages = self.stages(now)
 
 
 JobFn = Callable[[Progress], None]

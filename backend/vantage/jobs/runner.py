@@ -268,4 +268,5 @@ class JobRunner:
                       step=f"failed while {progress.step}" if progress.step else "failed")
             return
         if job_id not in self._abandoned:
-            self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow())
+            self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow(),
+                      stages=progress.stages())

@@ -42,6 +42,9 @@ class Job(Base):
     progress: Mapped[float] = mapped_column(Float, default=0.0, doc="0..1")
     step: Mapped[str] = mapped_column(Text, default="")
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # The stages the job has passed, in order, with the seconds spent in each (`jobs.progress.Progress.stages`);
+    # null for a job that has not reported a step (or ran before migration e7b3c9d2a514).
+    stages: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
     params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     # An import's or extension's plan (vantage.services.import_plan.ImportPlan.to_json), written with the job in
     # the request that checked the upload; deferred: the progress polls never load it.

@@ -1,6 +1,7 @@
 // Upload with a progress bar, then follow the analysis job until it is done, then open the session.
 // One line per stage (the upload, then each stage the job reports, its counter such as "21/48 images" shown
-// in place), with the time it took. The analysis bar is weighted by each stage's share of the time of past
+// in place), with the time it took (the job's own record of its stages, so a stage shorter than a poll keeps its
+// line). The analysis bar is weighted by each stage's share of the time of past
 // analyses measured in this browser (localStorage), when there are any, and shows an estimate of the time left.
 (function () {
   const form = document.getElementById("upload-form");
@@ -57,6 +58,30 @@
     entry.counter = counter || "";
     current = entry;
     render(current, now);
+  }
+
+  /** The job's own record of its stages (name, seconds spent, in order): a line for each, even a stage that
+   * began and ended between two polls; the last one is timed on from here until the next poll, unless `done`. */
+  function syncStages(list, done) {
+    const now = performance.now();
+    if (current && !list.some((s) => s.stage === current.name)) {  // a line of the page's own (the wait)
+      current.spent += now - current.started;
+      render(current, now);
+    }
+    for (const s of list) {
+      let entry = stages.get(s.stage);
+      if (!entry) {
+        const item = document.createElement("li");
+        times.appendChild(item);
+        entry = { name: s.stage, counter: "", spent: 0, started: now, item };
+        stages.set(s.stage, entry);
+      }
+      entry.spent = s.seconds * 1000;
+      entry.started = now;
+      entry.counter = parseStep(s.step || "").counter;
+    }
+    current = done ? null : stages.get(list[list.length - 1].stage);
+    for (const s of list) render(stages.get(s.stage), now);
   }
 
   function pastShares() {
@@ -125,7 +150,8 @@
       return r.json();
     }).then((j) => {
       const parsed = parseStep(j.step);
-      if (j.step && (!current || current.name !== parsed.stage)) startStep(parsed.stage, parsed.counter);
+      if (j.stages && j.stages.length) syncStages(j.stages, j.status === "done");
+      else if (j.step && (!current || current.name !== parsed.stage)) startStep(parsed.stage, parsed.counter);
       else if (current) current.counter = parsed.counter;
       job.value = j.status === "done" ? 1 : weighted(j.progress, parsed);
       step.textContent = `${j.step} (${Math.round(job.value * 100)} %)`;
