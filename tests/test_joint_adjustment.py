@@ -11,13 +11,16 @@ from vantage.core.handeye import rotation_angle_deg
 from vantage.core.joint_adjustment import Blocks, LocationData, adjust
 from vantage.core.joint_handeye import hand_eye_joint
 from vantage.core.projection import intrinsic_vector
-from vantage.core.simulate import build_scene, geometry, scenario_from_dict
+from vantage.core.simulate import Scenario, build_scene, geometry, scenario_from_dict
+from vantage.core.simulate.cells import eye_in_hand_close
 from vantage.core.simulate.robot import robot_truth
 
 
 def _cell(stops: int, locations: int, seed: int, sigma_px: float, robot_noise: bool = True, partial: bool = False,
-          mount: str = "eye_to_hand") -> tuple:
-    sc = build_scene(scenario_from_dict({
+          mount: str = "eye_to_hand", scenario: Scenario | None = None) -> tuple:
+    """(scene, robot truth, views per label, reported flange poses per label) of the default cell with `stops`,
+    `locations`, `mount`, or of `scenario`; corners projected with `sigma_px` noise per axis (px)."""
+    sc = build_scene(scenario or scenario_from_dict({
         "path": {"stops": stops}, "rail": {"locations": locations},
         "robot": {"enabled": True, "mount": mount,
                   **({} if robot_noise else {"position_noise_mm": 0.0, "rotation_noise_deg": 0.0})}}),
@@ -155,3 +158,36 @@ def test_eye_in_hand_eight_stops_intrinsics_estimated() -> None:
     assert err_mm < seq_mm / 4, (err_mm, seq_mm)
     assert err_mm < 3 * float(np.linalg.norm(loc.sd_base_from_cam_translation_mm)), err_mm
     assert err_deg < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), err_deg
+
+
+def test_eye_in_hand_close_cell_meets_the_mark() -> None:
+    """A real eye-in-hand cell's geometry (`cells.EYE_IN_HAND_CLOSE`: a 24×17 board of 15 mm about 420 mm from a
+    1920×1200 camera on the flange), 8 stops, corners projected with 0.03 px noise per axis (the cell's renders
+    leave 0.02 px), intrinsics estimated, the robot's repeatability adjusted: flange_from_cam and base_from_board
+    within 0.3 mm / 0.02° of the truth and within 3σ of their own covariance (seed 2: 0.037 mm / 0.0026° and
+    0.043 mm / 0.0018°, σ norms 0.057 mm / 0.0059° and 0.038 mm / 0.0054°). The default cell above, whose board
+    is 1.6 m away, misses the mark by its own σ."""
+    sc, truth, views, flange = _cell(8, 1, 2, 0.03, scenario=eye_in_hand_close())
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand",
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    assert res.joint.source == "joint", res.joint.warnings
+    j, loc = res.joint, res.joint.locations[0]
+    err_mm, err_deg = _eye_in_hand_errors(res, truth)
+    assert j.flange_from_board is not None and j.sd_flange_from_board_translation_mm is not None
+    board_mm = float(np.linalg.norm(j.flange_from_board[:3, 3] - truth.base_from_board[:3, 3]))
+    board_deg = rotation_angle_deg(j.flange_from_board[:3, :3], truth.base_from_board[:3, :3])
+    assert loc.sd_base_from_cam_translation_mm is not None and loc.sd_base_from_cam_rotation_deg is not None
+    sd_mm, sd_deg = (float(np.linalg.norm(loc.sd_base_from_cam_translation_mm)),
+                     float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)))
+    assert j.sd_flange_from_board_rotation_deg is not None
+    sd_board_mm, sd_board_deg = (float(np.linalg.norm(j.sd_flange_from_board_translation_mm)),
+                                 float(np.linalg.norm(j.sd_flange_from_board_rotation_deg)))
+    print(f"close cell: flange_from_cam {err_mm:.4f} mm {err_deg:.5f}° (σ {sd_mm:.4f} mm {sd_deg:.5f}°), "
+          f"base_from_board {board_mm:.4f} mm {board_deg:.5f}° (σ {sd_board_mm:.4f} mm {sd_board_deg:.5f}°)")
+    assert err_mm < 0.3 and err_deg < 0.02 and board_mm < 0.3 and board_deg < 0.02, (err_mm, err_deg, board_mm,
+                                                                                   board_deg)
+    assert err_mm < 3 * sd_mm and err_deg < 3 * sd_deg, (err_mm, sd_mm, err_deg, sd_deg)
+    assert board_mm < 3 * sd_board_mm and board_deg < 3 * sd_board_deg
+    # the σ itself is under the mark: the cell can meet it, not only this seed
+    assert 3 * sd_mm < 0.3 and 3 * sd_deg < 0.02, (sd_mm, sd_deg)
