@@ -1,21 +1,25 @@
 """session.json's `tracker.sigma_mm` (σ per axis of a tracker reading, mm): validated with errors that name the
 field, refused without a tracker.csv, stored on the session and read back with its readings (`tracker_of`, what a
-re-solve adjusts), the weight of the readings in the joint stage, "declared" or "assumed" in its report block."""
+re-solve adjusts), the weight of the readings in the joint stage, "declared" or "assumed" in its report block; the
+same in an extension's session.json, whose σ replaces the session's."""
 
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 from pathlib import PurePosixPath
 
 import numpy as np
 import pytest
 
+from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.board import Board
 from vantage.core.joint_tracker import TRACKER_SIGMA_MM
 from vantage.errors import InvalidInputError
 from vantage.services import joint_inputs, joint_stage
-from vantage.services.import_plan import plan_import
-from vantage.services.manifest import parse_extension_manifest, parse_manifest
+from vantage.services.import_plan import ImportPlan, plan_extension, plan_import
+from vantage.services.manifest import TrackerIn, parse_extension, parse_manifest
 from vantage.store.models import Session as SessionRow
 from vantage.store.models import TrackerReading
 
@@ -89,8 +93,84 @@ def test_the_declared_sigma_weighs_the_readings_and_an_undeclared_one_is_the_ass
     assert declared.sigma_mm == 0.012 and assumed.sigma_mm == TRACKER_SIGMA_MM
 
 
-def test_an_extension_manifest_cannot_declare_it() -> None:
-    """An extension keeps the session's σ (`tracker_of`); its session.json names the field it cannot carry."""
-    raw = json.dumps({"locations": [], "tracker": {"sigma_mm": 0.02}}).encode()
-    with pytest.raises(InvalidInputError, match=r"tracker: unknown field"):
-        parse_extension_manifest(raw)
+@pytest.mark.parametrize("tracker, needle", [
+    ({"sigma_mm": 0}, "tracker.sigma_mm: Input should be greater than 0"),
+    ({"sigma_mm": float("inf")}, "tracker.sigma_mm: Input should be a finite number"),
+    ({"sigma_mm": 11}, "tracker.sigma_mm: Input should be less than or equal to 10"),
+    ({}, "tracker.sigma_mm: missing required field"),
+    ({"sigma_mm": 0.02, "noise_mm": 0.02}, "tracker.noise_mm: unknown field"),
+])
+def test_an_extension_manifest_declares_it_with_the_imports_validation(tracker: object, needle: str) -> None:
+    """An extension's session.json may declare `tracker.sigma_mm` (the σ of its tracker.csv), validated as the
+    import's is; the plan carries it (through its JSON, as the job reads it back) and refuses it without a
+    tracker.csv in the extension."""
+    with pytest.raises(InvalidInputError) as exc:
+        parse_extension(json.dumps({"locations": [], "tracker": tracker}, allow_nan=True).encode())
+    assert str(exc.value).startswith("session.json: ") and needle in str(exc.value), str(exc.value)
+    raw = json.dumps({"tracker": {"sigma_mm": 0.04}}).encode()
+    assert parse_extension(raw).tracker == TrackerIn(sigma_mm=0.04)
+    assert parse_extension(b'{"locations": []}').tracker is None
+    plan = plan_extension([PurePosixPath("session.json"), PurePosixPath("tracker.csv")], raw, {"LOC1"})
+    assert plan.tracker_sigma_mm == 0.04 and ImportPlan.from_json(plan.to_json()).tracker_sigma_mm == 0.04
+    assert plan_extension([PurePosixPath("tracker.csv")], None, {"LOC1"}).tracker_sigma_mm is None
+    with pytest.raises(InvalidInputError, match=r"^session\.json: tracker\.sigma_mm is declared but the extension "
+                                                r"has no tracker\.csv"):
+        plan_extension([PurePosixPath("session.json"), PurePosixPath("LOC1/bursts/01/000.png")], raw, {"LOC1"})
+
+
+def _extend(client, session_id: int, files: dict[str, bytes]):
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return client.post(f"/api/v1/sessions/{session_id}/extend",
+                       files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
+
+
+def _tracker_blocks(client, session_id: int) -> list[dict]:
+    report = client.get(f"/api/v1/sessions/{session_id}/report").json()
+    return [loc["handeye"]["adjustment"]["tracker"] for loc in report["locations"]]
+
+
+@pytest.mark.slow
+def test_an_extension_declares_the_sigma_stored_and_read_back_by_the_re_solve(client, simulated, db_factory) -> None:
+    """A joint session imported without a σ (assumed), then extended with its tracker.csv and session.json
+    `tracker.sigma_mm` 0.05: the σ is stored on the session, the extension's adjustment weighs the readings by it
+    ("declared"), and a re-solve after an exclusion reads it back. A bad σ in an extension is a 422 naming the
+    field, and changes nothing."""
+    folder, _ = simulated(locations=2, stops=6, robot=True)
+    archive = io.BytesIO()
+    with zipfile.ZipFile(archive, "w") as z:
+        for path in sorted(folder.rglob("*")):
+            rel = path.relative_to(folder).as_posix()
+            if path.is_file() and rel != "ground_truth.json":
+                data = path.read_bytes()
+                if rel == "session.json":
+                    doc = json.loads(data)
+                    doc.setdefault("analysis", {})["adjustment"] = "joint"
+                    data = json.dumps(doc).encode()
+                z.writestr(rel, data)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", archive.getvalue(), "application/zip")})
+    assert r.status_code == 202, r.text
+    assert wait_for_job(client, r.json()["job_url"])["status"] == "done"
+    sid = r.json()["session_id"]
+    assert all(t["tracker_sigma_source"].startswith("assumed") for t in _tracker_blocks(client, sid))
+    tracker_csv = (folder / "tracker.csv").read_bytes()
+    bad = _extend(client, sid, {"tracker.csv": tracker_csv,
+                                "session.json": json.dumps({"tracker": {"sigma_mm": -1}}).encode()})
+    assert bad.status_code == 422 and "tracker.sigma_mm: Input should be greater than 0" in bad.json()["detail"]
+    with db_factory() as db:
+        assert db.get(SessionRow, sid).tracker_sigma_mm is None
+    r = _extend(client, sid, {"tracker.csv": tracker_csv,
+                              "session.json": json.dumps({"tracker": {"sigma_mm": 0.05}}).encode()})
+    assert r.status_code == 202, r.text
+    job = wait_for_job(client, r.json()["job_url"])
+    assert job["status"] == "done", job
+    with db_factory() as db:
+        assert db.get(SessionRow, sid).tracker_sigma_mm == 0.05
+    for t in _tracker_blocks(client, sid):
+        assert t["tracker_sigma_mm"] == 0.05 and t["tracker_sigma_source"].startswith("declared"), t
+    job, _ = exclude_views(client, sid, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    for t in _tracker_blocks(client, sid):
+        assert t["tracker_sigma_mm"] == 0.05 and t["tracker_sigma_source"].startswith("declared"), t

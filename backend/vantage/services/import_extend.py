@@ -48,8 +48,11 @@ class _Remeasured:
 def _references(session: SessionRow, ext: ImportPlan, root: Path, ready: Ready
                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], RobotPoses | None]:
     """(tracker stop → point mm, robot stop → base_from_flange mm, the extension's own robot poses or None):
-    the stored readings with the extension's new ones over them."""
-    tracker = joint_inputs.tracker_of(session)  # with the session's declared σ
+    the stored readings with the extension's new ones over them; the readings' σ the extension's declared one
+    (session.json `tracker.sigma_mm`), else the session's."""
+    tracker = joint_inputs.tracker_of(session)  # with the session's declared σ, or the extension's over it
+    if ext.tracker_sigma_mm is not None:
+        tracker.sigma_mm = ext.tracker_sigma_mm
     stored_stops = {v.stop_id for loc in session.locations for v in loc.views}
     if ext.tracker_csv is not None:
         new_points = read_points(ready(root / ext.tracker_csv), strict_columns=True)
@@ -141,6 +144,10 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                                            intrinsics="per_location")
                 session_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
                 tracker, robot, new_robot = _references(session, ext, root, ready)
+                # analysis.adjustment joint: new readings or poses move every location's hand-eye together, so the
+                # whole session is re-solved below as the import ran it (`joint_inputs.couples_locations`)
+                rejoin = joint_inputs.couples_locations(AnalysisOptions.of_stored(session.analysis), robot) and (
+                    ext.tracker_csv is not None or new_robot is not None)
                 results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
                                             progress, live, span=(0.05, 0.6), ready=ready,
                                             robot=robot or None) if ext.locations else {}
@@ -160,6 +167,8 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 claim(db)
             session = get_session(db, ticket.session_id)
             put_tracker(session, {s: p for s, p in tracker.items()})
+            if ext.tracker_sigma_mm is not None:  # read back by every later re-solve (`joint_inputs.tracker_of`)
+                session.tracker_sigma_mm = ext.tracker_sigma_mm
             if new_robot is not None:
                 handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
             for loc_in in ext.locations:
@@ -179,9 +188,10 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 if u.study is not None:
                     apply_averaging(loc, u.study.averaging)
                     apply_filters(loc, u.study.filters)
-            if ext.locations and session_mode != "per_location":
+            if (ext.locations and session_mode != "per_location") or rejoin:
                 # One camera model for the whole session: the new locations' views join it, so every location is
-                # re-solved under it (registrations and studies included).
+                # re-solved under it (registrations and studies included); or one joint adjustment of every
+                # location, which the new tracker readings or robot poses change.
                 # (No progress report here: it writes the job row, which this open write transaction would block.)
                 db.flush()
                 resolve.resolve_session(session, settings.data_dir, resample=settings.resample)

@@ -37,7 +37,7 @@ from vantage.services.manifest import (
     LocationIn,
     Manifest,
     RobotIn,
-    parse_extension_manifest,
+    parse_extension,
     parse_manifest,
 )
 
@@ -74,6 +74,9 @@ class ImportPlan:
     intrinsics_file: Path | None = None
     intrinsics_images: dict[str, Path] = field(default_factory=dict)
     entries: list[tuple[str, str]] = field(default_factory=list)
+    #: an extension's declared tracker σ per axis of a reading (mm; its session.json `tracker.sigma_mm`), which
+    #: replaces the session's; None: the session's is kept (an import stores its own at the session's creation)
+    tracker_sigma_mm: float | None = None
 
     def read_order(self) -> list[Path]:
         """Every file the job reads, in the order it reads them: tracker, robot poses, calibrations, the
@@ -115,6 +118,7 @@ class ImportPlan:
             "intrinsics_file": opt(self.intrinsics_file),
             "intrinsics_images": {s: p.as_posix() for s, p in self.intrinsics_images.items()},
             "entries": [list(e) for e in self.entries],
+            "tracker_sigma_mm": self.tracker_sigma_mm,
         }
 
     @classmethod
@@ -143,6 +147,7 @@ class ImportPlan:
             intrinsics_file=opt(data["intrinsics_file"]),
             intrinsics_images={s: Path(p) for s, p in data["intrinsics_images"].items()},
             entries=[(a, b) for a, b in data["entries"]],
+            tracker_sigma_mm=data.get("tracker_sigma_mm"),
         )
 
 
@@ -182,7 +187,9 @@ def plan_extension(names: Sequence[PurePosixPath], manifest_data: bytes | None, 
     (declared in an optional session.json, `manifest_data`), bursts for existing locations, a tracker.csv
     and/or a robot.csv. Errors name the file."""
     tree = Tree(names)
-    new, robot = parse_extension_manifest(manifest_data) if manifest_data is not None else ([], None)
+    parsed = parse_extension(manifest_data) if manifest_data is not None else None
+    new, robot = (parsed.locations, parsed.robot) if parsed is not None else ([], None)
+    tracker_sigma_mm = parsed.tracker.sigma_mm if parsed is not None and parsed.tracker is not None else None
     clash = sorted({loc.label for loc in new} & existing)
     if clash:
         raise InvalidInputError(f"{MANIFEST_NAME}: location(s) {', '.join(clash)} exist already; "
@@ -211,12 +218,15 @@ def plan_extension(names: Sequence[PurePosixPath], manifest_data: bytes | None, 
     if missing:
         raise InvalidInputError(f"location(s) {', '.join(missing)} declared in {MANIFEST_NAME} have no folder")
     tracker = Path(TRACKER_NAME) if tree.is_file(TRACKER_NAME) else None
+    if tracker_sigma_mm is not None and tracker is None:
+        raise InvalidInputError(f"{MANIFEST_NAME}: tracker.sigma_mm is declared but the extension has no "
+                                f"{TRACKER_NAME} (the readings it is the σ of)")
     robot_rel = robot_pose_file(tree, robot, stored_robot_rotation, extension=True)
     if not new_files and not bursts and tracker is None and robot_rel is None:
         raise InvalidInputError("the extension holds nothing to add: new locations, bursts, a tracker.csv "
                                 "or a robot.csv")
     return ImportPlan(kind="extend", source="zip", locations=new, files=new_files, bursts=bursts,
-                      tracker_csv=tracker, robot_csv=robot_rel, robot=robot)
+                      tracker_csv=tracker, robot_csv=robot_rel, robot=robot, tracker_sigma_mm=tracker_sigma_mm)
 
 
 def check_tracker_stops(tracker_stops: Sequence[str], stops_seen: set[str]) -> None:

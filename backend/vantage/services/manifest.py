@@ -251,11 +251,15 @@ def parse_manifest(data: bytes | str, source: str = MANIFEST_NAME) -> Manifest:
 
 
 class ExtensionManifest(_Strict):
-    """`session.json` of an extension zip: only the new locations (board and camera are the session's)."""
+    """`session.json` of an extension zip: only the new locations (board and camera are the session's), the robot
+    block of its poses, and the tracker of its tracker.csv (its σ replaces the session's)."""
 
     format: Literal["vantage-session/1"] = FORMAT_TAG
     locations: list[LocationIn] = Field(default_factory=list)
     robot: RobotIn | None = None
+    tracker: TrackerIn | None = Field(
+        default=None, description="the tracker of the extension's tracker.csv: its σ per axis of a reading, stored "
+        "as the session's and used by every later adjustment; not given: the session's σ is kept")
 
 
 #: Fields only a whole session's session.json has: an extension takes the board and camera of its session.
@@ -273,7 +277,13 @@ def _refuse_full_session(raw: object) -> None:
 
 
 def parse_extension_manifest(data: bytes) -> tuple[list[LocationIn], RobotIn | None]:
-    """The new locations and the robot block of an extension's `session.json`; errors name the field."""
+    """The new locations and the robot block of an extension's `session.json` (`parse_extension`)."""
+    parsed = parse_extension(data)
+    return parsed.locations, parsed.robot
+
+
+def parse_extension(data: bytes) -> ExtensionManifest:
+    """An extension's `session.json`: its new locations, robot block and tracker block; errors name the field."""
     try:
         raw = json.loads(data.decode("utf-8-sig"))
         _refuse_full_session(raw)
@@ -288,4 +298,4 @@ def parse_extension_manifest(data: bytes) -> tuple[list[LocationIn], RobotIn | N
         raise
     except ValueError:  # Python refuses integers of more than 4300 digits
         raise InvalidInputError(f"{MANIFEST_NAME}: a number has more than 4300 digits") from None
-    return parsed.locations, parsed.robot
+    return parsed
