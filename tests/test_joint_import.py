@@ -16,6 +16,8 @@ from tests.sessions_support import wait_for_job
 from vantage.core.board import Board
 from vantage.core.handeye import rotation_angle_deg
 from vantage.core.joint_errors import chain_errors
+from vantage.core.simulate import simulate_session
+from vantage.core.simulate.cells import eye_in_hand_close
 
 pytestmark = pytest.mark.slow
 
@@ -167,11 +169,17 @@ def _check_uncertainty_map(m: dict, label: str) -> None:
     assert min(corners) > centre, (label, centre, corners)
 
 
-def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
-    """Eye-in-hand through the import (rendered images, 8 stops, intrinsics estimated): the dual chain's
-    flange_from_cam from the joint adjustment within 3σ of the truth by its own covariance and nearer than the
-    sequential path (0.63 mm / 0.064° against 1.78 mm / 0.046°, σ 0.53 mm / 0.039°: one camera's 8 views)."""
-    folder, _ = simulated(locations=1, stops=8, robot=True, mount="eye_in_hand")
+def test_joint_adjustment_eye_in_hand_import(client, tmp_path) -> None:
+    """Eye-in-hand through the import, in a cell of a real eye-in-hand arm's geometry (`simulate.cells.
+    EYE_IN_HAND_CLOSE`: a 24×17 board of 15 mm about 420 mm from a 1920×1200 camera on the flange; rendered images,
+    8 stops, intrinsics estimated): the dual chain's flange_from_cam and base_from_board from the joint adjustment
+    within 0.3 mm / 0.02° of the truth and within 3σ of their own covariance (seed 4: flange_from_cam 0.078 mm /
+    0.0082°, σ norm 0.044 mm / 0.0048°, base_from_board 0.055 mm / 0.0072°, as `python -m bench.eye_in_hand_cell`
+    finds on the same renders without the import; it gives 8 seeds of both cells). The
+    simulator's default eye-in-hand scene, a 150 × 105 mm board 1.6 m away, gives 0.63 mm / 0.065° on the same
+    seed, σ 0.53 mm / 0.039°: its 8 views cannot meet the mark."""
+    folder = tmp_path / "eye-in-hand-close"
+    simulate_session(eye_in_hand_close(), folder, 4, workers=1)
     truth = json.loads((folder / "ground_truth.json").read_text())
     r = client.post("/api/v1/sessions/import",
                     files={"archive": ("s.zip", _zip(folder, {"adjustment": "joint"}), "application/zip")})
@@ -188,12 +196,15 @@ def test_joint_adjustment_eye_in_hand_import(client, simulated) -> None:
     err_mm = float(np.linalg.norm(Y[:3, 3] - T[:3, 3]))
     seq_mm = float(np.linalg.norm(S[:3, 3] - T[:3, 3]))
     rot = rotation_angle_deg(Y[:3, :3], T[:3, :3])
+    Z, Z_true = np.asarray(he["base_from_board"]), np.asarray(truth["base_from_board"]["matrix"])
+    board_mm, board_deg = float(np.linalg.norm(Z[:3, 3] - Z_true[:3, 3])), rotation_angle_deg(Z[:3, :3], Z_true[:3, :3])
     sd = adj["flange_from_cam_sd"]
     print(f"eye-in-hand import: flange_from_cam joint {err_mm:.3f} mm {rot:.4f}° (σ {sd['rotation_deg']} deg, "
-          f"{sd['translation_mm']} mm), sequential {seq_mm:.3f} mm {rotation_angle_deg(S[:3, :3], T[:3, :3]):.4f}°")
+          f"{sd['translation_mm']} mm), sequential {seq_mm:.3f} mm {rotation_angle_deg(S[:3, :3], T[:3, :3]):.4f}°; "
+          f"base_from_board {board_mm:.3f} mm {board_deg:.4f}°")
+    assert err_mm < 0.3 and rot < 0.02 and board_mm < 0.3 and board_deg < 0.02, (err_mm, rot, board_mm, board_deg)
     assert err_mm < 3 * float(np.linalg.norm(sd["translation_mm"])), err_mm
-    assert err_mm < seq_mm, (err_mm, seq_mm)
-    assert rot < 4 * float(np.linalg.norm(sd["rotation_deg"])), rot
+    assert rot < 3 * float(np.linalg.norm(sd["rotation_deg"])), rot
     assert np.isfinite(he["overall_mm"])
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert adj["robot_repeatability"]["source"].startswith("assumed"), adj["robot_repeatability"]
