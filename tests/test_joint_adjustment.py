@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vantage.core.calibration import ViewCorrespondence
+from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.handeye import rotation_angle_deg
 from vantage.core.joint_adjustment import Blocks, LocationData, adjust
 from vantage.core.joint_handeye import hand_eye_joint
@@ -191,3 +191,80 @@ def test_eye_in_hand_close_cell_meets_the_mark() -> None:
     assert board_mm < 3 * sd_board_mm and board_deg < 3 * sd_board_deg
     # the σ itself is under the mark: the cell can meet it, not only this seed
     assert 3 * sd_mm < 0.3 and 3 * sd_deg < 0.02, (sd_mm, sd_deg)
+
+
+def _independent_eye_in_hand(sc, truth, views, free_dist: list[int], corner_px: float) -> tuple:
+    """The eye-in-hand problem written again, apart from `joint_adjustment`: OpenCV's projectPoints, rotation
+    vectors, scipy's least_squares (soft-L1 of 1 px, the flange corrections' prior at the simulator's σ weighed by
+    `corner_px`), started from the truth. Returns (flange_from_cam, base_from_board (4, 4) mm, fx px)."""
+    import cv2
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    obj, img = sc.board.object_points(), np.array([v.image_points_px for v in views[sc.labels[0]]])
+    F, m, spec = truth.base_from_flange_reported, sc.model, sc.scenario.robot
+    prior = corner_px / np.array([np.radians(spec.rotation_noise_deg)] * 3 + [spec.position_noise_mm] * 3)
+
+    def T(p: np.ndarray) -> np.ndarray:
+        out = np.eye(4)
+        out[:3, :3], out[:3, 3] = Rotation.from_rotvec(p[:3]).as_matrix(), p[3:]
+        return out
+
+    def unpack(x: np.ndarray) -> tuple:
+        dist = np.zeros(5)
+        dist[free_dist] = x[4:4 + len(free_dist)]
+        k = 4 + len(free_dist)
+        return x[:4], dist, T(x[k:k + 6]), T(x[k + 6:k + 12]), x[k + 12:].reshape(len(F), 6)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        (fx, fy, cx, cy), dist, Y, Z, corr = unpack(x)
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        out = []
+        for i in range(len(F)):
+            Fi = F[i].copy()
+            Fi[:3, :3] = Rotation.from_rotvec(corr[i, :3]).as_matrix() @ Fi[:3, :3]
+            Fi[:3, 3] += corr[i, 3:]
+            C = np.linalg.inv(Y) @ np.linalg.inv(Fi) @ Z
+            p, _ = cv2.projectPoints(obj, cv2.Rodrigues(C[:3, :3])[0], C[:3, 3], K, dist)
+            out.append((p.reshape(-1, 2) - img[i]).ravel())
+        return np.concatenate([*out, (corr * prior).ravel()])
+
+    def vec(M: np.ndarray) -> list[float]:
+        return [*Rotation.from_matrix(M[:3, :3]).as_rotvec(), *M[:3, 3]]
+
+    x0 = np.array([m.fx, m.fy, m.cx, m.cy, *np.asarray(m.dist)[free_dist], *vec(truth.flange_from_cam),
+                   *vec(truth.base_from_board), *np.zeros(6 * len(F))])
+    sol = least_squares(residuals, x0, loss="soft_l1", f_scale=1.0, x_scale="jac", xtol=1e-12, ftol=1e-12,
+                        gtol=1e-12)
+    (fx, *_), _, Y, Z, _ = unpack(sol.x)
+    return Y, Z, fx
+
+
+def test_the_eye_in_hand_solution_is_the_optimum_of_an_independent_solve() -> None:
+    """Is the eye-in-hand adjustment right and efficient? The same unknowns (fx fy cx cy and the free distortion,
+    flange_from_cam, base_from_board, one flange correction per stop), the same corners, prior weights and loss,
+    solved by an independent code from the truth: it lands on the joint adjustment's solution (seed 3, 8 stops,
+    0.03 px: flange_from_cam 0.32 mm from the truth in both, 0.3 µm apart), so the distance to the truth is the
+    problem's own, not the solver's."""
+    sc, truth, views, flange = _cell(8, 1, 3, 0.03, scenario=scenario_from_dict({
+        "path": {"stops": 8, "kind": "pickplace"}, "rail": {"locations": 1},
+        "robot": {"enabled": True, "mount": "eye_in_hand"}}))
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand",
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    j = res.joint
+    assert j.source == "joint", j.warnings
+    flat = [ViewCorrespondence(f"{sc.labels[0]}/{v.name}", v.image_points_px, v.object_points_mm)
+            for v in views[sc.labels[0]]]
+    corner_px = max(calibrate(flat, sc.model.image_size, CalibrationOptions(), board=sc.board).rms_px / np.sqrt(2),
+                    0.01)  # the weight hand_eye_joint gives the priors
+    free = [i - 5 for i in j.free_intrinsics if i >= 5]
+    Y, Z, fx = _independent_eye_in_hand(sc, truth, views, free, corner_px)
+    loc = j.locations[0]
+    assert loc.base_from_cam is not None and j.flange_from_board is not None
+    gap_mm = float(np.linalg.norm(Y[:3, 3] - loc.base_from_cam[:3, 3]))
+    print(f"independent solve vs joint: flange_from_cam {gap_mm * 1000:.2f} µm apart, fx {fx:.4f} vs "
+          f"{loc.intrinsics[0]:.4f} px; truth {_eye_in_hand_errors(res, truth)[0]:.4f} mm away")
+    assert gap_mm < 0.005 and rotation_angle_deg(Y[:3, :3], loc.base_from_cam[:3, :3]) < 1e-4, gap_mm
+    assert np.linalg.norm(Z[:3, 3] - j.flange_from_board[:3, 3]) < 0.005
+    assert abs(fx - loc.intrinsics[0]) < 0.01, (fx, loc.intrinsics[0])
