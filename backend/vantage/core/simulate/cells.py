@@ -7,11 +7,12 @@ Sensors 19(12):2837, 2019; a KUKA arm with a 1920×1200 camera on its flange, 28
 15 mm squares), as its own views measure it: fx ≈ 1056 px, the board centre 350–475 mm from the camera, the
 board's normal 2–32° off the optical axis, the board's image 770–1100 px wide, the centre within ±25 mm of the
 optical axis, and the flange turned up to 50° between views. Here: the same image and board, fx ≈ 1058 px (a
-6.2 mm lens on 5.86 µm pixels), k1 k2 k3 of that camera's order, the camera about 420 mm from the path centre,
-per-stop tilts 10–30° (the board's normal at most 30 + a few degrees from the axis), the board centre moving
-±25 mm across and ±40 mm along the line of sight. The default eye-in-hand scene (`scenario.RobotSpec.mount`)
-is the eye-to-hand scene with the camera moved onto the flange: a 150 × 105 mm board about 1.6 m away, about
-170 px wide in a 1280×960 image — a camera no eye-in-hand cell is built with.
+6.2 mm lens on 5.86 µm pixels), k1 k2 k3 of that camera's order, per-stop tilts 10–30°, the board centre moving
+±25 mm across and ±40 mm along the line of sight; over 8 stops and seeds 0–7 the board centre is 377–465 mm from
+the camera, its normal 3–33° off the optical axis, its image 790–1060 px wide. The default eye-in-hand scene
+(`scenario.RobotSpec.mount`) is the eye-to-hand scene with the camera moved onto the flange: a 150 × 105 mm board
+1.36–1.53 m away, 110–215 px wide in a 1280×960 image, its normal up to 60° off the axis — a camera no
+eye-in-hand cell is built with (`python -m bench.eye_in_hand_cell` measures both).
 """
 
 from __future__ import annotations
