@@ -11,6 +11,10 @@ flange_from_cam and base_from_board against the truth (mm, deg) beside the norms
 joint covariance, the sequential path's flange_from_cam, the corners' detection error (detected − true
 projection, RMS per axis px) and the cell's geometry (board centre distance mm, the board normal's angle to
 the optical axis deg, the board's image width px). Accuracy, not time: no figure here is timed.
+
+`--coverage N`: instead, N seeds of the close cell with corners projected with 0.03 px Gaussian noise per axis,
+and the share of seeds whose true flange_from_cam and base_from_board (rotation and translation apart) lie inside
+the 95 % ellipsoid of the joint covariance (χ² with 3 degrees of freedom), with the mean χ² (3 expected).
 """
 
 from __future__ import annotations
@@ -97,12 +101,57 @@ def run_seed(cell: str, seed: int) -> dict[str, Any]:
     return {k: round(v, 5) if isinstance(v, float) else v for k, v in row.items()} | {"geometry": _geometry(sc)}
 
 
+def coverage(seeds: int) -> dict[str, Any]:
+    """The close cell's 95 % ellipsoids over `seeds` seeds of projected corners (module docstring)."""
+    from scipy.spatial.transform import Rotation
+    from scipy.stats import chi2
+
+    from vantage.core.calibration import ViewCorrespondence
+    from vantage.core.joint_handeye import hand_eye_joint
+    from vantage.core.simulate import build_scene, geometry
+    from vantage.core.simulate.robot import robot_truth
+
+    names = ("flange_from_cam rotation", "flange_from_cam translation", "base_from_board rotation",
+             "base_from_board translation")
+    rows = []
+    for seed in range(seeds):
+        sc = build_scene(_scenario("close"), seed)
+        truth = robot_truth(sc)
+        rng = np.random.default_rng(seed)
+        obj = sc.board.object_points()
+        views = [ViewCorrespondence(sc.stop_ids[v.i], geometry.project(sc.model, v.cam_from_board, obj)
+                                    + rng.normal(0, 0.03, (len(obj), 2)), obj) for v in sc.views[0]]
+        spec = sc.scenario.robot
+        j = hand_eye_joint({sc.labels[0]: views}, {sc.labels[0]: truth.base_from_flange_reported}, sc.board,
+                           sc.model.image_size, mount="eye_in_hand",
+                           robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg)).joint
+        assert j.covariance is not None and j.flange_from_board is not None
+        row = []
+        for key, est, true in (("base_from_cam/0", j.locations[0].base_from_cam, truth.flange_from_cam),
+                               ("flange_from_board", j.flange_from_board, truth.base_from_board)):
+            assert est is not None and true is not None
+            C = j.covariance[j.slices[key], j.slices[key]]
+            w = Rotation.from_matrix(est[:3, :3] @ true[:3, :3].T).as_rotvec()  # the perturbation's frame
+            t = est[:3, 3] - true[:3, 3]
+            row += [float(w @ np.linalg.solve(C[:3, :3], w)), float(t @ np.linalg.solve(C[3:, 3:], t))]
+        rows.append(row)
+        print(seed, np.round(row, 2).tolist(), flush=True)
+    r = np.array(rows)
+    limit = float(chi2.ppf(0.95, 3))
+    return {"seeds": seeds, "inside_95": dict(zip(names, (r < limit).mean(0).round(3).tolist(), strict=True)),
+            "mean_chi2": dict(zip(names, r.mean(0).round(2).tolist(), strict=True))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--cells", nargs="+", choices=["default", "close"], default=["default", "close"])
+    ap.add_argument("--coverage", type=int, default=0, metavar="N")
     args = ap.parse_args()
+    if args.coverage:
+        print(json.dumps(coverage(args.coverage), indent=1))
+        return
     summary: dict[str, Any] = {}
     for cell in args.cells:
         rows = []
