@@ -6,18 +6,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vantage.core.calibration import ViewCorrespondence
+from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.handeye import rotation_angle_deg
 from vantage.core.joint_adjustment import Blocks, LocationData, adjust
 from vantage.core.joint_handeye import hand_eye_joint
 from vantage.core.projection import intrinsic_vector
-from vantage.core.simulate import build_scene, geometry, scenario_from_dict
+from vantage.core.simulate import Scenario, build_scene, geometry, scenario_from_dict
+from vantage.core.simulate.cells import eye_in_hand_close
 from vantage.core.simulate.robot import robot_truth
 
 
 def _cell(stops: int, locations: int, seed: int, sigma_px: float, robot_noise: bool = True, partial: bool = False,
-          mount: str = "eye_to_hand") -> tuple:
-    sc = build_scene(scenario_from_dict({
+          mount: str = "eye_to_hand", scenario: Scenario | None = None) -> tuple:
+    """(scene, robot truth, views per label, reported flange poses per label) of the default cell with `stops`,
+    `locations`, `mount`, or of `scenario`; corners projected with `sigma_px` noise per axis (px)."""
+    sc = build_scene(scenario or scenario_from_dict({
         "path": {"stops": stops}, "rail": {"locations": locations},
         "robot": {"enabled": True, "mount": mount,
                   **({} if robot_noise else {"position_noise_mm": 0.0, "rotation_noise_deg": 0.0})}}),
@@ -155,3 +158,113 @@ def test_eye_in_hand_eight_stops_intrinsics_estimated() -> None:
     assert err_mm < seq_mm / 4, (err_mm, seq_mm)
     assert err_mm < 3 * float(np.linalg.norm(loc.sd_base_from_cam_translation_mm)), err_mm
     assert err_deg < 3 * float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)), err_deg
+
+
+def test_eye_in_hand_close_cell_meets_the_mark() -> None:
+    """A real eye-in-hand cell's geometry (`cells.EYE_IN_HAND_CLOSE`: a 24×17 board of 15 mm about 420 mm from a
+    1920×1200 camera on the flange), 8 stops, corners projected with 0.03 px noise per axis (the cell's renders
+    leave 0.02 px), intrinsics estimated, the robot's repeatability adjusted: flange_from_cam and base_from_board
+    within 0.3 mm / 0.02° of the truth and within 3σ of their own covariance (seed 2: 0.037 mm / 0.0026° and
+    0.043 mm / 0.0018°, σ norms 0.057 mm / 0.0059° and 0.038 mm / 0.0054°). The default cell above, whose board
+    is 1.6 m away, misses the mark by its own σ."""
+    sc, truth, views, flange = _cell(8, 1, 2, 0.03, scenario=eye_in_hand_close())
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand",
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    assert res.joint.source == "joint", res.joint.warnings
+    j, loc = res.joint, res.joint.locations[0]
+    err_mm, err_deg = _eye_in_hand_errors(res, truth)
+    assert j.flange_from_board is not None and j.sd_flange_from_board_translation_mm is not None
+    board_mm = float(np.linalg.norm(j.flange_from_board[:3, 3] - truth.base_from_board[:3, 3]))
+    board_deg = rotation_angle_deg(j.flange_from_board[:3, :3], truth.base_from_board[:3, :3])
+    assert loc.sd_base_from_cam_translation_mm is not None and loc.sd_base_from_cam_rotation_deg is not None
+    sd_mm, sd_deg = (float(np.linalg.norm(loc.sd_base_from_cam_translation_mm)),
+                     float(np.linalg.norm(loc.sd_base_from_cam_rotation_deg)))
+    assert j.sd_flange_from_board_rotation_deg is not None
+    sd_board_mm, sd_board_deg = (float(np.linalg.norm(j.sd_flange_from_board_translation_mm)),
+                                 float(np.linalg.norm(j.sd_flange_from_board_rotation_deg)))
+    print(f"close cell: flange_from_cam {err_mm:.4f} mm {err_deg:.5f}° (σ {sd_mm:.4f} mm {sd_deg:.5f}°), "
+          f"base_from_board {board_mm:.4f} mm {board_deg:.5f}° (σ {sd_board_mm:.4f} mm {sd_board_deg:.5f}°)")
+    assert err_mm < 0.3 and err_deg < 0.02 and board_mm < 0.3 and board_deg < 0.02, (err_mm, err_deg, board_mm,
+                                                                                   board_deg)
+    assert err_mm < 3 * sd_mm and err_deg < 3 * sd_deg, (err_mm, sd_mm, err_deg, sd_deg)
+    assert board_mm < 3 * sd_board_mm and board_deg < 3 * sd_board_deg
+    # the σ itself is under the mark: the cell can meet it, not only this seed
+    assert 3 * sd_mm < 0.3 and 3 * sd_deg < 0.02, (sd_mm, sd_deg)
+
+
+def _independent_eye_in_hand(sc, truth, views, free_dist: list[int], corner_px: float) -> tuple:
+    """The eye-in-hand problem written again, apart from `joint_adjustment`: OpenCV's projectPoints, rotation
+    vectors, scipy's least_squares (soft-L1 of 1 px, the flange corrections' prior at the simulator's σ weighed by
+    `corner_px`), started from the truth. Returns (flange_from_cam, base_from_board (4, 4) mm, fx px)."""
+    import cv2
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    obj, img = sc.board.object_points(), np.array([v.image_points_px for v in views[sc.labels[0]]])
+    F, m, spec = truth.base_from_flange_reported, sc.model, sc.scenario.robot
+    prior = corner_px / np.array([np.radians(spec.rotation_noise_deg)] * 3 + [spec.position_noise_mm] * 3)
+
+    def T(p: np.ndarray) -> np.ndarray:
+        out = np.eye(4)
+        out[:3, :3], out[:3, 3] = Rotation.from_rotvec(p[:3]).as_matrix(), p[3:]
+        return out
+
+    def unpack(x: np.ndarray) -> tuple:
+        dist = np.zeros(5)
+        dist[free_dist] = x[4:4 + len(free_dist)]
+        k = 4 + len(free_dist)
+        return x[:4], dist, T(x[k:k + 6]), T(x[k + 6:k + 12]), x[k + 12:].reshape(len(F), 6)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        (fx, fy, cx, cy), dist, Y, Z, corr = unpack(x)
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        out = []
+        for i in range(len(F)):
+            Fi = F[i].copy()
+            Fi[:3, :3] = Rotation.from_rotvec(corr[i, :3]).as_matrix() @ Fi[:3, :3]
+            Fi[:3, 3] += corr[i, 3:]
+            C = np.linalg.inv(Y) @ np.linalg.inv(Fi) @ Z
+            p, _ = cv2.projectPoints(obj, cv2.Rodrigues(C[:3, :3])[0], C[:3, 3], K, dist)
+            out.append((p.reshape(-1, 2) - img[i]).ravel())
+        return np.concatenate([*out, (corr * prior).ravel()])
+
+    def vec(M: np.ndarray) -> list[float]:
+        return [*Rotation.from_matrix(M[:3, :3]).as_rotvec(), *M[:3, 3]]
+
+    x0 = np.array([m.fx, m.fy, m.cx, m.cy, *np.asarray(m.dist)[free_dist], *vec(truth.flange_from_cam),
+                   *vec(truth.base_from_board), *np.zeros(6 * len(F))])
+    sol = least_squares(residuals, x0, loss="soft_l1", f_scale=1.0, x_scale="jac", xtol=1e-12, ftol=1e-12,
+                        gtol=1e-12)
+    (fx, *_), _, Y, Z, _ = unpack(sol.x)
+    return Y, Z, fx
+
+
+def test_the_eye_in_hand_solution_is_the_optimum_of_an_independent_solve() -> None:
+    """Is the eye-in-hand adjustment right and efficient? The same unknowns (fx fy cx cy and the free distortion,
+    flange_from_cam, base_from_board, one flange correction per stop), the same corners, prior weights and loss,
+    solved by an independent code from the truth: it lands on the joint adjustment's solution (seed 3, 8 stops,
+    0.03 px: flange_from_cam 0.32 mm from the truth in both, 0.3 µm apart), so the distance to the truth is the
+    problem's own, not the solver's."""
+    sc, truth, views, flange = _cell(8, 1, 3, 0.03, scenario=scenario_from_dict({
+        "path": {"stops": 8, "kind": "pickplace"}, "rail": {"locations": 1},
+        "robot": {"enabled": True, "mount": "eye_in_hand"}}))
+    spec = sc.scenario.robot
+    res = hand_eye_joint(views, flange, sc.board, sc.model.image_size, mount="eye_in_hand",
+                         robot_repeatability=(spec.position_noise_mm, spec.rotation_noise_deg))
+    j = res.joint
+    assert j.source == "joint", j.warnings
+    flat = [ViewCorrespondence(f"{sc.labels[0]}/{v.name}", v.image_points_px, v.object_points_mm)
+            for v in views[sc.labels[0]]]
+    corner_px = max(calibrate(flat, sc.model.image_size, CalibrationOptions(), board=sc.board).rms_px / np.sqrt(2),
+                    0.01)  # the weight hand_eye_joint gives the priors
+    free = [i - 5 for i in j.free_intrinsics if i >= 5]
+    Y, Z, fx = _independent_eye_in_hand(sc, truth, views, free, corner_px)
+    loc = j.locations[0]
+    assert loc.base_from_cam is not None and j.flange_from_board is not None
+    gap_mm = float(np.linalg.norm(Y[:3, 3] - loc.base_from_cam[:3, 3]))
+    print(f"independent solve vs joint: flange_from_cam {gap_mm * 1000:.2f} µm apart, fx {fx:.4f} vs "
+          f"{loc.intrinsics[0]:.4f} px; truth {_eye_in_hand_errors(res, truth)[0]:.4f} mm away")
+    assert gap_mm < 0.005 and rotation_angle_deg(Y[:3, :3], loc.base_from_cam[:3, :3]) < 1e-4, gap_mm
+    assert np.linalg.norm(Z[:3, 3] - j.flange_from_board[:3, 3]) < 0.005
+    assert abs(fx - loc.intrinsics[0]) < 0.01, (fx, loc.intrinsics[0])
