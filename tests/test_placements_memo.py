@@ -14,6 +14,7 @@ from sqlalchemy import create_engine, event
 
 from vantage.api.response_memo import ResponseMemo
 from vantage.store.data_version import DataVersion
+from vantage.store.driver_select import DriverSelect
 from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
 
 
@@ -33,16 +34,24 @@ def two_sessions(db_factory) -> list[int]:
 
 @contextmanager
 def _statements(engine: Any) -> Iterator[list[str]]:
-    """The SQL statements `engine` runs inside the block."""
+    """The SQL statements `engine` runs inside the block, through SQLAlchemy or on the driver's cursor
+    (`DriverSelect`, which SQLAlchemy's events do not see)."""
     seen: list[str] = []
 
     def count(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
         seen.append(statement)
 
+    def driver_all(self: DriverSelect, conn: Any, params: Any) -> Any:
+        seen.append(self.sql)
+        return driver_select_all(self, conn, params)
+
+    driver_select_all = DriverSelect.all
     event.listen(engine, "before_cursor_execute", count)
+    DriverSelect.all = driver_all  # type: ignore[method-assign]
     try:
         yield seen
     finally:
+        DriverSelect.all = driver_select_all  # type: ignore[method-assign]
         event.remove(engine, "before_cursor_execute", count)
 
 
@@ -61,7 +70,9 @@ def test_a_repeated_page_is_answered_without_a_query_and_with_its_etag(client, t
     assert (seen == []) if _is_sqlite(client) else any("camera_location" in s for s in seen)
     unchanged = client.get(url, params={"board": "11x8"}, headers={"If-None-Match": first.headers["etag"]})
     assert unchanged.status_code == 304 and unchanged.content == b""
-    other = client.get(url, params={"board": "11x8", "limit": 1})  # another key: its own page
+    with _statements(client.app.state.engine) as seen:
+        other = client.get(url, params={"board": "11x8", "limit": 1})  # another key: its own page, read
+    assert any("camera_location" in s for s in seen)
     assert other.json()["rows"] == first.json()["rows"][:1]
 
 

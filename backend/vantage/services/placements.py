@@ -12,13 +12,26 @@ from datetime import datetime
 from functools import lru_cache
 from typing import Any
 
-from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
+from sqlalchemy import (
+    Boolean,
+    ColumnElement,
+    Connection,
+    Dialect,
+    FunctionElement,
+    Integer,
+    Select,
+    bindparam,
+    func,
+    or_,
+    select,
+)
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import QueryableAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.core import targets
 from vantage.errors import InvalidInputError, quoted
+from vantage.store.driver_select import DriverSelect
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
 from vantage.store.models import Session as SessionRow
 
@@ -348,8 +361,17 @@ def _statements(keys: frozenset[str], sort: str, descending: bool,
     return _page_statement(t, sort, descending, paged), _count_statement(t, False), _count_statement(t, True)
 
 
+@lru_cache(maxsize=256)
+def _driver_statements(keys: frozenset[str], sort: str, descending: bool, paged: bool,
+                       dialect: Dialect) -> tuple[DriverSelect | None, ...]:
+    """`_statements` and `_NOT_READY` compiled for the driver's own cursor (`DriverSelect`; None where that
+    does not apply, e.g. PostgreSQL or the expanding `:hidden` list): (page, count, count excluding, hidden)."""
+    return (*(DriverSelect.of(q, dialect) for q in _statements(keys, sort, descending, paged)),
+            DriverSelect.of(_NOT_READY, dialect))
+
+
 def query_placements(
-    db: Session, flt: PlacementFilter, sort: str = "date", descending: bool = True,
+    db: Session | Connection, flt: PlacementFilter, sort: str = "date", descending: bool = True,
     offset: int = 0, limit: int | None = 50,
 ) -> tuple[int, list[Any]]:
     """(total matching, rows of this page). `limit=None` returns every row (for CSV export)."""
@@ -358,18 +380,25 @@ def query_placements(
     if flt.date_from and flt.date_to and flt.date_from > flt.date_to:
         raise InvalidInputError("date_from is after date_to")
     params = _parameters(flt)
-    page, count, count_excluding = _statements(frozenset(params), sort, descending, limit is not None)
-    # Core execution: the statement selects plain columns, so the ORM has nothing to add per row.
-    conn = db.connection()
-    result = conn.execute(page, {**params, "offset": offset, "limit": limit})
-    rows = [_row(values) for values in result.all()]
+    shape = (frozenset(params), sort, descending, limit is not None)
+    page, count, count_excluding = _statements(*shape)
+    # The statements select plain columns, so the ORM has nothing to add per row; on SQLite they run on the
+    # driver's cursor (`DriverSelect`: the same rows without SQLAlchemy's per-execution work).
+    conn = db.connection() if isinstance(db, Session) else db
+    drivers = _driver_statements(*shape, conn.dialect)
+
+    def rows_of(which: int, statement: Select[Any], values: dict[str, Any]) -> list[Any]:
+        driver = drivers[which]
+        return list(conn.execute(statement, values).all()) if driver is None else driver.all(conn, values)
+
+    rows = [_row(values) for values in rows_of(0, page, {**params, "offset": offset, "limit": limit})]
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
         return offset + len(rows), rows
-    hidden = conn.execute(_NOT_READY).scalars().all()
+    hidden = [h for h, in rows_of(3, _NOT_READY, {})]
     if hidden:
         return conn.execute(count_excluding, {**params, "hidden": hidden}).scalar_one(), rows
-    return conn.execute(count, params).scalar_one(), rows
+    return int(rows_of(1, count, params)[0][0]), rows
 
 
 CSV_COLUMNS = [c.name for c in COLUMNS]

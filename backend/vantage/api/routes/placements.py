@@ -5,13 +5,14 @@ from __future__ import annotations
 from datetime import UTC, date, datetime, time
 from typing import Annotated
 
+import pydantic_core
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep
 from vantage.api.response_memo import ResponseMemo
-from vantage.api.schemas import AUTH_ERRORS, PlacementPage, error_responses
+from vantage.api.schemas import AUTH_ERRORS, PlacementOut, PlacementPage, error_responses
 from vantage.errors import InvalidInputError, quoted
 from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
 
@@ -84,17 +85,23 @@ class CSVResponse(PlainTextResponse):
     media_type = "text/csv"
 
 
+#: The rows' field names, in the order of `PlacementOut`'s fields (the column table's).
+_FIELDS = tuple(PlacementOut.model_fields)
+
+
 def _page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, offset: int, limit: int) -> bytes:
-    """The JSON body of one page of placements, read in one read-only transaction."""
-    # The session is opened here, in the route's own thread, not by `SessionDep` (a sync generator
-    # dependency: two more thread hops per request, ≈ 1 ms of CPU under load).
-    with request.app.state.session_factory() as db, db.begin():
-        total, rows = query_placements(db, flt, sort, desc, offset, limit)
-    # One validation of the whole page (the rows' attributes read in pydantic-core) and its JSON, returned
-    # as is: FastAPI would otherwise validate the returned model a second time before serialising it.
-    page = PlacementPage.model_validate({"total": total, "offset": offset, "limit": limit, "rows": rows},
-                                        from_attributes=True)
-    return page.model_dump_json().encode()
+    """The JSON body of one page of placements: byte for byte `PlacementPage`'s JSON of the same rows.
+
+    The rows already hold `PlacementOut`'s types (ints, floats, str, bool, aware UTC datetimes, None), so they
+    are serialised by pydantic-core as plain dicts, without building and validating a model per row first
+    (the same serialiser, so the same number, date and string forms; NaN and ±inf as null, as the model's)."""
+    # A Core connection, opened here in the route's own thread: no ORM session, and no `SessionDep` (a sync
+    # generator dependency: two more thread hops per request).
+    with request.app.state.engine.connect() as conn:
+        total, rows = query_placements(conn, flt, sort, desc, offset, limit)
+    return pydantic_core.to_json({"total": total, "offset": offset, "limit": limit,
+                                  "rows": [dict(zip(_FIELDS, row, strict=True)) for row in rows]},
+                                 inf_nan_mode="null")
 
 
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")

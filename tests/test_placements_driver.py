@@ -1,0 +1,99 @@
+"""The placements page read on the driver's cursor and serialised without per-row models: the same rows and the
+same bytes as SQLAlchemy's execution and `PlacementPage`'s JSON, for every filter, sort and page."""
+
+from __future__ import annotations
+
+import itertools
+from datetime import UTC, datetime
+
+import pytest
+from sqlalchemy import create_engine, select
+
+from tests.test_placements import placements_seed, seeded  # noqa: F401 (fixtures)
+from vantage.api.schemas import PlacementPage
+from vantage.services import placements as pl
+from vantage.store.driver_select import DriverSelect
+from vantage.store.models import BoardSpec, Camera, CameraLocation, Session, SessionStatus
+
+#: Filters of every kind (each a different statement shape), with the API's names.
+FILTERS: list[dict[str, object]] = [
+    {}, {"board": "11x8"}, {"board": "9x6@25", "max_error_mm": 2.0}, {"camera": "basler"}, {"q": "thermal"},
+    {"date_from": "2026-03-01", "date_to": "2026-09-30"}, {"max_abs_delta_y_mm": 40, "min_abs_delta_y_mm": 5},
+    {"image_filter": "median"}, {"board_type": "chessboard", "max_error_mm": 3.0}, {"q": "ünï"},
+]
+
+
+@pytest.fixture
+def awkward(seeded, db_factory) -> None:  # noqa: F811
+    """One more ready session whose values test the serialiser: text needing escapes, a whole-second time,
+    tiny, huge, negative-zero and infinite figures, NULLs."""
+    with db_factory() as db, db.begin():
+        s = Session(name='ünï "quoted" \\ back\nline\x01', notes="tab\there", status=SessionStatus.READY,
+                    board_spec=BoardSpec(cols=11, rows=8, square_mm=15.0), camera=Camera(name="Basler ✓"),
+                    created_at=datetime(2026, 6, 1, 12, 0, 0, tzinfo=UTC))
+        for k, (d, dy, err) in enumerate(((1e-7, -0.0, 1e16), (float("inf"), 1 / 3, None), (0.1 + 0.2, None, 5e-324))):
+            s.locations.append(CameraLocation(label=f"LOC{k + 1}</b>", d_mm=d, delta_y_mean_mm=dy, overall_error_mm=err,
+                                              is_reference=k == 0, best_filter="median×8" if k else None))
+        db.add(s)
+
+
+def _core_rows(monkeypatch: pytest.MonkeyPatch, db, flt, *args) -> tuple[int, list]:
+    """`query_placements` run through SQLAlchemy's execution only (the driver path switched off)."""
+    with monkeypatch.context() as m:
+        m.setattr(pl, "_driver_statements", lambda *_: (None, None, None, None))
+        return pl.query_placements(db, flt, *args)
+
+
+def _filter(client, params: dict[str, object]) -> pl.PlacementFilter:
+    """The PlacementFilter the API builds from `params` (through the route's own dependency)."""
+    from vantage.api.routes.placements import _when
+
+    return pl.PlacementFilter(
+        camera=params.get("camera"), board=params.get("board"),  # type: ignore[arg-type]
+        date_from=_when("date_from", params.get("date_from"), False),  # type: ignore[arg-type]
+        date_to=_when("date_to", params.get("date_to"), True),  # type: ignore[arg-type]
+        max_error_mm=params.get("max_error_mm"), min_abs_delta_y_mm=params.get("min_abs_delta_y_mm"),  # type: ignore[arg-type]
+        max_abs_delta_y_mm=params.get("max_abs_delta_y_mm"), text=params.get("q"),  # type: ignore[arg-type]
+        image_filter=params.get("image_filter"), board_type=params.get("board_type"))  # type: ignore[arg-type]
+
+
+def test_every_page_is_the_bytes_of_the_validated_model(client, awkward, db_factory, monkeypatch) -> None:
+    """Against the code before: rows through SQLAlchemy, validated into `PlacementPage`, its JSON. Covers counted
+    and short pages, a page past the end, the hidden importing session (the count that excludes it), every sort."""
+    url = client.app.url_path_for("list_placements")
+    pages = [(params, "date", True, page) for params in FILTERS for page in ((0, 50), (7, 3), (290, 20), (10_000, 5))]
+    pages += [(params, sort, desc, (7, 3)) for params in FILTERS[:3] for sort in pl.SORT_KEYS for desc in (True, False)]
+    for params, sort, desc, (offset, limit) in pages:  # every filter on four pages; every sort on three filters
+        body = client.get(url, params={**params, "sort": sort, "desc": str(desc).lower(), "offset": offset,
+                                       "limit": limit}).content
+        with db_factory() as db:
+            total, rows = _core_rows(monkeypatch, db, _filter(client, params), sort, desc, offset, limit)
+        expected = PlacementPage.model_validate({"total": total, "offset": offset, "limit": limit, "rows": rows},
+                                                from_attributes=True).model_dump_json().encode()
+        assert body == expected, (params, sort, desc, offset, limit)
+    assert b'"d_mm":null' in client.get(url, params={"q": "ünï"}).content  # +inf, as the model writes it
+
+
+def test_driver_rows_equal_sqlalchemys(client, awkward, db_factory, monkeypatch) -> None:
+    """The same values and types, row by row, for every filter and for the CSV's unpaged read."""
+    with db_factory() as db:
+        for params, limit in itertools.product(FILTERS, (50, None)):
+            flt = _filter(client, params)
+            got = pl.query_placements(db, flt, "date", True, 0, limit)
+            want = _core_rows(monkeypatch, db, flt, "date", True, 0, limit)
+            assert got == want
+            assert [[type(v) for v in r] for r in got[1]] == [[type(v) for v in r] for r in want[1]]
+        assert any(r.created_at == datetime(2026, 6, 1, 12, tzinfo=UTC) and r.created_at.tzinfo is UTC
+                   for r in pl.query_placements(db, pl.PlacementFilter(text="ünï"))[1])
+
+
+def test_the_driver_path_is_taken_on_sqlite_only_and_not_for_expanding_lists(client) -> None:
+    engine = client.app.state.engine
+    page = select(CameraLocation.id, Session.created_at).join(Session).where(Session.status == SessionStatus.READY)
+    driver = DriverSelect.of(page, engine.dialect)
+    if engine.dialect.name != "sqlite":
+        assert driver is None
+        return
+    assert driver is not None and driver.names == ("status_1",) and driver.parameters({}) == ["ready"]
+    assert DriverSelect.of(page.where(Session.id.in_([1, 2])), engine.dialect) is None  # expanding IN
+    assert DriverSelect.of(page, create_engine("postgresql+psycopg://").dialect) is None
