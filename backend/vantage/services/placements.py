@@ -181,7 +181,10 @@ def _row(values: Any) -> Any:
 
 
 #: Sessions hidden from the placements (an import still running): few at any time, by construction.
-_NOT_READY = select(SessionRow.id).where(SessionRow.status.in_([s for s in SessionStatus if s != SessionStatus.READY]))
+#: Each status an equality of its own, not an IN list: SQLite reads them as one IN (the same index probes), and
+#: the statement has no expanding parameter, so it too runs on the driver's cursor (`DriverSelect`).
+_NOT_READY = select(SessionRow.id).where(or_(*(SessionRow.status == s for s in SessionStatus
+                                              if s != SessionStatus.READY)))
 _LIKE_ESCAPE = "/"
 
 
