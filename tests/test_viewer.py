@@ -7,6 +7,7 @@ AnyValues, compared to 1e-9.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import signal
@@ -37,7 +38,7 @@ from vantage_viewer.live import LiveStream
 from vantage_viewer.reader import read_session, stop_sort_key
 from vantage_viewer.recording import recording_bytes
 from vantage_viewer.scene import ERROR_MAGNIFICATION
-from vantage_viewer.undistort import JPEG_QUALITY, UndistortCache, cache_key, undistorted_jpeg
+from vantage_viewer.undistort import JPEG_QUALITY, UndistortCache, cache_key, stored_sha256, undistorted_jpeg
 
 
 class Rrd:
@@ -273,7 +274,11 @@ def test_undistorted_images_are_cached_by_content_and_camera_model(db_factory, m
     contents = view.image_path.read_bytes()
     cache = UndistortCache(stored.cache_dir)
     first = cache.get(contents, loc.camera.K, loc.camera.dist)
+    # The recording read each image's hash off its stored name: the same key as hashing the bytes (a hit).
     assert (cache.hits, cache.misses) == (1, 0)
+    assert stored_sha256(view.image_path) == hashlib.sha256(contents).hexdigest()
+    assert stored_sha256(tmp_path / "ab" / "cd" / ("ab" + "0" * 62 + ".png")) is None  # not ab/cd/abcd…
+    assert stored_sha256(tmp_path / "image.png") is None
     assert first == undistorted_jpeg(contents, loc.camera.K, loc.camera.dist)  # the cache holds what it would compute
     # The undistorted copy decodes to exactly cv2.undistort of the stored image (same K as new camera matrix)
     # JPEG-encoded at JPEG_QUALITY — and undistorting does change this image, so the raw one would not pass.

@@ -75,7 +75,7 @@ from vantage_viewer.geometry import (
 from vantage_viewer.handeye import log_eye_in_hand, log_robot
 from vantage_viewer.palette import location_color, packed, radii
 from vantage_viewer.reader import LocationData, SessionData, ViewData
-from vantage_viewer.undistort import UndistortCache
+from vantage_viewer.undistort import UndistortCache, stored_sha256
 
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
@@ -172,14 +172,15 @@ def camera_figures(loc: LocationData) -> str:
     return f"ΔY (mean) {dy}, error {err}, RMS {rms}"
 
 
-def camera_properties(loc: LocationData) -> rr.AnyValues:
+def camera_properties(loc: LocationData, **more: NDArray[np.float64]) -> rr.AnyValues:
     """A location's figures as properties of its camera entity (shown when the camera is selected): d (mm),
-    ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out."""
+    ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out. `more`: other
+    float64 properties of the entity, in the same batch."""
     figures = {"d_mm": loc.d_mm, "delta_y_mean_mm": loc.delta_y_mean_mm, "overall_error_mm": loc.overall_error_mm,
                "rms_px": loc.rms_px}
     # float64 arrays of one value: what rerun stores for a float, without its per-value type inference
     arrays: dict[str, Any] = {k: np.array([v], dtype=np.float64) for k, v in figures.items() if v is not None}
-    return rr.AnyValues(**arrays)
+    return rr.AnyValues(**more, **arrays)
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
@@ -191,10 +192,9 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
                         show_labels=show_label)
     if world_from_cam is not None:
         r, t = world_from_cam
-        rec.log(base, rr.Transform3D(translation=t, mat3x3=r),
-                rr.AnyValues(world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
-                             world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), label, camera_properties(loc),
-                static=True)
+        rec.log(base, rr.Transform3D(translation=t, mat3x3=r), label, camera_properties(
+            loc, world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
+            world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), static=True)
     else:
         rec.log(base, label, camera_properties(loc), static=True)
     if loc.camera is not None:
@@ -238,7 +238,10 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
         per_image))
     if undistort is not None and loc.camera is not None:
         K, dist = loc.camera.K, loc.camera.dist
-        jpegs = [undistort.get(b, K, dist) for b in blobs]
+        # A stored image is named by its SHA-256, the cache's key: read off the name, not hashed again.
+        jpegs = [undistort.get(im[0], K, dist, stored_sha256(v.image_path))
+                 for v, im in zip(views, images, strict=True) if im is not None and v is not None
+                 and v.image_path is not None]
         rec.send_columns(f"{cam}/undistorted", indexes=index, columns=split_rows(rr.EncodedImage.columns(
             blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)), per_image))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]

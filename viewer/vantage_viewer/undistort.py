@@ -76,11 +76,14 @@ class UndistortCache:
     def _path(self, image_sha256: str, key: str) -> str:  # plain strings: hundreds of these per build
         return f"{self._prefix}{os.sep}{image_sha256}{os.sep}{key}.jpg"
 
-    def get(self, contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> bytes:
+    def get(self, contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64],
+            image_sha256: str | None = None) -> bytes:
+        """The undistorted JPEG of `contents`; `image_sha256`, when given, is the hex SHA-256 of `contents`
+        already known (a stored image's file name, `stored_sha256`), so the bytes are not hashed again."""
         if self._prefix is None:
             self.misses += 1
             return undistorted_jpeg(contents, K, dist)
-        digest = hashlib.sha256(contents).digest()
+        digest = hashlib.sha256(contents).digest() if image_sha256 is None else bytes.fromhex(image_sha256)
         image_sha256, key = digest.hex(), _key(digest, K, dist)
         try:
             with open(self._path(image_sha256, key), "rb") as f:
@@ -97,6 +100,16 @@ class UndistortCache:
         except OSError:  # a read-only or full data dir: the recording still gets its image
             pass
         return jpeg
+
+
+def stored_sha256(path: Path) -> str | None:
+    """The hex SHA-256 of a stored image's contents read off its name (the store names every image file by
+    it, `vantage.store.files`: ``images/ab/cd/<sha256><ext>``), or None for a file not named so."""
+    stem = path.name.partition(".")[0]
+    if len(stem) == 64 and path.parent.name == stem[2:4] and path.parent.parent.name == stem[:2] \
+            and all(c in "0123456789abcdef" for c in stem):
+        return stem
+    return None
 
 
 def _write_atomically(path: Path, data: bytes) -> None:
