@@ -179,8 +179,9 @@ def camera_properties(loc: LocationData, **more: NDArray[np.float64]) -> rr.AnyV
     figures = {"d_mm": loc.d_mm, "delta_y_mean_mm": loc.delta_y_mean_mm, "overall_error_mm": loc.overall_error_mm,
                "rms_px": loc.rms_px}
     # float64 arrays of one value: what rerun stores for a float, without its per-value type inference
-    arrays: dict[str, Any] = {k: np.array([v], dtype=np.float64) for k, v in figures.items() if v is not None}
-    return rr.AnyValues(**more, **arrays)
+    arrays: dict[str, Any] = {**more, **{k: np.array([v], dtype=np.float64) for k, v in figures.items()
+                                         if v is not None}}
+    return rr.AnyValues(**arrays)
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
