@@ -12,19 +12,8 @@ from datetime import datetime
 from functools import lru_cache
 from typing import Any
 
-from sqlalchemy import (
-    Boolean,
-    ColumnElement,
-    Connection,
-    Dialect,
-    FunctionElement,
-    Integer,
-    Select,
-    bindparam,
-    func,
-    or_,
-    select,
-)
+from sqlalchemy import Boolean, ColumnElement, FunctionElement, Integer, Select, bindparam, func, or_, select
+from sqlalchemy.engine import Connection, Dialect
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.orm import QueryableAttribute, Session
 from sqlalchemy.sql.compiler import SQLCompiler
