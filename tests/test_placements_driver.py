@@ -8,6 +8,7 @@ from datetime import UTC, datetime
 
 import pytest
 from sqlalchemy import create_engine, select
+from sqlalchemy.exc import OperationalError
 
 from tests.test_placements import placements_seed, seeded  # noqa: F401 (fixtures)
 from vantage.api.schemas import PlacementPage
@@ -97,3 +98,13 @@ def test_the_driver_path_is_taken_on_sqlite_only_and_not_for_expanding_lists(cli
     assert driver is not None and driver.names == ("status_1",) and driver.parameters({}) == ["ready"]
     assert DriverSelect.of(page.where(Session.id.in_([1, 2])), engine.dialect) is None  # expanding IN
     assert DriverSelect.of(page, create_engine("postgresql+psycopg://").dialect) is None
+
+
+def test_a_driver_error_is_sqlalchemys(tmp_path) -> None:
+    """As `Connection.execute` raises it, so the API's handlers answer it (a locked database: 503, not 500)."""
+    engine = create_engine(f"sqlite:///{tmp_path / 'empty.db'}")  # no tables
+    driver = DriverSelect.of(select(CameraLocation.id).where(CameraLocation.d_mm > 0), engine.dialect)
+    assert driver is not None
+    with engine.connect() as conn, pytest.raises(OperationalError, match="no such table: camera_location"):
+        driver.all(conn, {"d_mm_1": 1.0})
+    engine.dispose()

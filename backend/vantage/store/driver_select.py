@@ -6,7 +6,8 @@ Only for statements whose compiled form is positional and fixed (SQLite's `?` pa
 `IN` lists, no literal rendering per call): `DriverSelect.of` answers None for any other, and the caller
 runs the statement through SQLAlchemy as usual. The bound values go through each parameter's type's bind
 processor and the selected values through each column's result processor (a stored `UTCDateTime` comes
-back an aware UTC datetime, a Boolean a bool), so a row equals the one SQLAlchemy would return.
+back an aware UTC datetime, a Boolean a bool), so a row equals the one SQLAlchemy would return, and a driver
+error is raised as SQLAlchemy's (`sqlalchemy.exc.OperationalError` for a locked database).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Connection, Dialect, Select
+from sqlalchemy.exc import DBAPIError
 
 
 @dataclass(frozen=True)
@@ -50,9 +52,13 @@ class DriverSelect:
 
     def all(self, conn: Connection, params: Mapping[str, Any]) -> list[Sequence[Any]]:
         """Every row of the statement at `params`, read on `conn`'s driver connection (in its transaction)."""
+        values = self.parameters(params)
+        dbapi_error = conn.dialect.loaded_dbapi.Error
         cursor = conn.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
         try:
-            rows: list[Any] = cursor.execute(self.sql, self.parameters(params)).fetchall()
+            rows: list[Any] = cursor.execute(self.sql, values).fetchall()
+        except dbapi_error as e:  # as SQLAlchemy raises it (a locked database: OperationalError, the API's 503)
+            raise DBAPIError.instance(self.sql, values, e, dbapi_error, dialect=conn.dialect) from e
         finally:
             cursor.close()
         if not self.results:
