@@ -8,8 +8,6 @@ checks it and its jacobians against OpenCV.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -57,30 +55,26 @@ class Pinhole:
         self.u = model.fx * self.xd + model.cx
         self.v = model.fy * self.yd + model.cy
 
-    def d_pixels_d_point(self, out_u: tuple[F64, F64, F64], out_v: tuple[F64, F64, F64]) -> None:
-        """∂(u, v)/∂X_cam (px/mm) written into two rows of three component arrays `out_u`, `out_v`."""
+    def d_pixels_d_point(self, out: F64) -> None:
+        """∂(u, v)/∂X_cam (px/mm) written into `out` (..., 2, ≥ 3, N): row 0 u, row 1 v, components 0–2 X Y Z
+        of the camera frame (the arrays' leading shape is the points')."""
         m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
         dradial = self.dradial
         cross = 2 * self.xy * dradial                                  # ∂xd/∂y = ∂yd/∂x
         _add_scaled(cross, 2 * p1, x)
         _add_scaled(cross, 2 * p2, y)
-        for out, f, sq, (c_y, c_x) in ((out_u, m.fx, self.xx, (2 * p1, 6 * p2)),
-                                       (out_v, m.fy, self.yy, (6 * p1, 2 * p2))):
+        for row, f, sq, (c_y, c_x) in ((0, m.fx, self.xx, (2 * p1, 6 * p2)), (1, m.fy, self.yy, (6 * p1, 2 * p2))):
             diagonal = self.radial + 2 * sq * dradial
             _add_scaled(diagonal, c_y, y)
             _add_scaled(diagonal, c_x, x)
             scale = f * self.inv_z
-            d_dx, d_dy, d_dz = out
-            if out is out_u:
-                np.multiply(scale, diagonal, out=d_dx)
-                np.multiply(scale, cross, out=d_dy)
-            else:
-                np.multiply(scale, cross, out=d_dx)
-                np.multiply(scale, diagonal, out=d_dy)
-            # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y)
-            np.multiply(d_dx, x, out=d_dz)
-            d_dz += d_dy * y
-            np.negative(d_dz, out=d_dz)
+            np.multiply(scale, diagonal, out=out[..., row, row, :])
+            np.multiply(scale, cross, out=out[..., row, 1 - row, :])
+        # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y), both rows at once
+        d_dz = out[..., 2, :]
+        np.multiply(out[..., 0, :], x[..., None, :], out=d_dz)
+        d_dz += out[..., 1, :] * y[..., None, :]
+        np.negative(d_dz, out=d_dz)
 
     def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
         """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
@@ -125,68 +119,65 @@ def _constant_columns(cols: list[int], tie_fy: bool) -> list[tuple[int, int, flo
     return [(6 + k, row, value) for k, col in enumerate(cols) for (c, row), value in fixed.items() if c == col]
 
 
-#: A jacobian's entry by (column, row): column 0–2 ω, 3–5 δt, 6 + k intrinsic k; row 0 u, 1 v → its (..., N) view.
-Entry = Callable[[int, int], F64]
-
-
-def fill_constant_columns(entry: Entry, cols: list[int], tie_fy: bool) -> None:
-    """Write the constant entries (`_constant_columns`) of a jacobian buffer, once:
-    `write_jacobian(..., constants=False)` then leaves them."""
+def fill_constant_columns(J: F64, position: list[int], cols: list[int], tie_fy: bool) -> None:
+    """Write the constant entries (`_constant_columns`) of a jacobian buffer J (..., 2, K, N) laid out in the
+    column order `position` (`row_split_layout`), once: `write_jacobian` then leaves them."""
     for column, row, value in _constant_columns(cols, tie_fy):
-        entry(column, row)[...] = value
+        J[..., row, position[column], :] = value
 
 
-def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, entry: Entry) -> None:
+def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, position: list[int]) -> None:
     """The varying entries of ∂(u, v)/∂ intrinsics `cols` (px per px of fx, fy; px per unit of distortion
-    in OpenCV's order)."""
+    in OpenCV's order) into J (..., 2, K, N), column `6 + k` at `position[6 + k]`; both rows of a column that
+    both use are written by one operation."""
     m = p.model
-    scaled: tuple[F64, F64] | None = None
+    scaled: F64 | None = None     # (fx·x, fy·y), (..., 2, N): the radial terms' common factor
+    r4: F64 | None = None
     for k, col in enumerate(cols):
-        ju, jv = entry(6 + k, 0), entry(6 + k, 1)
+        c = position[6 + k]
         if col == 0:
-            ju[...] = p.xd
+            J[..., 0, c, :] = p.xd
             if tie_fy:  # fy = fx · (fy/fx): the fx column carries both
-                np.multiply(p.yd, m.fy / m.fx, out=jv)
+                np.multiply(p.yd, m.fy / m.fx, out=J[..., 1, c, :])
         elif col == 1:
-            jv[...] = p.yd
+            J[..., 1, c, :] = p.yd
         elif col >= 4 and p.b is None and col - 4 in (0, 1, 4):  # radial: (fx·x, fy·y)·r²ⁿ
             if scaled is None:
-                scaled = (m.fx * p.x, m.fy * p.y)
-            r2 = p.r2
-            r2n = r2 if col == 4 else r2 * r2 if col == 5 else r2 * r2 * r2
-            np.multiply(scaled[0], r2n, out=ju)
-            np.multiply(scaled[1], r2n, out=jv)
+                scaled = np.stack([m.fx * p.x, m.fy * p.y], axis=-2)
+            if col == 4:
+                r2n = p.r2
+            else:
+                r4 = p.r2 * p.r2 if r4 is None else r4
+                r2n = r4 if col == 5 else r4 * p.r2  # r⁶ = r²·r²·r², rounded as (r²·r²)·r²
+            np.multiply(scaled, r2n[..., None, :], out=J[..., :, c, :])
         elif col >= 4:
-            ju[...], jv[...] = p.d_pixels_d_intrinsic(col)
+            J[..., 0, c, :], J[..., 1, c, :] = p.d_pixels_d_intrinsic(col)
 
 
-def write_jacobian(p: Pinhole, v: tuple[F64, F64, F64], cols: list[int], tie_fy: bool, entry: Entry,
-                    constants: bool = True) -> None:
-    """Fill a jacobian, ∂(u, v) of each corner (px) by the pose perturbation (ω rad, δt mm) and the
-    intrinsics `cols`, through `entry` (`Entry`); `v` = R·X_board, three (..., N) component arrays, mm,
-    camera frame. `constants=False`: its constant entries were written already (`fill_constant_columns`)."""
-    rows = [(entry(3, r), entry(4, r), entry(5, r)) for r in range(2)]
-    p.d_pixels_d_point(rows[0], rows[1])  # the δt columns are ∂(u, v)/∂X_cam
-    for r in range(2):
-        jx = rows[r]
-        # −J_X·[R·X_b]× row by row is (R·X_b) × (row): the ω columns
-        for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
-            out = entry(k, r)
-            np.multiply(v[a], jx[b], out=out)
-            out -= v[b] * jx[a]
-    if constants:
-        fill_constant_columns(entry, cols, tie_fy)
-    _write_intrinsics(p, cols, tie_fy, entry)
+def extend_components(v: F64) -> F64:
+    """(..., 5, N) components x y z x y of R·X_board given as (..., 3, N): `write_jacobian` takes the cross
+    products of its ω columns from contiguous slices of these."""
+    return np.concatenate([v, v[..., :2, :]], axis=-2)
 
 
-def laid_entry(J: F64, position: list[int]) -> Entry:
-    """`Entry` of a jacobian J (..., M, 2, K, N) in the column order `position` (`row_split_layout`)."""
-
-    def entry(column: int, row: int) -> F64:
-        view: F64 = J[..., row, position[column], :]
-        return view
-
-    return entry
+def write_jacobian(p: Pinhole, v_ext: F64, cols: list[int], tie_fy: bool, J: F64, position: list[int],
+                   scratch: F64) -> None:
+    """Fill a jacobian J (..., 2, K, N): ∂(u, v) of each corner (px; row 0 u, row 1 v) by the pose perturbation
+    (ω rad, δt mm) and the intrinsics `cols`, column c of `write_jacobian`'s numbering (0–2 ω, 3–5 δt, 6 + k
+    intrinsic k) at `position[c]` (`row_split_layout`), its constant entries left as `fill_constant_columns`
+    wrote them. `v_ext` (..., 5, N): R·X_board, mm, camera frame, as `extend_components`; `scratch` a
+    float buffer (..., 2, 5, N). The ω columns are (R·X_b) × (row of ∂(u, v)/∂X_cam), −J_X·[R·X_b]×, all
+    three of both rows by one product of slices of the extended components."""
+    a = position[0]
+    if position[:6] != list(range(a, a + 6)):
+        raise ValueError(f"the pose columns must be contiguous in the layout, got positions {position[:6]}")
+    p.d_pixels_d_point(scratch)                                        # the δt columns: ∂(u, v)/∂X_cam
+    scratch[..., 3:5, :] = scratch[..., 0:2, :]                        # components x y z x y
+    J[..., a + 3:a + 6, :] = scratch[..., 0:3, :]
+    omega = J[..., a:a + 3, :]                                         # ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1]
+    np.multiply(v_ext[..., None, 1:4, :], scratch[..., 2:5, :], out=omega)
+    omega -= v_ext[..., None, 2:5, :] * scratch[..., 1:4, :]
+    _write_intrinsics(p, cols, tie_fy, J, position)
 
 
 def row_split_layout(cols: list[int], tie_fy: bool) -> tuple[list[int], tuple[int, int], tuple[int, int]]:
@@ -210,14 +201,13 @@ def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], t
     of each corner's (u, v) px by the pose perturbation (ω rad, δt mm: X_cam' = X_cam + ω × v + δt, with
     v = R·X_board (..., N, 3) mm) and by the intrinsics `cols` (`free_intrinsics`)."""
     p = Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
-    J = np.empty(X_cam.shape[:-2] + (6 + len(cols), 2, X_cam.shape[-2]))
-
-    def entry(column: int, row: int) -> F64:
-        view: F64 = J[..., column, row, :]
-        return view
-
-    write_jacobian(p, (v[..., 0], v[..., 1], v[..., 2]), cols, tie_fy, entry)
-    return np.stack([p.u, p.v], axis=-1), J
+    lead, N, K = X_cam.shape[:-2], X_cam.shape[-2], 6 + len(cols)
+    position = list(range(K))
+    J = np.empty(lead + (2, K, N))
+    fill_constant_columns(J, position, cols, tie_fy)
+    write_jacobian(p, extend_components(np.swapaxes(v, -1, -2)), cols, tie_fy, J, position,
+                   np.empty(lead + (2, 5, N)))
+    return np.stack([p.u, p.v], axis=-1), np.swapaxes(J, -3, -2)
 
 
 def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool) -> tuple[list[int], bool]:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.camera_model import CameraModel
-from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, laid_entry, row_split_layout, write_jacobian
+from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split_layout, write_jacobian
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
@@ -162,24 +162,27 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     has_normal = passing.sum(axis=1) >= min_stops
     free = [] if cols is None else cols
     K = 6 + len(free)
-    normal = np.zeros((C, M, K, K))
     square = np.empty((C, M))
-    # v = R·X_board (C, M, 3, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the behind
-    # stops' corners moved to the optical axis (their values are never used; this keeps the projection finite)
-    v_all = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), corners_board.T)
-    v_all = v_all.reshape(C, M, 3, N)
+    # R's rows x y z x y, so that v = R·X_board comes with the components the ω columns take slices of
+    R5 = R[:, :, [0, 1, 2, 0, 1], :]
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
-    # the jacobian in `row_split_layout`, (batch, M, row, column, N): reused, one allocation per survey
+    # the normal equations and the jacobian in `row_split_layout`; the jacobian (batch, M, row, column, N)
+    # and its scratch reused by every batch (one allocation per survey, sized to stay in the cache)
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
-    pos = np.array(position)
+    laid = np.zeros((C, M, K, K))
     J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
-    fill_constant_columns(laid_entry(J_all, position), free, tie_fy)
+    scratch_all = np.empty(J_all.shape[:3] + (5, N))
+    fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
             idx = rows[lo:lo + batch] if with_normal else rows
             sl = slice(idx[0], idx[-1] + 1) if len(idx) == idx[-1] - idx[0] + 1 else idx
-            v = v_all[sl]
+            # v = R·X_board (b, M, 5, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
+            # behind stops' corners moved to the optical axis (their values are never used; this keeps the
+            # projection finite)
+            v = single_threaded_product(np.ascontiguousarray(R5[sl]).reshape(-1, 3), corners_board.T)
+            v = v.reshape(len(idx), M, 5, N)
             hide = behind[sl][..., None]
             X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
@@ -188,13 +191,12 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                write_jacobian(p, (v[:, :, 0], v[:, :, 1], v[:, :, 2]), free, tie_fy, laid_entry(J, position),
-                                constants=False)
+                write_jacobian(p, v, free, tie_fy, J, position, scratch_all[:len(idx)])
                 Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
-                laid = np.zeros((len(idx), M, K, K))
-                laid[..., u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
-                laid[..., v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
-                normal[sl] = laid[..., pos[:, None], pos[None, :]]            # back to the columns' order
+                laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
+                laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
+    pos = np.array(position)
+    normal = laid[..., pos[:, None], pos[None, :]]                     # back to the columns' order
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
 
