@@ -62,18 +62,28 @@ def _fibonacci_sphere(n: int) -> F64:
 
 
 _SPHERE_SQ = _fibonacci_sphere(512) ** 2
+#: Rows (covariances) per block of the sphere quadrature: its (rows, 512) block stays in the cache, and its
+#: product (k = 3) under `_THREADED_PRODUCT`.
+_QUADRATURE_ROWS = 64
 
 
 def expected_norm(eigenvalues: F64) -> F64:
     """E‖e‖ (mm) of zero-mean 3-D Gaussians with covariance eigenvalues (..., 3) mm².
 
     e = r·Λ^½·u with r ~ χ(3) independent of u uniform on the sphere, so E‖e‖ = E[r]·E_u[√(uᵀΛu)];
-    the sphere average is a 512-point Fibonacci quadrature (relative error < 1e-4 for condition ≤ 1e4).
+    the sphere average is a 512-point Fibonacci quadrature (relative error < 1e-4 for condition ≤ 1e4),
+    taken in blocks of `_QUADRATURE_ROWS` covariances through one reused buffer.
     """
-    q = single_threaded_product(eigenvalues.reshape(-1, 3), _SPHERE_SQ.T)
-    q = q.reshape(eigenvalues.shape[:-1] + (-1,))
-    mean: NDArray[np.float64] = _CHI3_MEAN * np.sqrt(q, out=q).mean(axis=-1)  # in place: q is large
-    return mean
+    lam = eigenvalues.reshape(-1, 3)
+    mean = np.empty(len(lam))
+    q = np.empty((min(_QUADRATURE_ROWS, len(lam)), len(_SPHERE_SQ)))
+    for lo in range(0, len(lam), _QUADRATURE_ROWS):
+        block = q[:len(lam[lo:lo + _QUADRATURE_ROWS])]
+        np.matmul(lam[lo:lo + _QUADRATURE_ROWS], _SPHERE_SQ.T, out=block)
+        np.sqrt(block, out=block)
+        block.mean(axis=-1, out=mean[lo:lo + _QUADRATURE_ROWS])
+    out: F64 = (_CHI3_MEAN * mean).reshape(eigenvalues.shape[:-1])
+    return out
 
 
 def skew(v: F64) -> F64:
@@ -308,8 +318,23 @@ def band(root: F64, mask: F64) -> dict[str, F64]:
     `joint_sample` of the residuals r = root·z (`residual_root`); `mask` (C, M) the visible stops."""
     weights = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1)
     sample = joint_sample(root, weights)
-    p10, p90 = np.percentile(sample, [10, 90], axis=1)
+    p10, p90 = percentiles(sample, (10.0, 90.0))
     return {"overall_sd_mm": sample.std(axis=1), "overall_p10_mm": p10, "overall_p90_mm": p90}
+
+
+def percentiles(sample: F64, qs: tuple[float, ...]) -> list[F64]:
+    """Percentiles `qs` (0–100) of each row of `sample` (C, n), any unit, as `numpy.percentile`'s default
+    ("linear": between the order statistics at (n − 1)·q/100, interpolated as numpy does), from one
+    partition of the rows for all of them."""
+    n = sample.shape[1]
+    at = [(n - 1) * (q / 100.0) for q in qs]
+    low = [min(int(math.floor(h)), n - 1) for h in at]
+    ordered = np.partition(sample, sorted({k for lo in low for k in (lo, min(lo + 1, n - 1))}), axis=1)
+    out = []
+    for h, lo in zip(at, low, strict=True):
+        a, b, t = ordered[:, lo], ordered[:, min(lo + 1, n - 1)], h - lo
+        out.append(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+    return out
 
 
 def _cholesky(S: F64) -> F64:
@@ -330,18 +355,34 @@ def _cholesky(S: F64) -> F64:
     return roots
 
 
+#: Entries (candidates × samples × 3M) per block of the joint sample: its arrays stay in the cache.
+_SAMPLE_BLOCK = 32_768
+
+
 def joint_sample(root: F64, weights: F64) -> F64:
     """(C, samples) the weighted mean over stops of ‖r_m‖ for a fixed sample of residuals r = root·z, mm:
     `root` (C, 3M, 3M) from `residual_root`, z a fixed unit-Gaussian sample (the same plan gives the same
-    numbers), `weights` (C, M), zero for the stops not visible."""
-    M = weights.shape[1]
-    z = _unit_normals((_JOINT_SAMPLES, 3 * M), 20261217 + M)
-    e = z @ np.swapaxes(root, -1, -2)                                  # (C, samples, 3M)
-    np.multiply(e, e, out=e)  # in place, as below: fresh arrays this large cost page faults
-    norms = np.add(e[..., 0::3], e[..., 1::3])                         # (C, samples, M)
-    norms += e[..., 2::3]
-    np.sqrt(norms, out=norms)
-    sample: F64 = (norms @ weights[:, :, None])[..., 0]
+    numbers), `weights` (C, M), zero for the stops not visible. Taken in blocks of candidates through reused
+    buffers, each product of z's rows under `_THREADED_PRODUCT`."""
+    C, M = weights.shape
+    n = 3 * M
+    z = _unit_normals((_JOINT_SAMPLES, n), 20261217 + M)
+    step = max(1, _SAMPLE_BLOCK // (_JOINT_SAMPLES * n))
+    z_rows = max(1, (_THREADED_PRODUCT - 1) // (n * n))             # rows of z per product
+    e_all = np.empty((min(step, C), _JOINT_SAMPLES, n))
+    norms_all = np.empty((min(step, C), _JOINT_SAMPLES, M))
+    sample = np.empty((C, _JOINT_SAMPLES))
+    root_t = np.swapaxes(root, -1, -2)
+    for lo in range(0, C, step):
+        hi = min(C, lo + step)
+        e, norms = e_all[:hi - lo], norms_all[:hi - lo]             # (b, samples, 3M), (b, samples, M)
+        for s0 in range(0, _JOINT_SAMPLES, z_rows):
+            np.matmul(z[s0:s0 + z_rows], root_t[lo:hi], out=e[:, s0:s0 + z_rows])
+        np.multiply(e, e, out=e)
+        np.add(e[..., 0::3], e[..., 1::3], out=norms)
+        norms += e[..., 2::3]
+        np.sqrt(norms, out=norms)
+        np.matmul(norms, weights[lo:hi, :, None], out=sample[lo:hi, :, None])
     return sample
 
 
