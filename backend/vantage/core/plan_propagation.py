@@ -145,7 +145,7 @@ def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
 
 
 #: Corners (candidates × stops × board corners) per batch of the jacobians: their arrays stay in the cache.
-_POINTS_PER_BATCH = 12_000
+_POINTS_PER_BATCH = 6_000
 
 
 def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
