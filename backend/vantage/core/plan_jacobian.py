@@ -150,6 +150,11 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
                 r4 = p.r2 * p.r2 if r4 is None else r4
                 r2n = r4 if col == 5 else r4 * p.r2  # r⁶ = r²·r²·r², rounded as (r²·r²)·r²
             np.multiply(scaled, r2n[..., None, :], out=J[..., :, c, :])
+        elif col in (6, 7):  # tangential p1, p2: (fx·2xy, fy·(r² + 2y²)) and (fx·(r² + 2x²), fy·2xy)
+            two_xy = 2 * p.xy
+            u_term, v_term = (two_xy, p.r2 + 2 * p.yy) if col == 6 else (p.r2 + 2 * p.xx, two_xy)
+            np.multiply(m.fx, u_term, out=J[..., 0, c, :])
+            np.multiply(m.fy, v_term, out=J[..., 1, c, :])
         elif col >= 4:
             J[..., 0, c, :], J[..., 1, c, :] = p.d_pixels_d_intrinsic(col)
 
