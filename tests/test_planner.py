@@ -323,3 +323,51 @@ def test_the_plans_products_stay_under_blas_threading_and_equal_one_product(monk
     assert len(sizes) > 1 and max(sizes) < prop._THREADED_PRODUCT
     assert np.allclose(got, a @ b, rtol=1e-15, atol=1e-15)
     assert prop.single_threaded_product(a[:10], b).shape == (10, 88)
+
+
+def test_the_joint_sample_in_blocks_equals_one_product_and_stays_under_blas_threading(monkeypatch) -> None:
+    """`joint_sample` takes its candidates in cache-sized blocks and z's rows in products under BLAS's threading
+    cut-off (12 stops: one 256 × 36 × 36 product would be over it): the same sample as one product."""
+    from vantage.core import plan_propagation as prop
+
+    C, M = 11, 12
+    rng = np.random.default_rng(12)
+    root = np.tril(rng.standard_normal((C, 3 * M, 3 * M)))
+    weights = rng.uniform(0.0, 1.0, (C, M))
+    weights[3, 5] = 0.0                                                 # a stop not visible
+    z = prop._unit_normals((prop._JOINT_SAMPLES, 3 * M), 20261217 + M)
+    e = z @ np.swapaxes(root, -1, -2)
+    expected = (np.sqrt(e[..., 0::3] ** 2 + e[..., 1::3] ** 2 + e[..., 2::3] ** 2) @ weights[:, :, None])[..., 0]
+    sizes = []
+    real = np.matmul
+
+    def recording(a, b, **kw):
+        sizes.append(a.shape[-2] * a.shape[-1] * b.shape[-1])
+        return real(a, b, **kw)
+
+    monkeypatch.setattr(prop.np, "matmul", recording)
+    got = prop.joint_sample(root, weights)
+    assert got.shape == (C, prop._JOINT_SAMPLES)
+    assert max(sizes) < prop._THREADED_PRODUCT and len(sizes) > C  # split by rows of z, several blocks
+    assert np.allclose(got, expected, rtol=1e-13, atol=0.0)
+
+
+def test_band_percentiles_equal_numpys() -> None:
+    from vantage.core.plan_propagation import percentiles
+
+    rng = np.random.default_rng(9)
+    for n in (256, 7, 2, 1):
+        sample = rng.standard_normal((5, n))
+        qs = (10.0, 90.0, 0.0, 50.0, 100.0)
+        for q, got in zip(qs, percentiles(sample, qs), strict=True):
+            assert np.array_equal(got, np.percentile(sample, q, axis=1)), (n, q)
+
+
+def test_the_sphere_quadrature_in_blocks_equals_one_product() -> None:
+    from vantage.core import plan_propagation as prop
+
+    lam = np.random.default_rng(2).uniform(1e-4, 1.0, (7, 13, 3))        # 91 covariances: two blocks
+    expected = prop._CHI3_MEAN * np.sqrt(lam @ prop._SPHERE_SQ.T).mean(axis=-1)
+    got = prop.expected_norm(lam)
+    assert got.shape == (7, 13)
+    assert np.allclose(got, expected, rtol=1e-15, atol=0.0)
