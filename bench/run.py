@@ -890,7 +890,8 @@ def bench_plan(ctx: Context) -> dict[str, Any]:
     rounds = iter(range(10_000))
 
     def simulate_and_import() -> float:
-        folder = ctx.root / f"plan-one-{next(rounds)}"
+        # a fresh folder per run and round: a folder left by an interrupted run must not stop this one
+        folder = Path(tempfile.mkdtemp(prefix=f"plan-one-{next(rounds)}-", dir=ctx.root))
         t0 = time.perf_counter()
         gt = simulate_session(one, folder, 4, zip_output=True, workers=1)
         seconds = time.perf_counter() - t0
