@@ -165,12 +165,25 @@ class ReplicateSolver:
             tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
         """(K, dist) of the views without each group (indices), in order; None for a replicate where
         Gauss–Newton does not converge (a singular step, a step that raises the cost, or not converged in
-        `GN_MAX_ITERATIONS`).
+        `GN_MAX_ITERATIONS`). `solve_posed` with the poses left out.
 
         With `workers` > 1 the replicates are split into that many consecutive batches, each solved on a
         thread of its own (numpy's products and LAPACK release the GIL). A replicate's arithmetic does not
         depend on the others in its batch (every product, inverse and sum is per replicate, as when converged
         ones leave the batch), so the result is the same to the bit as with one batch."""
+        return [None if r is None else (r[0], r[1]) for r in self.solve_posed(groups, workers)]
+
+    def solve_posed(self, groups: Sequence[NDArray[np.int64]], workers: int = 1) -> list[
+            tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]:
+        """`solve_all` with every view's pose where the replicate's solve left it: (K, dist, R (n, 3, 3),
+        t (n, 3) mm, cam_from_board) or None; R and t NaN for a view whose pose step was singular.
+
+        A kept view's pose is the replicate's own; a dropped view's (its group's) is moved along too, by its
+        Gauss–Newton step under the replicate's intrinsics, δ = V⁻¹(b − Wᵀ·δθ), which enters neither the
+        reduced system nor the cost, so K and dist are those of `solve_all` to the bit. The replicate stops
+        when its intrinsics have converged, not its poses: they are a start (`reposing.Reposer.repose`'s
+        `start`) about one Gauss–Newton step closer to each view's minimum under the replicate's model than the
+        full-model pose moved to first order."""
         k = max(1, min(int(workers), len(groups)))
         if k == 1:
             return self._solve_batch(groups)
@@ -180,9 +193,28 @@ class ReplicateSolver:
             parts = list(pool.map(self._solve_batch, batches))
         return [r for part in parts for r in part]
 
+    def _pose_steps(self, blocks: Sequence[NDArray[np.float64]], keep: NDArray[np.bool_],
+                    d_free: NDArray[np.float64], d_pose: NDArray[np.float64]) -> tuple[
+                        NDArray[np.float64], NDArray[np.bool_]]:
+        """(every view's pose step (r, n, 6): `d_pose` for the kept views, δ = V⁻¹(b − Wᵀ·δθ) for the dropped
+        ones; whether it is finite (r, n): False for a singular V, whose pose then stays)."""
+        _, W, V, _, bp, _ = blocks
+        steps = d_pose.copy()
+        drop = ~keep
+        ok = np.ones(keep.shape, dtype=bool)
+        if drop.any():
+            rhs = bp[drop] - (np.swapaxes(W[drop], 1, 2) @ np.broadcast_to(
+                d_free[:, None, :], (*keep.shape, d_free.shape[1]))[drop][..., None])[..., 0]
+            try:
+                steps[drop] = np.linalg.solve(V[drop], rhs[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                ok[drop] = False
+        ok &= np.all(np.isfinite(steps), axis=2)
+        return np.where(ok[..., None], steps, 0.0), ok
+
     def _solve_batch(self, groups: Sequence[NDArray[np.int64]]) -> list[
-            tuple[NDArray[np.float64], NDArray[np.float64]] | None]:
-        """`solve_all` of one batch of replicates together, on the calling thread."""
+            tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]:
+        """`solve_posed` of one batch of replicates together, on the calling thread."""
         g, n = len(groups), len(self.views)
         keep = np.ones((g, n), dtype=bool)
         for k, group in enumerate(groups):
@@ -191,21 +223,28 @@ class ReplicateSolver:
         R, t = np.repeat(self.R0[None], g, axis=0), np.repeat(self.tvecs[None], g, axis=0)
         blocks = [np.repeat(b, g, axis=0) for b in self.full]
         cost = np.sum(np.where(keep, blocks[5], 0.0), axis=1)
-        out: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = [None] * g
+        out: list[tuple[NDArray[np.float64], ...] | None] = [None] * g
         live = np.arange(g)  # the replicates still iterating; blocks, theta, R, t, cost are theirs
         for _ in range(GN_MAX_ITERATIONS):
             kp = keep[live]
             d_free, gain, d_pose, ok = self._steps(blocks, kp)
             new_theta = theta + d_free @ self.T.T
             done = ok & (gain <= GN_COST_TOLERANCE * cost)
-            for j in np.nonzero(done)[0]:
-                out[live[j]] = self._intrinsics(new_theta[j])  # converged: this step no longer lowers the cost
+            if done.any():
+                steps, posed = self._pose_steps([b[done] for b in blocks], kp[done], d_free[done], d_pose[done])
+                R_done = rotations(steps[..., :3].reshape(-1, 3)).reshape(-1, n, 3, 3) @ R[done]
+                t_done = t[done] + steps[..., 3:]
+                R_done[~posed], t_done[~posed] = np.nan, np.nan
+                for j, Rj, tj in zip(np.nonzero(done)[0], R_done, t_done, strict=True):
+                    # converged: this step no longer lowers the cost
+                    out[live[j]] = (*self._intrinsics(new_theta[j]), Rj, tj)
             go = ok & ~done
             if not go.any():
                 break
+            steps, _ = self._pose_steps([b[go] for b in blocks], kp[go], d_free[go], d_pose[go])
             live, kp, cost = live[go], kp[go], cost[go]
-            new_R = rotations(d_pose[go][..., :3].reshape(-1, 3)).reshape(len(live), n, 3, 3) @ R[go]
-            new_t = t[go] + d_pose[go][..., 3:]
+            new_R = rotations(steps[..., :3].reshape(-1, 3)).reshape(len(live), n, 3, 3) @ R[go]
+            new_t = t[go] + steps[..., 3:]
             theta = new_theta[go]
             blocks = list(self._blocks(theta, new_R, new_t))
             new_cost = np.sum(np.where(kp, blocks[5], 0.0), axis=1)

@@ -238,11 +238,14 @@ class Reposer:
         return R, self.tvecs + step[..., 3:]
 
     def repose(self, K: NDArray[np.float64], dist: NDArray[np.float64], K0: NDArray[np.float64],
-               dist0: NDArray[np.float64]) -> NDArray[np.float64]:
+               dist0: NDArray[np.float64],
+               start: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
         """(g, n, 3, 3) the views' rotations (cam_from_board) under each of g models `K` (g, 3, 3) px and
-        `dist` (g, m), close to the full model `K0`, `dist0` their poses were solved with."""
+        `dist` (g, m), close to the full model `K0`, `dist0` their poses were solved with. Gauss–Newton starts
+        at `start` (R (g, n, 3, 3), t (g, n, 3) mm: the poses a jackknife's solve left, nearer the minimum;
+        not modified) when given, else at the first-order start `_start`."""
         g_models, n = len(K), len(self.views)
-        R, t = self._start(K, dist, K0, dist0)
+        R, t = (start[0].copy(), start[1].copy()) if start is not None else self._start(K, dist, K0, dist0)
         q, res, duv, cost = self._project(R, t, K, dist)
         active = np.ones((g_models, n), dtype=bool)
         failed = np.zeros((g_models, n), dtype=bool)

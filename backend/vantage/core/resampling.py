@@ -27,7 +27,7 @@ cam_from_board (rvec rad, tvec mm), Δy and ΔY mm (camera y), errors mm.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -74,7 +74,10 @@ class IntrinsicsReplicates:
     """The camera model re-solved without each group of views.
 
     `K` (g, 3, 3) px, `dist` (g, m) OpenCV order; `std` the jackknife σ of fx, fy, cx, cy (px; None when
-    the parameter is held fixed); `n` = g groups over `n_views` views.
+    the parameter is held fixed); `n` = g groups over `n_views` views. When the replicates were solved with
+    their poses (`ReplicateSolver.solve_posed`): `R` (g, n_views, 3, 3) and `t` (g, n_views, 3) mm every view's
+    pose (cam_from_board) where each replicate's solve left it (NaN where its step was singular), and
+    `view_names` the views' names in that order; otherwise None, None and ().
     """
 
     K: NDArray[np.float64]
@@ -83,6 +86,9 @@ class IntrinsicsReplicates:
     n: int
     n_views: int
     method: str = METHOD
+    R: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
+    t: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
+    view_names: tuple[str, ...] = field(default=(), repr=False, compare=False)
 
     def as_dict(self) -> dict[str, object]:
         """`{"fx": …, "fy": …, "cx": …, "cy": …, "method": "jackknife", "n": g}` (px)."""
@@ -126,20 +132,28 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     if rvecs is not None and tvecs is not None and options.dist_model != "rational" and K[0, 1] == 0:
         solver = ReplicateSolver(views, options, K, dist, rvecs, tvecs)
     groups = jackknife_groups(n, max_groups)
-    warm = solver.solve_all(groups, workers) if solver is not None else [None] * len(groups)
-    Ks, ds = [], []
+    warm = solver.solve_posed(groups, workers) if solver is not None else [None] * len(groups)
+    Ks, ds, Rs, ts = [], [], [], []
     for group, solved in zip(groups, warm, strict=True):
         drop = set(group.tolist())
         keep = [i for i in range(n) if i not in drop]
-        Kk, dk = solved if solved is not None else _solve([views[i] for i in keep], image_size, options, K, dist)
+        if solved is not None:
+            Kk, dk, Rk, tk = solved
+        else:  # OpenCV's solve gives no poses: σ(ΔY) starts them itself (`replicate_delta_y_means`)
+            Kk, dk = _solve([views[i] for i in keep], image_size, options, K, dist)
+            Rk, tk = np.full((n, 3, 3), np.nan), np.full((n, 3), np.nan)
         Ks.append(Kk)
         ds.append(dk)
+        Rs.append(Rk)
+        ts.append(tk)
     K_arr, d_arr = np.array(Ks), np.array(ds)
     values = np.stack([K_arr[:, 0, 0], K_arr[:, 1, 1], K_arr[:, 0, 2], K_arr[:, 1, 2]], axis=1)
     sd = jackknife_std(values)
     fixed = options.fixed()
     std = {k: (None if k in fixed else float(sd[i])) for i, k in enumerate(_INTRINSICS)}
-    return IntrinsicsReplicates(K=K_arr, dist=d_arr, std=std, n=len(Ks), n_views=n)
+    posed = solver is not None
+    return IntrinsicsReplicates(K=K_arr, dist=d_arr, std=std, n=len(Ks), n_views=n, R=np.array(Rs) if posed else None,
+                                t=np.array(ts) if posed else None, view_names=tuple(v.name for v in views) if posed else ())
 
 
 def resample_calibration(result: CalibrationResult, max_groups: int = DEFAULT_GROUPS,
@@ -185,19 +199,39 @@ def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArr
 
 
 def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
-                       tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
-                       replicates: IntrinsicsReplicates) -> NDArray[np.float64]:
-    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed from its
-    full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board) by `Reposer`. Δy =
-    (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4)."""
+                            tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                            replicates: IntrinsicsReplicates, names: Sequence[str] | None = None) -> NDArray[np.float64]:
+    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed by `Reposer`
+    from its full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board). Δy =
+    (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4).
+
+    Where the replicates hold every one of these views' poses (`IntrinsicsReplicates.R`, `t`; `names`: the
+    views' names in the replicates' solve, default their own), `Reposer` starts there (the jackknife's solve
+    moved them towards each replicate's minimum already) instead of at its first-order start; the same
+    convergence test either way, so the same minimum (tests: σ equal to 3 significant digits and more)."""
     p = board.labelled_corners_board()
     lever = p[0] + p[1] - p[2] - p[3]
     R = Reposer(views, rvecs, tvecs).repose(
         np.asarray(replicates.K, dtype=np.float64),
         np.asarray(replicates.dist, dtype=np.float64).reshape(len(replicates.K), -1),
-        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel())
+        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel(),
+        start=_replicate_poses(replicates, [v.name for v in views] if names is None else list(names)))
     out: NDArray[np.float64] = np.mean(R[:, :, 1, :] @ lever, axis=1)
     return out
+
+
+def _replicate_poses(replicates: IntrinsicsReplicates,
+                     names: list[str]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """(R (g, n, 3, 3), t (g, n, 3) mm) the poses of the views `names` where each replicate's solve left them
+    (`replicates.R`, `t`), or None when it holds none, lacks one of the names or one of theirs is NaN."""
+    if replicates.R is None or replicates.t is None or not names:
+        return None
+    index = {name: i for i, name in enumerate(replicates.view_names)}
+    if any(name not in index for name in names):
+        return None
+    rows = [index[name] for name in names]
+    R, t = replicates.R[:, rows], replicates.t[:, rows]
+    return (R.copy(), t.copy()) if bool(np.all(np.isfinite(R)) and np.all(np.isfinite(t))) else None
 
 
 @dataclass(frozen=True)
@@ -218,10 +252,12 @@ class DeltaYUncertainty:
 
 
 def delta_y_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
-                   tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
-                   replicates: IntrinsicsReplicates | None) -> DeltaYUncertainty:
+                        tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                        replicates: IntrinsicsReplicates | None,
+                        names: Sequence[str] | None = None) -> DeltaYUncertainty:
     """σ(ΔY) of one location (module docstring) from its used `views`, their poses (n, 3) rad / mm under
-    the camera model `K`, `dist`, and the jackknife `replicates` of that model (None: taken as exact)."""
+    the camera model `K`, `dist`, and the jackknife `replicates` of that model (None: taken as exact);
+    `names`: the views' names in the replicates' solve (`replicate_delta_y_means`; default their own)."""
     n = len(views)
     if n == 0 or len(rvecs) != n or len(tvecs) != n:
         raise InvalidInputError(f"{n} views with {len(rvecs)} rvecs and {len(tvecs)} tvecs; need one pose each")
@@ -233,7 +269,7 @@ def delta_y_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
     if replicates is not None:
-        means = replicate_delta_y_means(board, views, rvecs, tvecs, K, dist, replicates)
+        means = replicate_delta_y_means(board, views, rvecs, tvecs, K, dist, replicates, names)
         sigma_intr = float(jackknife_std(means))
         method = f"{replicates.method} of the intrinsics over {replicates.n} view groups + view poses (Gauss–Newton σ)"
     mean = float(np.hypot(sigma_intr, sigma_views))

@@ -176,9 +176,11 @@ def _delta_y_sigma(board: Board, outcome: LocationResult, shared: SharedModel | 
     if shared is None:  # the location's own model and its own jackknife
         reps = outcome.replicates
         K, dist = outcome.model.K, outcome.model.dist
-    else:
+        names = None
+    else:  # the joint solve names its views label/stop (`core.intrinsics.joint_calibrate`)
         reps, K, dist = shared.replicates, shared.model.K, shared.model.dist
-    return resampling.delta_y_uncertainty(board, views, rv, tv, K, dist, reps).as_dict()
+        names = [f"{outcome.label}{intr.SEP}{v.name}" for v in views]
+    return resampling.delta_y_uncertainty(board, views, rv, tv, K, dist, reps, names).as_dict()
 
 
 def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
