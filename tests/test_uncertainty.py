@@ -3,6 +3,8 @@ the shared intrinsics against per-location ones, the consistency check, and the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from bench import corner_sim
@@ -335,3 +337,38 @@ def test_the_jackknife_of_the_demos_joint_model_equals_cold_re_solves_to_3_digit
     cold = _cold_jackknife_std(views, full.image_size, full.options)
     for i, key in enumerate(("fx", "fy", "cx", "cy")):
         assert abs(reps.std[key] - cold[i]) <= 5e-4 * cold[i], (key, reps.std[key], cold[i])
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_the_jackknifes_poses_start_sigma_delta_y_one_step_from_its_minimum(partial, monkeypatch) -> None:
+    """The replicates of the demo's joint model carry every view's pose (a dropped view's moved too): σ(ΔY) of a
+    location re-posed from them equals the one from the first-order start (the views' names not in the
+    replicates' solve) to 1e-8 relative, with one projection of the corners instead of three; each pose, kept or
+    dropped, is within 1e-7 rad of `refine_pose`'s under the replicate's model."""
+    from vantage.core import reposing
+
+    board, full, reps, views = _demo_joint(partial)
+    assert reps is not None and reps.R is not None and reps.t is not None
+    assert np.all(np.isfinite(reps.R)) and np.all(np.isfinite(reps.t))
+    by = {v.name: v for v in full.views}
+    rv = np.array([by[v.name].rvec for v in views])
+    tv = np.array([by[v.name].tvec_mm for v in views])
+    calls = []
+    project = reposing.Reposer._project
+    monkeypatch.setattr(reposing.Reposer, "_project", lambda self, *a: calls.append(1) or project(self, *a))
+    started = resampling.delta_y_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    n_started = len(calls)
+    renamed = [dataclasses.replace(v, name=f"other/{v.name}") for v in views]  # not in the replicates' solve
+    first_order = resampling.delta_y_uncertainty(board, renamed, rv, tv, full.K, full.dist, reps)
+    assert n_started == 1 and len(calls) - n_started == 3
+    assert abs(started.intrinsics_mm - first_order.intrinsics_mm) <= 1e-8 * first_order.intrinsics_mm
+    index = {name: i for i, name in enumerate(reps.view_names)}
+    groups = resampling.jackknife_groups(len(reps.view_names), resampling.DEFAULT_GROUPS)
+    for k in (0, len(groups) - 1):
+        for v, r, t in zip(views, rv, tv, strict=True):
+            refined = resampling.refine_pose(v, reps.K[k], reps.dist[k], r, t)[0]
+            R_ref = reposing.rotations(refined[None])[0]
+            cos = (np.trace(reps.R[k, index[v.name]].T @ R_ref) - 1) / 2
+            assert np.arccos(min(1.0, cos)) < 1e-7, (k, v.name, index[v.name] in groups[k])
+    # the dropped views of every replicate are among those checked
+    assert any(index[v.name] in groups[k] for v in views for k in (0, len(groups) - 1))
