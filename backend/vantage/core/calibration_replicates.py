@@ -223,7 +223,8 @@ class ReplicateSolver:
         R, t = np.repeat(self.R0[None], g, axis=0), np.repeat(self.tvecs[None], g, axis=0)
         blocks = [np.repeat(b, g, axis=0) for b in self.full]
         cost = np.sum(np.where(keep, blocks[5], 0.0), axis=1)
-        out: list[tuple[NDArray[np.float64], ...] | None] = [None] * g
+        out: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None] = \
+            [None] * g
         live = np.arange(g)  # the replicates still iterating; blocks, theta, R, t, cost are theirs
         for _ in range(GN_MAX_ITERATIONS):
             kp = keep[live]

@@ -14,8 +14,9 @@ delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1
 
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
-views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view from its
-full-model pose, all views and replicates together, `Reposer`, and ΔY is recomputed over all of them — the
+views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view, all views and
+replicates together, `Reposer`, from where the replicate's own solve left its pose when it has poses, else from
+its full-model pose, and ΔY is recomputed over all of them — the
 jackknife spread is what an error in the camera model does to ΔY), and each view's own pose noise (σ of its
 rvec from the Gauss–Newton covariance of its reprojection, scaled by its residuals, carried through Δy).
 σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
@@ -151,9 +152,10 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     sd = jackknife_std(values)
     fixed = options.fixed()
     std = {k: (None if k in fixed else float(sd[i])) for i, k in enumerate(_INTRINSICS)}
-    posed = solver is not None
-    return IntrinsicsReplicates(K=K_arr, dist=d_arr, std=std, n=len(Ks), n_views=n, R=np.array(Rs) if posed else None,
-                                t=np.array(ts) if posed else None, view_names=tuple(v.name for v in views) if posed else ())
+    if solver is None:
+        return IntrinsicsReplicates(K=K_arr, dist=d_arr, std=std, n=len(Ks), n_views=n)
+    return IntrinsicsReplicates(K=K_arr, dist=d_arr, std=std, n=len(Ks), n_views=n, R=np.array(Rs), t=np.array(ts),
+                                view_names=tuple(v.name for v in views))
 
 
 def resample_calibration(result: CalibrationResult, max_groups: int = DEFAULT_GROUPS,
@@ -200,7 +202,8 @@ def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArr
 
 def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
                             tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
-                            replicates: IntrinsicsReplicates, names: Sequence[str] | None = None) -> NDArray[np.float64]:
+                            replicates: IntrinsicsReplicates,
+                            names: Sequence[str] | None = None) -> NDArray[np.float64]:
     """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed by `Reposer`
     from its full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board). Δy =
     (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4).
