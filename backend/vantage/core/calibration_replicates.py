@@ -196,21 +196,25 @@ class ReplicateSolver:
     def _pose_steps(self, blocks: Sequence[NDArray[np.float64]], keep: NDArray[np.bool_],
                     d_free: NDArray[np.float64], d_pose: NDArray[np.float64]) -> tuple[
                         NDArray[np.float64], NDArray[np.bool_]]:
-        """(every view's pose step (r, n, 6): `d_pose` for the kept views, δ = V⁻¹(b − Wᵀ·δθ) for the dropped
-        ones; whether it is finite (r, n): False for a singular V, whose pose then stays)."""
+        """(every view's pose step (r, n, 6): `d_pose` for the kept views as it is, δ = V⁻¹(b − Wᵀ·δθ) for the
+        dropped ones; whether it is finite (r, n): False for a dropped view's singular V or non-finite δ, whose
+        pose then stays, and for a kept view's non-finite step)."""
         _, W, V, _, bp, _ = blocks
         steps = d_pose.copy()
         drop = ~keep
-        ok = np.ones(keep.shape, dtype=bool)
         if drop.any():
             rhs = bp[drop] - (np.swapaxes(W[drop], 1, 2) @ np.broadcast_to(
                 d_free[:, None, :], (*keep.shape, d_free.shape[1]))[drop][..., None])[..., 0]
             try:
-                steps[drop] = np.linalg.solve(V[drop], rhs[..., None])[..., 0]
+                solved = np.linalg.solve(V[drop], rhs[..., None])[..., 0]
             except np.linalg.LinAlgError:
-                ok[drop] = False
-        ok &= np.all(np.isfinite(steps), axis=2)
-        return np.where(ok[..., None], steps, 0.0), ok
+                solved = np.full(rhs.shape, np.nan)
+            # a dropped view's failed step leaves its pose where it is; a kept view's step stays as `_steps` gave it
+            steps[drop] = np.where(np.all(np.isfinite(solved), axis=1)[:, None], solved, 0.0)
+            ok = np.all(np.isfinite(np.where(drop[..., None], 0.0, d_pose)), axis=2)
+            ok[drop] = np.all(np.isfinite(solved), axis=1)
+            return steps, ok
+        return steps, np.all(np.isfinite(steps), axis=2)
 
     def _solve_batch(self, groups: Sequence[NDArray[np.int64]]) -> list[
             tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]:
