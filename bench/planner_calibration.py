@@ -162,15 +162,30 @@ def view_fit(views: list[ViewRow]) -> dict[str, Any]:
     return out
 
 
-def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int
-             ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
-    """Render, import and plan cell `cells[index]` with `seed`, once with each corner-noise model; its
+def _plan_rows(factory: Any, session_id: int, index: int, seed: int
+               ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """Plan stored session `session_id` (cell `index`, `seed`) once with each corner-noise model: its
     locations' rows (both models), the shaped plan's assumptions and its posed views (`ViewRow`)."""
+    from vantage.services.plan import plan_session
+    from vantage.services.sessions import get_session
+
+    with factory() as db:
+        outs = {m: plan_session(db, session_id, noise_shape=m == "shaped") for m in ("pooled", "shaped")}
+        views = _view_rows(get_session(db, session_id), index, seed)
+    rows = [Row(index, seed, r["label"], r["predicted_overall_mm"], r["predicted_overall_p10_mm"],
+                r["predicted_overall_p90_mm"], r["measured_overall_mm"], m)
+            for m, out in outs.items() for r in out["own_locations"]["rows"]
+            if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
+    return rows, outs["shaped"]["assumptions"], views
+
+
+def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int, keep: Path | None = None
+             ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """Render, import and plan cell `cells[index]` with `seed` (`_plan_rows`). `keep`: the imported data dir
+    is moved to `keep/cell{index}-s{seed}` (for `replan`) instead of deleted."""
     from bench.fixtures import data_dir
     from vantage.core.simulate import simulate_session
     from vantage.services import importer
-    from vantage.services.plan import plan_session
-    from vantage.services.sessions import get_session
     from vantage.store.db import make_engine, make_session_factory
 
     folder = root / f"cell{index}-s{seed}"
@@ -185,19 +200,37 @@ def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int
         with factory() as db, db.begin():
             ticket = importer.start_import(db, settings, upload)
         importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        with factory() as db:
-            outs = {m: plan_session(db, ticket.session_id, noise_shape=m == "shaped") for m in ("pooled", "shaped")}
-            views = _view_rows(get_session(db, ticket.session_id), index, seed)
+        out = _plan_rows(factory, ticket.session_id, index, seed)
     finally:
         engine.dispose()
+        if keep is not None and settings.data_dir.exists():
+            keep.mkdir(parents=True, exist_ok=True)
+            shutil.rmtree(keep / folder.name, ignore_errors=True)
+            shutil.move(str(settings.data_dir), keep / folder.name)
         shutil.rmtree(settings.data_dir, ignore_errors=True)
         shutil.rmtree(folder, ignore_errors=True)
         gt.zip_path.unlink(missing_ok=True)
-    rows = [Row(index, seed, r["label"], r["predicted_overall_mm"], r["predicted_overall_p10_mm"],
-                r["predicted_overall_p90_mm"], r["measured_overall_mm"], m)
-            for m, out in outs.items() for r in out["own_locations"]["rows"]
-            if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
-    return rows, outs["shaped"]["assumptions"], views
+    return out
+
+
+def replan(kept: Path, index: int, seed: int) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """`_plan_rows` of the session imported earlier into `kept/cell{index}-s{seed}` (`run_cell(keep=…)`),
+    with the planner as it is now: a change of the model judged on the same renders and imports."""
+    from sqlalchemy import select
+
+    from vantage.settings import Settings
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage.store.models import Session as SessionRow
+
+    settings = Settings(data_dir=kept / f"cell{index}-s{seed}", workers=1)
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        factory = make_session_factory(engine)
+        with factory() as db:
+            session_id = db.scalars(select(SessionRow.id)).one()
+        return _plan_rows(factory, session_id, index, seed)
+    finally:
+        engine.dispose()
 
 
 def separated_concordance(rows: list[Row]) -> tuple[float | None, int]:
@@ -285,6 +318,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--first-seed", type=int, default=1, help="the first seed (seeds first … first + K − 1)")
     parser.add_argument("--held-out", action="store_true", help="the held-out cells (HELD_OUT) instead of CELLS")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows and figures here")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="keep each imported session's data dir here (cell{c}-s{seed}) for --replan")
+    parser.add_argument("--replan", action="store_true",
+                        help="no renders: plan again the sessions kept under --keep (those present)")
     parser.add_argument("--summarise", type=Path, nargs="+", default=None,
                         help="only summarise the rows of these --json files (earlier runs, e.g. other seeds)")
     args = parser.parse_args(argv)
@@ -310,8 +347,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         for c in range(min(args.cells, len(cells))):
             for seed in range(args.first_seed, args.first_seed + args.seeds):
+                if args.replan and (args.keep is None or not (args.keep / f"cell{c}-s{seed}").exists()):
+                    continue
                 try:
-                    got, assumptions, got_views = run_cell(root, cells, c, seed)
+                    got, assumptions, got_views = (replan(args.keep, c, seed) if args.replan else
+                                                   run_cell(root, cells, c, seed, args.keep))
                 except VantageError as exc:  # a cell the import refuses is reported, not counted
                     print(f"cell {c} seed {seed}: skipped: {str(exc)[:200]}", flush=True)
                     continue

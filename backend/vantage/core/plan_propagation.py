@@ -20,6 +20,7 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, laid_entry, row_split_layout, write_jacobian
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
+from vantage.core.registration import COLLINEAR_RATIO
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 
 F64 = NDArray[np.float64]
@@ -259,12 +260,22 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
 
 def registration_projection(centres: F64, mask: F64) -> F64:
     """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
-    the span of a small rigid motion of them (the best-fit rigid transform absorbs it; collinear stops leave
-    one fewer); `mask` (C, M) 1 for the visible stops. A residual's covariance is P·Σ·Pᵀ."""
+    the span of a small rigid motion of them (the best-fit rigid transform absorbs it); `mask` (C, M) 1 for
+    the visible stops. A residual's covariance is P·Σ·Pᵀ. Stops the import's registration calls collinear
+    (s2/s1 of the centred centres below `registration.COLLINEAR_RATIO`) are registered by its line fit, which
+    leaves the rotation about their line unfitted: P then removes the translation and the two rotations
+    about axes across the line only (to first order the line fit's own residual), not the roll, which
+    a rigid fit of the noisy centres would spend on their noise."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
-    A_fit = np.concatenate([-skew(q), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1) * mask[..., None, None]
+    q = q * mask[..., None]
+    w, V = np.linalg.eigh(np.swapaxes(q, -1, -2) @ q)                 # ascending; V[..., 2]: the main direction
+    sv = np.sqrt(np.clip(w, 0.0, None))
+    roll = np.where(sv[:, 1] < COLLINEAR_RATIO * sv[:, 2], 0.0, 1.0)  # 0: the line fit leaves the roll free
+    axes = V * np.stack([np.ones(C), np.ones(C), roll], axis=-1)[:, None, :]
+    A_fit = np.concatenate([-skew(q) @ axes[:, None], np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
+    A_fit = A_fit * mask[..., None, None]
     A_fit = A_fit.reshape(C, 3 * M, 6)
     A_t = np.swapaxes(A_fit, -1, -2)
     P: F64 = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
