@@ -17,8 +17,12 @@ consecutive predictions differ by more than the lower one's band). Each session 
 one pooled σ ("pooled") and with σ per view shaped by its own residuals ("shaped", `core.corner_noise`),
 and the figures are printed per model. `view_fit`: how each posed view's residual σ (px) depends on what
 the planner knows before mounting (square px, obliquity, distance), per session demeaned, with R².
-`--held-out`: the cells of `HELD_OUT` instead, never used while choosing the model. Not a timed
-benchmark: figures of accuracy, written with the machine's load.
+`--held-out`: the cells of `HELD_OUT` instead, never used while choosing the model. `--keep DIR` keeps
+each imported session (DIR/cell{c}-s{seed}); `--replan` (with `--keep`) renders nothing and plans the kept
+sessions again with the planner as it is now, so a change of the model is judged on the same imports.
+`means_rho_all_p10_p50_p90`: ρ over the candidates' means with the renders resampled (`bootstrap`) and with
+each measurement drawn from its own predicted spread (`if_exact`: what an exact prediction would reach with
+these candidates and seeds). Not a timed benchmark: figures of accuracy, written with the machine's load.
 """
 
 from __future__ import annotations
@@ -270,6 +274,40 @@ def _candidate_means(rows: list[Row]) -> list[Row]:
     return out
 
 
+def _rho_of_means(rows: list[Row]) -> float:
+    from scipy.stats import spearmanr
+
+    means = _candidate_means(rows)
+    return float(spearmanr([m.predicted_mm for m in means], [m.measured_mm for m in means]).statistic)
+
+
+def rho_intervals(rows: list[Row], draws: int = 400, seed: int = 0) -> dict[str, list[float]]:
+    """10/50/90 % of Spearman ρ over the candidates' means (mm) two ways: `bootstrap`, the (cell, seed) renders
+    resampled with replacement within each cell (how far the figure moves with other seeds); `if_exact`, each
+    measurement replaced by a draw from its own predicted spread (normal, sd = (p90 − p10) / 2.563) — the ρ an
+    exact prediction would reach with these candidates and seeds, the bound the measurement's scatter sets
+    (draws independent per location: the shared intrinsics' common error in one render is not in it)."""
+    rng = np.random.default_rng(seed)
+    by_render: dict[int, dict[int, list[Row]]] = {}
+    for r in rows:
+        by_render.setdefault(r.cell, {}).setdefault(r.seed, []).append(r)
+    boot, exact = [], []
+    for _ in range(draws):
+        picked: list[Row] = []
+        for c, renders in by_render.items():
+            keys = list(renders)
+            for j, k in enumerate(rng.choice(keys, size=len(keys))):
+                picked.extend(Row(c, 1000 * j + k, r.label, r.predicted_mm, r.p10_mm, r.p90_mm, r.measured_mm)
+                              for r in renders[int(k)])
+        boot.append(_rho_of_means(picked))
+        exact.append(_rho_of_means([Row(r.cell, r.seed, r.label, r.predicted_mm, r.p10_mm, r.p90_mm,
+                                        float(rng.normal(r.predicted_mm, (r.p90_mm - r.p10_mm) / 2.563)))
+                                    for r in rows]))
+    q = [10, 50, 90]
+    return {"bootstrap": [float(v) for v in np.nanpercentile(boot, q)],
+            "if_exact": [float(v) for v in np.nanpercentile(exact, q)]}
+
+
 def summarise(rows: list[Row]) -> dict[str, Any]:
     """The figures of bench/README.md row 21 (module docstring)."""
     from scipy.stats import spearmanr
@@ -299,6 +337,7 @@ def summarise(rows: list[Row]) -> dict[str, Any]:
                                                            [m.measured_mm for m in sub_means]).statistic)
                                            if len(sub_means) >= 3 else None),
             "means_separated_subset_n": len(sub_means),
+            "means_rho_all_p10_p50_p90": rho_intervals(rows),
             "locations": len(rows), "ratio_mean": float(ratio.mean()), "ratio_median": float(np.median(ratio)),
             "ratio_p10": float(np.percentile(ratio, 10)), "ratio_p90": float(np.percentile(ratio, 90)),
             "inside_band": float(inside), "rho_all": rho_all, "rho_separated_subset": rho_sub,

@@ -20,8 +20,8 @@ from vantage.core.camera_model import CameraModel
 from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, laid_entry, row_split_layout, write_jacobian
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
-from vantage.core.registration import COLLINEAR_RATIO
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
+from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
 
