@@ -237,6 +237,73 @@ def replan(kept: Path, index: int, seed: int) -> tuple[list[Row], dict[str, Any]
         engine.dispose()
 
 
+def truth_rows(kept: Path, cells: list[dict[str, Any]], index: int, seed: int) -> list[Row]:
+    """Against the simulator's truth, for the session kept in `kept/cell{index}-s{seed}`: per location, the
+    planner's known-intrinsics prediction (σ per view) against the overall error (mm) the import's own
+    registration leaves when every view is posed again (solvePnP) from its detected corners with the TRUE
+    intrinsics (model "true_intrinsics"), and the shared prediction against the import's measurement (model
+    "import"): what of the error is the poses' and what the shared intrinsics'."""
+    import cv2
+    from sqlalchemy import select
+
+    from vantage.core.board import Board
+    from vantage.core.plan_session import plan_measured
+    from vantage.core.registration import register
+    from vantage.core.simulate.scene import build_scene
+    from vantage.services import plan as plan_service
+    from vantage.services.sessions import get_session
+    from vantage.settings import Settings
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage.store.models import Session as SessionRow
+    from vantage.store.results import camera_model, location_result
+
+    scene = build_scene(_scenario(cells[index]), seed)
+    K, dist = scene.model.K, np.asarray(scene.model.dist, dtype=np.float64)
+    settings = Settings(data_dir=kept / f"cell{index}-s{seed}", workers=1)
+    engine = make_engine(settings.resolved_database_url)
+    out: list[Row] = []
+    try:
+        with make_session_factory(engine)() as db:
+            session = get_session(db, db.scalars(select(SessionRow.id)).one())
+            located = [loc for loc in session.locations if loc.calibration is not None and loc.views]
+            ref = next((loc for loc in located if loc.is_reference), located[0])
+            assert ref.calibration is not None
+            b = session.board_spec
+            board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
+                          use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
+                          outline_height_mm=b.outline_height_mm)
+            obj, centre = board.object_points(), board.centre_board()
+            measured = [plan_service._measured(loc) for loc in located]
+            preds = {mode: {r["label"]: r for r in plan_measured(
+                camera_model(ref.calibration), board, measured, dist_model=ref.calibration.dist_model,
+                tracker_noise_mm=plan_service.SESSION_TRACKER_NOISE_MM, intrinsics=mode, samples=3,
+            )["own_locations"]["rows"]} for mode in ("known", "shared")}
+            tracker = {r.stop_id: np.array([r.x_mm, r.y_mm, r.z_mm]) for r in session.tracker_readings}
+            for loc in located:
+                c, p = [], []
+                for v in location_result(loc).used_views():
+                    if v.stop not in tracker or v.corners_px is None:
+                        continue
+                    det = np.asarray(v.corners_px, dtype=np.float64).reshape(-1, 2)
+                    ok = np.isfinite(det).all(axis=1)
+                    _, rvec, tvec = cv2.solvePnP(obj[ok], det[ok], K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+                    c.append(cv2.Rodrigues(rvec)[0] @ centre + tvec.ravel())
+                    p.append(tracker[v.stop])
+                known, shared = preds["known"].get(loc.label), preds["shared"].get(loc.label)
+                if len(c) < 3 or loc.overall_error_mm is None or known is None or shared is None:
+                    continue
+                true_mm = register(np.array(c), np.array(p), allow_degenerate=True).overall_mm
+                pairs = (("true_intrinsics", known, true_mm), ("import", shared, loc.overall_error_mm))
+                for model, pred, meas in pairs:
+                    if pred["predicted_overall_mm"] is not None:
+                        out.append(Row(index, seed, loc.label, pred["predicted_overall_mm"],
+                                       pred["predicted_overall_p10_mm"], pred["predicted_overall_p90_mm"],
+                                       float(meas), model))
+    finally:
+        engine.dispose()
+    return out
+
+
 def separated_concordance(rows: list[Row]) -> tuple[float | None, int]:
     """(fraction of pairs ranked the same by prediction and measurement, number of pairs) over the pairs
     whose predictions differ by more than the lower one's 10–90 % band width (mm)."""
@@ -361,6 +428,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="keep each imported session's data dir here (cell{c}-s{seed}) for --replan")
     parser.add_argument("--replan", action="store_true",
                         help="no renders: plan again the sessions kept under --keep (those present)")
+    parser.add_argument("--truth", action="store_true",
+                        help="with --keep: the kept sessions against the simulator's truth (`truth_rows`)")
     parser.add_argument("--summarise", type=Path, nargs="+", default=None,
                         help="only summarise the rows of these --json files (earlier runs, e.g. other seeds)")
     args = parser.parse_args(argv)
@@ -377,6 +446,14 @@ def main(argv: list[str] | None = None) -> None:
     from vantage.errors import VantageError
 
     cells = HELD_OUT if args.held_out else CELLS
+    if args.truth:
+        if args.keep is None:
+            parser.error("--truth needs --keep DIR (the sessions kept by an earlier run)")
+        truth = [r for c in range(min(args.cells, len(cells)))
+                 for seed in range(args.first_seed, args.first_seed + args.seeds)
+                 if (args.keep / f"cell{c}-s{seed}").exists() for r in truth_rows(args.keep, cells, c, seed)]
+        print(json.dumps({"figures": summarise_models(truth), "load_1min": os.getloadavg()[0]}, indent=2))
+        return
     root = Path(tempfile.mkdtemp(prefix="planner-calibration-"))
     rows: list[Row] = []
     views: list[ViewRow] = []
