@@ -17,8 +17,12 @@ consecutive predictions differ by more than the lower one's band). Each session 
 one pooled σ ("pooled") and with σ per view shaped by its own residuals ("shaped", `core.corner_noise`),
 and the figures are printed per model. `view_fit`: how each posed view's residual σ (px) depends on what
 the planner knows before mounting (square px, obliquity, distance), per session demeaned, with R².
-`--held-out`: the cells of `HELD_OUT` instead, never used while choosing the model. Not a timed
-benchmark: figures of accuracy, written with the machine's load.
+`--held-out`: the cells of `HELD_OUT` instead, never used while choosing the model. `--keep DIR` keeps
+each imported session (DIR/cell{c}-s{seed}); `--replan` (with `--keep`) renders nothing and plans the kept
+sessions again with the planner as it is now, so a change of the model is judged on the same imports.
+`means_rho_all_p10_p50_p90`: ρ over the candidates' means with the renders resampled (`bootstrap`) and with
+each measurement drawn from its own predicted spread (`if_exact`: what an exact prediction would reach with
+these candidates and seeds). Not a timed benchmark: figures of accuracy, written with the machine's load.
 """
 
 from __future__ import annotations
@@ -162,15 +166,30 @@ def view_fit(views: list[ViewRow]) -> dict[str, Any]:
     return out
 
 
-def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int
-             ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
-    """Render, import and plan cell `cells[index]` with `seed`, once with each corner-noise model; its
+def _plan_rows(factory: Any, session_id: int, index: int, seed: int
+               ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """Plan stored session `session_id` (cell `index`, `seed`) once with each corner-noise model: its
     locations' rows (both models), the shaped plan's assumptions and its posed views (`ViewRow`)."""
+    from vantage.services.plan import plan_session
+    from vantage.services.sessions import get_session
+
+    with factory() as db:
+        outs = {m: plan_session(db, session_id, noise_shape=m == "shaped") for m in ("pooled", "shaped")}
+        views = _view_rows(get_session(db, session_id), index, seed)
+    rows = [Row(index, seed, r["label"], r["predicted_overall_mm"], r["predicted_overall_p10_mm"],
+                r["predicted_overall_p90_mm"], r["measured_overall_mm"], m)
+            for m, out in outs.items() for r in out["own_locations"]["rows"]
+            if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
+    return rows, outs["shaped"]["assumptions"], views
+
+
+def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int, keep: Path | None = None
+             ) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """Render, import and plan cell `cells[index]` with `seed` (`_plan_rows`). `keep`: the imported data dir
+    is moved to `keep/cell{index}-s{seed}` (for `replan`) instead of deleted."""
     from bench.fixtures import data_dir
     from vantage.core.simulate import simulate_session
     from vantage.services import importer
-    from vantage.services.plan import plan_session
-    from vantage.services.sessions import get_session
     from vantage.store.db import make_engine, make_session_factory
 
     folder = root / f"cell{index}-s{seed}"
@@ -185,19 +204,104 @@ def run_cell(root: Path, cells: list[dict[str, Any]], index: int, seed: int
         with factory() as db, db.begin():
             ticket = importer.start_import(db, settings, upload)
         importer.run_import(factory, settings, ticket, lambda *a, **k: None)
-        with factory() as db:
-            outs = {m: plan_session(db, ticket.session_id, noise_shape=m == "shaped") for m in ("pooled", "shaped")}
-            views = _view_rows(get_session(db, ticket.session_id), index, seed)
+        out = _plan_rows(factory, ticket.session_id, index, seed)
     finally:
         engine.dispose()
+        if keep is not None and settings.data_dir.exists():
+            keep.mkdir(parents=True, exist_ok=True)
+            shutil.rmtree(keep / folder.name, ignore_errors=True)
+            shutil.move(str(settings.data_dir), keep / folder.name)
         shutil.rmtree(settings.data_dir, ignore_errors=True)
         shutil.rmtree(folder, ignore_errors=True)
         gt.zip_path.unlink(missing_ok=True)
-    rows = [Row(index, seed, r["label"], r["predicted_overall_mm"], r["predicted_overall_p10_mm"],
-                r["predicted_overall_p90_mm"], r["measured_overall_mm"], m)
-            for m, out in outs.items() for r in out["own_locations"]["rows"]
-            if r["predicted_overall_mm"] is not None and r["measured_overall_mm"] is not None]
-    return rows, outs["shaped"]["assumptions"], views
+    return out
+
+
+def replan(kept: Path, index: int, seed: int) -> tuple[list[Row], dict[str, Any], list[ViewRow]]:
+    """`_plan_rows` of the session imported earlier into `kept/cell{index}-s{seed}` (`run_cell(keep=…)`),
+    with the planner as it is now: a change of the model judged on the same renders and imports."""
+    from sqlalchemy import select
+
+    from vantage.settings import Settings
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage.store.models import Session as SessionRow
+
+    settings = Settings(data_dir=kept / f"cell{index}-s{seed}", workers=1)
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        factory = make_session_factory(engine)
+        with factory() as db:
+            session_id = db.scalars(select(SessionRow.id)).one()
+        return _plan_rows(factory, session_id, index, seed)
+    finally:
+        engine.dispose()
+
+
+def truth_rows(kept: Path, cells: list[dict[str, Any]], index: int, seed: int) -> list[Row]:
+    """Against the simulator's truth, for the session kept in `kept/cell{index}-s{seed}`: per location, the
+    planner's known-intrinsics prediction (σ per view) against the overall error (mm) the import's own
+    registration leaves when every view is posed again (solvePnP) from its detected corners with the TRUE
+    intrinsics (model "true_intrinsics"), and the shared prediction against the import's measurement (model
+    "import"): what of the error is the poses' and what the shared intrinsics'."""
+    import cv2
+    from sqlalchemy import select
+
+    from vantage.core.board import Board
+    from vantage.core.plan_session import plan_measured
+    from vantage.core.registration import register
+    from vantage.core.simulate.scene import build_scene
+    from vantage.services import plan as plan_service
+    from vantage.services.sessions import get_session
+    from vantage.settings import Settings
+    from vantage.store.db import make_engine, make_session_factory
+    from vantage.store.models import Session as SessionRow
+    from vantage.store.results import camera_model, location_result
+
+    scene = build_scene(_scenario(cells[index]), seed)
+    K, dist = scene.model.K, np.asarray(scene.model.dist, dtype=np.float64)
+    settings = Settings(data_dir=kept / f"cell{index}-s{seed}", workers=1)
+    engine = make_engine(settings.resolved_database_url)
+    out: list[Row] = []
+    try:
+        with make_session_factory(engine)() as db:
+            session = get_session(db, db.scalars(select(SessionRow.id)).one())
+            located = [loc for loc in session.locations if loc.calibration is not None and loc.views]
+            ref = next((loc for loc in located if loc.is_reference), located[0])
+            assert ref.calibration is not None
+            b = session.board_spec
+            board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
+                          use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
+                          outline_height_mm=b.outline_height_mm)
+            obj, centre = board.object_points(), board.centre_board()
+            measured = [plan_service._measured(loc) for loc in located]
+            preds = {mode: {r["label"]: r for r in plan_measured(
+                camera_model(ref.calibration), board, measured, dist_model=ref.calibration.dist_model,
+                tracker_noise_mm=plan_service.SESSION_TRACKER_NOISE_MM, intrinsics=mode, samples=3,
+            )["own_locations"]["rows"]} for mode in ("known", "shared")}
+            tracker = {r.stop_id: np.array([r.x_mm, r.y_mm, r.z_mm]) for r in session.tracker_readings}
+            for loc in located:
+                c, p = [], []
+                for v in location_result(loc).used_views():
+                    if v.stop not in tracker or v.corners_px is None:
+                        continue
+                    det = np.asarray(v.corners_px, dtype=np.float64).reshape(-1, 2)
+                    ok = np.isfinite(det).all(axis=1)
+                    _, rvec, tvec = cv2.solvePnP(obj[ok], det[ok], K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+                    c.append(cv2.Rodrigues(rvec)[0] @ centre + tvec.ravel())
+                    p.append(tracker[v.stop])
+                known, shared = preds["known"].get(loc.label), preds["shared"].get(loc.label)
+                if len(c) < 3 or loc.overall_error_mm is None or known is None or shared is None:
+                    continue
+                true_mm = register(np.array(c), np.array(p), allow_degenerate=True).overall_mm
+                pairs = (("true_intrinsics", known, true_mm), ("import", shared, loc.overall_error_mm))
+                for model, pred, meas in pairs:
+                    if pred["predicted_overall_mm"] is not None:
+                        out.append(Row(index, seed, loc.label, pred["predicted_overall_mm"],
+                                       pred["predicted_overall_p10_mm"], pred["predicted_overall_p90_mm"],
+                                       float(meas), model))
+    finally:
+        engine.dispose()
+    return out
 
 
 def separated_concordance(rows: list[Row]) -> tuple[float | None, int]:
@@ -237,6 +341,40 @@ def _candidate_means(rows: list[Row]) -> list[Row]:
     return out
 
 
+def _rho_of_means(rows: list[Row]) -> float:
+    from scipy.stats import spearmanr
+
+    means = _candidate_means(rows)
+    return float(spearmanr([m.predicted_mm for m in means], [m.measured_mm for m in means]).statistic)
+
+
+def rho_intervals(rows: list[Row], draws: int = 400, seed: int = 0) -> dict[str, list[float]]:
+    """10/50/90 % of Spearman ρ over the candidates' means (mm) two ways: `bootstrap`, the (cell, seed) renders
+    resampled with replacement within each cell (how far the figure moves with other seeds); `if_exact`, each
+    measurement replaced by a draw from its own predicted spread (normal, sd = (p90 − p10) / 2.563) — the ρ an
+    exact prediction would reach with these candidates and seeds, the bound the measurement's scatter sets
+    (draws independent per location: the shared intrinsics' common error in one render is not in it)."""
+    rng = np.random.default_rng(seed)
+    by_render: dict[int, dict[int, list[Row]]] = {}
+    for r in rows:
+        by_render.setdefault(r.cell, {}).setdefault(r.seed, []).append(r)
+    boot, exact = [], []
+    for _ in range(draws):
+        picked: list[Row] = []
+        for c, renders in by_render.items():
+            keys = list(renders)
+            for j, k in enumerate(rng.choice(keys, size=len(keys))):
+                picked.extend(Row(c, 1000 * j + k, r.label, r.predicted_mm, r.p10_mm, r.p90_mm, r.measured_mm)
+                              for r in renders[int(k)])
+        boot.append(_rho_of_means(picked))
+        exact.append(_rho_of_means([Row(r.cell, r.seed, r.label, r.predicted_mm, r.p10_mm, r.p90_mm,
+                                        float(rng.normal(r.predicted_mm, (r.p90_mm - r.p10_mm) / 2.563)))
+                                    for r in rows]))
+    q = [10, 50, 90]
+    return {"bootstrap": [float(v) for v in np.nanpercentile(boot, q)],
+            "if_exact": [float(v) for v in np.nanpercentile(exact, q)]}
+
+
 def summarise(rows: list[Row]) -> dict[str, Any]:
     """The figures of bench/README.md row 21 (module docstring)."""
     from scipy.stats import spearmanr
@@ -266,6 +404,7 @@ def summarise(rows: list[Row]) -> dict[str, Any]:
                                                            [m.measured_mm for m in sub_means]).statistic)
                                            if len(sub_means) >= 3 else None),
             "means_separated_subset_n": len(sub_means),
+            "means_rho_all_p10_p50_p90": rho_intervals(rows),
             "locations": len(rows), "ratio_mean": float(ratio.mean()), "ratio_median": float(np.median(ratio)),
             "ratio_p10": float(np.percentile(ratio, 10)), "ratio_p90": float(np.percentile(ratio, 90)),
             "inside_band": float(inside), "rho_all": rho_all, "rho_separated_subset": rho_sub,
@@ -285,6 +424,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--first-seed", type=int, default=1, help="the first seed (seeds first … first + K − 1)")
     parser.add_argument("--held-out", action="store_true", help="the held-out cells (HELD_OUT) instead of CELLS")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows and figures here")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="keep each imported session's data dir here (cell{c}-s{seed}) for --replan")
+    parser.add_argument("--replan", action="store_true",
+                        help="no renders: plan again the sessions kept under --keep (those present)")
+    parser.add_argument("--truth", action="store_true",
+                        help="with --keep: the kept sessions against the simulator's truth (`truth_rows`)")
     parser.add_argument("--summarise", type=Path, nargs="+", default=None,
                         help="only summarise the rows of these --json files (earlier runs, e.g. other seeds)")
     args = parser.parse_args(argv)
@@ -301,6 +446,14 @@ def main(argv: list[str] | None = None) -> None:
     from vantage.errors import VantageError
 
     cells = HELD_OUT if args.held_out else CELLS
+    if args.truth:
+        if args.keep is None:
+            parser.error("--truth needs --keep DIR (the sessions kept by an earlier run)")
+        truth = [r for c in range(min(args.cells, len(cells)))
+                 for seed in range(args.first_seed, args.first_seed + args.seeds)
+                 if (args.keep / f"cell{c}-s{seed}").exists() for r in truth_rows(args.keep, cells, c, seed)]
+        print(json.dumps({"figures": summarise_models(truth), "load_1min": os.getloadavg()[0]}, indent=2))
+        return
     root = Path(tempfile.mkdtemp(prefix="planner-calibration-"))
     rows: list[Row] = []
     views: list[ViewRow] = []
@@ -310,8 +463,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         for c in range(min(args.cells, len(cells))):
             for seed in range(args.first_seed, args.first_seed + args.seeds):
+                if args.replan and (args.keep is None or not (args.keep / f"cell{c}-s{seed}").exists()):
+                    continue
                 try:
-                    got, assumptions, got_views = run_cell(root, cells, c, seed)
+                    got, assumptions, got_views = (replan(args.keep, c, seed) if args.replan else
+                                                   run_cell(root, cells, c, seed, args.keep))
                 except VantageError as exc:  # a cell the import refuses is reported, not counted
                     print(f"cell {c} seed {seed}: skipped: {str(exc)[:200]}", flush=True)
                     continue
