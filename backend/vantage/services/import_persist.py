@@ -4,6 +4,7 @@ transaction (the job commits it whole, or nothing: README "Import layout")."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,18 @@ def store_files(store: ImageStore, db: Session, paths: list[Path], width_height:
     """Put files into the store and return their Image row ids (rows reused when the content exists).
 
     Staged files (hashed ahead by `staged`) are placed by it (renamed, or copied); others are copied.
+    `width_height`: path → (w, h) px of an image ((0, 0) when absent).
     """
+    return store_file_groups(store, db, [paths], width_height, staged)
+
+
+def store_file_groups(store: ImageStore, db: Session, groups: Sequence[Sequence[Path]],
+                      width_height: Mapping[Path, tuple[int, int]],
+                      staged: StagedFiles | None = None) -> dict[Path, int]:
+    """`store_files` of several groups of files at once: one lookup and one insert for all of them, the new
+    rows numbered as one `store_files` call per group, in order, numbers them (each group's new contents in
+    hash order; a content in two groups belongs to the first)."""
+    paths = list(dict.fromkeys(p for g in groups for p in g))
     infos = {p: staged.info(p) if staged is not None else store.describe(p) for p in paths}
     hashes = sorted({i.sha256 for i in infos.values()})
     known: dict[str, int] = {}
@@ -53,23 +65,27 @@ def store_files(store: ImageStore, db: Session, paths: list[Path], width_height:
         chunk = hashes[k:k + _LOOKUP_BATCH]
         known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
     new: dict[str, dict[str, object]] = {}
-    for path in paths:
-        info = infos[path]
-        if info.sha256 in known or info.sha256 in new:
-            continue
-        if staged is not None:
-            staged.place(path, info)
-        else:
-            store.put(path, info)
-        w, h = width_height.get(path, (0, 0))
-        new[info.sha256] = dict(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
-                                media_type=info.media_type, width=w, height=h, created_at=utcnow())
+    fresh: list[str] = []
+    for group in groups:
+        added: list[str] = []
+        for path in group:
+            info = infos[path]
+            if info.sha256 in known or info.sha256 in new:
+                continue
+            if staged is not None:
+                staged.place(path, info)
+            else:
+                store.put(path, info)
+            w, h = width_height.get(path, (0, 0))
+            new[info.sha256] = dict(sha256=info.sha256, size_bytes=info.size_bytes, path=info.rel_path,
+                                    media_type=info.media_type, width=w, height=h, created_at=utcnow())
+            added.append(info.sha256)
+        fresh.extend(sorted(added))
     if new:
         # Another import of the same files may insert them between the lookup and this insert (two jobs at
         # once): the row it commits is reused (PostgreSQL waits for its transaction), the file is the same
         # content at the same path either way.
         insert = pg_insert if db.get_bind().dialect.name == "postgresql" else sqlite_insert
-        fresh = sorted(new)
         for k in range(0, len(fresh), _LOOKUP_BATCH):
             chunk = fresh[k:k + _LOOKUP_BATCH]
             db.execute(insert(Image).values([new[h] for h in chunk]).on_conflict_do_nothing(
@@ -89,20 +105,27 @@ def put_tracker(session: SessionRow, tracker: dict[str, np.ndarray]) -> None:
 
 
 def put_bursts(db: Session, store: ImageStore, location: CameraLocation, root: Path,
-                bursts: dict[str, list[Path]], size: tuple[int, int], staged: StagedFiles | None = None) -> None:
+                bursts: dict[str, list[Path]], size: tuple[int, int], staged: StagedFiles | None = None,
+                stored: Mapping[Path, int] | None = None) -> None:
+    """The burst frames (stop → frame files under `root`, each `size` (w, h) px) of `location`, a stop's new
+    burst replacing its old one; `stored`: the frames' Image row ids when they are in the store already."""
     for stop, rels in bursts.items():
-        for frame in [f for f in location.burst_frames if f.stop_id == stop]:
+        old = [f for f in location.burst_frames if f.stop_id == stop]
+        for frame in old:
             location.burst_frames.remove(frame)  # a new burst of a stop replaces the old one
-        db.flush()
+        if old:
+            db.flush()  # the old frames' rows go before the new ones take their (stop, index)
         paths = [root / p for p in rels]
-        ids = store_files(store, db, paths, {p: size for p in paths}, staged)
+        ids = stored if stored is not None else store_files(store, db, paths, {p: size for p in paths}, staged)
         for k, p in enumerate(paths):
             location.burst_frames.append(BurstFrame(stop_id=stop, frame_index=k, image_id=ids[p]))
 
 
 def persist_location(db: Session, store: ImageStore, session: SessionRow, root: Path, loc_in: LocationIn,
-                     files: LocationFiles, la: LocationAnalysis, staged: StagedFiles | None = None) -> CameraLocation:
-    """A new location row with its files and its analysis (calibration, views, registration, hand-eye, studies)."""
+                     files: LocationFiles, la: LocationAnalysis, staged: StagedFiles | None = None,
+                     stored: Mapping[Path, int] | None = None) -> CameraLocation:
+    """A new location row with its files and its analysis (calibration, views, registration, hand-eye, studies).
+    `stored`: its files' Image row ids (path → id) when `store_file_groups` has stored them already."""
     if any(loc.label == loc_in.label for loc in session.locations):
         raise InvalidInputError(f"session {session.id} already has location {loc_in.label}")
     outcome = la.result
@@ -115,10 +138,11 @@ def persist_location(db: Session, store: ImageStore, session: SessionRow, root: 
     )
     session.locations.append(location)
     paths = [root / rel for rel in files.images.values()]
-    ids = store_files(store, db, paths, {p: outcome.image_size for p in paths}, staged)
+    ids = stored if stored is not None else store_files(store, db, paths, {p: outcome.image_size for p in paths},
+                                                        staged)
     put_location_analysis(location, la, {stop: ids[root / rel] for stop, rel in files.images.items()})
     handeye_svc.apply(location, la.handeye)
-    put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged)
+    put_bursts(db, store, location, root, files.bursts, outcome.image_size, staged, stored)
     return location
 
 
@@ -126,10 +150,22 @@ def persist_plan(db: Session, store: ImageStore, session: SessionRow, root: Path
                  result: PlanAnalysis, staged: StagedFiles | None = None) -> None:
     """The rows of a new session's locations (`plan.locations`, files under `root`), its tracker readings
     and robot poses, from `result` (`import_run.analyse_plan`)."""
-    put_tracker(session, result.tracker)
-    if result.robot is not None:
-        handeye_svc.put_robot(session, result.robot, plan.robot.name if plan.robot else None)
+    # One flush at the end: an autoflush per image lookup would make each new location persistent, and every
+    # relationship read after it (its views, registrations, hand-eye) a SELECT; the rows are the same.
+    # Every location's images and bursts in one lookup and one insert, numbered as location by location.
+    groups: list[list[Path]] = []
+    sizes: dict[Path, tuple[int, int]] = {}
     for loc_in in plan.locations:
-        persist_location(db, store, session, root, loc_in, plan.files[loc_in.label],
-                         result.locations[loc_in.label], staged)
+        f, size = plan.files[loc_in.label], result.locations[loc_in.label].result.image_size
+        for group in [list(f.images.values()), *f.bursts.values()]:
+            groups.append([root / rel for rel in group])
+            sizes.update((root / rel, size) for rel in group)
+    with db.no_autoflush:
+        stored = store_file_groups(store, db, groups, sizes, staged)
+        put_tracker(session, result.tracker)
+        if result.robot is not None:
+            handeye_svc.put_robot(session, result.robot, plan.robot.name if plan.robot else None)
+        for loc_in in plan.locations:
+            persist_location(db, store, session, root, loc_in, plan.files[loc_in.label],
+                             result.locations[loc_in.label], staged, stored)
     db.flush()
