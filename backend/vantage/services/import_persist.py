@@ -3,8 +3,8 @@ transaction (the job commits it whole, or nothing: README "Import layout")."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
