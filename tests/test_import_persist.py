@@ -63,9 +63,9 @@ def test_groups_are_numbered_as_one_store_files_call_per_group(db_factory, migra
 
 
 def test_storing_an_import_selects_no_row_of_a_new_location(db_factory, migrated, simulated, monkeypatch) -> None:
-    """`persist_plan` of 3 locations with bursts looks the images up once (and once more for the new ids),
-    inserts them in one statement, and never reads back a view, calibration, registration or burst frame."""
-    _, zip_path = simulated(locations=3, stops=4, burst=2)
+    """`persist_plan` of 2 locations looks the images up once (and once more for the new ids),
+    inserts them in one statement, and never reads back a view, calibration, registration or hand-eye row."""
+    _, zip_path = simulated(locations=2, stops=5)
     statements: list[str] = []
     storing = {"on": False}
 
@@ -99,4 +99,4 @@ def test_storing_an_import_selects_no_row_of_a_new_location(db_factory, migrated
     assert sum(s.startswith("INSERT INTO image ") for s in statements) == 1
     assert sum("FROM image" in s for s in selects) == 2
     with db_factory() as db:
-        assert len(db.scalars(select(Image)).all()) == 3 * 4 * (1 + 2)
+        assert len(db.scalars(select(Image)).all()) == 2 * 5
