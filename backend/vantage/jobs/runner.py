@@ -234,6 +234,7 @@ class JobRunner:
                 mark_cancelled(job, reason)
                 return reason
             job.status, job.started_at, job.step, job.worker = JobStatus.RUNNING, utcnow(), "starting", worker_name()
+            job.stages = None
         return None
 
     @staticmethod
@@ -257,7 +258,8 @@ class JobRunner:
                 return
             self._clean_up(job_id, on_failure)
             log.info("job %s stopped while %s: %s", job_id, progress.step or "starting", exc)
-            self._set(job_id, status=JobStatus.FAILED, error=str(exc), finished_at=utcnow(), step=CANCELLED_STEP)
+            self._set(job_id, status=JobStatus.FAILED, error=str(exc), finished_at=utcnow(), step=CANCELLED_STEP,
+                      stages=progress.stages())
             return
         except Exception as exc:  # a job must end as failed with a reason, whatever went wrong
             if job_id in self._abandoned:
@@ -265,7 +267,7 @@ class JobRunner:
             message = failure_message(exc, job_id)
             self._clean_up(job_id, on_failure)
             self._set(job_id, status=JobStatus.FAILED, error=message, finished_at=utcnow(),
-                      step=f"failed while {progress.step}" if progress.step else "failed")
+                      step=f"failed while {progress.step}" if progress.step else "failed", stages=progress.stages())
             return
         if job_id not in self._abandoned:
             self._set(job_id, status=JobStatus.DONE, progress=1.0, step="done", finished_at=utcnow(),

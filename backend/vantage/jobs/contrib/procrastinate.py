@@ -193,6 +193,7 @@ class WorkerRuntime:
             previous = job.worker if job.status == JobStatus.RUNNING else None
             lost = previous if previous != self.name else None  # not: this worker's own retry after a database error
             job.status, job.worker, job.started_at, job.progress = JobStatus.RUNNING, self.name, utcnow(), 0.0
+            job.stages = None  # this run's stages, from its first progress write on
             job.step = "starting" if previous is None else (
                 f"starting again (run {attempt} of {self.settings.job_attempts})"
                 + (f": worker {lost} was lost" if lost else ""))
@@ -204,22 +205,26 @@ class WorkerRuntime:
             _clear_runs(ticket)
         return kind, ticket
 
-    def _claim(self, job_id: str, attempt: int, db: Session) -> None:
+    def _claim(self, job_id: str, attempt: int, progress: Progress, db: Session) -> None:
         """In the transaction that commits the rows: wait for the other workers' commits (two imports of
         the same images would both insert their `image` rows; this one then finds the other's), and if
-        the job is still ours mark it done there."""
+        the job is still ours mark it done there (with its stages' final times)."""
         db.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _COMMIT_LOCK})
         job = self._owned(db, job_id, attempt)
         job.status, job.progress, job.step, job.finished_at = JobStatus.DONE, 1.0, "done", utcnow()
+        job.stages = progress.stages()
 
-    def _fail(self, job_id: str, attempt: int, message: str, while_step: str, step: str | None = None) -> bool:
+    def _fail(self, job_id: str, attempt: int, message: str, while_step: str, step: str | None = None,
+              progress: Progress | None = None) -> bool:
         """End the job failed with `message` if this run still owns it; its step `step`, or "failed while
-        `while_step`". False: a newer run has it (nothing changed)."""
+        `while_step`"; with `progress`, its stages' final times. False: a newer run has it (nothing changed)."""
         try:
             with self.factory() as db, db.begin():
                 job = self._owned(db, job_id, attempt)
                 job.status, job.error, job.finished_at = JobStatus.FAILED, message, utcnow()
                 job.step = step or (f"failed while {while_step}" if while_step else "failed")
+                if progress is not None:
+                    job.stages = progress.stages()
         except Superseded:
             return False
         return True
@@ -243,7 +248,7 @@ class WorkerRuntime:
             self._check(job, attempt)
 
         progress.guard = guard
-        claim = functools.partial(self._claim, job_id, attempt)
+        claim = functools.partial(self._claim, job_id, attempt, progress)
         try:
             with one_blas_thread():
                 if ticket is None:
@@ -255,14 +260,14 @@ class WorkerRuntime:
             log.warning("job %s: a newer run took it over; this run (%s, run %d) stops", job_id, self.name, attempt)
             return
         except JobCancelled as exc:  # asked to stop (`jobs.cancel`): nothing was committed; not retried
-            if self._fail(job_id, attempt, str(exc), "", step=CANCELLED_STEP):
+            if self._fail(job_id, attempt, str(exc), "", step=CANCELLED_STEP, progress=progress):
                 _discard(self.factory, kind, ticket)
             return
         except Exception as exc:  # the job ends failed with a reason, or is retried after a database error
             if isinstance(exc, sa_exc.OperationalError) and attempt < self.settings.job_attempts:
                 log.warning("job %s: database error on run %d, retried: %s", job_id, attempt, exc)
                 raise
-            if self._fail(job_id, attempt, failure_message(exc, job_id), progress.step):
+            if self._fail(job_id, attempt, failure_message(exc, job_id), progress.step, progress=progress):
                 _discard(self.factory, kind, ticket)
             return
 

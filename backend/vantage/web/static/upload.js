@@ -23,6 +23,7 @@
 
   const SHARES_KEY = "vantage-stage-shares";  // {stage: mean share of an analysis' time, n: analyses measured}
   const stages = new Map();  // stage name → {name, counter, started, spent, item}
+  let serverNames = [];  // the job's stages as last read from it, in order
   let shown = 0;  // the analysis bar never goes back
 
   const seconds = (ms) => `${(ms / 1000).toFixed(1)} s`;
@@ -60,13 +61,29 @@
     render(current, now);
   }
 
-  /** The job's own record of its stages (name, seconds spent, in order): a line for each, even a stage that
-   * began and ended between two polls; the last one is timed on from here until the next poll, unless `done`. */
-  function syncStages(list, done) {
+  /** The job's own record of its stages (name, seconds spent, latest step; in the order first entered): a line
+   * for each, even a stage that began and ended between two polls. The stage of the job's current `step` is
+   * timed on from here until the next poll, unless `done`. A record that no longer starts with the stages read
+   * before, or whose time in a stage went back, is a new run of the job (a retry after a lost worker): the old
+   * run's lines go. */
+  function syncStages(list, step, done) {
     const now = performance.now();
-    if (current && !list.some((s) => s.stage === current.name)) {  // a line of the page's own (the wait)
-      current.spent += now - current.started;
-      render(current, now);
+    const names = list.map((s) => s.stage);
+    const restarted = serverNames.some((name, i) => names[i] !== name)
+      || list.some((s) => serverNames.includes(s.stage) && s.seconds * 1000 < stages.get(s.stage).spent - 1);
+    if (restarted) {
+      for (const name of serverNames) {
+        const entry = stages.get(name);
+        if (entry) { entry.item.remove(); stages.delete(name); }
+      }
+      if (current && serverNames.includes(current.name)) current = null;
+    }
+    if (current && !names.includes(current.name)) {  // the page's own line (the wait): it ended as the job began
+      const wait = current;
+      const jobSpent = list.reduce((a, s) => a + s.seconds * 1000, 0);
+      current = null;
+      wait.spent += Math.max(0, now - wait.started - jobSpent);
+      render(wait, now);
     }
     for (const s of list) {
       let entry = stages.get(s.stage);
@@ -80,7 +97,9 @@
       entry.started = now;
       entry.counter = parseStep(s.step || "").counter;
     }
-    current = done ? null : stages.get(list[list.length - 1].stage);
+    const active = parseStep(step).stage;
+    current = done ? null : stages.get(names.includes(active) ? active : names[names.length - 1]);
+    serverNames = names;
     for (const s of list) render(stages.get(s.stage), now);
   }
 
@@ -150,7 +169,7 @@
       return r.json();
     }).then((j) => {
       const parsed = parseStep(j.step);
-      if (j.stages && j.stages.length) syncStages(j.stages, j.status === "done");
+      if (j.stages && j.stages.length) syncStages(j.stages, j.step, j.status === "done");
       else if (j.step && (!current || current.name !== parsed.stage)) startStep(parsed.stage, parsed.counter);
       else if (current) current.counter = parsed.counter;
       job.value = j.status === "done" ? 1 : weighted(j.progress, parsed);
@@ -180,6 +199,7 @@
     hint.hidden = true;
     times.replaceChildren();
     stages.clear();
+    serverNames = [];
     shown = 0;
     box.hidden = false;
     form.querySelector("button").disabled = true;
