@@ -81,3 +81,40 @@ def rvecs_of(R: F64) -> F64:
     from scipy.spatial.transform import Rotation  # here: scipy.spatial costs every importer ≈ 38 MB
 
     return Rotation.from_matrix(R).as_rotvec()
+
+
+def skew_of(K: F64) -> float:
+    """γ / fy of a 3 × 3 K (px / px): how much of (v − cy) px OpenCV's projection leaves out of u."""
+    return float(K[0, 1] / K[1, 1])
+
+
+def unskewed(K: F64) -> F64:
+    """K with K[0, 1] = 0: the matrix OpenCV's `projectPoints`, `solvePnP`, `undistortPoints` use of K anyway."""
+    out = np.array(K, dtype=np.float64)
+    out[0, 1] = 0.0
+    return out
+
+
+def add_skew(uv: F64, K: F64) -> F64:
+    """Pixels (..., 2) of this module's model from pixels `uv` (..., 2) px of OpenCV's projection under the same
+    K (3 × 3, px), which ignores γ = K[0, 1]: u + γ·y'' with y'' = (v − cy)/fy, v unchanged (K·K₀⁻¹, K₀ the
+    unskewed K). Exact: OpenCV's v is fy·y'' + cy whatever K[0, 1]."""
+    out = np.array(uv, dtype=np.float64)
+    out[..., 0] += skew_of(K) * (out[..., 1] - K[1, 2])
+    return out
+
+
+def remove_skew(uv: F64, K: F64) -> F64:
+    """Pixels (..., 2) px `uv` of this module's model under K (3 × 3, px) moved to where OpenCV's projection
+    (which ignores K[0, 1]) puts the same point: u − γ·(v − cy)/fy (K₀·K⁻¹); the inverse of `add_skew`."""
+    out = np.array(uv, dtype=np.float64)
+    out[..., 0] -= skew_of(K) * (out[..., 1] - K[1, 2])
+    return out
+
+
+def add_skew_rows(jac: F64, K: F64) -> F64:
+    """A Jacobian (..., 2, k) of OpenCV's (u, v) in parameters that move the point (its pose, the camera-frame
+    point, the distortion), made this module's: ∂u/∂· + (γ/fy)·∂v/∂· (in place, returned). Not for the columns
+    of fx, fy, cx, cy, whose effect on u does not go through y''."""
+    jac[..., 0, :] += skew_of(K) * jac[..., 1, :]
+    return jac

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.calibration import ViewCorrespondence
+from vantage.core.projection import add_skew, add_skew_rows, remove_skew, unskewed
 from vantage.errors import InvalidInputError
 
 #: Gauss–Newton iterations of a replicate at most, and the cost reduction its step predicts (relative to the
@@ -27,20 +28,72 @@ def solve_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[n
                rvec0: NDArray[np.float64] | None = None,
                tvec0: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """cam_from_board (rvec rad, tvec mm) of one view for a given camera model: `solvePnP`, then
-    Levenberg–Marquardt refinement (`solvePnPRefineLM`). `rvec0`/`tvec0` start it (else IPPE/homography)."""
+    Levenberg–Marquardt refinement (`solvePnPRefineLM`). `rvec0`/`tvec0` start it (else IPPE/homography).
+
+    OpenCV's solvers ignore K[0, 1]: for a skewed K they run on the image points moved by K₀·K⁻¹ (`remove_skew`,
+    exact in the pixel plane) under the unskewed K₀, and Gauss–Newton on the skewed model's own reprojection
+    (`vantage.core.projection`) then moves that pose to its minimum (the moved points weigh u − γ/fy·v, not u)."""
     obj = view.object_points_mm.astype(np.float64)
     img = view.image_points_px.astype(np.float64)
+    skewed = bool(K[0, 1])
+    Kcv, img_cv = (unskewed(K), remove_skew(img, K)) if skewed else (K, img)
     if rvec0 is not None and tvec0 is not None:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, np.asarray(rvec0, dtype=np.float64).reshape(3, 1).copy(),
+        ok, r, t = cv2.solvePnP(obj, img_cv, Kcv, dist, np.asarray(rvec0, dtype=np.float64).reshape(3, 1).copy(),
                                 np.asarray(tvec0, dtype=np.float64).reshape(3, 1).copy(), useExtrinsicGuess=True,
                                 flags=cv2.SOLVEPNP_ITERATIVE)
     else:
-        ok, r, t = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE if np.allclose(obj[:, 2], 0)
+        ok, r, t = cv2.solvePnP(obj, img_cv, Kcv, dist, flags=cv2.SOLVEPNP_IPPE if np.allclose(obj[:, 2], 0)
                                 else cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise InvalidInputError(f"view {view.name!r}: solvePnP found no pose")
-    r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r, t)
-    return np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3)
+    r, t = cv2.solvePnPRefineLM(obj, img_cv, Kcv, dist, r, t)
+    r, t = np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3)
+    if skewed:
+        refined = _gauss_newton(obj, img, K, dist, r, t)
+        if refined is not None:
+            return refined
+    return r, t
+
+
+def project_pose(obj: NDArray[np.float64], r: NDArray[np.float64], t: NDArray[np.float64], K: NDArray[np.float64],
+                 dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels (M, 2) px of board points `obj` (M, 3) mm under cam_from_board (rvec `r` rad, tvec `t` mm) and the
+    model K (3 × 3, px; K[0, 1] = γ honoured, `vantage.core.projection`), dist (OpenCV order), with the
+    Jacobian (2M, 6) in (rvec, tvec): `cv2.projectPoints`' own for γ = 0, else its unskewed one times K·K₀⁻¹."""
+    if not K[0, 1]:
+        proj, jac = cv2.projectPoints(obj, r, t, K, dist)
+        return proj.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, :6]
+    proj, jac = cv2.projectPoints(obj, r, t, unskewed(K), dist)
+    J = add_skew_rows(np.asarray(jac, dtype=np.float64)[:, :6].reshape(-1, 2, 6), K)
+    return add_skew(proj.reshape(-1, 2), K), J.reshape(-1, 6)
+
+
+def _gauss_newton(obj: NDArray[np.float64], img: NDArray[np.float64], K: NDArray[np.float64],
+                  dist: NDArray[np.float64], r: NDArray[np.float64],
+                  t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """Gauss–Newton on the reprojection (px) of `obj` (M, 3) mm against `img` (M, 2) px from cam_from_board
+    (`r` rad, `t` mm) under K, dist (`project_pose`): the converged pose, or None (no descent, singular, or
+    not converged in GN_MAX_ITERATIONS)."""
+    r, t = r.copy(), t.copy()
+    proj, J = project_pose(obj, r, t, K, dist)
+    res = (img - proj).ravel()
+    cost = float(res @ res)
+    for _ in range(GN_MAX_ITERATIONS):
+        g = J.T @ res
+        try:
+            step = np.linalg.solve(J.T @ J, g)
+        except np.linalg.LinAlgError:
+            return None
+        if float(step @ g) <= GN_COST_TOLERANCE * cost:
+            return r + step[:3], t + step[3:]
+        r_new, t_new = r + step[:3], t + step[3:]
+        proj, J = project_pose(obj, r_new, t_new, K, dist)
+        res = (img - proj).ravel()
+        new_cost = float(res @ res)
+        if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
+            return None
+        r, t, cost = r_new, t_new, new_cost
+    return None
 
 
 def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],
@@ -48,31 +101,13 @@ def refine_pose(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """cam_from_board (rvec rad, tvec mm) of one view under a camera model close to the one its pose `rvec0`,
     `tvec0` was solved with (a jackknife replicate's): Gauss–Newton on the reprojection from that pose, 2–3
-    steps; `solve_pose` where it does not converge. Same minimum as `solve_pose` (tests)."""
+    steps; `solve_pose` where it does not converge. Same minimum as `solve_pose` (tests). K[0, 1] honoured."""
     obj = view.object_points_mm.astype(np.float64)
     img = view.image_points_px.astype(np.float64)
-    r = np.asarray(rvec0, dtype=np.float64).reshape(3).copy()
-    t = np.asarray(tvec0, dtype=np.float64).reshape(3).copy()
-    proj, jac = cv2.projectPoints(obj, r, t, K, dist)
-    res = (img - proj.reshape(-1, 2)).ravel()
-    cost = float(res @ res)
-    for _ in range(GN_MAX_ITERATIONS):
-        J = np.asarray(jac, dtype=np.float64)[:, :6]
-        g = J.T @ res
-        try:
-            step = np.linalg.solve(J.T @ J, g)
-        except np.linalg.LinAlgError:
-            break
-        if float(step @ g) <= GN_COST_TOLERANCE * cost:
-            return r + step[:3], t + step[3:]
-        r_new, t_new = r + step[:3], t + step[3:]
-        proj, jac = cv2.projectPoints(obj, r_new, t_new, K, dist)
-        res = (img - proj.reshape(-1, 2)).ravel()
-        new_cost = float(res @ res)
-        if not np.isfinite(new_cost) or new_cost > cost * (1 + 1e-9) + 1e-12:
-            break
-        r, t, cost = r_new, t_new, new_cost
-    return solve_pose(view, K, dist, rvec0, tvec0)
+    r = np.asarray(rvec0, dtype=np.float64).reshape(3)
+    t = np.asarray(tvec0, dtype=np.float64).reshape(3)
+    refined = _gauss_newton(obj, img, K, dist, r, t)
+    return refined if refined is not None else solve_pose(view, K, dist, rvec0, tvec0)
 
 
 def rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -91,9 +126,10 @@ def rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
                           dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy of K, no skew; k1 k2 p1 p2 [k3 [k4 k5
-    k6]]) of camera-frame points p (g, M, 3) mm under g models K (g, 3, 3) px, dist (g, m), m ∈ {4, 5, 8},
-    with its Jacobian in the point: ((g, M, 2) px, ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once."""
+    """OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy of K; k1 k2 p1 p2 [k3 [k4 k5 k6]]) with
+    K[0, 1] = γ honoured (u += γ·y'', `vantage.core.projection`'s model) of camera-frame points p (g, M, 3) mm
+    under g models K (g, 3, 3) px, dist (g, m), m ∈ {4, 5, 8}, with its Jacobian in the point: ((g, M, 2) px,
+    ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once. Unskewed models: the same arithmetic as before γ was."""
     k = np.zeros((len(K), 8))
     k[:, :dist.shape[1]] = dist
     k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
@@ -116,6 +152,9 @@ def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
     jac[..., 0, 2] = -fx * (dxd_dx * x + cross * y) / z
     jac[..., 1, 0], jac[..., 1, 1] = fy * cross / z, fy * dyd_dy / z
     jac[..., 1, 2] = -fy * (cross * x + dyd_dy * y) / z
+    if np.any(K[:, 0, 1]):
+        jac[..., 0, :] += (K[:, 0, 1:2] / fy)[..., None] * jac[..., 1, :]  # ∂u/∂p += γ·∂y''/∂p
+        uv[..., 0] += K[:, 0, 1:2] * yd
     return uv, jac
 
 
@@ -193,13 +232,15 @@ class Reposer:
         else:
             q = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
         p = q + t[:, self.owner]
-        if dist.shape[1] in (4, 5, 8) and not np.any(K[:, 0, 1]):
+        if dist.shape[1] in (4, 5, 8):
             proj, duv = project_with_jacobian(p, K, dist)
-        else:  # a thin-prism or tilted model, or a skewed K: OpenCV's projection, one model at a time
+        else:  # a thin-prism or tilted model: OpenCV's projection, one model at a time (its γ put back)
             proj, duv = np.empty((len(K), len(self.obj), 2)), np.empty((len(K), len(self.obj), 2, 3))
             for k in range(len(K)):
-                uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K[k], dist[k])
+                uv, jac = cv2.projectPoints(p[k].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), unskewed(K[k]), dist[k])
                 proj[k], duv[k] = uv.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, 3:6].reshape(-1, 2, 3)
+                if K[k, 0, 1]:
+                    proj[k], duv[k] = add_skew(proj[k], K[k]), add_skew_rows(duv[k], K[k])
         res = self.img - proj
         return q, res, duv, np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
 
@@ -226,10 +267,15 @@ class Reposer:
         `K0`, `dist0` — so Gauss–Newton starts about σ²-close to the replicate's minimum."""
         q, res, duv, _ = self._project(self.R0[None], self.tvecs[None], K0[None], dist0[None])
         p = (q + self.tvecs[self.owner])[0].reshape(-1, 1, 3)
-        _, jac = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K0, dist0)
+        uv0, jac = cv2.projectPoints(p, np.zeros(3), np.zeros(3), unskewed(K0), dist0)
         Jt = np.asarray(jac, dtype=np.float64)[:, 6:10 + dist0.size].reshape(-1, 2, 4 + dist0.size)
         theta0 = np.concatenate([[K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2]], dist0])
         d_theta = np.column_stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], dist]) - theta0  # (g, q)
+        if K0[0, 1] or np.any(K[:, 0, 1]):  # γ: ∂u/∂dist += γ·∂y''/∂dist, ∂u/∂γ = y''
+            add_skew_rows(Jt[..., 4:], K0)
+            yd = (uv0.reshape(-1, 2)[:, 1] - K0[1, 2]) / K0[1, 1]
+            Jt = np.concatenate([Jt, np.stack([yd, np.zeros_like(yd)], axis=1)[..., None]], axis=2)
+            d_theta = np.column_stack([d_theta, K[:, 0, 1] - K0[0, 1]])
         moved = res - np.einsum("maj,gj->gma", Jt, d_theta)  # (g, M, 2) px: residuals to first order
         H, grad = self._normal(np.broadcast_to(np.concatenate([np.cross(q[:, :, None, :], duv), duv], axis=3),
                                                (len(K), len(self.obj), 2, 6)), moved)
