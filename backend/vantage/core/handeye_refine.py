@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.handeye_replicates import F_SCALE_PX as F_SCALE_PX  # re-exported: part of this module's API
 from vantage.core.handeye_replicates import downdated_starts, gauss_newton
+from vantage.core.projection import add_skew, add_skew_rows, unskewed
 
 Mat4 = NDArray[np.float64]
 
@@ -105,8 +106,10 @@ class RefinementProblem:
         q_flange = self.P @ RX.T + tX  # (N, 3)
         q = (q_flange @ F[:, :3, :3].reshape(-1, 3).T).reshape(N, n, 3).transpose(1, 0, 2) + F[:, None, :3, 3]
         p = (q - tB) @ RB  # R_Bᵀ v = v @ R_B, (n, N, 3)
-        _, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+        _, jac = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), unskewed(self.K), self.dist)
         duv = jac[:, 3:6].reshape(n, N * 2, 3)  # ∂(u, v)/∂tvec = ∂(u, v)/∂p, rows u, v per corner
+        if self.K[0, 1]:  # OpenCV leaves γ out: ∂u/∂p += γ·∂y''/∂p, as `residuals` (project_points) has it
+            duv = add_skew_rows(np.array(duv, dtype=np.float64).reshape(n, N, 2, 3), self.K).reshape(n, N * 2, 3)
         RbtRf = RB.T @ F[:, :3, :3]  # (n, 3, 3)
         # a·[v]× = a × v for a row a: the skew-matrix blocks are cross products.
         J = np.concatenate([
@@ -128,13 +131,15 @@ class RefinementProblem:
 
 def project_points(p_cam_mm: ArrayLike, K: ArrayLike, dist: ArrayLike) -> NDArray[np.float64]:
     """(..., 2) px of camera-frame points (..., 3) mm through K and OpenCV distortion (k1 k2 p1 p2 [k3 [k4 k5
-    k6]]): the model of cv2.projectPoints, vectorised in numpy (longer models go to OpenCV)."""
+    k6]]): the model of cv2.projectPoints with K[0, 1] = γ honoured (`vantage.core.projection`), vectorised in
+    numpy (longer models go to OpenCV, its γ put back by `add_skew`)."""
     p = np.asarray(p_cam_mm, dtype=np.float64)
     Km = np.asarray(K, dtype=np.float64)
     d = np.asarray(dist, dtype=np.float64).ravel()
     if d.size not in (0, 4, 5, 8):
-        uv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), Km, d)
-        return uv.reshape(*p.shape[:-1], 2).astype(np.float64, copy=False)
+        uv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), unskewed(Km), d)
+        out = uv.reshape(*p.shape[:-1], 2).astype(np.float64, copy=False)
+        return add_skew(out, Km) if Km[0, 1] else out
     k = np.zeros(8)
     k[:d.size] = d
     k1, k2, p1, p2, k3, k4, k5, k6 = k

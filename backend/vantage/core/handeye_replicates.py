@@ -23,6 +23,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core.projection import add_skew, add_skew_rows, unskewed
+
 #: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|
 #: (`handeye_refine.refine` hands it to scipy; `handeye_refine.F_SCALE_PX` is this).
 F_SCALE_PX = 1.0
@@ -69,7 +71,7 @@ def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
                           dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """((..., 2) px, (..., 2, 3) px/mm): camera-frame points p (..., 3) mm projected through K (3, 3) px and
     OpenCV's distortion (k1 k2 p1 p2 [k3 [k4 k5 k6]]), and ∂(u, v)/∂p — cv2.projectPoints' model and its
-    `dpdt` block; longer distortion models go to OpenCV itself."""
+    `dpdt` block with K[0, 1] = γ honoured; longer distortion models go to OpenCV itself, γ put back."""
     u, v, du, dv = _project(p[..., 0], p[..., 1], p[..., 2], K, dist)
     return np.stack([u, v], axis=-1), np.stack([np.stack(du, -1), np.stack(dv, -1)], axis=-2)
 
@@ -86,9 +88,11 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
         import cv2
 
         p = np.stack([X, Y, Z], axis=-1)
-        uv_cv, jac_cv = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, d)
+        uv_cv, jac_cv = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), unskewed(K), d)
         uv = np.asarray(uv_cv, dtype=np.float64).reshape(*X.shape, 2)
         jac = np.asarray(jac_cv, dtype=np.float64)[:, 3:6].reshape(*X.shape, 2, 3)
+        if K[0, 1]:  # OpenCV leaves γ out: put it back (`vantage.core.projection`)
+            uv, jac = add_skew(uv, K), add_skew_rows(np.array(jac), K)
         return (uv[..., 0], uv[..., 1], (jac[..., 0, 0], jac[..., 0, 1], jac[..., 0, 2]),
                 (jac[..., 1, 0], jac[..., 1, 1], jac[..., 1, 2]))
     k = np.zeros(8)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence, calibrate
+from vantage.core.reposing import project_pose
 from vantage.core.resampling import pose_std, solve_pose
 from vantage.errors import InvalidInputError
 
@@ -67,13 +68,11 @@ class PosedView:
 def poses_under_model(views: Sequence[ViewCorrespondence], K: NDArray[np.float64],
                       dist: NDArray[np.float64]) -> list[PosedView]:
     """Each view's pose with the camera model `K` (3×3 px), `dist` (OpenCV order) held fixed."""
-    import cv2
-
     out = []
     for v in views:
         r, t = solve_pose(v, K, dist)
-        proj, _ = cv2.projectPoints(v.object_points_mm, r, t, K, dist)
-        resid = v.image_points_px - proj.reshape(-1, 2)
+        proj, _ = project_pose(v.object_points_mm, r, t, K, dist)  # K[0, 1] honoured
+        resid = v.image_points_px - proj
         _, rms = pose_std(v, K, dist, r, t)
         out.append(PosedView(v.name, r, t, rms, resid))
     return out

@@ -62,10 +62,10 @@ def project_pose(obj: NDArray[np.float64], r: NDArray[np.float64], t: NDArray[np
     Jacobian (2M, 6) in (rvec, tvec): `cv2.projectPoints`' own for γ = 0, else its unskewed one times K·K₀⁻¹."""
     if not K[0, 1]:
         proj, jac = cv2.projectPoints(obj, r, t, K, dist)
-        return proj.reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, :6]
+        return np.asarray(proj, dtype=np.float64).reshape(-1, 2), np.asarray(jac, dtype=np.float64)[:, :6]
     proj, jac = cv2.projectPoints(obj, r, t, unskewed(K), dist)
     J = add_skew_rows(np.asarray(jac, dtype=np.float64)[:, :6].reshape(-1, 2, 6), K)
-    return add_skew(proj.reshape(-1, 2), K), J.reshape(-1, 6)
+    return add_skew(np.asarray(proj, dtype=np.float64).reshape(-1, 2), K), J.reshape(-1, 6)
 
 
 def _gauss_newton(obj: NDArray[np.float64], img: NDArray[np.float64], K: NDArray[np.float64],

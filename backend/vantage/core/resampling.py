@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
 from vantage.core.calibration_replicates import ReplicateSolver
-from vantage.core.reposing import Reposer
+from vantage.core.reposing import Reposer, project_pose
 from vantage.core.reposing import refine_pose as refine_pose
 from vantage.core.reposing import solve_pose as solve_pose
 from vantage.errors import InvalidInputError
@@ -162,9 +162,8 @@ def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.
     """
     obj = view.object_points_mm.astype(np.float64)
     img = view.image_points_px.astype(np.float64)
-    proj, jac = cv2.projectPoints(obj, rvec, tvec, K, dist)
-    resid = img - proj.reshape(-1, 2)
-    J = np.asarray(jac, dtype=np.float64)[:, :6]
+    proj, J = project_pose(obj, rvec, tvec, K, dist)  # K[0, 1] honoured (OpenCV's projectPoints drops it)
+    resid = img - proj
     dof = max(2 * len(obj) - 6, 1)
     s2 = float(np.sum(resid**2)) / dof
     cov = s2 * np.linalg.pinv(J.T @ J)
