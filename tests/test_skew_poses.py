@@ -12,8 +12,9 @@ import pytest
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from vantage.core import handeye_refine, handeye_replicates, reposing
+from vantage.core import handeye_refine, handeye_replicates, plan_jacobian, reposing
 from vantage.core.calibration import ViewCorrespondence
+from vantage.core.camera_model import CameraModel
 from vantage.core.projection import intrinsic_vector, project_cam, remove_skew, unskewed
 from vantage.core.resampling import pose_std
 
@@ -156,3 +157,33 @@ def test_handeye_refinement_jacobian_honours_skew() -> None:
     scale = np.abs(numeric).max(axis=0)
     assert np.max(np.abs(analytic - numeric) / scale) < 2e-4
     assert np.max(np.abs(analytic[rows_u] - numeric[rows_u]) / scale) < 2e-4
+
+
+@pytest.mark.parametrize("gamma", GAMMAS)
+def test_planner_projection_and_jacobian_honour_skew(gamma: float) -> None:
+    """The planner's projection (pose and intrinsics columns) against the shared model with γ, by central
+    differences; γ itself is held (the planner frees none)."""
+    K = _K(gamma)
+    model = CameraModel(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], dist=DIST, dist_model="k1k2p1p2k3",
+                        image_size=(640, 480), skew=gamma)
+    cols, tie = plan_jacobian.free_intrinsics(model, "k1k2p1p2k3", fix_aspect_ratio=False)
+    r, t = POSES[1]
+    v = Rotation.from_rotvec(r).apply(OBJ)
+    uv, J = plan_jacobian.residual_jacobian(model, v + t, v, cols, tie)  # J (6 + q, 2, N)
+    theta = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *DIST])
+
+    def pixels(x: np.ndarray) -> np.ndarray:  # x: ω (3) rad, δt (3) mm, then the intrinsics of `cols`
+        th = theta.copy()
+        th[cols] = x[6:]
+        p = v + t + np.cross(x[:3], v) + x[3:6]
+        return project_cam(p, intrinsic_vector(th[0], th[1], th[2], th[3], gamma, th[4:]))
+
+    x0 = np.concatenate([np.zeros(6), theta[cols]])
+    assert np.abs(uv - pixels(x0)).max() < 1e-9
+    steps = np.concatenate([[1e-6] * 3, [1e-4] * 3, [1e-3] * 4, [1e-6] * (len(cols) - 4)])
+    for c, h in enumerate(steps):
+        e = np.zeros(len(x0))
+        e[c] = h
+        numeric = (pixels(x0 + e) - pixels(x0 - e)) / (2 * h)
+        scale = np.abs(numeric).max() + 1.0
+        assert np.abs(J[c].T - numeric).max() / scale < 1e-6, c

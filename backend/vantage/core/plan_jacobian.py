@@ -2,8 +2,10 @@
 
 Frames and units as `vantage.core.planner`: mm, OpenCV camera frame, px. A pose perturbation is (ω, δt) in the
 camera frame, X_cam' = X_cam + ω × (R·X_board) + δt. The projection is `cv2.projectPoints`' pinhole with
-distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational; like OpenCV it ignores a skew term); `tests/test_planner.py`
-checks it and its jacobians against OpenCV.
+distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational) and the skew γ = K[0, 1] of a skewed model, u = fx·x'' + γ·y'' + cx
+(`vantage.core.projection`'s model; OpenCV's leaves γ out); `tests/test_planner.py` checks it and its jacobians
+against OpenCV, `tests/test_skew_poses.py` against `vantage.core.projection` with γ. The planner frees no γ: a
+skewed model's γ is held at its value.
 """
 
 from __future__ import annotations
@@ -54,6 +56,10 @@ class Pinhole:
             self.yd += 2 * p2 * xy
         self.u = model.fx * self.xd + model.cx
         self.v = model.fy * self.yd + model.cy
+        #: γ/fy: ∂u/∂· = fx·∂x''/∂· + γ·∂y''/∂· is the unskewed one plus γ/fy times ∂v/∂· (0: unskewed, untouched)
+        self.skew_ratio = model.skew / model.fy if model.skew else 0.0
+        if self.skew_ratio:
+            self.u += model.skew * self.yd
 
     def d_pixels_d_point(self, out: F64) -> None:
         """∂(u, v)/∂X_cam (px/mm) written into `out` (..., 2, ≥ 3, N): row 0 u, row 1 v, components 0–2 X Y Z
@@ -75,9 +81,12 @@ class Pinhole:
         np.multiply(out[..., 0, :], x[..., None, :], out=d_dz)
         d_dz += out[..., 1, :] * y[..., None, :]
         np.negative(d_dz, out=d_dz)
+        if self.skew_ratio:
+            out[..., 0, :3, :] += self.skew_ratio * out[..., 1, :3, :]
 
     def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
-        """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order)."""
+        """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order), γ left out
+        (`_write_intrinsics` adds it)."""
         m, x, y = self.model, self.x, self.y
         if col < 4:
             return ((self.xd, 0.0), (0.0, self.yd), (1.0, 0.0), (0.0, 1.0))[col]
@@ -157,6 +166,8 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
             np.multiply(m.fy, v_term, out=J[..., 1, c, :])
         elif col >= 4:
             J[..., 0, c, :], J[..., 1, c, :] = p.d_pixels_d_intrinsic(col)
+        if col >= 4 and p.skew_ratio:  # distortion moves y'', and u through γ·y''
+            J[..., 0, c, :] += p.skew_ratio * J[..., 1, c, :]
 
 
 def extend_components(v: F64) -> F64:
