@@ -13,10 +13,10 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from vantage.core import handeye_refine, handeye_replicates, plan_jacobian, reposing
-from vantage.core.calibration import ViewCorrespondence
+from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel
 from vantage.core.projection import intrinsic_vector, project_cam, remove_skew, unskewed
-from vantage.core.resampling import pose_std
+from vantage.core.resampling import pose_std, resample_calibration, resample_intrinsics
 
 GAMMAS = (0.2045, 5.0)  # px: Zhang's published camera, and a strongly skewed synthetic one
 DIST = np.array([-0.23, 0.19, 1e-3, -5e-4, 0.0])
@@ -187,3 +187,20 @@ def test_planner_projection_and_jacobian_honour_skew(gamma: float) -> None:
         numeric = (pixels(x0 + e) - pixels(x0 - e)) / (2 * h)
         scale = np.abs(numeric).max() + 1.0
         assert np.abs(J[c].T - numeric).max() / scale < 1e-6, c
+
+
+def test_jackknife_of_a_skewed_calibration_holds_gamma_and_matches_the_unskewed_equivalent() -> None:
+    """OpenCV's calibrateCamera refuses a non-zero K[0, 1] (it raised out of the jackknife): each replicate is
+    solved on the points moved by K₀·K⁻¹ with γ held, so its σ are those of the equivalent unskewed problem."""
+    K = _K(GAMMAS[1])
+    views = _views(K, 0.1) + [ViewCorrespondence(v.name + "b", v.image_points_px + 0.05, OBJ)
+                              for v in _views(K, 0.1, seed=3)]
+    skewed = calibrate(views, (640, 480), CalibrationOptions(skew=True))
+    reps = resample_calibration(skewed, 6)
+    assert reps is not None and np.all(reps.K[:, 0, 1] == skewed.K[0, 1])
+    moved = [ViewCorrespondence(v.name, remove_skew(v.image_points_px, skewed.K), OBJ) for v in views]
+    ref = resample_intrinsics(moved, (640, 480), skewed.options, unskewed(skewed.K), skewed.dist, 6)
+    assert ref is not None
+    for name in ("fx", "fy", "cx", "cy"):
+        a, b = reps.std[name], ref.std[name]
+        assert a is not None and b is not None and abs(a - b) < 0.02 * b, name

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
 from vantage.core.calibration_replicates import ReplicateSolver
+from vantage.core.projection import remove_skew, unskewed
 from vantage.core.reposing import Reposer, project_pose
 from vantage.core.reposing import refine_pose as refine_pose
 from vantage.core.reposing import solve_pose as solve_pose
@@ -93,13 +94,20 @@ class IntrinsicsReplicates:
 def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], options: CalibrationOptions,
            K0: NDArray[np.float64], dist0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """K, dist of `views` by OpenCV's Levenberg–Marquardt from the full solve's K0, dist0 (the fallback of
-    `ReplicateSolver`; a replicate differs from the full solution by about σ, so a few iterations suffice)."""
+    `ReplicateSolver`; a replicate differs from the full solution by about σ, so a few iterations suffice).
+
+    A skewed K0 (OpenCV refuses a non-zero K[0, 1]): γ held at K0's, the image points moved by K₀·K0⁻¹
+    (`projection.remove_skew`, K₀ = K0 unskewed; its fy, cy those of K0, the replicate's differ by about σ)."""
+    gamma = float(K0[0, 1])
     obj = [v.object_points_mm.astype(np.float32) for v in views]
-    img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in views]
+    img = [(remove_skew(v.image_points_px, K0) if gamma else v.image_points_px).astype(np.float32).reshape(-1, 1, 2)
+           for v in views]
     flags = options.cv_flags() | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_LU
-    _, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(image_size), K0.copy(), dist0.copy(), flags=flags,
+    _, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(image_size), unskewed(K0), dist0.copy(), flags=flags,
                                            criteria=_REPLICATE_CRITERIA)
-    return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
+    K = np.asarray(K, dtype=np.float64)
+    K[0, 1] = gamma
+    return K, np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
 
 
