@@ -103,9 +103,9 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
     img = [(remove_skew(v.image_points_px, K0) if gamma else v.image_points_px).astype(np.float32).reshape(-1, 1, 2)
            for v in views]
     flags = options.cv_flags() | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_LU
-    _, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(image_size), unskewed(K0), dist0.copy(), flags=flags,
-                                           criteria=_REPLICATE_CRITERIA)
-    K = np.asarray(K, dtype=np.float64)
+    _, K_cv, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(image_size), unskewed(K0), dist0.copy(), flags=flags,
+                                              criteria=_REPLICATE_CRITERIA)
+    K = np.array(K_cv, dtype=np.float64)
     K[0, 1] = gamma
     return K, np.asarray(dist, dtype=np.float64).ravel()[: dist0.size]
 
