@@ -7,11 +7,16 @@ test fails where OpenCV's γ-less projection is used (by 0.03–0.8 px, 0.1–2 
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from vantage.cli.main import cli
 from vantage.core import handeye_refine, handeye_replicates, plan_jacobian, reposing
 from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.camera_model import CameraModel
@@ -204,3 +209,17 @@ def test_jackknife_of_a_skewed_calibration_holds_gamma_and_matches_the_unskewed_
     for name in ("fx", "fy", "cx", "cy"):
         a, b = reps.std[name], ref.std[name]
         assert a is not None and b is not None and abs(a - b) < 0.02 * b, name
+
+
+def test_calibrate_skew_with_the_default_jackknife_runs(tmp_path: Path) -> None:
+    """`vantage calibrate --skew` with resampling on (the default): on OpenCV 5 it was an internal error."""
+    views = _views(_K(GAMMAS[1]), 0.1) + _views(_K(GAMMAS[1]), 0.1, seed=3)
+    doc = {"image_size": [640, 480], "board": {"cols": 9, "rows": 6, "square_mm": 25.0}, "corner_order": "as_given",
+           "views": [{"name": f"v{i}", "image_points": v.image_points_px.tolist()} for i, v in enumerate(views)]}
+    path = tmp_path / "corners.json"
+    path.write_text(json.dumps(doc))
+    res = CliRunner().invoke(cli, ["calibrate", "--correspondences", str(path), "--model", "k1k2", "--skew", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert abs(out["skew"] - GAMMAS[1]) < 1.0 and out["std_resampled"]["method"] == "jackknife"
+    assert all(out["std_resampled"][k] > 0 for k in ("fx", "fy", "cx", "cy"))
