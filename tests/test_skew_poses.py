@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from vantage.cli.main import cli
 from vantage.core import handeye_refine, handeye_replicates, plan_jacobian, reposing
-from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
+from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate, undistort_maps
 from vantage.core.camera_model import CameraModel
 from vantage.core.projection import intrinsic_vector, project_cam, remove_skew, unskewed
 from vantage.core.resampling import pose_std, resample_calibration, resample_intrinsics
@@ -223,3 +223,19 @@ def test_calibrate_skew_with_the_default_jackknife_runs(tmp_path: Path) -> None:
     out = json.loads(res.output)
     assert abs(out["skew"] - GAMMAS[1]) < 1.0 and out["std_resampled"]["method"] == "jackknife"
     assert all(out["std_resampled"][k] > 0 for k in ("fx", "fy", "cx", "cy"))
+
+
+@pytest.mark.parametrize("gamma", GAMMAS)
+def test_undistortion_map_of_a_skewed_model_samples_where_the_model_projects(gamma: float) -> None:
+    """The recording's undistortion map: each pixel of the undistorted image (K without distortion) samples
+    the source pixel the skewed model projects its ray to (OpenCV's map alone is off by γ·y'': 0.05–1.1 px)."""
+    K = _K(gamma)
+    model = CameraModel(fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2], dist=DIST, dist_model="k1k2p1p2k3",
+                        image_size=(640, 480), skew=gamma)
+    map1, map2 = undistort_maps(model)
+    v, u = np.mgrid[20:480:40, 20:640:40]
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1).astype(np.float64)
+    rays = pix @ np.linalg.inv(K).T
+    src = _project(K, DIST, np.zeros(3), np.zeros(3), rays)
+    got = np.stack([map1[v.ravel(), u.ravel()], map2[v.ravel(), u.ravel()]], axis=1)
+    assert np.abs(got - src).max() < 2e-3  # float32 maps

@@ -310,9 +310,14 @@ def undistort_image(image: ArrayLike, camera: CameraModel | CalibrationResult,
 
 def undistort_maps(camera: CameraModel | CalibrationResult,
                    new_K: ArrayLike | None = None) -> tuple[MatLike, MatLike]:
-    """(map1, map2) for cv2.remap from initUndistortRectifyMap — compute once, apply to many frames."""
+    """(map1, map2) for cv2.remap from initUndistortRectifyMap — compute once, apply to many frames. The
+    source pixel of a skewed model gets its γ·y'' (OpenCV reads only fx, fy, cx, cy of the camera's K;
+    `vantage.core.projection.add_skew`); `new_K`'s own skew OpenCV honours."""
     K = camera.K
     nk = K if new_K is None else np.asarray(new_K, dtype=np.float64).reshape(3, 3)
-    return cv2.initUndistortRectifyMap(K, np.asarray(camera.dist, dtype=np.float64), None, nk,
-                                       tuple(camera.image_size), cv2.CV_32FC1)
+    map1, map2 = cv2.initUndistortRectifyMap(K, np.asarray(camera.dist, dtype=np.float64), None, nk,
+                                             tuple(camera.image_size), cv2.CV_32FC1)
+    if K[0, 1]:
+        map1 = (map1 + (K[0, 1] / K[1, 1]) * (map2 - K[1, 2])).astype(np.float32)
+    return map1, map2
 
