@@ -400,3 +400,84 @@ def test_a_joint_resolve_equals_a_fresh_import_and_its_undo_the_import(client, s
     undone = _joint_figures(_report(client, session_id))
     for key in imported:
         assert undone[key] == imported[key], key
+
+
+def _rewritten(zip_path: Path, out: Path, replace: dict[str, bytes], analysis: dict | None = None) -> Path:
+    """A copy of the session zip `zip_path` with the members in `replace` replaced and, given `analysis`, its
+    session.json's `analysis` block updated with it."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(zip_path) as src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = replace.get(info.filename, src.read(info))
+            if info.filename == "session.json" and analysis is not None:
+                doc = json.loads(data)
+                doc.setdefault("analysis", {}).update(analysis)
+                data = json.dumps(doc).encode()
+            dst.writestr(info, data)
+    return out
+
+
+def _verdicts(report: dict) -> dict:
+    return {loc["label"]: loc["calibration"]["verdict"] for loc in report["locations"]}
+
+
+def test_an_unchanged_location_does_not_keep_the_note_of_an_exclusion_no_longer_asked_for(
+        client, simulated, tmp_path) -> None:
+    """LOC2's stop 03 is a blank image (board not found). Excluding it notes "excluded, but their board was not
+    found anyway" (the request's note); the view's row stays unexcluded (nothing to leave out), so the stored
+    inputs are those of the import again. A later re-solve that leaves LOC2 unchanged reuses its stored own
+    solve (same digest) and must give the import's report, verdicts included: the note is not carried on."""
+    import cv2
+    import numpy as np
+
+    _, zip_path = simulated()
+    blank = cv2.imencode(".png", np.full((960, 1280), 128, np.uint8))[1].tobytes()
+    session_id = _import(client, _rewritten(zip_path, tmp_path / "blank.zip", {"LOC2/03.png": blank}))
+    imported = _report(client, session_id)
+    note = "stop(s) 03 excluded, but their board was not found anyway"
+    job, loc2 = exclude_views(client, session_id, "LOC2", ["03"])
+    assert job["status"] == "done", job
+    assert note in loc2["calibration"]["verdict"]["warnings"]
+    assert not any(v["excluded"] for v in loc2["views"])
+    steps: list[str] = []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+        job, _ = exclude_views(client, session_id, "LOC1", [])
+    assert job["status"] == "done", job
+    assert steps == [resolve.REUSED, resolve.REUSED, resolve.REUSED]
+    again = _report(client, session_id)
+    assert _verdicts(again) == _verdicts(imported)
+    assert _figures(again) == _figures(imported)
+
+
+def test_per_location_an_unchanged_location_solved_again_is_written(client, simulated, tmp_path, db_factory) -> None:
+    """One camera model per location: LOC1's rows as older code might have left them (another fx, no digest), so
+    the check of its stored solve fails and a re-solve of LOC2 (stop 02 excluded) solves LOC1 again in full. That
+    solve is written: every figure and verdict is that of a fresh import without LOC2's image 02, LOC1 has its
+    digest again."""
+    _, zip_path = simulated()
+    per_location = _rewritten(zip_path, tmp_path / "per.zip", {}, {"intrinsics": "per_location"})
+    session_id = _import(client, per_location)
+    digests = _digests(db_factory, session_id)
+    with db_factory() as db, db.begin():
+        loc1 = db.scalars(select(CameraLocation).where(CameraLocation.session_id == session_id,
+                                                       CameraLocation.label == "LOC1")).one()
+        assert loc1.calibration is not None
+        loc1.calibration.fx += 0.5
+        loc1.calibration.own_solve_digest = None
+        own = loc1.uncertainty["own_intrinsics"]
+        loc1.uncertainty = {**loc1.uncertainty, "own_intrinsics": {**own, "fx": own["fx"] + 0.5}}
+    steps: list[str] = []
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+        job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    assert steps == [resolve.SOLVED, resolve.SOLVED, resolve.REUSED]
+    resolved = _report(client, session_id)
+    fresh = _report(client, _import(client, _without(per_location, "LOC2/02.png", tmp_path / "fresh.zip")))
+    for key, figures in _figures(fresh).items():
+        assert _figures(resolved)[key] == figures, key
+    assert _verdicts(resolved) == _verdicts(fresh)
+    assert _digests(db_factory, session_id)["LOC1"] == digests["LOC1"]
