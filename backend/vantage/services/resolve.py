@@ -252,7 +252,7 @@ def _own_solve(board: Board, location: CameraLocation, exclude: list[str], optio
     # Proved equal to the stored solve in K and σ, not in what the digest covers besides (the resampled σ and the
     # verdict, taken as stored, were made with the import's resampling and code): no digest, only a full solve
     # earns one, and the next re-solve checks it again.
-    return dataclasses.replace(quick, verdict=dict(own["verdict"]), own_solve_digest=None,
+    return dataclasses.replace(quick, verdict=_without_stale_note(own["verdict"]), own_solve_digest=None,
                                uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), CHECKED
 
 
@@ -275,9 +275,19 @@ def _reused_own_solve(location: CameraLocation, own: dict[str, Any]) -> Location
                                           corners_cam_mm=None, delta_y_mm=None) for v in views)
     model = dataclasses.replace(stored.model, fx=own["fx"], fy=own["fy"], cx=own["cx"], cy=own["cy"],
                                 rms_px=own.get("rms_px"), views=stored.model.views if per_location else [])
-    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]), verdict=dict(own["verdict"]),
+    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]), verdict=_without_stale_note(own["verdict"]),
                                uncertainty={"std_resampled": own.get("std_resampled"),
                                             "intrinsics_mode": "per_location", "intrinsics_source": "own calibration"})
+
+
+def _without_stale_note(verdict: dict[str, Any]) -> dict[str, Any]:
+    """A stored own verdict as a full solve of the unchanged location makes it now: without the note on excluded
+    stops whose board was not found (`_EXCLUDED_UNDETECTED_NOTE`). Such a stop is never stored as excluded (there is
+    nothing to leave out), so the exclusions of a location this re-solve does not change hold none, and its full solve
+    would add no such note; every other note and warning stays, in its order."""
+    def kept(items: list[Any]) -> list[Any]:
+        return [n for n in items if not (isinstance(n, str) and _EXCLUDED_UNDETECTED_NOTE in n)]
+    return {**verdict, **{k: kept(verdict[k]) for k in ("notes", "warnings") if k in verdict}}
 
 
 def _k3_was_dropped(own: dict[str, Any], options: CalibrationOptions) -> bool:
@@ -329,7 +339,8 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     Own calibrations: a location whose exclusions do not change keeps its stored own solve (`_own_solve`);
     with `exclude` None every one is solved again. Poses, ΔY, registrations and hand-eye are redone where the
     camera model changed: every location in `shared` mode (one model), the re-solved ones (those in
-    `exclude`, or all when it is None) otherwise. A frame-processing study (burst frames read from the store
+    `exclude` and any other whose stored own solve did not hold, so was solved again in full; all when it is
+    None) otherwise. A frame-processing study (burst frames read from the store
     under `data_dir`) is redone for those only where the intrinsics it used moved by more than their σ
     (`study_still_holds`; always when `exclude` is None). `progress(fraction 0..0.95, step)` is told each
     step, when given, naming what is redone and what is kept (not from inside a write transaction on SQLite:
@@ -346,11 +357,13 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     robot = handeye_svc.robot_of(session)
     # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
     coupled = joint_inputs.couples_locations(opts, robot)
-    outcomes, same_views = _own_solves(board, located, exclude, options, resample, mode, report,
-                                       full=coupled and mode == "per_location")
+    outcomes, same_views, solved = _own_solves(board, located, exclude, options, resample, mode, report,
+                                               full=coupled and mode == "per_location")
     file_shared = _stored_file_model(session, located) if mode == "file" else None
-    # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise.
-    recompute = None if mode == "shared" or exclude is None or coupled else set(overrides)
+    # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise:
+    # those in `exclude` and any unchanged one whose stored solve did not hold (`_own_solve` SOLVED), which a
+    # fresh import would store as solved now.
+    recompute = None if mode == "shared" or exclude is None or coupled else set(overrides) | solved
     store = ImageStore(data_dir)
     bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
     inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot)
@@ -366,9 +379,10 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     kept_handeye: set[str] = set()
 
     def keep_handeye(calibrated: LocationResult) -> str | None:
-        """A location whose views did not change keeps its hand-eye when the model moved within its σ."""
+        """A location whose views did not change keeps its hand-eye when the model moved within its σ (not one
+        solved again in full: its stored rows did not hold)."""
         loc = by_label[calibrated.label]
-        if calibrated.label not in same_views or loc.hand_eye is None:
+        if calibrated.label not in same_views or calibrated.label in solved or loc.hand_eye is None:
             return None
         why = study_still_holds((loc.uncertainty or {}).get("handeye_intrinsics"), study_intrinsics(calibrated))
         if why is not None:
@@ -395,13 +409,16 @@ def _recompute_step(recompute: set[str] | None, coupled: bool) -> str:
 
 def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, list[str]] | None,
                 options: CalibrationOptions, resample: int, mode: str,
-                report: Callable[[float, str], None], full: bool = False) -> tuple[list[LocationResult], set[str]]:
+                report: Callable[[float, str], None],
+                full: bool = False) -> tuple[list[LocationResult], set[str], set[str]]:
     """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
-    labels whose views and exclusions this re-solve does not change); `report` told each, over 0.05..0.6.
+    labels whose views and exclusions this re-solve does not change, the labels solved in full (`_own_solve`
+    SOLVED)); `report` told each, over 0.05..0.6.
     `full`: every own solve in full, as the import made it, also where the views did not change."""
     overrides = exclude or {}
     outcomes = []
     same_views: set[str] = set()
+    solved: set[str] = set()
     for i, loc in enumerate(located):
         before = [v.stop_id for v in loc.views if v.excluded]
         wanted = overrides.get(loc.label, before)
@@ -411,7 +428,9 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
                                   changed=full or loc.label not in same_views, mode=mode)
         report(0.05 + 0.55 * (i + 1) / len(located), f"{loc.label}: own calibration {how} ({i + 1}/{len(located)})")
         outcomes.append(outcome)
-    return outcomes, same_views
+        if how == SOLVED:
+            solved.add(loc.label)
+    return outcomes, same_views, solved
 
 
 def _stored_file_model(session: SessionRow, located: list[CameraLocation]) -> intrinsics_svc.SharedModel:
