@@ -275,7 +275,8 @@ def _reused_own_solve(location: CameraLocation, own: dict[str, Any]) -> Location
                                           corners_cam_mm=None, delta_y_mm=None) for v in views)
     model = dataclasses.replace(stored.model, fx=own["fx"], fy=own["fy"], cx=own["cx"], cy=own["cy"],
                                 rms_px=own.get("rms_px"), views=stored.model.views if per_location else [])
-    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]), verdict=_without_stale_note(own["verdict"]),
+    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]),
+                               verdict=_without_stale_note(own["verdict"]),
                                uncertainty={"std_resampled": own.get("std_resampled"),
                                             "intrinsics_mode": "per_location", "intrinsics_source": "own calibration"})
 
