@@ -11,7 +11,7 @@ from sqlalchemy import select, update
 
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.errors import ConflictError
-from vantage.services import resolve
+from vantage.services import resolve, resolve_own
 from vantage.services.resolve import study_still_holds
 from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
 
@@ -208,11 +208,11 @@ def test_a_study_holds_while_every_parameter_moved_within_sigma_and_the_test_is_
 
 def _count_solves(monkeypatch) -> dict[str, tuple]:
     """label → (the distortion models `calibration._solve` ran for it, resampled, σ(ΔY) under its own model) of
-    every `resolve._stored_solve` the next re-solve makes (a location it does not solve is not named)."""
+    every `resolve_own.stored_solve` the next re-solve makes (a location it does not solve is not named)."""
     from vantage.core import calibration
 
     solves: list[str] = []
-    real_solve, real_stored = calibration._solve, resolve._stored_solve
+    real_solve, real_stored = calibration._solve, resolve_own.stored_solve
 
     def counted(*args, **kwargs):
         solves.append(args[3].dist_model)  # _solve(used, all_views, size, opts, …)
@@ -227,7 +227,7 @@ def _count_solves(monkeypatch) -> dict[str, tuple]:
         return out
 
     monkeypatch.setattr(calibration, "_solve", counted)
-    monkeypatch.setattr(resolve, "_stored_solve", stored)
+    monkeypatch.setattr(resolve_own, "stored_solve", stored)
     return calls
 
 
@@ -249,11 +249,11 @@ def test_a_location_whose_inputs_did_not_change_is_not_calibrated_again(
     assert len(set(imported.values())) == 3
     calls = _count_solves(monkeypatch)
     steps: list[str] = []
-    monkeypatch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+    monkeypatch.setattr(resolve_own, "own_solve", _recording(resolve_own.own_solve, steps))
     job, _ = exclude_views(client, session_id, "LOC2", ["02"])
     assert job["status"] == "done", job
     assert calls == {"LOC2": (("k1k2p1p2k3", "k1k2p1p2"), True, False)}
-    assert steps == [resolve.REUSED, resolve.SOLVED, resolve.REUSED]
+    assert steps == [resolve_own.REUSED, resolve_own.SOLVED, resolve_own.REUSED]
     after = _digests(db_factory, session_id)
     assert after["LOC1"] == imported["LOC1"] and after["LOC3"] == imported["LOC3"]
     assert after["LOC2"] not in (None, imported["LOC2"])
@@ -443,10 +443,10 @@ def test_an_unchanged_location_does_not_keep_the_note_of_an_exclusion_no_longer_
     assert not any(v["excluded"] for v in loc2["views"])
     steps: list[str] = []
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+        patch.setattr(resolve_own, "own_solve", _recording(resolve_own.own_solve, steps))
         job, _ = exclude_views(client, session_id, "LOC1", [])
     assert job["status"] == "done", job
-    assert steps == [resolve.REUSED, resolve.REUSED, resolve.REUSED]
+    assert steps == [resolve_own.REUSED, resolve_own.REUSED, resolve_own.REUSED]
     again = _report(client, session_id)
     assert _verdicts(again) == _verdicts(imported)
     assert _figures(again) == _figures(imported)
@@ -471,10 +471,10 @@ def test_per_location_an_unchanged_location_solved_again_is_written(client, simu
         loc1.uncertainty = {**loc1.uncertainty, "own_intrinsics": {**own, "fx": own["fx"] + 0.5}}
     steps: list[str] = []
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(resolve, "_own_solve", _recording(resolve._own_solve, steps))
+        patch.setattr(resolve_own, "own_solve", _recording(resolve_own.own_solve, steps))
         job, _ = exclude_views(client, session_id, "LOC2", ["02"])
     assert job["status"] == "done", job
-    assert steps == [resolve.SOLVED, resolve.SOLVED, resolve.REUSED]
+    assert steps == [resolve_own.SOLVED, resolve_own.SOLVED, resolve_own.REUSED]
     resolved = _report(client, session_id)
     fresh = _report(client, _import(client, _without(per_location, "LOC2/02.png", tmp_path / "fresh.zip")))
     for key, figures in _figures(fresh).items():

@@ -21,25 +21,23 @@ from vantage.core import resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.location_analysis import LocationAnalysis
-from vantage.core.quality import MODEL_CHOICE
 from vantage.core.result import LocationResult
 from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.progress import Progress
 from vantage.jobs.queue import JobQueue
-from vantage.services import analysis, joint_inputs, pipeline
+from vantage.services import analysis, joint_inputs, pipeline, resolve_own
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.job_work import check_resolve
 from vantage.services.pipeline.analyse import study_intrinsics
 from vantage.services.sessions import get_location
-from vantage.services.solve_digest import own_solve_digest
 from vantage.settings import Settings
 from vantage.store.files import ImageStore
 from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, utcnow
 from vantage.store.models import Session as SessionRow
-from vantage.store.results import location_result, put_location_analysis
+from vantage.store.results import put_location_analysis
 
 
 def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
@@ -165,141 +163,6 @@ class Resolves:
         return ticket
 
 
-#: The note `analysis.solve_location` adds for excluded stops whose board was not found; it is recomputed
-#: for the new exclusions, so a re-solve does not carry the old one forward.
-_EXCLUDED_UNDETECTED_NOTE = "excluded, but their board was not found anyway"
-
-
-@dataclass(frozen=True)
-class _StoredInputs:
-    """The arguments of `analysis.solve_location` for a stored image-based location: its stored corners
-    (stop → (N, 2) px), the stops whose board was not found (stop → reason) and the detection notes."""
-
-    corners: dict[str, np.ndarray]
-    failures: dict[str, str]
-    notes: list[str]
-
-
-def _stored_inputs(location: CameraLocation) -> _StoredInputs:
-    cal = location.calibration
-    assert cal is not None
-    corners = {v.stop_id: np.asarray(v.corners_px, dtype=np.float64) for v in location.views
-               if v.detected and v.corners_px is not None}
-    failures = {v.stop_id: v.failure_reason or "not found" for v in location.views if not v.detected}
-    # The detection notes (board size hint, labelling margin) were made from the images at import: kept.
-    notes = [n for n in (cal.verdict or {}).get("notes", []) if _EXCLUDED_UNDETECTED_NOTE not in n]
-    return _StoredInputs(corners, failures, notes)
-
-
-def _stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int, delta_y_sigma: bool = True) -> LocationResult:
-    """`solve_location` of a stored image-based location from its stored corners."""
-    cal = location.calibration
-    assert cal is not None
-    given = _stored_inputs(location)
-    return analysis.solve_location(location.label, board, given.corners, (cal.image_width, cal.image_height),
-                                   given.failures, options, exclude=exclude, notes=given.notes, resample=resample,
-                                   delta_y_sigma=delta_y_sigma)
-
-
-#: How `_own_solve` came by a location's own solve (the re-solve's progress step names it).
-SOLVED, REUSED, CHECKED = "solved again", "unchanged (same inputs: stored solve reused)", "unchanged (same views)"
-
-
-def _own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-               resample: int, changed: bool, mode: str) -> tuple[LocationResult, str]:
-    """(the location's own solve, how it was had: SOLVED, REUSED or CHECKED). A location whose views and
-    exclusions did not change (`changed` False) has the same own solve as when it was stored:
-
-    * REUSED: the digest of its inputs now (`solve_digest.own_solve_digest`: corners, exclusions, options,
-      resampling, code) is the one stored with its calibration: the stored own solve is taken without
-      calibrating (`_reused_own_solve`).
-    * CHECKED (no digest stored, as in a session stored before digests, or another one): it is solved once
-      without the resampling (one calibration: the poses and corners the shared mode needs) and takes its
-      stored resampled σ and verdict (`own_intrinsics`) — checked against that solve (fx, fy, cx, cy px and
-      their σ must be the stored ones to the bit; otherwise, or when nothing is stored, SOLVED in full). Where
-      the stored verdict says the data dropped k3 (`_k3_was_dropped`), that one calibration is the k1k2p1p2
-      solve itself: `calibrate`'s second solve, which starts cold from the same corners, so the same bits,
-      without the k1k2p1p2k3 solve whose outcome (k3 undetermined) the same views repeat. It has no digest
-      (`own_solve_digest` None): the σ and verdict it takes as stored may be another resampling's or code's,
-      so it is never reused as though its digest were proved (its rows keep no digest where they are written).
-
-    `mode`: the session's `analysis.intrinsics`; a full solve has σ(ΔY) under the location's own model only in
-    `per_location` mode, as the import (the mode's σ(ΔY) replaces it in every mode, `intrinsics.apply_mode`).
-    A stored solve is reused in `per_location` mode only from rows stored in that mode (they hold its poses)."""
-    own_delta_y_sigma = mode == "per_location"
-    own = (location.uncertainty or {}).get("own_intrinsics")
-    if changed or not own:
-        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
-    cal = location.calibration
-    assert cal is not None
-    given = _stored_inputs(location)
-    digest = own_solve_digest(board, given.corners, given.failures, (cal.image_width, cal.image_height), options,
-                              exclude, given.notes, resample)
-    rows_fit = mode != "per_location" or (location.uncertainty or {}).get("intrinsics_mode") == "per_location"
-    if digest is not None and digest == cal.own_solve_digest and own.get("verdict") is not None and rows_fit:
-        return _reused_own_solve(location, own), REUSED
-    if resample == 0:
-        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
-    quick_options = options
-    if _k3_was_dropped(own, options):
-        quick_options = dataclasses.replace(options, dist_model="k1k2p1p2", drop_undetermined_k3=False)
-    quick = _stored_solve(board, location, exclude, quick_options, 0, delta_y_sigma=False)
-    m = quick.model
-    if (own.get("fx"), own.get("fy"), own.get("cx"), own.get("cy")) != (m.fx, m.fy, m.cx, m.cy) or \
-            own.get("std") != quick.std or own.get("verdict") is None:
-        return _stored_solve(board, location, exclude, options, resample, delta_y_sigma=own_delta_y_sigma), SOLVED
-    # Proved equal to the stored solve in K and σ, not in what the digest covers besides (the resampled σ and the
-    # verdict, taken as stored, were made with the import's resampling and code): no digest, only a full solve
-    # earns one, and the next re-solve checks it again.
-    return dataclasses.replace(quick, verdict=_without_stale_note(own["verdict"]), own_solve_digest=None,
-                               uncertainty={**quick.uncertainty, "std_resampled": own.get("std_resampled")}), CHECKED
-
-
-def _reused_own_solve(location: CameraLocation, own: dict[str, Any]) -> LocationResult:
-    """The own solve of an unchanged location as the re-solve's calibrate stage reads it, from its rows,
-    without calibrating: what `_own_solve`'s CHECKED path gives, to the bit, for every field that stage
-    reads. The own record `own` (`uncertainty.own_intrinsics`) gives fx, fy, cx, cy px, their σ, the
-    resampled σ, the RMS px and the verdict; the view rows give the corners (px), the exclusions and
-    the stops whose board was not found. The poses: with `intrinsics_mode` per_location the rows hold the
-    own solve itself (its cam_from_board, rad and mm, and its distortion); in shared and file mode they hold
-    the shared model's, which the stage replaces (it poses every used view again under the mode's model and
-    reads of an own solve only its K, σ, RMS, verdict and corners), so they are left out and the distortion
-    is the stored row's (the shared model's: the own one is not stored)."""
-    stored = location_result(location)
-    per_location = (location.uncertainty or {}).get("intrinsics_mode") == "per_location"
-    views = tuple(v if v.detected else dataclasses.replace(v, failure_reason=v.failure_reason or "not found")
-                  for v in stored.views)  # as `_stored_inputs` names a failure
-    if not per_location:
-        views = tuple(dataclasses.replace(v, rvec=None, tvec_mm=None, rms_px=None, residuals_px=None,
-                                          corners_cam_mm=None, delta_y_mm=None) for v in views)
-    model = dataclasses.replace(stored.model, fx=own["fx"], fy=own["fy"], cx=own["cx"], cy=own["cy"],
-                                rms_px=own.get("rms_px"), views=stored.model.views if per_location else [])
-    return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]),
-                               verdict=_without_stale_note(own["verdict"]),
-                               uncertainty={"std_resampled": own.get("std_resampled"),
-                                            "intrinsics_mode": "per_location", "intrinsics_source": "own calibration"})
-
-
-def _without_stale_note(verdict: dict[str, Any]) -> dict[str, Any]:
-    """A stored own verdict as a full solve of the unchanged location makes it now: without the note on excluded
-    stops whose board was not found (`_EXCLUDED_UNDETECTED_NOTE`). Such a stop is never stored as excluded (there is
-    nothing to leave out), so the exclusions of a location this re-solve does not change hold none, and its full solve
-    would add no such note; every other note and warning stays, in its order."""
-    def kept(items: list[Any]) -> list[Any]:
-        return [n for n in items if not (isinstance(n, str) and _EXCLUDED_UNDETECTED_NOTE in n)]
-    return {**verdict, **{k: kept(verdict[k]) for k in ("notes", "warnings") if k in verdict}}
-
-
-def _k3_was_dropped(own: dict[str, Any], options: CalibrationOptions) -> bool:
-    """Whether the stored own solve `own` (`own_intrinsics`) is the k1k2p1p2 solve `calibrate` chose under
-    `options` because the views left k3 undetermined: the options let the data choose, and its verdict
-    carries the model-choice notice (`quality.model_choice_check`)."""
-    checks = (own.get("verdict") or {}).get("checks") or []
-    return options.drop_undetermined_k3 and options.dist_model == "k1k2p1p2k3" and \
-        any(c.get("name") == MODEL_CHOICE for c in checks)
-
-
 #: The distortion coefficients in OpenCV's order, as `std` names them.
 _DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 
@@ -337,7 +200,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
 
-    Own calibrations: a location whose exclusions do not change keeps its stored own solve (`_own_solve`);
+    Own calibrations: a location whose exclusions do not change keeps its stored own solve (`resolve_own.own_solve`);
     with `exclude` None every one is solved again. Poses, ΔY, registrations and hand-eye are redone where the
     camera model changed: every location in `shared` mode (one model), the re-solved ones (those in
     `exclude` and any other whose stored own solve did not hold, so was solved again in full; all when it is
@@ -362,7 +225,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                                                full=coupled and mode == "per_location")
     file_shared = _stored_file_model(session, located) if mode == "file" else None
     # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise:
-    # those in `exclude` and any unchanged one whose stored solve did not hold (`_own_solve` SOLVED), which a
+    # those in `exclude` and any unchanged one whose stored solve did not hold (`resolve_own.own_solve` SOLVED), which a
     # fresh import would store as solved now.
     recompute = None if mode == "shared" or exclude is None or coupled else set(overrides) | solved
     store = ImageStore(data_dir)
@@ -413,8 +276,8 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
                 report: Callable[[float, str], None],
                 full: bool = False) -> tuple[list[LocationResult], set[str], set[str]]:
     """(each located location's own solve under `exclude` (label → stops; None: every one solved again), the
-    labels whose views and exclusions this re-solve does not change, the labels solved in full (`_own_solve`
-    SOLVED)); `report` told each, over 0.05..0.6.
+    labels whose views and exclusions this re-solve does not change, the labels solved in full
+    (`resolve_own.own_solve` SOLVED)); `report` told each, over 0.05..0.6.
     `full`: every own solve in full, as the import made it, also where the views did not change."""
     overrides = exclude or {}
     outcomes = []
@@ -425,11 +288,11 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
         wanted = overrides.get(loc.label, before)
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
-        outcome, how = _own_solve(board, loc, wanted, options, resample,
+        outcome, how = resolve_own.own_solve(board, loc, wanted, options, resample,
                                   changed=full or loc.label not in same_views, mode=mode)
         report(0.05 + 0.55 * (i + 1) / len(located), f"{loc.label}: own calibration {how} ({i + 1}/{len(located)})")
         outcomes.append(outcome)
-        if how == SOLVED:
+        if how == resolve_own.SOLVED:
             solved.add(loc.label)
     return outcomes, same_views, solved
 
