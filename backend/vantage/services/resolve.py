@@ -289,7 +289,7 @@ def _own_solves(board: Board, located: list[CameraLocation], exclude: dict[str, 
         if exclude is not None and sorted(wanted) == sorted(before):
             same_views.add(loc.label)
         outcome, how = resolve_own.own_solve(board, loc, wanted, options, resample,
-                                  changed=full or loc.label not in same_views, mode=mode)
+                                             changed=full or loc.label not in same_views, mode=mode)
         report(0.05 + 0.55 * (i + 1) / len(located), f"{loc.label}: own calibration {how} ({i + 1}/{len(located)})")
         outcomes.append(outcome)
         if how == resolve_own.SOLVED:

@@ -45,7 +45,7 @@ def _stored_inputs(location: CameraLocation) -> _StoredInputs:
 
 
 def stored_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-                  resample: int, delta_y_sigma: bool = True) -> LocationResult:
+                 resample: int, delta_y_sigma: bool = True) -> LocationResult:
     """`solve_location` of a stored image-based location from its stored corners."""
     cal = location.calibration
     assert cal is not None
@@ -60,7 +60,7 @@ SOLVED, REUSED, CHECKED = "solved again", "unchanged (same inputs: stored solve 
 
 
 def own_solve(board: Board, location: CameraLocation, exclude: list[str], options: CalibrationOptions,
-               resample: int, changed: bool, mode: str) -> tuple[LocationResult, str]:
+              resample: int, changed: bool, mode: str) -> tuple[LocationResult, str]:
     """(the location's own solve, how it was had: SOLVED, REUSED or CHECKED). A location whose views and
     exclusions did not change (`changed` False) has the same own solve as when it was stored:
 
