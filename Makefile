@@ -34,12 +34,16 @@ demo: setup ## Seed a simulated demo session (once), migrate and serve on http:/
 
 # Both list the 15 tests and files that used the most CPU (`--cpu-durations`, tests/conftest.py): unlike wall
 # time, a figure that a loaded machine hardly moves. `make test` lists the 15 longest by wall time too.
+# PYTESTENV lets pytest keep the test modules it rewrites for its assertion messages (in __pycache__): with
+# PYTHONDONTWRITEBYTECODE set it rewrites all of them, and every module of the schemathesis and hypothesis
+# plugins, again on every run (≈ 10 CPU-s of a `make test-fast`; docs/development.md).
+PYTESTENV := PYTHONDONTWRITEBYTECODE=
 test: setup ## Run the whole test suite (fails if no test ran)
-	@$(UV) run --frozen pytest --durations=15 --cpu-durations=15 $(PYTEST_ARGS); rc=$$?; \
+	@$(PYTESTENV) $(UV) run --frozen pytest --durations=15 --cpu-durations=15 $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 test-fast: setup ## The edit loop: the suite without slow and browser tests
-	@$(UV) run --frozen pytest -m "not slow and not browser" --cpu-durations=15 $(PYTEST_ARGS); rc=$$?; \
+	@$(PYTESTENV) $(UV) run --frozen pytest -m "not slow and not browser" --cpu-durations=15 $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-fast: pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 test-postgres: setup ## Run the database tests again on PostgreSQL: the quick ones and the slow ones marked postgres

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 from pathlib import Path
@@ -65,6 +66,14 @@ def demo_scene():
 
 
 @pytest.fixture(scope="module")
+def demo_truth(demo_scene):
+    """`ground_truth(demo_scene)`, computed once for the module (its burst model and balanced position cost
+    ≈ 1.5 CPU-s); each test gets its own copy."""
+    truth = ground_truth(demo_scene)
+    return lambda: copy.deepcopy(truth)
+
+
+@pytest.fixture(scope="module")
 def demo_corners(demo_scene):
     """Detected corners of every default-scene image: {(k, i): (n, 2)} (None where not found)."""
     return {(k, i): detect(render_view(demo_scene, k, i), demo_scene)
@@ -92,8 +101,14 @@ def test_same_seed_gives_identical_bytes_other_seed_differs(tmp_path: Path) -> N
     assert all(files_a[n] != files_c[n] for n in pngs)
 
 
-def test_session_folder_follows_the_import_layout(tmp_path: Path) -> None:
-    gt = simulate_session(small(), tmp_path / "s", seed=1)
+@pytest.fixture(scope="module")
+def small_session(tmp_path_factory: pytest.TempPathFactory):
+    """`small()` simulated once for the module (seed 1): tests only read its folder and ground truth."""
+    return simulate_session(small(), tmp_path_factory.mktemp("small") / "s", seed=1)
+
+
+def test_session_folder_follows_the_import_layout(small_session) -> None:
+    gt = small_session
     session = json.loads((gt.out_dir / "session.json").read_text())
     assert session["format"] == "vantage-session/1"
     assert session["board"] == {"cols": 11, "rows": 8, "square_mm": 15.0, "pairing": "x_edges", "use_outline": False,
@@ -139,8 +154,8 @@ def test_tilts_keep_the_board_x_axis_horizontal_and_vary(demo_scene) -> None:
     assert angles[np.triu_indices(len(normals), 1)].min() > 5  # no two board planes near parallel
 
 
-def test_balanced_position_lies_inside_the_default_rail(demo_scene) -> None:
-    truth = ground_truth(demo_scene)
+def test_balanced_position_lies_inside_the_default_rail(demo_scene, demo_truth) -> None:
+    truth = demo_truth()
     d0 = truth["balanced_position"]["d_mm"]
     assert d0 is not None and 0 < d0 < demo_scene.d_mm[-1]
     delta_y = [loc["delta_y_sum_mm"] for loc in truth["locations"]]
@@ -242,8 +257,8 @@ def test_noise_and_blur_follow_the_noise_model() -> None:
 
 # --- tracker -------------------------------------------------------------------------------------
 
-def test_tracker_csv_is_the_true_smr_plus_noise(tmp_path: Path) -> None:
-    gt = simulate_session(small(), tmp_path / "t", seed=8)
+def test_tracker_csv_is_the_true_smr_plus_noise(small_session) -> None:
+    gt = small_session
     with open(gt.out_dir / "tracker.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [r["stop"] for r in rows] == gt.scene.stop_ids
@@ -341,8 +356,8 @@ def test_expected_error_model_matches_a_monte_carlo_of_the_walk() -> None:
     assert bursts.best_n(sigma_c, 10 * step, [1, 2, 4, 8, 16, 32]) < 16  # more vibration: average less
 
 
-def test_ground_truth_states_the_burst_model(demo_scene) -> None:
-    model = ground_truth(demo_scene)["bursts"]
+def test_ground_truth_states_the_burst_model(demo_truth) -> None:
+    model = demo_truth()["bursts"]
     assert 0.002 < model["corner_noise_px"] < 0.05
     errors = {int(n): e for n, e in model["expected_error_px"].items()}
     assert model["best_n"] == min(errors, key=errors.get)
