@@ -120,6 +120,39 @@ def _detection_workers() -> Iterator[None]:
         detection_pool.release()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _shared_sqlite_statements() -> Iterator[None]:
+    """On SQLite, every engine the product makes in this run (`vantage.store.db.make_engine`: one per app, CLI
+    command and test) shares one dialect and one cache of compiled statements, as the engines of one server
+    process would if it had a single engine: each test's new engine otherwise compiles every query again (the
+    lifespan's `recover()` alone ≈ 11 ms of its 26 ms an app). Same SQL, same pragmas and pool per engine; only
+    the compiling is shared. Not on PostgreSQL (its dialect holds what the server it connected to said)."""
+    if TEST_DATABASE_URL is not None:
+        yield
+        return
+    from sqlalchemy.util import LRUCache
+
+    from vantage.store import db
+
+    original = db.create_engine
+    shared: dict[str, Any] = {}
+    compiled: LRUCache[Any, Any] = LRUCache(5000)  # an engine's own holds 500; the suite's statements, all
+
+    def create_engine_sharing(url: Any, **kwargs: Any) -> Any:
+        engine = original(url, **kwargs)
+        if engine.dialect.name == "sqlite":
+            # SQLAlchemy keys its compiled cache by the dialect object: one dialect for all, one cache for all.
+            engine.dialect = engine.pool._dialect = shared.setdefault("dialect", engine.dialect)
+            engine._compiled_cache = compiled
+        return engine
+
+    db.create_engine = create_engine_sharing  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        db.create_engine = original
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
     if item.config.getoption("--cpu-durations") is None:

@@ -3,6 +3,9 @@ the shared intrinsics against per-location ones, the consistency check, and the 
 
 from __future__ import annotations
 
+import copy
+import functools
+
 import numpy as np
 import pytest
 from bench import corner_sim
@@ -245,7 +248,13 @@ def _delta_y_sigma_by_refine_pose(board, views, rv, tv, reps) -> float:
 def _demo_joint(partial: bool):
     """The demo's scene (6 locations × 8 stops, corner noise) under its joint model: (board, the model's
     calibration, its replicates, LOC3's views under it); `partial`: every other view of LOC3 without its
-    first 20 corners (views of unequal corner counts)."""
+    first 20 corners (views of unequal corner counts). Solved once per process for each `partial` (two tests
+    use each); every caller gets its own copy."""
+    return copy.deepcopy(_demo_joint_solved(partial))
+
+
+@functools.cache
+def _demo_joint_solved(partial: bool):
     import dataclasses
 
     sc = corner_sim.scene(4)
