@@ -12,6 +12,7 @@ circle from the interpreter, not from a reader), in the product's packages and i
 from __future__ import annotations
 
 import ast
+import functools
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,11 +78,23 @@ def _module_name(path: Path, package_dir: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+def _tree(path: Path) -> ast.Module:
+    """The parsed module at `path`, parsed once per process while the file is unchanged (three checks read every
+    module of the packages)."""
+    stat = path.stat()
+    return _parsed(path.resolve(), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.cache
+def _parsed(path: Path, _mtime_ns: int, _size: int) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
+
+
 def imports_of(path: Path, module: str) -> set[str]:
     """Absolute names of the modules `path` (the module `module`) imports, anywhere in its body."""
     is_package = path.name == "__init__.py"
     names: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -144,7 +157,7 @@ def import_graph(package_dirs: tuple[Path, ...] = CYCLE_PACKAGES) -> dict[str, s
     for module, path in modules.items():
         is_package = path.name == "__init__.py"
         edges: set[str] = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        for node in ast.walk(_tree(path)):
             if isinstance(node, ast.Import):
                 targets = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -301,7 +314,7 @@ def result_row_writers(packages: tuple[Path, ...]) -> list[str]:
             module = ".".join(path.relative_to(package.parent).with_suffix("").parts)
             if module == "vantage.store.results":
                 continue
-            tree = ast.parse(path.read_text(encoding="utf-8"))
+            tree = _tree(path)
             rows = {alias.asname or alias.name for node in ast.walk(tree)
                     if isinstance(node, ast.ImportFrom) and node.module == "vantage.store.models"
                     for alias in node.names if alias.name in RESULT_ROWS}
