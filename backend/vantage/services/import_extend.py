@@ -144,10 +144,12 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                                            intrinsics="per_location")
                 session_mode = AnalysisOptions.of_stored(session.analysis).intrinsics
                 tracker, robot, new_robot = _references(session, ext, root, ready)
-                # analysis.adjustment joint: new readings or poses move every location's hand-eye together, so the
-                # whole session is re-solved below as the import ran it (`joint_inputs.couples_locations`)
+                # analysis.adjustment joint: new locations, readings or poses move every location's hand-eye
+                # together, so the whole session is re-solved below as the import ran it
+                # (`joint_inputs.couples_locations`). New locations need no robot.csv of their own: the poses are
+                # keyed per stop, so stops the session already has poses for join the adjustment with them.
                 rejoin = joint_inputs.couples_locations(AnalysisOptions.of_stored(session.analysis), robot) and (
-                    ext.tracker_csv is not None or new_robot is not None)
+                    bool(ext.locations) or ext.tracker_csv is not None or new_robot is not None)
                 results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
                                             progress, live, span=(0.05, 0.6), ready=ready,
                                             robot=robot or None) if ext.locations else {}
@@ -161,38 +163,59 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         except BaseException:
             files.close()
             raise
-        progress(0.92, "storing images and results")
+        # One camera model for the whole session: the new locations' views join it, so every location is
+        # re-solved under it (registrations and studies included); or one joint adjustment of every location,
+        # which the new locations, tracker readings or robot poses change.
+        resolve_all = bool(ext.locations and session_mode != "per_location") or rejoin
+        progress(0.6 if resolve_all else 0.92, "re-solving the session and storing images and results"
+                 if resolve_all else "storing images and results")
         with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
+            # No flush before the re-solve: on SQLite a write would hold the database's write lock while it runs,
+            # and every other writer (the progress reports, other jobs, requests) would wait for it
+            # (`resolve.run_resolve`). New images are the exception: their rows are inserted
+            # (`import_persist.store_files`) before the re-solve reads the new locations and bursts, so then the
+            # re-solve reports no progress (its report would wait for this transaction).
+            writes_first = bool(ext.locations or ext.bursts)
+            with db.no_autoflush:
+                session = get_session(db, ticket.session_id)
+                _store_extension(db, session, ext, updates, results, tracker, new_robot, root, store, staged)
+                if resolve_all:
+                    resolve.resolve_session(session, settings.data_dir, resample=settings.resample,
+                                            progress=None if writes_first else _span(progress, 0.6, 0.97))
             if claim is not None:
                 claim(db)
-            session = get_session(db, ticket.session_id)
-            put_tracker(session, {s: p for s, p in tracker.items()})
-            if ext.tracker_sigma_mm is not None:  # read back by every later re-solve (`joint_inputs.tracker_of`)
-                session.tracker_sigma_mm = ext.tracker_sigma_mm
-            if new_robot is not None:
-                handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
-            for loc_in in ext.locations:
-                persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
-                                 staged)
-            for loc in session.locations:
-                u = updates.get(loc.label, _Remeasured())
-                if u.registration is not None:
-                    apply_registration(loc, u.registration[0])
-                if u.handeye is not None:
-                    handeye_svc.apply(loc, u.handeye[0])
-                if loc.label in ext.bursts:
-                    cal = loc.calibration
-                    assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
-                    put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height),
-                               staged)
-                if u.study is not None:
-                    apply_averaging(loc, u.study.averaging)
-                    apply_filters(loc, u.study.filters)
-            if (ext.locations and session_mode != "per_location") or rejoin:
-                # One camera model for the whole session: the new locations' views join it, so every location is
-                # re-solved under it (registrations and studies included); or one joint adjustment of every
-                # location, which the new tracker readings or robot poses change.
-                # (No progress report here: it writes the job row, which this open write transaction would block.)
-                db.flush()
-                resolve.resolve_session(session, settings.data_dir, resample=settings.resample)
+            db.flush()
     ticket.discard_upload()
+
+
+def _span(progress: Progress, start: float, end: float) -> Callable[[float, str], None]:
+    """`progress` told a re-solve's fraction (0..0.95, `resolve.resolve_session`) mapped onto start..end."""
+    return lambda fraction, step: progress(start + (end - start) * fraction / 0.95, step)
+
+
+def _store_extension(db: Session, session: SessionRow, ext: ImportPlan, updates: dict[str, _Remeasured],
+                     results: dict[str, Any], tracker: dict[str, np.ndarray], new_robot: RobotPoses | None,
+                     root: Path, store: ImageStore, staged: Any) -> None:
+    """Put what the extension adds and recomputes into `session`'s rows (tracker points mm, robot poses
+    base_from_flange mm, the new locations with their files, the remeasured registrations, hand-eye and studies)."""
+    put_tracker(session, {s: p for s, p in tracker.items()})
+    if ext.tracker_sigma_mm is not None:  # read back by every later re-solve (`joint_inputs.tracker_of`)
+        session.tracker_sigma_mm = ext.tracker_sigma_mm
+    if new_robot is not None:
+        handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
+    for loc_in in ext.locations:
+        persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
+                         staged)
+    for loc in session.locations:
+        u = updates.get(loc.label, _Remeasured())
+        if u.registration is not None:
+            apply_registration(loc, u.registration[0])
+        if u.handeye is not None:
+            handeye_svc.apply(loc, u.handeye[0])
+        if loc.label in ext.bursts:
+            cal = loc.calibration
+            assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
+            put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height), staged)
+        if u.study is not None:
+            apply_averaging(loc, u.study.averaging)
+            apply_filters(loc, u.study.filters)
