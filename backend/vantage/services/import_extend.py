@@ -179,6 +179,8 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
             with db.no_autoflush:
                 session = get_session(db, ticket.session_id)
                 _store_extension(db, session, ext, updates, results, tracker, new_robot, root, store, staged)
+                if resolve_all and writes_first:
+                    db.flush()  # the lock is held already; the re-solve reads the new burst frames' image rows
                 if resolve_all:
                     resolve.resolve_session(session, settings.data_dir, resample=settings.resample,
                                             progress=None if writes_first else _span(progress, 0.6, 0.97))
