@@ -16,8 +16,11 @@ import pytest
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.core.board import Board
 from vantage.core.joint_tracker import TRACKER_SIGMA_MM
+from vantage.core.robot_pose import FlangePoses
 from vantage.errors import InvalidInputError
 from vantage.services import joint_inputs, joint_stage
+from vantage.services.analysis_options import AnalysisOptions
+from vantage.services.import_extend import unweighted_sigma_note
 from vantage.services.import_plan import ImportPlan, plan_extension, plan_import
 from vantage.services.manifest import TrackerIn, parse_extension, parse_manifest
 from vantage.store.models import Session as SessionRow
@@ -116,6 +119,23 @@ def test_an_extension_manifest_declares_it_with_the_imports_validation(tracker: 
     with pytest.raises(InvalidInputError, match=r"^session\.json: tracker\.sigma_mm is declared but the extension "
                                                 r"has no tracker\.csv"):
         plan_extension([PurePosixPath("session.json"), PurePosixPath("LOC1/bursts/01/000.png")], raw, {"LOC1"})
+
+
+def test_a_declared_sigma_without_a_joint_adjustment_is_said_to_weigh_nothing() -> None:
+    """An extension's `tracker.sigma_mm` is stored whatever the session's adjustment, but weighs the readings only
+    in the joint adjustment of robot poses: a sequential session, or a joint one without robot poses, gets a note
+    naming the σ and why; a joint session with poses, or an extension declaring no σ, none."""
+    files = [PurePosixPath("session.json"), PurePosixPath("tracker.csv")]
+    declared = plan_extension(files, json.dumps({"tracker": {"sigma_mm": 0.04}}).encode(), {"LOC1"})
+    undeclared = plan_extension([PurePosixPath("tracker.csv")], None, {"LOC1"})
+    poses = FlangePoses({"01": np.eye(4)})
+    sequential, joint = AnalysisOptions(), AnalysisOptions(adjustment="joint")
+    note = unweighted_sigma_note(declared, sequential, poses)
+    assert note is not None and "tracker.sigma_mm 0.04 mm is stored" in note and "adjustment sequential" in note
+    no_poses = unweighted_sigma_note(declared, joint, FlangePoses())
+    assert no_poses is not None and "no robot poses" in no_poses, no_poses
+    assert unweighted_sigma_note(declared, joint, poses) is None
+    assert unweighted_sigma_note(undeclared, sequential, poses) is None
 
 
 def _extend(client, session_id: int, files: dict[str, bytes]):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,20 @@ from vantage.store.files import ImageStore, Ready, store_lock
 from vantage.store.models import CameraLocation
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import apply_averaging, apply_filters, apply_registration, location_result
+
+log = logging.getLogger(__name__)
+
+
+def unweighted_sigma_note(ext: ImportPlan, options: AnalysisOptions, robot: FlangePoses) -> str | None:
+    """The note for a `tracker.sigma_mm` (mm) an extension declares for a session whose readings it weighs nothing:
+    the σ weighs the readings in the joint adjustment only (`joint_inputs.couples_locations`: `analysis.adjustment:
+    joint` with robot poses); the sequential registration fits the readings unweighted. None when it has an effect
+    or none is declared."""
+    if ext.tracker_sigma_mm is None or joint_inputs.couples_locations(options, robot):
+        return None
+    why = "no robot poses" if options.adjustment == "joint" else f"analysis.adjustment {options.adjustment}"
+    return (f"session.json: tracker.sigma_mm {ext.tracker_sigma_mm:g} mm is stored, but weighs nothing in this "
+            f"session ({why}): it is the readings' weight in the joint adjustment only")
 
 
 @dataclass(frozen=True)
@@ -148,6 +163,10 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
                 # together, so the whole session is re-solved below as the import ran it
                 # (`joint_inputs.couples_locations`). New locations need no robot.csv of their own: the poses are
                 # keyed per stop, so stops the session already has poses for join the adjustment with them.
+                note = unweighted_sigma_note(ext, AnalysisOptions.of_stored(session.analysis), robot)
+                if note is not None:
+                    log.warning("session %s extension: %s", ticket.session_id, note)
+                    progress(0.02, note)
                 rejoin = joint_inputs.couples_locations(AnalysisOptions.of_stored(session.analysis), robot) and (
                     bool(ext.locations) or ext.tracker_csv is not None or new_robot is not None)
                 results = analyse_locations(root, ext.locations, ext.files, board, opts, tracker, settings,
