@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +39,7 @@ from vantage.store.results import apply_averaging, apply_filters, apply_registra
 log = logging.getLogger(__name__)
 
 
-def unweighted_sigma_note(ext: ImportPlan, options: AnalysisOptions, robot: FlangePoses) -> str | None:
+def unweighted_sigma_note(ext: ImportPlan, options: AnalysisOptions, robot: Mapping[str, np.ndarray]) -> str | None:
     """The note for a `tracker.sigma_mm` (mm) an extension declares for a session whose readings it weighs nothing:
     the σ weighs the readings in the joint adjustment only (`joint_inputs.couples_locations`: `analysis.adjustment:
     joint` with robot poses); the sequential registration fits the readings unweighted. None when it has an effect
