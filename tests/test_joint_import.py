@@ -175,7 +175,8 @@ def test_joint_adjustment_eye_in_hand_import(client, tmp_path) -> None:
     8 stops, intrinsics estimated): the dual chain's flange_from_cam and base_from_board from the joint adjustment
     within 0.3 mm / 0.02° of the truth and within 3σ of their own covariance (seed 4: flange_from_cam 0.078 mm /
     0.0082°, σ norm 0.044 mm / 0.0048°, base_from_board 0.055 mm / 0.0072°, as `python -m bench.eye_in_hand_cell`
-    finds on the same renders without the import; it gives 8 seeds of both cells). The
+    finds on the same renders without the import; it gives 8 seeds of both cells), and closer than the sequential
+    path's (0.193 mm / 0.0172° on seed 4). The
     simulator's default eye-in-hand scene, a 150 × 105 mm board 1.6 m away, gives 0.63 mm / 0.065° on the same
     seed, σ 0.53 mm / 0.039°: its 8 views cannot meet the mark."""
     folder = tmp_path / "eye-in-hand-close"
@@ -205,6 +206,9 @@ def test_joint_adjustment_eye_in_hand_import(client, tmp_path) -> None:
     assert err_mm < 0.3 and rot < 0.02 and board_mm < 0.3 and board_deg < 0.02, (err_mm, rot, board_mm, board_deg)
     assert err_mm < 3 * float(np.linalg.norm(sd["translation_mm"])), err_mm
     assert rot < 3 * float(np.linalg.norm(sd["rotation_deg"])), rot
+    # joint ≤ sequential: seed 4 gives 0.078 mm / 0.0082° against 0.193 mm / 0.0172°
+    seq_deg = rotation_angle_deg(S[:3, :3], T[:3, :3])
+    assert err_mm < seq_mm and rot < seq_deg, (err_mm, seq_mm, rot, seq_deg)
     assert np.isfinite(he["overall_mm"])
     _check_uncertainty_map(adj["uncertainty_map"], loc["label"])
     assert adj["robot_repeatability"]["source"].startswith("assumed"), adj["robot_repeatability"]
