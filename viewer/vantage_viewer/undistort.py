@@ -1,5 +1,10 @@
 """The undistorted copy of a stored image (cv2.undistort, JPEG), cached by content under the data dir.
 
+A skewed camera matrix (K[0, 1] = γ ≠ 0 px) is undistorted through `vantage.core.calibration.undistort_maps`
+instead (cv2.undistort reads only fx, fy, cx, cy of the source K: 0.06 px off at Zhang's γ, 1.5 px at 5 px);
+γ = 0 keeps cv2.undistort, so its output and cache keys are those of before. A skewed model's key starts
+from `SKEW_VERSION` rather than `VERSION`, so a copy cached before skew was honoured is never served.
+
 Undistorting and re-encoding is the one computed image content of the recording (decode, undistort, JPEG:
 ≈ 1.6 ms per 320×240 PNG, ≈ 20 ms per 1280×960 one, measured here), and the recording is rebuilt on every
 page load: a session of 600 full-size views would spend 12 s on it each time. The result depends
@@ -17,28 +22,51 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core.calibration import undistort_maps
+from vantage.core.camera_model import CameraModel
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike
+
 JPEG_QUALITY = 85
 #: Part of every cache key: bump it when the undistortion or its encoding changes.
 VERSION = b"undistort-v1"
+#: Takes VERSION's place in the key of a skewed camera matrix (K[0, 1] ≠ 0): its output changed with skew.
+SKEW_VERSION = b"undistort-v2-skew"
 
 
 def undistorted_jpeg(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> bytes:
-    """The image `contents` (PNG/JPEG/TIFF/BMP bytes) decoded, undistorted with cv2.undistort (K, OpenCV
-    distortion `dist`; K is also the new camera matrix, so pixels keep their scale) and encoded as JPEG."""
+    """The image `contents` (PNG/JPEG/TIFF/BMP bytes) decoded, undistorted with cv2.undistort (K (3, 3) px,
+    OpenCV distortion `dist`; K is also the new camera matrix, so pixels keep their scale) and encoded as JPEG.
+    A skewed K (K[0, 1] ≠ 0 px) goes through the skew-aware `undistort_maps` and cv2.remap instead."""
     img = cv2.imdecode(np.frombuffer(contents, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ValueError("stored image could not be decoded")
     if img.dtype != np.uint8:  # 16-bit PNG/TIFF: scale to 8 bits for JPEG
         img = cv2.convertScaleAbs(img, alpha=255.0 / max(1, int(img.max())))
-    ok, buf = cv2.imencode(".jpg", cv2.undistort(img, K, dist), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    ok, buf = cv2.imencode(".jpg", _undistort(img, K, dist), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise ValueError("undistorted image could not be encoded as JPEG")
     return buf.tobytes()
+
+
+def _undistort(img: MatLike, K: NDArray[np.float64], dist: NDArray[np.float64]) -> MatLike:
+    """`img` (pixel frame) undistorted under K (3, 3) px and `dist`, K also the new camera matrix."""
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    if not K[0, 1]:
+        return cv2.undistort(img, K, dist)  # bit-equal to the copies cached before skew was honoured
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    camera = CameraModel(fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]),
+                         skew=float(K[0, 1]), dist=d, dist_model="rational" if d.size > 5 else "k1k2p1p2k3",
+                         image_size=(img.shape[1], img.shape[0]))
+    map1, map2 = undistort_maps(camera)
+    return cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
 def cache_key(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
@@ -47,7 +75,7 @@ def cache_key(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]
 
 
 def _key(image_sha256: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
-    h = hashlib.sha256(VERSION)
+    h = hashlib.sha256(SKEW_VERSION if np.asarray(K, dtype=np.float64).reshape(3, 3)[0, 1] else VERSION)
     h.update(image_sha256)
     h.update(np.ascontiguousarray(K, dtype="<f8").tobytes())
     h.update(np.ascontiguousarray(dist, dtype="<f8").ravel().tobytes())
