@@ -13,7 +13,7 @@ Entity paths mirror the frame tree (lengths mm everywhere, as in the store)::
                                              properties (d_mm, delta_y_mean_mm, overall_error_mm, rms_px)
     world/locations/LOC1/camera              Pinhole (true K, resolution; OpenCV RDF)
     world/locations/LOC1/camera/image        the stored image per stop (EncodedImage, bytes as stored)
-    world/locations/LOC1/camera/undistorted  cv2.undistort of it, JPEG (cached, `vantage_viewer.undistort`)
+    world/locations/LOC1/camera/undistorted  it undistorted (skew-aware), JPEG (cached, `vantage_viewer.undistort`)
     world/locations/LOC1/camera/corners/…    detected and reprojected corners per stop, px
     world/locations/LOC1/boards              every posed stop's board centre (labelled by stop id), camera
                                              frame, with the exact poses as AnyValues: stop_id (n,),
