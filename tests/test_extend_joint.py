@@ -61,18 +61,13 @@ def _handeye(client, sid: int) -> dict:
 
 def test_new_locations_of_a_joint_session_re_solve_it_without_holding_the_write_lock(
         client, simulated, db_factory, migrated, monkeypatch) -> None:
-    """Import LOC1 under the joint adjustment, extend it with LOC2 (its stops' robot poses are stored; no robot.csv):
-    every location's hand-eye equals what a full re-solve of the stored inputs gives (before, LOC1 kept the joint
-    solution of LOC1 alone). Then extend it with its tracker.csv: while that extension's re-solve runs, another
-    connection writes the job's progress without waiting (a short lock timeout, no busy wait)."""
-    folder, _ = simulated(locations=2, stops=6, robot=True)
+    """Import LOC1 under the joint adjustment, extend it with LOC2 (its images and 2-frame bursts; its stops' robot
+    poses are stored, no robot.csv): every location's hand-eye, and the whole report, equal what a full re-solve of
+    the stored inputs gives (before, LOC1 kept the joint solution of LOC1 alone). Then extend it with its
+    tracker.csv. While each extension's re-solve runs, another connection writes the job's progress without waiting
+    (a short lock timeout, no busy wait), and the re-solve is given the job's progress to report to."""
+    folder, _ = simulated(locations=2, stops=6, robot=True, burst=2)
     sid = _post(client, "/api/v1/sessions/import", _zip(folder, {"LOC1"}, extension=False))["session_id"]
-    _post(client, f"/api/v1/sessions/{sid}/extend", _zip(folder, {"LOC2"}, extension=True))
-    extended = _handeye(client, sid)
-    assert set(extended) == {"LOC1", "LOC2"} and all(h["adjustment"] for h in extended.values()), extended
-    with db_factory() as db, db.begin():
-        resolve.resolve_session(get_session(db, sid), migrated.data_dir, resample=migrated.resample)
-    assert _handeye(client, sid) == extended
 
     url = migrated.resolved_database_url
     sqlite = url.startswith("sqlite")
@@ -81,6 +76,7 @@ def test_new_locations_of_a_joint_session_re_solve_it_without_holding_the_write_
     real = resolve.resolve_session
 
     def resolve_and_write(session, *args, **kwargs):  # type: ignore[no-untyped-def]
+        writes.append("progress given" if kwargs.get("progress") is not None else "no progress")
         for when in ("before", "after"):
             if when == "after":
                 real(session, *args, **kwargs)
@@ -93,16 +89,30 @@ def test_new_locations_of_a_joint_session_re_solve_it_without_holding_the_write_
                 writes.append(f"{when}: {exc}")
 
     monkeypatch.setattr(import_extend.resolve, "resolve_session", resolve_and_write)
-    r = client.post(f"/api/v1/sessions/{sid}/extend", files={"archive": ("t.zip", _tracker_zip(folder),
-                                                                         "application/zip")})
-    assert r.status_code == 202, r.text
-    job = wait_for_job(client, r.json()["job_url"])
-    other.dispose()
-    assert job["status"] == "done", (job.get("error"), job.get("step"))
-    assert writes == ["before", "after"], writes
+    try:
+        _post(client, f"/api/v1/sessions/{sid}/extend", _zip(folder, {"LOC2"}, extension=True))
+        assert writes == ["progress given", "before", "after"], writes
+        extended = _handeye(client, sid)
+        assert set(extended) == {"LOC1", "LOC2"} and all(h["adjustment"] for h in extended.values()), extended
+        report = client.get(f"/api/v1/sessions/{sid}/report").json()
+        with db_factory() as db:  # the new frames' image rows, inserted after the re-solve, name the stored files
+            loc2 = next(loc for loc in get_session(db, sid).locations if loc.label == "LOC2")
+            assert len(loc2.burst_frames) == 12 and loc2.filter_study
+            assert all((migrated.data_dir / f.image.path).is_file() for f in loc2.burst_frames)
+            assert all(v.image is not None for v in loc2.views)
+        with db_factory() as db, db.begin():
+            real(get_session(db, sid), migrated.data_dir, resample=migrated.resample)
+        assert _handeye(client, sid) == extended
+        assert client.get(f"/api/v1/sessions/{sid}/report").json() == report
+
+        writes.clear()
+        _post(client, f"/api/v1/sessions/{sid}/extend", _zip_tracker(folder))
+        assert writes == ["progress given", "before", "after"], writes
+    finally:
+        other.dispose()
 
 
-def _tracker_zip(folder: Path) -> bytes:
+def _zip_tracker(folder: Path) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
         z.writestr("tracker.csv", (folder / "tracker.csv").read_bytes())

@@ -26,7 +26,7 @@ from vantage.jobs.progress import Progress
 from vantage.services import analysis, joint_inputs, pipeline, resolve
 from vantage.services import handeye as handeye_svc
 from vantage.services.analysis_options import AnalysisOptions
-from vantage.services.import_persist import persist_location, put_bursts, put_tracker
+from vantage.services.import_persist import persist_location, put_bursts, put_tracker, store_file_groups
 from vantage.services.import_plan import ImportPlan, check_tracker_stops
 from vantage.services.import_run import ImportTicket, analyse_locations, first_step, load_plan, staged_plan
 from vantage.services.sessions import get_session
@@ -189,24 +189,89 @@ def run_extend(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         progress(0.6 if resolve_all else 0.92, "re-solving the session and storing images and results"
                  if resolve_all else "storing images and results")
         with store_lock(settings.data_dir), factory() as db, db.begin():  # no garbage collection meanwhile
-            # No flush before the re-solve: on SQLite a write would hold the database's write lock while it runs,
-            # and every other writer (the progress reports, other jobs, requests) would wait for it
-            # (`resolve.run_resolve`). New images are the exception: their rows are inserted
-            # (`import_persist.store_files`) before the re-solve reads the new locations and bursts, so then the
-            # re-solve reports no progress (its report would wait for this transaction).
-            writes_first = bool(ext.locations or ext.bursts)
+            # Nothing is written before the re-solve: on SQLite a write would hold the database's write lock while
+            # it runs, and every other writer (the progress reports, other jobs, requests) would wait for it
+            # (`resolve.run_resolve`). The new images' rows are inserted after it (`_link_images`): until then
+            # the new views and burst frames name no image, and the re-solve reads the new frames from the
+            # job's unpacked files (`_new_frames`).
             with db.no_autoflush:
                 session = get_session(db, ticket.session_id)
                 _store_extension(db, session, ext, updates, results, tracker, new_robot, root, store, staged)
-                if resolve_all and writes_first:
-                    db.flush()  # the lock is held already; the re-solve reads the new burst frames' image rows
                 if resolve_all:
                     resolve.resolve_session(session, settings.data_dir, resample=settings.resample,
-                                            progress=None if writes_first else _span(progress, 0.6, 0.97))
+                                            progress=_span(progress, 0.6, 0.97),
+                                            frames=_new_frames(session, ext, root, store))
+                    progress(0.97, "storing images and results")
+                _link_images(db, session, ext, results, root, store, staged)
             if claim is not None:
                 claim(db)
             db.flush()
     ticket.discard_upload()
+
+
+#: The image id of a new view or burst frame until `_link_images` sets it (no row has id 0).
+_UNLINKED = 0
+
+
+def _new_frames(session: SessionRow, ext: ImportPlan, root: Path,
+                store: ImageStore) -> dict[str, dict[str, list[Path]]]:
+    """label → stop → burst frame files, in frame order, of each location the extension brings bursts to: a new
+    location's from the job's unpacked files (under `root`); a stored one's stored frames with the extension's
+    new bursts (unpacked) over them, stop by stop. The re-solve reads these (`resolve.resolve_session`) before
+    the new frames' image rows exist."""
+    frames: dict[str, dict[str, list[Path]]] = {}
+    for loc_in in ext.locations:
+        bursts = ext.files[loc_in.label].bursts
+        if bursts:
+            frames[loc_in.label] = {s: [root / p for p in bursts[s]] for s in sorted(bursts)}
+    for loc in session.locations:
+        if loc.label in ext.bursts:
+            merged: dict[str, list[Path]] = {}
+            for f in sorted(loc.burst_frames, key=lambda f: (f.stop_id, f.frame_index)):
+                merged.setdefault(f.stop_id, []).append(store.absolute(f.image.path))
+            merged.update({s: [root / p for p in ps] for s, ps in ext.bursts[loc.label].items()})
+            frames[loc.label] = dict(sorted(merged.items()))
+    return frames
+
+
+def _link_images(db: Session, session: SessionRow, ext: ImportPlan, results: dict[str, Any], root: Path,
+                 store: ImageStore, staged: Any) -> None:
+    """Store the extension's new images and burst frames (one lookup and one insert, numbered as location by
+    location, `import_persist.store_file_groups`) and link them: the new locations' views and frames, and the
+    stored locations' new bursts (a stop's new burst replacing its old one). The first write of the job's
+    transaction, after its re-solve."""
+    groups: list[list[Path]] = []
+    sizes: dict[Path, tuple[int, int]] = {}
+    for loc_in in ext.locations:
+        f, size = ext.files[loc_in.label], results[loc_in.label].result.image_size
+        for group in [list(f.images.values()), *f.bursts.values()]:
+            groups.append([root / rel for rel in group])
+            sizes.update((root / rel, size) for rel in group)
+    stored_sizes: dict[str, tuple[int, int]] = {}
+    for loc in session.locations:
+        if loc.label in ext.bursts:
+            cal = loc.calibration
+            assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
+            stored_sizes[loc.label] = (cal.image_width, cal.image_height)
+            for rels in ext.bursts[loc.label].values():
+                groups.append([root / rel for rel in rels])
+                sizes.update((root / rel, stored_sizes[loc.label]) for rel in rels)
+    if not groups:
+        return
+    ids = store_file_groups(store, db, groups, sizes, staged)
+    new = {loc_in.label: ext.files[loc_in.label] for loc_in in ext.locations}
+    for loc in session.locations:  # first: a replaced burst's flush (`put_bursts`) must find them linked
+        if loc.label in new:
+            f = new[loc.label]
+            for view in loc.views:
+                if view.image_id == _UNLINKED:
+                    view.image_id = ids[root / f.images[view.stop_id]]
+            for frame in loc.burst_frames:
+                if frame.image_id == _UNLINKED:
+                    frame.image_id = ids[root / f.bursts[frame.stop_id][frame.frame_index]]
+    for loc in session.locations:
+        if loc.label in stored_sizes:
+            put_bursts(db, store, loc, root, ext.bursts[loc.label], stored_sizes[loc.label], staged, ids)
 
 
 def _span(progress: Progress, start: float, end: float) -> Callable[[float, str], None]:
@@ -224,19 +289,16 @@ def _store_extension(db: Session, session: SessionRow, ext: ImportPlan, updates:
         session.tracker_sigma_mm = ext.tracker_sigma_mm
     if new_robot is not None:
         handeye_svc.put_robot(session, new_robot, ext.robot.name if ext.robot is not None else None)
-    for loc_in in ext.locations:
-        persist_location(db, store, session, root, loc_in, ext.files[loc_in.label], results[loc_in.label],
-                         staged)
+    for loc_in in ext.locations:  # their images linked by `_link_images`
+        f = ext.files[loc_in.label]
+        unlinked = {root / rel: _UNLINKED for rel in [*f.images.values(), *(r for b in f.bursts.values() for r in b)]}
+        persist_location(db, store, session, root, loc_in, f, results[loc_in.label], staged, unlinked)
     for loc in session.locations:
         u = updates.get(loc.label, _Remeasured())
         if u.registration is not None:
             apply_registration(loc, u.registration[0])
         if u.handeye is not None:
             handeye_svc.apply(loc, u.handeye[0])
-        if loc.label in ext.bursts:
-            cal = loc.calibration
-            assert cal is not None  # an extension's bursts join calibrated locations (checked by its plan)
-            put_bursts(db, store, loc, root, ext.bursts[loc.label], (cal.image_width, cal.image_height), staged)
         if u.study is not None:
             apply_averaging(loc, u.study.averaging)
             apply_filters(loc, u.study.filters)

@@ -8,7 +8,7 @@ the server's job runner or, with `VANTAGE_QUEUE=procrastinate`, in a `vantage wo
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -196,9 +196,12 @@ def study_still_holds(used: dict[str, Any] | None, now: dict[str, Any]) -> str |
 
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
                     resample: int = resampling.DEFAULT_GROUPS,
-                    progress: Callable[[float, str], None] | None = None) -> None:
+                    progress: Callable[[float, str], None] | None = None,
+                    frames: Mapping[str, dict[str, list[Path]]] | None = None) -> None:
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
+    `frames` (label → stop → frame files, in frame order): a location's burst frames read from these files
+    instead of its stored ones (an extension's, whose image rows are written after the re-solve).
 
     Own calibrations: a location whose exclusions do not change keeps its stored own solve (`resolve_own.own_solve`);
     with `exclude` None every one is solved again. Poses, ΔY, registrations and hand-eye are redone where the
@@ -229,7 +232,9 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     # fresh import would store as solved now.
     recompute = None if mode == "shared" or exclude is None or coupled else set(overrides) | solved
     store = ImageStore(data_dir)
-    bursts = {loc.label: _stored_bursts(loc, store) for loc in located if loc.burst_frames}
+    given = frames or {}
+    bursts = {loc.label: given[loc.label] if loc.label in given else _stored_bursts(loc, store)
+              for loc in located if loc.label in given or loc.burst_frames}
     inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot)
     by_label = {loc.label: loc for loc in located}
 
