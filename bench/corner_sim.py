@@ -36,6 +36,19 @@ def draw_views(sc: Scene, k: int, noise_seed: int, sigma_px: float = CORNER_SIGM
                                obj) for v in sc.views[k]]
 
 
+def joint_views(sc: Scene, noise_seed: int, partial: bool = False) -> list[ViewCorrespondence]:
+    """Every location's views (corners px, board mm) with one draw of corner noise each, named "k/stop" for
+    one joint calibration; `partial`: every other view of the third location without its first 20 corners
+    (views of unequal corner counts)."""
+    from dataclasses import replace
+
+    views = [replace(v, name=f"{k}/{v.name}") for k in range(len(sc.labels)) for v in draw_views(sc, k, noise_seed)]
+    if partial:
+        views = [replace(v, object_points_mm=v.object_points_mm[20:], image_points_px=v.image_points_px[20:])
+                 if v.name.startswith("2/") and i % 2 else v for i, v in enumerate(views)]
+    return views
+
+
 def true_delta_y_mean(sc: Scene, k: int) -> float:
     """True ΔY (mean over the stops, mm) of location `k`."""
     return float(np.mean(geometry.location_delta_y(sc.board, geometry.invert(sc.world_from_cam[k]),

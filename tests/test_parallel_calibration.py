@@ -3,8 +3,6 @@ the locations put under the shared model on threads give every figure equal to t
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from bench import corner_sim
@@ -21,14 +19,7 @@ OPTIONS = CalibrationOptions()
 def _joint_views(partial: bool) -> list:
     """The demo's 6 locations × 8 stops of corners (px, board mm), named "k/stop"; `partial`: every other view
     of the third location without its first 20 corners (views of unequal corner counts)."""
-    sc = corner_sim.scene(4)
-    views = [dataclasses.replace(v, name=f"{k}/{v.name}") for k in range(len(sc.labels))
-             for v in corner_sim.draw_views(sc, k, 11)]
-    if partial:
-        views = [dataclasses.replace(v, object_points_mm=v.object_points_mm[20:],
-                                     image_points_px=v.image_points_px[20:])
-                 if v.name.startswith("2/") and i % 2 else v for i, v in enumerate(views)]
-    return views
+    return corner_sim.joint_views(corner_sim.scene(4), 11, partial)
 
 
 @pytest.mark.parametrize("partial", [False, True])

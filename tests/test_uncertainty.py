@@ -256,15 +256,8 @@ def _demo_joint(partial: bool):
 
 @functools.cache
 def _demo_joint_solved(partial: bool):
-    import dataclasses
-
     sc = corner_sim.scene(4)
-    views = [dataclasses.replace(v, name=f"{k}/{v.name}") for k in range(len(sc.labels))
-             for v in corner_sim.draw_views(sc, k, 11)]
-    if partial:
-        views = [dataclasses.replace(v, object_points_mm=v.object_points_mm[20:],
-                                     image_points_px=v.image_points_px[20:])
-                 if v.name.startswith("2/") and i % 2 else v for i, v in enumerate(views)]
+    views = corner_sim.joint_views(sc, 11, partial)
     full = calibrate(views, sc.model.image_size, OPTIONS)
     return sc.board, full, resampling.resample_calibration(full), [v for v in views if v.name.startswith("2/")]
 
