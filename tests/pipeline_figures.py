@@ -8,16 +8,14 @@ orchestration left every figure as it was.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import sys
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tests.sessions_support import make_simulated_session, wait_for_job
+from tests.sessions_support import make_simulated_session, wait_for_job, zip_of
 
 #: Keys whose values are timings, identities or times, not figures of the analysis; and the filter study's
 #: recommendation (`best`, `is_best`, a location's `best_filter`): the cheapest filter within the leader's
@@ -49,14 +47,6 @@ def figures(doc: Any) -> Any:
     if isinstance(doc, float) and math.isfinite(doc) and doc != 0.0:
         return float(f"{doc:.10g}")
     return doc
-
-
-def zip_of(files: dict[str, bytes]) -> bytes:
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name, data in files.items():
-            z.writestr(name, data)
-    return buf.getvalue()
 
 
 def folder_files(folder: Path) -> dict[str, bytes]:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import io
 import time
+import zipfile
 from pathlib import Path
+from typing import Any
 
 from vantage.core.simulate import Scenario, simulate_session, with_overrides
 
@@ -44,3 +47,18 @@ def exclude_views(client, session_id: int, label: str, stops: list[str]) -> tupl
     job = wait_for_job(client, accepted["job_url"])
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     return job, next(loc for loc in report["locations"] if loc["label"] == label)
+
+
+def zip_of(files: dict[str, bytes | str]) -> bytes:
+    """A zip archive holding `files` (name in the archive → bytes, or text written as UTF-8)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def post_extension(client: Any, session_id: int, files: dict[str, bytes | str]) -> Any:
+    """POST a zip of `files` as an extension of session `session_id`; the response (202 with the job, or a 4xx)."""
+    return client.post(f"/api/v1/sessions/{session_id}/extend",
+                       files={"archive": ("x.zip", zip_of(files), "application/zip")})

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from tests.sessions_support import exclude_views, wait_for_job
+from tests.sessions_support import exclude_views, post_extension, wait_for_job
 from vantage.core.handeye import rotation_angle_deg
 from vantage.store.models import HandEye, RobotPose, Session
 
@@ -287,12 +287,7 @@ def test_extension_adds_a_robot_to_a_stored_session(client, robot_session, db_fa
     assert all(loc["handeye"] is None for loc in first["locations"])
 
     def extend(files: dict[str, bytes]):
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w") as z:
-            for name, data in files.items():
-                z.writestr(name, data)
-        return client.post(f"/api/v1/sessions/{sid}/extend",
-                           files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
+        return post_extension(client, sid, files)
 
     robot_csv = (folder / "robot.csv").read_bytes()
     refused = extend({"robot.csv": robot_csv})  # no convention anywhere yet

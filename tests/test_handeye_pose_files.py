@@ -15,7 +15,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 from sqlalchemy import func, select
 
-from tests.sessions_support import wait_for_job
+from tests.sessions_support import post_extension, wait_for_job
 from vantage.core import handeye_checks as hc
 from vantage.core.robot_pose_files import capture_order, detect_format, read_matrix_poses, read_pose_file
 from vantage.core.simulate import build_scene, scenario_from_dict
@@ -211,11 +211,7 @@ def test_a_bad_pose_file_declaration_is_a_422(client, db_factory, case: str, exp
 
 
 def _extend(client, sid: int, files: dict[str, bytes | str]) -> dict:
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name, data in files.items():
-            z.writestr(name, data)
-    r = client.post(f"/api/v1/sessions/{sid}/extend", files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
+    r = post_extension(client, sid, files)
     assert r.status_code == 202, r.text
     return wait_for_job(client, r.json()["job_url"])
 

@@ -13,7 +13,7 @@ from pathlib import PurePosixPath
 import numpy as np
 import pytest
 
-from tests.sessions_support import exclude_views, wait_for_job
+from tests.sessions_support import exclude_views, post_extension, wait_for_job
 from vantage.core.board import Board
 from vantage.core.joint_tracker import TRACKER_SIGMA_MM
 from vantage.core.robot_pose import FlangePoses
@@ -138,15 +138,6 @@ def test_a_declared_sigma_without_a_joint_adjustment_is_said_to_weigh_nothing() 
     assert unweighted_sigma_note(undeclared, sequential, poses) is None
 
 
-def _extend(client, session_id: int, files: dict[str, bytes]):
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as z:
-        for name, data in files.items():
-            z.writestr(name, data)
-    return client.post(f"/api/v1/sessions/{session_id}/extend",
-                       files={"archive": ("x.zip", buf.getvalue(), "application/zip")})
-
-
 def _tracker_blocks(client, session_id: int) -> list[dict]:
     report = client.get(f"/api/v1/sessions/{session_id}/report").json()
     return [loc["handeye"]["adjustment"]["tracker"] for loc in report["locations"]]
@@ -176,12 +167,12 @@ def test_an_extension_declares_the_sigma_stored_and_read_back_by_the_re_solve(cl
     sid = r.json()["session_id"]
     assert all(t["tracker_sigma_source"].startswith("assumed") for t in _tracker_blocks(client, sid))
     tracker_csv = (folder / "tracker.csv").read_bytes()
-    bad = _extend(client, sid, {"tracker.csv": tracker_csv,
+    bad = post_extension(client, sid, {"tracker.csv": tracker_csv,
                                 "session.json": json.dumps({"tracker": {"sigma_mm": -1}}).encode()})
     assert bad.status_code == 422 and "tracker.sigma_mm: Input should be greater than 0" in bad.json()["detail"]
     with db_factory() as db:
         assert db.get(SessionRow, sid).tracker_sigma_mm is None
-    r = _extend(client, sid, {"tracker.csv": tracker_csv,
+    r = post_extension(client, sid, {"tracker.csv": tracker_csv,
                               "session.json": json.dumps({"tracker": {"sigma_mm": 0.05}}).encode()})
     assert r.status_code == 202, r.text
     job = wait_for_job(client, r.json()["job_url"])
