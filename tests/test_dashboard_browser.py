@@ -44,7 +44,8 @@ RECORD_PROGRESS = """() => {
     log.push({ t: performance.now(), hidden: box.hidden, phase: document.getElementById("phase").textContent,
                step: document.getElementById("step").textContent,
                up: document.getElementById("upload-progress").value, job: document.getElementById("job-progress").value,
-               error: document.getElementById("upload-error").textContent });
+               error: document.getElementById("upload-error").textContent,
+               lines: [...document.querySelectorAll("#step-times li")].map((li) => li.textContent) });
     sessionStorage.setItem("upload-log", JSON.stringify(log));
   };
   sessionStorage.removeItem("upload-log");
@@ -76,6 +77,7 @@ class Uploaded:
     session_id: int
     final_url: str
     log: list[dict[str, Any]]  # every change of the progress box, oldest first
+    answers: list[dict[str, Any]]  # every answer of the job's endpoint the page read, oldest first
     accepted: dict[str, Any]  # the 202 body of the import request
     request_headers: dict[str, str]
     problems: list[str]
@@ -86,10 +88,19 @@ class Uploaded:
 def uploaded(module_server: LiveServer, module_browser: Any, simulated: Any) -> Uploaded:  # noqa: F811
     """A 3-location × 6-stop simulated session uploaded through /upload; what the page showed on the way."""
     _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    answers: list[dict[str, Any]] = []
+
+    def job_answer(route: Any) -> None:  # passed through unchanged; kept to compare the bar with
+        answer = route.fetch()
+        answers.append(answer.json())
+        route.fulfill(response=answer)
+
     with watched_page(module_browser) as watched:
         page = watched.page
         stub_viewer(page, module_server)  # the upload ends on the session page
+        page.route(re.compile(r"/api/v1/jobs/[0-9a-f]{32}$"), job_answer)
         page.goto(f"{module_server.url}/upload")
+        assert page.evaluate("localStorage.getItem('vantage-stage-shares')") is None  # the bar is the job's own
         page.evaluate(RECORD_PROGRESS)
         page.set_input_files("#archive", str(zip_path))
         start = time.monotonic()
@@ -106,7 +117,7 @@ def uploaded(module_server: LiveServer, module_browser: Any, simulated: Any) -> 
         seconds = time.monotonic() - start
         log = json.loads(page.evaluate("sessionStorage.getItem('upload-log')") or "[]")
         _wait_for_charts(page)
-        return Uploaded(int(page.url.rsplit("/", 1)[1]), page.url, log, accepted, response.request.headers,
+        return Uploaded(int(page.url.rsplit("/", 1)[1]), page.url, log, answers, accepted, response.request.headers,
                         unexpected_errors(watched, module_server), seconds)
 
 
@@ -140,10 +151,18 @@ def test_upload_through_the_form_shows_progress_and_opens_the_session(uploaded: 
     jobs = [e["job"] for e in log]
     assert ups == sorted(ups) and ups[-1] == 1.0
     assert jobs == sorted(jobs) and jobs[-1] == 1.0
-    # The job bar moved through intermediate values, not straight from 0 to 1.
-    assert len({j for j in jobs if 0.0 < j < 1.0}) >= 2, jobs
-    analysing_steps = {e["step"] for e in log if e["phase"] == "Analysing"}
-    assert any("detecting the board" in s for s in analysing_steps), analysing_steps
+    # The job bar shows the job's progress as the page read it (never going back): every value the running job
+    # answered, and nothing else, between 0 and 1. How many answers fall within the job depends on the machine's
+    # speed against the page's 0.4 s poll; test_progress_stages_browser moves the bar through fixed answers.
+    running = [a["progress"] for a in uploaded.answers if a["status"] == "running"]
+    expected = {max(running[: k + 1]) for k in range(len(running))} - {0.0, 1.0}
+    assert {j for j in jobs if 0.0 < j < 1.0} == expected, (jobs, running)
+    assert uploaded.answers[-1]["status"] == "done"
+    # One line per stage the job passed, from the job's own record, however short a stage was against a poll.
+    names = [line.rsplit(": ", 1)[0].split(" (")[0] for line in log[-1]["lines"]]
+    assert names[0] == "Upload" and "detecting the board" in names, log[-1]["lines"]
+    job_lines = [n for n in names[1:] if n != "Waiting for the analysis to start"]
+    assert job_lines == [s["stage"] for s in uploaded.answers[-1]["stages"]], (names, uploaded.answers[-1]["stages"])
     assert all(e["error"] == "" for e in log)
     job = _api(module_server, uploaded.accepted["job_url"])
     assert job["status"] == "done" and job["progress"] == 1.0

@@ -29,11 +29,15 @@ def _answer(status: str, step: str, stages: list[dict[str, Any]] | None, progres
             "started_at": "2026-12-24T05:00:00Z", "finished_at": None, "worker": "cell:1"}
 
 
+LINES = "() => [...document.querySelectorAll('#step-times li')].map((li) => li.textContent)"
+
+
 def _lines_after(page: Any, server: LiveServer, tmp_path: Path, answers: list[dict[str, Any]],
-                 hold_first_ms: int = 0) -> list[list[str]]:
+                 hold_first_ms: int = 0, probe: str = LINES) -> list[Any]:
     """Upload a file; the server's 202 and the job's answers are `answers`, one per poll (the last repeated),
-    the first held back `hold_first_ms`. The step lines after each answer was drawn."""
-    seen: list[list[str]] = []
+    the first held back `hold_first_ms`. What `probe` (by default the step lines) reads after each answer was
+    drawn."""
+    seen: list[Any] = []
     served = {"n": 0}
 
     def accept(route: Any) -> None:
@@ -43,8 +47,7 @@ def _lines_after(page: Any, server: LiveServer, tmp_path: Path, answers: list[di
     def job(route: Any) -> None:
         k = served["n"]
         if k > 0:  # the page drew the previous answer before it asked again
-            seen.append(page.evaluate("() => [...document.querySelectorAll('#step-times li')]"
-                                      ".map((li) => li.textContent)"))
+            seen.append(page.evaluate(probe))
         served["n"] = k + 1
         if k == 0 and hold_first_ms:
             page.wait_for_timeout(hold_first_ms)
@@ -59,7 +62,7 @@ def _lines_after(page: Any, server: LiveServer, tmp_path: Path, answers: list[di
     page.set_input_files("#archive", str(archive))
     page.click("#upload-button")
     page.wait_for_url(re.compile(r"#done$"), timeout=60_000)
-    seen.append(page.evaluate("() => [...document.querySelectorAll('#step-times li')].map((li) => li.textContent)"))
+    seen.append(page.evaluate(probe))
     return seen
 
 
@@ -122,3 +125,16 @@ def test_the_wait_line_does_not_count_the_jobs_stages(module_browser: Any, modul
     assert _names(last)[:2] == ["Upload", "Waiting for the analysis to start"], last
     assert _seconds(last, "Waiting for the analysis to start") == 0.0, last
     assert _seconds(last, "detecting the board") == 20.0, last
+
+
+def test_the_job_bar_moves_with_the_jobs_progress_and_never_back(
+        module_browser: Any, module_server: LiveServer, tmp_path: Path) -> None:  # noqa: F811
+    steps = [_stage("unpacking the zip", 0.2), _stage("detecting the board", 1.0, "detecting the board: 5/8")]
+    answers = [_answer("running", "detecting the board: 5/8", steps, progress=p) for p in (0.2, 0.5, 0.4, 0.8)]
+    answers.append(_answer("done", "done", steps, progress=1.0))
+    with watched_page(module_browser) as watched:
+        bars = _lines_after(watched.page, module_server, tmp_path, answers,
+                            probe="() => document.getElementById('job-progress').value")
+    # no stage shares remembered in this new browser context: the bar is the job's own progress, held at its
+    # highest (0.4 after 0.5 leaves it at 0.5)
+    assert bars == [pytest.approx(x) for x in (0.2, 0.5, 0.5, 0.8, 1.0)], bars
