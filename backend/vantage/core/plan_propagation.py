@@ -25,8 +25,9 @@ from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
 
-#: Visibility problems in the order they are checked (the first failing one is reported per stop).
-PROBLEMS = ("behind", "back", "frame", "oblique", "small")
+#: Visibility problems in the order they are checked (the first failing one is reported per stop); "unposed"
+#: is not a check of `survey`: a stop the import did not pose at a session's own location (`planner.posed_visibility`).
+PROBLEMS = ("behind", "back", "frame", "oblique", "small", "unposed")
 #: Samples of the joint Gaussian behind a measured overall's spread (MC error of its sd ≈ 4 %).
 _JOINT_SAMPLES = 256
 #: E[r] of r ~ χ(3), the length of a 3-D unit Gaussian.

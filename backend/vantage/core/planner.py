@@ -117,6 +117,7 @@ _STOP_PROBLEMS = {
     "frame": ("the board leaves the image (clearance {lo}…{hi} px, needs ≥ {limit} px)", True),
     "oblique": ("the board is seen too obliquely ({lo}…{hi}°, limit {limit}°)", True),
     "small": ("the squares are too small ({lo}…{hi} px, needs ≥ {limit} px)", True),
+    "unposed": ("the import did not pose the board here (not detected, or excluded)", False),
 }
 
 
@@ -132,6 +133,28 @@ def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str
 
 def _limits(limits: VisibilityLimits) -> tuple[float, float, float, int]:
     return limits.margin_px, limits.max_obliquity_deg, limits.min_square_px, limits.min_stops
+
+
+def posed_visibility(code: NDArray[np.int_], normal: NDArray[np.float64], candidates: Sequence[Candidate],
+                     stop_ids: Sequence[str]) -> NDArray[np.int_]:
+    """`survey`'s `code` (C, M) with the stops each candidate's import posed (`Candidate.posed_stops`) as its
+    visible ones: a posed stop that failed only a limit (frame, oblique, small) is visible (−1) where its
+    normal equations were formed (`normal` (C, M, K, K), non-zero pose block), a stop not posed gets
+    "unposed"; behind and back stay. Candidates without `posed_stops` keep their code. The import posed
+    views the limits refuse (squares of 6–8 px against `min_square_px` 8 on renders): left out, their
+    location's predicted error averaged fewer, better-posed views than the measurement did."""
+    rows = [c for c, cand in enumerate(candidates) if cand.posed_stops is not None]
+    if not rows:
+        return code
+    out = code.copy()
+    index = {s: m for m, s in enumerate(stop_ids)}
+    unposed = prop.PROBLEMS.index("unposed")
+    for c in rows:
+        posed = np.zeros(len(stop_ids), dtype=bool)
+        posed[[index[s] for s in candidates[c].posed_stops or () if s in index]] = True
+        limited = (code[c] >= prop.PROBLEMS.index("frame")) & (normal[c, :, 0, 0] > 0)
+        out[c] = np.where(posed & limited, -1, np.where(~posed & (code[c] < 0), unposed, code[c]))
+    return out
 
 
 def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
@@ -156,6 +179,7 @@ def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel,
                                          board.object_points(), (board.rows, board.cols), board.centre_board(),
                                          _limits(limits), cols, tie)
         normal = weigh_normal(noise.shape, normal, R, t, cell.model.fx, board.square_mm, board.centre_board())
+        code = posed_visibility(code, normal, pool[lo:lo + CHUNK], cell.stop_ids)
         ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
         if len(ok):
             S = prop.intrinsics_information(normal[ok], code[ok] < 0)
@@ -199,6 +223,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
                                                      board.centre_board(), _limits(limits), None if known else cols,
                                                      tie)
         normal = weigh_normal(noise.shape, normal, R[sl], t[sl], cell.model.fx, board.square_mm, board.centre_board())
+        code[sl] = posed_visibility(code[sl], normal, candidates[sl], cell.stop_ids)
         here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops)
         if len(here) == 0:
             continue

@@ -96,11 +96,17 @@ class Cell:
 
 @dataclass(frozen=True)
 class Candidate:
-    """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid)."""
+    """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid).
+
+    `posed_stops`: at a session's own location, the stop ids its import posed (detected, not excluded); its
+    visible stops are then those of them in front of the camera with the board facing it, whatever the
+    planner's visibility limits say (the import measured them; `planner.posed_visibility`). None: the limits
+    decide (a pose not yet measured)."""
 
     world_from_cam: Mat4
     d_mm: float | None = None
     label: str | None = None
+    posed_stops: tuple[str, ...] | None = None
 
 
 @dataclass
