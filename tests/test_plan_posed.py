@@ -1,0 +1,71 @@
+"""A session's own locations are predicted over the stops their import posed (`planner.posed_visibility`): a
+posed stop the visibility limits refuse counts (the detector found squares the limit calls too small), a stop
+not posed does not, with its reason. Lengths mm, the default scenario's cell, seed 4."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vantage.core import planner
+from vantage.core.simulate import Scenario, build_scene
+
+
+@pytest.fixture(scope="module")
+def cell_and_pool():
+    scene = build_scene(Scenario(), 4)
+    cell = planner.Cell(scene.model, scene.board, np.array(scene.world_from_board), tuple(scene.stop_ids))
+    pool = [planner.Candidate(np.asarray(T), float(d), label)
+            for T, d, label in zip(scene.world_from_cam, scene.d_mm, scene.labels, strict=True)]
+    return cell, pool
+
+
+def _posed(pool, stops):
+    return [replace(c, posed_stops=tuple(stops)) for c in pool]
+
+
+def _strict_limit(cell, pool, noise) -> float:
+    """A `min_square_px` that refuses at least one stop of some location but leaves every location usable."""
+    for limit in np.linspace(8.0, 40.0, 65):
+        got = planner.predict_candidates(cell, pool, noise, planner.VisibilityLimits(min_square_px=float(limit)),
+                                         pool=pool)
+        if all(p.usable for p in got) and any(p.visible_stops < len(cell.stop_ids) for p in got):
+            return float(limit)
+    raise AssertionError("no square limit refuses a stop and keeps every location usable")
+
+
+@pytest.mark.parametrize("mode", ["shared", "known"])
+def test_a_posed_stop_the_limits_refuse_is_predicted_as_posed(cell_and_pool, mode) -> None:
+    cell, pool = cell_and_pool
+    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics=mode)
+    strict = planner.VisibilityLimits(min_square_px=_strict_limit(cell, pool, noise))
+    refused = planner.predict_candidates(cell, pool, noise, strict, pool=pool)
+    posed_pool = _posed(pool, cell.stop_ids)
+    posed = planner.predict_candidates(cell, posed_pool, noise, strict, pool=posed_pool)
+    every = planner.predict_candidates(cell, pool, noise, replace(strict, min_square_px=0.0), pool=pool)
+    for r, p, e in zip(refused, posed, every, strict=True):
+        assert p.visible_stops == e.visible_stops == len(cell.stop_ids)
+        assert p.overall_mm == pytest.approx(e.overall_mm, rel=1e-12)
+        assert p.overall_p90_mm == pytest.approx(e.overall_p90_mm, rel=1e-12)
+    # the limit alone predicts fewer stops and other figures where it refuses one
+    short = [k for k, r in enumerate(refused) if r.visible_stops < len(cell.stop_ids)]
+    assert short and all(refused[k].overall_mm != pytest.approx(posed[k].overall_mm, rel=1e-6) for k in short)
+
+
+def test_a_stop_not_posed_is_left_out_with_its_reason(cell_and_pool) -> None:
+    cell, pool = cell_and_pool
+    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics="known")
+    dropped = cell.stop_ids[2]
+    kept = tuple(s for s in cell.stop_ids if s != dropped)
+    got = planner.predict_candidate(cell, replace(pool[1], posed_stops=kept), noise)
+    assert got.visible_stops == len(kept) and got.visible_stop_ids == list(kept)
+    assert any(r == f"stop {dropped}: the import did not pose the board here (not detected, or excluded)"
+               for r in got.reasons)
+    # the same as a cell without that stop
+    index = [cell.stop_ids.index(s) for s in kept]
+    fewer = planner.Cell(cell.model, cell.board, cell.world_from_board[index], kept)
+    alone = planner.predict_candidate(fewer, pool[1], noise)
+    assert got.overall_mm == pytest.approx(alone.overall_mm, rel=1e-12)
+    assert got.ex_mm == pytest.approx(alone.ex_mm, rel=1e-12)
