@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from vantage.core import planner
+from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.core.simulate import Scenario, build_scene
 
 
@@ -45,7 +46,7 @@ def test_a_posed_stop_the_limits_refuse_is_predicted_as_posed(cell_and_pool, mod
     posed_pool = _posed(pool, cell.stop_ids)
     posed = planner.predict_candidates(cell, posed_pool, noise, strict, pool=posed_pool)
     every = planner.predict_candidates(cell, pool, noise, replace(strict, min_square_px=0.0), pool=pool)
-    for r, p, e in zip(refused, posed, every, strict=True):
+    for p, e in zip(posed, every, strict=True):
         assert p.visible_stops == e.visible_stops == len(cell.stop_ids)
         assert p.overall_mm == pytest.approx(e.overall_mm, rel=1e-12)
         assert p.overall_p90_mm == pytest.approx(e.overall_p90_mm, rel=1e-12)
@@ -69,3 +70,37 @@ def test_a_stop_not_posed_is_left_out_with_its_reason(cell_and_pool) -> None:
     alone = planner.predict_candidate(fewer, pool[1], noise)
     assert got.overall_mm == pytest.approx(alone.overall_mm, rel=1e-12)
     assert got.ex_mm == pytest.approx(alone.ex_mm, rel=1e-12)
+
+
+def test_a_session_plans_its_own_locations_over_their_posed_stops() -> None:
+    """From measured locations (exact poses, default scene): a stop one location did not pose leaves its row
+    and the shared pool; the strict square limit, which refuses stops the others posed, changes no own row."""
+    scene = build_scene(Scenario(), 4)
+    dropped = scene.stop_ids[3]
+
+    def measured(k: int, label: str) -> MeasuredLocation:
+        cam_from_world = planner.invert(scene.world_from_cam[k])
+        return MeasuredLocation(
+            label=label, d_mm=float(scene.d_mm[k]), is_reference=k == 0,
+            cam_from_board={s: cam_from_world @ T for s, T in zip(scene.stop_ids, scene.world_from_board, strict=True)
+                            if not (k == 2 and s == dropped)},
+            tracker_from_cam=scene.tracker_from_world @ scene.world_from_cam[k], overall_error_mm=None,
+            delta_y_mean_mm=None, residual_sq_px2=1.0, n_corners=88 * 8)
+
+    locations = [measured(k, label) for k, label in enumerate(scene.labels)]
+    kwargs = dict(dist_model="k1k2p1p2k3", tracker_noise_mm=0.02, corner_noise_px=0.021, samples=3)
+    loose = plan_measured(scene.model, scene.board, locations, **kwargs,
+                          limits=planner.VisibilityLimits(min_square_px=0.0))
+    strict = plan_measured(scene.model, scene.board, locations, **kwargs,
+                           limits=planner.VisibilityLimits(min_square_px=30.0))
+    rows = {r["label"]: r for r in strict["own_locations"]["rows"]}
+    assert all(r["usable"] for r in rows.values())
+    for a in loose["own_locations"]["rows"]:
+        assert rows[a["label"]]["predicted_overall_mm"] == pytest.approx(a["predicted_overall_mm"], rel=1e-12)
+    # the limit refuses own stops here: a location predicted with it alone differs
+    pool = [planner.Candidate(np.asarray(T), float(d), label)
+            for T, d, label in zip(scene.world_from_cam, scene.d_mm, scene.labels, strict=True)]
+    cell = planner.Cell(scene.model, scene.board, np.array(scene.world_from_board), tuple(scene.stop_ids))
+    by_limit = planner.predict_candidates(cell, pool, planner.NoiseModel(corner_noise_px=0.021),
+                                          planner.VisibilityLimits(min_square_px=30.0), pool=pool)
+    assert any(p.visible_stops < len(scene.stop_ids) for p in by_limit)

@@ -10,7 +10,9 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
 * **Visibility** of each stop (`VisibilityLimits`): the board in front of the camera, its printed side
   towards it, its whole outline (squares plus margin) at least `margin_px` inside the image, its normal
   at most `max_obliquity_deg` from the line of sight, and its smallest projected square side at least
-  `min_square_px`. A candidate that sees fewer than `min_stops` stops is unusable, with the reasons.
+  `min_square_px`. A candidate that sees fewer than `min_stops` stops is unusable, with the reasons. A
+  session's own location (`Candidate.posed_stops`) sees the stops its import posed instead
+  (`posed_visibility`): the limits forecast detection, there it was measured.
 * **ΔY** in closed form for any pose: Δy_i = (y_p1 + y_p2) − (y_p3 + y_p4) is linear in the corners, and
   the camera translation cancels (two corners minus two), so Δy_i = r_y · (R_wb,i · D) with r_y the
   camera's y axis in the world (row 1 of cam_from_world), R_wb,i the stop's world_from_board rotation
