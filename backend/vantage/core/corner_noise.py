@@ -143,3 +143,44 @@ def weigh_normal(shape: NoiseShape | None, normal: F64, R: F64, t: F64, fx_px: f
     g = shape.factor(*view_geometry(R, t, fx_px, square_mm, centre_board))
     out: F64 = normal / (g**2)[..., None, None]
     return out
+
+
+def variance_factors(shape: NoiseShape | None, R: F64, t: F64, fx_px: float, square_mm: float,
+                     centre_board: F64) -> F64 | None:
+    """g² (C, M) of each stop (`weigh_normal`'s divisor; R (C, M, 3, 3), t (C, M, 3) cam_from_board mm, fx px,
+    square mm, board centre (3,) board frame mm); None when `shape` is None or flat (g = 1 everywhere)."""
+    if shape is None or shape.flat:
+        return None
+    g = shape.factor(*view_geometry(R, t, fx_px, square_mm, centre_board))
+    out: F64 = g**2
+    return out
+
+
+def unweighted_information(weighed: F64, g2: F64, visible: NDArray[np.bool_]) -> tuple[F64, F64]:
+    """(S_u, W), (C, p, p) each, of the intrinsics of an UNWEIGHTED least-squares solve (OpenCV's, the import's)
+    of stops whose corners have σ = σ_pooled·g: S_u = Σ_v S_v its information per unit σ² and W = Σ_v g_v²·S_v
+    the spread its residuals' noise puts there (S_v a stop's Schur complement, the poses eliminated,
+    `plan_propagation.intrinsics_information`), from `weigh_normal`'s normal equations (C, M, K, K, each stop's
+    divided by its g²), `g2` (C, M) and `visible` (C, M)."""
+    from vantage.core.plan_propagation import intrinsics_information
+
+    unweighed = weighed * g2[..., None, None]
+    return (intrinsics_information(unweighed, visible),
+            intrinsics_information(unweighed * g2[..., None, None], visible))
+
+
+def sandwich_covariance(information: F64, spread: F64) -> F64:
+    """(C, p, p) covariance of the intrinsics of the unweighted solve per unit pooled σ² (px² per unit² of
+    fx fy cx cy px and the distortion): S_u⁻¹·W·S_u⁻¹ of `unweighted_information`'s (S_u, W), each (C, p, p)
+    with what the other locations add. The weighted-least-squares (Σ S_v / g_v²)⁻¹ that dividing the normal
+    equations by g² gives is the covariance of a solve that weighs each view by 1/g², which the import's does
+    not: by Gauss–Markov it is the smaller of the two, so it under-predicted the shared intrinsics' share of
+    every location's error wherever σ differs between views. Inverted after scaling S_u to a unit diagonal
+    (its columns span px and dimensionless distortion terms); a singular S_u gives its pseudo-inverse (the
+    caller flags such candidates by the condition of the Schur complement)."""
+    scale = np.sqrt(np.clip(np.einsum("cii->ci", information), 1e-300, None))
+    outer = scale[:, :, None] * scale[:, None, :]
+    inv = np.linalg.pinv(information / outer, hermitian=True) / outer
+    out: F64 = inv @ spread @ inv
+    out = 0.5 * (out + np.swapaxes(out, -1, -2))
+    return out

@@ -235,7 +235,8 @@ def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
 
 
 def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_board: F64, ref_from_cam: F64,
-                      intrinsics: bool, pooled_information: F64 | None) -> tuple[F64, F64, F64]:
+                      intrinsics: bool, pooled_information: F64 | None,
+                      intrinsics_covariance: F64 | None = None) -> tuple[F64, F64, F64]:
     """(Σ (C, 3M, 3M) of the visible board centres in the ref frame per unit corner variance, mm²·px⁻²;
     cond (C,) of the intrinsics' Schur complement; R·c_board (C, M, 3) mm). Arguments as `propagate`."""
     C, M = visible.shape
@@ -265,6 +266,8 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         good = np.isfinite(cond) & (cond < 1e14)
         Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
         S_inv = np.linalg.inv(Sn) / outer
+        if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
+            S_inv = np.where(good[:, None, None], intrinsics_covariance, S_inv)
         H = (gC @ np.swapaxes(B, -1, -2)).reshape(C, 3 * M, -1)       # (C, 3M, p)
         Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
         cond = np.where(good, cond, np.inf)
@@ -399,8 +402,8 @@ def joint_sample(root: F64, weights: F64) -> F64:
 
 
 def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
-                   sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None
-                   ) -> tuple[F64, F64, F64, F64]:
+                   sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None,
+                   intrinsics_covariance: F64 | None = None) -> tuple[F64, F64, F64, F64]:
     """The first-order model of the registration's residuals, arguments as `propagate`: (Σ (C, 3M, 3M) mm² of
     the visible board centres in the ref frame with the tracker noise, zero rows for the other stops; P
     (C, 3M, 3M) the registration's projection, so the residuals' covariance is P·Σ·Pᵀ; `mask` (C, M) 1 for
@@ -408,7 +411,7 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
     M = visible.shape[1]
     mask = visible.astype(np.float64)
     Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
-                                                pooled_information)
+                                                pooled_information, intrinsics_covariance)
     m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
     Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
     Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
@@ -418,8 +421,8 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
 
 
 def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
-              sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None
-              ) -> dict[str, F64]:
+              sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None = None,
+              intrinsics_covariance: F64 | None = None) -> dict[str, F64]:
     """First-order Ex, Ey, Ez, overall and the overall's spread (mm) per candidate, (C,) arrays.
 
     `normal` (C, M, 6 + p, 6 + p): `survey`'s normal equations; `R`, `t` (C, M, …) cam_from_board;
@@ -428,9 +431,11 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     what the other locations of a shared calibration add to each candidate's own information on the
     intrinsics (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number
     of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
-    need ≥ 1 visible stop; the caller discards those with too few.
+    need ≥ 1 visible stop; the caller discards those with too few. `intrinsics_covariance` (C, p, p), per unit
+    corner variance: the intrinsics' covariance to use in place of the inverse of that information (the
+    unweighted solve's under σ per view, `corner_noise.sandwich_covariance`; None: the inverse).
     """
     Sigma, P, mask, cond = residual_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
-                                          tracker_noise_mm, intrinsics, pooled_information)
+                                          tracker_noise_mm, intrinsics, pooled_information, intrinsics_covariance)
     root = residual_root(Sigma, P, mask)
     return {**_error_statistics(root, mask), **band(root, mask), "cond": cond}

@@ -20,7 +20,8 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   ΔY is taken over every stop (visible or not), as the simulator's ground truth does.
 * **Detection error** by first-order propagation: corners with independent Gaussian noise σ px per
   image axis (σ = corner_noise_px / √averaging_n; times g of each view with `noise.shape`, `core.corner_noise`:
-  each stop's JᵀJ divided by g²) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
+  each stop's JᵀJ divided by g², the intrinsics' covariance then the unweighted solve's,
+  `corner_noise.sandwich_covariance`) → the Gauss–Newton covariance σ²(JᵀJ)⁻¹ of every
   visible stop's pose, jointly with the intrinsics as the import solves them: `intrinsics="shared"`
   (the import's default: one model estimated from every location's views, each location's poses its
   own, so the intrinsics' information is the candidate's own plus that of the session's other
@@ -54,7 +55,7 @@ from numpy.typing import NDArray
 
 from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
-from vantage.core.corner_noise import weigh_normal
+from vantage.core.corner_noise import sandwich_covariance, unweighted_information, variance_factors, weigh_normal
 from vantage.core.planner_budget import CHUNK
 from vantage.core.planner_budget import PlanBudget as PlanBudget
 from vantage.core.planner_budget import PlanStoppedError as PlanStoppedError
@@ -190,6 +191,59 @@ def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel,
     return None if total is None else total * ((L - 1) / n)
 
 
+def pooled_spread(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """What the other L − 1 locations of a shared solve add to `corner_noise.unweighted_information`'s (S_u, W),
+    each (p, p): (L − 1) × the means over the usable poses of `pool` (as `pooled_information`, whose weighted
+    sum it replaces when σ differs between views); None where `pooled_information` is None or the shape is
+    flat."""
+    if noise.intrinsics != "shared" or not pool or noise.shape is None or noise.shape.flat:
+        return None
+    L = noise.shared_locations if noise.shared_locations is not None else len(pool)
+    if L <= 1:
+        return None
+    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
+    board = cell.board
+    sums, n = None, 0
+    for lo in range(0, len(pool), CHUNK):
+        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + CHUNK]])
+        T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
+        R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
+        code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
+                                         board.object_points(), (board.rows, board.cols), board.centre_board(),
+                                         _limits(limits), cols, tie)
+        g2 = variance_factors(noise.shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
+        assert g2 is not None  # a shape that is not flat
+        normal = normal / g2[..., None, None]
+        code = posed_visibility(code, normal, pool[lo:lo + CHUNK], cell.stop_ids)
+        ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
+        if len(ok):
+            S_u, W = unweighted_information(normal[ok], g2[ok], code[ok] < 0)
+            got = (S_u.sum(axis=0), W.sum(axis=0))
+            sums = got if sums is None else (sums[0] + got[0], sums[1] + got[1])
+            n += len(ok)
+    return None if sums is None else (sums[0] * ((L - 1) / n), sums[1] * ((L - 1) / n))
+
+
+def _unweighted_covariance(noise: NoiseModel, weighed: NDArray[np.float64], R: NDArray[np.float64],
+                           t: NDArray[np.float64], visible: NDArray[np.bool_], cell: Cell,
+                           spread: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+                           ) -> NDArray[np.float64] | None:
+    """(C, p, p) the intrinsics' covariance per unit pooled σ² of the import's unweighted solve of candidates
+    whose stops (R (C, M, 3, 3), t (C, M, 3) cam_from_board mm; `visible` (C, M)) have σ = σ_pooled·g and
+    normal equations `weighed` (divided by g², `weigh_normal`), with `spread` what the other locations add
+    (`pooled_spread`; None in "per_location" mode); None when the shape is flat (then the inverse of the
+    information is that covariance)."""
+    board = cell.board
+    g2 = variance_factors(noise.shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
+    if g2 is None:
+        return None
+    S_u, W = unweighted_information(weighed, g2, visible)
+    if spread is not None:
+        S_u, W = S_u + spread[0], W + spread[1]
+    return sandwich_covariance(S_u, W)
+
+
 def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
                        limits: VisibilityLimits | None = None, budget: PlanBudget | None = None,
                        pool: Sequence[Candidate] | None = None) -> list[CandidatePrediction]:
@@ -214,6 +268,8 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     outline = board_outline_board(board, cell.board_margin_mm)
     cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
     pooled = pooled_information(cell, candidates if pool is None else pool, noise, limits)
+    spread = None if noise.intrinsics == "known" else pooled_spread(cell, candidates if pool is None else pool,
+                                                                     noise, limits)
     code = np.empty(R.shape[:2], dtype=int)
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
@@ -231,8 +287,10 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
             continue
         usable_here = here + lo
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
+        cov = _unweighted_covariance(noise, normal[here], R[usable_here], t[usable_here], code[usable_here] < 0,
+                                     cell, spread) if not known else None
         got = prop.propagate(normal[here], code[usable_here] < 0, R[usable_here], t[usable_here], board.centre_board(),
-                             ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, not known, pooled)
+                             ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, not known, pooled, cov)
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
     return _predictions(cell, candidates, world_from_cam, dy, code, value, stats, limits)

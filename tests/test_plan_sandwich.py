@@ -1,0 +1,60 @@
+"""Under σ per view the planner predicts the intrinsics' covariance of the import's UNWEIGHTED solve
+(`corner_noise.sandwich_covariance`): equal to the dense (JᵀJ)⁻¹·JᵀΣJ·(JᵀJ)⁻¹ of one least-squares problem
+over every view's pose and shared intrinsics, and larger than the weighted solve's (JᵀΣ⁻¹J)⁻¹ the planner
+used before. Random jacobians (px per unit), σ per view in px; no geometry needed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vantage.core import plan_propagation as prop
+from vantage.core.corner_noise import sandwich_covariance, unweighted_information
+
+P, VIEWS, ROWS = 5, 7, 40  # intrinsics, views, residual rows per view
+
+
+def _problem(seed: int):
+    rng = np.random.default_rng(seed)
+    J = [rng.standard_normal((ROWS, 6 + P)) * np.r_[np.full(6, 3.0), np.linspace(0.5, 20.0, P)] for _ in range(VIEWS)]
+    g2 = rng.uniform(0.3, 3.0, VIEWS)  # σ_v² / σ_pooled²
+    return J, g2
+
+
+def _dense(J, g2):
+    """The intrinsics block of the unweighted and of the weighted solve's covariance, by one dense matrix."""
+    n = 6 * VIEWS + P
+    A = np.zeros((ROWS * VIEWS, n))
+    for v, Jv in enumerate(J):
+        A[ROWS * v:ROWS * (v + 1), 6 * v:6 * v + 6] = Jv[:, :6]
+        A[ROWS * v:ROWS * (v + 1), 6 * VIEWS:] = Jv[:, 6:]
+    s2 = np.repeat(g2, ROWS)
+    N = np.linalg.inv(A.T @ A)
+    unweighted = N @ (A.T * s2) @ A @ N
+    weighted = np.linalg.inv((A.T / s2) @ A)
+    return unweighted[6 * VIEWS:, 6 * VIEWS:], weighted[6 * VIEWS:, 6 * VIEWS:]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_sandwich_is_the_unweighted_solves_covariance(seed) -> None:
+    J, g2 = _problem(seed)
+    normal = np.array([Jv.T @ Jv for Jv in J])[None]                       # (1, M, 6 + p, 6 + p)
+    weighed = normal / g2[None, :, None, None]                             # as `weigh_normal` divides them
+    visible = np.ones((1, VIEWS), dtype=bool)
+    S_u, W = unweighted_information(weighed, g2[None], visible)
+    got = sandwich_covariance(S_u, W)[0]
+    unweighted, weighted = _dense(J, g2)
+    np.testing.assert_allclose(got, unweighted, rtol=1e-9, atol=1e-12 * np.abs(unweighted).max())
+    # the weighted solve's (the inverse of the divided normal equations' Schur complement) is another one,
+    # smaller in every direction (Gauss–Markov): what the planner predicted before
+    old = np.linalg.inv(prop.intrinsics_information(weighed, visible)[0])
+    np.testing.assert_allclose(old, weighted, rtol=1e-9, atol=1e-12 * np.abs(weighted).max())
+    assert np.linalg.eigvalsh(got - old).min() > 0
+
+
+def test_equal_sigma_gives_the_inverse() -> None:
+    J, _ = _problem(2)
+    normal = np.array([Jv.T @ Jv for Jv in J])[None]
+    visible = np.ones((1, VIEWS), dtype=bool)
+    S_u, W = unweighted_information(normal, np.ones((1, VIEWS)), visible)
+    np.testing.assert_allclose(sandwich_covariance(S_u, W)[0], np.linalg.inv(S_u[0]), rtol=1e-9)
