@@ -22,7 +22,10 @@ each imported session (DIR/cell{c}-s{seed}); `--replan` (with `--keep`) renders 
 sessions again with the planner as it is now, so a change of the model is judged on the same imports.
 `means_rho_all_p10_p50_p90`: ρ over the candidates' means with the renders resampled (`bootstrap`) and with
 each measurement drawn from its own predicted spread (`if_exact`: what an exact prediction would reach with
-these candidates and seeds). Not a timed benchmark: figures of accuracy, written with the machine's load.
+these candidates and seeds). `bench.planner_truth DIR` takes the kept imports against the simulator's truth
+(the intrinsics' error against its predicted covariance, the error split into its pose and shared-intrinsics
+parts, and the exact-prediction bound with the intrinsics error common to a render's locations). Not a timed
+benchmark: figures of accuracy, written with the machine's load.
 """
 
 from __future__ import annotations
