@@ -58,3 +58,47 @@ def test_equal_sigma_gives_the_inverse() -> None:
     visible = np.ones((1, VIEWS), dtype=bool)
     S_u, W = unweighted_information(normal, np.ones((1, VIEWS)), visible)
     np.testing.assert_allclose(sandwich_covariance(S_u, W)[0], np.linalg.inv(S_u[0]), rtol=1e-9)
+
+
+@pytest.mark.parametrize("mode", ["per_location", "shared"])
+def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_view(mode) -> None:
+    """Default scene, seed 4, σ per view steeply shaped: every location's prediction is `propagate` with the
+    sandwich (and in `shared` mode the other locations' (S_u, W) of `pooled_spread`), not the weighted inverse,
+    which predicts less."""
+    from vantage.core import planner
+    from vantage.core.corner_noise import NoiseShape, variance_factors
+    from vantage.core.simulate import Scenario, build_scene
+
+    scene = build_scene(Scenario(), 4)
+    cell = planner.Cell(scene.model, scene.board, np.array(scene.world_from_board), tuple(scene.stop_ids))
+    pool = [planner.Candidate(np.asarray(T), float(d), label)
+            for T, d, label in zip(scene.world_from_cam, scene.d_mm, scene.labels, strict=True)]
+    shape = NoiseShape(a_square=1.5, b_oblique=1.0, square_ref_px=15.0, scale=0.9, views=30, r2=0.4)
+    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics=mode, shape=shape)
+    limits = planner.VisibilityLimits()
+    got = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
+    board = cell.board
+    T_cb = np.einsum("cij,mjk->cmik", planner.invert_many(np.array([c.world_from_cam for c in pool])),
+                     cell.world_from_board)
+    R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
+    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, False)
+    code, _, normal, _ = prop.survey(cell.model, R, t, planner.board_outline_board(board, cell.board_margin_mm),
+                                     board.object_points(), (board.rows, board.cols), board.centre_board(),
+                                     planner._limits(limits), cols, tie)
+    visible = code < 0
+    g2 = variance_factors(shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
+    weighed = normal / g2[..., None, None]
+    S_u, W = unweighted_information(weighed, g2, visible)
+    pooled = planner.pooled_information(cell, pool, noise, limits)
+    if mode == "shared":
+        spread = planner.pooled_spread(cell, pool, noise, limits)
+        assert spread is not None
+        S_u, W = S_u + spread[0], W + spread[1]
+    ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, np.array([c.world_from_cam for c in pool]))
+    args = (weighed, visible, R, t, board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, True,
+            pooled)
+    sandwich = prop.propagate(*args, sandwich_covariance(S_u, W))["overall_mm"]
+    weighted = prop.propagate(*args)["overall_mm"]
+    assert all(p.usable for p in got)
+    np.testing.assert_allclose([p.overall_mm for p in got], sandwich, rtol=1e-12)
+    assert np.all(sandwich > weighted * 1.0001)
