@@ -159,14 +159,15 @@ def variance_factors(shape: NoiseShape | None, R: F64, t: F64, fx_px: float, squ
 def unweighted_information(weighed: F64, g2: F64, visible: NDArray[np.bool_]) -> tuple[F64, F64]:
     """(S_u, W), (C, p, p) each, of the intrinsics of an UNWEIGHTED least-squares solve (OpenCV's, the import's)
     of stops whose corners have σ = σ_pooled·g: S_u = Σ_v S_v its information per unit σ² and W = Σ_v g_v²·S_v
-    the spread its residuals' noise puts there (S_v a stop's Schur complement, the poses eliminated,
-    `plan_propagation.intrinsics_information`), from `weigh_normal`'s normal equations (C, M, K, K, each stop's
-    divided by its g²), `g2` (C, M) and `visible` (C, M)."""
-    from vantage.core.plan_propagation import intrinsics_information
-
-    unweighed = weighed * g2[..., None, None]
-    return (intrinsics_information(unweighed, visible),
-            intrinsics_information(unweighed * g2[..., None, None], visible))
+    the spread its residuals' noise puts there, S_v a stop's Schur complement A − B·C⁻¹·Bᵀ at unit σ (the pose
+    eliminated, as `plan_propagation.intrinsics_information`), from `weigh_normal`'s normal equations
+    (C, M, 6 + p, 6 + p, each stop's divided by its g², whose Schur complement is S_v / g²), `g2` (C, M) and
+    `visible` (C, M): one inversion of the stops' pose blocks for both sums."""
+    pose = np.where(visible[..., None, None], weighed[..., :6, :6], np.eye(6))
+    B = weighed[..., 6:, :6]
+    per_stop = weighed[..., 6:, 6:] - B @ np.linalg.solve(pose, np.swapaxes(B, -1, -2))
+    per_stop = per_stop * (visible * g2)[..., None, None]             # S_v of the visible stops
+    return per_stop.sum(axis=1), (per_stop * g2[..., None, None]).sum(axis=1)
 
 
 def sandwich_covariance(information: F64, spread: F64) -> F64:
