@@ -9,6 +9,10 @@ For a module of tests that share one server and one browser (an import takes sec
 (its own migrated data dir) and `module_browser`, with `watched_page(browser)` giving a page that records
 its JavaScript errors and console errors, and `unexpected_errors(page, server)` listing those that are
 not the Rerun viewer's known offline fetches.
+
+`hold_jobs_at(prefix)` holds the live server's jobs (they run in this process) right after their progress wrote
+a step starting with `prefix`, until the test releases them: a page reading the job then sees it running in that
+step however fast the machine is against the page's poll.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +31,7 @@ import pytest
 import uvicorn
 
 from vantage.api.app import create_app
+from vantage.jobs.progress import Progress
 from vantage.settings import Settings
 from vantage.store import migrate
 
@@ -184,3 +189,47 @@ def unexpected_errors(watched: WatchedPage, server: LiveServer, allow: tuple[str
     """The page's JavaScript and console errors, less the viewer's offline noise and URLs starting with `allow`."""
     return [str(p) for p in watched.problems if not is_viewer_offline_noise(p, server)
             and not (p.url and p.url.startswith(allow))]
+
+
+#: How long `hold_jobs_at` keeps a job when nothing releases it: only a broken test waits that long.
+HOLD_BOUND_S = 300.0
+
+
+@dataclass
+class JobHold:
+    """A job of this process held at its first step starting with `prefix` (see `hold_jobs_at`)."""
+
+    prefix: str
+    reached: threading.Event = field(default_factory=threading.Event)  # a job is held (its step written)
+    released: threading.Event = field(default_factory=threading.Event)  # held jobs go on, later ones pass
+
+    def arm(self) -> None:
+        """Hold the next job that reaches `prefix` (after a `release`)."""
+        self.reached.clear()
+        self.released.clear()
+
+    def release(self) -> None:
+        self.released.set()
+
+
+@contextmanager
+def hold_jobs_at(prefix: str, bound_s: float = HOLD_BOUND_S) -> Iterator[JobHold]:
+    """While open, a job whose progress writes a step starting with `prefix` (the write is committed: readers
+    see it) waits there until `release()` — at most `bound_s` seconds, then it fails saying so. Every job of
+    this process runs its progress through `Progress.__call__`, which this wraps; restored on exit."""
+    hold = JobHold(prefix)
+    original: Callable[..., None] = Progress.__call__
+
+    def held(self: Progress, fraction: float, step: str | None = None, force: bool = False) -> None:
+        original(self, fraction, step, force)
+        if step is not None and step.startswith(hold.prefix) and not hold.released.is_set():
+            hold.reached.set()
+            if not hold.released.wait(bound_s):
+                raise AssertionError(f"job held at {step!r} for {bound_s:g} s: the test never released it")
+
+    Progress.__call__ = held  # type: ignore[method-assign]
+    try:
+        yield hold
+    finally:
+        hold.release()
+        Progress.__call__ = original  # type: ignore[method-assign]

@@ -11,7 +11,9 @@ from typing import Any
 import pytest
 
 from tests.browser_support import (  # noqa: F401
+    JobHold,
     LiveServer,
+    hold_jobs_at,
     module_browser,
     module_server,
     stub_viewer,
@@ -45,15 +47,42 @@ def _upload(page: Any, server: LiveServer, zip_path: Any) -> list[dict[str, Any]
     return json.loads(page.evaluate("sessionStorage.getItem('progress-log')") or "[]")
 
 
+#: The step the running job is held at until the page has drawn it (after detection: a progress past 3 %).
+HELD_STEP = "calibrating "
+
+
+def _release_once_drawn(page: Any, hold: JobHold) -> list[dict[str, Any]]:
+    """Route the page's job answers through unchanged; the first request after the page was given an answer of
+    the held step (so it drew that answer: it asks again only then) releases the job. The held answers given."""
+    held: list[dict[str, Any]] = []
+
+    def job_answer(route: Any) -> None:
+        if held:
+            hold.release()
+        answer = route.fetch()
+        body = answer.json()
+        if body["status"] == "running" and body["step"].startswith(HELD_STEP):
+            held.append(body)
+        route.fulfill(response=answer)
+
+    page.route(re.compile(r"/api/v1/jobs/[0-9a-f]{32}$"), job_answer)
+    return held
+
+
 def test_progress_has_one_line_per_stage_an_eta_and_remembers_the_stage_shares(
         module_browser: Any, module_server: LiveServer, simulated: Any) -> None:  # noqa: F811
-    # 36 images: the page polls the job every 0.4 s, so the detection stage has to outlast a few polls even on
-    # an idle machine (with 18 images and the calibration's σ now O(views), CI saw it finish between two polls)
-    _, zip_path = simulated(locations=3, stops=12, path="pickplace")
-    with watched_page(module_browser) as watched:
+    # The job is held in its calibration step until the page has drawn an answer of it: the page sees the job
+    # running past 3 % (where it shows an estimate) however fast the machine is against its 0.4 s poll.
+    _, zip_path = simulated(locations=3, stops=6, path="pickplace")
+    with watched_page(module_browser) as watched, hold_jobs_at(HELD_STEP) as hold:
         page = watched.page
         for run in (1, 2):
+            hold.arm()
+            held = _release_once_drawn(page, hold)
             log = _upload(page, module_server, zip_path)
+            page.unroute(re.compile(r"/api/v1/jobs/[0-9a-f]{32}$"))
+            assert held and hold.released.is_set(), "the page was never given an answer of the held step"
+            assert 0.03 <= held[0]["progress"] < 1, held[0]  # where the page shows an estimate of the time left
             assert log, "the progress box never changed"
             last = log[-1]["steps"]
             names = [s.rsplit(": ", 1)[0].split(" (")[0] for s in last]
