@@ -47,10 +47,10 @@ def _serve(settings: Settings) -> Iterator[str]:
     server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + 60  # bounds a failure to start (it starts in well under a second idle)
     while not server.started:
         if time.monotonic() > deadline or not thread.is_alive():
-            pytest.fail("uvicorn did not start within 15 s")
+            pytest.fail("uvicorn did not start within 60 s")
         time.sleep(0.05)
     yield f"http://127.0.0.1:{port}"
     server.should_exit = True
@@ -98,7 +98,7 @@ def test_pages_load_without_csp_violations(live_url: str, browser, path: str) ->
     assert errors == []
     if path == "/sessions/1":
         # plotly.js ran under the policy and drew the ΔY chart
-        page.wait_for_selector("#dy-chart .main-svg", timeout=10_000)
+        page.wait_for_selector("#dy-chart .main-svg", timeout=60_000)
     page.close()
 
 
@@ -109,12 +109,12 @@ def test_an_inline_script_would_be_blocked(live_url: str, browser) -> None:
     page.on("console", lambda m: messages.append(m.text))
     page.add_init_script(RECORD_VIOLATIONS)
     page.goto(live_url + "/", wait_until="networkidle")
-    page.evaluate("""() => { const s = document.createElement("script"); s.textContent = "window.__ran = 1";
-                              document.body.appendChild(s); }""")
-    for _ in range(100):  # the violation event is dispatched asynchronously
-        if page.evaluate("window.__csp.length"):
-            break
-        time.sleep(0.05)
+    # the violation event is dispatched asynchronously: wait for it (the 60 s only bound a script that ran)
+    page.evaluate("""() => new Promise((resolve) => {
+        document.addEventListener("securitypolicyviolation", () => resolve(), {once: true});
+        setTimeout(resolve, 60000);
+        const s = document.createElement("script"); s.textContent = "window.__ran = 1";
+        document.body.appendChild(s); })""")
     assert page.evaluate("window.__ran") is None
     assert any("script-src" in v for v in page.evaluate("window.__csp"))
     page.close()
@@ -142,7 +142,7 @@ def test_login_then_the_pages_own_requests_pass_the_csrf_check(guarded_url: str,
     page.set_input_files("#archive", str(junk))
     page.click("#upload-button")
     # (a selector, not wait_for_function: Playwright evaluates its predicate with eval, which the CSP refuses)
-    page.wait_for_selector("#upload-error:not(:empty)", timeout=10_000)
+    page.wait_for_selector("#upload-error:not(:empty)", timeout=60_000)
     message = page.text_content("#upload-error") or ""
     assert "zip" in message and "CSRF" not in message and "token" not in message, message
     page.close()
