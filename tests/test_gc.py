@@ -209,7 +209,7 @@ def test_the_store_lock_keeps_the_collection_and_an_imports_persist_step_apart(d
         thread = threading.Thread(target=persist)
         thread.start()
         assert not acquired.wait(0.3)
-    assert acquired.wait(5.0)
+    assert acquired.wait(60)  # at once (a blocking flock); the 60 s only bound a failure on a loaded machine
     thread.join()
 
 
@@ -225,7 +225,7 @@ def _burst(image: Path, seed: int, n: int = 3) -> list[bytes]:
     return frames
 
 
-def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 60.0) -> bool:
+def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 180.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         with db_factory() as db:

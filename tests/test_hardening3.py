@@ -608,10 +608,12 @@ def test_health_answers_while_every_request_thread_is_busy(client: TestClient, d
     answers: list[int] = []
     try:
         download.start()
-        assert entered.wait(30)
+        assert entered.wait(120)
         probe = threading.Thread(target=lambda: answers.append(client.get("/api/v1/health").status_code))
         probe.start()
-        probe.join(20)  # bounds a failure (a health check queued behind the download); it answers at once
+        # bounds a failure (a health check queued behind the download waits until the release below, for ever
+        # without it); it answers at once, so the bound need only stay above a loaded machine's slowest answer
+        probe.join(120)
         assert answers == [200]
     finally:
         release.set()
@@ -669,22 +671,39 @@ def test_a_client_that_sends_its_headers_too_slowly_is_cut_off(migrated: Setting
 
     from vantage.api.serving import uvicorn_options
 
+    loop_held, go_on = threading.Event(), threading.Event()
+
     async def app(scope, receive, send) -> None:
         if scope["type"] == "http":
+            if scope["path"] == "/hold":  # stops the server's event loop itself (no await) until `go_on`
+                loop_held.set()
+                go_on.wait(60)
             await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", b"2")]})
             await send({"type": "http.response.body", "body": b"ok"})
 
+    def connect() -> socket.socket:
+        return socket.create_connection(("127.0.0.1", served.port), timeout=60)
+
     options = uvicorn_options(migrated.model_copy(update={"header_timeout_s": 0.5}))
-    with _Served(app, lifespan="off", **options) as served:
-        with socket.create_connection(("127.0.0.1", served.port), timeout=20) as slow, \
-                socket.create_connection(("127.0.0.1", served.port), timeout=20) as fine:
-            slow.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
-            fine.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
-            assert fine.recv(4096).startswith(b"HTTP/1.1 200")
-            answer = b""
-            while chunk := slow.recv(4096):  # until the server closes the connection
-                answer += chunk
-            assert answer.startswith(b"HTTP/1.1 408")
+    with _Served(app, lifespan="off", **options) as served, connect() as holder:
+        try:
+            holder.sendall(b"GET /hold HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+            assert loop_held.wait(60)
+            # With the loop stopped, both connections wait in the listen backlog, their bytes already sent: the
+            # complete request is read before its 0.5 s can run out (asyncio runs a socket's read before a timer
+            # due in the same turn), however long the test thread takes between connecting and sending.
+            with connect() as slow, connect() as fine:
+                slow.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")  # and never the blank line
+                fine.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+                go_on.set()
+                assert fine.recv(4096).startswith(b"HTTP/1.1 200")
+                answer = b""
+                while chunk := slow.recv(4096):  # until the server closes the connection
+                    answer += chunk
+                assert answer.startswith(b"HTTP/1.1 408")
+        finally:
+            go_on.set()
+        assert holder.recv(4096).startswith(b"HTTP/1.1 200")
 
 
 # --- 9: two jobs of one session in the same instant: the database keeps one ------------------------------------

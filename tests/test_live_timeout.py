@@ -28,6 +28,9 @@ from vantage_viewer import live as live_mod
 from vantage_viewer.live import LiveStream
 
 HANG_BOUND_S = 60.0  # far above the 0.3 s timeout: only a hang reaches it
+#: The bound of a whole import (seconds idle, minutes on a loaded machine) and its server's shutdown: a hang on
+#: the silent endpoint lasts for ever, so the bound only has to stay above the slowest machine's honest run.
+IMPORT_BOUND_S = 600.0
 
 
 @pytest.fixture
@@ -57,11 +60,11 @@ def silent_url() -> Iterator[str]:
     server.close()
 
 
-def _bounded(fn: Callable[[], Any]) -> None:
+def _bounded(fn: Callable[[], Any], bound_s: float = HANG_BOUND_S) -> None:
     thread = threading.Thread(target=fn, daemon=True)
     thread.start()
-    thread.join(HANG_BOUND_S)
-    assert not thread.is_alive(), f"{fn} still waits on the silent endpoint after {HANG_BOUND_S:g} s"
+    thread.join(bound_s)
+    assert not thread.is_alive(), f"{fn} still waits on the silent endpoint after {bound_s:g} s"
 
 
 def test_a_silent_endpoint_is_tried_once_and_dropped(silent_url, monkeypatch, caplog) -> None:
@@ -118,7 +121,7 @@ def test_an_import_streaming_to_a_silent_endpoint_goes_on(silent_url, migrated: 
             outcome["job"] = wait_for_job(client, r.json()["job_url"])
 
     with caplog.at_level(logging.WARNING, logger="vantage_viewer.live"):
-        _bounded(run)  # the import, and the server's shutdown after it
+        _bounded(run, IMPORT_BOUND_S)  # the import, and the server's shutdown after it
     assert outcome["job"]["status"] == "done", outcome
     dropped = [r.getMessage() for r in caplog.records if "dropped" in r.getMessage()]
     assert len(dropped) == 1 and "did not answer within 0.3 s" in dropped[0], dropped
