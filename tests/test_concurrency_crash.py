@@ -1,4 +1,5 @@
-"""A real `vantage serve` process: 20 concurrent uploads, reads while jobs run, and SIGKILL mid-import."""
+"""A real `vantage serve` process: 20 concurrent uploads, reads while jobs run, and SIGKILL mid-import; and, held
+in this process, reads served while an import holds its write transaction."""
 
 from __future__ import annotations
 
@@ -110,17 +111,17 @@ def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simula
     read_latency: list[float] = []
     pending = {a["job_url"] for a in accepted}
     deadline = time.monotonic() + 900
-    while pending and time.monotonic() < deadline:
+    while pending and time.monotonic() < deadline:  # every read answered while the jobs run
         t0 = time.monotonic()
-        assert httpx.get(f"{server.url}/api/v1/sessions", timeout=30).status_code == 200
-        assert httpx.get(f"{server.url}/", timeout=30).status_code == 200
+        assert httpx.get(f"{server.url}/api/v1/sessions", timeout=60).status_code == 200
+        assert httpx.get(f"{server.url}/", timeout=60).status_code == 200
         read_latency.append(time.monotonic() - t0)
         for job_url in list(pending):
-            job = httpx.get(server.url + job_url, timeout=30).json()
+            job = httpx.get(server.url + job_url, timeout=60).json()
             if job["status"] in ("done", "failed"):
                 assert job["status"] == "done", job
                 pending.discard(job_url)
-        time.sleep(0.2)
+        time.sleep(0.2)  # the pace of the reads, not a wait for a condition
     assert not pending
     reports = [httpx.get(f"{server.url}/api/v1/sessions/{a['session_id']}/report", timeout=30).json()
                for a in accepted]
@@ -128,9 +129,43 @@ def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simula
     for r in reports[1:]:
         assert [(loc["label"], loc["delta_y_mean_mm"], loc["overall_error_mm"]) for loc in r["locations"]] == first
     read_latency.sort()
+    # How long a read takes against the jobs is the machine's business (a figure, not a test; the old bound of
+    # 10 s was met by 5.7 s at a load of 9.6): that reads do not wait for a job is checked, held, below.
     print(f"\n20 imports; {len(read_latency)} read rounds while jobs ran: median "
           f"{read_latency[len(read_latency) // 2] * 1000:.0f} ms, max {read_latency[-1] * 1000:.0f} ms")
-    assert read_latency[-1] < 10.0  # served, not blocked behind the jobs (a loose bound: no timing test)
+
+
+def test_reads_are_served_while_an_import_holds_its_write_transaction(client, simulated, monkeypatch) -> None:
+    """Reads do not wait for a job: an import is held inside its commit transaction (its rows written, not
+    committed: SQLite's write lock, PostgreSQL's row locks) while the sessions list, the home page and the job
+    answer; the job is still there, running, after them (a held job, so however fast either side is)."""
+    from tests.sessions_support import wait_for_job
+    from vantage.services import import_run
+
+    real, inside, release = import_run.persist_plan, threading.Event(), threading.Event()
+
+    def held(*args, **kwargs):
+        real(*args, **kwargs)
+        inside.set()
+        assert release.wait(300), "the held import was never released"
+
+    monkeypatch.setattr(import_run, "persist_plan", held)
+    _, zip_path = simulated(locations=3, stops=4)
+    r = client.post("/api/v1/sessions/import", files={"archive": ("s.zip", zip_path.read_bytes(), "application/zip")})
+    assert r.status_code == 202, r.text
+    accepted = r.json()
+    try:
+        assert inside.wait(300), "the import never reached its commit"
+        listed = client.get("/api/v1/sessions")
+        assert listed.status_code == 200, listed.text
+        assert accepted["session_id"] not in [s["id"] for s in listed.json()]  # not committed yet
+        assert client.get("/").status_code == 200
+        job = client.get(accepted["job_url"]).json()
+        assert (job["status"], job["step"]) == ("running", "storing images and results"), job
+    finally:
+        release.set()
+    assert wait_for_job(client, accepted["job_url"])["status"] == "done"
+    assert accepted["session_id"] in [s["id"] for s in client.get("/api/v1/sessions").json()]
 
 
 def test_sigkill_mid_import_leaves_a_consistent_store(server, simulated, migrated) -> None:
@@ -141,13 +176,12 @@ def test_sigkill_mid_import_leaves_a_consistent_store(server, simulated, migrate
 
     _, big = simulated(locations=6, stops=8)
     doomed = _upload(server.url, big.read_bytes())
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        job = httpx.get(server.url + doomed["job_url"], timeout=30).json()
-        if job["status"] == "running" and job["progress"] > 0.1:
-            break
+    deadline = time.monotonic() + 300  # bounds a failure (the job passes 10 % within seconds idle)
+    while (job := httpx.get(server.url + doomed["job_url"], timeout=30).json())["progress"] <= 0.1:
         assert job["status"] in ("queued", "running"), job
+        assert time.monotonic() < deadline, f"the import never passed 10 %: {job}"
         time.sleep(0.05)
+    assert job["status"] == "running", job  # killed mid-job: 48 images take seconds past this point
     server.kill()
     staged = [p for p in (migrated.data_dir / "staging").rglob("*") if p.is_file()]
     assert staged, "the kill should have caught the import with files staged"
