@@ -375,6 +375,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _saved_last_boards(path: Path, label: str) -> bool:
+    """Does the recording being written at `path` already hold `label`'s boards batch with every stop of it?"""
+    if not path.exists() or path.stat().st_size == 0:
+        return False
+    with warnings.catch_warnings():  # a recording still being written has no footer yet
+        warnings.filterwarnings("ignore", category=RerunWarning)
+        try:
+            batches = Rrd(path).columns[f"/world/locations/{label}/boards"]["stop_id"]
+        except Exception:  # noqa: BLE001  (a message cut at the file's end: not all of it written yet)
+            return False
+    return bool(batches) and batches[-1][1] == STOPS[label]
+
+
 def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) -> None:
     """rerun's own binary listens on 127.0.0.1 (as the native viewer does) and saves what it receives."""
     synthetic = make_synthetic_session(db_factory, migrated.data_dir)
@@ -386,7 +399,7 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ, "RUST_LOG": "warn"})
     try:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 120  # bounds a failure to start (it listens within a second idle)
         while True:
             try:
                 socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
@@ -400,11 +413,11 @@ def test_live_stream_reaches_a_listening_viewer(db_factory, migrated, tmp_path) 
                 live.log_location(loc.label, loc.camera, registration=loc.registration)
                 for view in loc.views:
                     live.log_view(loc.label, view)
-        # The viewer has saved what it received once the file stops growing (a condition, not a fixed sleep).
-        deadline, size = time.monotonic() + 60, -1
-        while not (out.exists() and out.stat().st_size > 0 and out.stat().st_size == size):
-            assert time.monotonic() < deadline, "rerun saved nothing of the stream"
-            size = out.stat().st_size if out.exists() else -1
+        # The viewer has saved what it received once the file holds the last thing logged: LOC2's boards with its
+        # last view (a pause in its writing is not the end of it, as "the file stopped growing" took it to be).
+        deadline = time.monotonic() + 120  # bounds a failure (it is written within a second idle)
+        while not _saved_last_boards(out, "LOC2"):
+            assert time.monotonic() < deadline, "rerun did not save the stream up to its last view"
             time.sleep(0.2)
     finally:
         proc.send_signal(signal.SIGINT)
