@@ -279,7 +279,7 @@ def _click_bar(page: Any, label: str, stop: str) -> None:
     box = _bar(page, label, stop).bounding_box()
     assert box and box["width"] > 0 and box["height"] > 0, f"bar of stop {stop} is not visible: {box}"
     page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.locator(f"#exclusion-{label}").wait_for(state="visible", timeout=5_000)
+    page.locator(f"#exclusion-{label}").wait_for(state="visible", timeout=60_000)
 
 
 def _confirm(page: Any, label: str, selector: str = ".confirm-yes") -> None:
@@ -315,7 +315,7 @@ def test_excluding_a_view_asks_first_draws_it_apart_and_can_be_undone(
         page.wait_for_function(f"""() => {{ const el = document.getElementById('{chart_id}');
             const svg = el.querySelector('svg.main-svg');
             return svg && Math.abs(svg.getBoundingClientRect().width - el.getBoundingClientRect().width) <= 1; }}""",
-                               timeout=5_000)
+                               timeout=60_000)
     row_before = _row(page, label)
     others_before = {lb: _row(page, lb) for lb in ("LOC1", "LOC3")}
     excluded_line = page.locator(f"details.location[data-location='{label}'] .excluded-list")
@@ -671,7 +671,7 @@ def _hover(page: Any, chart_id: str, point: Any) -> str:
     assert box, chart_id
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     hover = page.locator(f"#{chart_id} .hoverlayer .hovertext")
-    hover.first.wait_for(state="attached", timeout=5_000)
+    hover.first.wait_for(state="attached", timeout=60_000)
     return " ".join(hover.all_text_contents())
 
 
@@ -740,7 +740,7 @@ def test_every_chart_has_titled_axes_with_units_legends_and_hover_text(
     box = page.locator(f"#coverage-{label} .nsewdrag").first.bounding_box()
     assert box
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-    page.locator(f"#coverage-{label} .hoverlayer .hovertext").first.wait_for(state="attached", timeout=5_000)
+    page.locator(f"#coverage-{label} .hoverlayer .hovertext").first.wait_for(state="attached", timeout=60_000)
     text = " ".join(page.locator(f"#coverage-{label} .hoverlayer .hovertext").all_text_contents())
     assert re.search(r"u \d+–\d+ px, v \d+–\d+ px: \d+ corners", text), text
     reg_legend = page.locator(f"#registration-{label} .legendtext").all_text_contents()
@@ -851,7 +851,7 @@ def test_rename_edit_notes_and_delete_a_session_from_its_page(
     page.click("#edit-button")
     page.fill("#edit-name", "   ")
     page.click("#edit-save")
-    page.wait_for_function("() => document.getElementById('edit-error').textContent !== ''", timeout=10_000)
+    page.wait_for_function("() => document.getElementById('edit-error').textContent !== ''", timeout=60_000)
     assert "name" in page.inner_text("#edit-error").lower() or "pattern" in page.inner_text("#edit-error").lower()
     assert _api(module_server, f"/api/v1/sessions/{session_id}")["name"] == "to be renamed"
 

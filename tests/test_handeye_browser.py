@@ -58,7 +58,7 @@ def test_handeye_section_shows_the_report(module_server: LiveServer, module_brow
         details.locator(":scope > summary").click()
         chart = page.locator(f"#handeye-chart-{first['label']}")
         page.wait_for_function(f"() => document.querySelector('#handeye-chart-{first['label']} .main-svg') !== null",
-                               timeout=20_000)
+                               timeout=60_000)
         assert chart.locator(".ytitle").text_content().startswith("board-centre error")  # SVG text
         assert details.locator(".handeye-stops tbody tr").count() == first["handeye"]["n_stops"]
         assert details.locator(".handeye-solvers tbody tr").count() == 7

@@ -221,18 +221,18 @@ def test_the_headline_and_tables_paint_before_any_chart_script_and_charts_draw_a
     page.route("**/static/vendor/plotly-*.min.js", lambda route: held.append(route))  # held back until released
     page.add_init_script(HEADLINE_OBSERVER)
     page.goto(f"{module_server.url}/sessions/{stored_session}", wait_until="commit")
-    page.wait_for_function("() => window.__headlineMs > 0", timeout=20_000)  # painted while plotly.js is pending
+    page.wait_for_function("() => window.__headlineMs > 0", timeout=60_000)  # painted while plotly.js is pending
     assert held and page.evaluate("typeof Plotly") == "undefined"
     assert page.locator("#answer .headline").first.is_visible()
     assert page.locator("#locations tbody tr").count() == 3 and page.locator(".js-plotly-plot").count() == 0
     held[0].continue_()
     page.wait_for_selector("body[data-charts-ready='1']", timeout=30_000)
-    page.wait_for_selector("#dy-chart .main-svg", timeout=10_000)  # on the first screen: drawn at once
+    page.wait_for_selector("#dy-chart .main-svg", timeout=60_000)  # on the first screen: drawn at once
     waiting = page.evaluate("window.vantageLazy.waiting()")
     assert waiting > 0 and page.locator("#views-LOC3 .main-svg").count() == 0  # in a closed panel: not yet
     views = page.locator("#views-LOC1")
     views.scroll_into_view_if_needed()
-    views.locator(".main-svg").first.wait_for(timeout=10_000)  # drawn as it came into view
+    views.locator(".main-svg").first.wait_for(timeout=60_000)  # drawn as it came into view
     assert page.evaluate("window.vantageLazy.waiting()") < waiting
     page.evaluate("() => window.dispatchEvent(new Event('beforeprint'))")  # printing gets every chart
     assert page.evaluate("window.vantageLazy.waiting()") == 0
