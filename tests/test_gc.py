@@ -208,7 +208,8 @@ def test_the_store_lock_keeps_the_collection_and_an_imports_persist_step_apart(d
     with store_lock(data_dir, exclusive=True):
         thread = threading.Thread(target=persist)
         thread.start()
-        assert not acquired.wait(0.3)
+        _until_a_lock_waits(data_dir)  # the persist step is in its flock, waiting (not: 0.3 s went by)
+        assert not acquired.is_set()
     assert acquired.wait(60)  # at once (a blocking flock); the 60 s only bound a failure on a loaded machine
     thread.join()
 
@@ -223,6 +224,17 @@ def _burst(image: Path, seed: int, n: int = 3) -> list[bytes]:
         assert ok
         frames.append(buf.tobytes())
     return frames
+
+
+def _until_a_lock_waits(data_dir: Path, timeout_s: float = 180.0) -> None:
+    """Return once a `store_lock` caller is blocked in its flock on the store's lock file (a "->" line of
+    /proc/locks on the file's inode): a condition, not a time that has passed."""
+    inode = (data_dir / "images.lock").stat().st_ino
+    deadline = time.monotonic() + timeout_s
+    while not any(line.split()[1:3] == ["->", "FLOCK"] and line.split()[6].endswith(f":{inode}")
+                  for line in Path("/proc/locks").read_text().splitlines()):
+        assert time.monotonic() < deadline, f"nothing waited for the store's lock within {timeout_s:g} s"
+        time.sleep(0.02)
 
 
 def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 180.0) -> bool:
@@ -262,7 +274,7 @@ def test_frames_replaced_by_an_extension_are_collected(collect: str, db_factory,
         with store_lock(data_dir, exclusive=True):  # a collection running: the job's persist step waits for it
             ticket = importer.Imports(db_factory, migrated, runner).extend(zip_path, truth.session_id)
             assert _wait_for_step(db_factory, ticket.job_id, "storing images and results")
-            runner.wait_briefly(ticket.job_id, 0.3)
+            _until_a_lock_waits(data_dir)  # the job's persist step waits in its flock
             with db_factory() as db:
                 assert db.get(Job, ticket.job_id).status == JobStatus.RUNNING
         runner.wait(ticket.job_id, timeout=120)
