@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from typing import Any
 
 import pytest
@@ -110,13 +111,11 @@ def test_a_page_that_reads_the_job_only_after_it_ended_still_shows_every_stage(
     _, zip_path = simulated(locations=2, stops=4, path="pickplace")
 
     def when_done(route: Any) -> None:
-        for _ in range(600):
-            answer = route.fetch()
-            if answer.json()["status"] in ("done", "failed"):
-                route.fulfill(response=answer)
-                return
+        deadline = time.monotonic() + 300  # bounds a failure: the import takes seconds idle
+        while (answer := route.fetch()).json()["status"] not in ("done", "failed"):
+            assert time.monotonic() < deadline, "the job did not end within 300 s"
             page.wait_for_timeout(200)
-        raise AssertionError("the job did not end")
+        route.fulfill(response=answer)
 
     with watched_page(module_browser) as watched:
         page = watched.page
