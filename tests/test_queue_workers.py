@@ -38,8 +38,10 @@ NEEDS_POSTGRES = pytest.mark.skipif(
     TEST_DATABASE_URL is None,
     reason="the task queue (VANTAGE_QUEUE=procrastinate) lives in PostgreSQL; SQLite runs jobs in the server's "
            "process — `make test-postgres` runs this on the PostgreSQL that .ci/postgres starts")
-#: A lost worker's job runs again after this many seconds without its heartbeat (short, for the test).
-STALL_S = 6
+#: A lost worker's job runs again after this many seconds without its heartbeat (short, for the test; the
+#: heartbeat is sent every fifth of it: at 6 s, a busy survivor on a loaded machine that missed five 1.2 s
+#: beats would be taken for lost too, and its job run a third time).
+STALL_S = 12
 
 
 @pytest.fixture
