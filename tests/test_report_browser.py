@@ -118,7 +118,8 @@ def test_the_3d_viewer_loads_only_when_its_panel_is_opened(module_browser: Any, 
         sizes: dict[str, int] = {}
         page.on("requestfinished", lambda r: sizes.__setitem__(r.url, r.sizes()["responseBodySize"]))
         _open(page, module_server, stored_session)
-        page.wait_for_load_state("load")
+        # every request of the page has finished (and is counted below), not only those done by its load event
+        page.wait_for_load_state("networkidle")
         assert not [u for u in requested if "/viewer/" in u or u.endswith("recording.rrd")], requested
         before_kb = sum(sizes.values()) / 1024
         assert before_kb < 2.5 * 1024, f"{before_kb:.0f} KiB before the 3D panel is opened"
