@@ -1,7 +1,7 @@
 """The upload page's stage lines from the job's own record (`stages` of `GET /api/v1/jobs/{id}`), in real
 Chromium against scripted job answers: the upload's answer and each poll's are fixed here, so the page's
 logic is checked on sequences a live job shows only by chance — a stage entered again, a retry of the job
-after a lost worker, a record read only once the job has ended."""
+after a lost worker, a record read only once the job has ended, the estimate of the time left."""
 
 from __future__ import annotations
 
@@ -138,3 +138,21 @@ def test_the_job_bar_moves_with_the_jobs_progress_and_never_back(
     # no stage shares remembered in this new browser context: the bar is the job's own progress, held at its
     # highest (0.4 after 0.5 leaves it at 0.5)
     assert bars == [pytest.approx(x) for x in (0.2, 0.5, 0.5, 0.8, 1.0)], bars
+
+
+def test_the_estimate_of_the_time_left_is_shown_from_3_percent_and_is_the_elapsed_time_scaled(
+        module_browser: Any, module_server: LiveServer, tmp_path: Path) -> None:  # noqa: F811
+    steps = [_stage("unpacking the zip", 0.2), _stage("detecting the board", 1.0, "detecting the board: 2/8")]
+    answers = [_answer("running", "detecting the board: 2/8", steps, progress=p) for p in (0.02, 0.25)]
+    answers.append(_answer("done", "done", steps, progress=1.0))
+    with watched_page(module_browser) as watched:
+        statuses = _lines_after(watched.page, module_server, tmp_path, answers,
+                                probe="() => document.getElementById('job-status').textContent")
+    below, running, done = statuses
+    assert re.fullmatch(r"2 % · \d+\.\d s", below), below  # under 3 %: too little to scale from
+    m = re.fullmatch(r"25 % · (\d+\.\d) s · about (\d+\.\d) s left", running)
+    assert m, running
+    elapsed, left = float(m.group(1)), float(m.group(2))
+    # a quarter done in `elapsed`: three quarters left take three times as long (each figure rounded to 0.1 s)
+    assert abs(left - 3 * elapsed) <= 0.2 + 1e-9, running
+    assert re.fullmatch(r"100 % · \d+\.\d s", done), done
