@@ -26,6 +26,7 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from tests.edit_loop_support import move_out_of_the_edit_loop
 from vantage.api.app import create_app
 from vantage.services import detection_pool
 from vantage.settings import Settings
@@ -78,6 +79,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if DB_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.db)
+    move_out_of_the_edit_loop(items)  # after the db markers: a database test moved out keeps its PostgreSQL run
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
