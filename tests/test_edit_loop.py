@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import ast
+import re
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
@@ -51,11 +51,13 @@ def test_an_entry_naming_no_test_of_a_collected_file_fails_the_collection(monkey
 
 def test_every_entry_names_a_test_of_its_file() -> None:
     """Also for files this run did not collect: each entry's file defines the test it names."""
+    names: dict[str, set[str]] = {}  # each file's top-level functions, read once
     missing = []
     for entry in OUT_OF_THE_EDIT_LOOP:
         path, _, name = entry.partition("::")
-        tree = ast.parse((REPO_ROOT / path).read_text(encoding="utf-8"))
-        names = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
-        if name not in names:
+        if path not in names:
+            text = (REPO_ROOT / path).read_text(encoding="utf-8")
+            names[path] = set(re.findall(r"^(?:async )?def (\w+)\(", text, re.MULTILINE))
+        if name not in names[path]:
             missing.append(entry)
     assert not missing, missing
