@@ -89,8 +89,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                           "--durations, it hardly depends on what else the machine runs.")
 
 
-#: CPU seconds of each test (node id), filled when --cpu-durations is given.
+#: CPU seconds of each test (node id), filled when --cpu-durations is given. Summed over the items that share a
+#: node id (schemathesis runs every operation of the fuzz test under the test's one id), so none is lost.
 _CPU_S: dict[str, float] = {}
+#: How many test items `_CPU_S` counts (more than its keys when items share a node id).
+_CPU_ITEMS = 0
 
 
 def _cpu_s() -> float:
@@ -157,13 +160,15 @@ def _shared_sqlite_statements() -> Iterator[None]:
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    global _CPU_ITEMS
     if item.config.getoption("--cpu-durations") is None:
         return (yield)
     start = _cpu_s()  # a session fixture's first build is charged to the test that asked for it first
     try:
         return (yield)
     finally:
-        _CPU_S[item.nodeid] = _cpu_s() - start
+        _CPU_S[item.nodeid] = _CPU_S.get(item.nodeid, 0.0) + _cpu_s() - start
+        _CPU_ITEMS += 1
 
 
 def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> None:
@@ -174,7 +179,7 @@ def pytest_terminal_summary(terminalreporter: Any, config: pytest.Config) -> Non
     for nodeid, seconds in _CPU_S.items():
         by_file[nodeid.split("::")[0]] = by_file.get(nodeid.split("::")[0], 0.0) + seconds
     total = sum(_CPU_S.values())
-    terminalreporter.write_sep("=", f"most CPU time: {total:.1f} s in {len(_CPU_S)} tests, {_cpu_s():.1f} s in "
+    terminalreporter.write_sep("=", f"most CPU time: {total:.1f} s in {_CPU_ITEMS} tests, {_cpu_s():.1f} s in "
                                     "the whole run (start-up, imports and collection included)")
     for nodeid, seconds in sorted(_CPU_S.items(), key=lambda kv: -kv[1])[:n]:
         terminalreporter.write_line(f"{seconds:8.2f}s  {nodeid}")
