@@ -127,3 +127,26 @@ def test_the_report_code_and_the_api_still_refuse_an_unknown_key(client, db_fact
     with db_factory() as db:
         session = db.get(SessionRow, truth.session_id)
         assert session is not None and session.name == "synthetic rail"
+
+
+def test_a_fresh_imports_report_reads_its_stored_documents_without_leaving_anything_out(
+        client, imported_session, caplog: pytest.LogCaptureFixture) -> None:
+    # Every document the import just stored is named by the current models: nothing is left out, nothing logged.
+    # (A location's own verdict sits in a `Verdict | NoVerdict` union; pydantic tries both members, and the empty
+    # one used to drop — and log — every key of a full verdict as "stored by another version".)
+    with caplog.at_level(logging.WARNING, logger="vantage.services.report_base"):
+        r = client.get(f"/api/v1/sessions/{imported_session.session_id}/report")
+        assert r.status_code == 200, r.text
+    assert any(loc["uncertainty"] for loc in r.json()["locations"])
+    assert [rec.getMessage() for rec in caplog.records if rec.name == "vantage.services.report_base"] == []
+
+
+def test_a_stored_verdict_missing_a_field_is_an_error_not_an_empty_verdict() -> None:
+    from vantage.services.report_study_model import NoVerdict, OwnIntrinsics, Verdict
+
+    verdict = {"notes": [], "ok": True, "checks": [], "coverage_counts": [[1]], "worst_views": [], "warnings": []}
+    own = {"fx": 800.0, "fy": 800.0, "cx": 320.0, "cy": 240.0, "std": {}, "std_resampled": None, "rms_px": 0.2}
+    assert isinstance(read_stored(OwnIntrinsics, {**own, "verdict": verdict}, "t").verdict, Verdict)
+    assert isinstance(read_stored(OwnIntrinsics, {**own, "verdict": {}}, "t").verdict, NoVerdict)
+    with pytest.raises(ValidationError, match="ok"):
+        read_stored(OwnIntrinsics, {**own, "verdict": {k: v for k, v in verdict.items() if k != "ok"}}, "t")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, ValidationInfo, model_validator
 
@@ -28,12 +28,18 @@ class ReportDoc(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    #: Whether `read_stored` leaves out the keys this model does not name. False for a model that is one member of
+    #: a union whose other member holds those keys (`NoVerdict` beside `Verdict`): pydantic tries every member of
+    #: a union, so dropping them here would log a full verdict's keys as unknown, and would turn a stored verdict
+    #: that fails its own model into an empty one instead of an error.
+    drops_stored_keys: ClassVar[bool] = True
+
     @model_validator(mode="before")
     @classmethod
     def _drop_unknown_stored_keys(cls, data: Any, info: ValidationInfo) -> Any:
         """Under `read_stored` only: `data` without the keys this model does not name (collected for the log)."""
         dropped = info.context.get(STORED) if isinstance(info.context, dict) else None
-        if not isinstance(dropped, set) or not isinstance(data, dict):
+        if not cls.drops_stored_keys or not isinstance(dropped, set) or not isinstance(data, dict):
             return data
         known = _keys_of(cls)
         dropped.update(f"{cls.__name__}.{k}" for k in data if k not in known)

@@ -79,7 +79,9 @@ class Verdict(_Out):
 
 
 class NoVerdict(_Out):
-    """The verdict of a model read from a file: nothing to judge (`{}`)."""
+    """The verdict of a model read from a file: nothing to judge (`{}`; a stored verdict with keys is a `Verdict`)."""
+
+    drops_stored_keys = False
 
 
 class SessionAnalysis(_Out):
