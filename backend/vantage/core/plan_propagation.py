@@ -21,6 +21,7 @@ from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
+from vantage.core.plan_linalg import eliminate_poses, symmetric_eigenvalues_3x3
 from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
@@ -212,24 +213,15 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     return code, value, normal, has_normal
 
 
-def _pose_inverse(normal: F64, visible: NDArray[np.bool_]) -> F64:
-    """(C, M, 6, 6) inverse of each stop's pose block of `normal` (identity where the stop is not visible)."""
-    Cm = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
-    inv: F64 = np.linalg.inv(Cm)
-    return inv
-
-
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     """(C, p, p) information on the intrinsics (px⁻² per unit of fx, fy, cx, cy px and distortion) of each
     candidate's visible stops with their poses eliminated (the Schur complement A − Σ B·C⁻¹·Bᵀ), per
     unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
     over locations it is the information of a shared calibration that pools their views (each
     location's poses its own)."""
-    Cinv = _pose_inverse(normal, visible)
     mask = visible.astype(np.float64)[..., None, None]
-    B = normal[..., 6:, :6] * mask
     A = (normal[..., 6:, 6:] * mask).sum(axis=1)
-    S: F64 = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+    S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
 
 
@@ -239,20 +231,17 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     cond (C,) of the intrinsics' Schur complement; R·c_board (C, M, 3) mm). Arguments as `propagate`."""
     C, M = visible.shape
     mask = visible.astype(np.float64)
-    Cinv = _pose_inverse(normal, visible)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
     g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
     g = ref_from_cam[:, None, :3, :3] @ g                              # (C, M, 3, 6), in the ref frame
-    gC = g @ Cinv
-    D = gC @ np.swapaxes(g, -1, -2) * mask[..., None, None]            # (C, M, 3, 3)
+    D, G, E = eliminate_poses(normal, visible, g)                      # g·C⁻¹·gᵀ, g·C⁻¹·Bᵀ, Σ B·C⁻¹·Bᵀ
     Sigma = np.zeros((C, 3 * M, 3 * M))
     for m in range(M):
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
     if intrinsics:
-        B = normal[..., 6:, :6] * mask[..., None, None]                # (C, M, p, 6)
         A = (normal[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)  # (C, p, p)
-        S = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+        S = A - E
         if pooled_information is not None:
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
@@ -264,7 +253,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         good = np.isfinite(cond) & (cond < 1e14)
         Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
         S_inv = np.linalg.inv(Sn) / outer
-        H = (gC @ np.swapaxes(B, -1, -2)).reshape(C, 3 * M, -1)       # (C, 3M, p)
+        H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
         Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
         cond = np.where(good, cond, np.inf)
     return Sigma, cond, centre_cam
@@ -319,7 +308,7 @@ def _error_statistics(root: F64, mask: F64) -> dict[str, F64]:
     sd = np.sqrt(np.clip(np.einsum("cmii->cmi", blocks), 0.0, None))
     weights = mask / np.maximum(n_vis, 1)
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
-    lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
+    lam = np.clip(symmetric_eigenvalues_3x3(blocks), 0.0, None)         # (C, M, 3)
     overall = (expected_norm(lam) * weights).sum(axis=1)
     return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall}
 

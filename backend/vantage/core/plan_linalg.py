@@ -1,0 +1,116 @@
+"""The planner's small linear algebra over stacks of stops, in few large operations.
+
+`vantage.core.plan_propagation` eliminates each visible stop's pose from its normal equations and takes the
+eigenvalues of each stop's 3×3 residual covariance; numpy's `linalg` does both one small matrix at a time (≈ 1 µs
+of LAPACK per 6×6 inverse or 3×3 eigenproblem). Here the pose blocks are factored once (Cholesky) and their
+triangular solves are written as whole-stack operations over the stops' axis, and the 3×3 symmetric eigenvalues
+come in closed form (the trigonometric solution of the characteristic cubic) wherever that form is accurate to
+`EIGENVALUE_TOLERANCE`, numpy's `eigvalsh` elsewhere.
+
+Units as `vantage.core.plan_propagation`: the normal equations JᵀJ are in px⁻² per unit corner variance over the
+columns (ω rad, δt mm, intrinsics in px per px and per unit of distortion); a pose block's inverse is the pose's
+covariance per unit corner variance (rad², mm² per px²); centres in mm in the tracker (`ref`) frame.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+def eliminate_poses(normal: F64, visible: NDArray[np.bool_], g: F64 | None) -> tuple[F64, F64, F64]:
+    """Each visible stop's pose eliminated from `normal` (C, M, 6 + p, 6 + p) (`plan_propagation.survey`'s
+    normal equations, px⁻² per unit corner variance; pose block C_m the first 6 × 6, B_m = normal[6:, :6]):
+    returns D (C, M, 3, 3) = g·C_m⁻¹·gᵀ (mm² per px² of corner variance), G (C, M, 3, p) = g·C_m⁻¹·B_mᵀ and
+    E (C, p, p) = Σ_m B_m·C_m⁻¹·B_mᵀ (the Schur complement's subtrahend), all zero for the stops not
+    `visible` (C, M). `g` (C, M, 3, 6): ∂(board centre, mm)/∂(ω rad, δt mm) of each stop; None: D and G
+    are empty (3 → 0 rows).
+
+    C_m = L·Lᵀ (Cholesky, every stop at once); Y = L⁻¹·[g; B]ᵀ by forward substitution over the whole
+    stack (the stops' axis last, so each step is one contiguous operation); then D = Y_gᵀ·Y_g, G = Y_gᵀ·Y_B
+    and E as one product per candidate over its 6·M rows. The same products as through C_m⁻¹ up to
+    rounding. A stack with a pose block that is not numerically positive definite is done through
+    `numpy.linalg.inv` instead (as before this module; a singular block raises `LinAlgError` there)."""
+    C, M, K, _ = normal.shape
+    p, n, stops = K - 6, 0 if g is None else 3, C * M
+    pose = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
+    try:
+        L = np.linalg.cholesky(pose)
+    except np.linalg.LinAlgError:
+        return _eliminate_by_inverse(normal, visible, g, pose)
+    mask = visible.reshape(stops, 1, 1).astype(np.float64)
+    Wt = np.empty((6, n + p, stops))                                 # [g; B]ᵀ with the stops' axis last
+    if g is not None:
+        Wt[:, :3] = (g.reshape(stops, 3, 6) * mask).transpose(2, 1, 0)
+    Wt[:, n:] = (normal[..., 6:, :6].reshape(stops, p, 6) * mask).transpose(2, 1, 0)
+    Lt = L.reshape(stops, 36).T                                      # L[i, j] at row 6·i + j
+    for i in range(6):
+        row = Wt[i]
+        for j in range(i):
+            row -= Lt[6 * i + j] * Wt[j]
+        row /= Lt[7 * i]
+    Y = np.ascontiguousarray(Wt.transpose(2, 0, 1)).reshape(C, M, 6, n + p)
+    Yg, YB = Y[..., :n], Y[..., n:]
+    Yg_t = np.swapaxes(Yg, -1, -2)
+    rows = YB.reshape(C, M * 6, p)
+    E: F64 = np.swapaxes(rows, -1, -2) @ rows
+    return Yg_t @ Yg, Yg_t @ YB, E
+
+
+def _eliminate_by_inverse(normal: F64, visible: NDArray[np.bool_], g: F64 | None, pose: F64
+                          ) -> tuple[F64, F64, F64]:
+    """`eliminate_poses` through each pose block's inverse (`pose` (C, M, 6, 6), identity where not visible)."""
+    C, M, K, _ = normal.shape
+    mask = visible.astype(np.float64)[..., None, None]
+    Cinv = np.linalg.inv(pose)
+    B = normal[..., 6:, :6] * mask
+    E: F64 = (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+    if g is None:
+        return np.zeros((C, M, 0, 0)), np.zeros((C, M, 0, K - 6)), E
+    gC = g @ Cinv
+    D: F64 = gC @ np.swapaxes(g, -1, -2) * mask
+    G: F64 = gC @ np.swapaxes(B, -1, -2)
+    return D, G, E
+
+
+#: Largest error the closed form may have (an estimate from the cubic's conditioning, relative to the
+#: eigenvalue itself; on the planner's blocks the actual error stays under half the estimate) for its value
+#: to be taken; elsewhere `numpy.linalg.eigvalsh` gives the eigenvalues.
+EIGENVALUE_TOLERANCE = 1e-12
+
+
+def symmetric_eigenvalues_3x3(A: F64) -> F64:
+    """Ascending eigenvalues (..., 3) of symmetric 3×3 matrices A (..., 3, 3), any unit (that of A), from
+    the lower triangle as `numpy.linalg.eigvalsh` reads it.
+
+    The trigonometric solution: with q = tr A / 3 and p² = ‖A − qI‖²_F / 6, the eigenvalues are
+    q + 2p·cos(φ + 2πk/3), φ = arccos(det((A − qI)/p) / 2) / 3. Its rounding error grows where two
+    eigenvalues nearly coincide (arccos near ±1) and, relative to an eigenvalue, where that eigenvalue is
+    small against |q| + 2p (cancellation); wherever the estimate 2·ε·(|q| + 2p)·(1 + 1/√(1 − r²))
+    exceeds `EIGENVALUE_TOLERANCE` times an eigenvalue's magnitude (and for diagonal or zero matrices),
+    the matrix goes to `numpy.linalg.eigvalsh` instead."""
+    a00, a11, a22 = A[..., 0, 0], A[..., 1, 1], A[..., 2, 2]
+    a10, a20, a21 = A[..., 1, 0], A[..., 2, 0], A[..., 2, 1]
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    off = a10 * a10 + a20 * a20 + a21 * a21
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = np.sqrt(p2)
+        det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20)
+        r = np.clip(det / (2.0 * p2 * p), -1.0, 1.0)
+        phi = np.arccos(r) / 3.0
+        lam = np.stack([q + 2.0 * p * np.cos(phi + 2.0 * math.pi / 3.0), q + 2.0 * p * np.cos(phi - 2.0 * math.pi / 3.0),
+                        q + 2.0 * p * np.cos(phi)], axis=-1)
+        bound = 2.0 * np.finfo(np.float64).eps * (np.abs(q) + 2.0 * p) * (1.0 + 1.0 / np.sqrt(1.0 - r * r))
+        good = (off > 0.0) & (bound <= EIGENVALUE_TOLERANCE * np.abs(lam).min(axis=-1))
+    lam.sort(axis=-1)
+    bad = ~good
+    if bad.any():
+        lam[bad] = np.linalg.eigvalsh(A[bad])
+    out: F64 = lam
+    return out
