@@ -64,6 +64,7 @@ def _fibonacci_sphere(n: int) -> F64:
 
 
 _SPHERE_SQ = _fibonacci_sphere(512) ** 2
+_SPHERE_WEIGHTS = np.full(len(_SPHERE_SQ), 1.0 / len(_SPHERE_SQ))
 #: Rows (covariances) per block of the sphere quadrature: its (rows, 512) block stays in the cache, and its
 #: product (k = 3) under `_THREADED_PRODUCT`.
 _QUADRATURE_ROWS = 64
@@ -83,7 +84,7 @@ def expected_norm(eigenvalues: F64) -> F64:
         block = q[:len(lam[lo:lo + _QUADRATURE_ROWS])]
         np.matmul(lam[lo:lo + _QUADRATURE_ROWS], _SPHERE_SQ.T, out=block)
         np.sqrt(block, out=block)
-        block.mean(axis=-1, out=mean[lo:lo + _QUADRATURE_ROWS])
+        np.matmul(block, _SPHERE_WEIGHTS, out=mean[lo:lo + _QUADRATURE_ROWS])    # the mean, as one product
     out: F64 = (_CHI3_MEAN * mean).reshape(eigenvalues.shape[:-1])
     return out
 
@@ -115,10 +116,10 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
     obliquity = np.degrees(np.arccos(np.clip(facing / np.linalg.norm(centre, axis=-1), -1.0, 1.0)))
     safe = np.where(behind[..., None, None], np.array([0.0, 0.0, 1000.0]), X_out)
-    uv_out = project(model, safe)
+    p = Pinhole(model, safe[..., 0], safe[..., 1], safe[..., 2])
     w, h = model.image_size
-    clearance = np.minimum.reduce([uv_out[..., 0].min(axis=2), uv_out[..., 1].min(axis=2),
-                                   (w - 1) - uv_out[..., 0].max(axis=2), (h - 1) - uv_out[..., 1].max(axis=2)])
+    clearance = np.minimum.reduce([p.u.min(axis=2), p.v.min(axis=2), (w - 1) - p.u.max(axis=2),
+                                   (h - 1) - p.v.max(axis=2)])
     return behind, facing <= 0, clearance, obliquity
 
 
