@@ -170,29 +170,24 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
             J[..., 0, c, :] += p.skew_ratio * J[..., 1, c, :]
 
 
-def extend_components(v: F64) -> F64:
-    """(..., 5, N) components x y z x y of R·X_board given as (..., 3, N): `write_jacobian` takes the cross
-    products of its ω columns from contiguous slices of these."""
-    return np.concatenate([v, v[..., :2, :]], axis=-2)
-
-
-def write_jacobian(p: Pinhole, v_ext: F64, cols: list[int], tie_fy: bool, J: F64, position: list[int],
-                   scratch: F64) -> None:
+def write_jacobian(p: Pinhole, v: F64, cols: list[int], tie_fy: bool, J: F64, position: list[int]) -> None:
     """Fill a jacobian J (..., 2, K, N): ∂(u, v) of each corner (px; row 0 u, row 1 v) by the pose perturbation
     (ω rad, δt mm) and the intrinsics `cols`, column c of `write_jacobian`'s numbering (0–2 ω, 3–5 δt, 6 + k
     intrinsic k) at `position[c]` (`row_split_layout`), its constant entries left as `fill_constant_columns`
-    wrote them. `v_ext` (..., 5, N): R·X_board, mm, camera frame, as `extend_components`; `scratch` a
-    float buffer (..., 2, 5, N). The ω columns are (R·X_b) × (row of ∂(u, v)/∂X_cam), −J_X·[R·X_b]×, all
-    three of both rows by one product of slices of the extended components."""
+    wrote them. `v` (..., ≥ 3, N): R·X_board, mm, camera frame (components x y z first). The δt columns are
+    ∂(u, v)/∂X_cam, written in place by `Pinhole.d_pixels_d_point`; the ω columns are (R·X_b) × (row of
+    ∂(u, v)/∂X_cam), −J_X·[R·X_b]×, ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1], each one product of both rows at
+    once and one subtraction, straight into J (no copy of the components)."""
     a = position[0]
     if position[:6] != list(range(a, a + 6)):
         raise ValueError(f"the pose columns must be contiguous in the layout, got positions {position[:6]}")
-    p.d_pixels_d_point(scratch)                                        # the δt columns: ∂(u, v)/∂X_cam
-    scratch[..., 3:5, :] = scratch[..., 0:2, :]                        # components x y z x y
-    J[..., a + 3:a + 6, :] = scratch[..., 0:3, :]
-    omega = J[..., a:a + 3, :]                                         # ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1]
-    np.multiply(v_ext[..., None, 1:4, :], scratch[..., 2:5, :], out=omega)
-    omega -= v_ext[..., None, 2:5, :] * scratch[..., 1:4, :]
+    d = J[..., a + 3:a + 6, :]
+    p.d_pixels_d_point(d)                                              # the δt columns: ∂(u, v)/∂X_cam
+    for k in range(3):
+        k1, k2 = (k + 1) % 3, (k + 2) % 3
+        omega = J[..., a + k, :]
+        np.multiply(v[..., None, k1, :], d[..., k2, :], out=omega)
+        omega -= v[..., None, k2, :] * d[..., k1, :]
     _write_intrinsics(p, cols, tie_fy, J, position)
 
 
@@ -221,8 +216,7 @@ def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], t
     position = list(range(K))
     J = np.empty(lead + (2, K, N))
     fill_constant_columns(J, position, cols, tie_fy)
-    write_jacobian(p, extend_components(np.swapaxes(v, -1, -2)), cols, tie_fy, J, position,
-                   np.empty(lead + (2, 5, N)))
+    write_jacobian(p, np.swapaxes(v, -1, -2), cols, tie_fy, J, position)
     return np.stack([p.u, p.v], axis=-1), np.swapaxes(J, -3, -2)
 
 

@@ -176,26 +176,23 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     free = [] if cols is None else cols
     K = 6 + len(free)
     square = np.empty((C, M))
-    # R's rows x y z x y, so that v = R·X_board comes with the components the ω columns take slices of
-    R5 = R[:, :, [0, 1, 2, 0, 1], :]
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
     # the normal equations and the jacobian in `row_split_layout`; the jacobian (batch, M, row, column, N)
-    # and its scratch reused by every batch (one allocation per survey, sized to stay in the cache)
+    # reused by every batch (one allocation per survey, sized to stay in the cache)
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
     laid = np.zeros((C, M, K, K))
     J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
-    scratch_all = np.empty(J_all.shape[:3] + (5, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
             idx = rows[lo:lo + batch] if with_normal else rows
             sl = slice(idx[0], idx[-1] + 1) if len(idx) == idx[-1] - idx[0] + 1 else idx
-            # v = R·X_board (b, M, 5, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
+            # v = R·X_board (b, M, 3, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
             # behind stops' corners moved to the optical axis (their values are never used; this keeps the
             # projection finite)
-            v = single_threaded_product(np.ascontiguousarray(R5[sl]).reshape(-1, 3), corners_board.T)
-            v = v.reshape(len(idx), M, 5, N)
+            v = single_threaded_product(np.ascontiguousarray(R[sl]).reshape(-1, 3), corners_board.T)
+            v = v.reshape(len(idx), M, 3, N)
             hide = behind[sl][..., None]
             X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
@@ -204,7 +201,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                write_jacobian(p, v, free, tie_fy, J, position, scratch_all[:len(idx)])
+                write_jacobian(p, v, free, tie_fy, J, position)
                 Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
                 laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
                 laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
