@@ -77,10 +77,9 @@ class Pinhole:
             np.multiply(scale, diagonal, out=out[..., row, row, :])
             np.multiply(scale, cross, out=out[..., row, 1 - row, :])
         # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y), both rows at once
-        d_dz = out[..., 2, :]
-        np.multiply(out[..., 0, :], x[..., None, :], out=d_dz)
-        d_dz += out[..., 1, :] * y[..., None, :]
-        np.negative(d_dz, out=d_dz)
+        d_dz = out[..., 2, :]                                          # −(∂/∂X·x) − ∂/∂Y·y, the same bits
+        np.multiply(out[..., 0, :], -x[..., None, :], out=d_dz)
+        d_dz -= out[..., 1, :] * y[..., None, :]
         if self.skew_ratio:
             out[..., 0, :3, :] += self.skew_ratio * out[..., 1, :3, :]
 
@@ -142,6 +141,7 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
     m = p.model
     scaled: F64 | None = None     # (fx·x, fy·y), (..., 2, N): the radial terms' common factor
     r4: F64 | None = None
+    two_xy: F64 | None = None
     for k, col in enumerate(cols):
         c = position[6 + k]
         if col == 0:
@@ -152,7 +152,9 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
             J[..., 1, c, :] = p.yd
         elif col >= 4 and p.b is None and col - 4 in (0, 1, 4):  # radial: (fx·x, fy·y)·r²ⁿ
             if scaled is None:
-                scaled = np.stack([m.fx * p.x, m.fy * p.y], axis=-2)
+                scaled = np.empty(p.x.shape[:-1] + (2, p.x.shape[-1]))
+                np.multiply(m.fx, p.x, out=scaled[..., 0, :])
+                np.multiply(m.fy, p.y, out=scaled[..., 1, :])
             if col == 4:
                 r2n = p.r2
             else:
@@ -160,7 +162,7 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
                 r2n = r4 if col == 5 else r4 * p.r2  # r⁶ = r²·r²·r², rounded as (r²·r²)·r²
             np.multiply(scaled, r2n[..., None, :], out=J[..., :, c, :])
         elif col in (6, 7):  # tangential p1, p2: (fx·2xy, fy·(r² + 2y²)) and (fx·(r² + 2x²), fy·2xy)
-            two_xy = 2 * p.xy
+            two_xy = 2 * p.xy if two_xy is None else two_xy
             u_term, v_term = (two_xy, p.r2 + 2 * p.yy) if col == 6 else (p.r2 + 2 * p.xx, two_xy)
             np.multiply(m.fx, u_term, out=J[..., 0, c, :])
             np.multiply(m.fy, v_term, out=J[..., 1, c, :])

@@ -31,7 +31,7 @@ def eliminate_poses(normal: F64, visible: NDArray[np.bool_], g: F64 | None) -> t
     are empty (3 → 0 rows).
 
     C_m = L·Lᵀ (Cholesky, every stop at once); Y = L⁻¹·[g; B]ᵀ by forward substitution over the whole
-    stack (the stops' axis last, so each step is one contiguous operation); then D = Y_gᵀ·Y_g, G = Y_gᵀ·Y_B
+    stack (the stops' axis last, so each step is one contiguous operation); then [D | G] = Y_gᵀ·[Y_g | Y_B]
     and E as one product per candidate over its 6·M rows. The same products as through C_m⁻¹ up to
     rounding. A stack with a pose block that is not numerically positive definite is done through
     `numpy.linalg.inv` instead (as before this module; a singular block raises `LinAlgError` there)."""
@@ -54,11 +54,10 @@ def eliminate_poses(normal: F64, visible: NDArray[np.bool_], g: F64 | None) -> t
             row -= Lt[6 * i + j] * Wt[j]
         row /= Lt[7 * i]
     Y = np.ascontiguousarray(Wt.transpose(2, 0, 1)).reshape(C, M, 6, n + p)
-    Yg, YB = Y[..., :n], Y[..., n:]
-    Yg_t = np.swapaxes(Yg, -1, -2)
-    rows = YB.reshape(C, M * 6, p)
+    rows = Y[..., n:].reshape(C, M * 6, p)
     E: F64 = np.swapaxes(rows, -1, -2) @ rows
-    return Yg_t @ Yg, Yg_t @ YB, E
+    DG = np.swapaxes(Y[..., :n], -1, -2) @ Y                         # [D | G] (C, M, 3, 3 + p) in one product
+    return DG[..., :n], DG[..., n:], E
 
 
 def _eliminate_by_inverse(normal: F64, visible: NDArray[np.bool_], g: F64 | None, pose: F64

@@ -110,13 +110,14 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
     the outline's clearance inside the image (px) and the obliquity of the board (deg)."""
     C, M = R.shape[:2]
     RXo = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), outline_board.T).reshape(C, M, 3, -1)
-    X_out = np.swapaxes(RXo, -1, -2) + t[:, :, None, :]
-    behind = np.any(X_out[..., 2] <= 1.0, axis=2)
+    X = [RXo[:, :, k] + t[:, :, k, None] for k in range(3)]          # camera-frame components (C, M, Q) each
+    behind = np.any(X[2] <= 1.0, axis=2)
     centre = R @ centre_board + t
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
     obliquity = np.degrees(np.arccos(np.clip(facing / np.linalg.norm(centre, axis=-1), -1.0, 1.0)))
-    safe = np.where(behind[..., None, None], np.array([0.0, 0.0, 1000.0]), X_out)
-    p = Pinhole(model, safe[..., 0], safe[..., 1], safe[..., 2])
+    if behind.any():  # such a stop's outline moved to the optical axis: its values are never used
+        X = [np.where(behind[..., None], fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
+    p = Pinhole(model, X[0], X[1], X[2])
     w, h = model.image_size
     clearance = np.minimum.reduce([p.u.min(axis=2), p.v.min(axis=2), (w - 1) - p.u.max(axis=2),
                                    (h - 1) - p.v.max(axis=2)])
