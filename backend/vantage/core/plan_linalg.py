@@ -103,7 +103,8 @@ def symmetric_eigenvalues_3x3(A: F64) -> F64:
         det = b00 * (b11 * b22 - a21 * a21) - a10 * (a10 * b22 - a21 * a20) + a20 * (a10 * a21 - b11 * a20)
         r = np.clip(det / (2.0 * p2 * p), -1.0, 1.0)
         phi = np.arccos(r) / 3.0
-        lam = np.stack([q + 2.0 * p * np.cos(phi + 2.0 * math.pi / 3.0), q + 2.0 * p * np.cos(phi - 2.0 * math.pi / 3.0),
+        third = 2.0 * math.pi / 3.0
+        lam = np.stack([q + 2.0 * p * np.cos(phi + third), q + 2.0 * p * np.cos(phi - third),
                         q + 2.0 * p * np.cos(phi)], axis=-1)
         bound = 2.0 * np.finfo(np.float64).eps * (np.abs(q) + 2.0 * p) * (1.0 + 1.0 / np.sqrt(1.0 - r * r))
         good = (off > 0.0) & (bound <= EIGENVALUE_TOLERANCE * np.abs(lam).min(axis=-1))
