@@ -21,6 +21,7 @@ from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
+from vantage.core.plan_linalg import eliminate_poses, symmetric_eigenvalues_3x3
 from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
@@ -64,6 +65,7 @@ def _fibonacci_sphere(n: int) -> F64:
 
 
 _SPHERE_SQ = _fibonacci_sphere(512) ** 2
+_SPHERE_WEIGHTS = np.full(len(_SPHERE_SQ), 1.0 / len(_SPHERE_SQ))
 #: Rows (covariances) per block of the sphere quadrature: its (rows, 512) block stays in the cache, and its
 #: product (k = 3) under `_THREADED_PRODUCT`.
 _QUADRATURE_ROWS = 64
@@ -83,7 +85,7 @@ def expected_norm(eigenvalues: F64) -> F64:
         block = q[:len(lam[lo:lo + _QUADRATURE_ROWS])]
         np.matmul(lam[lo:lo + _QUADRATURE_ROWS], _SPHERE_SQ.T, out=block)
         np.sqrt(block, out=block)
-        block.mean(axis=-1, out=mean[lo:lo + _QUADRATURE_ROWS])
+        np.matmul(block, _SPHERE_WEIGHTS, out=mean[lo:lo + _QUADRATURE_ROWS])    # the mean, as one product
     out: F64 = (_CHI3_MEAN * mean).reshape(eigenvalues.shape[:-1])
     return out
 
@@ -109,16 +111,17 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
     the outline's clearance inside the image (px) and the obliquity of the board (deg)."""
     C, M = R.shape[:2]
     RXo = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), outline_board.T).reshape(C, M, 3, -1)
-    X_out = np.swapaxes(RXo, -1, -2) + t[:, :, None, :]
-    behind = np.any(X_out[..., 2] <= 1.0, axis=2)
+    X = [RXo[:, :, k] + t[:, :, k, None] for k in range(3)]          # camera-frame components (C, M, Q) each
+    behind = np.any(X[2] <= 1.0, axis=2)
     centre = R @ centre_board + t
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
     obliquity = np.degrees(np.arccos(np.clip(facing / np.linalg.norm(centre, axis=-1), -1.0, 1.0)))
-    safe = np.where(behind[..., None, None], np.array([0.0, 0.0, 1000.0]), X_out)
-    uv_out = project(model, safe)
+    if behind.any():  # such a stop's outline moved to the optical axis: its values are never used
+        X = [np.where(behind[..., None], fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
+    p = Pinhole(model, X[0], X[1], X[2])
     w, h = model.image_size
-    clearance = np.minimum.reduce([uv_out[..., 0].min(axis=2), uv_out[..., 1].min(axis=2),
-                                   (w - 1) - uv_out[..., 0].max(axis=2), (h - 1) - uv_out[..., 1].max(axis=2)])
+    clearance = np.minimum.reduce([p.u.min(axis=2), p.v.min(axis=2), (w - 1) - p.u.max(axis=2),
+                                   (h - 1) - p.v.max(axis=2)])
     return behind, facing <= 0, clearance, obliquity
 
 
@@ -175,26 +178,23 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     free = [] if cols is None else cols
     K = 6 + len(free)
     square = np.empty((C, M))
-    # R's rows x y z x y, so that v = R·X_board comes with the components the ω columns take slices of
-    R5 = R[:, :, [0, 1, 2, 0, 1], :]
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
     # the normal equations and the jacobian in `row_split_layout`; the jacobian (batch, M, row, column, N)
-    # and its scratch reused by every batch (one allocation per survey, sized to stay in the cache)
+    # reused by every batch (one allocation per survey, sized to stay in the cache)
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
     laid = np.zeros((C, M, K, K))
     J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
-    scratch_all = np.empty(J_all.shape[:3] + (5, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
             idx = rows[lo:lo + batch] if with_normal else rows
             sl = slice(idx[0], idx[-1] + 1) if len(idx) == idx[-1] - idx[0] + 1 else idx
-            # v = R·X_board (b, M, 5, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
+            # v = R·X_board (b, M, 3, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
             # behind stops' corners moved to the optical axis (their values are never used; this keeps the
             # projection finite)
-            v = single_threaded_product(np.ascontiguousarray(R5[sl]).reshape(-1, 3), corners_board.T)
-            v = v.reshape(len(idx), M, 5, N)
+            v = single_threaded_product(np.ascontiguousarray(R[sl]).reshape(-1, 3), corners_board.T)
+            v = v.reshape(len(idx), M, 3, N)
             hide = behind[sl][..., None]
             X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
@@ -203,7 +203,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
                 J = J_all[:len(idx)]
-                write_jacobian(p, v, free, tie_fy, J, position, scratch_all[:len(idx)])
+                write_jacobian(p, v, free, tie_fy, J, position)
                 Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
                 laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
                 laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
@@ -213,24 +213,15 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     return code, value, normal, has_normal
 
 
-def _pose_inverse(normal: F64, visible: NDArray[np.bool_]) -> F64:
-    """(C, M, 6, 6) inverse of each stop's pose block of `normal` (identity where the stop is not visible)."""
-    Cm = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
-    inv: F64 = np.linalg.inv(Cm)
-    return inv
-
-
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     """(C, p, p) information on the intrinsics (px⁻² per unit of fx, fy, cx, cy px and distortion) of each
     candidate's visible stops with their poses eliminated (the Schur complement A − Σ B·C⁻¹·Bᵀ), per
     unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
     over locations it is the information of a shared calibration that pools their views (each
     location's poses its own)."""
-    Cinv = _pose_inverse(normal, visible)
     mask = visible.astype(np.float64)[..., None, None]
-    B = normal[..., 6:, :6] * mask
     A = (normal[..., 6:, 6:] * mask).sum(axis=1)
-    S: F64 = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+    S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
 
 
@@ -241,20 +232,17 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     cond (C,) of the intrinsics' Schur complement; R·c_board (C, M, 3) mm). Arguments as `propagate`."""
     C, M = visible.shape
     mask = visible.astype(np.float64)
-    Cinv = _pose_inverse(normal, visible)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
     g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
     g = ref_from_cam[:, None, :3, :3] @ g                              # (C, M, 3, 6), in the ref frame
-    gC = g @ Cinv
-    D = gC @ np.swapaxes(g, -1, -2) * mask[..., None, None]            # (C, M, 3, 3)
+    D, G, E = eliminate_poses(normal, visible, g)                      # g·C⁻¹·gᵀ, g·C⁻¹·Bᵀ, Σ B·C⁻¹·Bᵀ
     Sigma = np.zeros((C, 3 * M, 3 * M))
     for m in range(M):
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
     if intrinsics:
-        B = normal[..., 6:, :6] * mask[..., None, None]                # (C, M, p, 6)
         A = (normal[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)  # (C, p, p)
-        S = A - (B @ Cinv @ np.swapaxes(B, -1, -2)).sum(axis=1)
+        S = A - E
         if pooled_information is not None:
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
@@ -268,7 +256,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         S_inv = np.linalg.inv(Sn) / outer
         if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
             S_inv = np.where(good[:, None, None], intrinsics_covariance, S_inv)
-        H = (gC @ np.swapaxes(B, -1, -2)).reshape(C, 3 * M, -1)       # (C, 3M, p)
+        H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
         Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
         cond = np.where(good, cond, np.inf)
     return Sigma, cond, centre_cam
@@ -323,7 +311,7 @@ def _error_statistics(root: F64, mask: F64) -> dict[str, F64]:
     sd = np.sqrt(np.clip(np.einsum("cmii->cmi", blocks), 0.0, None))
     weights = mask / np.maximum(n_vis, 1)
     ex, ey, ez = (math.sqrt(2 / math.pi) * np.einsum("cmi,cm->ci", sd, weights)).T
-    lam = np.clip(np.linalg.eigvalsh(blocks), 0.0, None)               # (C, M, 3)
+    lam = np.clip(symmetric_eigenvalues_3x3(blocks), 0.0, None)         # (C, M, 3)
     overall = (expected_norm(lam) * weights).sum(axis=1)
     return {"ex_mm": ex, "ey_mm": ey, "ez_mm": ez, "overall_mm": overall}
 
