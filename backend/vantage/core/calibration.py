@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 if TYPE_CHECKING:
     from cv2.typing import MatLike  # OpenCV's own name for the arrays it takes and returns
 
+from vantage.core import calibration_schur
 from vantage.core.board import Board
 from vantage.core.calibration_types import _STD_NAMES
 from vantage.core.calibration_types import CalibrationOptions as CalibrationOptions
@@ -78,7 +79,7 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
 
 def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
               options: CalibrationOptions | None = None, *, exclude: Iterable[str] = (),
-              board: Board | None = None, workers: int = 1) -> CalibrationResult:
+              board: Board | None = None, workers: int = 1, sparse: bool = False) -> CalibrationResult:
     """Zhang calibration of the views not in `exclude` (names).
 
     `views`: image points (n, 2) px and object points (n, 3) mm, board frame (planar, z = 0 for OpenCV's
@@ -90,6 +91,10 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     the first one. The result's options are those of the solve it is (the flag off: its model is fixed).
     With `workers` > 1 that k1k2p1p2 solve runs on a second thread beside the first (OpenCV releases the
     GIL) and is used only if k3 is dropped: the same result, one solve's wall time instead of two.
+    `sparse`: solved by `calibration_schur` (Levenberg–Marquardt with the pose blocks eliminated: O(views) a step)
+    instead of `cv2.calibrateCamera`, from OpenCV's start (`zhang_start`), the k1k2p1p2 solve that replaces a
+    dropped k3 from the k1k2p1p2k3 solution with k3 = 0; OpenCV's solve where it does not apply (the rational
+    model) or does not converge. The same minimum (tests), for the many views of a joint model.
     """
     opts = options or CalibrationOptions()
     all_views = _validate(views)
@@ -107,15 +112,16 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     may_drop = opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3"
     simpler = replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False)
     ahead_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-k1k2") \
-        if may_drop and workers > 1 else None
+        if may_drop and workers > 1 and not sparse else None
     with ahead_pool if ahead_pool is not None else nullcontext() as pool:
         ahead = None if pool is None else pool.submit(_solve, used, all_views, (w, h), simpler, excl, board)
-        solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board)
+        solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board, sparse)
         if may_drop and k3_undetermined(solved):
             # the views do not determine k3: the model is the next simpler one, and the result says why
             k3, sigma_k3 = float(solved.dist[4]), solved.std["k3"]
             first = solved.seconds
-            solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board)
+            solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board,
+                              _without_k3(solved) if sparse else None)
             solved.seconds += first
             solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
     if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
@@ -125,9 +131,23 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
 
 def _simpler(ahead: Future[CalibrationResult] | None, used: Sequence[ViewCorrespondence],
              all_views: list[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions, excl: list[str],
-             board: Board | None) -> CalibrationResult:
-    """The k1k2p1p2 solve (`opts`) of `calibrate`: the one started ahead on a thread, or solved now."""
-    return ahead.result() if ahead is not None else _solve(used, all_views, size, opts, excl, board)
+             board: Board | None, start: _Start | None = None) -> CalibrationResult:
+    """The k1k2p1p2 solve (`opts`) of `calibrate`: the one started ahead on a thread, or solved now (by
+    `calibration_schur` from `start` when given)."""
+    if ahead is not None:
+        return ahead.result()
+    return _solve(used, all_views, size, opts, excl, board, sparse=start is not None, start=start)
+
+
+#: A start of `calibration_schur.schur_lm`: K (3, 3) px, dist (OpenCV order), rvecs (n, 3) rad, tvecs (n, 3) mm.
+_Start = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _without_k3(result: CalibrationResult) -> _Start:
+    """`result`'s solution (K px, dist, every view's cam_from_board rad / mm) with k3 = 0: the k1k2p1p2 solve's start."""
+    dist = result.dist.copy()
+    dist[4] = 0.0
+    return (result.K, dist, np.array([v.rvec for v in result.views]), np.array([v.tvec_mm for v in result.views]))
 
 
 def k3_undetermined(result: CalibrationResult) -> bool:
@@ -138,19 +158,26 @@ def k3_undetermined(result: CalibrationResult) -> bool:
 
 
 def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondence], size: tuple[int, int],
-           opts: CalibrationOptions, excl: list[str], board: Board | None) -> CalibrationResult:
-    """OpenCV's solve of the validated `used` views (px, mm) of an image `size` (w, h) px under `opts`."""
+           opts: CalibrationOptions, excl: list[str], board: Board | None, sparse: bool = False,
+           start: _Start | None = None) -> CalibrationResult:
+    """The solve of the validated `used` views (px, mm) of an image `size` (w, h) px under `opts`: OpenCV's, or
+    with `sparse` `calibration_schur`'s (from `start`, else from `zhang_start`) where it applies and converges."""
     w, h = size
-    obj = [v.object_points_mm.astype(np.float32) for v in used]
-    img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
     t0 = time.perf_counter()
-    try:
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-            obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
-            criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
-    except cv2.error as exc:
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
-        raise CalibrationError(f"OpenCV could not calibrate {len(used)} views: {msg}") from exc
+    found = _sparse_solve(used, (w, h), opts, start) if sparse else None
+    if found is not None:
+        K, dist, rvecs, tvecs = found
+        rms = 0.0  # OpenCV's RMS over every corner, from the residuals at the solution (below)
+    else:
+        obj = [v.object_points_mm.astype(np.float32) for v in used]
+        img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
+        try:
+            rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+                obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
+                criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+        except cv2.error as exc:
+            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
+            raise CalibrationError(f"OpenCV could not calibrate {len(used)} views: {msg}") from exc
     seconds = time.perf_counter() - t0
     n_dist = DIST_LENGTH[opts.dist_model]
     dist = np.asarray(dist, dtype=np.float64).ravel()[:n_dist]
@@ -161,6 +188,9 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     poses = [(np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3))
              for r, t in zip(rvecs, tvecs, strict=True)]
     std_in, std_ex, residuals, view_rms = _sigmas(used, poses, np.asarray(K, dtype=np.float64), dist, opts)
+    if found is not None:
+        counts = np.array([len(v.image_points_px) for v in used])
+        rms = float(np.sqrt(np.sum(view_rms**2 * counts) / np.sum(counts)))
     tilts = _view_tilts(poses, used)
     fixed = opts.fixed()
     std: dict[str, float | None] = {}
@@ -180,6 +210,24 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
         fx=float(K[0, 0]), fy=float(K[1, 1]), cx=float(K[0, 2]), cy=float(K[1, 2]), skew=float(K[0, 1]),
         dist=dist, dist_model=opts.dist_model, image_size=(w, h), rms_px=float(rms), std=std, views=results,
         options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
+
+
+def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions,
+                  start: _Start | None) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                 list[NDArray[np.float64]], list[NDArray[np.float64]]] | None:
+    """`calibration_schur`'s minimum of `used` (px, mm; the corners as OpenCV's solve reads them, float32) as
+    `cv2.calibrateCamera` returns one: (K px, dist, rvecs rad, tvecs mm); None where it does not apply or does
+    not converge."""
+    if opts.dist_model not in calibration_schur.MODELS:
+        return None
+    # the corners rounded as OpenCV's solve takes them (float32), so both minimise the same cost
+    views = [ViewCorrespondence(v.name, v.image_points_px.astype(np.float32).astype(np.float64),
+                                v.object_points_mm.astype(np.float32).astype(np.float64)) for v in used]
+    begin = start if start is not None else calibration_schur.zhang_start(views, size, opts)
+    solution = None if begin is None else calibration_schur.schur_lm(views, opts, *begin)
+    if solution is None:
+        return None
+    return solution.K, solution.dist, list(solution.rvecs), list(solution.tvecs)
 
 
 def _free_columns(opts: CalibrationOptions, K: NDArray[np.float64], n_dist: int,

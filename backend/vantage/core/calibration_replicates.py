@@ -13,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.calibration import CalibrationOptions, ViewCorrespondence
+from vantage.core.calibration_types import CalibrationOptions, ViewCorrespondence
 from vantage.core.reposing import (
     GN_COST_TOLERANCE,
     GN_MAX_ITERATIONS,
@@ -57,7 +57,7 @@ class ReplicateSolver:
         self.equal = bool(np.all(counts == counts[0]))
         self.theta0 = np.concatenate([[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]], self.dist])
         self.R0 = rotations(self.rvecs)
-        self.full = self._blocks(self.theta0[None], self.R0[None], self.tvecs[None])
+        self.full = self.normal_blocks(self.theta0[None], self.R0[None], self.tvecs[None])
 
     def _free_map(self) -> NDArray[np.float64]:
         """(4 + m, q) map from the q free intrinsics to (fx, fy, cx, cy, dist…): fixed ones get no column;
@@ -75,10 +75,12 @@ class ReplicateSolver:
         cols += [e[4 + k] for k in range(nd) if names[k] not in fixed]
         return np.array(cols).T
 
-    def _blocks(self, theta: NDArray[np.float64], R: NDArray[np.float64],
-                t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """`_chunk_blocks` of the models a few at a time (≈ `_CHUNK_CORNERS` corners a pass: the per-corner
-        arrays stay in cache), the same arithmetic as all at once."""
+    def normal_blocks(self, theta: NDArray[np.float64], R: NDArray[np.float64],
+                      t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Every view's normal-equation blocks under g models (`_chunk_blocks`: intrinsics theta (g, 4 + m) px and
+        OpenCV's distortion order, poses R (g, n, 3, 3), t (g, n, 3) mm; U, W, V, b_intr, b_pose, cost px²), the
+        models a few at a time (≈ `_CHUNK_CORNERS` corners a pass: the per-corner arrays stay in cache), the same
+        arithmetic as all at once. Also the joint model's own solve (`calibration_schur`)."""
         step = max(1, _CHUNK_CORNERS // len(self.obj))
         parts = [self._chunk_blocks(theta[a:a + step], R[a:a + step], t[a:a + step])
                  for a in range(0, len(theta), step)]
@@ -251,7 +253,7 @@ class ReplicateSolver:
             new_R = rotations(steps[..., :3].reshape(-1, 3)).reshape(len(live), n, 3, 3) @ R[go]
             new_t = t[go] + steps[..., 3:]
             theta = new_theta[go]
-            blocks = list(self._blocks(theta, new_R, new_t))
+            blocks = list(self.normal_blocks(theta, new_R, new_t))
             new_cost = np.sum(np.where(kp, blocks[5], 0.0), axis=1)
             # not descending: leave it to OpenCV's damped solver
             down = np.isfinite(new_cost) & (new_cost <= cost * (1 + 1e-9) + 1e-12)

@@ -38,14 +38,15 @@ def joint_calibrate(views_by_location: Mapping[str, Sequence[ViewCorrespondence]
                     options: CalibrationOptions | None = None, board: Board | None = None,
                     workers: int = 1) -> CalibrationResult:
     """One calibration over the views of all locations (label → its used views); view names in the result
-    are `label/stop`. Raises `InvalidInputError` for a label holding the separator, `CalibrationError`
-    as `calibrate` does (`workers`: its threads, the same result)."""
+    are `label/stop`. Solved by the sparse Levenberg–Marquardt (`calibrate`'s `sparse`: the pose blocks
+    eliminated, O(views) a step; OpenCV's minimum to ≈ 1e-9 of K). Raises `InvalidInputError` for a label holding
+    the separator, `CalibrationError` as `calibrate` does (`workers`: its threads, the same result)."""
     joined: list[ViewCorrespondence] = []
     for label, views in views_by_location.items():
         if SEP in label:
             raise InvalidInputError(f"location label {label!r} contains {SEP!r}")
         joined += [ViewCorrespondence(f"{label}{SEP}{v.name}", v.image_points_px, v.object_points_mm) for v in views]
-    return calibrate(joined, image_size, options, board=board, workers=workers)
+    return calibrate(joined, image_size, options, board=board, workers=workers, sparse=True)
 
 
 def split_views(result: CalibrationResult, label: str) -> list[tuple[str, NDArray[np.float64], NDArray[np.float64]]]:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from vantage.core.calibration import ViewCorrespondence
+from vantage.core.calibration_types import ViewCorrespondence
 from vantage.core.projection import add_skew, add_skew_rows, remove_skew, unskewed
 from vantage.errors import InvalidInputError
 
