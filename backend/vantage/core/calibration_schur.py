@@ -105,13 +105,14 @@ def schur_lm(views: Sequence[ViewCorrespondence], options: CalibrationOptions, K
     cost = float(np.sum(blocks[5]))
     lam = _LAMBDA_START
     for iteration in range(max_iterations):
-        newton = _damped_step(blocks, 0.0)
-        if newton is not None and newton[2] <= COST_TOLERANCE * cost:
-            # converged: this last Gauss–Newton step is taken (it moves no parameter by more than ≈ 1e-7 σ)
-            return _solution(*_moved(theta, R, t, T, newton), solver, iteration + 1)
         step = _damped_step(blocks, lam)
         if step is None:
             return None
+        # the damped step's decrease is the smaller: only where it is small is the undamped one solved for the test
+        newton = _damped_step(blocks, 0.0) if step[2] <= COST_TOLERANCE * cost else None
+        if newton is not None and newton[2] <= COST_TOLERANCE * cost:
+            # converged: this last Gauss–Newton step is taken (it moves no parameter by more than ≈ 1e-6 σ)
+            return _solution(*_moved(theta, R, t, T, newton), solver, iteration + 1)
         new_theta, new_R, new_t = _moved(theta, R, t, T, step)
         trial = [b[0] for b in solver.normal_blocks(new_theta[None], new_R[None], new_t[None])]
         new_cost = float(np.sum(trial[5]))
