@@ -144,7 +144,7 @@ _Start = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], ND
 
 
 def _without_k3(result: CalibrationResult) -> _Start:
-    """`result`'s solution (K px, dist, every view's cam_from_board rad / mm) with k3 = 0: the k1k2p1p2 solve's start."""
+    """`result`'s solution (K px, dist, each view's cam_from_board rad / mm) with k3 = 0: the k1k2p1p2 solve's start."""
     dist = result.dist.copy()
     dist[4] = 0.0
     return (result.K, dist, np.array([v.rvec for v in result.views]), np.array([v.tvec_mm for v in result.views]))
@@ -166,8 +166,7 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     t0 = time.perf_counter()
     found = _sparse_solve(used, (w, h), opts, start) if sparse else None
     if found is not None:
-        K, dist, rvecs, tvecs = found
-        rms = 0.0  # OpenCV's RMS over every corner, from the residuals at the solution (below)
+        rms, K, dist, rvecs, tvecs = found
     else:
         obj = [v.object_points_mm.astype(np.float32) for v in used]
         img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
@@ -188,9 +187,6 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     poses = [(np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3))
              for r, t in zip(rvecs, tvecs, strict=True)]
     std_in, std_ex, residuals, view_rms = _sigmas(used, poses, np.asarray(K, dtype=np.float64), dist, opts)
-    if found is not None:
-        counts = np.array([len(v.image_points_px) for v in used])
-        rms = float(np.sqrt(np.sum(view_rms**2 * counts) / np.sum(counts)))
     tilts = _view_tilts(poses, used)
     fixed = opts.fixed()
     std: dict[str, float | None] = {}
@@ -213,11 +209,11 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
 
 
 def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions,
-                  start: _Start | None) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                  start: _Start | None) -> tuple[float, NDArray[np.float64], NDArray[np.float64],
                                                  list[NDArray[np.float64]], list[NDArray[np.float64]]] | None:
     """`calibration_schur`'s minimum of `used` (px, mm; the corners as OpenCV's solve reads them, float32) as
-    `cv2.calibrateCamera` returns one: (K px, dist, rvecs rad, tvecs mm); None where it does not apply or does
-    not converge."""
+    `cv2.calibrateCamera` returns one: (RMS px, K, dist, rvecs rad, tvecs mm); None where it does not apply or
+    does not converge."""
     if opts.dist_model not in calibration_schur.MODELS:
         return None
     # the corners rounded as OpenCV's solve takes them (float32), so both minimise the same cost
@@ -227,7 +223,7 @@ def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opt
     solution = None if begin is None else calibration_schur.schur_lm(views, opts, *begin)
     if solution is None:
         return None
-    return solution.K, solution.dist, list(solution.rvecs), list(solution.tvecs)
+    return solution.rms_px, solution.K, solution.dist, list(solution.rvecs), list(solution.tvecs)
 
 
 def _free_columns(opts: CalibrationOptions, K: NDArray[np.float64], n_dist: int,

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from vantage.core.calibration_replicates import ReplicateSolver
 from vantage.core.calibration_types import CalibrationOptions, ViewCorrespondence
 from vantage.core.camera_model import DIST_LENGTH
-from vantage.core.reposing import rotations
+from vantage.core.reposing import project_with_jacobian, rotations
 
 F64 = NDArray[np.float64]
 
@@ -46,12 +46,13 @@ _LAMBDA_START, _LAMBDA_MIN, _LAMBDA_MAX = 1e-3, 1e-15, 1e12
 @dataclass(frozen=True)
 class SchurSolution:
     """The minimum: `K` (3, 3) px, `dist` OpenCV's order, each view's pose `rvecs` (n, 3) rad and `tvecs` (n, 3) mm
-    (cam_from_board), and the steps taken."""
+    (cam_from_board), the RMS over every corner px (as `cv2.calibrateCamera` returns it), and the steps taken."""
 
     K: F64
     dist: F64
     rvecs: F64
     tvecs: F64
+    rms_px: float
     iterations: int
 
 
@@ -157,7 +158,11 @@ def _damped_step(blocks: Sequence[F64], lam: float) -> tuple[F64, F64, float] | 
 
 
 def _solution(theta: F64, R: F64, t: F64, solver: ReplicateSolver, iterations: int) -> SchurSolution:
-    """The solution at intrinsics theta (fx, fy, cx, cy px, dist…), poses R (n, 3, 3), t (n, 3) mm."""
+    """The solution at intrinsics theta (fx, fy, cx, cy px, dist…), poses R (n, 3, 3), t (n, 3) mm, with its RMS
+    over every corner of the solved (given) image points, px."""
     K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
     rvecs = np.array([np.asarray(cv2.Rodrigues(Ri)[0], dtype=np.float64).ravel() for Ri in R])
-    return SchurSolution(K, theta[4:].copy(), rvecs, t.copy(), iterations)
+    p_cam = np.einsum("mij,mj->mi", R[solver.owner], solver.obj) + t[solver.owner]
+    uv, _ = project_with_jacobian(p_cam[None], K[None], theta[None, 4:])
+    rms = float(np.sqrt(np.mean(np.sum((solver.img - uv[0]) ** 2, axis=1))))
+    return SchurSolution(K, theta[4:].copy(), rvecs, t.copy(), rms, iterations)

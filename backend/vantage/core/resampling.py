@@ -38,7 +38,7 @@ from vantage.core.board import Board, delta_y, labelled_corners_cam
 from vantage.core.calibration import CalibrationOptions, CalibrationResult, ViewCorrespondence
 from vantage.core.calibration_replicates import ReplicateSolver
 from vantage.core.projection import remove_skew, unskewed
-from vantage.core.reposing import Reposer, project_pose
+from vantage.core.reposing import Reposer, project_pose, rotations
 from vantage.core.reposing import refine_pose as refine_pose
 from vantage.core.reposing import solve_pose as solve_pose
 from vantage.errors import InvalidInputError
@@ -207,6 +207,37 @@ def delta_y_sigma_from_pose(board: Board, rvec: NDArray[np.float64], tvec: NDArr
     return float(np.sqrt(out))
 
 
+def rvec_stds(views: Sequence[ViewCorrespondence], K: NDArray[np.float64], dist: NDArray[np.float64],
+              rvecs: NDArray[np.float64], tvecs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """σ of each view's rvec (n, 3) rad given the camera model `K` (3×3 px), `dist`: `pose_std`'s Gauss–Newton
+    covariance s²·(JᵀJ)⁻¹ (s² with 2m − 6 degrees of freedom, m the view's corners) for every view, its pose
+    cam_from_board `rvecs` (n, 3) rad, `tvecs` (n, 3) mm; the 6 × 6 inverses taken together."""
+    H = np.empty((len(views), 6, 6))
+    s2 = np.empty(len(views))
+    for i, (view, r, t) in enumerate(zip(views, rvecs, tvecs, strict=True)):
+        proj, J = project_pose(view.object_points_mm.astype(np.float64), r, t, K, dist)  # K[0, 1] honoured
+        resid = view.image_points_px.astype(np.float64) - proj
+        H[i] = J.T @ J
+        s2[i] = float(np.sum(resid**2)) / max(2 * len(resid) - 6, 1)
+    cov = s2[:, None] * np.diagonal(np.linalg.pinv(H), axis1=1, axis2=2)[:, :3]
+    out: NDArray[np.float64] = np.sqrt(np.clip(cov, 0.0, None))
+    return out
+
+
+def delta_y_sigmas_from_rvecs(board: Board, rvecs: NDArray[np.float64],
+                              std_rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
+    """σ of each view's Δy (n,) mm from σ of its rvec `std_rvecs` (n, 3) rad, its rvec `rvecs` (n, 3) rad
+    (cam_from_board), by central differences (`delta_y_sigma_from_pose`, every view at once: Δy = R[1]·(p1 + p2 −
+    p3 − p4), translation cancels)."""
+    p = board.labelled_corners_board()
+    lever = p[0] + p[1] - p[2] - p[3]
+    steps = np.maximum(std_rvecs, 1e-9)[:, :, None] * np.eye(3)[None]  # (n, 3, 3): row k = h_k along axis k
+    turned = np.concatenate([rvecs[:, None] + steps, rvecs[:, None] - steps], axis=1)  # (n, 6, 3): +h_k, −h_k
+    dy = (rotations(turned.reshape(-1, 3))[:, 1, :] @ lever).reshape(len(rvecs), 6)
+    out: NDArray[np.float64] = np.sqrt(np.sum(((dy[:, :3] - dy[:, 3:]) / 2.0) ** 2, axis=1))
+    return out
+
+
 def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], rvecs: NDArray[np.float64],
                             tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
                             replicates: IntrinsicsReplicates,
@@ -271,11 +302,10 @@ def delta_y_uncertainty(board: Board, views: Sequence[ViewCorrespondence], rvecs
     n = len(views)
     if n == 0 or len(rvecs) != n or len(tvecs) != n:
         raise InvalidInputError(f"{n} views with {len(rvecs)} rvecs and {len(tvecs)} tvecs; need one pose each")
-    var_views = 0.0
-    for v, r, t in zip(views, rvecs, tvecs, strict=True):
-        sd, _ = pose_std(v, K, dist, r, t)
-        var_views += delta_y_sigma_from_pose(board, r, t, sd[:3]) ** 2
-    sigma_views = float(np.sqrt(var_views)) / n
+    sd_rvecs = rvec_stds(views, K, dist, np.asarray(rvecs, dtype=np.float64).reshape(-1, 3),
+                         np.asarray(tvecs, dtype=np.float64).reshape(-1, 3))
+    sigma_views = float(np.sqrt(np.sum(delta_y_sigmas_from_rvecs(board, np.asarray(rvecs, dtype=np.float64)
+                                                                 .reshape(-1, 3), sd_rvecs) ** 2))) / n
     sigma_intr = 0.0
     method = "view poses (Gauss–Newton σ); intrinsics taken as exact"
     if replicates is not None:

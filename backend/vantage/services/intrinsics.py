@@ -13,8 +13,9 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 
 from __future__ import annotations
 
+import copy
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,16 @@ class SharedModel:
     replicates: resampling.IntrinsicsReplicates | None
     source: str  # "joint solve over N views of K locations", "intrinsics.yml", "intrinsics/ (N images)"
     result: CalibrationResult | None = None
+    _assessed: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def assessed(self) -> dict[str, Any]:
+        """The quality verdict of the solve this model is (`verdict_dict` without notes; its σ checks with the
+        resampled σ), computed once: every location under the model shares it (`_shared_verdict`)."""
+        if self._assessed is None:
+            assert self.result is not None  # a model calibrated from images, which the verdict is of
+            self._assessed = verdict_dict(self.result, (),
+                                          std_resampled=self.replicates.std if self.replicates else None)
+        return self._assessed
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-able; with the replicates' K and dist, so a stored session can be re-solved (`from_dict`)."""
@@ -184,10 +195,12 @@ def _delta_y_sigma(board: Board, outcome: LocationResult, shared: SharedModel | 
 
 
 def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
-    """The shared model's verdict for location `o`, keeping the location's own detection notes."""
-    assert shared.result is not None  # a model calibrated from images, which the verdict is of
-    return verdict_dict(shared.result, (o.verdict or {}).get("notes", ()),
-                        std_resampled=shared.replicates.std if shared.replicates else None)
+    """The shared model's verdict for location `o`, keeping the location's own detection notes: the joint
+    solve assessed once (`SharedModel.assessed`), each location's notes added among its warnings, as
+    `verdict_dict(shared.result, notes, …)` makes it."""
+    base = shared.assessed()
+    notes = list((o.verdict or {}).get("notes", ()))
+    return {**copy.deepcopy(base), "notes": notes, "warnings": [*base["warnings"], *notes]}
 
 
 def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
