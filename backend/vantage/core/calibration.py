@@ -165,18 +165,7 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
     w, h = size
     t0 = time.perf_counter()
     found = _sparse_solve(used, (w, h), opts, start) if sparse else None
-    if found is not None:
-        rms, K, dist, rvecs, tvecs = found
-    else:
-        obj = [v.object_points_mm.astype(np.float32) for v in used]
-        img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
-        try:
-            rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-                obj, img, (w, h), np.eye(3), None, flags=opts.cv_flags(),
-                criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
-        except cv2.error as exc:
-            msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
-            raise CalibrationError(f"OpenCV could not calibrate {len(used)} views: {msg}") from exc
+    rms, K, dist, rvecs, tvecs = found if found is not None else _opencv_solve(used, (w, h), opts)
     seconds = time.perf_counter() - t0
     n_dist = DIST_LENGTH[opts.dist_model]
     dist = np.asarray(dist, dtype=np.float64).ravel()[:n_dist]
@@ -208,9 +197,27 @@ def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondenc
         options=opts, correspondences=all_views, excluded=excl, board=board, seconds=seconds)
 
 
+#: A solve as `cv2.calibrateCamera` returns it: RMS px, K (3, 3) px, dist, each view's rvec rad and tvec mm.
+_Solved = tuple[float, NDArray[np.float64], NDArray[np.float64], list[NDArray[np.float64]], list[NDArray[np.float64]]]
+
+
+def _opencv_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions) -> _Solved:
+    """`cv2.calibrateCamera` of `used` (px, mm; float32 as OpenCV takes them) with the service's criteria."""
+    obj = [v.object_points_mm.astype(np.float32) for v in used]
+    img = [v.image_points_px.astype(np.float32).reshape(-1, 1, 2) for v in used]
+    try:
+        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+            obj, img, size, np.eye(3), None, flags=opts.cv_flags(),
+            criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unknown OpenCV error"
+        raise CalibrationError(f"OpenCV could not calibrate {len(used)} views: {msg}") from exc
+    return (float(rms), np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64),
+            [np.asarray(r, dtype=np.float64) for r in rvecs], [np.asarray(t, dtype=np.float64) for t in tvecs])
+
+
 def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions,
-                  start: _Start | None) -> tuple[float, NDArray[np.float64], NDArray[np.float64],
-                                                 list[NDArray[np.float64]], list[NDArray[np.float64]]] | None:
+                  start: _Start | None) -> _Solved | None:
     """`calibration_schur`'s minimum of `used` (px, mm; the corners as OpenCV's solve reads them, float32) as
     `cv2.calibrateCamera` returns one: (RMS px, K, dist, rvecs rad, tvecs mm); None where it does not apply or
     does not converge."""
