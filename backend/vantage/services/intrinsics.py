@@ -13,7 +13,6 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 
 from __future__ import annotations
 
-import copy
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -200,7 +199,17 @@ def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
     `verdict_dict(shared.result, notes, …)` makes it."""
     base = shared.assessed()
     notes = list((o.verdict or {}).get("notes", ()))
-    return {**copy.deepcopy(base), "notes": notes, "warnings": [*base["warnings"], *notes]}
+    return {**_copied(base), "notes": notes, "warnings": [*base["warnings"], *notes]}
+
+
+def _copied(value: Any) -> Any:
+    """A copy of a JSON-shaped `value` (dicts and lists copied, numbers and strings shared): each location's
+    verdict its own objects, at a fraction of `copy.deepcopy`'s cost."""
+    if isinstance(value, dict):
+        return {k: _copied(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_copied(v) for v in value]
+    return value
 
 
 def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
