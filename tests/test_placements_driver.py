@@ -4,10 +4,11 @@ same bytes as SQLAlchemy's execution and `PlacementPage`'s JSON, for every filte
 from __future__ import annotations
 
 import itertools
+import sqlite3
 from datetime import UTC, datetime
 
 import pytest
-from sqlalchemy import create_engine, select
+from sqlalchemy import create_engine, select, update
 from sqlalchemy.exc import OperationalError
 
 from tests.test_placements import placements_seed, seeded  # noqa: F401 (fixtures)
@@ -108,3 +109,79 @@ def test_a_driver_error_is_sqlalchemys(tmp_path) -> None:
     with engine.connect() as conn, pytest.raises(OperationalError, match="no such table: camera_location"):
         driver.all(conn, {"d_mm_1": 1.0})
     engine.dispose()
+
+
+def test_a_short_new_page_is_read_on_the_event_loop_and_others_in_a_thread(client, awkward, db_factory,
+                                                                          monkeypatch) -> None:
+    """A page of ≤ 100 rows whose SQL stays within the step budget costs no thread hop; a page over the budget,
+    or longer, is read in the thread pool — the same bytes either way (and on PostgreSQL always there)."""
+    from vantage.api.response_memo import ResponseMemo
+    from vantage.api.routes import placements as route
+    from vantage.store.data_version import DataVersion
+    from vantage.store.driver_select import BoundedReads
+
+    hops: list[str] = []
+    run_in_threadpool = route.run_in_threadpool
+
+    async def counted(fn, *args):  # type: ignore[no-untyped-def]
+        hops.append(fn.__name__)
+        return await run_in_threadpool(fn, *args)
+
+    monkeypatch.setattr(route, "run_in_threadpool", counted)
+    url = client.app.url_path_for("list_placements")
+    sqlite = client.app.state.engine.dialect.name == "sqlite"
+    client.get(url, params={"board": "11x8", "limit": 3})  # counted while a session is hidden (importing):
+    assert hops == ["_page_json"]  # that count's list of ids is SQLAlchemy's, so the page is read in a thread
+    with db_factory() as db, db.begin():
+        db.execute(update(Session).values(status=SessionStatus.READY))
+    hops.clear()
+    on_loop = client.get(url, params={"board": "11x8", "limit": 2}).content
+    assert hops == ([] if sqlite else ["_page_json"])
+    client.get(url, params={"board": "11x8", "limit": 101})
+    assert hops[-1:] == ["_page_json"]
+    hops.clear()
+    state = client.app.state
+    kept = state.bounded_reads, state.placement_pages
+    state.bounded_reads = BoundedReads(state.engine, max_steps=1)  # every read over its budget
+    state.placement_pages = ResponseMemo(DataVersion(state.engine))  # nothing kept yet: the page is read again
+    try:
+        in_thread = client.get(url, params={"board": "11x8", "limit": 2}).content
+    finally:
+        state.bounded_reads.close()
+        state.placement_pages.close()
+        state.bounded_reads, state.placement_pages = kept
+    assert hops == ["_page_json"] and in_thread == on_loop
+
+
+def test_bounded_reads_answer_nothing_over_budget_busy_or_failing_and_hold_no_snapshot(tmp_path) -> None:
+    from vantage.store.driver_select import STEP_CHECK, BoundedReads
+
+    path = tmp_path / "b.db"  # a rollback-journal database: a writer's exclusive lock keeps readers out
+    writer = sqlite3.connect(path, isolation_level=None)
+    writer.execute("CREATE TABLE t (x INTEGER)")
+    with writer:  # one transaction
+        writer.execute("BEGIN")
+        writer.executemany("INSERT INTO t VALUES (?)", [(i,) for i in range(20_000)])
+    engine = create_engine(f"sqlite:///{path}")
+    reads = BoundedReads(engine, max_steps=10 * STEP_CHECK)
+    conn = reads._conn
+    assert conn is not None
+    try:
+        assert reads.run(lambda c: c.execute("SELECT count(*) FROM t WHERE x < 5").fetchone()) is None  # 20 000 rows
+        assert reads.run(lambda c: c.execute("SELECT x FROM t WHERE rowid = 7").fetchone()) == (6,)
+        assert reads.run(lambda c: None) is None  # the read itself declines
+        assert not conn.in_transaction
+        writer.execute("BEGIN EXCLUSIVE")
+        assert reads.run(lambda c: c.execute("SELECT x FROM t WHERE rowid = 7").fetchone()) is None  # busy: no wait
+        writer.execute("ROLLBACK")
+        with pytest.raises(ZeroDivisionError):  # not a database error: raised, the transaction still ended
+            reads.run(lambda c: (c.execute("SELECT 1").fetchone(), 1 / 0))
+        assert not conn.in_transaction
+        with pytest.raises(sqlite3.OperationalError, match="readonly"):  # the connection never writes
+            conn.execute("INSERT INTO t VALUES (1)")
+    finally:
+        reads.close()
+        writer.close()
+        engine.dispose()
+    assert reads.run(lambda c: 1) is None  # closed
+    assert BoundedReads(create_engine("sqlite://")).run(lambda c: 1) is None  # no file: nothing bounded

@@ -39,6 +39,7 @@ from vantage.services.resolve import Resolves
 from vantage.settings import Settings, get_settings
 from vantage.store.data_version import DataVersion
 from vantage.store.db import make_engine, make_session_factory
+from vantage.store.driver_select import BoundedReads
 from vantage.web import filters
 from vantage_viewer.live_factory import live_factory
 
@@ -58,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.session_factory = make_session_factory(engine)
         app.state.placement_pages = ResponseMemo(DataVersion(engine))
+        app.state.bounded_reads = BoundedReads(engine)
         app.state.plan_limiter = anyio.CapacityLimiter(settings.plan_concurrency)
         app.state.templates = page_templates()
         recover(app.state.session_factory, settings)
@@ -80,6 +82,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             runner.shutdown(wait=True)
             detection_pool.release()
             app.state.placement_pages.close()
+            app.state.bounded_reads.close()
             engine.dispose()
 
     app = FastAPI(

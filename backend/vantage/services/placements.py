@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import sqlite3
 from collections import namedtuple
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ from sqlalchemy.sql.compiler import SQLCompiler
 
 from vantage.core import targets
 from vantage.errors import InvalidInputError, quoted
-from vantage.store.driver_select import DriverSelect
+from vantage.store.driver_select import BoundedReads, DriverSelect
 from vantage.store.models import BoardSpec, Camera, CameraLocation, SessionStatus
 from vantage.store.models import Session as SessionRow
 
@@ -362,35 +363,78 @@ def _driver_statements(keys: frozenset[str], sort: str, descending: bool, paged:
             DriverSelect.of(_NOT_READY, dialect))
 
 
-def query_placements(
-    db: Session | Connection, flt: PlacementFilter, sort: str = "date", descending: bool = True,
-    offset: int = 0, limit: int | None = 50,
-) -> tuple[int, list[Any]]:
-    """(total matching, rows of this page). `limit=None` returns every row (for CSV export)."""
+#: How a page's statements are run: (which of `_driver_statements`, the statement, its values) → its rows.
+_Run = Callable[[int, Select[Any], dict[str, Any]], list[Any]]
+
+
+def _shape(flt: PlacementFilter, sort: str, descending: bool,
+           limit: int | None) -> tuple[dict[str, Any], tuple[frozenset[str], str, bool, bool]]:
+    """The filter's bound values and its statement shape; InvalidInputError for a bad sort, dates or value."""
     if sort not in _SORTS:
         raise InvalidInputError(f"sort must be one of {', '.join(SORT_KEYS)}, got {sort!r}")
     if flt.date_from and flt.date_to and flt.date_from > flt.date_to:
         raise InvalidInputError("date_from is after date_to")
     params = _parameters(flt)
-    shape = (frozenset(params), sort, descending, limit is not None)
+    return params, (frozenset(params), sort, descending, limit is not None)
+
+
+def _read(run: _Run, shape: tuple[frozenset[str], str, bool, bool], params: dict[str, Any], offset: int,
+          limit: int | None) -> tuple[int, list[Any]]:
+    """(total matching, rows of this page), the statements of `shape` run by `run`."""
     page, count, count_excluding = _statements(*shape)
+    rows = [_row(values) for values in run(0, page, {**params, "offset": offset, "limit": limit})]
+    # A page that ends before its limit is the end of the result: the total is known without counting.
+    if (limit is None or len(rows) < limit) and (rows or offset == 0):
+        return offset + len(rows), rows
+    hidden = [h for h, in run(3, _NOT_READY, {})]
+    if hidden:
+        return int(run(2, count_excluding, {**params, "hidden": hidden})[0][0]), rows
+    return int(run(1, count, params)[0][0]), rows
+
+
+def query_placements(
+    db: Session | Connection, flt: PlacementFilter, sort: str = "date", descending: bool = True,
+    offset: int = 0, limit: int | None = 50,
+) -> tuple[int, list[Any]]:
+    """(total matching, rows of this page). `limit=None` returns every row (for CSV export)."""
+    params, shape = _shape(flt, sort, descending, limit)
     # The statements select plain columns, so the ORM has nothing to add per row; on SQLite they run on the
     # driver's cursor (`DriverSelect`: the same rows without SQLAlchemy's per-execution work).
     conn = db.connection() if isinstance(db, Session) else db
     drivers = _driver_statements(*shape, conn.dialect)
 
-    def rows_of(which: int, statement: Select[Any], values: dict[str, Any]) -> list[Any]:
+    def run(which: int, statement: Select[Any], values: dict[str, Any]) -> list[Any]:
         driver = drivers[which]
         return list(conn.execute(statement, values).all()) if driver is None else driver.all(conn, values)
 
-    rows = [_row(values) for values in rows_of(0, page, {**params, "offset": offset, "limit": limit})]
-    # A page that ends before its limit is the end of the result: the total is known without counting.
-    if (limit is None or len(rows) < limit) and (rows or offset == 0):
-        return offset + len(rows), rows
-    hidden = [h for h, in rows_of(3, _NOT_READY, {})]
-    if hidden:
-        return conn.execute(count_excluding, {**params, "hidden": hidden}).scalar_one(), rows
-    return int(rows_of(1, count, params)[0][0]), rows
+    return _read(run, shape, params, offset, limit)
+
+
+class _NotBounded(Exception):
+    """A statement the bounded read cannot run (no driver form: the expanding list of hidden sessions)."""
+
+
+def bounded_placements(reads: BoundedReads, flt: PlacementFilter, sort: str = "date", descending: bool = True,
+                       offset: int = 0, limit: int = 50) -> tuple[int, list[Any]] | None:
+    """`query_placements`' answer read by `reads` (SQLite's own connection, one snapshot, within its step
+    budget; `BoundedReads`), or None where it cannot be had so: the caller then calls `query_placements`.
+    A bad filter raises InvalidInputError as there."""
+    params, shape = _shape(flt, sort, descending, limit)
+    drivers = _driver_statements(*shape, reads.dialect)
+
+    def read(conn: sqlite3.Connection) -> tuple[int, list[Any]] | None:
+        def run(which: int, _statement: Select[Any], values: dict[str, Any]) -> list[Any]:
+            driver = drivers[which]
+            if driver is None:
+                raise _NotBounded
+            return driver.all(conn, values)
+
+        try:
+            return _read(run, shape, params, offset, limit)
+        except _NotBounded:
+            return None
+
+    return reads.run(read)
 
 
 CSV_COLUMNS = [c.name for c in COLUMNS]

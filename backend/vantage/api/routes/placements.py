@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import UTC, date, datetime, time
-from typing import Annotated
+from typing import Annotated, Any
 
 import pydantic_core
 from fastapi import APIRouter, Depends, Query, Request
@@ -14,7 +14,13 @@ from vantage.api.deps import SessionDep
 from vantage.api.response_memo import ResponseMemo
 from vantage.api.schemas import AUTH_ERRORS, PlacementOut, PlacementPage, error_responses
 from vantage.errors import InvalidInputError, quoted
-from vantage.services.placements import SORT_KEYS, PlacementFilter, placements_csv, query_placements
+from vantage.services.placements import (
+    SORT_KEYS,
+    PlacementFilter,
+    bounded_placements,
+    placements_csv,
+    query_placements,
+)
 
 
 def _when(name: str, text: str | None, end_of_day: bool) -> datetime | None:
@@ -89,19 +95,37 @@ class CSVResponse(PlainTextResponse):
 _FIELDS = tuple(PlacementOut.model_fields)
 
 
-def _page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, offset: int, limit: int) -> bytes:
+def _json(total: int, offset: int, limit: int, rows: list[Any]) -> bytes:
     """The JSON body of one page of placements: byte for byte `PlacementPage`'s JSON of the same rows.
 
     The rows already hold `PlacementOut`'s types (ints, floats, str, bool, aware UTC datetimes, None), so they
     are serialised by pydantic-core as plain dicts, without building and validating a model per row first
     (the same serialiser, so the same number, date and string forms; NaN and ±inf as null, as the model's)."""
+    return pydantic_core.to_json({"total": total, "offset": offset, "limit": limit,
+                                  "rows": [dict(zip(_FIELDS, row, strict=True)) for row in rows]},
+                                 inf_nan_mode="null")
+
+
+def _page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, offset: int, limit: int) -> bytes:
+    """`_json` of the page read through the engine's pool (in a worker thread)."""
     # A Core connection, opened here in the route's own thread: no ORM session, and no `SessionDep` (a sync
     # generator dependency: two more thread hops per request).
     with request.app.state.engine.connect() as conn:
         total, rows = query_placements(conn, flt, sort, desc, offset, limit)
-    return pydantic_core.to_json({"total": total, "offset": offset, "limit": limit,
-                                  "rows": [dict(zip(_FIELDS, row, strict=True)) for row in rows]},
-                                 inf_nan_mode="null")
+    return _json(total, offset, limit, rows)
+
+
+#: Rows a page may have to be read on the event loop (`bounded_placements`); longer pages go to a thread.
+BOUNDED_MAX_ROWS = 100
+
+
+def _bounded_page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, offset: int,
+                       limit: int) -> bytes | None:
+    """`_json` of the page read on the event loop within SQLite's step budget, or None (read it in a thread)."""
+    if limit > BOUNDED_MAX_ROWS:
+        return None
+    page = bounded_placements(request.app.state.bounded_reads, flt, sort, desc, offset, limit)
+    return None if page is None else _json(page[0], offset, limit, page[1])
 
 
 @router.get("", response_model=PlacementPage, summary="Every camera location of every session, filtered")
@@ -109,12 +133,16 @@ async def list_placements(request: Request, flt: FilterDep, sort: SortQ = "date"
                           offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
                           limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> Response:
     # A page is a pure function of its query and the stored data: built once per data version of the
-    # database (`ResponseMemo`), in the thread pool; a page already built is answered from the event loop.
+    # database (`ResponseMemo`); a page already built is answered from the event loop. A new page short enough
+    # is read there too, on SQLite's own connection within a step budget (no thread hop: that hop cost a
+    # never-asked page more than its SQL); any other in the thread pool.
     pages: ResponseMemo = request.app.state.placement_pages
     key, version = (flt, sort, desc, offset, limit), pages.version()  # the version before the data
     memo = pages.get(key, version)
     if memo is None:
-        body = await run_in_threadpool(_page_json, request, flt, sort, desc, offset, limit)
+        body = _bounded_page_json(request, flt, sort, desc, offset, limit)
+        if body is None:
+            body = await run_in_threadpool(_page_json, request, flt, sort, desc, offset, limit)
         memo = pages.put(key, version, body)
     return Response(memo.body, media_type="application/json", headers={"ETag": memo.etag})
 
