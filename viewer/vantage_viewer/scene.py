@@ -75,7 +75,7 @@ from vantage_viewer.geometry import (
 from vantage_viewer.handeye import log_eye_in_hand, log_robot
 from vantage_viewer.palette import location_color, packed, radii
 from vantage_viewer.reader import LocationData, SessionData, ViewData
-from vantage_viewer.undistort import UndistortCache, stored_sha256
+from vantage_viewer.undistort import UndistortCache, read_file, stored_sha256
 
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
@@ -210,7 +210,7 @@ def _image(view: ViewData) -> tuple[bytes, str] | None:
     if view.image_path is None:
         return None
     try:
-        contents = view.image_path.read_bytes()
+        contents = read_file(view.image_path)
     except FileNotFoundError:
         return None
     if view.media_type is not None:

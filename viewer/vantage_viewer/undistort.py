@@ -75,12 +75,36 @@ def cache_key(contents: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]
 
 
 def _key(image_sha256: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
-    h = hashlib.sha256(SKEW_VERSION if np.asarray(K, dtype=np.float64).reshape(3, 3)[0, 1] else VERSION)
+    version, model = _model_bytes(K, dist)
+    h = hashlib.sha256(version)
     h.update(image_sha256)
-    h.update(np.ascontiguousarray(K, dtype="<f8").tobytes())
-    h.update(np.ascontiguousarray(dist, dtype="<f8").ravel().tobytes())
-    h.update(str(JPEG_QUALITY).encode())
+    h.update(model)
     return h.hexdigest()
+
+
+def _model_bytes(K: NDArray[np.float64], dist: NDArray[np.float64]) -> tuple[bytes, bytes]:
+    """(the key's version, what follows the image hash in it: K and `dist` as little-endian float64, the JPEG
+    quality) of a camera model."""
+    version = SKEW_VERSION if np.asarray(K, dtype=np.float64).reshape(3, 3)[0, 1] else VERSION
+    return version, (np.ascontiguousarray(K, dtype="<f8").tobytes()
+                     + np.ascontiguousarray(dist, dtype="<f8").ravel().tobytes() + str(JPEG_QUALITY).encode())
+
+
+def read_file(path: str | os.PathLike[str]) -> bytes:
+    """The whole file at `path`, read with one `read` of its size (no buffered reader: hundreds of these per
+    recording)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        size = os.fstat(fd).st_size
+        data = os.read(fd, size + 1)  # one byte more: a file that grew is read on to its end
+        if len(data) <= size:
+            return data
+        chunks = [data]
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
 
 
 class UndistortCache:
@@ -93,6 +117,7 @@ class UndistortCache:
     def __init__(self, root: Path | None) -> None:
         self.folder = None if root is None else root / "undistorted"
         self._prefix = None if self.folder is None else os.fspath(self.folder)
+        self._models: dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64], bytes, bytes]] = {}
         self.hits = 0
         self.misses = 0
 
@@ -112,10 +137,9 @@ class UndistortCache:
             self.misses += 1
             return undistorted_jpeg(contents, K, dist)
         digest = hashlib.sha256(contents).digest() if image_sha256 is None else bytes.fromhex(image_sha256)
-        image_sha256, key = digest.hex(), _key(digest, K, dist)
+        image_sha256, key = digest.hex(), self._key(digest, K, dist)
         try:
-            with open(self._path(image_sha256, key), "rb") as f:
-                jpeg = f.read()
+            jpeg = read_file(self._path(image_sha256, key))
             self.hits += 1
             return jpeg
         except FileNotFoundError:
@@ -130,12 +154,28 @@ class UndistortCache:
         return jpeg
 
 
+    def _key(self, image_sha256: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
+        """`_key`, with the camera model's bytes made once per model (the same K and dist arrays: a location's)."""
+        model = self._models.get((id(K), id(dist)))
+        if model is None or model[0] is not K or model[1] is not dist:
+            model = (K, dist, *_model_bytes(K, dist))  # the arrays kept with it, so their ids are not reused
+            self._models[(id(K), id(dist))] = model
+        h = hashlib.sha256(model[2])
+        h.update(image_sha256)
+        h.update(model[3])
+        return h.hexdigest()
+
+
+_HEX_DIGITS = frozenset("0123456789abcdef")
+
+
 def stored_sha256(path: Path) -> str | None:
     """The hex SHA-256 of a stored image's contents read off its name (the store names every image file by
     it, `vantage.store.files`: ``images/ab/cd/<sha256><ext>``), or None for a file not named so."""
-    stem = path.name.partition(".")[0]
-    if len(stem) == 64 and path.parent.name == stem[2:4] and path.parent.parent.name == stem[:2] \
-            and all(c in "0123456789abcdef" for c in stem):
+    parts = os.fspath(path).rsplit(os.sep, 3)  # …, "ab", "cd", "<sha256><ext>"
+    stem = parts[-1].partition(".")[0]
+    if len(parts) >= 3 and len(stem) == 64 and parts[-2] == stem[2:4] and parts[-3] == stem[:2] \
+            and _HEX_DIGITS.issuperset(stem):
         return stem
     return None
 
