@@ -8,7 +8,7 @@ import sqlite3
 from datetime import UTC, datetime
 
 import pytest
-from sqlalchemy import create_engine, select, update
+from sqlalchemy import create_engine, select
 from sqlalchemy.exc import OperationalError
 
 from tests.test_placements import placements_seed, seeded  # noqa: F401 (fixtures)
@@ -111,10 +111,11 @@ def test_a_driver_error_is_sqlalchemys(tmp_path) -> None:
     engine.dispose()
 
 
-def test_a_short_new_page_is_read_on_the_event_loop_and_others_in_a_thread(client, awkward, db_factory,
-                                                                          monkeypatch) -> None:
-    """A page of ≤ 100 rows whose SQL stays within the step budget costs no thread hop; a page over the budget,
-    or longer, is read in the thread pool — the same bytes either way (and on PostgreSQL always there)."""
+def test_a_short_new_page_is_read_on_the_event_loop_and_others_in_a_thread(client, awkward, monkeypatch) -> None:
+    """A page of ≤ 100 rows whose SQL stays within the step budget costs no thread hop, its count leaving out the
+    session still importing by a list of parameters; a page over the budget, or longer, or with more importing
+    sessions than that list holds, is read in the thread pool — the same bytes either way (and on PostgreSQL
+    always there)."""
     from vantage.api.response_memo import ResponseMemo
     from vantage.api.routes import placements as route
     from vantage.store.data_version import DataVersion
@@ -130,13 +131,13 @@ def test_a_short_new_page_is_read_on_the_event_loop_and_others_in_a_thread(clien
     monkeypatch.setattr(route, "run_in_threadpool", counted)
     url = client.app.url_path_for("list_placements")
     sqlite = client.app.state.engine.dialect.name == "sqlite"
-    client.get(url, params={"board": "11x8", "limit": 3})  # counted while a session is hidden (importing):
-    assert hops == ["_page_json"]  # that count's list of ids is SQLAlchemy's, so the page is read in a thread
-    with db_factory() as db, db.begin():
-        db.execute(update(Session).values(status=SessionStatus.READY))
-    hops.clear()
-    on_loop = client.get(url, params={"board": "11x8", "limit": 2}).content
+    on_loop = client.get(url, params={"board": "11x8", "limit": 2}).content  # counted without a hidden session
     assert hops == ([] if sqlite else ["_page_json"])
+    with monkeypatch.context() as m:  # more sessions importing than the bounded count lists: read in a thread
+        m.setattr(pl, "MAX_LISTED_HIDDEN", 0)
+        client.get(url, params={"board": "11x8", "limit": 3})
+    assert hops[-1:] == ["_page_json"]
+    hops.clear()
     client.get(url, params={"board": "11x8", "limit": 101})
     assert hops[-1:] == ["_page_json"]
     hops.clear()

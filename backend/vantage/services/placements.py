@@ -410,6 +410,20 @@ def query_placements(
     return _read(run, shape, params, offset, limit)
 
 
+#: Sessions still importing that the bounded read leaves out of its count as a list of its own parameters
+#: (`_listed_count`); with more, the page is read the usual way.
+MAX_LISTED_HIDDEN = 16
+
+
+@lru_cache(maxsize=64)
+def _listed_count(keys: frozenset[str], n: int, dialect: Dialect) -> DriverSelect | None:
+    """The count excluding `:hidden` with the ids as n parameters `:hidden_0` … (no expanding list), compiled
+    for the driver's cursor: what `_count_statement(…, excluding=True)` counts."""
+    q = _count_statement(_terms(keys), False)
+    return DriverSelect.of(q.where(CameraLocation.session_id.not_in([bindparam(f"hidden_{i}") for i in range(n)])),
+                           dialect)
+
+
 class _NotBounded(Exception):
     """A statement the bounded read cannot run (no driver form: the expanding list of hidden sessions)."""
 
@@ -425,6 +439,9 @@ def bounded_placements(reads: BoundedReads, flt: PlacementFilter, sort: str = "d
     def read(conn: sqlite3.Connection) -> tuple[int, list[Any]] | None:
         def run(which: int, _statement: Select[Any], values: dict[str, Any]) -> list[Any]:
             driver = drivers[which]
+            if driver is None and which == 2 and len(values["hidden"]) <= MAX_LISTED_HIDDEN:
+                driver = _listed_count(shape[0], len(values["hidden"]), reads.dialect)
+                values = {**values, **{f"hidden_{i}": h for i, h in enumerate(values["hidden"])}}
             if driver is None:
                 raise _NotBounded
             return driver.all(conn, values)
