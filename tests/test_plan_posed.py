@@ -12,6 +12,7 @@ import pytest
 from vantage.core import planner
 from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.core.simulate import Scenario, build_scene
+from vantage.errors import InvalidInputError
 
 
 @pytest.fixture(scope="module")
@@ -104,3 +105,39 @@ def test_a_session_plans_its_own_locations_over_their_posed_stops() -> None:
     by_limit = planner.predict_candidates(cell, pool, planner.NoiseModel(corner_noise_px=0.021),
                                           planner.VisibilityLimits(min_square_px=30.0), pool=pool)
     assert any(p.visible_stops < len(scene.stop_ids) for p in by_limit)
+
+
+@pytest.mark.parametrize("mode", ["shared", "known"])
+@pytest.mark.parametrize("limits", [planner.VisibilityLimits(max_obliquity_deg=20.0),
+                                    planner.VisibilityLimits(margin_px=400.0),
+                                    planner.VisibilityLimits(min_square_px=1e9)],
+                         ids=["oblique", "frame", "small"])
+def test_every_posed_stop_counts_whatever_limit_refuses_it(cell_and_pool, mode, limits) -> None:
+    """Every location posed every stop: a frame or obliquity limit that refuses all but 0–2 of them (before, the
+    survey formed no normal equations for fewer than `min_stops` stops passing those limits, and the location
+    was unusable, "seen too obliquely") predicts the same figures as limits that refuse none."""
+    cell, pool = cell_and_pool
+    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics=mode)
+    posed_pool = _posed(pool, cell.stop_ids)
+    got = planner.predict_candidates(cell, posed_pool, noise, limits, pool=posed_pool)
+    loose = planner.VisibilityLimits(margin_px=0.0, max_obliquity_deg=85.0, min_square_px=0.0)
+    every = planner.predict_candidates(cell, pool, noise, loose, pool=pool)
+    assert all(e.usable and e.visible_stops == len(cell.stop_ids) for e in every)
+    by_limit = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
+    assert limits.min_square_px > 1e6 or not any(p.usable for p in by_limit)  # the limit alone refuses them
+    for p, e in zip(got, every, strict=True):
+        assert p.usable and p.visible_stops == len(cell.stop_ids), p.reasons
+        assert p.reasons == []
+        assert p.overall_mm == pytest.approx(e.overall_mm, rel=1e-12)
+        assert p.overall_p90_mm == pytest.approx(e.overall_p90_mm, rel=1e-12)
+
+
+def test_a_posed_stop_the_cell_does_not_have_is_refused_by_name(cell_and_pool) -> None:
+    cell, pool = cell_and_pool
+    noise = planner.NoiseModel(corner_noise_px=0.03, intrinsics="known")
+    stray = replace(pool[2], posed_stops=(*cell.stop_ids[:5], "99", "zz"))
+    with pytest.raises(InvalidInputError, match=r"candidate '?.*'?: posed_stops names 2 stops the cell does not "
+                                                 r"have: '99', 'zz'"):
+        planner.predict_candidates(cell, [pool[0], stray], noise)
+    with pytest.raises(InvalidInputError, match="'99', 'zz'"):  # in the shared solve's pool too
+        planner.predict_candidates(cell, pool[:2], replace(noise, intrinsics="shared"), pool=[pool[0], stray])

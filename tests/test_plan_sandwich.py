@@ -84,7 +84,7 @@ def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_vie
     cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, False)
     code, _, normal, _ = prop.survey(cell.model, R, t, planner.board_outline_board(board, cell.board_margin_mm),
                                      board.object_points(), (board.rows, board.cols), board.centre_board(),
-                                     planner._limits(limits), cols, tie)
+                                     planner.limits_tuple(limits), cols, tie)
     visible = code < 0
     g2 = variance_factors(shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
     weighed = normal / g2[..., None, None]

@@ -26,8 +26,8 @@ from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
 
-#: Visibility problems in the order they are checked (the first failing one is reported per stop); "unposed"
-#: is not a check of `survey`: a stop the import did not pose at a session's own location (`planner.posed_visibility`).
+#: Visibility problems in the order they are checked (the first failing one is reported per stop); "unposed" is
+#: not a check of `survey`: a stop the import did not pose at a session's own location (`plan_pool.posed_visibility`).
 PROBLEMS = ("behind", "back", "frame", "oblique", "small", "unposed")
 #: Samples of the joint Gaussian behind a measured overall's spread (MC error of its sd ≈ 4 %).
 _JOINT_SAMPLES = 256
@@ -154,8 +154,8 @@ _POINTS_PER_BATCH = 6_000
 
 
 def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
-           centre_board: F64, limits: tuple[float, float, float, int], cols: list[int] | None, tie_fy: bool
-           ) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
+           centre_board: F64, limits: tuple[float, float, float, int], cols: list[int] | None, tie_fy: bool,
+           posed: NDArray[np.bool_] | None = None) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
     """Visibility of every (C, M) stop and the Gauss–Newton normal equations of those that may be used.
 
     `R` (C, M, 3, 3), `t` (C, M, 3) are cam_from_board; outline (Q, 3), corners (N, 3), centre (3,) in the
@@ -164,8 +164,10 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     the value that failed (clearance px, obliquity deg, square px; NaN for the others), `normal`
     (C, M, 6 + p, 6 + p): JᵀJ over each stop's 2N corner residuals (px) in the columns (ω rad, δt mm,
     intrinsics `cols`; p = 0 when `cols` is None), and `has_normal` (C,): the candidates whose `normal`
-    was computed (those with `min stops` stops passing the checks before the square size; zeros elsewhere).
-    One projection of the corners serves both the square-size check and the jacobians.
+    was computed (those with `min stops` stops passing the checks before the square size, a stop of `posed`
+    (C, M) counted whatever frame or obliquity limit it fails — the stops a session's import posed, all False
+    for a candidate not measured, `plan_pool.posed_visibility` —; zeros elsewhere). `code` is the limits' own
+    verdict either way. One projection of the corners serves both the square-size check and the jacobians.
     """
     margin_px, max_obliquity_deg, min_square_px, min_stops = limits
     C, M = R.shape[:2]
@@ -174,6 +176,8 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     before_square = [(behind, None), (back, None), (clearance < margin_px, clearance),
                      (obliquity > max_obliquity_deg, obliquity)]
     passing = ~(behind | back | (clearance < margin_px) | (obliquity > max_obliquity_deg))
+    if posed is not None:
+        passing |= posed & ~(behind | back)
     has_normal = passing.sum(axis=1) >= min_stops
     free = [] if cols is None else cols
     K = 6 + len(free)

@@ -11,8 +11,8 @@ Per candidate (`predict_candidates`, batched over candidates in `plan_propagatio
   towards it, its whole outline (squares plus margin) at least `margin_px` inside the image, its normal
   at most `max_obliquity_deg` from the line of sight, and its smallest projected square side at least
   `min_square_px`. A candidate that sees fewer than `min_stops` stops is unusable, with the reasons. A
-  session's own location (`Candidate.posed_stops`) sees the stops its import posed instead
-  (`posed_visibility`): the limits forecast detection, there it was measured.
+  session's own location (`Candidate.posed_stops`) sees the stops its import posed instead, whatever
+  limit they fail (`plan_pool.posed_visibility`): the limits forecast detection, there it was measured.
 * **ΔY** in closed form for any pose: Δy_i = (y_p1 + y_p2) − (y_p3 + y_p4) is linear in the corners, and
   the camera translation cancels (two corners minus two), so Δy_i = r_y · (R_wb,i · D) with r_y the
   camera's y axis in the world (row 1 of cam_from_world), R_wb,i the stop's world_from_board rotation
@@ -55,8 +55,18 @@ from numpy.typing import NDArray
 
 from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
-from vantage.core.corner_noise import sandwich_covariance, unweighted_information, variance_factors, weigh_normal
-from vantage.core.planner_budget import CHUNK
+from vantage.core.plan_pool import PoolInformation as PoolInformation
+from vantage.core.plan_pool import Posed as Posed
+from vantage.core.plan_pool import board_outline_board as board_outline_board
+from vantage.core.plan_pool import invert as invert
+from vantage.core.plan_pool import invert_many as invert_many
+from vantage.core.plan_pool import limits_tuple as limits_tuple
+from vantage.core.plan_pool import pool_information as pool_information
+from vantage.core.plan_pool import pooled_information as pooled_information
+from vantage.core.plan_pool import pooled_spread as pooled_spread
+from vantage.core.plan_pool import posed_stops as posed_stops
+from vantage.core.plan_pool import posed_visibility as posed_visibility
+from vantage.core.plan_pool import survey_poses, unweighted_covariance, weighed
 from vantage.core.planner_budget import PlanBudget as PlanBudget
 from vantage.core.planner_budget import PlanStoppedError as PlanStoppedError
 from vantage.core.planner_budget import PlanTooLargeError as PlanTooLargeError
@@ -69,22 +79,6 @@ from vantage.core.planner_types import IntrinsicsMode as IntrinsicsMode
 from vantage.core.planner_types import Mat4 as Mat4
 from vantage.core.planner_types import NoiseModel as NoiseModel
 from vantage.core.planner_types import VisibilityLimits as VisibilityLimits
-
-
-def invert(T: Mat4) -> Mat4:
-    """Inverse of a rigid 4×4 transform."""
-    R, t = T[:3, :3], T[:3, 3]
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = R.T, -R.T @ t
-    return out
-
-
-def invert_many(T: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Inverses (K, 4, 4) of rigid 4×4 transforms T (K, 4, 4)."""
-    R_t = np.swapaxes(T[:, :3, :3], -1, -2)
-    out = np.tile(np.eye(4), (len(T), 1, 1))
-    out[:, :3, :3], out[:, :3, 3] = R_t, -(R_t @ T[:, :3, 3:])[..., 0]
-    return out
 
 
 def delta_y_direction_board(board: Board) -> NDArray[np.float64]:
@@ -101,16 +95,6 @@ def delta_y_closed_form(board: Board, cam_from_world: Mat4, world_from_board: ND
     D = delta_y_direction_board(board)
     dy: NDArray[np.float64] = np.einsum("j,mjk,k->m", r_y, np.asarray(world_from_board)[:, :3, :3], D)
     return dy
-
-
-def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> NDArray[np.float64]:
-    """(4·per_edge, 3) points round the physical board edge (inner grid + one square + margin), board frame, mm."""
-    s, m = board.square_mm, margin_mm
-    x0, y0, x1, y1 = -s - m, -s - m, board.cols * s + m, board.rows * s + m
-    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)
-    xs = np.concatenate([x0 + t * (x1 - x0), np.full_like(t, x1), x1 - t * (x1 - x0), np.full_like(t, x0)])
-    ys = np.concatenate([np.full_like(t, y0), y0 + t * (y1 - y0), np.full_like(t, y1), y1 - t * (y1 - y0)])
-    return np.column_stack([xs, ys, np.zeros_like(xs)])
 
 
 #: Why a stop is not visible, per `plan_propagation.PROBLEMS` entry: (what it says, whether it carries a value).
@@ -134,116 +118,6 @@ def problem_text(kind: str, values: Sequence[float], limit: float | None) -> str
     return text.format(lo=lo, hi=hi, limit=f"{limit:g}")
 
 
-def _limits(limits: VisibilityLimits) -> tuple[float, float, float, int]:
-    return limits.margin_px, limits.max_obliquity_deg, limits.min_square_px, limits.min_stops
-
-
-def posed_visibility(code: NDArray[np.int_], normal: NDArray[np.float64], candidates: Sequence[Candidate],
-                     stop_ids: Sequence[str]) -> NDArray[np.int_]:
-    """`survey`'s `code` (C, M) with the stops each candidate's import posed (`Candidate.posed_stops`) as its
-    visible ones: a posed stop that failed only a limit (frame, oblique, small) is visible (−1) where its
-    normal equations were formed (`normal` (C, M, K, K), non-zero pose block), a stop not posed gets
-    "unposed"; behind and back stay. Candidates without `posed_stops` keep their code. The import posed
-    views the limits refuse (squares of 6–8 px against `min_square_px` 8 on renders): left out, their
-    location's predicted error averaged fewer, better-posed views than the measurement did."""
-    rows = [c for c, cand in enumerate(candidates) if cand.posed_stops is not None]
-    if not rows:
-        return code
-    out = code.copy()
-    index = {s: m for m, s in enumerate(stop_ids)}
-    unposed = prop.PROBLEMS.index("unposed")
-    for c in rows:
-        posed = np.zeros(len(stop_ids), dtype=bool)
-        posed[[index[s] for s in candidates[c].posed_stops or () if s in index]] = True
-        limited = (code[c] >= prop.PROBLEMS.index("frame")) & (normal[c, :, 0, 0] > 0)
-        out[c] = np.where(posed & limited, -1, np.where(~posed & (code[c] < 0), unposed, code[c]))
-    return out
-
-
-def pooled_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
-                       ) -> NDArray[np.float64] | None:
-    """What a shared calibration's other L − 1 locations add to a candidate's information on the
-    intrinsics: (L − 1) × the mean information of the usable poses of `pool` (the session's or the
-    scenario's locations, world frame, mm), L = `noise.shared_locations` or len(pool); None outside
-    "shared" mode or when no pose of the pool is usable (then each candidate's own views count alone)."""
-    if noise.intrinsics != "shared" or not pool:
-        return None
-    L = noise.shared_locations if noise.shared_locations is not None else len(pool)
-    if L <= 1:
-        return None
-    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
-    board = cell.board
-    total, n = None, 0
-    for lo in range(0, len(pool), CHUNK):
-        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + CHUNK]])
-        T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
-        R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
-        code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
-                                         board.object_points(), (board.rows, board.cols), board.centre_board(),
-                                         _limits(limits), cols, tie)
-        normal = weigh_normal(noise.shape, normal, R, t, cell.model.fx, board.square_mm, board.centre_board())
-        code = posed_visibility(code, normal, pool[lo:lo + CHUNK], cell.stop_ids)
-        ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
-        if len(ok):
-            S = prop.intrinsics_information(normal[ok], code[ok] < 0)
-            total = S.sum(axis=0) if total is None else total + S.sum(axis=0)
-            n += len(ok)
-    return None if total is None else total * ((L - 1) / n)
-
-
-def pooled_spread(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, limits: VisibilityLimits
-                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """What the other L − 1 locations of a shared solve add to `corner_noise.unweighted_information`'s (S_u, W),
-    each (p, p): (L − 1) × the means over the usable poses of `pool` (as `pooled_information`, whose weighted
-    sum it replaces when σ differs between views); None where `pooled_information` is None or the shape is
-    flat."""
-    if noise.intrinsics != "shared" or not pool or noise.shape is None or noise.shape.flat:
-        return None
-    L = noise.shared_locations if noise.shared_locations is not None else len(pool)
-    if L <= 1:
-        return None
-    cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
-    board = cell.board
-    sums, n = None, 0
-    for lo in range(0, len(pool), CHUNK):
-        T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in pool[lo:lo + CHUNK]])
-        T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
-        R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
-        code, _, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
-                                         board.object_points(), (board.rows, board.cols), board.centre_board(),
-                                         _limits(limits), cols, tie)
-        g2 = variance_factors(noise.shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
-        assert g2 is not None  # a shape that is not flat
-        normal = normal / g2[..., None, None]
-        code = posed_visibility(code, normal, pool[lo:lo + CHUNK], cell.stop_ids)
-        ok = np.flatnonzero((code < 0).sum(axis=1) >= limits.min_stops)
-        if len(ok):
-            S_u, W = unweighted_information(normal[ok], g2[ok], code[ok] < 0)
-            got = (S_u.sum(axis=0), W.sum(axis=0))
-            sums = got if sums is None else (sums[0] + got[0], sums[1] + got[1])
-            n += len(ok)
-    return None if sums is None else (sums[0] * ((L - 1) / n), sums[1] * ((L - 1) / n))
-
-
-def _unweighted_covariance(noise: NoiseModel, weighed: NDArray[np.float64], R: NDArray[np.float64],
-                           t: NDArray[np.float64], visible: NDArray[np.bool_], cell: Cell,
-                           spread: tuple[NDArray[np.float64], NDArray[np.float64]] | None
-                           ) -> NDArray[np.float64] | None:
-    """(C, p, p) the intrinsics' covariance per unit pooled σ² of the import's unweighted solve of candidates
-    whose stops (R (C, M, 3, 3), t (C, M, 3) cam_from_board mm; `visible` (C, M)) have σ = σ_pooled·g and
-    normal equations `weighed` (divided by g², `weigh_normal`), with `spread` what the other locations add
-    (`pooled_spread`; None in "per_location" mode); None when the shape is flat (then the inverse of the
-    information is that covariance)."""
-    board = cell.board
-    g2 = variance_factors(noise.shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
-    if g2 is None:
-        return None
-    S_u, W = unweighted_information(weighed, g2, visible)
-    if spread is not None:
-        S_u, W = S_u + spread[0], W + spread[1]
-    return sandwich_covariance(S_u, W)
-
-
 def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: NoiseModel,
                        limits: VisibilityLimits | None = None, budget: PlanBudget | None = None,
                        pool: Sequence[Candidate] | None = None) -> list[CandidatePrediction]:
@@ -264,12 +138,9 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
     dy = np.einsum("cj,mjk,k->cm", cam_from_world[:, 1, :3], cell.world_from_board[:, :3, :3],
                    delta_y_direction_board(board))
-    obj = board.object_points()
-    outline = board_outline_board(board, cell.board_margin_mm)
     cols, tie = prop.free_intrinsics(cell.model, noise.dist_model, noise.fix_aspect_ratio)
-    pooled = pooled_information(cell, candidates if pool is None else pool, noise, limits)
-    spread = None if noise.intrinsics == "known" else pooled_spread(cell, candidates if pool is None else pool,
-                                                                     noise, limits)
+    shared = pool_information(cell, candidates if pool is None else pool, noise, limits)
+    pooled, spread = (None, None) if shared is None else (shared.information, shared.spread)
     code = np.empty(R.shape[:2], dtype=int)
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
@@ -277,19 +148,17 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     for lo in range(0, len(candidates), chunk):  # chunks bound the memory in flight (`PlanBudget`)
         budget.checkpoint(lo, len(candidates))
         sl = slice(lo, lo + chunk)
-        code[sl], value[sl], normal, _ = prop.survey(cell.model, R[sl], t[sl], outline, obj, (board.rows, board.cols),
-                                                     board.centre_board(), _limits(limits), None if known else cols,
-                                                     tie)
-        normal = weigh_normal(noise.shape, normal, R[sl], t[sl], cell.model.fx, board.square_mm, board.centre_board())
-        code[sl] = posed_visibility(code[sl], normal, candidates[sl], cell.stop_ids)
+        code[sl], value[sl], normal = survey_poses(cell, R[sl], t[sl], limits, None if known else cols, tie,
+                                                   posed_stops(candidates[sl], cell.stop_ids))
+        normal, g2 = weighed(noise, cell, normal, R[sl], t[sl])
         here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops)
         if len(here) == 0:
             continue
         usable_here = here + lo
+        visible = code[usable_here] < 0
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
-        cov = _unweighted_covariance(noise, normal[here], R[usable_here], t[usable_here], code[usable_here] < 0,
-                                     cell, spread) if not known else None
-        got = prop.propagate(normal[here], code[usable_here] < 0, R[usable_here], t[usable_here], board.centre_board(),
+        cov = None if known or g2 is None else unweighted_covariance(g2[here], normal[here], visible, spread)
+        got = prop.propagate(normal[here], visible, R[usable_here], t[usable_here], board.centre_board(),
                              ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, not known, pooled, cov)
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
