@@ -60,11 +60,34 @@ def test_equal_sigma_gives_the_inverse() -> None:
     np.testing.assert_allclose(sandwich_covariance(S_u, W)[0], np.linalg.inv(S_u[0]), rtol=1e-9)
 
 
+def _dense_views(views):
+    """The intrinsics block (p, p) of the unweighted solve's covariance per unit pooled σ², (JᵀJ)⁻¹·JᵀΣJ·(JᵀJ)⁻¹,
+    and of the weighted one's, (JᵀΣ⁻¹J)⁻¹, of one least-squares problem over `views` [(JᵀJ (6 + p, 6 + p) of
+    a view at unit σ, px⁻², g² of its σ)], each view's pose its own and the intrinsics shared: the whole matrix
+    assembled and inverted (after scaling it to a unit diagonal), no Schur complement."""
+    V, K = len(views), views[0][0].shape[0]
+    n, p = 6 * V + K - 6, K - 6
+    N, M, Nw = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    for v, (normal, g2) in enumerate(views):
+        at = np.r_[6 * v:6 * v + 6, 6 * V:n]
+        N[np.ix_(at, at)] += normal
+        M[np.ix_(at, at)] += g2 * normal
+        Nw[np.ix_(at, at)] += normal / g2
+
+    def inverse(A):
+        d = 1.0 / np.sqrt(np.diag(A))
+        return np.linalg.inv(A * d[:, None] * d[None, :]) * d[:, None] * d[None, :]
+
+    Ninv = inverse(N)
+    return (Ninv @ M @ Ninv)[-p:, -p:], inverse(Nw)[-p:, -p:]
+
+
 @pytest.mark.parametrize("mode", ["per_location", "shared"])
 def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_view(mode) -> None:
     """Default scene, seed 4, σ per view steeply shaped: every location's prediction is `propagate` with the
-    sandwich (and in `shared` mode the other locations' (S_u, W) of `pooled_spread`), not the weighted inverse,
-    which predicts less."""
+    intrinsics' covariance of the dense unweighted solve (`_dense_views`) over its own stops and, in `shared`
+    mode, those of the other L − 1 locations (given to the planner as a pool that holds each of them twice, so
+    the pool's (L − 1)/n scaling must halve its sums), not the weighted inverse, which predicts less."""
     from vantage.core import planner
     from vantage.core.corner_noise import NoiseShape, variance_factors
     from vantage.core.simulate import Scenario, build_scene
@@ -73,10 +96,11 @@ def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_vie
     cell = planner.Cell(scene.model, scene.board, np.array(scene.world_from_board), tuple(scene.stop_ids))
     pool = [planner.Candidate(np.asarray(T), float(d), label)
             for T, d, label in zip(scene.world_from_cam, scene.d_mm, scene.labels, strict=True)]
+    L = len(pool)
     shape = NoiseShape(a_square=1.5, b_oblique=1.0, square_ref_px=15.0, scale=0.9, views=30, r2=0.4)
-    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics=mode, shape=shape)
+    noise = planner.NoiseModel(corner_noise_px=0.03, tracker_noise_mm=0.02, intrinsics=mode, shape=shape,
+                               shared_locations=L)
     limits = planner.VisibilityLimits()
-    got = planner.predict_candidates(cell, pool, noise, limits, pool=pool)
     board = cell.board
     T_cb = np.einsum("cij,mjk->cmik", planner.invert_many(np.array([c.world_from_cam for c in pool])),
                      cell.world_from_board)
@@ -86,19 +110,23 @@ def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_vie
                                      board.object_points(), (board.rows, board.cols), board.centre_board(),
                                      planner.limits_tuple(limits), cols, tie)
     visible = code < 0
+    assert visible.all()
     g2 = variance_factors(shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
     weighed = normal / g2[..., None, None]
-    S_u, W = unweighted_information(weighed, g2, visible)
-    pooled = planner.pooled_information(cell, pool, noise, limits)
-    if mode == "shared":
-        spread = planner.pooled_spread(cell, pool, noise, limits)
-        assert spread is not None
-        S_u, W = S_u + spread[0], W + spread[1]
     ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, np.array([c.world_from_cam for c in pool]))
-    args = (weighed, visible, R, t, board.centre_board(), ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, True,
-            pooled)
-    sandwich = prop.propagate(*args, sandwich_covariance(S_u, W))["overall_mm"]
-    weighted = prop.propagate(*args)["overall_mm"]
-    assert all(p.usable for p in got)
-    np.testing.assert_allclose([p.overall_mm for p in got], sandwich, rtol=1e-12)
-    assert np.all(sandwich > weighted * 1.0001)
+    for k in range(L):
+        others = [c for c in range(L) if c != k] if mode == "shared" else []
+        got = planner.predict_candidates(cell, [pool[k]], noise, limits, pool=[pool[c] for c in others * 2])[0]
+        assert got.usable
+        views = [(normal[c, m], g2[c, m]) for c in [k, *others] for m in range(len(cell.stop_ids))]
+        unweighted, weighted = _dense_views(views)
+        pooled = None
+        if others:  # the others' information on the intrinsics, of their dense weighted solve
+            pooled = np.linalg.inv(_dense_views([(normal[c, m], g2[c, m]) for c in others
+                                                 for m in range(len(cell.stop_ids))])[1])
+        args = (weighed[k:k + 1], visible[k:k + 1], R[k:k + 1], t[k:k + 1], board.centre_board(),
+                ref_from_cam[k:k + 1], noise.sigma_px, noise.tracker_noise_mm, True, pooled)
+        sandwich = prop.propagate(*args, unweighted[None])["overall_mm"][0]
+        # the dense matrix's condition (≤ 4e8 after scaling, one location's views) times ε bounds the agreement
+        assert got.overall_mm == pytest.approx(sandwich, rel=1e-7)
+        assert prop.propagate(*args, weighted[None])["overall_mm"][0] < sandwich / 1.0001
