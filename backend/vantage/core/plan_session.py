@@ -175,7 +175,7 @@ def plan_measured(model: CameraModel, board: Board, locations: Sequence[Measured
                                intrinsics=intrinsics, dist_model=dist_model, shape=shape)
 
     ordered = [loc for loc in located if loc.label in poses]
-    # the import's own views: each location's visible stops are those it posed (`planner.posed_visibility`)
+    # the import's own views: each location's visible stops are those it posed (`plan_pool.posed_visibility`)
     pool = [planner.Candidate(poses[loc.label], loc.d_mm, loc.label, tuple(sorted(loc.cam_from_board)))
             for loc in ordered]
     kind, aim, up_or_R = _aim([poses[loc.label] for loc in ordered])

@@ -98,10 +98,11 @@ class Cell:
 class Candidate:
     """A camera pose to predict: `world_from_cam` (4, 4), mm; `d_mm` along a rail (None on a grid).
 
-    `posed_stops`: at a session's own location, the stop ids its import posed (detected, not excluded); its
-    visible stops are then those of them in front of the camera with the board facing it, whatever the
-    planner's visibility limits say (the import measured them; `planner.posed_visibility`). None: the limits
-    decide (a pose not yet measured)."""
+    `posed_stops`: at a session's own location, the stop ids its import posed (detected, not excluded), each one
+    of the cell's `stop_ids` (`plan_pool.posed_stops` refuses any other); its visible stops are then those of
+    them in front of the camera with the board facing it, whatever frame, obliquity or square-size limit they
+    fail, also among the `min_stops` the survey needs to form its normal equations (the import measured them;
+    `plan_pool.posed_visibility`). None: the limits decide (a pose not yet measured)."""
 
     world_from_cam: Mat4
     d_mm: float | None = None
