@@ -130,3 +130,29 @@ def test_the_planner_predicts_with_the_unweighted_covariance_under_sigma_per_vie
         # the dense matrix's condition (≤ 4e8 after scaling, one location's views) times ε bounds the agreement
         assert got.overall_mm == pytest.approx(sandwich, rel=1e-7)
         assert prop.propagate(*args, weighted[None])["overall_mm"][0] < sandwich / 1.0001
+
+
+def test_the_shared_pool_is_surveyed_once_under_sigma_per_view(monkeypatch) -> None:
+    """A plan in `shared` mode with a noise shape surveys the pool once for its information and its (S_u, W)
+    (before, `pooled_information` and `pooled_spread` surveyed it each), and the candidates once."""
+    from vantage.core import planner
+    from vantage.core.corner_noise import NoiseShape
+    from vantage.core.simulate import Scenario, build_scene
+
+    scene = build_scene(Scenario(), 4)
+    cell = planner.Cell(scene.model, scene.board, np.array(scene.world_from_board), tuple(scene.stop_ids))
+    pool = [planner.Candidate(np.asarray(T), float(d), label)
+            for T, d, label in zip(scene.world_from_cam, scene.d_mm, scene.labels, strict=True)]
+    shape = NoiseShape(a_square=1.5, b_oblique=1.0, square_ref_px=15.0, scale=0.9, views=30, r2=0.4)
+    noise = planner.NoiseModel(corner_noise_px=0.03, intrinsics="shared", shape=shape)
+    surveyed: list[int] = []
+    survey = prop.survey
+
+    def counted(model, R, *args, **kwargs):
+        surveyed.append(len(R))
+        return survey(model, R, *args, **kwargs)
+
+    monkeypatch.setattr(prop, "survey", counted)
+    got = planner.predict_candidates(cell, pool[:2], noise, pool=pool)
+    assert all(p.usable for p in got)
+    assert surveyed == [len(pool), 2]
