@@ -6,7 +6,9 @@ LOC2 belongs to session A only and LOC3 to session B only.
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import threading
 import time
 import zipfile
@@ -228,13 +230,34 @@ def _burst(image: Path, seed: int, n: int = 3) -> list[bytes]:
 
 def _until_a_lock_waits(data_dir: Path, timeout_s: float = 180.0) -> None:
     """Return once a `store_lock` caller is blocked in its flock on the store's lock file (a "->" line of
-    /proc/locks on the file's inode): a condition, not a time that has passed."""
-    inode = (data_dir / "images.lock").stat().st_ino
+    /proc/locks on the file's device and inode): a condition, not a time that has passed."""
+    key = _proc_locks_key(data_dir / "images.lock")
     deadline = time.monotonic() + timeout_s
-    while not any(line.split()[1:3] == ["->", "FLOCK"] and line.split()[6].endswith(f":{inode}")
+    while not any(line.split()[1:3] == ["->", "FLOCK"] and line.split()[6] == key
                   for line in Path("/proc/locks").read_text().splitlines()):
         assert time.monotonic() < deadline, f"nothing waited for the store's lock within {timeout_s:g} s"
         time.sleep(0.02)
+
+
+def _proc_locks_key(path: Path) -> str:
+    """`path`'s file as /proc/locks names it: "MAJ:MIN:INODE", the device's numbers in two-digit hex (the
+    kernel's "%02x:%02x:%lu"); the inode alone could be another filesystem's file, locked by another run."""
+    st = path.stat()
+    return f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+
+
+def test_the_lock_key_is_the_one_proc_locks_prints_for_a_held_flock(tmp_path: Path) -> None:
+    """The device and inode `_until_a_lock_waits` looks for are, field for field, the ones /proc/locks prints
+    for a flock held here (and no held lock of another file has them)."""
+    held, other = tmp_path / "held.lock", tmp_path / "other.lock"
+    held.touch()
+    other.touch()
+    with open(held, "rb") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        lines = Path("/proc/locks").read_text().splitlines()
+        ours = [line.split() for line in lines if line.split()[1] == "FLOCK" and line.split()[4] == str(os.getpid())]
+        assert _proc_locks_key(held) in [fields[5] for fields in ours], (_proc_locks_key(held), ours)
+        assert _proc_locks_key(other) not in [line.split()[5] for line in lines if line.split()[1] != "->"]
 
 
 def _wait_for_step(db_factory, job_id: str, step: str, timeout_s: float = 180.0) -> bool:
