@@ -135,17 +135,28 @@ def test_twenty_concurrent_uploads_all_land_and_reads_stay_served(server, simula
           f"{read_latency[len(read_latency) // 2] * 1000:.0f} ms, max {read_latency[-1] * 1000:.0f} ms")
 
 
-def test_reads_are_served_while_an_import_holds_its_write_transaction(client, simulated, monkeypatch) -> None:
+def test_reads_are_served_while_an_import_holds_its_write_transaction(client, db_factory, simulated,
+                                                                    monkeypatch) -> None:
     """Reads do not wait for a job: an import is held inside its commit transaction (its rows written, not
     committed: SQLite's write lock, PostgreSQL's row locks) while the sessions list, the home page and the job
-    answer; the job is still there, running, after them (a held job, so however fast either side is)."""
+    answer; the job is still there, running, after them (a held job, so however fast either side is). That
+    the rows are not committed is read from another connection: none of the session's locations is there."""
+    from sqlalchemy import func, select
+
     from tests.sessions_support import wait_for_job
     from vantage.services import import_run
+    from vantage.store.models import CameraLocation
 
     real, inside, release = import_run.persist_plan, threading.Event(), threading.Event()
+    written: list[int] = []
+
+    def locations(db, session_id: int) -> int:
+        return db.scalar(select(func.count()).select_from(CameraLocation).where(
+            CameraLocation.session_id == session_id))
 
     def held(*args, **kwargs):
         real(*args, **kwargs)
+        written.append(locations(args[0], args[2].id))  # in the import's own transaction
         inside.set()
         assert release.wait(300), "the held import was never released"
 
@@ -156,9 +167,12 @@ def test_reads_are_served_while_an_import_holds_its_write_transaction(client, si
     accepted = r.json()
     try:
         assert inside.wait(300), "the import never reached its commit"
+        assert written == [3]
+        with db_factory() as other:  # another connection: what is committed
+            assert locations(other, accepted["session_id"]) == 0, "the held import's locations were committed"
         listed = client.get("/api/v1/sessions")
         assert listed.status_code == 200, listed.text
-        assert accepted["session_id"] not in [s["id"] for s in listed.json()]  # not committed yet
+        assert accepted["session_id"] not in [s["id"] for s in listed.json()]
         assert client.get("/").status_code == 200
         job = client.get(accepted["job_url"]).json()
         assert (job["status"], job["step"]) == ("running", "storing images and results"), job
@@ -166,6 +180,8 @@ def test_reads_are_served_while_an_import_holds_its_write_transaction(client, si
         release.set()
     assert wait_for_job(client, accepted["job_url"])["status"] == "done"
     assert accepted["session_id"] in [s["id"] for s in client.get("/api/v1/sessions").json()]
+    with db_factory() as other:
+        assert locations(other, accepted["session_id"]) == 3
 
 
 def test_sigkill_mid_import_leaves_a_consistent_store(server, simulated, migrated) -> None:
