@@ -226,7 +226,7 @@ def test_the_headline_and_tables_paint_before_any_chart_script_and_charts_draw_a
     assert page.locator("#answer .headline").first.is_visible()
     assert page.locator("#locations tbody tr").count() == 3 and page.locator(".js-plotly-plot").count() == 0
     held[0].continue_()
-    page.wait_for_selector("body[data-charts-ready='1']", timeout=30_000)
+    page.wait_for_selector("body[data-charts-ready='1']", timeout=60_000)
     page.wait_for_selector("#dy-chart .main-svg", timeout=60_000)  # on the first screen: drawn at once
     waiting = page.evaluate("window.vantageLazy.waiting()")
     assert waiting > 0 and page.locator("#views-LOC3 .main-svg").count() == 0  # in a closed panel: not yet

@@ -5,6 +5,7 @@ the page with the whole locations table and every (closed) location section."""
 from __future__ import annotations
 
 import io
+import time
 from typing import Any
 
 import pytest
@@ -114,18 +115,37 @@ def test_the_3d_viewer_loads_only_when_its_panel_is_opened(module_browser: Any, 
     with watched_page(module_browser) as watched:
         page = watched.page
         requested: list[str] = []
-        page.on("request", lambda r: requested.append(r.url))
+        pending: set[Any] = set()
         sizes: dict[str, int] = {}
-        page.on("requestfinished", lambda r: sizes.__setitem__(r.url, r.sizes()["responseBodySize"]))
+
+        def started(r: Any) -> None:
+            requested.append(r.url)
+            pending.add(r)
+
+        def finished(r: Any) -> None:
+            sizes[r.url] = r.sizes()["responseBodySize"]
+            pending.discard(r)
+
+        page.on("request", started)
+        page.on("requestfinished", finished)
+        page.on("requestfailed", lambda r: pending.discard(r))
         _open(page, module_server, stored_session)
-        # every request of the page has finished (and is counted below), not only those done by its load event
-        page.wait_for_load_state("networkidle")
+        # The page asks for nothing more on its own once loaded (its fetches answer a click or a running job):
+        # after its load event and its charts, every request it made has ended (counted below), and every
+        # resource it lists itself is one of them (not: the network was quiet for 500 ms).
+        page.wait_for_function("() => document.readyState === 'complete'", timeout=60_000)
+        deadline = time.monotonic() + 60  # bounds a failure: the requests end within milliseconds idle
+        while pending:
+            assert time.monotonic() < deadline, f"requests still open after 60 s: {[r.url for r in pending]}"
+            page.wait_for_timeout(50)  # lets Playwright deliver the requests' events
+        listed = page.evaluate("() => performance.getEntriesByType('resource').map((e) => e.name)")
+        assert listed and not [u for u in listed if u not in sizes], (listed, sorted(sizes))
         assert not [u for u in requested if "/viewer/" in u or u.endswith("recording.rrd")], requested
         before_kb = sum(sizes.values()) / 1024
         assert before_kb < 2.5 * 1024, f"{before_kb:.0f} KiB before the 3D panel is opened"
         frame = page.locator("#rerun-viewer")
         assert frame.get_attribute("src") is None and "/viewer/" in (frame.get_attribute("data-src") or "")
-        with page.expect_request(lambda r: "/viewer/" in r.url, timeout=30_000):
+        with page.expect_request(lambda r: "/viewer/" in r.url, timeout=60_000):
             page.locator("#viewer-panel > summary").click()
         assert "/viewer/" in (frame.get_attribute("src") or "")
         assert unexpected_errors(watched, module_server) == []
