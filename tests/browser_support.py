@@ -191,8 +191,9 @@ def unexpected_errors(watched: WatchedPage, server: LiveServer, allow: tuple[str
             and not (p.url and p.url.startswith(allow))]
 
 
-#: How long `hold_jobs_at` keeps a job when nothing releases it: only a broken test waits that long.
-HOLD_BOUND_S = 300.0
+#: How long `hold_jobs_at` keeps a job when nothing releases it: only a broken test waits that long. A test's
+#: own wait for the held job's outcome must be longer, so that it fails with the hold's message, not its own.
+HOLD_BOUND_S = 240.0
 
 
 @dataclass

@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from tests.browser_support import (  # noqa: F401
+    HOLD_BOUND_S,
     JobHold,
     LiveServer,
     hold_jobs_at,
@@ -28,6 +29,7 @@ RECORD = """() => {
   const save = () => {
     const log = JSON.parse(sessionStorage.getItem("progress-log") || "[]");
     log.push({steps: [...document.querySelectorAll("#step-times li")].map((li) => li.textContent),
+              step: document.getElementById("step").textContent,
               job: document.getElementById("job-progress").value,
               status: document.getElementById("job-status").textContent});
     sessionStorage.setItem("progress-log", JSON.stringify(log));
@@ -38,13 +40,24 @@ RECORD = """() => {
 }"""
 
 
+#: How long `_upload` waits for the session's page: longer than a hold's bound, so that a hold never released
+#: has failed its job (the page shows the hold's message, which the failure quotes) before this wait gives up.
+PAGE_WAIT_S = HOLD_BOUND_S + 60
+
+
 def _upload(page: Any, server: LiveServer, zip_path: Any) -> list[dict[str, Any]]:
+    from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
+
     stub_viewer(page, server)
     page.goto(f"{server.url}/upload")
     page.evaluate(RECORD)
     page.set_input_files("#archive", str(zip_path))
     page.click("#upload-button")
-    page.wait_for_url(re.compile(r"/sessions/\d+$"), timeout=300_000)
+    try:
+        page.wait_for_url(re.compile(r"/sessions/\d+$"), timeout=PAGE_WAIT_S * 1000)
+    except PlaywrightTimeoutError:
+        shown = page.text_content("#upload-error") or "no error shown"
+        raise AssertionError(f"the session's page did not open within {PAGE_WAIT_S:g} s: {shown}") from None
     return json.loads(page.evaluate("sessionStorage.getItem('progress-log')") or "[]")
 
 
@@ -83,7 +96,12 @@ def test_progress_has_one_line_per_stage_an_eta_and_remembers_the_stage_shares(
             log = _upload(page, module_server, zip_path)
             page.unroute(re.compile(r"/api/v1/jobs/[0-9a-f]{32}$"))
             assert held and hold.released.is_set(), "the page was never given an answer of the held step"
-            assert 0.03 <= held[0]["progress"] < 1, held[0]  # where the page shows an estimate of the time left
+            # What the page showed for the held step (run 2: weighted by the remembered stage shares, not the
+            # job's own progress): a fraction past 3 %, where it shows an estimate of the time left.
+            drawn = next((e for e in log if e["step"].startswith(HELD_STEP)), None)
+            assert drawn is not None, f"the page never showed the held step: {log[-1]}"
+            assert 0.03 <= drawn["job"] < 1, drawn
+            assert re.search(r"about \d+\.\d s left", drawn["status"]), drawn
             assert log, "the progress box never changed"
             last = log[-1]["steps"]
             names = [s.rsplit(": ", 1)[0].split(" (")[0] for s in last]
