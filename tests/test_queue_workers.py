@@ -40,7 +40,8 @@ NEEDS_POSTGRES = pytest.mark.skipif(
            "process — `make test-postgres` runs this on the PostgreSQL that .ci/postgres starts")
 #: A lost worker's job runs again after this many seconds without its heartbeat (short, for the test; the
 #: heartbeat is sent every fifth of it: at 6 s, a busy survivor on a loaded machine that missed five 1.2 s
-#: beats would be taken for lost too, and its job run a third time).
+#: beats would be taken for lost too, and its job run a third time). The one wait here that depends on the
+#: machine's speed: docs/development.md says why no event or per-worker limit can replace it.
 STALL_S = 12
 
 
