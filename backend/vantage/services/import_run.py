@@ -164,8 +164,8 @@ def analyse_locations(
     Detection and the per-location solves run here (overlapped: a location is solved as soon as its images
     are detected); calibrate → measure → study are `pipeline.analyse`. Returns label → its
     `LocationAnalysis`; progress runs over `span`. `tail`, when given, holds the cyclic garbage collector off
-    from the last detection until the caller closes it, and runs its full pass when the first detection comes
-    in instead (every image is queued to the workers by then; `import_collector`).
+    from the last detection until the caller closes it; a full pass an earlier tail held off runs when the
+    first detection comes in (every image is queued to the workers by then; `import_collector`).
     """
     lo, hi = span
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
@@ -192,7 +192,7 @@ def analyse_locations(
 
         def on_result(key: tuple[str, str], detection: Any) -> None:
             if tail is not None and not detections:
-                import_collector.collect()  # the tail's deferred pass, while the workers detect (see there)
+                import_collector.collect_deferred()  # a pass a tail held off, while the workers detect
             detections[key] = detection
             left = waiting.get(key[0])
             if left is not None:
