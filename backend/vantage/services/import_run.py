@@ -32,9 +32,8 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, joint_inputs, pipeline
+from vantage.services import analysis, import_collector, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
-from vantage.services import import_collector
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.archive import ZipExtraction, ZipLimits
