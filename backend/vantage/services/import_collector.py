@@ -7,8 +7,9 @@ import in two or more, with the previous import's ORM rows as its garbage) and n
 meanwhile. `paused()` holds the collector off for that stretch (reference counting still frees everything
 that is not in a cycle at once). The pass it held off runs at the collector's next trigger after it, or at
 the latest in the next import where the process otherwise waits (`collect_deferred()`: when its first
-detection comes back, every image being queued to the workers by then) — unless a full pass has run since,
-so no pass is added. The tail allocates one import's rows and results: the memory held back is bounded.
+detection comes back, every image being queued to the workers by then) — unless a full pass has run since.
+That can add a pass the collector would have run later (at most one an import, ≈ 0.07–0.1 CPU-s, off the
+serial tail). The tail allocates one import's rows and results: the memory held back is bounded.
 
 Process-wide (the collector is): nested or concurrent pauses (two import jobs in one process) re-enable
 the collector only when the last one ends, and only if it was enabled when the first began.
