@@ -249,11 +249,11 @@ def truth_rows(kept: Path, cells: list[dict[str, Any]], index: int, seed: int) -
     import cv2
     from sqlalchemy import select
 
-    from vantage.core.board import Board
     from vantage.core.plan_session import plan_measured
     from vantage.core.registration import register
     from vantage.core.simulate.scene import build_scene
     from vantage.services import plan as plan_service
+    from vantage.services.analysis import board_from_spec
     from vantage.services.sessions import get_session
     from vantage.settings import Settings
     from vantage.store.db import make_engine, make_session_factory
@@ -272,9 +272,7 @@ def truth_rows(kept: Path, cells: list[dict[str, Any]], index: int, seed: int) -
             ref = next((loc for loc in located if loc.is_reference), located[0])
             assert ref.calibration is not None
             b = session.board_spec
-            board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
-                          use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
-                          outline_height_mm=b.outline_height_mm)
+            board = board_from_spec(b)
             obj, centre = board.object_points(), board.centre_board()
             measured = [plan_service._measured(loc) for loc in located]
             preds = {mode: {r["label"]: r for r in plan_measured(

@@ -155,10 +155,10 @@ def render_model(kept: Path, cells: list[dict[str, Any]], index: int, seed: int,
     from sqlalchemy import select
 
     from vantage.core import plan_propagation as prop
-    from vantage.core.board import Board
     from vantage.core.plan_session import corner_noise_from_residuals
     from vantage.core.simulate.scene import build_scene
     from vantage.services import plan as plan_service
+    from vantage.services.analysis import board_from_spec
     from vantage.services.sessions import get_session
     from vantage.settings import Settings
     from vantage.store.db import make_engine, make_session_factory
@@ -176,9 +176,7 @@ def render_model(kept: Path, cells: list[dict[str, Any]], index: int, seed: int,
             assert cal is not None
             model = camera_model(cal)
             b = session.board_spec
-            board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
-                          use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
-                          outline_height_mm=b.outline_height_mm)
+            board = board_from_spec(b)
             sigma = corner_noise_from_residuals([plan_service._measured(loc) for loc in located], cal.dist_model,
                                                 "shared")
             cols, _ = prop.free_intrinsics(model, cal.dist_model, False)
