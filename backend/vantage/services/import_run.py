@@ -15,7 +15,7 @@ import dataclasses
 import shutil
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, import_collector, joint_inputs, pipeline
+from vantage.services import analysis, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -153,7 +153,7 @@ def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
     span: tuple[float, float] = (0.05, 0.9), ready: Ready = on_disk, image_size: tuple[int, int] | None = None,
-    robot: dict[str, np.ndarray] | None = None, tail: ExitStack | None = None,
+    robot: dict[str, np.ndarray] | None = None,
 ) -> dict[str, LocationAnalysis]:
     """Detect, calibrate, register and study each of `locations` (their files under `root`; `ready(path)`
     blocks until a file is on disk, for an extraction still running). A location's calibration file must
@@ -162,9 +162,7 @@ def analyse_locations(
 
     Detection and the per-location solves run here (overlapped: a location is solved as soon as its images
     are detected); calibrate → measure → study are `pipeline.analyse`. Returns label → its
-    `LocationAnalysis`; progress runs over `span`. `tail`, when given, holds the cyclic garbage collector off
-    from the last detection until the caller closes it; a full pass an earlier tail held off runs when the
-    first detection comes in (every image is queued to the workers by then; `import_collector`).
+    `LocationAnalysis`; progress runs over `span`.
     """
     lo, hi = span
     images = {(loc.label, stop): root / rel for loc in locations for stop, rel in files[loc.label].images.items()}
@@ -190,8 +188,6 @@ def analyse_locations(
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
 
         def on_result(key: tuple[str, str], detection: Any) -> None:
-            if tail is not None and not detections:
-                import_collector.collect_deferred()  # a pass a tail held off, while the workers detect
             detections[key] = detection
             left = waiting.get(key[0])
             if left is not None:
@@ -205,8 +201,6 @@ def analyse_locations(
             analysis.detect_many(images, board, detector=opts.detector, workers=settings.workers,
                                  max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
                                  ready=ready, on_result=on_result)
-            if tail is not None:
-                tail.enter_context(import_collector.paused())
             progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
             solved_outcomes = [solved[loc_in.label].result() for loc_in in locations]
         finally:
@@ -302,19 +296,17 @@ def _file_model(root: Path, board: Board, opts: AnalysisOptions, detections: dic
 
 def analyse_plan(plan: ImportPlan, root: Path, board: Board, opts: AnalysisOptions,
                  image_size: tuple[int, int] | None, settings: Settings, progress: Progress, live: Any = None,
-                 ready: Ready = on_disk, tracker_sigma_mm: float | None = None,
-                 tail: ExitStack | None = None) -> PlanAnalysis:
+                 ready: Ready = on_disk, tracker_sigma_mm: float | None = None) -> PlanAnalysis:
     """Analyse every location of a new session's `plan` (files under `root`); returns the board, tracker
     points, robot poses and per-location analyses. `tracker_sigma_mm`: the tracker's declared σ per axis of a
-    reading, mm (session.json's tracker.sigma_mm; None: assumed), for the joint adjustment. `tail`: as
-    `analyse_locations`'."""
+    reading, mm (session.json's tracker.sigma_mm; None: assumed), for the joint adjustment."""
     opts = dataclasses.replace(opts, intrinsics_file=plan.intrinsics_file, intrinsics_images=plan.intrinsics_images)
     tracker = joint_inputs.TrackerReadings(_tracker(plan, root, ready), tracker_sigma_mm)
     robot = _robot(plan, root, ready)
     results = analyse_locations(root, plan.locations, plan.files, board, opts, tracker, settings,
                                 progress, live, ready=ready, image_size=image_size,
                                 # the bits a re-solve reads back from what persist_plan stores of `robot`
-                                robot=handeye_svc.as_stored(robot).by_stop() if robot else None, tail=tail)
+                                robot=handeye_svc.as_stored(robot).by_stop() if robot else None)
     return PlanAnalysis(board, tracker, robot, results)
 
 
@@ -335,12 +327,11 @@ def run_import(factory: sessionmaker[Session], settings: Settings, ticket: Impor
         size = (cam.width_px, cam.height_px) if cam.width_px and cam.height_px else None
         tracker_sigma_mm = session.tracker_sigma_mm
     progress(0.01, first_step(plan))
-    # Detection starts on the first images while the rest are still being unpacked. From the last detection
-    # to the commit (`tail`) the cyclic collector is held off: that stretch runs on this process alone.
-    with staged_plan(ticket, plan, settings) as (files, staged), ExitStack() as tail:
+    # Detection starts on the first images while the rest are still being unpacked.
+    with staged_plan(ticket, plan, settings) as (files, staged):
         try:
             result = analyse_plan(plan, files.root, board, opts, size, settings, progress, live, files.ready,
-                                  tracker_sigma_mm=tracker_sigma_mm, tail=tail)
+                                  tracker_sigma_mm=tracker_sigma_mm)
             files.finish()
         except BaseException:
             files.close()
