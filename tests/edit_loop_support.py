@@ -81,6 +81,7 @@ OUT_OF_THE_EDIT_LOOP: dict[str, float] = {
     "tests/test_layering.py::test_no_import_cycles_between_modules": 2.5,
     "tests/test_layering.py::test_only_store_results_writes_the_result_rows": 0.6,
     "tests/test_migration_delta_y_keys.py::test_the_migration_renames_the_column_and_the_keys_both_ways": 0.8,
+    "tests/test_openapi_fuzz.py::test_api_conforms_to_its_schema": 12.0,  # every operation, on the idle machine
     "tests/test_parallel_calibration.py::test_apply_mode_on_two_threads_equals_one_thread_to_the_bit": 2.8,
     "tests/test_parallel_calibration.py::test_replicates_split_over_threads_equal_one_batch_to_the_bit": 2.7,
     "tests/test_parallel_calibration.py::test_the_k1k2_solve_started_ahead_gives_the_same_calibration": 1.0,
