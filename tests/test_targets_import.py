@@ -17,7 +17,7 @@ from sqlalchemy import func, select
 from tests.sessions_support import wait_for_job
 from vantage.core.calibration import CalibrationOptions, ViewCorrespondence, calibrate
 from vantage.core.simulate import Scenario, build_scene, geometry, scenario_from_dict, simulate_session, with_overrides
-from vantage.core.targets import Charuco, detect_charuco, view_points
+from vantage.core.targets import Charuco, describe, detect_charuco, view_points
 from vantage.store.models import BoardSpec, CameraLocation, Job, JobStatus, Session, View
 
 pytestmark = pytest.mark.slow
@@ -103,6 +103,10 @@ def test_partial_charuco_views_are_imported_with_their_true_corners(client, char
     assert "ChArUco 8x6 inner corners, 20 mm squares, 15 mm DICT_4X4_50 markers" in svg.text
     assert 'width="200.0000mm"' in svg.text
     assert client.get(client.app.url_path_for("board_svg", session_id=session_id + 99)).status_code == 404
+    # the plan of the session plans for its own target, and says which
+    plan = client.get(client.app.url_path_for("plan_session", session_id=session_id))
+    assert plan.status_code == 200, plan.text
+    assert plan.json()["assumptions"]["target"] == describe(board)
     # the placements filter by target type
     url = client.app.url_path_for("list_placements")
     assert client.get(url, params={"board_type": "charuco"}).json()["total"] == 1

@@ -9,12 +9,13 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
-from vantage.core.board import Board
+from vantage.core import targets
 from vantage.core.corner_noise import view_rms_px
 from vantage.core.plan_cell import cell_from_dict, plan_cell
 from vantage.core.plan_session import MeasuredLocation, plan_measured
 from vantage.core.planner import IntrinsicsMode, PlanBudget
 from vantage.errors import InvalidInputError
+from vantage.services.analysis import board_from_spec
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.sessions import get_session
 from vantage.settings import Settings
@@ -74,10 +75,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: 
     cal = reference.calibration
     assert cal is not None
     model = camera_model(cal)
-    b = session.board_spec
-    board = Board(cols=b.cols, rows=b.rows, square_mm=b.square_mm, pairing=b.pairing.value,
-                  use_outline=b.use_outline, outline_width_mm=b.outline_width_mm,
-                  outline_height_mm=b.outline_height_mm)
+    board = board_from_spec(session.board_spec)  # the stored target's own type and object points
     measured = [_measured(loc) for loc in located]
     if not any(m.cam_from_board for m in measured):
         raise InvalidInputError(f"session {session_id} has no board poses to plan from")
@@ -87,6 +85,7 @@ def plan_session(db: Session, session_id: int, *, averaging_n: int = 1, budget: 
                         averaging_n=averaging_n, source=f"session {session_id} ('{session.name}')", budget=budget,
                         intrinsics=mode, noise_shape=noise_shape)
     out["assumptions"]["intrinsics_source"] = f"the session's own analysis.intrinsics ({stored_mode!r})"
+    out["assumptions"]["target"] = targets.describe(board)
     out["session_id"] = session_id
     out["assumptions"]["tracker_noise_source"] = "assumed (a session does not measure it)"
     return out

@@ -133,7 +133,8 @@
       + `optical centre at (${plan.best.position_mm.map((v) => v.toFixed(0)).join(", ")}) mm — ${plan.best.reason}.` : "No usable candidate.";
     const a = plan.assumptions || {};
     $("plan-mode").textContent = a.intrinsics_note
-      ? `The prediction assumes the intrinsics ${a.intrinsics_note}${a.intrinsics_source ? ` — ${a.intrinsics_source}` : ""}.` : "";
+      ? `The prediction assumes the intrinsics ${a.intrinsics_note}${a.intrinsics_source ? ` — ${a.intrinsics_source}` : ""}`
+        + `${a.target ? `, and the session's target: ${a.target}` : ""}.` : "";
     $("plan-comparison").textContent = plan.comparison || "";
     $("plan-message").textContent = plan.message || "";
     $("plan-dy").hidden = true;
