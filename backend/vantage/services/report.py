@@ -194,7 +194,7 @@ def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | Evidence
         source = "robot" if rows else source
     if len(rows) < 3:
         return EvidenceMessage(message=f"the evidence check needs the detection error at 3 or more locations, "
-                                       f"{len(rows)} have one") if rows else None
+                                       f"{len(rows)} {'has' if len(rows) == 1 else 'have'} one") if rows else None
     try:
         ev = evidence_core.evidence_check(
             labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], delta_y_mm=[r[2] for r in rows],
@@ -243,7 +243,8 @@ def _location_input(loc: CameraLocation, ss: stop_effects.StopSet | None = None)
         if sigma is not None and added:
             sigma = math.hypot(sigma, added)
     reg = primary_registration(loc)
-    check = u.get("consistency") or {}
+    # a location solved with its own intrinsics: its ΔY does not rest on the shared model it is compared with
+    check = (u.get("consistency") or {}) if u.get("intrinsics_mode") != "per_location" else {}
     return rec_core.LocationInput(
         label=loc.label, d_mm=loc.d_mm, delta_y_mm=delta_y,
         delta_y_sigma_mm=sigma, error_mm=loc.overall_error_mm,

@@ -93,6 +93,8 @@ def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibrati
     checks = location_details.calibration_checks(cal, n_solve, result.uncertainty.get("std_resampled"))
     verdict = dict(result.verdict)
     warnings = quality.solve_warnings(list(verdict.get("warnings") or []), n_solve)
+    if checks is not None:  # its n_views check states this count against the range: not again as a warning
+        warnings = [w for w in warnings if w != quality.views_warning(n_solve)]
     if verdict.get("warnings") is not None:
         verdict["warnings"] = warnings
     if checks is not None:

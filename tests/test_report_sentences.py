@@ -1,0 +1,81 @@
+"""Sentences of the report computed from what they speak of, on a synthetic stored session (rows written
+directly, no images analysed): the view count said once (by the n_views check, not again as a warning), the
+intrinsics caveat only where the location's ΔY rests on the shared model, the evidence message's grammar."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+
+from tests.factories import make_synthetic_session
+from vantage.core import quality
+from vantage.services.report import build_report
+from vantage.store.models import CameraLocation
+
+#: A location's stored consistency check, as `services.intrinsics` writes it: its own cy 8σ off the shared one.
+FLAGGED = {"label": "LOC2", "own": {"fx": 800.0, "fy": 800.0, "cx": 319.5, "cy": 247.5},
+           "shared": {"fx": 800.0, "fy": 800.0, "cx": 319.5, "cy": 239.5}, "z": {"fx": 0.0, "fy": 0.0, "cx": 0.0,
+                                                                                  "cy": 8.0},
+           "worst": "cy", "worst_z": 8.0, "flagged": True, "limit_sigmas": 3.0,
+           "message": "LOC2: own cy = 247.5 px vs shared 239.5 px, 8.0σ — focus or zoom changed here?"}
+
+
+def _verdict(warnings: list[str]) -> dict:
+    """A stored calibration verdict (`quality.Verdict.as_dict`'s keys) with one passing check."""
+    return {"notes": [], "ok": True, "coverage_counts": [[1]], "worst_views": [], "warnings": warnings,
+            "checks": [{"name": "rms_px", "value": 0.1, "threshold": 0.5, "status": "good", "kind": "limit",
+                        "message": "RMS reprojection error 0.100 px (below the 0.5 px limit)", "action": ""}]}
+
+
+def _locations(db, session_id: int) -> list[CameraLocation]:
+    return list(db.scalars(select(CameraLocation).where(CameraLocation.session_id == session_id)
+                           .order_by(CameraLocation.id)))
+
+
+def test_a_joint_solve_s_view_count_is_said_once_by_its_check(db_factory, migrated) -> None:
+    """Under shared intrinsics the n_views check states the joint solve's count against 10–20; the stored
+    "N views: more than the 20 recommended" warning is the same fact and is not listed again at each location."""
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=()).session_id
+    with db_factory() as db, db.begin():
+        locs = _locations(db, sid)
+        for loc in locs:
+            loc.n_views = 9  # the joint solve's count is the sum of the locations' used views
+            loc.calibration.verdict = _verdict(["a warning of its own"])
+            loc.uncertainty = {"intrinsics_mode": "shared"}
+        joint = 9 * len(locs)
+    assert quality.views_warning(joint) is not None  # the warning's premise: more views than recommended
+    with db_factory() as db:
+        report = build_report(db, sid)
+    for loc in report.locations:
+        assert loc.calibration is not None and loc.calibration.checks is not None
+        n_check = next(c for c in loc.calibration.checks.checks if c.name == "n_views")
+        assert n_check.message.startswith(f"{joint} views") and "joint solve" in n_check.message
+        warnings = loc.calibration.checks.warnings
+        assert not any("recommended" in w for w in warnings), warnings
+        assert "a warning of its own" in warnings  # the location's other warnings stay
+        assert loc.calibration.verdict.warnings == warnings
+
+
+def test_the_intrinsics_caveat_speaks_only_of_a_delta_y_that_rests_on_the_shared_model(db_factory,
+                                                                                       migrated) -> None:
+    """A location whose own intrinsics disagree with the shared model: a caveat when its ΔY was computed with
+    the shared model, none when the session solved every location with its own (`per_location`)."""
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=()).session_id
+    texts = {}
+    for mode in ("shared", "per_location"):
+        with db_factory() as db, db.begin():
+            for loc in _locations(db, sid):
+                loc.uncertainty = {"intrinsics_mode": mode, **({"consistency": FLAGGED} if loc.label == "LOC2"
+                                                                else {})}
+        with db_factory() as db:
+            rec = build_report(db, sid).recommendation
+        assert rec is not None
+        texts[mode] = " ".join(rec.conflicts)
+    assert "the intrinsics at LOC2 disagree with the shared camera model" in texts["shared"]
+    assert "focus or zoom" not in texts["per_location"] and "shared camera model" not in texts["per_location"]
+
+
+def test_the_evidence_message_counts_in_good_grammar(db_factory, migrated) -> None:
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    with db_factory() as db:
+        evidence = build_report(db, sid).evidence
+    assert evidence is not None and getattr(evidence, "message", "").endswith("3 or more locations, 1 has one")
