@@ -79,3 +79,24 @@ def test_the_evidence_message_counts_in_good_grammar(db_factory, migrated) -> No
     with db_factory() as db:
         evidence = build_report(db, sid).evidence
     assert evidence is not None and getattr(evidence, "message", "").endswith("3 or more locations, 1 has one")
+
+
+def test_vantage_report_prints_the_hand_eye_verdict_and_no_size_it_was_not_given(db_factory, migrated) -> None:
+    """`vantage report` says what the page says of a hand-eye result: its verdict, why, and what would improve
+    it; a camera declared without its size is printed without one (not "None×None px")."""
+    from vantage.cli.report_table import render_report
+    from vantage.services.report_handeye_model import HandEyeReport, HandEyeVerdict, RobotInfo
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    with db_factory() as db:
+        report = build_report(db, sid)
+    poor = HandEyeVerdict(verdict="poor data", reason="the other stops predict stop 08 far worse than any other",
+                          action="look at stop 08's image and pose; re-take it or exclude it")
+    handeye = HandEyeReport(message="the solve was refused", verdict=poor, tracker_overall_mm=None,
+                            robot=RobotInfo(name="KUKA", rotation="matrix", mount=None, n_poses=6))
+    locations = [report.locations[0].model_copy(update={"handeye": handeye}), *report.locations[1:]]
+    camera = report.camera.model_copy(update={"width_px": None, "height_px": None})
+    text = render_report(report.model_copy(update={"locations": locations, "camera": camera}))
+    assert ("  hand-eye verdict: poor data — the other stops predict stop 08 far worse than any other; what would "
+            "improve it: look at stop 08's image and pose; re-take it or exclude it") in text.splitlines()
+    assert "None" not in text.splitlines()[1] and text.splitlines()[1].startswith("camera synthetic 640x480 · board")

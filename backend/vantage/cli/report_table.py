@@ -190,6 +190,11 @@ def _location_details(loc: ReportLocation) -> list[str]:
         lines.append(f"    {fs.basis}")
     h = loc.handeye.model_dump() if loc.handeye else None  # the stored document's keys, as the page reads them
     if h:
+        verdict = h.get("verdict")
+        if isinstance(verdict, dict):  # the page's verdict line: what it is, why, and what would improve it
+            action = verdict.get("action")
+            lines.append(f"  hand-eye verdict: {verdict['verdict']} — {verdict['reason']}"
+                         + (f"; what would improve it: {action}" if action and action != "none needed" else ""))
         if "message" in h:
             lines.append(f"  hand-eye: {h['message']}")
         else:
@@ -209,8 +214,9 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
     length along the rail is in that unit (without: the recommendation in mm, the estimates and table in cm)."""
     s, c, b = report.session, report.camera, report.board
     data = report.model_dump(mode="json", by_alias=True)  # the blocks below read the JSON the page reads
+    size = f" ({c.width_px}×{c.height_px} px)" if c.width_px and c.height_px else ""  # as declared in session.json
     lines = [f"{s.name} (session {s.id}, created {s.created_at[:16].replace('T', ' ')} UTC)",
-             f"camera {c.name} ({c.width_px}×{c.height_px} px) · board {b.cols}×{b.rows} inner "
+             f"camera {c.name}{size} · board {b.cols}×{b.rows} inner "
              f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
     if report.recommendation:
