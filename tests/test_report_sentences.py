@@ -4,6 +4,9 @@ intrinsics caveat only where the location's ΔY rests on the shared model, the e
 
 from __future__ import annotations
 
+import re
+
+import markupsafe
 from sqlalchemy import select
 
 from tests.factories import make_synthetic_session
@@ -100,3 +103,33 @@ def test_vantage_report_prints_the_hand_eye_verdict_and_no_size_it_was_not_given
     assert ("  hand-eye verdict: poor data — the other stops predict stop 08 far worse than any other; what would "
             "improve it: look at stop 08's image and pose; re-take it or exclude it") in text.splitlines()
     assert "None" not in text.splitlines()[1] and text.splitlines()[1].startswith("camera synthetic 640x480 · board")
+
+
+def test_every_sentence_gives_d_in_the_reader_s_unit(client, db_factory, migrated) -> None:
+    """The headline, its caveats and the evidence's sentence about d0 in the unit of d the reader chose, in the
+    page, the report document and `vantage report --unit` alike (the document and the CLI gave the headline in
+    cm beside tables in mm; the evidence gave d0 in mm on a page in cm)."""
+    from vantage.cli.report_table import render_report
+    from vantage.services.report_document import build_document
+    from vantage.services.report_html import esc
+    from vantage.web.filters import d_prose
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1", "LOC2")).session_id
+    with db_factory() as db, db.begin():
+        _locations(db, sid)[2].overall_error_mm = 0.05  # LOC3's stops have no tracker readings: an error given
+    with db_factory() as db:
+        report = build_report(db, sid)
+        documents = {unit: build_document(db, sid, unit).html for unit in ("mm", "cm")}
+    rec, ev = report.recommendation, report.evidence
+    assert rec is not None and rec.d_mm is not None and " cm" in rec.summary
+    d0_line = next(s for s in getattr(ev, "statements", []) if "predicted optimum" in s)
+    assert d0_line.endswith(f"d0 = {rec.d_mm / 10:.1f} cm (nearest location to d0: {ev.nearest_d0_label}).")
+    sentences = [rec.summary, *rec.conflicts, d0_line]
+    for unit in ("mm", "cm"):
+        page = client.get(f"/sessions/{sid}", params={"d_unit": unit}, headers={"Accept": "text/html"}).text
+        text = render_report(report, unit)
+        for sentence in sentences:
+            shown = d_prose(sentence, unit)
+            assert shown == sentence if unit == "cm" else not re.search(r"\d cm\b", shown), shown
+            assert esc(shown) in documents[unit] and shown in text, (unit, shown)
+            assert str(markupsafe.escape(shown)) in page, (unit, shown)

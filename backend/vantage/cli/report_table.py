@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from vantage.services.report_html import d_prose
 from vantage.services.report_model import Evidence, Report, ReportLocation, Verdict
 
 #: Digits after the point for values without an uncertainty, by kind (as the session page shows them).
@@ -54,11 +55,12 @@ def _table(head: list[str], rows: list[list[str]], left: frozenset[int] = frozen
     return [line(head), *(line(r) for r in rows)]
 
 
-def _recommendation(rec: dict[str, Any], unit: str = "mm") -> list[str]:
-    """The `recommendation` block (when the report has one): where to put the camera, with its interval."""
+def _recommendation(rec: dict[str, Any], unit: str = "mm", prose: str = "cm") -> list[str]:
+    """The `recommendation` block (when the report has one): where to put the camera, with its interval; its
+    figures of d in `unit`, its sentences' in `prose`."""
     lines = ["Recommendation"]
     if rec.get("summary"):
-        lines.append(f"  {rec['summary']}")
+        lines.append(f"  {d_prose(rec['summary'], prose)}")
     if rec.get("d_mm") is not None:
         interval = rec.get("interval_mm")
         conf = rec.get("confidence")
@@ -79,7 +81,7 @@ def _recommendation(rec: dict[str, Any], unit: str = "mm") -> list[str]:
     elif averaging:
         lines.append(f"  averaging: {averaging if isinstance(averaging, str) else _short(averaging)}")
     for conflict in rec.get("conflicts") or []:
-        lines.append(f"  ! {conflict if isinstance(conflict, str) else _short(conflict)}")
+        lines.append(f"  ! {d_prose(conflict if isinstance(conflict, str) else _short(conflict), prose)}")
     return lines
 
 
@@ -92,7 +94,7 @@ def _short(value: Any) -> str:
 
 def _prediction(p: dict[str, Any], unit: str = "cm") -> list[str]:
     lines = ["Answer"]
-    lines.append(f"  {p.get('sentence') or p.get('message') or 'no prediction yet'}")
+    lines.append(f"  {d_prose(p.get('sentence') or p.get('message') or 'no prediction yet', unit)}")
     if p.get("bracket"):
         b = p["bracket"]
         lines.append(f"  between {b['between'][0]} and {b['between'][1]} (ΔY changes sign): d0 = "
@@ -220,7 +222,7 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
              f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
     if report.recommendation:
-        lines += [*_recommendation(data["recommendation"], d_unit or "mm"), ""]
+        lines += [*_recommendation(data["recommendation"], d_unit or "mm", d_unit or "cm"), ""]
     lines += [*_prediction(data["prediction"], d_unit or "cm"), ""]
     fr = report.filter_recommendation
     if fr:
@@ -237,5 +239,6 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
     ev = report.evidence
     if ev:
         lines.append("Evidence")
-        lines += [f"  {text}" for text in (ev.statements if isinstance(ev, Evidence) else [ev.message])]
+        lines += [f"  {d_prose(text, d_unit or 'cm')}"
+                  for text in (ev.statements if isinstance(ev, Evidence) else [ev.message])]
     return "\n".join(lines).rstrip() + "\n"

@@ -202,8 +202,19 @@ def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | Evidence
         )
     except VantageError as exc:
         return EvidenceMessage(message=str(exc))
-    return Evidence(**dataclasses.asdict(ev), statements=ev.facts(),
+    return Evidence(**dataclasses.asdict(ev), statements=_statements(ev),
                     least_error_at_least_abs_delta_y=ev.least_error_at_least_abs_delta_y)
+
+
+def _statements(ev: evidence_core.Evidence) -> list[str]:
+    """The evidence's sentences, the one about d0 with its lengths along the rail in cm to 0.1 cm as every
+    sentence of the analysis gives d (so the page and the document show it in the reader's unit of d)."""
+    out = ev.facts()
+    if ev.least_error_to_d0_mm is not None and ev.d0_mm is not None:
+        out = [s for s in out if not s.startswith("The least-error location is")]
+        out.append(f"The least-error location is {ev.least_error_to_d0_mm / 10:.1f} cm from the predicted optimum "
+                   f"d0 = {ev.d0_mm / 10:.1f} cm (nearest location to d0: {ev.nearest_d0_label}).")
+    return out
 
 
 def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> FrameProcessing | None:

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 from vantage import __version__
 from vantage.services import report as report_svc
 from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, xy_chart
-from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, esc, num, section, table
+from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, d_prose, esc, num, section, table
 from vantage.services.report_location_doc import location_section
 from vantage.services.sessions import get_session
 from vantage.store.models import Session as SessionRow
@@ -132,7 +132,7 @@ def _recommendation(r: JSONObject, u: Units) -> str:
         conf = rec.get("confidence")
         iv = rec.get("interval_mm")
         interval = (f"{u.d(iv[0])} … {u.d(iv[1], True)}" if iv else "unbounded")
-        parts.append(f'<p id="doc-recommendation">{esc(rec.get("summary") or "")}</p>')
+        parts.append(f'<p id="doc-recommendation">{esc(d_prose(rec.get("summary"), u.name))}</p>')
         parts.append(table(["quantity", "value"], [
             [f"position d from the reference ({u.name})", u.d(rec["d_mm"])],
             [f"{round(100 * conf) if conf is not None else '—'} % interval ({u.name})", interval],
@@ -157,11 +157,11 @@ def _recommendation(r: JSONObject, u: Units) -> str:
         if rows:
             parts.append(table(["estimate of d0", f"d0 ({u.name})", f"interval ({u.name})"], rows, cls="estimates"))
     elif rec:
-        parts.append(f'<p class="headline" id="doc-recommendation">{esc(rec.get("summary"))}</p>')
+        parts.append(f'<p class="headline" id="doc-recommendation">{esc(d_prose(rec.get("summary"), u.name))}</p>')
     else:
         parts.append(f'<p class="headline" id="doc-recommendation">{esc(p.get("message") or "No prediction yet.")}'
                      "</p>")
-    caveats = _caveats(r)
+    caveats = [d_prose(c, u.name) for c in _caveats(r)]  # their d in the document's unit, as the page's
     parts.append("<h3>Caveats</h3>" + ('<ul class="caveats" id="doc-caveats">' + "".join(
         f"<li>{esc(c)}</li>" for c in caveats) + "</ul>" if caveats else '<p id="doc-caveats">None found.</p>'))
     return section("doc-answer", "Recommendation", "".join(parts))
@@ -255,14 +255,14 @@ def _prediction_table(r: JSONObject, u: Units) -> str:
     return text + ".</p>" + table(head, rows, cls="prediction")
 
 
-def _evidence(r: JSONObject) -> str:
+def _evidence(r: JSONObject, u: Units) -> str:
     ev = r.get("evidence")
     if not ev:
         body = "<p>Needs the detection error (tracker readings) at three or more locations.</p>"
     elif ev.get("message"):
         body = f"<p>{esc(ev['message'])}</p>"
     else:
-        body = "<ul>" + "".join(f"<li>{esc(s)}</li>" for s in ev.get("statements") or []) + "</ul>"
+        body = "<ul>" + "".join(f"<li>{esc(d_prose(s, u.name))}</li>" for s in ev.get("statements") or []) + "</ul>"
     return section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
 
 
@@ -392,7 +392,8 @@ def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple
             + "</header>")
     body = (head + _recommendation(r, u) + _locations(r, u)
             + section("doc-prediction", "ΔY along the rail", _delta_y_chart(r, u) + _prediction_table(r, u))
-            + _evidence(r) + _averaging(r) + _filters(r) + "".join(location_section(loc, u) for loc in r["locations"])
+            + _evidence(r, u) + _averaging(r) + _filters(r)
+            + "".join(location_section(loc, u) for loc in r["locations"])
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
             f"<title>Vantage report: {esc(s['name'])} (session {s['id']})</title>"

@@ -5,6 +5,7 @@ sections, and d (along the rail, stored in mm) in the unit the reader chose (mm 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from html import escape
 from typing import Any
@@ -23,6 +24,26 @@ def check_d_unit(d_unit: str) -> str:
         raise InvalidInputError(f"unit for d must be one of {', '.join(D_UNITS)}, got {d_unit!r}")
     return d_unit
 
+
+
+#: A length the analysis's sentences give in cm ("12.3 cm", "1.5 … 20.0 cm"): always a d along the rail.
+_CM_IN_TEXT = re.compile(r"(?<![\w.])(-?\d+\.\d)((?: … )(-?\d+\.\d))? cm\b")
+
+
+def d_prose(text: object, d_unit: str) -> str:
+    """A sentence of the analysis (lengths along the rail written in cm, to 0.1 cm) with those lengths in
+    `d_unit` ('mm': whole mm; 'cm': as written); 'mm per cm' (a slope f) and other units are left alone."""
+    unit = check_d_unit(d_unit)
+    if not isinstance(text, str) or unit == "cm":
+        return "" if text is None else str(text)
+
+    def to(cm: str) -> str:
+        return num(float(cm) * 10.0 / D_UNITS[unit], 0)
+
+    def convert(m: re.Match[str]) -> str:
+        return f"{to(m.group(1))} … {to(m.group(3))} {unit}" if m.group(2) else f"{to(m.group(1))} {unit}"
+
+    return _CM_IN_TEXT.sub(convert, text)
 
 
 def num(value: Any, digits: int = 3, unit: str = "") -> str:

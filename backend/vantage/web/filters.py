@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import re
 from numbers import Real
 
 from fastapi.templating import Jinja2Templates
 
 from vantage.services.report_document import D_UNITS, check_d_unit
+from vantage.services.report_html import d_prose  # the report document's own, so page and document agree
 
 #: Decimals d is shown with in each unit (as the report document: whole mm, 0.1 cm).
 D_DIGITS = {"mm": 0, "cm": 1}
@@ -28,26 +28,6 @@ def d_length(value_mm: object, d_unit: str, with_unit: bool = False) -> str:
     unit = check_d_unit(d_unit)
     value = value_mm / D_UNITS[unit] if isinstance(value_mm, Real) and not isinstance(value_mm, bool) else None
     return num(value, D_DIGITS[unit], unit if with_unit else "")
-
-
-#: A length the analysis's sentences give in cm ("12.3 cm", "1.5 … 20.0 cm"): always a d along the rail.
-_CM_IN_TEXT = re.compile(r"(?<![\w.])(-?\d+\.\d)((?: … )(-?\d+\.\d))? cm\b")
-
-
-def d_prose(text: object, d_unit: str) -> str:
-    """A sentence of the analysis (lengths along the rail written in cm, to 0.1 cm) with those lengths in
-    `d_unit`; 'mm per cm' (a slope f) and other units are left alone."""
-    unit = check_d_unit(d_unit)
-    if not isinstance(text, str) or unit == "cm":
-        return "" if text is None else str(text)
-
-    def to(cm: str) -> str:
-        return num(float(cm) * 10.0 / D_UNITS[unit], D_DIGITS[unit])
-
-    def convert(m: re.Match[str]) -> str:
-        return f"{to(m.group(1))} … {to(m.group(3))} {unit}" if m.group(2) else f"{to(m.group(1))} {unit}"
-
-    return _CM_IN_TEXT.sub(convert, text)
 
 
 def install(templates: Jinja2Templates) -> None:
