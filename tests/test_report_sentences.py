@@ -133,3 +133,45 @@ def test_every_sentence_gives_d_in_the_reader_s_unit(client, db_factory, migrate
             assert shown == sentence if unit == "cm" else not re.search(r"\d cm\b", shown), shown
             assert esc(shown) in documents[unit] and shown in text, (unit, shown)
             assert str(markupsafe.escape(shown)) in page, (unit, shown)
+
+
+def _rail(missing: dict[str, str]):
+    """A transient session of 5 locations on a rail (d mm), ΔY = geometric model + a stop effect per stop (mm);
+    the stops in `missing` (label → stop) left out of that location's views and its stored mean."""
+    import numpy as np
+
+    from vantage.core import delta_y_model
+    from vantage.store.models import Session as SessionRow
+    from vantage.store.models import View
+
+    stop_effect = {"01": 6.0, "02": -2.0, "03": 1.5, "04": -4.0, "05": -1.5}
+    d = np.array([0.0, 250.0, 500.0, 750.0, 1000.0])
+    location_dy = -60.0 * (d - 620.0) / np.sqrt((d - 620.0) ** 2 + 500.0**2) + np.array([0.3, -0.2, 0.1, -0.3, 0.2])
+    session = SessionRow(name="rail")
+    for i, (d_mm, dy) in enumerate(zip(d, location_dy, strict=True)):
+        label = f"LOC{i + 1}"
+        views = [View(stop_id=s, detected=True, excluded=False, delta_y_mm=float(dy + e))
+                 for s, e in stop_effect.items() if missing.get(label) != s]
+        session.locations.append(CameraLocation(
+            label=label, d_mm=float(d_mm), is_reference=i == 0, views=views,
+            delta_y_mean_mm=float(np.mean([v.delta_y_mm for v in views]))))
+    assert delta_y_model.FORMULA  # the model the report fits
+    return session
+
+
+def test_the_geometric_model_fits_the_delta_y_the_line_uses_when_a_stop_is_missing() -> None:
+    """With a view missing at one location, the line and the headline compare every location's ΔY over one stop
+    set; the geometric model fitted the stored means instead (one of them over fewer stops), so its d0 moved by
+    the missing stop's effect. Now its rows are the stop set's ΔY and its d0 stays where the full data put it."""
+    from vantage.services.report import geometric_of, prediction_dict
+
+    full = geometric_of(_rail({}))["fit"]
+    session = _rail({"LOC2": "01"})
+    geo, pred = geometric_of(session), prediction_dict(session)
+    compared = pred["stop_set"].delta_y_mm
+    assert pred["stop_set"].missing == {"LOC2": ["01"]}
+    assert {r["location"]: r["measured_delta_y_mm"] for r in geo["fit"]["rows"]} == compared
+    assert "compared over the same stops" in geo["delta_y_basis"]
+    stored = next(loc.delta_y_mean_mm for loc in session.locations if loc.label == "LOC2")
+    assert abs(stored - compared["LOC2"]) > 1.0  # the stored mean lacks stop 01's +6 mm effect
+    assert abs(geo["fit"]["d0_mm"] - full["d0_mm"]) < full["d0_se_mm"]

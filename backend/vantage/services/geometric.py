@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -11,20 +12,24 @@ from vantage.errors import VantageError
 from vantage.store.models import Session as SessionRow
 
 
-def geometric_dict(session: SessionRow) -> dict[str, Any]:
+def geometric_dict(session: SessionRow, delta_y_mm: Mapping[str, float] | None = None,
+                   basis: str = "mean over views") -> dict[str, Any]:
     """The report's `prediction_geometric`: the fitted model, its residuals, the line's for comparison,
     which of the two the report chooses, and whether the line's zero is extrapolated. d in mm: `d0_mm`
-    from the reference (as `prediction.d0_mm`), `d0_abs_mm` and the curve's `d_mm` absolute along the rail."""
+    from the reference (as `prediction.d0_mm`), `d0_abs_mm` and the curve's `d_mm` absolute along the rail.
+    `delta_y_mm` (mm, by label): each location's ΔY over one stop set (the report's `prediction.stop_set`,
+    `basis` saying so) instead of its stored mean, so the model fits the ΔY the line and the headline use."""
     located = sorted((loc for loc in session.locations if loc.delta_y_mean_mm is not None), key=lambda x: x.d_mm)
-    out: dict[str, Any] = {"model": delta_y_model.FORMULA, "delta_y_basis": "mean over views", "fit": None,
-                           "message": None}
+    out: dict[str, Any] = {"model": delta_y_model.FORMULA, "delta_y_basis": basis, "fit": None, "message": None}
+    measured = {loc.label: float(loc.delta_y_mean_mm if delta_y_mm is None else delta_y_mm[loc.label])
+                for loc in located if loc.delta_y_mean_mm is not None}
     if len(located) < 4:
         out["message"] = (f"the geometric model has 3 parameters and needs ΔY at 4 or more locations, "
                           f"{len(located)} have one")
         return out
     reference = next((loc for loc in located if loc.is_reference), located[0])
     d = np.array([loc.d_mm for loc in located])
-    y = np.array([loc.delta_y_mean_mm for loc in located], dtype=np.float64)
+    y = np.array([measured[loc.label] for loc in located], dtype=np.float64)
     try:
         fit = delta_y_model.fit_geometric(d, y)
         line_s = delta_y_model.line_s_mm(d, y)
@@ -54,8 +59,8 @@ def geometric_dict(session: SessionRow) -> dict[str, Any]:
         "A_mm": fit.A_mm, "A_se_mm": fit.A_se_mm, "L_mm": fit.L_mm, "L_se_mm": fit.L_se_mm,
         "d0_abs_mm": fit.d0_mm, "d0_mm": fit.d0_mm - reference.d_mm, "d0_cm": (fit.d0_mm - reference.d_mm) / 10,
         "d0_se_mm": fit.d0_se_mm, "s_mm": fit.s_mm, "n": fit.n,
-        "rows": [{"location": loc.label, "d_mm": loc.d_mm, "measured_delta_y_mm": loc.delta_y_mean_mm,
-                  "predicted_delta_y_mm": float(p), "residual_mm": float(loc.delta_y_mean_mm - p)}
+        "rows": [{"location": loc.label, "d_mm": loc.d_mm, "measured_delta_y_mm": measured[loc.label],
+                  "predicted_delta_y_mm": float(p), "residual_mm": float(measured[loc.label] - p)}
                  for loc, p in zip(located, fit.predict(d), strict=True)],
         "curve": [{"d_mm": float(x), "delta_y_mm": float(v)} for x, v in zip(xs, fit.predict(xs), strict=True)],
     }

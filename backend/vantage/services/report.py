@@ -286,6 +286,17 @@ def recommendation_of(session: SessionRow) -> Recommendation | None:
         stops_left_out=None if ss is None or not ss.incomplete else stop_set_doc(ss), filter=frames)
 
 
+def geometric_of(session: SessionRow) -> dict[str, Any]:
+    """The report's `prediction_geometric`, fitted to the ΔY the line and the recommendation use: with a stop
+    some location lacks, every location's ΔY over the session's one stop set (`stop_set`)."""
+    located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
+    ss = stop_set(session) if len(located) >= 2 else None
+    if ss is None or not ss.incomplete:
+        return geometric.geometric_dict(session)
+    return geometric.geometric_dict(session, ss.delta_y_mm, f"mean over views, compared over the same stops "
+                                                           f"({ss.method})")
+
+
 def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
     """`recommendation_of` as JSON-able data (the sessions page's positions)."""
     r = recommendation_of(session)
@@ -335,7 +346,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         tracker=ReportTracker(n_readings=len(session.tracker_readings)),
         locations=locations,
         prediction=prediction,
-        prediction_geometric=GeometricPrediction.model_validate(geometric.geometric_dict(session)),
+        prediction_geometric=GeometricPrediction.model_validate(geometric_of(session)),
         averaging_best=best_n,
         evidence=evidence_of(session, prediction.d0_mm),
         recommendation=recommendation,
