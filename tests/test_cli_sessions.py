@@ -136,7 +136,7 @@ def test_report_table_shows_what_the_page_shows(in_env: Stored) -> None:
         assert f"α {reg['alpha_deg']:.3f}°" in text and f"x {reg['x_mm']:.2f}" in text
         assert f"leave-one-out {reg['loo_overall_mm']:.3f} mm" in text
         best = next(t for t in loc["averaging"] if t["is_best"])
-        assert re.search(rf"^\s+{best['n_frames']}\s+{best['overall_mm']:.3f}.*best$", text, re.M)
+        assert re.search(rf"^\s+{best['n_frames']}\s+{best['overall_mm']:.3f}.*recommended$", text, re.M)
     assert "DEGENERATE" not in text
     for statement in data["evidence"]["statements"]:
         assert statement in text

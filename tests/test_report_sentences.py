@@ -175,3 +175,33 @@ def test_the_geometric_model_fits_the_delta_y_the_line_uses_when_a_stop_is_missi
     stored = next(loc.delta_y_mean_mm for loc in session.locations if loc.label == "LOC2")
     assert abs(stored - compared["LOC2"]) > 1.0  # the stored mean lacks stop 01's +6 mm effect
     assert abs(geo["fit"]["d0_mm"] - full["d0_mm"]) < full["d0_se_mm"]
+
+
+def test_the_averaging_table_marks_the_recommendation_not_a_best_and_gives_each_sigma(db_factory,
+                                                                                      migrated) -> None:
+    """The mean×N rows carry the filter study's recommendation (the cheapest within the noise, here N = 1 with
+    the largest error): `vantage report` and the document call it "recommended", as the filter table does, never
+    "best", and print each row's criterion ± σ and whether it is within the noise."""
+    from vantage.cli.report_table import render_report
+    from vantage.services.report_document import render_html
+    from vantage.services.report_model import AveragingTrial
+    from vantage.store.models import Session as SessionRow
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    trials = [AveragingTrial(n_frames=n, ex_mm=0.1, ey_mm=0.2, ez_mm=0.1, overall_mm=e, corner_scatter_px=0.03,
+                             pose_scatter_mm=0.1, rms_px=0.08, criterion="least overall detection error",
+                             is_best=n == 1, criterion_value=e, criterion_sigma=s, within_noise=True, images=6,
+                             filter=f"mean×{n}")
+              for n, e, s in ((1, 0.3311, 0.0796), (2, 0.3079, 0.0851), (8, 0.2959, 0.1010))]
+    with db_factory() as db:
+        report = build_report(db, sid)
+        report = report.model_copy(update={"locations": [report.locations[0].model_copy(
+            update={"averaging": trials}), *report.locations[1:]]})
+        html, _ = render_html(report.model_dump(mode="json", by_alias=True), db.get(SessionRow, sid), "mm")
+    text = render_report(report)
+    rows = {line.split()[0]: line for line in text.splitlines() if re.match(r"^\s+[128]\s+0\.\d{3}\s", line)}
+    assert rows["1"].endswith("0.3311  0.0796        0.030      0.100   0.080  recommended"), rows["1"]
+    assert rows["2"].endswith("within noise") and rows["8"].endswith("within noise")
+    assert not re.search(r"\bbest$", text, re.M)
+    assert "1 ★ recommended" in html and "★ best" not in html
+    assert "0.3311 ± 0.0796" in html and "0.2959 ± 0.1010" in html

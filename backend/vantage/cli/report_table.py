@@ -173,22 +173,25 @@ def _location_details(loc: ReportLocation) -> list[str]:
     elif loc.overall_error_mm is None:
         lines.append("  no tracker registration (no tracker.csv, or too few matching stops)")
     trials = [t for t in loc.averaging if t.rms_px is not None]
-    if trials:
-        head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "corner σ px", "pose σ mm", "RMS px", ""]
+    if trials:  # the mean×N rows of the filter study: the same criterion, σ and marks as its table below
+        head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "criterion", "± σ", "corner σ px", "pose σ mm",
+                "RMS px", ""]
         rows = [[str(t.n_frames), fixed(t.overall_mm, 3), fixed(t.ex_mm, 3), fixed(t.ey_mm, 3),
-                 fixed(t.ez_mm, 3), fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3),
-                 fixed(t.rms_px, 3), "best" if t.is_best else ""] for t in trials]
+                 fixed(t.ez_mm, 3), fixed(t.criterion_value, 4), fixed(t.criterion_sigma, 4),
+                 fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3), fixed(t.rms_px, 3),
+                 "recommended" if t.is_best else ("within noise" if t.within_noise else "")] for t in trials]
         lines.append("  averaging study (frames averaged per stop):")
-        lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({10})))
     fs = loc.filters
     if fs and fs.rows:
-        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
-        rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
+        # images (found): a criterion over fewer found boards is not over the same images as the others'
+        head = ["filter", "images (found)", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
+        rows = [[r.filter, f"{r.groups} ({r.detected})", fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
                  fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2),
                  "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
                 for r in fs.rows]
         lines.append(f"  filter study ({fs.criterion}):")
-        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 7})))
         lines.append(f"    {fs.basis}")
     h = loc.handeye.model_dump() if loc.handeye else None  # the stored document's keys, as the page reads them
     if h:

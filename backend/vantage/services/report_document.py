@@ -266,6 +266,12 @@ def _evidence(r: JSONObject, u: Units) -> str:
     return section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
 
 
+def _criterion(t: JSONObject) -> str:
+    """An averaging row's criterion with its paired-bootstrap σ (mm), as the filter study prints it."""
+    value = num(t.get("criterion_value"), 4)
+    return value + (f" ± {num(t['criterion_sigma'], 4)}" if t.get("criterion_sigma") is not None else "")
+
+
 def _averaging(r: JSONObject) -> str:
     locs = [loc for loc in r["locations"] if loc["averaging"]]
     if not locs:
@@ -278,11 +284,13 @@ def _averaging(r: JSONObject) -> str:
         series.append(Series(f"{loc['label']}: {'overall error' if tracker else 'pose scatter'} (mm)",
                              [x for x, _ in pts], [y for _, y in pts], kind="lines+markers",
                              color=PALETTE[i % len(PALETTE)]))
-        rows = [[f"{t['n_frames']}{' ★ best' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
-                 num(t["ez_mm"]), num(t["overall_mm"]), num(t["corner_scatter_px"], 4),
-                 num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
+        rows = [[f"{t['n_frames']}{' ★ recommended' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
+                 num(t["ez_mm"]), num(t["overall_mm"]), _criterion(t),
+                 "yes" if t.get("within_noise") else ("no" if t.get("within_noise") is not None else "—"),
+                 num(t["corner_scatter_px"], 4), num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
         tables.append(table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
-                              "corner scatter (px)", "pose scatter (mm)"], rows, cls="averaging",
+                              "criterion ± σ (mm)", "within noise", "corner scatter (px)", "pose scatter (mm)"],
+                            rows, cls="averaging",
                              caption=f"{esc(loc['label'])}: criterion {esc(loc['averaging'][0]['criterion'])}"))
     chart = xy_chart("Frame averaging: error against frames averaged per stop", "frames averaged per stop, N "
                      "(log scale)", "error (mm)", series, x_log=True)
