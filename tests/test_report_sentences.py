@@ -205,3 +205,26 @@ def test_the_averaging_table_marks_the_recommendation_not_a_best_and_gives_each_
     assert not re.search(r"\bbest$", text, re.M)
     assert "1 ★ recommended" in html and "★ best" not in html
     assert "0.3311 ± 0.0796" in html and "0.2959 ± 0.1010" in html
+
+
+def test_vantage_sessions_gives_the_home_page_s_recommended_position(client, db_factory, migrated,
+                                                                     monkeypatch) -> None:
+    """`vantage sessions` printed the bare sentence ("Move the camera … cm") where the home page gives the
+    position with its interval ("… 95 % interval unbounded" when the data do not bound it): now both."""
+    import html
+
+    from vantage.cli.listing import session_rows
+    from vantage.settings import get_settings
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    monkeypatch.setenv("VANTAGE_DATA_DIR", str(migrated.data_dir))
+    monkeypatch.setenv("VANTAGE_DATABASE_URL", migrated.resolved_database_url)
+    get_settings.cache_clear()
+    try:
+        row = next(r for r in session_rows() if r["id"] == sid)
+    finally:
+        get_settings.cache_clear()
+    home = client.get("/", params={"d_unit": "cm"}, headers={"Accept": "text/html"}).text
+    cell = re.search(rf'<tr data-session-id="{sid}">.*?<td class="position">(.*?)</td>', home, re.S)
+    assert cell is not None and row["position"] is not None
+    assert row["position"] == " ".join(html.unescape(cell.group(1)).split())
