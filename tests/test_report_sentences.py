@@ -228,3 +228,29 @@ def test_vantage_sessions_gives_the_home_page_s_recommended_position(client, db_
     cell = re.search(rf'<tr data-session-id="{sid}">.*?<td class="position">(.*?)</td>', home, re.S)
     assert cell is not None and row["position"] is not None
     assert row["position"] == " ".join(html.unescape(cell.group(1)).split())
+
+
+def test_the_prediction_table_says_its_measured_delta_y_is_the_stop_set_s(client, db_factory, migrated) -> None:
+    """Locations that lack stops: the prediction table's "Measured ΔY" is the stop set's, the Locations table's
+    the location's own mean; the page and the document give both figures of each such location."""
+    from vantage.services.report_document import build_document
+
+    sid = make_synthetic_session(db_factory, migrated.data_dir, register=("LOC1",)).session_id
+    with db_factory() as db:
+        report = build_report(db, sid)
+        document = build_document(db, sid, "cm").html
+    ss = report.prediction.stop_set
+    assert ss is not None and ss.missing  # the factory's locations saw different stops
+    page = html_text(client.get(f"/sessions/{sid}", headers={"Accept": "text/html"}).text)
+    for loc in report.locations:
+        if loc.label in ss.missing:
+            pair = f"{loc.label} {ss.delta_y_mm[loc.label]:.3f} mm here against {loc.delta_y_mean_mm:.3f} mm"
+            assert pair in page and pair in html_text(document), pair
+    assert f"Measured ΔY below is the {report.prediction.delta_y_basis}" in page
+
+
+def html_text(page: str) -> str:
+    """A page's text: tags dropped, entities read, white space collapsed."""
+    import html
+
+    return " ".join(html.unescape(re.sub(r"<[^>]+>", " ", page)).split())

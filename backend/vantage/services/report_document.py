@@ -252,7 +252,21 @@ def _prediction_table(r: JSONObject, u: Units) -> str:
     if ls:
         text += (f"; least squares over {ls['n']} locations: {num(ls['f_mm_per_cm'], 4)} ± "
                  f"{num(ls['f_se_mm_per_cm'], 4)} mm per cm (1σ), R² = {num(ls['r2'], 4)}")
-    return text + ".</p>" + table(head, rows, cls="prediction")
+    return text + ".</p>" + _stop_set_note(r) + table(head, rows, cls="prediction")
+
+
+def _stop_set_note(r: JSONObject) -> str:
+    """Where a location lacks a stop: the prediction's measured ΔY (mm) is the stop set's, not the locations
+    table's own mean; both figures, as the session page gives them."""
+    p = r["prediction"]
+    missing = (p.get("stop_set") or {}).get("missing") or {}
+    if not missing:
+        return ""
+    pairs = "; ".join(f"{esc(loc['label'])} {num(p['stop_set']['delta_y_mm'][loc['label']], 3)} mm here against "
+                      f"{num(loc['delta_y_mean_mm'], 3)} mm" for loc in r["locations"] if loc["label"] in missing)
+    return (f'<p id="doc-prediction-basis">Measured ΔY below is the {esc(p["delta_y_basis"])}, the ΔY every '
+            "estimate uses; where a location lacks a stop it differs from the Locations table's mean over its own "
+            f"views: {pairs}.</p>")
 
 
 def _evidence(r: JSONObject, u: Units) -> str:
