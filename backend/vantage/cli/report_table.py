@@ -185,9 +185,9 @@ def _location_details(loc: ReportLocation) -> list[str]:
     fs = loc.filters
     if fs and fs.rows:
         # images (found): a criterion over fewer found boards is not over the same images as the others'
-        head = ["filter", "images (found)", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
-        rows = [[r.filter, f"{r.groups} ({r.detected})", fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
-                 fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2),
+        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", "images (found)", ""]
+        rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
+                 fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2), f"{r.groups} ({r.detected})",
                  "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
                 for r in fs.rows]
         lines.append(f"  filter study ({fs.criterion}):")
