@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from vantage.services.report_html import d_prose
 from vantage.services.report_model import Evidence, Report, ReportLocation, Verdict
 
 #: Digits after the point for values without an uncertainty, by kind (as the session page shows them).
@@ -54,11 +55,12 @@ def _table(head: list[str], rows: list[list[str]], left: frozenset[int] = frozen
     return [line(head), *(line(r) for r in rows)]
 
 
-def _recommendation(rec: dict[str, Any], unit: str = "mm") -> list[str]:
-    """The `recommendation` block (when the report has one): where to put the camera, with its interval."""
+def _recommendation(rec: dict[str, Any], unit: str = "mm", prose: str = "cm") -> list[str]:
+    """The `recommendation` block (when the report has one): where to put the camera, with its interval; its
+    figures of d in `unit`, its sentences' in `prose`."""
     lines = ["Recommendation"]
     if rec.get("summary"):
-        lines.append(f"  {rec['summary']}")
+        lines.append(f"  {d_prose(rec['summary'], prose)}")
     if rec.get("d_mm") is not None:
         interval = rec.get("interval_mm")
         conf = rec.get("confidence")
@@ -79,7 +81,7 @@ def _recommendation(rec: dict[str, Any], unit: str = "mm") -> list[str]:
     elif averaging:
         lines.append(f"  averaging: {averaging if isinstance(averaging, str) else _short(averaging)}")
     for conflict in rec.get("conflicts") or []:
-        lines.append(f"  ! {conflict if isinstance(conflict, str) else _short(conflict)}")
+        lines.append(f"  ! {d_prose(conflict if isinstance(conflict, str) else _short(conflict), prose)}")
     return lines
 
 
@@ -92,7 +94,7 @@ def _short(value: Any) -> str:
 
 def _prediction(p: dict[str, Any], unit: str = "cm") -> list[str]:
     lines = ["Answer"]
-    lines.append(f"  {p.get('sentence') or p.get('message') or 'no prediction yet'}")
+    lines.append(f"  {d_prose(p.get('sentence') or p.get('message') or 'no prediction yet', unit)}")
     if p.get("bracket"):
         b = p["bracket"]
         lines.append(f"  between {b['between'][0]} and {b['between'][1]} (ΔY changes sign): d0 = "
@@ -171,25 +173,33 @@ def _location_details(loc: ReportLocation) -> list[str]:
     elif loc.overall_error_mm is None:
         lines.append("  no tracker registration (no tracker.csv, or too few matching stops)")
     trials = [t for t in loc.averaging if t.rms_px is not None]
-    if trials:
-        head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "corner σ px", "pose σ mm", "RMS px", ""]
+    if trials:  # the mean×N rows of the filter study: the same criterion, σ and marks as its table below
+        head = ["N", "error mm", "Ex mm", "Ey mm", "Ez mm", "criterion", "± σ", "corner σ px", "pose σ mm",
+                "RMS px", ""]
         rows = [[str(t.n_frames), fixed(t.overall_mm, 3), fixed(t.ex_mm, 3), fixed(t.ey_mm, 3),
-                 fixed(t.ez_mm, 3), fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3),
-                 fixed(t.rms_px, 3), "best" if t.is_best else ""] for t in trials]
+                 fixed(t.ez_mm, 3), fixed(t.criterion_value, 4), fixed(t.criterion_sigma, 4),
+                 fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3), fixed(t.rms_px, 3),
+                 "recommended" if t.is_best else ("within noise" if t.within_noise else "")] for t in trials]
         lines.append("  averaging study (frames averaged per stop):")
-        lines.extend("    " + line for line in _table(head, rows, left=frozenset({8})))
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({10})))
     fs = loc.filters
     if fs and fs.rows:
-        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", ""]
+        # images (found): a criterion over fewer found boards is not over the same images as the others'
+        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", "images (found)", ""]
         rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
-                 fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2),
+                 fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2), f"{r.groups} ({r.detected})",
                  "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
                 for r in fs.rows]
         lines.append(f"  filter study ({fs.criterion}):")
-        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 6})))
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 7})))
         lines.append(f"    {fs.basis}")
     h = loc.handeye.model_dump() if loc.handeye else None  # the stored document's keys, as the page reads them
     if h:
+        verdict = h.get("verdict")
+        if isinstance(verdict, dict):  # the page's verdict line: what it is, why, and what would improve it
+            action = verdict.get("action")
+            lines.append(f"  hand-eye verdict: {verdict['verdict']} — {verdict['reason']}"
+                         + (f"; what would improve it: {action}" if action and action != "none needed" else ""))
         if "message" in h:
             lines.append(f"  hand-eye: {h['message']}")
         else:
@@ -209,12 +219,13 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
     length along the rail is in that unit (without: the recommendation in mm, the estimates and table in cm)."""
     s, c, b = report.session, report.camera, report.board
     data = report.model_dump(mode="json", by_alias=True)  # the blocks below read the JSON the page reads
+    size = f" ({c.width_px}×{c.height_px} px)" if c.width_px and c.height_px else ""  # as declared in session.json
     lines = [f"{s.name} (session {s.id}, created {s.created_at[:16].replace('T', ' ')} UTC)",
-             f"camera {c.name} ({c.width_px}×{c.height_px} px) · board {b.cols}×{b.rows} inner "
+             f"camera {c.name}{size} · board {b.cols}×{b.rows} inner "
              f"corners, {fixed(b.square_mm, 1, 'mm')} squares · {report.tracker.n_readings} tracker readings",
              ""]
     if report.recommendation:
-        lines += [*_recommendation(data["recommendation"], d_unit or "mm"), ""]
+        lines += [*_recommendation(data["recommendation"], d_unit or "mm", d_unit or "cm"), ""]
     lines += [*_prediction(data["prediction"], d_unit or "cm"), ""]
     fr = report.filter_recommendation
     if fr:
@@ -231,5 +242,6 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
     ev = report.evidence
     if ev:
         lines.append("Evidence")
-        lines += [f"  {text}" for text in (ev.statements if isinstance(ev, Evidence) else [ev.message])]
+        lines += [f"  {d_prose(text, d_unit or 'cm')}"
+                  for text in (ev.statements if isinstance(ev, Evidence) else [ev.message])]
     return "\n".join(lines).rstrip() + "\n"

@@ -194,7 +194,7 @@ def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | Evidence
         source = "robot" if rows else source
     if len(rows) < 3:
         return EvidenceMessage(message=f"the evidence check needs the detection error at 3 or more locations, "
-                                       f"{len(rows)} have one") if rows else None
+                                       f"{len(rows)} {'has' if len(rows) == 1 else 'have'} one") if rows else None
     try:
         ev = evidence_core.evidence_check(
             labels=[r[0] for r in rows], d_mm=[r[1] for r in rows], delta_y_mm=[r[2] for r in rows],
@@ -202,8 +202,19 @@ def evidence_of(session: SessionRow, d0_mm: float | None) -> Evidence | Evidence
         )
     except VantageError as exc:
         return EvidenceMessage(message=str(exc))
-    return Evidence(**dataclasses.asdict(ev), statements=ev.facts(),
+    return Evidence(**dataclasses.asdict(ev), statements=_statements(ev),
                     least_error_at_least_abs_delta_y=ev.least_error_at_least_abs_delta_y)
+
+
+def _statements(ev: evidence_core.Evidence) -> list[str]:
+    """The evidence's sentences, the one about d0 with its lengths along the rail in cm to 0.1 cm as every
+    sentence of the analysis gives d (so the page and the document show it in the reader's unit of d)."""
+    out = ev.facts()
+    if ev.least_error_to_d0_mm is not None and ev.d0_mm is not None:
+        out = [s for s in out if not s.startswith("The least-error location is")]
+        out.append(f"The least-error location is {ev.least_error_to_d0_mm / 10:.1f} cm from the predicted optimum "
+                   f"d0 = {ev.d0_mm / 10:.1f} cm (nearest location to d0: {ev.nearest_d0_label}).")
+    return out
 
 
 def filter_for_spot(locations: list[ReportLocation], d_mm: float | None) -> FrameProcessing | None:
@@ -243,7 +254,8 @@ def _location_input(loc: CameraLocation, ss: stop_effects.StopSet | None = None)
         if sigma is not None and added:
             sigma = math.hypot(sigma, added)
     reg = primary_registration(loc)
-    check = u.get("consistency") or {}
+    # a location solved with its own intrinsics: its ΔY does not rest on the shared model it is compared with
+    check = (u.get("consistency") or {}) if u.get("intrinsics_mode") != "per_location" else {}
     return rec_core.LocationInput(
         label=loc.label, d_mm=loc.d_mm, delta_y_mm=delta_y,
         delta_y_sigma_mm=sigma, error_mm=loc.overall_error_mm,
@@ -272,6 +284,17 @@ def recommendation_of(session: SessionRow) -> Recommendation | None:
         from_location=r.from_location, averaging=frames, conflicts=list(r.conflicts), summary=r.summary,
         estimates={name: Estimate(**e) for name, e in r.estimates.items()},
         stops_left_out=None if ss is None or not ss.incomplete else stop_set_doc(ss), filter=frames)
+
+
+def geometric_of(session: SessionRow) -> dict[str, Any]:
+    """The report's `prediction_geometric`, fitted to the ΔY the line and the recommendation use: with a stop
+    some location lacks, every location's ΔY over the session's one stop set (`stop_set`)."""
+    located = [loc for loc in session.locations if loc.delta_y_mean_mm is not None]
+    ss = stop_set(session) if len(located) >= 2 else None
+    if ss is None or not ss.incomplete:
+        return geometric.geometric_dict(session)
+    return geometric.geometric_dict(session, ss.delta_y_mm, f"mean over views, compared over the same stops "
+                                                           f"({ss.method})")
 
 
 def recommendation_dict(session: SessionRow) -> dict[str, Any] | None:
@@ -323,7 +346,7 @@ def build_report(db: Session, session_id: int, with_label: str | None = None) ->
         tracker=ReportTracker(n_readings=len(session.tracker_readings)),
         locations=locations,
         prediction=prediction,
-        prediction_geometric=GeometricPrediction.model_validate(geometric.geometric_dict(session)),
+        prediction_geometric=GeometricPrediction.model_validate(geometric_of(session)),
         averaging_best=best_n,
         evidence=evidence_of(session, prediction.d0_mm),
         recommendation=recommendation,

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 from vantage import __version__
 from vantage.services import report as report_svc
 from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, xy_chart
-from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, esc, num, section, table
+from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, d_prose, esc, num, section, table
 from vantage.services.report_location_doc import location_section
 from vantage.services.sessions import get_session
 from vantage.store.models import Session as SessionRow
@@ -132,7 +132,7 @@ def _recommendation(r: JSONObject, u: Units) -> str:
         conf = rec.get("confidence")
         iv = rec.get("interval_mm")
         interval = (f"{u.d(iv[0])} … {u.d(iv[1], True)}" if iv else "unbounded")
-        parts.append(f'<p id="doc-recommendation">{esc(rec.get("summary") or "")}</p>')
+        parts.append(f'<p id="doc-recommendation">{esc(d_prose(rec.get("summary"), u.name))}</p>')
         parts.append(table(["quantity", "value"], [
             [f"position d from the reference ({u.name})", u.d(rec["d_mm"])],
             [f"{round(100 * conf) if conf is not None else '—'} % interval ({u.name})", interval],
@@ -157,11 +157,11 @@ def _recommendation(r: JSONObject, u: Units) -> str:
         if rows:
             parts.append(table(["estimate of d0", f"d0 ({u.name})", f"interval ({u.name})"], rows, cls="estimates"))
     elif rec:
-        parts.append(f'<p class="headline" id="doc-recommendation">{esc(rec.get("summary"))}</p>')
+        parts.append(f'<p class="headline" id="doc-recommendation">{esc(d_prose(rec.get("summary"), u.name))}</p>')
     else:
         parts.append(f'<p class="headline" id="doc-recommendation">{esc(p.get("message") or "No prediction yet.")}'
                      "</p>")
-    caveats = _caveats(r)
+    caveats = [d_prose(c, u.name) for c in _caveats(r)]  # their d in the document's unit, as the page's
     parts.append("<h3>Caveats</h3>" + ('<ul class="caveats" id="doc-caveats">' + "".join(
         f"<li>{esc(c)}</li>" for c in caveats) + "</ul>" if caveats else '<p id="doc-caveats">None found.</p>'))
     return section("doc-answer", "Recommendation", "".join(parts))
@@ -252,18 +252,38 @@ def _prediction_table(r: JSONObject, u: Units) -> str:
     if ls:
         text += (f"; least squares over {ls['n']} locations: {num(ls['f_mm_per_cm'], 4)} ± "
                  f"{num(ls['f_se_mm_per_cm'], 4)} mm per cm (1σ), R² = {num(ls['r2'], 4)}")
-    return text + ".</p>" + table(head, rows, cls="prediction")
+    return text + ".</p>" + _stop_set_note(r) + table(head, rows, cls="prediction")
 
 
-def _evidence(r: JSONObject) -> str:
+def _stop_set_note(r: JSONObject) -> str:
+    """Where a location lacks a stop: the prediction's measured ΔY (mm) is the stop set's, not the locations
+    table's own mean; both figures, as the session page gives them."""
+    p = r["prediction"]
+    missing = (p.get("stop_set") or {}).get("missing") or {}
+    if not missing:
+        return ""
+    pairs = "; ".join(f"{esc(loc['label'])} {num(p['stop_set']['delta_y_mm'][loc['label']], 3)} mm here against "
+                      f"{num(loc['delta_y_mean_mm'], 3)} mm" for loc in r["locations"] if loc["label"] in missing)
+    return (f'<p id="doc-prediction-basis">Measured ΔY below is the {esc(p["delta_y_basis"])}, the ΔY every '
+            "estimate uses; where a location lacks a stop it differs from the Locations table's mean over its own "
+            f"views: {pairs}.</p>")
+
+
+def _evidence(r: JSONObject, u: Units) -> str:
     ev = r.get("evidence")
     if not ev:
         body = "<p>Needs the detection error (tracker readings) at three or more locations.</p>"
     elif ev.get("message"):
         body = f"<p>{esc(ev['message'])}</p>"
     else:
-        body = "<ul>" + "".join(f"<li>{esc(s)}</li>" for s in ev.get("statements") or []) + "</ul>"
+        body = "<ul>" + "".join(f"<li>{esc(d_prose(s, u.name))}</li>" for s in ev.get("statements") or []) + "</ul>"
     return section("doc-evidence", "Does ΔY ≈ 0 coincide with the least error?", body)
+
+
+def _criterion(t: JSONObject) -> str:
+    """An averaging row's criterion with its paired-bootstrap σ (mm), as the filter study prints it."""
+    value = num(t.get("criterion_value"), 4)
+    return value + (f" ± {num(t['criterion_sigma'], 4)}" if t.get("criterion_sigma") is not None else "")
 
 
 def _averaging(r: JSONObject) -> str:
@@ -278,11 +298,13 @@ def _averaging(r: JSONObject) -> str:
         series.append(Series(f"{loc['label']}: {'overall error' if tracker else 'pose scatter'} (mm)",
                              [x for x, _ in pts], [y for _, y in pts], kind="lines+markers",
                              color=PALETTE[i % len(PALETTE)]))
-        rows = [[f"{t['n_frames']}{' ★ best' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
-                 num(t["ez_mm"]), num(t["overall_mm"]), num(t["corner_scatter_px"], 4),
-                 num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
+        rows = [[f"{t['n_frames']}{' ★ recommended' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
+                 num(t["ez_mm"]), num(t["overall_mm"]), _criterion(t),
+                 "yes" if t.get("within_noise") else ("no" if t.get("within_noise") is not None else "—"),
+                 num(t["corner_scatter_px"], 4), num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
         tables.append(table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
-                              "corner scatter (px)", "pose scatter (mm)"], rows, cls="averaging",
+                              "criterion ± σ (mm)", "within noise", "corner scatter (px)", "pose scatter (mm)"],
+                            rows, cls="averaging",
                              caption=f"{esc(loc['label'])}: criterion {esc(loc['averaging'][0]['criterion'])}"))
     chart = xy_chart("Frame averaging: error against frames averaged per stop", "frames averaged per stop, N "
                      "(log scale)", "error (mm)", series, x_log=True)
@@ -392,7 +414,8 @@ def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple
             + "</header>")
     body = (head + _recommendation(r, u) + _locations(r, u)
             + section("doc-prediction", "ΔY along the rail", _delta_y_chart(r, u) + _prediction_table(r, u))
-            + _evidence(r) + _averaging(r) + _filters(r) + "".join(location_section(loc, u) for loc in r["locations"])
+            + _evidence(r, u) + _averaging(r) + _filters(r)
+            + "".join(location_section(loc, u) for loc in r["locations"])
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
             f"<title>Vantage report: {esc(s['name'])} (session {s['id']})</title>"
