@@ -145,16 +145,15 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     value = np.empty(R.shape[:2])
     stats: dict[str, NDArray[np.float64]] = {}
     known = noise.intrinsics == "known"
-    for lo in range(0, len(candidates), chunk):  # chunks bound the memory in flight (`PlanBudget`)
-        budget.checkpoint(lo, len(candidates))
-        sl = slice(lo, lo + chunk)
-        code[sl], value[sl], normal = survey_poses(cell, R[sl], t[sl], limits, None if known else cols, tie,
-                                                   posed_stops(candidates[sl], cell.stop_ids))
-        normal, g2 = weighed(noise, cell, normal, R[sl], t[sl])
-        here = np.flatnonzero((code[sl] < 0).sum(axis=1) >= limits.min_stops)
+    group = budget.propagation_group(chunk, len(cell.stop_ids))  # candidates propagated together
+    for start in range(0, len(candidates), group):
+        end = min(len(candidates), start + group)
+        normal, g2 = _survey_group(cell, candidates, R, t, noise, limits, None if known else cols, tie, code,
+                                   value, budget, range(start, end, chunk), chunk)
+        here = np.flatnonzero((code[start:end] < 0).sum(axis=1) >= limits.min_stops)
         if len(here) == 0:
             continue
-        usable_here = here + lo
+        usable_here = here + start
         visible = code[usable_here] < 0
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
         cov = None if known or g2 is None else unweighted_covariance(g2[here], normal[here], visible, spread)
@@ -163,6 +162,33 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
     return _predictions(cell, candidates, world_from_cam, dy, code, value, stats, limits)
+
+
+def _survey_group(cell: Cell, candidates: Sequence[Candidate], R: NDArray[np.float64], t: NDArray[np.float64],
+                  noise: NoiseModel, limits: VisibilityLimits, cols: list[int] | None, tie: bool,
+                  code: NDArray[np.int_], value: NDArray[np.float64], budget: PlanBudget, starts: range, chunk: int
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """`survey_poses` and `weighed` of the batches of candidates starting at `starts` (`chunk` each, cam_from_board
+    `R`, `t` mm of all candidates), the budget checked before each: writes `code` and `value` (C, M) of their rows
+    and returns their weighed normal equations and g² (rows from `starts[0]`; g² None when flat)."""
+    normal: NDArray[np.float64] | None = None
+    g2_all: NDArray[np.float64] | None = None
+    first, end = starts.start, starts.stop
+    for lo in starts:
+        budget.checkpoint(lo, len(candidates))
+        sl = slice(lo, min(end, lo + chunk))
+        code[sl], value[sl], got = survey_poses(cell, R[sl], t[sl], limits, cols, tie,
+                                                posed_stops(candidates[sl], cell.stop_ids))
+        got, g2 = weighed(noise, cell, got, R[sl], t[sl])
+        if normal is None:  # laid out as `got` (its stops' axis innermost): the propagation's sums then add alike
+            normal = np.empty_like(got, shape=(end - first,) + got.shape[1:])
+        normal[sl.start - first:sl.stop - first] = got
+        if g2 is not None:
+            if g2_all is None:
+                g2_all = np.empty((end - first,) + g2.shape[1:])
+            g2_all[sl.start - first:sl.stop - first] = g2
+    assert normal is not None  # `starts` is never empty
+    return normal, g2_all
 
 
 def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: NDArray[np.float64],

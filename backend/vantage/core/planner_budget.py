@@ -12,8 +12,11 @@ from dataclasses import dataclass
 
 from vantage.errors import InvalidInputError, UnavailableError
 
-#: Most candidates per batch of the vectorised propagation (the memory bound may make it fewer).
+#: Most candidates per batch of the survey (visibility and normal equations; the memory bound may make it fewer).
 CHUNK = 64
+#: Most candidates propagated together (whole batches; the memory bound may make it fewer): a propagation's fixed
+#: cost (≈ 1.3 ms of small numpy calls on the benchmark's cell) is then paid once for up to this many candidates.
+PROPAGATION_GROUP = 256
 
 
 class PlanTooLargeError(InvalidInputError):
@@ -75,6 +78,14 @@ class PlanBudget:
                 f"the plan has {sizes}: about {ops:.3g} operations, over the limit of {self.max_work:.3g} "
                 "(VANTAGE_PLAN_MAX_WORK); use fewer stops, candidates or corners")
         return max(1, min(CHUNK, int(budget // per_candidate)))
+
+    def propagation_group(self, chunk: int, n_stops: int) -> int:
+        """Candidates propagated together: whole batches of `chunk` (`admit`), at most `PROPAGATION_GROUP` and
+        as many as the propagation's share of `plan_cost`'s bytes (the stops' joint covariances, 720·M² + 8000·M
+        per candidate) fits in `max_memory_mb`; one batch at least."""
+        m = float(n_stops)
+        fits = int(self.max_memory_mb * 2**20 // (720.0 * m**2 + 8000.0 * m))
+        return chunk * max(1, min(PROPAGATION_GROUP, fits) // chunk)
 
     def checkpoint(self, done: int, total: int) -> None:
         """Raise `PlanStoppedError` if the plan must stop now (`done` of `total` candidates predicted)."""
