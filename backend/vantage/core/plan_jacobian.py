@@ -37,6 +37,7 @@ class Pinhole:
         self.x = x = X0 * inv_z
         self.y = y = X1 * inv_z
         self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
+        self._twice_xy: F64 | None = None
         self.r2 = r2 = xx + yy
         a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1 + r2 * (k1 + r2 * k2)  # (k2 + 0 is k2)
         da = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
@@ -61,12 +62,18 @@ class Pinhole:
         if self.skew_ratio:
             self.u += model.skew * self.yd
 
+    def twice_xy(self) -> F64:
+        """2·x·y (normalised, unitless), computed once for the jacobians that use it."""
+        if self._twice_xy is None:
+            self._twice_xy = 2 * self.xy
+        return self._twice_xy
+
     def d_pixels_d_point(self, out: F64) -> None:
-        """∂(u, v)/∂X_cam (px/mm) written into `out` (..., 2, ≥ 3, N): row 0 u, row 1 v, components 0–2 X Y Z
-        of the camera frame (the arrays' leading shape is the points')."""
+        """∂(u, v)/∂X_cam (px/mm) written into `out` (2, ≥ 3, ..., N): row 0 u, row 1 v, components 0–2 X Y Z
+        of the camera frame (the trailing shape is the points'; each entry's points one contiguous run)."""
         m, x, y, p1, p2 = self.model, self.x, self.y, self.p1, self.p2
         dradial = self.dradial
-        cross = 2 * self.xy * dradial                                  # ∂xd/∂y = ∂yd/∂x
+        cross = self.twice_xy() * dradial                              # ∂xd/∂y = ∂yd/∂x
         _add_scaled(cross, 2 * p1, x)
         _add_scaled(cross, 2 * p2, y)
         for row, f, sq, (c_y, c_x) in ((0, m.fx, self.xx, (2 * p1, 6 * p2)), (1, m.fy, self.yy, (6 * p1, 2 * p2))):
@@ -74,14 +81,14 @@ class Pinhole:
             _add_scaled(diagonal, c_y, y)
             _add_scaled(diagonal, c_x, x)
             scale = f * self.inv_z
-            np.multiply(scale, diagonal, out=out[..., row, row, :])
-            np.multiply(scale, cross, out=out[..., row, 1 - row, :])
+            np.multiply(scale, diagonal, out=out[row, row])
+            np.multiply(scale, cross, out=out[row, 1 - row])
         # ∂(x, y)/∂X = [[1/Z, 0, −x/Z], [0, 1/Z, −y/Z]], folded in: ∂/∂Z = −(∂/∂X·x + ∂/∂Y·y), both rows at once
-        d_dz = out[..., 2, :]                                          # −(∂/∂X·x) − ∂/∂Y·y, the same bits
-        np.multiply(out[..., 0, :], -x[..., None, :], out=d_dz)
-        d_dz -= out[..., 1, :] * y[..., None, :]
+        d_dz = out[:, 2]                                               # −(∂/∂X·x) − ∂/∂Y·y, the same bits
+        np.multiply(out[:, 0], -x, out=d_dz)
+        d_dz -= out[:, 1] * y
         if self.skew_ratio:
-            out[..., 0, :3, :] += self.skew_ratio * out[..., 1, :3, :]
+            out[0, :3] += self.skew_ratio * out[1, :3]
 
     def d_pixels_d_intrinsic(self, col: int) -> tuple[F64 | float, F64 | float]:
         """∂(u, v)/∂ of intrinsic `col` (0–3: fx fy cx cy px; 4 + j: distortion j in OpenCV's order), γ left out
@@ -128,68 +135,69 @@ def _constant_columns(cols: list[int], tie_fy: bool) -> list[tuple[int, int, flo
 
 
 def fill_constant_columns(J: F64, position: list[int], cols: list[int], tie_fy: bool) -> None:
-    """Write the constant entries (`_constant_columns`) of a jacobian buffer J (..., 2, K, N) laid out in the
+    """Write the constant entries (`_constant_columns`) of a jacobian buffer J (2, K, ..., N) laid out in the
     column order `position` (`row_split_layout`), once: `write_jacobian` then leaves them."""
     for column, row, value in _constant_columns(cols, tie_fy):
-        J[..., row, position[column], :] = value
+        J[row, position[column]] = value
 
 
 def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, position: list[int]) -> None:
     """The varying entries of ∂(u, v)/∂ intrinsics `cols` (px per px of fx, fy; px per unit of distortion
-    in OpenCV's order) into J (..., 2, K, N), column `6 + k` at `position[6 + k]`; both rows of a column that
+    in OpenCV's order) into J (2, K, ..., N), column `6 + k` at `position[6 + k]`; both rows of a column that
     both use are written by one operation."""
     m = p.model
-    scaled: F64 | None = None     # (fx·x, fy·y), (..., 2, N): the radial terms' common factor
+    scaled: F64 | None = None     # (fx·x, fy·y), (2, ..., N): the radial terms' common factor
     r4: F64 | None = None
-    two_xy: F64 | None = None
     for k, col in enumerate(cols):
         c = position[6 + k]
         if col == 0:
-            J[..., 0, c, :] = p.xd
+            J[0, c] = p.xd
             if tie_fy:  # fy = fx · (fy/fx): the fx column carries both
-                np.multiply(p.yd, m.fy / m.fx, out=J[..., 1, c, :])
+                np.multiply(p.yd, m.fy / m.fx, out=J[1, c])
         elif col == 1:
-            J[..., 1, c, :] = p.yd
+            J[1, c] = p.yd
         elif col >= 4 and p.b is None and col - 4 in (0, 1, 4):  # radial: (fx·x, fy·y)·r²ⁿ
             if scaled is None:
-                scaled = np.empty(p.x.shape[:-1] + (2, p.x.shape[-1]))
-                np.multiply(m.fx, p.x, out=scaled[..., 0, :])
-                np.multiply(m.fy, p.y, out=scaled[..., 1, :])
+                scaled = np.empty((2,) + p.x.shape)
+                np.multiply(m.fx, p.x, out=scaled[0])
+                np.multiply(m.fy, p.y, out=scaled[1])
             if col == 4:
                 r2n = p.r2
             else:
                 r4 = p.r2 * p.r2 if r4 is None else r4
                 r2n = r4 if col == 5 else r4 * p.r2  # r⁶ = r²·r²·r², rounded as (r²·r²)·r²
-            np.multiply(scaled, r2n[..., None, :], out=J[..., :, c, :])
+            np.multiply(scaled, r2n, out=J[:, c])
         elif col in (6, 7):  # tangential p1, p2: (fx·2xy, fy·(r² + 2y²)) and (fx·(r² + 2x²), fy·2xy)
-            two_xy = 2 * p.xy if two_xy is None else two_xy
+            two_xy = p.twice_xy()
             u_term, v_term = (two_xy, p.r2 + 2 * p.yy) if col == 6 else (p.r2 + 2 * p.xx, two_xy)
-            np.multiply(m.fx, u_term, out=J[..., 0, c, :])
-            np.multiply(m.fy, v_term, out=J[..., 1, c, :])
+            np.multiply(m.fx, u_term, out=J[0, c])
+            np.multiply(m.fy, v_term, out=J[1, c])
         elif col >= 4:
-            J[..., 0, c, :], J[..., 1, c, :] = p.d_pixels_d_intrinsic(col)
+            J[0, c], J[1, c] = p.d_pixels_d_intrinsic(col)
         if col >= 4 and p.skew_ratio:  # distortion moves y'', and u through γ·y''
-            J[..., 0, c, :] += p.skew_ratio * J[..., 1, c, :]
+            J[0, c] += p.skew_ratio * J[1, c]
 
 
 def write_jacobian(p: Pinhole, v: F64, cols: list[int], tie_fy: bool, J: F64, position: list[int]) -> None:
-    """Fill a jacobian J (..., 2, K, N): ∂(u, v) of each corner (px; row 0 u, row 1 v) by the pose perturbation
+    """Fill a jacobian J (2, K, ..., N): ∂(u, v) of each corner (px; row 0 u, row 1 v) by the pose perturbation
     (ω rad, δt mm) and the intrinsics `cols`, column c of `write_jacobian`'s numbering (0–2 ω, 3–5 δt, 6 + k
     intrinsic k) at `position[c]` (`row_split_layout`), its constant entries left as `fill_constant_columns`
-    wrote them. `v` (..., ≥ 3, N): R·X_board, mm, camera frame (components x y z first). The δt columns are
-    ∂(u, v)/∂X_cam, written in place by `Pinhole.d_pixels_d_point`; the ω columns are (R·X_b) × (row of
-    ∂(u, v)/∂X_cam), −J_X·[R·X_b]×, ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1], each one product of both rows at
-    once and one subtraction, straight into J (no copy of the components)."""
+    wrote them. Rows and columns lead, so each entry's corners are one contiguous run (`p`'s arrays' shape
+    (..., N)); one stop's J_u is then a (K, N) matrix with a long row stride. `v` (≥ 3, ..., N): R·X_board,
+    mm, camera frame (components x y z first). The δt columns are ∂(u, v)/∂X_cam, written in place by
+    `Pinhole.d_pixels_d_point`; the ω columns are (R·X_b) × (row of ∂(u, v)/∂X_cam), −J_X·[R·X_b]×,
+    ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1], each one product of both rows at once and one subtraction, straight
+    into J (no copy of the components)."""
     a = position[0]
     if position[:6] != list(range(a, a + 6)):
         raise ValueError(f"the pose columns must be contiguous in the layout, got positions {position[:6]}")
-    d = J[..., a + 3:a + 6, :]
+    d = J[:, a + 3:a + 6]
     p.d_pixels_d_point(d)                                              # the δt columns: ∂(u, v)/∂X_cam
     for k in range(3):
         k1, k2 = (k + 1) % 3, (k + 2) % 3
-        omega = J[..., a + k, :]
-        np.multiply(v[..., None, k1, :], d[..., k2, :], out=omega)
-        omega -= v[..., None, k2, :] * d[..., k1, :]
+        omega = J[:, a + k]
+        np.multiply(v[k1], d[:, k2], out=omega)
+        omega -= v[k2] * d[:, k1]
     _write_intrinsics(p, cols, tie_fy, J, position)
 
 
@@ -216,10 +224,10 @@ def residual_jacobian(model: CameraModel, X_cam: F64, v: F64, cols: list[int], t
     p = Pinhole(model, X_cam[..., 0], X_cam[..., 1], X_cam[..., 2])
     lead, N, K = X_cam.shape[:-2], X_cam.shape[-2], 6 + len(cols)
     position = list(range(K))
-    J = np.empty(lead + (2, K, N))
+    J = np.empty((2, K) + lead + (N,))
     fill_constant_columns(J, position, cols, tie_fy)
-    write_jacobian(p, np.swapaxes(v, -1, -2), cols, tie_fy, J, position)
-    return np.stack([p.u, p.v], axis=-1), np.swapaxes(J, -3, -2)
+    write_jacobian(p, np.moveaxis(v, -1, 0), cols, tie_fy, J, position)
+    return np.stack([p.u, p.v], axis=-1), np.moveaxis(J, (0, 1), (-2, -3))
 
 
 def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool) -> tuple[list[int], bool]:

@@ -138,14 +138,32 @@ def _first_failing(checks: list[tuple[NDArray[np.bool_], F64 | None]], shape: tu
 
 
 def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
-    """(C, M) smallest projected side (px) between neighbouring corners of pixels u, v (C, M, N), N = rows·cols."""
-    shape = u.shape[:2] + board_shape
-    u, v = u.reshape(shape), v.reshape(shape)
-    du, dv = u[..., 1:] - u[..., :-1], v[..., 1:] - v[..., :-1]                  # along a row
-    along = du * du + dv * dv
-    du, dv = u[..., 1:, :] - u[..., :-1, :], v[..., 1:, :] - v[..., :-1, :]      # across rows
-    across = du * du + dv * dv
-    smallest: F64 = np.sqrt(np.minimum(along.min(axis=(2, 3)), across.min(axis=(2, 3))))  # √ of the least
+    """(C, M) smallest projected side (px) between neighbouring corners of pixels u, v (C, M, N), N = rows·cols
+    (row-major corners: a row's neighbour is the next corner, a column's the one `cols` on).
+
+    Each side's square is taken from differences over the whole contiguous arrays at once (lag 1 along a row,
+    lag `cols` across rows), the pairs that are no side (a row's end to the next row's start, the last row to
+    the next stop) set to +inf before the least per stop: the same values and the same least as side by side."""
+    C, M, N = u.shape
+    cols = board_shape[1]
+    out = np.empty((C, M))
+    least = None
+    for lag in (1, cols):
+        du = np.full((C, M, N), np.inf)
+        flat_u, flat_v, sq = u.reshape(-1), v.reshape(-1), du.reshape(-1)[:-lag]
+        np.subtract(flat_u[lag:], flat_u[:-lag], out=sq)
+        dv = flat_v[lag:] - flat_v[:-lag]
+        np.multiply(sq, sq, out=sq)
+        dv *= dv
+        sq += dv
+        if lag == 1:
+            du[..., cols - 1::cols] = np.inf                                  # a row's end: no side
+        else:
+            du[..., N - cols:] = np.inf                                      # the last row: no side across
+        side = du.min(axis=2)
+        least = side if least is None else np.minimum(least, side, out=out)
+    assert least is not None
+    smallest: F64 = np.sqrt(least)                                           # √ of the least
     return smallest
 
 
@@ -183,32 +201,33 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     K = 6 + len(free)
     square = np.empty((C, M))
     batch = max(1, _POINTS_PER_BATCH // max(1, M * N))
-    # the normal equations and the jacobian in `row_split_layout`; the jacobian (batch, M, row, column, N)
-    # reused by every batch (one allocation per survey, sized to stay in the cache)
+    # the normal equations and the jacobian in `row_split_layout`; the jacobian (row, column, batch, M, N) reused
+    # by every batch (one allocation per survey, sized to stay in the cache): each entry's corners of the whole
+    # batch one contiguous run, so each of its operations is one pass
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
     laid = np.zeros((C, M, K, K))
-    J_all = np.empty((min(batch, int(has_normal.sum())), M, 2, K, N))
+    J_all = np.empty((2, K, min(batch, int(has_normal.sum())), M, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
         for lo in range(0, len(rows), batch if with_normal else len(rows) or 1):
             idx = rows[lo:lo + batch] if with_normal else rows
             sl = slice(idx[0], idx[-1] + 1) if len(idx) == idx[-1] - idx[0] + 1 else idx
-            # v = R·X_board (b, M, 3, N) by one matrix product (in single-threaded blocks); X_cam = v + t, the
-            # behind stops' corners moved to the optical axis (their values are never used; this keeps the
-            # projection finite)
-            v = single_threaded_product(np.ascontiguousarray(R[sl]).reshape(-1, 3), corners_board.T)
-            v = v.reshape(len(idx), M, 3, N)
+            # v = R·X_board (3, b, M, N) by one matrix product (in single-threaded blocks; the components' axis
+            # first); X_cam = v + t, the behind stops' corners moved to the optical axis (their values are never
+            # used; this keeps the projection finite)
+            Rk = np.ascontiguousarray(np.moveaxis(R[sl], 2, 0)).reshape(-1, 3)
+            v = single_threaded_product(Rk, corners_board.T).reshape(3, len(idx), M, N)
             hide = behind[sl][..., None]
-            X = [v[:, :, k] + t[sl][:, :, k, None] for k in range(3)]
+            X = [v[k] + t[sl][:, :, k, None] for k in range(3)]
             if hide.any():
                 X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
             p = Pinhole(model, X[0], X[1], X[2])
             square[sl] = _smallest_square_px(p.u, p.v, board_shape)
             if with_normal:
-                J = J_all[:len(idx)]
+                J = J_all[:, :, :len(idx)]
                 write_jacobian(p, v, free, tie_fy, J, position)
-                Ju, Jv = J[:, :, 0, u0:u1], J[:, :, 1, v0:v1]
+                Ju, Jv = np.moveaxis(J[0, u0:u1], 0, -2), np.moveaxis(J[1, v0:v1], 0, -2)   # (b, M, K_u, N)
                 laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
                 laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
     pos = np.array(position)
