@@ -232,13 +232,17 @@ def scenario_cell(scenario: Scenario, seed: int) -> planner.Cell:
     cam_from_world = [geometry.invert(geometry.world_from_cam_at(scenario.rail, float(d)))
                       for d in geometry.rail_distances(scenario.rail)]
     limit = math.radians(scenario.path.max_obliquity_deg)
+    accepted: dict[int, np.ndarray] = {}  # each stop's world_from_board at the tilt it kept (`world_from_boards`')
 
     def acceptable(i: int, tilt: np.ndarray) -> bool:
         T_wb = geometry.world_from_board_at(board, scenario.path, i, tilt)
-        return all(geometry.obliquity_rad(T_cw @ T_wb, board) <= limit for T_cw in cam_from_world)
+        ok = all(geometry.obliquity_rad(T_cw @ T_wb, board) <= limit for T_cw in cam_from_world)
+        if ok:
+            accepted[i] = T_wb
+        return ok
 
     tilts = geometry.stop_tilts(scenario.path, rng_for(seed, TAG_GEOMETRY), acceptable)
-    world_from_board = np.array(geometry.world_from_boards(board, scenario.path, tilts))
+    world_from_board = np.array([accepted[i] for i in range(len(tilts))])
     width = max(2, len(str(scenario.path.stops)))
     stop_ids = tuple(f"{i + 1:0{width}d}" for i in range(scenario.path.stops))
     return planner.Cell(model, board, world_from_board, stop_ids,
