@@ -5,7 +5,8 @@ eigenvalues of each stop's 3×3 residual covariance; numpy's `linalg` does both 
 of LAPACK per 6×6 inverse or 3×3 eigenproblem). Here the pose blocks are factored once (Cholesky) and their
 triangular solves are written as whole-stack operations over the stops' axis, and the 3×3 symmetric eigenvalues
 come in closed form (the trigonometric solution of the characteristic cubic) wherever that form is accurate to
-`EIGENVALUE_TOLERANCE`, numpy's `eigvalsh` elsewhere.
+`EIGENVALUE_TOLERANCE`, numpy's `eigvalsh` elsewhere. `single_threaded_product` keeps the plan's larger products
+on the calling thread (in row blocks under OpenBLAS's threading cut-off).
 
 Units as `vantage.core.plan_propagation`: the normal equations JᵀJ are in px⁻² per unit corner variance over the
 columns (ω rad, δt mm, intrinsics in px per px and per unit of distortion); a pose block's inverse is the pose's
@@ -113,4 +114,24 @@ def symmetric_eigenvalues_3x3(A: F64) -> F64:
     if bad.any():
         lam[bad] = np.linalg.eigvalsh(A[bad])
     out: F64 = lam
+    return out
+
+
+#: OpenBLAS runs a matrix product of m·n·k above this on its worker threads, which then spin waiting for the
+#: next one (≈ a core of CPU in all for the plan's small products, at no gain in time); `single_threaded_product`
+#: keeps each product under it.
+_THREADED_PRODUCT = 65536 * 4
+
+
+def single_threaded_product(a: F64, b: F64) -> F64:
+    """a (m, k) @ b (k, n) (any unit) as products of row blocks of a, each of m·n·k under `_THREADED_PRODUCT`
+    (every block's rows are the same arithmetic as in one product)."""
+    m, k = a.shape
+    n = b.shape[1]
+    rows = max(1, (_THREADED_PRODUCT - 1) // max(1, k * n))
+    if m <= rows:
+        return a @ b
+    out = np.empty((m, n))
+    for lo in range(0, m, rows):
+        np.matmul(a[lo:lo + rows], b, out=out[lo:lo + rows])
     return out

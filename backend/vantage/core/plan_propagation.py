@@ -21,7 +21,9 @@ from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
+from vantage.core.plan_linalg import _THREADED_PRODUCT as _THREADED_PRODUCT
 from vantage.core.plan_linalg import eliminate_poses, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import single_threaded_product as single_threaded_product
 from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
@@ -33,26 +35,6 @@ PROBLEMS = ("behind", "back", "frame", "oblique", "small", "unposed")
 _JOINT_SAMPLES = 256
 #: E[r] of r ~ χ(3), the length of a 3-D unit Gaussian.
 _CHI3_MEAN = 2.0 * math.sqrt(2.0 / math.pi)
-
-
-#: OpenBLAS runs a matrix product of m·n·k above this on its worker threads, which then spin waiting for the
-#: next one (≈ a core of CPU in all for the plan's small products, at no gain in time); `single_threaded_product`
-#: keeps each product under it.
-_THREADED_PRODUCT = 65536 * 4
-
-
-def single_threaded_product(a: F64, b: F64) -> F64:
-    """a (m, k) @ b (k, n) (any unit) as products of row blocks of a, each of m·n·k under `_THREADED_PRODUCT`
-    (every block's rows are the same arithmetic as in one product)."""
-    m, k = a.shape
-    n = b.shape[1]
-    rows = max(1, (_THREADED_PRODUCT - 1) // max(1, k * n))
-    if m <= rows:
-        return a @ b
-    out = np.empty((m, n))
-    for lo in range(0, m, rows):
-        np.matmul(a[lo:lo + rows], b, out=out[lo:lo + rows])
-    return out
 
 
 def _fibonacci_sphere(n: int) -> F64:
