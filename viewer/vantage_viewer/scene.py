@@ -41,6 +41,7 @@ On a stop where a location has no view (or no image, or no corners) its rows are
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -54,6 +55,7 @@ from vantage.core.detection import read_image
 from vantage.core.filters import spec_from_dict
 from vantage.errors import InvalidInputError
 from vantage.store.files import sniff_image_type
+from vantage_viewer.blobs import Blobs
 from vantage_viewer.boards import (
     REPROJECTED,
     log_boards,
@@ -75,7 +77,7 @@ from vantage_viewer.geometry import (
 from vantage_viewer.handeye import log_eye_in_hand, log_robot
 from vantage_viewer.palette import location_color, packed, radii
 from vantage_viewer.reader import LocationData, SessionData, ViewData
-from vantage_viewer.undistort import UndistortCache, read_file, stored_sha256
+from vantage_viewer.undistort import UndistortCache, stored_sha256
 
 #: Detection error arrows are drawn this many times longer than they are (mm per mm).
 ERROR_MAGNIFICATION = 50
@@ -205,46 +207,50 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         rec.log(f"{base}/camera", pinhole, static=True)
 
 
-def _image(view: ViewData) -> tuple[bytes, str] | None:
-    """The stored file's bytes and media type, or None if the view has no (readable) image file."""
-    if view.image_path is None:
-        return None
-    try:
-        contents = read_file(view.image_path)
-    except FileNotFoundError:
-        return None
-    if view.media_type is not None:
-        return contents, view.media_type
-    try:
-        return contents, sniff_image_type(contents[:16])[0]
-    except InvalidInputError:
-        return None
+def _gather_images(views: Sequence[ViewData | None]) -> tuple[Blobs, list[str], NDArray[np.int64]]:
+    """The stored files of `views` read into one blob column, their media types, and per view 1 if it has a
+    (readable, known-type) image in the column, else 0."""
+    blobs, media = Blobs(), []
+    has_image = np.zeros(len(views), dtype=np.int64)
+    for i, view in enumerate(views):
+        if view is None or view.image_path is None or not blobs.add_file(view.image_path):
+            continue
+        if view.media_type is not None:
+            media.append(view.media_type)
+        else:
+            try:
+                media.append(sniff_image_type(blobs.head(len(blobs) - 1, 16))[0])
+            except InvalidInputError:
+                blobs.drop_last()
+                continue
+        has_image[i] = 1
+    return blobs, media, has_image
 
 
 def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
                      rows: Sequence[tuple[int, ViewData | None]], undistort: UndistortCache | None) -> None:
     """Under the pinhole, one row per (stop index, view or None): the stored image (bytes as stored), its
     undistorted copy (skipped when `undistort` is None) and the detected and reprojected corners (reprojected =
-    detected + stored residuals), px; rows without a view, image or corners are empty."""
+    detected + stored residuals), px; rows without a view, image or corners are empty. Each image column is one
+    buffer of the files' bytes (`vantage_viewer.blobs`)."""
     cam = f"{base}/camera"
     index = stop_column([k for k, _ in rows])
     views = [v for _, v in rows]
     n = len(views)
-    images = [None if v is None else _image(v) for v in views]
-    blobs = [im[0] for im in images if im is not None]
-    has_image = np.array([im is not None for im in images], dtype=np.int64)
+    images, media, has_image = _gather_images(views)
     per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
     rec.send_columns(f"{cam}/image", indexes=index, columns=split_rows(rr.EncodedImage.columns(
-        blob=blobs, media_type=[im[1] for im in images if im is not None], draw_order=np.zeros(n, np.float32)),
-        per_image))
+        blob=images.array(), media_type=media, draw_order=np.zeros(n, np.float32)), per_image))
     if undistort is not None and loc.camera is not None:
-        K, dist = loc.camera.K, loc.camera.dist
-        # A stored image is named by its SHA-256, the cache's key: read off the name, not hashed again.
-        jpegs = [undistort.get(im[0], K, dist, stored_sha256(v.image_path))
-                 for v, im in zip(views, images, strict=True) if im is not None and v is not None
-                 and v.image_path is not None]
+        K, dist, jpegs = loc.camera.K, loc.camera.dist, Blobs()
+        shown = [v for v, has in zip(views, has_image, strict=True) if has and v is not None]
+        for j, v in enumerate(shown):
+            # A stored image is named by its SHA-256, the cache's key: read off the name, not hashed again.
+            undistort.add_to(jpegs, functools.partial(images.blob, j), K, dist,
+                             None if v.image_path is None else stored_sha256(v.image_path))
         rec.send_columns(f"{cam}/undistorted", indexes=index, columns=split_rows(rr.EncodedImage.columns(
-            blob=jpegs, media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)), per_image))
+            blob=jpegs.array(), media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)),
+            per_image))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
     reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
                    and v.residuals_px is not None else np.zeros((0, 2)) for v in views]

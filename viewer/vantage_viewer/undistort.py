@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 
 from vantage.core.calibration import undistort_maps
 from vantage.core.camera_model import CameraModel
+from vantage_viewer.blobs import Blobs
 
 if TYPE_CHECKING:
     from cv2.typing import MatLike
@@ -153,6 +155,15 @@ class UndistortCache:
             pass
         return jpeg
 
+    def add_to(self, out: Blobs, contents: Callable[[], bytes], K: NDArray[np.float64], dist: NDArray[np.float64],
+               image_sha256: str | None = None) -> None:
+        """Append the undistorted JPEG of an image to `out`: the cached copy read straight into it, else computed
+        from `contents()` (the image's bytes, asked for only then) and cached, as `get` does."""
+        if self._prefix is not None and image_sha256 is not None:
+            if out.add_file(self._path(image_sha256, self._key(bytes.fromhex(image_sha256), K, dist))):
+                self.hits += 1
+                return
+        out.add(self.get(contents(), K, dist, image_sha256))
 
     def _key(self, image_sha256: bytes, K: NDArray[np.float64], dist: NDArray[np.float64]) -> str:
         """`_key`, with the camera model's bytes made once per model (the same K and dist arrays: a location's)."""
