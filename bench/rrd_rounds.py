@@ -113,6 +113,15 @@ def rounds(candidate: Callable[[], Any], baseline: Callable[[], Any], n: int, wa
         gc.callbacks.remove(clock)
 
 
+def round_details(pairs: list[tuple[Side, Side]]) -> list[dict[str, float]]:
+    """Per round, for `results.json`: the wall and CPU ratios, and each side's CPU ms, collector ms and page
+    faults (c_: the candidate, b_: the baseline)."""
+    return [{"wall_ratio": round(c.wall_s / b.wall_s, 3), "cpu_ratio": round(c.cpu_s / b.cpu_s, 3),
+             "c_cpu_ms": round(c.cpu_s * 1e3, 1), "b_cpu_ms": round(b.cpu_s * 1e3, 1),
+             "c_gc_ms": round(sum(c.gc_s) * 1e3, 1), "b_gc_ms": round(sum(b.gc_s) * 1e3, 1),
+             "c_faults": c.minor_faults, "b_faults": b.minor_faults, "load_1m": c.load_1m} for c, b in pairs]
+
+
 def print_rounds(pairs: list[tuple[Side, Side]]) -> None:
     """One line per round: the wall and CPU ratios, then each side's wall, CPU, gc and preemptions."""
     print(f"{'rnd':>3} {'wall×':>6} {'cpu×':>6} | {'c wall':>7} {'c cpu':>6} {'c thr':>6} {'c gc':>6} {'c gc2':>5} "

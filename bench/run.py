@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.common import interleave, per_call, percentile, result, summary, table, timed
+from bench.common import Pairs, interleave, per_call, percentile, result, summary, table, timed
 from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.handeye_stage import bench_handeye
 from bench.resolve import bench_resolve
@@ -629,8 +629,11 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
     """The .rrd of a stored session as the dashboard's route builds it (read the session from the database,
     place the cameras, log the scene with its undistorted images from the cache, drain to bytes) against
     `_bare_columns` of the same arrays. The first build fills the undistortion cache and is timed apart
-    (`cold_first_build_s`); `build_only_ratio` times the build from the session already read."""
+    (`cold_first_build_s`); `build_only_ratio` times the build from the session already read. `rounds`: every
+    round's wall ratio and, per side, its CPU seconds (every thread), the collector's seconds and the page faults
+    (`bench.rrd_rounds`), so a slow round can be told apart: the build's own work, or the machine."""
     from bench.fixtures import data_dir, stored_session
+    from bench.rrd_rounds import round_details, rounds
     from vantage.store.db import make_engine, make_session_factory
     from vantage_viewer.reader import read_session
     from vantage_viewer.recording import recording_bytes, session_recording_bytes
@@ -658,11 +661,12 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
         def build_only() -> None:  # from the session already read, as the baseline starts from its arrays
             recording_bytes(session)
 
-        pairs = interleave(candidate, baseline, s.rrd_repeats)
+        sides = rounds(candidate, baseline, s.rrd_repeats)  # interleave's order, each side's CPU and gc as well
         build = interleave(build_only, baseline, s.rrd_repeats)
     finally:
         engine.dispose()
         shutil.rmtree(settings.data_dir, ignore_errors=True)
+    pairs = Pairs([c.wall_s for c, _ in sides], [b.wall_s for _, b in sides])
     st = summary(pairs.ratios())
     return result(6, f".rrd of a stored session, {s.rrd_locations} locations × {s.rrd_views} views", st["median"],
                   "× bare send_columns", "<= 2",
@@ -671,7 +675,7 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
                   s.rrd_repeats, st, recording_s=summary(pairs.candidate_s), baseline_s=summary(pairs.baseline_s),
                   build_only_ratio=summary(build.ratios()), build_only_s=summary(build.candidate_s),
                   cold_first_build_s=round(cold_s, 3), recording_mb=round(sizes["recording"] / 1e6, 2),
-                  bare_mb=round(sizes["bare"] / 1e6, 2))
+                  bare_mb=round(sizes["bare"] / 1e6, 2), rounds=round_details(sides))
 
 
 # --- 7: frame averaging ---------------------------------------------------------------------------------------

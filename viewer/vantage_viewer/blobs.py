@@ -11,9 +11,10 @@ uint8 per row, rerun's blob type) is that buffer and its offsets, without a copy
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
-import pyarrow as pa
+import pyarrow as pa  # type: ignore[import-untyped]  # rerun's own dependency: its columns are arrow arrays
 import rerun as rr
 from numpy.typing import NDArray
 
@@ -65,7 +66,7 @@ class Blobs:
             target = self._reserve(size)
             done = 0
             while done < size:
-                n = os.readv(fd, [target[done:]])
+                n = os.readv(fd, [target[done:].data])
                 if n == 0:
                     raise FileChangedError(f"{os.fspath(path)} had {size} bytes when opened and only {done} "
                                            "when read (changed while read)")
@@ -89,8 +90,9 @@ class Blobs:
         start = self._offsets[i]
         return self._buffer[start:min(start + n, self._offsets[i + 1])].tobytes()
 
-    def array(self) -> pa.ListArray:
-        """The blobs as rerun's blob column (`BLOB_TYPE`), one row per blob, over the buffer (no copy).
+    def array(self) -> Any:
+        """The blobs as rerun's blob column (a `pyarrow.ListArray` of `BLOB_TYPE`), one row per blob, over the
+        buffer (no copy).
         ValueError past the column's int32 offsets (2 GiB)."""
         if self.nbytes >= 2**31:
             raise ValueError(f"a blob column holds less than 2 GiB, these blobs are {self.nbytes} bytes")
