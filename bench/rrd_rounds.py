@@ -12,114 +12,13 @@ into `results.json`.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
-import os
-import resource
 import shutil
 import tempfile
-import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
-
-def _disk_read_bytes() -> int:
-    """Bytes this process made the kernel read from a block device (/proc/self/io read_bytes; 0 if absent)."""
-    try:
-        with open("/proc/self/io") as f:
-            for line in f:
-                if line.startswith("read_bytes:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
-
-
-@dataclass
-class Side:
-    """What one timed call cost (seconds, counts)."""
-
-    wall_s: float = 0.0
-    cpu_s: float = 0.0  # process CPU, every thread
-    thread_cpu_s: float = 0.0  # the calling thread only
-    gc_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # seconds in the collector, per generation
-    gc_n: list[int] = field(default_factory=lambda: [0, 0, 0])  # passes per generation
-    involuntary_cs: int = 0
-    voluntary_cs: int = 0
-    minor_faults: int = 0
-    disk_read_bytes: int = 0
-    load_1m: float = 0.0
-
-
-class _GcClock:
-    """Seconds and passes of the cyclic collector per generation while `side` is set (a `gc.callbacks` entry)."""
-
-    def __init__(self) -> None:
-        self.side: Side | None = None
-        self._t0 = 0.0
-
-    def __call__(self, phase: str, info: dict[str, Any]) -> None:
-        if self.side is None:
-            return
-        if phase == "start":
-            self._t0 = time.perf_counter()
-        else:
-            g = int(info["generation"])
-            self.side.gc_s[g] += time.perf_counter() - self._t0
-            self.side.gc_n[g] += 1
-
-
-def measure(fn: Callable[[], Any], clock: _GcClock) -> Side:
-    """Run `fn` once and say what it cost (`Side`)."""
-    side = Side(load_1m=os.getloadavg()[0])
-    r0, io0 = resource.getrusage(resource.RUSAGE_SELF), _disk_read_bytes()
-    c0, t0, w0 = time.process_time(), time.thread_time(), time.perf_counter()
-    clock.side = side
-    try:
-        fn()
-    finally:
-        clock.side = None
-    side.wall_s = time.perf_counter() - w0
-    side.cpu_s, side.thread_cpu_s = time.process_time() - c0, time.thread_time() - t0
-    r1 = resource.getrusage(resource.RUSAGE_SELF)
-    side.involuntary_cs, side.voluntary_cs = r1.ru_nivcsw - r0.ru_nivcsw, r1.ru_nvcsw - r0.ru_nvcsw
-    side.minor_faults, side.disk_read_bytes = r1.ru_minflt - r0.ru_minflt, _disk_read_bytes() - io0
-    return side
-
-
-def rounds(candidate: Callable[[], Any], baseline: Callable[[], Any], n: int, warmup: int = 1
-           ) -> list[tuple[Side, Side]]:
-    """(candidate, baseline) per round, the order swapped every round after `warmup` untimed rounds, as
-    `bench.common.interleave` times them."""
-    clock = _GcClock()
-    gc.callbacks.append(clock)
-    try:
-        for _ in range(warmup):
-            candidate()
-            baseline()
-        out = []
-        for r in range(n):
-            if r % 2 == 0:
-                c = measure(candidate, clock)
-                b = measure(baseline, clock)
-            else:
-                b = measure(baseline, clock)
-                c = measure(candidate, clock)
-            out.append((c, b))
-        return out
-    finally:
-        gc.callbacks.remove(clock)
-
-
-def round_details(pairs: list[tuple[Side, Side]]) -> list[dict[str, float]]:
-    """Per round, for `results.json`: the wall and CPU ratios, and each side's CPU ms, collector ms and page
-    faults (c_: the candidate, b_: the baseline)."""
-    return [{"wall_ratio": round(c.wall_s / b.wall_s, 3), "cpu_ratio": round(c.cpu_s / b.cpu_s, 3),
-             "c_cpu_ms": round(c.cpu_s * 1e3, 1), "b_cpu_ms": round(b.cpu_s * 1e3, 1),
-             "c_gc_ms": round(sum(c.gc_s) * 1e3, 1), "b_gc_ms": round(sum(b.gc_s) * 1e3, 1),
-             "c_faults": c.minor_faults, "b_faults": b.minor_faults, "load_1m": c.load_1m} for c, b in pairs]
+from bench.common import Side, rounds
 
 
 def print_rounds(pairs: list[tuple[Side, Side]]) -> None:

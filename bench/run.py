@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.common import Pairs, interleave, per_call, percentile, result, summary, table, timed
+from bench.common import Pairs, interleave, per_call, percentile, result, round_details, rounds, summary, table, timed
 from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.handeye_stage import bench_handeye
 from bench.resolve import bench_resolve
@@ -631,9 +631,8 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
     `_bare_columns` of the same arrays. The first build fills the undistortion cache and is timed apart
     (`cold_first_build_s`); `build_only_ratio` times the build from the session already read. `rounds`: every
     round's wall ratio and, per side, its CPU seconds (every thread), the collector's seconds and the page faults
-    (`bench.rrd_rounds`), so a slow round can be told apart: the build's own work, or the machine."""
+    (`bench.common.rounds`), so a slow round can be told apart: the build's own work, or the machine."""
     from bench.fixtures import data_dir, stored_session
-    from bench.rrd_rounds import round_details, rounds
     from vantage.store.db import make_engine, make_session_factory
     from vantage_viewer.reader import read_session
     from vantage_viewer.recording import recording_bytes, session_recording_bytes
