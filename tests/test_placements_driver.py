@@ -42,7 +42,7 @@ def awkward(seeded, db_factory) -> None:  # noqa: F811
 def _core_rows(monkeypatch: pytest.MonkeyPatch, db, flt, *args) -> tuple[int, list]:
     """`query_placements` run through SQLAlchemy's execution only (the driver path switched off)."""
     with monkeypatch.context() as m:
-        m.setattr(pl, "_driver_statements", lambda *_: (None, None, None, None))
+        m.setattr(pl, "driver_statements", lambda *_: (None, None, None, None))
         return pl.query_placements(db, flt, *args)
 
 
