@@ -186,3 +186,39 @@ def test_bounded_reads_answer_nothing_over_budget_busy_or_failing_and_hold_no_sn
         engine.dispose()
     assert reads.run(lambda c: 1) is None  # closed
     assert BoundedReads(create_engine("sqlite://")).run(lambda c: 1) is None  # no file: nothing bounded
+
+
+def test_the_driver_reads_a_stored_utc_time_as_sqlalchemy_does() -> None:
+    """`UTCDateTime` on SQLite: the one-parse reader equals SQLAlchemy's processor (fromisoformat, then UTC for a
+    naive value) on the text SQLAlchemy writes, and hands everything else to it: text with an offset of its own,
+    a date alone, NULL, non-text, and text no parse takes (raised as SQLAlchemy raises it)."""
+    from vantage.store.driver_select import _result_processor, _utc_datetime_reader
+    from vantage.store.model_base import UTCDateTime
+
+    dialect = create_engine("sqlite://").dialect
+    general = UTCDateTime().dialect_impl(dialect).result_processor(dialect, None)
+    assert general is not None
+    fast = _result_processor(UTCDateTime(), dialect)
+    assert fast is not None and fast is not general
+    calls: list[object] = []
+    counted = _utc_datetime_reader(lambda v: (calls.append(v), general(v))[1])
+    written = [datetime(2026, 11, 30, 12, 34, 56, 123456, tzinfo=UTC), datetime(2026, 6, 1, 12, tzinfo=UTC),
+               datetime(1, 1, 1, tzinfo=UTC), datetime(9999, 12, 31, 23, 59, 59, 999999, tzinfo=UTC)]
+    processor = UTCDateTime().dialect_impl(dialect).bind_processor(dialect)
+    assert processor is not None
+    stored = [processor(d) for d in written]
+    assert stored[1] == "2026-06-01 12:00:00.000000"  # SQLAlchemy's form: every digit, a space, no offset
+    for text, want in zip(stored, written, strict=True):
+        got = fast(text)
+        assert got == want == general(text) and got.tzinfo is UTC and type(got) is datetime
+    assert counted(stored[0]) == written[0] and calls == []  # its own form: one parse, no fallback
+    others = ["2026-11-30 12:34:56.123456+02:00", "2026-11-30T10:34:56.123456", "2026-11-30T10:34:56Z",
+              "2026-11-30", "2026-11-30 12:34", "2026-11-30 12:34:56.12345Z", None, 7]
+    for value in others[:-1]:
+        got, want = counted(value), general(value)
+        assert got == want and (got is None or got.tzinfo is UTC), value
+    assert calls == others[:-1]
+    with pytest.raises(TypeError):  # not text: as SQLAlchemy's own processor raises
+        fast(7)
+    with pytest.raises(ValueError):
+        fast("30/11/2026")

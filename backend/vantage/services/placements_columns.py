@@ -7,6 +7,7 @@ from collections import namedtuple
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
+from functools import lru_cache
 from typing import Any
 
 from sqlalchemy import ColumnElement, func
@@ -38,7 +39,9 @@ class PlacementColumn:
     example: Any = None  #: for the API schema
 
 
+@lru_cache(maxsize=256)  # a handful of boards; the f-string with `:g` was ≈ 1 µs a row
 def board_name(cols: int, rows: int, square_mm: float) -> str:
+    """'COLSxROWS@Smm' of a board of cols × rows inner corners and squares of `square_mm` mm."""
     return f"{cols}x{rows}@{square_mm:g}mm"
 
 

@@ -20,12 +20,41 @@ import sqlite3
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, TypeVar
 
 from sqlalchemy import Connection, Dialect, Engine, Select
 from sqlalchemy.exc import DBAPIError
+from sqlalchemy.types import TypeEngine
+
+from vantage.store.model_base import UTCDateTime
 
 T = TypeVar("T")
+
+
+def _utc_datetime_reader(general: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """`general` (SQLAlchemy's result processor of a `UTCDateTime` on SQLite: `datetime.fromisoformat` of the
+    stored text, then UTC given to a naive value) in one parse for the text SQLAlchemy writes
+    ('YYYY-MM-DD HH:MM:SS.ffffff', UTC wall-clock digits): read with a '+00:00' offset it is that same aware
+    datetime (tzinfo `datetime.UTC`), without the `replace` that was most of a row's conversion. Any other
+    value (another form of text, NULL, a non-text value) gets `general`."""
+    parse = datetime.fromisoformat
+
+    def read(value: Any) -> Any:
+        if type(value) is str and len(value) == 26 and value[10] == " " and value[19] == ".":
+            try:
+                return parse(value + "+00:00")
+            except ValueError:
+                pass
+        return general(value)
+
+    return read
+
+
+def _result_processor(column_type: TypeEngine[Any], dialect: Dialect) -> Callable[[Any], Any] | None:
+    """The result processor SQLAlchemy gives values of `column_type` on `dialect` (or one equal to it)."""
+    proc = column_type.dialect_impl(dialect).result_processor(dialect, None)
+    return _utc_datetime_reader(proc) if proc is not None and isinstance(column_type, UTCDateTime) else proc
 
 
 @dataclass(frozen=True)
@@ -49,7 +78,7 @@ class DriverSelect:
             return None
         binds = tuple(compiled.binds[n].type.dialect_impl(dialect).bind_processor(dialect) for n in names)
         results = tuple((i, proc) for i, column in enumerate(statement.selected_columns)
-                        if (proc := column.type.dialect_impl(dialect).result_processor(dialect, None)) is not None)
+                        if (proc := _result_processor(column.type, dialect)) is not None)
         return DriverSelect(compiled.string, compiled, names, binds, results)
 
     def parameters(self, params: Mapping[str, Any]) -> list[Any]:
