@@ -15,7 +15,15 @@ from sqlalchemy import Select
 from sqlalchemy.engine import Connection
 from sqlalchemy.orm import Session
 
-from vantage.services.placements_columns import COLUMNS, SORT_KEYS, PlacementColumn, PlacementRow, row_of
+from vantage.services.placements_columns import (
+    COLUMNS,
+    FIELDS,
+    SORT_KEYS,
+    PlacementColumn,
+    PlacementRow,
+    record_of,
+    row_of,
+)
 from vantage.services.placements_csv import CSV_COLUMNS, CSV_DECIMALS, csv_number, placements_csv, spreadsheet_safe
 from vantage.services.placements_query import (
     MAX_BOARD_CORNERS,
@@ -28,7 +36,7 @@ from vantage.services.placements_query import (
 )
 from vantage.store.driver_select import BoundedReads
 
-__all__ = ["COLUMNS", "CSV_COLUMNS", "CSV_DECIMALS", "MAX_BOARD_CORNERS", "MAX_LISTED_HIDDEN", "SORT_KEYS",
+__all__ = ["COLUMNS", "CSV_COLUMNS", "CSV_DECIMALS", "FIELDS", "MAX_BOARD_CORNERS", "MAX_LISTED_HIDDEN", "SORT_KEYS",
            "PlacementColumn", "PlacementFilter", "PlacementRow", "bounded_placements", "csv_number",
            "placements_csv", "query_placements", "spreadsheet_safe"]
 
@@ -37,10 +45,11 @@ _Run = Callable[[int, Select[Any], dict[str, Any]], list[Any]]
 
 
 def _read(run: _Run, shape: tuple[frozenset[str], str, bool, bool], params: dict[str, Any], offset: int,
-          limit: int | None) -> tuple[int, list[Any]]:
-    """(total matching, rows of this page), the statements of `shape` run by `run`."""
+          limit: int | None, make: Callable[[Any], Any]) -> tuple[int, list[Any]]:
+    """(total matching, rows of this page, each result row made by `make`), the statements of `shape` run by
+    `run`."""
     page, count, count_excluding = statements(*shape)
-    rows = [row_of(values) for values in run(0, page, {**params, "offset": offset, "limit": limit})]
+    rows = [make(values) for values in run(0, page, {**params, "offset": offset, "limit": limit})]
     # A page that ends before its limit is the end of the result: the total is known without counting.
     if (limit is None or len(rows) < limit) and (rows or offset == 0):
         return offset + len(rows), rows
@@ -52,9 +61,10 @@ def _read(run: _Run, shape: tuple[frozenset[str], str, bool, bool], params: dict
 
 def query_placements(
     db: Session | Connection, flt: PlacementFilter, sort: str = "date", descending: bool = True,
-    offset: int = 0, limit: int | None = 50,
+    offset: int = 0, limit: int | None = 50, *, records: bool = False,
 ) -> tuple[int, list[Any]]:
-    """(total matching, rows of this page). `limit=None` returns every row (for CSV export)."""
+    """(total matching, rows of this page): `PlacementRow`s, or with `records` dicts of field → value (the
+    JSON writer's rows, `FIELDS`). `limit=None` returns every row (for CSV export)."""
     params, shape = shape_of(flt, sort, descending, limit)
     # The statements select plain columns, so the ORM has nothing to add per row; on SQLite they run on the
     # driver's cursor (`DriverSelect`: the same rows without SQLAlchemy's per-execution work).
@@ -65,7 +75,7 @@ def query_placements(
         driver = drivers[which]
         return list(conn.execute(statement, values).all()) if driver is None else driver.all(conn, values)
 
-    return _read(run, shape, params, offset, limit)
+    return _read(run, shape, params, offset, limit, record_of if records else row_of)
 
 
 #: Sessions still importing that the bounded read leaves out of its count as a list of its own parameters
@@ -79,9 +89,9 @@ class _NotBounded(Exception):
 
 def bounded_placements(reads: BoundedReads, flt: PlacementFilter, sort: str = "date", descending: bool = True,
                        offset: int = 0, limit: int = 50) -> tuple[int, list[Any]] | None:
-    """`query_placements`' answer read by `reads` (SQLite's own connection, one snapshot, within its step
-    budget; `BoundedReads`), or None where it cannot be had so: the caller then calls `query_placements`.
-    A bad filter raises InvalidInputError as there."""
+    """`query_placements`' answer with `records` read by `reads` (SQLite's own connection, one snapshot, within
+    its step budget; `BoundedReads`), or None where it cannot be had so: the caller then calls
+    `query_placements`. A bad filter raises InvalidInputError as there."""
     params, shape = shape_of(flt, sort, descending, limit)
     drivers = driver_statements(*shape, reads.dialect)
 
@@ -96,7 +106,7 @@ def bounded_placements(reads: BoundedReads, flt: PlacementFilter, sort: str = "d
             return driver.all(conn, values)
 
         try:
-            return _read(run, shape, params, offset, limit)
+            return _read(run, shape, params, offset, limit, record_of)
         except _NotBounded:
             return None
 

@@ -119,3 +119,19 @@ def row_of(values: Any) -> Any:
             fields.append(value(*values[a:b]))
     return PlacementRow._make(fields)
 
+
+#: The rows' field names, in the column table's order (the API's fields).
+FIELDS: tuple[str, ...] = tuple(c.name for c in COLUMNS)
+
+
+def record_of(values: Any) -> dict[str, Any]:
+    """One result row of the page query as a dict of field → value (a `PlacementRow`'s values by name, as the
+    JSON writer takes them: built directly, without the named tuple in between)."""
+    fields: list[Any] = []
+    for a, b, value in _RUNS:
+        if value is None:
+            fields += values[a:b]
+        else:
+            fields.append(value(*values[a:b]))
+    return dict(zip(FIELDS, fields, strict=True))
+

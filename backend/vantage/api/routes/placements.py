@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 
 from vantage.api.deps import SessionDep
 from vantage.api.response_memo import ResponseMemo
-from vantage.api.schemas import AUTH_ERRORS, PlacementOut, PlacementPage, error_responses
+from vantage.api.schemas import AUTH_ERRORS, PlacementPage, error_responses
 from vantage.errors import InvalidInputError, quoted
 from vantage.services.placements import (
     SORT_KEYS,
@@ -91,18 +91,14 @@ class CSVResponse(PlainTextResponse):
     media_type = "text/csv"
 
 
-#: The rows' field names, in the order of `PlacementOut`'s fields (the column table's).
-_FIELDS = tuple(PlacementOut.model_fields)
-
-
-def _json(total: int, offset: int, limit: int, rows: list[Any]) -> bytes:
+def _json(total: int, offset: int, limit: int, records: list[dict[str, Any]]) -> bytes:
     """The JSON body of one page of placements: byte for byte `PlacementPage`'s JSON of the same rows.
 
-    The rows already hold `PlacementOut`'s types (ints, floats, str, bool, aware UTC datetimes, None), so they
-    are serialised by pydantic-core as plain dicts, without building and validating a model per row first
-    (the same serialiser, so the same number, date and string forms; NaN and ±inf as null, as the model's)."""
-    return pydantic_core.to_json({"total": total, "offset": offset, "limit": limit,
-                                  "rows": [dict(zip(_FIELDS, row, strict=True)) for row in rows]},
+    The records (`query_placements(…, records=True)`) already hold `PlacementOut`'s fields with its types (ints,
+    floats, str, bool, aware UTC datetimes, None), so they are serialised by pydantic-core as they are, without
+    building and validating a model per row first (the same serialiser, so the same number, date and string
+    forms; NaN and ±inf as null, as the model's)."""
+    return pydantic_core.to_json({"total": total, "offset": offset, "limit": limit, "rows": records},
                                  inf_nan_mode="null")
 
 
@@ -111,7 +107,7 @@ def _page_json(request: Request, flt: PlacementFilter, sort: str, desc: bool, of
     # A Core connection, opened here in the route's own thread: no ORM session, and no `SessionDep` (a sync
     # generator dependency: two more thread hops per request).
     with request.app.state.engine.connect() as conn:
-        total, rows = query_placements(conn, flt, sort, desc, offset, limit)
+        total, rows = query_placements(conn, flt, sort, desc, offset, limit, records=True)
     return _json(total, offset, limit, rows)
 
 
