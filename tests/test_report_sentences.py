@@ -22,11 +22,17 @@ FLAGGED = {"label": "LOC2", "own": {"fx": 800.0, "fy": 800.0, "cx": 319.5, "cy":
            "message": "LOC2: own cy = 247.5 px vs shared 239.5 px, 8.0σ — focus or zoom changed here?"}
 
 
-def _verdict(warnings: list[str]) -> dict:
-    """A stored calibration verdict (`quality.Verdict.as_dict`'s keys) with one passing check."""
-    return {"notes": [], "ok": True, "coverage_counts": [[1]], "worst_views": [], "warnings": warnings,
+def _verdict(warnings: list[str], notes: list[str] | None = None) -> dict:
+    """A stored calibration verdict (`quality.Verdict.as_dict`'s keys) with one passing check; `notes` (the
+    location's own detection notes) are among its warnings, as `services.intrinsics` stores them."""
+    return {"notes": notes or [], "ok": True, "coverage_counts": [[1]], "worst_views": [], "warnings": warnings,
             "checks": [{"name": "rms_px", "value": 0.1, "threshold": 0.5, "status": "good", "kind": "limit",
                         "message": "RMS reprojection error 0.100 px (below the 0.5 px limit)", "action": ""}]}
+
+
+#: A warning of the joint solve, the same in every location's stored verdict.
+SHARED_WARNING = ("distortion model k1k2p1p2: 1 coefficient(s) have σ larger than their value (p2 = -0.0006 ± 0.001; "
+                  "σ/|k| > 1), so these views do not determine them; try the simpler model k1k2")
 
 
 def _locations(db, session_id: int) -> list[CameraLocation]:
@@ -34,15 +40,19 @@ def _locations(db, session_id: int) -> list[CameraLocation]:
                            .order_by(CameraLocation.id)))
 
 
-def test_a_joint_solve_s_view_count_is_said_once_by_its_check(db_factory, migrated) -> None:
+def test_a_joint_solve_s_view_count_is_said_once_by_its_check(client, db_factory, migrated) -> None:
     """Under shared intrinsics the n_views check states the joint solve's count against 10–20; the stored
-    "N views: more than the 20 recommended" warning is the same fact and is not listed again at each location."""
+    "N views: more than the 20 recommended" warning is the same fact and is not listed again at each location.
+    The joint solve's other warnings are said once, for the session, in the CLI, the document and the page."""
+    from vantage.cli.report_table import render_report
+    from vantage.services.report_document import build_document
+
     sid = make_synthetic_session(db_factory, migrated.data_dir, register=()).session_id
     with db_factory() as db, db.begin():
         locs = _locations(db, sid)
         for loc in locs:
             loc.n_views = 9  # the joint solve's count is the sum of the locations' used views
-            loc.calibration.verdict = _verdict(["a warning of its own"])
+            loc.calibration.verdict = _verdict([SHARED_WARNING, "a warning of its own"], ["a warning of its own"])
             loc.uncertainty = {"intrinsics_mode": "shared"}
         joint = 9 * len(locs)
     assert quality.views_warning(joint) is not None  # the warning's premise: more views than recommended
@@ -55,7 +65,15 @@ def test_a_joint_solve_s_view_count_is_said_once_by_its_check(db_factory, migrat
         warnings = loc.calibration.checks.warnings
         assert not any("recommended" in w for w in warnings), warnings
         assert "a warning of its own" in warnings  # the location's other warnings stay
+        assert SHARED_WARNING not in warnings  # the joint model's: said once, for the session
         assert loc.calibration.verdict.warnings == warnings
+    assert report.intrinsics.warnings == [SHARED_WARNING]
+    assert render_report(report).count(SHARED_WARNING) == 1
+    with db_factory() as db:
+        document = build_document(db, sid, "mm").html
+    page = client.get(f"/sessions/{sid}", headers={"Accept": "text/html"}).text
+    for html in (document, page):
+        assert html.count(str(markupsafe.escape(SHARED_WARNING))) == 1
 
 
 def test_the_intrinsics_caveat_speaks_only_of_a_delta_y_that_rests_on_the_shared_model(db_factory,

@@ -237,6 +237,9 @@ def render_report(report: Report, d_unit: str | None = None) -> str:
                                                                 for a in best)
                   + f" ({best[0].criterion})", ""]
     lines += [*_locations(report.locations, d_unit or "cm"), ""]
+    if report.intrinsics.warnings:  # the joint solve's, said once (each location lists only its own)
+        lines += ["Shared camera model (every location's intrinsics)",
+                  *(f"  warning: {w}" for w in report.intrinsics.warnings), ""]
     for loc in report.locations:
         lines += [*_location_details(loc), ""]
     ev = report.evidence

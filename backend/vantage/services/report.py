@@ -26,6 +26,7 @@ from vantage.services.report_location import (
     frames_of,
     primary_registration,
     public_uncertainty,
+    shared_model_warnings,
 )
 from vantage.services.report_location import location_report as location_report  # the location route's
 from vantage.services.report_model import (
@@ -317,6 +318,7 @@ def intrinsics_of(session: SessionRow) -> ReportIntrinsics:
         consistency=[read_stored(Consistency, u["consistency"], f"the intrinsics consistency of location {label}")
                      for label, u in per.items() if u.get("consistency")],
         inconsistent=[label for label, u in per.items() if (u.get("consistency") or {}).get("flagged")],
+        warnings=next((w for w in map(shared_model_warnings, session.locations) if w), []),
     )
 
 

@@ -179,6 +179,15 @@ def _verdict(loc: JSONObject) -> str:
     return "good · advice: " + ", ".join(advice) if advice else "good"
 
 
+def _shared_model_warnings(r: JSONObject) -> str:
+    """The shared camera model's warnings, once (each location's section lists only its own)."""
+    warnings = (r.get("intrinsics") or {}).get("warnings") or []
+    if not warnings:
+        return ""
+    return section("doc-shared-model", "Shared camera model",
+                   "".join(f'<p class="warn">warning: {esc(w)}</p>' for w in warnings))
+
+
 def _locations(r: JSONObject, u: Units) -> str:
     head = ["Location", f"d ({u.name})", "ΔY mean (mm)", "ΔY Σ (mm)", "Overall error (mm)", "Ex (mm)", "Ey (mm)",
             "Ez (mm)", "Reprojection RMS (px)", "Views used", "Verdict"]
@@ -414,7 +423,7 @@ def render_html(r: JSONObject, session: SessionRow, d_unit: str = "mm") -> tuple
             + "</header>")
     body = (head + _recommendation(r, u) + _locations(r, u)
             + section("doc-prediction", "ΔY along the rail", _delta_y_chart(r, u) + _prediction_table(r, u))
-            + _evidence(r, u) + _averaging(r) + _filters(r)
+            + _evidence(r, u) + _averaging(r) + _filters(r) + _shared_model_warnings(r)
             + "".join(location_section(loc, u) for loc in r["locations"])
             + _inputs(r, session, digest, inputs) + SIGNATURE)
     html = ('<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'

@@ -86,6 +86,16 @@ def _solve_views(loc: CameraLocation, result: LocationResult) -> tuple[int, int]
     return sum(int(x.n_views or 0) for x in joint), len(joint)
 
 
+def shared_model_warnings(loc: CameraLocation) -> list[str]:
+    """The warnings of the shared camera model among `loc`'s stored verdict (the joint solve's, the same at
+    every location; not its own detection notes nor a view count), [] when its intrinsics are its own."""
+    if (loc.uncertainty or {}).get("intrinsics_mode") != "shared" or loc.calibration is None:
+        return []
+    verdict = loc.calibration.verdict or {}
+    notes = set(verdict.get("notes") or ())
+    return [w for w in quality.solve_warnings(list(verdict.get("warnings") or []), 0) if w not in notes]
+
+
 def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibration:
     cal, m = loc.calibration, result.model
     assert cal is not None
@@ -95,6 +105,8 @@ def _calibration(loc: CameraLocation, result: LocationResult) -> ReportCalibrati
     warnings = quality.solve_warnings(list(verdict.get("warnings") or []), n_solve)
     if checks is not None:  # its n_views check states this count against the range: not again as a warning
         warnings = [w for w in warnings if w != quality.views_warning(n_solve)]
+    shared = shared_model_warnings(loc)  # said once for the session (`ReportIntrinsics.warnings`)
+    warnings = [w for w in warnings if w not in shared]
     if verdict.get("warnings") is not None:
         verdict["warnings"] = warnings
     if checks is not None:

@@ -371,6 +371,8 @@ class ReportIntrinsics(_Out):
     by_location: dict[str, str | None]
     consistency: list[Consistency]
     inconsistent: list[str]
+    warnings: list[str] = Field(default_factory=list, description="the shared camera model's own warnings, said "
+                                "once here (each location lists only its own)")
 
 
 class ReportUnits(_Out):
