@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select, update
-from sqlalchemy.orm import Session, selectinload, sessionmaker
+from sqlalchemy import LargeBinary, select, type_coerce, update
+from sqlalchemy.orm import Session, defer, selectinload, sessionmaker
+from sqlalchemy.orm.attributes import set_committed_value
 
 from vantage.core import resampling
 from vantage.core.board import Board
@@ -34,8 +35,9 @@ from vantage.services.job_work import check_resolve
 from vantage.services.pipeline.analyse import study_intrinsics
 from vantage.services.sessions import get_location
 from vantage.settings import Settings
+from vantage.store.arrays import points_from_blob
 from vantage.store.files import ImageStore
-from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, utcnow
+from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, View, utcnow
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import put_location_analysis
 
@@ -44,10 +46,12 @@ def tracker_points(location: CameraLocation) -> dict[str, np.ndarray]:
     return {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in location.session.tracker_readings}
 
 
-def store_analysis(location: CameraLocation, la: LocationAnalysis, keep_handeye: bool = False) -> None:
-    """Write a location's analysis into its rows (`store.results.put_location_analysis`) and its hand-eye
-    (with `keep_handeye`, the stored hand-eye stays)."""
-    put_location_analysis(location, la)
+def store_analysis(location: CameraLocation, la: LocationAnalysis, keep_handeye: bool = False,
+                   stored_corners: bool = False) -> None:
+    """Write a location's analysis into its rows (`store.results.put_location_analysis`; `stored_corners`: solved
+    from the rows' own corners, which stay as they are) and its hand-eye (with `keep_handeye`, the stored one
+    stays)."""
+    put_location_analysis(location, la, stored_corners=stored_corners)
     if not keep_handeye:
         handeye_svc.apply(location, la.handeye)
 
@@ -138,14 +142,39 @@ def _load_session(db: Session, session_id: int) -> SessionRow:
     """Load session `session_id` with every row a re-solve reads or replaces (its locations with their views,
     calibration, hand-eye, burst frames and their images, registrations and averaging trials; its tracker
     readings and robot poses) in a few queries, instead of one lazy load per location and relationship.
+    The views' corner and residual arrays (px) are read in one more query as their stored bytes, each with one
+    frombuffer (`_load_view_points`), not as the column's nested lists.
     The caller keeps the returned row while it works: the session's identity map holds its objects weakly,
     so a row nobody refers to is dropped and would be loaded again, lazily."""
+    views = selectinload(SessionRow.locations).selectinload(CameraLocation.views).options(
+        defer(View.corners_px), defer(View.residuals_px))
     per_location = [selectinload(SessionRow.locations).selectinload(rel) for rel in (
-        CameraLocation.views, CameraLocation.calibration, CameraLocation.hand_eye, CameraLocation.burst_frames,
+        CameraLocation.calibration, CameraLocation.hand_eye, CameraLocation.burst_frames,
         CameraLocation.registrations, CameraLocation.averaging_trials)]
     frames = selectinload(SessionRow.locations).selectinload(CameraLocation.burst_frames).selectinload(BurstFrame.image)
-    return db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
-        *per_location, frames, selectinload(SessionRow.tracker_readings), selectinload(SessionRow.robot_poses))).one()
+    session = db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
+        views, *per_location, frames, selectinload(SessionRow.tracker_readings),
+        selectinload(SessionRow.robot_poses))).one()
+    _load_view_points(db, session)
+    return session
+
+
+def _load_view_points(db: Session, session: SessionRow) -> None:
+    """Give every loaded view row of `session` its stored corners and residuals (N × 2 px) as float64 arrays, read
+    in one query as their bytes (`store.arrays.points_from_blob`), as the rows' loaded values (no change to
+    write). The column's own reader makes a list of lists per view, which the re-solve turned back into arrays;
+    `PointArray` takes either when a value is written or compared."""
+    rows = db.execute(select(View.id, type_coerce(View.corners_px, LargeBinary),
+                             type_coerce(View.residuals_px, LargeBinary))
+                      .join(CameraLocation, CameraLocation.id == View.location_id)
+                      .where(CameraLocation.session_id == session.id))
+    points = {view_id: (corners, residuals) for view_id, corners, residuals in rows}
+    for loc in session.locations:
+        for view in loc.views:
+            corners, residuals = points[view.id]
+            set_committed_value(view, "corners_px", None if corners is None else points_from_blob(corners).copy())
+            set_committed_value(view, "residuals_px",
+                                None if residuals is None else points_from_blob(residuals).copy())
 
 
 class Resolves:
@@ -327,7 +356,7 @@ def _store(located: list[CameraLocation], done: pipeline.Analysis, kept_handeye:
             if loc.label in kept_handeye:
                 la = dataclasses.replace(la, result=la.result.with_uncertainty(
                     handeye_intrinsics=old["handeye_intrinsics"]))
-            store_analysis(loc, la, keep_handeye=loc.label in kept_handeye)
+            store_analysis(loc, la, keep_handeye=loc.label in kept_handeye, stored_corners=True)
             continue
         # Same corners, same exclusions: only the consistency reference (the joint solve) moved.
         calibrated = done.calibrated[loc.label]

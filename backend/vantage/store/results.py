@@ -39,6 +39,11 @@ def _list(a: FloatArray | None) -> list[Any] | None:
     return None if a is None else np.asarray(a, dtype=np.float64).tolist()
 
 
+def _points(a: FloatArray | None) -> Any:
+    """An (N, 2) px array for a `PointArray` column as it is (the column stores an array's bytes as a list's)."""
+    return None if a is None else np.asarray(a, dtype=np.float64)
+
+
 def _array(value: list[Any] | None, shape: tuple[int, ...]) -> FloatArray | None:
     return None if value is None else np.asarray(value, dtype=np.float64).reshape(shape)
 
@@ -96,10 +101,12 @@ def location_result(location: CameraLocation, views: Sequence[ViewResult] | None
 
 
 def put_location_result(location: CameraLocation, result: LocationResult,
-                        image_ids: dict[str, int] | None = None) -> None:
+                        image_ids: dict[str, int] | None = None, *, stored_corners: bool = False) -> None:
     """Write `result` into `location`'s row, its calibration and its views (replacing earlier results; a view
     row of a stop the result does not name is left as it is). `image_ids` (stop → image row id) links the
-    views to their stored images. A view without corners (an imported calibration's) keeps stored ones."""
+    views to their stored images. A view without corners (an imported calibration's) keeps stored ones.
+    `stored_corners`: the result was solved from the rows' own corners (a re-solve), so an existing view row keeps
+    them as they are (nothing to write), and the residuals are written as arrays (`PointArray` takes them)."""
     m = result.model
     source = CalibrationSource.IMAGES if result.source == "images" else CalibrationSource.IMPORTED
     if location.calibration is None:
@@ -123,10 +130,10 @@ def put_location_result(location: CameraLocation, result: LocationResult,
         if image_ids and vo.stop in image_ids:
             row.image_id = image_ids[vo.stop]
         row.detected, row.failure_reason, row.excluded = vo.detected, vo.failure_reason, vo.excluded
-        if vo.corners_px is not None:
+        if vo.corners_px is not None and not (stored_corners and row.id is not None):
             row.corners_px = _list(vo.corners_px)
         row.rvec, row.tvec_mm, row.rms_px = _list(vo.rvec), _list(vo.tvec_mm), vo.rms_px
-        row.residuals_px = _list(vo.residuals_px)
+        row.residuals_px = _points(vo.residuals_px) if stored_corners else _list(vo.residuals_px)
         row.corners_cam_mm, row.delta_y_mm = _list(vo.corners_cam_mm), vo.delta_y_mm
     location.delta_y_sum_mm, location.delta_y_mean_mm = result.delta_y_sum_mm, result.delta_y_mean_mm
     location.n_views, location.rms_px = result.n_views, m.rms_px
@@ -250,12 +257,13 @@ def apply_averaging(location: CameraLocation, study: avg.AveragingStudy) -> None
 
 
 def put_location_analysis(location: CameraLocation, analysis: LocationAnalysis,
-                          image_ids: dict[str, int] | None = None) -> None:
+                          image_ids: dict[str, int] | None = None, *, stored_corners: bool = False) -> None:
     """Write a location's analysis into its rows: the result (calibration, views; `image_ids` stop → image
     row id for new views), the registration at N = 1 (or its removal), and, when the analysis has one, the
     burst study (averaging trials and their registrations, the filter study). The hand-eye row is written by
-    `put_handeye`, which the use cases call through `vantage.services.handeye.apply`."""
-    put_location_result(location, analysis.result, image_ids)
+    `put_handeye`, which the use cases call through `vantage.services.handeye.apply`. `stored_corners`: as
+    `put_location_result`'s (a re-solve's write)."""
+    put_location_result(location, analysis.result, image_ids, stored_corners=stored_corners)
     apply_registration(location, analysis.registration)
     if analysis.study is not None:
         apply_averaging(location, analysis.study.averaging)
