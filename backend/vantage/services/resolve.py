@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import LargeBinary, select, type_coerce, update
-from sqlalchemy.orm import Session, defer, selectinload, sessionmaker
+from sqlalchemy import LargeBinary, func, select, type_coerce, update
+from sqlalchemy.orm import Session, defer, load_only, selectinload, sessionmaker
 from sqlalchemy.orm.attributes import set_committed_value
 
 from vantage.core import resampling
@@ -33,11 +33,20 @@ from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
 from vantage.services.job_work import check_resolve
 from vantage.services.pipeline.analyse import study_intrinsics
-from vantage.services.sessions import get_location
+from vantage.services.sessions import get_location, get_session
 from vantage.settings import Settings
 from vantage.store.arrays import points_from_blob
 from vantage.store.files import ImageStore
-from vantage.store.models import BurstFrame, CalibrationSource, CameraLocation, Job, JobStatus, View, utcnow
+from vantage.store.models import (
+    BurstFrame,
+    Calibration,
+    CalibrationSource,
+    CameraLocation,
+    Job,
+    JobStatus,
+    View,
+    utcnow,
+)
 from vantage.store.models import Session as SessionRow
 from vantage.store.results import put_location_analysis
 
@@ -84,28 +93,37 @@ def start_resolve(db: Session, session_id: int, label: str, exclude: list[str],
     an unknown location or stop, a location not calibrated from images, fewer than MIN_VIEWS views left,
     a job of the session queued or running (409), with `settings` a work estimate over VANTAGE_JOB_MAX_WORK_S
     (`job_work.check_resolve`, counting every image-based location's views)."""
-    location = get_location(db, session_id, label)
+    session = get_session(db, session_id)
+    # only the columns the checks read (the location's JSON and its views' arrays are the job's to load)
+    location = db.scalars(select(CameraLocation).where(
+        CameraLocation.session_id == session_id, CameraLocation.label == label).options(
+        load_only(CameraLocation.id, CameraLocation.session_id, CameraLocation.label))).one_or_none()
+    if location is None:
+        location = get_location(db, session_id, label)  # raises NotFoundError naming the session's locations
     lock_session_jobs(db, session_id)
     ensure_no_active_job(db, location.session_id)
-    cal = location.calibration
-    if cal is None or cal.source != CalibrationSource.IMAGES:
+    source = db.scalar(select(Calibration.source).where(Calibration.location_id == location.id))
+    if source != CalibrationSource.IMAGES:
         raise InvalidInputError(
             f"location {location.label}: views can only be excluded from a calibration made from images"
         )
-    known = {v.stop_id for v in location.views}
+    views = db.execute(select(View.stop_id, View.detected).where(View.location_id == location.id)).all()
+    known = {stop for stop, _ in views}
     unknown = sorted(set(exclude) - known)
     if unknown:
         raise InvalidInputError(f"location {location.label} has no stop(s) {', '.join(unknown)}")
     # a stop whose board was not found is a note of the new verdict (`analysis.solve_location`), not an error
-    usable = [v.stop_id for v in location.views if v.detected and v.stop_id not in set(exclude)]
+    usable = [stop for stop, detected in views if detected and stop not in set(exclude)]
     if len(usable) < analysis.MIN_VIEWS:
         raise InvalidInputError(f"location {location.label}: {len(usable)} usable view(s), at least "
                                 f"{analysis.MIN_VIEWS} needed after excluding {', '.join(exclude)}")
     if settings is not None:
-        board = location.session.board_spec
-        views = sum(len(loc.views) for loc in location.session.locations
-                    if loc.calibration is not None and loc.calibration.source == CalibrationSource.IMAGES)
-        check_resolve(views, board.cols * board.rows, settings)
+        board = session.board_spec
+        image_based = db.scalar(select(func.count(View.id)).join(
+            Calibration, Calibration.location_id == View.location_id).join(
+            CameraLocation, CameraLocation.id == View.location_id).where(
+            CameraLocation.session_id == session_id, Calibration.source == CalibrationSource.IMAGES))
+        check_resolve(int(image_based or 0), board.cols * board.rows, settings)
     job = Job(kind=RESOLVE_KIND, session_id=session_id, step="queued",
               params={"label": label, "exclude": list(exclude), **job_owner()})
     db.add(job)
