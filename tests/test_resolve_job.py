@@ -6,14 +6,17 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
-from sqlalchemy import select, update
+from sqlalchemy import LargeBinary, event, select, type_coerce, update
 
 from tests.sessions_support import exclude_views, wait_for_job
 from vantage.errors import ConflictError
 from vantage.services import resolve, resolve_own
 from vantage.services.resolve import study_still_holds
-from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus
+from vantage.store import arrays as arrays_module
+from vantage.store.arrays import points_from_blob
+from vantage.store.models import BurstFrame, Calibration, CameraLocation, Image, Job, JobStatus, View
 
 pytestmark = [pytest.mark.slow, pytest.mark.postgres]
 
@@ -481,3 +484,50 @@ def test_per_location_an_unchanged_location_solved_again_is_written(client, simu
         assert _figures(resolved)[key] == figures, key
     assert _verdicts(resolved) == _verdicts(fresh)
     assert _digests(db_factory, session_id)["LOC1"] == digests["LOC1"]
+
+
+def test_a_resolve_reads_the_view_arrays_as_bytes_and_writes_back_no_corners(
+        imported_session, db_factory, migrated, monkeypatch) -> None:
+    """The request and the job read no view's corners or residuals through the column's list reader (the job reads
+    their bytes in one query, `resolve._load_view_points`; the request needs neither), no UPDATE names a view's
+    corners (the re-solve solved from the rows' own), and the residuals it writes are the new model's: every kept
+    view's of the N corners its row holds, finite, and moved (the exclusion changed the shared model)."""
+    session_id = imported_session.session_id
+    arrays = (type_coerce(View.corners_px, LargeBinary), type_coerce(View.residuals_px, LargeBinary))
+
+    def stored() -> dict[tuple[str, str], tuple[bytes | None, bytes | None, bool]]:
+        with db_factory() as db:
+            return {(label, stop): (c, r, excluded) for label, stop, c, r, excluded in db.execute(
+                select(CameraLocation.label, View.stop_id, *arrays, View.excluded).join(CameraLocation)
+                .where(CameraLocation.session_id == session_id))}
+
+    before = stored()
+    listed: list[int] = []  # the column's reader (`PointArray.process_result_value`) looks the function up by name
+    monkeypatch.setattr(arrays_module, "points_from_blob",
+                        lambda blob: listed.append(1) or points_from_blob(blob))
+    updates: list[str] = []
+    engine = db_factory.kw["bind"]
+
+    def seen(conn, cursor, statement, parameters, context, executemany) -> None:
+        if statement.lstrip().upper().startswith("UPDATE"):
+            updates.append(statement)
+
+    event.listen(engine, "before_cursor_execute", seen)
+    try:
+        with db_factory() as db, db.begin():
+            ticket = resolve.start_resolve(db, session_id, "LOC2", ["02"])
+        resolve.run_resolve(db_factory, migrated, ticket.job_id, lambda fraction, step: None)
+    finally:
+        event.remove(engine, "before_cursor_execute", seen)
+    assert listed == []
+    assert any('UPDATE "view"' in s or "UPDATE view" in s for s in updates)
+    assert not any("corners_px" in s for s in updates)
+    after = stored()
+    assert after.keys() == before.keys()
+    assert all(after[k][0] == before[k][0] for k in before)  # the corners' bytes as the import stored them
+    kept = [k for k, (corners, _, excluded) in after.items() if corners is not None and not excluded]
+    assert ("LOC2", "02") not in kept and len(kept) >= 6
+    for k in kept:
+        corners, residuals = points_from_blob(after[k][0]), points_from_blob(after[k][1])
+        assert residuals.shape == corners.shape and np.all(np.isfinite(residuals))
+        assert after[k][1] != before[k][1]

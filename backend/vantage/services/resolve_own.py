@@ -12,7 +12,7 @@ import numpy as np
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions
 from vantage.core.quality import MODEL_CHOICE
-from vantage.core.result import LocationResult
+from vantage.core.result import LocationResult, ViewResult
 from vantage.services import analysis
 from vantage.services.solve_digest import own_solve_digest
 from vantage.store.models import CameraLocation
@@ -119,13 +119,14 @@ def _reused_own_solve(location: CameraLocation, own: dict[str, Any]) -> Location
     the shared model's, which the stage replaces (it poses every used view again under the mode's model and
     reads of an own solve only its K, σ, RMS, verdict and corners), so they are left out and the distortion
     is the stored row's (the shared model's: the own one is not stored)."""
-    stored = location_result(location)
     per_location = (location.uncertainty or {}).get("intrinsics_mode") == "per_location"
+    # without the shared model's poses the view rows give only their stop, state and corners (px)
+    stored = location_result(location) if per_location else location_result(location, [
+        ViewResult(stop=v.stop_id, detected=v.detected, failure_reason=v.failure_reason, excluded=v.excluded,
+                   corners_px=None if v.corners_px is None else np.asarray(v.corners_px, np.float64).reshape(-1, 2))
+        for v in location.views])
     views = tuple(v if v.detected else dataclasses.replace(v, failure_reason=v.failure_reason or "not found")
                   for v in stored.views)  # as `_stored_inputs` names a failure
-    if not per_location:
-        views = tuple(dataclasses.replace(v, rvec=None, tvec_mm=None, rms_px=None, residuals_px=None,
-                                          corners_cam_mm=None, delta_y_mm=None) for v in views)
     model = dataclasses.replace(stored.model, fx=own["fx"], fy=own["fy"], cx=own["cx"], cy=own["cy"],
                                 rms_px=own.get("rms_px"), views=stored.model.views if per_location else [])
     return dataclasses.replace(stored, model=model, views=views, std=dict(own["std"]),
