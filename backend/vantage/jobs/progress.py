@@ -28,7 +28,10 @@ def stage_of(step: str) -> str:
 
 
 class Progress:
-    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`.
+    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`, and at once when
+    the stage changes (`stage_of` the step: a step whose counter alone moved, "detecting the board: 21/48
+    images" → "22/48", waits for the interval like a fraction does — one database write per image detected
+    would cost a job one commit per image).
 
     `guard(job)`, when set, sees the job row before each write and may raise to stop the work (a queued
     job's run that a newer run took over). `stop`, when set, is checked at every call: set, the job stops
@@ -82,13 +85,13 @@ class Progress:
         if self.cancelled is not None:
             raise JobCancelled(self.cancelled)
         with self._lock:
-            changed_step = step is not None and step != self.step
+            changed_stage = step is not None and stage_of(step) != self._current
             self.fraction = max(self.fraction, fraction)
             now = time.monotonic()
             if step is not None:
                 self.step = step
                 self._enter(step, now)
-            if not (force or changed_step or now - self._last >= self._min_interval):
+            if not (force or changed_stage or now - self._last >= self._min_interval):
                 return
             self._last = now
             with self._factory() as db, db.begin():
