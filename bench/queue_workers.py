@@ -18,12 +18,19 @@ What the queue itself adds to the timed span is reported too (`queue_gaps_s`): p
 the commit to its first job's start plus the gaps between the end of one of its jobs (`finished_at`, set
 when its commit begins) and the start of its next (`started_at`) — the commit, the clean-up, fetching
 the next task and taking the job.
+
+With VANTAGE_BENCH_PROFILE=DIR each worker runs through `python -m bench.queue_workers --profiled-worker`: the
+same `vantage worker`, with every job's thread under cProfile (one `.prof` per job in DIR, named by worker
+process and job number) and each job's wall, thread-CPU and process-CPU seconds in DIR/jobs-PID.jsonl; the
+run then prints the first job's and the later jobs' figures per worker (`profile_summary`). The timed figures
+of such a run are not the row's (the profiler's own cost).
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import io
 import itertools
 import json
 import os
@@ -48,6 +55,8 @@ from bench.run import BENCH_DIR, RESULTS, LoadSampler, machine
 
 REPO = BENCH_DIR.parent
 IMPORTS = 8
+#: Set to a folder: profile every job of every worker into it (module docstring).
+PROFILE_ENV = "VANTAGE_BENCH_PROFILE"
 
 
 def server_url() -> str:
@@ -94,7 +103,9 @@ def one_round(server: str, zip_path: Path, workers: int, root: Path) -> dict[str
         cores = cores_for(workers)
         logs = [open(data / f"worker{k}.log", "wb") for k in range(workers)]  # noqa: SIM115 (closed below)
         # each worker process on its own core (set before it runs anything: its threads inherit it)
-        procs = [subprocess.Popen([sys.executable, "-m", "vantage.cli.main", "worker"], env=env,
+        command = ["-m", "bench.queue_workers", "--profiled-worker"] if os.environ.get(PROFILE_ENV) else [
+            "-m", "vantage.cli.main", "worker"]
+        procs = [subprocess.Popen([sys.executable, *command], env=env, cwd=REPO,
                                   stdout=subprocess.DEVNULL, stderr=log, start_new_session=True,
                                   preexec_fn=functools.partial(os.sched_setaffinity, 0, {cores[k % len(cores)]}))
                  for k, log in enumerate(logs)]
@@ -208,7 +219,71 @@ def run(rounds: int, locations: int, stops: int, out: Path) -> dict[str, Any]:
     return entry
 
 
+def profiled_worker(out: Path) -> None:
+    """`vantage worker` with each job's thread profiled (cProfile) into `out`: one `.prof` per job, and a JSON
+    line per job in `jobs-PID.jsonl` (wall s, CPU s of the job's thread, CPU s of the process over the job)."""
+    import cProfile
+
+    from vantage.cli.worker import worker
+    from vantage.jobs.contrib import procrastinate as queue
+
+    out.mkdir(parents=True, exist_ok=True)
+    execute = queue.WorkerRuntime.execute
+    count = itertools.count(1)
+
+    def profiled(self: queue.WorkerRuntime, job_id: str, attempt: int) -> None:
+        n = next(count)
+        prof = cProfile.Profile()
+        t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
+        prof.enable()
+        try:
+            execute(self, job_id, attempt)
+        finally:
+            prof.disable()
+            wall, cpu, proc = time.perf_counter() - t0, time.thread_time() - c0, time.process_time() - p0
+            prof.dump_stats(out / f"worker-{os.getpid()}-job{n}.prof")
+            with open(out / f"jobs-{os.getpid()}.jsonl", "a") as f:
+                f.write(json.dumps({"job": n, "wall_s": wall, "thread_cpu_s": cpu, "process_cpu_s": proc}) + "\n")
+
+    queue.WorkerRuntime.execute = profiled  # type: ignore[method-assign]
+    worker.main(args=[], standalone_mode=True)
+
+
+def profile_summary(folder: Path, top: int = 25) -> str:
+    """Per worker process of a profiled run: its first job's and its later jobs' median wall / thread-CPU /
+    process-CPU seconds, then the `top` functions by own time of the later jobs and of the first job apart."""
+    import pstats
+    import statistics
+
+    lines = []
+    firsts: list[str] = []
+    laters: list[str] = []
+    for log in sorted(folder.glob("jobs-*.jsonl")):
+        jobs = [json.loads(line) for line in log.read_text().splitlines()]
+        for j in jobs:
+            (firsts if j["job"] == 1 else laters).append(log.stem.split("-")[1] + f"-job{j['job']}")
+        fmt = ", ".join(f"job {j['job']} {j['wall_s']:.2f} / {j['thread_cpu_s']:.2f} / {j['process_cpu_s']:.2f}"
+                        for j in jobs)
+        med = [statistics.median(j[k] for j in jobs[1:]) for k in ("wall_s", "thread_cpu_s", "process_cpu_s")] \
+            if len(jobs) > 1 else []
+        lines.append(f"{log.stem}: wall / thread CPU / process CPU s: {fmt}"
+                     + (f"; later jobs' median {med[0]:.2f} / {med[1]:.2f} / {med[2]:.2f}" if med else ""))
+    for name, keys in (("later jobs", laters), ("first jobs", firsts)):
+        files = [str(folder / f"worker-{k}.prof") for k in keys if (folder / f"worker-{k}.prof").exists()]
+        if not files:
+            continue
+        buf = io.StringIO()
+        stats = pstats.Stats(*files, stream=buf)
+        stats.sort_stats("tottime").print_stats(top)
+        stats.sort_stats("cumulative").print_stats(top)
+        lines.append(f"--- {name} ({len(files)}), summed ---\n" + buf.getvalue())
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
+    if argv is None and sys.argv[1:2] == ["--profiled-worker"]:
+        profiled_worker(Path(os.environ[PROFILE_ENV]))
+        return
     parser = argparse.ArgumentParser(prog="python -m bench.queue_workers", description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of each side (default 3)")
     parser.add_argument("--locations", type=int, default=3)
@@ -219,6 +294,8 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(table([entry]))
     print(f"\n1-min load during the run {entry['details']['load_1min']}")
+    if os.environ.get(PROFILE_ENV):
+        print(profile_summary(Path(os.environ[PROFILE_ENV])))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,13 @@ polling `GET /api/v1/jobs/{id}` see it at once, whichever machine runs the job.
 
 Each write is also the job's stage boundary for a cancellation (`jobs.cancel`): a job asked to stop (its row
 marked, or `stop` set by the runner shutting down) raises `JobCancelled` from its next progress call, and
-from every call after that."""
+from every call after that.
+
+On PostgreSQL a progress write commits without waiting for its WAL flush (`synchronous_commit` off for that
+transaction only): it is seen by readers at once all the same, and a server crash can lose at most the last
+fraction of a second of progress text, never a job's status or rows (`_begin`, the job's own commit and its
+failure are written as before). The flush it skips was most of a write's time (≈ 7 ms of 15 on a loaded
+disk), and the job's thread waited for it."""
 
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.jobs.cancel import JobCancelled, cancel_reason
@@ -19,6 +26,10 @@ from vantage.store.models import Job
 
 #: A step's counter, as the upload page reads it: "detecting the board: 21/48 images" → stage "detecting the board".
 _COUNTER = re.compile(r"^(.*?)[:\s(]*(\d+)\s*/\s*(\d+)(.*)$")
+
+
+#: This transaction only: its commit returns before its WAL record is flushed (the module's docstring).
+_ASYNC_COMMIT = text("SET LOCAL synchronous_commit TO OFF")
 
 
 def stage_of(step: str) -> str:
@@ -95,6 +106,8 @@ class Progress:
                 return
             self._last = now
             with self._factory() as db, db.begin():
+                if db.get_bind().dialect.name == "postgresql":
+                    db.execute(_ASYNC_COMMIT)
                 job = db.get(Job, self._job_id)
                 if job is not None:
                     if self.guard is not None:

@@ -23,7 +23,9 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
+from vantage.core import targets
 from vantage.core.board import Board
+from vantage.core.calibration import ViewCorrespondence
 from vantage.core.formats import detect_format, read_file_board, read_model
 from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
@@ -185,6 +187,7 @@ def analyse_locations(
     by_label = {loc_in.label: loc_in for loc_in in locations}
     waiting = {loc_in.label: set(files[loc_in.label].images) for loc_in in locations}
     solved: dict[str, Future[Any]] = {}
+    ahead: _JointAhead | None = None
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
 
         def on_result(key: tuple[str, str], detection: Any) -> None:
@@ -202,12 +205,15 @@ def analyse_locations(
                                  max_pixels=int(settings.max_image_megapixels * 1e6), progress=on_detect,
                                  ready=ready, on_result=on_result)
             progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
+            # the joint solve needs only the detections: it starts beside the last locations' own solves
+            ahead = _JointAhead.start(pool, locations, files, board, opts, detections, settings.workers)
             solved_outcomes = [solved[loc_in.label].result() for loc_in in locations]
         finally:
-            for fut in solved.values():
+            for fut in [*solved.values(), *([ahead.future] if ahead is not None else [])]:
                 fut.cancel()
     _check_file_sizes(locations, files, solved_outcomes, board)
-    file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready)
+    file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready) if opts.intrinsics == "file" \
+        else ahead.model(solved_outcomes) if ahead is not None else None
     inputs = pipeline.Inputs(board, opts, tracker, robot or {}, settings.workers)
     on_location = None if live is None else (
         lambda la: live.log_outcome(la.label, board, la.result, la.registration))
@@ -243,6 +249,57 @@ def _solve_location(root: Path, loc_in: LocationIn, f: LocationFiles, board: Boa
     except InvalidInputError as exc:
         hint = next((n for n in notes if "looks too small" in n), None)
         raise InvalidInputError(f"{exc}; {hint}" if hint else str(exc)) from exc
+
+
+@dataclass(frozen=True)
+class _JointAhead:
+    """The joint model (`intrinsics.joint_model_of`) solved from the detections on the import's solve threads
+    while the own solves of the last locations run: `used` label → the stops and corners (px) of the views
+    it used, the ones `intrinsics.used_views` will take from the own solves."""
+
+    used: dict[str, list[tuple[str, np.ndarray]]]
+    future: Future[intrinsics_svc.SharedModel]
+
+    @classmethod
+    def start(cls, pool: ThreadPoolExecutor, locations: list[LocationIn], files: dict[str, LocationFiles],
+              board: Board, opts: AnalysisOptions, detections: dict[tuple[str, str], Any],
+              workers: int) -> _JointAhead | None:
+        """Submit the joint solve `apply_mode` would make in `opts.intrinsics` mode, from every image-based
+        location's found corners (px) less its excluded stops; None when that mode solves none, or when the
+        images are unreadable or of more than one size (the solves then raise, in their own order)."""
+        image_based = [loc_in for loc_in in locations if files[loc_in.label].calibration is None]
+        if not image_based or not intrinsics_svc.joint_wanted(opts.intrinsics, len(image_based)):
+            return None
+        used: dict[str, list[tuple[str, np.ndarray]]] = {}
+        sizes = set()
+        for loc_in in image_based:
+            dets = {stop: detections[(loc_in.label, stop)] for stop in files[loc_in.label].images}
+            if any(d.reason == "unreadable" for d in dets.values()):
+                return None
+            sizes |= {d.image_size for d in dets.values()}
+            used[loc_in.label] = [(stop, np.asarray(d.corners_px, dtype=np.float64).reshape(-1, 2))
+                                  for stop, d in sorted(dets.items())
+                                  if d.found and d.corners_px is not None and stop not in set(loc_in.exclude)]
+        if len(sizes) != 1:
+            return None
+        views = {label: [ViewCorrespondence(stop, *targets.view_points(board, c)) for stop, c in seen]
+                 for label, seen in used.items()}
+        resample = opts.resample if opts.intrinsics == "shared" else 0
+        return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, next(iter(sizes)), opts.options,
+                                     resample, workers))
+
+    def model(self, outcomes: list[LocationResult]) -> intrinsics_svc.SharedModel | None:
+        """The joint model, if the own solves (`outcomes`, session order) used the views it was solved from;
+        None otherwise or if it failed (`apply_mode` then solves it again, and raises in its own place)."""
+        seen = {o.label: [(v.stop, v.corners_px) for v in o.views if v.detected and not v.excluded
+                          and v.corners_px is not None] for o in outcomes if o.source == "images"}
+        same = list(seen) == list(self.used) and all(
+            len(seen[label]) == len(views) and all(a == b and np.array_equal(c, d, equal_nan=True)
+                                                   for (a, c), (b, d) in zip(seen[label], views, strict=True))
+            for label, views in self.used.items())
+        if not same or self.future.exception() is not None:
+            return None
+        return self.future.result()
 
 
 def _check_file_sizes(locations: list[LocationIn], files: dict[str, LocationFiles], outcomes: list[LocationResult],

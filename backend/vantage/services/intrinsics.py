@@ -13,6 +13,7 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -110,12 +111,20 @@ def joint_model(board: Board, outcomes: list[LocationResult], options: Calibrati
                                 "one camera gives one size")
     if not located:
         return None
-    views = {o.label: used_views(board, o) for o in located}
-    result = intr.joint_calibrate(views, located[0].image_size, options, board=board, workers=workers)
+    return joint_model_of(board, {o.label: used_views(board, o) for o in located}, located[0].image_size, options,
+                          resample, workers)
+
+
+def joint_model_of(board: Board, views: Mapping[str, Sequence[ViewCorrespondence]], image_size: tuple[int, int],
+                   options: CalibrationOptions, resample: int, workers: int = 1) -> SharedModel:
+    """`joint_model` of the used views (label → its views' corners px and board points mm, session order) of
+    images of `image_size` (w, h) px: what a caller that has the views before the locations' own solves (the
+    import, from its detections) can start at once; the same figures as `joint_model` of those solves."""
+    result = intr.joint_calibrate(views, image_size, options, board=board, workers=workers)
     reps = resampling.resample_calibration(result, resample, workers) if resample else None
     n = sum(len(v) for v in views.values())
     return SharedModel(result.camera_model(), dict(result.std), reps,
-                       f"joint solve over {n} views of {len(located)} location(s)", result)
+                       f"joint solve over {n} views of {len(views)} location(s)", result)
 
 
 def file_model(path: Path, image_size: tuple[int, int], name: str) -> SharedModel:
@@ -212,13 +221,22 @@ def _copied(value: Any) -> Any:
     return value
 
 
+def joint_wanted(mode: str, image_based: int) -> bool:
+    """Whether `apply_mode` solves the joint model in `mode` for a session with `image_based` locations solved
+    from images: always in `shared`, in `per_location` as the consistency check's reference when there are at
+    least two, never in `file`."""
+    return mode == "shared" or (mode == "per_location" and image_based >= 2)
+
+
 def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options: CalibrationOptions,
                resample: int, file_shared: SharedModel | None = None, workers: int = 1) -> list[LocationResult]:
     """`outcomes` (each from `solve_location`, its own calibration) under `mode`, in the same order.
 
     Every image-based result's `uncertainty` gets σ(ΔY), the mode, its own intrinsics and the consistency
     check against the shared model (the joint solve, or `file_shared`, the file's model in `file` mode);
-    in `shared` and `file` mode its views are posed again under the shared model.
+    in `shared` and `file` mode its views are posed again under the shared model. In the other modes a
+    `file_shared` is the joint solve the caller made ahead (`joint_model_of` the same used views, with
+    `resample` in `shared` mode and 0 in `per_location`), used instead of solving it again.
     With `workers` > 1 the joint model's jackknife and the locations (each independent of the others once
     the shared model is known) run on that many threads; every figure is the same to the bit.
     """
@@ -232,8 +250,10 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options:
     else:
         # The joint solve is the reference of the consistency check in per_location mode too (no resampling
         # there: the check's σ is dominated by the location's own).
-        shared = joint_model(board, outcomes, options, resample if mode == "shared" else 0, workers) \
-            if len(_image_based(outcomes)) >= 2 or mode == "shared" else None
+        shared = None
+        if joint_wanted(mode, len(_image_based(outcomes))):
+            shared = file_shared if file_shared is not None else joint_model(
+                board, outcomes, options, resample if mode == "shared" else 0, workers)
 
     def one(o: LocationResult) -> LocationResult:
         return _under_mode(mode, board, o, shared) if o.source == "images" else o
