@@ -1,0 +1,103 @@
+"""The import solves the joint model from its detections as soon as they are all in, beside the last locations'
+own solves (`import_run._JointAhead`), and `apply_mode` takes that model instead of solving it again: the same
+rows to the bit as solving it after the own solves; a model whose views the own solves did not use is dropped."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from concurrent.futures import Future
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+from sqlalchemy import inspect, text
+
+from vantage.core.result import ViewResult
+from vantage.services import import_run, importer
+from vantage.services import intrinsics as intrinsics_svc
+from vantage.settings import Settings
+from vantage.store import migrate
+from vantage.store.db import make_engine, make_session_factory
+
+
+def _import_rows(root: Path, zip_path: Path) -> list[str]:
+    """Import `zip_path` (1 worker) into a fresh SQLite database and data folder under `root`; every stored row
+    but the job's (times left out)."""
+    settings = Settings(data_dir=root, database_url=None, workers=1)
+    settings.ensure_data_dir()
+    migrate.upgrade(settings.resolved_database_url)
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        factory = make_session_factory(engine)
+        upload = importer.new_upload_path(settings)
+        shutil.copyfile(zip_path, upload)
+        with factory() as db, db.begin():
+            ticket = importer.start_import(db, settings, upload)
+        importer.run_import(factory, settings, ticket, lambda *a, **k: None)
+        rows = []
+        with engine.connect() as conn:
+            for table in sorted(inspect(engine).get_table_names()):
+                if table in ("alembic_version", "job"):
+                    continue
+                for row in conn.execute(text(f'SELECT * FROM "{table}" ORDER BY 1')).mappings():
+                    rows.append(f"{table} " + json.dumps({k: v for k, v in row.items() if not k.endswith("_at")},
+                                                         sort_keys=True, default=str))
+        return rows
+    finally:
+        engine.dispose()
+
+
+def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
+        tmp_path, simulated, monkeypatch) -> None:
+    _, zip_path = simulated(locations=2, stops=5)
+    calls = {"joint_model": 0, "joint_model_of": 0}
+    joint_model, joint_model_of = intrinsics_svc.joint_model, intrinsics_svc.joint_model_of
+
+    def counted(name: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(intrinsics_svc, "joint_model", counted("joint_model", joint_model))
+    monkeypatch.setattr(intrinsics_svc, "joint_model_of", counted("joint_model_of", joint_model_of))
+    ahead = _import_rows(tmp_path / "ahead", zip_path)
+    assert calls == {"joint_model": 0, "joint_model_of": 1}  # solved once, from the detections
+
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(lambda cls, *a, **k: None))
+    calls.update(joint_model=0, joint_model_of=0)
+    after = _import_rows(tmp_path / "after", zip_path)
+    assert calls == {"joint_model": 1, "joint_model_of": 1}  # apply_mode's own joint solve
+    assert ahead == after
+    assert any(r.startswith("calibration ") for r in ahead) and any(r.startswith("view ") for r in ahead)
+
+
+@pytest.mark.parametrize("case", ["another stop", "other corners", "another location", "the solve failed"])
+def test_a_model_of_views_the_own_solves_did_not_use_is_dropped(case: str) -> None:
+    corners = np.arange(8.0).reshape(4, 2)
+    done: Future[Any] = Future()
+    sentinel = object()
+    if case == "the solve failed":
+        done.set_exception(ValueError("no convergence"))
+    else:
+        done.set_result(sentinel)
+    ahead = import_run._JointAhead({"A": [("s1", corners), ("s2", corners + 1)]}, done)
+
+    def outcome(label: str, views: list[ViewResult]) -> Any:
+        return SimpleNamespace(label=label, source="images", views=tuple(views))
+
+    same = [ViewResult(stop="s1", corners_px=corners.copy()), ViewResult(stop="s2", corners_px=corners + 1),
+            ViewResult(stop="s3", detected=False), ViewResult(stop="s4", excluded=True, corners_px=corners)]
+    imported = SimpleNamespace(label="B", source="imported", views=(ViewResult(stop="s1"),))
+    if case != "the solve failed":
+        assert ahead.model([outcome("A", same), imported]) is sentinel  # unused and imported views do not count
+    changed = {
+        "another stop": [outcome("A", [same[0], ViewResult(stop="s5", corners_px=corners + 1)])],
+        "other corners": [outcome("A", [same[0], ViewResult(stop="s2", corners_px=corners + 2)])],
+        "another location": [outcome("A", same), outcome("C", same[:1])],
+        "the solve failed": [outcome("A", same)],
+    }[case]
+    assert ahead.model(changed) is None
