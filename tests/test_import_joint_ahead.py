@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import zipfile
 from concurrent.futures import Future
 from pathlib import Path
 from types import SimpleNamespace
@@ -50,9 +51,25 @@ def _import_rows(root: Path, zip_path: Path) -> list[str]:
         engine.dispose()
 
 
+def _with_mode(zip_path: Path, mode: str, dest: Path) -> Path:
+    """A copy of `zip_path` whose session.json sets analysis.intrinsics to `mode`."""
+    with zipfile.ZipFile(zip_path) as src, zipfile.ZipFile(dest, "w") as out:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.rsplit("/", 1)[-1] == "session.json":
+                m = json.loads(data)
+                data = json.dumps({**m, "analysis": {**m.get("analysis", {}), "intrinsics": mode}}).encode()
+            out.writestr(info, data)
+    return dest
+
+
+@pytest.mark.parametrize("mode", ["shared", "per_location"])
 def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
-        tmp_path, simulated, monkeypatch) -> None:
+        tmp_path, simulated, monkeypatch, mode: str) -> None:
+    """In `shared` mode the model every location is posed under; in `per_location` the consistency check's
+    reference (no jackknife)."""
     _, zip_path = simulated(locations=2, stops=5)
+    zip_path = _with_mode(zip_path, mode, tmp_path / "session.zip")
     calls = {"joint_model": 0, "joint_model_of": 0}
     joint_model, joint_model_of = intrinsics_svc.joint_model, intrinsics_svc.joint_model_of
 
