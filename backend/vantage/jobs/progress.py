@@ -3,7 +3,13 @@ polling `GET /api/v1/jobs/{id}` see it at once, whichever machine runs the job.
 
 Each write is also the job's stage boundary for a cancellation (`jobs.cancel`): a job asked to stop (its row
 marked, or `stop` set by the runner shutting down) raises `JobCancelled` from its next progress call, and
-from every call after that."""
+from every call after that.
+
+On PostgreSQL a progress write commits without waiting for its WAL flush (`synchronous_commit` off for that
+transaction only): it is seen by readers at once all the same, and a server crash can lose at most the last
+fraction of a second of progress text, never a job's status or rows (`_begin`, the job's own commit and its
+failure are written as before). The flush it skips was most of a write's time (≈ 7 ms of 15 on a loaded
+disk), and the job's thread waited for it."""
 
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from vantage.jobs.cancel import JobCancelled, cancel_reason
@@ -21,6 +28,10 @@ from vantage.store.models import Job
 _COUNTER = re.compile(r"^(.*?)[:\s(]*(\d+)\s*/\s*(\d+)(.*)$")
 
 
+#: This transaction only: its commit returns before its WAL record is flushed (the module's docstring).
+_ASYNC_COMMIT = text("SET LOCAL synchronous_commit TO OFF")
+
+
 def stage_of(step: str) -> str:
     """The stage a step text names: the text before its "done/total" counter, or the whole text without one."""
     m = _COUNTER.match(step)
@@ -28,7 +39,10 @@ def stage_of(step: str) -> str:
 
 
 class Progress:
-    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`.
+    """Callable `progress(fraction 0..1, step text)`; writes at most every `min_interval_s`, and at once when
+    the stage changes (`stage_of` the step: a step whose counter alone moved, "detecting the board: 21/48
+    images" → "22/48", waits for the interval like a fraction does — one database write per image detected
+    would cost a job one commit per image).
 
     `guard(job)`, when set, sees the job row before each write and may raise to stop the work (a queued
     job's run that a newer run took over). `stop`, when set, is checked at every call: set, the job stops
@@ -82,16 +96,18 @@ class Progress:
         if self.cancelled is not None:
             raise JobCancelled(self.cancelled)
         with self._lock:
-            changed_step = step is not None and step != self.step
+            changed_stage = step is not None and stage_of(step) != self._current
             self.fraction = max(self.fraction, fraction)
             now = time.monotonic()
             if step is not None:
                 self.step = step
                 self._enter(step, now)
-            if not (force or changed_step or now - self._last >= self._min_interval):
+            if not (force or changed_stage or now - self._last >= self._min_interval):
                 return
             self._last = now
             with self._factory() as db, db.begin():
+                if db.get_bind().dialect.name == "postgresql":
+                    db.execute(_ASYNC_COMMIT)
                 job = db.get(Job, self._job_id)
                 if job is not None:
                     if self.guard is not None:
