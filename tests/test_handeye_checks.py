@@ -103,3 +103,14 @@ def test_drift_is_flagged_when_the_last_third_is_worse() -> None:
     assert hc.drift_check(stops, steady).status == "ok"
     drift = hc.drift_check(stops, growing)
     assert drift.status == "warn" and "warm up" in drift.action
+
+
+def test_drift_over_its_ratio_says_why_it_did_not_warn() -> None:
+    rising = np.linspace(1.0, 3.0, 8)[:, None] * np.full((8, 3), 0.01)  # × ≈ 2.5 over 8 stops
+    few = hc.drift_check(tuple(f"{i:02d}" for i in range(8)), rising)
+    assert few.status == "ok" and few.message == "not tested: 8 stops, needs 9", few
+    small = np.linspace(1.0, 3.0, 12)[:, None] * np.full((12, 3), 0.01)  # × ≈ 2.4, growth ≈ 0.03 mm
+    gap = hc.drift_check(tuple(f"{i:02d}" for i in range(12)), small)
+    assert gap.status == "ok" and "under 0.1 mm" in gap.message and "no drift" not in gap.message, gap
+    flat = hc.drift_check(tuple(f"{i:02d}" for i in range(12)), np.full((12, 3), 0.1))
+    assert flat.message.startswith("no drift"), flat

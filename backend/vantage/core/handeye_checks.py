@@ -40,6 +40,11 @@ MIN_DISTINCT_AXES = 3
 INFLUENCE_LIMIT_SIGMA = 4.0
 #: Last-third mean error over first-third mean error above this: the rig drifted during capture.
 DRIFT_LIMIT_RATIO = 2.0
+#: Fewest stops for the drift check (three thirds of 3 stops: a third's mean of fewer is one stop's noise).
+MIN_DRIFT_STOPS = 9
+#: Least growth of the mean error (mm, last third − first third) the drift check warns on: under it a large
+#: ratio is a small error doubling, not a rig moving.
+DRIFT_MIN_GAP_MM = 0.1
 
 
 @dataclass(frozen=True)
@@ -288,19 +293,29 @@ def influence_check(stops: tuple[str, ...], loo_cam: list[NDArray[np.float64]], 
 
 
 def drift_check(stops: tuple[str, ...], errors_mm: NDArray[np.float64]) -> Check:
-    """Mean board-centre error (mm) of the last third of the stops (capture order) over the first third's."""
+    """Mean board-centre error (mm) of the last third of the stops (capture order) over the first third's;
+    `errors_mm` (n, 3) mm. It warns when the ratio exceeds `DRIFT_LIMIT_RATIO` and the error grew by more than
+    `DRIFT_MIN_GAP_MM`, with at least `MIN_DRIFT_STOPS` stops; where it does not warn, its message says which of
+    these held it back (a ratio over its limit is never called "no drift" without the reason)."""
     n = len(stops)
     k = max(n // 3, 1)
     norms = np.linalg.norm(errors_mm, axis=1)
     first, last = float(norms[:k].mean()), float(norms[-k:].mean())
     ratio = last / first if first > 0 else math.inf
     value = f"first third {first:.3g} mm, last third {last:.3g} mm (× {ratio:.3g})"
-    limit = f"× ≤ {DRIFT_LIMIT_RATIO:g}"
-    if n >= 9 and ratio > DRIFT_LIMIT_RATIO and last - first > 0.1:
-        return Check("drift", "warn", value, limit, "the error grows during the capture: the camera warming up, the "
-                     "board or the camera mount moving", "let the camera warm up before capturing, and tighten the "
-                     "mount; or calibrate from the last stops only")
-    return Check("drift", "ok", value, limit, "no drift between the first and the last third of the stops", "none")
+    limit = f"× ≤ {DRIFT_LIMIT_RATIO:g}, or a growth ≤ {DRIFT_MIN_GAP_MM:g} mm, with ≥ {MIN_DRIFT_STOPS} stops"
+    if n < MIN_DRIFT_STOPS:
+        return Check("drift", "ok", value, limit, f"not tested: {n} stops, needs {MIN_DRIFT_STOPS}", "none")
+    if ratio <= DRIFT_LIMIT_RATIO:
+        return Check("drift", "ok", value, limit, "no drift between the first and the last third of the stops",
+                     "none")
+    if last - first <= DRIFT_MIN_GAP_MM:
+        return Check("drift", "ok", value, limit,
+                     f"× {ratio:.3g} is over {DRIFT_LIMIT_RATIO:g}, but the error grew by {last - first:.3g} mm, "
+                     f"under {DRIFT_MIN_GAP_MM:g} mm: not counted as drift", "none")
+    return Check("drift", "warn", value, limit, "the error grows during the capture: the camera warming up, the "
+                 "board or the camera mount moving", "let the camera warm up before capturing, and tighten the "
+                 "mount; or calibrate from the last stops only")
 
 
 @dataclass(frozen=True)
