@@ -153,3 +153,14 @@ def test_the_headline_interval_includes_the_stated_uncertainty_of_d() -> None:
     assert lo < bare.interval_mm[0] and hi > bare.interval_mm[1]
     assert hi - r.d_mm >= 1.959 * 5.0 and r.d_mm - lo >= 1.959 * 5.0  # never narrower than σ_d alone
     assert f"{lo / 10:.1f} … {hi / 10:.1f} cm, with ± 5 mm (1σ) for the measured d" in r.summary
+
+
+def test_both_sides_choosing_the_same_filter_is_not_called_unsettled() -> None:
+    """The nearest study's own indecision (candidates within its noise) is not a disagreement between the sides."""
+    r = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×1", 1, ("mean×2",))},
+                        LOC4={"frames": _choice("mean×1", 1, ("mean×4",))}))
+    assert r is not None and r.averaging is not None and r.averaging["filter"] == "mean×1"
+    assert len(r.averaging["from_locations"]) == 1 and not r.averaging["decisive"]
+    assert "not settled" not in r.summary and "not settled" not in r.averaging["basis"]
+    assert "on the other side of the spot, recommends the same" in r.averaging["basis"]
+    assert "within the noise of the best" in r.summary

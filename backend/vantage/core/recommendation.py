@@ -225,7 +225,9 @@ def recommend_frames(locs: list[LocationInput], d_abs_mm: float) -> dict[str, An
     its N together, from the frame-processing studies (`FrameChoice`) of the locations nearest the spot.
 
     The nearest studied location's choice; when the two studied locations either side of the spot choose
-    differently, both are named and the choice is not decisive. None without any study."""
+    differently, both are named (`from_locations`) and the choice is not decisive; when they choose the same,
+    only the nearest is named and `decisive` is its own study's (its indecision is within the noise of its
+    candidates, not a disagreement between the sides). None without any study."""
     studied = [x for x in locs if x.frames is not None]
     if not studied:
         return None
@@ -243,24 +245,27 @@ def recommend_frames(locs: list[LocationInput], d_abs_mm: float) -> dict[str, An
         lo, hi = max(below, key=lambda x: x.d_mm), min(above, key=lambda x: x.d_mm)
         other = hi if lo is first else lo
         if other is not first and other.frames is not None:
-            out["from_locations"].append(other.label)
             if other.frames.filter != fc.filter:
+                out["from_locations"].append(other.label)
                 out["decisive"] = False
                 out["basis"] += (f"; {other.label}, on the other side of the spot, recommends {other.frames.filter} "
                                  f"({other.frames.n_frames} frame{'s' if other.frames.n_frames != 1 else ''} per "
                                  "image) instead, so the choice is not settled")
+            else:
+                out["basis"] += f"; {other.label}, on the other side of the spot, recommends the same"
     return out
 
 
 def frames_sentence(frames: dict[str, Any]) -> str:
-    """The headline's sentence of `recommend_frames`: the filter and N together, and what is within the noise."""
+    """The headline's sentence of `recommend_frames`: the filter and N together, what is within the noise, and
+    "not settled" only where the studied locations either side of the spot choose different filters."""
     n = frames["n_frames"]
     text = f"Process the frames with {frames['filter']} ({n} frame{'s' if n != 1 else ''} per image"
     others = [w for w in frames.get("within_noise", []) if w != frames["filter"]]
     if others:
         text += f"; {', '.join(others)} within the noise of the best"
     text += ")"
-    if not frames["decisive"] and len(frames["from_locations"]) > 1:
+    if len(frames["from_locations"]) > 1:  # two names only where the sides choose differently
         text += f", not settled between {' and '.join(frames['from_locations'])}"
     return text + "."
 
