@@ -338,3 +338,81 @@ def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, sim
     assert rrd.static(f"/filters/{label}/raw", "EncodedImage:media_type") == ["image/png"]
     assert rrd.static(f"/filters/{label}/filtered", "EncodedImage:media_type") == ["image/png"]
     assert report["locations"][0]["best_filter"] in rrd.static(f"/filters/{label}/about", "TextDocument:text")[0]
+
+
+MEAN1, MEAN2 = parse_filters([{"kind": "mean", "n": 1}, {"kind": "mean", "n": 2}])
+
+
+def _misses(stops: tuple[str, ...]) -> Any:
+    """A detector that never finds the board in a two-frame mean (half-integer grey levels) of `stops`, told by
+    where the board is (the first corner within 3 px of that stop's true one)."""
+    firsts = [_truth_corners(*POSES[int(s)])[0] for s in stops]
+
+    def det(u8: np.ndarray, f32: np.ndarray) -> np.ndarray | None:
+        corners = detect(u8, f32)
+        two_frame = not np.allclose(f32, np.rint(f32))
+        if corners is not None and two_frame and any(np.linalg.norm(corners[0] - f) < 3.0 for f in firsts):
+            return None
+        return corners
+    return det
+
+
+def test_every_candidate_is_scored_over_the_stops_every_candidate_found() -> None:
+    """mean×2 misses the board at stop 00: mean×1 is scored without 00 too (the common set), as a study of the
+    other stops alone scores it; the criterion says 4 of 5 stops, and mean×2's note says what it found."""
+    bursts, centres = _bursts(0.0, frames=8)
+    study = filter_study(bursts, _misses(("00",)), K, DIST, BOARD, [MEAN1, MEAN2], p_reference_mm=centres,
+                         resamples=50)
+    assert study.common_stops == ("01", "02", "03", "04")
+    assert "the 4 of 5 stops where every compared candidate found the board" in study.criterion
+    mean1, mean2 = study.results
+    rest = {s: b for s, b in bursts.items() if s != "00"}
+    alone = filter_study(rest, detect, K, DIST, BOARD, [MEAN1], p_reference_mm=centres, resamples=0)
+    assert mean1.criterion_value == pytest.approx(alone.results[0].criterion_value, rel=1e-12)
+    assert mean1.detected == 20 and mean2.detected == 16  # its own images are all counted as found or not
+    assert mean2.note is not None and "found in 16 of 20 filtered images" in mean2.note
+    assert mean1.registration is not None and len(mean1.registration.stops) == 16  # 4 stops × 4 images
+
+
+def test_a_candidate_that_leaves_too_few_common_stops_is_not_compared() -> None:
+    """mean×2 misses the board at three of five stops: with it only 2 stops would be common (registration needs
+    3), so it is left out of the comparison with its reason, and mean×1 is scored on every stop."""
+    bursts, centres = _bursts(0.0, frames=8)
+    study = filter_study(bursts, _misses(("00", "01", "02")), K, DIST, BOARD, [MEAN1, MEAN2],
+                         p_reference_mm=centres, resamples=50)
+    mean1, mean2 = study.results
+    assert study.common_stops == tuple(bursts) and study.leader == MEAN1
+    assert mean2.criterion_value is None and mean2.criterion_sigma is None and mean2.registration is None
+    assert mean2.note is not None and "not compared: it found the board in all its images at 2 of 5 stops" in mean2.note
+    assert not study.decisive and "the only candidate that could be scored" in study.basis
+
+
+def test_the_criterion_ranked_is_the_printed_one_for_collinear_stops() -> None:
+    """On a line the registration fits the line (its rotation about it arbitrary), not Kabsch: the study's
+    ranking value must be that fit's mean ‖e‖, the figure its table prints."""
+    from vantage.core.filters import _overall
+    from vantage.core.registration import register
+
+    rng = np.random.default_rng(5)
+    line = np.outer(np.linspace(-200.0, 200.0, 12), [0.6, 0.8, 0.0]) + [10.0, 20.0, 900.0]
+    c = line + rng.normal(0.0, 0.05, line.shape)
+    p = line @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]).T + rng.normal(0.0, 0.05, line.shape)
+    reg = register(c, p, allow_degenerate=True)
+    assert reg.degenerate
+    assert _overall(c, p) == pytest.approx(reg.overall_mm, rel=1e-12)
+
+
+def test_within_the_noise_is_the_paired_interval_of_the_difference_reaching_zero() -> None:
+    """Constructed draws: A is 0.009 mm worse with an unsteady difference (its 95 % interval reaches 0: within),
+    B 0.002 mm worse with a steady one (interval 0.0015…0.0025 mm: outside) — the reference is the paired
+    difference, not the row's own σ, so B is outside though nearer."""
+    from vantage.core.filters import _within_noise
+
+    rng = np.random.default_rng(1)
+    lead = rng.normal(0.28, 0.01, 400)
+    a = lead + rng.normal(0.009, 0.006, 400)
+    b = lead + rng.normal(0.002, 0.00025, 400)
+    L, A, B = parse_filters([{"kind": "mean", "n": 8}, {"kind": "mean", "n": 1}, {"kind": "mean", "n": 2}])
+    within = _within_noise([L, A, B], L, {L: lead, A: a, B: b}, True, 0.95)
+    assert within == {L: True, A: True, B: False}
+    assert np.quantile(a - lead, 0.025) <= 0.0 < np.quantile(b - lead, 0.025)  # the stated rule, by hand

@@ -24,10 +24,21 @@ the location's camera model (that pass: `vantage.core.filter_groups`), and repor
   time measured on the machine that runs the study (`measure_cost=True`) is carried only as information
   (`measured_ms`) and enters no decision.
 
-Choice: the candidate with the least criterion is the *leader*. Every candidate whose paired bootstrap
-interval of (its criterion − the leader's) contains 0 is "within the noise" of the leader; the
+The same images for every candidate: the criterion of every candidate is taken over the *common set*
+(`common_stops`), the stops where every compared candidate found the board in all the images it made there,
+so no candidate is scored on an easier subset; how many stops that is is part of the criterion's text. A
+candidate that finds the board less often says so as a separate fact (its note: "found in 12 of 24 filtered
+images"); if the common set would be too small to score (fewer than 3 referenced stops), the candidate that
+found the fewest stops is left out of the comparison, with its reason, until it is not. The criterion is the
+one the table prints: the registration's own fit (the line fit for collinear stops, as `register`).
+
+Choice: the candidate with the least criterion is the *leader*. "Within the noise" of the leader means: the
+95 % (`confidence`) paired bootstrap interval of (its criterion − the leader's), over the same resampled
+stops, reaches 0 — its lower end is ≤ 0, so the data do not show it worse. The reference is that paired
+difference, not a row's own ±σ (most of which the pairing cancels): a candidate with a small but steady
+difference can be outside the noise while one with a larger but unsteady difference is inside. The
 recommendation is the cheapest (by the cost model) of the leader and those (never a winner by noise), and
-`decisive` says whether the leader beats the runner-up by more than the noise.
+`decisive` says whether the leader beats every other candidate by more than the noise.
 """
 
 from __future__ import annotations
@@ -70,7 +81,15 @@ from vantage.core.filter_specs import (
     spec_from_dict,
     to_dicts,
 )
-from vantage.core.registration import Method, Registration, kabsch, register
+from vantage.core.registration import (
+    COLLINEAR_RATIO,
+    Method,
+    Registration,
+    centred_singular_values,
+    kabsch,
+    line_fit,
+    register,
+)
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
 __all__ = [
@@ -121,6 +140,7 @@ class FilterStudy:
     confidence: float
     cost_model: str = COST_MODEL
     measured_decode_ms: float | None = None  # timed on this machine (information only)
+    common_stops: tuple[str, ...] = ()  # the stops every compared candidate is scored on (`common_stops`)
 
 
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
@@ -136,8 +156,14 @@ def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
 
 
 def _overall(centres: NDArray[np.float64], ref: NDArray[np.float64]) -> float:
-    """Overall error (mean ‖e‖, mm) of the closed-form (Kabsch) fit of `centres` onto `ref`, (n, 3) mm."""
-    R, t = kabsch(centres, ref)
+    """Overall error (mean ‖e‖, mm) of the closed-form fit of `centres` onto `ref`, (n, 3) mm, as `register`
+    fits them: Kabsch, or for (nearly) collinear centres (s2/s1 < `COLLINEAR_RATIO`) the line fit, so the
+    criterion the study ranks by is the one its table prints."""
+    sv = centred_singular_values(centres)
+    if sv[0] <= 0.0 or sv[1] / sv[0] < COLLINEAR_RATIO:
+        R, t = line_fit(centres, ref)
+    else:
+        R, t = kabsch(centres, ref)
     return float(np.mean(np.linalg.norm(centres @ R.T + t - ref, axis=1)))
 
 
@@ -192,11 +218,14 @@ def filter_study(
         del frames
 
     stops = list(bursts)
-    crit = _Criterion(sums, p_reference_mm)
-    point = {c: crit.value(c, stops) for c in candidates}
+    common, left_out = common_stops(sums, candidates, stops, p_reference_mm)
+    crit = _Criterion(sums, p_reference_mm, common, len(stops))
+    point = {c: None if c in left_out else crit.value(c, stops) for c in candidates}
     rng = np.random.default_rng(seed)
-    draws = [list(rng.choice(stops, size=len(stops), replace=True)) for _ in range(resamples)] if len(stops) > 1 else []
-    boot = {c: np.array([np.nan if (v := crit.value(c, d)) is None else v for d in draws]) for c in candidates}
+    draws = ([list(rng.choice(common, size=len(common), replace=True)) for _ in range(resamples)]
+             if len(common) > 1 else [])
+    boot = {c: np.array([np.nan if c in left_out or (v := crit.value(c, d)) is None else v for d in draws])
+            for c in candidates}
     costs = {c: cost_ops_per_px(c) for c in candidates}
     scored = [c for c in candidates if point[c] is not None]
     leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
@@ -204,9 +233,39 @@ def filter_study(
     close = [c for c in scored if within.get(c)]
     best, decisive, basis = choose(leader, close, point, crit.criterion(reference), confidence, bool(draws))
     results = [_result(c, crit, stops, point[c], boot[c], within.get(c, False), costs[c], measured.get(c),
-                       method, allow_degenerate) for c in candidates]
+                       method, allow_degenerate, left_out.get(c)) for c in candidates]
     return FilterStudy(tuple(results), crit.criterion(reference), reference if crit.with_ref else None, leader, best,
-                       decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
+                       decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode,
+                       tuple(common))
+
+
+def found_stops(a: CandidateSums, stops: Sequence[str]) -> list[str]:
+    """The stops of `stops` where the candidate of sums `a` made filtered images and found the board in every
+    one of them (a stop where it found the board in some only is not one it found: scoring it there would
+    score it on its easier images)."""
+    return [s for s in stops if a.groups_per_stop.get(s, 0) > 0 and len(a.centres.get(s, ())) == a.groups_per_stop[s]]
+
+
+def common_stops(sums: Mapping[FilterSpec, CandidateSums], candidates: Sequence[FilterSpec], stops: Sequence[str],
+                 p_reference_mm: Mapping[str, ArrayLike] | None) -> tuple[list[str], dict[FilterSpec, str]]:
+    """(the common set: the stops, in `stops` order, where every compared candidate found the board in all its
+    images; candidate → why it is not compared). Every candidate that made images is compared, so all are
+    scored on the same images; while the common set is too small to score (fewer than 3 stops with a
+    reference point, or none without reference points), the candidate that found the fewest stops (then the
+    fewest images, then the later in `candidates`) is left out of the comparison, with the reason."""
+    found = {c: found_stops(sums[c], stops) for c in candidates}
+    compared = [c for c in candidates if sums[c].groups > 0]
+    left_out: dict[FilterSpec, str] = {}
+    need = 3 if p_reference_mm is not None else 1
+    while True:
+        common = [s for s in stops if all(s in found[c] for c in compared)]
+        usable = [s for s in common if p_reference_mm is None or s in p_reference_mm]
+        if len(usable) >= need or len(compared) <= 1:
+            return common, left_out
+        worst = min(compared, key=lambda c: (len(found[c]), sums[c].detected, -candidates.index(c)))
+        compared.remove(worst)
+        left_out[worst] = (f"not compared: it found the board in all its images at {len(found[worst])} of "
+                           f"{len(stops)} stops, too few in common with the other candidates to score them all")
 
 
 class _Criterion:
@@ -214,23 +273,26 @@ class _Criterion:
     reference points, the overall detection error (mm) of one registration of every group centre (camera
     frame, mm) to its stop's reference point (mm); without, the pooled pose scatter (mm)."""
 
-    def __init__(self, sums: Mapping[FilterSpec, CandidateSums], p_reference_mm: Mapping[str, ArrayLike] | None
-                 ) -> None:
+    def __init__(self, sums: Mapping[FilterSpec, CandidateSums], p_reference_mm: Mapping[str, ArrayLike] | None,
+                 common: Sequence[str], n_stops: int) -> None:
         self.sums = sums
         self.with_ref = p_reference_mm is not None
         self.refs: Mapping[str, ArrayLike] = p_reference_mm or {}
+        self.common = frozenset(common)  # every candidate is scored on these stops only (`common_stops`)
+        self.n_stops = n_stops
 
     def criterion(self, reference: str) -> str:
-        """The criterion in words, naming the `reference` ("tracker", "robot")."""
+        """The criterion in words, naming the `reference` ("tracker", "robot") and the common set's size."""
+        where = f"the {len(self.common)} of {self.n_stops} stops where every compared candidate found the board"
         if self.with_ref:
-            return (f"least overall detection error (mean ‖e‖ over the filtered images, mm, after registration "
-                    f"to the {reference})")
-        return "least pose scatter (RMS spread of the board centre over a stop's filtered images, mm)"
+            return (f"least overall detection error (mean ‖e‖ over the filtered images of {where}, mm, after "
+                    f"registration to the {reference})")
+        return f"least pose scatter (RMS spread of the board centre over a stop's filtered images, {where}, mm)"
 
     def stops_with_ref(self, c: FilterSpec, sample: Sequence[str]) -> list[str]:
-        """The stops of `sample` where `c` found the board and that have a reference point."""
+        """The stops of `sample` in the common set where `c` found the board and that have a reference point."""
         a = self.sums[c]
-        return [s for s in sample if s in a.centres and s in self.refs]
+        return [s for s in sample if s in self.common and s in a.centres and s in self.refs]
 
     def points(self, c: FilterSpec, sample: Sequence[str]
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
@@ -238,7 +300,7 @@ class _Criterion:
         "stop#k.g" (k: the place in `sample`, g: the group)."""
         a, cs, ps, ids = self.sums[c], [], [], []
         for k, s in enumerate(sample):
-            if s in a.centres and s in self.refs:
+            if s in self.common and s in a.centres and s in self.refs:
                 ref = np.asarray(self.refs[s], dtype=np.float64)
                 for g, centre in enumerate(a.centres[s]):
                     cs.append(centre)
@@ -254,8 +316,8 @@ class _Criterion:
                 return None
             cs, ps, _ = self.points(c, sample)
             return _overall(cs, ps)
-        ss = sum(a.pose_ss.get(s, 0.0) for s in sample)
-        dof = sum(a.pose_dof.get(s, 0) for s in sample)
+        ss = sum(a.pose_ss.get(s, 0.0) for s in sample if s in self.common)
+        dof = sum(a.pose_dof.get(s, 0) for s in sample if s in self.common)
         return math.sqrt(ss / dof) if dof else None
 
 
@@ -282,7 +344,7 @@ def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method:
     `notes`) with fewer than 3 referenced stops or degenerate geometry."""
     have = crit.stops_with_ref(c, stops)
     if len(have) < 3:
-        notes.append(f"only {len(have)} stops detected with this filter; registration needs 3")
+        notes.append(f"only {len(have)} stops detected with this filter among the common set; registration needs 3")
         return None
     cs, ps, ids = crit.points(c, stops)
     try:
@@ -294,17 +356,21 @@ def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method:
 
 
 def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float | None, boot: NDArray[Any],
-            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool
-            ) -> FilterResult:
-    """The figures of candidate `c` (module docstring) from its sums, its criterion over every stop (`point`,
-    mm) and its bootstrap draws (`boot`, mm; NaN: not computable in that draw)."""
+            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool,
+            left_out: str | None = None) -> FilterResult:
+    """The figures of candidate `c` (module docstring) from its sums, its criterion over the common set
+    (`point`, mm; None when `left_out` says why it is not compared) and its bootstrap draws (`boot`, mm; NaN:
+    not computable in that draw). Its scatters and reprojection RMS are over all its own images."""
     a = crit.sums[c]
     notes = []
     if a.short:
         notes.append(f"left out at stops with fewer than {c.n_frames} frames: {a.short}")
     if a.groups and a.detected < a.groups:
         notes.append(f"the board was found in {a.detected} of {a.groups} filtered images")
-    reg = _registration(c, crit, stops, method, allow_degenerate, notes) if crit.with_ref else None
+    if left_out:
+        notes.append(left_out)
+    reg = (_registration(c, crit, stops, method, allow_degenerate, notes) if crit.with_ref and not left_out
+           else None)
     pose_dof = sum(a.pose_dof.values())
     shifts = [d[seen(d)] for d in a.mean_corners.values()]  # the ids every group and the whole mean show
     shifts = [d for d in shifts if len(d)]
@@ -316,7 +382,7 @@ def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float 
         reproj_rms_px=math.sqrt(a.reproj_ss / a.reproj_count) if a.reproj_count else None,
         corner_shift_px=(float(np.sqrt(np.mean(np.sum(np.concatenate(shifts) ** 2, axis=1)))) if shifts else None),
         registration=reg,
-        criterion_value=reg.overall_mm if (crit.with_ref and reg is not None) else point,
+        criterion_value=None if left_out else (reg.overall_mm if (crit.with_ref and reg is not None) else point),
         criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
         cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
         within_noise_of_leader=within, note="; ".join(notes) or None,
@@ -350,12 +416,17 @@ def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mappin
 
     The recommendation is the cheapest of `close` by the cost model (`cost_ops_per_px`; ties to the smaller
     criterion, then the name): a pure function of its arguments, so the same study always gives the same
-    choice. Decisive: the leader alone is within its own noise."""
+    choice. Decisive: the leader alone is within its own noise, and at least one other candidate was scored
+    (a leader compared with nothing is not decisive)."""
     if leader is None or not close:
         return None, False, "no candidate could be scored (too few detected stops)"
     best = min(close, key=lambda c: (cost_ops_per_px(c), point[c] if point[c] is not None else math.inf, c.name))
-    decisive = len(close) == 1
+    scored = [c for c, v in point.items() if v is not None]
+    decisive = len(close) == 1 and len(scored) > 1
     lead = f"{leader.name} ({frames_text(leader)}) has the {criterion.split(' (')[0]} ({point[leader]:.4f} mm)"
+    if len(scored) == 1:
+        return best, False, (f"{leader.name} ({frames_text(leader)}) is the only candidate that could be scored "
+                             f"({point[leader]:.4f} mm): nothing was compared with it")
     if not resampled:
         return best, decisive, f"{lead}; one stop only, so no uncertainty: treat the choice as unconfirmed"
     if decisive:
