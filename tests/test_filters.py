@@ -402,17 +402,21 @@ def test_the_criterion_ranked_is_the_printed_one_for_collinear_stops() -> None:
     assert _overall(c, p) == pytest.approx(reg.overall_mm, rel=1e-12)
 
 
-def test_within_the_noise_is_the_paired_interval_of_the_difference_reaching_zero() -> None:
-    """Constructed draws: A is 0.009 mm worse with an unsteady difference (its 95 % interval reaches 0: within),
-    B 0.002 mm worse with a steady one (interval 0.0015…0.0025 mm: outside) — the reference is the paired
-    difference, not the row's own σ, so B is outside though nearer."""
+def test_a_candidate_worse_than_one_shown_worse_is_never_within_the_noise() -> None:
+    """The burst session's LOC3 read mean×1 (0.0538 mm) 'within the noise' of the leader (0.0407) beside mean×2
+    (0.0496) outside it: mean×1's own difference from the leader is noisier (fewer frames shared), so its
+    interval reached 0. Constructed draws of that case: down the criterion order, the marks stop at the first
+    candidate shown worse than the leader."""
     from vantage.core.filters import _within_noise
 
-    rng = np.random.default_rng(1)
-    lead = rng.normal(0.28, 0.01, 400)
-    a = lead + rng.normal(0.009, 0.006, 400)
-    b = lead + rng.normal(0.002, 0.00025, 400)
-    L, A, B = parse_filters([{"kind": "mean", "n": 8}, {"kind": "mean", "n": 1}, {"kind": "mean", "n": 2}])
-    within = _within_noise([L, A, B], L, {L: lead, A: a, B: b}, True, 0.95)
-    assert within == {L: True, A: True, B: False}
-    assert np.quantile(a - lead, 0.025) <= 0.0 < np.quantile(b - lead, 0.025)  # the stated rule, by hand
+    rng = np.random.default_rng(2)
+    lead = rng.normal(0.0407, 0.010, 400)
+    near = lead + rng.normal(0.0017, 0.004, 400)  # unsteady: within
+    m2 = lead + rng.normal(0.0089, 0.0015, 400)  # steadily worse than the leader: outside
+    m1 = lead + rng.normal(0.0131, 0.012, 400)  # worse than mean×2 but unsteady against the leader
+    L, N, M1, M2 = parse_filters([{"kind": "median", "n": 8}, {"kind": "mean", "n": 8}, {"kind": "mean", "n": 1},
+                                  {"kind": "mean", "n": 2}])
+    boot = {L: lead, N: near, M1: m1, M2: m2}
+    assert np.quantile(m1 - lead, 0.025) <= 0.0 < np.quantile(m2 - lead, 0.025)  # alone, m1 would read "within"
+    ahead = {L: (0.0407, 9.0), N: (0.0424, 9.0), M2: (0.0496, 3.0), M1: (0.0538, 2.0)}
+    assert _within_noise([L, N, M1, M2], L, boot, True, 0.95, ahead) == {L: True, N: True, M1: False, M2: False}

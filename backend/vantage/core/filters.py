@@ -32,13 +32,15 @@ images"); if the common set would be too small to score (fewer than 3 referenced
 found the fewest stops is left out of the comparison, with its reason, until it is not. The criterion is the
 one the table prints: the registration's own fit (the line fit for collinear stops, as `register`).
 
-Choice: the candidate with the least criterion is the *leader*. "Within the noise" of the leader means: the
+Choice: the candidate with the least criterion is the *leader*. "Within the noise" of the leader: going
+down the candidates by criterion, each is within until the first the data show worse than the leader — its
 95 % (`confidence`) paired bootstrap interval of (its criterion − the leader's), over the same resampled
-stops, reaches 0 — its lower end is ≤ 0, so the data do not show it worse. The reference is that paired
-difference, not a row's own ±σ (most of which the pairing cancels): a candidate with a small but steady
-difference can be outside the noise while one with a larger but unsteady difference is inside. The
-recommendation is the cheapest (by the cost model) of the leader and those (never a winner by noise), and
-`decisive` says whether the leader beats every other candidate by more than the noise.
+stops, lies above 0 — and from that one on none is. The reference is the paired difference from the leader,
+not a row's own ±σ (most of which the pairing cancels); and a candidate with a larger criterion than one
+shown worse is never within the noise, even when its own difference is noisier (fewer shared frames): the
+marks follow the printed criterion. The recommendation is the cheapest (by the cost model) of the leader and
+those (never a winner by noise), and `decisive` says whether the leader beats every other scored candidate by
+more than the noise.
 """
 
 from __future__ import annotations
@@ -229,7 +231,8 @@ def filter_study(
     costs = {c: cost_ops_per_px(c) for c in candidates}
     scored = [c for c in candidates if point[c] is not None]
     leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
-    within = _within_noise(scored, leader, boot, bool(draws), confidence)
+    ahead = {c: (point[c], costs[c]) for c in scored}  # the leader's order: criterion, then cost
+    within = _within_noise(scored, leader, boot, bool(draws), confidence, ahead)
     close = [c for c in scored if within.get(c)]
     best, decisive, basis = choose(leader, close, point, crit.criterion(reference), confidence, bool(draws))
     results = [_result(c, crit, stops, point[c], boot[c], within.get(c, False), costs[c], measured.get(c),
@@ -322,19 +325,26 @@ class _Criterion:
 
 
 def _within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],
-                  resampled: bool, confidence: float) -> dict[FilterSpec, bool]:
-    """Candidate → whether its paired bootstrap interval of (criterion − the leader's, mm) at `confidence`
-    reaches 0 (at least 10 finite draws); the leader is within its own noise, and without draws only it."""
+                  resampled: bool, confidence: float, ahead: Mapping[FilterSpec, tuple[Any, ...]] | None = None
+                  ) -> dict[FilterSpec, bool]:
+    """Candidate → whether it is within the noise of the leader (module docstring). Down the order of `ahead`
+    (criterion, then cost; default: the order of `scored`), each candidate is within until the first whose paired
+    bootstrap interval at `confidence` of (its criterion − the leader's, mm) lies above 0 (lower end > 0, or
+    fewer than 10 finite draws): that one and every candidate after it are not — a candidate worse than one the
+    data show worse is never within the noise. The leader is within its own noise, and without draws only it."""
     alpha = (1.0 - confidence) / 2.0
+    order = sorted(scored, key=lambda c: ahead[c]) if ahead is not None else list(scored)
     within: dict[FilterSpec, bool] = {}
-    for c in scored:
+    shown_worse = False
+    for c in order:
         if c == leader or not resampled:
             within[c] = c == leader
             continue
         assert leader is not None  # scored is not empty
         diff = boot[c] - boot[leader]
         diff = diff[np.isfinite(diff)]
-        within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
+        shown_worse = shown_worse or not (diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
+        within[c] = not shown_worse
     return within
 
 
