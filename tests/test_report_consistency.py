@@ -216,9 +216,21 @@ def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, si
         # the figure the basis sentence cites is the leader's printed criterion
         leader = next(row for row in fs["rows"] if row["is_leader"])
         assert f"({leader['criterion_value']:.4f} mm)" in fs["basis"] and fs["basis"] in text
+        # the leader is the least printed criterion, every row scored on the same stops (said in the criterion),
+        # and the within-the-noise marks follow the printed criterion: none within is worse than one outside
+        scored = [row for row in fs["rows"] if row["criterion_value"] is not None]
+        assert leader["criterion_value"] == min(row["criterion_value"] for row in scored)
+        assert "stops where every compared candidate found the board" in fs["criterion"]
+        inside = [row["criterion_value"] for row in scored if row["within_noise"]]
+        outside = [row["criterion_value"] for row in scored if not row["within_noise"]]
+        assert not outside or max(inside) <= min(outside), (label, inside, outside)
     # the frame processing of the recommended spot: one filter and its N, the same in every place
     fr = report["filter_recommendation"]
     assert fr is not None and fr == (report["recommendation"] or {}).get("averaging", fr)
+    # "not settled" only where the two locations either side of the spot choose different filters
+    assert ("not settled" in fr["basis"]) == (len(fr["from_locations"]) == 2)
+    assert ("not settled" in text.split("Frame processing for the recommended spot")[0]) == (
+        len(fr["from_locations"]) == 2)
     assert f"Frame processing for the recommended spot: {fr['filter']}, N = {fr['n_frames']}" in text
     if report["recommendation"] and report["recommendation"]["averaging"]:
         assert _text(page, "rec-averaging").startswith(f"{fr['filter']}, N = {fr['n_frames']} frame")
