@@ -407,7 +407,7 @@ def test_a_candidate_worse_than_one_shown_worse_is_never_within_the_noise() -> N
     (0.0496) outside it: mean×1's own difference from the leader is noisier (fewer frames shared), so its
     interval reached 0. Constructed draws of that case: down the criterion order, the marks stop at the first
     candidate shown worse than the leader."""
-    from vantage.core.filters import _within_noise
+    from vantage.core.filter_choice import within_noise as _within_noise
 
     rng = np.random.default_rng(2)
     lead = rng.normal(0.0407, 0.010, 400)
