@@ -24,10 +24,23 @@ the location's camera model (that pass: `vantage.core.filter_groups`), and repor
   time measured on the machine that runs the study (`measure_cost=True`) is carried only as information
   (`measured_ms`) and enters no decision.
 
-Choice: the candidate with the least criterion is the *leader*. Every candidate whose paired bootstrap
-interval of (its criterion − the leader's) contains 0 is "within the noise" of the leader; the
-recommendation is the cheapest (by the cost model) of the leader and those (never a winner by noise), and
-`decisive` says whether the leader beats the runner-up by more than the noise.
+The same images for every candidate: the criterion of every candidate is taken over the *common set*
+(`common_stops`), the stops where every compared candidate found the board in all the images it made there,
+so no candidate is scored on an easier subset; how many stops that is is part of the criterion's text. A
+candidate that finds the board less often says so as a separate fact (its note: "found in 12 of 24 filtered
+images"); if the common set would be too small to score (fewer than 3 referenced stops), the candidate that
+found the fewest stops is left out of the comparison, with its reason, until it is not. The criterion is the
+one the table prints: the registration's own fit (the line fit for collinear stops, as `register`).
+
+Choice: the candidate with the least criterion is the *leader*. "Within the noise" of the leader: going
+down the candidates by criterion, each is within until the first the data show worse than the leader — its
+95 % (`confidence`) paired bootstrap interval of (its criterion − the leader's), over the same resampled
+stops, lies above 0 — and from that one on none is. The reference is the paired difference from the leader,
+not a row's own ±σ (most of which the pairing cancels); and a candidate with a larger criterion than one
+shown worse is never within the noise, even when its own difference is noisier (fewer shared frames): the
+marks follow the printed criterion. The recommendation is the cheapest (by the cost model) of the leader and
+those (never a winner by noise), and `decisive` says whether the leader beats every other scored candidate by
+more than the noise.
 """
 
 from __future__ import annotations
@@ -50,6 +63,7 @@ from vantage.core.averaging import (
     seen,
 )
 from vantage.core.board import Board
+from vantage.core.filter_choice import choose, common_stops, frames_text, within_noise
 from vantage.core.filter_groups import Camera, CandidateSums, add_stop
 from vantage.core.filter_specs import (
     COST_FRAME_PX,
@@ -70,13 +84,22 @@ from vantage.core.filter_specs import (
     spec_from_dict,
     to_dicts,
 )
-from vantage.core.registration import Method, Registration, kabsch, register
+from vantage.core.registration import (
+    COLLINEAR_RATIO,
+    Method,
+    Registration,
+    centred_singular_values,
+    kabsch,
+    line_fit,
+    register,
+)
 from vantage.errors import DegenerateGeometryError, InvalidInputError
 
 __all__ = [
     "COST_FRAME_PX", "COST_MODEL", "DEFAULT_FILTERS", "KINDS", "MAX_FRAMES", "REFERENCE_NS_PER_OP", "SPATIAL",
     "SPATIAL_PARAMS", "TEMPORAL", "FilterResult", "FilterSpec", "FilterStudy", "averaging_of", "choose",
-    "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study", "frames_text", "median_frames",
+    "common_stops", "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study", "frames_text",
+    "median_frames", "within_noise",
     "parse_filters", "spec_from_dict", "to_dicts",
 ]
 
@@ -121,6 +144,7 @@ class FilterStudy:
     confidence: float
     cost_model: str = COST_MODEL
     measured_decode_ms: float | None = None  # timed on this machine (information only)
+    common_stops: tuple[str, ...] = ()  # the stops every compared candidate is scored on (`common_stops`)
 
 
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
@@ -136,8 +160,14 @@ def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
 
 
 def _overall(centres: NDArray[np.float64], ref: NDArray[np.float64]) -> float:
-    """Overall error (mean ‖e‖, mm) of the closed-form (Kabsch) fit of `centres` onto `ref`, (n, 3) mm."""
-    R, t = kabsch(centres, ref)
+    """Overall error (mean ‖e‖, mm) of the closed-form fit of `centres` onto `ref`, (n, 3) mm, as `register`
+    fits them: Kabsch, or for (nearly) collinear centres (s2/s1 < `COLLINEAR_RATIO`) the line fit, so the
+    criterion the study ranks by is the one its table prints."""
+    sv = centred_singular_values(centres)
+    if sv[0] <= 0.0 or sv[1] / sv[0] < COLLINEAR_RATIO:
+        R, t = line_fit(centres, ref)
+    else:
+        R, t = kabsch(centres, ref)
     return float(np.mean(np.linalg.norm(centres @ R.T + t - ref, axis=1)))
 
 
@@ -192,21 +222,26 @@ def filter_study(
         del frames
 
     stops = list(bursts)
-    crit = _Criterion(sums, p_reference_mm)
-    point = {c: crit.value(c, stops) for c in candidates}
+    common, left_out = common_stops(sums, candidates, stops, p_reference_mm)
+    crit = _Criterion(sums, p_reference_mm, common, len(stops))
+    point = {c: None if c in left_out else crit.value(c, stops) for c in candidates}
     rng = np.random.default_rng(seed)
-    draws = [list(rng.choice(stops, size=len(stops), replace=True)) for _ in range(resamples)] if len(stops) > 1 else []
-    boot = {c: np.array([np.nan if (v := crit.value(c, d)) is None else v for d in draws]) for c in candidates}
+    draws = ([list(rng.choice(common, size=len(common), replace=True)) for _ in range(resamples)]
+             if len(common) > 1 else [])
+    boot = {c: np.array([np.nan if c in left_out or (v := crit.value(c, d)) is None else v for d in draws])
+            for c in candidates}
     costs = {c: cost_ops_per_px(c) for c in candidates}
     scored = [c for c in candidates if point[c] is not None]
     leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
-    within = _within_noise(scored, leader, boot, bool(draws), confidence)
+    ahead = {c: (point[c], costs[c]) for c in scored}  # the leader's order: criterion, then cost
+    within = within_noise(scored, leader, boot, bool(draws), confidence, ahead)
     close = [c for c in scored if within.get(c)]
     best, decisive, basis = choose(leader, close, point, crit.criterion(reference), confidence, bool(draws))
     results = [_result(c, crit, stops, point[c], boot[c], within.get(c, False), costs[c], measured.get(c),
-                       method, allow_degenerate) for c in candidates]
+                       method, allow_degenerate, left_out.get(c)) for c in candidates]
     return FilterStudy(tuple(results), crit.criterion(reference), reference if crit.with_ref else None, leader, best,
-                       decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode)
+                       decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode,
+                       tuple(common))
 
 
 class _Criterion:
@@ -214,23 +249,26 @@ class _Criterion:
     reference points, the overall detection error (mm) of one registration of every group centre (camera
     frame, mm) to its stop's reference point (mm); without, the pooled pose scatter (mm)."""
 
-    def __init__(self, sums: Mapping[FilterSpec, CandidateSums], p_reference_mm: Mapping[str, ArrayLike] | None
-                 ) -> None:
+    def __init__(self, sums: Mapping[FilterSpec, CandidateSums], p_reference_mm: Mapping[str, ArrayLike] | None,
+                 common: Sequence[str], n_stops: int) -> None:
         self.sums = sums
         self.with_ref = p_reference_mm is not None
         self.refs: Mapping[str, ArrayLike] = p_reference_mm or {}
+        self.common = frozenset(common)  # every candidate is scored on these stops only (`common_stops`)
+        self.n_stops = n_stops
 
     def criterion(self, reference: str) -> str:
-        """The criterion in words, naming the `reference` ("tracker", "robot")."""
+        """The criterion in words, naming the `reference` ("tracker", "robot") and the common set's size."""
+        where = f"the {len(self.common)} of {self.n_stops} stops where every compared candidate found the board"
         if self.with_ref:
-            return (f"least overall detection error (mean ‖e‖ over the filtered images, mm, after registration "
-                    f"to the {reference})")
-        return "least pose scatter (RMS spread of the board centre over a stop's filtered images, mm)"
+            return (f"least overall detection error (mean ‖e‖ over the filtered images of {where}, mm, after "
+                    f"registration to the {reference})")
+        return f"least pose scatter (RMS spread of the board centre over a stop's filtered images, {where}, mm)"
 
     def stops_with_ref(self, c: FilterSpec, sample: Sequence[str]) -> list[str]:
-        """The stops of `sample` where `c` found the board and that have a reference point."""
+        """The stops of `sample` in the common set where `c` found the board and that have a reference point."""
         a = self.sums[c]
-        return [s for s in sample if s in a.centres and s in self.refs]
+        return [s for s in sample if s in self.common and s in a.centres and s in self.refs]
 
     def points(self, c: FilterSpec, sample: Sequence[str]
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
@@ -238,7 +276,7 @@ class _Criterion:
         "stop#k.g" (k: the place in `sample`, g: the group)."""
         a, cs, ps, ids = self.sums[c], [], [], []
         for k, s in enumerate(sample):
-            if s in a.centres and s in self.refs:
+            if s in self.common and s in a.centres and s in self.refs:
                 ref = np.asarray(self.refs[s], dtype=np.float64)
                 for g, centre in enumerate(a.centres[s]):
                     cs.append(centre)
@@ -254,26 +292,9 @@ class _Criterion:
                 return None
             cs, ps, _ = self.points(c, sample)
             return _overall(cs, ps)
-        ss = sum(a.pose_ss.get(s, 0.0) for s in sample)
-        dof = sum(a.pose_dof.get(s, 0) for s in sample)
+        ss = sum(a.pose_ss.get(s, 0.0) for s in sample if s in self.common)
+        dof = sum(a.pose_dof.get(s, 0) for s in sample if s in self.common)
         return math.sqrt(ss / dof) if dof else None
-
-
-def _within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],
-                  resampled: bool, confidence: float) -> dict[FilterSpec, bool]:
-    """Candidate → whether its paired bootstrap interval of (criterion − the leader's, mm) at `confidence`
-    reaches 0 (at least 10 finite draws); the leader is within its own noise, and without draws only it."""
-    alpha = (1.0 - confidence) / 2.0
-    within: dict[FilterSpec, bool] = {}
-    for c in scored:
-        if c == leader or not resampled:
-            within[c] = c == leader
-            continue
-        assert leader is not None  # scored is not empty
-        diff = boot[c] - boot[leader]
-        diff = diff[np.isfinite(diff)]
-        within[c] = bool(diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
-    return within
 
 
 def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method: Method, allow_degenerate: bool,
@@ -282,7 +303,7 @@ def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method:
     `notes`) with fewer than 3 referenced stops or degenerate geometry."""
     have = crit.stops_with_ref(c, stops)
     if len(have) < 3:
-        notes.append(f"only {len(have)} stops detected with this filter; registration needs 3")
+        notes.append(f"only {len(have)} stops detected with this filter among the common set; registration needs 3")
         return None
     cs, ps, ids = crit.points(c, stops)
     try:
@@ -294,17 +315,21 @@ def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method:
 
 
 def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float | None, boot: NDArray[Any],
-            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool
-            ) -> FilterResult:
-    """The figures of candidate `c` (module docstring) from its sums, its criterion over every stop (`point`,
-    mm) and its bootstrap draws (`boot`, mm; NaN: not computable in that draw)."""
+            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool,
+            left_out: str | None = None) -> FilterResult:
+    """The figures of candidate `c` (module docstring) from its sums, its criterion over the common set
+    (`point`, mm; None when `left_out` says why it is not compared) and its bootstrap draws (`boot`, mm; NaN:
+    not computable in that draw). Its scatters and reprojection RMS are over all its own images."""
     a = crit.sums[c]
     notes = []
     if a.short:
         notes.append(f"left out at stops with fewer than {c.n_frames} frames: {a.short}")
     if a.groups and a.detected < a.groups:
         notes.append(f"the board was found in {a.detected} of {a.groups} filtered images")
-    reg = _registration(c, crit, stops, method, allow_degenerate, notes) if crit.with_ref else None
+    if left_out:
+        notes.append(left_out)
+    reg = (_registration(c, crit, stops, method, allow_degenerate, notes) if crit.with_ref and not left_out
+           else None)
     pose_dof = sum(a.pose_dof.values())
     shifts = [d[seen(d)] for d in a.mean_corners.values()]  # the ids every group and the whole mean show
     shifts = [d for d in shifts if len(d)]
@@ -316,7 +341,7 @@ def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float 
         reproj_rms_px=math.sqrt(a.reproj_ss / a.reproj_count) if a.reproj_count else None,
         corner_shift_px=(float(np.sqrt(np.mean(np.sum(np.concatenate(shifts) ** 2, axis=1)))) if shifts else None),
         registration=reg,
-        criterion_value=reg.overall_mm if (crit.with_ref and reg is not None) else point,
+        criterion_value=None if left_out else (reg.overall_mm if (crit.with_ref and reg is not None) else point),
         criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
         cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
         within_noise_of_leader=within, note="; ".join(notes) or None,
@@ -336,38 +361,6 @@ def averaging_of(study: FilterStudy) -> AveragingStudy:
         registration=r.registration, note=r.note, scatter_dof=r.scatter_dof) for r in family)
     best = study.best.n_frames if study.best is not None and study.best.is_plain_mean else None
     return AveragingStudy(levels, best, study.criterion)
-
-
-def frames_text(spec: FilterSpec) -> str:
-    """How many frames one image of `spec` takes, in words: "8 frames per image" / "1 frame per image"."""
-    return f"{spec.n_frames} frame{'s' if spec.n_frames != 1 else ''} per image"
-
-
-def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mapping[FilterSpec, float | None],
-           criterion: str, confidence: float, resampled: bool) -> tuple[FilterSpec | None, bool, str]:
-    """(recommended filter, decisive, the sentence that says why) from the `leader` (least criterion) and the
-    candidates `close` to it (within the noise, the leader among them), `point` their criterion (mm).
-
-    The recommendation is the cheapest of `close` by the cost model (`cost_ops_per_px`; ties to the smaller
-    criterion, then the name): a pure function of its arguments, so the same study always gives the same
-    choice. Decisive: the leader alone is within its own noise."""
-    if leader is None or not close:
-        return None, False, "no candidate could be scored (too few detected stops)"
-    best = min(close, key=lambda c: (cost_ops_per_px(c), point[c] if point[c] is not None else math.inf, c.name))
-    decisive = len(close) == 1
-    lead = f"{leader.name} ({frames_text(leader)}) has the {criterion.split(' (')[0]} ({point[leader]:.4f} mm)"
-    if not resampled:
-        return best, decisive, f"{lead}; one stop only, so no uncertainty: treat the choice as unconfirmed"
-    if decisive:
-        return best, decisive, (f"{lead} and beats every other candidate by more than the noise "
-                                f"({confidence:.0%} paired bootstrap)")
-    others = ", ".join(c.name for c in close if c != leader)
-    if best == leader:
-        return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired "
-                                f"bootstrap); {leader.name} is also the cheapest of them")
-    return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap): "
-                            f"recommending the cheapest of those, {best.name} ({frames_text(best)}; "
-                            f"{cost_ops_per_px(best):.0f} operations per pixel, cost model {COST_MODEL})")
 
 
 def _measure_costs(frames: Sequence[NDArray[np.generic]],
