@@ -92,13 +92,43 @@ def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
     assert any(r.startswith("calibration ") for r in ahead) and any(r.startswith("view ") for r in ahead)
 
 
-@pytest.mark.parametrize("case", ["another stop", "other corners", "another location", "the solve failed"])
+def test_a_successful_import_never_cancels_the_joint_solve_it_started(tmp_path, simulated, monkeypatch) -> None:
+    """The joint solve may still be queued behind the last own solve when those are in (one solve thread, or a
+    job held between steps): cancelling it then made `model` raise CancelledError and failed the import."""
+    _, zip_path = simulated(locations=2, stops=5)
+    cancels: list[bool] = []
+    start = import_run._JointAhead.start.__func__  # type: ignore[attr-defined]
+
+    def recorded(cls: Any, *args: Any, **kwargs: Any) -> Any:
+        ahead = start(cls, *args, **kwargs)
+        assert ahead is not None
+        cancel = ahead.future.cancel
+        ahead.future.cancel = lambda: cancels.append(cancel()) or cancels[-1]
+        return ahead
+
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(recorded))
+    solved_after: list[Any] = []
+    joint_model = intrinsics_svc.joint_model
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        solved_after.append(args)
+        return joint_model(*args, **kwargs)
+
+    monkeypatch.setattr(intrinsics_svc, "joint_model", counted)
+    assert any(r.startswith("calibration ") for r in _import_rows(tmp_path / "db", zip_path))
+    assert cancels == [] and solved_after == []  # the model solved ahead is the one used
+
+
+@pytest.mark.parametrize("case", ["another stop", "other corners", "another location", "the solve failed",
+                                  "the solve was cancelled"])
 def test_a_model_of_views_the_own_solves_did_not_use_is_dropped(case: str) -> None:
     corners = np.arange(8.0).reshape(4, 2)
     done: Future[Any] = Future()
     sentinel = object()
     if case == "the solve failed":
         done.set_exception(ValueError("no convergence"))
+    elif case == "the solve was cancelled":
+        done.cancel()
     else:
         done.set_result(sentinel)
     ahead = import_run._JointAhead({"A": [("s1", corners), ("s2", corners + 1)]}, done)
@@ -109,12 +139,13 @@ def test_a_model_of_views_the_own_solves_did_not_use_is_dropped(case: str) -> No
     same = [ViewResult(stop="s1", corners_px=corners.copy()), ViewResult(stop="s2", corners_px=corners + 1),
             ViewResult(stop="s3", detected=False), ViewResult(stop="s4", excluded=True, corners_px=corners)]
     imported = SimpleNamespace(label="B", source="imported", views=(ViewResult(stop="s1"),))
-    if case != "the solve failed":
+    if case not in ("the solve failed", "the solve was cancelled"):
         assert ahead.model([outcome("A", same), imported]) is sentinel  # unused and imported views do not count
     changed = {
         "another stop": [outcome("A", [same[0], ViewResult(stop="s5", corners_px=corners + 1)])],
         "other corners": [outcome("A", [same[0], ViewResult(stop="s2", corners_px=corners + 2)])],
         "another location": [outcome("A", same), outcome("C", same[:1])],
         "the solve failed": [outcome("A", same)],
+        "the solve was cancelled": [outcome("A", same)],
     }[case]
     assert ahead.model(changed) is None

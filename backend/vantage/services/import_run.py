@@ -208,9 +208,10 @@ def analyse_locations(
             # the joint solve needs only the detections: it starts beside the last locations' own solves
             ahead = _JointAhead.start(pool, locations, files, board, opts, detections, settings.workers)
             solved_outcomes = [solved[loc_in.label].result() for loc_in in locations]
-        finally:
+        except BaseException:  # a failed import leaves no queued solve behind (a successful one keeps its joint solve)
             for fut in [*solved.values(), *([ahead.future] if ahead is not None else [])]:
                 fut.cancel()
+            raise
     _check_file_sizes(locations, files, solved_outcomes, board)
     file_shared = _file_model(root, board, opts, detections, solved_outcomes, ready) if opts.intrinsics == "file" \
         else ahead.model(solved_outcomes) if ahead is not None else None
@@ -297,7 +298,7 @@ class _JointAhead:
             len(seen[label]) == len(views) and all(a == b and np.array_equal(c, d, equal_nan=True)
                                                    for (a, c), (b, d) in zip(seen[label], views, strict=True))
             for label, views in self.used.items())
-        if not same or self.future.exception() is not None:
+        if not same or self.future.cancelled() or self.future.exception() is not None:
             return None
         return self.future.result()
 
