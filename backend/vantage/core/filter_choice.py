@@ -1,6 +1,7 @@
 """The filter study's decisions (`vantage.core.filters.filter_study`): the common set of stops every candidate
-is scored on (`common_stops`), which candidates are within the noise of the leader (`within_noise`), and the
-recommendation with the sentence that says why (`choose`). The rules are stated in `vantage.core.filters`'
+is scored on (`common_stops`), each candidate's paired interval of (its criterion − the leader's)
+(`paired_intervals`), which candidates are within the noise of the leader, read from those intervals alone
+(`marks`, `within_noise`), and the recommendation with the sentence that says why, quoting them (`choose`). The rules are stated in `vantage.core.filters`'
 module docstring. Criteria in mm; bootstrap draws are arrays of a candidate's criterion (mm) over the same
 resampled stops, NaN where it cannot be formed.
 """
@@ -47,28 +48,59 @@ def common_stops(sums: Mapping[FilterSpec, CandidateSums], candidates: Sequence[
                            f"{len(stops)} stops, too few in common with the other candidates to score them all")
 
 
-def within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],
-                  resampled: bool, confidence: float, ahead: Mapping[FilterSpec, tuple[Any, ...]] | None = None
-                  ) -> dict[FilterSpec, bool]:
-    """Candidate → whether it is within the noise of the leader (module docstring). Down the order of `ahead`
-    (criterion, then cost; default: the order of `scored`), each candidate is within until the first whose paired
-    bootstrap interval at `confidence` of (its criterion − the leader's, mm) lies above 0 (lower end > 0, or
-    fewer than 10 finite draws): that one and every candidate after it are not — a candidate worse than one the
-    data show worse is never within the noise. The leader is within its own noise, and without draws only it."""
+#: A paired interval of (candidate − leader) criterion, mm: (lower end, upper end), or None when it cannot be formed.
+Interval = tuple[float, float] | None
+
+
+def paired_intervals(scored: Sequence[FilterSpec], leader: FilterSpec | None,
+                     boot: Mapping[FilterSpec, NDArray[Any]], resampled: bool, confidence: float
+                     ) -> dict[FilterSpec, tuple[Interval, int]]:
+    """Candidate → (its `confidence` paired-bootstrap percentile interval of (its criterion − the leader's), mm;
+    the number of draws where both could be formed) for every scored candidate but the leader. The interval is
+    None with fewer than 10 such draws (or without draws): the data then cannot show it within the noise."""
     alpha = (1.0 - confidence) / 2.0
-    order = sorted(scored, key=lambda c: ahead[c]) if ahead is not None else list(scored)
+    out: dict[FilterSpec, tuple[Interval, int]] = {}
+    for c in scored:
+        if c == leader or leader is None:
+            continue
+        if not resampled:
+            out[c] = (None, 0)
+            continue
+        diff = boot[c] - boot[leader]
+        diff = diff[np.isfinite(diff)]
+        out[c] = ((float(np.quantile(diff, alpha)), float(np.quantile(diff, 1.0 - alpha))) if diff.size >= 10
+                  else None, int(diff.size))
+    return out
+
+
+def marks(order: Sequence[FilterSpec], leader: FilterSpec | None, intervals: Mapping[FilterSpec, Interval]
+          ) -> dict[FilterSpec, bool]:
+    """Candidate → within the noise of the leader, from the paired intervals (`paired_intervals`, mm) alone:
+    down `order` (criterion, then cost), each candidate is within until the first whose interval lies above 0
+    (lower end > 0, or no interval): that one and every candidate after it are not. The leader is within its
+    own noise. The same rule reads the intervals back from a stored study, so a mark and the interval printed
+    beside it cannot disagree."""
     within: dict[FilterSpec, bool] = {}
     shown_worse = False
     for c in order:
-        if c == leader or not resampled:
-            within[c] = c == leader
+        if c == leader:
+            within[c] = True
             continue
-        assert leader is not None  # scored is not empty
-        diff = boot[c] - boot[leader]
-        diff = diff[np.isfinite(diff)]
-        shown_worse = shown_worse or not (diff.size >= 10 and np.quantile(diff, alpha) <= 0.0)
+        iv = intervals.get(c)
+        shown_worse = shown_worse or iv is None or iv[0] > 0.0
         within[c] = not shown_worse
     return within
+
+
+def within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],
+                  resampled: bool, confidence: float, ahead: Mapping[FilterSpec, tuple[Any, ...]] | None = None
+                  ) -> dict[FilterSpec, bool]:
+    """Candidate → whether it is within the noise of the leader (module docstring): `marks` over the paired
+    intervals of `paired_intervals`, down the order of `ahead` (criterion, then cost; default: the order of
+    `scored`). Without draws only the leader is within."""
+    order = sorted(scored, key=lambda c: ahead[c]) if ahead is not None else list(scored)
+    paired = paired_intervals(scored, leader, boot, resampled, confidence)
+    return marks(order, leader, {c: iv for c, (iv, _n) in paired.items()})
 
 
 def frames_text(spec: FilterSpec) -> str:
@@ -76,10 +108,32 @@ def frames_text(spec: FilterSpec) -> str:
     return f"{spec.n_frames} frame{'s' if spec.n_frames != 1 else ''} per image"
 
 
+def signed(value: float, digits: int = 4) -> str:
+    """`value` (mm) with its sign and `digits` decimals ("+0.0012", "-0.0008"), never "-0.0000"."""
+    text = f"{value:+.{digits}f}"
+    return "+" + text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
+def vs_leader_text(delta_mm: float | None, interval: Interval, draws: int | None, is_leader: bool) -> str:
+    """A row's "vs leader" cell: its criterion − the leader's (mm) and the paired interval that decides "within the
+    noise" ("+0.0012 (-0.0008 … +0.0031)"); "leader" for the leader, "—" for a candidate not scored or a study
+    stored before the difference was kept (`delta_mm` None), and why there is no interval when there is none."""
+    if is_leader:
+        return "leader"
+    if delta_mm is None:
+        return "—"
+    if interval is None:
+        return f"{signed(delta_mm)} (no interval: {draws or 0} paired draws, needs 10)"
+    return f"{signed(delta_mm)} ({signed(interval[0])} … {signed(interval[1])})"
+
+
 def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mapping[FilterSpec, float | None],
-           criterion: str, confidence: float, resampled: bool) -> tuple[FilterSpec | None, bool, str]:
+           criterion: str, confidence: float, resampled: bool,
+           intervals: Mapping[FilterSpec, Interval] | None = None) -> tuple[FilterSpec | None, bool, str]:
     """(recommended filter, decisive, the sentence that says why) from the `leader` (least criterion) and the
-    candidates `close` to it (within the noise, the leader among them), `point` their criterion (mm).
+    candidates `close` to it (within the noise, the leader among them), `point` their criterion (mm), and
+    `intervals` the paired intervals of (criterion − leader's, mm) that decided it (`paired_intervals`; None: a
+    study stored before they were kept), which the sentence then quotes as the table prints them.
 
     The recommendation is the cheapest of `close` by the cost model (`cost_ops_per_px`; ties to the smaller
     criterion, then the name): a pure function of its arguments, so the same study always gives the same
@@ -88,21 +142,38 @@ def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mappin
     if leader is None or not close:
         return None, False, "no candidate could be scored (too few detected stops)"
     best = min(close, key=lambda c: (cost_ops_per_px(c), point[c] if point[c] is not None else math.inf, c.name))
-    scored = [c for c, v in point.items() if v is not None]
+    value = {c: v for c, v in point.items() if v is not None}  # the scored candidates' criterion, mm
+    scored = list(value)
     decisive = len(close) == 1 and len(scored) > 1
-    lead = f"{leader.name} ({frames_text(leader)}) has the {criterion.split(' (')[0]} ({point[leader]:.4f} mm)"
+    lead = f"{leader.name} ({frames_text(leader)}) has the {criterion.split(' (')[0]} ({value[leader]:.4f} mm)"
     if len(scored) == 1:
         return best, False, (f"{leader.name} ({frames_text(leader)}) is the only candidate that could be scored "
-                             f"({point[leader]:.4f} mm): nothing was compared with it")
+                             f"({value[leader]:.4f} mm): nothing was compared with it")
     if not resampled:
         return best, decisive, f"{lead}; one stop only, so no uncertainty: treat the choice as unconfirmed"
+
+    def vs(c: FilterSpec) -> str:  # a candidate with the figures that placed it, as its "vs leader" cell
+        if intervals is None:
+            return c.name
+        iv = intervals.get(c)
+        return (f"{c.name} ({signed(value[c] - value[leader])} mm, "
+                + (f"interval {signed(iv[0])} … {signed(iv[1])} mm)" if iv else "no interval)"))
+
+    paired = f"{confidence:.0%} paired-bootstrap interval of the difference from {leader.name}"
     if decisive:
-        return best, decisive, (f"{lead} and beats every other candidate by more than the noise "
-                                f"({confidence:.0%} paired bootstrap)")
-    others = ", ".join(c.name for c in close if c != leader)
+        nearest = min((c for c in scored if c != leader), key=lambda c: (value[c], cost_ops_per_px(c), c.name))
+        if intervals is None:
+            return best, decisive, f"{lead} and beats every other candidate by more than the noise ({paired} above 0)"
+        why = ("above 0" if intervals.get(nearest) is not None
+               else "not formed: fewer than 10 draws where both could be scored, counted as not within")
+        return best, decisive, (f"{lead} and beats every other candidate by more than the noise (the nearest: "
+                                f"{vs(nearest)}; {paired} {why})")
+    ahead = sorted((c for c in close if c != leader and c in value), key=lambda c: (value[c], cost_ops_per_px(c),
+                                                                                     c.name))
+    others = ", ".join(vs(c) for c in ahead)  # in the table's order of criterion
     if best == leader:
-        return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired "
-                                f"bootstrap); {leader.name} is also the cheapest of them")
-    return best, decisive, (f"{lead}, but {others} are within the noise of it ({confidence:.0%} paired bootstrap): "
-                            f"recommending the cheapest of those, {best.name} ({frames_text(best)}; "
+        return best, decisive, (f"{lead}, but {others} are within the noise of it ({paired} "
+                                f"reaching 0); {leader.name} is also the cheapest of them")
+    return best, decisive, (f"{lead}, but {others} are within the noise of it ({paired} "
+                            f"reaching 0): recommending the cheapest of those, {best.name} ({frames_text(best)}; "
                             f"{cost_ops_per_px(best):.0f} operations per pixel, cost model {COST_MODEL})")

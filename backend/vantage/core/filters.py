@@ -32,19 +32,23 @@ images"); if the common set would be too small to score (fewer than 3 referenced
 found the fewest stops is left out of the comparison, with its reason, until it is not. The criterion is the
 one the table prints: the registration's own fit (the line fit for collinear stops, as `register`).
 
-Choice: the candidate with the least criterion is the *leader*. "Within the noise" of the leader: going
+Choice: the candidate with the least printed criterion is the *leader*. "Within the noise" of the leader: going
 down the candidates by criterion, each is within until the first the data show worse than the leader — its
 95 % (`confidence`) paired bootstrap interval of (its criterion − the leader's), over the same resampled
 stops, lies above 0 — and from that one on none is. The reference is the paired difference from the leader,
 not a row's own ±σ (most of which the pairing cancels); and a candidate with a larger criterion than one
 shown worse is never within the noise, even when its own difference is noisier (fewer shared frames): the
-marks follow the printed criterion. The recommendation is the cheapest (by the cost model) of the leader and
+marks follow the printed criterion. Every result carries what decided its mark: `vs_leader_mm` (its printed
+criterion − the leader's, mm) and `vs_leader_interval_mm` (that paired interval, `paired_intervals`); the marks
+are a function of those intervals alone (`marks`), which the report applies again to the stored ones. The
+recommendation is the cheapest (by the cost model) of the leader and
 those (never a winner by noise), and `decisive` says whether the leader beats every other scored candidate by
 more than the noise.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -63,7 +67,16 @@ from vantage.core.averaging import (
     seen,
 )
 from vantage.core.board import Board
-from vantage.core.filter_choice import choose, common_stops, frames_text, within_noise
+from vantage.core.filter_choice import (
+    choose,
+    common_stops,
+    frames_text,
+    marks,
+    paired_intervals,
+    signed,
+    vs_leader_text,
+    within_noise,
+)
 from vantage.core.filter_groups import Camera, CandidateSums, add_stop
 from vantage.core.filter_specs import (
     COST_FRAME_PX,
@@ -99,7 +112,7 @@ __all__ = [
     "COST_FRAME_PX", "COST_MODEL", "DEFAULT_FILTERS", "KINDS", "MAX_FRAMES", "REFERENCE_NS_PER_OP", "SPATIAL",
     "SPATIAL_PARAMS", "TEMPORAL", "FilterResult", "FilterSpec", "FilterStudy", "averaging_of", "choose",
     "common_stops", "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study", "frames_text",
-    "median_frames", "within_noise",
+    "marks", "median_frames", "paired_intervals", "signed", "vs_leader_text", "within_noise",
     "parse_filters", "spec_from_dict", "to_dicts",
 ]
 
@@ -128,6 +141,11 @@ class FilterResult:
     measured_ms: float | None = None  # timed on this machine (information only; None unless measure_cost)
     groups_per_stop: dict[str, int] = field(default_factory=dict)  # stop → its filtered images
     scatter_dof: int = 0  # degrees of freedom of `pose_scatter_mm` (Σ over stops of detected images − 1)
+    vs_leader_mm: float | None = None  # criterion − the leader's, mm (0 for the leader; None: not scored)
+    # the `confidence` paired-bootstrap interval of that difference (mm) that decides "within the noise"; None for
+    # the leader, a candidate not scored, or one with fewer than 10 draws where both could be formed
+    vs_leader_interval_mm: tuple[float, float] | None = None
+    vs_leader_draws: int = 0  # the draws (of `resamples`) where both this candidate and the leader could be formed
 
 
 @dataclass(frozen=True)
@@ -145,6 +163,7 @@ class FilterStudy:
     cost_model: str = COST_MODEL
     measured_decode_ms: float | None = None  # timed on this machine (information only)
     common_stops: tuple[str, ...] = ()  # the stops every compared candidate is scored on (`common_stops`)
+    stops: tuple[str, ...] = ()  # every stop with a burst, in the order studied (the common set is a subset)
 
 
 def _timed_ms(fn: Callable[[], Any], repeats: int = 3) -> float:
@@ -231,17 +250,26 @@ def filter_study(
     boot = {c: np.array([np.nan if c in left_out or (v := crit.value(c, d)) is None else v for d in draws])
             for c in candidates}
     costs = {c: cost_ops_per_px(c) for c in candidates}
-    scored = [c for c in candidates if point[c] is not None]
-    leader = min(scored, key=lambda c: (point[c], costs[c])) if scored else None
-    ahead = {c: (point[c], costs[c]) for c in scored}  # the leader's order: criterion, then cost
-    within = within_noise(scored, leader, boot, bool(draws), confidence, ahead)
-    close = [c for c in scored if within.get(c)]
-    best, decisive, basis = choose(leader, close, point, crit.criterion(reference), confidence, bool(draws))
-    results = [_result(c, crit, stops, point[c], boot[c], within.get(c, False), costs[c], measured.get(c),
-                       method, allow_degenerate, left_out.get(c)) for c in candidates]
+    drafts = [_result(c, crit, stops, point[c], boot[c], costs[c], measured.get(c), method, allow_degenerate,
+                      left_out.get(c)) for c in candidates]
+    printed = {r.spec: r.criterion_value for r in drafts if r.criterion_value is not None}  # the table's figure
+    scored = [c for c in candidates if c in printed]
+    leader = min(scored, key=lambda c: (printed[c], costs[c])) if scored else None
+    order = sorted(scored, key=lambda c: (printed[c], costs[c]))  # the leader's order: criterion, then cost
+    paired = paired_intervals(scored, leader, boot, bool(draws), confidence)
+    intervals = {c: iv for c, (iv, _n) in paired.items()}
+    within = marks(order, leader, intervals)
+    close = [c for c in order if within.get(c)]
+    best, decisive, basis = choose(leader, close, dict(printed), crit.criterion(reference), confidence, bool(draws),
+                                   intervals)
+    results = [dataclasses.replace(
+        r, within_noise_of_leader=within.get(r.spec, False),
+        vs_leader_mm=None if leader is None or r.spec not in printed else printed[r.spec] - printed[leader],
+        vs_leader_interval_mm=intervals.get(r.spec), vs_leader_draws=paired.get(r.spec, (None, 0))[1])
+        for r in drafts]
     return FilterStudy(tuple(results), crit.criterion(reference), reference if crit.with_ref else None, leader, best,
                        decisive, basis, decode_reference_ms(), len(draws), confidence, COST_MODEL, measured_decode,
-                       tuple(common))
+                       tuple(common), tuple(stops))
 
 
 class _Criterion:
@@ -315,11 +343,12 @@ def _registration(c: FilterSpec, crit: _Criterion, stops: Sequence[str], method:
 
 
 def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float | None, boot: NDArray[Any],
-            within: bool, cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool,
+            cost: float, measured_ms: float | None, method: Method, allow_degenerate: bool,
             left_out: str | None = None) -> FilterResult:
     """The figures of candidate `c` (module docstring) from its sums, its criterion over the common set
     (`point`, mm; None when `left_out` says why it is not compared) and its bootstrap draws (`boot`, mm; NaN:
-    not computable in that draw). Its scatters and reprojection RMS are over all its own images."""
+    not computable in that draw). Its scatters and reprojection RMS are over all its own images; the marks
+    against the leader are set by `filter_study` once every candidate's printed criterion is known."""
     a = crit.sums[c]
     notes = []
     if a.short:
@@ -344,7 +373,7 @@ def _result(c: FilterSpec, crit: _Criterion, stops: Sequence[str], point: float 
         criterion_value=None if left_out else (reg.overall_mm if (crit.with_ref and reg is not None) else point),
         criterion_sigma=float(np.std(b, ddof=1)) if b.size >= 10 else None,
         cost_ms=cost_reference_ms(c), cost_ratio=cost_reference_ms(c) / decode_reference_ms(),
-        within_noise_of_leader=within, note="; ".join(notes) or None,
+        note="; ".join(notes) or None,
         cost_ops_per_px=cost, measured_ms=measured_ms, groups_per_stop=dict(a.groups_per_stop),
         scatter_dof=pose_dof,
     )

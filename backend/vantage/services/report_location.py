@@ -192,17 +192,41 @@ def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
     fs["decode_ms"], fs["cost_model"] = filt.decode_reference_ms(), filt.COST_MODEL
     known = [r for r in rows if r["filter"] in specs]
     leader = next((specs[r["filter"]] for r in known if r.get("is_leader")), None)
-    close = [specs[r["filter"]] for r in known if r.get("within_noise") and r.get("criterion_value") is not None]
     point = {specs[r["filter"]]: r.get("criterion_value") for r in known}
+    intervals = _stored_marks(known, specs, leader)
+    close = [specs[r["filter"]] for r in known if r.get("within_noise") and r.get("criterion_value") is not None]
     best, decisive, basis = filt.choose(leader, close, point, fs.get("criterion", "least criterion"),
-                                        float(fs.get("confidence", 0.95)), int(fs.get("resamples", 0)) > 0)
+                                        float(fs.get("confidence", 0.95)), int(fs.get("resamples", 0)) > 0,
+                                        intervals)
     for row in rows:
         row["is_best"] = best is not None and specs.get(row["filter"]) == best
     fs["best"] = None if best is None else {"filter": best.name, "kind": best.kind, "params": best.params,
                                             "n_frames": best.n_frames}
     fs["decisive"], fs["basis"] = decisive, basis
     fs["within_noise"] = [c.name for c in close]
+    fs["common_stops"], fs["stops"] = fs.get("common_stops"), fs.get("stops")  # None: stored before they were kept
     return fs
+
+
+def _stored_marks(known: list[dict[str, Any]], specs: dict[str, filt.FilterSpec], leader: filt.FilterSpec | None
+                  ) -> dict[filt.FilterSpec, tuple[float, float] | None] | None:
+    """The paired intervals (mm) of a stored study's rows (`known`, edited in place), and each row's "within the
+    noise" mark decided again from them by `vantage.core.filters.marks` (down the order of criterion, then cost),
+    so a mark and the interval printed beside it cannot disagree. A study stored before the intervals were
+    kept (rows without `vs_leader_mm`) keeps its stored marks, its rows' `vs_leader_*` None; returns None."""
+    if not known or any("vs_leader_mm" not in r for r in known):
+        for r in known:
+            r["vs_leader_mm"] = r["vs_leader_low_mm"] = r["vs_leader_high_mm"] = r["vs_leader_draws"] = None
+        return None
+    scored = [r for r in known if r.get("criterion_value") is not None]
+    intervals = {specs[r["filter"]]: (None if r.get("vs_leader_low_mm") is None or r.get("vs_leader_high_mm") is None
+                                      else (float(r["vs_leader_low_mm"]), float(r["vs_leader_high_mm"])))
+                 for r in scored}
+    order = [specs[r["filter"]] for r in sorted(scored, key=lambda r: (r["criterion_value"], r["cost_ops_per_px"]))]
+    within = filt.marks(order, leader, intervals)
+    for r in known:
+        r["within_noise"] = within.get(specs[r["filter"]], False)
+    return intervals
 
 
 def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[AveragingTrial]:

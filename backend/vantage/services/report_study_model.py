@@ -181,6 +181,15 @@ class FilterRow(_Out):
     note: str | None
     cost_ops_per_px: float | MISSING = Field(default=MISSING, description="the cost model's figure (absent for a "
                                                                           "filter this version cannot read)")
+    vs_leader_mm: float | None = Field(default=None, description="criterion − the leader's, mm (0 for the "
+                                       "leader); null: not scored, or a study stored before it was kept")
+    vs_leader_low_mm: float | None = Field(default=None, description="lower end of the paired-bootstrap interval "
+                                           "(at `confidence`) of that difference, mm: within the noise needs ≤ 0 "
+                                           "here and at every row of smaller criterion; null: none (the leader, or "
+                                           "fewer than 10 paired draws)")
+    vs_leader_high_mm: float | None = Field(default=None, description="upper end of that interval, mm")
+    vs_leader_draws: int | None = Field(default=None, description="bootstrap draws where both it and the leader "
+                                        "could be formed")
 
 
 class FilterStudy(_Out):
@@ -199,3 +208,7 @@ class FilterStudy(_Out):
     rows: list[FilterRow]
     cost_model: str
     within_noise: list[str]
+    common_stops: list[str] | None = Field(default=None, description="the stops every compared candidate was "
+                                           "scored on; null: a study stored before they were kept (its criterion's "
+                                           "text may still give their count)")
+    stops: list[str] | None = Field(default=None, description="every stop with a burst; null: as common_stops")

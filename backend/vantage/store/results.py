@@ -177,7 +177,8 @@ def registration_row(r: reg_core.Registration, n_frames: int = 1) -> Registratio
 
 def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
     """The JSON stored with a location (and served in its report as `filters`): lengths mm, pixels px,
-    costs ms per 1280×960 frame."""
+    costs ms per 1280×960 frame; each row's difference from the leader (`vs_leader_*`, mm) with the paired
+    interval that decided its mark, and the stops every candidate was scored on (`common_stops`, of `stops`)."""
     rows = []
     for r in study.results:
         reg = r.registration
@@ -191,6 +192,10 @@ def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
             "rms_px": r.reproj_rms_px, "corner_shift_px": r.corner_shift_px,
             "cost_ms": r.cost_ms, "cost_ratio": r.cost_ratio, "within_noise": r.within_noise_of_leader,
             "is_best": study.best == r.spec, "is_leader": study.leader == r.spec, "note": r.note,
+            "vs_leader_mm": r.vs_leader_mm,
+            "vs_leader_low_mm": None if r.vs_leader_interval_mm is None else r.vs_leader_interval_mm[0],
+            "vs_leader_high_mm": None if r.vs_leader_interval_mm is None else r.vs_leader_interval_mm[1],
+            "vs_leader_draws": r.vs_leader_draws,
         })
     return {
         "criterion": study.criterion, "reference": study.reference,
@@ -199,6 +204,7 @@ def filter_study_dict(study: filt.FilterStudy) -> dict[str, Any]:
         "leader": None if study.leader is None else study.leader.name,
         "decisive": study.decisive, "basis": study.basis, "decode_ms": study.decode_ms,
         "resamples": study.resamples, "confidence": study.confidence, "rows": rows,
+        "common_stops": list(study.common_stops), "stops": list(study.stops),
     }
 
 
