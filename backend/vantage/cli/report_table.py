@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from vantage.core.filter_text import vs_leader_text
 from vantage.services.report_html import d_prose
 from vantage.services.report_model import Evidence, Report, ReportLocation, Verdict
 
@@ -185,14 +186,18 @@ def _location_details(loc: ReportLocation) -> list[str]:
     fs = loc.filters
     if fs and fs.rows:
         # images (found): a criterion over fewer found boards is not over the same images as the others'
-        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", "images (found)", ""]
+        head = ["filter", "criterion", "± σ", "corner shift px", "ms/frame", "× decode", "images (found)",
+                f"vs leader mm ({fs.confidence:.0%} paired)", ""]
         rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
                  fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2), f"{r.groups} ({r.detected})",
+                 vs_leader_text(r.vs_leader_mm, None if r.vs_leader_low_mm is None or r.vs_leader_high_mm is None
+                                else (r.vs_leader_low_mm, r.vs_leader_high_mm), r.vs_leader_draws, r.is_leader),
                  "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
                 for r in fs.rows]
         lines.append(f"  filter study ({fs.criterion}):")
-        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 7})))
+        lines.extend("    " + line for line in _table(head, rows, left=frozenset({0, 7, 8})))
         lines.append(f"    {fs.basis}")
+        lines.append(f"    {fs.stops_note}")
     h = loc.handeye.model_dump() if loc.handeye else None  # the stored document's keys, as the page reads them
     if h:
         verdict = h.get("verdict")

@@ -1,9 +1,9 @@
 """The filter study's decisions (`vantage.core.filters.filter_study`): the common set of stops every candidate
 is scored on (`common_stops`), each candidate's paired interval of (its criterion − the leader's)
 (`paired_intervals`), which candidates are within the noise of the leader, read from those intervals alone
-(`marks`, `within_noise`), and the recommendation with the sentence that says why, quoting them (`choose`). The rules are stated in `vantage.core.filters`'
-module docstring. Criteria in mm; bootstrap draws are arrays of a candidate's criterion (mm) over the same
-resampled stops, NaN where it cannot be formed.
+(`marks`, `within_noise`), and the recommendation with the sentence that says why, quoting them (`choose`).
+The rules are stated in `vantage.core.filters`' module docstring. Criteria in mm; bootstrap draws are arrays
+of a candidate's criterion (mm) over the same resampled stops, NaN where it cannot be formed.
 """
 
 from __future__ import annotations
@@ -17,6 +17,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.filter_groups import CandidateSums
 from vantage.core.filter_specs import COST_MODEL, FilterSpec, cost_ops_per_px
+from vantage.core.filter_text import Interval, signed, stops_note, vs_leader_text
+
+__all__ = ["Interval", "choose", "common_stops", "found_stops", "frames_text", "marks", "paired_intervals", "signed",
+           "stops_note", "vs_leader_text", "within_noise"]
 
 
 def found_stops(a: CandidateSums, stops: Sequence[str]) -> list[str]:
@@ -46,10 +50,6 @@ def common_stops(sums: Mapping[FilterSpec, CandidateSums], candidates: Sequence[
         compared.remove(worst)
         left_out[worst] = (f"not compared: it found the board in all its images at {len(found[worst])} of "
                            f"{len(stops)} stops, too few in common with the other candidates to score them all")
-
-
-#: A paired interval of (candidate − leader) criterion, mm: (lower end, upper end), or None when it cannot be formed.
-Interval = tuple[float, float] | None
 
 
 def paired_intervals(scored: Sequence[FilterSpec], leader: FilterSpec | None,
@@ -106,25 +106,6 @@ def within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: 
 def frames_text(spec: FilterSpec) -> str:
     """How many frames one image of `spec` takes, in words: "8 frames per image" / "1 frame per image"."""
     return f"{spec.n_frames} frame{'s' if spec.n_frames != 1 else ''} per image"
-
-
-def signed(value: float, digits: int = 4) -> str:
-    """`value` (mm) with its sign and `digits` decimals ("+0.0012", "-0.0008"), never "-0.0000"."""
-    text = f"{value:+.{digits}f}"
-    return "+" + text[1:] if text.startswith("-") and float(text) == 0 else text
-
-
-def vs_leader_text(delta_mm: float | None, interval: Interval, draws: int | None, is_leader: bool) -> str:
-    """A row's "vs leader" cell: its criterion − the leader's (mm) and the paired interval that decides "within the
-    noise" ("+0.0012 (-0.0008 … +0.0031)"); "leader" for the leader, "—" for a candidate not scored or a study
-    stored before the difference was kept (`delta_mm` None), and why there is no interval when there is none."""
-    if is_leader:
-        return "leader"
-    if delta_mm is None:
-        return "—"
-    if interval is None:
-        return f"{signed(delta_mm)} (no interval: {draws or 0} paired draws, needs 10)"
-    return f"{signed(delta_mm)} ({signed(interval[0])} … {signed(interval[1])})"
 
 
 def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mapping[FilterSpec, float | None],

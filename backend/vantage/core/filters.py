@@ -74,6 +74,7 @@ from vantage.core.filter_choice import (
     marks,
     paired_intervals,
     signed,
+    stops_note,
     vs_leader_text,
     within_noise,
 )
@@ -112,7 +113,7 @@ __all__ = [
     "COST_FRAME_PX", "COST_MODEL", "DEFAULT_FILTERS", "KINDS", "MAX_FRAMES", "REFERENCE_NS_PER_OP", "SPATIAL",
     "SPATIAL_PARAMS", "TEMPORAL", "FilterResult", "FilterSpec", "FilterStudy", "averaging_of", "choose",
     "common_stops", "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study", "frames_text",
-    "marks", "median_frames", "paired_intervals", "signed", "vs_leader_text", "within_noise",
+    "marks", "median_frames", "paired_intervals", "signed", "stops_note", "vs_leader_text", "within_noise",
     "parse_filters", "spec_from_dict", "to_dicts",
 ]
 

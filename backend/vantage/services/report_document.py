@@ -22,6 +22,7 @@ from importlib.metadata import version
 from sqlalchemy.orm import Session
 
 from vantage import __version__
+from vantage.core.filter_text import vs_leader_text
 from vantage.services import report as report_svc
 from vantage.services.report_charts import PALETTE, Bars, Series, bar_chart, xy_chart
 from vantage.services.report_html import D_UNITS, JSONObject, Units, check_d_unit, d_prose, esc, num, section, table
@@ -320,6 +321,13 @@ def _averaging(r: JSONObject) -> str:
     return section("doc-averaging", "Frame averaging", chart + "".join(tables))
 
 
+def _vs_leader(row: JSONObject) -> str:
+    """A filter-study row's "vs leader" cell (`vantage.core.filter_text.vs_leader_text`): Δ mm and its interval."""
+    low, high = row.get("vs_leader_low_mm"), row.get("vs_leader_high_mm")
+    return vs_leader_text(row.get("vs_leader_mm"), None if low is None or high is None else (low, high),
+                          row.get("vs_leader_draws"), bool(row.get("is_leader")))
+
+
 def _filters(r: JSONObject) -> str:
     locs = [loc for loc in r["locations"] if loc.get("filters") and loc["filters"].get("rows")]
     if not locs:
@@ -336,14 +344,16 @@ def _filters(r: JSONObject) -> str:
         best = fs.get("best") or {}
         parts.append(table(
             ["filter", "images (detected)", "Ex (mm)", "Ey (mm)", "Ez (mm)", "criterion ± σ", "corner shift (px)",
-             "cost (ms / frame)", "cost (× decode)", "within noise"],
+             "cost (ms / frame)", "cost (× decode)", f"vs leader (mm, {fs['confidence']:.0%} paired interval)",
+             "within noise"],
             [[esc(x["filter"]) + (" ★" if x["is_best"] else ""), f"{x['groups']} ({x['detected']})",
               num(x["ex_mm"]), num(x["ey_mm"]), num(x["ez_mm"]),
               num(x["criterion_value"], 4) + (f" ± {num(x['criterion_sigma'], 4)}"
                                                if x.get("criterion_sigma") is not None else ""),
-              num(x["corner_shift_px"], 4), num(x["cost_ms"], 1), num(x["cost_ratio"], 2),
+              num(x["corner_shift_px"], 4), num(x["cost_ms"], 1), num(x["cost_ratio"], 2), esc(_vs_leader(x)),
               "yes" if x["within_noise"] else "no"] for x in rows], cls="filter-study",
-            caption=f"{esc(loc['label'])}: recommended {esc(best.get('filter', 'none'))}: {esc(fs['basis'])}"))
+            caption=(f"{esc(loc['label'])}: recommended {esc(best.get('filter', 'none'))}: {esc(fs['basis'])}. "
+                     f"{esc(fs['stops_note'])}")))
     return section("doc-filters", "Image filter study", "".join(parts))
 
 

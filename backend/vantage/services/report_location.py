@@ -205,6 +205,7 @@ def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
     fs["decisive"], fs["basis"] = decisive, basis
     fs["within_noise"] = [c.name for c in close]
     fs["common_stops"], fs["stops"] = fs.get("common_stops"), fs.get("stops")  # None: stored before they were kept
+    fs["stops_note"] = filt.stops_note(fs["common_stops"], fs["stops"])
     return fs
 
 

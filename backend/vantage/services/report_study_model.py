@@ -212,3 +212,5 @@ class FilterStudy(_Out):
                                            "scored on; null: a study stored before they were kept (its criterion's "
                                            "text may still give their count)")
     stops: list[str] | None = Field(default=None, description="every stop with a burst; null: as common_stops")
+    stops_note: str = Field(default="", description="which stops every candidate was scored on, in words (or that "
+                            "a study stored before they were kept does not say)")
