@@ -151,10 +151,12 @@ def choose(leader: FilterSpec | None, close: Sequence[FilterSpec], point: Mappin
                                 f"{vs(nearest)}; {paired} {why})")
     ahead = sorted((c for c in close if c != leader and c in value), key=lambda c: (value[c], cost_ops_per_px(c),
                                                                                      c.name))
-    others = ", ".join(vs(c) for c in ahead)  # in the table's order of criterion
+    named = [vs(c) for c in ahead]  # in the table's order of criterion
+    others = (", ".join(named[:-1]) + " and " if len(named) > 1 else "") + named[-1]
+    are = "are" if len(named) > 1 else "is"
     if best == leader:
-        return best, decisive, (f"{lead}, but {others} are within the noise of it ({paired} "
+        return best, decisive, (f"{lead}, but {others} {are} within the noise of it ({paired} "
                                 f"reaching 0); {leader.name} is also the cheapest of them")
-    return best, decisive, (f"{lead}, but {others} are within the noise of it ({paired} "
+    return best, decisive, (f"{lead}, but {others} {are} within the noise of it ({paired} "
                             f"reaching 0): recommending the cheapest of those, {best.name} ({frames_text(best)}; "
                             f"{cost_ops_per_px(best):.0f} operations per pixel, cost model {COST_MODEL})")
