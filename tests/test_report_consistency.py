@@ -13,7 +13,9 @@ import pytest
 from click.testing import CliRunner
 
 from tests.sessions_support import wait_for_job
+from tests.test_filters import marks_break_the_rule
 from vantage.cli.main import cli
+from vantage.core.filter_text import vs_leader_text
 from vantage.settings import get_settings
 
 pytestmark = pytest.mark.slow
@@ -196,12 +198,17 @@ def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, si
             criterion = _fmt(row["criterion_value"], 4) + (f" ± {row['criterion_sigma']:.4f}"
                                                            if row["criterion_sigma"] is not None else "")
             assert cells[5] == criterion and cells[2:5] == [_fmt(row[k], 3) for k in ("ex_mm", "ey_mm", "ez_mm")]
-            assert cells[12] == ("yes" if row["within_noise"] else "no")
+            vs = vs_leader_text(row["vs_leader_mm"], None if row["vs_leader_low_mm"] is None else (
+                row["vs_leader_low_mm"], row["vs_leader_high_mm"]), row["vs_leader_draws"], row["is_leader"])
+            assert cells[12] == vs and cells[13] == ("yes" if row["within_noise"] else "no")
             by_name[row["filter"]] = cells
-            # the CLI's filter table: the same criterion and σ on the filter's line
+            # the CLI's filter table: the same criterion and σ on the filter's line, and the same "vs leader"
             line = next(ln.strip() for ln in section if ln.strip().startswith(row["filter"] + " "))
             assert line[len(row["filter"]):].split()[:2] == [_fmt(row["criterion_value"], 4),
                                                              _fmt(row["criterion_sigma"], 4)], line
+            assert f" {vs} " in f" {line} ", (vs, line)
+            if row["within_noise"] and not row["is_leader"]:  # the basis cites the figure that placed it
+                assert f"{row['filter']} ({vs.split(' (')[0]} mm, interval " in fs["basis"]
         # the averaging table is the mean×N rows of that study, number for number
         family = [row for row in fs["rows"] if row["kind"] == "mean"]
         assert [t["n_frames"] for t in loc["averaging"]] == sorted(row["n_frames"] for row in family)
@@ -224,6 +231,10 @@ def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, si
         inside = [row["criterion_value"] for row in scored if row["within_noise"]]
         outside = [row["criterion_value"] for row in scored if not row["within_noise"]]
         assert not outside or max(inside) <= min(outside), (label, inside, outside)
+        # every mark is the rule over the printed paired intervals; the stops scored on are stored and said
+        assert marks_break_the_rule(fs["rows"]) == [], label
+        assert fs["common_stops"] is not None and set(fs["common_stops"]) <= set(fs["stops"])
+        assert fs["stops_note"] in html.unescape(page) and fs["stops_note"] in text
     # the frame processing of the recommended spot: one filter and its N, the same in every place
     fr = report["filter_recommendation"]
     assert fr is not None and fr == (report["recommendation"] or {}).get("averaging", fr)
