@@ -314,10 +314,20 @@ def test_a_study_stored_before_the_paired_differences_still_loads_and_says_what_
     the report, the page and report.html still load; its marks are the stored ones, its "vs leader" cells "—"
     (the leader's "leader"), and the sentence under the table says the stops and differences were not stored."""
     from tests.test_report_stored import _stored_session
+    from vantage.core.filters import vs_leader_text
     from vantage.store.models import CameraLocation
 
     sid = _stored_session(db_factory, migrated.data_dir)
     new_keys = ("vs_leader_mm", "vs_leader_low_mm", "vs_leader_high_mm", "vs_leader_draws")
+    # as stored now: report.html's "vs leader" cells are the report's figures, as `vantage report` prints them
+    now = next(loc for loc in client.get(f"/api/v1/sessions/{sid}/report").json()["locations"]
+               if loc["label"] == "LOC1")["filters"]
+    assert now["common_stops"] and any(row["vs_leader_mm"] not in (None, 0.0) for row in now["rows"])
+    assert [c[-2] for c in _table_cells(client.get(client.app.url_path_for(
+        "get_report_html", session_id=str(sid))).text, 'class="data filter-study"')] == [vs_leader_text(
+            row["vs_leader_mm"], None if row["vs_leader_low_mm"] is None else (row["vs_leader_low_mm"],
+                                                                               row["vs_leader_high_mm"]),
+            row["vs_leader_draws"], row["is_leader"]) for row in now["rows"]]
     with db_factory() as db, db.begin():
         loc = db.query(CameraLocation).filter_by(session_id=sid, label="LOC1").one()
         old = {k: v for k, v in copy.deepcopy(loc.filter_study).items() if k not in ("common_stops", "stops")}
@@ -331,13 +341,19 @@ def test_a_study_stored_before_the_paired_differences_still_loads_and_says_what_
     assert all(row[k] is None for row in fs["rows"] for k in new_keys)
     assert [row["within_noise"] for row in fs["rows"]] == [row["within_noise"] for row in old["rows"]]
     page = client.get(f"/sessions/{sid}").text
-    table = page[page.index('class="data filter-study"'):]
-    table = table[:table.index("</table>")]
-    assert "were not stored with this study" in table
-    cells = [re.findall(r"<td>(.*?)</td>", row, re.S) for row in re.findall(r"<tr[^>]*>(.*?)</tr>", table, re.S)[1:]]
+    assert "were not stored with this study" in page[page.index('class="data filter-study"'):]
+    cells = _table_cells(page, 'class="data filter-study"')
     assert [c[12] for c in cells] == ["leader" if row["is_leader"] else "—" for row in fs["rows"]]
     doc = client.get(client.app.url_path_for("get_report_html", session_id=str(sid)))
     assert doc.status_code == 200 and "were not stored with this study" in doc.text
+
+
+def _table_cells(page: str, marker: str) -> list[list[str]]:
+    """The body rows' cells (their HTML) of the first table whose opening tag holds `marker`."""
+    table = page[page.index(marker):]
+    table = table[:table.index("</table>")]
+    body = table[table.index("<tbody>"):] if "<tbody>" in table else table
+    return [re.findall(r"<td[^>]*>(.*?)</td>", row, re.S) for row in re.findall(r"<tr[^>]*>(.*?)</tr>", body, re.S)]
 
 
 def marks_break_the_rule(rows: list[dict[str, Any]]) -> list[str]:
