@@ -214,6 +214,7 @@ def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, si
         assert [t["n_frames"] for t in loc["averaging"]] == sorted(row["n_frames"] for row in family)
         for t, cells in zip(loc["averaging"], _rows(page, "averaging", label), strict=True):
             assert cells[0] == str(t["n_frames"]) and cells[5] == by_name[f"mean×{t['n_frames']}"][5]
+            assert cells[6] == by_name[f"mean×{t['n_frames']}"][12]  # the same "vs leader" cell
             assert cells[4] == _fmt(t["overall_mm"], 3)
         # one recommendation: the caption, the ★, the CLI's "recommended" line, the stored best_filter
         best = fs["best"]["filter"]

@@ -199,7 +199,8 @@ def test_the_averaging_table_marks_the_recommendation_not_a_best_and_gives_each_
                                                                                       migrated) -> None:
     """The mean×N rows carry the filter study's recommendation (the cheapest within the noise, here N = 1 with
     the largest error): `vantage report` and the document call it "recommended", as the filter table does, never
-    "best", and print each row's criterion ± σ and whether it is within the noise."""
+    "best", and print each row's criterion ± σ, its difference from the leader with its paired interval, and
+    whether it is within the noise."""
     from vantage.cli.report_table import render_report
     from vantage.services.report_document import render_html
     from vantage.services.report_model import AveragingTrial
@@ -209,8 +210,11 @@ def test_the_averaging_table_marks_the_recommendation_not_a_best_and_gives_each_
     trials = [AveragingTrial(n_frames=n, ex_mm=0.1, ey_mm=0.2, ez_mm=0.1, overall_mm=e, corner_scatter_px=0.03,
                              pose_scatter_mm=0.1, rms_px=0.08, criterion="least overall detection error",
                              is_best=n == 1, criterion_value=e, criterion_sigma=s, within_noise=True, images=6,
-                             filter=f"mean×{n}")
-              for n, e, s in ((1, 0.3311, 0.0796), (2, 0.3079, 0.0851), (8, 0.2959, 0.1010))]
+                             filter=f"mean×{n}", is_leader=n == 8, vs_leader_mm=e - 0.2959,
+                             vs_leader_low_mm=None if n == 8 else -0.0100, vs_leader_high_mm=None if n == 8 else hi,
+                             vs_leader_draws=None if n == 8 else 500)
+              for n, e, s, hi in ((1, 0.3311, 0.0796, 0.0800), (2, 0.3079, 0.0851, 0.0400),
+                                  (8, 0.2959, 0.1010, None))]
     with db_factory() as db:
         report = build_report(db, sid)
         report = report.model_copy(update={"locations": [report.locations[0].model_copy(
@@ -218,11 +222,14 @@ def test_the_averaging_table_marks_the_recommendation_not_a_best_and_gives_each_
         html, _ = render_html(report.model_dump(mode="json", by_alias=True), db.get(SessionRow, sid), "mm")
     text = render_report(report)
     rows = {line.split()[0]: line for line in text.splitlines() if re.match(r"^\s+[128]\s+0\.\d{3}\s", line)}
-    assert rows["1"].endswith("0.3311  0.0796        0.030      0.100   0.080  recommended"), rows["1"]
+    assert re.search(r"0\.3311  0\.0796        0\.030      0\.100   0\.080  \+0\.0352 \(-0\.0100 … \+0\.0800\) +"
+                     r"recommended$", rows["1"]), rows["1"]  # with the difference from the leader that placed it
+    assert re.search(r"0\.080  leader +within noise$", rows["8"]), rows["8"]
     assert rows["2"].endswith("within noise") and rows["8"].endswith("within noise")
     assert not re.search(r"\bbest$", text, re.M)
     assert "1 ★ recommended" in html and "★ best" not in html
     assert "0.3311 ± 0.0796" in html and "0.2959 ± 0.1010" in html
+    assert "<td>+0.0352 (-0.0100 … +0.0800)</td><td>yes</td>" in html and "<td>leader</td><td>yes</td>" in html
 
 
 def test_vantage_sessions_gives_the_home_page_s_recommended_position(client, db_factory, migrated,

@@ -302,6 +302,7 @@ def _averaging(r: JSONObject) -> str:
         return ""
     series, tables = [], []
     for i, loc in enumerate(locs):
+        leader = f" {esc((loc.get('filters') or {}).get('leader'))}" if (loc.get("filters") or {}).get("leader") else ""
         tracker = any(t["overall_mm"] is not None for t in loc["averaging"])
         ys = [t["overall_mm"] if tracker else t["pose_scatter_mm"] for t in loc["averaging"]]
         pts = [(t["n_frames"], y) for t, y in zip(loc["averaging"], ys, strict=True) if y is not None]
@@ -309,11 +310,12 @@ def _averaging(r: JSONObject) -> str:
                              [x for x, _ in pts], [y for _, y in pts], kind="lines+markers",
                              color=PALETTE[i % len(PALETTE)]))
         rows = [[f"{t['n_frames']}{' ★ recommended' if t['is_best'] else ''}", num(t["ex_mm"]), num(t["ey_mm"]),
-                 num(t["ez_mm"]), num(t["overall_mm"]), _criterion(t),
+                 num(t["ez_mm"]), num(t["overall_mm"]), _criterion(t), esc(_vs_leader(t)),
                  "yes" if t.get("within_noise") else ("no" if t.get("within_noise") is not None else "—"),
                  num(t["corner_scatter_px"], 4), num(t["pose_scatter_mm"], 4)] for t in loc["averaging"]]
         tables.append(table(["frames averaged N", "Ex (mm)", "Ey (mm)", "Ez (mm)", "overall (mm)",
-                              "criterion ± σ (mm)", "within noise", "corner scatter (px)", "pose scatter (mm)"],
+                              "criterion ± σ (mm)", f"vs leader{leader} (mm)", "within noise",
+                              "corner scatter (px)", "pose scatter (mm)"],
                             rows, cls="averaging",
                              caption=f"{esc(loc['label'])}: criterion {esc(loc['averaging'][0]['criterion'])}"))
     chart = xy_chart("Frame averaging: error against frames averaged per stop", "frames averaged per stop, N "

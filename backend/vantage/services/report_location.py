@@ -232,8 +232,9 @@ def _stored_marks(known: list[dict[str, Any]], specs: dict[str, filt.FilterSpec]
 
 def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[AveragingTrial]:
     """The frame-averaging table: the mean×N family of the location's filter study (the same images and
-    criterion as every other candidate, each row with its bootstrap σ; ★ only on the study's recommendation,
-    which is never a winner by noise). A location stored before the family existed shows its old averaging
+    criterion as every other candidate, each row with its bootstrap σ and its difference from the study's leader
+    with the paired interval that decides its mark; ★ only on the study's recommendation, which is never a
+    winner by noise). A location stored before the family existed shows its old averaging
     trials without σ and without a best."""
     family = sorted((r for r in (filters or {}).get("rows", []) if r.get("kind") == "mean"),
                     key=lambda r: r["n_frames"])
@@ -245,7 +246,9 @@ def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[
             pose_scatter_mm=r.get("pose_scatter_mm"), rms_px=r.get("rms_px"), criterion=filters.get("criterion"),
             is_best=bool(r.get("is_best")), criterion_value=r.get("criterion_value"),
             criterion_sigma=r.get("criterion_sigma"), within_noise=bool(r.get("within_noise")),
-            images=r.get("detected"), filter=r["filter"]) for r in family]
+            images=r.get("detected"), filter=r["filter"], is_leader=bool(r.get("is_leader")),
+            vs_leader_mm=r.get("vs_leader_mm"), vs_leader_low_mm=r.get("vs_leader_low_mm"),
+            vs_leader_high_mm=r.get("vs_leader_high_mm"), vs_leader_draws=r.get("vs_leader_draws")) for r in family]
     return [AveragingTrial(n_frames=t.n_frames, ex_mm=t.ex_mm, ey_mm=t.ey_mm, ez_mm=t.ez_mm,
                            overall_mm=t.overall_mm, corner_scatter_px=t.corner_scatter_px,
                            pose_scatter_mm=t.pose_scatter_mm, rms_px=t.rms_px, criterion=t.criterion, is_best=None)

@@ -249,9 +249,15 @@ class AveragingTrial(_Out):
                                              "noise); null for a study stored without uncertainty")
     criterion_value: float | None = Field(default=None, description="the study's criterion at this N, mm")
     criterion_sigma: float | None = Field(default=None, description="its paired-bootstrap σ, mm")
-    within_noise: bool | None = Field(default=None, description="within the noise of the best candidate")
+    within_noise: bool | None = Field(default=None, description="within the noise of the filter study's leader")
     images: int | None = Field(default=None, description="filtered images the board was found in")
     filter: str | None = Field(default=None, description="the family member's name in the filter study (mean×N)")
+    is_leader: bool | None = Field(default=None, description="the filter study's leader (least criterion)")
+    vs_leader_mm: float | None = Field(default=None, description="criterion − the filter study leader's, mm, as its "
+                                       "row in `filters` (null: not scored, or stored before it was kept)")
+    vs_leader_low_mm: float | None = Field(default=None, description="its paired interval's lower end, mm")
+    vs_leader_high_mm: float | None = Field(default=None, description="its paired interval's upper end, mm")
+    vs_leader_draws: int | None = Field(default=None, description="bootstrap draws where both could be formed")
 
 
 class ReportView(_Out):
