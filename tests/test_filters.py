@@ -455,6 +455,12 @@ def test_import_with_bursts_stores_the_study_and_shows_it_everywhere(client, sim
             assert (t["criterion_value"], t["criterion_sigma"], t["is_best"]) == (
                 row["criterion_value"], row["criterion_sigma"], row["is_best"])
         assert fs["best"]["filter"] in fs["within_noise"] and fs["best"]["n_frames"] >= 1
+        # the stops scored on are stored, those left out named under the table; each mark is the rule over the
+        # paired intervals the rows print
+        left = [s for s in fs["stops"] if s not in fs["common_stops"]]
+        assert len(fs["stops"]) == 5 and len(fs["common_stops"]) >= 3 and set(fs["common_stops"]) <= set(fs["stops"])
+        assert fs["stops_note"].endswith(f"all its images: {', '.join(left)}") if left else "all 5" in fs["stops_note"]
+        assert marks_break_the_rule(fs["rows"]) == []
     spot = report["filter_recommendation"]
     assert spot is not None and spot["filter"] in {loc["best_filter"] for loc in report["locations"]}
     # one answer: the recommendation names the same filter and its N, and nothing else names another N
