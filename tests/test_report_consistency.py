@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from tests.sessions_support import wait_for_job
-from tests.test_filters import marks_break_the_rule
+from tests.test_filter_choice import marks_break_the_rule
 from vantage.cli.main import cli
 from vantage.core.filter_text import vs_leader_text
 from vantage.settings import get_settings
