@@ -17,7 +17,7 @@ import pytest
 
 from tests.test_averaging import BOARD, DIST, POSES, K, detect
 from tests.test_filters import PIN, _bursts, _truth_corners
-from vantage.core.filters import DEFAULT_FILTERS, filter_study, parse_filters, signed
+from vantage.core.filters import DEFAULT_FILTERS, filter_study, parse_filters, signed, vs_leader_text
 
 MEAN1, MEAN2 = parse_filters([{"kind": "mean", "n": 1}, {"kind": "mean", "n": 2}])
 
@@ -108,6 +108,15 @@ def test_a_candidate_worse_than_one_shown_worse_is_never_within_the_noise() -> N
     assert np.quantile(m1 - lead, 0.025) <= 0.0 < np.quantile(m2 - lead, 0.025)  # alone, m1 would read "within"
     ahead = {L: (0.0407, 9.0), N: (0.0424, 9.0), M2: (0.0496, 3.0), M1: (0.0538, 2.0)}
     assert _within_noise([L, N, M1, M2], L, boot, True, 0.95, ahead) == {L: True, N: True, M1: False, M2: False}
+    # what the "vs leader" cell of mean×1 then says: its interval reaches 0, but it is ranked below mean×2
+    from vantage.core.filter_choice import first_shown_worse, paired_intervals
+
+    intervals = {c: iv for c, (iv, _n) in paired_intervals([L, N, M1, M2], L, boot, True, 0.95).items()}
+    order = sorted([L, N, M1, M2], key=lambda c: ahead[c])
+    assert first_shown_worse(order, L, intervals) == M2
+    lo, hi = intervals[M1] or (math.nan, math.nan)
+    assert vs_leader_text(0.0131, intervals[M1], 400, False, M2.name) == (
+        f"+0.0131 ({signed(lo)} … {signed(hi)}); below mean×2, shown worse")
 
 
 def test_the_pin_keeps_its_marks_and_cites_them() -> None:
@@ -134,7 +143,6 @@ def test_a_study_stored_before_the_paired_differences_still_loads_and_says_what_
     """A filter study stored without `common_stops`, `stops` and the rows' `vs_leader_*` (an earlier version):
     the report, the page and report.html still load; its marks are the stored ones, its "vs leader" cells "—"
     (the leader's "leader"), and the sentence under the table says the stops and differences were not stored."""
-    from vantage.core.filters import vs_leader_text
     from vantage.store.models import CameraLocation
 
     sid = _session_with_a_study(db_factory, migrated.data_dir)
@@ -147,7 +155,7 @@ def test_a_study_stored_before_the_paired_differences_still_loads_and_says_what_
         "get_report_html", session_id=str(sid))).text, 'class="data filter-study"')] == [vs_leader_text(
             row["vs_leader_mm"], None if row["vs_leader_low_mm"] is None else (row["vs_leader_low_mm"],
                                                                                row["vs_leader_high_mm"]),
-            row["vs_leader_draws"], row["is_leader"]) for row in now["rows"]]
+            row["vs_leader_draws"], row["is_leader"], row["vs_leader_behind"]) for row in now["rows"]]
     with db_factory() as db, db.begin():
         loc = db.query(CameraLocation).filter_by(session_id=sid, label="LOC1").one()
         old = {k: v for k, v in copy.deepcopy(loc.filter_study).items() if k not in ("common_stops", "stops")}
@@ -197,15 +205,23 @@ def marks_break_the_rule(rows: list[dict[str, Any]]) -> list[str]:
     """Where the "within the noise" marks of a filter study's `rows` (as the report's JSON gives them: criterion_value,
     cost_ops_per_px, is_leader, within_noise, vs_leader_low_mm) are not the rule over their printed intervals: down
     the criterion (then cost), a row is within ⇔ its interval's lower end and that of every row before it is ≤ 0
-    (the leader within; a row without an interval lies above). Empty when they all agree."""
+    (the leader within; a row without an interval lies above); a row outside whose own interval reaches 0 names the
+    first that lies above (`vs_leader_behind`, where the rows carry it). Empty when they all agree."""
     scored = sorted((r for r in rows if r["criterion_value"] is not None),
                     key=lambda r: (r["criterion_value"], r["cost_ops_per_px"]))
-    wrong, above = [], False
+    wrong, above, first = [], False, None
     for i, r in enumerate(scored):
         if not r["is_leader"]:
-            above = above or r["vs_leader_low_mm"] is None or r["vs_leader_low_mm"] > 0.0
+            lies_above = r["vs_leader_low_mm"] is None or r["vs_leader_low_mm"] > 0.0
+            first = first if above or not lies_above else r.get("filter")
+            above = above or lies_above
         if r["within_noise"] != (r["is_leader"] or not above):
             wrong.append(f"row {i} (criterion {r['criterion_value']}): within {r['within_noise']}, rule {not above}")
+        # a row outside whose own interval reaches 0 names the row above it that is shown worse
+        behind = first if above and r.get("filter") != first and r["vs_leader_low_mm"] is not None and r[
+            "vs_leader_low_mm"] <= 0.0 else None
+        if r.get("vs_leader_behind", behind) != behind:
+            wrong.append(f"row {i}: behind {r.get('vs_leader_behind')!r}, rule {behind!r}")
     wrong += [f"unscored row within: {r}" for r in rows if r["criterion_value"] is None and r["within_noise"]]
     return wrong
 
@@ -215,7 +231,6 @@ def test_every_within_noise_mark_is_the_rule_over_the_printed_paired_intervals()
     leader's, each mark is the rule over the printed intervals — in the study and in the report read back from
     the stored JSON, even when the stored marks were altered — and the basis names every candidate within the
     noise with the Δ and interval its row prints, and the recommended filter the ★ row."""
-    from vantage.core.filters import vs_leader_text
     from vantage.services.report_location import filters_view
     from vantage.store.results import filter_study_dict
 

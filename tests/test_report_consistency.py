@@ -199,7 +199,8 @@ def test_a_burst_session_shows_one_frame_processing_answer_everywhere(client, si
                                                            if row["criterion_sigma"] is not None else "")
             assert cells[5] == criterion and cells[2:5] == [_fmt(row[k], 3) for k in ("ex_mm", "ey_mm", "ez_mm")]
             vs = vs_leader_text(row["vs_leader_mm"], None if row["vs_leader_low_mm"] is None else (
-                row["vs_leader_low_mm"], row["vs_leader_high_mm"]), row["vs_leader_draws"], row["is_leader"])
+                row["vs_leader_low_mm"], row["vs_leader_high_mm"]), row["vs_leader_draws"], row["is_leader"],
+                row["vs_leader_behind"])
             assert cells[12] == vs and cells[13] == ("yes" if row["within_noise"] else "no")
             by_name[row["filter"]] = cells
             # the CLI's filter table: the same criterion and σ on the filter's line, and the same "vs leader"

@@ -18,9 +18,10 @@ from vantage.services.report_model import Evidence, Report, ReportLocation, Verd
 DIGITS = {"mm": 3, "cm": 1, "px": 3, "deg": 3, "delta_y": 3, "delta_y_sum": 2, "f": 4, "position": 2}
 
 
-def _vs_leader(delta: float | None, low: float | None, high: float | None, draws: int | None, leader: bool) -> str:
+def _vs_leader(delta: float | None, low: float | None, high: float | None, draws: int | None, leader: bool,
+               behind: str | None) -> str:
     """A filter-study row's "vs leader" cell (`vantage.core.filter_text.vs_leader_text`), mm."""
-    return vs_leader_text(delta, None if low is None or high is None else (low, high), draws, leader)
+    return vs_leader_text(delta, None if low is None or high is None else (low, high), draws, leader, behind)
 
 
 def fixed(value: float | None, digits: int, unit: str = "") -> str:
@@ -186,7 +187,7 @@ def _location_details(loc: ReportLocation) -> list[str]:
                  fixed(t.ez_mm, 3), fixed(t.criterion_value, 4), fixed(t.criterion_sigma, 4),
                  fixed(t.corner_scatter_px, 3), fixed(t.pose_scatter_mm, 3), fixed(t.rms_px, 3),
                  _vs_leader(t.vs_leader_mm, t.vs_leader_low_mm, t.vs_leader_high_mm, t.vs_leader_draws,
-                            bool(t.is_leader)),
+                            bool(t.is_leader), t.vs_leader_behind),
                  "recommended" if t.is_best else ("within noise" if t.within_noise else "")] for t in trials]
         lines.append("  averaging study (frames averaged per stop):")
         lines.extend("    " + line for line in _table(head, rows, left=frozenset({10, 11})))
@@ -197,7 +198,8 @@ def _location_details(loc: ReportLocation) -> list[str]:
                 f"vs leader mm ({fs.confidence:.0%} paired)", ""]
         rows = [[r.filter, fixed(r.criterion_value, 4), fixed(r.criterion_sigma, 4),
                  fixed(r.corner_shift_px, 4), fixed(r.cost_ms, 1), fixed(r.cost_ratio, 2), f"{r.groups} ({r.detected})",
-                 _vs_leader(r.vs_leader_mm, r.vs_leader_low_mm, r.vs_leader_high_mm, r.vs_leader_draws, r.is_leader),
+                 _vs_leader(r.vs_leader_mm, r.vs_leader_low_mm, r.vs_leader_high_mm, r.vs_leader_draws, r.is_leader,
+                            r.vs_leader_behind),
                  "recommended" if r.is_best else ("within noise" if r.within_noise else "")]
                 for r in fs.rows]
         lines.append(f"  filter study ({fs.criterion}):")

@@ -19,8 +19,8 @@ from vantage.core.filter_groups import CandidateSums
 from vantage.core.filter_specs import COST_MODEL, FilterSpec, cost_ops_per_px
 from vantage.core.filter_text import Interval, signed, stops_note, vs_leader_text
 
-__all__ = ["Interval", "choose", "common_stops", "found_stops", "frames_text", "marks", "paired_intervals", "signed",
-           "stops_note", "vs_leader_text", "within_noise"]
+__all__ = ["Interval", "choose", "common_stops", "first_shown_worse", "found_stops", "frames_text", "marks",
+           "paired_intervals", "signed", "stops_note", "vs_leader_text", "within_noise"]
 
 
 def found_stops(a: CandidateSums, stops: Sequence[str]) -> list[str]:
@@ -90,6 +90,13 @@ def marks(order: Sequence[FilterSpec], leader: FilterSpec | None, intervals: Map
         shown_worse = shown_worse or iv is None or iv[0] > 0.0
         within[c] = not shown_worse
     return within
+
+
+def first_shown_worse(order: Sequence[FilterSpec], leader: FilterSpec | None,
+                      intervals: Mapping[FilterSpec, Interval]) -> FilterSpec | None:
+    """The first candidate down `order` (criterion, then cost) whose paired interval (mm) lies above 0 or is not
+    formed — where `marks` stops — or None when every candidate is within the noise."""
+    return next((c for c in order if c != leader and ((iv := intervals.get(c)) is None or iv[0] > 0.0)), None)
 
 
 def within_noise(scored: Sequence[FilterSpec], leader: FilterSpec | None, boot: Mapping[FilterSpec, NDArray[Any]],

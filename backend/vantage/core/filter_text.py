@@ -33,14 +33,18 @@ def signed(value: float, digits: int = 4) -> str:
     return "+" + text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
-def vs_leader_text(delta_mm: float | None, interval: Interval, draws: int | None, is_leader: bool) -> str:
+def vs_leader_text(delta_mm: float | None, interval: Interval, draws: int | None, is_leader: bool,
+                   behind: str | None = None) -> str:
     """A row's "vs leader" cell: its criterion − the leader's (mm) and the paired interval that decides "within the
     noise" ("+0.0012 (-0.0008 … +0.0031)"); "leader" for the leader, "—" for a candidate not scored or a study
-    stored before the difference was kept (`delta_mm` None), and why there is no interval when there is none."""
+    stored before the difference was kept (`delta_mm` None), and why there is no interval when there is none.
+    `behind`: the candidate of smaller criterion already shown worse, for a row whose own interval reaches 0 but
+    that is not within the noise because of it ("; below mean×2, shown worse")."""
     if is_leader:
         return "leader"
     if delta_mm is None:
         return "—"
     if interval is None:
         return f"{signed(delta_mm)} (no interval: {draws or 0} paired draws, needs 10)"
-    return f"{signed(delta_mm)} ({signed(interval[0])} … {signed(interval[1])})"
+    return (f"{signed(delta_mm)} ({signed(interval[0])} … {signed(interval[1])})"
+            + (f"; below {behind}, shown worse" if behind else ""))

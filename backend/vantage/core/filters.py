@@ -70,6 +70,7 @@ from vantage.core.board import Board
 from vantage.core.filter_choice import (
     choose,
     common_stops,
+    first_shown_worse,
     frames_text,
     marks,
     paired_intervals,
@@ -112,9 +113,9 @@ from vantage.errors import DegenerateGeometryError, InvalidInputError
 __all__ = [
     "COST_FRAME_PX", "COST_MODEL", "DEFAULT_FILTERS", "KINDS", "MAX_FRAMES", "REFERENCE_NS_PER_OP", "SPATIAL",
     "SPATIAL_PARAMS", "TEMPORAL", "FilterResult", "FilterSpec", "FilterStudy", "averaging_of", "choose",
-    "common_stops", "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study", "frames_text",
-    "marks", "median_frames", "paired_intervals", "signed", "stops_note", "vs_leader_text", "within_noise",
-    "parse_filters", "spec_from_dict", "to_dicts",
+    "common_stops", "cost_ops_per_px", "cost_reference_ms", "decode_reference_ms", "filter_study",
+    "first_shown_worse", "frames_text", "marks", "median_frames", "paired_intervals", "parse_filters", "signed",
+    "spec_from_dict", "stops_note", "to_dicts", "vs_leader_text", "within_noise",
 ]
 
 # --- the study -----------------------------------------------------------------------------------------------

@@ -327,7 +327,7 @@ def _vs_leader(row: JSONObject) -> str:
     """A filter-study row's "vs leader" cell (`vantage.core.filter_text.vs_leader_text`): Δ mm and its interval."""
     low, high = row.get("vs_leader_low_mm"), row.get("vs_leader_high_mm")
     return vs_leader_text(row.get("vs_leader_mm"), None if low is None or high is None else (low, high),
-                          row.get("vs_leader_draws"), bool(row.get("is_leader")))
+                          row.get("vs_leader_draws"), bool(row.get("is_leader")), row.get("vs_leader_behind"))
 
 
 def _filters(r: JSONObject) -> str:

@@ -213,11 +213,13 @@ def _stored_marks(known: list[dict[str, Any]], specs: dict[str, filt.FilterSpec]
                   ) -> dict[filt.FilterSpec, tuple[float, float] | None] | None:
     """The paired intervals (mm) of a stored study's rows (`known`, edited in place), and each row's "within the
     noise" mark decided again from them by `vantage.core.filters.marks` (down the order of criterion, then cost),
-    so a mark and the interval printed beside it cannot disagree. A study stored before the intervals were
+    so a mark and the interval printed beside it cannot disagree; a row not within although its own interval
+    reaches 0 names the candidate above it shown worse (`vs_leader_behind`). A study stored before the intervals were
     kept (rows without `vs_leader_mm`) keeps its stored marks, its rows' `vs_leader_*` None; returns None."""
     if not known or any("vs_leader_mm" not in r for r in known):
         for r in known:
             r["vs_leader_mm"] = r["vs_leader_low_mm"] = r["vs_leader_high_mm"] = r["vs_leader_draws"] = None
+            r["vs_leader_behind"] = None
         return None
     scored = [r for r in known if r.get("criterion_value") is not None]
     intervals = {specs[r["filter"]]: (None if r.get("vs_leader_low_mm") is None or r.get("vs_leader_high_mm") is None
@@ -225,8 +227,14 @@ def _stored_marks(known: list[dict[str, Any]], specs: dict[str, filt.FilterSpec]
                  for r in scored}
     order = [specs[r["filter"]] for r in sorted(scored, key=lambda r: (r["criterion_value"], r["cost_ops_per_px"]))]
     within = filt.marks(order, leader, intervals)
+    first = filt.first_shown_worse(order, leader, intervals)
     for r in known:
-        r["within_noise"] = within.get(specs[r["filter"]], False)
+        spec = specs[r["filter"]]
+        r["within_noise"] = within.get(spec, False)
+        iv = intervals.get(spec)
+        # a row whose own interval reaches 0 but that is ranked below one shown worse: the cell says which
+        r["vs_leader_behind"] = (first.name if first is not None and not r["within_noise"] and spec != first
+                                 and iv is not None and iv[0] <= 0.0 else None)
     return intervals
 
 
@@ -248,7 +256,8 @@ def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[
             criterion_sigma=r.get("criterion_sigma"), within_noise=bool(r.get("within_noise")),
             images=r.get("detected"), filter=r["filter"], is_leader=bool(r.get("is_leader")),
             vs_leader_mm=r.get("vs_leader_mm"), vs_leader_low_mm=r.get("vs_leader_low_mm"),
-            vs_leader_high_mm=r.get("vs_leader_high_mm"), vs_leader_draws=r.get("vs_leader_draws")) for r in family]
+            vs_leader_high_mm=r.get("vs_leader_high_mm"), vs_leader_draws=r.get("vs_leader_draws"),
+            vs_leader_behind=r.get("vs_leader_behind")) for r in family]
     return [AveragingTrial(n_frames=t.n_frames, ex_mm=t.ex_mm, ey_mm=t.ey_mm, ez_mm=t.ez_mm,
                            overall_mm=t.overall_mm, corner_scatter_px=t.corner_scatter_px,
                            pose_scatter_mm=t.pose_scatter_mm, rms_px=t.rms_px, criterion=t.criterion, is_best=None)

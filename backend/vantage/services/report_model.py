@@ -258,6 +258,7 @@ class AveragingTrial(_Out):
     vs_leader_low_mm: float | None = Field(default=None, description="its paired interval's lower end, mm")
     vs_leader_high_mm: float | None = Field(default=None, description="its paired interval's upper end, mm")
     vs_leader_draws: int | None = Field(default=None, description="bootstrap draws where both could be formed")
+    vs_leader_behind: str | None = Field(default=None, description="as its row in `filters`")
 
 
 class ReportView(_Out):

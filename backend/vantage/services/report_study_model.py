@@ -190,6 +190,9 @@ class FilterRow(_Out):
     vs_leader_high_mm: float | None = Field(default=None, description="upper end of that interval, mm")
     vs_leader_draws: int | None = Field(default=None, description="bootstrap draws where both it and the leader "
                                         "could be formed")
+    vs_leader_behind: str | None = Field(default=None, description="for a row not within the noise although its "
+                                         "interval reaches 0: the candidate of smaller criterion shown worse, "
+                                         "below which none is within")
 
 
 class FilterStudy(_Out):
