@@ -192,23 +192,57 @@ def filters_view(stored: dict[str, Any] | None) -> dict[str, Any] | None:
     fs["decode_ms"], fs["cost_model"] = filt.decode_reference_ms(), filt.COST_MODEL
     known = [r for r in rows if r["filter"] in specs]
     leader = next((specs[r["filter"]] for r in known if r.get("is_leader")), None)
-    close = [specs[r["filter"]] for r in known if r.get("within_noise") and r.get("criterion_value") is not None]
     point = {specs[r["filter"]]: r.get("criterion_value") for r in known}
+    intervals = _stored_marks(known, specs, leader)
+    close = [specs[r["filter"]] for r in known if r.get("within_noise") and r.get("criterion_value") is not None]
     best, decisive, basis = filt.choose(leader, close, point, fs.get("criterion", "least criterion"),
-                                        float(fs.get("confidence", 0.95)), int(fs.get("resamples", 0)) > 0)
+                                        float(fs.get("confidence", 0.95)), int(fs.get("resamples", 0)) > 0,
+                                        intervals)
     for row in rows:
         row["is_best"] = best is not None and specs.get(row["filter"]) == best
     fs["best"] = None if best is None else {"filter": best.name, "kind": best.kind, "params": best.params,
                                             "n_frames": best.n_frames}
     fs["decisive"], fs["basis"] = decisive, basis
     fs["within_noise"] = [c.name for c in close]
+    fs["common_stops"], fs["stops"] = fs.get("common_stops"), fs.get("stops")  # None: stored before they were kept
+    fs["stops_note"] = filt.stops_note(fs["common_stops"], fs["stops"])
     return fs
+
+
+def _stored_marks(known: list[dict[str, Any]], specs: dict[str, filt.FilterSpec], leader: filt.FilterSpec | None
+                  ) -> dict[filt.FilterSpec, tuple[float, float] | None] | None:
+    """The paired intervals (mm) of a stored study's rows (`known`, edited in place), and each row's "within the
+    noise" mark decided again from them by `vantage.core.filters.marks` (down the order of criterion, then cost),
+    so a mark and the interval printed beside it cannot disagree; a row not within although its own interval
+    reaches 0 names the candidate above it shown worse (`vs_leader_behind`). A study stored before the intervals were
+    kept (rows without `vs_leader_mm`) keeps its stored marks, its rows' `vs_leader_*` None; returns None."""
+    if not known or any("vs_leader_mm" not in r for r in known):
+        for r in known:
+            r["vs_leader_mm"] = r["vs_leader_low_mm"] = r["vs_leader_high_mm"] = r["vs_leader_draws"] = None
+            r["vs_leader_behind"] = None
+        return None
+    scored = [r for r in known if r.get("criterion_value") is not None]
+    intervals = {specs[r["filter"]]: (None if r.get("vs_leader_low_mm") is None or r.get("vs_leader_high_mm") is None
+                                      else (float(r["vs_leader_low_mm"]), float(r["vs_leader_high_mm"])))
+                 for r in scored}
+    order = [specs[r["filter"]] for r in sorted(scored, key=lambda r: (r["criterion_value"], r["cost_ops_per_px"]))]
+    within = filt.marks(order, leader, intervals)
+    first = filt.first_shown_worse(order, leader, intervals)
+    for r in known:
+        spec = specs[r["filter"]]
+        r["within_noise"] = within.get(spec, False)
+        iv = intervals.get(spec)
+        # a row whose own interval reaches 0 but that is ranked below one shown worse: the cell says which
+        r["vs_leader_behind"] = (first.name if first is not None and not r["within_noise"] and spec != first
+                                 and iv is not None and iv[0] <= 0.0 else None)
+    return intervals
 
 
 def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[AveragingTrial]:
     """The frame-averaging table: the mean×N family of the location's filter study (the same images and
-    criterion as every other candidate, each row with its bootstrap σ; ★ only on the study's recommendation,
-    which is never a winner by noise). A location stored before the family existed shows its old averaging
+    criterion as every other candidate, each row with its bootstrap σ and its difference from the study's leader
+    with the paired interval that decides its mark; ★ only on the study's recommendation, which is never a
+    winner by noise). A location stored before the family existed shows its old averaging
     trials without σ and without a best."""
     family = sorted((r for r in (filters or {}).get("rows", []) if r.get("kind") == "mean"),
                     key=lambda r: r["n_frames"])
@@ -220,7 +254,10 @@ def averaging_view(loc: CameraLocation, filters: dict[str, Any] | None) -> list[
             pose_scatter_mm=r.get("pose_scatter_mm"), rms_px=r.get("rms_px"), criterion=filters.get("criterion"),
             is_best=bool(r.get("is_best")), criterion_value=r.get("criterion_value"),
             criterion_sigma=r.get("criterion_sigma"), within_noise=bool(r.get("within_noise")),
-            images=r.get("detected"), filter=r["filter"]) for r in family]
+            images=r.get("detected"), filter=r["filter"], is_leader=bool(r.get("is_leader")),
+            vs_leader_mm=r.get("vs_leader_mm"), vs_leader_low_mm=r.get("vs_leader_low_mm"),
+            vs_leader_high_mm=r.get("vs_leader_high_mm"), vs_leader_draws=r.get("vs_leader_draws"),
+            vs_leader_behind=r.get("vs_leader_behind")) for r in family]
     return [AveragingTrial(n_frames=t.n_frames, ex_mm=t.ex_mm, ey_mm=t.ey_mm, ez_mm=t.ez_mm,
                            overall_mm=t.overall_mm, corner_scatter_px=t.corner_scatter_px,
                            pose_scatter_mm=t.pose_scatter_mm, rms_px=t.rms_px, criterion=t.criterion, is_best=None)
