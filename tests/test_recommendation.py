@@ -109,10 +109,11 @@ def test_no_reference_or_one_location_gives_no_recommendation() -> None:
     assert recommend([LocationInput("A", 0.0, 1.0), LocationInput("B", 10.0, -1.0)]) is None
 
 
-def _choice(name: str, n: int, within: tuple[str, ...] = (), decisive: bool = False) -> FrameChoice:
+def _choice(name: str, n: int, within: tuple[str, ...] = (), decisive: bool = False,
+            leader: str | None = None) -> FrameChoice:
     kind = name.split("×")[0]
     return FrameChoice(filter=name, kind=kind, params=(("n", n),), n_frames=n, within_noise=(name, *within),
-                       decisive=decisive, basis=f"{name} is the cheapest within the noise")
+                       decisive=decisive, basis=f"{name} is the cheapest within the noise", leader=leader)
 
 
 def test_the_frame_processing_is_one_filter_and_its_n_for_the_spot() -> None:
@@ -163,4 +164,20 @@ def test_both_sides_choosing_the_same_filter_is_not_called_unsettled() -> None:
     assert len(r.averaging["from_locations"]) == 1 and not r.averaging["decisive"]
     assert "not settled" not in r.summary and "not settled" not in r.averaging["basis"]
     assert "on the other side of the spot, recommends the same" in r.averaging["basis"]
-    assert "within the noise of the best" in r.summary
+    assert "within the leader's noise" in r.summary  # a study stored without its leader's name
+
+
+def test_the_headline_names_the_leader_the_cheaper_choice_is_within_the_noise_of() -> None:
+    """"Within the noise" of what: the leader by name, and never a candidate named twice."""
+    cheaper = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×4", 4, ("median×8", "mean×8"),
+                                                                leader="median×8")}))
+    assert cheaper is not None
+    assert ("Process the frames with mean×4 (4 frames per image; the cheapest within the noise of median×8, the "
+            "least error, as mean×8 is)") in cheaper.summary
+    assert cheaper.averaging is not None and cheaper.averaging["leader"] == "median×8"
+    least = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, ("mean×16",), leader="mean×8")}))
+    assert least is not None
+    assert "Process the frames with mean×8 (8 frames per image; the least error, mean×16 within its noise)" in \
+        least.summary
+    alone = recommend(_rail(AGREEING, LOC2={"frames": _choice("mean×8", 8, decisive=True, leader="mean×8")}))
+    assert alone is not None and "Process the frames with mean×8 (8 frames per image)." in alone.summary

@@ -44,7 +44,8 @@ NOISE_SIGMAS = 2.0
 class FrameChoice:
     """A location's frame-processing study, decided (`vantage.core.filters.choose`): the recommended `filter`
     (its name, kind and parameters) with its `n_frames` frames per image, the candidates `within_noise` of
-    the best criterion (the leader among them), whether the choice is `decisive`, and the sentence why."""
+    the best criterion (the leader among them), whether the choice is `decisive`, and the sentence why;
+    `leader`: the candidate with the least criterion (None: a study stored without it)."""
 
     filter: str
     kind: str
@@ -53,6 +54,7 @@ class FrameChoice:
     within_noise: tuple[str, ...]
     decisive: bool
     basis: str
+    leader: str | None = None
 
 
 @dataclass(frozen=True)
@@ -236,7 +238,8 @@ def recommend_frames(locs: list[LocationInput], d_abs_mm: float) -> dict[str, An
     assert fc is not None
     out: dict[str, Any] = {
         "filter": fc.filter, "kind": fc.kind, "params": dict(fc.params), "n_frames": fc.n_frames,
-        "within_noise": list(fc.within_noise), "from_locations": [first.label], "decisive": fc.decisive,
+        "within_noise": list(fc.within_noise), "leader": fc.leader, "from_locations": [first.label],
+        "decisive": fc.decisive,
         "basis": f"at {first.label}, the studied location nearest the spot: {fc.basis}",
     }
     below = [x for x in studied if x.d_mm <= d_abs_mm]
@@ -257,13 +260,23 @@ def recommend_frames(locs: list[LocationInput], d_abs_mm: float) -> dict[str, An
 
 
 def frames_sentence(frames: dict[str, Any]) -> str:
-    """The headline's sentence of `recommend_frames`: the filter and N together, what is within the noise, and
-    "not settled" only where the studied locations either side of the spot choose different filters."""
+    """The headline's sentence of `recommend_frames`: the filter and N together, the leader by name when the
+    recommendation is a cheaper candidate within its noise, what else is within the noise, and "not settled"
+    only where the studied locations either side of the spot choose different filters."""
     n = frames["n_frames"]
-    text = f"Process the frames with {frames['filter']} ({n} frame{'s' if n != 1 else ''} per image"
-    others = [w for w in frames.get("within_noise", []) if w != frames["filter"]]
-    if others:
-        text += f"; {', '.join(others)} within the noise of the best"
+    chosen, leader = frames["filter"], frames.get("leader")
+    text = f"Process the frames with {chosen} ({n} frame{'s' if n != 1 else ''} per image"
+    if leader is None:  # a study stored without its leader's name
+        others = [w for w in frames.get("within_noise", []) if w != chosen]
+        if others:
+            text += f"; {', '.join(others)} within the leader's noise"
+    else:
+        others = [w for w in frames.get("within_noise", []) if w not in (chosen, leader)]
+        if leader != chosen:
+            text += f"; the cheapest within the noise of {leader}, the least error"
+            text += f", as {', '.join(others)} {'is' if len(others) == 1 else 'are'}" if others else ""
+        elif others:
+            text += f"; the least error, {', '.join(others)} within its noise"
     text += ")"
     if len(frames["from_locations"]) > 1:  # two names only where the sides choose differently
         text += f", not settled between {' and '.join(frames['from_locations'])}"

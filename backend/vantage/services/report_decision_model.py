@@ -18,7 +18,9 @@ class FrameProcessing(_Out):
     kind: str
     params: FilterParams
     n_frames: int
-    within_noise: list[str] = Field(description="the candidates within the noise of the best")
+    within_noise: list[str] = Field(description="the candidates within the noise of the leader")
+    leader: str | None = Field(default=None, description="the candidate with the least criterion (null: a study "
+                               "stored without it)")
     from_locations: list[str] = Field(description="the studied locations it comes from (two when they disagree)")
     decisive: bool
     basis: str

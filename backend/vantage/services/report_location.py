@@ -278,4 +278,5 @@ def frame_choice(filters: dict[str, Any] | None) -> rec_core.FrameChoice | None:
     return rec_core.FrameChoice(
         filter=best["filter"], kind=best["kind"], params=tuple(sorted(best["params"].items())),
         n_frames=int(best["n_frames"]), within_noise=tuple(filters.get("within_noise", [])),
-        decisive=bool(filters["decisive"]), basis=str(filters["basis"]))
+        decisive=bool(filters["decisive"]), basis=str(filters["basis"]),
+        leader=None if filters.get("leader") is None else str(filters["leader"]))
