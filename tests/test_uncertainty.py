@@ -290,6 +290,17 @@ def test_sigma_delta_y_with_the_views_reposed_together_equals_refine_pose_to_3_d
     slow = _delta_y_sigma_by_refine_pose(board, views, rv, tv, reps)
     assert slow > 0
     assert abs(fast.intrinsics_mm - slow) <= 5e-4 * slow, (fast.intrinsics_mm, slow)
+    # the jackknife's poses taken as they are (no re-posing): the σ of re-posing from them, the method before
+    assert reps.R is not None and reps.t is not None
+    index = {name: i for i, name in enumerate(reps.view_names)}
+    rows = [index[v.name] for v in views]
+    from vantage.core.reposing import Reposer
+
+    reposed = Reposer(views, rv, tv).repose(reps.K, reps.dist, full.K, full.dist,
+                                            start=(reps.R[:, rows].copy(), reps.t[:, rows].copy()))
+    lever = (lambda p: p[0] + p[1] - p[2] - p[3])(board.labelled_corners_board())
+    before = float(resampling.jackknife_std(np.mean(reposed[:, :, 1, :] @ lever, axis=1)))
+    assert abs(fast.intrinsics_mm - before) <= 1e-6 * before, (fast.intrinsics_mm, before)
     total = float(np.hypot(slow, fast.views_mm))
     assert abs(fast.mean_mm - total) <= 5e-4 * total
 
@@ -341,11 +352,12 @@ def test_the_jackknife_of_the_demos_joint_model_equals_cold_re_solves_to_3_digit
 
 
 @pytest.mark.parametrize("partial", [False, True])
-def test_the_jackknifes_poses_start_sigma_delta_y_one_step_from_its_minimum(partial, monkeypatch) -> None:
+def test_the_jackknifes_poses_are_sigma_delta_ys_poses_with_no_projection(partial, monkeypatch) -> None:
     """The replicates of the demo's joint model carry every view's pose (a dropped view's moved too): σ(ΔY) of a
-    location re-posed from them equals the one from the first-order start (the views' names not in the
-    replicates' solve) to 1e-8 relative, with one projection of the corners instead of three; each pose, kept or
-    dropped, is within 1e-7 rad of `refine_pose`'s under the replicate's model."""
+    location takes them as they are, with no projection of the corners, and equals both methods before it to
+    1e-8 relative — re-posing from them (`Reposer` with `start`, one projection) and from the first-order start
+    (the views' names not in the replicates' solve, three projections); each pose, kept or dropped, is within
+    1e-7 rad of `refine_pose`'s under the replicate's model."""
     from vantage.core import reposing
 
     board, full, reps, views = _demo_joint(partial)
@@ -357,13 +369,20 @@ def test_the_jackknifes_poses_start_sigma_delta_y_one_step_from_its_minimum(part
     calls = []
     project = reposing.Reposer._project
     monkeypatch.setattr(reposing.Reposer, "_project", lambda self, *a: calls.append(1) or project(self, *a))
-    started = resampling.delta_y_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
-    n_started = len(calls)
+    posed = resampling.delta_y_uncertainty(board, views, rv, tv, full.K, full.dist, reps)
+    assert calls == []
     renamed = [dataclasses.replace(v, name=f"other/{v.name}") for v in views]  # not in the replicates' solve
     first_order = resampling.delta_y_uncertainty(board, renamed, rv, tv, full.K, full.dist, reps)
-    assert n_started == 1 and len(calls) - n_started == 3
-    assert abs(started.intrinsics_mm - first_order.intrinsics_mm) <= 1e-8 * first_order.intrinsics_mm
+    assert len(calls) == 3
     index = {name: i for i, name in enumerate(reps.view_names)}
+    rows = [index[v.name] for v in views]
+    lever = (lambda p: p[0] + p[1] - p[2] - p[3])(board.labelled_corners_board())
+    reposed = reposing.Reposer(views, rv, tv).repose(reps.K, reps.dist, full.K, full.dist,
+                                                     start=(reps.R[:, rows].copy(), reps.t[:, rows].copy()))
+    assert len(calls) == 4
+    sigma_reposed = float(resampling.jackknife_std(np.mean(reposed[:, :, 1, :] @ lever, axis=1)))
+    for before in (first_order.intrinsics_mm, sigma_reposed):
+        assert abs(posed.intrinsics_mm - before) <= 1e-8 * before, (posed.intrinsics_mm, before)
     groups = resampling.jackknife_groups(len(reps.view_names), resampling.DEFAULT_GROUPS)
     for k in (0, len(groups) - 1):
         for v, r, t in zip(views, rv, tv, strict=True):

@@ -14,9 +14,9 @@ delete-one jackknife); θ_k is the estimate without group k, and σ² = (g − 1
 
 ΔY of a location (README "Conventions") is a mean over fixed robot stops: the spread of Δy between stops
 is the board's real orientation changing, not noise, so σ(ΔY) is *not* a jackknife of the mean over
-views. It has two parts: the intrinsics (every replicate's K and distortion re-pose every view, all views and
-replicates together, `Reposer`, from where the replicate's own solve left its pose when it has poses, else from
-its full-model pose, and ΔY is recomputed over all of them — the
+views. It has two parts: the intrinsics (every view posed under every replicate's K and distortion — where the
+replicate's own solve left its pose at that replicate's minimum when it has poses, else re-posed from its
+full-model pose, all views and replicates together, `Reposer` — and ΔY is recomputed over all of them — the
 jackknife spread is what an error in the camera model does to ΔY), and each view's own pose noise (σ of its
 rvec from the Gauss–Newton covariance of its reprojection, scaled by its residuals, carried through Δy).
 σ²(ΔY_mean) = σ²_jk + Σ σ²(Δy_i) / n².
@@ -242,21 +242,26 @@ def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], r
                             tvecs: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
                             replicates: IntrinsicsReplicates,
                             names: Sequence[str] | None = None) -> NDArray[np.float64]:
-    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view re-posed by `Reposer`
-    from its full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board). Δy =
+    """(g,) mm: ΔY (mean Δy over `views`) under each replicate camera model, every view posed under it. Δy =
     (y_p1 + y_p2) − (y_p3 + y_p4) of R·p + t depends on the rotation alone: R[1]·(p1 + p2 − p3 − p4).
 
     Where the replicates hold every one of these views' poses (`IntrinsicsReplicates.R`, `t`; `names`: the
-    views' names in the replicates' solve, default their own), `Reposer` starts there (the jackknife's solve
-    moved them towards each replicate's minimum already) instead of at its first-order start; the same
-    convergence test either way, so the same minimum (tests: σ equal to 3 significant digits and more)."""
+    views' names in the replicates' solve, default their own), those are the poses: the jackknife's Gauss–Newton
+    stopped at each replicate's minimum in its intrinsics and every kept view's pose together (a pose's gradient
+    is zero there), and moved each dropped view by its Gauss–Newton step under the replicate's final intrinsics
+    (`ReplicateSolver.solve_posed`). Re-posing them again (`Reposer` from there, one projection of every corner
+    under every replicate) moved no rotation by more than 4e-11 rad on the demo's joint model (tests: σ equal to
+    it to 1e-8 relative, to `refine_pose` per view and replicate to 3 significant digits on the real sets).
+    Otherwise (no poses: OpenCV's fallback solve, a stored or file model) every view is re-posed by `Reposer`
+    from its full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board), moved first to first
+    order with the intrinsics."""
     p = board.labelled_corners_board()
     lever = p[0] + p[1] - p[2] - p[3]
-    R = Reposer(views, rvecs, tvecs).repose(
+    posed = _replicate_poses(replicates, [v.name for v in views] if names is None else list(names))
+    R = posed[0] if posed is not None else Reposer(views, rvecs, tvecs).repose(
         np.asarray(replicates.K, dtype=np.float64),
         np.asarray(replicates.dist, dtype=np.float64).reshape(len(replicates.K), -1),
-        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel(),
-        start=_replicate_poses(replicates, [v.name for v in views] if names is None else list(names)))
+        np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel())
     out: NDArray[np.float64] = np.mean(R[:, :, 1, :] @ lever, axis=1)
     return out
 
