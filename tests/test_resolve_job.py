@@ -216,15 +216,18 @@ def _count_solves(monkeypatch) -> dict[str, tuple]:
 
     solves: list[str] = []
     real_solve, real_stored = calibration._solve, resolve_own.stored_solve
+    solving = [0]  # the thread of the stored solve (the joint model solves meanwhile on a thread of its own)
 
     def counted(*args, **kwargs):
-        solves.append(args[3].dist_model)  # _solve(used, all_views, size, opts, …)
+        if threading.get_ident() == solving[0]:
+            solves.append(args[3].dist_model)  # _solve(used, all_views, size, opts, …)
         return real_solve(*args, **kwargs)
 
     calls: dict[str, tuple] = {}
 
     def stored(board, location, exclude, options, resample, delta_y_sigma=True):
         solves.clear()
+        solving[0] = threading.get_ident()
         out = real_stored(board, location, exclude, options, resample, delta_y_sigma)
         calls[location.label] = (tuple(solves), resample > 0, delta_y_sigma)
         return out

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from vantage.errors import InvalidInputError
 from vantage.jobs.active import ensure_no_active_job, job_owner
 from vantage.jobs.progress import Progress
 from vantage.jobs.queue import JobQueue
-from vantage.services import analysis, joint_inputs, pipeline, resolve_own
+from vantage.services import analysis, joint_inputs, pipeline, resolve_joint, resolve_own
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -147,7 +148,7 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         with db.no_autoflush:
             location = get_location(db, loaded.id, label)
             resolve_session(location.session, settings.data_dir, {label: exclude}, resample=settings.resample,
-                            progress=progress)
+                            progress=progress, workers=settings.workers)
         progress(0.97, "storing the re-solved results")
         if claim is not None:
             claim(db)
@@ -244,7 +245,7 @@ def study_still_holds(used: dict[str, Any] | None, now: dict[str, Any]) -> str |
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
                     resample: int = resampling.DEFAULT_GROUPS,
                     progress: Callable[[float, str], None] | None = None,
-                    frames: Mapping[str, dict[str, list[Path]]] | None = None) -> None:
+                    frames: Mapping[str, dict[str, list[Path]]] | None = None, workers: int = 1) -> None:
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
     `frames` (label → stop → frame files, in frame order): a location's burst frames read from these files
@@ -259,6 +260,11 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     (`study_still_holds`; always when `exclude` is None). `progress(fraction 0..0.95, step)` is told each
     step, when given, naming what is redone and what is kept (not from inside a write transaction on SQLite:
     its report would wait for that one).
+
+    Threads, as the import's: the joint model (`shared`, or `per_location`'s consistency reference) is solved from
+    the stored corners on a thread of its own while the own solves run (`resolve_joint.JointAhead`: the same views,
+    so the same bits); `workers` (VANTAGE_WORKERS) threads for its jackknife's replicates, every location's
+    re-posing and σ(ΔY) and a study's detections (`pipeline.Inputs.workers`; the same figures to the bit).
     """
     report = progress or (lambda fraction, step: None)
     opts = AnalysisOptions.of_stored(session.analysis, resample=resample)
@@ -271,9 +277,13 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     robot = handeye_svc.robot_of(session)
     # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
     coupled = joint_inputs.couples_locations(opts, robot)
-    outcomes, same_views, solved = _own_solves(board, located, exclude, options, resample, mode, report,
-                                               full=coupled and mode == "per_location")
-    file_shared = _stored_file_model(session, located) if mode == "file" else None
+    wanted = {loc.label: overrides.get(loc.label, [v.stop_id for v in loc.views if v.excluded]) for loc in located}
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-resolve") as pool:
+        ahead = resolve_joint.JointAhead.start(pool, board, located, wanted, opts, workers)
+        outcomes, same_views, solved = _own_solves(board, located, exclude, options, resample, mode, report,
+                                                   full=coupled and mode == "per_location")
+        file_shared = _stored_file_model(session, located) if mode == "file" \
+            else ahead.model(outcomes) if ahead is not None else None
     # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise:
     # those in `exclude` and any unchanged one whose stored solve did not hold (`resolve_own.own_solve` SOLVED), which a
     # fresh import would store as solved now.
@@ -282,7 +292,7 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     given = frames or {}
     bursts = {loc.label: given[loc.label] if loc.label in given else _stored_bursts(loc, store)
               for loc in located if loc.label in given or loc.burst_frames}
-    inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot)
+    inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot, workers)
     by_label = {loc.label: loc for loc in located}
 
     def keep_study(measured: LocationAnalysis) -> str | None:
