@@ -142,13 +142,16 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         if job is None or job.session_id is None:
             raise InvalidInputError(f"job {job_id}: its session was deleted")
         label, exclude = job.params["label"], list(job.params["exclude"])
-        loaded = _load_session(db, job.session_id)  # referred to while it works (`_load_session`)
-        # No flush until the end: on SQLite a write here would hold the database's write lock, and the
-        # progress reports (their own transactions) would wait for it.
-        with db.no_autoflush:
-            location = get_location(db, loaded.id, label)
-            resolve_session(location.session, settings.data_dir, {label: exclude}, resample=settings.resample,
-                            progress=progress, workers=settings.workers)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-resolve") as pool:
+            # the joint model starts from the views' stored corners while the session's rows are loaded
+            points, ahead = _start_joint(db, pool, job.session_id, {label: exclude}, settings)
+            loaded = _load_session(db, job.session_id, points)  # referred to while it works (`_load_session`)
+            # No flush until the end: on SQLite a write here would hold the database's write lock, and the
+            # progress reports (their own transactions) would wait for it.
+            with db.no_autoflush:
+                location = get_location(db, loaded.id, label)
+                resolve_session(location.session, settings.data_dir, {label: exclude}, resample=settings.resample,
+                                progress=progress, workers=settings.workers, ahead=ahead)
         progress(0.97, "storing the re-solved results")
         if claim is not None:
             claim(db)
@@ -157,12 +160,44 @@ def run_resolve(factory: sessionmaker[Session], settings: Settings, job_id: str,
         db.flush()
 
 
-def _load_session(db: Session, session_id: int) -> SessionRow:
+#: view id → its stored corners and residuals (N × 2 px) as their bytes (`store.arrays.points_from_blob`; None: none).
+_Points = dict[int, tuple[bytes | None, bytes | None]]
+
+
+def _start_joint(db: Session, pool: ThreadPoolExecutor, session_id: int, exclude: dict[str, list[str]],
+                 settings: Settings) -> tuple[_Points, resolve_joint.JointAhead | None]:
+    """(every view's stored corners and residuals as their bytes, the joint model started on `pool` from them with
+    `exclude` (label → stops) replacing those locations' exclusions, `resolve_joint.JointAhead`, or None where the
+    session's mode solves none): one query for the views, read before the session's other rows."""
+    session = get_session(db, session_id)
+    opts = AnalysisOptions.of_stored(session.analysis, resample=settings.resample)
+    rows = db.execute(select(View.id, CameraLocation.label, View.stop_id, View.detected, View.excluded,
+                             type_coerce(View.corners_px, LargeBinary), type_coerce(View.residuals_px, LargeBinary),
+                             Calibration.source, Calibration.image_width, Calibration.image_height)
+                      .join(CameraLocation, CameraLocation.id == View.location_id)
+                      .outerjoin(Calibration, Calibration.location_id == CameraLocation.id)
+                      .where(CameraLocation.session_id == session_id)
+                      .order_by(CameraLocation.d_mm, CameraLocation.id, View.stop_id)).all()
+    points: _Points = {}
+    located: dict[str, tuple[tuple[int, int], list[resolve_joint.StoredView]]] = {}
+    for view_id, loc_label, stop, detected, excluded, corners, residuals, source, width, height in rows:
+        points[view_id] = (corners, residuals)
+        if source == CalibrationSource.IMAGES:
+            located.setdefault(loc_label, ((width, height), []))[1].append(resolve_joint.StoredView(
+                stop, detected, excluded, None if corners is None else points_from_blob(corners)))
+    stored = [resolve_joint.StoredLocation(loc_label, size, tuple(views))
+              for loc_label, (size, views) in located.items()]
+    board = analysis.board_from_spec(session.board_spec)
+    return points, resolve_joint.JointAhead.start(pool, board, stored, exclude, opts, settings.workers)
+
+
+def _load_session(db: Session, session_id: int, points: _Points | None = None) -> SessionRow:
     """Load session `session_id` with every row a re-solve reads or replaces (its locations with their views,
     calibration, hand-eye, burst frames and their images, registrations and averaging trials; its tracker
     readings and robot poses) in a few queries, instead of one lazy load per location and relationship.
-    The views' corner and residual arrays (px) are read in one more query as their stored bytes, each with one
-    frombuffer (`_load_view_points`), not as the column's nested lists.
+    The views' corner and residual arrays (px) are read in one more query as their stored bytes (or taken from
+    `points`, view id → those bytes, read already), each with one frombuffer (`_load_view_points`), not as the
+    column's nested lists.
     The caller keeps the returned row while it works: the session's identity map holds its objects weakly,
     so a row nobody refers to is dropped and would be loaded again, lazily."""
     views = selectinload(SessionRow.locations).selectinload(CameraLocation.views).options(
@@ -174,20 +209,21 @@ def _load_session(db: Session, session_id: int) -> SessionRow:
     session = db.scalars(select(SessionRow).where(SessionRow.id == session_id).options(
         views, *per_location, frames, selectinload(SessionRow.tracker_readings),
         selectinload(SessionRow.robot_poses))).one()
-    _load_view_points(db, session)
+    _load_view_points(db, session, points)
     return session
 
 
-def _load_view_points(db: Session, session: SessionRow) -> None:
+def _load_view_points(db: Session, session: SessionRow, points: _Points | None = None) -> None:
     """Give every loaded view row of `session` its stored corners and residuals (N × 2 px) as float64 arrays, read
     in one query as their bytes (`store.arrays.points_from_blob`), as the rows' loaded values (no change to
     write). The column's own reader makes a list of lists per view, which the re-solve turned back into arrays;
-    `PointArray` takes either when a value is written or compared."""
-    rows = db.execute(select(View.id, type_coerce(View.corners_px, LargeBinary),
-                             type_coerce(View.residuals_px, LargeBinary))
-                      .join(CameraLocation, CameraLocation.id == View.location_id)
-                      .where(CameraLocation.session_id == session.id))
-    points = {view_id: (corners, residuals) for view_id, corners, residuals in rows}
+    `PointArray` takes either when a value is written or compared. `points` (view id → those bytes): read already."""
+    if points is None:
+        rows = db.execute(select(View.id, type_coerce(View.corners_px, LargeBinary),
+                                 type_coerce(View.residuals_px, LargeBinary))
+                          .join(CameraLocation, CameraLocation.id == View.location_id)
+                          .where(CameraLocation.session_id == session.id))
+        points = {view_id: (corners, residuals) for view_id, corners, residuals in rows}
     for loc in session.locations:
         for view in loc.views:
             corners, residuals = points[view.id]
@@ -245,7 +281,8 @@ def study_still_holds(used: dict[str, Any] | None, now: dict[str, Any]) -> str |
 def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list[str]] | None = None,
                     resample: int = resampling.DEFAULT_GROUPS,
                     progress: Callable[[float, str], None] | None = None,
-                    frames: Mapping[str, dict[str, list[Path]]] | None = None, workers: int = 1) -> None:
+                    frames: Mapping[str, dict[str, list[Path]]] | None = None, workers: int = 1,
+                    ahead: resolve_joint.JointAhead | None = None) -> None:
     """Re-solve every image-based location of `session` from its stored corners under the session's
     `analysis.intrinsics` mode, with `exclude` (label → stops) replacing those locations' exclusions.
     `frames` (label → stop → frame files, in frame order): a location's burst frames read from these files
@@ -262,8 +299,9 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     its report would wait for that one).
 
     Threads, as the import's: the joint model (`shared`, or `per_location`'s consistency reference) is solved from
-    the stored corners on a thread of its own while the own solves run (`resolve_joint.JointAhead`: the same views,
-    so the same bits); `workers` (VANTAGE_WORKERS) threads for its jackknife's replicates, every location's
+    the stored corners on a thread of its own while the own solves run (`resolve_joint.JointAhead`, or `ahead`, the
+    one the caller started with these `exclude`: taken only where the own solves used its views, so the same bits);
+    `workers` (VANTAGE_WORKERS) threads for its jackknife's replicates, every location's
     re-posing and σ(ΔY) and a study's detections (`pipeline.Inputs.workers`; the same figures to the bit).
     """
     report = progress or (lambda fraction, step: None)
@@ -277,9 +315,10 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
     robot = handeye_svc.robot_of(session)
     # analysis.adjustment joint: one adjustment over every location, as the import ran it (services.joint_stage)
     coupled = joint_inputs.couples_locations(opts, robot)
-    wanted = {loc.label: overrides.get(loc.label, [v.stop_id for v in loc.views if v.excluded]) for loc in located}
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-resolve") as pool:
-        ahead = resolve_joint.JointAhead.start(pool, board, located, wanted, opts, workers)
+        if ahead is None:
+            stored = [resolve_joint.StoredLocation.of(loc) for loc in located]
+            ahead = resolve_joint.JointAhead.start(pool, board, stored, overrides, opts, workers)
         outcomes, same_views, solved = _own_solves(board, located, exclude, options, resample, mode, report,
                                                    full=coupled and mode == "per_location")
         file_shared = _stored_file_model(session, located) if mode == "file" \
