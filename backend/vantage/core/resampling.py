@@ -250,8 +250,9 @@ def replicate_delta_y_means(board: Board, views: Sequence[ViewCorrespondence], r
     stopped at each replicate's minimum in its intrinsics and every kept view's pose together (a pose's gradient
     is zero there), and moved each dropped view by its Gauss–Newton step under the replicate's final intrinsics
     (`ReplicateSolver.solve_posed`). Re-posing them again (`Reposer` from there, one projection of every corner
-    under every replicate) moved no rotation by more than 4e-11 rad on the demo's joint model (tests: σ equal to
-    it to 1e-8 relative, to `refine_pose` per view and replicate to 3 significant digits on the real sets).
+    under every replicate) moved no rotation by more than 7e-11 rad on the demo's joint model, 2e-10 on the real
+    sets (tests: σ equal to it to 1e-8 and 1e-6 relative, to `refine_pose` per view and replicate to 3 significant
+    digits, on the demo's scene and the real sets).
     Otherwise (no poses: OpenCV's fallback solve, a stored or file model) every view is re-posed by `Reposer`
     from its full-model pose (`rvecs` (n, 3) rad, `tvecs` (n, 3) mm, cam_from_board), moved first to first
     order with the intrinsics."""
