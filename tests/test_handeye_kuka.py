@@ -21,6 +21,7 @@ from tests.sessions_support import wait_for_job
 from vantage.core import handeye as he
 from vantage.core import handeye_checks as hc
 from vantage.core.board import Board
+from vantage.core.handeye_intrinsics import opencv_third, warm_third
 from vantage.core.handeye_refine import RefinementProblem, invert, refine
 from vantage.core.robot_pose_files import read_matrix_poses
 
@@ -60,6 +61,15 @@ def test_kuka_2_as_recorded_direction_units_and_opencv_parity() -> None:
     C = np.array([he.rigid(cv2.Rodrigues(r)[0], t) for r, t in zip(rvecs, tvecs, strict=True)])
     corners_px = np.array(corners)
     stops = [p.stem for p in images]
+    # the intrinsics drift's solve of a third (from the views' poses, `warm_third`) lands on OpenCV's calibration
+    # of the same third (`opencv_third`): fx, fy, cx, cy to 1e-9, their σ to 1e-5 (relative)
+    rv, tv = np.array(rvecs).reshape(-1, 3), np.array(tvecs).reshape(-1, 3)
+    for third in (slice(0, 9), slice(-9, None)):
+        warm = warm_third(BOARD.object_points(), corners_px[third], K, dist, rv[third], tv[third])
+        cv = opencv_third(BOARD.object_points(), corners_px[third], K, dist, size)
+        assert warm is not None
+        np.testing.assert_allclose(warm[0], cv[0], rtol=1e-9, atol=0)
+        np.testing.assert_allclose(warm[1], cv[1], rtol=1e-5, atol=0)
 
     # units: detected, and stated
     pf = read_matrix_poses(folder / "RobotPosesVec.txt", stops=stops)

@@ -160,9 +160,12 @@ def solve(board: Board, model: CameraModel, views: list[ViewData], robot: Mappin
     after = handeye_checks.after_solve(result.stops, result.errors_mm, result.cam_pose, result.loo_cam_poses,
                                        result.sd_translation_mm, result.loo_errors_mm)
     order = [stops.index(s) for s in capture_order(stops)]
+    # each third's calibration starts from its views' poses under the location's model (the views' own)
+    poses = (np.array([shared[i][1] for i in order], dtype=np.float64).reshape(-1, 3),
+             np.array([shared[i][2] for i in order], dtype=np.float64).reshape(-1, 3))
     after += (intrinsics_drift_check(tuple(stops[i] for i in order), board.object_points(),
-                                                    None if corners is None else corners[order], model.K,
-                                                    model.dist, model.image_size),)
+                                     None if corners is None else corners[order], model.K, model.dist,
+                                     model.image_size, poses),)
     out = {**base, **result.to_dict()}
     out["checks"] = checks + [c.to_dict() for c in after]
     out["verdict"] = handeye_checks.verdict(pre.checks + after, result.overall_mm, result.rotation_diversity_deg)
