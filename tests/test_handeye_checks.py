@@ -114,3 +114,30 @@ def test_drift_over_its_ratio_says_why_it_did_not_warn() -> None:
     assert gap.status == "ok" and "under 0.1 mm" in gap.message and "no drift" not in gap.message, gap
     flat = hc.drift_check(tuple(f"{i:02d}" for i in range(12)), np.full((12, 3), 0.1))
     assert flat.message.startswith("no drift"), flat
+
+
+def test_the_motions_computed_once_score_as_computed_each_time(eye_in_hand) -> None:
+    """`prepare` computes each pose set's pair screws once (`Motions`) and takes the shifted pairings' from the
+    whole set's: the readings and the pairing scores are the very numbers computed afresh for each."""
+    _, truth, C, _ = eye_in_hand
+    F = truth.base_from_flange_reported
+    motions = hc.Motions(F, C)
+    for inverted in (False, True):
+        axis = hc.axis_residual_deg(hc._apply(F, 1.0, inverted), C)
+        for scale in (1.0, 1000.0, 0.001):
+            reading = next(r for r in hc.readings(F, C, motions) if (r.inverted, r.scale) == (inverted, scale))
+            _, dd, _ = hc.motion_residuals(hc._apply(F, scale, inverted), C)
+            assert (reading.axis_deg, reading.pitch_mm) == (axis, float(np.median(dd)))
+    G = invert(F)
+    n = len(G)
+    i, j = np.triu_indices(n, 1)
+    whole = hc.pair_screws(G), hc.pair_screws(C)
+    for (g, c), rows in (((G[:-1], C[1:]), (j <= n - 2, i >= 1)), ((G[1:], C[:-1]), (i >= 1, j <= n - 2))):
+        subset = hc._screw_residuals(hc._rows(whole[0], rows[0]), hc._rows(whole[1], rows[1]))
+        assert all(np.array_equal(a, b) for a, b in zip(subset, hc.motion_residuals(g, c), strict=True))
+    for shifted_C in (C, C[[*range(1, len(C)), 0]]):  # as recorded, and shifted by one
+        fresh = hc.pairing_check(G, shifted_C)
+        cached = hc.pairing_check(G, shifted_C, (hc.pair_screws(G), hc.pair_screws(shifted_C)))
+        assert fresh == cached
+        print(fresh[0].value)
+    assert fresh[0].status == "fail"

@@ -78,15 +78,28 @@ def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return i, j
 
 
+#: The screws (`screw`) of the motions G_i⁻¹·G_j of every stop pair i < j of one pose set.
+Screws = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def pair_screws(G: NDArray[np.float64]) -> Screws:
+    """`screw` of the motion G_i⁻¹·G_j of every pair i < j of the (n, 4, 4) poses `G`, mm: (angle rad, unit
+    axis, translation along the axis mm), each (n(n−1)/2, …)."""
+    i, j = _pairs(len(G))
+    return screw(invert(G[i]) @ G[j])
+
+
 def motion_residuals(G: NDArray[np.float64], C: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[
         np.float64], NDArray[np.float64]]:
     """(|Δθ| deg, |Δd| mm, camera motion angle deg) over the stop pairs whose camera motion turns more than
     `MIN_MOTION_DEG`: G (n, 4, 4) the solver's robot poses, C (n, 4, 4) cam_from_board, mm."""
-    i, j = _pairs(len(G))
-    A = invert(G[i]) @ G[j]
-    M = invert(C[i]) @ C[j]
-    ta, axa, da = screw(A)
-    tm, axm, dm = screw(M)
+    return _screw_residuals(pair_screws(G), pair_screws(C))
+
+
+def _screw_residuals(robot: Screws, camera: Screws) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[
+        np.float64]]:
+    """`motion_residuals` of the robot's and the camera's pair screws (`pair_screws`)."""
+    (ta, _, da), (tm, _, dm) = robot, camera
     keep = np.degrees(tm) > MIN_MOTION_DEG
     # the axis of a 180° turn, and so the sign of d, is only defined up to sign: compare |d| there
     sign_free = tm > math.pi - 1e-2
@@ -99,9 +112,12 @@ def axis_residual_deg(G: NDArray[np.float64], C: NDArray[np.float64]) -> float:
     rotation that aligns them best (Kabsch over the axes of the pairs turning > `MIN_MOTION_DEG`): A = X·M·X⁻¹
     means axis_A = R_X·axis_M for every pair — true for the right direction of G only (the wrong one
     conjugates each pair by a different pose). inf when no pair turns enough."""
-    i, j = _pairs(len(G))
-    ta, axa, _ = screw(invert(G[i]) @ G[j])
-    tm, axm, _ = screw(invert(C[i]) @ C[j])
+    return _screw_axis_residual(pair_screws(G), pair_screws(C))
+
+
+def _screw_axis_residual(robot: Screws, camera: Screws) -> float:
+    """`axis_residual_deg` of the robot's and the camera's pair screws (`pair_screws`)."""
+    (ta, axa, _), (tm, axm, _) = robot, camera
     keep = (np.degrees(tm) > MIN_MOTION_DEG) & (tm < math.pi - 1e-2) & (ta < math.pi - 1e-2)
     if np.count_nonzero(keep) < 2:
         return math.inf
@@ -139,19 +155,39 @@ def _apply(F: NDArray[np.float64], scale: float, inverted: bool) -> NDArray[np.f
     return invert(G) if inverted else G
 
 
-def readings(F: NDArray[np.float64], C: NDArray[np.float64]) -> list[Reading]:
-    """Every reading (direction × mm/m/µm scale) scored on the rotation axes and the screw translation."""
+class Motions:
+    """The pair screws (`pair_screws`) of the camera poses C (n, 4, 4) cam_from_board mm, and of the robot poses
+    F (n, 4, 4) mm under each reading (direction, scale), each computed once: the checks before solving score
+    six readings and the pairing against the same camera motions."""
+
+    def __init__(self, F: NDArray[np.float64], C: NDArray[np.float64]) -> None:
+        self.F = F
+        self.camera = pair_screws(C)
+        self._robot: dict[tuple[bool, float], Screws] = {}
+
+    def robot(self, inverted: bool, scale: float) -> Screws:
+        """The pair screws of the robot poses read `inverted` (G = F⁻¹) with translations × `scale`."""
+        key = (inverted, scale)
+        if key not in self._robot:
+            self._robot[key] = pair_screws(_apply(self.F, scale, inverted))
+        return self._robot[key]
+
+
+def readings(F: NDArray[np.float64], C: NDArray[np.float64], motions: Motions | None = None) -> list[Reading]:
+    """Every reading (direction × mm/m/µm scale) scored on the rotation axes and the screw translation;
+    `motions` the pair screws of F and C when computed already."""
+    m = motions if motions is not None else Motions(F, C)
     out = []
     for inverted in (False, True):
-        axis = axis_residual_deg(_apply(F, 1.0, inverted), C)
+        axis = _screw_axis_residual(m.robot(inverted, 1.0), m.camera)
         for scale in (1.0, 1000.0, 0.001):
-            _, dd, _ = motion_residuals(_apply(F, scale, inverted), C)
+            _, dd, _ = _screw_residuals(m.robot(inverted, scale), m.camera)
             out.append(Reading(inverted, scale, axis, float(np.median(dd)) if dd.size else math.inf))
     return out
 
 
 def direction_check(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, mount_declared: bool,
-                    units_declared: bool) -> tuple[Check, str, float]:
+                    units_declared: bool, motions: Motions | None = None) -> tuple[Check, str, float]:
     """(the check, the mount to solve with, the scale to apply to F's translations).
 
     `F` (n, 4, 4) the robot poses as read (mm as far as the reader knows), `C` (n, 4, 4) cam_from_board mm;
@@ -160,8 +196,8 @@ def direction_check(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, 
     than `AXIS_FLIP_FLOOR_DEG`) it is adopted: the mount flips when it was not declared; when it was, the
     poses are taken as tool→base (the same solve: eye-in-hand on base_from_flange is eye-to-hand on
     flange_from_base). A unit that fits `FLIP_FACTOR` times better (and by > `FLIP_FLOOR_MM`) rescales,
-    unless the units were declared: then the check fails."""
-    scored = readings(F, C)
+    unless the units were declared: then the check fails. `motions`: `readings`'."""
+    scored = readings(F, C, motions)
     name = "pose direction and units"
     declared_inverted = mount == "eye_in_hand"
     as_read = next(r for r in scored if r.inverted == declared_inverted and r.scale == 1.0)
@@ -215,16 +251,32 @@ def direction_check(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, 
     return Check(name, "fixed", value, limit, "; ".join(sentences), action), new_mount, scale
 
 
-def pairing_check(G: NDArray[np.float64], C: NDArray[np.float64]) -> tuple[Check, int]:
+def _rows(screws: Screws, rows: NDArray[np.bool_]) -> Screws:
+    """The pair screws of the pairs `rows` selects."""
+    angle, axis, d = screws
+    return angle[rows], axis[rows], d[rows]
+
+
+def pairing_check(G: NDArray[np.float64], C: NDArray[np.float64],
+                  unshifted: tuple[Screws, Screws] | None = None) -> tuple[Check, int]:
     """(the check, the best shift s ∈ {−1, 0, +1}): robot pose i paired with image i + s, scored on the
-    median |Δθ| (deg) of the motions. Only flagged, never applied: a shift loses a stop and has a cause."""
+    median |Δθ| (deg) of the motions. Only flagged, never applied: a shift loses a stop and has a cause.
+    `unshifted`: the (robot, camera) pair screws of G and C (`pair_screws`) when computed already (the shifted
+    pairings' are taken from them: the same numbers)."""
     n = len(G)
     scores: dict[int, float] = {}
     for s in (0, 1, -1):
         if n - abs(s) < 4:
             continue
-        g, c = (G[:n - s], C[s:]) if s >= 0 else (G[-s:], C[:n + s])
-        da, _, _ = motion_residuals(g, c)
+        if unshifted is not None:  # a shifted set's pairs are a subset of the whole set's, in the same order
+            i, j = _pairs(n)
+            without_first, without_last = i >= 1, j <= n - 2
+            robot_rows, camera_rows = {0: (i >= 0, i >= 0), 1: (without_last, without_first),
+                                       -1: (without_first, without_last)}[s]
+            da, _, _ = _screw_residuals(_rows(unshifted[0], robot_rows), _rows(unshifted[1], camera_rows))
+        else:
+            g, c = (G[:n - s], C[s:]) if s >= 0 else (G[-s:], C[:n + s])
+            da, _, _ = motion_residuals(g, c)
         if da.size:
             scores[s] = float(np.median(da))
     name = "image–pose pairing"
@@ -345,11 +397,12 @@ def prepare(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, mount_de
                        "add stops that tilt the flange by 30° or more about two more axes (roll and pitch)")
     if axes < MIN_DISTINCT_AXES:
         return Prepared(mount, 1.0, (axes_check,), axes_check.message)
-    direction, new_mount, scale = direction_check(F, C, mount, mount_declared, units_declared)
+    motions = Motions(F, C)
+    direction, new_mount, scale = direction_check(F, C, mount, mount_declared, units_declared, motions)
     if direction.status == "fail":
         return Prepared(mount, 1.0, (axes_check, direction), direction.message)
     G = _apply(F, scale, new_mount == "eye_in_hand")
-    pairing, _ = pairing_check(G, C)
+    pairing, _ = pairing_check(G, C, (motions.robot(new_mount == "eye_in_hand", scale), motions.camera))
     return Prepared(new_mount, scale, (axes_check, direction, pairing), None)
 
 
