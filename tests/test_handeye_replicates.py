@@ -150,3 +150,26 @@ def test_a_degenerate_half_is_finished_by_refine_and_its_steps_never_raise_the_c
     out = hr.resolve_subsets(problem, np.array([res.x, res.x]), halves, res.x)
     np.testing.assert_array_equal(out[0], hr.refine(problem, xs[0], halves[0]).x)
     np.testing.assert_array_equal(out[1], xs[1])
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_the_full_refinement_lands_where_scipy_stops_and_closer_to_the_stationary_point(
+        partial: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`refine_all` (robust Gauss–Newton over every stop from the closed-form start) against scipy's `refine`:
+    the same parameters to 1e-7 rad or mm (scipy stops once its trust region has shrunk below xtol), a robust
+    gradient Jᵀ·ρ′·r no larger than at scipy's answer (or at the rounding floor: 1e-9 of the start's), and scipy's
+    scaled Jacobian to 1e-6; one that does not converge is scipy's answer itself."""
+    problem = _problem(16, partial)
+    scipy_res, gn = hr.refine(problem), hr.refine_all(problem)
+    assert isinstance(gn, hr.Refined) and gn.success
+    np.testing.assert_allclose(gn.x, scipy_res.x, rtol=0, atol=1e-7)
+    every = np.ones((1, 16), dtype=bool)
+    g_gn = rep.normal_equations(problem, gn.x[None], every)[1]
+    g_scipy = rep.normal_equations(problem, scipy_res.x[None], every)[1]
+    g_start = rep.normal_equations(problem, np.zeros((1, 12)), every)[1]
+    print(np.abs(gn.x - scipy_res.x).max(), np.abs(g_gn).max(), np.abs(g_scipy).max(), np.abs(g_start).max())
+    assert np.abs(g_gn).max() <= max(np.abs(g_scipy).max(), 1e-9 * np.abs(g_start).max())
+    np.testing.assert_allclose(gn.jac, scipy_res.jac, rtol=0, atol=1e-6 * np.abs(scipy_res.jac).max())
+    monkeypatch.setattr(hr, "REFINE_MAX_STEPS", 1)
+    fallback = hr.refine_all(problem)
+    assert not isinstance(fallback, hr.Refined) and np.array_equal(fallback.x, scipy_res.x)

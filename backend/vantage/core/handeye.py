@@ -92,7 +92,7 @@ from vantage.core.handeye_refine import RefinementProblem as _Problem
 from vantage.core.handeye_refine import loo_exact as _loo_exact
 from vantage.core.handeye_refine import loo_one_step as _loo_one_step
 from vantage.core.handeye_refine import project_points as project_points
-from vantage.core.handeye_refine import refine as _refine
+from vantage.core.handeye_refine import refine_all as _refine
 from vantage.core.handeye_refine import rigid as rigid  # re-exported
 from vantage.core.handeye_refine import robust_weights as _robust_weights
 from vantage.core.handeye_solvers import OUTLIER_FACTOR as OUTLIER_FACTOR  # re-exported, as the names below

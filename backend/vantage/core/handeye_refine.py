@@ -5,8 +5,9 @@ the unknowns are B = base_from_cam and X = flange_from_board; the corners P (boa
 project through cam_from_board_i = B⁻¹·F_i·X and the camera's intrinsics (K px, OpenCV distortion, held
 fixed). `RefinementProblem.residuals` are predicted minus observed corners (px); `refine` minimises them
 with scipy's ``least_squares`` (trust-region reflective, soft-L1 loss of scale `F_SCALE_PX` px), with the
-analytic Jacobian `RefinementProblem.jacobian`; `loo_one_step` re-solves without each stop by one
-Gauss–Newton step, `loo_exact` to convergence, and `resolve_subsets` any subsets of the stops (the split
+analytic Jacobian `RefinementProblem.jacobian`; `refine_all` (what the hand-eye runs) by robust Gauss–Newton
+to the same stationary point, scipy's only where that does not converge; `loo_one_step` re-solves without each
+stop by one Gauss–Newton step, `loo_exact` to convergence, and `resolve_subsets` any subsets of the stops (the split
 halves), all of them at once (`vantage.core.handeye_replicates`).
 """
 
@@ -170,6 +171,38 @@ def refine(problem: RefinementProblem, x0: NDArray[np.float64] | None = None,
     return least_squares(problem.residuals, np.zeros(12) if x0 is None else x0, jac=problem.jacobian, args=(rows,),
                          loss="soft_l1", f_scale=F_SCALE_PX, method="trf", tr_solver="exact",
                          xtol=1e-9, ftol=1e-9, gtol=1e-9, max_nfev=100)
+
+
+#: Gauss–Newton steps of the full refinement (`refine_all`) before scipy's `refine` takes over.
+REFINE_MAX_STEPS = 12
+
+
+@dataclass
+class Refined:
+    """`refine_all`'s answer, read as scipy's result is: the parameters `x` (12,) rad and mm, the Jacobian `jac`
+    (m, 12) px per rad or mm scaled as scipy scales it for the robust loss, `success`, `message`."""
+
+    x: NDArray[np.float64]
+    jac: NDArray[np.float64]
+    success: bool = True
+    message: str = "converged: the Gauss–Newton step is below LOO_STEP_TOL"
+
+
+def refine_all(problem: RefinementProblem) -> Any:
+    """The refinement over every stop from the problem's start (x = 0): robust Gauss–Newton on the soft-L1 cost
+    (`handeye_replicates.gauss_newton`, one replicate keeping every stop, until the step is below `LOO_STEP_TOL`)
+    — the stationary point `refine` approaches: scipy stops once its trust region has shrunk below `xtol`, on
+    30 stops ≈ 1e-8 rad or mm short of it — with scipy's `jac`: the analytic Jacobian scaled by
+    √(ρ′ + 2ρ″·(r/f)²) = (1 + (r/f)²)^−¾. Where it does not converge (a start far off, a singular step), scipy's
+    `refine`, as before. Units as `RefinementProblem`."""
+    n = len(problem.F)
+    xs, converged = gauss_newton(problem, np.zeros((1, 12)), np.ones((1, n), dtype=bool), REFINE_MAX_STEPS,
+                                 LOO_STEP_TOL)
+    x = xs[0]
+    if not (converged[0] and np.all(np.isfinite(x))):
+        return refine(problem)
+    r = problem.residuals(x)
+    return Refined(x, problem.jacobian(x) * ((1.0 + (r / F_SCALE_PX) ** 2) ** -0.75)[:, None])
 
 
 def loo_one_step(problem: RefinementProblem, x: NDArray[np.float64], J: NDArray[np.float64], r: NDArray[np.float64],
