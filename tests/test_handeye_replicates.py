@@ -173,3 +173,13 @@ def test_the_full_refinement_lands_where_scipy_stops_and_closer_to_the_stationar
     monkeypatch.setattr(hr, "REFINE_MAX_STEPS", 1)
     fallback = hr.refine_all(problem)
     assert not isinstance(fallback, hr.Refined) and np.array_equal(fallback.x, scipy_res.x)
+
+
+def test_skew_matrices_are_the_cross_product_entry_by_entry() -> None:
+    v = np.random.default_rng(4).normal(size=(2, 5, 3))
+    S = rep.skew(v)
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    zero = np.zeros_like(x)
+    expected = np.stack([np.stack([zero, -w, y], -1), np.stack([w, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+    assert S.shape == (2, 5, 3, 3) and S.tobytes() == expected.tobytes()
+    np.testing.assert_allclose(np.einsum("...ij,...j->...i", S, v[::-1]), np.cross(v, v[::-1]), atol=1e-15)

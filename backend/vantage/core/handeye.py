@@ -26,8 +26,9 @@ Solution, in order:
    raises or returns a non-finite or improper rotation is reported as failed, with the reason; one
    whose board-centre error exceeds `OUTLIER_FACTOR` × the best one's + 1 mm is an outlier.
 2. One nonlinear refinement (`vantage.core.handeye_refine`) of both transforms (12 parameters: a
-   rotation perturbation and a translation of each) over the reprojection error of every corner of every stop — scipy
-   ``least_squares``, robust ``soft_l1`` loss with a scale of `F_SCALE_PX` px, intrinsics fixed —
+   rotation perturbation and a translation of each) over the reprojection error of every corner of every stop — the
+   robust ``soft_l1`` loss with a scale of `F_SCALE_PX` px, intrinsics fixed, minimised by robust Gauss–Newton to
+   its stationary point (`handeye_refine.refine_all`; scipy's ``least_squares`` where that does not converge) —
    started from the closed-form result with the smallest board-centre error. Without detected
    corners (an imported calibration, the CLI), the corners are the board's object points projected
    through the camera's own per-stop pose, so the cost is the pose misfit measured in pixels. A partial

@@ -61,10 +61,14 @@ def rotations(w: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors: [v]×·w = v × w."""
-    z = np.zeros(v.shape[:-1])
+    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors: [v]×·w = v × w (written entry by entry: six
+    nested `np.stack` calls cost more than the arithmetic they hold)."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+    out[..., 0, 1], out[..., 0, 2] = -w, y
+    out[..., 1, 0], out[..., 1, 2] = w, -x
+    out[..., 2, 0], out[..., 2, 1] = -y, x
+    return out
 
 
 def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],

@@ -73,24 +73,34 @@ def _average_flange_from_board(flange_from_base: NDArray[np.float64], base_from_
     return rigid(_project_to_rotation(X[:, :3, :3].sum(axis=0)), X[:, :3, 3].mean(axis=0))
 
 
-def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64]) -> tuple[
-        Mat4, Mat4]:
-    """(base_from_cam, flange_from_board) of one OpenCV solver; raises on failure (any exception)."""
+class _SolverInput:
+    """What every solver reads of one data set, prepared once: flange_from_base_i = base_from_flange_i⁻¹ and
+    board_from_cam_i = cam_from_board_i⁻¹ (n, 4, 4) mm, and the rotation and translation lists OpenCV takes."""
+
+    def __init__(self, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64]) -> None:
+        self.cam_from_board = cam_from_board
+        self.flange_from_base = invert(base_from_flange)
+        self.board_from_cam = invert(cam_from_board)
+        self.flange_lists = list(self.flange_from_base[:, :3, :3]), list(self.flange_from_base[:, :3, 3:])
+        self.cam_lists = list(cam_from_board[:, :3, :3]), list(cam_from_board[:, :3, 3:])
+        self.board_lists = list(self.board_from_cam[:, :3, :3]), list(self.board_from_cam[:, :3, 3:])
+
+
+def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board: NDArray[np.float64],
+                given: _SolverInput | None = None) -> tuple[Mat4, Mat4]:
+    """(base_from_cam, flange_from_board) of one OpenCV solver; raises on failure (any exception). `given`: the
+    inputs prepared once for every solver (`_SolverInput` of the same poses)."""
     family, method = SOLVERS[name]
-    flange_from_base = invert(base_from_flange)
+    inp = given if given is not None else _SolverInput(base_from_flange, cam_from_board)
     if family == "robot_world":
-        board_from_cam = invert(cam_from_board)
-        R_cb, t_cb, R_bf, t_bf = cv2.calibrateRobotWorldHandEye(
-            list(board_from_cam[:, :3, :3]), list(board_from_cam[:, :3, 3:]),
-            list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]), method=method)
+        R_cb, t_cb, R_bf, t_bf = cv2.calibrateRobotWorldHandEye(*inp.board_lists, *inp.flange_lists, method=method)
         cam_from_base = rigid(R_cb, t_cb)
         board_from_flange = rigid(R_bf, t_bf)
         base_from_cam, flange_from_board = invert(cam_from_base), invert(board_from_flange)
     else:
-        R, t = cv2.calibrateHandEye(list(flange_from_base[:, :3, :3]), list(flange_from_base[:, :3, 3:]),
-                                    list(cam_from_board[:, :3, :3]), list(cam_from_board[:, :3, 3:]), method=method)
+        R, t = cv2.calibrateHandEye(*inp.flange_lists, *inp.cam_lists, method=method)
         base_from_cam = rigid(R, t)
-        flange_from_board = _average_flange_from_board(flange_from_base, base_from_cam, cam_from_board)
+        flange_from_board = _average_flange_from_board(inp.flange_from_base, base_from_cam, cam_from_board)
     for label, T in (("base_from_cam", base_from_cam), ("flange_from_board", flange_from_board)):
         if not np.all(np.isfinite(T)):
             raise ValueError(f"{label} is not finite")
@@ -115,10 +125,12 @@ def closed_form(base_from_flange: NDArray[np.float64], cam_from_board: NDArray[n
                 centre_board_mm: ArrayLike, solvers: tuple[str, ...] = tuple(SOLVERS)) -> dict[str, SolverResult]:
     """Every solver's (base_from_cam, flange_from_board) with its mean board-centre error, or its failure."""
     out: dict[str, SolverResult] = {}
+    with np.errstate(all="ignore"):
+        given = _SolverInput(base_from_flange, cam_from_board)
     for name in solvers:
         try:
             with np.errstate(all="ignore"):
-                B, X = _run_solver(name, base_from_flange, cam_from_board)
+                B, X = _run_solver(name, base_from_flange, cam_from_board, given)
             err = centre_errors(B, X, base_from_flange, cam_from_board, centre_board_mm)
             overall = float(np.mean(np.linalg.norm(err, axis=1)))
             if not math.isfinite(overall):
