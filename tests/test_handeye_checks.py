@@ -10,6 +10,7 @@ import pytest
 from tests.test_handeye_mounts import _observed, _scene
 from vantage.core import handeye as he
 from vantage.core import handeye_checks as hc
+from vantage.core import handeye_motions as hm
 from vantage.core.handeye_refine import invert
 
 
@@ -123,17 +124,17 @@ def test_the_motions_computed_once_score_as_computed_each_time(eye_in_hand) -> N
     F = truth.base_from_flange_reported
     motions = hc.Motions(F, C)
     for inverted in (False, True):
-        axis = hc.axis_residual_deg(hc._apply(F, 1.0, inverted), C)
+        axis = hc.axis_residual_deg(hm.apply_reading(F, 1.0, inverted), C)
         for scale in (1.0, 1000.0, 0.001):
             reading = next(r for r in hc.readings(F, C, motions) if (r.inverted, r.scale) == (inverted, scale))
-            _, dd, _ = hc.motion_residuals(hc._apply(F, scale, inverted), C)
+            _, dd, _ = hc.motion_residuals(hm.apply_reading(F, scale, inverted), C)
             assert (reading.axis_deg, reading.pitch_mm) == (axis, float(np.median(dd)))
     G = invert(F)
     n = len(G)
     i, j = np.triu_indices(n, 1)
     whole = hc.pair_screws(G), hc.pair_screws(C)
     for (g, c), rows in (((G[:-1], C[1:]), (j <= n - 2, i >= 1)), ((G[1:], C[:-1]), (i >= 1, j <= n - 2))):
-        subset = hc._screw_residuals(hc._rows(whole[0], rows[0]), hc._rows(whole[1], rows[1]))
+        subset = hm.screw_residuals(hm.pair_rows(whole[0], rows[0]), hm.pair_rows(whole[1], rows[1]))
         assert all(np.array_equal(a, b) for a, b in zip(subset, hc.motion_residuals(g, c), strict=True))
     for shifted_C in (C, C[[*range(1, len(C)), 0]]):  # as recorded, and shifted by one
         fresh = hc.pairing_check(G, shifted_C)

@@ -19,10 +19,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core.handeye_motions import MIN_MOTION_DEG as MIN_MOTION_DEG  # re-exported, as the names below
+from vantage.core.handeye_motions import Motions as Motions
+from vantage.core.handeye_motions import Screws as Screws
+from vantage.core.handeye_motions import apply_reading, pair_rows, pairs, screw_axis_residual, screw_residuals
+from vantage.core.handeye_motions import axis_residual_deg as axis_residual_deg
+from vantage.core.handeye_motions import motion_residuals as motion_residuals
+from vantage.core.handeye_motions import pair_screws as pair_screws
+from vantage.core.handeye_motions import screw as screw
 from vantage.core.handeye_refine import invert
 
-#: Motions turning less than this (deg) carry no usable screw axis.
-MIN_MOTION_DEG = 5.0
 #: The declared reading is replaced when another fits this many times better (median |Δd|) …
 FLIP_FACTOR = 5.0
 #: … and by more than this (mm): noise alone never flips.
@@ -63,72 +69,6 @@ class Check:
         return asdict(self)
 
 
-def screw(T: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """(angle rad (n,), unit axis (n, 3), translation along the axis mm (n,)) of (n, 4, 4) motions, mm."""
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    angle = np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
-    axis = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    norm = np.linalg.norm(axis, axis=1, keepdims=True)
-    axis = axis / np.where(norm > 1e-12, norm, 1.0)
-    return angle, axis, np.einsum("ni,ni->n", axis, t)
-
-
-def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    i, j = np.triu_indices(n, 1)
-    return i, j
-
-
-#: The screws (`screw`) of the motions G_i⁻¹·G_j of every stop pair i < j of one pose set.
-Screws = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
-
-
-def pair_screws(G: NDArray[np.float64]) -> Screws:
-    """`screw` of the motion G_i⁻¹·G_j of every pair i < j of the (n, 4, 4) poses `G`, mm: (angle rad, unit
-    axis, translation along the axis mm), each (n(n−1)/2, …)."""
-    i, j = _pairs(len(G))
-    return screw(invert(G[i]) @ G[j])
-
-
-def motion_residuals(G: NDArray[np.float64], C: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[
-        np.float64], NDArray[np.float64]]:
-    """(|Δθ| deg, |Δd| mm, camera motion angle deg) over the stop pairs whose camera motion turns more than
-    `MIN_MOTION_DEG`: G (n, 4, 4) the solver's robot poses, C (n, 4, 4) cam_from_board, mm."""
-    return _screw_residuals(pair_screws(G), pair_screws(C))
-
-
-def _screw_residuals(robot: Screws, camera: Screws) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[
-        np.float64]]:
-    """`motion_residuals` of the robot's and the camera's pair screws (`pair_screws`)."""
-    (ta, _, da), (tm, _, dm) = robot, camera
-    keep = np.degrees(tm) > MIN_MOTION_DEG
-    # the axis of a 180° turn, and so the sign of d, is only defined up to sign: compare |d| there
-    sign_free = tm > math.pi - 1e-2
-    dd = np.where(sign_free, np.abs(np.abs(da) - np.abs(dm)), np.abs(da - dm))
-    return np.degrees(np.abs(ta - tm))[keep], dd[keep], np.degrees(tm)[keep]
-
-
-def axis_residual_deg(G: NDArray[np.float64], C: NDArray[np.float64]) -> float:
-    """Median angle (deg) between the robot motions' screw axes and the camera motions' axes turned by the one
-    rotation that aligns them best (Kabsch over the axes of the pairs turning > `MIN_MOTION_DEG`): A = X·M·X⁻¹
-    means axis_A = R_X·axis_M for every pair — true for the right direction of G only (the wrong one
-    conjugates each pair by a different pose). inf when no pair turns enough."""
-    return _screw_axis_residual(pair_screws(G), pair_screws(C))
-
-
-def _screw_axis_residual(robot: Screws, camera: Screws) -> float:
-    """`axis_residual_deg` of the robot's and the camera's pair screws (`pair_screws`)."""
-    (ta, axa, _), (tm, axm, _) = robot, camera
-    keep = (np.degrees(tm) > MIN_MOTION_DEG) & (tm < math.pi - 1e-2) & (ta < math.pi - 1e-2)
-    if np.count_nonzero(keep) < 2:
-        return math.inf
-    a, m = axa[keep], axm[keep]
-    U, _, Vt = np.linalg.svd(m.T @ a)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
-    R = (U @ D @ Vt).T  # R·m ≈ a
-    cos = np.clip(np.einsum("ni,ni->n", m @ R.T, a), -1.0, 1.0)
-    return float(np.degrees(np.median(np.arccos(cos))))
-
-
 #: The declared direction is replaced when the other one's axis misfit is this many times smaller …
 AXIS_FLIP_FACTOR = 5.0
 #: … and smaller by more than this (deg).
@@ -149,39 +89,15 @@ class Reading:
     pitch_mm: float
 
 
-def _apply(F: NDArray[np.float64], scale: float, inverted: bool) -> NDArray[np.float64]:
-    G = F.copy()
-    G[:, :3, 3] *= scale
-    return invert(G) if inverted else G
-
-
-class Motions:
-    """The pair screws (`pair_screws`) of the camera poses C (n, 4, 4) cam_from_board mm, and of the robot poses
-    F (n, 4, 4) mm under each reading (direction, scale), each computed once: the checks before solving score
-    six readings and the pairing against the same camera motions."""
-
-    def __init__(self, F: NDArray[np.float64], C: NDArray[np.float64]) -> None:
-        self.F = F
-        self.camera = pair_screws(C)
-        self._robot: dict[tuple[bool, float], Screws] = {}
-
-    def robot(self, inverted: bool, scale: float) -> Screws:
-        """The pair screws of the robot poses read `inverted` (G = F⁻¹) with translations × `scale`."""
-        key = (inverted, scale)
-        if key not in self._robot:
-            self._robot[key] = pair_screws(_apply(self.F, scale, inverted))
-        return self._robot[key]
-
-
 def readings(F: NDArray[np.float64], C: NDArray[np.float64], motions: Motions | None = None) -> list[Reading]:
     """Every reading (direction × mm/m/µm scale) scored on the rotation axes and the screw translation;
     `motions` the pair screws of F and C when computed already."""
     m = motions if motions is not None else Motions(F, C)
     out = []
     for inverted in (False, True):
-        axis = _screw_axis_residual(m.robot(inverted, 1.0), m.camera)
+        axis = screw_axis_residual(m.robot(inverted, 1.0), m.camera)
         for scale in (1.0, 1000.0, 0.001):
-            _, dd, _ = _screw_residuals(m.robot(inverted, scale), m.camera)
+            _, dd, _ = screw_residuals(m.robot(inverted, scale), m.camera)
             out.append(Reading(inverted, scale, axis, float(np.median(dd)) if dd.size else math.inf))
     return out
 
@@ -251,12 +167,6 @@ def direction_check(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, 
     return Check(name, "fixed", value, limit, "; ".join(sentences), action), new_mount, scale
 
 
-def _rows(screws: Screws, rows: NDArray[np.bool_]) -> Screws:
-    """The pair screws of the pairs `rows` selects."""
-    angle, axis, d = screws
-    return angle[rows], axis[rows], d[rows]
-
-
 def pairing_check(G: NDArray[np.float64], C: NDArray[np.float64],
                   unshifted: tuple[Screws, Screws] | None = None) -> tuple[Check, int]:
     """(the check, the best shift s ∈ {−1, 0, +1}): robot pose i paired with image i + s, scored on the
@@ -269,11 +179,11 @@ def pairing_check(G: NDArray[np.float64], C: NDArray[np.float64],
         if n - abs(s) < 4:
             continue
         if unshifted is not None:  # a shifted set's pairs are a subset of the whole set's, in the same order
-            i, j = _pairs(n)
+            i, j = pairs(n)
             without_first, without_last = i >= 1, j <= n - 2
             robot_rows, camera_rows = {0: (i >= 0, i >= 0), 1: (without_last, without_first),
                                        -1: (without_first, without_last)}[s]
-            da, _, _ = _screw_residuals(_rows(unshifted[0], robot_rows), _rows(unshifted[1], camera_rows))
+            da, _, _ = screw_residuals(pair_rows(unshifted[0], robot_rows), pair_rows(unshifted[1], camera_rows))
         else:
             g, c = (G[:n - s], C[s:]) if s >= 0 else (G[-s:], C[:n + s])
             da, _, _ = motion_residuals(g, c)
@@ -296,7 +206,7 @@ def pairing_check(G: NDArray[np.float64], C: NDArray[np.float64],
 def distinct_axes(G: NDArray[np.float64]) -> int:
     """How many distinct axes (sign-free, `AXIS_CLUSTER_DEG` apart) the relative rotations G_i⁻¹G_j turning
     more than `MIN_MOTION_DEG` have: a greedy clustering of the axes."""
-    i, j = _pairs(len(G))
+    i, j = pairs(len(G))
     angle, axis, _ = screw(invert(G[i]) @ G[j])
     axes = axis[np.degrees(angle) > MIN_MOTION_DEG]
     centres: list[NDArray[np.float64]] = []
@@ -401,7 +311,7 @@ def prepare(F: NDArray[np.float64], C: NDArray[np.float64], mount: str, mount_de
     direction, new_mount, scale = direction_check(F, C, mount, mount_declared, units_declared, motions)
     if direction.status == "fail":
         return Prepared(mount, 1.0, (axes_check, direction), direction.message)
-    G = _apply(F, scale, new_mount == "eye_in_hand")
+    G = apply_reading(F, scale, new_mount == "eye_in_hand")
     pairing, _ = pairing_check(G, C, (motions.robot(new_mount == "eye_in_hand", scale), motions.camera))
     return Prepared(new_mount, scale, (axes_check, direction, pairing), None)
 
