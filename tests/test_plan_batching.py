@@ -1,5 +1,5 @@
 """How a plan is cut up: survey batches propagated together in memory-bounded groups (`PlanBudget.propagation_group`),
-the survey's normal equations handed to the propagation as the survey made them, and the square-size check by
+the survey's normal equations written in place and handed to the propagation as the survey made them, and the square-size check by
 whole-array differences — none of it may change a figure."""
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ def test_grouped_propagation_gives_every_figure_of_batch_by_batch(monkeypatch: p
 
 def test_the_propagation_is_given_the_surveys_normal_equations_as_they_were_made(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """Same values and the same memory order (the survey's gather leaves the stops' axis innermost): the
-    propagation's sums over stops then add in the same order whatever the grouping, so its figures are the
-    survey's to the last bit."""
+    """Same values, in the same memory: each batch's survey writes its rows of the group's C-ordered normal
+    equations in place (no gather, no copy for the propagation), so the propagation's sums over stops add in the
+    same order whatever the grouping."""
     cell_file = cell_from_dict({"candidates": {"rail": {**_RAIL, "step_mm": 1330.0 / 99}}})
     surveyed: list[np.ndarray] = []
     given: list[np.ndarray] = []
@@ -69,8 +69,8 @@ def test_the_propagation_is_given_the_surveys_normal_equations_as_they_were_made
     assert len(batches) == 2 and len(given) == 1
     whole = np.concatenate(batches)
     assert np.array_equal(given[0], whole)                # every candidate of this cell is usable
-    order = np.argsort(batches[0].strides[1:])
-    assert np.array_equal(np.argsort(given[0].strides[1:]), order) and order[0] == 0   # the stops' axis innermost
+    assert all(np.shares_memory(given[0], b) for b in batches)   # written in place, handed over as it is
+    assert given[0].flags.c_contiguous
 
 
 def _square_side_by_side(u: np.ndarray, v: np.ndarray, rows: int, cols: int) -> np.ndarray:

@@ -108,24 +108,31 @@ def posed_visibility(code: NDArray[np.int_], posed: Posed | None) -> NDArray[np.
 
 
 def survey_poses(cell: Cell, R: F64, t: F64, limits: VisibilityLimits, cols: list[int] | None, tie_fy: bool,
-                 posed: Posed | None) -> tuple[NDArray[np.int_], F64, F64]:
+                 posed: Posed | None, out: F64 | None = None) -> tuple[NDArray[np.int_], F64, F64]:
     """`plan_propagation.survey` of cam_from_board `R` (C, M, 3, 3), `t` (C, M, 3) mm of the cell's board with the
     posed stops of measured candidates (`posed`) counted as visible: (code (C, M) after `posed_visibility`,
-    value (C, M), normal (C, M, 6 + p, 6 + p) at unit σ)."""
+    value (C, M), normal (C, M, 6 + p, 6 + p) at unit σ, written into `out` when given)."""
     board = cell.board
     code, value, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
                                          board.object_points(), (board.rows, board.cols), board.centre_board(),
                                          limits_tuple(limits), cols, tie_fy,
-                                         None if posed is None else posed.stops)
+                                         None if posed is None else posed.stops, out)
     return posed_visibility(code, posed), value, normal
 
 
-def weighed(noise: NoiseModel, cell: Cell, normal: F64, R: F64, t: F64) -> tuple[F64, F64 | None]:
+def weighed(noise: NoiseModel, cell: Cell, normal: F64, R: F64, t: F64, in_place: bool = False
+            ) -> tuple[F64, F64 | None]:
     """(`normal` (C, M, K, K) divided by each stop's g² — the information of corners of σ = σ_pooled·g —, g² (C, M)
-    or None when `noise.shape` is None or flat, then `normal` itself), R, t cam_from_board mm as `survey_poses`."""
+    or None when `noise.shape` is None or flat, then `normal` itself), R, t cam_from_board mm as `survey_poses`;
+    `in_place`: divided in `normal` itself."""
     board = cell.board
     g2 = variance_factors(noise.shape, R, t, cell.model.fx, board.square_mm, board.centre_board())
-    return (normal, None) if g2 is None else (normal / g2[..., None, None], g2)
+    if g2 is None:
+        return normal, None
+    if in_place:
+        np.divide(normal, g2[..., None, None], out=normal)
+        return normal, g2
+    return normal / g2[..., None, None], g2
 
 
 @dataclass(frozen=True)

@@ -155,7 +155,8 @@ _POINTS_PER_BATCH = 6_000
 
 def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
            centre_board: F64, limits: tuple[float, float, float, int], cols: list[int] | None, tie_fy: bool,
-           posed: NDArray[np.bool_] | None = None) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
+           posed: NDArray[np.bool_] | None = None, out: F64 | None = None
+           ) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
     """Visibility of every (C, M) stop and the Gauss–Newton normal equations of those that may be used.
 
     `R` (C, M, 3, 3), `t` (C, M, 3) are cam_from_board; outline (Q, 3), corners (N, 3), centre (3,) in the
@@ -168,6 +169,8 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     (C, M) counted whatever frame or obliquity limit it fails — the stops a session's import posed, all False
     for a candidate not measured, `plan_pool.posed_visibility` —; zeros elsewhere). `code` is the limits' own
     verdict either way. One projection of the corners serves both the square-size check and the jacobians.
+    `out` (C, M, 6 + p, 6 + p), C-ordered rows: where `normal` is written (None: a new array), so that a caller
+    gathering several surveys' normal equations does not copy them.
     """
     margin_px, max_obliquity_deg, min_square_px, min_stops = limits
     C, M = R.shape[:2]
@@ -187,7 +190,10 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # by every batch (one allocation per survey, sized to stay in the cache): each entry's corners of the whole
     # batch one contiguous run, so each of its operations is one pass
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
-    laid = np.zeros((C, M, K, K))
+    # each image row's JᵀJ over its own columns, every stop's written by the products straight into these
+    Gu, Gv = np.empty((C, M, u1 - u0, u1 - u0)), np.empty((C, M, v1 - v0, v1 - v0))
+    Gu[~has_normal] = 0.0
+    Gv[~has_normal] = 0.0
     J_all = np.empty((2, K, min(batch, int(has_normal.sum())), M, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
@@ -210,12 +216,55 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
                 J = J_all[:, :, :len(idx)]
                 write_jacobian(p, v, free, tie_fy, J, position)
                 Ju, Jv = np.moveaxis(J[0, u0:u1], 0, -2), np.moveaxis(J[1, v0:v1], 0, -2)   # (b, M, K_u, N)
-                laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
-                laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
-    pos = np.array(position)
-    normal = laid[..., pos[:, None], pos[None, :]]                     # back to the columns' order
+                if isinstance(sl, slice):
+                    np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])
+                    np.matmul(Jv, np.swapaxes(Jv, -1, -2), out=Gv[sl])
+                else:
+                    Gu[sl], Gv[sl] = Ju @ np.swapaxes(Ju, -1, -2), Jv @ np.swapaxes(Jv, -1, -2)
+    normal = np.empty((C, M, K, K)) if out is None else out
+    assemble_normal(normal, Gu, Gv, position, (u0, u1), (v0, v1))
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
+
+
+@functools.lru_cache(maxsize=16)
+def _runs(position: tuple[int, ...], lo: int, hi: int, cuts: tuple[int, ...]) -> tuple[tuple[int, int, int], ...]:
+    """(layout start, column start, length) of the maximal runs of layout indices lo…hi − 1 whose columns
+    (`position`'s inverse) follow one another, cut at the layout indices `cuts`."""
+    column = {at: c for c, at in enumerate(position)}
+    runs: list[list[int]] = []
+    for at in range(lo, hi):
+        if runs and at not in cuts and column[at] == column[at - 1] + 1:
+            runs[-1][2] += 1
+        else:
+            runs.append([at, column[at], 1])
+    return tuple((a, c, n) for a, c, n in runs)
+
+
+def assemble_normal(normal: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int], v: tuple[int, int]
+                    ) -> None:
+    """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (..., K, K) in the columns' order from the u rows' `Gu`
+    (..., K_u, K_u) over the layout's columns `u` and the v rows' `Gv` over `v` (`row_split_layout`; the columns
+    both rows use are u ∩ v, added there), by blocks of columns that follow one another in both orders; the
+    entries between a u-only and a v-only column are zero."""
+    key = tuple(position)
+    cuts = (v[0], u[1])
+    ru, rv = _runs(key, u[0], u[1], cuts), _runs(key, v[0], v[1], cuts)
+    for a, ca, na in ru:
+        for b, cb, nb in ru:
+            normal[..., ca:ca + na, cb:cb + nb] = Gu[..., a - u[0]:a - u[0] + na, b - u[0]:b - u[0] + nb]
+    for a, ca, na in rv:
+        for b, cb, nb in rv:
+            block = Gv[..., a - v[0]:a - v[0] + na, b - v[0]:b - v[0] + nb]
+            if a < u[1] and b < u[1]:                                    # both rows' columns: u's already there
+                normal[..., ca:ca + na, cb:cb + nb] += block
+            else:
+                normal[..., ca:ca + na, cb:cb + nb] = block
+    for a, ca, na in ru:
+        for b, cb, nb in rv:
+            if a < v[0] and b >= u[1]:                                   # u only × v only: no row uses both
+                normal[..., ca:ca + na, cb:cb + nb] = 0.0
+                normal[..., cb:cb + nb, ca:ca + na] = 0.0
 
 
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
@@ -274,7 +323,13 @@ def registration_projection(centres: F64, mask: F64) -> F64:
     (s2/s1 of the centred centres below `registration.COLLINEAR_RATIO`) are registered by its line fit, which
     leaves the rotation about their line unfitted: P then removes the translation and the two rotations
     about axes across the line only (to first order the line fit's own residual), not the roll, which
-    a rigid fit of the noisy centres would spend on their noise."""
+    a rigid fit of the noisy centres would spend on their noise.
+
+    P = I − A·(AᵀA)⁺·Aᵀ, A the (3M, 6) span: rotations −[q]×·a_k about the axes a_k of the centred centres q
+    (the eigenvectors of Σ q·qᵀ) and the three translations. In that basis AᵀA is diagonal — the rotations'
+    columns are orthogonal to one another (the a_k diagonalise Σ (|q|²I − q·qᵀ)) and to the translations'
+    (Σ q = 0) —, so its pseudo-inverse (cut-off 1e-10 of its largest entry, as `numpy.linalg.pinv`'s) is the
+    reciprocal of its diagonal: P = I − Σ_k r_k·r_kᵀ/‖r_k‖² − (the visible stops' mean, per axis)."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
@@ -283,11 +338,19 @@ def registration_projection(centres: F64, mask: F64) -> F64:
     sv = np.sqrt(np.clip(w, 0.0, None))
     roll = np.where(sv[:, 1] < COLLINEAR_RATIO * sv[:, 2], 0.0, 1.0)  # 0: the line fit leaves the roll free
     axes = V * np.stack([np.ones(C), np.ones(C), roll], axis=-1)[:, None, :]
-    A_fit = np.concatenate([-skew(q) @ axes[:, None], np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
-    A_fit = A_fit * mask[..., None, None]
-    A_fit = A_fit.reshape(C, 3 * M, 6)
-    A_t = np.swapaxes(A_fit, -1, -2)
-    P: F64 = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
+    rot = (-skew(q) @ axes[:, None]).reshape(C, 3 * M, 3)              # the rotations' columns (zero rows: not visible)
+    d = np.einsum("cik,cik->ck", rot, rot)                             # AᵀA's diagonal: rotations, then n_vis
+    n = n_vis[:, 0]
+    cutoff = 1e-10 * np.maximum(d.max(axis=1), n)
+    with np.errstate(divide="ignore"):
+        inv_d = np.where(d > cutoff[:, None], 1.0 / d, 0.0)
+        inv_n = np.where(n > cutoff, 1.0 / n, 0.0)
+    scaled = rot * np.sqrt(inv_d)[:, None, :]
+    P: F64 = np.eye(3 * M) - scaled @ np.swapaxes(scaled, -1, -2)
+    mean = (mask[:, :, None] * mask[:, None, :]) * inv_n[:, None, None]    # (C, M, M): the translations' part
+    blocks = P.reshape(C, M, 3, M, 3)
+    for k in range(3):
+        blocks[:, :, k, :, k] -= mean
     return P
 
 

@@ -153,11 +153,16 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
         here = np.flatnonzero((code[start:end] < 0).sum(axis=1) >= limits.min_stops)
         if len(here) == 0:
             continue
-        usable_here = here + start
+        usable_here: slice | NDArray[np.int_] = here + start
+        rows: slice | NDArray[np.int_] = here
+        if here[-1] - here[0] + 1 == len(here):  # one run of candidates: views, no copies
+            rows = slice(int(here[0]), int(here[-1]) + 1)
+            usable_here = slice(start + rows.start, start + rows.stop)
         visible = code[usable_here] < 0
         ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
-        cov = None if known or g2 is None else unweighted_covariance(g2[here], normal[here], visible, spread)
-        got = prop.propagate(normal[here], visible, R[usable_here], t[usable_here], board.centre_board(),
+        normal_here = normal[rows]
+        cov = None if known or g2 is None else unweighted_covariance(g2[rows], normal_here, visible, spread)
+        got = prop.propagate(normal_here, visible, R[usable_here], t[usable_here], board.centre_board(),
                              ref_from_cam, noise.sigma_px, noise.tracker_noise_mm, not known, pooled, cov)
         for key, arr in got.items():
             stats.setdefault(key, np.full(len(candidates), np.nan))[usable_here] = arr
@@ -171,23 +176,21 @@ def _survey_group(cell: Cell, candidates: Sequence[Candidate], R: NDArray[np.flo
     """`survey_poses` and `weighed` of the batches of candidates starting at `starts` (`chunk` each, cam_from_board
     `R`, `t` mm of all candidates), the budget checked before each: writes `code` and `value` (C, M) of their rows
     and returns their weighed normal equations and g² (rows from `starts[0]`; g² None when flat)."""
-    normal: NDArray[np.float64] | None = None
-    g2_all: NDArray[np.float64] | None = None
     first, end = starts.start, starts.stop
+    K = 6 + (0 if cols is None else len(cols))
+    normal = np.empty((end - first, len(cell.stop_ids), K, K))  # each batch's survey writes its rows in place
+    g2_all: NDArray[np.float64] | None = None
     for lo in starts:
         budget.checkpoint(lo, len(candidates))
         sl = slice(lo, min(end, lo + chunk))
-        code[sl], value[sl], got = survey_poses(cell, R[sl], t[sl], limits, cols, tie,
-                                                posed_stops(candidates[sl], cell.stop_ids))
-        got, g2 = weighed(noise, cell, got, R[sl], t[sl])
-        if normal is None:  # laid out as `got` (its stops' axis innermost): the propagation's sums then add alike
-            normal = np.empty_like(got, shape=(end - first,) + got.shape[1:])
-        normal[sl.start - first:sl.stop - first] = got
+        rows = normal[sl.start - first:sl.stop - first]
+        code[sl], value[sl], _ = survey_poses(cell, R[sl], t[sl], limits, cols, tie,
+                                              posed_stops(candidates[sl], cell.stop_ids), rows)
+        _, g2 = weighed(noise, cell, rows, R[sl], t[sl], in_place=True)
         if g2 is not None:
             if g2_all is None:
                 g2_all = np.empty((end - first,) + g2.shape[1:])
             g2_all[sl.start - first:sl.stop - first] = g2
-    assert normal is not None  # `starts` is never empty
     return normal, g2_all
 
 
