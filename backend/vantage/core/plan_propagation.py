@@ -191,9 +191,8 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # batch one contiguous run, so each of its operations is one pass
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
     # each image row's JᵀJ over its own columns, every stop's written by the products straight into these
-    Gu, Gv = np.empty((C, M, u1 - u0, u1 - u0)), np.empty((C, M, v1 - v0, v1 - v0))
-    Gu[~has_normal] = 0.0
-    Gv[~has_normal] = 0.0
+    buffer, Gu, Gv = row_products(C, M, (u0, u1), (v0, v1))
+    buffer[~has_normal] = 0.0
     J_all = np.empty((2, K, min(batch, int(has_normal.sum())), M, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
@@ -222,49 +221,49 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
                 else:
                     Gu[sl], Gv[sl] = Ju @ np.swapaxes(Ju, -1, -2), Jv @ np.swapaxes(Jv, -1, -2)
     normal = np.empty((C, M, K, K)) if out is None else out
-    assemble_normal(normal, Gu, Gv, position, (u0, u1), (v0, v1))
+    assemble_normal(normal, buffer, Gu, Gv, position, (u0, u1), (v0, v1))
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
 
 
 @functools.lru_cache(maxsize=16)
-def _runs(position: tuple[int, ...], lo: int, hi: int, cuts: tuple[int, ...]) -> tuple[tuple[int, int, int], ...]:
-    """(layout start, column start, length) of the maximal runs of layout indices lo…hi − 1 whose columns
-    (`position`'s inverse) follow one another, cut at the layout indices `cuts`."""
-    column = {at: c for c, at in enumerate(position)}
-    runs: list[list[int]] = []
-    for at in range(lo, hi):
-        if runs and at not in cuts and column[at] == column[at - 1] + 1:
-            runs[-1][2] += 1
-        else:
-            runs.append([at, column[at], 1])
-    return tuple((a, c, n) for a, c, n in runs)
+def _gather_index(position: tuple[int, ...], u: tuple[int, int], v: tuple[int, int]) -> NDArray[np.intp]:
+    """(K·K,) where each entry of JᵀJ in the columns' order is found in `assemble_normal`'s per-stop buffer
+    [J_uᵀJ_u (K_u², with J_vᵀJ_v added over the columns both rows use) | J_vᵀJ_v (K_v²) | 0]."""
+    ku, kv = u[1] - u[0], v[1] - v[0]
+    index = np.empty((len(position), len(position)), dtype=np.intp)
+    for i, pi in enumerate(position):
+        for j, pj in enumerate(position):
+            if u[0] <= pi < u[1] and u[0] <= pj < u[1]:
+                index[i, j] = (pi - u[0]) * ku + pj - u[0]
+            elif v[0] <= pi < v[1] and v[0] <= pj < v[1]:
+                index[i, j] = ku * ku + (pi - v[0]) * kv + pj - v[0]
+            else:                                                      # u only × v only: no row uses both
+                index[i, j] = ku * ku + kv * kv
+    return index.reshape(-1)
 
 
-def assemble_normal(normal: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int], v: tuple[int, int]
-                    ) -> None:
-    """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (..., K, K) in the columns' order from the u rows' `Gu`
-    (..., K_u, K_u) over the layout's columns `u` and the v rows' `Gv` over `v` (`row_split_layout`; the columns
-    both rows use are u ∩ v, added there), by blocks of columns that follow one another in both orders; the
-    entries between a u-only and a v-only column are zero."""
-    key = tuple(position)
-    cuts = (v[0], u[1])
-    ru, rv = _runs(key, u[0], u[1], cuts), _runs(key, v[0], v[1], cuts)
-    for a, ca, na in ru:
-        for b, cb, nb in ru:
-            normal[..., ca:ca + na, cb:cb + nb] = Gu[..., a - u[0]:a - u[0] + na, b - u[0]:b - u[0] + nb]
-    for a, ca, na in rv:
-        for b, cb, nb in rv:
-            block = Gv[..., a - v[0]:a - v[0] + na, b - v[0]:b - v[0] + nb]
-            if a < u[1] and b < u[1]:                                    # both rows' columns: u's already there
-                normal[..., ca:ca + na, cb:cb + nb] += block
-            else:
-                normal[..., ca:ca + na, cb:cb + nb] = block
-    for a, ca, na in ru:
-        for b, cb, nb in rv:
-            if a < v[0] and b >= u[1]:                                   # u only × v only: no row uses both
-                normal[..., ca:ca + na, cb:cb + nb] = 0.0
-                normal[..., cb:cb + nb, ca:ca + na] = 0.0
+def row_products(C: int, M: int, u: tuple[int, int], v: tuple[int, int]) -> tuple[F64, F64, F64]:
+    """(buffer (C, M, K_u² + K_v² + 1), its views J_uᵀJ_u (C, M, K_u, K_u) and J_vᵀJ_v (C, M, K_v, K_v)): where
+    `survey` writes each image row's products over its own columns (`row_split_layout`'s ranges `u`, `v`), and
+    `assemble_normal` reads them; the last entry of each stop's buffer is zero."""
+    ku, kv = u[1] - u[0], v[1] - v[0]
+    buffer = np.empty((C, M, ku * ku + kv * kv + 1))
+    buffer[..., -1] = 0.0
+    return (buffer, buffer[..., :ku * ku].reshape(C, M, ku, ku),
+            buffer[..., ku * ku:ku * ku + kv * kv].reshape(C, M, kv, kv))
+
+
+def assemble_normal(normal: F64, buffer: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int],
+                    v: tuple[int, int]) -> None:
+    """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (C, M, K, K), C-ordered, in the columns' order, from
+    `row_products`' buffer and views (the u rows' products over the layout's columns `u`, the v rows' over
+    `v`): the v rows' products added over the columns both rows use (u ∩ v), then one gather."""
+    both = slice(v[0] - u[0], u[1] - u[0]), slice(0, u[1] - v[0])
+    Gu[..., both[0], both[0]] += Gv[..., both[1], both[1]]
+    C, M, K = normal.shape[0], normal.shape[1], normal.shape[2]
+    index = _gather_index(tuple(position), u, v)
+    np.take(buffer.reshape(C * M, -1), index, axis=1, out=normal.reshape(C * M, K * K))
 
 
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
@@ -273,10 +272,44 @@ def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
     over locations it is the information of a shared calibration that pools their views (each
     location's poses its own)."""
-    mask = visible.astype(np.float64)[..., None, None]
-    A = (normal[..., 6:, 6:] * mask).sum(axis=1)
+    A = np.einsum("cm,cmij->cij", visible.astype(np.float64), normal[..., 6:, 6:])
     S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
+
+
+#: Largest condition number of the intrinsics' (scaled) Schur complement for them to count as determined.
+_MAX_COND = 1e14
+
+
+def _inverse_and_condition(Sn: F64) -> tuple[F64, F64]:
+    """(Sn⁻¹ (C, p, p), cond (C,)) of symmetric matrices Sn (C, p, p) (unitless: the intrinsics' Schur complement
+    scaled to a unit diagonal): cond ≤ `_MAX_COND` where they are determined, the identity's inverse and ∞ where
+    they are not (cond over `_MAX_COND`, or not finite). cond is the bound ‖Sn‖_F·‖Sn⁻¹‖_F of the 2-norm condition
+    number (|λ|max / |λ|min) where that bound is under `_MAX_COND` — the decision is then certain without the
+    eigenvalues —, and |λ|max / |λ|min from `numpy.linalg.eigvalsh` for the others, so the verdict is the
+    eigenvalues' own."""
+    p = Sn.shape[-1]
+    cond = np.full(len(Sn), np.inf)
+    singular = False
+    try:
+        inv = np.linalg.inv(Sn)
+        with np.errstate(invalid="ignore", over="ignore"):
+            bound = np.sqrt(np.einsum("cij,cij->c", Sn, Sn) * np.einsum("cij,cij->c", inv, inv))
+        sure = bound < _MAX_COND                                       # NaN: not sure
+        cond[sure] = bound[sure]
+    except np.linalg.LinAlgError:                                      # an exactly singular one: all by eigenvalues
+        inv, sure, singular = np.broadcast_to(np.eye(p), Sn.shape).copy(), np.zeros(len(Sn), dtype=bool), True
+    rest = np.flatnonzero(~sure)
+    if len(rest):
+        lam = np.abs(np.linalg.eigvalsh(Sn[rest]))  # Sn is symmetric: its singular values are |eigenvalues|
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
+            exact = lam.max(axis=-1) / lam.min(axis=-1)
+        good = np.isfinite(exact) & (exact < _MAX_COND)
+        cond[rest[good]] = exact[good]
+        if singular and good.any():
+            inv[rest[good]] = np.linalg.inv(Sn[rest[good]])
+        inv[rest[~good]] = np.eye(p)
+    return inv, cond
 
 
 def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_board: F64, ref_from_cam: F64,
@@ -287,32 +320,28 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     C, M = visible.shape
     mask = visible.astype(np.float64)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
-    g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
-    g = ref_from_cam[:, None, :3, :3] @ g                              # (C, M, 3, 6), in the ref frame
+    g = np.empty((C, M, 3, 6))                                         # ref_from_cam·[−[R·c]× | I], in the ref frame
+    np.matmul(ref_from_cam[:, None, :3, :3], -skew(centre_cam), out=g[..., :3])
+    g[..., 3:] = ref_from_cam[:, None, :3, :3]
     D, G, E = eliminate_poses(normal, visible, g)                      # g·C⁻¹·gᵀ, g·C⁻¹·Bᵀ, Σ B·C⁻¹·Bᵀ
     Sigma = np.zeros((C, 3 * M, 3 * M))
     for m in range(M):
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
     if intrinsics:
-        A = (normal[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)  # (C, p, p)
+        A = np.einsum("cm,cmij->cij", mask, normal[..., 6:, 6:])       # (C, p, p)
         S = A - E
         if pooled_information is not None:
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
         outer = scale[:, :, None] * scale[:, None, :]
-        Sn = S / outer
-        lam = np.abs(np.linalg.eigvalsh(Sn))  # Sn is symmetric: its singular values are |eigenvalues|
-        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
-            cond = lam.max(axis=-1) / lam.min(axis=-1)
-        good = np.isfinite(cond) & (cond < 1e14)
-        Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
-        S_inv = np.linalg.inv(Sn) / outer
+        Sn_inv, cond = _inverse_and_condition(S / outer)
+        good = np.isfinite(cond)
+        S_inv = Sn_inv / outer
         if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
             S_inv = np.where(good[:, None, None], intrinsics_covariance, S_inv)
         H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
         Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
-        cond = np.where(good, cond, np.inf)
     return Sigma, cond, centre_cam
 
 
@@ -486,7 +515,8 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     columns (False for known intrinsics). `pooled_information` (p, p) (`intrinsics_information` units):
     what the other locations of a shared calibration add to each candidate's own information on the
     intrinsics (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number
-    of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
+    of the intrinsics' Schur complement, or an upper bound of it under 1e14 (`_inverse_and_condition`; ∞ when
+    the visible stops do not determine them). Candidates
     need ≥ 1 visible stop; the caller discards those with too few. `intrinsics_covariance` (C, p, p), per unit
     corner variance: the intrinsics' covariance to use in place of the inverse of that information (the
     unweighted solve's under σ per view, `corner_noise.sandwich_covariance`; None: the inverse).
