@@ -341,7 +341,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
             S_inv = np.where(good[:, None, None], intrinsics_covariance, S_inv)
         H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
-        Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
+        Sigma += H @ S_inv @ np.swapaxes(H, -1, -2)
     return Sigma, cond, centre_cam
 
 
@@ -498,8 +498,11 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
     Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
                                                 pooled_information, intrinsics_covariance)
     m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
-    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
-    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
+    Sigma *= sigma_px**2                                               # in place: Σ is this function's own
+    diagonal = np.arange(3 * M)
+    Sigma[:, diagonal, diagonal] += tracker_noise_mm**2 * m3
+    if not visible.all():                                              # the stops not visible: zero rows
+        Sigma *= m3[:, :, None] * m3[:, None, :]
     # the registration's residual: translation cancels in the centred centres
     centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
     return Sigma, registration_projection(centres, mask), mask, cond
