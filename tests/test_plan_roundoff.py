@@ -122,3 +122,16 @@ def test_a_plan_is_the_same_bytes_run_to_run_and_at_any_blas_thread_count() -> N
     assert json.dumps(plan_cell(cell_file, 4)) == first
     with threadpool_limits(limits=2, user_api="blas"):
         assert json.dumps(plan_cell(cell_file, 4)) == first
+
+
+@pytest.mark.parametrize("overrides", [{}, {"path": {"max_obliquity_deg": 40}}, {"path": {"stops": 20,
+                                                                                  "max_obliquity_deg": 45}}])
+def test_the_cells_stops_are_the_simulators_to_the_bit(overrides: dict) -> None:
+    """The cell's obliquity check of every location at once (`scenario_cell`) keeps the tilts the simulator keeps
+    (its redraws included: these limits refuse some first draws), so the stops are the simulated session's."""
+    from vantage.core.simulate import build_scene, scenario_from_dict
+
+    scenario = scenario_from_dict(overrides)
+    for seed in (4, 5, 6, 7):
+        assert np.array_equal(scenario_cell(scenario, seed).world_from_board,
+                              np.array(build_scene(scenario, seed).world_from_board))

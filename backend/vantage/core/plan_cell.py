@@ -233,10 +233,17 @@ def scenario_cell(scenario: Scenario, seed: int) -> planner.Cell:
                       for d in geometry.rail_distances(scenario.rail)]
     limit = math.radians(scenario.path.max_obliquity_deg)
     accepted: dict[int, np.ndarray] = {}  # each stop's world_from_board at the tilt it kept (`world_from_boards`')
+    cams = np.array(cam_from_world)
+    centre_board = board.centre_board()
 
     def acceptable(i: int, tilt: np.ndarray) -> bool:
+        # `geometry.obliquity_rad` of every location at once: per location the same products, so the same bits
         T_wb = geometry.world_from_board_at(board, scenario.path, i, tilt)
-        ok = all(geometry.obliquity_rad(T_cw @ T_wb, board) <= limit for T_cw in cam_from_world)
+        T = cams @ T_wb
+        centre = T[:, :3, :3] @ centre_board + T[:, :3, 3]
+        facing = np.abs((T[:, None, :3, 2] @ centre[:, :, None])[:, 0, 0])
+        length = np.sqrt((centre[:, None, :] @ centre[:, :, None])[:, 0, 0])
+        ok = all(float(np.arccos(min(1.0, float(f / n)))) <= limit for f, n in zip(facing, length, strict=True))
         if ok:
             accepted[i] = T_wb
         return ok
