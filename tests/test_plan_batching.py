@@ -1,6 +1,6 @@
 """How a plan is cut up: survey batches propagated together in memory-bounded groups (`PlanBudget.propagation_group`),
-the survey's normal equations written in place and handed to the propagation as the survey made them, and the square-size check by
-whole-array differences — none of it may change a figure."""
+the survey's normal equations written in place and handed to the propagation as the survey made them, and the
+square-size check by whole-array differences — none of it may change a figure."""
 
 from __future__ import annotations
 

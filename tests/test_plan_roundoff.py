@@ -102,7 +102,7 @@ def test_the_intrinsics_verdict_is_the_eigenvalues() -> None:
         matrices.append((Q * lam) @ Q.T)
     matrices.append(np.zeros((p, p)))                                  # exactly singular
     Sn = np.array(matrices)
-    inv, cond = prop._inverse_and_condition(Sn)
+    inv, cond = prop.inverse_and_condition(Sn)
     lam = np.abs(np.linalg.eigvalsh(Sn))
     with np.errstate(divide="ignore", invalid="ignore"):
         exact = lam.max(axis=-1) / lam.min(axis=-1)

@@ -5,10 +5,13 @@ camera frame, X_cam' = X_cam + ω × (R·X_board) + δt. The projection is `cv2.
 distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational) and the skew γ = K[0, 1] of a skewed model, u = fx·x'' + γ·y'' + cx
 (`vantage.core.projection`'s model; OpenCV's leaves γ out); `tests/test_planner.py` checks it and its jacobians
 against OpenCV, `tests/test_skew_poses.py` against `vantage.core.projection` with γ. The planner frees no γ: a
-skewed model's γ is held at its value.
+skewed model's γ is held at its value. `row_products` and `assemble_normal`: where the survey writes each image
+row's JᵀJ over its own columns (`row_split_layout`), and their sum in the columns' order, gathered at once.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 from numpy.typing import NDArray
@@ -236,3 +239,43 @@ def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool)
     if fix_aspect_ratio:
         cols.remove(1)
     return cols, fix_aspect_ratio
+
+
+@functools.lru_cache(maxsize=16)
+def _gather_index(position: tuple[int, ...], u: tuple[int, int], v: tuple[int, int]) -> NDArray[np.intp]:
+    """(K·K,) where each entry of JᵀJ in the columns' order is found in `assemble_normal`'s per-stop buffer
+    [J_uᵀJ_u (K_u², with J_vᵀJ_v added over the columns both rows use) | J_vᵀJ_v (K_v²) | 0]."""
+    ku, kv = u[1] - u[0], v[1] - v[0]
+    index = np.empty((len(position), len(position)), dtype=np.intp)
+    for i, pi in enumerate(position):
+        for j, pj in enumerate(position):
+            if u[0] <= pi < u[1] and u[0] <= pj < u[1]:
+                index[i, j] = (pi - u[0]) * ku + pj - u[0]
+            elif v[0] <= pi < v[1] and v[0] <= pj < v[1]:
+                index[i, j] = ku * ku + (pi - v[0]) * kv + pj - v[0]
+            else:                                                      # u only × v only: no row uses both
+                index[i, j] = ku * ku + kv * kv
+    return index.reshape(-1)
+
+
+def row_products(C: int, M: int, u: tuple[int, int], v: tuple[int, int]) -> tuple[F64, F64, F64]:
+    """(buffer (C, M, K_u² + K_v² + 1), its views J_uᵀJ_u (C, M, K_u, K_u) and J_vᵀJ_v (C, M, K_v, K_v)): where
+    `survey` writes each image row's products over its own columns (`row_split_layout`'s ranges `u`, `v`), and
+    `assemble_normal` reads them; the last entry of each stop's buffer is zero."""
+    ku, kv = u[1] - u[0], v[1] - v[0]
+    buffer = np.empty((C, M, ku * ku + kv * kv + 1))
+    buffer[..., -1] = 0.0
+    return (buffer, buffer[..., :ku * ku].reshape(C, M, ku, ku),
+            buffer[..., ku * ku:ku * ku + kv * kv].reshape(C, M, kv, kv))
+
+
+def assemble_normal(normal: F64, buffer: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int],
+                    v: tuple[int, int]) -> None:
+    """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (C, M, K, K), C-ordered, in the columns' order, from
+    `row_products`' buffer and views (the u rows' products over the layout's columns `u`, the v rows' over
+    `v`): the v rows' products added over the columns both rows use (u ∩ v), then one gather."""
+    both = slice(v[0] - u[0], u[1] - u[0]), slice(0, u[1] - v[0])
+    Gu[..., both[0], both[0]] += Gv[..., both[1], both[1]]
+    C, M, K = normal.shape[0], normal.shape[1], normal.shape[2]
+    index = _gather_index(tuple(position), u, v)
+    np.take(buffer.reshape(C * M, -1), index, axis=1, out=normal.reshape(C * M, K * K))

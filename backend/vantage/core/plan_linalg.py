@@ -6,7 +6,10 @@ of LAPACK per 6×6 inverse or 3×3 eigenproblem). Here the pose blocks are facto
 triangular solves are written as whole-stack operations over the stops' axis, and the 3×3 symmetric eigenvalues
 come in closed form (the trigonometric solution of the characteristic cubic) wherever that form is accurate to
 `EIGENVALUE_TOLERANCE`, numpy's `eigvalsh` elsewhere. `single_threaded_product` keeps the plan's larger products
-on the calling thread (in row blocks under OpenBLAS's threading cut-off).
+on the calling thread (in row blocks under OpenBLAS's threading cut-off). `inverse_and_condition` decides whether
+the intrinsics are determined from a Frobenius bound of the condition number, the eigenvalues only where that bound
+is not sure; `registration_projection` is I − A·(AᵀA)⁺·Aᵀ of the rigid motions through the diagonal AᵀA their
+natural basis gives (no pseudo-inverse per candidate).
 
 Units as `vantage.core.plan_propagation`: the normal equations JᵀJ are in px⁻² per unit corner variance over the
 columns (ω rad, δt mm, intrinsics in px per px and per unit of distortion); a pose block's inverse is the pose's
@@ -19,6 +22,8 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+
+from vantage.core.registration import COLLINEAR_RATIO
 
 F64 = NDArray[np.float64]
 
@@ -135,3 +140,86 @@ def single_threaded_product(a: F64, b: F64) -> F64:
     for lo in range(0, m, rows):
         np.matmul(a[lo:lo + rows], b, out=out[lo:lo + rows])
     return out
+
+
+def skew(v: F64) -> F64:
+    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors."""
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+#: Largest condition number of the intrinsics' (scaled) Schur complement for them to count as determined.
+_MAX_COND = 1e14
+
+
+def inverse_and_condition(Sn: F64) -> tuple[F64, F64]:
+    """(Sn⁻¹ (C, p, p), cond (C,)) of symmetric matrices Sn (C, p, p) (unitless: the intrinsics' Schur complement
+    scaled to a unit diagonal): cond ≤ `_MAX_COND` where they are determined, the identity's inverse and ∞ where
+    they are not (cond over `_MAX_COND`, or not finite). cond is the bound ‖Sn‖_F·‖Sn⁻¹‖_F of the 2-norm condition
+    number (|λ|max / |λ|min) where that bound is under `_MAX_COND` — the decision is then certain without the
+    eigenvalues —, and |λ|max / |λ|min from `numpy.linalg.eigvalsh` for the others, so the verdict is the
+    eigenvalues' own."""
+    p = Sn.shape[-1]
+    cond = np.full(len(Sn), np.inf)
+    singular = False
+    try:
+        inv = np.linalg.inv(Sn)
+        with np.errstate(invalid="ignore", over="ignore"):
+            bound = np.sqrt(np.einsum("cij,cij->c", Sn, Sn) * np.einsum("cij,cij->c", inv, inv))
+        sure = bound < _MAX_COND                                       # NaN: not sure
+        cond[sure] = bound[sure]
+    except np.linalg.LinAlgError:                                      # an exactly singular one: all by eigenvalues
+        inv, sure, singular = np.broadcast_to(np.eye(p), Sn.shape).copy(), np.zeros(len(Sn), dtype=bool), True
+    rest = np.flatnonzero(~sure)
+    if len(rest):
+        lam = np.abs(np.linalg.eigvalsh(Sn[rest]))  # Sn is symmetric: its singular values are |eigenvalues|
+        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
+            exact = lam.max(axis=-1) / lam.min(axis=-1)
+        good = np.isfinite(exact) & (exact < _MAX_COND)
+        cond[rest[good]] = exact[good]
+        if singular and good.any():
+            inv[rest[good]] = np.linalg.inv(Sn[rest[good]])
+        inv[rest[~good]] = np.eye(p)
+    out: F64 = np.asarray(inv, dtype=np.float64)
+    return out, cond
+
+
+def registration_projection(centres: F64, mask: F64) -> F64:
+    """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
+    the span of a small rigid motion of them (the best-fit rigid transform absorbs it); `mask` (C, M) 1 for
+    the visible stops. A residual's covariance is P·Σ·Pᵀ. Stops the import's registration calls collinear
+    (s2/s1 of the centred centres below `registration.COLLINEAR_RATIO`) are registered by its line fit, which
+    leaves the rotation about their line unfitted: P then removes the translation and the two rotations
+    about axes across the line only (to first order the line fit's own residual), not the roll, which
+    a rigid fit of the noisy centres would spend on their noise.
+
+    P = I − A·(AᵀA)⁺·Aᵀ, A the (3M, 6) span: rotations −[q]×·a_k about the axes a_k of the centred centres q
+    (the eigenvectors of Σ q·qᵀ) and the three translations. In that basis AᵀA is diagonal — the rotations'
+    columns are orthogonal to one another (the a_k diagonalise Σ (|q|²I − q·qᵀ)) and to the translations'
+    (Σ q = 0) —, so its pseudo-inverse (cut-off 1e-10 of its largest entry, as `numpy.linalg.pinv`'s) is the
+    reciprocal of its diagonal: P = I − Σ_k r_k·r_kᵀ/‖r_k‖² − (the visible stops' mean, per axis)."""
+    C, M = mask.shape
+    n_vis = mask.sum(axis=1, keepdims=True)
+    q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
+    q = q * mask[..., None]
+    w, V = np.linalg.eigh(np.swapaxes(q, -1, -2) @ q)                 # ascending; V[..., 2]: the main direction
+    sv = np.sqrt(np.clip(w, 0.0, None))
+    roll = np.where(sv[:, 1] < COLLINEAR_RATIO * sv[:, 2], 0.0, 1.0)  # 0: the line fit leaves the roll free
+    axes = V * np.stack([np.ones(C), np.ones(C), roll], axis=-1)[:, None, :]
+    rot = (-skew(q) @ axes[:, None]).reshape(C, 3 * M, 3)              # the rotations' columns (zero rows: not visible)
+    d = np.einsum("cik,cik->ck", rot, rot)                             # AᵀA's diagonal: rotations, then n_vis
+    n = n_vis[:, 0]
+    cutoff = 1e-10 * np.maximum(d.max(axis=1), n)
+    with np.errstate(divide="ignore"):
+        inv_d = np.where(d > cutoff[:, None], 1.0 / d, 0.0)
+        inv_n = np.where(n > cutoff, 1.0 / n, 0.0)
+    scaled = rot * np.sqrt(inv_d)[:, None, :]
+    P: F64 = np.eye(3 * M) - scaled @ np.swapaxes(scaled, -1, -2)
+    mean = (mask[:, :, None] * mask[:, None, :]) * inv_n[:, None, None]    # (C, M, M): the translations' part
+    blocks = P.reshape(C, M, 3, M, 3)
+    for k in range(3):
+        blocks[:, :, k, :, k] -= mean
+    return P

@@ -17,14 +17,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.camera_model import CameraModel
-from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split_layout, write_jacobian
+from vantage.core.plan_jacobian import (
+    Pinhole,
+    assemble_normal,
+    fill_constant_columns,
+    row_products,
+    row_split_layout,
+    write_jacobian,
+)
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 from vantage.core.plan_linalg import _THREADED_PRODUCT as _THREADED_PRODUCT
-from vantage.core.plan_linalg import eliminate_poses, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import eliminate_poses, inverse_and_condition, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import registration_projection as registration_projection
 from vantage.core.plan_linalg import single_threaded_product as single_threaded_product
-from vantage.core.registration import COLLINEAR_RATIO
+from vantage.core.plan_linalg import skew as skew
 
 F64 = NDArray[np.float64]
 
@@ -69,15 +77,6 @@ def expected_norm(eigenvalues: F64) -> F64:
         np.sqrt(block, out=block)
         np.matmul(block, _SPHERE_WEIGHTS, out=mean[lo:lo + _QUADRATURE_ROWS])    # the mean, as one product
     out: F64 = (_CHI3_MEAN * mean).reshape(eigenvalues.shape[:-1])
-    return out
-
-
-def skew(v: F64) -> F64:
-    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
     return out
 
 
@@ -226,46 +225,6 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     return code, value, normal, has_normal
 
 
-@functools.lru_cache(maxsize=16)
-def _gather_index(position: tuple[int, ...], u: tuple[int, int], v: tuple[int, int]) -> NDArray[np.intp]:
-    """(K·K,) where each entry of JᵀJ in the columns' order is found in `assemble_normal`'s per-stop buffer
-    [J_uᵀJ_u (K_u², with J_vᵀJ_v added over the columns both rows use) | J_vᵀJ_v (K_v²) | 0]."""
-    ku, kv = u[1] - u[0], v[1] - v[0]
-    index = np.empty((len(position), len(position)), dtype=np.intp)
-    for i, pi in enumerate(position):
-        for j, pj in enumerate(position):
-            if u[0] <= pi < u[1] and u[0] <= pj < u[1]:
-                index[i, j] = (pi - u[0]) * ku + pj - u[0]
-            elif v[0] <= pi < v[1] and v[0] <= pj < v[1]:
-                index[i, j] = ku * ku + (pi - v[0]) * kv + pj - v[0]
-            else:                                                      # u only × v only: no row uses both
-                index[i, j] = ku * ku + kv * kv
-    return index.reshape(-1)
-
-
-def row_products(C: int, M: int, u: tuple[int, int], v: tuple[int, int]) -> tuple[F64, F64, F64]:
-    """(buffer (C, M, K_u² + K_v² + 1), its views J_uᵀJ_u (C, M, K_u, K_u) and J_vᵀJ_v (C, M, K_v, K_v)): where
-    `survey` writes each image row's products over its own columns (`row_split_layout`'s ranges `u`, `v`), and
-    `assemble_normal` reads them; the last entry of each stop's buffer is zero."""
-    ku, kv = u[1] - u[0], v[1] - v[0]
-    buffer = np.empty((C, M, ku * ku + kv * kv + 1))
-    buffer[..., -1] = 0.0
-    return (buffer, buffer[..., :ku * ku].reshape(C, M, ku, ku),
-            buffer[..., ku * ku:ku * ku + kv * kv].reshape(C, M, kv, kv))
-
-
-def assemble_normal(normal: F64, buffer: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int],
-                    v: tuple[int, int]) -> None:
-    """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (C, M, K, K), C-ordered, in the columns' order, from
-    `row_products`' buffer and views (the u rows' products over the layout's columns `u`, the v rows' over
-    `v`): the v rows' products added over the columns both rows use (u ∩ v), then one gather."""
-    both = slice(v[0] - u[0], u[1] - u[0]), slice(0, u[1] - v[0])
-    Gu[..., both[0], both[0]] += Gv[..., both[1], both[1]]
-    C, M, K = normal.shape[0], normal.shape[1], normal.shape[2]
-    index = _gather_index(tuple(position), u, v)
-    np.take(buffer.reshape(C * M, -1), index, axis=1, out=normal.reshape(C * M, K * K))
-
-
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     """(C, p, p) information on the intrinsics (px⁻² per unit of fx, fy, cx, cy px and distortion) of each
     candidate's visible stops with their poses eliminated (the Schur complement A − Σ B·C⁻¹·Bᵀ), per
@@ -275,41 +234,6 @@ def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     A = np.einsum("cm,cmij->cij", visible.astype(np.float64), normal[..., 6:, 6:])
     S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
-
-
-#: Largest condition number of the intrinsics' (scaled) Schur complement for them to count as determined.
-_MAX_COND = 1e14
-
-
-def _inverse_and_condition(Sn: F64) -> tuple[F64, F64]:
-    """(Sn⁻¹ (C, p, p), cond (C,)) of symmetric matrices Sn (C, p, p) (unitless: the intrinsics' Schur complement
-    scaled to a unit diagonal): cond ≤ `_MAX_COND` where they are determined, the identity's inverse and ∞ where
-    they are not (cond over `_MAX_COND`, or not finite). cond is the bound ‖Sn‖_F·‖Sn⁻¹‖_F of the 2-norm condition
-    number (|λ|max / |λ|min) where that bound is under `_MAX_COND` — the decision is then certain without the
-    eigenvalues —, and |λ|max / |λ|min from `numpy.linalg.eigvalsh` for the others, so the verdict is the
-    eigenvalues' own."""
-    p = Sn.shape[-1]
-    cond = np.full(len(Sn), np.inf)
-    singular = False
-    try:
-        inv = np.linalg.inv(Sn)
-        with np.errstate(invalid="ignore", over="ignore"):
-            bound = np.sqrt(np.einsum("cij,cij->c", Sn, Sn) * np.einsum("cij,cij->c", inv, inv))
-        sure = bound < _MAX_COND                                       # NaN: not sure
-        cond[sure] = bound[sure]
-    except np.linalg.LinAlgError:                                      # an exactly singular one: all by eigenvalues
-        inv, sure, singular = np.broadcast_to(np.eye(p), Sn.shape).copy(), np.zeros(len(Sn), dtype=bool), True
-    rest = np.flatnonzero(~sure)
-    if len(rest):
-        lam = np.abs(np.linalg.eigvalsh(Sn[rest]))  # Sn is symmetric: its singular values are |eigenvalues|
-        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
-            exact = lam.max(axis=-1) / lam.min(axis=-1)
-        good = np.isfinite(exact) & (exact < _MAX_COND)
-        cond[rest[good]] = exact[good]
-        if singular and good.any():
-            inv[rest[good]] = np.linalg.inv(Sn[rest[good]])
-        inv[rest[~good]] = np.eye(p)
-    return inv, cond
 
 
 def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_board: F64, ref_from_cam: F64,
@@ -335,7 +259,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
         outer = scale[:, :, None] * scale[:, None, :]
-        Sn_inv, cond = _inverse_and_condition(S / outer)
+        Sn_inv, cond = inverse_and_condition(S / outer)
         good = np.isfinite(cond)
         S_inv = Sn_inv / outer
         if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
@@ -343,44 +267,6 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
         Sigma += H @ S_inv @ np.swapaxes(H, -1, -2)
     return Sigma, cond, centre_cam
-
-
-def registration_projection(centres: F64, mask: F64) -> F64:
-    """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
-    the span of a small rigid motion of them (the best-fit rigid transform absorbs it); `mask` (C, M) 1 for
-    the visible stops. A residual's covariance is P·Σ·Pᵀ. Stops the import's registration calls collinear
-    (s2/s1 of the centred centres below `registration.COLLINEAR_RATIO`) are registered by its line fit, which
-    leaves the rotation about their line unfitted: P then removes the translation and the two rotations
-    about axes across the line only (to first order the line fit's own residual), not the roll, which
-    a rigid fit of the noisy centres would spend on their noise.
-
-    P = I − A·(AᵀA)⁺·Aᵀ, A the (3M, 6) span: rotations −[q]×·a_k about the axes a_k of the centred centres q
-    (the eigenvectors of Σ q·qᵀ) and the three translations. In that basis AᵀA is diagonal — the rotations'
-    columns are orthogonal to one another (the a_k diagonalise Σ (|q|²I − q·qᵀ)) and to the translations'
-    (Σ q = 0) —, so its pseudo-inverse (cut-off 1e-10 of its largest entry, as `numpy.linalg.pinv`'s) is the
-    reciprocal of its diagonal: P = I − Σ_k r_k·r_kᵀ/‖r_k‖² − (the visible stops' mean, per axis)."""
-    C, M = mask.shape
-    n_vis = mask.sum(axis=1, keepdims=True)
-    q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
-    q = q * mask[..., None]
-    w, V = np.linalg.eigh(np.swapaxes(q, -1, -2) @ q)                 # ascending; V[..., 2]: the main direction
-    sv = np.sqrt(np.clip(w, 0.0, None))
-    roll = np.where(sv[:, 1] < COLLINEAR_RATIO * sv[:, 2], 0.0, 1.0)  # 0: the line fit leaves the roll free
-    axes = V * np.stack([np.ones(C), np.ones(C), roll], axis=-1)[:, None, :]
-    rot = (-skew(q) @ axes[:, None]).reshape(C, 3 * M, 3)              # the rotations' columns (zero rows: not visible)
-    d = np.einsum("cik,cik->ck", rot, rot)                             # AᵀA's diagonal: rotations, then n_vis
-    n = n_vis[:, 0]
-    cutoff = 1e-10 * np.maximum(d.max(axis=1), n)
-    with np.errstate(divide="ignore"):
-        inv_d = np.where(d > cutoff[:, None], 1.0 / d, 0.0)
-        inv_n = np.where(n > cutoff, 1.0 / n, 0.0)
-    scaled = rot * np.sqrt(inv_d)[:, None, :]
-    P: F64 = np.eye(3 * M) - scaled @ np.swapaxes(scaled, -1, -2)
-    mean = (mask[:, :, None] * mask[:, None, :]) * inv_n[:, None, None]    # (C, M, M): the translations' part
-    blocks = P.reshape(C, M, 3, M, 3)
-    for k in range(3):
-        blocks[:, :, k, :, k] -= mean
-    return P
 
 
 def residual_root(Sigma: F64, P: F64, mask: F64) -> F64:
@@ -518,7 +404,7 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     columns (False for known intrinsics). `pooled_information` (p, p) (`intrinsics_information` units):
     what the other locations of a shared calibration add to each candidate's own information on the
     intrinsics (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number
-    of the intrinsics' Schur complement, or an upper bound of it under 1e14 (`_inverse_and_condition`; ∞ when
+    of the intrinsics' Schur complement, or an upper bound of it under 1e14 (`inverse_and_condition`; ∞ when
     the visible stops do not determine them). Candidates
     need ≥ 1 visible stop; the caller discards those with too few. `intrinsics_covariance` (C, p, p), per unit
     corner variance: the intrinsics' covariance to use in place of the inverse of that information (the
