@@ -17,14 +17,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vantage.core.camera_model import CameraModel
-from vantage.core.plan_jacobian import Pinhole, fill_constant_columns, row_split_layout, write_jacobian
+from vantage.core.plan_jacobian import (
+    Pinhole,
+    assemble_normal,
+    fill_constant_columns,
+    row_products,
+    row_split_layout,
+    write_jacobian,
+)
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 from vantage.core.plan_linalg import _THREADED_PRODUCT as _THREADED_PRODUCT
-from vantage.core.plan_linalg import eliminate_poses, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import eliminate_poses, inverse_and_condition, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import registration_projection as registration_projection
 from vantage.core.plan_linalg import single_threaded_product as single_threaded_product
-from vantage.core.registration import COLLINEAR_RATIO
+from vantage.core.plan_linalg import skew as skew
 
 F64 = NDArray[np.float64]
 
@@ -69,15 +77,6 @@ def expected_norm(eigenvalues: F64) -> F64:
         np.sqrt(block, out=block)
         np.matmul(block, _SPHERE_WEIGHTS, out=mean[lo:lo + _QUADRATURE_ROWS])    # the mean, as one product
     out: F64 = (_CHI3_MEAN * mean).reshape(eigenvalues.shape[:-1])
-    return out
-
-
-def skew(v: F64) -> F64:
-    """(..., 3, 3) cross-product matrices [v]× of (..., 3) vectors."""
-    out = np.zeros(v.shape + (3,))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
     return out
 
 
@@ -155,7 +154,8 @@ _POINTS_PER_BATCH = 6_000
 
 def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board: F64, board_shape: tuple[int, int],
            centre_board: F64, limits: tuple[float, float, float, int], cols: list[int] | None, tie_fy: bool,
-           posed: NDArray[np.bool_] | None = None) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
+           posed: NDArray[np.bool_] | None = None, out: F64 | None = None
+           ) -> tuple[NDArray[np.int_], F64, F64, NDArray[np.bool_]]:
     """Visibility of every (C, M) stop and the Gauss–Newton normal equations of those that may be used.
 
     `R` (C, M, 3, 3), `t` (C, M, 3) are cam_from_board; outline (Q, 3), corners (N, 3), centre (3,) in the
@@ -168,6 +168,8 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     (C, M) counted whatever frame or obliquity limit it fails — the stops a session's import posed, all False
     for a candidate not measured, `plan_pool.posed_visibility` —; zeros elsewhere). `code` is the limits' own
     verdict either way. One projection of the corners serves both the square-size check and the jacobians.
+    `out` (C, M, 6 + p, 6 + p), C-ordered rows: where `normal` is written (None: a new array), so that a caller
+    gathering several surveys' normal equations does not copy them.
     """
     margin_px, max_obliquity_deg, min_square_px, min_stops = limits
     C, M = R.shape[:2]
@@ -187,7 +189,9 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # by every batch (one allocation per survey, sized to stay in the cache): each entry's corners of the whole
     # batch one contiguous run, so each of its operations is one pass
     position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
-    laid = np.zeros((C, M, K, K))
+    # each image row's JᵀJ over its own columns, every stop's written by the products straight into these
+    buffer, Gu, Gv = row_products(C, M, (u0, u1), (v0, v1))
+    buffer[~has_normal] = 0.0
     J_all = np.empty((2, K, min(batch, int(has_normal.sum())), M, N))
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
@@ -210,10 +214,13 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
                 J = J_all[:, :, :len(idx)]
                 write_jacobian(p, v, free, tie_fy, J, position)
                 Ju, Jv = np.moveaxis(J[0, u0:u1], 0, -2), np.moveaxis(J[1, v0:v1], 0, -2)   # (b, M, K_u, N)
-                laid[sl, :, u0:u1, u0:u1] = Ju @ np.swapaxes(Ju, -1, -2)
-                laid[sl, :, v0:v1, v0:v1] += Jv @ np.swapaxes(Jv, -1, -2)
-    pos = np.array(position)
-    normal = laid[..., pos[:, None], pos[None, :]]                     # back to the columns' order
+                if isinstance(sl, slice):
+                    np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])
+                    np.matmul(Jv, np.swapaxes(Jv, -1, -2), out=Gv[sl])
+                else:
+                    Gu[sl], Gv[sl] = Ju @ np.swapaxes(Ju, -1, -2), Jv @ np.swapaxes(Jv, -1, -2)
+    normal = np.empty((C, M, K, K)) if out is None else out
+    assemble_normal(normal, buffer, Gu, Gv, position, (u0, u1), (v0, v1))
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
 
@@ -224,8 +231,7 @@ def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
     over locations it is the information of a shared calibration that pools their views (each
     location's poses its own)."""
-    mask = visible.astype(np.float64)[..., None, None]
-    A = (normal[..., 6:, 6:] * mask).sum(axis=1)
+    A = np.einsum("cm,cmij->cij", visible.astype(np.float64), normal[..., 6:, 6:])
     S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
 
@@ -238,57 +244,29 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     C, M = visible.shape
     mask = visible.astype(np.float64)
     centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
-    g = np.concatenate([-skew(centre_cam), np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
-    g = ref_from_cam[:, None, :3, :3] @ g                              # (C, M, 3, 6), in the ref frame
+    g = np.empty((C, M, 3, 6))                                         # ref_from_cam·[−[R·c]× | I], in the ref frame
+    np.matmul(ref_from_cam[:, None, :3, :3], -skew(centre_cam), out=g[..., :3])
+    g[..., 3:] = ref_from_cam[:, None, :3, :3]
     D, G, E = eliminate_poses(normal, visible, g)                      # g·C⁻¹·gᵀ, g·C⁻¹·Bᵀ, Σ B·C⁻¹·Bᵀ
     Sigma = np.zeros((C, 3 * M, 3 * M))
     for m in range(M):
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
     if intrinsics:
-        A = (normal[..., 6:, 6:] * mask[..., None, None]).sum(axis=1)  # (C, p, p)
+        A = np.einsum("cm,cmij->cij", mask, normal[..., 6:, 6:])       # (C, p, p)
         S = A - E
         if pooled_information is not None:
             S = S + pooled_information
         scale = np.sqrt(np.clip(np.einsum("cii->ci", S), 1e-300, None))
         outer = scale[:, :, None] * scale[:, None, :]
-        Sn = S / outer
-        lam = np.abs(np.linalg.eigvalsh(Sn))  # Sn is symmetric: its singular values are |eigenvalues|
-        with np.errstate(divide="ignore", invalid="ignore"):  # 0/0: a zero block, cond NaN → not good
-            cond = lam.max(axis=-1) / lam.min(axis=-1)
-        good = np.isfinite(cond) & (cond < 1e14)
-        Sn = np.where(good[:, None, None], Sn, np.eye(Sn.shape[-1]))
-        S_inv = np.linalg.inv(Sn) / outer
+        Sn_inv, cond = inverse_and_condition(S / outer)
+        good = np.isfinite(cond)
+        S_inv = Sn_inv / outer
         if intrinsics_covariance is not None:  # the unweighted solve's (`corner_noise.sandwich_covariance`)
             S_inv = np.where(good[:, None, None], intrinsics_covariance, S_inv)
         H = G.reshape(C, 3 * M, -1)                                    # (C, 3M, p)
-        Sigma = Sigma + H @ S_inv @ np.swapaxes(H, -1, -2)
-        cond = np.where(good, cond, np.inf)
+        Sigma += H @ S_inv @ np.swapaxes(H, -1, -2)
     return Sigma, cond, centre_cam
-
-
-def registration_projection(centres: F64, mask: F64) -> F64:
-    """P (C, 3M, 3M): the projection that removes from errors of the visible centres `centres` (C, M, 3) mm
-    the span of a small rigid motion of them (the best-fit rigid transform absorbs it); `mask` (C, M) 1 for
-    the visible stops. A residual's covariance is P·Σ·Pᵀ. Stops the import's registration calls collinear
-    (s2/s1 of the centred centres below `registration.COLLINEAR_RATIO`) are registered by its line fit, which
-    leaves the rotation about their line unfitted: P then removes the translation and the two rotations
-    about axes across the line only (to first order the line fit's own residual), not the roll, which
-    a rigid fit of the noisy centres would spend on their noise."""
-    C, M = mask.shape
-    n_vis = mask.sum(axis=1, keepdims=True)
-    q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
-    q = q * mask[..., None]
-    w, V = np.linalg.eigh(np.swapaxes(q, -1, -2) @ q)                 # ascending; V[..., 2]: the main direction
-    sv = np.sqrt(np.clip(w, 0.0, None))
-    roll = np.where(sv[:, 1] < COLLINEAR_RATIO * sv[:, 2], 0.0, 1.0)  # 0: the line fit leaves the roll free
-    axes = V * np.stack([np.ones(C), np.ones(C), roll], axis=-1)[:, None, :]
-    A_fit = np.concatenate([-skew(q) @ axes[:, None], np.broadcast_to(np.eye(3), (C, M, 3, 3))], axis=-1)
-    A_fit = A_fit * mask[..., None, None]
-    A_fit = A_fit.reshape(C, 3 * M, 6)
-    A_t = np.swapaxes(A_fit, -1, -2)
-    P: F64 = np.eye(3 * M) - A_fit @ np.linalg.pinv(A_t @ A_fit, rcond=1e-10) @ A_t
-    return P
 
 
 def residual_root(Sigma: F64, P: F64, mask: F64) -> F64:
@@ -406,8 +384,11 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
     Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
                                                 pooled_information, intrinsics_covariance)
     m3 = np.repeat(mask, 3, axis=1)                                    # (C, 3M)
-    Sigma = Sigma * sigma_px**2 + np.eye(3 * M) * (tracker_noise_mm**2 * m3)[:, :, None]
-    Sigma = Sigma * m3[:, :, None] * m3[:, None, :]
+    Sigma *= sigma_px**2                                               # in place: Σ is this function's own
+    diagonal = np.arange(3 * M)
+    Sigma[:, diagonal, diagonal] += tracker_noise_mm**2 * m3
+    if not visible.all():                                              # the stops not visible: zero rows
+        Sigma *= m3[:, :, None] * m3[:, None, :]
     # the registration's residual: translation cancels in the centred centres
     centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
     return Sigma, registration_projection(centres, mask), mask, cond
@@ -423,7 +404,8 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     columns (False for known intrinsics). `pooled_information` (p, p) (`intrinsics_information` units):
     what the other locations of a shared calibration add to each candidate's own information on the
     intrinsics (None: a calibration of the candidate's views alone). Also `cond` (C,): condition number
-    of the intrinsics' Schur complement (∞ when the visible stops do not determine them). Candidates
+    of the intrinsics' Schur complement, or an upper bound of it under 1e14 (`inverse_and_condition`; ∞ when
+    the visible stops do not determine them). Candidates
     need ≥ 1 visible stop; the caller discards those with too few. `intrinsics_covariance` (C, p, p), per unit
     corner variance: the intrinsics' covariance to use in place of the inverse of that information (the
     unweighted solve's under σ per view, `corner_noise.sandwich_covariance`; None: the inverse).
