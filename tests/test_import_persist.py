@@ -64,14 +64,18 @@ def test_groups_are_numbered_as_one_store_files_call_per_group(db_factory, migra
 
 def test_storing_an_import_selects_no_row_of_a_new_location(db_factory, migrated, simulated, monkeypatch) -> None:
     """`persist_plan` of 2 locations looks the images up once (and once more for the new ids),
-    inserts them in one statement, and never reads back a view, calibration, registration or hand-eye row."""
+    inserts them in one statement of one row's parameters executed for every row (not a VALUES list compiled
+    anew for each count of files), and never reads back a view, calibration, registration or hand-eye row."""
     _, zip_path = simulated(locations=2, stops=5)
     statements: list[str] = []
+    image_binds: list[int] = []
     storing = {"on": False}
 
     def record(conn, cursor, statement, parameters, context, executemany) -> None:
         if storing["on"]:
             statements.append(" ".join(statement.split()))
+            if statements[-1].startswith("INSERT INTO image "):
+                image_binds.append(len(context.compiled.binds))
 
     persist = import_run.persist_plan
 
@@ -97,6 +101,7 @@ def test_storing_an_import_selects_no_row_of_a_new_location(db_factory, migrated
     read = {m for s in selects for m in re.findall(r"\bFROM (\w+)", s)}
     assert not read & {"view", "calibration", "registration", "burst_frame", "hand_eye", "averaging_trial"}, selects
     assert sum(s.startswith("INSERT INTO image ") for s in statements) == 1
+    assert image_binds == [7]  # sha256, size, path, media type, width, height, created_at: one row's
     assert sum("FROM image" in s for s in selects) == 2
     with db_factory() as db:
         assert len(db.scalars(select(Image)).all()) == 2 * 5

@@ -48,6 +48,8 @@ class ReplicateSolver:
         self.rvecs = np.asarray(rvecs, dtype=np.float64).reshape(-1, 3)
         self.tvecs = np.asarray(tvecs, dtype=np.float64).reshape(-1, 3)
         self.T = self._free_map()
+        #: Whether every intrinsic is free (T the identity): the blocks are then H's and b's own, bit for bit.
+        self.identity = self.T.shape[0] == self.T.shape[1] and bool(np.array_equal(self.T, np.eye(len(self.T))))
         self.obj = np.concatenate([v.object_points_mm for v in self.views]).astype(np.float64).reshape(-1, 3)
         self.img = np.concatenate([v.image_points_px for v in self.views]).astype(np.float64).reshape(-1, 2)
         counts = np.array([len(v.object_points_mm) for v in self.views])
@@ -97,19 +99,24 @@ class ReplicateSolver:
         K[:, 2, 2] = 1.0
         dist = np.ascontiguousarray(theta[:, 4:])
         if self.equal:  # (g, n, N, 3) = P (n, N, 3) @ Rᵀ: a batched product, not a gather of M rotations
-            pts = (self.obj.reshape(n, -1, 3)[None] @ np.swapaxes(R, 2, 3)).reshape(g, -1, 3)
+            rotated = self.obj.reshape(n, -1, 3)[None] @ np.swapaxes(R, 2, 3)
+            pts = rotated.reshape(g, -1, 3)
+            p = (rotated + t[:, :, None, :]).reshape(g, -1, 3)  # each view's t broadcast, not gathered per corner
         else:
             pts = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
-        p = pts + t[:, self.owner]
+            p = pts + t[:, self.owner]
         uv, duv = project_with_jacobian(p, K, dist)
         ni = theta.shape[1]  # the columns: fx, fy, cx, cy, dist… (mapped to the free ones below), δω, δt
         J = np.empty((g, len(self.obj), 2, ni + 6))
         intrinsics_jacobian(p, K, dist, out=J[..., :ni])
         J[..., ni + 3:] = duv
-        qx, qy, qz = (pts[:, :, None, c] for c in range(3))  # ∂(u, v)/∂δω = R·P × ∂(u, v)/∂p
-        J[..., ni] = qy * duv[..., 2] - qz * duv[..., 1]
-        J[..., ni + 1] = qz * duv[..., 0] - qx * duv[..., 2]
-        J[..., ni + 2] = qx * duv[..., 1] - qy * duv[..., 0]
+        # ∂(u, v)/∂δω = R·P × ∂(u, v)/∂p, from contiguous copies of the columns into two scratch arrays (the same
+        # products and differences as written out, without a temporary per term)
+        qx, qy, qz = (np.ascontiguousarray(pts[:, :, c])[:, :, None] for c in range(3))
+        d0, d1, d2 = (np.ascontiguousarray(duv[..., c]) for c in range(3))
+        a, b_ = np.empty_like(d0), np.empty_like(d0)
+        for col, (x1, y1, x2, y2) in enumerate(((qy, d2, qz, d1), (qz, d0, qx, d2), (qx, d1, qy, d0))):
+            np.subtract(np.multiply(x1, y1, out=a), np.multiply(x2, y2, out=b_), out=J[..., ni + col])
         res = self.img - uv
         k = ni + 6
         if self.equal:
@@ -124,6 +131,9 @@ class ReplicateSolver:
                 H[:, i], b[:, i] = JT @ Jv, (JT @ res[:, lo:hi].reshape(g, -1, 1))[..., 0]
         cost = np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
         T = self.T
+        if self.identity:  # every intrinsic free: the map is the identity, its products would copy the blocks
+            return (H[..., :ni, :ni].copy(), H[..., :ni, ni:].copy(), H[..., ni:, ni:], b[..., :ni].copy(),
+                    b[..., ni:], cost)
         return (T.T @ H[..., :ni, :ni] @ T, T.T @ H[..., :ni, ni:], H[..., ni:, ni:], b[..., :ni] @ T,
                 b[..., ni:], cost)
 

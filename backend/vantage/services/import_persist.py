@@ -85,11 +85,13 @@ def store_file_groups(store: ImageStore, db: Session, groups: Sequence[Sequence[
         # Another import of the same files may insert them between the lookup and this insert (two jobs at
         # once): the row it commits is reused (PostgreSQL waits for its transaction), the file is the same
         # content at the same path either way.
+        # One small statement executed for many rows (in order: the same ids), not a VALUES list of every row:
+        # that is a new statement of 7 parameters a row to compile for every count of new files.
         insert = pg_insert if db.get_bind().dialect.name == "postgresql" else sqlite_insert
+        statement = insert(Image).on_conflict_do_nothing(index_elements=["sha256"])
         for k in range(0, len(fresh), _LOOKUP_BATCH):
             chunk = fresh[k:k + _LOOKUP_BATCH]
-            db.execute(insert(Image).values([new[h] for h in chunk]).on_conflict_do_nothing(
-                index_elements=["sha256"]))
+            db.execute(statement, [new[h] for h in chunk])
             known.update(db.execute(select(Image.sha256, Image.id).where(Image.sha256.in_(chunk))).all())
     return {p: known[i.sha256] for p, i in infos.items()}
 
