@@ -119,6 +119,32 @@ def test_a_successful_import_never_cancels_the_joint_solve_it_started(tmp_path, 
     assert cancels == [] and solved_after == []  # the model solved ahead is the one used
 
 
+def test_each_locations_joint_views_are_made_when_its_images_are_in(tmp_path, simulated, monkeypatch) -> None:
+    """Every location's part of the joint solve is made as its last image is detected (beside the next
+    locations' detection), not after the last detection: the joint solve starts from those parts, and only a
+    location whose images were never waited for would be made then. The model is the one solved after."""
+    _, zip_path = simulated(locations=3, stops=4)
+    events: list[str] = []
+    views_of = import_run._JointAhead.views_of
+    start = import_run._JointAhead.start.__func__  # type: ignore[attr-defined]
+
+    def made(loc_in: Any, *args: Any) -> Any:
+        events.append(f"views {loc_in.label}")
+        return views_of(loc_in, *args)
+
+    def started(cls: Any, *args: Any, **kwargs: Any) -> Any:
+        events.append("start")
+        return start(cls, *args, **kwargs)
+
+    monkeypatch.setattr(import_run._JointAhead, "views_of", staticmethod(made))
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(started))
+    ahead = _import_rows(tmp_path / "ahead", zip_path)
+    labels = sorted(e.split()[1] for e in events if e.startswith("views "))
+    assert labels == ["LOC1", "LOC2", "LOC3"] and events[-1] == "start", events
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(lambda cls, *a, **k: None))
+    assert ahead == _import_rows(tmp_path / "after", zip_path)
+
+
 @pytest.mark.parametrize("case", ["another stop", "other corners", "another location", "the solve failed",
                                   "the solve was cancelled"])
 def test_a_model_of_views_the_own_solves_did_not_use_is_dropped(case: str) -> None:

@@ -188,6 +188,10 @@ def analyse_locations(
     waiting = {loc_in.label: set(files[loc_in.label].images) for loc_in in locations}
     solved: dict[str, Future[Any]] = {}
     ahead: _JointAhead | None = None
+    # each location's views for the joint solve, made as soon as its images are in (beside the detections of the
+    # next ones), so that only the last location's are left when the joint solve starts
+    prepared: dict[str, _LocationViews] = {}
+    joint = intrinsics_svc.joint_wanted(opts.intrinsics, sum(f.calibration is None for f in files.values()))
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
 
         def on_result(key: tuple[str, str], detection: Any) -> None:
@@ -197,6 +201,8 @@ def analyse_locations(
                 left.discard(key[1])
                 if not left and key[0] not in solved:
                     solved[key[0]] = pool.submit(solve, by_label[key[0]])
+                    if joint and files[key[0]].calibration is None:
+                        prepared[key[0]] = _JointAhead.views_of(by_label[key[0]], files[key[0]], board, detections)
 
         try:
             for label in [label for label, left in waiting.items() if not left]:
@@ -206,7 +212,7 @@ def analyse_locations(
                                  ready=ready, on_result=on_result)
             progress(lo + 0.7 * (hi - lo), f"calibrating {n} location(s)")
             # the joint solve needs only the detections: it starts beside the last locations' own solves
-            ahead = _JointAhead.start(pool, locations, files, board, opts, detections, settings.workers)
+            ahead = _JointAhead.start(pool, locations, files, board, opts, detections, settings.workers, prepared)
             solved_outcomes = [solved[loc_in.label].result() for loc_in in locations]
         except BaseException:  # a failed import leaves no queued solve behind (a successful one keeps its joint solve)
             for fut in [*solved.values(), *([ahead.future] if ahead is not None else [])]:
@@ -253,6 +259,18 @@ def _solve_location(root: Path, loc_in: LocationIn, f: LocationFiles, board: Boa
 
 
 @dataclass(frozen=True)
+class _LocationViews:
+    """One image-based location's part of the joint solve (`_JointAhead.views_of`): the stops and corners (px) of
+    its found views less its excluded stops, their correspondences (board points mm), the sizes (w, h) px of its
+    images, and whether one of them was unreadable."""
+
+    seen: list[tuple[str, np.ndarray]]
+    views: list[ViewCorrespondence]
+    sizes: set[tuple[int, int]]
+    unreadable: bool
+
+
+@dataclass(frozen=True)
 class _JointAhead:
     """The joint model (`intrinsics.joint_model_of`) solved from the detections on the import's solve threads
     while the own solves of the last locations run: `used` label → the stops and corners (px) of the views
@@ -261,30 +279,36 @@ class _JointAhead:
     used: dict[str, list[tuple[str, np.ndarray]]]
     future: Future[intrinsics_svc.SharedModel]
 
+    @staticmethod
+    def views_of(loc_in: LocationIn, f: LocationFiles, board: Board,
+                 detections: Mapping[tuple[str, str], Any]) -> _LocationViews:
+        """`loc_in`'s part of the joint solve from its images' `detections` (keyed (label, stop), all of them in)."""
+        dets = {stop: detections[(loc_in.label, stop)] for stop in f.images}
+        seen = [(stop, np.asarray(d.corners_px, dtype=np.float64).reshape(-1, 2)) for stop, d in sorted(dets.items())
+                if d.found and d.corners_px is not None and stop not in set(loc_in.exclude)]
+        views = [ViewCorrespondence(stop, *targets.view_points(board, c)) for stop, c in seen]
+        return _LocationViews(seen, views, {d.image_size for d in dets.values()},
+                              any(d.reason == "unreadable" for d in dets.values()))
+
     @classmethod
     def start(cls, pool: ThreadPoolExecutor, locations: list[LocationIn], files: dict[str, LocationFiles],
               board: Board, opts: AnalysisOptions, detections: dict[tuple[str, str], Any],
-              workers: int) -> _JointAhead | None:
+              workers: int, prepared: Mapping[str, _LocationViews] | None = None) -> _JointAhead | None:
         """Submit the joint solve `apply_mode` would make in `opts.intrinsics` mode, from every image-based
-        location's found corners (px) less its excluded stops; None when that mode solves none, or when the
-        images are unreadable or of more than one size (the solves then raise, in their own order)."""
+        location's found corners (px) less its excluded stops (`prepared`: label → its part made already, by
+        `views_of`; the others' made now); None when that mode solves none, or when the images are unreadable or
+        of more than one size (the solves then raise, in their own order)."""
         image_based = [loc_in for loc_in in locations if files[loc_in.label].calibration is None]
         if not image_based or not intrinsics_svc.joint_wanted(opts.intrinsics, len(image_based)):
             return None
-        used: dict[str, list[tuple[str, np.ndarray]]] = {}
-        sizes = set()
-        for loc_in in image_based:
-            dets = {stop: detections[(loc_in.label, stop)] for stop in files[loc_in.label].images}
-            if any(d.reason == "unreadable" for d in dets.values()):
-                return None
-            sizes |= {d.image_size for d in dets.values()}
-            used[loc_in.label] = [(stop, np.asarray(d.corners_px, dtype=np.float64).reshape(-1, 2))
-                                  for stop, d in sorted(dets.items())
-                                  if d.found and d.corners_px is not None and stop not in set(loc_in.exclude)]
-        if len(sizes) != 1:
+        parts = {loc_in.label: (prepared or {}).get(loc_in.label)
+                 or cls.views_of(loc_in, files[loc_in.label], board, detections) for loc_in in image_based}
+        if any(part.unreadable for part in parts.values()):
             return None
-        views = {label: [ViewCorrespondence(stop, *targets.view_points(board, c)) for stop, c in seen]
-                 for label, seen in used.items()}
+        if len(sizes := set().union(*(part.sizes for part in parts.values()))) != 1:
+            return None
+        used = {label: part.seen for label, part in parts.items()}
+        views = {label: part.views for label, part in parts.items()}
         resample = opts.resample if opts.intrinsics == "shared" else 0
         return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, next(iter(sizes)), opts.options,
                                      resample, workers))
