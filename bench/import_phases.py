@@ -15,8 +15,13 @@ import's start (s):
 * `last_detection_s`: when the last detection came in, and `tail_cpu_s`: the calls' CPU after it (the part
   of the import that cannot overlap detection), by stage.
 
+* `detection_workers`: the seconds the detection workers spent outside a task between the import's start and
+  the last detection, summed over the workers (each task's span written by the worker to a scratch file);
+* `full_collections`: every generation-2 garbage collection, when, how long and in which step.
+
 Prints one JSON document (the medians over the repeats, and every import's figures) and the machine's
-1-minute load. The default zip is benchmark 2's (13 locations × 8 stops, 1280×960), rendered once under
+1-minute load. VANTAGE_PHASES_EXTRA_QUEUED=N (an experiment) makes the pool's call queue N tasks deeper than
+`concurrent.futures`' one. The default zip is benchmark 2's (13 locations × 8 stops, 1280×960), rendered once under
 bench/out. Frames and units: seconds of wall time (perf_counter) and CPU time.
 """
 
@@ -30,6 +35,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -138,7 +144,7 @@ class Recorder:
 
 
 #: Where the detection workers append "pid start end" (perf_counter s, the system-wide monotonic clock) per task.
-_SPANS = Path(os.environ.get("VANTAGE_PHASES_SPANS", "/tmp/vantage-phases-spans.txt"))
+_SPANS = Path(os.environ.get("VANTAGE_PHASES_SPANS", Path(tempfile.gettempdir()) / "vantage-phases-spans.txt"))
 
 
 def timed_detect_task(*args: Any) -> Any:
