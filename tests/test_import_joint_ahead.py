@@ -67,7 +67,8 @@ def _with_mode(zip_path: Path, mode: str, dest: Path) -> Path:
 def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
         tmp_path, simulated, monkeypatch, mode: str) -> None:
     """In `shared` mode the model every location is posed under; in `per_location` the consistency check's
-    reference (no jackknife)."""
+    reference (no jackknife). Each location's part of it is made as its last image is detected (beside the next
+    location's detection), every one before the joint solve starts, not after the last detection."""
     _, zip_path = simulated(locations=2, stops=5)
     zip_path = _with_mode(zip_path, mode, tmp_path / "session.zip")
     calls = {"joint_model": 0, "joint_model_of": 0}
@@ -81,8 +82,22 @@ def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
 
     monkeypatch.setattr(intrinsics_svc, "joint_model", counted("joint_model", joint_model))
     monkeypatch.setattr(intrinsics_svc, "joint_model_of", counted("joint_model_of", joint_model_of))
+    events: list[str] = []
+    views_of, start = import_run._JointAhead.views_of, import_run._JointAhead.start.__func__  # type: ignore[attr-defined]
+
+    def made(loc_in: Any, *args: Any) -> Any:
+        events.append(f"views {loc_in.label}")
+        return views_of(loc_in, *args)
+
+    def started(cls: Any, *args: Any, **kwargs: Any) -> Any:
+        events.append("start")
+        return start(cls, *args, **kwargs)
+
+    monkeypatch.setattr(import_run._JointAhead, "views_of", staticmethod(made))
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(started))
     ahead = _import_rows(tmp_path / "ahead", zip_path)
     assert calls == {"joint_model": 0, "joint_model_of": 1}  # solved once, from the detections
+    assert sorted(events[:-1]) == ["views LOC1", "views LOC2"] and events[-1] == "start", events
 
     monkeypatch.setattr(import_run._JointAhead, "start", classmethod(lambda cls, *a, **k: None))
     calls.update(joint_model=0, joint_model_of=0)
@@ -117,32 +132,6 @@ def test_a_successful_import_never_cancels_the_joint_solve_it_started(tmp_path, 
     monkeypatch.setattr(intrinsics_svc, "joint_model", counted)
     assert any(r.startswith("calibration ") for r in _import_rows(tmp_path / "db", zip_path))
     assert cancels == [] and solved_after == []  # the model solved ahead is the one used
-
-
-def test_each_locations_joint_views_are_made_when_its_images_are_in(tmp_path, simulated, monkeypatch) -> None:
-    """Every location's part of the joint solve is made as its last image is detected (beside the next
-    locations' detection), not after the last detection: the joint solve starts from those parts, and only a
-    location whose images were never waited for would be made then. The model is the one solved after."""
-    _, zip_path = simulated(locations=3, stops=4)
-    events: list[str] = []
-    views_of = import_run._JointAhead.views_of
-    start = import_run._JointAhead.start.__func__  # type: ignore[attr-defined]
-
-    def made(loc_in: Any, *args: Any) -> Any:
-        events.append(f"views {loc_in.label}")
-        return views_of(loc_in, *args)
-
-    def started(cls: Any, *args: Any, **kwargs: Any) -> Any:
-        events.append("start")
-        return start(cls, *args, **kwargs)
-
-    monkeypatch.setattr(import_run._JointAhead, "views_of", staticmethod(made))
-    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(started))
-    ahead = _import_rows(tmp_path / "ahead", zip_path)
-    labels = sorted(e.split()[1] for e in events if e.startswith("views "))
-    assert labels == ["LOC1", "LOC2", "LOC3"] and events[-1] == "start", events
-    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(lambda cls, *a, **k: None))
-    assert ahead == _import_rows(tmp_path / "after", zip_path)
 
 
 @pytest.mark.parametrize("case", ["another stop", "other corners", "another location", "the solve failed",
