@@ -67,7 +67,8 @@ def _with_mode(zip_path: Path, mode: str, dest: Path) -> Path:
 def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
         tmp_path, simulated, monkeypatch, mode: str) -> None:
     """In `shared` mode the model every location is posed under; in `per_location` the consistency check's
-    reference (no jackknife)."""
+    reference (no jackknife). Each location's part of it is made as its last image is detected (beside the next
+    location's detection), every one before the joint solve starts, not after the last detection."""
     _, zip_path = simulated(locations=2, stops=5)
     zip_path = _with_mode(zip_path, mode, tmp_path / "session.zip")
     calls = {"joint_model": 0, "joint_model_of": 0}
@@ -81,8 +82,22 @@ def test_the_joint_model_from_the_detections_gives_the_rows_of_solving_it_after(
 
     monkeypatch.setattr(intrinsics_svc, "joint_model", counted("joint_model", joint_model))
     monkeypatch.setattr(intrinsics_svc, "joint_model_of", counted("joint_model_of", joint_model_of))
+    events: list[str] = []
+    views_of, start = import_run._JointAhead.views_of, import_run._JointAhead.start.__func__  # type: ignore[attr-defined]
+
+    def made(loc_in: Any, *args: Any) -> Any:
+        events.append(f"views {loc_in.label}")
+        return views_of(loc_in, *args)
+
+    def started(cls: Any, *args: Any, **kwargs: Any) -> Any:
+        events.append("start")
+        return start(cls, *args, **kwargs)
+
+    monkeypatch.setattr(import_run._JointAhead, "views_of", staticmethod(made))
+    monkeypatch.setattr(import_run._JointAhead, "start", classmethod(started))
     ahead = _import_rows(tmp_path / "ahead", zip_path)
     assert calls == {"joint_model": 0, "joint_model_of": 1}  # solved once, from the detections
+    assert sorted(events[:-1]) == ["views LOC1", "views LOC2"] and events[-1] == "start", events
 
     monkeypatch.setattr(import_run._JointAhead, "start", classmethod(lambda cls, *a, **k: None))
     calls.update(joint_model=0, joint_model_of=0)
