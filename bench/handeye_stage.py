@@ -12,16 +12,40 @@ the row cannot meet its target only because its baseline grew. Every round times
 the job runner runs every import's stages (`vantage.jobs.blas`; OpenBLAS's second thread spins on these small
 matrices), as benchmark 17 does.
 
+The process's allocator is put in one state before the warm-up, for the three runs alike (`prime_allocator`):
+glibc serves a block above its mmap threshold (128 kB in a fresh process) by a fresh mmap, whose pages fault
+in on first touch and go back when it is freed, and trims the heap's top above its trim threshold; freeing an
+mmapped block raises both (to its size and twice that, up to 32 MiB). The calibration's jackknife frees
+temporaries of a few MB each call, so `--only 15` alone, in a fresh process, cost the baseline ≈ 2 400–4 000
+minor page faults a call (≈ 10–14 % of its CPU) that it no longer paid inside the suite, after earlier rows
+had raised the thresholds; the stage pays ≈ 0–300 either way. The faults per call are in `details`;
+bench/README.md paragraph 15 has the figures.
+
 Top-level imports stay light (see bench/run.py).
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import time
 from typing import Any
 
 from bench.common import result, summary
+
+PRIME_BYTES = 24 * 2**20  # below glibc's 32 MiB cap on the dynamic mmap threshold (64-bit)
+
+
+def prime_allocator(nbytes: int = PRIME_BYTES) -> None:
+    """Allocate and free one block of `nbytes` bytes, never touched (numpy's `empty`): glibc serves it by mmap
+    and, freeing it, raises its dynamic mmap threshold to its size and its trim threshold to twice that, where
+    a process that has already freed a block that large (the suite's earlier rows; the module's docstring)
+    has them. Later blocks up to that size come from the heap instead of a fresh, page-faulting mmap. Only
+    raises thresholds; another allocator may ignore it."""
+    import numpy as np
+
+    block = np.empty(int(nbytes), dtype=np.uint8)
+    del block
 
 
 def bench_handeye(ctx: Any) -> dict[str, Any]:
@@ -66,9 +90,11 @@ def bench_handeye(ctx: Any) -> dict[str, Any]:
     runs = {"handeye": handeye, "calibration": calibrate, "bare": calibrate_bare}
     wall: dict[str, list[float]] = {name: [] for name in runs}
     cpu: dict[str, list[float]] = {name: [] for name in runs}
+    faults: dict[str, list[int]] = {name: [] for name in runs}  # minor page faults per call
     loads: list[float] = []
     from vantage.jobs.blas import one_blas_thread
 
+    prime_allocator()  # the allocator as after earlier work, for the three runs alike
     with one_blas_thread():  # as the job runner runs every job
         calibrate()
         handeye()  # warm-up: imports, OpenCV's first calls
@@ -76,10 +102,12 @@ def bench_handeye(ctx: Any) -> dict[str, Any]:
         for r in range(s.handeye_repeats):
             loads.append(os.getloadavg()[0])
             for name in order[r % 3:] + order[:r % 3]:
+                f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
                 c0, t0 = time.process_time(), time.perf_counter()
                 runs[name]()
                 wall[name].append(time.perf_counter() - t0)
                 cpu[name].append(time.process_time() - c0)
+                faults[name].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
 
     def ratio(a: str, b: str, clock: dict[str, list[float]]) -> list[float]:
         return [x / y for x, y in zip(clock[a], clock[b], strict=True)]
@@ -97,6 +125,7 @@ def bench_handeye(ctx: Any) -> dict[str, Any]:
                   bare_calibration_ms=round(summary(wall["bare"])["median"] * 1e3, 1),
                   cpu_ratio=summary(ratio("handeye", "calibration", cpu)),
                   cpu_ratio_vs_bare=summary(ratio("handeye", "bare", cpu)),
+                  minor_page_faults_median={n: sorted(f)[len(f) // 2] for n, f in faults.items()},
                   loadavg_1min={"min": min(loads), "max": max(loads)},
                   loo="exact (one warm-started re-solve per stop, all stepping together)", checks=checks,
                   base_from_cam_error_mm=float(np.linalg.norm(B[:3, 3] - truth.base_from_cam[k][:3, 3])),
