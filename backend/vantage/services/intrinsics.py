@@ -50,6 +50,9 @@ class SharedModel:
     result: CalibrationResult | None = None
     pending: Future[resampling.IntrinsicsReplicates | None] | None = field(default=None, repr=False, compare=False)
     _assessed: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
+    #: label → (the own solve, it `posed` under this model): posed once though read before and after the jackknife
+    _posed: dict[str, tuple[LocationResult, LocationResult]] = field(default_factory=dict, init=False, repr=False,
+                                                                      compare=False)
 
     def settled(self) -> SharedModel:
         """This model with its jackknife's replicates in place: waits for `pending` (its error raised here)."""
@@ -189,12 +192,18 @@ def correspondence_set_model(board: Board, views: list[ViewCorrespondence], imag
 def posed(board: Board, o: LocationResult, shared: SharedModel) -> LocationResult:
     """Image-based result `o` with its views posed under the joint solve `shared` (`shared` mode; poses rvec rad,
     tvec mm cam_from_board, residuals px), its Δy and ΔY recomputed: what `apply_mode` makes of it before its
-    verdict and uncertainty, which need the jackknife; a registration or hand-eye needs only this."""
+    verdict and uncertainty, which need the jackknife; a registration or hand-eye needs only this. Computed once
+    per own solve and model (a frozen result: the same object both times)."""
     assert shared.result is not None  # a model calibrated from images: its views are the poses
+    done = shared._posed.get(o.label)
+    if done is not None and done[0] is o:
+        return done[1]
     poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
         intr.split_views(shared.result, o.label),
         [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
-    return _repose(board, o, shared, poses)
+    out = _repose(board, o, shared, poses)
+    shared._posed[o.label] = (o, out)
+    return out
 
 
 def _repose(board: Board, result: LocationResult, shared: SharedModel,
