@@ -14,7 +14,7 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -39,26 +39,14 @@ INTRINSICS_KEY = "/intrinsics"
 
 @dataclass
 class SharedModel:
-    """The camera model every location shares in `shared` / `file` mode, with σ (px) and its jackknife.
-    `pending`: its jackknife still being computed on another thread (`replicates` None until `settled`), so
-    what needs only the joint solve and its poses (`posed`) can run beside it."""
+    """The camera model every location shares in `shared` / `file` mode, with σ (px) and its jackknife."""
 
     model: CameraModel
     std: dict[str, float | None]
     replicates: resampling.IntrinsicsReplicates | None
     source: str  # "joint solve over N views of K locations", "intrinsics.yml", "intrinsics/ (N images)"
     result: CalibrationResult | None = None
-    pending: Future[resampling.IntrinsicsReplicates | None] | None = field(default=None, repr=False, compare=False)
     _assessed: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
-    #: label → (the own solve, it `posed` under this model): posed once though read before and after the jackknife
-    _posed: dict[str, tuple[LocationResult, LocationResult]] = field(default_factory=dict, init=False, repr=False,
-                                                                      compare=False)
-
-    def settled(self) -> SharedModel:
-        """This model with its jackknife's replicates in place: waits for `pending` (its error raised here)."""
-        if self.pending is not None:
-            self.replicates, self.pending = self.pending.result(), None
-        return self
 
     def assessed(self) -> dict[str, Any]:
         """The quality verdict of the solve this model is (`verdict_dict` without notes; its σ checks with the
@@ -134,17 +122,9 @@ def joint_model_of(board: Board, views: Mapping[str, Sequence[ViewCorrespondence
     import, from its detections) can start at once; the same figures as `joint_model` of those solves."""
     result = intr.joint_calibrate(views, image_size, options, board=board, workers=workers)
     reps = resampling.resample_calibration(result, resample, workers) if resample else None
-    return joint_shared(result, views, reps)
-
-
-def joint_shared(result: CalibrationResult, views: Mapping[str, Sequence[ViewCorrespondence]],
-                 replicates: resampling.IntrinsicsReplicates | None,
-                 pending: Future[resampling.IntrinsicsReplicates | None] | None = None) -> SharedModel:
-    """The `SharedModel` of the joint solve `result` of `views` (label → its used views) with its jackknife's
-    `replicates`, or with them `pending` on another thread (`joint_model_of` in two steps)."""
     n = sum(len(v) for v in views.values())
-    return SharedModel(result.camera_model(), dict(result.std), replicates,
-                       f"joint solve over {n} views of {len(views)} location(s)", result, pending)
+    return SharedModel(result.camera_model(), dict(result.std), reps,
+                       f"joint solve over {n} views of {len(views)} location(s)", result)
 
 
 def file_model(path: Path, image_size: tuple[int, int], name: str) -> SharedModel:
@@ -187,23 +167,6 @@ def correspondence_set_model(board: Board, views: list[ViewCorrespondence], imag
         raise InvalidInputError(f"{name}: {exc}") from None
     reps = resampling.resample_calibration(result, resample) if resample else None
     return SharedModel(result.camera_model(), dict(result.std), reps, f"{name} ({len(views)} images)", result)
-
-
-def posed(board: Board, o: LocationResult, shared: SharedModel) -> LocationResult:
-    """Image-based result `o` with its views posed under the joint solve `shared` (`shared` mode; poses rvec rad,
-    tvec mm cam_from_board, residuals px), its Δy and ΔY recomputed: what `apply_mode` makes of it before its
-    verdict and uncertainty, which need the jackknife; a registration or hand-eye needs only this. Computed once
-    per own solve and model (a frozen result: the same object both times)."""
-    assert shared.result is not None  # a model calibrated from images: its views are the poses
-    done = shared._posed.get(o.label)
-    if done is not None and done[0] is o:
-        return done[1]
-    poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
-        intr.split_views(shared.result, o.label),
-        [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
-    out = _repose(board, o, shared, poses)
-    shared._posed[o.label] = (o, out)
-    return out
 
 
 def _repose(board: Board, result: LocationResult, shared: SharedModel,
@@ -283,13 +246,13 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options:
         if file_shared is None:
             raise InvalidInputError("analysis.intrinsics is 'file' but neither intrinsics.yml nor "
                                     "intrinsics/ was given")
-        shared: SharedModel | None = file_shared.settled()
+        shared: SharedModel | None = file_shared
     else:
         # The joint solve is the reference of the consistency check in per_location mode too (no resampling
         # there: the check's σ is dominated by the location's own).
         shared = None
         if joint_wanted(mode, len(_image_based(outcomes))):
-            shared = file_shared.settled() if file_shared is not None else joint_model(
+            shared = file_shared if file_shared is not None else joint_model(
                 board, outcomes, options, resample if mode == "shared" else 0, workers)
 
     def one(o: LocationResult) -> LocationResult:
@@ -312,10 +275,13 @@ def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel 
         check = intr.consistency(o.label, own, own_std, vars(shared.model),
                                  _max_std(shared.std, shared.replicates.as_dict() if shared.replicates else None))
     if mode == "shared" and shared is not None and shared.result is not None:
-        o = replace(posed(board, o, shared), verdict=_shared_verdict(o, shared))
+        poses = {stop: (r, t, vr.rms_px, vr.residuals_px) for (stop, r, t), vr in zip(
+            intr.split_views(shared.result, o.label),
+            [v for v in shared.result.views if v.name.startswith(o.label + intr.SEP)], strict=True)}
+        o = replace(_repose(board, o, shared, poses), verdict=_shared_verdict(o, shared))
     elif mode == "file" and shared is not None:
-        under = intr.poses_under_model(used_views(board, o), shared.model.K, shared.model.dist)
-        o = _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in under})
+        posed = intr.poses_under_model(used_views(board, o), shared.model.K, shared.model.dist)
+        o = _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
         o = replace(o, verdict=_shared_verdict(o, shared) if shared.result is not None else {})
     entries: dict[str, Any] = {
         **_delta_y_sigma(board, o, None if mode == "per_location" else shared),

@@ -323,49 +323,41 @@ def resolve_session(session: SessionRow, data_dir: Path, exclude: dict[str, list
                                                    full=coupled and mode == "per_location")
         file_shared = _stored_file_model(session, located) if mode == "file" \
             else ahead.model(outcomes) if ahead is not None else None
-        # Inside the pool: the joint model's jackknife may still run on its thread (`SharedModel.pending`) while
-        # the analysis registers the locations and solves the hand-eyes that need only the joint solve.
-        # The camera model changed for every location in `shared` mode (one model), for the re-solved ones
-        # otherwise: those in `exclude` and any unchanged one whose stored solve did not hold
-        # (`resolve_own.own_solve` SOLVED), which a fresh import would store as solved now.
-        recompute = None if mode == "shared" or exclude is None or coupled else set(overrides) | solved
-        store = ImageStore(data_dir)
-        given = frames or {}
-        bursts = {loc.label: given[loc.label] if loc.label in given else _stored_bursts(loc, store)
-                  for loc in located if loc.label in given or loc.burst_frames}
-        inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot, workers)
-        by_label = {loc.label: loc for loc in located}
+    # The camera model changed for every location in `shared` mode (one model), for the re-solved ones otherwise:
+    # those in `exclude` and any unchanged one whose stored solve did not hold (`resolve_own.own_solve` SOLVED), which a
+    # fresh import would store as solved now.
+    recompute = None if mode == "shared" or exclude is None or coupled else set(overrides) | solved
+    store = ImageStore(data_dir)
+    given = frames or {}
+    bursts = {loc.label: given[loc.label] if loc.label in given else _stored_bursts(loc, store)
+              for loc in located if loc.label in given or loc.burst_frames}
+    inputs = pipeline.Inputs(board, opts, joint_inputs.tracker_of(session), robot, workers)
+    by_label = {loc.label: loc for loc in located}
 
-        def keep_study(measured: LocationAnalysis) -> str | None:
-            loc = by_label[measured.label]
-            if exclude is None or not loc.filter_study:
-                return None
-            why = study_still_holds((loc.uncertainty or {}).get("study_intrinsics"), study_intrinsics(measured.result))
-            return None if why is None else f"{why}; its burst frames are not decoded again"
+    def keep_study(measured: LocationAnalysis) -> str | None:
+        loc = by_label[measured.label]
+        if exclude is None or not loc.filter_study:
+            return None
+        why = study_still_holds((loc.uncertainty or {}).get("study_intrinsics"), study_intrinsics(measured.result))
+        return None if why is None else f"{why}; its burst frames are not decoded again"
 
-        kept_handeye: set[str] = set()
+    kept_handeye: set[str] = set()
 
-        def may_keep_handeye(label: str) -> bool:
-            """Whether `keep_handeye` can keep the location's hand-eye: its views did not change, its stored rows
-            held and it has one (False: its hand-eye is solved, beside the joint model's jackknife)."""
-            return label in same_views and label not in solved and by_label[label].hand_eye is not None
+    def keep_handeye(calibrated: LocationResult) -> str | None:
+        """A location whose views did not change keeps its hand-eye when the model moved within its σ (not one
+        solved again in full: its stored rows did not hold)."""
+        loc = by_label[calibrated.label]
+        if calibrated.label not in same_views or calibrated.label in solved or loc.hand_eye is None:
+            return None
+        why = study_still_holds((loc.uncertainty or {}).get("handeye_intrinsics"), study_intrinsics(calibrated))
+        if why is not None:
+            kept_handeye.add(calibrated.label)
+        return why
 
-        def keep_handeye(calibrated: LocationResult) -> str | None:
-            """A location whose views did not change keeps its hand-eye when the model moved within its σ (not one
-            solved again in full: its stored rows did not hold)."""
-            loc = by_label[calibrated.label]
-            if not may_keep_handeye(calibrated.label):
-                return None
-            why = study_still_holds((loc.uncertainty or {}).get("handeye_intrinsics"), study_intrinsics(calibrated))
-            if why is not None:
-                kept_handeye.add(calibrated.label)
-            return why
-
-        report(0.6, _recompute_step(recompute, coupled and mode != "shared"))
-        done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
-                                span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye,
-                                may_keep_handeye=may_keep_handeye)
-        _store(located, done, kept_handeye)
+    report(0.6, _recompute_step(recompute, coupled and mode != "shared"))
+    done = pipeline.analyse(inputs, outcomes, bursts, recompute=recompute, file_model=file_shared, progress=report,
+                            span=(0.6, 0.95), keep_study=keep_study, keep_handeye=keep_handeye)
+    _store(located, done, kept_handeye)
 
 
 def _recompute_step(recompute: set[str] | None, coupled: bool) -> str:

@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vantage.core import intrinsics as intr
-from vantage.core import resampling, targets
+from vantage.core import targets
 from vantage.core.board import Board
-from vantage.core.calibration import CalibrationResult, ViewCorrespondence
+from vantage.core.calibration import ViewCorrespondence
 from vantage.core.result import LocationResult
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -54,15 +53,11 @@ class StoredLocation:
 
 @dataclass(frozen=True)
 class JointAhead:
-    """The joint model (`intrinsics.joint_model_of` in its two steps) solving on `future`, its jackknife after it on
-    `jackknife` (the same thread; None result without resampling); `used` label → the stops and corners (px) of the
-    views it was solved from, in the order `intrinsics.used_views` takes them from the own solves; `views` their
-    correspondences (corners px, board points mm)."""
+    """The joint model (`intrinsics.joint_model_of`) solving on `future`; `used` label → the stops and corners (px)
+    of the views it was solved from, in the order `intrinsics.used_views` takes them from the own solves."""
 
     used: dict[str, list[tuple[str, np.ndarray]]]
-    views: dict[str, list[ViewCorrespondence]]
-    future: Future[CalibrationResult]
-    jackknife: Future[resampling.IntrinsicsReplicates | None]
+    future: Future[intrinsics_svc.SharedModel]
 
     @classmethod
     def start(cls, pool: ThreadPoolExecutor, board: Board, located: Sequence[StoredLocation],
@@ -90,20 +85,12 @@ class JointAhead:
         resample = opts.resample if opts.intrinsics == "shared" else 0
         size = next(iter(sizes))
         assert size is not None
-        solve = pool.submit(intr.joint_calibrate, views, size, opts.options, board=board, workers=workers)
-
-        def jackknife() -> resampling.IntrinsicsReplicates | None:
-            # after the solve on the same thread; a failed solve leaves it to `apply_mode` (see `model`)
-            if not resample or solve.exception() is not None:
-                return None
-            return resampling.resample_calibration(solve.result(), resample, workers)
-
-        return cls(used, views, solve, pool.submit(jackknife))
+        return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, size, opts.options, resample,
+                                     workers))
 
     def model(self, outcomes: Sequence[LocationResult]) -> intrinsics_svc.SharedModel | None:
         """The joint model, if the own solves `outcomes` (session order) used the views it was solved from, stop
-        for stop and corner for corner; None otherwise or if its solve failed (`apply_mode` then solves it again).
-        Returned once solved, its jackknife `pending` (`SharedModel.settled` waits for it)."""
+        for stop and corner for corner; None otherwise or if it failed (`apply_mode` then solves it again)."""
         seen = {o.label: [(v.stop, v.corners_px) for v in o.views if v.detected and not v.excluded
                           and v.corners_px is not None] for o in outcomes if o.source == "images"}
         same = list(seen) == list(self.used) and all(
@@ -113,4 +100,4 @@ class JointAhead:
             for label, views in self.used.items())
         if not same or self.future.exception() is not None:
             return None
-        return intrinsics_svc.joint_shared(self.future.result(), self.views, None, pending=self.jackknife)
+        return self.future.result()

@@ -16,10 +16,9 @@ from vantage.core.board import Board
 from vantage.core.location_analysis import LocationAnalysis
 from vantage.core.result import LocationResult
 from vantage.services.analysis_options import AnalysisOptions
-from vantage.services.intrinsics import SharedModel, posed
+from vantage.services.intrinsics import SharedModel
 from vantage.services.pipeline.calibrate import calibrate
-from vantage.services.pipeline.measure import Parts, hand_eye, measure, measure_parts
-from vantage.services.pipeline.measure import measured as measured_of
+from vantage.services.pipeline.measure import measure
 from vantage.services.pipeline.study import study
 
 Report = Callable[[float, str], None]
@@ -53,8 +52,7 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
             progress: Report | None = None, span: tuple[float, float] = (0.0, 1.0),
             on_location: Callable[[LocationAnalysis], None] | None = None,
             keep_study: Callable[[LocationAnalysis], str | None] | None = None,
-            keep_handeye: Callable[[LocationResult], str | None] | None = None,
-            may_keep_handeye: Callable[[str], bool] | None = None) -> Analysis:
+            keep_handeye: Callable[[LocationResult], str | None] | None = None) -> Analysis:
     """Calibrate `solved` (each location's own solve, session order) under the session's intrinsics mode, then
     measure and study each location in `recompute` (labels; None: all) — its bursts from `bursts` (label →
     stop → frame files). `file_model`: the model of `file` mode. `progress(fraction, step)` runs over `span`;
@@ -64,36 +62,21 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
     records the intrinsics it used (`study_intrinsics`: fx, fy, cx, cy px, dist, their σ) in the result's
     uncertainty, which is what `keep_study` compares a later model with. `keep_handeye(calibrated)` likewise
     for the hand-eye (`handeye_intrinsics`; the location's `handeye` is then None and the stored one stays;
-    not with `analysis.adjustment: joint`, which adjusts every location's hand-eye together); `may_keep_handeye(label)`
-    False says `keep_handeye` keeps no hand-eye of that location (None: any may be kept).
-
-    In `shared` mode with `file_model` a joint solve whose jackknife is still `pending` on another thread, the
-    registrations, the detection error's σ and the hand-eyes no `keep_handeye` may keep are computed first, from
-    the locations posed under the joint solve (`intrinsics.posed`), beside that jackknife: the same figures."""
+    not with `analysis.adjustment: joint`, which adjusts every location's hand-eye together)."""
     report = progress or (lambda fraction, step: None)
     lo, hi = span
     opts = inputs.options
     report(lo, f"intrinsics: {opts.intrinsics}")
-    joint = opts.adjustment == "joint" and bool(inputs.robot)
-    may_keep = may_keep_handeye or (lambda label: keep_handeye is not None)
-    early = {} if joint else _measured_early(inputs, solved, recompute, file_model, may_keep)
     calibrated = calibrate(opts.intrinsics, inputs.board, solved, opts.options, opts.resample, file_model,
                            inputs.workers)
     chosen = [r for r in calibrated if recompute is None or r.label in recompute]
     measured: list[LocationAnalysis] = []
+    joint = opts.adjustment == "joint" and bool(inputs.robot)
     for i, result in enumerate(chosen):
-        kept = keep_handeye(result) if keep_handeye is not None and inputs.robot and not joint \
-            and may_keep(result.label) else None
+        kept = keep_handeye(result) if keep_handeye is not None and inputs.robot and not joint else None
         report(lo + (hi - lo) * i / len(chosen), f"registering {result.label}"
                + (f"; its hand-eye kept: {kept}" if kept else ""))
-        parts = early.get(result.label)
-        if parts is None:
-            located = measure(inputs.board, result, inputs.tracker, opts.registration, {} if kept else inputs.robot)
-        else:
-            if inputs.robot and not kept and parts.handeye is None:
-                parts = dataclasses.replace(parts, handeye=hand_eye(inputs.board, result, inputs.robot,
-                                                                    inputs.tracker))
-            located = measured_of(result, parts)
+        located = measure(inputs.board, result, inputs.tracker, opts.registration, {} if kept else inputs.robot)
         if inputs.robot and not kept:
             located = dataclasses.replace(located, result=located.result.with_uncertainty(
                 handeye_intrinsics=study_intrinsics(located.result)))
@@ -118,20 +101,6 @@ def analyse(inputs: Inputs, solved: Sequence[LocationResult],
         if on_location is not None:
             on_location(located)
     return Analysis({r.label: r for r in calibrated}, out)
-
-
-def _measured_early(inputs: Inputs, solved: Sequence[LocationResult], recompute: Collection[str] | None,
-                    shared: SharedModel | None, may_keep: Callable[[str], bool]) -> dict[str, Parts]:
-    """label → `measure_parts` of each image-based location in `recompute` (None: all) posed under the joint solve
-    `shared` while its jackknife is pending (none otherwise, or not in `shared` mode): every location's
-    registration and detection error σ, and the hand-eye of those `may_keep` says cannot be kept (the others'
-    wait for the jackknife's σ, which decides whether they are kept)."""
-    if inputs.options.intrinsics != "shared" or shared is None or shared.pending is None or shared.result is None:
-        return {}
-    board, opts = inputs.board, inputs.options
-    return {o.label: measure_parts(board, posed(board, o, shared), inputs.tracker, opts.registration,
-                                   {} if may_keep(o.label) else inputs.robot)
-            for o in solved if o.source == "images" and (recompute is None or o.label in recompute)}
 
 
 def study_intrinsics(result: LocationResult) -> dict[str, Any]:

@@ -4,9 +4,7 @@ calibration against the robot's flange poses (base_from_cam, mm)."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -43,30 +41,6 @@ def measure(board: Board, result: LocationResult, tracker: Mapping[str, np.ndarr
     """`result` registered to `tracker` (stop → tracker frame, mm) by `method`, with the detection error's
     jackknife σ added to its uncertainty, and solved for hand-eye against `robot` (stop → base_from_flange,
     mm): the one sequence an import, an extension, an added calibration and a re-solve all run."""
-    return measured(result, measure_parts(board, result, tracker, method, robot))
-
-
-@dataclass(frozen=True)
-class Parts:
-    """What `measure` computes of a location from its poses (cam_from_board, mm) alone: the registration
-    (tracker_from_cam, mm), the uncertainty entries of the detection error's σ (mm), the hand-eye (None: none, or
-    not solved yet)."""
-
-    registration: Registration | None
-    entries: Mapping[str, Any]
-    handeye: HandEyeResult | None
-
-
-def measure_parts(board: Board, result: LocationResult, tracker: Mapping[str, np.ndarray], method: Method,
-                  robot: Mapping[str, np.ndarray]) -> Parts:
-    """`measure`'s parts of `result`: they read its views' poses, corners (px), model and σ, never its
-    uncertainty or verdict, so a result posed under the joint solve before its jackknife gives the same ones."""
     registration = register(board, result, tracker, method)
-    bare = dataclasses.replace(result, uncertainty={})
-    entries = with_error_sigma(board, bare, dict(tracker), registration).uncertainty
-    return Parts(registration, entries, hand_eye(board, result, robot, tracker))
-
-
-def measured(result: LocationResult, parts: Parts) -> LocationAnalysis:
-    """The `LocationAnalysis` of `result` with its `measure_parts` (computed from it or from the same poses)."""
-    return LocationAnalysis(result.with_uncertainty(**parts.entries), parts.registration, parts.handeye)
+    result = with_error_sigma(board, result, dict(tracker), registration)
+    return LocationAnalysis(result, registration, hand_eye(board, result, robot, tracker))
