@@ -19,10 +19,19 @@ import's start (s):
   the last detection, summed over the workers (each task's span written by the worker to a scratch file);
 * `full_collections`: every generation-2 garbage collection, when, how long and in which step.
 
+* `sched`: run and runqueue-wait seconds of the process's live threads and of the workers (schedstat), and the
+  idle seconds of the child's CPUs before the first submit, to the last submit, to the last detection and after
+  it (/proc/stat every 20 ms: machine-wide, so only an otherwise idle machine's figures say where the import
+  leaves a core idle); per worker, between its tasks, the seconds on a CPU, runnable and asleep (waiting for
+  its next task from the parent).
+
 Prints one JSON document (the medians over the repeats, and every import's figures) and the machine's
 1-minute load. VANTAGE_PHASES_EXTRA_QUEUED=N (an experiment) makes the pool's call queue N tasks deeper than
-`concurrent.futures`' one. The default zip is benchmark 2's (13 locations × 8 stops, 1280×960), rendered once under
-bench/out. Frames and units: seconds of wall time (perf_counter) and CPU time.
+one a worker (`detection_pool.QUEUED_TASKS`; `concurrent.futures`' own is 1); VANTAGE_PHASES_NO_COLLECT=1 leaves
+out the import's garbage collection during detection (`import_run.COLLECT_DURING_DETECTION`). The default zip is
+benchmark 2's (13 locations × 8 stops, 1280×960), rendered once under bench/out. Frames and units: seconds of wall
+time (perf_counter) and CPU time. The instruments cost the 1-core child more than the 2-core one (the sampler
+shares its core): compare the sides' figures with `bench.run --only 2`, not with these.
 """
 
 from __future__ import annotations
@@ -78,6 +87,7 @@ class Recorder:
         self.calls: list[tuple[str, float, float, float]] = []
         self.marks: list[tuple[str, float, float, float]] = [("start", 0.0, 0.0, 0.0)]
         self.last_detection = 0.0
+        self.submits: list[float] = []  # perf_counter s of each detection task's submit
         self.gc: list[tuple[int, float, float]] = []  # (generation, start s, seconds) of each collection
         self._gc_start = 0.0
 
@@ -143,39 +153,187 @@ class Recorder:
         return [name for name, w, _, _ in self.marks if w <= t][-1]
 
 
-#: Where the detection workers append "pid start end" (perf_counter s, the system-wide monotonic clock) per task.
-_SPANS = Path(os.environ.get("VANTAGE_PHASES_SPANS", Path(tempfile.gettempdir()) / "vantage-phases-spans.txt"))
+#: Where the detection workers append "pid start end run0 wait0 run1 wait1" per task: perf_counter s (the
+#: system-wide monotonic clock) and the worker thread's schedstat at the task's start and end (s on a CPU, s
+#: runnable waiting for one).
+#: On tmpfs where there is one (a write to a journalled file system can sleep under other processes' I/O), one
+#: file per child (`child` names it in the environment, which its workers inherit).
+def _spans() -> Path:
+    name = os.environ.get("VANTAGE_PHASES_SPANS")
+    if name:
+        return Path(name)
+    tmp = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+    return Path(tmp) / f"vantage-phases-spans-{os.getpid()}.txt"
 
 
 def timed_detect_task(*args: Any) -> Any:
-    """`detection_pool.detect_task` in a worker, its span appended to `_SPANS` (when the worker waited)."""
+    """`detection_pool.detect_task` in a worker, its span appended to `_spans()` (when the worker waited)."""
     from vantage.services import detection_pool
 
+    stat = Path("/proc/thread-self/schedstat")  # its run time is stale for a running thread: thread_time is not
+    s0 = [time.thread_time_ns(), *stat.read_text().split()[1:]]
     t0 = time.perf_counter()
     try:
         return detection_pool.detect_task(*args)
     finally:
-        with _SPANS.open("a") as f:
-            f.write(f"{os.getpid()} {t0} {time.perf_counter()}\n")
+        t1 = time.perf_counter()
+        s1 = [time.thread_time_ns(), *stat.read_text().split()[1:]]
+        with _spans().open("a") as f:
+            f.write(f"{os.getpid()} {t0} {t1} {int(s0[0]) / 1e9} {int(s0[1]) / 1e9} {int(s1[0]) / 1e9} "
+                    f"{int(s1[1]) / 1e9}\n")
 
 
-def worker_gaps(t0: float, last: float) -> dict[str, float]:
-    """From `_SPANS` (then emptied): per worker the seconds it was not in a task between the import's start
-    `t0` and the last detection `last` (perf_counter s), summed over the workers, and the tasks' seconds."""
-    if not _SPANS.exists():
+def worker_gaps(t0: float, last: float, submits: list[float] | None = None) -> dict[str, Any]:
+    """From `_spans()` (then emptied): per worker the seconds it was not in a task between the import's start
+    `t0` and the last detection `last` (perf_counter s), summed over the workers, and the tasks' seconds;
+    that idle time split into before each worker's first task (`idle_start_s`), between its tasks
+    (`idle_between_s`: of it `idle_no_task_s` while no submitted task was waiting — the images were not yet
+    unpacked, `submits` the perf_counter s of each submit) and after its last one (`idle_end_s`); and the
+    seconds with both workers in a task (`both_busy_s`) against the span of the tasks."""
+    if not _spans().exists():
         return {}
     spans: dict[str, list[tuple[float, float]]] = {}
-    for line in _SPANS.read_text().splitlines():
-        pid, a, b = line.split()
+    sched: dict[str, list[tuple[float, float, float, float]]] = {}
+    for line in _spans().read_text().splitlines():
+        pid, a, b, *rw = line.split()
         spans.setdefault(pid, []).append((float(a), float(b)))
-    _SPANS.unlink()
-    idle = busy = 0.0
+        sched.setdefault(pid, []).append(tuple(float(x) for x in rw))  # type: ignore[arg-type]
+    _spans().unlink()
+    # between two tasks of a worker: on a CPU (its own overhead), runnable but off a CPU (other load), asleep
+    # (waiting for its next task on the pipe); the sleep split at the last submit (before it the tasks come in
+    # as the zip is unpacked)
+    gap_run = gap_wait = task_wait = asleep_early = 0.0
+    last_submit = max(submits) if submits else 0.0
+    for pid, ss in sched.items():
+        ss.sort()
+        task_wait += sum(w1 - w0 for _, w0, _, w1 in ss)
+        sp = sorted(spans[pid])
+        for k, ((_, _, r1, w1), (r2, w2, _, _)) in enumerate(zip(ss, ss[1:], strict=False)):
+            gap_run, gap_wait = gap_run + r2 - r1, gap_wait + w2 - w1
+            if sp[k + 1][0] <= last_submit:
+                asleep_early += max(0.0, sp[k + 1][0] - sp[k][1]) - (r2 - r1) - (w2 - w1)
+    idle = busy = start = between = end = 0.0
+    edges: list[tuple[float, int]] = []
+    starts = sorted(a for ss in spans.values() for a, _ in ss)
+    subs = sorted(submits or [])
+    no_task = 0.0
     for ss in spans.values():
         ss.sort()
         busy += sum(b - a for a, b in ss)
-        idle += (ss[0][0] - t0) + sum(max(0.0, a2 - b1) for (_, b1), (a2, _) in zip(ss, ss[1:], strict=False))
-        idle += max(0.0, last - ss[-1][1])
-    return {"workers": len(spans), "idle_s": round(idle, 4), "in_tasks_s": round(busy, 4)}
+        start += ss[0][0] - t0
+        for (_, b1), (a2, _) in zip(ss, ss[1:], strict=False):
+            between += max(0.0, a2 - b1)
+            if subs and a2 > b1:
+                # the task it started at a2 was submitted when? idle for want of a task: from b1 to that submit
+                k = sum(1 for a in starts if a < a2)  # tasks start in submit order (one FIFO queue)
+                if k < len(subs):
+                    no_task += max(0.0, min(a2, subs[k]) - b1)
+        end += max(0.0, last - ss[-1][1])
+        edges += [(a, 1) for a, _ in ss] + [(b, -1) for _, b in ss]
+    idle = start + between + end
+    edges.sort()
+    both = 0.0
+    level, prev = 0, t0
+    for t, d in edges:
+        if level >= 2:
+            both += t - prev
+        level, prev = level + d, t
+    return {"workers": len(spans), "idle_s": round(idle, 4), "in_tasks_s": round(busy, 4),
+            "idle_start_s": round(start, 4), "idle_between_s": round(between, 4),
+            "idle_no_task_s": round(no_task, 4), "idle_end_s": round(end, 4), "both_busy_s": round(both, 4),
+            "tasks_span_s": round(max(b for ss in spans.values() for _, b in ss) - min(starts), 4),
+            "between_on_cpu_s": round(gap_run, 4), "between_runnable_s": round(gap_wait, 4),
+            "between_asleep_s": round(between - gap_run - gap_wait, 4),
+            "between_asleep_to_last_submit_s": round(asleep_early, 4), "in_tasks_runnable_s": round(task_wait, 4),
+            "first_submit_s": round(subs[0] - t0, 4) if subs else None,
+            "last_submit_s": round(subs[-1] - t0, 4) if subs else None}
+
+
+def _sched_s(pid: int) -> tuple[float, float]:
+    """(s on a CPU, s runnable waiting for one) summed over the threads of `pid` (/proc/PID/task/*/schedstat)."""
+    run = wait = 0.0
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return 0.0, 0.0
+    for task in tasks:
+        try:
+            a, b, _ = (task / "schedstat").read_text().split()
+        except (OSError, ValueError):
+            continue
+        run, wait = run + int(a) / 1e9, wait + int(b) / 1e9
+    return run, wait
+
+
+def _children() -> list[int]:
+    kids: list[int] = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return kids
+
+
+def _cpu_idle_s() -> float:
+    """Idle + iowait seconds of every CPU this process may run on, since boot (/proc/stat)."""
+    mine = {f"cpu{c}" for c in os.sched_getaffinity(0)}
+    total = 0
+    for line in Path("/proc/stat").read_text().splitlines():
+        f = line.split()
+        if f and f[0] in mine:
+            total += int(f[4]) + int(f[5])
+    return total / _TICK
+
+
+class IdleSampler:
+    """Every `period` s the idle seconds of this process's CPUs (`_cpu_idle_s`), for `by_phase`: where in an
+    import the cores were idle (machine-wide: only meaningful on an otherwise idle machine)."""
+
+    def __init__(self, period: float = 0.02) -> None:
+        self.samples: list[tuple[float, float]] = [(time.perf_counter(), _cpu_idle_s())]
+        self._stop = threading.Event()
+        self._period = period
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            self.samples.append((time.perf_counter(), _cpu_idle_s()))
+
+    def by_phase(self, t0: float, marks: dict[str, float]) -> dict[str, float]:
+        """Idle core-seconds from `t0` to each of `marks` (name → s after t0, ascending) and after the last."""
+        self._stop.set()
+        self._thread.join()
+        self.samples.append((time.perf_counter(), _cpu_idle_s()))
+        out: dict[str, float] = {}
+        prev_name, prev_idle = "before", self.samples[0][1]
+        names = sorted(marks.items(), key=lambda kv: kv[1])
+        for name, at in names:
+            idle = next((i for t, i in self.samples if t - t0 >= at), self.samples[-1][1])
+            out[f"to {name}"] = round(idle - prev_idle, 3)
+            prev_name, prev_idle = name, idle
+        out[f"after {prev_name}"] = round(self.samples[-1][1] - prev_idle, 3)
+        return out
+
+
+class Sched:
+    """Run and runqueue-wait seconds of this process's threads and of its children over an import, and the
+    idle seconds of its CPUs (machine-wide: any other load fills them)."""
+
+    def __init__(self) -> None:
+        self.kids = _children()
+        self.me0 = _sched_s(os.getpid())
+        self.kids0 = [_sched_s(k) for k in self.kids]
+        self.idle0 = _cpu_idle_s()
+
+    def done(self) -> dict[str, float]:
+        me = _sched_s(os.getpid())
+        kids = [_sched_s(k) for k in self.kids]
+        return {"process_run_s": round(me[0] - self.me0[0], 4), "process_wait_s": round(me[1] - self.me0[1], 4),
+                "workers_run_s": round(sum(k[0] - k0[0] for k, k0 in zip(kids, self.kids0, strict=True)), 4),
+                "workers_wait_s": round(sum(k[1] - k0[1] for k, k0 in zip(kids, self.kids0, strict=True)), 4),
+                "cpus_idle_s": round(_cpu_idle_s() - self.idle0, 3)}
 
 
 def _instrument(rec: Recorder) -> None:
@@ -199,6 +357,17 @@ def _instrument(rec: Recorder) -> None:
         return detect_many(*args, **{**kwargs, "on_result": on_result})
 
     analysis.detect_many = detect  # type: ignore[assignment]
+    make_pool = detection_pool.pool
+
+    class _Timed:
+        def __init__(self, executor: Any) -> None:
+            self._executor = executor
+
+        def submit(self, *args: Any, **kwargs: Any) -> Any:
+            rec.submits.append(time.perf_counter())
+            return self._executor.submit(*args, **kwargs)
+
+    detection_pool.pool = lambda workers: _Timed(make_pool(workers))  # type: ignore[assignment]
     detection_pool.detect_task = timed_detect_task  # type: ignore[assignment]
     for mod, name, label in [
         (import_run, "_solve_location", "own solve"),
@@ -224,6 +393,7 @@ def child(workers: int, zip_path: Path, repeats: int, root: Path) -> None:
     from bench.import_child import cores_for
 
     os.sched_setaffinity(0, set(cores_for(workers)))
+    os.environ["VANTAGE_PHASES_SPANS"] = str(_spans())  # this process's file, for its workers too
     import cv2
 
     cv2.setNumThreads(1)
@@ -232,10 +402,12 @@ def child(workers: int, zip_path: Path, repeats: int, root: Path) -> None:
     from vantage.store.db import make_engine, make_session_factory
 
     extra = os.environ.get("VANTAGE_PHASES_EXTRA_QUEUED")
-    if extra:  # an experiment: the pool's call queue deeper than max_workers + 1
-        import concurrent.futures.process
+    if extra:  # an experiment: the pool's call queue N tasks deeper than max_workers (default QUEUED_TASKS)
+        detection_pool.QUEUED_TASKS = int(extra)
+    if os.environ.get("VANTAGE_PHASES_NO_COLLECT"):  # an experiment: no collection during detection
+        from vantage.services import import_run
 
-        concurrent.futures.process.EXTRA_QUEUED_CALLS = int(extra)
+        import_run.COLLECT_DURING_DETECTION = False
     out = []
     rec = Recorder()
     _instrument(rec)
@@ -251,14 +423,21 @@ def child(workers: int, zip_path: Path, repeats: int, root: Path) -> None:
             upload = importer.new_upload_path(settings)
             shutil.copyfile(zip_path, upload)
             rec.reset()
+            sched = Sched()
+            sampler = IdleSampler()
             t0, c0 = time.perf_counter(), time.process_time()
             with factory() as db, db.begin():
                 ticket = importer.start_import(db, settings, upload)
             importer.run_import(factory, settings, ticket, rec.progress)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            gaps = worker_gaps(rec.t0, rec.t0 + rec.last_detection)
+            scheduled = sched.done()
+            subs = [t - rec.t0 for t in rec.submits] or [0.0]
+            scheduled.update(sampler.by_phase(rec.t0, {"first submit": subs[0], "last submit": subs[-1],
+                                                        "last detection": rec.last_detection}))
+            gaps = worker_gaps(rec.t0, rec.t0 + rec.last_detection, rec.submits)
             if r:
-                out.append({**rec.summary(wall, cpu), "detection_workers": gaps})
+                out.append({**rec.summary(wall, cpu), "detection_workers": gaps, "sched": scheduled,
+                            "load_1min": os.getloadavg()[0]})
             engine.dispose()
             shutil.rmtree(settings.data_dir, ignore_errors=True)
     finally:
@@ -288,6 +467,8 @@ def medians(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "calls": {c: {k: _median_of(runs, "calls", c, k) for k in ("n", "cpu_s", "wall_s", "first_start_s",
                                                                       "last_end_s")} for c in calls},
         "tail_cpu_s": {c: _median_of(runs, "tail_cpu_s", c) for c in tail},
+        **{group: {k: _median_of(runs, group, k) for k in {k for r in runs for k in r.get(group, {})}}
+           for group in ("detection_workers", "sched")},
     }
 
 
