@@ -12,7 +12,6 @@ the end is a rename (a copy for a folder's files). Rows are written by `vantage.
 from __future__ import annotations
 
 import dataclasses
-import gc
 import shutil
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -152,14 +151,6 @@ def _robot(plan: ImportPlan, root: Path, ready: Ready = on_disk) -> RobotPoses |
     return dataclasses.replace(poses, repeatability=declared)
 
 
-#: With detection workers, one full garbage collection while they detect (`analyse_locations`): it holds the
-#: GIL for 0.1–0.35 s (the previous import's rows, in reference cycles, and every tracked object traversed), and
-#: where Python starts it itself — in about half the imports — it fell in the serial tail or stalled the pool's
-#: hand-off. Here the workers have their queued images (`detection_pool.QUEUED_TASKS`) and the second core, so it
-#: overlaps detection. With one worker it would only move (detection runs in this thread), so it is left to Python.
-COLLECT_DURING_DETECTION = True
-
-
 def analyse_locations(
     root: Path, locations: list[LocationIn], files: dict[str, LocationFiles], board: Board, opts: AnalysisOptions,
     tracker: dict[str, np.ndarray], settings: Settings, progress: Progress, live: Any = None,
@@ -203,13 +194,7 @@ def analyse_locations(
     joint = intrinsics_svc.joint_wanted(opts.intrinsics, sum(f.calibration is None for f in files.values()))
     with ThreadPoolExecutor(max_workers=max(1, min(settings.workers, n)), thread_name_prefix="vantage-solve") as pool:
 
-        collect = COLLECT_DURING_DETECTION and settings.workers > 1 and len(images) > 2  # detect_many's pool
-
         def on_result(key: tuple[str, str], detection: Any) -> None:
-            nonlocal collect
-            if collect:  # the first result: every image is submitted, the workers have their queue
-                collect = False
-                gc.collect()
             detections[key] = detection
             left = waiting.get(key[0])
             if left is not None:
