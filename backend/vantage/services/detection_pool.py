@@ -21,7 +21,6 @@ last of them has closed its pipe.
 
 from __future__ import annotations
 
-import concurrent.futures.process
 import multiprocessing
 import os
 import select
@@ -92,13 +91,6 @@ def detect_task(path: str, board: Board, detector: Detector, max_pixels: int) ->
     return detect_image_file(Path(path), board, detector, max_pixels)
 
 
-#: Tasks a pool keeps in its workers' pipe beyond one a worker (`concurrent.futures` keeps one): a worker
-#: takes its next image from the pipe without the parent's GIL, so a pause of the parent — a full garbage
-#: collection, 0.1–0.35 s with the GIL held — does not leave it idle while it has images to detect (about
-#: 0.4 s of work for two workers). The cost: on a failed import up to this many images, already in the pipe,
-#: are still detected (their results dropped) before the next import's.
-QUEUED_TASKS = 32
-
 _pools: dict[int, ProcessPoolExecutor] = {}
 _lock = threading.Lock()
 
@@ -112,15 +104,8 @@ def pool(workers: int) -> ProcessPoolExecutor:
         if p is None or getattr(p, "_broken", False) or getattr(p, "_shutdown_thread", False):
             # one BLAS/OpenMP thread in the workers, which inherit the environment and load numpy on start
             one_thread_environment()
-            # the executor reads its call queue's depth from this module constant as it is made (and only then)
-            cf_process = concurrent.futures.process
-            extra = cf_process.EXTRA_QUEUED_CALLS
-            setattr(cf_process, "EXTRA_QUEUED_CALLS", QUEUED_TASKS)  # noqa: B010 (typeshed: Final)
-            try:
-                p = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_worker_init, initargs=(os.getpid(),))
-            finally:
-                setattr(cf_process, "EXTRA_QUEUED_CALLS", extra)  # noqa: B010
+            p = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_worker_init, initargs=(os.getpid(),))
             _pools[workers] = p
         return p
 
