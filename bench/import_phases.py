@@ -27,8 +27,7 @@ import's start (s):
 
 Prints one JSON document (the medians over the repeats, and every import's figures) and the machine's
 1-minute load. VANTAGE_PHASES_EXTRA_QUEUED=N (an experiment) makes the pool's call queue N tasks deeper than
-one a worker (`detection_pool.QUEUED_TASKS`; `concurrent.futures`' own is 1); VANTAGE_PHASES_NO_COLLECT=1 leaves
-out the import's garbage collection during detection (`import_run.COLLECT_DURING_DETECTION`). The default zip is
+one a worker (`concurrent.futures`' own is 1). The default zip is
 benchmark 2's (13 locations × 8 stops, 1280×960), rendered once under bench/out. Frames and units: seconds of wall
 time (perf_counter) and CPU time. The instruments cost the 1-core child more than the 2-core one (the sampler
 shares its core): compare the sides' figures with `bench.run --only 2`, not with these.
@@ -402,12 +401,10 @@ def child(workers: int, zip_path: Path, repeats: int, root: Path) -> None:
     from vantage.store.db import make_engine, make_session_factory
 
     extra = os.environ.get("VANTAGE_PHASES_EXTRA_QUEUED")
-    if extra:  # an experiment: the pool's call queue N tasks deeper than max_workers (default QUEUED_TASKS)
-        detection_pool.QUEUED_TASKS = int(extra)
-    if os.environ.get("VANTAGE_PHASES_NO_COLLECT"):  # an experiment: no collection during detection
-        from vantage.services import import_run
+    if extra:  # an experiment: the pool's call queue deeper than max_workers + 1
+        import concurrent.futures.process
 
-        import_run.COLLECT_DURING_DETECTION = False
+        setattr(concurrent.futures.process, "EXTRA_QUEUED_CALLS", int(extra))  # noqa: B010 (typeshed: Final)
     out = []
     rec = Recorder()
     _instrument(rec)
