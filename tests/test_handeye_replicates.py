@@ -183,3 +183,67 @@ def test_skew_matrices_are_the_cross_product_entry_by_entry() -> None:
     expected = np.stack([np.stack([zero, -w, y], -1), np.stack([w, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
     assert S.shape == (2, 5, 3, 3) and S.tobytes() == expected.tobytes()
     np.testing.assert_allclose(np.einsum("...ij,...j->...i", S, v[::-1]), np.cross(v, v[::-1]), atol=1e-15)
+
+
+def _general_project(X, Y, Z, K, dist):  # the projection as written before its fast path: the rational terms always
+    k = np.zeros(8)
+    k[:len(dist)] = dist
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
+    iz = 1.0 / Z
+    x, y = X * iz, Y * iz
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    radial = num / den
+    d_radial = ((k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)) * den - num * (k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2))) / den**2
+    xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+    cross = 2.0 * xy * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+    dxx = radial + 2.0 * x2 * d_radial + 2.0 * p1 * y + 6.0 * p2 * x
+    dyy = radial + 2.0 * y2 * d_radial + 6.0 * p1 * y + 2.0 * p2 * x
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    du_dx, du_dy = (fx * dxx + s * cross) * iz, (fx * cross + s * dyy) * iz
+    dv_dx, dv_dy = fy * cross * iz, fy * dyy * iz
+    return (fx * xd + s * yd + cx, fy * yd + cy, (du_dx, du_dy, -(du_dx * x + du_dy * y)),
+            (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
+
+
+@pytest.mark.parametrize("n_dist", [0, 4, 5, 8])
+def test_projection_fast_path_is_the_general_formula_to_the_bit(n_dist: int) -> None:
+    """Without rational terms the projection skips its denominator (exactly 1): the same bits as the general
+    formula, value and derivative, behind the camera and on the optical axis too."""
+    rng = np.random.default_rng(11)
+    K = np.array([[1650.0, 0.7, 641.0], [0.0, 1648.0, 479.0], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.12, 0.09, 4e-4, -3e-4, 0.03, 0.01, -0.02, 0.005])[:n_dist]
+    X, Y = rng.uniform(-600, 600, (2, 7, 300))
+    Z = rng.uniform(-200, 1500, (7, 300))
+    X[0, :3], Y[0, :3] = 0.0, 0.0
+    got, ref = rep._project(X, Y, Z, K, dist), _general_project(X, Y, Z, K, dist)
+    flat = lambda t: np.stack([t[0], t[1], *t[2], *t[3]])  # noqa: E731
+    assert np.array_equal(flat(got), flat(ref))
+
+
+def test_camera_coordinates_of_a_planar_board_are_the_full_sum_to_the_bit() -> None:
+    rng = np.random.default_rng(12)
+    Rc, tc = rep.rotations(rng.normal(size=(12, 3))).reshape(3, 4, 3, 3), rng.normal(scale=500, size=(3, 4, 3))
+    for P in (np.column_stack([rng.uniform(0, 300, (88, 2)), np.zeros(88)]), rng.uniform(0, 300, (88, 3))):
+        ref = [Rc[:, :, i, 0, None] * P[:, 0] + Rc[:, :, i, 1, None] * P[:, 1] + Rc[:, :, i, 2, None] * P[:, 2]
+               + tc[:, :, i, None] for i in range(3)]
+        assert all(np.array_equal(a, b) for a, b in zip(rep.camera_coordinates(Rc, tc, P), ref, strict=True))
+
+
+def test_stops_left_out_are_not_evaluated_and_change_no_bit() -> None:
+    """Replicates that each keep the same number of stops (leave-one-out, even halves) evaluate only their kept
+    stops: H and g are the full evaluation's to the bit (a replicate keeping another number of stops in the same
+    batch makes the batch evaluate every stop)."""
+    problem = _problem()
+    rng = np.random.default_rng(13)
+    xs = rng.normal(scale=1e-3, size=(4, 12))
+    keep = ~np.eye(10, dtype=bool)[[0, 3, 6, 9]]
+    halves = np.array([np.arange(10) % 2 == 0, np.arange(10) % 2 == 1])
+    for rows, x in ((keep, xs), (halves, xs[:2])):
+        H, g, _ = rep._normal_equations(problem, x, rows)  # the kept stops only
+        mixed = np.vstack([rows, np.ones((1, 10), dtype=bool)])  # kept counts differ: every stop evaluated
+        H_full, g_full, _ = rep._normal_equations(problem, np.vstack([x, x[:1]]), mixed)
+        assert np.array_equal(H, H_full[:-1]) and np.array_equal(g, g_full[:-1])

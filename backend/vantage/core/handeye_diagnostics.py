@@ -43,7 +43,10 @@ def rotation_diversity(R: NDArray[np.float64]) -> tuple[float, float | None]:
     spread = None
     if np.count_nonzero(turning) >= 2:
         A = axis[turning] / np.linalg.norm(axis[turning], axis=1, keepdims=True)
-        spread = math.degrees(math.acos(float(np.clip(np.abs(np.einsum("ik,jk->ij", A, A)), 0.0, 1.0).min())))
+        # the smallest |cos| of every pair, then clipped: clipping is monotone, so this is the smallest clipped
+        # |cos| without a clipped copy of the (pairs × pairs) matrix
+        cos = np.einsum("ik,jk->ij", A, A)
+        spread = math.degrees(math.acos(float(np.clip(np.abs(cos, out=cos).min(), 0.0, 1.0))))
     return float(np.degrees(angle.max())), spread
 
 

@@ -107,9 +107,16 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
     x2, y2, xy = x * x, y * y, x * y
     r2 = x2 + y2
     num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    radial = num / den
-    d_radial = ((k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)) * den - num * (k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2))) / den**2
+    if k4 == 0.0 and k5 == 0.0 and k6 == 0.0 and bool(np.isfinite(r2).all()):
+        # no rational terms (k1 k2 p1 p2 [k3]): the denominator below is exactly 1 for a finite r2 (1 + r2·0),
+        # so radial = num and d_radial = its numerator's first term, to the bit: a dozen passes of ≈ 45 skipped
+        radial = num
+        d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    else:
+        den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        radial = num / den
+        d_num = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        d_radial = (d_num * den - num * (k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2))) / den**2
     xd = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
     yd = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
     cross = 2.0 * xy * d_radial + 2.0 * p1 * x + 2.0 * p2 * y  # ∂xd/∂y = ∂yd/∂x
@@ -121,6 +128,24 @@ def _project(X: NDArray[np.float64], Y: NDArray[np.float64], Z: NDArray[np.float
     dv_dx, dv_dy = fy * cross * iz, fy * dyy * iz
     return (fx * xd + s * yd + cx, fy * yd + cy, (du_dx, du_dy, -(du_dx * x + du_dy * y)),
             (dv_dx, dv_dy, -(dv_dx * x + dv_dy * y)))
+
+
+def camera_coordinates(Rc: NDArray[np.float64], tc: NDArray[np.float64],
+                       P: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Each camera-frame coordinate (m, n, N) mm, as its own contiguous array, of the board points P (N, 3) mm
+    under the poses Rc (m, n, 3, 3), tc (m, n, 3) mm: X = Rc[0, 0]·P_x + Rc[0, 1]·P_y + Rc[0, 2]·P_z + t_x, each
+    product rounded and summed left to right. A planar board (every P_z exactly 0) drops the P_z term: it adds
+    an exact zero to a finite sum, so the coordinates are the same to the bit, for two passes fewer of the six."""
+    planar = not P[:, 2].any() and bool(np.isfinite(Rc).all())
+    out = []
+    for i in range(3):
+        c = np.multiply(Rc[:, :, i, 0, None], P[:, 0])
+        c += Rc[:, :, i, 1, None] * P[:, 1]
+        if not planar:
+            c += Rc[:, :, i, 2, None] * P[:, 2]
+        c += tc[:, :, i, None]
+        out.append(c)
+    return out[0], out[1], out[2]
 
 
 def normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep: NDArray[np.bool_],
@@ -152,26 +177,39 @@ def _normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep:
     Rc = RbtRf @ RX[:, None]  # cam_from_board of every (replicate, stop)
     q = np.einsum("nij,aj->ani", RF, tX) + tF[None] - tB[:, None]  # (m, n, 3) base frame, mm
     tc = np.einsum("aij,anj->ani", RBt, q)
+    observed, seen = problem.observed[None], problem.seen[None] & keep[:, :, None]
+    kept = keep.sum(axis=1)
+    if not per_stop and m and kept[0] < n and bool((kept == kept[0]).all()):
+        # every replicate leaves the same number of stops out (leave-one-out, even halves): only its kept stops
+        # are evaluated. A stop left out weighs 0, so its blocks of H and g are exact zeros; the sums over the
+        # stops below add the kept blocks in the same order without them, to the same bits (the cost's rounding
+        # may differ in its last bits: it only tells whether a step raised it by more than COST_RISE_RTOL).
+        n = int(kept[0])
+        rows = np.arange(m)[:, None]
+        idx = np.nonzero(keep)[1].reshape(m, n)
+        RbtRf, Rc, tc = RbtRf[rows, idx], Rc[rows, idx], tc[rows, idx]
+        observed, seen = problem.observed[idx], problem.seen[idx]
     P = problem.P
-    # each camera-frame coordinate (m, n, N), mm, as its own contiguous array
-    X, Y, Z = (Rc[:, :, i, 0, None] * P[:, 0] + Rc[:, :, i, 1, None] * P[:, 1] + Rc[:, :, i, 2, None] * P[:, 2]
-               + tc[:, :, i, None] for i in range(3))
+    X, Y, Z = camera_coordinates(Rc, tc, P)
     u, v, du, dv = _project(X, Y, Z, problem.K, problem.dist)
     N = len(P)
     # rows u and v of every corner side by side along the last axis: (m, n, 2, N) → (m, n, 2N) in one layout
     r = np.empty((m, n, 2, N))
-    np.subtract(u, problem.observed[None, :, :, 0], out=r[:, :, 0])
-    np.subtract(v, problem.observed[None, :, :, 1], out=r[:, :, 1])
+    np.subtract(u, observed[..., 0], out=r[:, :, 0])
+    np.subtract(v, observed[..., 1], out=r[:, :, 1])
     z = 1.0 + (r / F_SCALE_PX) ** 2
-    counted = (problem.seen[None] & keep[:, :, None])[:, :, None, :]
+    counted = seen[:, :, None, :]
     root = np.sqrt(z)
     w = counted / root  # ρ′, 0 for a corner not counted
     cost = (2.0 * F_SCALE_PX**2 * np.where(counted, root - 1.0, 0.0)).sum(axis=(1, 2, 3))
     J5 = np.empty((m, n, 6, 2, N))
+    scratch = np.empty_like(X)
     for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
-        J5[:, :, 0, row] = Y * a[2] - Z * a[1]
-        J5[:, :, 1, row] = Z * a[0] - X * a[2]
-        J5[:, :, 2, row] = X * a[1] - Y * a[0]
+        for col, (s1, b1, s2, b2) in enumerate(((Y, a[2], Z, a[1]), (Z, a[0], X, a[2]), (X, a[1], Y, a[0]))):
+            out = J5[:, :, col, row]  # s1·b1 − s2·b2, each product rounded, then the difference: as one expression
+            np.multiply(s1, b1, out=out)
+            np.multiply(s2, b2, out=scratch)
+            np.subtract(out, scratch, out=out)
         for k in range(3):  # … and against a translation τ: a
             J5[:, :, 3 + k, row] = a[k]
     J = J5.reshape(m, n, 6, 2 * N)
