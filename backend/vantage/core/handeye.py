@@ -70,7 +70,6 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -105,6 +104,7 @@ from vantage.core.handeye_solvers import closed_form as closed_form
 from vantage.core.handeye_solvers import rotation_angle_deg as rotation_angle_deg
 from vantage.core.observations import MIN_POSE_CORNERS
 from vantage.core.registration import ErrorStats
+from vantage.core.rotation import rotation_log
 from vantage.errors import InvalidInputError
 
 Mount = Literal["eye_to_hand", "eye_in_hand"]
@@ -429,7 +429,9 @@ def _leave_one_out(problem: _Problem, x: NDArray[np.float64], J: NDArray[np.floa
         Bi, Xi = problem.transforms(p)
         Bs.append(Bi)
         loo_err[i] = float(np.linalg.norm(centre_errors(Bi, Xi, F[i:i + 1], C[i:i + 1], centre)[0]))
-    rots = [cv2.Rodrigues(Bi[:3, :3] @ B[:3, :3].T)[0].ravel() for Bi in Bs]
+    # the log map, not cv2.Rodrigues: OpenCV's returns exactly zero for turns under 1e-5 rad, which most
+    # leave-one-out turns are (23 of 30 on benchmark 15's data: the σ read 14 % low)
+    rots = [rotation_log(Bi[:3, :3] @ B[:3, :3].T) for Bi in Bs]
     rv = np.array(rots)
     tv = np.array([Bi[:3, 3] for Bi in Bs])
     jack = (n - 1) / n

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vantage.core.handeye_refine import Mat4, invert, rigid
+from vantage.core.rotation import rotation_angle
 
 #: name → (OpenCV function family, method constant)
 SOLVERS: dict[str, tuple[str, int]] = {
@@ -34,9 +35,9 @@ OUTLIER_FACTOR = 10.0
 
 
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle, deg, of the rotation R_a·R_bᵀ."""
-    d = np.asarray(R_a) @ np.asarray(R_b).T
-    return math.degrees(math.acos(float(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0))))
+    """Angle, deg, of the rotation R_a·R_bᵀ (`rotation.rotation_angle`: atan2, exact to round-off for the small
+    angles between two estimates of one rotation, where acos of the trace loses about half the digits)."""
+    return math.degrees(rotation_angle(np.asarray(R_a) @ np.asarray(R_b).T))
 
 
 def _is_rotation(R: NDArray[np.float64], tol: float = 1e-6) -> bool:

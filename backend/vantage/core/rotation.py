@@ -1,9 +1,14 @@
 """Rotations: Rodrigues vectors, the paper's angles R = Rz(α)·Ry(β)·Rx(γ), and comparisons.
 
-All angles are radians; matrices are 3×3 float64 proper rotations.
+All angles are radians; matrices are 3×3 float64 proper rotations. `rotation_log` and `rotation_angle` are the
+well-conditioned matrix → vector / angle conversions for rotations that may be small (differences of two
+estimates of one rotation): `cv2.Rodrigues` returns exactly zero for any turn with sin θ < 1e-5, and
+acos((tr R − 1)/2) loses about half the digits of a small angle.
 """
 
 from __future__ import annotations
+
+import math
 
 import cv2
 import numpy as np
@@ -23,7 +28,8 @@ def matrix_from_rvec(rvec: ArrayLike) -> Mat3:
 
 
 def rvec_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues vector (3,), radians, of the 3×3 rotation `R`."""
+    """Rodrigues vector (3,), radians, of the 3×3 rotation `R` (OpenCV's: exactly zero for sin θ < 1e-5; for
+    full poses, e.g. board poses fed back to OpenCV — a rotation that may be small takes `rotation_log`)."""
     return cv2.Rodrigues(np.asarray(R, dtype=np.float64).reshape(3, 3))[0].reshape(3).astype(np.float64, copy=False)
 
 
@@ -63,7 +69,45 @@ def zyx_from_matrix(R: ArrayLike) -> tuple[float, float, float]:
     return alpha, beta, gamma
 
 
+def _sin_cos(m: NDArray[np.float64]) -> tuple[float, float, float, float, float]:
+    """(s_x, s_y, s_z, ‖s‖, c) of the 3×3 `m`: s = axial(m − mᵀ)/2 (sin θ × the axis), c = (tr m − 1)/2 (cos θ)."""
+    sx = 0.5 * (float(m[2, 1]) - float(m[1, 2]))
+    sy = 0.5 * (float(m[0, 2]) - float(m[2, 0]))
+    sz = 0.5 * (float(m[1, 0]) - float(m[0, 1]))
+    c = 0.5 * (float(m[0, 0]) + float(m[1, 1]) + float(m[2, 2]) - 1.0)
+    return sx, sy, sz, math.sqrt(sx * sx + sy * sy + sz * sz), c
+
+
+def rotation_angle(R: ArrayLike) -> float:
+    """Angle θ (radians, in [0, π]) of the 3×3 rotation `R`: atan2(‖axial(R − Rᵀ)‖/2, (tr R − 1)/2), accurate
+    to round-off relative to θ at every angle (acos of the trace is not, for small θ)."""
+    m = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    *_, s, c = _sin_cos(m)
+    return math.atan2(s, c)
+
+
+def rotation_log(R: ArrayLike) -> NDArray[np.float64]:
+    """Rotation vector (3,), radians (axis × θ, θ in [0, π]), of the 3×3 rotation `R`, in R's own frame (the
+    vector r with R = Rodrigues(r)); unlike `cv2.Rodrigues`, exact to round-off relative for tiny turns too.
+
+    θ = atan2(‖s‖, c) with s = axial(R − Rᵀ)/2 = sin θ·axis and c = (tr R − 1)/2. For θ ≤ π/2 (c ≥ 0) the vector
+    is s·θ/‖s‖ (θ/‖s‖ → 1 as θ → 0; zero for the identity); past π/2 the axis comes from the symmetric part
+    (R + Rᵀ)/2 − c·I = (1 − c)·axis·axisᵀ (its largest diagonal's column), signed along s, where s alone loses
+    the axis as θ → π."""
+    m = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    sx, sy, sz, s, c = _sin_cos(m)
+    theta = math.atan2(s, c)
+    if c >= 0.0:
+        f = theta / s if s > 0.0 else 1.0
+        return np.array([sx * f, sy * f, sz * f])
+    B = 0.5 * (m + m.T) - c * np.eye(3)
+    k = int(np.argmax(np.diag(B)))
+    axis = B[:, k] / math.sqrt(float(B[k, k]))
+    if float(axis @ np.array([sx, sy, sz])) < 0.0:
+        axis = -axis
+    return axis * (theta / float(np.linalg.norm(axis)))
+
+
 def angle_between(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle (radians, in [0, π]) of the rotation R_a·R_bᵀ taking R_b to R_a."""
-    d = np.asarray(R_a, dtype=np.float64) @ np.asarray(R_b, dtype=np.float64).T
-    return float(np.arccos(np.clip((np.trace(d) - 1.0) / 2.0, -1.0, 1.0)))
+    """Angle (radians, in [0, π]) of the rotation R_a·R_bᵀ taking R_b to R_a (`rotation_angle`)."""
+    return rotation_angle(np.asarray(R_a, dtype=np.float64) @ np.asarray(R_b, dtype=np.float64).T)
