@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vantage.core.rotation import angle_between, matrix_from_rvec, rotation_angle, rotation_log
+from vantage.core.rotation import angle_between, matrix_from_rvec, rotation_angle, rotation_log, rvec_from_matrix
 
 
 def _axes(n: int, seed: int) -> np.ndarray:
@@ -84,3 +84,15 @@ def test_equals_opencv_where_well_conditioned() -> None:
         assert np.linalg.norm(r - theta * axis) <= 1e-13 * theta
         bound = 1e-12 if theta >= 0.02 else max(1e-12, 1e-15 / theta**2)
         assert np.linalg.norm(r - cv) <= bound * theta
+
+
+def test_rvec_from_matrix_keeps_opencv_bits_and_fills_in_its_zeros() -> None:
+    """Stored poses keep OpenCV's Rodrigues bits wherever it sees the turn; where it zeroes a tiny one, the log."""
+    for theta, axis in zip([1e-11, 1e-8, 9e-6, 2e-5, 1e-3, 0.5, 3.0], _axes(7, 6), strict=True):
+        R = _exact_matrix(theta, axis)
+        cv = cv2.Rodrigues(R)[0].ravel()
+        if cv.any():
+            assert np.array_equal(rvec_from_matrix(R), cv)
+        else:
+            assert np.linalg.norm(rvec_from_matrix(R) - theta * axis) <= 1e-12 * theta
+    assert np.array_equal(rvec_from_matrix(np.eye(3)), np.zeros(3))

@@ -28,9 +28,12 @@ def matrix_from_rvec(rvec: ArrayLike) -> Mat3:
 
 
 def rvec_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues vector (3,), radians, of the 3×3 rotation `R` (OpenCV's: exactly zero for sin θ < 1e-5; for
-    full poses, e.g. board poses fed back to OpenCV — a rotation that may be small takes `rotation_log`)."""
-    return cv2.Rodrigues(np.asarray(R, dtype=np.float64).reshape(3, 3))[0].reshape(3).astype(np.float64, copy=False)
+    """Rodrigues vector (3,), radians, of the 3×3 rotation `R`: OpenCV's (the bits stored poses have always had),
+    except where OpenCV returns exactly zero for a turn it does not see (sin θ < 1e-5 with cos θ > 0, the
+    identity aside): there `rotation_log`'s. Differences of two estimates of one rotation take `rotation_log`."""
+    m = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    r = cv2.Rodrigues(m)[0].reshape(3).astype(np.float64, copy=False)
+    return r if r.any() else rotation_log(m)
 
 
 def _rz(a: float) -> Mat3:
