@@ -250,3 +250,20 @@ def test_bad_input(bad: str, message: str) -> None:
         stops[1] = stops[0]
     with pytest.raises(InvalidInputError, match=message):
         he.solve_hand_eye(stops, F, C, P, scene.model.K, scene.model.dist, scene.board.centre_board(), corners)
+
+
+def test_jackknife_rotation_sigma_counts_tiny_turns() -> None:
+    """The jackknife σ of base_from_cam's rotation over the leave-one-out solutions' turns away from the full one,
+    each as its exact rotation vector (scipy's log, independent of `rotation_log`): most of these turns are under
+    1e-5 rad, which OpenCV's Rodrigues (the route before) returned as zero, so the σ read ≈ 14 % low."""
+    from scipy.spatial.transform import Rotation
+
+    scene, truth, C, P, corners = _case(stops=30, pixel_noise_px=0.05)
+    r = _solve(scene, truth, C, P, corners, shuffles=0)
+    assert r.loo_cam_poses is not None and r.sd_rotation_deg is not None
+    B = r.base_from_cam
+    turns = Rotation.from_matrix(np.array([Bi[:3, :3] @ B[:3, :3].T for Bi in r.loo_cam_poses])).as_rotvec()
+    assert np.count_nonzero(np.linalg.norm(turns, axis=1) < 1e-5) >= 5  # below OpenCV's cut
+    n = len(turns)
+    expected = math.degrees(math.sqrt((n - 1) / n * float(np.sum((turns - turns.mean(axis=0)) ** 2))))
+    assert r.sd_rotation_deg == pytest.approx(expected, rel=1e-9, abs=0)
