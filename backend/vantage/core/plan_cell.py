@@ -35,7 +35,7 @@ from vantage.core.rotation import matrix_from_zyx
 from vantage.core.simulate import geometry, tracker
 from vantage.core.simulate.scenario import PLANNER_KEYS, Scenario, scenario_from_dict
 from vantage.core.simulate.scene import TAG_GEOMETRY, rng_for
-from vantage.errors import InvalidInputError, quoted
+from vantage.errors import DegenerateGeometryError, InvalidInputError, quoted
 
 #: σ per image axis, px: Vantage's detector on the simulator's default rendering (reprojection RMS
 #: 0.030 px over both axes at the default scene's six locations, i.e. ≈ 0.021 px per axis after the
@@ -229,7 +229,7 @@ def scenario_cell(scenario: Scenario, seed: int) -> planner.Cell:
     """
     model = geometry.camera_model(scenario.camera)
     board = geometry.board_of(scenario.board)
-    cam_from_world = [geometry.invert(geometry.world_from_cam_at(scenario.rail, float(d)))
+    cam_from_world = [geometry.invert(_world_from_cam_at(scenario, float(d)))
                       for d in geometry.rail_distances(scenario.rail)]
     limit = math.radians(scenario.path.max_obliquity_deg)
     accepted: dict[int, np.ndarray] = {}  # each stop's world_from_board at the tilt it kept (`world_from_boards`')
@@ -257,10 +257,45 @@ def scenario_cell(scenario: Scenario, seed: int) -> planner.Cell:
                         board_margin_mm=scenario.board.margin_mm)
 
 
+def _cross(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    """a × b of two 3-vectors as Python floats: `numpy.cross`'s products and differences (a1·b2 − a2·b1, …),
+    each one IEEE operation as there, so the same bits without its per-call cost (≈ 20 µs)."""
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+def look_at(position_world: np.ndarray, target_world: Any) -> np.ndarray:
+    """`geometry.look_at` (world_from_cam (4, 4), mm, of a camera at `position_world` (3,) looking at `target_world`
+    (3,), image x horizontal) to the bit: the same norms (√ of the vector's dot product with itself, as
+    `numpy.linalg.norm`), divisions and cross products, at a fifth of its cost (the plan's ΔY zero and the cell's
+    rail locations call it once per evaluation); `DegenerateGeometryError` where it raises it."""
+    c = np.asarray(position_world, dtype=np.float64)
+    z = np.asarray(target_world, dtype=np.float64) - c
+    length = np.sqrt(z.dot(z))
+    if length < 1e-9:
+        raise DegenerateGeometryError("camera position equals its aim point")
+    z /= length
+    zt = tuple(z.tolist())
+    x = np.array(_cross(zt, (0.0, 0.0, 1.0)))
+    width = np.sqrt(x.dot(x))
+    if width < 1e-9:
+        raise DegenerateGeometryError("camera looks straight up or down; its image x axis is undefined")
+    x /= width
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, _cross(zt, tuple(x.tolist())), z, c
+    return T
+
+
+def _world_from_cam_at(scenario: Scenario, d_mm: float) -> np.ndarray:
+    """`geometry.world_from_cam_at` of the scenario's rail to the bit (the same position, then `_aimed`)."""
+    direction = np.asarray(scenario.rail.direction, dtype=np.float64)
+    position = np.asarray(scenario.rail.start_mm, dtype=np.float64) + d_mm * direction / np.linalg.norm(direction)
+    return _aimed(scenario, position)
+
+
 def _aimed(scenario: Scenario, position: np.ndarray) -> np.ndarray:
     rail = scenario.rail
     if rail.aim == "point":
-        return geometry.look_at(position, rail.aim_point_mm)
+        return look_at(position, rail.aim_point_mm)
     assert rail.fixed_rzyx_deg is not None  # required with aim 'fixed' (scenario validation)
     a, b, g = np.radians(rail.fixed_rzyx_deg)
     return geometry.rigid(matrix_from_zyx(a, b, g), position)
@@ -305,25 +340,26 @@ def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], 
     """
     s = cell_file.scenario
     spec = cell_file.candidates
-    positions: list[np.ndarray] = []
+    rows: list[np.ndarray] = []
     d_values: list[float | None] = []
     if spec is None:
         kind = "locations"
         direction = np.asarray(s.rail.direction) / np.linalg.norm(s.rail.direction)
         start = np.asarray(s.rail.start_mm, dtype=np.float64)
         for d in geometry.rail_distances(s.rail):
-            positions.append(start + d * direction)
+            rows.append(start + d * direction)
             d_values.append(float(d))
+        positions = np.array(rows, dtype=np.float64).reshape(-1, 3)
     elif "rail" in spec:
         kind = "rail"
         r = spec["rail"]
         direction = np.asarray(r["direction"]) / np.linalg.norm(r["direction"])
         start = np.asarray(r["start_mm"], dtype=np.float64)
         count = int(math.floor(r["length_mm"] / r["step_mm"] + 1e-9)) + 1
-        for j in range(count):
-            d = j * r["step_mm"]
-            positions.append(start + d * direction)
-            d_values.append(float(d))
+        # every candidate at once: per element the same product and sum as j·step and start + d·direction
+        d_rail = np.arange(count) * float(r["step_mm"])
+        positions = start + d_rail[:, None] * direction
+        d_values.extend(d_rail.tolist())
     else:
         kind = "grid"
         g = spec["grid"]
@@ -331,9 +367,10 @@ def candidate_poses(cell_file: CellFile) -> tuple[str, list[planner.Candidate], 
         for x in axes[0]:
             for y in axes[1]:
                 for z in axes[2]:
-                    positions.append(np.array([x, y, z], dtype=np.float64))
+                    rows.append(np.array([x, y, z], dtype=np.float64))
                     d_values.append(None)
-    poses, unplaceable = _aimed_many(s, np.array(positions, dtype=np.float64).reshape(-1, 3))
+        positions = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    poses, unplaceable = _aimed_many(s, positions)
     candidates = [planner.Candidate(T, d, f"LOC{k + 1}" if kind == "locations" else None)
                   for k, (T, d) in enumerate(zip(poses, d_values, strict=True))]
     return kind, candidates, unplaceable, (start, direction) if kind != "grid" else None
@@ -358,9 +395,14 @@ def plan_cell(cell_file: CellFile, seed: int = 4, budget: planner.PlanBudget | N
     if rail is not None:
         start, direction = rail
 
+        D = planner.delta_y_direction_board(cell.board)
+        R_wb = cell.world_from_board[:, :3, :3]
+
         def delta_y_at(d_mm: float) -> float:
-            T = _aimed(s, start + d_mm * direction)
-            return float(planner.delta_y_closed_form(cell.board, planner.invert(T), cell.world_from_board).mean())
+            # `planner.delta_y_closed_form` of the camera there: its r_y (row 1 of cam_from_world) is column 1 of
+            # world_from_cam, the same values
+            y_axis = _aimed(s, start + d_mm * direction)[:3, 1].copy()
+            return float(np.einsum("j,mjk,k->m", y_axis, R_wb, D).mean())
 
     # the shared solve pools the views of the scenario's own rail locations (the session it simulates)
     own = candidate_poses(dataclasses.replace(cell_file, candidates=None))
