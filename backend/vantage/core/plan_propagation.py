@@ -311,11 +311,12 @@ def band(root: F64, mask: F64) -> dict[str, F64]:
 def percentiles(sample: F64, qs: tuple[float, ...]) -> list[F64]:
     """Percentiles `qs` (0–100) of each row of `sample` (C, n), any unit, as `numpy.percentile`'s default
     ("linear": between the order statistics at (n − 1)·q/100, interpolated as numpy does), from one
-    partition of the rows for all of them."""
+    sort of the rows for all of them (the same order statistics as a partition's; numpy's vectorised sort of
+    256-element rows costs a tenth of `numpy.partition` at four kth)."""
     n = sample.shape[1]
     at = [(n - 1) * (q / 100.0) for q in qs]
     low = [min(int(math.floor(h)), n - 1) for h in at]
-    ordered = np.partition(sample, sorted({k for lo in low for k in (lo, min(lo + 1, n - 1))}), axis=1)
+    ordered = np.sort(sample, axis=1)
     out = []
     for h, lo in zip(at, low, strict=True):
         a, b, t = ordered[:, lo], ordered[:, min(lo + 1, n - 1)], h - lo
