@@ -202,7 +202,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             # v = R·X_board (3, b, M, N) by one matrix product (in single-threaded blocks; the components' axis
             # first); X_cam = v + t, the behind stops' corners moved to the optical axis (their values are never
             # used; this keeps the projection finite)
-            Rk = np.ascontiguousarray(np.moveaxis(R[sl], 2, 0)).reshape(-1, 3)
+            Rk = np.ascontiguousarray(R[sl].transpose(2, 0, 1, 3)).reshape(-1, 3)   # (3, b, M, 3): moveaxis(2, 0)
             v = single_threaded_product(Rk, corners_board.T).reshape(3, len(idx), M, N)
             hide = behind[sl][..., None]
             X = [v[k] + t[sl][:, :, k, None] for k in range(3)]
@@ -213,7 +213,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             if with_normal:
                 J = J_all[:, :, :len(idx)]
                 write_jacobian(p, v, free, tie_fy, J, position)
-                Ju, Jv = np.moveaxis(J[0, u0:u1], 0, -2), np.moveaxis(J[1, v0:v1], 0, -2)   # (b, M, K_u, N)
+                Ju, Jv = J[0, u0:u1].transpose(1, 2, 0, 3), J[1, v0:v1].transpose(1, 2, 0, 3)   # (b, M, K_u, N)
                 if isinstance(sl, slice):
                     np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])
                     np.matmul(Jv, np.swapaxes(Jv, -1, -2), out=Gv[sl])
