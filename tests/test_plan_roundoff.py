@@ -135,3 +135,28 @@ def test_the_cells_stops_are_the_simulators_to_the_bit(overrides: dict) -> None:
     for seed in (4, 5, 6, 7):
         assert np.array_equal(scenario_cell(scenario, seed).world_from_board,
                               np.array(build_scene(scenario, seed).world_from_board))
+
+
+def test_the_cells_look_at_is_the_simulators_to_the_bit() -> None:
+    """`plan_cell.look_at` (the ΔY zero's and the cell's rail poses) equals `geometry.look_at` in every bit, raises
+    where it raises, and the cell's rail poses equal `geometry.world_from_cam_at`'s."""
+    from vantage.core import plan_cell
+    from vantage.core.simulate import geometry
+    from vantage.errors import DegenerateGeometryError
+
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        position = rng.normal(size=3) * rng.choice([1.0, 100.0, 3000.0])
+        target = rng.normal(size=3) * rng.choice([0.0, 1.0, 500.0])
+        got, want = plan_cell.look_at(position, target), geometry.look_at(position, target)
+        assert np.array_equal(got.view(np.uint64), want.view(np.uint64))
+    for position, target in (([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]), ([0.0, 0.0, 5.0], [0.0, 0.0, -5.0])):
+        with pytest.raises(DegenerateGeometryError) as want_error:
+            geometry.look_at(np.array(position), target)
+        with pytest.raises(DegenerateGeometryError) as got_error:
+            plan_cell.look_at(np.array(position), target)
+        assert str(got_error.value) == str(want_error.value)
+    scenario = Scenario()
+    for d in np.linspace(0.0, scenario.rail.length_mm, 41):
+        assert np.array_equal(plan_cell._world_from_cam_at(scenario, float(d)),
+                              geometry.world_from_cam_at(scenario.rail, float(d)))
