@@ -19,6 +19,7 @@ from vantage.core import plan_propagation as prop
 from vantage.core import planner
 from vantage.core.plan_cell import cell_from_dict, plan_cell, scenario_cell
 from vantage.core.plan_jacobian import residual_jacobian
+from vantage.core.plan_linalg import project_rows, registration_factors
 from vantage.core.registration import COLLINEAR_RATIO
 from vantage.core.simulate import Scenario
 
@@ -90,6 +91,10 @@ def test_the_registrations_projection_is_the_pseudo_inverses() -> None:
     want = _projection_by_pinv(centres, mask)
     assert np.abs(got - want).max() < 1e-12
     assert np.allclose(np.trace(got, axis1=1, axis2=2), [3 * M - 6, 3 * M - 5, 3 * M - 6, 3 * M - 5, 3 * M - 3])
+    # the plan applies P by its factors (`project_rows`) without forming it: the same product to rounding
+    X = rng.normal(0.0, 1.0, (5, 3 * M, 3 * M))
+    applied = project_rows(*registration_factors(centres, mask), mask, X)
+    assert np.abs(applied - want @ X).max() < 1e-12 * np.abs(X).max()
 
 
 def test_the_intrinsics_verdict_is_the_eigenvalues() -> None:

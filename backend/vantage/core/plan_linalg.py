@@ -201,6 +201,24 @@ def registration_projection(centres: F64, mask: F64) -> F64:
     columns are orthogonal to one another (the a_k diagonalise Σ (|q|²I − q·qᵀ)) and to the translations'
     (Σ q = 0) —, so its pseudo-inverse (cut-off 1e-10 of its largest entry, as `numpy.linalg.pinv`'s) is the
     reciprocal of its diagonal: P = I − Σ_k r_k·r_kᵀ/‖r_k‖² − (the visible stops' mean, per axis)."""
+    return projection_from_factors(*registration_factors(centres, mask), mask)
+
+
+def projection_from_factors(scaled: F64, inv_n: F64, mask: F64) -> F64:
+    """`registration_projection`'s P (C, 3M, 3M) from its factors (`registration_factors`); `mask` (C, M)."""
+    C, M = mask.shape
+    P: F64 = np.eye(3 * M) - scaled @ np.swapaxes(scaled, -1, -2)
+    mean = (mask[:, :, None] * mask[:, None, :]) * inv_n[:, None, None]    # (C, M, M): the translations' part
+    blocks = P.reshape(C, M, 3, M, 3)
+    for k in range(3):
+        blocks[:, :, k, :, k] -= mean
+    return P
+
+
+def registration_factors(centres: F64, mask: F64) -> tuple[F64, F64]:
+    """`registration_projection`'s P = I − scaled·scaledᵀ − (the visible stops' mean, per axis, weighted `inv_n`) as
+    its factors: `scaled` (C, 3M, 3) the rotations' columns r_k/‖r_k‖ (zero where cut off), `inv_n` (C,) 1/n_vis
+    (0 where cut off); arguments as `registration_projection`."""
     C, M = mask.shape
     n_vis = mask.sum(axis=1, keepdims=True)
     q = centres - (centres * mask[..., None]).sum(axis=1, keepdims=True) / np.maximum(n_vis, 1)[..., None]
@@ -216,10 +234,17 @@ def registration_projection(centres: F64, mask: F64) -> F64:
     with np.errstate(divide="ignore"):
         inv_d = np.where(d > cutoff[:, None], 1.0 / d, 0.0)
         inv_n = np.where(n > cutoff, 1.0 / n, 0.0)
-    scaled = rot * np.sqrt(inv_d)[:, None, :]
-    P: F64 = np.eye(3 * M) - scaled @ np.swapaxes(scaled, -1, -2)
-    mean = (mask[:, :, None] * mask[:, None, :]) * inv_n[:, None, None]    # (C, M, M): the translations' part
-    blocks = P.reshape(C, M, 3, M, 3)
-    for k in range(3):
-        blocks[:, :, k, :, k] -= mean
-    return P
+    scaled: F64 = rot * np.sqrt(inv_d)[:, None, :]
+    return scaled, inv_n
+
+
+def project_rows(scaled: F64, inv_n: F64, mask: F64, X: F64) -> F64:
+    """P·X (C, 3M, n), any unit (X's), for the registration's projection P given by its factors
+    (`registration_factors`) without forming P: X − scaled·(scaledᵀ·X) − each visible stop's rows less the visible
+    stops' mean rows per axis (weighted `inv_n`); `mask` (C, M). Equal to `registration_projection(…) @ X` to
+    rounding, at ≈ a fifth of the products (rank 3 and a mean instead of a dense 3M × 3M product)."""
+    C, M = mask.shape
+    out: F64 = X - scaled @ (np.swapaxes(scaled, -1, -2) @ X)
+    sums = np.einsum("cm,cmkj->ckj", mask, X.reshape(C, M, 3, -1))      # (C, 3, n): per axis, over visible stops
+    out.reshape(C, M, 3, -1)[...] -= (mask * inv_n[:, None])[:, :, None, None] * sums[:, None]
+    return out

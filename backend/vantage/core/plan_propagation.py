@@ -29,7 +29,13 @@ from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
 from vantage.core.plan_jacobian import project as project
 from vantage.core.plan_jacobian import residual_jacobian as residual_jacobian
 from vantage.core.plan_linalg import _THREADED_PRODUCT as _THREADED_PRODUCT
-from vantage.core.plan_linalg import eliminate_poses, inverse_and_condition, symmetric_eigenvalues_3x3
+from vantage.core.plan_linalg import (
+    eliminate_poses,
+    inverse_and_condition,
+    project_rows,
+    registration_factors,
+    symmetric_eigenvalues_3x3,
+)
 from vantage.core.plan_linalg import registration_projection as registration_projection
 from vantage.core.plan_linalg import single_threaded_product as single_threaded_product
 from vantage.core.plan_linalg import skew as skew
@@ -276,12 +282,17 @@ def residual_root(Sigma: F64, P: F64, mask: F64) -> F64:
     its Cholesky factor (unique, so the root follows Σ continuously — no eigenvector choice within
     near-equal eigenvalues), `P` (C, 3M, 3M) the registration's projection (`registration_projection`),
     `mask` (C, M) 1 for the visible stops. The residuals r = P·L·z, z ~ N(0, I), have covariance P·Σ·Pᵀ."""
+    root: F64 = P @ _centres_root(Sigma, mask)
+    return root
+
+
+def _centres_root(Sigma: F64, mask: F64) -> F64:
+    """L (C, 3M, 3M), L·Lᵀ = Σ symmetrised, the stops not visible a unit placeholder (`residual_root`)."""
     S = Sigma + np.swapaxes(Sigma, -1, -2)
     S *= 0.5
     idx = np.arange(S.shape[-1])
     S[:, idx, idx] += np.repeat(mask == 0.0, 3, axis=1)
-    root: F64 = P @ _cholesky(S)
-    return root
+    return _cholesky(S)
 
 
 def _error_statistics(root: F64, mask: F64) -> dict[str, F64]:
@@ -380,6 +391,17 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
     the visible board centres in the ref frame with the tracker noise, zero rows for the other stops; P
     (C, 3M, 3M) the registration's projection, so the residuals' covariance is P·Σ·Pᵀ; `mask` (C, M) 1 for
     the visible stops; `cond` (C,) as `propagate`)."""
+    Sigma, centres, mask, cond = _centres_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
+                                                tracker_noise_mm, intrinsics, pooled_information,
+                                                intrinsics_covariance)
+    return Sigma, registration_projection(centres, mask), mask, cond
+
+
+def _centres_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
+                   sigma_px: float, tracker_noise_mm: float, intrinsics: bool, pooled_information: F64 | None,
+                   intrinsics_covariance: F64 | None) -> tuple[F64, F64, F64, F64]:
+    """`residual_model` with the registered centres (C, M, 3) mm in the ref frame in place of P (Σ, centres, mask,
+    cond): `propagate` applies the projection by its factors instead of forming it."""
     M = visible.shape[1]
     mask = visible.astype(np.float64)
     Sigma, cond, centre_cam = _pose_covariances(normal, visible, R, centre_board, ref_from_cam, intrinsics,
@@ -392,7 +414,7 @@ def residual_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
         Sigma *= m3[:, :, None] * m3[:, None, :]
     # the registration's residual: translation cancels in the centred centres
     centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
-    return Sigma, registration_projection(centres, mask), mask, cond
+    return Sigma, centres, mask, cond
 
 
 def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_board: F64, ref_from_cam: F64,
@@ -411,7 +433,9 @@ def propagate(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, centre_bo
     corner variance: the intrinsics' covariance to use in place of the inverse of that information (the
     unweighted solve's under σ per view, `corner_noise.sandwich_covariance`; None: the inverse).
     """
-    Sigma, P, mask, cond = residual_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
-                                          tracker_noise_mm, intrinsics, pooled_information, intrinsics_covariance)
-    root = residual_root(Sigma, P, mask)
+    Sigma, centres, mask, cond = _centres_model(normal, visible, R, t, centre_board, ref_from_cam, sigma_px,
+                                                tracker_noise_mm, intrinsics, pooled_information,
+                                                intrinsics_covariance)
+    # the residual root P·L (`residual_root`) with P applied by its rank-3 and mean factors, not formed
+    root = project_rows(*registration_factors(centres, mask), mask, _centres_root(Sigma, mask))
     return {**_error_statistics(root, mask), **band(root, mask), "cond": cond}
