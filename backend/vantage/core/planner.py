@@ -201,8 +201,9 @@ def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: ND
     and `value` (C, M) of `plan_propagation.survey`, `stats` the (C,) arrays of `propagate` (NaN where
     not predicted)."""
     visible = code < 0
-    n_visible = visible.sum(axis=1)
-    usable = n_visible >= limits.min_stops
+    n_visible_array = visible.sum(axis=1)
+    n_visible = n_visible_array.tolist()                                 # Python ints and bools: no numpy scalars
+    usable = (n_visible_array >= limits.min_stops).tolist()              # per candidate in the loop below
     limit_of = {"frame": limits.margin_px, "oblique": limits.max_obliquity_deg, "small": limits.min_square_px}
     ids = list(cell.stop_ids)
     positions = world_from_cam[:, :3, 3].tolist()
@@ -212,14 +213,14 @@ def _predictions(cell: Cell, candidates: Sequence[Candidate], world_from_cam: ND
     out = []
     for c, cand in enumerate(candidates):
         reasons = []
-        partial = int(n_visible[c]) < len(ids)
+        partial = n_visible[c] < len(ids)
         for k, kind in enumerate(prop.PROBLEMS if partial else ()):
             failing = np.flatnonzero(code[c] == k)
             if len(failing):
                 stops = [ids[i] for i in failing]
                 reasons.append(f"stop{'s' if len(stops) > 1 else ''} {', '.join(stops)}: "
                                + problem_text(kind, value[c, failing].tolist(), limit_of.get(kind)))
-        base = dict(position_mm=positions[c], d_mm=cand.d_mm, label=cand.label, visible_stops=int(n_visible[c]),
+        base = dict(position_mm=positions[c], d_mm=cand.d_mm, label=cand.label, visible_stops=n_visible[c],
                     visible_stop_ids=[ids[i] for i in np.flatnonzero(visible[c])] if partial else list(ids),
                     delta_y_mean_mm=delta_y_mean[c], delta_y_sum_mm=delta_y_sum[c])
         if not usable[c]:
