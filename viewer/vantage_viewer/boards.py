@@ -17,8 +17,9 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
+from vantage_viewer.columns import batches, columns
 from vantage_viewer.geometry import board_parts, stacked_poses, transform_points
-from vantage_viewer.palette import packed, radii
+from vantage_viewer.palette import packed, packed_rows, radii
 from vantage_viewer.reader import LocationData, ViewData
 
 TIMELINE = "stop"
@@ -53,26 +54,35 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
     nv = len(mesh.vertex_positions)
     radius = 0.08 * board.square_mm
     path = f"{base}/boards"
-    rec.log(path, rr.Points3D(transform_points(rs, ts, parts.centre[None])[:, 0], radii=radii(1.5 * radius),
-                              colors=packed(color), labels=[v.stop for v in posed], show_labels=False),
-            rr.AnyValues(stop_id=[v.stop for v in posed], cam_from_board_R=rs.reshape(-1),
-                         cam_from_board_t_mm=ts.reshape(-1)), static=True)
+    stop_ids = [v.stop for v in posed]
+    colors = packed(color)
+    rec.log(path, [*batches(rr.Points3D, positions=transform_points(rs, ts, parts.centre[None])[:, 0],
+                            radii=radii(1.5 * radius), colors=colors, labels=stop_ids, show_labels=[False]),
+                   *rr.AnyValues(stop_id=stop_ids, cam_from_board_R=rs.reshape(-1),
+                                 cam_from_board_t_mm=ts.reshape(-1)).as_component_batches()], static=True)
     triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
-    rec.log(f"{path}/mesh", rr.Mesh3D(vertex_positions=transform_points(rs, ts, mesh.vertex_positions).reshape(-1, 3),
-                                      triangle_indices=triangles.reshape(-1, 3),
-                                      vertex_colors=np.tile(mesh.vertex_colors, (n, 1))), static=True)
-    # rerun's LineStrip3DArrayLike omits the (strips, points, 3) array LineStrips3D takes
-    rec.log(f"{path}/outline", rr.LineStrips3D(transform_points(rs, ts, mesh.outline), colors=packed(color),  # type: ignore[arg-type]
-                                               radii=radii(0.5 * radius)), static=True)
-    rec.log(f"{path}/corners", rr.Points3D(transform_points(rs, ts, parts.corners).reshape(-1, 3), radii=radii(radius),
-                                           colors=packed(color), labels=list(CORNER_LABELS) * n, show_labels=False),
-            static=True)
+    rec.log(f"{path}/mesh", batches(rr.Mesh3D, vertex_positions=transform_points(rs, ts, mesh.vertex_positions),
+                                    triangle_indices=triangles,
+                                    vertex_colors=np.tile(_vertex_colors(board), n)), static=True)
+    rec.log(f"{path}/outline", batches(rr.LineStrips3D, strips=transform_points(rs, ts, mesh.outline), colors=colors,
+                                       radii=radii(0.5 * radius)), static=True)
+    rec.log(f"{path}/corners", batches(rr.Points3D, positions=transform_points(rs, ts, parts.corners),
+                                       radii=radii(radius), colors=colors, labels=list(CORNER_LABELS) * n,
+                                       show_labels=[False]), static=True)
+
+
+@functools.lru_cache(maxsize=16)
+def _vertex_colors(board: Board) -> NDArray[np.uint32]:
+    """The board mesh's vertex colours, packed (computed once per board)."""
+    return packed_rows(board_parts(board).mesh.vertex_colors)
 
 
 def send_board_poses(rec: rr.RecordingStream, path: str, seq: Sequence[int], views: Sequence[ViewData]) -> None:
     """Transform3D cam_from_board of posed `views` at stop indices `seq`, one column send."""
     rs, ts = stacked_poses(views)
-    rec.send_columns(path, indexes=stop_column(seq), columns=rr.Transform3D.columns(translation=ts, mat3x3=rs))
+    # Transform3D's matrix is stored column-major: each rotation's transpose, flat
+    rec.send_columns(path, indexes=stop_column(seq), columns=columns(rr.Transform3D, translation=ts,
+                                                                     mat3x3=np.transpose(rs, (0, 2, 1))))
 
 
 def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: Sequence[int] | None,
@@ -82,8 +92,8 @@ def send_board_geometry(rec: rr.RecordingStream, board: Board, path: str, seq: S
     None the one row of `visible` is static."""
     rgb = (int(color[0]), int(color[1]), int(color[2]))
     key = None if seq is None else tuple(int(k) for k in seq)
-    for name, index, columns in board_geometry_columns(board, key, tuple(bool(v) for v in visible), rgb):
-        rec.send_columns(f"{path}/{name}", indexes=index, columns=columns)
+    for name, index, kind in board_geometry_columns(board, key, tuple(bool(v) for v in visible), rgb):
+        rec.send_columns(f"{path}/{name}", indexes=index, columns=kind)
 
 
 @functools.lru_cache(maxsize=64)

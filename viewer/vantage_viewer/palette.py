@@ -27,3 +27,9 @@ def radii(*values: float) -> NDArray[np.float32]:
     """Radii (scene units: mm in 3D, px in 2D) as the float32 array rerun stores: a Python list costs it a type
     inference per call (≈ 3 × the time of the whole archetype for one-element batches)."""
     return np.array(values, dtype=np.float32)
+
+
+def packed_rows(colors: NDArray[np.uint8]) -> NDArray[np.uint32]:
+    """RGB rows (n, 3) uint8 as n opaque 0xRRGGBBAA values (what rerun makes of them)."""
+    c = np.asarray(colors, dtype=np.uint32).reshape(-1, 3)
+    return ((c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | 0xFF).astype(np.uint32, copy=False)

@@ -61,9 +61,9 @@ from vantage_viewer.boards import (
     log_boards,
     send_board_geometry,
     send_current_board,
-    split_rows,
     stop_column,
 )
+from vantage_viewer.columns import batches, columns
 from vantage_viewer.geometry import (
     FRUSTUM_PATH,
     Placement,
@@ -191,20 +191,28 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
     """The location's frame (Transform3D world_from_cam when placed, with its exact float64 copy as AnyValues
     world_from_cam_R (9,) row-major and world_from_cam_t_mm (3,)), its label at the optical centre (drawn if
     `show_label`, else shown on hover) and its pinhole frustum."""
-    label = rr.Points3D(np.zeros((1, 3)), radii=radii(3.0), colors=packed(color), labels=[camera_label(loc)],
-                        show_labels=show_label)
+    label = batches(rr.Points3D, positions=np.zeros((1, 3)), radii=radii(3.0), colors=packed(color),
+                    labels=[camera_label(loc)], show_labels=[show_label])
     if world_from_cam is not None:
         r, t = world_from_cam
-        rec.log(base, rr.Transform3D(translation=t, mat3x3=r), label, camera_properties(
-            loc, world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
-            world_from_cam_t_mm=np.asarray(t, dtype=np.float64)), static=True)
+        # Transform3D's matrix is stored column-major: the rotation's transpose, flat
+        rec.log(base, [*batches(rr.Transform3D, translation=t, mat3x3=np.transpose(r)), *label,
+                       *camera_properties(loc, world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
+                                          world_from_cam_t_mm=np.asarray(t, dtype=np.float64)).as_component_batches()],
+                static=True)
     else:
-        rec.log(base, label, camera_properties(loc), static=True)
+        rec.log(base, [*label, *camera_properties(loc).as_component_batches()], static=True)
     if loc.camera is not None:
         cam = loc.camera
-        pinhole = rr.Pinhole(image_from_camera=cam.K, resolution=np.array(cam.image_size, dtype=np.float32),
-                             camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=image_plane_mm(loc), color=color)
-        rec.log(f"{base}/camera", pinhole, static=True)
+        rec.log(f"{base}/camera", batches(
+            rr.Pinhole, image_from_camera=np.transpose(cam.K), resolution=np.array(cam.image_size, dtype=np.float32),
+            camera_xyz=_rdf(), image_plane_distance=[image_plane_mm(loc)], color=packed(color)), static=True)
+
+
+@functools.cache
+def _rdf() -> Any:
+    """The OpenCV camera frame (x right, y down, z forward) as rerun's ViewCoordinates array."""
+    return rr.components.ViewCoordinatesBatch(rr.ViewCoordinates.RDF).as_arrow_array()
 
 
 def _gather_images(views: Sequence[ViewData | None]) -> tuple[Blobs, list[str], NDArray[np.int64]]:
@@ -238,9 +246,9 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
     views = [v for _, v in rows]
     n = len(views)
     images, media, has_image = _gather_images(views)
-    per_image = {"EncodedImage:blob": has_image, "EncodedImage:media_type": has_image}
-    rec.send_columns(f"{cam}/image", indexes=index, columns=split_rows(rr.EncodedImage.columns(
-        blob=images.array(), media_type=media, draw_order=np.zeros(n, np.float32)), per_image))
+    per_image = {"blob": has_image, "media_type": has_image}
+    rec.send_columns(f"{cam}/image", indexes=index, columns=columns(
+        rr.EncodedImage, per_image, blob=images.array(), media_type=media, draw_order=np.zeros(n, np.float32)))
     if undistort is not None and loc.camera is not None:
         K, dist, jpegs = loc.camera.K, loc.camera.dist, Blobs()
         shown = [v for v, has in zip(views, has_image, strict=True) if has and v is not None]
@@ -248,18 +256,17 @@ def send_view_images(rec: rr.RecordingStream, base: str, loc: LocationData,
             # A stored image is named by its SHA-256, the cache's key: read off the name, not hashed again.
             undistort.add_to(jpegs, functools.partial(images.blob, j), K, dist,
                              None if v.image_path is None else stored_sha256(v.image_path))
-        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=split_rows(rr.EncodedImage.columns(
-            blob=jpegs.array(), media_type=["image/jpeg"] * len(jpegs), draw_order=np.zeros(n, np.float32)),
-            per_image))
+        rec.send_columns(f"{cam}/undistorted", indexes=index, columns=columns(
+            rr.EncodedImage, per_image, blob=jpegs.array(), media_type=["image/jpeg"] * len(jpegs),
+            draw_order=np.zeros(n, np.float32)))
     detected = [v.corners_px if v is not None and v.corners_px is not None else np.zeros((0, 2)) for v in views]
     reprojected = [v.corners_px + v.residuals_px if v is not None and v.corners_px is not None
                    and v.residuals_px is not None else np.zeros((0, 2)) for v in views]
     for name, points, color, radius, order in (("detected", detected, DETECTED, 2.0, 2.0),
                                                 ("reprojected", reprojected, REPROJECTED, 1.5, 3.0)):
-        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=split_rows(rr.Points2D.columns(
-            positions=np.concatenate(points).reshape(-1, 2), colors=packed(color, n),
-            radii=np.full(n, radius, np.float32), draw_order=np.full(n, order, np.float32)),
-            {"Points2D:positions": [len(p) for p in points]}))
+        rec.send_columns(f"{cam}/corners/{name}", indexes=index, columns=columns(
+            rr.Points2D, {"positions": [len(p) for p in points]}, positions=np.concatenate(points).reshape(-1, 2),
+            colors=packed(color, n), radii=np.full(n, radius, np.float32), draw_order=np.full(n, order, np.float32)))
 
 
 def send_images(rec: rr.RecordingStream, base: str, loc: LocationData, stops: dict[str, int],
@@ -278,11 +285,11 @@ def log_metrics(rec: rr.RecordingStream, loc: LocationData, stops: dict[str, int
                          ("delta_y_mm", [(v.stop, v.delta_y_mm) for v in loc.posed_views()])):
         pairs = [(stops[s], float(x)) for s, x in values if x is not None]
         path = f"metrics/{name}/{loc.label}"
-        rec.log(path, rr.SeriesLines(colors=packed(color), names=[loc.label]), rr.SeriesPoints(colors=packed(color)),
-                static=True)
+        rec.log(path, [*batches(rr.SeriesLines, colors=packed(color), names=[loc.label]),
+                       *batches(rr.SeriesPoints, colors=packed(color))], static=True)
         if pairs:
             seq, val = zip(*pairs, strict=True)
-            rec.send_columns(path, indexes=stop_column(seq), columns=rr.Scalars.columns(scalars=np.array(val)))
+            rec.send_columns(path, indexes=stop_column(seq), columns=columns(rr.Scalars, scalars=np.array(val)))
 
 
 def tracker_centres(board: Board, loc: LocationData, tracker: dict[str, NDArray[np.float64]]
@@ -341,11 +348,11 @@ def log_pattern_centric(rec: rr.RecordingStream, session: SessionData) -> None:
         t_bc = -np.einsum("nij,nj->ni", r_bc, t_cb)
         corners = transform_points(r_bc, t_bc, frustum_points(loc.camera.K, *loc.camera.image_size,
                                                               depth))
-        rec.log(f"pattern/{loc.label}/frustums", rr.LineStrips3D(corners[:, FRUSTUM_PATH], colors=packed(color),  # type: ignore[arg-type]
-                                                                 radii=radii(0.004 * depth)), static=True)
-        rec.log(f"pattern/{loc.label}/centres", rr.Points3D(t_bc, colors=packed(color), radii=radii(0.02 * depth),
-                                                            labels=[v.stop for v in posed], show_labels=False),
-                static=True)
+        rec.log(f"pattern/{loc.label}/frustums", batches(rr.LineStrips3D, strips=corners[:, FRUSTUM_PATH],
+                                                         colors=packed(color), radii=radii(0.004 * depth)), static=True)
+        rec.log(f"pattern/{loc.label}/centres", batches(rr.Points3D, positions=t_bc, colors=packed(color),
+                                                        radii=radii(0.02 * depth), labels=[v.stop for v in posed],
+                                                        show_labels=[False]), static=True)
 
 
 def log_location(rec: rr.RecordingStream, session: SessionData, placement: Placement, index: int, *,
