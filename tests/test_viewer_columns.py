@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from vantage_viewer.columns import batches, columns
+from vantage_viewer.columns import any_values, batches, columns
 from vantage_viewer.palette import packed, packed_rows, radii
 
 RNG = np.random.default_rng(6)
@@ -81,3 +81,9 @@ def test_columns_equal_the_archetypes_columns() -> None:
     assert_same(ours, theirs)
     ours = columns(rr.Scalars, scalars=np.array([0.1, -2.5, np.nan]))
     assert_same(ours, list(rr.Scalars.columns(scalars=np.array([0.1, -2.5, np.nan]))))
+
+
+def test_any_values_equal_rerun_any_values() -> None:
+    values = {"stop_id": ["01", "02", "10"], "cam_from_board_R": ROTATIONS[:3].reshape(-1),
+              "d_mm": np.array([1250.5], dtype=np.float64)}
+    assert_same(any_values(**values), rr.AnyValues(**values).as_component_batches())

@@ -17,7 +17,7 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from vantage.core.board import Board
-from vantage_viewer.columns import batches, columns
+from vantage_viewer.columns import any_values, batches, columns
 from vantage_viewer.geometry import board_parts, stacked_poses, transform_points
 from vantage_viewer.palette import packed, packed_rows, radii
 from vantage_viewer.reader import LocationData, ViewData
@@ -58,8 +58,8 @@ def log_boards(rec: rr.RecordingStream, board: Board, base: str, views: Sequence
     colors = packed(color)
     rec.log(path, [*batches(rr.Points3D, positions=transform_points(rs, ts, parts.centre[None])[:, 0],
                             radii=radii(1.5 * radius), colors=colors, labels=stop_ids, show_labels=[False]),
-                   *rr.AnyValues(stop_id=stop_ids, cam_from_board_R=rs.reshape(-1),
-                                 cam_from_board_t_mm=ts.reshape(-1)).as_component_batches()], static=True)
+                   *any_values(stop_id=stop_ids, cam_from_board_R=rs.reshape(-1), cam_from_board_t_mm=ts.reshape(-1))],
+            static=True)
     triangles = mesh.triangle_indices[None] + (nv * np.arange(n, dtype=np.uint32))[:, None, None]
     rec.log(f"{path}/mesh", batches(rr.Mesh3D, vertex_positions=transform_points(rs, ts, mesh.vertex_positions),
                                     triangle_indices=triangles,

@@ -64,6 +64,14 @@ class Batch(rr.DescribedComponentBatch):
         self._array = to_arrow(values, dtype)
         self._batch = self
 
+    @classmethod
+    def any_value(cls, name: str, values: NDArray[Any] | Sequence[str]) -> Batch:
+        """A component of `rr.AnyValues` (no archetype, no component type): `values` as `pa.array` makes them
+        (numpy arrays keep their type, a list of str is text), as AnyValues does."""
+        batch = cls.__new__(cls)
+        batch._descriptor, batch._array, batch._batch = _any_descriptor(name), pa.array(values), batch
+        return batch
+
     def component_descriptor(self) -> Any:
         return self._descriptor
 
@@ -75,6 +83,16 @@ class Batch(rr.DescribedComponentBatch):
         if lengths is None:
             return rr.ComponentColumn(self._descriptor, self, offsets=np.arange(len(self._array) + 1, dtype=np.int32))
         return rr.ComponentColumn(self._descriptor, self, lengths=lengths)
+
+
+@functools.cache
+def _any_descriptor(name: str) -> Any:
+    return rr.ComponentDescriptor(name)
+
+
+def any_values(**values: NDArray[Any] | Sequence[str]) -> list[Batch]:
+    """`rr.AnyValues(**values)` as batches (the values typed already: float64 arrays, lists of str)."""
+    return [Batch.any_value(name, v) for name, v in values.items()]
 
 
 @functools.cache

@@ -63,7 +63,7 @@ from vantage_viewer.boards import (
     send_current_board,
     stop_column,
 )
-from vantage_viewer.columns import batches, columns
+from vantage_viewer.columns import Batch, any_values, batches, columns
 from vantage_viewer.geometry import (
     FRUSTUM_PATH,
     Placement,
@@ -174,16 +174,16 @@ def camera_figures(loc: LocationData) -> str:
     return f"ΔY (mean) {dy}, error {err}, RMS {rms}"
 
 
-def camera_properties(loc: LocationData, **more: NDArray[np.float64]) -> rr.AnyValues:
+def camera_properties(loc: LocationData, **more: NDArray[np.float64]) -> list[Batch]:
     """A location's figures as properties of its camera entity (shown when the camera is selected): d (mm),
     ΔY mean (mm), overall detection error (mm), reprojection RMS (px); unknown ones are left out. `more`: other
-    float64 properties of the entity, in the same batch."""
+    float64 properties of the entity, in the same batch. `rr.AnyValues` of them (`columns.any_values`)."""
     figures = {"d_mm": loc.d_mm, "delta_y_mean_mm": loc.delta_y_mean_mm, "overall_error_mm": loc.overall_error_mm,
                "rms_px": loc.rms_px}
     # float64 arrays of one value: what rerun stores for a float, without its per-value type inference
     arrays: dict[str, Any] = {**more, **{k: np.array([v], dtype=np.float64) for k, v in figures.items()
                                          if v is not None}}
-    return rr.AnyValues(**arrays)
+    return any_values(**arrays)
 
 
 def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from_cam: Rigid | None,
@@ -198,10 +198,9 @@ def log_camera(rec: rr.RecordingStream, loc: LocationData, base: str, world_from
         # Transform3D's matrix is stored column-major: the rotation's transpose, flat
         rec.log(base, [*batches(rr.Transform3D, translation=t, mat3x3=np.transpose(r)), *label,
                        *camera_properties(loc, world_from_cam_R=np.asarray(r, dtype=np.float64).ravel(),
-                                          world_from_cam_t_mm=np.asarray(t, dtype=np.float64)).as_component_batches()],
-                static=True)
+                                          world_from_cam_t_mm=np.asarray(t, dtype=np.float64))], static=True)
     else:
-        rec.log(base, [*label, *camera_properties(loc).as_component_batches()], static=True)
+        rec.log(base, [*label, *camera_properties(loc)], static=True)
     if loc.camera is not None:
         cam = loc.camera
         rec.log(f"{base}/camera", batches(
