@@ -17,7 +17,7 @@ Mat3 = NDArray[np.float64]
 def matrix_from_rvec(rvec: ArrayLike) -> Mat3:
     """3×3 rotation from a Rodrigues vector `rvec` (3,), radians (axis × angle)."""
     r = np.asarray(rvec, dtype=np.float64).reshape(3)
-    if not np.all(np.isfinite(r)):
+    if not np.isfinite(r).all():  # the method, not np.all: its Python wrapper was half the call (600 a recording)
         raise InvalidInputError(f"rvec must be finite, got {r.tolist()}")
     return cv2.Rodrigues(r)[0].astype(np.float64, copy=False)
 
