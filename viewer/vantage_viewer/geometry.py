@@ -112,11 +112,11 @@ class Placement:
     shared: dict[str, MeanTransform] = field(default_factory=dict)
 
 
-def _shared_stop_transform(ref: LocationData, other: LocationData) -> MeanTransform | None:
-    """ref_cam_from_cam from the board poses both saw: mean over common stops of
-    ref_cam_from_board · inv(cam_from_board). None if they share no stop."""
-    ref_poses = {v.stop: v.cam_from_board_rt for v in ref.posed_views()}
-    common = [v for v in other.posed_views() if v.stop in ref_poses]
+def _shared_stop_transform(ref_posed: Sequence[ViewData], other_posed: Sequence[ViewData]) -> MeanTransform | None:
+    """ref_cam_from_cam from the board poses both saw (the two locations' posed views): mean over common stops
+    of ref_cam_from_board · inv(cam_from_board). None if they share no stop."""
+    ref_poses = {v.stop: v.cam_from_board_rt for v in ref_posed}
+    common = [v for v in other_posed if v.stop in ref_poses]
     if not common:
         return None
     r_ref = np.array([ref_poses[v.stop][0] for v in common])
@@ -139,6 +139,7 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
     over the common stops (`mean_transform`). A location sharing no stop with any placed one is unplaced.
     """
     registered = [loc for loc in locations if loc.registration is not None]
+    posed = {id(loc): loc.posed_views() for loc in locations}  # each location's posed views, listed once
     placed: dict[str, Rigid] = {}
     how: dict[str, str] = {}
     if registered:
@@ -152,8 +153,8 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
                               f"over {len(reg.stops)} stops)")
     else:
         world = "camera"
-        candidates = [loc for loc in locations if loc.is_reference and loc.posed_views()]
-        candidates += [loc for loc in locations if loc.posed_views() and loc not in candidates]
+        candidates = [loc for loc in locations if loc.is_reference and posed[id(loc)]]
+        candidates += [loc for loc in locations if posed[id(loc)] and loc not in candidates]
         if not candidates:
             return Placement("camera", "none", unplaced={loc.label: "no solved board pose" for loc in locations})
         root = candidates[0]
@@ -162,15 +163,15 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
         how[root.label] = "defines the world frame" + ("" if root.is_reference else " (the reference has no poses)")
     shared: dict[str, MeanTransform] = {}
     by_label = {loc.label: loc for loc in locations}
-    posed_stops = {loc.label: {v.stop for v in loc.posed_views()} for loc in locations}
+    posed_stops = {loc.label: {v.stop for v in posed[id(loc)]} for loc in locations}
     reference_first = sorted(locations, key=lambda loc: not loc.is_reference)
     progress = True
     while progress:
         progress = False
         for loc in locations:
-            if loc.label in placed or not loc.posed_views():
+            if loc.label in placed or not posed[id(loc)]:
                 continue
-            own = {v.stop for v in loc.posed_views()}
+            own = {v.stop for v in posed[id(loc)]}
             best: tuple[LocationData, int] | None = None  # count the shared stops first, average once
             for anchor in reference_first:
                 if anchor.label not in placed:
@@ -181,7 +182,7 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
             if best is None:
                 continue
             anchor = best[0]
-            mean = _shared_stop_transform(by_label[anchor.label], loc)
+            mean = _shared_stop_transform(posed[id(by_label[anchor.label])], posed[id(loc)])
             assert mean is not None
             placed[loc.label] = compose(placed[anchor.label], mean.transform)
             shared[loc.label] = mean
@@ -191,7 +192,7 @@ def place_locations(locations: Sequence[LocationData]) -> Placement:
     unplaced = {}
     for loc in locations:
         if loc.label not in placed:
-            unplaced[loc.label] = ("no solved board pose" if not loc.posed_views()
+            unplaced[loc.label] = ("no solved board pose" if not posed[id(loc)]
                                    else "no registration and no stop in common with a placed location")
     return Placement(world, world_label, placed, how, unplaced, shared)
 
