@@ -3,6 +3,9 @@ for every kind of component the scene sends through it (a rerun upgrade that cha
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 import rerun as rr
@@ -87,3 +90,15 @@ def test_any_values_equal_rerun_any_values() -> None:
     values = {"stop_id": ["01", "02", "10"], "cam_from_board_R": ROTATIONS[:3].reshape(-1),
               "d_mm": np.array([1250.5], dtype=np.float64)}
     assert_same(any_values(**values), rr.AnyValues(**values).as_component_batches())
+
+
+def test_a_batch_is_freed_without_the_cyclic_collector() -> None:
+    """No reference cycle: hundreds of batches a build would otherwise wait for (and trigger) the collector."""
+    makers = (lambda: batches(rr.Points3D, positions=POINTS)[0], lambda: any_values(d_mm=np.array([1.0]))[0])
+    gc.disable()
+    try:
+        for make in makers:
+            ref = weakref.ref(make())  # the batch's last reference is gone when make() returns
+            assert ref() is None
+    finally:
+        gc.enable()

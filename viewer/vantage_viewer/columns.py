@@ -59,17 +59,20 @@ def to_arrow(values: Any, dtype: Any) -> Any:
 class Batch(rr.DescribedComponentBatch):
     """One component of an archetype with its values (see the module), as `rec.log` takes it."""
 
+    # No reference to itself (DescribedComponentBatch keeps its batch in `_batch`): a cycle would leave every
+    # batch to the cyclic collector, hundreds a build.
+    __slots__ = ("_array",)
+
     def __init__(self, archetype: type, name: str, values: Any) -> None:  # noqa: D107
         self._descriptor, dtype = component(archetype, name)
         self._array = to_arrow(values, dtype)
-        self._batch = self
 
     @classmethod
     def any_value(cls, name: str, values: NDArray[Any] | Sequence[str]) -> Batch:
         """A component of `rr.AnyValues` (no archetype, no component type): `values` as `pa.array` makes them
         (numpy arrays keep their type, a list of str is text), as AnyValues does."""
         batch = cls.__new__(cls)
-        batch._descriptor, batch._array, batch._batch = _any_descriptor(name), pa.array(values), batch
+        batch._descriptor, batch._array = _any_descriptor(name), pa.array(values)
         return batch
 
     def component_descriptor(self) -> Any:
@@ -77,6 +80,9 @@ class Batch(rr.DescribedComponentBatch):
 
     def as_arrow_array(self) -> Any:
         return self._array
+
+    def partition(self, lengths: Any = None) -> rr.ComponentColumn:
+        return self.column(lengths)
 
     def column(self, lengths: Sequence[int] | NDArray[np.int64] | None = None) -> rr.ComponentColumn:
         """The batch as a `send_columns` column: rows of `lengths` values each, one value a row by default."""

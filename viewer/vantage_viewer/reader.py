@@ -170,28 +170,10 @@ def _loads(text: str | None) -> Any:
     return None if text is None else json.loads(text)
 
 
-def _loads_all(texts: Sequence[str | None]) -> list[Any]:
-    """`_loads` of every text, in one `json.loads` of them all as one JSON array (the same parser, so the same
-    values: one call instead of two a view); each text on its own if that array is not valid JSON."""
-    present = [t for t in texts if t is not None]
-    try:
-        values = iter(json.loads("[" + ",".join(present) + "]"))
-    except ValueError:  # a text that is not one JSON value (e.g. "1, 2"): parsed alone, as before
-        return [_loads(t) for t in texts]
-    parsed = [None if t is None else next(values, _END) for t in texts]
-    if next(values, _END) is not _END or any(v is _END for v in parsed):  # texts not one value each ("1, 2")
-        return [_loads(t) for t in texts]
-    return parsed
-
-
-_END = object()
-
-
-def view_data(row: Sequence[Any], data_dir: Path, poses: tuple[Any, Any] | None = None) -> ViewData:
-    """A ViewData from one row of `_VIEW_COLUMNS` (JSON as text; image path joined to `data_dir`); `poses`:
-    its rvec and tvec already parsed (`_loads_all`), else parsed here."""
+def view_data(row: Sequence[Any], data_dir: Path) -> ViewData:
+    """A ViewData from one row of `_VIEW_COLUMNS` (JSON as text; image path joined to `data_dir`)."""
     (_, stop, detected, excluded, reason, rvec, tvec, rms, corners, residuals, dy, path, media) = row
-    rvec, tvec = (_loads(rvec), _loads(tvec)) if poses is None else poses
+    rvec, tvec = _loads(rvec), _loads(tvec)
     return ViewData(
         stop=stop, detected=detected, excluded=excluded, failure_reason=reason, rvec=_array(rvec, (3,)),
         tvec_mm=_array(tvec, (3,)), rms_px=rms, corners_px=None if corners is None else points_from_blob(corners),
@@ -259,12 +241,10 @@ def read_session(db: Session, session_id: int, data_dir: Path) -> SessionData:
                                selectinload(CameraLocation.hand_eye))
                       .order_by(CameraLocation.d_mm, CameraLocation.id)).all()
     views: dict[int, list[ViewData]] = defaultdict(list)
-    view_rows = db.execute(select(*_VIEW_COLUMNS).outerjoin(Image, View.image_id == Image.id)
-                           .join(CameraLocation, View.location_id == CameraLocation.id)
-                           .where(CameraLocation.session_id == s.id)).all()
-    parsed = _loads_all([text for row in view_rows for text in (row[5], row[6])])
-    for i, row in enumerate(view_rows):
-        views[row[0]].append(view_data(row, data_dir, (parsed[2 * i], parsed[2 * i + 1])))
+    for row in db.execute(select(*_VIEW_COLUMNS).outerjoin(Image, View.image_id == Image.id)
+                          .join(CameraLocation, View.location_id == CameraLocation.id)
+                          .where(CameraLocation.session_id == s.id)):
+        views[row[0]].append(view_data(row, data_dir))
     locations = [location_data(loc, views[loc.id]) for loc in rows]
     _add_filter_frames(db, rows, locations, data_dir)
     tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in s.tracker_readings}
