@@ -96,3 +96,18 @@ def test_rvec_from_matrix_keeps_opencv_bits_and_fills_in_its_zeros() -> None:
         else:
             assert np.linalg.norm(rvec_from_matrix(R) - theta * axis) <= 1e-12 * theta
     assert np.array_equal(rvec_from_matrix(np.eye(3)), np.zeros(3))
+
+
+@pytest.mark.parametrize("rotation", ["axis_angle_rad", "axis_angle_deg"])
+def test_a_robot_pose_a_hair_from_the_base_is_exported_with_its_turn(rotation: str) -> None:
+    """robot.csv's axis-angle cells of a flange turned 2e-7 rad from the base's orientation: the turn is written
+    (OpenCV's Rodrigues alone wrote 0, 0, 0), and reading the cells back gives the same matrix."""
+    from vantage.core.robot_pose import rotation_matrix, rotation_values
+
+    r = np.array([1.2e-7, -0.9e-7, 1.5e-7])
+    R = matrix_from_rvec(r)
+    assert not cv2.Rodrigues(R)[0].any()  # the route before
+    cells = np.array(rotation_values(rotation, R))
+    back = np.radians(cells) if rotation == "axis_angle_deg" else cells
+    assert np.allclose(back, r, rtol=1e-9, atol=0.0)
+    assert np.abs(rotation_matrix(rotation, cells) - R).max() <= 1e-15

@@ -28,6 +28,7 @@ from vantage.core.calibration_replicates import ReplicateSolver
 from vantage.core.calibration_types import CalibrationOptions, ViewCorrespondence
 from vantage.core.camera_model import DIST_LENGTH
 from vantage.core.reposing import project_with_jacobian, rotations
+from vantage.core.rotation import rvec_from_matrix
 
 F64 = NDArray[np.float64]
 
@@ -161,7 +162,7 @@ def _solution(theta: F64, R: F64, t: F64, solver: ReplicateSolver, iterations: i
     """The solution at intrinsics theta (fx, fy, cx, cy px, dist…), poses R (n, 3, 3), t (n, 3) mm, with its RMS
     over every corner of the solved (given) image points, px."""
     K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
-    rvecs = np.array([np.asarray(cv2.Rodrigues(Ri)[0], dtype=np.float64).ravel() for Ri in R])
+    rvecs = np.array([rvec_from_matrix(Ri) for Ri in R])
     p_cam = np.einsum("mij,mj->mi", R[solver.owner], solver.obj) + t[solver.owner]
     uv, _ = project_with_jacobian(p_cam[None], K[None], theta[None, 4:])
     rms = float(np.sqrt(np.mean(np.sum((solver.img - uv[0]) ** 2, axis=1))))

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vantage.core.rotation import matrix_from_zyx, zyx_from_matrix
+from vantage.core.rotation import matrix_from_zyx, rvec_from_matrix, zyx_from_matrix
 from vantage.core.tables import METRE_ABS_LIMIT_MM, _number, _read_rows, check_stop, looks_like_metres
 from vantage.errors import InvalidInputError
 
@@ -112,7 +112,7 @@ def rotation_values(rotation: str, R: ArrayLike) -> list[float]:
     _check_rotation_name(rotation)
     m = np.asarray(R, dtype=np.float64).reshape(3, 3)
     if rotation in ("axis_angle_rad", "axis_angle_deg"):
-        r = cv2.Rodrigues(m)[0].ravel()
+        r = rvec_from_matrix(m)  # OpenCV's bits, except a turn under 1e-5 rad, which OpenCV returns as none
         return (np.degrees(r) if rotation == "axis_angle_deg" else r).tolist()
     if rotation in ("quat_wxyz", "quat_xyzw"):
         w, x, y, z = _quat_from_matrix(m)
