@@ -113,7 +113,8 @@ def rotation_values(rotation: str, R: ArrayLike) -> list[float]:
     m = np.asarray(R, dtype=np.float64).reshape(3, 3)
     if rotation in ("axis_angle_rad", "axis_angle_deg"):
         r = rvec_from_matrix(m)  # OpenCV's bits, except a turn under 1e-5 rad, which OpenCV returns as none
-        return (np.degrees(r) if rotation == "axis_angle_deg" else r).tolist()
+        cells: list[float] = (np.degrees(r) if rotation == "axis_angle_deg" else r).tolist()
+        return cells
     if rotation in ("quat_wxyz", "quat_xyzw"):
         w, x, y, z = _quat_from_matrix(m)
         return [w, x, y, z] if rotation == "quat_wxyz" else [x, y, z, w]
