@@ -97,3 +97,33 @@ def test_the_k1k2_solve_started_ahead_gives_the_same_calibration(location, drop,
     assert one.rms_px == two.rms_px
     for a, b in zip(one.views, two.views, strict=True):
         assert np.array_equal(a.rvec, b.rvec) and np.array_equal(a.tvec_mm, b.tvec_mm)
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_replicates_on_the_detection_workers_equal_one_batch_to_the_bit(partial) -> None:
+    """`solve_posed` of the joint model's 20 jackknife replicates in 2 batches on the detection pool's 2 spawned
+    processes returns every K (px), distortion and view pose (R, t mm) exactly as all of them in one batch in
+    this process, in the same order; and so does the jackknife (`resample_calibration`) built from them."""
+    from vantage.services import detection_pool
+
+    sc = corner_sim.scene(4)
+    full = calibrate(_joint_views(partial), sc.model.image_size, OPTIONS)
+    used = {v.name for v in full.views}
+    views = [c for c in full.correspondences if c.name in used]
+    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
+    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    executor = detection_pool.pool(2)
+    one = solver.solve_posed(groups)
+    split = solver.solve_posed(groups, workers=2, executor=executor)
+    assert len(one) == len(split) == len(groups)
+    for a, b in zip(one, split, strict=True):
+        assert a is not None and b is not None
+        assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b, strict=True))
+    seq = resampling.resample_calibration(full)
+    par = resampling.resample_calibration(full, workers=2, executor=executor)
+    assert seq is not None and par is not None
+    assert seq.std == par.std and np.array_equal(seq.K, par.K) and np.array_equal(seq.dist, par.dist)
+    assert seq.R is not None and par.R is not None and seq.t is not None and par.t is not None
+    assert np.array_equal(seq.R, par.R) and np.array_equal(seq.t, par.t)
+    assert detection_pool.running(2) is executor and detection_pool.running(7) is None

@@ -7,8 +7,10 @@ Frames and units: image points px (OpenCV pixel centres), object points board fr
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,6 +62,13 @@ class ReplicateSolver:
         self.theta0 = np.concatenate([[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]], self.dist])
         self.R0 = rotations(self.rvecs)
         self.full = self.normal_blocks(self.theta0[None], self.R0[None], self.tvecs[None])
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What a batch needs in another process (`solve_posed` with an executor): the arrays, not the views
+        (their corners are `obj` and `img` already), only how many there are."""
+        state = dict(self.__dict__)
+        state["views"] = [None] * len(self.views)
+        return state
 
     def _free_map(self) -> NDArray[np.float64]:
         """(4 + m, q) map from the q free intrinsics to (fx, fy, cx, cy, dist…): fixed ones get no column;
@@ -185,7 +194,8 @@ class ReplicateSolver:
         ones leave the batch), so the result is the same to the bit as with one batch."""
         return [None if r is None else (r[0], r[1]) for r in self.solve_posed(groups, workers)]
 
-    def solve_posed(self, groups: Sequence[NDArray[np.int64]], workers: int = 1) -> list[
+    def solve_posed(self, groups: Sequence[NDArray[np.int64]], workers: int = 1,
+                    executor: Executor | None = None) -> list[
             tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]:
         """`solve_all` with every view's pose where the replicate's solve left it: (K, dist, R (n, 3, 3),
         t (n, 3) mm, cam_from_board) or None; R and t NaN for a view whose pose step was singular.
@@ -195,12 +205,20 @@ class ReplicateSolver:
         reduced system nor the cost, so K and dist are those of `solve_all` to the bit. The replicate stops
         when its intrinsics have converged, not its poses: they are a start (`reposing.Reposer.repose`'s
         `start`) about one Gauss–Newton step closer to each view's minimum under the replicate's model than the
-        full-model pose moved to first order."""
+        full-model pose moved to first order.
+
+        With `executor` (a process pool, e.g. the idle detection workers) and `workers` > 1 the batches go to its
+        processes instead of threads: the solver pickled once (its arrays, `__getstate__`) and sent with each
+        batch; a batch's arithmetic is the same there (`_solve_batch_of`)."""
         k = max(1, min(int(workers), len(groups)))
         if k == 1:
             return self._solve_batch(groups)
         bounds = [len(groups) * i // k for i in range(k + 1)]
         batches = [list(groups[bounds[i]:bounds[i + 1]]) for i in range(k)]
+        if executor is not None:
+            blob = pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+            futures = [executor.submit(_solve_batch_of, blob, batch) for batch in batches]
+            return [r for f in futures for r in f.result()]
         with ThreadPoolExecutor(max_workers=k, thread_name_prefix="vantage-replicates") as pool:
             parts = list(pool.map(self._solve_batch, batches))
         return [r for part in parts for r in part]
@@ -277,3 +295,10 @@ class ReplicateSolver:
         """(K, dist) of the views `keep` (indices), or None where Gauss–Newton does not converge."""
         drop = np.setdiff1d(np.arange(len(self.views)), np.asarray(keep, dtype=np.int64))
         return self.solve_all([drop])[0]
+
+
+def _solve_batch_of(blob: bytes, groups: Sequence[NDArray[np.int64]]) -> list[
+        tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None]:
+    """`ReplicateSolver._solve_batch` of the pickled solver `blob` (the picklable task of a process pool)."""
+    solver: ReplicateSolver = pickle.loads(blob)
+    return solver._solve_batch(groups)

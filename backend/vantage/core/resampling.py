@@ -28,6 +28,7 @@ cam_from_board (rvec rad, tvec mm), Δy and ΔY mm (camera y), errors mm.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import cv2
@@ -121,7 +122,8 @@ def _solve(views: Sequence[ViewCorrespondence], image_size: tuple[int, int], opt
 def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
                         options: CalibrationOptions, K: NDArray[np.float64], dist: NDArray[np.float64],
                         max_groups: int = DEFAULT_GROUPS, rvecs: NDArray[np.float64] | None = None,
-                        tvecs: NDArray[np.float64] | None = None, workers: int = 1) -> IntrinsicsReplicates | None:
+                        tvecs: NDArray[np.float64] | None = None, workers: int = 1,
+                        executor: Executor | None = None) -> IntrinsicsReplicates | None:
     """Jackknife of a calibration of `views` (those it used) whose full solution is `K`, `dist` and, when
     given, the poses `rvecs` (n, 3) rad / `tvecs` (n, 3) mm of the views (cam_from_board).
 
@@ -129,7 +131,8 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     warm-started LM where it does not converge, for the rational model and for a skewed K); without them
     OpenCV's, from K and dist (CALIB_USE_INTRINSIC_GUESS | CALIB_USE_LU; `calibrateCamera` takes no pose guess).
     Returns None when fewer than 3 views (a replicate needs 2) or `max_groups` < 2 (resampling off).
-    `workers`: threads the warm-started replicates are split over (the same figures to the bit).
+    `workers`: threads the warm-started replicates are split over (the same figures to the bit); with
+    `executor` (a process pool) the processes of that pool instead (`ReplicateSolver.solve_posed`).
     """
     n = len(views)
     if n < 3 or max_groups < 2:
@@ -141,7 +144,7 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
     if rvecs is not None and tvecs is not None and options.dist_model != "rational" and K[0, 1] == 0:
         solver = ReplicateSolver(views, options, K, dist, rvecs, tvecs)
     groups = jackknife_groups(n, max_groups)
-    warm = solver.solve_posed(groups, workers) if solver is not None else [None] * len(groups)
+    warm = solver.solve_posed(groups, workers, executor) if solver is not None else [None] * len(groups)
     Ks, ds, Rs, ts = [], [], [], []
     for group, solved in zip(groups, warm, strict=True):
         drop = set(group.tolist())
@@ -167,14 +170,16 @@ def resample_intrinsics(views: Sequence[ViewCorrespondence], image_size: tuple[i
 
 
 def resample_calibration(result: CalibrationResult, max_groups: int = DEFAULT_GROUPS,
-                         workers: int = 1) -> IntrinsicsReplicates | None:
+                         workers: int = 1, executor: Executor | None = None) -> IntrinsicsReplicates | None:
     """`resample_intrinsics` of the views `result` used (its exclusions stay out), warm-started from its
-    solution: K, distortion and every view's pose; its replicates on `workers` threads."""
+    solution: K, distortion and every view's pose; its replicates on `workers` threads (or, with `executor`, in
+    `workers` batches on that process pool)."""
     by_name = {c.name: c for c in result.correspondences}
     used = [by_name[v.name] for v in result.views]
     return resample_intrinsics(used, result.image_size, result.options, result.K, result.dist, max_groups,
                                rvecs=np.array([v.rvec for v in result.views]),
-                               tvecs=np.array([v.tvec_mm for v in result.views]), workers=workers)
+                               tvecs=np.array([v.tvec_mm for v in result.views]), workers=workers,
+                               executor=executor)
 
 
 def pose_std(view: ViewCorrespondence, K: NDArray[np.float64], dist: NDArray[np.float64],

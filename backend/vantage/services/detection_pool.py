@@ -110,6 +110,17 @@ def pool(workers: int) -> ProcessPoolExecutor:
         return p
 
 
+def running(workers: int) -> ProcessPoolExecutor | None:
+    """The process-wide pool of `workers` workers if it is running now (made by an earlier `pool(workers)` and
+    not broken or shut down), else None: never starts one. For work that may use the workers while they are
+    idle (the import's tail, after its last detection) but is not worth their spawn."""
+    with _lock:
+        p = _pools.get(workers)
+        if p is None or getattr(p, "_broken", False) or getattr(p, "_shutdown_thread", False):
+            return None
+        return p
+
+
 #: How many owners hold the pools now (`hold` / `release`).
 _holders = 0
 

@@ -34,7 +34,7 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, joint_inputs, pipeline
+from vantage.services import analysis, detection_pool, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -310,8 +310,11 @@ class _JointAhead:
         used = {label: part.seen for label, part in parts.items()}
         views = {label: part.views for label, part in parts.items()}
         resample = opts.resample if opts.intrinsics == "shared" else 0
+        # the jackknife's batches on the detection workers, idle now that every image is detected (one batch a
+        # worker; with one worker, or no pool running, on this process's threads as before)
+        executor = detection_pool.running(workers) if workers > 1 else None
         return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, next(iter(sizes)), opts.options,
-                                     resample, workers))
+                                     resample, workers, executor))
 
     def model(self, outcomes: list[LocationResult]) -> intrinsics_svc.SharedModel | None:
         """The joint model, if the own solves (`outcomes`, session order) used the views it was solved from;

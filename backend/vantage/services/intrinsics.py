@@ -14,7 +14,7 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -116,12 +116,15 @@ def joint_model(board: Board, outcomes: list[LocationResult], options: Calibrati
 
 
 def joint_model_of(board: Board, views: Mapping[str, Sequence[ViewCorrespondence]], image_size: tuple[int, int],
-                   options: CalibrationOptions, resample: int, workers: int = 1) -> SharedModel:
+                   options: CalibrationOptions, resample: int, workers: int = 1,
+                   executor: Executor | None = None) -> SharedModel:
     """`joint_model` of the used views (label → its views' corners px and board points mm, session order) of
     images of `image_size` (w, h) px: what a caller that has the views before the locations' own solves (the
-    import, from its detections) can start at once; the same figures as `joint_model` of those solves."""
+    import, from its detections) can start at once; the same figures as `joint_model` of those solves.
+    `executor`: a process pool whose processes take the jackknife's `workers` batches instead of threads (the
+    import's idle detection workers); the same figures to the bit."""
     result = intr.joint_calibrate(views, image_size, options, board=board, workers=workers)
-    reps = resampling.resample_calibration(result, resample, workers) if resample else None
+    reps = resampling.resample_calibration(result, resample, workers, executor) if resample else None
     n = sum(len(v) for v in views.values())
     return SharedModel(result.camera_model(), dict(result.std), reps,
                        f"joint solve over {n} views of {len(views)} location(s)", result)
