@@ -127,3 +127,28 @@ def test_replicates_on_the_detection_workers_equal_one_batch_to_the_bit(partial)
     assert seq.R is not None and par.R is not None and seq.t is not None and par.t is not None
     assert np.array_equal(seq.R, par.R) and np.array_equal(seq.t, par.t)
     assert detection_pool.running(2) is executor and detection_pool.running(7) is None
+
+
+@pytest.mark.parametrize("mode", ["shared", "per_location"])
+def test_apply_mode_with_sigma_on_the_detection_workers_equals_one_thread_to_the_bit(mode) -> None:
+    """The demo's 6 locations under `mode` with the joint model's `tail_pool` the detection pool's 2 processes (the
+    import's, `import_run._JointAhead`): each σ(ΔY) there gives every location's uncertainty (σ(ΔY) mm, in its
+    key order), camera model and view poses (rad, mm) equal to one thread's without the pool."""
+    from vantage.services import detection_pool
+
+    sc = corner_sim.scene(4)
+    outcomes = _outcomes(sc)
+    resample = resampling.DEFAULT_GROUPS if mode == "shared" else 0
+    ahead = intrinsics_svc.joint_model(sc.board, outcomes, OPTIONS, resample)
+    assert ahead is not None
+    one = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead)
+    ahead.tail_pool = detection_pool.pool(2)
+    two = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead, workers=2)
+    assert [o.label for o in two] == [o.label for o in one]
+    for a, b in zip(one, two, strict=True):
+        assert a.uncertainty == b.uncertainty and list(a.uncertainty) == list(b.uncertainty)
+        assert (a.model.fx, a.model.fy, a.model.cx, a.model.cy, a.model.rms_px) == \
+               (b.model.fx, b.model.fy, b.model.cx, b.model.cy, b.model.rms_px)
+        assert np.array_equal(a.model.dist, b.model.dist)
+        for va, vb in zip(a.views, b.views, strict=True):
+            assert np.array_equal(va.rvec, vb.rvec) and np.array_equal(va.tvec_mm, vb.tvec_mm)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 from collections.abc import Callable, Iterator, Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -278,6 +278,8 @@ class _JointAhead:
 
     used: dict[str, list[tuple[str, np.ndarray]]]
     future: Future[intrinsics_svc.SharedModel]
+    #: The detection workers the jackknife ran on, lent on to the locations' σ(ΔY) (`SharedModel.tail_pool`).
+    executor: Executor | None = None
 
     @staticmethod
     def views_of(loc_in: LocationIn, f: LocationFiles, board: Board,
@@ -314,7 +316,7 @@ class _JointAhead:
         # worker; with one worker, or no pool running, on this process's threads as before)
         executor = detection_pool.running(workers) if workers > 1 else None
         return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, next(iter(sizes)), opts.options,
-                                     resample, workers, executor))
+                                     resample, workers, executor), executor)
 
     def model(self, outcomes: list[LocationResult]) -> intrinsics_svc.SharedModel | None:
         """The joint model, if the own solves (`outcomes`, session order) used the views it was solved from;
@@ -327,7 +329,10 @@ class _JointAhead:
             for label, views in self.used.items())
         if not same or self.future.cancelled() or self.future.exception() is not None:
             return None
-        return self.future.result()
+        shared = self.future.result()
+        if self.executor is not None:
+            shared.tail_pool = self.executor
+        return shared
 
 
 def _check_file_sizes(locations: list[LocationIn], files: dict[str, LocationFiles], outcomes: list[LocationResult],

@@ -14,7 +14,7 @@ results go into `LocationResult.uncertainty` (stored as `camera_location.uncerta
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import BrokenExecutor, Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,9 @@ class SharedModel:
     replicates: resampling.IntrinsicsReplicates | None
     source: str  # "joint solve over N views of K locations", "intrinsics.yml", "intrinsics/ (N images)"
     result: CalibrationResult | None = None
+    #: The import's idle detection workers (a process pool), lent to the σ(ΔY) of the locations under this model
+    #: when `apply_mode` runs on more than one worker; None: its threads (the figures are the same to the bit).
+    tail_pool: Executor | None = field(default=None, repr=False, compare=False)
     _assessed: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
 
     def assessed(self) -> dict[str, Any]:
@@ -191,6 +194,12 @@ def _repose(board: Board, result: LocationResult, shared: SharedModel,
 
 
 def _delta_y_sigma(board: Board, outcome: LocationResult, shared: SharedModel | None) -> dict[str, Any]:
+    return resampling.delta_y_uncertainty(*_delta_y_args(board, outcome, shared)).as_dict()
+
+
+def _delta_y_args(board: Board, outcome: LocationResult, shared: SharedModel | None) -> tuple[Any, ...]:
+    """The arguments of `resampling.delta_y_uncertainty` for `outcome` under `shared` (None: its own model); the
+    shared jackknife's poses cut to the location's views (the rows it reads), so they travel light to a worker."""
     views = used_views(board, outcome)
     by = {v.stop: v for v in outcome.views}
     rv = np.array([by[v.name].rvec for v in views])
@@ -202,7 +211,21 @@ def _delta_y_sigma(board: Board, outcome: LocationResult, shared: SharedModel | 
     else:  # the joint solve names its views label/stop (`core.intrinsics.joint_calibrate`)
         reps, K, dist = shared.replicates, shared.model.K, shared.model.dist
         names = [f"{outcome.label}{intr.SEP}{v.name}" for v in views]
-    return resampling.delta_y_uncertainty(board, views, rv, tv, K, dist, reps, names).as_dict()
+        reps = _replicates_of(reps, names)
+    return board, views, rv, tv, K, dist, reps, names
+
+
+def _replicates_of(reps: resampling.IntrinsicsReplicates | None,
+                   names: list[str]) -> resampling.IntrinsicsReplicates | None:
+    """`reps` with its poses (R, t) only for the views `names` (those rows, in that order: what
+    `resampling.replicate_delta_y_means` takes of them), or `reps` as it is when it lacks poses or one of them."""
+    if reps is None or reps.R is None or reps.t is None or not names:
+        return reps
+    index = {name: i for i, name in enumerate(reps.view_names)}
+    if any(name not in index for name in names):
+        return reps
+    rows = [index[name] for name in names]
+    return replace(reps, R=reps.R[:, rows], t=reps.t[:, rows], view_names=tuple(names))
 
 
 def _shared_verdict(o: LocationResult, shared: SharedModel) -> dict[str, Any]:
@@ -261,14 +284,63 @@ def apply_mode(mode: str, board: Board, outcomes: list[LocationResult], options:
     def one(o: LocationResult) -> LocationResult:
         return _under_mode(mode, board, o, shared) if o.source == "images" else o
 
+    if workers > 1 and len(outcomes) >= 2 and shared is not None and shared.tail_pool is not None:
+        return _on_pool(mode, board, outcomes, shared, shared.tail_pool)
     if workers <= 1 or len(outcomes) < 2:
         return [one(o) for o in outcomes]
     with ThreadPoolExecutor(max_workers=min(workers, len(outcomes)), thread_name_prefix="vantage-modes") as pool:
         return list(pool.map(one, outcomes))  # in order; the first failing location's error is raised
 
 
+def _on_pool(mode: str, board: Board, outcomes: list[LocationResult], shared: SharedModel,
+             executor: Executor) -> list[LocationResult]:
+    """`apply_mode`'s locations under `shared` with each one's σ(ΔY) on `executor`'s processes, the rest here: each
+    posed and its σ(ΔY) sent before the next is posed; the results in order, the first failing location's error
+    raised (as `_under_mode` on threads). A pool that broke or was shut down meanwhile: σ(ΔY) computed here."""
+    staged: list[Any] = []
+    for o in outcomes:
+        if o.source != "images":
+            staged.append(o)
+            continue
+        try:
+            posed, entries, under = _staged(mode, board, o, shared)
+            args = _delta_y_args(board, posed, under)
+        except Exception as exc:  # raised in the location's place below
+            staged.append(exc)
+            continue
+        future: Future[resampling.DeltaYUncertainty] | None
+        try:
+            future = executor.submit(resampling.delta_y_uncertainty, *args)
+        except (BrokenExecutor, RuntimeError):  # broken, or shut down: here instead
+            future = None
+        staged.append((posed, entries, under, future))
+    out: list[LocationResult] = []
+    for s in staged:
+        if isinstance(s, Exception):
+            raise s
+        if isinstance(s, LocationResult):
+            out.append(s)
+            continue
+        posed, entries, under, future = s
+        try:
+            dy = future.result().as_dict() if future is not None else None
+        except BrokenExecutor:
+            dy = None
+        out.append(posed.with_uncertainty(**{**(dy if dy is not None else _delta_y_sigma(board, posed, under)),
+                                             **entries}))
+    return out
+
+
 def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel | None) -> LocationResult:
     """One image-based result under `mode` and the `shared` model (`apply_mode`)."""
+    posed, entries, under = _staged(mode, board, o, shared)
+    return posed.with_uncertainty(**{**_delta_y_sigma(board, posed, under), **entries})
+
+
+def _staged(mode: str, board: Board, o: LocationResult, shared: SharedModel | None) -> tuple[
+        LocationResult, dict[str, Any], SharedModel | None]:
+    """`_under_mode` but σ(ΔY): the result posed under `mode`, its other uncertainty entries (in their order, after
+    σ(ΔY)'s) and the model its σ(ΔY) is under (`_delta_y_sigma`: None for its own)."""
     own: dict[str, Any] = {"fx": o.model.fx, "fy": o.model.fy, "cx": o.model.cx, "cy": o.model.cy,
            "std": dict(o.std), "std_resampled": o.uncertainty.get("std_resampled"),
            "rms_px": o.model.rms_px, "verdict": dict(o.verdict)}
@@ -287,7 +359,6 @@ def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel 
         o = _repose(board, o, shared, {p.name: (p.rvec, p.tvec_mm, p.rms_px, p.residuals_px) for p in posed})
         o = replace(o, verdict=_shared_verdict(o, shared) if shared.result is not None else {})
     entries: dict[str, Any] = {
-        **_delta_y_sigma(board, o, None if mode == "per_location" else shared),
         "intrinsics_mode": mode, "intrinsics_source": "own calibration" if mode == "per_location"
         else shared.source if shared else None,
         "own_intrinsics": own, "consistency": check.as_dict() if check else None,
@@ -295,4 +366,4 @@ def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel 
     }
     if mode != "per_location" and shared is not None:
         entries["std_resampled"] = shared.replicates.as_dict() if shared.replicates else None
-    return o.with_uncertainty(**entries)
+    return o, entries, None if mode == "per_location" else shared
