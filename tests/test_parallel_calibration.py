@@ -97,3 +97,58 @@ def test_the_k1k2_solve_started_ahead_gives_the_same_calibration(location, drop,
     assert one.rms_px == two.rms_px
     for a, b in zip(one.views, two.views, strict=True):
         assert np.array_equal(a.rvec, b.rvec) and np.array_equal(a.tvec_mm, b.tvec_mm)
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_replicates_on_the_detection_workers_equal_one_batch_to_the_bit(partial) -> None:
+    """`solve_posed` of the joint model's 20 jackknife replicates in 2 batches on the detection pool's 2 spawned
+    processes returns every K (px), distortion and view pose (R, t mm) exactly as all of them in one batch in
+    this process, in the same order; and so does the jackknife (`resample_calibration`) built from them."""
+    from vantage.services import detection_pool
+
+    sc = corner_sim.scene(4)
+    full = calibrate(_joint_views(partial), sc.model.image_size, OPTIONS)
+    used = {v.name for v in full.views}
+    views = [c for c in full.correspondences if c.name in used]
+    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
+    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    executor = detection_pool.pool(2)
+    one = solver.solve_posed(groups)
+    split = solver.solve_posed(groups, workers=2, executor=executor)
+    assert len(one) == len(split) == len(groups)
+    for a, b in zip(one, split, strict=True):
+        assert a is not None and b is not None
+        assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b, strict=True))
+    seq = resampling.resample_calibration(full)
+    par = resampling.resample_calibration(full, workers=2, executor=executor)
+    assert seq is not None and par is not None
+    assert seq.std == par.std and np.array_equal(seq.K, par.K) and np.array_equal(seq.dist, par.dist)
+    assert seq.R is not None and par.R is not None and seq.t is not None and par.t is not None
+    assert np.array_equal(seq.R, par.R) and np.array_equal(seq.t, par.t)
+    assert detection_pool.running(2) is executor and detection_pool.running(7) is None
+
+
+@pytest.mark.parametrize("mode", ["shared", "per_location"])
+def test_apply_mode_with_sigma_on_the_detection_workers_equals_one_thread_to_the_bit(mode) -> None:
+    """The demo's 6 locations under `mode` with the joint model's `tail_pool` the detection pool's 2 processes (the
+    import's, `import_run._JointAhead`): each σ(ΔY) there gives every location's uncertainty (σ(ΔY) mm, in its
+    key order), camera model and view poses (rad, mm) equal to one thread's without the pool."""
+    from vantage.services import detection_pool
+
+    sc = corner_sim.scene(4)
+    outcomes = _outcomes(sc)
+    resample = resampling.DEFAULT_GROUPS if mode == "shared" else 0
+    ahead = intrinsics_svc.joint_model(sc.board, outcomes, OPTIONS, resample)
+    assert ahead is not None
+    one = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead)
+    ahead.tail_pool = detection_pool.pool(2)
+    two = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead, workers=2)
+    assert [o.label for o in two] == [o.label for o in one]
+    for a, b in zip(one, two, strict=True):
+        assert a.uncertainty == b.uncertainty and list(a.uncertainty) == list(b.uncertainty)
+        assert (a.model.fx, a.model.fy, a.model.cx, a.model.cy, a.model.rms_px) == \
+               (b.model.fx, b.model.fy, b.model.cx, b.model.cy, b.model.rms_px)
+        assert np.array_equal(a.model.dist, b.model.dist)
+        for va, vb in zip(a.views, b.views, strict=True):
+            assert np.array_equal(va.rvec, vb.rvec) and np.array_equal(va.tvec_mm, vb.tvec_mm)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 from collections.abc import Callable, Iterator, Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +34,7 @@ from vantage.core.robot_pose_files import capture_order, read_pose_file
 from vantage.core.tables import read_points
 from vantage.errors import InvalidInputError
 from vantage.jobs.progress import Progress
-from vantage.services import analysis, joint_inputs, pipeline
+from vantage.services import analysis, detection_pool, joint_inputs, pipeline
 from vantage.services import handeye as handeye_svc
 from vantage.services import intrinsics as intrinsics_svc
 from vantage.services.analysis_options import AnalysisOptions
@@ -278,6 +278,8 @@ class _JointAhead:
 
     used: dict[str, list[tuple[str, np.ndarray]]]
     future: Future[intrinsics_svc.SharedModel]
+    #: The detection workers the jackknife ran on, lent on to the locations' σ(ΔY) (`SharedModel.tail_pool`).
+    executor: Executor | None = None
 
     @staticmethod
     def views_of(loc_in: LocationIn, f: LocationFiles, board: Board,
@@ -310,8 +312,11 @@ class _JointAhead:
         used = {label: part.seen for label, part in parts.items()}
         views = {label: part.views for label, part in parts.items()}
         resample = opts.resample if opts.intrinsics == "shared" else 0
+        # the jackknife's batches on the detection workers, idle now that every image is detected (one batch a
+        # worker; with one worker, or no pool running, on this process's threads as before)
+        executor = detection_pool.running(workers) if workers > 1 else None
         return cls(used, pool.submit(intrinsics_svc.joint_model_of, board, views, next(iter(sizes)), opts.options,
-                                     resample, workers))
+                                     resample, workers, executor), executor)
 
     def model(self, outcomes: list[LocationResult]) -> intrinsics_svc.SharedModel | None:
         """The joint model, if the own solves (`outcomes`, session order) used the views it was solved from;
@@ -324,7 +329,10 @@ class _JointAhead:
             for label, views in self.used.items())
         if not same or self.future.cancelled() or self.future.exception() is not None:
             return None
-        return self.future.result()
+        shared = self.future.result()
+        if self.executor is not None:
+            shared.tail_pool = self.executor
+        return shared
 
 
 def _check_file_sizes(locations: list[LocationIn], files: dict[str, LocationFiles], outcomes: list[LocationResult],
