@@ -22,18 +22,23 @@ def _joint_views(partial: bool) -> list:
     return corner_sim.joint_views(corner_sim.scene(4), 11, partial)
 
 
+def _joint_replicates(partial: bool) -> tuple:
+    """The joint model of `_joint_views(partial)` (calibrated with OPTIONS), the replicate solver of its used views
+    started at its solution, and its default jackknife groups."""
+    full = calibrate(_joint_views(partial), corner_sim.scene(4).model.image_size, OPTIONS)
+    used = {v.name for v in full.views}
+    views = [c for c in full.correspondences if c.name in used]
+    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
+                             np.array([v.tvec_mm for v in full.views]))
+    return full, solver, resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+
+
 @pytest.mark.parametrize("partial", [False, True])
 @pytest.mark.parametrize("workers", [2, 3])
 def test_replicates_split_over_threads_equal_one_batch_to_the_bit(partial, workers) -> None:
     """`solve_all` of the joint model's 20 jackknife replicates on 2 or 3 threads returns every K (px) and
     distortion exactly as all of them in one batch, in the same order."""
-    sc = corner_sim.scene(4)
-    full = calibrate(_joint_views(partial), sc.model.image_size, OPTIONS)
-    used = {v.name for v in full.views}
-    views = [c for c in full.correspondences if c.name in used]
-    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
-                             np.array([v.tvec_mm for v in full.views]))
-    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    full, solver, groups = _joint_replicates(partial)
     one = solver.solve_all(groups)
     split = solver.solve_all(groups, workers=workers)
     assert len(one) == len(split) == len(groups)
@@ -106,13 +111,7 @@ def test_replicates_on_the_detection_workers_equal_one_batch_to_the_bit(partial)
     this process, in the same order; and so does the jackknife (`resample_calibration`) built from them."""
     from vantage.services import detection_pool
 
-    sc = corner_sim.scene(4)
-    full = calibrate(_joint_views(partial), sc.model.image_size, OPTIONS)
-    used = {v.name for v in full.views}
-    views = [c for c in full.correspondences if c.name in used]
-    solver = ReplicateSolver(views, full.options, full.K, full.dist, np.array([v.rvec for v in full.views]),
-                             np.array([v.tvec_mm for v in full.views]))
-    groups = resampling.jackknife_groups(len(views), resampling.DEFAULT_GROUPS)
+    full, solver, groups = _joint_replicates(partial)
     executor = detection_pool.pool(2)
     one = solver.solve_posed(groups)
     split = solver.solve_posed(groups, workers=2, executor=executor)
