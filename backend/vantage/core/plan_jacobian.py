@@ -39,31 +39,52 @@ class Pinhole:
         self.inv_z = inv_z = 1.0 / X2
         self.x = x = X0 * inv_z
         self.y = y = X1 * inv_z
-        self.xx, self.yy, self.xy = xx, yy, xy = x * x, y * y, x * y
+        self.xx, self.yy = xx, yy = x * x, y * y
+        self.xy = x * y
         self._twice_xy: F64 | None = None
         self.r2 = r2 = xx + yy
         a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1 + r2 * (k1 + r2 * k2)  # (k2 + 0 is k2)
-        da = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
+        self._radial_k = k1, k2, k3
+        self._dradial: F64 | None = None                                # the radial derivative: when first used
         if rational:
             b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
             self.radial = a / b
-            self.dradial = (da * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
+            self._dradial = (self._da() * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
             self.b: F64 | None = b
         else:
-            self.b, self.radial, self.dradial = None, a, da
+            self.b, self.radial = None, a
         radial = self.radial
         self.xd, self.yd = x * radial, y * radial
-        if p1 or p2:  # (adding ±0 changes no value)
-            self.xd += 2 * p1 * xy
-            self.xd += p2 * (r2 + 2 * xx)
-            self.yd += p1 * (r2 + 2 * yy)
-            self.yd += 2 * p2 * xy
+        #: r² + 2x², r² + 2y² (the tangential terms, kept for their jacobian columns; None without them)
+        self.r2_2xx: F64 | None = None
+        self.r2_2yy: F64 | None = None
+        if p1 or p2:  # (adding ±0 changes no value); p·(2xy) is (2p)·xy to the bit (×2 is exact)
+            two_xy = self.twice_xy()
+            self.r2_2xx, self.r2_2yy = r2 + 2 * xx, r2 + 2 * yy
+            self.xd += p1 * two_xy
+            self.xd += p2 * self.r2_2xx
+            self.yd += p1 * self.r2_2yy
+            self.yd += p2 * two_xy
         self.u = model.fx * self.xd + model.cx
         self.v = model.fy * self.yd + model.cy
         #: γ/fy: ∂u/∂· = fx·∂x''/∂· + γ·∂y''/∂· is the unskewed one plus γ/fy times ∂v/∂· (0: unskewed, untouched)
         self.skew_ratio = model.skew / model.fy if model.skew else 0.0
         if self.skew_ratio:
             self.u += model.skew * self.yd
+
+    def _da(self) -> F64:
+        """d(1 + k1·r² + k2·r⁴ + k3·r⁶)/d(r²)."""
+        k1, k2, k3 = self._radial_k
+        r2 = self.r2
+        out: F64 = k1 + r2 * (2 * k2 + 3 * k3 * r2) if k3 else k1 + r2 * (2 * k2)
+        return out
+
+    @property
+    def dradial(self) -> F64:
+        """The radial factor's derivative in r² (computed when first asked: only the jacobians use it)."""
+        if self._dradial is None:
+            self._dradial = self._da()
+        return self._dradial
 
     def twice_xy(self) -> F64:
         """2·x·y (normalised, unitless), computed once for the jacobians that use it."""
@@ -172,7 +193,9 @@ def _write_intrinsics(p: Pinhole, cols: list[int], tie_fy: bool, J: F64, positio
             np.multiply(scaled, r2n, out=J[:, c])
         elif col in (6, 7):  # tangential p1, p2: (fx·2xy, fy·(r² + 2y²)) and (fx·(r² + 2x²), fy·2xy)
             two_xy = p.twice_xy()
-            u_term, v_term = (two_xy, p.r2 + 2 * p.yy) if col == 6 else (p.r2 + 2 * p.xx, two_xy)
+            r2_2xx = p.r2 + 2 * p.xx if p.r2_2xx is None else p.r2_2xx
+            r2_2yy = p.r2 + 2 * p.yy if p.r2_2yy is None else p.r2_2yy
+            u_term, v_term = (two_xy, r2_2yy) if col == 6 else (r2_2xx, two_xy)
             np.multiply(m.fx, u_term, out=J[0, c])
             np.multiply(m.fy, v_term, out=J[1, c])
         elif col >= 4:
@@ -241,41 +264,67 @@ def free_intrinsics(model: CameraModel, dist_model: str, fix_aspect_ratio: bool)
     return cols, fix_aspect_ratio
 
 
+def unit_columns(cols: list[int], tie_fy: bool) -> tuple[bool, bool]:
+    """Whether the u rows' range of `row_split_layout` starts with cx and the v rows' ends with cy: columns whose
+    entries are 1 for every corner of their row, so that their products are sums (`row_products`)."""
+    position, (u0, _), (_, v1) = row_split_layout(cols, tie_fy)
+    at = {col: position[6 + k] for k, col in enumerate(cols)}
+    return at.get(2) == u0, at.get(3) == v1 - 1
+
+
 @functools.lru_cache(maxsize=16)
-def _gather_index(position: tuple[int, ...], u: tuple[int, int], v: tuple[int, int]) -> NDArray[np.intp]:
+def _gather_index(position: tuple[int, ...], u: tuple[int, int], v: tuple[int, int], cx: bool, cy: bool
+                  ) -> NDArray[np.intp]:
     """(K·K,) where each entry of JᵀJ in the columns' order is found in `assemble_normal`'s per-stop buffer
-    [J_uᵀJ_u (K_u², with J_vᵀJ_v added over the columns both rows use) | J_vᵀJ_v (K_v²) | 0]."""
-    ku, kv = u[1] - u[0], v[1] - v[0]
-    index = np.empty((len(position), len(position)), dtype=np.intp)
-    for i, pi in enumerate(position):
-        for j, pj in enumerate(position):
-            if u[0] <= pi < u[1] and u[0] <= pj < u[1]:
-                index[i, j] = (pi - u[0]) * ku + pj - u[0]
-            elif v[0] <= pi < v[1] and v[0] <= pj < v[1]:
-                index[i, j] = ku * ku + (pi - v[0]) * kv + pj - v[0]
-            else:                                                      # u only × v only: no row uses both
-                index[i, j] = ku * ku + kv * kv
-    return index.reshape(-1)
+    (`row_products`' layout)."""
+    pu, pv = (u[0] + cx, u[1]), (v[0], v[1] - cy)
+    ku, kv = pu[1] - pu[0], pv[1] - pv[0]
+    sums_u, sums_v = ku * ku + kv * kv, ku * ku + kv * kv + ku
+    count, zero = sums_v + kv, sums_v + kv + 1
+
+    def entry(pi: int, pj: int) -> int:
+        if cx and u[0] in (pi, pj):                                    # cx: the u rows' sums, N on the diagonal
+            other = pj if pi == u[0] else pi
+            return count if other == u[0] else sums_u + other - pu[0] if pu[0] <= other < pu[1] else zero
+        if cy and v[1] - 1 in (pi, pj):                                # cy: the v rows' sums
+            other = pj if pi == v[1] - 1 else pi
+            return count if other == v[1] - 1 else sums_v + other - pv[0] if pv[0] <= other < pv[1] else zero
+        if pu[0] <= pi < pu[1] and pu[0] <= pj < pu[1]:
+            return (pi - pu[0]) * ku + pj - pu[0]
+        if pv[0] <= pi < pv[1] and pv[0] <= pj < pv[1]:
+            return ku * ku + (pi - pv[0]) * kv + pj - pv[0]
+        return zero                                                    # u only × v only: no row uses both
+
+    return np.array([entry(pi, pj) for pi in position for pj in position], dtype=np.intp)
 
 
-def row_products(C: int, M: int, u: tuple[int, int], v: tuple[int, int]) -> tuple[F64, F64, F64]:
-    """(buffer (C, M, K_u² + K_v² + 1), its views J_uᵀJ_u (C, M, K_u, K_u) and J_vᵀJ_v (C, M, K_v, K_v)): where
-    `survey` writes each image row's products over its own columns (`row_split_layout`'s ranges `u`, `v`), and
-    `assemble_normal` reads them; the last entry of each stop's buffer is zero."""
-    ku, kv = u[1] - u[0], v[1] - v[0]
-    buffer = np.empty((C, M, ku * ku + kv * kv + 1))
+def row_products(C: int, M: int, N: int, u: tuple[int, int], v: tuple[int, int], cx: bool, cy: bool
+                 ) -> tuple[F64, F64, F64, F64, F64, tuple[int, int], tuple[int, int]]:
+    """Where `survey` writes each image row's products over its own columns (`row_split_layout`'s ranges `u`,
+    `v`) less a unit column (`unit_columns`: cx first in `u`, cy last in `v`, whose products with the others are
+    the row's sums): (buffer (C, M, K_u² + K_v² + K_u + K_v + 2), its views J_uᵀJ_u (C, M, K_u, K_u), J_vᵀJ_v
+    (C, M, K_v, K_v), the u rows' sums (C, M, K_u), the v rows' (C, M, K_v), and the product ranges). Each stop's
+    buffer ends with N (the unit column's own product, N corners) and a zero."""
+    pu, pv = (u[0] + cx, u[1]), (v[0], v[1] - cy)
+    ku, kv = pu[1] - pu[0], pv[1] - pv[0]
+    n = ku * ku + kv * kv
+    buffer = np.empty((C, M, n + ku + kv + 2))
+    buffer[..., -2] = float(N)
     buffer[..., -1] = 0.0
-    return (buffer, buffer[..., :ku * ku].reshape(C, M, ku, ku),
-            buffer[..., ku * ku:ku * ku + kv * kv].reshape(C, M, kv, kv))
+    return (buffer, buffer[..., :ku * ku].reshape(C, M, ku, ku), buffer[..., ku * ku:n].reshape(C, M, kv, kv),
+            buffer[..., n:n + ku], buffer[..., n + ku:n + ku + kv], pu, pv)
 
 
 def assemble_normal(normal: F64, buffer: F64, Gu: F64, Gv: F64, position: list[int], u: tuple[int, int],
-                    v: tuple[int, int]) -> None:
+                    v: tuple[int, int], cx: bool, cy: bool) -> None:
     """Write JᵀJ = J_uᵀJ_u + J_vᵀJ_v (px⁻²) into `normal` (C, M, K, K), C-ordered, in the columns' order, from
-    `row_products`' buffer and views (the u rows' products over the layout's columns `u`, the v rows' over
-    `v`): the v rows' products added over the columns both rows use (u ∩ v), then one gather."""
-    both = slice(v[0] - u[0], u[1] - u[0]), slice(0, u[1] - v[0])
+    `row_products`' buffer and views (`u`, `v` the layout's ranges, `cx`, `cy` their unit columns): the v rows'
+    products added over the columns both rows use (u ∩ v), then one gather."""
+    pu, pv = (u[0] + cx, u[1]), (v[0], v[1] - cy)
+    both = slice(pv[0] - pu[0], pu[1] - pu[0]), slice(0, pu[1] - pv[0])
     Gu[..., both[0], both[0]] += Gv[..., both[1], both[1]]
     C, M, K = normal.shape[0], normal.shape[1], normal.shape[2]
-    index = _gather_index(tuple(position), u, v)
-    np.take(buffer.reshape(C * M, -1), index, axis=1, out=normal.reshape(C * M, K * K))
+    index = _gather_index(tuple(position), u, v, cx, cy)
+    # mode "clip" (every index is in range, so the same entries): numpy's default "raise" with `out` gathers into
+    # a temporary copy first, so that `out` is untouched should an index fail — ≈ 1.6 × the time
+    np.take(buffer.reshape(C * M, -1), index, axis=1, out=normal.reshape(C * M, K * K), mode="clip")

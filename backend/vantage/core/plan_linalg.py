@@ -43,27 +43,55 @@ def eliminate_poses(normal: F64, visible: NDArray[np.bool_], g: F64 | None) -> t
     `numpy.linalg.inv` instead (as before this module; a singular block raises `LinAlgError` there)."""
     C, M, K, _ = normal.shape
     p, n, stops = K - 6, 0 if g is None else 3, C * M
-    pose = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
-    try:
-        L = np.linalg.cholesky(pose)
-    except np.linalg.LinAlgError:
+    Lt = _stacked_cholesky(normal, visible)                          # L[i, j] at row 6·i + j, the stops last
+    if Lt is None:
+        pose = np.where(visible[:, :, None, None], normal[..., :6, :6], np.eye(6))
         return _eliminate_by_inverse(normal, visible, g, pose)
     mask = visible.reshape(stops, 1, 1).astype(np.float64)
     Wt = np.empty((6, n + p, stops))                                 # [g; B]ᵀ with the stops' axis last
     if g is not None:
         Wt[:, :3] = (g.reshape(stops, 3, 6) * mask).transpose(2, 1, 0)
     Wt[:, n:] = (normal[..., 6:, :6].reshape(stops, p, 6) * mask).transpose(2, 1, 0)
-    Lt = L.reshape(stops, 36).T                                      # L[i, j] at row 6·i + j
     for i in range(6):
         row = Wt[i]
         for j in range(i):
             row -= Lt[6 * i + j] * Wt[j]
-        row /= Lt[7 * i]
+        row *= Lt[36 + i]                                            # 1 / L[i, i]
     Y = np.ascontiguousarray(Wt.transpose(2, 0, 1)).reshape(C, M, 6, n + p)
     rows = Y[..., n:].reshape(C, M * 6, p)
     E: F64 = np.swapaxes(rows, -1, -2) @ rows
     DG = np.swapaxes(Y[..., :n], -1, -2) @ Y                         # [D | G] (C, M, 3, 3 + p) in one product
     return DG[..., :n], DG[..., n:], E
+
+
+def _stacked_cholesky(normal: F64, visible: NDArray[np.bool_]) -> F64 | None:
+    """The lower Cholesky factors of every stop's pose block (`normal[..., :6, :6]`, the identity where not
+    `visible`) at once, as whole-stack operations with the stops' axis last: (42, C·M), L[i, j] at row 6·i + j
+    (zero above the diagonal) and 1/L[i, i] at row 36 + i; None when a block is not numerically positive
+    definite (a pivot ≤ 0 or not finite: `eliminate_poses` then takes the inverses)."""
+    C, M = visible.shape
+    stops = C * M
+    A = np.empty((6, 6, stops))                                      # the pose blocks, the stops' axis last
+    A.reshape(6, 6, C, M)[...] = normal[..., :6, :6].transpose(2, 3, 0, 1)   # one strided copy
+    hidden = ~visible.reshape(stops)
+    if hidden.any():
+        A[:, :, hidden] = np.eye(6)[:, :, None]
+    Lt = np.zeros((42, stops))
+    L, inv = Lt[:36].reshape(6, 6, stops), Lt[36:]
+    for j in range(6):
+        pivot = A[j, j].copy()
+        for k in range(j):
+            pivot -= L[j, k] * L[j, k]
+        if not (pivot > 0.0).all() or not np.isfinite(pivot).all():
+            return None
+        np.sqrt(pivot, out=L[j, j])
+        np.divide(1.0, L[j, j], out=inv[j])
+        for i in range(j + 1, 6):
+            s = A[i, j].copy()
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            np.multiply(s, inv[j], out=L[i, j])
+    return Lt
 
 
 def _eliminate_by_inverse(normal: F64, visible: NDArray[np.bool_], g: F64 | None, pose: F64
@@ -139,6 +167,17 @@ def single_threaded_product(a: F64, b: F64) -> F64:
     out = np.empty((m, n))
     for lo in range(0, m, rows):
         np.matmul(a[lo:lo + rows], b, out=out[lo:lo + rows])
+    return out
+
+
+def rotate(R: F64, c: F64) -> F64:
+    """R·c (..., 3) of rotations (or any 3 × 3 matrices) R (..., 3, 3) and one vector c (3,), as the columns of R
+    scaled and summed over the whole stack (numpy's `R @ c` is one BLAS call per matrix); a zero component of c
+    is left out (it adds nothing)."""
+    out: F64 = R[..., 0] * c[0]
+    for k in (1, 2):
+        if c[k]:
+            out += R[..., k] * c[k]
     return out
 
 

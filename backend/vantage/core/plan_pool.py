@@ -12,6 +12,7 @@ back to it stays out), so a location the import posed is predicted over every st
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -52,6 +53,15 @@ def board_outline_board(board: Board, margin_mm: float, per_edge: int = 8) -> F6
     xs = np.concatenate([x0 + t * (x1 - x0), np.full_like(t, x1), x1 - t * (x1 - x0), np.full_like(t, x0)])
     ys = np.concatenate([np.full_like(t, y0), y0 + t * (y1 - y0), np.full_like(t, y1), y1 - t * (y1 - y0)])
     return np.column_stack([xs, ys, np.zeros_like(xs)])
+
+
+@functools.lru_cache(maxsize=8)
+def _board_points(board: Board, margin_mm: float) -> tuple[F64, F64]:
+    """(`board_outline_board`, `Board.object_points`) of a board, mm, read-only: the same for every survey of a plan
+    (built once, not per batch)."""
+    outline, corners = board_outline_board(board, margin_mm), board.object_points()
+    outline.flags.writeable = corners.flags.writeable = False
+    return outline, corners
 
 
 def limits_tuple(limits: VisibilityLimits) -> tuple[float, float, float, int]:
@@ -113,8 +123,9 @@ def survey_poses(cell: Cell, R: F64, t: F64, limits: VisibilityLimits, cols: lis
     posed stops of measured candidates (`posed`) counted as visible: (code (C, M) after `posed_visibility`,
     value (C, M), normal (C, M, 6 + p, 6 + p) at unit σ, written into `out` when given)."""
     board = cell.board
-    code, value, normal, _ = prop.survey(cell.model, R, t, board_outline_board(board, cell.board_margin_mm),
-                                         board.object_points(), (board.rows, board.cols), board.centre_board(),
+    outline, corners = _board_points(board, cell.board_margin_mm)
+    code, value, normal, _ = prop.survey(cell.model, R, t, outline, corners, (board.rows, board.cols),
+                                         board.centre_board(),
                                          limits_tuple(limits), cols, tie_fy,
                                          None if posed is None else posed.stops, out)
     return posed_visibility(code, posed), value, normal
@@ -163,7 +174,7 @@ def pool_information(cell: Cell, pool: Sequence[Candidate], noise: NoiseModel, l
     for lo in range(0, len(pool), CHUNK):
         chunk = pool[lo:lo + CHUNK]
         T = np.array([invert(np.asarray(c.world_from_cam, dtype=np.float64)) for c in chunk])
-        T_cb = np.einsum("cij,mjk->cmik", T, cell.world_from_board)
+        T_cb = np.matmul(T[:, None], cell.world_from_board[None])
         R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
         code, _, normal = survey_poses(cell, R, t, limits, cols, tie, posed_stops(chunk, cell.stop_ids))
         normal, g2 = weighed(noise, cell, normal, R, t)

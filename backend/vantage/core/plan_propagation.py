@@ -23,6 +23,7 @@ from vantage.core.plan_jacobian import (
     fill_constant_columns,
     row_products,
     row_split_layout,
+    unit_columns,
     write_jacobian,
 )
 from vantage.core.plan_jacobian import free_intrinsics as free_intrinsics
@@ -34,6 +35,7 @@ from vantage.core.plan_linalg import (
     inverse_and_condition,
     project_rows,
     registration_factors,
+    rotate,
     symmetric_eigenvalues_3x3,
 )
 from vantage.core.plan_linalg import registration_projection as registration_projection
@@ -100,7 +102,7 @@ def _outline_checks(model: CameraModel, R: F64, t: F64, outline_board: F64, cent
     RXo = single_threaded_product(np.ascontiguousarray(R).reshape(C * M * 3, 3), outline_board.T).reshape(C, M, 3, -1)
     X = [RXo[:, :, k] + t[:, :, k, None] for k in range(3)]          # camera-frame components (C, M, Q) each
     behind = np.any(X[2] <= 1.0, axis=2)
-    centre = R @ centre_board + t
+    centre = rotate(R, centre_board) + t
     facing = np.einsum("cmi,cmi->cm", R[..., :, 2], centre)
     obliquity = np.degrees(np.arccos(np.clip(facing / np.linalg.norm(centre, axis=-1), -1.0, 1.0)))
     if behind.any():  # such a stop's outline moved to the optical axis: its values are never used
@@ -135,9 +137,10 @@ def _smallest_square_px(u: F64, v: F64, board_shape: tuple[int, int]) -> F64:
     cols = board_shape[1]
     out = np.empty((C, M))
     least = None
+    du = np.empty((C, M, N))                                                 # each lag's squared sides, reused
     for lag in (1, cols):
-        du = np.full((C, M, N), np.inf)
         flat_u, flat_v, sq = u.reshape(-1), v.reshape(-1), du.reshape(-1)[:-lag]
+        du.reshape(-1)[-lag:] = np.inf                                       # past the last corner: no side
         np.subtract(flat_u[lag:], flat_u[:-lag], out=sq)
         dv = flat_v[lag:] - flat_v[:-lag]
         np.multiply(sq, sq, out=sq)
@@ -194,11 +197,14 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # the normal equations and the jacobian in `row_split_layout`; the jacobian (row, column, batch, M, N) reused
     # by every batch (one allocation per survey, sized to stay in the cache): each entry's corners of the whole
     # batch one contiguous run, so each of its operations is one pass
-    position, (u0, u1), (v0, v1) = row_split_layout(free, tie_fy)
-    # each image row's JᵀJ over its own columns, every stop's written by the products straight into these
-    buffer, Gu, Gv = row_products(C, M, (u0, u1), (v0, v1))
+    position, u_range, v_range = row_split_layout(free, tie_fy)
+    cx, cy = unit_columns(free, tie_fy)
+    # each image row's JᵀJ over its own columns less its unit column (cx, cy: their products are the row's sums),
+    # every stop's written by the products and sums straight into these
+    buffer, Gu, Gv, Su, Sv, (u0, u1), (v0, v1) = row_products(C, M, N, u_range, v_range, cx, cy)
     buffer[~has_normal] = 0.0
     J_all = np.empty((2, K, min(batch, int(has_normal.sum())), M, N))
+    ones = np.ones(N)
     fill_constant_columns(J_all, position, free, tie_fy)
     for with_normal in (False, True):
         rows = np.flatnonzero(has_normal == with_normal)
@@ -210,8 +216,8 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             # used; this keeps the projection finite)
             Rk = np.ascontiguousarray(R[sl].transpose(2, 0, 1, 3)).reshape(-1, 3)   # (3, b, M, 3): moveaxis(2, 0)
             v = single_threaded_product(Rk, corners_board.T).reshape(3, len(idx), M, N)
-            hide = behind[sl][..., None]
-            X = [v[k] + t[sl][:, :, k, None] for k in range(3)]
+            hide, t_sl = behind[sl][..., None], t[sl]
+            X = [v[k] + t_sl[:, :, k, None] for k in range(3)]
             if hide.any():
                 X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
             p = Pinhole(model, X[0], X[1], X[2])
@@ -223,12 +229,29 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
                 if isinstance(sl, slice):
                     np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])
                     np.matmul(Jv, np.swapaxes(Jv, -1, -2), out=Gv[sl])
+                    if cx:                                             # the sums as products with ones
+                        np.matmul(J[0, u0:u1], ones, out=Su[sl].transpose(2, 0, 1))
+                    if cy:
+                        np.matmul(J[1, v0:v1], ones, out=Sv[sl].transpose(2, 0, 1))
                 else:
                     Gu[sl], Gv[sl] = Ju @ np.swapaxes(Ju, -1, -2), Jv @ np.swapaxes(Jv, -1, -2)
+                    if cx:
+                        Su[sl] = (J[0, u0:u1] @ ones).transpose(1, 2, 0)
+                    if cy:
+                        Sv[sl] = (J[1, v0:v1] @ ones).transpose(1, 2, 0)
     normal = np.empty((C, M, K, K)) if out is None else out
-    assemble_normal(normal, buffer, Gu, Gv, position, (u0, u1), (v0, v1))
+    assemble_normal(normal, buffer, Gu, Gv, position, u_range, v_range, cx, cy)
     code, value = _first_failing(before_square + [(square < min_square_px, square)], (C, M))
     return code, value, normal, has_normal
+
+
+def _intrinsics_sum(normal: F64, mask: F64) -> F64:
+    """(C, p, p) Σ_m mask[c, m]·normal[c, m, 6:, 6:]: the intrinsics' blocks of the stops weighted `mask` (C, M),
+    as one product per candidate over the whole (contiguous) normal equations (C, M, K, K), then the block."""
+    C, M, K, _ = normal.shape
+    whole = np.matmul(mask[:, None, :], np.ascontiguousarray(normal).reshape(C, M, K * K)).reshape(C, K, K)
+    out: F64 = whole[:, 6:, 6:]
+    return out
 
 
 def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
@@ -237,7 +260,7 @@ def intrinsics_information(normal: F64, visible: NDArray[np.bool_]) -> F64:
     unit corner variance, from `survey`'s `normal` (C, M, 6 + p, 6 + p) and `visible` (C, M). Summed
     over locations it is the information of a shared calibration that pools their views (each
     location's poses its own)."""
-    A = np.einsum("cm,cmij->cij", visible.astype(np.float64), normal[..., 6:, 6:])
+    A = _intrinsics_sum(normal, visible.astype(np.float64))
     S: F64 = A - eliminate_poses(normal, visible, None)[2]
     return S
 
@@ -249,7 +272,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
     cond (C,) of the intrinsics' Schur complement; R·c_board (C, M, 3) mm). Arguments as `propagate`."""
     C, M = visible.shape
     mask = visible.astype(np.float64)
-    centre_cam = R @ centre_board                                      # R·c_board, (C, M, 3)
+    centre_cam = rotate(R, centre_board)                               # R·c_board, (C, M, 3)
     g = np.empty((C, M, 3, 6))                                         # ref_from_cam·[−[R·c]× | I], in the ref frame
     np.matmul(ref_from_cam[:, None, :3, :3], -skew(centre_cam), out=g[..., :3])
     g[..., 3:] = ref_from_cam[:, None, :3, :3]
@@ -259,7 +282,7 @@ def _pose_covariances(normal: F64, visible: NDArray[np.bool_], R: F64, centre_bo
         Sigma[:, 3 * m:3 * m + 3, 3 * m:3 * m + 3] = D[:, m]
     cond = np.ones(C)
     if intrinsics:
-        A = np.einsum("cm,cmij->cij", mask, normal[..., 6:, 6:])       # (C, p, p)
+        A = _intrinsics_sum(normal, mask)                              # (C, p, p)
         S = A - E
         if pooled_information is not None:
             S = S + pooled_information
@@ -413,7 +436,7 @@ def _centres_model(normal: F64, visible: NDArray[np.bool_], R: F64, t: F64, cent
     if not visible.all():                                              # the stops not visible: zero rows
         Sigma *= m3[:, :, None] * m3[:, None, :]
     # the registration's residual: translation cancels in the centred centres
-    centres = np.einsum("cij,cmj->cmi", ref_from_cam[:, :3, :3], centre_cam + t)
+    centres = (centre_cam + t) @ np.swapaxes(ref_from_cam[:, :3, :3], -1, -2)
     return Sigma, centres, mask, cond
 
 

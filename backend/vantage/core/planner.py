@@ -134,7 +134,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
     chunk = budget.admit(len(candidates), len(cell.stop_ids), board.cols * board.rows)
     world_from_cam = np.array([np.asarray(c.world_from_cam, dtype=np.float64) for c in candidates])
     cam_from_world = invert_many(world_from_cam)
-    T_cb = np.einsum("cij,mjk->cmik", cam_from_world, cell.world_from_board)
+    T_cb = np.matmul(cam_from_world[:, None], cell.world_from_board[None])  # (C, M, 4, 4)
     R, t = T_cb[..., :3, :3], T_cb[..., :3, 3]
     dy = np.einsum("cj,mjk,k->cm", cam_from_world[:, 1, :3], cell.world_from_board[:, :3, :3],
                    delta_y_direction_board(board))
@@ -159,7 +159,7 @@ def predict_candidates(cell: Cell, candidates: Sequence[Candidate], noise: Noise
             rows = slice(int(here[0]), int(here[-1]) + 1)
             usable_here = slice(start + rows.start, start + rows.stop)
         visible = code[usable_here] < 0
-        ref_from_cam = np.einsum("ij,cjk->cik", cell.ref_from_world, world_from_cam[usable_here])
+        ref_from_cam = np.matmul(cell.ref_from_world, world_from_cam[usable_here])
         normal_here = normal[rows]
         cov = None if known or g2 is None else unweighted_covariance(g2[rows], normal_here, visible, spread)
         got = prop.propagate(normal_here, visible, R[usable_here], t[usable_here], board.centre_board(),
