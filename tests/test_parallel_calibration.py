@@ -3,6 +3,8 @@ the locations put under the shared model on threads give every figure equal to t
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from bench import corner_sim
@@ -128,11 +130,25 @@ def test_replicates_on_the_detection_workers_equal_one_batch_to_the_bit(partial)
     assert detection_pool.running(2) is executor and detection_pool.running(7) is None
 
 
-@pytest.mark.parametrize("mode", ["shared", "per_location"])
-def test_apply_mode_with_sigma_on_the_detection_workers_equals_one_thread_to_the_bit(mode) -> None:
+class _Recording:
+    """An executor that delegates to `inner` and records the function of every task submitted."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.submitted = inner, []
+
+    def submit(self, fn, *args, **kwargs):
+        self.submitted.append(fn)
+        return self.inner.submit(fn, *args, **kwargs)
+
+
+@pytest.mark.parametrize(("mode", "poses", "sent"),
+                         [("shared", True, 0), ("shared", False, 6), ("per_location", True, None)])
+def test_apply_mode_with_sigma_on_the_detection_workers_equals_one_thread_to_the_bit(mode, poses, sent) -> None:
     """The demo's 6 locations under `mode` with the joint model's `tail_pool` the detection pool's 2 processes (the
-    import's, `import_run._JointAhead`): each σ(ΔY) there gives every location's uncertainty (σ(ΔY) mm, in its
-    key order), camera model and view poses (rad, mm) equal to one thread's without the pool."""
+    import's, `import_run._JointAhead`) give every location's uncertainty (σ(ΔY) mm, in its key order), camera
+    model and view poses (rad, mm) equal to one thread's without the pool: a σ(ΔY) that only reads its replicates'
+    poses computed in this process (`sent`: how many go to the pool; in `shared` mode none, and all 6 when the
+    joint replicates lack their poses, `poses` False, so that σ(ΔY) poses the views again), the others there."""
     from vantage.services import detection_pool
 
     sc = corner_sim.scene(4)
@@ -140,9 +156,15 @@ def test_apply_mode_with_sigma_on_the_detection_workers_equals_one_thread_to_the
     resample = resampling.DEFAULT_GROUPS if mode == "shared" else 0
     ahead = intrinsics_svc.joint_model(sc.board, outcomes, OPTIONS, resample)
     assert ahead is not None
+    if not poses:
+        assert ahead.replicates is not None
+        ahead = dataclasses.replace(ahead, replicates=dataclasses.replace(ahead.replicates, R=None, t=None))
     one = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead)
-    ahead.tail_pool = detection_pool.pool(2)
+    pool = _Recording(detection_pool.pool(2))
+    ahead.tail_pool = pool  # type: ignore[assignment]
     two = intrinsics_svc.apply_mode(mode, sc.board, outcomes, OPTIONS, resampling.DEFAULT_GROUPS, ahead, workers=2)
+    if sent is not None:
+        assert pool.submitted.count(resampling.delta_y_uncertainty) == sent
     assert [o.label for o in two] == [o.label for o in one]
     for a, b in zip(one, two, strict=True):
         assert a.uncertainty == b.uncertainty and list(a.uncertainty) == list(b.uncertainty)

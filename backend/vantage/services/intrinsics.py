@@ -296,7 +296,9 @@ def _on_pool(mode: str, board: Board, outcomes: list[LocationResult], shared: Sh
              executor: Executor) -> list[LocationResult]:
     """`apply_mode`'s locations under `shared` with each one's σ(ΔY) on `executor`'s processes, the rest here: each
     posed and its σ(ΔY) sent before the next is posed; the results in order, the first failing location's error
-    raised (as `_under_mode` on threads). A pool that broke or was shut down meanwhile: σ(ΔY) computed here."""
+    raised (as `_under_mode` on threads). A pool that broke or was shut down meanwhile: σ(ΔY) computed here. So is a
+    σ(ΔY) that only reads its replicates' poses (`_reads_poses`: ≈ 0.3 ms for 8 views, less than its trip to a
+    worker and back); one that poses its views again under every replicate goes to the pool."""
     staged: list[Any] = []
     for o in outcomes:
         if o.source != "images":
@@ -308,12 +310,13 @@ def _on_pool(mode: str, board: Board, outcomes: list[LocationResult], shared: Sh
         except Exception as exc:  # raised in the location's place below
             staged.append(exc)
             continue
-        future: Future[resampling.DeltaYUncertainty] | None
-        try:
-            future = executor.submit(resampling.delta_y_uncertainty, *args)
-        except (BrokenExecutor, RuntimeError):  # broken, or shut down: here instead
-            future = None
-        staged.append((posed, entries, under, future))
+        future: Future[resampling.DeltaYUncertainty] | None = None
+        if not _reads_poses(args):
+            try:
+                future = executor.submit(resampling.delta_y_uncertainty, *args)
+            except (BrokenExecutor, RuntimeError):  # broken, or shut down: here instead
+                future = None
+        staged.append((posed, entries, args, future))
     out: list[LocationResult] = []
     for s in staged:
         if isinstance(s, Exception):
@@ -321,14 +324,31 @@ def _on_pool(mode: str, board: Board, outcomes: list[LocationResult], shared: Sh
         if isinstance(s, LocationResult):
             out.append(s)
             continue
-        posed, entries, under, future = s
+        posed, entries, args, future = s
         try:
             dy = future.result().as_dict() if future is not None else None
         except BrokenExecutor:
             dy = None
-        out.append(posed.with_uncertainty(**{**(dy if dy is not None else _delta_y_sigma(board, posed, under)),
-                                             **entries}))
+        out.append(posed.with_uncertainty(**{**(dy if dy is not None else
+                                                resampling.delta_y_uncertainty(*args).as_dict()), **entries}))
     return out
+
+
+def _reads_poses(args: tuple[Any, ...]) -> bool:
+    """Whether `resampling.delta_y_uncertainty(*args)` (`_delta_y_args`) takes every view's pose under each
+    replicate from the replicates (their R and t, all finite: `resampling.replicate_delta_y_means`), or has no
+    replicates, rather than posing the views again under each of them."""
+    _, views, _, _, _, _, reps, names = args
+    if reps is None:
+        return True
+    if reps.R is None or reps.t is None:
+        return False
+    index = {name: i for i, name in enumerate(reps.view_names)}
+    wanted = [v.name for v in views] if names is None else list(names)
+    if not wanted or any(name not in index for name in wanted):
+        return False
+    rows = [index[name] for name in wanted]
+    return bool(np.all(np.isfinite(reps.R[:, rows])) and np.all(np.isfinite(reps.t[:, rows])))
 
 
 def _under_mode(mode: str, board: Board, o: LocationResult, shared: SharedModel | None) -> LocationResult:
