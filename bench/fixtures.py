@@ -4,6 +4,7 @@ session for the Rerun recording (adapted from tests/factories.py), scratch data 
 
 from __future__ import annotations
 
+import gc
 import json
 import random
 import shutil
@@ -18,13 +19,19 @@ from vantage.settings import Settings
 
 
 def data_dir(root: Path, name: str, workers: int = 2) -> Settings:
-    """Settings for a fresh, migrated data dir `root/name-XXXX`."""
+    """Settings for a fresh, migrated data dir `root/name-XXXX`, with the migration's garbage collected.
+
+    A migration leaves ≈ 22 000 objects in reference cycles (Alembic's and SQLAlchemy's schema objects, for the
+    demo's schema); left to the collector they bring a full collection (≈ 0.1 s over the process's objects) into
+    whatever the caller times next. A server migrates once at start; a benchmark that migrates before every round
+    collects them here, untimed, so its timed jobs pay only for their own garbage."""
     from vantage.store import migrate
 
     d = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
     s = Settings(data_dir=d, workers=workers)
     s.ensure_data_dir()
     migrate.upgrade(s.resolved_database_url)
+    gc.collect()
     return s
 
 

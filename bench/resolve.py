@@ -110,7 +110,7 @@ def bench_resolve(ctx: Any) -> dict[str, Any]:
     """Row 17 of `bench.run`."""
     from bench.common import result
 
-    repeats = 1 if ctx.quick else 5
+    repeats = 1 if ctx.quick else 9  # the ratio's rounds spread ± 20 %: the median of nine
     m = measure(ctx.root, repeats, quick=ctx.quick)
     st = summary(m["ratios"])
     return result(17, "re-solve after excluding one view, demo session (6 × 8 images, shared intrinsics, robot)",

@@ -11,6 +11,7 @@ Top-level imports stay light: spawned detection workers re-import this module as
 from __future__ import annotations
 
 import argparse
+import gc
 import itertools
 import json
 import os
@@ -660,6 +661,7 @@ def bench_recording(ctx: Context) -> dict[str, Any]:
         def build_only() -> None:  # from the session already read, as the baseline starts from its arrays
             recording_bytes(session)
 
+        gc.collect()  # the setup's garbage (the stored session, the cold build), untimed: not in the first round
         sides = rounds(candidate, baseline, s.rrd_repeats)  # interleave's order, each side's CPU and gc as well
         build = interleave(build_only, baseline, s.rrd_repeats)
     finally:
@@ -1079,6 +1081,7 @@ def run(quick: bool = False, only: list[int] | None = None, out: Path | None = N
     results = []
     try:
         for i in ids:
+            gc.collect()  # the previous row's garbage, untimed: a row's full collections are its own
             t0 = time.perf_counter()
             entry = BENCHMARKS[i](ctx)
             entry["seconds"] = round(time.perf_counter() - t0, 1)
