@@ -40,15 +40,15 @@ def demo_scene(root: Path, bursts: int = 0, quick: bool = False) -> Path:
     return zip_path
 
 
-def one_round(root: Path, zip_path: Path, label: str = "LOC2", stop: str = "02") -> dict[str, Any]:
+def one_round(root: Path, zip_path: Path, label: str = "LOC2", stop: str = "02", workers: int = 1) -> dict[str, Any]:
     """Wall seconds of the import, of the re-solve excluding `stop` at `label`, and of its undo, in one fresh
-    data dir (removed after), with the re-solve job's progress steps."""
+    data dir (removed after; `workers`: VANTAGE_WORKERS of both jobs), with the re-solve job's progress steps."""
     from bench.fixtures import data_dir
     from vantage.jobs.blas import one_blas_thread
     from vantage.services import importer, resolve
     from vantage.store.db import make_engine, make_session_factory
 
-    settings = data_dir(root, "resolve", 1)
+    settings = data_dir(root, "resolve", workers)
     engine = make_engine(settings.resolved_database_url)
     factory = make_session_factory(engine)
     upload = importer.new_upload_path(settings)
@@ -88,15 +88,15 @@ def _mark_done(factory: Any, job_id: str) -> None:
         job.status, job.progress, job.step = JobStatus.DONE, 1.0, "done"
 
 
-def measure(root: Path, repeats: int, bursts: int = 0, quick: bool = False) -> dict[str, Any]:
-    """`repeats` rounds (after one untimed warm-up round, not with `quick`) of `one_round` on the demo scene:
-    the ratios, the seconds and the 1-minute load at each round."""
+def measure(root: Path, repeats: int, bursts: int = 0, quick: bool = False, workers: int = 1) -> dict[str, Any]:
+    """`repeats` rounds (after one untimed warm-up round, not with `quick`) of `one_round` on the demo scene with
+    `workers` workers: the ratios, the seconds and the 1-minute load at each round."""
     zip_path = demo_scene(root, bursts, quick)
     if not quick:
-        one_round(root, zip_path)  # warm-up: page cache, lazy imports
+        one_round(root, zip_path, workers=workers)  # warm-up: page cache, lazy imports
     rounds, loads = [], []
     for _ in range(repeats):
-        rounds.append(one_round(root, zip_path))
+        rounds.append(one_round(root, zip_path, workers=workers))
         loads.append(os.getloadavg()[0])
     ratios = [r["resolve_s"] / r["import_s"] for r in rounds]
     return {"ratios": ratios, "undo_ratios": [r["undo_s"] / r["import_s"] for r in rounds],
@@ -124,10 +124,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.resolve", description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--bursts", type=int, default=0, help="burst frames per stop (0: none, as the demo)")
+    parser.add_argument("--workers", type=int, default=1, help="VANTAGE_WORKERS of the import and the re-solve "
+                        "(row 17: 1)")
     args = parser.parse_args(argv)
     root = Path(__file__).resolve().parent / "out"
     root.mkdir(parents=True, exist_ok=True)
-    m = measure(root, args.repeats, args.bursts)
+    m = measure(root, args.repeats, args.bursts, workers=args.workers)
     st = summary(m["ratios"])
     print(json.dumps({"ratio_resolve_over_import": st, "target": f"<= {TARGET}", "meets": st["median"] <= TARGET,
                       **{k: v for k, v in m.items() if k != "ratios"}}, indent=1, ensure_ascii=False))

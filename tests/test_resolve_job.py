@@ -352,6 +352,39 @@ def test_a_resolve_equals_a_fresh_import_of_the_same_inputs_without_the_excluded
         assert resolved[key] == fresh[key], key
 
 
+def test_a_robot_resolve_equals_a_fresh_import_at_the_changed_location_and_keeps_the_others_hand_eye(
+        client, simulated, tmp_path) -> None:
+    """A robot session (3 locations × 6 rendered stops, shared intrinsics, sequential hand-eye): the re-solve after
+    excluding LOC2's stop 02 gives LOC2 the figures and the hand-eye of the import of the same files without that
+    image, to the bit; the unchanged locations keep their stored hand-eye (and the intrinsics it was solved under:
+    the model moved within its σ) and take the fresh import's other figures."""
+    _, zip_path = simulated(robot=True)
+    session_id = _import(client, zip_path)
+    before = _report(client, session_id)
+    job, _ = exclude_views(client, session_id, "LOC2", ["02"])
+    assert job["status"] == "done", job
+    resolved = _report(client, session_id)
+    fresh = _report(client, _import(client, _without(zip_path, "LOC2/02.png", tmp_path / "s.zip")))
+    handeye = {r: {loc["label"]: loc["handeye"] for loc in rep["locations"]} for r, rep in
+               (("before", before), ("resolved", resolved), ("fresh", fresh))}
+    assert handeye["resolved"]["LOC2"] is not None and handeye["resolved"]["LOC2"] == handeye["fresh"]["LOC2"]
+    assert handeye["resolved"]["LOC2"] != handeye["before"]["LOC2"]
+    figures = {r: _figures(rep) for r, rep in (("resolved", resolved), ("fresh", fresh))}
+    assert figures["resolved"]["LOC2"] == figures["fresh"]["LOC2"]
+    assert figures["resolved"]["prediction"] == figures["fresh"]["prediction"]
+    assert figures["resolved"]["shared"] == figures["fresh"]["shared"]
+    before_uncertainty = {loc["label"]: loc["uncertainty"] for loc in before["locations"]}
+    for label in ("LOC1", "LOC3"):  # the stored hand-eye; its comparison with the tracker reads the new registration
+        kept_handeye, stored = (dict(handeye[r][label]) for r in ("resolved", "before"))
+        kept_handeye.pop("tracker_overall_mm"), stored.pop("tracker_overall_mm")
+        assert kept_handeye == stored
+        kept, new = (dict(figures[r][label]) for r in ("resolved", "fresh"))
+        kept_uncertainty, new_uncertainty = dict(kept.pop("uncertainty")), dict(new.pop("uncertainty"))
+        assert kept_uncertainty.pop("handeye_intrinsics") == before_uncertainty[label]["handeye_intrinsics"]
+        new_uncertainty.pop("handeye_intrinsics")
+        assert kept == new and kept_uncertainty == new_uncertainty
+
+
 def _joint_zip(zip_path: Path, intrinsics: str, out: Path, drop: str | None = None) -> Path:
     """A copy of the robot session zip `zip_path` analysed with `analysis.adjustment: joint` under `intrinsics`, the
     tracker's σ declared (0.03 mm; the simulator's noise is 0.02, the assumed σ 0.02), without the file `drop`."""
