@@ -1,7 +1,9 @@
 """The jackknife's normal-equation blocks (`ReplicateSolver.normal_blocks`, also every step of the sparse joint
 solve) equal, bit for bit, the arithmetic they were first written with (kept here as the reference): each view's
-translation broadcast instead of gathered per corner, the rotation columns of the Jacobian into scratch arrays, and
-the free-parameter map skipped when it is the identity change no bit. Real views (opencv-left: whole boards) and
+translation broadcast instead of gathered per corner, the rotation columns of the Jacobian into scratch arrays, the
+free-parameter map skipped when it is the identity, and the intrinsics' and δt columns written in place by the
+projection from its one normalisation of the points (`project_with_jacobian`'s `out` and `intrinsics_out`) change
+no bit. Real views (opencv-left: whole boards) and
 the demo scene's joint views with partial boards (unequal corner counts), every option set of the schur tests
 (the identity map and the maps of a fixed aspect ratio, a fixed centre, fixed tangential terms); poses and
 intrinsics moved off the solution as a replicate's are. Units: px, mm, rad."""

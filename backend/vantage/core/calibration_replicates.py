@@ -19,7 +19,6 @@ from vantage.core.calibration_types import CalibrationOptions, ViewCorrespondenc
 from vantage.core.reposing import (
     GN_COST_TOLERANCE,
     GN_MAX_ITERATIONS,
-    intrinsics_jacobian,
     project_with_jacobian,
     rotations,
 )
@@ -36,8 +35,8 @@ class ReplicateSolver:
     K, distortion and poses (cam_from_board, rvec rad / tvec mm), the poses eliminated per view (Schur
     complement: a 6×6 block each, so the cost is linear in the views). A pose step is R ← Rod(δω)·R,
     t ← t + δt. All replicates are solved together (`solve_all`): every Gauss–Newton step projects every
-    corner under every replicate's model in one numpy pass (`project_with_jacobian`, `intrinsics_jacobian`:
-    OpenCV's model and Jacobian), a replicate's dropped views weighted out. The first step of every replicate
+    corner under every replicate's model in one numpy pass (`project_with_jacobian`, with `intrinsics_jacobian`'s
+    columns: OpenCV's model and Jacobian), a replicate's dropped views weighted out. The first step of every replicate
     is the full solution's normal equations without the dropped views'. It solves the same least-squares
     problem as `calibrateCamera`, so it converges to the same minimum (tests: σ equal to a cold re-solve's to
     3 significant digits). Image points px, object points board frame mm.
@@ -114,11 +113,10 @@ class ReplicateSolver:
         else:
             pts = np.einsum("gmij,mj->gmi", R[:, self.owner], self.obj)
             p = pts + t[:, self.owner]
-        uv, duv = project_with_jacobian(p, K, dist)
         ni = theta.shape[1]  # the columns: fx, fy, cx, cy, dist… (mapped to the free ones below), δω, δt
         J = np.empty((g, len(self.obj), 2, ni + 6))
-        intrinsics_jacobian(p, K, dist, out=J[..., :ni])
-        J[..., ni + 3:] = duv
+        # the intrinsics' columns and the δt ones (∂(u, v)/∂p) written in place, from one normalisation of the points
+        uv, duv = project_with_jacobian(p, K, dist, out=J[..., ni + 3:], intrinsics_out=J[..., :ni])
         # ∂(u, v)/∂δω = R·P × ∂(u, v)/∂p, from contiguous copies of the columns into two scratch arrays (the same
         # products and differences as written out, without a temporary per term)
         qx, qy, qz = (np.ascontiguousarray(pts[:, :, c])[:, :, None] for c in range(3))

@@ -124,12 +124,16 @@ def rotations(rvecs: NDArray[np.float64]) -> NDArray[np.float64]:
     return R
 
 
-def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
-                          dist: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                          out: NDArray[np.float64] | None = None, intrinsics_out: NDArray[np.float64] | None = None,
+                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy of K; k1 k2 p1 p2 [k3 [k4 k5 k6]]) with
     K[0, 1] = γ honoured (u += γ·y'', `vantage.core.projection`'s model) of camera-frame points p (g, M, 3) mm
     under g models K (g, 3, 3) px, dist (g, m), m ∈ {4, 5, 8}, with its Jacobian in the point: ((g, M, 2) px,
-    ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once. Unskewed models: the same arithmetic as before γ was."""
+    ∂(u, v)/∂p (g, M, 2, 3) px/mm), all models at once. Unskewed models: the same arithmetic as before γ was.
+    `out`: where to write that Jacobian (an array of its shape, or a view of one); `intrinsics_out`: where to write
+    `intrinsics_jacobian` too (unskewed models), from the normalised point and radial factor computed here once —
+    the same expressions, so the same bits as calling it."""
     k = np.zeros((len(K), 8))
     k[:, :dist.shape[1]] = dist
     k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
@@ -140,6 +144,8 @@ def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
     a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
     radial = a / b
+    if intrinsics_out is not None:
+        _intrinsics_columns(intrinsics_out, k, dist.shape[1], fx, fy, x, y, r2, b, radial)
     d_radial = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) * b - a * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / (b * b)
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
@@ -147,7 +153,7 @@ def project_with_jacobian(p: NDArray[np.float64], K: NDArray[np.float64],
     cross = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y  # ∂xd/∂y = ∂yd/∂x
     dyd_dy = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
     uv = np.stack([fx * xd + cx, fy * yd + cy], axis=-1)
-    jac = np.empty((*p.shape[:-1], 2, 3))
+    jac = np.empty((*p.shape[:-1], 2, 3)) if out is None else out
     jac[..., 0, 0], jac[..., 0, 1] = fx * dxd_dx / z, fx * cross / z
     jac[..., 0, 2] = -fx * (dxd_dx * x + cross * y) / z
     jac[..., 1, 0], jac[..., 1, 1] = fy * cross / z, fy * dyd_dy / z
@@ -168,20 +174,31 @@ def intrinsics_jacobian(p: NDArray[np.float64], K: NDArray[np.float64], dist: ND
     m = dist.shape[1]
     k = np.zeros((len(K), 8))
     k[:, :m] = dist
-    k1, k2, p1, p2, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
+    k1, k2, _, _, k3, k4, k5, k6 = (k[:, j:j + 1] for j in range(8))
     fx, fy = K[:, 0, 0:1], K[:, 1, 1:2]
     z = p[..., 2]
     x, y = p[..., 0] / z, p[..., 1] / z
     r2 = x * x + y * y
-    r4 = r2 * r2
-    r6 = r4 * r2
     a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
     radial = a / b
+    jac = np.empty((*p.shape[:-1], 2, 4 + m)) if out is None else out
+    _intrinsics_columns(jac, k, m, fx, fy, x, y, r2, b, radial)
+    return jac
+
+
+def _intrinsics_columns(jac: NDArray[np.float64], k: NDArray[np.float64], m: int, fx: NDArray[np.float64],
+                        fy: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+                        r2: NDArray[np.float64], b: NDArray[np.float64], radial: NDArray[np.float64]) -> None:
+    """`intrinsics_jacobian`'s columns written into `jac` (g, M, 2, 4 + m) from the models' coefficients k (g, 8)
+    (OpenCV order, zero past m), fx, fy (g, 1) px and the normalised points x, y (g, M) with r2 = x² + y², the
+    radial denominator b and factor radial = a / b (g, M)."""
+    p1, p2 = k[:, 2:3], k[:, 3:4]
+    r4 = r2 * r2
+    r6 = r4 * r2
     xy2 = 2 * x * y
     xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-    jac = np.empty((*p.shape[:-1], 2, 4 + m)) if out is None else out
     jac[..., 0, 1], jac[..., 0, 3], jac[..., 1, 0], jac[..., 1, 2] = 0.0, 0.0, 0.0, 0.0
     jac[..., 0, 0], jac[..., 1, 1], jac[..., 0, 2], jac[..., 1, 3] = xd, yd, 1.0, 1.0
     # ∂radial/∂k for k1 k2 k3 (numerator) and k4 k5 k6 (denominator); p1, p2 enter xd, yd directly
@@ -196,7 +213,6 @@ def intrinsics_jacobian(p: NDArray[np.float64], K: NDArray[np.float64], dist: ND
         else:
             d_radial = powers[j] * (inv_b if j < 5 else minus_radial_b)
             jac[..., 0, 4 + j], jac[..., 1, 4 + j] = fxx * d_radial, fyy * d_radial
-    return jac
 
 
 class Reposer:
