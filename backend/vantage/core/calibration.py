@@ -226,8 +226,11 @@ def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opt
     # the corners rounded as OpenCV's solve takes them (float32), so both minimise the same cost
     views = [ViewCorrespondence(v.name, v.image_points_px.astype(np.float32).astype(np.float64),
                                 v.object_points_mm.astype(np.float32).astype(np.float64)) for v in used]
-    begin = start if start is not None else calibration_schur.zhang_start(views, size, opts)
-    solution = None if begin is None else calibration_schur.schur_lm(views, opts, *begin)
+    if start is not None:  # a minimum already but for k3: nearly Gauss–Newton from the first step
+        solution = calibration_schur.schur_lm(views, opts, *start, lam_start=calibration_schur.WARM_LAMBDA_START)
+    else:
+        begin = calibration_schur.zhang_start(views, size, opts)
+        solution = None if begin is None else calibration_schur.schur_lm(views, opts, *begin)
     if solution is None:
         return None
     return solution.rms_px, solution.K, solution.dist, list(solution.rvecs), list(solution.tvecs)

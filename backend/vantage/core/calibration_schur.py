@@ -42,6 +42,11 @@ COST_TOLERANCE = 1e-14
 #: Steps at most; a solve that has not converged by then is left to OpenCV (`calibration._solve`).
 MAX_ITERATIONS = 100
 _LAMBDA_START, _LAMBDA_MIN, _LAMBDA_MAX = 1e-3, 1e-15, 1e12
+#: λ of a start that is a minimum already but for one coefficient (the k1k2p1p2 solve from the k1k2p1p2k3
+#: solution with k3 = 0): nearly Gauss–Newton from the first step. From `_LAMBDA_START` the damping held
+#: back the first 3–4 steps in the poorly conditioned distortion directions (9 steps on the demo's 47 joint
+#: views against 5 from here; the same minimum: no parameter moved by more than 1e-7 of its σ).
+WARM_LAMBDA_START = 1e-9
 
 
 @dataclass(frozen=True)
@@ -89,13 +94,15 @@ def zhang_start(views: Sequence[ViewCorrespondence], image_size: tuple[int, int]
 
 
 def schur_lm(views: Sequence[ViewCorrespondence], options: CalibrationOptions, K: F64, dist: F64, rvecs: F64,
-             tvecs: F64, max_iterations: int = MAX_ITERATIONS) -> SchurSolution | None:
+             tvecs: F64, max_iterations: int = MAX_ITERATIONS,
+             lam_start: float = _LAMBDA_START) -> SchurSolution | None:
     """The minimum of the reprojection cost of `views` (image points px, board points mm) over the intrinsics
     `options` leaves free and every view's pose, by Levenberg–Marquardt from K (3, 3) px, dist (OpenCV order),
-    rvecs (n, 3) rad, tvecs (n, 3) mm (cam_from_board). Marquardt's damping λ·diag(JᵀJ), λ from 1e-3, ÷10 after a
-    step that lowers the cost, ×10 after one that does not; converged when the undamped step predicts a decrease
-    below `COST_TOLERANCE` of the cost (that step taken), or when no damped step lowers the cost any more (at the
-    minimum to the cost's rounding). Only OpenCV's five-coefficient models (`MODELS`) and an unskewed K. None
+    rvecs (n, 3) rad, tvecs (n, 3) mm (cam_from_board). Marquardt's damping λ·diag(JᵀJ), λ from `lam_start`
+    (1e-3; `WARM_LAMBDA_START` from a start that is nearly the minimum), ÷10 after a step that lowers the cost,
+    ×10 after one that does not; converged when the undamped step predicts a decrease below `COST_TOLERANCE` of
+    the cost (that step taken), or when no damped step lowers the cost any more (at the minimum to the cost's
+    rounding). Only OpenCV's five-coefficient models (`MODELS`) and an unskewed K. None
     where a pose block or the reduced system is singular, or it has not converged in `max_iterations` steps (the
     caller's solver then decides)."""
     if options.dist_model not in MODELS or K[0, 1] != 0.0:
@@ -105,7 +112,7 @@ def schur_lm(views: Sequence[ViewCorrespondence], options: CalibrationOptions, K
     theta, R, t = solver.theta0.copy(), solver.R0.copy(), solver.tvecs.copy()
     blocks = [b[0] for b in solver.full]
     cost = float(np.sum(blocks[5]))
-    lam = _LAMBDA_START
+    lam = lam_start
     for iteration in range(max_iterations):
         step = _damped_step(blocks, lam)
         if step is None:
