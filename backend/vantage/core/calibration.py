@@ -220,7 +220,8 @@ def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opt
                   start: _Start | None) -> _Solved | None:
     """`calibration_schur`'s minimum of `used` (px, mm; the corners as OpenCV's solve reads them, float32) as
     `cv2.calibrateCamera` returns one: (RMS px, K, dist, rvecs rad, tvecs mm); None where it does not apply or
-    does not converge."""
+    does not converge. A given `start` is taken as a minimum but for one coefficient (the k1k2p1p2 solve from
+    the k1k2p1p2k3 one): its LM starts nearly undamped (`calibration_schur.WARM_LAMBDA_START`)."""
     if opts.dist_model not in calibration_schur.MODELS:
         return None
     # the corners rounded as OpenCV's solve takes them (float32), so both minimise the same cost
