@@ -31,6 +31,7 @@ from typing import Any
 from bench.common import Pairs, interleave, per_call, percentile, result, round_details, rounds, summary, table, timed
 from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.handeye_stage import bench_handeye
+from bench.import_growth import bench_import_growth
 from bench.resolve import bench_resolve
 from bench.server import Server
 
@@ -79,6 +80,8 @@ class Sizes:
     scale_views: tuple[int, ...] = (50, 200, 500)
     scale_repeats: int = 3
     headline_repeats: int = 9
+    growth_stops: tuple[int, ...] = (25, 50, 100, 200)  # × 2 locations: 50 → 400 images (benchmark 22)
+    growth_repeats: int = 3
 
 
 FULL = Sizes()
@@ -90,7 +93,7 @@ QUICK = Sizes(import_locations=1, import_stops=4, import_repeats=1, rss_location
               filt_stops=3, filt_burst=4, filt_repeats=1, resample_locations=2, resample_stops=4,
               resample_repeats=1, weight_locations=2, weight_views=3, startup_repeats=2,
               handeye_stops=8, handeye_repeats=2, scale_views=(10, 20), scale_repeats=1,
-              headline_repeats=1)
+              headline_repeats=1, growth_stops=(4, 8), growth_repeats=1)
 
 
 class Context:
@@ -1023,7 +1026,7 @@ BENCHMARKS: dict[int, Callable[[Context], dict[str, Any]]] = {
     5: bench_placements, 6: bench_recording, 7: bench_averaging, 8: bench_partial, 9: bench_filters,
     10: bench_resampling, 11: bench_page_weight, 12: bench_cli_startup, 14: bench_plan, 15: bench_handeye,
     16: bench_calibration_scale, 17: bench_resolve, 18: bench_bytes_before_viewer, 19: bench_time_to_headline,
-    20: bench_import_vs_detection,
+    20: bench_import_vs_detection, 22: bench_import_growth,
 }
 
 
@@ -1067,7 +1070,7 @@ def run(quick: bool = False, only: list[int] | None = None, out: Path | None = N
     ids = sorted(only or BENCHMARKS)
     unknown = [i for i in ids if i not in BENCHMARKS]
     if unknown:
-        raise SystemExit(f"unknown benchmark id(s) {unknown}; ids are 1..{len(BENCHMARKS)}")
+        raise SystemExit(f"unknown benchmark id(s) {unknown}; ids are {', '.join(map(str, sorted(BENCHMARKS)))}")
     temp = None
     if root is None:
         if quick:
