@@ -1,7 +1,8 @@
 """The Vantage benchmarks, one function each; `python -m bench.run [--quick] [--only N]`.
 
 Every figure is a ratio against a baseline timed in the same run, interleaved round by round (see
-`bench.common`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
+`bench.common`); row 22's is the exponent of the import's time in the number of images, fitted to each round's
+times (`bench.import_growth`). Full mode writes bench/results.json and prints the table; `--quick` runs every benchmark
 on tiny inputs in seconds and writes into a temporary folder (the test suite runs it so the code
 cannot rot; its figures mean nothing).
 
