@@ -49,7 +49,7 @@ def bench_import_growth(ctx: Context) -> dict[str, Any]:
     for stops in s.growth_stops:
         folders[stops], zips[stops] = simulated(ctx.root, f"growth-{LOCATIONS}x{stops}-{s.image_size}",
                                                 locations=LOCATIONS, stops=stops, image_size=s.image_size)
-    images = {stops: LOCATIONS * stops for stops in s.growth_stops}
+    images = {stops: len(list(folders[stops].glob("LOC*/*.png"))) for stops in s.growth_stops}  # n of t ∝ n^b
     one = PinnedImporter(1)
     wall: dict[int, list[float]] = {stops: [] for stops in s.growth_stops}
     cpu: dict[int, list[float]] = {stops: [] for stops in s.growth_stops}
