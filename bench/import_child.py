@@ -23,9 +23,13 @@ import json
 import os
 import resource
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
+
+#: The repository (the child runs `python -m bench.import_child` from it).
+REPO_ROOT = Path(__file__).resolve().parent.parent
 
 # One BLAS / OpenMP / OpenCV thread per process: the benchmark's workers are its processes, one core each.
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")
@@ -39,6 +43,37 @@ def pinned_env(base: dict[str, str] | None = None) -> dict[str, str]:
 def cores_for(workers: int) -> list[int]:
     """The first `workers` CPUs this process may run on (fewer if the machine has fewer): one per worker."""
     return sorted(os.sched_getaffinity(0))[:max(1, workers)]
+
+
+class PinnedImporter:
+    """A child process (`bench.import_child --serve`) confined to `workers` cores, one per worker (CPU
+    affinity of the process and so of the detection pool it spawns; one OpenCV and one BLAS/OpenMP thread),
+    that runs timed imports with `workers` detection workers and bare loops on request."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers, self.cores = workers, cores_for(workers)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "bench.import_child", "--serve", ",".join(map(str, self.cores)), str(workers)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=REPO_ROOT, env=pinned_env(), text=True)
+
+    def ask(self, **request: str) -> tuple[float, float]:
+        """(wall s, CPU s of the child process) of one request (see `bench.import_child.serve`)."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"pinned import child ({self.workers} worker(s)) exited with code {self.proc.wait()}")
+        answer = json.loads(line)
+        if answer["cores"] != self.cores:
+            raise RuntimeError(f"pinned import child runs on cores {answer['cores']}, expected {self.cores}")
+        return answer["wall_s"], answer["cpu_s"]
+
+    def close(self) -> None:
+        for pipe in (self.proc.stdin, self.proc.stdout):
+            if pipe is not None:
+                pipe.close()
+        self.proc.wait(timeout=120)
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
 Sessions of 2 locations × 25, 50, 100 and 200 stops (50 → 400 images of 1280×960, the scenario's defaults:
 shared intrinsics, a tracker, resampled σ) are rendered once, then imported through the service in one child
-process confined to one core with one detection worker (`bench.run.PinnedImporter`, as benchmark 1), the sizes
+process confined to one core with one detection worker (`bench.import_child.PinnedImporter`, as benchmark 1), the sizes
 interleaved round by round (ascending, then descending: a drift of the machine's speed over a round falls on
 the small and the large sessions alike). The figure is the growth exponent b of t ∝ n^b: the least-squares slope
 of log t against log n over the sizes, per round, and its median over the rounds. b = 1 is linear; b ≤ 1.1 is the
@@ -17,12 +17,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from bench.common import result, summary
-
-if TYPE_CHECKING:
-    from bench.run import Context
 
 TARGET = 1.1
 LOCATIONS = 2
@@ -39,10 +36,10 @@ def growth_exponent(n: Sequence[float], t: Sequence[float]) -> float:
     return sum((a - mx) * (b - my) for a, b in zip(x, y, strict=True)) / sum((a - mx) ** 2 for a in x)
 
 
-def bench_import_growth(ctx: Context) -> dict[str, Any]:
-    """Row 22 of `bench.run`."""
+def bench_import_growth(ctx: Any) -> dict[str, Any]:
+    """Row 22 of `bench.run` (`ctx`: its `Context`)."""
     from bench.fixtures import simulated
-    from bench.run import PinnedImporter
+    from bench.import_child import PinnedImporter
 
     s = ctx.sizes
     zips, folders = {}, {}

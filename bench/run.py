@@ -32,6 +32,7 @@ from typing import Any
 from bench.common import Pairs, interleave, per_call, percentile, result, round_details, rounds, summary, table, timed
 from bench.frontend import bench_bytes_before_viewer, bench_cli_startup, bench_page_weight, bench_time_to_headline
 from bench.handeye_stage import bench_handeye
+from bench.import_child import PinnedImporter
 from bench.import_growth import bench_import_growth
 from bench.resolve import bench_resolve
 from bench.server import Server
@@ -144,39 +145,6 @@ def bare_opencv(folder: Path) -> tuple[float, float]:
                 imgs.append(corners)
         cv2.calibrateCamera(objs, imgs, size, np.eye(3), None, flags=flags, criteria=solve)
     return time.perf_counter() - t0, time.process_time() - c0
-
-
-class PinnedImporter:
-    """A child process (`bench.import_child --serve`) confined to `workers` cores, one per worker (CPU
-    affinity of the process and so of the detection pool it spawns; one OpenCV and one BLAS/OpenMP thread),
-    that runs timed imports with `workers` detection workers and bare loops on request."""
-
-    def __init__(self, workers: int) -> None:
-        from bench.import_child import cores_for, pinned_env
-
-        self.workers, self.cores = workers, cores_for(workers)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "bench.import_child", "--serve", ",".join(map(str, self.cores)), str(workers)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=BENCH_DIR.parent, env=pinned_env(), text=True)
-
-    def ask(self, **request: str) -> tuple[float, float]:
-        """(wall s, CPU s of the child process) of one request (see `bench.import_child.serve`)."""
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        self.proc.stdin.write(json.dumps(request) + "\n")
-        self.proc.stdin.flush()
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"pinned import child ({self.workers} worker(s)) exited with code {self.proc.wait()}")
-        answer = json.loads(line)
-        if answer["cores"] != self.cores:
-            raise RuntimeError(f"pinned import child runs on cores {answer['cores']}, expected {self.cores}")
-        return answer["wall_s"], answer["cpu_s"]
-
-    def close(self) -> None:
-        for pipe in (self.proc.stdin, self.proc.stdout):
-            if pipe is not None:
-                pipe.close()
-        self.proc.wait(timeout=120)
 
 
 def _import_rounds(ctx: Context) -> dict[str, Any]:

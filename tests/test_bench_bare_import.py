@@ -47,7 +47,7 @@ def test_bare_jackknife_matches_vantage_resampling() -> None:
 
 
 def test_pinned_child_answers_on_its_cores(tmp_path: Path) -> None:
-    from bench.run import PinnedImporter
+    from bench.import_child import PinnedImporter
 
     (tmp_path / "session.json").write_text(json.dumps({"board": {"cols": 11, "rows": 8, "square_mm": 15.0},
                                                         "locations": [{"label": "LOC1"}]}))
