@@ -15,7 +15,6 @@ would otherwise hide.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -30,10 +29,9 @@ def growth_exponent(n: Sequence[float], t: Sequence[float]) -> float:
     Needs at least two distinct n and positive figures (ValueError otherwise)."""
     if len(n) != len(t) or len(set(n)) < 2 or min(n) <= 0 or min(t) <= 0:
         raise ValueError(f"growth_exponent needs ≥ 2 distinct positive sizes and positive times, got {n}, {t}")
-    x = [math.log(v) for v in n]
-    y = [math.log(v) for v in t]
-    mx, my = sum(x) / len(x), sum(y) / len(y)
-    return sum((a - mx) * (b - my) for a, b in zip(x, y, strict=True)) / sum((a - mx) ** 2 for a in x)
+    import numpy as np
+
+    return float(np.polyfit(np.log(np.asarray(n, dtype=float)), np.log(np.asarray(t, dtype=float)), 1)[0])
 
 
 def bench_import_growth(ctx: Any) -> dict[str, Any]:

@@ -20,10 +20,11 @@ def test_two_sizes_give_the_ratio_of_their_logarithms() -> None:
 
 
 def test_the_slope_is_a_least_squares_fit_over_every_size() -> None:
-    # noisy times: the fit is numpy's degree-1 polynomial on log-log axes, not the end points' ratio
+    # noisy times: the fit is the least-squares line on log-log axes, not the end points' ratio
     n = [50, 100, 200, 400]
     t = [2.2, 3.9, 8.6, 16.8]
-    expected = np.polyfit(np.log(n), np.log(t), 1)[0]
+    x, y = np.log(n), np.log(t)
+    expected = np.sum((x - x.mean()) * (y - y.mean())) / np.sum((x - x.mean()) ** 2)  # the normal equations' slope
     assert growth_exponent(n, t) == pytest.approx(expected, rel=1e-12)
     assert growth_exponent(n, t) != pytest.approx(math.log(16.8 / 2.2) / math.log(8), rel=1e-3)
 
