@@ -9,7 +9,11 @@ import pytest
 
 from vantage.core.registration import (
     COLLINEAR_RATIO,
+    centred_singular_values,
+    centred_singular_values_stack,
     kabsch,
+    kabsch_stack,
+    line_fit,
     match_stops,
     register,
     rotation_error_deg,
@@ -92,6 +96,43 @@ def test_error_statistics_follow_their_definitions() -> None:
     R4, t4 = kabsch(c[keep], p[keep])
     assert reg.loo_errors_mm[4] == pytest.approx(np.linalg.norm(R4 @ c[4] + t4 - p[4]))
     assert reg.loo_overall_mm > reg.overall_mm
+
+
+def test_the_stacked_fits_are_each_pairs_own_fit() -> None:
+    """`kabsch_stack` of the leave-one-out subsets gives, subset by subset, `kabsch`'s fit of that subset alone (to
+    rounding), and the same bits for that subset in a stack of another length: a fit does not depend on its
+    neighbours."""
+    c = _stops(9, 7)
+    p = _tracker(c, 0.5, 7)
+    subsets = [np.arange(9) != i for i in range(9)]
+    cs, ps = np.array([c[k] for k in subsets]), np.array([p[k] for k in subsets])
+    R, t = kabsch_stack(cs, ps)
+    R3, t3 = kabsch_stack(cs[2:5], ps[2:5])
+    for i, keep in enumerate(subsets):
+        Ri, ti = kabsch(c[keep], p[keep])
+        assert np.allclose(R[i], Ri, rtol=0.0, atol=1e-13) and np.allclose(t[i], ti, rtol=1e-13, atol=1e-9)
+        assert np.allclose(Ri.T @ Ri, np.eye(3), atol=1e-12) and np.linalg.det(Ri) == pytest.approx(1.0)
+        assert np.allclose(centred_singular_values_stack(cs)[i], centred_singular_values(c[keep]), rtol=1e-12)
+    assert np.array_equal(R3, R[2:5]) and np.array_equal(t3, t[2:5])
+
+
+def test_leave_one_out_fits_a_line_where_only_the_subset_is_collinear() -> None:
+    """Eight stops on a line and one off it: the full set is not collinear, the subset without the odd stop is, and
+    its leave-one-out fit is the line fit (named among `loo_degenerate_stops`), the others Kabsch's."""
+    rng = np.random.default_rng(3)
+    c = np.column_stack([np.linspace(-400.0, 400.0, 9), np.zeros(9), np.full(9, 1500.0)])
+    c[4] += [0.0, 80.0, 0.0]
+    c[[0, 1, 2, 3, 5, 6, 7, 8], 1:] += rng.normal(0.0, 1e-4, (8, 2))
+    p = _tracker(c, 0.05, 3)
+    names = [f"{i:02d}" for i in range(9)]
+    reg = register(c, p, names)
+    assert not reg.degenerate and reg.loo_degenerate_stops == ("04",)
+    keep = np.arange(9) != 4
+    R4, t4 = line_fit(c[keep], p[keep])
+    assert reg.loo_errors_mm[4] == pytest.approx(np.linalg.norm(R4 @ c[4] + t4 - p[4]), rel=1e-12)
+    keep = np.arange(9) != 0
+    R0, t0 = kabsch(c[keep], p[keep])
+    assert reg.loo_errors_mm[0] == pytest.approx(np.linalg.norm(R0 @ c[0] + t0 - p[0]), rel=1e-12)
 
 
 def test_simplex_reaches_the_svd_optimum() -> None:
@@ -200,3 +241,25 @@ def test_match_stops_pairs_by_id_and_reports_problems() -> None:
         match_stops(["a", "b", "c", "d"], bad, ["a", "b", "c", "d"], p)
     with pytest.raises(InvalidInputError, match="NaN"):
         register(bad, p)
+
+
+@pytest.mark.parametrize("collinear", [False, True])
+def test_the_error_jackknife_is_its_definition(collinear: bool) -> None:
+    """`resampling.error_jackknife`: the jackknife σ of the mean ‖e‖ over the stops kept, each replicate refitted
+    without one stop (Kabsch, or the line fit for collinear stops), against that definition written out."""
+    from vantage.core.resampling import error_jackknife
+
+    c = _stops(8, 11)
+    if collinear:
+        c = np.column_stack([np.linspace(-400.0, 400.0, 8), np.zeros(8), np.full(8, 1500.0)])
+    p = _tracker(c, 0.4, 11)
+    fit = line_fit if collinear else kabsch
+    reps = []
+    for i in range(8):
+        keep = np.arange(8) != i
+        R, t = fit(c[keep], p[keep])
+        reps.append(np.mean(np.linalg.norm(c[keep] @ R.T + t - p[keep], axis=1)))
+    reps = np.array(reps)
+    expected = math.sqrt(7 / 8 * np.sum((reps - reps.mean()) ** 2))
+    assert error_jackknife(c, p, collinear) == pytest.approx(expected, rel=1e-10)
+    assert error_jackknife(c[:3], p[:3], collinear) is None

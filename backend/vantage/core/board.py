@@ -13,6 +13,7 @@ With ``use_outline`` the same labels sit on the physical outline, centred on the
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -80,12 +81,9 @@ class Board:
         return (self.rows - 1) * self.square_mm
 
     def object_points(self) -> NDArray[np.float64]:
-        """(cols·rows, 3) inner corners in the board frame, mm, row-major: index r·cols + c → (c·s, r·s, 0)."""
-        c, r = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
-        pts = np.zeros((self.n_corners, 3))
-        pts[:, 0] = c.ravel() * self.square_mm
-        pts[:, 1] = r.ravel() * self.square_mm
-        return pts
+        """(cols·rows, 3) inner corners in the board frame, mm, row-major: index r·cols + c → (c·s, r·s, 0).
+        A new array each call (the caller may write to it), copied from one made once per board size."""
+        return _object_points(self.cols, self.rows, self.square_mm).copy()
 
     def labelled_corners_board(self) -> NDArray[np.float64]:
         """(4, 3) p1…p4 in the board frame, mm, per this board's pairing and extent."""
@@ -105,6 +103,17 @@ class Board:
     def centre_board(self) -> NDArray[np.float64]:
         """(3,) centre of the inner-corner grid in the board frame, mm (= mean of p1…p4)."""
         return np.array([self.width_mm / 2, self.height_mm / 2, 0.0])
+
+
+@functools.lru_cache(maxsize=64)
+def _object_points(cols: int, rows: int, square_mm: float) -> NDArray[np.float64]:
+    """`Board.object_points` of a board of `cols` × `rows` inner corners of `square_mm` mm (read-only: shared)."""
+    c, r = np.meshgrid(np.arange(cols), np.arange(rows))
+    pts = np.zeros((cols * rows, 3))
+    pts[:, 0] = c.ravel() * square_mm
+    pts[:, 1] = r.ravel() * square_mm
+    pts.flags.writeable = False
+    return pts
 
 
 def _as_poses(rvecs: ArrayLike, tvecs_mm: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -89,6 +89,44 @@ def centred_singular_values(points_mm: ArrayLike) -> NDArray[np.float64]:
     return np.pad(sv, (0, 3 - sv.size))
 
 
+def centred_singular_values_stack(points_mm: ArrayLike) -> NDArray[np.float64]:
+    """(m, 3) `centred_singular_values` of each of m (k, 3) point clouds (mm), given as (m, k, 3), k ≥ 3."""
+    p = np.asarray(points_mm, dtype=np.float64)
+    sv: NDArray[np.float64] = np.linalg.svd(p - p.mean(axis=1, keepdims=True), compute_uv=False)
+    return sv
+
+
+def without_each(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(n, n − 1, …) the n leave-one-out subsets of `points` (n, …), row i without point i, in order."""
+    n = len(points)
+    keep = np.arange(1, n)[None, :] - (np.arange(1, n)[None, :] <= np.arange(n)[:, None])
+    return points[keep]
+
+
+def kabsch_stack(c_cam_mm: ArrayLike, p_tracker_mm: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(R (m, 3, 3), t (m, 3) mm): `kabsch` of each of m pairs of (k, 3) camera and tracker clouds (mm), given as
+    (m, k, 3) each, in one numpy pass (a leave-one-out's fits, `without_each`).
+
+    Every sum runs over a fixed axis in a fixed order, so a fit's bits do not depend on the others in the stack;
+    they equal `kabsch`'s (a single fit's quicker code: 2-D products) to rounding. No checks of count or
+    degeneracy (see `register`).
+    """
+    c = np.asarray(c_cam_mm, dtype=np.float64)
+    p = np.asarray(p_tracker_mm, dtype=np.float64)
+    cm, pm = c.mean(axis=1), p.mean(axis=1)
+    # H = Σ_k c̃_k p̃_kᵀ (m, 3, 3): the sum over the points' axis, not the last one, adds them in order
+    H = np.sum((c - cm[:, None])[:, :, :, None] * (p - pm[:, None])[:, :, None, :], axis=1)
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = np.swapaxes(Vt, 1, 2), np.swapaxes(U, 1, 2)
+    sign = np.sign(np.linalg.det(np.sum(V[:, :, :, None] * Ut[:, None, :, :], axis=2)))
+    d = np.ones((len(H), 3))
+    d[:, 2] = np.where(sign == 0.0, 1.0, sign)
+    # R = V · diag(d) · Uᵀ
+    R = np.sum((V * d[:, None, :])[:, :, :, None] * Ut[:, None, :, :], axis=2)
+    t = pm - np.sum(R * cm[:, None, :], axis=2)
+    return R, t
+
+
 def kabsch(c_cam_mm: ArrayLike, p_tracker_mm: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(R (3, 3), t (3,) mm) minimising Σ‖R·c + t − p‖²; (n, 3) camera points and tracker points, mm.
 
@@ -374,14 +412,14 @@ def register(
     loo = None
     loo_degenerate: list[str] = []
     if n >= 4:
-        loo = np.empty(n)
-        for i in range(n):
-            keep = np.arange(n) != i
-            sub_degenerate = _is_collinear(centred_singular_values(c[keep]), collinear_ratio)
-            if sub_degenerate:
+        # every leave-one-out fit (SVD) in one pass; a (nearly) collinear subset fits its line instead
+        cs, ps = without_each(c), without_each(p)
+        Rs, ts = kabsch_stack(cs, ps)
+        for i, sub_sv in enumerate(centred_singular_values_stack(cs)):
+            if _is_collinear(sub_sv, collinear_ratio):
                 loo_degenerate.append(names[i])
-            Ri, ti = _fit(c[keep], p[keep], "svd", sub_degenerate)
-            loo[i] = float(np.linalg.norm(Ri @ c[i] + ti - p[i]))
+                Rs[i], ts[i] = line_fit(cs[i], ps[i])
+        loo = np.linalg.norm(np.sum(Rs * c[:, None, :], axis=2) + ts - p, axis=1)
     return Registration(method=method, stops=names, R=R, t_mm=t, errors_mm=errors, loo_errors_mm=loo,
                         singular_values_mm=sv, degenerate=degenerate, reason=reason,
                         loo_degenerate_stops=tuple(loo_degenerate))

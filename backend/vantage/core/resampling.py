@@ -336,16 +336,18 @@ def error_jackknife(c_cam_mm: NDArray[np.float64], p_tracker_mm: NDArray[np.floa
     `c_cam_mm`, `p_tracker_mm` (n, 3) mm; `collinear` fits the line model of degenerate stops.
     None for fewer than 4 stops.
     """
-    from vantage.core.registration import kabsch, line_fit
+    from vantage.core.registration import kabsch_stack, line_fit, without_each
 
     c = np.asarray(c_cam_mm, dtype=np.float64)
     p = np.asarray(p_tracker_mm, dtype=np.float64)
     n = len(c)
     if n < 4:
         return None
-    reps = []
-    for i in range(n):
-        keep = np.arange(n) != i
-        R, t = (line_fit if collinear else kabsch)(c[keep], p[keep])
-        reps.append(float(np.mean(np.linalg.norm(c[keep] @ R.T + t - p[keep], axis=1))))
-    return float(jackknife_std(np.array(reps)))
+    cs, ps = without_each(c), without_each(p)
+    if collinear:
+        fits = [line_fit(ci, pi) for ci, pi in zip(cs, ps, strict=True)]
+        R, t = np.array([f[0] for f in fits]), np.array([f[1] for f in fits])
+    else:
+        R, t = kabsch_stack(cs, ps)  # every replicate's fit in one pass
+    e = np.sum(R[:, None, :, :] * cs[:, :, None, :], axis=3) + t[:, None, :] - ps
+    return float(jackknife_std(np.mean(np.linalg.norm(e, axis=2), axis=1)))
