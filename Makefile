@@ -26,7 +26,14 @@ $(CURDIR)/.tools/bin/uv:
 	@$(UV) run --frozen python -m compileall -q backend viewer tests > /dev/null
 	@touch $@
 
-setup: .venv/.compiled ## Install uv (if missing) and the locked dependencies into .venv
+# The compiled kernel (vantage.core.native): the same figures as its numpy reference to the bit, ≈ 3× quicker at
+# the calibration's normal equations. Without a C compiler the build says so, setup goes on and the numpy reference
+# runs (tests/test_native.py then fails, naming the missing library).
+NATIVE := backend/vantage/core/native
+$(NATIVE)/libvantage_native.so: $(NATIVE)/jacobian.c $(NATIVE)/build.py .venv/.synced
+	@$(UV) run --frozen python -m vantage.core.native.build || echo "make: going on without the kernel" >&2
+
+setup: .venv/.compiled $(NATIVE)/libvantage_native.so ## Install uv (if missing), the locked dependencies into .venv, and build the C kernel
 
 demo: setup ## Seed a simulated demo session (once), migrate and serve on http://127.0.0.1:8000 (VANTAGE_HOST/PORT)
 	$(UV) run --frozen vantage demo
@@ -60,5 +67,5 @@ lint: setup ## ruff over the code, then mypy --strict (settings in pyproject.tom
 	$(UV) run --frozen ruff check backend viewer tests migrations bench
 	$(UV) run --frozen mypy
 
-clean: ## Remove the venv, tools and data folder
-	rm -rf .venv .tools var .mypy_cache
+clean: ## Remove the venv, tools, data folder and the built kernel
+	rm -rf .venv .tools var .mypy_cache $(NATIVE)/libvantage_native.so

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core import native
 from vantage.core.calibration_types import CalibrationOptions, ViewCorrespondence
 from vantage.core.reposing import (
     GN_COST_TOLERANCE,
@@ -115,16 +116,9 @@ class ReplicateSolver:
             p = pts + t[:, self.owner]
         ni = theta.shape[1]  # the columns: fx, fy, cx, cy, dist… (mapped to the free ones below), δω, δt
         J = np.empty((g, len(self.obj), 2, ni + 6))
-        # the intrinsics' columns and the δt ones (∂(u, v)/∂p) written in place, from one normalisation of the points
-        uv, duv = project_with_jacobian(p, K, dist, out=J[..., ni + 3:], intrinsics_out=J[..., :ni])
-        # ∂(u, v)/∂δω = R·P × ∂(u, v)/∂p, from contiguous copies of the columns into two scratch arrays (the same
-        # products and differences as written out, without a temporary per term)
-        qx, qy, qz = (np.ascontiguousarray(pts[:, :, c])[:, :, None] for c in range(3))
-        d0, d1, d2 = (np.ascontiguousarray(duv[..., c]) for c in range(3))
-        a, b_ = np.empty_like(d0), np.empty_like(d0)
-        for col, (x1, y1, x2, y2) in enumerate(((qy, d2, qz, d1), (qz, d0, qx, d2), (qx, d1, qy, d0))):
-            np.subtract(np.multiply(x1, y1, out=a), np.multiply(x2, y2, out=b_), out=J[..., ni + col])
-        res = self.img - uv
+        res = np.empty((g, len(self.obj), 2))
+        if not native.jacobian_rows(theta, p, pts, self.img, J, res):
+            res = self._jacobian_rows(K, dist, p, pts, J)
         k = ni + 6
         if self.equal:
             Jn = J.reshape(g, n, -1, k)
@@ -143,6 +137,25 @@ class ReplicateSolver:
                     b[..., ni:], cost)
         return (T.T @ H[..., :ni, :ni] @ T, T.T @ H[..., :ni, ni:], H[..., ni:, ni:], b[..., :ni] @ T,
                 b[..., ni:], cost)
+
+    def _jacobian_rows(self, K: NDArray[np.float64], dist: NDArray[np.float64], p: NDArray[np.float64],
+                       pts: NDArray[np.float64], J: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The numpy reference of `native.jacobian_rows` (the compiled kernel `_chunk_blocks` takes where it is built):
+        into J (g, M, 2, ni + 6) every corner's rows ∂(u, v)/∂(intrinsics, δω, δt) under g models K (g, 3, 3) px,
+        dist (g, m), of the camera-frame corners p = R·P + t and their rotated board points pts = R·P (g, M, 3) mm;
+        returns the residuals (g, M, 2) px, detected − projected."""
+        ni = 4 + dist.shape[1]
+        # the intrinsics' columns and the δt ones (∂(u, v)/∂p) written in place, from one normalisation of the points
+        uv, duv = project_with_jacobian(p, K, dist, out=J[..., ni + 3:], intrinsics_out=J[..., :ni])
+        # ∂(u, v)/∂δω = R·P × ∂(u, v)/∂p, from contiguous copies of the columns into two scratch arrays (the same
+        # products and differences as written out, without a temporary per term)
+        qx, qy, qz = (np.ascontiguousarray(pts[:, :, c])[:, :, None] for c in range(3))
+        d0, d1, d2 = (np.ascontiguousarray(duv[..., c]) for c in range(3))
+        a, b_ = np.empty_like(d0), np.empty_like(d0)
+        for col, (x1, y1, x2, y2) in enumerate(((qy, d2, qz, d1), (qz, d0, qx, d2), (qx, d1, qy, d0))):
+            np.subtract(np.multiply(x1, y1, out=a), np.multiply(x2, y2, out=b_), out=J[..., ni + col])
+        res: NDArray[np.float64] = self.img - uv
+        return res
 
     def _intrinsics(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(K, dist) of the full intrinsic vector (fx, fy, cx, cy, dist…)."""

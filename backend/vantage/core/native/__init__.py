@@ -1,0 +1,77 @@
+"""Compiled kernels for the calibration's hottest loop (C, loaded with ctypes; it releases the GIL while it runs).
+
+Each kernel does what its numpy reference does, expression for expression, so every figure is the same to the bit
+with or without it (tests): a machine where the library is missing, built for another version, or switched off
+with `VANTAGE_NATIVE=0` computes the same figures with numpy, only slower. `python -m vantage.core.native.build`
+compiles it next to this file (`make setup` does; so does the Docker image). `docs/development.md` says more.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.ctypeslib import ndpointer
+from numpy.typing import NDArray
+
+#: The library `build` writes, and the one loaded.
+LIBRARY = Path(__file__).with_name("libvantage_native.so")
+#: The version of the functions this module calls; a library reporting another one is not used.
+ABI = 1
+
+_DOUBLES = ndpointer(np.float64, flags="C_CONTIGUOUS")
+
+
+def _load() -> ctypes.CDLL | None:
+    """The library, or None where it is switched off, missing, unloadable, or of another ABI."""
+    if os.environ.get("VANTAGE_NATIVE", "1").strip() == "0" or not LIBRARY.exists():
+        return None
+    try:
+        lib = ctypes.CDLL(str(LIBRARY))
+        lib.vantage_native_abi.restype = ctypes.c_int64
+        lib.vantage_native_abi.argtypes = []
+        if lib.vantage_native_abi() != ABI:
+            return None
+        rows = lib.vantage_jacobian_rows
+    except (OSError, AttributeError):  # built for another machine, or an older library without these symbols
+        return None
+    rows.restype = None
+    rows.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES,
+                     _DOUBLES, _DOUBLES]
+    return lib
+
+
+_LIB = _load()
+
+
+def available() -> bool:
+    """Whether the compiled kernels are in use (else their numpy references run)."""
+    return _LIB is not None
+
+
+def jacobian_rows(theta: NDArray[np.float64], p_cam: NDArray[np.float64], q_cam: NDArray[np.float64],
+                  image_points: NDArray[np.float64], J: NDArray[np.float64], residuals: NDArray[np.float64]) -> bool:
+    """Write the reprojection Jacobian's rows and the residuals of M corners under g models, as
+    `ReplicateSolver._jacobian_rows` computes them with numpy, to the bit; False (nothing written) without the
+    library.
+
+    theta (g, 4 + m): fx, fy, cx, cy px and m ≤ 8 distortion coefficients (OpenCV's order, no skew);
+    p_cam (g, M, 3) mm the camera-frame corners R·P + t, q_cam (g, M, 3) mm their rotated board points R·P;
+    image_points (M, 2) px the detected corners. Out: J (g, M, 2, 10 + m) ∂(u, v)/∂(fx, fy, cx, cy, dist…, δω rad,
+    δt mm) for a pose step R ← Rod(δω)·R, t ← t + δt; residuals (g, M, 2) px, detected − projected. Every array
+    float64 and C-contiguous (ctypes refuses others)."""
+    g, m = theta.shape[0], theta.shape[1] - 4
+    if _LIB is None or not 0 <= m <= 8:  # no library, or a model the numpy reference alone knows how to refuse
+        return False
+    M = image_points.shape[0]
+    if p_cam.shape != (g, M, 3) or q_cam.shape != (g, M, 3) or J.shape != (g, M, 2, 10 + m) \
+            or residuals.shape != (g, M, 2):
+        raise ValueError(f"jacobian_rows: shapes theta {theta.shape}, p_cam {p_cam.shape}, q_cam {q_cam.shape}, "
+                         f"image_points {image_points.shape}, J {J.shape}, residuals {residuals.shape} do not agree")
+    _LIB.vantage_jacobian_rows(g, M, m, np.ascontiguousarray(theta, dtype=np.float64),
+                               np.ascontiguousarray(p_cam, dtype=np.float64),
+                               np.ascontiguousarray(q_cam, dtype=np.float64),
+                               np.ascontiguousarray(image_points, dtype=np.float64), J, residuals)
+    return True

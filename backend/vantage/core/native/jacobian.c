@@ -1,0 +1,90 @@
+/* The rows of the reprojection Jacobian and the residuals that `ReplicateSolver._chunk_blocks` (vantage/core/
+   calibration_replicates.py) builds for the jackknife's and the joint LM's normal equations, in one pass over the
+   corners instead of ≈ 60 numpy passes: every expression is its numpy reference's, operand for operand and in
+   the same order (compiled with -ffp-contract=off, no fast-math), so every value is the same to the bit (tests).
+
+   Frames and units: camera-frame points mm, intrinsics px (fx, fy, cx, cy; OpenCV's distortion order k1 k2
+   p1 p2 [k3 [k4 k5 k6]], no skew), image points px. */
+#include <stdint.h>
+
+/* Bumped with every change of a signature or of what a function computes; the loader (native/__init__.py)
+   takes a library of its own version only. */
+int64_t vantage_native_abi(void) { return 1; }
+
+/* Under g models theta (g, 4 + m): fx, fy, cx, cy px and m ≤ 8 distortion coefficients, of M corners with
+   camera-frame points p (g, M, 3) mm (= R·P + t) and their rotated board points q (g, M, 3) mm (= R·P), detected at
+   img (M, 2) px: J (g, M, 2, 10 + m), each corner's rows ∂(u, v)/∂(fx, fy, cx, cy, dist…, δω rad, δt mm) for a pose
+   step R ← Rod(δω)·R, t ← t + δt, and res (g, M, 2) px = img − projection. Every array C-contiguous. */
+void vantage_jacobian_rows(int64_t g, int64_t M, int64_t m, const double *theta, const double *p,
+                           const double *q, const double *img, double *J, double *res)
+{
+    const int64_t ni = 4 + m, k = ni + 6;
+    for (int64_t j = 0; j < g; ++j) {
+        const double *th = theta + j * ni;
+        const double fx = th[0], fy = th[1], cx = th[2], cy = th[3];
+        double kk[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+        for (int64_t c = 0; c < m; ++c) kk[c] = th[4 + c];
+        const double k1 = kk[0], k2 = kk[1], p1 = kk[2], p2 = kk[3], k3 = kk[4], k4 = kk[5], k5 = kk[6], k6 = kk[7];
+        const double nfx = -fx, nfy = -fy;
+        const double two_k2 = 2 * k2, three_k3 = 3 * k3, two_k5 = 2 * k5, three_k6 = 3 * k6;
+        const double two_p1 = 2 * p1, two_p2 = 2 * p2, six_p1 = 6 * p1, six_p2 = 6 * p2;
+        for (int64_t i = 0; i < M; ++i) {
+            const double *pp = p + (j * M + i) * 3, *qq = q + (j * M + i) * 3;
+            double *ju = J + (j * M + i) * 2 * k, *jv = ju + k;
+            const double z = pp[2];
+            const double x = pp[0] / z, y = pp[1] / z;
+            const double r2 = x * x + y * y;
+            const double a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+            const double b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6));
+            const double radial = a / b;
+            /* intrinsics columns (reposing._intrinsics_columns) */
+            const double r4 = r2 * r2, r6 = r4 * r2;
+            const double xy2 = (2 * x) * y;
+            const double xd_i = ((x * radial) + (p1 * xy2)) + (p2 * (r2 + ((2 * x) * x)));
+            const double yd_i = ((y * radial) + (p1 * (r2 + ((2 * y) * y)))) + (p2 * xy2);
+            ju[0] = xd_i; ju[1] = 0.0; ju[2] = 1.0; ju[3] = 0.0;
+            jv[0] = 0.0; jv[1] = yd_i; jv[2] = 0.0; jv[3] = 1.0;
+            const double fxx = fx * x, fyy = fy * y;
+            const double inv_b = 1.0 / b, minus_radial_b = (-radial) / b;
+            for (int64_t c = 0; c < m; ++c) {
+                if (c == 2) {
+                    ju[6] = fx * xy2;
+                    jv[6] = fy * (r2 + ((2 * y) * y));
+                } else if (c == 3) {
+                    ju[7] = fx * (r2 + ((2 * x) * x));
+                    jv[7] = fy * xy2;
+                } else {
+                    const double pw = (c == 0 || c == 5) ? r2 : (c == 1 || c == 6) ? r4 : r6;
+                    const double dr = pw * (c < 5 ? inv_b : minus_radial_b);
+                    ju[4 + c] = fxx * dr;
+                    jv[4 + c] = fyy * dr;
+                }
+            }
+            /* projection and its Jacobian in the point (reposing.project_with_jacobian) */
+            const double d_radial = ((k1 + r2 * (two_k2 + three_k3 * r2)) * b - a * (k4 + r2 * (two_k5 + three_k6 * r2)))
+                                    / (b * b);
+            const double xd = ((x * radial) + ((two_p1 * x) * y)) + (p2 * (r2 + ((2 * x) * x)));
+            const double yd = ((y * radial) + (p1 * (r2 + ((2 * y) * y)))) + ((two_p2 * x) * y);
+            const double dxd_dx = ((radial + (((2 * x) * x) * d_radial)) + (two_p1 * y)) + (six_p2 * x);
+            const double cross = ((((2 * x) * y) * d_radial) + (two_p1 * x)) + (two_p2 * y);
+            const double dyd_dy = ((radial + (((2 * y) * y) * d_radial)) + (six_p1 * y)) + (two_p2 * x);
+            const double a00 = (fx * dxd_dx) / z, a01 = (fx * cross) / z;
+            const double a02 = (nfx * ((dxd_dx * x) + (cross * y))) / z;
+            const double a10 = (fy * cross) / z, a11 = (fy * dyd_dy) / z;
+            const double a12 = (nfy * ((cross * x) + (dyd_dy * y))) / z;
+            double *rr = res + (j * M + i) * 2;
+            rr[0] = img[2 * i] - ((fx * xd) + cx);
+            rr[1] = img[2 * i + 1] - ((fy * yd) + cy);
+            /* rotation columns: R·P × ∂(u, v)/∂p */
+            const double qx = qq[0], qy = qq[1], qz = qq[2];
+            ju[ni] = (qy * a02) - (qz * a01);
+            ju[ni + 1] = (qz * a00) - (qx * a02);
+            ju[ni + 2] = (qx * a01) - (qy * a00);
+            jv[ni] = (qy * a12) - (qz * a11);
+            jv[ni + 1] = (qz * a10) - (qx * a12);
+            jv[ni + 2] = (qx * a11) - (qy * a10);
+            ju[ni + 3] = a00; ju[ni + 4] = a01; ju[ni + 5] = a02;
+            jv[ni + 3] = a10; jv[ni + 4] = a11; jv[ni + 5] = a12;
+        }
+    }
+}

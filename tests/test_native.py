@@ -1,0 +1,125 @@
+"""The compiled kernel (`vantage.core.native`): built by `make setup` and loaded, the same bits as its numpy
+reference (`ReplicateSolver._jacobian_rows`) on real and partial views under every distortion model it takes, the
+same jackknife and joint solve to the bit with and without it, and a build that fails leaves the library it had.
+Units: px, mm, rad."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bench import corner_sim
+
+from tests.conftest import shared_path
+from tests.test_replicate_blocks import _moved, _solver
+from vantage.core import native, resampling
+from vantage.core.board import Board
+from vantage.core.calibration import CalibrationOptions, calibrate, correspondences_from_detections
+from vantage.core.calibration_replicates import ReplicateSolver
+from vantage.core.detection import detect_file
+from vantage.core.native import build
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_the_library_is_built_and_loaded() -> None:
+    assert native.LIBRARY.exists(), f"{native.LIBRARY} is missing: `make setup` (python -m vantage.core.native.build)"
+    assert native.available(), "the library exists but was not loaded (another ABI, or VANTAGE_NATIVE=0)"
+
+
+def _rows_both_ways(s: ReplicateSolver, theta: np.ndarray, R: np.ndarray,
+                    t: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """(the kernel's J and residuals, the numpy reference's) under models theta (g, 4 + m), poses R, t (mm)."""
+    g = len(theta)
+    K = np.zeros((g, 3, 3))
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = theta[:, 0], theta[:, 1], theta[:, 2], theta[:, 3]
+    K[:, 2, 2] = 1.0
+    pts = np.einsum("gmij,mj->gmi", R[:, s.owner], s.obj)
+    p = pts + t[:, s.owner]
+    k = theta.shape[1] + 6
+    J, res = np.full((g, len(s.obj), 2, k), np.nan), np.full((g, len(s.obj), 2), np.nan)
+    assert native.jacobian_rows(theta, p, pts, s.img, J, res)
+    J_ref = np.full_like(J, np.nan)
+    res_ref = s._jacobian_rows(K, np.ascontiguousarray(theta[:, 4:]), p, pts, J_ref)
+    return (J, res), (J_ref, res_ref)
+
+
+def _assert_same_bits(s: ReplicateSolver, seed: int) -> None:
+    for theta, R, t in [(s.theta0[None], s.R0[None], s.tvecs[None]), _moved(s, 5, seed)]:
+        (J, res), (J_ref, res_ref) = _rows_both_ways(s, theta, R, t)
+        assert np.isfinite(J).all() and np.isfinite(res).all()  # every entry written
+        assert J.tobytes() == J_ref.tobytes() and res.tobytes() == res_ref.tobytes()
+
+
+MODELS = ["k1k2", "k1k2p1p2", "k1k2p1p2k3", "rational"]
+
+
+@pytest.mark.parametrize("dist_model", MODELS)
+def test_the_kernel_equals_its_numpy_reference_on_real_views(dist_model: str) -> None:
+    board = Board(9, 6, 25.0)
+    found = [d for d in (detect_file(p, board) for p in sorted(shared_path("datasets", "opencv-left")
+                                                                  .glob("left*.jpg"))) if d.found]
+    views = correspondences_from_detections(found, board)
+    result = calibrate(views, found[0].image_size, CalibrationOptions(dist_model=dist_model))
+    by_name = {c.name: c for c in result.correspondences}
+    s = ReplicateSolver([by_name[v.name] for v in result.views], result.options, result.K, result.dist,
+                        np.array([v.rvec for v in result.views]), np.array([v.tvec_mm for v in result.views]))
+    assert s.dist.size == (8 if dist_model == "rational" else 5)  # k3 kept at 0 where the model leaves it out
+    _assert_same_bits(s, 3)
+    if dist_model != "rational":  # four coefficients, as a caller without k3 passes them
+        theta, R, t = _moved(s, 2, 5)
+        (J, res), (J_ref, res_ref) = _rows_both_ways(s, np.ascontiguousarray(theta[:, :8]), R, t)
+        assert J.shape[-1] == 14 and J.tobytes() == J_ref.tobytes() and res.tobytes() == res_ref.tobytes()
+
+
+@pytest.mark.parametrize("dist_model", ["k1k2p1p2", "k1k2p1p2k3"])
+def test_the_kernel_equals_its_numpy_reference_on_partial_views(dist_model: str) -> None:
+    sc = corner_sim.scene(4)
+    s = _solver(corner_sim.joint_views(sc, 11, partial=True), sc.model.image_size,
+                CalibrationOptions(dist_model=dist_model))
+    assert not s.equal
+    _assert_same_bits(s, 11)
+
+
+def test_a_jackknife_and_a_joint_solve_are_the_same_to_the_bit_without_the_library(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = corner_sim.scene(4)
+    views = corner_sim.joint_views(sc, 11, partial=True)
+    options = CalibrationOptions(drop_undetermined_k3=True)
+
+    def solved() -> tuple[bytes, ...]:
+        result = calibrate(views, sc.model.image_size, options, sparse=True)
+        reps = resampling.resample_calibration(result, 20)
+        assert reps is not None and reps.R is not None
+        return result.K.tobytes(), result.dist.tobytes(), reps.K.tobytes(), reps.dist.tobytes(), reps.R.tobytes()
+
+    with_kernel = solved()
+    monkeypatch.setattr(native, "_LIB", None)
+    assert not native.available()
+    assert solved() == with_kernel
+
+
+def test_vantage_native_0_switches_it_off() -> None:
+    code = "from vantage.core import native; print(native.available())"
+    env = {**os.environ, "VANTAGE_NATIVE": "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_a_build_writes_a_loadable_library_and_a_failed_one_leaves_it(tmp_path: Path) -> None:
+    out = tmp_path / "libvantage_native.so"
+    assert build.build(out) == out and out.stat().st_size > 0
+    import ctypes
+
+    assert ctypes.CDLL(str(out)).vantage_native_abi() == native.ABI
+    before = out.read_bytes()
+    with pytest.raises(RuntimeError, match="cannot run the C compiler 'no-such-cc'"):
+        build.build(out, cc="no-such-cc")
+    with pytest.raises(RuntimeError, match="failed on jacobian.c"):
+        build.build(out, cc="cc -fno-such-option-for-vantage")  # the compiler runs and refuses
+    assert out.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]  # no temporary file left behind
