@@ -1,6 +1,7 @@
-"""The compiled kernel (`vantage.core.native`): built by `make setup` and loaded, the same bits as its numpy
-reference (`ReplicateSolver._jacobian_rows`) on real and partial views under every distortion model it takes, the
-same jackknife and joint solve to the bit with and without it, and a build that fails leaves the library it had.
+"""The compiled kernels (`vantage.core.native`): built by `make setup` and loaded, the same bits as their numpy
+references (`ReplicateSolver._jacobian_rows` on real and partial views under every distortion model it takes; the
+views' costs as numpy's pairwise `reduceat`), the same jackknife and joint solve to the bit with and without them,
+and a build that fails leaves the library it had.
 Units: px, mm, rad."""
 
 from __future__ import annotations
@@ -83,6 +84,19 @@ def test_the_kernel_equals_its_numpy_reference_on_partial_views(dist_model: str)
                 CalibrationOptions(dist_model=dist_model))
     assert not s.equal
     _assert_same_bits(s, 11)
+
+
+def test_view_costs_equal_numpys_pairwise_reduceat_to_the_bit() -> None:
+    rng = np.random.default_rng(2)
+    # runs of 1 corner, below and at numpy's 8-wide unrolling, at its 128 block and past it (its recursion)
+    for counts in ([1, 7, 8, 9, 15, 16, 17], [127, 128, 129, 1], [300, 88, 513], [88] * 47):
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        res = rng.standard_normal((3, sum(counts), 2)) * 10.0 ** rng.uniform(-4, 3, size=(3, sum(counts), 2))
+        got = native.view_costs(res, starts)
+        assert got is not None
+        assert got.tobytes() == np.add.reduceat(np.sum(res * res, axis=2), starts, axis=1).tobytes()
+    with pytest.raises(ValueError, match="do not agree"):
+        native.view_costs(np.zeros((1, 4, 2)), np.array([0, 4]))  # a run starting past the last corner
 
 
 def test_a_jackknife_and_a_joint_solve_are_the_same_to_the_bit_without_the_library(

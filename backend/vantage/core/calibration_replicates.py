@@ -130,7 +130,9 @@ class ReplicateSolver:
                 Jv = J[:, lo:hi].reshape(g, -1, k)
                 JT = np.swapaxes(Jv, 1, 2)
                 H[:, i], b[:, i] = JT @ Jv, (JT @ res[:, lo:hi].reshape(g, -1, 1))[..., 0]
-        cost = np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
+        cost = native.view_costs(res, self.starts)
+        if cost is None:
+            cost = np.add.reduceat(np.sum(res * res, axis=2), self.starts, axis=1)
         T = self.T
         if self.identity:  # every intrinsic free: the map is the identity, its products would copy the blocks
             return (H[..., :ni, :ni].copy(), H[..., :ni, ni:].copy(), H[..., ni:, ni:], b[..., :ni].copy(),

@@ -19,9 +19,10 @@ from numpy.typing import NDArray
 #: The library `build` writes, and the one loaded.
 LIBRARY = Path(__file__).with_name("libvantage_native.so")
 #: The version of the functions this module calls; a library reporting another one is not used.
-ABI = 1
+ABI = 2
 
 _DOUBLES = ndpointer(np.float64, flags="C_CONTIGUOUS")
+_INTS = ndpointer(np.int64, flags="C_CONTIGUOUS")
 
 
 def _load() -> ctypes.CDLL | None:
@@ -34,12 +35,13 @@ def _load() -> ctypes.CDLL | None:
         lib.vantage_native_abi.argtypes = []
         if lib.vantage_native_abi() != ABI:
             return None
-        rows = lib.vantage_jacobian_rows
+        rows, costs = lib.vantage_jacobian_rows, lib.vantage_view_costs
     except (OSError, AttributeError):  # built for another machine, or an older library without these symbols
         return None
-    rows.restype = None
+    rows.restype = costs.restype = None
     rows.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES,
                      _DOUBLES, _DOUBLES]
+    costs.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _INTS, _DOUBLES, _DOUBLES]
     return lib
 
 
@@ -75,3 +77,19 @@ def jacobian_rows(theta: NDArray[np.float64], p_cam: NDArray[np.float64], q_cam:
                                np.ascontiguousarray(q_cam, dtype=np.float64),
                                np.ascontiguousarray(image_points, dtype=np.float64), J, residuals)
     return True
+
+
+def view_costs(residuals: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray[np.float64] | None:
+    """Each view's cost (g, n) px² from the residuals (g, M, 2) px of M corners, view i's the run
+    [starts[i], starts[i + 1]) (the last to M): `np.add.reduceat(np.sum(residuals**2, axis=2), starts, axis=1)`,
+    numpy's pairwise summation to the bit; None without the library."""
+    if _LIB is None:
+        return None
+    g, M = residuals.shape[0], residuals.shape[1]
+    first = np.ascontiguousarray(starts, dtype=np.int64)
+    n = len(first)
+    if residuals.shape != (g, M, 2) or n == 0 or np.any(first < 0) or np.any(first >= M) or np.any(np.diff(first) < 0):
+        raise ValueError(f"view_costs: residuals {residuals.shape} and starts {first.tolist()} do not agree")
+    cost = np.empty((g, n))
+    _LIB.vantage_view_costs(g, M, n, np.ascontiguousarray(residuals, dtype=np.float64), first, np.empty(M), cost)
+    return cost

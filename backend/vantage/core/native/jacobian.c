@@ -9,7 +9,7 @@
 
 /* Bumped with every change of a signature or of what a function computes; the loader (native/__init__.py)
    takes a library of its own version only. */
-int64_t vantage_native_abi(void) { return 1; }
+int64_t vantage_native_abi(void) { return 2; }
 
 /* Under g models theta (g, 4 + m): fx, fy, cx, cy px and m ≤ 8 distortion coefficients, of M corners with
    camera-frame points p (g, M, 3) mm (= R·P + t) and their rotated board points q (g, M, 3) mm (= R·P), detected at
@@ -85,6 +85,47 @@ void vantage_jacobian_rows(int64_t g, int64_t M, int64_t m, const double *theta,
             jv[ni + 2] = (qx * a11) - (qy * a10);
             ju[ni + 3] = a00; ju[ni + 4] = a01; ju[ni + 5] = a02;
             jv[ni + 3] = a10; jv[ni + 4] = a11; jv[ni + 5] = a12;
+        }
+    }
+}
+
+/* numpy's pairwise sum (`DOUBLE_pairwise_sum`, numpy/_core/src/umath/loops_utils.h.src) of n doubles: the order in
+   which `np.add.reduce` adds a contiguous run, so the sum is numpy's to the bit. */
+static double pairwise_sum(const double *a, int64_t n)
+{
+    if (n < 8) {
+        double res = 0.;
+        for (int64_t i = 0; i < n; ++i) res += a[i];
+        return res;
+    }
+    if (n <= 128) {
+        double r[8];
+        int64_t i;
+        for (int j = 0; j < 8; ++j) r[j] = a[j];
+        for (i = 8; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; ++j) r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; ++i) res += a[i];
+        return res;
+    }
+    int64_t n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
+}
+
+/* Each view's cost px² under g models from the residuals res (g, M, 2) px of its corners [starts[i], starts[i + 1])
+   (the last to M): `np.add.reduceat(np.sum(res * res, axis=2), starts, axis=1)` to the bit (the first square of a
+   run, then the pairwise sum of the rest added to it; an empty run takes its first square, as reduceat does).
+   scratch: M doubles. cost (g, n), C-contiguous. */
+void vantage_view_costs(int64_t g, int64_t M, int64_t n, const double *res, const int64_t *starts, double *scratch,
+                        double *cost)
+{
+    for (int64_t j = 0; j < g; ++j) {
+        const double *rr = res + j * M * 2;
+        for (int64_t i = 0; i < M; ++i) scratch[i] = rr[2 * i] * rr[2 * i] + rr[2 * i + 1] * rr[2 * i + 1];
+        for (int64_t v = 0; v < n; ++v) {
+            const int64_t lo = starts[v], hi = v + 1 < n ? starts[v + 1] : M;
+            cost[j * n + v] = hi > lo + 1 ? scratch[lo] + pairwise_sum(scratch + lo + 1, hi - lo - 1) : scratch[lo];
         }
     }
 }
