@@ -1,23 +1,27 @@
 """The compiled kernels (`vantage.core.native`): built by `make setup` and loaded, the same bits as their numpy
 references (`ReplicateSolver._jacobian_rows` on real and partial views under every distortion model it takes; the
-views' costs as numpy's pairwise `reduceat`), the same jackknife and joint solve to the bit with and without them,
+views' costs as numpy's pairwise `reduceat`; the hand-eye refinement's rows, `handeye_replicates._handeye_rows`,
+skewed or not, the rational branch included), the same jackknife and joint solve to the bit with and without them,
 and a build that fails leaves the library it had.
 Units: px, mm, rad."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from bench import corner_sim
 
 from tests.conftest import shared_path
+from tests.test_handeye_replicates import _problem as _handeye_base
 from tests.test_replicate_blocks import _moved, _solver
-from vantage.core import native, resampling
+from vantage.core import handeye_replicates, native, resampling
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions, calibrate, correspondences_from_detections
 from vantage.core.calibration_replicates import ReplicateSolver
@@ -115,6 +119,60 @@ def test_a_jackknife_and_a_joint_solve_are_the_same_to_the_bit_without_the_libra
     monkeypatch.setattr(native, "_LIB", None)
     assert not native.available()
     assert solved() == with_kernel
+
+
+def _handeye_problem(n_dist: int, skewed: bool) -> Any:
+    """The hand-eye tests' refinement problem (10 stops, a partial view) with `n_dist` coefficients, γ ≠ 0 if
+    `skewed`."""
+    problem = _handeye_base()
+    K = problem.K.copy()
+    if skewed:
+        K[0, 1] = 0.8
+    dist = np.array([-0.21, 0.09, 1e-3, -5e-4, 0.01, 0.002, -0.001, 0.0005])[:n_dist]
+    return dataclasses.replace(problem, K=K, dist=dist)
+
+
+@pytest.mark.parametrize("n_dist", [0, 4, 5, 8])
+@pytest.mark.parametrize("skewed", [False, True], ids=["unskewed", "skewed"])
+def test_the_handeye_rows_equal_their_numpy_reference(n_dist: int, skewed: bool,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    problem = _handeye_problem(n_dist, skewed)
+    rng = np.random.default_rng(n_dist)
+    xs = rng.normal(scale=1e-3, size=(4, 12))
+    cases = [(xs, np.ones((4, 10), dtype=bool), False), (xs, ~np.eye(10, dtype=bool)[[0, 3, 6, 9]], False),
+             (xs[:2], np.array([np.arange(10) % 2 == 0, np.arange(10) % 2 == 1]), False),
+             (xs[:1], np.ones((1, 10), dtype=bool), True)]  # every stop; leave-one-out; halves; per stop
+    with_kernel = [handeye_replicates._normal_equations(problem, x, keep, per_stop) for x, keep, per_stop in cases]
+    monkeypatch.setattr(native, "_LIB", None)
+    for (x, keep, per_stop), got in zip(cases, with_kernel, strict=True):
+        want = handeye_replicates._normal_equations(problem, x, keep, per_stop)
+        assert [a.tobytes() for a in got] == [b.tobytes() for b in want]
+
+
+def test_the_handeye_rows_take_numpys_branch_for_a_point_on_the_camera_plane() -> None:
+    """A camera-frame point with z = 0 (r² not finite) sends numpy's projection down its rational branch for every
+    point: the kernel does too (its second pass), every finite value to the bit."""
+    problem = _handeye_problem(5, False)
+    m, n, N = 2, 3, len(problem.P)
+    rng = np.random.default_rng(4)
+    R = np.repeat(np.eye(3)[None, None], m * n, axis=0).reshape(m, n, 3, 3)
+    t = np.tile([0.0, 0.0, 800.0], (m, n, 1)) + rng.normal(scale=5.0, size=(m, n, 3))
+    t[1, 2, 2] = -problem.P[5, 2]  # board point 5 of replicate 1, stop 2 on the camera's plane z = 0
+    observed = problem.observed[None, :n]
+    seen = np.ones((m, n, N), dtype=bool)
+    got = native.handeye_rows(R, t, problem.P, problem.K, problem.dist, observed, seen, 1.0)
+    assert got is not None
+    with np.errstate(all="ignore"):
+        want = handeye_replicates._handeye_rows(R, t, problem.P, problem.K, problem.dist, observed,
+                                                seen[:, :, None, :])
+    assert not np.isfinite(got[0]).all()  # that point's rows are not finite …
+    for a, b in zip(got, want, strict=True):
+        b = b.reshape(a.shape)
+        same = np.isfinite(a)
+        assert np.array_equal(same, np.isfinite(b)) and a[same].tobytes() == b[same].tobytes()
+        # … and a NaN is a NaN: where the two differ, only a NaN's sign bit does (numpy's vector loops and the C
+        # code propagate different NaN operands); no figure is made of it
+        assert np.array_equal(a, b, equal_nan=True)
 
 
 def test_vantage_native_0_switches_it_off() -> None:

@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core import native
 from vantage.core.projection import add_skew, add_skew_rows, unskewed
 
 #: Scale of the robust loss, px: corner residuals well below it count fully, far beyond it as |r|
@@ -189,32 +190,14 @@ def _normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep:
         idx = np.nonzero(keep)[1].reshape(m, n)
         RbtRf, Rc, tc = RbtRf[rows, idx], Rc[rows, idx], tc[rows, idx]
         observed, seen = problem.observed[idx], problem.seen[idx]
-    P = problem.P
-    X, Y, Z = camera_coordinates(Rc, tc, P)
-    u, v, du, dv = _project(X, Y, Z, problem.K, problem.dist)
-    N = len(P)
-    # rows u and v of every corner side by side along the last axis: (m, n, 2, N) → (m, n, 2N) in one layout
-    r = np.empty((m, n, 2, N))
-    np.subtract(u, observed[..., 0], out=r[:, :, 0])
-    np.subtract(v, observed[..., 1], out=r[:, :, 1])
-    z = 1.0 + (r / F_SCALE_PX) ** 2
+    N = len(problem.P)
     counted = seen[:, :, None, :]
-    root = np.sqrt(z)
-    w = counted / root  # ρ′, 0 for a corner not counted
+    built = native.handeye_rows(Rc, tc, problem.P, problem.K, problem.dist, observed, seen, F_SCALE_PX)
+    J, Jw, wr, root = built if built is not None else _handeye_rows(Rc, tc, problem.P, problem.K, problem.dist,
+                                                                   observed, counted)
     cost = (2.0 * F_SCALE_PX**2 * np.where(counted, root - 1.0, 0.0)).sum(axis=(1, 2, 3))
-    J5 = np.empty((m, n, 6, 2, N))
-    scratch = np.empty_like(X)
-    for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
-        for col, (s1, b1, s2, b2) in enumerate(((Y, a[2], Z, a[1]), (Z, a[0], X, a[2]), (X, a[1], Y, a[0]))):
-            out = J5[:, :, col, row]  # s1·b1 − s2·b2, each product rounded, then the difference: as one expression
-            np.multiply(s1, b1, out=out)
-            np.multiply(s2, b2, out=scratch)
-            np.subtract(out, scratch, out=out)
-        for k in range(3):  # … and against a translation τ: a
-            J5[:, :, 3 + k, row] = a[k]
-    J = J5.reshape(m, n, 6, 2 * N)
-    A = (J * (w / z).reshape(m, n, 1, 2 * N)) @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
-    b = (J @ (w * r).reshape(m, n, 2 * N, 1))[..., 0]  # (m, n, 6)
+    A = Jw @ np.swapaxes(J, -1, -2)  # (m, n, 6, 6)
+    b = (J @ wr.reshape(m, n, 2 * N, 1))[..., 0]  # (m, n, 6)
     # the pose's derivative: φ = −ω_B + R_c·ω_X, τ = −R_Bᵀ·δt_B + [t_c]×·R_c·ω_X + R_Bᵀ·R_F·δt_X
     D = np.zeros((m, n, 6, 12))
     D[:, :, 0:3, 0:3] = -np.eye(3)
@@ -226,6 +209,37 @@ def _normal_equations(problem: RefinementProblem, xs: NDArray[np.float64], keep:
     H = Dt @ A @ D
     g = (Dt @ b[..., None])[..., 0]
     return (H, g, cost) if per_stop else (H.sum(axis=1), g.sum(axis=1), cost)
+
+
+def _handeye_rows(Rc: NDArray[np.float64], tc: NDArray[np.float64], P: NDArray[np.float64], K: NDArray[np.float64],
+                  dist: NDArray[np.float64], observed: NDArray[np.float64], counted: NDArray[np.bool_]) -> tuple[
+                      NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The numpy reference of `native.handeye_rows` (which `_normal_equations` takes where it is built), under
+    cam_from_board Rc (m, n, 3, 3), tc (m, n, 3) mm of the board points P (N, 3) mm, detected at `observed`
+    (m or 1, n, N, 2) px, `counted` (m, n, 1, N): (J (m, n, 6, 2N) the rows ∂(u, v)/∂(φ rad, τ mm) of a camera-frame
+    turn and shift, J·(w/z), w·r (m, n, 2, N) px and √z (m, n, 2, N)), r the residuals px, z = 1 + (r/f)², w = ρ′."""
+    m, n, N = Rc.shape[0], Rc.shape[1], len(P)
+    X, Y, Z = camera_coordinates(Rc, tc, P)
+    u, v, du, dv = _project(X, Y, Z, K, dist)
+    # rows u and v of every corner side by side along the last axis: (m, n, 2, N) → (m, n, 2N) in one layout
+    r = np.empty((m, n, 2, N))
+    np.subtract(u, observed[..., 0], out=r[:, :, 0])
+    np.subtract(v, observed[..., 1], out=r[:, :, 1])
+    z = 1.0 + (r / F_SCALE_PX) ** 2
+    root = np.sqrt(z)
+    w = counted / root  # ρ′, 0 for a corner not counted
+    J5 = np.empty((m, n, 6, 2, N))
+    scratch = np.empty_like(X)
+    for row, a in enumerate((du, dv)):  # a row a of ∂(u, v)/∂p against a camera-frame turn φ: a·(−[p]×) = p × a
+        for col, (s1, b1, s2, b2) in enumerate(((Y, a[2], Z, a[1]), (Z, a[0], X, a[2]), (X, a[1], Y, a[0]))):
+            out = J5[:, :, col, row]  # s1·b1 − s2·b2, each product rounded, then the difference: as one expression
+            np.multiply(s1, b1, out=out)
+            np.multiply(s2, b2, out=scratch)
+            np.subtract(out, scratch, out=out)
+        for k in range(3):  # … and against a translation τ: a
+            J5[:, :, 3 + k, row] = a[k]
+    J = J5.reshape(m, n, 6, 2 * N)
+    return J, J * (w / z).reshape(m, n, 1, 2 * N), w * r, root
 
 
 def downdated_starts(problem: RefinementProblem, x: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -19,10 +19,11 @@ from numpy.typing import NDArray
 #: The library `build` writes, and the one loaded.
 LIBRARY = Path(__file__).with_name("libvantage_native.so")
 #: The version of the functions this module calls; a library reporting another one is not used.
-ABI = 2
+ABI = 3
 
 _DOUBLES = ndpointer(np.float64, flags="C_CONTIGUOUS")
 _INTS = ndpointer(np.int64, flags="C_CONTIGUOUS")
+_BYTES = ndpointer(np.uint8, flags="C_CONTIGUOUS")
 
 
 def _load() -> ctypes.CDLL | None:
@@ -35,10 +36,14 @@ def _load() -> ctypes.CDLL | None:
         lib.vantage_native_abi.argtypes = []
         if lib.vantage_native_abi() != ABI:
             return None
-        rows, costs = lib.vantage_jacobian_rows, lib.vantage_view_costs
+        rows, costs, handeye = lib.vantage_jacobian_rows, lib.vantage_view_costs, lib.vantage_handeye_rows
     except (OSError, AttributeError):  # built for another machine, or an older library without these symbols
         return None
     rows.restype = costs.restype = None
+    handeye.restype = ctypes.c_int64
+    handeye.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64,
+                        _DOUBLES, _DOUBLES, ctypes.c_int64, _DOUBLES, ctypes.c_int64, _BYTES, ctypes.c_double,
+                        _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES]
     rows.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, _DOUBLES,
                      _DOUBLES, _DOUBLES]
     costs.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _INTS, _DOUBLES, _DOUBLES]
@@ -93,3 +98,44 @@ def view_costs(residuals: NDArray[np.float64], starts: NDArray[np.int64]) -> NDA
     cost = np.empty((g, n))
     _LIB.vantage_view_costs(g, M, n, np.ascontiguousarray(residuals, dtype=np.float64), first, np.empty(M), cost)
     return cost
+
+
+def handeye_rows(cam_from_board_R: NDArray[np.float64], cam_from_board_t: NDArray[np.float64],
+                 board_points: NDArray[np.float64], K: NDArray[np.float64], dist: NDArray[np.float64],
+                 observed: NDArray[np.float64], seen: NDArray[np.bool_], f_scale_px: float) -> tuple[
+                     NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """What `handeye_replicates._handeye_rows` computes with numpy, to the bit, for the hand-eye refinement's robust
+    Gauss–Newton (soft-L1 loss of scale `f_scale_px` px); None without the library or for a distortion model
+    other than OpenCV's 0, 4, 5 or 8 coefficients (numpy's reference hands those to OpenCV).
+
+    cam_from_board R (m, n, 3, 3) and t (m, n, 3) mm of m replicates × n stops, the board points (N, 3) mm, K (3, 3)
+    px (γ = K[0, 1] honoured), `dist` OpenCV's order, the detected corners `observed` (m or 1, n, N, 2) px and
+    which are counted, `seen` (m, n, N). Returns (J (m, n, 6, 2N): each corner's rows ∂(u, v)/∂(φ rad, τ mm) of a
+    camera-frame turn and shift, u rows then v rows; J·(w/z) likewise; w·r (m, n, 2, N) px; √z (m, n, 2, N)),
+    r = projected − detected px, z = 1 + (r/f)², w = seen/√z."""
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    if _LIB is None or d.size not in (0, 4, 5, 8):
+        return None
+    R = np.ascontiguousarray(cam_from_board_R, dtype=np.float64)
+    m, n = R.shape[0], R.shape[1]
+    P = np.ascontiguousarray(board_points, dtype=np.float64)
+    N = len(P)
+    obs = np.ascontiguousarray(observed, dtype=np.float64)
+    if R.shape != (m, n, 3, 3) or cam_from_board_t.shape != (m, n, 3) or P.shape != (N, 3) or \
+            obs.shape[1:] != (n, N, 2) or obs.shape[0] not in (1, m) or seen.shape != (m, n, N):
+        raise ValueError(f"handeye_rows: shapes R {R.shape}, t {cam_from_board_t.shape}, points {P.shape}, observed "
+                         f"{obs.shape}, seen {seen.shape} do not agree")
+    k = np.zeros(8)
+    k[:d.size] = d
+    planar = not P[:, 2].any() and bool(np.isfinite(R).all())  # `camera_coordinates`' test
+    radial_only = bool(k[5] == 0.0 and k[6] == 0.0 and k[7] == 0.0)  # `_project`'s, but for r²'s finiteness
+    J, Jw = np.empty((m, n, 6, 2 * N)), np.empty((m, n, 6, 2 * N))
+    wr, root = np.empty((m, n, 2, N)), np.empty((m, n, 2, N))
+    args = (m, n, N, R, np.ascontiguousarray(cam_from_board_t, dtype=np.float64), P, int(planar),
+            np.ascontiguousarray(K, dtype=np.float64))
+    rest = (obs, 0 if obs.shape[0] == 1 else n * N * 2, np.ascontiguousarray(seen, dtype=np.uint8), float(f_scale_px),
+            J, Jw, wr, root)
+    if _LIB.vantage_handeye_rows(*args, k, int(radial_only), *rest):
+        # some r² was not finite: numpy's `_project` then takes the rational branch for every point
+        _LIB.vantage_handeye_rows(*args, k, 0, *rest)
+    return J, Jw, wr, root

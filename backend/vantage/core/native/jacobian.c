@@ -9,7 +9,7 @@
 
 /* Bumped with every change of a signature or of what a function computes; the loader (native/__init__.py)
    takes a library of its own version only. */
-int64_t vantage_native_abi(void) { return 2; }
+int64_t vantage_native_abi(void) { return 3; }
 
 /* Under g models theta (g, 4 + m): fx, fy, cx, cy px and m ≤ 8 distortion coefficients, of M corners with
    camera-frame points p (g, M, 3) mm (= R·P + t) and their rotated board points q (g, M, 3) mm (= R·P), detected at
@@ -128,4 +128,104 @@ void vantage_view_costs(int64_t g, int64_t M, int64_t n, const double *res, cons
             cost[j * n + v] = hi > lo + 1 ? scratch[lo] + pairwise_sum(scratch + lo + 1, hi - lo - 1) : scratch[lo];
         }
     }
+}
+
+/* One stop-replicate-corner of `handeye_replicates._normal_equations`: the camera-frame point, its projection and
+   ∂(u, v)/∂p (`_project`: the rational terms' branch taken as `radial_only` says), written as that numpy code
+   writes them. Returns r² (finite or not) for the caller's check. */
+static double handeye_point(const double *R, const double *t, const double *Pc, int64_t planar, const double *K,
+                            const double *k, int64_t radial_only, double *uv, double du[3], double dv[3],
+                            double xyz[3])
+{
+    double c[3];
+    for (int i = 0; i < 3; ++i) {
+        double s = R[3 * i] * Pc[0];
+        s += R[3 * i + 1] * Pc[1];
+        if (!planar) s += R[3 * i + 2] * Pc[2];
+        s += t[i];
+        c[i] = s;
+    }
+    const double X = c[0], Y = c[1], Z = c[2];
+    const double k1 = k[0], k2 = k[1], p1 = k[2], p2 = k[3], k3 = k[4], k4 = k[5], k5 = k[6], k6 = k[7];
+    const double iz = 1.0 / Z;
+    const double x = X * iz, y = Y * iz;
+    const double x2 = x * x, y2 = y * y, xy = x * y;
+    const double r2 = x2 + y2;
+    const double num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+    double radial, d_radial;
+    if (radial_only) {
+        radial = num;
+        d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
+    } else {
+        const double den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6));
+        radial = num / den;
+        const double d_num = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
+        d_radial = (d_num * den - num * (k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2))) / (den * den);
+    }
+    const double xd = ((x * radial) + ((2.0 * p1) * xy)) + (p2 * (r2 + (2.0 * x2)));
+    const double yd = ((y * radial) + (p1 * (r2 + (2.0 * y2)))) + ((2.0 * p2) * xy);
+    const double cross = (((2.0 * xy) * d_radial) + ((2.0 * p1) * x)) + ((2.0 * p2) * y);
+    const double dxx = ((radial + ((2.0 * x2) * d_radial)) + ((2.0 * p1) * y)) + ((6.0 * p2) * x);
+    const double dyy = ((radial + ((2.0 * y2) * d_radial)) + ((6.0 * p1) * y)) + ((2.0 * p2) * x);
+    const double fx = K[0], s = K[1], cx = K[2], fy = K[4], cy = K[5];
+    const double du_dx = ((fx * dxx) + (s * cross)) * iz, du_dy = ((fx * cross) + (s * dyy)) * iz;
+    const double dv_dx = (fy * cross) * iz, dv_dy = (fy * dyy) * iz;
+    uv[0] = ((fx * xd) + (s * yd)) + cx;
+    uv[1] = (fy * yd) + cy;
+    du[0] = du_dx; du[1] = du_dy; du[2] = -((du_dx * x) + (du_dy * y));
+    dv[0] = dv_dx; dv[1] = dv_dy; dv[2] = -((dv_dx * x) + (dv_dy * y));
+    xyz[0] = X; xyz[1] = Y; xyz[2] = Z;
+    return r2;
+}
+
+/* The elementwise part of `handeye_replicates._normal_equations` (the hand-eye refinement's robust Gauss–Newton,
+   soft-L1 loss of scale f px) for m replicates × n stops × N board points: cam_from_board Rc (m, n, 3, 3) and tc
+   (m, n, 3) mm, board points P (N, 3) mm (`planar`: every P_z exactly 0, that term left out as there), the model K
+   (3, 3) px with γ = K[0][1] and OpenCV's coefficients k (8,), detected corners observed (·, n, N, 2) px
+   (`observed_stride` doubles from one replicate's to the next: 0 when all share them) and seen (m, n, N) as 0/1.
+   Out, C-contiguous: J (m, n, 6, 2N) the rows ∂(u, v)/∂(φ, τ) of a camera-frame turn and shift, Jw = J·(w/z),
+   wr = w·r (m, n, 2N) and root = √z (m, n, 2N), with r = projected − detected, z = 1 + (r/f)², w = seen/√z: the
+   same bits as numpy's passes. Returns 1 when some r² was not finite and the rational terms are zero: then numpy
+   takes its other branch for every point, and the caller calls again with `radial_only` 0. */
+int64_t vantage_handeye_rows(int64_t m, int64_t n, int64_t N, const double *Rc, const double *tc, const double *P,
+                             int64_t planar, const double *K, const double *k, int64_t radial_only,
+                             const double *observed, int64_t observed_stride, const uint8_t *seen, double f,
+                             double *J, double *Jw, double *wr, double *root)
+{
+    int64_t nonfinite = 0;
+    for (int64_t a = 0; a < m; ++a) {
+        for (int64_t s = 0; s < n; ++s) {
+            const int64_t as = a * n + s;
+            const double *R = Rc + as * 9, *t = tc + as * 3;
+            const double *obs = observed + a * observed_stride + s * N * 2;
+            const uint8_t *sn = seen + as * N;
+            double *Jas = J + as * 12 * N, *Jwas = Jw + as * 12 * N, *wras = wr + as * 2 * N, *ras = root + as * 2 * N;
+            for (int64_t c = 0; c < N; ++c) {
+                double uv[2], du[3], dv[3], p[3];
+                const double r2 = handeye_point(R, t, P + 3 * c, planar, K, k, radial_only, uv, du, dv, p);
+                if (!(r2 - r2 == 0.0)) nonfinite = 1;  /* inf or NaN */
+                const double X = p[0], Y = p[1], Z = p[2];
+                const double *rows[2] = {du, dv};
+                for (int row = 0; row < 2; ++row) {
+                    const double *q = rows[row];
+                    const double r = uv[row] - obs[2 * c + row];
+                    const double rf = r / f;
+                    const double z = 1.0 + rf * rf;
+                    const double sq = __builtin_sqrt(z);
+                    const double w = (sn[c] ? 1.0 : 0.0) / sq;
+                    const double wz = w / z;
+                    const int64_t at = row * N + c;
+                    ras[at] = sq;
+                    wras[at] = w * r;
+                    const double col[6] = {(Y * q[2]) - (Z * q[1]), (Z * q[0]) - (X * q[2]), (X * q[1]) - (Y * q[0]),
+                                           q[0], q[1], q[2]};
+                    for (int e = 0; e < 6; ++e) {
+                        Jas[e * 2 * N + at] = col[e];
+                        Jwas[e * 2 * N + at] = col[e] * wz;
+                    }
+                }
+            }
+        }
+    }
+    return nonfinite && radial_only;
 }
