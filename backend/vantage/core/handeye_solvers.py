@@ -4,7 +4,9 @@ Frames and units as in `vantage.core.handeye` (the eye-to-hand form; eye-in-hand
 base_from_flange F_i (robot base frame, mm), cam_from_board C_i (OpenCV camera frame, mm); each solver gives
 base_from_cam B and flange_from_board X (4×4, mm), scored by the mean board-centre error (mm, base frame).
 `calibrateRobotWorldHandEye` (Shah, Li) and `calibrateHandEye` (Tsai, Park, Horaud, Andreff, Daniilidis; its
-flange_from_board then the rotation-averaged X_i = F_i⁻¹·B·C_i). A solver that raises, returns NaN or an
+flange_from_board then the rotation-averaged X_i = F_i⁻¹·B·C_i). Andreff's, Park's, Horaud's and Daniilidis' are
+solved in numpy over every stop pair at once (`andreff`, `handeye_closed_forms`), OpenCV's call deciding where
+their systems are ill-conditioned. A solver that raises, returns NaN or an
 improper rotation is reported as failed with the reason, one whose error is more than `OUTLIER_FACTOR` × the
 best + 1 mm as an outlier.
 """
@@ -18,6 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vantage.core import handeye_closed_forms as closed_forms
 from vantage.core.handeye_refine import Mat4, invert, rigid
 from vantage.core.rotation import rotation_angle
 
@@ -99,7 +102,8 @@ def _run_solver(name: str, base_from_flange: NDArray[np.float64], cam_from_board
         board_from_flange = rigid(R_bf, t_bf)
         base_from_cam, flange_from_board = invert(cam_from_base), invert(board_from_flange)
     else:
-        found = andreff(inp.flange_from_base, cam_from_board) if name == "andreff" else None
+        numpy_form = andreff if name == "andreff" else closed_forms.METHODS.get(name)
+        found = numpy_form(inp.flange_from_base, cam_from_board) if numpy_form is not None else None
         R, t = found if found is not None else cv2.calibrateHandEye(*inp.flange_lists, *inp.cam_lists, method=method)
         base_from_cam = rigid(R, t)
         flange_from_board = _average_flange_from_board(inp.flange_from_base, base_from_cam, cam_from_board)
@@ -127,14 +131,8 @@ def andreff(gripper2base: NDArray[np.float64], target2cam: NDArray[np.float64]) 
     relative). None — for OpenCV's own call — when the system's condition number exceeds
     `ANDREFF_MAX_CONDITION` or its rotation's determinant is under float32's ε (OpenCV's "determinant(R) is
     null"): there OpenCV's answer, or its error, is the one reported."""
-    Hg, Hc = gripper2base, target2cam
-    i, j = np.triu_indices(len(Hg), 1)
-    Rgj_t = np.swapaxes(Hg[j, :3, :3], 1, 2)
-    Rg = Rgj_t @ Hg[i, :3, :3]
-    tg = np.einsum("pab,pb->pa", Rgj_t, Hg[i, :3, 3] - Hg[j, :3, 3])
-    Rc = Hc[j, :3, :3] @ np.swapaxes(Hc[i, :3, :3], 1, 2)
-    tc = Hc[j, :3, 3] - np.einsum("pab,pb->pa", Rc, Hc[i, :3, 3])
-    k = len(i)
+    Rg, tg, Rc, tc = closed_forms.motions(gripper2base, target2cam)
+    k = len(Rg)
     A = np.zeros((k, 12, 12))
     A[:, :9, :9] = np.eye(9) - np.einsum("pac,pbd->pabcd", Rg, Rc).reshape(k, 9, 9)  # kron(Rg, Rc)
     for row in range(3):
