@@ -1,6 +1,7 @@
-"""Park's, Horaud's and Daniilidis' closed forms in numpy (`handeye_closed_forms`): OpenCV's answer on
-well-conditioned stops (its `calibrateHandEye` with that method, on the poses `_run_solver` passes), and OpenCV's
-own call — its answer, or its error — where the system is ill-conditioned or not finite. Units: mm, rad."""
+"""The closed forms solved in numpy — Andreff's (`handeye_solvers.andreff`), Park's, Horaud's and Daniilidis'
+(`handeye_closed_forms`): OpenCV's answer on well-conditioned stops (its `calibrateHandEye` with that method, on
+the poses `_run_solver` passes), and OpenCV's own call — its answer, or its error — where the system is
+ill-conditioned or not finite. Units: mm, rad."""
 
 from __future__ import annotations
 
@@ -13,8 +14,9 @@ from vantage.core import handeye_closed_forms as cf
 from vantage.core import handeye_solvers as hs
 from vantage.core.handeye_refine import invert
 
-METHODS = {"park": cv2.CALIB_HAND_EYE_PARK, "horaud": cv2.CALIB_HAND_EYE_HORAUD,
-           "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS}
+METHODS = {"andreff": cv2.CALIB_HAND_EYE_ANDREFF, "park": cv2.CALIB_HAND_EYE_PARK,
+           "horaud": cv2.CALIB_HAND_EYE_HORAUD, "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS}
+NUMPY = {"andreff": hs.andreff, **cf.METHODS}
 
 
 def _opencv(G: np.ndarray, C: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +30,7 @@ def _opencv(G: np.ndarray, C: np.ndarray, name: str) -> tuple[np.ndarray, np.nda
 def test_equals_opencv_on_well_conditioned_stops(name: str, stops: int, noise: float) -> None:
     _, truth, C, _, _ = _case(stops=stops, pixel_noise_px=noise)
     G = invert(truth.base_from_flange_reported)  # as `_run_solver` passes them: flange_from_base, cam_from_board
-    found = cf.METHODS[name](G, C)
+    found = NUMPY[name](G, C)
     assert found is not None
     R_cv, t_cv = _opencv(G, C, name)
     assert np.abs(found[0] - R_cv).max() <= 1e-12
@@ -43,7 +45,7 @@ def test_ill_conditioned_stops_go_to_opencv(name: str, robot: dict) -> None:
     _, truth, C, _, _ = _case(stops=10, path={"kind": "linear", "tilt_min_deg": 0.0, "tilt_max_deg": 0.0},
                               robot=robot)
     G = invert(truth.base_from_flange_reported)
-    assert cf.METHODS[name](G, C) is None
+    assert NUMPY[name](G, C) is None
     found = hs.closed_form(truth.base_from_flange_reported, C, np.zeros(3), (name,))[name]
     try:
         R_cv, t_cv = _opencv(G, C, name)
@@ -61,8 +63,8 @@ def test_non_finite_or_too_few_poses_go_to_opencv(name: str) -> None:
     G = invert(truth.base_from_flange_reported)
     bad = G.copy()
     bad[3, 0, 3] = np.nan
-    assert cf.METHODS[name](bad, C) is None
-    assert cf.METHODS[name](G[:2], C[:2]) is None  # OpenCV wants 3
+    assert NUMPY[name](bad, C) is None
+    assert NUMPY[name](G[:2], C[:2]) is None  # OpenCV wants 3
 
 
 def test_the_quaternions_take_opencvs_branches() -> None:
