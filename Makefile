@@ -26,8 +26,8 @@ $(CURDIR)/.tools/bin/uv:
 	@$(UV) run --frozen python -m compileall -q backend viewer tests > /dev/null
 	@touch $@
 
-# The compiled kernel (vantage.core.native): the same figures as its numpy reference to the bit, ≈ 3× quicker at
-# the calibration's normal equations. Without a C compiler the build says so, setup goes on and the numpy reference
+# The compiled kernel (vantage.core.native): the same figures as its numpy reference to the bit, ≈ 2.5× quicker
+# at the calibration's normal equations. Without a C compiler the build says so, setup goes on and the numpy reference
 # runs (tests/test_native.py then fails, naming the missing library).
 NATIVE := backend/vantage/core/native
 $(NATIVE)/libvantage_native.so: $(NATIVE)/jacobian.c $(NATIVE)/build.py .venv/.synced

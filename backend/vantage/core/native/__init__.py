@@ -1,4 +1,5 @@
-"""Compiled kernels for the calibration's hottest loop (C, loaded with ctypes; it releases the GIL while it runs).
+"""Compiled kernels for the hottest loops of the calibration and the hand-eye refinement (C, loaded with ctypes,
+which releases the GIL while they run).
 
 Each kernel does what its numpy reference does, expression for expression, so every figure is the same to the bit
 with or without it (tests): a machine where the library is missing, built for another version, or switched off
