@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core.handeye_replicates import skew
+
 F64 = NDArray[np.float64]
 Solution = tuple[F64, F64]
 
@@ -81,14 +83,6 @@ def _quat2rot(q: F64) -> F64:
     return np.array([[1 - 2 * qy * qy - 2 * qz * qz, 2 * qx * qy - 2 * qz * qw, 2 * qx * qz + 2 * qy * qw],
                      [2 * qx * qy + 2 * qz * qw, 1 - 2 * qx * qx - 2 * qz * qz, 2 * qy * qz - 2 * qx * qw],
                      [2 * qx * qz - 2 * qy * qw, 2 * qy * qz + 2 * qx * qw, 1 - 2 * qx * qx - 2 * qy * qy]])
-
-
-def _skew(v: F64) -> F64:
-    """(K, 3, 3) cross-product matrices of (K, 3) vectors."""
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    return out
 
 
 def _lstsq(A: F64, b: F64) -> F64 | None:
@@ -181,9 +175,9 @@ def daniilidis(Hg: F64, Hc: F64) -> Solution | None:
     qb_p = 0.5 * _qmult(np.hstack([zero, tc]), qb)
     a, b, ap, bp = qa[:, 1:], qb[:, 1:], qa_p[:, 1:], qb_p[:, 1:]
     T = np.zeros((len(qa), 6, 8))
-    T[:, :3, 0], T[:, :3, 1:4] = a - b, _skew(a + b)
-    T[:, 3:, 0], T[:, 3:, 1:4] = ap - bp, _skew(ap + bp)
-    T[:, 3:, 4], T[:, 3:, 5:8] = a - b, _skew(a + b)
+    T[:, :3, 0], T[:, :3, 1:4] = a - b, skew(a + b)
+    T[:, 3:, 0], T[:, 3:, 1:4] = ap - bp, skew(ap + bp)
+    T[:, 3:, 4], T[:, 3:, 5:8] = a - b, skew(a + b)
     _, sv, vt = np.linalg.svd(T.reshape(-1, 8), full_matrices=False)
     if not sv[5] > sv[0] / MAX_CONDITION:  # a null space wider than two: the motions do not determine it
         return None
