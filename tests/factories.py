@@ -22,6 +22,7 @@ from vantage.core.board import Board
 from vantage.core.camera_model import CameraModel
 from vantage.core.result import LocationResult, ViewResult
 from vantage.core.rotation import matrix_from_rvec, rvec_from_matrix, zyx_from_matrix
+from vantage.services import handeye as handeye_svc
 from vantage.services.analysis import with_displacement
 from vantage.store.files import ImageStore
 from vantage.store.models import (
@@ -60,6 +61,23 @@ def add_robot_poses(session: SessionRow, base_from_flange: dict[str, NDArray[np.
         rvec = cv2.Rodrigues(T[:3, :3])[0].ravel().tolist()
         session.robot_poses.append(RobotPose(stop_id=stop, x_mm=float(T[0, 3]), y_mm=float(T[1, 3]),
                                              z_mm=float(T[2, 3]), rvec=rvec))
+
+
+def solve_stored_handeye(location: CameraLocation, board: Board, model: CameraModel) -> None:
+    """Solve the hand-eye calibration of a stored `location` from its stored views (camera frame, mm) and its
+    session's robot poses and tracker readings under `model` (px), and write it into the location's rows, as a
+    session seeded by these factories would have it after an import."""
+    session = location.session
+    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
+    std = location.calibration.std if location.calibration is not None else None
+    robot = handeye_svc.robot_of(session)
+    # the stored poses are in mm already; a pose file's units note (how they were read) stays with the result
+    before = location.hand_eye.result.get("pose_units") if location.hand_eye is not None else None
+    robot.units_note = before.get("note") if isinstance(before, dict) else None
+    # stored as read: a detected unit the motions rescaled at import is rescaled the same way again
+    robot.units_declared = not (isinstance(before, dict) and before.get("rescaled_by", 1.0) != 1.0)
+    handeye_svc.apply(location, handeye_svc.solve(board, model, handeye_svc.views_of_location(location), robot,
+                                                  tracker, std))
 
 
 def flanges_seeing(truth: SyntheticSession, flange_from_board: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:

@@ -7,9 +7,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, add_robot_poses, flanges_seeing, make_synthetic_session
+from tests.factories import (
+    BOARD,
+    DIST,
+    HEIGHT,
+    WIDTH,
+    K,
+    add_robot_poses,
+    flanges_seeing,
+    make_synthetic_session,
+    solve_stored_handeye,
+)
 from vantage.core.camera_model import CameraModel
-from vantage.services import handeye as handeye_svc
 from vantage.store.models import Session as SessionRow
 
 
@@ -50,7 +59,7 @@ def test_every_page_answers_for_a_degenerate_robot_motion(client, db_factory, mi
         db.flush()
         results = []
         for loc in session.locations:
-            handeye_svc.update_location(loc, BOARD, model)
+            solve_stored_handeye(loc, BOARD, model)
             assert loc.hand_eye is not None
             results.append(loc.hand_eye.result)
     # the case must exercise what broke the page: at least one solver failed, or the whole solve refused
@@ -98,7 +107,7 @@ def test_a_consistent_robot_shows_the_frames_exports_checks_and_verdict(client, 
         add_robot_poses(session, flanges_seeing(truth, X))
         db.flush()
         for loc in session.locations:
-            handeye_svc.update_location(loc, BOARD, model)
+            solve_stored_handeye(loc, BOARD, model)
         h = session.locations[0].hand_eye.result
     assert "message" not in h, h
     assert h["verdict"]["verdict"] in ("good", "poor data", "insufficient motion")

@@ -13,11 +13,20 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from tests.factories import BOARD, DIST, HEIGHT, WIDTH, K, add_robot_poses, flanges_seeing, make_synthetic_session
+from tests.factories import (
+    BOARD,
+    DIST,
+    HEIGHT,
+    WIDTH,
+    K,
+    add_robot_poses,
+    flanges_seeing,
+    make_synthetic_session,
+    solve_stored_handeye,
+)
 from vantage.core.camera_model import CameraModel
 from vantage.core.filters import FilterSpec
 from vantage.services import analysis
-from vantage.services import handeye as handeye_svc
 from vantage.services.report_base import read_stored
 from vantage.services.report_model import HandEyeReport, SessionAnalysis, Uncertainty
 from vantage.store.models import Session as SessionRow
@@ -49,7 +58,7 @@ def _stored_session(db_factory: Any, data_dir: Any) -> int:
         add_robot_poses(session, flanges_seeing(truth, X))
         db.flush()
         loc = next(x for x in session.locations if x.label == "LOC1")
-        handeye_svc.update_location(loc, BOARD, MODEL)
+        solve_stored_handeye(loc, BOARD, MODEL)
         loc.uncertainty = {"intrinsics_mode": "per_location", "n_views": loc.n_views, "consistency": CONSISTENCY}
         bursts = {label: [p, p] for (lb, label), p in truth.image_paths.items() if lb == "LOC1"}
         apply_filters(loc, analysis.filter_study(BOARD, MODEL, bursts, truth.tracker_mm,

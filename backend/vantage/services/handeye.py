@@ -229,20 +229,6 @@ def apply(location: CameraLocation, result: dict[str, Any] | None) -> None:
     put_handeye(location, result)
 
 
-def update_location(location: CameraLocation, board: Board, model: CameraModel) -> None:
-    """Re-solve the hand-eye calibration of a stored location from its stored views and the session's robot."""
-    session = location.session
-    tracker = {t.stop_id: np.array([t.x_mm, t.y_mm, t.z_mm]) for t in session.tracker_readings}
-    std = location.calibration.std if location.calibration is not None else None
-    robot = robot_of(session)
-    # the stored poses are in mm already; a pose file's units note (how they were read) stays with the result
-    before = location.hand_eye.result.get("pose_units") if location.hand_eye is not None else None
-    robot.units_note = before.get("note") if isinstance(before, dict) else None
-    # stored as read: a detected unit the motions rescaled at import is rescaled the same way again
-    robot.units_declared = not (isinstance(before, dict) and before.get("rescaled_by", 1.0) != 1.0)
-    apply(location, solve(board, model, views_of_location(location), robot, tracker, std))
-
-
 def report_dict(location: CameraLocation) -> dict[str, Any] | None:
     """The report's `handeye` entry of a location, with the tracker-based error beside it when there is one."""
     out = handeye_of(location)
