@@ -11,6 +11,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -195,3 +196,20 @@ def test_a_build_writes_a_loadable_library_and_a_failed_one_leaves_it(tmp_path: 
         build.build(out, cc="cc -fno-such-option-for-vantage")  # the compiler runs and refuses
     assert out.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == [out.name]  # no temporary file left behind
+
+
+def test_a_wheel_with_the_library_is_tagged_for_this_platform(tmp_path: Path) -> None:
+    """The wheel carries the library, so it names this interpreter and platform (backend/hatch_build.py), not
+    py3-none-any: elsewhere the library would not load. Built offline from the project's own build backend."""
+    uv = REPO / ".tools" / "bin" / "uv"
+    if not uv.exists():
+        pytest.skip("no project uv (.tools/bin/uv: `make setup`)")
+    assert native.LIBRARY.exists()
+    proc = subprocess.run([str(uv), "build", "--wheel", "--offline", "-o", str(tmp_path)], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (wheel,) = tmp_path.glob("*.whl")
+    tag = f"cp{sys.version_info.major}{sys.version_info.minor}"
+    assert wheel.name.split("-")[2:4] == [tag, tag], wheel.name
+    assert not wheel.name.endswith("-none-any.whl")
+    assert "vantage/core/native/libvantage_native.so" in zipfile.ZipFile(wheel).namelist()
