@@ -12,7 +12,9 @@ BLAS/OpenMP thread in its environment (`pinned_env`), which must be in place bef
 reads one JSON request a line from stdin and answers one JSON line on stdout:
 `{"op": "import", "zip": Z, "root": R}` (a fresh migrated data dir under R, untimed, then start_import +
 run_import of Z with WORKERS workers), `{"op": "bare", "folder": F}` (`bench.bare_import.bare_loop` of the
-session folder F) or `{"op": "detect", "folder": F}` (`bench.bare_import.detect_folder`); the answer is
+session folder F), `{"op": "detect", "folder": F}` (`bench.bare_import.detect_folder`) or
+`{"op": "detect_service", "folder": F}` (`detect_service`: the import's own detection with WORKERS workers); the
+answer is
 `{"wall_s", "cpu_s"}`: wall seconds and CPU seconds of this process.
 The pool stays up between requests, so only the first import pays its spawn (the parent reports it apart).
 """
@@ -159,6 +161,23 @@ class RssSampler:
         return list(steps.values())
 
 
+def detect_service(folder: Path, workers: int) -> tuple[float, float]:
+    """(wall s, CPU s of this process) of the import's own detection (`analysis.detect_many`, the session's board,
+    the default detector) of every location image of the session folder `folder` with `workers` workers: in this
+    process with one, on the process-wide detection pool with more. The part of an import that runs in parallel,
+    timed alone: how this machine scales it, in the same rounds as the imports (benchmark 2)."""
+    from vantage.core import targets
+    from vantage.services import analysis
+    from vantage.services.manifest import parse_manifest
+
+    manifest = parse_manifest((folder / "session.json").read_bytes())
+    board = targets.target_from_fields(manifest.board.model_dump())
+    images = {(loc.label, p.stem): p for loc in manifest.locations for p in sorted((folder / loc.label).glob("*.png"))}
+    t0, c0 = time.perf_counter(), time.process_time()
+    analysis.detect_many(images, board, workers=workers)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
 def serve(cores: set[int], workers: int) -> None:
     """Pin this process to `cores`, then answer timed import / bare-loop requests from stdin (see above)."""
     os.sched_setaffinity(0, cores)
@@ -181,8 +200,11 @@ def serve(cores: set[int], workers: int) -> None:
                 wall, cpu = bare_loop(Path(req["folder"]))
             elif req["op"] == "detect":
                 wall, cpu = detect_folder(Path(req["folder"]))
+            elif req["op"] == "detect_service":
+                wall, cpu = detect_service(Path(req["folder"]), workers)
             else:
-                raise ValueError(f"unknown request op {req['op']!r}; expected 'import', 'bare' or 'detect'")
+                raise ValueError(f"unknown request op {req['op']!r}; expected 'import', 'bare', 'detect' or "
+                                 "'detect_service'")
             out.write(json.dumps({"wall_s": wall, "cpu_s": cpu, "cores": sorted(os.sched_getaffinity(0))}) + "\n")
             out.flush()
     finally:

@@ -149,7 +149,8 @@ def bare_opencv(folder: Path) -> tuple[float, float]:
 
 def _import_rounds(ctx: Context) -> dict[str, Any]:
     """Interleaved rounds of (detection alone, bare loop, service with 1 worker on 1 core, service with 2 workers
-    on 2 cores), order rotating. The first three run in the 1-core child, the last in the 2-core one."""
+    on 2 cores, the service's detection alone with 1 worker on 1 core and with 2 on 2), order rotating. The
+    1-worker runs and the bare ones run in the 1-core child, the 2-worker ones in the 2-core one."""
     if "import" in ctx.cache:
         return ctx.cache["import"]
     from bench.fixtures import simulated
@@ -165,9 +166,11 @@ def _import_rounds(ctx: Context) -> dict[str, Any]:
             "bare": lambda: one.ask(op="bare", folder=str(folder)),
             "w1": lambda: one.ask(op="import", zip=str(zip_path), root=str(ctx.root)),
             "w2": lambda: two.ask(op="import", zip=str(zip_path), root=str(ctx.root)),
+            "dw1": lambda: one.ask(op="detect_service", folder=str(folder)),
+            "dw2": lambda: two.ask(op="detect_service", folder=str(folder)),
         }
         cold_w2 = runs["w2"]()[0]  # the 2-core child's first import spawns its pool: the cold start, apart
-        for name in ("detect", "bare", "w1"):
+        for name in ("detect", "bare", "w1", "dw1", "dw2"):
             runs[name]()  # warm-up (page cache, lazy imports)
         times: dict[str, list[float]] = {k: [] for k in runs}
         cpu: dict[str, list[float]] = {k: [] for k in runs}
@@ -230,14 +233,25 @@ def bench_import_two_workers(ctx: Context) -> dict[str, Any]:
     # The 1-worker child is pinned to one core, so its CPU s / wall s is ≤ 1: below 1 it waits (I/O, or the
     # core taken by the machine's other load). The speedup on 2 cores is bounded by 2 and by the serial phases.
     busy = summary([c / w for c, w in zip(d["cpu"]["w1"], d["times"]["w1"], strict=True)])
+    # What this machine gives the part that runs in parallel, in the same rounds: the import's own detection alone,
+    # 1 worker on 1 core against 2 on 2. The import's ratio can reach this only if nothing else in it were serial.
+    per_round = _ratio_of(d, "times", "dw1", "dw2")
+    detection = summary(per_round)
     return result(2, f"import + analysis, {d['n_images']} images, 2 workers on 2 cores", st["median"], "× faster",
                   ">= 1.8", f"the same with 1 worker on 1 core, median {summary(d['times']['w1'])['median']:.2f} s",
                   _rounds(d), st, two_workers_s=summary(d["times"]["w2"]),
                   cold_first_import_s=round(d["cold_w2_s"], 2), one_worker_cores_busy=busy,
                   cores={"one_worker": d["cores"]["w1"], "two_workers": d["cores"]["w2"]},
+                  detection_alone=detection, detection_one_worker_s=summary(d["times"]["dw1"]),
+                  detection_two_workers_s=summary(d["times"]["dw2"]),
+                  of_detection_alone=summary([a / b for a, b in zip(_ratio_of(d, "times", "w1", "w2"), per_round,
+                                                                    strict=True)]),
                   note="each side in a child process pinned to one core per worker (its detection pool inherits "
                   "the affinity), one OpenCV/BLAS thread per process; rounds after the 2-core child's first import, "
-                  "which spawns its pool (cold_first_import_s)")
+                  "which spawns its pool (cold_first_import_s). detection_alone: the same ratio for the import's "
+                  "detection alone (`analysis.detect_many` of the same images, 1 worker on 1 core against 2 on 2) "
+                  "in the same rounds, what this machine gives the import's parallel part; of_detection_alone: "
+                  "round by round the import's ratio over that one (1: nothing in the import is serial)")
 
 
 # --- 3: peak RSS of a big import ------------------------------------------------------------------------------
