@@ -60,3 +60,24 @@ def test_pinned_child_answers_on_its_cores(tmp_path: Path) -> None:
             child.ask(op="nonsense")
     finally:
         child.close()
+
+
+def test_detect_service_runs_the_imports_detection(simulated) -> None:
+    """Benchmark 2's `detection_alone`: the import's own detection of every location image of a session folder,
+    in this process (1 worker) and on the detection pool (2), each image's corners the same."""
+    from bench.import_child import detect_service
+
+    from vantage.core import targets
+    from vantage.services import analysis
+    from vantage.services.manifest import parse_manifest
+
+    folder, _ = simulated()
+    for workers in (1, 2):
+        wall, cpu = detect_service(folder, workers)
+        assert wall > 0 and cpu > 0
+    manifest = parse_manifest((folder / "session.json").read_bytes())
+    images = {(loc.label, p.stem): p for loc in manifest.locations for p in sorted((folder / loc.label).glob("*.png"))}
+    board = targets.target_from_fields(manifest.board.model_dump())
+    one, two = (analysis.detect_many(images, board, workers=w) for w in (1, 2))
+    assert len(images) == 18 and one.keys() == two.keys() == images.keys()
+    assert all(one[k].found and np.array_equal(one[k].corners_px, two[k].corners_px) for k in images)
