@@ -75,38 +75,12 @@ def test_the_sparse_solve_reaches_opencvs_minimum_on_rwhe_kuka_2() -> None:
 @pytest.mark.parametrize("partial", [False, True], ids=["whole", "partial"])
 def test_the_sparse_solve_reaches_opencvs_minimum_on_the_demos_joint_views(partial: bool) -> None:
     """6 locations × 8 stops of the demo's scene (seed 4), projected with noise; `partial`: views of unequal
-    corner counts. The k3 the data do not determine is dropped by both, the k1k2p1p2 solve started from the
-    k1k2p1p2k3 one's solution in the sparse path."""
+    corner counts. The k3 the data do not determine is dropped by both, the sparse path's k1k2p1p2 solve started
+    from the same start as its k1k2p1p2k3 one."""
     views = corner_sim.joint_views(corner_sim.scene(4), 11, partial)
     size = corner_sim.scene(4).model.image_size
     for options in (OPTIONS[0], OPTIONS[5], OPTIONS[2]):
         _same_minimum(calibrate(views, size, options, sparse=True), calibrate(views, size, options))
-
-
-def test_the_k1k2p1p2_solve_from_the_k3_solution_starts_nearly_undamped_and_reaches_the_damped_minimum() -> None:
-    """The solve that replaces an undetermined k3 starts at the k1k2p1p2k3 minimum with k3 = 0: from
-    `WARM_LAMBDA_START` it takes fewer steps than from the cold start's λ (5 against 9 on the demo's joint views)
-    and ends where that one ends (every parameter within 1e-6 of its σ)."""
-    sc = corner_sim.scene(4)
-    views = [ViewCorrespondence(v.name, v.image_points_px.astype(np.float32).astype(np.float64),
-                                v.object_points_mm.astype(np.float32).astype(np.float64))
-             for v in corner_sim.joint_views(sc, 11, False)]
-    k3 = calibration_schur.schur_lm(views, OPTIONS[0], *calibration_schur.zhang_start(views, sc.model.image_size,
-                                                                                     OPTIONS[0]))
-    assert k3 is not None
-    dist = k3.dist.copy()
-    dist[4] = 0.0
-    start = (k3.K, dist, k3.rvecs, k3.tvecs)
-    warm = calibration_schur.schur_lm(views, OPTIONS[1], *start, lam_start=calibration_schur.WARM_LAMBDA_START)
-    damped = calibration_schur.schur_lm(views, OPTIONS[1], *start)
-    assert warm is not None and damped is not None
-    assert warm.iterations < damped.iterations
-    sigma = calibrate(views, sc.model.image_size, OPTIONS[1]).std
-    for i, key in enumerate(("fx", "fy", "cx", "cy")):
-        assert abs(warm.K[(0, 1, 0, 1)[i], (0, 1, 2, 2)[i]] - damped.K[(0, 1, 0, 1)[i], (0, 1, 2, 2)[i]]) \
-            <= 1e-6 * sigma[key], key
-    for i, key in enumerate(("k1", "k2", "p1", "p2")):
-        assert abs(warm.dist[i] - damped.dist[i]) <= 1e-6 * sigma[key], key
 
 
 def test_the_joint_model_is_the_sparse_solve_and_opencvs_is_its_fallback(monkeypatch: pytest.MonkeyPatch) -> None:

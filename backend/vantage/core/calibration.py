@@ -19,7 +19,7 @@ import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import nullcontext
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -50,11 +50,16 @@ def correspondences_from_detections(detections: Iterable[Detection], board: Boar
             for d in detections if d.found]
 
 
+def _content(points: NDArray[np.float64]) -> tuple[tuple[int, ...], bytes]:
+    """A key equal for equal point arrays (shape and values): views of one board share it, copies or not."""
+    return points.shape, np.ascontiguousarray(points).tobytes()
+
+
 def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
     out, names = [], set()
-    # Views of a whole board share one object-point array: its pose support is checked once (by identity; the
-    # arrays stay referenced by `views` throughout, so an id is not reused within the loop).
-    support: dict[int, str | None] = {}
+    # Views of a whole board share their object points: their pose support is checked once for each distinct
+    # set (by content: views made one by one, as a joint solve's are, hold equal copies, not one array).
+    support: dict[tuple[tuple[int, ...], bytes], str | None] = {}
     for v in views:
         img = np.asarray(v.image_points_px, dtype=np.float64)
         obj = np.asarray(v.object_points_mm, dtype=np.float64)
@@ -66,8 +71,9 @@ def _validate(views: Sequence[ViewCorrespondence]) -> list[ViewCorrespondence]:
             raise InvalidInputError(f"view {v.name!r} has {len(img)} image points, its object points need {len(obj)}")
         if not (np.all(np.isfinite(img)) and np.all(np.isfinite(obj))):
             raise InvalidInputError(f"view {v.name!r}: correspondences contain NaN or inf")
-        if (problem := support.get(id(obj), "")) == "":
-            problem = support[id(obj)] = pose_support_problem(obj)
+        key = _content(obj)
+        if (problem := support.get(key, "")) == "":
+            problem = support[key] = pose_support_problem(obj)
         if problem is not None:
             raise InvalidInputError(f"view {v.name!r} refused: {problem}")
         if v.name in names:
@@ -89,12 +95,14 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
     With `options.drop_undetermined_k3` and model k1k2p1p2k3, a k3 the views do not determine
     (`k3_undetermined`) is dropped: the result is the k1k2p1p2 solve, its `k3_dropped` the (k3, σ_k3) of
     the first one. The result's options are those of the solve it is (the flag off: its model is fixed).
-    With `workers` > 1 that k1k2p1p2 solve runs on a second thread beside the first (OpenCV releases the
-    GIL) and is used only if k3 is dropped: the same result, one solve's wall time instead of two.
+    With `workers` > 1 that k1k2p1p2 solve runs on a second thread beside the first (OpenCV and the sparse
+    solve's kernel release the GIL) and is used only if k3 is dropped: the same result, one solve's wall time
+    instead of two.
     `sparse`: solved by `calibration_schur` (Levenberg–Marquardt with the pose blocks eliminated: O(views) a step)
-    instead of `cv2.calibrateCamera`, from OpenCV's start (`zhang_start`), the k1k2p1p2 solve that replaces a
-    dropped k3 from the k1k2p1p2k3 solution with k3 = 0; OpenCV's solve where it does not apply (the rational
-    model) or does not converge. The same minimum (tests), for the many views of a joint model.
+    instead of `cv2.calibrateCamera`, from OpenCV's start (`zhang_start`, made once: the k1k2p1p2 solve that may
+    replace a dropped k3 starts from it too, its distortion the first four zeros); OpenCV's solve where it does
+    not apply (the rational model) or does not converge. The same minimum (tests), for the many views of a joint
+    model.
     """
     opts = options or CalibrationOptions()
     all_views = _validate(views)
@@ -111,17 +119,17 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
                                + (f" after excluding {excl}" if excl else ""))
     may_drop = opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3"
     simpler = replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False)
+    start = _SparseStart.of(used, (w, h), opts) if sparse else None
     ahead_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-k1k2") \
-        if may_drop and workers > 1 and not sparse else None
+        if may_drop and workers > 1 else None
     with ahead_pool if ahead_pool is not None else nullcontext() as pool:
-        ahead = None if pool is None else pool.submit(_solve, used, all_views, (w, h), simpler, excl, board)
-        solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board, sparse)
+        ahead = None if pool is None else pool.submit(_solve, used, all_views, (w, h), simpler, excl, board, start)
+        solved = _solve(used, all_views, (w, h), replace(opts, drop_undetermined_k3=False), excl, board, start)
         if may_drop and k3_undetermined(solved):
             # the views do not determine k3: the model is the next simpler one, and the result says why
             k3, sigma_k3 = float(solved.dist[4]), solved.std["k3"]
             first = solved.seconds
-            solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board,
-                              _without_k3(solved) if sparse else None)
+            solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board, start)
             solved.seconds += first
             solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
     if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
@@ -131,23 +139,36 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
 
 def _simpler(ahead: Future[CalibrationResult] | None, used: Sequence[ViewCorrespondence],
              all_views: list[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions, excl: list[str],
-             board: Board | None, start: _Start | None = None) -> CalibrationResult:
+             board: Board | None, start: _SparseStart | None) -> CalibrationResult:
     """The k1k2p1p2 solve (`opts`) of `calibrate`: the one started ahead on a thread, or solved now (by
     `calibration_schur` from `start` when given)."""
     if ahead is not None:
         return ahead.result()
-    return _solve(used, all_views, size, opts, excl, board, sparse=start is not None, start=start)
+    return _solve(used, all_views, size, opts, excl, board, start)
 
 
-#: A start of `calibration_schur.schur_lm`: K (3, 3) px, dist (OpenCV order), rvecs (n, 3) rad, tvecs (n, 3) mm.
-_Start = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+@dataclass(frozen=True)
+class _SparseStart:
+    """What `calibration_schur.schur_lm` starts from: the views as OpenCV's solve reads them (corners px and board
+    points mm rounded to float32, so both minimise the same cost) and OpenCV's start of them (`zhang_start`: K
+    (3, 3) px, the distortion zero, each view's cam_from_board rvec (n, 3) rad, tvec (n, 3) mm); None (`of`) where
+    there is none (a model the sparse solve does not take, a degenerate homography)."""
 
+    views: list[ViewCorrespondence]
+    K: NDArray[np.float64]
+    rvecs: NDArray[np.float64]
+    tvecs: NDArray[np.float64]
 
-def _without_k3(result: CalibrationResult) -> _Start:
-    """`result`'s solution (K px, dist, each view's cam_from_board rad / mm) with k3 = 0: the k1k2p1p2 solve's start."""
-    dist = result.dist.copy()
-    dist[4] = 0.0
-    return (result.K, dist, np.array([v.rvec for v in result.views]), np.array([v.tvec_mm for v in result.views]))
+    @staticmethod
+    def of(used: Sequence[ViewCorrespondence], size: tuple[int, int],
+           opts: CalibrationOptions) -> _SparseStart | None:
+        """The start of `used` (px, mm) in an image of `size` (w, h) px under `opts`."""
+        if opts.dist_model not in calibration_schur.MODELS:
+            return None
+        views = [ViewCorrespondence(v.name, v.image_points_px.astype(np.float32).astype(np.float64),
+                                    v.object_points_mm.astype(np.float32).astype(np.float64)) for v in used]
+        begin = calibration_schur.zhang_start(views, size, opts)
+        return None if begin is None else _SparseStart(views, begin[0], begin[2], begin[3])
 
 
 def k3_undetermined(result: CalibrationResult) -> bool:
@@ -158,13 +179,13 @@ def k3_undetermined(result: CalibrationResult) -> bool:
 
 
 def _solve(used: Sequence[ViewCorrespondence], all_views: list[ViewCorrespondence], size: tuple[int, int],
-           opts: CalibrationOptions, excl: list[str], board: Board | None, sparse: bool = False,
-           start: _Start | None = None) -> CalibrationResult:
-    """The solve of the validated `used` views (px, mm) of an image `size` (w, h) px under `opts`: OpenCV's, or
-    with `sparse` `calibration_schur`'s (from `start`, else from `zhang_start`) where it applies and converges."""
+           opts: CalibrationOptions, excl: list[str], board: Board | None,
+           start: _SparseStart | None = None) -> CalibrationResult:
+    """The solve of the validated `used` views (px, mm) of an image `size` (w, h) px under `opts`: with a `start`
+    `calibration_schur`'s from it where it converges, else OpenCV's."""
     w, h = size
     t0 = time.perf_counter()
-    found = _sparse_solve(used, (w, h), opts, start) if sparse else None
+    found = _sparse_solve(opts, start) if start is not None else None
     rms, K, dist, rvecs, tvecs = found if found is not None else _opencv_solve(used, (w, h), opts)
     seconds = time.perf_counter() - t0
     n_dist = DIST_LENGTH[opts.dist_model]
@@ -216,22 +237,14 @@ def _opencv_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opt
             [np.asarray(r, dtype=np.float64) for r in rvecs], [np.asarray(t, dtype=np.float64) for t in tvecs])
 
 
-def _sparse_solve(used: Sequence[ViewCorrespondence], size: tuple[int, int], opts: CalibrationOptions,
-                  start: _Start | None) -> _Solved | None:
-    """`calibration_schur`'s minimum of `used` (px, mm; the corners as OpenCV's solve reads them, float32) as
+def _sparse_solve(opts: CalibrationOptions, start: _SparseStart) -> _Solved | None:
+    """`calibration_schur`'s minimum under `opts` from `start` (its views, float32-rounded px and mm) as
     `cv2.calibrateCamera` returns one: (RMS px, K, dist, rvecs rad, tvecs mm); None where it does not apply or
-    does not converge. A given `start` is taken as a minimum but for one coefficient (the k1k2p1p2 solve from
-    the k1k2p1p2k3 one): its LM starts nearly undamped (`calibration_schur.WARM_LAMBDA_START`)."""
+    does not converge."""
     if opts.dist_model not in calibration_schur.MODELS:
         return None
-    # the corners rounded as OpenCV's solve takes them (float32), so both minimise the same cost
-    views = [ViewCorrespondence(v.name, v.image_points_px.astype(np.float32).astype(np.float64),
-                                v.object_points_mm.astype(np.float32).astype(np.float64)) for v in used]
-    if start is not None:  # a minimum already but for k3: nearly Gauss–Newton from the first step
-        solution = calibration_schur.schur_lm(views, opts, *start, lam_start=calibration_schur.WARM_LAMBDA_START)
-    else:
-        begin = calibration_schur.zhang_start(views, size, opts)
-        solution = None if begin is None else calibration_schur.schur_lm(views, opts, *begin)
+    solution = calibration_schur.schur_lm(start.views, opts, start.K, np.zeros(DIST_LENGTH[opts.dist_model]),
+                                          start.rvecs, start.tvecs)
     if solution is None:
         return None
     return solution.rms_px, solution.K, solution.dist, list(solution.rvecs), list(solution.tvecs)
@@ -270,11 +283,12 @@ def _view_tilts(poses: Sequence[tuple[NDArray[np.float64], NDArray[np.float64]]]
     """`view_tilt` (rad) of every view at once: poses cam_from_board (rvec rad, tvec mm), board points mm."""
     R = np.stack([cv2.Rodrigues(r)[0] for r, _ in poses])
     t = np.stack([t for _, t in poses])
-    means: dict[int, NDArray[np.float64]] = {}  # by identity: whole-board views share one array
-    for v in used:
-        if id(v.object_points_mm) not in means:
-            means[id(v.object_points_mm)] = v.object_points_mm.mean(axis=0)
-    centre = np.einsum("nij,nj->ni", R, np.stack([means[id(v.object_points_mm)] for v in used])) + t
+    means: dict[tuple[tuple[int, ...], bytes], NDArray[np.float64]] = {}  # whole-board views share their points
+    keys = [_content(v.object_points_mm) for v in used]
+    for key, v in zip(keys, used, strict=True):
+        if key not in means:
+            means[key] = v.object_points_mm.mean(axis=0)
+    centre = np.einsum("nij,nj->ni", R, np.stack([means[key] for key in keys])) + t
     cosang = np.abs(np.einsum("ni,ni->n", R[:, :, 2], centre)) / np.maximum(np.linalg.norm(centre, axis=1), 1e-12)
     tilts: NDArray[np.float64] = np.arccos(np.clip(cosang, 0.0, 1.0))
     return tilts

@@ -6,8 +6,8 @@ It minimises the cost `cv2.calibrateCamera` minimises — the sum over every cor
 under OpenCV's projection (`cv2.projectPoints`' model: fx, fy, cx, cy; k1 k2 p1 p2 k3 in OpenCV's order) with
 the parameters `CalibrationOptions` leaves free (`CalibrationOptions.cv_flags`: a fixed aspect ratio, principal
 point, tangential or k3 stays at its start) — from OpenCV's own start (`zhang_start`: `initCameraMatrix2D`, the
-distortion zero, each view's pose by `solvePnP` under that model) or from a given one (`schur_lm`: the
-k1k2p1p2 solve started from the k1k2p1p2k3 one, `calibration.calibrate`). Its normal equations are
+distortion zero, each view's pose by `solvePnP` under that model; `calibration.calibrate` makes it once, and a
+k1k2p1p2 solve that replaces an undetermined k3 starts from it too). Its normal equations are
 `ReplicateSolver.normal_blocks` (the jackknife's, `calibration_replicates`): the same Jacobian, to rounding, as
 `cv2.projectPoints`'. A pose step is R ← Rod(δω)·R, t ← t + δt.
 
@@ -42,11 +42,6 @@ COST_TOLERANCE = 1e-14
 #: Steps at most; a solve that has not converged by then is left to OpenCV (`calibration._solve`).
 MAX_ITERATIONS = 100
 _LAMBDA_START, _LAMBDA_MIN, _LAMBDA_MAX = 1e-3, 1e-15, 1e12
-#: λ of a start that is a minimum already but for one coefficient (the k1k2p1p2 solve from the k1k2p1p2k3
-#: solution with k3 = 0): nearly Gauss–Newton from the first step. From `_LAMBDA_START` the damping held
-#: back the first 3–4 steps in the poorly conditioned distortion directions (9 steps on the demo's 47 joint
-#: views against 5 from here; the same minimum: no parameter moved by more than 1e-7 of its σ).
-WARM_LAMBDA_START = 1e-9
 
 
 @dataclass(frozen=True)
@@ -94,17 +89,15 @@ def zhang_start(views: Sequence[ViewCorrespondence], image_size: tuple[int, int]
 
 
 def schur_lm(views: Sequence[ViewCorrespondence], options: CalibrationOptions, K: F64, dist: F64, rvecs: F64,
-             tvecs: F64, max_iterations: int = MAX_ITERATIONS,
-             lam_start: float = _LAMBDA_START) -> SchurSolution | None:
+             tvecs: F64, max_iterations: int = MAX_ITERATIONS) -> SchurSolution | None:
     """The minimum of the reprojection cost of `views` (image points px, board points mm) over the intrinsics
     `options` leaves free and every view's pose, by Levenberg–Marquardt from K (3, 3) px, dist (OpenCV order),
-    rvecs (n, 3) rad, tvecs (n, 3) mm (cam_from_board). Marquardt's damping λ·diag(JᵀJ), λ from `lam_start`
-    (1e-3; `WARM_LAMBDA_START` from a start that is nearly the minimum), ÷10 after a step that lowers the cost,
-    ×10 after one that does not; converged when the undamped step predicts a decrease below `COST_TOLERANCE` of
-    the cost (that step taken), or when no damped step lowers the cost any more (at the minimum to the cost's
-    rounding). Only OpenCV's five-coefficient models (`MODELS`) and an unskewed K. None
-    where a pose block or the reduced system is singular, or it has not converged in `max_iterations` steps (the
-    caller's solver then decides)."""
+    rvecs (n, 3) rad, tvecs (n, 3) mm (cam_from_board). Marquardt's damping λ·diag(JᵀJ), λ from 1e-3, ÷10 after
+    a step that lowers the cost, ×10 after one that does not; converged when the undamped step predicts a
+    decrease below `COST_TOLERANCE` of the cost (that step taken), or when no damped step lowers the cost any
+    more (at the minimum to the cost's rounding). Only OpenCV's five-coefficient models (`MODELS`) and an
+    unskewed K. None where a pose block or the reduced system is singular, or it has not converged in
+    `max_iterations` steps (the caller's solver then decides)."""
     if options.dist_model not in MODELS or K[0, 1] != 0.0:
         return None
     solver = ReplicateSolver(views, options, K, dist, rvecs, tvecs)
@@ -112,7 +105,7 @@ def schur_lm(views: Sequence[ViewCorrespondence], options: CalibrationOptions, K
     theta, R, t = solver.theta0.copy(), solver.R0.copy(), solver.tvecs.copy()
     blocks = [b[0] for b in solver.full]
     cost = float(np.sum(blocks[5]))
-    lam = lam_start
+    lam = _LAMBDA_START
     for iteration in range(max_iterations):
         step = _damped_step(blocks, lam)
         if step is None:
