@@ -174,6 +174,10 @@ class ImageStore:
             target.parent.mkdir(parents=True, exist_ok=True)
             self._folders.add(target.parent)
 
+    def folder_for(self, info: StoredFile) -> None:
+        """Make the folder the store keeps `info`'s content in (nothing if this instance has made or found it)."""
+        self._folder(self.absolute(info.rel_path))
+
     def rel_path(self, sha256: str, ext: str) -> str:
         return f"images/{sha256[:2]}/{sha256[2:4]}/{sha256}{ext}"
 
@@ -290,6 +294,9 @@ class StagedFiles:
         if self.move:
             with open(path, "rb") as f:
                 os.fsync(f.fileno())  # durable before a rename puts it where a committed row names it
+        # its folder made now, so that placing it is the rename alone (an empty folder is no stored file: the
+        # store keeps its folders, `remove_orphans`)
+        self.store.folder_for(info)
         return info
 
     def info(self, path: Path) -> StoredFile:
