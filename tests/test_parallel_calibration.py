@@ -83,20 +83,22 @@ def test_apply_mode_on_two_threads_equals_one_thread_to_the_bit(mode) -> None:
     assert all(o.uncertainty["intrinsics_mode"] == mode for o in two)
 
 
+@pytest.mark.parametrize("sparse", [False, True], ids=["opencv", "sparse"])
 @pytest.mark.parametrize("drop", [False, True])
 @pytest.mark.parametrize("location", [None, 2])
-def test_the_k1k2_solve_started_ahead_gives_the_same_calibration(location, drop, monkeypatch) -> None:
+def test_the_k1k2_solve_started_ahead_gives_the_same_calibration(location, drop, sparse, monkeypatch) -> None:
     """`calibrate` with 2 workers (the k1k2p1p2 solve started beside the k1k2p1p2k3 one) returns the same K (px),
     distortion, σ, view poses (rad, mm) and k3 decision as with one: the joint demo views and one location's 8
-    views, k3 kept or dropped (the decision `k3_undetermined` makes fixed here, so both branches run)."""
+    views, k3 kept or dropped (the decision `k3_undetermined` makes fixed here, so both branches run), by OpenCV's
+    solve and by the sparse one (the joint model's: both k1k2p1p2 solves from the one Zhang start)."""
     from vantage.core import calibration
 
     monkeypatch.setattr(calibration, "k3_undetermined", lambda result: drop)
     sc = corner_sim.scene(4)
     views = _joint_views(False) if location is None else corner_sim.draw_views(sc, location, 11)
     options = CalibrationOptions(drop_undetermined_k3=True)  # the import's default
-    one = calibrate(views, sc.model.image_size, options)
-    two = calibrate(views, sc.model.image_size, options, workers=2)
+    one = calibrate(views, sc.model.image_size, options, sparse=sparse)
+    two = calibrate(views, sc.model.image_size, options, workers=2, sparse=sparse)
     assert (one.k3_dropped is not None) == (two.k3_dropped is not None) == drop
     if drop:
         assert one.k3_dropped == two.k3_dropped and one.dist_model == two.dist_model == "k1k2p1p2"
