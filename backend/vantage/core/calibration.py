@@ -119,7 +119,9 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
                                + (f" after excluding {excl}" if excl else ""))
     may_drop = opts.drop_undetermined_k3 and opts.dist_model == "k1k2p1p2k3"
     simpler = replace(opts, dist_model="k1k2p1p2", drop_undetermined_k3=False)
+    t0 = time.perf_counter()
     start = _SparseStart.of(used, (w, h), opts) if sparse else None
+    start_seconds = time.perf_counter() - t0  # the solve's time counts its start, made here once for both solves
     ahead_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vantage-k1k2") \
         if may_drop and workers > 1 else None
     with ahead_pool if ahead_pool is not None else nullcontext() as pool:
@@ -132,6 +134,7 @@ def calibrate(views: Sequence[ViewCorrespondence], image_size: tuple[int, int],
             solved = _simpler(ahead, used, all_views, (w, h), simpler, excl, board, start)
             solved.seconds += first
             solved.k3_dropped = (k3, float("nan") if sigma_k3 is None else float(sigma_k3))
+    solved.seconds += start_seconds
     if opts.skew:  # OpenCV cannot estimate γ: its solve seeds the 7-parameter refinement
         return replace(refine_with_skew(solved), k3_dropped=solved.k3_dropped)
     return solved
