@@ -186,9 +186,11 @@ def test_a_job_in_a_long_stage_does_not_hold_the_shutdown(migrated, db_factory, 
     client = TestClient(create_app(migrated.model_copy(update={"job_stop_wait_s": 0.5})),
                         headers=dict(SCRIPT_HEADERS))
     client.__enter__()
+    runner = client.app.state.jobs
     rows, files = _rows(db_factory), _files(migrated.data_dir)
     stage_ends = threading.Event()  # the long stage: it ends only when the test is over
     _Hold(monkeypatch, db_factory, release=lambda job: stage_ends.is_set())
+    accepted: dict[str, Any] = {}
     try:
         try:
             accepted = _post(client, simulated()[1])
@@ -202,6 +204,12 @@ def test_a_job_in_a_long_stage_does_not_hold_the_shutdown(migrated, db_factory, 
         assert _files(migrated.data_dir) == files
     finally:
         stage_ends.set()
+        # The given-up job's thread goes on (to its next stage boundary): it must end before the test's engines
+        # are disposed and its database dropped, else a connection it holds then is returned to a disposed pool
+        # and collected open (psycopg's ResourceWarning, in whichever later test the collector runs).
+        if accepted:
+            runner.wait(accepted["job_id"], timeout=120)
+        client.app.state.engine.dispose()  # what the thread's progress reports opened after the shutdown
 
 
 def test_sigterm_stops_vantage_serve_while_a_job_runs(tmp_path: Path) -> None:
