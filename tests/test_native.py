@@ -8,6 +8,7 @@ Units: px, mm, rad."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -22,10 +23,12 @@ from bench import corner_sim
 from tests.conftest import shared_path
 from tests.test_handeye_replicates import _problem as _handeye_base
 from tests.test_replicate_blocks import _moved, _solver
-from vantage.core import handeye_replicates, native, resampling
+from vantage.core import handeye_replicates, native, planner, resampling
+from vantage.core import plan_propagation as prop
 from vantage.core.board import Board
 from vantage.core.calibration import CalibrationOptions, calibrate, correspondences_from_detections
 from vantage.core.calibration_replicates import ReplicateSolver
+from vantage.core.camera_model import CameraModel
 from vantage.core.detection import detect_file
 from vantage.core.native import build
 
@@ -174,6 +177,69 @@ def test_the_handeye_rows_take_numpys_branch_for_a_point_on_the_camera_plane() -
         # … and a NaN is a NaN: where the two differ, only a NaN's sign bit does (numpy's vector loops and the C
         # code propagate different NaN operands); no figure is made of it
         assert np.array_equal(a, b, equal_nan=True)
+
+
+def _survey_scene() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses R (5, 3, 3, 3), t (5, 3, 3) mm of 5 candidates × 3 stops: candidate 2's stops all behind the camera
+    (no normal equations: the batches' rows then skip it), candidate 3's first stop behind (its corners hidden), and
+    the `posed` mask (5, 3) of candidate 4's stops."""
+    import cv2
+
+    rng = np.random.default_rng(21)
+    R = np.array([[cv2.Rodrigues(rng.normal(scale=0.3, size=3))[0] for _ in range(3)] for _ in range(5)])
+    t = rng.uniform([-60, -40, 700], [60, 40, 900], size=(5, 3, 3))
+    t[2, :, 2] = -800.0
+    t[3, 0, 2] = -800.0
+    posed = np.zeros((5, 3), dtype=bool)
+    posed[4] = True
+    return R, t, posed
+
+
+@pytest.mark.parametrize(("dist", "cols", "tie", "skew"), [
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], [0, 1, 2, 3, 4, 5, 6, 7, 8], False, 0.0),
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], [0, 2, 3, 4, 5], True, 0.0),                      # fy tied to fx
+    ([-0.1, 0.05, 0.0, 0.0, 0.0], [0, 1, 2, 3, 4, 5], False, 0.0),                        # k3 and p zero: skipped
+    ([0.0, 0.0, 0.0, 0.0, 0.0], [0, 1, 2, 3], False, 0.0),                                # no distortion
+    ([0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02], list(range(12)), False, 0.0),     # rational
+    ([0.2, -0.1, 0.0, 0.003, 0.0, 0.1, 0.0, 0.0], [0, 1, 2, 3, 4, 5, 7, 9], True, 0.0),    # rational, sparse
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], [0, 1, 2, 3, 4, 5, 6, 7, 8], False, 0.8),         # skewed
+    ([0.2, -0.1, 0.001, 0.002, 0.03, 0.1, -0.05, 0.02], list(range(12)), True, 0.8),      # rational, skewed
+    ([-0.1, 0.05, 0.001, -0.002, 0.01], None, False, 0.8),                                # known intrinsics
+], ids=["k1k2p1p2k3", "tied-fy", "zeros-skipped", "undistorted", "rational", "rational-sparse", "skewed",
+        "rational-skewed", "known"])
+def test_the_survey_kernel_equals_its_numpy_reference(dist: list[float], cols: list[int] | None, tie: bool,
+                                                      skew: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every output of `plan_propagation.survey` (the visibility codes and values, the normal equations) the same
+    bytes with the kernel as with numpy's `Pinhole` and `write_jacobian`, over batches of 3 candidates: the first a
+    gathered (non-contiguous) one around the candidate without normal equations, the last a partial one."""
+    model = CameraModel(fx=1650.0, fy=1640.0, cx=641.0, cy=478.0, dist=np.array(dist), skew=skew,
+                        dist_model="rational" if len(dist) == 8 else "k1k2p1p2k3", image_size=(1280, 960))
+    board = planner.Board(11, 8, 15.0)
+    obj = board.object_points()
+    R, t, posed = _survey_scene()
+    monkeypatch.setattr(prop, "_POINTS_PER_BATCH", 3 * 3 * len(obj))
+
+    def surveyed() -> list[bytes]:
+        code, value, normal, has = prop.survey(model, R, t, planner.board_outline_board(board, 0.0), obj,
+                                               (board.rows, board.cols), board.centre_board(), (0.0, 89.0, 1.0, 1),
+                                               cols, tie, posed)
+        assert has.tolist() == [True, True, False, True, True]
+        assert (code[3, 0], code[2].tolist()) == (0, [0, 0, 0])   # "behind"
+        return [code.tobytes(), value.tobytes(), normal.tobytes(), has.tobytes()]
+
+    with_kernel = surveyed()
+    monkeypatch.setattr(native, "_LIB", None)
+    assert surveyed() == with_kernel
+
+
+def test_a_plan_is_the_same_bytes_without_the_library(monkeypatch: pytest.MonkeyPatch) -> None:
+    from vantage.core.plan_cell import cell_from_dict, plan_cell
+
+    cell = cell_from_dict({"candidates": {"rail": {"start_mm": [-840.0, -1050.0, 385.0], "direction": [1.0, 0.0, 0.0],
+                                                   "length_mm": 1330.0, "step_mm": 1330.0 / 69}}})
+    with_kernel = json.dumps(plan_cell(cell, 4))
+    monkeypatch.setattr(native, "_LIB", None)
+    assert json.dumps(plan_cell(cell, 4)) == with_kernel
 
 
 def test_vantage_native_0_switches_it_off() -> None:

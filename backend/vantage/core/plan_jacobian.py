@@ -7,6 +7,8 @@ distortion k1 k2 p1 p2 k3 [k4 k5 k6] (rational) and the skew γ = K[0, 1] of a s
 against OpenCV, `tests/test_skew_poses.py` against `vantage.core.projection` with γ. The planner frees no γ: a
 skewed model's γ is held at its value. `row_products` and `assemble_normal`: where the survey writes each image
 row's JᵀJ over its own columns (`row_split_layout`), and their sum in the columns' order, gathered at once.
+`Pinhole` and `write_jacobian` are the numpy references of the compiled survey kernel (`vantage.core.native.
+survey_rows`), which `plan_propagation.survey` runs where it is built: the same bits.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from vantage.core.camera_model import DIST_FREE, CameraModel
 F64 = NDArray[np.float64]
 
 
-def _distortion(model: CameraModel) -> tuple[F64, bool]:
+def distortion(model: CameraModel) -> tuple[F64, bool]:
     """(k1 k2 p1 p2 k3 k4 k5 k6) of `model` padded with zeros, and whether its model is rational."""
     d = np.zeros(8)
     d[: len(model.dist)] = model.dist
@@ -34,7 +36,7 @@ class Pinhole:
     radial factor and its derivative in r²); `u`, `v` the pixels."""
 
     def __init__(self, model: CameraModel, X0: F64, X1: F64, X2: F64) -> None:
-        (k1, k2, p1, p2, k3, k4, k5, k6), rational = _distortion(model)
+        (k1, k2, p1, p2, k3, k4, k5, k6), rational = distortion(model)
         self.model, self.p1, self.p2 = model, p1, p2
         self.inv_z = inv_z = 1.0 / X2
         self.x = x = X0 * inv_z
@@ -214,9 +216,7 @@ def write_jacobian(p: Pinhole, v: F64, cols: list[int], tie_fy: bool, J: F64, po
     `Pinhole.d_pixels_d_point`; the ω columns are (R·X_b) × (row of ∂(u, v)/∂X_cam), −J_X·[R·X_b]×,
     ω_k = v[k+1]·j[k+2] − v[k+2]·j[k+1], each one product of both rows at once and one subtraction, straight
     into J (no copy of the components)."""
-    a = position[0]
-    if position[:6] != list(range(a, a + 6)):
-        raise ValueError(f"the pose columns must be contiguous in the layout, got positions {position[:6]}")
+    a = pose_columns(position)
     d = J[:, a + 3:a + 6]
     p.d_pixels_d_point(d)                                              # the δt columns: ∂(u, v)/∂X_cam
     for k in range(3):
@@ -225,6 +225,15 @@ def write_jacobian(p: Pinhole, v: F64, cols: list[int], tie_fy: bool, J: F64, po
         np.multiply(v[k1], d[:, k2], out=omega)
         omega -= v[k2] * d[:, k1]
     _write_intrinsics(p, cols, tie_fy, J, position)
+
+
+def pose_columns(position: list[int]) -> int:
+    """Where the six pose columns (ω, δt) start in the layout `position` (`row_split_layout`); a `ValueError` if
+    they are not contiguous there, as `write_jacobian` and the compiled survey kernel need."""
+    a = position[0]
+    if position[:6] != list(range(a, a + 6)):
+        raise ValueError(f"the pose columns must be contiguous in the layout, got positions {position[:6]}")
+    return a
 
 
 def row_split_layout(cols: list[int], tie_fy: bool) -> tuple[list[int], tuple[int, int], tuple[int, int]]:

@@ -16,11 +16,14 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from vantage.core import native
 from vantage.core.camera_model import CameraModel
 from vantage.core.plan_jacobian import (
     Pinhole,
     assemble_normal,
+    distortion,
     fill_constant_columns,
+    pose_columns,
     row_products,
     row_split_layout,
     unit_columns,
@@ -198,6 +201,9 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
     # by every batch (one allocation per survey, sized to stay in the cache): each entry's corners of the whole
     # batch one contiguous run, so each of its operations is one pass
     position, u_range, v_range = row_split_layout(free, tie_fy)
+    pose_columns(position)                                   # contiguous, as `write_jacobian` and the kernel need
+    dist, rational = distortion(model)
+    coefficients = np.concatenate([[model.fx, model.fy, model.cx, model.cy, model.skew], dist])
     cx, cy = unit_columns(free, tie_fy)
     # each image row's JᵀJ over its own columns less its unit column (cx, cy: their products are the row's sums),
     # every stop's written by the products and sums straight into these
@@ -216,15 +222,21 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             # used; this keeps the projection finite)
             Rk = np.ascontiguousarray(R[sl].transpose(2, 0, 1, 3)).reshape(-1, 3)   # (3, b, M, 3): moveaxis(2, 0)
             v = single_threaded_product(Rk, corners_board.T).reshape(3, len(idx), M, N)
-            hide, t_sl = behind[sl][..., None], t[sl]
-            X = [v[k] + t_sl[:, :, k, None] for k in range(3)]
-            if hide.any():
-                X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
-            p = Pinhole(model, X[0], X[1], X[2])
-            square[sl] = _smallest_square_px(p.u, p.v, board_shape)
+            # the squares and (with the normal equations) the jacobian: the compiled kernel, else numpy's reference
+            squares = native.survey_rows(coefficients, rational, tie_fy, v, t[sl], behind[sl], board_shape[1],
+                                         free, position, J_all if with_normal else None)
+            if squares is None:
+                hide, t_sl = behind[sl][..., None], t[sl]
+                X = [v[k] + t_sl[:, :, k, None] for k in range(3)]
+                if hide.any():
+                    X = [np.where(hide, fill, Xk) for Xk, fill in zip(X, (0.0, 0.0, 1000.0), strict=True)]
+                p = Pinhole(model, X[0], X[1], X[2])
+                squares = _smallest_square_px(p.u, p.v, board_shape)
+                if with_normal:
+                    write_jacobian(p, v, free, tie_fy, J_all[:, :, :len(idx)], position)
+            square[sl] = squares
             if with_normal:
                 J = J_all[:, :, :len(idx)]
-                write_jacobian(p, v, free, tie_fy, J, position)
                 Ju, Jv = J[0, u0:u1].transpose(1, 2, 0, 3), J[1, v0:v1].transpose(1, 2, 0, 3)   # (b, M, K_u, N)
                 if isinstance(sl, slice):
                     np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])

@@ -1,5 +1,5 @@
-"""Compiled kernels for the hottest loops of the calibration and the hand-eye refinement (C, loaded with ctypes,
-which releases the GIL while they run).
+"""Compiled kernels for the hottest loops of the calibration, the hand-eye refinement and the planner's survey (C,
+loaded with ctypes, which releases the GIL while they run).
 
 Each kernel does what its numpy reference does, expression for expression, so every figure is the same to the bit
 with or without it (tests): a machine where the library is missing, built for another version, or switched off
@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 #: The library `build` writes, and the one loaded.
 LIBRARY = Path(__file__).with_name("libvantage_native.so")
 #: The version of the functions this module calls; a library reporting another one is not used.
-ABI = 3
+ABI = 4
 
 _DOUBLES = ndpointer(np.float64, flags="C_CONTIGUOUS")
 _INTS = ndpointer(np.int64, flags="C_CONTIGUOUS")
@@ -38,9 +38,13 @@ def _load() -> ctypes.CDLL | None:
         if lib.vantage_native_abi() != ABI:
             return None
         rows, costs, handeye = lib.vantage_jacobian_rows, lib.vantage_view_costs, lib.vantage_handeye_rows
+        survey = lib.vantage_survey_rows
     except (OSError, AttributeError):  # built for another machine, or an older library without these symbols
         return None
-    rows.restype = costs.restype = None
+    rows.restype = costs.restype = survey.restype = None
+    survey.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _BYTES, _DOUBLES,
+                       ctypes.c_int64, ctypes.c_int64, _INTS, _INTS, ctypes.c_int64, ctypes.c_int64, _DOUBLES,
+                       _DOUBLES, _DOUBLES]
     handeye.restype = ctypes.c_int64
     handeye.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, _DOUBLES, _DOUBLES, _DOUBLES, ctypes.c_int64,
                         _DOUBLES, _DOUBLES, ctypes.c_int64, _DOUBLES, ctypes.c_int64, _BYTES, ctypes.c_double,
@@ -140,3 +144,35 @@ def handeye_rows(cam_from_board_R: NDArray[np.float64], cam_from_board_t: NDArra
         # some r² was not finite: numpy's `_project` then takes the rational branch for every point
         _LIB.vantage_handeye_rows(*args, k, 0, *rest)
     return J, Jw, wr, root
+
+
+def survey_rows(coefficients: NDArray[np.float64], rational: bool, tie_fy: bool, v: NDArray[np.float64],
+                t: NDArray[np.float64], hide: NDArray[np.bool_], board_cols: int, cols: list[int],
+                position: list[int], J: NDArray[np.float64] | None) -> NDArray[np.float64] | None:
+    """The planner survey's smallest projected square side per stop and, into `J`, its corners' jacobian's varying
+    entries, as `plan_propagation._smallest_square_px` of `plan_jacobian.Pinhole`'s pixels and `write_jacobian`
+    compute them with numpy, to the bit; None (nothing written) without the library.
+
+    `coefficients` (13,): fx, fy, cx, cy, γ px and k1 k2 p1 p2 k3 k4 k5 k6 (zero-padded), `rational` as
+    `plan_jacobian.distortion` says; v (3, b, M, N) mm R·X_board in the camera frame (components first), t (b, M, 3)
+    mm, `hide` (b, M) the stops whose corners are moved to (0, 0, 1000) mm; the board's corners row-major,
+    `board_cols` a row; `cols` the intrinsics' columns and `position` the layout (`plan_jacobian.row_split_layout`).
+    J (2, K, B, M, N), C-contiguous, B ≥ b: the batch's jacobian is J[:, :, :b], its constant entries left as they
+    are; None: the squares only. Returns the squares (b, M) px."""
+    if _LIB is None:
+        return None
+    _, b, M, N = v.shape
+    if t.shape != (b, M, 3) or hide.shape != (b, M) or coefficients.shape != (13,) or board_cols < 1 or \
+            (J is not None and (J.shape[0] != 2 or J.shape[2] < b or J.shape[3:] != (M, N)
+                                or not J.flags.c_contiguous)):
+        raise ValueError(f"survey_rows: shapes v {v.shape}, t {t.shape}, hide {hide.shape}, coefficients "
+                         f"{coefficients.shape}, J {None if J is None else J.shape} do not agree")
+    square = np.empty((b, M))
+    flags = int(rational) | 2 * int(tie_fy) | 4 * int(J is None)
+    K, stride = (J.shape[1], J[0, 0].size) if J is not None else (0, 0)
+    _LIB.vantage_survey_rows(b * M * N, N, board_cols, np.ascontiguousarray(v, dtype=np.float64),
+                             np.ascontiguousarray(t, dtype=np.float64), np.ascontiguousarray(hide, dtype=np.uint8),
+                             np.ascontiguousarray(coefficients, dtype=np.float64), flags, len(cols),
+                             np.asarray(cols, dtype=np.int64), np.asarray(position, dtype=np.int64), K, stride,
+                             J if J is not None else np.empty(1), np.empty(2 * N), square)
+    return square

@@ -4,12 +4,15 @@
    the same order (compiled with -ffp-contract=off, no fast-math), so every value is the same to the bit (tests).
 
    Frames and units: camera-frame points mm, intrinsics px (fx, fy, cx, cy; OpenCV's distortion order k1 k2
-   p1 p2 [k3 [k4 k5 k6]], no skew), image points px. */
+   p1 p2 [k3 [k4 k5 k6]], no skew), image points px.
+
+   `vantage_survey_rows` does the same for the planner's survey (vantage/core/plan_jacobian.py's `Pinhole`,
+   `write_jacobian` and `_write_intrinsics`): the corners' pixels and their jacobian columns. */
 #include <stdint.h>
 
 /* Bumped with every change of a signature or of what a function computes; the loader (native/__init__.py)
    takes a library of its own version only. */
-int64_t vantage_native_abi(void) { return 3; }
+int64_t vantage_native_abi(void) { return 4; }
 
 /* Under g models theta (g, 4 + m): fx, fy, cx, cy px and m ≤ 8 distortion coefficients, of M corners with
    camera-frame points p (g, M, 3) mm (= R·P + t) and their rotated board points q (g, M, 3) mm (= R·P), detected at
@@ -228,4 +231,212 @@ int64_t vantage_handeye_rows(int64_t m, int64_t n, int64_t N, const double *Rc, 
         }
     }
     return nonfinite && radial_only;
+}
+
+/* The planner survey's elementwise part for P = S·N corners of S stops (N corners each), as `plan_propagation.survey`
+   computes it with numpy, to the bit: X_cam = v + t (a stop of `hide` moved to (0, 0, 1000) mm), `Pinhole`'s
+   projection, each stop's smallest projected square side square (S,) px (`_smallest_square_px` of the stop's
+   corners, row-major, `board_cols` a row: the least of the squared sides along the rows and across them, then its
+   root; a NaN side makes it NaN, as numpy's minimum does), and the varying entries of the jacobian J (2, K, ·)
+   (`write_jacobian`: the pose columns ω rad, δt mm, and the intrinsics `cols` (ncols,) in `_write_intrinsics`'
+   numbering, column c of row r at J[(r·K + position[c])·stride + i]), the constant entries left as they are.
+
+   v (3, P) mm: R·X_board, camera frame, components first; t (S, 3) mm; hide (S,) 0/1; m: fx, fy, cx, cy, γ px and
+   k1 k2 p1 p2 k3 k4 k5 k6 (13); flags: 1 rational (`plan_jacobian.distortion`'s test), 2 fy tied to fx, 4 the
+   squares only (J untouched); scratch: 2N doubles. Each branch numpy's code skips (a zero coefficient, no skew) is
+   skipped here too, so the bits stay the same where ±0 would not.
+
+   The corners go in blocks of at most SURVEY_BLOCK of one stop: the intermediates of a block in small arrays, then
+   each output column written by one loop over the block (contiguous stores, as numpy's passes, but in the cache). */
+#define SURVEY_BLOCK 128
+
+/* `plan_propagation._smallest_square_px` of one stop: √ of the least squared side (du² + dv², px²) between
+   neighbouring corners u, v (n,) px, row-major with `cols` a row (a row's next corner; the corner `cols` on). */
+static double smallest_side(const double *u, const double *v, int64_t n, int64_t cols)
+{
+    double least = __builtin_inf();
+    int nan = 0;
+    const int64_t lags[2] = {1, cols};
+    for (int pass = 0; pass < 2; ++pass) {
+        const int64_t lag = lags[pass];
+        for (int64_t i = 0; i + lag < n; ++i) {
+            if (lag == 1 && i % cols == cols - 1) continue;  /* a row's end: no side (numpy's mask, both passes) */
+            double sq = u[i + lag] - u[i];
+            double dv = v[i + lag] - v[i];
+            sq = sq * sq;
+            dv *= dv;
+            sq += dv;
+            if (sq != sq) nan = 1;
+            else if (sq < least) least = sq;
+        }
+    }
+    return nan ? __builtin_nan("") : __builtin_sqrt(least);
+}
+
+void vantage_survey_rows(int64_t P, int64_t N, int64_t board_cols, const double *v, const double *t,
+                         const uint8_t *hide, const double *m, int64_t flags, int64_t ncols, const int64_t *cols,
+                         const int64_t *position, int64_t K, int64_t stride, double *J, double *scratch,
+                         double *square)
+{
+    const double fx = m[0], fy = m[1], cx = m[2], cy = m[3], skew = m[4];
+    const double k1 = m[5], k2 = m[6], p1 = m[7], p2 = m[8], k3 = m[9], k4 = m[10], k5 = m[11], k6 = m[12];
+    const int rational = (flags & 1) != 0, tie_fy = (flags & 2) != 0, pixels_only = (flags & 4) != 0;
+    const int tangential = p1 != 0 || p2 != 0, with_k3 = k3 != 0;
+    const double skew_ratio = skew != 0 ? skew / fy : 0.0;
+    const double two_k2 = 2 * k2, three_k3 = 3 * k3, two_k5 = 2 * k5, three_k6 = 3 * k6;
+    const double two_p1 = 2 * p1, two_p2 = 2 * p2, six_p1 = 6 * p1, six_p2 = 6 * p2;
+    const double fy_over_fx = fy / fx;
+    const int64_t a = pixels_only ? 0 : position[0];
+    double *Ju = J, *Jv = J + K * stride;
+    double x[SURVEY_BLOCK], y[SURVEY_BLOCK], inv_z[SURVEY_BLOCK], r2[SURVEY_BLOCK], radial[SURVEY_BLOCK];
+    double dradial[SURVEY_BLOCK], b[SURVEY_BLOCK], xd[SURVEY_BLOCK], yd[SURVEY_BLOCK], xx[SURVEY_BLOCK];
+    double yy[SURVEY_BLOCK], two_xy[SURVEY_BLOCK], d[6][SURVEY_BLOCK];
+    const int64_t S = N > 0 ? P / N : 0;
+    for (int64_t s = 0; s < S; ++s) {
+        const double t0 = t[3 * s], t1 = t[3 * s + 1], t2 = t[3 * s + 2];
+        double *u_out = scratch, *v_out = scratch + N;  /* the stop's pixels, corner lo + j at [lo + j − s·N] */
+        const int64_t first = s * N;
+        for (int64_t lo = s * N; lo < (s + 1) * N; lo += SURVEY_BLOCK) {
+            const int64_t n = (s + 1) * N - lo < SURVEY_BLOCK ? (s + 1) * N - lo : SURVEY_BLOCK;
+            const double *v0 = v + lo, *v1 = v + P + lo, *v2 = v + 2 * P + lo;
+            /* Pinhole */
+            for (int64_t j = 0; j < n; ++j) {
+                double X0 = v0[j] + t0, X1 = v1[j] + t1, X2 = v2[j] + t2;
+                if (hide[s]) { X0 = 0.0; X1 = 0.0; X2 = 1000.0; }
+                inv_z[j] = 1.0 / X2;
+                x[j] = X0 * inv_z[j];
+                y[j] = X1 * inv_z[j];
+                xx[j] = x[j] * x[j];
+                yy[j] = y[j] * y[j];
+                two_xy[j] = 2 * (x[j] * y[j]);
+                r2[j] = xx[j] + yy[j];
+            }
+            for (int64_t j = 0; j < n; ++j) {
+                const double q = r2[j];
+                const double ra = with_k3 ? 1 + q * (k1 + q * (k2 + q * k3)) : 1 + q * (k1 + q * k2);
+                const double da = with_k3 ? k1 + q * (two_k2 + three_k3 * q) : k1 + q * two_k2;
+                if (rational) {
+                    b[j] = 1 + q * (k4 + q * (k5 + q * k6));
+                    radial[j] = ra / b[j];
+                    dradial[j] = (da * b[j] - ra * (k4 + q * (two_k5 + three_k6 * q))) / (b[j] * b[j]);
+                } else {
+                    radial[j] = ra;
+                    dradial[j] = da;
+                }
+                xd[j] = x[j] * radial[j];
+                yd[j] = y[j] * radial[j];
+            }
+            if (tangential)
+                for (int64_t j = 0; j < n; ++j) {
+                    xd[j] += p1 * two_xy[j];
+                    xd[j] += p2 * (r2[j] + 2 * xx[j]);
+                    yd[j] += p1 * (r2[j] + 2 * yy[j]);
+                    yd[j] += p2 * two_xy[j];
+                }
+            for (int64_t j = 0; j < n; ++j) {
+                double u = fx * xd[j] + cx;
+                if (skew_ratio != 0) u += skew * yd[j];
+                u_out[lo - first + j] = u;
+                v_out[lo - first + j] = fy * yd[j] + cy;
+            }
+            if (pixels_only) continue;
+            /* Pinhole.d_pixels_d_point: d[3·row + component] */
+            for (int64_t j = 0; j < n; ++j) {
+                double cross = two_xy[j] * dradial[j];
+                if (two_p1 != 0) cross += two_p1 * x[j];
+                if (two_p2 != 0) cross += two_p2 * y[j];
+                double diagonal = radial[j] + (2 * xx[j]) * dradial[j];
+                if (two_p1 != 0) diagonal += two_p1 * y[j];
+                if (six_p2 != 0) diagonal += six_p2 * x[j];
+                double scale = fx * inv_z[j];
+                d[0][j] = scale * diagonal;
+                d[1][j] = scale * cross;
+                diagonal = radial[j] + (2 * yy[j]) * dradial[j];
+                if (six_p1 != 0) diagonal += six_p1 * y[j];
+                if (two_p2 != 0) diagonal += two_p2 * x[j];
+                scale = fy * inv_z[j];
+                d[4][j] = scale * diagonal;
+                d[3][j] = scale * cross;
+                d[2][j] = d[0][j] * (-x[j]);
+                d[2][j] -= d[1][j] * y[j];
+                d[5][j] = d[3][j] * (-x[j]);
+                d[5][j] -= d[4][j] * y[j];
+                if (skew_ratio != 0) {
+                    d[0][j] += skew_ratio * d[3][j];
+                    d[1][j] += skew_ratio * d[4][j];
+                    d[2][j] += skew_ratio * d[5][j];
+                }
+            }
+            /* write_jacobian: the δt columns, then ω_k = v[k+1]·d[k+2] − v[k+2]·d[k+1] */
+            const double *vk[3] = {v0, v1, v2};
+            for (int r = 0; r < 2; ++r) {
+                double *row = r == 0 ? Ju : Jv;
+                for (int c = 0; c < 3; ++c) {
+                    double *out = row + (a + 3 + c) * stride + lo;
+                    const double *dc = d[3 * r + c];
+                    for (int64_t j = 0; j < n; ++j) out[j] = dc[j];
+                }
+                for (int k = 0; k < 3; ++k) {
+                    const double *va = vk[(k + 1) % 3], *vb = vk[(k + 2) % 3];
+                    const double *da = d[3 * r + (k + 2) % 3], *db = d[3 * r + (k + 1) % 3];
+                    double *out = row + (a + k) * stride + lo;
+                    for (int64_t j = 0; j < n; ++j) {
+                        double w = va[j] * da[j];
+                        w -= vb[j] * db[j];
+                        out[j] = w;
+                    }
+                }
+            }
+            /* _write_intrinsics */
+            for (int64_t k = 0; k < ncols; ++k) {
+                const int64_t col = cols[k];
+                double *ou = Ju + position[6 + k] * stride + lo, *ov = Jv + position[6 + k] * stride + lo;
+                if (col == 0) {
+                    for (int64_t j = 0; j < n; ++j) ou[j] = xd[j];
+                    if (tie_fy)
+                        for (int64_t j = 0; j < n; ++j) ov[j] = yd[j] * fy_over_fx;
+                    continue;
+                }
+                if (col == 1) {
+                    for (int64_t j = 0; j < n; ++j) ov[j] = yd[j];
+                    continue;
+                }
+                if (col < 4) continue;  /* cx, cy: constant entries */
+                const int64_t e = col - 4;
+                if (!rational && (e == 0 || e == 1 || e == 4)) {  /* (fx·x, fy·y)·r²ⁿ */
+                    for (int64_t j = 0; j < n; ++j) {
+                        const double r4 = r2[j] * r2[j];
+                        const double r2n = e == 0 ? r2[j] : e == 1 ? r4 : r4 * r2[j];
+                        ou[j] = (fx * x[j]) * r2n;
+                        ov[j] = (fy * y[j]) * r2n;
+                    }
+                } else if (e == 2) {
+                    for (int64_t j = 0; j < n; ++j) {
+                        ou[j] = fx * two_xy[j];
+                        ov[j] = fy * (r2[j] + 2 * yy[j]);
+                    }
+                } else if (e == 3) {
+                    for (int64_t j = 0; j < n; ++j) {
+                        ou[j] = fx * (r2[j] + 2 * xx[j]);
+                        ov[j] = fy * two_xy[j];
+                    }
+                } else {  /* Pinhole.d_pixels_d_intrinsic */
+                    const int power = (e == 0 || e == 5) ? 1 : (e == 1 || e == 6) ? 2 : 3;
+                    for (int64_t j = 0; j < n; ++j) {
+                        const double q = r2[j];
+                        const double r2n = power == 1 ? q : power == 2 ? q * q : (q * q) * q;
+                        double f;
+                        if (!rational) f = 0.0;  /* k4–k6 of a model that is not rational (e 0, 1, 4 above) */
+                        else if (e == 0 || e == 1 || e == 4) f = r2n / b[j];
+                        else f = ((-radial[j]) * r2n) / b[j];
+                        ou[j] = fx * (x[j] * f);
+                        ov[j] = fy * (y[j] * f);
+                    }
+                }
+                if (skew_ratio != 0)
+                    for (int64_t j = 0; j < n; ++j) ou[j] += skew_ratio * ov[j];
+            }
+        }
+        square[s] = smallest_side(scratch, scratch + N, N, board_cols);
+    }
 }
