@@ -222,6 +222,7 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
             # used; this keeps the projection finite)
             Rk = np.ascontiguousarray(R[sl].transpose(2, 0, 1, 3)).reshape(-1, 3)   # (3, b, M, 3): moveaxis(2, 0)
             v = single_threaded_product(Rk, corners_board.T).reshape(3, len(idx), M, N)
+            J = J_all[:, :, :len(idx)]                                 # this batch's jacobian (with_normal)
             # the squares and (with the normal equations) the jacobian: the compiled kernel, else numpy's reference
             squares = native.survey_rows(coefficients, rational, tie_fy, v, t[sl], behind[sl], board_shape[1],
                                          free, position, J_all if with_normal else None)
@@ -233,10 +234,9 @@ def survey(model: CameraModel, R: F64, t: F64, outline_board: F64, corners_board
                 p = Pinhole(model, X[0], X[1], X[2])
                 squares = _smallest_square_px(p.u, p.v, board_shape)
                 if with_normal:
-                    write_jacobian(p, v, free, tie_fy, J_all[:, :, :len(idx)], position)
+                    write_jacobian(p, v, free, tie_fy, J, position)
             square[sl] = squares
             if with_normal:
-                J = J_all[:, :, :len(idx)]
                 Ju, Jv = J[0, u0:u1].transpose(1, 2, 0, 3), J[1, v0:v1].transpose(1, 2, 0, 3)   # (b, M, K_u, N)
                 if isinstance(sl, slice):
                     np.matmul(Ju, np.swapaxes(Ju, -1, -2), out=Gu[sl])
